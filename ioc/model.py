@@ -1,0 +1,330 @@
+"""The one data model every method shares (DESIGN §2).
+
+- :class:`LinearSystem` — ``dx/dt = A x + B u``; accepts ``control.StateSpace`` too.
+- :class:`QuadraticCost` — the stage cost ``x'S x + u'R u``. Our ``S`` is the *state weight*
+  of the paper; python-control calls that ``Q`` and uses ``S`` for the Riccati solution,
+  which we call ``P``.
+- :class:`Trajectory` — samples ``t`` (k,), states ``X`` (k, n), applied inputs ``U`` (k, m),
+  optional known probe ``V`` (k, m) with ``U = U_expert + V`` and optional utility ``xi`` (k,)
+  with NaN where not measured. Rows are samples.
+- :class:`Dataset` — one or more trajectories of the same (n, m).
+
+Everything is validated on construction and raises :class:`ioc.errors.InputError` naming
+the field and the problem.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from .errors import InputError
+from .linalg import symmetrize_checked
+
+__all__ = ["LinearSystem", "QuadraticCost", "Trajectory", "Dataset", "as_matrix", "MIN_WINDOW"]
+
+#: Fewest sample intervals a window may span (one Simpson panel).
+MIN_WINDOW = 2
+
+
+def as_matrix(value, name: str, *, shape=None, ndim=2, allow_nan=False) -> np.ndarray:
+    """Convert ``value`` to a float array and check dimensions, shape and finiteness."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{name} must be numeric: {exc}") from None
+    if ndim == 2 and arr.ndim == 0:
+        arr = arr.reshape(1, 1)
+    if arr.ndim != ndim:
+        raise InputError(f"{name} must be {ndim}-dimensional, got shape {arr.shape}")
+    if shape is not None:
+        for axis, (got, want) in enumerate(zip(arr.shape, shape)):
+            if want is not None and got != want:
+                raise InputError(
+                    f"{name} has shape {arr.shape}; expected {tuple('*' if s is None else s for s in shape)}"
+                    f" (axis {axis} is {got}, needs {want})")
+    bad = ~np.isfinite(arr) if not allow_nan else np.isinf(arr)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise InputError(f"{name} has a non-finite value at index {idx}")
+    return arr
+
+
+@dataclass(frozen=True)
+class LinearSystem:
+    """Continuous-time linear system ``dx/dt = A x + B u``.
+
+    Parameters
+    ----------
+    A : array_like, shape (n, n)
+    B : array_like, shape (n, m)
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+
+    def __post_init__(self):
+        A = as_matrix(self.A, "A")
+        if A.shape[0] != A.shape[1] or A.shape[0] == 0:
+            raise InputError(f"A must be square and non-empty, got shape {A.shape}")
+        B = np.asarray(self.B, dtype=float) if not np.isscalar(self.B) else np.array([[self.B]], float)
+        if B.ndim == 1:
+            B = B.reshape(-1, 1)
+        B = as_matrix(B, "B", shape=(A.shape[0], None))
+        if B.shape[1] == 0:
+            raise InputError("B must have at least one column (input)")
+        object.__setattr__(self, "A", A)
+        object.__setattr__(self, "B", B)
+
+    @classmethod
+    def from_statespace(cls, sys) -> "LinearSystem":
+        """Build from a continuous-time ``control.StateSpace`` (C and D are ignored)."""
+        dt = getattr(sys, "dt", 0)
+        if dt not in (0, None):
+            raise InputError(f"the StateSpace system is discrete-time (dt={dt}); a continuous-time one is needed")
+        return cls(np.asarray(sys.A), np.asarray(sys.B))
+
+    @classmethod
+    def coerce(cls, system) -> "LinearSystem | None":
+        """Accept ``None``, a :class:`LinearSystem`, a ``control.StateSpace`` or an ``(A, B)`` pair."""
+        if system is None or isinstance(system, cls):
+            return system
+        if hasattr(system, "A") and hasattr(system, "B"):
+            return cls.from_statespace(system)
+        try:
+            A, B = system
+        except (TypeError, ValueError):
+            raise InputError("system must be a LinearSystem, a control.StateSpace or an (A, B) pair") from None
+        return cls(A, B)
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def m(self) -> int:
+        return self.B.shape[1]
+
+    def is_stabilizable(self, tol=1e-9) -> bool:
+        """PBH test on the closed right half-plane eigenvalues of ``A``."""
+        for lam in np.linalg.eigvals(self.A):
+            if lam.real >= -tol:
+                M = np.hstack([lam * np.eye(self.n) - self.A, self.B])
+                if np.linalg.matrix_rank(M, tol=tol * max(1.0, np.linalg.norm(M))) < self.n:
+                    return False
+        return True
+
+
+@dataclass(frozen=True)
+class QuadraticCost:
+    """Stage cost ``x'S x + u'R u`` with ``S`` symmetric PSD and ``R`` symmetric PD.
+
+    Inputs that are symmetric within a relative tolerance of 1e-8 are symmetrised; larger
+    asymmetry, an indefinite ``S`` or a singular/indefinite ``R`` raise :class:`InputError`.
+    """
+
+    S: np.ndarray
+    R: np.ndarray
+
+    def __post_init__(self):
+        S = symmetrize_checked(as_matrix(self.S, "S"), "S")
+        R = symmetrize_checked(as_matrix(self.R, "R"), "R")
+        eS = np.linalg.eigvalsh(S)
+        if eS.min() < -1e-10 * max(1.0, np.abs(eS).max()):
+            raise InputError(f"S must be positive semidefinite; its smallest eigenvalue is {eS.min():.3g}")
+        eR = np.linalg.eigvalsh(R)
+        if eR.min() <= 1e-12 * max(1.0, np.abs(eR).max()):
+            raise InputError(f"R must be positive definite; its smallest eigenvalue is {eR.min():.3g}")
+        object.__setattr__(self, "S", S)
+        object.__setattr__(self, "R", R)
+
+    @property
+    def n(self) -> int:
+        return self.S.shape[0]
+
+    @property
+    def m(self) -> int:
+        return self.R.shape[0]
+
+    def lqr(self, system: LinearSystem):
+        """Forward oracle: ``(K, P)`` from python-control's ``lqr`` (its ``S`` is our ``P``)."""
+        from .lqr import lqr
+
+        return lqr(system, self.S, self.R)
+
+    def stage_cost(self, X, U):
+        """``x'S x + u'R u`` for every row of ``X`` (k, n) and ``U`` (k, m)."""
+        return np.einsum("ki,ij,kj->k", X, self.S, X) + np.einsum("ki,ij,kj->k", U, self.R, U)
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """One recorded trajectory (rows are samples).
+
+    Parameters
+    ----------
+    t : array_like, shape (k,)
+        Sample times in seconds, strictly increasing.
+    X : array_like, shape (k, n)
+        States.
+    U : array_like, shape (k, m)
+        Applied inputs (expert input plus probe).
+    V : array_like, shape (k, m), optional
+        Known probing signal; ``None`` means a pure expert trajectory (``V = 0``).
+    xi : array_like, shape (k,), optional
+        Measured stage cost, NaN where not measured.
+    """
+
+    t: np.ndarray
+    X: np.ndarray
+    U: np.ndarray
+    V: np.ndarray | None = None
+    xi: np.ndarray | None = None
+    name: str = ""
+
+    def __post_init__(self):
+        t = as_matrix(self.t, "t", ndim=1)
+        k = t.shape[0]
+        if k < MIN_WINDOW + 1:
+            raise InputError(
+                f"trajectory {self.name!r} has {k} sample(s); at least {MIN_WINDOW + 1} are needed for one window")
+        dt = np.diff(t)
+        if (dt <= 0).any():
+            i = int(np.argmax(dt <= 0))
+            raise InputError(f"t must be strictly increasing; t[{i + 1}]={t[i + 1]!r} follows t[{i}]={t[i]!r}")
+        X = np.asarray(self.X, dtype=float) if not isinstance(self.X, np.ndarray) else self.X.astype(float)
+        if X.ndim == 1:
+            X = X.reshape(-1, 1)
+        X = as_matrix(X, "X", shape=(k, None))
+        U = np.asarray(self.U, dtype=float)
+        if U.ndim == 1:
+            U = U.reshape(-1, 1)
+        U = as_matrix(U, "U", shape=(k, None))
+        if X.shape[1] == 0 or U.shape[1] == 0:
+            raise InputError("X and U need at least one column each")
+        V = self.V
+        if V is not None:
+            V = np.asarray(V, dtype=float)
+            if V.ndim == 1:
+                V = V.reshape(-1, 1)
+            V = as_matrix(V, "V", shape=(k, U.shape[1]))
+        xi = self.xi
+        if xi is not None:
+            xi = as_matrix(xi, "xi", shape=(k,), ndim=1, allow_nan=True)
+            if np.isnan(xi).all():
+                xi = None
+        for name, value in (("t", t), ("X", X), ("U", U), ("V", V), ("xi", xi)):
+            object.__setattr__(self, name, value)
+
+    @property
+    def n(self) -> int:
+        return self.X.shape[1]
+
+    @property
+    def m(self) -> int:
+        return self.U.shape[1]
+
+    @property
+    def k(self) -> int:
+        return self.t.shape[0]
+
+    @property
+    def is_exploratory(self) -> bool:
+        """True when the trajectory carries a non-zero known probe."""
+        return self.V is not None and bool(np.any(self.V != 0))
+
+    @property
+    def expert_input(self) -> np.ndarray:
+        """``U - V`` (the expert's own input)."""
+        return self.U if self.V is None else self.U - self.V
+
+    @property
+    def utility_mask(self) -> np.ndarray:
+        """Boolean mask of the samples with a measured utility."""
+        return np.zeros(self.k, bool) if self.xi is None else np.isfinite(self.xi)
+
+    @property
+    def is_uniform(self) -> bool:
+        dt = np.diff(self.t)
+        return bool(np.ptp(dt) <= 1e-9 * np.abs(dt).max())
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """A set of trajectories of the same (n, m), optionally with the system they came from."""
+
+    trajectories: tuple
+    system: LinearSystem | None = None
+    meta: dict = field(default_factory=dict, compare=False)
+
+    def __post_init__(self):
+        trajs = self.trajectories
+        if isinstance(trajs, Trajectory):
+            trajs = (trajs,)
+        trajs = tuple(trajs)
+        if not trajs:
+            raise InputError("a dataset needs at least one trajectory")
+        for i, tr in enumerate(trajs):
+            if not isinstance(tr, Trajectory):
+                raise InputError(f"trajectory {i} is a {type(tr).__name__}, not an ioc.Trajectory")
+        n, m = trajs[0].n, trajs[0].m
+        for i, tr in enumerate(trajs):
+            if (tr.n, tr.m) != (n, m):
+                raise InputError(
+                    f"trajectory {tr.name or i} has (n, m) = ({tr.n}, {tr.m}); the first has ({n}, {m})")
+        system = LinearSystem.coerce(self.system)
+        if system is not None and (system.n, system.m) != (n, m):
+            raise InputError(f"the system has (n, m) = ({system.n}, {system.m}) but the data have ({n}, {m})")
+        object.__setattr__(self, "trajectories", trajs)
+        object.__setattr__(self, "system", system)
+
+    @classmethod
+    def of(cls, trajectories: Iterable[Trajectory] | Trajectory, system=None, **meta) -> "Dataset":
+        return cls(tuple([trajectories] if isinstance(trajectories, Trajectory) else trajectories), system, meta)
+
+    def with_system(self, system) -> "Dataset":
+        return Dataset(self.trajectories, system, dict(self.meta))
+
+    def __len__(self):
+        return len(self.trajectories)
+
+    def __iter__(self):
+        return iter(self.trajectories)
+
+    def __getitem__(self, i):
+        return self.trajectories[i]
+
+    @property
+    def n(self) -> int:
+        return self.trajectories[0].n
+
+    @property
+    def m(self) -> int:
+        return self.trajectories[0].m
+
+    @property
+    def n_samples(self) -> int:
+        return sum(tr.k for tr in self.trajectories)
+
+    @property
+    def has_probe(self) -> bool:
+        return any(tr.is_exploratory for tr in self.trajectories)
+
+    @property
+    def has_utility(self) -> bool:
+        return any(tr.xi is not None for tr in self.trajectories)
+
+    def stacked(self, *fields: str) -> Sequence[np.ndarray]:
+        """Row-stack a field over trajectories (``V`` as zeros where absent, ``xi`` as NaN)."""
+        out = []
+        for f in fields:
+            parts = []
+            for tr in self.trajectories:
+                val = getattr(tr, f)
+                if val is None:
+                    val = np.zeros_like(tr.U) if f == "V" else np.full(tr.k, np.nan)
+                parts.append(val)
+            out.append(np.concatenate(parts, axis=0))
+        return out

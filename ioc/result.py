@@ -1,0 +1,100 @@
+"""The one result type every method returns (modelled on SciPy's ``OptimizeResult``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = ["IOCResult"]
+
+
+def _jsonable(value):
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, (np.floating, float)):
+        v = float(value)
+        return v if np.isfinite(v) else None
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, (np.bool_,)):
+        return bool(value)
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+@dataclass
+class IOCResult:
+    """Recovered cost and everything needed to judge it.
+
+    Attributes
+    ----------
+    method : str
+    S, R : ndarray
+        Recovered state and input weights.
+    P : ndarray or None
+        Riccati solution (value-function kernel) for ``(S, R)``.
+    K : ndarray
+        Gain of the recovered cost.
+    converged : bool
+        False when an iteration stopped at its budget (never pretended).
+    iterations : int or None
+    seconds : float
+    warnings : list of str
+    diagnostics : dict
+        Method-specific facts: ranks, residuals, solver status, ...
+    history : dict of ndarray
+        Per-iteration arrays (e.g. ``"K"``, ``"P"``, ``"S"``, ``"R"`` of shape (i, ...)).
+    """
+
+    method: str
+    S: np.ndarray
+    R: np.ndarray
+    P: np.ndarray | None
+    K: np.ndarray
+    converged: bool = True
+    iterations: int | None = None
+    seconds: float = 0.0
+    warnings: list = field(default_factory=list)
+    diagnostics: dict = field(default_factory=dict)
+    history: dict = field(default_factory=dict, repr=False)
+
+    def __getitem__(self, key):  # OptimizeResult-style access
+        return getattr(self, key)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The result JSON of DESIGN §5 (history is not included)."""
+        return {
+            "method": self.method,
+            "S": _jsonable(self.S),
+            "R": _jsonable(self.R),
+            "P": None if self.P is None else _jsonable(self.P),
+            "K": _jsonable(self.K),
+            "converged": bool(self.converged),
+            "iterations": None if self.iterations is None else int(self.iterations),
+            "seconds": float(self.seconds),
+            "warnings": [str(w) for w in self.warnings],
+            "diagnostics": _jsonable(self.diagnostics),
+        }
+
+    def summary(self) -> str:
+        """Short human-readable summary."""
+        with np.printoptions(precision=6, suppress=True, linewidth=100):
+            lines = [
+                f"method:     {self.method}",
+                f"converged:  {self.converged}",
+                f"iterations: {self.iterations if self.iterations is not None else '-'}",
+                f"seconds:    {self.seconds:.3f}",
+                "S =", _indent(np.array2string(np.asarray(self.S))),
+                "R =", _indent(np.array2string(np.asarray(self.R))),
+            ]
+        lines += [f"warning: {w}" for w in self.warnings]
+        return "\n".join(lines)
+
+
+def _indent(text, pad="    "):
+    return "\n".join(pad + line for line in text.splitlines())

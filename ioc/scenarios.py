@@ -1,0 +1,129 @@
+"""Built-in scenarios (names are stable: other tools use them).
+
+Sampling is chosen so that noise-free recovery is limited by the quadrature of the window
+moments at about 1e-7 relative error (DESIGN §4): dt = 0.01 s for the F-16 and the
+two-mass system, 0.005 s for the faster cart-pole.
+
+- ``f16-diagonal`` / ``f16-nondiagonal``: the paper's F-16 model with its two costs, one pure
+  expert trajectory and one exploratory trajectory with a sum-of-sinusoids probe, utility
+  measured on every sample.
+- ``…-expert-utility``: the same data with utility measured only on the pure expert trajectory.
+- ``cartpole-unstable``: a linearised cart-pole (open-loop unstable), n = 4, m = 1.
+- ``two-mass-mimo``: two coupled masses with one actuator each, n = 4, m = 2, non-diagonal R.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError
+from .model import Dataset, LinearSystem, QuadraticCost
+from .simulate import SinusoidProbe, TrajectorySpec, simulate_dataset
+
+__all__ = ["Scenario", "SCENARIOS", "get_scenario", "scenario_names", "F16_A", "F16_B",
+           "PAPER_F16_DIAGONAL", "PAPER_F16_NONDIAGONAL"]
+
+F16_A = np.array([[-1.01887, 0.90506, -0.00215],
+                  [0.82225, -1.07741, -0.17555],
+                  [0.0, 0.0, -1.0]])
+F16_B = np.array([[0.0], [0.0], [1.0]])
+
+#: The paper's printed P_e and K_e (4 decimals). The diagonal case's printed K_e has a typo in
+#: its first entry (-0.5919); the value consistent with P_e (K_e = B'P_e/R) is -0.5819.
+PAPER_F16_DIAGONAL = {
+    "P": np.array([[13.7583, 11.1733, -0.5819], [11.1733, 13.8172, -0.6719], [-0.5819, -0.6719, 2.3524]]),
+    "K": np.array([[-0.5819, -0.6719, 2.3524]]),
+    "K_printed": np.array([[-0.5919, -0.6719, 2.3524]]),
+}
+PAPER_F16_NONDIAGONAL = {
+    "P": np.array([[8.8656, 7.9481, -0.1], [7.9481, 8.0622, 0.1703], [-0.1, 0.1703, 1.4469]]),
+    "K": np.array([[-0.05, 0.0852, 0.7235]]),
+}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A system, a hidden cost and the recipe of the recorded trajectories."""
+
+    name: str
+    description: str
+    system: LinearSystem
+    cost: QuadraticCost
+    specs: tuple
+    utility: str = "all"
+
+    def dataset(self, seed: int = 0, noise: float = 0.0) -> Dataset:
+        """Simulate the scenario's data (``seed`` moves the probe phases and the noise)."""
+        ds = simulate_dataset(self.system, self.cost, self.specs, self.utility, noise=noise, seed=seed)
+        ds.meta["scenario"] = self.name
+        return ds
+
+    def truth(self) -> dict:
+        """``S``, ``R`` and the forward-oracle ``K``, ``P``."""
+        K, P = self.cost.lqr(self.system)
+        return {"S": self.cost.S, "R": self.cost.R, "K": K, "P": P}
+
+
+_F16_PROBE = SinusoidProbe(frequencies=(0.7, 1.9, 4.3, 8.9), amplitudes=(1.0, 0.8, 0.5, 0.3), seed=1)
+_F16_SPECS = (
+    TrajectorySpec(x0=(1.0, -0.5, 0.8), duration=10.0, dt=0.01, name="expert"),
+    TrajectorySpec(x0=(-0.4, 0.6, -0.3), duration=10.0, dt=0.01, probe=_F16_PROBE, name="exploratory"),
+)
+_F16_SYSTEM = LinearSystem(F16_A, F16_B)
+_F16_COSTS = {
+    "diagonal": QuadraticCost(10.0 * np.eye(3), [[1.0]]),
+    "nondiagonal": QuadraticCost([[5.0, 2.0, 1.0], [2.0, 3.0, 2.0], [1.0, 2.0, 4.0]], [[2.0]]),
+}
+
+_g, _M, _mp, _l = 9.81, 1.0, 0.1, 0.5
+_CARTPOLE = LinearSystem(
+    [[0, 1, 0, 0], [0, 0, -_mp * _g / _M, 0], [0, 0, 0, 1], [0, 0, (_M + _mp) * _g / (_M * _l), 0]],
+    [[0], [1 / _M], [0], [-1 / (_M * _l)]])
+_TWO_MASS = LinearSystem(
+    [[0, 0, 1, 0], [0, 0, 0, 1], [-2.0, 1.0, -0.1, 0], [1.0, -1.0, 0, -0.1]],
+    [[0, 0], [0, 0], [1, 0], [0, 1]])
+
+
+def _build() -> dict:
+    out = {}
+    for kind, cost in _F16_COSTS.items():
+        base = f"f16-{kind}"
+        out[base] = Scenario(base, f"Paper's F-16, {kind} S; utility on all samples", _F16_SYSTEM, cost, _F16_SPECS)
+        out[base + "-expert-utility"] = Scenario(
+            base + "-expert-utility", f"Paper's F-16, {kind} S; utility only on the pure expert trajectory",
+            _F16_SYSTEM, cost, _F16_SPECS, utility="expert")
+    out["cartpole-unstable"] = Scenario(
+        "cartpole-unstable", "Linearised cart-pole, open-loop unstable (n=4, m=1)", _CARTPOLE,
+        QuadraticCost(np.diag([1.0, 0.5, 10.0, 0.5]), [[0.2]]),
+        (TrajectorySpec((0.2, 0.0, 0.1, 0.0), 6.0, 0.005, name="expert"),
+         TrajectorySpec((-0.1, 0.2, -0.05, 0.1), 6.0, 0.005,
+                        SinusoidProbe((0.9, 2.3, 5.1, 9.7, 13.1), (1.0, 0.8, 0.6, 0.4, 0.3), seed=2),
+                        name="exploratory")))
+    out["two-mass-mimo"] = Scenario(
+        "two-mass-mimo", "Two coupled masses, one actuator each (n=4, m=2), non-diagonal R", _TWO_MASS,
+        QuadraticCost([[2.0, 0.5, 0.0, 0.0], [0.5, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.2], [0.0, 0.0, 0.2, 0.5]],
+                      [[1.0, 0.3], [0.3, 0.5]]),
+        (TrajectorySpec((1.0, -0.5, 0.0, 0.3), 10.0, 0.01, name="expert"),
+         TrajectorySpec((-0.5, 0.5, 0.2, -0.2), 10.0, 0.01,
+                        SinusoidProbe((0.6, 1.7, 3.1, 4.9, 7.3, 9.1),
+                                      [[1.0, 0.0], [0.0, 1.0], [0.7, 0.0], [0.0, 0.7], [0.4, 0.3], [0.3, 0.4]],
+                                      seed=3),
+                        name="exploratory")))
+    return out
+
+
+SCENARIOS = _build()
+
+
+def scenario_names() -> list[str]:
+    return list(SCENARIOS)
+
+
+def get_scenario(name: str) -> Scenario:
+    """Look a scenario up by name; an unknown name raises :class:`InputError` listing the known ones."""
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        raise InputError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}") from None

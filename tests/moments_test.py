@@ -1,0 +1,102 @@
+import numpy as np
+import pytest
+
+import ioc
+from ioc.linalg import qr_reduce, svec_coeff, unvech, vech
+
+
+def _exp_dataset(t):
+    x = np.exp(-t)[:, None] * np.array([[1.0, 2.0]])
+    u = np.exp(-2 * t)[:, None]
+    return ioc.Dataset.of(ioc.Trajectory(t, x, u))
+
+
+def _closed_form(a, b):
+    """∫ x x' and ∫ x u' over [a, b] for x = e^{-t} (1, 2), u = e^{-2t}."""
+    ixx = ((np.exp(-2 * a) - np.exp(-2 * b)) / 2)[:, None, None] * np.array([[1.0, 2.0], [2.0, 4.0]])[None]
+    ixu = ((np.exp(-3 * a) - np.exp(-3 * b)) / 3)[:, None, None] * np.array([[1.0], [2.0]])[None]
+    return ixx, ixu
+
+
+def test_simpson_matches_closed_form_integrals():
+    t = np.linspace(0, 2, 201)
+    mo = ioc.window_moments(_exp_dataset(t), window=10)
+    assert mo.rule == "simpson" and mo.count == 20
+    a, b = t[0:200:10], t[10::10]
+    ixx, ixu = _closed_form(a, b)
+    # composite Simpson: relative error ≈ (c h)⁴/180 for e^{-ct}; c = 3, h = 0.01 gives 4.5e-9
+    np.testing.assert_allclose(mo.Ixx, ixx, rtol=1e-8)
+    np.testing.assert_allclose(mo.Ixu, ixu, rtol=1e-8)
+    xa, xb = np.exp(-a)[:, None] * [1, 2], np.exp(-b)[:, None] * [1, 2]
+    np.testing.assert_allclose(mo.dxx, np.einsum("wi,wj->wij", xb, xb) - np.einsum("wi,wj->wij", xa, xa), rtol=1e-12)
+
+
+def test_trapezoid_on_nonuniform_sampling_converges_at_second_order():
+    errs = []
+    for k in (100, 200):
+        base = np.linspace(0, 1, k + 1)
+        t = base + 0.3 / k * np.sin(7 * base) * (base > 0) * (base < 1)
+        mo = ioc.window_moments(_exp_dataset(t), window=4)
+        assert mo.rule == "trapezoid"
+        a, b = t[0:k - k % 4:4][: mo.count], t[4::4][: mo.count]
+        ixx, _ = _closed_form(a, b)
+        errs.append(np.abs(mo.Ixx - ixx).max() / np.abs(ixx).max())
+    assert errs[0] < 1e-3
+    assert 3.0 < errs[0] / errs[1] < 5.0  # h² convergence
+
+
+def test_vectorised_moments_equal_a_naive_loop():
+    ds = ioc.get_scenario("two-mass-mimo").dataset()
+    mo = ioc.window_moments(ds, window=6)
+    tr, L = ds[1], 6
+    w = int(np.flatnonzero(mo.trajectory == 1)[3])
+    j = w - int(np.flatnonzero(mo.trajectory == 1)[0])
+    sl = slice(j * L, j * L + L + 1)
+    h = tr.t[1] - tr.t[0]
+    c = h / 3 * np.array([1, 4, 2, 4, 2, 4, 1])
+    X, U = tr.X[sl], tr.U[sl]
+    np.testing.assert_allclose(mo.Ixx[w], sum(ci * np.outer(x, x) for ci, x in zip(c, X)), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(mo.Ixu[w], sum(ci * np.outer(x, u) for ci, x, u in zip(c, X, U)), rtol=1e-12, atol=1e-15)
+    assert mo.exploratory[w]
+
+
+def test_odd_window_falls_back_to_trapezoid_and_options_are_checked():
+    ds = ioc.get_scenario("f16-diagonal").dataset()
+    assert ioc.window_moments(ds, window=5).rule == "trapezoid"
+    with pytest.raises(ioc.InputError, match="window"):
+        ioc.window_moments(ds, window=1)
+    with pytest.raises(ioc.InputError, match="Simpson"):
+        ioc.window_moments(ds, window=5, rule="simpson")
+    with pytest.raises(ioc.InputError, match="fewer than one window"):
+        ioc.window_moments(ds, window=5000)
+
+
+def test_features_give_the_window_equations():
+    ds = ioc.get_scenario("f16-nondiagonal").dataset()
+    mo = ioc.window_moments(ds)
+    F = mo.features()
+    P = ioc.get_scenario("f16-nondiagonal").truth()["P"]
+    np.testing.assert_allclose(F[:, :6] @ vech(P), np.einsum("wij,ij->w", mo.dxx, P), rtol=1e-12, atol=1e-14)
+    Rf = mo.reduced()
+    c = np.random.default_rng(0).standard_normal(F.shape[1])
+    np.testing.assert_allclose(np.linalg.norm(Rf @ c), np.linalg.norm(F @ c), rtol=1e-10)
+
+
+def test_linalg_helpers_round_trip(rng):
+    M = rng.standard_normal((4, 4))
+    M = M + M.T
+    np.testing.assert_array_equal(unvech(vech(M)), M)
+    X = rng.standard_normal((4, 4))
+    X = X + X.T
+    assert np.isclose(svec_coeff(X) @ vech(M), np.sum(X * M))
+    rows = rng.standard_normal((1000, 5))
+    Rf = qr_reduce([rows[:300], rows[300:]])
+    np.testing.assert_allclose(Rf.T @ Rf, rows.T @ rows, rtol=1e-10)
+
+
+def test_utility_rows_reproduce_the_stage_cost():
+    sc = ioc.get_scenario("two-mass-mimo")
+    ur = ioc.utility_rows(sc.dataset())
+    theta = np.concatenate([vech(sc.cost.S), vech(sc.cost.R)])
+    np.testing.assert_allclose(ur.matrix() @ theta, ur.xi, rtol=1e-10)
+    assert ur.exploratory.any() and (~ur.exploratory).any()
