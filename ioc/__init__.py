@@ -3,8 +3,14 @@
 Recover the hidden cost ``(S, R)`` of an optimal linear controller from expert data.
 """
 
-from .errors import (DivergenceError, InputError, IOCError, NotIdentifiableError,
-                     NotPersistentlyExcitingError, SolverError)
+from .errors import (
+                     DivergenceError,
+                     InputError,
+                     IOCError,
+                     NotIdentifiableError,
+                     NotPersistentlyExcitingError,
+                     SolverError,
+)
 from .gain import estimate_gain
 from .lqr import gain_error, lqr
 from .model import Dataset, LinearSystem, QuadraticCost, Trajectory

@@ -37,7 +37,7 @@ def estimate_gain(dataset: Dataset, method: str = "ls") -> np.ndarray:
     """
     X, U, V = dataset.stacked("X", "U", "V")
     Ue = U - V
-    n, m = dataset.n, dataset.m
+    n = dataset.n
     sv = np.linalg.svd(X, compute_uv=False)
     if sv[-1] <= max(X.shape) * np.finfo(float).eps * sv[0]:
         raise NotIdentifiableError(

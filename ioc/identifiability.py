@@ -15,7 +15,8 @@ from .equations import policy_evaluation_system
 from .errors import NotPersistentlyExcitingError
 from .linalg import vech_size
 
-__all__ = ["RankReport", "numerical_rank", "feature_block_scales", "policy_iteration_rank", "check_persistent_excitation"]
+__all__ = ["RankReport", "numerical_rank", "feature_block_scales", "policy_iteration_rank",
+           "check_persistent_excitation"]
 
 #: Relative singular-value threshold for numerical rank (after column normalisation).
 RANK_RTOL = 1e-8

@@ -32,7 +32,8 @@ def _numbered(name: str, cols: dict, prefix: str, required: bool) -> list[int]:
         return []
     missing = sorted(set(range(1, nums[-1] + 1)) - set(nums))
     if missing:
-        raise InputError(f"{name}: column {prefix}{missing[0]} is missing (found {prefix}1..{prefix}{nums[-1]} with a gap)")
+        raise InputError(
+            f"{name}: column {prefix}{missing[0]} is missing (found {prefix}1..{prefix}{nums[-1]} with a gap)")
     return [cols[f"{prefix}{i}"] for i in nums]
 
 

@@ -15,8 +15,8 @@ the field and the problem.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Iterable, Sequence
 
 import numpy as np
 
@@ -79,7 +79,7 @@ class LinearSystem:
         object.__setattr__(self, "B", B)
 
     @classmethod
-    def from_statespace(cls, sys) -> "LinearSystem":
+    def from_statespace(cls, sys) -> LinearSystem:
         """Build from a continuous-time ``control.StateSpace`` (C and D are ignored)."""
         dt = getattr(sys, "dt", 0)
         if dt not in (0, None):
@@ -87,7 +87,7 @@ class LinearSystem:
         return cls(np.asarray(sys.A), np.asarray(sys.B))
 
     @classmethod
-    def coerce(cls, system) -> "LinearSystem | None":
+    def coerce(cls, system) -> LinearSystem | None:
         """Accept ``None``, a :class:`LinearSystem`, a ``control.StateSpace`` or an ``(A, B)`` pair."""
         if system is None or isinstance(system, cls):
             return system
@@ -281,10 +281,10 @@ class Dataset:
         object.__setattr__(self, "system", system)
 
     @classmethod
-    def of(cls, trajectories: Iterable[Trajectory] | Trajectory, system=None, **meta) -> "Dataset":
+    def of(cls, trajectories: Iterable[Trajectory] | Trajectory, system=None, **meta) -> Dataset:
         return cls(tuple([trajectories] if isinstance(trajectories, Trajectory) else trajectories), system, meta)
 
-    def with_system(self, system) -> "Dataset":
+    def with_system(self, system) -> Dataset:
         return Dataset(self.trajectories, system, dict(self.meta))
 
     def __len__(self):

@@ -144,6 +144,7 @@ def test_python_dash_m_entry_point_has_no_traceback(tmp_path):
 
 
 def test_cli_start_up_does_not_import_heavy_solvers():
-    code = "import sys, ioc.cli; ioc.cli.build_parser(); print(sorted(m for m in ('cvxpy', 'casadi', 'control', 'matplotlib') if m in sys.modules))"
+    heavy = "('cvxpy', 'casadi', 'control', 'matplotlib')"
+    code = f"import sys, ioc.cli; ioc.cli.build_parser(); print(sorted(m for m in {heavy} if m in sys.modules))"
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.stdout.strip() == "[]", proc.stdout + proc.stderr
