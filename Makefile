@@ -17,7 +17,8 @@ $(STAMP): pyproject.toml | $(BIN)/python
 
 demo: $(STAMP)
 	$(BIN)/python examples/paper_figures.py report
-	@echo "figures written to report/"
+	$(BIN)/ioc compare f16-nondiagonal --out report
+	@echo "report written to report/report.md (figures: report/*.png)"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
@@ -26,7 +27,7 @@ test: $(STAMP) lint
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
-	$(BIN)/python comparisons/bench.py
+	$(BIN)/python comparisons/bench.py --out results/bench
 
 clean:
 	rm -rf $(VENV) report .pytest_cache

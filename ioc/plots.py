@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["pyplot", "plot_trajectories", "plot_states_inputs", "heatmap_pair"]
+__all__ = ["pyplot", "plot_trajectories", "plot_states_inputs", "heatmap"]
 
 
 def pyplot():
@@ -45,15 +45,14 @@ def plot_trajectories(dataset, path, title=None):
     return path
 
 
-def heatmap_pair(ax_est, ax_true, estimate, truth, label):
-    """Side-by-side heatmaps of an estimated and a true matrix with a shared colour scale."""
-    estimate, truth = np.atleast_2d(estimate), np.atleast_2d(truth)
-    vmax = max(np.abs(estimate).max(), np.abs(truth).max(), 1e-12)
-    for ax, M, what in ((ax_est, estimate, "recovered"), (ax_true, truth, "true")):
-        im = ax.imshow(M, cmap="RdBu_r", vmin=-vmax, vmax=vmax)
-        for (i, j), v in np.ndenumerate(M):
-            ax.text(j, i, f"{v:.3g}", ha="center", va="center", fontsize=8)
-        ax.set_title(f"{label} {what}")
-        ax.set_xticks([])
-        ax.set_yticks([])
+def heatmap(ax, M, title, ref=None):
+    """Annotated heatmap of ``M``; the colour scale is set by ``ref`` (e.g. the true matrix) if given."""
+    M = np.atleast_2d(M)
+    scale = np.abs(M if ref is None else np.atleast_2d(ref)).max() or 1.0
+    im = ax.imshow(M, cmap="RdBu_r", vmin=-scale, vmax=scale)
+    for (i, j), v in np.ndenumerate(M):
+        ax.text(j, i, f"{v:.3g}", ha="center", va="center", fontsize=7)
+    ax.set_title(title, fontsize=9)
+    ax.set_xticks([])
+    ax.set_yticks([])
     return im

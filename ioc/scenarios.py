@@ -22,7 +22,7 @@ from .errors import InputError
 from .model import Dataset, LinearSystem, QuadraticCost
 from .simulate import SinusoidProbe, TrajectorySpec, simulate_dataset
 
-__all__ = ["Scenario", "SCENARIOS", "get_scenario", "scenario_names", "F16_A", "F16_B",
+__all__ = ["Scenario", "SCENARIOS", "get_scenario", "scenario_names", "random_scenario", "F16_A", "F16_B",
            "PAPER_F16_DIAGONAL", "PAPER_F16_NONDIAGONAL"]
 
 F16_A = np.array([[-1.01887, 0.90506, -0.00215],
@@ -115,6 +115,42 @@ def _build() -> dict:
 
 
 SCENARIOS = _build()
+
+
+def random_scenario(n: int, m: int, seed: int = 0, *, trajectories: int | None = None, duration: float | None = None,
+                    dt: float = 0.01, utility: str = "all", unstable: bool = True) -> Scenario:
+    """A random stabilisable system with a random cost and probed trajectories.
+
+    ``A`` has Gaussian entries scaled by 1/√n (open-loop unstable modes are kept unless
+    ``unstable=False``); ``S = LL'`` has rank ``n - 1`` for odd seeds (a singular S);
+    ``R`` is a random non-diagonal SPD matrix. The first trajectory is pure expert, the
+    others carry a sum of ``n + 2`` sinusoids on every input, so the model-free regressors
+    are persistently exciting. By default the number of trajectories (``max(3, n // 2)``) and
+    their duration (``max(10, n / 2)`` s) grow with ``n`` so that they stay so.
+    """
+    trajectories = max(3, n // 2) if trajectories is None else trajectories
+    duration = max(10.0, n / 2) if duration is None else duration
+    rng = np.random.default_rng(seed)
+    while True:
+        A = rng.standard_normal((n, n)) / np.sqrt(n)
+        if not unstable:
+            A -= (np.linalg.eigvals(A).real.max() + 0.2) * np.eye(n)
+        B = rng.standard_normal((n, m))
+        system = LinearSystem(A, B)
+        if system.is_stabilizable() and np.linalg.matrix_rank(np.hstack(
+                [np.linalg.matrix_power(A, k) @ B for k in range(n)])) == n:
+            break
+    L = rng.standard_normal((n, n - 1 if seed % 2 and n > 1 else n))
+    S = L @ L.T / n + (0 if seed % 2 and n > 1 else 0.1) * np.eye(n)
+    G = rng.standard_normal((m, m))
+    R = G @ G.T / m + 0.5 * np.eye(m)
+    freqs = tuple(np.round(np.geomspace(0.5, 12.0, n + 2) * rng.uniform(0.9, 1.1, n + 2), 3))
+    specs = [TrajectorySpec(tuple(rng.standard_normal(n)), duration, dt, name="expert")]
+    specs += [TrajectorySpec(tuple(rng.standard_normal(n)), duration, dt,
+                             SinusoidProbe(freqs, 1.0 / np.sqrt(np.arange(1, n + 3)), seed=seed * 100 + i),
+                             name=f"exploratory{i}") for i in range(1, trajectories)]
+    return Scenario(f"random-n{n}-m{m}-s{seed}", f"random system n={n}, m={m}, seed {seed}", system,
+                    QuadraticCost(S, R), tuple(specs), utility)
 
 
 def scenario_names() -> list[str]:

@@ -1,0 +1,95 @@
+"""Parallel sweeps: same numbers on every backend, failures recorded, interrupted sweeps resumed."""
+
+import json
+
+import numpy as np
+import pytest
+
+from ioc.sweep import case_id, load_results, noise_case, run_cases
+
+TINY = [{"scenario": "f16-nondiagonal", "noise": nz, "seed": s, "method": m}
+        for nz in (0.0, 0.01) for s in (0, 1) for m in ("oneshot", "utility-ls")]
+METRICS = ("S_error", "R_error", "gain_error", "gain_error_true")
+
+
+def _numbers(records):
+    return {r["id"]: tuple(r[k] for k in METRICS) for r in records}
+
+
+@pytest.fixture(scope="module")
+def serial_records():
+    return run_cases(noise_case, TINY, backend="serial", progress=False)
+
+
+def test_serial_sweep_gives_answers(serial_records):
+    assert len(serial_records) == 8
+    assert all(r["status"] == "ok" for r in serial_records), [r.get("reason") for r in serial_records]
+    clean = [r for r in serial_records if r["case"]["noise"] == 0.0]
+    assert max(r["S_error"] for r in clean) <= 1e-6
+    noisy = [r for r in serial_records if r["case"]["noise"] == 0.01]
+    assert min(r["S_error"] for r in noisy) > max(r["S_error"] for r in clean)
+
+
+def test_joblib_processes_give_the_same_numbers(serial_records):
+    records = run_cases(noise_case, TINY, backend="processes", n_jobs=2, progress=False)
+    a, b = _numbers(serial_records), _numbers(records)
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_allclose(b[k], a[k], rtol=1e-12, atol=0)
+
+
+def test_dask_local_cluster_gives_the_same_numbers(serial_records):
+    pytest.importorskip("distributed")
+    records = run_cases(noise_case, TINY, backend="dask", n_jobs=2, progress=False)
+    a, b = _numbers(serial_records), _numbers(records)
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_allclose(b[k], a[k], rtol=1e-12, atol=0)
+
+
+CALLS = []
+INTERRUPT = {"at": None}
+
+
+def _counting_case(case):
+    if case.get("explode"):
+        raise ValueError("this case is broken")
+    if case["x"] == INTERRUPT["at"]:
+        raise KeyboardInterrupt  # an interruption (Ctrl-C), not a case failure: it stops the sweep
+    CALLS.append(case["x"])
+    return {"value": case["x"] ** 2}
+
+
+def test_failed_case_is_recorded_and_sweep_goes_on(tmp_path):
+    cases = [{"x": 1}, {"x": 2, "explode": True}, {"x": 3}]
+    records = run_cases(_counting_case, cases, backend="serial", results_path=tmp_path / "r.json", progress=False)
+    assert [r["status"] for r in records] == ["ok", "error", "ok"]
+    assert "this case is broken" in records[1]["error"]
+    assert json.loads((tmp_path / "r.json").read_text())["cases"][2]["value"] == 9
+
+
+def test_interrupted_sweep_resumes_with_only_the_missing_cases(tmp_path):
+    path = tmp_path / "results.json"
+    cases = [{"x": x} for x in range(6)]
+    CALLS.clear()
+    INTERRUPT["at"] = 3
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run_cases(_counting_case, cases, backend="serial", results_path=path, progress=False)
+    finally:
+        INTERRUPT["at"] = None
+    assert [r["case"]["x"] for r in load_results(path)] == [0, 1, 2]  # kept what it finished
+    CALLS.clear()
+    records = run_cases(_counting_case, cases, backend="serial", results_path=path, resume=True, progress=False)
+    assert CALLS == [3, 4, 5]
+    assert [r["value"] for r in records] == [x * x for x in range(6)]
+    assert [r["id"] for r in load_results(path)] == [case_id(c) for c in cases]
+
+
+def test_bad_backend_and_duplicate_cases_are_input_errors():
+    import ioc
+
+    with pytest.raises(ioc.InputError, match="backend"):
+        run_cases(_counting_case, [{"x": 1}], backend="threads")
+    with pytest.raises(ioc.InputError, match="same parameters"):
+        run_cases(_counting_case, [{"x": 1}, {"x": 1}], backend="serial")
