@@ -1,0 +1,137 @@
+"""Internal unit normalisation, so that data in any units give the same answer.
+
+With ``x = Dx x̃``, ``u = Du ũ`` and ``ξ = c ξ̃`` the problem in scaled units has
+``S̃ = Dx S Dx / c``, ``R̃ = Du R Du / c``, ``P̃ = Dx P Dx / c``, ``K̃ = Du⁻¹ K Dx`` and
+``Ã = Dx⁻¹ A Dx``, ``B̃ = Dx⁻¹ B Du``. :func:`normalized` wraps a method so that it runs in
+units where every channel has an RMS near one and maps the answer back. Scales are powers
+of ten, and data already within [1e-2, 1e2] are left as they are, so well-scaled problems
+(the paper's F-16 among them) run exactly as written.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+from .model import Dataset, LinearSystem, Trajectory
+
+__all__ = ["Scaling", "normalized"]
+
+_LOW, _HIGH = 1e-2, 1e2
+
+
+def _decade(rms):
+    rms = np.asarray(rms, float)
+    out = np.ones_like(rms)
+    bad = (rms > 0) & ((rms < _LOW) | (rms > _HIGH))
+    out[bad] = 10.0 ** np.round(np.log10(rms[bad]))
+    return out
+
+
+@dataclass(frozen=True)
+class Scaling:
+    """Diagonal state and input scales and a cost scale (``x = Dx x̃``, ``u = Du ũ``, ``ξ = c ξ̃``)."""
+
+    dx: np.ndarray
+    du: np.ndarray
+    c: float
+
+    @classmethod
+    def from_dataset(cls, dataset: Dataset) -> Scaling:
+        X, U = dataset.stacked("X", "U")
+        dx = _decade(np.sqrt(np.mean(X ** 2, axis=0)))
+        du = _decade(np.sqrt(np.mean(U ** 2, axis=0)))
+        c = 1.0
+        if dataset.has_utility:
+            (xi,) = dataset.stacked("xi")
+            c = float(_decade(np.sqrt(np.nanmean(xi ** 2))))
+        return cls(dx, du, c)
+
+    @property
+    def is_identity(self) -> bool:
+        return bool(np.all(self.dx == 1) and np.all(self.du == 1) and self.c == 1)
+
+    def dataset(self, ds: Dataset) -> Dataset:
+        trajs = [Trajectory(tr.t, tr.X / self.dx, tr.U / self.du, None if tr.V is None else tr.V / self.du,
+                            None if tr.xi is None else tr.xi / self.c, name=tr.name) for tr in ds]
+        return Dataset(tuple(trajs), None if ds.system is None else self.system(ds.system), dict(ds.meta))
+
+    def system(self, system: LinearSystem | None) -> LinearSystem | None:
+        if system is None:
+            return None
+        return LinearSystem(system.A * self.dx[None, :] / self.dx[:, None],
+                            system.B * self.du[None, :] / self.dx[:, None])
+
+    # cost matrices: to scaled units and back
+    def state_weight(self, M, inverse=False):
+        """``S̃ = Dx S Dx / c`` (or back, with ``inverse``); also for ``P``."""
+        M = np.asarray(M, float)
+        if M.ndim == 0:
+            M = M * np.eye(self.dx.size)
+        d = self.dx if not inverse else 1 / self.dx
+        return M * np.outer(d, d) * (self.c if inverse else 1 / self.c)
+
+    def input_weight(self, M, inverse=False):
+        M = np.asarray(M, float)
+        if M.ndim == 0:
+            M = M * np.eye(self.du.size)
+        d = self.du if not inverse else 1 / self.du
+        return M * np.outer(d, d) * (self.c if inverse else 1 / self.c)
+
+    def gain(self, K, inverse=False):
+        """``K̃ = Du⁻¹ K Dx`` (or back)."""
+        K = np.asarray(K, float)
+        if inverse:
+            return K * self.du[:, None] / self.dx[None, :]
+        return K / self.du[:, None] * self.dx[None, :]
+
+
+_STATE_OPTIONS = ("S0",)
+_INPUT_OPTIONS = ("R0", "R_fixed")
+_GAIN_OPTIONS = ("K", "gain")
+
+
+def normalized(fit):
+    """Run ``fit(dataset, system, **options)`` in normalised units and map the result back.
+
+    Matrix options named ``S0`` (state weight), ``R0``/``R_fixed`` (input weight) and
+    ``K``/``gain`` (a given expert gain) are mapped into the scaled units; the result's
+    ``S``, ``R``, ``P``, ``K`` and the per-iteration history of the same names are mapped
+    back. ``rescale=False`` turns it off.
+    """
+
+    @functools.wraps(fit)
+    def wrapper(dataset, system=None, *args, rescale: bool = True, **options):
+        system = LinearSystem.coerce(system) if system is not None else None
+        if not rescale:
+            return fit(dataset, system, *args, **options)
+        sc = Scaling.from_dataset(dataset)
+        if sc.is_identity:
+            return fit(dataset, system, *args, **options)
+        opts = dict(options)
+        for key in _STATE_OPTIONS:
+            if isinstance(opts.get(key), (np.ndarray, list, tuple, float, int)):
+                opts[key] = sc.state_weight(opts[key])
+        for key in _INPUT_OPTIONS:
+            if isinstance(opts.get(key), (np.ndarray, list, tuple, float, int)):
+                opts[key] = sc.input_weight(opts[key])
+        for key in _GAIN_OPTIONS:
+            if isinstance(opts.get(key), (np.ndarray, list, tuple)):
+                opts[key] = sc.gain(opts[key])
+        result = fit(sc.dataset(dataset), sc.system(system), *args, **opts)
+        result.S = sc.state_weight(result.S, inverse=True)
+        result.R = sc.input_weight(result.R, inverse=True)
+        if result.P is not None:
+            result.P = sc.state_weight(result.P, inverse=True)
+        result.K = sc.gain(result.K, inverse=True)
+        hist = result.history or {}
+        for key, fn in (("S", sc.state_weight), ("P", sc.state_weight), ("R", sc.input_weight), ("K", sc.gain)):
+            if key in hist and hist[key] is not None and len(hist[key]):
+                hist[key] = np.stack([fn(h, inverse=True) for h in hist[key]])
+        result.diagnostics["scaling"] = {"dx": sc.dx, "du": sc.du, "cost": sc.c,
+                                         "note": "residuals and tolerances are in the scaled units"}
+        return result
+
+    return wrapper
