@@ -1,4 +1,9 @@
-"""Reproduce the paper's F-16 results: the expert's P and K and Fig. 1–2 (a)–(b).
+"""Reproduce the paper's F-16 results: the expert's P and K, and Fig. 1 and Fig. 2.
+
+Each figure has the paper's four panels: (a) the expert states, (b) the input, (c) the
+per-episode changes of K, P, S and R of the hippocampal learning algorithm on a log scale,
+(d) every element of S_i and R_i with the true values dashed. The algorithm runs with the
+paper's settings (S0 = I, R0 = 0.8, alpha = 0.5) on the scenario data.
 
 Usage: python examples/paper_figures.py [OUTDIR]   (default: report/)
 """
@@ -11,7 +16,9 @@ from pathlib import Path
 import numpy as np
 
 import ioc
-from ioc.plots import plot_states_inputs, pyplot
+from ioc.linalg import relative_error
+from ioc.methods.hippocampal import fit_hippocampal
+from ioc.plots import plot_hippocampal_convergence, plot_states_inputs, pyplot
 from ioc.scenarios import PAPER_F16_DIAGONAL, PAPER_F16_NONDIAGONAL
 
 
@@ -29,11 +36,20 @@ def compare_with_paper(name, paper):
 
 
 def figure(name, path, label):
-    ds = ioc.get_scenario(name).dataset()
+    """Run the hippocampal algorithm on ``name`` and write the four-panel figure to ``path``."""
+    sc = ioc.get_scenario(name)
+    ds = sc.dataset()
+    truth = sc.truth()
+    res = fit_hippocampal(ds, S0=np.eye(ds.n), R0=0.8 * np.eye(ds.m), alpha=0.5)
+    print(f"hippocampal on {name}: converged={res.converged} after {res.iterations} episodes "
+          f"({res.seconds:.2f} s); relative error S {relative_error(res.S, truth['S']):.1e}, "
+          f"R {relative_error(res.R, truth['R']):.1e}, K {relative_error(res.K, truth['K']):.1e}")
     plt = pyplot()
-    fig, (ax_x, ax_u) = plt.subplots(1, 2, figsize=(11, 3.6))
-    plot_states_inputs(ax_x, ax_u, ds[0])
-    fig.suptitle(f"{label}: {name} (pure expert trajectory)")
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7.2))
+    plot_states_inputs(axes[0, 0], axes[0, 1], ds[0])
+    plot_hippocampal_convergence(axes[1, 0], axes[1, 1], res, truth)
+    fig.suptitle(f"{label}: {name} — expert trajectory and hippocampal learning "
+                 f"(S0 = I, R0 = 0.8, α = 0.5; {res.iterations} episodes)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -215,12 +215,14 @@ def _figures(comp: Comparison, out: Path) -> list[Path]:
     files = []
     ok = [r for r in comp.rows if r.status == "ok"]
     if ok and comp.truth is not None:
-        fig, axes = plt.subplots(len(ok) + 1, 2, figsize=(7, 2.6 * (len(ok) + 1)), squeeze=False)
-        for ax, M, title in ((axes[0, 0], comp.truth["S"], "S true"), (axes[0, 1], comp.truth["R"], "R true")):
-            heatmap(ax, M, title)
-        for k, r in enumerate(ok, start=1):
-            heatmap(axes[k, 0], r.result.S, f"S {r.method}", ref=comp.truth["S"])
-            heatmap(axes[k, 1], r.result.R, f"R {r.method}", ref=comp.truth["R"])
+        # rows: S and R; columns: the truth, then each method (shared colour scale per row)
+        cols = [("true", comp.truth["S"], comp.truth["R"])] + [(r.method, r.result.S, r.result.R) for r in ok]
+        n, m = np.atleast_2d(comp.truth["S"]).shape[0], np.atleast_2d(comp.truth["R"]).shape[0]
+        fig, axes = plt.subplots(2, len(cols), figsize=(2.4 * len(cols), 2.4 + 2.4 * max(m / n, 0.45)),
+                                 squeeze=False, gridspec_kw={"height_ratios": [n, max(m, 0.45 * n)]})
+        for k, (label, S, R) in enumerate(cols):
+            heatmap(axes[0, k], S, f"S {label}", ref=comp.truth["S"])
+            heatmap(axes[1, k], R, f"R {label}", ref=comp.truth["R"])
         fig.tight_layout()
         files.append(out / "heatmaps.png")
         fig.savefig(files[-1], dpi=100)

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .linalg import sym, vech, vech_size
+from .linalg import sym, triu, vech, vech_size
 
 __all__ = ["feature_size", "functional", "p_columns", "s_columns", "r_columns", "kplus_columns",
            "policy_evaluation_system", "cost_extraction_system", "fixed_point_system", "solve_reduced"]
@@ -68,7 +68,7 @@ def r_columns(K: np.ndarray) -> np.ndarray:
     K = np.asarray(K, float)
     m, n = K.shape
     cols = []
-    for a, b in zip(*np.triu_indices(m)):
+    for a, b in zip(*triu(m)):
         # N_ab = Σ_i K_ai Ixu_ib + ½ Σ_ij K_ai Ixx_ij K_bj ;  tr(R N) counts N_ab + N_ba for a < b
         A2 = np.outer(K[a], K[b])
         A3 = np.zeros((n, m))

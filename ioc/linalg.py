@@ -7,12 +7,24 @@ diagonal entries count once and off-diagonal entries twice (DESIGN §2).
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 __all__ = [
+    "triu",
     "sym", "vech", "unvech", "vech_size", "svec_coeff", "qr_reduce", "relative_error",
     "is_symmetric", "symmetrize_checked",
 ]
+
+
+@lru_cache(maxsize=64)
+def triu(n: int):
+    """Cached ``np.triu_indices(n)`` (read-only): the vech ordering, used in every inner loop."""
+    i, j = np.triu_indices(n)
+    i.flags.writeable = False
+    j.flags.writeable = False
+    return i, j
 
 
 def vech_size(n: int) -> int:
@@ -29,7 +41,7 @@ def sym(M):
 def vech(M):
     """Upper triangle (row-major) of the last two axes of ``M`` as a vector."""
     M = np.asarray(M, dtype=float)
-    i, j = np.triu_indices(M.shape[-1])
+    i, j = triu(M.shape[-1])
     return M[..., i, j]
 
 
@@ -40,7 +52,7 @@ def unvech(v, n=None):
         n = int(round((np.sqrt(8 * v.shape[-1] + 1) - 1) / 2))
     if vech_size(n) != v.shape[-1]:
         raise ValueError(f"vector of length {v.shape[-1]} is not vech of a square matrix")
-    i, j = np.triu_indices(n)
+    i, j = triu(n)
     M = np.zeros(v.shape[:-1] + (n, n))
     M[..., i, j] = v
     M[..., j, i] = v
@@ -54,7 +66,7 @@ def svec_coeff(X):
     """
     X = np.asarray(X, dtype=float)
     n = X.shape[-1]
-    i, j = np.triu_indices(n)
+    i, j = triu(n)
     return X[..., i, j] * np.where(i == j, 1.0, 2.0)
 
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError
-from .linalg import qr_reduce, svec_coeff, vech_size
+from .linalg import qr_reduce, svec_coeff, triu, vech_size
 from .model import MIN_WINDOW, Dataset
 
 __all__ = ["WindowMoments", "window_moments", "UtilityRows", "utility_rows", "DEFAULT_WINDOW"]
@@ -210,8 +210,8 @@ def utility_rows(dataset: Dataset) -> UtilityRows:
     """Collect the utility equations of the samples where ``xi`` is measured."""
     n, m = dataset.n, dataset.m
     Fx, Fu, xi, expl = [], [], [], []
-    iu, ju = np.triu_indices(n)
-    ku, lu = np.triu_indices(m)
+    iu, ju = triu(n)
+    ku, lu = triu(m)
     cx = np.where(iu == ju, 1.0, 2.0)
     cu = np.where(ku == lu, 1.0, 2.0)
     for tr in dataset.trajectories:

@@ -105,7 +105,7 @@ def normalized(fit):
     @functools.wraps(fit)
     def wrapper(dataset, system=None, *args, rescale: bool = True, **options):
         system = LinearSystem.coerce(system) if system is not None else None
-        if not rescale:
+        if not rescale or not isinstance(dataset, Dataset):  # e.g. sdp from a given gain alone
             return fit(dataset, system, *args, **options)
         sc = Scaling.from_dataset(dataset)
         if sc.is_identity:
@@ -134,4 +134,5 @@ def normalized(fit):
                                          "note": "residuals and tolerances are in the scaled units"}
         return result
 
+    wrapper._ioc_normalized = True
     return wrapper

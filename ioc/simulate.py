@@ -83,7 +83,7 @@ def _propagate(M: np.ndarray, z0: np.ndarray, t: np.ndarray) -> np.ndarray:
     k = t.size
     tau = t - t[0]
     h = np.diff(tau)
-    if k > 1 and np.ptp(h) <= 1e-12 * h.max():
+    if k > 1 and np.ptp(h) <= 1e-9 * h.max():  # as Trajectory.is_uniform; linspace rounding on long t
         # Uniform sampling: block the powers of Φ = expm(M h) in √k-sized blocks so that no
         # Python loop runs over samples and rounding does not accumulate along the trajectory.
         h = tau[-1] / (k - 1)

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 from ..errors import InputError
 
-__all__ = ["MethodInfo", "METHODS", "get_method", "method_names"]
+__all__ = ["MethodInfo", "METHODS", "get_method", "method_names", "fit"]
 
 
 @dataclass(frozen=True)
@@ -26,8 +26,15 @@ class MethodInfo:
     summary: str
 
     def load(self):
-        """The method's ``fit`` function (imports its module)."""
-        return getattr(importlib.import_module(self.module), self.function)
+        """The method's ``fit`` function (imports its module), run in normalised units.
+
+        :func:`ioc.normalize.normalized` is idempotent: a method that already normalises
+        its own input passes through unchanged.
+        """
+        from ..normalize import normalized
+
+        fit = getattr(importlib.import_module(self.module), self.function)
+        return fit if getattr(fit, "_ioc_normalized", False) else normalized(fit)
 
     def cli_kwargs(self, args) -> dict:
         """Method options from parsed command-line arguments."""
@@ -60,3 +67,27 @@ def get_method(name: str) -> MethodInfo:
         return METHODS[name]
     except KeyError:
         raise InputError(f"unknown method {name!r}; choose from {', '.join(METHODS)}") from None
+
+
+def fit(dataset, method: str, system=None, **options):
+    """Fit ``dataset`` with the named method: ``ioc.fit(data, "oneshot")``.
+
+    Parameters
+    ----------
+    dataset : Dataset
+    method : str
+        One of :func:`method_names`.
+    system : LinearSystem, control.StateSpace or (A, B), optional
+        Needed by the model-based methods (``dataset.system`` otherwise).
+    **options
+        The method's own keyword options.
+
+    Returns
+    -------
+    IOCResult
+    """
+    info = get_method(method)
+    system = system if system is not None else dataset.system
+    if info.model_based and system is None:
+        raise InputError(f"method {method!r} is model-based and needs the system (A, B)")
+    return info.load()(dataset, system, **options)

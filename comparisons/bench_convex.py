@@ -1,0 +1,248 @@
+"""Convex IOC benchmarks: sdp solve time, oneshot on 10⁶ samples, oneshot vs hippocampal.
+
+    python comparisons/bench_convex.py [--quick] [--out results/bench]
+
+1. ``sdp`` at n = 3 (F-16), n = 20 (m = 4) and n = 30 (m = 5) on random stable systems with
+   utility measured on an exploratory trajectory (goals: < 0.5 s at n = 20, < 3 s at n = 30),
+   against a plain CVXPY + Clarabel model of the same equations (time and accuracy), and
+   the cone path (gain alone, ``normalize="trace"``) for completeness.
+2. ``oneshot`` on 10⁶ samples, n = 6, m = 2, including the moments (goals: < 1 s, < 1 GB peak),
+   timed in a fresh subprocess with ``tracemalloc`` and ``ru_maxrss``.
+3. The ratio of ``oneshot``'s time to the hippocampal method's time to the same accuracy on
+   ``f16-nondiagonal-expert-utility`` (if ``ioc.methods.hippocampal`` exists).
+
+Writes ``bench_convex.md`` and ``bench_convex.json`` into ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import ioc
+from ioc.linalg import relative_error
+from ioc.methods.oneshot import fit_oneshot
+from ioc.methods.sdp import fit_sdp
+from ioc.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset
+
+
+def random_problem(n, m, seed):
+    """A random stable (A, B) with a random cost and an expert + exploratory dataset with utility."""
+    rng = np.random.default_rng(seed)
+    A = rng.standard_normal((n, n)) / np.sqrt(n)
+    A -= (np.linalg.eigvals(A).real.max() + 0.5) * np.eye(n)
+    B = rng.standard_normal((n, m))
+    L = rng.standard_normal((n, n))
+    G = rng.standard_normal((m, m))
+    cost = ioc.QuadraticCost(L @ L.T / n + 0.1 * np.eye(n), G @ G.T / m + 0.5 * np.eye(m))
+    system = ioc.LinearSystem(A, B)
+    # Quadratic features of a few smooth trajectories are badly conditioned beyond n ~ 10, so
+    # record one expert run and n // 2 short probed runs from random initial states.
+    specs = [TrajectorySpec(tuple(rng.standard_normal(n)), 5.0, 0.01, name="expert")]
+    for i in range(max(1, n // 2)):
+        probe = SinusoidProbe(tuple(rng.uniform(0.3, 10.0, 6)), 1.0, seed=seed + i)
+        specs.append(TrajectorySpec(tuple(rng.standard_normal(n)), 5.0, 0.01, probe, name=f"probe{i}"))
+    return system, cost, simulate_dataset(system, cost, tuple(specs), utility="all", seed=seed)
+
+
+def plain_cvxpy(ds, system):
+    """The plain model: (1)–(2) as equalities, (3) as a least-squares objective, cones; Clarabel defaults."""
+    import cvxpy as cp
+
+    from ioc.moments import utility_rows
+
+    A, B = system.A, system.B
+    n, m = B.shape
+    K = ioc.estimate_gain(ds)
+    Ru = utility_rows(ds).reduced()
+    P = cp.Variable((n, n), symmetric=True)
+    S = cp.Variable((n, n), symmetric=True)
+    R = cp.Variable((m, m), symmetric=True)
+    iu, ju = np.triu_indices(n)
+    ku, lu = np.triu_indices(m)
+    th = cp.hstack([S[iu, ju], R[ku, lu]])
+    cons = [B.T @ P == R @ K, A.T @ P + P @ A - K.T @ R @ K + S == 0, S >> 0, R >> 1e-8 * np.eye(m), P >> 0]
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(Ru[:, :-1] @ th + Ru[:, -1])), cons)
+    t0 = time.perf_counter()
+    try:
+        prob.solve(solver="CLARABEL")
+    except cp.error.SolverError:
+        return time.perf_counter() - t0, "solver_error", None, None
+    return time.perf_counter() - t0, prob.status, S.value, R.value
+
+
+def bench_sdp(quick):
+    rows = []
+    cases = [("F-16", None, None)] + [(f"random n={n} m={m}", n, m) for n, m in ((20, 4), (30, 5))]
+    for label, n, m in cases:
+        if n is None:
+            sc = ioc.get_scenario("f16-nondiagonal-expert-utility")
+            system, cost, ds = sc.system, sc.cost, sc.dataset()
+        else:
+            system, cost, ds = random_problem(n, m, seed=n)
+        fit_sdp(ds, system)  # warm-up (imports)
+        reps = 1 if quick else 3
+        times = []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            r = fit_sdp(ds, system)
+            times.append(time.perf_counter() - t0)
+        row = {"case": label, "n": system.n, "m": system.m, "seconds": min(times), "mode": r.diagnostics["mode"],
+               "S_error": relative_error(r.S, cost.S), "R_error": relative_error(r.R, cost.R)}
+        pt, status, Sp, Rp = plain_cvxpy(ds, system)
+        row.update({"plain_seconds": pt, "plain_status": status,
+                    "plain_S_error": None if Sp is None else relative_error(Sp, cost.S)})
+        if not quick or system.n <= 20:
+            K = cost.lqr(system)[0]
+            t0 = time.perf_counter()
+            rk = fit_sdp(None, system, gain=K, normalize="trace")
+            row.update({"cone_path_seconds": time.perf_counter() - t0,
+                        "cone_path_gain_error": ioc.gain_error(rk.K, K),
+                        "cone_path_family": rk.diagnostics["undetermined"]})
+        rows.append(row)
+        plain_err = "-" if Sp is None else format(row["plain_S_error"], ".1e")
+        print(f"sdp {label}: {row['seconds']:.3f} s ({row['mode']}, S err {row['S_error']:.1e}); plain CVXPY "
+              f"{pt:.3f} s ({status}, S err {plain_err})"
+              + (f"; gain-alone cone path {row['cone_path_seconds']:.2f} s" if "cone_path_seconds" in row else ""),
+              flush=True)
+    return rows
+
+
+_ONESHOT_CHILD = r"""
+import json, resource, sys, time, tracemalloc
+import numpy as np
+import ioc
+from ioc.methods.oneshot import fit_oneshot
+from ioc.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset
+from ioc.linalg import relative_error
+k = int(sys.argv[1])
+rng = np.random.default_rng(6)
+n, m = 6, 2
+A = rng.standard_normal((n, n)) / np.sqrt(n)
+A -= (np.linalg.eigvals(A).real.max() + 0.5) * np.eye(n)
+B = rng.standard_normal((n, m))
+L = rng.standard_normal((n, n))
+cost = ioc.QuadraticCost(L @ L.T / n + 0.1 * np.eye(n), np.diag([1.0, 0.5]))
+system = ioc.LinearSystem(A, B)
+dt = 0.001
+probe = SinusoidProbe(tuple(np.linspace(0.5, 9.0, 8)), 1.0, seed=1)
+half = (k // 2 - 1) * dt
+specs = (TrajectorySpec(tuple(rng.standard_normal(n)), half, dt, name="expert"),
+         TrajectorySpec(tuple(rng.standard_normal(n)), half, dt, probe, name="exploratory"))
+ds = simulate_dataset(system, cost, specs, utility="all")
+ds = ioc.Dataset(ds.trajectories)   # model-free: K from the estimated gain
+rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+tracemalloc.start()
+t0 = time.perf_counter()
+r = fit_oneshot(ds)
+sec = time.perf_counter() - t0
+_, peak = tracemalloc.get_traced_memory()
+tracemalloc.stop()
+t0 = time.perf_counter()
+r2 = fit_oneshot(ds)
+sec_untraced = time.perf_counter() - t0
+print(json.dumps({"samples": ds.n_samples, "seconds_traced": sec, "seconds": sec_untraced,
+                  "moments_seconds": r2.diagnostics["moments_seconds"],
+                  "tracemalloc_peak_MB": peak / 2**20,
+                  "maxrss_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                  "maxrss_before_fit_MB": rss0 / 1024,
+                  "data_MB": sum(a.nbytes for tr in ds for a in (tr.t, tr.X, tr.U)) / 2**20,
+                  "S_error": relative_error(r.S, cost.S), "R_error": relative_error(r.R, cost.R)}))
+"""
+
+
+def bench_oneshot(quick):
+    k = 100_000 if quick else 1_000_000
+    out = subprocess.run([sys.executable, "-c", _ONESHOT_CHILD, str(k)], capture_output=True, text=True)
+    if out.returncode:
+        raise RuntimeError(out.stderr)
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    print(f"oneshot {res['samples']} samples n=6 m=2: {res['seconds']:.3f} s (moments {res['moments_seconds']:.3f} s); "
+          f"peak traced {res['tracemalloc_peak_MB']:.0f} MB, max RSS {res['maxrss_MB']:.0f} MB "
+          f"(before fit {res['maxrss_before_fit_MB']:.0f} MB); S err {res['S_error']:.1e}", flush=True)
+    return res
+
+
+def bench_ratio(quick):
+    if importlib.util.find_spec("ioc.methods.hippocampal") is None:
+        print("hippocampal not available: ratio skipped")
+        return None
+    from ioc.methods.hippocampal import fit_hippocampal
+
+    sc = ioc.get_scenario("f16-nondiagonal-expert-utility")
+    ds = sc.dataset()
+    fit_oneshot(ds)
+    t0 = time.perf_counter()
+    o = fit_oneshot(ds)
+    t_one = time.perf_counter() - t0
+    e_one = relative_error(o.S, sc.cost.S)
+    rows = []
+    for alpha in (["auto"] if quick else ["auto", 0.5]):
+        h = fit_hippocampal(ds, alpha=alpha)
+        errs = np.array([relative_error(S, sc.cost.S) for S in h.history["S"]])
+        target = max(e_one, errs.min())
+        first = int(np.argmax(errs <= target)) + 1
+        t0 = time.perf_counter()
+        h2 = fit_hippocampal(ds, alpha=alpha, episodes=first)
+        t_h = time.perf_counter() - t0
+        rows.append({"alpha": alpha, "target_S_error": target, "episodes": first, "hippocampal_seconds": t_h,
+                     "hippocampal_S_error": relative_error(h2.S, sc.cost.S), "oneshot_seconds": t_one,
+                     "oneshot_S_error": e_one, "ratio_oneshot_over_hippocampal": t_one / t_h})
+        print(f"f16-nondiagonal-expert-utility, alpha={alpha}: oneshot {t_one * 1e3:.1f} ms (S err {e_one:.1e}) vs "
+              f"hippocampal {t_h:.2f} s in {first} episodes to S err {target:.1e}: ratio {t_one / t_h:.3g}",
+              flush=True)
+    return rows
+
+
+def to_markdown(res):
+    lines = ["# Convex IOC benchmarks", "", "## sdp solve time (utility on an exploratory trajectory)", "",
+             "| case | n | m | seconds | mode | S error | plain CVXPY s | plain status | plain S error |"
+             " gain-alone cone path s |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in res["sdp"]:
+        pe = "-" if r["plain_S_error"] is None else f"{r['plain_S_error']:.1e}"
+        cp_s = f"{r['cone_path_seconds']:.2f}" if "cone_path_seconds" in r else "-"
+        lines.append(f"| {r['case']} | {r['n']} | {r['m']} | {r['seconds']:.3f} | {r['mode']} | {r['S_error']:.1e} |"
+                     f" {r['plain_seconds']:.3f} | {r['plain_status']} | {pe} | {cp_s} |")
+    o = res["oneshot"]
+    lines += ["", "## oneshot on many samples (n = 6, m = 2, moments included)", "",
+              f"- samples: {o['samples']}", f"- seconds: {o['seconds']:.3f} (moments {o['moments_seconds']:.3f})",
+              f"- tracemalloc peak during the fit: {o['tracemalloc_peak_MB']:.0f} MB; process max RSS "
+              f"{o['maxrss_MB']:.0f} MB (data {o['data_MB']:.0f} MB)",
+              f"- S error {o['S_error']:.1e}, R error {o['R_error']:.1e}"]
+    if res.get("ratio"):
+        lines += ["", "## oneshot vs hippocampal to the same accuracy (f16-nondiagonal-expert-utility)", "",
+                  "| alpha | target S error | episodes | hippocampal s | oneshot s | ratio |",
+                  "|---|---|---|---|---|---|"]
+        for r in res["ratio"]:
+            lines.append(f"| {r['alpha']} | {r['target_S_error']:.1e} | {r['episodes']} | "
+                         f"{r['hippocampal_seconds']:.3f} | {r['oneshot_seconds']:.4f} | "
+                         f"{r['ratio_oneshot_over_hippocampal']:.3g} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="smaller cases, one repetition")
+    p.add_argument("--out", default="results/bench")
+    args = p.parse_args(argv)
+    res = {"quick": args.quick, "sdp": bench_sdp(args.quick), "oneshot": bench_oneshot(args.quick),
+           "ratio": bench_ratio(args.quick)}
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench_convex.json").write_text(json.dumps(res, indent=2, default=float))
+    md = to_markdown(res)
+    (out / "bench_convex.md").write_text(md)
+    print("\n" + md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

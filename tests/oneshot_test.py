@@ -1,0 +1,127 @@
+"""Model-free one-shot convex IOC (DESIGN §3.2)."""
+
+import importlib.util
+import json
+
+import numpy as np
+import pytest
+from conftest import assert_one_error_line, run_cli
+
+import ioc
+from ioc.io import write_csv
+from ioc.linalg import relative_error
+from ioc.methods.oneshot import fit_oneshot
+from ioc.methods.sdp import fit_sdp
+
+F16_ALL = ("f16-diagonal", "f16-nondiagonal", "f16-diagonal-expert-utility", "f16-nondiagonal-expert-utility")
+
+
+def _strip_utility(ds):
+    return ioc.Dataset([ioc.Trajectory(t.t, t.X, t.U, t.V, None, t.name) for t in ds], ds.system)
+
+
+@pytest.fixture(scope="module")
+def datasets():
+    return {name: ioc.get_scenario(name).dataset() for name in F16_ALL}
+
+
+@pytest.mark.parametrize("name", F16_ALL)
+def test_recovers_f16_cost(name, datasets):
+    sc = ioc.get_scenario(name)
+    ds = datasets[name]
+    r = fit_oneshot(ds)
+    assert relative_error(r.S, sc.cost.S) <= 1e-6
+    assert relative_error(r.R, sc.cost.R) <= 1e-6
+    assert ioc.gain_error(r.K, sc.truth()["K"]) <= 1e-6  # lqr re-solve (the dataset carries the system)
+    assert r.diagnostics["mode"] == "lstsq" and r.diagnostics["undetermined"] == 0
+    assert r.diagnostics["K_source"].startswith("lqr")
+    # model-free: without a system K is the estimated expert gain
+    free = fit_oneshot(ioc.Dataset(ds.trajectories))
+    assert free.diagnostics["K_source"].startswith("estimated expert gain")
+    assert ioc.gain_error(free.K, sc.truth()["K"]) <= 1e-10
+    assert relative_error(free.S, r.S) <= 1e-12
+    # and agrees with the model-based method
+    s = fit_sdp(ds)
+    assert relative_error(r.S, s.S) <= 1e-6 and relative_error(r.R, s.R) <= 1e-6
+
+
+def test_constrained_variant_agrees_on_noise_free_data(datasets):
+    sc = ioc.get_scenario("f16-nondiagonal-expert-utility")
+    r = fit_oneshot(datasets[sc.name], constrained=True)
+    assert r.diagnostics["mode"] == "constrained" and r.diagnostics["solver"] == "CLARABEL"
+    assert relative_error(r.S, sc.cost.S) <= 1e-6
+    assert relative_error(r.R, sc.cost.R) <= 1e-6
+
+
+def test_constrained_variant_on_noisy_data_returns_a_valid_cost():
+    ds = ioc.get_scenario("f16-nondiagonal-expert-utility").dataset(noise=0.01)
+    r = fit_oneshot(ds, constrained=True)
+    assert np.linalg.eigvalsh(r.S).min() >= -1e-6 * np.abs(r.S).max()
+    assert np.linalg.eigvalsh(r.R).min() > 0
+    with pytest.raises(ioc.SolverError, match="not a valid cost"):
+        fit_oneshot(ds, constrained=False)  # plain least squares gives an indefinite S here
+    auto = fit_oneshot(ds)
+    assert auto.diagnostics["mode"] == "constrained"
+    assert any("solved the constrained problem" in w for w in auto.warnings)
+
+
+@pytest.mark.parametrize("name", ("two-mass-mimo", "cartpole-unstable"))
+def test_recovers_other_scenarios(name):
+    sc = ioc.get_scenario(name)
+    r = fit_oneshot(sc.dataset())
+    assert relative_error(r.S, sc.cost.S) <= 1e-6 and relative_error(r.R, sc.cost.R) <= 1e-6
+
+
+def test_refuses_data_without_probe(datasets):
+    ds = datasets["f16-diagonal"]
+    expert = ioc.Dataset(ds.trajectories[:1], ds.system)
+    with pytest.raises(ioc.NotPersistentlyExcitingError, match="rank 6 of 9") as exc:
+        fit_oneshot(expert)
+    assert exc.value.exit_code == 3
+
+
+def test_without_utility_names_the_family_or_returns_a_member(datasets):
+    sc = ioc.get_scenario("f16-nondiagonal")
+    ds = _strip_utility(datasets[sc.name])
+    with pytest.raises(ioc.NotIdentifiableError, match="3-dimensional family") as exc:
+        fit_oneshot(ds)
+    assert exc.value.dimension == 3
+    r = fit_oneshot(ds, normalize="trace")
+    assert r.diagnostics["mode"] == "selected"
+    assert any(w.startswith("the cost is determined only up to a 3-dimensional family; returned the member that")
+               for w in r.warnings)
+    assert np.trace(r.R) == pytest.approx(1.0, rel=1e-6)
+    assert ioc.gain_error(r.K, sc.truth()["K"]) <= 1e-6  # a member: same gain as the expert
+    # the same member as the model-based method picks by the same rule
+    s = fit_sdp(ds, normalize="trace")
+    assert relative_error(r.S, s.S) <= 1e-5
+
+
+def test_cli_oneshot(tmp_path, capsys, datasets):
+    sc = ioc.get_scenario("f16-diagonal")
+    data, out = tmp_path / "d.csv", tmp_path / "r.json"
+    write_csv(datasets[sc.name], data)
+    code, _, err = run_cli(capsys, "fit", data, "--method", "oneshot", "--json", out, "--quiet")
+    assert code == 0, err
+    res = json.loads(out.read_text())
+    assert res["method"] == "oneshot" and relative_error(res["S"], sc.cost.S) <= 1e-6
+    assert res["diagnostics"]["pe_rank"] == 9
+    expert = tmp_path / "e.csv"
+    write_csv(ioc.Dataset(datasets[sc.name].trajectories[:1]), expert)
+    code, _, err = run_cli(capsys, "fit", expert, "--method", "oneshot", "--quiet")
+    assert code == 3 and "not persistently exciting" in err
+    assert_one_error_line(err)
+
+
+@pytest.mark.skipif(importlib.util.find_spec("ioc.methods.hippocampal") is None,
+                    reason="ioc.methods.hippocampal not available")
+@pytest.mark.parametrize("name", ("f16-diagonal", "f16-nondiagonal"))
+def test_agrees_with_hippocampal(name, datasets):
+    from ioc.methods.hippocampal import fit_hippocampal
+
+    h = fit_hippocampal(datasets[name])
+    assert h.converged
+    for fit in (fit_oneshot, fit_sdp):
+        r = fit(datasets[name])
+        assert relative_error(r.S, h.S) <= 1e-6
+        assert relative_error(r.R, h.R) <= 1e-6

@@ -1,0 +1,75 @@
+"""Numerical robustness: other units, near-singular regressors, very short and long data."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import ioc
+from ioc.linalg import relative_error
+from ioc.methods import method_names
+from ioc.simulate import SinusoidProbe
+
+OPTIONS = {"hippocampal": {"alpha": "auto"}}  # the paper's fixed α = 0.5 is not unit-free (see README)
+
+
+def _in_units(ds, system, cx):
+    """The same experiment with the states measured in other units: x_new = cx · x."""
+    trajs = [ioc.Trajectory(tr.t, tr.X * cx, tr.U, tr.V, tr.xi, name=tr.name) for tr in ds]
+    return ioc.Dataset(tuple(trajs)), ioc.LinearSystem(system.A, system.B * cx)
+
+
+@pytest.mark.parametrize("cx", [1e-6, 1e6])
+@pytest.mark.parametrize("method", method_names())
+def test_other_units_give_the_correspondingly_scaled_cost(method, cx):
+    sc = ioc.get_scenario("f16-nondiagonal")
+    ds, system = _in_units(sc.dataset(), sc.system, cx)
+    res = ioc.fit(ds, method, system, **OPTIONS.get(method, {}))
+    assert relative_error(res.S, sc.cost.S / cx ** 2) <= 1e-6
+    assert relative_error(res.R, sc.cost.R) <= 1e-6
+    assert ioc.gain_error(res.K, sc.truth()["K"] / cx) <= 1e-6
+
+
+def _weak_probe(amplitude):
+    sc = ioc.get_scenario("f16-nondiagonal-expert-utility")
+    specs = list(sc.specs)
+    p = specs[1].probe
+    specs[1] = dataclasses.replace(specs[1], probe=SinusoidProbe(p.frequencies, np.asarray(p.amplitudes) * amplitude,
+                                                                 p.seed))
+    return dataclasses.replace(sc, specs=tuple(specs)).dataset()
+
+
+def test_near_singular_regressor_warns_with_its_condition_number():
+    res = ioc.fit(_weak_probe(1e-4), "oneshot")
+    assert any("near-singular (condition number" in w for w in res.warnings), res.warnings
+    assert res.diagnostics["persistent_excitation"]["condition"] > 1e6
+    clean = ioc.fit(_weak_probe(1.0), "oneshot")
+    assert not any("near-singular" in w for w in clean.warnings)
+
+
+def test_vanishing_probe_is_refused_not_answered():
+    for method in ("oneshot", "hippocampal"):
+        with pytest.raises(ioc.NotPersistentlyExcitingError, match="rank 8 of 9"):
+            ioc.fit(_weak_probe(1e-6), method)
+
+
+def test_very_short_dataset_is_refused_cleanly():
+    sc = ioc.get_scenario("f16-nondiagonal")
+    short = ioc.Dataset(tuple(ioc.Trajectory(tr.t[:21], tr.X[:21], tr.U[:21], None if tr.V is None else tr.V[:21],
+                                             tr.xi[:21], name=tr.name) for tr in sc.dataset()))
+    for method in ("oneshot", "hippocampal", "utility-ls"):
+        try:
+            res = ioc.fit(short, method)
+        except ioc.NotIdentifiableError as exc:  # the refusal names what is missing
+            assert "rank" in str(exc) or "family" in str(exc) or "unknowns" in str(exc)
+        else:  # or the few samples do determine it: then the answer must be right
+            assert relative_error(res.S, sc.cost.S) <= 1e-5, method
+
+
+def test_long_dataset():
+    sc = ioc.get_scenario("f16-nondiagonal-expert-utility")
+    specs = tuple(dataclasses.replace(s, duration=1000.0) for s in sc.specs)  # 2 × 10⁵ samples
+    ds = dataclasses.replace(sc, specs=specs).dataset()
+    assert ds.n_samples == 200_002
+    res = ioc.fit(ds, "oneshot")
+    assert relative_error(res.S, sc.cost.S) <= 1e-6
