@@ -1,0 +1,291 @@
+"""Trajectory fit (DESIGN §3.4): CasADi/IPOPT fit of inputs, states and utility.
+
+Every expected value comes from the scenario's hidden cost and python-control's ``lqr`` (the
+forward oracle); nothing is hard-coded.
+"""
+
+import json
+
+import numpy as np
+import pytest
+from conftest import assert_one_error_line, run_cli
+
+import ioc
+from ioc.errors import InputError, NotIdentifiableError, SolverError
+from ioc.linalg import relative_error
+from ioc.lqr import gain_error, lqr
+from ioc.methods.trajectory import cli_kwargs, fit_trajectory, gain_family_dimension
+from ioc.scenarios import random_scenario
+from ioc.simulate import simulate_dataset
+
+pytest.importorskip("casadi")
+
+TOL = 1e-6
+
+
+@pytest.fixture(scope="module")
+def data():
+    cache = {}
+
+    def get(name, noise=0.0):
+        if (name, noise) not in cache:
+            sc = ioc.get_scenario(name)
+            cache[name, noise] = (sc, sc.dataset(noise=noise), sc.truth())
+        return cache[name, noise]
+
+    return get
+
+
+def _errors(res, truth):
+    return (relative_error(res.S, truth["S"]), relative_error(res.R, truth["R"]),
+            relative_error(res.K, truth["K"]))
+
+
+@pytest.mark.parametrize("name,objective", [
+    ("f16-diagonal", "input"), ("f16-diagonal", "state"), ("f16-diagonal", "both"),
+    ("f16-nondiagonal", "input"), ("f16-nondiagonal", "state"), ("f16-nondiagonal", "both"),
+    ("two-mass-mimo", "input"), ("two-mass-mimo", "state"),
+])
+def test_noise_free_recovery(data, name, objective):
+    sc, ds, truth = data(name)
+    res = fit_trajectory(ds, sc.system, objective=objective, warm_start=None)
+    eS, eR, eK = _errors(res, truth)
+    assert eS <= TOL and eR <= TOL and eK <= TOL, (eS, eR, eK)
+    d = res.diagnostics
+    assert d["return_status"] == "Solve_Succeeded" and res.converged
+    expected_terms = {"input": {"input"}, "state": {"state"}, "both": {"input", "state"}}[objective] | {"utility"}
+    assert set(d["objective_terms"]) == expected_terms
+    # noise-free: every term is fitted to (quadrature) rounding level
+    assert all(v < 1e-12 for v in d["objective_terms"].values()), d["objective_terms"]
+    assert d["care_residual"] < 1e-8 and d["gain_consistency"] < 1e-8
+    assert res.iterations >= d["iter_count"] >= 1 and d["solve_seconds"] > 0
+
+
+def test_result_gain_is_the_lqr_resolve_and_matches_the_expert(data):
+    sc, ds, truth = data("f16-nondiagonal")
+    res = fit_trajectory(ds, sc.system, objective="both", warm_start=None)
+    K, P = lqr(sc.system, res.S, res.R)
+    np.testing.assert_allclose(res.K, K, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(res.P, P, rtol=0, atol=1e-10)
+    assert gain_error(K, truth["K"]) <= TOL
+    assert np.linalg.eigvals(sc.system.A - sc.system.B @ res.K).real.max() < 0
+    assert set(res.to_dict()) >= {"method", "S", "R", "P", "K", "converged", "iterations", "seconds", "diagnostics"}
+
+
+@pytest.mark.parametrize("name", ["f16-diagonal", "f16-nondiagonal"])
+@pytest.mark.parametrize("objective", ["input", "both"])
+def test_poor_start_without_warm_start_still_converges(data, name, objective):
+    sc, ds, truth = data(name)
+    res = fit_trajectory(ds, sc.system, objective=objective, warm_start=None, S0=1.0, R0=10.0)
+    assert res.diagnostics["warm_start"].startswith("S0/R0")
+    assert max(_errors(res, truth)) <= TOL
+
+
+def test_state_objective_from_poor_start_goes_through_the_input_presolve(data):
+    """Alone, the output error from (I, 10) has local minima (docs/trajectory.md: on
+    f16-diagonal it stalls at a relative error of 0.6 in S); the default presolve avoids them."""
+    sc, ds, truth = data("f16-diagonal")
+    res = fit_trajectory(ds, sc.system, objective="state", warm_start=None, S0=1.0, R0=10.0)
+    assert max(_errors(res, truth)) <= TOL
+    assert res.diagnostics["presolve"].startswith("input fit")
+
+
+def test_convex_warm_start_is_used_and_reported(data):
+    sc, ds, truth = data("f16-nondiagonal")
+    res = fit_trajectory(ds, sc.system, objective="input")
+    assert res.diagnostics["warm_start"] == "convex (sdp)"
+    assert max(_errors(res, truth)) <= TOL
+
+
+def test_noisy_data_estimate_is_close_and_terms_are_reported(data):
+    sc, ds, truth = data("f16-nondiagonal", 0.01)
+    res = fit_trajectory(ds, sc.system, objective="input")
+    eS, eR, eK = _errors(res, truth)
+    assert eS < 0.05 and eR < 0.05 and eK < 0.05, (eS, eR, eK)
+    assert res.diagnostics["objective_terms"]["input"] > 0
+
+
+def test_without_utility_only_the_gain_is_determined(data):
+    sc, _, truth = data("f16-nondiagonal")
+    ds = simulate_dataset(sc.system, sc.cost, sc.specs, "none")
+    assert gain_family_dimension(sc.system, truth["K"]) == 3  # (n-m)(n-m+1)/2 + m - 1 for n=3, m=1
+    with pytest.raises(NotIdentifiableError) as exc:
+        fit_trajectory(ds, sc.system, objective="input")
+    assert exc.value.dimension == 3 and "3-dimensional" in str(exc.value)
+    res = fit_trajectory(ds, sc.system, objective="input", ambiguous="warn", R0=2.0)
+    assert res.warnings and "3-dimensional" in res.warnings[0]
+    assert np.trace(res.R) == pytest.approx(2.0, rel=1e-9)          # the scale is fixed by tr(R0)
+    assert gain_error(res.K, truth["K"]) <= TOL                     # the member reproduces the expert
+    fixed = fit_trajectory(ds, sc.system, objective="input", ambiguous="warn", R_fixed=3.0)
+    np.testing.assert_array_equal(fixed.R, [[3.0]])
+    assert gain_error(fixed.K, truth["K"]) <= TOL
+
+
+@pytest.mark.parametrize("n,m,seed", [(2, 1, 1), (3, 1, 3), (3, 2, 5)])
+def test_singular_state_weight_is_recovered_exactly_by_the_polish(n, m, seed):
+    """Odd seeds of random_scenario have a rank-deficient S: the optimum sits on the boundary of
+    the PSD cone, where S = L L' is degenerate and IPOPT alone stalls at ~1e-5..1e-4 in S; the
+    polish re-solves in a parametrisation regular there (free S or the rank-r face)."""
+    sc = random_scenario(n, m, seed=seed)
+    ds, truth = sc.dataset(), sc.truth()
+    assert np.linalg.eigvalsh(truth["S"]).min() < 1e-12 * np.abs(truth["S"]).max()
+    res = fit_trajectory(ds, sc.system)
+    eS, eR, eK = _errors(res, truth)
+    assert eS <= 1e-9 and eR <= 1e-9 and eK <= 1e-9, (eS, eR, eK)
+    assert np.linalg.eigvalsh(res.S).min() >= -1e-12 * np.abs(res.S).max()
+    d = res.diagnostics
+    assert d["polish_iterations"] >= 1 and d["S_parametrisation"] in ("free", "face"), d["polish"]
+    assert res.iterations == d["iter_count"] + d["polish_iterations"] + d["presolve_iterations"]
+    off = fit_trajectory(ds, sc.system, polish=False)
+    assert off.diagnostics["polish"] == "off" and off.diagnostics["S_parametrisation"] == "chol"
+    # the polish is kept only if it fits the data at least as well as the L L' solution
+    assert sum(d["objective_terms"].values()) <= sum(off.diagnostics["objective_terms"].values())
+
+
+def test_polish_does_not_change_noisy_estimates():
+    sc = random_scenario(3, 1, seed=3)
+    ds, truth = sc.dataset(noise=0.01), sc.truth()
+    on, off = fit_trajectory(ds, sc.system, polish=True), fit_trajectory(ds, sc.system, polish=False)
+    assert on.diagnostics["polish_iterations"] >= 1
+    assert sum(on.diagnostics["objective_terms"].values()) <= sum(off.diagnostics["objective_terms"].values())
+    # the two are the same optimum (up to IPOPT's slow approach of the boundary), far inside the noise
+    assert relative_error(on.S, off.S) < 1e-2 * relative_error(off.S, truth["S"])
+    assert np.linalg.eigvalsh(on.S).min() >= -1e-12 * np.abs(on.S).max()
+
+
+def test_polish_also_tightens_an_interior_optimum_ipopt_left_loose():
+    """random_scenario(3, 1, 22) has a PD S (λmin/λmax = 0.03), yet S = L L' is ill-conditioned
+    enough that IPOPT alone stops at its acceptable level with 8.5e-5 in S; free S fixes that."""
+    sc = random_scenario(3, 1, seed=22)
+    res = fit_trajectory(sc.dataset(), sc.system)
+    assert max(_errors(res, sc.truth())) <= 1e-6
+    assert res.diagnostics["S_parametrisation"] == "free"
+
+
+def test_main_solve_stopped_by_max_iter_is_rescued_by_the_polish():
+    sc = random_scenario(3, 2, seed=15)  # singular S: S = L L' alone does not converge in 500 iterations
+    res = fit_trajectory(sc.dataset(), sc.system)
+    assert max(_errors(res, sc.truth())) <= 1e-6
+    assert any("Maximum_Iterations_Exceeded" in w for w in res.warnings), res.warnings
+    assert res.diagnostics["S_parametrisation"] in ("free", "face")
+
+
+def test_with_the_state_term_no_polish_runs_well_inside_the_cone(data):
+    sc, ds, truth = data("f16-diagonal")
+    res = fit_trajectory(ds, sc.system, objective="state")
+    assert res.diagnostics["polish_iterations"] == 0 and res.diagnostics["polish"].startswith("not needed")
+    assert res.diagnostics["S_parametrisation"] == "chol"
+
+
+def test_gauss_newton_hessian_reaches_the_exact_hessian_optimum_on_noisy_data(data):
+    """The Gauss-Newton Hessian of the output error only changes IPOPT's steps, not the KKT point."""
+    sc, ds, truth = data("f16-nondiagonal", 0.01)
+    gn = fit_trajectory(ds, sc.system, objective="state")
+    exact = fit_trajectory(ds, sc.system, objective="state", hessian="exact")
+    assert gn.diagnostics["return_status"] == exact.diagnostics["return_status"] == "Solve_Succeeded"
+    assert relative_error(gn.S, exact.S) < 1e-8 and relative_error(gn.R, exact.R) < 1e-8
+    assert gain_error(gn.K, exact.K) < 1e-8
+    assert relative_error(gn.S, truth["S"]) < 0.1  # and it is an estimate of the truth
+
+
+def test_forced_ipopt_failure_raises_solver_error_with_status(data):
+    sc, ds, _ = data("f16-nondiagonal", 0.01)
+    with pytest.raises(SolverError) as exc:
+        fit_trajectory(ds, sc.system, objective="input", warm_start=None, max_iter=1, tol=1e-14)
+    assert exc.value.status == "Maximum_Iterations_Exceeded"
+    assert "Maximum_Iterations_Exceeded" in str(exc.value)
+
+
+def test_ipopt_options_pass_through(data):
+    sc, ds, _ = data("f16-diagonal")
+    with pytest.raises(SolverError, match="Maximum_Iterations_Exceeded"):
+        fit_trajectory(ds, sc.system, objective="input", warm_start=None, ipopt_options={"max_iter": 1, "tol": 1e-14})
+
+
+def test_multiple_trajectories_with_different_sampling(data):
+    sc, ds, truth = data("f16-diagonal")
+    coarse = [ioc.Trajectory(tr.t[::2], tr.X[::2], tr.U[::2], None if tr.V is None else tr.V[::2],
+                             None if tr.xi is None else tr.xi[::2], name=tr.name + "-coarse") for tr in ds]
+    both = ioc.Dataset.of(list(ds) + coarse, sc.system)
+    res = fit_trajectory(both, objective="state", warm_start=None)  # system taken from the dataset
+    assert len(both) == 4 and res.diagnostics["shooting_segments"] > 0
+    assert max(_errors(res, truth)) <= TOL
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    ({"objective": "outputs"}, "objective"),
+    ({"weights": {"input": -1.0}}, "weights"),
+    ({"weights": {"input": 0.0, "state": 0.0, "utility": 0.0}}, "switched off"),
+    ({"normalize": "priess"}, "normalize"),
+    ({"R_fixed": -1.0}, "positive definite"),
+    ({"warm_start": "random"}, "warm_start"),
+    ({"polish": "always"}, "polish"),
+    ({"hessian": "bfgs"}, "hessian"),
+])
+def test_invalid_options_are_input_errors(data, kwargs, match):
+    sc, ds, _ = data("f16-diagonal")
+    with pytest.raises(InputError, match=match):
+        fit_trajectory(ds, sc.system, **kwargs)
+
+
+def test_needs_the_system(data):
+    _, ds, _ = data("f16-diagonal")
+    with pytest.raises(InputError, match="system"):
+        fit_trajectory(ioc.Dataset(ds.trajectories))
+
+
+def test_cli_kwargs_maps_options():
+    import argparse
+
+    args = argparse.Namespace(objective="state", S0="1,2,3", R0="10", R_fixed=None, normalize=None,
+                              max_iter=7, tol=1e-9)
+    kw = cli_kwargs(args)
+    assert kw["objective"] == "state" and kw["max_iter"] == 7 and kw["tol"] == 1e-9
+    np.testing.assert_array_equal(kw["S0"], np.diag([1.0, 2.0, 3.0]))
+    assert float(kw["R0"]) == 10.0
+    empty = argparse.Namespace(objective=None, S0=None, R0=None, R_fixed=None, normalize=None, max_iter=None, tol=None)
+    assert cli_kwargs(empty) == {}
+
+
+@pytest.fixture(scope="module")
+def csv_files(tmp_path_factory):
+    from ioc.io import write_csv, write_system
+
+    d = tmp_path_factory.mktemp("traj")
+    sc = ioc.get_scenario("f16-nondiagonal")
+    write_csv(sc.dataset(), d / "clean.csv")
+    write_csv(sc.dataset(noise=0.01), d / "noisy.csv")
+    write_system(sc.system, d / "sys.json")
+    return d, sc.truth()
+
+
+def test_cli_fit_writes_result_json(csv_files, capsys):
+    d, truth = csv_files
+    code, out, err = run_cli(capsys, "fit", d / "clean.csv", "--method", "trajectory", "--system", d / "sys.json",
+                             "--objective", "input", "--json", d / "out.json", "--quiet")
+    assert code == 0, err
+    assert "method:     trajectory" in out
+    res = json.loads((d / "out.json").read_text())
+    assert res["method"] == "trajectory" and res["converged"] is True
+    assert relative_error(res["S"], truth["S"]) <= TOL and relative_error(res["R"], truth["R"]) <= TOL
+    assert res["diagnostics"]["return_status"] == "Solve_Succeeded"
+    assert set(res["diagnostics"]["objective_terms"]) == {"input", "utility"}
+
+
+def test_cli_without_system_exits_2(csv_files, capsys):
+    d, _ = csv_files
+    code, out, err = run_cli(capsys, "fit", d / "clean.csv", "--method", "trajectory")
+    assert code == 2
+    assert_one_error_line(err)
+    assert "system" in err
+
+
+def test_cli_forced_ipopt_failure_exits_4(csv_files, capsys):
+    d, _ = csv_files
+    out_json = d / "failed.json"
+    code, out, err = run_cli(capsys, "fit", d / "noisy.csv", "--method", "trajectory", "--system", d / "sys.json",
+                             "--objective", "input", "--max-iter", "1", "--tol", "1e-14", "--json", out_json)
+    assert code == 4
+    assert_one_error_line(err)
+    assert "Maximum_Iterations_Exceeded" in err
+    assert not out_json.exists() and "S =" not in out  # no result presented as valid
