@@ -28,7 +28,7 @@ __all__ = ["RankReport", "numerical_rank", "feature_block_scales", "policy_itera
            "MODEL_RTOL", "DATA_RTOL", "undetermined_from_gain", "balancing_scales",
            "optimality_map", "theta_scaling", "equilibrate", "NullSpace", "solve_with_nullspace", "model_based_map",
            "model_based_nullity", "solve_model_based", "IdentifiabilityReport", "fixed_point_utility_system",
-           "utility_rank", "fixed_point_rank", "identifiability_report"]
+           "utility_rank", "fixed_point_rank", "identifiability_report", "combined_rank"]
 
 #: Relative singular-value threshold for numerical rank (after column normalisation).
 RANK_RTOL = 1e-8
@@ -551,7 +551,7 @@ def identifiability_report(dataset=None, system=None, K=None, *, window: int = 1
         regressors["policy-iteration"] = policy_iteration_rank(Rf, K)
         regressors["fixed-point"] = fixed_point_rank(Rf, K)
         if Ru is not None:
-            regressors["fixed-point + utility"] = _combined_rank(Rf, Ru, K)
+            regressors["fixed-point + utility"] = combined_rank(Rf, Ru, K)
     if system is not None:
         from_gain = model_based_nullity(system, K) - 1
         if dataset is None:
@@ -607,7 +607,7 @@ def fixed_point_utility_system(Rf, Ru, K, utility_weight: float = 1.0):
     return M, b, scales
 
 
-def _combined_rank(Rf, Ru, K, rtol: float = DATA_RTOL) -> RankReport:
+def combined_rank(Rf, Ru, K, rtol: float = DATA_RTOL) -> RankReport:
     """Rank of the fixed-point regressor stacked with the utility block, against all unknowns."""
     M, _, scales = fixed_point_utility_system(Rf, Ru, K)
     rank, sv, cond = numerical_rank(M, rtol=rtol, scales=scales)

@@ -3,7 +3,8 @@
 With ``x = Dx x̃``, ``u = Du ũ`` and ``ξ = c ξ̃`` the problem in scaled units has
 ``S̃ = Dx S Dx / c``, ``R̃ = Du R Du / c``, ``P̃ = Dx P Dx / c``, ``K̃ = Du⁻¹ K Dx`` and
 ``Ã = Dx⁻¹ A Dx``, ``B̃ = Dx⁻¹ B Du``. :func:`normalized` wraps a method so that it runs in
-units where every channel has an RMS near one and maps the answer back. Scales are powers
+units where every channel has an RMS near one (and ``c`` makes ``S̃, R̃`` of order one) and
+maps the answer back. Scales are powers
 of ten, and data already within [1e-2, 1e2] are left as they are, so well-scaled problems
 (the paper's F-16 among them) run exactly as written.
 """
@@ -45,8 +46,13 @@ class Scaling:
         du = _decade(np.sqrt(np.mean(U ** 2, axis=0)))
         c = 1.0
         if dataset.has_utility:
+            # The cost unit relative to the (scaled) quadratic forms it weighs, so that the scaled
+            # S̃ and R̃ are of order one whatever the units of ξ: c ≈ rms(ξ) / mean(|x̃|² + |ũ|²).
             (xi,) = dataset.stacked("xi")
-            c = float(_decade(np.sqrt(np.nanmean(xi ** 2))))
+            ok = np.isfinite(xi)
+            size = np.mean(np.sum((X[ok] / dx) ** 2, axis=1) + np.sum((U[ok] / du) ** 2, axis=1))
+            if size > 0:
+                c = float(_decade(np.sqrt(np.mean(xi[ok] ** 2)) / size))
         return cls(dx, du, c)
 
     @property

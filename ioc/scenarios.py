@@ -118,7 +118,7 @@ SCENARIOS = _build()
 
 
 def random_scenario(n: int, m: int, seed: int = 0, *, trajectories: int | None = None, duration: float | None = None,
-                    dt: float = 0.01, utility: str = "all", unstable: bool = True) -> Scenario:
+                    dt: float = 0.005, utility: str = "all", unstable: bool = True) -> Scenario:
     """A random stabilisable system with a random cost and probed trajectories.
 
     ``A`` has Gaussian entries scaled by 1/√n (open-loop unstable modes are kept unless
@@ -126,7 +126,10 @@ def random_scenario(n: int, m: int, seed: int = 0, *, trajectories: int | None =
     ``R`` is a random non-diagonal SPD matrix. The first trajectory is pure expert, the
     others carry a sum of ``n + 2`` sinusoids on every input, so the model-free regressors
     are persistently exciting. By default the number of trajectories (``max(3, n // 2)``) and
-    their duration (``max(10, n / 2)`` s) grow with ``n`` so that they stay so.
+    their duration (``max(10, n / 2)`` s) grow with ``n`` so that they stay so. ``dt = 0.005``
+    keeps the quadrature error of the moments near 1e-8 for probes up to 12 rad/s and the
+    closed-loop speeds these draws produce (DESIGN §4); at 0.01 the hippocampal iteration's
+    limit already moves by up to 2e-4 on some draws, while the one-shot solve stays at 4e-8.
     """
     trajectories = max(3, n // 2) if trajectories is None else trajectories
     duration = max(10.0, n / 2) if duration is None else duration

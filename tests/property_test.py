@@ -68,7 +68,8 @@ def _check(method, n, m, seed, tol=1e-5, **options):
     assert relative_error(res.R, truth["R"]) <= tol, (method, n, m, seed)
     K = ioc.lqr(sc.system, res.S, res.R)[0]
     assert ioc.gain_error(K, truth["K"]) <= tol
-    assert np.linalg.eigvalsh(res.S).min() >= -1e-8 * np.abs(res.S).max()
+    # a singular S recovered to a relative error ``tol`` may show eigenvalues down to -tol·|S|
+    assert np.linalg.eigvalsh(res.S).min() >= -tol * np.abs(res.S).max()
     assert np.linalg.eigvalsh(res.R).min() > 0
 
 

@@ -1,0 +1,187 @@
+"""Hippocampal learning benchmarks (issue 3).
+
+    python comparisons/bench_hippocampal.py [--quick] [--out results/bench]
+
+1. Episodes per second on ``f16-nondiagonal`` (the loop alone, and the whole default fit).
+2. Per-episode time on long data: 10³ against 10⁵ moment windows (10⁴ and 10⁶ samples) of the
+   F-16 with utility on the pure expert trajectory, so every episode really iterates. The
+   episode works on the QR-reduced moments only, so the goal is a ratio <= 1.5. ``--quick``
+   compares 10³ with 10⁴ windows.
+3. Episodes to a relative error of 1e-4 in ``S`` for the fixed step (α = 0.5) and for
+   ``alpha="auto"`` on the ``-expert-utility`` scenarios (target: >= 10x fewer), with the seconds
+   to get there and the episodes per second of each (every auto trial point, rejected or not, is
+   one episode).
+
+Writes ``bench_hippocampal.md`` and ``bench_hippocampal.json`` into ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import ioc
+from ioc.linalg import relative_error
+from ioc.methods.hippocampal import fit_hippocampal
+from ioc.moments import DEFAULT_WINDOW
+from ioc.scenarios import F16_A, F16_B
+from ioc.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset
+
+PROBE = SinusoidProbe(frequencies=(0.7, 1.9, 4.3, 8.9), amplitudes=(1.0, 0.8, 0.5, 0.3), seed=1)
+UTILITY = "all"
+COST = ioc.QuadraticCost([[5.0, 2.0, 1.0], [2.0, 3.0, 2.0], [1.0, 2.0, 4.0]], [[2.0]])
+
+
+def long_dataset(windows: int, dt: float = 0.01):
+    """F-16 (non-diagonal cost) data with about ``windows`` moment windows; ξ on the expert trajectory only."""
+    expert_s = 10.0
+    total_s = windows * DEFAULT_WINDOW * dt
+    specs = (TrajectorySpec((1.0, -0.5, 0.8), expert_s, dt, name="expert"),
+             TrajectorySpec((-0.4, 0.6, -0.3), total_s - expert_s, dt, PROBE, name="exploratory"))
+    return simulate_dataset(ioc.LinearSystem(F16_A, F16_B), COST, specs, utility=UTILITY)
+
+
+def per_episode(datasets, episodes, repeats=3):
+    """Best-of-``repeats`` loop time per episode of each dataset (tol = 0: the whole budget runs).
+
+    The datasets are measured in turn within every repeat, so that a slow spell of a shared
+    machine hits all of them alike. Returns lists of (seconds per episode, setup seconds, result).
+    """
+    best = [(np.inf, np.inf, None) for _ in datasets]
+    for _ in range(repeats):
+        for k, ds in enumerate(datasets):
+            res = fit_hippocampal(ds, episodes=episodes, tol=0.0)
+            sec, setup = res.diagnostics["seconds_per_episode"], res.diagnostics["setup_seconds"]
+            best[k] = (min(best[k][0], sec), min(best[k][1], setup), res)
+    return best
+
+
+def episodes_to(res, truth, level=1e-4):
+    err = np.array([relative_error(S, truth["S"]) for S in res.history["S"]])
+    hit = np.nonzero(err < level)[0]
+    return (int(hit[0]) + 1 if hit.size else None), err
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="10³ vs 10⁴ windows and smaller budgets")
+    p.add_argument("--out", default="results/bench")
+    args = p.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    report = {"quick": bool(args.quick)}
+    md = ["# Hippocampal learning benchmarks", ""]
+
+    # 1. episodes per second ------------------------------------------------------------------
+    ds = ioc.get_scenario("f16-nondiagonal").dataset()
+    ((sec_ep, setup, _),) = per_episode([ds], 200 if args.quick else 1000)
+    t0 = time.perf_counter()
+    full = fit_hippocampal(ds)
+    full_s = time.perf_counter() - t0
+    report["f16_nondiagonal"] = {"episodes_per_second": 1.0 / sec_ep, "seconds_per_episode": sec_ep,
+                                 "setup_seconds": setup, "default_fit_seconds": full_s,
+                                 "default_fit_episodes": full.iterations}
+    md += ["## Episodes per second (f16-nondiagonal)", "",
+           f"- loop: **{1.0 / sec_ep:.0f} episodes/s** ({1e3 * sec_ep:.2f} ms per episode)",
+           f"- setup (moments, QR reductions, K̂_e, rank checks): {1e3 * setup:.1f} ms",
+           f"- default fit: {full.iterations} episodes, converged={full.converged}, {full_s:.3f} s", ""]
+    print("\n".join(md[2:]), flush=True)
+
+    # 2. per-episode time against data length ------------------------------------------------
+    sizes = (1_000, 10_000) if args.quick else (1_000, 100_000)
+    episodes = 100 if args.quick else 300
+    rows, scale, data, sim = [], {}, [], []
+    for w in sizes:
+        t0 = time.perf_counter()
+        data.append(long_dataset(w))
+        sim.append(time.perf_counter() - t0)
+    timed = per_episode(data, episodes, repeats=3 if args.quick else 5)
+    for w, dsw, sim_s, (sec_w, setup_w, res_w) in zip(sizes, data, sim, timed):
+        n_win = sum((tr.k - 1) // DEFAULT_WINDOW for tr in dsw)
+        scale[w] = {"windows": n_win, "samples": dsw.n_samples, "seconds_per_episode": sec_w,
+                    "setup_seconds": setup_w, "simulate_seconds": sim_s,
+                    "policy_iteration_solves": res_w.diagnostics["policy_iteration_solves"]}
+        rows.append((f"{n_win:,}", f"{dsw.n_samples:,}", f"{1e3 * sec_w:.3f}", f"{setup_w:.3f}"))
+    ratio = scale[sizes[1]]["seconds_per_episode"] / scale[sizes[0]]["seconds_per_episode"]
+    report["scaling"] = {"per_size": {str(k): v for k, v in scale.items()}, "ratio": ratio, "goal": 1.5}
+    start = len(md)
+    md += [f"## Per-episode time against data length ({episodes} episodes, best of {3 if args.quick else 5})", "",
+           "| windows | samples | ms / episode | setup s |", "|---|---|---|---|"]
+    md += ["| " + " | ".join(r) + " |" for r in rows]
+    md += ["", f"ratio {sizes[1]:,} / {sizes[0]:,} windows: **{ratio:.2f}** (goal <= 1.5: "
+           f"{'met' if ratio <= 1.5 else 'NOT met'}); only the one-off setup grows with the data", ""]
+    print("\n".join(md[start:]), flush=True)
+
+    # 3. fixed vs adaptive step --------------------------------------------------------------
+    budget = 2500
+    names = ["f16-diagonal-expert-utility", "f16-nondiagonal-expert-utility"]
+    if not args.quick:
+        names += ["f16-diagonal", "f16-nondiagonal", "cartpole-unstable", "two-mass-mimo"]
+    rows, steps = [], {}
+    for name in names:
+        sc = ioc.get_scenario(name)
+        dsn, truth = sc.dataset(), sc.truth()
+        entry = {}
+        for label, alpha in (("fixed", 0.5), ("auto", "auto")):
+            t0 = time.perf_counter()
+            try:
+                res = fit_hippocampal(dsn, alpha=alpha, episodes=budget)
+            except ioc.IOCError as exc:
+                entry[label] = {"error": str(exc)}
+                continue
+            secs = time.perf_counter() - t0
+            hit, err = episodes_to(res, truth)
+            hit_s = None
+            if hit is not None:  # wall time of a run stopped right there (the same deterministic path)
+                t0 = time.perf_counter()
+                fit_hippocampal(dsn, alpha=alpha, episodes=hit, tol=0.0)
+                hit_s = time.perf_counter() - t0
+            d = res.diagnostics
+            entry[label] = {"episodes_to_1e-4": hit, "seconds_to_1e-4": hit_s, "episodes": res.iterations,
+                            "converged": res.converged, "error_S": float(err[-1]),
+                            "error_R": relative_error(res.R, truth["R"]),
+                            "policy_iteration_solves": d["policy_iteration_solves"],
+                            "rejected_episodes": d["rejected_episodes"], "seconds": secs,
+                            "episodes_per_second": 1.0 / d["seconds_per_episode"]}
+        f, a = entry.get("fixed", {}), entry.get("auto", {})
+        fe, ae = f.get("episodes_to_1e-4"), a.get("episodes_to_1e-4")
+        entry["episode_ratio"] = (fe / ae) if (fe and ae) else None
+        fs, as_ = f.get("seconds_to_1e-4"), a.get("seconds_to_1e-4")
+        entry["seconds_ratio"] = (fs / as_) if (fs and as_) else None
+        steps[name] = entry
+
+        def fmt(v, spec):
+            return "-" if v is None else format(v, spec)
+
+        rows.append((name, fe, ae, fmt(entry["episode_ratio"], ".1f") + "x", fmt(fs, ".3f"), fmt(as_, ".3f"),
+                     fmt(entry["seconds_ratio"], ".1f") + "x", fmt(f.get("episodes_per_second"), ".0f"),
+                     fmt(a.get("episodes_per_second"), ".0f"), f"{f.get('episodes')} / {a.get('episodes')}",
+                     a.get("rejected_episodes"), fmt(f.get("error_S"), ".1e"), fmt(a.get("error_S"), ".1e")))
+    report["fixed_vs_auto"] = steps
+    start = len(md)
+    md += ["## Episodes to a relative error of 1e-4 in S: fixed α = 0.5 against alpha=\"auto\"", "",
+           "| scenario | episodes fixed | episodes auto | ratio | s fixed | s auto | ratio | episodes/s fixed "
+           "| episodes/s auto | episodes run (fixed / auto) | auto rejected | final err S fixed | final err S auto |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    md += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    md += ["", "Every trial point of the adaptive step is one episode (PI at the trial cost, kernel step, batch "
+           "LS), accepted or rejected; an auto episode also builds the Jacobian of the episode map from the "
+           "reduced moments (no extra policy evaluation), which is why it costs more seconds than a fixed one. "
+           "Seconds to 1e-4 are the wall time of a run stopped at that episode (setup included). "
+           f"Budget {budget} episodes.", ""]
+    print("\n".join(md[start:]), flush=True)
+
+    from ioc.io import write_json
+
+    (out / "bench_hippocampal.md").write_text("\n".join(md) + "\n")
+    write_json(report, out / "bench_hippocampal.json")
+    print(f"wrote {out / 'bench_hippocampal.md'} and {out / 'bench_hippocampal.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,680 @@
+"""The paper's hippocampal learning algorithm (Perrusquía & Guo 2022; DESIGN §3.1).
+
+Each episode ``i``:
+
+1. **Policy iteration** (eq. 9–12) for the current cost ``(S_i, R_i)``: off-policy PI on the
+   window equations ``<δxx, P> - 2 tr(R_i K⁺ (Ixu + Ixx K')) = -<Ixx, S_i + K'R_i K>``
+   gives the kernel ``P_i`` and gain ``K_i`` (started from ``K̂_e`` at the first episode and
+   from the previous episode's gain afterwards; both are stabilising).
+2. **Kernel gradient step** (eq. 13–16) on the gain error ``E = tr(e'e)``, ``e = K_i - K̂_e``::
+
+       𝒫 = P_i - α (P_i⁻¹ K_i' e + e' K_i P_i⁻¹),      𝒦 = K_i P_i⁻¹ 𝒫
+
+3. **Constrained batch least squares** (eq. 17–21, with DESIGN's corrections: end-point
+   differences ``-δxx`` on the right-hand side and ``vech(R)``)::
+
+       <Ixx, S> - 2 tr(R 𝒦 (Ixu + ½ Ixx 𝒦')) = -<δxx, 𝒫>      per window
+       <xx', S> + <uu', R> = ξ                                    per measured sample
+
+   stacked (the utility rows times ``utility_weight``) and solved for ``S_{i+1}, R_{i+1}``.
+
+The window equations are posed on the QR-reduced window moments and the utility rows on
+the triangular factor of ``[Fx, Fu, -ξ]``, both computed once: an episode costs the same
+whatever the length of the data.
+
+Beyond the paper, ``alpha="auto"`` solves for the fixed point of the episode map
+``θ = (vech S, vech R) ↦ θ'`` (steps 1–3 at α = 0.5) by a safeguarded Newton iteration:
+
+- **Jacobian without extra policy evaluations.** At the current iterate the derivative of the
+  PI result ``(P, K)`` with respect to ``θ`` is that of the policy-evaluation least squares at
+  the converged gain (linear in ``(S, R)``: one solve with ``dim θ`` right-hand sides); the kernel
+  step and batch LS are differentiated by forward differences along those directions. All of it
+  works on the reduced moments; no PI is run at another cost.
+- **Mode-by-mode Newton step.** In the eigenbasis of the Jacobian the fixed-step iteration
+  multiplies the error of mode ``k`` by ``λ_k`` per episode (the slow mode of the
+  ``-expert-utility`` scenarios has λ = 0.907 and 0.996, which no choice of α removes). The step
+  removes contracting modes at once (``F_k / (1 - λ_k)``) and gives the others the plain step, so
+  a fixed point that the plain iteration is repelled from does not attract it either. When the
+  map does not contract at the iterate, α = 0.25, 0.125, … is tried for the Jacobian.
+- **Trust region on the gain error of eq. 14.** A trial is rejected when it makes ``R`` or ``P``
+  indefinite, its PI does not converge, or it more than doubles the gain error. The next trial
+  is then a plain episode whose α is halved after every further rejection (regrown by 1.25 after
+  a success, up to 0.5), and below α = 1e-4 the plain step itself is shortened.
+
+**Episodes are counted honestly**: every trial point, accepted or rejected, is one episode
+(one PI at the trial cost + kernel step + batch LS) and has its own history entry (a rejected
+one repeats the current state, with ``history["accepted"]`` False and a NaN step), so
+``policy_iteration_solves <= episodes + 1`` (the +1 is episode 0, PI at ``(S0, R0)``; a trial
+whose ``R`` is indefinite is rejected before its PI and still counts) for both step rules.
+The Jacobian (``dim θ`` small batch-LS solves on the reduced moments) makes an auto episode
+about 4x dearer in seconds than a fixed one; ``seconds_per_episode`` includes it.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..equations import cost_extraction_system, policy_evaluation_system
+from ..errors import DivergenceError, InputError, NotIdentifiableError
+from ..gain import GAIN_ESTIMATORS, estimate_gain
+from ..identifiability import check_persistent_excitation, combined_rank
+from ..linalg import sym, unvech, vech, vech_size
+from ..lqr import gain_error
+from ..model import Dataset, LinearSystem, as_matrix
+from ..moments import DEFAULT_WINDOW, utility_rows, window_moments
+from ..result import IOCResult
+
+__all__ = ["fit_hippocampal", "cli_kwargs", "DEFAULTS"]
+
+METHOD = "hippocampal"
+
+#: Option defaults (the paper's S0 = I, R0 = 0.8 I and α = 0.5).
+DEFAULTS = {
+    "alpha": 0.5,
+    "episodes": 5000,
+    "tol": 1e-10,
+    "inner_iterations": 50,
+    "inner_tol": 1e-12,
+    "utility_weight": 1.0,
+    "gain_estimator": "ls",
+    "window": DEFAULT_WINDOW,
+}
+
+
+#: Relative steps below this are rounding noise; the drift rule never compares against less.
+DRIFT_NOISE = 1e-12
+
+#: alpha="auto": a trial episode is rejected when the gain error grows by more than this factor.
+AUTO_GAIN_GROWTH = 2.0
+#: alpha="auto": the α of the episode map whose fixed point the Newton step solves for (the paper's
+#: 0.5, so the limit is the fixed-step iteration's) unless the map does not contract there.
+AUTO_NEWTON_ALPHA = 0.5
+#: alpha="auto": halvings of α tried for an episode map that contracts at the current iterate.
+AUTO_MAP_HALVINGS = 6
+#: alpha="auto": the plain fallback episode halves its α after a rejection down to this; below it a
+#: trial is not rejected for gain growth alone, only for an invalid iterate, and the step itself is
+#: halved instead (below 1e-8 of a full step the run is divergent).
+AUTO_ALPHA_MIN = 1e-4
+#: alpha="auto": the fallback α grows by this factor after an accepted plain episode, up to 0.5.
+AUTO_ALPHA_UP = 1.25
+#: alpha="auto": modes of the episode map's Jacobian with |λ| above this are not accelerated
+#: (they get the plain step, so a fixed point that the plain iteration is repelled from does not
+#: attract the Newton step either); the factor 1/(1-λ) is thus at most 1e4.
+AUTO_MODE_MAX = 0.9999
+#: Relative size of the forward-difference steps of the Jacobian of the episode map.
+FD_STEP = 1e-7
+
+
+class _Diverged(Exception):
+    """Internal: an episode produced an invalid iterate (reason in ``args[0]``)."""
+
+
+class _Problem:
+    """Everything that stays fixed across episodes: reduced moments, utility block, K̂_e."""
+
+    def __init__(self, Rf, U, u, Ke, weight, inner_iterations, inner_tol):
+        self.Rf = Rf
+        self.U = weight * U
+        self.u = weight * u
+        self.Ke = Ke
+        self.m, self.n = Ke.shape
+        self.p = vech_size(self.n)
+        self.inner_iterations = inner_iterations
+        self.inner_tol = inner_tol
+        self.pi_solves = 0
+        self.inner_capped = 0
+
+    def policy_iteration(self, S, R, K0):
+        """Off-policy PI (eq. 11–12) for ``(S, R)`` from gain ``K0``: ``(P, K, converged)``."""
+        K = K0
+        n, m, p = self.n, self.m, self.p
+        P = None
+        for _ in range(self.inner_iterations):
+            C, c0 = policy_evaluation_system(K, R, S)
+            theta = np.linalg.lstsq(self.Rf @ C, self.Rf @ c0, rcond=None)[0]
+            P = unvech(theta[:p], n)
+            K_next = theta[p:].reshape(m, n)
+            if not (np.isfinite(K_next).all() and np.isfinite(P).all()):
+                raise _Diverged("policy iteration produced non-finite values")
+            delta = np.linalg.norm(K_next - K)
+            K = K_next
+            if delta <= self.inner_tol * max(1.0, np.linalg.norm(K)):
+                converged = True
+                break
+        else:
+            converged = False
+        self.pi_solves += 1
+        return P, K, converged
+
+    def gradient_kernel(self, P, K, alpha):
+        """Kernel gradient step (eq. 15–16): ``(𝒫, 𝒦)``."""
+        e = K - self.Ke
+        PinvKt = np.linalg.solve(P, K.T)  # P⁻¹ K'  (n, m)
+        G = PinvKt @ e
+        Pc = sym(P - alpha * (G + G.T))
+        Kc = PinvKt.T @ Pc
+        return Pc, Kc
+
+    def extract(self, Pc, Kc):
+        """Constrained batch LS (eq. 19–21) for ``(S, R)`` given the kernel ``(𝒫, 𝒦)``."""
+        C, c0 = cost_extraction_system(Kc, Pc)
+        M = np.vstack([self.Rf @ C, self.U])
+        y = np.concatenate([self.Rf @ c0, self.u])
+        theta = np.linalg.lstsq(M, y, rcond=None)[0]
+        return unvech(theta[:self.p], self.n), unvech(theta[self.p:], self.m)
+
+    def episode_map(self, P, K, alpha):
+        """Kernel step and batch LS from a PI result: the next ``(vech S, vech R)``."""
+        Pc, Kc = self.gradient_kernel(P, K, alpha)
+        return _pack(*self.extract(Pc, Kc))
+
+    def map_jacobian(self, S, R, P, K, alpha):
+        """Jacobian of the episode map ``θ = (vech S, vech R) ↦ θ'`` at a converged PI ``(P, K)``.
+
+        No policy evaluation at a new cost is made. The derivative of the PI result ``(P, K)``
+        is that of the policy-evaluation least squares at the converged gain ``K`` (its system
+        is linear in ``(S, R)``, so the columns are exact, all solved at once with the same
+        matrix as the last PI step); the dependence through ``K`` is left out (it vanishes at
+        a Newton–Kleinman fixed point). The kernel step and batch LS are differentiated by
+        forward differences along those directions. Returns ``(J, θ')``.
+        """
+        n, m, p = self.n, self.m, self.p
+        d = p + vech_size(m)
+        C, _ = policy_evaluation_system(K, R, S)
+        z0 = np.concatenate([vech(P), K.reshape(-1)])
+        rhs = np.zeros((self.Rf.shape[1], d))
+        rhs[p + np.arange(p), np.arange(p)] = -1.0  # S enters only as -<Ixx, S>
+        dR = unvech(np.eye(d - p), m)
+        for j in range(d - p):
+            dC, dc0 = policy_evaluation_system(K, dR[j], np.zeros((n, n)))
+            dC[:, :p] = 0.0  # the P columns do not depend on the cost
+            rhs[:, p + j] = dc0 - dC @ z0
+        dz = np.linalg.lstsq(self.Rf @ C, self.Rf @ rhs, rcond=None)[0]
+        g0 = self.episode_map(P, K, alpha)
+        J = np.zeros((d, d))
+        scale = np.linalg.norm(z0)
+        for j in range(d):
+            nz = np.linalg.norm(dz[:, j])
+            if nz == 0:
+                continue
+            h = FD_STEP * scale / nz
+            z = z0 + h * dz[:, j]
+            J[:, j] = (self.episode_map(unvech(z[:p], n), z[p:].reshape(m, n), alpha) - g0) / h
+        return J, g0
+
+
+def _pack(S, R):
+    return np.concatenate([vech(S), vech(R)])
+
+
+def _modal_step(J, F):
+    """Newton step on the episode map ``θ ↦ θ + F`` with Jacobian ``J``, mode by mode.
+
+    In the eigenbasis of ``J`` the fixed-step iteration multiplies the error of mode ``k`` by
+    ``λ_k`` per episode; the Newton step removes it at once (``F_k / (1 - λ_k)``) for the
+    contracting modes (``|λ_k| <= AUTO_MODE_MAX``) and takes the plain step ``F_k`` for the others.
+    Returns the plain step when ``J`` has no usable eigenbasis.
+    """
+    try:
+        lam, V = np.linalg.eig(J)
+        if not (np.isfinite(lam).all() and np.linalg.cond(V) < 1e10):
+            return F
+        c = np.linalg.solve(V, F)
+    except np.linalg.LinAlgError:
+        return F
+    factor = np.where(np.abs(lam) <= AUTO_MODE_MAX, 1.0 / (1.0 - lam), 1.0)
+    d = np.real(V @ (factor * c))
+    return d if np.isfinite(d).all() else F
+
+
+def _contracting_map(prob, state):
+    """Jacobian of the episode map at ``state`` for the largest α (0.5, 0.25, …) that contracts there.
+
+    Returns ``(J, θ', α)``. When no α down to ``AUTO_NEWTON_ALPHA / 2**AUTO_MAP_HALVINGS`` gives a
+    spectral radius below one, the α with the smallest one.
+    """
+    best = None
+    alpha = AUTO_NEWTON_ALPHA
+    for _ in range(AUTO_MAP_HALVINGS + 1):
+        J, g = prob.map_jacobian(*state, alpha)
+        try:
+            rho = float(np.abs(np.linalg.eigvals(J)).max()) if np.isfinite(J).all() else np.inf
+        except np.linalg.LinAlgError:
+            rho = np.inf
+        if best is None or rho < best[0]:
+            best = (rho, J, g, alpha)
+        if rho < 1.0:
+            break
+        alpha *= 0.5
+    return best[1:]
+
+
+def _project(S, R):
+    """S onto the PSD cone, R onto the PD cone (eigenvalues floored at 1e-8·max)."""
+    w, V = np.linalg.eigh(sym(S))
+    S = sym((V * np.maximum(w, 0.0)) @ V.T)
+    w, V = np.linalg.eigh(sym(R))
+    floor = 1e-8 * max(float(np.abs(w).max()), np.finfo(float).tiny)
+    R = sym((V * np.maximum(w, floor)) @ V.T)
+    return S, R
+
+
+def _matrix_option(value, name, size):
+    """``S0`` / ``R0`` / ``K_hat``-style option: scalar (times I), vector (diagonal) or matrix."""
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = float(arr) * np.eye(size)
+    elif arr.ndim == 1:
+        arr = np.diag(arr)
+    arr = as_matrix(arr, name, shape=(size, size))
+    return arr
+
+
+def _check_options(alpha, episodes, tol, inner_iterations, inner_tol, utility_weight):
+    if isinstance(alpha, str):
+        if alpha != "auto":
+            raise InputError(f"alpha must be a positive number or 'auto', got {alpha!r}")
+    elif not (np.isfinite(alpha) and alpha > 0):
+        raise InputError(f"alpha must be a positive number or 'auto', got {alpha!r}")
+    if int(episodes) != episodes or episodes < 1:
+        raise InputError(f"episodes must be a positive integer, got {episodes!r}")
+    if int(inner_iterations) != inner_iterations or inner_iterations < 1:
+        raise InputError(f"inner_iterations must be a positive integer, got {inner_iterations!r}")
+    for name, v in (("tol", tol), ("inner_tol", inner_tol)):
+        if not (np.isfinite(v) and v >= 0):
+            raise InputError(f"{name} must be a finite non-negative number, got {v!r}")
+    if not (np.isfinite(utility_weight) and utility_weight > 0):
+        raise InputError(f"utility_weight must be a positive number, got {utility_weight!r}")
+
+
+def _expert_gain(dataset, estimator):
+    n, m = dataset.n, dataset.m
+    if isinstance(estimator, str):
+        if estimator not in GAIN_ESTIMATORS:
+            raise InputError(f"gain_estimator must be one of {GAIN_ESTIMATORS} or an (m, n) matrix, got {estimator!r}")
+        return estimate_gain(dataset, estimator), estimator
+    K = np.asarray(estimator, dtype=float)
+    if K.ndim == 1 and K.size == n * m:
+        K = K.reshape(m, n)
+    return as_matrix(K, "gain_estimator (K̂_e)", shape=(m, n)), "given"
+
+
+def _identifiability(Rf, Ru, Ke, q):
+    """Rank of the fixed-point window equations stacked with the utility rows (DESIGN §4).
+
+    The iteration's limit satisfies the one-shot equations of DESIGN §3.2 together with
+    the utility rows; unless they determine ``(P, S, R)`` the limit is not unique. The rank
+    is the shared one of :func:`ioc.identifiability.combined_rank`, so every model-free
+    method and the diagnostics agree on what the data determine.
+    """
+    report = combined_rank(Rf, Ru if q else None, Ke)
+    rank, needed = report.rank, report.needed
+    if q == 0:
+        raise NotIdentifiableError(
+            f"{METHOD}: the cost is not identifiable: no utility ξ is measured, and the window equations "
+            f"alone determine only {rank} of {needed} unknowns (P, S, R), leaving a {needed - rank}-dimensional "
+            "family of costs with the same expert gain; measure the stage cost ξ (an xi column) on some samples",
+            dimension=needed - rank)
+    if rank < needed:
+        raise NotIdentifiableError(
+            f"{METHOD}: the cost is not identifiable: the window equations and the {q} utility samples determine "
+            f"{rank} of {needed} unknowns (P, S, R), leaving a {needed - rank}-dimensional family of costs; "
+            "measure ξ on more samples, preferably on exploratory trajectories", dimension=needed - rank)
+    return report.as_dict()
+
+
+def fit_hippocampal(dataset, system=None, *, callback=None, S0=None, R0=None, alpha=0.5, episodes=None,
+                    tol=None, inner_iterations=None, inner_tol=None, utility_weight=None, gain_estimator=None,
+                    project=False, window=None, divergence_factor=1e3, drift_patience=20) -> IOCResult:
+    """Recover ``(S, R)`` with the paper's hippocampal learning algorithm (DESIGN §3.1).
+
+    Parameters
+    ----------
+    dataset : Dataset
+        Needs exploratory trajectories (a known probe) and measured utility ξ.
+    system : LinearSystem, control.StateSpace or (A, B), optional
+        Not used by the algorithm (it is model-free). When given (or in ``dataset.system``)
+        the recovered cost is re-solved with LQR and the gain error is reported in
+        ``diagnostics["lqr_gain_error"]``.
+    callback : callable, optional
+        ``callback(i, total, note)`` after every episode (progress).
+    S0, R0 : array_like or float, optional
+        Initial cost (default the paper's ``I_n`` and ``0.8 I_m``). A scalar means scalar·I,
+        a vector a diagonal.
+    alpha : float or "auto", default 0.5
+        Step of the kernel gradient rule (eq. 15). ``"auto"``: safeguarded Newton iteration on the
+        episode map's fixed point with a trust region on the gain error (see the module notes);
+        rejected trial points count as episodes.
+    episodes : int, default 5000
+        Episode budget. Hitting it returns ``converged=False`` with a warning.
+    tol : float, default 1e-10
+        Stop when ``(‖S_{i+1}-S_i‖ + ‖R_{i+1}-R_i‖) / (‖S_{i+1}‖ + ‖R_{i+1}‖) < tol``
+        (Frobenius norms; the paper's rule made scale-free).
+    inner_iterations : int, default 50
+        Policy-iteration cap per episode.
+    inner_tol : float, default 1e-12
+        Policy iteration stops when ``‖K⁺ - K‖ <= inner_tol · max(1, ‖K⁺‖)``.
+    utility_weight : float, default 1.0
+        Factor on every utility row relative to every window row (1 = the paper's plain stacking).
+    gain_estimator : {"ls", "tls"} or array_like (m, n), default "ls"
+        How ``K̂_e`` is obtained: eq. 7, eq. 8's TLS variant, or a given matrix.
+    project : bool, default False
+        Project ``S_{i+1}`` onto the PSD cone and ``R_{i+1}`` onto the PD cone every episode.
+    window : int, default 10
+        Sample intervals per moment window.
+    divergence_factor : float, default 1e3
+        The run is declared divergent when the gain error exceeds this multiple of its
+        initial value.
+    drift_patience : int, default 20
+        Once the relative step has fallen below ``max(sqrt(tol), 1e-8)``, an iteration whose step
+        then stays above ten times its best (and above 1e-11) for this many episodes is drifting
+        off its accuracy floor (DESIGN §4): it is stopped and the episode with the smallest step is
+        returned (``converged=False``, with a warning; the history ends at that episode).
+
+    Returns
+    -------
+    IOCResult
+        ``S, R`` of the last (or best, see ``drift_patience``) episode, ``P, K`` from policy
+        iteration at that cost; ``history`` holds ``K, P, S, R`` (one entry per episode, the last
+        equal to the result), ``gain_error``, ``step``, ``alpha``, ``damping`` (fraction of the plain
+        step taken), ``kind`` ("newton" or "plain") and ``accepted`` per episode, and the episode-0
+        state ``S0, R0, P0, K0`` (the initial cost and PI at it). ``diagnostics`` counts
+        ``newton_episodes``, ``plain_episodes`` and ``rejected_episodes`` (with the reason of each in
+        ``rejections``).
+
+    Raises
+    ------
+    NotPersistentlyExcitingError
+        The policy-iteration regressor is rank deficient (no probing signal).
+    NotIdentifiableError
+        Too few (or uninformative) utility samples to determine the cost.
+    DivergenceError
+        ``P_i`` not positive definite, non-finite values, or the gain error growing without bound.
+    """
+    t_start = time.perf_counter()
+    if not isinstance(dataset, Dataset):
+        raise InputError(f"{METHOD} needs an ioc.Dataset, got {type(dataset).__name__}")
+    system = LinearSystem.coerce(system) if system is not None else dataset.system
+    if system is not None and (system.n, system.m) != (dataset.n, dataset.m):
+        raise InputError(f"the system has n={system.n}, m={system.m} but the data have n={dataset.n}, m={dataset.m}")
+    opts = dict(DEFAULTS)
+    for key, value in (("episodes", episodes), ("tol", tol), ("inner_iterations", inner_iterations),
+                       ("inner_tol", inner_tol), ("utility_weight", utility_weight),
+                       ("gain_estimator", gain_estimator), ("window", window)):
+        if value is not None:
+            opts[key] = value
+    alpha = DEFAULTS["alpha"] if alpha is None else alpha
+    if not isinstance(alpha, str):
+        try:
+            alpha = float(alpha)
+        except (TypeError, ValueError):
+            raise InputError(f"alpha must be a positive number or 'auto', got {alpha!r}") from None
+    _check_options(alpha, opts["episodes"], opts["tol"], opts["inner_iterations"], opts["inner_tol"],
+                   float(opts["utility_weight"]))
+    n, m = dataset.n, dataset.m
+    p = vech_size(n)
+    S = _matrix_option(np.eye(n) if S0 is None else S0, "S0", n)
+    R = _matrix_option(0.8 * np.eye(m) if R0 is None else R0, "R0", m)
+    S, R = sym(S), sym(R)
+    if np.linalg.eigvalsh(R).min() <= 0:
+        raise InputError("R0 must be positive definite")
+    budget = int(opts["episodes"])
+    tol_ = float(opts["tol"])
+
+    # ---- computed once: moments, reductions, K̂_e, data checks -------------------------------
+    Rf = window_moments(dataset, opts["window"]).reduced()
+    Ke, ke_source = _expert_gain(dataset, opts["gain_estimator"])
+    pe = check_persistent_excitation(dataset, Rf, Ke, METHOD)
+    ur = utility_rows(dataset)
+    Ru = ur.reduced()
+    U, u = Ru[:, :-1], -Ru[:, -1]
+    ident = _identifiability(Rf, Ru, Ke, ur.count)
+    prob = _Problem(Rf, U, u, Ke, float(opts["utility_weight"]), int(opts["inner_iterations"]),
+                    float(opts["inner_tol"]))
+    auto = isinstance(alpha, str)
+    a = DEFAULTS["alpha"] if auto else alpha
+
+    def gain_err(K):
+        return gain_error(K, Ke)
+
+    def validate(S_, R_, P_, K_):
+        """Reason the iterate is invalid, or None."""
+        for name, M in (("S", S_), ("R", R_), ("P", P_), ("K", K_)):
+            if not np.isfinite(M).all():
+                return f"non-finite values in {name}"
+        eP = np.linalg.eigvalsh(P_).min()
+        if eP <= 0:
+            return f"the kernel P is not positive definite (smallest eigenvalue {eP:.3g})"
+        return None
+
+    def check_R(R_):
+        if not np.isfinite(R_).all():
+            return "non-finite values in R"
+        eR = np.linalg.eigvalsh(R_).min()
+        if eR <= 0:
+            return f"R is not positive definite (smallest eigenvalue {eR:.3g})"
+        return None
+
+    def at_cost(S_, R_, K0, trial=False):
+        """PI at a cost, or raise _Diverged (a trial point is also rejected when PI does not converge)."""
+        if project:
+            S_, R_ = _project(S_, R_)
+        why = check_R(R_)
+        if why:
+            raise _Diverged(why)
+        P_, K_, pi_ok = prob.policy_iteration(S_, R_, K0)
+        if not pi_ok:
+            if trial:
+                raise _Diverged("policy iteration did not converge")
+            prob.inner_capped += 1
+        why = validate(S_, R_, P_, K_)
+        if why:
+            raise _Diverged(why)
+        return S_, R_, P_, K_
+
+    def plain_episode(state, step_alpha, trial=False):
+        S_, R_, P_, K_ = state
+        Pc, Kc = prob.gradient_kernel(P_, K_, step_alpha)
+        if not (np.isfinite(Pc).all() and np.isfinite(Kc).all()):
+            raise _Diverged("the gradient step produced non-finite values")
+        Sn, Rn = prob.extract(Pc, Kc)
+        if not (np.isfinite(Sn).all() and np.isfinite(Rn).all()):
+            raise _Diverged("the constrained least squares produced non-finite values")
+        return at_cost(Sn, Rn, K_, trial)
+
+    # ---- episode 0: PI at the initial cost from K̂_e --------------------------------------------
+    try:
+        state = at_cost(S, R, Ke)
+    except _Diverged as exc:
+        raise DivergenceError(
+            f"{METHOD}: policy iteration at the initial cost (S0, R0) failed: {exc}; choose another S0/R0",
+            episode=0) from None
+    initial = state
+    E0 = gain_err(state[3])
+    E_limit = divergence_factor * max(E0, 1e-12)
+
+    hist = {k: [] for k in ("S", "R", "P", "K", "gain_error", "step", "alpha", "damping", "kind", "accepted")}
+    best = {"step": np.inf, "episode": 0}
+    converged = False
+    stop_reason = "budget"
+    counts = {"newton": 0, "plain": 0, "rejected": 0, "alpha_shrinks": 0, "step_shrinks": 0}
+    rejections = []
+    lam = 1.0  # alpha="auto": length of the plain fallback step (trust region)
+    pending = None  # alpha="auto": (J, θ') at the current state, computed once per accepted state
+    next_kind = "newton"
+    t_loop = time.perf_counter()
+
+    def diverge(i, why, step_alpha):
+        hint = (f"no step down to {step_alpha:.1e} of an episode's step gives a valid episode, so a smaller alpha "
+                "will not help either: the data may be too noisy for the model-free policy iteration (try "
+                "--gain-estimator tls, or a model-based method)"
+                if auto else f"try a smaller alpha (got {step_alpha:g}) or --alpha auto")
+        raise DivergenceError(f"{METHOD} diverged at episode {i}: {why}; {hint}", episode=i)
+
+    for i in range(1, budget + 1):
+        S_prev, R_prev = state[0], state[1]
+        accepted, kind, used_damping = True, "plain", 1.0
+        if not auto:
+            try:
+                new = plain_episode(state, a)
+            except _Diverged as exc:
+                diverge(i, str(exc), a)
+            if gain_err(new[3]) > E_limit:
+                diverge(i, f"the gain error grew from {E0:.3g} to {gain_err(new[3]):.3g}", a)
+            used_alpha = a
+        else:
+            # One episode = one trial point: PI at the candidate cost (kernel step and batch LS
+            # included). A rejected trial is an episode too; the state then stays where it was.
+            E_cur = gain_err(state[3])
+            kind = next_kind
+            if pending is None:
+                pending = _contracting_map(prob, state)
+            J, g, used_alpha = pending
+            theta = _pack(state[0], state[1])
+            if kind == "newton":
+                used_damping = 1.0
+                cand = theta + _modal_step(J, g - theta)
+            else:
+                used_alpha, used_damping = a, lam
+                g_a = g if a == pending[2] else prob.episode_map(state[2], state[3], a)
+                cand = theta + lam * (g_a - theta)
+            try:
+                new = at_cost(unvech(cand[:p], n), unvech(cand[p:], m), state[3], trial=True)
+                E_new = gain_err(new[3])
+                limit = E_limit if (kind == "plain" and a < 2 * AUTO_ALPHA_MIN) else min(
+                    E_limit, max(AUTO_GAIN_GROWTH * E_cur, 1e-8))
+                if E_new > limit:
+                    raise _Diverged(f"the gain error grew from {E_cur:.3g} to {E_new:.3g}")
+            except _Diverged as exc:
+                accepted = False
+                counts["rejected"] += 1
+                rejections.append((i, kind, str(exc)))
+                if kind == "newton":
+                    pass
+                elif a >= 2 * AUTO_ALPHA_MIN:  # trust region: first a smaller α, then a shorter step
+                    a *= 0.5
+                    counts["alpha_shrinks"] += 1
+                else:
+                    lam *= 0.5
+                    counts["step_shrinks"] += 1
+                    if lam < 1e-8:
+                        diverge(i, str(exc), lam)
+                next_kind = "plain"
+                new = state
+            if accepted:
+                counts[kind] += 1
+                pending = None
+                next_kind = "newton"
+                if kind == "plain":
+                    a = min(a * AUTO_ALPHA_UP, AUTO_NEWTON_ALPHA)
+                    lam = min(2.0 * lam, 1.0)
+        state = new
+        S_, R_, P_, K_ = state
+        step = (np.linalg.norm(S_ - S_prev) + np.linalg.norm(R_ - R_prev)) / max(
+            np.linalg.norm(S_) + np.linalg.norm(R_), np.finfo(float).tiny) if accepted else np.nan
+        for key, val in (("S", S_), ("R", R_), ("P", P_), ("K", K_), ("gain_error", gain_err(K_)),
+                         ("step", step), ("alpha", used_alpha), ("damping", used_damping), ("kind", kind),
+                         ("accepted", accepted)):
+            hist[key].append(val)
+        if callback is not None:
+            callback(i, budget, f"step {step:.1e}" if accepted else "trial rejected")
+        if not accepted:
+            continue
+        if step < best["step"]:
+            best = {"step": step, "episode": i}
+        if step < tol_:
+            converged = True
+            stop_reason = "tolerance"
+            break
+        recent = [s_ for s_ in hist["step"][-drift_patience:] if s_ == s_]
+        if (best["step"] < max(np.sqrt(tol_), 1e-8) and i - best["episode"] >= drift_patience
+                and recent and min(recent) > 10 * max(best["step"], DRIFT_NOISE)):
+            stop_reason = "drift"
+            break
+
+    loop_seconds = time.perf_counter() - t_loop
+    warnings = [w for w in (pe.warning(METHOD),) if w]
+    n_run = len(hist["S"])
+    keep = best["episode"] if stop_reason == "drift" else n_run
+    history = {k: np.array(v[:keep]) for k, v in hist.items()}
+    taken = history["step"][np.isfinite(history["step"])]
+    last_step = float(taken[-1]) if taken.size else float("nan")
+    if stop_reason == "drift":
+        warnings.append(
+            f"{METHOD}: the iteration reached its accuracy floor (relative step {best['step']:.2e} at episode "
+            f"{keep}) and then drifted for {n_run - keep} episodes; stopped and returned episode {keep}, "
+            f"not a converged result (tolerance {tol_:.0e}); try a smaller alpha or --alpha auto")
+    elif stop_reason == "budget":
+        warnings.append(
+            f"{METHOD}: episode budget of {budget} reached before convergence (relative step "
+            f"{last_step:.2e} > tol {tol_:.0e}); the result is the last iterate; raise --episodes"
+            + ("" if auto else " or try --alpha auto"))
+    if prob.inner_capped:
+        warnings.append(f"{METHOD}: policy iteration hit its cap of {prob.inner_iterations} iterations in "
+                        f"{prob.inner_capped} solve(s)")
+    history.update({"S0": initial[0], "R0": initial[1], "P0": initial[2], "K0": initial[3]})
+    S_, R_, P_, K_ = (history[k][-1] for k in ("S", "R", "P", "K"))
+    diagnostics = {
+        "episodes": keep,
+        "episodes_run": n_run,
+        "stop_reason": stop_reason,
+        "final_step": last_step,
+        "tol": tol_,
+        "gain_error": float(history["gain_error"][-1]),
+        "initial_gain_error": E0,
+        "alpha": "auto" if auto else float(alpha),
+        "alpha_last": float(history["alpha"][-1]),
+        "alpha_shrinks": counts["alpha_shrinks"],
+        "step_shrinks": counts["step_shrinks"],
+        "rejections": rejections,
+        "newton_episodes": counts["newton"],
+        "plain_episodes": counts["plain"] if auto else keep,
+        "rejected_episodes": counts["rejected"],
+        "policy_iteration_solves": prob.pi_solves,
+        "persistent_excitation": pe.as_dict(),
+        "identifiability": ident,
+        "utility_samples": ur.count,
+        "utility_weight": float(opts["utility_weight"]),
+        "window": int(opts["window"]),
+        "gain_estimator": ke_source,
+        "K_hat": Ke,
+        "S0": S, "R0": R,
+        "projected": bool(project),
+        "min_eig_S": float(np.linalg.eigvalsh(S_).min()),
+        "min_eig_R": float(np.linalg.eigvalsh(R_).min()),
+    }
+    if system is not None:
+        try:
+            from ..lqr import lqr
+
+            K_lqr, _ = lqr(system, S_, R_)
+            diagnostics["lqr_gain_error"] = gain_error(K_lqr, Ke)
+        except Exception as exc:  # an indefinite recovered S: report, do not fail the fit
+            diagnostics["lqr_gain_error"] = None
+            warnings.append(f"{METHOD}: LQR re-solve of the recovered cost failed ({exc})")
+    seconds = time.perf_counter() - t_start
+    diagnostics["setup_seconds"] = seconds - loop_seconds
+    diagnostics["seconds_per_episode"] = loop_seconds / max(n_run, 1)
+    return IOCResult(METHOD, S_, R_, P_, K_, converged=converged, iterations=keep, seconds=seconds,
+                     warnings=warnings, diagnostics=diagnostics, history=history)
+
+
+def cli_kwargs(args) -> dict:
+    """Map parsed ``ioc fit`` arguments to :func:`fit_hippocampal` keywords."""
+    from ..cli import parse_matrix
+
+    out = {}
+    if getattr(args, "alpha", None) is not None:
+        out["alpha"] = args.alpha
+    for attr in ("episodes", "tol", "window"):
+        if getattr(args, attr, None) is not None:
+            out[attr] = getattr(args, attr)
+    if getattr(args, "gain_estimator", None) is not None:
+        out["gain_estimator"] = args.gain_estimator
+    for attr in ("S0", "R0"):
+        text = getattr(args, attr, None)
+        if text is not None:
+            out[attr] = parse_matrix(text, attr)
+    return out

@@ -1,0 +1,328 @@
+"""The paper's hippocampal learning algorithm (DESIGN §3.1, issue 3)."""
+
+import json
+
+import numpy as np
+import pytest
+from conftest import assert_one_error_line, run_cli
+
+import ioc
+from ioc.errors import DivergenceError, InputError, NotIdentifiableError, NotPersistentlyExcitingError
+from ioc.io import write_csv
+from ioc.linalg import relative_error
+from ioc.methods.hippocampal import DEFAULTS, cli_kwargs, fit_hippocampal
+from ioc.model import Dataset, Trajectory
+
+RESULT_KEYS = {"method", "S", "R", "P", "K", "converged", "iterations", "seconds", "warnings", "diagnostics"}
+
+
+@pytest.fixture(scope="module")
+def data():
+    names = ("f16-diagonal", "f16-nondiagonal", "f16-diagonal-expert-utility", "f16-nondiagonal-expert-utility",
+             "cartpole-unstable")
+    return {name: ioc.get_scenario(name).dataset() for name in names}
+
+
+@pytest.fixture(scope="module")
+def fits(data):
+    return {name: fit_hippocampal(data[name]) for name in ("f16-diagonal", "f16-nondiagonal")}
+
+
+def _no_probe(ds):
+    return Dataset(tuple(tr for tr in ds if not tr.is_exploratory))
+
+
+@pytest.mark.parametrize("name", ["f16-diagonal", "f16-nondiagonal"])
+def test_recovers_the_paper_costs(fits, name):
+    truth = ioc.get_scenario(name).truth()
+    res = fits[name]
+    assert res.converged and res.method == "hippocampal"
+    assert relative_error(res.S, truth["S"]) <= 1e-6
+    assert relative_error(res.R, truth["R"]) <= 1e-6
+    assert relative_error(res.P, truth["P"]) <= 1e-6
+    assert res.warnings == []
+
+
+@pytest.mark.parametrize("name", ["f16-diagonal", "f16-nondiagonal"])
+def test_lqr_of_the_recovered_cost_gives_back_the_expert_gain(fits, data, name):
+    sc = ioc.get_scenario(name)
+    res = fits[name]
+    K, _ = ioc.lqr(sc.system, res.S, res.R)
+    assert ioc.gain_error(K, sc.truth()["K"]) <= 1e-6
+    assert ioc.gain_error(K, ioc.estimate_gain(data[name])) <= 1e-6
+    # the result's own gain (PI at the recovered cost) is the expert gain too
+    assert ioc.gain_error(res.K, sc.truth()["K"]) <= 1e-6
+
+
+def test_history_has_one_entry_per_episode_and_ends_at_the_result(fits):
+    res = fits["f16-nondiagonal"]
+    n, m = 3, 1
+    for key, shape in (("S", (n, n)), ("R", (m, m)), ("P", (n, n)), ("K", (m, n))):
+        assert res.history[key].shape == (res.iterations, *shape)
+        np.testing.assert_array_equal(res.history[key][-1], res[key])
+    for key in ("gain_error", "step", "alpha"):
+        assert res.history[key].shape == (res.iterations,)
+    assert res.diagnostics["episodes"] == res.iterations
+    assert res.history["step"][-1] < res.diagnostics["tol"]
+    assert res.diagnostics["gain_error"] == res.history["gain_error"][-1]
+    assert res.diagnostics["persistent_excitation"] == {**res.diagnostics["persistent_excitation"],
+                                                        "rank": 9, "needed": 9}
+
+
+def test_no_probe_raises_the_persistent_excitation_error(data):
+    with pytest.raises(NotPersistentlyExcitingError) as info:
+        fit_hippocampal(_no_probe(data["f16-diagonal"]))
+    assert (info.value.rank, info.value.needed) == (6, 9)
+    assert "rank 6 of 9" in str(info.value) and "probing signal" in str(info.value)
+
+
+def test_no_probe_through_the_cli_is_exit_3(capsys, tmp_path, data):
+    path = tmp_path / "expert.csv"
+    write_csv(_no_probe(data["f16-diagonal"]), path)
+    code, out, err = run_cli(capsys, "fit", path, "--method", "hippocampal")
+    assert code == 3
+    assert_one_error_line(err)
+    assert "not persistently exciting" in err and "6 of 9" in err
+
+
+def test_without_utility_the_cost_is_not_identifiable(data):
+    ds = Dataset(tuple(Trajectory(tr.t, tr.X, tr.U, tr.V, None, tr.name) for tr in data["f16-diagonal"]))
+    with pytest.raises(NotIdentifiableError) as info:
+        fit_hippocampal(ds)
+    # 3 (costs with the same gain, DESIGN §4) + 1 (scale)
+    assert info.value.dimension == 4
+
+
+def test_too_few_utility_samples_are_not_identifiable(data):
+    ds = data["f16-diagonal"]
+    expl = ds[1]
+    xi = np.full(expl.k, np.nan)
+    xi[:3] = expl.xi[:3]
+    few = Dataset((Trajectory(ds[0].t, ds[0].X, ds[0].U), Trajectory(expl.t, expl.X, expl.U, expl.V, xi)))
+    with pytest.raises(NotIdentifiableError, match="3 utility samples"):
+        fit_hippocampal(few)
+
+
+def test_small_budget_reports_not_converged_and_a_decreasing_error(data):
+    name = "f16-nondiagonal-expert-utility"
+    res = fit_hippocampal(data[name], episodes=40)
+    assert res.converged is False and res.iterations == 40
+    assert any("budget" in w for w in res.warnings)
+    assert res.diagnostics["stop_reason"] == "budget"
+    truth = ioc.get_scenario(name).truth()
+    err_S = np.array([relative_error(S, truth["S"]) for S in res.history["S"]])
+    # after the first few episodes both the gain error and the error of S decrease every episode
+    assert np.all(np.diff(res.history["gain_error"][5:]) < 0)
+    assert np.all(np.diff(err_S[5:]) < 0)
+
+
+def test_budget_hit_through_the_cli_is_exit_0(capsys, tmp_path, data):
+    path = tmp_path / "eu.csv"
+    out_json = tmp_path / "res.json"
+    write_csv(data["f16-nondiagonal-expert-utility"], path)
+    code, out, err = run_cli(capsys, "fit", path, "--method", "hippocampal", "--episodes", "10", "--json", out_json)
+    assert code == 0
+    res = json.loads(out_json.read_text())
+    assert res["converged"] is False and res["iterations"] == 10
+    assert any("budget" in w for w in res["warnings"])
+    assert "converged:  False" in out and "warning:" in out
+
+
+@pytest.mark.parametrize("alpha", [2.0, 50.0])
+def test_a_large_step_diverges_with_an_error_not_nan(data, alpha):
+    with pytest.raises(DivergenceError) as info:
+        fit_hippocampal(data["f16-diagonal-expert-utility"], alpha=alpha)
+    msg = str(info.value)
+    assert f"episode {info.value.episode}" in msg and "smaller alpha" in msg
+    assert "nan" not in msg.lower()
+
+
+def test_divergence_through_the_cli_is_exit_4(capsys, tmp_path, data):
+    path = tmp_path / "eu.csv"
+    write_csv(data["f16-diagonal-expert-utility"], path)
+    code, out, err = run_cli(capsys, "fit", path, "--method", "hippocampal", "--alpha", "2")
+    assert code == 4
+    assert_one_error_line(err)
+    assert "diverged at episode" in err and "nan" not in (out + err).lower()
+
+
+def test_cli_happy_path_writes_the_result_json(capsys, tmp_path, data):
+    path = tmp_path / "nd.csv"
+    out_json = tmp_path / "res.json"
+    write_csv(data["f16-nondiagonal"], path)
+    code, out, err = run_cli(capsys, "fit", path, "--method", "hippocampal", "--alpha", "0.5", "--S0", "1,1,1",
+                             "--R0", "0.8", "--json", out_json, "--quiet")
+    assert code == 0, err
+    assert "converged:  True" in out and "S =" in out and "R =" in out
+    res = json.loads(out_json.read_text())
+    assert set(res) == RESULT_KEYS
+    assert res["method"] == "hippocampal" and res["converged"] is True
+    assert isinstance(res["iterations"], int) and isinstance(res["seconds"], float)
+    truth = ioc.get_scenario("f16-nondiagonal").truth()
+    assert relative_error(np.array(res["S"]), truth["S"]) <= 1e-6
+    assert relative_error(np.array(res["R"]), truth["R"]) <= 1e-6
+    assert np.array(res["K"]).shape == (1, 3) and np.array(res["P"]).shape == (3, 3)
+    assert res["diagnostics"]["alpha"] == 0.5
+
+
+def _episodes_to(res, S_true, level=1e-4):
+    err = [relative_error(S, S_true) for S in res.history["S"]]
+    return next((k + 1 for k, e in enumerate(err) if e < level), None)
+
+
+def test_adaptive_step_needs_far_fewer_episodes(data):
+    name = "f16-nondiagonal-expert-utility"
+    truth = ioc.get_scenario(name).truth()
+    fixed = fit_hippocampal(data[name], episodes=200)
+    auto = fit_hippocampal(data[name], alpha="auto", episodes=200)
+    assert not fixed.converged and auto.converged
+    assert auto.iterations < 30
+    assert relative_error(auto.S, truth["S"]) <= 1e-6 and relative_error(auto.R, truth["R"]) <= 1e-6
+    assert relative_error(fixed.S, truth["S"]) > 1e-2
+    assert auto.diagnostics["alpha"] == "auto" and auto.diagnostics["newton_episodes"] > 0
+
+
+def test_adaptive_step_is_ten_times_faster_to_1e4_on_the_diagonal_expert_utility_case(data):
+    """Issue 3 item 5: episodes to a relative error of 1e-4 in S, every trial point counted."""
+    name = "f16-diagonal-expert-utility"
+    S_true = ioc.get_scenario(name).truth()["S"]
+    fixed = fit_hippocampal(data[name], episodes=150, tol=0.0)
+    auto = fit_hippocampal(data[name], alpha="auto")
+    n_fixed, n_auto = _episodes_to(fixed, S_true), _episodes_to(auto, S_true)
+    assert n_fixed is not None and n_auto is not None
+    assert n_fixed >= 10 * n_auto, (n_fixed, n_auto)
+
+
+def test_auto_counts_every_trial_point_as_an_episode(data):
+    """A rejected trial is an episode with its own history entry; at most one PI per episode."""
+    ds = data["f16-diagonal-expert-utility"]
+    res = fit_hippocampal(ds, alpha="auto", S0=0.1)  # the first Newton trial makes R indefinite
+    d, h = res.diagnostics, res.history
+    assert res.converged and d["rejected_episodes"] >= 1
+    assert res.iterations == len(h["S"]) == len(h["accepted"]) == d["newton_episodes"] + d["plain_episodes"] + \
+        d["rejected_episodes"]
+    # a trial whose R is indefinite is rejected before its PI and still counts as an episode
+    assert d["policy_iteration_solves"] <= res.iterations + 1
+    assert len(d["rejections"]) == d["rejected_episodes"]
+    rejected = np.nonzero(~h["accepted"])[0]
+    for k in rejected:  # the state stays where it was; the step of a rejected trial is not a step
+        before = h["S0"] if k == 0 else h["S"][k - 1]
+        assert np.array_equal(h["S"][k], before) and np.isnan(h["step"][k])
+    assert h["accepted"][-1] and np.array_equal(h["S"][-1], res.S)
+    # the fixed step counts the same way: one PI per episode
+    fixed = fit_hippocampal(ds, episodes=7)
+    assert fixed.diagnostics["policy_iteration_solves"] == 8 and fixed.history["accepted"].all()
+
+
+def test_adaptive_step_recovers_where_the_fixed_step_diverges(data):
+    """α = 1 diverges on the expert-utility data (DESIGN §4); the trust region on α does not."""
+    name = "f16-diagonal-expert-utility"
+    with pytest.raises(DivergenceError):
+        fit_hippocampal(data[name], alpha=1.0)
+    res = fit_hippocampal(data[name], alpha="auto")
+    assert res.converged
+    assert relative_error(res.S, ioc.get_scenario(name).truth()["S"]) <= 1e-6
+
+
+@pytest.mark.parametrize("alpha", [0.5, "auto"])
+def test_unstable_plant_stops_at_its_floor(data, alpha):
+    name = "cartpole-unstable"
+    truth = ioc.get_scenario(name).truth()
+    res = fit_hippocampal(data[name], alpha=alpha)
+    assert res.converged and res.iterations < 50
+    assert relative_error(res.S, truth["S"]) <= 1e-6 and relative_error(res.R, truth["R"]) <= 1e-6
+    assert np.isfinite(res.history["S"]).all()
+
+
+def test_options_projection_estimators_and_given_gain(data, fits):
+    ds = data["f16-diagonal"]
+    truth = ioc.get_scenario("f16-diagonal").truth()
+    proj = fit_hippocampal(ds, project=True)
+    np.testing.assert_allclose(proj.S, fits["f16-diagonal"].S, rtol=1e-9, atol=1e-9)
+    given = fit_hippocampal(ds, gain_estimator=truth["K"])
+    assert given.diagnostics["gain_estimator"] == "given"
+    assert relative_error(given.S, truth["S"]) <= 1e-6
+    tls = fit_hippocampal(ds, gain_estimator="tls")
+    assert relative_error(tls.S, truth["S"]) <= 1e-6
+    heavy = fit_hippocampal(ds, utility_weight=10.0, S0=2.0, R0=[[1.0]])
+    assert relative_error(heavy.S, truth["S"]) <= 1e-6
+    with pytest.raises(InputError):
+        fit_hippocampal(ds, gain_estimator=np.ones((2, 3)))
+    with pytest.raises(InputError):
+        fit_hippocampal(ds, alpha=-1.0)
+    with pytest.raises(InputError):
+        fit_hippocampal(ds, R0=-1.0)
+
+
+def test_callback_sees_every_episode(data):
+    calls = []
+    res = fit_hippocampal(data["f16-diagonal"], callback=lambda i, total, note="": calls.append((i, total)))
+    assert [c[0] for c in calls] == list(range(1, res.iterations + 1))
+    assert {c[1] for c in calls} == {DEFAULTS["episodes"]}
+
+
+def test_cli_kwargs_maps_the_options():
+    class Args:
+        alpha = "auto"
+        episodes = 7
+        tol = None
+        window = 12
+        gain_estimator = "tls"
+        S0 = "1,2,3"
+        R0 = "0.5"
+
+    kw = cli_kwargs(Args())
+    assert kw["alpha"] == "auto" and kw["episodes"] == 7 and kw["window"] == 12 and kw["gain_estimator"] == "tls"
+    np.testing.assert_array_equal(kw["S0"], np.diag([1.0, 2.0, 3.0]))
+    assert kw["R0"].shape == () and float(kw["R0"]) == 0.5
+    assert "tol" not in kw
+
+
+def test_convergence_figure_panels(fits):
+    from ioc.plots import plot_hippocampal_convergence, pyplot
+
+    res = fits["f16-nondiagonal"]
+    truth = ioc.get_scenario("f16-nondiagonal").truth()
+    plt = pyplot()
+    fig, (ax_c, ax_d) = plt.subplots(1, 2)
+    plot_hippocampal_convergence(ax_c, ax_d, res, truth)
+    assert ax_c.get_yscale() == "log" and len(ax_c.get_lines()) == 4
+    # episode 0 (the initial cost) to the last episode
+    x, y = ax_c.get_lines()[2].get_data()  # ||S_{i+1} - S_i||
+    np.testing.assert_allclose(y[-1], np.linalg.norm(res.history["S"][-1] - res.history["S"][-2], 2))
+    solid = [ln for ln in ax_d.get_lines() if ln.get_linestyle() == "-"]
+    dashed = [ln for ln in ax_d.get_lines() if ln.get_linestyle() == "--"]
+    assert len(solid) == len(dashed) == 7  # 6 elements of S (upper triangle) + R
+    x, y = solid[0].get_data()
+    assert x[0] == 0 and y[0] == 1.0 and x[-1] == res.iterations and y[-1] == res.S[0, 0]
+    plt.close(fig)
+
+
+def test_drift_after_the_floor_stops_and_returns_the_best_episode(data, monkeypatch):
+    """DESIGN §4: past its accuracy floor the fixed step can drift; the stopping rule catches it.
+
+    The drift is injected: after episode 8 the least-squares answer is pushed away by a
+    perturbation that grows geometrically (the tolerance is 0, so only the drift rule can stop).
+    """
+    import ioc.methods.hippocampal as hip
+
+    original = hip._Problem.extract
+    calls = {"n": 0}
+
+    def drifting(self, Pc, Kc):
+        S, R = original(self, Pc, Kc)
+        calls["n"] += 1
+        if calls["n"] > 8:
+            S = S + 1e-9 * 1.5 ** (calls["n"] - 8) * np.eye(S.shape[0])
+        return S, R
+
+    monkeypatch.setattr(hip._Problem, "extract", drifting)
+    res = fit_hippocampal(data["f16-diagonal"], tol=0.0, episodes=500, drift_patience=10)
+    assert res.diagnostics["stop_reason"] == "drift" and res.converged is False
+    assert res.diagnostics["episodes_run"] < 500 and res.iterations < res.diagnostics["episodes_run"]
+    assert any("drifted" in w for w in res.warnings)
+    np.testing.assert_array_equal(res.history["S"][-1], res.S)
+    assert res.history["S"].shape[0] == res.iterations
+    # the returned episode is the one with the smallest step, before the drift took over
+    assert res.history["step"][-1] == res.history["step"].min()
+    assert relative_error(res.S, ioc.get_scenario("f16-diagonal").truth()["S"]) <= 1e-6
