@@ -22,14 +22,17 @@ MAX_SAMPLES = {"trajectory": 20_000, "hippocampal": 1_000_000}
 N_GRID = (3, 6, 10, 20, 30)
 M_OF_N = {3: 1, 6: 2, 10: 2, 20: 4, 30: 5}
 SAMPLE_GRID = (1_000, 10_000, 100_000, 1_000_000)
+# The paper's fixed α = 0.5 diverges on many random plants; the adaptive step is timed instead.
+OPTIONS = {"hippocampal": {"alpha": "auto"}}
 
 
 def build_cases(methods, n_grid, sample_grid):
     cases = []
     for method in methods:
-        cases += [{"method": method, "n": n, "m": M_OF_N[n], "samples": 0, "seed": 0}
+        opts = OPTIONS.get(method, {})
+        cases += [{"method": method, "n": n, "m": M_OF_N[n], "samples": 0, "seed": 0, "options": opts}
                   for n in n_grid if n <= MAX_N.get(method, 30)]
-        cases += [{"method": method, "n": 3, "m": 1, "samples": k, "seed": 0}
+        cases += [{"method": method, "n": 3, "m": 1, "samples": k, "seed": 0, "options": opts}
                   for k in sample_grid if k <= MAX_SAMPLES.get(method, 10 ** 7)]
     return cases
 

@@ -41,7 +41,16 @@ from ..model import LinearSystem
 from ..moments import DEFAULT_WINDOW, utility_rows, window_moments
 from ..normalize import normalized
 from ..result import IOCResult
-from .sdp import MEMBER_RULE, NORMALIZATIONS, RESIDUAL_RULE, _parse_R_fixed, psd_clean, solve_problem, split_theta
+from .sdp import (
+    MEMBER_RULE,
+    NORMALIZATIONS,
+    RESIDUAL_RULE,
+    _parse_R_fixed,
+    member_objective,
+    psd_clean,
+    solve_problem,
+    split_theta,
+)
 
 __all__ = ["fit_oneshot", "cli_kwargs", "build_problem"]
 
@@ -93,12 +102,7 @@ def build_problem(M, b, n: int, m: int, *, affine=None, normalize=None, R_fixed=
         theta0, N = affine
         z = variables["z"] = cp.Variable(N.shape[1], name="z")
         constraints.append(theta == theta0 + N @ z)
-        if normalize == "priess":
-            objective = alpha
-        elif normalize == "fixed":
-            objective = cp.sum_squares(S)
-        else:
-            objective = cp.sum_squares(S) + cp.sum_squares(R)
+        objective = member_objective(normalize, alpha, S, R)
     return cp.Problem(cp.Minimize(objective), constraints), variables
 
 

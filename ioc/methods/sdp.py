@@ -163,12 +163,7 @@ def build_problem(A, B, K, *, utility=None, affine=None, mode="exact", normalize
         theta0, N = affine
         z = variables["z"] = cp.Variable(N.shape[1], name="z")
         constraints.append(theta == theta0 + N @ z)
-        if normalize == "priess":
-            objective = alpha
-        elif normalize == "fixed":
-            objective = cp.sum_squares(S_orig)
-        else:
-            objective = cp.sum_squares(S_orig) + cp.sum_squares(R_orig)
+        objective = member_objective(normalize, alpha, S_orig, R_orig)
     else:
         # Residual mode: (2) only defines S, so it is imposed; (1) and (3) are minimised.
         constraints.append(E2 == 0)
@@ -176,6 +171,21 @@ def build_problem(A, B, K, *, utility=None, affine=None, mode="exact", normalize
         if has_utility:
             objective = objective + weights[1] * cp.sum_squares(E3)
     return cp.Problem(cp.Minimize(objective), constraints), variables
+
+
+def member_objective(normalize, alpha, S, R):
+    """Which member of an undetermined family to return (see ``MEMBER_RULE``).
+
+    Priess: the smallest bound ``alpha`` on ``S, R`` (the condition-number objective, with
+    ``R ⪰ I``); a fixed ``R``: the smallest ``S``; otherwise the smallest ``(S, R)``.
+    """
+    import cvxpy as cp
+
+    if normalize == "priess":
+        return alpha
+    if normalize == "fixed":
+        return cp.sum_squares(S)
+    return cp.sum_squares(S) + cp.sum_squares(R)
 
 
 def solve_problem(problem, solver=None, solver_options=None, method="sdp"):
