@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import InputError, NotIdentifiableError
+from .linalg import qr_reduce
 from .model import Dataset
 
 __all__ = ["estimate_gain", "noise_level", "GAIN_ESTIMATORS"]
@@ -35,29 +36,31 @@ def estimate_gain(dataset: Dataset, method: str = "ls") -> np.ndarray:
     NotIdentifiableError
         When the states do not span all directions (``X'X`` singular).
     """
-    X, U, V = dataset.stacked("X", "U", "V")
-    Ue = U - V
+    if method not in GAIN_ESTIMATORS:
+        raise InputError(f"gain estimator must be one of {GAIN_ESTIMATORS}, got {method!r}")
     n = dataset.n
-    sv = np.linalg.svd(X, compute_uv=False)
-    if sv[-1] <= max(X.shape) * np.finfo(float).eps * sv[0]:
+    # One tall-skinny QR of [X, U - V]: both estimators are exact on its triangular factor
+    # (Z = Q Rz), so the samples are read once and no SVD of a million-row matrix is formed.
+    Rz = qr_reduce(np.hstack([tr.X, tr.expert_input]) for tr in dataset)
+    sv = np.linalg.svd(Rz[:, :n], compute_uv=False)
+    k = dataset.n_samples
+    rank = int(np.sum(sv > k * np.finfo(float).eps * sv.max())) if sv.size and sv.max() > 0 else 0
+    if rank < n:
         raise NotIdentifiableError(
-            f"the states span only {int((sv > max(X.shape) * np.finfo(float).eps * sv[0]).sum())} of {n} "
-            "directions, so the expert gain cannot be estimated; record trajectories from more initial states")
+            f"the states span only {rank} of {n} directions, so the expert gain cannot be estimated; "
+            "record trajectories from more initial states")
     if method == "ls":
-        Kt, *_ = np.linalg.lstsq(X, -Ue, rcond=None)
+        Kt, *_ = np.linalg.lstsq(Rz[:, :n], -Rz[:, n:], rcond=None)
         return Kt.T
-    if method == "tls":
-        Z = np.hstack([X, Ue])
-        scale = noise_level(dataset)
-        rms = np.sqrt(np.mean(Z ** 2, axis=0))
-        scale = np.where(scale > 1e-9 * rms, scale, np.where(rms > 0, rms, 1.0))
-        _, _, Vt = np.linalg.svd(Z / scale, full_matrices=False)
-        N = Vt[n:].T / scale[:, None]  # null directions in original units, (n+m, m)
-        top, bot = N[:n], N[n:]
-        # columns of [K'; I] span the null space: K' = top · bot⁻¹
-        Kt = np.linalg.solve(bot.T, top.T).T
-        return Kt.T
-    raise InputError(f"gain estimator must be one of {GAIN_ESTIMATORS}, got {method!r}")
+    scale = noise_level(dataset)
+    rms = np.linalg.norm(Rz, axis=0) / np.sqrt(k)  # column RMS of Z
+    scale = np.where(scale > 1e-9 * rms, scale, np.where(rms > 0, rms, 1.0))
+    _, _, Vt = np.linalg.svd(Rz / scale, full_matrices=False)
+    N = Vt[n:].T / scale[:, None]  # null directions in original units, (n+m, m)
+    top, bot = N[:n], N[n:]
+    # columns of [K'; I] span the null space: K' = top · bot⁻¹
+    Kt = np.linalg.solve(bot.T, top.T).T
+    return Kt.T
 
 
 def noise_level(dataset: Dataset) -> np.ndarray:
