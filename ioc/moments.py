@@ -206,23 +206,36 @@ class UtilityRows:
         return qr_reduce((M[i:i + _CHUNK] for i in range(0, M.shape[0], _CHUNK)), out_cols=M.shape[1])
 
 
+def _quadratic_features(Y: np.ndarray, out: np.ndarray) -> None:
+    """``out[:, c] = svec coefficient of y y'`` for every row ``y`` of ``Y``, column by column.
+
+    Column-wise products of contiguous columns: no (k, p) temporaries beyond ``out`` itself.
+    """
+    YT = np.ascontiguousarray(Y.T)
+    for c, (i, j) in enumerate(zip(*triu(Y.shape[1]))):
+        np.multiply(YT[i], YT[j], out=out[:, c])
+        if i != j:
+            out[:, c] *= 2.0
+
+
 def utility_rows(dataset: Dataset) -> UtilityRows:
     """Collect the utility equations of the samples where ``xi`` is measured."""
     n, m = dataset.n, dataset.m
-    Fx, Fu, xi, expl = [], [], [], []
-    iu, ju = triu(n)
-    ku, lu = triu(m)
-    cx = np.where(iu == ju, 1.0, 2.0)
-    cu = np.where(ku == lu, 1.0, 2.0)
-    for tr in dataset.trajectories:
-        mask = tr.utility_mask
-        if not mask.any():
+    pn, pm = vech_size(n), vech_size(m)
+    masks = [tr.utility_mask for tr in dataset.trajectories]
+    q = int(sum(mk.sum() for mk in masks))
+    # Fortran order: each feature column is contiguous (fast to fill, and what LAPACK's QR reads).
+    Fx, Fu = np.empty((q, pn), order="F"), np.empty((q, pm), order="F")
+    xi, expl = np.empty(q), np.empty(q, bool)
+    row = 0
+    for tr, mask in zip(dataset.trajectories, masks):
+        k = int(mask.sum())
+        if not k:
             continue
-        X, U = tr.X[mask], tr.U[mask]
-        Fx.append(X[:, iu] * X[:, ju] * cx)
-        Fu.append(U[:, ku] * U[:, lu] * cu)
-        xi.append(tr.xi[mask])
-        expl.append(np.full(int(mask.sum()), tr.is_exploratory))
-    if not xi:
-        return UtilityRows(np.zeros((0, len(iu))), np.zeros((0, len(ku))), np.zeros(0), np.zeros(0, bool))
-    return UtilityRows(np.concatenate(Fx), np.concatenate(Fu), np.concatenate(xi), np.concatenate(expl))
+        sl = slice(row, row + k)
+        _quadratic_features(tr.X[mask], Fx[sl])
+        _quadratic_features(tr.U[mask], Fu[sl])
+        xi[sl] = tr.xi[mask]
+        expl[sl] = tr.is_exploratory
+        row += k
+    return UtilityRows(Fx, Fu, xi, expl)

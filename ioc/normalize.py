@@ -41,18 +41,23 @@ class Scaling:
 
     @classmethod
     def from_dataset(cls, dataset: Dataset) -> Scaling:
-        X, U = dataset.stacked("X", "U")
-        dx = _decade(np.sqrt(np.mean(X ** 2, axis=0)))
-        du = _decade(np.sqrt(np.mean(U ** 2, axis=0)))
+        k = dataset.n_samples
+        dx = _decade(np.sqrt(sum(np.einsum("ki,ki->i", tr.X, tr.X) for tr in dataset) / k))
+        du = _decade(np.sqrt(sum(np.einsum("ki,ki->i", tr.U, tr.U) for tr in dataset) / k))
         c = 1.0
         if dataset.has_utility:
             # The cost unit relative to the (scaled) quadratic forms it weighs, so that the scaled
             # S̃ and R̃ are of order one whatever the units of ξ: c ≈ rms(ξ) / mean(|x̃|² + |ũ|²).
-            (xi,) = dataset.stacked("xi")
-            ok = np.isfinite(xi)
-            size = np.mean(np.sum((X[ok] / dx) ** 2, axis=1) + np.sum((U[ok] / du) ** 2, axis=1))
+            xi2 = size = 0.0
+            q = 0
+            for tr in dataset:
+                ok = tr.utility_mask
+                if ok.any():
+                    xi2 += float(np.sum(tr.xi[ok] ** 2))
+                    size += float(np.sum((tr.X[ok] / dx) ** 2) + np.sum((tr.U[ok] / du) ** 2))
+                    q += int(ok.sum())
             if size > 0:
-                c = float(_decade(np.sqrt(np.mean(xi[ok] ** 2)) / size))
+                c = float(_decade(np.sqrt(xi2 / q) / (size / q)))
         return cls(dx, du, c)
 
     @property
