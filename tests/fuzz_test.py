@@ -6,6 +6,7 @@ Never a traceback, a hang or a NaN result. Inputs that once found a bug are kept
 
 import json
 import math
+import os
 import string
 from pathlib import Path
 
@@ -19,7 +20,8 @@ import ioc
 from ioc.io import read_csv, read_system
 
 CORPUS = Path(__file__).parent / "corpus"
-FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+FUZZ = settings(max_examples=int(os.environ.get("IOC_FUZZ_EXAMPLES", 60)), deadline=None,
+                suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 HEADER = ["trajectory", "t", "x1", "x2", "u1", "v1", "xi"]
 

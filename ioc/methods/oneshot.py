@@ -46,6 +46,7 @@ from .sdp import (
     NORMALIZATIONS,
     RESIDUAL_RULE,
     _parse_R_fixed,
+    cost_variables,
     member_objective,
     psd_clean,
     solve_problem,
@@ -76,12 +77,7 @@ def build_problem(M, b, n: int, m: int, *, affine=None, normalize=None, R_fixed=
     """
     import cvxpy as cp
 
-    P = cp.Variable((n, n), symmetric=True, name="P")
-    S = cp.Variable((n, n), symmetric=True, name="S")
-    R = cp.Variable((m, m), symmetric=True, name="R")
-    iu, ju = np.triu_indices(n)
-    ku, lu = np.triu_indices(m)
-    theta = cp.hstack([P[iu, ju], S[iu, ju], R[ku, lu]])
+    P, S, R, theta = cost_variables(n, m)
     residual = M @ theta - b                                  # (1) windows and (2) utility rows, stacked
     constraints = [S >> 0, R >> eps * np.eye(m), P >> 0]      # (3)
     variables = {"P": P, "S": S, "R": R}

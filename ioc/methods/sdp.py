@@ -46,7 +46,7 @@ from ..identifiability import (
     theta_scaling,
     undetermined_from_gain,
 )
-from ..linalg import sym, unvech, vech_size
+from ..linalg import sym, triu, unvech, vech_size
 from ..lqr import gain_error, lqr
 from ..model import LinearSystem, as_matrix
 from ..moments import utility_rows
@@ -128,12 +128,7 @@ def build_problem(A, B, K, *, utility=None, affine=None, mode="exact", normalize
 
     n, m = B.shape
     d, e = (np.ones(n), np.ones(m)) if scales is None else scales
-    P = cp.Variable((n, n), symmetric=True, name="P")
-    S = cp.Variable((n, n), symmetric=True, name="S")
-    R = cp.Variable((m, m), symmetric=True, name="R")
-    iu, ju = np.triu_indices(n)
-    ku, lu = np.triu_indices(m)
-    theta = cp.hstack([P[iu, ju], S[iu, ju], R[ku, lu]])
+    P, S, R, theta = cost_variables(n, m)
     S_orig = cp.multiply(S, 1.0 / np.outer(d, d))       # S = D⁻¹ S_b D⁻¹
     R_orig = cp.multiply(R, 1.0 / np.outer(e, e))       # R = E⁻¹ R_b E⁻¹
     D2, E2m = np.diag(d ** 2), np.diag(e ** 2)
@@ -171,6 +166,18 @@ def build_problem(A, B, K, *, utility=None, affine=None, mode="exact", normalize
         if has_utility:
             objective = objective + weights[1] * cp.sum_squares(E3)
     return cp.Problem(cp.Minimize(objective), constraints), variables
+
+
+def cost_variables(n: int, m: int):
+    """CVXPY variables ``P, S, R`` (symmetric) and ``θ = [vech P, vech S, vech R]`` over them."""
+    import cvxpy as cp
+
+    P = cp.Variable((n, n), symmetric=True, name="P")
+    S = cp.Variable((n, n), symmetric=True, name="S")
+    R = cp.Variable((m, m), symmetric=True, name="R")
+    iu, ju = triu(n)
+    ku, lu = triu(m)
+    return P, S, R, cp.hstack([P[iu, ju], S[iu, ju], R[ku, lu]])
 
 
 def member_objective(normalize, alpha, S, R):
