@@ -11,6 +11,7 @@ import argparse
 import json
 import os
 import sys
+import warnings
 
 import numpy as np
 
@@ -220,7 +221,11 @@ def main(argv=None) -> int:
     """Entry point; returns the exit code."""
     try:
         args = build_parser().parse_args(argv)
-        return COMMANDS[args.command](args)
+        # Floating-point warnings would break the one-line error contract; what they signal
+        # (non-finite results, failed solves) is caught and reported as an error instead.
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return COMMANDS[args.command](args)
     except IOCError as exc:
         if os.environ.get("IOC_DEBUG"):
             raise

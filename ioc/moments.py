@@ -238,4 +238,7 @@ def utility_rows(dataset: Dataset) -> UtilityRows:
         xi[sl] = tr.xi[mask]
         expl[sl] = tr.is_exploratory
         row += k
+    if q and not np.any(xi) and np.any(Fu):
+        raise InputError(f"all {q} measured utility samples are zero although the inputs are not; no cost with "
+                         "R positive definite gives that (is the xi column filled in?)")
     return UtilityRows(Fx, Fu, xi, expl)

@@ -16,11 +16,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import SolverError
 from .model import Dataset, LinearSystem, Trajectory
 
 __all__ = ["Scaling", "normalized"]
 
 _LOW, _HIGH = 1e-2, 1e2
+
+
+def _rms(arrays, axis=0):
+    """Root mean square over rows of a sequence of arrays, safe against over- and underflow."""
+    arrays = [np.asarray(a, float) for a in arrays]
+    big = np.max([np.abs(a).max(axis=axis) for a in arrays], axis=0)
+    big = np.where(np.isfinite(big) & (big > 0), big, 1.0)
+    k = sum(a.shape[0] for a in arrays)
+    return big * np.sqrt(sum(np.sum((a / big) ** 2, axis=axis) for a in arrays) / k)
 
 
 def _decade(rms):
@@ -41,23 +51,17 @@ class Scaling:
 
     @classmethod
     def from_dataset(cls, dataset: Dataset) -> Scaling:
-        k = dataset.n_samples
-        dx = _decade(np.sqrt(sum(np.einsum("ki,ki->i", tr.X, tr.X) for tr in dataset) / k))
-        du = _decade(np.sqrt(sum(np.einsum("ki,ki->i", tr.U, tr.U) for tr in dataset) / k))
+        dx = _decade(_rms([tr.X for tr in dataset]))
+        du = _decade(_rms([tr.U for tr in dataset]))
         c = 1.0
         if dataset.has_utility:
             # The cost unit relative to the (scaled) quadratic forms it weighs, so that the scaled
             # S̃ and R̃ are of order one whatever the units of ξ: c ≈ rms(ξ) / mean(|x̃|² + |ũ|²).
-            xi2 = size = 0.0
-            q = 0
-            for tr in dataset:
-                ok = tr.utility_mask
-                if ok.any():
-                    xi2 += float(np.sum(tr.xi[ok] ** 2))
-                    size += float(np.sum((tr.X[ok] / dx) ** 2) + np.sum((tr.U[ok] / du) ** 2))
-                    q += int(ok.sum())
-            if size > 0:
-                c = float(_decade(np.sqrt(xi2 / q) / (size / q)))
+            rows = [(tr.xi[m], tr.X[m] / dx, tr.U[m] / du) for tr in dataset for m in [tr.utility_mask] if m.any()]
+            xi_rms = float(_rms([r[0] for r in rows]))
+            size = float(np.mean(np.concatenate([np.sum(x ** 2, axis=1) + np.sum(u ** 2, axis=1) for _, x, u in rows])))
+            if size > 0 and xi_rms > 0 and np.isfinite(xi_rms / size):
+                c = float(_decade(xi_rms / size))
         return cls(dx, du, c)
 
     @property
@@ -104,6 +108,28 @@ _INPUT_OPTIONS = ("R0", "R_fixed")
 _GAIN_OPTIONS = ("K", "gain")
 
 
+_NUMERICAL_FAILURES = (np.linalg.LinAlgError, ZeroDivisionError, FloatingPointError, OverflowError)
+
+
+def _guarded(fit, *args, **options):
+    """Run ``fit``; a numerical breakdown inside it becomes a :class:`SolverError` (exit 4)."""
+    try:
+        return fit(*args, **options)
+    except _NUMERICAL_FAILURES as exc:
+        raise SolverError(f"{fit.__name__}: numerical failure ({type(exc).__name__}: {exc}); the data may be "
+                          "degenerate or badly scaled", status="numerical-failure") from None
+
+
+def _checked(result):
+    """Never hand back a non-finite matrix as a result."""
+    for key in ("S", "R", "K") + (("P",) if result.P is not None else ()):
+        if not np.all(np.isfinite(getattr(result, key))):
+            raise SolverError(f"{result.method}: the result has non-finite entries in {key}; nothing is returned "
+                              "(the data may be degenerate or outside the range of double precision)",
+                              status="non-finite")
+    return result
+
+
 def normalized(fit):
     """Run ``fit(dataset, system, **options)`` in normalised units and map the result back.
 
@@ -120,7 +146,7 @@ def normalized(fit):
             return fit(dataset, system, *args, **options)
         sc = Scaling.from_dataset(dataset)
         if sc.is_identity:
-            return fit(dataset, system, *args, **options)
+            return _checked(_guarded(fit, dataset, system, *args, **options))
         opts = dict(options)
         for key in _STATE_OPTIONS:
             if isinstance(opts.get(key), (np.ndarray, list, tuple, float, int)):
@@ -131,7 +157,7 @@ def normalized(fit):
         for key in _GAIN_OPTIONS:
             if isinstance(opts.get(key), (np.ndarray, list, tuple)):
                 opts[key] = sc.gain(opts[key])
-        result = fit(sc.dataset(dataset), sc.system(system), *args, **opts)
+        result = _guarded(fit, sc.dataset(dataset), sc.system(system), *args, **opts)
         result.S = sc.state_weight(result.S, inverse=True)
         result.R = sc.input_weight(result.R, inverse=True)
         if result.P is not None:
@@ -143,7 +169,7 @@ def normalized(fit):
                 hist[key] = np.stack([fn(h, inverse=True) for h in hist[key]])
         result.diagnostics["scaling"] = {"dx": sc.dx, "du": sc.du, "cost": sc.c,
                                          "note": "residuals and tolerances are in the scaled units"}
-        return result
+        return _checked(result)
 
     wrapper._ioc_normalized = True
     return wrapper

@@ -161,3 +161,44 @@ def test_corpus_regressions(path, tmp_path, capsys):
     _, err = capsys.readouterr()
     assert code == 2, err
     assert_one_error_line(err)
+
+
+EXTREMES = {  # (scale of x, of u, of xi): each once crashed a method or returned NaN (closing notes)
+    "tiny_x": (1e-160, 1.0, 1.0), "huge_x": (1e160, 1.0, 1.0), "tiny_all": (1e-150, 1e-150, 1e-300),
+    "huge_xi": (1.0, 1.0, 1e300), "zero_xi": (1.0, 1.0, 0.0),
+}
+
+
+@pytest.fixture(scope="module")
+def extreme_files(tmp_path_factory):
+    from ioc.io import write_csv, write_system
+
+    out = tmp_path_factory.mktemp("extremes")
+    sc = ioc.get_scenario("f16-nondiagonal")
+    ds = sc.dataset()
+    write_system(sc.system, out / "s.json")
+    for name, (cx, cu, cxi) in EXTREMES.items():
+        trajs = [ioc.Trajectory(tr.t, tr.X * cx, tr.U * cu, None if tr.V is None else tr.V * cu, tr.xi * cxi,
+                                name=tr.name) for tr in ds]
+        write_csv(ioc.Dataset(tuple(trajs)), out / f"{name}.csv")
+    return out
+
+
+@pytest.mark.parametrize("case", sorted(EXTREMES))
+@pytest.mark.parametrize("method", ["oneshot", "hippocampal", "utility-ls", "sdp", "trajectory"])
+def test_extreme_values_end_in_an_answer_or_one_clean_error(case, method, extreme_files, tmp_path, capsys):
+    from ioc.cli import main
+
+    argv = ["fit", str(extreme_files / f"{case}.csv"), "--method", method, "--json", str(tmp_path / "r.json"),
+            "--quiet", "--system", str(extreme_files / "s.json")]
+    if method == "hippocampal":
+        argv += ["--alpha", "auto"]
+    code = main(argv)
+    _, err = capsys.readouterr()
+    assert code in (0, 2, 3, 4), err  # never 1, an internal error
+    if code:
+        assert_one_error_line(err)
+    else:
+        result = json.loads((tmp_path / "r.json").read_text())
+        for key in ("S", "R", "K"):
+            assert np.isfinite(np.array(result[key], float)).all()

@@ -226,6 +226,10 @@ def solve_problem(problem, solver=None, solver_options=None, method="sdp"):
             status, error = problem.status, None
         except cp.error.SolverError as exc:
             status, error = "solver_error", exc
+        except ValueError as exc:  # CVXPY's check of the problem data (NaN or Inf after scaling)
+            raise SolverError(f"{method}: the cone program's data are not finite ({exc}); the data or the "
+                              "system may be badly scaled or inconsistent with each other",
+                              status="invalid_data") from None
         if status in ("optimal", "infeasible", "unbounded"):
             break
     if error is not None:
@@ -473,7 +477,7 @@ def fit_sdp(dataset, system=None, *, callback=None, gain=None, gain_estimator: s
             callback(2, 3, "residual-mode cone program")
         # Residual weights: each residual relative to the size of its terms.
         w1 = 1.0 / (scale_R * max(np.linalg.norm(Kb), 1e-300)) ** 2
-        w3 = 1.0 / max(np.linalg.norm(Ru_b[:, -1]), 1e-300) ** 2 if has_utility else 0.0
+        w3 = 1.0 / max(np.linalg.norm(Ru_b[:, -1]) ** 2, 1e-300) if has_utility else 0.0
         problem, var = build_problem(Ab, Bb, Kb, utility=Ru_b, mode="residual", normalize=normalize,
                                      R_fixed=R_fixed, eps=eps * scale_R, scales=(d, e), weights=(w1, w3))
         status, solve_seconds = solve_problem(problem, solver, solver_options)
