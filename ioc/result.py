@@ -87,7 +87,8 @@ class IOCResult:
             lines = [
                 f"method:     {self.method}",
                 f"converged:  {self.converged}",
-                f"iterations: {self.iterations if self.iterations is not None else '-'}",
+                f"{'episodes:  ' if self.method == 'hippocampal' else 'iterations:'} "
+                f"{self.iterations if self.iterations is not None else '-'}",
                 f"seconds:    {self.seconds:.3f}",
                 "S =", _indent(np.array2string(np.asarray(self.S))),
                 "R =", _indent(np.array2string(np.asarray(self.R))),
