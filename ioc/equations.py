@@ -27,7 +27,7 @@ import numpy as np
 from .linalg import sym, triu, vech, vech_size
 
 __all__ = ["feature_size", "functional", "p_columns", "s_columns", "r_columns", "kplus_columns",
-           "policy_evaluation_system", "cost_extraction_system", "fixed_point_system", "solve_reduced"]
+           "policy_evaluation_system", "cost_extraction_system", "fixed_point_system"]
 
 
 def feature_size(n: int, m: int) -> int:
@@ -119,15 +119,3 @@ def fixed_point_system(K):
     K = np.asarray(K, float)
     m, n = K.shape
     return np.hstack([p_columns(n, m), s_columns(n, m), r_columns(K)])
-
-
-def solve_reduced(blocks, rcond=None):
-    """Least squares ``min Σ ||M_b θ - y_b||²`` over stacked ``(M_b, y_b)`` blocks.
-
-    Returns ``(θ, singular values of the stacked matrix)``. Blocks are small (reduced) so
-    this is cheap; callers weight blocks before passing them.
-    """
-    M = np.vstack([b[0] for b in blocks])
-    y = np.concatenate([b[1] for b in blocks])
-    theta, _, _, sv = np.linalg.lstsq(M, y, rcond=rcond)
-    return theta, sv

@@ -474,13 +474,16 @@ class IdentifiabilityReport:
         return "\n".join(lines)
 
 
-def utility_rank(rows, rtol: float = DATA_RTOL) -> RankReport:
-    """Rank of the utility regressor ``[vech-features of xx', uu']`` against ``n(n+1)/2 + m(m+1)/2``."""
-    M = rows.matrix()
-    needed = M.shape[1]
-    if M.shape[0] == 0:
+def utility_rank(rows, rtol: float = DATA_RTOL, reduced=None) -> RankReport:
+    """Rank of the utility regressor ``[vech-features of xx', uu']`` against ``n(n+1)/2 + m(m+1)/2``.
+
+    ``reduced``: ``rows.reduced()`` when the caller already has it (the QR is not repeated).
+    """
+    needed = rows.Fx.shape[1] + rows.Fu.shape[1]
+    if rows.count == 0:
         return RankReport("utility regressor", 0, needed, np.zeros(0), float("inf"))
-    rank, sv, cond = numerical_rank(rows.reduced()[:, :-1], rtol=rtol)
+    Ru = rows.reduced() if reduced is None else reduced
+    rank, sv, cond = numerical_rank(Ru[:, :-1], rtol=rtol)
     return RankReport("utility regressor", rank, needed, sv, cond)
 
 
@@ -545,8 +548,8 @@ def identifiability_report(dataset=None, system=None, K=None, *, window: int = 1
 
         rows = utility_rows(dataset) if utility is None else utility
         if rows.count:
-            regressors["utility"] = utility_rank(rows)
             Ru = rows.reduced()
+            regressors["utility"] = utility_rank(rows, reduced=Ru)
         Rf = window_moments(dataset, window).reduced() if moments is None else moments
         regressors["policy-iteration"] = policy_iteration_rank(Rf, K)
         regressors["fixed-point"] = fixed_point_rank(Rf, K)

@@ -87,11 +87,6 @@ class WindowMoments:
         d = F.shape[1]
         return qr_reduce((F[i:i + _CHUNK] for i in range(0, F.shape[0], _CHUNK)), out_cols=d)
 
-    def split_features(self, coeff):
-        """Split a coefficient vector over :meth:`features` into its (dxx, Ixx, Ixu) parts."""
-        p = vech_size(self.n)
-        return coeff[:p], coeff[p:2 * p], coeff[2 * p:]
-
 
 def _quadrature_weights(t_win: np.ndarray, rule: str) -> np.ndarray:
     """Weights (w, L+1) of ``∫ f dτ ≈ Σ_j c_j f(t_j)`` over each window's samples."""

@@ -1,4 +1,4 @@
-"""Internal unit normalisation, so that data in any units give the same answer.
+"""Internal unit normalisation, so that data in extreme units stay within double precision.
 
 With ``x = Dx x̃``, ``u = Du ũ`` and ``ξ = c ξ̃`` the problem in scaled units has
 ``S̃ = Dx S Dx / c``, ``R̃ = Du R Du / c``, ``P̃ = Dx P Dx / c``, ``K̃ = Du⁻¹ K Dx`` and
@@ -6,7 +6,10 @@ With ``x = Dx x̃``, ``u = Du ũ`` and ``ξ = c ξ̃`` the problem in scaled uni
 units where every channel has an RMS near one (and ``c`` makes ``S̃, R̃`` of order one) and
 maps the answer back. Scales are powers
 of ten, and data already within [1e-2, 1e2] are left as they are, so well-scaled problems
-(the paper's F-16 among them) run exactly as written.
+(the paper's F-16 among them) run exactly as written. The convex and trajectory methods then
+give the same answer in any units; the hippocampal iteration's default start (S0 = I,
+R0 = 0.8 I) and fixed step α are not unit-free, so on the same data in other units it can
+need ``alpha="auto"`` or another start.
 """
 
 from __future__ import annotations
@@ -85,6 +88,8 @@ class Scaling:
         M = np.asarray(M, float)
         if M.ndim == 0:
             M = M * np.eye(self.dx.size)
+        elif M.ndim == 1:  # a vector means a diagonal, as the methods read it
+            M = np.diag(M)
         d = self.dx if not inverse else 1 / self.dx
         return M * np.outer(d, d) * (self.c if inverse else 1 / self.c)
 
@@ -92,12 +97,16 @@ class Scaling:
         M = np.asarray(M, float)
         if M.ndim == 0:
             M = M * np.eye(self.du.size)
+        elif M.ndim == 1:
+            M = np.diag(M)
         d = self.du if not inverse else 1 / self.du
         return M * np.outer(d, d) * (self.c if inverse else 1 / self.c)
 
     def gain(self, K, inverse=False):
         """``K̃ = Du⁻¹ K Dx`` (or back)."""
         K = np.asarray(K, float)
+        if K.ndim == 1 and K.size == self.du.size * self.dx.size:  # a flattened (m, n) gain
+            K = K.reshape(self.du.size, self.dx.size)
         if inverse:
             return K * self.du[:, None] / self.dx[None, :]
         return K / self.du[:, None] * self.dx[None, :]
@@ -105,7 +114,7 @@ class Scaling:
 
 _STATE_OPTIONS = ("S0",)
 _INPUT_OPTIONS = ("R0", "R_fixed")
-_GAIN_OPTIONS = ("K", "gain")
+_GAIN_OPTIONS = ("K", "gain", "gain_estimator")  # gain_estimator: a string or a given K̂ (hippocampal)
 
 
 _NUMERICAL_FAILURES = (np.linalg.LinAlgError, ZeroDivisionError, FloatingPointError, OverflowError)
@@ -134,9 +143,10 @@ def normalized(fit):
     """Run ``fit(dataset, system, **options)`` in normalised units and map the result back.
 
     Matrix options named ``S0`` (state weight), ``R0``/``R_fixed`` (input weight) and
-    ``K``/``gain`` (a given expert gain) are mapped into the scaled units; the result's
-    ``S``, ``R``, ``P``, ``K`` and the per-iteration history of the same names are mapped
-    back. ``rescale=False`` turns it off.
+    ``K``/``gain``/``gain_estimator`` (a given expert gain) are mapped into the scaled units
+    (scalars mean scalar·I, vectors diagonals); the result's ``S``, ``R``, ``P``, ``K``, the
+    per-iteration history of the same names and the history's episode-0 ``S0``, ``R0``,
+    ``P0``, ``K0`` are mapped back. ``rescale=False`` turns it off.
     """
 
     @functools.wraps(fit)
@@ -167,6 +177,9 @@ def normalized(fit):
         for key, fn in (("S", sc.state_weight), ("P", sc.state_weight), ("R", sc.input_weight), ("K", sc.gain)):
             if key in hist and hist[key] is not None and len(hist[key]):
                 hist[key] = np.stack([fn(h, inverse=True) for h in hist[key]])
+        for key, fn in (("S0", sc.state_weight), ("P0", sc.state_weight), ("R0", sc.input_weight), ("K0", sc.gain)):
+            if hist.get(key) is not None:  # single matrices (the episode-0 state)
+                hist[key] = fn(hist[key], inverse=True)
         result.diagnostics["scaling"] = {"dx": sc.dx, "du": sc.du, "cost": sc.c,
                                          "note": "residuals and tolerances are in the scaled units"}
         return _checked(result)

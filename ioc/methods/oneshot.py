@@ -45,10 +45,10 @@ from .sdp import (
     MEMBER_RULE,
     NORMALIZATIONS,
     RESIDUAL_RULE,
+    _cones_ok,
     _parse_R_fixed,
     cost_variables,
     member_objective,
-    psd_clean,
     solve_problem,
     split_theta,
 )
@@ -100,14 +100,6 @@ def build_problem(M, b, n: int, m: int, *, affine=None, normalize=None, R_fixed=
         constraints.append(theta == theta0 + N @ z)
         objective = member_objective(normalize, alpha, S, R)
     return cp.Problem(cp.Minimize(objective), constraints), variables
-
-
-def _valid(P, S, R, rtol):
-    S, s_lo = psd_clean(S, rtol)
-    P, p_lo = psd_clean(P, rtol)
-    wR = np.linalg.eigvalsh(R)
-    r_lo = float(wR.min() / max(np.abs(wR).max(), np.finfo(float).tiny))
-    return P, S, R, (s_lo >= -rtol and p_lo >= -rtol and r_lo > 1e-12), {"S": s_lo, "P": p_lo, "R": r_lo}
 
 
 @normalized
@@ -193,8 +185,7 @@ def fit_oneshot(dataset, system=None, *, callback=None, window: int = DEFAULT_WI
     Ru = rows.reduced() if rows.count else None
     moments_seconds = time.perf_counter() - t_m
     pe = check_persistent_excitation(dataset, Rf, K_hat, "oneshot")
-    if pe.warning("oneshot"):
-        warnings.append(pe.warning("oneshot"))
+    warnings += [w for w in (pe.warning("oneshot"),) if w]
     fp = fixed_point_rank(Rf, K_hat, rtol=rtol)
     has_utility = Ru is not None
     if callback:
@@ -288,7 +279,7 @@ def fit_oneshot(dataset, system=None, *, callback=None, window: int = DEFAULT_WI
     if P is not None:
         # Quadrature-limited data: a true S on the cone's boundary (singular) comes back with
         # eigenvalues of about -1e-7 relative; those are clipped, not treated as invalid.
-        P, S, R, ok, eig = _valid(P, S, R, max(rtol, 1e-8))
+        P, S, R, ok, eig = _cones_ok(P, S, R, max(rtol, 1e-8))
         diagnostics["min_eigenvalue_ratio"] = eig
         if used is None:
             used = "lstsq"
@@ -312,7 +303,7 @@ def fit_oneshot(dataset, system=None, *, callback=None, window: int = DEFAULT_WI
         if status == "optimal_inaccurate":
             warnings.append(f"{solver_name} reported optimal_inaccurate")
         P, S, R = (np.asarray(var[k].value, float) for k in ("P", "S", "R"))
-        P, S, R, ok, eig = _valid(P, S, R, 1e-6)
+        P, S, R, ok, eig = _cones_ok(P, S, R, 1e-6)
         diagnostics["min_eigenvalue_ratio"] = eig
         if not ok:
             raise SolverError(f"oneshot: the constrained problem returned a point outside the cones ({eig})",
@@ -320,6 +311,12 @@ def fit_oneshot(dataset, system=None, *, callback=None, window: int = DEFAULT_WI
         used = "constrained"
 
     if normalize == "fixed":
+        mismatch = np.linalg.norm(R - R_fixed) / np.linalg.norm(R_fixed)
+        diagnostics["R_fixed_mismatch"] = float(mismatch)
+        if mismatch > 1e-6:  # only the scale was set from R_fixed[0, 0]; the rest must agree
+            raise SolverError(f"oneshot: no cost with R = R_fixed reproduces the data (relative mismatch "
+                              f"{mismatch:.1e}); a fixed R is a restriction when m > 1 — use normalize='trace' "
+                              "or 'priess'", status="infeasible")
         R = R_fixed.copy()  # imposed; drop the solver's rounding
     if family > 0:
         rule = MEMBER_RULE[normalize] if used == "selected" else \

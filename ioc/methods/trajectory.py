@@ -196,7 +196,7 @@ def _shooting_groups(trajs, n, m, L):
 def _prepare(dataset, system, R_init, *, use_input, use_state, use_utility, L):
     """Balance the data and precompute every data-dependent quantity of the objective."""
     n, m = dataset.n, dataset.m
-    X, U, V = dataset.stacked("X", "U", "V")
+    X, U = dataset.stacked("X", "U")
     d, e = _rms(X), _rms(U)
     if use_utility:
         xi = np.concatenate([tr.xi[tr.utility_mask] for tr in dataset if tr.xi is not None])

@@ -72,7 +72,8 @@ def fit_utility_ls(dataset, system=None, *, callback=None, rtol: float = DATA_RT
     if rows.count == 0:
         raise NotIdentifiableError("utility-ls: not identifiable: no utility ξ is measured in the data "
                                    f"(the regression has {needed} unknowns and no equations)", dimension=needed)
-    report = utility_rank(rows, rtol=rtol)
+    Ru = rows.reduced()  # one QR of [Fx, Fu, -ξ], for the rank and the solve
+    report = utility_rank(rows, rtol=rtol, reduced=Ru)
     if not rows.exploratory.any():
         rank = min(report.rank, pn)
         raise NotIdentifiableError(
@@ -88,7 +89,6 @@ def fit_utility_ls(dataset, system=None, *, callback=None, rtol: float = DATA_RT
             dimension=needed - report.rank)
     if callback:
         callback(0, 1, "least squares")
-    Ru = rows.reduced()
     F = Ru[:, :-1]
     scale = np.linalg.norm(F, axis=0)
     scale[scale == 0] = 1.0
