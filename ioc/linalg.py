@@ -12,7 +12,7 @@ from functools import lru_cache
 import numpy as np
 
 __all__ = [
-    "triu",
+    "triu", "eig_floor",
     "sym", "vech", "unvech", "vech_size", "svec_coeff", "qr_reduce", "relative_error",
     "is_symmetric", "symmetrize_checked",
 ]
@@ -90,6 +90,18 @@ def qr_reduce(blocks, out_cols=None):
             raise ValueError("no rows to reduce")
         return np.zeros((0, out_cols))
     return Rf
+
+
+def eig_floor(M, floor=0.0):
+    """Nearest symmetric matrix (Frobenius) with eigenvalues at least ``floor``; ``(M, clipped?)``.
+
+    ``floor = 0`` projects onto the PSD cone; a positive floor keeps ``M`` positive definite.
+    """
+    M = sym(M)
+    w, V = np.linalg.eigh(M)
+    if w.min() >= floor:
+        return M, False
+    return sym((V * np.maximum(w, floor)) @ V.T), True
 
 
 def relative_error(estimate, truth) -> float:

@@ -60,7 +60,7 @@ from ..equations import cost_extraction_system, policy_evaluation_system
 from ..errors import DivergenceError, InputError, NotIdentifiableError
 from ..gain import GAIN_ESTIMATORS, estimate_gain
 from ..identifiability import check_persistent_excitation, combined_rank
-from ..linalg import sym, unvech, vech, vech_size
+from ..linalg import eig_floor, sym, unvech, vech, vech_size
 from ..lqr import gain_error
 from ..model import Dataset, LinearSystem, as_matrix
 from ..moments import DEFAULT_WINDOW, utility_rows, window_moments
@@ -253,12 +253,8 @@ def _contracting_map(prob, state):
 
 def _project(S, R):
     """S onto the PSD cone, R onto the PD cone (eigenvalues floored at 1e-8·max)."""
-    w, V = np.linalg.eigh(sym(S))
-    S = sym((V * np.maximum(w, 0.0)) @ V.T)
-    w, V = np.linalg.eigh(sym(R))
-    floor = 1e-8 * max(float(np.abs(w).max()), np.finfo(float).tiny)
-    R = sym((V * np.maximum(w, floor)) @ V.T)
-    return S, R
+    floor = 1e-8 * max(float(np.abs(np.linalg.eigvalsh(sym(R))).max()), np.finfo(float).tiny)
+    return eig_floor(S)[0], eig_floor(R, floor)[0]
 
 
 def _matrix_option(value, name, size):

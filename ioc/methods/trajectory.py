@@ -52,7 +52,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError, IOCError, NotIdentifiableError, SolverError
-from ..linalg import qr_reduce, sym, vech, vech_size
+from ..linalg import eig_floor, qr_reduce, sym, vech, vech_size
 from ..lqr import gain_error, lqr
 from ..model import Dataset, LinearSystem, Trajectory
 from ..moments import utility_rows
@@ -589,7 +589,7 @@ def _polish(prob, main, rescue=False):
             else:
                 r = int(np.sum(lam > 0))
                 Q = Q[:, ::-1]
-                face = _solve(prob, ("face", Q, r), _psd_part(free["St"]), free["xs"][free["lay"]["nSp"]:nth],
+                face = _solve(prob, ("face", Q, r), eig_floor(free["St"])[0], free["xs"][free["lay"]["nSp"]:nth],
                               free["xs"][nth:], bounded=False)
                 runs.append(face)
                 if face["status"] in _ACCEPTED:
@@ -631,11 +631,6 @@ def _default_matrix(value, k, name, default):
     return sym(M)
 
 
-def _psd_part(M, floor=0.0):
-    w, U = np.linalg.eigh(sym(M))
-    return sym((U * np.maximum(w, floor)) @ U.T)
-
-
 def _warm_start(dataset, system, mode, S0, R0):
     """``(S, R, note)``: the convex solution if asked for and available, else ``(S0, R0)``."""
     if mode in (None, False, "none"):
@@ -654,7 +649,7 @@ def _warm_start(dataset, system, mode, S0, R0):
             raise SolverError("non-finite S or R not positive definite")
     except (IOCError, ValueError, np.linalg.LinAlgError) as exc:
         return S0, R0, f"S0/R0 (convex warm start failed: {' '.join(str(exc).split())})"
-    return _psd_part(S), sym(R), "convex (sdp)"
+    return eig_floor(S)[0], sym(R), "convex (sdp)"
 
 
 # --------------------------------------------------------------------------------------------

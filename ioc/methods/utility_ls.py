@@ -16,7 +16,7 @@ import numpy as np
 from ..errors import NotIdentifiableError
 from ..gain import estimate_gain
 from ..identifiability import DATA_RTOL, utility_rank
-from ..linalg import unvech, vech_size
+from ..linalg import eig_floor, unvech, vech_size
 from ..lqr import lqr
 from ..model import LinearSystem
 from ..moments import utility_rows
@@ -24,14 +24,6 @@ from ..normalize import normalized
 from ..result import IOCResult
 
 __all__ = ["fit_utility_ls", "cli_kwargs"]
-
-
-def _project(M, floor):
-    """Nearest symmetric matrix with eigenvalues at least ``floor``; ``(M, clipped?)``."""
-    w, V = np.linalg.eigh(0.5 * (M + M.T))
-    if w.min() >= floor:
-        return 0.5 * (M + M.T), False
-    return (V * np.maximum(w, floor)) @ V.T, True
 
 
 @normalized
@@ -96,9 +88,9 @@ def fit_utility_ls(dataset, system=None, *, callback=None, rtol: float = DATA_RT
     theta = theta / scale
     S, R = unvech(theta[:pn], n), unvech(theta[pn:], m)
     warnings = []
-    S, clipped_S = _project(S, 0.0)
+    S, clipped_S = eig_floor(S, 0.0)
     R_floor = 1e-8 * max(np.abs(np.linalg.eigvalsh(R)).max(), 1e-300)
-    R, clipped_R = _project(R, R_floor)
+    R, clipped_R = eig_floor(R, R_floor)
     if clipped_S or clipped_R:
         warnings.append("the regression's estimate was not a valid cost (noisy utility); projected "
                         + " and ".join(x for x, c in (("S onto S ⪰ 0", clipped_S), ("R onto R ≻ 0", clipped_R)) if c))
