@@ -23,7 +23,7 @@ import numpy as np
 from .errors import InputError
 from .linalg import symmetrize_checked
 
-__all__ = ["LinearSystem", "QuadraticCost", "Trajectory", "Dataset", "as_matrix", "MIN_WINDOW"]
+__all__ = ["LinearSystem", "QuadraticCost", "Trajectory", "Dataset", "as_matrix", "matrix_option", "MIN_WINDOW"]
 
 #: Fewest sample intervals a window may span (one Simpson panel).
 MIN_WINDOW = 2
@@ -50,6 +50,16 @@ def as_matrix(value, name: str, *, shape=None, ndim=2, allow_nan=False) -> np.nd
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
         raise InputError(f"{name} has a non-finite value at index {idx}")
     return arr
+
+
+def matrix_option(value, name: str, size: int) -> np.ndarray:
+    """A square matrix option (``S0``, ``R0``, ``R_fixed``): scalar (times I), vector (diagonal) or matrix."""
+    arr = np.asarray(value, dtype=float) if not isinstance(value, np.ndarray) else value.astype(float)
+    if arr.ndim == 0:
+        arr = float(arr) * np.eye(size)
+    elif arr.ndim == 1:
+        arr = np.diag(arr)
+    return as_matrix(arr, name, shape=(size, size))
 
 
 @dataclass(frozen=True)

@@ -62,7 +62,7 @@ from ..gain import GAIN_ESTIMATORS, estimate_gain
 from ..identifiability import check_persistent_excitation, combined_rank
 from ..linalg import eig_floor, sym, unvech, vech, vech_size
 from ..lqr import gain_error
-from ..model import Dataset, LinearSystem, as_matrix
+from ..model import Dataset, LinearSystem, as_matrix, matrix_option
 from ..moments import DEFAULT_WINDOW, utility_rows, window_moments
 from ..result import IOCResult
 
@@ -257,17 +257,6 @@ def _project(S, R):
     return eig_floor(S)[0], eig_floor(R, floor)[0]
 
 
-def _matrix_option(value, name, size):
-    """``S0`` / ``R0`` / ``K_hat``-style option: scalar (times I), vector (diagonal) or matrix."""
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0:
-        arr = float(arr) * np.eye(size)
-    elif arr.ndim == 1:
-        arr = np.diag(arr)
-    arr = as_matrix(arr, name, shape=(size, size))
-    return arr
-
-
 def _check_options(alpha, episodes, tol, inner_iterations, inner_tol, utility_weight):
     if isinstance(alpha, str):
         if alpha != "auto":
@@ -411,8 +400,8 @@ def fit_hippocampal(dataset, system=None, *, callback=None, S0=None, R0=None, al
                    float(opts["utility_weight"]))
     n, m = dataset.n, dataset.m
     p = vech_size(n)
-    S = _matrix_option(np.eye(n) if S0 is None else S0, "S0", n)
-    R = _matrix_option(0.8 * np.eye(m) if R0 is None else R0, "R0", m)
+    S = matrix_option(np.eye(n) if S0 is None else S0, "S0", n)
+    R = matrix_option(0.8 * np.eye(m) if R0 is None else R0, "R0", m)
     S, R = sym(S), sym(R)
     if np.linalg.eigvalsh(R).min() <= 0:
         raise InputError("R0 must be positive definite")

@@ -48,7 +48,7 @@ from ..identifiability import (
 )
 from ..linalg import sym, triu, unvech, vech_size
 from ..lqr import gain_error, lqr
-from ..model import LinearSystem, as_matrix
+from ..model import LinearSystem, as_matrix, matrix_option
 from ..moments import utility_rows
 from ..normalize import normalized
 from ..result import IOCResult
@@ -256,12 +256,7 @@ def _normalisation_rows(n: int, m: int, normalize, R_fixed, has_utility: bool):
 
 
 def _parse_R_fixed(R_fixed, m: int):
-    R = np.asarray(R_fixed, dtype=float)
-    if R.ndim == 0:
-        R = float(R) * np.eye(m)
-    elif R.ndim == 1:
-        R = np.diag(R)
-    R = as_matrix(R, "R_fixed", shape=(m, m))
+    R = matrix_option(R_fixed, "R_fixed", m)
     if np.linalg.norm(R - R.T) > 1e-12 * np.linalg.norm(R):
         raise InputError("R_fixed must be symmetric")
     R = sym(R)

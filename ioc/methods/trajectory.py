@@ -54,7 +54,7 @@ import numpy as np
 from ..errors import InputError, IOCError, NotIdentifiableError, SolverError
 from ..linalg import eig_floor, qr_reduce, sym, vech, vech_size
 from ..lqr import gain_error, lqr
-from ..model import Dataset, LinearSystem, Trajectory
+from ..model import Dataset, LinearSystem, Trajectory, matrix_option
 from ..moments import utility_rows
 from ..result import IOCResult
 
@@ -618,19 +618,6 @@ def _polish(prob, main, rescue=False):
 # warm start
 # --------------------------------------------------------------------------------------------
 
-def _default_matrix(value, k, name, default):
-    if value is None:
-        return default * np.eye(k)
-    M = np.asarray(value, float)
-    if M.ndim == 0:
-        return float(M) * np.eye(k)
-    if M.shape != (k, k):
-        raise InputError(f"{name} must be a scalar or a {k}x{k} matrix, got shape {M.shape}")
-    if not np.isfinite(M).all():
-        raise InputError(f"{name} has non-finite entries")
-    return sym(M)
-
-
 def _warm_start(dataset, system, mode, S0, R0):
     """``(S, R, note)``: the convex solution if asked for and available, else ``(S0, R0)``."""
     if mode in (None, False, "none"):
@@ -785,9 +772,9 @@ def fit_trajectory(dataset, system=None, *, callback=None, objective="input", ut
     terms = [t for t in terms if w[t] > 0]
     if not terms:
         raise InputError("every objective term is switched off (all weights zero)")
-    S0 = _default_matrix(S0, n, "S0", 1.0)
-    R0 = _default_matrix(R0, m, "R0", 1.0)
-    Rfix = None if R_fixed is None else _default_matrix(R_fixed, m, "R_fixed", 1.0)
+    S0 = sym(matrix_option(1.0 if S0 is None else S0, "S0", n))
+    R0 = sym(matrix_option(1.0 if R0 is None else R0, "R0", m))
+    Rfix = None if R_fixed is None else sym(matrix_option(R_fixed, "R_fixed", m))
     if Rfix is not None and np.linalg.eigvalsh(Rfix).min() <= 0:
         raise InputError("R_fixed must be positive definite")
     progress = callback or (lambda i, total, note="": None)
