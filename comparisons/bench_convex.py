@@ -28,8 +28,6 @@ import numpy as np
 
 import ioc
 from ioc.linalg import relative_error
-from ioc.methods.oneshot import fit_oneshot
-from ioc.methods.sdp import fit_sdp
 from ioc.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset
 
 
@@ -87,12 +85,12 @@ def bench_sdp(quick):
             system, cost, ds = sc.system, sc.cost, sc.dataset()
         else:
             system, cost, ds = random_problem(n, m, seed=n)
-        fit_sdp(ds, system)  # warm-up (imports)
+        ioc.fit(ds, "sdp", system)  # warm-up (imports)
         reps = 1 if quick else 3
         times = []
         for _ in range(reps):
             t0 = time.perf_counter()
-            r = fit_sdp(ds, system)
+            r = ioc.fit(ds, "sdp", system)
             times.append(time.perf_counter() - t0)
         row = {"case": label, "n": system.n, "m": system.m, "seconds": min(times), "mode": r.diagnostics["mode"],
                "S_error": relative_error(r.S, cost.S), "R_error": relative_error(r.R, cost.R)}
@@ -102,7 +100,7 @@ def bench_sdp(quick):
         if not quick or system.n <= 20:
             K = cost.lqr(system)[0]
             t0 = time.perf_counter()
-            rk = fit_sdp(None, system, gain=K, normalize="trace")
+            rk = ioc.fit(None, "sdp", system, gain=K, normalize="trace")
             row.update({"cone_path_seconds": time.perf_counter() - t0,
                         "cone_path_gain_error": ioc.gain_error(rk.K, K),
                         "cone_path_family": rk.diagnostics["undetermined"]})
@@ -119,7 +117,6 @@ _ONESHOT_CHILD = r"""
 import json, resource, sys, time, tracemalloc
 import numpy as np
 import ioc
-from ioc.methods.oneshot import fit_oneshot
 from ioc.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset
 from ioc.linalg import relative_error
 k = int(sys.argv[1])
@@ -141,12 +138,12 @@ ds = ioc.Dataset(ds.trajectories)   # model-free: K from the estimated gain
 rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 tracemalloc.start()
 t0 = time.perf_counter()
-r = fit_oneshot(ds)
+r = ioc.fit(ds, "oneshot")
 sec = time.perf_counter() - t0
 _, peak = tracemalloc.get_traced_memory()
 tracemalloc.stop()
 t0 = time.perf_counter()
-r2 = fit_oneshot(ds)
+r2 = ioc.fit(ds, "oneshot")
 sec_untraced = time.perf_counter() - t0
 print(json.dumps({"samples": ds.n_samples, "seconds_traced": sec, "seconds": sec_untraced,
                   "moments_seconds": r2.diagnostics["moments_seconds"],
@@ -174,23 +171,22 @@ def bench_ratio(quick):
     if importlib.util.find_spec("ioc.methods.hippocampal") is None:
         print("hippocampal not available: ratio skipped")
         return None
-    from ioc.methods.hippocampal import fit_hippocampal
 
     sc = ioc.get_scenario("f16-nondiagonal-expert-utility")
     ds = sc.dataset()
-    fit_oneshot(ds)
+    ioc.fit(ds, "oneshot")
     t0 = time.perf_counter()
-    o = fit_oneshot(ds)
+    o = ioc.fit(ds, "oneshot")
     t_one = time.perf_counter() - t0
     e_one = relative_error(o.S, sc.cost.S)
     rows = []
     for alpha in (["auto"] if quick else ["auto", 0.5]):
-        h = fit_hippocampal(ds, alpha=alpha)
+        h = ioc.fit(ds, "hippocampal", alpha=alpha)
         errs = np.array([relative_error(S, sc.cost.S) for S in h.history["S"]])
         target = max(e_one, errs.min())
         first = int(np.argmax(errs <= target)) + 1
         t0 = time.perf_counter()
-        h2 = fit_hippocampal(ds, alpha=alpha, episodes=first)
+        h2 = ioc.fit(ds, "hippocampal", alpha=alpha, episodes=first)
         t_h = time.perf_counter() - t0
         rows.append({"alpha": alpha, "target_S_error": target, "episodes": first, "hippocampal_seconds": t_h,
                      "hippocampal_S_error": relative_error(h2.S, sc.cost.S), "oneshot_seconds": t_one,

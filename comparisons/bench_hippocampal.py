@@ -26,7 +26,6 @@ import numpy as np
 
 import ioc
 from ioc.linalg import relative_error
-from ioc.methods.hippocampal import fit_hippocampal
 from ioc.moments import DEFAULT_WINDOW
 from ioc.scenarios import F16_A, F16_B
 from ioc.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset
@@ -54,7 +53,7 @@ def per_episode(datasets, episodes, repeats=3):
     best = [(np.inf, np.inf, None) for _ in datasets]
     for _ in range(repeats):
         for k, ds in enumerate(datasets):
-            res = fit_hippocampal(ds, episodes=episodes, tol=0.0)
+            res = ioc.fit(ds, "hippocampal", episodes=episodes, tol=0.0)
             sec, setup = res.diagnostics["seconds_per_episode"], res.diagnostics["setup_seconds"]
             best[k] = (min(best[k][0], sec), min(best[k][1], setup), res)
     return best
@@ -80,7 +79,7 @@ def main(argv=None):
     ds = ioc.get_scenario("f16-nondiagonal").dataset()
     ((sec_ep, setup, _),) = per_episode([ds], 200 if args.quick else 1000)
     t0 = time.perf_counter()
-    full = fit_hippocampal(ds)
+    full = ioc.fit(ds, "hippocampal")
     full_s = time.perf_counter() - t0
     report["f16_nondiagonal"] = {"episodes_per_second": 1.0 / sec_ep, "seconds_per_episode": sec_ep,
                                  "setup_seconds": setup, "default_fit_seconds": full_s,
@@ -129,7 +128,7 @@ def main(argv=None):
         for label, alpha in (("fixed", 0.5), ("auto", "auto")):
             t0 = time.perf_counter()
             try:
-                res = fit_hippocampal(dsn, alpha=alpha, episodes=budget)
+                res = ioc.fit(dsn, "hippocampal", alpha=alpha, episodes=budget)
             except ioc.IOCError as exc:
                 entry[label] = {"error": str(exc)}
                 continue
@@ -138,7 +137,7 @@ def main(argv=None):
             hit_s = None
             if hit is not None:  # wall time of a run stopped right there (the same deterministic path)
                 t0 = time.perf_counter()
-                fit_hippocampal(dsn, alpha=alpha, episodes=hit, tol=0.0)
+                ioc.fit(dsn, "hippocampal", alpha=alpha, episodes=hit, tol=0.0)
                 hit_s = time.perf_counter() - t0
             d = res.diagnostics
             entry[label] = {"episodes_to_1e-4": hit, "seconds_to_1e-4": hit_s, "episodes": res.iterations,

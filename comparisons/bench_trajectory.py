@@ -28,7 +28,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import ioc  # noqa: E402
 from ioc.linalg import relative_error  # noqa: E402
-from ioc.methods.trajectory import fit_trajectory  # noqa: E402
 from ioc.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset  # noqa: E402
 
 OBJECTIVES = ("input", "state", "both")
@@ -65,7 +64,7 @@ def timed_fit(ds, system, cost, objective, reps):
     best = None
     for _ in range(reps):
         t0 = time.perf_counter()
-        r = fit_trajectory(ds, system, objective=objective)
+        r = ioc.fit(ds, "trajectory", system, objective=objective)
         total = time.perf_counter() - t0
         if best is None or total < best["total_seconds"]:
             d = r.diagnostics
@@ -85,7 +84,7 @@ def main(argv=None):
 
     reps = 1 if args.quick else 2
     sc = ioc.get_scenario("f16-nondiagonal")
-    fit_trajectory(sc.dataset(), sc.system, objective="input")  # warm-up: imports, CasADi plugins
+    ioc.fit(sc.dataset(), "trajectory", sc.system, objective="input")  # warm-up: imports, CasADi plugins
     sizes = []
     for label, (system, cost, ds), goal in (("n=3 m=1 (F-16)", (sc.system, sc.cost, sc.dataset()), 1.0),
                                            ("n=6 m=2 (random)", random_problem(), 10.0)):

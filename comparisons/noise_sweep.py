@@ -13,10 +13,11 @@ import sys
 from itertools import product
 
 import numpy as np
+from cases import noise_case
 from common import markdown_table, out_dir, quartiles, sweep_parser
 
 from ioc.methods import method_names
-from ioc.sweep import case_id, load_results, noise_case, run_cases
+from ioc.sweep import case_id, load_results, run_cases
 
 DEFAULT_METHODS = "oneshot,sdp,hippocampal,trajectory,utility-ls"
 

@@ -11,9 +11,10 @@ from __future__ import annotations
 import sys
 
 import numpy as np
+from cases import scaling_case
 from common import fit_slope, markdown_table, out_dir, sweep_parser
 
-from ioc.sweep import run_cases, scaling_case
+from ioc.sweep import run_cases
 
 METHODS = ("oneshot", "sdp", "hippocampal", "trajectory", "utility-ls")
 # Largest size each method is run at (the trajectory fit's NLP grows with the samples it fits).

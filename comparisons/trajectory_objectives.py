@@ -44,15 +44,13 @@ def specs(seed: int, count: int = 10):
 
 
 def run_case(noise, utility, seed):
-    from ioc.methods.sdp import fit_sdp
-    from ioc.methods.trajectory import fit_trajectory
 
     sc = ioc.get_scenario("f16-nondiagonal")
     truth = sc.truth()
     ds = simulate_dataset(sc.system, sc.cost, specs(seed), utility, noise=noise, seed=seed)
     rows = []
-    fits = [(obj, lambda obj=obj: fit_trajectory(ds, sc.system, objective=obj)) for obj in OBJECTIVES]
-    fits.append(("sdp", lambda: fit_sdp(ds, sc.system)))
+    fits = [(obj, lambda obj=obj: ioc.fit(ds, "trajectory", sc.system, objective=obj)) for obj in OBJECTIVES]
+    fits.append(("sdp", lambda: ioc.fit(ds, "sdp", sc.system)))
     for name, fit in fits:
         t0 = time.perf_counter()
         try:

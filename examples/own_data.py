@@ -16,7 +16,6 @@ import numpy as np
 import ioc
 from ioc.io import read_csv, write_csv
 from ioc.linalg import relative_error
-from ioc.methods import get_method
 from ioc.plots import heatmap, plot_states_inputs, pyplot
 
 
@@ -32,7 +31,7 @@ def main(argv=None):
 
     # 2. Read it back and fit it without the model (the data carry a probe and utility samples).
     data = read_csv(csv_path)
-    result = get_method("oneshot").load()(data)
+    result = ioc.fit(data, "oneshot")
     print(result.summary())
 
     # 3. Look at it: the data, and the recovered S and R next to the values used to make the file.

@@ -17,7 +17,6 @@ import numpy as np
 
 import ioc
 from ioc.linalg import relative_error
-from ioc.methods.hippocampal import fit_hippocampal
 from ioc.plots import plot_hippocampal_convergence, plot_states_inputs, pyplot
 from ioc.scenarios import PAPER_F16_DIAGONAL, PAPER_F16_NONDIAGONAL
 
@@ -40,7 +39,7 @@ def figure(name, path, label):
     sc = ioc.get_scenario(name)
     ds = sc.dataset()
     truth = sc.truth()
-    res = fit_hippocampal(ds, S0=np.eye(ds.n), R0=0.8 * np.eye(ds.m), alpha=0.5)
+    res = ioc.fit(ds, "hippocampal", S0=np.eye(ds.n), R0=0.8 * np.eye(ds.m), alpha=0.5)
     print(f"hippocampal on {name}: converged={res.converged} after {res.iterations} episodes "
           f"({res.seconds:.2f} s); relative error S {relative_error(res.S, truth['S']):.1e}, "
           f"R {relative_error(res.R, truth['R']):.1e}, K {relative_error(res.K, truth['K']):.1e}")

@@ -1,14 +1,17 @@
-"""Command line: ``ioc scenarios | simulate | fit | compare`` (DESIGN §5).
+"""Command line: ``ioc scenarios | simulate | fit | compare`` (docs/design.md §5).
 
 Exit codes: 0 success (also an iteration that hit its budget), 2 invalid input or usage,
 3 the data do not determine the answer, 4 a solver failed. Every failure prints one line
 starting ``error:`` on stderr and no traceback (set ``IOC_DEBUG=1`` to see one).
+
+The method flags are built from the methods' option tables (:mod:`ioc.options`), so every
+option a method takes has a flag with the same name, and a flag the chosen method does not
+take is a usage error that names the methods taking it.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import warnings
@@ -17,7 +20,7 @@ import numpy as np
 
 from .errors import InputError, IOCError
 
-__all__ = ["main", "parse_matrix"]
+__all__ = ["main", "build_parser"]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -25,40 +28,6 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message):
         raise InputError(f"{message} (see '{self.prog} --help')")
-
-
-def parse_matrix(text: str, name: str) -> np.ndarray:
-    """Parse a matrix option: ``"2"`` (times I), ``"1,2"`` (diagonal), ``"1,0;0,2"`` or JSON ``[[1,0],[0,2]]``."""
-    s = text.strip()
-    try:
-        if s.startswith("["):
-            M = np.array(json.loads(s), dtype=float)
-        else:
-            rows = [[float(v) for v in r.split(",")] for r in s.split(";")]
-            if len({len(r) for r in rows}) != 1:
-                raise ValueError("rows of unequal length")
-            M = np.array(rows, dtype=float)
-            if M.shape[0] == 1:
-                M = M[0]
-    except (ValueError, TypeError, json.JSONDecodeError) as exc:
-        raise InputError(f"--{name}: cannot parse {text!r} as a matrix ({exc})") from None
-    if not np.isfinite(M).all():
-        raise InputError(f"--{name}: non-finite entry in {text!r}")
-    if M.ndim == 0 or M.size == 1 and M.ndim == 1:
-        return M.reshape(())
-    if M.ndim == 1:
-        return np.diag(M)
-    return M
-
-
-def _positive_int(text):
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} must be at least 1")
-    return v
 
 
 def _nonnegative_float(text):
@@ -71,13 +40,16 @@ def _nonnegative_float(text):
     return v
 
 
-def _alpha(text):
-    if text == "auto":
-        return text
-    v = _nonnegative_float(text)
-    if v == 0:
-        raise argparse.ArgumentTypeError("alpha must be positive or 'auto'")
-    return v
+def _method_options():
+    """``{name: (Option, [methods])}`` over the registry, in a stable order."""
+    from .methods import get_method, method_names
+
+    out = {}
+    for method in method_names():
+        for o in get_method(method).options:
+            if o.cli:
+                out.setdefault(o.name, (o, []))[1].append(method)
+    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -93,48 +65,70 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("simulate", help="simulate a scenario's expert data to CSV")
     s.add_argument("scenario")
-    s.add_argument("--out", required=True, metavar="DATA.csv")
-    s.add_argument("--system-out", metavar="SYS.json")
-    s.add_argument("--truth-out", metavar="TRUTH.json")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", required=True, metavar="DATA.csv", help="the data CSV to write")
+    s.add_argument("--system-out", metavar="SYS.json", help="also write the scenario's system file")
+    s.add_argument("--truth-out", metavar="TRUTH.json", help="also write the true S, R, K, P")
+    s.add_argument("--seed", type=int, default=0, help="seed of the probe phases and the noise (default 0)")
     s.add_argument("--noise", type=_nonnegative_float, default=0.0, metavar="SIGMA",
-                   help="relative measurement-noise standard deviation on x, u and xi")
+                   help="relative measurement-noise standard deviation on x, u and xi (default 0)")
 
     f = sub.add_parser("fit", help="recover (S, R) from a data CSV")
     f.add_argument("data", metavar="DATA.csv")
     f.add_argument("--method", required=True, choices=method_names())
-    _add_method_options(f)
+    _add_common(f)
     f.add_argument("--json", metavar="OUT.json", help="write the result JSON here")
 
     c = sub.add_parser("compare", help="run every applicable method on one dataset")
     c.add_argument("source", metavar="SCENARIO|DATA.csv")
-    c.add_argument("--truth", metavar="TRUTH.json")
+    c.add_argument("--truth", metavar="TRUTH.json", help="true S and R (and K) for the error columns")
     c.add_argument("--methods", metavar="LIST", help="comma-separated subset of: " + ", ".join(method_names()))
-    c.add_argument("--out", metavar="DIR")
-    c.add_argument("--seed", type=int, default=0)
-    c.add_argument("--noise", type=_nonnegative_float, default=0.0, metavar="SIGMA")
-    _add_method_options(c)
+    c.add_argument("--out", metavar="DIR", help="write report.md, results.json and figures into DIR")
+    c.add_argument("--seed", type=int, default=0, help="seed of a scenario's probe phases and noise (default 0)")
+    c.add_argument("--noise", type=_nonnegative_float, default=0.0, metavar="SIGMA",
+                   help="relative measurement noise added to a scenario's data (default 0)")
+    _add_common(c)
     return p
 
 
-def _add_method_options(p):
+def _add_common(p):
     p.add_argument("--system", metavar="SYS.json", help="system file (JSON or NPZ) for model-based methods")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    g = p.add_argument_group("method options")
-    g.add_argument("--window", type=_positive_int, help="sample intervals per moment window (default 10)")
-    g.add_argument("--gain-estimator", choices=("ls", "tls"), help="expert-gain estimator (eq. 7 / eq. 8)")
-    g.add_argument("--S0", help="initial S (hippocampal, trajectory): scalar, diagonal '1,2,3' or '1,0;0,1'")
-    g.add_argument("--R0", help="initial R (hippocampal, trajectory)")
-    g.add_argument("--alpha", type=_alpha, help="hippocampal step size, a number or 'auto'")
-    g.add_argument("--episodes", type=_positive_int, help="hippocampal episode budget")
-    g.add_argument("--tol", type=_nonnegative_float, help="convergence tolerance")
-    g.add_argument("--objective", choices=("input", "state", "both"), help="trajectory-fit objective")
-    g.add_argument("--mode", choices=("auto", "exact", "residual"), help="sdp: impose or minimise the equations")
-    g.add_argument("--normalize", choices=("trace", "priess", "fixed"),
-                   help="scale normalisation when no utility is measured")
-    g.add_argument("--R-fixed", dest="R_fixed", help="fixed R for --normalize fixed")
-    g.add_argument("--solver", help="CVXPY solver name (default CLARABEL)")
-    g.add_argument("--max-iter", dest="max_iter", type=_positive_int, help="IPOPT iteration limit")
+    g = p.add_argument_group("method options (each applies to the methods named in brackets)")
+    for name, (o, methods) in _method_options().items():
+        extra = f" [{', '.join(methods)}]"
+        default = "" if o.default is None else f" (default {o.default})"
+        g.add_argument(o.flag, dest=f"opt_{name}", metavar=o.metavar or (None if not o.choices else None),
+                       choices=o.choices, help=o.help + default + extra)
+
+
+def _given_options(args) -> dict:
+    return {k[4:]: v for k, v in vars(args).items() if k.startswith("opt_") and v is not None}
+
+
+def _check_applicable(given: dict, methods) -> None:
+    """A flag no selected method takes is a usage error (CLI wording)."""
+    from .methods import get_method
+
+    table = _method_options()
+    for name in given:
+        takers = table[name][1]
+        if not any(m in takers for m in methods):
+            flag = table[name][0].flag
+            which = methods[0] if len(methods) == 1 else ", ".join(methods)
+            raise InputError(f"{flag} does not apply to --method{'s' if len(methods) > 1 else ''} {which}; "
+                             f"it is an option of {', '.join(takers)}")
+    for m in methods:
+        get_method(m)
+
+
+def _per_method(given: dict, methods) -> dict:
+    from .methods import get_method
+
+    out = {}
+    for m in methods:
+        names = {o.name for o in get_method(m).options}
+        out[m] = {k: v for k, v in given.items() if k in names}
+    return out
 
 
 def _progress_callback(args, desc):
@@ -190,16 +184,18 @@ def _load_system(args):
 def _cmd_fit(args):
     from .io import read_csv, write_json
     from .methods import get_method
+    from .pipeline import fit
 
-    info = get_method(args.method)
+    spec = get_method(args.method)
+    given = _given_options(args)
+    _check_applicable(given, [spec.name])
     system = _load_system(args)
-    if info.model_based and system is None:
-        raise InputError(f"method {info.name!r} is model-based and needs the system: pass --system SYS.json")
+    if spec.model_based and system is None:
+        raise InputError(f"method {spec.name!r} is model-based and needs the system: pass --system SYS.json")
     dataset = read_csv(args.data, system)
-    kwargs = info.cli_kwargs(args)
-    callback, close = _progress_callback(args, info.name)
+    callback, close = _progress_callback(args, spec.name)
     try:
-        result = info.load()(dataset, system, callback=callback, **kwargs)
+        result = fit(dataset, spec.name, system, callback=callback, **given)
     finally:
         close()
     print(result.summary())
@@ -209,9 +205,44 @@ def _cmd_fit(args):
 
 
 def _cmd_compare(args):
-    from .compare import run_compare_cli
+    from pathlib import Path
 
-    return run_compare_cli(args)
+    from .compare import compare
+    from .io import read_csv, read_system, read_truth
+    from .methods import method_names
+    from .progress import Progress
+    from .report import write_report
+    from .scenarios import SCENARIOS
+
+    if args.source in SCENARIOS:
+        sc = SCENARIOS[args.source]
+        dataset = sc.dataset(seed=args.seed, noise=args.noise)
+        system = read_system(args.system) if args.system else sc.system
+        truth = read_truth(args.truth) if args.truth else sc.truth()
+    elif Path(args.source).suffix.lower() == ".csv" or Path(args.source).exists():
+        system = read_system(args.system) if args.system else None
+        dataset = read_csv(args.source, system)
+        truth = read_truth(args.truth) if args.truth else None
+    else:
+        raise InputError(f"{args.source!r} is neither a built-in scenario ({', '.join(SCENARIOS)}) nor a CSV file")
+    methods = method_names()
+    if args.methods:
+        methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+        if not methods:
+            raise InputError("--methods is empty")
+    given = _given_options(args)
+    _check_applicable(given, methods)
+    bar = Progress(len(methods), "compare", enabled=False if args.quiet else None)
+    try:
+        comp = compare(dataset, methods, system=system, truth=truth, options=_per_method(given, methods),
+                       callback=lambda i, total, note="": bar.update(i, note))
+    finally:
+        bar.close()
+    print(comp.table())
+    if args.out:
+        files = write_report(comp, Path(args.out))
+        print(f"report: {files[0]} ({', '.join(p.name for p in files[1:])})")
+    return 0
 
 
 COMMANDS = {"scenarios": _cmd_scenarios, "simulate": _cmd_simulate, "fit": _cmd_fit, "compare": _cmd_compare}

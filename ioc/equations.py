@@ -1,121 +1,207 @@
-"""The window equations of DESIGN §3 as linear maps on the window-moment features.
+"""The data-driven equations of every model-free method, written once (docs/design.md §3).
 
-Every window equation is a linear functional of the window's moments,
-``<δxx, A1> + <Ixx, A2> + <Ixu, A3>``, i.e. ``F @ c`` with ``F = WindowMoments.features()``
-and ``c = [vech(A1), vech(A2), vec(A3)]``. Each unknown contributes one such column, so a
-least-squares system is ``F @ C @ θ = F @ c0`` and can be solved on the QR-reduced moments
-``Rf`` (``WindowMoments.reduced()``) at a cost independent of the data length.
+**The Bellman window equation.** For behaviour data ``(x, u)`` of ``dx/dt = Ax + Bu`` (or
+``x⁺ = Ax + Bu``), an evaluation gain ``K`` with value kernel ``P`` for the cost ``(S, R)``,
+``e = u + K x`` and ``G = B'P`` (continuous) or ``G = B'P(A - BK)``, ``H = B'PB`` (discrete), each
+window ``[t_a, t_b]`` satisfies (eq. 10–11 of the paper, rewritten in ``G``)::
 
-- :func:`policy_evaluation_system` — off-policy PI (eq. 11–12, DESIGN §3.1 step 2)::
+    <δxx, P> + <Ixx, S + K'RK> - 2 <Ixu + Ixx K', G'> [- <Iee, H>] = 0                 (B)
 
-      <δxx, P> - 2 tr(R K⁺ (Ixu + Ixx K')) = -<Ixx, S + K'R K>        unknowns vech(P), vec(K⁺)
+with ``δxx = x_b x_b' - x_a x_a'`` and the window moments ``Ixx = ∫xx'``, ``Ixu = ∫xu'`` (sums
+over the samples in discrete time, where ``Iee = Σ ee'`` brings in ``Iuu = Σ uu'``). Every
+equation of the model-free methods is (B) with some of ``(P, S, R, G, H)`` unknown:
 
-- :func:`cost_extraction_system` — batch LS on the cost (eq. 19, DESIGN §3.1 step 4,
-  with the end-point differences ``δxx`` on the right-hand side, not ``Ixx``)::
+- off-policy policy evaluation (paper eq. 11–12): ``(S, R, K)`` known, unknowns ``P`` and
+  ``G = R K⁺`` (continuous; the next gain is ``K⁺ = R⁻¹G``) or ``P, G, H`` (discrete;
+  ``K⁺ = (R + H)⁻¹(G + HK)``);
+- the fixed point of the iteration (docs/design.md §3.2): ``K = K̂`` and ``G = R K̂``, unknowns
+  ``P, S, R`` (and ``H``): the one-shot equation ``<δxx, P> + <Ixx, S - K̂'RK̂> - 2<Ixu, K̂'R> [...] = 0``;
+- cost extraction (paper eq. 19, with the end-point differences ``δxx`` on the right-hand side):
+  ``P = 𝒫`` and ``K = 𝒦`` known, ``G = R𝒦``, unknowns ``S, R`` (and ``H``).
 
-      <Ixx, S> - 2 tr(R 𝒦 (Ixu + ½ Ixx 𝒦')) = -<δxx, 𝒫>                  unknowns vech(S), vech(R)
+:func:`bellman_coefficients` writes (B) once, as the coefficient matrices of the features;
+the systems below take their columns from it by evaluating it on a basis of the unknowns.
 
-- :func:`fixed_point_system` — the one-shot convex IOC (DESIGN §3.2)::
+**The utility rows.** Every sample with a measured utility gives ``<xx', S> + <uu', R> = ξ``
+(:func:`utility_features`).
 
-      <δxx, P> + <Ixx, S> - 2 tr(R K (Ixu + ½ Ixx K')) = 0              unknowns vech(P), vech(S), vech(R)
+A coefficient vector ``c`` acts on a window's feature row ``f = [svec δxx, svec Ixx, vec Ixu
+(, svec Iuu)]`` (``svec``: the upper triangle with off-diagonals doubled), so every window
+equation is ``F @ c = 0`` and its least squares can be posed on the QR-reduced features.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .linalg import sym, triu, vech, vech_size
+from .linalg import sym, sym_basis, triu, vech, vech_size
 
-__all__ = ["feature_size", "functional", "p_columns", "s_columns", "r_columns", "kplus_columns",
-           "policy_evaluation_system", "cost_extraction_system", "fixed_point_system"]
-
-
-def feature_size(n: int, m: int) -> int:
-    return 2 * vech_size(n) + n * m
+__all__ = ["feature_size", "functional", "bellman_coefficients", "policy_evaluation_system",
+           "cost_extraction_system", "fixed_point_system", "utility_features", "fixed_point_utility_system",
+           "gain_basis"]
 
 
-def functional(n: int, m: int, A1=None, A2=None, A3=None) -> np.ndarray:
-    """Column ``c`` with ``F @ c = <δxx, A1> + <Ixx, A2> + <Ixu, A3>`` (A1, A2 symmetrised)."""
+def feature_size(n: int, m: int, discrete: bool = False) -> int:
+    """Length of a window's feature row."""
+    return 2 * vech_size(n) + n * m + (vech_size(m) if discrete else 0)
+
+
+def functional(n: int, m: int, A1=None, A2=None, A3=None, A4=None, discrete: bool = False) -> np.ndarray:
+    """Coefficients ``c`` with ``F @ c = <δxx, A1> + <Ixx, A2> + <Ixu, A3> + <Iuu, A4>``.
+
+    Works over a leading batch axis (``A1`` of shape (k, n, n) gives ``c`` of shape (k, d)).
+    """
     p = vech_size(n)
-    c = np.zeros(feature_size(n, m))
+    batch = next((a.shape[:-2] for a in (A1, A2, A3, A4) if a is not None and np.ndim(a) > 2), ())
+    c = np.zeros(batch + (feature_size(n, m, discrete),))
     if A1 is not None:
-        c[:p] = vech(sym(A1))
+        c[..., :p] = vech(sym(A1))
     if A2 is not None:
-        c[p:2 * p] = vech(sym(A2))
+        c[..., p:2 * p] = vech(sym(A2))
     if A3 is not None:
-        c[2 * p:] = np.asarray(A3, float).reshape(-1)
+        c[..., 2 * p:2 * p + n * m] = np.asarray(A3, float).reshape(batch + (n * m,))
+    if A4 is not None:
+        if not discrete:
+            raise ValueError("an Iuu coefficient needs discrete-time features")
+        c[..., 2 * p + n * m:] = vech(sym(A4))
     return c
 
 
-def p_columns(n: int, m: int) -> np.ndarray:
-    """Columns of ``<δxx, P>`` over ``vech(P)``."""
-    p = vech_size(n)
-    C = np.zeros((feature_size(n, m), p))
-    C[:p] = np.eye(p)
-    return C
+def _tr(M):
+    return np.swapaxes(M, -1, -2)
 
 
-def s_columns(n: int, m: int) -> np.ndarray:
-    """Columns of ``<Ixx, S>`` over ``vech(S)``."""
-    p = vech_size(n)
-    C = np.zeros((feature_size(n, m), p))
-    C[p:2 * p] = np.eye(p)
-    return C
+def bellman_coefficients(K, *, P=None, S=None, R=None, G=None, H=None):
+    """Coefficients ``(A1, A2, A3, A4)`` of the terms of (B) whose matrices are given.
+
+    Each argument may carry a leading batch axis; a missing one is a zero term, so the result
+    is linear in each of ``P, S, R, G, H`` (for fixed ``K``) and the columns of any system are
+    evaluations on a basis. ``H`` (discrete time) adds ``-<Iee, H>``, ``Iee = Σ (u + Kx)(u + Kx)'``.
+    """
+    K = np.asarray(K, float)
+    A1 = P
+    A2 = 0.0
+    if S is not None:
+        A2 = A2 + S
+    if R is not None:
+        A2 = A2 + K.T @ R @ K
+    A3 = None
+    if G is not None:
+        KG = K.T @ G
+        A2 = A2 - (KG + _tr(KG))                 # -2 <Ixx K', G'> = -<Ixx, 2 sym(K'G)>
+        A3 = -2.0 * _tr(G)                       # -2 <Ixu, G'>
+    A4 = None
+    if H is not None:                            # -<Iee, H>, Iee = Iuu + K Iux + Ixu K' + K Ixx K'
+        A2 = A2 - K.T @ H @ K
+        A3 = (0.0 if A3 is None else A3) - 2.0 * (K.T @ H)
+        A4 = -H
+    return A1, (None if np.isscalar(A2) else A2), A3, A4
 
 
-def r_columns(K: np.ndarray) -> np.ndarray:
-    """Columns of ``-2 tr(R K (Ixu + ½ Ixx K'))`` over ``vech(R)`` (K of shape (m, n))."""
+def _columns(n, m, discrete, coefficients):
+    """Columns (d, k) of a batch of coefficient tuples (each with a leading axis k)."""
+    A1, A2, A3, A4 = coefficients
+    return functional(n, m, A1, A2, A3, A4, discrete).T
+
+
+def gain_basis(m: int, n: int) -> np.ndarray:
+    """Basis ``E_ai`` (m·n, m, n) of ``m × n`` matrices in row-major ``vec`` order."""
+    E = np.zeros((m * n, m, n))
+    E[np.arange(m * n), np.repeat(np.arange(m), n), np.tile(np.arange(n), m)] = 1.0
+    return E
+
+
+def policy_evaluation_system(K, R, S, discrete: bool = False):
+    """``(C, c0)`` of off-policy policy evaluation at gain ``K`` for the cost ``(S, R)``.
+
+    Continuous time: unknowns ``[vech P, vec K⁺]`` (the paper's eq. 12, ``G = R K⁺``).
+    Discrete time: unknowns ``[vech P, vec G, vech H]``. The window rows are ``F @ (C θ - c0) = 0``.
+    """
+    K, R, S = (np.asarray(a, float) for a in (K, R, S))
+    m, n = K.shape
+    parts = [_columns(n, m, discrete, bellman_coefficients(K, P=sym_basis(n)))]
+    if discrete:
+        parts.append(_columns(n, m, discrete, bellman_coefficients(K, G=gain_basis(m, n))))
+        parts.append(_columns(n, m, discrete, bellman_coefficients(K, H=sym_basis(m))))
+    else:
+        parts.append(_columns(n, m, discrete, bellman_coefficients(K, G=R @ gain_basis(m, n))))
+    c0 = -functional(n, m, *bellman_coefficients(K, S=S, R=R), discrete=discrete)
+    return np.hstack(parts), c0
+
+
+def cost_extraction_system(K_kernel, P_kernel, discrete: bool = False):
+    """``(C, c0)`` of the cost-extraction window equation for unknowns ``[vech S, vech R (, vech H)]``."""
+    K = np.asarray(K_kernel, float)
+    m, n = K.shape
+    Em = sym_basis(m)
+    parts = [_columns(n, m, discrete, bellman_coefficients(K, S=sym_basis(n))),
+             _columns(n, m, discrete, bellman_coefficients(K, R=Em, G=Em @ K))]
+    if discrete:
+        parts.append(_columns(n, m, discrete, bellman_coefficients(K, H=Em)))
+    c0 = -functional(n, m, *bellman_coefficients(K, P=np.asarray(P_kernel, float)), discrete=discrete)
+    return np.hstack(parts), c0
+
+
+def fixed_point_system(K, discrete: bool = False):
+    """``C`` of the homogeneous one-shot window equation for unknowns ``[vech P, vech S, vech R (, vech H)]``."""
     K = np.asarray(K, float)
     m, n = K.shape
-    cols = []
-    for a, b in zip(*triu(m)):
-        # N_ab = Σ_i K_ai Ixu_ib + ½ Σ_ij K_ai Ixx_ij K_bj ;  tr(R N) counts N_ab + N_ba for a < b
-        A2 = np.outer(K[a], K[b])
-        A3 = np.zeros((n, m))
-        A3[:, b] += K[a]
-        if a != b:
-            A2 = A2 + np.outer(K[b], K[a])
-            A3[:, a] += K[b]
-        cols.append(-2.0 * functional(n, m, A2=0.5 * A2, A3=A3))
-    return np.stack(cols, axis=1)
+    Em = sym_basis(m)
+    parts = [_columns(n, m, discrete, bellman_coefficients(K, P=sym_basis(n))),
+             _columns(n, m, discrete, bellman_coefficients(K, S=sym_basis(n))),
+             _columns(n, m, discrete, bellman_coefficients(K, R=Em, G=Em @ K))]
+    if discrete:
+        parts.append(_columns(n, m, discrete, bellman_coefficients(K, H=Em)))
+    return np.hstack(parts)
 
 
-def kplus_columns(K: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """Columns of ``-2 tr(R K⁺ (Ixu + Ixx K'))`` over ``vec(K⁺)`` (row-major, K⁺ of shape (m, n))."""
-    K, R = np.asarray(K, float), np.asarray(R, float)
+def utility_features(Y: np.ndarray, out: np.ndarray) -> None:
+    """``out[:, c] = svec coefficient of y y'`` for every row ``y`` of ``Y``, column by column.
+
+    The utility row of a sample is ``[utility_features(x), utility_features(u)] @ [vech S, vech R] = ξ``.
+    Column-wise products of contiguous columns: no (k, p) temporaries beyond ``out`` itself.
+    """
+    YT = np.ascontiguousarray(Y.T)
+    for c, (i, j) in enumerate(zip(*triu(Y.shape[1]))):
+        np.multiply(YT[i], YT[j], out=out[:, c])
+        if i != j:
+            out[:, c] *= 2.0
+
+
+def fixed_point_utility_system(Rf, Ru, K, utility_weight: float = 1.0, discrete: bool = False):
+    """The one-shot least squares on ``θ = [vech P, vech S, vech R (, vech H)]`` (docs/design.md §3.2).
+
+    Rows: the QR-reduced fixed-point window equations ``Rf C θ = 0`` and, when ``Ru`` (the
+    triangular factor of ``[Fx, Fu, -ξ]``) is given, the utility rows ``Ru[:, :-1] θ_SR =
+    -Ru[:, -1]``. Each block is divided by its Frobenius scale (the utility block further
+    multiplied by ``utility_weight``).
+
+    Returns
+    -------
+    M, b : ndarray
+    scales : ndarray
+        Per-column size without cancellation (block-wise, see
+        :func:`ioc.identifiability.feature_block_scales`), for a scale-aware rank.
+    block_norms : (float, float)
+        The Frobenius scales of the window and utility blocks: a utility weight ``w`` relative to
+        plain stacking of the two blocks is ``utility_weight = w · un / wn`` here.
+    """
+    from .identifiability import feature_block_scales
+
+    K = np.atleast_2d(np.asarray(K, float))
     m, n = K.shape
-    G = K.T @ R  # (n, m): (Ixx K'R)_ia = <Ixx, e_i G[:, a]'>
-    cols = []
-    for a in range(m):
-        for i in range(n):
-            A2 = np.zeros((n, n))
-            A2[i] = G[:, a]
-            A3 = np.zeros((n, m))
-            A3[i] = R[:, a]  # (Ixu R)_ia = Σ_b Ixu_ib R_ba
-            cols.append(-2.0 * functional(n, m, A2=A2, A3=A3))
-    return np.stack(cols, axis=1)
-
-
-def policy_evaluation_system(K, R, S):
-    """``(C, c0)`` of the PI window equation for unknowns ``[vech(P), vec(K⁺)]``."""
-    K = np.asarray(K, float)
-    m, n = K.shape
-    C = np.hstack([p_columns(n, m), kplus_columns(K, R)])
-    c0 = functional(n, m, A2=-(np.asarray(S, float) + K.T @ R @ K))
-    return C, c0
-
-
-def cost_extraction_system(K_kernel, P_kernel):
-    """``(C, c0)`` of the cost-extraction window equation for unknowns ``[vech(S), vech(R)]``."""
-    K_kernel = np.asarray(K_kernel, float)
-    m, n = K_kernel.shape
-    C = np.hstack([s_columns(n, m), r_columns(K_kernel)])
-    c0 = functional(n, m, A1=-np.asarray(P_kernel, float))
-    return C, c0
-
-
-def fixed_point_system(K):
-    """``C`` of the homogeneous one-shot window equation for unknowns ``[vech(P), vech(S), vech(R)]``."""
-    K = np.asarray(K, float)
-    m, n = K.shape
-    return np.hstack([p_columns(n, m), s_columns(n, m), r_columns(K)])
+    pn, pm = vech_size(n), vech_size(m)
+    C = fixed_point_system(K, discrete)
+    Mw = Rf @ C
+    scale_w = feature_block_scales(Rf, C, n)
+    wn = max(np.linalg.norm(scale_w), 1e-300)
+    if Ru is None or Ru.shape[0] == 0:
+        return Mw / wn, np.zeros(Mw.shape[0]), scale_w / wn, (wn, None)
+    Mu = np.zeros((Ru.shape[0], C.shape[1]))
+    Mu[:, pn:2 * pn + pm] = Ru[:, :-1]
+    un0 = max(np.linalg.norm(Mu), 1e-300)
+    un = un0 / utility_weight
+    M = np.vstack([Mw / wn, Mu / un])
+    b = np.concatenate([np.zeros(Mw.shape[0]), -Ru[:, -1] / un])
+    scales = np.sqrt((scale_w / wn) ** 2 + (np.linalg.norm(Mu, axis=0) / un) ** 2)
+    return M, b, scales, (wn, un0)

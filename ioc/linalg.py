@@ -7,14 +7,14 @@ diagonal entries count once and off-diagonal entries twice (DESIGN §2).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
 __all__ = [
-    "triu", "eig_floor",
-    "sym", "vech", "unvech", "vech_size", "svec_coeff", "qr_reduce", "relative_error",
-    "is_symmetric", "symmetrize_checked",
+    "triu", "eig_floor", "sym", "vech", "unvech", "vech_size", "svec_coeff", "sym_basis", "qr_reduce",
+    "relative_error", "is_symmetric", "symmetrize_checked", "equilibrate", "NullSpace", "solve_with_nullspace",
 ]
 
 
@@ -57,6 +57,17 @@ def unvech(v, n=None):
     M[..., i, j] = v
     M[..., j, i] = v
     return M
+
+
+def sym_basis(n: int) -> np.ndarray:
+    """Symmetric basis matrices ``E_k`` (p, n, n) with ``M = Σ vech(M)_k E_k``."""
+    p = vech_size(n)
+    i, j = triu(n)
+    E = np.zeros((p, n, n))
+    k = np.arange(p)
+    E[k, i, j] = 1.0
+    E[k, j, i] = 1.0
+    return E
 
 
 def svec_coeff(X):
@@ -135,3 +146,92 @@ def symmetrize_checked(M, name: str, rtol=1e-8):
         asym = np.linalg.norm(M - M.T) / max(np.linalg.norm(M), np.finfo(float).tiny)
         raise InputError(f"{name} is not symmetric (relative asymmetry {asym:.2e} > {rtol:.0e})")
     return sym(M)
+
+
+def equilibrate(M: np.ndarray, iters: int = 8, groups=None):
+    """Ruiz row/column equilibration: ``(r, c)`` with ``diag(r) M diag(c)`` of unit row and column ∞-norms.
+
+    Powers of two only, so the scaling is exact; zero rows and columns are left alone.
+    ``groups`` lists row slices that share one factor: the rows of a QR-reduced data block
+    must not be scaled individually, or rows that are pure rounding (the factor's trailing
+    rows when the block is rank deficient) would be blown up to unit size.
+    """
+    M = np.abs(np.asarray(M, float))
+    r = np.ones(M.shape[0])
+    c = np.ones(M.shape[1])
+    groups = groups or []
+    for _ in range(iters):
+        W = M * r[:, None] * c[None, :]
+        rn = W.max(axis=1) if W.shape[1] else np.zeros(W.shape[0])
+        for g in groups:
+            rn[g] = rn[g].max() if rn[g].size else 0.0
+        cn = W.max(axis=0) if W.shape[0] else np.zeros(W.shape[1])
+        r /= np.where(rn > 0, 2.0 ** np.round(np.log2(np.where(rn > 0, rn, 1.0)) / 2), 1.0)
+        c /= np.where(cn > 0, 2.0 ** np.round(np.log2(np.where(cn > 0, cn, 1.0)) / 2), 1.0)
+    return r, c
+
+
+@dataclass(frozen=True)
+class NullSpace:
+    """Least-squares solution and null space of ``M θ = b`` after balancing.
+
+    Attributes
+    ----------
+    theta : ndarray
+        Minimum-norm (in the equilibrated variables) least-squares solution.
+    basis : ndarray, shape (len(theta), dimension)
+        Null-space directions in θ (columns orthonormal in the equilibrated variables).
+    rank, dimension : int
+    singular_values : ndarray
+        Of the equilibrated matrix, relative to the largest.
+    residual : float
+        ``||M θ - b||`` relative to ``||b||`` (or to ``||M|| ||θ||`` when ``b = 0``), on equilibrated rows.
+    """
+
+    theta: np.ndarray
+    basis: np.ndarray
+    rank: int
+    dimension: int
+    singular_values: np.ndarray
+    residual: float
+
+
+def solve_with_nullspace(M, b=None, rtol: float = 1e-9, refine: int = 2, groups=None,
+                         col_scales=None) -> NullSpace:
+    """Solve ``M θ ≈ b`` exactly where consistent and return the directions the equations leave open.
+
+    Rows and columns are Ruiz-equilibrated first (scale-aware tolerance: a singular value
+    counts when above ``rtol`` times the largest of the equilibrated matrix); the truncated
+    SVD solution is refined by ``refine`` steps of iterative refinement. ``groups``: row
+    slices equilibrated jointly (see :func:`equilibrate`). ``col_scales`` replaces the
+    equilibration by dividing each column by the given scale and keeps the rows as they are,
+    so that an inconsistent (data) system keeps its own least-squares weighting.
+    """
+    M = np.asarray(M, float)
+    b = np.zeros(M.shape[0]) if b is None else np.asarray(b, float)
+    if col_scales is None:
+        r, c = equilibrate(M, groups=groups)
+    else:
+        cs = np.asarray(col_scales, float)
+        r, c = np.ones(M.shape[0]), 1.0 / np.where(cs > 0, cs, 1.0)
+    Ms = M * r[:, None] * c[None, :]
+    bs = b * r
+    U, sv, Vt = np.linalg.svd(Ms, full_matrices=Ms.shape[0] < Ms.shape[1])  # Vt is square either way
+    if sv.size == 0 or sv[0] == 0:
+        rank = 0
+    else:
+        rank = int(np.sum(sv > rtol * sv[0]))
+    Ur, Vr, sr = U[:, :rank], Vt[:rank].T, sv[:rank]
+
+    def lsq(rhs):
+        return Vr @ ((Ur.T @ rhs) / sr)
+
+    y = lsq(bs)
+    for _ in range(refine):
+        y = y + lsq(bs - Ms @ y)
+    res = np.linalg.norm(Ms @ y - bs)
+    ref = np.linalg.norm(bs) if np.any(bs) else (sv[0] if sv.size else 1.0) * max(np.linalg.norm(y), 1.0)
+    rel = float(res / ref) if ref > 0 else float(res)
+    basis = Vt[rank:].T * c[:, None]
+    svr = sv / sv[0] if sv.size and sv[0] > 0 else sv
+    return NullSpace(c * y, basis, rank, M.shape[1] - rank, svr, rel)

@@ -1,13 +1,15 @@
-"""The one data model every method shares (DESIGN §2).
+"""The one data model every method shares (docs/design.md §2).
 
-- :class:`LinearSystem` — ``dx/dt = A x + B u``; accepts ``control.StateSpace`` too.
+- :class:`LinearSystem` — ``dx/dt = A x + B u``, or ``x[k+1] = A x[k] + B u[k]`` with a sampling
+  period ``dt``; accepts ``control.StateSpace`` too.
 - :class:`QuadraticCost` — the stage cost ``x'S x + u'R u``. Our ``S`` is the *state weight*
   of the paper; python-control calls that ``Q`` and uses ``S`` for the Riccati solution,
   which we call ``P``.
 - :class:`Trajectory` — samples ``t`` (k,), states ``X`` (k, n), applied inputs ``U`` (k, m),
   optional known probe ``V`` (k, m) with ``U = U_expert + V`` and optional utility ``xi`` (k,)
   with NaN where not measured. Rows are samples.
-- :class:`Dataset` — one or more trajectories of the same (n, m).
+- :class:`Dataset` — one or more trajectories of the same (n, m), in one time domain
+  (``dt`` None: continuous time; a number: samples of a digital controller every ``dt`` seconds).
 
 Everything is validated on construction and raises :class:`ioc.errors.InputError` naming
 the field and the problem.
@@ -23,7 +25,8 @@ import numpy as np
 from .errors import InputError
 from .linalg import symmetrize_checked
 
-__all__ = ["LinearSystem", "QuadraticCost", "Trajectory", "Dataset", "as_matrix", "matrix_option", "MIN_WINDOW"]
+__all__ = ["LinearSystem", "QuadraticCost", "Trajectory", "Dataset", "as_matrix", "matrix_option", "check_dt",
+           "MIN_WINDOW"]
 
 #: Fewest sample intervals a window may span (one Simpson panel).
 MIN_WINDOW = 2
@@ -62,18 +65,38 @@ def matrix_option(value, name: str, size: int) -> np.ndarray:
     return as_matrix(arr, name, shape=(size, size))
 
 
+def check_dt(dt, name: str = "dt"):
+    """``None`` (continuous time) or a positive finite sampling period; 0 means continuous time."""
+    if dt is None or dt is False:
+        return None
+    if isinstance(dt, bool):
+        raise InputError(f"{name}={dt!r} does not give a sampling period; pass the period in seconds")
+    try:
+        v = float(dt)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a sampling period in seconds (a number), got {dt!r}") from None
+    if v == 0:
+        return None
+    if not (np.isfinite(v) and v > 0):
+        raise InputError(f"{name} must be a positive finite sampling period in seconds, got {dt!r}")
+    return v
+
+
 @dataclass(frozen=True)
 class LinearSystem:
-    """Continuous-time linear system ``dx/dt = A x + B u``.
+    """Linear system ``dx/dt = A x + B u`` (``dt`` None) or ``x[k+1] = A x[k] + B u[k]`` (``dt`` seconds).
 
     Parameters
     ----------
     A : array_like, shape (n, n)
     B : array_like, shape (n, m)
+    dt : float, optional
+        Sampling period of a discrete-time system; ``None`` or 0 for continuous time.
     """
 
     A: np.ndarray
     B: np.ndarray
+    dt: float | None = None
 
     def __post_init__(self):
         A = as_matrix(self.A, "A")
@@ -87,27 +110,32 @@ class LinearSystem:
             raise InputError("B must have at least one column (input)")
         object.__setattr__(self, "A", A)
         object.__setattr__(self, "B", B)
+        object.__setattr__(self, "dt", check_dt(self.dt))
+
+    @property
+    def is_discrete(self) -> bool:
+        return self.dt is not None
 
     @classmethod
     def from_statespace(cls, sys) -> LinearSystem:
-        """Build from a continuous-time ``control.StateSpace`` (C and D are ignored)."""
+        """Build from a ``control.StateSpace`` (C and D are ignored; ``sys.dt`` gives the time domain)."""
         dt = getattr(sys, "dt", 0)
-        if dt not in (0, None):
-            raise InputError(f"the StateSpace system is discrete-time (dt={dt}); a continuous-time one is needed")
-        return cls(np.asarray(sys.A), np.asarray(sys.B))
+        if dt is True:
+            raise InputError("the StateSpace system is discrete-time with an unspecified sampling period "
+                             "(dt=True); give it a period in seconds")
+        return cls(np.asarray(sys.A), np.asarray(sys.B), check_dt(dt, "the StateSpace's dt"))
 
     @classmethod
     def coerce(cls, system) -> LinearSystem | None:
-        """Accept ``None``, a :class:`LinearSystem`, a ``control.StateSpace`` or an ``(A, B)`` pair."""
+        """Accept ``None``, a :class:`LinearSystem`, a ``control.StateSpace``, ``(A, B)`` or ``(A, B, dt)``."""
         if system is None or isinstance(system, cls):
             return system
         if hasattr(system, "A") and hasattr(system, "B"):
             return cls.from_statespace(system)
-        try:
-            A, B = system
-        except (TypeError, ValueError):
-            raise InputError("system must be a LinearSystem, a control.StateSpace or an (A, B) pair") from None
-        return cls(A, B)
+        if isinstance(system, (tuple, list)) and len(system) in (2, 3):
+            return cls(*system)
+        raise InputError("system must be a LinearSystem, a control.StateSpace, an (A, B) pair or an (A, B, dt) "
+                         f"triple, got {type(system).__name__}")
 
     @property
     def n(self) -> int:
@@ -118,9 +146,10 @@ class LinearSystem:
         return self.B.shape[1]
 
     def is_stabilizable(self, tol=1e-9) -> bool:
-        """PBH test on the closed right half-plane eigenvalues of ``A``."""
+        """PBH test on the unstable eigenvalues of ``A`` (closed right half-plane, or |λ| ≥ 1)."""
         for lam in np.linalg.eigvals(self.A):
-            if lam.real >= -tol:
+            unstable = abs(lam) >= 1 - tol if self.is_discrete else lam.real >= -tol
+            if unstable:
                 M = np.hstack([lam * np.eye(self.n) - self.A, self.B])
                 if np.linalg.matrix_rank(M, tol=tol * max(1.0, np.linalg.norm(M))) < self.n:
                     return False
@@ -160,7 +189,7 @@ class QuadraticCost:
 
     def lqr(self, system: LinearSystem):
         """Forward oracle: ``(K, P)`` from python-control's ``lqr`` (its ``S`` is our ``P``)."""
-        from .lqr import lqr
+        from .riccati import lqr
 
         return lqr(system, self.S, self.R)
 
@@ -263,11 +292,22 @@ class Trajectory:
 
 @dataclass(frozen=True)
 class Dataset:
-    """A set of trajectories of the same (n, m), optionally with the system they came from."""
+    """A set of trajectories of the same (n, m), optionally with the system they came from.
+
+    Parameters
+    ----------
+    trajectories : sequence of Trajectory
+    system : LinearSystem, optional
+    meta : dict, optional
+    dt : float, optional
+        Sampling period of discrete-time (digital controller) data; every trajectory's ``t``
+        must then be uniform with this step. ``None``: continuous time, or the system's ``dt``.
+    """
 
     trajectories: tuple
     system: LinearSystem | None = None
     meta: dict = field(default_factory=dict, compare=False)
+    dt: float | None = None
 
     def __post_init__(self):
         trajs = self.trajectories
@@ -287,15 +327,37 @@ class Dataset:
         system = LinearSystem.coerce(self.system)
         if system is not None and (system.n, system.m) != (n, m):
             raise InputError(f"the system has (n, m) = ({system.n}, {system.m}) but the data have ({n}, {m})")
+        dt = check_dt(self.dt)
+        if system is not None and system.dt is not None:
+            if dt is not None and not np.isclose(dt, system.dt, rtol=1e-9, atol=0):
+                raise InputError(f"the data's sampling period dt={dt:g} s disagrees with the system's "
+                                 f"dt={system.dt:g} s")
+            dt = system.dt
+        elif system is not None and dt is not None:
+            raise InputError(f"the data are discrete-time (dt={dt:g} s) but the system is continuous-time; "
+                             "give the system file a \"dt\" (or drop dt for continuous-time data)")
+        if dt is not None:
+            for i, tr in enumerate(trajs):
+                steps = np.diff(tr.t)
+                bad = np.flatnonzero(np.abs(steps - dt) > 1e-6 * dt)
+                if bad.size:
+                    k = int(bad[0])
+                    raise InputError(f"discrete-time data need t uniform with step dt={dt:g} s; trajectory "
+                                     f"{tr.name or i} has t[{k + 1}] - t[{k}] = {steps[k]:.9g}")
         object.__setattr__(self, "trajectories", trajs)
         object.__setattr__(self, "system", system)
+        object.__setattr__(self, "dt", dt)
 
     @classmethod
-    def of(cls, trajectories: Iterable[Trajectory] | Trajectory, system=None, **meta) -> Dataset:
-        return cls(tuple([trajectories] if isinstance(trajectories, Trajectory) else trajectories), system, meta)
+    def of(cls, trajectories: Iterable[Trajectory] | Trajectory, system=None, dt=None, **meta) -> Dataset:
+        return cls(tuple([trajectories] if isinstance(trajectories, Trajectory) else trajectories), system, meta, dt)
+
+    @property
+    def is_discrete(self) -> bool:
+        return self.dt is not None
 
     def with_system(self, system) -> Dataset:
-        return Dataset(self.trajectories, system, dict(self.meta))
+        return Dataset(self.trajectories, system, dict(self.meta), self.dt)
 
     def __len__(self):
         return len(self.trajectories)

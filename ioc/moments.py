@@ -1,4 +1,4 @@
-"""Window moments: the sufficient statistics every data-driven method uses (DESIGN §2).
+"""Window moments: the sufficient statistics every data-driven method uses (docs/design.md §2).
 
 Each trajectory is split into consecutive windows of ``window`` sample intervals. For a
 window ``[t_a, t_b]``::
@@ -17,8 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .equations import utility_features
 from .errors import InputError
-from .linalg import qr_reduce, svec_coeff, triu, vech_size
+from .linalg import qr_reduce, svec_coeff, vech_size
 from .model import MIN_WINDOW, Dataset
 
 __all__ = ["WindowMoments", "window_moments", "UtilityRows", "utility_rows", "DEFAULT_WINDOW"]
@@ -201,18 +202,6 @@ class UtilityRows:
         return qr_reduce((M[i:i + _CHUNK] for i in range(0, M.shape[0], _CHUNK)), out_cols=M.shape[1])
 
 
-def _quadratic_features(Y: np.ndarray, out: np.ndarray) -> None:
-    """``out[:, c] = svec coefficient of y y'`` for every row ``y`` of ``Y``, column by column.
-
-    Column-wise products of contiguous columns: no (k, p) temporaries beyond ``out`` itself.
-    """
-    YT = np.ascontiguousarray(Y.T)
-    for c, (i, j) in enumerate(zip(*triu(Y.shape[1]))):
-        np.multiply(YT[i], YT[j], out=out[:, c])
-        if i != j:
-            out[:, c] *= 2.0
-
-
 def utility_rows(dataset: Dataset) -> UtilityRows:
     """Collect the utility equations of the samples where ``xi`` is measured."""
     n, m = dataset.n, dataset.m
@@ -228,8 +217,8 @@ def utility_rows(dataset: Dataset) -> UtilityRows:
         if not k:
             continue
         sl = slice(row, row + k)
-        _quadratic_features(tr.X[mask], Fx[sl])
-        _quadratic_features(tr.U[mask], Fu[sl])
+        utility_features(tr.X[mask], Fx[sl])
+        utility_features(tr.U[mask], Fu[sl])
         xi[sl] = tr.xi[mask]
         expl[sl] = tr.is_exploratory
         row += k

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from .errors import InputError
 
-__all__ = ["run_cases", "load_results", "noise_case", "scaling_case", "case_id", "BACKENDS"]
+__all__ = ["run_cases", "load_results", "case_id", "BACKENDS"]
 
 BACKENDS = ("serial", "processes", "dask")
 
@@ -120,9 +120,23 @@ def run_cases(fn, cases, *, backend: str = "processes", n_jobs: int | None = Non
     return [records[i] for i in ids if i in records]
 
 
+def _by_value(fn):
+    """Let worker processes unpickle a case function whose module they cannot import (a script's)."""
+    import sys
+
+    module = sys.modules.get(getattr(fn, "__module__", ""), None)
+    name = getattr(module, "__name__", "")
+    if module is not None and name != "__main__" and name != "ioc" and not name.startswith("ioc."):
+        import cloudpickle
+
+        cloudpickle.register_pickle_by_value(module)
+
+
 def _execute(fn, cases, backend, n_jobs, scheduler):
     if not cases:
         return
+    if backend != "serial":
+        _by_value(fn)
     if backend == "serial":
         for c in cases:
             yield _safe_call(fn, c)
@@ -152,65 +166,3 @@ def _execute(fn, cases, backend, n_jobs, scheduler):
             client.close()
             if cluster is not None:
                 cluster.close()
-
-
-# --------------------------------------------------------------------------- case functions
-
-
-def noise_case(case: dict) -> dict:
-    """One noise-sweep case: ``scenario``, ``noise``, ``seed``, ``method`` (and ``options``).
-
-    Errors are relative: S and R against the true cost, the gain ``K(Ŝ, R̂)`` from ``lqr``
-    against the true expert gain.
-    """
-    from .compare import compare
-    from .lqr import gain_error, lqr
-    from .scenarios import get_scenario
-
-    sc = get_scenario(case["scenario"])
-    ds = sc.dataset(seed=int(case["seed"]), noise=float(case["noise"]))
-    truth = sc.truth()
-    comp = compare(ds, [case["method"]], system=sc.system, truth=truth,
-                   options={case["method"]: dict(case.get("options") or {})})
-    row = comp.rows[0]
-    rec = {k: v for k, v in row.as_dict().items() if k != "result"}
-    if row.status == "ok":
-        rec["gain_error_true"] = gain_error(lqr(sc.system, row.result.S, row.result.R)[0], truth["K"])
-    return rec
-
-
-def scaling_case(case: dict) -> dict:
-    """Time and peak memory of one fit: ``method``, ``n``, ``m``, ``samples`` (or None), ``seed``.
-
-    With ``samples`` the paper's F-16 (n = 3) is simulated for that many samples (one probed
-    trajectory plus a pure expert one); otherwise :func:`ioc.scenarios.random_scenario` gives
-    an ``n``-state system. The clock and the memory tracer cover the whole fit, moments
-    included, but not the simulation.
-    """
-    import dataclasses
-    import tracemalloc
-
-    from .linalg import relative_error
-    from .methods import get_method
-    from .scenarios import get_scenario, random_scenario
-
-    if case.get("samples"):
-        sc = get_scenario("f16-nondiagonal")
-        per = int(case["samples"]) // 2
-        specs = tuple(dataclasses.replace(s, duration=(per - 1) * s.dt) for s in sc.specs)
-        sc = dataclasses.replace(sc, specs=specs)
-    else:
-        sc = random_scenario(int(case["n"]), int(case["m"]), int(case.get("seed", 0)))
-    ds = sc.dataset(seed=int(case.get("seed", 0)))
-    info = get_method(case["method"])
-    fit = info.load()
-    tracemalloc.start()
-    start = time.perf_counter()
-    result = fit(ds, sc.system, **dict(case.get("options") or {}))
-    seconds = time.perf_counter() - start
-    peak = tracemalloc.get_traced_memory()[1]
-    tracemalloc.stop()
-    truth = sc.truth()
-    return {"seconds": seconds, "peak_mb": peak / 2 ** 20, "samples": ds.n_samples, "n": ds.n, "m": ds.m,
-            "S_error": relative_error(result.S, truth["S"]), "R_error": relative_error(result.R, truth["R"]),
-            "converged": bool(result.converged), "iterations": result.iterations}

@@ -10,7 +10,7 @@ import ioc
 from ioc.errors import DivergenceError, InputError, NotIdentifiableError, NotPersistentlyExcitingError
 from ioc.io import write_csv
 from ioc.linalg import relative_error
-from ioc.methods.hippocampal import DEFAULTS, cli_kwargs, fit_hippocampal
+from ioc.methods.hippocampal import DEFAULTS, fit_hippocampal
 from ioc.model import Dataset, Trajectory
 
 RESULT_KEYS = {"method", "S", "R", "P", "K", "converged", "iterations", "seconds", "warnings", "diagnostics"}
@@ -239,7 +239,7 @@ def test_options_projection_estimators_and_given_gain(data, fits):
     truth = ioc.get_scenario("f16-diagonal").truth()
     proj = fit_hippocampal(ds, project=True)
     np.testing.assert_allclose(proj.S, fits["f16-diagonal"].S, rtol=1e-9, atol=1e-9)
-    given = fit_hippocampal(ds, gain_estimator=truth["K"])
+    given = fit_hippocampal(ds, gain=truth["K"])
     assert given.diagnostics["gain_estimator"] == "given"
     assert relative_error(given.S, truth["S"]) <= 1e-6
     tls = fit_hippocampal(ds, gain_estimator="tls")
@@ -247,7 +247,7 @@ def test_options_projection_estimators_and_given_gain(data, fits):
     heavy = fit_hippocampal(ds, utility_weight=10.0, S0=2.0, R0=[[1.0]])
     assert relative_error(heavy.S, truth["S"]) <= 1e-6
     with pytest.raises(InputError):
-        fit_hippocampal(ds, gain_estimator=np.ones((2, 3)))
+        fit_hippocampal(ds, gain=np.ones((2, 3)))
     with pytest.raises(InputError):
         fit_hippocampal(ds, alpha=-1.0)
     with pytest.raises(InputError):
@@ -259,23 +259,6 @@ def test_callback_sees_every_episode(data):
     res = fit_hippocampal(data["f16-diagonal"], callback=lambda i, total, note="": calls.append((i, total)))
     assert [c[0] for c in calls] == list(range(1, res.iterations + 1))
     assert {c[1] for c in calls} == {DEFAULTS["episodes"]}
-
-
-def test_cli_kwargs_maps_the_options():
-    class Args:
-        alpha = "auto"
-        episodes = 7
-        tol = None
-        window = 12
-        gain_estimator = "tls"
-        S0 = "1,2,3"
-        R0 = "0.5"
-
-    kw = cli_kwargs(Args())
-    assert kw["alpha"] == "auto" and kw["episodes"] == 7 and kw["window"] == 12 and kw["gain_estimator"] == "tls"
-    np.testing.assert_array_equal(kw["S0"], np.diag([1.0, 2.0, 3.0]))
-    assert kw["R0"].shape == () and float(kw["R0"]) == 0.5
-    assert "tol" not in kw
 
 
 def test_convergence_figure_panels(fits):
@@ -306,7 +289,7 @@ def test_drift_after_the_floor_stops_and_returns_the_best_episode(data, monkeypa
     """
     import ioc.methods.hippocampal as hip
 
-    original = hip._Problem.extract
+    original = hip._Episodes.extract
     calls = {"n": 0}
 
     def drifting(self, Pc, Kc):
@@ -316,7 +299,7 @@ def test_drift_after_the_floor_stops_and_returns_the_best_episode(data, monkeypa
             S = S + 1e-9 * 1.5 ** (calls["n"] - 8) * np.eye(S.shape[0])
         return S, R
 
-    monkeypatch.setattr(hip._Problem, "extract", drifting)
+    monkeypatch.setattr(hip._Episodes, "extract", drifting)
     res = fit_hippocampal(data["f16-diagonal"], tol=0.0, episodes=500, drift_patience=10)
     assert res.diagnostics["stop_reason"] == "drift" and res.converged is False
     assert res.diagnostics["episodes_run"] < 500 and res.iterations < res.diagnostics["episodes_run"]

@@ -1,4 +1,4 @@
-"""Identifiability diagnostics (DESIGN §4): regressor ranks and the undetermined dimension."""
+"""Identifiability diagnostics (docs/design.md §4): regressor ranks and the undetermined dimension."""
 
 import numpy as np
 import pytest
@@ -9,14 +9,12 @@ import ioc
 from ioc.identifiability import (
     check_persistent_excitation,
     identifiability_report,
-    model_based_nullity,
-    optimality_map,
     policy_iteration_rank,
-    solve_with_nullspace,
     undetermined_from_gain,
 )
-from ioc.linalg import unvech, vech
+from ioc.linalg import solve_with_nullspace, unvech, vech
 from ioc.moments import utility_rows, window_moments
+from ioc.optimality import model_based_nullity, optimality_map
 
 F16 = ("f16-diagonal", "f16-nondiagonal")
 
@@ -36,7 +34,8 @@ def test_optimality_map_matches_direct_evaluation(rng):
     """H θ reproduces B'P - RK and A'P + PA - K'RK + S evaluated directly, for random θ."""
     n, m = 4, 2
     A, B, K = rng.standard_normal((n, n)), rng.standard_normal((n, m)), rng.standard_normal((m, n))
-    H, r1, r2 = optimality_map(A, B, K)
+    H = optimality_map(A, B, K)
+    r1, r2 = slice(0, m * n), slice(m * n, None)
     P, S, R = (unvech(rng.standard_normal(k)) for k in (10, 10, 3))
     out = H @ np.concatenate([vech(P), vech(S), vech(R)])
     np.testing.assert_allclose(out[r1], (B.T @ P - R @ K).reshape(-1), atol=1e-12)
@@ -49,7 +48,7 @@ def test_optimality_map_matches_direct_evaluation(rng):
 def test_truth_is_in_the_null_space_and_gain_alone_leaves_three(name):
     sc = ioc.get_scenario(name)
     tr = sc.truth()
-    H, _, _ = optimality_map(sc.system.A, sc.system.B, tr["K"])
+    H = optimality_map(sc.system.A, sc.system.B, tr["K"])
     theta = np.concatenate([vech(tr["P"]), vech(tr["S"]), vech(tr["R"])])
     assert np.linalg.norm(H @ theta) <= 1e-12 * np.linalg.norm(H) * np.linalg.norm(theta)
     rep = identifiability_report(None, sc.system, tr["K"])
@@ -118,7 +117,7 @@ def test_without_utility_report_names_the_family():
 
 
 def test_pure_expert_data_ranks():
-    """On u = -Kx data the PI regressor has rank 6 of 9 (DESIGN §4) and the fixed-point one is short too."""
+    """On u = -Kx data the PI regressor has rank 6 of 9 (docs/design.md §4) and the fixed-point one is short too."""
     ds = ioc.get_scenario("f16-diagonal").dataset()
     expert = ioc.Dataset(ds.trajectories[:1], ds.system)
     Rf = window_moments(expert).reduced()

@@ -17,8 +17,10 @@ def test_system_accepts_statespace_and_pairs():
     sys = LinearSystem.coerce(ss)
     assert (sys.n, sys.m) == (2, 1)
     assert LinearSystem.coerce((np.eye(2), [1.0, 0.0])).B.shape == (2, 1)
-    with pytest.raises(ioc.InputError, match="discrete-time"):
-        LinearSystem.from_statespace(control.ss(np.eye(2) * 0.5, [[1.0], [0.0]], np.eye(2), 0, dt=0.1))
+    dsys = LinearSystem.from_statespace(control.ss(np.eye(2) * 0.5, [[1.0], [0.0]], np.eye(2), 0, dt=0.1))
+    assert dsys.dt == 0.1 and dsys.is_discrete and not sys.is_discrete
+    with pytest.raises(ioc.InputError, match="unspecified sampling period"):
+        LinearSystem.from_statespace(control.ss(np.eye(2) * 0.5, [[1.0], [0.0]], np.eye(2), 0, dt=True))
 
 
 @pytest.mark.parametrize("A, B, match", [

@@ -3,8 +3,8 @@
 import numpy as np
 
 import ioc
-from ioc.normalize import Scaling, normalized
 from ioc.result import IOCResult
+from ioc.scaling import Scaling
 
 
 def _rescaled(ds, sx, su):
@@ -16,7 +16,7 @@ def _rescaled(ds, sx, su):
 def test_scaled_units_agree_with_lqr_in_those_units():
     sc = ioc.get_scenario("two-mass-mimo")
     ds = _rescaled(sc.dataset(), np.array([1e6, 1e6, 1e-5, 1.0]), np.array([1e-4, 1.0]))
-    scaling = Scaling.from_dataset(ds)
+    scaling = Scaling.decades(ds)
     assert not scaling.is_identity
     # the same physical system in the data's units, then in the scaled units
     Dx, Du = np.diag([1e6, 1e6, 1e-5, 1.0]), np.diag([1e-4, 1.0])
@@ -31,22 +31,29 @@ def test_scaled_units_agree_with_lqr_in_those_units():
 
 
 def test_well_scaled_data_are_left_alone():
-    assert Scaling.from_dataset(ioc.get_scenario("f16-nondiagonal").dataset()).is_identity
+    assert Scaling.decades(ioc.get_scenario("f16-nondiagonal").dataset()).is_identity
 
 
-def test_decorator_maps_options_and_results_back():
+def test_pipeline_maps_options_and_results_back(monkeypatch):
+    import ioc.methods as registry
+    from ioc import options as opt
+
     seen = {}
 
-    @normalized
-    def fake_fit(dataset, system=None, S0=None, R0=None):
-        seen["S0"], seen["R0"] = S0, R0
-        seen["X"] = dataset[0].X
-        return IOCResult("fake", np.eye(dataset.n), np.eye(dataset.m), np.eye(dataset.n),
-                         np.ones((dataset.m, dataset.n)), history={"S": np.stack([np.eye(dataset.n)] * 2)})
+    def solve(problem):
+        seen["S0"], seen["R0"] = problem.options["S0"], problem.options["R0"]
+        seen["X"] = problem.dataset[0].X
+        n, m = problem.n, problem.m
+        return IOCResult("fake", np.eye(n), np.eye(m), np.eye(n), np.ones((m, n)),
+                         history={"S": np.stack([np.eye(n)] * 2)})
 
+    fake = registry.Method("fake", "a test method", model_based=False, needs_probe=False, options=(opt.S0, opt.R0),
+                           solve=solve)
+    real = registry.get_method
+    monkeypatch.setattr(registry, "get_method", lambda name: fake if name == "fake" else real(name))
     ds = _rescaled(ioc.get_scenario("f16-diagonal").dataset(), 1e6, 1.0)
-    res = fake_fit(ds, S0=np.eye(3), R0=np.eye(1))
-    sc = Scaling.from_dataset(ds)
+    res = ioc.fit(ds, "fake", S0=np.eye(3), R0=np.eye(1))
+    sc = Scaling.decades(ds)
     np.testing.assert_array_equal(sc.dx, 1e5)  # RMS of the states is ~3e5: the nearest decade
     assert np.abs(seen["X"]).max() <= 100
     np.testing.assert_allclose(seen["S0"], 1e10 / sc.c * np.eye(3))

@@ -47,7 +47,7 @@ def test_recovers_f16_cost(name, datasets):
 
 def test_constrained_variant_agrees_on_noise_free_data(datasets):
     sc = ioc.get_scenario("f16-nondiagonal-expert-utility")
-    r = fit_oneshot(datasets[sc.name], constrained=True)
+    r = fit_oneshot(datasets[sc.name], mode="residual")
     assert r.diagnostics["mode"] == "constrained" and r.diagnostics["solver"] == "CLARABEL"
     assert relative_error(r.S, sc.cost.S) <= 1e-6
     assert relative_error(r.R, sc.cost.R) <= 1e-6
@@ -55,11 +55,11 @@ def test_constrained_variant_agrees_on_noise_free_data(datasets):
 
 def test_constrained_variant_on_noisy_data_returns_a_valid_cost():
     ds = ioc.get_scenario("f16-nondiagonal-expert-utility").dataset(noise=0.01)
-    r = fit_oneshot(ds, constrained=True)
+    r = fit_oneshot(ds, mode="residual")
     assert np.linalg.eigvalsh(r.S).min() >= -1e-6 * np.abs(r.S).max()
     assert np.linalg.eigvalsh(r.R).min() > 0
     with pytest.raises(ioc.SolverError, match="not a valid cost"):
-        fit_oneshot(ds, constrained=False)  # plain least squares gives an indefinite S here
+        fit_oneshot(ds, mode="exact")  # plain least squares gives an indefinite S here
     auto = fit_oneshot(ds)
     assert auto.diagnostics["mode"] == "constrained"
     assert any("solved the constrained problem" in w for w in auto.warnings)

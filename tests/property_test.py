@@ -56,12 +56,11 @@ def _check(method, n, m, seed, tol=1e-5, **options):
     else:  # what the data alone determine: the window equations with the utility rows
         report = identifiability_report(ioc.Dataset(ds.trajectories))
         determined = report.regressors["fixed-point + utility"].ok
-    fit = info.load()
     if not determined:
         with pytest.raises(ioc.NotIdentifiableError):  # it must say so, not return a member
-            fit(ds, sc.system, **options)
+            ioc.fit(ds, method, sc.system, **options)
         return
-    res = fit(ds, sc.system, **options)
+    res = ioc.fit(ds, method, sc.system, **options)
     truth = sc.truth()
     assert res.converged
     assert relative_error(res.S, truth["S"]) <= tol, (method, n, m, seed)

@@ -1,11 +1,16 @@
 """Parallel sweeps: same numbers on every backend, failures recorded, interrupted sweeps resumed."""
 
 import json
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from ioc.sweep import case_id, load_results, noise_case, run_cases
+from ioc.sweep import case_id, load_results, run_cases
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "comparisons"))
+from cases import noise_case  # noqa: E402
 
 TINY = [{"scenario": "f16-nondiagonal", "noise": nz, "seed": s, "method": m}
         for nz in (0.0, 0.01) for s in (0, 1) for m in ("oneshot", "utility-ls")]

@@ -13,8 +13,8 @@ from conftest import assert_one_error_line, run_cli
 import ioc
 from ioc.errors import InputError, NotIdentifiableError, SolverError
 from ioc.linalg import relative_error
-from ioc.lqr import gain_error, lqr
-from ioc.methods.trajectory import cli_kwargs, fit_trajectory, gain_family_dimension
+from ioc.methods.trajectory import fit_trajectory, gain_family_dimension
+from ioc.riccati import gain_error, lqr
 from ioc.scenarios import random_scenario
 from ioc.simulate import simulate_dataset
 
@@ -112,11 +112,11 @@ def test_without_utility_only_the_gain_is_determined(data):
     with pytest.raises(NotIdentifiableError) as exc:
         fit_trajectory(ds, sc.system, objective="input")
     assert exc.value.dimension == 3 and "3-dimensional" in str(exc.value)
-    res = fit_trajectory(ds, sc.system, objective="input", ambiguous="warn", R0=2.0)
+    res = fit_trajectory(ds, sc.system, objective="input", normalize="trace", R0=2.0)
     assert res.warnings and "3-dimensional" in res.warnings[0]
     assert np.trace(res.R) == pytest.approx(2.0, rel=1e-9)          # the scale is fixed by tr(R0)
     assert gain_error(res.K, truth["K"]) <= TOL                     # the member reproduces the expert
-    fixed = fit_trajectory(ds, sc.system, objective="input", ambiguous="warn", R_fixed=3.0)
+    fixed = fit_trajectory(ds, sc.system, objective="input", R_fixed=3.0)
     np.testing.assert_array_equal(fixed.R, [[3.0]])
     assert gain_error(fixed.K, truth["K"]) <= TOL
 
@@ -216,7 +216,7 @@ def test_multiple_trajectories_with_different_sampling(data):
     ({"objective": "outputs"}, "objective"),
     ({"weights": {"input": -1.0}}, "weights"),
     ({"weights": {"input": 0.0, "state": 0.0, "utility": 0.0}}, "switched off"),
-    ({"normalize": "priess"}, "normalize"),
+    ({"normalize": "l1"}, "normalize"),
     ({"R_fixed": -1.0}, "positive definite"),
     ({"warm_start": "random"}, "warm_start"),
     ({"polish": "always"}, "polish"),
@@ -232,19 +232,6 @@ def test_needs_the_system(data):
     _, ds, _ = data("f16-diagonal")
     with pytest.raises(InputError, match="system"):
         fit_trajectory(ioc.Dataset(ds.trajectories))
-
-
-def test_cli_kwargs_maps_options():
-    import argparse
-
-    args = argparse.Namespace(objective="state", S0="1,2,3", R0="10", R_fixed=None, normalize=None,
-                              max_iter=7, tol=1e-9)
-    kw = cli_kwargs(args)
-    assert kw["objective"] == "state" and kw["max_iter"] == 7 and kw["tol"] == 1e-9
-    np.testing.assert_array_equal(kw["S0"], np.diag([1.0, 2.0, 3.0]))
-    assert float(kw["R0"]) == 10.0
-    empty = argparse.Namespace(objective=None, S0=None, R0=None, R_fixed=None, normalize=None, max_iter=None, tol=None)
-    assert cli_kwargs(empty) == {}
 
 
 @pytest.fixture(scope="module")

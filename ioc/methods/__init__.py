@@ -1,93 +1,121 @@
-"""One module per method; every method is ``fit_*(dataset, system=None, **options) -> IOCResult``.
+"""The method registry: one module per method, each declaring a :class:`Method`.
 
-The registry below is what the command line and the comparisons iterate over. Modules are
-imported on first use, so heavy solvers (CVXPY, CasADi) never load at CLI start-up.
+A method module defines ``METHOD = Method(name, summary, ..., options=(...), solve=_solve)``:
+its option table (:class:`ioc.options.Option`) and one private solver over an already-prepared
+:class:`ioc.pipeline.Problem`. Everything around the solve — coercing the data and the system,
+checking sizes and the time domain, validating options, unit normalisation, the non-finite
+guard, timing and progress — is done once, for every method, by :func:`ioc.fit`.
+
+Adding a method is one module with its ``METHOD`` and one entry in ``_MODULES`` below (see
+docs/design.md §7 for a worked example). Method modules import only numpy at their top level;
+heavy solvers (CVXPY, CasADi) are imported inside the solve, so the CLI starts fast.
 """
 
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 from ..errors import InputError
 
-__all__ = ["MethodInfo", "METHODS", "get_method", "method_names", "fit"]
+__all__ = ["Method", "get_method", "method_names", "option_takers", "METHODS"]
 
 
 @dataclass(frozen=True)
-class MethodInfo:
-    """What a method is and what it needs from the data."""
+class Method:
+    """What a method is, what it needs, its options and its solver.
+
+    Attributes
+    ----------
+    name : str
+        Registry name (``ioc.fit(data, name)``, ``ioc fit --method name``).
+    summary : str
+        One line for tables and reports.
+    model_based : bool
+        Needs the system ``(A, B)``.
+    needs_probe : bool
+        Needs exploratory data (a known probing signal) for persistent excitation.
+    options : tuple of Option
+    solve : callable(Problem) -> IOCResult
+    data_optional : bool
+        May run without data (e.g. from a given gain alone).
+    discrete : bool
+        Implements the discrete-time (digital controller) equations of docs/design.md §3.6.
+    """
 
     name: str
-    module: str
-    function: str
+    summary: str
     model_based: bool
     needs_probe: bool
-    summary: str
+    options: tuple = ()
+    solve: Callable = field(default=None, repr=False)
+    data_optional: bool = False
+    discrete: bool = False
 
-    def load(self):
-        """The method's ``fit`` function (imports its module), run in normalised units.
+    def validate(self, options: dict) -> dict:
+        from ..options import validate
 
-        :func:`ioc.normalize.normalized` is idempotent: a method that already normalises
-        its own input passes through unchanged.
-        """
-        from ..normalize import normalized
-
-        fit = getattr(importlib.import_module(self.module), self.function)
-        return fit if getattr(fit, "_ioc_normalized", False) else normalized(fit)
-
-    def cli_kwargs(self, args) -> dict:
-        """Method options from parsed command-line arguments."""
-        return importlib.import_module(self.module).cli_kwargs(args)
+        return validate(self.name, self.options, options, option_takers())
 
 
-METHODS = {
-    info.name: info
-    for info in (
-        MethodInfo("hippocampal", "ioc.methods.hippocampal", "fit_hippocampal", False, True,
-                   "the paper's off-policy PI + kernel gradient step + constrained batch LS"),
-        MethodInfo("oneshot", "ioc.methods.oneshot", "fit_oneshot", False, True,
-                   "model-free one-shot convex IOC at the paper's fixed point"),
-        MethodInfo("sdp", "ioc.methods.sdp", "fit_sdp", True, False,
-                   "SDP-constrained inverse LQR (CVXPY + Clarabel)"),
-        MethodInfo("trajectory", "ioc.methods.trajectory", "fit_trajectory", True, False,
-                   "CasADi/IPOPT fit of inputs, states and utility"),
-        MethodInfo("utility-ls", "ioc.methods.utility_ls", "fit_utility_ls", False, False,
-                   "baseline: regress the measured utility on (xx', uu')"),
-    )
+#: Registry name -> module under ioc.methods.
+_MODULES = {
+    "hippocampal": "hippocampal",
+    "oneshot": "oneshot",
+    "sdp": "sdp",
+    "trajectory": "trajectory",
+    "utility-ls": "utility_ls",
 }
 
 
 def method_names() -> list[str]:
-    return list(METHODS)
+    return list(_MODULES)
 
 
-def get_method(name: str) -> MethodInfo:
+def get_method(name: str) -> Method:
+    """The :class:`Method` registered as ``name`` (imports its module: numpy-only, cheap)."""
     try:
-        return METHODS[name]
-    except KeyError:
-        raise InputError(f"unknown method {name!r}; choose from {', '.join(METHODS)}") from None
+        module = _MODULES[name]
+    except (KeyError, TypeError):
+        raise InputError(f"unknown method {name!r}; choose from {', '.join(_MODULES)}") from None
+    return importlib.import_module(f"{__name__}.{module}").METHOD
 
 
-def fit(dataset, method: str, system=None, **options):
-    """Fit ``dataset`` with the named method: ``ioc.fit(data, "oneshot")``.
+def option_takers() -> dict:
+    """``{option name: [methods that take it]}`` over the whole registry."""
+    out = {}
+    for name in _MODULES:
+        for opt in get_method(name).options:
+            out.setdefault(opt.name, []).append(name)
+    return out
 
-    Parameters
-    ----------
-    dataset : Dataset
-    method : str
-        One of :func:`method_names`.
-    system : LinearSystem, control.StateSpace or (A, B), optional
-        Needed by the model-based methods (``dataset.system`` otherwise).
-    **options
-        The method's own keyword options.
 
-    Returns
-    -------
-    IOCResult
-    """
-    info = get_method(method)
-    system = system if system is not None else dataset.system
-    if info.model_based and system is None:
-        raise InputError(f"method {method!r} is model-based and needs the system (A, B)")
-    return info.load()(dataset, system, **options)
+class _Registry(dict):
+    """``METHODS[name]`` -> :class:`Method`, imported on first access."""
+
+    def __missing__(self, key):
+        value = get_method(key)
+        self[key] = value
+        return value
+
+    def __iter__(self):
+        return iter(_MODULES)
+
+    def __len__(self):
+        return len(_MODULES)
+
+    def __contains__(self, key):
+        return key in _MODULES
+
+    def keys(self):
+        return list(_MODULES)
+
+    def values(self):
+        return [self[k] for k in _MODULES]
+
+    def items(self):
+        return [(k, self[k]) for k in _MODULES]
+
+
+METHODS = _Registry()

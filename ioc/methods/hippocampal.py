@@ -56,19 +56,19 @@ import time
 
 import numpy as np
 
+from .. import options as opt
 from ..equations import cost_extraction_system, policy_evaluation_system
 from ..errors import DivergenceError, InputError, NotIdentifiableError
-from ..gain import GAIN_ESTIMATORS, estimate_gain
 from ..identifiability import check_persistent_excitation, combined_rank
 from ..linalg import eig_floor, sym, unvech, vech, vech_size
-from ..lqr import gain_error
-from ..model import Dataset, LinearSystem, as_matrix, matrix_option
-from ..moments import DEFAULT_WINDOW, utility_rows, window_moments
+from ..model import matrix_option
 from ..result import IOCResult
+from ..riccati import gain_error
+from . import Method
 
-__all__ = ["fit_hippocampal", "cli_kwargs", "DEFAULTS"]
+__all__ = ["fit_hippocampal", "DEFAULTS", "METHOD"]
 
-METHOD = "hippocampal"
+NAME = "hippocampal"
 
 #: Option defaults (the paper's S0 = I, R0 = 0.8 I and α = 0.5).
 DEFAULTS = {
@@ -79,7 +79,9 @@ DEFAULTS = {
     "inner_tol": 1e-12,
     "utility_weight": 1.0,
     "gain_estimator": "ls",
-    "window": DEFAULT_WINDOW,
+    "window": opt.WINDOW.default,
+    "divergence_factor": 1e3,
+    "drift_patience": 20,
 }
 
 
@@ -111,7 +113,7 @@ class _Diverged(Exception):
     """Internal: an episode produced an invalid iterate (reason in ``args[0]``)."""
 
 
-class _Problem:
+class _Episodes:
     """Everything that stays fixed across episodes: reduced moments, utility block, K̂_e."""
 
     def __init__(self, Rf, U, u, Ke, weight, inner_iterations, inner_tol):
@@ -257,35 +259,6 @@ def _project(S, R):
     return eig_floor(S)[0], eig_floor(R, floor)[0]
 
 
-def _check_options(alpha, episodes, tol, inner_iterations, inner_tol, utility_weight):
-    if isinstance(alpha, str):
-        if alpha != "auto":
-            raise InputError(f"alpha must be a positive number or 'auto', got {alpha!r}")
-    elif not (np.isfinite(alpha) and alpha > 0):
-        raise InputError(f"alpha must be a positive number or 'auto', got {alpha!r}")
-    if int(episodes) != episodes or episodes < 1:
-        raise InputError(f"episodes must be a positive integer, got {episodes!r}")
-    if int(inner_iterations) != inner_iterations or inner_iterations < 1:
-        raise InputError(f"inner_iterations must be a positive integer, got {inner_iterations!r}")
-    for name, v in (("tol", tol), ("inner_tol", inner_tol)):
-        if not (np.isfinite(v) and v >= 0):
-            raise InputError(f"{name} must be a finite non-negative number, got {v!r}")
-    if not (np.isfinite(utility_weight) and utility_weight > 0):
-        raise InputError(f"utility_weight must be a positive number, got {utility_weight!r}")
-
-
-def _expert_gain(dataset, estimator):
-    n, m = dataset.n, dataset.m
-    if isinstance(estimator, str):
-        if estimator not in GAIN_ESTIMATORS:
-            raise InputError(f"gain_estimator must be one of {GAIN_ESTIMATORS} or an (m, n) matrix, got {estimator!r}")
-        return estimate_gain(dataset, estimator), estimator
-    K = np.asarray(estimator, dtype=float)
-    if K.ndim == 1 and K.size == n * m:
-        K = K.reshape(m, n)
-    return as_matrix(K, "gain_estimator (K̂_e)", shape=(m, n)), "given"
-
-
 def _identifiability(Rf, Ru, Ke, q):
     """Rank of the fixed-point window equations stacked with the utility rows (DESIGN §4).
 
@@ -298,125 +271,60 @@ def _identifiability(Rf, Ru, Ke, q):
     rank, needed = report.rank, report.needed
     if q == 0:
         raise NotIdentifiableError(
-            f"{METHOD}: the cost is not identifiable: no utility ξ is measured, and the window equations "
+            f"{NAME}: the cost is not identifiable: no utility ξ is measured, and the window equations "
             f"alone determine only {rank} of {needed} unknowns (P, S, R), leaving a {needed - rank}-dimensional "
             "family of costs with the same expert gain; measure the stage cost ξ (an xi column) on some samples",
             dimension=needed - rank)
     if rank < needed:
         raise NotIdentifiableError(
-            f"{METHOD}: the cost is not identifiable: the window equations and the {q} utility samples determine "
+            f"{NAME}: the cost is not identifiable: the window equations and the {q} utility samples determine "
             f"{rank} of {needed} unknowns (P, S, R), leaving a {needed - rank}-dimensional family of costs; "
             "measure ξ on more samples, preferably on exploratory trajectories", dimension=needed - rank)
     return report.as_dict()
 
 
-def fit_hippocampal(dataset, system=None, *, callback=None, S0=None, R0=None, alpha=0.5, episodes=None,
-                    tol=None, inner_iterations=None, inner_tol=None, utility_weight=None, gain_estimator=None,
-                    project=False, window=None, divergence_factor=1e3, drift_patience=20) -> IOCResult:
-    """Recover ``(S, R)`` with the paper's hippocampal learning algorithm (DESIGN §3.1).
+def _solve(problem) -> IOCResult:
+    """Recover ``(S, R)`` with the paper's hippocampal learning algorithm (docs/design.md §3.1).
 
-    Parameters
-    ----------
-    dataset : Dataset
-        Needs exploratory trajectories (a known probe) and measured utility ξ.
-    system : LinearSystem, control.StateSpace or (A, B), optional
-        Not used by the algorithm (it is model-free). When given (or in ``dataset.system``)
-        the recovered cost is re-solved with LQR and the gain error is reported in
-        ``diagnostics["lqr_gain_error"]``.
-    callback : callable, optional
-        ``callback(i, total, note)`` after every episode (progress).
-    S0, R0 : array_like or float, optional
-        Initial cost (default the paper's ``I_n`` and ``0.8 I_m``). A scalar means scalar·I,
-        a vector a diagonal.
-    alpha : float or "auto", default 0.5
-        Step of the kernel gradient rule (eq. 15). ``"auto"``: safeguarded Newton iteration on the
-        episode map's fixed point with a trust region on the gain error (see the module notes);
-        rejected trial points count as episodes.
-    episodes : int, default 5000
-        Episode budget. Hitting it returns ``converged=False`` with a warning.
-    tol : float, default 1e-10
-        Stop when ``(‖S_{i+1}-S_i‖ + ‖R_{i+1}-R_i‖) / (‖S_{i+1}‖ + ‖R_{i+1}‖) < tol``
-        (Frobenius norms; the paper's rule made scale-free).
-    inner_iterations : int, default 50
-        Policy-iteration cap per episode.
-    inner_tol : float, default 1e-12
-        Policy iteration stops when ``‖K⁺ - K‖ <= inner_tol · max(1, ‖K⁺‖)``.
-    utility_weight : float, default 1.0
-        Factor on every utility row relative to every window row (1 = the paper's plain stacking).
-    gain_estimator : {"ls", "tls"} or array_like (m, n), default "ls"
-        How ``K̂_e`` is obtained: eq. 7, eq. 8's TLS variant, or a given matrix.
-    project : bool, default False
-        Project ``S_{i+1}`` onto the PSD cone and ``R_{i+1}`` onto the PD cone every episode.
-    window : int, default 10
-        Sample intervals per moment window.
-    divergence_factor : float, default 1e3
-        The run is declared divergent when the gain error exceeds this multiple of its
-        initial value.
-    drift_patience : int, default 20
-        Once the relative step has fallen below ``max(sqrt(tol), 1e-8)``, an iteration whose step
-        then stays above ten times its best (and above 1e-11) for this many episodes is drifting
-        off its accuracy floor (DESIGN §4): it is stopped and the episode with the smallest step is
-        returned (``converged=False``, with a warning; the history ends at that episode).
+    The options are those of :data:`METHOD` (see ``OPTIONS`` below). The result holds ``S, R`` of
+    the last (or best, see ``drift_patience``) episode, ``P, K`` from policy iteration at that
+    cost; ``history`` holds ``K, P, S, R`` (one entry per episode, the last equal to the result),
+    ``gain_error``, ``step``, ``alpha``, ``damping`` (fraction of the plain step taken), ``kind``
+    ("newton" or "plain") and ``accepted`` per episode, and the episode-0 state ``S0, R0, P0, K0``
+    (the initial cost and PI at it). ``diagnostics`` counts ``newton_episodes``,
+    ``plain_episodes`` and ``rejected_episodes`` (with the reason of each in ``rejections``).
 
-    Returns
-    -------
-    IOCResult
-        ``S, R`` of the last (or best, see ``drift_patience``) episode, ``P, K`` from policy
-        iteration at that cost; ``history`` holds ``K, P, S, R`` (one entry per episode, the last
-        equal to the result), ``gain_error``, ``step``, ``alpha``, ``damping`` (fraction of the plain
-        step taken), ``kind`` ("newton" or "plain") and ``accepted`` per episode, and the episode-0
-        state ``S0, R0, P0, K0`` (the initial cost and PI at it). ``diagnostics`` counts
-        ``newton_episodes``, ``plain_episodes`` and ``rejected_episodes`` (with the reason of each in
-        ``rejections``).
-
-    Raises
-    ------
-    NotPersistentlyExcitingError
-        The policy-iteration regressor is rank deficient (no probing signal).
-    NotIdentifiableError
-        Too few (or uninformative) utility samples to determine the cost.
-    DivergenceError
-        ``P_i`` not positive definite, non-finite values, or the gain error growing without bound.
+    Raises :class:`~ioc.errors.NotPersistentlyExcitingError` when the policy-iteration regressor
+    is rank deficient (no probing signal), :class:`~ioc.errors.NotIdentifiableError` with too few
+    (or uninformative) utility samples, :class:`~ioc.errors.DivergenceError` when ``P_i`` is not
+    positive definite, values are non-finite or the gain error grows without bound.
     """
-    t_start = time.perf_counter()
-    if not isinstance(dataset, Dataset):
-        raise InputError(f"{METHOD} needs an ioc.Dataset, got {type(dataset).__name__}")
-    system = LinearSystem.coerce(system) if system is not None else dataset.system
-    if system is not None and (system.n, system.m) != (dataset.n, dataset.m):
-        raise InputError(f"the system has n={system.n}, m={system.m} but the data have n={dataset.n}, m={dataset.m}")
-    opts = dict(DEFAULTS)
-    for key, value in (("episodes", episodes), ("tol", tol), ("inner_iterations", inner_iterations),
-                       ("inner_tol", inner_tol), ("utility_weight", utility_weight),
-                       ("gain_estimator", gain_estimator), ("window", window)):
-        if value is not None:
-            opts[key] = value
-    alpha = DEFAULTS["alpha"] if alpha is None else alpha
-    if not isinstance(alpha, str):
-        try:
-            alpha = float(alpha)
-        except (TypeError, ValueError):
-            raise InputError(f"alpha must be a positive number or 'auto', got {alpha!r}") from None
-    _check_options(alpha, opts["episodes"], opts["tol"], opts["inner_iterations"], opts["inner_tol"],
-                   float(opts["utility_weight"]))
+    dataset, system = problem.dataset, problem.system
+    opts = {k: (DEFAULTS[k] if v is None and k in DEFAULTS else v) for k, v in problem.options.items()}
+    alpha = opts["alpha"]
+    project, divergence_factor, drift_patience = opts["project"], opts["divergence_factor"], opts["drift_patience"]
     n, m = dataset.n, dataset.m
     p = vech_size(n)
-    S = matrix_option(np.eye(n) if S0 is None else S0, "S0", n)
-    R = matrix_option(0.8 * np.eye(m) if R0 is None else R0, "R0", m)
+    S = matrix_option(np.eye(n) if opts["S0"] is None else opts["S0"], "S0", n)
+    R = matrix_option(0.8 * np.eye(m) if opts["R0"] is None else opts["R0"], "R0", m)
     S, R = sym(S), sym(R)
     if np.linalg.eigvalsh(R).min() <= 0:
         raise InputError("R0 must be positive definite")
     budget = int(opts["episodes"])
     tol_ = float(opts["tol"])
+    if opts["utility_weight"] == "auto":
+        raise InputError("hippocampal: utility_weight must be a positive number (the paper's plain stacking is 1)")
 
     # ---- computed once: moments, reductions, K̂_e, data checks -------------------------------
-    Rf = window_moments(dataset, opts["window"]).reduced()
-    Ke, ke_source = _expert_gain(dataset, opts["gain_estimator"])
-    pe = check_persistent_excitation(dataset, Rf, Ke, METHOD)
-    ur = utility_rows(dataset)
+    Rf = problem.reduced_moments()
+    Ke = np.asarray(problem.gain(), float)
+    ke_source = "given" if opts["gain"] is not None else opts["gain_estimator"]
+    pe = check_persistent_excitation(dataset, Rf, Ke, NAME)
+    ur = problem.utility()
     Ru = ur.reduced()
     U, u = Ru[:, :-1], -Ru[:, -1]
     ident = _identifiability(Rf, Ru, Ke, ur.count)
-    prob = _Problem(Rf, U, u, Ke, float(opts["utility_weight"]), int(opts["inner_iterations"]),
+    prob = _Episodes(Rf, U, u, Ke, float(opts["utility_weight"]), int(opts["inner_iterations"]),
                     float(opts["inner_tol"]))
     auto = isinstance(alpha, str)
     a = DEFAULTS["alpha"] if auto else alpha
@@ -474,7 +382,7 @@ def fit_hippocampal(dataset, system=None, *, callback=None, S0=None, R0=None, al
         state = at_cost(S, R, Ke)
     except _Diverged as exc:
         raise DivergenceError(
-            f"{METHOD}: policy iteration at the initial cost (S0, R0) failed: {exc}; choose another S0/R0",
+            f"{NAME}: policy iteration at the initial cost (S0, R0) failed: {exc}; choose another S0/R0",
             episode=0) from None
     initial = state
     E0 = gain_err(state[3])
@@ -496,7 +404,7 @@ def fit_hippocampal(dataset, system=None, *, callback=None, S0=None, R0=None, al
                 "will not help either: the data may be too noisy for the model-free policy iteration (try "
                 "--gain-estimator tls, or a model-based method)"
                 if auto else f"try a smaller alpha (got {step_alpha:g}) or --alpha auto")
-        raise DivergenceError(f"{METHOD} diverged at episode {i}: {why}; {hint}", episode=i)
+        raise DivergenceError(f"{NAME} diverged at episode {i}: {why}; {hint}", episode=i)
 
     for i in range(1, budget + 1):
         S_prev, R_prev = state[0], state[1]
@@ -563,8 +471,7 @@ def fit_hippocampal(dataset, system=None, *, callback=None, S0=None, R0=None, al
                          ("step", step), ("alpha", used_alpha), ("damping", used_damping), ("kind", kind),
                          ("accepted", accepted)):
             hist[key].append(val)
-        if callback is not None:
-            callback(i, budget, f"step {step:.1e}" if accepted else "trial rejected")
+        problem.progress(i, budget, f"step {step:.1e}" if accepted else "trial rejected")
         if not accepted:
             continue
         if step < best["step"]:
@@ -580,7 +487,7 @@ def fit_hippocampal(dataset, system=None, *, callback=None, S0=None, R0=None, al
             break
 
     loop_seconds = time.perf_counter() - t_loop
-    warnings = [w for w in (pe.warning(METHOD),) if w]
+    warnings = [w for w in (pe.warning(NAME),) if w]
     n_run = len(hist["S"])
     keep = best["episode"] if stop_reason == "drift" else n_run
     history = {k: np.array(v[:keep]) for k, v in hist.items()}
@@ -588,16 +495,16 @@ def fit_hippocampal(dataset, system=None, *, callback=None, S0=None, R0=None, al
     last_step = float(taken[-1]) if taken.size else float("nan")
     if stop_reason == "drift":
         warnings.append(
-            f"{METHOD}: the iteration reached its accuracy floor (relative step {best['step']:.2e} at episode "
+            f"{NAME}: the iteration reached its accuracy floor (relative step {best['step']:.2e} at episode "
             f"{keep}) and then drifted for {n_run - keep} episodes; stopped and returned episode {keep}, "
             f"not a converged result (tolerance {tol_:.0e}); try a smaller alpha or --alpha auto")
     elif stop_reason == "budget":
         warnings.append(
-            f"{METHOD}: episode budget of {budget} reached before convergence (relative step "
+            f"{NAME}: episode budget of {budget} reached before convergence (relative step "
             f"{last_step:.2e} > tol {tol_:.0e}); the result is the last iterate; raise --episodes"
             + ("" if auto else " or try --alpha auto"))
     if prob.inner_capped:
-        warnings.append(f"{METHOD}: policy iteration hit its cap of {prob.inner_iterations} iterations in "
+        warnings.append(f"{NAME}: policy iteration hit its cap of {prob.inner_iterations} iterations in "
                         f"{prob.inner_capped} solve(s)")
     history.update({"S0": initial[0], "R0": initial[1], "P0": initial[2], "K0": initial[3]})
     S_, R_, P_, K_ = (history[k][-1] for k in ("S", "R", "P", "K"))
@@ -632,34 +539,44 @@ def fit_hippocampal(dataset, system=None, *, callback=None, S0=None, R0=None, al
     }
     if system is not None:
         try:
-            from ..lqr import lqr
+            from ..riccati import lqr
 
             K_lqr, _ = lqr(system, S_, R_)
             diagnostics["lqr_gain_error"] = gain_error(K_lqr, Ke)
         except Exception as exc:  # an indefinite recovered S: report, do not fail the fit
             diagnostics["lqr_gain_error"] = None
-            warnings.append(f"{METHOD}: LQR re-solve of the recovered cost failed ({exc})")
-    seconds = time.perf_counter() - t_start
-    diagnostics["setup_seconds"] = seconds - loop_seconds
+            warnings.append(f"{NAME}: LQR re-solve of the recovered cost failed ({exc})")
     diagnostics["seconds_per_episode"] = loop_seconds / max(n_run, 1)
-    return IOCResult(METHOD, S_, R_, P_, K_, converged=converged, iterations=keep, seconds=seconds,
-                     warnings=warnings, diagnostics=diagnostics, history=history)
+    return IOCResult(NAME, S_, R_, P_, K_, converged=converged, iterations=keep, warnings=warnings,
+                     diagnostics=diagnostics, history=history)
 
 
-def cli_kwargs(args) -> dict:
-    """Map parsed ``ioc fit`` arguments to :func:`fit_hippocampal` keywords."""
-    from ..cli import parse_matrix
+OPTIONS = (
+    opt.S0.default_to(None), opt.R0,
+    opt.Option("alpha", DEFAULTS["alpha"], "step of the kernel gradient rule (eq. 15), or auto: safeguarded Newton on "
+               "the episode map's fixed point", opt.number_or("auto"), metavar="A|auto"),
+    opt.Option("episodes", DEFAULTS["episodes"], "episode budget (hitting it gives converged: false)", opt.integer(1),
+               metavar="N"),
+    opt.TOL.default_to(DEFAULTS["tol"]),
+    opt.Option("inner_iterations", DEFAULTS["inner_iterations"], "policy-iteration cap per episode", opt.integer(1),
+               metavar="N"),
+    opt.Option("inner_tol", DEFAULTS["inner_tol"], "policy iteration stops when ||K+ - K|| <= inner_tol max(1, ||K+||)",
+               opt.number(0.0), metavar="TOL"),
+    opt.UTILITY_WEIGHT.default_to(DEFAULTS["utility_weight"]),
+    opt.GAIN_ESTIMATOR, opt.GAIN, opt.WINDOW,
+    opt.Option("project", False, "project S onto S ⪰ 0 and R onto R ≻ 0 every episode", opt.boolean),
+    opt.Option("divergence_factor", DEFAULTS["divergence_factor"], "declare divergence when the gain error exceeds "
+               "this multiple of its initial value", opt.number(1.0, strict=True), metavar="F"),
+    opt.Option("drift_patience", DEFAULTS["drift_patience"], "episodes of drift off the accuracy floor before "
+               "stopping (docs/design.md §4)", opt.integer(1), metavar="N"),
+)
 
-    out = {}
-    if getattr(args, "alpha", None) is not None:
-        out["alpha"] = args.alpha
-    for attr in ("episodes", "tol", "window"):
-        if getattr(args, attr, None) is not None:
-            out[attr] = getattr(args, attr)
-    if getattr(args, "gain_estimator", None) is not None:
-        out["gain_estimator"] = args.gain_estimator
-    for attr in ("S0", "R0"):
-        text = getattr(args, attr, None)
-        if text is not None:
-            out[attr] = parse_matrix(text, attr)
-    return out
+METHOD = Method(NAME, "the paper's off-policy PI + kernel gradient step + constrained batch LS", model_based=False,
+                needs_probe=True, options=OPTIONS, solve=_solve)
+
+
+def fit_hippocampal(data, system=None, **options) -> IOCResult:
+    """``ioc.fit(data, "hippocampal", system, **options)`` (the same pipeline)."""
+    from ..pipeline import fit
+
+    return fit(data, NAME, system, **options)

@@ -1,4 +1,4 @@
-"""Model-free one-shot convex IOC (DESIGN §3.2).
+"""Model-free one-shot convex IOC (docs/design.md §3.2).
 
 At the hippocampal iteration's fixed point ``K⁺ = K = K̂`` the off-policy window equation is
 linear in ``θ = (P, S, R)`` jointly::
@@ -23,37 +23,35 @@ import time
 
 import numpy as np
 
-from ..errors import InputError, NotIdentifiableError, SolverError
-from ..gain import estimate_gain
+from .. import options as opt
+from ..equations import fixed_point_utility_system
+from ..errors import NotIdentifiableError, SolverError
 from ..identifiability import (
     DATA_RTOL,
     check_persistent_excitation,
     conditioning_warning,
     fixed_point_rank,
-    fixed_point_utility_system,
     numerical_rank,
-    solve_with_nullspace,
     undetermined_from_gain,
 )
-from ..linalg import vech
-from ..lqr import lqr
-from ..model import LinearSystem
-from ..moments import DEFAULT_WINDOW, utility_rows, window_moments
-from ..normalize import normalized
+from ..linalg import solve_with_nullspace, vech
+from ..model import matrix_option
 from ..result import IOCResult
-from .sdp import (
+from ..riccati import lqr
+from . import Method
+from ._cone import (
     MEMBER_RULE,
-    NORMALIZATIONS,
     RESIDUAL_RULE,
-    _cones_ok,
-    _parse_R_fixed,
+    check_R_fixed,
+    cones_ok,
     cost_variables,
+    fixed_R_warning,
     member_objective,
     solve_problem,
     split_theta,
 )
 
-__all__ = ["fit_oneshot", "cli_kwargs", "build_problem"]
+__all__ = ["fit_oneshot", "build_problem", "METHOD"]
 
 
 def build_problem(M, b, n: int, m: int, *, affine=None, normalize=None, R_fixed=None, eps=1e-8,
@@ -63,12 +61,12 @@ def build_problem(M, b, n: int, m: int, *, affine=None, normalize=None, R_fixed=
     Parameters
     ----------
     M, b : ndarray
-        The scaled least-squares system of (1)–(2) (:func:`ioc.identifiability.fixed_point_utility_system`).
+        The scaled least-squares system of (1)–(2) (:func:`ioc.equations.fixed_point_utility_system`).
     affine : (θ₀, N), optional
         Choose one member of the family ``θ₀ + N z`` that the least squares leaves open
         (by the normalisation's objective) instead of minimising the residual of (1)–(2).
     normalize, R_fixed, eps
-        As in :func:`ioc.methods.sdp.fit_sdp`.
+        As for the sdp method (docs/design.md §3.3).
 
     Returns
     -------
@@ -102,98 +100,45 @@ def build_problem(M, b, n: int, m: int, *, affine=None, normalize=None, R_fixed=
     return cp.Problem(cp.Minimize(objective), constraints), variables
 
 
-@normalized
-def fit_oneshot(dataset, system=None, *, callback=None, window: int = DEFAULT_WINDOW, gain_estimator: str = "ls",
-                constrained="auto", normalize=None, R_fixed=None, solver=None, solver_options=None,
-                utility_weight="auto", eps: float = 1e-8, rtol: float = DATA_RTOL) -> IOCResult:
-    """Model-free one-shot IOC: one least-squares solve at the paper's fixed point (DESIGN §3.2).
+def _solve(problem) -> IOCResult:
+    """Model-free one-shot IOC: one least-squares solve at the paper's fixed point (docs/design.md §3.2).
 
-    Parameters
-    ----------
-    dataset : Dataset
-        Needs an exploratory trajectory (known probe) for persistent excitation.
-    system : optional
-        Not used for the fit; when known (here or ``dataset.system``) the returned ``K`` and
-        ``P`` come from ``lqr`` on the recovered cost, else ``K`` is the estimated ``K̂``
-        (the fixed point has ``K = K̂``) and ``P`` the least-squares estimate.
-    window : int
-        Moment window (sample intervals).
-    gain_estimator : {"ls", "tls"}
-    constrained : {"auto", True, False}
-        ``False``: plain least squares (a result outside the cones raises
-        :class:`SolverError`). ``True``: the CVXPY problem with ``S ⪰ 0, R ⪰ εI, P ⪰ 0``
-        (for noisy data). ``"auto"``: least squares, falling back to the constrained problem
-        (with a warning) when its answer is not a valid cost.
-    normalize : {None, "trace", "priess", "fixed"}
-        As for :func:`ioc.methods.sdp.fit_sdp`: needed when the data leave a family open.
-    R_fixed : array_like, optional
-    solver, solver_options
-        CVXPY solver (default Clarabel) and options.
-    utility_weight : float or "auto"
-        Relative weight of the utility block against the window block (both scaled to unit
-        size first). ``"auto"``: two-step weighted least squares — solve with weight 1, then
-        weight each block by the inverse of its RMS residual per original row (capped at a
-        ratio of 1e6), so that exact utility rows are not pulled by the quadrature error of
-        the window equations, and noisy ones do not dominate accurate windows.
-    eps : float
-        ``R ⪰ εI`` relative to the scale of ``R``.
-    rtol : float
-        Relative singular-value threshold (quadrature-limited data: 1e-6).
-
-    Returns
-    -------
-    IOCResult
-
-    Raises
-    ------
-    NotPersistentlyExcitingError
-        No probe / rank-deficient regressor (exit 3).
-    NotIdentifiableError
-        The data leave a family of costs and no normalisation was requested (exit 3).
-    SolverError
-        The constrained problem failed, or plain least squares gave an invalid cost.
+    ``mode``: ``"exact"`` plain least squares (a result outside the cones raises
+    :class:`SolverError`); ``"residual"`` the CVXPY problem with ``S ⪰ 0, R ⪰ εI, P ⪰ 0`` (for
+    noisy data); ``"auto"`` least squares, falling back to the constrained problem (with a
+    warning) when its answer is not a valid cost. ``utility_weight="auto"``: two-step weighted
+    least squares — solve with weight 1, then weight each block by the inverse of its RMS residual
+    per original row (capped at a ratio of 1e6), so that exact utility rows are not pulled by the
+    quadrature error of the window equations, and noisy ones do not dominate accurate windows.
     """
-    t0 = time.perf_counter()
-    if constrained not in ("auto", True, False):
-        raise InputError(f"oneshot: constrained must be 'auto', True or False, got {constrained!r}")
-    if R_fixed is not None and normalize is None:
-        normalize = "fixed"
-    if normalize not in NORMALIZATIONS:
-        raise InputError(f"oneshot: normalize must be 'trace', 'priess' or 'fixed', got {normalize!r}")
-    if utility_weight != "auto" and (not isinstance(utility_weight, (int, float)) or utility_weight <= 0
-                                     or not np.isfinite(utility_weight)):
-        raise InputError(f"oneshot: utility_weight must be a positive number, got {utility_weight!r}")
-    system = LinearSystem.coerce(system)
-    if system is None:
-        system = dataset.system
+    o = opt.resolve_normalization(dict(problem.options), "oneshot")
+    constrained = {"auto": "auto", "exact": False, "residual": True}[o["mode"]]
+    normalize, utility_weight, eps, rtol = o["normalize"], o["utility_weight"], o["eps"], DATA_RTOL
+    dataset, system = problem.dataset, problem.system
     n, m = dataset.n, dataset.m
-    if normalize == "fixed":
-        if R_fixed is None:
-            raise InputError("oneshot: normalize='fixed' needs R_fixed")
-        R_fixed = _parse_R_fixed(R_fixed, m)
-    warnings = []
-    if normalize == "fixed" and m > 1:
-        warnings.append("a fixed R is a restriction, not a normalisation, when m > 1 "
-                        "(R = I forces K̂B to be symmetric); the answer may not exist or may be biased")
-    if callback:
-        callback(0, 3, "moments")
-    K_hat = estimate_gain(dataset, gain_estimator)
+    R_fixed = None if o["R_fixed"] is None else check_R_fixed(matrix_option(o["R_fixed"], "R_fixed", m), "oneshot")
+    warnings = [w for w in (fixed_R_warning(m) if R_fixed is not None else None,) if w]
+    problem.progress(0, 3, "moments")
+    K_hat = problem.gain()
     t_m = time.perf_counter()
-    wm = window_moments(dataset, window)
-    Rf = wm.reduced()
-    rows = utility_rows(dataset)
-    Ru = rows.reduced() if rows.count else None
+    wm = problem.moments()
+    Rf = problem.reduced_moments()
+    rows = problem.utility()
+    Ru = problem.reduced_utility()
     moments_seconds = time.perf_counter() - t_m
     pe = check_persistent_excitation(dataset, Rf, K_hat, "oneshot")
     warnings += [w for w in (pe.warning("oneshot"),) if w]
     fp = fixed_point_rank(Rf, K_hat, rtol=rtol)
     has_utility = Ru is not None
-    if callback:
-        callback(1, 3, "least squares")
+    problem.progress(1, 3, "least squares")
 
-    # (1)–(2) as one scaled least-squares system and its null space.
-    weight = 1.0 if utility_weight == "auto" else float(utility_weight)
-    M, b, col_scales = fixed_point_utility_system(Rf, Ru, K_hat, weight)
+    # (1)–(2) as one scaled least-squares system and its null space (blocks scaled to unit size;
+    # a numeric utility_weight is relative to plain stacking of the two blocks).
+    M, b, col_scales, (wn, un) = fixed_point_utility_system(Rf, Ru, K_hat, 1.0)
+    weight = 1.0
+    if utility_weight != "auto" and has_utility:
+        weight = float(utility_weight) * un / wn
+        M, b, col_scales, _ = fixed_point_utility_system(Rf, Ru, K_hat, weight)
     rank, sv, _ = numerical_rank(M, rtol=rtol, scales=col_scales)
     structural = undetermined_from_gain(n, m) + 1  # directions (1) can never fix
     if has_utility:
@@ -227,9 +172,9 @@ def fit_oneshot(dataset, system=None, *, callback=None, window: int = DEFAULT_WI
         su = np.linalg.norm(r[pw:]) / np.sqrt(max(rows.count, 1))
         factor = float(np.clip(sw / su, 1e-6, 1e6)) if su > 0 else 1e6
         weight = factor
-        M, b, col_scales = fixed_point_utility_system(Rf, Ru, K_hat, weight)
+        M, b, col_scales, _ = fixed_point_utility_system(Rf, Ru, K_hat, weight)
         lin = solve_with_nullspace(M, b, rtol=rtol, col_scales=col_scales)
-    diagnostics["utility_weight"] = weight
+    diagnostics["utility_weight"] = weight * wn / un if has_utility else None  # relative to plain stacking
     rank_w, sv_w, _ = numerical_rank(M, rtol=rtol, scales=col_scales)
     diagnostics["condition"], note = conditioning_warning("oneshot", "least-squares system (windows and utility)",
                                                           sv_w, rank_w)
@@ -259,12 +204,11 @@ def fit_oneshot(dataset, system=None, *, callback=None, window: int = DEFAULT_WI
                 c = 1.0 / np.trace(Rn)
             P, S, R = split_theta(c * v, n, m)
         elif constrained is not False:
-            if callback:
-                callback(2, 3, "cone program over the open directions")
-            problem, var = build_problem(M, b, n, m, affine=(theta0, N), normalize=normalize or "trace",
-                                         R_fixed=R_fixed, eps=eps, has_utility=has_utility)
-            status, solve_seconds = solve_problem(problem, solver, solver_options, method="oneshot")
-            solver_name = (solver or "CLARABEL").upper()
+            problem.progress(2, 3, "cone program over the open directions")
+            cp_problem, var = build_problem(M, b, n, m, affine=(theta0, N), normalize=normalize or "trace",
+                                            R_fixed=R_fixed, eps=eps, has_utility=has_utility)
+            status, solve_seconds = solve_problem(cp_problem, o["solver"], o["solver_options"], method="oneshot")
+            solver_name = o["solver"]
             if status in ("optimal", "optimal_inaccurate"):
                 P, S, R = split_theta(theta0 + N @ np.asarray(var["z"].value, float), n, m)
                 used = "selected"
@@ -274,12 +218,12 @@ def fit_oneshot(dataset, system=None, *, callback=None, window: int = DEFAULT_WI
                 constrained = True
         else:
             raise SolverError("oneshot: choosing a member of the undetermined family needs the cone program; "
-                              "use constrained='auto' or True", status="needs_cone_program")
+                              "use mode='auto' or 'residual'", status="needs_cone_program")
 
     if P is not None:
         # Quadrature-limited data: a true S on the cone's boundary (singular) comes back with
         # eigenvalues of about -1e-7 relative; those are clipped, not treated as invalid.
-        P, S, R, ok, eig = _cones_ok(P, S, R, max(rtol, 1e-8))
+        P, S, R, ok, eig = cones_ok(P, S, R, max(rtol, 1e-8))
         diagnostics["min_eigenvalue_ratio"] = eig
         if used is None:
             used = "lstsq"
@@ -287,23 +231,22 @@ def fit_oneshot(dataset, system=None, *, callback=None, window: int = DEFAULT_WI
             note = (f"the least-squares estimate is not a valid cost (smallest eigenvalue ratios S {eig['S']:.2e}, "
                     f"R {eig['R']:.2e}, P {eig['P']:.2e})")
             if constrained is False:
-                raise SolverError(f"oneshot: {note}; use constrained=True", status="invalid_cost")
+                raise SolverError(f"oneshot: {note}; use mode='residual'", status="invalid_cost")
             warnings.append(f"{note}; solved the constrained problem (S ⪰ 0, R ≻ 0, P ⪰ 0) instead")
             P = None
     if P is None or constrained is True and used == "lstsq":
-        if callback:
-            callback(2, 3, "constrained least squares")
-        problem, var = build_problem(M, b, n, m, normalize=normalize, R_fixed=R_fixed, eps=eps_R,
-                                     has_utility=has_utility)
-        status, solve_seconds = solve_problem(problem, solver, solver_options, method="oneshot")
-        solver_name = (solver or "CLARABEL").upper()
+        problem.progress(2, 3, "constrained least squares")
+        cp_problem, var = build_problem(M, b, n, m, normalize=normalize, R_fixed=R_fixed, eps=eps_R,
+                                        has_utility=has_utility)
+        status, solve_seconds = solve_problem(cp_problem, o["solver"], o["solver_options"], method="oneshot")
+        solver_name = o["solver"]
         if status not in ("optimal", "optimal_inaccurate"):
             raise SolverError(f"oneshot: the constrained problem failed: {solver_name} status {status}",
                               status=status)
         if status == "optimal_inaccurate":
             warnings.append(f"{solver_name} reported optimal_inaccurate")
         P, S, R = (np.asarray(var[k].value, float) for k in ("P", "S", "R"))
-        P, S, R, ok, eig = _cones_ok(P, S, R, 1e-6)
+        P, S, R, ok, eig = cones_ok(P, S, R, 1e-6)
         diagnostics["min_eigenvalue_ratio"] = eig
         if not ok:
             raise SolverError(f"oneshot: the constrained problem returned a point outside the cones ({eig})",
@@ -340,28 +283,22 @@ def fit_oneshot(dataset, system=None, *, callback=None, window: int = DEFAULT_WI
         diagnostics["P_source"] = "least squares"
     diagnostics.update({"mode": used, "solver": solver_name, "status": status, "solve_seconds": solve_seconds,
                         "pe_rank": pe.rank})
-    if callback:
-        callback(3, 3, used)
-    return IOCResult("oneshot", S, R, P_out, K, converged=True, iterations=None, seconds=time.perf_counter() - t0,
-                     warnings=warnings, diagnostics=diagnostics)
+    problem.progress(3, 3, used)
+    return IOCResult("oneshot", S, R, P_out, K, converged=True, iterations=None, warnings=warnings,
+                     diagnostics=diagnostics)
 
 
-def cli_kwargs(args) -> dict:
-    """``fit_oneshot`` keyword arguments from parsed ``ioc fit`` arguments.
+UTILITY_WEIGHT = opt.UTILITY_WEIGHT.default_to("auto")
 
-    ``--mode exact`` means plain least squares, ``--mode residual`` the constrained problem.
-    """
-    from ..cli import parse_matrix
+METHOD = Method(
+    "oneshot", "model-free one-shot convex IOC at the paper's fixed point", model_based=False, needs_probe=True,
+    options=(opt.WINDOW, opt.GAIN_ESTIMATOR, opt.GAIN, opt.MODE, opt.NORMALIZE, opt.R_FIXED, opt.SOLVER,
+             opt.SOLVER_OPTIONS, UTILITY_WEIGHT, opt.EPS),
+    solve=_solve)
 
-    kw = {}
-    for name in ("window", "gain_estimator", "normalize", "solver"):
-        value = getattr(args, name, None)
-        if value is not None:
-            kw[name] = value
-    mode = getattr(args, "mode", None)
-    if mode is not None:
-        kw["constrained"] = {"auto": "auto", "exact": False, "residual": True}[mode]
-    if getattr(args, "R_fixed", None) is not None:
-        kw["R_fixed"] = parse_matrix(args.R_fixed, "R-fixed")
-    return kw
 
+def fit_oneshot(data, system=None, **options) -> IOCResult:
+    """``ioc.fit(data, "oneshot", system, **options)`` (the same pipeline)."""
+    from ..pipeline import fit
+
+    return fit(data, "oneshot", system, **options)

@@ -35,7 +35,7 @@ cost by a scalar ``c``, so every unknown is of order one and IPOPT's tolerances 
 Without utility the scale of the cost is not determined by the data: ``tr(R)`` is fixed to
 ``tr(R0)`` (or ``R`` to ``R_fixed``). Even then only the gain is determined; the costs giving the
 same gain form a family whose dimension (``(n-m)(n-m+1)/2 + m - 1`` for a generic system) is
-reported by :class:`~ioc.errors.NotIdentifiableError` unless ``ambiguous="warn"``.
+reported by :class:`~ioc.errors.NotIdentifiableError` unless a ``normalize`` rule is given.
 
 The state term's Hessian is Gauss-Newton by default (``hessian=``).
 
@@ -51,14 +51,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import options as opt
 from ..errors import InputError, IOCError, NotIdentifiableError, SolverError
 from ..linalg import eig_floor, qr_reduce, sym, vech, vech_size
-from ..lqr import gain_error, lqr
 from ..model import Dataset, LinearSystem, Trajectory, matrix_option
 from ..moments import utility_rows
 from ..result import IOCResult
+from ..riccati import gain_error, lqr
+from . import Method
 
-__all__ = ["fit_trajectory", "cli_kwargs", "OBJECTIVES", "DEFAULT_IPOPT_OPTIONS", "gain_family_dimension"]
+__all__ = ["fit_trajectory", "OBJECTIVES", "DEFAULT_IPOPT_OPTIONS", "gain_family_dimension", "METHOD"]
 
 #: Values of ``objective``: which of the input (a) and state (b) terms are switched on.
 OBJECTIVES = {"input": ("input",), "state": ("state",), "both": ("input", "state")}
@@ -228,7 +230,7 @@ def gain_family_dimension(system, K, R_fixed: bool = False) -> int:
     CARE): its dimension less one for the scale (:func:`ioc.identifiability.model_based_nullity`)
     or, with ``R`` fixed, the dimension of ``{P : B'P = 0}``.
     """
-    from ..identifiability import model_based_nullity
+    from ..optimality import model_based_nullity
 
     system = LinearSystem.coerce(system)
     if not R_fixed:
@@ -394,7 +396,7 @@ def _build_nlp(ca, sc: _Scaled, *, terms, weights, R_fixed_t, trace_target, eps,
     S = _S_sx(ca, S_param, theta[:nSp], n)
     if R_fixed_t is None:
         L_R = _tril(ca, theta[nSp:nSp + nR], m)
-        R = L_R @ L_R.T + eps * ca.SX.eye(m)
+        R = L_R @ L_R.T + ca.SX(eps)
     else:
         R = ca.SX(R_fixed_t)
     p = theta[theta.shape[0] - nS:]
@@ -502,7 +504,7 @@ def _build_nlp(ca, sc: _Scaled, *, terms, weights, R_fixed_t, trace_target, eps,
     return nlp, layout
 
 
-def _solve(prob, S_param, St_start, rest0, nodes0, *, bounded):
+def _ipopt_solve(prob, S_param, St_start, rest0, nodes0, *, bounded):
     """Build the NLP with the parametrisation ``S_param`` of ``S`` and solve it with IPOPT.
 
     ``rest0`` are the starting ``[tril L_R, vech P]`` (balanced), ``nodes0`` the shooting nodes
@@ -549,7 +551,7 @@ def _solve(prob, S_param, St_start, rest0, nodes0, *, bounded):
     if nR:
         LR = np.zeros((m, m))
         LR[np.tril_indices(m)] = xs[nSp:nSp + nR]
-        Rt = LR @ LR.T + prob["eps"] * np.eye(m)
+        Rt = LR @ LR.T + prob["eps"]
     else:
         Rt = prob["R_fixed_t"]
     Pt = np.zeros((n, n))
@@ -578,7 +580,7 @@ def _polish(prob, main, rescue=False):
     nth = main["lay"]["n_theta"]
     runs, note = [], None
     try:
-        free = _solve(prob, ("free",), main["St"], main["xs"][main["lay"]["nSp"]:nth], main["xs"][nth:],
+        free = _ipopt_solve(prob, ("free",), main["St"], main["xs"][main["lay"]["nSp"]:nth], main["xs"][nth:],
                       bounded=False)
         runs.append(free)
         cand = None
@@ -589,7 +591,7 @@ def _polish(prob, main, rescue=False):
             else:
                 r = int(np.sum(lam > 0))
                 Q = Q[:, ::-1]
-                face = _solve(prob, ("face", Q, r), eig_floor(free["St"])[0], free["xs"][free["lay"]["nSp"]:nth],
+                face = _ipopt_solve(prob, ("face", Q, r), eig_floor(free["St"])[0], free["xs"][free["lay"]["nSp"]:nth],
                               free["xs"][nth:], bounded=False)
                 runs.append(face)
                 if face["status"] in _ACCEPTED:
@@ -643,11 +645,11 @@ def _warm_start(dataset, system, mode, S0, R0):
 # the method
 # --------------------------------------------------------------------------------------------
 
-def fit_trajectory(dataset, system=None, *, callback=None, objective="input", utility="auto", weights=None,
-                   warm_start="convex", S0=None, R0=None, normalize="trace", R_fixed=None,
-                   shooting_interval=50, eps=1e-10, max_iter=None, tol=None, ipopt_options=None,
-                   ambiguous="raise", presolve=True, polish="auto", hessian="gauss-newton", free_x0=False,
-                   parallelization="serial", expand=False) -> IOCResult:
+def _fit(dataset, system, progress, *, objective="input", utility="auto", weights=None,
+         warm_start="convex", S0=None, R0=None, normalize=None, R_fixed=None,
+         shooting_interval=50, eps=1e-10, max_iter=None, tol=None, ipopt_options=None,
+         presolve=True, polish="auto", hessian="gauss-newton", free_x0=False,
+         parallelization="serial", expand=False) -> IOCResult:
     """Fit ``(S, R)`` to what was observed: inputs, states and utility (DESIGN §3.4).
 
     Parameters
@@ -671,8 +673,6 @@ def fit_trajectory(dataset, system=None, *, callback=None, objective="input", ut
         succeeds, else from ``S0``/``R0`` (``diagnostics["warm_start"]`` says which).
     S0, R0 : array_like or float, optional
         Starting cost (default identity); a scalar means that multiple of ``I``.
-    normalize : {"trace", "fixed"}
-        Without utility: fix ``tr(R) = tr(R0)``, or ``R = R_fixed``.
     R_fixed : array_like, optional
         Keep ``R`` fixed at this value (a restriction when m > 1).
     shooting_interval : int
@@ -710,10 +710,12 @@ def fit_trajectory(dataset, system=None, *, callback=None, objective="input", ut
         How CasADi evaluates the shooting segments.
     expand : bool
         Expand the whole NLP to SX (faster iterations, much slower set-up for long data).
-    ambiguous : {"raise", "warn"}
-        Without utility only the gain is determined: raise
-        :class:`~ioc.errors.NotIdentifiableError` naming the dimension of the family of costs
-        with that gain, or return the member IPOPT reaches with a warning.
+    normalize : {None, "trace", "priess", "fixed"}
+        Without utility only the gain is determined. ``None``: raise
+        :class:`~ioc.errors.NotIdentifiableError` naming the dimension of the family of costs with
+        that gain (the scale alone is fixed by ``tr(R) = tr(R0)``); ``"trace"`` (``tr(R) = tr(R0)``),
+        ``"priess"`` (``R ⪰ I``) or ``"fixed"`` (``R = R_fixed``): return the member nearest the start
+        with a warning.
 
     Returns
     -------
@@ -727,20 +729,11 @@ def fit_trajectory(dataset, system=None, *, callback=None, objective="input", ut
     InputError
         Missing system, bad options.
     NotIdentifiableError
-        No utility and the gain leaves a family of costs (``ambiguous="raise"``).
+        No utility and the gain leaves a family of costs (``normalize=None``).
     SolverError
         IPOPT failed (its return status is in the message), or it converged to a
         non-stabilising Riccati solution.
     """
-    t_start = time.perf_counter()
-    if not isinstance(dataset, Dataset):
-        raise InputError("dataset must be an ioc.Dataset")
-    system = LinearSystem.coerce(system) if system is not None else dataset.system
-    if system is None:
-        raise InputError("trajectory: the method is model-based and needs the system (A, B)")
-    if (system.n, system.m) != (dataset.n, dataset.m):
-        raise InputError(f"the system has (n, m) = ({system.n}, {system.m}) but the data have "
-                         f"({dataset.n}, {dataset.m})")
     n, m = dataset.n, dataset.m
     if objective not in OBJECTIVES:
         raise InputError(f"objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
@@ -748,12 +741,9 @@ def fit_trajectory(dataset, system=None, *, callback=None, objective="input", ut
         raise InputError(f"utility must be 'auto', True or False, got {utility!r}")
     if utility is True and not dataset.has_utility:
         raise InputError("utility=True but the data carry no measured utility (xi)")
-    if normalize not in ("trace", "fixed"):
-        raise InputError(f"trajectory: normalize must be 'trace' or 'fixed', got {normalize!r}")
-    if normalize == "fixed" and R_fixed is None:
-        raise InputError("normalize='fixed' needs R_fixed")
-    if ambiguous not in ("raise", "warn"):
-        raise InputError(f"ambiguous must be 'raise' or 'warn', got {ambiguous!r}")
+    # normalize None: the scale (without utility) is tr(R) = tr(R0) and a family of costs is refused;
+    # trace / priess / fixed: the scale is tr(R) = tr(R0) / R ⪰ I / R = R_fixed and one member is returned.
+    ambiguous = "raise" if normalize is None else "warn"
     if hessian not in ("gauss-newton", "exact"):
         raise InputError(f"hessian must be 'gauss-newton' or 'exact', got {hessian!r}")
     if polish not in ("auto", True, False):
@@ -777,7 +767,6 @@ def fit_trajectory(dataset, system=None, *, callback=None, objective="input", ut
     Rfix = None if R_fixed is None else sym(matrix_option(R_fixed, "R_fixed", m))
     if Rfix is not None and np.linalg.eigvalsh(Rfix).min() <= 0:
         raise InputError("R_fixed must be positive definite")
-    progress = callback or (lambda i, total, note="": None)
     warnings = []
 
     # 1. start
@@ -788,7 +777,8 @@ def fit_trajectory(dataset, system=None, *, callback=None, objective="input", ut
             S_init = S_init * np.trace(Rfix) / np.trace(R_init)
         R_init = Rfix
     elif not use_utility:
-        scale = np.trace(R0) / np.trace(R_init)
+        scale = (1.0 / np.linalg.eigvalsh(R_init).min() if normalize == "priess"
+                 else np.trace(R0) / np.trace(R_init))
         S_init, R_init = S_init * scale, R_init * scale
     try:
         K_init, P_init = lqr(system, S_init, R_init)
@@ -803,17 +793,17 @@ def fit_trajectory(dataset, system=None, *, callback=None, objective="input", ut
             msg = (f"trajectory: without measured utility the data determine only the gain K; the costs "
                    f"giving that gain form a {dim}-dimensional family after fixing the scale")
             if ambiguous == "raise":
-                raise NotIdentifiableError(msg + "; measure the utility xi on some samples (or pass "
-                                           "ambiguous='warn' to accept one member)", dimension=dim)
+                raise NotIdentifiableError(msg + "; measure the utility xi on some samples (or pass normalize="
+                                           "'trace', 'priess' or 'fixed' to accept one member)", dimension=dim)
             warnings.append(msg + "; the returned (S, R) is one member of it (the one nearest the start)")
 
     # the output error is not convex in K: start it where the input (and utility) fit ends
     presolve_note, presolve_iters = None, 0
     if presolve and "state" in terms:
         try:
-            pre = fit_trajectory(dataset, system, objective="input", utility=utility, weights=weights,
-                                 warm_start=None, S0=S_init, R0=R_init, normalize=normalize, R_fixed=R_fixed,
-                                 eps=eps, tol=tol, ipopt_options=ipopt_options, ambiguous="warn", polish=False)
+            pre = _fit(dataset, system, lambda *a: None, objective="input", utility=utility, weights=weights,
+                       warm_start=None, S0=S_init, R0=R_init, normalize=normalize or "trace", R_fixed=R_fixed,
+                       eps=eps, tol=tol, ipopt_options=ipopt_options, polish=False)
             S_init, R_init, K_init, P_init = pre.S, pre.R, pre.K, pre.P
             presolve_iters = pre.iterations
             presolve_note = f"input fit: {pre.iterations} iterations, {pre.diagnostics['return_status']}"
@@ -828,9 +818,12 @@ def fit_trajectory(dataset, system=None, *, callback=None, objective="input", ut
                   use_utility="utility" in terms, L=int(shooting_interval))
     St0, Rt0, Pt0 = sc.to_scaled(S_init, R_init, P_init)
     Rfix_t = None if Rfix is None else sc.to_scaled(np.zeros((n, n)), Rfix)[1]
-    trace_target = None if (use_utility or Rfix is not None) else float(np.trace(R0))
+    trace_target = None if (use_utility or Rfix is not None or normalize == "priess") else float(np.trace(R0))
+    # R ⪰ I (Priess) without utility: R̃ = L L' + c E² in balanced units, else L L' + εI
+    R_floor = sc.to_scaled(np.zeros((n, n)), np.eye(m))[1] if (normalize == "priess" and not use_utility) \
+        else eps * np.eye(m)
     K_init_t = (K_init * sc.d[None, :]) / sc.e[:, None]
-    rest0 = [] if Rfix is not None else [_tril_values(np.linalg.cholesky(Rt0 - eps * np.eye(m) + 1e-12 * np.eye(m)))]
+    rest0 = [] if Rfix is not None else [_tril_values(np.linalg.cholesky(Rt0 - R_floor + 1e-12 * np.eye(m)))]
     rest0 = np.concatenate(rest0 + [vech(Pt0)])
     opts = dict(DEFAULT_IPOPT_OPTIONS)
     if max_iter is not None:
@@ -838,15 +831,15 @@ def fit_trajectory(dataset, system=None, *, callback=None, objective="input", ut
     if tol is not None:
         opts["tol"] = float(tol)
     opts.update(ipopt_options or {})
-    prob = dict(ca=ca, sc=sc, terms=terms, weights=w, R_fixed_t=Rfix_t, trace_target=trace_target, eps=eps,
+    prob = dict(ca=ca, sc=sc, terms=terms, weights=w, R_fixed_t=Rfix_t, trace_target=trace_target, eps=R_floor,
                 K_init_t=K_init_t, parallelization=parallelization, free_x0=free_x0, opts=opts, expand=expand,
-                # an undetermined family (accepted with ambiguous="warn"): a faint pull towards the
+                # an undetermined family (accepted with a normalize rule): a faint pull towards the
                 # start makes the member unique (the one nearest the start) and the KKT system regular
                 prox_weight=1e-8 if family_dim > 0 else None, gauss_newton=hessian == "gauss-newton")
 
     # 3. solve: S = L L' (PSD by construction)
     progress(2, 4, "IPOPT")
-    main = _solve(prob, ("chol",), St0, rest0, None, bounded=True)
+    main = _ipopt_solve(prob, ("chol",), St0, rest0, None, bounded=True)
     status, iters = main["status"], main["iters"]
     failed = status not in _ACCEPTED
     fail_msg = (f"trajectory: IPOPT did not solve the problem: return status {status} after {iters} "
@@ -913,7 +906,8 @@ def fit_trajectory(dataset, system=None, *, callback=None, objective="input", ut
         "polish_iterations": polish_iters,
         "S_parametrisation": best["S_param"][0],
         "undetermined_dimension": family_dim,
-        "scale": "utility" if use_utility else ("R fixed" if Rfix is not None else f"tr(R) = {np.trace(R0):g}"),
+        "scale": "utility" if use_utility else ("R fixed" if Rfix is not None else "R ⪰ I" if normalize == "priess"
+                                                else f"tr(R) = {np.trace(R0):g}"),
         "care_residual": float(np.linalg.norm(care) / max(np.linalg.norm(S), np.linalg.norm(P_fit), 1e-300)),
         "gain_consistency": gain_error(K_fit, K),
         "closed_loop_max_real": float(np.linalg.eigvals(system.A - system.B @ K).real.max()),
@@ -924,28 +918,50 @@ def fit_trajectory(dataset, system=None, *, callback=None, objective="input", ut
     }
     progress(4, 4, status)
     return IOCResult("trajectory", S=S, R=R, P=P, K=K, converged=True, iterations=iters + presolve_iters + polish_iters,
-                     seconds=time.perf_counter() - t_start, warnings=warnings, diagnostics=diagnostics)
+                     warnings=warnings, diagnostics=diagnostics)
 
 
-def cli_kwargs(args) -> dict:
-    """Map ``ioc fit`` arguments (``--objective --S0 --R0 --max-iter --tol --normalize --R-fixed``)."""
-    from ..cli import parse_matrix
+def _solve(problem) -> IOCResult:
+    o = opt.resolve_normalization(dict(problem.options), "trajectory")
+    return _fit(problem.dataset, problem.system, problem.progress, **o)
 
-    kw = {}
-    if getattr(args, "objective", None):
-        kw["objective"] = args.objective
-    for name in ("S0", "R0"):
-        if getattr(args, name, None) is not None:
-            kw[name] = parse_matrix(getattr(args, name), name)
-    if getattr(args, "R_fixed", None) is not None:
-        kw["R_fixed"] = parse_matrix(args.R_fixed, "R-fixed")
-    if getattr(args, "normalize", None):
-        if args.normalize not in ("trace", "fixed"):
-            raise InputError(f"--normalize {args.normalize} is not available for the trajectory method "
-                             "(use trace or fixed)")
-        kw["normalize"] = args.normalize
-    if getattr(args, "max_iter", None) is not None:
-        kw["max_iter"] = args.max_iter
-    if getattr(args, "tol", None) is not None:
-        kw["tol"] = args.tol
-    return kw
+
+def _choice_bool(*words):
+    return opt.bool_or(*words)
+
+
+OPTIONS = (
+    opt.Option("objective", "input", "which terms to fit: input residuals (a), simulated states (b), or both",
+               opt.choice(*OBJECTIVES), choices=tuple(OBJECTIVES)),
+    opt.Option("utility", "auto", "fit the utility residuals (c): auto (when measured), true or false",
+               _choice_bool("auto")),
+    opt.Option("weights", None, "weights of the terms {'input', 'state', 'utility'} (default 1 each)", opt.mapping,
+               cli=False),
+    opt.Option("warm_start", "convex", "start from the convex (sdp) solution, or none",
+               opt.choice("convex", None, "none"), choices=("convex", "none")),
+    opt.S0, opt.R0, opt.NORMALIZE, opt.R_FIXED,
+    opt.Option("shooting_interval", 50, "samples per multiple-shooting segment of the state term", opt.integer(1),
+               metavar="N"),
+    opt.EPS.default_to(1e-10),
+    opt.MAX_ITER, opt.TOL,
+    opt.Option("ipopt_options", None, "IPOPT options (override the quiet, tight defaults)", opt.mapping, cli=False),
+    opt.Option("presolve", True, "with the state term, first fit the input (and utility) terms", opt.boolean),
+    opt.Option("polish", "auto", "re-solve in a parametrisation of S regular at the optimum: auto, true or false",
+               _choice_bool("auto")),
+    opt.Option("hessian", "gauss-newton", "Hessian of the state term: gauss-newton or exact",
+               opt.choice("gauss-newton", "exact"), choices=("gauss-newton", "exact")),
+    opt.Option("free_x0", False, "estimate each trajectory's initial state", opt.boolean),
+    opt.Option("parallelization", "serial", "how CasADi evaluates the shooting segments",
+               opt.choice("serial", "thread", "openmp"), choices=("serial", "thread", "openmp")),
+    opt.Option("expand", False, "expand the whole NLP to SX", opt.boolean),
+)
+
+METHOD = Method("trajectory", "CasADi/IPOPT fit of inputs, states and utility", model_based=True, needs_probe=False,
+                options=OPTIONS, solve=_solve)
+
+
+def fit_trajectory(data, system=None, **options) -> IOCResult:
+    """``ioc.fit(data, "trajectory", system, **options)`` (the same pipeline)."""
+    from ..pipeline import fit
+
+    return fit(data, "trajectory", system, **options)

@@ -1,4 +1,4 @@
-"""Baseline: utility regression (DESIGN §3.5).
+"""Baseline: utility regression (docs/design.md §3.5).
 
 With utility measured on exploratory samples, ``ξ = <xx', S> + <uu', R>`` alone is a linear
 regression on ``(vech(xx'), vech(uu'))`` (with off-diagonal features doubled) that identifies
@@ -9,62 +9,37 @@ left open — the method refuses such data with :class:`NotIdentifiableError`.
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
+from .. import options as opt
 from ..errors import NotIdentifiableError
-from ..gain import estimate_gain
 from ..identifiability import DATA_RTOL, utility_rank
 from ..linalg import eig_floor, unvech, vech_size
-from ..lqr import lqr
-from ..model import LinearSystem
-from ..moments import utility_rows
-from ..normalize import normalized
 from ..result import IOCResult
+from ..riccati import lqr
+from . import Method
 
-__all__ = ["fit_utility_ls", "cli_kwargs"]
+__all__ = ["fit_utility_ls", "METHOD"]
 
 
-@normalized
-def fit_utility_ls(dataset, system=None, *, callback=None, rtol: float = DATA_RTOL, gain_estimator: str = "ls"
-                   ) -> IOCResult:
+def _solve(problem) -> IOCResult:
     """Least-squares regression of the measured utility on the quadratic features.
 
-    Parameters
-    ----------
-    dataset : Dataset
-        Needs utility samples on at least one exploratory trajectory.
-    system : optional
-        When known (here or ``dataset.system``), ``K`` and ``P`` come from ``lqr`` on the
-        recovered cost; otherwise ``K`` is the estimated expert gain and ``P`` is None.
-    callback : callable, optional
-    rtol : float
-        Relative singular-value threshold for the regressor's rank.
-    gain_estimator : {"ls", "tls"}
-        For ``K`` when no system is known.
-
-    Returns
-    -------
-    IOCResult
-
-    Raises
-    ------
-    NotIdentifiableError
-        No utility measured, utility only on pure expert samples, or a rank-deficient regressor.
+    Needs utility samples on at least one exploratory trajectory. When the system is known,
+    ``K`` and ``P`` come from ``lqr`` on the recovered cost; otherwise ``K`` is the estimated
+    expert gain and ``P`` is None. Raises :class:`NotIdentifiableError` with no utility, utility
+    only on pure expert samples, or a rank-deficient regressor.
     """
-    t0 = time.perf_counter()
-    system = LinearSystem.coerce(system)
-    if system is None:
-        system = dataset.system
+    dataset, system = problem.dataset, problem.system
+    rtol = DATA_RTOL
     n, m = dataset.n, dataset.m
     pn, pm = vech_size(n), vech_size(m)
     needed = pn + pm
-    rows = utility_rows(dataset)
+    rows = problem.utility()
     if rows.count == 0:
         raise NotIdentifiableError("utility-ls: not identifiable: no utility ξ is measured in the data "
                                    f"(the regression has {needed} unknowns and no equations)", dimension=needed)
-    Ru = rows.reduced()  # one QR of [Fx, Fu, -ξ], for the rank and the solve
+    Ru = problem.reduced_utility()  # one QR of [Fx, Fu, -ξ], for the rank and the solve
     report = utility_rank(rows, rtol=rtol, reduced=Ru)
     if not rows.exploratory.any():
         rank = min(report.rank, pn)
@@ -79,8 +54,7 @@ def fit_utility_ls(dataset, system=None, *, callback=None, rtol: float = DATA_RT
             f"utility-ls: not identifiable: the utility regressor has rank {report.rank} of the {needed} needed "
             f"({needed - report.rank}-dimensional family open); measure the utility on more varied samples",
             dimension=needed - report.rank)
-    if callback:
-        callback(0, 1, "least squares")
+    problem.progress(0, 1, "least squares")
     F = Ru[:, :-1]
     scale = np.linalg.norm(F, axis=0)
     scale[scale == 0] = 1.0
@@ -102,17 +76,19 @@ def fit_utility_ls(dataset, system=None, *, callback=None, rtol: float = DATA_RT
         K, P = lqr(system, S, R)
         diagnostics["K_source"] = "lqr on the recovered cost (system known)"
     else:
-        K, P = estimate_gain(dataset, gain_estimator), None
+        K, P = problem.gain(), None
         diagnostics["K_source"] = "estimated expert gain K̂ (no system)"
-    if callback:
-        callback(1, 1, "done")
-    return IOCResult("utility-ls", S, R, P, K, converged=True, iterations=None, seconds=time.perf_counter() - t0,
-                     warnings=warnings, diagnostics=diagnostics)
+    problem.progress(1, 1, "done")
+    return IOCResult("utility-ls", S, R, P, K, converged=True, iterations=None, warnings=warnings,
+                     diagnostics=diagnostics)
 
 
-def cli_kwargs(args) -> dict:
-    """``fit_utility_ls`` keyword arguments from parsed ``ioc fit`` arguments."""
-    kw = {}
-    if getattr(args, "gain_estimator", None) is not None:
-        kw["gain_estimator"] = args.gain_estimator
-    return kw
+METHOD = Method("utility-ls", "baseline: regress the measured utility on (xx', uu')", model_based=False,
+                needs_probe=False, options=(opt.GAIN_ESTIMATOR, opt.GAIN), solve=_solve)
+
+
+def fit_utility_ls(data, system=None, **options) -> IOCResult:
+    """``ioc.fit(data, "utility-ls", system, **options)`` (the same pipeline)."""
+    from ..pipeline import fit
+
+    return fit(data, "utility-ls", system, **options)

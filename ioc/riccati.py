@@ -1,9 +1,9 @@
 """Forward oracle: python-control's LQR with our naming.
 
-python-control's ``lqr(A, B, Q, R)`` returns ``(K, S, E)`` where ``S`` is the Riccati
-solution. Here the state weight is ``S`` (as in the paper) and the Riccati solution is ``P``.
-Weights are symmetrised first: python-control's own symmetry check is absolute and
-rejects matrices that are symmetric up to rounding when their entries are large.
+python-control's ``lqr(A, B, Q, R)`` and ``dlqr(A, B, Q, R)`` return ``(K, S, E)`` where ``S``
+is the Riccati solution. Here the state weight is ``S`` (as in the paper) and the Riccati
+solution is ``P``. Weights are symmetrised first: python-control's own symmetry check is
+absolute and rejects matrices that are symmetric up to rounding when their entries are large.
 """
 
 from __future__ import annotations
@@ -22,6 +22,8 @@ def lqr(system, S, R):
     Parameters
     ----------
     system : LinearSystem or (A, B)
+        A discrete-time :class:`~ioc.model.LinearSystem` (``dt`` set) is solved with ``dlqr``
+        (the DARE), a continuous-time one with ``lqr`` (the CARE).
     S : array_like, shape (n, n)
         State weight (python-control's ``Q``).
     R : array_like, shape (m, m)
@@ -30,17 +32,21 @@ def lqr(system, S, R):
     -------
     K : ndarray, shape (m, n)
     P : ndarray, shape (n, n)
-        Stabilising solution of ``A'P + PA - P B R⁻¹ B'P + S = 0`` (python-control's ``S``).
+        Stabilising solution of ``A'P + PA - P B R⁻¹ B'P + S = 0`` (continuous) or
+        ``A'PA - P - A'PB (R + B'PB)⁻¹ B'PA + S = 0`` (discrete); python-control's ``S``.
     """
     import control
 
     A, B = (system.A, system.B) if hasattr(system, "A") else system
+    dt = getattr(system, "dt", None)
     S = sym(np.atleast_2d(S))
     R = sym(np.atleast_2d(R))
     try:
-        K, P, _ = control.lqr(np.asarray(A, float), np.asarray(B, float), S, R)
+        solve = control.lqr if dt is None else control.dlqr
+        K, P, _ = solve(np.asarray(A, float), np.asarray(B, float), S, R)
     except Exception as exc:  # python-control raises ControlArgument / ValueError / LinAlgError
-        raise SolverError(f"LQR re-solve failed: {exc}", status="lqr-failed") from None
+        kind = "LQR" if dt is None else "discrete LQR"
+        raise SolverError(f"{kind} re-solve failed: {exc}", status="lqr-failed") from None
     return np.asarray(K), sym(np.asarray(P))
 
 

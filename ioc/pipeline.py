@@ -1,0 +1,243 @@
+"""One fit pipeline for every method, in the manner of ``scipy.optimize.minimize``.
+
+:func:`fit` owns, once for all methods: coercion of the data and the system, the size and
+time-domain checks, option validation against the method's table, unit normalisation and the
+mapping back, the guard against numerical breakdowns and non-finite results, timing and
+progress. Each method module contributes one solver over a prepared :class:`Problem`
+(docs/design.md §7).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InputError, SolverError
+from .model import Dataset, LinearSystem, Trajectory
+from .scaling import Scaling
+
+__all__ = ["fit", "Problem", "as_dataset"]
+
+
+def as_dataset(data) -> Dataset:
+    """A :class:`Dataset` from a Dataset, a Trajectory or a sequence of Trajectories."""
+    if isinstance(data, Dataset):
+        return data
+    if isinstance(data, Trajectory):
+        return Dataset((data,))
+    if isinstance(data, (list, tuple)) and data and all(isinstance(t, Trajectory) for t in data):
+        return Dataset(tuple(data))
+    raise InputError(f"data must be an ioc.Dataset, an ioc.Trajectory or a list of them, got {type(data).__name__}")
+
+
+@dataclass
+class Problem:
+    """A fitting problem prepared for a method's solver, in normalised units.
+
+    Attributes
+    ----------
+    method : str
+    dataset : Dataset or None
+        The data in scaled units (``None`` only for methods that accept a given gain alone).
+    system : LinearSystem or None
+        The system in scaled units.
+    options : dict
+        The method's validated options, matrix options in scaled units.
+    scaling : Scaling
+        Scaled units to the user's.
+
+    Statistics of the data (window moments, their QR reduction, the utility rows, the expert
+    gain) are computed on first use and cached, so a solver and the diagnostics never compute
+    them twice.
+    """
+
+    method: str
+    dataset: Dataset | None
+    system: LinearSystem | None
+    options: dict
+    scaling: Scaling
+    callback: object = None
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def n(self) -> int:
+        return self.system.n if self.dataset is None else self.dataset.n
+
+    @property
+    def m(self) -> int:
+        return self.system.m if self.dataset is None else self.dataset.m
+
+    @property
+    def dt(self):
+        if self.dataset is not None:
+            return self.dataset.dt
+        return None if self.system is None else self.system.dt
+
+    def progress(self, i: int, total: int, note: str = "") -> None:
+        if self.callback is not None:
+            self.callback(i, total, note)
+
+    def _cached(self, key, make):
+        if key not in self._cache:
+            self._cache[key] = make()
+        return self._cache[key]
+
+    def gain(self, estimator: str | None = None) -> np.ndarray:
+        """The expert gain ``K̂``: the ``gain`` option when given, else estimated (eq. 7 / eq. 8)."""
+        if self.options.get("gain") is not None:
+            return self.options["gain"]
+        from .gain import estimate_gain
+
+        est = estimator or self.options.get("gain_estimator") or "ls"
+        return self._cached(("gain", est), lambda: estimate_gain(self.dataset, est))
+
+    def moments(self, window: int | None = None):
+        """Window moments of the data (:func:`ioc.moments.window_moments`)."""
+        from .moments import window_moments
+
+        w = int(window or self.options.get("window") or 10)
+        return self._cached(("moments", w), lambda: window_moments(self.dataset, w))
+
+    def reduced_moments(self, window: int | None = None) -> np.ndarray:
+        """QR-reduced window features ``Rf`` (``Rf'Rf = F'F``)."""
+        w = int(window or self.options.get("window") or 10)
+        return self._cached(("reduced", w), lambda: self.moments(w).reduced())
+
+    def utility(self):
+        """The utility rows (:func:`ioc.moments.utility_rows`)."""
+        from .moments import utility_rows
+
+        return self._cached("utility", lambda: utility_rows(self.dataset))
+
+    def reduced_utility(self) -> np.ndarray | None:
+        """Triangular factor of ``[Fx, Fu, -ξ]``, or None when no utility is measured."""
+        def make():
+            if self.dataset is None:
+                return None
+            rows = self.utility()
+            return rows.reduced() if rows.count else None
+
+        return self._cached("reduced_utility", make)
+
+
+_NUMERICAL_FAILURES = (np.linalg.LinAlgError, ZeroDivisionError, FloatingPointError, OverflowError)
+
+
+def _check_shapes(opts: dict, table, n: int, m: int) -> None:
+    """Matrix options must fit the problem: weights square (or scalar / diagonal), a gain (m, n)."""
+    sizes = {"state_weight": n, "input_weight": m}
+    for o in table:
+        value = opts.get(o.name)
+        if value is None or o.kind == "plain":
+            continue
+        arr = np.asarray(value, float)
+        if o.kind == "gain":
+            if arr.shape != (m, n) and not (arr.ndim == 1 and arr.size == m * n):
+                raise InputError(f"{o.name} has shape {arr.shape}; the data need an ({m}, {n}) gain")
+            continue
+        k = sizes[o.kind]
+        if not (arr.ndim == 0 or arr.shape == (k,) or arr.shape == (k, k)):
+            raise InputError(f"{o.name} has shape {arr.shape}; expected a scalar, ({k},) or ({k}, {k})")
+
+
+def _scaled_options(opts: dict, table, scaling: Scaling) -> dict:
+    """Matrix options in scaled units (a scalar means scalar·I and a vector a diagonal)."""
+    if scaling.is_identity:
+        return opts
+    out = dict(opts)
+    maps = {"state_weight": scaling.state_weight, "input_weight": scaling.input_weight, "gain": scaling.gain}
+    for o in table:
+        if o.kind in maps and out.get(o.name) is not None:
+            out[o.name] = maps[o.kind](out[o.name])
+    return out
+
+
+def _check_finite(result):
+    """Never hand back a non-finite matrix as a result."""
+    for key in ("S", "R", "K") + (("P",) if result.P is not None else ()):
+        if not np.all(np.isfinite(getattr(result, key))):
+            raise SolverError(f"{result.method}: the result has non-finite entries in {key}; nothing is returned "
+                              "(the data may be degenerate or outside the range of double precision)",
+                              status="non-finite")
+    return result
+
+
+def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, **options):
+    """Recover the cost ``(S, R)`` of an optimal controller from its data with the named method.
+
+    Parameters
+    ----------
+    data : Dataset, Trajectory or list of Trajectory
+        Expert data. May be ``None`` for methods that accept a given gain alone (``sdp`` with ``gain=``).
+    method : str
+        One of :func:`ioc.method_names`: ``"hippocampal"``, ``"oneshot"``, ``"sdp"``,
+        ``"trajectory"``, ``"utility-ls"``.
+    system : LinearSystem, control.StateSpace, (A, B) or (A, B, dt), optional
+        The plant. Needed by the model-based methods (``data.system`` otherwise); used by the
+        others to re-solve the recovered cost (the returned ``K`` and ``P``).
+    callback : callable(i, total, note), optional
+        Progress.
+    rescale : bool, default True
+        Run in normalised units (states, inputs and utility scaled by powers of ten when their
+        RMS is outside [1e-2, 1e2]) and map the answer back.
+    **options
+        The method's options (see ``ioc.get_method(name).options`` or ``ioc fit --help``). An
+        option the method does not take is an :class:`~ioc.errors.InputError` naming the
+        methods that do.
+
+    Returns
+    -------
+    IOCResult
+
+    Raises
+    ------
+    InputError
+        Bad data, system or options (exit 2).
+    NotIdentifiableError
+        The data do not determine the cost (exit 3).
+    SolverError
+        A solver failed or diverged (exit 4).
+    """
+    from .methods import get_method
+
+    spec = get_method(method)
+    opts = spec.validate(options)
+    if data is None:
+        if not spec.data_optional:
+            raise InputError(f"method {spec.name!r} needs data")
+        dataset = None
+    else:
+        dataset = as_dataset(data)
+    system = LinearSystem.coerce(system) if system is not None else (None if dataset is None else dataset.system)
+    if dataset is not None and system is not None and system is not dataset.system:
+        dataset = dataset.with_system(system)  # checks the sizes and the time domain
+    discrete = (dataset is not None and dataset.dt is not None) or (system is not None and system.dt is not None)
+    if discrete and not spec.discrete:
+        raise InputError(f"method {spec.name!r} has no discrete-time version; the data (or the system) are "
+                         "discrete-time")
+    if spec.model_based and system is None:
+        raise InputError(f"method {spec.name!r} is model-based and needs the system (A, B): pass system= "
+                         "or --system SYS.json")
+    _check_shapes(opts, spec.options, system.n if dataset is None else dataset.n,
+                  system.m if dataset is None else dataset.m)
+    scaling = Scaling.decades(dataset) if (rescale and dataset is not None) else Scaling.identity(
+        system.n if dataset is None else dataset.n, system.m if dataset is None else dataset.m)
+    scaled = None if dataset is None else (dataset if scaling.is_identity else scaling.dataset(dataset))
+    problem = Problem(spec.name, scaled, scaling.system(system), _scaled_options(opts, spec.options, scaling), scaling,
+                      callback)
+    start = time.perf_counter()
+    try:
+        result = spec.solve(problem)
+    except _NUMERICAL_FAILURES as exc:
+        raise SolverError(f"{spec.name}: numerical failure ({type(exc).__name__}: {exc}); the data may be "
+                          "degenerate or badly scaled", status="numerical-failure") from None
+    result.method = spec.name
+    if not scaling.is_identity:
+        scaling.result(result)
+        result.diagnostics["scaling"] = {"dx": scaling.dx, "du": scaling.du, "cost": scaling.c,
+                                         "note": "residuals and tolerances are in the scaled units"}
+    _check_finite(result)
+    result.seconds = time.perf_counter() - start
+    return result
