@@ -10,6 +10,12 @@ two-mass system, 0.005 s for the faster cart-pole.
 - ``…-expert-utility``: the same data with utility measured only on the pure expert trajectory.
 - ``cartpole-unstable``: a linearised cart-pole (open-loop unstable), n = 4, m = 1.
 - ``two-mass-mimo``: two coupled masses with one actuator each, n = 4, m = 2, non-diagonal R.
+
+Digital controllers (discrete time, the plant seen through a zero-order hold, ``dlqr`` experts):
+
+- ``dc-servo-200hz``: a DC-motor position servo (angle, speed, current) at 200 Hz, with a
+  singular state weight on angle and speed; ``…-expert-utility``: utility only on the expert.
+- ``two-mass-100hz``: the two-mass system at 100 Hz, n = 4, m = 2, non-diagonal R.
 """
 
 from __future__ import annotations
@@ -20,7 +26,7 @@ import numpy as np
 
 from .errors import InputError
 from .model import Dataset, LinearSystem, QuadraticCost
-from .simulate import SinusoidProbe, TrajectorySpec, simulate_dataset
+from .simulate import SinusoidProbe, TrajectorySpec, simulate_dataset, zero_order_hold
 
 __all__ = ["Scenario", "SCENARIOS", "get_scenario", "scenario_names", "random_scenario", "F16_A", "F16_B",
            "PAPER_F16_DIAGONAL", "PAPER_F16_NONDIAGONAL"]
@@ -81,6 +87,8 @@ _g, _M, _mp, _l = 9.81, 1.0, 0.1, 0.5
 _CARTPOLE = LinearSystem(
     [[0, 1, 0, 0], [0, 0, -_mp * _g / _M, 0], [0, 0, 0, 1], [0, 0, (_M + _mp) * _g / (_M * _l), 0]],
     [[0], [1 / _M], [0], [-1 / (_M * _l)]])
+#: DC motor (angle, speed, current): J = 0.01, b = 0.1, Kt = Ke = 0.01, Ra = 1, La = 0.5.
+_DC_SERVO = LinearSystem([[0.0, 1.0, 0.0], [0.0, -10.0, 1.0], [0.0, -0.02, -2.0]], [[0.0], [0.0], [2.0]])
 _TWO_MASS = LinearSystem(
     [[0, 0, 1, 0], [0, 0, 0, 1], [-2.0, 1.0, -0.1, 0], [1.0, -1.0, 0, -0.1]],
     [[0, 0], [0, 0], [1, 0], [0, 1]])
@@ -111,6 +119,22 @@ def _build() -> dict:
                                       [[1.0, 0.0], [0.0, 1.0], [0.7, 0.0], [0.0, 0.7], [0.4, 0.3], [0.3, 0.4]],
                                       seed=3),
                         name="exploratory")))
+    # digital controllers: the plant through a zero-order hold, the expert from dlqr
+    servo = zero_order_hold(_DC_SERVO, 0.005)
+    servo_cost = QuadraticCost(np.diag([100.0, 1.0, 0.0]), [[0.1]])
+    servo_specs = (TrajectorySpec((1.0, 0.0, 0.0), 5.0, 0.005, name="expert"),
+                   TrajectorySpec((-0.5, 2.0, 0.1), 5.0, 0.005,
+                                  SinusoidProbe((1.3, 3.7, 8.9, 17.3, 29.1), (2.0, 1.5, 1.0, 0.7, 0.5), seed=4),
+                                  name="exploratory"))
+    out["dc-servo-200hz"] = Scenario("dc-servo-200hz", "DC-motor position servo, digital controller at 200 Hz "
+                                     "(n=3, m=1, singular S)", servo, servo_cost, servo_specs)
+    out["dc-servo-200hz-expert-utility"] = Scenario(
+        "dc-servo-200hz-expert-utility", "DC-motor servo at 200 Hz; utility only on the pure expert trajectory",
+        servo, servo_cost, servo_specs, utility="expert")
+    mass = zero_order_hold(_TWO_MASS, 0.01)
+    out["two-mass-100hz"] = Scenario(
+        "two-mass-100hz", "Two coupled masses, digital controller at 100 Hz (n=4, m=2), non-diagonal R", mass,
+        out["two-mass-mimo"].cost, out["two-mass-mimo"].specs)
     return out
 
 
@@ -118,7 +142,7 @@ SCENARIOS = _build()
 
 
 def random_scenario(n: int, m: int, seed: int = 0, *, trajectories: int | None = None, duration: float | None = None,
-                    dt: float = 0.005, utility: str = "all", unstable: bool = True) -> Scenario:
+                    dt: float = 0.005, utility: str = "all", unstable: bool = True, digital: bool = False) -> Scenario:
     """A random stabilisable system with a random cost and probed trajectories.
 
     ``A`` has Gaussian entries scaled by 1/√n (open-loop unstable modes are kept unless
@@ -128,8 +152,11 @@ def random_scenario(n: int, m: int, seed: int = 0, *, trajectories: int | None =
     are persistently exciting. By default the number of trajectories (``max(3, n // 2)``) and
     their duration (``max(10, n / 2)`` s) grow with ``n`` so that they stay so. ``dt = 0.005``
     keeps the quadrature error of the moments near 1e-8 for probes up to 12 rad/s and the
-    closed-loop speeds these draws produce (DESIGN §4); at 0.01 the hippocampal iteration's
+    closed-loop speeds these draws produce (docs/design.md §4); at 0.01 the hippocampal iteration's
     limit already moves by up to 2e-4 on some draws, while the one-shot solve stays at 4e-8.
+
+    ``digital=True`` gives the same plant under a digital controller: the zero-order-hold
+    model at the sampling period ``dt`` (default then 0.05 s) with a ``dlqr`` expert.
     """
     trajectories = max(3, n // 2) if trajectories is None else trajectories
     duration = max(10.0, n / 2) if duration is None else duration
@@ -140,19 +167,24 @@ def random_scenario(n: int, m: int, seed: int = 0, *, trajectories: int | None =
             A -= (np.linalg.eigvals(A).real.max() + 0.2) * np.eye(n)
         B = rng.standard_normal((n, m))
         system = LinearSystem(A, B)
+        if digital:
+            system = zero_order_hold(system, dt if dt != 0.005 else 0.05)
         if system.is_stabilizable() and np.linalg.matrix_rank(np.hstack(
-                [np.linalg.matrix_power(A, k) @ B for k in range(n)])) == n:
+                [np.linalg.matrix_power(system.A, k) @ system.B for k in range(n)])) == n:
             break
     L = rng.standard_normal((n, n - 1 if seed % 2 and n > 1 else n))
     S = L @ L.T / n + (0 if seed % 2 and n > 1 else 0.1) * np.eye(n)
     G = rng.standard_normal((m, m))
     R = G @ G.T / m + 0.5 * np.eye(m)
     freqs = tuple(np.round(np.geomspace(0.5, 12.0, n + 2) * rng.uniform(0.9, 1.1, n + 2), 3))
+    dt = system.dt or dt
     specs = [TrajectorySpec(tuple(rng.standard_normal(n)), duration, dt, name="expert")]
     specs += [TrajectorySpec(tuple(rng.standard_normal(n)), duration, dt,
                              SinusoidProbe(freqs, 1.0 / np.sqrt(np.arange(1, n + 3)), seed=seed * 100 + i),
                              name=f"exploratory{i}") for i in range(1, trajectories)]
-    return Scenario(f"random-n{n}-m{m}-s{seed}", f"random system n={n}, m={m}, seed {seed}", system,
+    kind = "digital " if digital else ""
+    return Scenario(f"random-{'d' if digital else ''}n{n}-m{m}-s{seed}", f"random {kind}system n={n}, m={m}, seed {seed}",
+                    system,
                     QuadraticCost(S, R), tuple(specs), utility)
 
 

@@ -312,7 +312,7 @@ METHOD = Method(
     "sdp", "SDP-constrained inverse LQR (CVXPY + Clarabel)", model_based=True, needs_probe=False,
     options=(opt.GAIN_ESTIMATOR, opt.GAIN, opt.MODE, opt.NORMALIZE, opt.R_FIXED, opt.SOLVER, opt.SOLVER_OPTIONS,
              opt.EPS),
-    solve=_solve, data_optional=True)
+    solve=_solve, data_optional=True, discrete=True)
 
 
 def fit_sdp(data=None, system=None, **options) -> IOCResult:

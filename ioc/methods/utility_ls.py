@@ -84,7 +84,7 @@ def _solve(problem) -> IOCResult:
 
 
 METHOD = Method("utility-ls", "baseline: regress the measured utility on (xx', uu')", model_based=False,
-                needs_probe=False, options=(opt.GAIN_ESTIMATOR, opt.GAIN), solve=_solve)
+                needs_probe=False, options=(opt.GAIN_ESTIMATOR, opt.GAIN), solve=_solve, discrete=True)
 
 
 def fit_utility_ls(data, system=None, **options) -> IOCResult:
