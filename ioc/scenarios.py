@@ -183,9 +183,9 @@ def random_scenario(n: int, m: int, seed: int = 0, *, trajectories: int | None =
                              SinusoidProbe(freqs, 1.0 / np.sqrt(np.arange(1, n + 3)), seed=seed * 100 + i),
                              name=f"exploratory{i}") for i in range(1, trajectories)]
     kind = "digital " if digital else ""
-    return Scenario(f"random-{'d' if digital else ''}n{n}-m{m}-s{seed}", f"random {kind}system n={n}, m={m}, seed {seed}",
-                    system,
-                    QuadraticCost(S, R), tuple(specs), utility)
+    return Scenario(f"random-{'d' if digital else ''}n{n}-m{m}-s{seed}",
+                    f"random {kind}system n={n}, m={m}, seed {seed}", system, QuadraticCost(S, R), tuple(specs),
+                    utility)
 
 
 def scenario_names() -> list[str]:
