@@ -8,13 +8,16 @@ from ioc.simulate import SinusoidProbe, add_noise, simulate_trajectory
 
 
 @pytest.mark.parametrize("name", ioc.scenario_names())
-def test_pure_expert_matches_matrix_exponential(name):
+def test_pure_expert_matches_matrix_exponential_or_powers(name):
     sc = ioc.get_scenario(name)
     K = sc.truth()["K"]
     tr = sc.dataset()[0]
     assert not tr.is_exploratory
     Acl = sc.system.A - sc.system.B @ K
-    exact = np.einsum("kab,b->ka", expm(Acl[None] * tr.t[:, None, None]), tr.X[0])
+    if sc.system.is_discrete:  # x[k] = (A - BK)^k x[0], one matrix power at a time
+        exact = np.stack([np.linalg.matrix_power(Acl, k) @ tr.X[0] for k in range(tr.k)])
+    else:
+        exact = np.einsum("kab,b->ka", expm(Acl[None] * tr.t[:, None, None]), tr.X[0])
     rel = np.abs(tr.X - exact).max() / np.abs(exact).max()
     assert rel <= 1e-9
     np.testing.assert_allclose(tr.U, -tr.X @ K.T, rtol=0, atol=1e-12 * np.abs(tr.U).max())
