@@ -168,7 +168,7 @@ def utility_features(Y: np.ndarray, out: np.ndarray) -> None:
             out[:, c] *= 2.0
 
 
-def fixed_point_utility_system(Rf, Ru, K, utility_weight: float = 1.0, discrete: bool = False):
+def fixed_point_utility_system(Rf, Ru, K, utility_weight: float = 1.0):
     """The one-shot least squares on ``θ = [vech P, vech S, vech R (, vech H)]`` (docs/design.md §3.2).
 
     Rows: the QR-reduced fixed-point window equations ``Rf C θ = 0`` and, when ``Ru`` (the
@@ -186,14 +186,14 @@ def fixed_point_utility_system(Rf, Ru, K, utility_weight: float = 1.0, discrete:
         The Frobenius scales of the window and utility blocks: a utility weight ``w`` relative to
         plain stacking of the two blocks is ``utility_weight = w · un / wn`` here.
     """
-    from .identifiability import feature_block_scales
+    from .identifiability import feature_block_scales, is_discrete_features
 
     K = np.atleast_2d(np.asarray(K, float))
     m, n = K.shape
     pn, pm = vech_size(n), vech_size(m)
-    C = fixed_point_system(K, discrete)
+    C = fixed_point_system(K, is_discrete_features(Rf.shape[1], n, m))  # discrete: + vech H
     Mw = Rf @ C
-    scale_w = feature_block_scales(Rf, C, n)
+    scale_w = feature_block_scales(Rf, C, n, m)
     wn = max(np.linalg.norm(scale_w), 1e-300)
     if Ru is None or Ru.shape[0] == 0:
         return Mw / wn, np.zeros(Mw.shape[0]), scale_w / wn, (wn, None)

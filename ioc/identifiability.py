@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .equations import fixed_point_system, fixed_point_utility_system, policy_evaluation_system
+from .equations import feature_size, fixed_point_system, fixed_point_utility_system, policy_evaluation_system
 from .errors import NotPersistentlyExcitingError
 from .linalg import vech_size
 
@@ -99,15 +99,24 @@ def conditioning_warning(method: str, what: str, sv, rank: int | None = None, li
                   "v) or utility samples")
 
 
-def feature_block_scales(reduced_moments: np.ndarray, C: np.ndarray, n: int) -> np.ndarray:
-    """Per column of ``C``, the sum over the δxx/Ixx/Ixu feature blocks of each block's norm.
+def feature_block_scales(reduced_moments: np.ndarray, C: np.ndarray, n: int, m: int | None = None) -> np.ndarray:
+    """Per column of ``C``, the sum over the δxx/Ixx/Ixu(/Iuu) feature blocks of each block's norm.
 
     On pure expert data ``Ixu + Ixx K'`` cancels: the column is tiny although each block is
     not. Measuring columns against this scale exposes the cancellation.
     """
     p = vech_size(n)
-    blocks = (slice(0, p), slice(p, 2 * p), slice(2 * p, C.shape[0]))
-    return sum(np.linalg.norm(reduced_moments[:, b] @ C[b], axis=0) for b in blocks)
+    d = C.shape[0]
+    if m is None:  # continuous-time features: 2p + nm columns
+        cuts = [0, p, 2 * p, d]
+    else:
+        cuts = [0, p, 2 * p, 2 * p + n * m] + ([d] if d > 2 * p + n * m else [])
+    return sum(np.linalg.norm(reduced_moments[:, a:b] @ C[a:b], axis=0) for a, b in zip(cuts[:-1], cuts[1:]))
+
+
+def is_discrete_features(d: int, n: int, m: int) -> bool:
+    """Whether window features of width ``d`` carry the discrete-time ``Iuu`` block."""
+    return d == feature_size(n, m, True) and d != feature_size(n, m, False)
 
 
 def policy_iteration_rank(reduced_moments: np.ndarray, K: np.ndarray, R=None) -> RankReport:
@@ -118,12 +127,13 @@ def policy_iteration_rank(reduced_moments: np.ndarray, K: np.ndarray, R=None) ->
     K = np.atleast_2d(np.asarray(K, float))
     m, n = K.shape
     R = np.eye(m) if R is None else R
-    C, _ = policy_evaluation_system(K, R, np.zeros((n, n)))
-    rank, sv, cond = numerical_rank(reduced_moments @ C, scales=feature_block_scales(reduced_moments, C, n))
-    return RankReport("policy-iteration regressor", rank, vech_size(n) + n * m, sv, cond)
+    discrete = is_discrete_features(reduced_moments.shape[1], n, m)
+    C, _ = policy_evaluation_system(K, R, np.zeros((n, n)), discrete)
+    rank, sv, cond = numerical_rank(reduced_moments @ C, scales=feature_block_scales(reduced_moments, C, n, m))
+    return RankReport("policy-iteration regressor", rank, C.shape[1], sv, cond)
 
 
-def check_persistent_excitation(dataset, reduced_moments, K, method: str) -> RankReport:
+def check_persistent_excitation(has_probe: bool, reduced_moments, K, method: str) -> RankReport:
     """Raise :class:`NotPersistentlyExcitingError` unless the PI regressor has full rank.
 
     Data without any known probe are refused even when noise lifts the numerical rank: the
@@ -136,7 +146,7 @@ def check_persistent_excitation(dataset, reduced_moments, K, method: str) -> Ran
         raise NotPersistentlyExcitingError(
             f"{method}: not persistently exciting: the policy-iteration regressor has rank {report.rank} "
             f"of {report.needed} needed; {remedy}", rank=report.rank, needed=report.needed)
-    if not dataset.has_probe:
+    if not has_probe:
         raise NotPersistentlyExcitingError(
             f"{method}: not persistently exciting: no trajectory carries a known probe, so the rank "
             f"{report.rank} of {report.needed} comes from noise alone; {remedy}",
@@ -214,15 +224,13 @@ class IdentifiabilityReport:
         return "\n".join(lines)
 
 
-def utility_rank(rows, rtol: float = DATA_RTOL, reduced=None) -> RankReport:
+def utility_rank(Ru, needed: int, rtol: float = DATA_RTOL) -> RankReport:
     """Rank of the utility regressor ``[vech-features of xx', uu']`` against ``n(n+1)/2 + m(m+1)/2``.
 
-    ``reduced``: ``rows.reduced()`` when the caller already has it (the QR is not repeated).
+    ``Ru``: the triangular factor of ``[Fx, Fu, -ξ]`` (None or empty when no utility is measured).
     """
-    needed = rows.Fx.shape[1] + rows.Fu.shape[1]
-    if rows.count == 0:
+    if Ru is None or Ru.shape[0] == 0:
         return RankReport("utility regressor", 0, needed, np.zeros(0), float("inf"))
-    Ru = rows.reduced() if reduced is None else reduced
     rank, sv, cond = numerical_rank(Ru[:, :-1], rtol=rtol)
     return RankReport("utility regressor", rank, needed, sv, cond)
 
@@ -235,10 +243,12 @@ def fixed_point_rank(reduced_moments, K, rtol: float = DATA_RTOL) -> RankReport:
     """
     K = np.atleast_2d(np.asarray(K, float))
     m, n = K.shape
-    C = fixed_point_system(K)
+    discrete = is_discrete_features(reduced_moments.shape[1], n, m)
+    C = fixed_point_system(K, discrete)
     rank, sv, cond = numerical_rank(reduced_moments @ C, rtol=rtol,
-                                    scales=feature_block_scales(reduced_moments, C, n))
-    return RankReport("fixed-point regressor", rank, vech_size(n) + n * m, sv, cond)
+                                    scales=feature_block_scales(reduced_moments, C, n, m))
+    return RankReport("fixed-point regressor", rank, vech_size(n) + n * m + (vech_size(m) if discrete else 0), sv,
+                      cond)
 
 
 def identifiability_report(dataset=None, system=None, K=None, *, window: int = 10, moments=None,
@@ -287,7 +297,7 @@ def identifiability_report(dataset=None, system=None, K=None, *, window: int = 1
         rows = utility_rows(dataset) if utility is None else utility
         if rows.count:
             Ru = rows.reduced()
-            regressors["utility"] = utility_rank(rows, reduced=Ru)
+            regressors["utility"] = utility_rank(Ru, vech_size(n) + vech_size(m))
         Rf = window_moments(dataset, window).reduced() if moments is None else moments
         regressors["policy-iteration"] = policy_iteration_rank(Rf, K)
         regressors["fixed-point"] = fixed_point_rank(Rf, K)

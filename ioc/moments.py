@@ -5,10 +5,22 @@ window ``[t_a, t_b]``::
 
     dxx = x_b x_b' - x_a x_a'      Ixx = ∫ x x' dτ      Ixu = ∫ x u' dτ
 
-by composite Simpson for uniform sampling (``window`` even) and the trapezoid rule
-otherwise. Everything is computed once, vectorised; the least-squares systems of the methods
-are assembled from these arrays (or from their QR reduction, :meth:`WindowMoments.reduced`),
-never from the raw samples again.
+and, for the system check, ``dx = x_b - x_a``, ``Ix = ∫ x``, ``Iu = ∫ u``. Quadrature rules:
+
+- ``simpson`` — composite Simpson, for uniform sampling and an even window (the default there);
+- ``cubic`` — each sample interval integrated with the cubic through its four nearest samples
+  (fourth order on any grid): the default for irregular sampling or an odd window;
+- ``trapezoid`` — available on request;
+- ``sum`` — discrete time (digital controllers): ``Σ_{k=a}^{b-1}``, no quadrature error at all,
+  and the windows also carry ``Iuu = Σ uu'``.
+
+Every rule is a sparse matrix of weights from samples to windows, so the moments of any rule
+are one sparse product with the per-sample products ``x x'``, ``x u'``, ``u u'``, and a second,
+different rule of the same order estimates the first one's error (:func:`alternative_rule`).
+
+The feature row of a window is ``[svec δxx, svec Ixx, vec Ixu (, svec Iuu)]`` (``svec``: upper
+triangle, off-diagonals doubled, so ``<M, A> = svec(M) @ vech(A)``); every window equation of
+every method is that row times a coefficient vector (:mod:`ioc.equations`).
 """
 
 from __future__ import annotations
@@ -19,15 +31,187 @@ import numpy as np
 
 from .equations import utility_features
 from .errors import InputError
-from .linalg import qr_reduce, svec_coeff, vech_size
+from .linalg import qr_reduce, triu, unvech, vech_size
 from .model import MIN_WINDOW, Dataset
 
-__all__ = ["WindowMoments", "window_moments", "UtilityRows", "utility_rows", "DEFAULT_WINDOW"]
+__all__ = ["WindowMoments", "window_moments", "UtilityRows", "utility_rows", "DEFAULT_WINDOW", "RULES",
+           "choose_rule", "alternative_rule", "segment_features", "sample_rows"]
 
 #: Default number of sample intervals per window.
 DEFAULT_WINDOW = 10
 
-_CHUNK = 1 << 16  # windows per vectorised chunk: bounds temporary memory on 10⁶-sample data
+RULES = ("auto", "simpson", "cubic", "trapezoid")
+
+_CHUNK = 1 << 15  # windows per vectorised chunk: bounds temporary memory on long trajectories
+
+
+def choose_rule(trajectory, window: int, rule: str, discrete: bool) -> str:
+    """The quadrature rule of one trajectory."""
+    if discrete:
+        return "sum"
+    if rule == "auto":
+        return "simpson" if (trajectory.is_uniform and window % 2 == 0) else "cubic"
+    if rule == "simpson" and not trajectory.is_uniform:
+        raise InputError(f"trajectory {trajectory.name!r} is not uniformly sampled; Simpson's rule needs uniform t")
+    return rule
+
+
+def alternative_rule(rule: str, window: int) -> tuple[str | None, float, bool]:
+    """A second rule and the factor ``f`` with ``f · (alternative − rule) ≈`` the rule's (signed) error.
+
+    Returns ``(alternative, f, exact)``; ``exact`` is False when the estimate is only a bound.
+    For composite Simpson over ``L = 2q`` intervals the error is ``-(q/90) h⁵ f⁗``; Simpson's 3/8
+    rule at both ends with Simpson between errs by ``-(3/40 + (q-3)/90) h⁵ f⁗``, so their
+    difference is ``q/3.75`` times smaller than Simpson's own error (L ≥ 6); for ``L % 4 == 0``
+    Boole's rule (sixth order) gives the error directly. The per-interval cubic errs by
+    ``(11/720) h⁵ f⁗`` per interval with the centred stencil and ``-(19/720) h⁵ f⁗`` with the
+    stencil shifted back one sample: the difference is ``-30/11`` times the error. Discrete-time
+    sums have no quadrature error.
+    """
+    if rule == "sum":
+        return None, 0.0, True
+    if rule == "simpson":
+        if window % 4 == 0:
+            return "boole", -1.0, True
+        if window >= 6:
+            return "simpson38", window / 7.5, True
+        return "trapezoid", -1.0, False  # L = 2: the trapezoid's (larger) error, a conservative bound
+    if rule == "cubic":
+        return "cubic_shifted", -11.0 / 30.0, True
+    return "cubic", -1.0, True  # trapezoid: the fourth-order rule's value is nearly exact
+
+
+def _cubic_interval_weights(t: np.ndarray, shift: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per interval ``[t_j, t_{j+1}]``: the first stencil sample and the 4 weights of ∫ of the cubic.
+
+    The stencil is ``j-1 .. j+2`` (``shift=1``; ``j-2 .. j+1`` for ``shift=2``), moved inwards at
+    the ends of the trajectory.
+    """
+    k = t.size
+    j = np.arange(k - 1)
+    s = np.clip(j - shift, 0, max(k - 4, 0))
+    nodes = t[s[:, None] + np.arange(4)[None, :]] - t[j][:, None]  # relative to t_j
+    h = (t[j + 1] - t[j])
+    W = np.empty((k - 1, 4))
+    for i in range(4):
+        others = [q for q in range(4) if q != i]
+        a, b, c = (nodes[:, q] for q in others)
+        e1, e2, e3 = a + b + c, a * b + a * c + b * c, a * b * c
+        num = h ** 4 / 4 - e1 * h ** 3 / 3 + e2 * h ** 2 / 2 - e3 * h   # ∫_0^h (τ-a)(τ-b)(τ-c) dτ
+        den = (nodes[:, i] - a) * (nodes[:, i] - b) * (nodes[:, i] - c)
+        W[:, i] = num / den
+    return s, W
+
+
+def _weights(t: np.ndarray, L: int, w: int, rule: str):
+    """Sparse weights ``(rows, cols, vals)``: window ``i`` = Σ over samples of ``vals · f(t_cols)``."""
+    if rule in ("simpson", "boole", "simpson38"):
+        h = np.diff(t[:w * L + 1]).reshape(w, L).mean(axis=1)
+        if rule == "simpson":
+            c = np.ones(L + 1)
+            c[1:-1:2] = 4.0
+            c[2:-1:2] = 2.0
+            c = c / 3.0
+        elif rule == "boole":
+            c = np.zeros(L + 1)
+            for p in range(0, L, 4):
+                c[p:p + 5] += np.array([7.0, 32.0, 12.0, 32.0, 7.0]) * 2.0 / 45.0
+        else:  # 3/8 on the first and last three intervals, Simpson between
+            c = np.zeros(L + 1)
+            c[0:4] += np.array([1.0, 3.0, 3.0, 1.0]) * 3.0 / 8.0
+            c[L - 3:L + 1] += np.array([1.0, 3.0, 3.0, 1.0]) * 3.0 / 8.0
+            for p in range(3, L - 3, 2):
+                c[p:p + 3] += np.array([1.0, 4.0, 1.0]) / 3.0
+        rows = np.repeat(np.arange(w), L + 1)
+        cols = (np.arange(w)[:, None] * L + np.arange(L + 1)[None, :]).ravel()
+        vals = (h[:, None] * c[None, :]).ravel()
+        return rows, cols, vals
+    if rule == "sum":
+        rows = np.repeat(np.arange(w), L)
+        cols = (np.arange(w)[:, None] * L + np.arange(L)[None, :]).ravel()
+        return rows, cols, np.ones(rows.size)
+    n_int = w * L
+    if rule == "trapezoid":
+        j = np.arange(n_int)
+        h = t[j + 1] - t[j]
+        rows = np.concatenate([j // L, j // L])
+        cols = np.concatenate([j, j + 1])
+        return rows, cols, np.concatenate([h / 2, h / 2])
+    if t.size < 4:  # too short for a cubic: the trapezoid
+        return _weights(t, L, w, "trapezoid")
+    s, W = _cubic_interval_weights(t, 1 if rule == "cubic" else 2)
+    j = np.arange(n_int)
+    rows = np.repeat(j // L, 4)
+    cols = (s[j][:, None] + np.arange(4)[None, :]).ravel()
+    return rows, cols, W[j].ravel()
+
+
+def segment_features(t, X, U, L: int, rules, first_window: int, windows: int):
+    """Feature rows of ``windows`` consecutive windows (from ``first_window``) of one trajectory.
+
+    ``rules`` is a sequence of rule names; returns ``{rule: (F, linear)}`` with ``F`` the feature
+    rows (w, d) and ``linear`` the rows ``[Ix, Iu, dx]`` (w, 2n + m). The cubic stencils reach one
+    sample before and two after a window, so the whole trajectory's ``t, X, U`` are passed and
+    the weights are taken for the windows asked for only.
+    """
+    n, m = X.shape[1], U.shape[1]
+    a, b = first_window * L, (first_window + windows) * L
+    lo, hi = max(a - 2, 0), min(b + 3, t.size)
+    Xs, Us = X[lo:hi], U[lo:hi]
+    Qx = np.empty((hi - lo, vech_size(n)))
+    utility_features(Xs, Qx)
+    XU = (Xs[:, :, None] * Us[:, None, :]).reshape(hi - lo, n * m)
+    Qu = None
+    ends, starts = np.arange(a + L, b + 1, L) - lo, np.arange(a, b, L) - lo
+    dxx = Qx[ends] - Qx[starts]
+    dx = Xs[ends] - Xs[starts]
+    out = {}
+    for rule in rules:
+        # weights of these windows only: offset the windows' start, keep the trajectory's grid
+        W = _window_block_weights(t, L, first_window, windows, rule, lo, hi)
+        parts = [dxx, W @ Qx, W @ XU]
+        if rule == "sum":
+            if Qu is None:
+                Qu = np.empty((hi - lo, vech_size(m)))
+                utility_features(Us, Qu)
+            parts.append(W @ Qu)
+        out[rule] = (np.hstack(parts), np.hstack([W @ Xs, W @ Us, dx]))
+    return out
+
+
+def _window_block_weights(t, L, first, windows, rule, lo, hi):
+    """Weights of windows ``first .. first+windows-1`` over samples ``lo .. hi-1``."""
+    from scipy.sparse import csr_matrix
+
+    if rule in ("cubic", "cubic_shifted"):
+        if t.size < 4:
+            return _window_block_weights(t, L, first, windows, "trapezoid", lo, hi)
+        s, Wint = _cubic_interval_weights(t, 1 if rule == "cubic" else 2)
+        j = np.arange(first * L, (first + windows) * L)
+        rows = np.repeat((j - first * L) // L, 4)
+        cols = (s[j][:, None] + np.arange(4)[None, :]).ravel() - lo
+        return csr_matrix((Wint[j].ravel(), (rows, cols)), shape=(windows, hi - lo))
+    a = first * L
+    tt = t[a:a + windows * L + 1]
+    rows, cols, vals = _weights(tt, L, windows, rule)
+    return csr_matrix((vals, (rows, cols + a - lo)), shape=(windows, hi - lo))
+
+
+def sample_rows(X, U, V, xi):
+    """Per-sample rows: the gain regressor ``[X, U - V]`` and, where ξ is measured, ``[Fx, Fu, -ξ]``."""
+    W = U if V is None else U - V
+    Z = np.hstack([X, W])
+    if xi is None:
+        return Z, None, None
+    mask = np.isfinite(xi)
+    q = int(mask.sum())
+    n, m = X.shape[1], U.shape[1]
+    rows = np.empty((q, vech_size(n) + vech_size(m) + 1), order="F")
+    if q:
+        utility_features(X[mask], rows[:, :vech_size(n)])
+        utility_features(U[mask], rows[:, vech_size(n):-1])
+        rows[:, -1] = -xi[mask]
+    return Z, rows, mask
 
 
 @dataclass(frozen=True)
@@ -36,21 +220,22 @@ class WindowMoments:
 
     Attributes
     ----------
-    dxx, Ixx : ndarray, shape (w, n, n)
-    Ixu : ndarray, shape (w, n, m)
+    F : ndarray, shape (w, d)
+        Feature rows ``[svec δxx, svec Ixx, vec Ixu (, svec Iuu)]``.
+    n, m : int
     trajectory : ndarray of int, shape (w,)
         Index of the trajectory each window comes from.
     exploratory : ndarray of bool, shape (w,)
         Whether that trajectory carries a probe.
     rule : str
-        ``"simpson"``, ``"trapezoid"`` or ``"mixed"`` (per trajectory).
+        ``"simpson"``, ``"cubic"``, ``"trapezoid"``, ``"sum"`` or ``"mixed"`` (per trajectory).
     window : int
         Sample intervals per window.
     """
 
-    dxx: np.ndarray
-    Ixx: np.ndarray
-    Ixu: np.ndarray
+    F: np.ndarray
+    n: int
+    m: int
     trajectory: np.ndarray
     exploratory: np.ndarray
     rule: str
@@ -58,25 +243,41 @@ class WindowMoments:
 
     @property
     def count(self) -> int:
-        return self.dxx.shape[0]
+        return self.F.shape[0]
 
     @property
-    def n(self) -> int:
-        return self.Ixx.shape[1]
+    def discrete(self) -> bool:
+        return self.rule == "sum"
+
+    def _block(self, i):
+        p = vech_size(self.n)
+        if i < 2:
+            return self.F[:, i * p:(i + 1) * p]
+        return self.F[:, 2 * p:2 * p + self.n * self.m]
+
+    @staticmethod
+    def _unsvec(F, n):
+        i, j = triu(n)
+        return unvech(F / np.where(i == j, 1.0, 2.0), n)
 
     @property
-    def m(self) -> int:
-        return self.Ixu.shape[2]
+    def dxx(self) -> np.ndarray:
+        """``x_b x_b' - x_a x_a'`` per window (w, n, n)."""
+        return self._unsvec(self._block(0), self.n)
+
+    @property
+    def Ixx(self) -> np.ndarray:
+        """``∫ x x'`` (``Σ x x'`` in discrete time) per window (w, n, n)."""
+        return self._unsvec(self._block(1), self.n)
+
+    @property
+    def Ixu(self) -> np.ndarray:
+        """``∫ x u'`` per window (w, n, m)."""
+        return self._block(2).reshape(-1, self.n, self.m)
 
     def features(self) -> np.ndarray:
-        """Matrix (w, d) of ``[svec(dxx), svec(Ixx), vec(Ixu)]`` per window.
-
-        Every window equation of every method is ``(feature row) @ c(θ)`` for a coefficient
-        vector ``c`` that depends on the unknowns θ and the current iterate, so its
-        least-squares problem can be posed on :meth:`reduced` instead.
-        """
-        w = self.count
-        return np.hstack([svec_coeff(self.dxx), svec_coeff(self.Ixx), self.Ixu.reshape(w, -1)])
+        """Matrix (w, d) of the feature rows (every window equation is ``features() @ c``)."""
+        return self.F
 
     def reduced(self, mask=None) -> np.ndarray:
         """Square triangular ``Rf`` (d, d) with ``Rf'Rf = F'F``, ``F = features()[mask]``.
@@ -84,24 +285,18 @@ class WindowMoments:
         ``min ||F c||`` over any linear ``c(θ)`` equals ``min ||Rf c||``: the per-iteration
         cost no longer depends on the number of windows.
         """
-        F = self.features() if mask is None else self.features()[mask]
-        d = F.shape[1]
-        return qr_reduce((F[i:i + _CHUNK] for i in range(0, F.shape[0], _CHUNK)), out_cols=d)
+        F = self.F if mask is None else self.F[mask]
+        return qr_reduce((F[i:i + _CHUNK] for i in range(0, F.shape[0], _CHUNK)), out_cols=F.shape[1])
 
 
-def _quadrature_weights(t_win: np.ndarray, rule: str) -> np.ndarray:
-    """Weights (w, L+1) of ``∫ f dτ ≈ Σ_j c_j f(t_j)`` over each window's samples."""
-    h = np.diff(t_win, axis=1)
-    L = h.shape[1]
-    if rule == "simpson":
-        c = np.ones(L + 1)
-        c[1:-1:2] = 4.0
-        c[2:-1:2] = 2.0
-        return c[None, :] * (h.mean(axis=1, keepdims=True) / 3.0)
-    W = np.zeros((t_win.shape[0], L + 1))
-    W[:, :-1] += 0.5 * h
-    W[:, 1:] += 0.5 * h
-    return W
+def _check_window(window, rule):
+    if int(window) != window or window < 1:
+        raise InputError(f"window must be a positive integer number of sample intervals, got {window!r}")
+    if rule not in RULES:
+        raise InputError(f"rule must be one of {', '.join(RULES)}, got {rule!r}")
+    if rule == "simpson" and window % 2:
+        raise InputError(f"Simpson's rule needs an even window, got {window}")
+    return int(window)
 
 
 def window_moments(dataset: Dataset, window: int = DEFAULT_WINDOW, rule: str = "auto") -> WindowMoments:
@@ -111,10 +306,11 @@ def window_moments(dataset: Dataset, window: int = DEFAULT_WINDOW, rule: str = "
     ----------
     dataset : Dataset
     window : int, default 10
-        Sample intervals per window (at least 2; even for Simpson). Samples past the last
-        whole window of a trajectory are not used.
-    rule : {"auto", "simpson", "trapezoid"}
-        ``"auto"`` picks Simpson for uniformly sampled trajectories when ``window`` is even.
+        Sample intervals per window (continuous time: at least 2; even for Simpson). Samples past
+        the last whole window of a trajectory are not used.
+    rule : {"auto", "simpson", "cubic", "trapezoid"}
+        ``"auto"`` picks Simpson for uniformly sampled trajectories when ``window`` is even and the
+        cubic rule otherwise. Discrete-time data (``dataset.dt``) always use sums.
 
     Returns
     -------
@@ -122,54 +318,24 @@ def window_moments(dataset: Dataset, window: int = DEFAULT_WINDOW, rule: str = "
     """
     if not isinstance(dataset, Dataset):
         raise InputError(f"window_moments needs an ioc.Dataset, got {type(dataset).__name__}")
-    if int(window) != window or window < MIN_WINDOW:
-        raise InputError(f"window must be an integer of at least {MIN_WINDOW} sample intervals, got {window!r}")
-    window = int(window)
-    if rule not in ("auto", "simpson", "trapezoid"):
-        raise InputError(f"rule must be 'auto', 'simpson' or 'trapezoid', got {rule!r}")
-    if rule == "simpson" and window % 2:
-        raise InputError(f"Simpson's rule needs an even window, got {window}")
-    parts, rules = [], set()
+    window = _check_window(window, rule)
+    if not dataset.is_discrete and window < MIN_WINDOW:
+        raise InputError(f"window must be at least {MIN_WINDOW} sample intervals in continuous time, got {window}")
+    parts, rules, traj, expl = [], set(), [], []
     for idx, tr in enumerate(dataset.trajectories):
         w = (tr.k - 1) // window
         if w == 0:
             raise InputError(
                 f"trajectory {tr.name or idx} has {tr.k} samples, fewer than one window of {window} intervals")
-        r = rule
-        if r == "auto":
-            r = "simpson" if (tr.is_uniform and window % 2 == 0) else "trapezoid"
-        if r == "simpson" and not tr.is_uniform:
-            raise InputError(f"trajectory {tr.name or idx} is not uniformly sampled; Simpson's rule needs uniform t")
+        r = choose_rule(tr, window, rule, dataset.is_discrete)
         rules.add(r)
         for start in range(0, w, _CHUNK):
-            stop = min(w, start + _CHUNK)
-            parts.append(_moments_chunk(tr, idx, start, stop, window, r))
-    dxx, Ixx, Ixu, traj, expl = (np.concatenate(a) for a in zip(*parts))
-    return WindowMoments(dxx, Ixx, Ixu, traj, expl, rules.pop() if len(rules) == 1 else "mixed", window)
-
-
-def _moments_chunk(tr, idx, start, stop, L, rule):
-    """Moments of windows ``start..stop-1`` of one trajectory."""
-    a = start * L
-    b = stop * L
-    w = stop - start
-    t = tr.t[a:b + 1]
-    X = tr.X[a:b + 1]
-    U = tr.U[a:b + 1]
-    # Window j spans samples j·L .. (j+1)·L; its last sample is the next one's first.
-    t_win = np.lib.stride_tricks.sliding_window_view(t, L + 1)[::L]
-    W = _quadrature_weights(t_win, rule)
-    body = slice(0, w * L)
-    Xb = X[body].reshape(w, L, -1)
-    Ub = U[body].reshape(w, L, -1)
-    XW = Xb * W[:, :L, None]
-    Xe, Ue = X[L::L], U[L::L]
-    Ixx = np.matmul(XW.transpose(0, 2, 1), Xb) + W[:, L, None, None] * Xe[:, :, None] * Xe[:, None, :]
-    Ixu = np.matmul(XW.transpose(0, 2, 1), Ub) + W[:, L, None, None] * Xe[:, :, None] * Ue[:, None, :]
-    Xa = X[0:w * L:L]
-    dxx = Xe[:, :, None] * Xe[:, None, :] - Xa[:, :, None] * Xa[:, None, :]
-    Ixx = 0.5 * (Ixx + Ixx.transpose(0, 2, 1))
-    return dxx, Ixx, Ixu, np.full(w, idx), np.full(w, tr.is_exploratory)
+            count = min(w, start + _CHUNK) - start
+            parts.append(segment_features(tr.t, tr.X, tr.U, window, (r,), start, count)[r][0])
+        traj.append(np.full(w, idx))
+        expl.append(np.full(w, tr.is_exploratory))
+    return WindowMoments(np.vstack(parts), dataset.n, dataset.m, np.concatenate(traj), np.concatenate(expl),
+                         rules.pop() if len(rules) == 1 else "mixed", window)
 
 
 @dataclass(frozen=True)
@@ -202,27 +368,27 @@ class UtilityRows:
         return qr_reduce((M[i:i + _CHUNK] for i in range(0, M.shape[0], _CHUNK)), out_cols=M.shape[1])
 
 
+def check_utility(xi: np.ndarray, Fu: np.ndarray) -> None:
+    """All-zero utility with non-zero inputs cannot come from a cost with R ≻ 0."""
+    if xi.size and not np.any(xi) and np.any(Fu):
+        raise InputError(f"all {xi.size} measured utility samples are zero although the inputs are not; no cost with "
+                         "R positive definite gives that (is the xi column filled in?)")
+
+
 def utility_rows(dataset: Dataset) -> UtilityRows:
     """Collect the utility equations of the samples where ``xi`` is measured."""
-    n, m = dataset.n, dataset.m
-    pn, pm = vech_size(n), vech_size(m)
-    masks = [tr.utility_mask for tr in dataset.trajectories]
-    q = int(sum(mk.sum() for mk in masks))
-    # Fortran order: each feature column is contiguous (fast to fill, and what LAPACK's QR reads).
-    Fx, Fu = np.empty((q, pn), order="F"), np.empty((q, pm), order="F")
-    xi, expl = np.empty(q), np.empty(q, bool)
-    row = 0
-    for tr, mask in zip(dataset.trajectories, masks):
-        k = int(mask.sum())
-        if not k:
-            continue
-        sl = slice(row, row + k)
-        utility_features(tr.X[mask], Fx[sl])
-        utility_features(tr.U[mask], Fu[sl])
-        xi[sl] = tr.xi[mask]
-        expl[sl] = tr.is_exploratory
-        row += k
-    if q and not np.any(xi) and np.any(Fu):
-        raise InputError(f"all {q} measured utility samples are zero although the inputs are not; no cost with "
-                         "R positive definite gives that (is the xi column filled in?)")
+    n = dataset.n
+    pn = vech_size(n)
+    parts = []
+    for tr in dataset.trajectories:
+        _, rows, _ = sample_rows(tr.X, tr.U, tr.V, tr.xi)
+        if rows is not None and rows.shape[0]:
+            parts.append((rows, tr.is_exploratory))
+    if not parts:
+        m = dataset.m
+        return UtilityRows(np.zeros((0, pn)), np.zeros((0, vech_size(m))), np.zeros(0), np.zeros(0, bool))
+    M = np.vstack([p[0] for p in parts])
+    expl = np.concatenate([np.full(p[0].shape[0], p[1]) for p in parts])
+    Fx, Fu, xi = np.asfortranarray(M[:, :pn]), np.asfortranarray(M[:, pn:-1]), -M[:, -1]
+    check_utility(xi, Fu)
     return UtilityRows(Fx, Fu, xi, expl)

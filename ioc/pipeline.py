@@ -84,42 +84,42 @@ class Problem:
             self._cache[key] = make()
         return self._cache[key]
 
+    @property
+    def window(self) -> int:
+        """Sample intervals per window: the ``window`` option, else 10 (continuous) or 1 (discrete time)."""
+        w = self.options.get("window")
+        return int(w) if w is not None else (1 if self.dt is not None else 10)
+
+    def statistics(self):
+        """Block statistics of the data (:func:`ioc.statistics.compute_statistics`)."""
+        from .statistics import compute_statistics
+
+        return self._cached(("statistics", self.window), lambda: compute_statistics(self.dataset, self.window))
+
     def gain(self, estimator: str | None = None) -> np.ndarray:
         """The expert gain ``K̂``: the ``gain`` option when given, else estimated (eq. 7 / eq. 8)."""
         if self.options.get("gain") is not None:
-            return self.options["gain"]
-        from .gain import estimate_gain
+            return np.asarray(self.options["gain"], float).reshape(self.m, self.n)
+        from .gain import gain_from_factor, pooled_noise
 
         est = estimator or self.options.get("gain_estimator") or "ls"
-        return self._cached(("gain", est), lambda: estimate_gain(self.dataset, est))
 
-    def moments(self, window: int | None = None):
-        """Window moments of the data (:func:`ioc.moments.window_moments`)."""
-        from .moments import window_moments
+        def make():
+            st = self.statistics()
+            noise = pooled_noise(st.noise, self.dataset) if est == "tls" else None
+            return gain_from_factor(st.gain.total, self.n, st.samples, est, noise)
 
-        w = int(window or self.options.get("window") or 10)
-        return self._cached(("moments", w), lambda: window_moments(self.dataset, w))
+        return self._cached(("gain", est), make)
 
-    def reduced_moments(self, window: int | None = None) -> np.ndarray:
+    def reduced_moments(self) -> np.ndarray:
         """QR-reduced window features ``Rf`` (``Rf'Rf = F'F``)."""
-        w = int(window or self.options.get("window") or 10)
-        return self._cached(("reduced", w), lambda: self.moments(w).reduced())
-
-    def utility(self):
-        """The utility rows (:func:`ioc.moments.utility_rows`)."""
-        from .moments import utility_rows
-
-        return self._cached("utility", lambda: utility_rows(self.dataset))
+        return self.statistics().windows.total
 
     def reduced_utility(self) -> np.ndarray | None:
         """Triangular factor of ``[Fx, Fu, -ξ]``, or None when no utility is measured."""
-        def make():
-            if self.dataset is None:
-                return None
-            rows = self.utility()
-            return rows.reduced() if rows.count else None
-
-        return self._cached("reduced_utility", make)
+        if self.dataset is None:
+            return None
+        return self.statistics().reduced_utility()
 
 
 _NUMERICAL_FAILURES = (np.linalg.LinAlgError, ZeroDivisionError, FloatingPointError, OverflowError)

@@ -62,6 +62,8 @@ class IOCResult:
     warnings: list = field(default_factory=list)
     diagnostics: dict = field(default_factory=dict)
     history: dict = field(default_factory=dict, repr=False)
+    #: Internal: what the certificate and the uncertainty need from the solve (not serialised).
+    extras: dict = field(default_factory=dict, repr=False)
 
     def __getitem__(self, key):  # OptimizeResult-style access
         return getattr(self, key)

@@ -126,7 +126,7 @@ def test_pure_expert_data_ranks():
     rep = identifiability_report(expert)
     assert rep.regressors["fixed-point"].rank < rep.regressors["fixed-point"].needed
     with pytest.raises(ioc.NotPersistentlyExcitingError, match="rank 6 of 9"):
-        check_persistent_excitation(expert, Rf, K, "test")
+        check_persistent_excitation(expert.has_probe, Rf, K, "test")
 
 
 def test_solve_with_nullspace_exact_and_open_directions(rng):

@@ -36,7 +36,7 @@ def test_trapezoid_on_nonuniform_sampling_converges_at_second_order():
     for k in (100, 200):
         base = np.linspace(0, 1, k + 1)
         t = base + 0.3 / k * np.sin(7 * base) * (base > 0) * (base < 1)
-        mo = ioc.window_moments(_exp_dataset(t), window=4)
+        mo = ioc.window_moments(_exp_dataset(t), window=4, rule="trapezoid")
         assert mo.rule == "trapezoid"
         a, b = t[0:k - k % 4:4][: mo.count], t[4::4][: mo.count]
         ixx, _ = _closed_form(a, b)
@@ -60,9 +60,43 @@ def test_vectorised_moments_equal_a_naive_loop():
     assert mo.exploratory[w]
 
 
-def test_odd_window_falls_back_to_trapezoid_and_options_are_checked():
+def test_cubic_rule_on_nonuniform_sampling_converges_at_fourth_order():
+    errs = []
+    for k in (100, 200):
+        base = np.linspace(0, 1, k + 1)
+        t = base + 0.3 / k * np.sin(7 * base) * (base > 0) * (base < 1)
+        mo = ioc.window_moments(_exp_dataset(t), window=4)
+        assert mo.rule == "cubic"
+        a, b = t[0:k - k % 4:4][: mo.count], t[4::4][: mo.count]
+        ixx, _ = _closed_form(a, b)
+        errs.append(np.abs(mo.Ixx - ixx).max() / np.abs(ixx).max())
+    assert errs[0] < 1e-7
+    assert 12.0 < errs[0] / errs[1] < 20.0  # h⁴ convergence
+
+
+def test_quadrature_error_estimates_match_the_true_error():
+    """The alternative rule of the same order, scaled, estimates each rule's error (docs/design.md §4.5)."""
+    from ioc.moments import alternative_rule, choose_rule, segment_features
+
+    base = np.linspace(0, 2, 201)
+    for t, expected in ((base, "simpson"), (base + 0.003 * np.sin(37 * base) * (base > 0) * (base < 2), "cubic")):
+        tr = _exp_dataset(t)[0]
+        rule = choose_rule(tr, 10, "auto", False)
+        alt, factor, exact = alternative_rule(rule, 10)
+        assert exact
+        assert rule == expected
+        out = segment_features(tr.t, tr.X, tr.U, 10, (rule, alt), 0, 20)
+        a, b = t[0:200:10], t[10::10]
+        ixx = _closed_form(a, b)[0][:, 0, 0]          # the (1, 1) entry: svec column 2 of the features
+        err = out[rule][0][:, 3] - ixx
+        est = factor * (out[alt][0][:, 3] - out[rule][0][:, 3])
+        ratio = est / err
+        assert np.all((ratio > 0.5) & (ratio < 3.0)), ratio
+
+
+def test_odd_window_uses_the_cubic_rule_and_options_are_checked():
     ds = ioc.get_scenario("f16-diagonal").dataset()
-    assert ioc.window_moments(ds, window=5).rule == "trapezoid"
+    assert ioc.window_moments(ds, window=5).rule == "cubic"
     with pytest.raises(ioc.InputError, match="window"):
         ioc.window_moments(ds, window=1)
     with pytest.raises(ioc.InputError, match="Simpson"):

@@ -42,6 +42,13 @@ class Method:
         May run without data (e.g. from a given gain alone).
     discrete : bool
         Implements the discrete-time (digital controller) equations of docs/design.md §3.6.
+    equations : tuple of str
+        The equation families its answer must satisfy (:mod:`ioc.certificate`): ``"fixed-point"``
+        (the window equations at ``K̂``), ``"utility"``, ``"optimality"`` (the model-based
+        conditions), ``"input"`` (the input residuals of the implied gain).
+    influence : callable(Problem, IOCResult) -> Influence, optional
+        Per-block first-order influences (:mod:`ioc.influence`), for the linearized uncertainty
+        and the certificate's gain tolerance.
     """
 
     name: str
@@ -52,6 +59,8 @@ class Method:
     solve: Callable = field(default=None, repr=False)
     data_optional: bool = False
     discrete: bool = False
+    equations: tuple = ()
+    influence: Callable = field(default=None, repr=False)
 
     def validate(self, options: dict) -> dict:
         from ..options import validate

@@ -319,11 +319,12 @@ def _solve(problem) -> IOCResult:
     Rf = problem.reduced_moments()
     Ke = np.asarray(problem.gain(), float)
     ke_source = "given" if opts["gain"] is not None else opts["gain_estimator"]
-    pe = check_persistent_excitation(dataset, Rf, Ke, NAME)
-    ur = problem.utility()
-    Ru = ur.reduced()
+    pe = check_persistent_excitation(problem.statistics().has_probe, Rf, Ke, NAME)
+    st = problem.statistics()
+    q = st.utility_count
+    Ru = st.utility.total
     U, u = Ru[:, :-1], -Ru[:, -1]
-    ident = _identifiability(Rf, Ru, Ke, ur.count)
+    ident = _identifiability(Rf, Ru, Ke, q)
     prob = _Episodes(Rf, U, u, Ke, float(opts["utility_weight"]), int(opts["inner_iterations"]),
                     float(opts["inner_tol"]))
     auto = isinstance(alpha, str)
@@ -527,7 +528,7 @@ def _solve(problem) -> IOCResult:
         "policy_iteration_solves": prob.pi_solves,
         "persistent_excitation": pe.as_dict(),
         "identifiability": ident,
-        "utility_samples": ur.count,
+        "utility_samples": q,
         "utility_weight": float(opts["utility_weight"]),
         "window": int(opts["window"]),
         "gain_estimator": ke_source,

@@ -121,12 +121,11 @@ def _solve(problem) -> IOCResult:
     problem.progress(0, 3, "moments")
     K_hat = problem.gain()
     t_m = time.perf_counter()
-    wm = problem.moments()
+    st = problem.statistics()
     Rf = problem.reduced_moments()
-    rows = problem.utility()
     Ru = problem.reduced_utility()
     moments_seconds = time.perf_counter() - t_m
-    pe = check_persistent_excitation(dataset, Rf, K_hat, "oneshot")
+    pe = check_persistent_excitation(st.has_probe, Rf, K_hat, "oneshot")
     warnings += [w for w in (pe.warning("oneshot"),) if w]
     fp = fixed_point_rank(Rf, K_hat, rtol=rtol)
     has_utility = Ru is not None
@@ -148,7 +147,7 @@ def _solve(problem) -> IOCResult:
         open_dirs = max(structural, M.shape[1] - rank)
         family = open_dirs - 1  # less the scale, which the normalisation fixes
     diagnostics = {
-        "windows": wm.count, "window": wm.window, "quadrature": wm.rule, "utility_samples": rows.count,
+        "windows": st.windows.count, "window": st.window, "quadrature": st.rule, "utility_samples": st.utility_count,
         "persistent_excitation": pe.as_dict(), "fixed_point_rank": fp.as_dict(),
         "combined_rank": {"rank": rank, "needed": M.shape[1]}, "undetermined": int(family),
         "undetermined_formula": undetermined_from_gain(n, m), "normalize": normalize,
@@ -168,8 +167,8 @@ def _solve(problem) -> IOCResult:
         # Two-step weighting by each block's residual level (per original row).
         pw = Rf.shape[0]
         r = M @ lin.theta - b
-        sw = np.linalg.norm(r[:pw]) / np.sqrt(max(wm.count, 1))
-        su = np.linalg.norm(r[pw:]) / np.sqrt(max(rows.count, 1))
+        sw = np.linalg.norm(r[:pw]) / np.sqrt(max(st.windows.count, 1))
+        su = np.linalg.norm(r[pw:]) / np.sqrt(max(st.utility_count, 1))
         factor = float(np.clip(sw / su, 1e-6, 1e6)) if su > 0 else 1e6
         weight = factor
         M, b, col_scales, _ = fixed_point_utility_system(Rf, Ru, K_hat, weight)

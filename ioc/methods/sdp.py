@@ -176,8 +176,7 @@ def _solve(problem) -> IOCResult:
     R_fixed = None if o["R_fixed"] is None else check_R_fixed(matrix_option(o["R_fixed"], "R_fixed", m), "sdp")
     if R_fixed is not None:
         warnings += [w for w in (fixed_R_warning(m),) if w]
-    rows = problem.utility() if problem.dataset is not None else None
-    Ru = problem.reduced_utility() if problem.dataset is not None else None
+    Ru = problem.reduced_utility()
     has_utility = Ru is not None
     problem.progress(0, 3, "linear equations")
 
@@ -194,7 +193,7 @@ def _solve(problem) -> IOCResult:
         "linear_rank": lin.rank, "unknowns": mbm.M.shape[1], "undetermined": int(family),
         "undetermined_from_gain": int(from_gain), "undetermined_formula": undetermined_from_gain(n, m),
         "linear_residual": lin.residual, "consistent": bool(consistent), "normalize": normalize,
-        "has_utility": has_utility, "utility_samples": 0 if rows is None else rows.count,
+        "has_utility": has_utility, "utility_samples": 0 if Ru is None else problem.statistics().utility_count,
         "balancing": {"state": bal.dx.tolist(), "input": bal.du.tolist()},
     }
     if family > 0 and normalize is None:

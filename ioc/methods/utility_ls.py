@@ -35,16 +35,17 @@ def _solve(problem) -> IOCResult:
     n, m = dataset.n, dataset.m
     pn, pm = vech_size(n), vech_size(m)
     needed = pn + pm
-    rows = problem.utility()
-    if rows.count == 0:
+    st = problem.statistics()
+    q = st.utility_count
+    if q == 0:
         raise NotIdentifiableError("utility-ls: not identifiable: no utility ξ is measured in the data "
                                    f"(the regression has {needed} unknowns and no equations)", dimension=needed)
     Ru = problem.reduced_utility()  # one QR of [Fx, Fu, -ξ], for the rank and the solve
-    report = utility_rank(rows, rtol=rtol, reduced=Ru)
-    if not rows.exploratory.any():
+    report = utility_rank(Ru, needed, rtol=rtol)
+    if st.exploratory_utility == 0:
         rank = min(report.rank, pn)
         raise NotIdentifiableError(
-            f"utility-ls: not identifiable: all {rows.count} utility samples come from pure expert trajectories "
+            f"utility-ls: not identifiable: all {q} utility samples come from pure expert trajectories "
             f"(u = -K x), so the regressor (vech xx', vech uu') has rank {rank} of the {needed} needed and leaves a "
             f"{needed - rank}-dimensional family of costs open"
             + (f" (numerical rank {report.rank} comes from measurement noise)" if report.rank > rank else "")
@@ -68,9 +69,9 @@ def _solve(problem) -> IOCResult:
     if clipped_S or clipped_R:
         warnings.append("the regression's estimate was not a valid cost (noisy utility); projected "
                         + " and ".join(x for x, c in (("S onto S ⪰ 0", clipped_S), ("R onto R ≻ 0", clipped_R)) if c))
-    resid = float(np.linalg.norm(Ru @ np.concatenate([theta, [1.0]])) / max(np.linalg.norm(rows.xi), 1e-300))
+    resid = float(np.linalg.norm(Ru @ np.concatenate([theta, [1.0]])) / max(np.linalg.norm(Ru[:, -1]), 1e-300))
     diagnostics = {"rank": report.rank, "needed": needed, "condition": report.condition,
-                   "utility_samples": rows.count, "exploratory_samples": int(rows.exploratory.sum()),
+                   "utility_samples": q, "exploratory_samples": st.exploratory_utility,
                    "relative_residual": resid}
     if system is not None:
         K, P = lqr(system, S, R)

@@ -1,0 +1,131 @@
+"""Influence functions: each block's first-order contribution to an estimate (docs/design.md §8).
+
+For an estimate ``θ̂`` computed from block statistics, the influence of block ``b`` is the
+first-order change of ``θ̂`` that block's data make, with ``θ̂ - θ ≈ Σ_b IF_b``. The cluster
+sandwich over blocks, ``Cov(θ̂) ≈ Σ_b IF_b IF_b'``, is then valid for noise that is correlated
+within a block (adjacent windows share their end points) and of any level per block
+(heteroscedastic), and it needs no raw samples. It is what the linearized uncertainty reports
+and what the certificate's gain tolerance is made of.
+
+The expert gain's influence comes from its least squares ``K̂' = -(X'X)⁻¹X'(U - V)``; an
+estimate that uses ``K̂`` adds its sensitivity to ``K̂`` times the gain's influence.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Influence", "gain_influence", "least_squares_influence", "pinv_gram"]
+
+
+@dataclass
+class Influence:
+    """Per-block influences of the cost ``[vech S, vech R]`` and of the expert gain ``vec K̂``.
+
+    Attributes
+    ----------
+    cost : ndarray (B, q)
+        Influence of every block on ``[vech S, vech R]`` (the whole effect, through ``K̂`` too).
+    gain : ndarray (B, m·n)
+        Influence on ``K̂`` (row-major ``vec``).
+    note : str
+        How it was obtained.
+    """
+
+    cost: np.ndarray
+    gain: np.ndarray
+    note: str = ""
+
+    @property
+    def blocks(self) -> int:
+        return self.cost.shape[0]
+
+    @staticmethod
+    def covariance_of(rows: np.ndarray) -> np.ndarray:
+        """``Σ_b IF_b IF_b'`` with the small-sample factor ``B / (B - 1)``."""
+        B = rows.shape[0]
+        rows = rows - rows.mean(axis=0, keepdims=True)
+        return rows.T @ rows * (B / max(B - 1, 1))
+
+    def cost_covariance(self) -> np.ndarray:
+        return self.covariance_of(self.cost)
+
+
+def pinv_gram(M: np.ndarray, rtol: float = None):
+    """``(M'M)⁺`` through the SVD of the column-scaled ``M`` (no squared condition number).
+
+    Returns a function ``v ↦ (M'M)⁺ v`` for vectors or column stacks.
+    """
+    scale = np.linalg.norm(M, axis=0)
+    scale[scale == 0] = 1.0
+    U, s, Vt = np.linalg.svd(M / scale, full_matrices=False)
+    tol = (rtol if rtol is not None else max(M.shape) * np.finfo(float).eps) * (s[0] if s.size else 0.0)
+    keep = s > tol
+    V, s2 = Vt[keep].T, s[keep] ** 2
+
+    def apply(v):
+        v = np.asarray(v, float)
+        w = v / (scale[:, None] if v.ndim == 2 else scale)
+        out = V @ ((V.T @ w) / (s2[:, None] if v.ndim == 2 else s2))
+        return out / (scale[:, None] if v.ndim == 2 else scale)
+
+    return apply
+
+
+def gain_influence(stats, K_hat: np.ndarray) -> np.ndarray:
+    """Influence (B, m·n) of every block on the least-squares gain ``K̂`` (eq. 7).
+
+    ``K̂' - K' ≈ -(X'X)⁻¹ Σ_b X_b'(W_b + X_b K̂')`` with the block factors of ``[X, W]``.
+    """
+    n = stats.n
+    Rz = stats.gain.total
+    Rx = Rz[:, :n]
+    G = Rx.T @ Rx  # X'X (small, n × n, well scaled by the data)
+    coef = np.vstack([K_hat.T, np.eye(K_hat.shape[0])])  # [K̂'; I]: W + X K̂' = Z [K̂'; I]
+    out = np.empty((len(stats.gain.blocks), K_hat.size))
+    for b, Rb in enumerate(stats.gain.blocks):
+        if Rb.shape[0] == 0:
+            out[b] = 0.0
+            continue
+        g = Rb[:, :n].T @ (Rb @ coef)  # X_b' e_b  (n × m)
+        out[b] = -np.linalg.solve(G, g).T.ravel()
+    return out
+
+
+def least_squares_influence(M: np.ndarray, theta: np.ndarray, block_rows, dM_dK=None, gain_if=None,
+                            residual=None) -> np.ndarray:
+    """Influence (B, p) of every block on ``θ̂ = argmin ||M θ - b||``.
+
+    Parameters
+    ----------
+    M : ndarray (rows, p)
+        The whole (weighted) system.
+    theta : ndarray (p,)
+        The solution.
+    block_rows : iterable of (M_b, b_b)
+        Every block's rows of the same system (their sum of ``M_b'M_b`` is ``M'M``).
+    dM_dK : callable(Δ) -> (dM θ̂, dM' r), optional
+        When ``M`` depends on ``K̂``: for a direction ``Δ`` of ``K̂``, the change of ``M θ̂`` (rows of
+        ``M``) and ``dM'`` times the residual ``r = b - M θ̂``.
+    gain_if : ndarray (B, m·n), optional
+        The gain's influence, with ``dM_dK``.
+    residual : ndarray, optional
+        ``r = b - M θ̂`` of the whole system (for ``dM_dK``).
+    """
+    solve = pinv_gram(M)
+    rows = []
+    for Mb, bb in block_rows:
+        rows.append(-solve(Mb.T @ (Mb @ theta - bb)) if Mb.shape[0] else np.zeros(theta.size))
+    IF = np.array(rows)
+    if dM_dK is not None and gain_if is not None:
+        mn = gain_if.shape[1]
+        J = np.empty((theta.size, mn))
+        for k in range(mn):
+            delta = np.zeros(mn)
+            delta[k] = 1.0
+            dMtheta, dMt_r = dM_dK(delta)
+            J[:, k] = solve(dMt_r - M.T @ dMtheta)
+        IF = IF + gain_if @ J.T
+    return IF

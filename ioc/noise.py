@@ -1,0 +1,132 @@
+"""The measurement noise of the data, estimated from the data themselves (docs/design.md §4.5).
+
+Every tolerance the toolkit uses — the certificate, the rank decisions, the misspecification
+checks — is scaled by what the data's noise explains. The noise of a channel is read off its
+high-order divided differences: a d-th divided difference annihilates polynomials of degree
+below d, so a smooth signal sampled finely contributes almost nothing (about ``(ωh)^d`` of its
+size) while white noise of standard deviation σ contributes exactly σ once the difference
+weights are normalised to unit norm. The estimate is the smallest over the orders 2..6 of a
+robust (median-based) scale, so an isolated kink or a short transient does not inflate it and
+a fast signal at low order is overtaken by a higher order.
+
+The expert's input channel is ``U - V`` (the probe ``V`` is known exactly and may be rough); the
+utility channel uses only its measured samples (with their own times). Estimates are per
+trajectory, because noise levels (and units of sensors) may differ between recordings.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["NoiseModel", "channel_noise", "estimate_noise"]
+
+#: Divided-difference orders tried; the smallest robust scale wins.
+ORDERS = (2, 3, 4, 5, 6)
+#: Long channels are estimated on this many samples: ten contiguous segments spread over the record.
+MAX_SAMPLES = 200_000
+#: Median of a χ²₁ variable: median(e²) / 0.4549 estimates σ² for Gaussian e.
+_MEDIAN_CHI2_1 = 0.454936
+
+
+def _difference_weights(tau: np.ndarray, d: int):
+    """Divided-difference weights, unit norm, over every run of d + 1 consecutive samples.
+
+    ``w_i = 1 / Π_{j≠i} (t_i - t_j)`` annihilates polynomials of degree < d on any grid; on a
+    uniform grid it is the binomial stencil. Returns a list of d + 1 weight vectors (length k - d)
+    or of scalars (uniform grid).
+    """
+    k = tau.size
+    steps = np.diff(tau)
+    if np.ptp(steps) <= 1e-9 * np.abs(steps).max():
+        from math import comb
+
+        w = np.array([(-1.0) ** (d - i) * comb(d, i) for i in range(d + 1)])
+        return list(w / np.linalg.norm(w))
+    cols = [tau[i:k - d + i] for i in range(d + 1)]
+    w = []
+    for i in range(d + 1):
+        prod = np.ones(k - d)
+        for j in range(d + 1):
+            if j != i:
+                prod = prod * (cols[i] - cols[j])
+        w.append(1.0 / prod)
+    norm = np.sqrt(sum(wi ** 2 for wi in w))
+    return [wi / norm for wi in w]
+
+
+def channel_noise(t: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """White-noise standard deviation of each column of ``Y`` (k, c) sampled at ``t`` (k,).
+
+    Returns zeros when there are too few samples for the lowest order.
+    """
+    t = np.asarray(t, float)
+    Y = np.asarray(Y, float)
+    if Y.ndim == 1:
+        Y = Y[:, None]
+    if t.size > MAX_SAMPLES:  # the median of 2e5 differences is as good as of 1e7, and 50× cheaper
+        seg = MAX_SAMPLES // 10
+        starts = np.linspace(0, t.size - seg, 10).astype(int)
+        parts = [channel_noise(t[a:a + seg], Y[a:a + seg]) for a in starts]
+        return np.median(parts, axis=0)
+    k, c = Y.shape
+    best = np.full(c, np.inf)
+    # Time in units of the typical step: high-order divided differences over tiny steps overflow.
+    tau = (t - t[0]) / max(np.median(np.diff(t)) if k > 1 else 1.0, np.finfo(float).tiny)
+    for d in ORDERS:
+        if k < d + 3:
+            break
+        w = _difference_weights(tau, d)
+        e = sum((w[i][:, None] if np.ndim(w[i]) else w[i]) * Y[i:k - d + i] for i in range(d + 1))
+        scale = np.sqrt(np.median(e ** 2, axis=0) / _MEDIAN_CHI2_1)
+        best = np.minimum(best, scale)
+    best[~np.isfinite(best)] = 0.0
+    return best
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """Estimated white measurement noise, per trajectory and channel (standard deviations).
+
+    Attributes
+    ----------
+    x : ndarray (trajectories, n)
+    u : ndarray (trajectories, m)
+        Noise of the expert's input ``U - V`` (equal to that of ``U``: the probe is known).
+    xi : ndarray (trajectories,)
+        Noise of the measured utility (0 where a trajectory has none).
+    """
+
+    x: np.ndarray
+    u: np.ndarray
+    xi: np.ndarray
+
+    def relative(self, dataset) -> dict:
+        """Noise relative to each channel's RMS, pooled (the median over trajectories)."""
+        rx = [self.x[i] / np.maximum(np.sqrt(np.mean(tr.X ** 2, axis=0)), 1e-300) for i, tr in enumerate(dataset)]
+        ru = [self.u[i] / np.maximum(np.sqrt(np.mean(tr.expert_input ** 2, axis=0)), 1e-300)
+              for i, tr in enumerate(dataset)]
+        out = {"x": float(np.median(rx)), "u": float(np.median(ru))}
+        rxi = [self.xi[i] / max(np.sqrt(np.mean(tr.xi[tr.utility_mask] ** 2)), 1e-300)
+               for i, tr in enumerate(dataset) if tr.xi is not None]
+        out["xi"] = float(np.median(rxi)) if rxi else None
+        return out
+
+
+def _trajectory_noise(tr):
+    sx = channel_noise(tr.t, tr.X)
+    su = channel_noise(tr.t, tr.expert_input)
+    sxi = 0.0
+    if tr.xi is not None:
+        mask = tr.utility_mask
+        if mask.sum() >= ORDERS[0] + 3:
+            sxi = float(channel_noise(tr.t[mask], tr.xi[mask])[0])
+    return sx, su, sxi
+
+
+def estimate_noise(dataset) -> NoiseModel:
+    """The :class:`NoiseModel` of a dataset."""
+    parts = [_trajectory_noise(tr) for tr in dataset]
+    return NoiseModel(np.array([p[0] for p in parts]), np.array([p[1] for p in parts]),
+                      np.array([p[2] for p in parts], float))
