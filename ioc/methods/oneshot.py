@@ -24,7 +24,7 @@ import time
 import numpy as np
 
 from .. import options as opt
-from ..equations import fixed_point_utility_system
+from ..equations import fixed_point_system, fixed_point_utility_system
 from ..errors import NotIdentifiableError, SolverError
 from ..identifiability import (
     DATA_RTOL,
@@ -34,7 +34,7 @@ from ..identifiability import (
     numerical_rank,
     undetermined_from_gain,
 )
-from ..linalg import solve_with_nullspace, vech
+from ..linalg import solve_with_nullspace, vech, vech_size
 from ..model import matrix_option
 from ..result import IOCResult
 from ..riccati import lqr
@@ -55,8 +55,8 @@ __all__ = ["fit_oneshot", "build_problem", "METHOD"]
 
 
 def build_problem(M, b, n: int, m: int, *, affine=None, normalize=None, R_fixed=None, eps=1e-8,
-                  has_utility=True):
-    """The CVXPY problem of DESIGN §3.2.
+                  has_utility=True, discrete=False):
+    """The CVXPY problem of docs/design.md §3.2 (§3.6 in discrete time, with ``H = B'PB ⪰ 0`` unknown too).
 
     Parameters
     ----------
@@ -76,9 +76,14 @@ def build_problem(M, b, n: int, m: int, *, affine=None, normalize=None, R_fixed=
     import cvxpy as cp
 
     P, S, R, theta = cost_variables(n, m)
-    residual = M @ theta - b                                  # (1) windows and (2) utility rows, stacked
     constraints = [S >> 0, R >> eps * np.eye(m), P >> 0]      # (3)
     variables = {"P": P, "S": S, "R": R}
+    if discrete:                                              # H = B'PB ⪰ 0 (docs/design.md §3.6)
+        H = variables["H"] = cp.Variable((m, m), symmetric=True, name="H")
+        ku, lu = np.triu_indices(m)
+        theta = cp.hstack([theta, H[ku, lu]])
+        constraints.append(H >> 0)
+    residual = M @ theta - b                                  # (1) windows and (2) utility rows, stacked
     alpha = None
     if normalize == "fixed":                                  # (4) R = R_fixed
         constraints.append(R == R_fixed)
@@ -100,6 +105,14 @@ def build_problem(M, b, n: int, m: int, *, affine=None, normalize=None, R_fixed=
     return cp.Problem(cp.Minimize(objective), constraints), variables
 
 
+def _theta_value(var, discrete):
+    """``[vech P, vech S, vech R (, vech H)]`` of a solved CVXPY problem."""
+    parts = [vech(np.asarray(var[k].value, float)) for k in ("P", "S", "R")]
+    if discrete:
+        parts.append(vech(np.asarray(var["H"].value, float)))
+    return np.concatenate(parts)
+
+
 def _solve(problem) -> IOCResult:
     """Model-free one-shot IOC: one least-squares solve at the paper's fixed point (docs/design.md §3.2).
 
@@ -116,6 +129,7 @@ def _solve(problem) -> IOCResult:
     normalize, utility_weight, eps, rtol = o["normalize"], o["utility_weight"], o["eps"], DATA_RTOL
     dataset, system = problem.dataset, problem.system
     n, m = dataset.n, dataset.m
+    discrete = problem.dt is not None
     R_fixed = None if o["R_fixed"] is None else check_R_fixed(matrix_option(o["R_fixed"], "R_fixed", m), "oneshot")
     warnings = [w for w in (fixed_R_warning(m) if R_fixed is not None else None,) if w]
     problem.progress(0, 3, "moments")
@@ -183,6 +197,7 @@ def _solve(problem) -> IOCResult:
     P = S = R = None
     eps_R = eps
     if has_utility and lin.dimension == 0:
+        theta_sol = lin.theta
         P, S, R = split_theta(lin.theta, n, m)
         eps_R = eps * max(np.abs(np.linalg.eigvalsh(R)).max(), 1e-300)
     else:
@@ -201,15 +216,17 @@ def _solve(problem) -> IOCResult:
                 c = 1.0 / np.linalg.eigvalsh(Rn).min()
             else:
                 c = 1.0 / np.trace(Rn)
-            P, S, R = split_theta(c * v, n, m)
+            theta_sol = c * v
+            P, S, R = split_theta(theta_sol, n, m)
         elif constrained is not False:
             problem.progress(2, 3, "cone program over the open directions")
             cp_problem, var = build_problem(M, b, n, m, affine=(theta0, N), normalize=normalize or "trace",
-                                            R_fixed=R_fixed, eps=eps, has_utility=has_utility)
+                                            R_fixed=R_fixed, eps=eps, has_utility=has_utility, discrete=discrete)
             status, solve_seconds = solve_problem(cp_problem, o["solver"], o["solver_options"], method="oneshot")
             solver_name = o["solver"]
             if status in ("optimal", "optimal_inaccurate"):
-                P, S, R = split_theta(theta0 + N @ np.asarray(var["z"].value, float), n, m)
+                theta_sol = theta0 + N @ np.asarray(var["z"].value, float)
+                P, S, R = split_theta(theta_sol, n, m)
                 used = "selected"
             else:
                 warnings.append(f"no member of the family lies inside the cones (status {status}); "
@@ -236,7 +253,7 @@ def _solve(problem) -> IOCResult:
     if P is None or constrained is True and used == "lstsq":
         problem.progress(2, 3, "constrained least squares")
         cp_problem, var = build_problem(M, b, n, m, normalize=normalize, R_fixed=R_fixed, eps=eps_R,
-                                        has_utility=has_utility)
+                                        has_utility=has_utility, discrete=discrete)
         status, solve_seconds = solve_problem(cp_problem, o["solver"], o["solver_options"], method="oneshot")
         solver_name = o["solver"]
         if status not in ("optimal", "optimal_inaccurate"):
@@ -244,6 +261,7 @@ def _solve(problem) -> IOCResult:
                               status=status)
         if status == "optimal_inaccurate":
             warnings.append(f"{solver_name} reported optimal_inaccurate")
+        theta_sol = _theta_value(var, discrete)
         P, S, R = (np.asarray(var[k].value, float) for k in ("P", "S", "R"))
         P, S, R, ok, eig = cones_ok(P, S, R, 1e-6)
         diagnostics["min_eigenvalue_ratio"] = eig
@@ -266,6 +284,8 @@ def _solve(problem) -> IOCResult:
         warnings.append(f"the cost is determined only up to a {family}-dimensional family; returned the member "
                         f"that {rule}")
     theta = np.concatenate([vech(P), vech(S), vech(R)])
+    if discrete:  # H from the solution it came with (the least squares or the cone program)
+        theta = np.concatenate([theta, theta_sol[theta.size:]])
     res = M @ theta - b
     pw = Rf.shape[0]
     diagnostics["residuals"] = {
@@ -283,8 +303,51 @@ def _solve(problem) -> IOCResult:
     diagnostics.update({"mode": used, "solver": solver_name, "status": status, "solve_seconds": solve_seconds,
                         "pe_rank": pe.rank})
     problem.progress(3, 3, used)
+    extras = {"least_squares": {"M": M, "b": b, "theta": theta, "K_hat": K_hat, "weight": weight, "wn": wn,
+                                "un": un}}
     return IOCResult("oneshot", S, R, P_out, K, converged=True, iterations=None, warnings=warnings,
-                     diagnostics=diagnostics)
+                     diagnostics=diagnostics, extras=extras)
+
+
+def _influence(problem, result):
+    """Per-block influence of the one-shot least squares, with its dependence on ``K̂`` (docs/design.md §8)."""
+    from ..influence import Influence, gain_influence, least_squares_influence
+
+    ls = result.extras["least_squares"]
+    st = problem.statistics()
+    n, m = problem.n, problem.m
+    pn, pm = vech_size(n), vech_size(m)
+    K = ls["K_hat"]
+    discrete = problem.dt is not None
+    C = fixed_point_system(K, discrete)
+    wn, un, w = ls["wn"], ls["un"], ls["weight"]
+    M, b, theta = ls["M"], ls["b"], ls["theta"]
+    p = M.shape[1]
+
+    def utility_rows(Ru):
+        rows = np.zeros((Ru.shape[0], p))
+        rows[:, pn:2 * pn + pm] = Ru[:, :-1] * (w / un if un else 0.0)
+        return rows, -Ru[:, -1] * (w / un if un else 0.0)
+
+    blocks = []
+    for Rw, Ru in zip(st.windows.blocks, st.utility.blocks):
+        Mu, bu = utility_rows(Ru) if (un and Ru.shape[0]) else (np.zeros((0, p)), np.zeros(0))
+        blocks.append((np.vstack([Rw @ C / wn, Mu]), np.concatenate([np.zeros(Rw.shape[0]), bu])))
+    Rf = st.windows.total
+    rw = M.shape[0] if un is None else Rf.shape[0]
+    r = b - M @ theta
+    eps = 1e-3 * max(np.linalg.norm(K), 1e-12)
+
+    def dM_dK(delta):
+        D = delta.reshape(m, n) * eps
+        dC = (fixed_point_system(K + D, discrete) - fixed_point_system(K - D, discrete)) / (2 * eps)  # exact: quadratic
+        dMw = Rf @ dC / wn
+        dMtheta = np.concatenate([dMw @ theta, np.zeros(M.shape[0] - rw)])
+        return dMtheta, dMw.T @ r[:rw]
+
+    gain_if = gain_influence(st, K) if problem.options.get("gain") is None else np.zeros((st.blocks, m * n))
+    IF = least_squares_influence(M, theta, blocks, dM_dK, gain_if, r)
+    return Influence(IF[:, pn:2 * pn + pm], gain_if, "cluster sandwich of the one-shot least squares over blocks")
 
 
 UTILITY_WEIGHT = opt.UTILITY_WEIGHT.default_to("auto")
@@ -293,7 +356,7 @@ METHOD = Method(
     "oneshot", "model-free one-shot convex IOC at the paper's fixed point", model_based=False, needs_probe=True,
     options=(opt.WINDOW, opt.GAIN_ESTIMATOR, opt.GAIN, opt.MODE, opt.NORMALIZE, opt.R_FIXED, opt.SOLVER,
              opt.SOLVER_OPTIONS, UTILITY_WEIGHT, opt.EPS),
-    solve=_solve)
+    solve=_solve, discrete=True, equations=("fixed-point", "utility"), influence=_influence)
 
 
 def fit_oneshot(data, system=None, **options) -> IOCResult:
