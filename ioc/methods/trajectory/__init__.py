@@ -1,0 +1,418 @@
+"""Trajectory fit of the cost (DESIGN §3.4): a nonlinear program solved by IPOPT through CasADi.
+
+Decision variables (all in balanced units, see below)
+
+- ``L_S`` lower triangular with a non-negative diagonal, ``S = L_S L_S'``;
+- ``L_R`` lower triangular with a non-negative diagonal, ``R = L_R L_R' + εI``
+  (or ``R`` fixed when ``R_fixed`` is given);
+- ``P`` symmetric, tied to ``(S, R)`` by the CARE imposed as equality constraints on its upper
+  triangle, ``A'P + PA - P B R⁻¹ B'P + S = 0``; the gain is ``K = R⁻¹ B'P``;
+- with the state objective, the gain ``K`` lifted to its own variables (tied by ``K R = B'P``
+  through ``K = R⁻¹B'P``) and the states at the multiple-shooting nodes.
+
+Polish. ``S = L_S L_S'`` keeps ``S`` PSD but is degenerate on the boundary of the PSD cone (a
+singular ``S``: the objective is flat to fourth order in a vanishing diagonal of ``L_S``) and
+ill-conditioned near it, where IPOPT converges sublinearly. A second solve from IPOPT's answer
+with ``S`` free (kept if its optimum is PSD) or on the rank-``r`` face ``S = Q T T' Q'`` (if not)
+is regular there and exact on noise-free data; it is kept only if it fits the data at least as
+well.
+
+Objective: a weighted sum of switchable terms, each normalised by the size of the data it fits
+
+- (a) ``input``: input residuals ``u_k - v_k + K x_k`` over every sample, evaluated exactly from
+  the triangular factor of ``[X, U - V]`` (cost independent of the number of samples);
+- (b) ``state``: output error of the closed loop ``ẋ = (A - BK)x + Bv`` simulated from each
+  trajectory's first sample against the measured states. The simulation is the exact
+  discretisation of the closed loop for an input that is, on each sample interval, the local
+  cubic through the neighbouring probe samples (error O(h⁴) for a smooth probe; exact for a
+  pure expert trajectory), stepped sample by sample inside shooting segments of
+  ``shooting_interval`` samples whose end points are tied by continuity constraints;
+- (c) ``utility``: residuals ``x'Sx + u'Ru - ξ`` of the measured utility, exactly from the
+  triangular factor of the utility rows.
+
+Scaling. States and inputs are balanced by their RMS values (``x = D x̃``, ``u = E ũ``) and the
+cost by a scalar ``c``, so every unknown is of order one and IPOPT's tolerances are relative.
+Without utility the scale of the cost is not determined by the data: ``tr(R)`` is fixed to
+``tr(R0)`` (or ``R`` to ``R_fixed``). Even then only the gain is determined; the costs giving the
+same gain form a family whose dimension (``(n-m)(n-m+1)/2 + m - 1`` for a generic system) is
+reported by :class:`~ioc.errors.NotIdentifiableError` unless a ``normalize`` rule is given.
+
+The state term's Hessian is Gauss-Newton by default (``hessian=``).
+
+Warm start: the convex SDP solution (:func:`ioc.methods.sdp.fit_sdp`) when available, else
+``S0``/``R0``.
+
+The package: this module holds the method (its options, the driver and the gain-family
+count); :mod:`.data` the data preparation (balancing, the input and utility factors, the
+probe jets, the shooting groups); :mod:`.symbolic` the CasADi helpers (triangular matrices,
+the matrix exponential, the discretisation, the parametrisations of ``S``); :mod:`.nlp` the
+nonlinear program, its IPOPT solve, the polish and the warm start. Every module imports only
+numpy at its top level (CasADi inside the functions), so the CLI starts fast.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ... import options as opt
+from ...errors import InputError, NotIdentifiableError, SolverError
+from ...linalg import sym, vech
+from ...model import LinearSystem, matrix_option
+from ...result import IOCResult
+from ...riccati import gain_error, lqr
+from .. import Method
+from . import nlp
+from .data import prepare
+from .nlp import ACCEPTED, DEFAULT_IPOPT_OPTIONS, Setup
+from .symbolic import CHOL, tril_values
+
+__all__ = ["fit_trajectory", "OBJECTIVES", "DEFAULT_IPOPT_OPTIONS", "gain_family_dimension", "METHOD", "OPTIONS"]
+
+#: Values of ``objective``: which of the input (a) and state (b) terms are switched on.
+OBJECTIVES = {"input": ("input",), "state": ("state",), "both": ("input", "state")}
+
+#: With the state term, ``polish="auto"`` re-solves only when ``λmin(S) ≤ _POLISH_RATIO · λmax(S)``
+#: (near the PSD boundary) or IPOPT did not report ``Solve_Succeeded``.
+_POLISH_RATIO = 1e-3
+
+
+def gain_family_dimension(system, K, R_fixed: bool = False) -> int:
+    """Dimension of the costs ``(S, R)`` with the same gain ``K``, after fixing the scale.
+
+    The pairs ``(P, R)`` with ``B'P = R K`` form a linear space (``S`` then follows from the
+    CARE): its dimension less one for the scale (:func:`ioc.identifiability.model_based_nullity`)
+    or, with ``R`` fixed, the dimension of ``{P : B'P = 0}``.
+    """
+    from ...optimality import model_based_nullity
+
+    system = LinearSystem.coerce(system)
+    if not R_fixed:
+        return model_based_nullity(system, K) - 1
+    B = system.B
+    n = B.shape[0]
+    cols = []
+    for i, j in zip(*np.triu_indices(n)):
+        E = np.zeros((n, n))
+        E[i, j] = E[j, i] = 1.0
+        cols.append((B.T @ E).ravel())
+    sv = np.linalg.svd(np.array(cols).T, compute_uv=False)
+    return len(cols) - int(np.sum(sv > 1e-10 * sv[0]))
+
+
+def _fit(dataset, system, progress, *, objective="input", utility="auto", weights=None,
+         warm_start="convex", S0=None, R0=None, normalize=None, R_fixed=None,
+         shooting_interval=50, eps=1e-10, max_iter=None, tol=None, ipopt_options=None,
+         presolve=True, polish="auto", hessian="gauss-newton", free_x0=False,
+         parallelization="serial", expand=False) -> IOCResult:
+    """Fit ``(S, R)`` to what was observed: inputs, states and utility (DESIGN §3.4).
+
+    Parameters
+    ----------
+    dataset : Dataset
+    system : LinearSystem, control.StateSpace or (A, B), optional
+        The dynamics (model-based method); defaults to ``dataset.system``.
+    callback : callable, optional
+        ``callback(i, total, note)`` progress hook (stages: warm start, build, IPOPT, check).
+    objective : {"input", "state", "both"}
+        Which of (a) the input residuals and (b) the state output error to fit. The default
+        ``"input"`` is as accurate as the others in the noise sweep of docs/trajectory.md and
+        about ten times faster; (b) does not use the measured ``u`` at all.
+    utility : {"auto", True, False}
+        (c) the utility residuals: on whenever the data carry utility (``"auto"``).
+    weights : dict, optional
+        Weights of the terms ``"input"``, ``"state"``, ``"utility"`` (default 1 each; each
+        term is normalised by the sum of squares of the data it fits).
+    warm_start : {"convex", None}
+        ``"convex"``: start from :func:`ioc.methods.sdp.fit_sdp` when it is importable and
+        succeeds, else from ``S0``/``R0`` (``diagnostics["warm_start"]`` says which).
+    S0, R0 : array_like or float, optional
+        Starting cost (default identity); a scalar means that multiple of ``I``.
+    R_fixed : array_like, optional
+        Keep ``R`` fixed at this value (a restriction when m > 1).
+    shooting_interval : int
+        Samples per multiple-shooting segment of the state objective.
+    eps : float
+        ``R = L_R L_R' + εI`` in balanced units.
+    max_iter, tol : optional
+        IPOPT's ``max_iter`` and ``tol`` (shortcuts for ``ipopt_options``).
+    ipopt_options : dict, optional
+        Passed to IPOPT (override the quiet, tight defaults ``DEFAULT_IPOPT_OPTIONS``).
+    presolve : bool
+        With the state term on, first fit the input (and utility) terms from the start and
+        start the full problem from that fit: the output error is not convex in ``K`` and has
+        local minima away from the data's gain.
+    polish : {"auto", True, False}
+        Re-solve from IPOPT's answer in a parametrisation of ``S`` that is regular at the optimum
+        (``S`` free if its optimum is PSD, else the face of the PSD cone of the right rank) and
+        keep it if it is PSD and fits the data at least as well. ``S = L L'`` is degenerate on
+        the boundary of the PSD cone (singular ``S``) and ill-conditioned near it: there IPOPT
+        converges sublinearly or stops at a loose point. ``"auto"``: always without the state term
+        (the re-solve costs little, independent of the data length); with it, only near the
+        boundary (``λmin(S) ≤ 1e-3 λmax(S)``) or when IPOPT did not report ``Solve_Succeeded``.
+        If the main solve fails (e.g. ``Maximum_Iterations_Exceeded``) the polish is tried from
+        where it stopped, and the failure is raised only if that does not converge either.
+        ``diagnostics["polish"]`` says what happened.
+    hessian : {"gauss-newton", "exact"}
+        Hessian of the state term given to IPOPT: Gauss-Newton ``2 J'J`` of its residuals (the
+        curvature of the continuity constraints dropped; the other terms and constraints keep
+        their exact Hessian) or CasADi's exact one. Both reach the same optimum (same gradients
+        and constraints); Gauss-Newton is about 1.5-2 times faster per solve.
+    free_x0 : bool
+        Estimate each trajectory's initial state instead of simulating from its first
+        (measured, possibly noisy) sample.
+    parallelization : {"serial", "thread", "openmp"}
+        How CasADi evaluates the shooting segments.
+    expand : bool
+        Expand the whole NLP to SX (faster iterations, much slower set-up for long data).
+    normalize : {None, "trace", "priess", "fixed"}
+        Without utility only the gain is determined. ``None``: raise
+        :class:`~ioc.errors.NotIdentifiableError` naming the dimension of the family of costs with
+        that gain (the scale alone is fixed by ``tr(R) = tr(R0)``); ``"trace"`` (``tr(R) = tr(R0)``),
+        ``"priess"`` (``R ⪰ I``) or ``"fixed"`` (``R = R_fixed``): return the member nearest the start
+        with a warning.
+
+    Returns
+    -------
+    IOCResult
+        ``K``, ``P`` are python-control's re-solve for the recovered ``(S, R)``. Diagnostics:
+        ``return_status``, ``iter_count``, ``objective_terms`` (final value of each term),
+        ``solve_seconds``, ``warm_start``, ``care_residual``, ``gain_consistency``.
+
+    Raises
+    ------
+    InputError
+        Missing system, bad options.
+    NotIdentifiableError
+        No utility and the gain leaves a family of costs (``normalize=None``).
+    SolverError
+        IPOPT failed (its return status is in the message), or it converged to a
+        non-stabilising Riccati solution.
+    """
+    n, m = dataset.n, dataset.m
+    if objective not in OBJECTIVES:
+        raise InputError(f"objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
+    if utility not in ("auto", True, False):
+        raise InputError(f"utility must be 'auto', True or False, got {utility!r}")
+    if utility is True and not dataset.has_utility:
+        raise InputError("utility=True but the data carry no measured utility (xi)")
+    # normalize None: the scale (without utility) is tr(R) = tr(R0) and a family of costs is refused;
+    # trace / priess / fixed: the scale is tr(R) = tr(R0) / R ⪰ I / R = R_fixed and one member is returned.
+    ambiguous = "raise" if normalize is None else "warn"
+    if hessian not in ("gauss-newton", "exact"):
+        raise InputError(f"hessian must be 'gauss-newton' or 'exact', got {hessian!r}")
+    if polish not in ("auto", True, False):
+        raise InputError(f"polish must be 'auto', True or False, got {polish!r}")
+    if int(shooting_interval) < 1:
+        raise InputError(f"shooting_interval must be at least 1, got {shooting_interval!r}")
+    terms = list(OBJECTIVES[objective])
+    use_utility = dataset.has_utility and utility is not False
+    if use_utility:
+        terms.append("utility")
+    w = {"input": 1.0, "state": 1.0, "utility": 1.0}
+    for key, val in (weights or {}).items():
+        if key not in w or not np.isfinite(val) or val < 0:
+            raise InputError(f"weights: unknown term {key!r} or invalid weight {val!r}")
+        w[key] = float(val)
+    terms = [t for t in terms if w[t] > 0]
+    if not terms:
+        raise InputError("every objective term is switched off (all weights zero)")
+    S0 = sym(matrix_option(1.0 if S0 is None else S0, "S0", n))
+    R0 = sym(matrix_option(1.0 if R0 is None else R0, "R0", m))
+    Rfix = None if R_fixed is None else sym(matrix_option(R_fixed, "R_fixed", m))
+    if Rfix is not None and np.linalg.eigvalsh(Rfix).min() <= 0:
+        raise InputError("R_fixed must be positive definite")
+    warnings = []
+
+    # 1. start
+    progress(0, 4, "warm start")
+    S_init, R_init, ws_note = nlp.warm_start(dataset, system, warm_start, S0, R0)
+    if Rfix is not None:
+        if not use_utility:  # same gain: rescale the start to R's scale
+            S_init = S_init * np.trace(Rfix) / np.trace(R_init)
+        R_init = Rfix
+    elif not use_utility:
+        scale = (1.0 / np.linalg.eigvalsh(R_init).min() if normalize == "priess"
+                 else np.trace(R0) / np.trace(R_init))
+        S_init, R_init = S_init * scale, R_init * scale
+    try:
+        K_init, P_init = lqr(system, S_init, R_init)
+    except SolverError:
+        S_init = S_init + 1e-6 * max(np.trace(S_init) / n, 1.0) * np.eye(n)
+        K_init, P_init = lqr(system, S_init, R_init)
+
+    family_dim = 0
+    if not use_utility:
+        family_dim = dim = gain_family_dimension(system, K_init, R_fixed=Rfix is not None)
+        if dim > 0:
+            msg = (f"trajectory: without measured utility the data determine only the gain K; the costs "
+                   f"giving that gain form a {dim}-dimensional family after fixing the scale")
+            if ambiguous == "raise":
+                raise NotIdentifiableError(msg + "; measure the utility xi on some samples (or pass normalize="
+                                           "'trace', 'priess' or 'fixed' to accept one member)", dimension=dim)
+            warnings.append(msg + "; the returned (S, R) is one member of it (the one nearest the start)")
+
+    # the output error is not convex in K: start it where the input (and utility) fit ends
+    presolve_note, presolve_iters = None, 0
+    if presolve and "state" in terms:
+        try:
+            pre = _fit(dataset, system, lambda *a: None, objective="input", utility=utility, weights=weights,
+                       warm_start=None, S0=S_init, R0=R_init, normalize=normalize or "trace", R_fixed=R_fixed,
+                       eps=eps, tol=tol, ipopt_options=ipopt_options, polish=False)
+            S_init, R_init, K_init, P_init = pre.S, pre.R, pre.K, pre.P
+            presolve_iters = pre.iterations
+            presolve_note = f"input fit: {pre.iterations} iterations, {pre.diagnostics['return_status']}"
+        except SolverError as exc:
+            presolve_note = f"input fit failed ({exc}); starting from the warm start"
+
+    # 2. build
+    progress(1, 4, "building the NLP")
+    data = prepare(dataset, system, R_init, use_input="input" in terms, use_state="state" in terms,
+                   use_utility="utility" in terms, L=int(shooting_interval))
+    St0, Rt0, Pt0 = data.to_scaled(S_init, R_init, P_init)
+    Rfix_t = None if Rfix is None else data.to_scaled(np.zeros((n, n)), Rfix)[1]
+    trace_target = None if (use_utility or Rfix is not None or normalize == "priess") else float(np.trace(R0))
+    # R ⪰ I (Priess) without utility: R̃ = L L' + c E² in balanced units, else L L' + εI
+    R_floor = data.to_scaled(np.zeros((n, n)), np.eye(m))[1] if (normalize == "priess" and not use_utility) \
+        else eps * np.eye(m)
+    K_init_t = (K_init * data.d[None, :]) / data.e[:, None]
+    rest0 = [] if Rfix is not None else [tril_values(np.linalg.cholesky(Rt0 - R_floor + 1e-12 * np.eye(m)))]
+    rest0 = np.concatenate(rest0 + [vech(Pt0)])
+    opts = dict(DEFAULT_IPOPT_OPTIONS)
+    if max_iter is not None:
+        opts["max_iter"] = int(max_iter)
+    if tol is not None:
+        opts["tol"] = float(tol)
+    opts.update(ipopt_options or {})
+    setup = Setup(data=data, terms=tuple(terms), weights=w, R_fixed=Rfix_t, trace_target=trace_target,
+                  R_floor=R_floor, K_init=K_init_t, ipopt=opts, parallelization=parallelization, free_x0=free_x0,
+                  expand=expand,
+                  # an undetermined family (accepted with a normalize rule): a faint pull towards the
+                  # start makes the member unique (the one nearest the start) and the KKT system regular
+                  prox_weight=1e-8 if family_dim > 0 else None, gauss_newton=hessian == "gauss-newton")
+
+    # 3. solve: S = L L' (PSD by construction)
+    progress(2, 4, "IPOPT")
+    main = nlp.ipopt_solve(setup, CHOL, St0, rest0, None, bounded=True)
+    status, iters = main.status, main.iters
+    failed = status not in ACCEPTED
+    fail_msg = (f"trajectory: IPOPT did not solve the problem: return status {status} after {iters} "
+                f"iterations")
+    if failed and (polish is False or not np.isfinite(main.xs).all()):
+        raise SolverError(fail_msg, status=status)
+
+    # polish: S = L L' is degenerate on the boundary of the PSD cone (the objective is flat to
+    # fourth order in a vanishing diagonal of L) and ill-conditioned near it, where IPOPT creeps
+    # (sublinearly, or stops at a loose point); re-solve in a parametrisation that is regular at
+    # the optimum and keep the result only if it is PSD and fits the data at least as well
+    lam = np.linalg.eigvalsh(main.St)
+    near = lam[0] <= _POLISH_RATIO * max(lam[-1], np.finfo(float).tiny)
+    if polish is True or failed:
+        run = True
+    elif polish == "auto":  # the state term makes a re-solve cost as much as the solve: only where needed
+        run = "state" not in terms or near or status != "Solve_Succeeded"
+    else:
+        run = False
+    best, polish_iters, polish_runs = main, 0, []
+    polish_note = "off" if polish is False else "not needed (state term on, S well inside the PSD cone)"
+    if run:
+        polished = nlp.polish(setup, main, rescue=failed)
+        best, polish_note, polish_iters, polish_runs = polished.best, polished.note, polished.iterations, polished.runs
+    if failed:
+        if best is main:
+            raise SolverError(f"{fail_msg}; the polish from there did not converge either ({polish_note})",
+                              status=status)
+        warnings.append(f"the S = L L' solve stopped with {status} after {iters} iterations; the polish from "
+                        f"there converged ({best.status})")
+    status = best.status
+    if status != "Solve_Succeeded":
+        warnings.append(f"IPOPT stopped at its acceptable level ({status})")
+
+    # 4. read back and check with the forward oracle
+    progress(3, 4, "checking")
+    solve_seconds = main.seconds + sum(r.seconds for r in polish_runs)
+    S, R, P_fit = data.from_scaled(best.St, best.Rt, best.Pt)
+    if Rfix is not None:
+        R = Rfix
+    if not (np.isfinite(S).all() and np.isfinite(R).all() and np.isfinite(P_fit).all()):
+        raise SolverError("trajectory: IPOPT returned non-finite values", status="non-finite")
+    K_fit = np.linalg.solve(R, system.B.T @ P_fit)
+    closed = np.linalg.eigvals(system.A - system.B @ K_fit).real.max()
+    if closed >= 0:
+        raise SolverError(f"trajectory: IPOPT converged to a non-stabilising Riccati solution (closed-loop "
+                          f"eigenvalue real part {closed:.3g}); try another start", status="non-stabilising")
+    K, P = lqr(system, S, R)
+    care = system.A.T @ P_fit + P_fit @ system.A - P_fit @ system.B @ K_fit + S
+    diagnostics = {
+        "return_status": status,
+        "iter_count": iters,
+        "objective": objective,
+        "terms": terms,
+        "weights": {t: w[t] for t in terms},
+        "objective_terms": {name: float(v) for name, v in zip(best.layout.term_names, best.term_values())},
+        "solve_seconds": solve_seconds,
+        "warm_start": ws_note,
+        "presolve": presolve_note,
+        "presolve_iterations": presolve_iters,
+        "polish": polish_note,
+        "polish_iterations": polish_iters,
+        "S_parametrisation": best.S_param.kind,
+        "undetermined_dimension": family_dim,
+        "scale": "utility" if use_utility else ("R fixed" if Rfix is not None else "R ⪰ I" if normalize == "priess"
+                                                else f"tr(R) = {np.trace(R0):g}"),
+        "care_residual": float(np.linalg.norm(care) / max(np.linalg.norm(S), np.linalg.norm(P_fit), 1e-300)),
+        "gain_consistency": gain_error(K_fit, K),
+        "closed_loop_max_real": float(np.linalg.eigvals(system.A - system.B @ K).real.max()),
+        "n_variables": main.n_variables,
+        "n_constraints": main.n_constraints,
+        "shooting_segments": data.segments,
+        "samples": int(dataset.n_samples),
+    }
+    progress(4, 4, status)
+    return IOCResult("trajectory", S=S, R=R, P=P, K=K, converged=True, iterations=iters + presolve_iters + polish_iters,
+                     warnings=warnings, diagnostics=diagnostics)
+
+
+def _solve(problem) -> IOCResult:
+    o = opt.resolve_normalization(dict(problem.options), "trajectory")
+    return _fit(problem.dataset, problem.system, problem.progress, **o)
+
+
+def _choice_bool(*words):
+    return opt.bool_or(*words)
+
+
+OPTIONS = (
+    opt.Option("objective", "input", "which terms to fit: input residuals (a), simulated states (b), or both",
+               opt.choice(*OBJECTIVES), choices=tuple(OBJECTIVES)),
+    opt.Option("utility", "auto", "fit the utility residuals (c): auto (when measured), true or false",
+               _choice_bool("auto")),
+    opt.Option("weights", None, "weights of the terms {'input', 'state', 'utility'} (default 1 each)", opt.mapping,
+               cli=False),
+    opt.Option("warm_start", "convex", "start from the convex (sdp) solution, or none",
+               opt.choice("convex", None, "none"), choices=("convex", "none")),
+    opt.S0, opt.R0, opt.NORMALIZE, opt.R_FIXED,
+    opt.Option("shooting_interval", 50, "samples per multiple-shooting segment of the state term", opt.integer(1),
+               metavar="N"),
+    opt.EPS.default_to(1e-10),
+    opt.MAX_ITER, opt.TOL,
+    opt.Option("ipopt_options", None, "IPOPT options (override the quiet, tight defaults)", opt.mapping, cli=False),
+    opt.Option("presolve", True, "with the state term, first fit the input (and utility) terms", opt.boolean),
+    opt.Option("polish", "auto", "re-solve in a parametrisation of S regular at the optimum: auto, true or false",
+               _choice_bool("auto")),
+    opt.Option("hessian", "gauss-newton", "Hessian of the state term: gauss-newton or exact",
+               opt.choice("gauss-newton", "exact"), choices=("gauss-newton", "exact")),
+    opt.Option("free_x0", False, "estimate each trajectory's initial state", opt.boolean),
+    opt.Option("parallelization", "serial", "how CasADi evaluates the shooting segments",
+               opt.choice("serial", "thread", "openmp"), choices=("serial", "thread", "openmp")),
+    opt.Option("expand", False, "expand the whole NLP to SX", opt.boolean),
+)
+
+METHOD = Method("trajectory", "CasADi/IPOPT fit of inputs, states and utility", model_based=True, needs_probe=False,
+                options=OPTIONS, solve=_solve)
+
+
+def fit_trajectory(data, system=None, **options) -> IOCResult:
+    """``ioc.fit(data, "trajectory", system, **options)`` (the same pipeline)."""
+    from ...pipeline import fit
+
+    return fit(data, "trajectory", system, **options)

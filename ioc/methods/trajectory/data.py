@@ -1,0 +1,212 @@
+"""Data preparation of the trajectory fit (numpy only).
+
+Everything the objective needs from the data is computed here once, in balanced units:
+the balancing itself, the triangular factor of the input residuals, the triangular factor of
+the utility rows, and the multiple-shooting layout of the state term (with the probe's jets,
+the derivatives of its local cubic interpolant, in continuous time).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ...errors import InputError
+from ...linalg import qr_reduce, sym
+from ...model import Dataset, Trajectory
+from ...moments import utility_rows
+
+__all__ = ["ShootingGroup", "TrajectoryData", "input_jets", "shooting_groups", "prepare"]
+
+
+@dataclass(frozen=True)
+class ShootingGroup:
+    """The multiple-shooting layout of the state term for the trajectories sampled with one step.
+
+    Every trajectory is cut into segments of ``L`` steps (the last one zero-padded and masked);
+    segment ``j`` starts at node ``j`` and its last simulated state must equal node ``j + 1``.
+    Columns of ``Q``, ``X`` and ``mask`` are the steps of all segments, segment after segment.
+
+    Attributes
+    ----------
+    h : float
+        Sampling step.
+    L : int
+        Steps per segment.
+    nseg : int
+        Number of segments (over every trajectory of the group).
+    Q : ndarray, shape (q, nseg·L)
+        The probe on every step: its jets ``[v, v', v'', v''']`` at the start of the interval
+        (``q = 4m``, continuous time).
+    X : ndarray, shape (n, nseg·L)
+        Measured state at the end of every step (the target).
+    mask : ndarray, shape (n, nseg·L)
+        1 on real steps, 0 on padding.
+    nodes : ndarray, shape (n, nseg)
+        Measured state at the start of every segment (the nodes' starting values).
+    first : ndarray of int
+        Index of each trajectory's first segment (its node is the trajectory's first sample).
+    cont_node, cont_seg : ndarray of int
+        Continuity pairs: node ``cont_node[i]`` equals the end of segment ``cont_seg[i]``.
+    """
+
+    h: float
+    L: int
+    nseg: int
+    Q: np.ndarray
+    X: np.ndarray
+    mask: np.ndarray
+    nodes: np.ndarray
+    first: np.ndarray
+    cont_node: np.ndarray
+    cont_seg: np.ndarray
+
+
+@dataclass
+class TrajectoryData:
+    """The data in balanced units ``x = D x̃``, ``u = E ũ``, cost ``c``·(S, R), and what the terms need.
+
+    Attributes
+    ----------
+    A, B : ndarray
+        The balanced model.
+    d, e : ndarray
+        State and input scales ``D``, ``E`` (the RMS of every channel).
+    c : float
+        Cost factor.
+    trajectories : list of Trajectory
+        The balanced trajectories.
+    input_factor : ndarray or None
+        Triangular factor of ``[X̃, W̃]``, ``W = U - V`` (the input term).
+    input_norm : float
+        ``Σ‖W̃‖²``, the input term's normalisation.
+    utility_factor : ndarray or None
+        Triangular factor of the utility rows ``[Fx, Fu, -ξ̃]`` (the utility term).
+    utility_norm : float
+        ``Σξ̃²``.
+    groups : list of ShootingGroup
+        The state term's shooting layout, one group per sampling step.
+    state_norm : float
+        Sum of squares of the measured states the state term fits.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    d: np.ndarray
+    e: np.ndarray
+    c: float
+    trajectories: list
+    input_factor: np.ndarray | None = None
+    input_norm: float = 1.0
+    utility_factor: np.ndarray | None = None
+    utility_norm: float = 1.0
+    groups: list = field(default_factory=list)
+    state_norm: float = 1.0
+
+    def to_scaled(self, S, R, P=None):
+        D, E = self.d, self.e
+        out = [self.c * S * np.outer(D, D), self.c * R * np.outer(E, E)]
+        if P is not None:
+            out.append(self.c * P * np.outer(D, D))
+        return out
+
+    def from_scaled(self, St, Rt, Pt):
+        D, E = self.d, self.e
+        return (sym(St / np.outer(D, D) / self.c), sym(Rt / np.outer(E, E) / self.c),
+                sym(Pt / np.outer(D, D) / self.c))
+
+    @property
+    def segments(self) -> int:
+        return int(sum(g.nseg for g in self.groups))
+
+
+def _rms(Y):
+    r = np.sqrt(np.mean(np.asarray(Y) ** 2, axis=0))
+    return np.where(r > 0, r, 1.0)
+
+
+def input_jets(V: np.ndarray, h: float) -> np.ndarray:
+    """Derivatives ``[v, v', v'', v''']`` at the start of every sample interval (k-1, 4m).
+
+    On interval ``[t_j, t_{j+1}]`` the probe is the cubic through the samples ``j-1 .. j+2``
+    (shifted inwards at the ends; quadratic/linear for 3/2 samples).
+    """
+    k, m = V.shape
+    p = min(3, k - 1)
+    steps = np.arange(k - 1)
+    j0 = np.clip(steps - 1, 0, k - 1 - p)
+    off = j0 - steps  # the points sit at τ = off, off+1, ..., off+p (in units of h)
+    jets = np.zeros((k - 1, 4 * m))
+    for o in np.unique(off):
+        tau = o + np.arange(p + 1)
+        coef = np.linalg.inv(np.vander(tau, p + 1, increasing=True))  # values -> monomial coefficients
+        fact = np.array([np.prod(np.arange(1, q + 1)) / h ** q for q in range(p + 1)])
+        deriv = fact[:, None] * coef  # (p+1, p+1): values -> derivatives at τ = 0
+        sel = np.flatnonzero(off == o)
+        idx = j0[sel][:, None] + np.arange(p + 1)  # (s, p+1)
+        vals = V[idx]  # (s, p+1, m)
+        der = np.einsum("qp,spm->sqm", deriv, vals)  # (s, p+1, m)
+        jets[sel, :(p + 1) * m] = der.reshape(sel.size, -1)
+    return jets
+
+
+def _segments(tr, n: int, m: int, L: int, h: float):
+    """One trajectory cut into segments of ``L`` steps: ``(Q, X, mask, nodes, nseg)`` (see :class:`ShootingGroup`)."""
+    N = tr.k - 1
+    nseg = -(-N // L)
+    pad = nseg * L - N
+    V = tr.V if tr.V is not None else np.zeros((tr.k, m))
+    q = input_jets(V, h)
+    return (np.vstack([q, np.zeros((pad, q.shape[1]))]).T, np.vstack([tr.X[1:], np.zeros((pad, n))]).T,
+            np.concatenate([np.ones(N), np.zeros(pad)]), tr.X[np.arange(nseg) * L].T, nseg)
+
+
+def shooting_groups(trajs, n: int, m: int, L: int) -> list[ShootingGroup]:
+    """Multiple-shooting layout of the state term, one :class:`ShootingGroup` per sampling step ``h``."""
+    by_step = {}
+    for tr in trajs:
+        if not tr.is_uniform:
+            raise InputError(f"the state objective needs uniformly sampled trajectories; trajectory "
+                             f"{tr.name!r} is not (use objective='input')")
+        h = float((tr.t[-1] - tr.t[0]) / (tr.k - 1))
+        by_step.setdefault(f"{h:.12g}", (h, []))[1].append(_segments(tr, n, m, L, h))
+    out = []
+    for h, pieces in by_step.values():
+        Q, X, mask, nodes, counts = zip(*pieces)
+        counts = np.array(counts, int)
+        base = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
+        out.append(ShootingGroup(
+            h=h, L=L, nseg=int(counts.sum()), Q=np.hstack(Q), X=np.hstack(X),
+            mask=np.tile(np.concatenate(mask), (n, 1)), nodes=np.hstack(nodes), first=base,
+            cont_node=np.concatenate([b + np.arange(1, c) for b, c in zip(base, counts)]).astype(int),
+            cont_seg=np.concatenate([b + np.arange(c - 1) for b, c in zip(base, counts)]).astype(int)))
+    return out
+
+
+def prepare(dataset, system, R_init, *, use_input: bool, use_state: bool, use_utility: bool,
+            L: int) -> TrajectoryData:
+    """Balance the data and precompute every data-dependent quantity of the objective."""
+    n, m = dataset.n, dataset.m
+    X, U = dataset.stacked("X", "U")
+    d, e = _rms(X), _rms(U)
+    if use_utility:
+        xi = np.concatenate([tr.xi[tr.utility_mask] for tr in dataset if tr.xi is not None])
+        c = 1.0 / float(_rms(xi[:, None])[0])
+    else:  # the scale is fixed by tr(R) or R itself: make the warm-start R̃ of order one
+        c = m / float(np.trace(R_init * np.outer(e, e)))
+    trajs = [Trajectory(tr.t, tr.X / d, tr.U / e, None if tr.V is None else tr.V / e,
+                        None if tr.xi is None else c * tr.xi, name=tr.name) for tr in dataset]
+    data = TrajectoryData(A=system.A * d[None, :] / d[:, None], B=system.B * e[None, :] / d[:, None], d=d, e=e, c=c,
+                          trajectories=trajs)
+    if use_input:
+        data.input_factor = qr_reduce(np.hstack([tr.X, tr.expert_input]) for tr in trajs)
+        data.input_norm = max(float(sum(np.sum(tr.expert_input ** 2) for tr in trajs)), np.finfo(float).tiny)
+    if use_utility:
+        rows = utility_rows(Dataset(tuple(trajs)))
+        data.utility_factor = rows.reduced()
+        data.utility_norm = float(np.sum(rows.xi ** 2))
+    if use_state:
+        data.groups = shooting_groups(trajs, n, m, L)
+        data.state_norm = max(float(sum(np.sum(g.X ** 2) for g in data.groups)), np.finfo(float).tiny)
+    return data
