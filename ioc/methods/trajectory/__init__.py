@@ -268,13 +268,13 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
     progress(1, 4, "building the NLP")
     data = prepare(dataset, system, R_init, use_input="input" in terms, use_state="state" in terms,
                    use_utility="utility" in terms, L=int(shooting_interval))
-    St0, Rt0, Pt0 = data.to_scaled(S_init, R_init, P_init)
-    Rfix_t = None if Rfix is None else data.to_scaled(np.zeros((n, n)), Rfix)[1]
+    sc = data.scaling
+    St0, Rt0, Pt0 = sc.cost(S_init, R_init, P_init)
+    Rfix_t = None if Rfix is None else sc.input_weight(Rfix)
     trace_target = None if (use_utility or Rfix is not None or normalize == "priess") else float(np.trace(R0))
-    # R ⪰ I (Priess) without utility: R̃ = L L' + c E² in balanced units, else L L' + εI
-    R_floor = data.to_scaled(np.zeros((n, n)), np.eye(m))[1] if (normalize == "priess" and not use_utility) \
-        else eps * np.eye(m)
-    K_init_t = (K_init * data.d[None, :]) / data.e[:, None]
+    # R ⪰ I (Priess) without utility: R̃ = L L' + Du I Du / c in balanced units, else L L' + εI
+    R_floor = sc.input_weight(np.eye(m)) if (normalize == "priess" and not use_utility) else eps * np.eye(m)
+    K_init_t = sc.gain(K_init)
     rest0 = [] if Rfix is not None else [tril_values(np.linalg.cholesky(Rt0 - R_floor + 1e-12 * np.eye(m)))]
     rest0 = np.concatenate(rest0 + [vech(Pt0)])
     opts = dict(DEFAULT_IPOPT_OPTIONS)
@@ -330,7 +330,7 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
     # 4. read back and check with the forward oracle
     progress(3, 4, "checking")
     solve_seconds = main.seconds + sum(r.seconds for r in polish_runs)
-    S, R, P_fit = data.from_scaled(best.St, best.Rt, best.Pt)
+    S, R, P_fit = sc.cost(best.St, best.Rt, best.Pt, inverse=True)
     if Rfix is not None:
         R = Rfix
     if not (np.isfinite(S).all() and np.isfinite(R).all() and np.isfinite(P_fit).all()):

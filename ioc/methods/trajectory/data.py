@@ -13,9 +13,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ...errors import InputError
-from ...linalg import qr_reduce, sym
-from ...model import Dataset, Trajectory
+from ...linalg import qr_reduce
+from ...model import Dataset
 from ...moments import utility_rows
+from ...scaling import Scaling
 
 __all__ = ["ShootingGroup", "TrajectoryData", "input_jets", "shooting_groups", "prepare"]
 
@@ -65,16 +66,17 @@ class ShootingGroup:
 
 @dataclass
 class TrajectoryData:
-    """The data in balanced units ``x = D x̃``, ``u = E ũ``, cost ``c``·(S, R), and what the terms need.
+    """The data in balanced units and what the objective's terms need.
 
     Attributes
     ----------
+    scaling : Scaling
+        The balancing ``x = Dx x̃``, ``u = Du ũ``, ``ξ = c ξ̃`` (so ``S̃ = Dx S Dx / c``,
+        ``R̃ = Du R Du / c``, ``P̃ = Dx P Dx / c``): ``Dx``, ``Du`` the RMS of every state and
+        input channel, ``c`` the RMS of the measured utility (or, without utility, the unit that
+        gives the starting ``R̃`` a trace of ``m``).
     A, B : ndarray
-        The balanced model.
-    d, e : ndarray
-        State and input scales ``D``, ``E`` (the RMS of every channel).
-    c : float
-        Cost factor.
+        The balanced model ``Ã = Dx⁻¹ A Dx``, ``B̃ = Dx⁻¹ B Du``.
     trajectories : list of Trajectory
         The balanced trajectories.
     input_factor : ndarray or None
@@ -91,11 +93,9 @@ class TrajectoryData:
         Sum of squares of the measured states the state term fits.
     """
 
+    scaling: Scaling
     A: np.ndarray
     B: np.ndarray
-    d: np.ndarray
-    e: np.ndarray
-    c: float
     trajectories: list
     input_factor: np.ndarray | None = None
     input_norm: float = 1.0
@@ -104,26 +104,9 @@ class TrajectoryData:
     groups: list = field(default_factory=list)
     state_norm: float = 1.0
 
-    def to_scaled(self, S, R, P=None):
-        D, E = self.d, self.e
-        out = [self.c * S * np.outer(D, D), self.c * R * np.outer(E, E)]
-        if P is not None:
-            out.append(self.c * P * np.outer(D, D))
-        return out
-
-    def from_scaled(self, St, Rt, Pt):
-        D, E = self.d, self.e
-        return (sym(St / np.outer(D, D) / self.c), sym(Rt / np.outer(E, E) / self.c),
-                sym(Pt / np.outer(D, D) / self.c))
-
     @property
     def segments(self) -> int:
         return int(sum(g.nseg for g in self.groups))
-
-
-def _rms(Y):
-    r = np.sqrt(np.mean(np.asarray(Y) ** 2, axis=0))
-    return np.where(r > 0, r, 1.0)
 
 
 def input_jets(V: np.ndarray, h: float) -> np.ndarray:
@@ -189,16 +172,17 @@ def prepare(dataset, system, R_init, *, use_input: bool, use_state: bool, use_ut
     """Balance the data and precompute every data-dependent quantity of the objective."""
     n, m = dataset.n, dataset.m
     X, U = dataset.stacked("X", "U")
-    d, e = _rms(X), _rms(U)
+    channels = Scaling.rms(X, U)
     if use_utility:
         xi = np.concatenate([tr.xi[tr.utility_mask] for tr in dataset if tr.xi is not None])
-        c = 1.0 / float(_rms(xi[:, None])[0])
+        c = float(np.sqrt(np.mean(xi ** 2)))
+        c = c if c > 0 else 1.0
     else:  # the scale is fixed by tr(R) or R itself: make the warm-start R̃ of order one
-        c = m / float(np.trace(R_init * np.outer(e, e)))
-    trajs = [Trajectory(tr.t, tr.X / d, tr.U / e, None if tr.V is None else tr.V / e,
-                        None if tr.xi is None else c * tr.xi, name=tr.name) for tr in dataset]
-    data = TrajectoryData(A=system.A * d[None, :] / d[:, None], B=system.B * e[None, :] / d[:, None], d=d, e=e, c=c,
-                          trajectories=trajs)
+        c = float(np.trace(channels.input_weight(R_init))) / m
+    scaling = Scaling(channels.dx, channels.du, c)
+    trajs = list(scaling.dataset(dataset))
+    A, B = scaling.matrices(system.A, system.B)
+    data = TrajectoryData(scaling=scaling, A=A, B=B, trajectories=trajs)
     if use_input:
         data.input_factor = qr_reduce(np.hstack([tr.X, tr.expert_input]) for tr in trajs)
         data.input_norm = max(float(sum(np.sum(tr.expert_input ** 2) for tr in trajs)), np.finfo(float).tiny)

@@ -51,7 +51,7 @@ class Setup:
     trace_target : float or None
         ``tr(R)`` (original units) when the scale is fixed by the trace.
     R_floor : ndarray
-        ``R̃ = L_R L_R' + R_floor`` (``εI``, or ``E²c`` for ``R ⪰ I``).
+        ``R̃ = L_R L_R' + R_floor`` (``εI``, or the balanced identity for ``R ⪰ I``).
     K_init : ndarray
         Starting gain (balanced): the lifted gain's start and the size of the closed loop.
     ipopt : dict
@@ -210,7 +210,8 @@ def build_nlp(setup: Setup, S_param: SParam, prox=None):
     care = A.T @ P + P @ A - P @ B @ K + S                      # A'P + PA - P B R⁻¹ B'P + S
     g_theta = [ca.vertcat(*vech_sx(care, n))]                   # upper triangle only
     if setup.trace_target is not None:                          # scale: tr(R) fixed (original units)
-        g_theta.append(ca.sum1(ca.diag(R) / (data.e ** 2 * data.c * setup.trace_target)) - 1.0)
+        sc = data.scaling                                       # R = c Du⁻¹ R̃ Du⁻¹
+        g_theta.append(ca.sum1(ca.diag(R) * (sc.c / sc.du ** 2)) / setup.trace_target - 1.0)
 
     f_terms = {}
     if "input" in terms:                                        # (a) Σ‖u - v + K x‖² / Σ‖u - v‖²
