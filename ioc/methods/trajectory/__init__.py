@@ -79,9 +79,10 @@ _POLISH_RATIO = 1e-3
 def gain_family_dimension(system, K, R_fixed: bool = False) -> int:
     """Dimension of the costs ``(S, R)`` with the same gain ``K``, after fixing the scale.
 
-    The pairs ``(P, R)`` with ``B'P = R K`` form a linear space (``S`` then follows from the
-    CARE): its dimension less one for the scale (:func:`ioc.identifiability.model_based_nullity`)
-    or, with ``R`` fixed, the dimension of ``{P : B'P = 0}``.
+    The pairs ``(P, R)`` with ``B'P = R K`` (discrete time: ``B'P(A - BK) = R K``) form a linear
+    space (``S`` then follows from the Riccati equation): its dimension less one for the scale
+    (:func:`ioc.optimality.model_based_nullity`) or, with ``R`` fixed, the dimension of
+    ``{P : B'P = 0}`` (``{P : B'P(A - BK) = 0}``).
     """
     from ...optimality import model_based_nullity
 
@@ -90,11 +91,12 @@ def gain_family_dimension(system, K, R_fixed: bool = False) -> int:
         return model_based_nullity(system, K) - 1
     B = system.B
     n = B.shape[0]
+    right = np.eye(n) if system.dt is None else system.A - B @ np.atleast_2d(np.asarray(K, float))
     cols = []
     for i, j in zip(*np.triu_indices(n)):
         E = np.zeros((n, n))
         E[i, j] = E[j, i] = 1.0
-        cols.append((B.T @ E).ravel())
+        cols.append((B.T @ E @ right).ravel())
     sv = np.linalg.svd(np.array(cols).T, compute_uv=False)
     return len(cols) - int(np.sum(sv > 1e-10 * sv[0]))
 
@@ -308,8 +310,13 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
     near = lam[0] <= _POLISH_RATIO * max(lam[-1], np.finfo(float).tiny)
     if polish is True or failed:
         run = True
-    elif polish == "auto":  # the state term makes a re-solve cost as much as the solve: only where needed
-        run = "state" not in terms or near or status != "Solve_Succeeded"
+    elif polish == "auto":
+        # in continuous time the state term makes a re-solve cost as much as the solve, and its
+        # O(h⁴) probe interpolation (~1e-8) is coarser than IPOPT's tolerance in the L L'
+        # parametrisation (~1e-9): re-solve only where needed. In discrete time the state term is
+        # exact and cheap, so the polish's accuracy (rounding level) is worth it every time.
+        run = "state" not in terms or system.dt is not None or near or status != "Solve_Succeeded"
+
     else:
         run = False
     best, polish_iters, polish_runs = main, 0, []
@@ -335,13 +342,13 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
         R = Rfix
     if not (np.isfinite(S).all() and np.isfinite(R).all() and np.isfinite(P_fit).all()):
         raise SolverError("trajectory: IPOPT returned non-finite values", status="non-finite")
-    K_fit = np.linalg.solve(R, system.B.T @ P_fit)
-    closed = np.linalg.eigvals(system.A - system.B @ K_fit).real.max()
-    if closed >= 0:
+    K_fit, riccati = _riccati(system, S, R, P_fit)
+    closed = _stability(system, K_fit)
+    if closed >= (0 if system.dt is None else 1):
+        what = "eigenvalue real part" if system.dt is None else "spectral radius"
         raise SolverError(f"trajectory: IPOPT converged to a non-stabilising Riccati solution (closed-loop "
-                          f"eigenvalue real part {closed:.3g}); try another start", status="non-stabilising")
+                          f"{what} {closed:.3g}); try another start", status="non-stabilising")
     K, P = lqr(system, S, R)
-    care = system.A.T @ P_fit + P_fit @ system.A - P_fit @ system.B @ K_fit + S
     diagnostics = {
         "return_status": status,
         "iter_count": iters,
@@ -359,9 +366,10 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
         "undetermined_dimension": family_dim,
         "scale": "utility" if use_utility else ("R fixed" if Rfix is not None else "R ⪰ I" if normalize == "priess"
                                                 else f"tr(R) = {np.trace(R0):g}"),
-        "care_residual": float(np.linalg.norm(care) / max(np.linalg.norm(S), np.linalg.norm(P_fit), 1e-300)),
+        "care_residual" if system.dt is None else "dare_residual":
+            float(np.linalg.norm(riccati) / max(np.linalg.norm(S), np.linalg.norm(P_fit), 1e-300)),
         "gain_consistency": gain_error(K_fit, K),
-        "closed_loop_max_real": float(np.linalg.eigvals(system.A - system.B @ K).real.max()),
+        "closed_loop_max_real" if system.dt is None else "closed_loop_spectral_radius": _stability(system, K),
         "n_variables": main.n_variables,
         "n_constraints": main.n_constraints,
         "shooting_segments": data.segments,
@@ -370,6 +378,22 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
     progress(4, 4, status)
     return IOCResult("trajectory", S=S, R=R, P=P, K=K, converged=True, iterations=iters + presolve_iters + polish_iters,
                      warnings=warnings, diagnostics=diagnostics)
+
+
+def _riccati(system, S, R, P):
+    """The gain of the value kernel ``P`` and the Riccati residual (CARE, or DARE in discrete time)."""
+    A, B = system.A, system.B
+    if system.dt is None:
+        K = np.linalg.solve(R, B.T @ P)
+        return K, A.T @ P + P @ A - P @ B @ K + S
+    K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+    return K, A.T @ P @ A - P - A.T @ P @ B @ K + S
+
+
+def _stability(system, K) -> float:
+    """Largest real part (continuous) or modulus (discrete) of the closed-loop eigenvalues."""
+    lam = np.linalg.eigvals(system.A - system.B @ K)
+    return float(lam.real.max() if system.dt is None else np.abs(lam).max())
 
 
 def _solve(problem) -> IOCResult:
@@ -408,7 +432,8 @@ OPTIONS = (
 )
 
 METHOD = Method("trajectory", "CasADi/IPOPT fit of inputs, states and utility", model_based=True, needs_probe=False,
-                options=OPTIONS, solve=_solve)
+                options=OPTIONS, solve=_solve, discrete=True)
+
 
 
 def fit_trajectory(data, system=None, **options) -> IOCResult:

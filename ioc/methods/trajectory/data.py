@@ -3,7 +3,8 @@
 Everything the objective needs from the data is computed here once, in balanced units:
 the balancing itself, the triangular factor of the input residuals, the triangular factor of
 the utility rows, and the multiple-shooting layout of the state term (with the probe's jets,
-the derivatives of its local cubic interpolant, in continuous time).
+the derivatives of its local cubic interpolant, in continuous time; the held probe samples
+themselves in discrete time).
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ class ShootingGroup:
         Number of segments (over every trajectory of the group).
     Q : ndarray, shape (q, nseg·L)
         The probe on every step: its jets ``[v, v', v'', v''']`` at the start of the interval
-        (``q = 4m``, continuous time).
+        (``q = 4m``, continuous time) or the sample ``v[k]`` held over it (``q = m``, discrete time).
     X : ndarray, shape (n, nseg·L)
         Measured state at the end of every step (the target).
     mask : ndarray, shape (n, nseg·L)
@@ -77,6 +78,8 @@ class TrajectoryData:
         gives the starting ``R̃`` a trace of ``m``).
     A, B : ndarray
         The balanced model ``Ã = Dx⁻¹ A Dx``, ``B̃ = Dx⁻¹ B Du``.
+    dt : float or None
+        Sampling period of a discrete-time model (``None``: continuous time).
     trajectories : list of Trajectory
         The balanced trajectories.
     input_factor : ndarray or None
@@ -96,6 +99,7 @@ class TrajectoryData:
     scaling: Scaling
     A: np.ndarray
     B: np.ndarray
+    dt: float | None
     trajectories: list
     input_factor: np.ndarray | None = None
     input_norm: float = 1.0
@@ -134,26 +138,31 @@ def input_jets(V: np.ndarray, h: float) -> np.ndarray:
     return jets
 
 
-def _segments(tr, n: int, m: int, L: int, h: float):
+def _segments(tr, n: int, m: int, L: int, h: float, discrete: bool):
     """One trajectory cut into segments of ``L`` steps: ``(Q, X, mask, nodes, nseg)`` (see :class:`ShootingGroup`)."""
     N = tr.k - 1
     nseg = -(-N // L)
     pad = nseg * L - N
     V = tr.V if tr.V is not None else np.zeros((tr.k, m))
-    q = input_jets(V, h)
+    q = V[:-1] if discrete else input_jets(V, h)
     return (np.vstack([q, np.zeros((pad, q.shape[1]))]).T, np.vstack([tr.X[1:], np.zeros((pad, n))]).T,
             np.concatenate([np.ones(N), np.zeros(pad)]), tr.X[np.arange(nseg) * L].T, nseg)
 
 
-def shooting_groups(trajs, n: int, m: int, L: int) -> list[ShootingGroup]:
-    """Multiple-shooting layout of the state term, one :class:`ShootingGroup` per sampling step ``h``."""
+def shooting_groups(trajs, n: int, m: int, L: int, dt: float | None = None) -> list[ShootingGroup]:
+    """Multiple-shooting layout of the state term, one :class:`ShootingGroup` per sampling step ``h``.
+
+    ``dt``: the sampling period of discrete-time data (one group; the probe enters sample by sample).
+    """
     by_step = {}
     for tr in trajs:
         if not tr.is_uniform:
             raise InputError(f"the state objective needs uniformly sampled trajectories; trajectory "
                              f"{tr.name!r} is not (use objective='input')")
         h = float((tr.t[-1] - tr.t[0]) / (tr.k - 1))
-        by_step.setdefault(f"{h:.12g}", (h, []))[1].append(_segments(tr, n, m, L, h))
+        if dt is not None:
+            h = float(dt)
+        by_step.setdefault(f"{h:.12g}", (h, []))[1].append(_segments(tr, n, m, L, h, dt is not None))
     out = []
     for h, pieces in by_step.values():
         Q, X, mask, nodes, counts = zip(*pieces)
@@ -182,7 +191,7 @@ def prepare(dataset, system, R_init, *, use_input: bool, use_state: bool, use_ut
     scaling = Scaling(channels.dx, channels.du, c)
     trajs = list(scaling.dataset(dataset))
     A, B = scaling.matrices(system.A, system.B)
-    data = TrajectoryData(scaling=scaling, A=A, B=B, trajectories=trajs)
+    data = TrajectoryData(scaling=scaling, A=A, B=B, dt=system.dt, trajectories=trajs)
     if use_input:
         data.input_factor = qr_reduce(np.hstack([tr.X, tr.expert_input]) for tr in trajs)
         data.input_norm = max(float(sum(np.sum(tr.expert_input ** 2) for tr in trajs)), np.finfo(float).tiny)
@@ -191,6 +200,7 @@ def prepare(dataset, system, R_init, *, use_input: bool, use_state: bool, use_ut
         data.utility_factor = rows.reduced()
         data.utility_norm = float(np.sum(rows.xi ** 2))
     if use_state:
-        data.groups = shooting_groups(trajs, n, m, L)
+        data.groups = shooting_groups(trajs, n, m, L, system.dt)
+
         data.state_norm = max(float(sum(np.sum(g.X ** 2) for g in data.groups)), np.finfo(float).tiny)
     return data

@@ -14,7 +14,7 @@ import numpy as np
 from ...errors import InputError, IOCError, SolverError
 from ...linalg import eig_floor, sym, vech_size
 from .data import TrajectoryData
-from .symbolic import FREE, SParam, discretise_sx, sym_sx, tril, vech_sx
+from .symbolic import FREE, SParam, riccati_sx, step_matrices_sx, sym_sx, tril, vech_sx
 
 __all__ = ["DEFAULT_IPOPT_OPTIONS", "ACCEPTED", "Setup", "Layout", "SolveResult", "Polished", "build_nlp",
            "ipopt_solve", "polish", "warm_start"]
@@ -183,7 +183,7 @@ class Polished:
 
 
 def build_nlp(setup: Setup, S_param: SParam, prox=None):
-    """The NLP of DESIGN §3.4 in balanced units.
+    """The NLP of DESIGN §3.4 in balanced units (continuous or discrete time, as ``setup.data.dt``).
 
     Returns ``(nlp, layout)`` with ``nlp = {"x", "f", "g"}`` for CasADi's ``nlpsol`` and
     ``layout`` (:class:`Layout`) the slices, bounds and term functions needed to set it up and
@@ -206,9 +206,10 @@ def build_nlp(setup: Setup, S_param: SParam, prox=None):
     else:
         R = ca.SX(R_fixed_t)
     P = sym_sx(theta[theta.shape[0] - nS:], n)
-    K = ca.solve(R, B.T @ P)                                  # K = R⁻¹ B'P
-    care = A.T @ P + P @ A - P @ B @ K + S                      # A'P + PA - P B R⁻¹ B'P + S
-    g_theta = [ca.vertcat(*vech_sx(care, n))]                   # upper triangle only
+    # K = R⁻¹B'P and the CARE A'P + PA - P B R⁻¹ B'P + S = 0, or in discrete time
+    # K = (R + B'PB)⁻¹ B'PA and the DARE A'PA - P - A'PB (R + B'PB)⁻¹ B'PA + S = 0
+    K, riccati = riccati_sx(A, B, P, R, S, data.dt)
+    g_theta = [ca.vertcat(*vech_sx(riccati, n))]                # upper triangle only
     if setup.trace_target is not None:                          # scale: tr(R) fixed (original units)
         sc = data.scaling                                       # R = c Du⁻¹ R̃ Du⁻¹
         g_theta.append(ca.sum1(ca.diag(R) * (sc.c / sc.du ** 2)) / setup.trace_target - 1.0)
@@ -235,7 +236,7 @@ def build_nlp(setup: Setup, S_param: SParam, prox=None):
     node_syms, node_slices, node_guess, node_fixed = [], [], [], []
     offset = theta.shape[0]
     if "state" in terms:
-        # K lifted to its own variables (tied to θ by K = R⁻¹B'P): the simulation then depends on
+        # K lifted to its own variables (tied to θ by the gain formula): the simulation then depends on
         # (node, K) only, so the Hessian of the state term has n + mn directions, not n + dim θ
         k_var = ca.MX.sym("K", m * n)
         K_mx = ca.reshape(k_var, m, n)
@@ -243,9 +244,10 @@ def build_nlp(setup: Setup, S_param: SParam, prox=None):
         node_syms.append(k_var)
         node_guess.append(np.asarray(setup.K_init, float).T.ravel())  # column-major, as ca.reshape
         offset += m * n
-        # one shooting segment: the exact discretisation (Φ, G) of the closed loop for the local
-        # cubic probe, then L steps x⁺ = Φx + Gq from the segment's node; an SX function of (node, K)
-        q = 4 * m
+        # one shooting segment: L steps x⁺ = Φx + Gq from the segment's node, an SX function of
+        # (node, K); (Φ, G) the exact discretisation of the closed loop for the local cubic probe
+        # (q its jets), or in discrete time the closed loop itself (Φ = A - BK, G = B, q = v[k])
+        q = m if data.dt is not None else 4 * m
         Ksym = ca.SX.sym("K", m, n)
         norm_cl = np.linalg.norm(A - B @ setup.K_init, 1)
         xk, qk = ca.SX.sym("x", n), ca.SX.sym("q", q)
@@ -254,7 +256,7 @@ def build_nlp(setup: Setup, S_param: SParam, prox=None):
         err, resid = 0, []
         for gi, gr in enumerate(data.groups):
             L, nseg, h = gr.L, gr.nseg, gr.h
-            disc_fn = ca.Function("disc", [Ksym], list(discretise_sx(A - B @ Ksym, B, h, 2 * norm_cl * h)))
+            disc_fn = ca.Function("disc", [Ksym], list(step_matrices_sx(A, B, Ksym, h, data.dt, 2 * norm_cl * h)))
             s0, Qs = ca.MX.sym("s", n), ca.MX.sym("Q", q, L)
             Xs, Ms = ca.MX.sym("X", n, L), ca.MX.sym("M", n, L)
             Ph, Gm = ca.MX.sym("Phi", n, n), ca.MX.sym("G", n, q)
@@ -288,9 +290,10 @@ def build_nlp(setup: Setup, S_param: SParam, prox=None):
     if setup.gauss_newton and "state" in terms:
         # Gauss-Newton for the output error: its Hessian 2 J'J (J = ∂ residuals / ∂(nodes, K)), with
         # the curvature of the continuity constraints dropped (their multipliers vanish with the
-        # residuals); the exact Hessian of everything else (input, utility, CARE, K = R⁻¹B'P)
+        # residuals); the exact Hessian of everything else (input, utility, Riccati, gain)
         lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", nlp["g"].shape[0])
-        g_cheap = ca.vertcat(out[0], g_list[1])                  # CARE (+ trace) and K = R⁻¹B'P
+        g_cheap = ca.vertcat(out[0], g_list[1])                  # Riccati (+ trace) and the gain
+
         lag = lam_f * (f - weights["state"] * f_val["state"]) + ca.dot(lam_g[:g_cheap.shape[0]], g_cheap)
         J = ca.jacobian(ca.vertcat(*resid), x)
         H = ca.hessian(lag, x)[0] + (2 * weights["state"] / data.state_norm) * lam_f * ca.mtimes(J.T, J)

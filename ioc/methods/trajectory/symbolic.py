@@ -14,8 +14,8 @@ import numpy as np
 
 from ...linalg import sym, vech, vech_size
 
-__all__ = ["tril", "tril_values", "vech_sx", "sym_sx", "expm_sx", "squarings", "discretise_sx", "SParam", "CHOL",
-           "FREE"]
+__all__ = ["tril", "tril_values", "vech_sx", "sym_sx", "riccati_sx", "expm_sx", "squarings", "discretise_sx",
+           "step_matrices_sx", "SParam", "CHOL", "FREE"]
 
 #: Taylor order of the symbolic matrix exponential (after scaling to norm <= 0.1).
 TAYLOR_ORDER = 12
@@ -54,6 +54,22 @@ def sym_sx(v, k: int):
         M[i, j] = v[idx]
         M[j, i] = v[idx]
     return M
+
+
+def riccati_sx(A, B, P, R, S, dt=None):
+    """The optimal gain of the value kernel ``P`` and the Riccati residual: ``(K, residual)``.
+
+    Continuous time (``dt`` None): ``K = R⁻¹B'P`` and the CARE ``A'P + PA - P B K + S``;
+    discrete time: ``K = (R + B'PB)⁻¹ B'PA`` and the DARE ``A'PA - P - A'PB K + S``.
+    """
+    import casadi as ca
+
+    if dt is None:
+        K = ca.solve(R, B.T @ P)
+        return K, A.T @ P + P @ A - P @ B @ K + S
+    PB = P @ B
+    K = ca.solve(R + B.T @ PB, PB.T @ A)
+    return K, A.T @ P @ A - P - A.T @ PB @ K + S
 
 
 def expm_sx(M, squarings: int):
@@ -106,7 +122,22 @@ def discretise_sx(Acl, B, h: float, norm0: float):
     return E[:n, :n], E[:n, n:]
 
 
+def step_matrices_sx(A, B, K, h: float, dt=None, norm0: float = 0.0):
+    """``(Φ, G)`` of one sampling step ``x⁺ = Φ x + G q`` of the closed loop, as SX functions of ``K``.
+
+    Continuous time: the exact discretisation of :func:`discretise_sx` for the probe's local
+    cubic (``q`` its jets; ``norm0`` bounds ``‖(A - BK)h‖₁``); discrete time: the closed loop
+    itself, ``Φ = A - BK`` and ``G = B`` (``q = v[k]``, the probe held over the sample).
+    """
+    import casadi as ca
+
+    if dt is None:
+        return discretise_sx(A - B @ K, B, h, norm0)
+    return A - B @ K, ca.SX(B)
+
+
 @dataclass(frozen=True, eq=False)
+
 class SParam:
     """A parametrisation of the state weight ``S`` by a vector ``v``.
 
