@@ -111,6 +111,35 @@ class Problem:
 
         return self._cached(("gain", est), make)
 
+    def relative_noise(self) -> dict:
+        """Relative size of what the data's noise and quadrature error do to each statistic.
+
+        ``gain``: ``‖K̂(re-noised) - K̂‖ / ‖K̂‖``; ``utility``, ``windows``: Frobenius size of the
+        rows' noise difference relative to the rows; ``quadrature``: the windows' estimated
+        quadrature error, relatively. All zero without data. These scale every decision that
+        compares a residual or a singular value with "what the data allow" (docs/design.md §4.5).
+        """
+        def make():
+            out = {"gain": 0.0, "utility": 0.0, "windows": 0.0, "quadrature": 0.0}
+            if self.dataset is None:
+                return out
+            from .gain import gain_from_factor
+
+            st = self.statistics()
+            tiny = np.finfo(float).tiny
+            if self.options.get("gain") is None:
+                K = gain_from_factor(st.gain.total, self.n, st.samples, "ls")
+                Kp = gain_from_factor(st.gain_noise, self.n, st.samples, "ls")
+                out["gain"] = float(np.linalg.norm(Kp - K) / max(np.linalg.norm(K), tiny))
+            if st.utility_count:
+                out["utility"] = float(np.linalg.norm(st.utility_noise) / max(np.linalg.norm(st.utility.total), tiny))
+            wn = max(np.linalg.norm(st.windows.total), tiny)
+            out["windows"] = float(np.linalg.norm(st.windows_noise) / wn)
+            out["quadrature"] = float(np.linalg.norm(st.windows_quad) / wn)
+            return out
+
+        return self._cached("relative_noise", make)
+
     def reduced_moments(self) -> np.ndarray:
         """QR-reduced window features ``Rf`` (``Rf'Rf = F'F``)."""
         return self.statistics().windows.total
@@ -164,7 +193,7 @@ def _check_finite(result):
     return result
 
 
-def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, **options):
+def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, certify: bool = True, **options):
     """Recover the cost ``(S, R)`` of an optimal controller from its data with the named method.
 
     Parameters
@@ -182,6 +211,10 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
     rescale : bool, default True
         Run in normalised units (states, inputs and utility scaled by powers of ten when their
         RMS is outside [1e-2, 1e2]) and map the answer back.
+    certify : bool, default True
+        Attach the certificate (:mod:`ioc.certificate`): a result whose implied gain or equation
+        residual exceeds what the data's noise and quadrature explain is returned with
+        ``converged=False`` and a warning saying which figure and by how much.
     **options
         The method's options (see ``ioc.get_method(name).options`` or ``ioc fit --help``). An
         option the method does not take is an :class:`~ioc.errors.InputError` naming the
@@ -234,6 +267,16 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
         raise SolverError(f"{spec.name}: numerical failure ({type(exc).__name__}: {exc}); the data may be "
                           "degenerate or badly scaled", status="numerical-failure") from None
     result.method = spec.name
+    result.dt = problem.dt
+    if certify:
+        from .certificate import apply, certify as make_certificate
+
+        try:
+            apply(result, make_certificate(problem, result, spec))
+        except _NUMERICAL_FAILURES as exc:
+            result.converged = False
+            result.warnings.append(f"the certificate could not be computed ({type(exc).__name__}: {exc}); the "
+                                   "result is not certified")
     if not scaling.is_identity:
         scaling.result(result)
         result.diagnostics["scaling"] = {"dx": scaling.dx, "du": scaling.du, "cost": scaling.c,

@@ -62,6 +62,12 @@ class IOCResult:
     warnings: list = field(default_factory=list)
     diagnostics: dict = field(default_factory=dict)
     history: dict = field(default_factory=dict, repr=False)
+    #: :class:`ioc.certificate.Certificate` of the fit (None only where no data and no system allow one).
+    certificate: Any = None
+    #: Elementwise standard errors and intervals (:mod:`ioc.uncertainty`), when asked for.
+    uncertainty: dict | None = None
+    #: Sampling period of a discrete-time result (None: continuous time).
+    dt: float | None = None
     #: Internal: what the certificate and the uncertainty need from the solve (not serialised).
     extras: dict = field(default_factory=dict, repr=False)
 
@@ -81,6 +87,9 @@ class IOCResult:
             "seconds": float(self.seconds),
             "warnings": [str(w) for w in self.warnings],
             "diagnostics": _jsonable(self.diagnostics),
+            "dt": None if self.dt is None else float(self.dt),
+            "certificate": None if self.certificate is None else self.certificate.to_dict(),
+            "uncertainty": None if self.uncertainty is None else _jsonable(self.uncertainty),
         }
 
     def summary(self) -> str:
@@ -92,11 +101,21 @@ class IOCResult:
                 f"{'episodes:  ' if self.method == 'hippocampal' else 'iterations:'} "
                 f"{self.iterations if self.iterations is not None else '-'}",
                 f"seconds:    {self.seconds:.3f}",
+                *([] if self.certificate is None else [f"certificate: {_certificate_line(self.certificate)}"]),
                 "S =", _indent(np.array2string(np.asarray(self.S))),
                 "R =", _indent(np.array2string(np.asarray(self.R))),
             ]
         lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
+
+
+def _certificate_line(c) -> str:
+    parts = []
+    if c.gain_error is not None:
+        parts.append(f"gain error {c.gain_error:.2e} (tolerance {c.gain_tolerance:.2e})")
+    if c.residual is not None:
+        parts.append(f"{c.family} residual {c.residual:.2e} (tolerance {c.residual_tolerance:.2e})")
+    return ("passed" if c.passed else "FAILED") + (": " + ", ".join(parts) if parts else "")
 
 
 def _indent(text, pad="    "):

@@ -105,6 +105,8 @@ class Statistics:
     windows, utility, gain : BlockFactors
     windows_noise, windows_quad, windows_corrected : ndarray
         Total factors (see the module notes).
+    windows_renoised, utility_renoised : ndarray
+        Total factors of the rows recomputed with fresh noise (the certificate's perturbed fit).
     utility_noise, gain_noise : ndarray
         Factors of the rows' noise differences (utility) and of the re-noised gain rows.
     linear, linear_noise, linear_quad : ndarray
@@ -127,6 +129,8 @@ class Statistics:
     windows_noise: np.ndarray
     windows_quad: np.ndarray
     windows_corrected: np.ndarray
+    windows_renoised: np.ndarray
+    utility_renoised: np.ndarray
     utility_noise: np.ndarray
     gain_noise: np.ndarray
     linear: np.ndarray
@@ -154,6 +158,25 @@ class Statistics:
 
     def reduced_utility(self):
         return self.utility.total if self.utility.count else None
+
+    def perturbed(self, kind: str) -> "Statistics":
+        """The statistics as a fit sees them with the data perturbed (the certificate's second fit).
+
+        ``"noise"``: every total factor recomputed from the data with fresh noise of the estimated
+        level; ``"quadrature"``: the window rows with their estimated quadrature error removed.
+        The block factors are kept (they serve the uncertainty, not a fit).
+        """
+        from dataclasses import replace
+
+        def swap(f: BlockFactors, total):
+            return BlockFactors(f.blocks, total, f.rows)
+
+        if kind == "noise":
+            return replace(self, windows=swap(self.windows, self.windows_renoised),
+                           utility=swap(self.utility, self.utility_renoised), gain=swap(self.gain, self.gain_noise))
+        if kind == "quadrature":
+            return replace(self, windows=swap(self.windows, self.windows_corrected))
+        raise ValueError(f"unknown perturbation {kind!r}")
 
 
 def _block_bounds(windows: np.ndarray, target: int) -> list:
@@ -220,7 +243,8 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
     noise = estimate_noise(dataset)
     acc = {"windows": _Accumulator(d), "utility": _Accumulator(du), "gain": _Accumulator(n + m)}
     tot = {k: _Accumulator(c, per_block=False) for k, c in
-           (("windows_noise", d), ("windows_quad", d), ("windows_corrected", d), ("utility_noise", du),
+           (("windows_noise", d), ("windows_quad", d), ("windows_corrected", d), ("windows_renoised", d),
+            ("utility_noise", du), ("utility_renoised", du),
             ("gain_noise", n + m), ("linear", 2 * n + m), ("linear_noise", 2 * n + m), ("linear_quad", 2 * n + m))}
     rules, block_traj, block_expl = set(), [], []
     util_all, util_expl = [], 0
@@ -247,6 +271,7 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
             linn.append(fn[1])
         F, lin, Fn, linn = (np.vstack(a) for a in (F, lin, Fn, linn))
         tot["windows_noise"].add(Fn - F)
+        tot["windows_renoised"].add(Fn)
         tot["linear"].add(lin)
         tot["linear_noise"].add(linn - lin)
         if alt is not None:
@@ -261,6 +286,7 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
         tot["gain_noise"].add(Zn)
         if U_rows is not None:
             tot["utility_noise"].add(Un - U_rows)
+            tot["utility_renoised"].add(Un)
             util_idx = np.flatnonzero(mask)
             util_all.append(U_rows)
             util_expl += U_rows.shape[0] if tr.is_exploratory else 0
@@ -283,7 +309,8 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
         n=n, m=m, dt=dataset.dt, window=L, rule=rules.pop() if len(rules) == 1 else "mixed",
         windows=acc["windows"].factors(), utility=acc["utility"].factors(), gain=acc["gain"].factors(),
         windows_noise=tot["windows_noise"].total, windows_quad=tot["windows_quad"].total,
-        windows_corrected=tot["windows_corrected"].total, utility_noise=tot["utility_noise"].total,
+        windows_corrected=tot["windows_corrected"].total, windows_renoised=tot["windows_renoised"].total,
+        utility_renoised=tot["utility_renoised"].total, utility_noise=tot["utility_noise"].total,
         gain_noise=tot["gain_noise"].total, linear=tot["linear"].total, linear_noise=tot["linear_noise"].total,
         linear_quad=tot["linear_quad"].total, block_trajectory=np.array(block_traj, int),
         block_exploratory=np.array(block_expl, bool), noise=noise, samples=dataset.n_samples,

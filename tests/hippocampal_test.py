@@ -13,7 +13,8 @@ from ioc.linalg import relative_error
 from ioc.methods.hippocampal import DEFAULTS, fit_hippocampal
 from ioc.model import Dataset, Trajectory
 
-RESULT_KEYS = {"method", "S", "R", "P", "K", "converged", "iterations", "seconds", "warnings", "diagnostics"}
+RESULT_KEYS = {"method", "S", "R", "P", "K", "converged", "iterations", "seconds", "warnings", "diagnostics", "dt",
+               "certificate", "uncertainty"}
 
 
 @pytest.fixture(scope="module")

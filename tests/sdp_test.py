@@ -103,14 +103,27 @@ def test_noisy_gain_gives_feasible_residual_answer(normalize):
     assert any("not optimal for any cost" in w for w in r.warnings)
 
 
-def test_noisy_data_with_utility_uses_residual_mode_and_exact_mode_refuses():
+def test_noisy_data_with_utility_are_consistent_within_their_noise():
+    # at 1 % noise the equations hold to what the estimated noise explains: the exact path, certified
     sc = ioc.get_scenario("f16-nondiagonal")
-    ds = sc.dataset(noise=0.01)
-    r = fit_sdp(ds)
-    assert r.diagnostics["mode"] == "residual" and not r.diagnostics["consistent"]
+    r = fit_sdp(sc.dataset(noise=0.01))
+    assert r.diagnostics["mode"] == "exact" and r.diagnostics["consistent"]
+    assert r.certificate.passed and r.converged
     assert relative_error(r.S, sc.cost.S) < 0.05
+
+
+def test_inconsistent_utility_uses_residual_mode_and_exact_mode_refuses():
+    # a utility 30 % off a quadratic, smoothly: beyond any noise the data show
+    sc = ioc.get_scenario("f16-nondiagonal")
+    ds = sc.dataset()
+    bent = ioc.Dataset([ioc.Trajectory(t.t, t.X, t.U, t.V, t.xi * (1.0 + 0.3 * np.sin(0.5 * t.t)), t.name)
+                        for t in ds], ds.system)
+    r = fit_sdp(bent)
+    assert r.diagnostics["mode"] == "residual" and not r.diagnostics["consistent"]
+    assert not r.converged and not r.certificate.passed
+    assert any(w.startswith("certificate failed") for w in r.warnings)
     with pytest.raises(ioc.SolverError, match="inconsistent") as exc:
-        fit_sdp(ds, mode="exact")
+        fit_sdp(bent, mode="exact")
     assert exc.value.exit_code == 4
 
 

@@ -35,6 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import options as opt
+from ..certificate import KAPPA
 from ..errors import InputError, NotIdentifiableError, SolverError
 from ..identifiability import undetermined_from_gain
 from ..linalg import vech_size
@@ -188,7 +189,10 @@ def _solve(problem) -> IOCResult:
     lin = solve_model_based(mbm, n, m, rtol=MODEL_RTOL)
     from_gain = model_based_nullity(system, K_hat, rtol=MODEL_RTOL) - 1
     family = lin.dimension if scale_fixed else lin.dimension - 1
-    consistent = lin.residual <= CONSISTENT_RTOL
+    # consistent: the equations hold to rounding plus what the noise of K̂ and ξ explains
+    noise = problem.relative_noise()
+    consistent_tol = CONSISTENT_RTOL + KAPPA * (noise["gain"] + noise["utility"])
+    consistent = lin.residual <= consistent_tol
     diagnostics = {
         "linear_rank": lin.rank, "unknowns": mbm.M.shape[1], "undetermined": int(family),
         "undetermined_from_gain": int(from_gain), "undetermined_formula": undetermined_from_gain(n, m),
@@ -261,7 +265,7 @@ def _solve(problem) -> IOCResult:
                 warnings.append(f"{note}: K̂ is not optimal for any cost; fell back to residual mode")
     elif mode == "exact":
         raise SolverError(f"sdp: exact mode infeasible: the linear equations are inconsistent (relative residual "
-                          f"{lin.residual:.2e} > {CONSISTENT_RTOL:.0e}), e.g. a noisy K̂ or ξ; use mode='residual'",
+                          f"{lin.residual:.2e} > {consistent_tol:.1e}), e.g. a noisy K̂ or ξ; use mode='residual'",
                           status="inconsistent")
 
     if used is None:

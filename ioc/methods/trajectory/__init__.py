@@ -376,8 +376,12 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
         "samples": int(dataset.n_samples),
     }
     progress(4, 4, status)
+    # the state term's relative misfit bounds how well its interpolated probe lets the cost be fitted
+    # (O(h⁴), ~1e-8, in continuous time): the certificate's floor for this method
+    state_term = diagnostics.get("objective_terms", {}).get("state")
+    extras = {"accuracy": float(np.sqrt(max(state_term, 0.0))) if state_term is not None else 0.0}
     return IOCResult("trajectory", S=S, R=R, P=P, K=K, converged=True, iterations=iters + presolve_iters + polish_iters,
-                     warnings=warnings, diagnostics=diagnostics)
+                     warnings=warnings, diagnostics=diagnostics, extras=extras)
 
 
 def _riccati(system, S, R, P):
