@@ -316,7 +316,7 @@ def certify(problem, result, spec) -> Certificate:
         d0 = K_impl - K_hat
         gain_err = float(np.linalg.norm(d0) / scale_K)
         effects = []
-        for kind, st, Kp, (Sp, Rp) in perturbed:
+        for _kind, st, Kp, (Sp, Rp) in perturbed:
             Ki = _implied_gain(problem, st, sym(Sp), sym(Rp), Kp)
             effects.append(None if Ki is None else (Ki - Kp) - d0)
         gain_tol = KAPPA * _rss(*effects) / scale_K + floor
@@ -324,9 +324,9 @@ def certify(problem, result, spec) -> Certificate:
     # the equation families
     fams = {}
     if stats is not None and not spec.model_based and "fixed-point" in spec.equations:
-        rows, sc, kern = _fixed_point_rows(stats.windows.total, K_hat, S, R, stats.discrete)
+        rows, sc, _ = _fixed_point_rows(stats.windows.total, K_hat, S, R, stats.discrete)
         effects = []
-        for kind, st, Kp, (Sp, Rp) in perturbed:
+        for _kind, st, Kp, (Sp, Rp) in perturbed:
             rp, _, _ = _fixed_point_rows(st.windows.total, Kp, sym(Sp), sym(Rp), stats.discrete)
             effects.append(_pad(rp, rows) - _pad(rows, rp))
         fams["fixed-point"] = (float(np.linalg.norm(rows) / sc), KAPPA * _rss(*effects) / sc + floor)
@@ -334,7 +334,7 @@ def certify(problem, result, spec) -> Certificate:
         Ru = stats.utility.total
         rows, sc, c = _utility_rows(Ru, S, R)
         effects = []
-        for kind, st, Kp, (Sp, Rp) in perturbed:
+        for kind, st, _Kp, (Sp, Rp) in perturbed:
             if kind != "noise":
                 continue
             rp, _, _ = _utility_rows(st.utility.total, sym(Sp), sym(Rp))

@@ -269,7 +269,8 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
     result.method = spec.name
     result.dt = problem.dt
     if certify:
-        from .certificate import apply, certify as make_certificate
+        from .certificate import apply
+        from .certificate import certify as make_certificate
 
         try:
             apply(result, make_certificate(problem, result, spec))

@@ -159,7 +159,7 @@ class Statistics:
     def reduced_utility(self):
         return self.utility.total if self.utility.count else None
 
-    def perturbed(self, kind: str) -> "Statistics":
+    def perturbed(self, kind: str) -> Statistics:
         """The statistics as a fit sees them with the data perturbed (the certificate's second fit).
 
         ``"noise"``: every total factor recomputed from the data with fresh noise of the estimated
