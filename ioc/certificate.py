@@ -4,9 +4,11 @@ Every result carries two figures, each against a tolerance estimated from the da
 (docs/design.md §7 gives the JSON, §4.5 the reasoning):
 
 ``gain_error``
-    ``‖K(S, R) - K̂‖ / ‖K̂‖``: the gain the returned cost implies — by the Riccati equation when
-    the system is known, by policy iteration on the window equations when it is not — against
-    the expert's gain estimated from the data.
+    ``‖K(S, R) - K̂‖ / ‖K̂‖``: the gain the returned cost implies — by the Riccati equation of
+    the system when it is known, else of the system the window rows identify (``δx = A Ix + B Iu``,
+    the same data the model-free methods use; policy evaluation on those windows,
+    :func:`implied_gain_from_data`, is kept for reference: its errors-in-variables bias is too
+    large under noise for a certificate) — against the expert's gain estimated from the data.
 ``residual``
     The relative residual of the equations the cost must satisfy: the fixed-point window
     equations at ``K̂`` (model-free methods, with the best value kernel ``P`` for the returned
@@ -42,10 +44,12 @@ import numpy as np
 from .errors import IOCError
 from .linalg import sym, unvech, vech, vech_size
 
-__all__ = ["Certificate", "certify", "KAPPA", "implied_gain_from_data"]
+__all__ = ["Certificate", "certify", "KAPPA", "implied_gain_from_data", "identified_system"]
 
 #: Tolerance multiple of one re-noised draw's effect (its size is chi-distributed).
 KAPPA = 4.0
+#: Relative change of the cost under the data's own noise above which a result says it is imprecise.
+PRECISION_WARN = 0.01
 _EPS = np.finfo(float).eps
 #: Methods that work from the statistics alone, so their solve can be repeated on perturbed statistics.
 _REFIT = ("oneshot", "utility-ls", "sdp", "hippocampal")
@@ -78,6 +82,8 @@ class Certificate:
     family: str | None = None
     checks: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
+    #: Relative change of S and R (scale fixed by tr R) that noise and quadrature make in the fit.
+    precision: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         """The result JSON's ``certificate`` (docs/design.md §7): exactly its five keys."""
@@ -113,6 +119,12 @@ class Certificate:
             if name in _FAMILIES or c.get("passed", True):
                 continue
             out.append(c["message"])
+        worst = max(self.precision.values(), default=0.0)
+        if worst > PRECISION_WARN:
+            out.append(f"the data determine the cost only roughly: their noise and quadrature error move S by about "
+                       f"{100 * self.precision['S']:.2g} % and R by about {100 * self.precision['R']:.2g} % "
+                       "(a refit on re-noised data); ask for uncertainty='bootstrap' for intervals, or record "
+                       "longer or better-excited data")
         return out
 
 
@@ -124,12 +136,17 @@ _FAMILIES = ("fixed-point", "utility")
 # --------------------------------------------------------------------------------------------
 
 def implied_gain_from_data(Rf: np.ndarray, K0: np.ndarray, S: np.ndarray, R: np.ndarray, discrete: bool,
-                           iterations: int = 30):
+                           iterations: int = 30, noise_factor: np.ndarray | None = None):
     """The optimal gain of ``(S, R)`` by off-policy policy iteration on window moments from ``K0``.
 
     Returns ``None`` when the window equations do not determine the policy evaluation (no
     exploratory data). Each step solves the policy-evaluation least squares of
     :func:`ioc.equations.policy_evaluation_system` on the reduced features ``Rf``.
+
+    ``noise_factor`` (the factor of the rows' noise, ``Rn'Rn ≈ E[N'N]``) makes each step a
+    bias-compensated least squares on the Gram ``Rf'Rf - Rn'Rn``: the end-point products and
+    integrals of noisy states are regressors with noise, and plain least squares shrinks the
+    kernel towards zero (at 1 % noise the implied gain of the true cost was off by half).
     """
     from .equations import policy_evaluation_system
 
@@ -140,13 +157,25 @@ def implied_gain_from_data(Rf: np.ndarray, K0: np.ndarray, S: np.ndarray, R: np.
         np.linalg.cholesky(sym(R))  # the policy improvement needs R ≻ 0
     except np.linalg.LinAlgError:
         return None
+    G = None
+    if noise_factor is not None and noise_factor.size:
+        G = Rf.T @ Rf - noise_factor.T @ noise_factor
     for _ in range(iterations):
         C, c0 = policy_evaluation_system(K, R, S, discrete)
         M, b = Rf @ C, Rf @ c0
         sv = np.linalg.svd(M, compute_uv=False)
         if sv.size < M.shape[1] or sv[-1] <= M.shape[1] * _EPS * 1e2 * sv[0]:
             return None
-        theta = np.linalg.lstsq(M, b, rcond=None)[0]
+        theta = None
+        if G is not None:
+            H = C.T @ G @ C
+            try:
+                np.linalg.cholesky(sym(H))  # the compensated Gram must stay positive definite
+                theta = np.linalg.solve(sym(H), C.T @ G @ c0)
+            except np.linalg.LinAlgError:
+                theta = None
+        if theta is None:
+            theta = np.linalg.lstsq(M, b, rcond=None)[0]
         if discrete:
             G = theta[pn:pn + m * n].reshape(m, n)
             H = unvech(theta[pn + m * n:pn + m * n + pm], m)
@@ -160,17 +189,44 @@ def implied_gain_from_data(Rf: np.ndarray, K0: np.ndarray, S: np.ndarray, R: np.
     return K if np.all(np.isfinite(K)) else None
 
 
-def _implied_gain(problem, stats, S, R, K_hat):
-    if problem.system is not None:
-        from .riccati import lqr
+def identified_system(stats):
+    """``(A, B)`` identified from the data's window rows ``[Ix, Iu, δx]`` by least squares, or None.
 
-        try:
-            return lqr(problem.system, S, R)[0]
-        except IOCError:
-            return None
-    if stats is None or not stats.has_probe:
+    ``δx = A Ix + B Iu`` over every window (``δx = (A - I) Σx + B Σu`` in discrete time). None
+    when the rows do not determine ``B`` (no exploratory data: ``Iu = -K Ix``).
+    """
+    from .model import LinearSystem
+
+    n, m = stats.n, stats.m
+    Rl = stats.linear
+    if Rl.shape[0] < n + m:
         return None
-    return implied_gain_from_data(stats.windows.total, K_hat, S, R, stats.discrete)
+    sv = np.linalg.svd(Rl[:, :n + m], compute_uv=False)
+    if sv[-1] <= (n + m) * 1e2 * _EPS * sv[0]:
+        return None
+    theta = np.linalg.lstsq(Rl[:, :n + m], Rl[:, n + m:], rcond=None)[0]
+    A, B = theta[:n].T, theta[n:].T
+    if stats.discrete:
+        A = A + np.eye(n)
+    return LinearSystem(A, B, stats.dt)
+
+
+def _implied_gain(problem, stats, S, R, K_hat):
+    """``K(S, R)``: Riccati on the given system, else on the system the data identify."""
+    from .riccati import lqr
+
+    system = problem.system
+    if system is None:
+        # The window rows identify (A, B) far more precisely than policy evaluation on the same
+        # windows determines the gain (an errors-in-variables regression: at 1 % noise on the
+        # F-16 data, 0.4 % against 30-67 %, see implied_gain_from_data).
+        system = identified_system(stats) if stats is not None and stats.has_probe else None
+        if system is None:
+            return None
+    try:
+        return lqr(system, S, R)[0]
+    except IOCError:
+        return None
 
 
 # --------------------------------------------------------------------------------------------
@@ -241,12 +297,8 @@ def _reference(problem, spec, S, R):
 
 def _refit(problem, spec, options, stats):
     """``(S, R)`` of the method on ``stats`` instead of the data's own statistics (None if it refuses)."""
-    from .pipeline import Problem
-
-    p = Problem(problem.method, problem.dataset, problem.system, options, problem.scaling, None,
-                {("statistics", problem.window): stats})
     try:
-        res = spec.solve(p)
+        res = problem.with_statistics(stats).solve_with(spec, options)
     except (IOCError, np.linalg.LinAlgError, ValueError):
         return None
     return res.S, res.R
@@ -307,6 +359,17 @@ def certify(problem, result, spec) -> Certificate:
                 SR = None if base is None else (S + SR[0] - base[0], R + SR[1] - base[1])
             perturbed.append((kind, st, Kp, SR if SR is not None else (S, R)))
 
+    # how much noise and quadrature move the cost itself (scale fixed by tr R)
+    precision = {}
+    if perturbed:
+        dS, dR = [], []
+        for _kind, _st, _Kp, (Sp, Rp) in perturbed:
+            c = np.trace(R) / np.trace(Rp) if np.trace(Rp) != 0 else 1.0
+            dS.append(c * Sp - S)
+            dR.append(c * Rp - R)
+        precision = {"S": _rss(*dS) / max(np.linalg.norm(S), np.finfo(float).tiny),
+                     "R": _rss(*dR) / max(np.linalg.norm(R), np.finfo(float).tiny)}
+
     # the gain figure
     K_impl = _implied_gain(problem, stats, S, R, K_hat)
     gain_err = gain_tol = None
@@ -354,7 +417,7 @@ def certify(problem, result, spec) -> Certificate:
     if stats is not None:
         checks.update(_misspecification(problem, stats, K_hat, floor))
     passed = (gain_err is None or gain_err <= gain_tol) and (residual is None or residual <= residual_tol)
-    return Certificate(gain_err, gain_tol, residual, residual_tol, bool(passed), family, checks, notes)
+    return Certificate(gain_err, gain_tol, residual, residual_tol, bool(passed), family, checks, notes, precision)
 
 
 def _pad(a, b):
@@ -406,5 +469,5 @@ def apply(result, certificate: Certificate) -> None:
         result.warnings.extend(s for s in sentences if s not in result.warnings)
     result.diagnostics["certificate"] = {"family": certificate.family, "checks": {
         k: {kk: vv for kk, vv in v.items() if kk != "message"} for k, v in certificate.checks.items()},
-        "notes": certificate.notes}
+        "notes": certificate.notes, "precision": certificate.precision}
 

@@ -77,6 +77,11 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--method", required=True, choices=method_names())
     _add_common(f)
     f.add_argument("--json", metavar="OUT.json", help="write the result JSON here")
+    f.add_argument("--uncertainty", nargs="?", const="auto", choices=("auto", "bootstrap", "linearized"),
+                   metavar="METHOD", help="standard errors and intervals for S and R: auto (default when the flag "
+                   "is given), bootstrap or linearized")
+    f.add_argument("--level", type=float, default=0.95, help="confidence level of the intervals (default 0.95)")
+    f.add_argument("--samples", type=int, default=None, help="bootstrap resamples (default 200)")
 
     c = sub.add_parser("compare", help="run every applicable method on one dataset")
     c.add_argument("source", metavar="SCENARIO|DATA.csv")
@@ -195,7 +200,8 @@ def _cmd_fit(args):
     dataset = read_csv(args.data, system)
     callback, close = _progress_callback(args, spec.name)
     try:
-        result = fit(dataset, spec.name, system, callback=callback, **given)
+        result = fit(dataset, spec.name, system, callback=callback, uncertainty=args.uncertainty, level=args.level,
+                     samples=args.samples, **given)
     finally:
         close()
     print(result.summary())

@@ -111,6 +111,17 @@ class Problem:
 
         return self._cached(("gain", est), make)
 
+    def with_statistics(self, stats) -> "Problem":
+        """The same problem seen through other statistics (a perturbed or resampled set)."""
+        return Problem(self.method, self.dataset, self.system, self.options, self.scaling, None,
+                       {("statistics", self.window): stats})
+
+    def solve_with(self, spec, options=None):
+        """Run ``spec``'s solver on this problem (with ``options`` instead of the problem's own)."""
+        p = self if options is None else Problem(self.method, self.dataset, self.system, options, self.scaling,
+                                                 None, self._cache)
+        return spec.solve(p)
+
     def relative_noise(self) -> dict:
         """Relative size of what the data's noise and quadrature error do to each statistic.
 
@@ -193,7 +204,8 @@ def _check_finite(result):
     return result
 
 
-def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, certify: bool = True, **options):
+def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, certify: bool = True,
+        uncertainty: str | None = None, level: float = 0.95, samples: int | None = None, seed: int = 0, **options):
     """Recover the cost ``(S, R)`` of an optimal controller from its data with the named method.
 
     Parameters
@@ -215,6 +227,14 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
         Attach the certificate (:mod:`ioc.certificate`): a result whose implied gain or equation
         residual exceeds what the data's noise and quadrature explain is returned with
         ``converged=False`` and a warning saying which figure and by how much.
+    uncertainty : {None, "auto", "bootstrap", "linearized"}
+        Estimate elementwise standard errors and ``level`` intervals for S and R
+        (:mod:`ioc.uncertainty`): ``result.uncertainty``.
+    level : float, default 0.95
+    samples : int, default 200
+        Bootstrap resamples.
+    seed : int
+        Seeds the bootstrap.
     **options
         The method's options (see ``ioc.get_method(name).options`` or ``ioc fit --help``). An
         option the method does not take is an :class:`~ioc.errors.InputError` naming the
@@ -237,6 +257,11 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
 
     spec = get_method(method)
     opts = spec.validate(options)
+    if uncertainty is not None:
+        from .uncertainty import DEFAULT_SAMPLES, check_request
+
+        samples = DEFAULT_SAMPLES if samples is None else samples
+        check_request(uncertainty, level, samples)
     if data is None:
         if not spec.data_optional:
             raise InputError(f"method {spec.name!r} needs data")
@@ -278,10 +303,20 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
             result.converged = False
             result.warnings.append(f"the certificate could not be computed ({type(exc).__name__}: {exc}); the "
                                    "result is not certified")
+    unc = None
+    if uncertainty is not None:
+        from .uncertainty import estimate_uncertainty
+
+        unc = estimate_uncertainty(problem, result, spec, uncertainty, level, samples, seed, callback)
     if not scaling.is_identity:
         scaling.result(result)
         result.diagnostics["scaling"] = {"dx": scaling.dx, "du": scaling.du, "cost": scaling.c,
                                          "note": "residuals and tolerances are in the scaled units"}
+    if unc is not None:
+        from .uncertainty import to_user_units
+
+        result.uncertainty = to_user_units(unc, result, scaling)
+        result.diagnostics["uncertainty"] = {"note": unc["note"], "failed_resamples": unc["failed"]}
     _check_finite(result)
     result.seconds = time.perf_counter() - start
     return result

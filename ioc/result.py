@@ -105,6 +105,11 @@ class IOCResult:
                 "S =", _indent(np.array2string(np.asarray(self.S))),
                 "R =", _indent(np.array2string(np.asarray(self.R))),
             ]
+            if self.uncertainty is not None:
+                u = self.uncertainty
+                lines += [f"uncertainty ({u['method']}, {u['samples']} samples; ± one standard error):",
+                          "S ± =", _indent(np.array2string(np.asarray(u["S_std"]))),
+                          "R ± =", _indent(np.array2string(np.asarray(u["R_std"])))]
         lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
 

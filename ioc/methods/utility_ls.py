@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import options as opt
+from ..certificate import KAPPA
 from ..errors import NotIdentifiableError
 from ..identifiability import DATA_RTOL, utility_rank
 from ..linalg import eig_floor, unvech, vech_size
@@ -63,9 +64,15 @@ def _solve(problem) -> IOCResult:
     theta = theta / scale
     S, R = unvech(theta[:pn], n), unvech(theta[pn:], m)
     warnings = []
-    S, clipped_S = eig_floor(S, 0.0)
+    # eigenvalues below zero by no more than rounding and the utility's noise explain are zero (a
+    # singular S); only a larger violation means the data say something no cost can
+    size = max(np.abs(np.linalg.eigvalsh(S)).max(), np.abs(np.linalg.eigvalsh(R)).max(), 1e-300)
+    allowed = (KAPPA * problem.relative_noise()["utility"] + 1e2 * np.finfo(float).eps * report.condition) * size
+    low_S, low_R = np.linalg.eigvalsh(S).min(), np.linalg.eigvalsh(R).min()
+    S, _ = eig_floor(S, 0.0)
     R_floor = 1e-8 * max(np.abs(np.linalg.eigvalsh(R)).max(), 1e-300)
-    R, clipped_R = eig_floor(R, R_floor)
+    R, _ = eig_floor(R, R_floor)
+    clipped_S, clipped_R = low_S < -allowed, low_R < R_floor - allowed
     if clipped_S or clipped_R:
         warnings.append("the regression's estimate was not a valid cost (noisy utility); projected "
                         + " and ".join(x for x, c in (("S onto S ⪰ 0", clipped_S), ("R onto R ≻ 0", clipped_R)) if c))

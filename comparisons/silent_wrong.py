@@ -1,0 +1,254 @@
+"""Seeded sweep for confident wrong answers (issue "Honest results").
+
+Every case is data a user could have — clean, noisy, weakly excited, irregularly sampled,
+or from an expert that is not what the methods assume (a non-optimal gain, a saturated input,
+a delay, the wrong system file) — and every method is run on it. Each run is classified:
+
+- ``refused``: an :class:`ioc.IOCError` (exit 2, 3 or 4);
+- ``flagged``: returned with ``converged=False`` or a warning;
+- ``right``: neither, and S and R within 1e-3 (noise-free) or 5 % (noise ≤ 1 %) of the cost
+  that generated the data, compared after fixing the scale by ``tr R``;
+- ``silent wrong``: neither, and not right (for a misspecified expert, every unflagged answer);
+- ``false alarm``: flagged although the data are clean and identifiable and the answer is right.
+
+Usage: ``python comparisons/silent_wrong.py [--cases N] [--methods LIST] [--out DIR] [--jobs J]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import ioc
+from ioc.model import Dataset, LinearSystem, Trajectory
+from ioc.scenarios import get_scenario, random_scenario
+from ioc.simulate import add_noise, simulate_trajectory
+
+METHODS = ("oneshot", "sdp", "utility-ls", "trajectory", "hippocampal")
+
+
+# --------------------------------------------------------------------------------------------
+# data a user could have
+# --------------------------------------------------------------------------------------------
+
+def _rk4_policy(system, x0, t, probe, policy, substeps=4):
+    """States and inputs of ``dx/dt = Ax + Bu`` under a (possibly non-linear, delayed) policy.
+
+    ``policy(k, X) -> u`` sees the sampled states up to sample ``k``; the input is held over each
+    sample interval (plus the probe, evaluated continuously).
+    """
+    n, m = system.n, system.m
+    X = np.zeros((t.size, n))
+    U = np.zeros((t.size, m))
+    X[0] = x0
+    V = probe(t, m) if probe is not None else np.zeros((t.size, m))
+    for k in range(t.size):
+        U[k] = policy(k, X) + V[k]
+        if k + 1 == t.size:
+            break
+        h = (t[k + 1] - t[k]) / substeps
+        x = X[k].copy()
+        base = U[k] - V[k]
+        for s in range(substeps):
+            tt = t[k] + s * h
+
+            def f(x, tau):
+                v = probe(np.array([tau]), m)[0] if probe is not None else 0.0
+                return system.A @ x + system.B @ (base + v)
+            k1 = f(x, tt)
+            k2 = f(x + h / 2 * k1, tt + h / 2)
+            k3 = f(x + h / 2 * k2, tt + h / 2)
+            k4 = f(x + h * k3, tt + h)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        X[k + 1] = x
+    return X, U, (V if probe is not None else None)
+
+
+def _nonlinear_dataset(sc, kind, seed):
+    """The scenario's trajectories under a saturated or delayed expert (held inputs, RK4)."""
+    K = sc.truth()["K"]
+    trajs = []
+    for spec in sc.specs:
+        t = np.arange(0.0, spec.duration + spec.dt / 2, spec.dt)
+        x0 = np.asarray(spec.x0, float)
+        if kind == "saturated":
+            umax = 0.4 * np.abs(K @ x0).max()
+
+            def policy(k, X):
+                return np.clip(-K @ X[k], -umax, umax)
+        else:  # a 0.1 s delay
+            lag = int(round(0.1 / spec.dt))
+
+            def policy(k, X):
+                return -K @ X[max(k - lag, 0)]
+        X, U, V = _rk4_policy(sc.system, x0, t, spec.probe, policy)
+        trajs.append(Trajectory(t, X, U, V, sc.cost.stage_cost(X, U), name=spec.name))
+    return Dataset(trajs, sc.system)
+
+
+def _irregular_dataset(sc, seed, jitter=0.3):
+    """The scenario sampled at jittered times (each step ``dt·(1 ± jitter)``)."""
+    rng = np.random.default_rng(seed)
+    trajs = []
+    for spec in sc.specs:
+        k = int(round(spec.duration / spec.dt))
+        t = np.concatenate([[0.0], np.cumsum(spec.dt * (1 + jitter * rng.uniform(-1, 1, k)))])
+        trajs.append(simulate_trajectory(sc.system, sc.cost, spec.x0, t, spec.probe, name=spec.name))
+    return Dataset(trajs, sc.system)
+
+
+def _noisy(ds, sigma, seed):
+    rng = np.random.default_rng(seed)
+    return Dataset([add_noise(tr, sigma, rng) for tr in ds], ds.system)
+
+
+def _weak_probe(sc, factor):
+    from dataclasses import replace
+
+    specs = tuple(s if s.probe is None else replace(s, probe=replace(s.probe, amplitudes=np.asarray(
+        s.probe.amplitudes, float) * factor)) for s in sc.specs)
+    return replace(sc, specs=specs)
+
+
+def cases(count: int):
+    """``(name, kind, dataset, system given to the methods, truth cost, noise level)`` for ``count`` seeds."""
+    out = []
+    builtin = ["f16-nondiagonal", "f16-nondiagonal-expert-utility", "cartpole-unstable", "two-mass-mimo",
+               "dc-servo-200hz", "two-mass-100hz"]
+    for name in builtin:
+        sc = get_scenario(name)
+        out.append((name, "clean", sc.dataset(), sc.system, sc.cost, 0.0))
+    seed = 0
+    while len(out) < count:
+        n = 2 + seed % 5
+        m = 1 + seed % 2
+        digital = seed % 7 == 3
+        sc = random_scenario(n, m, seed, digital=digital, duration=8.0)
+        K = sc.truth()["K"]
+        kind = ("clean", "noise", "noise", "noise", "nonoptimal", "saturated", "delay", "wrong-system",
+                "expert-only-utility", "weak-probe", "irregular", "no-utility")[seed % 12]
+        # an open family seen through noise: every other no-utility / expert-only case is noisy
+        sigma = (1e-4, 1e-3, 1e-2)[(seed // 24) % 3] if kind in ("no-utility", "expert-only-utility") and (
+            seed // 12) % 2 else 0.0
+        system = sc.system
+        if kind == "clean":
+            ds = sc.dataset(seed)
+        elif kind == "noise":
+            sigma = (1e-4, 1e-3, 1e-2)[(seed // 12) % 3]
+            ds = sc.dataset(seed, noise=sigma)
+        elif kind == "nonoptimal":
+            rng = np.random.default_rng(seed)
+            bad = K * (1 + 0.3 * rng.standard_normal(K.shape))
+            ds = Dataset([simulate_trajectory(sc.system, sc.cost, s.x0, np.arange(0, s.duration + s.dt / 2, s.dt),
+                                              s.probe, name=s.name, gain=bad) for s in sc.specs], sc.system)
+        elif kind in ("saturated", "delay"):
+            if digital:
+                kind, ds = "clean", sc.dataset(seed)
+            else:
+                ds = _nonlinear_dataset(sc, kind, seed)
+        elif kind == "wrong-system":
+            ds = sc.dataset(seed)
+            system = LinearSystem(sc.system.A * 1.5, sc.system.B, sc.system.dt)
+            ds = Dataset(list(ds), None)
+        elif kind == "expert-only-utility":
+            from dataclasses import replace
+
+            ds = replace(sc, utility="expert").dataset(seed, noise=sigma)
+        elif kind == "weak-probe":
+            sigma = 1e-2
+            ds = _weak_probe(sc, 0.03).dataset(seed, noise=sigma)
+        elif kind == "irregular":
+            if digital:
+                kind, ds = "clean", sc.dataset(seed)
+            else:
+                ds = _irregular_dataset(sc, seed)
+        else:
+            ds = Dataset([Trajectory(t.t, t.X, t.U, t.V, None, t.name) for t in sc.dataset(seed, noise=sigma)],
+                         sc.system)
+        out.append((sc.name, kind, ds, system, sc.cost, sigma))
+        seed += 1
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# one run
+# --------------------------------------------------------------------------------------------
+
+MISSPECIFIED = ("nonoptimal", "saturated", "delay", "wrong-system")
+
+
+def classify(case, method):
+    name, kind, ds, system, cost, sigma = case
+    start = time.perf_counter()
+    try:
+        r = ioc.fit(ds, method, system=system)
+    except ioc.IOCError as exc:
+        return {"case": name, "kind": kind, "method": method, "outcome": "refused", "error": None,
+                "exit": exc.exit_code, "why": str(exc)[:160], "seconds": time.perf_counter() - start}
+    except Exception as exc:  # a crash is a defect to report, not a reason to stop the sweep
+        return {"case": name, "kind": kind, "method": method, "outcome": "crash", "error": None, "exit": 1,
+                "why": f"{type(exc).__name__}: {exc}"[:160], "seconds": time.perf_counter() - start}
+    c = np.trace(r.R) / np.trace(cost.R)
+    err = max(np.linalg.norm(r.S / c - cost.S) / np.linalg.norm(cost.S),
+              np.linalg.norm(r.R / c - cost.R) / np.linalg.norm(cost.R))
+    flagged = (not r.converged) or bool(r.warnings)
+    limit = 1e-3 if sigma == 0 else 0.05
+    right = err <= limit and kind not in MISSPECIFIED
+    if flagged:
+        outcome = "false alarm" if (kind == "clean" and right) else "flagged"
+    else:
+        outcome = "right" if right else "silent wrong"
+    cert = r.certificate.to_dict() if r.certificate is not None else None
+    return {"case": name, "kind": kind, "method": method, "outcome": outcome, "error": float(err), "exit": 0,
+            "why": r.warnings[0][:160] if r.warnings else "", "certificate": cert,
+            "seconds": time.perf_counter() - start}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", type=int, default=150)
+    ap.add_argument("--methods", default=",".join(METHODS))
+    ap.add_argument("--out", default="results/silent_wrong")
+    ap.add_argument("--jobs", type=int, default=1)
+    args = ap.parse_args(argv)
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    all_cases = cases(args.cases)
+    work = [(c, m) for c in all_cases for m in methods]
+    print(f"{len(all_cases)} cases × {len(methods)} methods = {len(work)} runs", file=sys.stderr)
+    if args.jobs > 1:
+        from joblib import Parallel, delayed
+
+        rows = Parallel(n_jobs=args.jobs, batch_size=4)(delayed(classify)(c, m) for c, m in work)
+    else:
+        rows = []
+        for i, (c, m) in enumerate(work):
+            rows.append(classify(c, m))
+            if (i + 1) % 25 == 0:
+                print(f"  {i + 1}/{len(work)}", file=sys.stderr)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "runs.json").write_text(json.dumps(rows, indent=1))
+    outcomes = ("right", "flagged", "refused", "silent wrong", "false alarm", "crash")
+    lines = [f"| method | runs | {' | '.join(outcomes)} |", "|---" * (len(outcomes) + 2) + "|"]
+    for m in methods:
+        mine = [r for r in rows if r["method"] == m]
+        lines.append(f"| {m} | {len(mine)} | " + " | ".join(str(sum(r["outcome"] == o for r in mine))
+                                                          for o in outcomes) + " |")
+    table = "\n".join(lines)
+    (out / "table.md").write_text(table + "\n")
+    print(table)
+    bad = [r for r in rows if r["outcome"] in ("silent wrong", "false alarm", "crash")]
+    for r in bad:
+        err = "-" if r["error"] is None else f"{r['error']:.2e}"
+        print(f"{r['outcome']:12s} {r['method']:12s} {r['kind']:20s} {r['case']:24s} err {err} "
+              f"{r['why'][:100]} cert {r.get('certificate')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
