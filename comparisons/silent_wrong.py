@@ -57,7 +57,7 @@ def _rk4_policy(system, x0, t, probe, policy, substeps=4):
         for s in range(substeps):
             tt = t[k] + s * h
 
-            def f(x, tau):
+            def f(x, tau, base=base):
                 v = probe(np.array([tau]), m)[0] if probe is not None else 0.0
                 return system.A @ x + system.B @ (base + v)
             k1 = f(x, tt)
@@ -79,12 +79,12 @@ def _nonlinear_dataset(sc, kind, seed):
         if kind == "saturated":
             umax = 0.4 * np.abs(K @ x0).max()
 
-            def policy(k, X):
+            def policy(k, X, umax=umax):
                 return np.clip(-K @ X[k], -umax, umax)
         else:  # a 0.1 s delay
             lag = int(round(0.1 / spec.dt))
 
-            def policy(k, X):
+            def policy(k, X, lag=lag):
                 return -K @ X[max(k - lag, 0)]
         X, U, V = _rk4_policy(sc.system, x0, t, spec.probe, policy)
         trajs.append(Trajectory(t, X, U, V, sc.cost.stage_cost(X, U), name=spec.name))

@@ -111,7 +111,7 @@ class Problem:
 
         return self._cached(("gain", est), make)
 
-    def with_statistics(self, stats) -> "Problem":
+    def with_statistics(self, stats) -> Problem:
         """The same problem seen through other statistics (a perturbed or resampled set)."""
         return Problem(self.method, self.dataset, self.system, self.options, self.scaling, None,
                        {("statistics", self.window): stats})
