@@ -339,17 +339,7 @@ def certify(problem, result, spec) -> Certificate:
                          "expert gain only")
         elif ref is not spec:
             notes.append(f"the fit was repeated with the reference method {ref.name!r}")
-        kinds = ["noise"] + (["quadrature"] if np.any(stats.windows_quad) else [])
-        for kind in kinds:
-            st = stats.perturbed(kind)
-            if problem.options.get("gain") is not None:
-                Kp = K_hat
-            else:
-                from .gain import gain_from_factor
-
-                Kp = gain_from_factor(st.gain.total, n, st.samples, "ls") if kind == "noise" else K_hat
-                if kind == "noise" and (problem.options.get("gain_estimator") or "ls") != "ls":
-                    Kp = K_hat + (Kp - gain_from_factor(stats.gain.total, n, stats.samples, "ls"))
+        for kind, st, Kp in problem.perturbations():
             SR = _refit(problem, ref, ref_opts, st) if ref is not None else None
             if SR is None and ref is not None:
                 notes.append(f"the {kind}-perturbed fit was refused; its cost change is left out")

@@ -49,8 +49,14 @@ class RankReport:
     def as_dict(self) -> dict:
         return {"rank": self.rank, "needed": self.needed, "condition": self.condition}
 
-    def warning(self, method: str, limit: float | None = None) -> str | None:
-        """A warning when the regressor has full rank but is near-singular (condition > ``limit``)."""
+    def warning(self, method: str, limit: float | None = None, data_error: float | None = None) -> str | None:
+        """A warning when the regressor has full rank but is near-singular (condition > ``limit``).
+
+        ``data_error``: the data's relative error (noise and quadrature, ``Problem.relative_noise``);
+        the limit is then the condition at which that error could move the answer by 1 %.
+        """
+        if data_error is not None:
+            limit = 0.01 / max(data_error, np.finfo(float).eps)
         limit = CONDITION_WARN if limit is None else limit
         if not self.ok or not np.isfinite(self.condition) or self.condition <= limit:
             return None
@@ -58,21 +64,28 @@ class RankReport:
                 "may be inaccurate by up to that factor times the data error — use a larger or richer probe")
 
 
-def numerical_rank(M: np.ndarray, rtol: float = RANK_RTOL, scales=None):
+def numerical_rank(M: np.ndarray, rtol: float = RANK_RTOL, scales=None, perturbations=None):
     """Rank of ``M`` after dividing each column by its scale: ``(rank, singular values, condition)``.
 
     Column scaling makes the tolerance independent of the units of each unknown. ``scales``
     defaults to the column norms; pass the size a column *would* have without cancellation
     (see :func:`feature_block_scales`) so that a column that cancels to rounding level counts
     as missing rather than being blown up to unit norm.
+
+    ``perturbations`` (matrices with the columns of ``M``): what the data's noise and quadrature
+    error do to it. A direction then counts only where its singular value exceeds
+    ``NOISE_MULTIPLE`` times what they put along it (docs/design.md §4.5): noise cannot lift an
+    open direction into a determined one.
     """
+    from .linalg import determined_count
+
     M = np.asarray(M, float)
     norms = np.linalg.norm(M, axis=0) if scales is None else np.asarray(scales, float).copy()
     norms[norms == 0] = 1.0
-    sv = np.linalg.svd(M / norms, compute_uv=False)
+    _, sv, Vt = np.linalg.svd(M / norms, full_matrices=False)
     if sv.size == 0 or sv[0] == 0:
         return 0, sv, float("inf")
-    rank = int(np.sum(sv > rtol * sv[0]))
+    rank = determined_count(sv, Vt, rtol, perturbations, None, 1.0 / norms)
     cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
     return rank, sv, cond
 
@@ -224,18 +237,18 @@ class IdentifiabilityReport:
         return "\n".join(lines)
 
 
-def utility_rank(Ru, needed: int, rtol: float = DATA_RTOL) -> RankReport:
+def utility_rank(Ru, needed: int, rtol: float = DATA_RTOL, noise=None) -> RankReport:
     """Rank of the utility regressor ``[vech-features of xx', uu']`` against ``n(n+1)/2 + m(m+1)/2``.
 
     ``Ru``: the triangular factor of ``[Fx, Fu, -ξ]`` (None or empty when no utility is measured).
     """
     if Ru is None or Ru.shape[0] == 0:
         return RankReport("utility regressor", 0, needed, np.zeros(0), float("inf"))
-    rank, sv, cond = numerical_rank(Ru[:, :-1], rtol=rtol)
+    rank, sv, cond = numerical_rank(Ru[:, :-1], rtol=rtol, perturbations=None if noise is None else [noise[:, :-1]])
     return RankReport("utility regressor", rank, needed, sv, cond)
 
 
-def fixed_point_rank(reduced_moments, K, rtol: float = DATA_RTOL) -> RankReport:
+def fixed_point_rank(reduced_moments, K, rtol: float = DATA_RTOL, perturbations=None) -> RankReport:
     """Rank of the one-shot fixed-point regressor (DESIGN §3.2) against ``n(n+1)/2 + nm``.
 
     Its null space always contains the ``(n-m)(n-m+1)/2 + m`` directions the optimality
@@ -246,7 +259,8 @@ def fixed_point_rank(reduced_moments, K, rtol: float = DATA_RTOL) -> RankReport:
     discrete = is_discrete_features(reduced_moments.shape[1], n, m)
     C = fixed_point_system(K, discrete)
     rank, sv, cond = numerical_rank(reduced_moments @ C, rtol=rtol,
-                                    scales=feature_block_scales(reduced_moments, C, n, m))
+                                    scales=feature_block_scales(reduced_moments, C, n, m),
+                                    perturbations=None if perturbations is None else [D @ C for D in perturbations])
     return RankReport("fixed-point regressor", rank, vech_size(n) + n * m + (vech_size(m) if discrete else 0), sv,
                       cond)
 

@@ -100,7 +100,21 @@ def qr_reduce(blocks, out_cols=None):
         if out_cols is None:
             raise ValueError("no rows to reduce")
         return np.zeros((0, out_cols))
-    return Rf
+    return canonical_factor(Rf)
+
+
+def canonical_factor(Rf: np.ndarray) -> np.ndarray:
+    """The triangular factor with a non-negative diagonal (unique for full column rank).
+
+    Householder QR fixes each row only up to its sign; with the signs fixed, the factors of two
+    nearby row sets are nearby matrices, so their difference measures how the rows moved.
+    """
+    k = min(Rf.shape)
+    d = np.sign(np.diagonal(Rf)[:k])
+    d[d == 0] = 1.0
+    out = Rf.copy()
+    out[:k] *= d[:, None]
+    return out
 
 
 def eig_floor(M, floor=0.0):
@@ -196,8 +210,54 @@ class NullSpace:
     residual: float
 
 
+def perturbation_sizes(perturbations, V, row_scale=None, col_scale=None) -> np.ndarray:
+    """``‖D v_i‖`` summed in squares over ``perturbations`` for every column ``v_i`` of ``V``.
+
+    ``V`` holds directions in the scaled coordinates (``M·diag(col_scale)``, rows times
+    ``row_scale``); each perturbation has the columns of the matrix it perturbs, and the row
+    scaling applies to those with its rows (a triangular factor of the perturbation rows gives
+    the same sizes as the rows themselves, so fewer rows are fine).
+    """
+    total = np.zeros(V.shape[1])
+    for D in perturbations or ():
+        D = np.asarray(D, float)
+        if D.size == 0:
+            continue
+        if row_scale is not None and D.shape[0] == np.size(row_scale):
+            D = D * np.asarray(row_scale)[:, None]
+        if col_scale is not None:
+            D = D * np.asarray(col_scale)[None, :]
+        total += np.sum((D @ V) ** 2, axis=0)
+    return np.sqrt(total)
+
+
+def determined_count(sv, Vt, rtol, perturbations=None, row_scale=None, col_scale=None) -> int:
+    """How many singular directions the data determine: above rounding and above their noise.
+
+    Without perturbations: ``s_i > rtol·s_0``. With them, direction ``i`` counts when
+    ``s_i > NOISE_MULTIPLE·‖D v_i‖`` — the signal along it exceeds what the data's noise and
+    quadrature error (``D``) put there — and is above rounding.
+    """
+    if sv.size == 0 or sv[0] == 0:
+        return 0
+    if not perturbations:
+        return int(np.sum(sv > rtol * sv[0]))
+    # with the data's own error known, the fixed tolerance gives way to rounding (the SVD's own
+    # accuracy, eps times the size) and to the noise along each direction
+    V = Vt[:sv.size].T
+    floor = 1e2 * np.finfo(float).eps * max(len(V), 1) * sv[0]
+    return int(np.sum((sv > floor) & (sv > NOISE_MULTIPLE * perturbation_sizes(perturbations, V, row_scale,
+                                                                                  col_scale))))
+
+
+#: A direction counts as determined when its singular value exceeds this multiple of what the
+#: data's noise and quadrature error put along it: beyond it the data constrain the direction at
+#: all (relative error below one); how precisely is the certificate's precision statement.
+NOISE_MULTIPLE = 1.0
+
+
 def solve_with_nullspace(M, b=None, rtol: float = 1e-9, refine: int = 2, groups=None,
-                         col_scales=None) -> NullSpace:
+                         col_scales=None, perturbations=None) -> NullSpace:
     """Solve ``M θ ≈ b`` exactly where consistent and return the directions the equations leave open.
 
     Rows and columns are Ruiz-equilibrated first (scale-aware tolerance: a singular value
@@ -206,6 +266,10 @@ def solve_with_nullspace(M, b=None, rtol: float = 1e-9, refine: int = 2, groups=
     slices equilibrated jointly (see :func:`equilibrate`). ``col_scales`` replaces the
     equilibration by dividing each column by the given scale and keeps the rows as they are,
     so that an inconsistent (data) system keeps its own least-squares weighting.
+    ``perturbations``: what the data's noise and quadrature error do to ``M`` (matrices with its
+    columns); a direction counts only where its singular value exceeds ``NOISE_MULTIPLE`` times
+    what they put along it (:func:`determined_count`), so noise cannot make an open direction
+    look determined.
     """
     M = np.asarray(M, float)
     b = np.zeros(M.shape[0]) if b is None else np.asarray(b, float)
@@ -217,10 +281,7 @@ def solve_with_nullspace(M, b=None, rtol: float = 1e-9, refine: int = 2, groups=
     Ms = M * r[:, None] * c[None, :]
     bs = b * r
     U, sv, Vt = np.linalg.svd(Ms, full_matrices=Ms.shape[0] < Ms.shape[1])  # Vt is square either way
-    if sv.size == 0 or sv[0] == 0:
-        rank = 0
-    else:
-        rank = int(np.sum(sv > rtol * sv[0]))
+    rank = determined_count(sv, Vt, rtol, perturbations, r, c)
     Ur, Vr, sr = U[:, :rank], Vt[:rank].T, sv[:rank]
 
     def lsq(rhs):

@@ -167,12 +167,14 @@ def model_based_map(system, K, utility=None, extra_rows=None) -> ModelBasedMap:
     return ModelBasedMap(np.vstack(blocks), np.concatenate(rhs), bal, groups)
 
 
-def solve_model_based(mbm: ModelBasedMap, n: int, m: int, rtol: float) -> NullSpace:
+def solve_model_based(mbm: ModelBasedMap, n: int, m: int, rtol: float, perturbations=None) -> NullSpace:
     """:func:`ioc.linalg.solve_with_nullspace` for a :func:`model_based_map` system, with ``S`` eliminated.
 
     (E2) only defines ``S`` (its ``S`` coefficient is the identity): substituting it exactly
     leaves a system in ``(P, R)`` alone (half the unknowns, a quarter of the SVD's work), whose
     solution and null space are mapped back to ``θ = [vech P, vech S, vech R]``.
+    ``perturbations``: changes of ``mbm.M`` under the data's noise (see
+    :func:`ioc.linalg.solve_with_nullspace`), transformed the same way.
     """
     M, b = mbm.M, mbm.b
     pn, pm = vech_size(n), vech_size(m)
@@ -186,7 +188,8 @@ def solve_model_based(mbm: ModelBasedMap, n: int, m: int, rtol: float) -> NullSp
     T[2 * pn:, pn:] = np.eye(pm)
     keep = np.r_[0:m * n, m * n + pn:M.shape[0]]
     shifted = [slice(g.start - pn, g.stop - pn) for g in mbm.groups]
-    red = solve_with_nullspace(M[keep] @ T, b[keep], rtol=rtol, groups=shifted)
+    dM = None if perturbations is None else [D[keep] @ T for D in perturbations]
+    red = solve_with_nullspace(M[keep] @ T, b[keep], rtol=rtol, groups=shifted, perturbations=dM)
     return NullSpace(T @ red.theta, T @ red.basis, red.rank + pn, red.dimension, red.singular_values, red.residual)
 
 

@@ -122,6 +122,33 @@ class Problem:
                                                  None, self._cache)
         return spec.solve(p)
 
+    def perturbations(self) -> list:
+        """``[(kind, statistics, K̂)]``: the data as their noise and their quadrature error perturb them.
+
+        ``"noise"``: the statistics recomputed with fresh noise of the estimated level (and the
+        gain estimated from them); ``"quadrature"`` (continuous time, when estimated): the window
+        rows with their estimated quadrature error removed. Empty without data.
+        """
+        def make():
+            if self.dataset is None:
+                return []
+            from .gain import gain_from_factor
+
+            st = self.statistics()
+            K = self.gain()
+            out = []
+            for kind in ["noise"] + (["quadrature"] if np.any(st.windows_quad) else []):
+                ps = st.perturbed(kind)
+                Kp = K
+                if kind == "noise" and self.options.get("gain") is None:
+                    # the estimator's change under the noise (plain least squares for its size)
+                    Kp = K + (gain_from_factor(ps.gain.total, self.n, ps.samples, "ls")
+                              - gain_from_factor(st.gain.total, self.n, st.samples, "ls"))
+                out.append((kind, ps, Kp))
+            return out
+
+        return self._cached("perturbations", make)
+
     def relative_noise(self) -> dict:
         """Relative size of what the data's noise and quadrature error do to each statistic.
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import InputError
-from .linalg import qr_reduce, vech_size
+from .linalg import canonical_factor, qr_reduce, vech_size
 from .model import MIN_WINDOW, Dataset
 from .moments import _CHUNK, alternative_rule, check_utility, choose_rule, sample_rows, segment_features
 
@@ -46,7 +46,7 @@ def _qr(M: np.ndarray, cols: int) -> np.ndarray:
     """Upper-triangular factor of the rows ``M`` (``min(rows, cols) × cols``)."""
     if M.shape[0] == 0:
         return np.zeros((0, cols))
-    return np.linalg.qr(M, mode="r")
+    return canonical_factor(np.linalg.qr(M, mode="r"))
 
 
 @dataclass

@@ -30,21 +30,29 @@ def test_other_units_give_the_correspondingly_scaled_cost(method, cx):
     assert ioc.gain_error(res.K, sc.truth()["K"] / cx) <= 1e-6
 
 
-def _weak_probe(amplitude):
+def _weak_probe(amplitude, noise=0.0):
     sc = ioc.get_scenario("f16-nondiagonal-expert-utility")
     specs = list(sc.specs)
     p = specs[1].probe
     specs[1] = dataclasses.replace(specs[1], probe=SinusoidProbe(p.frequencies, np.asarray(p.amplitudes) * amplitude,
                                                                  p.seed))
-    return dataclasses.replace(sc, specs=tuple(specs)).dataset()
+    return dataclasses.replace(sc, specs=tuple(specs)).dataset(noise=noise)
 
 
-def test_near_singular_regressor_warns_with_its_condition_number():
+def test_weak_probe_warns_only_when_the_data_error_makes_it_matter():
+    # noise-free: a 1e-4 probe gives a condition above 1e6, but the data's own error (quadrature,
+    # ~1e-10 relative) times it is far below 1 %: the answer is accurate, and no warning is given
+    sc = ioc.get_scenario("f16-nondiagonal")
     res = ioc.fit(_weak_probe(1e-4), "oneshot")
-    assert any("near-singular (condition number" in w for w in res.warnings), res.warnings
     assert res.diagnostics["persistent_excitation"]["condition"] > 1e6
-    clean = ioc.fit(_weak_probe(1.0), "oneshot")
-    assert not any("near-singular" in w for w in clean.warnings)
+    assert relative_error(res.S, sc.cost.S) < 1e-5 and not any("near-singular" in w for w in res.warnings)
+    # with 1 % noise the same weak probe cannot support the answer: refused, or returned with a warning
+    noisy = _weak_probe(1e-2, noise=0.01)
+    try:
+        res = ioc.fit(noisy, "oneshot")
+    except ioc.NotIdentifiableError:
+        return
+    assert res.warnings and (not res.converged or any("near-singular" in w or "roughly" in w for w in res.warnings))
 
 
 def test_vanishing_probe_is_refused_not_answered():

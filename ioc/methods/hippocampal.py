@@ -488,7 +488,8 @@ def _solve(problem) -> IOCResult:
             break
 
     loop_seconds = time.perf_counter() - t_loop
-    warnings = [w for w in (pe.warning(NAME),) if w]
+    data_error = sum(problem.relative_noise()[k] for k in ("windows", "quadrature"))
+    warnings = [w for w in (pe.warning(NAME, data_error=data_error),) if w]
     n_run = len(hist["S"])
     keep = best["episode"] if stop_reason == "drift" else n_run
     history = {k: np.array(v[:keep]) for k, v in hist.items()}

@@ -113,6 +113,12 @@ def _theta_value(var, discrete):
     return np.concatenate(parts)
 
 
+def _data_error(problem) -> float:
+    """Relative error of the window rows (noise and quadrature): scales the conditioning warnings."""
+    noise = problem.relative_noise()
+    return max(noise["windows"] + noise["quadrature"], np.finfo(float).eps)
+
+
 def _solve(problem) -> IOCResult:
     """Model-free one-shot IOC: one least-squares solve at the paper's fixed point (docs/design.md §3.2).
 
@@ -140,10 +146,28 @@ def _solve(problem) -> IOCResult:
     Ru = problem.reduced_utility()
     moments_seconds = time.perf_counter() - t_m
     pe = check_persistent_excitation(st.has_probe, Rf, K_hat, "oneshot")
-    warnings += [w for w in (pe.warning("oneshot"),) if w]
-    fp = fixed_point_rank(Rf, K_hat, rtol=rtol)
+    warnings += [w for w in (pe.warning("oneshot", data_error=_data_error(problem)),) if w]
+    perturbed = problem.perturbations()
+    fp = fixed_point_rank(Rf, K_hat, rtol=rtol, perturbations=[st.windows_noise, st.windows_quad])
     has_utility = Ru is not None
     problem.progress(1, 3, "least squares")
+
+    def noise_of(weight):
+        """What the data's noise and quadrature error do to the system at this weight (the rank's floor).
+
+        Row blocks with the system's columns: the windows' noise and quadrature-error rows (their
+        factors have the rows' singular values), the change of ``K̂`` under the noise, and the
+        utility rows' noise, each scaled as its block of the system.
+        """
+        C = fixed_point_system(K_hat, discrete)
+        p = C.shape[1]
+        out = [st.windows_noise @ C / wn, st.windows_quad @ C / wn]
+        out += [Rf @ (fixed_point_system(Kp, discrete) - C) / wn for kind, _, Kp in perturbed if kind == "noise"]
+        if has_utility and st.utility_noise.size:
+            Du = np.zeros((st.utility_noise.shape[0], p))
+            Du[:, vech_size(n):2 * vech_size(n) + vech_size(m)] = st.utility_noise[:, :-1] * (weight / un)
+            out.append(Du)
+        return out
 
     # (1)–(2) as one scaled least-squares system and its null space (blocks scaled to unit size;
     # a numeric utility_weight is relative to plain stacking of the two blocks).
@@ -152,7 +176,8 @@ def _solve(problem) -> IOCResult:
     if utility_weight != "auto" and has_utility:
         weight = float(utility_weight) * un / wn
         M, b, col_scales, _ = fixed_point_utility_system(Rf, Ru, K_hat, weight)
-    rank, sv, _ = numerical_rank(M, rtol=rtol, scales=col_scales)
+    dM = noise_of(weight)
+    rank, sv, _ = numerical_rank(M, rtol=rtol, scales=col_scales, perturbations=dM)
     structural = undetermined_from_gain(n, m) + 1  # directions (1) can never fix
     if has_utility:
         open_dirs = M.shape[1] - rank
@@ -176,7 +201,7 @@ def _solve(problem) -> IOCResult:
             f"({what}); measure the utility, or pass normalize='trace', 'priess' or 'fixed' to return one member",
             dimension=int(family))
 
-    lin = solve_with_nullspace(M, b, rtol=rtol, col_scales=col_scales)
+    lin = solve_with_nullspace(M, b, rtol=rtol, col_scales=col_scales, perturbations=dM)
     if has_utility and lin.dimension == 0 and utility_weight == "auto":
         # Two-step weighting by each block's residual level (per original row).
         pw = Rf.shape[0]
@@ -186,11 +211,17 @@ def _solve(problem) -> IOCResult:
         factor = float(np.clip(sw / su, 1e-6, 1e6)) if su > 0 else 1e6
         weight = factor
         M, b, col_scales, _ = fixed_point_utility_system(Rf, Ru, K_hat, weight)
-        lin = solve_with_nullspace(M, b, rtol=rtol, col_scales=col_scales)
+        dM = noise_of(weight)  # the same decision after the reweighting, against its own noise
+        lin = solve_with_nullspace(M, b, rtol=rtol, col_scales=col_scales, perturbations=dM)
+        if lin.dimension:
+            raise NotIdentifiableError(
+                f"oneshot: not identifiable: after weighting the utility rows against the window equations, "
+                f"the noise of the data leaves {lin.dimension} of {M.shape[1]} directions undetermined; measure the "
+                "utility on more (or better-excited) samples, or lower the noise", dimension=int(lin.dimension))
     diagnostics["utility_weight"] = weight * wn / un if has_utility else None  # relative to plain stacking
-    rank_w, sv_w, _ = numerical_rank(M, rtol=rtol, scales=col_scales)
+    rank_w, sv_w, _ = numerical_rank(M, rtol=rtol, scales=col_scales, perturbations=dM)
     diagnostics["condition"], note = conditioning_warning("oneshot", "least-squares system (windows and utility)",
-                                                          sv_w, rank_w)
+                                                          sv_w, rank_w, limit=0.01 / _data_error(problem))
     if note:
         warnings.append(note)
     used, status, solver_name, solve_seconds = None, "optimal", "lstsq", 0.0

@@ -186,7 +186,17 @@ def _solve(problem) -> IOCResult:
     mbm = model_based_map(system, K_hat, Ru, extra)
     bal = mbm.scaling
     cs = bal.theta_factor()
-    lin = solve_model_based(mbm, n, m, rtol=MODEL_RTOL)
+    # what the noise of K̂ and ξ does to the map: no direction counts as determined below it
+    dM = [model_based_map(system, Kp, Ru, extra).M - mbm.M for kind, _, Kp in problem.perturbations()
+          if kind == "noise"]
+    if has_utility and mbm.groups and problem.statistics().utility_noise.size:
+        Un = problem.statistics().utility_noise
+        D = np.zeros_like(mbm.M)
+        g = mbm.groups[0]
+        k = min(Un.shape[0], g.stop - g.start)
+        D[g.start:g.start + k, vech_size(n):] = Un[:k, :-1] * mbm.scaling.theta_factor()[None, vech_size(n):]
+        dM.append(D)
+    lin = solve_model_based(mbm, n, m, rtol=MODEL_RTOL, perturbations=dM)
     from_gain = model_based_nullity(system, K_hat, rtol=MODEL_RTOL) - 1
     family = lin.dimension if scale_fixed else lin.dimension - 1
     # consistent: the equations hold to rounding plus what the noise of K̂ and ξ explains

@@ -42,7 +42,7 @@ def _solve(problem) -> IOCResult:
         raise NotIdentifiableError("utility-ls: not identifiable: no utility ξ is measured in the data "
                                    f"(the regression has {needed} unknowns and no equations)", dimension=needed)
     Ru = problem.reduced_utility()  # one QR of [Fx, Fu, -ξ], for the rank and the solve
-    report = utility_rank(Ru, needed, rtol=rtol)
+    report = utility_rank(Ru, needed, rtol=rtol, noise=st.utility_noise)
     if st.exploratory_utility == 0:
         rank = min(report.rank, pn)
         raise NotIdentifiableError(
