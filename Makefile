@@ -1,10 +1,11 @@
-# make demo | make test | make bench — each creates .venv once and installs the package into it.
+# make demo | make test | make bench | make docs — each creates .venv once and installs the package into it.
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+DOCSTAMP := $(VENV)/.installed-docs
 
-.PHONY: demo test bench lint clean
+.PHONY: demo test bench lint docs clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -26,8 +27,17 @@ lint: $(STAMP)
 test: $(STAMP) lint
 	$(BIN)/python -m pytest -q
 
+# The documentation tools (the "docs" extra), once; then the HTML site, warnings as errors.
+$(DOCSTAMP): pyproject.toml $(STAMP)
+	$(BIN)/python -m pip install --quiet -e ".[docs]"
+	touch $(DOCSTAMP)
+
+docs: $(DOCSTAMP)
+	$(BIN)/python -m sphinx -b html -W --keep-going -q docs docs/_build/html
+	@echo "documentation written to docs/_build/html/index.html"
+
 bench: $(STAMP)
 	$(BIN)/python comparisons/bench.py --out results/bench
 
 clean:
-	rm -rf $(VENV) report .pytest_cache
+	rm -rf $(VENV) report .pytest_cache docs/_build docs/_generated

@@ -146,7 +146,7 @@ class LinearSystem:
         return self.B.shape[1]
 
     def is_stabilizable(self, tol=1e-9) -> bool:
-        """PBH test on the unstable eigenvalues of ``A`` (closed right half-plane, or |λ| ≥ 1)."""
+        """PBH test on the unstable eigenvalues of ``A`` (closed right half-plane, or ``|λ| ≥ 1``)."""
         for lam in np.linalg.eigvals(self.A):
             unstable = abs(lam) >= 1 - tol if self.is_discrete else lam.real >= -tol
             if unstable:
