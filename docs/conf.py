@@ -68,8 +68,7 @@ def _run_examples(app):
         [str(ROOT)] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else [])))
     for script, args in EXAMPLES.items():
         stem = Path(script).stem
-        proc = subprocess.run([sys.executable, str(ROOT / "examples" / script),
-                               *[str(out / a) for a in args]],
+        proc = subprocess.run([sys.executable, str(ROOT / "examples" / script), *args],
                               capture_output=True, text=True, cwd=out, env=env, timeout=600)
         if proc.returncode != 0:
             raise RuntimeError(f"examples/{script} failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")

@@ -96,3 +96,25 @@ def test_example_method_in_compare_and_on_the_command_line(ridge_method, tmp_pat
     out = json.loads((tmp_path / "r.json").read_text())
     assert out["method"] == "utility-ridge"
     assert np.allclose(out["S"], sc.cost.S, rtol=1e-6, atol=1e-6)
+
+
+# ---- the Python blocks of the guide pages run as written ------------------------------------------
+
+GUIDES = ("index.md", "getting-started.md", "which-method.md")
+_BLOCKS = [(page, i) for page in GUIDES
+           for i, _ in enumerate(_python_blocks((DESIGN.parent / page).read_text()))]
+
+
+def test_every_guide_has_python_blocks():
+    for page in GUIDES:
+        assert any(p == page for p, _ in _BLOCKS), page
+
+
+@pytest.mark.parametrize(("page", "index"), _BLOCKS, ids=[f"{p}-{i}" for p, i in _BLOCKS])
+def test_guide_python_block_runs(page, index, tmp_path, monkeypatch, capsys):
+    code = _python_blocks((DESIGN.parent / page).read_text())[index]
+    if "import pandas" in code:
+        pytest.importorskip("pandas")
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code, f"docs/{page}:python-block-{index}", "exec"), {"__name__": "__docs__"})
+    assert capsys.readouterr().out
