@@ -98,6 +98,28 @@ def test_example_method_in_compare_and_on_the_command_line(ridge_method, tmp_pat
     assert np.allclose(out["S"], sc.cost.S, rtol=1e-6, atol=1e-6)
 
 
+# ---- every "§x" the code cites exists in docs/design.md --------------------------------------------
+
+ROOT = DESIGN.parent.parent
+_CITE = re.compile(r"(?:DESIGN|design\.md) §(\d+(?:\.\d+)*)")
+
+
+def design_sections() -> set:
+    heads = re.findall(r"^#{2,4} (\d+(?:\.\d+)*)\.? ", DESIGN.read_text(), flags=re.M)
+    return set(heads)
+
+
+def test_every_cited_section_exists():
+    cited = {}
+    for folder in ("ioc", "comparisons", "examples", "tests"):
+        for path in (ROOT / folder).rglob("*.py"):
+            for number in _CITE.findall(path.read_text(encoding="utf-8")):
+                cited.setdefault(number, []).append(str(path.relative_to(ROOT)))
+    assert cited
+    missing = {k: v for k, v in cited.items() if k not in design_sections()}
+    assert not missing, f"sections cited but absent from docs/design.md: {missing}"
+
+
 # ---- the Python blocks of the guide pages run as written ------------------------------------------
 
 GUIDES = ("index.md", "getting-started.md", "which-method.md")
