@@ -17,6 +17,7 @@ from cases import noise_case
 from common import markdown_table, out_dir, quartiles, sweep_parser
 
 from ioc.methods import method_names
+from ioc.outputs import atomic_path, atomic_write_text
 from ioc.sweep import case_id, load_results, run_cases
 
 DEFAULT_METHODS = "oneshot,sdp,hippocampal,trajectory,utility-ls"
@@ -60,11 +61,22 @@ def plot(summary, path):
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize="small")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
 
 
 def main(argv=None):
+    """Run the sweep; Ctrl-C ends it with exit code 130 and one line (finished cases are kept)."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        print("error: interrupted; the finished cases are kept in results.json (rerun with --resume to continue)",
+              file=sys.stderr)
+        return 130
+
+
+def _main(argv=None):
     p = sweep_parser(__doc__.splitlines()[0], "results/noise")
     p.add_argument("--scenario", default="f16-nondiagonal")
     p.add_argument("--noise", default="0,0.001,0.01,0.05", help="comma-separated relative noise levels")
@@ -100,7 +112,7 @@ def main(argv=None):
         md += ["## Cases that did not give an answer", ""]
         md += [f"- {r['id']}: {r.get('status')}: {r.get('reason') or r.get('error', '')}" for r in failed]
     md += ["", "![noise sweep](noise_sweep.png)"]
-    (out / "noise_sweep.md").write_text("\n".join(md) + "\n")
+    atomic_write_text(out / "noise_sweep.md", "\n".join(md) + "\n")
     print("\n".join(md[:6 + len(rows)]))
     print(f"wrote {out / 'noise_sweep.md'}, {out / 'noise_sweep.png'}, {out / 'results.json'}")
     return 0

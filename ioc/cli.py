@@ -12,6 +12,7 @@ take is a usage error that names the methods taking it.
 from __future__ import annotations
 
 import argparse
+import io
 import os
 import sys
 import warnings
@@ -37,6 +38,16 @@ def _nonnegative_float(text):
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
     if not np.isfinite(v) or v < 0:
         raise argparse.ArgumentTypeError(f"{text!r} must be a finite non-negative number")
+    return v
+
+
+def _positive_float(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not np.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive sampling period in seconds")
     return v
 
 
@@ -76,18 +87,31 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("data", metavar="DATA.csv")
     f.add_argument("--method", required=True, choices=method_names())
     _add_common(f)
-    f.add_argument("--json", metavar="OUT.json", help="write the result JSON here")
+    f.add_argument("--json", metavar="OUT.json", help="write the result JSON here (checked before the fit)")
+    _add_data_format(f)
 
     c = sub.add_parser("compare", help="run every applicable method on one dataset")
     c.add_argument("source", metavar="SCENARIO|DATA.csv")
-    c.add_argument("--truth", metavar="TRUTH.json", help="true S and R (and K) for the error columns")
+    c.add_argument("--truth", metavar="TRUTH.json",
+                   help="true S and R (and K) for the error columns; a scenario's own truth by default")
     c.add_argument("--methods", metavar="LIST", help="comma-separated subset of: " + ", ".join(method_names()))
-    c.add_argument("--out", metavar="DIR", help="write report.md, results.json and figures into DIR")
+    c.add_argument("--out", metavar="DIR", help="write report.md, results.json and figures into DIR (created if "
+                   "missing; only the files a compare writes are replaced)")
     c.add_argument("--seed", type=int, default=0, help="seed of a scenario's probe phases and noise (default 0)")
     c.add_argument("--noise", type=_nonnegative_float, default=0.0, metavar="SIGMA",
                    help="relative measurement noise added to a scenario's data (default 0)")
+    _add_data_format(c)
     _add_common(c)
     return p
+
+
+def _add_data_format(p):
+    p.add_argument("--dt", metavar="SECONDS", type=_positive_float,
+                   help="the data are discrete-time, sampled every SECONDS (a digital controller); must agree with "
+                        "the data's step and the system file's dt")
+    p.add_argument("--columns", metavar="MAP",
+                   help="rename the file's columns to ours: 't=time,x1=theta,u1=force' (our name = the file's name); "
+                        "python-control's time, x[0], u[0] are recognised as they are")
 
 
 def _add_common(p):
@@ -159,18 +183,58 @@ def _cmd_scenarios(args):
 
 
 def _cmd_simulate(args):
-    from .io import write_csv, write_json, write_system
+    from .io import write_csv, write_system
+    from .outputs import atomic_path, check_output_file, write_json_atomic
     from .scenarios import get_scenario
 
     sc = get_scenario(args.scenario)
+    outputs = _distinct_outputs([("--out", args.out), ("--system-out", args.system_out),
+                                 ("--truth-out", args.truth_out)])
+    for flag, path in outputs:
+        check_output_file(path, flag)
     ds = sc.dataset(seed=args.seed, noise=args.noise)
-    write_csv(ds, args.out)
-    if args.system_out:
-        write_system(sc.system, args.system_out)
-    if args.truth_out:
-        write_json(sc.truth(), args.truth_out)
+    with atomic_path(args.out) as tmp:
+        write_csv(ds, tmp)
+    if args.system_out is not None:
+        with atomic_path(args.system_out) as tmp:
+            write_system(sc.system, tmp)
+    if args.truth_out is not None:
+        write_json_atomic(sc.truth(), args.truth_out)
     print(f"wrote {args.out}: {len(ds)} trajectories, {ds.n_samples} samples (n={ds.n}, m={ds.m})")
     return 0
+
+
+def _distinct_outputs(pairs):
+    """The given outputs; two flags naming one file is a usage error."""
+    from pathlib import Path
+
+    given = [(flag, path) for flag, path in pairs if path is not None]
+    seen = {}
+    for flag, path in given:
+        key = Path(path).absolute() if str(path).strip() else None
+        if key is not None and key in seen:
+            raise InputError(f"{seen[key]} and {flag} name the same file {path!r}")
+        seen[key] = flag
+    return given
+
+
+def _read_data(args, path, system):
+    """The data file through the column mapping, with ``--dt`` applied."""
+    from .columns import read_csv
+
+    dataset = read_csv(path, system, columns=args.columns)
+    return _with_dt(args, dataset)
+
+
+def _with_dt(args, dataset):
+    from .model import Dataset
+
+    if args.dt is None:
+        return dataset
+    try:
+        return Dataset(dataset.trajectories, dataset.system, dict(dataset.meta), args.dt)
+    except InputError as exc:
+        raise InputError(f"--dt {args.dt:g}: {exc}") from None
 
 
 def _load_system(args):
@@ -182,25 +246,27 @@ def _load_system(args):
 
 
 def _cmd_fit(args):
-    from .io import read_csv, write_json
     from .methods import get_method
+    from .outputs import check_output_file
     from .pipeline import fit
 
     spec = get_method(args.method)
     given = _given_options(args)
     _check_applicable(given, [spec.name])
+    if args.json is not None:
+        check_output_file(args.json, "--json")
     system = _load_system(args)
     if spec.model_based and system is None:
         raise InputError(f"method {spec.name!r} is model-based and needs the system: pass --system SYS.json")
-    dataset = read_csv(args.data, system)
+    dataset = _read_data(args, args.data, system)
     callback, close = _progress_callback(args, spec.name)
     try:
         result = fit(dataset, spec.name, system, callback=callback, **given)
     finally:
         close()
-    print(result.summary())
-    if args.json:
-        write_json(result.to_dict(), args.json)
+    print(cli_wording(result.summary()))
+    if args.json is not None:
+        result.to_json(args.json)
     return 0
 
 
@@ -208,20 +274,25 @@ def _cmd_compare(args):
     from pathlib import Path
 
     from .compare import compare
-    from .io import read_csv, read_system, read_truth
+    from .io import read_system, read_truth
     from .methods import method_names
+    from .outputs import check_output_dir
     from .progress import Progress
     from .report import write_report
     from .scenarios import SCENARIOS
 
+    if args.out is not None:
+        check_output_dir(args.out, "--out")
     if args.source in SCENARIOS:
+        if args.columns:
+            raise InputError("--columns applies to a data file, not to a built-in scenario")
         sc = SCENARIOS[args.source]
-        dataset = sc.dataset(seed=args.seed, noise=args.noise)
+        dataset = _with_dt(args, sc.dataset(seed=args.seed, noise=args.noise))
         system = read_system(args.system) if args.system else sc.system
         truth = read_truth(args.truth) if args.truth else sc.truth()
     elif Path(args.source).suffix.lower() == ".csv" or Path(args.source).exists():
         system = read_system(args.system) if args.system else None
-        dataset = read_csv(args.source, system)
+        dataset = _read_data(args, args.source, system)
         truth = read_truth(args.truth) if args.truth else None
     else:
         raise InputError(f"{args.source!r} is neither a built-in scenario ({', '.join(SCENARIOS)}) nor a CSV file")
@@ -238,11 +309,54 @@ def _cmd_compare(args):
                        callback=lambda i, total, note="": bar.update(i, note))
     finally:
         bar.close()
+    for r in comp.rows:
+        r.reason = cli_wording(r.reason)
     print(comp.table())
-    if args.out:
+    if comp.truth is None and comp.succeeded:
+        print("\nrecovered costs (no --truth to compare with):")
+        print(comp.estimates())
+    if args.out is not None:
         files = write_report(comp, Path(args.out))
         print(f"report: {files[0]} ({', '.join(p.name for p in files[1:])})")
-    return 0
+    code = comp.exit_code()
+    if code:
+        print(f"error: no method gave an answer ({len(comp.rows)} refused or failed; reasons in the table"
+              + (" and the report" if args.out is not None else "") + ")", file=sys.stderr)
+    return code
+
+
+#: Library keywords that are not method options but have a flag of the same meaning.
+_KEYWORD_FLAGS = {"system": ("--system", "SYS.json"), "dt": ("--dt", None), "columns": ("--columns", None),
+                  "truth": ("--truth", "TRUTH.json")}
+
+
+def cli_wording(text: str) -> str:
+    """Library wording (``alpha='auto'``, ``system=(A, B)``) in command-line wording (``--alpha auto``).
+
+    The library speaks Python (its messages name keywords); the command line names flags.
+    Only names that are options or known keywords are rewritten.
+    """
+    import re
+
+    if not text:
+        return text
+    flags = {name: (o.flag, o.metavar) for name, (o, _) in _method_options().items()}
+    flags.update(_KEYWORD_FLAGS)
+    names = "|".join(sorted(map(re.escape, flags), key=len, reverse=True))
+    value = r"""'([^']*)'|"([^"]*)"|(\([^()]*\))|([^\s,;()]+)"""
+    pattern = re.compile(rf"(?<![\w.-])({names})=(?:{value})?")
+
+    def repl(m):
+        flag, meta = flags[m.group(1)]
+        v = next((g for g in m.group(2, 3, 5) if g is not None), None)
+        if v is None or m.group(4) is not None or v == "...":
+            v = meta or m.group(1).upper()
+        return f"{flag} {v}"
+
+    text = pattern.sub(repl, text)
+    # "--normalize trace, 'priess' or 'fixed'": the alternatives lose their quotes too
+    return re.sub(r"(--[\w-]+ [\w.]+)((?:,? (?:or )?'[\w.]+')+)",
+                  lambda m: m.group(1) + m.group(2).replace("'", ""), text)
 
 
 COMMANDS = {"scenarios": _cmd_scenarios, "simulate": _cmd_simulate, "fit": _cmd_fit, "compare": _cmd_compare}
@@ -256,13 +370,29 @@ def main(argv=None) -> int:
         # (non-finite results, failed solves) is caught and reported as an error instead.
         with warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore", RuntimeWarning)
-            return COMMANDS[args.command](args)
+            code = COMMANDS[args.command](args)
+        sys.stdout.flush()  # a full disk or a closed pipe shows here, not at interpreter exit
+        return code
+    except BrokenPipeError:
+        # The reader went away (``ioc fit … | head``): as the Python docs recommend, point stdout
+        # at devnull so the interpreter's final flush does not fail again, and exit quietly.
+        _silence_stdout()
+        return 141  # 128 + SIGPIPE, the shell's code for a process ended by a closed pipe
     except IOCError as exc:
         if os.environ.get("IOC_DEBUG"):
             raise
-        msg = " ".join(str(exc).split())
+        msg = cli_wording(" ".join(str(exc).split()))
         print(f"error: {msg}", file=sys.stderr)
         return exc.exit_code
+    except OSError as exc:
+        if os.environ.get("IOC_DEBUG"):
+            raise
+        if getattr(exc, "errno", None) is not None and _is_stdout_error(exc):
+            _silence_stdout()
+            print(f"error: cannot write the output: {exc.strerror}", file=sys.stderr)
+            return 1
+        print(f"error: {exc.strerror or exc}" + (f": {exc.filename}" if exc.filename else ""), file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         return 130
@@ -275,3 +405,20 @@ def main(argv=None) -> int:
         print(f"error: internal error ({type(exc).__name__}: {' '.join(str(exc).split())}); "
               "rerun with IOC_DEBUG=1 for a traceback", file=sys.stderr)
         return 1
+
+
+def _is_stdout_error(exc) -> bool:
+    """An OSError without a file name comes from writing stdout (a full disk, ``> /dev/full``)."""
+    return exc.filename is None
+
+
+def _silence_stdout() -> None:
+    try:
+        sys.stdout.flush()
+    except (OSError, ValueError):
+        pass
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError, io.UnsupportedOperation):  # stdout replaced (tests) or closed
+        pass

@@ -38,10 +38,15 @@ class ComparisonRow:
     iterations: int | None = None
     seconds: float | None = None
     result: IOCResult | None = field(default=None, repr=False)
+    #: Exit code of the refusal or failure (DESIGN §5), 0 for "ok".
+    exit_code: int = 0
+    #: Factor applied to (S, R) before comparing with the truth (the data leave the scale open).
+    truth_scale: float | None = None
 
     def as_dict(self) -> dict:
         out = {k: getattr(self, k) for k in ("method", "status", "reason", "S_error", "R_error", "gain_error",
-                                             "gain_source", "converged", "iterations", "seconds")}
+                                             "gain_source", "converged", "iterations", "seconds",
+                                             "truth_scale")}
         out["result"] = None if self.result is None else self.result.to_dict()
         return out
 
@@ -56,33 +61,55 @@ class Comparison:
     source: str
 
     def table(self) -> str:
-        """Plain-text table: method, S/R errors, gain error, converged, iterations, seconds."""
-        head = ["method", "rel. err S", "rel. err R", "gain err", "converged", "iterations", "seconds"]
-        lines = []
-        for r in self.rows:
-            if r.status != "ok":
-                lines.append([r.method, f"{r.status}: {r.reason}"])
-                continue
-            lines.append([r.method, _fmt(r.S_error), _fmt(r.R_error), _fmt(r.gain_error),
-                          "yes" if r.converged else "NO", "-" if r.iterations is None else str(r.iterations),
-                          f"{r.seconds:.3f}"])
-        widths = [max(len(head[i]), *(len(ln[i]) for ln in lines if len(ln) > 2)) for i in range(len(head))]
-        out = ["  ".join(h.ljust(w) for h, w in zip(head, widths)), "  ".join("-" * w for w in widths)]
-        for ln in lines:
-            out.append("  ".join(c.ljust(w) for c, w in zip(ln, widths)) if len(ln) > 2 else
-                       f"{ln[0].ljust(widths[0])}  {ln[1]}")
-        return "\n".join(out)
+        """Plain-text table: method, S/R errors, gain error, converged, iterations, seconds, note.
+
+        Every row has every column ("—" where a figure does not apply), so a refused or failed
+        method keeps the alignment; its reason goes in the last column.
+        """
+        head = ["method", "rel. err S", "rel. err R", "gain err", "converged", "iterations", "seconds", "note"]
+        lines = [_cells(r) for r in self.rows]
+        widths = [max([len(head[i])] + [len(ln[i]) for ln in lines]) for i in range(len(head) - 1)]
+        out = ["  ".join(h.ljust(w) for h, w in zip(head, widths)) + "  " + head[-1],
+               "  ".join("-" * w for w in widths) + "  " + "-" * len(head[-1])]
+        out += ["  ".join(c.ljust(w) for c, w in zip(ln, widths)) + ("  " + ln[-1] if ln[-1] else "") for ln in lines]
+        return "\n".join(ln.rstrip() for ln in out)
 
     def markdown_table(self) -> str:
-        head = "| method | rel. err S | rel. err R | gain err | converged | iterations | seconds |"
-        out = [head, "|" + "---|" * 7]
+        head = "| method | rel. err S | rel. err R | gain err | converged | iterations | seconds | note |"
+        out = [head, "|" + "---|" * 8]
         for r in self.rows:
-            if r.status != "ok":
-                out.append(f"| {r.method} | {r.status}: {r.reason} | | | | | |")
-            else:
-                out.append(f"| {r.method} | {_fmt(r.S_error)} | {_fmt(r.R_error)} | {_fmt(r.gain_error)} | "
-                           f"{'yes' if r.converged else 'no'} | {'-' if r.iterations is None else r.iterations} | "
-                           f"{r.seconds:.3f} |")
+            out.append("| " + " | ".join(c.replace("|", "\\|") for c in _cells(r)) + " |")
+        return "\n".join(out)
+
+    @property
+    def succeeded(self) -> list:
+        """The rows with an answer."""
+        return [r for r in self.rows if r.status == "ok"]
+
+    def exit_code(self) -> int:
+        """0 when some method gave an answer; else the code of why none did (DESIGN §5).
+
+        3 (the data do not determine the answer) when any method refused the data for that
+        reason, else 4 when a solver failed, else 2 (every method lacked an input, e.g. the system).
+        """
+        if self.succeeded or not self.rows:
+            return 0
+        codes = {r.exit_code for r in self.rows}
+        for code in (3, 4, 2):
+            if code in codes:
+                return code
+        return max(codes)
+
+    def estimates(self) -> str:
+        """The recovered S and R of each method that gave an answer (for runs without a truth)."""
+        out = []
+        with np.printoptions(precision=6, suppress=True, linewidth=100):
+            for r in self.succeeded:
+                out.append(f"{r.method}:")
+                for key in ("S", "R"):
+                    text = np.array2string(np.asarray(getattr(r.result, key)))
+                    out.append(f"  {key} =")
+                    out += ["    " + ln for ln in text.splitlines()]
         return "\n".join(out)
 
     def as_dict(self) -> dict:
@@ -90,8 +117,64 @@ class Comparison:
                 "rows": [r.as_dict() for r in self.rows]}
 
 
+#: Shown where a figure does not apply (not measured, or meaningless for this row).
+NOT_APPLICABLE = "—"
+
+
 def _fmt(v) -> str:
-    return "-" if v is None else f"{v:.2e}"
+    return NOT_APPLICABLE if v is None else f"{v:.2e}"
+
+
+def _cells(r) -> list:
+    """The table cells of one row (the same for the text and the markdown table)."""
+    if r.status != "ok":
+        secs = NOT_APPLICABLE if r.seconds is None else f"{r.seconds:.3f}"
+        return [r.method, *[NOT_APPLICABLE] * 3, r.status, NOT_APPLICABLE, secs, r.reason]
+    notes = []
+    if r.truth_scale is not None:
+        notes.append(f"errors after scaling (S, R) by {r.truth_scale:.4g} to the truth's tr R")
+    if r.gain_error is None and r.gain_source:
+        notes.append(f"gain error: {r.gain_source}")
+    return [r.method, _fmt(r.S_error), _fmt(r.R_error), _fmt(r.gain_error), "yes" if r.converged else "NO",
+            NOT_APPLICABLE if r.iterations is None else str(r.iterations), f"{r.seconds:.3f}", "; ".join(notes)]
+
+
+def _check_truth(truth, dataset) -> dict | None:
+    """The truth's S and R must have the data's sizes (an input error naming both)."""
+    if truth is None:
+        return None
+    if not isinstance(truth, dict) or "S" not in truth or "R" not in truth:
+        raise InputError("truth must be a dict with the true 'S' and 'R'")
+    out = dict(truth)
+    for key, size, what in (("S", dataset.n, "states"), ("R", dataset.m, "inputs")):
+        M = np.atleast_2d(np.asarray(truth[key], dtype=float))
+        if M.shape != (size, size):
+            raise InputError(f"the truth's {key} is {M.shape[0]}×{M.shape[1]} but the data have {size} {what} "
+                             f"(n={dataset.n}, m={dataset.m}): the truth is for another system")
+        out[key] = M
+    if truth.get("K") is not None:
+        K = np.atleast_2d(np.asarray(truth["K"], dtype=float))
+        if K.shape != (dataset.m, dataset.n):
+            raise InputError(f"the truth's K is {K.shape[0]}×{K.shape[1]} but the data need "
+                             f"{dataset.m}×{dataset.n}")
+    return out
+
+
+#: Modules a method imports on first use; imported before any timing so that no method's
+#: seconds include the import (the first method would otherwise absorb it).
+_HEAVY_IMPORTS = ("scipy.linalg", "scipy.optimize", "control", "cvxpy", "clarabel", "casadi")
+
+
+def _warm_up(names) -> None:
+    import importlib
+
+    for name in names:
+        get_method(name)
+    for module in _HEAVY_IMPORTS:
+        try:
+            importlib.import_module(module)
+        except ImportError:
+            pass
 
 
 def compare(dataset: Dataset, methods=None, *, system=None, truth=None, options=None, callback=None) -> Comparison:
@@ -121,13 +204,15 @@ def compare(dataset: Dataset, methods=None, *, system=None, truth=None, options=
     for name in names:
         get_method(name)
     system = LinearSystem.coerce(system) if system is not None else dataset.system
+    truth = _check_truth(truth, dataset)
     options = options or {}
+    _warm_up(names)
     K_expert = estimate_gain(dataset)
     rows = []
     for i, name in enumerate(names):
         info = get_method(name)
         if info.model_based and system is None:
-            rows.append(ComparisonRow(name, "refused", "model-based: needs the system (--system SYS.json)"))
+            rows.append(ComparisonRow(name, "refused", "model-based: needs the system (A, B)", exit_code=2))
         else:
             rows.append(_run_one(info, dataset, system, truth, K_expert, options.get(name, {})))
         if callback is not None:
@@ -142,20 +227,32 @@ def _run_one(info, dataset, system, truth, K_expert, opts) -> ComparisonRow:
     try:
         result = fit(dataset, info.name, system, **opts)
     except NotIdentifiableError as exc:
-        return ComparisonRow(info.name, "refused", " ".join(str(exc).split()))
+        return ComparisonRow(info.name, "refused", " ".join(str(exc).split()), exit_code=exc.exit_code)
     except (SolverError, InputError) as exc:
         return ComparisonRow(info.name, "failed", " ".join(str(exc).split()),
-                             seconds=time.perf_counter() - start)
+                             seconds=time.perf_counter() - start, exit_code=exc.exit_code)
     except IOCError as exc:
-        return ComparisonRow(info.name, "failed", " ".join(str(exc).split()))
+        return ComparisonRow(info.name, "failed", " ".join(str(exc).split()), exit_code=exc.exit_code)
     row = ComparisonRow(info.name, "ok", converged=bool(result.converged), iterations=result.iterations,
                         seconds=float(result.seconds), result=result)
     if truth is not None:
-        row.S_error = relative_error(result.S, truth["S"])
-        row.R_error = relative_error(result.R, truth["R"])
+        S, R = result.S, result.R
+        if opts.get("normalize") is not None or opts.get("R_fixed") is not None or not dataset.has_utility:
+            # The data fix the cost only up to scale: compare in the truth's normalisation (tr R).
+            tr = float(np.trace(np.atleast_2d(R)))
+            if tr > 0:
+                row.truth_scale = float(np.trace(truth["R"])) / tr
+                S, R = row.truth_scale * S, row.truth_scale * R
+        row.S_error = relative_error(S, truth["S"])
+        row.R_error = relative_error(R, truth["R"])
+    if system is None:
+        # Without the system the recovered cost cannot be turned into a gain; the method's own
+        # gain is the estimate it started from, so a zero "error" would say nothing.
+        row.gain_source = "not applicable without the system"
+        return row
     try:
-        K = lqr(system, result.S, result.R)[0] if system is not None else result.K
-        row.gain_source = "lqr(S, R)" if system is not None else "method's own gain"
+        K = lqr(system, result.S, result.R)[0]
+        row.gain_source = "lqr(S, R)"
         row.gain_error = gain_error(K, K_expert)
     except SolverError as exc:
         row.gain_source = f"lqr failed: {exc}"

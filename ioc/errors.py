@@ -56,3 +56,9 @@ class DivergenceError(SolverError):
     def __init__(self, message, *, episode=None, status="diverged"):
         super().__init__(message, status=status)
         self.episode = episode
+
+
+class OutputError(IOCError):
+    """An output could not be written (disk full, permission lost, a device that refuses data)."""
+
+    exit_code = 1

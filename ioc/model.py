@@ -296,7 +296,9 @@ class Dataset:
 
     Parameters
     ----------
-    trajectories : sequence of Trajectory
+    trajectories : sequence of Trajectory, a Trajectory, or a pandas DataFrame
+        A DataFrame has the data CSV's columns (``trajectory``, ``t``, ``x1..``, ``u1..``,
+        ``v1..``, ``xi``) or python-control's ``to_pandas()`` names (:mod:`ioc.frames`).
     system : LinearSystem, optional
     meta : dict, optional
     dt : float, optional
@@ -313,6 +315,16 @@ class Dataset:
         trajs = self.trajectories
         if isinstance(trajs, Trajectory):
             trajs = (trajs,)
+        from .frames import is_frame
+
+        if is_frame(trajs):
+            from .frames import trajectories_from_frame
+
+            trajs = trajectories_from_frame(trajs)
+            self.meta.setdefault("source", "DataFrame")
+        elif isinstance(trajs, (str, bytes)) or not isinstance(trajs, Iterable):
+            raise InputError(f"trajectories must be a sequence of ioc.Trajectory or a pandas DataFrame, got "
+                             f"{type(trajs).__name__} (read a file with ioc.read_csv)")
         trajs = tuple(trajs)
         if not trajs:
             raise InputError("a dataset needs at least one trajectory")
@@ -355,6 +367,14 @@ class Dataset:
     @property
     def is_discrete(self) -> bool:
         return self.dt is not None
+
+    def __repr__(self) -> str:
+        util = sum(int(tr.utility_mask.sum()) for tr in self.trajectories)
+        probed = sum(tr.is_exploratory for tr in self.trajectories)
+        time = "continuous time" if self.dt is None else f"dt={self.dt:g} s"
+        system = ", with system" if self.system is not None else ""
+        return (f"Dataset({len(self.trajectories)} trajectories ({probed} probed), {self.n_samples} samples, "
+                f"n={self.n}, m={self.m}, {time}, {util} utility samples{system})")
 
     def with_system(self, system) -> Dataset:
         return Dataset(self.trajectories, system, dict(self.meta), self.dt)

@@ -237,7 +237,7 @@ def resolve_normalization(opts: dict, method: str) -> dict:
     if opts.get("R_fixed") is not None and opts.get("normalize") is None:
         opts["normalize"] = "fixed"
     if opts.get("normalize") == "fixed" and opts.get("R_fixed") is None:
-        raise InputError(f"{method}: normalize='fixed' needs R_fixed (--R-fixed)")
+        raise InputError(f"{method}: normalize='fixed' needs R_fixed=... (the fixed R)")
     if opts.get("R_fixed") is not None and opts.get("normalize") != "fixed":
         raise InputError(f"{method}: R_fixed goes with normalize='fixed', not {opts['normalize']!r}")
     return opts

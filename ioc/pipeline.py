@@ -22,14 +22,40 @@ __all__ = ["fit", "Problem", "as_dataset"]
 
 
 def as_dataset(data) -> Dataset:
-    """A :class:`Dataset` from a Dataset, a Trajectory or a sequence of Trajectories."""
+    """A :class:`Dataset` from any of the accepted data forms.
+
+    A Dataset; a Trajectory or a list/tuple of them; a pandas DataFrame with the data CSV's
+    columns (or python-control's ``to_pandas()`` names); a path (``str`` or ``Path``) of a data
+    file; or arrays ``(t, X, U)``, ``(t, X, U, V)`` or ``(t, X, U, V, xi)`` of one trajectory.
+    Anything else is an :class:`InputError` naming its type.
+    """
+    import os
+
+    from .frames import dataset_from_frame, is_frame
+
     if isinstance(data, Dataset):
         return data
     if isinstance(data, Trajectory):
         return Dataset((data,))
+    if is_frame(data):
+        return dataset_from_frame(data)
+    if isinstance(data, (str, os.PathLike)):
+        from .columns import read_csv
+
+        return read_csv(data)
     if isinstance(data, (list, tuple)) and data and all(isinstance(t, Trajectory) for t in data):
         return Dataset(tuple(data))
-    raise InputError(f"data must be an ioc.Dataset, an ioc.Trajectory or a list of them, got {type(data).__name__}")
+    if isinstance(data, tuple) and 3 <= len(data) <= 5 and not any(isinstance(a, Trajectory) for a in data):
+        return Dataset((Trajectory(*data),))
+    raise InputError("data must be an ioc.Dataset, an ioc.Trajectory or a list of them, a pandas DataFrame, a path "
+                     f"of a data file, or a tuple of arrays (t, X, U[, V, xi]); got {_describe(data)}")
+
+
+def _describe(obj) -> str:
+    if isinstance(obj, (list, tuple)):
+        inner = sorted({type(v).__name__ for v in obj})
+        return f"a {type(obj).__name__} of {len(obj)} ({', '.join(inner) or 'empty'})"
+    return type(obj).__name__
 
 
 @dataclass
@@ -169,8 +195,9 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
 
     Parameters
     ----------
-    data : Dataset, Trajectory or list of Trajectory
-        Expert data. May be ``None`` for methods that accept a given gain alone (``sdp`` with ``gain=``).
+    data : Dataset, Trajectory, list of Trajectory, DataFrame, path or (t, X, U[, V, xi])
+        Expert data (see :func:`as_dataset`). May be ``None`` for methods that accept a given gain alone
+        (``sdp`` with ``gain=``).
     method : str
         One of :func:`ioc.method_names`: ``"hippocampal"``, ``"oneshot"``, ``"sdp"``,
         ``"trajectory"``, ``"utility-ls"``.
@@ -218,8 +245,8 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
         raise InputError(f"method {spec.name!r} has no discrete-time version; the data (or the system) are "
                          "discrete-time")
     if spec.model_based and system is None:
-        raise InputError(f"method {spec.name!r} is model-based and needs the system (A, B): pass system= "
-                         "or --system SYS.json")
+        raise InputError(f"method {spec.name!r} is model-based and needs the system (A, B): pass system=(A, B) "
+                         "(or a LinearSystem, or a control.StateSpace)")
     _check_shapes(opts, spec.options, system.n if dataset is None else dataset.n,
                   system.m if dataset is None else dataset.m)
     scaling = Scaling.decades(dataset) if (rescale and dataset is not None) else Scaling.identity(

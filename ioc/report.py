@@ -8,20 +8,48 @@ import numpy as np
 
 from .methods import get_method
 
-__all__ = ["write_report"]
+__all__ = ["write_report", "REPORT_FILES"]
+
+#: Every file a compare may write into its folder. They are removed before a new report is
+#: written (a figure a run does not draw must not survive from an earlier run); no other file
+#: of the folder is touched.
+REPORT_FILES = ("report.md", "results.json", "heatmaps.png", "errors_times.png", "hippocampal_convergence.png")
 
 
 def write_report(comp, out: Path) -> list[Path]:
-    """Write ``report.md``, ``results.json`` and the PNG figures into ``out``; return the files."""
-    from .io import write_json
+    """Write ``report.md``, ``results.json`` and the PNG figures into ``out``; return the files.
 
-    out.mkdir(parents=True, exist_ok=True)
+    Each file is written atomically; the files of an earlier report that this one does not
+    write are removed first (only :data:`REPORT_FILES`, never other files of the folder).
+    """
+    from .errors import OutputError
+    from .outputs import atomic_write_text, dumps_json
+
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        for name in REPORT_FILES:
+            (out / name).unlink(missing_ok=True)
+    except OSError as exc:
+        raise OutputError(f"cannot write the report into {str(out)!r}: {exc.strerror or exc}") from None
     files = [out / "results.json"]
-    write_json(comp.as_dict(), files[0])
+    atomic_write_text(files[0], dumps_json(comp.as_dict()))
     figs = _figures(comp, out)
     md = [f"# Method comparison: {comp.source}", "", comp.markdown_table(), ""]
-    md.append("Gain error: ||K(Ŝ, R̂) − K̂_e|| / ||K̂_e||, with K̂_e the least-squares expert gain (eq. 7).")
+    if any(r.gain_error is not None for r in comp.rows):
+        md.append("Gain error: ||K(Ŝ, R̂) − K̂_e|| / ||K̂_e||, with K(Ŝ, R̂) from the Riccati equation of the "
+                  "given system and K̂_e the least-squares expert gain (eq. 7).")
+    else:
+        md.append("Gain error: not applicable without the system (a model-free method's own gain is the "
+                  "expert-gain estimate it starts from, so its error would be 0 by construction).")
+    if any(r.truth_scale is not None for r in comp.rows):
+        md.append("")
+        md.append("The data fix the cost only up to a common factor; where the note says so, (Ŝ, R̂) were "
+                  "scaled to the truth's tr R before the errors were taken.")
     md.append("")
+    if comp.truth is None and comp.succeeded:
+        md += ["## Recovered costs", "", "No truth was given; the recovered S and R:", "", "```",
+               comp.estimates(), "```", ""]
     for r in comp.rows:
         md.append(f"## {r.method}")
         md.append("")
@@ -33,8 +61,15 @@ def write_report(comp, out: Path) -> list[Path]:
         md.append("## Figures")
         md.append("")
         md += [f"![{p.stem}]({p.name})" for p in figs]
-    (out / "report.md").write_text("\n".join(md) + "\n")
+    atomic_write_text(out / "report.md", "\n".join(md) + "\n")
     return [out / "report.md", *files, *figs]
+
+
+def _savefig(fig, path: Path) -> None:
+    from .outputs import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, format=path.suffix.lstrip("."))
 
 
 def _paragraph(r) -> str:
@@ -63,7 +98,8 @@ def _figures(comp, out: Path) -> list[Path]:
     ok = [r for r in comp.rows if r.status == "ok"]
     if ok and comp.truth is not None:
         # rows: S and R; columns: the truth, then each method (shared colour scale per row)
-        cols = [("true", comp.truth["S"], comp.truth["R"])] + [(r.method, r.result.S, r.result.R) for r in ok]
+        cols = [("true", comp.truth["S"], comp.truth["R"])] + [
+            (r.method, (r.truth_scale or 1.0) * r.result.S, (r.truth_scale or 1.0) * r.result.R) for r in ok]
         n, m = np.atleast_2d(comp.truth["S"]).shape[0], np.atleast_2d(comp.truth["R"]).shape[0]
         fig, axes = plt.subplots(2, len(cols), figsize=(2.4 * len(cols), 2.4 + 2.4 * max(m / n, 0.45)),
                                  squeeze=False, gridspec_kw={"height_ratios": [n, max(m, 0.45 * n)]})
@@ -72,7 +108,7 @@ def _figures(comp, out: Path) -> list[Path]:
             heatmap(axes[1, k], R, f"R {label}", ref=comp.truth["R"])
         fig.tight_layout()
         files.append(out / "heatmaps.png")
-        fig.savefig(files[-1], dpi=100)
+        _savefig(fig, files[-1])
         plt.close(fig)
     if ok:
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 3.8))
@@ -85,8 +121,9 @@ def _figures(comp, out: Path) -> list[Path]:
         a1.set_yscale("log")
         a1.set_xticks(x, names, rotation=20)
         a1.set_ylabel("relative error")
-        a1.set_title("errors")
-        a1.legend()
+        a1.set_title("errors" if a1.containers else "errors: none measured (no truth, no system)")
+        if a1.containers:
+            a1.legend()
         a2.bar(x, [r.seconds for r in ok], color="tab:gray")
         a2.set_yscale("log")
         a2.set_xticks(x, names, rotation=20)
@@ -94,7 +131,7 @@ def _figures(comp, out: Path) -> list[Path]:
         a2.set_title("time")
         fig.tight_layout()
         files.append(out / "errors_times.png")
-        fig.savefig(files[-1], dpi=100)
+        _savefig(fig, files[-1])
         plt.close(fig)
     hip = next((r for r in ok if r.method == "hippocampal" and r.result.history), None)
     if hip is not None:
@@ -104,6 +141,6 @@ def _figures(comp, out: Path) -> list[Path]:
         plots.plot_hippocampal_convergence(ac, ad, hip.result, comp.truth)
         fig.tight_layout()
         files.append(out / "hippocampal_convergence.png")
-        fig.savefig(files[-1], dpi=100)
+        _savefig(fig, files[-1])
         plt.close(fig)
     return files

@@ -83,6 +83,28 @@ class IOCResult:
             "diagnostics": _jsonable(self.diagnostics),
         }
 
+    def to_json(self, path=None) -> str:
+        """The result JSON text (:meth:`to_dict`); written atomically to ``path`` when given."""
+        from .outputs import atomic_write_text, dumps_json
+
+        text = dumps_json(self.to_dict())
+        if path is not None:
+            atomic_write_text(path, text)
+        return text
+
+    def to_frame(self):
+        """Tidy pandas DataFrame, one row per matrix entry: ``matrix, row, col, value`` (S, R, P, K)."""
+        import pandas as pd
+
+        rows = []
+        for key in ("S", "R", "P", "K"):
+            M = getattr(self, key)
+            if M is None:
+                continue
+            M = np.atleast_2d(np.asarray(M, dtype=float))
+            rows += [(key, i, j, float(M[i, j])) for i in range(M.shape[0]) for j in range(M.shape[1])]
+        return pd.DataFrame(rows, columns=["matrix", "row", "col", "value"])
+
     def summary(self) -> str:
         """Short human-readable summary."""
         with np.printoptions(precision=6, suppress=True, linewidth=100):

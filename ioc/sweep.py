@@ -40,11 +40,11 @@ def load_results(path) -> list[dict]:
 
 
 def _write(path: Path, records: list[dict], meta: dict) -> None:
+    """Atomic rewrite with a unique temporary name (concurrent sweeps into one folder cannot collide)."""
+    from .outputs import atomic_write_text
     from .result import _jsonable
 
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(_jsonable({"meta": meta, "cases": records}), indent=1) + "\n")
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(_jsonable({"meta": meta, "cases": records}), indent=1) + "\n")
 
 
 def _safe_call(fn, case):

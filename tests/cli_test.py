@@ -1,6 +1,7 @@
 """Command line and file contracts (DESIGN §5)."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -148,3 +149,207 @@ def test_cli_start_up_does_not_import_heavy_solvers():
     code = f"import sys, ioc.cli; ioc.cli.build_parser(); print(sorted(m for m in {heavy} if m in sys.modules))"
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.stdout.strip() == "[]", proc.stdout + proc.stderr
+
+
+# ---- issue 15: outputs checked before any work, atomic writes, pipes and full disks ---------------
+
+@pytest.fixture(scope="module")
+def f16_csv(tmp_path_factory):
+    d = tmp_path_factory.mktemp("data")
+    sc = ioc.get_scenario("f16-nondiagonal")
+    write_csv(sc.dataset(), d / "d.csv")
+    ioc.io.write_system(sc.system, d / "sys.json")
+    return d / "d.csv"
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["fit", "{data}", "--method", "oneshot", "--json", "{dir}"], "is a folder"),
+    (["fit", "{data}", "--method", "oneshot", "--json", "/nonexistent/r.json"], "does not exist"),
+    (["fit", "{data}", "--method", "oneshot", "--json", ""], "empty"),
+    (["compare", "{data}", "--methods", "oneshot", "--out", "{file}"], "not a folder"),
+    (["simulate", "f16-diagonal", "--out", "{dir}"], "is a folder"),
+    (["simulate", "f16-diagonal", "--out", "{dir}/ok.csv", "--system-out", "{dir}/missing/s.json"], "does not exist"),
+])
+def test_outputs_are_checked_before_any_work(argv, match, f16_csv, tmp_path, capsys):
+    afile = tmp_path / "afile"
+    afile.write_text("keep me\n")
+    argv = [a.format(data=f16_csv, dir=tmp_path, file=afile) for a in argv]
+    code, out, err = run_cli(capsys, *argv)
+    assert code == 2, err
+    assert_one_error_line(err)
+    assert match in err
+    assert out == ""  # nothing was fitted, simulated or printed
+    assert not (tmp_path / "ok.csv").exists()
+    assert afile.read_text() == "keep me\n"
+
+
+def test_atomic_writes_use_unique_temporary_names_and_keep_the_old_file_on_failure(tmp_path):
+    from ioc.outputs import atomic_path, atomic_write_text
+
+    target = tmp_path / "r.json"
+    target.write_text("old")
+    with atomic_path(target) as a, atomic_path(target) as b:
+        assert a != b and a.parent == b.parent == tmp_path
+        a.write_text("from a")
+        b.write_text("from b")
+    assert target.read_text() == "from a"  # b replaced first, then a: both complete, neither collided
+    with pytest.raises(RuntimeError):
+        with atomic_path(target) as c:
+            c.write_text("half")
+            raise RuntimeError
+    assert target.read_text() == "from a"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.json"]  # no temporary left behind
+    atomic_write_text(target, "new")
+    assert target.read_text() == "new"
+
+
+def test_concurrent_sweep_writes_do_not_share_a_temporary_name(tmp_path, monkeypatch):
+    import ioc.sweep as sweep
+
+    names = []
+    real = os.replace
+
+    def spy(src, dst):
+        names.append(str(src))
+        return real(src, dst)
+
+    monkeypatch.setattr(os, "replace", spy)
+    sweep._write(tmp_path / "results.json", [{"id": "a"}], {})
+    sweep._write(tmp_path / "results.json", [{"id": "b"}], {})
+    assert len(names) == 2 and names[0] != names[1]
+    assert json.loads((tmp_path / "results.json").read_text())["cases"] == [{"id": "b"}]
+
+
+def test_report_folder_keeps_other_files_and_loses_stale_figures(f16_csv, tmp_path, capsys):
+    out = tmp_path / "rep"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    (out / "hippocampal_convergence.png").write_bytes(b"stale")
+    (out / "heatmaps.png").write_bytes(b"stale")
+    code, _, err = run_cli(capsys, "compare", f16_csv, "--methods", "oneshot", "--out", out, "--quiet")
+    assert code == 0, err
+    assert (out / "notes.txt").read_text() == "mine"
+    assert not (out / "hippocampal_convergence.png").exists()  # this run has no hippocampal row
+    assert not (out / "heatmaps.png").exists()  # and no truth to draw against
+    assert (out / "report.md").exists() and (out / "errors_times.png").exists()
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
+def test_a_full_device_is_a_clean_error(f16_csv, capsys):
+    code, _, err = run_cli(capsys, "fit", f16_csv, "--method", "oneshot", "--json", "/dev/full")
+    assert code == 1
+    assert_one_error_line(err)
+    assert "internal error" not in err and "/dev/full" in err
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run([sys.executable, "-m", "ioc", "fit", str(f16_csv), "--method", "oneshot"],
+                              stdout=full, stderr=subprocess.PIPE, text=True)
+    assert proc.returncode == 1
+    assert_one_error_line(proc.stderr)
+    assert "Exception ignored" not in proc.stderr
+
+
+def test_a_closed_pipe_ends_quietly(f16_csv):
+    proc = subprocess.Popen([sys.executable, "-m", "ioc", "fit", str(f16_csv), "--method", "oneshot"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc.stdout.close()  # like `| head -0`: the reader is gone before the summary is printed
+    err = proc.stderr.read()
+    proc.wait()
+    assert "BrokenPipeError" not in err and "Traceback" not in err and "Exception ignored" not in err, err
+    assert proc.returncode == 141
+    shell = subprocess.run(f"{sys.executable} -m ioc fit {f16_csv} --method oneshot | head -4", shell=True,
+                           capture_output=True, text=True)
+    assert len(shell.stdout.splitlines()) == 4 and "Error" not in shell.stderr, shell.stderr
+
+
+def test_output_flags_have_help(capsys):
+    for cmd, flags in (("simulate", ("--seed", "--noise", "--out", "--system-out", "--truth-out")),
+                       ("compare", ("--seed", "--noise", "--truth", "--out", "--dt", "--columns")),
+                       ("fit", ("--json", "--dt", "--columns"))):
+        with pytest.raises(SystemExit):
+            run_cli(capsys, cmd, "--help")
+        text = capsys.readouterr().out
+        for flag in flags:
+            line = next(ln for ln in text.splitlines() if ln.strip().startswith(flag))
+            rest = line.strip()[len(flag):].split(maxsplit=1)
+            assert len(rest) == 2 or text.split(line, 1)[1].lstrip("\n").startswith(" " * 10), (cmd, flag)
+
+
+# ---- issue 15: library wording in Python, command-line wording in flags -------------------------
+
+def test_library_speaks_python_and_the_cli_speaks_flags(tmp_path, capsys):
+    sc = ioc.get_scenario("f16-nondiagonal")
+    bare = ioc.Dataset(tuple(ioc.Trajectory(tr.t, tr.X, tr.U, tr.V, None, tr.name) for tr in sc.dataset()))
+    with pytest.raises(ioc.NotIdentifiableError) as lib:
+        ioc.fit(bare, "oneshot")
+    assert "normalize='trace'" in str(lib.value) and "--normalize" not in str(lib.value)
+    with pytest.raises(ioc.InputError) as lib:
+        ioc.fit(bare, "sdp")
+    assert "system=" in str(lib.value) and "--system" not in str(lib.value)
+    with pytest.raises(ioc.InputError) as lib:
+        ioc.fit(sc.dataset(), "oneshot", normalize="fixed")
+    assert "R_fixed=" in str(lib.value) and "--R-fixed" not in str(lib.value)
+    write_csv(bare, tmp_path / "bare.csv")
+    code, _, err = run_cli(capsys, "fit", tmp_path / "bare.csv", "--method", "oneshot")
+    assert code == 3
+    assert "--normalize trace" in err and "normalize='trace'" not in err
+    code, _, err = run_cli(capsys, "fit", tmp_path / "bare.csv", "--method", "oneshot", "--normalize", "fixed")
+    assert code == 2 and "--R-fixed" in err and "R_fixed=" not in err
+
+
+# ---- issue 15: --dt and --columns ---------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def servo_csv(tmp_path_factory):
+    d = tmp_path_factory.mktemp("servo")
+    write_csv(ioc.get_scenario("dc-servo-200hz").dataset(), d / "servo.csv")
+    return d / "servo.csv"
+
+
+def test_dt_declares_discrete_time_data(servo_csv, tmp_path, capsys):
+    sc = ioc.get_scenario("dc-servo-200hz")
+    code, out, err = run_cli(capsys, "fit", servo_csv, "--method", "oneshot", "--dt", sc.system.dt,
+                             "--json", tmp_path / "r.json")
+    assert code == 0, err
+    S = np.array(json.loads((tmp_path / "r.json").read_text())["S"])
+    assert np.linalg.norm(S - sc.truth()["S"]) <= 1e-6 * np.linalg.norm(sc.truth()["S"])
+    code, _, err = run_cli(capsys, "fit", servo_csv, "--method", "oneshot", "--dt", 2 * sc.system.dt)
+    assert code == 2
+    assert_one_error_line(err)
+    assert "--dt 0.01" in err and "step" in err
+    code, _, err = run_cli(capsys, "compare", servo_csv, "--methods", "oneshot", "--dt", 2 * sc.system.dt, "--quiet")
+    assert code == 2 and "--dt" in err
+    code, _, err = run_cli(capsys, "fit", servo_csv, "--method", "oneshot", "--dt", "-1")
+    assert code == 2
+
+
+def test_columns_rename_the_files_header(f16_csv, tmp_path, capsys):
+    text = f16_csv.read_text().replace("trajectory,t,x1,x2,x3,u1,v1,xi", "run,time,alpha,q,theta,force,probe,cost",
+                                       1)
+    renamed = tmp_path / "renamed.csv"
+    renamed.write_text(text)
+    mapping = "trajectory=run,t=time,x1=alpha,x2=q,x3=theta,u1=force,v1=probe,xi=cost"
+    code, _, err = run_cli(capsys, "fit", renamed, "--method", "oneshot", "--columns", mapping,
+                           "--json", tmp_path / "a.json")
+    assert code == 0, err
+    code, _, err = run_cli(capsys, "fit", f16_csv, "--method", "oneshot", "--json", tmp_path / "b.json")
+    a, b = (json.loads((tmp_path / f).read_text()) for f in ("a.json", "b.json"))
+    np.testing.assert_allclose(a["S"], b["S"], rtol=1e-12)
+    code, _, err = run_cli(capsys, "compare", renamed, "--methods", "oneshot", "--columns", mapping, "--quiet")
+    assert code == 0, err
+    for bad, match in (("t=nope", "'nope', which is not in the header"), ("t", "ours=theirs"),
+                       ("z1=time", "not one of our column names")):
+        code, _, err = run_cli(capsys, "fit", renamed, "--method", "oneshot", "--columns", bad)
+        assert code == 2 and match in err, err
+        assert_one_error_line(err)
+
+
+def test_python_control_column_names_are_recognised(f16_csv, tmp_path, capsys):
+    lines = f16_csv.read_text().splitlines()
+    assert lines[0] == "trajectory,t,x1,x2,x3,u1,v1,xi"
+    lines[0] = "trace,time,x[0],x[1],x[2],u[0],v1,xi"
+    p = tmp_path / "pc.csv"
+    p.write_text("\n".join(lines) + "\n")
+    code, _, err = run_cli(capsys, "fit", p, "--method", "oneshot", "--json", tmp_path / "r.json")
+    assert code == 0, err
+    S = np.array(json.loads((tmp_path / "r.json").read_text())["S"])
+    np.testing.assert_allclose(S, ioc.get_scenario("f16-nondiagonal").truth()["S"], rtol=1e-6, atol=1e-6)

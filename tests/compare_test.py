@@ -54,7 +54,8 @@ def test_refusals_are_rows_with_reasons():
     assert rows["utility-ls"].status == "refused"
     assert rows["sdp"].status == "ok" and rows["sdp"].S_error <= 1e-6
     text = comp.table()
-    assert "refused: " in text and "oneshot" in text
+    line = next(ln for ln in text.splitlines() if ln.startswith("oneshot "))
+    assert " refused " in line and "not persistently exciting" in line
 
 
 def test_compare_csv_without_system_refuses_model_based_methods(tmp_path, capsys):
@@ -64,7 +65,9 @@ def test_compare_csv_without_system_refuses_model_based_methods(tmp_path, capsys
     assert code == 0, err
     lines = {ln.split()[0]: ln for ln in out.splitlines()[2:] if ln.strip()}
     assert "needs the system" in lines["sdp"]
-    assert "refused" not in lines["oneshot"] and "-" in lines["oneshot"]  # no truth: error columns are "-"
+    cells = lines["oneshot"].split()
+    assert "refused" not in lines["oneshot"]
+    assert cells[1:4] == ["—", "—", "—"]  # no truth: no S, R errors; no system: the gain error does not apply
 
 
 def test_compare_usage_errors(capsys, tmp_path):
@@ -82,3 +85,133 @@ def test_gain_error_uses_the_forward_oracle():
     assert row.gain_source == "lqr(S, R)"
     K = ioc.lqr(sc.system, row.result.S, row.result.R)[0]
     assert np.isclose(row.gain_error, ioc.gain_error(K, comp.K_expert))
+
+
+# ---- issue 15: compare when nothing succeeds, and a compare that does not mislead ----------------
+
+def _without_utility(dataset):
+    return ioc.Dataset(tuple(ioc.Trajectory(tr.t, tr.X, tr.U, tr.V, None, tr.name) for tr in dataset),
+                       dataset.system, dict(dataset.meta), dataset.dt)
+
+
+def _with_zero_utility(dataset):
+    return ioc.Dataset(tuple(ioc.Trajectory(tr.t, tr.X, tr.U, tr.V, np.zeros(tr.k), tr.name) for tr in dataset),
+                       dataset.system, dict(dataset.meta), dataset.dt)
+
+
+@pytest.fixture(scope="module")
+def f16_files(tmp_path_factory):
+    sc = ioc.get_scenario("f16-nondiagonal")
+    d = tmp_path_factory.mktemp("f16")
+    write_csv(sc.dataset(), d / "d.csv")
+    write_csv(_without_utility(sc.dataset()), d / "noxi.csv")
+    write_csv(_with_zero_utility(sc.dataset()), d / "zeroxi.csv")
+    ioc.io.write_system(sc.system, d / "sys.json")
+    ioc.io.write_json(sc.truth(), d / "truth.json")
+    ioc.io.write_json(ioc.get_scenario("two-mass-mimo").truth(), d / "truth4.json")
+    return d
+
+
+@pytest.mark.parametrize("data, extra, code", [
+    ("noxi.csv", [], 3),                                          # no utility: every method refuses
+    ("zeroxi.csv", [], 2),                                        # utility all zero: an input error everywhere
+    ("noxi.csv", ["--system", "sys.json", "--gain", "[[10,-20,30]]"], 3),  # a gain optimal for no cost, no utility
+])
+def test_compare_without_any_answer_writes_the_table_and_report(f16_files, tmp_path, capsys, data, extra, code):
+    args = [a if not a.endswith(".json") else f16_files / a for a in extra]
+    rc, out, err = run_cli(capsys, "compare", f16_files / data, *args, "--out", tmp_path / "rep", "--quiet")
+    assert rc == code, err
+    assert_one_error_line(err)
+    assert "internal error" not in err and "no method gave an answer" in err
+    rows = json.loads((tmp_path / "rep" / "results.json").read_text())["rows"]
+    assert [r["method"] for r in rows] == method_names()
+    report = (tmp_path / "rep" / "report.md").read_text()
+    for r in rows:
+        assert r["status"] in ("refused", "failed") and r["reason"]
+        assert r["reason"] in report
+        line = next(ln for ln in out.splitlines() if ln.startswith(r["method"] + " "))
+        assert r["reason"] in line
+
+
+def test_compare_library_with_no_answer_has_a_table_and_an_exit_code():
+    sc = ioc.get_scenario("f16-nondiagonal")
+    comp = compare(_without_utility(sc.dataset()), ["oneshot", "utility-ls"])
+    assert comp.succeeded == [] and comp.exit_code() == 3
+    text = comp.table()
+    assert "oneshot" in text and "utility-ls" in text
+
+
+def test_truth_of_another_size_is_an_input_error(f16_files, capsys):
+    rc, _, err = run_cli(capsys, "compare", f16_files / "d.csv", "--truth", f16_files / "truth4.json", "--quiet")
+    assert rc == 2
+    assert_one_error_line(err)
+    assert "4×4" in err and "3 states" in err
+    with pytest.raises(ioc.InputError, match="truth's S is 4×4"):
+        compare(ioc.get_scenario("f16-diagonal").dataset(), ["oneshot"], truth=ioc.get_scenario("cartpole-unstable")
+                .truth())
+
+
+def test_without_a_system_the_gain_error_does_not_apply():
+    sc = ioc.get_scenario("f16-nondiagonal")
+    comp = compare(ioc.Dataset(sc.dataset().trajectories), ["oneshot", "utility-ls"])  # no system
+    for r in comp.rows:
+        assert r.status == "ok"
+        assert r.gain_error is None and "not applicable" in r.gain_source
+    assert "0.00e+00" not in comp.table()
+
+
+def test_without_a_truth_the_recovered_costs_are_shown(f16_files, tmp_path, capsys):
+    rc, out, err = run_cli(capsys, "compare", f16_files / "d.csv", "--methods", "oneshot", "--out", tmp_path / "r",
+                           "--quiet")
+    assert rc == 0, err
+    S = ioc.get_scenario("f16-nondiagonal").truth()["S"]
+    row = " ".join(f"{v:g}." for v in S[0])  # numpy prints the integers of S as "5. 2. 1."
+    assert row in out
+    report = (tmp_path / "r" / "report.md").read_text()
+    assert "Recovered costs" in report and row in report
+
+
+def test_normalized_costs_are_compared_in_the_truths_scale():
+    sc = ioc.get_scenario("f16-nondiagonal")
+    truth = sc.truth()
+    comp = compare(_without_utility(sc.dataset()), ["sdp"], system=sc.system, truth=truth,
+                   options={"sdp": {"normalize": "trace"}})
+    row = comp.rows[0]
+    assert row.status == "ok", row.reason
+    assert np.isclose(np.trace(row.result.R), 1.0)              # the method's own normalisation
+    assert np.isclose(row.truth_scale, np.trace(truth["R"]))     # scaled to the truth's tr R = 2
+    assert row.R_error < 1e-9
+    assert np.isclose(row.S_error, np.linalg.norm(row.truth_scale * row.result.S - truth["S"])
+                      / np.linalg.norm(truth["S"]))
+
+
+def test_solvers_are_imported_before_the_first_method_is_timed():
+    import subprocess
+    import sys
+
+    code = """
+import sys, ioc, ioc.pipeline
+seen = []
+real = ioc.pipeline.fit
+def spy(*a, **k):
+    seen.append('cvxpy' in sys.modules and 'casadi' in sys.modules)
+    return real(*a, **k)
+ioc.pipeline.fit = spy
+sc = ioc.get_scenario('f16-diagonal')
+ioc.compare(sc.dataset(), ['trajectory'], system=sc.system)
+print(seen[0])
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.stdout.strip() == "True", proc.stdout + proc.stderr
+
+
+def test_text_table_keeps_its_columns_when_a_row_fails():
+    sc = ioc.get_scenario("f16-nondiagonal")
+    pure = ioc.Dataset.of([sc.dataset()[0]])
+    text = compare(pure, ["oneshot", "sdp", "utility-ls"], system=sc.system, truth=sc.truth()).table()
+    lines = text.splitlines()
+    head = lines[0]
+    starts = [head.index(h) for h in ("rel. err S", "rel. err R", "gain err", "converged", "iterations", "seconds")]
+    for ln in lines[2:]:
+        for c in starts:
+            assert ln[c - 2:c] == "  " and ln[c] != " ", (c, ln)
