@@ -254,6 +254,7 @@ def _cmd_fit(args):
     given = _given_options(args)
     _check_applicable(given, [spec.name])
     if args.json is not None:
+        _distinct_outputs([("DATA", args.data), ("--system", args.system), ("--json", args.json)])
         check_output_file(args.json, "--json")
     system = _load_system(args)
     if spec.model_based and system is None:
@@ -326,7 +327,8 @@ def _cmd_compare(args):
 
 
 #: Library keywords that are not method options but have a flag of the same meaning.
-_KEYWORD_FLAGS = {"system": ("--system", "SYS.json"), "dt": ("--dt", None), "columns": ("--columns", None),
+#: (``dt=0.01 s`` in a message states a value, so ``dt`` is not rewritten.)
+_KEYWORD_FLAGS = {"system": ("--system", "SYS.json"), "columns": ("--columns", None),
                   "truth": ("--truth", "TRUTH.json")}
 
 

@@ -296,9 +296,10 @@ class Dataset:
 
     Parameters
     ----------
-    trajectories : sequence of Trajectory, a Trajectory, or a pandas DataFrame
-        A DataFrame has the data CSV's columns (``trajectory``, ``t``, ``x1..``, ``u1..``,
-        ``v1..``, ``xi``) or python-control's ``to_pandas()`` names (:mod:`ioc.frames`).
+    trajectories : sequence of Trajectory, or any data form :func:`ioc.pipeline.as_dataset` takes
+        A Trajectory, a pandas DataFrame with the data CSV's columns (``trajectory``, ``t``,
+        ``x1..``, ``u1..``, ``v1..``, ``xi``) or python-control's ``to_pandas()`` names
+        (:mod:`ioc.frames`), a path of a data file, or arrays ``(t, X, U[, V, xi])``.
     system : LinearSystem, optional
     meta : dict, optional
     dt : float, optional
@@ -315,16 +316,18 @@ class Dataset:
         trajs = self.trajectories
         if isinstance(trajs, Trajectory):
             trajs = (trajs,)
-        from .frames import is_frame
+        if not (isinstance(trajs, (list, tuple)) and all(isinstance(t, Trajectory) for t in trajs)):
+            # a DataFrame, a path, arrays (t, X, U[, V, xi]) or another Dataset: the forms ioc.fit takes
+            from .pipeline import as_dataset
 
-        if is_frame(trajs):
-            from .frames import trajectories_from_frame
-
-            trajs = trajectories_from_frame(trajs)
-            self.meta.setdefault("source", "DataFrame")
-        elif isinstance(trajs, (str, bytes)) or not isinstance(trajs, Iterable):
-            raise InputError(f"trajectories must be a sequence of ioc.Trajectory or a pandas DataFrame, got "
-                             f"{type(trajs).__name__} (read a file with ioc.read_csv)")
+            other = as_dataset(trajs)
+            trajs = other.trajectories
+            for key, value in other.meta.items():
+                self.meta.setdefault(key, value)
+            if self.dt is None and other.dt is not None:
+                object.__setattr__(self, "dt", other.dt)
+            if self.system is None and other.system is not None:
+                object.__setattr__(self, "system", other.system)
         trajs = tuple(trajs)
         if not trajs:
             raise InputError("a dataset needs at least one trajectory")
@@ -373,7 +376,8 @@ class Dataset:
         probed = sum(tr.is_exploratory for tr in self.trajectories)
         time = "continuous time" if self.dt is None else f"dt={self.dt:g} s"
         system = ", with system" if self.system is not None else ""
-        return (f"Dataset({len(self.trajectories)} trajectories ({probed} probed), {self.n_samples} samples, "
+        k = len(self.trajectories)
+        return (f"Dataset({k} trajector{'y' if k == 1 else 'ies'} ({probed} probed), {self.n_samples} samples, "
                 f"n={self.n}, m={self.m}, {time}, {util} utility samples{system})")
 
     def with_system(self, system) -> Dataset:

@@ -46,7 +46,7 @@ def as_dataset(data) -> Dataset:
     if isinstance(data, (list, tuple)) and data and all(isinstance(t, Trajectory) for t in data):
         return Dataset(tuple(data))
     if isinstance(data, tuple) and 3 <= len(data) <= 5 and not any(isinstance(a, Trajectory) for a in data):
-        return Dataset((Trajectory(*data),))
+        return Dataset((Trajectory(*data),), meta={"source": "arrays"})
     raise InputError("data must be an ioc.Dataset, an ioc.Trajectory or a list of them, a pandas DataFrame, a path "
                      f"of a data file, or a tuple of arrays (t, X, U[, V, xi]); got {_describe(data)}")
 

@@ -169,6 +169,8 @@ def f16_csv(tmp_path_factory):
     (["compare", "{data}", "--methods", "oneshot", "--out", "{file}"], "not a folder"),
     (["simulate", "f16-diagonal", "--out", "{dir}"], "is a folder"),
     (["simulate", "f16-diagonal", "--out", "{dir}/ok.csv", "--system-out", "{dir}/missing/s.json"], "does not exist"),
+    (["simulate", "f16-diagonal", "--out", "{file}", "--truth-out", "{file}"], "name the same file"),
+    (["fit", "{file}", "--method", "oneshot", "--json", "{file}"], "name the same file"),
 ])
 def test_outputs_are_checked_before_any_work(argv, match, f16_csv, tmp_path, capsys):
     afile = tmp_path / "afile"

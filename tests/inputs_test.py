@@ -70,6 +70,9 @@ def test_paths_arrays_and_trajectories_are_data(f16, tmp_path):
     _same(as_dataset(list(ds)), ds)
     _same(as_dataset(tr), ioc.Dataset.of([tr]))
     assert ioc.fit(str(tmp_path / "d.csv"), "utility-ls").converged
+    _same(ioc.Dataset(tmp_path / "d.csv"), ds)                    # ioc.Dataset takes the same forms
+    _same(ioc.Dataset((tr.t, tr.X, tr.U, tr.V, tr.xi)), ioc.Dataset.of([tr]))
+    assert repr(ioc.Dataset((tr.t, tr.X, tr.U))).startswith("Dataset(1 trajectory (0 probed)")
 
 
 @pytest.mark.parametrize("bad, name", [({"t": [1]}, "dict"), (42, "int"), ([1, 2, 3], "list"),
@@ -88,8 +91,8 @@ def test_bad_dataframe_cells_name_row_and_column(f16):
     df = _frame(ds).rename(columns={"x2": "speed"})
     with pytest.raises(ioc.InputError, match="unknown column 'speed'"):
         ioc.Dataset(df)
-    with pytest.raises(ioc.InputError, match="DataFrame"):
-        ioc.Dataset("not a table")
+    with pytest.raises(ioc.InputError, match="DataFrame.*got float"):
+        ioc.Dataset(3.5)
 
 
 def test_dataset_repr_is_short_and_informative(f16):

@@ -1,0 +1,31 @@
+"""comparisons/noise_sweep.py: an interrupted sweep ends with one line and exit code 130 (issue 15)."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "comparisons" / "noise_sweep.py"
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+def test_ctrl_c_exits_130_with_one_line(tmp_path):
+    env = dict(os.environ, MPLBACKEND="Agg")
+    proc = subprocess.Popen([sys.executable, str(SCRIPT), "--out", str(tmp_path / "out"), "--backend", "serial",
+                             "--quiet", "--seeds", "50"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env, cwd=SCRIPT.parent, start_new_session=True)
+    results = tmp_path / "out" / "results.json"
+    deadline = time.monotonic() + 120
+    while not results.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert proc.poll() is None, proc.communicate()
+    os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C does: the whole foreground group
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: interrupted"), err
+    assert "Traceback" not in err
