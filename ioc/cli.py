@@ -86,9 +86,9 @@ def build_parser() -> argparse.ArgumentParser:
     f = sub.add_parser("fit", help="recover (S, R) from a data CSV")
     f.add_argument("data", metavar="DATA.csv")
     f.add_argument("--method", required=True, choices=method_names())
-    _add_common(f)
-    f.add_argument("--json", metavar="OUT.json", help="write the result JSON here (checked before the fit)")
     _add_data_format(f)
+    _add_common(f)
+    f.add_argument("--json", metavar="OUT.json", help="write the result JSON here")
 
     c = sub.add_parser("compare", help="run every applicable method on one dataset")
     c.add_argument("source", metavar="SCENARIO|DATA.csv")

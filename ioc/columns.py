@@ -137,10 +137,17 @@ def read_csv(path, system=None, columns=None):
         return reader(path, system, columns=columns)
     p = Path(path)
     if p.suffix.lower() != ".csv" or not p.is_file():
-        if columns:
+        if columns and p.exists():
             parse_columns(columns)
+            raise InputError(f"{path}: a column mapping renames the columns of one plain .csv file only (for now)")
         return reader(path, system)  # the reader's own messages (missing file, other formats)
-    text = _io._read_text(p)
+    try:
+        raw = p.read_bytes()
+        text = raw.decode("utf-8-sig")
+    except (OSError, UnicodeDecodeError):
+        return reader(path, system)  # the reader names the problem
+    if "\x00" in text:
+        return reader(path, system)
     lines = text.splitlines()
     head = next((i for i, ln in enumerate(lines) if ln.strip() and not ln.lstrip().startswith("#")), None)
     if head is None:
