@@ -296,7 +296,10 @@ class Dataset:
 
     Parameters
     ----------
-    trajectories : sequence of Trajectory
+    trajectories : sequence of Trajectory, or any data form :func:`ioc.pipeline.as_dataset` takes
+        A Trajectory, a pandas DataFrame with the data CSV's columns (``trajectory``, ``t``,
+        ``x1..``, ``u1..``, ``v1..``, ``xi``) or python-control's ``to_pandas()`` names
+        (:mod:`ioc.frames`), a path of a data file, or arrays ``(t, X, U[, V, xi])``.
     system : LinearSystem, optional
     meta : dict, optional
     dt : float, optional
@@ -313,6 +316,18 @@ class Dataset:
         trajs = self.trajectories
         if isinstance(trajs, Trajectory):
             trajs = (trajs,)
+        if not (isinstance(trajs, (list, tuple)) and all(isinstance(t, Trajectory) for t in trajs)):
+            # a DataFrame, a path, arrays (t, X, U[, V, xi]) or another Dataset: the forms ioc.fit takes
+            from .pipeline import as_dataset
+
+            other = as_dataset(trajs)
+            trajs = other.trajectories
+            for key, value in other.meta.items():
+                self.meta.setdefault(key, value)
+            if self.dt is None and other.dt is not None:
+                object.__setattr__(self, "dt", other.dt)
+            if self.system is None and other.system is not None:
+                object.__setattr__(self, "system", other.system)
         trajs = tuple(trajs)
         if not trajs:
             raise InputError("a dataset needs at least one trajectory")
@@ -355,6 +370,15 @@ class Dataset:
     @property
     def is_discrete(self) -> bool:
         return self.dt is not None
+
+    def __repr__(self) -> str:
+        util = sum(int(tr.utility_mask.sum()) for tr in self.trajectories)
+        probed = sum(tr.is_exploratory for tr in self.trajectories)
+        time = "continuous time" if self.dt is None else f"dt={self.dt:g} s"
+        system = ", with system" if self.system is not None else ""
+        k = len(self.trajectories)
+        return (f"Dataset({k} trajector{'y' if k == 1 else 'ies'} ({probed} probed), {self.n_samples} samples, "
+                f"n={self.n}, m={self.m}, {time}, {util} utility samples{system})")
 
     def with_system(self, system) -> Dataset:
         return Dataset(self.trajectories, system, dict(self.meta), self.dt)
