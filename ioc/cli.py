@@ -271,9 +271,9 @@ def _cmd_fit(args):
                      samples=args.samples, **given)
     finally:
         close()
-    print(cli_wording(result.summary()))
-    if args.json is not None:
+    if args.json is not None:  # the file first: a closed stdout (| head) must not lose the result
         result.to_json(args.json)
+    print(cli_wording(result.summary()))
     return 0
 
 
@@ -319,6 +319,7 @@ def _cmd_compare(args):
     for r in comp.rows:
         r.reason = cli_wording(r.reason)
     print(comp.table())
+    print("\n" + cli_wording(comp.trust()))
     if comp.truth is None and comp.succeeded:
         print("\nrecovered costs (no --truth to compare with):")
         print(comp.estimates())

@@ -42,12 +42,29 @@ class ComparisonRow:
     exit_code: int = 0
     #: Factor applied to (S, R) before comparing with the truth (the data leave the scale open).
     truth_scale: float | None = None
+    #: ``‖S_std‖ / ‖S‖`` from the result's uncertainty (None when not estimated).
+    S_spread: float | None = None
+
+    @property
+    def certificate_cell(self) -> str:
+        """``passed (r)`` or ``FAILED (r)``, ``r`` the worse of the two figure / tolerance ratios."""
+        c = None if self.result is None else self.result.certificate
+        if c is None:
+            return NOT_APPLICABLE
+        r = c.worst_ratio
+        return ("passed" if c.passed else "FAILED") + ("" if r is None else f" ({r:.2g})")
+
+    @property
+    def trusted(self) -> bool:
+        return self.status == "ok" and bool(self.converged) and not (self.result and self.result.warnings)
 
     def as_dict(self) -> dict:
         out = {k: getattr(self, k) for k in ("method", "status", "reason", "S_error", "R_error", "gain_error",
                                              "gain_source", "converged", "iterations", "seconds",
                                              "truth_scale")}
         out["result"] = None if self.result is None else self.result.to_dict()
+        out["certificate"] = self.certificate_cell
+        out["S_spread"] = self.S_spread
         return out
 
 
@@ -66,7 +83,8 @@ class Comparison:
         Every row has every column ("—" where a figure does not apply), so a refused or failed
         method keeps the alignment; its reason goes in the last column.
         """
-        head = ["method", "rel. err S", "rel. err R", "gain err", "converged", "iterations", "seconds", "note"]
+        head = ["method", "rel. err S", "rel. err R", "± S", "gain err", "certificate", "converged", "iterations",
+                "seconds", "note"]
         lines = [_cells(r) for r in self.rows]
         widths = [max([len(head[i])] + [len(ln[i]) for ln in lines]) for i in range(len(head) - 1)]
         out = ["  ".join(h.ljust(w) for h, w in zip(head, widths)) + "  " + head[-1],
@@ -75,8 +93,9 @@ class Comparison:
         return "\n".join(ln.rstrip() for ln in out)
 
     def markdown_table(self) -> str:
-        head = "| method | rel. err S | rel. err R | gain err | converged | iterations | seconds | note |"
-        out = [head, "|" + "---|" * 8]
+        head = ("| method | rel. err S | rel. err R | ± S | gain err | certificate | converged | iterations | seconds "
+                "| note |")
+        out = [head, "|" + "---|" * 10]
         for r in self.rows:
             out.append("| " + " | ".join(c.replace("|", "\\|") for c in _cells(r)) + " |")
         return "\n".join(out)
@@ -99,6 +118,24 @@ class Comparison:
             if code in codes:
                 return code
         return max(codes)
+
+    def trust(self) -> str:
+        """In words: which methods' answers can be trusted, and why the others cannot."""
+        ok = [r.method for r in self.rows if r.trusted]
+        flagged = [r for r in self.rows if r.status == "ok" and not r.trusted]
+        refused = [r.method for r in self.rows if r.status != "ok"]
+        out = []
+        if ok:
+            out.append(f"Trust: {', '.join(ok)} — converged, certified against the data's own noise and quadrature "
+                       "error, no warning.")
+        else:
+            out.append("Trust: no method's answer is certified on these data.")
+        for r in flagged:
+            out.append(f"Do not trust {r.method} as it stands: {r.result.warnings[0] if r.result.warnings else ''}"
+                       if r.result is not None else f"Do not trust {r.method}.")
+        if refused:
+            out.append(f"Refused or failed (no answer): {', '.join(refused)}.")
+        return "\n".join(out)
 
     def estimates(self) -> str:
         """The recovered S and R of each method that gave an answer (for runs without a truth)."""
@@ -129,13 +166,15 @@ def _cells(r) -> list:
     """The table cells of one row (the same for the text and the markdown table)."""
     if r.status != "ok":
         secs = NOT_APPLICABLE if r.seconds is None else f"{r.seconds:.3f}"
-        return [r.method, *[NOT_APPLICABLE] * 3, r.status, NOT_APPLICABLE, secs, r.reason]
+        return [r.method, *[NOT_APPLICABLE] * 5, r.status, NOT_APPLICABLE, secs, r.reason]
     notes = []
     if r.truth_scale is not None:
         notes.append(f"errors after scaling (S, R) by {r.truth_scale:.4g} to the truth's tr R")
     if r.gain_error is None and r.gain_source:
         notes.append(f"gain error: {r.gain_source}")
-    return [r.method, _fmt(r.S_error), _fmt(r.R_error), _fmt(r.gain_error), "yes" if r.converged else "NO",
+    spread = NOT_APPLICABLE if r.S_spread is None else f"{100 * r.S_spread:.2g} %"
+    return [r.method, _fmt(r.S_error), _fmt(r.R_error), spread, _fmt(r.gain_error), r.certificate_cell,
+            "yes" if r.converged else "NO",
             NOT_APPLICABLE if r.iterations is None else str(r.iterations), f"{r.seconds:.3f}", "; ".join(notes)]
 
 
@@ -177,7 +216,8 @@ def _warm_up(names) -> None:
             pass
 
 
-def compare(dataset: Dataset, methods=None, *, system=None, truth=None, options=None, callback=None) -> Comparison:
+def compare(dataset: Dataset, methods=None, *, system=None, truth=None, options=None, callback=None,
+            uncertainty: str | None = "auto", samples: int = 50) -> Comparison:
     """Fit ``dataset`` with each method and measure every result the same way.
 
     Parameters
@@ -193,6 +233,10 @@ def compare(dataset: Dataset, methods=None, *, system=None, truth=None, options=
         ``{method: {keyword: value}}`` passed to each method.
     callback : callable, optional
         ``callback(i, total, note)`` after each method (progress).
+    uncertainty : {"auto", "bootstrap", "linearized", None}
+        Each method's uncertainty (the ``± S`` column: ``‖S_std‖ / ‖S‖``); None to skip.
+    samples : int
+        Bootstrap resamples per method (fewer than a single fit's default: a comparison runs many).
 
     Returns
     -------
@@ -214,18 +258,21 @@ def compare(dataset: Dataset, methods=None, *, system=None, truth=None, options=
         if info.model_based and system is None:
             rows.append(ComparisonRow(name, "refused", "model-based: needs the system (A, B)", exit_code=2))
         else:
-            rows.append(_run_one(info, dataset, system, truth, K_expert, options.get(name, {})))
+            rows.append(_run_one(info, dataset, system, truth, K_expert, options.get(name, {}), uncertainty, samples))
         if callback is not None:
             callback(i + 1, len(names), name)
     return Comparison(rows, K_expert, truth, str(dataset.meta.get("scenario") or dataset.meta.get("source", "")))
 
 
-def _run_one(info, dataset, system, truth, K_expert, opts) -> ComparisonRow:
+def _run_one(info, dataset, system, truth, K_expert, opts, uncertainty=None, samples=50) -> ComparisonRow:
     from .pipeline import fit
 
     start = time.perf_counter()
     try:
-        result = fit(dataset, info.name, system, **opts)
+        kind = uncertainty
+        if kind == "linearized" and info.influence is None:
+            kind = "bootstrap"
+        result = fit(dataset, info.name, system, uncertainty=kind, samples=samples, **opts)
     except NotIdentifiableError as exc:
         return ComparisonRow(info.name, "refused", " ".join(str(exc).split()), exit_code=exc.exit_code)
     except (SolverError, InputError) as exc:
@@ -235,6 +282,8 @@ def _run_one(info, dataset, system, truth, K_expert, opts) -> ComparisonRow:
         return ComparisonRow(info.name, "failed", " ".join(str(exc).split()), exit_code=exc.exit_code)
     row = ComparisonRow(info.name, "ok", converged=bool(result.converged), iterations=result.iterations,
                         seconds=float(result.seconds), result=result)
+    if result.uncertainty is not None:
+        row.S_spread = float(np.linalg.norm(result.uncertainty["S_std"]) / max(np.linalg.norm(result.S), 1e-300))
     if truth is not None:
         S, R = result.S, result.R
         if opts.get("normalize") is not None or opts.get("R_fixed") is not None or not dataset.has_utility:

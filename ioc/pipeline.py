@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import InputError, SolverError
+from .errors import InputError, IOCError, SolverError
 from .model import Dataset, LinearSystem, Trajectory
 from .scaling import Scaling
 
@@ -315,7 +315,7 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
         from .uncertainty import DEFAULT_SAMPLES, check_request
 
         samples = DEFAULT_SAMPLES if samples is None else samples
-        check_request(uncertainty, level, samples)
+        check_request(uncertainty, level, samples, spec)
     if data is None:
         if not spec.data_optional:
             raise InputError(f"method {spec.name!r} needs data")
@@ -358,10 +358,14 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
             result.warnings.append(f"the certificate could not be computed ({type(exc).__name__}: {exc}); the "
                                    "result is not certified")
     unc = None
+    fit_seconds = time.perf_counter() - start  # the fit and its certificate; the uncertainty is timed apart
     if uncertainty is not None:
         from .uncertainty import estimate_uncertainty
 
-        unc = estimate_uncertainty(problem, result, spec, uncertainty, level, samples, seed, callback)
+        try:
+            unc = estimate_uncertainty(problem, result, spec, uncertainty, level, samples, seed, callback)
+        except IOCError as exc:  # the answer stands; only how sure it is could not be estimated
+            result.warnings.append(f"the uncertainty could not be estimated: {exc}")
     if not scaling.is_identity:
         scaling.result(result)
         result.diagnostics["scaling"] = {"dx": scaling.dx, "du": scaling.du, "cost": scaling.c,
@@ -370,7 +374,8 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
         from .uncertainty import to_user_units
 
         result.uncertainty = to_user_units(unc, result, scaling)
-        result.diagnostics["uncertainty"] = {"note": unc["note"], "failed_resamples": unc["failed"]}
+        result.diagnostics["uncertainty"] = {"note": unc["note"], "failed_resamples": unc["failed"],
+                                             "seconds": time.perf_counter() - start - fit_seconds}
     _check_finite(result)
-    result.seconds = time.perf_counter() - start
+    result.seconds = fit_seconds
     return result

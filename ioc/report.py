@@ -35,7 +35,7 @@ def write_report(comp, out: Path) -> list[Path]:
     files = [out / "results.json"]
     atomic_write_text(files[0], dumps_json(comp.as_dict()))
     figs = _figures(comp, out)
-    md = [f"# Method comparison: {comp.source}", "", comp.markdown_table(), ""]
+    md = [f"# Method comparison: {comp.source}", "", comp.markdown_table(), "", comp.trust(), ""]
     if any(r.gain_error is not None for r in comp.rows):
         md.append("Gain error: ||K(Ŝ, R̂) − K̂_e|| / ||K̂_e||, with K(Ŝ, R̂) from the Riccati equation of the "
                   "given system and K̂_e the least-squares expert gain (eq. 7).")

@@ -37,10 +37,12 @@ UNCERTAINTY_METHODS = ("auto", "bootstrap", "linearized")
 DEFAULT_SAMPLES = 200
 
 
-def check_request(uncertainty, level, samples) -> None:
+def check_request(uncertainty, level, samples, spec=None) -> None:
     """Argument checks (before any work)."""
     if uncertainty not in UNCERTAINTY_METHODS:
         raise InputError(f"uncertainty must be one of {UNCERTAINTY_METHODS} or None, got {uncertainty!r}")
+    if uncertainty == "linearized" and spec is not None and spec.influence is None:
+        raise InputError(f"method {spec.name!r} has no linearized uncertainty; use uncertainty='bootstrap'")
     if not (isinstance(level, (int, float)) and 0 < float(level) < 1):
         raise InputError(f"level must be a number strictly between 0 and 1, got {level!r}")
     if not (isinstance(samples, (int, np.integer)) and samples >= 10):
