@@ -304,6 +304,29 @@ def _refit(problem, spec, options, stats):
     return res.S, res.R
 
 
+def _refit_on_samples(problem, spec, S, R, seed: int = 1):
+    """``(S, R)`` of the method on the samples with fresh noise of the estimated level added."""
+    from .model import Dataset
+    from .pipeline import Problem
+    from .statistics import _reinject
+
+    noise = problem.statistics().noise
+    trajs = []
+    for i, tr in enumerate(problem.dataset):
+        rngs = [np.random.default_rng([seed, 7919, i, c]) for c in range(3)]
+        trajs.append(_reinject(tr, noise, i, rngs))
+    ds = Dataset(trajs, problem.dataset.system)
+    opts = dict(problem.options, S0=S, R0=R)
+    if "warm_start" in opts:
+        opts["warm_start"] = None
+    p = Problem(problem.method, ds, problem.system, opts, problem.scaling, None)
+    try:
+        res = spec.solve(p)
+    except (IOCError, np.linalg.LinAlgError, ValueError):
+        return None
+    return res.S, res.R
+
+
 # --------------------------------------------------------------------------------------------
 # the certificate
 # --------------------------------------------------------------------------------------------
@@ -340,6 +363,13 @@ def certify(problem, result, spec) -> Certificate:
         elif ref is not spec:
             notes.append(f"the fit was repeated with the reference method {ref.name!r}")
         for kind, st, Kp in problem.perturbations():
+            if kind == "noise" and spec.name not in _REFIT and {"S0", "R0"} <= set(problem.options):
+                # a method on the raw samples (the trajectory fit): itself, on re-noised samples,
+                # started at its answer
+                SR = _refit_on_samples(problem, spec, S, R)
+                if SR is not None:
+                    perturbed.append((kind, st, Kp, SR))
+                    continue
             SR = _refit(problem, ref, ref_opts, st) if ref is not None else None
             if SR is None and ref is not None:
                 notes.append(f"the {kind}-perturbed fit was refused; its cost change is left out")

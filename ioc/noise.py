@@ -125,8 +125,64 @@ def _trajectory_noise(tr):
     return sx, su, sxi
 
 
+def _robust_rms(E: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.median(E ** 2, axis=0) / _MEDIAN_CHI2_1) if E.shape[0] else np.full(E.shape[1], np.inf)
+
+
+def _model_bounds(dataset):
+    """Upper bounds on the noise from the linear relations the data must satisfy.
+
+    The expert's input ``u - v = -K x`` leaves a residual of at least the input noise in every
+    channel, and in discrete time ``x⁺ = A x + B u`` leaves at least the state noise: a robust
+    RMS of each least-squares residual bounds that channel's noise from above. Divided
+    differences overestimate the noise of a signal that is coarsely sampled (a digital loop at
+    a few samples per time constant); the bound caps them there. Likewise the utility, quadratic in
+    ``(x, u)``, bounds its own noise. Returns ``(bx, bu, bxi)`` per trajectory (``inf`` where no
+    bound applies).
+    """
+    n, m = dataset.n, dataset.m
+    bx = np.full((len(dataset), n), np.inf)
+    bu = np.full((len(dataset), m), np.inf)
+    X = np.vstack([tr.X for tr in dataset])
+    W = np.vstack([tr.expert_input for tr in dataset])
+    if X.shape[0] > n:
+        Kt = np.linalg.lstsq(X, W, rcond=None)[0]
+        for i, tr in enumerate(dataset):
+            bu[i] = _robust_rms(tr.expert_input - tr.X @ Kt)
+    if dataset.is_discrete:
+        Z = np.vstack([np.hstack([tr.X[:-1], tr.U[:-1]]) for tr in dataset])
+        Y = np.vstack([tr.X[1:] for tr in dataset])
+        if Z.shape[0] > n + m:
+            T = np.linalg.lstsq(Z, Y, rcond=None)[0]
+            for i, tr in enumerate(dataset):
+                bx[i] = _robust_rms(tr.X[1:] - np.hstack([tr.X[:-1], tr.U[:-1]]) @ T)
+    # the utility is quadratic in (x, u): the regression's residual bounds the utility's noise
+    bxi = np.full(len(dataset), np.inf)
+    rows = [(i, tr) for i, tr in enumerate(dataset) if tr.xi is not None and tr.utility_mask.sum()]
+    if rows:
+        from .equations import utility_features
+        from .linalg import vech_size
+
+        def feats(tr):
+            mask = tr.utility_mask
+            F = np.empty((int(mask.sum()), vech_size(n) + vech_size(m)))
+            utility_features(tr.X[mask], F[:, :vech_size(n)])
+            utility_features(tr.U[mask], F[:, vech_size(n):])
+            return F, tr.xi[mask]
+
+        parts = [feats(tr) for _, tr in rows]
+        F = np.vstack([p[0] for p in parts])
+        if F.shape[0] > F.shape[1]:
+            theta = np.linalg.lstsq(F, np.concatenate([p[1] for p in parts]), rcond=None)[0]
+            for (i, _), (Fi, xi) in zip(rows, parts):
+                bxi[i] = float(_robust_rms((xi - Fi @ theta)[:, None])[0])
+    return bx, bu, bxi
+
+
 def estimate_noise(dataset) -> NoiseModel:
-    """The :class:`NoiseModel` of a dataset."""
+    """The :class:`NoiseModel` of a dataset (divided differences, capped by the model bounds)."""
     parts = [_trajectory_noise(tr) for tr in dataset]
-    return NoiseModel(np.array([p[0] for p in parts]), np.array([p[1] for p in parts]),
-                      np.array([p[2] for p in parts], float))
+    x = np.array([p[0] for p in parts])
+    u = np.array([p[1] for p in parts])
+    bx, bu, bxi = _model_bounds(dataset)
+    return NoiseModel(np.minimum(x, bx), np.minimum(u, bu), np.minimum(np.array([p[2] for p in parts], float), bxi))

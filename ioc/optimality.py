@@ -28,7 +28,8 @@ import numpy as np
 from .linalg import NullSpace, solve_with_nullspace, sym_basis, triu, vech_size
 
 __all__ = ["optimality_conditions", "optimality_map", "OptimalityResiduals", "optimality_residuals",
-           "model_based_map", "solve_model_based", "model_based_nullity", "ModelBasedMap"]
+           "model_based_map", "solve_model_based", "model_based_nullity", "ModelBasedMap",
+           "solve_model_based_against_noise"]
 
 
 def optimality_conditions(A, B, K, P, S, R, dt=None):
@@ -191,6 +192,28 @@ def solve_model_based(mbm: ModelBasedMap, n: int, m: int, rtol: float, perturbat
     dM = None if perturbations is None else [D[keep] @ T for D in perturbations]
     red = solve_with_nullspace(M[keep] @ T, b[keep], rtol=rtol, groups=shifted, perturbations=dM)
     return NullSpace(T @ red.theta, T @ red.basis, red.rank + pn, red.dimension, red.singular_values, red.residual)
+
+
+def solve_model_based_against_noise(problem, K_hat, Ru=None, extra=None, rtol: float = 1e-9):
+    """``(mbm, lin)``: the model-based map of the problem and its solution, directions decided against the noise.
+
+    A direction counts as determined only where the map's singular value exceeds what the
+    noise of ``K̂`` (re-estimated from re-noised data) and of the utility rows put along it
+    (:func:`ioc.linalg.determined_count`). The one decision of sdp and the trajectory fit.
+    """
+    system = problem.system
+    n, m = system.n, system.m
+    mbm = model_based_map(system, K_hat, Ru, extra)
+    dM = [model_based_map(system, Kp, Ru, extra).M - mbm.M for kind, _, Kp in problem.perturbations()
+          if kind == "noise"]
+    if Ru is not None and mbm.groups and problem.dataset is not None and problem.statistics().utility_noise.size:
+        Un = problem.statistics().utility_noise
+        D = np.zeros_like(mbm.M)
+        g = mbm.groups[0]
+        k = min(Un.shape[0], g.stop - g.start)
+        D[g.start:g.start + k, vech_size(n):] = Un[:k, :-1] * mbm.scaling.theta_factor()[None, vech_size(n):]
+        dM.append(D)
+    return mbm, solve_model_based(mbm, n, m, rtol=rtol, perturbations=dM)
 
 
 def model_based_nullity(system, K, utility=None, rtol: float = 1e-9) -> int:

@@ -41,11 +41,10 @@ from ..identifiability import undetermined_from_gain
 from ..linalg import vech_size
 from ..model import matrix_option
 from ..optimality import (
-    model_based_map,
     model_based_nullity,
     optimality_conditions,
     optimality_residuals,
-    solve_model_based,
+    solve_model_based_against_noise,
 )
 from ..result import IOCResult
 from ..riccati import gain_error, lqr
@@ -183,20 +182,9 @@ def _solve(problem) -> IOCResult:
 
     # Step 1: the linear equations, solved exactly with their null space.
     extra, scale_fixed = _normalisation_rows(n, m, normalize, R_fixed, has_utility)
-    mbm = model_based_map(system, K_hat, Ru, extra)
+    mbm, lin = solve_model_based_against_noise(problem, K_hat, Ru, extra, rtol=MODEL_RTOL)
     bal = mbm.scaling
     cs = bal.theta_factor()
-    # what the noise of K̂ and ξ does to the map: no direction counts as determined below it
-    dM = [model_based_map(system, Kp, Ru, extra).M - mbm.M for kind, _, Kp in problem.perturbations()
-          if kind == "noise"]
-    if has_utility and mbm.groups and problem.statistics().utility_noise.size:
-        Un = problem.statistics().utility_noise
-        D = np.zeros_like(mbm.M)
-        g = mbm.groups[0]
-        k = min(Un.shape[0], g.stop - g.start)
-        D[g.start:g.start + k, vech_size(n):] = Un[:k, :-1] * mbm.scaling.theta_factor()[None, vech_size(n):]
-        dM.append(D)
-    lin = solve_model_based(mbm, n, m, rtol=MODEL_RTOL, perturbations=dM)
     from_gain = model_based_nullity(system, K_hat, rtol=MODEL_RTOL) - 1
     family = lin.dimension if scale_fixed else lin.dimension - 1
     # consistent: the equations hold to rounding plus what the noise of K̂ and ξ explains

@@ -402,6 +402,19 @@ def _stability(system, K) -> float:
 
 def _solve(problem) -> IOCResult:
     o = opt.resolve_normalization(dict(problem.options), "trajectory")
+    Ru = problem.reduced_utility()
+    if Ru is not None and o.get("utility") is not False and o.get("normalize") is None and o.get("R_fixed") is None:
+        # with utility the scale is fixed, but the utility may still leave a family open (utility only
+        # on an expert trajectory that excites a subspace): the same decision as sdp's, against the noise
+        from ...optimality import solve_model_based_against_noise
+
+        _, lin = solve_model_based_against_noise(problem, problem.gain(), Ru, rtol=1e-9)
+        if lin.dimension > 0:
+            raise NotIdentifiableError(
+                f"trajectory: not identifiable: the gain and the measured utility determine the cost only up to a "
+                f"{lin.dimension}-dimensional family (beyond what the data's noise allows); measure the utility on "
+                "exploratory samples, or pass normalize='trace', 'priess' or 'fixed' to return one member",
+                dimension=int(lin.dimension))
     return _fit(problem.dataset, problem.system, problem.progress, **o)
 
 
