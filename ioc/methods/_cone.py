@@ -103,13 +103,15 @@ def member_objective(normalize, alpha, S, R):
     return cp.sum_squares(S) + cp.sum_squares(R)
 
 
-def solve_problem(problem, solver=None, solver_options=None, method="sdp"):
-    """Solve with the chosen CVXPY solver (Clarabel with tight tolerances by default).
+def solve_problem(problem, solver=None, solver_options=None, method="sdp", settings=None):
+    """Solve with the chosen CVXPY solver; returns ``(status, seconds)``.
 
-    When the tight tolerances make the solver stop without success (insufficient progress
-    near the optimum), it is re-run once with its own defaults. Returns ``(status,
-    seconds)``; raises :class:`InputError` for an unknown or missing solver and
-    :class:`SolverError` when the solver itself fails.
+    ``settings``: Clarabel settings chosen up front for one solve (the user's ``solver_options``
+    on top). Without them, Clarabel runs with the tight :data:`CLARABEL_OPTIONS` and, when
+    those make it stop without success (insufficient progress near the optimum), once more
+    with its own defaults. Other solvers run once with the user's options. Raises
+    :class:`InputError` for an unknown or missing solver and :class:`SolverError` when the
+    solver itself fails.
     """
     import warnings
 
@@ -120,9 +122,12 @@ def solve_problem(problem, solver=None, solver_options=None, method="sdp"):
     if name not in installed:
         raise InputError(f"{method}: solver {solver!r} is not installed; "
                          f"installed CVXPY solvers: {', '.join(installed)}")
-    attempts = [dict(CLARABEL_OPTIONS) if name == "CLARABEL" else {}]
-    if name == "CLARABEL":
-        attempts.append({})
+    if name != "CLARABEL":
+        attempts = [{}]
+    elif settings is not None:
+        attempts = [dict(settings)]
+    else:
+        attempts = [dict(CLARABEL_OPTIONS), {}]
     t0 = time.perf_counter()
     status, error = None, None
     for options in attempts:

@@ -37,7 +37,7 @@ import numpy as np
 from .. import options as opt
 from ..errors import InputError, NotIdentifiableError, SolverError
 from ..identifiability import undetermined_from_gain
-from ..linalg import vech_size
+from ..linalg import triu, vech, vech_size
 from ..model import matrix_option
 from ..optimality import (
     model_based_map,
@@ -54,7 +54,6 @@ from ._cone import (
     RESIDUAL_RULE,
     check_R_fixed,
     cones_ok,
-    cost_variables,
     fixed_R_warning,
     member_objective,
     solve_problem,
@@ -67,11 +66,20 @@ __all__ = ["build_problem", "fit_sdp", "METHOD"]
 MODEL_RTOL = 1e-9
 #: Relative residual below which the linear equations count as consistent.
 CONSISTENT_RTOL = 1e-8
+#: Clarabel settings of sdp's one cone solve, chosen up front: its default tolerances (gaps and
+#: feasibility 1e-8), since the answer is polished onto the exact solution set of the linear
+#: equations afterwards (tighter tolerances buy no accuracy and end in "insufficient progress"), and
+#: a static regularisation of 1e-7 instead of 1e-8: with the default, the first Newton step fails
+#: (NumericalError) on the Priess problem at n = 20–30.
+SDP_CLARABEL_OPTIONS = {"static_regularization_constant": 1e-7}
 
 
-def build_problem(A, B, K, *, utility=None, affine=None, mode="exact", normalize="trace", R_fixed=None,
-                  eps=1e-8, scales=None, weights=(1.0, 1.0), dt=None):
+def build_problem(A, B, K, *, utility=None, mode="exact", normalize="trace", R_fixed=None, eps=1e-8, scales=None,
+                  weights=(1.0, 1.0), dt=None, theta0=None, p_cone=True):
     """The CVXPY problem of docs/design.md §3.3 on a (balanced) model, equation by equation.
+
+    Every constraint is matrix-valued (no scalar-by-scalar indexing, which makes CVXPY's
+    canonicalisation slow), and (2) is symmetrised before it reaches the solver.
 
     Parameters
     ----------
@@ -79,11 +87,9 @@ def build_problem(A, B, K, *, utility=None, affine=None, mode="exact", normalize
         Balanced model ``D⁻¹AD``, ``D⁻¹BE`` and gain ``E⁻¹K̂D``.
     utility : ndarray, optional
         Triangular factor of ``[Fx, Fu, -ξ]`` in the balanced unknowns (QR-reduced rows of (3)).
-    affine : (θ₀, N), optional
-        Exact mode: the solution set of the linear equations (1)–(3) and the linear
-        normalisations, ``θ_b = θ₀ + N z``, computed beforehand by least squares. The cone
-        program then only moves along the directions ``N`` the equations leave open.
     mode : {"exact", "residual"}
+        Exact: (1) and (3) are equalities and the normalisation's objective picks one member of
+        the solution set. Residual: (1) and (3) are minimised.
     normalize : {"trace", "priess", "fixed"} or None
     R_fixed : ndarray, optional
         For ``normalize="fixed"`` (original units).
@@ -95,53 +101,118 @@ def build_problem(A, B, K, *, utility=None, affine=None, mode="exact", normalize
         Residual-mode weights of (1) and (3).
     dt : float, optional
         Sampling period (discrete-time conditions).
+    theta0 : ndarray, optional
+        Exact mode: the least-squares solution ``θ₀`` (balanced) of the linear equations. The
+        equalities are imposed as ``E(θ) = E(θ₀)`` (zero to within the consistency tolerance), so
+        that they are exactly consistent for the solver.
+    p_cone : bool
+        Impose ``P ⪰ 0``. Redundant in exact mode when ``A - BK̂`` is stable: (1) and (2) give the
+        Lyapunov equation ``A_K'P + PA_K = -(S + K̂'RK̂)`` (discrete: ``P = A_K'PA_K + S + K̂'RK̂``)
+        with a right-hand side ⪯ 0, so ``P ⪰ 0`` follows from ``S ⪰ 0, R ≻ 0``.
 
     Returns
     -------
     problem : cvxpy.Problem
-    variables : dict with ``P``, ``S``, ``R`` (balanced) and ``z`` / ``alpha`` when used.
+    variables : dict with ``P``, ``S``, ``R`` (balanced) and ``alpha`` when used.
     """
     import cvxpy as cp
 
     n, m = B.shape
     d, e = (np.ones(n), np.ones(m)) if scales is None else (scales.dx, scales.du)
-    P, S, R, theta = cost_variables(n, m)
-    S_orig = cp.multiply(S, 1.0 / np.outer(d, d))       # S = D⁻¹ S_b D⁻¹
-    R_orig = cp.multiply(R, 1.0 / np.outer(e, e))       # R = E⁻¹ R_b E⁻¹
-    D2, E2m = np.diag(d ** 2), np.diag(e ** 2)
-
-    E1, E2 = optimality_conditions(A, B, K, P, S, R, dt)  # (1), (2)
+    Dinv2, Einv2 = 1.0 / np.outer(d, d), 1.0 / np.outer(e, e)
+    P = cp.Variable((n, n), symmetric=True, name="P")
+    S = cp.Variable((n, n), symmetric=True, name="S")
+    R = cp.Variable((m, m), symmetric=True, name="R")
+    E1, E2 = optimality_conditions(A, B, K, P, S, R, dt)              # (1) E1 = B'P - RK̂ (discrete B'PA_K - RK̂)
+    #                                                                   (2) E2 = A'P + PA - K̂'RK̂ + S (discrete
+    #                                                                       A_K'PA_K - P + K̂'RK̂ + S)
+    S_orig, R_orig = cp.multiply(S, Dinv2), cp.multiply(R, Einv2)     # S = D⁻¹S_bD⁻¹, R = E⁻¹R_bE⁻¹
     has_utility = utility is not None and utility.shape[0] > 0
-    pn = vech_size(n)
-    E3 = utility[:, :-1] @ theta[pn:] + utility[:, -1] if has_utility else None  # (3) <xx',S> + <uu',R> = ξ
+    if has_utility:                                                   # (3) <xx', S> + <uu', R> = ξ
+        Wx, Wu = _vec_weights(utility[:, :vech_size(n)], n), _vec_weights(utility[:, vech_size(n):-1], m)
+        E3 = Wx @ cp.vec(S, order="F") + Wu @ cp.vec(R, order="F") + utility[:, -1]
 
-    constraints = [S >> 0, R >> eps * E2m, P >> 0]      # (4)  S ⪰ 0, R ⪰ εI, P ⪰ 0
+    priess_scale = normalize == "priess" and not has_utility
+    constraints = [_sym(E2) == 0,                                     # (2) imposed in every mode: it defines S
+                   S >> 0]                                            # (4) S ⪰ 0
+    if not priess_scale and normalize != "fixed":
+        constraints.append(R >> eps * np.diag(e ** 2))                # (4) R ⪰ εI (implied by (5b), (5c))
+    if p_cone:
+        constraints.append(P >> 0)                                    # (4) P ⪰ 0
     variables = {"P": P, "S": S, "R": R}
     alpha = None
-    if normalize == "fixed":                             # (5c) R = R_fixed
+    if normalize == "fixed":                                          # (5c) R = R_fixed
         constraints.append(R == np.diag(e) @ R_fixed @ np.diag(e))
-    elif normalize == "priess":                          # (5b) R ⪰ I; exact mode: diag(S, R) ⪯ αI
-        if not has_utility:
-            constraints.append(R >> E2m)
+    elif normalize == "priess":                                       # (5b) R ⪰ I; exact mode: S, R ⪯ αI
+        if priess_scale:
+            constraints.append(R >> np.diag(e ** 2))
         if mode == "exact":
             alpha = variables["alpha"] = cp.Variable(name="alpha")
-            constraints += [alpha * D2 - S >> 0, alpha * E2m - R >> 0]
-    elif not has_utility:                                # (5a) trace(R) = 1
+            constraints += [alpha * np.diag(d ** 2) - S >> 0, alpha * np.diag(e ** 2) - R >> 0]
+    elif not has_utility:                                             # (5a) trace(R) = 1
         constraints.append(cp.trace(R_orig) == 1)
 
     if mode == "exact":
-        # (1)–(3) hold exactly on θ₀ + N z: impose them through that parametrisation.
-        theta0, N = affine
-        z = variables["z"] = cp.Variable(N.shape[1], name="z")
-        constraints.append(theta == theta0 + N @ z)
+        # (1) and (3) as equalities, right-hand sides at θ₀ (zero to rounding): exactly consistent.
+        P0, S0, R0 = split_theta(theta0, n, m)
+        E1_0 = optimality_conditions(A, B, K, P0, S0, R0, dt)[0]
+        constraints.append(E1 == E1_0)
+        if has_utility:
+            constraints.append(E3 == utility[:, :-1] @ theta0[vech_size(n):] + utility[:, -1])
         objective = member_objective(normalize, alpha, S_orig, R_orig)
     else:
-        # Residual mode: (2) only defines S, so it is imposed; (1) and (3) are minimised.
-        constraints.append(E2 == 0)
-        objective = weights[0] * cp.sum_squares(E1)
+        objective = weights[0] * cp.sum_squares(E1)                   # (1) minimised
         if has_utility:
-            objective = objective + weights[1] * cp.sum_squares(E3)
+            objective = objective + weights[1] * cp.sum_squares(E3)   # (3) minimised
     return cp.Problem(cp.Minimize(objective), constraints), variables
+
+
+def _sym(X):
+    """The symmetric part of a (CVXPY) square matrix."""
+    return (X + X.T) / 2
+
+
+def _vec_weights(F, n):
+    """``W`` with ``W vec(X) = F vech(X)`` for symmetric ``X`` (``vec`` column-major)."""
+    iu, ju = triu(n)
+    W = np.zeros((F.shape[0], n * n))
+    W[:, iu + ju * n] = F
+    return W
+
+
+def _stable(AK, dt) -> bool:
+    """Whether the closed loop ``A - BK̂`` is stable (continuous: Hurwitz; discrete: Schur), with a margin."""
+    lam = np.linalg.eigvals(AK)
+    if dt is None:
+        return bool(lam.real.max() < -1e-9 * max(np.abs(lam).max(), 1.0))
+    return bool(np.abs(lam).max() < 1 - 1e-9)
+
+
+def _polish(mbm, n: int, m: int, P, R):
+    """The cone program's ``(P, R)`` projected onto the exact solution set of the linear equations.
+
+    ``θ_b = T φ`` with ``φ = [vech P, vech R]`` and ``S`` from (2) (its coefficient is the
+    identity, as in :func:`ioc.optimality.solve_model_based`); ``φ`` moves by the least-norm
+    correction that zeroes the residual of the remaining equations (1), (3) and the linear
+    normalisations (rows scaled to unit norm). Returns the balanced ``θ_b``.
+    """
+    M, b = mbm.M, mbm.b
+    pn, pm = vech_size(n), vech_size(m)
+    E2 = M[m * n:m * n + pn]
+    e2s = np.diag(E2[:, pn:2 * pn])
+    T = np.zeros((2 * pn + pm, pn + pm))
+    T[:pn, :pn] = np.eye(pn)
+    T[pn:2 * pn, :pn] = -E2[:, :pn] / e2s[:, None]
+    T[pn:2 * pn, pn:] = -E2[:, 2 * pn:] / e2s[:, None]
+    T[2 * pn:, pn:] = np.eye(pm)
+    keep = np.r_[0:m * n, m * n + pn:M.shape[0]]
+    Mr, br = M[keep] @ T, b[keep]
+    scale = np.linalg.norm(Mr, axis=1)
+    scale[scale == 0] = 1.0
+    Mr, br = Mr / scale[:, None], br / scale
+    phi = np.r_[vech(np.asarray(P, float)), vech(np.asarray(R, float))]
+    phi = phi - np.linalg.lstsq(Mr, Mr @ phi - br, rcond=MODEL_RTOL)[0]
+    return T @ phi
 
 
 def _normalisation_rows(n: int, m: int, normalize, R_fixed, has_utility: bool):
@@ -235,16 +306,15 @@ def _solve(problem) -> IOCResult:
                 warnings.append(f"{note}; fell back to residual mode")
         else:
             problem.progress(1, 3, "cone program over the open directions")
-            scale = np.linalg.norm(lin.basis, axis=0)
-            N = lin.basis / scale[None, :]
-            cp_problem, var = build_problem(Ab, Bb, Kb, utility=Ru_b, affine=(lin.theta, N), mode="exact",
-                                            normalize=normalize or "trace", R_fixed=R_fixed, eps=eps * scale_R,
-                                            scales=bal, dt=dt)
-            status, solve_seconds = solve_problem(cp_problem, o["solver"], o["solver_options"])
+            cp_problem, var = build_problem(Ab, Bb, Kb, utility=Ru_b, mode="exact", normalize=normalize or "trace",
+                                            R_fixed=R_fixed, eps=eps * scale_R, scales=bal, dt=dt, theta0=lin.theta,
+                                            p_cone=not _stable(Ab - Bb @ Kb, dt))
+            status, solve_seconds = solve_problem(cp_problem, o["solver"], o["solver_options"],
+                                                  settings=SDP_CLARABEL_OPTIONS)
             solver_name = o["solver"]
             if status in ("optimal", "optimal_inaccurate"):
                 # Polish: back onto the exact solution set of the linear equations.
-                theta_b = lin.theta + N @ np.asarray(var["z"].value, float)
+                theta_b = _polish(mbm, n, m, var["P"].value, var["R"].value)
                 P, S, R = split_theta(cs * theta_b, n, m)
                 P, S, R, ok, eig = cones_ok(P, S, R, rtol=1e-6)
                 diagnostics["min_eigenvalue_ratio"] = eig
@@ -271,7 +341,8 @@ def _solve(problem) -> IOCResult:
         w3 = 1.0 / max(np.linalg.norm(Ru_b[:, -1]) ** 2, 1e-300) if has_utility else 0.0
         cp_problem, var = build_problem(Ab, Bb, Kb, utility=Ru_b, mode="residual", normalize=normalize,
                                         R_fixed=R_fixed, eps=eps * scale_R, scales=bal, weights=(w1, w3), dt=dt)
-        status, solve_seconds = solve_problem(cp_problem, o["solver"], o["solver_options"])
+        status, solve_seconds = solve_problem(cp_problem, o["solver"], o["solver_options"],
+                                              settings=SDP_CLARABEL_OPTIONS)
         solver_name = o["solver"]
         if status not in ("optimal", "optimal_inaccurate"):
             raise SolverError(f"sdp: residual mode failed: {solver_name} status {status}", status=status)
@@ -289,6 +360,12 @@ def _solve(problem) -> IOCResult:
 
     if normalize == "fixed":
         R = R_fixed.copy()  # imposed; drop the solver's rounding
+    elif normalize == "priess" and not has_utility:
+        # R ⪰ I holds to the solver's feasibility tolerance; the equations are homogeneous here,
+        # so rescaling the whole cost makes it exact without changing the gain.
+        lo = float(np.linalg.eigvalsh(R).min())
+        if 0 < lo < 1:
+            P, S, R = P / lo, S / lo, R / lo
     if family > 0 and used == "exact":
         warnings.append(f"the cost is determined only up to a {family}-dimensional family; "
                         f"returned the member that {MEMBER_RULE[normalize]}")
