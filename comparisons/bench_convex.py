@@ -1,6 +1,6 @@
 """Convex IOC benchmarks: sdp solve time, oneshot on 10⁶ samples, oneshot vs hippocampal.
 
-    python comparisons/bench_convex.py [--quick] [--out results/bench]
+    python comparisons/bench_convex.py [--quick] [--out results/bench] [--only cone] [--sizes 20 30 50] [--reps 3]
 
 1. ``sdp`` at n = 3 (F-16), n = 20 (m = 4) and n = 30 (m = 5) on random stable systems with
    utility measured on an exploratory trajectory (goals: < 0.5 s at n = 20, < 3 s at n = 30),
@@ -10,6 +10,15 @@
    timed in a fresh subprocess with ``tracemalloc`` and ``ru_maxrss``.
 3. The ratio of ``oneshot``'s time to the hippocampal method's time to the same accuracy on
    ``f16-nondiagonal-expert-utility`` (if ``ioc.methods.hippocampal`` exists).
+4. ``sdp``'s cone path (the gain alone with a scale normalisation, ``normalize="trace"`` and
+   ``"priess"``) against a textbook CVXPY + Clarabel model of the same problem, side by side in
+   one run: for every size, several repetitions alternating which of the two runs first, the
+   median of the per-pair time ratios (``ioc.fit`` end to end against the textbook model's
+   build + solve) and the gain error of each re-solved cost (python-control ``lqr`` as oracle).
+
+OpenBLAS runs single-threaded here unless ``OPENBLAS_NUM_THREADS`` is set: on the shared 2-core
+machine, multi-threaded BLAS on the small matrices of these problems spins (an 81 × 220 SVD took
+2.9 s instead of 8 ms under load), which would swamp every comparison.
 
 Writes ``bench_convex.md`` and ``bench_convex.json`` into ``--out``.
 """
@@ -19,16 +28,19 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
+import os
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy is imported (see the module docstring)
 
-import ioc
-from ioc.linalg import relative_error
-from ioc.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset
+import numpy as np  # noqa: E402
+
+import ioc  # noqa: E402
+from ioc.linalg import relative_error  # noqa: E402
+from ioc.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset  # noqa: E402
 
 
 def random_problem(n, m, seed):
@@ -111,6 +123,149 @@ def bench_sdp(quick):
               + (f"; gain-alone cone path {row['cone_path_seconds']:.2f} s" if "cone_path_seconds" in row else ""),
               flush=True)
     return rows
+
+
+#: (n, m) of the cone-path comparison.
+CONE_SIZES = {20: 4, 30: 5, 50: 5}
+
+
+def random_system(n, m, seed):
+    """A random stable (A, B), a random cost and its LQR gain (python-control) as the oracle."""
+    rng = np.random.default_rng(seed)
+    A = rng.standard_normal((n, n)) / np.sqrt(n)
+    A -= (np.linalg.eigvals(A).real.max() + 0.5) * np.eye(n)
+    B = rng.standard_normal((n, m))
+    L = rng.standard_normal((n, n))
+    G = rng.standard_normal((m, m))
+    cost = ioc.QuadraticCost(L @ L.T / n + 0.1 * np.eye(n), G @ G.T / m + 0.5 * np.eye(m))
+    system = ioc.LinearSystem(A, B)
+    return system, cost, cost.lqr(system)[0]
+
+
+def textbook_cone_model(system, K, normalize):
+    """The gain-alone problem as one would first write it: (1), (2) as equalities, the cones, (5).
+
+    ``trace``: trace(R) = 1 and the least ||S||² + ||R||²; ``priess``: R ⪰ I and the least α with
+    S ⪯ αI, R ⪯ αI. Clarabel defaults. Returns ``(seconds for build + solve, status, S, R, iterations)``.
+    """
+    import cvxpy as cp
+
+    A, B = system.A, system.B
+    n, m = B.shape
+    t0 = time.perf_counter()
+    P = cp.Variable((n, n), symmetric=True)
+    S = cp.Variable((n, n), symmetric=True)
+    R = cp.Variable((m, m), symmetric=True)
+    cons = [B.T @ P == R @ K, A.T @ P + P @ A - K.T @ R @ K + S == 0, S >> 0, P >> 0]
+    if normalize == "trace":
+        cons += [R >> 1e-8 * np.eye(m), cp.trace(R) == 1]
+        objective = cp.sum_squares(S) + cp.sum_squares(R)
+    else:
+        alpha = cp.Variable()
+        cons += [R >> np.eye(m), S << alpha * np.eye(n), R << alpha * np.eye(m)]
+        objective = alpha
+    prob = cp.Problem(cp.Minimize(objective), cons)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            prob.solve(solver="CLARABEL")
+        except cp.error.SolverError:
+            return time.perf_counter() - t0, "solver_error", None, None, None
+    return time.perf_counter() - t0, prob.status, S.value, R.value, prob.solver_stats.num_iters
+
+
+def _textbook_gain_error(system, K, S, R):
+    from ioc.methods._cone import psd_clean
+
+    if S is None:
+        return None
+    try:
+        K_fit, _ = ioc.lqr(system, psd_clean(S, 1e-6)[0], (R + R.T) / 2)
+    except Exception:  # a cost the Riccati solver rejects: no gain
+        return None
+    return ioc.gain_error(K_fit, K)
+
+
+def _run_sdp(system, K, norm):
+    t0, c0 = time.perf_counter(), time.process_time()
+    r = ioc.fit(None, "sdp", system, gain=K, normalize=norm)
+    return {"seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - c0,
+            "status": r.diagnostics["status"],
+            "solve_seconds": r.diagnostics["solve_seconds"], "gain_error": ioc.gain_error(r.K, K)}
+
+
+def _run_textbook(system, K, norm):
+    c0 = time.process_time()
+    t, status, S, R, iters = textbook_cone_model(system, K, norm)
+    return {"seconds": t, "cpu_seconds": time.process_time() - c0, "status": status, "iterations": iters,
+            "gain_error": _textbook_gain_error(system, K, S, R)}
+
+
+def bench_cone_path(sizes, reps, normalizations=("trace", "priess")):
+    """sdp's cone path against the textbook model, alternating order, median of per-pair ratios."""
+    rows = []
+    system, _, K = random_system(6, 2, 0)
+    for norm in normalizations:  # warm-up: imports, CVXPY and Clarabel set-up
+        ioc.fit(None, "sdp", system, gain=K, normalize=norm)
+        textbook_cone_model(system, K, norm)
+    for n in sizes:
+        m = CONE_SIZES.get(n, max(1, n // 6))
+        system, _, K = random_system(n, m, seed=n)
+        for norm in normalizations:
+            ours, book, ratios, cpu_ratios = [], [], [], []
+            for rep in range(reps):
+                first, second = (_run_sdp, _run_textbook) if rep % 2 == 0 else (_run_textbook, _run_sdp)
+                a, b = first(system, K, norm), second(system, K, norm)
+                o, t = (a, b) if rep % 2 == 0 else (b, a)
+                ours.append(o)
+                book.append(t)
+                ratios.append(o["seconds"] / t["seconds"])
+                cpu_ratios.append(o["cpu_seconds"] / t["cpu_seconds"])
+            errs = [b["gain_error"] for b in book if b["gain_error"] is not None]
+            row = {"n": n, "m": m, "normalize": norm, "reps": reps,
+                   "sdp_seconds": float(np.median([o["seconds"] for o in ours])),
+                   "sdp_solve_seconds": float(np.median([o["solve_seconds"] for o in ours])),
+                   "textbook_seconds": float(np.median([b["seconds"] for b in book])),
+                   "ratio_median": float(np.median(ratios)), "ratios": ratios,
+                   "sdp_cpu_seconds": float(np.median([o["cpu_seconds"] for o in ours])),
+                   "textbook_cpu_seconds": float(np.median([b["cpu_seconds"] for b in book])),
+                   "cpu_ratio_median": float(np.median(cpu_ratios)), "cpu_ratios": cpu_ratios,
+                   "load_average": os.getloadavg()[0],
+                   "sdp_gain_error": max(o["gain_error"] for o in ours),
+                   "textbook_gain_error": max(errs) if errs else None,
+                   "sdp_status": sorted({o["status"] for o in ours}),
+                   "textbook_status": sorted({b["status"] for b in book})}
+            rows.append(row)
+            te = "-" if row["textbook_gain_error"] is None else f"{row['textbook_gain_error']:.1e}"
+            print(f"cone path n={n} m={m} {norm}: sdp {row['sdp_seconds']:.2f} s "
+                  f"(gain err {row['sdp_gain_error']:.1e}, "
+                  f"{'/'.join(row['sdp_status'])}) vs textbook {row['textbook_seconds']:.2f} s (gain err {te}, "
+                  f"{'/'.join(row['textbook_status'])}): median ratio {row['ratio_median']:.2f} "
+                  f"[{', '.join(f'{r:.2f}' for r in ratios)}], CPU {row['cpu_ratio_median']:.2f} "
+                  f"[{', '.join(f'{r:.2f}' for r in cpu_ratios)}], load {row['load_average']:.1f}", flush=True)
+    return rows
+
+
+def cone_markdown(rows):
+    lines = ["## sdp cone path vs a textbook CVXPY + Clarabel model (gain alone, side by side)", "",
+             f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}; {os.cpu_count()} cores; ratio = "
+             "median over repetitions of (ioc.fit end to end) / (textbook build + solve), order alternated; "
+             "wall-clock and process CPU time (the latter is less sensitive to other load on a shared machine).",
+             "",
+             "| n | m | normalize | reps | sdp s | sdp solve s | textbook s | median ratio | sdp CPU s |"
+             " textbook CPU s | median CPU ratio | sdp gain error | textbook gain error | sdp status |"
+             " textbook status | load |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        te = "-" if r["textbook_gain_error"] is None else f"{r['textbook_gain_error']:.1e}"
+        lines.append(f"| {r['n']} | {r['m']} | {r['normalize']} | {r['reps']} | {r['sdp_seconds']:.2f} | "
+                     f"{r['sdp_solve_seconds']:.2f} | {r['textbook_seconds']:.2f} | {r['ratio_median']:.2f} | "
+                     f"{r['sdp_cpu_seconds']:.2f} | {r['textbook_cpu_seconds']:.2f} | {r['cpu_ratio_median']:.2f} | "
+                     f"{r['sdp_gain_error']:.1e} | {te} | {'/'.join(r['sdp_status'])} | "
+                     f"{'/'.join(r['textbook_status'])} | {r['load_average']:.1f} |")
+    return "\n".join(lines) + "\n"
 
 
 _ONESHOT_CHILD = r"""
@@ -228,13 +383,26 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="smaller cases, one repetition")
     p.add_argument("--out", default="results/bench")
+    p.add_argument("--only", choices=("all", "cone"), default="all",
+                   help="'cone': only the cone-path comparison with the textbook model")
+    p.add_argument("--sizes", type=int, nargs="+", default=None, help="n of the cone-path comparison")
+    p.add_argument("--reps", type=int, default=None, help="repetitions of the cone-path comparison")
     args = p.parse_args(argv)
-    res = {"quick": args.quick, "sdp": bench_sdp(args.quick), "oneshot": bench_oneshot(args.quick),
-           "ratio": bench_ratio(args.quick)}
+    sizes = args.sizes or ([20, 30] if args.quick else [20, 30, 50])
+    reps = args.reps or (2 if args.quick else 3)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.only == "cone":
+        res = {"cone_path": bench_cone_path(sizes, reps)}
+        (out / "bench_cone_path.json").write_text(json.dumps(res, indent=2, default=float))
+        md = "# Convex IOC benchmarks\n\n" + cone_markdown(res["cone_path"])
+        (out / "bench_cone_path.md").write_text(md)
+        print("\n" + md)
+        return 0
+    res = {"quick": args.quick, "sdp": bench_sdp(args.quick), "oneshot": bench_oneshot(args.quick),
+           "ratio": bench_ratio(args.quick), "cone_path": bench_cone_path(sizes, reps)}
     (out / "bench_convex.json").write_text(json.dumps(res, indent=2, default=float))
-    md = to_markdown(res)
+    md = to_markdown(res) + "\n" + cone_markdown(res["cone_path"])
     (out / "bench_convex.md").write_text(md)
     print("\n" + md)
     return 0

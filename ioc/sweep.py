@@ -3,13 +3,28 @@
 Cases run through joblib (local processes by default) or on a Dask distributed cluster
 (``backend="dask"``, with a scheduler address or a fresh ``LocalCluster``); no scheduler of
 our own. A case that fails is recorded with its error and the sweep goes on. After every
-finished case ``results.json`` is rewritten atomically, so an interrupted sweep keeps what
-it finished and ``resume=True`` computes only the missing cases.
+finished case (or batch of cases) ``results.json`` is rewritten atomically, so an interrupted
+sweep keeps what it finished and ``resume=True`` computes only the missing cases.
+
+Short cases are not worth a process each: a worker pays its start-up and its imports
+(``ioc``, CVXPY, python-control: seconds) before its first case. So, on the local backends,
+
+- the workers are capped at the number of cores (more only compete for them);
+- the first cases run in this process as a pilot (``pilot=True``): the first one's extra time
+  over the second's is what a worker pays to import, the second one's time is the cost of a
+  case; when the remaining cases would take less serially than the workers' start-up plus
+  their share, the sweep finishes serially (a measured threshold, not a fixed one);
+- otherwise the remaining cases go to the workers in contiguous batches (``batch_size``),
+  each run serially by one worker and returned together.
+
+Each case is computed by the same function from its own parameters (seeded), so the records
+are the same whichever backend, number of workers or batching ran them.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 import traceback
@@ -20,6 +35,15 @@ from .errors import InputError
 __all__ = ["run_cases", "load_results", "case_id", "BACKENDS"]
 
 BACKENDS = ("serial", "processes", "dask")
+
+#: Least start-up of a local worker process (spawn + ``import ioc``), seconds, measured on the
+#: 2-core development machine (0.8–1.5 s idle); the pilot's import estimate is used when larger.
+WORKER_STARTUP_FLOOR = 1.0
+#: Target seconds of work per batch when the pilot measured a case's time (few enough dispatches,
+#: small enough that an interrupted sweep loses little and the workers stay balanced).
+BATCH_SECONDS = 5.0
+#: Batches per worker when the case time is unknown (no pilot).
+BATCHES_PER_WORKER = 4
 
 
 def case_id(case: dict) -> str:
@@ -63,7 +87,8 @@ def _safe_call(fn, case):
 
 
 def run_cases(fn, cases, *, backend: str = "processes", n_jobs: int | None = None, scheduler: str | None = None,
-              results_path=None, resume: bool = False, progress: bool | None = None, meta: dict | None = None):
+              results_path=None, resume: bool = False, progress: bool | None = None, meta: dict | None = None,
+              batch_size: int | str = "auto", pilot: bool = True):
     """Run ``fn(case)`` for every case and collect the records.
 
     Parameters
@@ -73,15 +98,23 @@ def run_cases(fn, cases, *, backend: str = "processes", n_jobs: int | None = Non
     cases : list of dict
     backend : {"serial", "processes", "dask"}
     n_jobs : int, optional
-        Worker processes for joblib / the LocalCluster (default: all cores).
+        Worker processes for joblib / the LocalCluster (default, and at most: all cores).
     scheduler : str, optional
         Dask scheduler address (``tcp://host:8786``); without it a ``LocalCluster`` is started.
+        A remote cluster gets no pilot and no cap on its workers.
     results_path : path, optional
-        ``results.json`` written after every finished case.
+        ``results.json`` written after every finished case or batch.
     resume : bool
         Skip cases whose id is already in ``results_path``.
     progress : bool, optional
         Progress bar on stderr (default: when stderr is a terminal).
+    batch_size : int or "auto"
+        Cases per task sent to a worker. ``"auto"``: about :data:`BATCH_SECONDS` of work by the
+        pilot's measure, at most an equal share per worker, and without a pilot
+        :data:`BATCHES_PER_WORKER` batches per worker.
+    pilot : bool
+        Local backends: run the first cases here and finish serially when that is faster than
+        starting workers (see the module docstring). ``False`` sends every case to the workers.
 
     Returns
     -------
@@ -92,6 +125,8 @@ def run_cases(fn, cases, *, backend: str = "processes", n_jobs: int | None = Non
 
     if backend not in BACKENDS:
         raise InputError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if batch_size != "auto" and (isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1):
+        raise InputError(f"batch_size must be a positive integer or 'auto', got {batch_size!r}")
     cases = list(cases)
     ids = [case_id(c) for c in cases]
     if len(set(ids)) != len(ids):
@@ -106,15 +141,16 @@ def run_cases(fn, cases, *, backend: str = "processes", n_jobs: int | None = Non
     bar = Progress(len(cases), "cases", enabled=progress)
     bar.update(len(records))
 
-    def finished(rec):
-        records[rec["id"]] = rec
+    def finished(recs):
+        for rec in recs:
+            records[rec["id"]] = rec
         if path is not None:
             _write(path, [records[i] for i in ids if i in records], meta)
-        bar.update(len(records), rec["id"][:40])
+        bar.update(len(records), recs[-1]["id"][:40])
 
     try:
-        for rec in _execute(fn, todo, backend, n_jobs, scheduler):
-            finished(rec)
+        for recs in _execute(fn, todo, backend, n_jobs, scheduler, batch_size, pilot):
+            finished(recs)
     finally:
         bar.close()
     return [records[i] for i in ids if i in records]
@@ -132,19 +168,75 @@ def _by_value(fn):
         cloudpickle.register_pickle_by_value(module)
 
 
-def _execute(fn, cases, backend, n_jobs, scheduler):
+def _run_batch(fn, batch):
+    """One worker task: the cases of a batch, serially, in order."""
+    return [_safe_call(fn, c) for c in batch]
+
+
+def _batches(cases, size):
+    return [cases[i:i + size] for i in range(0, len(cases), size)]
+
+
+def _batch_size(batch_size, remaining: int, workers: int, case_seconds: float | None) -> int:
+    """Cases per task (see :func:`run_cases`)."""
+    if batch_size != "auto":
+        return int(batch_size)
+    share = math.ceil(remaining / workers)
+    if case_seconds is None:
+        return max(1, math.ceil(remaining / (workers * BATCHES_PER_WORKER)))
+    return max(1, min(share, math.ceil(BATCH_SECONDS / max(case_seconds, 1e-3))))
+
+
+def parallel_pays(remaining: int, workers: int, case_seconds: float, startup_seconds: float) -> bool:
+    """Whether ``remaining`` cases of ``case_seconds`` each finish sooner on ``workers`` new workers.
+
+    Serially they take ``remaining · case_seconds``; in parallel the workers first pay their
+    start-up (concurrently), then share the cases.
+    """
+    if workers < 2 or remaining < 2:
+        return False
+    serial = remaining * case_seconds
+    parallel = startup_seconds + math.ceil(remaining / workers) * case_seconds
+    return parallel < serial
+
+
+def _execute(fn, cases, backend, n_jobs, scheduler, batch_size="auto", pilot=True):
+    """Yield lists of records (one per case) as cases or batches finish."""
     if not cases:
         return
-    if backend != "serial":
-        _by_value(fn)
-    if backend == "serial":
+    local = backend == "processes" or (backend == "dask" and not scheduler)
+    cores = os.cpu_count() or 1
+    workers = max(1, min(n_jobs or cores, cores)) if local else (n_jobs or None)
+    if backend == "serial" or (local and workers == 1):
         for c in cases:
-            yield _safe_call(fn, c)
-    elif backend == "processes":
+            yield [_safe_call(fn, c)]
+        return
+    case_seconds = None
+    if local and pilot:
+        # Pilot: the first case pays this process's imports, the second is a case's cost.
+        first = _safe_call(fn, cases[0])
+        yield [first]
+        cases = cases[1:]
+        if not cases:
+            return
+        second = _safe_call(fn, cases[0])
+        yield [second]
+        cases = cases[1:]
+        case_seconds = second["wall_seconds"]
+        startup = max(first["wall_seconds"] - case_seconds, WORKER_STARTUP_FLOOR)
+        if not parallel_pays(len(cases), workers, case_seconds, startup):
+            for c in cases:
+                yield [_safe_call(fn, c)]
+            return
+    if not cases:
+        return
+    _by_value(fn)
+    if backend == "processes":
         from joblib import Parallel, delayed
 
-        par = Parallel(n_jobs=n_jobs or -1, return_as="generator_unordered")
-        yield from par(delayed(_safe_call)(fn, c) for c in cases)
+        size = _batch_size(batch_size, len(cases), workers, case_seconds)
+        par = Parallel(n_jobs=workers, return_as="generator_unordered")
+        yield from par(delayed(_run_batch)(fn, b) for b in _batches(cases, size))
     else:
         try:
             from distributed import Client, LocalCluster, as_completed
@@ -155,11 +247,12 @@ def _execute(fn, cases, backend, n_jobs, scheduler):
         if scheduler:
             client = Client(scheduler)
         else:
-            cluster = LocalCluster(n_workers=n_jobs or os.cpu_count() or 1, threads_per_worker=1,
-                                   processes=True, dashboard_address=None)
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
             client = Client(cluster)
         try:
-            futures = [client.submit(_safe_call, fn, c, pure=False) for c in cases]
+            n_workers = workers or max(1, sum(client.nthreads().values()))
+            size = _batch_size(batch_size, len(cases), n_workers, case_seconds)
+            futures = [client.submit(_run_batch, fn, b, pure=False) for b in _batches(cases, size)]
             for fut in as_completed(futures):
                 yield fut.result()
         finally:

@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ioc.sweep import case_id, load_results, run_cases
+import ioc
+from ioc.sweep import _batch_size, case_id, load_results, parallel_pays, run_cases
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "comparisons"))
 from cases import noise_case  # noqa: E402
@@ -35,21 +36,56 @@ def test_serial_sweep_gives_answers(serial_records):
     assert min(r["S_error"] for r in noisy) > max(r["S_error"] for r in clean)
 
 
-def test_joblib_processes_give_the_same_numbers(serial_records):
-    records = run_cases(noise_case, TINY, backend="processes", n_jobs=2, progress=False)
+def _assert_same(records, serial_records):
     a, b = _numbers(serial_records), _numbers(records)
-    assert a.keys() == b.keys()
+    assert list(b) == list(a)  # same cases, in case order
+    assert [r["status"] for r in records] == [r["status"] for r in serial_records]
     for k in a:
         np.testing.assert_allclose(b[k], a[k], rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("n_jobs, batch_size, pilot", [(2, 1, False), (4, 3, False), (2, "auto", True)])
+def test_joblib_processes_give_the_same_numbers(serial_records, n_jobs, batch_size, pilot):
+    """Same records whatever the workers (4 > the cores is capped), the batching and the pilot."""
+    records = run_cases(noise_case, TINY, backend="processes", n_jobs=n_jobs, batch_size=batch_size, pilot=pilot,
+                        progress=False)
+    _assert_same(records, serial_records)
 
 
 def test_dask_local_cluster_gives_the_same_numbers(serial_records):
     pytest.importorskip("distributed")
-    records = run_cases(noise_case, TINY, backend="dask", n_jobs=2, progress=False)
-    a, b = _numbers(serial_records), _numbers(records)
-    assert a.keys() == b.keys()
-    for k in a:
-        np.testing.assert_allclose(b[k], a[k], rtol=1e-12, atol=0)
+    records = run_cases(noise_case, TINY, backend="dask", n_jobs=2, batch_size=3, pilot=False, progress=False)
+    _assert_same(records, serial_records)
+
+
+def test_batches_are_written_incrementally_and_resumed(tmp_path):
+    path = tmp_path / "results.json"
+    cases = [{"x": x} for x in range(7)]
+    records = run_cases(_counting_case, cases[:4], backend="processes", n_jobs=2, batch_size=3, pilot=False,
+                        results_path=path, progress=False)
+    assert [r["value"] for r in records] == [0, 1, 4, 9]
+    records = run_cases(_counting_case, cases, backend="processes", n_jobs=2, batch_size=2, pilot=False,
+                        results_path=path, resume=True, progress=False)
+    assert [r["value"] for r in records] == [x * x for x in range(7)]
+    assert [r["id"] for r in load_results(path)] == [case_id(c) for c in cases]
+
+
+def test_parallel_only_when_it_pays():
+    # 14 cases of 0.5 s on 2 workers: 7 s serially against 2 s start-up + 3.5 s: parallel.
+    assert parallel_pays(14, 2, 0.5, 2.0)
+    # 14 cases of 0.2 s: 2.8 s serially against 2 s + 1.4 s: serial.
+    assert not parallel_pays(14, 2, 0.2, 2.0)
+    assert not parallel_pays(100, 1, 10.0, 0.0) and not parallel_pays(1, 4, 10.0, 0.0)
+
+
+def test_auto_batches():
+    assert _batch_size(5, 100, 2, None) == 5
+    assert _batch_size("auto", 100, 2, None) == 13              # 4 batches per worker
+    assert _batch_size("auto", 100, 2, 0.1) == 50               # 5 s of work, at most a worker's share
+    assert _batch_size("auto", 100, 2, 1.0) == 5
+    assert _batch_size("auto", 100, 2, 60.0) == 1
+    with pytest.raises(ioc.InputError, match="batch_size"):
+        run_cases(_counting_case, [{"x": 1}], backend="processes", batch_size=0)
 
 
 CALLS = []

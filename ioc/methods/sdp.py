@@ -257,7 +257,10 @@ def _solve(problem) -> IOCResult:
     bal = mbm.scaling
     cs = bal.theta_factor()
     lin = solve_model_based(mbm, n, m, rtol=MODEL_RTOL)
-    from_gain = model_based_nullity(system, K_hat, rtol=MODEL_RTOL) - 1
+    if has_utility or normalize == "fixed":
+        from_gain = model_based_nullity(system, K_hat, rtol=MODEL_RTOL) - 1
+    else:  # the map is the gain's own (with trace(R) = 1 fixing the scale, or no row at all): no second SVD
+        from_gain = lin.dimension if scale_fixed else lin.dimension - 1
     family = lin.dimension if scale_fixed else lin.dimension - 1
     consistent = lin.residual <= CONSISTENT_RTOL
     diagnostics = {

@@ -1,0 +1,124 @@
+"""Sweep engine benchmark: the quick 16-case noise sweep on 1, 2 and 4 workers, before and after batching.
+
+    python comparisons/bench_sweep.py [--out results/bench] [--reps 2] [--workers 1 2 4] [--backends processes dask]
+                                      [--baseline DIR]
+
+Cases: ``f16-nondiagonal``, noise 0 and 0.001, seeds 0 and 1, methods oneshot, sdp, hippocampal and
+utility-ls (16 short cases, 0.1–1 s each once imported). Each configuration runs in a fresh
+subprocess, so that every one pays the imports a user's sweep pays:
+
+- ``serial``: the reference;
+- ``one-by-one``: every case sent to the workers on its own (``batch_size=1, pilot=False``, the
+  previous behaviour, with the workers capped at the cores);
+- ``baseline``: with ``--baseline DIR`` (a folder holding an older ``ioc`` package, e.g.
+  ``git archive <commit> ioc | tar -x -C DIR``), that version's default dispatch;
+- ``auto``: the default (``batch_size="auto", pilot=True``): the pilot cases here, then serial or
+  batched workers, whichever the pilot measures as faster.
+
+Reports wall-clock seconds (median over ``--reps``), the speed-up against serial, and whether every
+record's numbers equal the serial run's. The machine's cores and load average are printed with
+the table: on 2 cores, 4 workers cannot beat 2, and other load makes every number noisier.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+
+CHILD = r"""
+import json, sys, time
+sys.path.insert(0, sys.argv[1])
+t0 = time.perf_counter()
+from cases import noise_case
+from ioc.sweep import run_cases
+cfg = json.loads(sys.argv[2])
+cases = [{"scenario": "f16-nondiagonal", "noise": nz, "seed": s, "method": m}
+         for nz in (0.0, 0.001) for s in (0, 1) for m in ("oneshot", "sdp", "hippocampal", "utility-ls")]
+recs = run_cases(noise_case, cases, progress=False, **cfg)
+sec = time.perf_counter() - t0
+keys = ("S_error", "R_error", "gain_error", "gain_error_true")
+print(json.dumps({"seconds": sec, "numbers": {r["id"]: [r.get(k) for k in keys] for r in recs},
+                  "status": [r["status"] for r in recs]}))
+"""
+
+
+def run(cfg, pythonpath=None):
+    env = dict(os.environ)
+    if pythonpath:
+        env["PYTHONPATH"] = str(pythonpath)
+    out = subprocess.run([sys.executable, "-c", CHILD, str(HERE), json.dumps(cfg)], capture_output=True, text=True,
+                         env=env)
+    if out.returncode:
+        raise RuntimeError(out.stderr[-2000:])
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def same(a, b):
+    if a.keys() != b.keys():
+        return False
+    return all(np.allclose(np.array(a[k], float), np.array(b[k], float), rtol=1e-12, atol=0, equal_nan=True)
+               for k in a)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", default="results/bench")
+    p.add_argument("--reps", type=int, default=2)
+    p.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4])
+    p.add_argument("--backends", nargs="+", default=["processes"], choices=("processes", "dask"))
+    p.add_argument("--baseline", help="folder with an older ioc package to measure as 'baseline'")
+    args = p.parse_args(argv)
+    configs = [("serial", "serial", None, {"backend": "serial"}, None)]
+    for backend in args.backends:
+        for w in args.workers:
+            if args.baseline:
+                configs.append((backend, "baseline", w, {"backend": backend, "n_jobs": w}, args.baseline))
+            configs.append((backend, "one-by-one", w, {"backend": backend, "n_jobs": w, "batch_size": 1,
+                                                        "pilot": False}, None))
+            configs.append((backend, "auto", w, {"backend": backend, "n_jobs": w}, None))
+    times = {i: [] for i in range(len(configs))}
+    results = {}
+    for rep in range(args.reps):
+        order = range(len(configs)) if rep % 2 == 0 else reversed(range(len(configs)))
+        for i in order:
+            res = run(configs[i][3], configs[i][4])
+            times[i].append(res["seconds"])
+            results.setdefault(i, res)
+            print(f"rep {rep} {configs[i][0]} {configs[i][1]} workers={configs[i][2]}: {res['seconds']:.2f} s "
+                  f"(load {os.getloadavg()[0]:.1f})", flush=True)
+    ref = results[0]
+    t_serial = float(np.median(times[0]))
+    rows = []
+    for i, (backend, mode, w, _, _) in enumerate(configs):
+        t = float(np.median(times[i]))
+        rows.append({"backend": backend, "dispatch": mode, "workers": w, "seconds": t, "all_seconds": times[i],
+                     "speedup_vs_serial": t_serial / t, "same_numbers_as_serial": same(results[i]["numbers"],
+                                                                                         ref["numbers"]),
+                     "all_ok": all(s == "ok" for s in results[i]["status"])})
+    lines = ["# Sweep engine: the quick 16-case noise sweep", "",
+             f"{os.cpu_count()} cores; load average {os.getloadavg()[0]:.1f} at the end (other sessions share the "
+             f"machine); median of {args.reps} runs, each in a fresh process (imports included).", "",
+             "| backend | dispatch | workers | seconds | speed-up vs serial | same numbers as serial | all ok |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['backend']} | {r['dispatch']} | {r['workers'] or '-'} | {r['seconds']:.2f} | "
+                     f"{r['speedup_vs_serial']:.2f} | {r['same_numbers_as_serial']} | {r['all_ok']} |")
+    md = "\n".join(lines) + "\n"
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench_sweep.json").write_text(json.dumps(rows, indent=2))
+    (out / "bench_sweep.md").write_text(md)
+    print("\n" + md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
