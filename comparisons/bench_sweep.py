@@ -1,7 +1,7 @@
 """Sweep engine benchmark: the quick 16-case noise sweep on 1, 2 and 4 workers, before and after batching.
 
     python comparisons/bench_sweep.py [--out results/bench] [--reps 2] [--workers 1 2 4] [--backends processes dask]
-                                      [--baseline DIR]
+                                      [--baseline DIR] [--dispatch one-by-one auto]
 
 Cases: ``f16-nondiagonal``, noise 0 and 0.001, seeds 0 and 1, methods oneshot, sdp, hippocampal and
 utility-ls (16 short cases, 0.1–1 s each once imported). Each configuration runs in a fresh
@@ -42,11 +42,14 @@ from ioc.sweep import run_cases
 cfg = json.loads(sys.argv[2])
 cases = [{"scenario": "f16-nondiagonal", "noise": nz, "seed": s, "method": m}
          for nz in (0.0, 0.001) for s in (0, 1) for m in ("oneshot", "sdp", "hippocampal", "utility-ls")]
-recs = run_cases(noise_case, cases, progress=False, **cfg)
+import tempfile, pathlib
+path = pathlib.Path(tempfile.mkdtemp()) / "results.json"
+recs = run_cases(noise_case, cases, progress=False, results_path=path, **cfg)
 sec = time.perf_counter() - t0
+meta = json.loads(path.read_text()).get("meta", {})
 keys = ("S_error", "R_error", "gain_error", "gain_error_true")
 print(json.dumps({"seconds": sec, "numbers": {r["id"]: [r.get(k) for k in keys] for r in recs},
-                  "status": [r["status"] for r in recs]}))
+                  "status": [r["status"] for r in recs], "dispatch": meta.get("dispatch", "?")}))
 """
 
 
@@ -75,15 +78,18 @@ def main(argv=None):
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4])
     p.add_argument("--backends", nargs="+", default=["processes"], choices=("processes", "dask"))
     p.add_argument("--baseline", help="folder with an older ioc package to measure as 'baseline'")
+    p.add_argument("--dispatch", nargs="+", default=["one-by-one", "auto"], choices=("one-by-one", "auto"))
     args = p.parse_args(argv)
     configs = [("serial", "serial", None, {"backend": "serial"}, None)]
     for backend in args.backends:
         for w in args.workers:
             if args.baseline:
                 configs.append((backend, "baseline", w, {"backend": backend, "n_jobs": w}, args.baseline))
-            configs.append((backend, "one-by-one", w, {"backend": backend, "n_jobs": w, "batch_size": 1,
-                                                        "pilot": False}, None))
-            configs.append((backend, "auto", w, {"backend": backend, "n_jobs": w}, None))
+            if "one-by-one" in args.dispatch:
+                configs.append((backend, "one-by-one", w, {"backend": backend, "n_jobs": w, "batch_size": 1,
+                                                            "pilot": False}, None))
+            if "auto" in args.dispatch:
+                configs.append((backend, "auto", w, {"backend": backend, "n_jobs": w}, None))
     times = {i: [] for i in range(len(configs))}
     results = {}
     for rep in range(args.reps):
@@ -93,7 +99,7 @@ def main(argv=None):
             times[i].append(res["seconds"])
             results.setdefault(i, res)
             print(f"rep {rep} {configs[i][0]} {configs[i][1]} workers={configs[i][2]}: {res['seconds']:.2f} s "
-                  f"(load {os.getloadavg()[0]:.1f})", flush=True)
+                  f"({res['dispatch']}; load {os.getloadavg()[0]:.1f})", flush=True)
     ref = results[0]
     t_serial = float(np.median(times[0]))
     rows = []
@@ -102,15 +108,17 @@ def main(argv=None):
         rows.append({"backend": backend, "dispatch": mode, "workers": w, "seconds": t, "all_seconds": times[i],
                      "speedup_vs_serial": t_serial / t, "same_numbers_as_serial": same(results[i]["numbers"],
                                                                                          ref["numbers"]),
-                     "all_ok": all(s == "ok" for s in results[i]["status"])})
+                     "all_ok": all(s == "ok" for s in results[i]["status"]), "ran": results[i]["dispatch"]})
     lines = ["# Sweep engine: the quick 16-case noise sweep", "",
              f"{os.cpu_count()} cores; load average {os.getloadavg()[0]:.1f} at the end (other sessions share the "
              f"machine); median of {args.reps} runs, each in a fresh process (imports included).", "",
-             "| backend | dispatch | workers | seconds | speed-up vs serial | same numbers as serial | all ok |",
-             "|---|---|---|---|---|---|---|"]
+             "| backend | dispatch | workers | seconds | speed-up vs serial | same numbers as serial | all ok |"
+             " what ran (first run) |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['backend']} | {r['dispatch']} | {r['workers'] or '-'} | {r['seconds']:.2f} | "
-                     f"{r['speedup_vs_serial']:.2f} | {r['same_numbers_as_serial']} | {r['all_ok']} |")
+                     f"{r['speedup_vs_serial']:.2f} | {r['same_numbers_as_serial']} | {r['all_ok']} | "
+                     f"{r['ran']} |")
     md = "\n".join(lines) + "\n"
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -103,7 +103,8 @@ def run_cases(fn, cases, *, backend: str = "processes", n_jobs: int | None = Non
         Dask scheduler address (``tcp://host:8786``); without it a ``LocalCluster`` is started.
         A remote cluster gets no pilot and no cap on its workers.
     results_path : path, optional
-        ``results.json`` written after every finished case or batch.
+        ``results.json`` written after every finished case or batch; its ``meta`` records how the
+        cases were dispatched (``dispatch``: serial, serial after the pilot, or workers and batch size).
     resume : bool
         Skip cases whose id is already in ``results_path``.
     progress : bool, optional
@@ -149,7 +150,7 @@ def run_cases(fn, cases, *, backend: str = "processes", n_jobs: int | None = Non
         bar.update(len(records), recs[-1]["id"][:40])
 
     try:
-        for recs in _execute(fn, todo, backend, n_jobs, scheduler, batch_size, pilot):
+        for recs in _execute(fn, todo, backend, n_jobs, scheduler, batch_size, pilot, meta):
             finished(recs)
     finally:
         bar.close()
@@ -200,14 +201,16 @@ def parallel_pays(remaining: int, workers: int, case_seconds: float, startup_sec
     return parallel < serial
 
 
-def _execute(fn, cases, backend, n_jobs, scheduler, batch_size="auto", pilot=True):
-    """Yield lists of records (one per case) as cases or batches finish."""
+def _execute(fn, cases, backend, n_jobs, scheduler, batch_size="auto", pilot=True, meta=None):
+    """Yield lists of records (one per case) as cases or batches finish; ``meta["dispatch"]`` says how."""
+    meta = {} if meta is None else meta
     if not cases:
         return
     local = backend == "processes" or (backend == "dask" and not scheduler)
     cores = os.cpu_count() or 1
     workers = max(1, min(n_jobs or cores, cores)) if local else (n_jobs or None)
     if backend == "serial" or (local and workers == 1):
+        meta["dispatch"] = "serial" if backend == "serial" else "serial (one worker: in this process)"
         for c in cases:
             yield [_safe_call(fn, c)]
         return
@@ -224,7 +227,10 @@ def _execute(fn, cases, backend, n_jobs, scheduler, batch_size="auto", pilot=Tru
         cases = cases[1:]
         case_seconds = second["wall_seconds"]
         startup = max(first["wall_seconds"] - case_seconds, WORKER_STARTUP_FLOOR)
+        meta["pilot"] = {"first_case_seconds": first["wall_seconds"], "case_seconds": case_seconds,
+                         "startup_seconds": startup, "remaining": len(cases), "workers": workers}
         if not parallel_pays(len(cases), workers, case_seconds, startup):
+            meta["dispatch"] = "serial after the pilot (workers would not pay)"
             for c in cases:
                 yield [_safe_call(fn, c)]
             return
@@ -235,6 +241,7 @@ def _execute(fn, cases, backend, n_jobs, scheduler, batch_size="auto", pilot=Tru
         from joblib import Parallel, delayed
 
         size = _batch_size(batch_size, len(cases), workers, case_seconds)
+        meta["dispatch"] = f"{workers} joblib workers, batches of {size}"
         par = Parallel(n_jobs=workers, return_as="generator_unordered")
         yield from par(delayed(_run_batch)(fn, b) for b in _batches(cases, size))
     else:
@@ -252,6 +259,7 @@ def _execute(fn, cases, backend, n_jobs, scheduler, batch_size="auto", pilot=Tru
         try:
             n_workers = workers or max(1, sum(client.nthreads().values()))
             size = _batch_size(batch_size, len(cases), n_workers, case_seconds)
+            meta["dispatch"] = f"{n_workers} dask workers, batches of {size}"
             futures = [client.submit(_run_batch, fn, b, pure=False) for b in _batches(cases, size)]
             for fut in as_completed(futures):
                 yield fut.result()

@@ -64,6 +64,7 @@ def test_batches_are_written_incrementally_and_resumed(tmp_path):
     records = run_cases(_counting_case, cases[:4], backend="processes", n_jobs=2, batch_size=3, pilot=False,
                         results_path=path, progress=False)
     assert [r["value"] for r in records] == [0, 1, 4, 9]
+    assert json.loads(path.read_text())["meta"]["dispatch"] == "2 joblib workers, batches of 3"
     records = run_cases(_counting_case, cases, backend="processes", n_jobs=2, batch_size=2, pilot=False,
                         results_path=path, resume=True, progress=False)
     assert [r["value"] for r in records] == [x * x for x in range(7)]
