@@ -1,0 +1,69 @@
+"""Parquet data files: the data CSV's columns and checks, read by pyarrow.parquet.
+
+Numeric columns must hold numbers (integer or floating); a null is an empty cell (allowed
+only in ``xi``: not measured), NaN and infinities are errors. Messages name the data row
+(``row 1`` is the first row of the table) and the column.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import InputError
+from ._columns import resolve_columns
+from ._dataset import Columns
+
+__all__ = ["read_parquet_file", "PARQUET_MAGIC"]
+
+PARQUET_MAGIC = b"PAR1"
+
+
+def read_parquet_file(path, name: str) -> Columns:
+    """Read and check one Parquet data file into :class:`Columns`."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    try:
+        pf = pq.ParquetFile(path)
+        names = pf.schema_arrow.names
+    except FileNotFoundError:
+        raise InputError(f"{name}: no such file") from None
+    except (pa.ArrowException, OSError) as exc:
+        raise InputError(f"{name}: not a readable Parquet file ({' '.join(str(exc).split())})") from None
+    lay = resolve_columns([str(h).strip() for h in names], name)
+    try:
+        table = pf.read(columns=[names[lay.pos[c]] for c in lay.used])
+    except (pa.ArrowException, OSError) as exc:
+        raise InputError(f"{name}: not a readable Parquet file ({' '.join(str(exc).split())})") from None
+    k = table.num_rows
+    if k == 0:
+        raise InputError(f"{name}: no data rows")
+    numeric = lay.numeric
+    data = np.empty((k, len(numeric)))
+    first_bad = []  # (row, column order in the file, message)
+    for c, ours in enumerate(numeric):
+        col = table.column(names[lay.pos[ours]])
+        if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type)):
+            raise InputError(f"{name}: column {lay.label(ours)} holds {col.type}, not numbers")
+        col = col.cast(pa.float64())
+        data[:, c] = col.to_numpy()
+        null = col.is_null().to_numpy(zero_copy_only=False) if col.null_count else np.zeros(k, bool)
+        bad = np.isinf(data[:, c]) | (np.isnan(data[:, c]) & ~null) | (null if ours != "xi" else False)
+        if bad.any():
+            r = int(np.argmax(bad))
+            what = "empty value" if null[r] else f"non-finite ({data[r, c]!r}) value"
+            first_bad.append((r, lay.pos[ours], f"{name}: row {r + 1}, column {lay.label(ours)}: {what}"))
+    if first_bad:
+        raise InputError(min(first_bad)[2])
+    codes, ids = None, []
+    if lay.has_traj:
+        col = table.column(names[lay.pos["trajectory"]])
+        col = pc.utf8_trim_whitespace(col.cast(pa.string()).combine_chunks())
+        if col.null_count:
+            r = int(np.argmax(col.is_null().to_numpy(zero_copy_only=False)))
+            raise InputError(f"{name}: row {r + 1}, column {lay.label('trajectory')}: empty trajectory id")
+        uniq = pc.unique(col)
+        codes = pc.index_in(col, value_set=uniq).to_numpy(zero_copy_only=False).astype(np.intp)
+        ids = [str(s) for s in uniq.to_pylist()]
+    return Columns(name, lay, data, codes, ids, lambda r: f"row {r + 1}")

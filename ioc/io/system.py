@@ -1,0 +1,99 @@
+"""The system file, the truth JSON and the result JSON (DESIGN §5)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..model import LinearSystem
+
+__all__ = ["read_system", "write_system", "read_truth", "write_json"]
+
+
+def _read_text(path) -> str:
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a directory, not a file") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read: {exc.strerror}") from None
+    if b"\x00" in raw:
+        raise InputError(f"{path}: binary data, not a text file")
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+
+
+def _matrix(obj, key, name):
+    if key not in obj:
+        raise InputError(f"{name}: missing {key!r}")
+    try:
+        M = np.array(obj[key], dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: {key!r} is not a numeric matrix (nested lists of numbers)") from None
+    return M
+
+
+def read_system(path) -> LinearSystem:
+    """Read a system file: JSON ``{"A": [[...]], "B": [[...]]}`` or NPZ with arrays ``A``, ``B``."""
+    name = str(path)
+    p = Path(path)
+    try:
+        head = p.read_bytes()[:4]
+    except FileNotFoundError:
+        raise InputError(f"{name}: no such file") from None
+    except OSError as exc:
+        raise InputError(f"{name}: cannot read: {exc.strerror}") from None
+    if head.startswith(b"PK"):
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                obj = {k: z[k] for k in z.files}
+        except Exception as exc:  # zipfile / numpy raise many types on corrupt files
+            raise InputError(f"{name}: not a readable NPZ file ({type(exc).__name__})") from None
+    else:
+        try:
+            obj = json.loads(_read_text(p))
+        except json.JSONDecodeError as exc:
+            raise InputError(f"{name}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+        if not isinstance(obj, dict):
+            raise InputError(f"{name}: the system file must be a JSON object with keys 'A' and 'B'")
+    A, B = _matrix(obj, "A", name), _matrix(obj, "B", name)
+    try:
+        return LinearSystem(A, B)
+    except InputError as exc:
+        raise InputError(f"{name}: {exc}") from None
+
+
+def write_system(system: LinearSystem, path) -> None:
+    """Write a system file (JSON with ``A`` and ``B``)."""
+    write_json({"A": system.A, "B": system.B}, path)
+
+
+def read_truth(path) -> dict:
+    """Read a truth JSON (``S``, ``R`` and optionally ``K``, ``P``)."""
+    name = str(path)
+    try:
+        obj = json.loads(_read_text(path))
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{name}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    if not isinstance(obj, dict):
+        raise InputError(f"{name}: the truth file must be a JSON object with keys 'S' and 'R'")
+    out = {k: _matrix(obj, k, name) for k in ("S", "R")}
+    for k in ("K", "P"):
+        if obj.get(k) is not None:
+            out[k] = _matrix(obj, k, name)
+    return out
+
+
+def write_json(obj, path) -> None:
+    """Write a dict (numpy arrays become nested lists) as JSON."""
+    from ..result import _jsonable
+
+    Path(path).write_text(json.dumps(_jsonable(obj), indent=2) + "\n")

@@ -1,0 +1,279 @@
+"""The data readers (ioc.io): fast path, exact error locations, strict numbers, gzip, Parquet, several files."""
+
+import gzip
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import ioc
+from ioc.io import read_csv, write_csv
+
+HEAD = "trajectory,t,x1,x2,u1,xi\n"
+ROWS = ["a,0,1,2,3,", "a,0.1,1.5,2,3,0.25", "a,0.2,1,2.5,3,", "a,0.3,1,2,3.5,1"]
+
+
+def _write(tmp_path, text, name="d.csv"):
+    p = tmp_path / name
+    p.write_bytes(text.encode() if isinstance(text, str) else text)
+    return p
+
+
+def _error(p) -> str:
+    with pytest.raises(ioc.InputError) as exc:
+        read_csv(p)
+    return str(exc.value)
+
+
+def _careful(p):
+    """The same file through the careful (pure Python) reader."""
+    from ioc.io._dataset import trajectories
+    from ioc.io.csv import _careful, _header
+
+    _, lay = _header(p, str(p))
+    return trajectories(_careful(p, str(p), lay), "0")
+
+
+def test_fast_path_agrees_with_the_careful_reader(tmp_path):
+    ds = ioc.get_scenario("two-mass-mimo").dataset(noise=0.01)
+    p = tmp_path / "d.csv"
+    write_csv(ds, p)
+    # Comments, blank and whitespace lines and CRLF ends are dropped the same way by both readers.
+    lines = p.read_text().splitlines()
+    mixed = [lines[0], "# a comment", ""] + [ln + ("\r" if i % 2 else "") for i, ln in enumerate(lines[1:])]
+    mixed[10:10] = ["  # indented comment", " \t ", ""]
+    p.write_text("\n".join(mixed) + "\n")
+    fast, slow = read_csv(p), _careful(p)
+    assert len(fast) == len(ds) == len(slow)
+    for a, b, c in zip(ds, fast, slow):
+        for f in ("t", "X", "U", "V", "xi"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+            np.testing.assert_array_equal(getattr(a, f), getattr(c, f))
+        assert a.name == b.name == c.name
+
+
+@pytest.mark.parametrize("cell, hint", [
+    ("1_0", "digit separators"), ("\uff11", "ASCII digits"), ("\u0661", "ASCII digits"), ("nan", "non-finite"),
+    ("NaN", "non-finite"), ("inf", "non-finite"), ("-Infinity", "non-finite"), ("1e400", "non-finite"),
+    ("0x10", "hexadecimal"), ("1,5", "decimal point"), ("1d5", "exponent"), ("", "empty value"),
+    ("  ", "empty value"), ("1.2.3", "not a number"), ("--1", "not a number"),
+])
+def test_strict_number_grammar_names_line_and_column(cell, hint, tmp_path):
+    rows = list(ROWS)
+    rows[2] = f'a,0.2,1,"{cell}",3,' if "," in cell else f"a,0.2,1,{cell},3,"
+    msg = _error(_write(tmp_path, "# comment\n" + HEAD + "\n".join(rows) + "\n"))
+    assert "line 5, column 'x2'" in msg, msg
+    assert hint in msg, msg
+
+
+@pytest.mark.parametrize("cell", ["1", "+1", "-1.5", "1.", ".5", "-.5e-3", "1E+5", " 2 ", "\t3"])
+def test_plain_decimals_are_numbers(cell, tmp_path):
+    rows = list(ROWS)
+    rows[2] = f"a,0.2,1,{cell},3,"
+    assert read_csv(_write(tmp_path, HEAD + "\n".join(rows) + "\n"))[0].X[2, 1] == float(cell)
+
+
+def test_xi_empty_is_not_measured_and_nan_is_an_error(tmp_path):
+    tr = read_csv(_write(tmp_path, HEAD + "\n".join(ROWS) + "\n"))[0]
+    assert tr.utility_mask.tolist() == [False, True, False, True]
+    rows = list(ROWS)
+    rows[2] = "a,0.2,1,2,3,  "  # spaces only: still empty (the careful reader reads it)
+    assert read_csv(_write(tmp_path, HEAD + "\n".join(rows) + "\n"))[0].utility_mask.tolist() == [
+        False, True, False, True]
+    rows[2] = "a,0.2,1,2,3,nan"
+    msg = _error(_write(tmp_path, HEAD + "\n".join(rows) + "\n"))
+    assert "line 4, column 'xi'" in msg and "leave the cell empty" in msg, msg
+    rows[2] = "a,0.2,1,2,3,-inf"
+    assert "line 4, column 'xi': non-finite" in _error(_write(tmp_path, HEAD + "\n".join(rows) + "\n"))
+
+
+def test_first_bad_cell_in_file_order_is_reported(tmp_path):
+    rows = list(ROWS)
+    rows[1] = "a,0.1,1,2,abc,"
+    rows[2] = "a,0.2,nan,2,3,"
+    rows[3] = "a,0.3,1,2,3,inf"
+    assert "line 3, column 'u1': 'abc' is not a number" in _error(_write(tmp_path, HEAD + "\n".join(rows) + "\n"))
+    rows[1] = ROWS[1]
+    assert "line 4, column 'x1': non-finite ('nan')" in _error(_write(tmp_path, HEAD + "\n".join(rows) + "\n"))
+
+
+def test_trajectory_ids_are_stripped(tmp_path):
+    rows = [" a ,0,1,2,3,", "a,0.1,1,2,3,", "\ta,0.2,1,2,3,", "b ,0,1,2,3,", " b,0.1,1,2,3,", "b,0.2,1,2,3,"]
+    ds = read_csv(_write(tmp_path, HEAD + "\n".join(rows) + "\n"))
+    assert [tr.name for tr in ds] == ["a", "b"] and [tr.k for tr in ds] == [3, 3]
+
+
+def test_rows_of_a_trajectory_need_not_be_contiguous(tmp_path):
+    rows = ["a,0,1,2,3,", "b,0,5,2,3,", "a,0.1,2,2,3,", "b,0.1,6,2,3,", "a,0.2,3,2,3,", "b,0.2,7,2,3,"]
+    ds = read_csv(_write(tmp_path, HEAD + "\n".join(rows) + "\n"))
+    assert [tr.name for tr in ds] == ["a", "b"]
+    np.testing.assert_array_equal(ds[1].X[:, 0], [5, 6, 7])
+    rows[4] = "a,0.05,3,2,3,"
+    msg = _error(_write(tmp_path, HEAD + "\n".join(rows) + "\n"))
+    assert "line 6: t is not strictly increasing within trajectory 'a'" in msg, msg
+
+
+def test_u2028_in_a_comment_does_not_split_the_line(tmp_path):
+    text = "# note\u2028t,x1,x2,u1 is not a header\n" + HEAD + "\n".join(ROWS[:3]) + "\n# x\u2028y\na,0.3,1,bad,3,\n"
+    msg = _error(_write(tmp_path, text))
+    assert "line 7, column 'x2': 'bad' is not a number" in msg, msg
+    ds = read_csv(_write(tmp_path, text.replace("bad", "2")))
+    assert ds[0].k == 4
+
+
+def test_line_numbers_after_a_quoted_cell_with_a_newline(tmp_path):
+    rows = ['"run\n1",0,1,2,3,', '"run\n1",0.1,1,2,3,', '"run\n1",0.2,1,2,3,', '"run\n1",0.3,1,2,x,']
+    msg = _error(_write(tmp_path, HEAD + "# c\n" + "\n".join(rows) + "\n"))
+    assert "line 10, column 'u1': 'x' is not a number" in msg, msg  # the record spans lines 9-10
+    rows[3] = '"run\n1",0.3,1,nan,3,'
+    msg = _error(_write(tmp_path, HEAD + "# c\n" + "\n".join(rows) + "\n"))
+    assert "line 10, column 'x2': non-finite" in msg, msg
+    rows[3] = '"run\n1",0.3,1,2,3,'
+    ds = read_csv(_write(tmp_path, HEAD + "# c\n" + "\n".join(rows) + "\n"))
+    assert [tr.name for tr in ds] == ["run\n1"] and ds[0].k == 4
+
+
+def test_ragged_row_and_open_quote_are_located(tmp_path):
+    rows = list(ROWS)
+    rows[2] = "a,0.2,1,2"
+    assert "line 5 has 4 cells, the header has 6" in _error(_write(tmp_path, HEAD + "#\n" + "\n".join(rows) + "\n"))
+    assert "line 5: a quoted cell is never closed" in _error(
+        _write(tmp_path, HEAD + "\n".join(ROWS[:3]) + '\n"a,0.3,1,2,3,\n'))
+
+
+@pytest.mark.parametrize("delim, word", [(";", "';'"), ("\t", "'\\t'")])
+def test_header_with_another_delimiter_names_it(delim, word, tmp_path):
+    text = delim.join(["t", "x1", "u1"]) + "\n" + delim.join(["0", "1", "2"]) + "\n"
+    msg = _error(_write(tmp_path, text))
+    assert f"columns must be separated by commas; the header looks {word}-separated" in msg, msg
+
+
+@pytest.mark.parametrize("name, hint", [("trajectry", "trajectory"), ("time", "t"), ("x0", "x1"), ("X1", "x1")])
+def test_unknown_column_suggests_a_name(name, hint, tmp_path):
+    msg = _error(_write(tmp_path, f"{name},t,x1,u1\n0,0,1,2\n"))
+    assert f"unknown column {name!r}" in msg and f"did you mean {hint!r}?" in msg, msg
+
+
+def test_python_control_to_pandas_names(tmp_path):
+    ct = pytest.importorskip("control")
+    pytest.importorskip("pandas")
+    sysd = ct.ss([[0, 1], [-2, -0.5]], [[0], [1]], [[1, 0]], [[0]])
+    t = np.linspace(0, 5, 51)
+    resp = ct.forced_response(sysd, t, np.sin(t), X0=[1, 0], return_x=True)
+    p = tmp_path / "pc.csv"
+    resp.to_pandas().to_csv(p, index=False)
+    assert p.read_text().splitlines()[0] == "time,u[0],y[0],x[0],x[1]"
+    tr = read_csv(p)[0]
+    assert (tr.n, tr.m) == (2, 1)
+    np.testing.assert_allclose(tr.X, resp.states.T)
+    np.testing.assert_allclose(tr.U[:, 0], np.sin(t))
+
+
+def test_gzip_csv(tmp_path):
+    ds = ioc.get_scenario("f16-nondiagonal").dataset()
+    write_csv(ds, tmp_path / "d.csv.gz")
+    assert (tmp_path / "d.csv.gz").read_bytes()[:2] == b"\x1f\x8b"
+    back = read_csv(tmp_path / "d.csv.gz")
+    for a, b in zip(ds, back):
+        np.testing.assert_array_equal(a.X, b.X)
+        np.testing.assert_array_equal(a.xi, b.xi)
+    text = gzip.decompress((tmp_path / "d.csv.gz").read_bytes()).decode().splitlines()
+    text[3] = text[3].replace(text[3].split(",")[2], "nan", 1)
+    (tmp_path / "bad.csv.gz").write_bytes(gzip.compress(("\n".join(text) + "\n").encode()))
+    assert "line 4, column 'x1': non-finite" in _error(tmp_path / "bad.csv.gz")
+    (tmp_path / "trunc.csv.gz").write_bytes((tmp_path / "d.csv.gz").read_bytes()[:200])
+    assert "gzip" in _error(tmp_path / "trunc.csv.gz")
+
+
+def _parquet(path, columns):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    pq.write_table(pa.table(columns), path)
+    return path
+
+
+def test_parquet_reads_like_the_csv(tmp_path):
+    ds = ioc.get_scenario("f16-nondiagonal").dataset()
+    write_csv(ds, tmp_path / "d.csv")
+    import pyarrow.csv as pacsv
+
+    table = pacsv.read_csv(tmp_path / "d.csv", convert_options=pacsv.ConvertOptions(
+        column_types={"trajectory": "string"}))
+    import pyarrow.parquet as pq
+
+    pq.write_table(table, tmp_path / "d.parquet")
+    back = read_csv(tmp_path / "d.parquet")
+    for a, b in zip(ds, back):
+        for f in ("t", "X", "U", "V", "xi"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+        assert a.name == b.name
+
+
+def test_parquet_checks_name_row_and_column(tmp_path):
+    k = 5
+    base = {"t": np.arange(k) * 0.1, "x1": np.ones(k), "u1": np.ones(k), "xi": [None, 1.0, None, 2.0, None]}
+    tr = read_csv(_parquet(tmp_path / "ok.parquet", base))[0]
+    assert tr.utility_mask.tolist() == [False, True, False, True, False]
+    bad = dict(base, x1=[1.0, 1.0, np.nan, 1.0, 1.0])
+    assert "row 3, column 'x1': non-finite" in _error(_parquet(tmp_path / "nan.parquet", bad))
+    bad = dict(base, u1=[1.0, None, 1.0, 1.0, 1.0])
+    assert "row 2, column 'u1': empty value" in _error(_parquet(tmp_path / "null.parquet", bad))
+    bad = dict(base, xi=[None, np.nan, None, 2.0, None])
+    assert "row 2, column 'xi'" in _error(_parquet(tmp_path / "xinan.parquet", bad))
+    bad = dict(base, x1=["1"] * k)
+    assert "column 'x1' holds string, not numbers" in _error(_parquet(tmp_path / "str.parquet", bad))
+    assert "unknown column 'y'" in _error(_parquet(tmp_path / "unk.parquet", dict(base, y=np.ones(k))))
+
+
+def test_directory_and_glob_read_as_one_dataset(tmp_path):
+    d = tmp_path / "runs"
+    d.mkdir()
+    for name, x in (("r1", 1.0), ("r2", 2.0)):
+        (d / f"{name}.csv").write_text("t,x1,u1\n" + "".join(f"{0.1 * i},{x},{i}\n" for i in range(4)))
+    _parquet(d / "r3.parquet", {"t": np.arange(4) * 0.1, "x1": np.full(4, 3.0), "u1": np.arange(4.0)})
+    (d / "notes.txt").write_text("not data")
+    ds = read_csv(d)
+    assert [tr.name for tr in ds] == ["r1", "r2", "r3"]
+    assert [tr.X[0, 0] for tr in ds] == [1.0, 2.0, 3.0]
+    assert [tr.name for tr in read_csv(d / "r[12].csv")] == ["r1", "r2"]
+    (d / "r4.csv").write_text("trajectory,t,x1,u1\n" + "".join(f"r1,{0.1 * i},4,{i}\n" for i in range(4)))
+    msg = _error(d)
+    assert "r4.csv: trajectory 'r1' is also in" in msg and "r1.csv" in msg, msg
+    assert "no file matches" in _error(tmp_path / "nothing*.csv")
+    (tmp_path / "empty").mkdir()
+    assert "holds no data files" in _error(tmp_path / "empty")
+
+
+def test_large_files_report_progress(tmp_path, monkeypatch):
+    import ioc.io.csv as iocsv
+    import ioc.progress
+
+    seen = []
+
+    class Recorder:
+        enabled = True  # as on a terminal
+
+        def __init__(self, total, desc="", enabled=None, stream=None):
+            seen.append(("total", total))
+
+        def update(self, i, note=""):
+            seen.append(("update", i))
+
+        def close(self):
+            seen.append(("close",))
+
+    monkeypatch.setattr(ioc.progress, "Progress", Recorder)
+    p = _write(tmp_path, HEAD + "\n".join(ROWS) + "\n")
+    read_csv(p)
+    assert seen == []  # small file: no bar
+    monkeypatch.setattr(iocsv, "PROGRESS_BYTES", 10)
+    read_csv(p)
+    assert seen[0][0] == "total" and seen[-1] == ("close",) and any(s[0] == "update" for s in seen)
+
+
+def test_import_ioc_does_not_import_pyarrow():
+    code = "import sys, ioc; print('pyarrow' in sys.modules)"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.stdout.strip() == "False", proc.stdout + proc.stderr
