@@ -8,7 +8,8 @@ and the same table as Parquet, then measures side by side in one run, best of ``
 
 * ``numpy.loadtxt`` reading the CSV's numeric columns ``t, x1..x3, u1, v1`` (it cannot read
   the empty ``xi`` cells nor the id column, so it parses less than ioc does);
-* ``ioc.io.read_csv`` on the CSV and on the Parquet file (in this process);
+* ``ioc.io.read_csv`` on the CSV and on the Parquet file (in this process), and on the CSV
+  with its progress bar drawn (as on a terminal; it shows for files over 50 MB);
 * ``ioc fit FILE --method oneshot --json out.json`` end to end as a subprocess, on the CSV and
   on the Parquet file, with its peak RSS (``ru_maxrss`` of that child);
 * the parts of that end-to-end time: the start-up (``import ioc.cli``) and ``ioc.fit`` in this
@@ -23,6 +24,8 @@ same command as ``.venv/bin/ioc``.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import os
 import subprocess
@@ -78,6 +81,24 @@ def run_child(cmd, env) -> tuple[float, float, int]:
     return seconds, rss, code  # ru_maxrss is in KiB on Linux
 
 
+@contextlib.contextmanager
+def progress_bar_shown():
+    """Draw the reader's progress bar (into a buffer) as on a terminal, whatever the file's size."""
+    import ioc.io.csv as iocsv
+    import ioc.progress as progress
+
+    class Shown(progress.Progress):
+        def __init__(self, total, desc="", enabled=None, stream=None):
+            super().__init__(total, desc, True, io.StringIO())
+
+    saved = progress.Progress, iocsv.PROGRESS_BYTES
+    progress.Progress, iocsv.PROGRESS_BYTES = Shown, 0
+    try:
+        yield
+    finally:
+        progress.Progress, iocsv.PROGRESS_BYTES = saved
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--rows", type=int, default=1_000_000)
@@ -126,6 +147,10 @@ def main(argv=None):
             t0 = time.perf_counter()
             data = read_csv(csv_path)
             keep("ioc.io.read_csv (CSV)", time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            with progress_bar_shown():
+                read_csv(csv_path)
+            keep("ioc.io.read_csv (CSV, progress bar drawn)", time.perf_counter() - t0)
             t0 = time.perf_counter()
             read_csv(pq_path)
             keep("ioc.io.read_csv (Parquet)", time.perf_counter() - t0)

@@ -73,13 +73,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="relative measurement-noise standard deviation on x, u and xi (default 0)")
 
     f = sub.add_parser("fit", help="recover (S, R) from a data CSV")
-    f.add_argument("data", metavar="DATA.csv")
+    f.add_argument("data", metavar="DATA", help="data CSV (.csv, .csv.gz), Parquet file, directory or glob pattern")
     f.add_argument("--method", required=True, choices=method_names())
     _add_common(f)
     f.add_argument("--json", metavar="OUT.json", help="write the result JSON here")
 
     c = sub.add_parser("compare", help="run every applicable method on one dataset")
-    c.add_argument("source", metavar="SCENARIO|DATA.csv")
+    c.add_argument("source", metavar="SCENARIO|DATA")
     c.add_argument("--truth", metavar="TRUTH.json", help="true S and R (and K) for the error columns")
     c.add_argument("--methods", metavar="LIST", help="comma-separated subset of: " + ", ".join(method_names()))
     c.add_argument("--out", metavar="DIR", help="write report.md, results.json and figures into DIR")
@@ -219,7 +219,8 @@ def _cmd_compare(args):
         dataset = sc.dataset(seed=args.seed, noise=args.noise)
         system = read_system(args.system) if args.system else sc.system
         truth = read_truth(args.truth) if args.truth else sc.truth()
-    elif Path(args.source).suffix.lower() == ".csv" or Path(args.source).exists():
+    elif (Path(args.source).suffix.lower() in (".csv", ".gz", ".parquet", ".pq") or Path(args.source).exists()
+          or any(ch in args.source for ch in "*?[")):  # a data file, a directory or a glob pattern
         system = read_system(args.system) if args.system else None
         dataset = read_csv(args.source, system)
         truth = read_truth(args.truth) if args.truth else None

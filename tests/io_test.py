@@ -1,14 +1,21 @@
 """The data readers (ioc.io): fast path, exact error locations, strict numbers, gzip, Parquet, several files."""
 
 import gzip
+import json
+import re
 import subprocess
 import sys
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 import ioc
 from ioc.io import read_csv, write_csv
+from ioc.io._text import NUMBER as _NUMBER_TEXT
+
+NUMBER = re.compile(_NUMBER_TEXT)
 
 HEAD = "trajectory,t,x1,x2,u1,xi\n"
 ROWS = ["a,0,1,2,3,", "a,0.1,1.5,2,3,0.25", "a,0.2,1,2.5,3,", "a,0.3,1,2,3.5,1"]
@@ -277,3 +284,53 @@ def test_import_ioc_does_not_import_pyarrow():
     code = "import sys, ioc; print('pyarrow' in sys.modules)"
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.stdout.strip() == "False", proc.stdout + proc.stderr
+
+
+@pytest.mark.parametrize("comment", ["# a,0.15,1,2,3,", "  #,0.15,1,2,3,4", "#a,b,c,d,e,f,g,h", "# only text"])
+def test_comment_lines_with_any_number_of_cells_are_skipped(comment, tmp_path):
+    rows = list(ROWS)
+    rows.insert(2, comment)
+    tr = read_csv(_write(tmp_path, HEAD + "\n".join(rows) + "\n"))[0]
+    np.testing.assert_array_equal(tr.t, [0, 0.1, 0.2, 0.3])
+    rows[4] = "a,0.2,1,2,3,oops"
+    assert "line 6, column 'xi': 'oops' is not a number" in _error(_write(tmp_path, HEAD + "\n".join(rows) + "\n"))
+    text = "t,x1,u1\n0,1,2\n" + comment.replace("a,", "").replace(",,", ",") + "\n0.1,1,2\n0.2,1,2\n0.3,1,x\n"
+    assert "line 6, column 'u1': 'x' is not a number" in _error(_write(tmp_path, text))
+    # as many cells as the header and numbers after the '#': still a comment
+    text = "t,x1,u1\n0,1,2\n#0.05,1,2\n0.1,1,2\n0.2,1,2\n"
+    np.testing.assert_array_equal(read_csv(_write(tmp_path, text))[0].t, [0, 0.1, 0.2])
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(cell=st.text(alphabet="0123456789.+-eE_ \tnaifNIFxd\u00a0\u0660", min_size=1, max_size=7))
+def test_a_cell_is_read_exactly_when_it_is_a_plain_decimal(cell, tmp_path):
+    p = _write(tmp_path, "t,x1,u1\n0,1,2\n0.1," + cell + ",2\n0.2,1,2\n")
+    plain = NUMBER.fullmatch(cell.strip(" \t")) is not None
+    if plain and np.isfinite(float(cell)):
+        assert read_csv(p)[0].X[1, 0] == float(cell)
+    else:
+        assert "line 3, column 'x1'" in _error(p)
+
+
+def test_cli_fits_a_directory_a_glob_and_parquet(tmp_path, capsys):
+    from conftest import run_cli
+
+    ds = ioc.get_scenario("f16-nondiagonal").dataset()
+    d = tmp_path / "runs"
+    d.mkdir()
+    for tr in ds:
+        write_csv(ioc.Dataset((tr,)), d / f"{tr.name}.csv.gz")
+    whole = tmp_path / "whole.csv"
+    write_csv(ds, whole)
+    import pyarrow.csv as pacsv
+    import pyarrow.parquet as pq
+
+    pq.write_table(pacsv.read_csv(whole, convert_options=pacsv.ConvertOptions(column_types={"trajectory": "string"})),
+                   tmp_path / "whole.parquet")
+    outs = []
+    for source in (whole, d, d / "*.csv.gz", tmp_path / "whole.parquet"):
+        code, out, err = run_cli(capsys, "fit", source, "--method", "oneshot", "--quiet", "--json", tmp_path / "r.json")
+        assert code == 0, err
+        outs.append(np.array(json.loads((tmp_path / "r.json").read_text())["S"]))
+    for S in outs[1:]:
+        np.testing.assert_allclose(S, outs[0], rtol=1e-12, atol=1e-12)

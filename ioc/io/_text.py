@@ -6,9 +6,13 @@ comment; a line of only those characters is blank; both are skipped, but only ou
 quoted cell (a quoted cell may span lines). A record is one CSV row: one physical line, or
 more when a quoted cell holds a line break.
 
-Two readers share these rules: :class:`LineFilter`, the fast one (numpy over 1 MiB blocks),
-which drops comment and blank lines before pyarrow parses the rest; and :func:`records`, the
-careful one (Python, line by line), which reads the header and, once an error is known,
+Three readers share these rules. pyarrow reads the file itself and skips a comment or
+blank line as a row whose cell count is off (:mod:`ioc.io.csv`). When it cannot (a comment
+with as many cells as the header), :class:`LineFilter` (byte searches, numpy where needed)
+drops comment and blank lines before pyarrow parses the rest; it counts quotes to stay out of
+quoted cells, so a stray quote inside a cell only makes it keep lines, never drop data. And
+:func:`records`, the careful one (Python, line by line, pyarrow's quoting rule: a quote opens
+a quoted cell only at the start of a cell), reads the header and, once an error is known,
 finds its physical line and cell.
 """
 

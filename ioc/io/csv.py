@@ -7,12 +7,13 @@ other numeric cell is a plain decimal number ``[+-]?(digits[.digits]|.digits)([e
 (surrounding spaces and tabs allowed); an empty, non-finite or non-numeric cell is an
 :class:`~ioc.errors.InputError` naming the file, the physical line and the column.
 
-How it reads: the careful reader (:func:`._text.records`) reads the header; a
-:class:`._text.LineFilter` drops comment and blank lines; pyarrow parses the rest in C;
-the checks run vectorised on the parsed columns. Only when something is wrong does the
-careful reader go back over the file, to the bad row, to name its line and cell (or, when
-pyarrow refused the file, over the whole file, which also reads the few valid files
-pyarrow cannot, such as a blank ``xi`` cell of spaces).
+How it reads: the careful reader (:func:`._text.records`) reads the header; pyarrow parses
+the rest in C, straight from the file, skipping comment and blank lines as rows of the wrong
+width; the checks run vectorised on the parsed columns. A comment with as many cells as the
+header goes through :class:`._text.LineFilter` first. Only when something is wrong does the
+careful reader go back over the file: to the bad row, to name its line and cell, or, when
+pyarrow refused the file, over the whole file (which also reads the few valid files pyarrow
+cannot, such as an ``xi`` cell of spaces).
 """
 
 from __future__ import annotations
@@ -43,7 +44,10 @@ def _header(path, name: str):
         raise InputError(f"{name}: empty file (no header row)")
     if not rec.closed:
         raise InputError(f"{name}: line {rec.lineno}: the header has a quoted cell that is never closed")
-    names = [strip_cell(v) for v, _, _ in rec.cells()]
+    try:
+        names = [strip_cell(v) for v, _, _ in rec.cells()]
+    except ValueError:
+        raise InputError(f"{name}: line {rec.lineno}: the header has a quoted cell that is never closed") from None
     return rec, resolve_columns(names, name, where=f"line {rec.lineno}")
 
 
@@ -83,17 +87,20 @@ def read_csv_file(path, name: str) -> Columns:
         raise InputError(f"{name}: header only, no data rows")
     data = np.empty((k, len(numeric)))
     xi_nan = None
+    codes, ids = None, []
+    if lay.has_traj:
+        codes, ids = _factorize(table.column(cname[lay.pos["trajectory"]]))
     for c, col in enumerate(numeric):
-        null = _floats(table.column(cname[lay.pos[col]]), data[:, c])
+        key = cname[lay.pos[col]]
+        null = _floats(table.column(key), data[:, c])
+        table = table.drop_columns([key])  # free each column once copied: a lower peak
         if col == "xi":
             # A cell reading "nan" is an error in xi; an empty one (null) means not measured.
             xi_nan = np.isnan(data[:, c]) & ~null
         if null.any():
             data[null, c] = np.nan  # an empty cell: an error except in xi
-    codes, ids = None, []
-    if lay.has_traj:
-        codes, ids = _factorize(table.column(cname[lay.pos["trajectory"]]))
     del table
+    pa.default_memory_pool().release_unused()  # else the pool keeps ~the table's size while the fit runs
     rows = _bad_rows(data, lay, xi_nan)
     if rows.size:
         _explain(path, name, lay, int(rows[0]))
@@ -170,7 +177,10 @@ def _parse_direct(path, header, opts, bar):
             stream = pa.CompressedInputStream(raw, "gzip")
             skip = header.end + (3 if stream.read(3) == b"\xef\xbb\xbf" else 0) - 3
             while skip > 0:
-                skip -= len(stream.read(min(skip, _BLOCK)))
+                got = len(stream.read(min(skip, _BLOCK)))
+                if not got:
+                    return None
+                skip -= got
         else:
             raw.seek(bom + header.end)
             stream = raw

@@ -12,6 +12,7 @@ import numpy as np
 from ..errors import InputError
 from ._columns import resolve_columns
 from ._dataset import Columns
+from .csv import _factorize, _floats
 
 __all__ = ["read_parquet_file", "PARQUET_MAGIC"]
 
@@ -46,9 +47,8 @@ def read_parquet_file(path, name: str) -> Columns:
         col = table.column(names[lay.pos[ours]])
         if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type)):
             raise InputError(f"{name}: column {lay.label(ours)} holds {col.type}, not numbers")
-        col = col.cast(pa.float64())
-        data[:, c] = col.to_numpy()
-        null = col.is_null().to_numpy(zero_copy_only=False) if col.null_count else np.zeros(k, bool)
+        null = _floats(col.cast(pa.float64()), data[:, c])
+        data[null, c] = np.nan
         bad = np.isinf(data[:, c]) | (np.isnan(data[:, c]) & ~null) | (null if ours != "xi" else False)
         if bad.any():
             r = int(np.argmax(bad))
@@ -59,11 +59,11 @@ def read_parquet_file(path, name: str) -> Columns:
     codes, ids = None, []
     if lay.has_traj:
         col = table.column(names[lay.pos["trajectory"]])
-        col = pc.utf8_trim_whitespace(col.cast(pa.string()).combine_chunks())
+        col = col.cast(pa.string())
         if col.null_count:
-            r = int(np.argmax(col.is_null().to_numpy(zero_copy_only=False)))
+            r = int(np.argmax(pc.is_null(col).to_pylist()))
             raise InputError(f"{name}: row {r + 1}, column {lay.label('trajectory')}: empty trajectory id")
-        uniq = pc.unique(col)
-        codes = pc.index_in(col, value_set=uniq).to_numpy(zero_copy_only=False).astype(np.intp)
-        ids = [str(s) for s in uniq.to_pylist()]
+        codes, ids = _factorize(col)
+    del table, col
+    pa.default_memory_pool().release_unused()  # else the pool keeps ~the table's size while the fit runs
     return Columns(name, lay, data, codes, ids, lambda r: f"row {r + 1}")
