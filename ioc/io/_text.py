@@ -146,9 +146,12 @@ def _decode(data: bytes, name: str, offset: int, lineno: int) -> str:
                          f"(byte {offset + exc.start})") from None
 
 
-def _physical_lines(raw: _Raw):
-    """``(lineno, byte offset, line bytes with its terminator)`` over the stream (careful reader)."""
-    lineno, offset, carry = 1, 0, b""
+def _physical_lines(raw: _Raw, lineno: int = 1, offset: int = 0, carry: bytes = b""):
+    """``(lineno, byte offset, line bytes with its terminator)`` over the stream (careful reader).
+
+    ``lineno``, ``offset`` and ``carry`` (bytes already read) resume a stream part-read by
+    :func:`_skip_fast`.
+    """
     while True:
         block = raw.read(BLOCK)
         buf = carry + block
@@ -193,8 +196,10 @@ def records(raw: _Raw, name: str, *, skip: int = 0):
     The first ``skip`` records are passed over without decoding them. A record whose quoted
     cell is never closed is yielded last with ``closed=False``.
     """
+    state = _skip_fast(raw, skip) if skip else (1, 0, b"", 0)
+    skip = state[3]
     parity, parts, first, start = False, [], 0, 0
-    for lineno, offset, line in _physical_lines(raw):
+    for lineno, offset, line in _physical_lines(raw, *state[:3]):
         if not parity:
             if _skippable(line):
                 continue
@@ -212,6 +217,37 @@ def records(raw: _Raw, name: str, *, skip: int = 0):
     if parity and parts:
         data = b"".join(parts)
         yield Record(first, start, start + len(data), _decode(data, name, start, first), False)
+
+
+def _skip_fast(raw: _Raw, skip: int):
+    """Pass over ``skip`` records in whole blocks (numpy), while no quote is met.
+
+    Returns ``(lineno, offset, carry, skip left)`` for :func:`_physical_lines` to resume
+    from: the line and byte offset of ``carry``, the bytes read but not passed over.
+    """
+    lineno, offset, carry = 1, 0, b""
+    while skip:
+        block = raw.read(FILTER_BLOCK)
+        buf = carry + block
+        if not block or b'"' in buf:
+            return lineno, offset, buf, skip  # the line-by-line reader takes over
+        a = np.frombuffer(buf, dtype=np.uint8)
+        ends = _line_ends(a, b"\r" in buf, False)
+        if not ends.size:
+            carry = buf
+            continue
+        starts = np.concatenate(([0], ends[:-1] + 1))
+        keep = np.ones(ends.size, dtype=bool)
+        for k in np.flatnonzero(_SKIP_LUT[a[starts]]).tolist():  # candidates only: comments, blank lines
+            keep[k] = not _skippable(buf[starts[k]:ends[k] + 1])
+        idx = np.flatnonzero(keep)
+        if idx.size > skip:  # the next record starts in this block
+            cut = int(starts[idx[skip]])
+            return lineno + int(idx[skip]), offset + cut, buf[cut:], 0
+        skip -= idx.size
+        cut = int(ends[-1]) + 1
+        lineno, offset, carry = lineno + ends.size, offset + cut, buf[cut:]
+    return lineno, offset, carry, 0
 
 
 def _open_after(line: bytes, inside: bool) -> bool:

@@ -75,7 +75,12 @@ def read_csv_file(path, name: str) -> Columns:
         table = _parse_direct(path, header, opts, bar)
         if table is not None and lay.has_traj and _suspicious(table.column(cname[lay.pos["trajectory"]])):
             table = None
-        if table is None:  # comments pyarrow cannot tell from rows, or a problem: drop them first
+        elif table is None:
+            # A bad cell? Found by a text pass (C, vectorised), then located by the careful reader.
+            r = _first_bad_text(path, header, lay, opts)
+            if r is not None:
+                _explain(path, name, lay, r)
+        if table is None:  # comments pyarrow takes for rows, or a problem only the careful reader can name
             table = _parse_filtered(path, name, header, opts, bar)
     finally:
         if bar is not None:
@@ -115,6 +120,40 @@ def _convert_options(opts):
     return (pacsv.ReadOptions(column_names=cname, block_size=_BLOCK),
             pacsv.ConvertOptions(column_types=types, include_columns=include, null_values=[""],
                                  strings_can_be_null=False, quoted_strings_can_be_null=False))
+
+
+def _first_bad_text(path, header, lay: Layout, opts):
+    """The first data row with a cell outside the number grammar, by a pass of pyarrow reading text.
+
+    ``None`` when only the careful reader can tell: this pass fails too (a ragged row, an
+    open quote), finds nothing, or meets first a comment line it took as a row (whose
+    cells are as many as the header's).
+    """
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    from ._text import NUMBER
+
+    cname = opts[0]
+    table = _parse_direct(path, header, (cname, dict.fromkeys(cname, pa.string()), cname), None)
+    if table is None or table.num_rows == 0:
+        return None
+    first = None
+    lead = pc.utf8_ltrim(table.column(cname[0]), " \t\x0b\x0c")
+    for col, ours in [(lead, None)] + [(table.column(cname[lay.pos[c]]), c) for c in lay.numeric]:
+        if ours is None:
+            bad = pc.starts_with(col, "#")
+        else:
+            col = pc.utf8_trim(col, " \t")
+            bad = pc.invert(pc.match_substring_regex(col, f"^{NUMBER}$"))
+            if ours == "xi":
+                bad = pc.and_(bad, pc.not_equal(col, ""))
+        where = pc.indices_nonzero(bad.combine_chunks())
+        if len(where) and (first is None or where[0].as_py() < first[0]):
+            first = (where[0].as_py(), ours)
+    if first is None or first[1] is None:
+        return None
+    return first[0]
 
 
 def _skip_comment(row) -> str:
