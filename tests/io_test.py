@@ -334,3 +334,56 @@ def test_cli_fits_a_directory_a_glob_and_parquet(tmp_path, capsys):
         outs.append(np.array(json.loads((tmp_path / "r.json").read_text())["S"]))
     for S in outs[1:]:
         np.testing.assert_allclose(S, outs[0], rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("block", [7, 64, 1 << 22])
+def test_skipping_records_in_blocks_finds_the_same_lines(block, tmp_path, monkeypatch):
+    import ioc.io._text as text
+
+    lines = ["t,x1,u1"]
+    for i in range(60):
+        lines.append(f"{0.1 * i:.1f},{i},2")
+        if i % 7 == 0:
+            lines.append("  # comment, with a comma")
+        if i % 11 == 0:
+            lines.append(" \t")
+    body = "\r\n".join(lines[:30]) + "\r\n" + "\r".join(lines[30:50]) + "\r" + "\n".join(lines[50:]) + "\n"
+    body += '"0.5",1,2\n7,"multi\nline",2\n8,1,2\n'  # quotes late: the line-by-line reader resumes
+    p = _write(tmp_path, body)
+    with text.open_bytes(p, "d") as raw:
+        every = [(r.lineno, r.text) for r in text.records(raw, "d")]
+    monkeypatch.setattr(text, "FILTER_BLOCK", block)
+    for k in range(len(every)):
+        with text.open_bytes(p, "d") as raw:
+            rec = next(text.records(raw, "d", skip=k))
+        assert (rec.lineno, rec.text) == every[k], k
+
+
+def test_a_bad_cell_deep_in_a_large_file_is_located(tmp_path):
+    rows = [f"{0.001 * i:.3f},{i % 97}.25,{i % 13}.5" for i in range(260_000)]  # > one 4 MiB block
+    rows.insert(50_000, "# a comment")
+    rows[200_000] = rows[200_000].replace(".5", ".5x")
+    msg = _error(_write(tmp_path, "t,x1,u1\n" + "\n".join(rows) + "\n"))
+    assert "line 200002, column 'u1'" in msg and "is not a number" in msg, msg
+
+
+def test_common_files_take_the_pyarrow_path_alone(tmp_path, monkeypatch):
+    import ioc.io.csv as iocsv
+
+    ds = ioc.get_scenario("f16-nondiagonal").dataset()
+    write_csv(ds, tmp_path / "d.csv")
+    write_csv(ds, tmp_path / "d.csv.gz")
+    lines = (tmp_path / "d.csv").read_text().splitlines()
+    lines[5:5] = ["# a comment", "", "   ", "# another, with, commas"]
+    (tmp_path / "c.csv").write_bytes(b"\xef\xbb\xbf# first line\n" + "\r\n".join(lines).encode() + b"\r\n")
+
+    def fail(*args, **kwargs):
+        raise AssertionError("the slow path ran")
+
+    monkeypatch.setattr(iocsv, "_parse_filtered", fail)
+    monkeypatch.setattr(iocsv, "_careful", fail)
+    for name in ("d.csv", "d.csv.gz", "c.csv"):
+        back = read_csv(tmp_path / name)
+        for a, b in zip(ds, back):
+            np.testing.assert_array_equal(a.X, b.X)
+            np.testing.assert_array_equal(a.xi, b.xi)
