@@ -105,8 +105,10 @@ class Statistics:
     windows, utility, gain : BlockFactors
     windows_noise, windows_quad, windows_corrected : ndarray
         Total factors (see the module notes).
-    windows_renoised, utility_renoised : ndarray
+    windows_renoised, utility_renoised, linear_renoised : ndarray
         Total factors of the rows recomputed with fresh noise (the certificate's perturbed fit).
+    linear_corrected : ndarray
+        The system-check rows with their estimated quadrature error removed.
     utility_noise, gain_noise : ndarray
         Factors of the rows' noise differences (utility) and of the re-noised gain rows.
     linear, linear_noise, linear_quad : ndarray
@@ -131,6 +133,8 @@ class Statistics:
     windows_corrected: np.ndarray
     windows_renoised: np.ndarray
     utility_renoised: np.ndarray
+    linear_renoised: np.ndarray
+    linear_corrected: np.ndarray
     utility_noise: np.ndarray
     gain_noise: np.ndarray
     linear: np.ndarray
@@ -173,9 +177,10 @@ class Statistics:
 
         if kind == "noise":
             return replace(self, windows=swap(self.windows, self.windows_renoised),
-                           utility=swap(self.utility, self.utility_renoised), gain=swap(self.gain, self.gain_noise))
+                           utility=swap(self.utility, self.utility_renoised), gain=swap(self.gain, self.gain_noise),
+                           linear=self.linear_renoised)
         if kind == "quadrature":
-            return replace(self, windows=swap(self.windows, self.windows_corrected))
+            return replace(self, windows=swap(self.windows, self.windows_corrected), linear=self.linear_corrected)
         raise ValueError(f"unknown perturbation {kind!r}")
 
 
@@ -245,7 +250,8 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
     tot = {k: _Accumulator(c, per_block=False) for k, c in
            (("windows_noise", d), ("windows_quad", d), ("windows_corrected", d), ("windows_renoised", d),
             ("utility_noise", du), ("utility_renoised", du),
-            ("gain_noise", n + m), ("linear", 2 * n + m), ("linear_noise", 2 * n + m), ("linear_quad", 2 * n + m))}
+            ("gain_noise", n + m), ("linear", 2 * n + m), ("linear_noise", 2 * n + m), ("linear_quad", 2 * n + m),
+            ("linear_renoised", 2 * n + m), ("linear_corrected", 2 * n + m))}
     rules, block_traj, block_expl = set(), [], []
     util_all, util_expl = [], 0
     for idx, (tr, edges) in enumerate(zip(dataset, _block_bounds(counts, target_blocks))):
@@ -274,13 +280,17 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
         tot["windows_renoised"].add(Fn)
         tot["linear"].add(lin)
         tot["linear_noise"].add(linn - lin)
+        tot["linear_renoised"].add(linn)
         if alt is not None:
             Eq = factor * (np.vstack(Fa) - F)  # the estimated (signed) quadrature error of the rows
             tot["windows_quad"].add(Eq)
             tot["windows_corrected"].add(F - Eq if exact else F)
-            tot["linear_quad"].add(factor * (np.vstack(lina) - lin))
+            Eql = factor * (np.vstack(lina) - lin)
+            tot["linear_quad"].add(Eql)
+            tot["linear_corrected"].add(lin - Eql if exact else lin)
         else:
             tot["windows_corrected"].add(F)
+            tot["linear_corrected"].add(lin)
         Z, U_rows, mask = sample_rows(tr.X, tr.U, tr.V, tr.xi)
         Zn, Un, _ = sample_rows(noisy.X, noisy.U, tr.V, noisy.xi)
         tot["gain_noise"].add(Zn)
@@ -311,6 +321,7 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
         windows_noise=tot["windows_noise"].total, windows_quad=tot["windows_quad"].total,
         windows_corrected=tot["windows_corrected"].total, windows_renoised=tot["windows_renoised"].total,
         utility_renoised=tot["utility_renoised"].total, utility_noise=tot["utility_noise"].total,
+        linear_renoised=tot["linear_renoised"].total, linear_corrected=tot["linear_corrected"].total,
         gain_noise=tot["gain_noise"].total, linear=tot["linear"].total, linear_noise=tot["linear_noise"].total,
         linear_quad=tot["linear_quad"].total, block_trajectory=np.array(block_traj, int),
         block_exploratory=np.array(block_expl, bool), noise=noise, samples=dataset.n_samples,

@@ -67,7 +67,7 @@ def test_compare_csv_without_system_refuses_model_based_methods(tmp_path, capsys
     assert "needs the system" in lines["sdp"]
     cells = lines["oneshot"].split()
     assert "refused" not in lines["oneshot"]
-    assert cells[1:4] == ["—", "—", "—"]  # no truth: no S, R errors; no system: the gain error does not apply
+    assert cells[1:3] == ["—", "—"] and cells[4] == "—"  # no truth: no S, R errors; no system: no gain error
 
 
 def test_compare_usage_errors(capsys, tmp_path):

@@ -42,7 +42,7 @@ def _matrix(obj, key, name):
 
 
 def read_system(path) -> LinearSystem:
-    """Read a system file: JSON ``{"A": [[...]], "B": [[...]]}`` or NPZ with arrays ``A``, ``B``."""
+    """Read a system file: JSON ``{"A": [[...]], "B": [[...]](, "dt": seconds)}`` or NPZ with arrays ``A``, ``B`` (``dt``)."""
     name = str(path)
     p = Path(path)
     try:
@@ -65,15 +65,27 @@ def read_system(path) -> LinearSystem:
         if not isinstance(obj, dict):
             raise InputError(f"{name}: the system file must be a JSON object with keys 'A' and 'B'")
     A, B = _matrix(obj, "A", name), _matrix(obj, "B", name)
+    dt = obj.get("dt")
+    if dt is not None:  # DESIGN §7: seconds > 0 is a discrete-time system; absent, null or 0 is continuous
+        try:
+            dt = float(np.asarray(dt, dtype=float).reshape(()))
+        except (TypeError, ValueError):
+            raise InputError(f"{name}: 'dt' must be a number of seconds, got {obj.get('dt')!r}") from None
+        if not np.isfinite(dt) or dt < 0:
+            raise InputError(f"{name}: 'dt' must be a finite number of seconds ≥ 0 (0: continuous time), got {dt!r}")
+        dt = dt or None
     try:
-        return LinearSystem(A, B)
+        return LinearSystem(A, B, dt)
     except InputError as exc:
         raise InputError(f"{name}: {exc}") from None
 
 
 def write_system(system: LinearSystem, path) -> None:
-    """Write a system file (JSON with ``A`` and ``B``)."""
-    write_json({"A": system.A, "B": system.B}, path)
+    """Write a system file (JSON with ``A``, ``B`` and, in discrete time, ``dt``)."""
+    obj = {"A": system.A, "B": system.B}
+    if system.dt is not None:
+        obj["dt"] = float(system.dt)
+    write_json(obj, path)
 
 
 def read_truth(path) -> dict:
@@ -93,7 +105,7 @@ def read_truth(path) -> dict:
 
 
 def write_json(obj, path) -> None:
-    """Write a dict (numpy arrays become nested lists) as JSON."""
-    from ..result import _jsonable
+    """Write a dict (numpy arrays become nested lists) as JSON, atomically (a unique temporary, then a rename)."""
+    from ..outputs import write_json_atomic
 
-    Path(path).write_text(json.dumps(_jsonable(obj), indent=2) + "\n")
+    write_json_atomic(obj, path)
