@@ -42,7 +42,7 @@ def _matrix(obj, key, name):
 
 
 def read_system(path) -> LinearSystem:
-    """Read a system file: JSON ``{"A": [[...]], "B": [[...]](, "dt": seconds)}`` or NPZ with arrays ``A``, ``B`` (``dt``)."""
+    """Read a system file: JSON ``{"A": [[...]], "B": [[...]]}`` (plus ``"dt"``) or NPZ with ``A``, ``B`` (``dt``)."""
     name = str(path)
     p = Path(path)
     try:
