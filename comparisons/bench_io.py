@@ -12,8 +12,9 @@ and the same table as Parquet, then measures side by side in one run, best of ``
   with its progress bar drawn (as on a terminal; it shows for files over 50 MB);
 * ``ioc fit FILE --method oneshot --json out.json`` end to end as a subprocess, on the CSV and
   on the Parquet file, with its peak RSS (``ru_maxrss`` of that child);
-* the parts of that end-to-end time: the start-up (``import ioc.cli``) and ``ioc.fit`` in this
-  process on the dataset already read.
+* the parts of that end-to-end time: the start-up (``import ioc.cli``), the reading alone (a
+  subprocess calling ``ioc.read_csv``, with its peak RSS) and ``ioc.fit`` in this process on the
+  dataset already read.
 
 Goals: the end-to-end oneshot fit no slower than ``numpy.loadtxt`` reading the same file, and
 a peak RSS of at most 400 MB. Writes ``bench_io.md`` and ``bench_io.json`` into ``--out``.
@@ -161,6 +162,8 @@ def main(argv=None):
             sec, rss, _ = run_child([sys.executable, "-c", "import ioc.cli"], env)
             keep("start-up: python -c 'import ioc.cli'", sec, rss)
             for label, path in (("CSV", csv_path), ("Parquet", pq_path)):
+                sec, rss, _ = run_child([sys.executable, "-c", f"import ioc; ioc.read_csv({str(path)!r})"], env)
+                keep(f"read only: python -c 'ioc.read_csv' (subprocess, {label})", sec, rss)
                 cmd = [str(path) if c is None else c for c in fit_cmd]
                 sec, rss, code = run_child(cmd, env)
                 if code == 0:
