@@ -1,9 +1,9 @@
 """Column names of data files and tables: the ``--columns`` mapping and python-control's names.
 
-Our names (DESIGN §5): ``trajectory``, ``t``, ``x1..xn``, ``u1..um``, ``v1..vm``, ``xi``.
+Our names (docs/design.md §5): ``trajectory``, ``t``, ``x1..xn``, ``u1..um``, ``v1..vm``, ``xi``.
 
 - ``--columns "t=time,x1=theta,u1=force"`` renames the file's columns to ours (our name = the
-  file's name, DESIGN §7); :func:`parse_columns` reads that text, and a dict ``{ours: theirs}``
+  file's name, docs/design.md §7); :func:`parse_columns` reads that text, and a dict ``{ours: theirs}``
   is accepted wherever a mapping is.
 - python-control's ``TimeResponseData.to_pandas()`` names are recognised as they are:
   ``time`` → ``t``, ``x[0]`` → ``x1``, ``u[0]`` → ``u1`` (zero-based), ``trace`` →

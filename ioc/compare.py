@@ -38,7 +38,7 @@ class ComparisonRow:
     iterations: int | None = None
     seconds: float | None = None
     result: IOCResult | None = field(default=None, repr=False)
-    #: Exit code of the refusal or failure (DESIGN §5), 0 for "ok".
+    #: Exit code of the refusal or failure (docs/design.md §5), 0 for "ok".
     exit_code: int = 0
     #: Factor applied to (S, R) before comparing with the truth (the data leave the scale open).
     truth_scale: float | None = None
@@ -106,7 +106,7 @@ class Comparison:
         return [r for r in self.rows if r.status == "ok"]
 
     def exit_code(self) -> int:
-        """0 when some method gave an answer; else the code of why none did (DESIGN §5).
+        """0 when some method gave an answer; else the code of why none did (docs/design.md §5).
 
         3 (the data do not determine the answer) when any method refused the data for that
         reason, else 4 when a solver failed, else 2 (every method lacked an input, e.g. the system).

@@ -1,7 +1,7 @@
 """Exception types of the toolkit.
 
 Every error a user can meet is one of these. The command line maps them to exit codes
-(DESIGN §5): :class:`InputError` → 2, :class:`NotIdentifiableError` (and its subclass
+(docs/design.md §5): :class:`InputError` → 2, :class:`NotIdentifiableError` (and its subclass
 :class:`NotPersistentlyExcitingError`) → 3, :class:`SolverError` (and
 :class:`DivergenceError`) → 4.
 """

@@ -1,6 +1,6 @@
 """Data from tables: a pandas DataFrame with the data CSV's columns → :class:`~ioc.model.Dataset`.
 
-The columns are those of the data CSV (DESIGN §5: ``trajectory``, ``t``, ``x1..xn``,
+The columns are those of the data CSV (docs/design.md §5: ``trajectory``, ``t``, ``x1..xn``,
 ``u1..um``, optional ``v1..vm``, optional ``xi``), or python-control's ``to_pandas()`` names
 (``time``, ``x[0]``, ``u[0]``, ...), renamed by ``columns={ours: theirs}`` if need be
 (:mod:`ioc.columns`). pandas is imported only by the caller that has a DataFrame.

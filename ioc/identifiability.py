@@ -168,7 +168,7 @@ def check_persistent_excitation(has_probe: bool, reduced_moments, K, method: str
 
 
 # --------------------------------------------------------------------------------------------
-# Identifiability of the cost (DESIGN §4): what the optimality conditions and data leave open.
+# Identifiability of the cost (docs/design.md §4): what the optimality conditions and data leave open.
 # --------------------------------------------------------------------------------------------
 
 #: Relative singular-value threshold for the exact model-based map (coefficients known to rounding).
@@ -182,7 +182,7 @@ DATA_RTOL = 1e-6
 def undetermined_from_gain(n: int, m: int) -> int:
     """Dimension of the set of costs ``(S, R)`` with the same optimal gain, up to scale.
 
-    ``(n-m)(n-m+1)/2 + m - 1`` for a generic controllable ``(A, B)`` (DESIGN §4): the null
+    ``(n-m)(n-m+1)/2 + m - 1`` for a generic controllable ``(A, B)`` (docs/design.md §4): the null
     space of ``(P, R) -> B'P - R K`` less one dimension for the common scale.
     """
     return (n - m) * (n - m + 1) // 2 + m - 1
@@ -249,7 +249,7 @@ def utility_rank(Ru, needed: int, rtol: float = DATA_RTOL, noise=None) -> RankRe
 
 
 def fixed_point_rank(reduced_moments, K, rtol: float = DATA_RTOL, perturbations=None) -> RankReport:
-    """Rank of the one-shot fixed-point regressor (DESIGN §3.2) against ``n(n+1)/2 + nm``.
+    """Rank of the one-shot fixed-point regressor (docs/design.md §3.2) against ``n(n+1)/2 + nm``.
 
     Its null space always contains the ``(n-m)(n-m+1)/2 + m`` directions the optimality
     conditions leave open, so full rank is ``n(n+1) + m(m+1)/2`` less that.

@@ -2,7 +2,7 @@
 
 Symmetric unknowns are parametrised by ``vech`` (upper triangle, row-major). A Frobenius
 inner product ``<X, M>`` with a symmetric ``M`` is then ``svec_coeff(X) @ vech(M)``:
-diagonal entries count once and off-diagonal entries twice (DESIGN §2).
+diagonal entries count once and off-diagonal entries twice (docs/design.md §2).
 """
 
 from __future__ import annotations

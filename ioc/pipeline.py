@@ -4,7 +4,7 @@
 time-domain checks, option validation against the method's table, unit normalisation and the
 mapping back, the guard against numerical breakdowns and non-finite results, timing and
 progress. Each method module contributes one solver over a prepared :class:`Problem`
-(docs/design.md §7).
+(docs/design.md §6.2).
 """
 
 from __future__ import annotations

@@ -75,7 +75,7 @@ class IOCResult:
         return getattr(self, key)
 
     def to_dict(self) -> dict[str, Any]:
-        """The result JSON of DESIGN §5 (history is not included)."""
+        """The result JSON of docs/design.md §5 (history is not included)."""
         return {
             "method": self.method,
             "S": _jsonable(self.S),

@@ -1,7 +1,7 @@
 """Built-in scenarios (names are stable: other tools use them).
 
 Sampling is chosen so that noise-free recovery is limited by the quadrature of the window
-moments at about 1e-7 relative error (DESIGN §4): dt = 0.01 s for the F-16 and the
+moments at about 1e-7 relative error (docs/design.md §4): dt = 0.01 s for the F-16 and the
 two-mass system, 0.005 s for the faster cart-pole.
 
 - ``f16-diagonal`` / ``f16-nondiagonal``: the paper's F-16 model with its two costs, one pure

@@ -1,4 +1,4 @@
-"""Command line and file contracts (DESIGN §5)."""
+"""Command line and file contracts (docs/design.md §5)."""
 
 import json
 import os

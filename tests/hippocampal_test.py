@@ -1,4 +1,4 @@
-"""The paper's hippocampal learning algorithm (DESIGN §3.1, issue 3)."""
+"""The paper's hippocampal learning algorithm (docs/design.md §3.1, issue 3)."""
 
 import json
 
@@ -90,7 +90,7 @@ def test_without_utility_the_cost_is_not_identifiable(data):
     ds = Dataset(tuple(Trajectory(tr.t, tr.X, tr.U, tr.V, None, tr.name) for tr in data["f16-diagonal"]))
     with pytest.raises(NotIdentifiableError) as info:
         fit_hippocampal(ds)
-    # 3 (costs with the same gain, DESIGN §4) + 1 (scale)
+    # 3 (costs with the same gain, docs/design.md §4) + 1 (scale)
     assert info.value.dimension == 4
 
 
@@ -216,7 +216,7 @@ def test_auto_counts_every_trial_point_as_an_episode(data):
 
 
 def test_adaptive_step_recovers_where_the_fixed_step_diverges(data):
-    """α = 1 diverges on the expert-utility data (DESIGN §4); the trust region on α does not."""
+    """α = 1 diverges on the expert-utility data (docs/design.md §4); the trust region on α does not."""
     name = "f16-diagonal-expert-utility"
     with pytest.raises(DivergenceError):
         fit_hippocampal(data[name], alpha=1.0)
@@ -283,7 +283,7 @@ def test_convergence_figure_panels(fits):
 
 
 def test_drift_after_the_floor_stops_and_returns_the_best_episode(data, monkeypatch):
-    """DESIGN §4: past its accuracy floor the fixed step can drift; the stopping rule catches it.
+    """docs/design.md §4: past its accuracy floor the fixed step can drift; the stopping rule catches it.
 
     The drift is injected: after episode 8 the least-squares answer is pushed away by a
     perturbation that grows geometrically (the tolerance is 0, so only the drift rule can stop).

@@ -1,4 +1,4 @@
-"""Model-free one-shot convex IOC (DESIGN §3.2)."""
+"""Model-free one-shot convex IOC (docs/design.md §3.2)."""
 
 import importlib.util
 import json

@@ -1,4 +1,4 @@
-"""SDP-constrained inverse LQR (DESIGN §3.3, §4 'Interior-point accuracy')."""
+"""SDP-constrained inverse LQR (docs/design.md §3.3, §4 'Interior-point accuracy')."""
 
 import json
 
@@ -14,7 +14,7 @@ from ioc.simulate import TrajectorySpec, simulate_dataset
 
 F16_ALL = ("f16-diagonal", "f16-nondiagonal", "f16-diagonal-expert-utility", "f16-nondiagonal-expert-utility")
 
-#: A stiff 6-state model: entries of A from 1e-4 to 4e2 (DESIGN §4); a plain CVXPY + Clarabel
+#: A stiff 6-state model: entries of A from 1e-4 to 4e2 (docs/design.md §4); a plain CVXPY + Clarabel
 #: model of (1)–(4) fails on it (see comparisons/bench_convex.py).
 STIFF_A = np.array([[-4e2, 1e2, 0, 0, 0, 0],
                     [0, -5e1, 2e1, 0, 0, 0],

@@ -1,4 +1,4 @@
-"""Trajectory fit (DESIGN §3.4): CasADi/IPOPT fit of inputs, states and utility.
+"""Trajectory fit (docs/design.md §3.4): CasADi/IPOPT fit of inputs, states and utility.
 
 Every expected value comes from the scenario's hidden cost and python-control's ``lqr`` (the
 forward oracle); nothing is hard-coded.

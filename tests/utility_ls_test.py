@@ -1,4 +1,4 @@
-"""Baseline utility regression (DESIGN §3.5)."""
+"""Baseline utility regression (docs/design.md §3.5)."""
 
 import json
 

@@ -1,4 +1,4 @@
-"""File formats (DESIGN §5): the data files, the system file, the truth and result JSON.
+"""File formats (docs/design.md §5): the data files, the system file, the truth and result JSON.
 
 Data: a CSV (plain or gzip-compressed, see :mod:`ioc.io.csv` for the format), a Parquet
 file with the same columns (:mod:`ioc.io.parquet`), or a directory or glob pattern of

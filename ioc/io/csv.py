@@ -1,4 +1,4 @@
-"""The data CSV (DESIGN §5): a fast reader (pyarrow) with exact error locations, and the writer.
+"""The data CSV (docs/design.md §5): a fast reader (pyarrow) with exact error locations, and the writer.
 
 Format: a header row, ``#`` comment lines and blank lines allowed anywhere outside a quoted
 cell, columns by name in any order: ``trajectory`` (optional id), ``t``, ``x1..xn``,

@@ -1,4 +1,4 @@
-"""The system file, the truth JSON and the result JSON (DESIGN §5)."""
+"""The system file, the truth JSON and the result JSON (docs/design.md §5)."""
 
 from __future__ import annotations
 
@@ -66,7 +66,7 @@ def read_system(path) -> LinearSystem:
             raise InputError(f"{name}: the system file must be a JSON object with keys 'A' and 'B'")
     A, B = _matrix(obj, "A", name), _matrix(obj, "B", name)
     dt = obj.get("dt")
-    if dt is not None:  # DESIGN §7: seconds > 0 is a discrete-time system; absent, null or 0 is continuous
+    if dt is not None:  # docs/design.md §7: seconds > 0 is a discrete-time system; absent, null or 0 is continuous
         try:
             dt = float(np.asarray(dt, dtype=float).reshape(()))
         except (TypeError, ValueError):

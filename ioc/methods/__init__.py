@@ -7,7 +7,7 @@ checking sizes and the time domain, validating options, unit normalisation, the 
 guard, timing and progress — is done once, for every method, by :func:`ioc.fit`.
 
 Adding a method is one module with its ``METHOD`` and one entry in ``_MODULES`` below (see
-docs/design.md §7 for a worked example). Method modules import only numpy at their top level;
+docs/design.md §6.5 for a worked example). Method modules import only numpy at their top level;
 heavy solvers (CVXPY, CasADi) are imported inside the solve, so the CLI starts fast.
 """
 

@@ -1,4 +1,4 @@
-"""The paper's hippocampal learning algorithm (Perrusquía & Guo 2022; DESIGN §3.1).
+"""The paper's hippocampal learning algorithm (Perrusquía & Guo 2022; docs/design.md §3.1).
 
 Each episode ``i``:
 
@@ -10,7 +10,7 @@ Each episode ``i``:
 
        𝒫 = P_i - α (P_i⁻¹ K_i' e + e' K_i P_i⁻¹),      𝒦 = K_i P_i⁻¹ 𝒫
 
-3. **Constrained batch least squares** (eq. 17–21, with DESIGN's corrections: end-point
+3. **Constrained batch least squares** (eq. 17–21, with the corrections of docs/design.md §3.1: end-point
    differences ``-δxx`` on the right-hand side and ``vech(R)``)::
 
        <Ixx, S> - 2 tr(R 𝒦 (Ixu + ½ Ixx 𝒦')) = -<δxx, 𝒫>      per window
@@ -260,9 +260,9 @@ def _project(S, R):
 
 
 def _identifiability(Rf, Ru, Ke, q):
-    """Rank of the fixed-point window equations stacked with the utility rows (DESIGN §4).
+    """Rank of the fixed-point window equations stacked with the utility rows (docs/design.md §4).
 
-    The iteration's limit satisfies the one-shot equations of DESIGN §3.2 together with
+    The iteration's limit satisfies the one-shot equations of docs/design.md §3.2 together with
     the utility rows; unless they determine ``(P, S, R)`` the limit is not unique. The rank
     is the shared one of :func:`ioc.identifiability.combined_rank`, so every model-free
     method and the diagnostics agree on what the data determine.

@@ -14,7 +14,7 @@ iteration converges to, at a cost independent of the data length once the moment
 
 (1) holds for every ``(P, S, R)`` satisfying the model-based optimality conditions of the
 unknown ``(A, B)``, so without utility the data can at best give a
-``(n-m)(n-m+1)/2 + m``-dimensional family (DESIGN §4). Utility rows remove it.
+``(n-m)(n-m+1)/2 + m``-dimensional family (docs/design.md §4). Utility rows remove it.
 """
 
 from __future__ import annotations

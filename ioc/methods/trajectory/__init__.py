@@ -1,4 +1,4 @@
-"""Trajectory fit of the cost (DESIGN §3.4): a nonlinear program solved by IPOPT through CasADi.
+"""Trajectory fit of the cost (docs/design.md §3.4): a nonlinear program solved by IPOPT through CasADi.
 
 Decision variables (all in balanced units, see below)
 
@@ -106,7 +106,7 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
          shooting_interval=50, eps=1e-10, max_iter=None, tol=None, ipopt_options=None,
          presolve=True, polish="auto", hessian="gauss-newton", free_x0=False,
          parallelization="serial", expand=False) -> IOCResult:
-    """Fit ``(S, R)`` to what was observed: inputs, states and utility (DESIGN §3.4).
+    """Fit ``(S, R)`` to what was observed: inputs, states and utility (docs/design.md §3.4).
 
     Parameters
     ----------

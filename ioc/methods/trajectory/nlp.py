@@ -183,7 +183,7 @@ class Polished:
 
 
 def build_nlp(setup: Setup, S_param: SParam, prox=None):
-    """The NLP of DESIGN §3.4 in balanced units (continuous or discrete time, as ``setup.data.dt``).
+    """The NLP of docs/design.md §3.4 in balanced units (continuous or discrete time, as ``setup.data.dt``).
 
     Returns ``(nlp, layout)`` with ``nlp = {"x", "f", "g"}`` for CasADi's ``nlpsol`` and
     ``layout`` (:class:`Layout`) the slices, bounds and term functions needed to set it up and
