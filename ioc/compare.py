@@ -172,7 +172,7 @@ def _cells(r) -> list:
         notes.append(f"errors after scaling (S, R) by {r.truth_scale:.4g} to the truth's tr R")
     if r.gain_error is None and r.gain_source:
         notes.append(f"gain error: {r.gain_source}")
-    spread = NOT_APPLICABLE if r.S_spread is None else f"{100 * r.S_spread:.2g} %"
+    spread = NOT_APPLICABLE if r.S_spread is None else f"{100 * r.S_spread:.2g}%"
     return [r.method, _fmt(r.S_error), _fmt(r.R_error), spread, _fmt(r.gain_error), r.certificate_cell,
             "yes" if r.converged else "NO",
             NOT_APPLICABLE if r.iterations is None else str(r.iterations), f"{r.seconds:.3f}", "; ".join(notes)]

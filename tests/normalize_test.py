@@ -52,7 +52,7 @@ def test_pipeline_maps_options_and_results_back(monkeypatch):
     real = registry.get_method
     monkeypatch.setattr(registry, "get_method", lambda name: fake if name == "fake" else real(name))
     ds = _rescaled(ioc.get_scenario("f16-diagonal").dataset(), 1e6, 1.0)
-    res = ioc.fit(ds, "fake", S0=np.eye(3), R0=np.eye(1))
+    res = ioc.fit(ds, "fake", S0=np.eye(3), R0=np.eye(1), certify=False)  # the certificate refits with other S0
     sc = Scaling.decades(ds)
     np.testing.assert_array_equal(sc.dx, 1e5)  # RMS of the states is ~3e5: the nearest decade
     assert np.abs(seen["X"]).max() <= 100

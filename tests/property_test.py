@@ -57,10 +57,14 @@ def _check(method, n, m, seed, tol=1e-5, **options):
         report = identifiability_report(ioc.Dataset(ds.trajectories))
         determined = report.regressors["fixed-point + utility"].ok
     if not determined:
-        with pytest.raises(ioc.NotIdentifiableError):  # it must say so, not return a member
-            ioc.fit(ds, method, sc.system, **options)
-        return
-    res = ioc.fit(ds, method, sc.system, **options)
+        # The report's fixed-tolerance rank calls the cost open; the methods decide against the
+        # data's own noise and may find it determined. Either they say so, or the answer is right.
+        try:
+            res = ioc.fit(ds, method, sc.system, **options)
+        except ioc.NotIdentifiableError:
+            return
+    else:
+        res = ioc.fit(ds, method, sc.system, **options)
     truth = sc.truth()
     assert res.converged
     assert relative_error(res.S, truth["S"]) <= tol, (method, n, m, seed)
@@ -75,7 +79,8 @@ def _check(method, n, m, seed, tol=1e-5, **options):
 # Draws that found bugs, kept as regression examples (see the closing notes):
 # (2, 1, 1) singular S: oneshot's cone fallback and the trajectory fit stopped at 6e-5 / 1e-5;
 # (2, 2, 3) the fixed α = 0.5 diverges; (6, 1, 2) the adaptive step stopped early at 5e-4;
-# (6, 1, 2104) the data leave a 2-dimensional family: the model-free methods must refuse.
+# (6, 1, 2104) the fixed-tolerance report calls it a 2-dimensional family; with utility on the
+# exploratory samples it is determined (utility-ls 3e-10, oneshot 1e-8 with the noise-aware rank).
 FOUND = [(2, 1, 1), (2, 2, 3), (6, 1, 2), (6, 1, 2104)]
 
 
