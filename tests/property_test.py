@@ -12,7 +12,6 @@ The CI profile keeps the example counts small and derandomised (reproducible);
 import os
 
 import numpy as np
-import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
