@@ -57,10 +57,10 @@ import time
 import numpy as np
 
 from .. import options as opt
-from ..equations import cost_extraction_system, policy_evaluation_system
+from ..equations import bellman_coefficients, functional, gain_basis, policy_evaluation_system
 from ..errors import DivergenceError, InputError, NotIdentifiableError
 from ..identifiability import check_persistent_excitation, combined_rank
-from ..linalg import eig_floor, sym, unvech, vech, vech_size
+from ..linalg import eig_floor, sym, sym_basis, unvech, vech, vech_size
 from ..model import matrix_option
 from ..result import IOCResult
 from ..riccati import gain_error
@@ -113,66 +113,156 @@ class _Diverged(Exception):
     """Internal: an episode produced an invalid iterate (reason in ``args[0]``)."""
 
 
-class _Episodes:
-    """Everything that stays fixed across episodes: reduced moments, utility block, K̂_e."""
+def _solve_tri(Rt, y):
+    """``Rt⁻¹ y`` for the upper-triangular factor of a QR (any trailing right-hand sides)."""
+    from scipy.linalg import solve_triangular
 
-    def __init__(self, Rf, U, u, Ke, weight, inner_iterations, inner_tol):
+    return solve_triangular(Rt, y, lower=False, check_finite=False)
+
+
+class _Episodes:
+    """Everything that stays fixed across episodes, and the three steps of an episode.
+
+    The window equations (B) are ``Rf (C z - c0) = 0`` on the QR-reduced features ``Rf``. In
+    policy evaluation the ``P`` columns are constant (``δxx`` enters only through ``<δxx, P>``),
+    and in cost extraction so are the ``S`` columns (with their utility rows). Both constant blocks
+    are factored once (``Q1 R1``); an episode then solves only for the few unknowns that change
+    (``K⁺``, or ``G, H``; ``R`` and ``H``) on the projection onto their orthogonal complement, and
+    gets ``P`` (or ``S``) by one triangular back-substitution. Every solve reuses the same two
+    factorisations, so an episode costs ``O(d² · (nm + m²))`` flops (``d`` the feature size).
+    """
+
+    def __init__(self, Rf, U, u, Ke, weight, inner_iterations, inner_tol, discrete=False):
         self.Rf = Rf
         self.U = weight * U
         self.u = weight * u
         self.Ke = Ke
+        self.discrete = bool(discrete)
         self.m, self.n = Ke.shape
-        self.p = vech_size(self.n)
+        n, m = self.n, self.m
+        self.p = p = vech_size(n)
+        self.pm = vech_size(m)
         self.inner_iterations = inner_iterations
         self.inner_tol = inner_tol
         self.pi_solves = 0
         self.inner_capped = 0
+        self.Rx = Rf[:, p:]  # acts on the coefficients of Ixx, Ixu (, Iuu)
+        # policy evaluation: the P block [I; 0] of C is constant
+        self.Qp, self.Rp = np.linalg.qr(Rf[:, :p])
+        # cost extraction: the S block (window and utility rows) is constant
+        self.rows_w = Rf.shape[0]
+        self.Qs, self.Rs = np.linalg.qr(np.vstack([Rf[:, p:2 * p], self.U[:, :p]]))
+        self.Em, self.En = sym_basis(m), sym_basis(n)
+        self.Eg = gain_basis(m, n)
+        # discrete PI: the columns of G and H depend on K only (not on the cost)
+
+    # -- helpers ------------------------------------------------------------------------------------
+    def _coef(self, A2=None, A3=None, A4=None):
+        """Feature coefficients without the δxx block (batched over leading axes)."""
+        return functional(self.n, self.m, None, A2, A3, A4, self.discrete)[..., self.p:]
+
+    @staticmethod
+    def _project(Q, M):
+        """``(I - Q Q') M``: the part of ``M`` the constant block cannot fit."""
+        return M - Q @ (Q.T @ M)
+
+    # -- 1. policy iteration (eq. 11-12; discrete: the Q-function PI of docs/design.md §3.6) -------
+    def _pe_columns(self, K, R):
+        """Reduced columns ``Rf C_v`` (rows, k) of the non-P unknowns of policy evaluation at ``K``."""
+        if self.discrete:
+            cols = [self._coef(*bellman_coefficients(K, G=self.Eg)[1:]),
+                    self._coef(*bellman_coefficients(K, H=self.Em)[1:])]
+            return self.Rx @ np.vstack(cols).T
+        return self.Rx @ self._coef(*bellman_coefficients(K, G=R @ self.Eg)[1:]).T
+
+    def evaluate(self, K, S, R):
+        """Off-policy policy evaluation at gain ``K`` for ``(S, R)``: ``(P, K⁺, W, w, k)``."""
+        W = self._pe_columns(K, R)
+        w = -(self.Rx @ self._coef(*bellman_coefficients(K, S=S, R=R)[1:]))
+        k = np.linalg.lstsq(self._project(self.Qp, W), self._project(self.Qp, w), rcond=None)[0]
+        P = unvech(_solve_tri(self.Rp, self.Qp.T @ (w - W @ k)), self.n)
+        return P, self._next_gain(k, K, R), W, w, k
+
+    def _next_gain(self, k, K, R):
+        n, m = self.n, self.m
+        if not self.discrete:
+            return k.reshape(m, n)
+        G, H = k[:m * n].reshape(m, n), unvech(k[m * n:], m)
+        return np.linalg.solve(R + H, G + H @ K)
 
     def policy_iteration(self, S, R, K0):
-        """Off-policy PI (eq. 11–12) for ``(S, R)`` from gain ``K0``: ``(P, K, converged)``."""
+        """Off-policy PI for ``(S, R)`` from gain ``K0``: ``(P, K, converged, H_uu)`` (``H_uu = R + B'PB``
+        in discrete time, else None).
+
+        Stops at ``inner_tol``, or at the data's accuracy floor: once the gain change is below
+        1e-8 relative and has stopped shrinking for three iterations (noisy data: the fixed point
+        of the data's PI map is reached to what the windows resolve, not to rounding).
+        """
         K = K0
-        n, m, p = self.n, self.m, self.p
-        P = None
+        P = Huu = None
+        converged = False
+        history = []
         for _ in range(self.inner_iterations):
-            C, c0 = policy_evaluation_system(K, R, S)
-            theta = np.linalg.lstsq(self.Rf @ C, self.Rf @ c0, rcond=None)[0]
-            P = unvech(theta[:p], n)
-            K_next = theta[p:].reshape(m, n)
+            P, K_next, _, _, k = self.evaluate(K, S, R)
+            if self.discrete:
+                Huu = R + unvech(k[self.m * self.n:], self.m)
             if not (np.isfinite(K_next).all() and np.isfinite(P).all()):
                 raise _Diverged("policy iteration produced non-finite values")
-            delta = np.linalg.norm(K_next - K)
+            delta = np.linalg.norm(K_next - K) / max(1.0, np.linalg.norm(K_next))
             K = K_next
-            if delta <= self.inner_tol * max(1.0, np.linalg.norm(K)):
+            history.append(delta)
+            if delta <= self.inner_tol or (delta < 1e-8 and len(history) > 3 and delta >= min(history[-4:-1])):
                 converged = True
                 break
-        else:
-            converged = False
         self.pi_solves += 1
-        return P, K, converged
+        return P, K, converged, Huu
 
-    def gradient_kernel(self, P, K, alpha):
-        """Kernel gradient step (eq. 15–16): ``(𝒫, 𝒦)``."""
+    # -- 2. kernel gradient step (eq. 13-16) --------------------------------------------------------
+    def gradient_kernel(self, P, K, alpha, Huu=None):
+        """Kernel gradient step on ``E = tr(e'e)``, ``e = K - K̂``: ``(𝒫, 𝒦)``.
+
+        Continuous (eq. 15-16): ``𝒫 = P - α (P⁻¹K'e + e'KP⁻¹)``, ``𝒦 = K P⁻¹ 𝒫``. Discrete: the
+        gain is ``H_uu⁻¹ H_ux`` of the Q-kernel (``H_uu = R + B'PB`` kept); the step acts on
+        ``H_ux`` along the gradient ``H_uu⁻¹ e`` of ``½E``: ``𝒦 = K - α H_uu⁻² e``, ``𝒫 = P``.
+        """
         e = K - self.Ke
+        if self.discrete:
+            return P, K - alpha * np.linalg.solve(Huu, np.linalg.solve(Huu, e))
         PinvKt = np.linalg.solve(P, K.T)  # P⁻¹ K'  (n, m)
         G = PinvKt @ e
         Pc = sym(P - alpha * (G + G.T))
-        Kc = PinvKt.T @ Pc
-        return Pc, Kc
+        return Pc, PinvKt.T @ Pc
 
-    def extract(self, Pc, Kc):
-        """Constrained batch LS (eq. 19–21) for ``(S, R)`` given the kernel ``(𝒫, 𝒦)``."""
-        C, c0 = cost_extraction_system(Kc, Pc)
-        M = np.vstack([self.Rf @ C, self.U])
-        y = np.concatenate([self.Rf @ c0, self.u])
-        theta = np.linalg.lstsq(M, y, rcond=None)[0]
-        return unvech(theta[:self.p], self.n), unvech(theta[self.p:], self.m)
 
-    def episode_map(self, P, K, alpha):
+    # -- 3. constrained batch least squares (eq. 17-21) ---------------------------------------------
+    def _ext_columns(self, Kc):
+        """Reduced columns of the ``R`` (and ``H``) unknowns of cost extraction at ``𝒦``: (rows_w + rows_u, k)."""
+        cols = [self._coef(*bellman_coefficients(Kc, R=self.Em, G=self.Em @ Kc)[1:])]
+        if self.discrete:
+            cols.append(self._coef(*bellman_coefficients(Kc, H=self.Em)[1:]))
+        Aw = self.Rx @ np.vstack(cols).T
+        Au = np.zeros((self.U.shape[0], Aw.shape[1]))
+        Au[:, :self.pm] = self.U[:, self.p:]
+        return np.vstack([Aw, Au])
+
+    def _ext_rhs(self, Pc):
+        return np.concatenate([-(self.Rf[:, :self.p] @ vech(Pc)), self.u])
+
+    def extract(self, Pc, Kc, full=False):
+        """Constrained batch LS for ``(S, R)`` given the kernel ``(𝒫, 𝒦)`` (``full``: also ``(A, b, v, s)``)."""
+        A = self._ext_columns(Kc)
+        b = self._ext_rhs(Pc)
+        v = np.linalg.lstsq(self._project(self.Qs, A), self._project(self.Qs, b), rcond=None)[0]
+        s = _solve_tri(self.Rs, self.Qs.T @ (b - A @ v))
+        S, R = unvech(s, self.n), unvech(v[:self.pm], self.m)
+        return (S, R, A, b, v) if full else (S, R)
+
+    def episode_map(self, P, K, alpha, Huu=None):
         """Kernel step and batch LS from a PI result: the next ``(vech S, vech R)``."""
-        Pc, Kc = self.gradient_kernel(P, K, alpha)
+        Pc, Kc = self.gradient_kernel(P, K, alpha, Huu)
         return _pack(*self.extract(Pc, Kc))
 
-    def map_jacobian(self, S, R, P, K, alpha):
+    def map_jacobian(self, S, R, P, K, Huu, alpha):
         """Jacobian of the episode map ``θ = (vech S, vech R) ↦ θ'`` at a converged PI ``(P, K)``.
 
         No policy evaluation at a new cost is made. The derivative of the PI result ``(P, K)``
@@ -325,15 +415,18 @@ def _solve(problem) -> IOCResult:
     Ru = st.utility.total
     U, u = Ru[:, :-1], -Ru[:, -1]
     ident = _identifiability(Rf, Ru, Ke, q)
+    discrete = problem.dt is not None
     prob = _Episodes(Rf, U, u, Ke, float(opts["utility_weight"]), int(opts["inner_iterations"]),
-                    float(opts["inner_tol"]))
+                     float(opts["inner_tol"]), discrete)
     auto = isinstance(alpha, str)
     a = DEFAULTS["alpha"] if auto else alpha
+    if auto and discrete:
+        raise InputError(f"{NAME}: alpha={alpha!r} has no discrete-time version; pass a number")
 
     def gain_err(K):
         return gain_error(K, Ke)
 
-    def validate(S_, R_, P_, K_):
+    def validate(S_, R_, P_, K_, H_=None):
         """Reason the iterate is invalid, or None."""
         for name, M in (("S", S_), ("R", R_), ("P", P_), ("K", K_)):
             if not np.isfinite(M).all():
@@ -358,7 +451,7 @@ def _solve(problem) -> IOCResult:
         why = check_R(R_)
         if why:
             raise _Diverged(why)
-        P_, K_, pi_ok = prob.policy_iteration(S_, R_, K0)
+        P_, K_, pi_ok, H_ = prob.policy_iteration(S_, R_, K0)
         if not pi_ok:
             if trial:
                 raise _Diverged("policy iteration did not converge")
@@ -366,11 +459,11 @@ def _solve(problem) -> IOCResult:
         why = validate(S_, R_, P_, K_)
         if why:
             raise _Diverged(why)
-        return S_, R_, P_, K_
+        return S_, R_, P_, K_, H_
 
     def plain_episode(state, step_alpha, trial=False):
-        S_, R_, P_, K_ = state
-        Pc, Kc = prob.gradient_kernel(P_, K_, step_alpha)
+        S_, R_, P_, K_, H_ = state
+        Pc, Kc = prob.gradient_kernel(P_, K_, step_alpha, H_)
         if not (np.isfinite(Pc).all() and np.isfinite(Kc).all()):
             raise _Diverged("the gradient step produced non-finite values")
         Sn, Rn = prob.extract(Pc, Kc)
@@ -432,7 +525,7 @@ def _solve(problem) -> IOCResult:
                 cand = theta + _modal_step(J, g - theta)
             else:
                 used_alpha, used_damping = a, lam
-                g_a = g if a == pending[2] else prob.episode_map(state[2], state[3], a)
+                g_a = g if a == pending[2] else prob.episode_map(state[2], state[3], a, state[4])
                 cand = theta + lam * (g_a - theta)
             try:
                 new = at_cost(unvech(cand[:p], n), unvech(cand[p:], m), state[3], trial=True)
@@ -465,7 +558,7 @@ def _solve(problem) -> IOCResult:
                     a = min(a * AUTO_ALPHA_UP, AUTO_NEWTON_ALPHA)
                     lam = min(2.0 * lam, 1.0)
         state = new
-        S_, R_, P_, K_ = state
+        S_, R_, P_, K_ = state[:4]
         step = (np.linalg.norm(S_ - S_prev) + np.linalg.norm(R_ - R_prev)) / max(
             np.linalg.norm(S_) + np.linalg.norm(R_), np.finfo(float).tiny) if accepted else np.nan
         for key, val in (("S", S_), ("R", R_), ("P", P_), ("K", K_), ("gain_error", gain_err(K_)),
@@ -573,7 +666,7 @@ OPTIONS = (
 )
 
 METHOD = Method(NAME, "the paper's off-policy PI + kernel gradient step + constrained batch LS", model_based=False,
-                needs_probe=True, options=OPTIONS, solve=_solve)
+                needs_probe=True, options=OPTIONS, solve=_solve, discrete=True)
 
 
 def fit_hippocampal(data, system=None, **options) -> IOCResult:
