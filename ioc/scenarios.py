@@ -9,6 +9,9 @@ two-mass system, 0.005 s for the faster cart-pole.
   measured on every sample.
 - ``…-expert-utility``: the same data with utility measured only on the pure expert trajectory.
 - ``cartpole-unstable``: a linearised cart-pole (open-loop unstable), n = 4, m = 1.
+- ``cartpole-textbook``: the cart-pole with Q = diag(1, 0, 1, 0), R = 1, utility only on the expert.
+- ``aircraft-pitch``: an aircraft pitch model (n = 3, m = 1) with Q = 2C'C (pitch angle), R = 1,
+  utility only on the expert.
 - ``two-mass-mimo``: two coupled masses with one actuator each, n = 4, m = 2, non-diagonal R.
 
 Digital controllers (discrete time, the plant seen through a zero-order hold, ``dlqr`` experts):
@@ -87,6 +90,9 @@ _g, _M, _mp, _l = 9.81, 1.0, 0.1, 0.5
 _CARTPOLE = LinearSystem(
     [[0, 1, 0, 0], [0, 0, -_mp * _g / _M, 0], [0, 0, 0, 1], [0, 0, (_M + _mp) * _g / (_M * _l), 0]],
     [[0], [1 / _M], [0], [-1 / (_M * _l)]])
+#: Aircraft pitch (the classic Boeing-type longitudinal model): states angle of attack, pitch rate, pitch angle.
+_PITCH = LinearSystem([[-0.313, 56.7, 0.0], [-0.0139, -0.426, 0.0], [0.0, 56.7, 0.0]], [[0.232], [0.0203], [0.0]])
+_PITCH_C = np.array([0.0, 0.0, 1.0])
 #: DC motor (angle, speed, current): J = 0.01, b = 0.1, Kt = Ke = 0.01, Ra = 1, La = 0.5.
 _DC_SERVO = LinearSystem([[0.0, 1.0, 0.0], [0.0, -10.0, 1.0], [0.0, -0.02, -2.0]], [[0.0], [0.0], [2.0]])
 _TWO_MASS = LinearSystem(
@@ -109,6 +115,22 @@ def _build() -> dict:
          TrajectorySpec((-0.1, 0.2, -0.05, 0.1), 6.0, 0.005,
                         SinusoidProbe((0.9, 2.3, 5.1, 9.7, 13.1), (1.0, 0.8, 0.6, 0.4, 0.3), seed=2),
                         name="exploratory")))
+    # the paper's regime on two textbook plants: utility only on the pure expert trajectory
+    out["cartpole-textbook"] = Scenario(
+        "cartpole-textbook", "Linearised cart-pole with the textbook cost Q = diag(1, 0, 1, 0), R = 1; utility only "
+        "on the expert trajectory", _CARTPOLE, QuadraticCost(np.diag([1.0, 0.0, 1.0, 0.0]), [[1.0]]),
+        (TrajectorySpec((0.2, 0.0, 0.1, 0.0), 6.0, 0.002, name="expert"),
+         TrajectorySpec((-0.1, 0.2, -0.05, 0.1), 6.0, 0.002,
+                        SinusoidProbe((0.9, 2.3, 5.1, 9.7, 13.1), (1.0, 0.8, 0.6, 0.4, 0.3), seed=2),
+                        name="exploratory")), utility="expert")
+    out["aircraft-pitch"] = Scenario(
+        "aircraft-pitch", "Aircraft pitch (angle of attack, pitch rate, pitch angle; elevator), Q = 2 C'C with "
+        "C = [0 0 1], R = 1; utility only on the expert trajectory", _PITCH,
+        QuadraticCost(2.0 * np.outer(_PITCH_C, _PITCH_C), [[1.0]]),
+        (TrajectorySpec((0.05, 0.0, 0.2), 8.0, 0.002, name="expert"),
+         TrajectorySpec((-0.03, 0.02, -0.1), 8.0, 0.002,
+                        SinusoidProbe((0.8, 2.1, 4.7, 9.3, 15.1), (0.3, 0.25, 0.2, 0.15, 0.1), seed=5),
+                        name="exploratory")), utility="expert")
     out["two-mass-mimo"] = Scenario(
         "two-mass-mimo", "Two coupled masses, one actuator each (n=4, m=2), non-diagonal R", _TWO_MASS,
         QuadraticCost([[2.0, 0.5, 0.0, 0.0], [0.5, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.2], [0.0, 0.0, 0.2, 0.5]],

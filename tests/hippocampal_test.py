@@ -25,7 +25,8 @@ def data():
 
 @pytest.fixture(scope="module")
 def fits(data):
-    return {name: fit_hippocampal(data[name]) for name in ("f16-diagonal", "f16-nondiagonal")}
+    """The paper's iteration (α = 0.5, S0 = I, R0 = 0.8)."""
+    return {name: fit_hippocampal(data[name], alpha=0.5) for name in ("f16-diagonal", "f16-nondiagonal")}
 
 
 def _no_probe(ds):
@@ -105,7 +106,7 @@ def test_too_few_utility_samples_are_not_identifiable(data):
 
 def test_small_budget_reports_not_converged_and_a_decreasing_error(data):
     name = "f16-nondiagonal-expert-utility"
-    res = fit_hippocampal(data[name], episodes=40)
+    res = fit_hippocampal(data[name], alpha=0.5, episodes=40)
     assert res.converged is False and res.iterations == 40
     assert any("budget" in w for w in res.warnings)
     assert res.diagnostics["stop_reason"] == "budget"
@@ -120,7 +121,8 @@ def test_budget_hit_through_the_cli_is_exit_0(capsys, tmp_path, data):
     path = tmp_path / "eu.csv"
     out_json = tmp_path / "res.json"
     write_csv(data["f16-nondiagonal-expert-utility"], path)
-    code, out, err = run_cli(capsys, "fit", path, "--method", "hippocampal", "--episodes", "10", "--json", out_json)
+    code, out, err = run_cli(capsys, "fit", path, "--method", "hippocampal", "--alpha", "0.5", "--episodes", "10",
+                             "--json", out_json)
     assert code == 0
     res = json.loads(out_json.read_text())
     assert res["converged"] is False and res["iterations"] == 10
@@ -173,7 +175,7 @@ def _episodes_to(res, S_true, level=1e-4):
 def test_adaptive_step_needs_far_fewer_episodes(data):
     name = "f16-nondiagonal-expert-utility"
     truth = ioc.get_scenario(name).truth()
-    fixed = fit_hippocampal(data[name], episodes=200)
+    fixed = fit_hippocampal(data[name], alpha=0.5, episodes=200)
     auto = fit_hippocampal(data[name], alpha="auto", episodes=200)
     assert not fixed.converged and auto.converged
     assert auto.iterations < 30
@@ -182,21 +184,21 @@ def test_adaptive_step_needs_far_fewer_episodes(data):
     assert auto.diagnostics["alpha"] == "auto" and auto.diagnostics["newton_episodes"] > 0
 
 
-def test_adaptive_step_is_ten_times_faster_to_1e4_on_the_diagonal_expert_utility_case(data):
-    """Issue 3 item 5: episodes to a relative error of 1e-4 in S, every trial point counted."""
+def test_modal_step_is_ten_times_faster_to_1e4_on_the_diagonal_expert_utility_case(data):
+    """Issue 3 item 5 (the previous adaptive step, alpha="modal"): episodes to 1e-4 in S, every trial counted."""
     name = "f16-diagonal-expert-utility"
     S_true = ioc.get_scenario(name).truth()["S"]
-    fixed = fit_hippocampal(data[name], episodes=150, tol=0.0)
-    auto = fit_hippocampal(data[name], alpha="auto")
+    fixed = fit_hippocampal(data[name], alpha=0.5, episodes=150, tol=0.0)
+    auto = fit_hippocampal(data[name], alpha="modal")
     n_fixed, n_auto = _episodes_to(fixed, S_true), _episodes_to(auto, S_true)
     assert n_fixed is not None and n_auto is not None
     assert n_fixed >= 10 * n_auto, (n_fixed, n_auto)
 
 
-def test_auto_counts_every_trial_point_as_an_episode(data):
-    """A rejected trial is an episode with its own history entry; at most one PI per episode."""
+def test_modal_step_counts_every_trial_point_as_an_episode(data):
+    """The previous adaptive step (alpha="modal"): a rejected trial is an episode with its own history entry."""
     ds = data["f16-diagonal-expert-utility"]
-    res = fit_hippocampal(ds, alpha="auto", S0=0.1)  # the first Newton trial makes R indefinite
+    res = fit_hippocampal(ds, alpha="modal", S0=0.1)  # the first Newton trial makes R indefinite
     d, h = res.diagnostics, res.history
     assert res.converged and d["rejected_episodes"] >= 1
     assert res.iterations == len(h["S"]) == len(h["accepted"]) == d["newton_episodes"] + d["plain_episodes"] + \
@@ -210,7 +212,7 @@ def test_auto_counts_every_trial_point_as_an_episode(data):
         assert np.array_equal(h["S"][k], before) and np.isnan(h["step"][k])
     assert h["accepted"][-1] and np.array_equal(h["S"][-1], res.S)
     # the fixed step counts the same way: one PI per episode
-    fixed = fit_hippocampal(ds, episodes=7)
+    fixed = fit_hippocampal(ds, alpha=0.5, episodes=7)
     assert fixed.diagnostics["policy_iteration_solves"] == 8 and fixed.history["accepted"].all()
 
 
@@ -237,7 +239,7 @@ def test_unstable_plant_stops_at_its_floor(data, alpha):
 def test_options_projection_estimators_and_given_gain(data, fits):
     ds = data["f16-diagonal"]
     truth = ioc.get_scenario("f16-diagonal").truth()
-    proj = fit_hippocampal(ds, project=True)
+    proj = fit_hippocampal(ds, alpha=0.5, project=True)
     np.testing.assert_allclose(proj.S, fits["f16-diagonal"].S, rtol=1e-9, atol=1e-9)
     given = fit_hippocampal(ds, gain=truth["K"])
     assert given.diagnostics["gain_estimator"] == "given"
@@ -292,7 +294,7 @@ def test_drift_after_the_floor_stops_and_returns_the_best_episode(data, monkeypa
     original = hip._Episodes.extract
     calls = {"n": 0}
 
-    def drifting(self, Pc, Kc):
+    def drifting(self, Pc, Kc, full=False):
         S, R = original(self, Pc, Kc)
         calls["n"] += 1
         if calls["n"] > 8:
@@ -300,7 +302,7 @@ def test_drift_after_the_floor_stops_and_returns_the_best_episode(data, monkeypa
         return S, R
 
     monkeypatch.setattr(hip._Episodes, "extract", drifting)
-    res = fit_hippocampal(data["f16-diagonal"], tol=0.0, episodes=500, drift_patience=10)
+    res = fit_hippocampal(data["f16-diagonal"], alpha=0.5, tol=0.0, episodes=500, drift_patience=10)
     assert res.diagnostics["stop_reason"] == "drift" and res.converged is False
     assert res.diagnostics["episodes_run"] < 500 and res.iterations < res.diagnostics["episodes_run"]
     assert any("drifted" in w for w in res.warnings)

@@ -58,7 +58,7 @@ import numpy as np
 
 from .. import options as opt
 from ..equations import bellman_coefficients, functional, gain_basis, policy_evaluation_system
-from ..errors import DivergenceError, InputError, NotIdentifiableError
+from ..errors import DivergenceError, InputError, NotIdentifiableError, SolverError
 from ..identifiability import check_persistent_excitation, combined_rank
 from ..linalg import eig_floor, sym, sym_basis, unvech, vech, vech_size
 from ..model import matrix_option
@@ -72,7 +72,7 @@ NAME = "hippocampal"
 
 #: Option defaults (the paper's S0 = I, R0 = 0.8 I and α = 0.5).
 DEFAULTS = {
-    "alpha": 0.5,
+    "alpha": "auto",
     "episodes": 5000,
     "tol": 1e-10,
     "inner_iterations": 50,
@@ -113,11 +113,15 @@ class _Diverged(Exception):
     """Internal: an episode produced an invalid iterate (reason in ``args[0]``)."""
 
 
-def _solve_tri(Rt, y):
-    """``Rt⁻¹ y`` for the upper-triangular factor of a QR (any trailing right-hand sides)."""
+def _solve_tri(Rt, y, trans="N"):
+    """``Rt⁻¹ y`` (``trans="T"``: ``Rt⁻ᵀ y``) for the upper-triangular factor of a QR."""
     from scipy.linalg import solve_triangular
 
-    return solve_triangular(Rt, y, lower=False, check_finite=False)
+    return solve_triangular(Rt, y, trans=trans, lower=False, check_finite=False)
+
+
+def _tr(M):
+    return np.swapaxes(M, -1, -2)
 
 
 class _Episodes:
@@ -262,6 +266,91 @@ class _Episodes:
         Pc, Kc = self.gradient_kernel(P, K, alpha, Huu)
         return _pack(*self.extract(Pc, Kc))
 
+    # -- the derivative of the episode map (robust mode) --------------------------------------------
+    def jacobian(self, S, R, P, K, Huu, alpha):
+        """Jacobian ``J = dθ'/dθ`` of the episode map ``θ = (vech S, vech R) ↦ θ'`` at a converged PI.
+
+        Analytic and batched over all ``dim θ`` directions, on the two factorisations of the
+        episode (no PI at another cost): the derivative of the policy-evaluation least squares
+        at the converged gain (the dependence through that gain vanishes at a Newton–Kleinman
+        fixed point), of the kernel step (eq. 15-16) and of the batch least squares (eq. 19-21,
+        with the residual term of a least-squares derivative). Returns ``(J, θ')``.
+        """
+        n, m, p, pm = self.n, self.m, self.p, self.pm
+        D = p + pm
+        Eth_S = np.concatenate([self.En, np.zeros((pm, n, n))])  # dS of each direction (D, n, n)
+        Eth_R = np.concatenate([np.zeros((p, m, m)), self.Em])   # dR (D, m, m)
+        # 1. policy evaluation at the converged K: W z_v ≈ w, the P part by back-substitution
+        _, _, W, w, k = self.evaluate(K, S, R)
+        Wt = self._project(self.Qp, W)
+        r_t = self._project(self.Qp, w) - Wt @ k
+        dw = -(self.Rx @ self._coef(*bellman_coefficients(K, S=Eth_S, R=Eth_R)[1:]).T)  # (rows, D)
+        if self.discrete:
+            dWk = np.zeros_like(dw)
+            dWr = None
+        else:  # W is linear in R: W(dR) k and W(dR)' r̃
+            GR = np.einsum("jab,cbi->jcai", self.Em, self.Eg)  # G = E_j E_c for each R basis matrix E_j
+            WR = np.einsum("rf,jcf->jrc", self.Rx, self._coef(*bellman_coefficients(K, G=GR)[1:]))
+            dWk = np.zeros_like(dw)
+            dWk[:, p:] = np.einsum("jrc,c->rj", WR, k)
+            dWr = np.zeros((W.shape[1], D))
+            dWr[:, p:] = np.einsum("jrc,r->cj", WR - np.einsum("rq,jqc->jrc", self.Qp,
+                                                                np.einsum("rq,jrc->jqc", self.Qp, WR)), r_t)
+        Qw, Rw = np.linalg.qr(Wt)
+        rhs = self._project(self.Qp, dw - dWk)
+        dk = _solve_tri(Rw, Qw.T @ rhs)
+        if dWr is not None:  # the residual term of a least-squares derivative
+            dk += _solve_tri(Rw, _solve_tri(Rw, dWr, trans="T"))
+        dP = unvech(_solve_tri(self.Rp, self.Qp.T @ (dw - dWk - W @ dk)).T, n)  # (D, n, n)
+        if self.discrete:
+            dG = dk[:m * n].T.reshape(D, m, n)
+            dH = unvech(dk[m * n:].T, m)
+            Kp = self._next_gain(k, K, R)
+            dHuu = Eth_R + dH
+            dK = np.linalg.solve(Huu, dG + dH @ K - dHuu @ Kp)
+        else:
+            dK = dk.T.reshape(D, m, n)
+        # 2. kernel step
+        e = K - self.Ke
+        if self.discrete:
+            Y = np.linalg.solve(Huu, e)
+            Z = np.linalg.solve(Huu, Y)
+            dY = np.linalg.solve(Huu, dK - dHuu @ Y)
+            dZ = np.linalg.solve(Huu, dY - dHuu @ Z)
+            Pc, Kc = P, K - alpha * Z
+            dPc, dKc = dP, dK - alpha * dZ
+        else:
+            X = np.linalg.solve(P, K.T)
+            Gm = X @ e
+            Pc = sym(P - alpha * (Gm + Gm.T))
+            Kc = X.T @ Pc
+            dX = np.linalg.solve(P, _tr(dK) - dP @ X)
+            dGm = dX @ e + X @ dK
+            dPc = dP - alpha * (dGm + _tr(dGm))
+            dKc = _tr(dX) @ Pc + X.T @ dPc
+        # 3. batch least squares: v from the projected system, s by back-substitution
+        S1, R1, A, b, v = self.extract(Pc, Kc, full=True)
+        At = self._project(self.Qs, A)
+        r_e = self._project(self.Qs, b) - At @ v
+        dA2 = -(np.einsum("dai,jab,bk->djik", dKc, self.Em, Kc) + np.einsum("ai,jab,dbk->djik", Kc, self.Em, dKc))
+        dA3 = -2.0 * np.einsum("dai,jab->djib", dKc, self.Em)
+        dC = self._coef(dA2, dA3, np.zeros((D, pm, m, m)) if self.discrete else None)  # (D, pm, f)
+        dAw = np.einsum("rf,djf->djr", self.Rx, dC)  # (D, pm, rows_w)
+        if self.discrete:  # the H columns have the same derivative as the R columns
+            dAw = np.concatenate([dAw, dAw], axis=1)
+        dA = np.zeros((D, A.shape[0], A.shape[1]))
+        dA[:, :self.rows_w, :] = np.swapaxes(dAw, 1, 2)
+        db = np.zeros((A.shape[0], D))
+        db[:self.rows_w] = -(self.Rf[:, :p] @ vech(dPc).T)
+        dAv = np.einsum("drc,c->rd", dA, v)
+        dAt = dA - np.einsum("rq,dqc->drc", self.Qs, np.einsum("rq,drc->dqc", self.Qs, dA))
+        Qa, Ra = np.linalg.qr(At)
+        dv = _solve_tri(Ra, Qa.T @ self._project(self.Qs, db - dAv))
+        dv += _solve_tri(Ra, _solve_tri(Ra, np.einsum("drc,r->cd", dAt, r_e), trans="T"))
+        ds = _solve_tri(self.Rs, self.Qs.T @ (db - dAv - A @ dv))
+        J = np.vstack([ds, dv[:pm]])
+        return J, _pack(S1, R1)
+
     def map_jacobian(self, S, R, P, K, Huu, alpha):
         """Jacobian of the episode map ``θ = (vech S, vech R) ↦ θ'`` at a converged PI ``(P, K)``.
 
@@ -373,6 +462,275 @@ def _identifiability(Rf, Ru, Ke, q):
     return report.as_dict()
 
 
+#: Robust mode: the gain error of a fixed point must be within this multiple of the gain's noise
+#: spread (the change of K̂ when the data are re-noised at their estimated level, ioc.statistics) ...
+GAIN_TOL_FACTOR = 10.0
+#: ... and never below this (noise-free data: the window quadrature moves the implied gain by ~1e-7).
+GAIN_TOL_FLOOR = 1e-5
+#: Robust mode: Newton iterations per start, and the shortest line-search step before a start stalls.
+NEWTON_ITERATIONS = 60
+LINE_SEARCH_MIN = 1.0 / 64
+#: Robust mode: weight of the gain-error term of the merit, and the memory of the non-monotone line search.
+MERIT_GAIN_WEIGHT = 1.0
+MERIT_MEMORY = 1
+#: Robust mode: episodes a start may use before the next start is tried (the last start gets the rest).
+START_EPISODES = 60
+#: Robust mode: relative fixed-point residual at which a residual that stopped shrinking is the data's floor.
+RESIDUAL_FLOOR = 1e-7
+#: Robust mode: α of the continuation start (solved first, its fixed point then continued to α = 0.5).
+CONTINUATION_ALPHA = 0.05
+
+
+def gain_tolerance(problem) -> float:
+    """Relative gain-error tolerance of a fixed point: ``max(1e-5, 10 · spread)``.
+
+    ``spread = ||K̂' - K̂|| / ||K̂||`` with ``K̂'`` the gain regression (eq. 7) on the rows re-noised
+    at the data's estimated noise level (:attr:`ioc.statistics.Statistics.gain_noise`): the change
+    one more noise realisation makes, so a gain error ten times larger is not explained by noise.
+    """
+    from ..gain import gain_from_factor
+
+    st = problem.statistics()
+    Ke = np.asarray(problem.gain(), float)
+    try:
+        Kn = gain_from_factor(st.gain_noise, problem.n, st.samples, "ls")
+        spread = gain_error(Kn, Ke)
+    except Exception:  # noqa: BLE001 - a degenerate re-noised factor: fall back to the floor
+        spread = 0.0
+    return float(max(GAIN_TOL_FLOOR, GAIN_TOL_FACTOR * spread)), float(spread)
+
+
+def _batch_ls_start(Rf, Ru, Ke):
+    """A data-derived start: ``(S, R)`` of the batch LS at the fixed point ``K = K̂`` (eq. 19-21 with
+    ``P`` unknown, i.e. the utility-consistent member of the family the windows allow), projected
+    onto ``S ⪰ 0``, ``R ≻ 0``."""
+    from ..equations import fixed_point_utility_system
+
+    M, b, _, _ = fixed_point_utility_system(Rf, Ru, Ke, 1.0)
+    theta = np.linalg.lstsq(M, b, rcond=None)[0]
+    m, n = Ke.shape
+    p, pm = vech_size(n), vech_size(m)
+    return _project(unvech(theta[p:2 * p], n), unvech(theta[2 * p:2 * p + pm], m))
+
+
+class _Robust:
+    """Globalised Newton on the fixed point of the episode map, over several starts.
+
+    ``F(θ) = g_α(θ) - θ`` with ``g_α`` one episode (PI at ``θ``, kernel step, batch LS). The step
+    solves ``(J - I) d = -F`` with the analytic Jacobian; a backtracking line search (Armijo) on
+    the merit ``Φ = (|F| / |θ|)² + max(E - tol_K, 0)²`` (``E`` the relative gain error of eq. 14
+    of the PI gain at the trial) accepts it, falling back to the plain episode step ``d = F`` when
+    no Newton step length decreases Φ. Every trial point is one episode.
+    """
+
+    def __init__(self, prob, project, tol, tol_K, budget, hist, progress):
+        self.prob, self.project, self.tol, self.tol_K = prob, project, tol, tol_K
+        self.budget, self.hist, self.progress = budget, hist, progress
+        self.episodes = 0
+        self.counts = {"newton": 0, "plain": 0, "rejected": 0}
+        n, m = prob.n, prob.m
+        self.n, self.m, self.p = n, m, prob.p
+
+    def gain_err(self, K):
+        return gain_error(K, self.prob.Ke)
+
+    def at(self, theta, K0):
+        """PI at the cost ``θ`` from ``K0``: the state ``(S, R, P, K, H_uu)``, or raise :class:`_Diverged`."""
+        S, R = unvech(theta[:self.p], self.n), unvech(theta[self.p:], self.m)
+        if self.project:
+            S, R = _project(S, R)
+        if not np.isfinite(R).all() or np.linalg.eigvalsh(R).min() <= 0:
+            raise _Diverged("R is not positive definite")
+        P, K, ok, H = self.prob.policy_iteration(S, R, K0)
+        if not ok:
+            raise _Diverged("policy iteration did not converge")
+        if not (np.isfinite(P).all() and np.isfinite(K).all()):
+            raise _Diverged("non-finite values")
+        eP = np.linalg.eigvalsh(P).min()
+        if eP <= 0:
+            raise _Diverged(f"the kernel P is not positive definite (smallest eigenvalue {eP:.3g})")
+        return S, R, P, K, H
+
+    def merit(self, F, theta, K):
+        return float((np.linalg.norm(F) / max(np.linalg.norm(theta), 1e-300)) ** 2
+                     + MERIT_GAIN_WEIGHT * max(self.gain_err(K) - self.tol_K, 0.0) ** 2)
+
+    def record(self, state, step, alpha, damping, kind, accepted, start):
+        S, R, P, K = state[:4]
+        for key, val in (("S", S), ("R", R), ("P", P), ("K", K), ("gain_error", self.gain_err(K)), ("step", step),
+                         ("alpha", alpha), ("damping", damping), ("kind", kind), ("accepted", accepted),
+                         ("start", start)):
+            self.hist[key].append(val)
+        self.progress(len(self.hist["S"]), self.budget, f"{start}: {kind} {'accepted' if accepted else 'rejected'}")
+
+    def newton(self, theta, alpha, label, K0):
+        """Newton from ``θ``: ``(outcome, state, residual)``, outcome ``"converged"``, ``"spurious"`` or a reason."""
+        prob = self.prob
+        if self.episodes >= self.budget:
+            return "episode budget exhausted", None, np.nan
+        self.episodes += 1
+        try:
+            state = self.at(theta, K0)
+        except _Diverged as exc:  # still an episode: a history entry of NaNs
+            nan = np.full_like
+            self.record((nan(self.prob.En[0], np.nan), nan(self.prob.Em[0], np.nan), nan(self.prob.En[0], np.nan),
+                         nan(self.prob.Ke, np.nan)), np.nan, alpha, 1.0, "start", False, label)
+            return f"policy iteration at the start failed ({exc})", None, np.nan
+        theta = _pack(*state[:2])
+        J, g = prob.jacobian(*state, alpha)
+        F = g - theta
+        phi = self.merit(F, theta, state[3])
+        res = np.linalg.norm(F) / np.linalg.norm(theta)
+        self.record(state, np.nan, alpha, 1.0, "start", True, label)
+        prev = np.inf
+        recent = [phi]  # non-monotone line search: compared with the largest of the last few merits
+        for _ in range(NEWTON_ITERATIONS):
+            if res <= self.tol or (res <= RESIDUAL_FLOOR and res >= 0.5 * prev):
+                ok = self.gain_err(state[3]) <= self.tol_K
+                return ("converged" if ok else "spurious"), state, res
+            try:
+                d = np.linalg.solve(J - np.eye(J.shape[0]), -F)
+            except np.linalg.LinAlgError:
+                d = np.linalg.lstsq(J - np.eye(J.shape[0]), -F, rcond=None)[0]
+            moved = False
+            for kind, direction in (("newton", d), ("plain", F)):
+                t = 1.0
+                while t >= LINE_SEARCH_MIN:
+                    if self.episodes >= self.budget:
+                        return "episode budget exhausted", state, res
+                    self.episodes += 1
+                    cand = theta + t * direction
+                    try:
+                        new = self.at(cand, state[3])
+                        gn = prob.episode_map(new[2], new[3], alpha, new[4])
+                        thn = _pack(*new[:2])
+                        Fn = gn - thn
+                        phin = self.merit(Fn, thn, new[3])
+                    except (_Diverged, np.linalg.LinAlgError):
+                        phin = np.inf
+                    if np.isfinite(phin) and phin <= (1.0 - 1e-4 * t) * max(recent[-MERIT_MEMORY:]):
+                        step = np.linalg.norm(thn - theta) / np.linalg.norm(thn)
+                        self.counts[kind] += 1
+                        self.record(new, step, alpha, t, kind, True, label)
+                        prev, state, theta, F, phi = res, new, thn, Fn, phin
+                        recent.append(phi)
+                        J = prob.jacobian(*state, alpha)[0]
+                        res = np.linalg.norm(F) / np.linalg.norm(theta)
+                        moved = True
+                        break
+                    self.counts["rejected"] += 1
+                    self.record(state, np.nan, alpha, t, kind, False, label)
+                    t *= 0.5
+                if moved:
+                    break
+            if not moved:
+                why = "spurious" if (res <= RESIDUAL_FLOOR and self.gain_err(state[3]) > self.tol_K) else \
+                    f"stalled: no step decreases the merit (fixed-point residual {res:.1e})"
+                return why, state, res
+        return f"no convergence in {NEWTON_ITERATIONS} Newton iterations (residual {res:.1e})", state, res
+
+
+def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
+    """Robust mode (the default): the episode map's fixed point by :class:`_Robust` from several starts.
+
+    Starts, in order: the paper's ``(S0, R0)`` at α = 0.5; the batch LS at ``K = K̂``
+    (:func:`_batch_ls_start`); continuation in α (``(S0, R0)`` at α = 0.05, then α = 0.5 from
+    that fixed point). The first fixed point whose PI gain is within the gain tolerance
+    (:func:`gain_tolerance`) of ``K̂`` is returned; a fixed point outside it is spurious and the
+    search goes on. Raises :class:`~ioc.errors.SolverError` (exit 4) when no start succeeds.
+    """
+    tol_K, spread = gain_tolerance(problem)
+    hist = {k: [] for k in ("S", "R", "P", "K", "gain_error", "step", "alpha", "damping", "kind", "accepted",
+                            "start")}
+    budget = int(opts["episodes"])
+    rb = _Robust(prob, bool(opts["project"]), tol_, tol_K, budget, hist, problem.progress)
+    Ke = prob.Ke
+    st = problem.statistics()
+    t_loop = time.perf_counter()
+    tried, found = [], None
+    paper = _pack(S0, R0)
+
+    def run(label, theta, alpha, K0=Ke):
+        out, state, res = rb.newton(theta, alpha, label, K0)
+        E = rb.gain_err(state[3]) if state is not None else None
+        tried.append({"start": label, "alpha": alpha, "outcome": out, "residual": float(res),
+                      "gain_error": E, "episodes": rb.episodes})
+        return out, state
+
+    out, state = run("paper", paper, AUTO_NEWTON_ALPHA)
+    if out == "converged":
+        found = state
+    if found is None and rb.episodes < budget:
+        try:
+            S1, R1 = _batch_ls_start(prob.Rf, st.utility.total, Ke)
+        except np.linalg.LinAlgError:
+            tried.append({"start": "batch-ls", "outcome": "batch least squares failed", "episodes": rb.episodes})
+        else:
+            out, state = run("batch-ls", _pack(S1, R1), AUTO_NEWTON_ALPHA)
+            if out == "converged":
+                found = state
+    if found is None and rb.episodes < budget:
+        out, state = run("continuation", paper, CONTINUATION_ALPHA)
+        if out == "converged":
+            found = state
+        elif out == "spurious" and state is not None:
+            out, state = run("continuation", _pack(*state[:2]), AUTO_NEWTON_ALPHA, state[3])
+            if out == "converged":
+                found = state
+    loop_seconds = time.perf_counter() - t_loop
+    if found is None:
+        lines = []
+        for t in tried:
+            E = t.get("gain_error")
+            what = t["outcome"]
+            if what == "spurious":
+                what = f"a spurious fixed point (gain error {E:.2e} > tolerance {tol_K:.1e})"
+            lines.append(f"{t['start']} start (alpha {t.get('alpha', '-')}): {what}")
+        rel = st.noise.relative(problem.dataset)
+        pi_failed = any("policy iteration" in t["outcome"] or "stalled" in t["outcome"] for t in tried)
+        hint = (f"the data (estimated noise {100 * rel['x']:.2g} % on the states, {100 * rel['u']:.2g} % on the "
+                "inputs) may be too noisy, or the probing too weak, for the model-free policy iteration to "
+                "reproduce the expert gain: record longer or more strongly excited trajectories, try "
+                "--gain-estimator tls, or the oneshot method" if pi_failed else
+                "the data admit no cost whose policy-iteration gain matches the expert's estimated gain within the "
+                "noise: try the oneshot method")
+        raise SolverError(f"{NAME}: no start reached a fixed point that reproduces the expert gain; tried "
+                          + "; ".join(lines) + f" ({rb.episodes} episodes); " + hint, status="not-converged")
+    S_, R_, P_, K_ = found[:4]
+    history = {k: np.array(v) if k != "start" else list(v) for k, v in hist.items()}
+    steps = history["step"][np.isfinite(history["step"])]
+    diagnostics = dict(base_diag)
+    diagnostics.update({
+        "mode": "robust", "alpha": "auto", "episodes": rb.episodes, "episodes_run": rb.episodes,
+        "stop_reason": "tolerance", "final_step": float(steps[-1]) if steps.size else float("nan"),
+        "fixed_point_residual": tried[-1]["residual"], "tol": tol_, "gain_error": rb.gain_err(K_),
+        "gain_tolerance": tol_K, "gain_noise_spread": spread, "starts": tried, "start": tried[-1]["start"],
+        "newton_episodes": rb.counts["newton"], "plain_episodes": rb.counts["plain"],
+        "rejected_episodes": rb.counts["rejected"], "policy_iteration_solves": prob.pi_solves,
+        "S0": S0, "R0": R0, "min_eig_S": float(np.linalg.eigvalsh(S_).min()),
+        "min_eig_R": float(np.linalg.eigvalsh(R_).min()),
+        "seconds_per_episode": loop_seconds / max(rb.episodes, 1),
+    })
+    if len(tried) > 1:
+        warnings_ = warnings_ + [f"{NAME}: the paper's start (S0, R0) did not reach a valid fixed point "
+                                 f"({tried[0]['outcome']}); the result comes from the {tried[-1]['start']} start"]
+    return S_, R_, P_, K_, history, diagnostics, warnings_
+
+
+def _lqr_check(system, S_, R_, Ke, diagnostics, warnings):
+    """``diagnostics["lqr_gain_error"]``: the LQR gain of the recovered cost against K̂ (with a model)."""
+    if system is None:
+        return
+    try:
+        from ..riccati import lqr
+
+        K_lqr, _ = lqr(system, S_, R_)
+        diagnostics["lqr_gain_error"] = gain_error(K_lqr, Ke)
+    except Exception as exc:  # an indefinite recovered S: report, do not fail the fit
+        diagnostics["lqr_gain_error"] = None
+        warnings.append(f"{NAME}: LQR re-solve of the recovered cost failed ({exc})")
+
+
 def _solve(problem) -> IOCResult:
     """Recover ``(S, R)`` with the paper's hippocampal learning algorithm (docs/design.md §3.1).
 
@@ -418,10 +776,19 @@ def _solve(problem) -> IOCResult:
     discrete = problem.dt is not None
     prob = _Episodes(Rf, U, u, Ke, float(opts["utility_weight"]), int(opts["inner_iterations"]),
                      float(opts["inner_tol"]), discrete)
-    auto = isinstance(alpha, str)
-    a = DEFAULTS["alpha"] if auto else alpha
+    base = {"persistent_excitation": pe.as_dict(), "identifiability": ident, "utility_samples": q,
+            "utility_weight": float(opts["utility_weight"]), "window": int(opts["window"]),
+            "gain_estimator": ke_source, "K_hat": Ke, "projected": bool(project)}
+    if alpha == "auto":  # robust mode (the default)
+        warnings = [w for w in (pe.warning(NAME),) if w]
+        S_, R_, P_, K_, history, diagnostics, warnings = _fit_robust(problem, prob, S, R, opts, tol_, warnings, base)
+        _lqr_check(system, S_, R_, Ke, diagnostics, warnings)
+        return IOCResult(NAME, S_, R_, P_, K_, converged=True, iterations=diagnostics["episodes"], warnings=warnings,
+                         diagnostics=diagnostics, history=history)
+    auto = isinstance(alpha, str)  # "modal": the previous adaptive step
+    a = AUTO_NEWTON_ALPHA if auto else alpha
     if auto and discrete:
-        raise InputError(f"{NAME}: alpha={alpha!r} has no discrete-time version; pass a number")
+        raise InputError(f"{NAME}: alpha={alpha!r} has no discrete-time version; use alpha='auto' or a number")
 
     def gain_err(K):
         return gain_error(K, Ke)
@@ -610,7 +977,8 @@ def _solve(problem) -> IOCResult:
         "tol": tol_,
         "gain_error": float(history["gain_error"][-1]),
         "initial_gain_error": E0,
-        "alpha": "auto" if auto else float(alpha),
+        "mode": "modal" if auto else "paper",
+        "alpha": alpha if auto else float(alpha),
         "alpha_last": float(history["alpha"][-1]),
         "alpha_shrinks": counts["alpha_shrinks"],
         "step_shrinks": counts["step_shrinks"],
@@ -631,15 +999,7 @@ def _solve(problem) -> IOCResult:
         "min_eig_S": float(np.linalg.eigvalsh(S_).min()),
         "min_eig_R": float(np.linalg.eigvalsh(R_).min()),
     }
-    if system is not None:
-        try:
-            from ..riccati import lqr
-
-            K_lqr, _ = lqr(system, S_, R_)
-            diagnostics["lqr_gain_error"] = gain_error(K_lqr, Ke)
-        except Exception as exc:  # an indefinite recovered S: report, do not fail the fit
-            diagnostics["lqr_gain_error"] = None
-            warnings.append(f"{NAME}: LQR re-solve of the recovered cost failed ({exc})")
+    _lqr_check(system, S_, R_, Ke, diagnostics, warnings)
     diagnostics["seconds_per_episode"] = loop_seconds / max(n_run, 1)
     return IOCResult(NAME, S_, R_, P_, K_, converged=converged, iterations=keep, warnings=warnings,
                      diagnostics=diagnostics, history=history)
@@ -647,8 +1007,10 @@ def _solve(problem) -> IOCResult:
 
 OPTIONS = (
     opt.S0.default_to(None), opt.R0,
-    opt.Option("alpha", DEFAULTS["alpha"], "step of the kernel gradient rule (eq. 15), or auto: safeguarded Newton on "
-               "the episode map's fixed point", opt.number_or("auto"), metavar="A|auto"),
+    opt.Option("alpha", DEFAULTS["alpha"], "auto (default): robust mode, a globalised Newton solve for the episode "
+               "map's fixed point from several starts, certified by the gain error; a number: the paper's fixed-step "
+               "iteration (eq. 15; 0.5 is the published one); modal: the previous adaptive step",
+               opt.number_or("auto", "modal"), metavar="A|auto|modal"),
     opt.Option("episodes", DEFAULTS["episodes"], "episode budget (hitting it gives converged: false)", opt.integer(1),
                metavar="N"),
     opt.TOL.default_to(DEFAULTS["tol"]),
