@@ -7,10 +7,15 @@
    F-16 with utility on the pure expert trajectory, so every episode really iterates. The
    episode works on the QR-reduced moments only, so the goal is a ratio <= 1.5. ``--quick``
    compares 10³ with 10⁴ windows.
-3. Episodes to a relative error of 1e-4 in ``S`` for the fixed step (α = 0.5) and for
-   ``alpha="auto"`` on the ``-expert-utility`` scenarios (target: >= 10x fewer), with the seconds
-   to get there and the episodes per second of each (every auto trial point, rejected or not, is
-   one episode).
+3. Episodes to a relative error of 1e-4 in ``S`` for the fixed step (α = 0.5), the previous
+   adaptive step (``alpha="modal"``) and the robust mode (``alpha="auto"``, the default) on the
+   ``-expert-utility`` scenarios, with the seconds to get there and the episodes per second of
+   each (every trial point, rejected or not, is one episode).
+4. Per-episode time against the state dimension n (m = 2): the episode as it was before issue 12
+   (a full least-squares solve of policy evaluation and of the batch LS on the reduced moments,
+   and the Jacobian by forward differences, one batch LS per direction) against the current one
+   (the constant P and S blocks factored once, projected solves, the analytic batched Jacobian),
+   timed side by side in one run on the same reduced moments. ``--quick`` stops at n = 12.
 
 Writes ``bench_hippocampal.md`` and ``bench_hippocampal.json`` into ``--out``.
 """
@@ -25,9 +30,12 @@ from pathlib import Path
 import numpy as np
 
 import ioc
-from ioc.linalg import relative_error
+import ioc.pipeline
+from ioc.equations import cost_extraction_system, policy_evaluation_system
+from ioc.linalg import relative_error, sym, unvech, vech, vech_size
 from ioc.moments import DEFAULT_WINDOW
-from ioc.scenarios import F16_A, F16_B
+from ioc.scaling import Scaling
+from ioc.scenarios import F16_A, F16_B, random_scenario
 from ioc.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset
 
 PROBE = SinusoidProbe(frequencies=(0.7, 1.9, 4.3, 8.9), amplitudes=(1.0, 0.8, 0.5, 0.3), seed=1)
@@ -53,9 +61,88 @@ def per_episode(datasets, episodes, repeats=3):
     best = [(np.inf, np.inf, None) for _ in datasets]
     for _ in range(repeats):
         for k, ds in enumerate(datasets):
-            res = ioc.fit(ds, "hippocampal", episodes=episodes, tol=0.0)
-            sec, setup = res.diagnostics["seconds_per_episode"], res.diagnostics["setup_seconds"]
+            res = ioc.fit(ds, "hippocampal", alpha=0.5, episodes=episodes, tol=0.0)
+            sec = res.diagnostics["seconds_per_episode"]
+            setup = res.seconds - sec * res.diagnostics["episodes_run"]
             best[k] = (min(best[k][0], sec), min(best[k][1], setup), res)
+    return best
+
+
+class ReferenceEpisodes:
+    """The episode as it was before issue 12: full least-squares solves on the reduced moments, and the
+    Jacobian of the episode map by forward differences (one batch LS per direction)."""
+
+    def __init__(self, Rf, U, u, Ke):
+        self.Rf, self.U, self.u, self.Ke = Rf, U, u, Ke
+        self.m, self.n = Ke.shape
+        self.p = vech_size(self.n)
+
+    def evaluate(self, K, S, R):
+        C, c0 = policy_evaluation_system(K, R, S)
+        theta = np.linalg.lstsq(self.Rf @ C, self.Rf @ c0, rcond=None)[0]
+        return unvech(theta[:self.p], self.n), theta[self.p:].reshape(self.m, self.n)
+
+    def kernel(self, P, K, alpha):
+        X = np.linalg.solve(P, K.T)
+        G = X @ (K - self.Ke)
+        Pc = sym(P - alpha * (G + G.T))
+        return Pc, X.T @ Pc
+
+    def extract(self, Pc, Kc):
+        C, c0 = cost_extraction_system(Kc, Pc)
+        theta = np.linalg.lstsq(np.vstack([self.Rf @ C, self.U]), np.concatenate([self.Rf @ c0, self.u]),
+                                rcond=None)[0]
+        return unvech(theta[:self.p], self.n), unvech(theta[self.p:], self.m)
+
+    def jacobian(self, S, R, P, K, alpha, h=1e-7):
+        """Forward differences of the whole episode map (PI warm-started at K), one direction at a time."""
+        theta = np.concatenate([vech(S), vech(R)])
+        g0 = np.concatenate([vech(M) for M in self.extract(*self.kernel(P, K, alpha))])
+        J = np.zeros((theta.size, theta.size))
+        for j in range(theta.size):
+            t = theta.copy()
+            t[j] += h
+            P2, K2 = self.evaluate(K, unvech(t[:self.p], self.n), unvech(t[self.p:], self.m))
+            J[:, j] = (np.concatenate([vech(M) for M in self.extract(*self.kernel(P2, K2, alpha))]) - g0) / h
+        return J
+
+
+def time_episodes(n, m=2, inner=5, repeats=3):
+    """Best-of-``repeats`` seconds of one episode and one Jacobian, before issue 12 and now, at (n, m)."""
+    from ioc.methods.hippocampal import _Episodes
+
+    sc = random_scenario(n, m, 0, trajectories=max(3, n // 2), duration=4.0)
+    ds, truth = sc.dataset(), sc.truth()
+    problem = ioc.pipeline.Problem("hippocampal", ds, ds.system, {"window": None, "gain": None,
+                                                                   "gain_estimator": "ls"}, Scaling.identity(n, m))
+    st = problem.statistics()
+    Rf, Ru, Ke = problem.reduced_moments(), st.utility.total, problem.gain()
+    old = ReferenceEpisodes(Rf, Ru[:, :-1], -Ru[:, -1], Ke)
+    new = _Episodes(Rf, Ru[:, :-1], -Ru[:, -1], Ke, 1.0, inner, 0.0)
+    S, R = 1.2 * truth["S"] + 0.1 * np.eye(n), 0.9 * truth["R"]
+
+    def episode(e):
+        K = Ke
+        for _ in range(inner):
+            P, K = e.evaluate(K, S, R)[:2]
+        Pc, Kc = (e.kernel if e is old else e.gradient_kernel)(P, K, 0.5)
+        e.extract(Pc, Kc)
+        return P, K
+
+    best = {"old_episode": np.inf, "new_episode": np.inf, "old_jacobian": np.inf, "new_jacobian": np.inf}
+    P, K = episode(new)
+    for _ in range(repeats):
+        for label, fn in (("old_episode", lambda: episode(old)), ("new_episode", lambda: episode(new)),
+                          ("old_jacobian", lambda: old.jacobian(S, R, P, K, 0.5)),
+                          ("new_jacobian", lambda: new.jacobian(S, R, P, K, None, 0.5))):
+            t0 = time.perf_counter()
+            out = fn()
+            best[label] = min(best[label], time.perf_counter() - t0)
+            if label == "old_jacobian":
+                J_old = out
+            if label == "new_jacobian":
+                J_new = out[0]
+    best["jacobian_agreement"] = float(np.linalg.norm(J_old - J_new) / np.linalg.norm(J_new))
     return best
 
 
@@ -65,21 +152,54 @@ def episodes_to(res, truth, level=1e-4):
     return (int(hit[0]) + 1 if hit.size else None), err
 
 
+def per_n_section(args, report, md):
+    """Section 4: per-episode time against n, before issue 12 and now."""
+    sizes = (4, 8, 12) if args.quick else (4, 8, 12, 16, 20)
+    rows, per_n = [], {}
+    for n in sizes:
+        entry = time_episodes(n)
+        per_n[n] = entry
+        rows.append((n, f"{1e3 * entry['old_episode']:.2f}", f"{1e3 * entry['new_episode']:.2f}",
+                     f"{entry['old_episode'] / entry['new_episode']:.1f}x", f"{1e3 * entry['old_jacobian']:.1f}",
+                     f"{1e3 * entry['new_jacobian']:.1f}", f"{entry['old_jacobian'] / entry['new_jacobian']:.1f}x",
+                     f"{entry['jacobian_agreement']:.1e}"))
+    ns = np.array(sizes, float)
+    slope = {k: float(np.polyfit(np.log(ns[1:]), np.log([per_n[n][k] for n in sizes[1:]]), 1)[0])
+             for k in ("old_episode", "new_episode", "old_jacobian", "new_jacobian")}
+    report["per_n"] = {"per_n": {str(k): v for k, v in per_n.items()}, "log_slope": slope}
+    start = len(md)
+    md += ["## Per-episode time against n (m = 2; before issue 12 vs now, same reduced moments, best of 3)", "",
+           "| n | episode ms before | episode ms now | speed-up | Jacobian ms before | Jacobian ms now | speed-up "
+           "| Jacobian agreement |", "|---|---|---|---|---|---|---|---|"]
+    md += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    md += ["", "An episode is 5 policy-evaluation solves + kernel step + batch LS. Growth exponents in n (log-log "
+           f"fit from n = {sizes[1]}): episode before {slope['old_episode']:.1f}, now {slope['new_episode']:.1f}; "
+           f"Jacobian before {slope['old_jacobian']:.1f}, now {slope['new_jacobian']:.1f}. Jacobian agreement: "
+           "relative difference of the two Jacobians (forward differences vs analytic).", ""]
+    print("\n".join(md[start:]), flush=True)
+
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="10³ vs 10⁴ windows and smaller budgets")
     p.add_argument("--out", default="results/bench")
+    p.add_argument("--per-n-only", action="store_true", help="only section 4 (per-episode time against n)")
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     report = {"quick": bool(args.quick)}
     md = ["# Hippocampal learning benchmarks", ""]
+    if args.per_n_only:
+        per_n_section(args, report, md)
+        (out / "bench_hippocampal_per_n.md").write_text("\n".join(md) + "\n")
+        return 0
 
     # 1. episodes per second ------------------------------------------------------------------
     ds = ioc.get_scenario("f16-nondiagonal").dataset()
     ((sec_ep, setup, _),) = per_episode([ds], 200 if args.quick else 1000)
     t0 = time.perf_counter()
-    full = ioc.fit(ds, "hippocampal")
+    full = ioc.fit(ds, "hippocampal", alpha=0.5)
     full_s = time.perf_counter() - t0
     report["f16_nondiagonal"] = {"episodes_per_second": 1.0 / sec_ep, "seconds_per_episode": sec_ep,
                                  "setup_seconds": setup, "default_fit_seconds": full_s,
@@ -125,7 +245,7 @@ def main(argv=None):
         sc = ioc.get_scenario(name)
         dsn, truth = sc.dataset(), sc.truth()
         entry = {}
-        for label, alpha in (("fixed", 0.5), ("auto", "auto")):
+        for label, alpha in (("fixed", 0.5), ("auto", "modal")):
             t0 = time.perf_counter()
             try:
                 res = ioc.fit(dsn, "hippocampal", alpha=alpha, episodes=budget)
@@ -162,7 +282,8 @@ def main(argv=None):
                      a.get("rejected_episodes"), fmt(f.get("error_S"), ".1e"), fmt(a.get("error_S"), ".1e")))
     report["fixed_vs_auto"] = steps
     start = len(md)
-    md += ["## Episodes to a relative error of 1e-4 in S: fixed α = 0.5 against alpha=\"auto\"", "",
+    md += ["## Episodes to a relative error of 1e-4 in S: fixed α = 0.5 against alpha=\"modal\" (the previous auto)",
+           "",
            "| scenario | episodes fixed | episodes auto | ratio | s fixed | s auto | ratio | episodes/s fixed "
            "| episodes/s auto | episodes run (fixed / auto) | auto rejected | final err S fixed | final err S auto |",
            "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -173,6 +294,8 @@ def main(argv=None):
            "Seconds to 1e-4 are the wall time of a run stopped at that episode (setup included). "
            f"Budget {budget} episodes.", ""]
     print("\n".join(md[start:]), flush=True)
+
+    per_n_section(args, report, md)
 
     from ioc.io import write_json
 

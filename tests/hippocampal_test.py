@@ -311,3 +311,160 @@ def test_drift_after_the_floor_stops_and_returns_the_best_episode(data, monkeypa
     # the returned episode is the one with the smallest step, before the drift took over
     assert res.history["step"][-1] == res.history["step"].min()
     assert relative_error(res.S, ioc.get_scenario("f16-diagonal").truth()["S"]) <= 1e-6
+
+
+# ---- robust mode (issue 12) and discrete time (issue 13) ------------------------------------------------------
+
+
+def _normalised_errors(res, truth):
+    """Relative errors of S and R, each cost normalised by the trace of its R."""
+    tS, tR = truth["S"] / np.trace(truth["R"]), truth["R"] / np.trace(truth["R"])
+    return (relative_error(res.S / np.trace(res.R), tS), relative_error(res.R / np.trace(res.R), tR))
+
+
+def _certified(res):
+    d = res.diagnostics
+    return res.converged and d["mode"] == "robust" and d["gain_error"] <= d["gain_tolerance"]
+
+
+def test_the_default_is_the_robust_mode_and_auto_selects_it(fits):
+    assert DEFAULTS["alpha"] == "auto"
+    assert fits["f16-diagonal"].diagnostics["mode"] == "paper"  # a fixed α is the paper's rule
+
+
+@pytest.mark.parametrize("name", ["cartpole-textbook", "aircraft-pitch"])
+def test_robust_mode_recovers_where_the_paper_step_diverges(name):
+    """The paper's regime (utility on the expert only): α = 0.5 from S0 = I, R0 = 0.8 breaks down at once."""
+    sc = ioc.get_scenario(name)
+    ds, truth = sc.dataset(), sc.truth()
+    with pytest.raises(DivergenceError):
+        fit_hippocampal(ds, alpha=0.5)
+    res = fit_hippocampal(ds)
+    assert _certified(res)
+    eS, eR = _normalised_errors(res, truth)
+    assert eS <= 1e-5 and eR <= 1e-5
+    K, _ = ioc.lqr(sc.system, res.S, res.R)  # the forward oracle: python-control's lqr
+    assert ioc.gain_error(K, truth["K"]) <= 1e-5
+
+
+def test_a_spurious_fixed_point_is_rejected_and_the_search_goes_on(data):
+    """cartpole-unstable: from the paper's start Newton finds a fixed point whose PI gain is not K̂."""
+    res = fit_hippocampal(data["cartpole-unstable"])
+    first, last = res.diagnostics["starts"][0], res.diagnostics["starts"][-1]
+    assert first["start"] == "paper" and first["outcome"] == "spurious"
+    assert first["gain_error"] > res.diagnostics["gain_tolerance"]
+    assert last["outcome"] == "converged" and _certified(res)
+    assert any("did not reach a valid fixed point" in w for w in res.warnings)
+    eS, eR = _normalised_errors(res, ioc.get_scenario("cartpole-unstable").truth())
+    assert eS <= 1e-6 and eR <= 1e-6
+    # history: one entry per episode, each tagged with its start
+    assert len(res.history["S"]) == res.iterations == len(res.history["start"])
+
+
+def test_no_certified_start_raises_the_convergence_error(data, monkeypatch, capsys, tmp_path):
+    """With a gain tolerance no fixed point can meet, every start is refused: exit code 4, never converged=True."""
+    import ioc.methods.hippocampal as hip
+
+    monkeypatch.setattr(hip, "GAIN_TOL_FLOOR", 1e-15)
+    monkeypatch.setattr(hip, "GAIN_TOL_FACTOR", 0.0)
+    with pytest.raises(ioc.SolverError) as info:
+        fit_hippocampal(data["f16-diagonal"])
+    msg = str(info.value)
+    assert info.value.exit_code == 4 and info.value.status == "not-converged"
+    for start in ("paper start", "batch-ls start", "continuation start"):
+        assert start in msg
+    assert "spurious fixed point" in msg
+
+
+def test_gain_tolerance_follows_the_noise_of_the_gain_regression():
+    from ioc.methods.hippocampal import GAIN_TOL_FLOOR, gain_tolerance
+    from ioc.pipeline import Problem
+    from ioc.scaling import Scaling
+
+    sc = ioc.get_scenario("f16-diagonal")
+    tols = []
+    for noise in (0.0, 0.01):
+        ds = sc.dataset(0, noise=noise)
+        pr = Problem("hippocampal", ds, None, {"window": None, "gain": None, "gain_estimator": "ls"},
+                     Scaling.identity(3, 1))
+        tols.append(gain_tolerance(pr))
+    (t0, s0), (t1, s1) = tols
+    assert t0 == GAIN_TOL_FLOOR and s0 < GAIN_TOL_FLOOR / 10
+    assert s1 > 1e-4 and t1 == pytest.approx(10 * s1)
+
+
+def test_analytic_jacobian_matches_finite_differences_of_the_whole_episode(data):
+    """The Jacobian of the episode map (PI included) against forward differences with PI re-run."""
+    from ioc.linalg import unvech
+    from ioc.methods.hippocampal import _Episodes, _pack
+    from ioc.pipeline import Problem
+    from ioc.scaling import Scaling
+
+    for name in ("f16-nondiagonal-expert-utility", "two-mass-100hz"):
+        ds = data[name] if name in data else ioc.get_scenario(name).dataset()
+        truth = ioc.get_scenario(name).truth()
+        pr = Problem("hippocampal", ds, None, {"window": None, "gain": None, "gain_estimator": "ls"},
+                     Scaling.identity(ds.n, ds.m))
+        Ru = pr.statistics().utility.total
+        prob = _Episodes(pr.reduced_moments(), Ru[:, :-1], -Ru[:, -1], pr.gain(), 1.0, 50, 1e-13, ds.dt is not None)
+        S, R = 1.3 * truth["S"] + 0.1 * np.eye(ds.n), 0.8 * truth["R"]
+        P, K, ok, H = prob.policy_iteration(S, R, pr.gain())
+        J, g = prob.jacobian(S, R, P, K, H, 0.5)
+        theta, h, p = _pack(S, R), 1e-6, prob.p
+        J_fd = np.zeros_like(J)
+        for j in range(theta.size):
+            t = theta.copy()
+            t[j] += h
+            P2, K2, _, H2 = prob.policy_iteration(unvech(t[:p], ds.n), unvech(t[p:], ds.m), K)
+            J_fd[:, j] = (prob.episode_map(P2, K2, 0.5, H2) - g) / h
+        assert ok and np.linalg.norm(J - J_fd) <= 1e-4 * np.linalg.norm(J_fd)
+
+
+@pytest.mark.parametrize("name", ["dc-servo-200hz", "dc-servo-200hz-expert-utility", "two-mass-100hz"])
+def test_discrete_time_recovers_the_cost_exactly(name):
+    """Issue 13: the Q-function PI on the per-sample Bellman equation; python-control's dlqr as the oracle."""
+    import control
+
+    sc = ioc.get_scenario(name)
+    res = fit_hippocampal(sc.dataset())
+    assert _certified(res)
+    truth = sc.truth()
+    eS, eR = _normalised_errors(res, truth)
+    assert eS <= 1e-9 and eR <= 1e-9
+    K, _, _ = control.dlqr(sc.system.A, sc.system.B, truth["S"], truth["R"])
+    assert ioc.gain_error(res.K, K) <= 1e-9
+
+
+def test_discrete_paper_step_is_the_h_uu_kernel_rule():
+    """At the true cost the discrete episode is a fixed point: PI gives dlqr's (P, K), the batch LS (S, R)."""
+    from ioc.methods.hippocampal import _Episodes
+    from ioc.pipeline import Problem
+    from ioc.scaling import Scaling
+
+    sc = ioc.get_scenario("two-mass-100hz")
+    ds, truth = sc.dataset(), sc.truth()
+    pr = Problem("hippocampal", ds, None, {"window": None, "gain": None, "gain_estimator": "ls"},
+                 Scaling.identity(ds.n, ds.m))
+    Ru = pr.statistics().utility.total
+    prob = _Episodes(pr.reduced_moments(), Ru[:, :-1], -Ru[:, -1], pr.gain(), 1.0, 50, 1e-13, True)
+    P, K, ok, Huu = prob.policy_iteration(truth["S"], truth["R"], pr.gain())
+    assert ok and relative_error(P, truth["P"]) <= 1e-10 and relative_error(K, truth["K"]) <= 1e-10
+    np.testing.assert_allclose(Huu, truth["R"] + sc.system.B.T @ truth["P"] @ sc.system.B, rtol=1e-9)
+    S, R = prob.extract(*prob.gradient_kernel(P, K, 0.5, Huu))
+    assert relative_error(S, truth["S"]) <= 1e-10 and relative_error(R, truth["R"]) <= 1e-10
+
+
+def test_policy_iteration_converges_at_the_true_cost_on_noisy_data():
+    """1 % noise: PI from K̂ at a reasonable cost converges (to the data's fixed point of the PI map)."""
+    from ioc.methods.hippocampal import _Episodes
+    from ioc.pipeline import Problem
+    from ioc.scaling import Scaling
+
+    sc = ioc.get_scenario("f16-diagonal")
+    ds, truth = sc.dataset(0, noise=0.01), sc.truth()
+    pr = Problem("hippocampal", ds, None, {"window": None, "gain": None, "gain_estimator": "ls"},
+                 Scaling.identity(3, 1))
+    Ru = pr.statistics().utility.total
+    prob = _Episodes(pr.reduced_moments(), Ru[:, :-1], -Ru[:, -1], pr.gain(), 1.0, 50, 1e-12)
+    P, K, ok, _ = prob.policy_iteration(truth["S"], truth["R"], pr.gain())
+    assert ok and np.linalg.eigvalsh(P).min() > 0

@@ -75,7 +75,7 @@ DEFAULTS = {
     "alpha": "auto",
     "episodes": 5000,
     "tol": 1e-10,
-    "inner_iterations": 50,
+    "inner_iterations": 200,
     "inner_tol": 1e-12,
     "utility_weight": 1.0,
     "gain_estimator": "ls",
@@ -475,6 +475,8 @@ MERIT_GAIN_WEIGHT = 1.0
 MERIT_MEMORY = 1
 #: Robust mode: episodes a start may use before the next start is tried (the last start gets the rest).
 START_EPISODES = 60
+#: Robust mode: a stalled search this close to a fixed point (relative residual) is at a spurious one.
+NEAR_FIXED_POINT = 1e-3
 #: Robust mode: relative fixed-point residual at which a residual that stopped shrinking is the data's floor.
 RESIDUAL_FLOOR = 1e-7
 #: Robust mode: α of the continuation start (solved first, its fixed point then continued to α = 0.5).
@@ -544,11 +546,10 @@ class _Robust:
         P, K, ok, H = self.prob.policy_iteration(S, R, K0)
         if not ok:
             raise _Diverged("policy iteration did not converge")
+        # P ≻ 0 is not required of an iterate: on noisy windows the data's P can be indefinite on the
+        # way; the answer is certified by its gain error instead.
         if not (np.isfinite(P).all() and np.isfinite(K).all()):
             raise _Diverged("non-finite values")
-        eP = np.linalg.eigvalsh(P).min()
-        if eP <= 0:
-            raise _Diverged(f"the kernel P is not positive definite (smallest eigenvalue {eP:.3g})")
         return S, R, P, K, H
 
     def merit(self, F, theta, K):
@@ -624,9 +625,10 @@ class _Robust:
                 if moved:
                     break
             if not moved:
-                why = "spurious" if (res <= RESIDUAL_FLOOR and self.gain_err(state[3]) > self.tol_K) else \
-                    f"stalled: no step decreases the merit (fixed-point residual {res:.1e})"
-                return why, state, res
+                E = self.gain_err(state[3])
+                if E > self.tol_K and res <= NEAR_FIXED_POINT:
+                    return "spurious", state, res  # at (or next to) a fixed point whose PI gain is not K̂
+                return f"stalled: no step decreases the merit (fixed-point residual {res:.1e})", state, res
         return f"no convergence in {NEWTON_ITERATIONS} Newton iterations (residual {res:.1e})", state, res
 
 
@@ -687,11 +689,13 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
                 what = f"a spurious fixed point (gain error {E:.2e} > tolerance {tol_K:.1e})"
             lines.append(f"{t['start']} start (alpha {t.get('alpha', '-')}): {what}")
         rel = st.noise.relative(problem.dataset)
-        pi_failed = any("policy iteration" in t["outcome"] or "stalled" in t["outcome"] for t in tried)
+        pi_failed = any("policy iteration" in t["outcome"] or "stalled" in t["outcome"] for t in tried) or \
+            (rel["x"] > 1e-6 or rel["u"] > 1e-6)
         hint = (f"the data (estimated noise {100 * rel['x']:.2g} % on the states, {100 * rel['u']:.2g} % on the "
-                "inputs) may be too noisy, or the probing too weak, for the model-free policy iteration to "
-                "reproduce the expert gain: record longer or more strongly excited trajectories, try "
-                "--gain-estimator tls, or the oneshot method" if pi_failed else
+                "inputs) are too noisy, or the probing too weak, for the model-free policy iteration: its gain is "
+                "regressed on the probed windows, whose noise biases it by more than the tolerance, so no cost "
+                "reproduces the expert gain; record longer or more strongly excited trajectories, or use the "
+                "oneshot method, which takes the expert gain from the gain regression" if pi_failed else
                 "the data admit no cost whose policy-iteration gain matches the expert's estimated gain within the "
                 "noise: try the oneshot method")
         raise SolverError(f"{NAME}: no start reached a fixed point that reproduces the expert gain; tried "
