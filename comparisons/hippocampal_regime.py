@@ -14,7 +14,7 @@ episodes and seconds (median, worst) of the recovered fits; the acceptance check
 robust mode recovers every draw that oneshot recovers to 1e-6. Table 2 is the median relative
 error of S at 1 % noise (``scenario.dataset(seed, noise=0.01)``) for oneshot and the robust mode.
 
-Episode budgets: 5000 (robust, paper) and 500 for the modal step, whose episodes cost far more on
+Episode budgets: 5000 (robust, paper) and 200 for the modal step, whose episodes cost far more on
 draws where it does not converge. Writes ``hippocampal_regime.md`` and ``.json`` into ``--out``.
 """
 
@@ -34,7 +34,7 @@ from ioc.scenarios import random_scenario
 
 METHODS = {"oneshot": ("oneshot", {}), "robust": ("hippocampal", {}),
            "paper α=0.5": ("hippocampal", {"alpha": 0.5}), "modal (previous auto)": ("hippocampal", {"alpha": "modal",
-                                                                                               "episodes": 500})}
+                                                                                               "episodes": 200})}
 RECOVERED = 1e-5
 ONESHOT_EXACT = 1e-6
 

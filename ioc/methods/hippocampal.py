@@ -20,34 +20,41 @@ Each episode ``i``:
 
 The window equations are posed on the QR-reduced window moments and the utility rows on
 the triangular factor of ``[Fx, Fu, -ξ]``, both computed once: an episode costs the same
-whatever the length of the data.
+whatever the length of the data. Within an episode the constant blocks (the ``P`` columns of
+policy evaluation, the ``S`` columns of the batch LS) are factored once per fit and the solves
+are projections onto their complements (:class:`_Episodes`).
 
-Beyond the paper, ``alpha="auto"`` solves for the fixed point of the episode map
-``θ = (vech S, vech R) ↦ θ'`` (steps 1–3 at α = 0.5) by a safeguarded Newton iteration:
+**Discrete time** (docs/design.md §3.6): PI on the per-sample Bellman equation with unknowns
+``(P, G, H)``, ``G = B'P(A - BK)``, ``H = B'PB``, so ``K⁺ = (R + H)⁻¹(G + HK) = H_uu⁻¹ H_ux``; the
+kernel step acts on ``H_ux`` along the gradient of eq. 14 (``𝒦 = K - α H_uu⁻² e``, ``𝒫 = P``); the
+batch LS has ``H`` as a further unknown.
 
-- **Jacobian without extra policy evaluations.** At the current iterate the derivative of the
-  PI result ``(P, K)`` with respect to ``θ`` is that of the policy-evaluation least squares at
-  the converged gain (linear in ``(S, R)``: one solve with ``dim θ`` right-hand sides); the kernel
-  step and batch LS are differentiated by forward differences along those directions. All of it
-  works on the reduced moments; no PI is run at another cost.
-- **Mode-by-mode Newton step.** In the eigenbasis of the Jacobian the fixed-step iteration
-  multiplies the error of mode ``k`` by ``λ_k`` per episode (the slow mode of the
-  ``-expert-utility`` scenarios has λ = 0.907 and 0.996, which no choice of α removes). The step
-  removes contracting modes at once (``F_k / (1 - λ_k)``) and gives the others the plain step, so
-  a fixed point that the plain iteration is repelled from does not attract it either. When the
-  map does not contract at the iterate, α = 0.25, 0.125, … is tried for the Jacobian.
-- **Trust region on the gain error of eq. 14.** A trial is rejected when it makes ``R`` or ``P``
-  indefinite, its PI does not converge, or it more than doubles the gain error. The next trial
-  is then a plain episode whose α is halved after every further rejection (regrown by 1.25 after
-  a success, up to 0.5), and below α = 1e-4 the plain step itself is shortened.
+**Modes.** A number ``alpha`` runs the paper's rule exactly (α = 0.5 is the published
+iteration, from the paper's S0 = I, R0 = 0.8). It diverges on many plants of the paper's own
+regime (utility on the expert trajectory only): the first episode already makes ``R`` or ``P``
+indefinite on the cart-pole, the aircraft-pitch model, every digital scenario and most random
+draws with m ≥ 2. The default ``alpha="auto"`` is the **robust mode** (:class:`_Robust`): the fixed
+point of the episode map ``θ = (vech S, vech R) ↦ θ'`` by a globalised Newton method
+
+- the Jacobian analytic and batched over all directions (derivatives of the two projected least
+  squares and of the kernel step, one factorisation each; no PI at another cost);
+- an Armijo line search on the merit ``|F|²/|θ|² + max(E - tol_K, 0)²``, ``F = θ' - θ``, ``E`` the
+  gain error of eq. 14, with the plain episode step as fallback direction;
+- several starts: the paper's ``(S0, R0)``, the batch LS at ``K = K̂`` (a member of the
+  utility-consistent family), and continuation in α (0.05, then 0.5);
+- certification: a fixed point is accepted only when the gain of PI at its cost matches ``K̂``
+  within ``tol_K = max(1e-5, 10 · spread)`` (:func:`gain_tolerance`: ``spread`` is the change of
+  ``K̂`` on re-noised data); a fixed point outside is spurious and the next start is tried. When
+  no start is certified the fit raises :class:`~ioc.errors.SolverError` (exit 4) listing them.
+
+``alpha="modal"`` is the previous adaptive step (mode-by-mode Newton with a trust region on α),
+kept for comparison (continuous time only).
 
 **Episodes are counted honestly**: every trial point, accepted or rejected, is one episode
-(one PI at the trial cost + kernel step + batch LS) and has its own history entry (a rejected
-one repeats the current state, with ``history["accepted"]`` False and a NaN step), so
-``policy_iteration_solves <= episodes + 1`` (the +1 is episode 0, PI at ``(S0, R0)``; a trial
-whose ``R`` is indefinite is rejected before its PI and still counts) for both step rules.
-The Jacobian (``dim θ`` small batch-LS solves on the reduced moments) makes an auto episode
-about 4x dearer in seconds than a fixed one; ``seconds_per_episode`` includes it.
+(one PI at the trial cost + kernel step + batch LS) with its own history entry (a rejected one
+repeats the current state, with ``history["accepted"]`` False and a NaN step). In the robust mode
+the history also tags each entry with its start (``history["start"]``), and
+``diagnostics["starts"]`` gives the outcome of every start tried.
 """
 
 from __future__ import annotations
