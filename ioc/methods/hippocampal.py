@@ -20,34 +20,41 @@ Each episode ``i``:
 
 The window equations are posed on the QR-reduced window moments and the utility rows on
 the triangular factor of ``[Fx, Fu, -ξ]``, both computed once: an episode costs the same
-whatever the length of the data.
+whatever the length of the data. Within an episode the constant blocks (the ``P`` columns of
+policy evaluation, the ``S`` columns of the batch LS) are factored once per fit and the solves
+are projections onto their complements (:class:`_Episodes`).
 
-Beyond the paper, ``alpha="auto"`` solves for the fixed point of the episode map
-``θ = (vech S, vech R) ↦ θ'`` (steps 1–3 at α = 0.5) by a safeguarded Newton iteration:
+**Discrete time** (docs/design.md §3.6): PI on the per-sample Bellman equation with unknowns
+``(P, G, H)``, ``G = B'P(A - BK)``, ``H = B'PB``, so ``K⁺ = (R + H)⁻¹(G + HK) = H_uu⁻¹ H_ux``; the
+kernel step acts on ``H_ux`` along the gradient of eq. 14 (``𝒦 = K - α H_uu⁻² e``, ``𝒫 = P``); the
+batch LS has ``H`` as a further unknown.
 
-- **Jacobian without extra policy evaluations.** At the current iterate the derivative of the
-  PI result ``(P, K)`` with respect to ``θ`` is that of the policy-evaluation least squares at
-  the converged gain (linear in ``(S, R)``: one solve with ``dim θ`` right-hand sides); the kernel
-  step and batch LS are differentiated by forward differences along those directions. All of it
-  works on the reduced moments; no PI is run at another cost.
-- **Mode-by-mode Newton step.** In the eigenbasis of the Jacobian the fixed-step iteration
-  multiplies the error of mode ``k`` by ``λ_k`` per episode (the slow mode of the
-  ``-expert-utility`` scenarios has λ = 0.907 and 0.996, which no choice of α removes). The step
-  removes contracting modes at once (``F_k / (1 - λ_k)``) and gives the others the plain step, so
-  a fixed point that the plain iteration is repelled from does not attract it either. When the
-  map does not contract at the iterate, α = 0.25, 0.125, … is tried for the Jacobian.
-- **Trust region on the gain error of eq. 14.** A trial is rejected when it makes ``R`` or ``P``
-  indefinite, its PI does not converge, or it more than doubles the gain error. The next trial
-  is then a plain episode whose α is halved after every further rejection (regrown by 1.25 after
-  a success, up to 0.5), and below α = 1e-4 the plain step itself is shortened.
+**Modes.** A number ``alpha`` runs the paper's rule exactly (α = 0.5 is the published
+iteration, from the paper's S0 = I, R0 = 0.8). It diverges on many plants of the paper's own
+regime (utility on the expert trajectory only): the first episode already makes ``R`` or ``P``
+indefinite on the cart-pole, the aircraft-pitch model, every digital scenario and most random
+draws with m ≥ 2. The default ``alpha="auto"`` is the **robust mode** (:class:`_Robust`): the fixed
+point of the episode map ``θ = (vech S, vech R) ↦ θ'`` by a globalised Newton method
+
+- the Jacobian analytic and batched over all directions (derivatives of the two projected least
+  squares and of the kernel step, one factorisation each; no PI at another cost);
+- an Armijo line search on the merit ``|F|²/|θ|² + max(E - tol_K, 0)²``, ``F = θ' - θ``, ``E`` the
+  gain error of eq. 14, with the plain episode step as fallback direction;
+- several starts: the paper's ``(S0, R0)``, the batch LS at ``K = K̂`` (a member of the
+  utility-consistent family), and continuation in α (0.05, then 0.5);
+- certification: a fixed point is accepted only when the gain of PI at its cost matches ``K̂``
+  within ``tol_K = max(1e-5, 10 · spread)`` (:func:`gain_tolerance`: ``spread`` is the change of
+  ``K̂`` on re-noised data); a fixed point outside is spurious and the next start is tried. When
+  no start is certified the fit raises :class:`~ioc.errors.SolverError` (exit 4) listing them.
+
+``alpha="modal"`` is the previous adaptive step (mode-by-mode Newton with a trust region on α),
+kept for comparison (continuous time only).
 
 **Episodes are counted honestly**: every trial point, accepted or rejected, is one episode
-(one PI at the trial cost + kernel step + batch LS) and has its own history entry (a rejected
-one repeats the current state, with ``history["accepted"]`` False and a NaN step), so
-``policy_iteration_solves <= episodes + 1`` (the +1 is episode 0, PI at ``(S0, R0)``; a trial
-whose ``R`` is indefinite is rejected before its PI and still counts) for both step rules.
-The Jacobian (``dim θ`` small batch-LS solves on the reduced moments) makes an auto episode
-about 4x dearer in seconds than a fixed one; ``seconds_per_episode`` includes it.
+(one PI at the trial cost + kernel step + batch LS) with its own history entry (a rejected one
+repeats the current state, with ``history["accepted"]`` False and a NaN step). In the robust mode
+the history also tags each entry with its start (``history["start"]``), and
+``diagnostics["starts"]`` gives the outcome of every start tried.
 """
 
 from __future__ import annotations
@@ -57,10 +64,10 @@ import time
 import numpy as np
 
 from .. import options as opt
-from ..equations import cost_extraction_system, policy_evaluation_system
-from ..errors import DivergenceError, InputError, NotIdentifiableError
+from ..equations import bellman_coefficients, functional, gain_basis, policy_evaluation_system
+from ..errors import DivergenceError, InputError, NotIdentifiableError, SolverError
 from ..identifiability import check_persistent_excitation, combined_rank
-from ..linalg import eig_floor, sym, unvech, vech, vech_size
+from ..linalg import eig_floor, sym, sym_basis, unvech, vech, vech_size
 from ..model import matrix_option
 from ..result import IOCResult
 from ..riccati import gain_error
@@ -72,10 +79,10 @@ NAME = "hippocampal"
 
 #: Option defaults (the paper's S0 = I, R0 = 0.8 I and α = 0.5).
 DEFAULTS = {
-    "alpha": 0.5,
+    "alpha": "auto",
     "episodes": 5000,
     "tol": 1e-10,
-    "inner_iterations": 50,
+    "inner_iterations": 200,
     "inner_tol": 1e-12,
     "utility_weight": 1.0,
     "gain_estimator": "ls",
@@ -113,66 +120,245 @@ class _Diverged(Exception):
     """Internal: an episode produced an invalid iterate (reason in ``args[0]``)."""
 
 
-class _Episodes:
-    """Everything that stays fixed across episodes: reduced moments, utility block, K̂_e."""
+def _solve_tri(Rt, y, trans="N"):
+    """``Rt⁻¹ y`` (``trans="T"``: ``Rt⁻ᵀ y``) for the upper-triangular factor of a QR."""
+    from scipy.linalg import solve_triangular
 
-    def __init__(self, Rf, U, u, Ke, weight, inner_iterations, inner_tol):
+    return solve_triangular(Rt, y, trans=trans, lower=False, check_finite=False)
+
+
+def _tr(M):
+    return np.swapaxes(M, -1, -2)
+
+
+class _Episodes:
+    """Everything that stays fixed across episodes, and the three steps of an episode.
+
+    The window equations (B) are ``Rf (C z - c0) = 0`` on the QR-reduced features ``Rf``. In
+    policy evaluation the ``P`` columns are constant (``δxx`` enters only through ``<δxx, P>``),
+    and in cost extraction so are the ``S`` columns (with their utility rows). Both constant blocks
+    are factored once (``Q1 R1``); an episode then solves only for the few unknowns that change
+    (``K⁺``, or ``G, H``; ``R`` and ``H``) on the projection onto their orthogonal complement, and
+    gets ``P`` (or ``S``) by one triangular back-substitution. Every solve reuses the same two
+    factorisations, so an episode costs ``O(d² · (nm + m²))`` flops (``d`` the feature size).
+    """
+
+    def __init__(self, Rf, U, u, Ke, weight, inner_iterations, inner_tol, discrete=False):
         self.Rf = Rf
         self.U = weight * U
         self.u = weight * u
         self.Ke = Ke
+        self.discrete = bool(discrete)
         self.m, self.n = Ke.shape
-        self.p = vech_size(self.n)
+        n, m = self.n, self.m
+        self.p = p = vech_size(n)
+        self.pm = vech_size(m)
         self.inner_iterations = inner_iterations
         self.inner_tol = inner_tol
         self.pi_solves = 0
         self.inner_capped = 0
+        self.Rx = Rf[:, p:]  # acts on the coefficients of Ixx, Ixu (, Iuu)
+        # policy evaluation: the P block [I; 0] of C is constant
+        self.Qp, self.Rp = np.linalg.qr(Rf[:, :p])
+        # cost extraction: the S block (window and utility rows) is constant
+        self.rows_w = Rf.shape[0]
+        self.Qs, self.Rs = np.linalg.qr(np.vstack([Rf[:, p:2 * p], self.U[:, :p]]))
+        self.Em, self.En = sym_basis(m), sym_basis(n)
+        self.Eg = gain_basis(m, n)
+        # discrete PI: the columns of G and H depend on K only (not on the cost)
+
+    # -- helpers ------------------------------------------------------------------------------------
+    def _coef(self, A2=None, A3=None, A4=None):
+        """Feature coefficients without the δxx block (batched over leading axes)."""
+        return functional(self.n, self.m, None, A2, A3, A4, self.discrete)[..., self.p:]
+
+    @staticmethod
+    def _project(Q, M):
+        """``(I - Q Q') M``: the part of ``M`` the constant block cannot fit."""
+        return M - Q @ (Q.T @ M)
+
+    # -- 1. policy iteration (eq. 11-12; discrete: the Q-function PI of docs/design.md §3.6) -------
+    def _pe_columns(self, K, R):
+        """Reduced columns ``Rf C_v`` (rows, k) of the non-P unknowns of policy evaluation at ``K``."""
+        if self.discrete:
+            cols = [self._coef(*bellman_coefficients(K, G=self.Eg)[1:]),
+                    self._coef(*bellman_coefficients(K, H=self.Em)[1:])]
+            return self.Rx @ np.vstack(cols).T
+        return self.Rx @ self._coef(*bellman_coefficients(K, G=R @ self.Eg)[1:]).T
+
+    def evaluate(self, K, S, R):
+        """Off-policy policy evaluation at gain ``K`` for ``(S, R)``: ``(P, K⁺, W, w, k)``."""
+        W = self._pe_columns(K, R)
+        w = -(self.Rx @ self._coef(*bellman_coefficients(K, S=S, R=R)[1:]))
+        k = np.linalg.lstsq(self._project(self.Qp, W), self._project(self.Qp, w), rcond=None)[0]
+        P = unvech(_solve_tri(self.Rp, self.Qp.T @ (w - W @ k)), self.n)
+        return P, self._next_gain(k, K, R), W, w, k
+
+    def _next_gain(self, k, K, R):
+        n, m = self.n, self.m
+        if not self.discrete:
+            return k.reshape(m, n)
+        G, H = k[:m * n].reshape(m, n), unvech(k[m * n:], m)
+        return np.linalg.solve(R + H, G + H @ K)
 
     def policy_iteration(self, S, R, K0):
-        """Off-policy PI (eq. 11–12) for ``(S, R)`` from gain ``K0``: ``(P, K, converged)``."""
+        """Off-policy PI for ``(S, R)`` from gain ``K0``: ``(P, K, converged, H_uu)`` (``H_uu = R + B'PB``
+        in discrete time, else None).
+
+        Stops at ``inner_tol``, or at the data's accuracy floor: once the gain change is below
+        1e-8 relative and has stopped shrinking for three iterations (noisy data: the fixed point
+        of the data's PI map is reached to what the windows resolve, not to rounding).
+        """
         K = K0
-        n, m, p = self.n, self.m, self.p
-        P = None
+        P = Huu = None
+        converged = False
+        history = []
         for _ in range(self.inner_iterations):
-            C, c0 = policy_evaluation_system(K, R, S)
-            theta = np.linalg.lstsq(self.Rf @ C, self.Rf @ c0, rcond=None)[0]
-            P = unvech(theta[:p], n)
-            K_next = theta[p:].reshape(m, n)
+            P, K_next, _, _, k = self.evaluate(K, S, R)
+            if self.discrete:
+                Huu = R + unvech(k[self.m * self.n:], self.m)
             if not (np.isfinite(K_next).all() and np.isfinite(P).all()):
                 raise _Diverged("policy iteration produced non-finite values")
-            delta = np.linalg.norm(K_next - K)
+            delta = np.linalg.norm(K_next - K) / max(1.0, np.linalg.norm(K_next))
             K = K_next
-            if delta <= self.inner_tol * max(1.0, np.linalg.norm(K)):
+            history.append(delta)
+            if delta <= self.inner_tol or (delta < 1e-8 and len(history) > 3 and delta >= min(history[-4:-1])):
                 converged = True
                 break
-        else:
-            converged = False
         self.pi_solves += 1
-        return P, K, converged
+        return P, K, converged, Huu
 
-    def gradient_kernel(self, P, K, alpha):
-        """Kernel gradient step (eq. 15–16): ``(𝒫, 𝒦)``."""
+    # -- 2. kernel gradient step (eq. 13-16) --------------------------------------------------------
+    def gradient_kernel(self, P, K, alpha, Huu=None):
+        """Kernel gradient step on ``E = tr(e'e)``, ``e = K - K̂``: ``(𝒫, 𝒦)``.
+
+        Continuous (eq. 15-16): ``𝒫 = P - α (P⁻¹K'e + e'KP⁻¹)``, ``𝒦 = K P⁻¹ 𝒫``. Discrete: the
+        gain is ``H_uu⁻¹ H_ux`` of the Q-kernel (``H_uu = R + B'PB`` kept); the step acts on
+        ``H_ux`` along the gradient ``H_uu⁻¹ e`` of ``½E``: ``𝒦 = K - α H_uu⁻² e``, ``𝒫 = P``.
+        """
         e = K - self.Ke
+        if self.discrete:
+            return P, K - alpha * np.linalg.solve(Huu, np.linalg.solve(Huu, e))
         PinvKt = np.linalg.solve(P, K.T)  # P⁻¹ K'  (n, m)
         G = PinvKt @ e
         Pc = sym(P - alpha * (G + G.T))
-        Kc = PinvKt.T @ Pc
-        return Pc, Kc
+        return Pc, PinvKt.T @ Pc
 
-    def extract(self, Pc, Kc):
-        """Constrained batch LS (eq. 19–21) for ``(S, R)`` given the kernel ``(𝒫, 𝒦)``."""
-        C, c0 = cost_extraction_system(Kc, Pc)
-        M = np.vstack([self.Rf @ C, self.U])
-        y = np.concatenate([self.Rf @ c0, self.u])
-        theta = np.linalg.lstsq(M, y, rcond=None)[0]
-        return unvech(theta[:self.p], self.n), unvech(theta[self.p:], self.m)
 
-    def episode_map(self, P, K, alpha):
+    # -- 3. constrained batch least squares (eq. 17-21) ---------------------------------------------
+    def _ext_columns(self, Kc):
+        """Reduced columns of the ``R`` (and ``H``) unknowns of cost extraction at ``𝒦``: (rows_w + rows_u, k)."""
+        cols = [self._coef(*bellman_coefficients(Kc, R=self.Em, G=self.Em @ Kc)[1:])]
+        if self.discrete:
+            cols.append(self._coef(*bellman_coefficients(Kc, H=self.Em)[1:]))
+        Aw = self.Rx @ np.vstack(cols).T
+        Au = np.zeros((self.U.shape[0], Aw.shape[1]))
+        Au[:, :self.pm] = self.U[:, self.p:]
+        return np.vstack([Aw, Au])
+
+    def _ext_rhs(self, Pc):
+        return np.concatenate([-(self.Rf[:, :self.p] @ vech(Pc)), self.u])
+
+    def extract(self, Pc, Kc, full=False):
+        """Constrained batch LS for ``(S, R)`` given the kernel ``(𝒫, 𝒦)`` (``full``: also ``(A, b, v, s)``)."""
+        A = self._ext_columns(Kc)
+        b = self._ext_rhs(Pc)
+        v = np.linalg.lstsq(self._project(self.Qs, A), self._project(self.Qs, b), rcond=None)[0]
+        s = _solve_tri(self.Rs, self.Qs.T @ (b - A @ v))
+        S, R = unvech(s, self.n), unvech(v[:self.pm], self.m)
+        return (S, R, A, b, v) if full else (S, R)
+
+    def episode_map(self, P, K, alpha, Huu=None):
         """Kernel step and batch LS from a PI result: the next ``(vech S, vech R)``."""
-        Pc, Kc = self.gradient_kernel(P, K, alpha)
+        Pc, Kc = self.gradient_kernel(P, K, alpha, Huu)
         return _pack(*self.extract(Pc, Kc))
 
-    def map_jacobian(self, S, R, P, K, alpha):
+    # -- the derivative of the episode map (robust mode) --------------------------------------------
+    def jacobian(self, S, R, P, K, Huu, alpha):
+        """Jacobian ``J = dθ'/dθ`` of the episode map ``θ = (vech S, vech R) ↦ θ'`` at a converged PI.
+
+        Analytic and batched over all ``dim θ`` directions, on the two factorisations of the
+        episode (no PI at another cost): the derivative of the policy-evaluation least squares
+        at the converged gain (the dependence through that gain vanishes at a Newton–Kleinman
+        fixed point), of the kernel step (eq. 15-16) and of the batch least squares (eq. 19-21,
+        with the residual term of a least-squares derivative). Returns ``(J, θ')``.
+        """
+        n, m, p, pm = self.n, self.m, self.p, self.pm
+        D = p + pm
+        Eth_S = np.concatenate([self.En, np.zeros((pm, n, n))])  # dS of each direction (D, n, n)
+        Eth_R = np.concatenate([np.zeros((p, m, m)), self.Em])   # dR (D, m, m)
+        # 1. policy evaluation at the converged K: W z_v ≈ w, the P part by back-substitution
+        _, _, W, w, k = self.evaluate(K, S, R)
+        Wt = self._project(self.Qp, W)
+        r_t = self._project(self.Qp, w) - Wt @ k
+        dw = -(self.Rx @ self._coef(*bellman_coefficients(K, S=Eth_S, R=Eth_R)[1:]).T)  # (rows, D)
+        if self.discrete:
+            dWk = np.zeros_like(dw)
+            dWr = None
+        else:  # W is linear in R: W(dR) k and W(dR)' r̃
+            GR = np.einsum("jab,cbi->jcai", self.Em, self.Eg)  # G = E_j E_c for each R basis matrix E_j
+            WR = np.einsum("rf,jcf->jrc", self.Rx, self._coef(*bellman_coefficients(K, G=GR)[1:]))
+            dWk = np.zeros_like(dw)
+            dWk[:, p:] = np.einsum("jrc,c->rj", WR, k)
+            dWr = np.zeros((W.shape[1], D))
+            dWr[:, p:] = np.einsum("jrc,r->cj", WR - np.einsum("rq,jqc->jrc", self.Qp,
+                                                                np.einsum("rq,jrc->jqc", self.Qp, WR)), r_t)
+        Qw, Rw = np.linalg.qr(Wt)
+        rhs = self._project(self.Qp, dw - dWk)
+        dk = _solve_tri(Rw, Qw.T @ rhs)
+        if dWr is not None:  # the residual term of a least-squares derivative
+            dk += _solve_tri(Rw, _solve_tri(Rw, dWr, trans="T"))
+        dP = unvech(_solve_tri(self.Rp, self.Qp.T @ (dw - dWk - W @ dk)).T, n)  # (D, n, n)
+        if self.discrete:
+            dG = dk[:m * n].T.reshape(D, m, n)
+            dH = unvech(dk[m * n:].T, m)
+            Kp = self._next_gain(k, K, R)
+            dHuu = Eth_R + dH
+            dK = np.linalg.solve(Huu, dG + dH @ K - dHuu @ Kp)
+        else:
+            dK = dk.T.reshape(D, m, n)
+        # 2. kernel step
+        e = K - self.Ke
+        if self.discrete:
+            Y = np.linalg.solve(Huu, e)
+            Z = np.linalg.solve(Huu, Y)
+            dY = np.linalg.solve(Huu, dK - dHuu @ Y)
+            dZ = np.linalg.solve(Huu, dY - dHuu @ Z)
+            Pc, Kc = P, K - alpha * Z
+            dPc, dKc = dP, dK - alpha * dZ
+        else:
+            X = np.linalg.solve(P, K.T)
+            Gm = X @ e
+            Pc = sym(P - alpha * (Gm + Gm.T))
+            Kc = X.T @ Pc
+            dX = np.linalg.solve(P, _tr(dK) - dP @ X)
+            dGm = dX @ e + X @ dK
+            dPc = dP - alpha * (dGm + _tr(dGm))
+            dKc = _tr(dX) @ Pc + X.T @ dPc
+        # 3. batch least squares: v from the projected system, s by back-substitution
+        S1, R1, A, b, v = self.extract(Pc, Kc, full=True)
+        At = self._project(self.Qs, A)
+        r_e = self._project(self.Qs, b) - At @ v
+        dA2 = -(np.einsum("dai,jab,bk->djik", dKc, self.Em, Kc) + np.einsum("ai,jab,dbk->djik", Kc, self.Em, dKc))
+        dA3 = -2.0 * np.einsum("dai,jab->djib", dKc, self.Em)
+        dC = self._coef(dA2, dA3, np.zeros((D, pm, m, m)) if self.discrete else None)  # (D, pm, f)
+        dAw = np.einsum("rf,djf->djr", self.Rx, dC)  # (D, pm, rows_w)
+        if self.discrete:  # the H columns have the same derivative as the R columns
+            dAw = np.concatenate([dAw, dAw], axis=1)
+        dA = np.zeros((D, A.shape[0], A.shape[1]))
+        dA[:, :self.rows_w, :] = np.swapaxes(dAw, 1, 2)
+        db = np.zeros((A.shape[0], D))
+        db[:self.rows_w] = -(self.Rf[:, :p] @ vech(dPc).T)
+        dAv = np.einsum("drc,c->rd", dA, v)
+        dAt = dA - np.einsum("rq,dqc->drc", self.Qs, np.einsum("rq,drc->dqc", self.Qs, dA))
+        Qa, Ra = np.linalg.qr(At)
+        dv = _solve_tri(Ra, Qa.T @ self._project(self.Qs, db - dAv))
+        dv += _solve_tri(Ra, _solve_tri(Ra, np.einsum("drc,r->cd", dAt, r_e), trans="T"))
+        ds = _solve_tri(self.Rs, self.Qs.T @ (db - dAv - A @ dv))
+        J = np.vstack([ds, dv[:pm]])
+        return J, _pack(S1, R1)
+
+    def map_jacobian(self, S, R, P, K, Huu, alpha):
         """Jacobian of the episode map ``θ = (vech S, vech R) ↦ θ'`` at a converged PI ``(P, K)``.
 
         No policy evaluation at a new cost is made. The derivative of the PI result ``(P, K)``
@@ -283,6 +469,279 @@ def _identifiability(Rf, Ru, Ke, q):
     return report.as_dict()
 
 
+#: Robust mode: the gain error of a fixed point must be within this multiple of the gain's noise
+#: spread (the change of K̂ when the data are re-noised at their estimated level, ioc.statistics) ...
+GAIN_TOL_FACTOR = 10.0
+#: ... and never below this (noise-free data: the window quadrature moves the implied gain by ~1e-7).
+GAIN_TOL_FLOOR = 1e-5
+#: Robust mode: Newton iterations per start, and the shortest line-search step before a start stalls.
+NEWTON_ITERATIONS = 60
+LINE_SEARCH_MIN = 1.0 / 64
+#: Robust mode: weight of the gain-error term of the merit, and the memory of the non-monotone line search.
+MERIT_GAIN_WEIGHT = 1.0
+MERIT_MEMORY = 1
+#: Robust mode: episodes a start may use before the next start is tried (the last start gets the rest).
+START_EPISODES = 60
+#: Robust mode: a stalled search this close to a fixed point (relative residual) is at a spurious one.
+NEAR_FIXED_POINT = 1e-3
+#: Robust mode: relative fixed-point residual at which a residual that stopped shrinking is the data's floor.
+RESIDUAL_FLOOR = 1e-7
+#: Robust mode: α of the continuation start (solved first, its fixed point then continued to α = 0.5).
+CONTINUATION_ALPHA = 0.05
+
+
+def gain_tolerance(problem) -> float:
+    """Relative gain-error tolerance of a fixed point: ``max(1e-5, 10 · spread)``.
+
+    ``spread = ||K̂' - K̂|| / ||K̂||`` with ``K̂'`` the gain regression (eq. 7) on the rows re-noised
+    at the data's estimated noise level (:attr:`ioc.statistics.Statistics.gain_noise`): the change
+    one more noise realisation makes, so a gain error ten times larger is not explained by noise.
+    """
+    from ..gain import gain_from_factor
+
+    st = problem.statistics()
+    Ke = np.asarray(problem.gain(), float)
+    try:
+        Kn = gain_from_factor(st.gain_noise, problem.n, st.samples, "ls")
+        spread = gain_error(Kn, Ke)
+    except Exception:  # noqa: BLE001 - a degenerate re-noised factor: fall back to the floor
+        spread = 0.0
+    return float(max(GAIN_TOL_FLOOR, GAIN_TOL_FACTOR * spread)), float(spread)
+
+
+def _batch_ls_start(Rf, Ru, Ke):
+    """A data-derived start: ``(S, R)`` of the batch LS at the fixed point ``K = K̂`` (eq. 19-21 with
+    ``P`` unknown, i.e. the utility-consistent member of the family the windows allow), projected
+    onto ``S ⪰ 0``, ``R ≻ 0``."""
+    from ..equations import fixed_point_utility_system
+
+    M, b, _, _ = fixed_point_utility_system(Rf, Ru, Ke, 1.0)
+    theta = np.linalg.lstsq(M, b, rcond=None)[0]
+    m, n = Ke.shape
+    p, pm = vech_size(n), vech_size(m)
+    return _project(unvech(theta[p:2 * p], n), unvech(theta[2 * p:2 * p + pm], m))
+
+
+class _Robust:
+    """Globalised Newton on the fixed point of the episode map, over several starts.
+
+    ``F(θ) = g_α(θ) - θ`` with ``g_α`` one episode (PI at ``θ``, kernel step, batch LS). The step
+    solves ``(J - I) d = -F`` with the analytic Jacobian; a backtracking line search (Armijo) on
+    the merit ``Φ = (|F| / |θ|)² + max(E - tol_K, 0)²`` (``E`` the relative gain error of eq. 14
+    of the PI gain at the trial) accepts it, falling back to the plain episode step ``d = F`` when
+    no Newton step length decreases Φ. Every trial point is one episode.
+    """
+
+    def __init__(self, prob, project, tol, tol_K, budget, hist, progress):
+        self.prob, self.project, self.tol, self.tol_K = prob, project, tol, tol_K
+        self.budget, self.hist, self.progress = budget, hist, progress
+        self.episodes = 0
+        self.counts = {"newton": 0, "plain": 0, "rejected": 0}
+        n, m = prob.n, prob.m
+        self.n, self.m, self.p = n, m, prob.p
+
+    def gain_err(self, K):
+        return gain_error(K, self.prob.Ke)
+
+    def at(self, theta, K0):
+        """PI at the cost ``θ`` from ``K0``: the state ``(S, R, P, K, H_uu)``, or raise :class:`_Diverged`."""
+        S, R = unvech(theta[:self.p], self.n), unvech(theta[self.p:], self.m)
+        if self.project:
+            S, R = _project(S, R)
+        if not np.isfinite(R).all() or np.linalg.eigvalsh(R).min() <= 0:
+            raise _Diverged("R is not positive definite")
+        P, K, ok, H = self.prob.policy_iteration(S, R, K0)
+        if not ok:
+            raise _Diverged("policy iteration did not converge")
+        # P ≻ 0 is not required of an iterate: on noisy windows the data's P can be indefinite on the
+        # way; the answer is certified by its gain error instead.
+        if not (np.isfinite(P).all() and np.isfinite(K).all()):
+            raise _Diverged("non-finite values")
+        return S, R, P, K, H
+
+    def merit(self, F, theta, K):
+        return float((np.linalg.norm(F) / max(np.linalg.norm(theta), 1e-300)) ** 2
+                     + MERIT_GAIN_WEIGHT * max(self.gain_err(K) - self.tol_K, 0.0) ** 2)
+
+    def record(self, state, step, alpha, damping, kind, accepted, start):
+        S, R, P, K = state[:4]
+        for key, val in (("S", S), ("R", R), ("P", P), ("K", K), ("gain_error", self.gain_err(K)), ("step", step),
+                         ("alpha", alpha), ("damping", damping), ("kind", kind), ("accepted", accepted),
+                         ("start", start)):
+            self.hist[key].append(val)
+        self.progress(len(self.hist["S"]), self.budget, f"{start}: {kind} {'accepted' if accepted else 'rejected'}")
+
+    def newton(self, theta, alpha, label, K0):
+        """Newton from ``θ``: ``(outcome, state, residual)``, outcome ``"converged"``, ``"spurious"`` or a reason."""
+        prob = self.prob
+        if self.episodes >= self.budget:
+            return "episode budget exhausted", None, np.nan
+        self.episodes += 1
+        try:
+            state = self.at(theta, K0)
+        except _Diverged as exc:  # still an episode: a history entry of NaNs
+            nan = np.full_like
+            self.record((nan(self.prob.En[0], np.nan), nan(self.prob.Em[0], np.nan), nan(self.prob.En[0], np.nan),
+                         nan(self.prob.Ke, np.nan)), np.nan, alpha, 1.0, "start", False, label)
+            return f"policy iteration at the start failed ({exc})", None, np.nan
+        theta = _pack(*state[:2])
+        J, g = prob.jacobian(*state, alpha)
+        F = g - theta
+        phi = self.merit(F, theta, state[3])
+        res = np.linalg.norm(F) / np.linalg.norm(theta)
+        self.record(state, np.nan, alpha, 1.0, "start", True, label)
+        prev = np.inf
+        recent = [phi]  # non-monotone line search: compared with the largest of the last few merits
+        for _ in range(NEWTON_ITERATIONS):
+            if res <= self.tol or (res <= RESIDUAL_FLOOR and res >= 0.5 * prev):
+                ok = self.gain_err(state[3]) <= self.tol_K
+                return ("converged" if ok else "spurious"), state, res
+            try:
+                d = np.linalg.solve(J - np.eye(J.shape[0]), -F)
+            except np.linalg.LinAlgError:
+                d = np.linalg.lstsq(J - np.eye(J.shape[0]), -F, rcond=None)[0]
+            moved = False
+            for kind, direction in (("newton", d), ("plain", F)):
+                t = 1.0
+                while t >= LINE_SEARCH_MIN:
+                    if self.episodes >= self.budget:
+                        return "episode budget exhausted", state, res
+                    self.episodes += 1
+                    cand = theta + t * direction
+                    try:
+                        new = self.at(cand, state[3])
+                        gn = prob.episode_map(new[2], new[3], alpha, new[4])
+                        thn = _pack(*new[:2])
+                        Fn = gn - thn
+                        phin = self.merit(Fn, thn, new[3])
+                    except (_Diverged, np.linalg.LinAlgError):
+                        phin = np.inf
+                    if np.isfinite(phin) and phin <= (1.0 - 1e-4 * t) * max(recent[-MERIT_MEMORY:]):
+                        step = np.linalg.norm(thn - theta) / np.linalg.norm(thn)
+                        self.counts[kind] += 1
+                        self.record(new, step, alpha, t, kind, True, label)
+                        prev, state, theta, F, phi = res, new, thn, Fn, phin
+                        recent.append(phi)
+                        J = prob.jacobian(*state, alpha)[0]
+                        res = np.linalg.norm(F) / np.linalg.norm(theta)
+                        moved = True
+                        break
+                    self.counts["rejected"] += 1
+                    self.record(state, np.nan, alpha, t, kind, False, label)
+                    t *= 0.5
+                if moved:
+                    break
+            if not moved:
+                E = self.gain_err(state[3])
+                if E > self.tol_K and res <= NEAR_FIXED_POINT:
+                    return "spurious", state, res  # at (or next to) a fixed point whose PI gain is not K̂
+                return f"stalled: no step decreases the merit (fixed-point residual {res:.1e})", state, res
+        return f"no convergence in {NEWTON_ITERATIONS} Newton iterations (residual {res:.1e})", state, res
+
+
+def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
+    """Robust mode (the default): the episode map's fixed point by :class:`_Robust` from several starts.
+
+    Starts, in order: the paper's ``(S0, R0)`` at α = 0.5; the batch LS at ``K = K̂``
+    (:func:`_batch_ls_start`); continuation in α (``(S0, R0)`` at α = 0.05, then α = 0.5 from
+    that fixed point). The first fixed point whose PI gain is within the gain tolerance
+    (:func:`gain_tolerance`) of ``K̂`` is returned; a fixed point outside it is spurious and the
+    search goes on. Raises :class:`~ioc.errors.SolverError` (exit 4) when no start succeeds.
+    """
+    tol_K, spread = gain_tolerance(problem)
+    hist = {k: [] for k in ("S", "R", "P", "K", "gain_error", "step", "alpha", "damping", "kind", "accepted",
+                            "start")}
+    budget = int(opts["episodes"])
+    rb = _Robust(prob, bool(opts["project"]), tol_, tol_K, budget, hist, problem.progress)
+    Ke = prob.Ke
+    st = problem.statistics()
+    t_loop = time.perf_counter()
+    tried, found = [], None
+    paper = _pack(S0, R0)
+
+    def run(label, theta, alpha, K0=Ke):
+        out, state, res = rb.newton(theta, alpha, label, K0)
+        E = rb.gain_err(state[3]) if state is not None else None
+        tried.append({"start": label, "alpha": alpha, "outcome": out, "residual": float(res),
+                      "gain_error": E, "episodes": rb.episodes})
+        return out, state
+
+    out, state = run("paper", paper, AUTO_NEWTON_ALPHA)
+    if out == "converged":
+        found = state
+    if found is None and rb.episodes < budget:
+        try:
+            S1, R1 = _batch_ls_start(prob.Rf, st.utility.total, Ke)
+        except np.linalg.LinAlgError:
+            tried.append({"start": "batch-ls", "outcome": "batch least squares failed", "episodes": rb.episodes})
+        else:
+            out, state = run("batch-ls", _pack(S1, R1), AUTO_NEWTON_ALPHA)
+            if out == "converged":
+                found = state
+    if found is None and rb.episodes < budget:
+        out, state = run("continuation", paper, CONTINUATION_ALPHA)
+        if out == "converged":
+            found = state
+        elif out == "spurious" and state is not None:
+            out, state = run("continuation", _pack(*state[:2]), AUTO_NEWTON_ALPHA, state[3])
+            if out == "converged":
+                found = state
+    loop_seconds = time.perf_counter() - t_loop
+    if found is None:
+        lines = []
+        for t in tried:
+            E = t.get("gain_error")
+            what = t["outcome"]
+            if what == "spurious":
+                what = f"a spurious fixed point (gain error {E:.2e} > tolerance {tol_K:.1e})"
+            lines.append(f"{t['start']} start (alpha {t.get('alpha', '-')}): {what}")
+        rel = st.noise.relative(problem.dataset)
+        pi_failed = any("policy iteration" in t["outcome"] or "stalled" in t["outcome"] for t in tried) or \
+            (rel["x"] > 1e-6 or rel["u"] > 1e-6)
+        hint = (f"the data (estimated noise {100 * rel['x']:.2g} % on the states, {100 * rel['u']:.2g} % on the "
+                "inputs) are too noisy, or the probing too weak, for the model-free policy iteration: its gain is "
+                "regressed on the probed windows, whose noise biases it by more than the tolerance, so no cost "
+                "reproduces the expert gain; record longer or more strongly excited trajectories, or use the "
+                "oneshot method, which takes the expert gain from the gain regression" if pi_failed else
+                "the data admit no cost whose policy-iteration gain matches the expert's estimated gain within the "
+                "noise: try the oneshot method")
+        raise SolverError(f"{NAME}: no start reached a fixed point that reproduces the expert gain; tried "
+                          + "; ".join(lines) + f" ({rb.episodes} episodes); " + hint, status="not-converged")
+    S_, R_, P_, K_ = found[:4]
+    history = {k: np.array(v) if k != "start" else list(v) for k, v in hist.items()}
+    steps = history["step"][np.isfinite(history["step"])]
+    diagnostics = dict(base_diag)
+    diagnostics.update({
+        "mode": "robust", "alpha": "auto", "episodes": rb.episodes, "episodes_run": rb.episodes,
+        "stop_reason": "tolerance", "final_step": float(steps[-1]) if steps.size else float("nan"),
+        "fixed_point_residual": tried[-1]["residual"], "tol": tol_, "gain_error": rb.gain_err(K_),
+        "gain_tolerance": tol_K, "gain_noise_spread": spread, "starts": tried, "start": tried[-1]["start"],
+        "newton_episodes": rb.counts["newton"], "plain_episodes": rb.counts["plain"],
+        "rejected_episodes": rb.counts["rejected"], "policy_iteration_solves": prob.pi_solves,
+        "S0": S0, "R0": R0, "min_eig_S": float(np.linalg.eigvalsh(S_).min()),
+        "min_eig_R": float(np.linalg.eigvalsh(R_).min()),
+        "seconds_per_episode": loop_seconds / max(rb.episodes, 1),
+    })
+    if len(tried) > 1:
+        warnings_ = warnings_ + [f"{NAME}: the paper's start (S0, R0) did not reach a valid fixed point "
+                                 f"({tried[0]['outcome']}); the result comes from the {tried[-1]['start']} start"]
+    return S_, R_, P_, K_, history, diagnostics, warnings_
+
+
+def _lqr_check(system, S_, R_, Ke, diagnostics, warnings):
+    """``diagnostics["lqr_gain_error"]``: the LQR gain of the recovered cost against K̂ (with a model)."""
+    if system is None:
+        return
+    try:
+        from ..riccati import lqr
+
+        K_lqr, _ = lqr(system, S_, R_)
+        diagnostics["lqr_gain_error"] = gain_error(K_lqr, Ke)
+    except Exception as exc:  # an indefinite recovered S: report, do not fail the fit
+        diagnostics["lqr_gain_error"] = None
+        warnings.append(f"{NAME}: LQR re-solve of the recovered cost failed ({exc})")
+
+
 def _solve(problem) -> IOCResult:
     """Recover ``(S, R)`` with the paper's hippocampal learning algorithm (docs/design.md §3.1).
 
@@ -325,15 +784,27 @@ def _solve(problem) -> IOCResult:
     Ru = st.utility.total
     U, u = Ru[:, :-1], -Ru[:, -1]
     ident = _identifiability(Rf, Ru, Ke, q)
+    discrete = problem.dt is not None
     prob = _Episodes(Rf, U, u, Ke, float(opts["utility_weight"]), int(opts["inner_iterations"]),
-                    float(opts["inner_tol"]))
-    auto = isinstance(alpha, str)
-    a = DEFAULTS["alpha"] if auto else alpha
+                     float(opts["inner_tol"]), discrete)
+    base = {"persistent_excitation": pe.as_dict(), "identifiability": ident, "utility_samples": q,
+            "utility_weight": float(opts["utility_weight"]), "window": int(opts["window"]),
+            "gain_estimator": ke_source, "K_hat": Ke, "projected": bool(project)}
+    if alpha == "auto":  # robust mode (the default)
+        warnings = [w for w in (pe.warning(NAME),) if w]
+        S_, R_, P_, K_, history, diagnostics, warnings = _fit_robust(problem, prob, S, R, opts, tol_, warnings, base)
+        _lqr_check(system, S_, R_, Ke, diagnostics, warnings)
+        return IOCResult(NAME, S_, R_, P_, K_, converged=True, iterations=diagnostics["episodes"], warnings=warnings,
+                         diagnostics=diagnostics, history=history)
+    auto = isinstance(alpha, str)  # "modal": the previous adaptive step
+    a = AUTO_NEWTON_ALPHA if auto else alpha
+    if auto and discrete:
+        raise InputError(f"{NAME}: alpha={alpha!r} has no discrete-time version; use alpha='auto' or a number")
 
     def gain_err(K):
         return gain_error(K, Ke)
 
-    def validate(S_, R_, P_, K_):
+    def validate(S_, R_, P_, K_, H_=None):
         """Reason the iterate is invalid, or None."""
         for name, M in (("S", S_), ("R", R_), ("P", P_), ("K", K_)):
             if not np.isfinite(M).all():
@@ -358,7 +829,7 @@ def _solve(problem) -> IOCResult:
         why = check_R(R_)
         if why:
             raise _Diverged(why)
-        P_, K_, pi_ok = prob.policy_iteration(S_, R_, K0)
+        P_, K_, pi_ok, H_ = prob.policy_iteration(S_, R_, K0)
         if not pi_ok:
             if trial:
                 raise _Diverged("policy iteration did not converge")
@@ -366,11 +837,11 @@ def _solve(problem) -> IOCResult:
         why = validate(S_, R_, P_, K_)
         if why:
             raise _Diverged(why)
-        return S_, R_, P_, K_
+        return S_, R_, P_, K_, H_
 
     def plain_episode(state, step_alpha, trial=False):
-        S_, R_, P_, K_ = state
-        Pc, Kc = prob.gradient_kernel(P_, K_, step_alpha)
+        S_, R_, P_, K_, H_ = state
+        Pc, Kc = prob.gradient_kernel(P_, K_, step_alpha, H_)
         if not (np.isfinite(Pc).all() and np.isfinite(Kc).all()):
             raise _Diverged("the gradient step produced non-finite values")
         Sn, Rn = prob.extract(Pc, Kc)
@@ -432,7 +903,7 @@ def _solve(problem) -> IOCResult:
                 cand = theta + _modal_step(J, g - theta)
             else:
                 used_alpha, used_damping = a, lam
-                g_a = g if a == pending[2] else prob.episode_map(state[2], state[3], a)
+                g_a = g if a == pending[2] else prob.episode_map(state[2], state[3], a, state[4])
                 cand = theta + lam * (g_a - theta)
             try:
                 new = at_cost(unvech(cand[:p], n), unvech(cand[p:], m), state[3], trial=True)
@@ -465,7 +936,7 @@ def _solve(problem) -> IOCResult:
                     a = min(a * AUTO_ALPHA_UP, AUTO_NEWTON_ALPHA)
                     lam = min(2.0 * lam, 1.0)
         state = new
-        S_, R_, P_, K_ = state
+        S_, R_, P_, K_ = state[:4]
         step = (np.linalg.norm(S_ - S_prev) + np.linalg.norm(R_ - R_prev)) / max(
             np.linalg.norm(S_) + np.linalg.norm(R_), np.finfo(float).tiny) if accepted else np.nan
         for key, val in (("S", S_), ("R", R_), ("P", P_), ("K", K_), ("gain_error", gain_err(K_)),
@@ -518,7 +989,8 @@ def _solve(problem) -> IOCResult:
         "tol": tol_,
         "gain_error": float(history["gain_error"][-1]),
         "initial_gain_error": E0,
-        "alpha": "auto" if auto else float(alpha),
+        "mode": "modal" if auto else "paper",
+        "alpha": alpha if auto else float(alpha),
         "alpha_last": float(history["alpha"][-1]),
         "alpha_shrinks": counts["alpha_shrinks"],
         "step_shrinks": counts["step_shrinks"],
@@ -539,15 +1011,7 @@ def _solve(problem) -> IOCResult:
         "min_eig_S": float(np.linalg.eigvalsh(S_).min()),
         "min_eig_R": float(np.linalg.eigvalsh(R_).min()),
     }
-    if system is not None:
-        try:
-            from ..riccati import lqr
-
-            K_lqr, _ = lqr(system, S_, R_)
-            diagnostics["lqr_gain_error"] = gain_error(K_lqr, Ke)
-        except Exception as exc:  # an indefinite recovered S: report, do not fail the fit
-            diagnostics["lqr_gain_error"] = None
-            warnings.append(f"{NAME}: LQR re-solve of the recovered cost failed ({exc})")
+    _lqr_check(system, S_, R_, Ke, diagnostics, warnings)
     diagnostics["seconds_per_episode"] = loop_seconds / max(n_run, 1)
     return IOCResult(NAME, S_, R_, P_, K_, converged=converged, iterations=keep, warnings=warnings,
                      diagnostics=diagnostics, history=history)
@@ -555,8 +1019,10 @@ def _solve(problem) -> IOCResult:
 
 OPTIONS = (
     opt.S0.default_to(None), opt.R0,
-    opt.Option("alpha", DEFAULTS["alpha"], "step of the kernel gradient rule (eq. 15), or auto: safeguarded Newton on "
-               "the episode map's fixed point", opt.number_or("auto"), metavar="A|auto"),
+    opt.Option("alpha", DEFAULTS["alpha"], "auto (default): robust mode, a globalised Newton solve for the episode "
+               "map's fixed point from several starts, certified by the gain error; a number: the paper's fixed-step "
+               "iteration (eq. 15; 0.5 is the published one); modal: the previous adaptive step",
+               opt.number_or("auto", "modal"), metavar="A|auto|modal"),
     opt.Option("episodes", DEFAULTS["episodes"], "episode budget (hitting it gives converged: false)", opt.integer(1),
                metavar="N"),
     opt.TOL.default_to(DEFAULTS["tol"]),
@@ -574,7 +1040,7 @@ OPTIONS = (
 )
 
 METHOD = Method(NAME, "the paper's off-policy PI + kernel gradient step + constrained batch LS", model_based=False,
-                needs_probe=True, options=OPTIONS, solve=_solve)
+                needs_probe=True, options=OPTIONS, solve=_solve, discrete=True)
 
 
 def fit_hippocampal(data, system=None, **options) -> IOCResult:
