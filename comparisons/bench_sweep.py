@@ -4,7 +4,8 @@
                                       [--baseline DIR] [--dispatch one-by-one auto]
 
 Cases: ``f16-nondiagonal``, noise 0 and 0.001, seeds 0 and 1, methods oneshot, sdp, hippocampal and
-utility-ls (16 short cases, 0.1–1 s each once imported). Each configuration runs in a fresh
+utility-ls (16 short cases, 0.1–1 s each once imported); ``--size long``: noise 0, 0.001 and 0.01,
+seeds 0–3 (48 cases), long enough for workers to pay. Each configuration runs in a fresh
 subprocess, so that every one pays the imports a user's sweep pays:
 
 - ``serial``: the reference;
@@ -27,6 +28,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -40,8 +42,9 @@ t0 = time.perf_counter()
 from cases import noise_case
 from ioc.sweep import run_cases
 cfg = json.loads(sys.argv[2])
+noises, seeds = ((0.0, 0.001), 2) if sys.argv[3] == "quick" else ((0.0, 0.001, 0.01), 4)
 cases = [{"scenario": "f16-nondiagonal", "noise": nz, "seed": s, "method": m}
-         for nz in (0.0, 0.001) for s in (0, 1) for m in ("oneshot", "sdp", "hippocampal", "utility-ls")]
+         for nz in noises for s in range(seeds) for m in ("oneshot", "sdp", "hippocampal", "utility-ls")]
 import tempfile, pathlib
 path = pathlib.Path(tempfile.mkdtemp()) / "results.json"
 recs = run_cases(noise_case, cases, progress=False, results_path=path, **cfg)
@@ -53,12 +56,11 @@ print(json.dumps({"seconds": sec, "numbers": {r["id"]: [r.get(k) for k in keys] 
 """
 
 
-def run(cfg, pythonpath=None):
-    env = dict(os.environ)
-    if pythonpath:
-        env["PYTHONPATH"] = str(pythonpath)
-    out = subprocess.run([sys.executable, "-c", CHILD, str(HERE), json.dumps(cfg)], capture_output=True, text=True,
-                         env=env)
+def run(cfg, pythonpath=None, size="quick"):
+    # The package from PYTHONPATH only: the child runs in a temporary folder, not in the checkout.
+    env = dict(os.environ, PYTHONPATH=str(pythonpath or HERE.parent))
+    out = subprocess.run([sys.executable, "-c", CHILD, str(HERE), json.dumps(cfg), size], capture_output=True,
+                         text=True, env=env, cwd=tempfile.gettempdir())
     if out.returncode:
         raise RuntimeError(out.stderr[-2000:])
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -78,6 +80,8 @@ def main(argv=None):
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4])
     p.add_argument("--backends", nargs="+", default=["processes"], choices=("processes", "dask"))
     p.add_argument("--baseline", help="folder with an older ioc package to measure as 'baseline'")
+    p.add_argument("--size", choices=("quick", "long"), default="quick",
+                   help="quick: the 16 cases; long: 48 (noise 0, 0.001, 0.01; seeds 0-3)")
     p.add_argument("--dispatch", nargs="+", default=["one-by-one", "auto"], choices=("one-by-one", "auto"))
     args = p.parse_args(argv)
     configs = [("serial", "serial", None, {"backend": "serial"}, None)]
@@ -95,7 +99,7 @@ def main(argv=None):
     for rep in range(args.reps):
         order = range(len(configs)) if rep % 2 == 0 else reversed(range(len(configs)))
         for i in order:
-            res = run(configs[i][3], configs[i][4])
+            res = run(configs[i][3], configs[i][4], args.size)
             times[i].append(res["seconds"])
             results.setdefault(i, res)
             print(f"rep {rep} {configs[i][0]} {configs[i][1]} workers={configs[i][2]}: {res['seconds']:.2f} s "
@@ -109,7 +113,7 @@ def main(argv=None):
                      "speedup_vs_serial": t_serial / t, "same_numbers_as_serial": same(results[i]["numbers"],
                                                                                          ref["numbers"]),
                      "all_ok": all(s == "ok" for s in results[i]["status"]), "ran": results[i]["dispatch"]})
-    lines = ["# Sweep engine: the quick 16-case noise sweep", "",
+    lines = [f"# Sweep engine: the {'quick 16' if args.size == 'quick' else 'long 48'}-case noise sweep", "",
              f"{os.cpu_count()} cores; load average {os.getloadavg()[0]:.1f} at the end (other sessions share the "
              f"machine); median of {args.reps} runs, each in a fresh process (imports included).", "",
              "| backend | dispatch | workers | seconds | speed-up vs serial | same numbers as serial | all ok |"
@@ -122,8 +126,8 @@ def main(argv=None):
     md = "\n".join(lines) + "\n"
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "bench_sweep.json").write_text(json.dumps(rows, indent=2))
-    (out / "bench_sweep.md").write_text(md)
+    (out / f"bench_sweep_{args.size}.json").write_text(json.dumps(rows, indent=2))
+    (out / f"bench_sweep_{args.size}.md").write_text(md)
     print("\n" + md)
     return 0
 
