@@ -21,7 +21,21 @@ def sweep_parser(description: str, default_out: str) -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="skip cases already in OUT/results.json")
     p.add_argument("--quick", action="store_true", help="a small, fast version of the sweep")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--batch-size", type=_batch_size, default="auto",
+                   help="cases per worker task (default auto: about 1 s of work, >= 4 batches per worker)")
+    p.add_argument("--no-pilot", dest="pilot", action="store_false",
+                   help="send every case to the workers at once instead of timing two cases here first (saves "
+                        "this process's imports, seconds, on a sweep known to be long)")
     return p
+
+
+def _batch_size(text: str):
+    return text if text == "auto" else int(text)
+
+
+def sweep_options(args) -> dict:
+    """The dispatch options of :func:`sweep_parser` for :func:`ioc.sweep.run_cases`."""
+    return {"batch_size": args.batch_size, "pilot": args.pilot}
 
 
 def out_dir(path) -> Path:

@@ -14,7 +14,7 @@ from itertools import product
 
 import numpy as np
 from cases import noise_case
-from common import markdown_table, out_dir, quartiles, sweep_parser
+from common import markdown_table, out_dir, quartiles, sweep_options, sweep_parser
 
 from ioc.methods import method_names
 from ioc.sweep import case_id, load_results, run_cases
@@ -85,7 +85,8 @@ def main(argv=None):
     reused = sum(case_id(c) in previous for c in cases)
     records = run_cases(noise_case, cases, backend=args.backend, n_jobs=args.jobs, scheduler=args.scheduler,
                         results_path=out / "results.json", resume=args.resume,
-                        progress=False if args.quiet else None, meta={"scenario": args.scenario})
+                        progress=False if args.quiet else None, meta={"scenario": args.scenario},
+                        **sweep_options(args))
     print(f"computed {len(cases) - reused} cases, reused {reused} from {out / 'results.json'}")
     summary = summarise(records, methods, noises)
     plot(summary, out / "noise_sweep.png")

@@ -12,7 +12,7 @@ import sys
 
 import numpy as np
 from cases import scaling_case
-from common import fit_slope, markdown_table, out_dir, sweep_parser
+from common import fit_slope, markdown_table, out_dir, sweep_options, sweep_parser
 
 from ioc.sweep import run_cases
 
@@ -78,7 +78,7 @@ def main(argv=None):
     # One case at a time per core: timings of concurrent cases would disturb each other.
     records = run_cases(scaling_case, build_cases(methods, n_grid, sample_grid), backend=args.backend,
                         n_jobs=args.jobs or 1, scheduler=args.scheduler, results_path=out / "results.json",
-                        resume=args.resume, progress=False if args.quiet else None)
+                        resume=args.resume, progress=False if args.quiet else None, **sweep_options(args))
     slopes = plot(records, methods, out / "scaling.png")
     rows = [[r["case"]["method"], r.get("n", r["case"]["n"]), r.get("samples", "-"),
              f"{r['seconds']:.3f}" if r.get("status") == "ok" else r.get("status"),

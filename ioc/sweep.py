@@ -39,10 +39,12 @@ BACKENDS = ("serial", "processes", "dask")
 #: Least start-up of a local worker process (spawn + ``import ioc``), seconds, measured on the
 #: 2-core development machine (0.8–1.5 s idle); the pilot's import estimate is used when larger.
 WORKER_STARTUP_FLOOR = 1.0
-#: Target seconds of work per batch when the pilot measured a case's time (few enough dispatches,
-#: small enough that an interrupted sweep loses little and the workers stay balanced).
-BATCH_SECONDS = 5.0
-#: Batches per worker when the case time is unknown (no pilot).
+#: Target seconds of work per batch when the pilot measured a case's time: a dispatch costs
+#: milliseconds, so one second of work amortises it, and small batches keep the workers balanced
+#: when cases differ in cost (one batch per worker was slower than one case per task: 10.6–14.1 s
+#: against 7.1–8.5 s for 48 cases on 2 workers).
+BATCH_SECONDS = 1.0
+#: Least number of batches per worker (load balance; without a pilot, exactly this many).
 BATCHES_PER_WORKER = 4
 
 
@@ -111,8 +113,8 @@ def run_cases(fn, cases, *, backend: str = "processes", n_jobs: int | None = Non
         Progress bar on stderr (default: when stderr is a terminal).
     batch_size : int or "auto"
         Cases per task sent to a worker. ``"auto"``: about :data:`BATCH_SECONDS` of work by the
-        pilot's measure, at most an equal share per worker, and without a pilot
-        :data:`BATCHES_PER_WORKER` batches per worker.
+        pilot's measure, and at least :data:`BATCHES_PER_WORKER` batches per worker (exactly
+        that many without a pilot).
     pilot : bool
         Local backends: run the first cases here and finish serially when that is faster than
         starting workers (see the module docstring). ``False`` sends every case to the workers.
@@ -182,10 +184,10 @@ def _batch_size(batch_size, remaining: int, workers: int, case_seconds: float | 
     """Cases per task (see :func:`run_cases`)."""
     if batch_size != "auto":
         return int(batch_size)
-    share = math.ceil(remaining / workers)
+    balanced = max(1, math.ceil(remaining / (workers * BATCHES_PER_WORKER)))
     if case_seconds is None:
-        return max(1, math.ceil(remaining / (workers * BATCHES_PER_WORKER)))
-    return max(1, min(share, math.ceil(BATCH_SECONDS / max(case_seconds, 1e-3))))
+        return balanced
+    return max(1, min(balanced, math.ceil(BATCH_SECONDS / max(case_seconds, 1e-3))))
 
 
 def parallel_pays(remaining: int, workers: int, case_seconds: float, startup_seconds: float) -> bool:

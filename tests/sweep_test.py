@@ -82,8 +82,8 @@ def test_parallel_only_when_it_pays():
 def test_auto_batches():
     assert _batch_size(5, 100, 2, None) == 5
     assert _batch_size("auto", 100, 2, None) == 13              # 4 batches per worker
-    assert _batch_size("auto", 100, 2, 0.1) == 50               # 5 s of work, at most a worker's share
-    assert _batch_size("auto", 100, 2, 1.0) == 5
+    assert _batch_size("auto", 100, 2, 0.2) == 5                # 1 s of work
+    assert _batch_size("auto", 100, 2, 0.01) == 13              # but at least 4 batches per worker
     assert _batch_size("auto", 100, 2, 60.0) == 1
     with pytest.raises(ioc.InputError, match="batch_size"):
         run_cases(_counting_case, [{"x": 1}], backend="processes", batch_size=0)
