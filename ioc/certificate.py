@@ -417,9 +417,7 @@ def certify(problem, result, spec) -> Certificate:
         Ru = stats.utility.total
         rows, sc, c = _utility_rows(Ru, S, R)
         effects = []
-        for kind, st, _Kp, (Sp, Rp) in perturbed:
-            if kind != "noise":
-                continue
+        for _kind, st, _Kp, (Sp, Rp) in perturbed:  # the quadrature moves a window-based fit's cost too
             rp, _, _ = _utility_rows(st.utility.total, sym(Sp), sym(Rp))
             effects.append(_pad(rp, rows) - _pad(rows, rp))
         # rounding of the utility rows themselves: ξ to its last digits

@@ -44,6 +44,8 @@ class ComparisonRow:
     truth_scale: float | None = None
     #: ``‖S_std‖ / ‖S‖`` from the result's uncertainty (None when not estimated).
     S_spread: float | None = None
+    #: Registry name of the method (``method`` is the row's label, e.g. the paper's α = 0.5 row).
+    method_name: str = ""
 
     @property
     def certificate_cell(self) -> str:
@@ -154,6 +156,9 @@ class Comparison:
                 "rows": [r.as_dict() for r in self.rows]}
 
 
+#: The row of the paper's fixed-step rule (α = 0.5) beside the robust default.
+PAPER_ROW = "hippocampal (paper, α = 0.5)"
+
 #: Shown where a figure does not apply (not measured, or meaningless for this row).
 NOT_APPLICABLE = "—"
 
@@ -253,14 +258,22 @@ def compare(dataset: Dataset, methods=None, *, system=None, truth=None, options=
     _warm_up(names)
     K_expert = estimate_gain(dataset)
     rows = []
-    for i, name in enumerate(names):
+    runs = [(name, name, options.get(name, {})) for name in names]
+    if "hippocampal" in names and "alpha" not in options.get("hippocampal", {}):
+        # the paper's own rule beside the robust default (issue: the paper's method in its own regime)
+        at = names.index("hippocampal")
+        runs.insert(at, (PAPER_ROW, "hippocampal", {**options.get("hippocampal", {}), "alpha": 0.5}))
+    for i, (label, name, opts) in enumerate(runs):
         info = get_method(name)
         if info.model_based and system is None:
-            rows.append(ComparisonRow(name, "refused", "model-based: needs the system (A, B)", exit_code=2))
+            rows.append(ComparisonRow(label, "refused", "model-based: needs the system (A, B)", exit_code=2,
+                                      method_name=name))
         else:
-            rows.append(_run_one(info, dataset, system, truth, K_expert, options.get(name, {}), uncertainty, samples))
+            row = _run_one(info, dataset, system, truth, K_expert, opts, uncertainty, samples)
+            row.method, row.method_name = label, name
+            rows.append(row)
         if callback is not None:
-            callback(i + 1, len(names), name)
+            callback(i + 1, len(runs), label)
     return Comparison(rows, K_expert, truth, str(dataset.meta.get("scenario") or dataset.meta.get("source", "")))
 
 

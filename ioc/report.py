@@ -53,7 +53,7 @@ def write_report(comp, out: Path) -> list[Path]:
     for r in comp.rows:
         md.append(f"## {r.method}")
         md.append("")
-        md.append(get_method(r.method).summary + ".")
+        md.append(get_method(r.method_name or r.method).summary + ".")
         md.append("")
         md.append(_paragraph(r))
         md.append("")
@@ -133,7 +133,10 @@ def _figures(comp, out: Path) -> list[Path]:
         files.append(out / "errors_times.png")
         _savefig(fig, files[-1])
         plt.close(fig)
-    hip = next((r for r in ok if r.method == "hippocampal" and r.result.history), None)
+    from .compare import PAPER_ROW
+
+    hip = next((r for name in (PAPER_ROW, "hippocampal") for r in ok if r.method == name and r.result.history
+                and len(r.result.history.get("S", ())) > 1), None)
     if hip is not None:
         from . import plots
 
