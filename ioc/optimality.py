@@ -29,7 +29,7 @@ from .linalg import NullSpace, solve_with_nullspace, sym_basis, triu, vech_size
 
 __all__ = ["optimality_conditions", "optimality_map", "OptimalityResiduals", "optimality_residuals",
            "model_based_map", "solve_model_based", "model_based_nullity", "ModelBasedMap",
-           "solve_model_based_against_noise"]
+           "solve_model_based_against_noise", "eliminate_S"]
 
 
 def optimality_conditions(A, B, K, P, S, R, dt=None):
@@ -168,6 +168,24 @@ def model_based_map(system, K, utility=None, extra_rows=None) -> ModelBasedMap:
     return ModelBasedMap(np.vstack(blocks), np.concatenate(rhs), bal, groups)
 
 
+def eliminate_S(mbm: ModelBasedMap, n: int, m: int):
+    """``(T, keep)``: θ = T φ with ``φ = [vech P, vech R]`` solves (E2) for ``S``; ``keep`` the other rows.
+
+    (E2)'s ``S`` coefficient is the identity (up to the balancing's diagonal), so ``S`` follows
+    from ``P`` and ``R`` exactly and the remaining rows ``M[keep] @ T`` act on ``φ`` alone.
+    """
+    M = mbm.M
+    pn, pm = vech_size(n), vech_size(m)
+    E2 = M[m * n:m * n + pn]
+    e2s = np.diag(E2[:, pn:2 * pn])
+    T = np.zeros((2 * pn + pm, pn + pm))
+    T[:pn, :pn] = np.eye(pn)
+    T[pn:2 * pn, :pn] = -E2[:, :pn] / e2s[:, None]
+    T[pn:2 * pn, pn:] = -E2[:, 2 * pn:] / e2s[:, None]
+    T[2 * pn:, pn:] = np.eye(pm)
+    return T, np.r_[0:m * n, m * n + pn:M.shape[0]]
+
+
 def solve_model_based(mbm: ModelBasedMap, n: int, m: int, rtol: float, perturbations=None) -> NullSpace:
     """:func:`ioc.linalg.solve_with_nullspace` for a :func:`model_based_map` system, with ``S`` eliminated.
 
@@ -178,16 +196,8 @@ def solve_model_based(mbm: ModelBasedMap, n: int, m: int, rtol: float, perturbat
     :func:`ioc.linalg.solve_with_nullspace`), transformed the same way.
     """
     M, b = mbm.M, mbm.b
-    pn, pm = vech_size(n), vech_size(m)
-    r2 = slice(m * n, m * n + pn)
-    E2 = M[r2]
-    e2s = np.diag(E2[:, pn:2 * pn])
-    T = np.zeros((2 * pn + pm, pn + pm))
-    T[:pn, :pn] = np.eye(pn)
-    T[pn:2 * pn, :pn] = -E2[:, :pn] / e2s[:, None]
-    T[pn:2 * pn, pn:] = -E2[:, 2 * pn:] / e2s[:, None]
-    T[2 * pn:, pn:] = np.eye(pm)
-    keep = np.r_[0:m * n, m * n + pn:M.shape[0]]
+    pn = vech_size(n)
+    T, keep = eliminate_S(mbm, n, m)
     shifted = [slice(g.start - pn, g.stop - pn) for g in mbm.groups]
     dM = None if perturbations is None else [D[keep] @ T for D in perturbations]
     red = solve_with_nullspace(M[keep] @ T, b[keep], rtol=rtol, groups=shifted, perturbations=dM)

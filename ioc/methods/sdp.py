@@ -41,6 +41,7 @@ from ..identifiability import undetermined_from_gain
 from ..linalg import triu, vech, vech_size
 from ..model import matrix_option
 from ..optimality import (
+    eliminate_S,
     model_based_nullity,
     optimality_conditions,
     optimality_residuals,
@@ -197,15 +198,7 @@ def _polish(mbm, n: int, m: int, P, R):
     normalisations (rows scaled to unit norm). Returns the balanced ``θ_b``.
     """
     M, b = mbm.M, mbm.b
-    pn, pm = vech_size(n), vech_size(m)
-    E2 = M[m * n:m * n + pn]
-    e2s = np.diag(E2[:, pn:2 * pn])
-    T = np.zeros((2 * pn + pm, pn + pm))
-    T[:pn, :pn] = np.eye(pn)
-    T[pn:2 * pn, :pn] = -E2[:, :pn] / e2s[:, None]
-    T[pn:2 * pn, pn:] = -E2[:, 2 * pn:] / e2s[:, None]
-    T[2 * pn:, pn:] = np.eye(pm)
-    keep = np.r_[0:m * n, m * n + pn:M.shape[0]]
+    T, keep = eliminate_S(mbm, n, m)
     Mr, br = M[keep] @ T, b[keep]
     scale = np.linalg.norm(Mr, axis=1)
     scale[scale == 0] = 1.0
