@@ -351,7 +351,9 @@ def certify(problem, result, spec) -> Certificate:
         cond = float(sv[0] / max(sv[-1], np.finfo(float).tiny)) if sv.size else 1.0
     else:
         cond = float(np.linalg.cond(problem.system.A)) if problem.system is not None else 1.0
-    floor = 1e2 * _EPS * max(cond, 1.0) * np.sqrt(n * m) + accuracy
+    # (the Riccati re-solve and the least squares each lose up to ~1e3·eps times the conditioning:
+    # measured on the sweep, clean draws reached 2e-13 where 1e2·eps·cond gave 5e-14)
+    floor = 1e3 * _EPS * max(cond, 1.0) * np.sqrt(n * m) + accuracy
 
     # the perturbed statistics and the fit repeated on them
     perturbed = []

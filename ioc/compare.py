@@ -61,8 +61,8 @@ class ComparisonRow:
         return self.status == "ok" and bool(self.converged) and not (self.result and self.result.warnings)
 
     def as_dict(self) -> dict:
-        out = {k: getattr(self, k) for k in ("method", "status", "reason", "S_error", "R_error", "gain_error",
-                                             "gain_source", "converged", "iterations", "seconds",
+        out = {k: getattr(self, k) for k in ("method", "method_name", "status", "reason", "S_error", "R_error",
+                                             "gain_error", "gain_source", "converged", "iterations", "seconds",
                                              "truth_scale")}
         out["result"] = None if self.result is None else self.result.to_dict()
         out["certificate"] = self.certificate_cell

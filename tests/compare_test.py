@@ -7,9 +7,12 @@ import pytest
 from conftest import assert_one_error_line, run_cli
 
 import ioc
-from ioc.compare import compare
+from ioc.compare import PAPER_ROW, compare
 from ioc.io import write_csv
 from ioc.methods import method_names
+
+#: The rows of a full comparison: every method, the paper's α = 0.5 rule just before hippocampal.
+ROW_LABELS = [label for name in method_names() for label in ((PAPER_ROW, name) if name == "hippocampal" else (name,))]
 
 
 @pytest.fixture(scope="module")
@@ -34,12 +37,13 @@ def test_compare_writes_report_json_and_figures(f16_report, capsys):
 def test_compare_rows_are_within_each_methods_tolerance(f16_report):
     _, out = f16_report
     rows = {r["method"]: r for r in json.loads((out / "results.json").read_text())["rows"]}
-    assert set(rows) == set(method_names())
+    assert set(rows) == set(ROW_LABELS)
     for name, row in rows.items():
         assert row["status"] == "ok", (name, row["reason"])
         assert row["S_error"] <= 1e-6 and row["R_error"] <= 1e-6, (name, row["S_error"], row["R_error"])
         assert row["gain_error"] <= 1e-6, name
-        assert row["result"]["method"] == name
+        assert row["result"]["method"] == row["method_name"] == name.split(" (")[0]
+        assert row["result"]["certificate"]["passed"] and row["certificate"].startswith("passed")
 
 
 def test_refusals_are_rows_with_reasons():
@@ -47,7 +51,7 @@ def test_refusals_are_rows_with_reasons():
     pure = ioc.Dataset.of([sc.dataset()[0]])  # expert only: no probe, utility on expert samples only
     comp = compare(pure, system=sc.system, truth=sc.truth())
     rows = {r.method: r for r in comp.rows}
-    assert set(rows) == set(method_names())
+    assert set(rows) == set(ROW_LABELS)
     for name in ("oneshot", "hippocampal"):
         assert rows[name].status == "refused"
         assert "not persistently exciting" in rows[name].reason and "rank 6 of 9" in rows[name].reason
@@ -124,7 +128,7 @@ def test_compare_without_any_answer_writes_the_table_and_report(f16_files, tmp_p
     assert_one_error_line(err)
     assert "internal error" not in err and "no method gave an answer" in err
     rows = json.loads((tmp_path / "rep" / "results.json").read_text())["rows"]
-    assert [r["method"] for r in rows] == method_names()
+    assert [r["method"] for r in rows] == ROW_LABELS
     report = (tmp_path / "rep" / "report.md").read_text()
     for r in rows:
         assert r["status"] in ("refused", "failed") and r["reason"]

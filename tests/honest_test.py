@@ -1,0 +1,100 @@
+"""The confident-wrong patterns of the "Honest results" issue, each on data generated here.
+
+Every run must refuse, say ``converged=False`` / warn, or be right (the sweep in
+comparisons/silent_wrong.py does the same over many more draws).
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import ioc
+from ioc.linalg import relative_error
+from ioc.model import Dataset, Trajectory
+from ioc.scenarios import random_scenario
+from ioc.simulate import simulate_trajectory
+
+
+def _outcome(ds, method, cost, limit, system=None):
+    try:
+        r = ioc.fit(ds, method, system=system)
+    except ioc.IOCError:
+        return "refused"
+    if not r.converged or r.warnings:
+        return "flagged"
+    c = np.trace(cost.R) / np.trace(r.R)
+    err = max(relative_error(c * r.S, cost.S), relative_error(c * r.R, cost.R))
+    return "right" if err <= limit else f"silent wrong ({err:.2e})"
+
+
+def _no_utility(ds):
+    return Dataset([Trajectory(t.t, t.X, t.U, t.V, None, t.name) for t in ds], ds.system)
+
+
+@pytest.mark.parametrize("noise", [1e-4, 1e-3])
+def test_noise_does_not_make_an_open_family_look_identifiable(noise):
+    # gain-only data leave a 3-dimensional family on the F-16, whatever the noise lifts
+    sc = ioc.get_scenario("f16-nondiagonal")
+    ds = _no_utility(sc.dataset(noise=noise))
+    for method in ("sdp", "oneshot", "trajectory"):
+        with pytest.raises(ioc.NotIdentifiableError, match="family"):
+            ioc.fit(ds, method)
+
+
+def test_trajectory_checks_identifiability_with_utility_on_the_expert_only():
+    sc = dataclasses.replace(random_scenario(5, 1, 8, duration=8.0), utility="expert")
+    ds = sc.dataset(8)
+    for method in ("trajectory", "sdp", "oneshot"):
+        assert not _outcome(ds, method, sc.cost, 1e-3).startswith("silent"), method
+
+
+def test_irregular_sampling_is_right_or_flagged():
+    sc = ioc.get_scenario("f16-nondiagonal")
+    rng = np.random.default_rng(0)
+    trajs = []
+    for spec in sc.specs:
+        k = int(round(spec.duration / spec.dt))
+        t = np.concatenate([[0.0], np.cumsum(spec.dt * (1 + 0.3 * rng.uniform(-1, 1, k)))])
+        trajs.append(simulate_trajectory(sc.system, sc.cost, spec.x0, t, spec.probe, name=spec.name))
+    ds = Dataset(trajs, sc.system)
+    for method in ("oneshot", "hippocampal", "sdp", "utility-ls"):
+        assert not _outcome(ds, method, sc.cost, 1e-3).startswith("silent"), method
+
+
+def test_singular_state_weight_on_exact_data_gives_no_warning():
+    sc = random_scenario(4, 1, 3)  # odd seed: S of rank n - 1
+    assert np.linalg.eigvalsh(sc.cost.S).min() < 1e-12
+    r = ioc.fit(sc.dataset(), "utility-ls")
+    assert r.converged and not r.warnings
+    assert relative_error(r.S, sc.cost.S) < 1e-8
+
+
+def test_weak_probe_with_noise_is_not_answered_silently():
+    sc = ioc.get_scenario("f16-nondiagonal")
+    specs = tuple(s if s.probe is None else dataclasses.replace(
+        s, probe=dataclasses.replace(s.probe, amplitudes=np.asarray(s.probe.amplitudes) * 0.03)) for s in sc.specs)
+    ds = dataclasses.replace(sc, specs=specs).dataset(noise=0.01)
+    for method in ("oneshot", "utility-ls", "sdp"):
+        assert not _outcome(ds, method, sc.cost, 0.05).startswith("silent"), method
+
+
+def test_delayed_expert_is_flagged():
+    sc = ioc.get_scenario("dc-servo-200hz")
+    K = sc.truth()["K"]
+    A, B = sc.system.A, sc.system.B
+    lag = 20  # 0.1 s at 200 Hz
+    trajs = []
+    for spec in sc.specs:
+        t = np.arange(0, spec.duration + spec.dt / 2, spec.dt)
+        V = spec.probe(t, 1) if spec.probe is not None else np.zeros((t.size, 1))
+        X, U = np.zeros((t.size, 3)), np.zeros((t.size, 1))
+        X[0] = spec.x0
+        for k in range(t.size):
+            U[k] = -K @ X[max(k - lag, 0)] + V[k]
+            if k + 1 < t.size:
+                X[k + 1] = A @ X[k] + B @ U[k]
+        trajs.append(Trajectory(t, X, U, V if spec.probe is not None else None, sc.cost.stage_cost(X, U), spec.name))
+    ds = Dataset(trajs, sc.system)
+    for method in ("oneshot", "sdp", "utility-ls"):
+        assert _outcome(ds, method, sc.cost, 1e-3) in ("refused", "flagged"), method
