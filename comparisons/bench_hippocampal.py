@@ -107,7 +107,7 @@ class ReferenceEpisodes:
         return J
 
 
-def time_episodes(n, m=2, inner=5, repeats=3):
+def time_episodes(n, m=2, inner=5, repeats=5):
     """Best-of-``repeats`` seconds of one episode and one Jacobian, before issue 12 and now, at (n, m)."""
     from ioc.methods.hippocampal import _Episodes
 
@@ -130,7 +130,8 @@ def time_episodes(n, m=2, inner=5, repeats=3):
         return P, K
 
     best = {"old_episode": np.inf, "new_episode": np.inf, "old_jacobian": np.inf, "new_jacobian": np.inf}
-    P, K = episode(new)
+    # both Jacobians are those of the episode map at a converged PI (where the gain dependence vanishes)
+    P, K, _, _ = _Episodes(Rf, Ru[:, :-1], -Ru[:, -1], Ke, 1.0, 500, 1e-14).policy_iteration(S, R, Ke)
     for _ in range(repeats):
         for label, fn in (("old_episode", lambda: episode(old)), ("new_episode", lambda: episode(new)),
                           ("old_jacobian", lambda: old.jacobian(S, R, P, K, 0.5)),
@@ -154,7 +155,7 @@ def episodes_to(res, truth, level=1e-4):
 
 def per_n_section(args, report, md):
     """Section 4: per-episode time against n, before issue 12 and now."""
-    sizes = (4, 8, 12) if args.quick else (4, 8, 12, 16, 20)
+    sizes = args.sizes or ((4, 8, 12) if args.quick else (4, 8, 12, 16, 20))
     rows, per_n = [], {}
     for n in sizes:
         entry = time_episodes(n)
@@ -164,16 +165,17 @@ def per_n_section(args, report, md):
                      f"{1e3 * entry['new_jacobian']:.1f}", f"{entry['old_jacobian'] / entry['new_jacobian']:.1f}x",
                      f"{entry['jacobian_agreement']:.1e}"))
     ns = np.array(sizes, float)
-    slope = {k: float(np.polyfit(np.log(ns[1:]), np.log([per_n[n][k] for n in sizes[1:]]), 1)[0])
+    first = 1 if len(sizes) > 2 else 0
+    slope = {k: float(np.polyfit(np.log(ns[first:]), np.log([per_n[n][k] for n in sizes[first:]]), 1)[0])
              for k in ("old_episode", "new_episode", "old_jacobian", "new_jacobian")}
     report["per_n"] = {"per_n": {str(k): v for k, v in per_n.items()}, "log_slope": slope}
     start = len(md)
-    md += ["## Per-episode time against n (m = 2; before issue 12 vs now, same reduced moments, best of 3)", "",
+    md += ["## Per-episode time against n (m = 2; before issue 12 vs now, same reduced moments, best of 5)", "",
            "| n | episode ms before | episode ms now | speed-up | Jacobian ms before | Jacobian ms now | speed-up "
            "| Jacobian agreement |", "|---|---|---|---|---|---|---|---|"]
     md += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
     md += ["", "An episode is 5 policy-evaluation solves + kernel step + batch LS. Growth exponents in n (log-log "
-           f"fit from n = {sizes[1]}): episode before {slope['old_episode']:.1f}, now {slope['new_episode']:.1f}; "
+           f"fit from n = {sizes[first]}): episode before {slope['old_episode']:.1f}, now {slope['new_episode']:.1f}; "
            f"Jacobian before {slope['old_jacobian']:.1f}, now {slope['new_jacobian']:.1f}. Jacobian agreement: "
            "relative difference of the two Jacobians (forward differences vs analytic).", ""]
     print("\n".join(md[start:]), flush=True)
@@ -185,6 +187,7 @@ def main(argv=None):
     p.add_argument("--quick", action="store_true", help="10³ vs 10⁴ windows and smaller budgets")
     p.add_argument("--out", default="results/bench")
     p.add_argument("--per-n-only", action="store_true", help="only section 4 (per-episode time against n)")
+    p.add_argument("--sizes", type=int, nargs="+", help="state dimensions of section 4")
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -571,10 +571,14 @@ class _Robust:
             self.hist[key].append(val)
         self.progress(len(self.hist["S"]), self.budget, f"{start}: {kind} {'accepted' if accepted else 'rejected'}")
 
-    def newton(self, theta, alpha, label, K0):
-        """Newton from ``θ``: ``(outcome, state, residual)``, outcome ``"converged"``, ``"spurious"`` or a reason."""
+    def newton(self, theta, alpha, label, K0, limit=None):
+        """Newton from ``θ``: ``(outcome, state, residual)``, outcome ``"converged"``, ``"spurious"`` or a reason.
+
+        ``limit``: episodes this start may use (default: the rest of the budget).
+        """
         prob = self.prob
-        if self.episodes >= self.budget:
+        budget = self.budget if limit is None else min(self.budget, self.episodes + limit)
+        if self.episodes >= budget:
             return "episode budget exhausted", None, np.nan
         self.episodes += 1
         try:
@@ -604,8 +608,8 @@ class _Robust:
             for kind, direction in (("newton", d), ("plain", F)):
                 t = 1.0
                 while t >= LINE_SEARCH_MIN:
-                    if self.episodes >= self.budget:
-                        return "episode budget exhausted", state, res
+                    if self.episodes >= budget:
+                        return f"episode budget exhausted (residual {res:.1e})", state, res
                     self.episodes += 1
                     cand = theta + t * direction
                     try:
@@ -659,8 +663,8 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
     tried, found = [], None
     paper = _pack(S0, R0)
 
-    def run(label, theta, alpha, K0=Ke):
-        out, state, res = rb.newton(theta, alpha, label, K0)
+    def run(label, theta, alpha, K0=Ke, limit=START_EPISODES):
+        out, state, res = rb.newton(theta, alpha, label, K0, limit)
         E = rb.gain_err(state[3]) if state is not None else None
         tried.append({"start": label, "alpha": alpha, "outcome": out, "residual": float(res),
                       "gain_error": E, "episodes": rb.episodes})
@@ -675,7 +679,7 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
         except np.linalg.LinAlgError:
             tried.append({"start": "batch-ls", "outcome": "batch least squares failed", "episodes": rb.episodes})
         else:
-            out, state = run("batch-ls", _pack(S1, R1), AUTO_NEWTON_ALPHA)
+            out, state = run("batch-ls", _pack(S1, R1), AUTO_NEWTON_ALPHA, limit=None)
             if out == "converged":
                 found = state
     if found is None and rb.episodes < budget:
@@ -683,7 +687,7 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
         if out == "converged":
             found = state
         elif out == "spurious" and state is not None:
-            out, state = run("continuation", _pack(*state[:2]), AUTO_NEWTON_ALPHA, state[3])
+            out, state = run("continuation", _pack(*state[:2]), AUTO_NEWTON_ALPHA, state[3], None)
             if out == "converged":
                 found = state
     loop_seconds = time.perf_counter() - t_loop
