@@ -12,6 +12,7 @@ The CI profile keeps the example counts small and derandomised (reproducible);
 import os
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
@@ -122,3 +123,21 @@ def test_singular_state_weight_and_unstable_plant_are_in_the_draws():
     assert np.linalg.eigvals(sc.system.A).real.max() > 0 or any(
         np.linalg.eigvals(random_scenario(4, 2, seed=s).system.A).real.max() > 0 for s in range(5))
     assert abs(sc.cost.R[0, 1]) > 1e-3
+
+
+@pytest.mark.parametrize("n, m, seed", [(2, 1, 0), (3, 2, 5), (4, 1, 3), (5, 3, 8)])
+def test_digital_draws_are_recovered_or_refused(n, m, seed):
+    # digital controllers (zero-order hold, dlqr expert): every method in discrete time, checked
+    # against python-control's dlqr (ioc.lqr dispatches on dt); odd seeds have a singular S
+    sc = random_scenario(n, m, seed, digital=True, duration=6.0)
+    ds = sc.dataset(seed)
+    truth = sc.truth()
+    for method in ("oneshot", "sdp", "utility-ls", "hippocampal", "trajectory"):
+        try:
+            res = ioc.fit(ds, method, sc.system)
+        except ioc.NotIdentifiableError:
+            continue
+        assert res.converged and res.dt == sc.system.dt, method
+        assert relative_error(res.S, truth["S"]) <= 1e-8, (method, relative_error(res.S, truth["S"]))
+        assert relative_error(res.R, truth["R"]) <= 1e-8, method
+        assert ioc.gain_error(ioc.lqr(sc.system, res.S, res.R)[0], truth["K"]) <= 1e-8, method
