@@ -355,7 +355,7 @@ def test_a_spurious_fixed_point_is_rejected_and_the_search_goes_on(data):
     assert first["start"] == "paper" and first["outcome"] == "spurious"
     assert first["gain_error"] > res.diagnostics["gain_tolerance"]
     assert last["outcome"] == "converged" and _certified(res)
-    assert any("did not reach a valid fixed point" in w for w in res.warnings)
+    assert "did not reach a valid fixed point" in res.diagnostics["start_note"] and not res.warnings
     eS, eR = _normalised_errors(res, ioc.get_scenario("cartpole-unstable").truth())
     assert eS <= 1e-6 and eR <= 1e-6
     # history: one entry per episode, each tagged with its start

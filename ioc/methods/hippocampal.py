@@ -727,8 +727,9 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
         "seconds_per_episode": loop_seconds / max(rb.episodes, 1),
     })
     if len(tried) > 1:
-        warnings_ = warnings_ + [f"{NAME}: the paper's start (S0, R0) did not reach a valid fixed point "
-                                 f"({tried[0]['outcome']}); the result comes from the {tried[-1]['start']} start"]
+        # what the search did, not a doubt about the answer (that is the certificate's): a diagnostic
+        diagnostics["start_note"] = (f"the paper's start (S0, R0) did not reach a valid fixed point "
+                                     f"({tried[0]['outcome']}); the result comes from the {tried[-1]['start']} start")
     return S_, R_, P_, K_, history, diagnostics, warnings_
 
 
