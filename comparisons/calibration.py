@@ -50,6 +50,9 @@ def one(plant, method, seed, noise, kind, samples):
         return {"plant": plant, "method": method, "seed": seed, "noise": noise, "refused": str(exc)[:120]}
     del plain
     u = r.uncertainty
+    if u is None:  # the fit stands but its uncertainty could not be estimated (a warning says why)
+        return {"plant": plant, "method": method, "seed": seed, "noise": noise,
+                "refused": next((w for w in r.warnings if "uncertainty" in w), "no uncertainty")[:120]}
     iu = np.triu_indices(sc.cost.S.shape[0])
     ju = np.triu_indices(sc.cost.R.shape[0])
     z = np.concatenate([((r.S - sc.cost.S) / u["S_std"])[iu], ((r.R - sc.cost.R) / u["R_std"])[ju]])
