@@ -364,6 +364,7 @@ def certify(problem, result, spec) -> Certificate:
                          "expert gain only")
         elif ref is not spec:
             notes.append(f"the fit was repeated with the reference method {ref.name!r}")
+        base = None  # the reference's own answer on the data (computed once, when needed)
         for kind, st, Kp in problem.perturbations():
             if kind == "noise" and spec.name not in _REFIT and {"S0", "R0"} <= set(problem.options):
                 # a method on the raw samples (the trajectory fit): itself, on re-noised samples,
@@ -376,8 +377,8 @@ def certify(problem, result, spec) -> Certificate:
             if SR is None and ref is not None:
                 notes.append(f"the {kind}-perturbed fit was refused; its cost change is left out")
             if ref is not None and ref is not spec and SR is not None:
-                # the reference's own answer on the data: the change is taken between its two fits
-                base = _refit(problem, ref, ref_opts, stats)
+                # the change is taken between the reference's two fits and added to the method's answer
+                base = _refit(problem, ref, ref_opts, stats) if base is None else base
                 SR = None if base is None else (S + SR[0] - base[0], R + SR[1] - base[1])
             perturbed.append((kind, st, Kp, SR if SR is not None else (S, R)))
 
