@@ -253,7 +253,7 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
             ("gain_noise", n + m), ("linear", 2 * n + m), ("linear_noise", 2 * n + m), ("linear_quad", 2 * n + m),
             ("linear_renoised", 2 * n + m), ("linear_corrected", 2 * n + m))}
     rules, block_traj, block_expl = set(), [], []
-    util_all, util_expl = [], 0
+    util_expl, util_count, util_zero, util_inputs = 0, 0, True, False
     for idx, (tr, edges) in enumerate(zip(dataset, _block_bounds(counts, target_blocks))):
         r = choose_rule(tr, L, rule, discrete)
         alt, factor, exact = alternative_rule(r, L)
@@ -291,30 +291,33 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
         else:
             tot["windows_corrected"].add(F)
             tot["linear_corrected"].add(lin)
-        Z, U_rows, mask = sample_rows(tr.X, tr.U, tr.V, tr.xi)
-        Zn, Un, _ = sample_rows(noisy.X, noisy.U, tr.V, noisy.xi)
-        tot["gain_noise"].add(Zn)
-        if U_rows is not None:
-            tot["utility_noise"].add(Un - U_rows)
-            tot["utility_renoised"].add(Un)
-            util_idx = np.flatnonzero(mask)
-            util_all.append(U_rows)
-            util_expl += U_rows.shape[0] if tr.is_exploratory else 0
+        V = tr.V
         for b0, b1 in zip(edges[:-1], edges[1:]):
             acc["windows"].add(F[b0:b1])
-            # samples of this block: from its first window's start to the next block's first sample
+            # samples of this block: from its first window's start to the next block's first sample;
+            # their rows are built block by block, so no (samples × features) array is ever whole
             s0, s1 = int(b0) * L, (int(b1) * L if b1 < edges[-1] else tr.k)
-            acc["gain"].add(Z[s0:s1])
+            cut = slice(s0, s1)
+            Z, U_rows, _ = sample_rows(tr.X[cut], tr.U[cut], None if V is None else V[cut],
+                                       None if tr.xi is None else tr.xi[cut])
+            Zn, Un, _ = sample_rows(noisy.X[cut], noisy.U[cut], None if V is None else V[cut],
+                                    None if noisy.xi is None else noisy.xi[cut])
+            acc["gain"].add(Z)
+            tot["gain_noise"].add(Zn)
             if U_rows is None:
                 acc["utility"].add(np.zeros((0, du)))
             else:
-                lo, hi = np.searchsorted(util_idx, [s0, s1])
-                acc["utility"].add(U_rows[lo:hi])
+                acc["utility"].add(U_rows)
+                tot["utility_noise"].add(Un - U_rows)
+                tot["utility_renoised"].add(Un)
+                util_zero &= not np.any(U_rows[:, -1])
+                util_inputs |= bool(np.any(U_rows[:, vech_size(n):-1]))
+                util_count += U_rows.shape[0]
+                util_expl += U_rows.shape[0] if tr.is_exploratory else 0
             block_traj.append(idx)
             block_expl.append(tr.is_exploratory)
-    if util_all:
-        allu = np.vstack(util_all)
-        check_utility(-allu[:, -1], allu[:, vech_size(n):-1])
+    if util_count and util_zero and util_inputs:
+        check_utility(np.zeros(util_count), np.ones((1, 1)))  # the same refusal, from running flags
     return Statistics(
         n=n, m=m, dt=dataset.dt, window=L, rule=rules.pop() if len(rules) == 1 else "mixed",
         windows=acc["windows"].factors(), utility=acc["utility"].factors(), gain=acc["gain"].factors(),
