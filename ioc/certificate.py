@@ -51,6 +51,8 @@ KAPPA = 4.0
 #: Relative change of the cost under the data's own noise above which a result says it is imprecise.
 PRECISION_WARN = 0.01
 _EPS = np.finfo(float).eps
+#: Iterative methods whose perturbed refit is compared with a convex reference's (the larger counts).
+_SLOW_ITERATIONS = ("hippocampal",)
 #: Methods that work from the statistics alone, so their solve can be repeated on perturbed statistics.
 _REFIT = ("oneshot", "utility-ls", "sdp", "hippocampal")
 
@@ -268,13 +270,13 @@ def _utility_rows(Ru, S, R, c=None):
 # the perturbed fits
 # --------------------------------------------------------------------------------------------
 
-def _reference(problem, spec, S, R):
+def _reference(problem, spec, S, R, allow_self: bool = True):
     """The method repeated on perturbed statistics: the method itself when it works from the
     statistics alone (started at its answer where it takes a start), else a convex method on the
     same data path."""
     from .methods import get_method
 
-    if spec.name in _REFIT:
+    if allow_self and spec.name in _REFIT:
         opts = dict(problem.options)
         if {"S0", "R0"} <= set(opts):  # a perturbed fit starts where the fit ended: a few steps
             opts.update(S0=S, R0=R)
@@ -374,9 +376,23 @@ def certify(problem, result, spec) -> Certificate:
                     perturbed.append((kind, st, Kp, SR))
                     continue
             SR = _refit(problem, ref, ref_opts, st) if ref is not None else None
+            use = ref
+            if ref is spec and spec.name in _SLOW_ITERATIONS:
+                # an iteration started at its answer may stop short of the perturbed data's fixed point,
+                # or refuse them: the change of a convex method on the same data path is the floor
+                alt, alt_opts = _reference(problem, spec, S, R, allow_self=False)
+                if alt is not None and alt is not spec:
+                    SRa = _refit(problem, alt, alt_opts, st)
+                    alt_base = _refit(problem, alt, alt_opts, stats) if SRa is not None else None
+                    if alt_base is not None:
+                        SRa = (S + SRa[0] - alt_base[0], R + SRa[1] - alt_base[1])
+                        own = 0.0 if SR is None else np.linalg.norm(SR[0] - S) + np.linalg.norm(SR[1] - R)
+                        if SR is None or np.linalg.norm(SRa[0] - S) + np.linalg.norm(SRa[1] - R) > own:
+                            SR, use = SRa, None
+                            notes.append(f"the {kind}-perturbed change of {alt.name!r} is used (the larger)")
             if SR is None and ref is not None:
                 notes.append(f"the {kind}-perturbed fit was refused; its cost change is left out")
-            if ref is not None and ref is not spec and SR is not None:
+            if use is not None and use is not spec and SR is not None:
                 # the change is taken between the reference's two fits and added to the method's answer
                 base = _refit(problem, ref, ref_opts, stats) if base is None else base
                 SR = None if base is None else (S + SR[0] - base[0], R + SR[1] - base[1])

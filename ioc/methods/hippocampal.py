@@ -493,19 +493,30 @@ CONTINUATION_ALPHA = 0.05
 def gain_tolerance(problem) -> float:
     """Relative gain-error tolerance of a fixed point: ``max(1e-5, 10 · spread)``.
 
-    ``spread = ||K̂' - K̂|| / ||K̂||`` with ``K̂'`` the gain regression (eq. 7) on the rows re-noised
-    at the data's estimated noise level (:attr:`ioc.statistics.Statistics.gain_noise`): the change
-    one more noise realisation makes, so a gain error ten times larger is not explained by noise.
+    ``spread`` is the larger of two changes one more noise realisation makes (the data re-noised
+    at their estimated level, :mod:`ioc.statistics`): of the gain regression ``K̂`` (eq. 7), and of
+    the policy-iteration gain of the batch-LS cost on the windows. The second is the PI's own
+    sensitivity to noise in its regressors (an errors-in-variables regression: at 1 % noise it is
+    biased by tens of per cent), which a fixed point's gain error inherits; a gain error ten times
+    larger than either is not explained by the noise.
     """
+    from ..certificate import implied_gain_from_data
     from ..gain import gain_from_factor
 
     st = problem.statistics()
     Ke = np.asarray(problem.gain(), float)
+    spread = 0.0
     try:
         Kn = gain_from_factor(st.gain_noise, problem.n, st.samples, "ls")
         spread = gain_error(Kn, Ke)
+        if st.utility_count:
+            S1, R1 = _batch_ls_start(st.windows.total, st.utility.total, Ke)
+            K1 = implied_gain_from_data(st.windows.total, Ke, S1, R1, st.discrete)
+            K2 = implied_gain_from_data(st.windows_renoised, Ke, S1, R1, st.discrete)
+            if K1 is not None and K2 is not None:
+                spread = max(spread, float(np.linalg.norm(K2 - K1) / max(np.linalg.norm(Ke), 1e-300)))
     except Exception:  # noqa: BLE001 - a degenerate re-noised factor: fall back to the floor
-        spread = 0.0
+        pass
     return float(max(GAIN_TOL_FLOOR, GAIN_TOL_FACTOR * spread)), float(spread)
 
 
