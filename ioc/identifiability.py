@@ -339,8 +339,36 @@ def identifiability_report(dataset=None, system=None, K=None, *, window: int = 1
     return IdentifiabilityReport(n, m, regressors, undetermined, from_gain, formula, source, Ru is not None)
 
 
-def combined_rank(Rf, Ru, K, rtol: float = DATA_RTOL) -> RankReport:
-    """Rank of the fixed-point regressor stacked with the utility block, against all unknowns."""
-    M, _, scales, _ = fixed_point_utility_system(Rf, Ru, K)
-    rank, sv, cond = numerical_rank(M, rtol=rtol, scales=scales)
+def fixed_point_utility_perturbations(stats, K, gains, block_norms, weight: float = 1.0, with_utility: bool = True):
+    """What the data's noise and quadrature error do to :func:`ioc.equations.fixed_point_utility_system`.
+
+    Row blocks with the system's columns: the windows' noise and quadrature-error rows (their
+    factors have the rows' singular values), the change of the window equations under each
+    re-noised gain in ``gains``, and the utility rows' noise, each scaled as its block of the
+    system (``block_norms = (wn, un)`` as that function returns them, ``weight`` its utility weight).
+    """
+    m, n = np.atleast_2d(K).shape
+    wn, un = block_norms
+    discrete = is_discrete_features(stats.windows.total.shape[1], n, m)
+    C = fixed_point_system(K, discrete)
+    out = [stats.windows_noise @ C / wn, stats.windows_quad @ C / wn]
+    out += [stats.windows.total @ (fixed_point_system(Kp, discrete) - C) / wn for Kp in gains]
+    if with_utility and un and stats.utility_noise.size:
+        Du = np.zeros((stats.utility_noise.shape[0], C.shape[1]))
+        Du[:, vech_size(n):2 * vech_size(n) + vech_size(m)] = stats.utility_noise[:, :-1] * (weight / un)
+        out.append(Du)
+    return out
+
+
+def combined_rank(Rf, Ru, K, rtol: float = DATA_RTOL, stats=None, gains=()) -> RankReport:
+    """Rank of the fixed-point regressor stacked with the utility block, against all unknowns.
+
+    With ``stats`` (and the re-noised ``gains``), decided against the data's noise as every
+    method's rank is (:func:`fixed_point_utility_perturbations`).
+    """
+    M, _, scales, norms = fixed_point_utility_system(Rf, Ru, K)
+    dM = None
+    if stats is not None:
+        dM = fixed_point_utility_perturbations(stats, K, gains, norms, 1.0, Ru is not None)
+    rank, sv, cond = numerical_rank(M, rtol=rtol, scales=scales, perturbations=dM)
     return RankReport("fixed-point + utility regressor", rank, M.shape[1], sv, cond)

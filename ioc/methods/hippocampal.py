@@ -445,7 +445,7 @@ def _project(S, R):
     return eig_floor(S)[0], eig_floor(R, floor)[0]
 
 
-def _identifiability(Rf, Ru, Ke, q):
+def _identifiability(Rf, Ru, Ke, q, problem=None):
     """Rank of the fixed-point window equations stacked with the utility rows (docs/design.md §4).
 
     The iteration's limit satisfies the one-shot equations of docs/design.md §3.2 together with
@@ -453,7 +453,11 @@ def _identifiability(Rf, Ru, Ke, q):
     is the shared one of :func:`ioc.identifiability.combined_rank`, so every model-free
     method and the diagnostics agree on what the data determine.
     """
-    report = combined_rank(Rf, Ru if q else None, Ke)
+    stats, gains = None, ()
+    if problem is not None:  # decided against the data's noise, as in every method
+        stats = problem.statistics()
+        gains = [Kp for kind, _, Kp in problem.perturbations() if kind == "noise"]
+    report = combined_rank(Rf, Ru if q else None, Ke, stats=stats, gains=gains)
     rank, needed = report.rank, report.needed
     if q == 0:
         raise NotIdentifiableError(
@@ -799,7 +803,7 @@ def _solve(problem) -> IOCResult:
     q = st.utility_count
     Ru = st.utility.total
     U, u = Ru[:, :-1], -Ru[:, -1]
-    ident = _identifiability(Rf, Ru, Ke, q)
+    ident = _identifiability(Rf, Ru, Ke, q, problem)
     discrete = problem.dt is not None
     prob = _Episodes(Rf, U, u, Ke, float(opts["utility_weight"]), int(opts["inner_iterations"]),
                      float(opts["inner_tol"]), discrete)

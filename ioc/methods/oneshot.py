@@ -31,6 +31,7 @@ from ..identifiability import (
     check_persistent_excitation,
     conditioning_warning,
     fixed_point_rank,
+    fixed_point_utility_perturbations,
     numerical_rank,
     undetermined_from_gain,
 )
@@ -153,21 +154,9 @@ def _solve(problem) -> IOCResult:
     problem.progress(1, 3, "least squares")
 
     def noise_of(weight):
-        """What the data's noise and quadrature error do to the system at this weight (the rank's floor).
-
-        Row blocks with the system's columns: the windows' noise and quadrature-error rows (their
-        factors have the rows' singular values), the change of ``K̂`` under the noise, and the
-        utility rows' noise, each scaled as its block of the system.
-        """
-        C = fixed_point_system(K_hat, discrete)
-        p = C.shape[1]
-        out = [st.windows_noise @ C / wn, st.windows_quad @ C / wn]
-        out += [Rf @ (fixed_point_system(Kp, discrete) - C) / wn for kind, _, Kp in perturbed if kind == "noise"]
-        if has_utility and st.utility_noise.size:
-            Du = np.zeros((st.utility_noise.shape[0], p))
-            Du[:, vech_size(n):2 * vech_size(n) + vech_size(m)] = st.utility_noise[:, :-1] * (weight / un)
-            out.append(Du)
-        return out
+        """What the data's noise and quadrature error do to the system at this weight (the rank's floor)."""
+        return fixed_point_utility_perturbations(st, K_hat, [Kp for kind, _, Kp in perturbed if kind == "noise"],
+                                                 (wn, un), weight, has_utility)
 
     # (1)–(2) as one scaled least-squares system and its null space (blocks scaled to unit size;
     # a numeric utility_weight is relative to plain stacking of the two blocks).
