@@ -28,7 +28,26 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["open_bytes", "records", "LineFilter", "split_cells", "cell_problem", "NUMBER", "strip_cell",
+
+class readable:
+    """Context: the OS errors of opening or reading ``name`` as the input errors users see."""
+
+    def __init__(self, name: str):
+        self.name = name
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, exc, tb):
+        if exc is None or not isinstance(exc, OSError):
+            return False
+        if isinstance(exc, FileNotFoundError):
+            raise InputError(f"{self.name}: no such file") from None
+        if isinstance(exc, IsADirectoryError):
+            raise InputError(f"{self.name}: is a directory, not a file") from None
+        raise InputError(f"{self.name}: cannot read: {exc.strerror}") from None
+
+__all__ = ["readable", "open_bytes", "records", "LineFilter", "split_cells", "cell_problem", "NUMBER", "strip_cell",
            "is_number"]
 
 BLOCK = 1 << 20
@@ -78,14 +97,8 @@ class _Raw:
 
     def __init__(self, path, name: str):
         self.name = name
-        try:
+        with readable(name):
             self.file = open(path, "rb")  # noqa: SIM115 - closed by close()
-        except FileNotFoundError:
-            raise InputError(f"{name}: no such file") from None
-        except IsADirectoryError:
-            raise InputError(f"{name}: is a directory, not a file") from None
-        except OSError as exc:
-            raise InputError(f"{name}: cannot read: {exc.strerror}") from None
         try:
             magic = self.file.read(2)
             self.file.seek(0)

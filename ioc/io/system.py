@@ -9,26 +9,31 @@ import numpy as np
 
 from ..errors import InputError
 from ..model import LinearSystem
+from ._text import readable
 
 __all__ = ["read_system", "write_system", "read_truth", "write_json"]
 
 
 def _read_text(path) -> str:
-    p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise InputError(f"{path}: is a directory, not a file") from None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read: {exc.strerror}") from None
+    with readable(str(path)):
+        raw = Path(path).read_bytes()
     if b"\x00" in raw:
         raise InputError(f"{path}: binary data, not a text file")
     try:
         return raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise InputError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+
+
+def _json_object(path, what: str) -> dict:
+    """The JSON object in ``path`` (``what`` says what it must be when it is not an object)."""
+    try:
+        obj = json.loads(_read_text(path))
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    if not isinstance(obj, dict):
+        raise InputError(f"{path}: {what}")
+    return obj
 
 
 def _matrix(obj, key, name):
@@ -45,12 +50,8 @@ def read_system(path) -> LinearSystem:
     """Read a system file: JSON ``{"A": [[...]], "B": [[...]]}`` (plus ``"dt"``) or NPZ with ``A``, ``B`` (``dt``)."""
     name = str(path)
     p = Path(path)
-    try:
+    with readable(name):
         head = p.read_bytes()[:4]
-    except FileNotFoundError:
-        raise InputError(f"{name}: no such file") from None
-    except OSError as exc:
-        raise InputError(f"{name}: cannot read: {exc.strerror}") from None
     if head.startswith(b"PK"):
         try:
             with np.load(p, allow_pickle=False) as z:
@@ -58,12 +59,7 @@ def read_system(path) -> LinearSystem:
         except Exception as exc:  # zipfile / numpy raise many types on corrupt files
             raise InputError(f"{name}: not a readable NPZ file ({type(exc).__name__})") from None
     else:
-        try:
-            obj = json.loads(_read_text(p))
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{name}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
-        if not isinstance(obj, dict):
-            raise InputError(f"{name}: the system file must be a JSON object with keys 'A' and 'B'")
+        obj = _json_object(p, "the system file must be a JSON object with keys 'A' and 'B'")
     A, B = _matrix(obj, "A", name), _matrix(obj, "B", name)
     dt = obj.get("dt")
     if dt is not None:  # docs/design.md §7: seconds > 0 is a discrete-time system; absent, null or 0 is continuous
@@ -91,12 +87,7 @@ def write_system(system: LinearSystem, path) -> None:
 def read_truth(path) -> dict:
     """Read a truth JSON (``S``, ``R`` and optionally ``K``, ``P``)."""
     name = str(path)
-    try:
-        obj = json.loads(_read_text(path))
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{name}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
-    if not isinstance(obj, dict):
-        raise InputError(f"{name}: the truth file must be a JSON object with keys 'S' and 'R'")
+    obj = _json_object(path, "the truth file must be a JSON object with keys 'S' and 'R'")
     out = {k: _matrix(obj, k, name) for k in ("S", "R")}
     for k in ("K", "P"):
         if obj.get(k) is not None:
