@@ -37,20 +37,27 @@ class Influence:
     cost: np.ndarray
     gain: np.ndarray
     note: str = ""
+    #: Unknowns of the least squares the influences come from (for the small-sample correction).
+    parameters: int = 1
 
     @property
     def blocks(self) -> int:
         return self.cost.shape[0]
 
     @staticmethod
-    def covariance_of(rows: np.ndarray) -> np.ndarray:
-        """``Σ_b IF_b IF_b'`` with the small-sample factor ``B / (B - 1)``."""
+    def covariance_of(rows: np.ndarray, parameters: int = 1) -> np.ndarray:
+        """``Σ_b IF_b IF_b'`` with the small-sample factor ``B / (B - p)`` (``p`` unknowns).
+
+        The residuals a sandwich is made of are shorter than the errors by the fitted degrees
+        of freedom (the CR1 / HC1 correction); with 48 blocks and the 13 unknowns of a 3-state
+        one-shot solve the factor is 1.37 in variance.
+        """
         B = rows.shape[0]
         rows = rows - rows.mean(axis=0, keepdims=True)
-        return rows.T @ rows * (B / max(B - 1, 1))
+        return rows.T @ rows * (B / max(B - parameters, 1))
 
     def cost_covariance(self) -> np.ndarray:
-        return self.covariance_of(self.cost)
+        return self.covariance_of(self.cost, self.parameters)
 
 
 def pinv_gram(M: np.ndarray, rtol: float = None):

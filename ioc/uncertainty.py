@@ -17,9 +17,10 @@ touches the samples again:
     The cluster sandwich over blocks, ``Cov = Σ_b IF_b IF_b'`` (:mod:`ioc.influence`): noise in
     the regressors and in the right-hand side, and through the estimated gain ``K̂``.
 
-``"auto"`` is the bootstrap: its coverage was measured in range for every method benchmarked
-(comparisons/calibration.py), while the sandwich of oneshot came out too narrow (95 % intervals
-covering 84-85 %); ``"linearized"`` gives it when asked for (about 0.1× a fit, against ~30×).
+``"auto"`` is the linearized estimate where the method has one (oneshot), the bootstrap otherwise.
+Both were measured with comparisons/calibration.py: nominal 95 % intervals covered 91-93 % with
+the sandwich (after the CR1 small-sample correction, at about 0.1× a fit) and 95-97 % with the
+bootstrap (at 20-40× a fit).
 Intervals are ``estimate ± z·std`` with ``z`` the normal quantile of the level. All of it runs
 in the problem's scaled units and is mapped back with the result (:func:`to_user_units`).
 """
@@ -121,10 +122,12 @@ def estimate_uncertainty(problem, result, spec, method="auto", level=0.95, sampl
     """
     if problem.dataset is None:
         raise InputError("uncertainty needs data: a fit from a given gain alone has no sampling error to estimate")
-    # auto: the bootstrap, whose coverage was measured in range (comparisons/calibration.py: 0.95-0.97
-    # at nominal 0.95 for oneshot, sdp and utility-ls); the sandwich is faster but came out too
-    # narrow (0.84-0.85), so it is only used when asked for
-    chosen = "bootstrap" if method == "auto" else method
+    # auto: the sandwich where the method has one (oneshot, unnormalised: coverage 0.91-0.93 with the
+    # CR1 correction, at 0.1x a fit), else the bootstrap (0.95-0.97, at 20-40x a fit); both measured
+    # with comparisons/calibration.py
+    chosen = method
+    if method == "auto":
+        chosen = "linearized" if spec.influence is not None and _linearizable(problem) else "bootstrap"
     if chosen == "linearized":
         if spec.influence is None:
             raise InputError(f"method {spec.name!r} has no linearized uncertainty; use uncertainty='bootstrap'")
@@ -133,6 +136,11 @@ def estimate_uncertainty(problem, result, spec, method="auto", level=0.95, sampl
         S_std, R_std, count, failed, note = _bootstrap(problem, result, spec, samples, seed, callback)
     return {"method": chosen, "level": float(level), "samples": int(count), "S_std": S_std, "R_std": R_std,
             "failed": int(failed), "note": note}
+
+
+def _linearizable(problem) -> bool:
+    """The sandwich is of the unconstrained least squares: no normalisation member, no fixed R."""
+    return problem.options.get("normalize") is None and problem.options.get("R_fixed") is None
 
 
 def to_user_units(unc: dict, result, scaling) -> dict:

@@ -79,3 +79,11 @@ def test_seeded_coverage_is_not_absurd():
         width.append(np.max(u["S_std"] / np.abs(sc.cost.S).max()))
     assert np.mean(inside) >= 0.7
     assert np.median(width) < 0.05
+
+
+def test_small_sample_factor_of_the_sandwich():
+    # CR1: the block residuals are shorter than the errors by the fitted degrees of freedom
+    rows = np.random.default_rng(3).standard_normal((20, 4))
+    centred = rows - rows.mean(axis=0)
+    np.testing.assert_allclose(Influence.covariance_of(rows, parameters=5), centred.T @ centred * 20 / 15)
+    np.testing.assert_allclose(Influence.covariance_of(rows), centred.T @ centred * 20 / 19)

@@ -367,7 +367,8 @@ def _influence(problem, result):
 
     gain_if = gain_influence(st, K) if problem.options.get("gain") is None else np.zeros((st.blocks, m * n))
     IF = least_squares_influence(M, theta, blocks, dM_dK, gain_if, r)
-    return Influence(IF[:, pn:2 * pn + pm], gain_if, "cluster sandwich of the one-shot least squares over blocks")
+    return Influence(IF[:, pn:2 * pn + pm], gain_if, "cluster sandwich of the one-shot least squares over blocks",
+                     parameters=p)
 
 
 UTILITY_WEIGHT = opt.UTILITY_WEIGHT.default_to("auto")
