@@ -43,16 +43,21 @@ from ioc.linalg import relative_error  # noqa: E402
 from ioc.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset  # noqa: E402
 
 
-def random_problem(n, m, seed):
-    """A random stable (A, B) with a random cost and an expert + exploratory dataset with utility."""
-    rng = np.random.default_rng(seed)
+def _random_plant(rng, n, m):
+    """A random stable (A, B) and a random cost, drawn from ``rng``."""
     A = rng.standard_normal((n, n)) / np.sqrt(n)
     A -= (np.linalg.eigvals(A).real.max() + 0.5) * np.eye(n)
     B = rng.standard_normal((n, m))
     L = rng.standard_normal((n, n))
     G = rng.standard_normal((m, m))
     cost = ioc.QuadraticCost(L @ L.T / n + 0.1 * np.eye(n), G @ G.T / m + 0.5 * np.eye(m))
-    system = ioc.LinearSystem(A, B)
+    return ioc.LinearSystem(A, B), cost
+
+
+def random_problem(n, m, seed):
+    """A random stable (A, B) with a random cost and an expert + exploratory dataset with utility."""
+    rng = np.random.default_rng(seed)
+    system, cost = _random_plant(rng, n, m)
     # Quadratic features of a few smooth trajectories are badly conditioned beyond n ~ 10, so
     # record one expert run and n // 2 short probed runs from random initial states.
     specs = [TrajectorySpec(tuple(rng.standard_normal(n)), 5.0, 0.01, name="expert")]
@@ -132,13 +137,7 @@ CONE_SIZES = {20: 4, 30: 5, 50: 5}
 def random_system(n, m, seed):
     """A random stable (A, B), a random cost and its LQR gain (python-control) as the oracle."""
     rng = np.random.default_rng(seed)
-    A = rng.standard_normal((n, n)) / np.sqrt(n)
-    A -= (np.linalg.eigvals(A).real.max() + 0.5) * np.eye(n)
-    B = rng.standard_normal((n, m))
-    L = rng.standard_normal((n, n))
-    G = rng.standard_normal((m, m))
-    cost = ioc.QuadraticCost(L @ L.T / n + 0.1 * np.eye(n), G @ G.T / m + 0.5 * np.eye(m))
-    system = ioc.LinearSystem(A, B)
+    system, cost = _random_plant(rng, n, m)
     return system, cost, cost.lqr(system)[0]
 
 

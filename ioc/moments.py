@@ -368,10 +368,14 @@ class UtilityRows:
         return qr_reduce((M[i:i + _CHUNK] for i in range(0, M.shape[0], _CHUNK)), out_cols=M.shape[1])
 
 
-def check_utility(xi: np.ndarray, Fu: np.ndarray) -> None:
-    """All-zero utility with non-zero inputs cannot come from a cost with R ≻ 0."""
-    if xi.size and not np.any(xi) and np.any(Fu):
-        raise InputError(f"all {xi.size} measured utility samples are zero although the inputs are not; no cost with "
+def check_utility(count: int, all_zero: bool, inputs_nonzero: bool) -> None:
+    """All-zero utility with non-zero inputs cannot come from a cost with R ≻ 0.
+
+    Takes the running facts (how many utility samples, whether every ξ is zero, whether any
+    input is not), so that the rows can be checked block by block.
+    """
+    if count and all_zero and inputs_nonzero:
+        raise InputError(f"all {count} measured utility samples are zero although the inputs are not; no cost with "
                          "R positive definite gives that (is the xi column filled in?)")
 
 
@@ -390,5 +394,5 @@ def utility_rows(dataset: Dataset) -> UtilityRows:
     M = np.vstack([p[0] for p in parts])
     expl = np.concatenate([np.full(p[0].shape[0], p[1]) for p in parts])
     Fx, Fu, xi = np.asfortranarray(M[:, :pn]), np.asfortranarray(M[:, pn:-1]), -M[:, -1]
-    check_utility(xi, Fu)
+    check_utility(xi.size, not np.any(xi), bool(np.any(Fu)))
     return UtilityRows(Fx, Fu, xi, expl)

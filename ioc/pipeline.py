@@ -187,14 +187,12 @@ class Problem:
             out = {"gain": 0.0, "utility": 0.0, "windows": 0.0, "quadrature": 0.0}
             if self.dataset is None:
                 return out
-            from .gain import gain_from_factor
-
             st = self.statistics()
             tiny = np.finfo(float).tiny
-            if self.options.get("gain") is None:
-                K = gain_from_factor(st.gain.total, self.n, st.samples, "ls")
-                Kp = gain_from_factor(st.gain_noise, self.n, st.samples, "ls")
-                out["gain"] = float(np.linalg.norm(Kp - K) / max(np.linalg.norm(K), tiny))
+            K = self.gain()
+            # the re-noised gain of perturbations() (K̂ plus the least-squares change the noise makes)
+            out["gain"] = max((float(np.linalg.norm(Kp - K) / max(np.linalg.norm(K), tiny))
+                               for kind, _, Kp in self.perturbations() if kind == "noise"), default=0.0)
             if st.utility_count:
                 out["utility"] = float(np.linalg.norm(st.utility_noise) / max(np.linalg.norm(st.utility.total), tiny))
             wn = max(np.linalg.norm(st.windows.total), tiny)

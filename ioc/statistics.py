@@ -316,8 +316,7 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
                 util_expl += U_rows.shape[0] if tr.is_exploratory else 0
             block_traj.append(idx)
             block_expl.append(tr.is_exploratory)
-    if util_count and util_zero and util_inputs:
-        check_utility(np.zeros(util_count), np.ones((1, 1)))  # the same refusal, from running flags
+    check_utility(util_count, util_zero, util_inputs)
     return Statistics(
         n=n, m=m, dt=dataset.dt, window=L, rule=rules.pop() if len(rules) == 1 else "mixed",
         windows=acc["windows"].factors(), utility=acc["utility"].factors(), gain=acc["gain"].factors(),
