@@ -4,6 +4,12 @@ python-control's ``lqr(A, B, Q, R)`` and ``dlqr(A, B, Q, R)`` return ``(K, S, E)
 is the Riccati solution. Here the state weight is ``S`` (as in the paper) and the Riccati
 solution is ``P``. Weights are symmetrised first: python-control's own symmetry check is
 absolute and rejects matrices that are symmetric up to rounding when their entries are large.
+
+Without slycot, python-control solves both equations with SciPy's ``solve_continuous_are`` /
+``solve_discrete_are`` and forms the gain with one ``numpy.linalg.solve``; :func:`lqr` makes
+exactly those calls (the same numbers to the last bit: ``tests/model_test.py`` compares them with
+``control.lqr`` / ``control.dlqr``), because importing python-control (scipy.signal, matplotlib)
+costs about 2.5 s of a command line fit's start-up (issue 14).
 """
 
 from __future__ import annotations
@@ -35,16 +41,22 @@ def lqr(system, S, R):
         Stabilising solution of ``A'P + PA - P B R⁻¹ B'P + S = 0`` (continuous) or
         ``A'PA - P - A'PB (R + B'PB)⁻¹ B'PA + S = 0`` (discrete); python-control's ``S``.
     """
-    import control
+    import scipy.linalg as sl
 
     A, B = (system.A, system.B) if hasattr(system, "A") else system
     dt = getattr(system, "dt", None)
     S = sym(np.atleast_2d(S))
     R = sym(np.atleast_2d(R))
     try:
-        solve = control.lqr if dt is None else control.dlqr
-        K, P, _ = solve(np.asarray(A, float), np.asarray(B, float), S, R)
-    except Exception as exc:  # python-control raises ControlArgument / ValueError / LinAlgError
+        A, B = np.array(A, float, ndmin=2), np.array(B, float, ndmin=2)
+        if dt is None:  # python-control's care(), method="scipy"
+            P = sl.solve_continuous_are(A, B, S, R)
+            K = np.linalg.solve(R, B.T @ P)
+        else:  # python-control's dare() with its zero cross weight N
+            N = np.zeros((S.shape[0], R.shape[1]))
+            P = sl.solve_discrete_are(A, B, S, R, e=None, s=N)
+            K = np.linalg.solve(B.T @ P @ B + R, B.T @ P @ A + N.T)
+    except Exception as exc:  # SciPy raises ValueError / LinAlgError (no stabilising solution, bad shapes)
         kind = "LQR" if dt is None else "discrete LQR"
         raise SolverError(f"{kind} re-solve failed: {exc}", status="lqr-failed") from None
     return np.asarray(K), sym(np.asarray(P))

@@ -55,6 +55,28 @@ def test_cost_lqr_works_where_python_control_symmetry_check_is_absolute():
     assert np.isfinite(K).all() and np.allclose(P, P.T)
 
 
+@pytest.mark.parametrize("dt", [None, 0.05])
+def test_lqr_is_python_controls_lqr(dt):
+    """ioc.riccati.lqr makes python-control's own SciPy calls: the same K and P as control.lqr / dlqr."""
+    import control
+
+    from ioc.riccati import lqr
+
+    rng = np.random.default_rng(3)
+    for n, m in ((2, 1), (4, 2), (6, 2)):
+        A = rng.standard_normal((n, n)) - (0.0 if dt else 2.0) * np.eye(n)
+        A = A / max(1.0, 1.05 * np.abs(np.linalg.eigvals(A)).max()) if dt else A
+        B = rng.standard_normal((n, m))
+        G = rng.standard_normal((n, n))
+        S, R = G @ G.T + np.eye(n), np.diag(rng.uniform(0.5, 2.0, m))
+        K, P = lqr(LinearSystem(A, B, dt=dt), S, R)
+        Kc, Pc, _ = (control.lqr if dt is None else control.dlqr)(A, B, S, R)
+        np.testing.assert_allclose(K, Kc, rtol=1e-13, atol=0)
+        np.testing.assert_allclose(P, (Pc + Pc.T) / 2, rtol=1e-13, atol=0)
+    with pytest.raises(ioc.SolverError, match="LQR re-solve failed"):
+        lqr(LinearSystem(np.eye(2), np.zeros((2, 1)), dt=dt), np.eye(2), np.eye(1))  # not stabilisable
+
+
 @pytest.mark.parametrize("kwargs, match", [
     (dict(t=np.r_[0.0, 0.1, 0.1, 0.3]), "strictly increasing"),
     (dict(t=[0.0, 0.1]), "at least 3 are needed"),
