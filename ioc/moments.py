@@ -35,7 +35,7 @@ from .linalg import qr_reduce, triu, unvech, vech_size
 from .model import MIN_WINDOW, Dataset
 
 __all__ = ["WindowMoments", "window_moments", "UtilityRows", "utility_rows", "DEFAULT_WINDOW", "RULES",
-           "choose_rule", "alternative_rule", "segment_features", "sample_rows"]
+           "choose_rule", "alternative_rule", "segment_features", "segment_span", "sample_rows"]
 
 #: Default number of sample intervals per window.
 DEFAULT_WINDOW = 10
@@ -146,18 +146,25 @@ def _weights(t: np.ndarray, L: int, w: int, rule: str):
     return rows, cols, W[j].ravel()
 
 
-def segment_features(t, X, U, L: int, rules, first_window: int, windows: int):
+def segment_span(k: int, L: int, first_window: int, windows: int) -> tuple[int, int]:
+    """Samples ``lo .. hi-1`` that the windows ``first_window .. +windows`` read (stencils included)."""
+    return max(first_window * L - 2, 0), min((first_window + windows) * L + 3, k)
+
+
+def segment_features(t, X, U, L: int, rules, first_window: int, windows: int, offset: int | None = None):
     """Feature rows of ``windows`` consecutive windows (from ``first_window``) of one trajectory.
 
     ``rules`` is a sequence of rule names; returns ``{rule: (F, linear)}`` with ``F`` the feature
     rows (w, d) and ``linear`` the rows ``[Ix, Iu, dx]`` (w, 2n + m). The cubic stencils reach one
-    sample before and two after a window, so the whole trajectory's ``t, X, U`` are passed and
-    the weights are taken for the windows asked for only.
+    sample before and two after a window, so the whole trajectory's ``t`` is passed and the
+    weights are taken for the windows asked for only. ``X, U`` are the whole trajectory's, or
+    (``offset`` given) only the samples of :func:`segment_span` with ``X[0]`` the sample ``offset``.
     """
     n, m = X.shape[1], U.shape[1]
     a, b = first_window * L, (first_window + windows) * L
-    lo, hi = max(a - 2, 0), min(b + 3, t.size)
-    Xs, Us = X[lo:hi], U[lo:hi]
+    lo, hi = segment_span(t.size, L, first_window, windows)
+    o = 0 if offset is None else offset
+    Xs, Us = X[lo - o:hi - o], U[lo - o:hi - o]
     Qx = np.empty((hi - lo, vech_size(n)))
     utility_features(Xs, Qx)
     XU = (Xs[:, :, None] * Us[:, None, :]).reshape(hi - lo, n * m)

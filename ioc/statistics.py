@@ -26,6 +26,8 @@ to the same rows (docs/design.md §4.5): the statistics also hold the factors of
 
 from __future__ import annotations
 
+import contextlib
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -33,9 +35,9 @@ import numpy as np
 from .errors import InputError
 from .linalg import canonical_factor, qr_reduce, vech_size
 from .model import MIN_WINDOW, Dataset
-from .moments import _CHUNK, alternative_rule, check_utility, choose_rule, sample_rows, segment_features
+from .moments import alternative_rule, check_utility, choose_rule, sample_rows, segment_features, segment_span
 
-__all__ = ["Statistics", "BlockFactors", "compute_statistics", "TARGET_BLOCKS"]
+__all__ = ["Statistics", "BlockFactors", "compute_statistics", "one_blas_thread", "TARGET_BLOCKS"]
 
 #: Blocks per dataset aimed at: enough for a sandwich or a bootstrap over blocks, few enough that
 #: every block holds many windows.
@@ -195,30 +197,149 @@ def _block_bounds(windows: np.ndarray, target: int) -> list:
     return out
 
 
-class _Accumulator:
-    """Row blocks reduced as they come: per-block factors and a running total."""
+#: Windows per chunk of the accumulation: the chunk's rows are the only per-sample arrays held.
+CHUNK_WINDOWS = 1 << 12
 
-    def __init__(self, cols: int, per_block: bool = True):
-        self.cols = cols
-        self.per_block = per_block
-        self.blocks, self.rows = [], []
-        self.total = np.zeros((0, cols))
+
+_BLAS_LOCK = threading.Lock()
+_BLAS_STATE = {"depth": 0, "saved": [], "controls": None}
+
+
+def _openblas_controls() -> list:
+    """``(get, set)`` thread-count functions of the OpenBLAS libraries loaded (numpy's, SciPy's); Linux only."""
+    import ctypes
+
+    try:
+        with open("/proc/self/maps") as f:
+            paths = sorted({line.split()[-1] for line in f if "openblas" in line.lower() and "/" in line})
+    except OSError:
+        return []
+    out = []
+    for path in paths:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for suffix in ("scipy_openblas_{}_num_threads64_", "scipy_openblas_{}_num_threads",
+                       "openblas_{}_num_threads64_", "openblas_{}_num_threads"):
+            get, put = getattr(lib, suffix.format("get"), None), getattr(lib, suffix.format("set"), None)
+            if get is not None and put is not None:
+                get.restype, put.argtypes = ctypes.c_int, [ctypes.c_int]
+                out.append((get, put))
+                break
+    return out
+
+
+@contextlib.contextmanager
+def one_blas_thread():
+    """Run OpenBLAS on one thread inside the block (restored after the outermost one).
+
+    The accumulation is a long series of tall-skinny Householder QRs, which LAPACK does with
+    matrix-vector products: OpenBLAS threads them, and its threads only wait on each other —
+    measured 6-12x slower on 2 threads than on one on a loaded 2-core machine (issue 14).
+    """
+    with _BLAS_LOCK:
+        st = _BLAS_STATE
+        if st["depth"] == 0:
+            if st["controls"] is None:
+                st["controls"] = _openblas_controls()
+            st["saved"] = [(put, get()) for get, put in st["controls"]]
+            for put, _ in st["saved"]:
+                put(1)
+        st["depth"] += 1
+    try:
+        yield
+    finally:
+        with _BLAS_LOCK:
+            st["depth"] -= 1
+            if st["depth"] == 0:
+                for put, k in st["saved"]:
+                    put(k)
+
+
+def _fold(R: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """Triangular factor of the rows ``[R; M]`` (Householder QR, LAPACK's dgeqrf in place).
+
+    The rows are copied once into a Fortran-ordered buffer that LAPACK overwrites: numpy's
+    ``qr`` would copy a C-ordered block twice more and form the factor of each chunk apart.
+    """
+    from scipy.linalg import lapack
+
+    r, cols = R.shape[0], R.shape[1]
+    if M.shape[0] == 0:
+        return R
+    buf = np.empty((r + M.shape[0], cols), order="F")
+    buf[:r] = R
+    buf[r:] = M
+    qr, _, _, info = lapack.dgeqrf(buf, overwrite_a=True)
+    if info:
+        raise np.linalg.LinAlgError(f"QR failed (dgeqrf info {info})")
+    return np.triu(qr[:min(qr.shape[0], cols)])
+
+
+class _Folder:
+    """A running triangular factor of rows arriving in pieces."""
+
+    __slots__ = ("R", "rows")
+
+    def __init__(self, cols: int):
+        self.R = np.zeros((0, cols))
+        self.rows = 0
 
     def add(self, M: np.ndarray):
-        M = np.asarray(M, float).reshape(-1, self.cols)
-        R = _qr(M, self.cols)
-        if self.per_block:
-            self.blocks.append(R)
-            self.rows.append(M.shape[0])
-        self.total = _qr(np.vstack([self.total, R]), self.cols)
+        self.R = _fold(self.R, M)
+        self.rows += M.shape[0]
 
-    def factors(self) -> BlockFactors:
-        return BlockFactors(self.blocks, self.total, np.array(self.rows, int))
+    @property
+    def factor(self) -> np.ndarray:
+        return canonical_factor(self.R)
+
+
+def _block_factors(blocks: list, cols: int) -> BlockFactors:
+    """The blocks' factors and their total (one QR of the stacked block factors)."""
+    Rb = [f.factor for f in blocks]
+    total = canonical_factor(_fold(np.zeros((0, cols)), np.vstack(Rb))) if Rb else np.zeros((0, cols))
+    return BlockFactors(Rb, total, np.array([f.rows for f in blocks], int))
+
+
+class _Noise:
+    """Fresh noise of the estimated level for one trajectory, drawn in fixed sample blocks.
+
+    The draws of sample block ``j`` come from the generator ``[seed, trajectory, channel, j]``,
+    so any sample range is reproducible without drawing the whole trajectory at once (chunks of
+    the accumulation overlap by their stencils, and a streamed trajectory never is whole).
+    """
+
+    def __init__(self, seed, idx, sx, su, sxi, n, m, block):
+        self.key, self.scale, self.dims, self.block = (seed, idx), (sx, su, sxi), (n, m, 1), block
+        self._cache = {}
+
+    def _draws(self, j):
+        if j not in self._cache:
+            if len(self._cache) > 3:  # chunks walk forwards: older blocks are never asked for again
+                self._cache.pop(min(self._cache))
+            self._cache[j] = [np.random.default_rng([*self.key, c, j]).standard_normal((self.block, d))
+                              for c, d in enumerate(self.dims)]
+        return self._cache[j]
+
+    def noise(self, lo: int, hi: int):
+        """``(eX, eU, exi)``: the noise of samples ``lo .. hi-1`` (already scaled)."""
+        parts = [[], [], []]
+        for j in range(lo // self.block, (hi - 1) // self.block + 1):
+            a, b = max(lo, j * self.block) - j * self.block, min(hi, (j + 1) * self.block) - j * self.block
+            for c, D in enumerate(self._draws(j)):
+                parts[c].append(D[a:b])
+        eX, eU, exi = (np.concatenate(p) if len(p) > 1 else p[0] for p in parts)
+        return eX * self.scale[0], eU * self.scale[1], exi[:, 0] * self.scale[2]
 
 
 def compute_statistics(dataset: Dataset, window: int | None = None, *, target_blocks: int = TARGET_BLOCKS,
-                       rule: str = "auto", seed: int = 0) -> Statistics:
+                       rule: str = "auto", seed: int = 0, noise=None, progress=None) -> Statistics:
     """Block statistics of an in-memory dataset (see the module notes).
+
+    The rows are built and reduced chunk by chunk (:data:`CHUNK_WINDOWS` windows and their
+    samples at a time, the data with fresh noise likewise): beside the data, the memory of the
+    accumulation does not grow with the number of samples.
 
     Parameters
     ----------
@@ -230,7 +351,11 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
     rule : {"auto", "simpson", "cubic", "trapezoid"}
         Quadrature rule in continuous time.
     seed : int
-        Seeds the noise re-injection (one independent stream per trajectory and channel).
+        Seeds the noise re-injection (independent streams per trajectory, channel and sample block).
+    noise : NoiseModel, optional
+        The data's noise (estimated from the data when not given).
+    progress : callable(done, total), optional
+        Called after every chunk with the samples done so far.
     """
     from .noise import estimate_noise
 
@@ -239,95 +364,131 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
     if L < (1 if discrete else MIN_WINDOW):
         raise InputError(f"window must be at least {1 if discrete else MIN_WINDOW} sample intervals, got {L}")
     n, m = dataset.n, dataset.m
-    d = 2 * vech_size(n) + n * m + (vech_size(m) if discrete else 0)
-    du = vech_size(n) + vech_size(m) + 1
     counts = np.array([(tr.k - 1) // L for tr in dataset])
     for idx, (tr, w) in enumerate(zip(dataset, counts)):
         if w == 0:
             raise InputError(f"trajectory {tr.name or idx} has {tr.k} samples, fewer than one window of {L} intervals")
-    noise = estimate_noise(dataset)
-    acc = {"windows": _Accumulator(d), "utility": _Accumulator(du), "gain": _Accumulator(n + m)}
-    tot = {k: _Accumulator(c, per_block=False) for k, c in
-           (("windows_noise", d), ("windows_quad", d), ("windows_corrected", d), ("windows_renoised", d),
-            ("utility_noise", du), ("utility_renoised", du),
-            ("gain_noise", n + m), ("linear", 2 * n + m), ("linear_noise", 2 * n + m), ("linear_quad", 2 * n + m),
-            ("linear_renoised", 2 * n + m), ("linear_corrected", 2 * n + m))}
-    rules, block_traj, block_expl = set(), [], []
-    util_expl, util_count, util_zero, util_inputs = 0, 0, True, False
-    for idx, (tr, edges) in enumerate(zip(dataset, _block_bounds(counts, target_blocks))):
-        r = choose_rule(tr, L, rule, discrete)
+    if noise is None:
+        with one_blas_thread():
+            noise = estimate_noise(dataset)
+    acc = _StatisticsAccumulator(n, m, discrete, L, seed)
+    total = dataset.n_samples
+    with one_blas_thread():
+        for idx, (tr, edges) in enumerate(zip(dataset, _block_bounds(counts, target_blocks))):
+            acc.trajectory(idx, tr, edges, choose_rule(tr, L, rule, discrete), noise, progress, total)
+        return acc.finish(dataset.dt, noise, dataset.n_samples, dataset.has_probe, [tr.name for tr in dataset])
+
+
+class _StatisticsAccumulator:
+    """The factors of :class:`Statistics`, folded chunk by chunk (see :func:`compute_statistics`)."""
+
+    _TOTALS = ("windows_noise", "windows_quad", "windows_corrected", "windows_renoised", "utility_noise",
+               "utility_renoised", "gain_noise", "linear", "linear_noise", "linear_quad", "linear_renoised",
+               "linear_corrected")
+
+    def __init__(self, n, m, discrete, L, seed):
+        self.n, self.m, self.L, self.seed = n, m, L, seed
+        self.d = 2 * vech_size(n) + n * m + (vech_size(m) if discrete else 0)
+        self.du = vech_size(n) + vech_size(m) + 1
+        cols = {"windows": self.d, "utility": self.du, "gain": n + m, "linear": 2 * n + m}
+        self.tot = {k: _Folder(cols[k.split("_")[0]]) for k in self._TOTALS}
+        self.blocks = {"windows": [], "utility": [], "gain": []}
+        self.cols = cols
+        self.rules, self.block_traj, self.block_expl = set(), [], []
+        self.util_expl, self.util_count, self.util_zero, self.util_inputs = 0, 0, True, False
+        self.samples_done = 0
+
+    def trajectory(self, idx, tr, edges, r, noise, progress=None, total=None):
+        L = self.L
         alt, factor, exact = alternative_rule(r, L)
-        rules.add(r)
-        # the same trajectory with fresh noise of the estimated level (independent stream per channel)
-        rngs = [np.random.default_rng([seed, idx, c]) for c in range(3)]
-        noisy = _reinject(tr, noise, idx, rngs)
+        self.rules.add(r)
         names = (r,) if alt is None else (r, alt)
         w = int(edges[-1])
-        F, lin, Fa, lina, Fn, linn = [], [], [], [], [], []
-        for start in range(0, w, _CHUNK):  # whole trajectory at once, in chunks that bound memory
-            count = min(w, start + _CHUNK) - start
+        first_block = len(self.blocks["windows"])
+        exploratory = tr.is_exploratory
+        for _ in edges[:-1]:
+            for kind in self.blocks:
+                self.blocks[kind].append(_Folder(self.cols[kind]))
+            self.block_traj.append(idx)
+            self.block_expl.append(exploratory)
+        sxi = noise.xi[idx] if tr.xi is not None else 0.0
+        fresh = _Noise(self.seed, idx, noise.x[idx], noise.u[idx], sxi, self.n, self.m, CHUNK_WINDOWS * L)
+        V, xi = tr.V, tr.xi
+        for start in range(0, w, CHUNK_WINDOWS):
+            count = min(w, start + CHUNK_WINDOWS) - start
             feats = segment_features(tr.t, tr.X, tr.U, L, names, start, count)
-            F.append(feats[r][0])
-            lin.append(feats[r][1])
-            if alt is not None:
-                Fa.append(feats[alt][0])
-                lina.append(feats[alt][1])
-            fn = segment_features(noisy.t, noisy.X, noisy.U, L, (r,), start, count)[r]
-            Fn.append(fn[0])
-            linn.append(fn[1])
-        F, lin, Fn, linn = (np.vstack(a) for a in (F, lin, Fn, linn))
+            lo, hi = segment_span(tr.k, L, start, count)
+            eX, eU, _ = fresh.noise(lo, hi)
+            fn = segment_features(tr.t, tr.X[lo:hi] + eX, tr.U[lo:hi] + eU, L, (r,), start, count, offset=lo)[r]
+            self._windows(feats, fn, r, alt, factor, exact)
+            # windows of this chunk, split at the block edges
+            cuts = np.unique(np.clip(edges, start, start + count))
+            F = feats[r][0]
+            for b0, b1 in zip(cuts[:-1], cuts[1:]):
+                blk = first_block + int(np.searchsorted(edges, b0, side="right")) - 1
+                self.blocks["windows"][blk].add(F[b0 - start:b1 - start])
+            # samples of this chunk: from its first window's start to the next chunk's first sample
+            s0, s1 = start * L, ((start + count) * L if start + count < w else tr.k)
+            eX, eU, exi = fresh.noise(s0, s1)
+            cut = slice(s0, s1)
+            Xc, Uc = tr.X[cut], tr.U[cut]
+            Vc, xic = None if V is None else V[cut], None if xi is None else xi[cut]
+            Z, U_rows, mask = sample_rows(Xc, Uc, Vc, xic)
+            Zn, Un, _ = sample_rows(Xc + eX, Uc + eU, Vc, None if xic is None else xic + exi)
+            self.tot["gain_noise"].add(Zn)
+            if U_rows is not None:
+                self.tot["utility_noise"].add(Un - U_rows)
+                self.tot["utility_renoised"].add(Un)
+                self.util_zero &= not np.any(U_rows[:, -1])
+                self.util_inputs |= bool(np.any(U_rows[:, vech_size(self.n):-1]))
+                self.util_count += U_rows.shape[0]
+                self.util_expl += U_rows.shape[0] if exploratory else 0
+                where = np.cumsum(mask) if U_rows.shape[0] else None  # utility rows before each sample
+            # sample blocks: a block's samples run from its first window's start to the next block's
+            sb = np.clip(np.where(edges < w, edges * L, tr.k), s0, s1)
+            for b in range(len(edges) - 1):
+                a, e = int(sb[b]), int(sb[b + 1])
+                if e <= a:
+                    continue
+                self.blocks["gain"][first_block + b].add(Z[a - s0:e - s0])
+                if U_rows is not None and U_rows.shape[0]:
+                    ua = int(where[a - s0 - 1]) if a > s0 else 0
+                    self.blocks["utility"][first_block + b].add(U_rows[ua:int(where[e - s0 - 1])])
+            self.samples_done += s1 - s0
+            if progress is not None:
+                progress(self.samples_done, total)
+
+    def _windows(self, feats, fn, r, alt, factor, exact):
+        F, lin = feats[r]
+        Fn, linn = fn
+        tot = self.tot
         tot["windows_noise"].add(Fn - F)
         tot["windows_renoised"].add(Fn)
         tot["linear"].add(lin)
         tot["linear_noise"].add(linn - lin)
         tot["linear_renoised"].add(linn)
         if alt is not None:
-            Eq = factor * (np.vstack(Fa) - F)  # the estimated (signed) quadrature error of the rows
+            Fa, lina = feats[alt]
+            Eq = factor * (Fa - F)  # the estimated (signed) quadrature error of the rows
             tot["windows_quad"].add(Eq)
             tot["windows_corrected"].add(F - Eq if exact else F)
-            Eql = factor * (np.vstack(lina) - lin)
+            Eql = factor * (lina - lin)
             tot["linear_quad"].add(Eql)
             tot["linear_corrected"].add(lin - Eql if exact else lin)
         else:
             tot["windows_corrected"].add(F)
             tot["linear_corrected"].add(lin)
-        V = tr.V
-        for b0, b1 in zip(edges[:-1], edges[1:]):
-            acc["windows"].add(F[b0:b1])
-            # samples of this block: from its first window's start to the next block's first sample;
-            # their rows are built block by block, so no (samples × features) array is ever whole
-            s0, s1 = int(b0) * L, (int(b1) * L if b1 < edges[-1] else tr.k)
-            cut = slice(s0, s1)
-            Z, U_rows, _ = sample_rows(tr.X[cut], tr.U[cut], None if V is None else V[cut],
-                                       None if tr.xi is None else tr.xi[cut])
-            Zn, Un, _ = sample_rows(noisy.X[cut], noisy.U[cut], None if V is None else V[cut],
-                                    None if noisy.xi is None else noisy.xi[cut])
-            acc["gain"].add(Z)
-            tot["gain_noise"].add(Zn)
-            if U_rows is None:
-                acc["utility"].add(np.zeros((0, du)))
-            else:
-                acc["utility"].add(U_rows)
-                tot["utility_noise"].add(Un - U_rows)
-                tot["utility_renoised"].add(Un)
-                util_zero &= not np.any(U_rows[:, -1])
-                util_inputs |= bool(np.any(U_rows[:, vech_size(n):-1]))
-                util_count += U_rows.shape[0]
-                util_expl += U_rows.shape[0] if tr.is_exploratory else 0
-            block_traj.append(idx)
-            block_expl.append(tr.is_exploratory)
-    check_utility(util_count, util_zero, util_inputs)
-    return Statistics(
-        n=n, m=m, dt=dataset.dt, window=L, rule=rules.pop() if len(rules) == 1 else "mixed",
-        windows=acc["windows"].factors(), utility=acc["utility"].factors(), gain=acc["gain"].factors(),
-        windows_noise=tot["windows_noise"].total, windows_quad=tot["windows_quad"].total,
-        windows_corrected=tot["windows_corrected"].total, windows_renoised=tot["windows_renoised"].total,
-        utility_renoised=tot["utility_renoised"].total, utility_noise=tot["utility_noise"].total,
-        linear_renoised=tot["linear_renoised"].total, linear_corrected=tot["linear_corrected"].total,
-        gain_noise=tot["gain_noise"].total, linear=tot["linear"].total, linear_noise=tot["linear_noise"].total,
-        linear_quad=tot["linear_quad"].total, block_trajectory=np.array(block_traj, int),
-        block_exploratory=np.array(block_expl, bool), noise=noise, samples=dataset.n_samples,
-        exploratory_utility=util_expl, has_probe=dataset.has_probe, trajectory_names=[tr.name for tr in dataset])
+
+    def finish(self, dt, noise, samples, has_probe, names) -> Statistics:
+        check_utility(self.util_count, self.util_zero, self.util_inputs)
+        f = {k: _block_factors(v, self.cols[k]) for k, v in self.blocks.items()}
+        t = {k: v.factor for k, v in self.tot.items()}
+        return Statistics(
+            n=self.n, m=self.m, dt=dt, window=self.L, rule=next(iter(self.rules)) if len(self.rules) == 1 else "mixed",
+            windows=f["windows"], utility=f["utility"], gain=f["gain"], **t,
+            block_trajectory=np.array(self.block_traj, int), block_exploratory=np.array(self.block_expl, bool),
+            noise=noise, samples=samples, exploratory_utility=self.util_expl, has_probe=has_probe,
+            trajectory_names=names)
 
 
 def _reinject(tr, noise, idx, rngs):

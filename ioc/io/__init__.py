@@ -49,7 +49,7 @@ def _expand(path) -> tuple[list, bool]:
     return [p], False
 
 
-def _read_one(path: Path, name: str):
+def _read_one(path: Path, name: str, columns=None):
     from .csv import read_csv_file
     from .parquet import PARQUET_MAGIC, read_parquet_file
 
@@ -59,11 +59,11 @@ def _read_one(path: Path, name: str):
     except OSError:
         magic = b""  # the reader names the problem
     if magic == PARQUET_MAGIC or path.name.lower().endswith((".parquet", ".pq")):
-        return read_parquet_file(path, name)
-    return read_csv_file(path, name)
+        return read_parquet_file(path, name, columns)
+    return read_csv_file(path, name, columns)
 
 
-def read_csv(path, system=None) -> Dataset:
+def read_csv(path, system=None, columns=None) -> Dataset:
     """Read a data file, or several as one dataset, into a :class:`~ioc.model.Dataset`.
 
     Parameters
@@ -74,6 +74,9 @@ def read_csv(path, system=None) -> Dataset:
         ``"runs/*.csv"``.
     system : LinearSystem, optional
         Attached to the dataset.
+    columns : str or dict, optional
+        Renames the file's columns to ours: ``{ours: theirs}`` or ``"t=time,x1=theta"``
+        (:func:`ioc.columns.parse_columns`); python-control's names are recognised without it.
 
     Returns
     -------
@@ -93,7 +96,7 @@ def read_csv(path, system=None) -> Dataset:
     trajs, owner, shape = [], {}, None
     for f in files:
         name = str(f) if several else str(path)
-        cols = _read_one(f, name)
+        cols = _read_one(f, name, columns)
         lay = cols.layout
         if shape is None:
             shape = (lay.n, lay.m, name)

@@ -107,7 +107,7 @@ def _numbered(at: str, cols: dict, prefix: str, required: bool, pycontrol: bool)
     return nums[-1]
 
 
-def resolve_columns(names, source: str, *, where: str = "") -> Layout:
+def resolve_columns(names, source: str, *, where: str = "", columns=None) -> Layout:
     """Resolve the source's column names into a :class:`Layout` or raise a helpful :class:`InputError`.
 
     Parameters
@@ -118,9 +118,21 @@ def resolve_columns(names, source: str, *, where: str = "") -> Layout:
         The file, for messages.
     where : str
         Where the names are, for messages (``"line 3"`` for a CSV header).
+    columns : str or dict, optional
+        A renaming ``{ours: theirs}`` or ``"ours=theirs,..."`` (:func:`ioc.columns.parse_columns`),
+        applied before anything else; messages then name a column ``'theirs' (ours)``.
     """
     at = f"{source}: {where}: " if where else f"{source}: "
     names = [str(h) for h in names]
+    rename = {}
+    if columns:
+        from ..columns import parse_columns
+
+        rename = {theirs: ours for ours, theirs in parse_columns(columns).items()}
+        missing = [v for v in rename if v not in names]
+        if missing:
+            raise InputError(f"{source}: columns names the column {missing[0]!r}, which is not in the header "
+                             f"(columns: {', '.join(names)})")
     if not names or all(not h for h in names):
         raise InputError(f"{at}the header row has no column names (the first line that is not a comment must "
                          f"name the columns: {OURS_HELP})")
@@ -138,7 +150,9 @@ def resolve_columns(names, source: str, *, where: str = "") -> Layout:
     pycontrol = any(_PYCONTROL.match(h) for h in names)
     cols, ignored = {}, []
     for j, h in enumerate(names):
-        if pycontrol and (h == "time" or h == "trace" or _PYCONTROL.match(h)):
+        if h in rename:
+            ours = rename[h]
+        elif pycontrol and (h == "time" or h == "trace" or _PYCONTROL.match(h)):
             mt = _PYCONTROL.match(h)
             if h == "time":
                 ours = "t"

@@ -36,7 +36,7 @@ PROGRESS_BYTES = 50 << 20
 _BLOCK = 8 << 20  # pyarrow block: large enough to amortise per-block work over threads
 
 
-def _header(path, name: str):
+def _header(path, name: str, columns=None):
     """The header record and its :class:`Layout`."""
     with open_bytes(path, name) as raw:
         rec = next(records(raw, name), None)
@@ -48,14 +48,14 @@ def _header(path, name: str):
         names = [strip_cell(v) for v, _, _ in rec.cells()]
     except ValueError:
         raise InputError(f"{name}: line {rec.lineno}: the header has a quoted cell that is never closed") from None
-    return rec, resolve_columns(names, name, where=f"line {rec.lineno}")
+    return rec, resolve_columns(names, name, where=f"line {rec.lineno}", columns=columns)
 
 
-def read_csv_file(path, name: str) -> Columns:
-    """Read and check one data CSV (plain or gzip) into :class:`Columns`."""
+def read_csv_file(path, name: str, columns=None) -> Columns:
+    """Read and check one data CSV (plain or gzip) into :class:`Columns` (``columns``: a renaming)."""
     import pyarrow as pa
 
-    header, lay = _header(path, name)
+    header, lay = _header(path, name, columns)
     width = len(lay.names)
     cname = [f"c{j}" for j in range(width)]
     numeric = lay.numeric

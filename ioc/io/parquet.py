@@ -19,8 +19,8 @@ __all__ = ["read_parquet_file", "PARQUET_MAGIC"]
 PARQUET_MAGIC = b"PAR1"
 
 
-def read_parquet_file(path, name: str) -> Columns:
-    """Read and check one Parquet data file into :class:`Columns`."""
+def read_parquet_file(path, name: str, columns=None) -> Columns:
+    """Read and check one Parquet data file into :class:`Columns` (``columns``: a renaming)."""
     import pyarrow as pa
     import pyarrow.compute as pc
     import pyarrow.parquet as pq
@@ -32,7 +32,7 @@ def read_parquet_file(path, name: str) -> Columns:
         raise InputError(f"{name}: no such file") from None
     except (pa.ArrowException, OSError) as exc:
         raise InputError(f"{name}: not a readable Parquet file ({' '.join(str(exc).split())})") from None
-    lay = resolve_columns([str(h).strip() for h in names], name)
+    lay = resolve_columns([str(h).strip() for h in names], name, columns=columns)
     try:
         table = pf.read(columns=[names[lay.pos[c]] for c in lay.used])
     except (pa.ArrowException, OSError) as exc:
