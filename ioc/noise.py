@@ -129,6 +129,43 @@ def _robust_rms(E: np.ndarray) -> np.ndarray:
     return np.sqrt(np.median(E ** 2, axis=0) / _MEDIAN_CHI2_1) if E.shape[0] else np.full(E.shape[1], np.inf)
 
 
+_ROWS = 1 << 16  # samples per chunk of the regressions: their rows are never all in memory at once
+
+
+def _regression(pieces, p: int):
+    """Least-squares coefficients of ``Y`` on ``Z`` over the row pieces ``(Z, Y)`` (None with too few rows).
+
+    The pieces are folded into one triangular factor of ``[Z, Y]`` as they come (Householder QR);
+    the coefficients are the minimum-norm solution of the small triangular system, which is the
+    least-squares solution over all the rows (``numpy.linalg.lstsq`` on them, to rounding).
+    """
+    from .statistics import _fold
+
+    R, rows = None, 0
+    for Z, Y in pieces:
+        M = np.hstack([Z, Y])
+        R = _fold(np.zeros((0, M.shape[1])) if R is None else R, M)
+        rows += M.shape[0]
+    if R is None or rows <= p:
+        return None
+    R = np.vstack([R, np.zeros((max(0, R.shape[1] - R.shape[0]), R.shape[1]))])
+    return np.linalg.lstsq(R[:p, :p], R[:p, p:], rcond=None)[0]
+
+
+def _chunks(k: int):
+    return (slice(a, min(a + _ROWS, k)) for a in range(0, k, _ROWS))
+
+
+def _residual_rms(residual, k: int, c: int) -> np.ndarray:
+    """Robust RMS of a residual built chunk by chunk (only its squares, ``k × c``, are held)."""
+    if k == 0:
+        return np.full(c, np.inf)
+    E2 = np.empty((k, c))
+    for sl in _chunks(k):
+        E2[sl] = residual(sl) ** 2
+    return np.sqrt(np.median(E2, axis=0) / _MEDIAN_CHI2_1)
+
+
 def _model_bounds(dataset):
     """Upper bounds on the noise from the linear relations the data must satisfy.
 
@@ -138,24 +175,25 @@ def _model_bounds(dataset):
     differences overestimate the noise of a signal that is coarsely sampled (a digital loop at
     a few samples per time constant); the bound caps them there. Likewise the utility, quadratic in
     ``(x, u)``, bounds its own noise. Returns ``(bx, bu, bxi)`` per trajectory (``inf`` where no
-    bound applies).
+    bound applies). The regressions run over chunks of samples, so their memory does not grow
+    with the data.
     """
     n, m = dataset.n, dataset.m
     bx = np.full((len(dataset), n), np.inf)
     bu = np.full((len(dataset), m), np.inf)
-    X = np.vstack([tr.X for tr in dataset])
-    W = np.vstack([tr.expert_input for tr in dataset])
-    if X.shape[0] > n:
-        Kt = np.linalg.lstsq(X, W, rcond=None)[0]
+    Kt = _regression(((tr.X[sl], tr.expert_input[sl]) for tr in dataset for sl in _chunks(tr.k)), n)
+    if Kt is not None:
         for i, tr in enumerate(dataset):
-            bu[i] = _robust_rms(tr.expert_input - tr.X @ Kt)
+            W = tr.expert_input
+            bu[i] = _residual_rms(lambda sl, W=W, X=tr.X: W[sl] - X[sl] @ Kt, tr.k, m)
     if dataset.is_discrete:
-        Z = np.vstack([np.hstack([tr.X[:-1], tr.U[:-1]]) for tr in dataset])
-        Y = np.vstack([tr.X[1:] for tr in dataset])
-        if Z.shape[0] > n + m:
-            T = np.linalg.lstsq(Z, Y, rcond=None)[0]
+        def xu(tr, sl):
+            return np.hstack([tr.X[sl], tr.U[sl]])
+
+        T = _regression(((xu(tr, sl), tr.X[1:][sl]) for tr in dataset for sl in _chunks(tr.k - 1)), n + m)
+        if T is not None:
             for i, tr in enumerate(dataset):
-                bx[i] = _robust_rms(tr.X[1:] - np.hstack([tr.X[:-1], tr.U[:-1]]) @ T)
+                bx[i] = _residual_rms(lambda sl, tr=tr: tr.X[1:][sl] - xu(tr, sl) @ T, tr.k - 1, n)
     # the utility is quadratic in (x, u): the regression's residual bounds the utility's noise
     bxi = np.full(len(dataset), np.inf)
     rows = [(i, tr) for i, tr in enumerate(dataset) if tr.xi is not None and tr.utility_mask.sum()]
@@ -163,19 +201,20 @@ def _model_bounds(dataset):
         from .equations import utility_features
         from .linalg import vech_size
 
-        def feats(tr):
-            mask = tr.utility_mask
+        def feats(tr, sl):
+            mask = tr.utility_mask[sl]
             F = np.empty((int(mask.sum()), vech_size(n) + vech_size(m)))
-            utility_features(tr.X[mask], F[:, :vech_size(n)])
-            utility_features(tr.U[mask], F[:, vech_size(n):])
-            return F, tr.xi[mask]
+            utility_features(tr.X[sl][mask], F[:, :vech_size(n)])
+            utility_features(tr.U[sl][mask], F[:, vech_size(n):])
+            return F, tr.xi[sl][mask][:, None]
 
-        parts = [feats(tr) for _, tr in rows]
-        F = np.vstack([p[0] for p in parts])
-        if F.shape[0] > F.shape[1]:
-            theta = np.linalg.lstsq(F, np.concatenate([p[1] for p in parts]), rcond=None)[0]
-            for (i, _), (Fi, xi) in zip(rows, parts):
-                bxi[i] = float(_robust_rms((xi - Fi @ theta)[:, None])[0])
+        p = vech_size(n) + vech_size(m)
+        theta = _regression((feats(tr, sl) for _, tr in rows for sl in _chunks(tr.k)), p)
+        if theta is not None:
+            for i, tr in rows:
+                parts = [feats(tr, sl) for sl in _chunks(tr.k)]
+                E = np.concatenate([(y - F @ theta)[:, 0] for F, y in parts])
+                bxi[i] = float(_robust_rms(E[:, None])[0])
     return bx, bu, bxi
 
 
