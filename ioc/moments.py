@@ -91,8 +91,12 @@ def _cubic_interval_weights(t: np.ndarray, shift: int) -> tuple[np.ndarray, np.n
     j = np.arange(k - 1)
     s = np.clip(j - shift, 0, max(k - 4, 0))
     nodes = t[s[:, None] + np.arange(4)[None, :]] - t[j][:, None]  # relative to t_j
-    h = (t[j + 1] - t[j])
-    W = np.empty((k - 1, 4))
+    return s, _cubic_weights(nodes, t[j + 1] - t[j])
+
+
+def _cubic_weights(nodes: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """The 4 weights of ``∫_0^h`` of the cubic through ``nodes`` (relative to the interval's start)."""
+    W = np.empty((nodes.shape[0], 4))
     for i in range(4):
         others = [q for q in range(4) if q != i]
         a, b, c = (nodes[:, q] for q in others)
@@ -100,7 +104,7 @@ def _cubic_interval_weights(t: np.ndarray, shift: int) -> tuple[np.ndarray, np.n
         num = h ** 4 / 4 - e1 * h ** 3 / 3 + e2 * h ** 2 / 2 - e3 * h   # ∫_0^h (τ-a)(τ-b)(τ-c) dτ
         den = (nodes[:, i] - a) * (nodes[:, i] - b) * (nodes[:, i] - c)
         W[:, i] = num / den
-    return s, W
+    return W
 
 
 def _weights(t: np.ndarray, L: int, w: int, rule: str):
@@ -151,19 +155,22 @@ def segment_span(k: int, L: int, first_window: int, windows: int) -> tuple[int, 
     return max(first_window * L - 2, 0), min((first_window + windows) * L + 3, k)
 
 
-def segment_features(t, X, U, L: int, rules, first_window: int, windows: int, offset: int | None = None):
+def segment_features(t, X, U, L: int, rules, first_window: int, windows: int, offset: int | None = None,
+                     k: int | None = None):
     """Feature rows of ``windows`` consecutive windows (from ``first_window``) of one trajectory.
 
     ``rules`` is a sequence of rule names; returns ``{rule: (F, linear)}`` with ``F`` the feature
     rows (w, d) and ``linear`` the rows ``[Ix, Iu, dx]`` (w, 2n + m). The cubic stencils reach one
-    sample before and two after a window, so the whole trajectory's ``t`` is passed and the
-    weights are taken for the windows asked for only. ``X, U`` are the whole trajectory's, or
-    (``offset`` given) only the samples of :func:`segment_span` with ``X[0]`` the sample ``offset``.
+    sample before and two after a window. ``t, X, U`` are the whole trajectory's; or, with
+    ``offset`` (and ``k``, the trajectory's sample count) given, a stretch of it that starts at
+    sample ``offset`` and holds at least the samples of :func:`segment_span` (a chunk of a
+    streamed trajectory). Either way the weights are those of the whole trajectory's grid.
     """
     n, m = X.shape[1], U.shape[1]
+    k = t.size if k is None else int(k)
     a, b = first_window * L, (first_window + windows) * L
-    lo, hi = segment_span(t.size, L, first_window, windows)
-    o = 0 if offset is None else offset
+    lo, hi = segment_span(k, L, first_window, windows)
+    o = 0 if offset is None else int(offset)
     Xs, Us = X[lo - o:hi - o], U[lo - o:hi - o]
     Qx = np.empty((hi - lo, vech_size(n)))
     utility_features(Xs, Qx)
@@ -172,10 +179,11 @@ def segment_features(t, X, U, L: int, rules, first_window: int, windows: int, of
     ends, starts = np.arange(a + L, b + 1, L) - lo, np.arange(a, b, L) - lo
     dxx = Qx[ends] - Qx[starts]
     dx = Xs[ends] - Xs[starts]
+    ts = t[lo - o:hi - o]
     out = {}
     for rule in rules:
         # weights of these windows only: offset the windows' start, keep the trajectory's grid
-        W = _window_block_weights(t, L, first_window, windows, rule, lo, hi)
+        W = _window_block_weights(ts, L, first_window, windows, rule, lo, hi, k)
         parts = [dxx, W @ Qx, W @ XU]
         if rule == "sum":
             if Qu is None:
@@ -186,20 +194,26 @@ def segment_features(t, X, U, L: int, rules, first_window: int, windows: int, of
     return out
 
 
-def _window_block_weights(t, L, first, windows, rule, lo, hi):
-    """Weights of windows ``first .. first+windows-1`` over samples ``lo .. hi-1``."""
+def _window_block_weights(ts, L, first, windows, rule, lo, hi, k):
+    """Weights of windows ``first .. first+windows-1`` over samples ``lo .. hi-1`` (``ts = t[lo:hi]``).
+
+    ``k`` is the trajectory's sample count: the cubic stencils move inwards at its ends only.
+    """
     from scipy.sparse import csr_matrix
 
     if rule in ("cubic", "cubic_shifted"):
-        if t.size < 4:
-            return _window_block_weights(t, L, first, windows, "trapezoid", lo, hi)
-        s, Wint = _cubic_interval_weights(t, 1 if rule == "cubic" else 2)
-        j = np.arange(first * L, (first + windows) * L)
+        if k < 4:
+            return _window_block_weights(ts, L, first, windows, "trapezoid", lo, hi, k)
+        shift = 1 if rule == "cubic" else 2
+        j = np.arange(first * L, (first + windows) * L)  # the intervals of these windows (global)
+        s = np.clip(j - shift, 0, k - 4)
+        nodes = ts[(s - lo)[:, None] + np.arange(4)[None, :]] - ts[j - lo][:, None]  # relative to t_j
+        Wint = _cubic_weights(nodes, ts[j + 1 - lo] - ts[j - lo])
         rows = np.repeat((j - first * L) // L, 4)
-        cols = (s[j][:, None] + np.arange(4)[None, :]).ravel() - lo
-        return csr_matrix((Wint[j].ravel(), (rows, cols)), shape=(windows, hi - lo))
+        cols = (s[:, None] + np.arange(4)[None, :]).ravel() - lo
+        return csr_matrix((Wint.ravel(), (rows, cols)), shape=(windows, hi - lo))
     a = first * L
-    tt = t[a:a + windows * L + 1]
+    tt = ts[a - lo:a - lo + windows * L + 1]
     rows, cols, vals = _weights(tt, L, windows, rule)
     return csr_matrix((vals, (rows, cols + a - lo)), shape=(windows, hi - lo))
 
