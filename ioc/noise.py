@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["NoiseModel", "channel_noise", "estimate_noise"]
+__all__ = ["NoiseModel", "channel_noise", "estimate_noise", "noise_segments"]
 
 #: Divided-difference orders tried; the smallest robust scale wins.
 ORDERS = (2, 3, 4, 5, 6)
@@ -56,6 +56,18 @@ def _difference_weights(tau: np.ndarray, d: int):
     return [wi / norm for wi in w]
 
 
+def noise_segments(k: int) -> list:
+    """The samples a noise estimate of a ``k``-sample channel reads: all, or ten spread segments.
+
+    Beyond :data:`MAX_SAMPLES`, ten contiguous segments of ``MAX_SAMPLES / 10`` samples spread
+    evenly over the record; known from ``k`` alone, so a streamed record can collect them.
+    """
+    if k <= MAX_SAMPLES:
+        return [slice(0, k)]
+    seg = MAX_SAMPLES // 10
+    return [slice(int(a), int(a) + seg) for a in np.linspace(0, k - seg, 10).astype(int)]
+
+
 def channel_noise(t: np.ndarray, Y: np.ndarray) -> np.ndarray:
     """White-noise standard deviation of each column of ``Y`` (k, c) sampled at ``t`` (k,).
 
@@ -66,10 +78,7 @@ def channel_noise(t: np.ndarray, Y: np.ndarray) -> np.ndarray:
     if Y.ndim == 1:
         Y = Y[:, None]
     if t.size > MAX_SAMPLES:  # the median of 2e5 differences is as good as of 1e7, and 50× cheaper
-        seg = MAX_SAMPLES // 10
-        starts = np.linspace(0, t.size - seg, 10).astype(int)
-        parts = [channel_noise(t[a:a + seg], Y[a:a + seg]) for a in starts]
-        return np.median(parts, axis=0)
+        return np.median([channel_noise(t[sl], Y[sl]) for sl in noise_segments(t.size)], axis=0)
     k, c = Y.shape
     best = np.full(c, np.inf)
     # Time in units of the typical step: high-order divided differences over tiny steps overflow.
@@ -103,15 +112,26 @@ class NoiseModel:
     xi: np.ndarray
 
     def relative(self, dataset) -> dict:
-        """Noise relative to each channel's RMS, pooled (the median over trajectories)."""
-        rx = [self.x[i] / np.maximum(np.sqrt(np.mean(tr.X ** 2, axis=0)), 1e-300) for i, tr in enumerate(dataset)]
-        ru = [self.u[i] / np.maximum(np.sqrt(np.mean(tr.expert_input ** 2, axis=0)), 1e-300)
-              for i, tr in enumerate(dataset)]
+        """Noise relative to each channel's RMS, pooled (the median over trajectories).
+
+        ``dataset`` is a :class:`~ioc.model.Dataset` or a streamed one's summary (whose
+        trajectories carry ``channel_rms``).
+        """
+        rms = [_channel_rms(tr) for tr in dataset]
+        rx = [self.x[i] / np.maximum(r[0], 1e-300) for i, r in enumerate(rms)]
+        ru = [self.u[i] / np.maximum(r[1], 1e-300) for i, r in enumerate(rms)]
         out = {"x": float(np.median(rx)), "u": float(np.median(ru))}
-        rxi = [self.xi[i] / max(np.sqrt(np.mean(tr.xi[tr.utility_mask] ** 2)), 1e-300)
-               for i, tr in enumerate(dataset) if tr.xi is not None]
+        rxi = [self.xi[i] / max(r[2], 1e-300) for i, r in enumerate(rms) if r[2] is not None]
         out["xi"] = float(np.median(rxi)) if rxi else None
         return out
+
+
+def _channel_rms(tr):
+    """``(rms of X (n,), rms of U - V (m,), rms of the measured ξ or None)`` of one trajectory."""
+    if hasattr(tr, "channel_rms"):
+        return tr.channel_rms
+    xi = None if tr.xi is None else float(np.sqrt(np.mean(tr.xi[tr.utility_mask] ** 2)))
+    return np.sqrt(np.mean(tr.X ** 2, axis=0)), np.sqrt(np.mean(tr.expert_input ** 2, axis=0)), xi
 
 
 def _trajectory_noise(tr):
@@ -157,13 +177,15 @@ def _chunks(k: int):
 
 
 def _residual_rms(residual, k: int, c: int) -> np.ndarray:
-    """Robust RMS of a residual built chunk by chunk (only its squares, ``k × c``, are held)."""
+    """Robust RMS of a residual over the samples of :func:`noise_segments` (all of a short record).
+
+    The median of the squares over 2e5 samples spread over the record is as good as over all
+    of them, and a streamed record can collect those samples in one pass.
+    """
     if k == 0:
         return np.full(c, np.inf)
-    E2 = np.empty((k, c))
-    for sl in _chunks(k):
-        E2[sl] = residual(sl) ** 2
-    return np.sqrt(np.median(E2, axis=0) / _MEDIAN_CHI2_1)
+    E = np.concatenate([residual(sl) for sl in noise_segments(k)])
+    return np.sqrt(np.median(E ** 2, axis=0) / _MEDIAN_CHI2_1)
 
 
 def _model_bounds(dataset):
@@ -212,9 +234,16 @@ def _model_bounds(dataset):
         theta = _regression((feats(tr, sl) for _, tr in rows for sl in _chunks(tr.k)), p)
         if theta is not None:
             for i, tr in rows:
-                parts = [feats(tr, sl) for sl in _chunks(tr.k)]
-                E = np.concatenate([(y - F @ theta)[:, 0] for F, y in parts])
-                bxi[i] = float(_robust_rms(E[:, None])[0])
+                mask = tr.utility_mask  # the residual over the utility samples' own segments
+                X, U, xi = tr.X[mask], tr.U[mask], tr.xi[mask]
+
+                def residual(sl, X=X, U=U, xi=xi):
+                    F = np.empty((sl.stop - sl.start, p))
+                    utility_features(X[sl], F[:, :vech_size(n)])
+                    utility_features(U[sl], F[:, vech_size(n):])
+                    return (xi[sl] - F @ theta[:, 0])[:, None]
+
+                bxi[i] = float(_residual_rms(residual, xi.size, 1)[0])
     return bx, bu, bxi
 
 

@@ -380,7 +380,14 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
 
 
 class _StatisticsAccumulator:
-    """The factors of :class:`Statistics`, folded chunk by chunk (see :func:`compute_statistics`)."""
+    """The factors of :class:`Statistics`, folded chunk by chunk (see :func:`compute_statistics`).
+
+    A trajectory is announced with :meth:`begin` (its sample count, blocks, rule and noise) and
+    then fed in order, whole (:meth:`trajectory`) or in stretches of any size (:meth:`feed`, a
+    streamed file): the rows of a chunk of windows are built once its samples (and the stencils'
+    three beyond) have arrived. Two accumulators over disjoint trajectories :meth:`merge` (the
+    blocks are concatenated, the running factors folded): a Dask partition's statistics.
+    """
 
     _TOTALS = ("windows_noise", "windows_quad", "windows_corrected", "windows_renoised", "utility_noise",
                "utility_renoised", "gain_noise", "linear", "linear_noise", "linear_quad", "linear_renoised",
@@ -397,66 +404,130 @@ class _StatisticsAccumulator:
         self.rules, self.block_traj, self.block_expl = set(), [], []
         self.util_expl, self.util_count, self.util_zero, self.util_inputs = 0, 0, True, False
         self.samples_done = 0
+        self.cur = None
 
-    def trajectory(self, idx, tr, edges, r, noise, progress=None, total=None):
+    def merge(self, other: _StatisticsAccumulator) -> _StatisticsAccumulator:
+        """Fold ``other`` (later trajectories) into this accumulator."""
+        for k in self.tot:
+            self.tot[k].R = _fold(self.tot[k].R, other.tot[k].R)
+            self.tot[k].rows += other.tot[k].rows
+        for k in self.blocks:
+            self.blocks[k] += other.blocks[k]
+        self.rules |= other.rules
+        self.block_traj += other.block_traj
+        self.block_expl += other.block_expl
+        self.util_expl += other.util_expl
+        self.util_count += other.util_count
+        self.util_zero &= other.util_zero
+        self.util_inputs |= other.util_inputs
+        self.samples_done += other.samples_done
+        return self
+
+    def begin(self, idx, k, edges, r, sx, su, sxi, exploratory):
+        """Announce trajectory ``idx``: ``k`` samples, block edges (windows), rule, noise levels."""
         L = self.L
         alt, factor, exact = alternative_rule(r, L)
         self.rules.add(r)
-        names = (r,) if alt is None else (r, alt)
-        w = int(edges[-1])
         first_block = len(self.blocks["windows"])
-        exploratory = tr.is_exploratory
         for _ in edges[:-1]:
             for kind in self.blocks:
                 self.blocks[kind].append(_Folder(self.cols[kind]))
             self.block_traj.append(idx)
             self.block_expl.append(exploratory)
+        self.cur = dict(k=int(k), edges=np.asarray(edges), w=int(edges[-1]), r=r, alt=alt, factor=factor,
+                        exact=exact, first_block=first_block, exploratory=exploratory, next=0, buf=None,
+                        fresh=_Noise(self.seed, idx, sx, su, sxi, self.n, self.m, CHUNK_WINDOWS * L))
+
+    def trajectory(self, idx, tr, edges, r, noise, progress=None, total=None):
+        """A whole in-memory trajectory (its arrays are read in place, chunk by chunk)."""
         sxi = noise.xi[idx] if tr.xi is not None else 0.0
-        fresh = _Noise(self.seed, idx, noise.x[idx], noise.u[idx], sxi, self.n, self.m, CHUNK_WINDOWS * L)
-        V, xi = tr.V, tr.xi
-        for start in range(0, w, CHUNK_WINDOWS):
-            count = min(w, start + CHUNK_WINDOWS) - start
-            feats = segment_features(tr.t, tr.X, tr.U, L, names, start, count)
-            lo, hi = segment_span(tr.k, L, start, count)
-            eX, eU, _ = fresh.noise(lo, hi)
-            fn = segment_features(tr.t, tr.X[lo:hi] + eX, tr.U[lo:hi] + eU, L, (r,), start, count, offset=lo)[r]
-            self._windows(feats, fn, r, alt, factor, exact)
-            # windows of this chunk, split at the block edges
-            cuts = np.unique(np.clip(edges, start, start + count))
-            F = feats[r][0]
-            for b0, b1 in zip(cuts[:-1], cuts[1:]):
-                blk = first_block + int(np.searchsorted(edges, b0, side="right")) - 1
-                self.blocks["windows"][blk].add(F[b0 - start:b1 - start])
-            # samples of this chunk: from its first window's start to the next chunk's first sample
-            s0, s1 = start * L, ((start + count) * L if start + count < w else tr.k)
-            eX, eU, exi = fresh.noise(s0, s1)
-            cut = slice(s0, s1)
-            Xc, Uc = tr.X[cut], tr.U[cut]
-            Vc, xic = None if V is None else V[cut], None if xi is None else xi[cut]
-            Z, U_rows, mask = sample_rows(Xc, Uc, Vc, xic)
-            Zn, Un, _ = sample_rows(Xc + eX, Uc + eU, Vc, None if xic is None else xic + exi)
-            self.tot["gain_noise"].add(Zn)
-            if U_rows is not None:
-                self.tot["utility_noise"].add(Un - U_rows)
-                self.tot["utility_renoised"].add(Un)
-                self.util_zero &= not np.any(U_rows[:, -1])
-                self.util_inputs |= bool(np.any(U_rows[:, vech_size(self.n):-1]))
-                self.util_count += U_rows.shape[0]
-                self.util_expl += U_rows.shape[0] if exploratory else 0
-                where = np.cumsum(mask) if U_rows.shape[0] else None  # utility rows before each sample
-            # sample blocks: a block's samples run from its first window's start to the next block's
-            sb = np.clip(np.where(edges < w, edges * L, tr.k), s0, s1)
-            for b in range(len(edges) - 1):
-                a, e = int(sb[b]), int(sb[b + 1])
-                if e <= a:
-                    continue
-                self.blocks["gain"][first_block + b].add(Z[a - s0:e - s0])
-                if U_rows is not None and U_rows.shape[0]:
-                    ua = int(where[a - s0 - 1]) if a > s0 else 0
-                    self.blocks["utility"][first_block + b].add(U_rows[ua:int(where[e - s0 - 1])])
-            self.samples_done += s1 - s0
+        self.begin(idx, tr.k, edges, r, noise.x[idx], noise.u[idx], sxi, tr.is_exploratory)
+        c = self.cur
+        for start in range(0, c["w"], CHUNK_WINDOWS):
+            count = min(c["w"], start + CHUNK_WINDOWS) - start
+            self._chunk(tr.t, tr.X, tr.U, tr.V, tr.xi, 0, start, count)
             if progress is not None:
                 progress(self.samples_done, total)
+
+    def feed(self, t, X, U, V, xi):
+        """The next samples of the announced trajectory (``V``, ``xi`` None when absent)."""
+        c = self.cur
+        parts = [t, X, U, V, xi]
+        if c["buf"] is not None:
+            off, old = c["buf"]
+            parts = [None if a is None else np.concatenate([b, a]) for a, b in zip(parts, old)]
+        else:
+            off = 0
+        have = off + parts[0].shape[0]
+        L, w = self.L, c["w"]
+        while c["next"] < w:
+            start = c["next"]
+            count = min(w, start + CHUNK_WINDOWS) - start
+            last = start + count >= w
+            need = c["k"] if last else min((start + count) * L + 3, c["k"])
+            if have < need:
+                break
+            self._chunk(*parts, off, start, count)
+            c["next"] = start + count
+            if c["next"] < w:  # keep what the next chunk reads: from its stencil's first sample
+                keep = max(c["next"] * L - 2, 0) - off
+                parts = [None if a is None else a[keep:] for a in parts]
+                off += keep
+        c["buf"] = None if c["next"] >= w else (off, parts)
+
+    def end(self):
+        """The announced trajectory is complete (all its samples fed)."""
+        c = self.cur
+        if c["next"] < c["w"]:
+            raise InputError(f"a streamed trajectory ended after {c['buf'][0] + c['buf'][1][0].shape[0]} of its "
+                             f"{c['k']} samples")
+        self.cur = None
+
+    def _chunk(self, t, X, U, V, xi, off, start, count):
+        """Windows ``start .. start+count`` and their samples; the arrays hold samples from ``off``."""
+        c, L = self.cur, self.L
+        r, alt, k, w, edges, fresh = c["r"], c["alt"], c["k"], c["w"], c["edges"], c["fresh"]
+        names = (r,) if alt is None else (r, alt)
+        feats = segment_features(t, X, U, L, names, start, count, offset=off, k=k)
+        lo, hi = segment_span(k, L, start, count)
+        eX, eU, _ = fresh.noise(lo, hi)
+        sl = slice(lo - off, hi - off)
+        fn = segment_features(t[sl], X[sl] + eX, U[sl] + eU, L, (r,), start, count, offset=lo, k=k)
+        self._windows(feats, fn[r], r, alt, c["factor"], c["exact"])
+        cuts = np.unique(np.clip(edges, start, start + count))
+        F = feats[r][0]
+        first_block = c["first_block"]
+        for b0, b1 in zip(cuts[:-1], cuts[1:]):
+            blk = first_block + int(np.searchsorted(edges, b0, side="right")) - 1
+            self.blocks["windows"][blk].add(F[b0 - start:b1 - start])
+        # samples of this chunk: from its first window's start to the next chunk's first sample
+        s0, s1 = start * L, ((start + count) * L if start + count < w else k)
+        eX, eU, exi = fresh.noise(s0, s1)
+        cut = slice(s0 - off, s1 - off)
+        Xc, Uc = X[cut], U[cut]
+        Vc, xic = None if V is None else V[cut], None if xi is None else xi[cut]
+        Z, U_rows, mask = sample_rows(Xc, Uc, Vc, xic)
+        Zn, Un, _ = sample_rows(Xc + eX, Uc + eU, Vc, None if xic is None else xic + exi)
+        self.tot["gain_noise"].add(Zn)
+        if U_rows is not None:
+            self.tot["utility_noise"].add(Un - U_rows)
+            self.tot["utility_renoised"].add(Un)
+            self.util_zero &= not np.any(U_rows[:, -1])
+            self.util_inputs |= bool(np.any(U_rows[:, vech_size(self.n):-1]))
+            self.util_count += U_rows.shape[0]
+            self.util_expl += U_rows.shape[0] if c["exploratory"] else 0
+            where = np.cumsum(mask)  # utility rows up to each sample
+        # sample blocks: a block's samples run from its first window's start to the next block's
+        sb = np.clip(np.where(edges < w, edges * L, k), s0, s1)
+        for b in range(len(edges) - 1):
+            a, e = int(sb[b]), int(sb[b + 1])
+            if e <= a:
+                continue
+            self.blocks["gain"][first_block + b].add(Z[a - s0:e - s0])
+            if U_rows is not None and U_rows.shape[0]:
+                ua = int(where[a - s0 - 1]) if a > s0 else 0
+                self.blocks["utility"][first_block + b].add(U_rows[ua:int(where[e - s0 - 1])])
+        self.samples_done += s1 - s0
 
     def _windows(self, feats, fn, r, alt, factor, exact):
         F, lin = feats[r]
