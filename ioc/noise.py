@@ -166,7 +166,12 @@ def _regression(pieces, p: int):
         M = np.hstack([Z, Y])
         R = _fold(np.zeros((0, M.shape[1])) if R is None else R, M)
         rows += M.shape[0]
-    if R is None or rows <= p:
+    return None if R is None else _solve_factor(R, rows, p)
+
+
+def _solve_factor(R, rows: int, p: int):
+    """Least-squares coefficients of the last columns on the first ``p`` from the factor ``R`` of ``[Z, Y]``."""
+    if rows <= p:
         return None
     R = np.vstack([R, np.zeros((max(0, R.shape[1] - R.shape[0]), R.shape[1]))])
     return np.linalg.lstsq(R[:p, :p], R[:p, p:], rcond=None)[0]

@@ -256,7 +256,8 @@ def _check_finite(result):
 
 
 def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, certify: bool = True,
-        uncertainty: str | None = None, level: float = 0.95, samples: int | None = None, seed: int = 0, **options):
+        uncertainty: str | None = None, level: float = 0.95, samples: int | None = None, seed: int = 0,
+        backend: str | None = None, scheduler=None, **options):
     """Recover the cost ``(S, R)`` of an optimal controller from its data with the named method.
 
     Parameters
@@ -287,6 +288,16 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
         Bootstrap resamples.
     seed : int
         Seeds the bootstrap.
+    backend : {None, "memory", "stream", "dask"}
+        How a path of data files is read. ``None``/``"memory"``: into memory (a :class:`Dataset`);
+        ``"stream"``: in record batches, reduced to the statistics as they are read, in memory
+        bounded by the batch and chunk sizes (:func:`ioc.statistics.stream_statistics`);
+        ``"dask"``: the same with every file a task on a Dask cluster (``scheduler``: its
+        address, or a ``dask.distributed.Client``; default a local cluster). The streamed
+        backends serve the methods that work from the statistics (oneshot, utility-ls, sdp,
+        hippocampal), continuous time only; ``data`` may also be a
+        :class:`~ioc.statistics.StreamedData` already computed.
+    scheduler : str or Client, optional
     **options
         The method's options (see ``ioc.get_method(name).options`` or ``ioc fit --help``). An
         option the method does not take is an :class:`~ioc.errors.InputError` naming the
@@ -306,9 +317,17 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
         A solver failed or diverged (exit 4).
     """
     from .methods import get_method
+    from .statistics import StreamedData
 
     spec = get_method(method)
     opts = spec.validate(options)
+    if backend not in (None, "memory", "stream", "dask"):
+        raise InputError(f"backend must be 'memory', 'stream' or 'dask', got {backend!r}")
+    if scheduler is not None and backend != "dask":
+        raise InputError("scheduler= applies to backend='dask' only")
+    if backend in ("stream", "dask") or isinstance(data, StreamedData):
+        return _fit_streamed(data, spec, opts, system, backend, scheduler, callback=callback, rescale=rescale,
+                             certify=certify, uncertainty=uncertainty, level=level, samples=samples, seed=seed)
     if uncertainty is not None:
         from .uncertainty import DEFAULT_SAMPLES, check_request
 
@@ -337,6 +356,55 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
     scaled = None if dataset is None else (dataset if scaling.is_identity else scaling.dataset(dataset))
     problem = Problem(spec.name, scaled, scaling.system(system), _scaled_options(opts, spec.options, scaling), scaling,
                       callback)
+    return _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback)
+
+
+def _fit_streamed(data, spec, opts, system, backend, scheduler, *, callback, rescale, certify, uncertainty, level,
+                  samples, seed):
+    """:func:`fit` on statistics streamed from files (or given as a :class:`StreamedData`)."""
+    import os
+
+    from .statistics import STATISTICS_METHODS, StreamedData, stream_statistics
+
+    if spec.name not in STATISTICS_METHODS:
+        raise InputError(f"method {spec.name!r} needs the raw samples, which a streamed log does not keep; read the "
+                         f"data into memory (backend='memory'), or use one of {', '.join(STATISTICS_METHODS)}")
+    if uncertainty is not None:
+        from .uncertainty import DEFAULT_SAMPLES, check_request
+
+        samples = DEFAULT_SAMPLES if samples is None else samples
+        check_request(uncertainty, level, samples, spec)
+    system = LinearSystem.coerce(system) if system is not None else None
+    if not isinstance(data, StreamedData):
+        if not isinstance(data, (str, os.PathLike)):
+            raise InputError(f"backend={backend!r} reads data files: pass a path, a directory or a glob pattern "
+                             f"(got {_describe(data)})")
+        window = opts.get("window")
+        if backend == "dask":
+            from .statistics import dask_client
+
+            with dask_client(scheduler) as client:
+                data = stream_statistics(data, window, system=system, rescale=rescale, client=client)
+        else:
+            data = stream_statistics(data, window, system=system, rescale=rescale)
+    system = system if system is not None else data.system
+    if system is not None and system.dt is not None:
+        raise InputError("the streamed statistics are continuous-time only; the system is discrete-time")
+    if spec.model_based and system is None:
+        raise InputError(f"method {spec.name!r} is model-based and needs the system (A, B): pass system=(A, B) "
+                         "(or a LinearSystem, or a control.StateSpace)")
+    _check_shapes(opts, spec.options, data.n, data.m)
+    scaling = data.scaling
+    window = data.statistics.window
+    if opts.get("window") is not None and int(opts["window"]) != window:
+        raise InputError(f"window={opts['window']} but the streamed statistics have window {window}")
+    problem = Problem(spec.name, data, scaling.system(system), _scaled_options(opts, spec.options, scaling), scaling,
+                      callback, {("statistics", window): data.statistics})
+    return _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback)
+
+
+def _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback):
+    """The method's solve, the certificate, the uncertainty and the mapping back to the user's units."""
     start = time.perf_counter()
     try:
         result = spec.solve(problem)

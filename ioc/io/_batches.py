@@ -1,0 +1,168 @@
+"""Data files read in record batches: the streamed path of large logs (issue 14).
+
+:func:`batches` yields a data file's rows a batch at a time — pyarrow's streaming CSV reader or
+Parquet's row groups — as checked numeric arrays in our column order and the trajectory id of
+every row, so that no more than a batch of the file is ever in memory. The checks are those of
+the whole-file readers, vectorised per batch; when a batch fails them (or pyarrow refuses the
+file) the whole-file reader is run to name the first bad cell by its line and column exactly
+(and, for the few valid files only the careful reader reads, to read it after all).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ._columns import Layout
+
+__all__ = ["Batch", "batches", "BATCH_ROWS"]
+
+#: Rows per batch.
+BATCH_ROWS = 1 << 16
+
+
+@dataclass
+class Batch:
+    """Rows of one file: ``data`` (rows, ``layout.numeric``) and each row's trajectory id."""
+
+    layout: Layout
+    data: np.ndarray
+    codes: np.ndarray  # index into ``ids``
+    ids: list
+
+
+def batches(path, name: str, default_id: str, columns=None) -> Iterator[Batch]:
+    """The batches of one data file (CSV, ``.csv.gz`` or Parquet)."""
+    from . import _read_one
+    from .parquet import PARQUET_MAGIC
+
+    try:
+        with open(path, "rb") as f:
+            magic = f.read(4)
+    except OSError:
+        magic = b""
+    parquet = magic == PARQUET_MAGIC or Path(path).name.lower().endswith((".parquet", ".pq"))
+    gen = _parquet_batches(path, name, columns) if parquet else _csv_batches(path, name, columns)
+    rows = 0
+    try:
+        for b in gen:
+            out = _with_ids(b, default_id)
+            rows += out.data.shape[0]
+            yield out
+    except _Fallback:
+        # a bad cell or a file only the careful reader takes: the whole-file reader names it
+        # (raises), or reads the file after all, as one batch
+        cols = _read_one(Path(path), name, columns)
+        if rows:
+            raise InputError(f"{name}: the streamed reader stopped after {rows} rows at something only the "
+                             "whole-file reader reads (a comment line with as many cells as the header?); "
+                             "remove it, or read the file without streaming") from None
+        codes = np.zeros(cols.data.shape[0], np.intp) if cols.codes is None else cols.codes
+        yield Batch(cols.layout, cols.data, codes, [default_id] if cols.codes is None else cols.ids)
+
+
+class _Fallback(Exception):
+    """Something the streamed reader does not handle itself."""
+
+
+def _with_ids(item, default_id):
+    lay, data, col = item
+    if col is None:
+        return Batch(lay, data, np.zeros(data.shape[0], np.intp), [default_id])
+    from .csv import _factorize
+
+    codes, ids = _factorize(col)
+    return Batch(lay, data, codes, ids)
+
+
+def _numeric(table, lay: Layout, names, xi_text_nan: bool):
+    """The numeric columns of a batch as one array, checked (``_Fallback`` on any bad cell)."""
+    import pyarrow as pa
+
+    from .csv import _floats
+
+    k = table.num_rows
+    data = np.empty((k, len(lay.numeric)))
+    for c, ours in enumerate(lay.numeric):
+        col = table.column(names[c])
+        if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type)):
+            raise _Fallback
+        if not pa.types.is_float64(col.type):
+            col = col.cast(pa.float64())
+        null = _floats(col, data[:, c])
+        if ours == "xi":
+            if np.isinf(data[:, c]).any() or (xi_text_nan and (np.isnan(data[:, c]) & ~null).any()):
+                raise _Fallback
+            if null.any():
+                data[null, c] = np.nan
+        elif null.any() or not np.isfinite(data[:, c]).all():
+            raise _Fallback
+    return data
+
+
+def _parquet_batches(path, name, columns):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from ._columns import resolve_columns
+
+    try:
+        pf = pq.ParquetFile(path)
+        fnames = pf.schema_arrow.names
+    except (pa.ArrowException, OSError):
+        raise _Fallback from None
+    lay = resolve_columns([str(h).strip() for h in fnames], name, columns=columns)
+    numeric = [fnames[lay.pos[c]] for c in lay.numeric]
+    traj = fnames[lay.pos["trajectory"]] if lay.has_traj else None
+    try:
+        for rb in pf.iter_batches(batch_size=BATCH_ROWS, columns=numeric + ([traj] if traj else [])):
+            table = pa.Table.from_batches([rb])
+            col = None
+            if traj is not None:
+                col = table.column(traj).cast(pa.string())
+                if col.null_count:
+                    raise _Fallback
+            yield lay, _numeric(table, lay, numeric, True), col
+    except (pa.ArrowException, OSError):
+        raise _Fallback from None
+
+
+def _csv_batches(path, name, columns):
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    from .csv import _convert_options, _header, _skip_comment, _suspicious
+
+    header, lay = _header(path, name, columns)
+    width = len(lay.names)
+    cname = [f"c{j}" for j in range(width)]
+    types = {cname[lay.pos[c]]: pa.float64() for c in lay.numeric}
+    if lay.has_traj:
+        types[cname[lay.pos["trajectory"]]] = pa.string()
+    read, convert = _convert_options((cname, types, [cname[lay.pos[c]] for c in lay.used]))
+    read.block_size = 4 << 20
+    raw = pa.OSFile(str(path))
+    try:
+        magic = raw.read(3)
+        if magic[:2] == b"\x1f\x8b":
+            raise _Fallback  # gzip: the whole-file reader (its offsets are in the decompressed text)
+        raw.seek((3 if magic == b"\xef\xbb\xbf" else 0) + header.end)
+        reader = pacsv.open_csv(raw, read_options=read, convert_options=convert, parse_options=pacsv.ParseOptions(
+            newlines_in_values=True, ignore_empty_lines=True, invalid_row_handler=_skip_comment))
+        numeric = [cname[lay.pos[c]] for c in lay.numeric]
+        for rb in reader:
+            table = pa.Table.from_batches([rb])
+            col = None
+            if lay.has_traj:
+                col = table.column(cname[lay.pos["trajectory"]])
+                if _suspicious(col):
+                    raise _Fallback
+            yield lay, _numeric(table, lay, numeric, True), col
+    except (pa.ArrowException, OSError, EOFError, ValueError):
+        raise _Fallback from None
+    finally:
+        raw.close()

@@ -1,0 +1,169 @@
+"""Streamed statistics (issue 14): a log read in record batches equals the whole log read into memory."""
+
+import numpy as np
+import pytest
+
+import ioc
+import ioc.statistics as st
+from ioc.io import write_csv
+from ioc.model import Dataset, Trajectory
+from ioc.moments import choose_rule
+from ioc.noise import estimate_noise
+from ioc.scaling import Scaling
+
+FIELDS = ("windows_noise", "windows_quad", "windows_corrected", "windows_renoised", "utility_renoised",
+          "utility_noise", "gain_noise", "linear", "linear_noise", "linear_quad", "linear_renoised", "linear_corrected")
+
+
+def _close(a, b, rtol):
+    """The statistics ``a`` and ``b`` agree: every factor to ``rtol`` of its size, the blocks' row counts exactly."""
+    for k in FIELDS:
+        x, y = getattr(a, k), getattr(b, k)
+        assert x.shape == y.shape, k
+        if x.size:
+            np.testing.assert_allclose(y, x, rtol=0, atol=rtol * np.abs(x).max(), err_msg=k)
+    for k in ("windows", "utility", "gain"):
+        fa, fb = getattr(a, k), getattr(b, k)
+        np.testing.assert_array_equal(fa.rows, fb.rows)
+        np.testing.assert_allclose(fb.total, fa.total, rtol=0, atol=rtol * np.abs(fa.total).max(), err_msg=k)
+        for p, q in zip(fa.blocks, fb.blocks):
+            if p.size:
+                np.testing.assert_allclose(q, p, rtol=0, atol=rtol * np.abs(p).max(), err_msg=k)
+    assert (a.rule, a.blocks, a.samples, a.exploratory_utility, a.has_probe) == \
+        (b.rule, b.blocks, b.samples, b.exploratory_utility, b.has_probe)
+    np.testing.assert_array_equal(a.block_trajectory, b.block_trajectory)
+
+
+@pytest.mark.parametrize("name, window", [("f16-nondiagonal", 10), ("f16-nondiagonal", 7),
+                                          ("dc-servo-200hz-expert-utility", 1)])
+def test_accumulator_fed_in_stretches_equals_the_whole_trajectory(monkeypatch, name, window):
+    """Chunks of 16 windows, stretches of 1-300 samples: the same rows, so the same factors bit for bit."""
+    monkeypatch.setattr(st, "CHUNK_WINDOWS", 16)
+    ds = ioc.get_scenario(name).dataset(noise=0.01)
+    whole = st.compute_statistics(ds, window, target_blocks=5)
+    noise = estimate_noise(ds)
+    acc = st._StatisticsAccumulator(ds.n, ds.m, ds.is_discrete, window, 0)
+    counts = np.array([(tr.k - 1) // window for tr in ds])
+    rng = np.random.default_rng(1)
+    for idx, (tr, edges) in enumerate(zip(ds, st._block_bounds(counts, 5))):
+        acc.begin(idx, tr.k, edges, choose_rule(tr, window, "auto", ds.is_discrete), noise.x[idx], noise.u[idx],
+                  noise.xi[idx] if tr.xi is not None else 0.0, tr.is_exploratory)
+        i = 0
+        while i < tr.k:
+            j = min(tr.k, i + int(rng.integers(1, 300)))
+            acc.feed(tr.t[i:j], tr.X[i:j], tr.U[i:j], None if tr.V is None else tr.V[i:j],
+                     None if tr.xi is None else tr.xi[i:j])
+            i = j
+        acc.end()
+    fed = acc.finish(ds.dt, noise, ds.n_samples, ds.has_probe, [tr.name for tr in ds])
+    _close(whole, fed, 0.0)
+
+
+def _units(ds, scale):
+    """``ds`` with the states in other units (so that the fit's scaling is not the identity)."""
+    return Dataset(tuple(Trajectory(tr.t, tr.X * scale, tr.U, tr.V, tr.xi, name=tr.name) for tr in ds), ds.system)
+
+
+def _files(ds, tmp_path, kind):
+    """One file per trajectory (CSV or Parquet) in a directory."""
+    out = tmp_path / kind
+    out.mkdir()
+    for tr in ds:
+        path = out / f"{tr.name}.csv"
+        write_csv(Dataset((tr,)), path)
+        if kind == "parquet":
+            import pyarrow.csv as pacsv
+            import pyarrow.parquet as pq
+
+            table = pacsv.read_csv(path, convert_options=pacsv.ConvertOptions(column_types={"trajectory": "string"}))
+            pq.write_table(table, out / f"{tr.name}.parquet", row_group_size=700)
+            path.unlink()
+    return out
+
+
+@pytest.fixture(scope="module")
+def noisy():
+    return _units(ioc.get_scenario("f16-nondiagonal").dataset(noise=0.01), 1e3)
+
+
+@pytest.mark.parametrize("kind", ["csv", "parquet"])
+def test_streamed_statistics_equal_the_in_memory_ones(monkeypatch, tmp_path, noisy, kind):
+    """Batches of 500 rows, chunks of 16 windows, three files: the statistics and the fit of the whole data."""
+    import ioc.io._batches as batches
+
+    monkeypatch.setattr(batches, "BATCH_ROWS", 500)
+    monkeypatch.setattr(st, "CHUNK_WINDOWS", 16)
+    folder = _files(noisy, tmp_path, kind)
+    data = ioc.read_csv(folder)
+    scaling = Scaling.decades(data)
+    assert not scaling.is_identity
+    streamed = st.stream_statistics(folder, 10, progress=False)
+    np.testing.assert_array_equal(streamed.scaling.dx, scaling.dx)
+    assert (streamed.scaling.c, list(streamed.scaling.du)) == (scaling.c, list(scaling.du))
+    whole = st.compute_statistics(scaling.dataset(data), 10)
+    _close(whole, streamed.statistics, 1e-12)
+    for a, b in ((whole.noise.x, streamed.statistics.noise.x), (whole.noise.u, streamed.statistics.noise.u),
+                 (whole.noise.xi, streamed.statistics.noise.xi)):
+        np.testing.assert_allclose(b, a, rtol=1e-9)
+    for method in ("oneshot", "hippocampal"):
+        _same_fit(data, folder, method)
+
+
+def _same_fit(data, source, method, **kw):
+    """The method on the data in memory and streamed from ``source``: the same answer, or the same refusal."""
+    def run(*args, **kwargs):
+        try:
+            return ioc.fit(*args, **kwargs)
+        except ioc.IOCError as exc:
+            return type(exc), str(exc)
+
+    mem, res = run(data, method), run(source, method, backend="stream", **kw)
+    if isinstance(mem, tuple):
+        assert isinstance(res, tuple) and res[0] is mem[0], (mem, res)
+        return
+    np.testing.assert_allclose(res.S, mem.S, rtol=1e-9, atol=1e-9 * np.abs(mem.S).max())
+    np.testing.assert_allclose(res.R, mem.R, rtol=1e-9)
+    assert res.converged == mem.converged
+
+
+def test_streamed_path_refuses_what_it_cannot_do(tmp_path, noisy):
+    path = tmp_path / "d.csv"
+    write_csv(noisy, path)
+    with pytest.raises(ioc.InputError, match="needs the raw samples"):
+        ioc.fit(path, "trajectory", noisy.system, backend="stream")
+    with pytest.raises(ioc.InputError, match="backend must be"):
+        ioc.fit(path, "oneshot", backend="spark")
+    lines = path.read_text().splitlines()
+    header, body = lines[0], lines[1:]
+    # trajectory rows not together: streamed, a log is read once and in order
+    mixed = tmp_path / "mixed.csv"
+    k = len(body) // 4
+    mixed.write_text("\n".join([header] + body[:k] + body[-5:] + body[k:-5]) + "\n")
+    with pytest.raises(ioc.InputError, match="are not together"):
+        ioc.fit(mixed, "oneshot", backend="stream")
+    # a bad cell: the same exact line and column as the whole-file reader names
+    bad = tmp_path / "bad.csv"
+    body[1234] = body[1234].replace(",", ",1.2.3,", 1).replace(",1.2.3,", ",", 1)
+    cells = body[1234].split(",")
+    cells[3] = "1.2.3"
+    body[1234] = ",".join(cells)
+    bad.write_text("\n".join([header] + body) + "\n")
+    with pytest.raises(ioc.InputError) as whole:
+        ioc.read_csv(bad)
+    with pytest.raises(ioc.InputError) as streamed:
+        ioc.fit(bad, "oneshot", backend="stream")
+    assert str(streamed.value) == str(whole.value) and "line 1236" in str(whole.value)
+
+
+def test_dask_local_cluster_equals_the_local_stream(tmp_path, noisy):
+    """Each file's statistics on a worker, merged by a tree of QR reductions: the local answer to rounding."""
+    distributed = pytest.importorskip("dask.distributed")
+    folder = _files(noisy, tmp_path, "parquet")
+    local = st.stream_statistics(folder, 10, progress=False)
+    with distributed.LocalCluster(n_workers=2, processes=False, threads_per_worker=1,
+                                  dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+        remote = st.stream_statistics(folder, 10, client=client, progress=False)
+        res = ioc.fit(str(folder / "*.parquet"), "oneshot", backend="dask", scheduler=client)
+    _close(local.statistics, remote.statistics, 1e-12)
+    mem = ioc.fit(ioc.read_csv(folder), "oneshot")
+    np.testing.assert_allclose(res.S, mem.S, rtol=1e-9, atol=1e-9 * np.abs(mem.S).max())
