@@ -94,6 +94,13 @@ def build_parser() -> argparse.ArgumentParser:
                    "is given), bootstrap or linearized")
     f.add_argument("--level", type=float, default=0.95, help="confidence level of the intervals (default 0.95)")
     f.add_argument("--samples", type=int, default=None, help="bootstrap resamples (default 200)")
+    f.add_argument("--backend", choices=("memory", "stream", "dask"), default="memory",
+                   help="memory: read the data into memory (default); stream: read them in record batches, "
+                   "reduced to the statistics as they are read (memory independent of the data's length); dask: "
+                   "the same with each file a task on a Dask cluster (methods that work from the statistics: "
+                   "oneshot, utility-ls, sdp, hippocampal; continuous time)")
+    f.add_argument("--scheduler", metavar="ADDR", help="Dask scheduler address for --backend dask (default: a local "
+                   "cluster)")
 
     c = sub.add_parser("compare", help="run every applicable method on one dataset")
     c.add_argument("source", metavar="SCENARIO|DATA")
@@ -264,11 +271,18 @@ def _cmd_fit(args):
     system = _load_system(args)
     if spec.model_based and system is None:
         raise InputError(f"method {spec.name!r} is model-based and needs the system: pass --system SYS.json")
-    dataset = _read_data(args, args.data, system)
+    streamed = args.backend in ("stream", "dask")
+    if args.scheduler is not None and args.backend != "dask":
+        raise InputError("--scheduler applies to --backend dask only")
+    if streamed and (args.dt is not None or args.columns):
+        raise InputError(f"--backend {args.backend} reads continuous-time data with our column names; --dt and "
+                         "--columns need --backend memory (for now)")
+    dataset = args.data if streamed else _read_data(args, args.data, system)
     callback, close = _progress_callback(args, spec.name)
     try:
+        extra = {"backend": args.backend, "scheduler": args.scheduler} if streamed else {}
         result = fit(dataset, spec.name, system, callback=callback, uncertainty=args.uncertainty, level=args.level,
-                     samples=args.samples, **given)
+                     samples=args.samples, **extra, **given)
     finally:
         close()
     if args.json is not None:  # the file first: a closed stdout (| head) must not lose the result

@@ -257,6 +257,11 @@ def one_blas_thread():
                     put(k)
 
 
+#: Rows per Householder QR: a few thousand rows of a few dozen columns stay in cache (about 2x faster
+#: than one QR of ~10^5 rows, measured at 25 columns).
+_FOLD_ROWS = 1 << 12
+
+
 def _fold(R: np.ndarray, M: np.ndarray) -> np.ndarray:
     """Triangular factor of the rows ``[R; M]`` (Householder QR, LAPACK's dgeqrf in place).
 
@@ -287,7 +292,10 @@ class _Folder:
         self.rows = 0
 
     def add(self, M: np.ndarray):
-        self.R = _fold(self.R, M)
+        R = self.R
+        for i in range(0, M.shape[0], _FOLD_ROWS):
+            R = _fold(R, M[i:i + _FOLD_ROWS])
+        self.R = R
         self.rows += M.shape[0]
 
     @property
@@ -768,8 +776,8 @@ class _NoisePass:
         W = U if V is None else U - V
         for sl in c["segs"]:
             lo, hi = max(sl.start, a), min(sl.stop, b)
-            if lo < hi:
-                c["parts"].append((sl.start, t[lo - a:hi - a], X[lo - a:hi - a], W[lo - a:hi - a]))
+            if lo < hi:  # copies, not views that would keep whole batches alive
+                c["parts"].append((sl.start, *(np.array(v[lo - a:hi - a]) for v in (t, X, W))))
         c["at"] = b
         if xi is not None and c["useg"][0].stop:
             mask = np.isfinite(xi)
@@ -780,8 +788,7 @@ class _NoisePass:
                 for sl in c["useg"]:
                     lo, hi = max(sl.start, ua), min(sl.stop, ub)
                     if lo < hi:
-                        c["uparts"].append((sl.start, tm[lo - ua:hi - ua], xm[lo - ua:hi - ua], Xm[lo - ua:hi - ua],
-                                            Um[lo - ua:hi - ua]))
+                        c["uparts"].append((sl.start, *(np.array(v[lo - ua:hi - ua]) for v in (tm, xm, Xm, Um))))
             c["uat"] = ub
 
     def _finish(self):
@@ -922,17 +929,19 @@ def _pieces(file, name, default_id, columns, scaling=None):
 def survey_file(file, name, default_id, columns=None) -> _Survey:
     """Pass one over one file (a Dask task)."""
     sv = _Survey()
-    for tid, t, X, U, V, xi in _pieces(file, name, default_id, columns):
-        sv.add(tid, name, None, t, X, U, V, xi)
+    with one_blas_thread():
+        for tid, t, X, U, V, xi in _pieces(file, name, default_id, columns):
+            sv.add(tid, name, None, t, X, U, V, xi)
     return sv
 
 
 def noise_file(file, name, default_id, survey, scaling, Kt, theta, columns=None) -> dict:
     """Pass two over one file: ``{trajectory: (σx, σu, σξ)}`` (a Dask task)."""
     np_ = _NoisePass(survey, scaling, Kt, theta)
-    for tid, t, X, U, V, xi in _pieces(file, name, default_id, columns, scaling):
-        np_.add(tid, t, X, U, V, xi)
-    np_._finish()
+    with one_blas_thread():
+        for tid, t, X, U, V, xi in _pieces(file, name, default_id, columns, scaling):
+            np_.add(tid, t, X, U, V, xi)
+        np_._finish()
     return np_.out
 
 

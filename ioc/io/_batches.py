@@ -144,7 +144,7 @@ def _csv_batches(path, name, columns):
     if lay.has_traj:
         types[cname[lay.pos["trajectory"]]] = pa.string()
     read, convert = _convert_options((cname, types, [cname[lay.pos[c]] for c in lay.used]))
-    read.block_size = 4 << 20
+    read.block_size, read.use_threads = 1 << 20, False  # one block in flight: a batch's memory
     raw = pa.OSFile(str(path))
     try:
         magic = raw.read(3)
