@@ -11,7 +11,8 @@ and the same table as Parquet, then measures side by side in one run, best of ``
 * ``ioc.io.read_csv`` on the CSV and on the Parquet file (in this process), and on the CSV
   with its progress bar drawn (as on a terminal; it shows for files over 50 MB);
 * ``ioc fit FILE --method oneshot --json out.json`` end to end as a subprocess, on the CSV and
-  on the Parquet file, with its peak RSS (``ru_maxrss`` of that child);
+  on the Parquet file (row groups of 2^17 rows), with its peak RSS (``ru_maxrss`` of that child),
+  and the same with ``--backend stream`` (read in record batches, reduced as read);
 * the parts of that end-to-end time: the start-up (``import ioc.cli``), the reading alone (a
   subprocess calling ``ioc.read_csv``, with its peak RSS) and ``ioc.fit`` in this process on the
   dataset already read.
@@ -126,7 +127,7 @@ def main(argv=None):
         import pyarrow.parquet as pq
 
         pq.write_table(pacsv.read_csv(csv_path, convert_options=pacsv.ConvertOptions(
-            column_types={"trajectory": "string"})), pq_path)
+            column_types={"trajectory": "string"})), pq_path, row_group_size=1 << 17)
         size_mb = csv_path.stat().st_size / 2**20
         print(f"{ds.n_samples} rows (n={ds.n}, m={ds.m}; {len(ds)} trajectories): simulated in {t_sim:.1f} s, "
               f"CSV {size_mb:.0f} MB written in {t_write:.1f} s, Parquet {pq_path.stat().st_size / 2**20:.0f} MB")
@@ -168,6 +169,9 @@ def main(argv=None):
                 sec, rss, code = run_child(cmd, env)
                 if code == 0:
                     keep(f"ioc fit --method oneshot (subprocess, {label})", sec, rss)
+                sec, rss, code = run_child(cmd + ["--backend", "stream"], env)
+                if code == 0:
+                    keep(f"ioc fit --method oneshot --backend stream (subprocess, {label})", sec, rss)
     base = best["numpy.loadtxt (CSV, 6 of 8 columns)"][0]
     lines = [f"# bench_io: {rows} rows, n = 3, m = 1 (CSV {size_mb:.0f} MB), best of {repeats}", "",
              "| measurement | seconds | / numpy.loadtxt | peak RSS (MB) |", "|---|---:|---:|---:|"]
@@ -180,6 +184,11 @@ def main(argv=None):
         lines.append(f"end to end (CSV) / numpy.loadtxt = {e2e[0] / base:.2f} (goal <= 1); "
                      f"peak RSS {e2e[1]:.0f} MB (goal <= {GOAL_RSS_MB:.0f}); "
                      f"the fit itself is {fit_s / e2e[0]:.0%} of the end-to-end time")
+    for label in ("CSV", "Parquet"):
+        got = best.get(f"ioc fit --method oneshot --backend stream (subprocess, {label})")
+        if got:
+            lines.append(f"streamed end to end ({label}) / numpy.loadtxt = {got[0] / base:.2f}; "
+                         f"peak RSS {got[1]:.0f} MB")
     lines.append(f"oneshot converged: {res.converged}")
     text = "\n".join(lines)
     print(text)

@@ -375,7 +375,9 @@ def _fit_streamed(data, spec, opts, system, backend, scheduler, *, callback, res
         samples = DEFAULT_SAMPLES if samples is None else samples
         check_request(uncertainty, level, samples, spec)
     system = LinearSystem.coerce(system) if system is not None else None
-    if not isinstance(data, StreamedData):
+    t_read = time.perf_counter()
+    given = isinstance(data, StreamedData)
+    if not given:
         if not isinstance(data, (str, os.PathLike)):
             raise InputError(f"backend={backend!r} reads data files: pass a path, a directory or a glob pattern "
                              f"(got {_describe(data)})")
@@ -400,11 +402,28 @@ def _fit_streamed(data, spec, opts, system, backend, scheduler, *, callback, res
         raise InputError(f"window={opts['window']} but the streamed statistics have window {window}")
     problem = Problem(spec.name, data, scaling.system(system), _scaled_options(opts, spec.options, scaling), scaling,
                       callback, {("statistics", window): data.statistics})
-    return _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback)
+    read_seconds = 0.0 if given else time.perf_counter() - t_read
+    result = _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback)
+    result.diagnostics["streamed"] = {"backend": backend or "stream", "samples": data.n_samples,
+                                      "trajectories": len(data), "read_seconds": read_seconds,
+                                      "note": "result.seconds is the fit on the statistics; read_seconds the passes "
+                                              "over the files"}
+    return result
 
 
 def _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback):
-    """The method's solve, the certificate, the uncertainty and the mapping back to the user's units."""
+    """The method's solve, the certificate, the uncertainty and the mapping back to the user's units.
+
+    On one BLAS thread: every matrix of a fit is small (the statistics' factors, at most a few
+    hundred columns), and OpenBLAS's threads only contend on them (``statistics.one_blas_thread``).
+    """
+    from .statistics import one_blas_thread
+
+    with one_blas_thread():
+        return _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback)
+
+
+def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback):
     start = time.perf_counter()
     try:
         result = spec.solve(problem)

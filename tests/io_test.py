@@ -387,3 +387,24 @@ def test_common_files_take_the_pyarrow_path_alone(tmp_path, monkeypatch):
         for a, b in zip(ds, back):
             np.testing.assert_array_equal(a.X, b.X)
             np.testing.assert_array_equal(a.xi, b.xi)
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_reader_renames_columns_itself(tmp_path, suffix):
+    """columns= renames in the reader (CSV and Parquet); messages name the file's column and ours."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    t = np.linspace(0, 1, 11)
+    cols = {"time": t, "theta": np.cos(t), "force": np.sin(t)}
+    path = tmp_path / f"d{suffix}"
+    if suffix == ".csv":
+        rows = (f"{float(a)!r},{float(b)!r},{float(c)!r}" for a, b, c in zip(*cols.values()))
+        path.write_text("time,theta,force\n" + "\n".join(rows) + "\n")
+    else:
+        pq.write_table(pa.table(cols), path)
+    ds = ioc.io.read_csv(path, columns="t=time,x1=theta,u1=force")
+    np.testing.assert_array_equal(ds.trajectories[0].X[:, 0], np.cos(t))
+    np.testing.assert_array_equal(ds.trajectories[0].t, t)
+    with pytest.raises(ioc.InputError, match="'nope', which is not in the header"):
+        ioc.io.read_csv(path, columns="t=time,x1=nope,u1=force")

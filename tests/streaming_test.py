@@ -86,13 +86,19 @@ def noisy():
     return _units(ioc.get_scenario("f16-nondiagonal").dataset(noise=0.01), 1e3)
 
 
-@pytest.mark.parametrize("kind", ["csv", "parquet"])
-def test_streamed_statistics_equal_the_in_memory_ones(monkeypatch, tmp_path, noisy, kind):
-    """Batches of 500 rows, chunks of 16 windows, three files: the statistics and the fit of the whole data."""
+@pytest.mark.parametrize("kind, segments", [("csv", False), ("parquet", False), ("parquet", True)])
+def test_streamed_statistics_equal_the_in_memory_ones(monkeypatch, tmp_path, noisy, kind, segments):
+    """Batches of 500 rows, chunks of 16 windows, three files: the statistics and the fit of the whole data.
+
+    ``segments``: the noise read off ten segments of each trajectory (as beyond 2e5 samples), not all of it.
+    """
     import ioc.io._batches as batches
+    import ioc.noise
 
     monkeypatch.setattr(batches, "BATCH_ROWS", 500)
     monkeypatch.setattr(st, "CHUNK_WINDOWS", 16)
+    if segments:
+        monkeypatch.setattr(ioc.noise, "MAX_SAMPLES", 300)
     folder = _files(noisy, tmp_path, kind)
     data = ioc.read_csv(folder)
     scaling = Scaling.decades(data)
@@ -167,3 +173,19 @@ def test_dask_local_cluster_equals_the_local_stream(tmp_path, noisy):
     _close(local.statistics, remote.statistics, 1e-12)
     mem = ioc.fit(ioc.read_csv(folder), "oneshot")
     np.testing.assert_allclose(res.S, mem.S, rtol=1e-9, atol=1e-9 * np.abs(mem.S).max())
+
+
+def test_command_line_backends(tmp_path, noisy, capsys):
+    from ioc.cli import main
+
+    path = tmp_path / "d.csv"
+    write_csv(noisy, path)
+    assert main(["fit", str(path), "--method", "oneshot", "--backend", "stream", "--json", str(tmp_path / "s.json"),
+                 "--quiet"]) == 0
+    assert main(["fit", str(path), "--method", "oneshot", "--json", str(tmp_path / "m.json"), "--quiet"]) == 0
+    import json
+
+    streamed, memory = (json.loads((tmp_path / f).read_text()) for f in ("s.json", "m.json"))
+    np.testing.assert_allclose(np.array(streamed["S"]), np.array(memory["S"]), rtol=1e-9, atol=1e-12)
+    assert main(["fit", str(path), "--method", "oneshot", "--scheduler", "tcp://127.0.0.1:1", "--quiet"]) == 2
+    assert "--scheduler applies to --backend dask only" in capsys.readouterr().err
