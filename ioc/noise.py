@@ -155,18 +155,30 @@ _ROWS = 1 << 16  # samples per chunk of the regressions: their rows are never al
 def _regression(pieces, p: int):
     """Least-squares coefficients of ``Y`` on ``Z`` over the row pieces ``(Z, Y)`` (None with too few rows).
 
-    The pieces are folded into one triangular factor of ``[Z, Y]`` as they come (Householder QR);
-    the coefficients are the minimum-norm solution of the small triangular system, which is the
-    least-squares solution over all the rows (``numpy.linalg.lstsq`` on them, to rounding).
+    Up to :data:`MAX_SAMPLES` rows in all, ``numpy.linalg.lstsq`` on them; beyond, the pieces
+    are folded into one triangular factor of ``[Z, Y]`` as they come (Householder QR) and the
+    coefficients are the minimum-norm solution of the small triangular system: the same
+    least-squares solution to rounding, without holding the rows.
     """
     from .statistics import _fold
 
-    R, rows = None, 0
+    R, rows, held = None, 0, []
     for Z, Y in pieces:
         M = np.hstack([Z, Y])
-        R = _fold(np.zeros((0, M.shape[1])) if R is None else R, M)
         rows += M.shape[0]
-    return None if R is None else _solve_factor(R, rows, p)
+        if R is None and rows <= MAX_SAMPLES:
+            held.append(M)  # few rows: numpy's lstsq on them, as before (the same numbers to the bit)
+            continue
+        for H in held:
+            R = _fold(np.zeros((0, M.shape[1])) if R is None else R, H)
+        held = []
+        R = _fold(np.zeros((0, M.shape[1])) if R is None else R, M)
+    if R is None:
+        if not held or rows <= p:
+            return None
+        M = np.vstack(held)
+        return np.linalg.lstsq(M[:, :p], M[:, p:], rcond=None)[0]
+    return _solve_factor(R, rows, p)
 
 
 def _solve_factor(R, rows: int, p: int):

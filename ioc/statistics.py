@@ -304,9 +304,11 @@ class _Folder:
 
 
 def _block_factors(blocks: list, cols: int) -> BlockFactors:
-    """The blocks' factors and their total (one QR of the stacked block factors)."""
+    """The blocks' factors and their total (the block factors folded in order, as they were formed)."""
     Rb = [f.factor for f in blocks]
-    total = canonical_factor(_fold(np.zeros((0, cols)), np.vstack(Rb))) if Rb else np.zeros((0, cols))
+    total = np.zeros((0, cols))
+    for R in Rb:
+        total = canonical_factor(_fold(total, R))
     return BlockFactors(Rb, total, np.array([f.rows for f in blocks], int))
 
 
