@@ -145,10 +145,6 @@ def _trajectory_noise(tr):
     return sx, su, sxi
 
 
-def _robust_rms(E: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.median(E ** 2, axis=0) / _MEDIAN_CHI2_1) if E.shape[0] else np.full(E.shape[1], np.inf)
-
-
 _ROWS = 1 << 16  # samples per chunk of the regressions: their rows are never all in memory at once
 
 
