@@ -10,7 +10,8 @@ states (the designs differ, as users' do) and fitted with ``uncertainty=`` the m
 - ``cost``: the time of the uncertainty relative to the fit alone.
 
 Usage: ``python comparisons/calibration.py [--seeds N] [--methods LIST] [--noise 1e-3,1e-2]
-[--samples B] [--jobs J] [--out DIR]`` (writes ``table.md``, ``runs.json`` and ``calibration.png``).
+[--samples B] [--jobs J] [--out DIR] [--table-only]`` (writes ``table.md``, ``runs.jsonl``, appended fit by
+fit so that a run cut short keeps its seeds and a rerun resumes, and ``calibration.png``).
 """
 
 from __future__ import annotations
@@ -57,7 +58,8 @@ def one(plant, method, seed, noise, kind, samples):
     ju = np.triu_indices(sc.cost.R.shape[0])
     z = np.concatenate([((r.S - sc.cost.S) / u["S_std"])[iu], ((r.R - sc.cost.R) / u["R_std"])[ju]])
     return {"plant": plant, "method": method, "seed": seed, "noise": noise, "kind": u["method"],
-            "z": z.tolist(), "fit_seconds": t_fit, "uncertainty_seconds": max(t_unc, 0.0)}
+            "note": r.diagnostics["uncertainty"]["note"], "z": z.tolist(), "fit_seconds": t_fit,
+            "uncertainty_seconds": max(t_unc, 0.0)}
 
 
 def main(argv=None):
@@ -70,34 +72,51 @@ def main(argv=None):
     ap.add_argument("--samples", type=int, default=200)
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--out", default="results/calibration")
+    ap.add_argument("--table-only", action="store_true", help="rebuild the table and plot from the log")
     args = ap.parse_args(argv)
     methods = [m for m in args.methods.split(",") if m]
     plants = [p for p in args.plants.split(",") if p]
     levels = [float(x) for x in args.noise.split(",")]
-    work = [(p, m, s, lv) for p in plants for m in methods for lv in levels for s in range(args.seeds)]
-    print(f"{len(work)} fits", file=sys.stderr)
-    if args.jobs > 1:
-        from joblib import Parallel, delayed
-
-        rows = Parallel(n_jobs=args.jobs, batch_size=2)(delayed(one)(*w, args.kind, args.samples) for w in work)
-    else:
-        rows = [one(*w, args.kind, args.samples) for w in work]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "runs.json").write_text(json.dumps(rows))
-    lines = ["| method | noise | kind | fits | refused | coverage (95 %) | median abs(z) | uncertainty / fit time |",
-             "|---|---|---|---|---|---|---|---|"]
+    log = out / "runs.jsonl"  # one line per fit, appended as it finishes: a cut-short run keeps its seeds
+    rows = [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
+    done = {(r["plant"], r["method"], r["seed"], r["noise"]) for r in rows}
+    work = [(p, m, s, lv) for m in methods for p in plants for lv in levels for s in range(args.seeds)
+            if (p, m, s, lv) not in done]
+    print(f"{len(work)} fits to run ({len(done)} logged)", file=sys.stderr)
+    if args.table_only:
+        work = []
+    with log.open("a") as fh:
+        if args.jobs > 1:
+            from joblib import Parallel, delayed
+
+            results = Parallel(n_jobs=args.jobs, batch_size=2, return_as="generator")(
+                delayed(one)(*w, args.kind, args.samples) for w in work)
+        else:
+            results = (one(*w, args.kind, args.samples) for w in work)
+        for row in results:
+            fh.write(json.dumps(row) + "\n")
+            fh.flush()
+            rows.append(row)
+    rows = [r for r in rows if r["method"] in methods and r["noise"] in levels and r["plant"] in plants]
+    lines = ["| method | noise | kind | seeds | fits | refused | coverage (95 %) | median abs(z) "
+             "| uncertainty / fit time |",
+             "|---|---|---|---|---|---|---|---|---|"]
     curves = {}
     for m in methods:
         for lv in levels:
             mine = [r for r in rows if r["method"] == m and r["noise"] == lv]
             ok = [r for r in mine if "z" in r]
             if not ok:
-                lines.append(f"| {m} | {lv:g} | - | {len(mine)} | {len(mine)} | - | - | - |")
+                lines.append(f"| {m} | {lv:g} | - | - | {len(mine)} | {len(mine)} | - | - | - |")
                 continue
             z = np.abs(np.concatenate([r["z"] for r in ok]))
             cost = np.median([r["uncertainty_seconds"] / max(r["fit_seconds"], 1e-9) for r in ok])
-            lines.append(f"| {m} | {lv:g} | {ok[0]['kind']} | {len(mine)} | {len(mine) - len(ok)} | "
+            kinds = sorted({r["kind"] for r in ok})
+            kind = "/".join(f"{k} {sum(r['kind'] == k for r in ok)}" for k in kinds) if len(kinds) > 1 else kinds[0]
+            seeds = len({r["seed"] for r in mine})
+            lines.append(f"| {m} | {lv:g} | {kind} | {seeds} | {len(mine)} | {len(mine) - len(ok)} | "
                          f"{np.mean(z <= 1.959964):.3f} | {np.median(z):.2f} | {cost:.1f}× |")
             curves[(m, lv)] = z
     table = "\n".join(lines)

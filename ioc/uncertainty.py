@@ -32,7 +32,7 @@ from dataclasses import replace
 import numpy as np
 
 from .errors import InputError, IOCError
-from .linalg import unvech, vech_size
+from .linalg import unvech, vech, vech_size
 
 __all__ = ["estimate_uncertainty", "UNCERTAINTY_METHODS", "DEFAULT_SAMPLES"]
 
@@ -44,8 +44,6 @@ def check_request(uncertainty, level, samples, spec=None) -> None:
     """Argument checks (before any work)."""
     if uncertainty not in UNCERTAINTY_METHODS:
         raise InputError(f"uncertainty must be one of {UNCERTAINTY_METHODS} or None, got {uncertainty!r}")
-    if uncertainty == "linearized" and spec is not None and spec.influence is None:
-        raise InputError(f"method {spec.name!r} has no linearized uncertainty; use uncertainty='bootstrap'")
     if not (isinstance(level, (int, float)) and 0 < float(level) < 1):
         raise InputError(f"level must be a number strictly between 0 and 1, got {level!r}")
     if not (isinstance(samples, (int, np.integer)) and samples >= 10):
@@ -101,11 +99,94 @@ def _bootstrap(problem, result, spec, samples, seed, callback):
         raise IOCError(f"{spec.name}: the bootstrap failed on {failed} of {samples} resamples: the data are too "
                        "short or too weakly excited to resample (record longer trajectories)")
     note = "stratified block bootstrap" + ("" if base is None else f" through the reference method {ref.name!r}")
-    return np.std(draws_S, axis=0, ddof=1), np.std(draws_R, axis=0, ddof=1), len(draws_S), failed, note
+    return _robust_scale(draws_S), _robust_scale(draws_R), len(draws_S), failed, note
 
 
-def _linearized(problem, result, spec):
-    inf = spec.influence(problem, result)
+def _robust_scale(draws) -> np.ndarray:
+    """Interquartile range / 1.349 of the resamples (the standard deviation of a normal).
+
+    Not their standard deviation: resampling the blocks of a decaying trajectory drops or doubles
+    the few early blocks that carry most of the excitation, so the resampled estimates are
+    heavy-tailed (median kurtosis 5.9 for oneshot on f16-nondiagonal at 1 % noise, 6 seeds) and
+    their standard deviation was 1.2-7x the sandwich's; measured with comparisons/calibration.py,
+    the interquartile scale moved the median |z| from 0.39 to 0.54 (coverage 1.00 -> 0.98).
+    """
+    q75, q25 = np.percentile(np.asarray(draws), [75, 25], axis=0)
+    return (q75 - q25) / 1.3489795
+
+
+#: Relative change of one block's weight in the numerical influence (central differences). Large
+#: enough that a method's own solver tolerance (an iteration's stopping rule) stays far below the
+#: change it measures, small enough that the second-order error (ε²) is negligible.
+INFLUENCE_STEP = 0.1
+
+
+def _weighted(f, loo, b: int, weight: float):
+    """Factors with block ``b``'s rows scaled by ``sqrt(weight)`` (from its leave-one-out factor)."""
+    from .statistics import BlockFactors, _qr
+
+    if f.blocks[b].shape[0] == 0:
+        return f
+    return BlockFactors(f.blocks, _qr(np.vstack([loo[b], np.sqrt(weight) * f.blocks[b]]), f.d), f.rows)
+
+
+def numerical_influence(problem, result, spec, step: float = INFLUENCE_STEP, callback=None):
+    """Per-block influences of any method that works from the block statistics, by refitting.
+
+    The influence of block ``b`` is the derivative of the estimate with respect to that block's
+    weight, ``IF_b = dθ̂/dw_b`` at ``w = 1``, taken by central differences (the block's factor
+    scaled by ``sqrt(1 ± ε)``; each refit starts at the answer where the method takes a start).
+    For a least squares this is exactly ``(M'M)⁻¹ M_b' r_b``, the analytic influence
+    (:func:`ioc.influence.least_squares_influence`); for any smooth estimator it is the
+    influence its sandwich is made of, the estimated gain's share included (the gain's rows are
+    weighted with the rest). A method that needs the raw samples (the trajectory fit) takes the
+    influences of its reference convex method (the note says so).
+    """
+    from .certificate import _reference
+    from .influence import Influence
+
+    stats = problem.statistics()
+    ref, opts = _reference(problem, spec, result.S, result.R)
+    if ref is None:
+        raise InputError(f"{spec.name}: no method works from these data's statistics alone, so its influence "
+                         "cannot be computed")
+    kinds = ("windows", "utility", "gain")
+    loo = {k: getattr(stats, k).leave_one_out() for k in kinds}
+    n, m = problem.n, problem.m
+    q = vech_size(n) + vech_size(m)
+    rows = np.zeros((stats.blocks, q))
+    for b in range(stats.blocks):
+        if all(getattr(stats, k).blocks[b].shape[0] == 0 for k in kinds):
+            continue
+        ends = []
+        for w in (1.0 + step, 1.0 - step):
+            st = replace(stats, **{k: _weighted(getattr(stats, k), loo[k], b, w) for k in kinds})
+            try:
+                r = problem.with_statistics(st).solve_with(ref, opts)
+            except (IOCError, np.linalg.LinAlgError, ValueError) as exc:
+                raise IOCError(f"{spec.name}: the refit with block {b}'s weight changed by {step:g} failed "
+                               f"({exc}); the estimate is not smooth in the data here") from None
+            ends.append(np.concatenate([vech(r.S), vech(r.R)]))
+        rows[b] = (ends[0] - ends[1]) / (2 * step)
+        if callback is not None:
+            callback(b + 1, stats.blocks, "influence")
+    note = "cluster sandwich over blocks from numerical influences (refits with one block's weight changed)"
+    if ref is not spec:
+        note += f", those of the reference method {ref.name!r}"
+    return Influence(rows, np.zeros((stats.blocks, 0)), note, parameters=_parameters(problem, ref))
+
+
+def _parameters(problem, spec) -> int:
+    """Unknowns of the least squares behind a method's estimate (for the CR1 factor)."""
+    pn, pm = vech_size(problem.n), vech_size(problem.m)
+    return pn + pm if spec.name in ("utility-ls", "sdp") else 2 * pn + pm
+
+
+def _linearized(problem, result, spec, callback=None):
+    if spec.influence is not None:
+        inf = spec.influence(problem, result)
+    else:
+        inf = numerical_influence(problem, result, spec, callback=callback)
     cov = inf.cost_covariance()
     n, m = problem.n, problem.m
     pn = vech_size(n)
@@ -122,18 +203,23 @@ def estimate_uncertainty(problem, result, spec, method="auto", level=0.95, sampl
     """
     if problem.dataset is None:
         raise InputError("uncertainty needs data: a fit from a given gain alone has no sampling error to estimate")
-    # auto: the sandwich where the method has one (oneshot, unnormalised: coverage 0.91-0.93 with the
-    # CR1 correction, at 0.1x a fit), else the bootstrap (0.95-0.97, at 20-40x a fit); both measured
-    # with comparisons/calibration.py
-    chosen = method
+    # auto: the sandwich (analytic where the method has its influence, else numerical), measured
+    # calibrated with comparisons/calibration.py; the bootstrap where the sandwich cannot be had
+    chosen, fallback = method, ""
     if method == "auto":
-        chosen = "linearized" if spec.influence is not None and _linearizable(problem) else "bootstrap"
+        chosen = "linearized" if _linearizable(problem) else "bootstrap"
+        if chosen == "bootstrap":
+            fallback = "; bootstrap chosen: a normalisation or a fixed R is not linearised"
     if chosen == "linearized":
-        if spec.influence is None:
-            raise InputError(f"method {spec.name!r} has no linearized uncertainty; use uncertainty='bootstrap'")
-        S_std, R_std, count, failed, note = _linearized(problem, result, spec)
-    else:
+        try:
+            S_std, R_std, count, failed, note = _linearized(problem, result, spec, callback)
+        except IOCError as exc:
+            if method != "auto":
+                raise
+            chosen, fallback = "bootstrap", f"; bootstrap chosen: the sandwich failed ({str(exc)[:200]})"
+    if chosen == "bootstrap":
         S_std, R_std, count, failed, note = _bootstrap(problem, result, spec, samples, seed, callback)
+    note += fallback
     return {"method": chosen, "level": float(level), "samples": int(count), "S_std": S_std, "R_std": R_std,
             "failed": int(failed), "note": note}
 

@@ -15,7 +15,7 @@ from .. import options as opt
 from ..certificate import KAPPA
 from ..errors import NotIdentifiableError
 from ..identifiability import DATA_RTOL, utility_rank
-from ..linalg import eig_floor, unvech, vech_size
+from ..linalg import eig_floor, unvech, vech, vech_size
 from ..result import IOCResult
 from ..riccati import lqr
 from . import Method
@@ -91,8 +91,29 @@ def _solve(problem) -> IOCResult:
                      diagnostics=diagnostics)
 
 
+def _influence(problem, result):
+    """Per-block influence of the utility regression (docs/design.md §8).
+
+    ``θ̂ = argmin ||F θ + (-ξ)||`` over the blocks' factors of ``[Fx, Fu, -ξ]``: the influence of
+    block ``b`` is ``(F'F)⁻¹ F_b' r_b``. Noise in the states and inputs (inside ``F``) and in ``ξ``
+    both reach the residual ``r_b``, so the sandwich covers the errors in the variables; the
+    estimate does not use ``K̂`` (no gain term). The projection onto the cones is not linearised
+    (it is inactive on identifiable data).
+    """
+    from ..influence import Influence, least_squares_influence
+
+    st = problem.statistics()
+    Ru = problem.reduced_utility()
+    theta = np.concatenate([vech(result.S), vech(result.R)])
+    blocks = [(Rb[:, :-1], -Rb[:, -1]) for Rb in st.utility.blocks]
+    IF = least_squares_influence(Ru[:, :-1], theta, blocks)
+    return Influence(IF, np.zeros((st.blocks, 0)), "cluster sandwich of the utility regression over blocks",
+                     parameters=theta.size)
+
+
 METHOD = Method("utility-ls", "baseline: regress the measured utility on (xx', uu')", model_based=False,
-                needs_probe=False, options=(opt.GAIN_ESTIMATOR, opt.GAIN), solve=_solve, discrete=True)
+                needs_probe=False, options=(opt.GAIN_ESTIMATOR, opt.GAIN), solve=_solve, discrete=True,
+                influence=_influence)
 
 
 def fit_utility_ls(data, system=None, **options) -> IOCResult:
