@@ -30,6 +30,15 @@ def noise_case(case: dict) -> dict:
     rec = {k: v for k, v in row.as_dict().items() if k != "result"}
     if row.status == "ok":
         rec["gain_error_true"] = gain_error(lqr(sc.system, row.result.S, row.result.R)[0], truth["K"])
+        import numpy as np
+
+        u = row.result.uncertainty
+        if u is not None and row.truth_scale is None:  # (estimate - truth) / std of the distinct entries
+            iu, ju = np.triu_indices(truth["S"].shape[0]), np.triu_indices(truth["R"].shape[0])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                z = np.concatenate([((row.result.S - truth["S"]) / u["S_std"])[iu],
+                                    ((row.result.R - truth["R"]) / u["R_std"])[ju]])
+            rec["z"] = [float(v) for v in z if np.isfinite(v)]
     return rec
 
 

@@ -1,8 +1,10 @@
 """Noise sweep: noise levels × seeds × methods, error-against-noise curves.
 
 Writes OUT/results.json (incrementally; --resume continues an interrupted sweep),
-OUT/noise_sweep.md and OUT/noise_sweep.png (median and interquartile band of the S, R and
-gain errors against the relative noise level).
+OUT/noise_sweep.md, OUT/noise_sweep.png (median and interquartile band of the S, R and
+gain errors against the relative noise level) and OUT/calibration.png (each method's empirical
+coverage of the truth by its intervals against their nominal level, pooled over the noisy levels
+and seeds: calibrated intervals lie on the diagonal; comparisons/calibration.py is the benchmark).
 
     python comparisons/noise_sweep.py --out results/noise [--backend dask --scheduler tcp://…]
 """
@@ -66,6 +68,37 @@ def plot(summary, path):
     plt.close(fig)
 
 
+def coverage_curves(records, methods, nominal):
+    """``{method: (coverage at each nominal level, entries)}`` from the cases' ``z`` (noisy levels only)."""
+    from scipy.stats import norm
+
+    out = {}
+    for m in methods:
+        z = np.abs([v for r in records if r["case"]["method"] == m and r["case"]["noise"] > 0
+                    and r.get("status") == "ok" for v in r.get("z", [])])
+        if z.size:
+            out[m] = (np.array([np.mean(z <= norm.ppf(0.5 + q / 2)) for q in nominal]), z.size)
+    return out
+
+
+def plot_calibration(curves, nominal, path):
+    from ioc.plots import pyplot
+
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(5, 5))
+    for m, (cov, size) in curves.items():
+        ax.plot(nominal, cov, marker=".", label=f"{m} ({size} entries)")
+    ax.plot([0, 1], [0, 1], "k--", lw=1, label="calibrated")
+    ax.set(xlabel="nominal level of the intervals", ylabel="empirical coverage of the truth", xlim=(0, 1),
+           ylim=(0, 1), title="calibration of the uncertainty")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize="small")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
 def main(argv=None):
     """Run the sweep; Ctrl-C ends it with exit code 130 and one line (finished cases are kept)."""
     try:
@@ -102,6 +135,10 @@ def _main(argv=None):
     print(f"computed {len(cases) - reused} cases, reused {reused} from {out / 'results.json'}")
     summary = summarise(records, methods, noises)
     plot(summary, out / "noise_sweep.png")
+    nominal = np.unique(np.r_[np.linspace(0.05, 0.99, 24), 0.95])
+    curves = coverage_curves(records, methods, nominal)
+    if curves:
+        plot_calibration(curves, nominal, out / "calibration.png")
     rows = []
     for m, per in summary.items():
         for i, nz in enumerate(noises):
@@ -112,6 +149,12 @@ def _main(argv=None):
     if failed:
         md += ["## Cases that did not give an answer", ""]
         md += [f"- {r['id']}: {r.get('status')}: {r.get('reason') or r.get('error', '')}" for r in failed]
+    if curves:
+        at95 = int(np.argmin(np.abs(nominal - 0.95)))
+        md += ["", "## Calibration of the intervals (noisy levels pooled)", "",
+               markdown_table(["method", "entries", f"coverage at nominal {nominal[at95]:.2f}"],
+                              [[m, str(size), f"{cov[at95]:.3f}"] for m, (cov, size) in curves.items()]),
+               "", "![calibration](calibration.png)"]
     md += ["", "![noise sweep](noise_sweep.png)"]
     atomic_write_text(out / "noise_sweep.md", "\n".join(md) + "\n")
     print("\n".join(md[:6 + len(rows)]))

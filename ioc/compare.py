@@ -178,6 +178,12 @@ def _cells(r) -> list:
     if r.gain_error is None and r.gain_source:
         notes.append(f"gain error: {r.gain_source}")
     spread = NOT_APPLICABLE if r.S_spread is None else f"{100 * r.S_spread:.2g}%"
+    if r.result is not None and r.result.uncertainty is not None and r.S_spread is not None:
+        from scipy.stats import norm
+
+        if norm.ppf(0.5 + r.result.uncertainty["level"] / 2) * r.S_spread >= 1:
+            spread += " (open)"
+            notes.append("the intervals of S do not close: the data leave it essentially undetermined")
     return [r.method, _fmt(r.S_error), _fmt(r.R_error), spread, _fmt(r.gain_error), r.certificate_cell,
             "yes" if r.converged else "NO",
             NOT_APPLICABLE if r.iterations is None else str(r.iterations), f"{r.seconds:.3f}", "; ".join(notes)]
@@ -282,10 +288,7 @@ def _run_one(info, dataset, system, truth, K_expert, opts, uncertainty=None, sam
 
     start = time.perf_counter()
     try:
-        kind = uncertainty
-        if kind == "linearized" and info.influence is None:
-            kind = "bootstrap"
-        result = fit(dataset, info.name, system, uncertainty=kind, samples=samples, **opts)
+        result = fit(dataset, info.name, system, uncertainty=uncertainty, samples=samples, **opts)
     except NotIdentifiableError as exc:
         return ComparisonRow(info.name, "refused", " ".join(str(exc).split()), exit_code=exc.exit_code)
     except (SolverError, InputError) as exc:

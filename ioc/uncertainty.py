@@ -12,15 +12,20 @@ touches the samples again:
     without the expert one, is a different experiment (often not identifiable at all). Methods
     that need the raw samples (the trajectory fit) are bootstrapped through a reference convex
     method on the same data: the resample's change of the reference's answer is added to the
-    method's own answer (a delta bootstrap; the result says so).
-``"linearized"`` (where a method provides its influence functions)
-    The cluster sandwich over blocks, ``Cov = Σ_b IF_b IF_b'`` (:mod:`ioc.influence`): noise in
-    the regressors and in the right-hand side, and through the estimated gain ``K̂``.
+    method's own answer (a delta bootstrap; the result says so). The standard error is the
+    resamples' interquartile range / 1.349, not their standard deviation (heavy tails, see
+    :func:`_robust_scale`).
+``"linearized"`` (every method)
+    The cluster sandwich over blocks, ``Cov = B/(B-p) Σ_b IF_b IF_b'`` (:mod:`ioc.influence`):
+    noise in the regressors and in the right-hand side, and through the estimated gain ``K̂``.
+    The influences are analytic where the method provides them (oneshot, utility-ls) and
+    numerical otherwise (:func:`numerical_influence`: the derivative of the answer with respect
+    to one block's weight, by central differences of refits; sdp, hippocampal, and the trajectory
+    fit through its reference sdp).
 
-``"auto"`` is the linearized estimate where the method has one (oneshot), the bootstrap otherwise.
-Both were measured with comparisons/calibration.py: nominal 95 % intervals covered 91-93 % with
-the sandwich (after the CR1 small-sample correction, at about 0.1× a fit) and 95-97 % with the
-bootstrap (at 20-40× a fit).
+``"auto"`` is the linearized estimate, and the bootstrap where it cannot be had (a normalisation
+or a fixed ``R``, or a refit that fails: the note says which). Numbers measured with
+comparisons/calibration.py are in docs/design.md §8.
 Intervals are ``estimate ± z·std`` with ``z`` the normal quantile of the level. All of it runs
 in the problem's scaled units and is mapped back with the result (:func:`to_user_units`).
 """
@@ -34,7 +39,7 @@ import numpy as np
 from .errors import InputError, IOCError
 from .linalg import unvech, vech, vech_size
 
-__all__ = ["estimate_uncertainty", "UNCERTAINTY_METHODS", "DEFAULT_SAMPLES"]
+__all__ = ["estimate_uncertainty", "numerical_influence", "UNCERTAINTY_METHODS", "DEFAULT_SAMPLES"]
 
 UNCERTAINTY_METHODS = ("auto", "bootstrap", "linearized")
 DEFAULT_SAMPLES = 200
@@ -130,7 +135,7 @@ def _weighted(f, loo, b: int, weight: float):
     return BlockFactors(f.blocks, _qr(np.vstack([loo[b], np.sqrt(weight) * f.blocks[b]]), f.d), f.rows)
 
 
-def numerical_influence(problem, result, spec, step: float = INFLUENCE_STEP, callback=None):
+def numerical_influence(problem, result, spec, step: float = INFLUENCE_STEP, callback=None, jackknife=False):
     """Per-block influences of any method that works from the block statistics, by refitting.
 
     The influence of block ``b`` is the derivative of the estimate with respect to that block's
@@ -155,11 +160,12 @@ def numerical_influence(problem, result, spec, step: float = INFLUENCE_STEP, cal
     n, m = problem.n, problem.m
     q = vech_size(n) + vech_size(m)
     rows = np.zeros((stats.blocks, q))
+    base = np.concatenate([vech(result.S), vech(result.R)])
     for b in range(stats.blocks):
         if all(getattr(stats, k).blocks[b].shape[0] == 0 for k in kinds):
             continue
         ends = []
-        for w in (1.0 + step, 1.0 - step):
+        for w in ((0.0,) if jackknife else (1.0 + step, 1.0 - step)):
             st = replace(stats, **{k: _weighted(getattr(stats, k), loo[k], b, w) for k in kinds})
             try:
                 r = problem.with_statistics(st).solve_with(ref, opts)
@@ -167,13 +173,18 @@ def numerical_influence(problem, result, spec, step: float = INFLUENCE_STEP, cal
                 raise IOCError(f"{spec.name}: the refit with block {b}'s weight changed by {step:g} failed "
                                f"({exc}); the estimate is not smooth in the data here") from None
             ends.append(np.concatenate([vech(r.S), vech(r.R)]))
-        rows[b] = (ends[0] - ends[1]) / (2 * step)
+        if jackknife:  # θ̂ - θ̂_(b), scaled so that the centred sum is the jackknife's (B-1)/B Σ (θ̂_(b) - θ̄)²
+            rows[b] = np.sqrt((stats.blocks - 1) / stats.blocks) * (ends[0] - base)
+        else:
+            rows[b] = (ends[0] - ends[1]) / (2 * step)
         if callback is not None:
             callback(b + 1, stats.blocks, "influence")
     note = "cluster sandwich over blocks from numerical influences (refits with one block's weight changed)"
     if ref is not spec:
         note += f", those of the reference method {ref.name!r}"
-    return Influence(rows, np.zeros((stats.blocks, 0)), note, parameters=_parameters(problem, ref))
+    if jackknife:
+        note = "block jackknife (refits with one block left out)" + note[note.index(")") + 1:]
+    return Influence(rows, np.zeros((stats.blocks, 0)), note, parameters=0 if jackknife else _parameters(problem, ref))
 
 
 def _parameters(problem, spec) -> int:
@@ -239,6 +250,13 @@ def to_user_units(unc: dict, result, scaling) -> dict:
         S_std = np.abs(scaling.state_weight(S_std, inverse=True))
         R_std = np.abs(scaling.input_weight(R_std, inverse=True))
     z = float(norm.ppf(0.5 + unc["level"] / 2))
+    wide = [name for name, X, sd in (("S", result.S, S_std), ("R", result.R, R_std))
+            if z * np.linalg.norm(sd) >= np.linalg.norm(X)]
+    if wide:  # docs/design.md §8: a family the data leave (all but) open shows as intervals that do not close
+        result.warnings.append(
+            f"the {100 * unc['level']:g} % intervals of {' and '.join(wide)} do not close (their half-width is at "
+            f"least the size of the estimate): the data leave {'it' if len(wide) == 1 else 'them'} essentially "
+            "undetermined; record longer or more strongly excited trajectories, or measure the utility")
     out = {"method": unc["method"], "level": unc["level"], "samples": unc["samples"], "S_std": S_std,
            "R_std": R_std, "S_lower": result.S - z * S_std, "S_upper": result.S + z * S_std,
            "R_lower": result.R - z * R_std, "R_upper": result.R + z * R_std}

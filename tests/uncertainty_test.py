@@ -47,8 +47,8 @@ def test_bad_requests_are_input_errors():
         ioc.fit(ds, "oneshot", uncertainty="jackknife")
     with pytest.raises(ioc.InputError, match="level must be"):
         ioc.fit(ds, "oneshot", uncertainty="auto", level=95)
-    with pytest.raises(ioc.InputError, match="no linearized uncertainty"):
-        ioc.fit(ds, "sdp", uncertainty="linearized")
+    with pytest.raises(ioc.InputError, match="bootstrap samples must be"):
+        ioc.fit(ds, "oneshot", uncertainty="bootstrap", samples=3)
 
 
 def test_resample_keeps_every_trajectorys_block_count():
@@ -87,3 +87,96 @@ def test_small_sample_factor_of_the_sandwich():
     centred = rows - rows.mean(axis=0)
     np.testing.assert_allclose(Influence.covariance_of(rows, parameters=5), centred.T @ centred * 20 / 15)
     np.testing.assert_allclose(Influence.covariance_of(rows), centred.T @ centred * 20 / 19)
+
+
+def _problem(name, dataset, system=None):
+    from ioc.pipeline import Problem
+    from ioc.scaling import Scaling
+
+    spec = ioc.get_method(name)
+    p = Problem(name, dataset, system, spec.validate({}), Scaling.identity(dataset.n, dataset.m))
+    return spec, p, spec.solve(p)
+
+
+def test_numerical_influence_of_a_least_squares_is_its_analytic_influence():
+    # the utility regression is a plain least squares: the derivative of its answer with respect to one
+    # block's weight is (F'F)⁻¹ F_b' r_b exactly, so central differences of refits reproduce the analytic
+    # influence up to their second-order error
+    from ioc.uncertainty import numerical_influence
+
+    sc = ioc.get_scenario("f16-nondiagonal")
+    spec, p, r = _problem("utility-ls", sc.dataset(seed=4, noise=1e-2))
+    analytic = spec.influence(p, r).cost
+    numeric = numerical_influence(p, r, spec).cost
+    assert np.abs(analytic).max() > 0
+    np.testing.assert_allclose(numeric, analytic, rtol=0, atol=2e-2 * np.abs(analytic).max())
+    np.testing.assert_allclose(np.diag(numeric.T @ numeric), np.diag(analytic.T @ analytic), rtol=2e-2)
+
+
+def test_utility_sandwich_matches_the_exact_covariance_of_a_simulated_regression():
+    # known answer: a utility regression with exact features and independent noise on ξ only has
+    # Cov(θ̂) = σ²(F'F)⁻¹; the block sandwich of ioc estimates it from one sample
+    from ioc.influence import least_squares_influence
+
+    rng = np.random.default_rng(5)
+    F = rng.standard_normal((2000, 4))
+    sigma = 0.05
+    theta = np.array([1.0, 0.3, -0.2, 2.0])
+    exact = sigma ** 2 * np.linalg.inv(F.T @ F)
+    est = []
+    for _ in range(3):
+        y = F @ theta + sigma * rng.standard_normal(2000)
+        th = np.linalg.lstsq(F, y, rcond=None)[0]
+        IF = least_squares_influence(F, th, [(F[i:i + 50], y[i:i + 50]) for i in range(0, 2000, 50)])
+        est.append(np.diag(Influence.covariance_of(IF, parameters=4)))
+    # 40 blocks: each variance estimate has a relative sampling error of about sqrt(2/40) = 0.22
+    np.testing.assert_allclose(np.mean(est, axis=0), np.diag(exact), rtol=0.3)
+
+
+@pytest.mark.parametrize("method", ["sdp", "utility-ls"])
+def test_linearized_is_available_for_every_method_and_auto_uses_it(method):
+    sc = ioc.get_scenario("f16-nondiagonal")
+    r = ioc.fit(sc.dataset(seed=3, noise=1e-2), method, sc.system, uncertainty="auto")
+    assert r.uncertainty["method"] == "linearized"
+    assert np.all(r.uncertainty["S_std"] > 0) and np.all(np.isfinite(r.uncertainty["R_std"]))
+    assert "sandwich" in r.diagnostics["uncertainty"]["note"]
+
+
+def test_seeded_coverage_of_the_numerical_sandwich():
+    # a small seeded calibration check of the generic mechanism (sdp through numerical influences):
+    # 8 designs (random initial states) at 1 % noise, 7 entries each; the benchmark has the real numbers
+    import dataclasses
+
+    sc = ioc.get_scenario("f16-nondiagonal")
+    iu = np.triu_indices(3)
+    z = []
+    for seed in range(8):
+        rng = np.random.default_rng(1000 + seed)
+        specs = tuple(dataclasses.replace(s, x0=tuple(rng.standard_normal(3) * np.abs(s.x0).max())) for s in sc.specs)
+        ds = dataclasses.replace(sc, specs=specs).dataset(seed=seed, noise=1e-2)
+        r = ioc.fit(ds, "sdp", sc.system, uncertainty="linearized", certify=False)
+        u = r.uncertainty
+        z += list(((r.S - sc.cost.S) / u["S_std"])[iu]) + list(((r.R - sc.cost.R) / u["R_std"]).ravel())
+    z = np.abs(z)
+    assert 0.8 <= np.mean(z <= 1.96) and 0.35 <= np.median(z) <= 1.0
+
+
+def test_bootstrap_scale_is_robust_to_a_heavy_tail():
+    from ioc.uncertainty import _robust_scale
+
+    draws = np.random.default_rng(0).standard_normal((4000, 2))
+    draws[:40] *= 100.0  # 1 % of wild resamples (a dropped dominant block)
+    np.testing.assert_allclose(_robust_scale(draws), 1.0, rtol=0.08)
+    assert np.all(draws.std(axis=0) > 5)
+
+
+def test_intervals_that_do_not_close_are_reported():
+    from ioc.uncertainty import to_user_units
+
+    sc = ioc.get_scenario("f16-nondiagonal")
+    r = ioc.fit(sc.dataset(seed=1, noise=1e-3), "oneshot")
+    unc = {"method": "linearized", "level": 0.95, "samples": 48, "S_std": np.abs(r.S), "R_std": 1e-3 * np.abs(r.R)}
+    out = to_user_units(unc, r, None)
+    assert np.allclose(out["S_upper"] - out["S_lower"], 2 * 1.959964 * np.abs(r.S))
+    assert any("intervals of S do not close" in w for w in r.warnings)
+    assert not any("intervals of S and R" in w for w in r.warnings)
