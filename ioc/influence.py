@@ -81,10 +81,12 @@ def pinv_gram(M: np.ndarray, rtol: float = None):
     return apply
 
 
-def gain_influence(stats, K_hat: np.ndarray) -> np.ndarray:
+def gain_influence(stats, K_hat: np.ndarray, leverage: bool = False) -> np.ndarray:
     """Influence (B, m·n) of every block on the least-squares gain ``K̂`` (eq. 7).
 
-    ``K̂' - K' ≈ -(X'X)⁻¹ Σ_b X_b'(W_b + X_b K̂')`` with the block factors of ``[X, W]``.
+    ``K̂' - K' ≈ -(X'X)⁻¹ Σ_b X_b'(W_b + X_b K̂')`` with the block factors of ``[X, W]``;
+    ``leverage``: every block's residual corrected for its leverage as in
+    :func:`least_squares_influence`.
     """
     n = stats.n
     Rz = stats.gain.total
@@ -96,13 +98,25 @@ def gain_influence(stats, K_hat: np.ndarray) -> np.ndarray:
         if Rb.shape[0] == 0:
             out[b] = 0.0
             continue
-        g = Rb[:, :n].T @ (Rb @ coef)  # X_b' e_b  (n × m)
+        e = Rb @ coef
+        if leverage:
+            e = _leverage_corrected(Rb[:, :n], e, lambda v: np.linalg.solve(G, v))
+        g = Rb[:, :n].T @ e  # X_b' e_b  (n × m)
         out[b] = -np.linalg.solve(G, g).T.ravel()
     return out
 
 
+def _leverage_corrected(Mb: np.ndarray, r: np.ndarray, solve) -> np.ndarray:
+    """``(I - H_bb)^{-1/2} r`` with ``H_bb = M_b (M'M)⁺ M_b'`` (on a block's reduced rows: the same as on its rows)."""
+    H = Mb @ solve(Mb.T)
+    w, V = np.linalg.eigh(np.eye(Mb.shape[0]) - 0.5 * (H + H.T))
+    w = np.clip(w, 1e-2, None)  # a block that alone determines a direction: at most a factor 10
+    scale = np.sqrt(w) if r.ndim == 1 else np.sqrt(w)[:, None]
+    return V @ ((V.T @ r) / scale)
+
+
 def least_squares_influence(M: np.ndarray, theta: np.ndarray, block_rows, dM_dK=None, gain_if=None,
-                            residual=None) -> np.ndarray:
+                            residual=None, leverage: bool = False) -> np.ndarray:
     """Influence (B, p) of every block on ``θ̂ = argmin ||M θ - b||``.
 
     Parameters
@@ -120,11 +134,22 @@ def least_squares_influence(M: np.ndarray, theta: np.ndarray, block_rows, dM_dK=
         The gain's influence, with ``dM_dK``.
     residual : ndarray, optional
         ``r = b - M θ̂`` of the whole system (for ``dM_dK``).
+    leverage : bool
+        Correct every block's residual for its leverage, ``r_b ← (I - H_bb)^{-1/2} r_b`` with
+        ``H_bb = M_b (M'M)⁺ M_b'`` (the CR2 sandwich of Bell and McCaffrey): a block that holds
+        much of the excitation (the start of a decaying trajectory) pulls the fit towards itself,
+        so its residual is shorter than its error. Then no ``B/(B - p)`` factor is applied.
     """
     solve = pinv_gram(M)
     rows = []
     for Mb, bb in block_rows:
-        rows.append(-solve(Mb.T @ (Mb @ theta - bb)) if Mb.shape[0] else np.zeros(theta.size))
+        if not Mb.shape[0]:
+            rows.append(np.zeros(theta.size))
+            continue
+        r = bb - Mb @ theta
+        if leverage:
+            r = _leverage_corrected(Mb, r, solve)
+        rows.append(solve(Mb.T @ r))
     IF = np.array(rows)
     if dM_dK is not None and gain_if is not None:
         mn = gain_if.shape[1]

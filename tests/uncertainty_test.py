@@ -105,8 +105,13 @@ def test_numerical_influence_of_a_least_squares_is_its_analytic_influence():
     from ioc.uncertainty import numerical_influence
 
     sc = ioc.get_scenario("f16-nondiagonal")
+    from ioc.linalg import vech
+
     spec, p, r = _problem("utility-ls", sc.dataset(seed=4, noise=1e-2))
-    analytic = spec.influence(p, r).cost
+    Ru = p.reduced_utility()
+    theta = np.concatenate([vech(r.S), vech(r.R)])
+    analytic = least_squares_influence(Ru[:, :-1], theta, [(Rb[:, :-1], -Rb[:, -1]) for Rb in
+                                                           p.statistics().utility.blocks])
     numeric = numerical_influence(p, r, spec).cost
     assert np.abs(analytic).max() > 0
     np.testing.assert_allclose(numeric, analytic, rtol=0, atol=2e-2 * np.abs(analytic).max())
@@ -180,3 +185,18 @@ def test_intervals_that_do_not_close_are_reported():
     assert np.allclose(out["S_upper"] - out["S_lower"], 2 * 1.959964 * np.abs(r.S))
     assert any("intervals of S do not close" in w for w in r.warnings)
     assert not any("intervals of S and R" in w for w in r.warnings)
+
+
+def test_leverage_correction_is_the_cr2_sandwich():
+    # known answer: with one row per block, CR2 is HC2, r_i / sqrt(1 - h_ii) with h the hat matrix's diagonal
+    rng = np.random.default_rng(7)
+    X = rng.standard_normal((60, 3))
+    X[0] *= 8.0  # one high-leverage row
+    y = X @ np.array([0.5, -1.0, 2.0]) + 0.1 * rng.standard_normal(60)
+    beta = np.linalg.lstsq(X, y, rcond=None)[0]
+    IF = least_squares_influence(X, beta, [(X[i:i + 1], y[i:i + 1]) for i in range(60)], leverage=True)
+    h = np.einsum("ij,jk,ik->i", X, np.linalg.inv(X.T @ X), X)
+    assert h[0] > 0.5
+    r = (y - X @ beta) / np.sqrt(1 - h)
+    expected = (np.linalg.inv(X.T @ X) @ (X * r[:, None]).T).T
+    np.testing.assert_allclose(IF, expected, rtol=1e-8, atol=1e-12)

@@ -106,9 +106,9 @@ def _influence(problem, result):
     Ru = problem.reduced_utility()
     theta = np.concatenate([vech(result.S), vech(result.R)])
     blocks = [(Rb[:, :-1], -Rb[:, -1]) for Rb in st.utility.blocks]
-    IF = least_squares_influence(Ru[:, :-1], theta, blocks)
-    return Influence(IF, np.zeros((st.blocks, 0)), "cluster sandwich of the utility regression over blocks",
-                     parameters=theta.size)
+    IF = least_squares_influence(Ru[:, :-1], theta, blocks, leverage=True)
+    return Influence(IF, np.zeros((st.blocks, 0)), "cluster sandwich (CR2) of the utility regression over blocks",
+                     parameters=0)
 
 
 METHOD = Method("utility-ls", "baseline: regress the measured utility on (xx', uu')", model_based=False,
