@@ -58,7 +58,8 @@ def one(plant, method, seed, noise, kind, samples):
     ju = np.triu_indices(sc.cost.R.shape[0])
     z = np.concatenate([((r.S - sc.cost.S) / u["S_std"])[iu], ((r.R - sc.cost.R) / u["R_std"])[ju]])
     return {"plant": plant, "method": method, "seed": seed, "noise": noise, "kind": u["method"],
-            "note": r.diagnostics["uncertainty"]["note"], "z": z.tolist(), "fit_seconds": t_fit,
+            "note": r.diagnostics["uncertainty"]["note"], "open": any("do not close" in w for w in r.warnings),
+            "z": z.tolist(), "fit_seconds": t_fit,
             "uncertainty_seconds": max(t_unc, 0.0)}
 
 
@@ -82,7 +83,8 @@ def main(argv=None):
     log = out / "runs.jsonl"  # one line per fit, appended as it finishes: a cut-short run keeps its seeds
     rows = [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
     done = {(r["plant"], r["method"], r["seed"], r["noise"]) for r in rows}
-    work = [(p, m, s, lv) for m in methods for p in plants for lv in levels for s in range(args.seeds)
+    # seed by seed (every method, plant and level in turn): a run cut short has all of them, with fewer seeds
+    work = [(p, m, s, lv) for s in range(args.seeds) for m in methods for p in plants for lv in levels
             if (p, m, s, lv) not in done]
     print(f"{len(work)} fits to run ({len(done)} logged)", file=sys.stderr)
     if args.table_only:

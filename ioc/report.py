@@ -83,11 +83,28 @@ def _paragraph(r) -> str:
         parts.append(f"Recovered S with relative error {r.S_error:.2e} and R with {r.R_error:.2e}.")
     if r.gain_error is not None:
         parts.append(f"Its gain ({r.gain_source}) matches the expert's to a relative error of {r.gain_error:.2e}.")
+    if res.uncertainty is not None and r.S_spread is not None:
+        u = res.uncertainty
+        parts.append(f"Its {100 * u['level']:g} % intervals ({u['method']}, {u['samples']} "
+                     f"{'resamples' if u['method'] == 'bootstrap' else 'blocks'}) have a half-width of "
+                     f"{100 * _half_width(r):.2g} % of ||S||"
+                     + ("; the data leave S essentially undetermined." if _half_width(r) >= 1 else "."))
     parts.append(f"{'Converged' if r.converged else 'Did not converge'}"
                  + (f" after {r.iterations} iterations" if r.iterations is not None else "")
                  + f" in {r.seconds:.3f} s.")
     parts += [f"Warning: {w}" for w in res.warnings]
     return " ".join(parts)
+
+
+def _level(rows) -> float:
+    return next((r.result.uncertainty["level"] for r in rows if r.result is not None and r.result.uncertainty), 0.95)
+
+
+def _half_width(r) -> float:
+    """``z ‖S_std‖ / ‖S‖``: the relative half-width of the row's intervals of S."""
+    from scipy.stats import norm
+
+    return float(norm.ppf(0.5 + r.result.uncertainty["level"] / 2)) * r.S_spread
 
 
 def _figures(comp, out: Path) -> list[Path]:
@@ -118,6 +135,12 @@ def _figures(comp, out: Path) -> list[Path]:
         for j, (label, vals) in enumerate(series):
             if all(v is not None for v in vals):
                 a1.bar(x + (j - 1) * 0.27, np.maximum(vals, 1e-17), 0.27, label=label)
+        # the interval beside the error it should cover: the half-width of the 95 % intervals of S relative to ‖S‖
+        half = [None if r.S_spread is None else _half_width(r) for r in ok]
+        if any(h is not None for h in half) and a1.containers:
+            xs = [x[i] - 0.27 for i, h in enumerate(half) if h is not None]
+            a1.plot(xs, [max(h, 1e-17) for h in half if h is not None], "k_", ms=14, mew=2,
+                    label=f"S: {100 * _level(ok):g} % interval half-width")
         a1.set_yscale("log")
         a1.set_xticks(x, names, rotation=20)
         a1.set_ylabel("relative error")

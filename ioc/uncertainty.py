@@ -155,6 +155,10 @@ def numerical_influence(problem, result, spec, step: float = INFLUENCE_STEP, cal
     if ref is None:
         raise InputError(f"{spec.name}: no method works from these data's statistics alone, so its influence "
                          "cannot be computed")
+    if ref is not spec:  # the reference's own answer must be smooth in the data too
+        reason = _not_linearizable(problem, problem.with_statistics(stats).solve_with(ref, opts))
+        if reason:
+            raise IOCError(f"{spec.name}: the influences of the reference method {ref.name!r} do not apply: {reason}")
     kinds = ("windows", "utility", "gain")
     loo = {k: getattr(stats, k).leave_one_out() for k in kinds}
     n, m = problem.n, problem.m
@@ -218,9 +222,8 @@ def estimate_uncertainty(problem, result, spec, method="auto", level=0.95, sampl
     # calibrated with comparisons/calibration.py; the bootstrap where the sandwich cannot be had
     chosen, fallback = method, ""
     if method == "auto":
-        chosen = "linearized" if _linearizable(problem) else "bootstrap"
-        if chosen == "bootstrap":
-            fallback = "; bootstrap chosen: a normalisation or a fixed R is not linearised"
+        reason = _not_linearizable(problem, result)
+        chosen, fallback = ("bootstrap", f"; bootstrap chosen: {reason}") if reason else ("linearized", "")
     if chosen == "linearized":
         try:
             S_std, R_std, count, failed, note = _linearized(problem, result, spec, callback)
@@ -235,9 +238,23 @@ def estimate_uncertainty(problem, result, spec, method="auto", level=0.95, sampl
             "failed": int(failed), "note": note}
 
 
-def _linearizable(problem) -> bool:
-    """The sandwich is of the unconstrained least squares: no normalisation member, no fixed R."""
-    return problem.options.get("normalize") is None and problem.options.get("R_fixed") is None
+def _not_linearizable(problem, result) -> str:
+    """Why the sandwich does not apply ("" when it does): it is of a smooth, unconstrained optimum.
+
+    A member of a family chosen by a normalisation's objective, a fixed ``R``, or an answer on the
+    boundary of the cones (sdp's residual mode, oneshot's constrained mode, a projected estimate)
+    is not a smooth function of the data there: on dc-servo-200hz at 1 % noise, sdp's residual
+    mode collapsed towards a zero cost whose sandwich intervals missed the truth by 100-3000
+    standard errors (comparisons/calibration.py).
+    """
+    if problem.options.get("normalize") is not None or problem.options.get("R_fixed") is not None:
+        return "a normalisation or a fixed R is not linearised"
+    mode = result.diagnostics.get("mode")
+    if mode in ("residual", "constrained"):
+        return f"the answer is the {mode} mode's constrained optimum, not a smooth function of the data"
+    if any("projected" in w for w in result.warnings):
+        return "the estimate was projected onto the cones"
+    return ""
 
 
 def to_user_units(unc: dict, result, scaling) -> dict:

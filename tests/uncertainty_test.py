@@ -191,12 +191,33 @@ def test_leverage_correction_is_the_cr2_sandwich():
     # known answer: with one row per block, CR2 is HC2, r_i / sqrt(1 - h_ii) with h the hat matrix's diagonal
     rng = np.random.default_rng(7)
     X = rng.standard_normal((60, 3))
-    X[0] *= 8.0  # one high-leverage row
+    X[0] *= 20.0  # one high-leverage row
     y = X @ np.array([0.5, -1.0, 2.0]) + 0.1 * rng.standard_normal(60)
     beta = np.linalg.lstsq(X, y, rcond=None)[0]
     IF = least_squares_influence(X, beta, [(X[i:i + 1], y[i:i + 1]) for i in range(60)], leverage=True)
     h = np.einsum("ij,jk,ik->i", X, np.linalg.inv(X.T @ X), X)
-    assert h[0] > 0.5
+    assert 0.5 < h[0] < 0.99  # (inside the clip of 1 - h at 1e-2)
     r = (y - X @ beta) / np.sqrt(1 - h)
     expected = (np.linalg.inv(X.T @ X) @ (X * r[:, None]).T).T
     np.testing.assert_allclose(IF, expected, rtol=1e-8, atol=1e-12)
+
+
+def test_auto_does_not_linearize_a_constrained_optimum():
+    # sdp's residual mode (the equations have no solution inside the cones) is a constrained optimum, not a
+    # smooth function of the data: auto bootstraps it and says why
+    from ioc.uncertainty import _not_linearizable
+
+    sc = ioc.get_scenario("f16-nondiagonal")
+    spec, p, r = _problem("sdp", sc.dataset(seed=0, noise=1e-2), sc.system)
+    assert _not_linearizable(p, r) == ""
+    r.diagnostics["mode"] = "residual"
+    assert "constrained optimum" in _not_linearizable(p, r)
+    r.diagnostics["mode"] = "exact"
+    r.warnings.append("the regression's estimate was not a valid cost (noisy utility); projected S onto S ⪰ 0")
+    assert "projected" in _not_linearizable(p, r)
+    spec, p, r = _problem("sdp", sc.dataset(seed=0, noise=1e-2), sc.system)
+    r.diagnostics["mode"] = "residual"
+    from ioc.uncertainty import estimate_uncertainty
+
+    unc = estimate_uncertainty(p, r, spec, "auto", samples=20)
+    assert unc["method"] == "bootstrap" and "constrained optimum" in unc["note"]
