@@ -12,15 +12,20 @@ touches the samples again:
     without the expert one, is a different experiment (often not identifiable at all). Methods
     that need the raw samples (the trajectory fit) are bootstrapped through a reference convex
     method on the same data: the resample's change of the reference's answer is added to the
-    method's own answer (a delta bootstrap; the result says so).
-``"linearized"`` (where a method provides its influence functions)
-    The cluster sandwich over blocks, ``Cov = Σ_b IF_b IF_b'`` (:mod:`ioc.influence`): noise in
-    the regressors and in the right-hand side, and through the estimated gain ``K̂``.
+    method's own answer (a delta bootstrap; the result says so). The standard error is the
+    resamples' interquartile range / 1.349, not their standard deviation (heavy tails, see
+    :func:`_robust_scale`).
+``"linearized"`` (every method)
+    The cluster sandwich over blocks, ``Cov = B/(B-p) Σ_b IF_b IF_b'`` (:mod:`ioc.influence`):
+    noise in the regressors and in the right-hand side, and through the estimated gain ``K̂``.
+    The influences are analytic where the method provides them (oneshot, utility-ls) and
+    numerical otherwise (:func:`numerical_influence`: the derivative of the answer with respect
+    to one block's weight, by central differences of refits; sdp, hippocampal, and the trajectory
+    fit through its reference sdp).
 
-``"auto"`` is the linearized estimate where the method has one (oneshot), the bootstrap otherwise.
-Both were measured with comparisons/calibration.py: nominal 95 % intervals covered 91-93 % with
-the sandwich (after the CR1 small-sample correction, at about 0.1× a fit) and 95-97 % with the
-bootstrap (at 20-40× a fit).
+``"auto"`` is the linearized estimate, and the bootstrap where it cannot be had (a normalisation
+or a fixed ``R``, or a refit that fails: the note says which). Numbers measured with
+comparisons/calibration.py are in docs/design.md §8.
 Intervals are ``estimate ± z·std`` with ``z`` the normal quantile of the level. All of it runs
 in the problem's scaled units and is mapped back with the result (:func:`to_user_units`).
 """
@@ -32,9 +37,9 @@ from dataclasses import replace
 import numpy as np
 
 from .errors import InputError, IOCError
-from .linalg import unvech, vech_size
+from .linalg import unvech, vech, vech_size
 
-__all__ = ["estimate_uncertainty", "UNCERTAINTY_METHODS", "DEFAULT_SAMPLES"]
+__all__ = ["estimate_uncertainty", "numerical_influence", "UNCERTAINTY_METHODS", "DEFAULT_SAMPLES"]
 
 UNCERTAINTY_METHODS = ("auto", "bootstrap", "linearized")
 DEFAULT_SAMPLES = 200
@@ -44,8 +49,6 @@ def check_request(uncertainty, level, samples, spec=None) -> None:
     """Argument checks (before any work)."""
     if uncertainty not in UNCERTAINTY_METHODS:
         raise InputError(f"uncertainty must be one of {UNCERTAINTY_METHODS} or None, got {uncertainty!r}")
-    if uncertainty == "linearized" and spec is not None and spec.influence is None:
-        raise InputError(f"method {spec.name!r} has no linearized uncertainty; use uncertainty='bootstrap'")
     if not (isinstance(level, (int, float)) and 0 < float(level) < 1):
         raise InputError(f"level must be a number strictly between 0 and 1, got {level!r}")
     if not (isinstance(samples, (int, np.integer)) and samples >= 10):
@@ -101,11 +104,104 @@ def _bootstrap(problem, result, spec, samples, seed, callback):
         raise IOCError(f"{spec.name}: the bootstrap failed on {failed} of {samples} resamples: the data are too "
                        "short or too weakly excited to resample (record longer trajectories)")
     note = "stratified block bootstrap" + ("" if base is None else f" through the reference method {ref.name!r}")
-    return np.std(draws_S, axis=0, ddof=1), np.std(draws_R, axis=0, ddof=1), len(draws_S), failed, note
+    return _robust_scale(draws_S), _robust_scale(draws_R), len(draws_S), failed, note
 
 
-def _linearized(problem, result, spec):
-    inf = spec.influence(problem, result)
+def _robust_scale(draws) -> np.ndarray:
+    """Interquartile range / 1.349 of the resamples (the standard deviation of a normal).
+
+    Not their standard deviation: resampling the blocks of a decaying trajectory drops or doubles
+    the few early blocks that carry most of the excitation, so the resampled estimates are
+    heavy-tailed (median kurtosis 5.9 for oneshot on f16-nondiagonal at 1 % noise, 6 seeds) and
+    their standard deviation was 1.2-7x the sandwich's; measured with comparisons/calibration.py,
+    the interquartile scale moved the median |z| from 0.39 to 0.54 (coverage 1.00 -> 0.98).
+    """
+    q75, q25 = np.percentile(np.asarray(draws), [75, 25], axis=0)
+    return (q75 - q25) / 1.3489795
+
+
+#: Relative change of one block's weight in the numerical influence (central differences). Large
+#: enough that a method's own solver tolerance (an iteration's stopping rule) stays far below the
+#: change it measures, small enough that the second-order error (ε²) is negligible.
+INFLUENCE_STEP = 0.1
+
+
+def _weighted(f, loo, b: int, weight: float):
+    """Factors with block ``b``'s rows scaled by ``sqrt(weight)`` (from its leave-one-out factor)."""
+    from .statistics import BlockFactors, _qr
+
+    if f.blocks[b].shape[0] == 0:
+        return f
+    return BlockFactors(f.blocks, _qr(np.vstack([loo[b], np.sqrt(weight) * f.blocks[b]]), f.d), f.rows)
+
+
+def numerical_influence(problem, result, spec, step: float = INFLUENCE_STEP, callback=None, jackknife=False):
+    """Per-block influences of any method that works from the block statistics, by refitting.
+
+    The influence of block ``b`` is the derivative of the estimate with respect to that block's
+    weight, ``IF_b = dθ̂/dw_b`` at ``w = 1``, taken by central differences (the block's factor
+    scaled by ``sqrt(1 ± ε)``; each refit starts at the answer where the method takes a start).
+    For a least squares this is exactly ``(M'M)⁻¹ M_b' r_b``, the analytic influence
+    (:func:`ioc.influence.least_squares_influence`); for any smooth estimator it is the
+    influence its sandwich is made of, the estimated gain's share included (the gain's rows are
+    weighted with the rest). A method that needs the raw samples (the trajectory fit) takes the
+    influences of its reference convex method (the note says so).
+    """
+    from .certificate import _reference
+    from .influence import Influence
+
+    stats = problem.statistics()
+    ref, opts = _reference(problem, spec, result.S, result.R)
+    if ref is None:
+        raise InputError(f"{spec.name}: no method works from these data's statistics alone, so its influence "
+                         "cannot be computed")
+    if ref is not spec:  # the reference's own answer must be smooth in the data too
+        reason = _not_linearizable(problem, problem.with_statistics(stats).solve_with(ref, opts))
+        if reason:
+            raise IOCError(f"{spec.name}: the influences of the reference method {ref.name!r} do not apply: {reason}")
+    kinds = ("windows", "utility", "gain")
+    loo = {k: getattr(stats, k).leave_one_out() for k in kinds}
+    n, m = problem.n, problem.m
+    q = vech_size(n) + vech_size(m)
+    rows = np.zeros((stats.blocks, q))
+    base = np.concatenate([vech(result.S), vech(result.R)])
+    for b in range(stats.blocks):
+        if all(getattr(stats, k).blocks[b].shape[0] == 0 for k in kinds):
+            continue
+        ends = []
+        for w in ((0.0,) if jackknife else (1.0 + step, 1.0 - step)):
+            st = replace(stats, **{k: _weighted(getattr(stats, k), loo[k], b, w) for k in kinds})
+            try:
+                r = problem.with_statistics(st).solve_with(ref, opts)
+            except (IOCError, np.linalg.LinAlgError, ValueError) as exc:
+                raise IOCError(f"{spec.name}: the refit with block {b}'s weight changed by {step:g} failed "
+                               f"({exc}); the estimate is not smooth in the data here") from None
+            ends.append(np.concatenate([vech(r.S), vech(r.R)]))
+        if jackknife:  # θ̂ - θ̂_(b), scaled so that the centred sum is the jackknife's (B-1)/B Σ (θ̂_(b) - θ̄)²
+            rows[b] = np.sqrt((stats.blocks - 1) / stats.blocks) * (ends[0] - base)
+        else:
+            rows[b] = (ends[0] - ends[1]) / (2 * step)
+        if callback is not None:
+            callback(b + 1, stats.blocks, "influence")
+    note = "cluster sandwich over blocks from numerical influences (refits with one block's weight changed)"
+    if ref is not spec:
+        note += f", those of the reference method {ref.name!r}"
+    if jackknife:
+        note = "block jackknife (refits with one block left out)" + note[note.index(")") + 1:]
+    return Influence(rows, np.zeros((stats.blocks, 0)), note, parameters=0 if jackknife else _parameters(problem, ref))
+
+
+def _parameters(problem, spec) -> int:
+    """Unknowns of the least squares behind a method's estimate (for the CR1 factor)."""
+    pn, pm = vech_size(problem.n), vech_size(problem.m)
+    return pn + pm if spec.name in ("utility-ls", "sdp") else 2 * pn + pm
+
+
+def _linearized(problem, result, spec, callback=None):
+    if spec.influence is not None:
+        inf = spec.influence(problem, result)
+    else:
+        inf = numerical_influence(problem, result, spec, callback=callback)
     cov = inf.cost_covariance()
     n, m = problem.n, problem.m
     pn = vech_size(n)
@@ -122,25 +218,43 @@ def estimate_uncertainty(problem, result, spec, method="auto", level=0.95, sampl
     """
     if problem.dataset is None:
         raise InputError("uncertainty needs data: a fit from a given gain alone has no sampling error to estimate")
-    # auto: the sandwich where the method has one (oneshot, unnormalised: coverage 0.91-0.93 with the
-    # CR1 correction, at 0.1x a fit), else the bootstrap (0.95-0.97, at 20-40x a fit); both measured
-    # with comparisons/calibration.py
-    chosen = method
+    # auto: the sandwich (analytic where the method has its influence, else numerical), measured
+    # calibrated with comparisons/calibration.py; the bootstrap where the sandwich cannot be had
+    chosen, fallback = method, ""
     if method == "auto":
-        chosen = "linearized" if spec.influence is not None and _linearizable(problem) else "bootstrap"
+        reason = _not_linearizable(problem, result)
+        chosen, fallback = ("bootstrap", f"; bootstrap chosen: {reason}") if reason else ("linearized", "")
     if chosen == "linearized":
-        if spec.influence is None:
-            raise InputError(f"method {spec.name!r} has no linearized uncertainty; use uncertainty='bootstrap'")
-        S_std, R_std, count, failed, note = _linearized(problem, result, spec)
-    else:
+        try:
+            S_std, R_std, count, failed, note = _linearized(problem, result, spec, callback)
+        except IOCError as exc:
+            if method != "auto":
+                raise
+            chosen, fallback = "bootstrap", f"; bootstrap chosen: the sandwich failed ({str(exc)[:200]})"
+    if chosen == "bootstrap":
         S_std, R_std, count, failed, note = _bootstrap(problem, result, spec, samples, seed, callback)
+    note += fallback
     return {"method": chosen, "level": float(level), "samples": int(count), "S_std": S_std, "R_std": R_std,
             "failed": int(failed), "note": note}
 
 
-def _linearizable(problem) -> bool:
-    """The sandwich is of the unconstrained least squares: no normalisation member, no fixed R."""
-    return problem.options.get("normalize") is None and problem.options.get("R_fixed") is None
+def _not_linearizable(problem, result) -> str:
+    """Why the sandwich does not apply ("" when it does): it is of a smooth, unconstrained optimum.
+
+    A member of a family chosen by a normalisation's objective, a fixed ``R``, or an answer on the
+    boundary of the cones (sdp's residual mode, oneshot's constrained mode, a projected estimate)
+    is not a smooth function of the data there: on dc-servo-200hz at 1 % noise, sdp's residual
+    mode collapsed towards a zero cost whose sandwich intervals missed the truth by 100-3000
+    standard errors (comparisons/calibration.py).
+    """
+    if problem.options.get("normalize") is not None or problem.options.get("R_fixed") is not None:
+        return "a normalisation or a fixed R is not linearised"
+    mode = result.diagnostics.get("mode")
+    if mode in ("residual", "constrained"):
+        return f"the answer is the {mode} mode's constrained optimum, not a smooth function of the data"
+    if any("projected" in w for w in result.warnings):
+        return "the estimate was projected onto the cones"
+    return ""
 
 
 def to_user_units(unc: dict, result, scaling) -> dict:
@@ -153,6 +267,13 @@ def to_user_units(unc: dict, result, scaling) -> dict:
         S_std = np.abs(scaling.state_weight(S_std, inverse=True))
         R_std = np.abs(scaling.input_weight(R_std, inverse=True))
     z = float(norm.ppf(0.5 + unc["level"] / 2))
+    wide = [name for name, X, sd in (("S", result.S, S_std), ("R", result.R, R_std))
+            if z * np.linalg.norm(sd) >= np.linalg.norm(X)]
+    if wide:  # docs/design.md §8: a family the data leave (all but) open shows as intervals that do not close
+        result.warnings.append(
+            f"the {100 * unc['level']:g} % intervals of {' and '.join(wide)} do not close (their half-width is at "
+            f"least the size of the estimate): the data leave {'it' if len(wide) == 1 else 'them'} essentially "
+            "undetermined; record longer or more strongly excited trajectories, or measure the utility")
     out = {"method": unc["method"], "level": unc["level"], "samples": unc["samples"], "S_std": S_std,
            "R_std": R_std, "S_lower": result.S - z * S_std, "S_upper": result.S + z * S_std,
            "R_lower": result.R - z * R_std, "R_upper": result.R + z * R_std}
