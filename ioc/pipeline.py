@@ -403,7 +403,9 @@ def _fit_streamed(data, spec, opts, system, backend, scheduler, *, callback, res
     problem = Problem(spec.name, data, scaling.system(system), _scaled_options(opts, spec.options, scaling), scaling,
                       callback, {("statistics", window): data.statistics})
     read_seconds = 0.0 if given else time.perf_counter() - t_read
-    result = _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback)
+    # the uncertainty's refits on the same cluster as the reading when it is Dask's
+    refits = ("dask", scheduler if isinstance(scheduler, str) else None) if backend == "dask" else ("processes", None)
+    result = _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits)
     result.diagnostics["streamed"] = {"backend": backend or "stream", "samples": data.n_samples,
                                       "trajectories": len(data), "read_seconds": read_seconds,
                                       "note": "result.seconds is the fit on the statistics; read_seconds the passes "
@@ -411,7 +413,8 @@ def _fit_streamed(data, spec, opts, system, backend, scheduler, *, callback, res
     return result
 
 
-def _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback):
+def _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback,
+           refits=("processes", None)):
     """The method's solve, the certificate, the uncertainty and the mapping back to the user's units.
 
     On one BLAS thread: every matrix of a fit is small (the statistics' factors, at most a few
@@ -420,10 +423,10 @@ def _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, c
     from .statistics import one_blas_thread
 
     with one_blas_thread():
-        return _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback)
+        return _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits)
 
 
-def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback):
+def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits):
     start = time.perf_counter()
     try:
         result = spec.solve(problem)
@@ -448,7 +451,7 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
         from .uncertainty import estimate_uncertainty
 
         try:
-            unc = estimate_uncertainty(problem, result, spec, uncertainty, level, samples, seed, callback)
+            unc = estimate_uncertainty(problem, result, spec, uncertainty, level, samples, seed, callback, *refits)
         except IOCError as exc:  # the answer stands; only how sure it is could not be estimated
             result.warnings.append(f"the uncertainty could not be estimated: {exc}")
     if not scaling.is_identity:

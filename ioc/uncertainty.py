@@ -72,7 +72,44 @@ def _resample(stats, rng):
                    samples=int(stats.samples))
 
 
-def _bootstrap(problem, result, spec, samples, seed, callback):
+def _refit(case) -> dict:
+    """One refit of a resample or a reweighting (a sweep case: module level, so workers can run it)."""
+    from .methods import get_method
+
+    problem, name, opts, stats = case["options"]
+    try:
+        r = problem.with_statistics(stats).solve_with(get_method(name), opts)
+    except (IOCError, np.linalg.LinAlgError, ValueError) as exc:
+        return {"failed": " ".join(str(exc).split())}
+    return {"S": r.S, "R": r.R}
+
+
+def refit_all(problem, ref, opts, statistics, backend="processes", scheduler=None, callback=None, label="refit"):
+    """``ref`` refitted on each of ``statistics`` (resampled or reweighted sets), in order.
+
+    The refits are the cases of a sweep (:func:`ioc.sweep.run_cases`): joblib processes by
+    default, Dask with ``backend="dask"``, ``"serial"`` in this process. On the local backends
+    the sweep's pilot measures the first refits and keeps the rest in this process when workers
+    would not pay for their start-up (a one-shot refit takes milliseconds, a hippocampal one a
+    second), so more workers are never slower. Returns one ``(S, R)`` or ``None`` (the refit
+    failed) per set; a progress bar shows on a terminal.
+    """
+    from .sweep import run_cases
+
+    base = problem.with_statistics(problem.statistics())  # without the caller's callback and caches
+    cases = [{label: i, "options": (base, ref.name, opts, st)} for i, st in enumerate(statistics)]
+    records = run_cases(_refit, cases, backend=backend, scheduler=scheduler)
+    out = []
+    for i, rec in enumerate(records):
+        if rec["status"] != "ok":  # not a failed fit but a crash of the refit: never hidden
+            raise IOCError(f"{ref.name}: {label} {i} crashed: {rec['error']}")
+        out.append(None if "failed" in rec else (rec["S"], rec["R"]))
+        if callback is not None:
+            callback(i + 1, len(records), label)
+    return out
+
+
+def _bootstrap(problem, result, spec, samples, seed, callback, backend="processes", scheduler=None):
     from .certificate import _reference
 
     stats = problem.statistics()
@@ -85,21 +122,18 @@ def _bootstrap(problem, result, spec, samples, seed, callback):
     if ref is not spec:
         base = problem.with_statistics(stats).solve_with(ref, opts)
     rng = np.random.default_rng(seed)
-    draws_S, draws_R, failed = [], [], 0
-    for i in range(samples):
-        st = _resample(stats, rng)
-        try:
-            r = problem.with_statistics(st).solve_with(ref, opts)
-        except (IOCError, np.linalg.LinAlgError, ValueError):
-            failed += 1
+    resamples = [_resample(stats, rng) for _ in range(samples)]  # drawn here: the same whichever backend
+    fits = refit_all(problem, ref, opts, resamples, backend, scheduler, callback, "bootstrap")
+    draws_S, draws_R = [], []
+    for fitted in fits:
+        if fitted is None:
             continue
-        Sb, Rb = r.S, r.R
+        Sb, Rb = fitted
         if base is not None:
             Sb, Rb = S + (Sb - base.S), R + (Rb - base.R)
         draws_S.append(Sb)
         draws_R.append(Rb)
-        if callback is not None:
-            callback(i + 1, samples, "bootstrap")
+    failed = samples - len(draws_S)
     if len(draws_S) < max(10, samples // 2):
         raise IOCError(f"{spec.name}: the bootstrap failed on {failed} of {samples} resamples: the data are too "
                        "short or too weakly excited to resample (record longer trajectories)")
@@ -135,7 +169,8 @@ def _weighted(f, loo, b: int, weight: float):
     return BlockFactors(f.blocks, _qr(np.vstack([loo[b], np.sqrt(weight) * f.blocks[b]]), f.d), f.rows)
 
 
-def numerical_influence(problem, result, spec, step: float = INFLUENCE_STEP, callback=None, jackknife=False):
+def numerical_influence(problem, result, spec, step: float = INFLUENCE_STEP, callback=None, jackknife=False,
+                        backend="processes", scheduler=None):
     """Per-block influences of any method that works from the block statistics, by refitting.
 
     The influence of block ``b`` is the derivative of the estimate with respect to that block's
@@ -165,24 +200,23 @@ def numerical_influence(problem, result, spec, step: float = INFLUENCE_STEP, cal
     q = vech_size(n) + vech_size(m)
     rows = np.zeros((stats.blocks, q))
     base = np.concatenate([vech(result.S), vech(result.R)])
-    for b in range(stats.blocks):
-        if all(getattr(stats, k).blocks[b].shape[0] == 0 for k in kinds):
-            continue
+    weights = (0.0,) if jackknife else (1.0 + step, 1.0 - step)
+    moved = [b for b in range(stats.blocks) if any(getattr(stats, k).blocks[b].shape[0] for k in kinds)]
+    sets = [replace(stats, **{k: _weighted(getattr(stats, k), loo[k], b, w) for k in kinds})
+            for b in moved for w in weights]
+    fits = iter(refit_all(problem, ref, opts, sets, backend, scheduler, callback, "influence"))
+    for b in moved:
         ends = []
-        for w in ((0.0,) if jackknife else (1.0 + step, 1.0 - step)):
-            st = replace(stats, **{k: _weighted(getattr(stats, k), loo[k], b, w) for k in kinds})
-            try:
-                r = problem.with_statistics(st).solve_with(ref, opts)
-            except (IOCError, np.linalg.LinAlgError, ValueError) as exc:
-                raise IOCError(f"{spec.name}: the refit with block {b}'s weight changed by {step:g} failed "
-                               f"({exc}); the estimate is not smooth in the data here") from None
-            ends.append(np.concatenate([vech(r.S), vech(r.R)]))
+        for _ in weights:
+            fitted = next(fits)
+            if fitted is None:
+                raise IOCError(f"{spec.name}: the refit with block {b}'s weight changed by {step:g} failed; the "
+                               "estimate is not smooth in the data here")
+            ends.append(np.concatenate([vech(fitted[0]), vech(fitted[1])]))
         if jackknife:  # θ̂ - θ̂_(b), scaled so that the centred sum is the jackknife's (B-1)/B Σ (θ̂_(b) - θ̄)²
             rows[b] = np.sqrt((stats.blocks - 1) / stats.blocks) * (ends[0] - base)
         else:
             rows[b] = (ends[0] - ends[1]) / (2 * step)
-        if callback is not None:
-            callback(b + 1, stats.blocks, "influence")
     note = "cluster sandwich over blocks from numerical influences (refits with one block's weight changed)"
     if ref is not spec:
         note += f", those of the reference method {ref.name!r}"
@@ -197,11 +231,11 @@ def _parameters(problem, spec) -> int:
     return pn + pm if spec.name in ("utility-ls", "sdp") else 2 * pn + pm
 
 
-def _linearized(problem, result, spec, callback=None):
+def _linearized(problem, result, spec, callback=None, backend="processes", scheduler=None):
     if spec.influence is not None:
         inf = spec.influence(problem, result)
     else:
-        inf = numerical_influence(problem, result, spec, callback=callback)
+        inf = numerical_influence(problem, result, spec, callback=callback, backend=backend, scheduler=scheduler)
     cov = inf.cost_covariance()
     n, m = problem.n, problem.m
     pn = vech_size(n)
@@ -210,8 +244,11 @@ def _linearized(problem, result, spec, callback=None):
 
 
 def estimate_uncertainty(problem, result, spec, method="auto", level=0.95, samples=DEFAULT_SAMPLES, seed=0,
-                         callback=None) -> dict:
+                         callback=None, backend="processes", scheduler=None) -> dict:
     """The ``uncertainty`` entry of a result, in the problem's (scaled) units.
+
+    The refits (resamples, reweighted blocks) run through :func:`refit_all` on ``backend``
+    (``"processes"``: joblib, ``"dask"``, ``"serial"``) and ``scheduler``.
 
     Returns a dict with ``method``, ``level``, ``samples``, ``S_std``, ``R_std`` and a ``note``
     (the intervals are added by :func:`to_user_units` after the mapping back).
@@ -226,13 +263,14 @@ def estimate_uncertainty(problem, result, spec, method="auto", level=0.95, sampl
         chosen, fallback = ("bootstrap", f"; bootstrap chosen: {reason}") if reason else ("linearized", "")
     if chosen == "linearized":
         try:
-            S_std, R_std, count, failed, note = _linearized(problem, result, spec, callback)
+            S_std, R_std, count, failed, note = _linearized(problem, result, spec, callback, backend, scheduler)
         except IOCError as exc:
             if method != "auto":
                 raise
             chosen, fallback = "bootstrap", f"; bootstrap chosen: the sandwich failed ({str(exc)[:200]})"
     if chosen == "bootstrap":
-        S_std, R_std, count, failed, note = _bootstrap(problem, result, spec, samples, seed, callback)
+        S_std, R_std, count, failed, note = _bootstrap(problem, result, spec, samples, seed, callback, backend,
+                                                        scheduler)
     note += fallback
     return {"method": chosen, "level": float(level), "samples": int(count), "S_std": S_std, "R_std": R_std,
             "failed": int(failed), "note": note}

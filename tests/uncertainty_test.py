@@ -221,3 +221,36 @@ def test_auto_does_not_linearize_a_constrained_optimum():
 
     unc = estimate_uncertainty(p, r, spec, "auto", samples=20)
     assert unc["method"] == "bootstrap" and "constrained optimum" in unc["note"]
+
+
+def test_refits_give_the_same_answer_on_every_backend(monkeypatch):
+    # the resamples are drawn before dispatch and the refits return in order, so the bootstrap and the
+    # numerical influences do not depend on where the refits run (serial, joblib workers, Dask workers)
+    import ioc.sweep
+    from ioc.uncertainty import _bootstrap, numerical_influence
+
+    monkeypatch.setattr(ioc.sweep, "parallel_pays", lambda *a: True)  # workers even for these quick refits
+
+    sc = ioc.get_scenario("f16-nondiagonal")
+    spec, p, r = _problem("utility-ls", sc.dataset(seed=2, noise=1e-2))
+    boot = {b: _bootstrap(p, r, spec, 12, 7, None, backend=b)[:2] for b in ("serial", "processes", "dask")}
+    for b in ("processes", "dask"):
+        np.testing.assert_array_equal(boot[b][0], boot["serial"][0])
+        np.testing.assert_array_equal(boot[b][1], boot["serial"][1])
+    serial = numerical_influence(p, r, spec, backend="serial").cost
+    np.testing.assert_array_equal(numerical_influence(p, r, spec, backend="dask").cost, serial)
+
+
+def test_a_crashing_refit_is_not_counted_as_a_failed_resample(monkeypatch):
+    # a resample whose fit fails (an ioc error) is counted and skipped; anything else is a bug and surfaces
+    import ioc.uncertainty as unc
+
+    sc = ioc.get_scenario("f16-nondiagonal")
+    spec, p, r = _problem("utility-ls", sc.dataset(seed=2, noise=1e-2))
+
+    def broken(case):
+        raise KeyError("boom")
+
+    monkeypatch.setattr(unc, "_refit", broken)
+    with pytest.raises(ioc.IOCError, match="crashed: KeyError"):
+        unc._bootstrap(p, r, spec, 10, 0, None, backend="serial")
