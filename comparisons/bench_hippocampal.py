@@ -32,6 +32,7 @@ import numpy as np
 import ioc
 import ioc.pipeline
 from ioc.equations import cost_extraction_system, policy_evaluation_system
+from ioc.identifiability import policy_iteration_rank
 from ioc.linalg import relative_error, sym, unvech, vech, vech_size
 from ioc.moments import DEFAULT_WINDOW
 from ioc.scaling import Scaling
@@ -130,8 +131,11 @@ def time_episodes(n, m=2, inner=5, repeats=5):
         return P, K
 
     best = {"old_episode": np.inf, "new_episode": np.inf, "old_jacobian": np.inf, "new_jacobian": np.inf}
-    # both Jacobians are those of the episode map at a converged PI (where the gain dependence vanishes)
-    P, K, _, _ = _Episodes(Rf, Ru[:, :-1], -Ru[:, -1], Ke, 1.0, 500, 1e-14).policy_iteration(S, R, Ke)
+    # both Jacobians are those of the episode map at a converged PI (where the gain dependence vanishes);
+    # they can only agree where the PI regressor has full rank (else lstsq's minimum-norm answer and the
+    # triangular solves differ along the null space) and the PI has converged
+    pe = policy_iteration_rank(Rf, Ke)
+    P, K, pi_ok, _ = _Episodes(Rf, Ru[:, :-1], -Ru[:, -1], Ke, 1.0, 500, 1e-14).policy_iteration(S, R, Ke)
     for _ in range(repeats):
         for label, fn in (("old_episode", lambda: episode(old)), ("new_episode", lambda: episode(new)),
                           ("old_jacobian", lambda: old.jacobian(S, R, P, K, 0.5)),
@@ -143,7 +147,10 @@ def time_episodes(n, m=2, inner=5, repeats=5):
                 J_old = out
             if label == "new_jacobian":
                 J_new = out[0]
-    best["jacobian_agreement"] = float(np.linalg.norm(J_old - J_new) / np.linalg.norm(J_new))
+    agreement = float(np.linalg.norm(J_old - J_new) / np.linalg.norm(J_new))
+    best["jacobian_agreement"] = agreement if (pe.ok and pi_ok) else None
+    best["jacobian_difference_raw"] = agreement
+    best["pe_rank"], best["pe_needed"], best["pi_converged"] = pe.rank, pe.needed, bool(pi_ok)
     return best
 
 
@@ -163,7 +170,8 @@ def per_n_section(args, report, md):
         rows.append((n, f"{1e3 * entry['old_episode']:.2f}", f"{1e3 * entry['new_episode']:.2f}",
                      f"{entry['old_episode'] / entry['new_episode']:.1f}x", f"{1e3 * entry['old_jacobian']:.1f}",
                      f"{1e3 * entry['new_jacobian']:.1f}", f"{entry['old_jacobian'] / entry['new_jacobian']:.1f}x",
-                     f"{entry['jacobian_agreement']:.1e}"))
+                     f"{entry['pe_rank']}/{entry['pe_needed']}",
+                     "n/a (not PE)" if entry["jacobian_agreement"] is None else f"{entry['jacobian_agreement']:.1e}"))
     ns = np.array(sizes, float)
     first = 1 if len(sizes) > 2 else 0
     slope = {k: float(np.polyfit(np.log(ns[first:]), np.log([per_n[n][k] for n in sizes[first:]]), 1)[0])
@@ -172,12 +180,15 @@ def per_n_section(args, report, md):
     start = len(md)
     md += ["## Per-episode time against n (m = 2; before issue 12 vs now, same reduced moments, best of 5)", "",
            "| n | episode ms before | episode ms now | speed-up | Jacobian ms before | Jacobian ms now | speed-up "
-           "| Jacobian agreement |", "|---|---|---|---|---|---|---|---|"]
+           "| PI regressor rank | Jacobian agreement |", "|---|---|---|---|---|---|---|---|---|"]
     md += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
     md += ["", "An episode is 5 policy-evaluation solves + kernel step + batch LS. Growth exponents in n (log-log "
            f"fit from n = {sizes[first]}): episode before {slope['old_episode']:.1f}, now {slope['new_episode']:.1f}; "
            f"Jacobian before {slope['old_jacobian']:.1f}, now {slope['new_jacobian']:.1f}. Jacobian agreement: "
-           "relative difference of the two Jacobians (forward differences vs analytic).", ""]
+           "relative difference of the two Jacobians (forward differences vs analytic), shown only where the "
+           "data are persistently exciting (PI regressor of full rank) and the PI converged: on rank-deficient "
+           "data the two differ along the regressor's null space (minimum-norm lstsq against triangular solves) "
+           "and neither is the derivative of anything the data determine.", ""]
     print("\n".join(md[start:]), flush=True)
 
 

@@ -37,6 +37,8 @@ METHODS = {"oneshot": ("oneshot", {}), "robust": ("hippocampal", {}),
                                                                                                "episodes": 200})}
 RECOVERED = 1e-5
 ONESHOT_EXACT = 1e-6
+#: 1 % noise: a draw counts as determined by its data when oneshot's certificate precision of S is at most this.
+DETERMINED = 0.1
 
 
 def draws(count: int):
@@ -74,9 +76,12 @@ def run_one(args):
         try:
             res = ioc.fit(ds, method, **opts)
             eS, eR = _errors(res, truth)
+            cert = res.certificate
             row[label] = {"ok": bool(res.converged), "error_S": eS, "error_R": eR,
                           "episodes": res.iterations, "seconds": time.perf_counter() - t0,
-                          "start": res.diagnostics.get("start")}
+                          "start": res.diagnostics.get("start"),
+                          "certified": None if cert is None else bool(cert.passed),
+                          "precision_S": None if cert is None else float(cert.precision.get("S", np.nan))}
         except ioc.IOCError as exc:
             row[label] = {"ok": False, "refused": type(exc).__name__, "message": str(exc)[:300],
                           "seconds": time.perf_counter() - t0}
@@ -131,7 +136,9 @@ def main(argv=None):
         s = r["robust"].get("start")
         if s:
             starts[s] = starts.get(s, 0) + 1
-    md += [f"Robust mode, start that succeeded: {starts}.", ""]
+    failed_cert = [r["name"] for r in rows if r["robust"].get("certified") is False]
+    md += [f"Robust mode, start that succeeded: {starts}. Robust fits returned with a failed certificate check: "
+           f"{len(failed_cert)}" + (f" ({', '.join(failed_cert)})" if failed_cert else "") + ".", ""]
     md += ["## Per draw (noise-free)", "", "| draw | n | m | " + " | ".join(f"{k} err S" for k in METHODS) + " |",
            "|---|---|---|" + "---|" * len(METHODS)]
     for r in rows:
@@ -145,19 +152,36 @@ def main(argv=None):
     both = [(r["oneshot"]["error_S"], r["robust"]["error_S"]) for r in noisy
             if "error_S" in r["oneshot"] and "error_S" in r["robust"]]
     ratio = (np.median([b for _, b in both]) / np.median([a_ for a_, _ in both])) if both else None
+    # the draws the noisy data determine, by the data alone: oneshot's certificate precision of S (a refit on
+    # re-noised data) at most DETERMINED
+    det = [r for r in noisy if (r["oneshot"].get("precision_S") or np.inf) <= DETERMINED]
+    det_o = [r["oneshot"]["error_S"] for r in det]
+    det_r = [r["robust"]["error_S"] for r in det if "error_S" in r["robust"]]
+    det_ratio = (np.median(det_r) / np.median(det_o)) if det_o and det_r else None
     md += ["", f"## 1 % noise ({len(noisy)} draws, seed 0)", "",
            "| method | fitted | refused | median rel. error of S |", "|---|---|---|---|",
            f"| oneshot | {len(eo)} | {ref_o} | {np.median(eo) if eo else float('nan'):.2e} |",
            f"| robust | {len(er)} | {ref_r} | {np.median(er) if er else float('nan'):.2e} |", "",
            f"On the {len(both)} draws both fit: median ratio robust / oneshot = "
-           + ("-" if ratio is None else f"{ratio:.2f}") + " (goal <= 1.5).", ""]
+           + ("-" if ratio is None else f"{ratio:.2f}") + " (goal <= 1.5).", "",
+           f"Draws the noisy data determine (oneshot's certificate precision of S <= {DETERMINED:g}): {len(det)}; "
+           f"oneshot median S error {np.median(det_o) if det_o else float('nan'):.2e}, robust fitted {len(det_r)} "
+           f"with median {np.median(det_r) if det_r else float('nan'):.2e}, refused {len(det) - len(det_r)}; ratio "
+           + ("-" if det_ratio is None else f"{det_ratio:.2f}") + ".", "",
+           "| draw (1 % noise) | oneshot err S | oneshot precision S | robust err S | robust certified |",
+           "|---|---|---|---|---|"]
+    for r in noisy:
+        o_, b_ = r["oneshot"], r["robust"]
+        md.append(f"| {r['name']} | {o_.get('error_S', o_.get('refused'))} | {o_.get('precision_S')} | "
+                  f"{b_.get('error_S', b_.get('refused'))} | {b_.get('certified')} |")
+    md.append("")
     text = "\n".join(md) + "\n"
     print(text)
     from ioc.io import write_json
 
     (out / "hippocampal_regime.md").write_text(text)
     write_json({"noise_free": rows, "noisy": noisy, "summary": summary, "missed": missed,
-                "noise_ratio": ratio}, out / "hippocampal_regime.json")
+                "noise_ratio": ratio, "noise_ratio_determined": det_ratio}, out / "hippocampal_regime.json")
     return 0
 
 

@@ -60,6 +60,7 @@ the history also tags each entry with its start (``history["start"]``), and
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -84,7 +85,7 @@ DEFAULTS = {
     "tol": 1e-10,
     "inner_iterations": 200,
     "inner_tol": 1e-12,
-    "utility_weight": 1.0,
+    "utility_weight": None,  # robust mode: "auto" (residual levels); a fixed α: 1 (the paper's stacking)
     "gain_estimator": "ls",
     "window": opt.WINDOW.default,
     "divergence_factor": 1e3,
@@ -165,7 +166,14 @@ class _Episodes:
         self.Qs, self.Rs = np.linalg.qr(np.vstack([Rf[:, p:2 * p], self.U[:, :p]]))
         self.Em, self.En = sym_basis(m), sym_basis(n)
         self.Eg = gain_basis(m, n)
-        # discrete PI: the columns of G and H depend on K only (not on the cost)
+        # Policy evaluation on the complement of the P block, compressed once: the projected window
+        # rows (I - Qp Qp') Rx have rank <= their column count, so their triangular factor Rc carries
+        # the same least squares on fewer rows; Qp' Rx gives P by back-substitution. Both are kept as
+        # full-matrix blocks (Ixx as n×n, Ixu as n×m, Iuu as m×m) so that a PI step is a few small
+        # matrix products with K, R, S (no coefficient vectors, no projection per step).
+        Rc = np.linalg.qr(self._project(self.Qp, self.Rx), mode="r")
+        self.Xc = self._full_blocks(Rc)
+        self.Xq = self._full_blocks(self.Qp.T @ self.Rx)
 
     # -- helpers ------------------------------------------------------------------------------------
     def _coef(self, A2=None, A3=None, A4=None):
@@ -177,6 +185,54 @@ class _Episodes:
         """``(I - Q Q') M``: the part of ``M`` the constant block cannot fit."""
         return M - Q @ (Q.T @ M)
 
+    def _full_blocks(self, M):
+        """Columns of ``M`` (on the Ixx, Ixu (, Iuu) coefficients) as full-matrix tensors ``(rows, ·, ·)``.
+
+        ``Xx[r]`` is the symmetric n×n matrix with ``<Xx[r], A> = (M @ coef(A2=A))[r]`` for every
+        symmetric ``A`` (half the vech column off the diagonal), likewise ``Xuu``; ``Xu[r]`` is n×m.
+        """
+        n, m, p = self.n, self.m, self.p
+
+        def full(cols, k):
+            V = vech(sym(np.eye(k * k).reshape(k * k, k, k)))  # (k², vech): coef of each unit matrix
+            return (cols @ V.T).reshape(-1, k, k)
+
+        Xx = full(M[:, :p], n)
+        Xu = M[:, p:p + n * m].reshape(-1, n, m)
+        Xuu = full(M[:, p + n * m:], m) if self.discrete else None
+        return Xx, Xu, Xuu
+
+    @staticmethod
+    def _apply(X, A2, A3=None, A4=None):
+        """``M @ coef(A2, A3, A4)`` for the blocks ``X`` of :meth:`_full_blocks` (A's unbatched)."""
+        Xx, Xu, Xuu = X
+        out = Xx.reshape(Xx.shape[0], -1) @ np.ravel(A2)
+        if A3 is not None:
+            out = out + Xu.reshape(Xu.shape[0], -1) @ np.ravel(A3)
+        if A4 is not None:
+            out = out + Xuu.reshape(Xuu.shape[0], -1) @ np.ravel(A4)
+        return out
+
+    def _pe_blocks(self, X, K, R, S):
+        """Policy evaluation's non-P columns and right-hand side on the blocks ``X``: ``(W, w)``.
+
+        Continuous: with ``G = R K⁺`` the window term is ``-2<Ixx, K'G> - 2<Ixu, G'>``, so the
+        column of ``G_bi`` is ``Z_bi = -2 (K Xx + Xu')_bi`` and that of ``K⁺_ai`` is ``(R Z)_ai``.
+        Discrete: the G columns are ``Z`` itself and the H columns ``-(K Xx K' + 2 sym(K Xu) + Xuu)``
+        on the symmetric basis.
+        """
+        Xx, Xu, Xuu = X
+        rows = Xx.shape[0]
+        Z = -2.0 * (np.matmul(K, Xx) + _tr(Xu))  # (rows, m, n)
+        if self.discrete:
+            KXu = np.matmul(K, Xu)
+            T = -(np.matmul(np.matmul(K, Xx), K.T) + KXu + _tr(KXu) + Xuu)  # symmetric (rows, m, m)
+            W = np.hstack([Z.reshape(rows, -1), T.reshape(rows, -1) @ self.Em.reshape(self.pm, -1).T])
+        else:
+            W = np.matmul(R, Z).reshape(rows, -1)
+        w = -self._apply(X, S + K.T @ R @ K)
+        return W, w
+
     # -- 1. policy iteration (eq. 11-12; discrete: the Q-function PI of docs/design.md §3.6) -------
     def _pe_columns(self, K, R):
         """Reduced columns ``Rf C_v`` (rows, k) of the non-P unknowns of policy evaluation at ``K``."""
@@ -187,7 +243,19 @@ class _Episodes:
         return self.Rx @ self._coef(*bellman_coefficients(K, G=R @ self.Eg)[1:]).T
 
     def evaluate(self, K, S, R):
-        """Off-policy policy evaluation at gain ``K`` for ``(S, R)``: ``(P, K⁺, W, w, k)``."""
+        """Off-policy policy evaluation at gain ``K`` for ``(S, R)``: ``(P, K⁺, k)``.
+
+        One small least squares on the compressed complement of the P block (:meth:`_pe_blocks`),
+        then ``P`` by back-substitution: the same solution as :meth:`evaluate_system`.
+        """
+        Wc, wc = self._pe_blocks(self.Xc, K, R, S)
+        k = np.linalg.lstsq(Wc, wc, rcond=None)[0]
+        Wq, wq = self._pe_blocks(self.Xq, K, R, S)
+        P = unvech(_solve_tri(self.Rp, wq - Wq @ k), self.n)
+        return P, self._next_gain(k, K, R), k
+
+    def evaluate_system(self, K, S, R):
+        """Policy evaluation with its reduced system: ``(P, K⁺, W, w, k)`` (for the Jacobian)."""
         W = self._pe_columns(K, R)
         w = -(self.Rx @ self._coef(*bellman_coefficients(K, S=S, R=R)[1:]))
         k = np.linalg.lstsq(self._project(self.Qp, W), self._project(self.Qp, w), rcond=None)[0]
@@ -214,7 +282,7 @@ class _Episodes:
         converged = False
         history = []
         for _ in range(self.inner_iterations):
-            P, K_next, _, _, k = self.evaluate(K, S, R)
+            P, K_next, k = self.evaluate(K, S, R)
             if self.discrete:
                 Huu = R + unvech(k[self.m * self.n:], self.m)
             if not (np.isfinite(K_next).all() and np.isfinite(P).all()):
@@ -268,6 +336,15 @@ class _Episodes:
         S, R = unvech(s, self.n), unvech(v[:self.pm], self.m)
         return (S, R, A, b, v) if full else (S, R)
 
+    def data_residual(self, state):
+        """Norm of the residual of the window and (weighted) utility equations at ``(P, S, R)`` and ``K̂``."""
+        S, R, P = state[:3]
+        A = self._ext_columns(self.Ke)
+        b = self._ext_rhs(P)
+        Ss = np.vstack([self.Rf[:, self.p:2 * self.p], self.U[:, :self.p]])
+        v = vech(R) if not self.discrete else np.concatenate([vech(R), vech(state[4] - R)])
+        return float(np.linalg.norm(Ss @ vech(S) + A @ v - b))
+
     def episode_map(self, P, K, alpha, Huu=None):
         """Kernel step and batch LS from a PI result: the next ``(vech S, vech R)``."""
         Pc, Kc = self.gradient_kernel(P, K, alpha, Huu)
@@ -288,7 +365,7 @@ class _Episodes:
         Eth_S = np.concatenate([self.En, np.zeros((pm, n, n))])  # dS of each direction (D, n, n)
         Eth_R = np.concatenate([np.zeros((p, m, m)), self.Em])   # dR (D, m, m)
         # 1. policy evaluation at the converged K: W z_v ≈ w, the P part by back-substitution
-        _, _, W, w, k = self.evaluate(K, S, R)
+        _, _, W, w, k = self.evaluate_system(K, S, R)
         Wt = self._project(self.Qp, W)
         r_t = self._project(self.Qp, w) - Wt @ k
         dw = -(self.Rx @ self._coef(*bellman_coefficients(K, S=Eth_S, R=Eth_R)[1:]).T)  # (rows, D)
@@ -494,7 +571,7 @@ RESIDUAL_FLOOR = 1e-7
 CONTINUATION_ALPHA = 0.05
 
 
-def gain_tolerance(problem) -> float:
+def gain_tolerance(problem, weight=1.0) -> float:
     """Relative gain-error tolerance of a fixed point: ``max(1e-5, 10 · spread)``.
 
     ``spread`` is the larger of two changes one more noise realisation makes (the data re-noised
@@ -514,7 +591,7 @@ def gain_tolerance(problem) -> float:
         Kn = gain_from_factor(st.gain_noise, problem.n, st.samples, "ls")
         spread = gain_error(Kn, Ke)
         if st.utility_count:
-            S1, R1 = _batch_ls_start(st.windows.total, st.utility.total, Ke)
+            S1, R1 = _batch_ls_start(st.windows.total, st.utility.total, Ke, weight)
             K1 = implied_gain_from_data(st.windows.total, Ke, S1, R1, st.discrete)
             K2 = implied_gain_from_data(st.windows_renoised, Ke, S1, R1, st.discrete)
             if K1 is not None and K2 is not None:
@@ -524,13 +601,43 @@ def gain_tolerance(problem) -> float:
     return float(max(GAIN_TOL_FLOOR, GAIN_TOL_FACTOR * spread)), float(spread)
 
 
-def _batch_ls_start(Rf, Ru, Ke):
-    """A data-derived start: ``(S, R)`` of the batch LS at the fixed point ``K = K̂`` (eq. 19-21 with
-    ``P`` unknown, i.e. the utility-consistent member of the family the windows allow), projected
-    onto ``S ⪰ 0``, ``R ≻ 0``."""
+def _stacked_system(Rf, Ru, Ke, weight=1.0):
+    """The one-shot system at ``K = K̂`` (:func:`ioc.equations.fixed_point_utility_system`) with the
+    utility rows at ``weight`` relative to plain stacking (the episode's batch LS weighting)."""
     from ..equations import fixed_point_utility_system
 
-    M, b, _, _ = fixed_point_utility_system(Rf, Ru, Ke, 1.0)
+    M, b, _, (wn, un) = fixed_point_utility_system(Rf, Ru, Ke, 1.0)
+    if weight != 1.0 and un:  # its blocks are unit-scaled: a plain-stacking weight w is w · un / wn there
+        M, b, _, _ = fixed_point_utility_system(Rf, Ru, Ke, weight * un / wn)
+    return M, b, (wn, un)
+
+
+def residual_weight(Rf, Ru, Ke, windows, samples):
+    """Robust mode's utility weight (relative to plain stacking): the two-step weighting of ``oneshot``.
+
+    Solve the stacked system at ``K = K̂`` with unit-scaled blocks, then weight each block by the
+    inverse of its RMS residual per original row (ratio capped at 1e6). At ``e = 0`` the episode
+    map's fixed point is the least squares of exactly that system, so with this weight it is
+    oneshot's answer: exact utility rows are not pulled by the window quadrature error (plain
+    stacking moved S by 7e-3 on a 7-state draw that oneshot recovers to 6e-7), and noisy ones do
+    not dominate accurate windows.
+    """
+    if not samples:
+        return 1.0
+    M, b, (wn, un) = _stacked_system(Rf, Ru, Ke)
+    r = M @ np.linalg.lstsq(M, b, rcond=None)[0] - b
+    pw = Rf.shape[0]
+    sw = np.linalg.norm(r[:pw]) / np.sqrt(max(windows, 1))
+    su = np.linalg.norm(r[pw:]) / np.sqrt(max(samples, 1))
+    factor = float(np.clip(sw / su, 1e-6, 1e6)) if su > 0 else 1e6
+    return factor * wn / un
+
+
+def _batch_ls_start(Rf, Ru, Ke, weight=1.0):
+    """A data-derived start: ``(S, R)`` of the batch LS at the fixed point ``K = K̂`` (eq. 19-21 with
+    ``P`` unknown, i.e. the utility-consistent member of the family the windows allow; utility rows
+    at ``weight`` relative to plain stacking), projected onto ``S ⪰ 0``, ``R ≻ 0``."""
+    M, b, _ = _stacked_system(Rf, Ru, Ke, weight)
     theta = np.linalg.lstsq(M, b, rcond=None)[0]
     m, n = Ke.shape
     p, pm = vech_size(n), vech_size(m)
@@ -652,13 +759,15 @@ class _Robust:
                     break
             if not moved:
                 E = self.gain_err(state[3])
+                if res <= RESIDUAL_FLOOR:  # no step improves on a residual already at the data's floor
+                    return ("converged" if E <= self.tol_K else "spurious"), state, res
                 if E > self.tol_K and res <= NEAR_FIXED_POINT:
                     return "spurious", state, res  # at (or next to) a fixed point whose PI gain is not K̂
                 return f"stalled: no step decreases the merit (fixed-point residual {res:.1e})", state, res
         return f"no convergence in {NEWTON_ITERATIONS} Newton iterations (residual {res:.1e})", state, res
 
 
-def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
+def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=None):
     """Robust mode (the default): the episode map's fixed point by :class:`_Robust` from several starts.
 
     Starts, in order: the paper's ``(S0, R0)`` at α = 0.5; the batch LS at ``K = K̂``
@@ -666,8 +775,12 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
     that fixed point). The first fixed point whose PI gain is within the gain tolerance
     (:func:`gain_tolerance`) of ``K̂`` is returned; a fixed point outside it is spurious and the
     search goes on. Raises :class:`~ioc.errors.SolverError` (exit 4) when no start succeeds.
+
+    ``polish``: the episodes at the final utility weight when the starts are searched at another
+    (:func:`residual_weight`); the fixed point found is continued there by Newton ("polish" start)
+    and kept as it is when that fails (it is certified already).
     """
-    tol_K, spread = gain_tolerance(problem)
+    tol_K, spread = gain_tolerance(problem, float(opts["utility_weight"]))
     hist = {k: [] for k in ("S", "R", "P", "K", "gain_error", "step", "alpha", "damping", "kind", "accepted",
                             "start")}
     budget = int(opts["episodes"])
@@ -690,7 +803,7 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
         found = state
     if found is None and rb.episodes < budget:
         try:
-            S1, R1 = _batch_ls_start(prob.Rf, st.utility.total, Ke)
+            S1, R1 = _batch_ls_start(prob.Rf, st.utility.total, Ke, float(opts["utility_weight"]))
         except np.linalg.LinAlgError:
             tried.append({"start": "batch-ls", "outcome": "batch least squares failed", "episodes": rb.episodes})
         else:
@@ -705,6 +818,17 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
             out, state = run("continuation", _pack(*state[:2]), AUTO_NEWTON_ALPHA, state[3], None)
             if out == "converged":
                 found = state
+    if found is not None and polish is not None:
+        rb.prob = polish
+        out, state = run("polish", _pack(*found[:2]), AUTO_NEWTON_ALPHA, found[3], None)
+        # both are certified fixed points; keep the one that fits the data's equations (windows and utility
+        # at the residual weight: oneshot's objective) the better
+        if out == "converged" and polish.data_residual(state) < polish.data_residual(found):
+            found = state
+        else:
+            rb.prob = prob
+            if out == "converged":
+                tried[-1]["outcome"] = "converged, not kept (fits the data's equations less well)"
     loop_seconds = time.perf_counter() - t_loop
     if found is None:
         lines = []
@@ -715,36 +839,43 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
                 what = f"a spurious fixed point (gain error {E:.2e} > tolerance {tol_K:.1e})"
             lines.append(f"{t['start']} start (alpha {t.get('alpha', '-')}): {what}")
         rel = st.noise.relative(problem.dataset)
-        pi_failed = any("policy iteration" in t["outcome"] or "stalled" in t["outcome"] for t in tried) or \
-            (rel["x"] > 1e-6 or rel["u"] > 1e-6)
-        hint = (f"the data (estimated noise {100 * rel['x']:.2g} % on the states, {100 * rel['u']:.2g} % on the "
-                "inputs) are too noisy, or the probing too weak, for the model-free policy iteration: its gain is "
-                "regressed on the probed windows, whose noise biases it by more than the tolerance, so no cost "
-                "reproduces the expert gain; record longer or more strongly excited trajectories, or use the "
-                "oneshot method, which takes the expert gain from the gain regression" if pi_failed else
-                "the data admit no cost whose policy-iteration gain matches the expert's estimated gain within the "
-                "noise: try the oneshot method")
-        raise SolverError(f"{NAME}: no start reached a fixed point that reproduces the expert gain; tried "
-                          + "; ".join(lines) + f" ({rb.episodes} episodes); " + hint, status="not-converged")
+        noisy = rel["x"] > 1e-4 or rel["u"] > 1e-4  # above 0.01 %: noise, not quadrature, limits the windows
+        cond = base_diag.get("persistent_excitation", {}).get("condition")
+        excitation = f"the probing excites the policy-iteration regressor only to a condition number of {cond:.1e}" \
+            if cond else "the probing is weak"
+        if noisy:
+            hint = (f"the data are too noisy for the model-free policy iteration (estimated noise {100 * rel['x']:.2g} % "
+                    f"on the states, {100 * rel['u']:.2g} % on the inputs; {excitation}): its gain is regressed on "
+                    "the probed windows, whose noise biases it by more than the tolerance, so no cost reproduces the "
+                    "expert gain; record longer or more strongly excited trajectories, lower the noise, or use the "
+                    "oneshot method, which takes the expert gain from the gain regression")
+        else:
+            hint = (f"the data determine the policy iteration too weakly ({excitation}; estimated noise "
+                    f"{100 * rel['x']:.2g} % on the states): record longer or more strongly excited trajectories, "
+                    "or use the oneshot method")
+        raise SolverError(f"{NAME}: no start reached a fixed point that reproduces the expert gain: " + hint
+                          + f". Tried ({rb.episodes} episodes): " + "; ".join(lines), status="not-converged")
     S_, R_, P_, K_ = found[:4]
+    win = next(t for t in reversed(tried) if t["outcome"] == "converged")
+    found_start = next(t["start"] for t in reversed(tried) if t["outcome"] == "converged" and t["start"] != "polish")
     history = {k: np.array(v) if k != "start" else list(v) for k, v in hist.items()}
     steps = history["step"][np.isfinite(history["step"])]
     diagnostics = dict(base_diag)
     diagnostics.update({
         "mode": "robust", "alpha": "auto", "episodes": rb.episodes, "episodes_run": rb.episodes,
         "stop_reason": "tolerance", "final_step": float(steps[-1]) if steps.size else float("nan"),
-        "fixed_point_residual": tried[-1]["residual"], "tol": tol_, "gain_error": rb.gain_err(K_),
-        "gain_tolerance": tol_K, "gain_noise_spread": spread, "starts": tried, "start": tried[-1]["start"],
+        "fixed_point_residual": win["residual"], "polished": win["start"] == "polish", "tol": tol_, "gain_error": rb.gain_err(K_),
+        "gain_tolerance": tol_K, "gain_noise_spread": spread, "starts": tried, "start": found_start,
         "newton_episodes": rb.counts["newton"], "plain_episodes": rb.counts["plain"],
         "rejected_episodes": rb.counts["rejected"], "policy_iteration_solves": prob.pi_solves,
         "S0": S0, "R0": R0, "min_eig_S": float(np.linalg.eigvalsh(S_).min()),
         "min_eig_R": float(np.linalg.eigvalsh(R_).min()),
         "seconds_per_episode": loop_seconds / max(rb.episodes, 1),
     })
-    if len(tried) > 1:
+    if tried[0]["outcome"] != "converged":
         # what the search did, not a doubt about the answer (that is the certificate's): a diagnostic
         diagnostics["start_note"] = (f"the paper's start (S0, R0) did not reach a valid fixed point "
-                                     f"({tried[0]['outcome']}); the result comes from the {tried[-1]['start']} start")
+                                     f"({tried[0]['outcome']}); the result comes from the {found_start} start")
     return S_, R_, P_, K_, history, diagnostics, warnings_
 
 
@@ -791,8 +922,6 @@ def _solve(problem) -> IOCResult:
         raise InputError("R0 must be positive definite")
     budget = int(opts["episodes"])
     tol_ = float(opts["tol"])
-    if opts["utility_weight"] == "auto":
-        raise InputError("hippocampal: utility_weight must be a positive number (the paper's plain stacking is 1)")
 
     # ---- computed once: moments, reductions, K̂_e, data checks -------------------------------
     Rf = problem.reduced_moments()
@@ -805,14 +934,30 @@ def _solve(problem) -> IOCResult:
     U, u = Ru[:, :-1], -Ru[:, -1]
     ident = _identifiability(Rf, Ru, Ke, q, problem)
     discrete = problem.dt is not None
-    prob = _Episodes(Rf, U, u, Ke, float(opts["utility_weight"]), int(opts["inner_iterations"]),
-                     float(opts["inner_tol"]), discrete)
+    weight = opts["utility_weight"]
+    if weight is None:
+        weight = "auto" if alpha == "auto" else 1.0
+    search_weight = 1.0 if weight == "auto" else float(weight)
+    if weight == "auto":
+        weight = residual_weight(Rf, Ru, Ke, st.windows.count, q)
+    weight = float(weight)
+    opts["utility_weight"] = weight
+
+    def episodes_at(w):
+        return _Episodes(Rf, U, u, Ke, w, int(opts["inner_iterations"]), float(opts["inner_tol"]), discrete)
+
+    prob = episodes_at(weight)
     base = {"persistent_excitation": pe.as_dict(), "identifiability": ident, "utility_samples": q,
-            "utility_weight": float(opts["utility_weight"]), "window": int(opts["window"]),
+            "utility_weight": weight, "window": int(opts["window"]),
             "gain_estimator": ke_source, "K_hat": Ke, "projected": bool(project)}
     if alpha == "auto":  # robust mode (the default)
         warnings = [w for w in (pe.warning(NAME),) if w]
-        S_, R_, P_, K_, history, diagnostics, warnings = _fit_robust(problem, prob, S, R, opts, tol_, warnings, base)
+        # the starts are searched at the paper's stacking (its basins are the wider), the fixed point found
+        # is then continued to the residual weight (a few Newton steps: the two differ by the data's error)
+        search = prob if search_weight == weight else episodes_at(search_weight)
+        S_, R_, P_, K_, history, diagnostics, warnings = _fit_robust(problem, search, S, R, opts, tol_, warnings, base,
+                                                                     None if search is prob else prob)
+        prob = search
         _lqr_check(system, S_, R_, Ke, diagnostics, warnings)
         return IOCResult(NAME, S_, R_, P_, K_, converged=True, iterations=diagnostics["episodes"], warnings=warnings,
                          diagnostics=diagnostics, history=history)
@@ -1050,7 +1195,9 @@ OPTIONS = (
                metavar="N"),
     opt.Option("inner_tol", DEFAULTS["inner_tol"], "policy iteration stops when ||K+ - K|| <= inner_tol max(1, ||K+||)",
                opt.number(0.0), metavar="TOL"),
-    opt.UTILITY_WEIGHT.default_to(DEFAULTS["utility_weight"]),
+    replace(opt.UTILITY_WEIGHT, default=None, help="factor on the utility rows relative to plain stacking with "
+            "the window rows; auto: each block weighted by its residual level (as oneshot); default auto in the robust "
+            "mode, 1 (the paper's batch LS) with a fixed alpha"),
     opt.GAIN_ESTIMATOR, opt.GAIN, opt.WINDOW,
     opt.Option("project", False, "project S onto S ⪰ 0 and R onto R ≻ 0 every episode", opt.boolean),
     opt.Option("divergence_factor", DEFAULTS["divergence_factor"], "declare divergence when the gain error exceeds "
