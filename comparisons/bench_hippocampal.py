@@ -136,10 +136,12 @@ def time_episodes(n, m=2, inner=5, repeats=5):
     # triangular solves differ along the null space) and the PI has converged
     pe = policy_iteration_rank(Rf, Ke)
     P, K, pi_ok, _ = _Episodes(Rf, Ru[:, :-1], -Ru[:, -1], Ke, 1.0, 500, 1e-14).policy_iteration(S, R, Ke)
-    for _ in range(repeats):
+    for rep in range(repeats):
         for label, fn in (("old_episode", lambda: episode(old)), ("new_episode", lambda: episode(new)),
                           ("old_jacobian", lambda: old.jacobian(S, R, P, K, 0.5)),
                           ("new_jacobian", lambda: new.jacobian(S, R, P, K, None, 0.5))):
+            if label == "old_jacobian" and rep:  # one forward-difference Jacobian takes up to a minute at n = 20
+                continue
             t0 = time.perf_counter()
             out = fn()
             best[label] = min(best[label], time.perf_counter() - t0)

@@ -351,10 +351,12 @@ def test_robust_mode_recovers_where_the_paper_step_diverges(name):
 def test_a_spurious_fixed_point_is_rejected_and_the_search_goes_on(data):
     """cartpole-unstable: from the paper's start Newton finds a fixed point whose PI gain is not K̂."""
     res = fit_hippocampal(data["cartpole-unstable"])
-    first, last = res.diagnostics["starts"][0], res.diagnostics["starts"][-1]
+    first = res.diagnostics["starts"][0]
     assert first["start"] == "paper" and first["outcome"] == "spurious"
     assert first["gain_error"] > res.diagnostics["gain_tolerance"]
-    assert last["outcome"] == "converged" and _certified(res)
+    # the start the result came from converged (later "polish" entries continue it in the utility weight)
+    won = next(t for t in reversed(res.diagnostics["starts"]) if t["start"] == res.diagnostics["start"])
+    assert won["start"] != "paper" and won["outcome"] == "converged" and _certified(res)
     assert "did not reach a valid fixed point" in res.diagnostics["start_note"] and not res.warnings
     eS, eR = _normalised_errors(res, ioc.get_scenario("cartpole-unstable").truth())
     assert eS <= 1e-6 and eR <= 1e-6

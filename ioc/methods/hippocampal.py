@@ -336,15 +336,6 @@ class _Episodes:
         S, R = unvech(s, self.n), unvech(v[:self.pm], self.m)
         return (S, R, A, b, v) if full else (S, R)
 
-    def data_residual(self, state):
-        """Norm of the residual of the window and (weighted) utility equations at ``(P, S, R)`` and ``K̂``."""
-        S, R, P = state[:3]
-        A = self._ext_columns(self.Ke)
-        b = self._ext_rhs(P)
-        Ss = np.vstack([self.Rf[:, self.p:2 * self.p], self.U[:, :self.p]])
-        v = vech(R) if not self.discrete else np.concatenate([vech(R), vech(state[4] - R)])
-        return float(np.linalg.norm(Ss @ vech(S) + A @ v - b))
-
     def episode_map(self, P, K, alpha, Huu=None):
         """Kernel step and batch LS from a PI result: the next ``(vech S, vech R)``."""
         Pc, Kc = self.gradient_kernel(P, K, alpha, Huu)
@@ -567,6 +558,9 @@ START_EPISODES = 60
 NEAR_FIXED_POINT = 1e-3
 #: Robust mode: relative fixed-point residual at which a residual that stopped shrinking is the data's floor.
 RESIDUAL_FLOOR = 1e-7
+#: Robust mode: the fixed point is continued to the residual weight and to this multiple of it (noise-free
+#: utility rows are exact, so the heavier weighting can only pull the answer towards them).
+POLISH_WEIGHT_STEP = 10.0
 #: Robust mode: α of the continuation start (solved first, its fixed point then continued to α = 0.5).
 CONTINUATION_ALPHA = 0.05
 
@@ -776,9 +770,10 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
     (:func:`gain_tolerance`) of ``K̂`` is returned; a fixed point outside it is spurious and the
     search goes on. Raises :class:`~ioc.errors.SolverError` (exit 4) when no start succeeds.
 
-    ``polish``: the episodes at the final utility weight when the starts are searched at another
-    (:func:`residual_weight`); the fixed point found is continued there by Newton ("polish" start)
-    and kept as it is when that fails (it is certified already).
+    ``polish``: ``[(weight, episodes)]`` when the starts are searched at the paper's stacking and the
+    utility weight is ``auto`` (:func:`residual_weight`, then ten times it): the fixed point found is
+    continued to each by Newton ("polish" starts), and of the certified fixed points the one with the
+    smallest gain error is returned (``diagnostics["utility_weight"]`` is its weight).
     """
     tol_K, spread = gain_tolerance(problem, float(opts["utility_weight"]))
     hist = {k: [] for k in ("S", "R", "P", "K", "gain_error", "step", "alpha", "damping", "kind", "accepted",
@@ -818,17 +813,31 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
             out, state = run("continuation", _pack(*state[:2]), AUTO_NEWTON_ALPHA, state[3], None)
             if out == "converged":
                 found = state
-    if found is not None and polish is not None:
-        rb.prob = polish
-        out, state = run("polish", _pack(*found[:2]), AUTO_NEWTON_ALPHA, found[3], None)
-        # both are certified fixed points; keep the one that fits the data's equations (windows and utility
-        # at the residual weight: oneshot's objective) the better
-        if out == "converged" and polish.data_residual(state) < polish.data_residual(found):
-            found = state
-        else:
+    used_weight = float(opts["utility_weight"]) if not polish else 1.0
+    if found is not None and polish:
+        # Continuation in the utility weight: each certified fixed point is a candidate; the one whose PI gain
+        # is nearest K̂ (the gain error of eq. 14, the paper's own objective) is kept.
+        best, best_E, prev = found, rb.gain_err(found[3]), found
+        chosen = None
+        for w, pp in polish:
+            rb.prob = pp
+            out, state = run("polish", _pack(*prev[:2]), AUTO_NEWTON_ALPHA, prev[3], None)
+            tried[-1]["utility_weight"] = w
+            if out != "converged":
+                continue
+            prev = state
+            if rb.gain_err(state[3]) < best_E:
+                best, best_E, chosen = state, rb.gain_err(state[3]), (w, pp, len(tried) - 1)
+            else:
+                tried[-1]["outcome"] = "converged, not kept (a larger gain error)"
+        if chosen is None:
             rb.prob = prob
-            if out == "converged":
-                tried[-1]["outcome"] = "converged, not kept (fits the data's equations less well)"
+        else:
+            used_weight, rb.prob, kept = chosen
+            for t in tried[len(tried) - len(polish):]:
+                if t is not tried[kept] and t["outcome"] == "converged":
+                    t["outcome"] = "converged, not kept (a larger gain error)"
+        found = best
     loop_seconds = time.perf_counter() - t_loop
     if found is None:
         lines = []
@@ -844,8 +853,9 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
         excitation = f"the probing excites the policy-iteration regressor only to a condition number of {cond:.1e}" \
             if cond else "the probing is weak"
         if noisy:
-            hint = (f"the data are too noisy for the model-free policy iteration (estimated noise {100 * rel['x']:.2g} % "
-                    f"on the states, {100 * rel['u']:.2g} % on the inputs; {excitation}): its gain is regressed on "
+            hint = (f"the data are too noisy for the model-free policy iteration (estimated noise "
+                    f"{100 * rel['x']:.2g} % on the states, {100 * rel['u']:.2g} % on the inputs; {excitation}): its "
+                    "gain is regressed on "
                     "the probed windows, whose noise biases it by more than the tolerance, so no cost reproduces the "
                     "expert gain; record longer or more strongly excited trajectories, lower the noise, or use the "
                     "oneshot method, which takes the expert gain from the gain regression")
@@ -858,13 +868,15 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
     S_, R_, P_, K_ = found[:4]
     win = next(t for t in reversed(tried) if t["outcome"] == "converged")
     found_start = next(t["start"] for t in reversed(tried) if t["outcome"] == "converged" and t["start"] != "polish")
+    diagnostics_weight = used_weight
     history = {k: np.array(v) if k != "start" else list(v) for k, v in hist.items()}
     steps = history["step"][np.isfinite(history["step"])]
     diagnostics = dict(base_diag)
     diagnostics.update({
         "mode": "robust", "alpha": "auto", "episodes": rb.episodes, "episodes_run": rb.episodes,
         "stop_reason": "tolerance", "final_step": float(steps[-1]) if steps.size else float("nan"),
-        "fixed_point_residual": win["residual"], "polished": win["start"] == "polish", "tol": tol_, "gain_error": rb.gain_err(K_),
+        "fixed_point_residual": win["residual"], "polished": win["start"] == "polish",
+        "utility_weight": diagnostics_weight, "tol": tol_, "gain_error": rb.gain_err(K_),
         "gain_tolerance": tol_K, "gain_noise_spread": spread, "starts": tried, "start": found_start,
         "newton_episodes": rb.counts["newton"], "plain_episodes": rb.counts["plain"],
         "rejected_episodes": rb.counts["rejected"], "policy_iteration_solves": prob.pi_solves,
@@ -955,8 +967,9 @@ def _solve(problem) -> IOCResult:
         # the starts are searched at the paper's stacking (its basins are the wider), the fixed point found
         # is then continued to the residual weight (a few Newton steps: the two differ by the data's error)
         search = prob if search_weight == weight else episodes_at(search_weight)
+        polish = None if search is prob else [(w, episodes_at(w)) for w in (weight, POLISH_WEIGHT_STEP * weight)]
         S_, R_, P_, K_, history, diagnostics, warnings = _fit_robust(problem, search, S, R, opts, tol_, warnings, base,
-                                                                     None if search is prob else prob)
+                                                                     polish)
         prob = search
         _lqr_check(system, S_, R_, Ke, diagnostics, warnings)
         return IOCResult(NAME, S_, R_, P_, K_, converged=True, iterations=diagnostics["episodes"], warnings=warnings,
