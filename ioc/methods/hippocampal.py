@@ -45,7 +45,12 @@ point of the episode map ``θ = (vech S, vech R) ↦ θ'`` by a globalised Newto
 - certification: a fixed point is accepted only when the gain of PI at its cost matches ``K̂``
   within ``tol_K = max(1e-5, 10 · spread)`` (:func:`gain_tolerance`: ``spread`` is the change of
   ``K̂`` on re-noised data); a fixed point outside is spurious and the next start is tried. When
-  no start is certified the fit raises :class:`~ioc.errors.SolverError` (exit 4) listing them.
+  no start is certified the fit raises :class:`~ioc.errors.SolverError` (exit 4) listing them;
+- the utility weight (``utility_weight="auto"``, the robust mode's default): the starts are searched
+  at the paper's plain stacking, the certified fixed point is continued to the residual-level weight
+  of ``oneshot`` (:func:`residual_weight`) and to ten times it, and the candidate with the smallest
+  gain error is returned (the fixed point moves with the windows' quadrature error, less so when
+  exact utility rows weigh more; docs/design.md §3.1).
 
 ``alpha="modal"`` is the previous adaptive step (mode-by-mode Newton with a trust region on α),
 kept for comparison (continuous time only).
