@@ -45,7 +45,12 @@ point of the episode map ``θ = (vech S, vech R) ↦ θ'`` by a globalised Newto
 - certification: a fixed point is accepted only when the gain of PI at its cost matches ``K̂``
   within ``tol_K = max(1e-5, 10 · spread)`` (:func:`gain_tolerance`: ``spread`` is the change of
   ``K̂`` on re-noised data); a fixed point outside is spurious and the next start is tried. When
-  no start is certified the fit raises :class:`~ioc.errors.SolverError` (exit 4) listing them.
+  no start is certified the fit raises :class:`~ioc.errors.SolverError` (exit 4) listing them;
+- the utility weight (``utility_weight="auto"``, opt-in; the default is the paper's plain stacking):
+  the starts are searched at the paper's plain stacking, the certified fixed point is continued to
+  the residual-level weight of ``oneshot`` (:func:`residual_weight`) and to ten times it, and the
+  candidate with the smallest gain error is returned (the fixed point moves with the windows'
+  quadrature error, less so when exact utility rows weigh more; docs/design.md §3.1).
 
 ``alpha="modal"`` is the previous adaptive step (mode-by-mode Newton with a trust region on α),
 kept for comparison (continuous time only).
@@ -60,6 +65,7 @@ the history also tags each entry with its start (``history["start"]``), and
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -84,7 +90,7 @@ DEFAULTS = {
     "tol": 1e-10,
     "inner_iterations": 200,
     "inner_tol": 1e-12,
-    "utility_weight": 1.0,
+    "utility_weight": None,  # the paper's plain stacking (1); "auto": residual levels, robust mode
     "gain_estimator": "ls",
     "window": opt.WINDOW.default,
     "divergence_factor": 1e3,
@@ -165,7 +171,6 @@ class _Episodes:
         self.Qs, self.Rs = np.linalg.qr(np.vstack([Rf[:, p:2 * p], self.U[:, :p]]))
         self.Em, self.En = sym_basis(m), sym_basis(n)
         self.Eg = gain_basis(m, n)
-        # discrete PI: the columns of G and H depend on K only (not on the cost)
 
     # -- helpers ------------------------------------------------------------------------------------
     def _coef(self, A2=None, A3=None, A4=None):
@@ -490,11 +495,14 @@ START_EPISODES = 60
 NEAR_FIXED_POINT = 1e-3
 #: Robust mode: relative fixed-point residual at which a residual that stopped shrinking is the data's floor.
 RESIDUAL_FLOOR = 1e-7
+#: Robust mode: the fixed point is continued to the residual weight and to this multiple of it (noise-free
+#: utility rows are exact, so the heavier weighting can only pull the answer towards them).
+POLISH_WEIGHT_STEP = 10.0
 #: Robust mode: α of the continuation start (solved first, its fixed point then continued to α = 0.5).
 CONTINUATION_ALPHA = 0.05
 
 
-def gain_tolerance(problem) -> float:
+def gain_tolerance(problem, weight=1.0) -> float:
     """Relative gain-error tolerance of a fixed point: ``max(1e-5, 10 · spread)``.
 
     ``spread`` is the larger of two changes one more noise realisation makes (the data re-noised
@@ -514,7 +522,7 @@ def gain_tolerance(problem) -> float:
         Kn = gain_from_factor(st.gain_noise, problem.n, st.samples, "ls")
         spread = gain_error(Kn, Ke)
         if st.utility_count:
-            S1, R1 = _batch_ls_start(st.windows.total, st.utility.total, Ke)
+            S1, R1 = _batch_ls_start(st.windows.total, st.utility.total, Ke, weight)
             K1 = implied_gain_from_data(st.windows.total, Ke, S1, R1, st.discrete)
             K2 = implied_gain_from_data(st.windows_renoised, Ke, S1, R1, st.discrete)
             if K1 is not None and K2 is not None:
@@ -524,13 +532,43 @@ def gain_tolerance(problem) -> float:
     return float(max(GAIN_TOL_FLOOR, GAIN_TOL_FACTOR * spread)), float(spread)
 
 
-def _batch_ls_start(Rf, Ru, Ke):
-    """A data-derived start: ``(S, R)`` of the batch LS at the fixed point ``K = K̂`` (eq. 19-21 with
-    ``P`` unknown, i.e. the utility-consistent member of the family the windows allow), projected
-    onto ``S ⪰ 0``, ``R ≻ 0``."""
+def _stacked_system(Rf, Ru, Ke, weight=1.0):
+    """The one-shot system at ``K = K̂`` (:func:`ioc.equations.fixed_point_utility_system`) with the
+    utility rows at ``weight`` relative to plain stacking (the episode's batch LS weighting)."""
     from ..equations import fixed_point_utility_system
 
-    M, b, _, _ = fixed_point_utility_system(Rf, Ru, Ke, 1.0)
+    M, b, _, (wn, un) = fixed_point_utility_system(Rf, Ru, Ke, 1.0)
+    if weight != 1.0 and un:  # its blocks are unit-scaled: a plain-stacking weight w is w · un / wn there
+        M, b, _, _ = fixed_point_utility_system(Rf, Ru, Ke, weight * un / wn)
+    return M, b, (wn, un)
+
+
+def residual_weight(Rf, Ru, Ke, windows, samples):
+    """Robust mode's utility weight (relative to plain stacking): the two-step weighting of ``oneshot``.
+
+    Solve the stacked system at ``K = K̂`` with unit-scaled blocks, then weight each block by the
+    inverse of its RMS residual per original row (ratio capped at 1e6). At ``e = 0`` the episode
+    map's fixed point is the least squares of exactly that system, so with this weight it is
+    oneshot's answer: exact utility rows are not pulled by the window quadrature error (plain
+    stacking moved S by 7e-3 on a 7-state draw that oneshot recovers to 6e-7), and noisy ones do
+    not dominate accurate windows.
+    """
+    if not samples:
+        return 1.0
+    M, b, (wn, un) = _stacked_system(Rf, Ru, Ke)
+    r = M @ np.linalg.lstsq(M, b, rcond=None)[0] - b
+    pw = Rf.shape[0]
+    sw = np.linalg.norm(r[:pw]) / np.sqrt(max(windows, 1))
+    su = np.linalg.norm(r[pw:]) / np.sqrt(max(samples, 1))
+    factor = float(np.clip(sw / su, 1e-6, 1e6)) if su > 0 else 1e6
+    return factor * wn / un
+
+
+def _batch_ls_start(Rf, Ru, Ke, weight=1.0):
+    """A data-derived start: ``(S, R)`` of the batch LS at the fixed point ``K = K̂`` (eq. 19-21 with
+    ``P`` unknown, i.e. the utility-consistent member of the family the windows allow; utility rows
+    at ``weight`` relative to plain stacking), projected onto ``S ⪰ 0``, ``R ≻ 0``."""
+    M, b, _ = _stacked_system(Rf, Ru, Ke, weight)
     theta = np.linalg.lstsq(M, b, rcond=None)[0]
     m, n = Ke.shape
     p, pm = vech_size(n), vech_size(m)
@@ -658,7 +696,7 @@ class _Robust:
         return f"no convergence in {NEWTON_ITERATIONS} Newton iterations (residual {res:.1e})", state, res
 
 
-def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
+def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=None):
     """Robust mode (the default): the episode map's fixed point by :class:`_Robust` from several starts.
 
     Starts, in order: the paper's ``(S0, R0)`` at α = 0.5; the batch LS at ``K = K̂``
@@ -666,8 +704,13 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
     that fixed point). The first fixed point whose PI gain is within the gain tolerance
     (:func:`gain_tolerance`) of ``K̂`` is returned; a fixed point outside it is spurious and the
     search goes on. Raises :class:`~ioc.errors.SolverError` (exit 4) when no start succeeds.
+
+    ``polish``: ``[(weight, episodes)]`` when the starts are searched at the paper's stacking and the
+    utility weight is ``auto`` (:func:`residual_weight`, then ten times it): the fixed point found is
+    continued to each by Newton ("polish" starts), and of the certified fixed points the one with the
+    smallest gain error is returned (``diagnostics["utility_weight"]`` is its weight).
     """
-    tol_K, spread = gain_tolerance(problem)
+    tol_K, spread = gain_tolerance(problem, float(opts["utility_weight"]))
     hist = {k: [] for k in ("S", "R", "P", "K", "gain_error", "step", "alpha", "damping", "kind", "accepted",
                             "start")}
     budget = int(opts["episodes"])
@@ -690,7 +733,7 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
         found = state
     if found is None and rb.episodes < budget:
         try:
-            S1, R1 = _batch_ls_start(prob.Rf, st.utility.total, Ke)
+            S1, R1 = _batch_ls_start(prob.Rf, st.utility.total, Ke, float(opts["utility_weight"]))
         except np.linalg.LinAlgError:
             tried.append({"start": "batch-ls", "outcome": "batch least squares failed", "episodes": rb.episodes})
         else:
@@ -705,6 +748,31 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
             out, state = run("continuation", _pack(*state[:2]), AUTO_NEWTON_ALPHA, state[3], None)
             if out == "converged":
                 found = state
+    used_weight = float(opts["utility_weight"]) if not polish else 1.0
+    if found is not None and polish:
+        # Continuation in the utility weight: each certified fixed point is a candidate; the one whose PI gain
+        # is nearest K̂ (the gain error of eq. 14, the paper's own objective) is kept.
+        best, best_E, prev = found, rb.gain_err(found[3]), found
+        chosen = None
+        for w, pp in polish:
+            rb.prob = pp
+            out, state = run("polish", _pack(*prev[:2]), AUTO_NEWTON_ALPHA, prev[3], None)
+            tried[-1]["utility_weight"] = w
+            if out != "converged":
+                continue
+            prev = state
+            if rb.gain_err(state[3]) < best_E:
+                best, best_E, chosen = state, rb.gain_err(state[3]), (w, pp, len(tried) - 1)
+            else:
+                tried[-1]["outcome"] = "converged, not kept (a larger gain error)"
+        if chosen is None:
+            rb.prob = prob
+        else:
+            used_weight, rb.prob, kept = chosen
+            for t in tried[len(tried) - len(polish):]:
+                if t is not tried[kept] and t["outcome"] == "converged":
+                    t["outcome"] = "converged, not kept (a larger gain error)"
+        found = best
     loop_seconds = time.perf_counter() - t_loop
     if found is None:
         lines = []
@@ -715,36 +783,46 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
                 what = f"a spurious fixed point (gain error {E:.2e} > tolerance {tol_K:.1e})"
             lines.append(f"{t['start']} start (alpha {t.get('alpha', '-')}): {what}")
         rel = st.noise.relative(problem.dataset)
-        pi_failed = any("policy iteration" in t["outcome"] or "stalled" in t["outcome"] for t in tried) or \
-            (rel["x"] > 1e-6 or rel["u"] > 1e-6)
-        hint = (f"the data (estimated noise {100 * rel['x']:.2g} % on the states, {100 * rel['u']:.2g} % on the "
-                "inputs) are too noisy, or the probing too weak, for the model-free policy iteration: its gain is "
-                "regressed on the probed windows, whose noise biases it by more than the tolerance, so no cost "
-                "reproduces the expert gain; record longer or more strongly excited trajectories, or use the "
-                "oneshot method, which takes the expert gain from the gain regression" if pi_failed else
-                "the data admit no cost whose policy-iteration gain matches the expert's estimated gain within the "
-                "noise: try the oneshot method")
-        raise SolverError(f"{NAME}: no start reached a fixed point that reproduces the expert gain; tried "
-                          + "; ".join(lines) + f" ({rb.episodes} episodes); " + hint, status="not-converged")
+        noisy = rel["x"] > 1e-4 or rel["u"] > 1e-4  # above 0.01 %: noise, not quadrature, limits the windows
+        cond = base_diag.get("persistent_excitation", {}).get("condition")
+        excitation = f"the probing excites the policy-iteration regressor only to a condition number of {cond:.1e}" \
+            if cond else "the probing is weak"
+        if noisy:
+            hint = (f"the data are too noisy for the model-free policy iteration (estimated noise "
+                    f"{100 * rel['x']:.2g} % on the states, {100 * rel['u']:.2g} % on the inputs; {excitation}): its "
+                    "gain is regressed on "
+                    "the probed windows, whose noise biases it by more than the tolerance, so no cost reproduces the "
+                    "expert gain; record longer or more strongly excited trajectories, lower the noise, or use the "
+                    "oneshot method, which takes the expert gain from the gain regression")
+        else:
+            hint = (f"the data determine the policy iteration too weakly ({excitation}; estimated noise "
+                    f"{100 * rel['x']:.2g} % on the states): record longer or more strongly excited trajectories, "
+                    "or use the oneshot method")
+        raise SolverError(f"{NAME}: no start reached a fixed point that reproduces the expert gain: " + hint
+                          + f". Tried ({rb.episodes} episodes): " + "; ".join(lines), status="not-converged")
     S_, R_, P_, K_ = found[:4]
+    win = next(t for t in reversed(tried) if t["outcome"] == "converged")
+    found_start = next(t["start"] for t in reversed(tried) if t["outcome"] == "converged" and t["start"] != "polish")
+    diagnostics_weight = used_weight
     history = {k: np.array(v) if k != "start" else list(v) for k, v in hist.items()}
     steps = history["step"][np.isfinite(history["step"])]
     diagnostics = dict(base_diag)
     diagnostics.update({
         "mode": "robust", "alpha": "auto", "episodes": rb.episodes, "episodes_run": rb.episodes,
         "stop_reason": "tolerance", "final_step": float(steps[-1]) if steps.size else float("nan"),
-        "fixed_point_residual": tried[-1]["residual"], "tol": tol_, "gain_error": rb.gain_err(K_),
-        "gain_tolerance": tol_K, "gain_noise_spread": spread, "starts": tried, "start": tried[-1]["start"],
+        "fixed_point_residual": win["residual"], "polished": win["start"] == "polish",
+        "utility_weight": diagnostics_weight, "tol": tol_, "gain_error": rb.gain_err(K_),
+        "gain_tolerance": tol_K, "gain_noise_spread": spread, "starts": tried, "start": found_start,
         "newton_episodes": rb.counts["newton"], "plain_episodes": rb.counts["plain"],
         "rejected_episodes": rb.counts["rejected"], "policy_iteration_solves": prob.pi_solves,
         "S0": S0, "R0": R0, "min_eig_S": float(np.linalg.eigvalsh(S_).min()),
         "min_eig_R": float(np.linalg.eigvalsh(R_).min()),
         "seconds_per_episode": loop_seconds / max(rb.episodes, 1),
     })
-    if len(tried) > 1:
+    if tried[0]["outcome"] != "converged":
         # what the search did, not a doubt about the answer (that is the certificate's): a diagnostic
         diagnostics["start_note"] = (f"the paper's start (S0, R0) did not reach a valid fixed point "
-                                     f"({tried[0]['outcome']}); the result comes from the {tried[-1]['start']} start")
+                                     f"({tried[0]['outcome']}); the result comes from the {found_start} start")
     return S_, R_, P_, K_, history, diagnostics, warnings_
 
 
@@ -791,8 +869,6 @@ def _solve(problem) -> IOCResult:
         raise InputError("R0 must be positive definite")
     budget = int(opts["episodes"])
     tol_ = float(opts["tol"])
-    if opts["utility_weight"] == "auto":
-        raise InputError("hippocampal: utility_weight must be a positive number (the paper's plain stacking is 1)")
 
     # ---- computed once: moments, reductions, K̂_e, data checks -------------------------------
     Rf = problem.reduced_moments()
@@ -805,14 +881,31 @@ def _solve(problem) -> IOCResult:
     U, u = Ru[:, :-1], -Ru[:, -1]
     ident = _identifiability(Rf, Ru, Ke, q, problem)
     discrete = problem.dt is not None
-    prob = _Episodes(Rf, U, u, Ke, float(opts["utility_weight"]), int(opts["inner_iterations"]),
-                     float(opts["inner_tol"]), discrete)
+    weight = opts["utility_weight"]
+    if weight is None:  # the paper's plain stacking; "auto" (residual levels) is opt-in, see the module notes
+        weight = 1.0
+    search_weight = 1.0 if weight == "auto" else float(weight)
+    if weight == "auto":
+        weight = residual_weight(Rf, Ru, Ke, st.windows.count, q)
+    weight = float(weight)
+    opts["utility_weight"] = weight
+
+    def episodes_at(w):
+        return _Episodes(Rf, U, u, Ke, w, int(opts["inner_iterations"]), float(opts["inner_tol"]), discrete)
+
+    prob = episodes_at(weight)
     base = {"persistent_excitation": pe.as_dict(), "identifiability": ident, "utility_samples": q,
-            "utility_weight": float(opts["utility_weight"]), "window": int(opts["window"]),
+            "utility_weight": weight, "window": int(opts["window"]),
             "gain_estimator": ke_source, "K_hat": Ke, "projected": bool(project)}
     if alpha == "auto":  # robust mode (the default)
         warnings = [w for w in (pe.warning(NAME),) if w]
-        S_, R_, P_, K_, history, diagnostics, warnings = _fit_robust(problem, prob, S, R, opts, tol_, warnings, base)
+        # the starts are searched at the paper's stacking (its basins are the wider), the fixed point found
+        # is then continued to the residual weight (a few Newton steps: the two differ by the data's error)
+        search = prob if search_weight == weight else episodes_at(search_weight)
+        polish = None if search is prob else [(w, episodes_at(w)) for w in (weight, POLISH_WEIGHT_STEP * weight)]
+        S_, R_, P_, K_, history, diagnostics, warnings = _fit_robust(problem, search, S, R, opts, tol_, warnings, base,
+                                                                     polish)
+        prob = search
         _lqr_check(system, S_, R_, Ke, diagnostics, warnings)
         return IOCResult(NAME, S_, R_, P_, K_, converged=True, iterations=diagnostics["episodes"], warnings=warnings,
                          diagnostics=diagnostics, history=history)
@@ -1050,7 +1143,10 @@ OPTIONS = (
                metavar="N"),
     opt.Option("inner_tol", DEFAULTS["inner_tol"], "policy iteration stops when ||K+ - K|| <= inner_tol max(1, ||K+||)",
                opt.number(0.0), metavar="TOL"),
-    opt.UTILITY_WEIGHT.default_to(DEFAULTS["utility_weight"]),
+    replace(opt.UTILITY_WEIGHT, default=None, help="factor on the utility rows relative to plain stacking with "
+            "the window rows (default 1, the paper's batch LS); auto (robust mode): each block weighted by its "
+            "residual level (as oneshot), the fixed point continued there and to ten times it, the smallest gain "
+            "error kept"),
     opt.GAIN_ESTIMATOR, opt.GAIN, opt.WINDOW,
     opt.Option("project", False, "project S onto S ⪰ 0 and R onto R ≻ 0 every episode", opt.boolean),
     opt.Option("divergence_factor", DEFAULTS["divergence_factor"], "declare divergence when the gain error exceeds "
