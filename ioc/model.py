@@ -290,8 +290,28 @@ class Trajectory:
         return bool(np.ptp(dt) <= 1e-9 * np.abs(dt).max())
 
 
+class TrajectorySet:
+    """What a set of trajectories says about itself (shared by :class:`Dataset` and the streamed data)."""
+
+    trajectories: tuple
+
+    def __len__(self):
+        return len(self.trajectories)
+
+    def __iter__(self):
+        return iter(self.trajectories)
+
+    @property
+    def n_samples(self) -> int:
+        return sum(tr.k for tr in self.trajectories)
+
+    @property
+    def has_probe(self) -> bool:
+        return any(tr.is_exploratory for tr in self.trajectories)
+
+
 @dataclass(frozen=True)
-class Dataset:
+class Dataset(TrajectorySet):
     """A set of trajectories of the same (n, m), optionally with the system they came from.
 
     Parameters
@@ -383,12 +403,6 @@ class Dataset:
     def with_system(self, system) -> Dataset:
         return Dataset(self.trajectories, system, dict(self.meta), self.dt)
 
-    def __len__(self):
-        return len(self.trajectories)
-
-    def __iter__(self):
-        return iter(self.trajectories)
-
     def __getitem__(self, i):
         return self.trajectories[i]
 
@@ -399,14 +413,6 @@ class Dataset:
     @property
     def m(self) -> int:
         return self.trajectories[0].m
-
-    @property
-    def n_samples(self) -> int:
-        return sum(tr.k for tr in self.trajectories)
-
-    @property
-    def has_probe(self) -> bool:
-        return any(tr.is_exploratory for tr in self.trajectories)
 
     @property
     def has_utility(self) -> bool:

@@ -34,7 +34,7 @@ import numpy as np
 
 from .errors import InputError
 from .linalg import canonical_factor, qr_reduce, vech_size
-from .model import MIN_WINDOW, Dataset
+from .model import MIN_WINDOW, Dataset, TrajectorySet
 from .moments import alternative_rule, check_utility, choose_rule, sample_rows, segment_features, segment_span
 
 __all__ = ["Statistics", "BlockFactors", "compute_statistics", "one_blas_thread", "TARGET_BLOCKS"]
@@ -852,7 +852,7 @@ class StreamedTrajectory:
 
 
 @dataclass
-class StreamedData:
+class StreamedData(TrajectorySet):
     """A log reduced to its statistics in a streamed pass (:func:`stream_statistics`).
 
     Stands for the dataset where the statistics-based methods read one (sizes, the time domain,
@@ -869,23 +869,9 @@ class StreamedData:
     meta: dict = field(default_factory=dict)
     dt: float | None = None
 
-    def __iter__(self):
-        return iter(self.trajectories)
-
-    def __len__(self):
-        return len(self.trajectories)
-
     @property
     def is_discrete(self) -> bool:
         return False
-
-    @property
-    def n_samples(self) -> int:
-        return sum(tr.k for tr in self.trajectories)
-
-    @property
-    def has_probe(self) -> bool:
-        return any(tr.is_exploratory for tr in self.trajectories)
 
     @property
     def has_utility(self) -> bool:
