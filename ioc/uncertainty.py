@@ -169,7 +169,16 @@ def _weighted(f, loo, b: int, weight: float):
     return BlockFactors(f.blocks, _qr(np.vstack([loo[b], np.sqrt(weight) * f.blocks[b]]), f.d), f.rows)
 
 
-def numerical_influence(problem, result, spec, step: float = INFLUENCE_STEP, callback=None, jackknife=False,
+#: Methods whose numerical sandwich is the block jackknife: sdp's answer is dominated by a few
+#: high-leverage blocks (the early blocks of a decaying trajectory), where the central-difference
+#: sandwich with CR1 was too narrow (f16-nondiagonal, 100 seeds at 0.1 %: coverage 0.86, median
+#: |z| 0.87). The jackknife is the leverage-corrected form (as CR2 is for utility-ls): on 30 seeds
+#: 0.96 / 0.55 on f16-nondiagonal (0.1 %) and 0.95 / 0.56 on two-mass-mimo (1 %), with half the
+#: refits. The hippocampal method keeps central differences (25 seeds: 0.93-0.95, 0.58-0.65).
+JACKKNIFE_METHODS = ("sdp",)
+
+
+def numerical_influence(problem, result, spec, step: float = INFLUENCE_STEP, callback=None, jackknife=None,
                         backend="processes", scheduler=None):
     """Per-block influences of any method that works from the block statistics, by refitting.
 
@@ -194,6 +203,8 @@ def numerical_influence(problem, result, spec, step: float = INFLUENCE_STEP, cal
         reason = _not_linearizable(problem, problem.with_statistics(stats).solve_with(ref, opts))
         if reason:
             raise IOCError(f"{spec.name}: the influences of the reference method {ref.name!r} do not apply: {reason}")
+    if jackknife is None:
+        jackknife = ref.name in JACKKNIFE_METHODS
     kinds = ("windows", "utility", "gain")
     loo = {k: getattr(stats, k).leave_one_out() for k in kinds}
     n, m = problem.n, problem.m
@@ -221,7 +232,8 @@ def numerical_influence(problem, result, spec, step: float = INFLUENCE_STEP, cal
     if ref is not spec:
         note += f", those of the reference method {ref.name!r}"
     if jackknife:
-        note = "block jackknife (refits with one block left out)" + note[note.index(")") + 1:]
+        note = ("cluster sandwich over blocks from the block jackknife (refits with one block left out)"
+                + note[note.index(")") + 1:])
     return Influence(rows, np.zeros((stats.blocks, 0)), note, parameters=0 if jackknife else _parameters(problem, ref))
 
 
