@@ -325,14 +325,14 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
         raise InputError(f"backend must be 'memory', 'stream' or 'dask', got {backend!r}")
     if scheduler is not None and backend != "dask":
         raise InputError("scheduler= applies to backend='dask' only")
-    if backend in ("stream", "dask") or isinstance(data, StreamedData):
-        return _fit_streamed(data, spec, opts, system, backend, scheduler, callback=callback, rescale=rescale,
-                             certify=certify, uncertainty=uncertainty, level=level, samples=samples, seed=seed)
     if uncertainty is not None:
         from .uncertainty import DEFAULT_SAMPLES, check_request
 
         samples = DEFAULT_SAMPLES if samples is None else samples
         check_request(uncertainty, level, samples, spec)
+    if backend in ("stream", "dask") or isinstance(data, StreamedData):
+        return _fit_streamed(data, spec, opts, system, backend, scheduler, callback=callback, rescale=rescale,
+                             certify=certify, uncertainty=uncertainty, level=level, samples=samples, seed=seed)
     if data is None:
         if not spec.data_optional:
             raise InputError(f"method {spec.name!r} needs data")
@@ -369,11 +369,6 @@ def _fit_streamed(data, spec, opts, system, backend, scheduler, *, callback, res
     if spec.name not in STATISTICS_METHODS:
         raise InputError(f"method {spec.name!r} needs the raw samples, which a streamed log does not keep; read the "
                          f"data into memory (backend='memory'), or use one of {', '.join(STATISTICS_METHODS)}")
-    if uncertainty is not None:
-        from .uncertainty import DEFAULT_SAMPLES, check_request
-
-        samples = DEFAULT_SAMPLES if samples is None else samples
-        check_request(uncertainty, level, samples, spec)
     system = LinearSystem.coerce(system) if system is not None else None
     t_read = time.perf_counter()
     given = isinstance(data, StreamedData)
