@@ -29,10 +29,27 @@ from .moments import WindowMoments, utility_rows, window_moments
 from .pipeline import fit
 from .result import IOCResult
 from .riccati import gain_error, lqr
-from .scenarios import get_scenario, scenario_names
 from .simulate import SinusoidProbe, simulate_dataset, simulate_trajectory
 
 __version__ = "0.2.0"
+
+# The built-in scenarios need SciPy (zero-order holds) when built: loaded on first use, so
+# that ``import ioc`` and the CLI's ``fit`` of a data file start without SciPy.
+_LAZY = {"get_scenario": "scenarios", "scenario_names": "scenarios"}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))
 
 __all__ = [
     "Dataset", "LinearSystem", "QuadraticCost", "Trajectory", "WindowMoments", "window_moments", "utility_rows",

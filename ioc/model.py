@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -233,7 +234,7 @@ class Trajectory:
         if (dt <= 0).any():
             i = int(np.argmax(dt <= 0))
             raise InputError(f"t must be strictly increasing; t[{i + 1}]={t[i + 1]!r} follows t[{i}]={t[i]!r}")
-        X = np.asarray(self.X, dtype=float) if not isinstance(self.X, np.ndarray) else self.X.astype(float)
+        X = np.asarray(self.X, dtype=float)  # as_matrix copies (once)
         if X.ndim == 1:
             X = X.reshape(-1, 1)
         X = as_matrix(X, "X", shape=(k, None))
@@ -269,25 +270,55 @@ class Trajectory:
     def k(self) -> int:
         return self.t.shape[0]
 
-    @property
+    @classmethod
+    def _checked(cls, t, X, U, V, xi, name: str = "") -> Trajectory:
+        """A trajectory of float arrays its reader has already checked, kept as they are (no copy).
+
+        For the file readers, whose one buffer of the file's numbers would otherwise be copied
+        once more; they have checked what ``__init__`` checks (finite values, ``t`` strictly
+        increasing, matching lengths). The arrays are made read-only.
+        """
+        if t.shape[0] < MIN_WINDOW + 1:
+            return cls(t, X, U, V, xi, name=name)  # the constructor's message
+        self = object.__new__(cls)
+        if xi is not None and np.isnan(xi).all():
+            xi = None
+        for key, value in (("t", t), ("X", X), ("U", U), ("V", V), ("xi", xi), ("name", name)):
+            object.__setattr__(self, key, _read_only(value.view()) if isinstance(value, np.ndarray) else value)
+        return self
+
+    def __getstate__(self):  # pickles (sweeps, Dask) carry the data, not the cached derived arrays
+        return {k: v for k, v in self.__dict__.items() if k not in _TRAJECTORY_CACHED}
+
+    # Cached (read-only): the statistics, the noise estimate and the scaling each ask for these,
+    # and recomputing them made full-length temporaries a dozen times per fit.
+    @cached_property
     def is_exploratory(self) -> bool:
         """True when the trajectory carries a non-zero known probe."""
         return self.V is not None and bool(np.any(self.V != 0))
 
-    @property
+    @cached_property
     def expert_input(self) -> np.ndarray:
-        """``U - V`` (the expert's own input)."""
-        return self.U if self.V is None else self.U - self.V
+        """``U - V`` (the expert's own input; read-only)."""
+        return self.U if self.V is None else _read_only(self.U - self.V)
 
-    @property
+    @cached_property
     def utility_mask(self) -> np.ndarray:
-        """Boolean mask of the samples with a measured utility."""
-        return np.zeros(self.k, bool) if self.xi is None else np.isfinite(self.xi)
+        """Boolean mask of the samples with a measured utility (read-only)."""
+        return _read_only(np.zeros(self.k, bool) if self.xi is None else np.isfinite(self.xi))
 
     @property
     def is_uniform(self) -> bool:
         dt = np.diff(self.t)
         return bool(np.ptp(dt) <= 1e-9 * np.abs(dt).max())
+
+
+_TRAJECTORY_CACHED = ("is_exploratory", "expert_input", "utility_mask")
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
 
 
 class TrajectorySet:

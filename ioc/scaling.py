@@ -33,13 +33,16 @@ __all__ = ["Scaling"]
 _LOW, _HIGH = 1e-2, 1e2
 
 
-def _rms(arrays, axis=0):
-    """Root mean square over rows of a sequence of arrays, safe against over- and underflow."""
+def _rms(arrays):
+    """Root mean square over the rows of a sequence of arrays, safe against over- and underflow."""
     arrays = [np.asarray(a, float) for a in arrays]
-    big = np.max([np.abs(a).max(axis=axis) for a in arrays], axis=0)
-    big = np.where(np.isfinite(big) & (big > 0), big, 1.0)
     k = sum(a.shape[0] for a in arrays)
-    return big * np.sqrt(sum(np.sum((a / big) ** 2, axis=axis) for a in arrays) / k)
+    ssq = sum(np.einsum("i...,i...->...", a, a) for a in arrays)
+    if np.all(np.isfinite(ssq) & (ssq > 1e-280)):  # no square overflowed, none all underflowed
+        return np.sqrt(ssq / k)
+    big = np.max([np.abs(a).max(axis=0) for a in arrays], axis=0)
+    big = np.where(np.isfinite(big) & (big > 0), big, 1.0)
+    return big * np.sqrt(sum(np.sum((a / big) ** 2, axis=0) for a in arrays) / k)
 
 
 def _decade(rms):
@@ -83,9 +86,10 @@ class Scaling:
         if dataset.has_utility:
             # The cost unit relative to the (scaled) quadratic forms it weighs, so that the scaled
             # S̃ and R̃ are of order one whatever the units of ξ: c ≈ rms(ξ) / mean(|x̃|² + |ũ|²).
-            rows = [(tr.xi[m], tr.X[m] / dx, tr.U[m] / du) for tr in dataset for m in [tr.utility_mask] if m.any()]
-            xi_rms = float(_rms([r[0] for r in rows]))
-            size = float(np.mean(np.concatenate([np.sum(x ** 2, axis=1) + np.sum(u ** 2, axis=1) for _, x, u in rows])))
+            rows = [(tr, m if not m.all() else slice(None)) for tr in dataset for m in [tr.utility_mask] if m.any()]
+            xi_rms = float(_rms([tr.xi[m] for tr, m in rows]))
+            size = float(np.sum(_rms([tr.X[m] for tr, m in rows]) ** 2 / dx ** 2)
+                         + np.sum(_rms([tr.U[m] for tr, m in rows]) ** 2 / du ** 2))  # mean(|x̃|² + |ũ|²)
             if size > 0 and xi_rms > 0 and np.isfinite(xi_rms / size):
                 c = float(_decade(xi_rms / size))
         return cls(dx, du, c)

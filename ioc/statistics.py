@@ -206,8 +206,14 @@ _BLAS_STATE = {"depth": 0, "saved": [], "controls": None}
 
 
 def _openblas_controls() -> list:
-    """``(get, set)`` thread-count functions of the OpenBLAS libraries loaded (numpy's, SciPy's); Linux only."""
+    """``(get, set)`` thread-count functions of the OpenBLAS libraries loaded (numpy's, SciPy's); Linux only.
+
+    SciPy's LAPACK is loaded first: the QRs run on it, and a library loaded after the scan
+    would keep its threads (measured 40x slower folds on a loaded 2-core machine).
+    """
     import ctypes
+
+    import scipy.linalg.lapack  # noqa: F401
 
     try:
         with open("/proc/self/maps") as f:

@@ -19,7 +19,7 @@ import numpy as np
 from ..errors import InputError
 from ._columns import Layout
 
-__all__ = ["Batch", "batches", "BATCH_ROWS"]
+__all__ = ["Batch", "batches", "gather", "BATCH_ROWS"]
 
 #: Rows per batch.
 BATCH_ROWS = 1 << 16
@@ -49,7 +49,7 @@ def batches(path, name: str, default_id: str, columns=None) -> Iterator[Batch]:
     gen = _parquet_batches(path, name, columns) if parquet else _csv_batches(path, name, columns)
     rows = 0
     try:
-        for b in gen:
+        for *b, _, _ in gen:
             out = _with_ids(b, default_id)
             rows += out.data.shape[0]
             yield out
@@ -67,6 +67,50 @@ def batches(path, name: str, default_id: str, columns=None) -> Iterator[Batch]:
 
 class _Fallback(Exception):
     """Something the streamed reader does not handle itself."""
+
+
+def gather(path, name: str, columns=None, parquet: bool = False, progress=None):
+    """A whole file read in one streamed pass: ``(layout, data, codes, ids)``, or ``None``.
+
+    The whole-file readers' fast path. Each batch is copied into one array as it arrives, so
+    the file's text or Arrow table is never in memory whole: pyarrow's read of the whole file
+    at once held about 3x the table (227 MB for a 10^6-row CSV), and on a machine whose
+    fresh pages are slow to fault in that cost more than the parsing. The array is sized from
+    the length of the file's first lines, with room to spare; pages beyond the rows written
+    are never touched, so they cost neither time nor memory. ``codes`` is ``None``
+    without a trajectory column. ``None`` means the careful whole-file reader must take the
+    file (a bad cell to name, gzip, an empty file, a comment line pyarrow took for a row).
+    ``progress(fraction)`` is called after each batch with the share of the file read.
+    """
+    from .csv import _factorize
+
+    gen = _parquet_batches(path, name, columns) if parquet else _csv_batches(path, name, columns)
+    data = codes = lay = None
+    index, k = {}, 0
+    try:
+        for layout, part, col, rows_hint, done in gen:
+            lay, b = layout, part.shape[0]
+            if data is None:
+                cap = max(rows_hint, b)
+                data = np.empty((cap, part.shape[1]))
+                codes = np.empty(cap, np.intp) if col is not None else None
+            if k + b > data.shape[0]:  # the estimate was short: grow (rare; one copy)
+                cap = 2 * (k + b)
+                data = np.concatenate([data[:k], np.empty((cap - k, data.shape[1]))])
+                if codes is not None:
+                    codes = np.concatenate([codes[:k], np.empty(cap - k, np.intp)])
+            data[k:k + b] = part
+            if col is not None:  # batch-local ids to the file's, in order of first appearance
+                local, local_ids = _factorize(col)
+                codes[k:k + b] = np.array([index.setdefault(t, len(index)) for t in local_ids], np.intp)[local]
+            k += b
+            if progress is not None:
+                progress(done)
+    except _Fallback:
+        return None
+    if k == 0:
+        return None
+    return lay, data[:k], None if codes is None else codes[:k], list(index)
 
 
 def _with_ids(item, default_id):
@@ -118,15 +162,17 @@ def _parquet_batches(path, name, columns):
     lay = resolve_columns([str(h).strip() for h in fnames], name, columns=columns)
     numeric = [fnames[lay.pos[c]] for c in lay.numeric]
     traj = fnames[lay.pos["trajectory"]] if lay.has_traj else None
+    total, done = max(1, pf.metadata.num_rows), 0
     try:
         for rb in pf.iter_batches(batch_size=BATCH_ROWS, columns=numeric + ([traj] if traj else [])):
             table = pa.Table.from_batches([rb])
+            done += table.num_rows
             col = None
             if traj is not None:
                 col = table.column(traj).cast(pa.string())
                 if col.null_count:
                     raise _Fallback
-            yield lay, _numeric(table, lay, numeric, True), col
+            yield lay, _numeric(table, lay, numeric, True), col, total, done / total
     except (pa.ArrowException, OSError):
         raise _Fallback from None
 
@@ -150,7 +196,12 @@ def _csv_batches(path, name, columns):
         magic = raw.read(3)
         if magic[:2] == b"\x1f\x8b":
             raise _Fallback  # gzip: the whole-file reader (its offsets are in the decompressed text)
-        raw.seek((3 if magic == b"\xef\xbb\xbf" else 0) + header.end)
+        start = (3 if magic == b"\xef\xbb\xbf" else 0) + header.end
+        size = max(1, raw.size())
+        raw.seek(start)
+        sample = raw.read(1 << 18)  # the rows ahead from the length of the first lines, with a margin
+        rows_hint = int(1.3 * (size - start) * max(1, sample.count(b"\n")) / max(1, len(sample))) + 1024
+        raw.seek(start)
         reader = pacsv.open_csv(raw, read_options=read, convert_options=convert, parse_options=pacsv.ParseOptions(
             newlines_in_values=True, ignore_empty_lines=True, invalid_row_handler=_skip_comment))
         numeric = [cname[lay.pos[c]] for c in lay.numeric]
@@ -161,7 +212,7 @@ def _csv_batches(path, name, columns):
                 col = table.column(cname[lay.pos["trajectory"]])
                 if _suspicious(col):
                     raise _Fallback
-            yield lay, _numeric(table, lay, numeric, True), col
+            yield lay, _numeric(table, lay, numeric, True), col, rows_hint, raw.tell() / size
     except (pa.ArrowException, OSError, EOFError, ValueError):
         raise _Fallback from None
     finally:

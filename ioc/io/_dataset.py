@@ -73,7 +73,8 @@ def trajectories(cols: Columns, default_id: str) -> list:
             V = None  # an all-zero probe is a pure expert trajectory
         xi = d[:, -1] if lay.has_xi else None
         try:
-            out.append(Trajectory(d[:, 0], d[:, 1:c_u], d[:, c_u:c_v], V, xi, name=tid))
+            # checked here and by the reader: kept as views of its buffer, not copied
+            out.append(Trajectory._checked(d[:, 0], d[:, 1:c_u], d[:, c_u:c_v], V, xi, name=tid))
         except InputError as exc:
             raise InputError(f"{name}: trajectory {tid!r}: {exc}") from None
     return out

@@ -55,6 +55,26 @@ def read_csv_file(path, name: str, columns=None) -> Columns:
     """Read and check one data CSV (plain or gzip) into :class:`Columns` (``columns``: a renaming)."""
     import pyarrow as pa
 
+    from ._batches import gather
+
+    size = file_size(path)
+    bar = None
+    if size > PROGRESS_BYTES:
+        from ..progress import Progress
+
+        bar = Progress(size >> 20, f"reading {Path(path).name} (MiB)")
+        if not bar.enabled:
+            bar = None
+    try:
+        mib = size >> 20
+        got = gather(path, name, columns, progress=None if bar is None else (lambda f: bar.update(int(f * mib))))
+    finally:
+        if bar is not None:
+            bar.close()
+    if got is not None:  # the fast path: one streamed pass
+        lay, data, codes, ids = got
+        return Columns(name, lay, data, codes, ids, lambda r: f"line {_line_of(path, name, r)}")
+    # The whole file at once; the careful reader names a bad cell.
     header, lay = _header(path, name, columns)
     width = len(lay.names)
     cname = [f"c{j}" for j in range(width)]
@@ -63,7 +83,6 @@ def read_csv_file(path, name: str, columns=None) -> Columns:
     if lay.has_traj:
         types[cname[lay.pos["trajectory"]]] = pa.string()
     opts = (cname, types, [cname[lay.pos[c]] for c in lay.used])
-    size = file_size(path)
     bar = None
     if size > PROGRESS_BYTES:
         from ..progress import Progress

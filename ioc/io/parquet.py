@@ -25,6 +25,12 @@ def read_parquet_file(path, name: str, columns=None) -> Columns:
     import pyarrow.compute as pc
     import pyarrow.parquet as pq
 
+    from ._batches import gather
+
+    got = gather(path, name, columns, parquet=True)
+    if got is not None:  # the fast path: row groups copied as they are read
+        lay, data, codes, ids = got
+        return Columns(name, lay, data, codes, ids, lambda r: f"row {r + 1}")
     try:
         pf = pq.ParquetFile(path)
         names = pf.schema_arrow.names
