@@ -14,6 +14,9 @@ $(BIN)/python:
 $(STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e ".[test,distributed]"
+	# An editable install leaves the sources uncompiled; with PYTHONDONTWRITEBYTECODE set every
+	# command would compile them again at start-up (about 0.3 s).
+	$(BIN)/python -m compileall -q ioc
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -130,7 +130,7 @@ def _channel_rms(tr):
     """``(rms of X (n,), rms of U - V (m,), rms of the measured ξ or None)`` of one trajectory."""
     if hasattr(tr, "channel_rms"):
         return tr.channel_rms
-    xi = None if tr.xi is None else float(np.sqrt(np.mean(tr.xi[tr.utility_mask] ** 2)))
+    xi = None if tr.xi is None else float(np.sqrt(np.mean(tr.xi[_rows(tr.utility_mask)] ** 2)))
     return np.sqrt(np.mean(tr.X ** 2, axis=0)), np.sqrt(np.mean(tr.expert_input ** 2, axis=0)), xi
 
 
@@ -141,7 +141,7 @@ def _trajectory_noise(tr):
     if tr.xi is not None:
         mask = tr.utility_mask
         if mask.sum() >= ORDERS[0] + 3:
-            sxi = float(channel_noise(tr.t[mask], tr.xi[mask])[0])
+            sxi = float(channel_noise(tr.t[_rows(mask)], tr.xi[_rows(mask)])[0])
     return sx, su, sxi
 
 
@@ -201,6 +201,11 @@ def _residual_rms(residual, k: int, c: int) -> np.ndarray:
     return np.sqrt(np.median(E ** 2, axis=0) / _MEDIAN_CHI2_1)
 
 
+def _rows(mask):
+    """``mask`` as an index: a slice (a view, no copy) when it selects every row."""
+    return slice(None) if mask.all() else mask
+
+
 def _model_bounds(dataset):
     """Upper bounds on the noise from the linear relations the data must satisfy.
 
@@ -237,17 +242,18 @@ def _model_bounds(dataset):
         from .linalg import vech_size
 
         def feats(tr, sl):
-            mask = tr.utility_mask[sl]
-            F = np.empty((int(mask.sum()), vech_size(n) + vech_size(m)))
-            utility_features(tr.X[sl][mask], F[:, :vech_size(n)])
-            utility_features(tr.U[sl][mask], F[:, vech_size(n):])
-            return F, tr.xi[sl][mask][:, None]
+            mask = _rows(tr.utility_mask[sl])
+            X, U, xi = tr.X[sl][mask], tr.U[sl][mask], tr.xi[sl][mask]
+            F = np.empty((xi.shape[0], vech_size(n) + vech_size(m)))
+            utility_features(X, F[:, :vech_size(n)])
+            utility_features(U, F[:, vech_size(n):])
+            return F, xi[:, None]
 
         p = vech_size(n) + vech_size(m)
         theta = _regression((feats(tr, sl) for _, tr in rows for sl in _chunks(tr.k)), p)
         if theta is not None:
             for i, tr in rows:
-                mask = tr.utility_mask  # the residual over the utility samples' own segments
+                mask = _rows(tr.utility_mask)  # the residual over the utility samples' own segments
                 X, U, xi = tr.X[mask], tr.U[mask], tr.xi[mask]
 
                 def residual(sl, X=X, U=U, xi=xi):

@@ -882,8 +882,12 @@ def _solve(problem) -> IOCResult:
     ident = _identifiability(Rf, Ru, Ke, q, problem)
     discrete = problem.dt is not None
     weight = opts["utility_weight"]
-    if weight is None:  # the paper's plain stacking; "auto" (residual levels) is opt-in, see the module notes
-        weight = 1.0
+    if weight is None:
+        # The paper's regime (utility only on unprobed samples): there the utility rows alone leave S, R open
+        # and the fixed-point equations, with their quadrature error, carry the rest; the residual-level
+        # weight then keeps the fixed point where oneshot's solve is. Elsewhere the utility rows determine
+        # S, R and the paper's plain stacking is kept (see the module notes).
+        weight = "auto" if alpha == "auto" and st.exploratory_utility == 0 else 1.0
     search_weight = 1.0 if weight == "auto" else float(weight)
     if weight == "auto":
         weight = residual_weight(Rf, Ru, Ke, st.windows.count, q)
