@@ -215,6 +215,8 @@ class Trajectory:
         Known probing signal; ``None`` means a pure expert trajectory (``V = 0``).
     xi : array_like, shape (k,), optional
         Measured stage cost, NaN where not measured.
+
+    The arrays are copied and held read-only.
     """
 
     t: np.ndarray
@@ -256,7 +258,8 @@ class Trajectory:
             if np.isnan(xi).all():
                 xi = None
         for name, value in (("t", t), ("X", X), ("U", U), ("V", V), ("xi", xi)):
-            object.__setattr__(self, name, value)
+            # as_matrix copied the caller's arrays: read-only, so a trajectory cannot change once made
+            object.__setattr__(self, name, None if value is None else _read_only(value))
 
     @property
     def n(self) -> int:

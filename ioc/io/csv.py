@@ -7,14 +7,15 @@ other numeric cell is a plain decimal number ``[+-]?(digits[.digits]|.digits)([e
 (surrounding spaces and tabs allowed); an empty, non-finite or non-numeric cell is an
 :class:`~ioc.errors.InputError` naming the file, the physical line and the column.
 
-How it reads: first in one streamed pass of record batches (:func:`._batches.gather`, docs/design.md
-§6.6), which takes nearly every valid file. Otherwise the careful reader (:func:`._text.records`)
-reads the header; pyarrow parses the rest in C, straight from the file, skipping comment and
-blank lines as rows of the wrong width; the checks run vectorised on the parsed columns. A comment with as many cells as the
-header goes through :class:`._text.LineFilter` first. Only when something is wrong does the
-careful reader go back over the file: to the bad row, to name its line and cell, or, when
-pyarrow refused the file, over the whole file (which also reads the few valid files pyarrow
-cannot, such as an ``xi`` cell of spaces).
+How it reads: first in one streamed pass of record batches (:func:`._batches.gather`,
+docs/design.md §6.6), which takes nearly every valid file. Otherwise the careful reader
+(:func:`._text.records`) reads the header; pyarrow parses the rest in C, straight from the
+file, skipping comment and blank lines as rows of the wrong width; the checks run vectorised on
+the parsed columns. A comment with as many cells as the header goes through
+:class:`._text.LineFilter` first. Only when something is wrong does the careful reader go back
+over the file: to the bad row, to name its line and cell, or, when pyarrow refused the file,
+over the whole file (which also reads the few valid files pyarrow cannot, such as an ``xi``
+cell of spaces).
 """
 
 from __future__ import annotations
