@@ -10,7 +10,7 @@ states (the designs differ, as users' do) and fitted with ``uncertainty=`` the m
 - ``cost``: the time of the uncertainty relative to the fit alone.
 
 Usage: ``python comparisons/calibration.py [--seeds N] [--methods LIST] [--noise 1e-3,1e-2]
-[--samples B] [--jobs J] [--out DIR] [--table-only]`` (writes ``table.md``, ``runs.jsonl``, appended fit by
+[--samples B] [--jobs J] [--out DIR] [--table-only] [--by-plant]`` (writes ``table.md``, ``runs.jsonl``, appended fit by
 fit so that a run cut short keeps its seeds and a rerun resumes, and ``calibration.png``).
 """
 
@@ -60,7 +60,8 @@ def one(plant, method, seed, noise, kind, samples):
     return {"plant": plant, "method": method, "seed": seed, "noise": noise, "kind": u["method"],
             "note": r.diagnostics["uncertainty"]["note"], "open": any("do not close" in w for w in r.warnings),
             "z": z.tolist(), "fit_seconds": t_fit,
-            "uncertainty_seconds": max(t_unc, 0.0)}
+            # the pipeline's own timing of the uncertainty (the difference of two fits' times is noisier)
+            "uncertainty_seconds": float(r.diagnostics["uncertainty"].get("seconds", max(t_unc, 0.0)))}
 
 
 def main(argv=None):
@@ -74,6 +75,7 @@ def main(argv=None):
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--out", default="results/calibration")
     ap.add_argument("--table-only", action="store_true", help="rebuild the table and plot from the log")
+    ap.add_argument("--by-plant", action="store_true", help="a row per plant too, beside the pooled one")
     args = ap.parse_args(argv)
     methods = [m for m in args.methods.split(",") if m]
     plants = [p for p in args.plants.split(",") if p]
@@ -102,25 +104,28 @@ def main(argv=None):
             fh.flush()
             rows.append(row)
     rows = [r for r in rows if r["method"] in methods and r["noise"] in levels and r["plant"] in plants]
-    lines = ["| method | noise | kind | seeds | fits | refused | coverage (95 %) | median abs(z) "
+    lines = ["| method | noise | plant | kind | seeds | fits | refused | coverage (95 %) | median abs(z) "
              "| uncertainty / fit time |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|"]
     curves = {}
     for m in methods:
         for lv in levels:
-            mine = [r for r in rows if r["method"] == m and r["noise"] == lv]
-            ok = [r for r in mine if "z" in r]
-            if not ok:
-                lines.append(f"| {m} | {lv:g} | - | - | {len(mine)} | {len(mine)} | - | - | - |")
-                continue
-            z = np.abs(np.concatenate([r["z"] for r in ok]))
-            cost = np.median([r["uncertainty_seconds"] / max(r["fit_seconds"], 1e-9) for r in ok])
-            kinds = sorted({r["kind"] for r in ok})
-            kind = "/".join(f"{k} {sum(r['kind'] == k for r in ok)}" for k in kinds) if len(kinds) > 1 else kinds[0]
-            seeds = len({r["seed"] for r in mine})
-            lines.append(f"| {m} | {lv:g} | {kind} | {seeds} | {len(mine)} | {len(mine) - len(ok)} | "
-                         f"{np.mean(z <= 1.959964):.3f} | {np.median(z):.2f} | {cost:.1f}× |")
-            curves[(m, lv)] = z
+            for plant in ["pooled"] + (plants if args.by_plant and len(plants) > 1 else []):
+                mine = [r for r in rows if r["method"] == m and r["noise"] == lv and plant in ("pooled", r["plant"])]
+                ok = [r for r in mine if "z" in r]
+                if not ok:
+                    lines.append(f"| {m} | {lv:g} | {plant} | - | - | {len(mine)} | {len(mine)} | - | - | - |")
+                    continue
+                z = np.abs(np.concatenate([r["z"] for r in ok]))
+                cost = np.median([r["uncertainty_seconds"] / max(r["fit_seconds"], 1e-9) for r in ok])
+                kinds = sorted({r["kind"] for r in ok})
+                kind = ("/".join(f"{k} {sum(r['kind'] == k for r in ok)}" for k in kinds) if len(kinds) > 1
+                        else kinds[0])
+                seeds = len({r["seed"] for r in mine})
+                lines.append(f"| {m} | {lv:g} | {plant} | {kind} | {seeds} | {len(mine)} | {len(mine) - len(ok)} | "
+                             f"{np.mean(z <= 1.959964):.3f} | {np.median(z):.2f} | {cost:.2f}× |")
+                if plant == "pooled":
+                    curves[(m, lv)] = z
     table = "\n".join(lines)
     (out / "table.md").write_text(table + "\n")
     print(table)

@@ -243,8 +243,20 @@ def _parameters(problem, spec) -> int:
     return pn + pm if spec.name in ("utility-ls", "sdp") else 2 * pn + pm
 
 
+def _trajectory_influence(problem, result, spec, callback=None, backend="processes", scheduler=None):
+    """The trajectory fit's own Gauss–Newton sandwich; the delta through its reference sdp only if that fails."""
+    try:
+        return spec.influence(problem, result)
+    except IOCError as exc:
+        inf = numerical_influence(problem, result, spec, callback=callback, backend=backend, scheduler=scheduler)
+        inf.note += f" (its own Gauss–Newton sandwich failed: {' '.join(str(exc).split())})"
+        return inf
+
+
 def _linearized(problem, result, spec, callback=None, backend="processes", scheduler=None):
-    if spec.influence is not None:
+    if spec.name == "trajectory":
+        inf = _trajectory_influence(problem, result, spec, callback, backend, scheduler)
+    elif spec.influence is not None:
         inf = spec.influence(problem, result)
     else:
         inf = numerical_influence(problem, result, spec, callback=callback, backend=backend, scheduler=scheduler)

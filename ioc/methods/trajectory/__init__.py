@@ -448,8 +448,15 @@ OPTIONS = (
     opt.Option("expand", False, "expand the whole NLP to SX", opt.boolean),
 )
 
+def _influence(problem, result):
+    """Per-block influences from the fit's own Gauss–Newton information (:mod:`.uncertainty`, docs/design.md §8)."""
+    from .uncertainty import influence
+
+    return influence(problem, result)
+
+
 METHOD = Method("trajectory", "CasADi/IPOPT fit of inputs, states and utility", model_based=True, needs_probe=False,
-                options=OPTIONS, solve=_solve, discrete=True)
+                options=OPTIONS, solve=_solve, discrete=True, influence=_influence)
 
 
 

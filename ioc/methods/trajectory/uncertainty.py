@@ -1,0 +1,313 @@
+"""The trajectory fit's own uncertainty: its Gauss–Newton sandwich over blocks (docs/design.md §8).
+
+The fit minimises ``f = Σ_t (w_t / N_t) ‖r_t‖²`` over its terms ``t`` (input, utility) subject to
+the Riccati equation tying ``P`` to ``(S, R)`` (and, without utility, ``tr(R) = tr(R0)``). Both
+terms are sums over samples, so over the blocks of the data's statistics
+(:mod:`ioc.statistics`), and both are linear in a small coefficient vector of the unknowns:
+
+- input: every sample's ``u - v + K x = [x', (u - v)'] [K'; I]``, so a block's residual rows are
+  ``R_b [K'; I] Du⁻¹`` with ``R_b`` the block's factor of ``[X, U - V]`` (``Du`` the fit's
+  balancing of the inputs);
+- utility: ``x'Sx + u'Ru - ξ = [Fx, Fu, -ξ] [vech S; vech R; 1]``, a block's rows ``R_b z``.
+
+The block factors hold the same ``J_b'J_b`` and ``J_b'r_b`` as the samples, so the sandwich needs no
+raw samples. ``K = K(S, R)`` goes through the Riccati equation: CasADi's Jacobian of
+``[vec [K'; I], z]`` with respect to ``y = [vech S, vech R, vech P]``, with ``dP`` eliminated
+through the Riccati equation's linearisation (``P`` is the stabilising solution, so its block of
+the constraint Jacobian, a Lyapunov operator, is invertible), gives the residuals' Jacobian ``J``
+in ``(vech S, vech R)``. The scale (``tr(R)`` fixed) is a linear constraint: the estimate moves in
+its tangent space ``T``, and the Gauss–Newton problem in the coordinates ``α`` of ``T`` is the
+least squares ``min ‖J T α + r‖``. The influence of block ``b`` is that least squares' influence,
+``-(T'J'JT)⁻¹ T'J_b' r_b``, with every block's residual corrected for its leverage (CR2, as for
+utility-ls: the first blocks of a decaying trajectory carry most of the excitation); the
+influences on ``(S, R)`` are ``T`` times those.
+
+The state term (simulated outputs, shooting nodes) is not covered: such fits fall back to the
+delta method through the reference sdp (:func:`ioc.uncertainty.numerical_influence`), and the
+note says so. So do a normalisation's member of a family (``auto`` bootstraps those anyway) and a
+Gauss–Newton information that is singular (the data leave a direction of the cost open).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ...errors import IOCError
+from ...linalg import vech, vech_size
+
+__all__ = ["GaussNewton", "gauss_newton", "tangent", "influence", "IDENTIFIABILITY_RTOL"]
+
+#: The Gauss–Newton information counts as singular below this condition (of its column-scaled square root).
+IDENTIFIABILITY_RTOL = 1e-7
+
+
+@dataclass(frozen=True)
+class GaussNewton:
+    """The linearised trajectory fit at its optimum, sample by sample, in ``θ = [vech S, vech R]`` (problem units).
+
+    Every sample has ``p`` weighted residual rows: its ``m`` input residuals (with the input term)
+    and its utility residual (with the utility term; zero where ``ξ`` is not measured), so that
+    the objective is ``Σ ‖r_i‖²``.
+
+    Attributes
+    ----------
+    J : ndarray (N, p, q)
+        Jacobian of every sample's rows with respect to ``θ`` (``q = vech_size(n) + vech_size(m)``;
+        without ``R``'s columns when ``R`` is fixed).
+    r : ndarray (N, p)
+        The rows at the optimum.
+    trajectory : ndarray of int (N,)
+        Trajectory of every sample (samples in order within each).
+    T : ndarray (q, d)
+        Orthonormal basis of the directions the fit's active constraints leave free (:func:`tangent`).
+    """
+
+    J: np.ndarray
+    r: np.ndarray
+    trajectory: np.ndarray
+    T: np.ndarray
+
+    @property
+    def M(self) -> np.ndarray:
+        """``J T`` per sample (N, p, d): the Jacobian in the coordinates of the tangent space."""
+        return self.J @ self.T
+
+    def information(self) -> np.ndarray:
+        """The Gauss–Newton information ``T'J'JT`` (d, d)."""
+        M = self.M
+        return np.einsum("npi,npj->ij", M, M)
+
+    def covariance(self) -> np.ndarray:
+        """The model-based ``T (T'J'JT)⁻¹ T'`` (for residuals of unit variance; for tests)."""
+        return self.T @ np.linalg.inv(self.information()) @ self.T.T
+
+    def scores(self) -> np.ndarray:
+        """Every sample's score ``T'J_i' r_i`` (N, d)."""
+        return np.einsum("npi,np->ni", self.M, self.r)
+
+
+def _coefficients(system, n: int, m: int, R_fixed, terms):
+    """CasADi function ``y ↦ ([vec [K'; I]], z, riccati)`` with ``y = [vech S, vech R, vech P]``."""
+    import casadi as ca
+
+    from .symbolic import riccati_sx, sym_sx, vech_sx
+
+    nS, nR = vech_size(n), vech_size(m)
+    y = ca.SX.sym("y", 2 * nS + (0 if R_fixed is not None else nR))
+    S = sym_sx(y[:nS], n)
+    R = ca.SX(R_fixed) if R_fixed is not None else sym_sx(y[nS:nS + nR], m)
+    P = sym_sx(y[y.shape[0] - nS:], n)
+    K, ric = riccati_sx(system.A, system.B, P, R, S, system.dt)
+    out = [ca.vec(ca.vertcat(K.T, ca.SX.eye(m)))]  # column-major: column j is [K[j, :]'; e_j]
+    out.append(ca.vertcat(*vech_sx(S, n), *vech_sx(R, m), 1.0))
+    out.append(ca.vertcat(*vech_sx(ric, n)))
+    jac = [ca.jacobian(o, y) for o in out]
+    return ca.Function("coefficients", [y], out + jac)
+
+
+def tangent(result, n: int, m: int, q: int, scale_by_trace: bool, face: bool = False) -> np.ndarray:
+    """Orthonormal basis of the directions of ``[vech S, vech R]`` the fit's active constraints leave free.
+
+    ``scale_by_trace``: ``tr(R)`` is fixed. An ``S`` on a face of the PSD cone (the polish's rank-``r``
+    face, ``diagnostics["S_parametrisation"] == "face"``) moves only in the face's tangent space,
+    ``Q⊥' dS Q⊥ = 0`` with ``Q⊥`` its null vectors: those ``(n-r)(n-r+1)/2`` directions are held by the
+    constraint, not by the data.
+    """
+    rows = []
+    nS = vech_size(n)
+    if scale_by_trace:
+        a = np.zeros(q)
+        iu, ju = np.triu_indices(m)
+        a[nS + np.flatnonzero(iu == ju)] = 1.0
+        rows.append(a)
+    if face and result.diagnostics.get("S_parametrisation") == "face":
+        lam, Q = np.linalg.eigh(result.S)
+        null = Q[:, lam <= 1e-9 * max(lam[-1], np.finfo(float).tiny)]
+        k, l = np.triu_indices(n)
+        for i, j in zip(*np.triu_indices(null.shape[1])):
+            a = np.zeros(q)  # (Q⊥' dS Q⊥)_ij = Σ_{k≤l} dS_kl (q_ki q_lj + q_li q_kj) (once on the diagonal)
+            a[:nS] = null[k, i] * null[l, j] + np.where(k != l, null[l, i] * null[k, j], 0.0)
+            rows.append(a)
+    if not rows:
+        return np.eye(q)
+    _, sv, Vt = np.linalg.svd(np.array(rows))
+    return Vt[int(np.sum(sv > 1e-12 * sv[0])):].T
+
+
+def _rows(problem):
+    """Per sample: the gain regressor ``[x', (u - v)']`` and the utility row ``[Fx, Fu, -ξ]`` (0 where unmeasured)."""
+    from ...moments import sample_rows
+
+    n, m = problem.n, problem.m
+    Z, F, traj = [], [], []
+    for j, tr in enumerate(problem.dataset):
+        Zj, Uj, mask = sample_rows(tr.X, tr.U, tr.V, tr.xi)
+        Fj = np.zeros((tr.k, vech_size(n) + vech_size(m) + 1))
+        if Uj is not None:
+            Fj[mask] = Uj
+        Z.append(Zj)
+        F.append(Fj)
+        traj.append(np.full(tr.k, j))
+    return np.vstack(Z), np.vstack(F), np.concatenate(traj)
+
+
+def gauss_newton(problem, result, face: bool = False) -> GaussNewton:
+    """The trajectory fit linearised at ``result`` (see the module notes).
+
+    ``face``: on a face of the PSD cone, linearise within the face (:func:`tangent`); by default
+    the free optimum's linearisation, which is conservative there (see :func:`influence`).
+
+    Raises
+    ------
+    IOCError
+        The fit used the state term, a normalisation other than the trace or a member of a
+        family of costs (not linearised here), or the Riccati linearisation is singular.
+    """
+    d = result.diagnostics
+    terms, weights = list(d.get("terms", ())), dict(d.get("weights", {}))
+    if "state" in terms:
+        raise IOCError("its Gauss–Newton sandwich covers the input and utility terms, not the state term")
+    if d.get("undetermined_dimension", 0) or problem.options.get("normalize") not in (None, "trace"):
+        raise IOCError("a member of a family of costs chosen by a normalisation is not linearised")
+    system = problem.system
+    n, m = problem.n, problem.m
+    nS = vech_size(n)
+    R_fixed = problem.options.get("R_fixed")
+    R_fixed = None if R_fixed is None else np.asarray(R_fixed, float)
+    use_input, use_utility = "input" in terms, "utility" in terms
+    if not (use_input or use_utility):
+        raise IOCError("the fit has no residuals to linearise")
+    fn = _coefficients(system, n, m, R_fixed, terms)
+    y0 = np.concatenate([vech(result.S)] + ([] if R_fixed is not None else [vech(result.R)]) + [vech(result.P)])
+    c_K, z, _, dK, dz, dric = (np.asarray(v, float) for v in fn(y0))
+    c_K, z = c_K.ravel(), z.ravel()
+    q = y0.size - nS  # [vech S, vech R]
+    # dP/dθ from the Riccati equation's linearisation: dric/dθ + dric/dP dP/dθ = 0
+    C_P = dric[:, q:]
+    if np.linalg.cond(C_P) > 1e12:
+        raise IOCError("the Riccati equation's linearisation in P is singular (P is not the stabilising solution)")
+    E = np.vstack([np.eye(q), -np.linalg.solve(C_P, dric[:, :q])])  # dy/dθ
+    dK, dz = dK @ E, dz @ E
+
+    # the fit's weighted rows (its balancing and normalisations: docs/design.md §3.4, trajectory/data.py)
+    Z, F, traj = _rows(problem)
+    J, r = [], []
+    if use_input:
+        du = np.sqrt(np.mean(problem.dataset.stacked("U")[0] ** 2, axis=0))
+        du = np.where(du > 0, du, 1.0)  # the RMS of U: the fit's balancing of the inputs
+        scale = np.sqrt(weights.get("input", 1.0) / max(float(np.sum((Z[:, n:] / du) ** 2)), np.finfo(float).tiny))
+        w = scale / du
+        Zc = c_K.reshape(m, n + m).T  # [K'; I], column-major as CasADi's vec
+        dZ = dK.reshape(m, n + m, q)  # ∂[K'; I][:, j] / ∂θ
+        r.append(Z @ Zc * w)  # u - v + K x, channel by channel
+        J.append(np.einsum("ni,jiq->njq", Z, dZ) * w[None, :, None])
+    if use_utility:
+        scale = np.sqrt(weights.get("utility", 1.0) / max(float(np.sum(F[:, -1] ** 2)), np.finfo(float).tiny))
+        r.append((F @ z * scale)[:, None])
+        J.append((F @ dz * scale)[:, None, :])
+    T = tangent(result, n, m, q, scale_by_trace=not use_utility and R_fixed is None, face=face)
+    return GaussNewton(np.concatenate(J, axis=1), np.concatenate(r, axis=1), traj, T)
+
+
+#: Longest lag (samples) tested for serial correlation of the scores, and the test's threshold in
+#: standard errors (a margin for the d components tested at every lag).
+MAX_LAG, LAG_THRESHOLD = 50, 4.0
+
+
+def cluster_length(scores: np.ndarray, trajectory: np.ndarray, max_lag: int = MAX_LAG,
+                   threshold: float = LAG_THRESHOLD) -> int:
+    """Samples per cluster: the first lag at which the scores show no serial correlation.
+
+    With white measurement noise every sample's score ``T'J_i'r_i`` is uncorrelated with every
+    other's, and single samples are the clusters (the most of them, so the steadiest meat). Lag
+    ``ℓ = 1, 2, …`` counts as correlated when some component's ``Σ_i s_i s_{i+ℓ}`` (within
+    trajectories) exceeds ``threshold`` standard errors of that sum under no correlation,
+    ``sqrt(Σ_i s_i² s_{i+ℓ}²)``; the first lag that does not is the cluster length (the test is
+    sequential: beyond a correlated lag the products are themselves correlated and the standard
+    error too short).
+    """
+    for lag in range(1, min(max_lag, scores.shape[0] - 1) + 1):
+        keep = (trajectory[lag:] == trajectory[:-lag])
+        if not keep.any():
+            return lag
+        prod = scores[lag:][keep] * scores[:-lag][keep]
+        se = np.sqrt(np.sum(prod ** 2, axis=0))
+        if not np.any(np.abs(prod.sum(axis=0)) > threshold * np.where(se > 0, se, np.inf)):
+            return lag
+    return max_lag + 1
+
+
+def _clusters(trajectory: np.ndarray, c: int) -> np.ndarray:
+    """Cluster index of every sample: runs of ``c`` consecutive samples within each trajectory."""
+    start = np.flatnonzero(np.r_[True, trajectory[1:] != trajectory[:-1]])
+    pos = np.arange(trajectory.size) - np.repeat(start, np.diff(np.r_[start, trajectory.size]))
+    per = -(-np.diff(np.r_[start, trajectory.size]) // c)  # clusters per trajectory
+    return np.repeat(np.r_[0, np.cumsum(per)[:-1]], np.diff(np.r_[start, trajectory.size])) + pos // c
+
+
+def cluster_influence(M: np.ndarray, r: np.ndarray, cluster: np.ndarray, leverage: bool = True) -> np.ndarray:
+    """Influences ``-(M'M)⁻¹ M_b' r_b`` of the clusters of the least squares ``min Σ_i ‖M_i α + r_i‖`` at ``α = 0``.
+
+    ``M`` (N, p, d) and ``r`` (N, p) per sample, ``cluster`` (N,) consecutive cluster indices.
+    ``leverage``: every cluster's residual corrected for its leverage, ``r_b ← (I - H_bb)^{-1/2} r_b``
+    with ``H_bb = M_b (M'M)⁻¹ M_b'`` (CR2, as :func:`ioc.influence.least_squares_influence`, batched
+    over the clusters). Returns (clusters, d).
+    """
+    N, p, d = M.shape
+    B = int(cluster.max()) + 1
+    G = np.einsum("npi,npj->ij", M, M)
+    A = np.linalg.inv(G)
+    if not leverage:
+        s = np.zeros((B, d))
+        np.add.at(s, cluster, np.einsum("npi,np->ni", M, r))
+        return -s @ A
+    # clusters as padded stacks (B, c·p, ·): zero rows change neither the fit nor the leverage
+    first = np.r_[0, np.flatnonzero(np.diff(cluster)) + 1]
+    c = int(np.max(np.diff(np.r_[first, N])))
+    slot = np.arange(N) - np.repeat(first, np.diff(np.r_[first, N]))
+    Mb = np.zeros((B, c, p, d))
+    rb = np.zeros((B, c, p))
+    Mb[cluster, slot], rb[cluster, slot] = M, r
+    Mb, rb = Mb.reshape(B, c * p, d), rb.reshape(B, c * p)
+    H = np.einsum("bri,ij,bsj->brs", Mb, A, Mb)
+    w, V = np.linalg.eigh(np.eye(c * p) - 0.5 * (H + np.swapaxes(H, 1, 2)))
+    w = np.clip(w, 1e-2, None)  # a cluster that alone determines a direction: at most a factor 10
+    rc = np.einsum("brk,bk->br", V, np.einsum("brk,br->bk", V, rb) / np.sqrt(w))
+    return -np.einsum("bri,br->bi", Mb, rc) @ A
+
+
+def influence(problem, result, leverage: bool = True, face: bool = False):
+    """Per-cluster influences on ``[vech S, vech R]`` of the trajectory fit (its own Gauss–Newton sandwich).
+
+    Clusters are runs of consecutive samples of :func:`cluster_length` (single samples when the
+    scores show no serial correlation). ``leverage``: every cluster's residual corrected for its
+    leverage (CR2); else the CR1 factor.
+
+    Raises
+    ------
+    IOCError
+        What :func:`gauss_newton` refuses, or a singular Gauss–Newton information (the data leave
+        a direction of the cost open).
+    """
+    from ...influence import Influence
+
+    gn = gauss_newton(problem, result, face)
+    M = gn.M
+    G = gn.information()
+    col = np.sqrt(np.diag(G))
+    ev = np.linalg.eigvalsh(G / np.outer(col, col)) if col.min() > 0 else np.zeros(1)
+    if ev[0] <= IDENTIFIABILITY_RTOL ** 2 * ev[-1]:
+        cond = np.sqrt(ev[-1] / max(ev[0], 1e-300))
+        raise IOCError(f"its Gauss–Newton information is singular (condition {cond:.1e} of its square root): the "
+                       "data leave a direction of the cost open")
+    c = cluster_length(gn.scores(), gn.trajectory)
+    cluster = _clusters(gn.trajectory, c)
+    IF = cluster_influence(M, gn.r, cluster, leverage) @ gn.T.T
+    n, m = problem.n, problem.m
+    if IF.shape[1] < vech_size(n) + vech_size(m):  # R fixed: no influence on it
+        IF = np.hstack([IF, np.zeros((IF.shape[0], vech_size(m)))])
+    note = ("cluster sandwich of the trajectory fit's own Gauss–Newton information (CasADi's Jacobian of its "
+            f"residuals; {'CR2' if leverage else 'CR1'}, clusters of {c} sample{'s' if c > 1 else ''})")
+    return Influence(IF, np.zeros((IF.shape[0], 0)), note, parameters=0 if leverage else gn.T.shape[1])

@@ -1,0 +1,199 @@
+"""The trajectory fit's own Gauss–Newton uncertainty on cases with a known answer (docs/design.md §8)."""
+
+import numpy as np
+import pytest
+
+import ioc
+from ioc.influence import Influence, least_squares_influence
+from ioc.linalg import unvech, vech, vech_size
+from ioc.methods.trajectory import uncertainty as tu
+
+
+def _problem(name, dataset, **options):
+    from ioc.pipeline import Problem
+    from ioc.scaling import Scaling
+
+    spec = ioc.get_method(name)
+    p = Problem(name, dataset, dataset.system, spec.validate(options), Scaling.identity(dataset.n, dataset.m))
+    return spec, p, spec.solve(p)
+
+
+def _sample_blocks(p):
+    """The statistics' block of every sample (as ioc.statistics cuts them)."""
+    from ioc.statistics import TARGET_BLOCKS, _block_bounds
+
+    L = p.window
+    counts = np.array([(tr.k - 1) // L for tr in p.dataset])
+    out, first = [], 0
+    for tr, edges in zip(p.dataset, _block_bounds(counts, TARGET_BLOCKS)):
+        starts = np.where(edges < (tr.k - 1) // L, edges * L, tr.k)
+        out.append(first + np.searchsorted(starts, np.arange(tr.k), side="right") - 1)
+        first += len(edges) - 1
+    return np.concatenate(out)
+
+
+def test_hc0_sandwich_and_cr2_of_a_linear_regression():
+    # per-sample clusters without the leverage correction: Σ IF IF' is exactly the textbook
+    # (X'X)⁻¹ X' diag(r²) X (X'X)⁻¹; the batched CR2 equals ioc.influence's block-by-block CR2
+    rng = np.random.default_rng(0)
+    X = rng.standard_normal((60, 3))
+    y = X @ np.array([1.0, -2.0, 0.5]) + 0.1 * rng.standard_normal(60)
+    beta = np.linalg.lstsq(X, y, rcond=None)[0]
+    r = X @ beta - y  # the residual of min ‖Xα + r‖ at α = 0 after shifting to β̂
+    IF = tu.cluster_influence(X[:, None, :], r[:, None], np.arange(60), leverage=False)
+    Ginv = np.linalg.inv(X.T @ X)
+    np.testing.assert_allclose(IF.T @ IF, Ginv @ (X.T * r ** 2) @ X @ Ginv, rtol=1e-10)
+    cluster = np.arange(60) // 3
+    IF2 = tu.cluster_influence(X[:, None, :], r[:, None], cluster, leverage=True)
+    ref = least_squares_influence(X, beta, [(X[i:i + 3], y[i:i + 3]) for i in range(0, 60, 3)], leverage=True)
+    # -(X'X)⁻¹ X_b'(X_b β̂ - y_b) = (X'X)⁻¹ X_b'(y_b - X_b β̂): the same influence, sign included
+    np.testing.assert_allclose(IF2, ref, rtol=1e-9, atol=1e-14)
+
+
+def test_cr2_sandwich_is_unbiased_for_sigma2_inverse_gram_under_homoscedastic_noise():
+    # known answer: with independent errors of variance σ², E[CR2 sandwich] = σ²(X'X)⁻¹ exactly
+    # (HC2 is unbiased under homoscedasticity); the mean over 400 draws has a sampling error of
+    # about 1.5 % on the diagonal here, the bound is 6 %
+    rng = np.random.default_rng(1)
+    X = rng.standard_normal((50, 2)) * np.array([1.0, 3.0])
+    X[:5] *= 4.0  # a few high-leverage samples, as at the start of a decaying trajectory
+    sigma = 0.2
+    exact = sigma ** 2 * np.linalg.inv(X.T @ X)
+    covs = []
+    for _ in range(400):
+        y = X @ np.array([0.5, 1.0]) + sigma * rng.standard_normal(50)
+        r = X @ np.linalg.lstsq(X, y, rcond=None)[0] - y
+        IF = tu.cluster_influence(X[:, None, :], r[:, None], np.arange(50), leverage=True)
+        covs.append(IF.T @ IF)
+    mean = np.mean(covs, axis=0)
+    np.testing.assert_allclose(np.diag(mean), np.diag(exact), rtol=0.06)
+
+
+def test_utility_only_fit_is_the_utility_regression_and_its_sandwich():
+    # the trajectory objective with only its utility term is the linear least squares of utility-ls in
+    # disguise (P and K enter only through the Riccati constraint): the Gauss-Newton Jacobian is the
+    # utility rows, σ̂²(J'J)⁻¹ is the regression's textbook covariance, and over the statistics' blocks
+    # its CR2 sandwich is utility-ls's analytic one
+    sc = ioc.get_scenario("two-mass-mimo")
+    ds = sc.dataset(seed=3, noise=1e-2)
+    _, p, r = _problem("trajectory", ds, weights={"input": 0.0})
+    assert r.diagnostics["terms"] == ["utility"]
+    gn = tu.gauss_newton(p, r)
+    rows = p.statistics().utility.total  # [Fx, Fu, -ξ]
+    F, xi = rows[:, :-1], -rows[:, -1]
+    theta = np.linalg.lstsq(F, xi, rcond=None)[0]
+    np.testing.assert_allclose(np.concatenate([vech(r.S), vech(r.R)]), theta, rtol=1e-7, atol=1e-9)
+    N, q = int(np.sum(np.isfinite(ds.stacked("xi")[0]))), theta.size
+    s2 = float(np.sum((F @ theta - xi) ** 2)) / (N - q)
+    s2_w = float(np.sum(gn.r ** 2)) / (N - q)  # the same in the fit's weighted units
+    np.testing.assert_allclose(gn.covariance() * s2_w, s2 * np.linalg.inv(F.T @ F), rtol=1e-6)
+
+    ul_spec, ul_p, ul = _problem("utility-ls", ds)
+    ref = ul_spec.influence(ul_p, ul).cost_covariance()
+    IF = tu.cluster_influence(gn.M, gn.r, _sample_blocks(p), leverage=True) @ gn.T.T
+    np.testing.assert_allclose(Influence.covariance_of(IF, 0), ref, rtol=1e-6, atol=1e-12 * np.abs(ref).max())
+
+
+def _residuals(p, r, terms, S, R):
+    """The fit's weighted residual rows at (S, R), independently: python-control's lqr/dlqr as the forward oracle."""
+    import control
+
+    sys_ = p.system
+    K = (control.lqr(sys_.A, sys_.B, S, R) if sys_.dt is None else control.dlqr(sys_.A, sys_.B, S, R))[0]
+    X, U, V, xi = p.dataset.stacked("X", "U", "V", "xi")
+    du = np.sqrt(np.mean(U ** 2, axis=0))
+    W = U - V
+    out = []
+    if "input" in terms:
+        E = (W + X @ K.T) / du
+        out.append(E / np.sqrt(np.sum((W / du) ** 2)))
+    if "utility" in terms:
+        from ioc.equations import utility_features
+
+        Fx, Fu = np.empty((len(X), vech_size(len(S)))), np.empty((len(X), vech_size(len(R))))
+        utility_features(X, Fx)
+        utility_features(U, Fu)
+        e = np.where(np.isfinite(xi), Fx @ vech(S) + Fu @ vech(R) - np.nan_to_num(xi), 0.0)
+        out.append((e / np.sqrt(np.nansum(xi ** 2)))[:, None])
+    return np.hstack(out)
+
+
+@pytest.mark.parametrize("plant", ["two-mass-mimo", "dc-servo-200hz"])
+def test_jacobian_equals_central_differences_through_lqr(plant):
+    # CasADi's Jacobian (P eliminated through the Riccati linearisation) against central differences of
+    # the residuals recomputed with python-control's lqr (continuous) / dlqr (discrete) at S ± εdS, R ± εdR
+    sc = ioc.get_scenario(plant)
+    _, p, r = _problem("trajectory", sc.dataset(seed=1, noise=1e-2))
+    terms = r.diagnostics["terms"]
+    gn = tu.gauss_newton(p, r)
+    np.testing.assert_allclose(gn.r, _residuals(p, r, terms, r.S, r.R), rtol=1e-7, atol=1e-12)
+    n, m = p.n, p.m
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        d = rng.standard_normal(vech_size(n) + vech_size(m))
+        dS, dR = unvech(d[:vech_size(n)], n), unvech(d[vech_size(n):], m)
+        eps = 1e-5 * min(np.linalg.norm(r.S), np.linalg.norm(r.R)) / np.linalg.norm(d)  # small against both
+        fd = (_residuals(p, r, terms, r.S + eps * dS, r.R + eps * dR)
+              - _residuals(p, r, terms, r.S - eps * dS, r.R - eps * dR)) / (2 * eps)
+        lin = gn.J @ d
+        assert np.abs(lin).max() > 0
+        np.testing.assert_allclose(lin, fd, rtol=0, atol=1e-6 * np.abs(fd).max())
+
+
+def test_trace_scale_and_psd_face_tangent_spaces():
+    # without utility tr(R) is fixed: every direction keeps the trace; on a face of the PSD cone the
+    # face's directions keep Q⊥' dS Q⊥ = 0
+    from ioc.result import IOCResult
+
+    n, m = 3, 2
+    Q = np.linalg.qr(np.random.default_rng(4).standard_normal((3, 3)))[0]
+    S = Q[:, 1:] @ np.diag([2.0, 5.0]) @ Q[:, 1:].T  # rank 2, null vector Q[:, 0]
+    res = IOCResult("trajectory", S=S, R=np.eye(m), P=np.eye(n), K=np.zeros((m, n)),
+                    diagnostics={"S_parametrisation": "face"})
+    q = vech_size(n) + vech_size(m)
+    T = tu.tangent(res, n, m, q, scale_by_trace=True, face=True)
+    assert T.shape == (q, q - 2)
+    np.testing.assert_allclose(T.T @ T, np.eye(q - 2), atol=1e-12)
+    for t in T.T:
+        dS, dR = unvech(t[:vech_size(n)], n), unvech(t[vech_size(n):], m)
+        assert abs(np.trace(dR)) < 1e-12 and abs(Q[:, 0] @ dS @ Q[:, 0]) < 1e-12
+    assert tu.tangent(res, n, m, q, scale_by_trace=False).shape == (q, q)  # the free linearisation
+
+
+def test_cluster_length_follows_the_scores_serial_correlation():
+    rng = np.random.default_rng(5)
+    traj = np.repeat([0, 1], 1500)
+    white = rng.standard_normal((3000, 2)) * np.linspace(3, 0.1, 3000)[:, None]  # heteroscedastic
+    assert tu.cluster_length(white, traj) == 1
+    e = rng.standard_normal((3004, 2))
+    moving = (e[:-4] + e[1:-3] + e[2:-2] + e[3:-1] + e[4:])  # correlated over 4 lags
+    assert tu.cluster_length(moving, traj) == 5
+    c = tu._clusters(np.array([0, 0, 0, 0, 0, 1, 1, 1]), 2)
+    np.testing.assert_array_equal(c, [0, 0, 1, 1, 2, 3, 3, 4])
+
+
+def test_seeded_coverage_of_the_trajectory_fit():
+    # a small seeded calibration check (comparisons/calibration.py has the real numbers): 10 noise seeds on
+    # one design at 1 %, 13 distinct entries of S and R each. Nominal 95 %: with 130 correlated entries the
+    # empirical coverage has a standard error of about 3 %, so 0.85 is an honest floor; median |z| would
+    # be 0.67 for a standard normal, and [0.4, 1.0] rules out both uselessly wide and badly narrow intervals
+    sc = ioc.get_scenario("two-mass-mimo")
+    iu, ju = np.triu_indices(4), np.triu_indices(2)
+    z = []
+    for seed in range(10):
+        r = ioc.fit(sc.dataset(seed=seed, noise=1e-2), "trajectory", certify=False, uncertainty="auto")
+        u = r.uncertainty
+        assert u["method"] == "linearized" and "Gauss–Newton" in r.diagnostics["uncertainty"]["note"]
+        z.append(np.concatenate([((r.S - sc.cost.S) / u["S_std"])[iu], ((r.R - sc.cost.R) / u["R_std"])[ju]]))
+    z = np.abs(np.concatenate(z))
+    assert np.mean(z <= 1.96) >= 0.85
+    assert 0.4 <= np.median(z) <= 1.0
+
+
+def test_state_term_falls_back_to_the_delta_method_and_says_so():
+    sc = ioc.get_scenario("f16-nondiagonal")
+    r = ioc.fit(sc.dataset(seed=0, noise=1e-2), "trajectory", objective="both", shooting_interval=200,
+                certify=False, uncertainty="linearized")
+    note = r.diagnostics["uncertainty"]["note"]
+    assert "reference method 'sdp'" in note and "Gauss–Newton sandwich failed" in note and "state term" in note
+    assert np.all(r.uncertainty["S_std"] > 0)
