@@ -18,10 +18,12 @@ touches the samples again:
 ``"linearized"`` (every method)
     The cluster sandwich over blocks, ``Cov = B/(B-p) Σ_b IF_b IF_b'`` (:mod:`ioc.influence`):
     noise in the regressors and in the right-hand side, and through the estimated gain ``K̂``.
-    The influences are analytic where the method provides them (oneshot, utility-ls) and
-    numerical otherwise (:func:`numerical_influence`: the derivative of the answer with respect
-    to one block's weight, by central differences of refits; sdp, hippocampal, and the trajectory
-    fit through its reference sdp).
+    The influences are analytic where the method provides them (oneshot, utility-ls; the
+    trajectory fit's own Gauss–Newton sandwich over clusters of samples,
+    :mod:`ioc.methods.trajectory.uncertainty`) and numerical otherwise (:func:`numerical_influence`:
+    the derivative of the answer with respect to one block's weight, by central differences of
+    refits; sdp, hippocampal, and the trajectory fit through its reference sdp where its own
+    sandwich does not apply, e.g. with the state term).
 
 ``"auto"`` is the linearized estimate, and the bootstrap where it cannot be had (a normalisation
 or a fixed ``R``, or a refit that fails: the note says which). Numbers measured with

@@ -1,31 +1,34 @@
-"""The trajectory fit's own uncertainty: its Gauss–Newton sandwich over blocks (docs/design.md §8).
+"""The trajectory fit's own uncertainty: its Gauss–Newton sandwich over clusters of samples (docs/design.md §8).
 
 The fit minimises ``f = Σ_t (w_t / N_t) ‖r_t‖²`` over its terms ``t`` (input, utility) subject to
 the Riccati equation tying ``P`` to ``(S, R)`` (and, without utility, ``tr(R) = tr(R0)``). Both
-terms are sums over samples, so over the blocks of the data's statistics
-(:mod:`ioc.statistics`), and both are linear in a small coefficient vector of the unknowns:
+terms are sums over samples and linear in a small coefficient vector of the unknowns:
 
-- input: every sample's ``u - v + K x = [x', (u - v)'] [K'; I]``, so a block's residual rows are
-  ``R_b [K'; I] Du⁻¹`` with ``R_b`` the block's factor of ``[X, U - V]`` (``Du`` the fit's
-  balancing of the inputs);
-- utility: ``x'Sx + u'Ru - ξ = [Fx, Fu, -ξ] [vech S; vech R; 1]``, a block's rows ``R_b z``.
+- input: every sample's ``(u - v + K x) / Du = [x', (u - v)'] [K'; I] / Du`` (``Du`` the fit's
+  balancing of the inputs, the RMS of ``u``);
+- utility: ``x'Sx + u'Ru - ξ = [Fx, Fu, -ξ] [vech S; vech R; 1]``.
 
-The block factors hold the same ``J_b'J_b`` and ``J_b'r_b`` as the samples, so the sandwich needs no
-raw samples. ``K = K(S, R)`` goes through the Riccati equation: CasADi's Jacobian of
-``[vec [K'; I], z]`` with respect to ``y = [vech S, vech R, vech P]``, with ``dP`` eliminated
-through the Riccati equation's linearisation (``P`` is the stabilising solution, so its block of
-the constraint Jacobian, a Lyapunov operator, is invertible), gives the residuals' Jacobian ``J``
-in ``(vech S, vech R)``. The scale (``tr(R)`` fixed) is a linear constraint: the estimate moves in
-its tangent space ``T``, and the Gauss–Newton problem in the coordinates ``α`` of ``T`` is the
-least squares ``min ‖J T α + r‖``. The influence of block ``b`` is that least squares' influence,
-``-(T'J'JT)⁻¹ T'J_b' r_b``, with every block's residual corrected for its leverage (CR2, as for
-utility-ls: the first blocks of a decaying trajectory carry most of the excitation); the
-influences on ``(S, R)`` are ``T`` times those.
+``K = K(S, R)`` goes through the Riccati equation: CasADi's Jacobian of ``[vec [K'; I], z]`` with
+respect to ``y = [vech S, vech R, vech P]``, with ``dP`` eliminated through the Riccati
+equation's linearisation (``P`` is the stabilising solution, so its block of the constraint
+Jacobian, a Lyapunov operator, is invertible), gives every sample's residual Jacobian ``J_i`` in
+``θ = (vech S, vech R)``. The scale (``tr(R)`` fixed) is a linear constraint: the estimate moves
+in its tangent space ``T`` (:func:`tangent`), and the Gauss–Newton problem in the coordinates ``α``
+of ``T`` is the least squares ``min Σ_i ‖J_i T α + r_i‖²``. The influence of a cluster of samples
+is that least squares' influence ``-(T'J'JT)⁻¹ T'J_b' r_b`` with the cluster's residual corrected
+for its leverage (CR2, as for utility-ls), mapped to ``θ`` by ``T``.
 
-The state term (simulated outputs, shooting nodes) is not covered: such fits fall back to the
-delta method through the reference sdp (:func:`ioc.uncertainty.numerical_influence`), and the
-note says so. So do a normalisation's member of a family (``auto`` bootstraps those anyway) and a
-Gauss–Newton information that is singular (the data leave a direction of the cost open).
+Clusters are runs of consecutive samples, as long as the scores are serially correlated
+(:func:`cluster_length`): single samples under white measurement noise. The statistics' ~48
+blocks were too few (measured with comparisons/calibration.py: a few early blocks of a decaying
+trajectory carry most of the information, and the meat from them scatters).
+
+Not covered, so falling back to the delta method through the reference sdp
+(:func:`ioc.uncertainty.numerical_influence`, the note says why): the state term (simulated
+outputs, shooting nodes), a normalisation's member of a family (``auto`` bootstraps those), and
+a singular Gauss–Newton information (the data leave a direction of the cost open). An ``S`` on a
+face of the PSD cone is linearised as the free optimum (conservative: the projection onto the
+cone only brings the estimate closer to any PSD truth), not within the face (``face=True``).
 """
 
 from __future__ import annotations
