@@ -18,10 +18,12 @@ touches the samples again:
 ``"linearized"`` (every method)
     The cluster sandwich over blocks, ``Cov = B/(B-p) Σ_b IF_b IF_b'`` (:mod:`ioc.influence`):
     noise in the regressors and in the right-hand side, and through the estimated gain ``K̂``.
-    The influences are analytic where the method provides them (oneshot, utility-ls) and
-    numerical otherwise (:func:`numerical_influence`: the derivative of the answer with respect
-    to one block's weight, by central differences of refits; sdp, hippocampal, and the trajectory
-    fit through its reference sdp).
+    The influences are analytic where the method provides them (oneshot, utility-ls; the
+    trajectory fit's own Gauss–Newton sandwich over clusters of samples,
+    :mod:`ioc.methods.trajectory.uncertainty`) and numerical otherwise (:func:`numerical_influence`:
+    the derivative of the answer with respect to one block's weight, by central differences of
+    refits; sdp, hippocampal, and the trajectory fit through its reference sdp where its own
+    sandwich does not apply, e.g. with the state term).
 
 ``"auto"`` is the linearized estimate, and the bootstrap where it cannot be had (a normalisation
 or a fixed ``R``, or a refit that fails: the note says which). Numbers measured with
@@ -243,8 +245,20 @@ def _parameters(problem, spec) -> int:
     return pn + pm if spec.name in ("utility-ls", "sdp") else 2 * pn + pm
 
 
+def _trajectory_influence(problem, result, spec, callback=None, backend="processes", scheduler=None):
+    """The trajectory fit's own Gauss–Newton sandwich; the delta through its reference sdp only if that fails."""
+    try:
+        return spec.influence(problem, result)
+    except IOCError as exc:
+        inf = numerical_influence(problem, result, spec, callback=callback, backend=backend, scheduler=scheduler)
+        inf.note += f" (its own Gauss–Newton sandwich failed: {' '.join(str(exc).split())})"
+        return inf
+
+
 def _linearized(problem, result, spec, callback=None, backend="processes", scheduler=None):
-    if spec.influence is not None:
+    if spec.name == "trajectory":
+        inf = _trajectory_influence(problem, result, spec, callback, backend, scheduler)
+    elif spec.influence is not None:
         inf = spec.influence(problem, result)
     else:
         inf = numerical_influence(problem, result, spec, callback=callback, backend=backend, scheduler=scheduler)
