@@ -60,13 +60,7 @@ def read_csv_file(path, name: str, columns=None) -> Columns:
     from ._batches import gather
 
     size = file_size(path)
-    bar = None
-    if size > PROGRESS_BYTES:
-        from ..progress import Progress
-
-        bar = Progress(size >> 20, f"reading {Path(path).name} (MiB)")
-        if not bar.enabled:
-            bar = None
+    bar = _reading_bar(path, size)
     try:
         mib = size >> 20
         got = gather(path, name, columns, progress=None if bar is None else (lambda f: bar.update(int(f * mib))))
@@ -85,13 +79,7 @@ def read_csv_file(path, name: str, columns=None) -> Columns:
     if lay.has_traj:
         types[cname[lay.pos["trajectory"]]] = pa.string()
     opts = (cname, types, [cname[lay.pos[c]] for c in lay.used])
-    bar = None
-    if size > PROGRESS_BYTES:
-        from ..progress import Progress
-
-        bar = Progress(size >> 20, f"reading {Path(path).name} (MiB)")
-        if not bar.enabled:
-            bar = None
+    bar = _reading_bar(path, size)
     try:
         table = _parse_direct(path, header, opts, bar)
         if table is not None and lay.has_traj and _suspicious(table.column(cname[lay.pos["trajectory"]])):
@@ -132,6 +120,16 @@ def read_csv_file(path, name: str, columns=None) -> Columns:
         _explain(path, name, lay, int(rows[0]))
         return _careful(path, name, lay)  # not reached unless the two readers disagree
     return Columns(name, lay, data, codes, ids, lambda r: f"line {_line_of(path, name, r)}")
+
+
+def _reading_bar(path, size: int):
+    """A progress bar over the file's MiB for a large file on a terminal, else ``None``."""
+    if size <= PROGRESS_BYTES:
+        return None
+    from ..progress import Progress
+
+    bar = Progress(size >> 20, f"reading {Path(path).name} (MiB)")
+    return bar if bar.enabled else None
 
 
 def _convert_options(opts):
