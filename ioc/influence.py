@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Influence", "gain_influence", "least_squares_influence", "pinv_gram"]
+__all__ = ["Influence", "gain_influence", "least_squares_influence", "pinv_gram", "riccati_jacobian"]
 
 
 @dataclass
@@ -32,6 +32,11 @@ class Influence:
         Influence on ``K̂`` (row-major ``vec``).
     note : str
         How it was obtained.
+    K, P : ndarray (B, m·n) and (B, n(n+1)/2), optional
+        Influence on the result's own ``K`` (row-major ``vec``) and ``P`` (``vech``), where the
+        method knows it (its unknowns hold them, or refits measured them); None otherwise. With a
+        known system and ``K``, ``P`` the Riccati solution at ``(S, R)``, :mod:`ioc.uncertainty`
+        derives them from ``cost`` (:func:`riccati_jacobian`).
     """
 
     cost: np.ndarray
@@ -39,6 +44,8 @@ class Influence:
     note: str = ""
     #: Unknowns of the least squares the influences come from (for the small-sample correction).
     parameters: int = 1
+    K: np.ndarray | None = None
+    P: np.ndarray | None = None
 
     @property
     def blocks(self) -> int:
@@ -161,3 +168,54 @@ def least_squares_influence(M: np.ndarray, theta: np.ndarray, block_rows, dM_dK=
             J[:, k] = solve(dMt_r - M.T @ dMtheta)
         IF = IF + gain_if @ J.T
     return IF
+
+
+def riccati_jacobian(system, S, R, K=None, P=None):
+    """Derivatives of the LQR gain and Riccati solution with respect to ``[vech S, vech R]``.
+
+    Differentiating the Riccati equation at its stabilising solution, with ``A_c = A - BK``
+    (docs/design.md §8), every direction ``(dS, dR)`` gives ``dP`` from one Lyapunov equation
+    and ``dK`` from it::
+
+        continuous:  A_c'dP + dP A_c + dS + K'dR K = 0        dK = R⁻¹(B'dP - dR K)
+        discrete:    dP = A_c'dP A_c + dS + K'dR K           dK = (R + B'PB)⁻¹(B'dP A_c - dR K)
+
+    (the terms in ``dK`` cancel in ``dP`` because ``K`` is optimal).
+
+    Parameters
+    ----------
+    system : LinearSystem
+        ``dt`` set: discrete time.
+    S, R : ndarray
+        The cost the derivative is taken at.
+    K, P : ndarray, optional
+        Its gain and Riccati solution (from :func:`ioc.riccati.lqr` when not given).
+
+    Returns
+    -------
+    J_K : ndarray (m·n, q)
+        ``d vec K / d θ`` (row-major ``vec``), ``θ = [vech S, vech R]``, ``q = n(n+1)/2 + m(m+1)/2``.
+    J_P : ndarray (n(n+1)/2, q)
+        ``d vech P / d θ``.
+    """
+    import scipy.linalg as sl
+
+    from .linalg import sym, sym_basis, vech
+    from .riccati import lqr
+
+    A, B = np.asarray(system.A, float), np.asarray(system.B, float)
+    dt = getattr(system, "dt", None)
+    if K is None or P is None:
+        K, P = lqr(system, S, R)
+    n, m = B.shape
+    Acl = A - B @ K
+    E_S, E_R = sym_basis(n), sym_basis(m)
+    rhs = np.concatenate([E_S, K.T @ E_R @ K])  # dS + K'dR K for every direction (q, n, n)
+    dR = np.concatenate([np.zeros((E_S.shape[0], m, m)), E_R])
+    if dt is None:
+        dP = np.stack([sl.solve_continuous_lyapunov(Acl.T, -Q) for Q in rhs])  # one per parameter, q small
+        dK = np.linalg.solve(np.asarray(R, float), B.T @ dP - dR @ K)
+    else:
+        dP = np.stack([sl.solve_discrete_lyapunov(Acl.T, Q) for Q in rhs])
+        dK = np.linalg.solve(np.asarray(R, float) + B.T @ P @ B, B.T @ dP @ Acl - dR @ K)
+    return dK.reshape(len(rhs), -1).T, vech(sym(dP)).T

@@ -89,6 +89,8 @@ def _paragraph(r) -> str:
                      f"{'resamples' if u['method'] == 'bootstrap' else 'blocks'}) have a half-width of "
                      f"{100 * _half_width(r):.2g} % of ||S||"
                      + ("; the data leave S essentially undetermined." if _half_width(r) >= 1 else "."))
+        if u.get("K_std") is not None:  # docs/design.md §8: the gain's intervals, where the method returns K
+            parts.append(f"Those of its gain K have a half-width of {100 * _half_width(r, 'K'):.2g} % of ||K||.")
     parts.append(f"{'Converged' if r.converged else 'Did not converge'}"
                  + (f" after {r.iterations} iterations" if r.iterations is not None else "")
                  + f" in {r.seconds:.3f} s.")
@@ -100,11 +102,14 @@ def _level(rows) -> float:
     return next((r.result.uncertainty["level"] for r in rows if r.result is not None and r.result.uncertainty), 0.95)
 
 
-def _half_width(r) -> float:
-    """``z ‖S_std‖ / ‖S‖``: the relative half-width of the row's intervals of S."""
+def _half_width(r, key: str = "S") -> float:
+    """``z ‖S_std‖ / ‖S‖``: the relative half-width of the row's intervals of S (or of ``key``: K, P)."""
     from scipy.stats import norm
 
-    return float(norm.ppf(0.5 + r.result.uncertainty["level"] / 2)) * r.S_spread
+    u = r.result.uncertainty
+    spread = r.S_spread if key == "S" else float(
+        np.linalg.norm(u[f"{key}_std"]) / max(np.linalg.norm(getattr(r.result, key)), 1e-300))
+    return float(norm.ppf(0.5 + u["level"] / 2)) * spread
 
 
 def _figures(comp, out: Path) -> list[Path]:

@@ -132,6 +132,11 @@ class IOCResult:
                 lines += [f"uncertainty ({u['method']}, {u['samples']} samples; ± one standard error):",
                           "S ± =", _indent(np.array2string(np.asarray(u["S_std"]))),
                           "R ± =", _indent(np.array2string(np.asarray(u["R_std"])))]
+                # K and P (docs/design.md §8's extension): absent from older results, None where not estimated
+                for key in ("K", "P"):
+                    if u.get(f"{key}_std") is not None:
+                        lines += [f"{key} =", _indent(np.array2string(np.asarray(getattr(self, key)))),
+                                  f"{key} ± =", _indent(np.array2string(np.asarray(u[f"{key}_std"])))]
         lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
 

@@ -1,4 +1,4 @@
-"""How sure a fit is: elementwise standard errors and intervals for S and R (docs/design.md §7, §8).
+"""How sure a fit is: elementwise standard errors and intervals for S and R, K and P (docs/design.md §7, §8).
 
 Two estimates, both built on the block statistics (:mod:`ioc.statistics`), so that neither
 touches the samples again:
@@ -22,6 +22,14 @@ touches the samples again:
     numerical otherwise (:func:`numerical_influence`: the derivative of the answer with respect
     to one block's weight, by central differences of refits; sdp, hippocampal, and the trajectory
     fit through its reference sdp).
+
+The result's ``K`` and ``P`` get the same estimate in the same pass (:func:`gain_rows`): the
+refits' own ``K`` and ``P`` where the estimate comes from refits (bootstrap, jackknife, central
+differences), the delta method through the Riccati equation where the influences are analytic
+and ``K``, ``P`` are the LQR solution at ``(S, R)`` of a known system
+(:func:`ioc.influence.riccati_jacobian`), and the method's own influences of them where its
+unknowns hold them (oneshot's ``P`` and ``K̂`` without a system). Where a result has no ``P`` (or
+the estimate cannot reach it) its keys are None.
 
 ``"auto"`` is the linearized estimate, and the bootstrap where it cannot be had (a normalisation
 or a fixed ``R``, or a refit that fails: the note says which). Numbers measured with
@@ -81,7 +89,7 @@ def _refit(case) -> dict:
         r = problem.with_statistics(stats).solve_with(get_method(name), opts)
     except (IOCError, np.linalg.LinAlgError, ValueError) as exc:
         return {"failed": " ".join(str(exc).split())}
-    return {"S": r.S, "R": r.R}
+    return {"S": r.S, "R": r.R, "K": r.K, "P": r.P}
 
 
 def refit_all(problem, ref, opts, statistics, backend="processes", scheduler=None, callback=None, label="refit"):
@@ -91,8 +99,8 @@ def refit_all(problem, ref, opts, statistics, backend="processes", scheduler=Non
     default, Dask with ``backend="dask"``, ``"serial"`` in this process. On the local backends
     the sweep's pilot measures the first refits and keeps the rest in this process when workers
     would not pay for their start-up (a one-shot refit takes milliseconds, a hippocampal one a
-    second), so more workers are never slower. Returns one ``(S, R)`` or ``None`` (the refit
-    failed) per set; a progress bar shows on a terminal.
+    second), so more workers are never slower. Returns one ``(S, R, K, P)`` (``P`` may be None)
+    or ``None`` (the refit failed) per set; a progress bar shows on a terminal.
     """
     from .sweep import run_cases
 
@@ -103,7 +111,7 @@ def refit_all(problem, ref, opts, statistics, backend="processes", scheduler=Non
     for i, rec in enumerate(records):
         if rec["status"] != "ok":  # not a failed fit but a crash of the refit: never hidden
             raise IOCError(f"{ref.name}: {label} {i} crashed: {rec['error']}")
-        out.append(None if "failed" in rec else (rec["S"], rec["R"]))
+        out.append(None if "failed" in rec else (rec["S"], rec["R"], rec["K"], rec["P"]))
         if callback is not None:
             callback(i + 1, len(records), label)
     return out
@@ -123,22 +131,30 @@ def _bootstrap(problem, result, spec, samples, seed, callback, backend="processe
         base = problem.with_statistics(stats).solve_with(ref, opts)
     rng = np.random.default_rng(seed)
     resamples = [_resample(stats, rng) for _ in range(samples)]  # drawn here: the same whichever backend
-    fits = refit_all(problem, ref, opts, resamples, backend, scheduler, callback, "bootstrap")
-    draws_S, draws_R = [], []
-    for fitted in fits:
-        if fitted is None:
-            continue
-        Sb, Rb = fitted
-        if base is not None:
-            Sb, Rb = S + (Sb - base.S), R + (Rb - base.R)
-        draws_S.append(Sb)
-        draws_R.append(Rb)
-    failed = samples - len(draws_S)
-    if len(draws_S) < max(10, samples // 2):
+    fits = [f for f in refit_all(problem, ref, opts, resamples, backend, scheduler, callback, "bootstrap")
+            if f is not None]
+    failed = samples - len(fits)
+    if len(fits) < max(10, samples // 2):
         raise IOCError(f"{spec.name}: the bootstrap failed on {failed} of {samples} resamples: the data are too "
                        "short or too weakly excited to resample (record longer trajectories)")
+    own = {"S": S, "R": R, "K": result.K, "P": result.P}
+    ref_base = None if base is None else {"S": base.S, "R": base.R, "K": base.K, "P": base.P}
+    std = {}
+    for i, key in enumerate(("S", "R", "K", "P")):
+        draws = [f[i] for f in fits]
+        if not _measured(own[key], draws + ([] if ref_base is None else [ref_base[key]])):
+            std[key] = None
+            continue
+        if ref_base is not None:  # the delta bootstrap: the resample's change of the reference's answer
+            draws = [own[key] + (d - ref_base[key]) for d in draws]
+        std[key] = _robust_scale(draws)
     note = "stratified block bootstrap" + ("" if base is None else f" through the reference method {ref.name!r}")
-    return _robust_scale(draws_S), _robust_scale(draws_R), len(draws_S), failed, note
+    return std, len(fits), failed, note
+
+
+def _measured(value, refits) -> bool:
+    """Whether every refit has the result's matrix (``P`` is None without a system for some methods)."""
+    return value is not None and all(d is not None and np.shape(d) == np.shape(value) for d in refits)
 
 
 def _robust_scale(draws) -> np.ndarray:
@@ -207,34 +223,38 @@ def numerical_influence(problem, result, spec, step: float = INFLUENCE_STEP, cal
         jackknife = ref.name in JACKKNIFE_METHODS
     kinds = ("windows", "utility", "gain")
     loo = {k: getattr(stats, k).leave_one_out() for k in kinds}
-    n, m = problem.n, problem.m
-    q = vech_size(n) + vech_size(m)
-    rows = np.zeros((stats.blocks, q))
-    base = np.concatenate([vech(result.S), vech(result.R)])
     weights = (0.0,) if jackknife else (1.0 + step, 1.0 - step)
     moved = [b for b in range(stats.blocks) if any(getattr(stats, k).blocks[b].shape[0] for k in kinds)]
     sets = [replace(stats, **{k: _weighted(getattr(stats, k), loo[k], b, w) for k in kinds})
             for b in moved for w in weights]
-    fits = iter(refit_all(problem, ref, opts, sets, backend, scheduler, callback, "influence"))
-    for b in moved:
-        ends = []
-        for _ in weights:
-            fitted = next(fits)
-            if fitted is None:
-                raise IOCError(f"{spec.name}: the refit with block {b}'s weight changed by {step:g} failed; the "
-                               "estimate is not smooth in the data here")
-            ends.append(np.concatenate([vech(fitted[0]), vech(fitted[1])]))
-        if jackknife:  # θ̂ - θ̂_(b), scaled so that the centred sum is the jackknife's (B-1)/B Σ (θ̂_(b) - θ̄)²
-            rows[b] = np.sqrt((stats.blocks - 1) / stats.blocks) * (ends[0] - base)
-        else:
-            rows[b] = (ends[0] - ends[1]) / (2 * step)
+    fits = refit_all(problem, ref, opts, sets, backend, scheduler, callback, "influence")
+    for i, fitted in enumerate(fits):
+        if fitted is None:
+            raise IOCError(f"{spec.name}: the refit with block {moved[i // len(weights)]}'s weight changed by "
+                           f"{step:g} failed; the estimate is not smooth in the data here")
+    # [vech S, vech R] and, in the same refits, the result's K (row-major) and P (vech) where every refit has them
+    have_P = _measured(result.P, [f[3] for f in fits])
+    sizes = (vech_size(problem.n) + vech_size(problem.m), result.K.size, vech_size(problem.n) if have_P else 0)
+
+    def flat(S, R, K, P):
+        return np.concatenate([vech(S), vech(R), np.ravel(K)] + ([vech(P)] if have_P else []))
+
+    base = flat(result.S, result.R, result.K, result.P)
+    ends = np.array([flat(*f) for f in fits]).reshape(len(moved), len(weights), -1)
+    rows = np.zeros((stats.blocks, base.size))
+    if jackknife:  # θ̂ - θ̂_(b), scaled so that the centred sum is the jackknife's (B-1)/B Σ (θ̂_(b) - θ̄)²
+        rows[moved] = np.sqrt((stats.blocks - 1) / stats.blocks) * (ends[:, 0] - base)
+    else:
+        rows[moved] = (ends[:, 0] - ends[:, 1]) / (2 * step)
+    cost, K_rows, P_rows = np.split(rows, np.cumsum(sizes)[:2], axis=1)
     note = "cluster sandwich over blocks from numerical influences (refits with one block's weight changed)"
     if ref is not spec:
         note += f", those of the reference method {ref.name!r}"
     if jackknife:
         note = ("cluster sandwich over blocks from the block jackknife (refits with one block left out)"
                 + note[note.index(")") + 1:])
-    return Influence(rows, np.zeros((stats.blocks, 0)), note, parameters=0 if jackknife else _parameters(problem, ref))
+    return Influence(cost, np.zeros((stats.blocks, 0)), note, parameters=0 if jackknife else _parameters(problem, ref),
+                     K=K_rows, P=P_rows if have_P else None)
 
 
 def _parameters(problem, spec) -> int:
@@ -244,15 +264,56 @@ def _parameters(problem, spec) -> int:
 
 
 def _linearized(problem, result, spec, callback=None, backend="processes", scheduler=None):
+    from .influence import Influence
+
     if spec.influence is not None:
         inf = spec.influence(problem, result)
     else:
         inf = numerical_influence(problem, result, spec, callback=callback, backend=backend, scheduler=scheduler)
-    cov = inf.cost_covariance()
+    K_rows, P_rows = gain_rows(problem, result, inf)
     n, m = problem.n, problem.m
     pn = vech_size(n)
-    sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    return unvech(sd[:pn], n), unvech(sd[pn:], m), inf.blocks, 0, inf.note
+
+    def std(rows):  # the same small-sample factor (and the leverage correction already in the rows) for all
+        return np.sqrt(np.clip(np.diag(Influence.covariance_of(rows, inf.parameters)), 0.0, None))
+
+    sd = std(inf.cost)
+    out = {"S": unvech(sd[:pn], n), "R": unvech(sd[pn:], m),
+           "K": None if K_rows is None else std(K_rows).reshape(result.K.shape),
+           "P": None if P_rows is None else unvech(std(P_rows), n)}
+    return out, inf.blocks, 0, inf.note
+
+
+def gain_rows(problem, result, inf):
+    """Per-block influences on the result's ``K`` (row-major) and ``P`` (``vech``), each None where unknown.
+
+    The method's own (``inf.K``, ``inf.P``: refits, or the unknowns that hold them) where it has
+    them; else, with a known system and ``K``, ``P`` the LQR solution at ``(S, R)``, the delta
+    method: the Riccati solution's derivative (:func:`ioc.influence.riccati_jacobian`) times the
+    influences on ``[vech S, vech R]``. A linear map of the rows, so the sandwich of the rows is
+    ``J Cov J'`` with the same small-sample factor.
+    """
+    K_rows, P_rows = inf.K, inf.P
+    if (K_rows is None or P_rows is None and result.P is not None) and problem.system is not None:
+        from .influence import riccati_jacobian
+        from .riccati import lqr
+
+        try:
+            K, P = lqr(problem.system, result.S, result.R)
+        except IOCError:  # no stabilising solution at the estimate: nothing to differentiate
+            return K_rows, P_rows
+        J_K, J_P = riccati_jacobian(problem.system, result.S, result.R, K, P)
+        if K_rows is None and _same(result.K, K):
+            K_rows = inf.cost @ J_K.T
+        if P_rows is None and _same(result.P, P):
+            P_rows = inf.cost @ J_P.T
+    return K_rows, P_rows
+
+
+def _same(X, Y) -> bool:
+    """Whether the result's matrix is this Riccati solution (to its rounding), not another estimate."""
+    return X is not None and np.shape(X) == np.shape(Y) and bool(
+        np.linalg.norm(np.asarray(X) - Y) <= 1e-8 * max(np.linalg.norm(Y), np.finfo(float).tiny))
 
 
 def estimate_uncertainty(problem, result, spec, method="auto", level=0.95, samples=DEFAULT_SAMPLES, seed=0,
@@ -262,8 +323,9 @@ def estimate_uncertainty(problem, result, spec, method="auto", level=0.95, sampl
     The refits (resamples, reweighted blocks) run through :func:`refit_all` on ``backend``
     (``"processes"``: joblib, ``"dask"``, ``"serial"``) and ``scheduler``.
 
-    Returns a dict with ``method``, ``level``, ``samples``, ``S_std``, ``R_std`` and a ``note``
-    (the intervals are added by :func:`to_user_units` after the mapping back).
+    Returns a dict with ``method``, ``level``, ``samples``, ``S_std``, ``R_std``, ``K_std`` and
+    ``P_std`` (None where the result has no such matrix or the estimate cannot reach it) and a
+    ``note`` (the intervals are added by :func:`to_user_units` after the mapping back).
     """
     if problem.dataset is None:
         raise InputError("uncertainty needs data: a fit from a given gain alone has no sampling error to estimate")
@@ -275,17 +337,16 @@ def estimate_uncertainty(problem, result, spec, method="auto", level=0.95, sampl
         chosen, fallback = ("bootstrap", f"; bootstrap chosen: {reason}") if reason else ("linearized", "")
     if chosen == "linearized":
         try:
-            S_std, R_std, count, failed, note = _linearized(problem, result, spec, callback, backend, scheduler)
+            std, count, failed, note = _linearized(problem, result, spec, callback, backend, scheduler)
         except IOCError as exc:
             if method != "auto":
                 raise
             chosen, fallback = "bootstrap", f"; bootstrap chosen: the sandwich failed ({str(exc)[:200]})"
     if chosen == "bootstrap":
-        S_std, R_std, count, failed, note = _bootstrap(problem, result, spec, samples, seed, callback, backend,
-                                                        scheduler)
+        std, count, failed, note = _bootstrap(problem, result, spec, samples, seed, callback, backend, scheduler)
     note += fallback
-    return {"method": chosen, "level": float(level), "samples": int(count), "S_std": S_std, "R_std": R_std,
-            "failed": int(failed), "note": note}
+    return {"method": chosen, "level": float(level), "samples": int(count), "S_std": std["S"], "R_std": std["R"],
+            "K_std": std["K"], "P_std": std["P"], "failed": int(failed), "note": note}
 
 
 def _not_linearizable(problem, result) -> str:
@@ -308,14 +369,21 @@ def _not_linearizable(problem, result) -> str:
 
 
 def to_user_units(unc: dict, result, scaling) -> dict:
-    """Map the standard errors back with the result and add the intervals ``estimate ± z·std``."""
+    """Map the standard errors back with the result and add the intervals ``estimate ± z·std``.
+
+    The keys of docs/design.md §7 (``method, level, samples, S_std, R_std, S_lower, S_upper,
+    R_lower, R_upper``), then ``K_std, K_lower, K_upper, P_std, P_lower, P_upper`` (§8's
+    extension): None where ``unc`` has no ``K_std`` / ``P_std`` (a result without ``P``).
+    """
     from scipy.stats import norm
 
-    S_std, R_std = unc["S_std"], unc["R_std"]
+    S_std, R_std, K_std, P_std = unc["S_std"], unc["R_std"], unc.get("K_std"), unc.get("P_std")
     if scaling is not None and not scaling.is_identity:
         # the maps are elementwise products with positive factors: a standard error maps like its matrix
         S_std = np.abs(scaling.state_weight(S_std, inverse=True))
         R_std = np.abs(scaling.input_weight(R_std, inverse=True))
+        K_std = None if K_std is None else np.abs(scaling.gain(K_std, inverse=True))
+        P_std = None if P_std is None else np.abs(scaling.state_weight(P_std, inverse=True))
     z = float(norm.ppf(0.5 + unc["level"] / 2))
     wide = [name for name, X, sd in (("S", result.S, S_std), ("R", result.R, R_std))
             if z * np.linalg.norm(sd) >= np.linalg.norm(X)]
@@ -327,4 +395,8 @@ def to_user_units(unc: dict, result, scaling) -> dict:
     out = {"method": unc["method"], "level": unc["level"], "samples": unc["samples"], "S_std": S_std,
            "R_std": R_std, "S_lower": result.S - z * S_std, "S_upper": result.S + z * S_std,
            "R_lower": result.R - z * R_std, "R_upper": result.R + z * R_std}
+    for name, X, sd in (("K", result.K, K_std), ("P", result.P, P_std)):
+        have = sd is not None and X is not None
+        out.update({f"{name}_std": sd if have else None, f"{name}_lower": X - z * sd if have else None,
+                    f"{name}_upper": X + z * sd if have else None})
     return out

@@ -367,8 +367,11 @@ def _influence(problem, result):
 
     gain_if = gain_influence(st, K) if problem.options.get("gain") is None else np.zeros((st.blocks, m * n))
     IF = least_squares_influence(M, theta, blocks, dM_dK, gain_if, r)
+    # without a system the result's K is K̂ and its P the least squares' own (with one, both are the
+    # Riccati solution at (S, R): ioc.uncertainty differentiates it)
+    own = problem.system is None
     return Influence(IF[:, pn:2 * pn + pm], gain_if, "cluster sandwich of the one-shot least squares over blocks",
-                     parameters=p)
+                     parameters=p, K=gain_if if own else None, P=IF[:, :pn] if own else None)
 
 
 UTILITY_WEIGHT = opt.UTILITY_WEIGHT.default_to("auto")

@@ -100,15 +100,19 @@ def _influence(problem, result):
     estimate does not use ``K̂`` (no gain term). The projection onto the cones is not linearised
     (it is inactive on identifiable data).
     """
-    from ..influence import Influence, least_squares_influence
+    from ..influence import Influence, gain_influence, least_squares_influence
 
     st = problem.statistics()
     Ru = problem.reduced_utility()
     theta = np.concatenate([vech(result.S), vech(result.R)])
     blocks = [(Rb[:, :-1], -Rb[:, -1]) for Rb in st.utility.blocks]
     IF = least_squares_influence(Ru[:, :-1], theta, blocks, leverage=True)
+    K_if = None  # with a system K is the Riccati solution at (S, R): ioc.uncertainty differentiates it
+    if problem.system is None:  # the result's K is K̂ (a given gain has no sampling error)
+        K_if = (gain_influence(st, result.K, leverage=True) if problem.options.get("gain") is None
+                else np.zeros((st.blocks, result.K.size)))
     return Influence(IF, np.zeros((st.blocks, 0)), "cluster sandwich (CR2) of the utility regression over blocks",
-                     parameters=0)
+                     parameters=0, K=K_if)
 
 
 METHOD = Method("utility-ls", "baseline: regress the measured utility on (xx', uu')", model_based=False,
