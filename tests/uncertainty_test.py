@@ -30,7 +30,9 @@ def test_result_json_carries_the_uncertainty(kind):
     sc = ioc.get_scenario("f16-nondiagonal")
     r = ioc.fit(sc.dataset(seed=2, noise=0.01), "oneshot", uncertainty=kind, samples=30)
     u = r.to_dict()["uncertainty"]
-    assert set(u) == UNC_KEYS and u["method"] == kind and u["level"] == 0.95
+    # the §7 keys exactly, and §8's extension for K and P (tests/uncertainty_gain_test.py)
+    assert UNC_KEYS <= set(u) and set(u) - UNC_KEYS == {f"{k}_{s}" for k in "KP" for s in ("std", "lower", "upper")}
+    assert u["method"] == kind and u["level"] == 0.95
     S_std = np.array(u["S_std"])
     assert S_std.shape == (3, 3) and np.all(S_std > 0) and np.allclose(S_std, S_std.T)
     assert np.all(np.array(u["S_lower"]) < r.S) and np.all(r.S < np.array(u["S_upper"]))
@@ -233,10 +235,10 @@ def test_refits_give_the_same_answer_on_every_backend(monkeypatch):
 
     sc = ioc.get_scenario("f16-nondiagonal")
     spec, p, r = _problem("utility-ls", sc.dataset(seed=2, noise=1e-2))
-    boot = {b: _bootstrap(p, r, spec, 12, 7, None, backend=b)[:2] for b in ("serial", "processes", "dask")}
+    boot = {b: _bootstrap(p, r, spec, 12, 7, None, backend=b)[0] for b in ("serial", "processes", "dask")}
     for b in ("processes", "dask"):
-        np.testing.assert_array_equal(boot[b][0], boot["serial"][0])
-        np.testing.assert_array_equal(boot[b][1], boot["serial"][1])
+        for key in ("S", "R", "K"):
+            np.testing.assert_array_equal(boot[b][key], boot["serial"][key])
     serial = numerical_influence(p, r, spec, backend="serial").cost
     np.testing.assert_array_equal(numerical_influence(p, r, spec, backend="dask").cost, serial)
 
