@@ -204,3 +204,16 @@ def test_bootstrap_through_a_reference_moves_K_with_the_references_change():
     np.testing.assert_allclose(std["K"], own["K"], rtol=1e-8)
     np.testing.assert_allclose(std["P"], own["P"], rtol=1e-8)
     assert np.all(std["K"] > 0)
+
+
+def test_the_comparison_report_states_the_gains_intervals():
+    from ioc.compare import ComparisonRow
+    from ioc.report import _paragraph
+
+    sc = ioc.get_scenario("f16-nondiagonal")
+    r = ioc.fit(sc.dataset(seed=2, noise=1e-2), "oneshot", uncertainty="linearized")
+    spread = float(np.linalg.norm(r.uncertainty["S_std"]) / np.linalg.norm(r.S))
+    row = ComparisonRow("oneshot", "ok", result=r, S_spread=spread, converged=True, seconds=0.1)
+    text = _paragraph(row)
+    half = 100 * 1.959964 * np.linalg.norm(r.uncertainty["K_std"]) / np.linalg.norm(r.K)
+    assert f"Those of its gain K have a half-width of {half:.2g} % of ||K||." in text
