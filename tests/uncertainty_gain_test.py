@@ -65,21 +65,39 @@ def _problem(name, dataset, system=None):
     return spec, p, spec.solve(p)
 
 
-def test_delta_method_agrees_with_the_refits_own_gains():
-    # two routes to the same influence on K: the refits (central differences of the block weights, each
-    # refit's K from lqr at its own S, R) and the analytic least-squares influence on (S, R) times the
-    # Riccati derivative; a least squares is exact in the weights, so they differ by second-order terms only
+@pytest.mark.parametrize("name", ["f16-nondiagonal", "dc-servo-200hz"])
+def test_delta_method_agrees_with_the_refits_own_gains(name):
+    # two routes to the same influence on K and P: the refits' own K, P (central differences of the block
+    # weights, each refit's K, P from lqr at its own S, R) and the refits' influence on (S, R) times the Riccati
+    # derivative; they differ by the second-order terms of the differences only (continuous time, and
+    # discrete time: the DARE's derivative)
+    from ioc.uncertainty import gain_rows, numerical_influence
+
+    sc = ioc.get_scenario(name)
+    spec, p, r = _problem("utility-ls", sc.dataset(seed=4, noise=1e-2), sc.system)
+    numeric = numerical_influence(p, r, spec, backend="serial")
+    K_rows, P_rows = gain_rows(p, r, dataclasses.replace(numeric, K=None, P=None))
+    assert numeric.K.shape == K_rows.shape == (p.statistics().blocks, 3) and np.abs(K_rows).max() > 0
+    np.testing.assert_allclose(numeric.K, K_rows, rtol=0, atol=1e-3 * np.abs(K_rows).max())
+    np.testing.assert_allclose(numeric.P, P_rows, rtol=0, atol=1e-3 * np.abs(P_rows).max())
+
+
+def test_delta_method_of_the_analytic_sandwich_agrees_with_refits():
+    # the analytic least-squares influence on (S, R) (utility-ls, exact in the block weights) times the Riccati
+    # derivative against the refits' own K: the whole analytic route of oneshot and utility-ls with a system
     from ioc.uncertainty import gain_rows, numerical_influence
 
     sc = ioc.get_scenario("f16-nondiagonal")
     spec, p, r = _problem("utility-ls", sc.dataset(seed=4, noise=1e-2), sc.system)
     numeric = numerical_influence(p, r, spec, backend="serial")
+    inf = spec.influence(p, r)
+    assert inf.K is None and inf.P is None  # with a system: the Riccati route
+    # the refits measure the plain derivative: compare the influence without spec.influence's CR2 correction
     Ru = p.reduced_utility()
     theta = np.concatenate([vech(r.S), vech(r.R)])
-    analytic = least_squares_influence(Ru[:, :-1], theta, [(Rb[:, :-1], -Rb[:, -1]) for Rb in
-                                                           p.statistics().utility.blocks])
-    K_rows, P_rows = gain_rows(p, r, dataclasses.replace(numeric, cost=analytic, K=None, P=None))
-    assert numeric.K.shape == K_rows.shape == (p.statistics().blocks, 3) and np.abs(K_rows).max() > 0
+    plain = least_squares_influence(Ru[:, :-1], theta, [(Rb[:, :-1], -Rb[:, -1]) for Rb in
+                                                        p.statistics().utility.blocks])
+    K_rows, P_rows = gain_rows(p, r, dataclasses.replace(inf, cost=plain))
     np.testing.assert_allclose(numeric.K, K_rows, rtol=0, atol=2e-2 * np.abs(K_rows).max())
     np.testing.assert_allclose(numeric.P, P_rows, rtol=0, atol=2e-2 * np.abs(P_rows).max())
 
