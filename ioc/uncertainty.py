@@ -296,12 +296,15 @@ def gain_rows(problem, result, inf):
     K_rows, P_rows = inf.K, inf.P
     if (K_rows is None or P_rows is None and result.P is not None) and problem.system is not None:
         from .influence import riccati_jacobian
-        from .riccati import lqr
 
-        try:
-            K, P = lqr(problem.system, result.S, result.R)
-        except IOCError:  # no stabilising solution at the estimate: nothing to differentiate
-            return K_rows, P_rows
+        K, P = result.K, result.P
+        if not _riccati_solution(problem.system, result.S, result.R, K, P):
+            from .riccati import lqr
+
+            try:  # the result's K may be the LQR gain with another P (or none)
+                K, P = lqr(problem.system, result.S, result.R)
+            except IOCError:  # no stabilising solution at the estimate: nothing to differentiate
+                return K_rows, P_rows
         J_K, J_P = riccati_jacobian(problem.system, result.S, result.R, K, P)
         if K_rows is None and _same(result.K, K):
             K_rows = inf.cost @ J_K.T
@@ -314,6 +317,28 @@ def _same(X, Y) -> bool:
     """Whether the result's matrix is this Riccati solution (to its rounding), not another estimate."""
     return X is not None and np.shape(X) == np.shape(Y) and bool(
         np.linalg.norm(np.asarray(X) - Y) <= 1e-8 * max(np.linalg.norm(Y), np.finfo(float).tiny))
+
+
+def _riccati_solution(system, S, R, K, P, rtol: float = 1e-8) -> bool:
+    """Whether ``(K, P)`` is the LQR solution at ``(S, R)``: the gain formula, the Riccati equation, a stable loop.
+
+    Checked by residuals, to rounding, instead of by a second Riccati solve (which cost more than
+    the rest of the analytic sandwich).
+    """
+    if P is None or np.shape(P) != np.shape(S):
+        return False
+    A, B = np.asarray(system.A, float), np.asarray(system.B, float)
+    S, R, K, P = (np.asarray(X, float) for X in (S, R, K, P))
+    norm = np.linalg.norm
+    if getattr(system, "dt", None) is None:
+        gain = np.linalg.solve(R, B.T @ P)
+        res, size = A.T @ P + P @ A - P @ B @ gain + S, 2 * norm(A.T @ P) + norm(P @ B @ gain) + norm(S)
+        stable = np.linalg.eigvals(A - B @ K).real.max() < 0
+    else:
+        gain = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        res, size = A.T @ P @ A - P - A.T @ P @ B @ gain + S, norm(A.T @ P @ A) + norm(P) + norm(S)
+        stable = np.abs(np.linalg.eigvals(A - B @ K)).max() < 1
+    return bool(norm(K - gain) <= rtol * norm(gain) and norm(res) <= 1e2 * rtol * size and stable)
 
 
 def estimate_uncertainty(problem, result, spec, method="auto", level=0.95, samples=DEFAULT_SAMPLES, seed=0,

@@ -235,3 +235,24 @@ def test_the_comparison_report_states_the_gains_intervals():
     text = _paragraph(row)
     half = 100 * 1.959964 * np.linalg.norm(r.uncertainty["K_std"]) / np.linalg.norm(r.K)
     assert f"Those of its gain K have a half-width of {half:.2g} % of ||K||." in text
+
+
+@pytest.mark.parametrize("name", ["f16-nondiagonal", "dc-servo-200hz"])
+def test_the_riccati_route_only_where_K_and_P_are_the_riccati_solution(name):
+    # K, P from lqr at the recovered cost take the delta method; a K (or P) from elsewhere (the hippocampal
+    # method's model-free iterate, say) is not the Riccati solution's, and gets no derivative of it
+    from ioc.uncertainty import _riccati_solution, gain_rows
+
+    sc = ioc.get_scenario(name)
+    spec, p, r = _problem("oneshot", sc.dataset(seed=1, noise=1e-2), sc.system)
+    assert _riccati_solution(p.system, r.S, r.R, r.K, r.P)
+    inf = spec.influence(p, r)
+    K_rows, P_rows = gain_rows(p, r, inf)
+    assert K_rows is not None and P_rows is not None
+    r.K = r.K * (1 + 1e-4)
+    assert not _riccati_solution(p.system, r.S, r.R, r.K, r.P)
+    K_rows, P_rows2 = gain_rows(p, r, inf)
+    assert K_rows is None
+    np.testing.assert_allclose(P_rows2, P_rows)  # P is still the Riccati solution (found by the re-solve)
+    r.P = r.P * (1 + 1e-4)
+    assert gain_rows(p, r, inf) == (None, None)
