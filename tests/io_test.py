@@ -408,3 +408,45 @@ def test_reader_renames_columns_itself(tmp_path, suffix):
     np.testing.assert_array_equal(ds.trajectories[0].t, t)
     with pytest.raises(ioc.InputError, match="'nope', which is not in the header"):
         ioc.io.read_csv(path, columns="t=time,x1=nope,u1=force")
+
+
+def test_batched_pass_grows_its_buffer_and_keeps_ids_across_batches(tmp_path, monkeypatch):
+    # The one-pass reader sizes its buffer from the first lines: long first lines and short later
+    # ones make the estimate short, so the buffer must grow; small batches put each id in many
+    # batches, interleaved, so the ids must keep their order of first appearance across batches.
+    import ioc.io._batches as batches
+    import ioc.io.csv as iocsv
+
+    long, k = 4000, 64000
+    rng = np.random.default_rng(0)
+    t = np.arange(k, dtype=float)
+    X = rng.integers(-9, 10, (k, 2)).astype(float)
+    U = rng.integers(-9, 10, (k, 1)).astype(float)
+    X[:long] = rng.standard_normal((long, 2))  # 17 significant digits: the first 256 KB are long lines
+    ids = np.where(np.arange(k) % 7 < 4, "b", "a")  # "b" first, then interleaved in every batch
+    rows = [f"{ids[i]},{i},{float(X[i, 0])!r},{float(X[i, 1])!r},{float(U[i, 0])!r}," for i in range(k)]
+    p = _write(tmp_path, "trajectory,t,x1,x2,u1,xi\n" + "\n".join(rows) + "\n")
+    monkeypatch.setattr(iocsv, "_parse_filtered", lambda *a, **k: pytest.fail("the slow path ran"))
+    grown = []
+    real = np.concatenate
+
+    def watch(arrays, *args, **kwargs):
+        grown.append(len(arrays))
+        return real(arrays, *args, **kwargs)
+
+    monkeypatch.setattr(batches.np, "concatenate", watch)
+    got = batches.gather(p, "d.csv")
+    assert got is not None and grown, "the short estimate should have made the buffer grow"
+    lay, data, codes, names = got
+    assert names == ["b", "a"]
+    np.testing.assert_array_equal(data[:, 0], t)
+    np.testing.assert_array_equal(np.array(names)[codes], ids)
+    monkeypatch.setattr(batches.np, "concatenate", real)
+    ds = read_csv(p)
+    for name, tr in zip(["b", "a"], ds):
+        sel = ids == name
+        assert tr.name == name
+        np.testing.assert_array_equal(tr.t, t[sel])
+        np.testing.assert_array_equal(tr.X, X[sel])
+        np.testing.assert_array_equal(tr.U, U[sel])
+        assert not tr.X.flags.writeable
