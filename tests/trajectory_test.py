@@ -276,3 +276,21 @@ def test_cli_forced_ipopt_failure_exits_4(csv_files, capsys):
     assert_one_error_line(err)
     assert "Maximum_Iterations_Exceeded" in err
     assert not out_json.exists() and "S =" not in out  # no result presented as valid
+
+
+def test_ctrl_c_during_the_solve_is_raised_when_it_returns():
+    # CasADi turns Ctrl-C inside IPOPT into a failed solve ("NonIpopt_Exception_Thrown"), which
+    # lost the interrupt; the solve's handler notes it and raises it once IPOPT returns.
+    import os
+    import signal
+
+    from ioc.methods.trajectory.nlp import _interrupts_kept
+
+    before = signal.getsignal(signal.SIGINT)
+    done = []
+    with pytest.raises(KeyboardInterrupt):
+        with _interrupts_kept():
+            os.kill(os.getpid(), signal.SIGINT)  # delivered while "IPOPT runs": only noted
+            done.append("the solve went on to its end")
+    assert done
+    assert signal.getsignal(signal.SIGINT) is before

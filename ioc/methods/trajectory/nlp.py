@@ -6,6 +6,7 @@ imported inside the functions, so importing this module costs only numpy.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass
 
@@ -344,7 +345,8 @@ def ipopt_solve(setup: Setup, S_param: SParam, St_start, rest0, nodes0, *, bound
     solver = ca.nlpsol("trajectory", "ipopt", nlp, nlp_opts)
     t0 = time.perf_counter()
     try:
-        sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=np.zeros(ng), ubg=np.zeros(ng))
+        with _interrupts_kept():
+            sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=np.zeros(ng), ubg=np.zeros(ng))
     except RuntimeError as exc:
         raise SolverError(f"trajectory: IPOPT failed: {' '.join(str(exc).split())}", status="error") from None
     stats = solver.stats()
@@ -365,6 +367,31 @@ def ipopt_solve(setup: Setup, S_param: SParam, St_start, rest0, nodes0, *, bound
         St=sym(S_param.value(xs[:nSp], n)), Rt=Rt, Pt=Pt + np.triu(Pt, 1).T,
         fit=float(sum(setup.weights[k] * float(v) for k, v in zip(lay.term_names, vals))),
         n_variables=int(x0.size), n_constraints=int(ng))
+
+
+@contextlib.contextmanager
+def _interrupts_kept():
+    """Ctrl-C during IPOPT raises KeyboardInterrupt once the solve returns.
+
+    Left to Python's handler, CasADi turns the interrupt into an exception inside IPOPT, which
+    returns ``NonIpopt_Exception_Thrown`` as if it had failed (with a warning on stderr): the
+    interrupt was lost and a sweep went on to its next case. Here the handler only notes it, so
+    the interrupt takes effect when this solve ends (a trajectory fit's solves take seconds).
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    seen = []
+    old = signal.signal(signal.SIGINT, lambda signum, frame: seen.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler if old is None else old)
+    if seen:
+        raise KeyboardInterrupt
 
 
 def polish(setup: Setup, main: SolveResult, rescue: bool = False) -> Polished:
