@@ -301,13 +301,13 @@ class _Episodes:
             dWk = np.zeros_like(dw)
             dWr = None
         else:  # W is linear in R: W(dR) k and W(dR)' r̃
-            GR = np.einsum("jab,cbi->jcai", self.Em, self.Eg)  # G = E_j E_c for each R basis matrix E_j
-            WR = np.einsum("rf,jcf->jrc", self.Rx, self._coef(*bellman_coefficients(K, G=GR)[1:]))
+            # matmul rather than einsum throughout: the same sums on BLAS (c_einsum took 2/3 of the time at n = 20)
+            GR = self.Em[:, None] @ self.Eg[None]  # G = E_j E_c for each R basis matrix E_j: (pm, nm, m, n)
+            WR = _tr(self._coef(*bellman_coefficients(K, G=GR)[1:]) @ self.Rx.T)  # (pm, rows, nm)
             dWk = np.zeros_like(dw)
-            dWk[:, p:] = np.einsum("jrc,c->rj", WR, k)
+            dWk[:, p:] = (WR @ k).T
             dWr = np.zeros((W.shape[1], D))
-            dWr[:, p:] = np.einsum("jrc,r->cj", WR - np.einsum("rq,jqc->jrc", self.Qp,
-                                                                np.einsum("rq,jrc->jqc", self.Qp, WR)), r_t)
+            dWr[:, p:] = (_tr(WR - self.Qp @ (self.Qp.T @ WR)) @ r_t).T
         Qw, Rw = np.linalg.qr(Wt)
         rhs = self._project(self.Qp, dw - dWk)
         dk = _solve_tri(Rw, Qw.T @ rhs)
@@ -344,21 +344,25 @@ class _Episodes:
         S1, R1, A, b, v = self.extract(Pc, Kc, full=True)
         At = self._project(self.Qs, A)
         r_e = self._project(self.Qs, b) - At @ v
-        dA2 = -(np.einsum("dai,jab,bk->djik", dKc, self.Em, Kc) + np.einsum("ai,jab,dbk->djik", Kc, self.Em, dKc))
-        dA3 = -2.0 * np.einsum("dai,jab->djib", dKc, self.Em)
+        dKE = _tr(dKc)[:, None] @ self.Em[None]  # dKc' E_j: (D, pm, n, m)
+        dA2 = dKE @ Kc  # dKc' E_j Kc; the other term Kc' E_j dKc is its transpose (E_j symmetric)
+        dA2 = -(dA2 + _tr(dA2))
+        dA3 = -2.0 * dKE
         dC = self._coef(dA2, dA3, np.zeros((D, pm, m, m)) if self.discrete else None)  # (D, pm, f)
-        dAw = np.einsum("rf,djf->djr", self.Rx, dC)  # (D, pm, rows_w)
+        dAw = dC @ self.Rx.T  # (D, pm, rows_w)
         if self.discrete:  # the H columns have the same derivative as the R columns
             dAw = np.concatenate([dAw, dAw], axis=1)
         dA = np.zeros((D, A.shape[0], A.shape[1]))
         dA[:, :self.rows_w, :] = np.swapaxes(dAw, 1, 2)
         db = np.zeros((A.shape[0], D))
         db[:self.rows_w] = -(self.Rf[:, :p] @ vech(dPc).T)
-        dAv = np.einsum("drc,c->rd", dA, v)
-        dAt = dA - np.einsum("rq,dqc->drc", self.Qs, np.einsum("rq,drc->dqc", self.Qs, dA))
+        dAv = (dA @ v).T
+        # dA is zero on the utility rows: Qs' dA needs only the window rows of Qs
+        Qw_s = self.Qs[:self.rows_w]
+        dAt = dA - self.Qs @ (Qw_s.T @ dA[:, :self.rows_w])
         Qa, Ra = np.linalg.qr(At)
         dv = _solve_tri(Ra, Qa.T @ self._project(self.Qs, db - dAv))
-        dv += _solve_tri(Ra, _solve_tri(Ra, np.einsum("drc,r->cd", dAt, r_e), trans="T"))
+        dv += _solve_tri(Ra, _solve_tri(Ra, (_tr(dAt) @ r_e).T, trans="T"))
         ds = _solve_tri(self.Rs, self.Qs.T @ (db - dAv - A @ dv))
         J = np.vstack([ds, dv[:pm]])
         return J, _pack(S1, R1)
