@@ -307,7 +307,7 @@ class _Episodes:
             dWk = np.zeros_like(dw)
             dWk[:, p:] = (WR @ k).T
             dWr = np.zeros((W.shape[1], D))
-            dWr[:, p:] = (_tr(WR - self.Qp @ (self.Qp.T @ WR)) @ r_t).T
+            dWr[:, p:] = (_tr(WR) @ r_t).T  # ((I - Qp Qp') W(dR))' r̃ = W(dR)' r̃: r̃ is orthogonal to Qp
         Qw, Rw = np.linalg.qr(Wt)
         rhs = self._project(self.Qp, dw - dWk)
         dk = _solve_tri(Rw, Qw.T @ rhs)
@@ -349,20 +349,19 @@ class _Episodes:
         dA2 = -(dA2 + _tr(dA2))
         dA3 = -2.0 * dKE
         dC = self._coef(dA2, dA3, np.zeros((D, pm, m, m)) if self.discrete else None)  # (D, pm, f)
-        dAw = dC @ self.Rx.T  # (D, pm, rows_w)
+        rw = self.rows_w
+        dAw = (dC.reshape(-1, dC.shape[-1]) @ self.Rx.T).reshape(D, pm, rw)  # dA' on the window rows, one product
         if self.discrete:  # the H columns have the same derivative as the R columns
             dAw = np.concatenate([dAw, dAw], axis=1)
-        dA = np.zeros((D, A.shape[0], A.shape[1]))
-        dA[:, :self.rows_w, :] = np.swapaxes(dAw, 1, 2)
+        # dA (rows, k) per direction is zero on the utility rows: only its window block dAw (D, k, rows_w) is formed
         db = np.zeros((A.shape[0], D))
-        db[:self.rows_w] = -(self.Rf[:, :p] @ vech(dPc).T)
-        dAv = (dA @ v).T
-        # dA is zero on the utility rows: Qs' dA needs only the window rows of Qs
-        Qw_s = self.Qs[:self.rows_w]
-        dAt = dA - self.Qs @ (Qw_s.T @ dA[:, :self.rows_w])
+        db[:rw] = -(self.Rf[:, :p] @ vech(dPc).T)
+        dAv = np.zeros_like(db)
+        dAv[:rw] = (v @ dAw).T
         Qa, Ra = np.linalg.qr(At)
         dv = _solve_tri(Ra, Qa.T @ self._project(self.Qs, db - dAv))
-        dv += _solve_tri(Ra, _solve_tri(Ra, (_tr(dAt) @ r_e).T, trans="T"))
+        # residual term ((I - Qs Qs') dA)' r_e = dA' r_e, since r_e is orthogonal to Qs
+        dv += _solve_tri(Ra, _solve_tri(Ra, (dAw @ r_e[:rw]).T, trans="T"))
         ds = _solve_tri(self.Rs, self.Qs.T @ (db - dAv - A @ dv))
         J = np.vstack([ds, dv[:pm]])
         return J, _pack(S1, R1)
