@@ -203,18 +203,30 @@ def parallel_pays(remaining: int, workers: int, case_seconds: float, startup_sec
     return parallel < serial
 
 
+#: Serial sweeps running in this process. "serial" then holds for what their cases run, too: a
+#: fit's uncertainty refits do not start a process pool inside a serial sweep (Ctrl-C reaching a
+#: pool that is still starting its workers, on a loaded machine, left the sweep hanging).
+_SERIAL = {"depth": 0}
+
+
 def _execute(fn, cases, backend, n_jobs, scheduler, batch_size="auto", pilot=True, meta=None):
     """Yield lists of records (one per case) as cases or batches finish; ``meta["dispatch"]`` says how."""
     meta = {} if meta is None else meta
     if not cases:
         return
+    if _SERIAL["depth"] and backend == "processes":
+        backend = "serial"  # inside a serial sweep's case (a fit's refits): no worker processes either
     local = backend == "processes" or (backend == "dask" and not scheduler)
     cores = os.cpu_count() or 1
     workers = max(1, min(n_jobs or cores, cores)) if local else (n_jobs or None)
     if backend == "serial" or (local and workers == 1):
         meta["dispatch"] = "serial" if backend == "serial" else "serial (one worker: in this process)"
-        for c in cases:
-            yield [_safe_call(fn, c)]
+        _SERIAL["depth"] += backend == "serial"
+        try:
+            for c in cases:
+                yield [_safe_call(fn, c)]
+        finally:
+            _SERIAL["depth"] -= backend == "serial"
         return
     case_seconds = None
     if local and pilot:
