@@ -13,11 +13,19 @@ SCRIPT = Path(__file__).resolve().parents[1] / "comparisons" / "noise_sweep.py"
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+def _as_from_a_terminal():
+    # A command started from a terminal has SIGINT at its default and unblocked. A child inherits
+    # an ignored or blocked SIGINT from this process (the full suite's earlier tests can leave it
+    # so), and then it never sees the Ctrl-C this test sends.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
 def test_ctrl_c_exits_130_with_one_line(tmp_path):
     env = dict(os.environ, MPLBACKEND="Agg")
     proc = subprocess.Popen([sys.executable, str(SCRIPT), "--out", str(tmp_path / "out"), "--backend", "serial",
                              "--quiet", "--seeds", "50"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=env, cwd=SCRIPT.parent, start_new_session=True)
+                            env=env, cwd=SCRIPT.parent, start_new_session=True, preexec_fn=_as_from_a_terminal)
     results = tmp_path / "out" / "results.json"
     deadline = time.monotonic() + 120
     while not results.exists() and proc.poll() is None and time.monotonic() < deadline:
