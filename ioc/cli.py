@@ -234,8 +234,31 @@ def _read_data(args, path, system):
     """The data file through the column mapping, with ``--dt`` applied."""
     from .columns import read_csv
 
+    _import_while_reading()
     dataset = read_csv(path, system, columns=args.columns)
     return _with_dt(args, dataset)
+
+
+def _import_while_reading():
+    """Import the libraries every fit needs (SciPy's linalg and sparse) in a thread while the file is read.
+
+    pyarrow parses with the interpreter lock released, so on a second core the imports (0.4 s of
+    a 10^6-row fit's 3 s) cost nothing; the fit's own imports then find them loaded, or wait for
+    them. The reader's own modules are imported first, here, so that the two threads never
+    import the same module.
+    """
+    import threading
+
+    import pyarrow.csv  # noqa: F401
+
+    def run():
+        try:
+            import scipy.linalg.lapack  # noqa: F401
+            import scipy.sparse  # noqa: F401
+        except Exception:  # noqa: BLE001 - the fit's own import reports it
+            pass
+
+    threading.Thread(target=run, name="ioc-imports", daemon=True).start()
 
 
 def _with_dt(args, dataset):

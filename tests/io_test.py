@@ -218,6 +218,30 @@ def test_parquet_reads_like_the_csv(tmp_path):
         assert a.name == b.name
 
 
+@pytest.mark.parametrize("kind", ["string", "integer"])
+def test_parquet_trajectory_ids_across_row_groups(kind, tmp_path):
+    # String ids are read dictionary-encoded per batch (a batch's dictionary is its own): stripped,
+    # merged across batches in order of first appearance; integer ids are read as their text.
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    import ioc.io._batches as batches
+
+    k = 3 * batches.BATCH_ROWS + 17
+    rng = np.random.default_rng(1)
+    which = np.where(np.arange(k) < 5, 1, rng.integers(0, 3, k))  # trajectory 1 first
+    raw = np.array([" 7", "8 ", "9"])[which] if kind == "string" else np.array([7, 8, 9])[which]
+    t = np.arange(k, dtype=float)
+    x = rng.standard_normal(k)
+    pq.write_table(pa.table({"trajectory": raw, "t": t, "x1": x, "u1": -x}), tmp_path / "ids.parquet",
+                   row_group_size=batches.BATCH_ROWS // 3)
+    ds = read_csv(tmp_path / "ids.parquet")
+    assert [tr.name for tr in ds] == ["8", "7", "9"][:len(ds)] and len(ds) == 3
+    for tr, j in zip(ds, (1, 0, 2)):
+        np.testing.assert_array_equal(tr.t, t[which == j])
+        np.testing.assert_array_equal(tr.X[:, 0], x[which == j])
+
+
 def test_parquet_checks_name_row_and_column(tmp_path):
     k = 5
     base = {"t": np.arange(k) * 0.1, "x1": np.ones(k), "u1": np.ones(k), "xi": [None, 1.0, None, 2.0, None]}

@@ -162,6 +162,11 @@ def _parquet_batches(path, name, columns):
     lay = resolve_columns([str(h).strip() for h in fnames], name, columns=columns)
     numeric = [fnames[lay.pos[c]] for c in lay.numeric]
     traj = fnames[lay.pos["trajectory"]] if lay.has_traj else None
+    if traj is not None and pa.types.is_string(pf.schema_arrow.field(traj).type):
+        try:  # string ids dictionary-encoded as read: csv._factorize codes each batch's few distinct values
+            pf = pq.ParquetFile(path, read_dictionary=[traj])
+        except (pa.ArrowException, OSError):
+            raise _Fallback from None
     total, done = max(1, pf.metadata.num_rows), 0
     try:
         for rb in pf.iter_batches(batch_size=BATCH_ROWS, columns=numeric + ([traj] if traj else [])):
@@ -169,7 +174,9 @@ def _parquet_batches(path, name, columns):
             done += table.num_rows
             col = None
             if traj is not None:
-                col = table.column(traj).cast(pa.string())
+                col = table.column(traj)
+                if not pa.types.is_dictionary(col.type):
+                    col = col.cast(pa.string())
                 if col.null_count:
                     raise _Fallback
             yield lay, _numeric(table, lay, numeric, True), col, total, done / total
@@ -188,7 +195,7 @@ def _csv_batches(path, name, columns):
     cname = [f"c{j}" for j in range(width)]
     types = {cname[lay.pos[c]]: pa.float64() for c in lay.numeric}
     if lay.has_traj:
-        types[cname[lay.pos["trajectory"]]] = pa.string()
+        types[cname[lay.pos["trajectory"]]] = pa.dictionary(pa.int32(), pa.string())  # see csv._factorize
     read, convert = _convert_options((cname, types, [cname[lay.pos[c]] for c in lay.used]))
     read.block_size, read.use_threads = 1 << 20, False  # one block in flight: a batch's memory
     raw = pa.OSFile(str(path))
@@ -210,7 +217,7 @@ def _csv_batches(path, name, columns):
             col = None
             if lay.has_traj:
                 col = table.column(cname[lay.pos["trajectory"]])
-                if _suspicious(col):
+                if col.null_count or _suspicious(col):
                     raise _Fallback
             yield lay, _numeric(table, lay, numeric, True), col, rows_hint, raw.tell() / size
     except (pa.ArrowException, OSError, EOFError, ValueError):

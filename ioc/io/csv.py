@@ -186,6 +186,11 @@ def _skip_comment(row) -> str:
 
 def _suspicious(col) -> bool:
     """Whether trajectory ids may be comment lines with as many cells as the header (or hold NUL bytes)."""
+    import pyarrow as pa
+
+    if pa.types.is_dictionary(col.type):
+        values = (v for chunk in col.chunks for v in chunk.dictionary.to_pylist())
+        return any(strip_cell(v).startswith("#") or "\x00" in v for v in values)
     import pyarrow.compute as pc
 
     col = pc.utf8_ltrim_whitespace(col)
@@ -297,7 +302,21 @@ def _floats(col, out) -> np.ndarray:
 
 
 def _factorize(col):
-    """Integer codes and ids (stripped, in order of first appearance) of a string column."""
+    """Integer codes and ids (stripped, in order of first appearance) of a string column.
+
+    A dictionary-encoded column (the streamed CSV batches read it so) is coded from each chunk's
+    few distinct values, without ``pyarrow.compute`` (slow to import).
+    """
+    import pyarrow as pa
+
+    if pa.types.is_dictionary(col.type):
+        index, parts = {}, []
+        for chunk in col.chunks:
+            remap = np.array([index.setdefault(strip_cell(v), len(index)) for v in chunk.dictionary.to_pylist()],
+                             np.intp)
+            idx = chunk.indices
+            parts.append(remap[np.frombuffer(idx.buffers()[1], dtype=np.int32, count=len(idx), offset=4 * idx.offset)])
+        return (parts[0] if len(parts) == 1 else np.concatenate(parts or [np.zeros(0, np.intp)])), list(index)
     import pyarrow.compute as pc
 
     col = pc.utf8_trim_whitespace(col.combine_chunks())

@@ -22,7 +22,6 @@ PARQUET_MAGIC = b"PAR1"
 def read_parquet_file(path, name: str, columns=None) -> Columns:
     """Read and check one Parquet data file into :class:`Columns` (``columns``: a renaming)."""
     import pyarrow as pa
-    import pyarrow.compute as pc
     import pyarrow.parquet as pq
 
     from ._batches import gather
@@ -67,6 +66,8 @@ def read_parquet_file(path, name: str, columns=None) -> Columns:
         col = table.column(names[lay.pos["trajectory"]])
         col = col.cast(pa.string())
         if col.null_count:
+            import pyarrow.compute as pc
+
             r = int(np.argmax(pc.is_null(col).to_pylist()))
             raise InputError(f"{name}: row {r + 1}, column {lay.label('trajectory')}: empty trajectory id")
         codes, ids = _factorize(col)
