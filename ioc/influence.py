@@ -107,19 +107,27 @@ def gain_influence(stats, K_hat: np.ndarray, leverage: bool = False) -> np.ndarr
             continue
         e = Rb @ coef
         if leverage:
-            e = _leverage_corrected(Rb[:, :n], e, lambda v: np.linalg.solve(G, v))
+            e = leverage_corrected(Rb[:, :n], e, lambda v: np.linalg.solve(G, v))
         g = Rb[:, :n].T @ e  # X_b' e_b  (n × m)
         out[b] = -np.linalg.solve(G, g).T.ravel()
     return out
 
 
-def _leverage_corrected(Mb: np.ndarray, r: np.ndarray, solve) -> np.ndarray:
-    """``(I - H_bb)^{-1/2} r`` with ``H_bb = M_b (M'M)⁺ M_b'`` (on a block's reduced rows: the same as on its rows)."""
-    H = Mb @ solve(Mb.T)
-    w, V = np.linalg.eigh(np.eye(Mb.shape[0]) - 0.5 * (H + H.T))
-    w = np.clip(w, 1e-2, None)  # a block that alone determines a direction: at most a factor 10
-    scale = np.sqrt(w) if r.ndim == 1 else np.sqrt(w)[:, None]
-    return V @ ((V.T @ r) / scale)
+def leverage_corrected(Mb: np.ndarray, r: np.ndarray, solve) -> np.ndarray:
+    """``(I - H_bb)^{-1/2} r`` with ``H_bb = M_b (M'M)⁺ M_b'`` (on a block's reduced rows: the same as on its rows).
+
+    One block (``Mb`` (rows, p), ``r`` (rows,) or (rows, k)) or a stack of blocks (``Mb`` (B, rows, p),
+    ``r`` (B, rows)); ``solve`` applies ``(M'M)⁺`` to columns (broadcast over a stack). The CR2
+    correction of Bell and McCaffrey.
+    """
+    H = Mb @ solve(np.swapaxes(Mb, -1, -2))
+    w, V = np.linalg.eigh(np.eye(Mb.shape[-2]) - 0.5 * (H + np.swapaxes(H, -1, -2)))
+    w = np.sqrt(np.clip(w, 1e-2, None))  # a block that alone determines a direction: at most a factor 10
+    vector = r.ndim == Mb.ndim - 1
+    if vector:
+        r = r[..., None]
+    out = V @ ((np.swapaxes(V, -1, -2) @ r) / w[..., None])
+    return out[..., 0] if vector else out
 
 
 def least_squares_influence(M: np.ndarray, theta: np.ndarray, block_rows, dM_dK=None, gain_if=None,
@@ -155,7 +163,7 @@ def least_squares_influence(M: np.ndarray, theta: np.ndarray, block_rows, dM_dK=
             continue
         r = bb - Mb @ theta
         if leverage:
-            r = _leverage_corrected(Mb, r, solve)
+            r = leverage_corrected(Mb, r, solve)
         rows.append(solve(Mb.T @ r))
     IF = np.array(rows)
     if dM_dK is not None and gain_if is not None:

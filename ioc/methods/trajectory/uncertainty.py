@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...errors import IOCError
+from ...influence import leverage_corrected
 from ...linalg import vech, vech_size
 
 __all__ = ["GaussNewton", "gauss_newton", "tangent", "influence", "IDENTIFIABILITY_RTOL"]
@@ -255,8 +256,8 @@ def cluster_influence(M: np.ndarray, r: np.ndarray, cluster: np.ndarray, leverag
 
     ``M`` (N, p, d) and ``r`` (N, p) per sample, ``cluster`` (N,) consecutive cluster indices.
     ``leverage``: every cluster's residual corrected for its leverage, ``r_b ← (I - H_bb)^{-1/2} r_b``
-    with ``H_bb = M_b (M'M)⁻¹ M_b'`` (CR2, as :func:`ioc.influence.least_squares_influence`, batched
-    over the clusters). Returns (clusters, d).
+    with ``H_bb = M_b (M'M)⁻¹ M_b'`` (CR2: :func:`ioc.influence.leverage_corrected` on the stack of
+    clusters). Returns (clusters, d).
     """
     N, p, d = M.shape
     B = int(cluster.max()) + 1
@@ -274,10 +275,7 @@ def cluster_influence(M: np.ndarray, r: np.ndarray, cluster: np.ndarray, leverag
     rb = np.zeros((B, c, p))
     Mb[cluster, slot], rb[cluster, slot] = M, r
     Mb, rb = Mb.reshape(B, c * p, d), rb.reshape(B, c * p)
-    H = np.einsum("bri,ij,bsj->brs", Mb, A, Mb)
-    w, V = np.linalg.eigh(np.eye(c * p) - 0.5 * (H + np.swapaxes(H, 1, 2)))
-    w = np.clip(w, 1e-2, None)  # a cluster that alone determines a direction: at most a factor 10
-    rc = np.einsum("brk,bk->br", V, np.einsum("brk,br->bk", V, rb) / np.sqrt(w))
+    rc = leverage_corrected(Mb, rb, lambda v: A @ v)
     return -np.einsum("bri,br->bi", Mb, rc) @ A
 
 
