@@ -80,16 +80,25 @@ class Scaling:
     @classmethod
     def decades(cls, dataset) -> Scaling:
         """Powers of ten that bring every channel's RMS (and the cost unit) near one."""
-        dx = _decade(_rms([tr.X for tr in dataset]))
-        du = _decade(_rms([tr.U for tr in dataset]))
-        c = 1.0
+        util = None
         if dataset.has_utility:
+            rows = [(tr, m if not m.all() else slice(None)) for tr in dataset for m in [tr.utility_mask] if m.any()]
+            util = (float(_rms([tr.xi[m] for tr, m in rows])),
+                    np.concatenate([_rms([tr.X[m] for tr, m in rows]), _rms([tr.U[m] for tr, m in rows])]))
+        return cls.from_rms(_rms([tr.X for tr in dataset]), _rms([tr.U for tr in dataset]), util)
+
+    @classmethod
+    def from_rms(cls, x_rms, u_rms, utility=None) -> Scaling:
+        """:meth:`decades` from the channels' RMS: ``utility`` is ``(rms of ξ, rms of [x, u] where ξ is measured)``.
+
+        A streamed log (:mod:`ioc.statistics`) collects these in its first pass.
+        """
+        dx, du, c = _decade(x_rms), _decade(u_rms), 1.0
+        if utility is not None:
             # The cost unit relative to the (scaled) quadratic forms it weighs, so that the scaled
             # S̃ and R̃ are of order one whatever the units of ξ: c ≈ rms(ξ) / mean(|x̃|² + |ũ|²).
-            rows = [(tr, m if not m.all() else slice(None)) for tr in dataset for m in [tr.utility_mask] if m.any()]
-            xi_rms = float(_rms([tr.xi[m] for tr, m in rows]))
-            size = float(np.sum(_rms([tr.X[m] for tr, m in rows]) ** 2 / dx ** 2)
-                         + np.sum(_rms([tr.U[m] for tr, m in rows]) ** 2 / du ** 2))  # mean(|x̃|² + |ũ|²)
+            xi_rms, xu_rms = utility
+            size = float(np.sum(np.asarray(xu_rms) ** 2 / np.concatenate([dx, du]) ** 2))  # mean(|x̃|² + |ũ|²)
             if size > 0 and xi_rms > 0 and np.isfinite(xi_rms / size):
                 c = float(_decade(xi_rms / size))
         return cls(dx, du, c)
