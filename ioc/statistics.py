@@ -459,8 +459,8 @@ class _StatisticsAccumulator:
 
         The rows of the next chunk are built on a second thread while this one folds the
         current chunk's: the folds run in the same order as serially, so the factors are the
-        same to the bit (numpy's array work runs without the interpreter lock; about 1.4x on
-        two cores at 10^6 samples).
+        same to the bit. numpy's array work runs without the interpreter lock, SciPy's QR holds
+        it: 1.0-1.2x faster on two idle cores at 10^6 samples.
         """
         sxi = noise.xi[idx] if tr.xi is not None else 0.0
         self.begin(idx, tr.k, edges, r, noise.x[idx], noise.u[idx], sxi, tr.is_exploratory)

@@ -148,6 +148,23 @@ def _numeric(table, lay: Layout, names, xi_text_nan: bool):
     return data
 
 
+def reading_pool():
+    """The pyarrow memory pool the batched readers allocate from: the system allocator.
+
+    Each batch's buffers are freed before the next batch is read. Measured on this project's
+    machines (10^6-row CSV, fresh process), pyarrow's default mimalloc pool returned those pages
+    and faulted them in again batch after batch: 1.9-2.1 s to read, 0.6-1.2 s of it in the
+    kernel. glibc's malloc reuses them: 0.92-0.96 s. ``ARROW_DEFAULT_MEMORY_POOL`` set in the
+    environment is the user's choice and is kept. The Parquet reader takes no pool argument, so
+    pyarrow's default pool is this one while a Parquet file's batches are read.
+    """
+    import os
+
+    import pyarrow as pa
+
+    return pa.default_memory_pool() if os.environ.get("ARROW_DEFAULT_MEMORY_POOL") else pa.system_memory_pool()
+
+
 def _parquet_batches(path, name, columns):
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -168,7 +185,9 @@ def _parquet_batches(path, name, columns):
         except (pa.ArrowException, OSError):
             raise _Fallback from None
     total, done = max(1, pf.metadata.num_rows), 0
+    pool = pa.default_memory_pool()
     try:
+        pa.set_memory_pool(reading_pool())  # the Parquet reader takes no pool of its own
         for rb in pf.iter_batches(batch_size=BATCH_ROWS, columns=numeric + ([traj] if traj else [])):
             table = pa.Table.from_batches([rb])
             done += table.num_rows
@@ -182,6 +201,8 @@ def _parquet_batches(path, name, columns):
             yield lay, _numeric(table, lay, numeric, True), col, total, done / total
     except (pa.ArrowException, OSError):
         raise _Fallback from None
+    finally:
+        pa.set_memory_pool(pool)
 
 
 def _csv_batches(path, name, columns):
@@ -209,8 +230,9 @@ def _csv_batches(path, name, columns):
         sample = raw.read(1 << 18)  # the rows ahead from the length of the first lines, with a margin
         rows_hint = int(1.3 * (size - start) * max(1, sample.count(b"\n")) / max(1, len(sample))) + 1024
         raw.seek(start)
-        reader = pacsv.open_csv(raw, read_options=read, convert_options=convert, parse_options=pacsv.ParseOptions(
-            newlines_in_values=True, ignore_empty_lines=True, invalid_row_handler=_skip_comment))
+        parse = pacsv.ParseOptions(newlines_in_values=True, ignore_empty_lines=True, invalid_row_handler=_skip_comment)
+        reader = pacsv.open_csv(raw, read_options=read, parse_options=parse, convert_options=convert,
+                                memory_pool=reading_pool())
         numeric = [cname[lay.pos[c]] for c in lay.numeric]
         for rb in reader:
             table = pa.Table.from_batches([rb])
