@@ -455,37 +455,15 @@ class _StatisticsAccumulator:
                         fresh=_Noise(self.seed, idx, sx, su, sxi, self.n, self.m, CHUNK_WINDOWS * L))
 
     def trajectory(self, idx, tr, edges, r, noise, progress=None, total=None):
-        """A whole in-memory trajectory (its arrays are read in place, chunk by chunk).
-
-        The rows of the next chunk are built on a second thread while this one folds the
-        current chunk's: the folds run in the same order as serially, so the factors are the
-        same to the bit. numpy's array work runs without the interpreter lock, SciPy's QR holds
-        it: 1.0-1.2x faster on two idle cores at 10^6 samples.
-        """
+        """A whole in-memory trajectory (its arrays are read in place, chunk by chunk)."""
         sxi = noise.xi[idx] if tr.xi is not None else 0.0
         self.begin(idx, tr.k, edges, r, noise.x[idx], noise.u[idx], sxi, tr.is_exploratory)
         c = self.cur
-        starts = range(0, c["w"], CHUNK_WINDOWS)
-
-        def rows(start):
-            return self._rows(tr.t, tr.X, tr.U, tr.V, tr.xi, 0, start, min(c["w"], start + CHUNK_WINDOWS) - start)
-
-        if len(starts) == 1:  # no next chunk to build meanwhile
-            self._apply(rows(0))
+        for start in range(0, c["w"], CHUNK_WINDOWS):
+            count = min(c["w"], start + CHUNK_WINDOWS) - start
+            self._apply(self._rows(tr.t, tr.X, tr.U, tr.V, tr.xi, 0, start, count))
             if progress is not None:
                 progress(self.samples_done, total)
-            return
-        from concurrent.futures import ThreadPoolExecutor
-
-        with ThreadPoolExecutor(1, thread_name_prefix="ioc-rows") as ex:
-            ahead = ex.submit(rows, starts[0])
-            for nxt in [*starts[1:], None]:
-                ops = ahead.result()
-                if nxt is not None:
-                    ahead = ex.submit(rows, nxt)
-                self._apply(ops)
-                if progress is not None:
-                    progress(self.samples_done, total)
 
     def feed(self, t, X, U, V, xi):
         """The next samples of the announced trajectory (``V``, ``xi`` None when absent)."""
@@ -537,10 +515,9 @@ class _StatisticsAccumulator:
     def _rows(self, t, X, U, V, xi, off, start, count):
         """The rows of windows ``start .. start+count`` and of their samples, and where each is folded.
 
-        The arrays hold samples from ``off``. Returns ``(folds, counts)``: ``(folder, rows)`` pairs
-        in folding order, the utility rows' ``(all zero, any input term, count)`` (None without ξ)
-        and the samples done. Only reads the accumulator (and draws the fresh noise), so it may run
-        on another thread.
+        The arrays hold samples from ``off``. Returns ``(folds, counts, samples)``: ``(folder, rows)``
+        pairs in folding order, the utility rows' ``(all zero, any input term, count)`` (None without
+        ξ) and the samples done.
         """
         c, L = self.cur, self.L
         r, alt, k, w, edges, fresh = c["r"], c["alt"], c["k"], c["w"], c["edges"], c["fresh"]
