@@ -226,12 +226,13 @@ def sample_rows(X, U, V, xi):
         return Z, None, None
     mask = np.isfinite(xi)
     q = int(mask.sum())
+    sel = slice(None) if q == mask.size else mask  # every sample measured: views, not copies
     n, m = X.shape[1], U.shape[1]
     rows = np.empty((q, vech_size(n) + vech_size(m) + 1), order="F")
     if q:
-        utility_features(X[mask], rows[:, :vech_size(n)])
-        utility_features(U[mask], rows[:, vech_size(n):-1])
-        rows[:, -1] = -xi[mask]
+        utility_features(X[sel], rows[:, :vech_size(n)])
+        utility_features(U[sel], rows[:, vech_size(n):-1])
+        rows[:, -1] = -xi[sel]
     return Z, rows, mask
 
 

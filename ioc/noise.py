@@ -152,29 +152,30 @@ def _regression(pieces, p: int):
     """Least-squares coefficients of ``Y`` on ``Z`` over the row pieces ``(Z, Y)`` (None with too few rows).
 
     Up to :data:`MAX_SAMPLES` rows in all, ``numpy.linalg.lstsq`` on them; beyond, the pieces
-    are folded into one triangular factor of ``[Z, Y]`` as they come (Householder QR) and the
-    coefficients are the minimum-norm solution of the small triangular system: the same
-    least-squares solution to rounding, without holding the rows.
+    are folded into one triangular factor of ``[Z, Y]`` as they come (Householder QR, a few
+    thousand rows at a time) and the coefficients are the minimum-norm solution of the small
+    triangular system: the same least-squares solution to rounding, without holding the rows.
     """
-    from .statistics import _fold
+    from .statistics import _Folder
 
-    R, rows, held = None, 0, []
+    folder, rows, held = None, 0, []
     for Z, Y in pieces:
-        M = np.hstack([Z, Y])
-        rows += M.shape[0]
-        if R is None and rows <= MAX_SAMPLES:
-            held.append(M)  # few rows: numpy's lstsq on them, as before (the same numbers to the bit)
+        rows += Z.shape[0]
+        if folder is None and rows <= MAX_SAMPLES:
+            held.append((Z, Y))  # few rows: numpy's lstsq on them, as before (the same numbers to the bit)
             continue
-        for H in held:
-            R = _fold(np.zeros((0, M.shape[1])) if R is None else R, H)
-        held = []
-        R = _fold(np.zeros((0, M.shape[1])) if R is None else R, M)
-    if R is None:
+        if folder is None:
+            folder = _Folder(Z.shape[1] + Y.shape[1])
+            for H in held:
+                folder.add(H)
+            held = []
+        folder.add((Z, Y))
+    if folder is None:
         if not held or rows <= p:
             return None
-        M = np.vstack(held)
+        M = np.vstack([np.hstack(H) for H in held])
         return np.linalg.lstsq(M[:, :p], M[:, p:], rcond=None)[0]
-    return _solve_factor(R, rows, p)
+    return _solve_factor(folder.R, rows, p)
 
 
 def _solve_factor(R, rows: int, p: int):

@@ -268,20 +268,25 @@ def one_blas_thread():
 _FOLD_ROWS = 1 << 12
 
 
-def _fold(R: np.ndarray, M: np.ndarray) -> np.ndarray:
+def _fold(R: np.ndarray, M) -> np.ndarray:
     """Triangular factor of the rows ``[R; M]`` (Householder QR, LAPACK's dgeqrf in place).
 
-    The rows are copied once into a Fortran-ordered buffer that LAPACK overwrites: numpy's
-    ``qr`` would copy a C-ordered block twice more and form the factor of each chunk apart.
+    ``M`` is an array or a tuple of column blocks (``[Z, Y]`` without forming it). The rows are
+    copied once into a Fortran-ordered buffer that LAPACK overwrites: numpy's ``qr`` would copy
+    a C-ordered block twice more and form the factor of each chunk apart.
     """
     from scipy.linalg import lapack
 
-    r, cols = R.shape[0], R.shape[1]
-    if M.shape[0] == 0:
+    parts = M if isinstance(M, tuple) else (M,)
+    r, cols, rows = R.shape[0], R.shape[1], parts[0].shape[0]
+    if rows == 0:
         return R
-    buf = np.empty((r + M.shape[0], cols), order="F")
+    buf = np.empty((r + rows, cols), order="F")
     buf[:r] = R
-    buf[r:] = M
+    c = 0
+    for P in parts:
+        buf[r:, c:c + P.shape[1]] = P
+        c += P.shape[1]
     qr, _, _, info = lapack.dgeqrf(buf, overwrite_a=True)
     if info:
         raise np.linalg.LinAlgError(f"QR failed (dgeqrf info {info})")
@@ -289,7 +294,7 @@ def _fold(R: np.ndarray, M: np.ndarray) -> np.ndarray:
 
 
 class _Folder:
-    """A running triangular factor of rows arriving in pieces."""
+    """A running triangular factor of rows arriving in pieces (an array, or a tuple of column blocks)."""
 
     __slots__ = ("R", "rows")
 
@@ -297,12 +302,13 @@ class _Folder:
         self.R = np.zeros((0, cols))
         self.rows = 0
 
-    def add(self, M: np.ndarray):
-        R = self.R
-        for i in range(0, M.shape[0], _FOLD_ROWS):
-            R = _fold(R, M[i:i + _FOLD_ROWS])
+    def add(self, M):
+        parts = M if isinstance(M, tuple) else (M,)
+        R, k = self.R, parts[0].shape[0]
+        for i in range(0, k, _FOLD_ROWS):
+            R = _fold(R, tuple(P[i:i + _FOLD_ROWS] for P in parts))
         self.R = R
-        self.rows += M.shape[0]
+        self.rows += k
 
     @property
     def factor(self) -> np.ndarray:
