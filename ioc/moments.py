@@ -156,7 +156,7 @@ def segment_span(k: int, L: int, first_window: int, windows: int) -> tuple[int, 
 
 
 def segment_features(t, X, U, L: int, rules, first_window: int, windows: int, offset: int | None = None,
-                     k: int | None = None):
+                     k: int | None = None, weights: dict | None = None):
     """Feature rows of ``windows`` consecutive windows (from ``first_window``) of one trajectory.
 
     ``rules`` is a sequence of rule names; returns ``{rule: (F, linear)}`` with ``F`` the feature
@@ -165,6 +165,8 @@ def segment_features(t, X, U, L: int, rules, first_window: int, windows: int, of
     ``offset`` (and ``k``, the trajectory's sample count) given, a stretch of it that starts at
     sample ``offset`` and holds at least the samples of :func:`segment_span` (a chunk of a
     streamed trajectory). Either way the weights are those of the whole trajectory's grid.
+    ``weights``: a dict the windows' quadrature weights of each rule are kept in (and taken from),
+    for another call on the same samples and grid (the same windows with fresh noise).
     """
     n, m = X.shape[1], U.shape[1]
     k = t.size if k is None else int(k)
@@ -183,7 +185,11 @@ def segment_features(t, X, U, L: int, rules, first_window: int, windows: int, of
     out = {}
     for rule in rules:
         # weights of these windows only: offset the windows' start, keep the trajectory's grid
-        W = _window_block_weights(ts, L, first_window, windows, rule, lo, hi, k)
+        W = None if weights is None else weights.get(rule)
+        if W is None:
+            W = _window_block_weights(ts, L, first_window, windows, rule, lo, hi, k)
+            if weights is not None:
+                weights[rule] = W
         parts = [dxx, W @ Qx, W @ XU]
         if rule == "sum":
             if Qu is None:

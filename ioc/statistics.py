@@ -529,11 +529,12 @@ class _StatisticsAccumulator:
         r, alt, k, w, edges, fresh = c["r"], c["alt"], c["k"], c["w"], c["edges"], c["fresh"]
         folds, tot = [], self.tot
         names = (r,) if alt is None else (r, alt)
-        feats = segment_features(t, X, U, L, names, start, count, offset=off, k=k)
+        weights = {}
+        feats = segment_features(t, X, U, L, names, start, count, offset=off, k=k, weights=weights)
         lo, hi = segment_span(k, L, start, count)
         eX, eU, _ = fresh.noise(lo, hi)
         sl = slice(lo - off, hi - off)
-        fn = segment_features(t[sl], X[sl] + eX, U[sl] + eU, L, (r,), start, count, offset=lo, k=k)
+        fn = segment_features(t[sl], X[sl] + eX, U[sl] + eU, L, (r,), start, count, offset=lo, k=k, weights=weights)
         folds += self._windows(feats, fn[r], r, alt, c["factor"], c["exact"])
         cuts = np.unique(np.clip(edges, start, start + count))
         F = feats[r][0]
