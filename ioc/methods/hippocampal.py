@@ -503,6 +503,9 @@ RESIDUAL_FLOOR = 1e-7
 POLISH_WEIGHT_STEP = 10.0
 #: Robust mode: α of the continuation start (solved first, its fixed point then continued to α = 0.5).
 CONTINUATION_ALPHA = 0.05
+#: Robust mode: α to which a certified fixed point found at a larger α is continued (and there preferred): the
+#: fixed point's bias from the windows' quadrature error is proportional to α (docs/design.md §3.1).
+FINAL_ALPHA = CONTINUATION_ALPHA
 
 
 def gain_tolerance(problem, weight=1.0) -> float:
@@ -652,8 +655,11 @@ class _Robust:
         self.record(state, np.nan, alpha, 1.0, "start", True, label)
         prev = np.inf
         recent = [phi]  # non-monotone line search: compared with the largest of the last few merits
+        # F = g_α(θ) - θ shrinks with α along the directions only the kernel step pins (the family the windows
+        # leave open): the same relative residual is a looser θ at a smaller α, so the tolerance scales with it
+        tol = self.tol * min(1.0, alpha / AUTO_NEWTON_ALPHA)
         for _ in range(NEWTON_ITERATIONS):
-            if res <= self.tol or (res <= RESIDUAL_FLOOR and res >= 0.5 * prev):
+            if res <= tol or (res <= RESIDUAL_FLOOR and res >= 0.5 * prev):
                 ok = self.gain_err(state[3]) <= self.tol_K
                 return ("converged" if ok else "spurious"), state, res
             try:
@@ -721,7 +727,7 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
     Ke = prob.Ke
     st = problem.statistics()
     t_loop = time.perf_counter()
-    tried, found = [], None
+    tried, found, found_alpha = [], None, None
     paper = _pack(S0, R0)
 
     def run(label, theta, alpha, K0=Ke, limit=START_EPISODES):
@@ -733,7 +739,7 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
 
     out, state = run("paper", paper, AUTO_NEWTON_ALPHA)
     if out == "converged":
-        found = state
+        found, found_alpha = state, AUTO_NEWTON_ALPHA
     if found is None and rb.episodes < budget:
         try:
             S1, R1 = _batch_ls_start(prob.Rf, st.utility.total, Ke, float(opts["utility_weight"]))
@@ -742,15 +748,15 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
         else:
             out, state = run("batch-ls", _pack(S1, R1), AUTO_NEWTON_ALPHA, limit=None)
             if out == "converged":
-                found = state
+                found, found_alpha = state, AUTO_NEWTON_ALPHA
     if found is None and rb.episodes < budget:
         out, state = run("continuation", paper, CONTINUATION_ALPHA)
         if out == "converged":
-            found = state
+            found, found_alpha = state, CONTINUATION_ALPHA
         elif out == "spurious" and state is not None:
             out, state = run("continuation", _pack(*state[:2]), AUTO_NEWTON_ALPHA, state[3], None)
             if out == "converged":
-                found = state
+                found, found_alpha = state, AUTO_NEWTON_ALPHA
     used_weight = float(opts["utility_weight"]) if not polish else 1.0
     if found is not None and polish:
         # Continuation in the utility weight: each certified fixed point is a candidate; the one whose PI gain
@@ -766,6 +772,7 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
             prev = state
             if rb.gain_err(state[3]) < best_E:
                 best, best_E, chosen = state, rb.gain_err(state[3]), (w, pp, len(tried) - 1)
+                found_alpha = AUTO_NEWTON_ALPHA
             else:
                 tried[-1]["outcome"] = "converged, not kept (a larger gain error)"
         if chosen is None:
@@ -776,6 +783,15 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
                 if t is not tried[kept] and t["outcome"] == "converged":
                     t["outcome"] = "converged, not kept (a larger gain error)"
         found = best
+    if found is not None and found_alpha > FINAL_ALPHA:
+        # Continuation in α: the fixed point carries a bias proportional to α (the kernel step acts on the gain
+        # error that the windows' quadrature error leaves at it), so the certified fixed point is continued by
+        # Newton to a small α and, when certified there too, preferred (the truth is the α -> 0 limit).
+        out, state = run("alpha", _pack(*found[:2]), FINAL_ALPHA, found[3])
+        if out == "converged":
+            found, found_alpha = state, FINAL_ALPHA
+        else:
+            tried[-1]["outcome"] += f"; kept the fixed point at alpha {found_alpha:g}"
     loop_seconds = time.perf_counter() - t_loop
     if found is None:
         lines = []
@@ -805,7 +821,8 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
                           + f". Tried ({rb.episodes} episodes): " + "; ".join(lines), status="not-converged")
     S_, R_, P_, K_ = found[:4]
     win = next(t for t in reversed(tried) if t["outcome"] == "converged")
-    found_start = next(t["start"] for t in reversed(tried) if t["outcome"] == "converged" and t["start"] != "polish")
+    found_start = next(t["start"] for t in reversed(tried) if t["outcome"] == "converged"
+                       and t["start"] not in ("polish", "alpha"))
     diagnostics_weight = used_weight
     history = {k: np.array(v) if k != "start" else list(v) for k, v in hist.items()}
     steps = history["step"][np.isfinite(history["step"])]
@@ -813,7 +830,8 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
     diagnostics.update({
         "mode": "robust", "alpha": "auto", "episodes": rb.episodes, "episodes_run": rb.episodes,
         "stop_reason": "tolerance", "final_step": float(steps[-1]) if steps.size else float("nan"),
-        "fixed_point_residual": win["residual"], "polished": win["start"] == "polish",
+        "fixed_point_residual": win["residual"], "fixed_point_alpha": found_alpha,
+        "polished": any(t["start"] == "polish" and t["outcome"] == "converged" for t in tried),
         "utility_weight": diagnostics_weight, "tol": tol_, "gain_error": rb.gain_err(K_),
         "gain_tolerance": tol_K, "gain_noise_spread": spread, "starts": tried, "start": found_start,
         "newton_episodes": rb.counts["newton"], "plain_episodes": rb.counts["plain"],
