@@ -171,6 +171,14 @@ class _Episodes:
         self.Qs, self.Rs = np.linalg.qr(np.vstack([Rf[:, p:2 * p], self.U[:, :p]]))
         self.Em, self.En = sym_basis(m), sym_basis(n)
         self.Eg = gain_basis(m, n)
+        # Policy evaluation on the complement of the P block, compressed once: the projected window
+        # rows (I - Qp Qp') Rx have rank <= their column count, so their triangular factor Rc carries
+        # the same least squares on fewer rows; Qp' Rx gives P by back-substitution. Both are kept as
+        # full-matrix blocks (Ixx as n×n, Ixu as n×m, Iuu as m×m) so that a PI step is a few small
+        # matrix products with K, R, S (no coefficient vectors, no projection per step).
+        Rc = np.linalg.qr(self._project(self.Qp, self.Rx), mode="r")
+        self.Xc = self._full_blocks(Rc)
+        self.Xq = self._full_blocks(self.Qp.T @ self.Rx)
 
     # -- helpers ------------------------------------------------------------------------------------
     def _coef(self, A2=None, A3=None, A4=None):
@@ -182,6 +190,54 @@ class _Episodes:
         """``(I - Q Q') M``: the part of ``M`` the constant block cannot fit."""
         return M - Q @ (Q.T @ M)
 
+    def _full_blocks(self, M):
+        """Columns of ``M`` (on the Ixx, Ixu (, Iuu) coefficients) as full-matrix tensors ``(rows, ·, ·)``.
+
+        ``Xx[r]`` is the symmetric n×n matrix with ``<Xx[r], A> = (M @ coef(A2=A))[r]`` for every
+        symmetric ``A`` (half the vech column off the diagonal), likewise ``Xuu``; ``Xu[r]`` is n×m.
+        """
+        n, m, p = self.n, self.m, self.p
+
+        def full(cols, k):
+            V = vech(sym(np.eye(k * k).reshape(k * k, k, k)))  # (k², vech): coef of each unit matrix
+            return (cols @ V.T).reshape(-1, k, k)
+
+        Xx = full(M[:, :p], n)
+        Xu = M[:, p:p + n * m].reshape(-1, n, m)
+        Xuu = full(M[:, p + n * m:], m) if self.discrete else None
+        return Xx, Xu, Xuu
+
+    @staticmethod
+    def _apply(X, A2, A3=None, A4=None):
+        """``M @ coef(A2, A3, A4)`` for the blocks ``X`` of :meth:`_full_blocks` (A's unbatched)."""
+        Xx, Xu, Xuu = X
+        out = Xx.reshape(Xx.shape[0], -1) @ np.ravel(A2)
+        if A3 is not None:
+            out = out + Xu.reshape(Xu.shape[0], -1) @ np.ravel(A3)
+        if A4 is not None:
+            out = out + Xuu.reshape(Xuu.shape[0], -1) @ np.ravel(A4)
+        return out
+
+    def _pe_blocks(self, X, K, R, S):
+        """Policy evaluation's non-P columns and right-hand side on the blocks ``X``: ``(W, w)``.
+
+        Continuous: with ``G = R K⁺`` the window term is ``-2<Ixx, K'G> - 2<Ixu, G'>``, so the
+        column of ``G_bi`` is ``Z_bi = -2 (K Xx + Xu')_bi`` and that of ``K⁺_ai`` is ``(R Z)_ai``.
+        Discrete: the G columns are ``Z`` itself and the H columns ``-(K Xx K' + 2 sym(K Xu) + Xuu)``
+        on the symmetric basis.
+        """
+        Xx, Xu, Xuu = X
+        rows = Xx.shape[0]
+        Z = -2.0 * (np.matmul(K, Xx) + _tr(Xu))  # (rows, m, n)
+        if self.discrete:
+            KXu = np.matmul(K, Xu)
+            T = -(np.matmul(np.matmul(K, Xx), K.T) + KXu + _tr(KXu) + Xuu)  # symmetric (rows, m, m)
+            W = np.hstack([Z.reshape(rows, -1), T.reshape(rows, -1) @ self.Em.reshape(self.pm, -1).T])
+        else:
+            W = np.matmul(R, Z).reshape(rows, -1)
+        w = -self._apply(X, S + K.T @ R @ K)
+        return W, w
+
     # -- 1. policy iteration (eq. 11-12; discrete: the Q-function PI of docs/design.md §3.6) -------
     def _pe_columns(self, K, R):
         """Reduced columns ``Rf C_v`` (rows, k) of the non-P unknowns of policy evaluation at ``K``."""
@@ -192,7 +248,19 @@ class _Episodes:
         return self.Rx @ self._coef(*bellman_coefficients(K, G=R @ self.Eg)[1:]).T
 
     def evaluate(self, K, S, R):
-        """Off-policy policy evaluation at gain ``K`` for ``(S, R)``: ``(P, K⁺, W, w, k)``."""
+        """Off-policy policy evaluation at gain ``K`` for ``(S, R)``: ``(P, K⁺, k)``.
+
+        One small least squares on the compressed complement of the P block (:meth:`_pe_blocks`),
+        then ``P`` by back-substitution: the same solution as :meth:`evaluate_system`.
+        """
+        Wc, wc = self._pe_blocks(self.Xc, K, R, S)
+        k = np.linalg.lstsq(Wc, wc, rcond=None)[0]
+        Wq, wq = self._pe_blocks(self.Xq, K, R, S)
+        P = unvech(_solve_tri(self.Rp, wq - Wq @ k), self.n)
+        return P, self._next_gain(k, K, R), k
+
+    def evaluate_system(self, K, S, R):
+        """Policy evaluation with its reduced system: ``(P, K⁺, W, w, k)`` (for the Jacobian)."""
         W = self._pe_columns(K, R)
         w = -(self.Rx @ self._coef(*bellman_coefficients(K, S=S, R=R)[1:]))
         k = np.linalg.lstsq(self._project(self.Qp, W), self._project(self.Qp, w), rcond=None)[0]
@@ -219,7 +287,7 @@ class _Episodes:
         converged = False
         history = []
         for _ in range(self.inner_iterations):
-            P, K_next, _, _, k = self.evaluate(K, S, R)
+            P, K_next, k = self.evaluate(K, S, R)
             if self.discrete:
                 Huu = R + unvech(k[self.m * self.n:], self.m)
             if not (np.isfinite(K_next).all() and np.isfinite(P).all()):
@@ -293,7 +361,7 @@ class _Episodes:
         Eth_S = np.concatenate([self.En, np.zeros((pm, n, n))])  # dS of each direction (D, n, n)
         Eth_R = np.concatenate([np.zeros((p, m, m)), self.Em])   # dR (D, m, m)
         # 1. policy evaluation at the converged K: W z_v ≈ w, the P part by back-substitution
-        _, _, W, w, k = self.evaluate(K, S, R)
+        _, _, W, w, k = self.evaluate_system(K, S, R)
         Wt = self._project(self.Qp, W)
         r_t = self._project(self.Qp, w) - Wt @ k
         dw = -(self.Rx @ self._coef(*bellman_coefficients(K, S=Eth_S, R=Eth_R)[1:]).T)  # (rows, D)
@@ -701,6 +769,8 @@ class _Robust:
                 E = self.gain_err(state[3])
                 if E > self.tol_K and res <= NEAR_FIXED_POINT:
                     return "spurious", state, res  # at (or next to) a fixed point whose PI gain is not K̂
+                if res <= RESIDUAL_FLOOR:  # no step shrinks the residual any more: the floor, as in the test above
+                    return "converged", state, res
                 return f"stalled: no step decreases the merit (fixed-point residual {res:.1e})", state, res
         return f"no convergence in {NEWTON_ITERATIONS} Newton iterations (residual {res:.1e})", state, res
 
