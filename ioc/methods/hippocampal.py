@@ -133,6 +133,14 @@ def _solve_tri(Rt, y, trans="N"):
     return solve_triangular(Rt, y, trans=trans, lower=False, check_finite=False)
 
 
+def _lstsq(A, b):
+    """Minimum-norm least squares by LAPACK's gelsy (pivoted QR; half the time of numpy's SVD-based gelsd on
+    the small systems of an episode), with numpy's default rank cutoff ``eps · max(A.shape)``."""
+    from scipy.linalg import lstsq
+
+    return lstsq(A, b, cond=np.finfo(float).eps * max(A.shape), lapack_driver="gelsy", check_finite=False)[0]
+
+
 def _tr(M):
     return np.swapaxes(M, -1, -2)
 
@@ -176,9 +184,10 @@ class _Episodes:
         # the same least squares on fewer rows; Qp' Rx gives P by back-substitution. Both are kept as
         # full-matrix blocks (Ixx as n×n, Ixu as n×m, Iuu as m×m) so that a PI step is a few small
         # matrix products with K, R, S (no coefficient vectors, no projection per step).
+        # Both sit in one stack (the compressed rows first) so that a step forms its blocks once.
         Rc = np.linalg.qr(self._project(self.Qp, self.Rx), mode="r")
-        self.Xc = self._full_blocks(Rc)
-        self.Xq = self._full_blocks(self.Qp.T @ self.Rx)
+        self.rows_c = Rc.shape[0]
+        self.Xpe = self._full_blocks(np.vstack([Rc, self.Qp.T @ self.Rx]))
 
     # -- helpers ------------------------------------------------------------------------------------
     def _coef(self, A2=None, A3=None, A4=None):
@@ -253,10 +262,10 @@ class _Episodes:
         One small least squares on the compressed complement of the P block (:meth:`_pe_blocks`),
         then ``P`` by back-substitution: the same solution as :meth:`evaluate_system`.
         """
-        Wc, wc = self._pe_blocks(self.Xc, K, R, S)
-        k = np.linalg.lstsq(Wc, wc, rcond=None)[0]
-        Wq, wq = self._pe_blocks(self.Xq, K, R, S)
-        P = unvech(_solve_tri(self.Rp, wq - Wq @ k), self.n)
+        W, w = self._pe_blocks(self.Xpe, K, R, S)
+        c = self.rows_c
+        k = _lstsq(W[:c], w[:c])
+        P = unvech(_solve_tri(self.Rp, w[c:] - W[c:] @ k), self.n)
         return P, self._next_gain(k, K, R), k
 
     def evaluate_system(self, K, S, R):
@@ -763,7 +772,9 @@ class _Robust:
                     self.counts["rejected"] += 1
                     self.record(state, np.nan, alpha, t, kind, False, label)
                     t *= 0.5
-                if moved:
+                    if res <= RESIDUAL_FLOOR:  # below the floor a full Newton step that fails is rounding:
+                        break                  # shorter steps cannot do better (the stall test below decides)
+                if moved or res <= RESIDUAL_FLOOR:
                     break
             if not moved:
                 E = self.gain_err(state[3])
