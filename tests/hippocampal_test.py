@@ -471,3 +471,26 @@ def test_policy_iteration_converges_at_the_true_cost_on_noisy_data():
     prob = _Episodes(pr.reduced_moments(), Ru[:, :-1], -Ru[:, -1], pr.gain(), 1.0, 50, 1e-12)
     P, K, ok, _ = prob.policy_iteration(truth["S"], truth["R"], pr.gain())
     assert ok and np.linalg.eigvalsh(P).min() > 0
+
+
+def test_the_certified_fixed_point_is_continued_to_a_small_alpha(monkeypatch):
+    """The fixed point's quadrature bias is proportional to α: the robust mode continues it to FINAL_ALPHA.
+
+    Property-test draw (6, 1, 2104): the α = 0.5 fixed point from the batch-LS start is certified but 1.8e-5
+    from the truth; continued by Newton to α = 0.05 it is ten times closer, and that one is returned.
+    """
+    import ioc.methods.hippocampal as hip
+    from ioc.scenarios import random_scenario
+
+    sc = random_scenario(6, 1, 2104)
+    ds, truth = sc.dataset(), sc.truth()
+    res = fit_hippocampal(ds)
+    d = res.diagnostics
+    assert _certified(res) and d["fixed_point_alpha"] == hip.FINAL_ALPHA < hip.AUTO_NEWTON_ALPHA
+    last = d["starts"][-1]
+    assert last["start"] == "alpha" and last["outcome"] == "converged" and d["start"] != "alpha"
+    monkeypatch.setattr(hip, "FINAL_ALPHA", hip.AUTO_NEWTON_ALPHA)  # no continuation: the α = 0.5 fixed point
+    half = fit_hippocampal(ds)
+    assert _certified(half) and half.diagnostics["fixed_point_alpha"] == hip.AUTO_NEWTON_ALPHA
+    e_small, e_half = relative_error(res.S, truth["S"]), relative_error(half.S, truth["S"])
+    assert e_small <= 1e-5 and e_small <= 0.2 * e_half

@@ -22,7 +22,9 @@ The window equations are posed on the QR-reduced window moments and the utility 
 the triangular factor of ``[Fx, Fu, -ξ]``, both computed once: an episode costs the same
 whatever the length of the data. Within an episode the constant blocks (the ``P`` columns of
 policy evaluation, the ``S`` columns of the batch LS) are factored once per fit and the solves
-are projections onto their complements (:class:`_Episodes`).
+are projections onto their complements (:class:`_Episodes`); policy evaluation works on the
+compressed complement held as full-matrix blocks, so a PI step is a few small products with ``K``,
+``R``, ``S`` and one least squares for the ``n·m`` gain unknowns.
 
 **Discrete time** (docs/design.md §3.6): PI on the per-sample Bellman equation with unknowns
 ``(P, G, H)``, ``G = B'P(A - BK)``, ``H = B'PB``, so ``K⁺ = (R + H)⁻¹(G + HK) = H_uu⁻¹ H_ux``; the
@@ -46,6 +48,10 @@ point of the episode map ``θ = (vech S, vech R) ↦ θ'`` by a globalised Newto
   within ``tol_K = max(1e-5, 10 · spread)`` (:func:`gain_tolerance`: ``spread`` is the change of
   ``K̂`` on re-noised data); a fixed point outside is spurious and the next start is tried. When
   no start is certified the fit raises :class:`~ioc.errors.SolverError` (exit 4) listing them;
+- continuation in α: the certified fixed point found at α = 0.5 is continued by Newton to
+  ``FINAL_ALPHA`` = 0.05 and, when certified there too, returned (``diagnostics["fixed_point_alpha"]``):
+  the fixed point carries a bias proportional to α from the gain error that the windows' quadrature
+  error leaves at it, so the truth is the α -> 0 limit (docs/design.md §3.1);
 - the utility weight (``utility_weight="auto"``, opt-in; the default is the paper's plain stacking):
   the starts are searched at the paper's plain stacking, the certified fixed point is continued to
   the residual-level weight of ``oneshot`` (:func:`residual_weight`) and to ten times it, and the
@@ -799,6 +805,11 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
     utility weight is ``auto`` (:func:`residual_weight`, then ten times it): the fixed point found is
     continued to each by Newton ("polish" starts), and of the certified fixed points the one with the
     smallest gain error is returned (``diagnostics["utility_weight"]`` is its weight).
+
+    Last, a fixed point certified at α = 0.5 is continued by Newton to ``FINAL_ALPHA`` (an "alpha" entry
+    of ``diagnostics["starts"]``) and, when certified there, returned in its place: the fixed point's bias
+    from the windows' quadrature error is proportional to α, and the gain error does not order the two
+    (on draw (6, 1, 2104) it is 1.31e-7 at α = 0.5 and 1.32e-7 at 0.05, for S errors 1.8e-5 and 1.9e-6).
     """
     tol_K, spread = gain_tolerance(problem, float(opts["utility_weight"]))
     hist = {k: [] for k in ("S", "R", "P", "K", "gain_error", "step", "alpha", "damping", "kind", "accepted",
