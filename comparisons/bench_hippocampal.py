@@ -111,7 +111,12 @@ class ReferenceEpisodes:
         return J
 
 
-def time_episodes(n, m=2, inner=5, repeats=5):
+#: Section 4: best of this many runs of each episode and new Jacobian (a busy shared machine makes single runs
+#: vary by 2x); the forward-difference Jacobian is run once (up to a minute at n = 20).
+REPEATS = 15
+
+
+def time_episodes(n, m=2, inner=5, repeats=REPEATS):
     """Best-of-``repeats`` seconds of one episode and one Jacobian, before issue 12 and now, at (n, m)."""
     from ioc.methods.hippocampal import _Episodes
 
@@ -183,7 +188,8 @@ def per_n_section(args, report, md):
              for k in ("old_episode", "new_episode", "old_jacobian", "new_jacobian")}
     report["per_n"] = {"per_n": {str(k): v for k, v in per_n.items()}, "log_slope": slope}
     start = len(md)
-    md += ["## Per-episode time against n (m = 2; before issue 12 vs now, same reduced moments, best of 5)", "",
+    md += ["## Per-episode time against n (m = 2; before issue 12 vs now, same reduced moments, "
+           f"best of {REPEATS})", "",
            "| n | episode ms before | episode ms now | speed-up | Jacobian ms before | Jacobian ms now | speed-up "
            "| PI regressor rank | Jacobian agreement |", "|---|---|---|---|---|---|---|---|---|"]
     md += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]

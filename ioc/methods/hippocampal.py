@@ -584,6 +584,9 @@ RESIDUAL_FLOOR = 1e-7
 #: Robust mode: the fixed point is continued to the residual weight and to this multiple of it (noise-free
 #: utility rows are exact, so the heavier weighting can only pull the answer towards them).
 POLISH_WEIGHT_STEP = 10.0
+#: Robust mode: gain errors of the utility-weight candidates within this multiple of the PI's ``inner_tol``
+#: of each other are a tie (the PI gain is resolved to ``inner_tol`` only).
+GAIN_TIE_FACTOR = 10.0
 #: Robust mode: α of the continuation start (solved first, its fixed point then continued to α = 0.5).
 CONTINUATION_ALPHA = 0.05
 #: Robust mode: α to which a certified fixed point found at a larger α is continued (and there preferred): the
@@ -778,9 +781,9 @@ class _Robust:
                     self.counts["rejected"] += 1
                     self.record(state, np.nan, alpha, t, kind, False, label)
                     t *= 0.5
-                    if res <= RESIDUAL_FLOOR:  # below the floor a full Newton step that fails is rounding:
-                        break                  # shorter steps cannot do better (the stall test below decides)
-                if moved or res <= RESIDUAL_FLOOR:
+                    if res <= self.tol:  # already within the unscaled tolerance (a smaller α's stage): a full
+                        break            # Newton step that fails is rounding, shorter ones cannot do better
+                if moved or res <= self.tol:
                     break
             if not moved:
                 E = self.gain_err(state[3])
@@ -852,28 +855,29 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
     used_weight = float(opts["utility_weight"]) if not polish else 1.0
     if found is not None and polish:
         # Continuation in the utility weight: each certified fixed point is a candidate; the one whose PI gain
-        # is nearest K̂ (the gain error of eq. 14, the paper's own objective) is kept.
-        best, best_E, prev = found, rb.gain_err(found[3]), found
-        chosen = None
-        for w, pp in polish:
+        # is nearest K̂ (the gain error of eq. 14, the paper's own objective) is kept. Gain errors within the
+        # PI's own resolution of each other do not order the candidates: there the residual weight is kept
+        # (at e = 0 its fixed point is oneshot's least squares), then the plain stacking.
+        prev = found
+        cands = [(rb.gain_err(found[3]), 1, found, None)]  # (gain error, priority on a tie, state, entry)
+        for k, (w, pp) in enumerate(polish):
             rb.prob = pp
             out, state = run("polish", _pack(*prev[:2]), AUTO_NEWTON_ALPHA, prev[3], None)
             tried[-1]["utility_weight"] = w
-            if out != "converged":
-                continue
-            prev = state
-            if rb.gain_err(state[3]) < best_E:
-                best, best_E, chosen = state, rb.gain_err(state[3]), (w, pp, len(tried) - 1)
-                found_alpha = AUTO_NEWTON_ALPHA
-            else:
-                tried[-1]["outcome"] = "converged, not kept (a larger gain error)"
+            if out == "converged":
+                prev = state
+                cands.append((rb.gain_err(state[3]), 0 if k == 0 else 2, state, (w, pp, len(tried) - 1)))
+        E_min = min(c[0] for c in cands)
+        tie = GAIN_TIE_FACTOR * prob.inner_tol
+        _, _, best, chosen = min((c for c in cands if c[0] <= E_min + tie), key=lambda c: c[1])
+        for _, _, _, entry in cands:
+            if entry is not None and entry is not chosen:
+                tried[entry[2]]["outcome"] = "converged, not kept (a larger or tied gain error)"
         if chosen is None:
             rb.prob = prob
         else:
-            used_weight, rb.prob, kept = chosen
-            for t in tried[len(tried) - len(polish):]:
-                if t is not tried[kept] and t["outcome"] == "converged":
-                    t["outcome"] = "converged, not kept (a larger gain error)"
+            used_weight, rb.prob, _ = chosen
+            found_alpha = AUTO_NEWTON_ALPHA
         found = best
     if found is not None and found_alpha > FINAL_ALPHA:
         # Continuation in α: the fixed point carries a bias proportional to α (the kernel step acts on the gain
