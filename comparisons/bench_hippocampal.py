@@ -14,8 +14,9 @@
 4. Per-episode time against the state dimension n (m = 2): the episode as it was before issue 12
    (a full least-squares solve of policy evaluation and of the batch LS on the reduced moments,
    and the Jacobian by forward differences, one batch LS per direction) against the current one
-   (the constant P and S blocks factored once, projected solves, the analytic batched Jacobian),
-   timed side by side in one run on the same reduced moments. ``--quick`` stops at n = 12. On a
+   (the constant P and S blocks factored once, policy evaluation on the compressed complement of the
+   P block as full-matrix blocks, projected solves, the analytic batched Jacobian), timed side by side
+   in one run on the same reduced moments (best of ``REPEATS``). ``--quick`` stops at n = 12. On a
    shared machine run it with ``OPENBLAS_NUM_THREADS=1``: with two BLAS threads on busy cores the
    small least squares of an episode slow down by two orders of magnitude and the ratios measure
    the contention.
