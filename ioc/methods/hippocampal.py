@@ -55,7 +55,8 @@ point of the episode map ``θ = (vech S, vech R) ↦ θ'`` by a globalised Newto
 - the utility weight (``utility_weight="auto"``, opt-in; the default is the paper's plain stacking):
   the starts are searched at the paper's plain stacking, the certified fixed point is continued to
   the residual-level weight of ``oneshot`` (:func:`residual_weight`) and to ten times it, and the
-  candidate with the smallest gain error is returned (the fixed point moves with the windows'
+  candidate with the smallest gain error is returned, gain errors within ``10 · inner_tol`` of each
+  other counting as a tie that goes to the residual weight (the fixed point moves with the windows'
   quadrature error, less so when exact utility rows weigh more; docs/design.md §3.1).
 
 ``alpha="modal"`` is the previous adaptive step (mode-by-mode Newton with a trust region on α),
