@@ -14,8 +14,9 @@
 4. Per-episode time against the state dimension n (m = 2): the episode as it was before issue 12
    (a full least-squares solve of policy evaluation and of the batch LS on the reduced moments,
    and the Jacobian by forward differences, one batch LS per direction) against the current one
-   (the constant P and S blocks factored once, projected solves, the analytic batched Jacobian),
-   timed side by side in one run on the same reduced moments. ``--quick`` stops at n = 12. On a
+   (the constant P and S blocks factored once, policy evaluation on the compressed complement of the
+   P block as full-matrix blocks, projected solves, the analytic batched Jacobian), timed side by side
+   in one run on the same reduced moments (best of ``REPEATS``). ``--quick`` stops at n = 12. On a
    shared machine run it with ``OPENBLAS_NUM_THREADS=1``: with two BLAS threads on busy cores the
    small least squares of an episode slow down by two orders of magnitude and the ratios measure
    the contention.
@@ -111,7 +112,12 @@ class ReferenceEpisodes:
         return J
 
 
-def time_episodes(n, m=2, inner=5, repeats=5):
+#: Section 4: best of this many runs of each episode and new Jacobian (a busy shared machine makes single runs
+#: vary by 2x); the forward-difference Jacobian is run once (up to a minute at n = 20).
+REPEATS = 15
+
+
+def time_episodes(n, m=2, inner=5, repeats=REPEATS):
     """Best-of-``repeats`` seconds of one episode and one Jacobian, before issue 12 and now, at (n, m)."""
     from ioc.methods.hippocampal import _Episodes
 
@@ -183,7 +189,8 @@ def per_n_section(args, report, md):
              for k in ("old_episode", "new_episode", "old_jacobian", "new_jacobian")}
     report["per_n"] = {"per_n": {str(k): v for k, v in per_n.items()}, "log_slope": slope}
     start = len(md)
-    md += ["## Per-episode time against n (m = 2; before issue 12 vs now, same reduced moments, best of 5)", "",
+    md += ["## Per-episode time against n (m = 2; before issue 12 vs now, same reduced moments, "
+           f"best of {REPEATS})", "",
            "| n | episode ms before | episode ms now | speed-up | Jacobian ms before | Jacobian ms now | speed-up "
            "| PI regressor rank | Jacobian agreement |", "|---|---|---|---|---|---|---|---|---|"]
     md += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]

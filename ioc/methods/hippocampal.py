@@ -22,7 +22,9 @@ The window equations are posed on the QR-reduced window moments and the utility 
 the triangular factor of ``[Fx, Fu, -ξ]``, both computed once: an episode costs the same
 whatever the length of the data. Within an episode the constant blocks (the ``P`` columns of
 policy evaluation, the ``S`` columns of the batch LS) are factored once per fit and the solves
-are projections onto their complements (:class:`_Episodes`).
+are projections onto their complements (:class:`_Episodes`); policy evaluation works on the
+compressed complement held as full-matrix blocks, so a PI step is a few small products with ``K``,
+``R``, ``S`` and one least squares for the ``n·m`` gain unknowns.
 
 **Discrete time** (docs/design.md §3.6): PI on the per-sample Bellman equation with unknowns
 ``(P, G, H)``, ``G = B'P(A - BK)``, ``H = B'PB``, so ``K⁺ = (R + H)⁻¹(G + HK) = H_uu⁻¹ H_ux``; the
@@ -46,10 +48,15 @@ point of the episode map ``θ = (vech S, vech R) ↦ θ'`` by a globalised Newto
   within ``tol_K = max(1e-5, 10 · spread)`` (:func:`gain_tolerance`: ``spread`` is the change of
   ``K̂`` on re-noised data); a fixed point outside is spurious and the next start is tried. When
   no start is certified the fit raises :class:`~ioc.errors.SolverError` (exit 4) listing them;
+- continuation in α: the certified fixed point found at α = 0.5 is continued by Newton to
+  ``FINAL_ALPHA`` = 0.05 and, when certified there too, returned (``diagnostics["fixed_point_alpha"]``):
+  the fixed point carries a bias proportional to α from the gain error that the windows' quadrature
+  error leaves at it, so the truth is the α -> 0 limit (docs/design.md §3.1);
 - the utility weight (``utility_weight="auto"``, opt-in; the default is the paper's plain stacking):
   the starts are searched at the paper's plain stacking, the certified fixed point is continued to
   the residual-level weight of ``oneshot`` (:func:`residual_weight`) and to ten times it, and the
-  candidate with the smallest gain error is returned (the fixed point moves with the windows'
+  candidate with the smallest gain error is returned, gain errors within ``10 · inner_tol`` of each
+  other counting as a tie that goes to the residual weight (the fixed point moves with the windows'
   quadrature error, less so when exact utility rows weigh more; docs/design.md §3.1).
 
 ``alpha="modal"`` is the previous adaptive step (mode-by-mode Newton with a trust region on α),
@@ -133,6 +140,14 @@ def _solve_tri(Rt, y, trans="N"):
     return solve_triangular(Rt, y, trans=trans, lower=False, check_finite=False)
 
 
+def _lstsq(A, b):
+    """Minimum-norm least squares by LAPACK's gelsy (pivoted QR; half the time of numpy's SVD-based gelsd on
+    the small systems of an episode), with numpy's default rank cutoff ``eps · max(A.shape)``."""
+    from scipy.linalg import lstsq
+
+    return lstsq(A, b, cond=np.finfo(float).eps * max(A.shape), lapack_driver="gelsy", check_finite=False)[0]
+
+
 def _tr(M):
     return np.swapaxes(M, -1, -2)
 
@@ -171,6 +186,15 @@ class _Episodes:
         self.Qs, self.Rs = np.linalg.qr(np.vstack([Rf[:, p:2 * p], self.U[:, :p]]))
         self.Em, self.En = sym_basis(m), sym_basis(n)
         self.Eg = gain_basis(m, n)
+        # Policy evaluation on the complement of the P block, compressed once: the projected window
+        # rows (I - Qp Qp') Rx have rank <= their column count, so their triangular factor Rc carries
+        # the same least squares on fewer rows; Qp' Rx gives P by back-substitution. Both are kept as
+        # full-matrix blocks (Ixx as n×n, Ixu as n×m, Iuu as m×m) so that a PI step is a few small
+        # matrix products with K, R, S (no coefficient vectors, no projection per step).
+        # Both sit in one stack (the compressed rows first) so that a step forms its blocks once.
+        Rc = np.linalg.qr(self._project(self.Qp, self.Rx), mode="r")
+        self.rows_c = Rc.shape[0]
+        self.Xpe = self._full_blocks(np.vstack([Rc, self.Qp.T @ self.Rx]))
 
     # -- helpers ------------------------------------------------------------------------------------
     def _coef(self, A2=None, A3=None, A4=None):
@@ -182,6 +206,54 @@ class _Episodes:
         """``(I - Q Q') M``: the part of ``M`` the constant block cannot fit."""
         return M - Q @ (Q.T @ M)
 
+    def _full_blocks(self, M):
+        """Columns of ``M`` (on the Ixx, Ixu (, Iuu) coefficients) as full-matrix tensors ``(rows, ·, ·)``.
+
+        ``Xx[r]`` is the symmetric n×n matrix with ``<Xx[r], A> = (M @ coef(A2=A))[r]`` for every
+        symmetric ``A`` (half the vech column off the diagonal), likewise ``Xuu``; ``Xu[r]`` is n×m.
+        """
+        n, m, p = self.n, self.m, self.p
+
+        def full(cols, k):
+            V = vech(sym(np.eye(k * k).reshape(k * k, k, k)))  # (k², vech): coef of each unit matrix
+            return (cols @ V.T).reshape(-1, k, k)
+
+        Xx = full(M[:, :p], n)
+        Xu = M[:, p:p + n * m].reshape(-1, n, m)
+        Xuu = full(M[:, p + n * m:], m) if self.discrete else None
+        return Xx, Xu, Xuu
+
+    @staticmethod
+    def _apply(X, A2, A3=None, A4=None):
+        """``M @ coef(A2, A3, A4)`` for the blocks ``X`` of :meth:`_full_blocks` (A's unbatched)."""
+        Xx, Xu, Xuu = X
+        out = Xx.reshape(Xx.shape[0], -1) @ np.ravel(A2)
+        if A3 is not None:
+            out = out + Xu.reshape(Xu.shape[0], -1) @ np.ravel(A3)
+        if A4 is not None:
+            out = out + Xuu.reshape(Xuu.shape[0], -1) @ np.ravel(A4)
+        return out
+
+    def _pe_blocks(self, X, K, R, S):
+        """Policy evaluation's non-P columns and right-hand side on the blocks ``X``: ``(W, w)``.
+
+        Continuous: with ``G = R K⁺`` the window term is ``-2<Ixx, K'G> - 2<Ixu, G'>``, so the
+        column of ``G_bi`` is ``Z_bi = -2 (K Xx + Xu')_bi`` and that of ``K⁺_ai`` is ``(R Z)_ai``.
+        Discrete: the G columns are ``Z`` itself and the H columns ``-(K Xx K' + 2 sym(K Xu) + Xuu)``
+        on the symmetric basis.
+        """
+        Xx, Xu, Xuu = X
+        rows = Xx.shape[0]
+        Z = -2.0 * (np.matmul(K, Xx) + _tr(Xu))  # (rows, m, n)
+        if self.discrete:
+            KXu = np.matmul(K, Xu)
+            T = -(np.matmul(np.matmul(K, Xx), K.T) + KXu + _tr(KXu) + Xuu)  # symmetric (rows, m, m)
+            W = np.hstack([Z.reshape(rows, -1), T.reshape(rows, -1) @ self.Em.reshape(self.pm, -1).T])
+        else:
+            W = np.matmul(R, Z).reshape(rows, -1)
+        w = -self._apply(X, S + K.T @ R @ K)
+        return W, w
+
     # -- 1. policy iteration (eq. 11-12; discrete: the Q-function PI of docs/design.md §3.6) -------
     def _pe_columns(self, K, R):
         """Reduced columns ``Rf C_v`` (rows, k) of the non-P unknowns of policy evaluation at ``K``."""
@@ -192,7 +264,19 @@ class _Episodes:
         return self.Rx @ self._coef(*bellman_coefficients(K, G=R @ self.Eg)[1:]).T
 
     def evaluate(self, K, S, R):
-        """Off-policy policy evaluation at gain ``K`` for ``(S, R)``: ``(P, K⁺, W, w, k)``."""
+        """Off-policy policy evaluation at gain ``K`` for ``(S, R)``: ``(P, K⁺, k)``.
+
+        One small least squares on the compressed complement of the P block (:meth:`_pe_blocks`),
+        then ``P`` by back-substitution: the same solution as :meth:`evaluate_system`.
+        """
+        W, w = self._pe_blocks(self.Xpe, K, R, S)
+        c = self.rows_c
+        k = _lstsq(W[:c], w[:c])
+        P = unvech(_solve_tri(self.Rp, w[c:] - W[c:] @ k), self.n)
+        return P, self._next_gain(k, K, R), k
+
+    def evaluate_system(self, K, S, R):
+        """Policy evaluation with its reduced system: ``(P, K⁺, W, w, k)`` (for the Jacobian)."""
         W = self._pe_columns(K, R)
         w = -(self.Rx @ self._coef(*bellman_coefficients(K, S=S, R=R)[1:]))
         k = np.linalg.lstsq(self._project(self.Qp, W), self._project(self.Qp, w), rcond=None)[0]
@@ -219,7 +303,7 @@ class _Episodes:
         converged = False
         history = []
         for _ in range(self.inner_iterations):
-            P, K_next, _, _, k = self.evaluate(K, S, R)
+            P, K_next, k = self.evaluate(K, S, R)
             if self.discrete:
                 Huu = R + unvech(k[self.m * self.n:], self.m)
             if not (np.isfinite(K_next).all() and np.isfinite(P).all()):
@@ -293,7 +377,7 @@ class _Episodes:
         Eth_S = np.concatenate([self.En, np.zeros((pm, n, n))])  # dS of each direction (D, n, n)
         Eth_R = np.concatenate([np.zeros((p, m, m)), self.Em])   # dR (D, m, m)
         # 1. policy evaluation at the converged K: W z_v ≈ w, the P part by back-substitution
-        _, _, W, w, k = self.evaluate(K, S, R)
+        _, _, W, w, k = self.evaluate_system(K, S, R)
         Wt = self._project(self.Qp, W)
         r_t = self._project(self.Qp, w) - Wt @ k
         dw = -(self.Rx @ self._coef(*bellman_coefficients(K, S=Eth_S, R=Eth_R)[1:]).T)  # (rows, D)
@@ -501,8 +585,14 @@ RESIDUAL_FLOOR = 1e-7
 #: Robust mode: the fixed point is continued to the residual weight and to this multiple of it (noise-free
 #: utility rows are exact, so the heavier weighting can only pull the answer towards them).
 POLISH_WEIGHT_STEP = 10.0
+#: Robust mode: gain errors of the utility-weight candidates within this multiple of the PI's ``inner_tol``
+#: of each other are a tie (the PI gain is resolved to ``inner_tol`` only).
+GAIN_TIE_FACTOR = 10.0
 #: Robust mode: α of the continuation start (solved first, its fixed point then continued to α = 0.5).
 CONTINUATION_ALPHA = 0.05
+#: Robust mode: α to which a certified fixed point found at a larger α is continued (and there preferred): the
+#: fixed point's bias from the windows' quadrature error is proportional to α (docs/design.md §3.1).
+FINAL_ALPHA = CONTINUATION_ALPHA
 
 
 def gain_tolerance(problem, weight=1.0) -> float:
@@ -652,8 +742,11 @@ class _Robust:
         self.record(state, np.nan, alpha, 1.0, "start", True, label)
         prev = np.inf
         recent = [phi]  # non-monotone line search: compared with the largest of the last few merits
+        # F = g_α(θ) - θ shrinks with α along the directions only the kernel step pins (the family the windows
+        # leave open): the same relative residual is a looser θ at a smaller α, so the tolerance scales with it
+        tol = self.tol * min(1.0, alpha / AUTO_NEWTON_ALPHA)
         for _ in range(NEWTON_ITERATIONS):
-            if res <= self.tol or (res <= RESIDUAL_FLOOR and res >= 0.5 * prev):
+            if res <= tol or (res <= RESIDUAL_FLOOR and res >= 0.5 * prev):
                 ok = self.gain_err(state[3]) <= self.tol_K
                 return ("converged" if ok else "spurious"), state, res
             try:
@@ -689,12 +782,16 @@ class _Robust:
                     self.counts["rejected"] += 1
                     self.record(state, np.nan, alpha, t, kind, False, label)
                     t *= 0.5
-                if moved:
+                    if res <= self.tol:  # already within the unscaled tolerance (a smaller α's stage): a full
+                        break            # Newton step that fails is rounding, shorter ones cannot do better
+                if moved or res <= self.tol:
                     break
             if not moved:
                 E = self.gain_err(state[3])
                 if E > self.tol_K and res <= NEAR_FIXED_POINT:
                     return "spurious", state, res  # at (or next to) a fixed point whose PI gain is not K̂
+                if res <= RESIDUAL_FLOOR:  # no step shrinks the residual any more: the floor, as in the test above
+                    return "converged", state, res
                 return f"stalled: no step decreases the merit (fixed-point residual {res:.1e})", state, res
         return f"no convergence in {NEWTON_ITERATIONS} Newton iterations (residual {res:.1e})", state, res
 
@@ -712,6 +809,11 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
     utility weight is ``auto`` (:func:`residual_weight`, then ten times it): the fixed point found is
     continued to each by Newton ("polish" starts), and of the certified fixed points the one with the
     smallest gain error is returned (``diagnostics["utility_weight"]`` is its weight).
+
+    Last, a fixed point certified at α = 0.5 is continued by Newton to ``FINAL_ALPHA`` (an "alpha" entry
+    of ``diagnostics["starts"]``) and, when certified there, returned in its place: the fixed point's bias
+    from the windows' quadrature error is proportional to α, and the gain error does not order the two
+    (on draw (6, 1, 2104) it is 1.31e-7 at α = 0.5 and 1.32e-7 at 0.05, for S errors 1.8e-5 and 1.9e-6).
     """
     tol_K, spread = gain_tolerance(problem, float(opts["utility_weight"]))
     hist = {k: [] for k in ("S", "R", "P", "K", "gain_error", "step", "alpha", "damping", "kind", "accepted",
@@ -721,7 +823,7 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
     Ke = prob.Ke
     st = problem.statistics()
     t_loop = time.perf_counter()
-    tried, found = [], None
+    tried, found, found_alpha = [], None, None
     paper = _pack(S0, R0)
 
     def run(label, theta, alpha, K0=Ke, limit=START_EPISODES):
@@ -733,7 +835,7 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
 
     out, state = run("paper", paper, AUTO_NEWTON_ALPHA)
     if out == "converged":
-        found = state
+        found, found_alpha = state, AUTO_NEWTON_ALPHA
     if found is None and rb.episodes < budget:
         try:
             S1, R1 = _batch_ls_start(prob.Rf, st.utility.total, Ke, float(opts["utility_weight"]))
@@ -742,40 +844,51 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
         else:
             out, state = run("batch-ls", _pack(S1, R1), AUTO_NEWTON_ALPHA, limit=None)
             if out == "converged":
-                found = state
+                found, found_alpha = state, AUTO_NEWTON_ALPHA
     if found is None and rb.episodes < budget:
         out, state = run("continuation", paper, CONTINUATION_ALPHA)
         if out == "converged":
-            found = state
+            found, found_alpha = state, CONTINUATION_ALPHA
         elif out == "spurious" and state is not None:
             out, state = run("continuation", _pack(*state[:2]), AUTO_NEWTON_ALPHA, state[3], None)
             if out == "converged":
-                found = state
+                found, found_alpha = state, AUTO_NEWTON_ALPHA
     used_weight = float(opts["utility_weight"]) if not polish else 1.0
     if found is not None and polish:
         # Continuation in the utility weight: each certified fixed point is a candidate; the one whose PI gain
-        # is nearest K̂ (the gain error of eq. 14, the paper's own objective) is kept.
-        best, best_E, prev = found, rb.gain_err(found[3]), found
-        chosen = None
-        for w, pp in polish:
+        # is nearest K̂ (the gain error of eq. 14, the paper's own objective) is kept. Gain errors within the
+        # PI's own resolution of each other do not order the candidates: there the residual weight is kept
+        # (at e = 0 its fixed point is oneshot's least squares), then the plain stacking.
+        prev = found
+        cands = [(rb.gain_err(found[3]), 1, found, None)]  # (gain error, priority on a tie, state, entry)
+        for k, (w, pp) in enumerate(polish):
             rb.prob = pp
             out, state = run("polish", _pack(*prev[:2]), AUTO_NEWTON_ALPHA, prev[3], None)
             tried[-1]["utility_weight"] = w
-            if out != "converged":
-                continue
-            prev = state
-            if rb.gain_err(state[3]) < best_E:
-                best, best_E, chosen = state, rb.gain_err(state[3]), (w, pp, len(tried) - 1)
-            else:
-                tried[-1]["outcome"] = "converged, not kept (a larger gain error)"
+            if out == "converged":
+                prev = state
+                cands.append((rb.gain_err(state[3]), 0 if k == 0 else 2, state, (w, pp, len(tried) - 1)))
+        E_min = min(c[0] for c in cands)
+        tie = GAIN_TIE_FACTOR * prob.inner_tol
+        _, _, best, chosen = min((c for c in cands if c[0] <= E_min + tie), key=lambda c: c[1])
+        for _, _, _, entry in cands:
+            if entry is not None and entry is not chosen:
+                tried[entry[2]]["outcome"] = "converged, not kept (a larger or tied gain error)"
         if chosen is None:
             rb.prob = prob
         else:
-            used_weight, rb.prob, kept = chosen
-            for t in tried[len(tried) - len(polish):]:
-                if t is not tried[kept] and t["outcome"] == "converged":
-                    t["outcome"] = "converged, not kept (a larger gain error)"
+            used_weight, rb.prob, _ = chosen
+            found_alpha = AUTO_NEWTON_ALPHA
         found = best
+    if found is not None and found_alpha > FINAL_ALPHA:
+        # Continuation in α: the fixed point carries a bias proportional to α (the kernel step acts on the gain
+        # error that the windows' quadrature error leaves at it), so the certified fixed point is continued by
+        # Newton to a small α and, when certified there too, preferred (the truth is the α -> 0 limit).
+        out, state = run("alpha", _pack(*found[:2]), FINAL_ALPHA, found[3])
+        if out == "converged":
+            found, found_alpha = state, FINAL_ALPHA
+        else:
+            tried[-1]["outcome"] += f"; kept the fixed point at alpha {found_alpha:g}"
     loop_seconds = time.perf_counter() - t_loop
     if found is None:
         lines = []
@@ -805,7 +918,8 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
                           + f". Tried ({rb.episodes} episodes): " + "; ".join(lines), status="not-converged")
     S_, R_, P_, K_ = found[:4]
     win = next(t for t in reversed(tried) if t["outcome"] == "converged")
-    found_start = next(t["start"] for t in reversed(tried) if t["outcome"] == "converged" and t["start"] != "polish")
+    found_start = next(t["start"] for t in reversed(tried) if t["outcome"] == "converged"
+                       and t["start"] not in ("polish", "alpha"))
     diagnostics_weight = used_weight
     history = {k: np.array(v) if k != "start" else list(v) for k, v in hist.items()}
     steps = history["step"][np.isfinite(history["step"])]
@@ -813,7 +927,8 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
     diagnostics.update({
         "mode": "robust", "alpha": "auto", "episodes": rb.episodes, "episodes_run": rb.episodes,
         "stop_reason": "tolerance", "final_step": float(steps[-1]) if steps.size else float("nan"),
-        "fixed_point_residual": win["residual"], "polished": win["start"] == "polish",
+        "fixed_point_residual": win["residual"], "fixed_point_alpha": found_alpha,
+        "polished": any(t["start"] == "polish" and t["outcome"] == "converged" for t in tried),
         "utility_weight": diagnostics_weight, "tol": tol_, "gain_error": rb.gain_err(K_),
         "gain_tolerance": tol_K, "gain_noise_spread": spread, "starts": tried, "start": found_start,
         "newton_episodes": rb.counts["newton"], "plain_episodes": rb.counts["plain"],
