@@ -409,6 +409,21 @@ def cli_wording(text: str) -> str:
 COMMANDS = {"scenarios": _cmd_scenarios, "simulate": _cmd_simulate, "fit": _cmd_fit, "compare": _cmd_compare}
 
 
+def run() -> int:
+    """The ``ioc`` command (and ``python -m ioc``): :func:`main`, then a short interpreter exit.
+
+    At exit the interpreter's collector walks every object the imports made (NumPy, SciPy,
+    pyarrow): 0.15-0.3 s after a fit, measured. Frozen objects are skipped; finalizers and
+    ``atexit`` handlers still run, and the outputs are flushed and closed before this point.
+    Not in :func:`main`, which tests and scripts call in their own process.
+    """
+    import gc
+
+    code = main()
+    gc.freeze()
+    return code
+
+
 def main(argv=None) -> int:
     """Entry point; returns the exit code."""
     try:
