@@ -2,6 +2,7 @@
 
 import json
 
+import control
 import numpy as np
 import pytest
 from conftest import assert_one_error_line, run_cli
@@ -56,12 +57,17 @@ def test_lqr_of_the_recovered_cost_gives_back_the_expert_gain(fits, data, name):
     assert ioc.gain_error(res.K, sc.truth()["K"]) <= 1e-6
 
 
-def test_history_has_one_entry_per_episode_and_ends_at_the_result(fits):
+def test_history_has_one_entry_per_episode_and_ends_at_the_result(fits, data):
     res = fits["f16-nondiagonal"]
+    system = data["f16-nondiagonal"].system
     n, m = 3, 1
     for key, shape in (("S", (n, n)), ("R", (m, m)), ("P", (n, n)), ("K", (m, n))):
         assert res.history[key].shape == (res.iterations, *shape)
-        np.testing.assert_array_equal(res.history[key][-1], res[key])
+        # the system is known: the result's P, K are the Riccati ones of its cost, the iteration's its diagnostics'
+        last = res[key] if key in ("S", "R") else res.diagnostics[f"{key}_iterate"]
+        np.testing.assert_array_equal(res.history[key][-1], last)
+    K, P, _ = control.lqr(system.A, system.B, res.S, res.R)
+    assert relative_error(res.K, K) <= 1e-10 and relative_error(res.P, P) <= 1e-10
     for key in ("gain_error", "step", "alpha"):
         assert res.history[key].shape == (res.iterations,)
     assert res.diagnostics["episodes"] == res.iterations

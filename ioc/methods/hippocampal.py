@@ -945,18 +945,33 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
     return S_, R_, P_, K_, history, diagnostics, warnings_
 
 
-def _lqr_check(system, S_, R_, Ke, diagnostics, warnings):
-    """``diagnostics["lqr_gain_error"]``: the LQR gain of the recovered cost against K̂ (with a model)."""
+def _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings):
+    """The result's ``(P, K)``: with a model, the Riccati solution and LQR gain of the recovered cost.
+
+    As oneshot's: the gain the cost implies, which is what the certificate tests and the truth
+    holds. The policy iteration's own last ``P``, ``K`` (regressed on the probed windows, biased
+    by their noise) stay in ``diagnostics["P_iterate"]``, ``["K_iterate"]``; measured at 1 % noise
+    on f16-nondiagonal and two-mass-mimo, seeds 0-2: the iterate's gain error 0.09-1.45 against the truth,
+    the LQR gain's 0.004-0.010.
+    ``diagnostics["lqr_gain_error"]`` is the LQR gain against ``K̂``. Without a model, or when
+    the re-solve fails (an indefinite recovered ``S``: reported), the iterate is the result's.
+    """
     if system is None:
-        return
+        diagnostics["K_source"] = "the last policy-iteration gain (no system)"
+        return P_, K_
     try:
         from ..riccati import lqr
 
-        K_lqr, _ = lqr(system, S_, R_)
-        diagnostics["lqr_gain_error"] = gain_error(K_lqr, Ke)
+        K_lqr, P_lqr = lqr(system, S_, R_)
     except Exception as exc:  # an indefinite recovered S: report, do not fail the fit
         diagnostics["lqr_gain_error"] = None
+        diagnostics["K_source"] = "the last policy-iteration gain (the LQR re-solve failed)"
         warnings.append(f"{NAME}: LQR re-solve of the recovered cost failed ({exc})")
+        return P_, K_
+    diagnostics["lqr_gain_error"] = gain_error(K_lqr, Ke)
+    diagnostics["P_iterate"], diagnostics["K_iterate"] = P_, K_
+    diagnostics["K_source"] = "lqr on the recovered cost (system known; the policy iteration's is K_iterate)"
+    return P_lqr, K_lqr
 
 
 def _solve(problem) -> IOCResult:
@@ -1029,7 +1044,7 @@ def _solve(problem) -> IOCResult:
         S_, R_, P_, K_, history, diagnostics, warnings = _fit_robust(problem, search, S, R, opts, tol_, warnings, base,
                                                                      polish)
         prob = search
-        _lqr_check(system, S_, R_, Ke, diagnostics, warnings)
+        P_, K_ = _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings)
         return IOCResult(NAME, S_, R_, P_, K_, converged=True, iterations=diagnostics["episodes"], warnings=warnings,
                          diagnostics=diagnostics, history=history)
     auto = isinstance(alpha, str)  # "modal": the previous adaptive step
@@ -1247,7 +1262,7 @@ def _solve(problem) -> IOCResult:
         "min_eig_S": float(np.linalg.eigvalsh(S_).min()),
         "min_eig_R": float(np.linalg.eigvalsh(R_).min()),
     }
-    _lqr_check(system, S_, R_, Ke, diagnostics, warnings)
+    P_, K_ = _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings)
     diagnostics["seconds_per_episode"] = loop_seconds / max(n_run, 1)
     return IOCResult(NAME, S_, R_, P_, K_, converged=converged, iterations=keep, warnings=warnings,
                      diagnostics=diagnostics, history=history)
