@@ -467,7 +467,7 @@ class _StatisticsAccumulator:
         c = self.cur
         for start in range(0, c["w"], CHUNK_WINDOWS):
             count = min(c["w"], start + CHUNK_WINDOWS) - start
-            self._apply(self._rows(tr.t, tr.X, tr.U, tr.V, tr.xi, 0, start, count))
+            self._chunk(tr.t, tr.X, tr.U, tr.V, tr.xi, 0, start, count)
             if progress is not None:
                 progress(self.samples_done, total)
 
@@ -489,7 +489,7 @@ class _StatisticsAccumulator:
             need = c["k"] if last else min((start + count) * L + 3, c["k"])
             if have < need:
                 break
-            self._apply(self._rows(*parts, off, start, count))
+            self._chunk(*parts, off, start, count)
             c["next"] = start + count
             if c["next"] < w:  # keep what the next chunk reads: from its stencil's first sample
                 keep = max(c["next"] * L - 2, 0) - off
@@ -505,43 +505,24 @@ class _StatisticsAccumulator:
                              f"{c['k']} samples")
         self.cur = None
 
-    def _apply(self, ops):
-        """Fold a chunk's rows (:meth:`_rows`) into their factors, in order, and add its counts."""
-        folds, counts, samples = ops
-        for folder, M in folds:
-            folder.add(M)
-        if counts is not None:
-            zero, inputs, rows = counts
-            self.util_zero &= zero
-            self.util_inputs |= inputs
-            self.util_count += rows
-            self.util_expl += rows if self.cur["exploratory"] else 0
-        self.samples_done += samples
-
-    def _rows(self, t, X, U, V, xi, off, start, count):
-        """The rows of windows ``start .. start+count`` and of their samples, and where each is folded.
-
-        The arrays hold samples from ``off``. Returns ``(folds, counts, samples)``: ``(folder, rows)``
-        pairs in folding order, the utility rows' ``(all zero, any input term, count)`` (None without
-        ξ) and the samples done.
-        """
+    def _chunk(self, t, X, U, V, xi, off, start, count):
+        """Windows ``start .. start+count`` and their samples; the arrays hold samples from ``off``."""
         c, L = self.cur, self.L
         r, alt, k, w, edges, fresh = c["r"], c["alt"], c["k"], c["w"], c["edges"], c["fresh"]
-        folds, tot = [], self.tot
         names = (r,) if alt is None else (r, alt)
-        weights = {}
+        weights = {}  # the quadrature weights, built once for the data and for its fresh-noise copy
         feats = segment_features(t, X, U, L, names, start, count, offset=off, k=k, weights=weights)
         lo, hi = segment_span(k, L, start, count)
         eX, eU, _ = fresh.noise(lo, hi)
         sl = slice(lo - off, hi - off)
         fn = segment_features(t[sl], X[sl] + eX, U[sl] + eU, L, (r,), start, count, offset=lo, k=k, weights=weights)
-        folds += self._windows(feats, fn[r], r, alt, c["factor"], c["exact"])
+        self._windows(feats, fn[r], r, alt, c["factor"], c["exact"])
         cuts = np.unique(np.clip(edges, start, start + count))
         F = feats[r][0]
         first_block = c["first_block"]
         for b0, b1 in zip(cuts[:-1], cuts[1:]):
             blk = first_block + int(np.searchsorted(edges, b0, side="right")) - 1
-            folds.append((self.blocks["windows"][blk], F[b0 - start:b1 - start]))
+            self.blocks["windows"][blk].add(F[b0 - start:b1 - start])
         # samples of this chunk: from its first window's start to the next chunk's first sample
         s0, s1 = start * L, ((start + count) * L if start + count < w else k)
         eX, eU, exi = fresh.noise(s0, s1)
@@ -550,11 +531,14 @@ class _StatisticsAccumulator:
         Vc, xic = None if V is None else V[cut], None if xi is None else xi[cut]
         Z, U_rows, mask = sample_rows(Xc, Uc, Vc, xic)
         Zn, Un, _ = sample_rows(Xc + eX, Uc + eU, Vc, None if xic is None else xic + exi)
-        folds.append((tot["gain_noise"], Zn))
-        counts = None
+        self.tot["gain_noise"].add(Zn)
         if U_rows is not None:
-            folds += [(tot["utility_noise"], Un - U_rows), (tot["utility_renoised"], Un)]
-            counts = (not np.any(U_rows[:, -1]), bool(np.any(U_rows[:, vech_size(self.n):-1])), U_rows.shape[0])
+            self.tot["utility_noise"].add(Un - U_rows)
+            self.tot["utility_renoised"].add(Un)
+            self.util_zero &= not np.any(U_rows[:, -1])
+            self.util_inputs |= bool(np.any(U_rows[:, vech_size(self.n):-1]))
+            self.util_count += U_rows.shape[0]
+            self.util_expl += U_rows.shape[0] if c["exploratory"] else 0
             where = np.cumsum(mask)  # utility rows up to each sample
         # sample blocks: a block's samples run from its first window's start to the next block's
         sb = np.clip(np.where(edges < w, edges * L, k), s0, s1)
@@ -562,28 +546,32 @@ class _StatisticsAccumulator:
             a, e = int(sb[b]), int(sb[b + 1])
             if e <= a:
                 continue
-            folds.append((self.blocks["gain"][first_block + b], Z[a - s0:e - s0]))
+            self.blocks["gain"][first_block + b].add(Z[a - s0:e - s0])
             if U_rows is not None and U_rows.shape[0]:
                 ua = int(where[a - s0 - 1]) if a > s0 else 0
-                folds.append((self.blocks["utility"][first_block + b], U_rows[ua:int(where[e - s0 - 1])]))
-        return folds, counts, s1 - s0
+                self.blocks["utility"][first_block + b].add(U_rows[ua:int(where[e - s0 - 1])])
+        self.samples_done += s1 - s0
 
     def _windows(self, feats, fn, r, alt, factor, exact):
-        """The window rows' ``(folder, rows)`` pairs of the totals."""
         F, lin = feats[r]
         Fn, linn = fn
         tot = self.tot
-        out = [(tot["windows_noise"], Fn - F), (tot["windows_renoised"], Fn), (tot["linear"], lin),
-               (tot["linear_noise"], linn - lin), (tot["linear_renoised"], linn)]
+        tot["windows_noise"].add(Fn - F)
+        tot["windows_renoised"].add(Fn)
+        tot["linear"].add(lin)
+        tot["linear_noise"].add(linn - lin)
+        tot["linear_renoised"].add(linn)
         if alt is not None:
             Fa, lina = feats[alt]
             Eq = factor * (Fa - F)  # the estimated (signed) quadrature error of the rows
+            tot["windows_quad"].add(Eq)
+            tot["windows_corrected"].add(F - Eq if exact else F)
             Eql = factor * (lina - lin)
-            out += [(tot["windows_quad"], Eq), (tot["windows_corrected"], F - Eq if exact else F),
-                    (tot["linear_quad"], Eql), (tot["linear_corrected"], lin - Eql if exact else lin)]
+            tot["linear_quad"].add(Eql)
+            tot["linear_corrected"].add(lin - Eql if exact else lin)
         else:
-            out += [(tot["windows_corrected"], F), (tot["linear_corrected"], lin)]
-        return out
+            tot["windows_corrected"].add(F)
+            tot["linear_corrected"].add(lin)
 
     def finish(self, dt, noise, samples, has_probe, names) -> Statistics:
         check_utility(self.util_count, self.util_zero, self.util_inputs)
