@@ -22,6 +22,7 @@ import numpy as np
 from .equations import feature_size, fixed_point_system, fixed_point_utility_system, policy_evaluation_system
 from .errors import NotPersistentlyExcitingError
 from .linalg import vech_size
+from .moments import DEFAULT_WINDOW
 
 __all__ = ["RankReport", "numerical_rank", "feature_block_scales", "policy_iteration_rank",
            "check_persistent_excitation", "conditioning_warning", "CONDITION_WARN", "MODEL_RTOL", "DATA_RTOL",
@@ -265,7 +266,7 @@ def fixed_point_rank(reduced_moments, K, rtol: float = DATA_RTOL, perturbations=
                       cond)
 
 
-def identifiability_report(dataset=None, system=None, K=None, *, window: int = 10, moments=None,
+def identifiability_report(dataset=None, system=None, K=None, *, window: int = DEFAULT_WINDOW, moments=None,
                            utility=None) -> IdentifiabilityReport:
     """Report what ``dataset`` (and ``system``, if known) determine about the cost.
 

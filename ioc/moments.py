@@ -7,7 +7,9 @@ window ``[t_a, t_b]``::
 
 and, for the system check, ``dx = x_b - x_a``, ``Ix = ∫ x``, ``Iu = ∫ u``. Quadrature rules:
 
-- ``simpson`` — composite Simpson, for uniform sampling and an even window (the default there);
+- ``boole`` — composite Boole (sixth order), for uniform sampling and a window of a multiple of 8
+  intervals (the default there: its error is estimated exactly, by Boole's rule at twice the step);
+- ``simpson`` — composite Simpson, for uniform sampling and an even window (the default there otherwise);
 - ``cubic`` — each sample interval integrated with the cubic through its four nearest samples
   (fourth order on any grid): the default for irregular sampling or an odd window;
 - ``trapezoid`` — available on request;
@@ -35,25 +37,44 @@ from .linalg import qr_reduce, triu, unvech, vech_size
 from .model import MIN_WINDOW, Dataset
 
 __all__ = ["WindowMoments", "window_moments", "UtilityRows", "utility_rows", "DEFAULT_WINDOW", "RULES",
-           "choose_rule", "alternative_rule", "segment_features", "segment_span", "sample_rows"]
+           "auto_rule", "check_rule", "choose_rule", "alternative_rule", "segment_features", "segment_span",
+           "sample_rows"]
 
 #: Default number of sample intervals per window.
 DEFAULT_WINDOW = 10
 
-RULES = ("auto", "simpson", "cubic", "trapezoid")
+RULES = ("auto", "boole", "simpson", "cubic", "trapezoid")
 
 _CHUNK = 1 << 15  # windows per vectorised chunk: bounds temporary memory on long trajectories
+
+
+def auto_rule(uniform: bool, window: int) -> str:
+    """The default rule of a trajectory: the highest order its grid and window allow."""
+    if not uniform:
+        return "cubic"
+    if window % 8 == 0:
+        return "boole"
+    return "simpson" if window % 2 == 0 else "cubic"
+
+
+def check_rule(name: str, uniform: bool, window: int, rule: str) -> str:
+    """``rule`` for a trajectory, or a clear error when its grid or the window does not allow it."""
+    if rule not in RULES:
+        raise InputError(f"rule must be one of {', '.join(RULES)}, got {rule!r}")
+    if rule == "auto":
+        return auto_rule(uniform, window)
+    if rule in ("simpson", "boole") and not uniform:
+        raise InputError(f"trajectory {name!r} is not uniformly sampled; {rule.capitalize()}'s rule needs uniform t")
+    if rule == "boole" and window % 4:
+        raise InputError(f"Boole's rule needs a window of a multiple of 4 intervals, got {window}")
+    return rule
 
 
 def choose_rule(trajectory, window: int, rule: str, discrete: bool) -> str:
     """The quadrature rule of one trajectory."""
     if discrete:
         return "sum"
-    if rule == "auto":
-        return "simpson" if (trajectory.is_uniform and window % 2 == 0) else "cubic"
-    if rule == "simpson" and not trajectory.is_uniform:
-        raise InputError(f"trajectory {trajectory.name!r} is not uniformly sampled; Simpson's rule needs uniform t")
-    return rule
+    return check_rule(trajectory.name, trajectory.is_uniform, window, rule)
 
 
 def alternative_rule(rule: str, window: int) -> tuple[str | None, float, bool]:
@@ -70,6 +91,11 @@ def alternative_rule(rule: str, window: int) -> tuple[str | None, float, bool]:
     """
     if rule == "sum":
         return None, 0.0, True
+    if rule == "boole":
+        # composite Boole errs by c h⁶ f⁽⁶⁾ per unit length, so at twice the step by 64 times that
+        if window % 8 == 0:
+            return "boole2", 1.0 / 63.0, True
+        return "simpson", 1.0, False  # Simpson's (far larger) error: a conservative bound
     if rule == "simpson":
         if window % 4 == 0:
             return "boole", -1.0, True
@@ -109,7 +135,7 @@ def _cubic_weights(nodes: np.ndarray, h: np.ndarray) -> np.ndarray:
 
 def _weights(t: np.ndarray, L: int, w: int, rule: str):
     """Sparse weights ``(rows, cols, vals)``: window ``i`` = Σ over samples of ``vals · f(t_cols)``."""
-    if rule in ("simpson", "boole", "simpson38"):
+    if rule in ("simpson", "boole", "boole2", "simpson38"):
         h = np.diff(t[:w * L + 1]).reshape(w, L).mean(axis=1)
         if rule == "simpson":
             c = np.ones(L + 1)
@@ -120,6 +146,10 @@ def _weights(t: np.ndarray, L: int, w: int, rule: str):
             c = np.zeros(L + 1)
             for p in range(0, L, 4):
                 c[p:p + 5] += np.array([7.0, 32.0, 12.0, 32.0, 7.0]) * 2.0 / 45.0
+        elif rule == "boole2":  # Boole at twice the step (every second sample): the error estimate of Boole's
+            c = np.zeros(L + 1)
+            for p in range(0, L, 8):
+                c[p:p + 9:2] += np.array([7.0, 32.0, 12.0, 32.0, 7.0]) * 4.0 / 45.0
         else:  # 3/8 on the first and last three intervals, Simpson between
             c = np.zeros(L + 1)
             c[0:4] += np.array([1.0, 3.0, 3.0, 1.0]) * 3.0 / 8.0
@@ -336,7 +366,7 @@ def window_moments(dataset: Dataset, window: int = DEFAULT_WINDOW, rule: str = "
     window : int, default 10
         Sample intervals per window (continuous time: at least 2; even for Simpson). Samples past
         the last whole window of a trajectory are not used.
-    rule : {"auto", "simpson", "cubic", "trapezoid"}
+    rule : {"auto", "boole", "simpson", "cubic", "trapezoid"}
         ``"auto"`` picks Simpson for uniformly sampled trajectories when ``window`` is even and the
         cubic rule otherwise. Discrete-time data (``dataset.dt``) always use sums.
 

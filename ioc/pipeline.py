@@ -440,6 +440,10 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
             result.converged = False
             result.warnings.append(f"the certificate could not be computed ({type(exc).__name__}: {exc}); the "
                                    "result is not certified")
+        if spec.refuse_uncertified is not None and result.certificate is not None and not result.certificate.passed:
+            refusal = spec.refuse_uncertified(result)
+            if refusal:
+                raise SolverError(refusal, status="not-certified")
     unc = None
     fit_seconds = time.perf_counter() - start  # the fit and its certificate; the uncertainty is timed apart
     if uncertainty is not None:

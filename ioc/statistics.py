@@ -35,7 +35,16 @@ import numpy as np
 from .errors import InputError
 from .linalg import canonical_factor, qr_reduce, vech_size
 from .model import MIN_WINDOW, Dataset, TrajectorySet
-from .moments import alternative_rule, check_utility, choose_rule, sample_rows, segment_features, segment_span
+from .moments import (
+    DEFAULT_WINDOW,
+    alternative_rule,
+    check_rule,
+    check_utility,
+    choose_rule,
+    sample_rows,
+    segment_features,
+    segment_span,
+)
 
 __all__ = ["Statistics", "BlockFactors", "compute_statistics", "one_blas_thread", "TARGET_BLOCKS"]
 
@@ -370,7 +379,7 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
         Sample intervals per window (default 10 in continuous time, 1 in discrete time).
     target_blocks : int
         Blocks aimed at over the whole dataset.
-    rule : {"auto", "simpson", "cubic", "trapezoid"}
+    rule : {"auto", "boole", "simpson", "cubic", "trapezoid"}
         Quadrature rule in continuous time.
     seed : int
         Seeds the noise re-injection (independent streams per trajectory, channel and sample block).
@@ -966,23 +975,17 @@ def statistics_file(file, name, default_id, plan, columns=None) -> _StatisticsAc
 
 def _plan(survey: _Survey, noise: dict, scaling, window, rule, seed, target_blocks):
     names = list(survey.trajs)
-    L = int(window or 10)
+    L = int(window or DEFAULT_WINDOW)
     if L < MIN_WINDOW:
         raise InputError(f"window must be at least {MIN_WINDOW} sample intervals, got {L}")
-    if rule not in ("auto", "simpson", "cubic", "trapezoid"):
-        raise InputError(f"rule must be one of auto, simpson, cubic, trapezoid, got {rule!r}")
+    check_rule("", True, L, rule)
     rules = {}
     for tid, s in survey.trajs.items():
         if s.k < 3:
             raise InputError(f"{s.source}: trajectory {tid!r} has {s.k} samples; at least 3 are needed")
         if (s.k - 1) // L == 0:
             raise InputError(f"trajectory {tid} has {s.k} samples, fewer than one window of {L} intervals")
-        if rule == "auto":
-            rules[tid] = "simpson" if (s.is_uniform and L % 2 == 0) else "cubic"
-        elif rule == "simpson" and not s.is_uniform:
-            raise InputError(f"trajectory {tid!r} is not uniformly sampled; Simpson's rule needs uniform t")
-        else:
-            rules[tid] = rule
+        rules[tid] = check_rule(tid, s.is_uniform, L, rule)
     counts = np.array([(survey.trajs[t].k - 1) // L for t in names])
     return {"n": survey.layout[0], "m": survey.layout[1], "window": L, "seed": seed, "scaling": scaling,
             "index": {t: i for i, t in enumerate(names)}, "noise": noise, "rule": rules,

@@ -385,6 +385,22 @@ def test_no_certified_start_raises_the_convergence_error(data, monkeypatch, caps
     assert "spurious fixed point" in msg
 
 
+def test_a_fixed_point_that_fails_its_certificate_is_refused_not_returned():
+    """random draw (8, 3, 20), expert-only utility: the certified fixed point's LQR gain misses K̂ (oneshot too)."""
+    from ioc.scenarios import random_scenario
+
+    ds = random_scenario(8, 3, 20, utility="expert", unstable=True).dataset(0)
+    with pytest.raises(ioc.SolverError) as info:
+        fit_hippocampal(ds)
+    msg = str(info.value)
+    assert info.value.exit_code == 4 and info.value.status == "not-certified"
+    assert "fails its certificate (certificate failed: the gain the returned cost implies" in msg
+    assert "batch-ls start (alpha 0.5): converged" in msg and "paper start" in msg
+    # the paper's fixed step is not the robust mode: its result is returned, flagged
+    ref = ioc.fit(ds, "oneshot")
+    assert not ref.certificate.passed and not ref.converged
+
+
 def test_gain_tolerance_follows_the_noise_of_the_gain_regression():
     from ioc.methods.hippocampal import GAIN_TOL_FLOOR, gain_tolerance
     from ioc.pipeline import Problem

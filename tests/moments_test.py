@@ -94,6 +94,39 @@ def test_quadrature_error_estimates_match_the_true_error():
         assert np.all((ratio > 0.5) & (ratio < 3.0)), ratio
 
 
+def test_boole_rule_is_the_default_for_a_window_of_eight_and_its_error_is_estimated():
+    """Boole's rule (sixth order) and its estimate by Boole's at twice the step (factor 1/63)."""
+    from ioc.moments import alternative_rule, choose_rule, segment_features
+
+    errs = []
+    for k in (48, 96):
+        t = np.linspace(0, 2, k + 1)
+        tr = _exp_dataset(t)[0]
+        rule = choose_rule(tr, 8, "auto", False)
+        alt, factor, exact = alternative_rule(rule, 8)
+        assert (rule, alt, exact) == ("boole", "boole2", True)
+        w = k // 8
+        out = segment_features(tr.t, tr.X, tr.U, 8, (rule, alt), 0, w)
+        ixx = _closed_form(t[0:k:8], t[8::8])[0][:, 0, 0]
+        err = out[rule][0][:, 3] - ixx
+        est = factor * (out[alt][0][:, 3] - out[rule][0][:, 3])
+        assert np.all((est / err > 0.8) & (est / err < 1.25)), est / err
+        errs.append(np.abs(err).max() / np.abs(ixx).max())
+    assert errs[0] < 1e-8
+    assert 40.0 < errs[0] / errs[1] < 90.0  # h⁶ convergence (64)
+    assert ioc.window_moments(_exp_dataset(np.linspace(0, 2, 201)), window=8).rule == "boole"
+    assert ioc.window_moments(_exp_dataset(np.linspace(0, 2, 201)), window=12).rule == "simpson"
+
+
+def test_boole_rule_on_request_is_checked():
+    ds = ioc.get_scenario("f16-diagonal").dataset()
+    assert ioc.window_moments(ds, window=12, rule="boole").rule == "boole"
+    with pytest.raises(ioc.InputError, match="multiple of 4"):
+        ioc.window_moments(ds, window=10, rule="boole")
+    with pytest.raises(ioc.InputError, match="rule must be one of"):
+        ioc.window_moments(ds, window=10, rule="gauss")
+
+
 def test_odd_window_uses_the_cubic_rule_and_options_are_checked():
     ds = ioc.get_scenario("f16-diagonal").dataset()
     assert ioc.window_moments(ds, window=5).rule == "cubic"

@@ -112,6 +112,21 @@ def test_noisy_data_with_utility_are_consistent_within_their_noise():
     assert relative_error(r.S, sc.cost.S) < 0.05
 
 
+@pytest.mark.parametrize("seed", [2, 3])
+def test_residual_mode_weighs_each_equation_by_its_noise_and_does_not_collapse(seed):
+    """dc-servo-200hz at 1 %: the least squares' S is just outside the cone (the true S is singular).
+
+    With (1) weighted by its terms' size the residual mode returned S 0.92 and 0.46 off (towards a
+    zero cost); weighted by the noise the data put into each equation, under 1 %.
+    """
+    sc = ioc.get_scenario("dc-servo-200hz")
+    r = fit_sdp(sc.dataset(seed=seed, noise=0.01))
+    assert r.diagnostics["mode"] == "residual"
+    noise = r.diagnostics["residual_noise"]
+    assert noise["E1"] > 100 * noise["E3"]  # B'PA_K = RK̂ is far noisier than its size ‖RK̂‖ says
+    assert relative_error(r.S, sc.cost.S) < 0.01 and relative_error(r.R, sc.cost.R) < 0.01
+
+
 def test_inconsistent_utility_uses_residual_mode_and_exact_mode_refuses():
     # a utility 30 % off a quadratic, smoothly: beyond any noise the data show
     sc = ioc.get_scenario("f16-nondiagonal")

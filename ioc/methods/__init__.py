@@ -49,6 +49,10 @@ class Method:
     influence : callable(Problem, IOCResult) -> Influence, optional
         Per-block first-order influences (:mod:`ioc.influence`), for the linearized uncertainty
         and the certificate's gain tolerance.
+    refuse_uncertified : callable(IOCResult) -> str or None, optional
+        For a method (or mode) whose only test of success is its certificate: given a result whose
+        certificate failed, the refusal's message (the fit then raises
+        :class:`~ioc.errors.SolverError`, exit 4), or None to return it flagged ``converged=False``.
     """
 
     name: str
@@ -61,6 +65,7 @@ class Method:
     discrete: bool = False
     equations: tuple = ()
     influence: Callable = field(default=None, repr=False)
+    refuse_uncertified: Callable = field(default=None, repr=False)
 
     def validate(self, options: dict) -> dict:
         from ..options import validate

@@ -892,13 +892,6 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
             tried[-1]["outcome"] += f"; kept the fixed point at alpha {found_alpha:g}"
     loop_seconds = time.perf_counter() - t_loop
     if found is None:
-        lines = []
-        for t in tried:
-            E = t.get("gain_error")
-            what = t["outcome"]
-            if what == "spurious":
-                what = f"a spurious fixed point (gain error {E:.2e} > tolerance {tol_K:.1e})"
-            lines.append(f"{t['start']} start (alpha {t.get('alpha', '-')}): {what}")
         rel = st.noise.relative(problem.dataset)
         noisy = rel["x"] > 1e-4 or rel["u"] > 1e-4  # above 0.01 %: noise, not quadrature, limits the windows
         cond = base_diag.get("persistent_excitation", {}).get("condition")
@@ -916,7 +909,7 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
                     f"{100 * rel['x']:.2g} % on the states): record longer or more strongly excited trajectories, "
                     "or use the oneshot method")
         raise SolverError(f"{NAME}: no start reached a fixed point that reproduces the expert gain: " + hint
-                          + f". Tried ({rb.episodes} episodes): " + "; ".join(lines), status="not-converged")
+                          + f". Tried ({rb.episodes} episodes): " + _tried(tried, tol_K), status="not-converged")
     S_, R_, P_, K_ = found[:4]
     win = next(t for t in reversed(tried) if t["outcome"] == "converged")
     found_start = next(t["start"] for t in reversed(tried) if t["outcome"] == "converged"
@@ -943,6 +936,33 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
         diagnostics["start_note"] = (f"the paper's start (S0, R0) did not reach a valid fixed point "
                                      f"({tried[0]['outcome']}); the result comes from the {found_start} start")
     return S_, R_, P_, K_, history, diagnostics, warnings_
+
+
+def _tried(tried, tol_K) -> str:
+    """The starts of the robust mode and what came of each, for a refusal's message."""
+    lines = []
+    for t in tried:
+        what = t["outcome"]
+        if what == "spurious":
+            what = f"a spurious fixed point (gain error {t['gain_error']:.2e} > tolerance {tol_K:.1e})"
+        lines.append(f"{t['start']} start (alpha {t.get('alpha', '-')}): {what}")
+    return "; ".join(lines)
+
+
+def _refuse_uncertified(result) -> str | None:
+    """Robust mode: a fixed point whose certificate fails is no answer (the paper's fixed α returns it flagged).
+
+    The certificate is the robust mode's test of success (docs/design.md §3.1): its gain figure is
+    the PI gain's, but its other checks (the implied LQR gain, the utility residual, the system and
+    linear-policy checks) can still fail at a fixed point that passed it.
+    """
+    d = result.diagnostics
+    if d.get("mode") != "robust":
+        return None
+    failed = "; ".join(w for w in result.certificate.warnings() if "determine the cost only roughly" not in w)
+    return (f"{NAME}: the fixed point reached from the {d.get('start')} start fails its certificate ({failed}), so "
+            f"it is not returned. Tried ({d.get('episodes')} episodes): "
+            f"{_tried(d.get('starts', []), d.get('gain_tolerance', float('nan')))}")
 
 
 def _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings):
@@ -1294,7 +1314,7 @@ OPTIONS = (
 )
 
 METHOD = Method(NAME, "the paper's off-policy PI + kernel gradient step + constrained batch LS", model_based=False,
-                needs_probe=True, options=OPTIONS, solve=_solve, discrete=True)
+                needs_probe=True, options=OPTIONS, solve=_solve, discrete=True, refuse_uncertified=_refuse_uncertified)
 
 
 def fit_hippocampal(data, system=None, **options) -> IOCResult:

@@ -25,7 +25,9 @@ data determine (docs/design.md §4). So the method works in this order:
    the user asked for a normalisation; otherwise :class:`NotIdentifiableError` names the
    dimension of the family;
 4. inconsistent (noisy ``K̂`` or ``ξ``) or no member inside the cones: residual mode, which
-   imposes (2) (it only defines ``S``) and minimises the residuals of (1) and (3) under (4)–(5).
+   minimises the residuals of (1)–(3) under (4)–(5), each weighted by the inverse square of the
+   noise the data put into it (:func:`_residual_weights`; (2), which only defines ``S``, has
+   almost none and is in effect imposed).
 
 The returned gain is recomputed from the recovered cost with python-control's ``lqr`` (``dlqr``).
 """
@@ -65,6 +67,8 @@ __all__ = ["build_problem", "fit_sdp", "METHOD"]
 
 #: Relative singular-value threshold of the exact model-based map (coefficients known to rounding).
 MODEL_RTOL = 1e-9
+#: Relative noise of (2) below which the residual mode imposes it (noise-free data, rounding only).
+ROUNDING = 1e-12
 #: Relative residual below which the linear equations count as consistent.
 CONSISTENT_RTOL = 1e-8
 #: Clarabel settings of sdp's one cone solve, chosen up front: its default tolerances (gaps and
@@ -76,7 +80,7 @@ SDP_CLARABEL_OPTIONS = {"static_regularization_constant": 1e-7}
 
 
 def build_problem(A, B, K, *, utility=None, mode="exact", normalize="trace", R_fixed=None, eps=1e-8, scales=None,
-                  weights=(1.0, 1.0), dt=None, theta0=None, p_cone=True):
+                  weights=(1.0, None, 1.0), dt=None, theta0=None, p_cone=True):
     """The CVXPY problem of docs/design.md §3.3 on a (balanced) model, equation by equation.
 
     Every constraint is matrix-valued (no scalar-by-scalar indexing, which makes CVXPY's
@@ -98,8 +102,9 @@ def build_problem(A, B, K, *, utility=None, mode="exact", normalize="trace", R_f
         ``R ⪰ εI`` (original units).
     scales : Scaling, optional
         The balancing: original ``S = D⁻¹S_bD⁻¹``, ``R = E⁻¹R_bE⁻¹``.
-    weights : (w1, w3)
-        Residual-mode weights of (1) and (3).
+    weights : (w1, w2, w3)
+        Residual-mode weights of (1), (2) and (3) (:func:`_residual_weights`); ``w2`` None imposes
+        (2) as an equality, as the exact mode always does.
     dt : float, optional
         Sampling period (discrete-time conditions).
     theta0 : ndarray, optional
@@ -134,8 +139,8 @@ def build_problem(A, B, K, *, utility=None, mode="exact", normalize="trace", R_f
         E3 = Wx @ cp.vec(S, order="F") + Wu @ cp.vec(R, order="F") + utility[:, -1]
 
     priess_scale = normalize == "priess" and not has_utility
-    constraints = [_sym(E2) == 0,                                     # (2) imposed in every mode: it defines S
-                   S >> 0]                                            # (4) S ⪰ 0
+    soft2 = mode != "exact" and weights[1] is not None                # residual mode: (2) at its noise level
+    constraints = ([] if soft2 else [_sym(E2) == 0]) + [S >> 0]       # (2) defines S; (4) S ⪰ 0
     if not priess_scale and normalize != "fixed":
         constraints.append(R >> eps * np.diag(e ** 2))                # (4) R ⪰ εI (implied by (5b), (5c))
     if p_cone:
@@ -163,9 +168,53 @@ def build_problem(A, B, K, *, utility=None, mode="exact", normalize="trace", R_f
         objective = member_objective(normalize, alpha, S_orig, R_orig)
     else:
         objective = weights[0] * cp.sum_squares(E1)                   # (1) minimised
+        if soft2:
+            objective = objective + weights[1] * cp.sum_squares(_sym(E2))  # (2) minimised
         if has_utility:
-            objective = objective + weights[1] * cp.sum_squares(E3)   # (3) minimised
+            objective = objective + weights[2] * cp.sum_squares(E3)   # (3) minimised
     return cp.Problem(cp.Minimize(objective), constraints), variables
+
+
+def _residual_weights(problem, bal, A, B, K, theta, utility, scale_R, dt):
+    """Residual-mode weights ``(w1, w2, w3)``: each equation by the inverse of the noise the data put into it.
+
+    A generalised least squares: the noise of (1) and (2) is the change the re-noised gain makes
+    in them at the least-squares ``θ₀`` (balanced ``A, B, K``), that of (3) the utility rows'
+    noise difference applied to ``θ₀``, each floored at 1e-8 of its terms' size (noise-free data:
+    the residuals are then a misspecification, weighed by size alone). (2) is weighted at its
+    own, tiny, noise level: in effect imposed, but its residual stays a penalty, which the
+    interior point handles where the equality with a singular ``S`` made it fail (2 of 30
+    designs at 0.1 %); without noise (2) is imposed (``w2`` None).
+
+    Why: with (1) weighted by its terms' size the residual mode collapsed towards a zero cost on
+    a digital plant sampled fast (dc-servo-200hz at 1 % noise, 30 designs: median S error 0.97):
+    ``B'PA_K = RK̂`` has ``B'PB ≫ R`` there, so the noise of ``K̂`` makes (1) far noisier than
+    its size ``‖RK̂‖`` suggests. With these weights: median 0.0073, worst 0.06 (docs/design.md §3.3).
+    Returns the weights (normalised, the largest of ``w1, w3`` is 1) and the noise levels.
+    """
+    n, m = B.shape
+    pn = vech_size(n)
+    P0, S0, R0 = split_theta(theta, n, m)
+    size1 = scale_R * max(np.linalg.norm(K), 1e-300)
+    size2 = max(np.linalg.norm(S0), 1e-300)
+    size3 = max(np.linalg.norm(utility[:, -1]), 1e-300) if utility is not None else 1.0
+    s1 = s2 = s3 = 0.0
+    Kp = next((Kp for kind, _, Kp in problem.perturbations() if kind == "noise"), None)
+    if Kp is not None:
+        E1, E2 = optimality_conditions(A, B, K, P0, S0, R0, dt)
+        E1p, E2p = optimality_conditions(A, B, bal.gain(Kp), P0, S0, R0, dt)
+        s1, s2 = float(np.linalg.norm(E1p - E1)), float(np.linalg.norm(E2p - E2))
+    if utility is not None and problem.dataset is not None:
+        Un = np.array(problem.statistics().utility_noise, float)
+        if Un.size:
+            Un[:, :-1] *= bal.theta_factor()[pn:][None, :]
+            s3 = float(np.linalg.norm(Un @ np.r_[theta[pn:], 1.0]))
+    floor = 1e-8
+    w1 = 1.0 / max(s1, floor * size1) ** 2
+    w3 = 1.0 / max(s3, floor * size3) ** 2 if utility is not None else 0.0
+    top = max(w1, w3)
+    w2 = None if s2 <= ROUNDING * size2 else 1.0 / s2 ** 2 / top  # noise-free: (2) imposed, as before
+    return (w1 / top, w2, w3 / top), {"E1": s1 / size1, "E2": s2 / size2, "E3": s3 / size3}
 
 
 def _sym(X):
@@ -334,11 +383,10 @@ def _solve(problem) -> IOCResult:
 
     if used is None:
         problem.progress(2, 3, "residual-mode cone program")
-        # Residual weights: each residual relative to the size of its terms.
-        w1 = 1.0 / (scale_R * max(np.linalg.norm(Kb), 1e-300)) ** 2
-        w3 = 1.0 / max(np.linalg.norm(Ru_b[:, -1]) ** 2, 1e-300) if has_utility else 0.0
+        weights, diagnostics["residual_noise"] = _residual_weights(problem, bal, Ab, Bb, Kb, lin.theta, Ru_b, scale_R,
+                                                                   dt)
         cp_problem, var = build_problem(Ab, Bb, Kb, utility=Ru_b, mode="residual", normalize=normalize,
-                                        R_fixed=R_fixed, eps=eps * scale_R, scales=bal, weights=(w1, w3), dt=dt)
+                                        R_fixed=R_fixed, eps=eps * scale_R, scales=bal, weights=weights, dt=dt)
         status, solve_seconds = solve_problem(cp_problem, o["solver"], o["solver_options"],
                                               settings=SDP_CLARABEL_OPTIONS)
         solver_name = o["solver"]
