@@ -80,7 +80,7 @@ SDP_CLARABEL_OPTIONS = {"static_regularization_constant": 1e-7}
 
 
 def build_problem(A, B, K, *, utility=None, mode="exact", normalize="trace", R_fixed=None, eps=1e-8, scales=None,
-                  weights=(1.0, None, 1.0), dt=None, theta0=None, p_cone=True):
+                  weights=(1.0, None, 1.0), dt=None, theta0=None, p_cone=True, p_scale=1.0):
     """The CVXPY problem of docs/design.md §3.3 on a (balanced) model, equation by equation.
 
     Every constraint is matrix-valued (no scalar-by-scalar indexing, which makes CVXPY's
@@ -111,6 +111,8 @@ def build_problem(A, B, K, *, utility=None, mode="exact", normalize="trace", R_f
         Exact mode: the least-squares solution ``θ₀`` (balanced) of the linear equations. The
         equalities are imposed as ``E(θ) = E(θ₀)`` (zero to within the consistency tolerance), so
         that they are exactly consistent for the solver.
+    p_scale : float
+        ``P`` is solved for in units of this size (the cone program's scaling; the answer is ``P``).
     p_cone : bool
         Impose ``P ⪰ 0``. Redundant in exact mode when ``A - BK̂`` is stable: (1) and (2) give the
         Lyapunov equation ``A_K'P + PA_K = -(S + K̂'RK̂)`` (discrete: ``P = A_K'PA_K + S + K̂'RK̂``)
@@ -126,7 +128,7 @@ def build_problem(A, B, K, *, utility=None, mode="exact", normalize="trace", R_f
     n, m = B.shape
     d, e = (np.ones(n), np.ones(m)) if scales is None else (scales.dx, scales.du)
     Dinv2, Einv2 = 1.0 / np.outer(d, d), 1.0 / np.outer(e, e)
-    P = cp.Variable((n, n), symmetric=True, name="P")
+    P = p_scale * cp.Variable((n, n), symmetric=True, name="P")       # P in units of its size (p_scale)
     S = cp.Variable((n, n), symmetric=True, name="S")
     R = cp.Variable((m, m), symmetric=True, name="R")
     E1, E2 = optimality_conditions(A, B, K, P, S, R, dt)              # (1) E1 = B'P - RK̂ (discrete B'PA_K - RK̂)
@@ -182,14 +184,14 @@ def _residual_weights(problem, bal, A, B, K, theta, utility, scale_R, dt):
     in them at the least-squares ``θ₀`` (balanced ``A, B, K``), that of (3) the utility rows'
     noise difference applied to ``θ₀``, each floored at 1e-8 of its terms' size (noise-free data:
     the residuals are then a misspecification, weighed by size alone). (2) is weighted at its
-    own, tiny, noise level: in effect imposed, but its residual stays a penalty, which the
-    interior point handles where the equality with a singular ``S`` made it fail (2 of 30
-    designs at 0.1 %); without noise (2) is imposed (``w2`` None).
+    own, tiny, noise level: in effect imposed, but its residual stays a penalty (with the equality
+    and a singular true ``S`` the interior point failed on 2 of 30 designs at 0.1 %); without
+    noise (2) is imposed (``w2`` None).
 
     Why: with (1) weighted by its terms' size the residual mode collapsed towards a zero cost on
-    a digital plant sampled fast (dc-servo-200hz at 1 % noise, 30 designs: median S error 0.97):
+    a digital plant sampled fast (dc-servo-200hz at 1 % noise, 100 designs: median S error 0.98):
     ``B'PA_K = RK̂`` has ``B'PB ≫ R`` there, so the noise of ``K̂`` makes (1) far noisier than
-    its size ``‖RK̂‖`` suggests. With these weights: median 0.0073, worst 0.06 (docs/design.md §3.3).
+    its size ``‖RK̂‖`` suggests. With these weights: median 0.011, worst 0.24 (docs/design.md §3.3).
     Returns the weights (normalised, the largest of ``w1, w3`` is 1) and the noise levels.
     """
     n, m = B.shape
@@ -385,10 +387,17 @@ def _solve(problem) -> IOCResult:
         problem.progress(2, 3, "residual-mode cone program")
         weights, diagnostics["residual_noise"] = _residual_weights(problem, bal, Ab, Bb, Kb, lin.theta, Ru_b, scale_R,
                                                                    dt)
+        # P in units of its size: on a fast-sampled digital plant P is ~1/dt times S, and with P unscaled
+        # Clarabel failed (NumericalError, iteration limit) on 6 of 100 dc-servo-200hz designs at 0.1 %
+        P0b, S0b, _ = split_theta(lin.theta, n, m)
+        sizes = np.linalg.norm(P0b), np.linalg.norm(S0b)
+        p_scale = float(sizes[0] / sizes[1]) if min(sizes) > 0 else 1.0
         cp_problem, var = build_problem(Ab, Bb, Kb, utility=Ru_b, mode="residual", normalize=normalize,
-                                        R_fixed=R_fixed, eps=eps * scale_R, scales=bal, weights=weights, dt=dt)
+                                        R_fixed=R_fixed, eps=eps * scale_R, scales=bal, weights=weights, dt=dt,
+                                        p_scale=p_scale)
         status, solve_seconds = solve_problem(cp_problem, o["solver"], o["solver_options"],
                                               settings=SDP_CLARABEL_OPTIONS)
+        diagnostics["residual_weights"] = weights
         solver_name = o["solver"]
         if status not in ("optimal", "optimal_inaccurate"):
             raise SolverError(f"sdp: residual mode failed: {solver_name} status {status}", status=status)
