@@ -138,9 +138,29 @@ class Problem:
         return self._cached(("gain", est), make)
 
     def with_statistics(self, stats) -> Problem:
-        """The same problem seen through other statistics (a perturbed or resampled set)."""
-        return Problem(self.method, self.dataset, self.system, self.options, self.scaling, None,
-                       {("statistics", self.window): stats})
+        """The same problem seen through other statistics (a perturbed or resampled set).
+
+        The data's noise stays the parent's: the re-noised gain's change (:meth:`gain_noise`) is
+        inherited, since the statistics' re-noised totals belong to the parent's data (a resample
+        or a perturbed set recomputed from them would see a design difference, or none, instead
+        of the noise).
+        """
+        cache = {("statistics", self.window): stats}
+        if self.dataset is not None and self.options.get("gain") is None:
+            cache["gain_noise"] = self.gain_noise()
+        return Problem(self.method, self.dataset, self.system, self.options, self.scaling, None, cache)
+
+    def gain_noise(self) -> np.ndarray:
+        """What the data's noise does to ``K̂``: the least-squares gain re-noised minus that on the data."""
+        def make():
+            from .gain import gain_from_factor
+
+            st = self.statistics()
+            ps = st.perturbed("noise")
+            return (gain_from_factor(ps.gain.total, self.n, ps.samples, "ls")
+                    - gain_from_factor(st.gain.total, self.n, st.samples, "ls"))
+
+        return self._cached("gain_noise", make)
 
     def solve_with(self, spec, options=None):
         """Run ``spec``'s solver on this problem (with ``options`` instead of the problem's own)."""
@@ -158,8 +178,6 @@ class Problem:
         def make():
             if self.dataset is None:
                 return []
-            from .gain import gain_from_factor
-
             st = self.statistics()
             K = self.gain()
             out = []
@@ -167,9 +185,7 @@ class Problem:
                 ps = st.perturbed(kind)
                 Kp = K
                 if kind == "noise" and self.options.get("gain") is None:
-                    # the estimator's change under the noise (plain least squares for its size)
-                    Kp = K + (gain_from_factor(ps.gain.total, self.n, ps.samples, "ls")
-                              - gain_from_factor(st.gain.total, self.n, st.samples, "ls"))
+                    Kp = K + self.gain_noise()  # the estimator's change under the noise (plain least squares)
                 out.append((kind, ps, Kp))
             return out
 

@@ -105,3 +105,30 @@ def test_converged_results_never_contradict_their_certificate(seed):
         if r.converged:
             c = r.certificate
             assert c.passed and (c.gain_error is None or c.gain_error <= c.gain_tolerance)
+
+
+def test_refits_see_the_noise_of_the_data_not_of_their_own_statistics():
+    """A perturbed or resampled set of statistics inherits the parent's re-noised gain change.
+
+    Recomputed from the child's own statistics it would be zero for the noise-perturbed set (its
+    re-noised totals are itself) and a design difference for a resample.
+    """
+    from ioc.pipeline import Problem
+    from ioc.scaling import Scaling
+    from ioc.uncertainty import _resample
+
+    sc = ioc.get_scenario("f16-nondiagonal")
+    ds = sc.dataset(seed=1, noise=0.01)
+    pr = Problem("sdp", ds, sc.system, {"window": None, "gain": None, "gain_estimator": "ls"}, Scaling.identity(3, 1))
+    dK = pr.gain_noise()
+    assert 1e-4 < np.linalg.norm(dK) / np.linalg.norm(pr.gain()) < 0.1
+    st = pr.statistics()
+    for child_stats in (st.perturbed("noise"), _resample(st, np.random.default_rng(0))):
+        child = pr.with_statistics(child_stats)
+        (kind, _, Kp), *_ = child.perturbations()
+        assert kind == "noise"
+        np.testing.assert_array_equal(Kp - child.gain(), dK)
+    # what the child's own statistics would have said: nothing, for the noise-perturbed set
+    bare = Problem("sdp", ds, sc.system, pr.options, pr.scaling, None,
+                   {("statistics", pr.window): st.perturbed("noise")})
+    assert np.linalg.norm(bare.gain_noise()) == 0.0
