@@ -388,7 +388,7 @@ def _solve(problem) -> IOCResult:
         weights, diagnostics["residual_noise"] = _residual_weights(problem, bal, Ab, Bb, Kb, lin.theta, Ru_b, scale_R,
                                                                    dt)
         # P in units of its size: on a fast-sampled digital plant P is ~1/dt times S, and with P unscaled
-        # Clarabel failed (NumericalError, iteration limit) on 6 of 100 dc-servo-200hz designs at 0.1 %
+        # Clarabel failed (NumericalError) on 2 of the 200 dc-servo-200hz designs of the calibration
         P0b, S0b, _ = split_theta(lin.theta, n, m)
         sizes = np.linalg.norm(P0b), np.linalg.norm(S0b)
         p_scale = float(sizes[0] / sizes[1]) if min(sizes) > 0 else 1.0
