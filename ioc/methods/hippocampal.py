@@ -589,6 +589,12 @@ POLISH_WEIGHT_STEP = 10.0
 #: Robust mode: gain errors of the utility-weight candidates within this multiple of the PI's ``inner_tol``
 #: of each other are a tie (the PI gain is resolved to ``inner_tol`` only).
 GAIN_TIE_FACTOR = 10.0
+#: Robust mode: Gauss–Newton steps on the fixed-point residual and the gain error after the search (``refine``).
+REFINE_ITERATIONS = 3
+#: ... with the fixed-point and utility residual rows weighted this much above the gain error, so that a
+#: step moves along the directions they leave open (1e2, 1e4 and 1e6 gave the same answers on the
+#: paper-regime draws; unweighted, a step traded the utility residual for gain error and failed the certificate).
+REFINE_HOLD = 1e4
 #: Robust mode: α of the continuation start (solved first, its fixed point then continued to α = 0.5).
 CONTINUATION_ALPHA = 0.05
 #: Robust mode: α to which a certified fixed point found at a larger α is continued (and there preferred): the
@@ -797,6 +803,65 @@ class _Robust:
         return f"no convergence in {NEWTON_ITERATIONS} Newton iterations (residual {res:.1e})", state, res
 
 
+    def refine(self, state, alpha, label="refine"):
+        """Gauss–Newton on ``[F/|θ|; e]`` from a certified fixed point: ``(state, gain errors)``.
+
+        The episode map's fixed points can lie along a direction the map barely pins (``J - I``
+        near-singular there): Newton stops anywhere along it within the residual tolerance.
+        Minimising the gain error ``e = (K - K̂)/|K̂|`` of eq. 14 (the paper's objective) with the
+        fixed-point and utility residuals held (weighted ``REFINE_HOLD``) picks the point of that
+        direction nearest ``K̂``. ``de/dθ`` is taken by forward
+        differences of policy iteration warm-started at the current gain. A step is kept when the
+        fixed-point residual stays within its tolerance, the gain error falls and the utility
+        residual does not grow.
+        """
+        prob, Ke = self.prob, self.prob.Ke
+        scale = np.linalg.norm(Ke)
+        tol = self.tol * min(1.0, alpha / AUTO_NEWTON_ALPHA)
+        errors = [self.gain_err(state[3])]
+        for _ in range(REFINE_ITERATIONS):
+            if self.episodes >= self.budget:
+                break
+            theta = _pack(*state[:2])
+            J, g = prob.jacobian(*state, alpha)
+            nt = np.linalg.norm(theta)
+            F = (g - theta) / nt
+            e = (state[3] - Ke).ravel() / scale
+            h = FD_STEP * nt
+            cols = []
+            for k in range(theta.size):
+                th = theta.copy()
+                th[k] += h
+                try:
+                    cols.append(((self.at(th, state[3])[3] - Ke).ravel() / scale - e) / h)
+                except _Diverged:
+                    return state, errors
+            De = np.array(cols).T
+            un = max(np.linalg.norm(prob.u), 1e-300)
+            ru = (prob.U @ theta - prob.u) / un
+            w = REFINE_HOLD
+            A = np.vstack([w * (J - np.eye(theta.size)) / nt, De, w * prob.U / un])
+            d = np.linalg.lstsq(A, -np.concatenate([w * F, e, w * ru]), rcond=None)[0]
+            self.episodes += 1
+            try:
+                new = self.at(theta + d, state[3])
+                gn = prob.episode_map(new[2], new[3], alpha, new[4])
+            except (_Diverged, np.linalg.LinAlgError):
+                self.record(state, np.nan, alpha, 1.0, "refine", False, label)
+                break
+            thn = _pack(*new[:2])
+            res = np.linalg.norm(gn - thn) / np.linalg.norm(thn)
+            E = self.gain_err(new[3])
+            ru_new = np.linalg.norm(prob.U @ thn - prob.u) / un
+            if not (res <= max(tol, RESIDUAL_FLOOR) and E < errors[-1] and ru_new <= 1.01 * np.linalg.norm(ru)):
+                self.record(state, np.nan, alpha, 1.0, "refine", False, label)
+                break
+            self.record(new, np.linalg.norm(thn - theta) / np.linalg.norm(thn), alpha, 1.0, "refine", True, label)
+            state = new
+            errors.append(E)
+        return state, errors
+
+
 def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=None):
     """Robust mode (the default): the episode map's fixed point by :class:`_Robust` from several starts.
 
@@ -890,6 +955,9 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
             found, found_alpha = state, FINAL_ALPHA
         else:
             tried[-1]["outcome"] += f"; kept the fixed point at alpha {found_alpha:g}"
+    if found is not None:
+        found, errs = rb.refine(found, found_alpha)
+        base_diag = dict(base_diag, refine_gain_errors=errs)
     loop_seconds = time.perf_counter() - t_loop
     if found is None:
         rel = st.noise.relative(problem.dataset)
