@@ -52,6 +52,9 @@ point of the episode map ``θ = (vech S, vech R) ↦ θ'`` by a globalised Newto
   ``FINAL_ALPHA`` = 0.05 and, when certified there too, returned (``diagnostics["fixed_point_alpha"]``):
   the fixed point carries a bias proportional to α from the gain error that the windows' quadrature
   error leaves at it, so the truth is the α -> 0 limit (docs/design.md §3.1);
+- refinement (:meth:`_Robust.refine`): the returned fixed point is refined by Gauss–Newton on the
+  gain error of eq. 14 with the fixed-point and utility residuals held (the episode map barely pins
+  some directions, and Newton stops anywhere along them within its tolerance);
 - the utility weight (``utility_weight="auto"``, the default in the paper's regime, where no probed
   sample has a utility; with utility on probed samples the default is the paper's plain stacking):
   the starts are searched at the paper's plain stacking, the certified fixed point is continued to
