@@ -862,6 +862,8 @@ class _Robust:
             self.record(new, np.linalg.norm(thn - theta) / np.linalg.norm(thn), alpha, 1.0, "refine", True, label)
             state = new
             errors.append(E)
+            if E > 0.5 * errors[-2]:  # no longer a direction the map leaves open: the rest is rounding
+                break
         return state, errors
 
 
