@@ -225,6 +225,22 @@ def test_auto_does_not_linearize_a_constrained_optimum():
     assert unc["method"] == "bootstrap" and "constrained optimum" in unc["note"]
 
 
+def test_auto_linearizes_a_constrained_least_squares_as_the_free_one():
+    # oneshot's constrained mode (dc-servo-200hz at 1 %: the least squares' S is outside the cone) has an
+    # analytic influence, that of its free least squares: auto takes that conservative sandwich and says so
+    from ioc.uncertainty import _not_linearizable
+
+    sc = ioc.get_scenario("dc-servo-200hz")
+    r = ioc.fit(sc.dataset(seed=0, noise=1e-2), "oneshot", uncertainty="auto")
+    assert r.diagnostics["mode"] == "constrained"
+    assert r.uncertainty["method"] == "linearized"
+    assert "linearised as the free least squares" in r.diagnostics["uncertainty"]["note"]
+    assert np.all(np.asarray(r.uncertainty["S_std"]) > 0)
+    spec, p, r2 = _problem("oneshot", sc.dataset(seed=0, noise=1e-2), sc.system)
+    assert "constrained optimum" in _not_linearizable(p, r2)  # without the method's influence: not linearised
+    assert _not_linearizable(p, r2, spec) == ""
+
+
 def test_refits_give_the_same_answer_on_every_backend(monkeypatch):
     # the resamples are drawn before dispatch and the refits return in order, so the bootstrap and the
     # numerical influences do not depend on where the refits run (serial, joblib workers, Dask workers)
