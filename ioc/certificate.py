@@ -104,7 +104,18 @@ class Certificate:
         return max(r) if r else None
 
     def warnings(self) -> list:
-        """One sentence per failed figure or check."""
+        """One sentence per failed figure or check (:meth:`failures`), and the precision's when it is poor."""
+        out = self.failures()
+        worst = max(self.precision.values(), default=0.0)
+        if worst > PRECISION_WARN:
+            out.append(f"the data determine the cost only roughly: their noise and quadrature error move S by about "
+                       f"{100 * self.precision['S']:.2g} % and R by about {100 * self.precision['R']:.2g} % "
+                       "(a refit on re-noised data); ask for uncertainty='bootstrap' for intervals, or record "
+                       "longer or better-excited data")
+        return out
+
+    def failures(self) -> list:
+        """One sentence per failed figure or check (what makes ``passed`` false)."""
         out = []
         if self.gain_error is not None and not self.gain_error <= self.gain_tolerance:
             out.append(f"certificate failed: the gain the returned cost implies differs from the expert's estimated "
@@ -121,12 +132,6 @@ class Certificate:
             if name in _FAMILIES or c.get("passed", True):
                 continue
             out.append(c["message"])
-        worst = max(self.precision.values(), default=0.0)
-        if worst > PRECISION_WARN:
-            out.append(f"the data determine the cost only roughly: their noise and quadrature error move S by about "
-                       f"{100 * self.precision['S']:.2g} % and R by about {100 * self.precision['R']:.2g} % "
-                       "(a refit on re-noised data); ask for uncertainty='bootstrap' for intervals, or record "
-                       "longer or better-excited data")
         return out
 
 

@@ -37,8 +37,8 @@ from .linalg import qr_reduce, triu, unvech, vech_size
 from .model import MIN_WINDOW, Dataset
 
 __all__ = ["WindowMoments", "window_moments", "UtilityRows", "utility_rows", "DEFAULT_WINDOW", "RULES",
-           "auto_rule", "check_rule", "choose_rule", "alternative_rule", "segment_features", "segment_span",
-           "sample_rows"]
+           "auto_rule", "check_rule", "trajectory_rule", "choose_rule", "alternative_rule", "segment_features",
+           "segment_span", "sample_rows"]
 
 #: Default number of sample intervals per window.
 DEFAULT_WINDOW = 10
@@ -57,16 +57,23 @@ def auto_rule(uniform: bool, window: int) -> str:
     return "simpson" if window % 2 == 0 else "cubic"
 
 
-def check_rule(name: str, uniform: bool, window: int, rule: str) -> str:
-    """``rule`` for a trajectory, or a clear error when its grid or the window does not allow it."""
+def check_rule(rule: str, window: int) -> str:
+    """``rule`` itself, or a clear error when it is unknown or the window does not allow it."""
     if rule not in RULES:
         raise InputError(f"rule must be one of {', '.join(RULES)}, got {rule!r}")
+    if rule == "simpson" and window % 2:
+        raise InputError(f"Simpson's rule needs an even window, got {window}")
+    if rule == "boole" and window % 4:
+        raise InputError(f"Boole's rule needs a window of a multiple of 4 intervals, got {window}")
+    return rule
+
+
+def trajectory_rule(name: str, uniform: bool, window: int, rule: str) -> str:
+    """The rule of one trajectory (``rule`` checked by :func:`check_rule`): ``auto`` resolved, the grid checked."""
     if rule == "auto":
         return auto_rule(uniform, window)
     if rule in ("simpson", "boole") and not uniform:
         raise InputError(f"trajectory {name!r} is not uniformly sampled; {rule.capitalize()}'s rule needs uniform t")
-    if rule == "boole" and window % 4:
-        raise InputError(f"Boole's rule needs a window of a multiple of 4 intervals, got {window}")
     return rule
 
 
@@ -74,7 +81,7 @@ def choose_rule(trajectory, window: int, rule: str, discrete: bool) -> str:
     """The quadrature rule of one trajectory."""
     if discrete:
         return "sum"
-    return check_rule(trajectory.name, trajectory.is_uniform, window, rule)
+    return trajectory_rule(trajectory.name, trajectory.is_uniform, window, rule)
 
 
 def alternative_rule(rule: str, window: int) -> tuple[str | None, float, bool]:
@@ -350,10 +357,7 @@ class WindowMoments:
 def _check_window(window, rule):
     if int(window) != window or window < 1:
         raise InputError(f"window must be a positive integer number of sample intervals, got {window!r}")
-    if rule not in RULES:
-        raise InputError(f"rule must be one of {', '.join(RULES)}, got {rule!r}")
-    if rule == "simpson" and window % 2:
-        raise InputError(f"Simpson's rule needs an even window, got {window}")
+    check_rule(rule, int(window))
     return int(window)
 
 

@@ -44,6 +44,7 @@ from .moments import (
     sample_rows,
     segment_features,
     segment_span,
+    trajectory_rule,
 )
 
 __all__ = ["Statistics", "BlockFactors", "compute_statistics", "one_blas_thread", "TARGET_BLOCKS"]
@@ -391,9 +392,11 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
     from .noise import estimate_noise
 
     discrete = dataset.is_discrete
-    L = int(window or (1 if discrete else 10))
+    L = int(window or (1 if discrete else DEFAULT_WINDOW))
     if L < (1 if discrete else MIN_WINDOW):
         raise InputError(f"window must be at least {1 if discrete else MIN_WINDOW} sample intervals, got {L}")
+    if not discrete:
+        check_rule(rule, L)
     n, m = dataset.n, dataset.m
     counts = np.array([(tr.k - 1) // L for tr in dataset])
     for idx, (tr, w) in enumerate(zip(dataset, counts)):
@@ -978,14 +981,14 @@ def _plan(survey: _Survey, noise: dict, scaling, window, rule, seed, target_bloc
     L = int(window or DEFAULT_WINDOW)
     if L < MIN_WINDOW:
         raise InputError(f"window must be at least {MIN_WINDOW} sample intervals, got {L}")
-    check_rule("", True, L, rule)
+    check_rule(rule, L)
     rules = {}
     for tid, s in survey.trajs.items():
         if s.k < 3:
             raise InputError(f"{s.source}: trajectory {tid!r} has {s.k} samples; at least 3 are needed")
         if (s.k - 1) // L == 0:
             raise InputError(f"trajectory {tid} has {s.k} samples, fewer than one window of {L} intervals")
-        rules[tid] = check_rule(tid, s.is_uniform, L, rule)
+        rules[tid] = trajectory_rule(tid, s.is_uniform, L, rule)
     counts = np.array([(survey.trajs[t].k - 1) // L for t in names])
     return {"n": survey.layout[0], "m": survey.layout[1], "window": L, "seed": seed, "scaling": scaling,
             "index": {t: i for i, t in enumerate(names)}, "noise": noise, "rule": rules,

@@ -715,6 +715,15 @@ class _Robust:
             raise _Diverged("non-finite values")
         return S, R, P, K, H
 
+    def residual_tol(self, alpha):
+        """The fixed-point residual tolerance at ``α``.
+
+        ``F = g_α(θ) - θ`` shrinks with α along the directions only the kernel step pins (the family
+        the windows leave open): the same relative residual is a looser θ at a smaller α, so the
+        tolerance scales with it.
+        """
+        return self.tol * min(1.0, alpha / AUTO_NEWTON_ALPHA)
+
     def merit(self, F, theta, K):
         return float((np.linalg.norm(F) / max(np.linalg.norm(theta), 1e-300)) ** 2
                      + MERIT_GAIN_WEIGHT * max(self.gain_err(K) - self.tol_K, 0.0) ** 2)
@@ -752,9 +761,7 @@ class _Robust:
         self.record(state, np.nan, alpha, 1.0, "start", True, label)
         prev = np.inf
         recent = [phi]  # non-monotone line search: compared with the largest of the last few merits
-        # F = g_α(θ) - θ shrinks with α along the directions only the kernel step pins (the family the windows
-        # leave open): the same relative residual is a looser θ at a smaller α, so the tolerance scales with it
-        tol = self.tol * min(1.0, alpha / AUTO_NEWTON_ALPHA)
+        tol = self.residual_tol(alpha)
         for _ in range(NEWTON_ITERATIONS):
             if res <= tol or (res <= RESIDUAL_FLOOR and res >= 0.5 * prev):
                 ok = self.gain_err(state[3]) <= self.tol_K
@@ -807,20 +814,20 @@ class _Robust:
 
 
     def refine(self, state, alpha, label="refine"):
-        """Gauss–Newton on ``[F/|θ|; e]`` from a certified fixed point: ``(state, gain errors)``.
+        """Gauss–Newton on ``[w F/|θ|; e; w r_u]`` from a certified fixed point: ``(state, gain errors)``.
 
         The episode map's fixed points can lie along a direction the map barely pins (``J - I``
         near-singular there): Newton stops anywhere along it within the residual tolerance.
         Minimising the gain error ``e = (K - K̂)/|K̂|`` of eq. 14 (the paper's objective) with the
         fixed-point and utility residuals held (weighted ``REFINE_HOLD``) picks the point of that
-        direction nearest ``K̂``. ``de/dθ`` is taken by forward
-        differences of policy iteration warm-started at the current gain. A step is kept when the
+        direction nearest ``K̂`` (``r_u`` the utility rows' residual, ``w = REFINE_HOLD``). ``de/dθ``
+        is taken by forward differences of policy iteration warm-started at the current gain. A step is kept when the
         fixed-point residual stays within its tolerance, the gain error falls and the utility
         residual does not grow.
         """
         prob, Ke = self.prob, self.prob.Ke
         scale = np.linalg.norm(Ke)
-        tol = self.tol * min(1.0, alpha / AUTO_NEWTON_ALPHA)
+        tol = self.residual_tol(alpha)
         errors = [self.gain_err(state[3])]
         for _ in range(REFINE_ITERATIONS):
             if self.episodes >= self.budget:
@@ -1032,7 +1039,7 @@ def _refuse_uncertified(result) -> str | None:
     d = result.diagnostics
     if d.get("mode") != "robust":
         return None
-    failed = "; ".join(w for w in result.certificate.warnings() if "determine the cost only roughly" not in w)
+    failed = "; ".join(result.certificate.failures())
     return (f"{NAME}: the fixed point reached from the {d.get('start')} start fails its certificate ({failed}), so "
             f"it is not returned. Tried ({d.get('episodes')} episodes): "
             f"{_tried(d.get('starts', []), d.get('gain_tolerance', float('nan')))}")
