@@ -269,8 +269,17 @@ def _model_bounds(dataset):
 
 def estimate_noise(dataset) -> NoiseModel:
     """The :class:`NoiseModel` of a dataset (divided differences, capped by the model bounds)."""
-    parts = [_trajectory_noise(tr) for tr in dataset]
+    return _capped(_differences(dataset), _model_bounds(dataset))
+
+
+def _differences(dataset) -> list:
+    """Each trajectory's ``(sx, su, sxi)`` from divided differences (:func:`estimate_noise` before the caps)."""
+    return [_trajectory_noise(tr) for tr in dataset]
+
+
+def _capped(parts, bounds) -> NoiseModel:
+    """The :class:`NoiseModel` of the divided-difference estimates ``parts``, capped by :func:`_model_bounds`."""
+    bx, bu, bxi = bounds
     x = np.array([p[0] for p in parts])
     u = np.array([p[1] for p in parts])
-    bx, bu, bxi = _model_bounds(dataset)
     return NoiseModel(np.minimum(x, bx), np.minimum(u, bu), np.minimum(np.array([p[2] for p in parts], float), bxi))

@@ -389,8 +389,6 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
     progress : callable(done, total), optional
         Called after every chunk with the samples done so far.
     """
-    from .noise import estimate_noise
-
     discrete = dataset.is_discrete
     L = int(window or (1 if discrete else DEFAULT_WINDOW))
     if L < (1 if discrete else MIN_WINDOW):
@@ -402,15 +400,99 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
     for idx, (tr, w) in enumerate(zip(dataset, counts)):
         if w == 0:
             raise InputError(f"trajectory {tr.name or idx} has {tr.k} samples, fewer than one window of {L} intervals")
-    if noise is None:
-        with one_blas_thread():
-            noise = estimate_noise(dataset)
     acc = _StatisticsAccumulator(n, m, discrete, L, seed)
     total = dataset.n_samples
-    with one_blas_thread():
+    with one_blas_thread(), _FreshRows(acc, dataset, noise) as fresh:
+        fresh.model_bounds()
         for idx, (tr, edges) in enumerate(zip(dataset, _block_bounds(counts, target_blocks))):
-            acc.trajectory(idx, tr, edges, choose_rule(tr, L, rule, discrete), noise, progress, total)
-        return acc.finish(dataset.dt, noise, dataset.n_samples, dataset.has_probe, [tr.name for tr in dataset])
+            acc.trajectory(idx, tr, edges, choose_rule(tr, L, rule, discrete), fresh, progress, total)
+    with one_blas_thread():
+        return acc.finish(dataset.dt, fresh.noise, dataset.n_samples, dataset.has_probe, [tr.name for tr in dataset])
+
+
+@dataclass
+class _Chunk:
+    """What the fresh-noise half of a chunk needs from its data half (:meth:`_StatisticsAccumulator.data_rows`)."""
+
+    state: dict  # the trajectory's (``_StatisticsAccumulator.begin``)
+    arrays: tuple  # t, X, U, V, xi holding samples from ``off``
+    off: int
+    start: int
+    count: int
+    weights: dict
+    F: np.ndarray
+    lin: np.ndarray
+    U_rows: np.ndarray | None
+
+
+class _FreshRows:
+    """The fresh-noise half of the accumulation, on a second thread (a context manager).
+
+    The data's rows of a chunk do not depend on the noise; their fresh-noise copy does. So the
+    main thread builds and folds the data's rows while this thread estimates the noise (when it
+    is not given: the divided differences here, the model bounds on the main thread first, see
+    :func:`ioc.noise.estimate_noise`) and then, chunk by chunk as handed over, builds and folds
+    the fresh-noise rows. The two halves fold into disjoint factors, each in chunk order, so the statistics are
+    those of the sequential accumulation to the bit; on two cores the fit takes about the time
+    of the larger half. (LAPACK's QR and numpy's array loops run without the interpreter lock.)
+    """
+
+    def __init__(self, acc, dataset, noise):
+        import queue
+        from concurrent.futures import Future
+
+        self.acc, self.dataset, self.noise = acc, dataset, noise
+        self.queue, self.error = queue.Queue(maxsize=4), None  # a few chunks ahead: bounded memory
+        self.bounds = Future()
+
+    def model_bounds(self):
+        """The noise estimate's model bounds, computed on this (the main) thread, when the noise is estimated."""
+        from .noise import _model_bounds
+
+        if self.noise is None:
+            try:
+                self.bounds.set_result(_model_bounds(self.dataset))
+            except BaseException as exc:
+                self.bounds.set_exception(exc)
+                raise
+
+    def __enter__(self):
+        self.thread = threading.Thread(target=self._run, name="ioc-fresh-rows", daemon=True)
+        self.thread.start()
+        return self
+
+    def put(self, chunk):
+        if self.error is not None:
+            self.queue.put(None)
+            self.thread.join()
+            raise self.error
+        self.queue.put(chunk)
+
+    def _run(self):
+        from .noise import _capped, _differences
+
+        try:
+            with one_blas_thread():
+                if self.noise is None:
+                    self.noise = _capped(_differences(self.dataset), self.bounds.result())
+                while (chunk := self.queue.get()) is not None:
+                    c = chunk.state
+                    if c["fresh"] is None:
+                        i, nz = c["idx"], self.noise
+                        sxi = nz.xi[i] if self.dataset[i].xi is not None else 0.0
+                        c["fresh"] = self.acc.fresh_noise(i, nz.x[i], nz.u[i], sxi)
+                    self.acc.fresh_rows(chunk)
+        except BaseException as exc:  # noqa: BLE001 - re-raised on the main thread
+            self.error = exc
+            while self.queue.get() is not None:  # let the main thread finish handing over
+                pass
+
+    def __exit__(self, kind, exc, tb):
+        self.queue.put(None)
+        self.thread.join()
+        if self.error is not None and kind is None:
+            raise self.error
+        return False
 
 
 class _StatisticsAccumulator:
@@ -458,7 +540,7 @@ class _StatisticsAccumulator:
         return self
 
     def begin(self, idx, k, edges, r, sx, su, sxi, exploratory):
-        """Announce trajectory ``idx``: ``k`` samples, block edges (windows), rule, noise levels."""
+        """Announce trajectory ``idx``: ``k`` samples, block edges (windows), rule, noise levels (``None``: later)."""
         L = self.L
         alt, factor, exact = alternative_rule(r, L)
         self.rules.add(r)
@@ -469,17 +551,23 @@ class _StatisticsAccumulator:
             self.block_traj.append(idx)
             self.block_expl.append(exploratory)
         self.cur = dict(k=int(k), edges=np.asarray(edges), w=int(edges[-1]), r=r, alt=alt, factor=factor,
-                        exact=exact, first_block=first_block, exploratory=exploratory, next=0, buf=None,
-                        fresh=_Noise(self.seed, idx, sx, su, sxi, self.n, self.m, CHUNK_WINDOWS * L))
+                        exact=exact, first_block=first_block, exploratory=exploratory, next=0, buf=None, idx=idx,
+                        fresh=None if sx is None else self.fresh_noise(idx, sx, su, sxi))
 
-    def trajectory(self, idx, tr, edges, r, noise, progress=None, total=None):
-        """A whole in-memory trajectory (its arrays are read in place, chunk by chunk)."""
-        sxi = noise.xi[idx] if tr.xi is not None else 0.0
-        self.begin(idx, tr.k, edges, r, noise.x[idx], noise.u[idx], sxi, tr.is_exploratory)
+    def fresh_noise(self, idx, sx, su, sxi) -> _Noise:
+        """The fresh-noise generator of trajectory ``idx`` at the given levels."""
+        return _Noise(self.seed, idx, sx, su, sxi, self.n, self.m, CHUNK_WINDOWS * self.L)
+
+    def trajectory(self, idx, tr, edges, r, fresh: _FreshRows, progress=None, total=None):
+        """A whole in-memory trajectory (its arrays are read in place, chunk by chunk).
+
+        The data's rows are folded here, their fresh-noise copy by ``fresh`` (its noise levels too).
+        """
+        self.begin(idx, tr.k, edges, r, None, None, None, tr.is_exploratory)
         c = self.cur
         for start in range(0, c["w"], CHUNK_WINDOWS):
             count = min(c["w"], start + CHUNK_WINDOWS) - start
-            self._chunk(tr.t, tr.X, tr.U, tr.V, tr.xi, 0, start, count)
+            fresh.put(self.data_rows(tr.t, tr.X, tr.U, tr.V, tr.xi, 0, start, count))
             if progress is not None:
                 progress(self.samples_done, total)
 
@@ -519,34 +607,39 @@ class _StatisticsAccumulator:
 
     def _chunk(self, t, X, U, V, xi, off, start, count):
         """Windows ``start .. start+count`` and their samples; the arrays hold samples from ``off``."""
+        self.fresh_rows(self.data_rows(t, X, U, V, xi, off, start, count))
+
+    def data_rows(self, t, X, U, V, xi, off, start, count) -> _Chunk:
+        """The data's half of :meth:`_chunk`: its rows folded; what the fresh-noise half needs, returned."""
         c, L = self.cur, self.L
-        r, alt, k, w, edges, fresh = c["r"], c["alt"], c["k"], c["w"], c["edges"], c["fresh"]
+        r, alt, k, w, edges = c["r"], c["alt"], c["k"], c["w"], c["edges"]
         names = (r,) if alt is None else (r, alt)
         weights = {}  # the quadrature weights, built once for the data and for its fresh-noise copy
         feats = segment_features(t, X, U, L, names, start, count, offset=off, k=k, weights=weights)
-        lo, hi = segment_span(k, L, start, count)
-        eX, eU, _ = fresh.noise(lo, hi)
-        sl = slice(lo - off, hi - off)
-        fn = segment_features(t[sl], X[sl] + eX, U[sl] + eU, L, (r,), start, count, offset=lo, k=k, weights=weights)
-        self._windows(feats, fn[r], r, alt, c["factor"], c["exact"])
+        F, lin = feats[r]
+        tot = self.tot
+        tot["linear"].add(lin)
+        if alt is not None:
+            Fa, lina = feats[alt]
+            Eq = c["factor"] * (Fa - F)  # the estimated (signed) quadrature error of the rows
+            tot["windows_quad"].add(Eq)
+            tot["windows_corrected"].add(F - Eq if c["exact"] else F)
+            Eql = c["factor"] * (lina - lin)
+            tot["linear_quad"].add(Eql)
+            tot["linear_corrected"].add(lin - Eql if c["exact"] else lin)
+        else:
+            tot["windows_corrected"].add(F)
+            tot["linear_corrected"].add(lin)
         cuts = np.unique(np.clip(edges, start, start + count))
-        F = feats[r][0]
         first_block = c["first_block"]
         for b0, b1 in zip(cuts[:-1], cuts[1:]):
             blk = first_block + int(np.searchsorted(edges, b0, side="right")) - 1
             self.blocks["windows"][blk].add(F[b0 - start:b1 - start])
         # samples of this chunk: from its first window's start to the next chunk's first sample
         s0, s1 = start * L, ((start + count) * L if start + count < w else k)
-        eX, eU, exi = fresh.noise(s0, s1)
         cut = slice(s0 - off, s1 - off)
-        Xc, Uc = X[cut], U[cut]
-        Vc, xic = None if V is None else V[cut], None if xi is None else xi[cut]
-        Z, U_rows, mask = sample_rows(Xc, Uc, Vc, xic)
-        Zn, Un, _ = sample_rows(Xc + eX, Uc + eU, Vc, None if xic is None else xic + exi)
-        self.tot["gain_noise"].add(Zn)
+        Z, U_rows, mask = sample_rows(X[cut], U[cut], None if V is None else V[cut], None if xi is None else xi[cut])
         if U_rows is not None:
-            self.tot["utility_noise"].add(Un - U_rows)
-            self.tot["utility_renoised"].add(Un)
             self.util_zero &= not np.any(U_rows[:, -1])
             self.util_inputs |= bool(np.any(U_rows[:, vech_size(self.n):-1]))
             self.util_count += U_rows.shape[0]
@@ -563,27 +656,33 @@ class _StatisticsAccumulator:
                 ua = int(where[a - s0 - 1]) if a > s0 else 0
                 self.blocks["utility"][first_block + b].add(U_rows[ua:int(where[e - s0 - 1])])
         self.samples_done += s1 - s0
+        return _Chunk(c, (t, X, U, V, xi), off, start, count, weights, F, lin, U_rows)
 
-    def _windows(self, feats, fn, r, alt, factor, exact):
-        F, lin = feats[r]
-        Fn, linn = fn
+    def fresh_rows(self, chunk: _Chunk):
+        """The fresh-noise half of :meth:`_chunk`: the rows of the data with fresh noise, and their differences."""
+        c, L = chunk.state, self.L
+        t, X, U, V, xi = chunk.arrays
+        r, k, w, fresh, off, start, count = c["r"], c["k"], c["w"], c["fresh"], chunk.off, chunk.start, chunk.count
         tot = self.tot
-        tot["windows_noise"].add(Fn - F)
+        lo, hi = segment_span(k, L, start, count)
+        eX, eU, _ = fresh.noise(lo, hi)
+        sl = slice(lo - off, hi - off)
+        Fn, linn = segment_features(t[sl], X[sl] + eX, U[sl] + eU, L, (r,), start, count, offset=lo, k=k,
+                                    weights=chunk.weights)[r]
+        tot["windows_noise"].add(Fn - chunk.F)
         tot["windows_renoised"].add(Fn)
-        tot["linear"].add(lin)
-        tot["linear_noise"].add(linn - lin)
+        tot["linear_noise"].add(linn - chunk.lin)
         tot["linear_renoised"].add(linn)
-        if alt is not None:
-            Fa, lina = feats[alt]
-            Eq = factor * (Fa - F)  # the estimated (signed) quadrature error of the rows
-            tot["windows_quad"].add(Eq)
-            tot["windows_corrected"].add(F - Eq if exact else F)
-            Eql = factor * (lina - lin)
-            tot["linear_quad"].add(Eql)
-            tot["linear_corrected"].add(lin - Eql if exact else lin)
-        else:
-            tot["windows_corrected"].add(F)
-            tot["linear_corrected"].add(lin)
+        s0, s1 = start * L, ((start + count) * L if start + count < w else k)
+        eX, eU, exi = fresh.noise(s0, s1)
+        cut = slice(s0 - off, s1 - off)
+        xic = None if xi is None else xi[cut]
+        Zn, Un, _ = sample_rows(X[cut] + eX, U[cut] + eU, None if V is None else V[cut],
+                                None if xic is None else xic + exi)
+        tot["gain_noise"].add(Zn)
+        if chunk.U_rows is not None:
+            tot["utility_noise"].add(Un - chunk.U_rows)
+            tot["utility_renoised"].add(Un)
 
     def finish(self, dt, noise, samples, has_probe, names) -> Statistics:
         check_utility(self.util_count, self.util_zero, self.util_inputs)

@@ -474,3 +474,106 @@ def test_batched_pass_grows_its_buffer_and_keeps_ids_across_batches(tmp_path, mo
         np.testing.assert_array_equal(tr.X, X[sel])
         np.testing.assert_array_equal(tr.U, U[sel])
         assert not tr.X.flags.writeable
+
+
+@pytest.fixture
+def split_reads(monkeypatch):
+    """The batched CSV reader cuts any file over 2 KB into up to four byte ranges, one thread each."""
+    import ioc.io._batches as batches
+
+    monkeypatch.setattr(batches, "SPLIT_BYTES", 2000)
+    monkeypatch.setattr(batches, "MAX_SPANS", 4)
+    monkeypatch.setattr(batches, "_cores", lambda: 4)
+    return batches
+
+
+def _interleaved(k=2000, seed=0):
+    rng = np.random.default_rng(seed)
+    ids = np.where(np.arange(k) % 5 < 2, "b", "a")  # "b" first, both in every range
+    X = rng.standard_normal((k, 2))
+    U = rng.standard_normal((k, 1))
+    xi = np.where(np.arange(k) % 3 == 0, np.nan, rng.random(k))
+    lines = ["trajectory,t,x1,x2,u1,xi"]
+    for i in range(k):
+        if i % 97 == 0:
+            lines += ["# a comment, with, commas", "", " \t "]
+        cell = "" if np.isnan(xi[i]) else repr(float(xi[i]))
+        lines.append(f"{ids[i]},{i},{float(X[i, 0])!r},{float(X[i, 1])!r},{float(U[i, 0])!r},{cell}" + ("\r" if i % 2 else ""))
+    return "\n".join(lines) + "\n", ids
+
+
+def test_byte_ranges_read_in_parallel_equal_one_pass(tmp_path, split_reads):
+    # Cut at line ends into four ranges: the rows, the ids in order of first appearance, the
+    # comments, blank lines and CRLF ends come out exactly as from one pass and the careful reader.
+    text, ids = _interleaved()
+    p = _write(tmp_path, text)
+    plan = split_reads._csv_plan(p, "d.csv", None)
+    spans = plan.spans(4)
+    assert len(spans) == 4 and spans[0][0] == plan.start and spans[-1][1] == plan.size
+    raw = p.read_bytes()
+    assert all(raw[a - 1:a] == b"\n" for a, _ in spans[1:])  # every cut just after a line end
+    got = split_reads.gather(p, "d.csv")
+    assert got is not None
+    lay, data, codes, names = got
+    assert names == ["b", "a"]
+    np.testing.assert_array_equal(np.array(names)[codes], ids)
+    np.testing.assert_array_equal(data[:, 0], np.arange(ids.size))
+    split = read_csv(p)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(split_reads, "SPLIT_BYTES", 1 << 40)
+        whole = read_csv(p)
+    slow = _careful(p)
+    for a, b, c in zip(split, whole, slow):
+        assert a.name == b.name == c.name
+        for f in ("t", "X", "U", "V", "xi"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+            np.testing.assert_array_equal(getattr(a, f), getattr(c, f))
+
+
+def test_byte_ranges_keep_exact_error_locations_and_quoted_cells(tmp_path, split_reads):
+    # A bad cell in the last range is named by its physical line, as without ranges; quoted
+    # cells (which the ranges do not unquote) go to the whole-file reader, with its answer.
+    text, _ = _interleaved()
+    lines = text.split("\n")
+    bad = len(lines) - 5
+    cells = lines[bad].split(",")
+    cells[3] = "1.5x"
+    lines[bad] = ",".join(cells)
+    p = _write(tmp_path, "\n".join(lines))
+    msg = _error(p)
+    assert f"line {bad + 1}" in msg and "x2" in msg
+    quoted = text.replace("\nb,", '\n"b",', 3).replace("\na,", "\na,", 1)
+    q = _write(tmp_path, quoted, "q.csv")
+    fast, slow = read_csv(q), _careful(q)
+    assert [tr.name for tr in fast] == [tr.name for tr in slow]
+    for a, c in zip(fast, slow):
+        np.testing.assert_array_equal(a.X, c.X)
+
+
+def test_a_range_that_outgrows_its_slot_is_joined_by_a_copy(tmp_path, split_reads, monkeypatch):
+    # The ranges' slots are sized from the rows hint (from the first lines): a short one makes a
+    # range outgrow its slot, and the ranges are then joined by one concatenation.
+    text, ids = _interleaved(6000)
+    head, body = text.split("\n", 1)
+    p = _write(tmp_path, head + "\n" + "\n".join(f"b,{-i - 1},0,0,0," for i in range(400)) + "\n" + body)
+    real = split_reads._csv_plan
+
+    def short(*args):
+        plan = real(*args)
+        plan.rows_hint = 10
+        return plan
+
+    monkeypatch.setattr(split_reads, "_csv_plan", short)
+    joined = []
+    real_concatenate = np.concatenate
+
+    def watch(arrays, *args, **kwargs):
+        joined.append(len(arrays))
+        return real_concatenate(arrays, *args, **kwargs)
+
+    monkeypatch.setattr(split_reads.np, "concatenate", watch)
+    got = split_reads.gather(p, "d.csv")
+    assert 4 in joined, "the four ranges should have been joined by a concatenation"
+    assert got is not None and got[1].shape[0] == 400 + ids.size
+    np.testing.assert_array_equal(got[1][400:, 0], np.arange(ids.size))
+    np.testing.assert_array_equal(np.array(got[3])[got[2][400:]], ids)

@@ -189,3 +189,41 @@ def test_command_line_backends(tmp_path, noisy, capsys):
     np.testing.assert_allclose(np.array(streamed["S"]), np.array(memory["S"]), rtol=1e-9, atol=1e-12)
     assert main(["fit", str(path), "--method", "oneshot", "--scheduler", "tcp://127.0.0.1:1", "--quiet"]) == 2
     assert "--scheduler applies to --backend dask only" in capsys.readouterr().err
+
+
+def test_an_error_in_either_half_of_the_accumulation_is_raised_not_hung(monkeypatch):
+    """The fresh-noise rows run on a second thread: a failure there, or on the main thread, ends both."""
+    import ioc.noise
+
+    ds = ioc.get_scenario("f16-nondiagonal").dataset(noise=0.01)
+
+    def broken(*args):
+        raise ValueError("noise estimate broke")
+
+    with monkeypatch.context() as mp:
+        mp.setattr(ioc.noise, "_differences", broken)
+        with pytest.raises(ValueError, match="noise estimate broke"):
+            st.compute_statistics(ds, 10)
+    calls = []
+    real = st._StatisticsAccumulator.data_rows
+
+    def fails_late(self, *args):
+        calls.append(1)
+        if len(calls) == 3:
+            raise ValueError("data rows broke")
+        return real(self, *args)
+
+    monkeypatch.setattr(st, "CHUNK_WINDOWS", 16)
+    with monkeypatch.context() as mp:
+        mp.setattr(st._StatisticsAccumulator, "data_rows", fails_late)
+        with pytest.raises(ValueError, match="data rows broke"):
+            st.compute_statistics(ds, 10)
+    real_fresh = st._StatisticsAccumulator.fresh_rows
+    with monkeypatch.context() as mp:
+        mp.setattr(st._StatisticsAccumulator, "fresh_rows",
+                   lambda self, chunk: (_ for _ in ()).throw(ValueError("fresh rows broke")))
+        with pytest.raises(ValueError, match="fresh rows broke"):
+            st.compute_statistics(ds, 10)
+    assert real_fresh is st._StatisticsAccumulator.fresh_rows
+    # and the statistics afterwards are those of a clean run (no state left behind)
+    _close(st.compute_statistics(ds, 10), st.compute_statistics(ds, 10), 0.0)

@@ -49,8 +49,8 @@ def batches(path, name: str, default_id: str, columns=None) -> Iterator[Batch]:
     gen = _parquet_batches(path, name, columns) if parquet else _csv_batches(path, name, columns)
     rows = 0
     try:
-        for *b, _, _ in gen:
-            out = _with_ids(b, default_id)
+        for lay, table, names, col, _, _ in gen:
+            out = _with_ids((lay, _numeric(table, lay, names), col), default_id)
             rows += out.data.shape[0]
             yield out
     except _Fallback:
@@ -81,36 +81,161 @@ def gather(path, name: str, columns=None, parquet: bool = False, progress=None):
     without a trajectory column. ``None`` means the careful whole-file reader must take the
     file (a bad cell to name, gzip, an empty file, a comment line pyarrow took for a row).
     ``progress(fraction)`` is called after each batch with the share of the file read.
-    """
-    from .csv import _factorize
 
-    gen = _parquet_batches(path, name, columns) if parquet else _csv_batches(path, name, columns)
-    data = codes = lay = None
-    index, k = {}, 0
+    A CSV file over :data:`SPLIT_BYTES` is parsed as byte ranges cut at line ends, one thread
+    each (:func:`_parallel`): pyarrow's streaming reader parses on one core.
+    """
+    if parquet:
+        return _drain(_parquet_batches(path, name, columns), _Sink(), progress)
+    plan = _csv_plan(path, name, columns)
+    if plan is None:
+        return None
+    spans = plan.spans(_cores())
+    if len(spans) > 1:
+        return _parallel(plan, spans, progress)
+    return _drain(_csv_batches(path, name, columns, plan), _Sink(), progress)
+
+
+def _drain(gen, sink, progress=None):
+    """``sink.result()`` of all the batches of ``gen``, or ``None`` if they fall back."""
     try:
-        for layout, part, col, rows_hint, done in gen:
-            lay, b = layout, part.shape[0]
-            if data is None:
-                cap = max(rows_hint, b)
-                data = np.empty((cap, part.shape[1]))
-                codes = np.empty(cap, np.intp) if col is not None else None
-            if k + b > data.shape[0]:  # the estimate was short: grow (rare; one copy)
-                cap = 2 * (k + b)
-                data = np.concatenate([data[:k], np.empty((cap - k, data.shape[1]))])
-                if codes is not None:
-                    codes = np.concatenate([codes[:k], np.empty(cap - k, np.intp)])
-            data[k:k + b] = part
-            if col is not None:  # batch-local ids to the file's, in order of first appearance
-                local, local_ids = _factorize(col)
-                codes[k:k + b] = np.array([index.setdefault(t, len(index)) for t in local_ids], np.intp)[local]
-            k += b
+        for layout, table, names, col, rows_hint, done in gen:
+            sink.add(layout, table, names, col, rows_hint)
             if progress is not None:
                 progress(done)
     except _Fallback:
         return None
-    if k == 0:
+    return sink.result()
+
+
+class _Sink:
+    """Batches copied into one array as they arrive, the trajectory ids coded in order of first appearance.
+
+    The array is allocated at the first batch from the rows hint, or given (``slot``: a view of
+    rows reserved in a shared array, :func:`_parallel`); it grows by a copy when the hint was short.
+    """
+
+    def __init__(self, slot=None, slot_codes=None):
+        self.data, self.codes, self.in_slot = slot, slot_codes, slot is not None
+        self.lay, self.index, self.k = None, {}, 0
+
+    def add(self, layout, table, names, col, rows_hint):
+        from .csv import _factorize
+
+        self.lay, b, k = layout, table.num_rows, self.k
+        if self.data is None:
+            cap = max(rows_hint, b)
+            self.data = np.empty((cap, len(names)))
+            self.codes = np.empty(cap, np.intp) if col is not None else None
+        if k + b > self.data.shape[0]:  # the estimate was short: grow (rare; one copy)
+            cap = 2 * (k + b)
+            self.data = np.concatenate([self.data[:k], np.empty((cap - k, self.data.shape[1]))])
+            if col is not None:
+                self.codes = np.concatenate([self.codes[:k], np.empty(cap - k, np.intp)])
+            self.in_slot = False
+        _numeric(table, layout, names, self.data[k:k + b])
+        if col is not None:  # batch-local ids to the file's, in order of first appearance
+            local, local_ids = _factorize(col)
+            self.codes[k:k + b] = np.array([self.index.setdefault(t, len(self.index)) for t in local_ids],
+                                           np.intp)[local]
+        self.k = k + b
+
+    def result(self):
+        if self.k == 0:
+            return None
+        return self.lay, self.data[:self.k], None if self.codes is None else self.codes[:self.k], list(self.index)
+
+
+def _joined(sinks, data, codes, bases):
+    """The sinks of consecutive byte ranges as one result: their rows moved together in ``data``.
+
+    Each range's rows sit at its slot's base (``bases``); moving them down in file order never
+    overwrites a later range's rows. A range that outgrew its slot makes it one concatenation.
+    """
+    bases = [b for b, s in zip(bases, sinks) if s.k]
+    sinks = [s for s in sinks if s.k]
+    if not sinks:
         return None
-    return lay, data[:k], None if codes is None else codes[:k], list(index)
+    ids, remaps = {}, []
+    for s in sinks:
+        remaps.append(np.array([ids.setdefault(t, len(ids)) for t in s.index], np.intp))
+    has_codes = sinks[0].codes is not None
+    if not all(s.in_slot for s in sinks):
+        data = np.concatenate([s.data[:s.k] for s in sinks])
+        codes = np.concatenate([r[s.codes[:s.k]] for s, r in zip(sinks, remaps)]) if has_codes else None
+        return sinks[0].lay, data, codes, list(ids)
+    k, step = 0, 1 << 16
+    for s, r, base in zip(sinks, remaps, bases):
+        for i in range(0, s.k, step):  # in pieces: an overlapping move buffers one piece, not the range
+            j = min(s.k, i + step)
+            if base != k:
+                data[k + i:k + j] = data[base + i:base + j]
+            if has_codes:
+                codes[k + i:k + j] = r[codes[base + i:base + j]]
+        k += s.k
+    return sinks[0].lay, data[:k], codes[:k] if has_codes else None, list(ids)
+
+
+#: CSV files larger than this are parsed in parallel byte ranges (:func:`gather`), at most
+#: :data:`MAX_SPANS` of them and one per core: pyarrow's streaming reader parses on one core.
+SPLIT_BYTES = 32 << 20
+MAX_SPANS = 4
+
+
+def _cores() -> int:
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def _parallel(plan, spans, progress):
+    """:func:`gather` of a CSV file's byte ranges, one thread each, joined in file order.
+
+    The rows go straight into one array, each range into a slot sized from the rows hint (pages
+    of a slot not written are never touched). The main thread waits and draws the progress; a
+    range that meets something the fast path does not take stops the others after a batch.
+    """
+    import threading
+    from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
+
+    body = plan.size - plan.start
+    caps = [int(plan.rows_hint * (b - a) / body) + 1024 for a, b in spans]
+    bases = np.concatenate([[0], np.cumsum(caps)[:-1]]).astype(int)
+    data = np.empty((sum(caps), len(plan.lay.numeric)))
+    codes = np.empty(sum(caps), np.intp) if plan.lay.has_traj else None
+    sinks = [_Sink(data[a:a + c], None if codes is None else codes[a:a + c]) for a, c in zip(bases, caps)]
+    done = [0.0] * len(spans)
+    stop = threading.Event()
+
+    def read(j):
+        for layout, table, names, col, _, frac in _csv_batches(plan.path, plan.name, None, plan, spans[j]):
+            if stop.is_set():
+                return
+            sinks[j].add(layout, table, names, col, caps[j])
+            done[j] = frac
+
+    with ThreadPoolExecutor(len(spans), thread_name_prefix="ioc-read") as pool:
+        futures = [pool.submit(read, j) for j in range(len(spans))]
+        try:
+            pending = futures
+            while pending:
+                finished, pending = wait(pending, timeout=0.1, return_when=FIRST_EXCEPTION)
+                if any(f.exception() is not None for f in finished):
+                    break
+                if progress is not None:
+                    progress(sum(done))
+        finally:
+            stop.set()
+    for f in futures:
+        exc = f.exception()
+        if isinstance(exc, _Fallback):
+            return None
+        if exc is not None:
+            raise exc
+    return _joined(sinks, data, codes, bases)
 
 
 def _with_ids(item, default_id):
@@ -123,14 +248,16 @@ def _with_ids(item, default_id):
     return Batch(lay, data, codes, ids)
 
 
-def _numeric(table, lay: Layout, names, xi_text_nan: bool):
-    """The numeric columns of a batch as one array, checked (``_Fallback`` on any bad cell)."""
+def _numeric(table, lay: Layout, names, out=None):
+    """The numeric columns of a batch as one array (or written into ``out``), checked (``_Fallback`` on any bad cell).
+
+    An ``xi`` cell reading ``nan`` is a bad cell too (an empty one means not measured).
+    """
     import pyarrow as pa
 
     from .csv import _floats
 
-    k = table.num_rows
-    data = np.empty((k, len(lay.numeric)))
+    data = np.empty((table.num_rows, len(lay.numeric))) if out is None else out
     for c, ours in enumerate(lay.numeric):
         col = table.column(names[c])
         if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type)):
@@ -139,7 +266,7 @@ def _numeric(table, lay: Layout, names, xi_text_nan: bool):
             col = col.cast(pa.float64())
         null = _floats(col, data[:, c])
         if ours == "xi":
-            if np.isinf(data[:, c]).any() or (xi_text_nan and (np.isnan(data[:, c]) & ~null).any()):
+            if np.isinf(data[:, c]).any() or (np.isnan(data[:, c]) & ~null).any():
                 raise _Fallback
             if null.any():
                 data[null, c] = np.nan
@@ -198,18 +325,48 @@ def _parquet_batches(path, name, columns):
                     col = col.cast(pa.string())
                 if col.null_count:
                     raise _Fallback
-            yield lay, _numeric(table, lay, numeric, True), col, total, done / total
+            yield lay, table, numeric, col, total, done / total
     except (pa.ArrowException, OSError):
         raise _Fallback from None
     finally:
         pa.set_memory_pool(pool)
 
 
-def _csv_batches(path, name, columns):
-    import pyarrow as pa
-    import pyarrow.csv as pacsv
+@dataclass
+class _CsvPlan:
+    """What the batched CSV reader needs to know before the first batch: the layout and pyarrow's options."""
 
-    from .csv import _convert_options, _header, _skip_comment, _suspicious
+    path: str
+    name: str
+    lay: Layout
+    cname: list
+    read: object
+    convert: object
+    start: int  # the first data byte (after a byte-order mark and the header)
+    size: int
+    rows_hint: int  # rows ahead, from the length of the first lines, with a margin
+
+    def spans(self, cores: int) -> list:
+        """Byte ranges ``[a, b)`` of the data, cut just after a line end: one per core when the file is large."""
+        body = self.size - self.start
+        count = min(MAX_SPANS, cores, body // SPLIT_BYTES)
+        cuts = [self.start]
+        if count > 1:
+            with open(self.path, "rb") as f:
+                for j in range(1, count):
+                    f.seek(self.start + body * j // count)
+                    ahead = f.read(1 << 20)
+                    end = ahead.find(b"\n")
+                    if end >= 0 and f.tell() - len(ahead) + end + 1 > cuts[-1]:
+                        cuts.append(f.tell() - len(ahead) + end + 1)
+        return list(zip(cuts, cuts[1:] + [self.size]))
+
+
+def _csv_plan(path, name, columns):
+    """The :class:`_CsvPlan` of a plain CSV file, or ``None`` for gzip (the whole-file reader's)."""
+    import pyarrow as pa
+
+    from .csv import _convert_options, _header
 
     header, lay = _header(path, name, columns)
     width = len(lay.names)
@@ -219,19 +376,68 @@ def _csv_batches(path, name, columns):
         types[cname[lay.pos["trajectory"]]] = pa.dictionary(pa.int32(), pa.string())  # see csv._factorize
     read, convert = _convert_options((cname, types, [cname[lay.pos[c]] for c in lay.used]))
     read.block_size, read.use_threads = 1 << 20, False  # one block in flight: a batch's memory
-    raw = pa.OSFile(str(path))
-    try:
-        magic = raw.read(3)
+    with open(path, "rb") as f:
+        magic = f.read(3)
         if magic[:2] == b"\x1f\x8b":
-            raise _Fallback  # gzip: the whole-file reader (its offsets are in the decompressed text)
+            return None  # gzip: the whole-file reader (its offsets are in the decompressed text)
         start = (3 if magic == b"\xef\xbb\xbf" else 0) + header.end
-        size = max(1, raw.size())
-        raw.seek(start)
-        sample = raw.read(1 << 18)  # the rows ahead from the length of the first lines, with a margin
-        rows_hint = int(1.3 * (size - start) * max(1, sample.count(b"\n")) / max(1, len(sample))) + 1024
-        raw.seek(start)
-        parse = pacsv.ParseOptions(newlines_in_values=True, ignore_empty_lines=True, invalid_row_handler=_skip_comment)
-        reader = pacsv.open_csv(raw, read_options=read, parse_options=parse, convert_options=convert,
+        size = max(1, f.seek(0, 2))
+        f.seek(start)
+        sample = f.read(1 << 18)
+    rows_hint = int(1.3 * (size - start) * max(1, sample.count(b"\n")) / max(1, len(sample))) + 1024
+    return _CsvPlan(str(path), name, lay, cname, read, convert, start, size, rows_hint)
+
+
+class _Span:
+    """The bytes ``[a, b)`` of a file as a stream (pyarrow reads it through its Python file wrapper)."""
+
+    def __init__(self, path, a: int, b: int):
+        self._f = open(path, "rb", buffering=0)
+        self._f.seek(a)
+        self.left, self.closed = b - a, False
+
+    def readable(self):
+        return True
+
+    def seekable(self):
+        return False
+
+    def read(self, n=-1):
+        n = self.left if n is None or n < 0 else min(n, self.left)
+        out = self._f.read(n) if n else b""
+        self.left -= len(out)
+        return out
+
+    def tell(self):
+        return self._f.tell()
+
+    def close(self):
+        self._f.close()
+        self.closed = True
+
+
+def _csv_batches(path, name, columns, plan=None, span=None):
+    """The checked batches of a plain CSV file (or of its byte range ``span``), as ``gather`` takes them.
+
+    Cells are not unquoted (``quote_char=False``), so a range may start at any line end: a quote in
+    a number fails its conversion and one in a trajectory id is :func:`csv._suspicious`, and both
+    send the file to the whole-file reader, whose grammar has quoted cells.
+    """
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    from .csv import _skip_comment, _suspicious
+
+    plan = plan or _csv_plan(path, name, columns)
+    if plan is None:
+        raise _Fallback
+    a, b = span or (plan.start, plan.size)
+    lay, cname = plan.lay, plan.cname
+    rows_hint = plan.rows_hint if a == plan.start else int(plan.rows_hint * (b - a) / max(1, plan.size - plan.start))
+    raw = _Span(plan.path, a, b)
+    try:
+        parse = pacsv.ParseOptions(quote_char=False, ignore_empty_lines=True, invalid_row_handler=_skip_comment)
+        reader = pacsv.open_csv(raw, read_options=plan.read, parse_options=parse, convert_options=plan.convert,
                                 memory_pool=reading_pool())
         numeric = [cname[lay.pos[c]] for c in lay.numeric]
         for rb in reader:
@@ -241,7 +447,7 @@ def _csv_batches(path, name, columns):
                 col = table.column(cname[lay.pos["trajectory"]])
                 if col.null_count or _suspicious(col):
                     raise _Fallback
-            yield lay, _numeric(table, lay, numeric, True), col, rows_hint, raw.tell() / size
+            yield lay, table, numeric, col, rows_hint, (raw.tell() - a) / plan.size
     except (pa.ArrowException, OSError, EOFError, ValueError):
         raise _Fallback from None
     finally:
