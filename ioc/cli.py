@@ -416,40 +416,13 @@ def run() -> int:
     pyarrow): 0.15-0.3 s after a fit, measured. Frozen objects are skipped; finalizers and
     ``atexit`` handlers still run, and the outputs are flushed and closed before this point.
     Not in :func:`main`, which tests and scripts call in their own process.
-
-    The process is the command's own, so its allocator keeps the memory it frees
-    (:func:`_keep_freed_memory`).
     """
     import gc
 
-    _keep_freed_memory()
     code = main()
     gc.freeze()
     return code
 
-
-def _keep_freed_memory():
-    """Ask glibc's allocator to keep freed memory for reuse rather than give it back to the system.
-
-    By default glibc returns the top of a heap beyond 128 KB as soon as it is free, and serves
-    allocations over 128 KB by fresh mappings. A large log's read frees and allocates megabytes
-    batch after batch (and per reading thread), and every reuse then faulted its pages in again:
-    on the project's VMs 0.2-0.8 s of a 10^6-row fit went to the kernel, measured. With a high
-    trim threshold and mappings only for arrays over 32 MB, freed pages are reused. The peak
-    memory is that of the live data, as before; only what is freed at the peak stays resident.
-    No-op where the C library is not glibc.
-    """
-    import ctypes
-    import ctypes.util
-
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):
-        return
-    M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
-    mallopt(M_TRIM_THRESHOLD, 256 << 20)
-    mallopt(M_MMAP_THRESHOLD, 32 << 20)
 
 
 def main(argv=None) -> int:
