@@ -498,7 +498,8 @@ def _interleaved(k=2000, seed=0):
         if i % 97 == 0:
             lines += ["# a comment, with, commas", "", " \t "]
         cell = "" if np.isnan(xi[i]) else repr(float(xi[i]))
-        lines.append(f"{ids[i]},{i},{float(X[i, 0])!r},{float(X[i, 1])!r},{float(U[i, 0])!r},{cell}" + ("\r" if i % 2 else ""))
+        end = "\r" if i % 2 else ""
+        lines.append(f"{ids[i]},{i},{float(X[i, 0])!r},{float(X[i, 1])!r},{float(U[i, 0])!r},{cell}{end}")
     return "\n".join(lines) + "\n", ids
 
 

@@ -433,7 +433,6 @@ def _csv_batches(path, name, columns, plan=None, span=None):
         raise _Fallback
     a, b = span or (plan.start, plan.size)
     lay, cname = plan.lay, plan.cname
-    rows_hint = plan.rows_hint if a == plan.start else int(plan.rows_hint * (b - a) / max(1, plan.size - plan.start))
     raw = _Span(plan.path, a, b)
     try:
         parse = pacsv.ParseOptions(quote_char=False, ignore_empty_lines=True, invalid_row_handler=_skip_comment)
@@ -447,7 +446,7 @@ def _csv_batches(path, name, columns, plan=None, span=None):
                 col = table.column(cname[lay.pos["trajectory"]])
                 if col.null_count or _suspicious(col):
                     raise _Fallback
-            yield lay, table, numeric, col, rows_hint, (raw.tell() - a) / plan.size
+            yield lay, table, numeric, col, plan.rows_hint, (raw.tell() - a) / plan.size
     except (pa.ArrowException, OSError, EOFError, ValueError):
         raise _Fallback from None
     finally:
