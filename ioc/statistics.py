@@ -402,7 +402,8 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
             raise InputError(f"trajectory {tr.name or idx} has {tr.k} samples, fewer than one window of {L} intervals")
     acc = _StatisticsAccumulator(n, m, discrete, L, seed)
     total = dataset.n_samples
-    with one_blas_thread(), _FreshRows(acc, dataset, noise) as fresh:
+    threaded = dataset.n_samples >= THREADED_SAMPLES
+    with one_blas_thread(), _FreshRows(acc, dataset, noise, threaded) as fresh:
         fresh.model_bounds()
         for idx, (tr, edges) in enumerate(zip(dataset, _block_bounds(counts, target_blocks))):
             acc.trajectory(idx, tr, edges, choose_rule(tr, L, rule, discrete), fresh, progress, total)
@@ -425,6 +426,11 @@ class _Chunk:
     U_rows: np.ndarray | None
 
 
+#: Samples from which :func:`compute_statistics` folds the fresh-noise rows on a second thread
+#: (:class:`_FreshRows`); below, the thread's hand-overs cost more than they save (measured).
+THREADED_SAMPLES = 50_000
+
+
 class _FreshRows:
     """The fresh-noise half of the accumulation, on a second thread (a context manager).
 
@@ -432,16 +438,17 @@ class _FreshRows:
     main thread builds and folds the data's rows while this thread estimates the noise (when it
     is not given: the divided differences here, the model bounds on the main thread first, see
     :func:`ioc.noise.estimate_noise`) and then, chunk by chunk as handed over, builds and folds
-    the fresh-noise rows. The two halves fold into disjoint factors, each in chunk order, so the statistics are
-    those of the sequential accumulation to the bit; on two cores the fit takes about the time
-    of the larger half. (LAPACK's QR and numpy's array loops run without the interpreter lock.)
+    the fresh-noise rows. The two halves fold into disjoint factors, each in chunk order, so the
+    statistics are those of the sequential accumulation to the bit; on two cores the fit takes
+    about the time of the larger half. (LAPACK's QR and numpy's array loops run without the
+    interpreter lock.) With ``threaded=False`` both halves run on the calling thread, in turn.
     """
 
-    def __init__(self, acc, dataset, noise):
+    def __init__(self, acc, dataset, noise, threaded=True):
         import queue
         from concurrent.futures import Future
 
-        self.acc, self.dataset, self.noise = acc, dataset, noise
+        self.acc, self.dataset, self.noise, self.threaded = acc, dataset, noise, threaded
         self.queue, self.error = queue.Queue(maxsize=4), None  # a few chunks ahead: bounded memory
         self.bounds = Future()
 
@@ -449,7 +456,7 @@ class _FreshRows:
         """The noise estimate's model bounds, computed on this (the main) thread, when the noise is estimated."""
         from .noise import _model_bounds
 
-        if self.noise is None:
+        if self.threaded and self.noise is None:
             try:
                 self.bounds.set_result(_model_bounds(self.dataset))
             except BaseException as exc:
@@ -457,11 +464,27 @@ class _FreshRows:
                 raise
 
     def __enter__(self):
+        from .noise import estimate_noise
+
+        if not self.threaded:  # all on this thread, in the sequential order
+            if self.noise is None:
+                self.noise = estimate_noise(self.dataset)
+            return self
         self.thread = threading.Thread(target=self._run, name="ioc-fresh-rows", daemon=True)
         self.thread.start()
         return self
 
+    def _fold(self, chunk):
+        c = chunk.state
+        if c["fresh"] is None:
+            i, nz = c["idx"], self.noise
+            sxi = nz.xi[i] if self.dataset[i].xi is not None else 0.0
+            c["fresh"] = self.acc.fresh_noise(i, nz.x[i], nz.u[i], sxi)
+        self.acc.fresh_rows(chunk)
+
     def put(self, chunk):
+        if not self.threaded:
+            return self._fold(chunk)
         if self.error is not None:
             self.queue.put(None)
             self.thread.join()
@@ -476,18 +499,15 @@ class _FreshRows:
                 if self.noise is None:
                     self.noise = _capped(_differences(self.dataset), self.bounds.result())
                 while (chunk := self.queue.get()) is not None:
-                    c = chunk.state
-                    if c["fresh"] is None:
-                        i, nz = c["idx"], self.noise
-                        sxi = nz.xi[i] if self.dataset[i].xi is not None else 0.0
-                        c["fresh"] = self.acc.fresh_noise(i, nz.x[i], nz.u[i], sxi)
-                    self.acc.fresh_rows(chunk)
+                    self._fold(chunk)
         except BaseException as exc:  # noqa: BLE001 - re-raised on the main thread
             self.error = exc
             while self.queue.get() is not None:  # let the main thread finish handing over
                 pass
 
     def __exit__(self, kind, exc, tb):
+        if not self.threaded:
+            return False
         self.queue.put(None)
         self.thread.join()
         if self.error is not None and kind is None:

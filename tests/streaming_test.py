@@ -34,11 +34,16 @@ def _close(a, b, rtol):
     np.testing.assert_array_equal(a.block_trajectory, b.block_trajectory)
 
 
+@pytest.mark.parametrize("threaded", [False, True])
 @pytest.mark.parametrize("name, window", [("f16-nondiagonal", 10), ("f16-nondiagonal", 7),
                                           ("dc-servo-200hz-expert-utility", 1)])
-def test_accumulator_fed_in_stretches_equals_the_whole_trajectory(monkeypatch, name, window):
-    """Chunks of 16 windows, stretches of 1-300 samples: the same rows, so the same factors bit for bit."""
+def test_accumulator_fed_in_stretches_equals_the_whole_trajectory(monkeypatch, name, window, threaded):
+    """Chunks of 16 windows, stretches of 1-300 samples: the same rows, so the same factors bit for bit.
+
+    ``threaded``: the whole data's fresh-noise half folded on a second thread (as for large data).
+    """
     monkeypatch.setattr(st, "CHUNK_WINDOWS", 16)
+    monkeypatch.setattr(st, "THREADED_SAMPLES", 0 if threaded else 10**12)
     ds = ioc.get_scenario(name).dataset(noise=0.01)
     whole = st.compute_statistics(ds, window, target_blocks=5)
     noise = estimate_noise(ds)
@@ -195,6 +200,7 @@ def test_an_error_in_either_half_of_the_accumulation_is_raised_not_hung(monkeypa
     """The fresh-noise rows run on a second thread: a failure there, or on the main thread, ends both."""
     import ioc.noise
 
+    monkeypatch.setattr(st, "THREADED_SAMPLES", 0)
     ds = ioc.get_scenario("f16-nondiagonal").dataset(noise=0.01)
 
     def broken(*args):
