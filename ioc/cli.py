@@ -416,12 +416,39 @@ def run() -> int:
     pyarrow): 0.15-0.3 s after a fit, measured. Frozen objects are skipped; finalizers and
     ``atexit`` handlers still run, and the outputs are flushed and closed before this point.
     Not in :func:`main`, which tests and scripts call in their own process.
+
+    The process is the command's own, so its allocator is told to keep freed memory for reuse
+    (:func:`_reuse_freed_memory`).
     """
     import gc
 
+    _reuse_freed_memory()
     code = main()
     gc.freeze()
     return code
+
+
+def _reuse_freed_memory():
+    """Ask glibc's allocator to keep up to 64 MB of freed memory, and to map only arrays over 32 MB.
+
+    By default glibc gives the top of a heap back to the system as soon as a little of it is
+    free (and each reading or statistics thread has a heap of its own). A large log's read and
+    its fit allocate and free megabytes chunk after chunk, so every reuse faulted its pages in
+    again. Measured on a 10^6-row CSV (`ioc fit --method oneshot`, 2 cores, four runs each,
+    interleaved): 0.33-0.74 s in the kernel by default, 0.26-0.38 s with these settings, a
+    median wall time 2.24 s against 2.30 s, for a peak RSS of about 310 MB against 250 MB.
+    No-op where the C library is not glibc.
+    """
+    import ctypes
+    import ctypes.util
+
+    try:
+        mallopt = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").mallopt
+    except (OSError, AttributeError):
+        return
+    M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+    mallopt(M_TRIM_THRESHOLD, 64 << 20)
+    mallopt(M_MMAP_THRESHOLD, 32 << 20)
 
 
 
