@@ -13,6 +13,8 @@ and the same table as Parquet, then measures side by side in one run, best of ``
 * ``ioc fit FILE --method oneshot --json out.json`` end to end as a subprocess, on the CSV and
   on the Parquet file (row groups of 2^17 rows), with its peak RSS (``ru_maxrss`` of that child),
   and the same with ``--backend stream`` (read in record batches, reduced as read);
+* ``numpy.loadtxt`` in a fresh process (``python -c``) just before each end-to-end CSV run: the
+  median of those paired ratios follows a slow or fast spell of a shared machine;
 * the parts of that end-to-end time: the start-up (``import ioc.cli``), the reading alone (a
   subprocess calling ``ioc.read_csv``, with its peak RSS) and ``ioc.fit`` in this process on the
   dataset already read.
@@ -136,6 +138,7 @@ def main(argv=None):
         fit_cmd = [sys.executable, "-m", "ioc", "fit", None, "--method", "oneshot", "--json",
                    str(work / "out.json"), "--quiet"]
         best = {}
+        pairs = []  # each CSV end-to-end run over the loadtxt subprocess run just before it
 
         def keep(key, seconds, rss=None):
             old = best.get(key)
@@ -166,9 +169,16 @@ def main(argv=None):
                 sec, rss, _ = run_child([sys.executable, "-c", f"import ioc; ioc.read_csv({str(path)!r})"], env)
                 keep(f"read only: python -c 'ioc.read_csv' (subprocess, {label})", sec, rss)
                 cmd = [str(path) if c is None else c for c in fit_cmd]
+                if label == "CSV":
+                    loadtxt = (f"import numpy; numpy.loadtxt({str(path)!r}, delimiter=',', skiprows=1, "
+                               "usecols=range(1, 7))")
+                    sec_l, _, _ = run_child([sys.executable, "-c", loadtxt], env)
+                    keep("numpy.loadtxt (subprocess: python -c, CSV)", sec_l)
                 sec, rss, code = run_child(cmd, env)
                 if code == 0:
                     keep(f"ioc fit --method oneshot (subprocess, {label})", sec, rss)
+                    if label == "CSV":
+                        pairs.append(sec / sec_l)
                 sec, rss, code = run_child(cmd + ["--backend", "stream"], env)
                 if code == 0:
                     keep(f"ioc fit --method oneshot --backend stream (subprocess, {label})", sec, rss)
@@ -184,6 +194,8 @@ def main(argv=None):
         lines.append(f"end to end (CSV) / numpy.loadtxt = {e2e[0] / base:.2f} (goal <= 1); "
                      f"peak RSS {e2e[1]:.0f} MB (goal <= {GOAL_RSS_MB:.0f}); "
                      f"the fit itself is {fit_s / e2e[0]:.0%} of the end-to-end time")
+        lines.append(f"paired: each end-to-end run over the loadtxt subprocess just before it: median "
+                     f"{np.median(pairs):.2f} (runs {', '.join(f'{r:.2f}' for r in pairs)})")
     for label in ("CSV", "Parquet"):
         got = best.get(f"ioc fit --method oneshot --backend stream (subprocess, {label})")
         if got:
@@ -194,7 +206,7 @@ def main(argv=None):
     print(text)
     (out / "bench_io.md").write_text(text + "\n")
     (out / "bench_io.json").write_text(json.dumps(
-        {"rows": rows, "repeats": repeats, "csv_mb": size_mb,
+        {"rows": rows, "repeats": repeats, "csv_mb": size_mb, "paired_ratios": pairs,
          "results": {k: {"seconds": s, "ratio_to_loadtxt": s / base, "peak_rss_mb": r} for k, (s, r) in best.items()},
          "goal_rss_mb": GOAL_RSS_MB}, indent=2) + "\n")
     ok = e2e is not None and e2e[0] <= base and e2e[1] <= GOAL_RSS_MB
