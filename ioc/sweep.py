@@ -11,11 +11,9 @@ Short cases are not worth a process each: a worker pays its start-up and its imp
 
 - the workers are capped at the number of cores (more only compete for them);
 - the first cases run in this process as a pilot (``pilot=True``): the first one's extra time
-  over the second's is what a worker pays to import, the mean time of the cases after it is
-  the cost of a case; while the remaining cases would take less serially than the workers'
-  start-up plus their share, the next case runs here too, and the decision is taken again
-  (a measured threshold, not a fixed one: a sweep whose first cases are its quickest still
-  reaches the workers);
+  over the second's is what a worker pays to import, the second one's time is the cost of a
+  case; when the remaining cases would take less serially than the workers' start-up plus
+  their share, the sweep finishes serially (a measured threshold, not a fixed one);
 - otherwise the remaining cases go to the workers in contiguous batches (``batch_size``),
   each run serially by one worker and returned together.
 
@@ -241,19 +239,14 @@ def _execute(fn, cases, backend, n_jobs, scheduler, batch_size="auto", pilot=Tru
         second = _safe_call(fn, cases[0])
         yield [second]
         cases = cases[1:]
-        times = [second["wall_seconds"]]
-        startup = max(first["wall_seconds"] - times[0], WORKER_STARTUP_FLOOR)
-        while cases and not parallel_pays(len(cases), workers, sum(times) / len(times), startup):
-            rec = _safe_call(fn, cases[0])  # one more case here, then decide again on the mean
-            yield [rec]
-            cases = cases[1:]
-            times.append(rec["wall_seconds"])
-        case_seconds = sum(times) / len(times)
+        case_seconds = second["wall_seconds"]
+        startup = max(first["wall_seconds"] - case_seconds, WORKER_STARTUP_FLOOR)
         meta["pilot"] = {"first_case_seconds": first["wall_seconds"], "case_seconds": case_seconds,
-                         "startup_seconds": startup, "serial_cases": 1 + len(times), "remaining": len(cases),
-                         "workers": workers}
-        if not cases:
+                         "startup_seconds": startup, "remaining": len(cases), "workers": workers}
+        if not parallel_pays(len(cases), workers, case_seconds, startup):
             meta["dispatch"] = "serial after the pilot (workers would not pay)"
+            for c in cases:
+                yield [_safe_call(fn, c)]
             return
     if not cases:
         return

@@ -79,43 +79,6 @@ def test_parallel_only_when_it_pays():
     assert not parallel_pays(100, 1, 10.0, 0.0) and not parallel_pays(1, 4, 10.0, 0.0)
 
 
-def test_the_pilot_decides_again_after_every_case(monkeypatch):
-    """Quick first cases keep a sweep here only while the workers would not pay for what is left."""
-    import joblib
-
-    import ioc.sweep as sw
-
-    monkeypatch.setattr(sw, "_safe_call", lambda fn, c: {"id": case_id(c), "wall_seconds": c["s"]})
-    monkeypatch.setattr(sw.os, "cpu_count", lambda: 2)
-    sent = []
-
-    class InProcess:  # stands in for joblib's worker pool: records what was sent to the workers
-        def __init__(self, n_jobs, **kwargs):
-            self.n_jobs = n_jobs
-
-        def __call__(self, tasks):
-            for f, args, kwargs in tasks:
-                sent.extend(args[1])
-                yield f(*args, **kwargs)
-
-    monkeypatch.setattr(joblib, "Parallel", InProcess)
-    # the first case pays 1.5 s of imports; then three quick cases, then sixteen of 0.5 s
-    cases = [{"i": 0, "s": 1.5}] + [{"i": i, "s": 0.01} for i in (1, 2, 3)] + \
-        [{"i": i, "s": 0.5} for i in range(4, 20)]
-    meta = {}
-    done = [r for batch in sw._execute(None, cases, "processes", 2, None, "auto", True, meta) for r in batch]
-    assert sorted(r["id"] for r in done) == sorted(case_id(c) for c in cases)
-    # after three slow cases the mean is 0.255 s: the 13 left take 3.32 s here, 1.49 s of start-up
-    # + 7 x 0.255 s = 3.28 s on 2 workers (one slow case fewer, and they would not pay)
-    assert meta["pilot"]["serial_cases"] == 7 and len(sent) == 13
-    assert meta["dispatch"].startswith("2 joblib workers")
-    sent.clear()
-    quick = [{"i": 0, "s": 1.5}] + [{"i": i, "s": 0.01} for i in range(1, 20)]
-    meta = {}
-    list(sw._execute(None, quick, "processes", 2, None, "auto", True, meta))
-    assert not sent and meta["dispatch"] == "serial after the pilot (workers would not pay)"
-
-
 def test_auto_batches():
     assert _batch_size(5, 100, 2, None) == 5
     assert _batch_size("auto", 100, 2, None) == 13              # 4 batches per worker
