@@ -434,6 +434,18 @@ def test_reader_renames_columns_itself(tmp_path, suffix):
         ioc.io.read_csv(path, columns="t=time,x1=nope,u1=force")
 
 
+def _watch_concatenate(monkeypatch, batches) -> list:
+    """The number of arrays of every ``np.concatenate`` the batched reader makes, as it makes them."""
+    calls, real = [], np.concatenate
+
+    def watch(arrays, *args, **kwargs):
+        calls.append(len(arrays))
+        return real(arrays, *args, **kwargs)
+
+    monkeypatch.setattr(batches.np, "concatenate", watch)
+    return calls
+
+
 def test_batched_pass_grows_its_buffer_and_keeps_ids_across_batches(tmp_path, monkeypatch):
     # The one-pass reader sizes its buffer from the first lines: long first lines and short later
     # ones make the estimate short, so the buffer must grow; small batches put each id in many
@@ -451,14 +463,8 @@ def test_batched_pass_grows_its_buffer_and_keeps_ids_across_batches(tmp_path, mo
     rows = [f"{ids[i]},{i},{float(X[i, 0])!r},{float(X[i, 1])!r},{float(U[i, 0])!r}," for i in range(k)]
     p = _write(tmp_path, "trajectory,t,x1,x2,u1,xi\n" + "\n".join(rows) + "\n")
     monkeypatch.setattr(iocsv, "_parse_filtered", lambda *a, **k: pytest.fail("the slow path ran"))
-    grown = []
     real = np.concatenate
-
-    def watch(arrays, *args, **kwargs):
-        grown.append(len(arrays))
-        return real(arrays, *args, **kwargs)
-
-    monkeypatch.setattr(batches.np, "concatenate", watch)
+    grown = _watch_concatenate(monkeypatch, batches)
     got = batches.gather(p, "d.csv")
     assert got is not None and grown, "the short estimate should have made the buffer grow"
     lay, data, codes, names = got
@@ -565,14 +571,7 @@ def test_a_range_that_outgrows_its_slot_is_joined_by_a_copy(tmp_path, split_read
         return plan
 
     monkeypatch.setattr(split_reads, "_csv_plan", short)
-    joined = []
-    real_concatenate = np.concatenate
-
-    def watch(arrays, *args, **kwargs):
-        joined.append(len(arrays))
-        return real_concatenate(arrays, *args, **kwargs)
-
-    monkeypatch.setattr(split_reads.np, "concatenate", watch)
+    joined = _watch_concatenate(monkeypatch, split_reads)
     got = split_reads.gather(p, "d.csv")
     assert 4 in joined, "the four ranges should have been joined by a concatenation"
     assert got is not None and got[1].shape[0] == 400 + ids.size
