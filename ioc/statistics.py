@@ -402,12 +402,11 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
             raise InputError(f"trajectory {tr.name or idx} has {tr.k} samples, fewer than one window of {L} intervals")
     acc = _StatisticsAccumulator(n, m, discrete, L, seed)
     total = dataset.n_samples
-    threaded = dataset.n_samples >= THREADED_SAMPLES
-    with one_blas_thread(), _FreshRows(acc, dataset, noise, threaded) as fresh:
-        fresh.model_bounds()
-        for idx, (tr, edges) in enumerate(zip(dataset, _block_bounds(counts, target_blocks))):
-            acc.trajectory(idx, tr, edges, choose_rule(tr, L, rule, discrete), fresh, progress, total)
     with one_blas_thread():
+        with _FreshRows(acc, dataset, noise, threaded=dataset.n_samples >= THREADED_SAMPLES) as fresh:
+            fresh.model_bounds()
+            for idx, (tr, edges) in enumerate(zip(dataset, _block_bounds(counts, target_blocks))):
+                acc.trajectory(idx, tr, edges, choose_rule(tr, L, rule, discrete), fresh, progress, total)
         return acc.finish(dataset.dt, fresh.noise, dataset.n_samples, dataset.has_probe, [tr.name for tr in dataset])
 
 

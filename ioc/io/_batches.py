@@ -46,7 +46,7 @@ def batches(path, name: str, default_id: str, columns=None) -> Iterator[Batch]:
     except OSError:
         magic = b""
     parquet = magic == PARQUET_MAGIC or Path(path).name.lower().endswith((".parquet", ".pq"))
-    gen = _parquet_batches(path, name, columns) if parquet else _csv_batches(path, name, columns)
+    gen = _parquet_batches(path, name, columns) if parquet else _csv_batches(_csv_plan(path, name, columns))
     rows = 0
     try:
         for lay, table, names, col, _, _ in gen:
@@ -82,22 +82,23 @@ def gather(path, name: str, columns=None, parquet: bool = False, progress=None):
     file (a bad cell to name, gzip, an empty file, a comment line pyarrow took for a row).
     ``progress(fraction)`` is called after each batch with the share of the file read.
 
-    A CSV file over :data:`SPLIT_BYTES` is parsed as byte ranges cut at line ends, one thread
-    each (:func:`_parallel`): pyarrow's streaming reader parses on one core.
+    A CSV file of at least twice :data:`SPLIT_BYTES` is parsed as byte ranges cut at line ends,
+    one thread each (:func:`_parallel`): pyarrow's streaming reader parses on one core.
     """
     if parquet:
-        return _drain(_parquet_batches(path, name, columns), _Sink(), progress)
+        return _drain(_parquet_batches(path, name, columns), progress)
     plan = _csv_plan(path, name, columns)
     if plan is None:
         return None
     spans = plan.spans(_cores())
     if len(spans) > 1:
         return _parallel(plan, spans, progress)
-    return _drain(_csv_batches(path, name, columns, plan), _Sink(), progress)
+    return _drain(_csv_batches(plan), progress)
 
 
-def _drain(gen, sink, progress=None):
-    """``sink.result()`` of all the batches of ``gen``, or ``None`` if they fall back."""
+def _drain(gen, progress=None):
+    """All the batches of ``gen`` in one array (:meth:`_Sink.result`), or ``None`` if they fall back."""
+    sink = _Sink()
     try:
         for layout, table, names, col, rows_hint, done in gen:
             sink.add(layout, table, names, col, rows_hint)
@@ -176,8 +177,9 @@ def _joined(sinks, data, codes, bases):
     return sinks[0].lay, data[:k], codes[:k] if has_codes else None, list(ids)
 
 
-#: CSV files larger than this are parsed in parallel byte ranges (:func:`gather`), at most
-#: :data:`MAX_SPANS` of them and one per core: pyarrow's streaming reader parses on one core.
+#: Least size of a byte range of a CSV file parsed in parallel ranges (:func:`gather`): a file is
+#: cut into one range per core, at most :data:`MAX_SPANS` and none smaller than this (so from
+#: twice this size on). pyarrow's streaming reader parses on one core.
 SPLIT_BYTES = 32 << 20
 MAX_SPANS = 4
 
@@ -211,7 +213,7 @@ def _parallel(plan, spans, progress):
     stop = threading.Event()
 
     def read(j):
-        for layout, table, names, col, _, frac in _csv_batches(plan.path, plan.name, None, plan, spans[j]):
+        for layout, table, names, col, _, frac in _csv_batches(plan, spans[j]):
             if stop.is_set():
                 return
             sinks[j].add(layout, table, names, col, caps[j])
@@ -347,7 +349,7 @@ class _CsvPlan:
     rows_hint: int  # rows ahead, from the length of the first lines, with a margin
 
     def spans(self, cores: int) -> list:
-        """Byte ranges ``[a, b)`` of the data, cut just after a line end: one per core when the file is large."""
+        """Byte ranges ``[a, b)`` of the data cut just after line ends: one per core, none under :data:`SPLIT_BYTES`."""
         body = self.size - self.start
         count = min(MAX_SPANS, cores, body // SPLIT_BYTES)
         cuts = [self.start]
@@ -357,8 +359,9 @@ class _CsvPlan:
                     f.seek(self.start + body * j // count)
                     ahead = f.read(1 << 20)
                     end = ahead.find(b"\n")
-                    if end >= 0 and f.tell() - len(ahead) + end + 1 > cuts[-1]:
-                        cuts.append(f.tell() - len(ahead) + end + 1)
+                    cut = f.tell() - len(ahead) + end + 1  # just after the line end
+                    if end >= 0 and cut > cuts[-1]:
+                        cuts.append(cut)
         return list(zip(cuts, cuts[1:] + [self.size]))
 
 
@@ -416,8 +419,8 @@ class _Span:
         self.closed = True
 
 
-def _csv_batches(path, name, columns, plan=None, span=None):
-    """The checked batches of a plain CSV file (or of its byte range ``span``), as ``gather`` takes them.
+def _csv_batches(plan, span=None):
+    """The checked batches of a plain CSV file (:func:`_csv_plan`; or of its byte range ``span``).
 
     Cells are not unquoted (``quote_char=False``), so a range may start at any line end: a quote in
     a number fails its conversion and one in a trajectory id is :func:`csv._suspicious`, and both
@@ -428,8 +431,7 @@ def _csv_batches(path, name, columns, plan=None, span=None):
 
     from .csv import _skip_comment, _suspicious
 
-    plan = plan or _csv_plan(path, name, columns)
-    if plan is None:
+    if plan is None:  # gzip
         raise _Fallback
     a, b = span or (plan.start, plan.size)
     lay, cname = plan.lay, plan.cname
