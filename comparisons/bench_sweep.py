@@ -13,10 +13,11 @@ subprocess, so that every one pays the imports a user's sweep pays:
   previous behaviour, with the workers capped at the cores);
 - ``baseline``: with ``--baseline DIR`` (a folder holding an older ``ioc`` package, e.g.
   ``git archive <commit> ioc | tar -x -C DIR``), that version's default dispatch;
-- ``auto``: the default (``batch_size="auto", pilot=True``): the pilot cases here, then serial or
-  batched workers, whichever the pilot measures as faster.
+- ``auto``: the default (``batch_size="auto", pilot=True``): the cases run here, and workers
+  join from the same queue once the measured cases say they pay.
 
-Reports wall-clock seconds (median over ``--reps``), the speed-up against serial, and whether every
+Reports wall-clock seconds (median over ``--reps``), the speed-up against serial (each run is
+paired with a serial run next to it; the median of the paired ratios), and whether every
 record's numbers equal the serial run's. The machine's cores and load average are printed with
 the table: on 2 cores, 4 workers cannot beat 2, and other load makes every number noisier.
 """
@@ -94,34 +95,47 @@ def main(argv=None):
                                                             "pilot": False}, None))
             if "auto" in args.dispatch:
                 configs.append((backend, "auto", w, {"backend": backend, "n_jobs": w}, None))
+    # Every configuration runs next to a serial run of its own, in alternating order: the speed-up is
+    # the median over the repeats of these paired ratios (the machine's speed drifts between runs).
     times = {i: [] for i in range(len(configs))}
+    paired = {i: [] for i in range(len(configs))}
     results = {}
     for rep in range(args.reps):
-        order = range(len(configs)) if rep % 2 == 0 else reversed(range(len(configs)))
+        order = list(range(1, len(configs))) if rep % 2 == 0 else list(reversed(range(1, len(configs))))
         for i in order:
-            res = run(configs[i][3], configs[i][4], args.size)
-            times[i].append(res["seconds"])
-            results.setdefault(i, res)
-            print(f"rep {rep} {configs[i][0]} {configs[i][1]} workers={configs[i][2]}: {res['seconds']:.2f} s "
-                  f"({res['dispatch']}; load {os.getloadavg()[0]:.1f})", flush=True)
+            pair = (0, i) if (rep + i) % 2 == 0 else (i, 0)
+            got = {}
+            for j in pair:
+                res = run(configs[j][3], configs[j][4], args.size)
+                got[j] = res["seconds"]
+                times[j].append(res["seconds"])
+                results.setdefault(j, res)
+                print(f"rep {rep} {configs[j][0]} {configs[j][1]} workers={configs[j][2]}: {res['seconds']:.2f} s "
+                      f"({res['dispatch']}; load {os.getloadavg()[0]:.1f})", flush=True)
+            paired[i].append(got[0] / got[i])
     ref = results[0]
     t_serial = float(np.median(times[0]))
     rows = []
     for i, (backend, mode, w, _, _) in enumerate(configs):
         t = float(np.median(times[i]))
+        ratios = paired[i] or [1.0]
         rows.append({"backend": backend, "dispatch": mode, "workers": w, "seconds": t, "all_seconds": times[i],
-                     "speedup_vs_serial": t_serial / t, "same_numbers_as_serial": same(results[i]["numbers"],
-                                                                                         ref["numbers"]),
+                     "speedup_vs_serial": float(np.median(ratios)), "paired_speedups": paired[i],
+                     "speedup_of_medians": t_serial / t,
+                     "same_numbers_as_serial": same(results[i]["numbers"], ref["numbers"]),
                      "all_ok": all(s == "ok" for s in results[i]["status"]), "ran": results[i]["dispatch"]})
     lines = [f"# Sweep engine: the {'quick 16' if args.size == 'quick' else 'long 48'}-case noise sweep", "",
              f"{os.cpu_count()} cores; load average {os.getloadavg()[0]:.1f} at the end (other sessions share the "
-             f"machine); median of {args.reps} runs, each in a fresh process (imports included).", "",
-             "| backend | dispatch | workers | seconds | speed-up vs serial | same numbers as serial | all ok |"
-             " what ran (first run) |",
-             "|---|---|---|---|---|---|---|---|"]
+             f"machine); {args.reps} runs of each configuration, each in a fresh process (imports included) "
+             "and each next to a serial run of its own. Speed-up: the median of these paired ratios "
+             "(serial seconds / seconds); seconds: the median.", "",
+             "| backend | dispatch | workers | seconds | speed-up vs serial (paired) | range | same numbers as serial |"
+             " all ok | what ran (first run) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
+        rng = (f"{min(r['paired_speedups']):.2f}–{max(r['paired_speedups']):.2f}" if r["paired_speedups"] else "-")
         lines.append(f"| {r['backend']} | {r['dispatch']} | {r['workers'] or '-'} | {r['seconds']:.2f} | "
-                     f"{r['speedup_vs_serial']:.2f} | {r['same_numbers_as_serial']} | {r['all_ok']} | "
+                     f"{r['speedup_vs_serial']:.2f} | {rng} | {r['same_numbers_as_serial']} | {r['all_ok']} | "
                      f"{r['ran']} |")
     md = "\n".join(lines) + "\n"
     out = Path(args.out)

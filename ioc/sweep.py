@@ -10,11 +10,14 @@ Short cases are not worth a process each: a worker pays its start-up and its imp
 (``ioc``, CVXPY, python-control: seconds) before its first case. So, on the local backends,
 
 - the workers are capped at the number of cores (more only compete for them);
-- the first cases run in this process as a pilot (``pilot=True``): the first one's extra time
-  over the second's is what a worker pays to import, the second one's time is the cost of a
-  case; when the remaining cases would take less serially than the workers' start-up plus
-  their share, the sweep finishes serially (a measured threshold, not a fixed one);
-- otherwise the remaining cases go to the workers in contiguous batches (``batch_size``),
+- with ``pilot=True`` (the default) joblib's backend runs the cases in this process, one at a
+  time from one queue, and measures them: the first one's extra time over the mean is what a
+  worker pays to start. Once the remaining cases would finish sooner shared with workers (a
+  measured threshold, :func:`parallel_pays`), ``n_jobs - 1`` workers start while this process
+  goes on; each started worker takes a few cases at a time from the same queue. Nothing waits
+  for a start-up, so more workers are never slower than one by more than the workers' share of
+  the cores (a Dask ``LocalCluster`` runs a two-case pilot, then serially or on its workers);
+- with ``pilot=False`` every case goes to the workers in contiguous batches (``batch_size``),
   each run serially by one worker and returned together.
 
 Each case is computed by the same function from its own parameters (seeded), so the records
@@ -46,6 +49,13 @@ WORKER_STARTUP_FLOOR = 1.0
 BATCH_SECONDS = 1.0
 #: Least number of batches per worker (load balance; without a pilot, exactly this many).
 BATCHES_PER_WORKER = 4
+#: Least share of a sweep's serial time that starting workers must save (:func:`parallel_pays`).
+LEAST_SAVING = 0.2
+#: Least work per task handed to a worker when this process shares the cases (:func:`_shared`): a
+#: task's round trip to a started worker is about 0.5 ms, so 20 ms of work keeps it under 3 %.
+TASK_SECONDS = 0.02
+#: Thread-count variables of the BLAS and OpenMP runtimes, set to 1 in the shared sweep's workers.
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "VECLIB_MAXIMUM_THREADS")
 
 
 def case_id(case: dict) -> str:
@@ -100,24 +110,28 @@ def run_cases(fn, cases, *, backend: str = "processes", n_jobs: int | None = Non
     cases : list of dict
     backend : {"serial", "processes", "dask"}
     n_jobs : int, optional
-        Worker processes for joblib / the LocalCluster (default, and at most: all cores).
+        Processes for joblib / the LocalCluster (default, and at most: all cores). With joblib
+        and the pilot, this process is one of them.
     scheduler : str, optional
         Dask scheduler address (``tcp://host:8786``); without it a ``LocalCluster`` is started.
         A remote cluster gets no pilot and no cap on its workers.
     results_path : path, optional
         ``results.json`` written after every finished case or batch; its ``meta`` records how the
-        cases were dispatched (``dispatch``: serial, serial after the pilot, or workers and batch size).
+        cases were dispatched (``dispatch``: serial, or the workers, from which case and in
+        batches of what size; ``shared``: the cases finished here and by the workers; ``pilot``:
+        the measure that started the workers).
     resume : bool
         Skip cases whose id is already in ``results_path``.
     progress : bool, optional
         Progress bar on stderr (default: when stderr is a terminal).
     batch_size : int or "auto"
-        Cases per task sent to a worker. ``"auto"``: about :data:`BATCH_SECONDS` of work by the
-        pilot's measure, and at least :data:`BATCHES_PER_WORKER` batches per worker (exactly
-        that many without a pilot).
+        Cases per task sent to a worker. ``"auto"``: with the pilot, at least
+        :data:`TASK_SECONDS` of work on joblib (:data:`BATCH_SECONDS` on a LocalCluster), by
+        the mean case time measured; at least :data:`BATCHES_PER_WORKER` batches per worker
+        (exactly that many without a pilot).
     pilot : bool
-        Local backends: run the first cases here and finish serially when that is faster than
-        starting workers (see the module docstring). ``False`` sends every case to the workers.
+        Local backends: run the cases here and start workers only once they pay (see the
+        module docstring). ``False`` sends every case to the workers.
 
     Returns
     -------
@@ -190,17 +204,156 @@ def _batch_size(batch_size, remaining: int, workers: int, case_seconds: float | 
     return max(1, min(balanced, math.ceil(BATCH_SECONDS / max(case_seconds, 1e-3))))
 
 
-def parallel_pays(remaining: int, workers: int, case_seconds: float, startup_seconds: float) -> bool:
-    """Whether ``remaining`` cases of ``case_seconds`` each finish sooner on ``workers`` new workers.
+def parallel_pays(remaining: int, workers: int, case_seconds: float, startup_seconds: float,
+                  shared: bool = True) -> bool:
+    """Whether ``remaining`` cases of ``case_seconds`` each are worth starting workers for.
 
-    Serially they take ``remaining · case_seconds``; in parallel the workers first pay their
-    start-up (concurrently), then share the cases.
+    Serially they take ``T = remaining · case_seconds``. ``shared`` (:func:`_shared`): this
+    process goes on with the cases while ``workers - 1`` new workers start, then all
+    ``workers`` share what is left, ``s + (T - s) / workers`` for a start-up ``s``. Otherwise
+    ``workers`` new workers pay their start-up, then share the cases (a Dask ``LocalCluster``).
+    Workers are started only when they save at least :data:`LEAST_SAVING` of ``T`` (a start-up
+    costs CPU, and the estimate comes from one case).
     """
     if workers < 2 or remaining < 2:
         return False
     serial = remaining * case_seconds
-    parallel = startup_seconds + math.ceil(remaining / workers) * case_seconds
-    return parallel < serial
+    if shared:
+        parallel = startup_seconds + max(serial - startup_seconds, 0.0) / workers
+    else:
+        parallel = startup_seconds + math.ceil(remaining / workers) * case_seconds
+    return parallel < (1 - LEAST_SAVING) * serial
+
+
+def _shared_batch(batch_size, remaining: int, workers: int, case_seconds: float) -> int:
+    """Cases per worker task in :func:`_shared`: one, unless a case is shorter than :data:`TASK_SECONDS`.
+
+    At least :data:`BATCHES_PER_WORKER` tasks per worker all the same (a short first estimate
+    must not hand all the cases to one worker).
+    """
+    if batch_size != "auto":
+        return int(batch_size)
+    balanced = max(1, math.ceil(remaining / (workers * BATCHES_PER_WORKER)))
+    return max(1, min(balanced, math.ceil(TASK_SECONDS / max(case_seconds, 1e-6))))
+
+
+def _ready():
+    """A worker's first task: its return says the worker has started."""
+    return os.getpid()
+
+
+def _shared(fn, cases, workers: int, batch_size, meta: dict):
+    """Yield records of ``cases`` run by this process, joined by worker processes once they pay.
+
+    This process takes the cases one at a time from the front of one queue. After each case
+    from the second on, it asks :func:`parallel_pays` with the mean case time so far (the first
+    case also pays this process's imports: its extra time over the mean is the start-up
+    estimate); once workers pay, ``workers - 1`` start while this process goes on. A worker
+    that has started (its :func:`_ready` task returned) takes ``size`` cases at a time, one task
+    in flight per worker. Nothing is queued on a worker that has not started, so the sweep
+    never waits for a start-up: if this process empties the queue first, those workers are
+    stopped. One thread here hands out the workers' tasks.
+    """
+    import collections
+    import queue
+    import threading
+    from concurrent.futures import FIRST_COMPLETED, wait
+
+    from .statistics import one_blas_thread
+
+    todo = collections.deque(cases)
+    lock = threading.Lock()
+    done_here, stop = threading.Event(), threading.Event()
+    results: queue.Queue = queue.Queue()
+    counts = meta["shared"] = {"here": 0, "workers": 0}  # cases finished here and by the workers
+    meta["dispatch"] = "serial in this process (workers would not pay)"
+    state = {"pool": None, "thread": None, "ended": False, "from_workers": False}
+    extra = workers - 1
+
+    def take(k):
+        with lock:
+            return [todo.popleft() for _ in range(min(k, len(todo)))]
+
+    def hand_out(pool, size):
+        try:
+            starting = {pool.submit(_ready) for _ in range(extra)}
+            running: set = set()
+            while not stop.is_set() and (running or (starting and not done_here.is_set())):
+                finished, _ = wait(starting | running, timeout=0.05, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    if fut in running:
+                        running.discard(fut)
+                        results.put(fut.result())
+                    else:
+                        starting.discard(fut)
+                        fut.result()
+                    batch = take(size)
+                    if batch:
+                        running.add(pool.submit(_run_batch, fn, batch))
+        except BaseException as exc:  # a worker that died: raised in the sweep's thread
+            results.put(exc)
+        finally:
+            results.put(None)
+
+    def start_workers(case_seconds, startup):
+        from joblib.externals.loky import get_reusable_executor
+
+        size = _shared_batch(batch_size, len(todo), workers, case_seconds)
+        meta["pilot"] = {"first_case_seconds": times[0], "case_seconds": case_seconds, "startup_seconds": startup,
+                         "remaining": len(todo), "workers": workers}
+        meta["dispatch"] = (f"this process and {extra} worker{'s' * (extra > 1)} from case {len(times) + 1}, "
+                            f"batches of {size}")
+        # One BLAS thread in every process: the sweep itself fills the cores.
+        pool = state["pool"] = get_reusable_executor(max_workers=extra, env={v: "1" for v in _THREAD_VARS})
+        state["thread"] = threading.Thread(target=hand_out, args=(pool, size), name="ioc-sweep-hand-out",
+                                           daemon=True)
+        state["thread"].start()
+
+    def from_workers(block):
+        """The workers' finished batches: those waiting, or (``block``) all of them to the end."""
+        out = []
+        while state["thread"] is not None and not state["ended"]:
+            try:
+                item = results.get(block=block)
+            except queue.Empty:
+                break
+            if item is None:
+                state["ended"] = True
+            elif isinstance(item, BaseException):
+                raise item
+            else:
+                out.append(item)
+                counts["workers"] += len(item)
+        state["from_workers"] |= bool(out)
+        return out
+
+    times: list[float] = []
+    clean = False
+    _SERIAL["depth"] += 1  # the cases run here start no process pools of their own
+    try:
+        with one_blas_thread():
+            while batch := take(1):
+                rec = _safe_call(fn, batch[0])
+                times.append(rec["wall_seconds"])
+                counts["here"] += 1
+                yield [rec]
+                yield from from_workers(False)
+                if state["thread"] is None and len(times) >= 2:
+                    case_seconds = sum(times[1:]) / (len(times) - 1)
+                    startup = max(times[0] - case_seconds, WORKER_STARTUP_FLOOR)
+                    if parallel_pays(len(todo), workers, case_seconds, startup):
+                        start_workers(case_seconds, startup)
+        done_here.set()
+        yield from from_workers(True)
+        clean = True
+    finally:
+        _SERIAL["depth"] -= 1
+        stop.set()
+        if state["thread"] is not None:
+            state["thread"].join()
+            if not clean or not state["from_workers"]:
+                # interrupted, failed, or every case finished here: no worker is left starting or working
+                state["pool"].shutdown(wait=False, kill_workers=True)
 
 
 #: Serial sweeps running in this process. "serial" then holds for what their cases run, too: a
@@ -228,8 +381,12 @@ def _execute(fn, cases, backend, n_jobs, scheduler, batch_size="auto", pilot=Tru
         finally:
             _SERIAL["depth"] -= backend == "serial"
         return
+    _by_value(fn)
+    if backend == "processes" and pilot:
+        yield from _shared(fn, cases, workers, batch_size, meta)
+        return
     case_seconds = None
-    if local and pilot:
+    if local and pilot:  # a Dask LocalCluster
         # Pilot: the first case pays this process's imports, the second is a case's cost.
         first = _safe_call(fn, cases[0])
         yield [first]
@@ -243,14 +400,13 @@ def _execute(fn, cases, backend, n_jobs, scheduler, batch_size="auto", pilot=Tru
         startup = max(first["wall_seconds"] - case_seconds, WORKER_STARTUP_FLOOR)
         meta["pilot"] = {"first_case_seconds": first["wall_seconds"], "case_seconds": case_seconds,
                          "startup_seconds": startup, "remaining": len(cases), "workers": workers}
-        if not parallel_pays(len(cases), workers, case_seconds, startup):
+        if not parallel_pays(len(cases), workers, case_seconds, startup, shared=False):
             meta["dispatch"] = "serial after the pilot (workers would not pay)"
             for c in cases:
                 yield [_safe_call(fn, c)]
             return
     if not cases:
         return
-    _by_value(fn)
     if backend == "processes":
         from joblib import Parallel, delayed
 

@@ -1,7 +1,9 @@
 """Parallel sweeps: same numbers on every backend, failures recorded, interrupted sweeps resumed."""
 
 import json
+import os
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -135,3 +137,81 @@ def test_bad_backend_and_duplicate_cases_are_input_errors():
         run_cases(_counting_case, [{"x": 1}], backend="threads")
     with pytest.raises(ioc.InputError, match="same parameters"):
         run_cases(_counting_case, [{"x": 1}, {"x": 1}], backend="serial")
+
+
+def _sharing_case(case):
+    """A case that tells where it ran; here (the sweep's process) it waits until a worker has run one."""
+    marker = Path(case["marker"])
+    if os.getpid() != case["parent"]:
+        marker.touch()
+        time.sleep(case.get("worker_sleep", 0.0))
+        if case.get("die_in_worker"):
+            os._exit(3)  # a worker that dies (killed, out of memory)
+    else:
+        if case["x"] >= case.get("interrupt_here", len(case["marker"]) + 10**6):
+            raise KeyboardInterrupt  # Ctrl-C here, on the first case from this one on
+        waited = 0.0
+        while case["x"] >= 2 and not marker.exists() and waited < 60:
+            time.sleep(0.01)
+            waited += 0.01
+    return {"value": case["x"] ** 2, "pid": os.getpid()}
+
+
+def _sharing_cases(tmp_path, n, **extra):
+    return [dict({"x": x, "parent": os.getpid(), "marker": str(tmp_path / "worker-ran")}, **extra) for x in range(n)]
+
+
+needs_two_cores = pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="sharing needs a second core")
+
+
+@needs_two_cores
+def test_shared_sweep_hands_cases_to_started_workers(tmp_path, monkeypatch):
+    monkeypatch.setattr(ioc.sweep, "parallel_pays", lambda *a, **k: True)
+    cases = _sharing_cases(tmp_path, 12)
+    records = run_cases(_sharing_case, cases, backend="processes", n_jobs=2, results_path=tmp_path / "r.json",
+                        progress=False)
+    assert [r["value"] for r in records] == [x * x for x in range(12)]
+    pids = {r["pid"] for r in records}
+    assert os.getpid() in pids and len(pids) == 2  # this process and one worker
+    meta = json.loads((tmp_path / "r.json").read_text())["meta"]
+    assert meta["dispatch"].startswith("this process and 1 worker from case 3")
+    assert meta["shared"]["here"] + meta["shared"]["workers"] == 12 and meta["shared"]["workers"] >= 1
+    assert meta["shared"]["workers"] == sum(r["pid"] != os.getpid() for r in records)
+
+
+def test_shared_sweep_stays_here_when_workers_would_not_pay(tmp_path):
+    cases = [{"x": x} for x in range(6)]
+    records = run_cases(_counting_case, cases, backend="processes", n_jobs=2, results_path=tmp_path / "r.json",
+                        progress=False)
+    assert [r["value"] for r in records] == [x * x for x in range(6)]
+    meta = json.loads((tmp_path / "r.json").read_text())["meta"]
+    assert meta["dispatch"] == "serial in this process (workers would not pay)"
+    assert meta["shared"] == {"here": 6, "workers": 0}
+
+
+def _hand_out_threads():
+    import threading
+
+    return [t for t in threading.enumerate() if t.name == "ioc-sweep-hand-out"]
+
+
+@needs_two_cores
+def test_shared_sweep_interrupted_here_keeps_what_finished(tmp_path, monkeypatch):
+    monkeypatch.setattr(ioc.sweep, "parallel_pays", lambda *a, **k: True)
+    path = tmp_path / "r.json"
+    cases = _sharing_cases(tmp_path, 40, interrupt_here=6, worker_sleep=0.05)
+    with pytest.raises(KeyboardInterrupt):
+        run_cases(_sharing_case, cases, backend="processes", n_jobs=2, results_path=path, progress=False)
+    assert not _hand_out_threads()
+    kept = load_results(path)
+    assert {0, 1, 2} <= {r["case"]["x"] for r in kept} and len(kept) < 40
+    assert all(r["value"] == r["case"]["x"] ** 2 for r in kept)
+
+
+@needs_two_cores
+def test_shared_sweep_raises_when_a_worker_dies(tmp_path, monkeypatch):
+    monkeypatch.setattr(ioc.sweep, "parallel_pays", lambda *a, **k: True)
+    cases = _sharing_cases(tmp_path, 40, die_in_worker=True)  # the worker dies on its first case
+    with pytest.raises(Exception, match="(?i)terminated"):
+        run_cases(_sharing_case, cases, backend="processes", n_jobs=2, progress=False)
+    assert not _hand_out_threads()

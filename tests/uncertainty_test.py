@@ -247,7 +247,7 @@ def test_refits_give_the_same_answer_on_every_backend(monkeypatch):
     import ioc.sweep
     from ioc.uncertainty import _bootstrap, numerical_influence
 
-    monkeypatch.setattr(ioc.sweep, "parallel_pays", lambda *a: True)  # workers even for these quick refits
+    monkeypatch.setattr(ioc.sweep, "parallel_pays", lambda *a, **k: True)  # workers even for these quick refits
 
     sc = ioc.get_scenario("f16-nondiagonal")
     spec, p, r = _problem("utility-ls", sc.dataset(seed=2, noise=1e-2))
