@@ -5,8 +5,9 @@
 
 Cases: ``f16-nondiagonal``, noise 0 and 0.001, seeds 0 and 1, methods oneshot, sdp, hippocampal and
 utility-ls (16 short cases, 0.1–1 s each once imported); ``--size long``: noise 0, 0.001 and 0.01,
-seeds 0–3 (48 cases), long enough for workers to pay. Each configuration runs in a fresh
-subprocess, so that every one pays the imports a user's sweep pays:
+seeds 0–3 (48 cases), long enough for workers to pay; ``--size short``: oneshot alone, noise 0 and
+0.001, seeds 0–15 (32 cases of a few tens of milliseconds), too short for workers to pay. Each
+configuration runs in a fresh subprocess, so that every one pays the imports a user's sweep pays:
 
 - ``serial``: the reference;
 - ``one-by-one``: every case sent to the workers on its own (``batch_size=1, pilot=False``, the
@@ -43,9 +44,11 @@ t0 = time.perf_counter()
 from cases import noise_case
 from ioc.sweep import run_cases
 cfg = json.loads(sys.argv[2])
-noises, seeds = ((0.0, 0.001), 2) if sys.argv[3] == "quick" else ((0.0, 0.001, 0.01), 4)
+noises, seeds, methods = {"quick": ((0.0, 0.001), 2, ("oneshot", "sdp", "hippocampal", "utility-ls")),
+                          "long": ((0.0, 0.001, 0.01), 4, ("oneshot", "sdp", "hippocampal", "utility-ls")),
+                          "short": ((0.0, 0.001), 16, ("oneshot",))}[sys.argv[3]]
 cases = [{"scenario": "f16-nondiagonal", "noise": nz, "seed": s, "method": m}
-         for nz in noises for s in range(seeds) for m in ("oneshot", "sdp", "hippocampal", "utility-ls")]
+         for nz in noises for s in range(seeds) for m in methods]
 import tempfile, pathlib
 path = pathlib.Path(tempfile.mkdtemp()) / "results.json"
 recs = run_cases(noise_case, cases, progress=False, results_path=path, **cfg)
@@ -81,8 +84,9 @@ def main(argv=None):
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4])
     p.add_argument("--backends", nargs="+", default=["processes"], choices=("processes", "dask"))
     p.add_argument("--baseline", help="folder with an older ioc package to measure as 'baseline'")
-    p.add_argument("--size", choices=("quick", "long"), default="quick",
-                   help="quick: the 16 cases; long: 48 (noise 0, 0.001, 0.01; seeds 0-3)")
+    p.add_argument("--size", choices=("quick", "long", "short"), default="quick",
+                   help="quick: the 16 cases; long: 48 (noise 0, 0.001, 0.01; seeds 0-3); short: 32 oneshot "
+                        "cases (noise 0, 0.001; seeds 0-15)")
     p.add_argument("--dispatch", nargs="+", default=["one-by-one", "auto"], choices=("one-by-one", "auto"))
     args = p.parse_args(argv)
     configs = [("serial", "serial", None, {"backend": "serial"}, None)]
@@ -124,7 +128,8 @@ def main(argv=None):
                      "speedup_of_medians": t_serial / t,
                      "same_numbers_as_serial": same(results[i]["numbers"], ref["numbers"]),
                      "all_ok": all(s == "ok" for s in results[i]["status"]), "ran": results[i]["dispatch"]})
-    lines = [f"# Sweep engine: the {'quick 16' if args.size == 'quick' else 'long 48'}-case noise sweep", "",
+    count = {"quick": "quick 16", "long": "long 48", "short": "short 32"}[args.size]
+    lines = [f"# Sweep engine: the {count}-case noise sweep", "",
              f"{os.cpu_count()} cores; load average {os.getloadavg()[0]:.1f} at the end (other sessions share the "
              f"machine); {args.reps} runs of each configuration, each in a fresh process (imports included) "
              "and each next to a serial run of its own. Speed-up: the median of these paired ratios "
