@@ -186,22 +186,31 @@ def _by_value(fn):
 
 
 def _run_batch(fn, batch):
-    """One worker task: the cases of a batch, serially, in order."""
-    return [_safe_call(fn, c) for c in batch]
+    """One worker task: the cases of a batch, serially, in order (a sweep inside a case runs serially too)."""
+    _SERIAL["depth"] += 1
+    try:
+        return [_safe_call(fn, c) for c in batch]
+    finally:
+        _SERIAL["depth"] -= 1
 
 
 def _batches(cases, size):
     return [cases[i:i + size] for i in range(0, len(cases), size)]
 
 
-def _batch_size(batch_size, remaining: int, workers: int, case_seconds: float | None) -> int:
-    """Cases per task (see :func:`run_cases`)."""
+def _batch_size(batch_size, remaining: int, workers: int, case_seconds: float | None,
+                target: float = BATCH_SECONDS) -> int:
+    """Cases per task (see :func:`run_cases`): about ``target`` seconds of work by the measured case time.
+
+    At least :data:`BATCHES_PER_WORKER` tasks per worker all the same (load balance; a short
+    first estimate must not hand all the cases to one worker).
+    """
     if batch_size != "auto":
         return int(batch_size)
     balanced = max(1, math.ceil(remaining / (workers * BATCHES_PER_WORKER)))
     if case_seconds is None:
         return balanced
-    return max(1, min(balanced, math.ceil(BATCH_SECONDS / max(case_seconds, 1e-3))))
+    return max(1, min(balanced, math.ceil(target / max(case_seconds, 1e-3))))
 
 
 def parallel_pays(remaining: int, workers: int, case_seconds: float, startup_seconds: float,
@@ -223,18 +232,6 @@ def parallel_pays(remaining: int, workers: int, case_seconds: float, startup_sec
     else:
         parallel = startup_seconds + math.ceil(remaining / workers) * case_seconds
     return parallel < (1 - LEAST_SAVING) * serial
-
-
-def _shared_batch(batch_size, remaining: int, workers: int, case_seconds: float) -> int:
-    """Cases per worker task in :func:`_shared`: one, unless a case is shorter than :data:`TASK_SECONDS`.
-
-    At least :data:`BATCHES_PER_WORKER` tasks per worker all the same (a short first estimate
-    must not hand all the cases to one worker).
-    """
-    if batch_size != "auto":
-        return int(batch_size)
-    balanced = max(1, math.ceil(remaining / (workers * BATCHES_PER_WORKER)))
-    return max(1, min(balanced, math.ceil(TASK_SECONDS / max(case_seconds, 1e-6))))
 
 
 def _ready():
@@ -278,6 +275,7 @@ def _shared(fn, cases, workers: int, batch_size, meta: dict):
         try:
             starting = {pool.submit(_ready) for _ in range(extra)}
             running: set = set()
+            state["submitted"] = (starting, running)
             while not stop.is_set() and (running or (starting and not done_here.is_set())):
                 finished, _ = wait(starting | running, timeout=0.05, return_when=FIRST_COMPLETED)
                 for fut in finished:
@@ -298,7 +296,7 @@ def _shared(fn, cases, workers: int, batch_size, meta: dict):
     def start_workers(case_seconds, startup):
         from joblib.externals.loky import get_reusable_executor
 
-        size = _shared_batch(batch_size, len(todo), workers, case_seconds)
+        size = _batch_size(batch_size, len(todo), workers, case_seconds, TASK_SECONDS)
         meta["pilot"] = {"first_case_seconds": times[0], "case_seconds": case_seconds, "startup_seconds": startup,
                          "remaining": len(todo), "workers": workers}
         meta["dispatch"] = (f"this process and {extra} worker{'s' * (extra > 1)} from case {len(times) + 1}, "
@@ -353,7 +351,20 @@ def _shared(fn, cases, workers: int, batch_size, meta: dict):
             state["thread"].join()
             if not clean or not state["from_workers"]:
                 # interrupted, failed, or every case finished here: no worker is left starting or working
-                state["pool"].shutdown(wait=False, kill_workers=True)
+                _kill(state["pool"], *state.get("submitted", ()))
+
+
+def _kill(pool, *submitted):
+    """Stop ``pool``'s workers now, once its manager has taken the tasks ``submitted`` (sets of futures).
+
+    loky's manager thread raises ``KeyError`` (a traceback on stderr) when a kill finds a task
+    it has not yet queued for a worker; it takes one within milliseconds of its submission.
+    """
+    futures = [f for group in submitted for f in list(group)]
+    deadline = time.monotonic() + 0.2
+    while time.monotonic() < deadline and not all(f.running() or f.done() for f in futures):
+        time.sleep(0.002)
+    pool.shutdown(wait=False, kill_workers=True)
 
 
 #: Serial sweeps running in this process. "serial" then holds for what their cases run, too: a

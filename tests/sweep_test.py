@@ -74,10 +74,14 @@ def test_batches_are_written_incrementally_and_resumed(tmp_path):
 
 
 def test_parallel_only_when_it_pays():
-    # 14 cases of 0.5 s on 2 workers: 7 s serially against 2 s start-up + 3.5 s: parallel.
+    # Shared (this process goes on while the workers start): 14 cases of 0.5 s on 2 processes,
+    # 7 s serially against 2 s start-up + 5 s / 2 = 4.5 s: workers.
     assert parallel_pays(14, 2, 0.5, 2.0)
-    # 14 cases of 0.2 s: 2.8 s serially against 2 s + 1.4 s: serial.
+    # 14 cases of 0.2 s: 2.8 s against 2 s + 0.8 s / 2 = 2.4 s saves less than a fifth: serial.
     assert not parallel_pays(14, 2, 0.2, 2.0)
+    assert not parallel_pays(6, 2, 0.5, 2.0)  # 3 s against 2.5 s
+    # A LocalCluster's workers pay their start-up before the first case: 2 s + 3 · 0.5 s against 3 s.
+    assert not parallel_pays(6, 2, 0.5, 2.0, shared=False) and parallel_pays(20, 2, 0.5, 2.0, shared=False)
     assert not parallel_pays(100, 1, 10.0, 0.0) and not parallel_pays(1, 4, 10.0, 0.0)
 
 
@@ -87,6 +91,8 @@ def test_auto_batches():
     assert _batch_size("auto", 100, 2, 0.2) == 5                # 1 s of work
     assert _batch_size("auto", 100, 2, 0.01) == 13              # but at least 4 batches per worker
     assert _batch_size("auto", 100, 2, 60.0) == 1
+    assert _batch_size("auto", 100, 2, 0.005, 0.02) == 4       # the shared queue's 20 ms of work
+    assert _batch_size("auto", 10, 2, 0.0001, 0.02) == 2       # at least 4 per worker there too
     with pytest.raises(ioc.InputError, match="batch_size"):
         run_cases(_counting_case, [{"x": 1}], backend="processes", batch_size=0)
 
@@ -215,3 +221,19 @@ def test_shared_sweep_raises_when_a_worker_dies(tmp_path, monkeypatch):
     with pytest.raises(Exception, match="(?i)terminated"):
         run_cases(_sharing_case, cases, backend="processes", n_jobs=2, progress=False)
     assert not _hand_out_threads()
+
+
+def _nested_case(case):
+    """A case whose own sweep (a fit's refits, say) must run serially: the outer sweep fills the cores."""
+    path = Path(case["dir"]) / f"inner-{case['x']}.json"
+    run_cases(_counting_case, [{"x": 1}, {"x": 2}], backend="processes", n_jobs=2, pilot=False, results_path=path,
+              progress=False)
+    return {"inner": json.loads(path.read_text())["meta"]["dispatch"], "pid": os.getpid()}
+
+
+def test_a_sweep_inside_a_workers_case_runs_serially(tmp_path):
+    cases = [{"x": x, "dir": str(tmp_path)} for x in range(3)]
+    records = run_cases(_nested_case, cases, backend="processes", n_jobs=2, batch_size=1, pilot=False,
+                        progress=False)
+    assert all(r["pid"] != os.getpid() for r in records)
+    assert [r["inner"] for r in records] == ["serial"] * 3
