@@ -13,8 +13,9 @@ Short cases are not worth a process each: a worker pays its start-up and its imp
 - with ``pilot=True`` (the default) joblib's backend runs the cases in this process, one at a
   time from one queue, and measures them: the first one's extra time over the mean is what a
   worker pays to start. Once the remaining cases would finish sooner shared with workers (a
-  measured threshold, :func:`parallel_pays`), ``n_jobs - 1`` workers start while this process
-  goes on; each started worker takes a few cases at a time from the same queue. Nothing waits
+  measured threshold, :func:`parallel_pays`), ``n_jobs - 1`` workers join the queue while this
+  process goes on (they start before the first case, ``early_start``, and take no case before
+  the measure says so); each started worker takes a few cases at a time from the same queue. Nothing waits
   for a start-up, so more workers are never slower than one by more than the workers' share of
   the cores (a Dask ``LocalCluster`` runs a two-case pilot, then serially or on its workers);
 - with ``pilot=False`` every case goes to the workers in contiguous batches (``batch_size``),
@@ -54,6 +55,9 @@ LEAST_SAVING = 0.2
 #: Least work per task handed to a worker when this process shares the cases (:func:`_shared`): a
 #: task's round trip to a started worker is about 0.5 ms, so 20 ms of work keeps it under 3 %.
 TASK_SECONDS = 0.02
+#: Least number of cases for which the shared queue's workers start before the first case
+#: (:func:`_shared`): two are measured before any is handed to a worker.
+EARLY_START_CASES = 4
 #: Thread-count variables of the BLAS and OpenMP runtimes, set to 1 in the shared sweep's workers.
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "VECLIB_MAXIMUM_THREADS")
 
@@ -100,7 +104,7 @@ def _safe_call(fn, case):
 
 def run_cases(fn, cases, *, backend: str = "processes", n_jobs: int | None = None, scheduler: str | None = None,
               results_path=None, resume: bool = False, progress: bool | None = None, meta: dict | None = None,
-              batch_size: int | str = "auto", pilot: bool = True):
+              batch_size: int | str = "auto", pilot: bool = True, early_start: bool = True):
     """Run ``fn(case)`` for every case and collect the records.
 
     Parameters
@@ -132,6 +136,11 @@ def run_cases(fn, cases, *, backend: str = "processes", n_jobs: int | None = Non
     pilot : bool
         Local backends: run the cases here and start workers only once they pay (see the
         module docstring). ``False`` sends every case to the workers.
+    early_start : bool
+        joblib with the pilot: start the workers before the first case, while this process
+        imports what the cases need; they take cases only once the measure says they pay, and
+        are stopped unused otherwise. ``False`` starts them only then (a fit's refits, which
+        run in a process that has imported everything and usually stay in it).
 
     Returns
     -------
@@ -166,7 +175,7 @@ def run_cases(fn, cases, *, backend: str = "processes", n_jobs: int | None = Non
         bar.update(len(records), recs[-1]["id"][:40])
 
     try:
-        for recs in _execute(fn, todo, backend, n_jobs, scheduler, batch_size, pilot, meta):
+        for recs in _execute(fn, todo, backend, n_jobs, scheduler, batch_size, pilot, meta, early_start):
             finished(recs)
     finally:
         bar.close()
@@ -239,17 +248,21 @@ def _ready():
     return os.getpid()
 
 
-def _shared(fn, cases, workers: int, batch_size, meta: dict):
-    """Yield records of ``cases`` run by this process, joined by worker processes once they pay.
+def _shared(fn, cases, workers: int, batch_size, meta: dict, early_start: bool = True):
+    """Yield records of ``cases`` run by this process and by ``workers - 1`` worker processes.
 
-    This process takes the cases one at a time from the front of one queue. After each case
-    from the second on, it asks :func:`parallel_pays` with the mean case time so far (the first
-    case also pays this process's imports: its extra time over the mean is the start-up
-    estimate); once workers pay, ``workers - 1`` start while this process goes on. A worker
-    that has started (its :func:`_ready` task returned) takes ``size`` cases at a time, one task
-    in flight per worker. Nothing is queued on a worker that has not started, so the sweep
-    never waits for a start-up: if this process empties the queue first, those workers are
-    stopped. One thread here hands out the workers' tasks.
+    This process takes the cases one at a time from the front of one queue and measures them
+    (the first one also pays this process's imports). With ``early_start`` (and at least
+    :data:`EARLY_START_CASES` cases) the workers start before the first case, so that they
+    start while this process imports; otherwise only once :func:`parallel_pays` says, by the
+    measures, that they pay. A worker that has started (its :func:`_ready` task returned)
+    takes ``size`` cases at a time from the same queue, one task in flight per worker: one case
+    before there is a measure, then about :data:`TASK_SECONDS` of work. When the queue is
+    empty, this process runs the cases still out at the workers itself, the last of each task
+    first, and keeps whichever record comes first. So the sweep never waits on a worker: a
+    worker still starting, or slow, costs at most the case this process is running when its
+    answer comes. One thread here hands out the workers' tasks; workers still busy at the end
+    are stopped.
     """
     import collections
     import queue
@@ -260,98 +273,141 @@ def _shared(fn, cases, workers: int, batch_size, meta: dict):
 
     todo = collections.deque(cases)
     lock = threading.Lock()
-    done_here, stop = threading.Event(), threading.Event()
+    stop, go = threading.Event(), threading.Event()
     results: queue.Queue = queue.Queue()
-    counts = meta["shared"] = {"here": 0, "workers": 0}  # cases finished here and by the workers
+    counts = meta["shared"] = {"here": 0, "workers": 0, "both": 0}  # records kept from here and from workers
     meta["dispatch"] = "serial in this process (workers would not pay)"
-    state = {"pool": None, "thread": None, "ended": False, "from_workers": False}
+    state = {"pool": None, "thread": None, "size": 1, "submitted": ()}
+    out: dict = {}  # the tasks out at the workers: future -> its cases
+    finished: set = set()  # ids of the cases with a record kept
     extra = workers - 1
 
     def take(k):
         with lock:
             return [todo.popleft() for _ in range(min(k, len(todo)))]
 
-    def hand_out(pool, size):
+    def hand_out(pool):
         try:
             starting = {pool.submit(_ready) for _ in range(extra)}
             running: set = set()
+            idle = 0  # started workers without a task
             state["submitted"] = (starting, running)
-            while not stop.is_set() and (running or (starting and not done_here.is_set())):
-                finished, _ = wait(starting | running, timeout=0.05, return_when=FIRST_COMPLETED)
-                for fut in finished:
+            while not stop.is_set():
+                if not (starting or running):
+                    stop.wait(0.05)
+                done, _ = wait(starting | running, timeout=0.05, return_when=FIRST_COMPLETED)
+                for fut in done:
                     if fut in running:
                         running.discard(fut)
                         results.put(fut.result())
+                        with lock:
+                            out.pop(fut, None)
                     else:
                         starting.discard(fut)
                         fut.result()
-                    batch = take(size)
-                    if batch:
-                        running.add(pool.submit(_run_batch, fn, batch))
+                    idle += 1
+                while go.is_set() and idle and (batch := take(state["size"])):
+                    fut = pool.submit(_run_batch, fn, batch)
+                    with lock:
+                        out[fut] = batch
+                    running.add(fut)
+                    idle -= 1
         except BaseException as exc:  # a worker that died: raised in the sweep's thread
             results.put(exc)
-        finally:
-            results.put(None)
 
-    def start_workers(case_seconds, startup):
+    def start_pool():
         from joblib.externals.loky import get_reusable_executor
 
-        size = _batch_size(batch_size, len(todo), workers, case_seconds, TASK_SECONDS)
-        meta["pilot"] = {"first_case_seconds": times[0], "case_seconds": case_seconds, "startup_seconds": startup,
-                         "remaining": len(todo), "workers": workers}
-        meta["dispatch"] = (f"this process and {extra} worker{'s' * (extra > 1)} from case {len(times) + 1}, "
-                            f"batches of {size}")
         # One BLAS thread in every process: the sweep itself fills the cores.
         pool = state["pool"] = get_reusable_executor(max_workers=extra, env={v: "1" for v in _THREAD_VARS})
-        state["thread"] = threading.Thread(target=hand_out, args=(pool, size), name="ioc-sweep-hand-out",
-                                           daemon=True)
+        state["thread"] = threading.Thread(target=hand_out, args=(pool,), name="ioc-sweep-hand-out", daemon=True)
         state["thread"].start()
 
-    def from_workers(block):
-        """The workers' finished batches: those waiting, or (``block``) all of them to the end."""
-        out = []
-        while state["thread"] is not None and not state["ended"]:
+    def share(case_seconds=None, startup=None):
+        meta["dispatch"] = f"this process and {extra} worker{'s' * (extra > 1)}"
+        if case_seconds is not None:
+            meta["pilot"] = {"first_case_seconds": times[0], "case_seconds": case_seconds,
+                             "startup_seconds": startup, "remaining": len(todo), "workers": workers}
+            meta["dispatch"] += f" from case {len(times) + 1}"
+        if state["pool"] is None:
+            start_pool()
+        go.set()
+
+    def keep(recs, here):
+        """The records of cases not yet kept (a case may have run both here and at a worker)."""
+        new = []
+        with lock:
+            for rec in recs:
+                if rec["id"] in finished:
+                    counts["both"] += 1
+                else:
+                    finished.add(rec["id"])
+                    new.append(rec)
+        counts["here" if here else "workers"] += len(new)
+        return new
+
+    def from_workers():
+        """The workers' finished tasks waiting (their new records)."""
+        recs = []
+        while True:
             try:
-                item = results.get(block=block)
+                item = results.get(block=False)
             except queue.Empty:
-                break
-            if item is None:
-                state["ended"] = True
-            elif isinstance(item, BaseException):
+                return keep(recs, False)
+            if isinstance(item, BaseException):
                 raise item
-            else:
-                out.append(item)
-                counts["workers"] += len(item)
-        state["from_workers"] |= bool(out)
-        return out
+            recs.extend(item)
+
+    def next_case():
+        """The next case to run here: from the queue, else the last unfinished case of a task still out."""
+        if batch := take(1):
+            return batch[0]
+        with lock:
+            late = [b for f, b in out.items() if not f.done()]
+            for batch in late:
+                for case in reversed(batch):
+                    if case_id(case) not in finished:
+                        return case
+        return None
 
     times: list[float] = []
     clean = False
     _SERIAL["depth"] += 1  # the cases run here start no process pools of their own
     try:
+        if early_start and len(todo) >= EARLY_START_CASES:
+            share()
         with one_blas_thread():
-            while batch := take(1):
-                rec = _safe_call(fn, batch[0])
-                times.append(rec["wall_seconds"])
-                counts["here"] += 1
-                yield [rec]
-                yield from from_workers(False)
-                if state["thread"] is None and len(times) >= 2:
+            while (case := next_case()) is not None or out:
+                if case is None:  # every case is out at a worker or kept: wait for the workers
+                    time.sleep(0.002)
+                else:
+                    rec = _safe_call(fn, case)
+                    times.append(rec["wall_seconds"])
+                    if new := keep([rec], True):
+                        yield new
+                if recs := from_workers():
+                    yield recs
+                if go.is_set() and len(times) >= 2:
+                    case_seconds = sum(times[1:]) / (len(times) - 1)
+                    state["size"] = _batch_size(batch_size, len(todo), workers, case_seconds, TASK_SECONDS)
+                elif not go.is_set() and len(times) >= 2:
                     case_seconds = sum(times[1:]) / (len(times) - 1)
                     startup = max(times[0] - case_seconds, WORKER_STARTUP_FLOOR)
                     if parallel_pays(len(todo), workers, case_seconds, startup):
-                        start_workers(case_seconds, startup)
-        done_here.set()
-        yield from from_workers(True)
+                        share(case_seconds, startup)
+                with lock:
+                    if len(finished) == len(cases):
+                        break
+        from_workers()  # a worker that died is an error even when its cases were run here
         clean = True
     finally:
         _SERIAL["depth"] -= 1
         stop.set()
         if state["thread"] is not None:
             state["thread"].join()
-            if not clean or not state["from_workers"]:
-                # interrupted, failed, or every case finished here: no worker is left starting or working
-                _kill(state["pool"], *state.get("submitted", ()))
+            if not clean or out or not counts["workers"]:
+                # interrupted, failed, a worker still on a case kept from here, or no worker used
+                _kill(state["pool"], *state["submitted"])
 
 
 def _kill(pool, *submitted):
@@ -373,7 +429,7 @@ def _kill(pool, *submitted):
 _SERIAL = {"depth": 0}
 
 
-def _execute(fn, cases, backend, n_jobs, scheduler, batch_size="auto", pilot=True, meta=None):
+def _execute(fn, cases, backend, n_jobs, scheduler, batch_size="auto", pilot=True, meta=None, early_start=True):
     """Yield lists of records (one per case) as cases or batches finish; ``meta["dispatch"]`` says how."""
     meta = {} if meta is None else meta
     if not cases:
@@ -394,7 +450,7 @@ def _execute(fn, cases, backend, n_jobs, scheduler, batch_size="auto", pilot=Tru
         return
     _by_value(fn)
     if backend == "processes" and pilot:
-        yield from _shared(fn, cases, workers, batch_size, meta)
+        yield from _shared(fn, cases, workers, batch_size, meta, early_start)
         return
     case_seconds = None
     if local and pilot:  # a Dask LocalCluster

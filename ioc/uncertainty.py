@@ -108,7 +108,7 @@ def refit_all(problem, ref, opts, statistics, backend="processes", scheduler=Non
 
     base = problem.with_statistics(problem.statistics())  # without the caller's callback and caches
     cases = [{label: i, "options": (base, ref.name, opts, st)} for i, st in enumerate(statistics)]
-    records = run_cases(_refit, cases, backend=backend, scheduler=scheduler)
+    records = run_cases(_refit, cases, backend=backend, scheduler=scheduler, early_start=False)
     out = []
     for i, rec in enumerate(records):
         if rec["status"] != "ok":  # not a failed fit but a crash of the refit: never hidden

@@ -180,7 +180,7 @@ def test_shared_sweep_hands_cases_to_started_workers(tmp_path, monkeypatch):
     pids = {r["pid"] for r in records}
     assert os.getpid() in pids and len(pids) == 2  # this process and one worker
     meta = json.loads((tmp_path / "r.json").read_text())["meta"]
-    assert meta["dispatch"].startswith("this process and 1 worker from case 3")
+    assert meta["dispatch"] == "this process and 1 worker"  # started before the first case
     assert meta["shared"]["here"] + meta["shared"]["workers"] == 12 and meta["shared"]["workers"] >= 1
     assert meta["shared"]["workers"] == sum(r["pid"] != os.getpid() for r in records)
 
@@ -188,11 +188,26 @@ def test_shared_sweep_hands_cases_to_started_workers(tmp_path, monkeypatch):
 def test_shared_sweep_stays_here_when_workers_would_not_pay(tmp_path):
     cases = [{"x": x} for x in range(6)]
     records = run_cases(_counting_case, cases, backend="processes", n_jobs=2, results_path=tmp_path / "r.json",
-                        progress=False)
+                        progress=False, early_start=False)
     assert [r["value"] for r in records] == [x * x for x in range(6)]
     meta = json.loads((tmp_path / "r.json").read_text())["meta"]
     assert meta["dispatch"] == "serial in this process (workers would not pay)"
-    assert meta["shared"] == {"here": 6, "workers": 0}
+    assert meta["shared"] == {"here": 6, "workers": 0, "both": 0}
+
+
+@needs_two_cores
+def test_shared_sweep_takes_back_the_cases_of_a_slow_worker(tmp_path):
+    # the worker's cases take 5 s; this process runs them itself instead of waiting, and keeps its records
+    cases = _sharing_cases(tmp_path, 6, worker_sleep=5.0)
+    start = time.perf_counter()
+    records = run_cases(_sharing_case, cases, backend="processes", n_jobs=2, results_path=tmp_path / "r.json",
+                        progress=False)
+    assert [r["value"] for r in records] == [x * x for x in range(6)]
+    assert all(r["pid"] == os.getpid() for r in records)
+    assert time.perf_counter() - start < 4.5  # not the 5 s of the worker's case (nor its start-up)
+    meta = json.loads((tmp_path / "r.json").read_text())["meta"]
+    assert meta["shared"]["here"] == 6 and meta["shared"]["workers"] == 0
+    assert not _hand_out_threads()
 
 
 def _hand_out_threads():
