@@ -11,13 +11,13 @@ Short cases are not worth a process each: a worker pays its start-up and its imp
 
 - the workers are capped at the number of cores (more only compete for them);
 - with ``pilot=True`` (the default) joblib's backend runs the cases in this process, one at a
-  time from one queue, and measures them: the first one's extra time over the mean is what a
-  worker pays to start. Once the remaining cases would finish sooner shared with workers (a
-  measured threshold, :func:`parallel_pays`), ``n_jobs - 1`` workers join the queue while this
-  process goes on (they start before the first case, ``early_start``, and take no case before
-  the measure says so); each started worker takes a few cases at a time from the same queue. Nothing waits
-  for a start-up, so more workers are never slower than one by more than the workers' share of
-  the cores (a Dask ``LocalCluster`` runs a two-case pilot, then serially or on its workers);
+  time from the front of one queue, and ``n_jobs - 1`` workers take cases from the same queue
+  as soon as they have started (``early_start``: they start before the first case, while this
+  process imports; otherwise only once the measured cases say they pay, :func:`parallel_pays`).
+  When the queue is empty, this process runs the cases still out at the workers itself and
+  keeps whichever record comes first, so a sweep never waits on a worker that is starting or
+  slow: more workers are never slower than one, beyond the share of the cores the workers
+  take (a Dask ``LocalCluster`` runs a two-case pilot, then serially or on its workers);
 - with ``pilot=False`` every case goes to the workers in contiguous batches (``batch_size``),
   each run serially by one worker and returned together.
 
@@ -121,26 +121,29 @@ def run_cases(fn, cases, *, backend: str = "processes", n_jobs: int | None = Non
         A remote cluster gets no pilot and no cap on its workers.
     results_path : path, optional
         ``results.json`` written after every finished case or batch; its ``meta`` records how the
-        cases were dispatched (``dispatch``: serial, or the workers, from which case and in
-        batches of what size; ``shared``: the cases finished here and by the workers; ``pilot``:
-        the measure that started the workers).
+        cases were dispatched (``dispatch``: serial, or the workers and in what batches, or from
+        which case; ``shared``: the records kept from here and from the workers, and the cases
+        run in both places; ``pilot``: the measure that started the workers).
     resume : bool
         Skip cases whose id is already in ``results_path``.
     progress : bool, optional
         Progress bar on stderr (default: when stderr is a terminal).
     batch_size : int or "auto"
-        Cases per task sent to a worker. ``"auto"``: with the pilot, at least
-        :data:`TASK_SECONDS` of work on joblib (:data:`BATCH_SECONDS` on a LocalCluster), by
-        the mean case time measured; at least :data:`BATCHES_PER_WORKER` batches per worker
-        (exactly that many without a pilot).
+        Cases per task sent to a worker. ``"auto"``: with the pilot, about :data:`TASK_SECONDS`
+        of work on joblib (one case before two are measured; :data:`BATCH_SECONDS` on a
+        LocalCluster), by the mean case time measured; at least :data:`BATCHES_PER_WORKER`
+        batches per worker (exactly that many without a pilot).
     pilot : bool
-        Local backends: run the cases here and start workers only once they pay (see the
-        module docstring). ``False`` sends every case to the workers.
+        Local backends: run the cases here too, share one queue with the workers and never
+        wait on them (joblib), or measure two cases and go on serially when workers would not
+        pay (a LocalCluster); see the module docstring. ``False`` sends every case to the
+        workers.
     early_start : bool
         joblib with the pilot: start the workers before the first case, while this process
-        imports what the cases need; they take cases only once the measure says they pay, and
-        are stopped unused otherwise. ``False`` starts them only then (a fit's refits, which
-        run in a process that has imported everything and usually stay in it).
+        imports what the cases need (at least :data:`EARLY_START_CASES` cases); a worker still
+        busy when the sweep ends is stopped. ``False``: start them only once the measured cases
+        say they pay (a fit's refits, in a process that has imported everything, whose cases
+        take milliseconds and carry the data).
 
     Returns
     -------
