@@ -14,10 +14,11 @@ Short cases are not worth a process each: a worker pays its start-up and its imp
   time from the front of one queue, and ``n_jobs - 1`` workers take cases from the same queue
   as soon as they have started (``early_start``: they start before the first case, while this
   process imports; otherwise only once the measured cases say they pay, :func:`parallel_pays`).
-  When the queue is empty, this process runs the cases still out at the workers itself and
-  keeps whichever record comes first, so a sweep never waits on a worker that is starting or
-  slow: more workers are never slower than one, beyond the share of the cores the workers
-  take (a Dask ``LocalCluster`` runs a two-case pilot, then serially or on its workers);
+  When the queue is empty, this process runs the cases of a worker's first task still out
+  itself (that task also pays the worker's imports) and keeps whichever record comes first,
+  so a sweep never waits on a worker that is starting: more workers are never slower than
+  one, beyond the share of the cores the workers take (a Dask ``LocalCluster`` runs a
+  two-case pilot, then serially or on its workers);
 - with ``pilot=False`` every case goes to the workers in contiguous batches (``batch_size``),
   each run serially by one worker and returned together.
 
@@ -261,11 +262,12 @@ def _shared(fn, cases, workers: int, batch_size, meta: dict, early_start: bool =
     measures, that they pay. A worker that has started (its :func:`_ready` task returned)
     takes ``size`` cases at a time from the same queue, one task in flight per worker: one case
     before there is a measure, then about :data:`TASK_SECONDS` of work. When the queue is
-    empty, this process runs the cases still out at the workers itself, the last of each task
-    first, and keeps whichever record comes first. So the sweep never waits on a worker: a
-    worker still starting, or slow, costs at most the case this process is running when its
-    answer comes. One thread here hands out the workers' tasks; workers still busy at the end
-    are stopped.
+    empty, this process runs the cases of the workers' first tasks still out itself (a
+    worker's first case also pays its imports), the last of each task first, and keeps
+    whichever record comes first. So the sweep never waits on a worker that is starting: it
+    costs at most the case this process is running when the worker's answer comes. A later
+    task is left to its worker (a copy would only compete with it for the cores). One thread
+    here hands out the workers' tasks; workers still busy at the end are stopped.
     """
     import collections
     import queue
@@ -294,6 +296,7 @@ def _shared(fn, cases, workers: int, batch_size, meta: dict, early_start: bool =
             starting = {pool.submit(_ready) for _ in range(extra)}
             running: set = set()
             idle = 0  # started workers without a task
+            new = 0  # of which have had no task yet: their first case also pays their imports
             state["submitted"] = (starting, running)
             while not stop.is_set():
                 if not (starting or running):
@@ -308,13 +311,15 @@ def _shared(fn, cases, workers: int, batch_size, meta: dict, early_start: bool =
                     else:
                         starting.discard(fut)
                         fut.result()
+                        new += 1
                     idle += 1
                 while go.is_set() and idle and (batch := take(state["size"])):
                     fut = pool.submit(_run_batch, fn, batch)
                     with lock:
-                        out[fut] = batch
+                        out[fut] = (batch, new > 0)
                     running.add(fut)
                     idle -= 1
+                    new = max(new - 1, 0)
         except BaseException as exc:  # a worker that died: raised in the sweep's thread
             results.put(exc)
 
@@ -362,11 +367,11 @@ def _shared(fn, cases, workers: int, batch_size, meta: dict, early_start: bool =
             recs.extend(item)
 
     def next_case():
-        """The next case to run here: from the queue, else the last unfinished case of a task still out."""
+        """The next case to run here: from the queue, else the last unfinished case of a worker's first task."""
         if batch := take(1):
             return batch[0]
         with lock:
-            late = [b for f, b in out.items() if not f.done()]
+            late = [b for f, (b, first) in out.items() if first and not f.done()]
             for batch in late:
                 for case in reversed(batch):
                     if case_id(case) not in finished:
@@ -401,7 +406,7 @@ def _shared(fn, cases, workers: int, batch_size, meta: dict, early_start: bool =
                 with lock:
                     if len(finished) == len(cases):
                         break
-        from_workers()  # a worker that died is an error even when its cases were run here
+        from_workers()  # a worker found dead is an error, even when its cases were run here
         clean = True
     finally:
         _SERIAL["depth"] -= 1

@@ -156,6 +156,7 @@ def _sharing_case(case):
     else:
         if case["x"] >= case.get("interrupt_here", len(case["marker"]) + 10**6):
             raise KeyboardInterrupt  # Ctrl-C here, on the first case from this one on
+        time.sleep(case.get("here_sleep", 0.0))
         waited = 0.0
         while case["x"] >= 2 and not marker.exists() and waited < 60:
             time.sleep(0.01)
@@ -232,7 +233,8 @@ def test_shared_sweep_interrupted_here_keeps_what_finished(tmp_path, monkeypatch
 @needs_two_cores
 def test_shared_sweep_raises_when_a_worker_dies(tmp_path, monkeypatch):
     monkeypatch.setattr(ioc.sweep, "parallel_pays", lambda *a, **k: True)
-    cases = _sharing_cases(tmp_path, 40, die_in_worker=True)  # the worker dies on its first case
+    # the worker dies on its first case; this process takes 2 s over the others, loky notices in milliseconds
+    cases = _sharing_cases(tmp_path, 40, die_in_worker=True, here_sleep=0.05)
     with pytest.raises(Exception, match="(?i)terminated"):
         run_cases(_sharing_case, cases, backend="processes", n_jobs=2, progress=False)
     assert not _hand_out_threads()
