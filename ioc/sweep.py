@@ -387,7 +387,7 @@ def _shared(fn, cases, workers: int, batch_size, meta: dict, early_start: bool =
         with one_blas_thread():
             while (case := next_case()) is not None or out:
                 if case is None:  # every case is out at a worker or kept: wait for the workers
-                    time.sleep(0.002)
+                    time.sleep(0.01)
                 else:
                     rec = _safe_call(fn, case)
                     times.append(rec["wall_seconds"])
@@ -406,7 +406,12 @@ def _shared(fn, cases, workers: int, batch_size, meta: dict, early_start: bool =
                 with lock:
                     if len(finished) == len(cases):
                         break
-        from_workers()  # a worker found dead is an error, even when its cases were run here
+        # A task's records are queued before it leaves ``out``: the last ones may be waiting. A worker
+        # found dead is an error, even when its cases were run here.
+        if recs := from_workers():
+            yield recs
+        if missing := [case_id(c) for c in cases if case_id(c) not in finished]:
+            raise RuntimeError(f"sweep: {len(missing)} case(s) got no record, first {missing[0]}")
         clean = True
     finally:
         _SERIAL["depth"] -= 1

@@ -197,6 +197,18 @@ def test_shared_sweep_stays_here_when_workers_would_not_pay(tmp_path):
 
 
 @needs_two_cores
+def test_shared_sweep_returns_every_record(tmp_path, monkeypatch):
+    # many short cases on both sides, so that the workers' last tasks end around this process's last case
+    monkeypatch.setattr(ioc.sweep, "TASK_SECONDS", 0.0)  # one case per task: the most hand-overs
+    for rep in range(3):
+        cases = _sharing_cases(tmp_path / str(rep), 300, worker_sleep=0.001, here_sleep=0.001)
+        (tmp_path / str(rep)).mkdir()
+        records = run_cases(_sharing_case, cases, backend="processes", n_jobs=2, progress=False)
+        assert [r["value"] for r in records] == [x * x for x in range(300)]
+        assert len({r["pid"] for r in records}) == 2
+
+
+@needs_two_cores
 def test_shared_sweep_takes_back_the_cases_of_a_slow_worker(tmp_path):
     # the worker's cases take 5 s; this process runs them itself instead of waiting, and keeps its records
     cases = _sharing_cases(tmp_path, 6, worker_sleep=5.0)
