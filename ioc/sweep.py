@@ -324,10 +324,11 @@ def _shared(fn, cases, workers: int, batch_size, meta: dict, early_start: bool =
             results.put(exc)
 
     def start_pool():
-        from joblib.externals.loky import get_reusable_executor
+        from joblib.externals.loky import ProcessPoolExecutor
 
-        # One BLAS thread in every process: the sweep itself fills the cores.
-        pool = state["pool"] = get_reusable_executor(max_workers=extra, env={v: "1" for v in _THREAD_VARS})
+        # The sweep's own executor (loky's, for cloudpickle and its clean kill), not the reusable one
+        # that joblib's Parallel shares; one BLAS thread in every process: the sweep fills the cores.
+        pool = state["pool"] = ProcessPoolExecutor(max_workers=extra, env={v: "1" for v in _THREAD_VARS})
         state["thread"] = threading.Thread(target=hand_out, args=(pool,), name="ioc-sweep-hand-out", daemon=True)
         state["thread"].start()
 
@@ -418,8 +419,10 @@ def _shared(fn, cases, workers: int, batch_size, meta: dict, early_start: bool =
         stop.set()
         if state["thread"] is not None:
             state["thread"].join()
-            if not clean or out or not counts["workers"]:
-                # interrupted, failed, a worker still on a case kept from here, or no worker used
+            starting = state["submitted"][0] if state["submitted"] else ()
+            if clean and not out and not any(not f.done() for f in starting):
+                state["pool"].shutdown(wait=False)  # every worker started and idle: they exit
+            else:  # interrupted, failed, or a worker still starting or on a case kept from here
                 _kill(state["pool"], *state["submitted"])
 
 

@@ -266,3 +266,17 @@ def test_a_sweep_inside_a_workers_case_runs_serially(tmp_path):
                         progress=False)
     assert all(r["pid"] != os.getpid() for r in records)
     assert [r["inner"] for r in records] == ["serial"] * 3
+
+
+@needs_two_cores
+def test_shared_and_joblib_sweeps_in_one_process(tmp_path, serial_records):
+    # the shared queue's executor is its own: joblib's reusable one, before and after, still works
+    for rep in range(2):
+        (tmp_path / str(rep)).mkdir()
+        shared = run_cases(_sharing_case, _sharing_cases(tmp_path / str(rep), 12), backend="processes", n_jobs=2,
+                           progress=False)
+        assert len({r["pid"] for r in shared}) == 2  # a worker took cases, and is idle at the end
+        records = run_cases(noise_case, TINY, backend="processes", n_jobs=2, batch_size=1, pilot=False,
+                            progress=False)
+        _assert_same(records, serial_records)
+    assert not _hand_out_threads()
