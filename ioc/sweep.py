@@ -44,7 +44,7 @@ BACKENDS = ("serial", "processes", "dask")
 #: Least start-up of a local worker process (spawn + ``import ioc``), seconds, measured on the
 #: 2-core development machine (0.8–1.5 s idle); the pilot's import estimate is used when larger.
 WORKER_STARTUP_FLOOR = 1.0
-#: Target seconds of work per batch when the pilot measured a case's time: a dispatch costs
+#: Target seconds of work per batch on a Dask LocalCluster after its pilot: a dispatch costs
 #: milliseconds, so one second of work amortises it, and small batches keep the workers balanced
 #: when cases differ in cost (one batch per worker was slower than one case per task: 10.6–14.1 s
 #: against 7.1–8.5 s for 48 cases on 2 workers).
@@ -235,7 +235,7 @@ def parallel_pays(remaining: int, workers: int, case_seconds: float, startup_sec
     ``workers`` share what is left, ``s + (T - s) / workers`` for a start-up ``s``. Otherwise
     ``workers`` new workers pay their start-up, then share the cases (a Dask ``LocalCluster``).
     Workers are started only when they save at least :data:`LEAST_SAVING` of ``T`` (a start-up
-    costs CPU, and the estimate comes from one case).
+    costs CPU, and the estimate comes from few cases).
     """
     if workers < 2 or remaining < 2:
         return False
@@ -396,13 +396,12 @@ def _shared(fn, cases, workers: int, batch_size, meta: dict, early_start: bool =
                         yield new
                 if recs := from_workers():
                     yield recs
-                if go.is_set() and len(times) >= 2:
+                if len(times) >= 2:  # the first case also paid the imports: the mean of the others
                     case_seconds = sum(times[1:]) / (len(times) - 1)
-                    state["size"] = _batch_size(batch_size, len(todo), workers, case_seconds, TASK_SECONDS)
-                elif not go.is_set() and len(times) >= 2:
-                    case_seconds = sum(times[1:]) / (len(times) - 1)
-                    startup = max(times[0] - case_seconds, WORKER_STARTUP_FLOOR)
-                    if parallel_pays(len(todo), workers, case_seconds, startup):
+                    if go.is_set():
+                        state["size"] = _batch_size(batch_size, len(todo), workers, case_seconds, TASK_SECONDS)
+                    elif parallel_pays(len(todo), workers, case_seconds,
+                                       startup := max(times[0] - case_seconds, WORKER_STARTUP_FLOOR)):
                         share(case_seconds, startup)
                 with lock:
                     if len(finished) == len(cases):
