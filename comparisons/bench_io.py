@@ -19,6 +19,8 @@ and the same table as Parquet, then measures side by side in one run, best of ``
   subprocess calling ``ioc.read_csv``, with its peak RSS) and ``ioc.fit`` in this process on the
   dataset already read.
 
+The package's bytecode is written first (:func:`compile_package`).
+
 Goals: the end-to-end oneshot fit no slower than ``numpy.loadtxt`` reading the same file, and
 a peak RSS of at most 400 MB. Writes ``bench_io.md`` and ``bench_io.json`` into ``--out``.
 The subprocesses run this checkout's ``ioc`` (``python -m ioc`` with ``PYTHONPATH`` set), the
@@ -103,6 +105,18 @@ def progress_bar_shown():
         progress.Progress, iocsv.PROGRESS_BYTES = saved
 
 
+def compile_package(root=ROOT):
+    """Write the bytecode of the ``ioc`` under ``root``, as an installed package has it (``make`` does the same).
+
+    NumPy and pyarrow start from their cached bytecode. A checkout without it (a fresh copy, with
+    ``PYTHONDONTWRITEBYTECODE`` set as on these machines) would compile ioc's sources again in every
+    child: about 0.15 s of each end-to-end run, measured on 2 cores, that no installed ``ioc`` pays.
+    """
+    import compileall
+
+    compileall.compile_dir(Path(root) / "ioc", quiet=1)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--rows", type=int, default=1_000_000)
@@ -115,6 +129,7 @@ def main(argv=None):
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    compile_package()
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(args.keep) if args.keep else Path(tmp)
         work.mkdir(parents=True, exist_ok=True)

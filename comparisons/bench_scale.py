@@ -35,7 +35,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "comparisons"))
 
 from bench_convex import _random_plant  # noqa: E402
-from bench_io import run_child  # noqa: E402
+from bench_io import compile_package, run_child  # noqa: E402
 
 from ioc.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset  # noqa: E402
 
@@ -77,6 +77,7 @@ def main(argv=None):
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    compile_package()
     results = []
     with tempfile.TemporaryDirectory() as tmp:
         base = Path(args.keep) if args.keep else Path(tmp)

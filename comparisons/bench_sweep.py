@@ -26,6 +26,7 @@ the table: on 2 cores, 4 workers cannot beat 2, and other load makes every numbe
 from __future__ import annotations
 
 import argparse
+import compileall
 import json
 import os
 import subprocess
@@ -63,6 +64,8 @@ print(json.dumps({"seconds": sec, "numbers": {r["id"]: [r.get(k) for k in keys] 
 def run(cfg, pythonpath=None, size="quick"):
     # The package from PYTHONPATH only: the child runs in a temporary folder, not in the checkout.
     env = dict(os.environ, PYTHONPATH=str(pythonpath or HERE.parent))
+    # The package's bytecode, as installed (bench_io.compile_package): else every worker compiles ioc again.
+    compileall.compile_dir(Path(pythonpath or HERE.parent) / "ioc", quiet=1)
     out = subprocess.run([sys.executable, "-c", CHILD, str(HERE), json.dumps(cfg), size], capture_output=True,
                          text=True, env=env, cwd=tempfile.gettempdir())
     if out.returncode:

@@ -10,38 +10,39 @@ Recover the hidden cost ``(S, R)`` of an optimal linear controller from expert d
 See docs/design.md for the equations, the data model and the contracts.
 """
 
-from . import io
-from .compare import Comparison, compare
-from .errors import (
-    DivergenceError,
-    InputError,
-    IOCError,
-    NotIdentifiableError,
-    NotPersistentlyExcitingError,
-    SolverError,
-)
-from .gain import estimate_gain
-from .identifiability import IdentifiabilityReport, identifiability_report
-from .io import read_csv, read_system, read_truth, write_csv
-from .methods import get_method, method_names
-from .model import Dataset, LinearSystem, QuadraticCost, Trajectory
-from .moments import WindowMoments, utility_rows, window_moments
-from .pipeline import fit
-from .result import IOCResult
-from .riccati import gain_error, lqr
-from .simulate import SinusoidProbe, simulate_dataset, simulate_trajectory
+import sys
+import types
 
 __version__ = "0.2.0"
 
-# The built-in scenarios need SciPy (zero-order holds) when built: loaded on first use, so
-# that ``import ioc`` and the CLI's ``fit`` of a data file start without SciPy.
-_LAZY = {"get_scenario": "scenarios", "scenario_names": "scenarios"}
+# Every public name, loaded from its module on first use (PEP 562): ``import ioc`` imports no
+# NumPy, so that the ``ioc`` command can set up NumPy's BLAS before loading it (ioc.cli.run).
+_EXPORTS = {
+    "compare": ["Comparison", "compare"],
+    "errors": ["DivergenceError", "InputError", "IOCError", "NotIdentifiableError", "NotPersistentlyExcitingError",
+               "SolverError"],
+    "gain": ["estimate_gain"],
+    "identifiability": ["IdentifiabilityReport", "identifiability_report"],
+    "io": ["read_csv", "read_system", "read_truth", "write_csv"],
+    "methods": ["get_method", "method_names"],
+    "model": ["Dataset", "LinearSystem", "QuadraticCost", "Trajectory"],
+    "moments": ["WindowMoments", "utility_rows", "window_moments"],
+    "pipeline": ["fit"],
+    "result": ["IOCResult"],
+    "riccati": ["gain_error", "lqr"],
+    "scenarios": ["get_scenario", "scenario_names"],
+    "simulate": ["SinusoidProbe", "simulate_dataset", "simulate_trajectory"],
+}
+_LAZY = {name: module for module, names in _EXPORTS.items() for name in names}
+_SUBMODULES = ("io",)
 
 
 def __getattr__(name):
-    if name in _LAZY:
-        import importlib
+    import importlib
 
+    if name in _SUBMODULES:
+        return importlib.import_module(f".{name}", __name__)  # the import binds it here
+    if name in _LAZY:
         value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
         globals()[name] = value
         return value
@@ -49,7 +50,24 @@ def __getattr__(name):
 
 
 def __dir__():
-    return sorted(set(globals()) | set(_LAZY))
+    return sorted(set(globals()) | set(_LAZY) | set(_SUBMODULES))
+
+
+class _Package(types.ModuleType):
+    """The package's module type: the function ``ioc.compare`` outlives the import of the module ``ioc.compare``.
+
+    Once a submodule is loaded, the import system binds it as an attribute of its package. With
+    the names loaded lazily, that binding would replace the function by its module whenever the
+    module ``ioc.compare`` is imported first.
+    """
+
+    def __setattr__(self, name, value):
+        if name in _LAZY and isinstance(value, types.ModuleType) and value.__name__ == f"{__name__}.{name}":
+            value = getattr(value, name)
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package
 
 __all__ = [
     "Dataset", "LinearSystem", "QuadraticCost", "Trajectory", "WindowMoments", "window_moments", "utility_rows",

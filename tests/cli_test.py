@@ -151,6 +151,35 @@ def test_cli_start_up_does_not_import_heavy_solvers():
     assert proc.stdout.strip() == "[]", proc.stdout + proc.stderr
 
 
+def _python(code, **env):
+    environ = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env={**environ, **env})
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout.strip()
+
+
+def test_import_ioc_loads_no_numpy_and_keeps_its_names():
+    # the package loads its names on first use, so the command can set up BLAS before NumPy loads
+    assert _python("import sys, ioc; print('numpy' in sys.modules)") == "False"
+    # the module ioc.compare imported first must not replace the function ioc.compare
+    code = ("import ioc.compare, ioc, types; import ioc.compare as c; print(callable(ioc.compare), "
+            "isinstance(ioc.compare, types.FunctionType), c is ioc.compare, ioc.io.__name__, ioc.fit.__module__)")
+    assert _python(code) == "True True True ioc.io ioc.pipeline"
+    assert _python("import ioc; print(sorted(set(ioc.__all__) - set(dir(ioc))))") == "[]"
+    assert _python("from ioc import InputError, compare, get_scenario; print(compare.__module__)") == "ioc.compare"
+    with pytest.raises(AttributeError, match="no attribute 'nonexistent'"):
+        ioc.nonexistent  # noqa: B018
+
+
+def test_the_command_runs_blas_on_one_thread_unless_told_otherwise():
+    code = "import os, ioc.cli; ioc.cli._one_blas_thread(); import numpy; print(os.environ.get('OPENBLAS_NUM_THREADS'))"
+    assert _python(code) == "1"
+    assert _python(code, OPENBLAS_NUM_THREADS="3") == "3"  # the user's setting is kept
+    # NumPy already loaded (a script calling main() in its own process): the environment is left alone
+    late = "import numpy, os, ioc.cli; ioc.cli._one_blas_thread(); print(os.environ.get('OPENBLAS_NUM_THREADS'))"
+    assert _python(late) == "None"
+
+
 # ---- issue 15: outputs checked before any work, atomic writes, pipes and full disks ---------------
 
 @pytest.fixture(scope="module")
