@@ -311,8 +311,16 @@ def _refit(problem, spec, options, stats):
     return res.S, res.R
 
 
-def _refit_on_samples(problem, spec, S, R, seed: int = 1):
-    """``(S, R)`` of the method on the samples with fresh noise of the estimated level added."""
+def _moved(SR, S, R) -> float:
+    """How far ``SR = (S', R')`` is from ``(S, R)``, relative to the size of ``(S, R)``."""
+    return float((np.linalg.norm(SR[0] - S) + np.linalg.norm(SR[1] - R)) / (np.linalg.norm(S) + np.linalg.norm(R)))
+
+
+def _refit_on_samples(problem, spec, S, R, seed: int = 1, renoise: bool = True):
+    """``(S, R)`` of the method on the samples with fresh noise of the estimated level added.
+
+    ``renoise=False``: on the samples themselves, from the same start (the solver's own restart scatter).
+    """
     from .model import Dataset
     from .pipeline import Problem
     from .statistics import _reinject
@@ -321,7 +329,7 @@ def _refit_on_samples(problem, spec, S, R, seed: int = 1):
     trajs = []
     for i, tr in enumerate(problem.dataset):
         rngs = [np.random.default_rng([seed, 7919, i, c]) for c in range(3)]
-        trajs.append(_reinject(tr, noise, i, rngs))
+        trajs.append(_reinject(tr, noise, i, rngs) if renoise else tr)
     ds = Dataset(trajs, problem.dataset.system)
     opts = dict(problem.options, S0=S, R0=R)
     if "warm_start" in opts:
@@ -364,6 +372,7 @@ def certify(problem, result, spec) -> Certificate:
 
     # the perturbed statistics and the fit repeated on them
     perturbed = []
+    scatter = None  # a re-solve's change that its own restart scatter swamps: the precision only
     if stats is not None:
         ref, ref_opts = _reference(problem, spec, S, R)
         if ref is None:
@@ -378,8 +387,18 @@ def certify(problem, result, spec) -> Certificate:
                 # started at its answer
                 SR = _refit_on_samples(problem, spec, S, R)
                 if SR is not None:
-                    perturbed.append((kind, st, Kp, SR))
-                    continue
+                    # the re-solve measures the noise only if the solver, restarted at its answer on the
+                    # same samples, stays there: else its change is the solve's stopping scatter (a
+                    # nonconvex solve stopped short), not the noise, and the convex reference's is used
+                    null = _refit_on_samples(problem, spec, S, R, renoise=False)
+                    if null is not None and _moved(null, S, R) <= max(_moved(SR, S, R) / KAPPA, floor):
+                        perturbed.append((kind, st, Kp, SR))
+                        continue
+                    scatter = SR
+                    null_move = _moved(null, S, R) if null is not None else float("nan")
+                    notes.append(f"the fit, re-solved from its answer on the same samples, moved by {null_move:.2g} "
+                                 f"(relative; {_moved(SR, S, R):.2g} on re-noised samples): its noise change is "
+                                 "the reference's")
             SR = _refit(problem, ref, ref_opts, st) if ref is not None else None
             use = ref
             if ref is spec and spec.name in _SLOW_ITERATIONS:
@@ -407,7 +426,7 @@ def certify(problem, result, spec) -> Certificate:
     precision = {}
     if perturbed:
         dS, dR = [], []
-        for _kind, _st, _Kp, (Sp, Rp) in perturbed:
+        for Sp, Rp in [SR for *_, SR in perturbed] + ([] if scatter is None else [scatter]):
             c = np.trace(R) / np.trace(Rp) if np.trace(Rp) != 0 else 1.0
             dS.append(c * Sp - S)
             dR.append(c * Rp - R)

@@ -171,6 +171,19 @@ def test_import_ioc_loads_no_numpy_and_keeps_its_names():
         ioc.nonexistent  # noqa: B018
 
 
+def test_the_package_pickles_by_name():
+    # a function sent to joblib or Dask workers carries the modules it refers to by name
+    import pickle
+
+    cloudpickle = pytest.importorskip("cloudpickle")
+    assert pickle.loads(pickle.dumps(ioc)) is ioc
+
+    def uses_the_package():
+        return ioc.fit
+
+    assert cloudpickle.loads(cloudpickle.dumps(uses_the_package))() is ioc.fit
+
+
 def test_the_command_runs_blas_on_one_thread_unless_told_otherwise():
     code = "import os, ioc.cli; ioc.cli._one_blas_thread(); import numpy; print(os.environ.get('OPENBLAS_NUM_THREADS'))"
     assert _python(code) == "1"

@@ -49,6 +49,24 @@ def test_trajectory_checks_identifiability_with_utility_on_the_expert_only():
         assert not _outcome(ds, method, sc.cost, 1e-3).startswith("silent"), method
 
 
+@pytest.mark.parametrize("scale", [0.5, 2.0])
+def test_a_trajectory_fit_stopped_short_does_not_certify_itself(scale, monkeypatch):
+    # Clean data: the noise estimate is at the rounding level, and the trajectory fit stops in a flat
+    # valley of the utility fit (S error 1.9e-3). Its certificate re-solves on re-noised samples; that
+    # re-solve's move was its own restart scatter, so the tolerance swung 5x with the noise estimate and
+    # passed at these scales. The certificate now re-solves on the same samples too and, seeing the
+    # fit move there, takes the noise change of the convex reference.
+    import ioc.noise as noise
+
+    channel_noise = noise.channel_noise
+    monkeypatch.setattr(noise, "channel_noise", lambda t, Y: scale * channel_noise(t, Y))
+    sc = dataclasses.replace(random_scenario(5, 1, 8, duration=8.0), utility="expert")
+    ds = sc.dataset(8)
+    assert not _outcome(ds, "trajectory", sc.cost, 1e-3).startswith("silent")
+    r = ioc.fit(ds, "trajectory")
+    assert any("re-solved from its answer on the same samples" in note for note in r.certificate.notes)
+
+
 def test_irregular_sampling_is_right_or_flagged():
     sc = ioc.get_scenario("f16-nondiagonal")
     rng = np.random.default_rng(0)
