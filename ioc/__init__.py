@@ -10,8 +10,8 @@ Recover the hidden cost ``(S, R)`` of an optimal linear controller from expert d
 See docs/design.md for the equations, the data model and the contracts.
 """
 
-import sys
-import types
+import sys as _sys
+import types as _types
 
 __version__ = "0.2.0"
 
@@ -34,26 +34,27 @@ _EXPORTS = {
     "simulate": ["SinusoidProbe", "simulate_dataset", "simulate_trajectory"],
 }
 _LAZY = {name: module for module, names in _EXPORTS.items() for name in names}
-_SUBMODULES = ("io",)
 
 
 def __getattr__(name):
     import importlib
+    import importlib.util
 
-    if name in _SUBMODULES:
-        return importlib.import_module(f".{name}", __name__)  # the import binds it here
     if name in _LAZY:
         value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
         globals()[name] = value
         return value
+    # a submodule, as ``ioc.pipeline`` after ``import ioc`` (the import binds it here)
+    if not name.startswith("_") and importlib.util.find_spec(f"{__name__}.{name}") is not None:
+        return importlib.import_module(f".{name}", __name__)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def __dir__():
-    return sorted(set(globals()) | set(_LAZY) | set(_SUBMODULES))
+    return sorted(set(globals()) | set(_LAZY) | {"io"})
 
 
-class _Package(types.ModuleType):
+class _Package(_types.ModuleType):
     """The package's module type: the function ``ioc.compare`` outlives the import of the module ``ioc.compare``.
 
     Once a submodule is loaded, the import system binds it as an attribute of its package. With
@@ -62,7 +63,7 @@ class _Package(types.ModuleType):
     """
 
     def __setattr__(self, name, value):
-        if name in _LAZY and isinstance(value, types.ModuleType) and value.__name__ == f"{__name__}.{name}":
+        if name in _LAZY and isinstance(value, _types.ModuleType) and value.__name__ == f"{__name__}.{name}":
             value = getattr(value, name)
         super().__setattr__(name, value)
 
@@ -73,7 +74,7 @@ class _Package(types.ModuleType):
         return importlib.import_module, (self.__name__,)
 
 
-sys.modules[__name__].__class__ = _Package
+_sys.modules[__name__].__class__ = _Package
 
 __all__ = [
     "Dataset", "LinearSystem", "QuadraticCost", "Trajectory", "WindowMoments", "window_moments", "utility_rows",

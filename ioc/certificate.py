@@ -395,10 +395,10 @@ def certify(problem, result, spec) -> Certificate:
                         perturbed.append((kind, st, Kp, SR))
                         continue
                     scatter = SR
-                    null_move = _moved(null, S, R) if null is not None else float("nan")
-                    notes.append(f"the fit, re-solved from its answer on the same samples, moved by {null_move:.2g} "
-                                 f"(relative; {_moved(SR, S, R):.2g} on re-noised samples): its noise change is "
-                                 "the reference's")
+                    restart = "was refused" if null is None else (
+                        f"moved by {_moved(null, S, R):.2g} (relative; {_moved(SR, S, R):.2g} on re-noised samples)")
+                    notes.append(f"the fit, re-solved from its answer on the same samples, {restart}: its noise "
+                                 "change is the reference's")
             SR = _refit(problem, ref, ref_opts, st) if ref is not None else None
             use = ref
             if ref is spec and spec.name in _SLOW_ITERATIONS:

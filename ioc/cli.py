@@ -233,31 +233,8 @@ def _read_data(args, path, system):
     """The data file through the column mapping, with ``--dt`` applied."""
     from .columns import read_csv
 
-    _import_while_reading()
     dataset = read_csv(path, system, columns=args.columns)
     return _with_dt(args, dataset)
-
-
-def _import_while_reading():
-    """Import the libraries every fit needs (SciPy's linalg and sparse) in a thread while the file is read.
-
-    pyarrow parses with the interpreter lock released, so on a second core the imports (0.4 s of
-    a 10^6-row fit's 3 s) cost nothing; the fit's own imports then find them loaded, or wait for
-    them. The reader's own modules are imported first, here, so that the two threads never
-    import the same module.
-    """
-    import threading
-
-    import pyarrow.csv  # noqa: F401
-
-    def run():
-        try:
-            import scipy.linalg.lapack  # noqa: F401
-            import scipy.sparse  # noqa: F401
-        except Exception:  # noqa: BLE001 - the fit's own import reports it
-            pass
-
-    threading.Thread(target=run, name="ioc-imports", daemon=True).start()
 
 
 def _with_dt(args, dataset):
@@ -429,7 +406,7 @@ def run() -> int:
 
 
 def _one_blas_thread():
-    """Run BLAS on one thread in the command's process, unless ``OPENBLAS_NUM_THREADS`` is set.
+    """Run BLAS on one thread in the command's process, unless the user set a BLAS or OpenMP thread count.
 
     NumPy's and SciPy's OpenBLAS each start a thread per core when loaded, and those threads
     spin for a while waiting for work: 0.06 s of CPU for ``import numpy`` and 0.22 s for
@@ -438,8 +415,11 @@ def _one_blas_thread():
     own (the reader, the statistics' two halves, a sweep's processes), so no BLAS call of a fit
     gains from more threads. Set before NumPy loads: a no-op when it already has.
     """
-    if "numpy" not in sys.modules:
-        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    from .sweep import _THREAD_VARS
+
+    # OpenBLAS falls back to GOTO_NUM_THREADS, then OMP_NUM_THREADS: a user's setting of any is kept
+    if "numpy" not in sys.modules and not any(os.environ.get(v) for v in _THREAD_VARS):
+        os.environ["OPENBLAS_NUM_THREADS"] = "1"
 
 
 def _reuse_freed_memory():

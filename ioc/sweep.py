@@ -59,8 +59,10 @@ TASK_SECONDS = 0.02
 #: Least number of cases for which the shared queue's workers start before the first case
 #: (:func:`_shared`): two are measured before any is handed to a worker.
 EARLY_START_CASES = 4
-#: Thread-count variables of the BLAS and OpenMP runtimes, set to 1 in the shared sweep's workers.
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "VECLIB_MAXIMUM_THREADS")
+#: Thread-count variables of the BLAS and OpenMP runtimes, set to 1 in the shared sweep's workers
+#: (and any of them set by the user keeps the ``ioc`` command's BLAS as it is, ``cli._one_blas_thread``).
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "MKL_NUM_THREADS",
+                "VECLIB_MAXIMUM_THREADS")
 
 
 def case_id(case: dict) -> str:

@@ -152,7 +152,9 @@ def test_cli_start_up_does_not_import_heavy_solvers():
 
 
 def _python(code, **env):
-    environ = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    from ioc.sweep import _THREAD_VARS
+
+    environ = {k: v for k, v in os.environ.items() if k not in _THREAD_VARS}
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env={**environ, **env})
     assert proc.returncode == 0, proc.stderr
     return proc.stdout.strip()
@@ -166,6 +168,8 @@ def test_import_ioc_loads_no_numpy_and_keeps_its_names():
             "isinstance(ioc.compare, types.FunctionType), c is ioc.compare, ioc.io.__name__, ioc.fit.__module__)")
     assert _python(code) == "True True True ioc.io ioc.pipeline"
     assert _python("import ioc; print(sorted(set(ioc.__all__) - set(dir(ioc))))") == "[]"
+    submodules = "import ioc; print(ioc.pipeline.Problem.__module__, ioc.methods.__name__)"
+    assert _python(submodules) == "ioc.pipeline ioc.methods"
     assert _python("from ioc import InputError, compare, get_scenario; print(compare.__module__)") == "ioc.compare"
     with pytest.raises(AttributeError, match="no attribute 'nonexistent'"):
         ioc.nonexistent  # noqa: B018
@@ -188,6 +192,7 @@ def test_the_command_runs_blas_on_one_thread_unless_told_otherwise():
     code = "import os, ioc.cli; ioc.cli._one_blas_thread(); import numpy; print(os.environ.get('OPENBLAS_NUM_THREADS'))"
     assert _python(code) == "1"
     assert _python(code, OPENBLAS_NUM_THREADS="3") == "3"  # the user's setting is kept
+    assert _python(code, OMP_NUM_THREADS="2") == "None"  # OpenBLAS's fallback: the user's choice too
     # NumPy already loaded (a script calling main() in its own process): the environment is left alone
     late = "import numpy, os, ioc.cli; ioc.cli._one_blas_thread(); print(os.environ.get('OPENBLAS_NUM_THREADS'))"
     assert _python(late) == "None"
