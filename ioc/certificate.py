@@ -325,12 +325,12 @@ def _refit_on_samples(problem, spec, S, R, seed: int = 1, renoise: bool = True):
     from .pipeline import Problem
     from .statistics import _reinject
 
-    noise = problem.statistics().noise
-    trajs = []
-    for i, tr in enumerate(problem.dataset):
-        rngs = [np.random.default_rng([seed, 7919, i, c]) for c in range(3)]
-        trajs.append(_reinject(tr, noise, i, rngs) if renoise else tr)
-    ds = Dataset(trajs, problem.dataset.system)
+    trajs = list(problem.dataset)
+    if renoise:
+        noise = problem.statistics().noise
+        trajs = [_reinject(tr, noise, i, [np.random.default_rng([seed, 7919, i, c]) for c in range(3)])
+                 for i, tr in enumerate(trajs)]
+    ds = Dataset(trajs, problem.dataset.system)  # built alike either way: the two re-solves differ by the noise only
     opts = dict(problem.options, S0=S, R0=R)
     if "warm_start" in opts:
         opts["warm_start"] = None
