@@ -293,6 +293,17 @@ def _shared(fn, cases, workers: int, batch_size, meta: dict, early_start: bool =
         with lock:
             return [todo.popleft() for _ in range(min(k, len(todo)))]
 
+    def hand_over(pool, first):
+        """Submit the next batch to a worker: taken from the queue and registered as out in one step, so
+        that a batch is never in neither place (this process would see no case left and stop)."""
+        with lock:
+            batch = [todo.popleft() for _ in range(min(state["size"], len(todo)))]
+            if not batch:
+                return None
+            fut = pool.submit(_run_batch, fn, batch)
+            out[fut] = (batch, first)
+        return fut
+
     def hand_out(pool):
         try:
             starting = {pool.submit(_ready) for _ in range(extra)}
@@ -315,10 +326,7 @@ def _shared(fn, cases, workers: int, batch_size, meta: dict, early_start: bool =
                         fut.result()
                         new += 1
                     idle += 1
-                while go.is_set() and idle and (batch := take(state["size"])):
-                    fut = pool.submit(_run_batch, fn, batch)
-                    with lock:
-                        out[fut] = (batch, new > 0)
+                while go.is_set() and idle and (fut := hand_over(pool, new > 0)) is not None:
                     running.add(fut)
                     idle -= 1
                     new = max(new - 1, 0)

@@ -209,6 +209,28 @@ def test_shared_sweep_returns_every_record(tmp_path, monkeypatch):
 
 
 @needs_two_cores
+def test_a_slow_hand_over_loses_no_case(tmp_path, monkeypatch):
+    # a batch being handed to a worker must count as out: this process, finding the queue empty meanwhile,
+    # must wait for it rather than end the sweep without its records
+    from joblib.externals.loky import ProcessPoolExecutor
+
+    submit = ProcessPoolExecutor.submit
+
+    def slow_submit(self, fn, *args, **kwargs):
+        if fn is ioc.sweep._run_batch:
+            time.sleep(0.05)
+        return submit(self, fn, *args, **kwargs)
+
+    monkeypatch.setattr(ProcessPoolExecutor, "submit", slow_submit)
+    monkeypatch.setattr(ioc.sweep, "TASK_SECONDS", 0.0)  # one case per task: the most hand-overs
+    for rep in range(3):
+        (tmp_path / str(rep)).mkdir()
+        cases = _sharing_cases(tmp_path / str(rep), 30, worker_sleep=0.01, here_sleep=0.01)
+        records = run_cases(_sharing_case, cases, backend="processes", n_jobs=2, progress=False)
+        assert [r["value"] for r in records] == [x * x for x in range(30)]
+
+
+@needs_two_cores
 def test_shared_sweep_takes_back_the_cases_of_a_slow_worker(tmp_path):
     # the worker's cases take 5 s; this process runs them itself instead of waiting, and keeps its records
     cases = _sharing_cases(tmp_path, 6, worker_sleep=5.0)
