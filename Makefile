@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 DOCSTAMP := $(VENV)/.installed-docs
 
-.PHONY: demo test bench lint docs clean
+.PHONY: demo test test-random bench lint docs clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -27,8 +27,12 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
+# In file order; test-random runs the suite again in an order drawn afresh (the seed is printed).
 test: $(STAMP) lint
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -p no:randomly
+
+test-random: $(STAMP)
+	$(BIN)/python -m pytest -p randomly
 
 # The documentation tools (the "docs" extra), once; then the HTML site, warnings as errors.
 $(DOCSTAMP): pyproject.toml $(STAMP)

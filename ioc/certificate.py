@@ -316,7 +316,7 @@ def _moved(SR, S, R) -> float:
     return float((np.linalg.norm(SR[0] - S) + np.linalg.norm(SR[1] - R)) / (np.linalg.norm(S) + np.linalg.norm(R)))
 
 
-def _refit_on_samples(problem, spec, S, R, seed: int = 1, renoise: bool = True):
+def _refit_on_samples(problem, spec, S, R, renoise: bool = True):
     """``(S, R)`` of the method on the samples with fresh noise of the estimated level added.
 
     ``renoise=False``: on the samples themselves, from the same start (the solver's own restart scatter).
@@ -328,13 +328,13 @@ def _refit_on_samples(problem, spec, S, R, seed: int = 1, renoise: bool = True):
     trajs = list(problem.dataset)
     if renoise:
         noise = problem.statistics().noise
-        trajs = [_reinject(tr, noise, i, [np.random.default_rng([seed, 7919, i, c]) for c in range(3)])
+        trajs = [_reinject(tr, noise, i, [np.random.default_rng([problem.seed + 1, 7919, i, c]) for c in range(3)])
                  for i, tr in enumerate(trajs)]
     ds = Dataset(trajs, problem.dataset.system)  # built alike either way: the two re-solves differ by the noise only
     opts = dict(problem.options, S0=S, R0=R)
     if "warm_start" in opts:
         opts["warm_start"] = None
-    p = Problem(problem.method, ds, problem.system, opts, problem.scaling, None)
+    p = Problem(problem.method, ds, problem.system, opts, problem.scaling, None, seed=problem.seed)
     try:
         res = spec.solve(p)
     except (IOCError, np.linalg.LinAlgError, ValueError):

@@ -86,6 +86,7 @@ class Problem:
     scaling: Scaling
     callback: object = None
     _cache: dict = field(default_factory=dict, repr=False)
+    seed: int = 0
 
     @property
     def n(self) -> int:
@@ -120,7 +121,8 @@ class Problem:
         """Block statistics of the data (:func:`ioc.statistics.compute_statistics`)."""
         from .statistics import compute_statistics
 
-        return self._cached(("statistics", self.window), lambda: compute_statistics(self.dataset, self.window))
+        return self._cached(("statistics", self.window),
+                            lambda: compute_statistics(self.dataset, self.window, seed=self.seed))
 
     def gain(self, estimator: str | None = None) -> np.ndarray:
         """The expert gain ``K̂``: the ``gain`` option when given, else estimated (eq. 7 / eq. 8)."""
@@ -148,7 +150,7 @@ class Problem:
         cache = {("statistics", self.window): stats}
         if self.dataset is not None and self.options.get("gain") is None:
             cache["gain_noise"] = self.gain_noise()
-        return Problem(self.method, self.dataset, self.system, self.options, self.scaling, None, cache)
+        return Problem(self.method, self.dataset, self.system, self.options, self.scaling, None, cache, self.seed)
 
     def gain_noise(self) -> np.ndarray:
         """What the data's noise does to ``K̂``: the least-squares gain re-noised minus that on the data."""
@@ -165,7 +167,7 @@ class Problem:
     def solve_with(self, spec, options=None):
         """Run ``spec``'s solver on this problem (with ``options`` instead of the problem's own)."""
         p = self if options is None else Problem(self.method, self.dataset, self.system, options, self.scaling,
-                                                 None, self._cache)
+                                                 None, self._cache, self.seed)
         return spec.solve(p)
 
     def perturbations(self) -> list:
@@ -272,7 +274,7 @@ def _check_finite(result):
 
 
 def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, certify: bool = True,
-        uncertainty: str | None = None, level: float = 0.95, samples: int | None = None, seed: int = 0,
+        uncertainty: str | None = None, level: float = 0.95, samples: int | None = None, seed: int | None = None,
         backend: str | None = None, scheduler=None, **options):
     """Recover the cost ``(S, R)`` of an optimal controller from its data with the named method.
 
@@ -302,8 +304,9 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
     level : float, default 0.95
     samples : int, default 200
         Bootstrap resamples.
-    seed : int
-        Seeds the bootstrap.
+    seed : int, optional
+        Seeds every random draw of the fit: the certificate's re-noised statistics and refits, and
+        the uncertainty's resamples. ``None`` is a fixed default (0), so a fit repeats exactly.
     backend : {None, "memory", "stream", "dask"}
         How a path of data files is read. ``None``/``"memory"``: into memory (a :class:`Dataset`);
         ``"stream"``: in record batches, reduced to the statistics as they are read, in memory
@@ -337,6 +340,11 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
 
     spec = get_method(method)
     opts = spec.validate(options)
+    if seed is None:
+        seed = 0
+    elif isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InputError(f"seed must be a non-negative integer or None, got {seed!r}")
+    seed = int(seed)
     if backend not in (None, "memory", "stream", "dask"):
         raise InputError(f"backend must be 'memory', 'stream' or 'dask', got {backend!r}")
     if scheduler is not None and backend != "dask":
@@ -371,7 +379,7 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
         system.n if dataset is None else dataset.n, system.m if dataset is None else dataset.m)
     scaled = None if dataset is None else (dataset if scaling.is_identity else scaling.dataset(dataset))
     problem = Problem(spec.name, scaled, scaling.system(system), _scaled_options(opts, spec.options, scaling), scaling,
-                      callback)
+                      callback, seed=seed)
     return _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback)
 
 
@@ -397,9 +405,9 @@ def _fit_streamed(data, spec, opts, system, backend, scheduler, *, callback, res
             from .statistics import dask_client
 
             with dask_client(scheduler) as client:
-                data = stream_statistics(data, window, system=system, rescale=rescale, client=client)
+                data = stream_statistics(data, window, system=system, rescale=rescale, seed=seed, client=client)
         else:
-            data = stream_statistics(data, window, system=system, rescale=rescale)
+            data = stream_statistics(data, window, system=system, rescale=rescale, seed=seed)
     system = system if system is not None else data.system
     if system is not None and system.dt is not None:
         raise InputError("the streamed statistics are continuous-time only; the system is discrete-time")
@@ -412,7 +420,7 @@ def _fit_streamed(data, spec, opts, system, backend, scheduler, *, callback, res
     if opts.get("window") is not None and int(opts["window"]) != window:
         raise InputError(f"window={opts['window']} but the streamed statistics have window {window}")
     problem = Problem(spec.name, data, scaling.system(system), _scaled_options(opts, spec.options, scaling), scaling,
-                      callback, {("statistics", window): data.statistics})
+                      callback, {("statistics", window): data.statistics}, seed)
     read_seconds = 0.0 if given else time.perf_counter() - t_read
     # the uncertainty's refits on the same cluster as the reading when it is Dask's
     refits = ("dask", scheduler if isinstance(scheduler, str) else None) if backend == "dask" else ("processes", None)

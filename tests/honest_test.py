@@ -16,16 +16,22 @@ from ioc.scenarios import random_scenario
 from ioc.simulate import simulate_trajectory
 
 
-def _outcome(ds, method, cost, limit, system=None):
+def _outcome(ds, method, cost, limit, system=None, **options):
+    """``refused``, ``flagged`` (not converged or certificate failed), ``right`` or ``silent wrong``.
+
+    A warning alone is not a flag: a library that warned on everything must not pass. A result is
+    right when its error is within ``limit``, or within three times the precision it states for itself.
+    """
     try:
-        r = ioc.fit(ds, method, system=system)
+        r = ioc.fit(ds, method, system=system, **options)
     except ioc.IOCError:
         return "refused"
-    if not r.converged or r.warnings:
+    if not r.converged or not r.certificate.passed:
         return "flagged"
     c = np.trace(cost.R) / np.trace(r.R)
     err = max(relative_error(c * r.S, cost.S), relative_error(c * r.R, cost.R))
-    return "right" if err <= limit else f"silent wrong ({err:.2e})"
+    stated = max(r.certificate.precision.values(), default=0.0) if r.certificate.precision else 0.0
+    return "right" if err <= max(limit, 3 * stated) else f"silent wrong ({err:.2e}, stated {stated:.1e})"
 
 
 def _no_utility(ds):
@@ -49,22 +55,24 @@ def test_trajectory_checks_identifiability_with_utility_on_the_expert_only():
         assert not _outcome(ds, method, sc.cost, 1e-3).startswith("silent"), method
 
 
-@pytest.mark.parametrize("scale", [0.5, 2.0])
-def test_a_trajectory_fit_stopped_short_does_not_certify_itself(scale, monkeypatch):
-    # Clean data: the noise estimate is at the rounding level, and the trajectory fit stops in a flat
-    # valley of the utility fit (S error 1.9e-3). Its certificate re-solves on re-noised samples; that
-    # re-solve's move was its own restart scatter, so the tolerance swung 5x with the noise estimate and
-    # passed at these scales. The certificate now re-solves on the same samples too and, seeing the
-    # fit move there, takes the noise change of the convex reference.
-    import ioc.noise as noise
+# IPOPT forced to stop early at its "acceptable" level, whatever the CPU: (acceptable_tol, acceptable_iter)
+_EARLY_STOPS = [(1e-2, 1), (1e-6, 3), (1e-8, 1), (1e-8, 3)]
 
-    channel_noise = noise.channel_noise
-    monkeypatch.setattr(noise, "channel_noise", lambda t, Y: scale * channel_noise(t, Y))
+
+def test_a_trajectory_fit_stopped_short_does_not_certify_itself():
+    # Clean data, utility on the expert only: the utility fit has a flat valley, where a solve stopped
+    # short has a small residual and a large error in S. Stopped there on purpose, the fit must come
+    # back flagged or refused, or state a precision that covers its error.
     sc = dataclasses.replace(random_scenario(5, 1, 8, duration=8.0), utility="expert")
     ds = sc.dataset(8)
-    assert not _outcome(ds, "trajectory", sc.cost, 1e-3).startswith("silent")
-    r = ioc.fit(ds, "trajectory")
-    assert any("re-solved from its answer on the same samples" in note for note in r.certificate.notes)
+    short = 0
+    for tol, iters in _EARLY_STOPS:
+        ipopt = {"acceptable_tol": tol, "acceptable_iter": iters, "acceptable_constr_viol_tol": 1e10,
+                 "acceptable_dual_inf_tol": 1e10, "acceptable_compl_inf_tol": 1e10}
+        outcome = _outcome(ds, "trajectory", sc.cost, 1e-3, ipopt_options=ipopt)
+        assert not outcome.startswith("silent"), (tol, iters, outcome)
+        short += outcome != "right"
+    assert short >= 2  # the early stops did leave the fit short, so the check above was exercised
 
 
 def test_irregular_sampling_is_right_or_flagged():
