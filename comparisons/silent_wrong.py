@@ -5,9 +5,11 @@ or from an expert that is not what the methods assume (a non-optimal gain, a sat
 a delay, the wrong system file) — and every method is run on it. Each run is classified:
 
 - ``refused``: an :class:`ioc.IOCError` (exit 2, 3 or 4);
-- ``flagged``: returned with ``converged=False`` or a warning;
-- ``right``: neither, and S and R within 1e-3 (noise-free) or 5 % (noise ≤ 1 %) of the cost
-  that generated the data, compared after fixing the scale by ``tr R``;
+- ``flagged``: returned without ``success`` (not converged, or the certificate failed); a
+  warning alone is no flag;
+- ``right``: not flagged, and S and R within 1e-3 (noise-free) or 5 % (noise ≤ 1 %) of the cost
+  that generated the data, compared after fixing the scale by ``tr R``, or within three times
+  the precision the result states for itself;
 - ``silent wrong``: neither, and not right (for a misspecified expert, every unflagged answer);
 - ``false alarm``: flagged although the data are clean and identifiable and the answer is right.
 
@@ -196,8 +198,9 @@ def classify(case, method):
     c = np.trace(r.R) / np.trace(cost.R)
     err = max(np.linalg.norm(r.S / c - cost.S) / np.linalg.norm(cost.S),
               np.linalg.norm(r.R / c - cost.R) / np.linalg.norm(cost.R))
-    flagged = (not r.converged) or bool(r.warnings)
-    limit = 1e-3 if sigma == 0 else 0.05
+    flagged = not r.success
+    stated = max(r.certificate.precision.values(), default=0.0) if r.certificate is not None else 0.0
+    limit = max(1e-3 if sigma == 0 else 0.05, 3 * stated)
     right = err <= limit and kind not in MISSPECIFIED
     if flagged:
         outcome = "false alarm" if (kind == "clean" and right) else "flagged"

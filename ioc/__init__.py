@@ -19,8 +19,8 @@ __version__ = "0.2.0"
 # NumPy, so that the ``ioc`` command can set up NumPy's BLAS before loading it (ioc.cli.run).
 _EXPORTS = {
     "compare": ["Comparison", "compare"],
-    "errors": ["DivergenceError", "InputError", "IOCError", "NotIdentifiableError", "NotPersistentlyExcitingError",
-               "SolverError"],
+    "errors": ["CertificateWarning", "ConvergenceWarning", "DivergenceError", "InputError", "IOCError", "IOCWarning",
+               "NotIdentifiableError", "NotPersistentlyExcitingError", "PrecisionWarning", "SolverError"],
     "gain": ["estimate_gain"],
     "identifiability": ["IdentifiabilityReport", "identifiability_report"],
     "io": ["read_csv", "read_system", "read_truth", "write_csv"],
@@ -82,5 +82,5 @@ __all__ = [
     "scenario_names", "SinusoidProbe", "simulate_dataset", "simulate_trajectory", "IOCError", "InputError",
     "NotIdentifiableError", "NotPersistentlyExcitingError", "SolverError", "DivergenceError", "read_csv",
     "read_system", "read_truth", "write_csv", "compare", "Comparison", "identifiability_report",
-    "IdentifiabilityReport", "io",
+    "IdentifiabilityReport", "io", "IOCWarning", "CertificateWarning", "PrecisionWarning", "ConvergenceWarning",
 ]

@@ -31,8 +31,9 @@ noise: saturation, delays and non-linear controllers fail it) and, when a system
 data must follow it (the window or one-step prediction error under ``A, B`` against what noise
 and quadrature explain).
 
-A failed figure or check makes ``converged`` false and adds one warning sentence with the
-figure and its tolerance; the result is still returned so that it can be examined.
+A failed figure or check makes the result's ``success`` false (``status`` "not-certified") and adds
+one warning sentence with the figure and its tolerance; the result is still returned so that it
+can be examined, and ``converged`` stays the solve's own.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import IOCError
+from .errors import CertificateWarning, IOCError, PrecisionWarning, warning_text
 from .linalg import sym, unvech, vech, vech_size
 
 __all__ = ["Certificate", "certify", "KAPPA", "implied_gain_from_data", "identified_system"]
@@ -105,13 +106,14 @@ class Certificate:
 
     def warnings(self) -> list:
         """One sentence per failed figure or check (:meth:`failures`), and the precision's when it is poor."""
-        out = self.failures()
+        out = [warning_text(f, CertificateWarning) for f in self.failures()]
         worst = max(self.precision.values(), default=0.0)
         if worst > PRECISION_WARN:
-            out.append(f"the data determine the cost only roughly: their noise and quadrature error move S by about "
-                       f"{100 * self.precision['S']:.2g} % and R by about {100 * self.precision['R']:.2g} % "
-                       "(a refit on re-noised data); ask for uncertainty='bootstrap' for intervals, or record "
-                       "longer or better-excited data")
+            out.append(warning_text(
+                f"the data determine the cost only roughly: their noise and quadrature error move S by about "
+                f"{100 * self.precision['S']:.2g} % and R by about {100 * self.precision['R']:.2g} % (a refit on "
+                "re-noised data); ask for uncertainty='bootstrap' for intervals, or record longer or better-excited "
+                "data", PrecisionWarning))
         return out
 
     def failures(self) -> list:
@@ -522,12 +524,11 @@ def _misspecification(problem, stats, K_hat, floor) -> dict:
 
 
 def apply(result, certificate: Certificate) -> None:
-    """Attach the certificate; a failed figure or check makes the result unconverged, with its sentences."""
+    """Attach the certificate and its sentences (``converged`` is the solve's alone: docs/design.md §8)."""
     result.certificate = certificate
-    sentences = certificate.warnings()
-    if sentences:
-        result.converged = False
-        result.warnings.extend(s for s in sentences if s not in result.warnings)
+    for sentence in certificate.warnings():
+        if sentence not in result.warnings:
+            result.warnings.append(sentence)
     result.diagnostics["certificate"] = {"family": certificate.family, "checks": {
         k: {kk: vv for kk, vv in v.items() if kk != "message"} for k, v in certificate.checks.items()},
         "notes": certificate.notes, "precision": certificate.precision}

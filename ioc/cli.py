@@ -18,7 +18,7 @@ import os
 import sys
 import warnings
 
-from .errors import InputError, IOCError
+from .errors import InputError, IOCError, IOCWarning
 
 __all__ = ["main", "build_parser"]
 
@@ -93,6 +93,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "is given), bootstrap or linearized")
     f.add_argument("--level", type=float, default=0.95, help="confidence level of the intervals (default 0.95)")
     f.add_argument("--samples", type=int, default=None, help="bootstrap resamples (default 200)")
+    f.add_argument("--strict", action="store_true",
+                   help="exit 5 when the fit returns without success (not converged or not certified); the result "
+                        "files are still written")
+    f.add_argument("--seed", type=int, default=None, help="seed of the fit's random draws (certificate, uncertainty)")
     f.add_argument("--backend", choices=("memory", "stream", "dask"), default="memory",
                    help="memory: read the data into memory (default); stream: read them in record batches, "
                    "reduced to the statistics as they are read (memory independent of the data's length); dask: "
@@ -281,13 +285,13 @@ def _cmd_fit(args):
     try:
         extra = {"backend": args.backend, "scheduler": args.scheduler} if streamed else {}
         result = fit(dataset, spec.name, system, callback=callback, uncertainty=args.uncertainty, level=args.level,
-                     samples=args.samples, **extra, **given)
+                     samples=args.samples, seed=args.seed, **extra, **given)
     finally:
         close()
     if args.json is not None:  # the file first: a closed stdout (| head) must not lose the result
         result.to_json(args.json)
     print(cli_wording(result.summary()))
-    return 0
+    return 5 if args.strict and not result.success else 0
 
 
 def _cmd_compare(args):
@@ -456,6 +460,7 @@ def main(argv=None) -> int:
         # (non-finite results, failed solves) is caught and reported as an error instead.
         with warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore", RuntimeWarning)
+            warnings.simplefilter("ignore", IOCWarning)  # the command prints a result's warnings itself
             code = COMMANDS[args.command](args)
         sys.stdout.flush()  # a full disk or a closed pipe shows here, not at interpreter exit
         return code

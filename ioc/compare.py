@@ -58,7 +58,7 @@ class ComparisonRow:
 
     @property
     def trusted(self) -> bool:
-        return self.status == "ok" and bool(self.converged) and not (self.result and self.result.warnings)
+        return self.status == "ok" and self.result is not None and self.result.success
 
     def as_dict(self) -> dict:
         out = {k: getattr(self, k) for k in ("method", "method_name", "status", "reason", "S_error", "R_error",
@@ -128,12 +128,12 @@ class Comparison:
         refused = [r.method for r in self.rows if r.status != "ok"]
         out = []
         if ok:
-            out.append(f"Trust: {', '.join(ok)} — converged, certified against the data's own noise and quadrature "
-                       "error, no warning.")
+            out.append(f"Trust: {', '.join(ok)} — converged, and certified against the data's own noise and "
+                       "quadrature error.")
         else:
             out.append("Trust: no method's answer is certified on these data.")
         for r in flagged:
-            out.append(f"Do not trust {r.method} as it stands: {r.result.warnings[0] if r.result.warnings else ''}"
+            out.append(f"Do not trust {r.method} as it stands: {r.result.message}"
                        if r.result is not None else f"Do not trust {r.method}.")
         if refused:
             out.append(f"Refused or failed (no answer): {', '.join(refused)}.")

@@ -8,6 +8,8 @@ Every error a user can meet is one of these. The command line maps them to exit 
 
 from __future__ import annotations
 
+import warnings as _warnings
+
 
 class IOCError(Exception):
     """Base class of every error raised by :mod:`ioc`."""
@@ -62,3 +64,49 @@ class OutputError(IOCError):
     """An output could not be written (disk full, permission lost, a device that refuses data)."""
 
     exit_code = 1
+
+
+class IOCWarning(UserWarning):
+    """Base class of every warning :mod:`ioc` emits (each entry of a result's ``warnings``)."""
+
+
+class CertificateWarning(IOCWarning):
+    """The certificate failed: a figure or a check beyond what the data's noise explains."""
+
+
+class PrecisionWarning(IOCWarning):
+    """The data determine the cost only to a stated precision (leaves ``converged`` and ``success`` alone)."""
+
+
+class ConvergenceWarning(IOCWarning):
+    """The method's solve stopped before its stopping test was met (a budget, a drift)."""
+
+
+class WarningText(str):
+    """One entry of a result's ``warnings``: the sentence, with the :class:`IOCWarning` category it is emitted as."""
+
+    category: type = IOCWarning
+
+    def __new__(cls, text, category: type = IOCWarning):
+        obj = super().__new__(cls, text)
+        obj.category = category
+        return obj
+
+    def __reduce__(self):
+        return WarningText, (str(self), self.category)
+
+
+def warning_text(text, category: type = IOCWarning) -> WarningText:
+    """``text`` tagged with its warning ``category`` (a subclass of :class:`IOCWarning`)."""
+    return WarningText(text, category)
+
+
+def category_of(text) -> type:
+    """The :class:`IOCWarning` subclass a ``warnings`` entry is emitted as (:class:`IOCWarning` when untagged)."""
+    return getattr(text, "category", IOCWarning)
+
+
+def emit(texts, stacklevel: int = 2) -> None:
+    """Emit each entry of ``texts`` as a Python warning of its category (``stacklevel`` counted from the caller)."""
+    for text in texts:
+        _warnings.warn(str(text), category_of(text), stacklevel=stacklevel + 1)

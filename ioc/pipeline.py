@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import InputError, IOCError, SolverError
+from .errors import CertificateWarning, InputError, IOCError, SolverError, emit, warning_text
 from .model import Dataset, LinearSystem, Trajectory
 from .scaling import Scaling
 
@@ -297,7 +297,8 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
     certify : bool, default True
         Attach the certificate (:mod:`ioc.certificate`): a result whose implied gain or equation
         residual exceeds what the data's noise and quadrature explain is returned with
-        ``converged=False`` and a warning saying which figure and by how much.
+        ``success=False`` (``status="not-certified"``) and a warning saying which figure and by
+        how much. Without it ``status`` is ``"not-certified"`` too.
     uncertainty : {None, "auto", "bootstrap", "linearized"}
         Estimate elementwise standard errors and ``level`` intervals for S and R
         (:mod:`ioc.uncertainty`): ``result.uncertainty``.
@@ -325,6 +326,9 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
     Returns
     -------
     IOCResult
+        Every entry of its ``warnings`` is also emitted as a Python warning of an
+        :class:`~ioc.IOCWarning` category (:class:`~ioc.CertificateWarning`,
+        :class:`~ioc.PrecisionWarning`, :class:`~ioc.ConvergenceWarning`), at the caller.
 
     Raises
     ------
@@ -355,8 +359,10 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
         samples = DEFAULT_SAMPLES if samples is None else samples
         check_request(uncertainty, level, samples, spec)
     if backend in ("stream", "dask") or isinstance(data, StreamedData):
-        return _fit_streamed(data, spec, opts, system, backend, scheduler, callback=callback, rescale=rescale,
-                             certify=certify, uncertainty=uncertainty, level=level, samples=samples, seed=seed)
+        result = _fit_streamed(data, spec, opts, system, backend, scheduler, callback=callback, rescale=rescale,
+                               certify=certify, uncertainty=uncertainty, level=level, samples=samples, seed=seed)
+        emit(result.warnings, stacklevel=2)
+        return result
     if data is None:
         if not spec.data_optional:
             raise InputError(f"method {spec.name!r} needs data")
@@ -380,7 +386,9 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
     scaled = None if dataset is None else (dataset if scaling.is_identity else scaling.dataset(dataset))
     problem = Problem(spec.name, scaled, scaling.system(system), _scaled_options(opts, spec.options, scaling), scaling,
                       callback, seed=seed)
-    return _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback)
+    result = _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback)
+    emit(result.warnings, stacklevel=2)  # each entry also a Python warning of its category, at the caller
+    return result
 
 
 def _fit_streamed(data, spec, opts, system, backend, scheduler, *, callback, rescale, certify, uncertainty, level,
@@ -461,9 +469,9 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
         try:
             apply(result, make_certificate(problem, result, spec))
         except _NUMERICAL_FAILURES as exc:
-            result.converged = False
-            result.warnings.append(f"the certificate could not be computed ({type(exc).__name__}: {exc}); the "
-                                   "result is not certified")
+            result.certificate = None
+            result.warnings.append(warning_text(f"the certificate could not be computed ({type(exc).__name__}: "
+                                                f"{exc}); the result is not certified", CertificateWarning))
         if spec.refuse_uncertified is not None and result.certificate is not None and not result.certificate.passed:
             refusal = spec.refuse_uncertified(result)
             if refusal:

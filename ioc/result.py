@@ -41,7 +41,15 @@ class IOCResult:
     K : ndarray
         Gain of the recovered cost.
     converged : bool
-        False when an iteration stopped at its budget (never pretended).
+        Whether the method's own solve met its stopping test (False when an iteration stopped at its
+        budget). Neither the certificate nor a precision statement changes it.
+    success : bool
+        ``converged`` and the certificate passed: the one flag to filter on.
+    status : str
+        ``"certified"``, ``"not-certified"`` (the certificate failed, or was not computed) or
+        ``"not-converged"`` (the solve stopped on a budget).
+    message : str
+        One sentence saying which, and why.
     iterations : int or None
     seconds : float
     warnings : list of str
@@ -71,6 +79,36 @@ class IOCResult:
     #: Internal: what the certificate and the uncertainty need from the solve (not serialised).
     extras: dict = field(default_factory=dict, repr=False)
 
+    @property
+    def success(self) -> bool:
+        return self.status == "certified"
+
+    @property
+    def status(self) -> str:
+        if not self.converged:
+            return "not-converged"
+        if self.certificate is None or not self.certificate.passed:
+            return "not-certified"
+        return "certified"
+
+    @property
+    def message(self) -> str:
+        from .errors import CertificateWarning, ConvergenceWarning, category_of
+
+        status = self.status
+
+        def first(category):
+            return next((str(w) for w in self.warnings if issubclass(category_of(w), category)), None)
+
+        if status == "not-converged":
+            return "not converged: " + (first(ConvergenceWarning) or "the solve stopped before its stopping test was "
+                                        "met")
+        if status == "not-certified":
+            if self.certificate is None:
+                return "not certified: " + (first(CertificateWarning) or "no certificate was computed (certify=False)")
+            return "not certified: " + (first(CertificateWarning) or "the certificate failed")
+        return "certified: the solve converged and the certificate passed"
+
     def __getitem__(self, key):  # OptimizeResult-style access
         return getattr(self, key)
 
@@ -83,6 +121,9 @@ class IOCResult:
             "P": None if self.P is None else _jsonable(self.P),
             "K": _jsonable(self.K),
             "converged": bool(self.converged),
+            "success": bool(self.success),
+            "status": self.status,
+            "message": self.message,
             "iterations": None if self.iterations is None else int(self.iterations),
             "seconds": float(self.seconds),
             "warnings": [str(w) for w in self.warnings],
@@ -120,6 +161,7 @@ class IOCResult:
             lines = [
                 f"method:     {self.method}",
                 f"converged:  {self.converged}",
+                f"status:     {self.status}",
                 f"{'episodes:  ' if self.method == 'hippocampal' else 'iterations:'} "
                 f"{self.iterations if self.iterations is not None else '-'}",
                 f"seconds:    {self.seconds:.3f}",

@@ -82,7 +82,7 @@ import numpy as np
 
 from .. import options as opt
 from ..equations import bellman_coefficients, functional, gain_basis, policy_evaluation_system
-from ..errors import DivergenceError, InputError, NotIdentifiableError, SolverError
+from ..errors import ConvergenceWarning, DivergenceError, InputError, NotIdentifiableError, SolverError, warning_text
 from ..identifiability import check_persistent_excitation, combined_rank
 from ..linalg import eig_floor, sym, sym_basis, unvech, vech, vech_size
 from ..model import matrix_option
@@ -1318,15 +1318,16 @@ def _solve(problem) -> IOCResult:
     taken = history["step"][np.isfinite(history["step"])]
     last_step = float(taken[-1]) if taken.size else float("nan")
     if stop_reason == "drift":
-        warnings.append(
+        warnings.append(warning_text(
             f"{NAME}: the iteration reached its accuracy floor (relative step {best['step']:.2e} at episode "
             f"{keep}) and then drifted for {n_run - keep} episodes; stopped and returned episode {keep}, "
-            f"not a converged result (tolerance {tol_:.0e}); try a smaller alpha or --alpha auto")
+            f"not a converged result (tolerance {tol_:.0e}); try a smaller alpha or --alpha auto",
+            ConvergenceWarning))
     elif stop_reason == "budget":
-        warnings.append(
+        warnings.append(warning_text(
             f"{NAME}: episode budget of {budget} reached before convergence (relative step "
             f"{last_step:.2e} > tol {tol_:.0e}); the result is the last iterate; raise --episodes"
-            + ("" if auto else " or try --alpha auto"))
+            + ("" if auto else " or try --alpha auto"), ConvergenceWarning))
     if prob.inner_capped:
         warnings.append(f"{NAME}: policy iteration hit its cap of {prob.inner_iterations} iterations in "
                         f"{prob.inner_capped} solve(s)")
