@@ -7,6 +7,7 @@ import pytest
 from conftest import assert_one_error_line, run_cli
 
 import ioc
+from ioc.errors import category_of
 from ioc.io import write_csv, write_system
 from ioc.linalg import relative_error
 from ioc.methods.sdp import fit_sdp
@@ -135,8 +136,9 @@ def test_inconsistent_utility_uses_residual_mode_and_exact_mode_refuses():
                         for t in ds], ds.system)
     r = fit_sdp(bent)
     assert r.diagnostics["mode"] == "residual" and not r.diagnostics["consistent"]
-    assert not r.converged and not r.certificate.passed
-    assert any(w.startswith("certificate failed") for w in r.warnings)
+    # converged is the solve's own (it did converge); the certificate's failure is what flags the result
+    assert not r.certificate.passed and not r.success and r.status == "not-certified"
+    assert any(issubclass(category_of(w), ioc.CertificateWarning) for w in r.warnings)
     with pytest.raises(ioc.SolverError, match="inconsistent") as exc:
         fit_sdp(bent, mode="exact")
     assert exc.value.exit_code == 4

@@ -4,6 +4,7 @@ Every expected value comes from the scenario's hidden cost and python-control's 
 forward oracle); nothing is hard-coded.
 """
 
+import dataclasses
 import json
 
 import numpy as np
@@ -14,6 +15,8 @@ import ioc
 from ioc.errors import InputError, NotIdentifiableError, SolverError
 from ioc.linalg import relative_error
 from ioc.methods.trajectory import fit_trajectory, gain_family_dimension
+from ioc.methods.trajectory import nlp as trajectory_nlp
+from ioc.methods.trajectory.nlp import ACCEPTED
 from ioc.riccati import gain_error, lqr
 from ioc.scenarios import random_scenario
 from ioc.simulate import simulate_dataset
@@ -52,7 +55,7 @@ def test_noise_free_recovery(data, name, objective):
     eS, eR, eK = _errors(res, truth)
     assert eS <= TOL and eR <= TOL and eK <= TOL, (eS, eR, eK)
     d = res.diagnostics
-    assert d["return_status"] == "Solve_Succeeded" and res.converged
+    assert d["return_status"] in ACCEPTED and res.converged  # which of the two is IPOPT's path, not the property
     expected_terms = {"input": {"input"}, "state": {"state"}, "both": {"input", "state"}}[objective] | {"utility"}
     assert set(d["objective_terms"]) == expected_terms
     # noise-free: every term is fitted to (quadrature) rounding level
@@ -153,28 +156,68 @@ def test_polish_does_not_change_noisy_estimates():
     assert np.linalg.eigvalsh(on.S).min() >= -1e-12 * np.abs(on.S).max()
 
 
-def test_polish_also_tightens_an_interior_optimum_ipopt_left_loose():
-    """random_scenario(3, 1, 22) has a PD S (λmin/λmax = 0.03), yet S = L L' is ill-conditioned
-    enough that IPOPT alone stops at its acceptable level with 8.5e-5 in S; free S fixes that."""
+def _main_solve_altered(monkeypatch, *, ipopt=None, status=None):
+    """Make the main (S = L L') solve loose (``ipopt`` options) or report ``status``: the branch, forced."""
+    solve, seen = trajectory_nlp.ipopt_solve, []
+
+    def altered(setup, S_param, *args, **kwargs):
+        if S_param.kind != "chol":
+            return solve(setup, S_param, *args, **kwargs)
+        if ipopt:
+            setup = dataclasses.replace(setup, ipopt={**setup.ipopt, **ipopt})
+        out = solve(setup, S_param, *args, **kwargs)
+        out = dataclasses.replace(out, status=status) if status else out
+        seen.append(out)
+        return out
+
+    monkeypatch.setattr(trajectory_nlp, "ipopt_solve", altered)
+    return seen
+
+
+def test_polish_also_tightens_an_interior_optimum_ipopt_left_loose(monkeypatch):
+    """random_scenario(3, 1, 22) has a PD S (λmin/λmax = 0.03). The main solve is stopped loose on purpose
+    (IPOPT tol 1e-3): the polish in the free parametrisation (S is interior) must take it to the optimum."""
     sc = random_scenario(3, 1, seed=22)
+    truth = sc.truth()
+    seen = _main_solve_altered(monkeypatch, ipopt={"tol": 1e-3, "acceptable_tol": 1e-2, "acceptable_iter": 1})
     res = fit_trajectory(sc.dataset(), sc.system)
-    assert max(_errors(res, sc.truth())) <= 1e-6
+    assert seen and res.diagnostics["polish_iterations"] >= 1
+    assert max(_errors(res, truth)) <= 1e-6
     assert res.diagnostics["S_parametrisation"] == "free"
 
 
-def test_main_solve_stopped_by_max_iter_is_rescued_by_the_polish():
-    sc = random_scenario(3, 2, seed=15)  # singular S: S = L L' alone does not converge in 500 iterations
+def test_main_solve_stopped_by_max_iter_is_rescued_by_the_polish(monkeypatch):
+    """Forced: the main solve reports Maximum_Iterations_Exceeded (on random_scenario(3, 2, 15), a singular S,
+    it does on some machines); the polish from there converges, and the warning names the main solve's status."""
+    sc = random_scenario(3, 2, seed=15)
+    _main_solve_altered(monkeypatch, status="Maximum_Iterations_Exceeded")
     res = fit_trajectory(sc.dataset(), sc.system)
-    assert max(_errors(res, sc.truth())) <= 1e-6
+    assert res.converged and max(_errors(res, sc.truth())) <= 1e-6
     assert any("Maximum_Iterations_Exceeded" in w for w in res.warnings), res.warnings
     assert res.diagnostics["S_parametrisation"] in ("free", "face")
 
 
-def test_with_the_state_term_no_polish_runs_well_inside_the_cone(data):
+def test_a_failed_main_solve_without_the_polish_is_a_solver_error(monkeypatch, data):
+    sc, ds, _ = data("f16-diagonal")
+    _main_solve_altered(monkeypatch, status="Maximum_Iterations_Exceeded")
+    with pytest.raises(SolverError) as exc:
+        fit_trajectory(ds, sc.system, polish=False)
+    assert exc.value.status == "Maximum_Iterations_Exceeded"
+
+
+def test_with_the_state_term_the_polish_runs_only_when_needed(data, monkeypatch):
+    """polish="auto" with the state term: no re-solve when the main solve succeeded with S well inside the cone,
+    a re-solve when it stopped at IPOPT's acceptable level (both forced: which one IPOPT ends with is its path)."""
     sc, ds, truth = data("f16-diagonal")
+    assert np.linalg.eigvalsh(truth["S"]).min() > 1e-2 * np.linalg.eigvalsh(truth["S"]).max()
+    _main_solve_altered(monkeypatch, status="Solve_Succeeded")
     res = fit_trajectory(ds, sc.system, objective="state")
-    assert res.diagnostics["polish_iterations"] == 0 and res.diagnostics["polish"].startswith("not needed")
-    assert res.diagnostics["S_parametrisation"] == "chol"
+    assert res.diagnostics["polish_iterations"] == 0 and res.diagnostics["S_parametrisation"] == "chol"
+    assert max(_errors(res, truth)) <= TOL
+    monkeypatch.undo()
+    _main_solve_altered(monkeypatch, status="Solved_To_Acceptable_Level")
+    res = fit_trajectory(ds, sc.system, objective="state")
+    assert res.diagnostics["polish_iterations"] >= 1 and max(_errors(res, truth)) <= TOL
 
 
 def test_gauss_newton_hessian_reaches_the_exact_hessian_optimum_on_noisy_data(data):
@@ -182,7 +225,7 @@ def test_gauss_newton_hessian_reaches_the_exact_hessian_optimum_on_noisy_data(da
     sc, ds, truth = data("f16-nondiagonal", 0.01)
     gn = fit_trajectory(ds, sc.system, objective="state")
     exact = fit_trajectory(ds, sc.system, objective="state", hessian="exact")
-    assert gn.diagnostics["return_status"] == exact.diagnostics["return_status"] == "Solve_Succeeded"
+    assert gn.diagnostics["return_status"] in ACCEPTED and exact.diagnostics["return_status"] in ACCEPTED
     assert relative_error(gn.S, exact.S) < 1e-8 and relative_error(gn.R, exact.R) < 1e-8
     assert gain_error(gn.K, exact.K) < 1e-8
     assert relative_error(gn.S, truth["S"]) < 0.1  # and it is an estimate of the truth
@@ -255,7 +298,7 @@ def test_cli_fit_writes_result_json(csv_files, capsys):
     res = json.loads((d / "out.json").read_text())
     assert res["method"] == "trajectory" and res["converged"] is True
     assert relative_error(res["S"], truth["S"]) <= TOL and relative_error(res["R"], truth["R"]) <= TOL
-    assert res["diagnostics"]["return_status"] == "Solve_Succeeded"
+    assert res["diagnostics"]["return_status"] in ACCEPTED
     assert set(res["diagnostics"]["objective_terms"]) == {"input", "utility"}
 
 
