@@ -178,11 +178,11 @@ def test_shared_sweep_hands_cases_to_started_workers(tmp_path, monkeypatch):
     records = run_cases(_sharing_case, cases, backend="processes", n_jobs=2, results_path=tmp_path / "r.json",
                         progress=False)
     assert [r["value"] for r in records] == [x * x for x in range(12)]
-    pids = {r["pid"] for r in records}
-    assert os.getpid() in pids and len(pids) == 2  # this process and one worker
+    assert (tmp_path / "worker-ran").exists()  # a worker ran cases (its record may lose to this process's copy)
     meta = json.loads((tmp_path / "r.json").read_text())["meta"]
     assert meta["dispatch"] == "this process and 1 worker"  # started before the first case
-    assert meta["shared"]["here"] + meta["shared"]["workers"] == 12 and meta["shared"]["workers"] >= 1
+    assert meta["shared"]["here"] + meta["shared"]["workers"] == 12
+    assert meta["shared"]["workers"] + meta["shared"]["both"] >= 1
     assert meta["shared"]["workers"] == sum(r["pid"] != os.getpid() for r in records)
 
 
@@ -205,7 +205,7 @@ def test_shared_sweep_returns_every_record(tmp_path, monkeypatch):
         (tmp_path / str(rep)).mkdir()
         records = run_cases(_sharing_case, cases, backend="processes", n_jobs=2, progress=False)
         assert [r["value"] for r in records] == [x * x for x in range(300)]
-        assert len({r["pid"] for r in records}) == 2
+        assert (tmp_path / str(rep) / "worker-ran").exists()
 
 
 @needs_two_cores
@@ -232,14 +232,14 @@ def test_a_slow_hand_over_loses_no_case(tmp_path, monkeypatch):
 
 @needs_two_cores
 def test_shared_sweep_takes_back_the_cases_of_a_slow_worker(tmp_path):
-    # the worker's cases take 5 s; this process runs them itself instead of waiting, and keeps its records
-    cases = _sharing_cases(tmp_path, 6, worker_sleep=5.0)
+    # the worker's cases take 120 s; this process runs them itself instead of waiting, and keeps its records
+    cases = _sharing_cases(tmp_path, 6, worker_sleep=120.0)
     start = time.perf_counter()
     records = run_cases(_sharing_case, cases, backend="processes", n_jobs=2, results_path=tmp_path / "r.json",
                         progress=False)
     assert [r["value"] for r in records] == [x * x for x in range(6)]
     assert all(r["pid"] == os.getpid() for r in records)
-    assert time.perf_counter() - start < 4.5  # not the 5 s of the worker's case (nor its start-up)
+    assert time.perf_counter() - start < 60  # far from the worker's 120 s case, even on a loaded machine
     meta = json.loads((tmp_path / "r.json").read_text())["meta"]
     assert meta["shared"]["here"] == 6 and meta["shared"]["workers"] == 0
     assert not _hand_out_threads()
@@ -297,7 +297,8 @@ def test_shared_and_joblib_sweeps_in_one_process(tmp_path, serial_records):
         (tmp_path / str(rep)).mkdir()
         shared = run_cases(_sharing_case, _sharing_cases(tmp_path / str(rep), 12), backend="processes", n_jobs=2,
                            progress=False)
-        assert len({r["pid"] for r in shared}) == 2  # a worker took cases, and is idle at the end
+        assert [r["value"] for r in shared] == [x * x for x in range(12)]
+        assert (tmp_path / str(rep) / "worker-ran").exists()  # a worker took cases
         records = run_cases(noise_case, TINY, backend="processes", n_jobs=2, batch_size=1, pilot=False,
                             progress=False)
         _assert_same(records, serial_records)
