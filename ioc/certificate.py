@@ -479,7 +479,9 @@ def certify(problem, result, spec) -> Certificate:
             residual, residual_tol, family = v, t, name
     if stats is not None:
         checks.update(_misspecification(problem, stats, K_hat, floor))
-    passed = (gain_err is None or gain_err <= gain_tol) and (residual is None or residual <= residual_tol)
+    # every figure and every misspecification check (a delayed or saturated expert, a wrong system file)
+    passed = ((gain_err is None or gain_err <= gain_tol) and (residual is None or residual <= residual_tol)
+              and all(c["passed"] for c in checks.values()))
     return Certificate(gain_err, gain_tol, residual, residual_tol, bool(passed), family, checks, notes, precision)
 
 

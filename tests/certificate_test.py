@@ -186,3 +186,20 @@ def test_refits_see_the_noise_of_the_data_not_of_their_own_statistics():
     bare = Problem("sdp", ds, sc.system, pr.options, pr.scaling, None,
                    {("statistics", pr.window): st.perturbed("noise")})
     assert np.linalg.norm(bare.gain_noise()) == 0.0
+
+
+def test_a_failed_misspecification_check_alone_fails_the_certificate(monkeypatch):
+    # a delayed or saturated expert, or a wrong system file, may leave both figures inside their
+    # tolerances and show only in its check: the check alone must make the fit unsuccessful
+    import ioc.certificate as certificate
+
+    def failing(*args, **kwargs):
+        return {"linear-policy": {"value": 2.0, "tolerance": 1.0, "passed": False,
+                                  "message": "the expert's input is not a linear function of the state"}}
+
+    monkeypatch.setattr(certificate, "_misspecification", failing)
+    sc = ioc.get_scenario("f16-nondiagonal")
+    r = ioc.fit(sc.dataset(), "sdp", sc.system)
+    assert r.converged and not r.certificate.passed and not r.success
+    assert r.status == "not-certified"
+    assert any(issubclass(category_of(w), ioc.CertificateWarning) for w in r.warnings)
