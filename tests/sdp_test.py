@@ -157,8 +157,7 @@ def test_normalised_family_member_reproduces_the_gain(normalize):
     K = sc.truth()["K"]
     r = fit_sdp(None, sc.system, gain=K, normalize=normalize)
     assert r.diagnostics["mode"] == "exact"
-    assert any(w.startswith("the cost is determined only up to a 3-dimensional family; returned the member that")
-               for w in r.warnings)
+    assert r.diagnostics["undetermined"] == 3 and any("3-dimensional family" in w for w in r.warnings)
     assert ioc.gain_error(r.K, K) <= 1e-8  # every member of the family has the expert's gain
     assert np.linalg.eigvalsh(r.S).min() >= -1e-9 * np.abs(r.S).max()
     if normalize == "trace":
