@@ -39,8 +39,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy is imported (
 import numpy as np  # noqa: E402
 
 import ioc  # noqa: E402
-from ioc.linalg import relative_error  # noqa: E402
-from ioc.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset  # noqa: E402
+from ioc.core.linalg import relative_error  # noqa: E402
+from ioc.data.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset  # noqa: E402
 
 
 def _random_plant(rng, n, m):
@@ -71,7 +71,7 @@ def plain_cvxpy(ds, system):
     """The plain model: (1)–(2) as equalities, (3) as a least-squares objective, cones; Clarabel defaults."""
     import cvxpy as cp
 
-    from ioc.moments import utility_rows
+    from ioc.statistics.moments import utility_rows
 
     A, B = system.A, system.B
     n, m = B.shape
@@ -176,7 +176,7 @@ def textbook_cone_model(system, K, normalize):
 
 
 def _textbook_gain_error(system, K, S, R):
-    from ioc.methods._cone import psd_clean
+    from ioc.methods.cone import psd_clean
 
     if S is None:
         return None
@@ -271,8 +271,8 @@ _ONESHOT_CHILD = r"""
 import json, resource, sys, time, tracemalloc
 import numpy as np
 import ioc
-from ioc.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset
-from ioc.linalg import relative_error
+from ioc.data.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset
+from ioc.core.linalg import relative_error
 k = int(sys.argv[1])
 rng = np.random.default_rng(6)
 n, m = 6, 2

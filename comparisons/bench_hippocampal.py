@@ -35,13 +35,13 @@ import numpy as np
 
 import ioc
 import ioc.pipeline
-from ioc.equations import cost_extraction_system, policy_evaluation_system
-from ioc.identifiability import policy_iteration_rank
-from ioc.linalg import relative_error, sym, unvech, vech, vech_size
-from ioc.moments import DEFAULT_WINDOW
-from ioc.scaling import Scaling
-from ioc.scenarios import F16_A, F16_B, random_scenario
-from ioc.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset
+from ioc.core.linalg import relative_error, sym, unvech, vech, vech_size
+from ioc.data.scaling import Scaling
+from ioc.data.scenarios import F16_A, F16_B, random_scenario
+from ioc.data.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset
+from ioc.equations.bellman import cost_extraction_system, policy_evaluation_system
+from ioc.equations.identifiability import policy_iteration_rank
+from ioc.statistics.moments import DEFAULT_WINDOW
 
 PROBE = SinusoidProbe(frequencies=(0.7, 1.9, 4.3, 8.9), amplitudes=(1.0, 0.8, 0.5, 0.3), seed=1)
 UTILITY = "all"

@@ -15,7 +15,7 @@ and the same table as Parquet, then measures side by side in one run, best of ``
   and the same with ``--backend stream`` (read in record batches, reduced as read);
 * ``numpy.loadtxt`` in a fresh process (``python -c``) just before each end-to-end CSV run: the
   median of those paired ratios follows a slow or fast spell of a shared machine;
-* the parts of that end-to-end time: the start-up (``import ioc.cli``), the reading alone (a
+* the parts of that end-to-end time: the start-up (``import ioc.apps.cli``), the reading alone (a
   subprocess calling ``ioc.read_csv``, with its peak RSS) and ``ioc.fit`` in this process on the
   dataset already read.
 
@@ -46,8 +46,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 import ioc  # noqa: E402
+from ioc.data.simulate import TrajectorySpec, simulate_dataset  # noqa: E402
 from ioc.io import read_csv, write_csv  # noqa: E402
-from ioc.simulate import TrajectorySpec, simulate_dataset  # noqa: E402
 
 GOAL_RSS_MB = 400.0
 
@@ -90,8 +90,8 @@ def run_child(cmd, env) -> tuple[float, float, int]:
 @contextlib.contextmanager
 def progress_bar_shown():
     """Draw the reader's progress bar (into a buffer) as on a terminal, whatever the file's size."""
-    import ioc.io.csv as iocsv
-    import ioc.progress as progress
+    import ioc.core.progress as progress
+    import ioc.data.formats.csv as iocsv
 
     class Shown(progress.Progress):
         def __init__(self, total, desc="", enabled=None, stream=None):
@@ -178,8 +178,8 @@ def main(argv=None):
             res = ioc.fit(data, "oneshot")
             keep("ioc.fit(oneshot) in process, data already read", time.perf_counter() - t0)
             del data
-            sec, rss, _ = run_child([sys.executable, "-c", "import ioc.cli"], env)
-            keep("start-up: python -c 'import ioc.cli'", sec, rss)
+            sec, rss, _ = run_child([sys.executable, "-c", "import ioc.apps.cli"], env)
+            keep("start-up: python -c 'import ioc.apps.cli'", sec, rss)
             for label, path in (("CSV", csv_path), ("Parquet", pq_path)):
                 sec, rss, _ = run_child([sys.executable, "-c", f"import ioc; ioc.read_csv({str(path)!r})"], env)
                 keep(f"read only: python -c 'ioc.read_csv' (subprocess, {label})", sec, rss)

@@ -37,7 +37,7 @@ sys.path.insert(0, str(ROOT / "comparisons"))
 from bench_convex import _random_plant  # noqa: E402
 from bench_io import compile_package, run_child  # noqa: E402
 
-from ioc.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset  # noqa: E402
+from ioc.data.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset  # noqa: E402
 
 GOAL_RSS_MB = 1024.0
 N, M, DT = 6, 2, 0.01

@@ -43,7 +43,7 @@ import json, sys, time
 sys.path.insert(0, sys.argv[1])
 t0 = time.perf_counter()
 from cases import noise_case
-from ioc.sweep import run_cases
+from ioc.apps.sweep import run_cases
 cfg = json.loads(sys.argv[2])
 noises, seeds, methods = {"quick": ((0.0, 0.001), 2, ("oneshot", "sdp", "hippocampal", "utility-ls")),
                           "long": ((0.0, 0.001, 0.01), 4, ("oneshot", "sdp", "hippocampal", "utility-ls")),

@@ -27,8 +27,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import ioc  # noqa: E402
-from ioc.linalg import relative_error  # noqa: E402
-from ioc.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset  # noqa: E402
+from ioc.core.linalg import relative_error  # noqa: E402
+from ioc.data.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset  # noqa: E402
 
 OBJECTIVES = ("input", "state", "both")
 

@@ -31,7 +31,7 @@ import ioc  # noqa: E402
 def one(plant, method, seed, noise, kind, system):
     import control
 
-    from ioc.model import Dataset
+    from ioc.data.dataset import Dataset
 
     ds, sc = _dataset(plant, seed, noise)
     A, B, S, R = sc.system.A, sc.system.B, sc.cost.S, sc.cost.R

@@ -1,4 +1,4 @@
-"""Case functions of the comparison sweeps (run by :func:`ioc.sweep.run_cases` on any backend).
+"""Case functions of the comparison sweeps (run by :func:`ioc.apps.sweep.run_cases` on any backend).
 
 Each takes one case (a dict of parameters) and returns a record (a dict of results); the
 sweep engine runs them serially, in joblib processes or on Dask workers.
@@ -17,9 +17,9 @@ def noise_case(case: dict) -> dict:
     Errors are relative: S and R against the true cost, the gain ``K(Ŝ, R̂)`` from ``lqr``
     against the true expert gain.
     """
-    from ioc.compare import compare
-    from ioc.riccati import gain_error, lqr
-    from ioc.scenarios import get_scenario
+    from ioc.apps.comparison import compare
+    from ioc.core.riccati import gain_error, lqr
+    from ioc.data.scenarios import get_scenario
 
     sc = get_scenario(case["scenario"])
     ds = sc.dataset(seed=int(case["seed"]), noise=float(case["noise"]))
@@ -46,16 +46,16 @@ def scaling_case(case: dict) -> dict:
     """Time and peak memory of one fit: ``method``, ``n``, ``m``, ``samples`` (or None), ``seed``.
 
     With ``samples`` the paper's F-16 (n = 3) is simulated for that many samples (one probed
-    trajectory plus a pure expert one); otherwise :func:`ioc.scenarios.random_scenario` gives
+    trajectory plus a pure expert one); otherwise :func:`ioc.data.scenarios.random_scenario` gives
     an ``n``-state system. The clock and the memory tracer cover the whole fit, moments
     included, but not the simulation.
     """
     import dataclasses
     import tracemalloc
 
-    from ioc.linalg import relative_error
+    from ioc.core.linalg import relative_error
+    from ioc.data.scenarios import get_scenario, random_scenario
     from ioc.pipeline import fit
-    from ioc.scenarios import get_scenario, random_scenario
 
     if case.get("samples"):
         sc = get_scenario("f16-nondiagonal")

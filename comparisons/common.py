@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ioc.sweep import BACKENDS
+from ioc.apps.sweep import BACKENDS
 
 
 def sweep_parser(description: str, default_out: str) -> argparse.ArgumentParser:
@@ -34,7 +34,7 @@ def _batch_size(text: str):
 
 
 def sweep_options(args) -> dict:
-    """The dispatch options of :func:`sweep_parser` for :func:`ioc.sweep.run_cases`."""
+    """The dispatch options of :func:`sweep_parser` for :func:`ioc.apps.sweep.run_cases`."""
     return {"batch_size": args.batch_size, "pilot": args.pilot}
 
 

@@ -21,9 +21,10 @@ from pathlib import Path
 import numpy as np
 
 import ioc
-from ioc.model import Dataset, LinearSystem, QuadraticCost, Trajectory
-from ioc.scenarios import _DC_SERVO
-from ioc.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset, zero_order_hold
+from ioc.data.dataset import Dataset
+from ioc.data.model import LinearSystem, QuadraticCost, Trajectory
+from ioc.data.scenarios import _DC_SERVO
+from ioc.data.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset, zero_order_hold
 
 METHODS = ("oneshot", "sdp", "utility-ls", "trajectory", "hippocampal")
 COST = QuadraticCost(np.diag([100.0, 1.0, 0.0]), [[0.1]])

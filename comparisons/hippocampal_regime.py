@@ -29,8 +29,8 @@ from pathlib import Path
 import numpy as np
 
 import ioc
-from ioc.linalg import relative_error
-from ioc.scenarios import random_scenario
+from ioc.core.linalg import relative_error
+from ioc.data.scenarios import random_scenario
 
 METHODS = {"oneshot": ("oneshot", {}), "robust": ("hippocampal", {}),
            "paper α=0.5": ("hippocampal", {"alpha": 0.5}), "modal (previous auto)": ("hippocampal", {"alpha": "modal",

@@ -18,9 +18,9 @@ import numpy as np
 from cases import noise_case
 from common import markdown_table, out_dir, quartiles, sweep_options, sweep_parser
 
+from ioc.apps.sweep import case_id, load_results, run_cases
+from ioc.core.outputs import atomic_path, atomic_write_text
 from ioc.methods import method_names
-from ioc.outputs import atomic_path, atomic_write_text
-from ioc.sweep import case_id, load_results, run_cases
 
 DEFAULT_METHODS = "oneshot,sdp,hippocampal,trajectory,utility-ls"
 
@@ -46,7 +46,7 @@ def summarise(records, methods, noises):
 
 
 def plot(summary, path):
-    from ioc.plots import pyplot
+    from ioc.apps.plots import pyplot
 
     plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
@@ -82,7 +82,7 @@ def coverage_curves(records, methods, nominal):
 
 
 def plot_calibration(curves, nominal, path):
-    from ioc.plots import pyplot
+    from ioc.apps.plots import pyplot
 
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(5, 5))

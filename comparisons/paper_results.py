@@ -18,8 +18,8 @@ import numpy as np
 from common import markdown_table, out_dir, write_json
 
 import ioc
-from ioc.compare import compare
-from ioc.scenarios import PAPER_F16_DIAGONAL, PAPER_F16_NONDIAGONAL
+from ioc.apps.comparison import compare
+from ioc.data.scenarios import PAPER_F16_DIAGONAL, PAPER_F16_NONDIAGONAL
 
 SCENARIOS = ("f16-diagonal", "f16-nondiagonal", "f16-diagonal-expert-utility", "f16-nondiagonal-expert-utility")
 

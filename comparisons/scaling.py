@@ -14,7 +14,7 @@ import numpy as np
 from cases import scaling_case
 from common import fit_slope, markdown_table, out_dir, sweep_options, sweep_parser
 
-from ioc.sweep import run_cases
+from ioc.apps.sweep import run_cases
 
 METHODS = ("oneshot", "sdp", "hippocampal", "trajectory", "utility-ls")
 # Largest size each method is run at (the trajectory fit's NLP grows with the samples it fits).
@@ -39,7 +39,7 @@ def build_cases(methods, n_grid, sample_grid):
 
 
 def plot(records, methods, path):
-    from ioc.plots import pyplot
+    from ioc.apps.plots import pyplot
 
     plt = pyplot()
     fig, axes = plt.subplots(2, 2, figsize=(12, 8))

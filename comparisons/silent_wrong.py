@@ -25,9 +25,10 @@ from pathlib import Path
 import numpy as np
 
 import ioc
-from ioc.model import Dataset, LinearSystem, Trajectory
-from ioc.scenarios import get_scenario, random_scenario
-from ioc.simulate import add_noise, simulate_trajectory
+from ioc.data.dataset import Dataset
+from ioc.data.model import LinearSystem, Trajectory
+from ioc.data.scenarios import get_scenario, random_scenario
+from ioc.data.simulate import add_noise, simulate_trajectory
 
 METHODS = ("oneshot", "sdp", "utility-ls", "trajectory", "hippocampal")
 

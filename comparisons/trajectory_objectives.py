@@ -25,9 +25,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import ioc  # noqa: E402
+from ioc.core.linalg import relative_error  # noqa: E402
+from ioc.data.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset  # noqa: E402
 from ioc.errors import IOCError  # noqa: E402
-from ioc.linalg import relative_error  # noqa: E402
-from ioc.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset  # noqa: E402
 
 NOISE = (0.001, 0.01, 0.05)
 OBJECTIVES = ("input", "state", "both")

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 
 import ioc
+from ioc.apps.plots import heatmap, plot_states_inputs, pyplot
+from ioc.core.linalg import relative_error
 from ioc.io import read_csv, write_csv
-from ioc.linalg import relative_error
-from ioc.plots import heatmap, plot_states_inputs, pyplot
 
 
 def main(argv=None):

@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 
 import ioc
-from ioc.linalg import relative_error
-from ioc.plots import plot_hippocampal_convergence, plot_states_inputs, pyplot
-from ioc.scenarios import PAPER_F16_DIAGONAL, PAPER_F16_NONDIAGONAL
+from ioc.apps.plots import plot_hippocampal_convergence, plot_states_inputs, pyplot
+from ioc.core.linalg import relative_error
+from ioc.data.scenarios import PAPER_F16_DIAGONAL, PAPER_F16_NONDIAGONAL
 
 
 def compare_with_paper(name, paper):

@@ -10,7 +10,7 @@ import sys
 import numpy as np
 
 import ioc
-from ioc.compare import compare
+from ioc.apps.comparison import compare
 
 
 def main(argv=None):

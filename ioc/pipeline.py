@@ -10,255 +10,19 @@ progress. Each method module contributes one solver over a prepared :class:`Prob
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
+from .data.dataset import as_dataset, describe
+from .data.model import LinearSystem
 from .errors import InputError, IOCError, SolverError
-from .model import Dataset, LinearSystem, Trajectory
-from .scaling import Scaling
+from .methods import get_method, validate_options
+from .methods.problem import Problem, check_shapes, prepare, scaled_options
 
 __all__ = ["fit", "Problem", "as_dataset"]
 
 
-def as_dataset(data) -> Dataset:
-    """A :class:`Dataset` from any of the accepted data forms.
-
-    A Dataset; a Trajectory or a list/tuple of them; a pandas DataFrame with the data CSV's
-    columns (or python-control's ``to_pandas()`` names); a path (``str`` or ``Path``) of a data
-    file; or arrays ``(t, X, U)``, ``(t, X, U, V)`` or ``(t, X, U, V, xi)`` of one trajectory.
-    Anything else is an :class:`InputError` naming its type.
-    """
-    import os
-
-    from .frames import dataset_from_frame, is_frame
-
-    if isinstance(data, Dataset):
-        return data
-    if isinstance(data, Trajectory):
-        return Dataset((data,))
-    if is_frame(data):
-        return dataset_from_frame(data)
-    if isinstance(data, (str, os.PathLike)):
-        from .columns import read_csv
-
-        return read_csv(data)
-    if isinstance(data, (list, tuple)) and data and all(isinstance(t, Trajectory) for t in data):
-        return Dataset(tuple(data))
-    if isinstance(data, tuple) and 3 <= len(data) <= 5 and not any(isinstance(a, Trajectory) for a in data):
-        return Dataset((Trajectory(*data),), meta={"source": "arrays"})
-    raise InputError("data must be an ioc.Dataset, an ioc.Trajectory or a list of them, a pandas DataFrame, a path "
-                     f"of a data file, or a tuple of arrays (t, X, U[, V, xi]); got {_describe(data)}")
-
-
-def _describe(obj) -> str:
-    if isinstance(obj, (list, tuple)):
-        inner = sorted({type(v).__name__ for v in obj})
-        return f"a {type(obj).__name__} of {len(obj)} ({', '.join(inner) or 'empty'})"
-    return type(obj).__name__
-
-
-@dataclass
-class Problem:
-    """A fitting problem prepared for a method's solver, in normalised units.
-
-    Attributes
-    ----------
-    method : str
-    dataset : Dataset or None
-        The data in scaled units (``None`` only for methods that accept a given gain alone).
-    system : LinearSystem or None
-        The system in scaled units.
-    options : dict
-        The method's validated options, matrix options in scaled units.
-    scaling : Scaling
-        Scaled units to the user's.
-
-    Statistics of the data (window moments, their QR reduction, the utility rows, the expert
-    gain) are computed on first use and cached, so a solver and the diagnostics never compute
-    them twice.
-    """
-
-    method: str
-    dataset: Dataset | None
-    system: LinearSystem | None
-    options: dict
-    scaling: Scaling
-    callback: object = None
-    _cache: dict = field(default_factory=dict, repr=False)
-
-    @property
-    def n(self) -> int:
-        return self.system.n if self.dataset is None else self.dataset.n
-
-    @property
-    def m(self) -> int:
-        return self.system.m if self.dataset is None else self.dataset.m
-
-    @property
-    def dt(self):
-        if self.dataset is not None:
-            return self.dataset.dt
-        return None if self.system is None else self.system.dt
-
-    def progress(self, i: int, total: int, note: str = "") -> None:
-        if self.callback is not None:
-            self.callback(i, total, note)
-
-    def _cached(self, key, make):
-        if key not in self._cache:
-            self._cache[key] = make()
-        return self._cache[key]
-
-    @property
-    def window(self) -> int:
-        """Sample intervals per window: the ``window`` option, else 10 (continuous) or 1 (discrete time)."""
-        w = self.options.get("window")
-        return int(w) if w is not None else (1 if self.dt is not None else 10)
-
-    def statistics(self):
-        """Block statistics of the data (:func:`ioc.statistics.compute_statistics`)."""
-        from .statistics import compute_statistics
-
-        return self._cached(("statistics", self.window), lambda: compute_statistics(self.dataset, self.window))
-
-    def gain(self, estimator: str | None = None) -> np.ndarray:
-        """The expert gain ``K̂``: the ``gain`` option when given, else estimated (eq. 7 / eq. 8)."""
-        if self.options.get("gain") is not None:
-            return np.asarray(self.options["gain"], float).reshape(self.m, self.n)
-        from .gain import gain_from_factor, pooled_noise
-
-        est = estimator or self.options.get("gain_estimator") or "ls"
-
-        def make():
-            st = self.statistics()
-            noise = pooled_noise(st.noise, self.dataset) if est == "tls" else None
-            return gain_from_factor(st.gain.total, self.n, st.samples, est, noise)
-
-        return self._cached(("gain", est), make)
-
-    def with_statistics(self, stats) -> Problem:
-        """The same problem seen through other statistics (a perturbed or resampled set).
-
-        The data's noise stays the parent's: the re-noised gain's change (:meth:`gain_noise`) is
-        inherited, since the statistics' re-noised totals belong to the parent's data (a resample
-        or a perturbed set recomputed from them would see a design difference, or none, instead
-        of the noise).
-        """
-        cache = {("statistics", self.window): stats}
-        if self.dataset is not None and self.options.get("gain") is None:
-            cache["gain_noise"] = self.gain_noise()
-        return Problem(self.method, self.dataset, self.system, self.options, self.scaling, None, cache)
-
-    def gain_noise(self) -> np.ndarray:
-        """What the data's noise does to ``K̂``: the least-squares gain re-noised minus that on the data."""
-        def make():
-            from .gain import gain_from_factor
-
-            st = self.statistics()
-            ps = st.perturbed("noise")
-            return (gain_from_factor(ps.gain.total, self.n, ps.samples, "ls")
-                    - gain_from_factor(st.gain.total, self.n, st.samples, "ls"))
-
-        return self._cached("gain_noise", make)
-
-    def solve_with(self, spec, options=None):
-        """Run ``spec``'s solver on this problem (with ``options`` instead of the problem's own)."""
-        p = self if options is None else Problem(self.method, self.dataset, self.system, options, self.scaling,
-                                                 None, self._cache)
-        return spec.solve(p)
-
-    def perturbations(self) -> list:
-        """``[(kind, statistics, K̂)]``: the data as their noise and their quadrature error perturb them.
-
-        ``"noise"``: the statistics recomputed with fresh noise of the estimated level (and the
-        gain estimated from them); ``"quadrature"`` (continuous time, when estimated): the window
-        rows with their estimated quadrature error removed. Empty without data.
-        """
-        def make():
-            if self.dataset is None:
-                return []
-            st = self.statistics()
-            K = self.gain()
-            out = []
-            for kind in ["noise"] + (["quadrature"] if np.any(st.windows_quad) else []):
-                ps = st.perturbed(kind)
-                Kp = K
-                if kind == "noise" and self.options.get("gain") is None:
-                    Kp = K + self.gain_noise()  # the estimator's change under the noise (plain least squares)
-                out.append((kind, ps, Kp))
-            return out
-
-        return self._cached("perturbations", make)
-
-    def relative_noise(self) -> dict:
-        """Relative size of what the data's noise and quadrature error do to each statistic.
-
-        ``gain``: ``‖K̂(re-noised) - K̂‖ / ‖K̂‖``; ``utility``, ``windows``: Frobenius size of the
-        rows' noise difference relative to the rows; ``quadrature``: the windows' estimated
-        quadrature error, relatively. All zero without data. These scale every decision that
-        compares a residual or a singular value with "what the data allow" (docs/design.md §4.5).
-        """
-        def make():
-            out = {"gain": 0.0, "utility": 0.0, "windows": 0.0, "quadrature": 0.0}
-            if self.dataset is None:
-                return out
-            st = self.statistics()
-            tiny = np.finfo(float).tiny
-            K = self.gain()
-            # the re-noised gain of perturbations() (K̂ plus the least-squares change the noise makes)
-            out["gain"] = max((float(np.linalg.norm(Kp - K) / max(np.linalg.norm(K), tiny))
-                               for kind, _, Kp in self.perturbations() if kind == "noise"), default=0.0)
-            if st.utility_count:
-                out["utility"] = float(np.linalg.norm(st.utility_noise) / max(np.linalg.norm(st.utility.total), tiny))
-            wn = max(np.linalg.norm(st.windows.total), tiny)
-            out["windows"] = float(np.linalg.norm(st.windows_noise) / wn)
-            out["quadrature"] = float(np.linalg.norm(st.windows_quad) / wn)
-            return out
-
-        return self._cached("relative_noise", make)
-
-    def reduced_moments(self) -> np.ndarray:
-        """QR-reduced window features ``Rf`` (``Rf'Rf = F'F``)."""
-        return self.statistics().windows.total
-
-    def reduced_utility(self) -> np.ndarray | None:
-        """Triangular factor of ``[Fx, Fu, -ξ]``, or None when no utility is measured."""
-        if self.dataset is None:
-            return None
-        return self.statistics().reduced_utility()
-
-
 _NUMERICAL_FAILURES = (np.linalg.LinAlgError, ZeroDivisionError, FloatingPointError, OverflowError)
-
-
-def _check_shapes(opts: dict, table, n: int, m: int) -> None:
-    """Matrix options must fit the problem: weights square (or scalar / diagonal), a gain (m, n)."""
-    sizes = {"state_weight": n, "input_weight": m}
-    for o in table:
-        value = opts.get(o.name)
-        if value is None or o.kind == "plain":
-            continue
-        arr = np.asarray(value, float)
-        if o.kind == "gain":
-            if arr.shape != (m, n) and not (arr.ndim == 1 and arr.size == m * n):
-                raise InputError(f"{o.name} has shape {arr.shape}; the data need an ({m}, {n}) gain")
-            continue
-        k = sizes[o.kind]
-        if not (arr.ndim == 0 or arr.shape == (k,) or arr.shape == (k, k)):
-            raise InputError(f"{o.name} has shape {arr.shape}; expected a scalar, ({k},) or ({k}, {k})")
-
-
-def _scaled_options(opts: dict, table, scaling: Scaling) -> dict:
-    """Matrix options in scaled units (a scalar means scalar·I and a vector a diagonal)."""
-    if scaling.is_identity:
-        return opts
-    out = dict(opts)
-    maps = {"state_weight": scaling.state_weight, "input_weight": scaling.input_weight, "gain": scaling.gain}
-    for o in table:
-        if o.kind in maps and out.get(o.name) is not None:
-            out[o.name] = maps[o.kind](out[o.name])
-    return out
 
 
 def _check_finite(result):
@@ -307,12 +71,12 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
     backend : {None, "memory", "stream", "dask"}
         How a path of data files is read. ``None``/``"memory"``: into memory (a :class:`Dataset`);
         ``"stream"``: in record batches, reduced to the statistics as they are read, in memory
-        bounded by the batch and chunk sizes (:func:`ioc.statistics.stream_statistics`);
+        bounded by the batch and chunk sizes (:func:`ioc.statistics.streamed.stream_statistics`);
         ``"dask"``: the same with every file a task on a Dask cluster (``scheduler``: its
         address, or a ``dask.distributed.Client``; default a local cluster). The streamed
         backends serve the methods that work from the statistics (oneshot, utility-ls, sdp,
         hippocampal), continuous time only; ``data`` may also be a
-        :class:`~ioc.statistics.StreamedData` already computed.
+        :class:`~ioc.statistics.streamed.StreamedData` already computed.
     scheduler : str or Client, optional
     **options
         The method's options (see ``ioc.get_method(name).options`` or ``ioc fit --help``). An
@@ -332,46 +96,23 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
     SolverError
         A solver failed or diverged (exit 4).
     """
-    from .methods import get_method
-    from .statistics import StreamedData
+    from .statistics.streamed import StreamedData
 
     spec = get_method(method)
-    opts = spec.validate(options)
+    opts = validate_options(spec, options)
     if backend not in (None, "memory", "stream", "dask"):
         raise InputError(f"backend must be 'memory', 'stream' or 'dask', got {backend!r}")
     if scheduler is not None and backend != "dask":
         raise InputError("scheduler= applies to backend='dask' only")
     if uncertainty is not None:
-        from .uncertainty import DEFAULT_SAMPLES, check_request
+        from .assess.uncertainty import DEFAULT_SAMPLES, check_request
 
         samples = DEFAULT_SAMPLES if samples is None else samples
         check_request(uncertainty, level, samples, spec)
     if backend in ("stream", "dask") or isinstance(data, StreamedData):
         return _fit_streamed(data, spec, opts, system, backend, scheduler, callback=callback, rescale=rescale,
                              certify=certify, uncertainty=uncertainty, level=level, samples=samples, seed=seed)
-    if data is None:
-        if not spec.data_optional:
-            raise InputError(f"method {spec.name!r} needs data")
-        dataset = None
-    else:
-        dataset = as_dataset(data)
-    system = LinearSystem.coerce(system) if system is not None else (None if dataset is None else dataset.system)
-    if dataset is not None and system is not None and system is not dataset.system:
-        dataset = dataset.with_system(system)  # checks the sizes and the time domain
-    discrete = (dataset is not None and dataset.dt is not None) or (system is not None and system.dt is not None)
-    if discrete and not spec.discrete:
-        raise InputError(f"method {spec.name!r} has no discrete-time version; the data (or the system) are "
-                         "discrete-time")
-    if spec.model_based and system is None:
-        raise InputError(f"method {spec.name!r} is model-based and needs the system (A, B): pass system=(A, B) "
-                         "(or a LinearSystem, or a control.StateSpace)")
-    _check_shapes(opts, spec.options, system.n if dataset is None else dataset.n,
-                  system.m if dataset is None else dataset.m)
-    scaling = Scaling.decades(dataset) if (rescale and dataset is not None) else Scaling.identity(
-        system.n if dataset is None else dataset.n, system.m if dataset is None else dataset.m)
-    scaled = None if dataset is None else (dataset if scaling.is_identity else scaling.dataset(dataset))
-    problem = Problem(spec.name, scaled, scaling.system(system), _scaled_options(opts, spec.options, scaling), scaling,
-                      callback)
+    problem, scaling = prepare(data, spec, opts, system, rescale=rescale, callback=callback)
     return _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback)
 
 
@@ -380,7 +121,7 @@ def _fit_streamed(data, spec, opts, system, backend, scheduler, *, callback, res
     """:func:`fit` on statistics streamed from files (or given as a :class:`StreamedData`)."""
     import os
 
-    from .statistics import STATISTICS_METHODS, StreamedData, stream_statistics
+    from .statistics.streamed import STATISTICS_METHODS, StreamedData, stream_statistics
 
     if spec.name not in STATISTICS_METHODS:
         raise InputError(f"method {spec.name!r} needs the raw samples, which a streamed log does not keep; read the "
@@ -391,10 +132,10 @@ def _fit_streamed(data, spec, opts, system, backend, scheduler, *, callback, res
     if not given:
         if not isinstance(data, (str, os.PathLike)):
             raise InputError(f"backend={backend!r} reads data files: pass a path, a directory or a glob pattern "
-                             f"(got {_describe(data)})")
+                             f"(got {describe(data)})")
         window = opts.get("window")
         if backend == "dask":
-            from .statistics import dask_client
+            from .statistics.streamed import dask_client
 
             with dask_client(scheduler) as client:
                 data = stream_statistics(data, window, system=system, rescale=rescale, client=client)
@@ -406,12 +147,12 @@ def _fit_streamed(data, spec, opts, system, backend, scheduler, *, callback, res
     if spec.model_based and system is None:
         raise InputError(f"method {spec.name!r} is model-based and needs the system (A, B): pass system=(A, B) "
                          "(or a LinearSystem, or a control.StateSpace)")
-    _check_shapes(opts, spec.options, data.n, data.m)
+    check_shapes(opts, spec.options, data.n, data.m)
     scaling = data.scaling
     window = data.statistics.window
     if opts.get("window") is not None and int(opts["window"]) != window:
         raise InputError(f"window={opts['window']} but the streamed statistics have window {window}")
-    problem = Problem(spec.name, data, scaling.system(system), _scaled_options(opts, spec.options, scaling), scaling,
+    problem = Problem(spec.name, data, scaling.system(system), scaled_options(opts, spec.options, scaling), scaling,
                       callback, {("statistics", window): data.statistics})
     read_seconds = 0.0 if given else time.perf_counter() - t_read
     # the uncertainty's refits on the same cluster as the reading when it is Dask's
@@ -429,9 +170,9 @@ def _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, c
     """The method's solve, the certificate, the uncertainty and the mapping back to the user's units.
 
     On one BLAS thread: every matrix of a fit is small (the statistics' factors, at most a few
-    hundred columns), and OpenBLAS's threads only contend on them (``statistics.one_blas_thread``).
+    hundred columns), and OpenBLAS's threads only contend on them (:func:`ioc.core.parallel.one_blas_thread`).
     """
-    from .statistics import one_blas_thread
+    from .core.parallel import one_blas_thread
 
     with one_blas_thread():
         return _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits)
@@ -447,8 +188,8 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
     result.method = spec.name
     result.dt = problem.dt
     if certify:
-        from .certificate import apply
-        from .certificate import certify as make_certificate
+        from .assess.certificate import apply
+        from .assess.certificate import certify as make_certificate
 
         try:
             apply(result, make_certificate(problem, result, spec))
@@ -463,7 +204,7 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
     unc = None
     fit_seconds = time.perf_counter() - start  # the fit and its certificate; the uncertainty is timed apart
     if uncertainty is not None:
-        from .uncertainty import estimate_uncertainty
+        from .assess.uncertainty import estimate_uncertainty
 
         try:
             unc = estimate_uncertainty(problem, result, spec, uncertainty, level, samples, seed, callback, *refits)
@@ -474,7 +215,7 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
         result.diagnostics["scaling"] = {"dx": scaling.dx, "du": scaling.du, "cost": scaling.c,
                                          "note": "residuals and tolerances are in the scaled units"}
     if unc is not None:
-        from .uncertainty import to_user_units
+        from .assess.uncertainty import to_user_units
 
         result.uncertainty = to_user_units(unc, result, scaling)
         result.diagnostics["uncertainty"] = {"note": unc["note"], "failed_resamples": unc["failed"],

@@ -7,24 +7,9 @@ from typing import Any
 
 import numpy as np
 
+from .core.outputs import jsonable
+
 __all__ = ["IOCResult"]
-
-
-def _jsonable(value):
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, (np.floating, float)):
-        v = float(value)
-        return v if np.isfinite(v) else None
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (np.bool_,)):
-        return bool(value)
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    return value
 
 
 @dataclass
@@ -78,23 +63,23 @@ class IOCResult:
         """The result JSON of docs/design.md §5 (history is not included)."""
         return {
             "method": self.method,
-            "S": _jsonable(self.S),
-            "R": _jsonable(self.R),
-            "P": None if self.P is None else _jsonable(self.P),
-            "K": _jsonable(self.K),
+            "S": jsonable(self.S),
+            "R": jsonable(self.R),
+            "P": None if self.P is None else jsonable(self.P),
+            "K": jsonable(self.K),
             "converged": bool(self.converged),
             "iterations": None if self.iterations is None else int(self.iterations),
             "seconds": float(self.seconds),
             "warnings": [str(w) for w in self.warnings],
-            "diagnostics": _jsonable(self.diagnostics),
+            "diagnostics": jsonable(self.diagnostics),
             "dt": None if self.dt is None else float(self.dt),
             "certificate": None if self.certificate is None else self.certificate.to_dict(),
-            "uncertainty": None if self.uncertainty is None else _jsonable(self.uncertainty),
+            "uncertainty": None if self.uncertainty is None else jsonable(self.uncertainty),
         }
 
     def to_json(self, path=None) -> str:
         """The result JSON text (:meth:`to_dict`); written atomically to ``path`` when given."""
-        from .outputs import atomic_write_text, dumps_json
+        from .core.outputs import atomic_write_text, dumps_json
 
         text = dumps_json(self.to_dict())
         if path is not None:

@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 
 import ioc
-from ioc.model import Dataset, LinearSystem, Trajectory
-from ioc.scenarios import random_scenario
-from ioc.simulate import simulate_trajectory
+from ioc.data.dataset import Dataset
+from ioc.data.model import LinearSystem, Trajectory
+from ioc.data.scenarios import random_scenario
+from ioc.data.simulate import simulate_trajectory
 
 CERT_KEYS = {"gain_error", "gain_tolerance", "residual", "residual_tolerance", "passed"}
 
@@ -84,8 +85,8 @@ def test_saturated_digital_expert_is_named():
 
 def test_implied_gain_without_a_system_uses_the_identified_model(f16):
     sc, ds = f16
-    from ioc.certificate import identified_system
-    from ioc.statistics import compute_statistics
+    from ioc.assess.certificate import identified_system
+    from ioc.statistics.blocks import compute_statistics
 
     est = identified_system(compute_statistics(ds, 10))
     assert np.linalg.norm(est.A - sc.system.A) / np.linalg.norm(sc.system.A) < 1e-6
@@ -113,9 +114,9 @@ def test_refits_see_the_noise_of_the_data_not_of_their_own_statistics():
     Recomputed from the child's own statistics it would be zero for the noise-perturbed set (its
     re-noised totals are itself) and a design difference for a resample.
     """
+    from ioc.assess.uncertainty import _resample
+    from ioc.data.scaling import Scaling
     from ioc.pipeline import Problem
-    from ioc.scaling import Scaling
-    from ioc.uncertainty import _resample
 
     sc = ioc.get_scenario("f16-nondiagonal")
     ds = sc.dataset(seed=1, noise=0.01)

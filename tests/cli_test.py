@@ -10,8 +10,8 @@ import pytest
 from conftest import assert_one_error_line, run_cli
 
 import ioc
+from ioc.data.scenarios import PAPER_F16_NONDIAGONAL
 from ioc.io import read_csv, read_system, read_truth, write_csv
-from ioc.scenarios import PAPER_F16_NONDIAGONAL
 
 
 def test_scenarios_lists_every_builtin(capsys):
@@ -146,13 +146,13 @@ def test_python_dash_m_entry_point_has_no_traceback(tmp_path):
 
 def test_cli_start_up_does_not_import_heavy_solvers():
     heavy = "('cvxpy', 'casadi', 'control', 'matplotlib')"
-    code = f"import sys, ioc.cli; ioc.cli.build_parser(); print(sorted(m for m in {heavy} if m in sys.modules))"
+    code = f"import sys, ioc.apps.cli; ioc.apps.cli.build_parser(); print(sorted(m for m in {heavy} if m in sys.modules))"
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.stdout.strip() == "[]", proc.stdout + proc.stderr
 
 
 def _python(code, **env):
-    from ioc.sweep import _THREAD_VARS
+    from ioc.apps.sweep import _THREAD_VARS
 
     environ = {k: v for k, v in os.environ.items() if k not in _THREAD_VARS}
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env={**environ, **env})
@@ -163,14 +163,14 @@ def _python(code, **env):
 def test_import_ioc_loads_no_numpy_and_keeps_its_names():
     # the package loads its names on first use, so the command can set up BLAS before NumPy loads
     assert _python("import sys, ioc; print('numpy' in sys.modules)") == "False"
-    # the module ioc.compare imported first must not replace the function ioc.compare
-    code = ("import ioc.compare, ioc, types; import ioc.compare as c; print(callable(ioc.compare), "
+    # the module ioc.apps.comparison imported first must not replace the function ioc.compare
+    code = ("import ioc.apps.comparison, ioc, types; import ioc.apps.comparison as c; print(callable(ioc.compare), "
             "isinstance(ioc.compare, types.FunctionType), c is ioc.compare, ioc.io.__name__, ioc.fit.__module__)")
     assert _python(code) == "True True True ioc.io ioc.pipeline"
     assert _python("import ioc; print(sorted(set(ioc.__all__) - set(dir(ioc))))") == "[]"
     submodules = "import ioc; print(ioc.pipeline.Problem.__module__, ioc.methods.__name__)"
-    assert _python(submodules) == "ioc.pipeline ioc.methods"
-    assert _python("from ioc import InputError, compare, get_scenario; print(compare.__module__)") == "ioc.compare"
+    assert _python(submodules) == "ioc.methods.problem ioc.methods"
+    assert _python("from ioc import InputError, compare, get_scenario; print(compare.__module__)") == "ioc.apps.comparison"
     with pytest.raises(AttributeError, match="no attribute 'nonexistent'"):
         ioc.nonexistent  # noqa: B018
 
@@ -189,12 +189,12 @@ def test_the_package_pickles_by_name():
 
 
 def test_the_command_runs_blas_on_one_thread_unless_told_otherwise():
-    code = "import os, ioc.cli; ioc.cli._one_blas_thread(); import numpy; print(os.environ.get('OPENBLAS_NUM_THREADS'))"
+    code = "import os, ioc.apps.cli; ioc.apps.cli._one_blas_thread(); import numpy; print(os.environ.get('OPENBLAS_NUM_THREADS'))"
     assert _python(code) == "1"
     assert _python(code, OPENBLAS_NUM_THREADS="3") == "3"  # the user's setting is kept
     assert _python(code, OMP_NUM_THREADS="2") == "None"  # OpenBLAS's fallback: the user's choice too
     # NumPy already loaded (a script calling main() in its own process): the environment is left alone
-    late = "import numpy, os, ioc.cli; ioc.cli._one_blas_thread(); print(os.environ.get('OPENBLAS_NUM_THREADS'))"
+    late = "import numpy, os, ioc.apps.cli; ioc.apps.cli._one_blas_thread(); print(os.environ.get('OPENBLAS_NUM_THREADS'))"
     assert _python(late) == "None"
 
 
@@ -233,7 +233,7 @@ def test_outputs_are_checked_before_any_work(argv, match, f16_csv, tmp_path, cap
 
 
 def test_atomic_writes_use_unique_temporary_names_and_keep_the_old_file_on_failure(tmp_path):
-    from ioc.outputs import atomic_path, atomic_write_text
+    from ioc.core.outputs import atomic_path, atomic_write_text
 
     target = tmp_path / "r.json"
     target.write_text("old")
@@ -253,7 +253,7 @@ def test_atomic_writes_use_unique_temporary_names_and_keep_the_old_file_on_failu
 
 
 def test_concurrent_sweep_writes_do_not_share_a_temporary_name(tmp_path, monkeypatch):
-    import ioc.sweep as sweep
+    import ioc.apps.sweep as sweep
 
     names = []
     real = os.replace

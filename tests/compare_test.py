@@ -7,7 +7,7 @@ import pytest
 from conftest import assert_one_error_line, run_cli
 
 import ioc
-from ioc.compare import PAPER_ROW, compare
+from ioc.apps.comparison import PAPER_ROW, compare
 from ioc.io import write_csv
 from ioc.methods import method_names
 
@@ -17,7 +17,7 @@ ROW_LABELS = [label for name in method_names() for label in ((PAPER_ROW, name) i
 
 @pytest.fixture(scope="module")
 def f16_report(tmp_path_factory):
-    from ioc.cli import main
+    from ioc.apps.cli import main
 
     out = tmp_path_factory.mktemp("report")
     code = main(["compare", "f16-nondiagonal", "--out", str(out), "--quiet"])

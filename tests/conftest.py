@@ -20,7 +20,7 @@ def rng():
 
 def run_cli(capsys, *argv):
     """Run the CLI in-process; return (exit code, stdout, stderr)."""
-    from ioc.cli import main
+    from ioc.apps.cli import main
 
     code = main([str(a) for a in argv])
     out, err = capsys.readouterr()

@@ -16,7 +16,7 @@ import pytest
 
 import ioc
 import ioc.methods
-from ioc.cli import main
+from ioc.apps.cli import main
 from ioc.io import write_csv
 
 DESIGN = Path(__file__).resolve().parents[1] / "docs" / "design.md"
@@ -84,7 +84,7 @@ def test_example_method_refuses_data_without_utility(ridge_method):
 
 
 def test_example_method_in_compare_and_on_the_command_line(ridge_method, tmp_path, capsys):
-    from ioc.compare import compare
+    from ioc.apps.comparison import compare
 
     sc = ioc.get_scenario("f16-nondiagonal")
     comp = compare(sc.dataset(), ["utility-ridge", "utility-ls"], system=sc.system, truth=sc.truth())

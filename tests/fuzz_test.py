@@ -84,7 +84,7 @@ def malformed_csv(draw):
 
 def _check_csv(text_or_bytes, tmp_path, capsys):
     """Read through the library and the CLI: an InputError / exit 2 or a fully finite dataset."""
-    from ioc.cli import main
+    from ioc.apps.cli import main
 
     p = tmp_path / "fuzz.csv"
     (p.write_bytes if isinstance(text_or_bytes, bytes) else p.write_text)(text_or_bytes)
@@ -151,7 +151,7 @@ def test_binary_system_file_is_an_input_error(data, tmp_path):
 @pytest.mark.parametrize("path", sorted(CORPUS.glob("*")), ids=lambda p: p.name)
 def test_corpus_regressions(path, tmp_path, capsys):
     """Inputs that once crashed the reader: each must now be a clean input error."""
-    from ioc.cli import main
+    from ioc.apps.cli import main
 
     if path.suffix == ".json":
         with pytest.raises(ioc.InputError):
@@ -187,7 +187,7 @@ def extreme_files(tmp_path_factory):
 @pytest.mark.parametrize("case", sorted(EXTREMES))
 @pytest.mark.parametrize("method", ["oneshot", "hippocampal", "utility-ls", "sdp", "trajectory"])
 def test_extreme_values_end_in_an_answer_or_one_clean_error(case, method, extreme_files, tmp_path, capsys):
-    from ioc.cli import main
+    from ioc.apps.cli import main
 
     argv = ["fit", str(extreme_files / f"{case}.csv"), "--method", method, "--json", str(tmp_path / "r.json"),
             "--quiet", "--system", str(extreme_files / "s.json")]

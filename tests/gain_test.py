@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 import ioc
-from ioc.simulate import add_noise
+from ioc.data.simulate import add_noise
 
 
 @pytest.mark.parametrize("name", ["f16-diagonal", "cartpole-unstable", "two-mass-mimo"])

@@ -8,11 +8,12 @@ import pytest
 from conftest import assert_one_error_line, run_cli
 
 import ioc
+from ioc.core.linalg import relative_error
+from ioc.data.dataset import Dataset
+from ioc.data.model import Trajectory
 from ioc.errors import DivergenceError, InputError, NotIdentifiableError, NotPersistentlyExcitingError
 from ioc.io import write_csv
-from ioc.linalg import relative_error
-from ioc.methods.hippocampal import DEFAULTS, fit_hippocampal
-from ioc.model import Dataset, Trajectory
+from ioc.methods.hippocampal import DEFAULTS
 
 RESULT_KEYS = {"method", "S", "R", "P", "K", "converged", "iterations", "seconds", "warnings", "diagnostics", "dt",
                "certificate", "uncertainty"}
@@ -28,7 +29,7 @@ def data():
 @pytest.fixture(scope="module")
 def fits(data):
     """The paper's iteration (α = 0.5, S0 = I, R0 = 0.8)."""
-    return {name: fit_hippocampal(data[name], alpha=0.5) for name in ("f16-diagonal", "f16-nondiagonal")}
+    return {name: ioc.fit(data[name], "hippocampal", alpha=0.5) for name in ("f16-diagonal", "f16-nondiagonal")}
 
 
 def _no_probe(ds):
@@ -79,7 +80,7 @@ def test_history_has_one_entry_per_episode_and_ends_at_the_result(fits, data):
 
 def test_no_probe_raises_the_persistent_excitation_error(data):
     with pytest.raises(NotPersistentlyExcitingError) as info:
-        fit_hippocampal(_no_probe(data["f16-diagonal"]))
+        ioc.fit(_no_probe(data["f16-diagonal"]), "hippocampal")
     assert (info.value.rank, info.value.needed) == (6, 9)
     assert "rank 6 of 9" in str(info.value) and "probing signal" in str(info.value)
 
@@ -96,7 +97,7 @@ def test_no_probe_through_the_cli_is_exit_3(capsys, tmp_path, data):
 def test_without_utility_the_cost_is_not_identifiable(data):
     ds = Dataset(tuple(Trajectory(tr.t, tr.X, tr.U, tr.V, None, tr.name) for tr in data["f16-diagonal"]))
     with pytest.raises(NotIdentifiableError) as info:
-        fit_hippocampal(ds)
+        ioc.fit(ds, "hippocampal")
     # 3 (costs with the same gain, docs/design.md §4) + 1 (scale)
     assert info.value.dimension == 4
 
@@ -108,12 +109,12 @@ def test_too_few_utility_samples_are_not_identifiable(data):
     xi[:3] = expl.xi[:3]
     few = Dataset((Trajectory(ds[0].t, ds[0].X, ds[0].U), Trajectory(expl.t, expl.X, expl.U, expl.V, xi)))
     with pytest.raises(NotIdentifiableError, match="3 utility samples"):
-        fit_hippocampal(few)
+        ioc.fit(few, "hippocampal")
 
 
 def test_small_budget_reports_not_converged_and_a_decreasing_error(data):
     name = "f16-nondiagonal-expert-utility"
-    res = fit_hippocampal(data[name], alpha=0.5, episodes=40)
+    res = ioc.fit(data[name], "hippocampal", alpha=0.5, episodes=40)
     assert res.converged is False and res.iterations == 40
     assert any("budget" in w for w in res.warnings)
     assert res.diagnostics["stop_reason"] == "budget"
@@ -140,7 +141,7 @@ def test_budget_hit_through_the_cli_is_exit_0(capsys, tmp_path, data):
 @pytest.mark.parametrize("alpha", [2.0, 50.0])
 def test_a_large_step_diverges_with_an_error_not_nan(data, alpha):
     with pytest.raises(DivergenceError) as info:
-        fit_hippocampal(data["f16-diagonal-expert-utility"], alpha=alpha)
+        ioc.fit(data["f16-diagonal-expert-utility"], "hippocampal", alpha=alpha)
     msg = str(info.value)
     assert f"episode {info.value.episode}" in msg and "smaller alpha" in msg
     assert "nan" not in msg.lower()
@@ -182,8 +183,8 @@ def _episodes_to(res, S_true, level=1e-4):
 def test_adaptive_step_needs_far_fewer_episodes(data):
     name = "f16-nondiagonal-expert-utility"
     truth = ioc.get_scenario(name).truth()
-    fixed = fit_hippocampal(data[name], alpha=0.5, episodes=200)
-    auto = fit_hippocampal(data[name], alpha="auto", episodes=200)
+    fixed = ioc.fit(data[name], "hippocampal", alpha=0.5, episodes=200)
+    auto = ioc.fit(data[name], "hippocampal", alpha="auto", episodes=200)
     assert not fixed.converged and auto.converged
     assert auto.iterations < 30
     assert relative_error(auto.S, truth["S"]) <= 1e-6 and relative_error(auto.R, truth["R"]) <= 1e-6
@@ -195,8 +196,8 @@ def test_modal_step_is_ten_times_faster_to_1e4_on_the_diagonal_expert_utility_ca
     """Issue 3 item 5 (the previous adaptive step, alpha="modal"): episodes to 1e-4 in S, every trial counted."""
     name = "f16-diagonal-expert-utility"
     S_true = ioc.get_scenario(name).truth()["S"]
-    fixed = fit_hippocampal(data[name], alpha=0.5, episodes=150, tol=0.0)
-    auto = fit_hippocampal(data[name], alpha="modal")
+    fixed = ioc.fit(data[name], "hippocampal", alpha=0.5, episodes=150, tol=0.0)
+    auto = ioc.fit(data[name], "hippocampal", alpha="modal")
     n_fixed, n_auto = _episodes_to(fixed, S_true), _episodes_to(auto, S_true)
     assert n_fixed is not None and n_auto is not None
     assert n_fixed >= 10 * n_auto, (n_fixed, n_auto)
@@ -205,7 +206,7 @@ def test_modal_step_is_ten_times_faster_to_1e4_on_the_diagonal_expert_utility_ca
 def test_modal_step_counts_every_trial_point_as_an_episode(data):
     """The previous adaptive step (alpha="modal"): a rejected trial is an episode with its own history entry."""
     ds = data["f16-diagonal-expert-utility"]
-    res = fit_hippocampal(ds, alpha="modal", S0=0.1)  # the first Newton trial makes R indefinite
+    res = ioc.fit(ds, "hippocampal", alpha="modal", S0=0.1)  # the first Newton trial makes R indefinite
     d, h = res.diagnostics, res.history
     assert res.converged and d["rejected_episodes"] >= 1
     assert res.iterations == len(h["S"]) == len(h["accepted"]) == d["newton_episodes"] + d["plain_episodes"] + \
@@ -219,7 +220,7 @@ def test_modal_step_counts_every_trial_point_as_an_episode(data):
         assert np.array_equal(h["S"][k], before) and np.isnan(h["step"][k])
     assert h["accepted"][-1] and np.array_equal(h["S"][-1], res.S)
     # the fixed step counts the same way: one PI per episode
-    fixed = fit_hippocampal(ds, alpha=0.5, episodes=7)
+    fixed = ioc.fit(ds, "hippocampal", alpha=0.5, episodes=7)
     assert fixed.diagnostics["policy_iteration_solves"] == 8 and fixed.history["accepted"].all()
 
 
@@ -227,8 +228,8 @@ def test_adaptive_step_recovers_where_the_fixed_step_diverges(data):
     """α = 1 diverges on the expert-utility data (docs/design.md §4); the trust region on α does not."""
     name = "f16-diagonal-expert-utility"
     with pytest.raises(DivergenceError):
-        fit_hippocampal(data[name], alpha=1.0)
-    res = fit_hippocampal(data[name], alpha="auto")
+        ioc.fit(data[name], "hippocampal", alpha=1.0)
+    res = ioc.fit(data[name], "hippocampal", alpha="auto")
     assert res.converged
     assert relative_error(res.S, ioc.get_scenario(name).truth()["S"]) <= 1e-6
 
@@ -237,7 +238,7 @@ def test_adaptive_step_recovers_where_the_fixed_step_diverges(data):
 def test_unstable_plant_stops_at_its_floor(data, alpha):
     name = "cartpole-unstable"
     truth = ioc.get_scenario(name).truth()
-    res = fit_hippocampal(data[name], alpha=alpha)
+    res = ioc.fit(data[name], "hippocampal", alpha=alpha)
     assert res.converged and res.iterations < 50
     assert relative_error(res.S, truth["S"]) <= 1e-6 and relative_error(res.R, truth["R"]) <= 1e-6
     assert np.isfinite(res.history["S"]).all()
@@ -246,32 +247,32 @@ def test_unstable_plant_stops_at_its_floor(data, alpha):
 def test_options_projection_estimators_and_given_gain(data, fits):
     ds = data["f16-diagonal"]
     truth = ioc.get_scenario("f16-diagonal").truth()
-    proj = fit_hippocampal(ds, alpha=0.5, project=True)
+    proj = ioc.fit(ds, "hippocampal", alpha=0.5, project=True)
     np.testing.assert_allclose(proj.S, fits["f16-diagonal"].S, rtol=1e-9, atol=1e-9)
-    given = fit_hippocampal(ds, gain=truth["K"])
+    given = ioc.fit(ds, "hippocampal", gain=truth["K"])
     assert given.diagnostics["gain_estimator"] == "given"
     assert relative_error(given.S, truth["S"]) <= 1e-6
-    tls = fit_hippocampal(ds, gain_estimator="tls")
+    tls = ioc.fit(ds, "hippocampal", gain_estimator="tls")
     assert relative_error(tls.S, truth["S"]) <= 1e-6
-    heavy = fit_hippocampal(ds, utility_weight=10.0, S0=2.0, R0=[[1.0]])
+    heavy = ioc.fit(ds, "hippocampal", utility_weight=10.0, S0=2.0, R0=[[1.0]])
     assert relative_error(heavy.S, truth["S"]) <= 1e-6
     with pytest.raises(InputError):
-        fit_hippocampal(ds, gain=np.ones((2, 3)))
+        ioc.fit(ds, "hippocampal", gain=np.ones((2, 3)))
     with pytest.raises(InputError):
-        fit_hippocampal(ds, alpha=-1.0)
+        ioc.fit(ds, "hippocampal", alpha=-1.0)
     with pytest.raises(InputError):
-        fit_hippocampal(ds, R0=-1.0)
+        ioc.fit(ds, "hippocampal", R0=-1.0)
 
 
 def test_callback_sees_every_episode(data):
     calls = []
-    res = fit_hippocampal(data["f16-diagonal"], callback=lambda i, total, note="": calls.append((i, total)))
+    res = ioc.fit(data["f16-diagonal"], "hippocampal", callback=lambda i, total, note="": calls.append((i, total)))
     assert [c[0] for c in calls] == list(range(1, res.iterations + 1))
     assert {c[1] for c in calls} == {DEFAULTS["episodes"]}
 
 
 def test_convergence_figure_panels(fits):
-    from ioc.plots import plot_hippocampal_convergence, pyplot
+    from ioc.apps.plots import plot_hippocampal_convergence, pyplot
 
     res = fits["f16-nondiagonal"]
     truth = ioc.get_scenario("f16-nondiagonal").truth()
@@ -309,7 +310,7 @@ def test_drift_after_the_floor_stops_and_returns_the_best_episode(data, monkeypa
         return S, R
 
     monkeypatch.setattr(hip._Episodes, "extract", drifting)
-    res = fit_hippocampal(data["f16-diagonal"], alpha=0.5, tol=0.0, episodes=500, drift_patience=10)
+    res = ioc.fit(data["f16-diagonal"], "hippocampal", alpha=0.5, tol=0.0, episodes=500, drift_patience=10)
     assert res.diagnostics["stop_reason"] == "drift" and res.converged is False
     assert res.diagnostics["episodes_run"] < 500 and res.iterations < res.diagnostics["episodes_run"]
     assert any("drifted" in w for w in res.warnings)
@@ -345,8 +346,8 @@ def test_robust_mode_recovers_where_the_paper_step_diverges(name):
     sc = ioc.get_scenario(name)
     ds, truth = sc.dataset(), sc.truth()
     with pytest.raises(DivergenceError):
-        fit_hippocampal(ds, alpha=0.5)
-    res = fit_hippocampal(ds)
+        ioc.fit(ds, "hippocampal", alpha=0.5)
+    res = ioc.fit(ds, "hippocampal")
     assert _certified(res)
     eS, eR = _normalised_errors(res, truth)
     assert eS <= 1e-5 and eR <= 1e-5
@@ -356,7 +357,7 @@ def test_robust_mode_recovers_where_the_paper_step_diverges(name):
 
 def test_a_spurious_fixed_point_is_rejected_and_the_search_goes_on(data):
     """cartpole-unstable: from the paper's start Newton finds a fixed point whose PI gain is not K̂."""
-    res = fit_hippocampal(data["cartpole-unstable"])
+    res = ioc.fit(data["cartpole-unstable"], "hippocampal")
     first = res.diagnostics["starts"][0]
     assert first["start"] == "paper" and first["outcome"] == "spurious"
     assert first["gain_error"] > res.diagnostics["gain_tolerance"]
@@ -377,7 +378,7 @@ def test_no_certified_start_raises_the_convergence_error(data, monkeypatch, caps
     monkeypatch.setattr(hip, "GAIN_TOL_FLOOR", 1e-15)
     monkeypatch.setattr(hip, "GAIN_TOL_FACTOR", 0.0)
     with pytest.raises(ioc.SolverError) as info:
-        fit_hippocampal(data["f16-diagonal"])
+        ioc.fit(data["f16-diagonal"], "hippocampal")
     msg = str(info.value)
     assert info.value.exit_code == 4 and info.value.status == "not-converged"
     for start in ("paper start", "batch-ls start", "continuation start"):
@@ -405,7 +406,7 @@ def test_refinement_by_the_gain_error_resolves_a_weakly_pinned_fixed_point(data,
     monkeypatch.setattr(hip._Robust, "refine", displaced)
     ds = data["f16-nondiagonal-expert-utility"]
     truth = ioc.get_scenario("f16-nondiagonal-expert-utility").truth()
-    res = fit_hippocampal(ds)
+    res = ioc.fit(ds, "hippocampal")
     errs = res.diagnostics["refine_gain_errors"]
     assert len(errs) >= 2 and errs[-1] < 1e-2 * errs[0] and all(b < a for a, b in zip(errs, errs[1:]))
     assert "refine" in list(res.history["kind"]) and _certified(res)
@@ -418,11 +419,11 @@ def test_refinement_by_the_gain_error_resolves_a_weakly_pinned_fixed_point(data,
 
 def test_a_fixed_point_that_fails_its_certificate_is_refused_not_returned():
     """random draw (8, 3, 20), expert-only utility: the certified fixed point's LQR gain misses K̂ (oneshot too)."""
-    from ioc.scenarios import random_scenario
+    from ioc.data.scenarios import random_scenario
 
     ds = random_scenario(8, 3, 20, utility="expert", unstable=True).dataset(0)
     with pytest.raises(ioc.SolverError) as info:
-        fit_hippocampal(ds)
+        ioc.fit(ds, "hippocampal")
     msg = str(info.value)
     assert info.value.exit_code == 4 and info.value.status == "not-certified"
     assert "fails its certificate (certificate failed: the gain the returned cost implies" in msg
@@ -433,9 +434,9 @@ def test_a_fixed_point_that_fails_its_certificate_is_refused_not_returned():
 
 
 def test_gain_tolerance_follows_the_noise_of_the_gain_regression():
+    from ioc.data.scaling import Scaling
     from ioc.methods.hippocampal import GAIN_TOL_FLOOR, gain_tolerance
     from ioc.pipeline import Problem
-    from ioc.scaling import Scaling
 
     sc = ioc.get_scenario("f16-diagonal")
     tols = []
@@ -451,10 +452,10 @@ def test_gain_tolerance_follows_the_noise_of_the_gain_regression():
 
 def test_analytic_jacobian_matches_finite_differences_of_the_whole_episode(data):
     """The Jacobian of the episode map (PI included) against forward differences with PI re-run."""
-    from ioc.linalg import unvech
+    from ioc.core.linalg import unvech
+    from ioc.data.scaling import Scaling
     from ioc.methods.hippocampal import _Episodes, _pack
     from ioc.pipeline import Problem
-    from ioc.scaling import Scaling
 
     for name in ("f16-nondiagonal-expert-utility", "two-mass-100hz"):
         ds = data[name] if name in data else ioc.get_scenario(name).dataset()
@@ -482,7 +483,7 @@ def test_discrete_time_recovers_the_cost_exactly(name):
     import control
 
     sc = ioc.get_scenario(name)
-    res = fit_hippocampal(sc.dataset())
+    res = ioc.fit(sc.dataset(), "hippocampal")
     assert _certified(res)
     truth = sc.truth()
     eS, eR = _normalised_errors(res, truth)
@@ -493,9 +494,9 @@ def test_discrete_time_recovers_the_cost_exactly(name):
 
 def test_discrete_paper_step_is_the_h_uu_kernel_rule():
     """At the true cost the discrete episode is a fixed point: PI gives dlqr's (P, K), the batch LS (S, R)."""
+    from ioc.data.scaling import Scaling
     from ioc.methods.hippocampal import _Episodes
     from ioc.pipeline import Problem
-    from ioc.scaling import Scaling
 
     sc = ioc.get_scenario("two-mass-100hz")
     ds, truth = sc.dataset(), sc.truth()
@@ -512,9 +513,9 @@ def test_discrete_paper_step_is_the_h_uu_kernel_rule():
 
 def test_policy_iteration_converges_at_the_true_cost_on_noisy_data():
     """1 % noise: PI from K̂ at a reasonable cost converges (to the data's fixed point of the PI map)."""
+    from ioc.data.scaling import Scaling
     from ioc.methods.hippocampal import _Episodes
     from ioc.pipeline import Problem
-    from ioc.scaling import Scaling
 
     sc = ioc.get_scenario("f16-diagonal")
     ds, truth = sc.dataset(0, noise=0.01), sc.truth()
@@ -533,17 +534,17 @@ def test_the_certified_fixed_point_is_continued_to_a_small_alpha(monkeypatch):
     from the truth; continued by Newton to α = 0.05 it is ten times closer, and that one is returned.
     """
     import ioc.methods.hippocampal as hip
-    from ioc.scenarios import random_scenario
+    from ioc.data.scenarios import random_scenario
 
     sc = random_scenario(6, 1, 2104)
     ds, truth = sc.dataset(), sc.truth()
-    res = fit_hippocampal(ds)
+    res = ioc.fit(ds, "hippocampal")
     d = res.diagnostics
     assert _certified(res) and d["fixed_point_alpha"] == hip.FINAL_ALPHA < hip.AUTO_NEWTON_ALPHA
     last = d["starts"][-1]
     assert last["start"] == "alpha" and last["outcome"] == "converged" and d["start"] != "alpha"
     monkeypatch.setattr(hip, "FINAL_ALPHA", hip.AUTO_NEWTON_ALPHA)  # no continuation: the α = 0.5 fixed point
-    half = fit_hippocampal(ds)
+    half = ioc.fit(ds, "hippocampal")
     assert _certified(half) and half.diagnostics["fixed_point_alpha"] == hip.AUTO_NEWTON_ALPHA
     e_small, e_half = relative_error(res.S, truth["S"]), relative_error(half.S, truth["S"])
     assert e_small <= 1e-5 and e_small <= 0.2 * e_half

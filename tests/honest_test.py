@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 import ioc
-from ioc.linalg import relative_error
-from ioc.model import Dataset, Trajectory
-from ioc.scenarios import random_scenario
-from ioc.simulate import simulate_trajectory
+from ioc.core.linalg import relative_error
+from ioc.data.dataset import Dataset
+from ioc.data.model import Trajectory
+from ioc.data.scenarios import random_scenario
+from ioc.data.simulate import simulate_trajectory
 
 
 def _outcome(ds, method, cost, limit, system=None):
@@ -56,7 +57,7 @@ def test_a_trajectory_fit_stopped_short_does_not_certify_itself(scale, monkeypat
     # re-solve's move was its own restart scatter, so the tolerance swung 5x with the noise estimate and
     # passed at these scales. The certificate now re-solves on the same samples too and, seeing the
     # fit move there, takes the noise change of the convex reference.
-    import ioc.noise as noise
+    import ioc.statistics.noise as noise
 
     channel_noise = noise.channel_noise
     monkeypatch.setattr(noise, "channel_noise", lambda t, Y: scale * channel_noise(t, Y))

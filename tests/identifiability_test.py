@@ -6,15 +6,15 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import ioc
-from ioc.identifiability import (
+from ioc.core.linalg import solve_with_nullspace, unvech, vech
+from ioc.equations.identifiability import (
     check_persistent_excitation,
     identifiability_report,
     policy_iteration_rank,
     undetermined_from_gain,
 )
-from ioc.linalg import solve_with_nullspace, unvech, vech
-from ioc.moments import utility_rows, window_moments
-from ioc.optimality import model_based_nullity, optimality_map
+from ioc.equations.optimality import model_based_nullity, optimality_map
+from ioc.statistics.moments import utility_rows, window_moments
 
 F16 = ("f16-diagonal", "f16-nondiagonal")
 

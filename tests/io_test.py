@@ -12,8 +12,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import ioc
+from ioc.data.formats.text import NUMBER as _NUMBER_TEXT
 from ioc.io import read_csv, write_csv
-from ioc.io._text import NUMBER as _NUMBER_TEXT
 
 NUMBER = re.compile(_NUMBER_TEXT)
 
@@ -35,8 +35,8 @@ def _error(p) -> str:
 
 def _careful(p):
     """The same file through the careful (pure Python) reader."""
-    from ioc.io._dataset import trajectories
-    from ioc.io.csv import _careful, _header
+    from ioc.data.formats.csv import _careful, _header
+    from ioc.data.formats.tables import trajectories
 
     _, lay = _header(p, str(p))
     return trajectories(_careful(p, str(p), lay), "0")
@@ -225,7 +225,7 @@ def test_parquet_trajectory_ids_across_row_groups(kind, tmp_path):
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    import ioc.io._batches as batches
+    import ioc.data.formats.batches as batches
 
     k = 3 * batches.BATCH_ROWS + 17
     rng = np.random.default_rng(1)
@@ -278,8 +278,8 @@ def test_directory_and_glob_read_as_one_dataset(tmp_path):
 
 
 def test_large_files_report_progress(tmp_path, monkeypatch):
-    import ioc.io.csv as iocsv
-    import ioc.progress
+    import ioc.core.progress
+    import ioc.data.formats.csv as iocsv
 
     seen = []
 
@@ -295,7 +295,7 @@ def test_large_files_report_progress(tmp_path, monkeypatch):
         def close(self):
             seen.append(("close",))
 
-    monkeypatch.setattr(ioc.progress, "Progress", Recorder)
+    monkeypatch.setattr(ioc.core.progress, "Progress", Recorder)
     p = _write(tmp_path, HEAD + "\n".join(ROWS) + "\n")
     read_csv(p)
     assert seen == []  # small file: no bar
@@ -362,7 +362,7 @@ def test_cli_fits_a_directory_a_glob_and_parquet(tmp_path, capsys):
 
 @pytest.mark.parametrize("block", [7, 64, 1 << 22])
 def test_skipping_records_in_blocks_finds_the_same_lines(block, tmp_path, monkeypatch):
-    import ioc.io._text as text
+    import ioc.data.formats.text as text
 
     lines = ["t,x1,u1"]
     for i in range(60):
@@ -392,7 +392,7 @@ def test_a_bad_cell_deep_in_a_large_file_is_located(tmp_path):
 
 
 def test_common_files_take_the_pyarrow_path_alone(tmp_path, monkeypatch):
-    import ioc.io.csv as iocsv
+    import ioc.data.formats.csv as iocsv
 
     ds = ioc.get_scenario("f16-nondiagonal").dataset()
     write_csv(ds, tmp_path / "d.csv")
@@ -450,8 +450,8 @@ def test_batched_pass_grows_its_buffer_and_keeps_ids_across_batches(tmp_path, mo
     # The one-pass reader sizes its buffer from the first lines: long first lines and short later
     # ones make the estimate short, so the buffer must grow; small batches put each id in many
     # batches, interleaved, so the ids must keep their order of first appearance across batches.
-    import ioc.io._batches as batches
-    import ioc.io.csv as iocsv
+    import ioc.data.formats.batches as batches
+    import ioc.data.formats.csv as iocsv
 
     long, k = 4000, 64000
     rng = np.random.default_rng(0)
@@ -485,7 +485,7 @@ def test_batched_pass_grows_its_buffer_and_keeps_ids_across_batches(tmp_path, mo
 @pytest.fixture
 def split_reads(monkeypatch):
     """The batched CSV reader cuts any file over 2 KB into up to four byte ranges, one thread each."""
-    import ioc.io._batches as batches
+    import ioc.data.formats.batches as batches
 
     monkeypatch.setattr(batches, "SPLIT_BYTES", 2000)
     monkeypatch.setattr(batches, "MAX_SPANS", 4)

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 import ioc
-from ioc.model import LinearSystem, QuadraticCost, Trajectory
+from ioc.data.model import LinearSystem, QuadraticCost, Trajectory
 
 
 def _traj(k=11, n=2, m=1, **kw):
@@ -57,10 +57,10 @@ def test_cost_lqr_works_where_python_control_symmetry_check_is_absolute():
 
 @pytest.mark.parametrize("dt", [None, 0.05])
 def test_lqr_is_python_controls_lqr(dt):
-    """ioc.riccati.lqr makes python-control's own SciPy calls: the same K and P as control.lqr / dlqr."""
+    """ioc.core.riccati.lqr makes python-control's own SciPy calls: the same K and P as control.lqr / dlqr."""
     import control
 
-    from ioc.riccati import lqr
+    from ioc.core.riccati import lqr
 
     rng = np.random.default_rng(3)
     for n, m in ((2, 1), (4, 2), (6, 2)):

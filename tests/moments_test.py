@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 import ioc
-from ioc.linalg import qr_reduce, svec_coeff, unvech, vech
+from ioc.core.linalg import qr_reduce, svec_coeff, unvech, vech
 
 
 def _exp_dataset(t):
@@ -76,7 +76,7 @@ def test_cubic_rule_on_nonuniform_sampling_converges_at_fourth_order():
 
 def test_quadrature_error_estimates_match_the_true_error():
     """The alternative rule of the same order, scaled, estimates each rule's error (docs/design.md §4.5)."""
-    from ioc.moments import alternative_rule, choose_rule, segment_features
+    from ioc.statistics.moments import alternative_rule, choose_rule, segment_features
 
     base = np.linspace(0, 2, 201)
     for t, expected in ((base, "simpson"), (base + 0.003 * np.sin(37 * base) * (base > 0) * (base < 2), "cubic")):
@@ -96,7 +96,7 @@ def test_quadrature_error_estimates_match_the_true_error():
 
 def test_boole_rule_is_the_default_for_a_window_of_eight_and_its_error_is_estimated():
     """Boole's rule (sixth order) and its estimate by Boole's at twice the step (factor 1/63)."""
-    from ioc.moments import alternative_rule, choose_rule, segment_features
+    from ioc.statistics.moments import alternative_rule, choose_rule, segment_features
 
     errs = []
     for k in (48, 96):

@@ -3,8 +3,8 @@
 import numpy as np
 
 import ioc
+from ioc.data.scaling import Scaling
 from ioc.result import IOCResult
-from ioc.scaling import Scaling
 
 
 def _rescaled(ds, sx, su):

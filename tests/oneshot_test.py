@@ -8,10 +8,8 @@ import pytest
 from conftest import assert_one_error_line, run_cli
 
 import ioc
+from ioc.core.linalg import relative_error
 from ioc.io import write_csv
-from ioc.linalg import relative_error
-from ioc.methods.oneshot import fit_oneshot
-from ioc.methods.sdp import fit_sdp
 
 F16_ALL = ("f16-diagonal", "f16-nondiagonal", "f16-diagonal-expert-utility", "f16-nondiagonal-expert-utility")
 
@@ -29,25 +27,25 @@ def datasets():
 def test_recovers_f16_cost(name, datasets):
     sc = ioc.get_scenario(name)
     ds = datasets[name]
-    r = fit_oneshot(ds)
+    r = ioc.fit(ds, "oneshot")
     assert relative_error(r.S, sc.cost.S) <= 1e-6
     assert relative_error(r.R, sc.cost.R) <= 1e-6
     assert ioc.gain_error(r.K, sc.truth()["K"]) <= 1e-6  # lqr re-solve (the dataset carries the system)
     assert r.diagnostics["mode"] == "lstsq" and r.diagnostics["undetermined"] == 0
     assert r.diagnostics["K_source"].startswith("lqr")
     # model-free: without a system K is the estimated expert gain
-    free = fit_oneshot(ioc.Dataset(ds.trajectories))
+    free = ioc.fit(ioc.Dataset(ds.trajectories), "oneshot")
     assert free.diagnostics["K_source"].startswith("estimated expert gain")
     assert ioc.gain_error(free.K, sc.truth()["K"]) <= 1e-10
     assert relative_error(free.S, r.S) <= 1e-12
     # and agrees with the model-based method
-    s = fit_sdp(ds)
+    s = ioc.fit(ds, "sdp")
     assert relative_error(r.S, s.S) <= 1e-6 and relative_error(r.R, s.R) <= 1e-6
 
 
 def test_constrained_variant_agrees_on_noise_free_data(datasets):
     sc = ioc.get_scenario("f16-nondiagonal-expert-utility")
-    r = fit_oneshot(datasets[sc.name], mode="residual")
+    r = ioc.fit(datasets[sc.name], "oneshot", mode="residual")
     assert r.diagnostics["mode"] == "constrained" and r.diagnostics["solver"] == "CLARABEL"
     assert relative_error(r.S, sc.cost.S) <= 1e-6
     assert relative_error(r.R, sc.cost.R) <= 1e-6
@@ -55,12 +53,12 @@ def test_constrained_variant_agrees_on_noise_free_data(datasets):
 
 def test_constrained_variant_on_noisy_data_returns_a_valid_cost():
     ds = ioc.get_scenario("f16-nondiagonal-expert-utility").dataset(noise=0.01)
-    r = fit_oneshot(ds, mode="residual")
+    r = ioc.fit(ds, "oneshot", mode="residual")
     assert np.linalg.eigvalsh(r.S).min() >= -1e-6 * np.abs(r.S).max()
     assert np.linalg.eigvalsh(r.R).min() > 0
     with pytest.raises(ioc.SolverError, match="not a valid cost"):
-        fit_oneshot(ds, mode="exact")  # plain least squares gives an indefinite S here
-    auto = fit_oneshot(ds)
+        ioc.fit(ds, "oneshot", mode="exact")  # plain least squares gives an indefinite S here
+    auto = ioc.fit(ds, "oneshot")
     assert auto.diagnostics["mode"] == "constrained"
     assert any("solved the constrained problem" in w for w in auto.warnings)
 
@@ -68,7 +66,7 @@ def test_constrained_variant_on_noisy_data_returns_a_valid_cost():
 @pytest.mark.parametrize("name", ("two-mass-mimo", "cartpole-unstable"))
 def test_recovers_other_scenarios(name):
     sc = ioc.get_scenario(name)
-    r = fit_oneshot(sc.dataset())
+    r = ioc.fit(sc.dataset(), "oneshot")
     assert relative_error(r.S, sc.cost.S) <= 1e-6 and relative_error(r.R, sc.cost.R) <= 1e-6
 
 
@@ -76,7 +74,7 @@ def test_refuses_data_without_probe(datasets):
     ds = datasets["f16-diagonal"]
     expert = ioc.Dataset(ds.trajectories[:1], ds.system)
     with pytest.raises(ioc.NotPersistentlyExcitingError, match="rank 6 of 9") as exc:
-        fit_oneshot(expert)
+        ioc.fit(expert, "oneshot")
     assert exc.value.exit_code == 3
 
 
@@ -84,16 +82,16 @@ def test_without_utility_names_the_family_or_returns_a_member(datasets):
     sc = ioc.get_scenario("f16-nondiagonal")
     ds = _strip_utility(datasets[sc.name])
     with pytest.raises(ioc.NotIdentifiableError, match="3-dimensional family") as exc:
-        fit_oneshot(ds)
+        ioc.fit(ds, "oneshot")
     assert exc.value.dimension == 3
-    r = fit_oneshot(ds, normalize="trace")
+    r = ioc.fit(ds, "oneshot", normalize="trace")
     assert r.diagnostics["mode"] == "selected"
     assert any(w.startswith("the cost is determined only up to a 3-dimensional family; returned the member that")
                for w in r.warnings)
     assert np.trace(r.R) == pytest.approx(1.0, rel=1e-6)
     assert ioc.gain_error(r.K, sc.truth()["K"]) <= 1e-6  # a member: same gain as the expert
     # the same member as the model-based method picks by the same rule
-    s = fit_sdp(ds, normalize="trace")
+    s = ioc.fit(ds, "sdp", normalize="trace")
     assert relative_error(r.S, s.S) <= 1e-5
 
 
@@ -117,11 +115,10 @@ def test_cli_oneshot(tmp_path, capsys, datasets):
                     reason="ioc.methods.hippocampal not available")
 @pytest.mark.parametrize("name", ("f16-diagonal", "f16-nondiagonal"))
 def test_agrees_with_hippocampal(name, datasets):
-    from ioc.methods.hippocampal import fit_hippocampal
 
-    h = fit_hippocampal(datasets[name])
+    h = ioc.fit(datasets[name], "hippocampal")
     assert h.converged
-    for fit in (fit_oneshot, fit_sdp):
-        r = fit(datasets[name])
+    for method in ("oneshot", "sdp"):
+        r = ioc.fit(datasets[name], method)
         assert relative_error(r.S, h.S) <= 1e-6
         assert relative_error(r.R, h.R) <= 1e-6

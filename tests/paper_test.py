@@ -3,7 +3,7 @@
 import numpy as np
 
 import ioc
-from ioc.scenarios import F16_A, F16_B, PAPER_F16_DIAGONAL, PAPER_F16_NONDIAGONAL
+from ioc.data.scenarios import F16_A, F16_B, PAPER_F16_DIAGONAL, PAPER_F16_NONDIAGONAL
 
 
 def test_diagonal_case_P_and_K_to_four_decimals(f16_truths):

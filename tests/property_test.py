@@ -17,10 +17,10 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 import ioc
-from ioc.identifiability import identifiability_report
-from ioc.linalg import relative_error
+from ioc.core.linalg import relative_error
+from ioc.data.scenarios import random_scenario
+from ioc.equations.identifiability import identifiability_report
 from ioc.methods import get_method
-from ioc.scenarios import random_scenario
 
 settings.register_profile("ci", max_examples=6, deadline=None, derandomize=True,
                           suppress_health_check=[HealthCheck.too_slow])

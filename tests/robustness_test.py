@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import ioc
-from ioc.linalg import relative_error
+from ioc.core.linalg import relative_error
+from ioc.data.simulate import SinusoidProbe
 from ioc.methods import method_names
-from ioc.simulate import SinusoidProbe
 
 OPTIONS = {"hippocampal": {"alpha": "auto"}}  # the paper's fixed α = 0.5 is not unit-free (see README)
 

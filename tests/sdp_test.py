@@ -7,10 +7,9 @@ import pytest
 from conftest import assert_one_error_line, run_cli
 
 import ioc
+from ioc.core.linalg import relative_error
+from ioc.data.simulate import TrajectorySpec, simulate_dataset
 from ioc.io import write_csv, write_system
-from ioc.linalg import relative_error
-from ioc.methods.sdp import fit_sdp
-from ioc.simulate import TrajectorySpec, simulate_dataset
 
 F16_ALL = ("f16-diagonal", "f16-nondiagonal", "f16-diagonal-expert-utility", "f16-nondiagonal-expert-utility")
 
@@ -40,7 +39,7 @@ def _assert_recovers(result, system, cost, tol=1e-6):
 @pytest.mark.parametrize("name", F16_ALL)
 def test_recovers_f16_cost(name):
     sc = ioc.get_scenario(name)
-    r = fit_sdp(sc.dataset(), sc.system)
+    r = ioc.fit(sc.dataset(), "sdp", sc.system)
     _assert_recovers(r, sc.system, sc.cost)
     assert r.diagnostics["mode"] == "exact" and r.diagnostics["undetermined"] == 0
     assert r.diagnostics["undetermined_from_gain"] == 3
@@ -53,13 +52,13 @@ def test_recovers_f16_cost(name):
 @pytest.mark.parametrize("name", ("two-mass-mimo", "cartpole-unstable"))
 def test_recovers_other_scenarios(name):
     sc = ioc.get_scenario(name)
-    _assert_recovers(fit_sdp(sc.dataset()), sc.system, sc.cost)
+    _assert_recovers(ioc.fit(sc.dataset(), "sdp"), sc.system, sc.cost)
 
 
 def test_stiff_model_reaches_noise_free_accuracy():
     system = ioc.LinearSystem(STIFF_A, STIFF_B)
     ds = simulate_dataset(system, STIFF_COST, (TrajectorySpec((1, -1, 0.5, 0.3, 1, -1), 5.0, 0.001),))
-    r = fit_sdp(ds)
+    r = ioc.fit(ds, "sdp")
     assert r.diagnostics["mode"] == "exact"
     _assert_recovers(r, system, STIFF_COST)
 
@@ -70,7 +69,7 @@ def test_singular_true_S_reaches_noise_free_accuracy(S):
     system = ioc.get_scenario("f16-diagonal").system
     cost = ioc.QuadraticCost(S, [[1.0]])
     ds = simulate_dataset(system, cost, (TrajectorySpec((1.0, -0.5, 0.8), 10.0, 0.01),))
-    r = fit_sdp(ds)
+    r = ioc.fit(ds, "sdp")
     _assert_recovers(r, system, cost)
     assert np.linalg.eigvalsh(r.S).min() >= -1e-12
 
@@ -89,7 +88,7 @@ def test_noisy_gain_gives_feasible_residual_answer(normalize):
     K_noisy = np.array([[3.12, 2.73, 1.99]])  # truth + a large perturbation, still stabilising
     assert np.linalg.eigvals(sc.system.A - sc.system.B @ K_noisy).real.max() < 0
     assert _kalman_min(sc.system, K_noisy) < 0.5  # so it is optimal for no cost at all
-    r = fit_sdp(None, sc.system, gain=K_noisy, normalize=normalize)
+    r = ioc.fit(None, "sdp", sc.system, gain=K_noisy, normalize=normalize)
     assert r.diagnostics["mode"] == "residual"
     assert np.linalg.eigvalsh(r.S).min() >= -1e-9 * np.abs(r.S).max()
     assert np.linalg.eigvalsh(r.R).min() > 0
@@ -106,7 +105,7 @@ def test_noisy_gain_gives_feasible_residual_answer(normalize):
 def test_noisy_data_with_utility_are_consistent_within_their_noise():
     # at 1 % noise the equations hold to what the estimated noise explains: the exact path, certified
     sc = ioc.get_scenario("f16-nondiagonal")
-    r = fit_sdp(sc.dataset(noise=0.01))
+    r = ioc.fit(sc.dataset(noise=0.01), "sdp")
     assert r.diagnostics["mode"] == "exact" and r.diagnostics["consistent"]
     assert r.certificate.passed and r.converged
     assert relative_error(r.S, sc.cost.S) < 0.05
@@ -120,7 +119,7 @@ def test_residual_mode_weighs_each_equation_by_its_noise_and_does_not_collapse(s
     zero cost); weighted by the noise the data put into each equation, under 1 %.
     """
     sc = ioc.get_scenario("dc-servo-200hz")
-    r = fit_sdp(sc.dataset(seed=seed, noise=0.01))
+    r = ioc.fit(sc.dataset(seed=seed, noise=0.01), "sdp")
     assert r.diagnostics["mode"] == "residual"
     noise = r.diagnostics["residual_noise"]
     assert noise["E1"] > 100 * noise["E3"]  # B'PA_K = RK̂ is far noisier than its size ‖RK̂‖ says
@@ -133,19 +132,19 @@ def test_inconsistent_utility_uses_residual_mode_and_exact_mode_refuses():
     ds = sc.dataset()
     bent = ioc.Dataset([ioc.Trajectory(t.t, t.X, t.U, t.V, t.xi * (1.0 + 0.3 * np.sin(0.5 * t.t)), t.name)
                         for t in ds], ds.system)
-    r = fit_sdp(bent)
+    r = ioc.fit(bent, "sdp")
     assert r.diagnostics["mode"] == "residual" and not r.diagnostics["consistent"]
     assert not r.converged and not r.certificate.passed
     assert any(w.startswith("certificate failed") for w in r.warnings)
     with pytest.raises(ioc.SolverError, match="inconsistent") as exc:
-        fit_sdp(bent, mode="exact")
+        ioc.fit(bent, "sdp", mode="exact")
     assert exc.value.exit_code == 4
 
 
 def test_gain_alone_is_not_identifiable_without_normalisation():
     sc = ioc.get_scenario("f16-nondiagonal")
     with pytest.raises(ioc.NotIdentifiableError, match="3-dimensional family") as exc:
-        fit_sdp(_strip_utility(sc.dataset()))
+        ioc.fit(_strip_utility(sc.dataset()), "sdp")
     assert exc.value.dimension == 3 and exc.value.exit_code == 3
 
 
@@ -153,7 +152,7 @@ def test_gain_alone_is_not_identifiable_without_normalisation():
 def test_normalised_family_member_reproduces_the_gain(normalize):
     sc = ioc.get_scenario("f16-nondiagonal")
     K = sc.truth()["K"]
-    r = fit_sdp(None, sc.system, gain=K, normalize=normalize)
+    r = ioc.fit(None, "sdp", sc.system, gain=K, normalize=normalize)
     assert r.diagnostics["mode"] == "exact"
     assert any(w.startswith("the cost is determined only up to a 3-dimensional family; returned the member that")
                for w in r.warnings)
@@ -168,17 +167,17 @@ def test_normalised_family_member_reproduces_the_gain(normalize):
 def test_other_solver_is_selectable_and_polished():
     """SCS is far less accurate than Clarabel, but the member is polished onto the exact equations."""
     sc = ioc.get_scenario("f16-diagonal")
-    r = fit_sdp(None, sc.system, gain=sc.truth()["K"], normalize="trace", solver="SCS")
+    r = ioc.fit(None, "sdp", sc.system, gain=sc.truth()["K"], normalize="trace", solver="SCS")
     assert r.diagnostics["solver"] == "SCS"
     assert ioc.gain_error(r.K, sc.truth()["K"]) <= 1e-8
     with pytest.raises(ioc.InputError, match="not installed"):
-        fit_sdp(None, sc.system, gain=sc.truth()["K"], normalize="trace", solver="NO_SUCH_SOLVER")
+        ioc.fit(None, "sdp", sc.system, gain=sc.truth()["K"], normalize="trace", solver="NO_SUCH_SOLVER")
 
 
 def test_fixed_R_is_a_restriction_for_m_above_one():
     sc = ioc.get_scenario("two-mass-mimo")
     K = sc.truth()["K"]
-    r = fit_sdp(None, sc.system, gain=K, R_fixed=np.eye(2))
+    r = ioc.fit(None, "sdp", sc.system, gain=K, R_fixed=np.eye(2))
     assert any("restriction, not a normalisation" in w for w in r.warnings)
     np.testing.assert_allclose(r.R, np.eye(2), atol=1e-6)
     # the true R is not I and K̂B is not symmetric, so no cost with R = I gives K exactly
@@ -188,7 +187,7 @@ def test_fixed_R_is_a_restriction_for_m_above_one():
 
 def test_fixed_R_for_m_one_matches_truth_scaled():
     sc = ioc.get_scenario("f16-diagonal")
-    r = fit_sdp(None, sc.system, gain=sc.truth()["K"], normalize="fixed", R_fixed=1.0)
+    r = ioc.fit(None, "sdp", sc.system, gain=sc.truth()["K"], normalize="fixed", R_fixed=1.0)
     assert r.R[0, 0] == pytest.approx(1.0)
     assert ioc.gain_error(r.K, sc.truth()["K"]) <= 1e-8
 
@@ -196,7 +195,7 @@ def test_fixed_R_for_m_one_matches_truth_scaled():
 def test_needs_a_system():
     ds = ioc.get_scenario("f16-diagonal").dataset()
     with pytest.raises(ioc.InputError, match="needs the system"):
-        fit_sdp(ioc.Dataset(ds.trajectories))
+        ioc.fit(ioc.Dataset(ds.trajectories), "sdp")
 
 
 def test_cli_sdp(tmp_path, capsys):

@@ -4,7 +4,7 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
 import ioc
-from ioc.simulate import SinusoidProbe, add_noise, simulate_trajectory
+from ioc.data.simulate import SinusoidProbe, add_noise, simulate_trajectory
 
 
 @pytest.mark.parametrize("name", ioc.scenario_names())

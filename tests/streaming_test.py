@@ -4,12 +4,14 @@ import numpy as np
 import pytest
 
 import ioc
-import ioc.statistics as st
+import ioc.statistics.blocks as st
+from ioc.data.dataset import Dataset
+from ioc.data.model import Trajectory
+from ioc.data.scaling import Scaling
 from ioc.io import write_csv
-from ioc.model import Dataset, Trajectory
-from ioc.moments import choose_rule
-from ioc.noise import estimate_noise
-from ioc.scaling import Scaling
+from ioc.statistics.moments import choose_rule
+from ioc.statistics.noise import estimate_noise
+from ioc.statistics.streamed import stream_statistics
 
 FIELDS = ("windows_noise", "windows_quad", "windows_corrected", "windows_renoised", "utility_renoised",
           "utility_noise", "gain_noise", "linear", "linear_noise", "linear_quad", "linear_renoised", "linear_corrected")
@@ -47,10 +49,10 @@ def test_accumulator_fed_in_stretches_equals_the_whole_trajectory(monkeypatch, n
     ds = ioc.get_scenario(name).dataset(noise=0.01)
     whole = st.compute_statistics(ds, window, target_blocks=5)
     noise = estimate_noise(ds)
-    acc = st._StatisticsAccumulator(ds.n, ds.m, ds.is_discrete, window, 0)
+    acc = st.StatisticsAccumulator(ds.n, ds.m, ds.is_discrete, window, 0)
     counts = np.array([(tr.k - 1) // window for tr in ds])
     rng = np.random.default_rng(1)
-    for idx, (tr, edges) in enumerate(zip(ds, st._block_bounds(counts, 5))):
+    for idx, (tr, edges) in enumerate(zip(ds, st.block_bounds(counts, 5))):
         acc.begin(idx, tr.k, edges, choose_rule(tr, window, "auto", ds.is_discrete), noise.x[idx], noise.u[idx],
                   noise.xi[idx] if tr.xi is not None else 0.0, tr.is_exploratory)
         i = 0
@@ -97,18 +99,18 @@ def test_streamed_statistics_equal_the_in_memory_ones(monkeypatch, tmp_path, noi
 
     ``segments``: the noise read off ten segments of each trajectory (as beyond 2e5 samples), not all of it.
     """
-    import ioc.io._batches as batches
-    import ioc.noise
+    import ioc.data.formats.batches as batches
+    import ioc.statistics.noise
 
     monkeypatch.setattr(batches, "BATCH_ROWS", 500)
     monkeypatch.setattr(st, "CHUNK_WINDOWS", 16)
     if segments:
-        monkeypatch.setattr(ioc.noise, "MAX_SAMPLES", 300)
+        monkeypatch.setattr(ioc.statistics.noise, "MAX_SAMPLES", 300)
     folder = _files(noisy, tmp_path, kind)
     data = ioc.read_csv(folder)
     scaling = Scaling.decades(data)
     assert not scaling.is_identity
-    streamed = st.stream_statistics(folder, 10, progress=False)
+    streamed = stream_statistics(folder, 10, progress=False)
     np.testing.assert_array_equal(streamed.scaling.dx, scaling.dx)
     assert (streamed.scaling.c, list(streamed.scaling.du)) == (scaling.c, list(scaling.du))
     whole = st.compute_statistics(scaling.dataset(data), 10)
@@ -170,10 +172,10 @@ def test_dask_local_cluster_equals_the_local_stream(tmp_path, noisy):
     """Each file's statistics on a worker, merged by a tree of QR reductions: the local answer to rounding."""
     distributed = pytest.importorskip("dask.distributed")
     folder = _files(noisy, tmp_path, "parquet")
-    local = st.stream_statistics(folder, 10, progress=False)
+    local = stream_statistics(folder, 10, progress=False)
     with distributed.LocalCluster(n_workers=2, processes=False, threads_per_worker=1,
                                   dashboard_address=None) as cluster, distributed.Client(cluster) as client:
-        remote = st.stream_statistics(folder, 10, client=client, progress=False)
+        remote = stream_statistics(folder, 10, client=client, progress=False)
         res = ioc.fit(str(folder / "*.parquet"), "oneshot", backend="dask", scheduler=client)
     _close(local.statistics, remote.statistics, 1e-12)
     mem = ioc.fit(ioc.read_csv(folder), "oneshot")
@@ -181,7 +183,7 @@ def test_dask_local_cluster_equals_the_local_stream(tmp_path, noisy):
 
 
 def test_command_line_backends(tmp_path, noisy, capsys):
-    from ioc.cli import main
+    from ioc.apps.cli import main
 
     path = tmp_path / "d.csv"
     write_csv(noisy, path)
@@ -198,7 +200,7 @@ def test_command_line_backends(tmp_path, noisy, capsys):
 
 def test_an_error_in_either_half_of_the_accumulation_is_raised_not_hung(monkeypatch):
     """The fresh-noise rows run on a second thread: a failure there, or on the main thread, ends both."""
-    import ioc.noise
+    import ioc.statistics.noise
 
     monkeypatch.setattr(st, "THREADED_SAMPLES", 0)
     ds = ioc.get_scenario("f16-nondiagonal").dataset(noise=0.01)
@@ -207,11 +209,11 @@ def test_an_error_in_either_half_of_the_accumulation_is_raised_not_hung(monkeypa
         raise ValueError("noise estimate broke")
 
     with monkeypatch.context() as mp:
-        mp.setattr(ioc.noise, "_differences", broken)
+        mp.setattr(ioc.statistics.noise, "differences", broken)
         with pytest.raises(ValueError, match="noise estimate broke"):
             st.compute_statistics(ds, 10)
     calls = []
-    real = st._StatisticsAccumulator.data_rows
+    real = st.StatisticsAccumulator.data_rows
 
     def fails_late(self, *args):
         calls.append(1)
@@ -221,15 +223,15 @@ def test_an_error_in_either_half_of_the_accumulation_is_raised_not_hung(monkeypa
 
     monkeypatch.setattr(st, "CHUNK_WINDOWS", 16)
     with monkeypatch.context() as mp:
-        mp.setattr(st._StatisticsAccumulator, "data_rows", fails_late)
+        mp.setattr(st.StatisticsAccumulator, "data_rows", fails_late)
         with pytest.raises(ValueError, match="data rows broke"):
             st.compute_statistics(ds, 10)
-    real_fresh = st._StatisticsAccumulator.fresh_rows
+    real_fresh = st.StatisticsAccumulator.fresh_rows
     with monkeypatch.context() as mp:
-        mp.setattr(st._StatisticsAccumulator, "fresh_rows",
+        mp.setattr(st.StatisticsAccumulator, "fresh_rows",
                    lambda self, chunk: (_ for _ in ()).throw(ValueError("fresh rows broke")))
         with pytest.raises(ValueError, match="fresh rows broke"):
             st.compute_statistics(ds, 10)
-    assert real_fresh is st._StatisticsAccumulator.fresh_rows
+    assert real_fresh is st.StatisticsAccumulator.fresh_rows
     # and the statistics afterwards are those of a clean run (no state left behind)
     _close(st.compute_statistics(ds, 10), st.compute_statistics(ds, 10), 0.0)

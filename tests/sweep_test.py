@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import ioc
-from ioc.sweep import _batch_size, case_id, load_results, parallel_pays, run_cases
+from ioc.apps.sweep import _batch_size, case_id, load_results, parallel_pays, run_cases
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "comparisons"))
 from cases import noise_case  # noqa: E402
@@ -173,7 +173,7 @@ needs_two_cores = pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="sharing 
 
 @needs_two_cores
 def test_shared_sweep_hands_cases_to_started_workers(tmp_path, monkeypatch):
-    monkeypatch.setattr(ioc.sweep, "parallel_pays", lambda *a, **k: True)
+    monkeypatch.setattr(ioc.apps.sweep, "parallel_pays", lambda *a, **k: True)
     cases = _sharing_cases(tmp_path, 12)
     records = run_cases(_sharing_case, cases, backend="processes", n_jobs=2, results_path=tmp_path / "r.json",
                         progress=False)
@@ -199,7 +199,7 @@ def test_shared_sweep_stays_here_when_workers_would_not_pay(tmp_path):
 @needs_two_cores
 def test_shared_sweep_returns_every_record(tmp_path, monkeypatch):
     # many short cases on both sides, so that the workers' last tasks end around this process's last case
-    monkeypatch.setattr(ioc.sweep, "TASK_SECONDS", 0.0)  # one case per task: the most hand-overs
+    monkeypatch.setattr(ioc.apps.sweep, "TASK_SECONDS", 0.0)  # one case per task: the most hand-overs
     for rep in range(3):
         cases = _sharing_cases(tmp_path / str(rep), 300, worker_sleep=0.001, here_sleep=0.001)
         (tmp_path / str(rep)).mkdir()
@@ -231,7 +231,7 @@ def _hand_out_threads():
 
 @needs_two_cores
 def test_shared_sweep_interrupted_here_keeps_what_finished(tmp_path, monkeypatch):
-    monkeypatch.setattr(ioc.sweep, "parallel_pays", lambda *a, **k: True)
+    monkeypatch.setattr(ioc.apps.sweep, "parallel_pays", lambda *a, **k: True)
     path = tmp_path / "r.json"
     cases = _sharing_cases(tmp_path, 40, interrupt_here=6, worker_sleep=0.05)
     with pytest.raises(KeyboardInterrupt):
@@ -244,7 +244,7 @@ def test_shared_sweep_interrupted_here_keeps_what_finished(tmp_path, monkeypatch
 
 @needs_two_cores
 def test_shared_sweep_raises_when_a_worker_dies(tmp_path, monkeypatch):
-    monkeypatch.setattr(ioc.sweep, "parallel_pays", lambda *a, **k: True)
+    monkeypatch.setattr(ioc.apps.sweep, "parallel_pays", lambda *a, **k: True)
     # the worker dies on its first case; this process takes 2 s over the others, loky notices in milliseconds
     cases = _sharing_cases(tmp_path, 40, die_in_worker=True, here_sleep=0.05)
     with pytest.raises(Exception, match="(?i)terminated"):

@@ -11,12 +11,12 @@ import pytest
 from conftest import assert_one_error_line, run_cli
 
 import ioc
+from ioc.core.linalg import relative_error
+from ioc.core.riccati import gain_error, lqr
+from ioc.data.scenarios import random_scenario
+from ioc.data.simulate import simulate_dataset
 from ioc.errors import InputError, NotIdentifiableError, SolverError
-from ioc.linalg import relative_error
-from ioc.methods.trajectory import fit_trajectory, gain_family_dimension
-from ioc.riccati import gain_error, lqr
-from ioc.scenarios import random_scenario
-from ioc.simulate import simulate_dataset
+from ioc.methods.trajectory import gain_family_dimension
 
 pytest.importorskip("casadi")
 
@@ -48,7 +48,7 @@ def _errors(res, truth):
 ])
 def test_noise_free_recovery(data, name, objective):
     sc, ds, truth = data(name)
-    res = fit_trajectory(ds, sc.system, objective=objective, warm_start=None)
+    res = ioc.fit(ds, "trajectory", sc.system, objective=objective, warm_start=None)
     eS, eR, eK = _errors(res, truth)
     assert eS <= TOL and eR <= TOL and eK <= TOL, (eS, eR, eK)
     d = res.diagnostics
@@ -63,7 +63,7 @@ def test_noise_free_recovery(data, name, objective):
 
 def test_result_gain_is_the_lqr_resolve_and_matches_the_expert(data):
     sc, ds, truth = data("f16-nondiagonal")
-    res = fit_trajectory(ds, sc.system, objective="both", warm_start=None)
+    res = ioc.fit(ds, "trajectory", sc.system, objective="both", warm_start=None)
     K, P = lqr(sc.system, res.S, res.R)
     np.testing.assert_allclose(res.K, K, rtol=0, atol=1e-12)
     np.testing.assert_allclose(res.P, P, rtol=0, atol=1e-10)
@@ -76,7 +76,7 @@ def test_result_gain_is_the_lqr_resolve_and_matches_the_expert(data):
 @pytest.mark.parametrize("objective", ["input", "both"])
 def test_poor_start_without_warm_start_still_converges(data, name, objective):
     sc, ds, truth = data(name)
-    res = fit_trajectory(ds, sc.system, objective=objective, warm_start=None, S0=1.0, R0=10.0)
+    res = ioc.fit(ds, "trajectory", sc.system, objective=objective, warm_start=None, S0=1.0, R0=10.0)
     assert res.diagnostics["warm_start"].startswith("S0/R0")
     assert max(_errors(res, truth)) <= TOL
 
@@ -85,21 +85,21 @@ def test_state_objective_from_poor_start_goes_through_the_input_presolve(data):
     """Alone, the output error from (I, 10) has local minima (docs/trajectory.md: on
     f16-diagonal it stalls at a relative error of 0.6 in S); the default presolve avoids them."""
     sc, ds, truth = data("f16-diagonal")
-    res = fit_trajectory(ds, sc.system, objective="state", warm_start=None, S0=1.0, R0=10.0)
+    res = ioc.fit(ds, "trajectory", sc.system, objective="state", warm_start=None, S0=1.0, R0=10.0)
     assert max(_errors(res, truth)) <= TOL
     assert res.diagnostics["presolve"].startswith("input fit")
 
 
 def test_convex_warm_start_is_used_and_reported(data):
     sc, ds, truth = data("f16-nondiagonal")
-    res = fit_trajectory(ds, sc.system, objective="input")
+    res = ioc.fit(ds, "trajectory", sc.system, objective="input")
     assert res.diagnostics["warm_start"] == "convex (sdp)"
     assert max(_errors(res, truth)) <= TOL
 
 
 def test_noisy_data_estimate_is_close_and_terms_are_reported(data):
     sc, ds, truth = data("f16-nondiagonal", 0.01)
-    res = fit_trajectory(ds, sc.system, objective="input")
+    res = ioc.fit(ds, "trajectory", sc.system, objective="input")
     eS, eR, eK = _errors(res, truth)
     assert eS < 0.05 and eR < 0.05 and eK < 0.05, (eS, eR, eK)
     assert res.diagnostics["objective_terms"]["input"] > 0
@@ -110,13 +110,13 @@ def test_without_utility_only_the_gain_is_determined(data):
     ds = simulate_dataset(sc.system, sc.cost, sc.specs, "none")
     assert gain_family_dimension(sc.system, truth["K"]) == 3  # (n-m)(n-m+1)/2 + m - 1 for n=3, m=1
     with pytest.raises(NotIdentifiableError) as exc:
-        fit_trajectory(ds, sc.system, objective="input")
+        ioc.fit(ds, "trajectory", sc.system, objective="input")
     assert exc.value.dimension == 3 and "3-dimensional" in str(exc.value)
-    res = fit_trajectory(ds, sc.system, objective="input", normalize="trace", R0=2.0)
+    res = ioc.fit(ds, "trajectory", sc.system, objective="input", normalize="trace", R0=2.0)
     assert res.warnings and "3-dimensional" in res.warnings[0]
     assert np.trace(res.R) == pytest.approx(2.0, rel=1e-9)          # the scale is fixed by tr(R0)
     assert gain_error(res.K, truth["K"]) <= TOL                     # the member reproduces the expert
-    fixed = fit_trajectory(ds, sc.system, objective="input", R_fixed=3.0)
+    fixed = ioc.fit(ds, "trajectory", sc.system, objective="input", R_fixed=3.0)
     np.testing.assert_array_equal(fixed.R, [[3.0]])
     assert gain_error(fixed.K, truth["K"]) <= TOL
 
@@ -129,14 +129,14 @@ def test_singular_state_weight_is_recovered_exactly_by_the_polish(n, m, seed):
     sc = random_scenario(n, m, seed=seed)
     ds, truth = sc.dataset(), sc.truth()
     assert np.linalg.eigvalsh(truth["S"]).min() < 1e-12 * np.abs(truth["S"]).max()
-    res = fit_trajectory(ds, sc.system)
+    res = ioc.fit(ds, "trajectory", sc.system)
     eS, eR, eK = _errors(res, truth)
     assert eS <= 1e-9 and eR <= 1e-9 and eK <= 1e-9, (eS, eR, eK)
     assert np.linalg.eigvalsh(res.S).min() >= -1e-12 * np.abs(res.S).max()
     d = res.diagnostics
     assert d["polish_iterations"] >= 1 and d["S_parametrisation"] in ("free", "face"), d["polish"]
     assert res.iterations == d["iter_count"] + d["polish_iterations"] + d["presolve_iterations"]
-    off = fit_trajectory(ds, sc.system, polish=False)
+    off = ioc.fit(ds, "trajectory", sc.system, polish=False)
     assert off.diagnostics["polish"] == "off" and off.diagnostics["S_parametrisation"] == "chol"
     # the polish is kept only if it fits the data at least as well as the L L' solution
     assert sum(d["objective_terms"].values()) <= sum(off.diagnostics["objective_terms"].values())
@@ -145,7 +145,7 @@ def test_singular_state_weight_is_recovered_exactly_by_the_polish(n, m, seed):
 def test_polish_does_not_change_noisy_estimates():
     sc = random_scenario(3, 1, seed=3)
     ds, truth = sc.dataset(noise=0.01), sc.truth()
-    on, off = fit_trajectory(ds, sc.system, polish=True), fit_trajectory(ds, sc.system, polish=False)
+    on, off = ioc.fit(ds, "trajectory", sc.system, polish=True), ioc.fit(ds, "trajectory", sc.system, polish=False)
     assert on.diagnostics["polish_iterations"] >= 1
     assert sum(on.diagnostics["objective_terms"].values()) <= sum(off.diagnostics["objective_terms"].values())
     # the two are the same optimum (up to IPOPT's slow approach of the boundary), far inside the noise
@@ -157,14 +157,14 @@ def test_polish_also_tightens_an_interior_optimum_ipopt_left_loose():
     """random_scenario(3, 1, 22) has a PD S (λmin/λmax = 0.03), yet S = L L' is ill-conditioned
     enough that IPOPT alone stops at its acceptable level with 8.5e-5 in S; free S fixes that."""
     sc = random_scenario(3, 1, seed=22)
-    res = fit_trajectory(sc.dataset(), sc.system)
+    res = ioc.fit(sc.dataset(), "trajectory", sc.system)
     assert max(_errors(res, sc.truth())) <= 1e-6
     assert res.diagnostics["S_parametrisation"] == "free"
 
 
 def test_main_solve_stopped_by_max_iter_is_rescued_by_the_polish():
     sc = random_scenario(3, 2, seed=15)  # singular S: S = L L' alone does not converge in 500 iterations
-    res = fit_trajectory(sc.dataset(), sc.system)
+    res = ioc.fit(sc.dataset(), "trajectory", sc.system)
     assert max(_errors(res, sc.truth())) <= 1e-6
     assert any("Maximum_Iterations_Exceeded" in w for w in res.warnings), res.warnings
     assert res.diagnostics["S_parametrisation"] in ("free", "face")
@@ -172,7 +172,7 @@ def test_main_solve_stopped_by_max_iter_is_rescued_by_the_polish():
 
 def test_with_the_state_term_no_polish_runs_well_inside_the_cone(data):
     sc, ds, truth = data("f16-diagonal")
-    res = fit_trajectory(ds, sc.system, objective="state")
+    res = ioc.fit(ds, "trajectory", sc.system, objective="state")
     assert res.diagnostics["polish_iterations"] == 0 and res.diagnostics["polish"].startswith("not needed")
     assert res.diagnostics["S_parametrisation"] == "chol"
 
@@ -180,8 +180,8 @@ def test_with_the_state_term_no_polish_runs_well_inside_the_cone(data):
 def test_gauss_newton_hessian_reaches_the_exact_hessian_optimum_on_noisy_data(data):
     """The Gauss-Newton Hessian of the output error only changes IPOPT's steps, not the KKT point."""
     sc, ds, truth = data("f16-nondiagonal", 0.01)
-    gn = fit_trajectory(ds, sc.system, objective="state")
-    exact = fit_trajectory(ds, sc.system, objective="state", hessian="exact")
+    gn = ioc.fit(ds, "trajectory", sc.system, objective="state")
+    exact = ioc.fit(ds, "trajectory", sc.system, objective="state", hessian="exact")
     assert gn.diagnostics["return_status"] == exact.diagnostics["return_status"] == "Solve_Succeeded"
     assert relative_error(gn.S, exact.S) < 1e-8 and relative_error(gn.R, exact.R) < 1e-8
     assert gain_error(gn.K, exact.K) < 1e-8
@@ -191,7 +191,7 @@ def test_gauss_newton_hessian_reaches_the_exact_hessian_optimum_on_noisy_data(da
 def test_forced_ipopt_failure_raises_solver_error_with_status(data):
     sc, ds, _ = data("f16-nondiagonal", 0.01)
     with pytest.raises(SolverError) as exc:
-        fit_trajectory(ds, sc.system, objective="input", warm_start=None, max_iter=1, tol=1e-14)
+        ioc.fit(ds, "trajectory", sc.system, objective="input", warm_start=None, max_iter=1, tol=1e-14)
     assert exc.value.status == "Maximum_Iterations_Exceeded"
     assert "Maximum_Iterations_Exceeded" in str(exc.value)
 
@@ -199,7 +199,7 @@ def test_forced_ipopt_failure_raises_solver_error_with_status(data):
 def test_ipopt_options_pass_through(data):
     sc, ds, _ = data("f16-diagonal")
     with pytest.raises(SolverError, match="Maximum_Iterations_Exceeded"):
-        fit_trajectory(ds, sc.system, objective="input", warm_start=None, ipopt_options={"max_iter": 1, "tol": 1e-14})
+        ioc.fit(ds, "trajectory", sc.system, objective="input", warm_start=None, ipopt_options={"max_iter": 1, "tol": 1e-14})
 
 
 def test_multiple_trajectories_with_different_sampling(data):
@@ -207,7 +207,7 @@ def test_multiple_trajectories_with_different_sampling(data):
     coarse = [ioc.Trajectory(tr.t[::2], tr.X[::2], tr.U[::2], None if tr.V is None else tr.V[::2],
                              None if tr.xi is None else tr.xi[::2], name=tr.name + "-coarse") for tr in ds]
     both = ioc.Dataset.of(list(ds) + coarse, sc.system)
-    res = fit_trajectory(both, objective="state", warm_start=None)  # system taken from the dataset
+    res = ioc.fit(both, "trajectory", objective="state", warm_start=None)  # system taken from the dataset
     assert len(both) == 4 and res.diagnostics["shooting_segments"] > 0
     assert max(_errors(res, truth)) <= TOL
 
@@ -225,13 +225,13 @@ def test_multiple_trajectories_with_different_sampling(data):
 def test_invalid_options_are_input_errors(data, kwargs, match):
     sc, ds, _ = data("f16-diagonal")
     with pytest.raises(InputError, match=match):
-        fit_trajectory(ds, sc.system, **kwargs)
+        ioc.fit(ds, "trajectory", sc.system, **kwargs)
 
 
 def test_needs_the_system(data):
     _, ds, _ = data("f16-diagonal")
     with pytest.raises(InputError, match="system"):
-        fit_trajectory(ioc.Dataset(ds.trajectories))
+        ioc.fit(ioc.Dataset(ds.trajectories), "trajectory")
 
 
 @pytest.fixture(scope="module")

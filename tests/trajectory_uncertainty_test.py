@@ -4,14 +4,14 @@ import numpy as np
 import pytest
 
 import ioc
-from ioc.influence import Influence, least_squares_influence
-from ioc.linalg import unvech, vech, vech_size
+from ioc.core.linalg import unvech, vech, vech_size
+from ioc.equations.influence import Influence, least_squares_influence
 from ioc.methods.trajectory import uncertainty as tu
 
 
 def _problem(name, dataset, **options):
+    from ioc.data.scaling import Scaling
     from ioc.pipeline import Problem
-    from ioc.scaling import Scaling
 
     spec = ioc.get_method(name)
     p = Problem(name, dataset, dataset.system, spec.validate(options), Scaling.identity(dataset.n, dataset.m))
@@ -20,12 +20,12 @@ def _problem(name, dataset, **options):
 
 def _sample_blocks(p):
     """The statistics' block of every sample (as ioc.statistics cuts them)."""
-    from ioc.statistics import TARGET_BLOCKS, _block_bounds
+    from ioc.statistics.blocks import TARGET_BLOCKS, block_bounds
 
     L = p.window
     counts = np.array([(tr.k - 1) // L for tr in p.dataset])
     out, first = [], 0
-    for tr, edges in zip(p.dataset, _block_bounds(counts, TARGET_BLOCKS)):
+    for tr, edges in zip(p.dataset, block_bounds(counts, TARGET_BLOCKS)):
         starts = np.where(edges < (tr.k - 1) // L, edges * L, tr.k)
         out.append(first + np.searchsorted(starts, np.arange(tr.k), side="right") - 1)
         first += len(edges) - 1
@@ -34,7 +34,7 @@ def _sample_blocks(p):
 
 def test_hc0_sandwich_and_cr2_of_a_linear_regression():
     # per-sample clusters without the leverage correction: Σ IF IF' is exactly the textbook
-    # (X'X)⁻¹ X' diag(r²) X (X'X)⁻¹; the batched CR2 equals ioc.influence's block-by-block CR2
+    # (X'X)⁻¹ X' diag(r²) X (X'X)⁻¹; the batched CR2 equals ioc.equations.influence's block-by-block CR2
     rng = np.random.default_rng(0)
     X = rng.standard_normal((60, 3))
     y = X @ np.array([1.0, -2.0, 0.5]) + 0.1 * rng.standard_normal(60)
@@ -108,7 +108,7 @@ def _residuals(p, r, terms, S, R):
         E = (W + X @ K.T) / du
         out.append(E / np.sqrt(np.sum((W / du) ** 2)))
     if "utility" in terms:
-        from ioc.equations import utility_features
+        from ioc.core.linalg import utility_features
 
         Fx, Fu = np.empty((len(X), vech_size(len(S)))), np.empty((len(X), vech_size(len(R))))
         utility_features(X, Fx)

@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 import ioc
-from ioc.influence import least_squares_influence, riccati_jacobian
-from ioc.linalg import unvech, vech, vech_size
-from ioc.model import Dataset, LinearSystem, Trajectory
+from ioc.core.linalg import unvech, vech, vech_size
+from ioc.data.dataset import Dataset
+from ioc.data.model import LinearSystem, Trajectory
+from ioc.equations.influence import least_squares_influence, riccati_jacobian
 
 UNC_KEYS = {"method", "level", "samples", "S_std", "R_std", "S_lower", "S_upper", "R_lower", "R_upper"}
 KP_KEYS = {f"{k}_{s}" for k in "KP" for s in ("std", "lower", "upper")}
@@ -57,8 +58,8 @@ def test_riccati_derivative_is_the_central_difference_of_the_riccati_solver(name
 
 
 def _problem(name, dataset, system=None):
+    from ioc.data.scaling import Scaling
     from ioc.pipeline import Problem
-    from ioc.scaling import Scaling
 
     spec = ioc.get_method(name)
     p = Problem(name, dataset, system, spec.validate({}), Scaling.identity(dataset.n, dataset.m))
@@ -71,7 +72,7 @@ def test_delta_method_agrees_with_the_refits_own_gains(name):
     # weights, each refit's K, P from lqr at its own S, R) and the refits' influence on (S, R) times the Riccati
     # derivative; they differ by the second-order terms of the differences only (continuous time, and
     # discrete time: the DARE's derivative)
-    from ioc.uncertainty import gain_rows, numerical_influence
+    from ioc.assess.uncertainty import gain_rows, numerical_influence
 
     sc = ioc.get_scenario(name)
     spec, p, r = _problem("utility-ls", sc.dataset(seed=4, noise=1e-2), sc.system)
@@ -85,7 +86,7 @@ def test_delta_method_agrees_with_the_refits_own_gains(name):
 def test_delta_method_of_the_analytic_sandwich_agrees_with_refits():
     # the analytic least-squares influence on (S, R) (utility-ls, exact in the block weights) times the Riccati
     # derivative against the refits' own K: the whole analytic route of oneshot and utility-ls with a system
-    from ioc.uncertainty import gain_rows, numerical_influence
+    from ioc.assess.uncertainty import gain_rows, numerical_influence
 
     sc = ioc.get_scenario("f16-nondiagonal")
     spec, p, r = _problem("utility-ls", sc.dataset(seed=4, noise=1e-2), sc.system)
@@ -104,7 +105,7 @@ def test_delta_method_of_the_analytic_sandwich_agrees_with_refits():
 
 def test_without_a_system_oneshots_K_is_the_gain_estimate_and_its_P_the_least_squares():
     # no system: K is K̂ (its influence is the gain regression's) and P the least squares' own block
-    from ioc.influence import gain_influence
+    from ioc.equations.influence import gain_influence
 
     sc = ioc.get_scenario("f16-nondiagonal")
     spec, p, r = _problem("oneshot", _without_system(sc.dataset(seed=1, noise=1e-2)))
@@ -113,7 +114,7 @@ def test_without_a_system_oneshots_K_is_the_gain_estimate_and_its_P_the_least_sq
     assert inf.P.shape == (p.statistics().blocks, 6) and np.abs(inf.P).max() > 0
     spec, p, r = _problem("oneshot", sc.dataset(seed=1, noise=1e-2), sc.system)
     inf = spec.influence(p, r)
-    assert inf.K is None and inf.P is None  # the Riccati solution's: ioc.uncertainty differentiates it
+    assert inf.K is None and inf.P is None  # the Riccati solution's: ioc.assess.uncertainty differentiates it
 
 
 def _design(sc, seed, noise):
@@ -173,8 +174,8 @@ def test_keys_are_null_where_the_result_has_no_P():
 def test_gains_intervals_map_back_like_the_gain():
     # K = Du K̃ Dx⁻¹ and P = c Dx⁻¹ P̃ Dx⁻¹ (docs/design.md §6.3): a standard error in the scaled units maps with
     # the same positive factors, entry by entry
-    from ioc.scaling import Scaling
-    from ioc.uncertainty import to_user_units
+    from ioc.assess.uncertainty import to_user_units
+    from ioc.data.scaling import Scaling
 
     sc = ioc.get_scenario("f16-nondiagonal")
     r = ioc.fit(sc.dataset(seed=1, noise=1e-3), "oneshot")
@@ -210,7 +211,7 @@ def test_gains_intervals_are_in_the_users_units_end_to_end():
 def test_bootstrap_through_a_reference_moves_K_with_the_references_change():
     # the trajectory fit is bootstrapped through sdp: each resample's K is the fit's K plus the change of
     # sdp's K on it, so the spread is sdp's own resampled spread of K
-    from ioc.uncertainty import _bootstrap
+    from ioc.assess.uncertainty import _bootstrap
 
     sc = ioc.get_scenario("f16-nondiagonal")
     ds = sc.dataset(seed=5, noise=1e-2)
@@ -225,8 +226,8 @@ def test_bootstrap_through_a_reference_moves_K_with_the_references_change():
 
 
 def test_the_comparison_report_states_the_gains_intervals():
-    from ioc.compare import ComparisonRow
-    from ioc.report import _paragraph
+    from ioc.apps.comparison import ComparisonRow
+    from ioc.apps.report import _paragraph
 
     sc = ioc.get_scenario("f16-nondiagonal")
     r = ioc.fit(sc.dataset(seed=2, noise=1e-2), "oneshot", uncertainty="linearized")
@@ -241,7 +242,7 @@ def test_the_comparison_report_states_the_gains_intervals():
 def test_the_riccati_route_only_where_K_and_P_are_the_riccati_solution(name):
     # K, P from lqr at the recovered cost take the delta method; a K (or P) from elsewhere (the hippocampal
     # method's model-free iterate, say) is not the Riccati solution's, and gets no derivative of it
-    from ioc.uncertainty import _riccati_solution, gain_rows
+    from ioc.assess.uncertainty import _riccati_solution, gain_rows
 
     sc = ioc.get_scenario(name)
     spec, p, r = _problem("oneshot", sc.dataset(seed=1, noise=1e-2), sc.system)

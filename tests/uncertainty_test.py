@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import ioc
-from ioc.influence import Influence, least_squares_influence
+from ioc.equations.influence import Influence, least_squares_influence
 
 UNC_KEYS = {"method", "level", "samples", "S_std", "R_std", "S_lower", "S_upper", "R_lower", "R_upper"}
 
@@ -54,9 +54,9 @@ def test_bad_requests_are_input_errors():
 
 
 def test_resample_keeps_every_trajectorys_block_count():
+    from ioc.assess.uncertainty import _resample
+    from ioc.data.scaling import Scaling
     from ioc.pipeline import Problem
-    from ioc.scaling import Scaling
-    from ioc.uncertainty import _resample
 
     ds = ioc.get_scenario("f16-nondiagonal").dataset()
     p = Problem("oneshot", ds, None, ioc.get_method("oneshot").validate({}), Scaling.identity(3, 1))
@@ -92,8 +92,8 @@ def test_small_sample_factor_of_the_sandwich():
 
 
 def _problem(name, dataset, system=None):
+    from ioc.data.scaling import Scaling
     from ioc.pipeline import Problem
-    from ioc.scaling import Scaling
 
     spec = ioc.get_method(name)
     p = Problem(name, dataset, system, spec.validate({}), Scaling.identity(dataset.n, dataset.m))
@@ -104,10 +104,10 @@ def test_numerical_influence_of_a_least_squares_is_its_analytic_influence():
     # the utility regression is a plain least squares: the derivative of its answer with respect to one
     # block's weight is (F'F)⁻¹ F_b' r_b exactly, so central differences of refits reproduce the analytic
     # influence up to their second-order error
-    from ioc.uncertainty import numerical_influence
+    from ioc.assess.uncertainty import numerical_influence
 
     sc = ioc.get_scenario("f16-nondiagonal")
-    from ioc.linalg import vech
+    from ioc.core.linalg import vech
 
     spec, p, r = _problem("utility-ls", sc.dataset(seed=4, noise=1e-2))
     Ru = p.reduced_utility()
@@ -123,7 +123,7 @@ def test_numerical_influence_of_a_least_squares_is_its_analytic_influence():
 def test_utility_sandwich_matches_the_exact_covariance_of_a_simulated_regression():
     # known answer: a utility regression with exact features and independent noise on ξ only has
     # Cov(θ̂) = σ²(F'F)⁻¹; the block sandwich of ioc estimates it from one sample
-    from ioc.influence import least_squares_influence
+    from ioc.equations.influence import least_squares_influence
 
     rng = np.random.default_rng(5)
     F = rng.standard_normal((2000, 4))
@@ -169,7 +169,7 @@ def test_seeded_coverage_of_the_numerical_sandwich():
 
 
 def test_bootstrap_scale_is_robust_to_a_heavy_tail():
-    from ioc.uncertainty import _robust_scale
+    from ioc.assess.uncertainty import _robust_scale
 
     draws = np.random.default_rng(0).standard_normal((4000, 2))
     draws[:40] *= 100.0  # 1 % of wild resamples (a dropped dominant block)
@@ -178,7 +178,7 @@ def test_bootstrap_scale_is_robust_to_a_heavy_tail():
 
 
 def test_intervals_that_do_not_close_are_reported():
-    from ioc.uncertainty import to_user_units
+    from ioc.assess.uncertainty import to_user_units
 
     sc = ioc.get_scenario("f16-nondiagonal")
     r = ioc.fit(sc.dataset(seed=1, noise=1e-3), "oneshot")
@@ -207,7 +207,7 @@ def test_leverage_correction_is_the_cr2_sandwich():
 def test_auto_does_not_linearize_a_constrained_optimum():
     # sdp's residual mode (the equations have no solution inside the cones) is a constrained optimum, not a
     # smooth function of the data: auto bootstraps it and says why
-    from ioc.uncertainty import _not_linearizable
+    from ioc.assess.uncertainty import _not_linearizable
 
     sc = ioc.get_scenario("f16-nondiagonal")
     spec, p, r = _problem("sdp", sc.dataset(seed=0, noise=1e-2), sc.system)
@@ -219,7 +219,7 @@ def test_auto_does_not_linearize_a_constrained_optimum():
     assert "projected" in _not_linearizable(p, r)
     spec, p, r = _problem("sdp", sc.dataset(seed=0, noise=1e-2), sc.system)
     r.diagnostics["mode"] = "residual"
-    from ioc.uncertainty import estimate_uncertainty
+    from ioc.assess.uncertainty import estimate_uncertainty
 
     unc = estimate_uncertainty(p, r, spec, "auto", samples=20)
     assert unc["method"] == "bootstrap" and "constrained optimum" in unc["note"]
@@ -228,7 +228,7 @@ def test_auto_does_not_linearize_a_constrained_optimum():
 def test_auto_linearizes_a_constrained_least_squares_as_the_free_one():
     # oneshot's constrained mode (dc-servo-200hz at 1 %: the least squares' S is outside the cone) has an
     # analytic influence, that of its free least squares: auto takes that conservative sandwich and says so
-    from ioc.uncertainty import _not_linearizable
+    from ioc.assess.uncertainty import _not_linearizable
 
     sc = ioc.get_scenario("dc-servo-200hz")
     r = ioc.fit(sc.dataset(seed=0, noise=1e-2), "oneshot", uncertainty="auto")
@@ -244,10 +244,10 @@ def test_auto_linearizes_a_constrained_least_squares_as_the_free_one():
 def test_refits_give_the_same_answer_on_every_backend(monkeypatch):
     # the resamples are drawn before dispatch and the refits return in order, so the bootstrap and the
     # numerical influences do not depend on where the refits run (serial, joblib workers, Dask workers)
-    import ioc.sweep
-    from ioc.uncertainty import _bootstrap, numerical_influence
+    import ioc.apps.sweep
+    from ioc.assess.uncertainty import _bootstrap, numerical_influence
 
-    monkeypatch.setattr(ioc.sweep, "parallel_pays", lambda *a, **k: True)  # workers even for these quick refits
+    monkeypatch.setattr(ioc.apps.sweep, "parallel_pays", lambda *a, **k: True)  # workers even for these quick refits
 
     sc = ioc.get_scenario("f16-nondiagonal")
     spec, p, r = _problem("utility-ls", sc.dataset(seed=2, noise=1e-2))
@@ -261,7 +261,7 @@ def test_refits_give_the_same_answer_on_every_backend(monkeypatch):
 
 def test_a_crashing_refit_is_not_counted_as_a_failed_resample(monkeypatch):
     # a resample whose fit fails (an ioc error) is counted and skipped; anything else is a bug and surfaces
-    import ioc.uncertainty as unc
+    import ioc.assess.uncertainty as unc
 
     sc = ioc.get_scenario("f16-nondiagonal")
     spec, p, r = _problem("utility-ls", sc.dataset(seed=2, noise=1e-2))

@@ -7,20 +7,19 @@ import pytest
 from conftest import assert_one_error_line, run_cli
 
 import ioc
+from ioc.core.linalg import relative_error
 from ioc.io import write_csv
-from ioc.linalg import relative_error
-from ioc.methods.utility_ls import fit_utility_ls
 
 
 @pytest.mark.parametrize("name", ("f16-diagonal", "f16-nondiagonal", "two-mass-mimo"))
 def test_exploratory_utility_identifies_the_cost(name):
     sc = ioc.get_scenario(name)
-    r = fit_utility_ls(sc.dataset())
+    r = ioc.fit(sc.dataset(), "utility-ls")
     assert relative_error(r.S, sc.cost.S) <= 1e-10  # exact features: no quadrature involved
     assert relative_error(r.R, sc.cost.R) <= 1e-10
     assert ioc.gain_error(r.K, sc.truth()["K"]) <= 1e-8
     assert r.diagnostics["K_source"].startswith("lqr")
-    free = fit_utility_ls(ioc.Dataset(sc.dataset().trajectories))
+    free = ioc.fit(ioc.Dataset(sc.dataset().trajectories), "utility-ls")
     assert free.P is None and free.diagnostics["K_source"].startswith("estimated")
 
 
@@ -28,7 +27,7 @@ def test_exploratory_utility_identifies_the_cost(name):
 def test_refuses_pure_expert_utility(noise):
     ds = ioc.get_scenario("f16-nondiagonal-expert-utility").dataset(noise=noise)
     with pytest.raises(ioc.NotIdentifiableError, match="rank 6 of the 7 needed") as exc:
-        fit_utility_ls(ds)
+        ioc.fit(ds, "utility-ls")
     assert exc.value.dimension == 1  # m(m+1)/2 directions open
     assert "pure expert" in str(exc.value)
 
@@ -37,7 +36,7 @@ def test_refuses_mimo_pure_expert_utility_with_its_dimension():
     ds = ioc.get_scenario("two-mass-mimo").dataset()
     expert = ioc.Dataset(ds.trajectories[:1], ds.system)
     with pytest.raises(ioc.NotIdentifiableError, match="rank 10 of the 13") as exc:
-        fit_utility_ls(expert)
+        ioc.fit(expert, "utility-ls")
     assert exc.value.dimension == 3
 
 
@@ -45,12 +44,12 @@ def test_refuses_data_without_utility():
     ds = ioc.get_scenario("f16-diagonal").dataset()
     bare = ioc.Dataset([ioc.Trajectory(t.t, t.X, t.U, t.V) for t in ds])
     with pytest.raises(ioc.NotIdentifiableError, match="no utility"):
-        fit_utility_ls(bare)
+        ioc.fit(bare, "utility-ls")
 
 
 def test_noisy_utility_gives_a_valid_cost():
     sc = ioc.get_scenario("f16-nondiagonal")
-    r = fit_utility_ls(sc.dataset(noise=0.02))
+    r = ioc.fit(sc.dataset(noise=0.02), "utility-ls")
     assert np.linalg.eigvalsh(r.S).min() >= 0 and np.linalg.eigvalsh(r.R).min() > 0
     assert relative_error(r.S, sc.cost.S) < 0.1
 

@@ -14,63 +14,11 @@ heavy solvers (CVXPY, CasADi) are imported inside the solve, so the CLI starts f
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable
-from dataclasses import dataclass, field
 
 from ..errors import InputError
+from .problem import Method, Problem
 
-__all__ = ["Method", "get_method", "method_names", "option_takers", "METHODS"]
-
-
-@dataclass(frozen=True)
-class Method:
-    """What a method is, what it needs, its options and its solver.
-
-    Attributes
-    ----------
-    name : str
-        Registry name (``ioc.fit(data, name)``, ``ioc fit --method name``).
-    summary : str
-        One line for tables and reports.
-    model_based : bool
-        Needs the system ``(A, B)``.
-    needs_probe : bool
-        Needs exploratory data (a known probing signal) for persistent excitation.
-    options : tuple of Option
-    solve : callable(Problem) -> IOCResult
-    data_optional : bool
-        May run without data (e.g. from a given gain alone).
-    discrete : bool
-        Implements the discrete-time (digital controller) equations of docs/design.md §3.6.
-    equations : tuple of str
-        The equation families its answer must satisfy (:mod:`ioc.certificate`): ``"fixed-point"``
-        (the window equations at ``K̂``), ``"utility"``, ``"optimality"`` (the model-based
-        conditions), ``"input"`` (the input residuals of the implied gain).
-    influence : callable(Problem, IOCResult) -> Influence, optional
-        Per-block first-order influences (:mod:`ioc.influence`), for the linearized uncertainty
-        and the certificate's gain tolerance.
-    refuse_uncertified : callable(IOCResult) -> str or None, optional
-        For a method (or mode) whose only test of success is its certificate: given a result whose
-        certificate failed, the refusal's message (the fit then raises
-        :class:`~ioc.errors.SolverError`, exit 4), or None to return it flagged ``converged=False``.
-    """
-
-    name: str
-    summary: str
-    model_based: bool
-    needs_probe: bool
-    options: tuple = ()
-    solve: Callable = field(default=None, repr=False)
-    data_optional: bool = False
-    discrete: bool = False
-    equations: tuple = ()
-    influence: Callable = field(default=None, repr=False)
-    refuse_uncertified: Callable = field(default=None, repr=False)
-
-    def validate(self, options: dict) -> dict:
-        from ..options import validate
-
-        return validate(self.name, self.options, options, option_takers())
+__all__ = ["Method", "Problem", "get_method", "method_names", "option_takers", "validate_options", "METHODS"]
 
 
 #: Registry name -> module under ioc.methods.
@@ -94,6 +42,11 @@ def get_method(name: str) -> Method:
     except (KeyError, TypeError):
         raise InputError(f"unknown method {name!r}; choose from {', '.join(_MODULES)}") from None
     return importlib.import_module(f"{__name__}.{module}").METHOD
+
+
+def validate_options(spec: Method, options: dict) -> dict:
+    """``spec``'s options read and defaulted; an option of other methods only is named with them."""
+    return spec.validate(options, option_takers())
 
 
 def option_takers() -> dict:

@@ -80,17 +80,17 @@ from dataclasses import replace
 
 import numpy as np
 
-from .. import options as opt
-from ..equations import bellman_coefficients, functional, gain_basis, policy_evaluation_system
+from ..core.linalg import eig_floor, sym, sym_basis, unvech, vech, vech_size
+from ..core.riccati import gain_error
+from ..data.model import matrix_option
+from ..equations.bellman import bellman_coefficients, functional, gain_basis, policy_evaluation_system
+from ..equations.identifiability import check_persistent_excitation, combined_rank
 from ..errors import DivergenceError, InputError, NotIdentifiableError, SolverError
-from ..identifiability import check_persistent_excitation, combined_rank
-from ..linalg import eig_floor, sym, sym_basis, unvech, vech, vech_size
-from ..model import matrix_option
 from ..result import IOCResult
-from ..riccati import gain_error
-from . import Method
+from . import options as opt
+from .problem import Method
 
-__all__ = ["fit_hippocampal", "DEFAULTS", "METHOD"]
+__all__ = ["DEFAULTS", "METHOD"]
 
 NAME = "hippocampal"
 
@@ -615,8 +615,8 @@ def gain_tolerance(problem, weight=1.0) -> float:
     biased by tens of per cent), which a fixed point's gain error inherits; a gain error ten times
     larger than either is not explained by the noise.
     """
-    from ..certificate import implied_gain_from_data
-    from ..gain import gain_from_factor
+    from ..equations.bellman import implied_gain_from_data
+    from ..statistics.gain import gain_from_factor
 
     st = problem.statistics()
     Ke = np.asarray(problem.gain(), float)
@@ -638,7 +638,7 @@ def gain_tolerance(problem, weight=1.0) -> float:
 def _stacked_system(Rf, Ru, Ke, weight=1.0):
     """The one-shot system at ``K = K̂`` (:func:`ioc.equations.fixed_point_utility_system`) with the
     utility rows at ``weight`` relative to plain stacking (the episode's batch LS weighting)."""
-    from ..equations import fixed_point_utility_system
+    from ..equations.bellman import fixed_point_utility_system
 
     M, b, _, (wn, un) = fixed_point_utility_system(Rf, Ru, Ke, 1.0)
     if weight != 1.0 and un:  # its blocks are unit-scaled: a plain-stacking weight w is w · un / wn there
@@ -1060,7 +1060,7 @@ def _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings):
         diagnostics["K_source"] = "the last policy-iteration gain (no system)"
         return P_, K_
     try:
-        from ..riccati import lqr
+        from ..core.riccati import lqr
 
         K_lqr, P_lqr = lqr(system, S_, R_)
     except Exception as exc:  # an indefinite recovered S: report, do not fail the fit
@@ -1395,10 +1395,3 @@ OPTIONS = (
 
 METHOD = Method(NAME, "the paper's off-policy PI + kernel gradient step + constrained batch LS", model_based=False,
                 needs_probe=True, options=OPTIONS, solve=_solve, discrete=True, refuse_uncertified=_refuse_uncertified)
-
-
-def fit_hippocampal(data, system=None, **options) -> IOCResult:
-    """``ioc.fit(data, "hippocampal", system, **options)`` (the same pipeline)."""
-    from ..pipeline import fit
-
-    return fit(data, NAME, system, **options)

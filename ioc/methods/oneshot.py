@@ -23,10 +23,11 @@ import time
 
 import numpy as np
 
-from .. import options as opt
-from ..equations import fixed_point_system, fixed_point_utility_system
-from ..errors import NotIdentifiableError, SolverError
-from ..identifiability import (
+from ..core.linalg import solve_with_nullspace, vech, vech_size
+from ..core.riccati import lqr
+from ..data.model import matrix_option
+from ..equations.bellman import fixed_point_system, fixed_point_utility_system
+from ..equations.identifiability import (
     DATA_RTOL,
     check_persistent_excitation,
     conditioning_warning,
@@ -35,12 +36,10 @@ from ..identifiability import (
     numerical_rank,
     undetermined_from_gain,
 )
-from ..linalg import solve_with_nullspace, vech, vech_size
-from ..model import matrix_option
+from ..errors import NotIdentifiableError, SolverError
 from ..result import IOCResult
-from ..riccati import lqr
-from . import Method
-from ._cone import (
+from . import options as opt
+from .cone import (
     MEMBER_RULE,
     RESIDUAL_RULE,
     check_R_fixed,
@@ -51,8 +50,9 @@ from ._cone import (
     solve_problem,
     split_theta,
 )
+from .problem import Method
 
-__all__ = ["fit_oneshot", "build_problem", "METHOD"]
+__all__ = ["build_problem", "METHOD"]
 
 
 def build_problem(M, b, n: int, m: int, *, affine=None, normalize=None, R_fixed=None, eps=1e-8,
@@ -331,7 +331,7 @@ def _solve(problem) -> IOCResult:
 
 def _influence(problem, result):
     """Per-block influence of the one-shot least squares, with its dependence on ``K̂`` (docs/design.md §8)."""
-    from ..influence import Influence, gain_influence, least_squares_influence
+    from ..equations.influence import Influence, gain_influence, least_squares_influence
 
     ls = result.extras["least_squares"]
     st = problem.statistics()
@@ -381,10 +381,3 @@ METHOD = Method(
     options=(opt.WINDOW, opt.GAIN_ESTIMATOR, opt.GAIN, opt.MODE, opt.NORMALIZE, opt.R_FIXED, opt.SOLVER,
              opt.SOLVER_OPTIONS, UTILITY_WEIGHT, opt.EPS),
     solve=_solve, discrete=True, equations=("fixed-point", "utility"), influence=_influence)
-
-
-def fit_oneshot(data, system=None, **options) -> IOCResult:
-    """``ioc.fit(data, "oneshot", system, **options)`` (the same pipeline)."""
-    from ..pipeline import fit
-
-    return fit(data, "oneshot", system, **options)

@@ -36,23 +36,22 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import options as opt
-from ..certificate import KAPPA
-from ..errors import InputError, NotIdentifiableError, SolverError
-from ..identifiability import undetermined_from_gain
-from ..linalg import triu, vech, vech_size
-from ..model import matrix_option
-from ..optimality import (
+from ..core.linalg import triu, vech, vech_size
+from ..core.riccati import gain_error, lqr
+from ..data.model import matrix_option
+from ..equations.identifiability import undetermined_from_gain
+from ..equations.optimality import (
     eliminate_S,
     model_based_nullity,
     optimality_conditions,
     optimality_residuals,
     solve_model_based_against_noise,
 )
+from ..errors import InputError, NotIdentifiableError, SolverError
 from ..result import IOCResult
-from ..riccati import gain_error, lqr
-from . import Method
-from ._cone import (
+from ..statistics.noise import KAPPA
+from . import options as opt
+from .cone import (
     MEMBER_RULE,
     RESIDUAL_RULE,
     check_R_fixed,
@@ -62,8 +61,9 @@ from ._cone import (
     solve_problem,
     split_theta,
 )
+from .problem import Method
 
-__all__ = ["build_problem", "fit_sdp", "METHOD"]
+__all__ = ["build_problem", "METHOD"]
 
 #: Relative singular-value threshold of the exact model-based map (coefficients known to rounding).
 MODEL_RTOL = 1e-9
@@ -444,10 +444,3 @@ METHOD = Method(
     options=(opt.GAIN_ESTIMATOR, opt.GAIN, opt.MODE, opt.NORMALIZE, opt.R_FIXED, opt.SOLVER, opt.SOLVER_OPTIONS,
              opt.EPS),
     solve=_solve, data_optional=True, discrete=True)
-
-
-def fit_sdp(data=None, system=None, **options) -> IOCResult:
-    """``ioc.fit(data, "sdp", system, **options)`` (the same pipeline); ``data`` may be None with ``gain=``."""
-    from ..pipeline import fit
-
-    return fit(data, "sdp", system, **options)

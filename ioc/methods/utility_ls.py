@@ -11,16 +11,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import options as opt
-from ..certificate import KAPPA
+from ..core.linalg import eig_floor, unvech, vech, vech_size
+from ..core.riccati import lqr
+from ..equations.identifiability import DATA_RTOL, utility_rank
 from ..errors import NotIdentifiableError
-from ..identifiability import DATA_RTOL, utility_rank
-from ..linalg import eig_floor, unvech, vech, vech_size
 from ..result import IOCResult
-from ..riccati import lqr
-from . import Method
+from ..statistics.noise import KAPPA
+from . import options as opt
+from .problem import Method
 
-__all__ = ["fit_utility_ls", "METHOD"]
+__all__ = ["METHOD"]
 
 
 def _solve(problem) -> IOCResult:
@@ -100,7 +100,7 @@ def _influence(problem, result):
     estimate does not use ``K̂`` (no gain term). The projection onto the cones is not linearised
     (it is inactive on identifiable data).
     """
-    from ..influence import Influence, gain_influence, least_squares_influence
+    from ..equations.influence import Influence, gain_influence, least_squares_influence
 
     st = problem.statistics()
     Ru = problem.reduced_utility()
@@ -118,10 +118,3 @@ def _influence(problem, result):
 METHOD = Method("utility-ls", "baseline: regress the measured utility on (xx', uu')", model_based=False,
                 needs_probe=False, options=(opt.GAIN_ESTIMATOR, opt.GAIN), solve=_solve, discrete=True,
                 influence=_influence)
-
-
-def fit_utility_ls(data, system=None, **options) -> IOCResult:
-    """``ioc.fit(data, "utility-ls", system, **options)`` (the same pipeline)."""
-    from ..pipeline import fit
-
-    return fit(data, "utility-ls", system, **options)

@@ -39,7 +39,7 @@ reported by :class:`~ioc.errors.NotIdentifiableError` unless a ``normalize`` rul
 
 The state term's Hessian is Gauss-Newton by default (``hessian=``).
 
-Warm start: the convex SDP solution (:func:`ioc.methods.sdp.fit_sdp`) when available, else
+Warm start: the convex SDP solution (the ``sdp`` method) when available, else
 ``S0``/``R0``.
 
 The package: this module holds the method (its options, the driver and the gain-family
@@ -54,19 +54,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from ... import options as opt
+from ...core.linalg import sym, vech
+from ...core.riccati import gain_error, lqr
+from ...data.model import LinearSystem, matrix_option
 from ...errors import InputError, NotIdentifiableError, SolverError
-from ...linalg import sym, vech
-from ...model import LinearSystem, matrix_option
 from ...result import IOCResult
-from ...riccati import gain_error, lqr
-from .. import Method
+from .. import options as opt
+from ..problem import Method
 from . import nlp
 from .data import prepare
 from .nlp import ACCEPTED, DEFAULT_IPOPT_OPTIONS, Setup
 from .symbolic import CHOL, tril_values
 
-__all__ = ["fit_trajectory", "OBJECTIVES", "DEFAULT_IPOPT_OPTIONS", "gain_family_dimension", "METHOD", "OPTIONS"]
+__all__ = ["OBJECTIVES", "DEFAULT_IPOPT_OPTIONS", "gain_family_dimension", "METHOD", "OPTIONS"]
 
 #: Values of ``objective``: which of the input (a) and state (b) terms are switched on.
 OBJECTIVES = {"input": ("input",), "state": ("state",), "both": ("input", "state")}
@@ -84,7 +84,7 @@ def gain_family_dimension(system, K, R_fixed: bool = False) -> int:
     (:func:`ioc.optimality.model_based_nullity`) or, with ``R`` fixed, the dimension of
     ``{P : B'P = 0}`` (``{P : B'P(A - BK) = 0}``).
     """
-    from ...optimality import model_based_nullity
+    from ...equations.optimality import model_based_nullity
 
     system = LinearSystem.coerce(system)
     if not R_fixed:
@@ -125,7 +125,7 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
         Weights of the terms ``"input"``, ``"state"``, ``"utility"`` (default 1 each; each
         term is normalised by the sum of squares of the data it fits).
     warm_start : {"convex", None}
-        ``"convex"``: start from :func:`ioc.methods.sdp.fit_sdp` when it is importable and
+        ``"convex"``: start from the ``sdp`` method when it is importable and
         succeeds, else from ``S0``/``R0`` (``diagnostics["warm_start"]`` says which).
     S0, R0 : array_like or float, optional
         Starting cost (default identity); a scalar means that multiple of ``I``.
@@ -406,7 +406,7 @@ def _solve(problem) -> IOCResult:
     if Ru is not None and o.get("utility") is not False and o.get("normalize") is None and o.get("R_fixed") is None:
         # with utility the scale is fixed, but the utility may still leave a family open (utility only
         # on an expert trajectory that excites a subspace): the same decision as sdp's, against the noise
-        from ...optimality import solve_model_based_against_noise
+        from ...equations.optimality import solve_model_based_against_noise
 
         _, lin = solve_model_based_against_noise(problem, problem.gain(), Ru, rtol=1e-9)
         if lin.dimension > 0:
@@ -457,11 +457,3 @@ def _influence(problem, result):
 
 METHOD = Method("trajectory", "CasADi/IPOPT fit of inputs, states and utility", model_based=True, needs_probe=False,
                 options=OPTIONS, solve=_solve, discrete=True, influence=_influence)
-
-
-
-def fit_trajectory(data, system=None, **options) -> IOCResult:
-    """``ioc.fit(data, "trajectory", system, **options)`` (the same pipeline)."""
-    from ...pipeline import fit
-
-    return fit(data, "trajectory", system, **options)

@@ -13,11 +13,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ...core.linalg import qr_reduce
+from ...data.dataset import Dataset
+from ...data.scaling import Scaling
 from ...errors import InputError
-from ...linalg import qr_reduce
-from ...model import Dataset
-from ...moments import utility_rows
-from ...scaling import Scaling
+from ...statistics.moments import utility_rows
 
 __all__ = ["ShootingGroup", "TrajectoryData", "input_jets", "shooting_groups", "prepare"]
 

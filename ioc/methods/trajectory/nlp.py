@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ...core.linalg import eig_floor, sym, vech_size
 from ...errors import InputError, IOCError, SolverError
-from ...linalg import eig_floor, sym, vech_size
 from .data import TrajectoryData
 from .symbolic import FREE, SParam, riccati_sx, step_matrices_sx, sym_sx, tril, vech_sx
 
@@ -444,16 +444,21 @@ def warm_start(dataset, system, mode, S0, R0):
     if mode not in ("convex", True):
         raise InputError(f"warm_start must be 'convex' or None, got {mode!r}")
     try:
-        from ..sdp import fit_sdp
+        from ..problem import prepare
+        from ..sdp import METHOD as SDP
     except ImportError as exc:
         return S0, R0, f"S0/R0 (convex warm start unavailable: {exc})"
     try:
         # without utility only the gain is determined: ask for the trace-normalised member
-        res = fit_sdp(dataset, system, **({} if dataset.has_utility else {"normalize": "trace"}))
+        problem, scaling = prepare(dataset, SDP, SDP.validate({} if dataset.has_utility else {"normalize": "trace"}),
+                                   system)
+        res = SDP.solve(problem)
+        if not scaling.is_identity:
+            scaling.result(res)
         S, R = np.asarray(res.S, float), np.asarray(res.R, float)
         if not (np.isfinite(S).all() and np.isfinite(R).all()) or np.linalg.eigvalsh(sym(R)).min() <= 0:
             raise SolverError("non-finite S or R not positive definite")
-    except (IOCError, ValueError, np.linalg.LinAlgError) as exc:
+    except (IOCError, ValueError, np.linalg.LinAlgError, ZeroDivisionError, FloatingPointError, OverflowError) as exc:
         return S0, R0, f"S0/R0 (convex warm start failed: {' '.join(str(exc).split())})"
     return eig_floor(S)[0], sym(R), "convex (sdp)"
 

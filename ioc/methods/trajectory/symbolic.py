@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...linalg import sym, vech, vech_size
+from ...core.linalg import sym, vech, vech_size
 
 __all__ = ["tril", "tril_values", "vech_sx", "sym_sx", "riccati_sx", "expm_sx", "squarings", "discretise_sx",
            "step_matrices_sx", "SParam", "CHOL", "FREE"]

@@ -37,9 +37,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ...core.linalg import vech, vech_size
+from ...equations.influence import leverage_corrected
 from ...errors import IOCError
-from ...influence import leverage_corrected
-from ...linalg import vech, vech_size
 
 __all__ = ["GaussNewton", "gauss_newton", "tangent", "influence", "IDENTIFIABILITY_RTOL"]
 
@@ -142,7 +142,7 @@ def tangent(result, n: int, m: int, q: int, scale_by_trace: bool, face: bool = F
 
 def _rows(problem):
     """Per sample: the gain regressor ``[x', (u - v)']`` and the utility row ``[Fx, Fu, -ξ]`` (0 where unmeasured)."""
-    from ...moments import sample_rows
+    from ...statistics.moments import sample_rows
 
     n, m = problem.n, problem.m
     Z, F, traj = [], [], []
@@ -292,7 +292,7 @@ def influence(problem, result, leverage: bool = True, face: bool = False):
         What :func:`gauss_newton` refuses, or a singular Gauss–Newton information (the data leave
         a direction of the cost open).
     """
-    from ...influence import Influence
+    from ...equations.influence import Influence
 
     gn = gauss_newton(problem, result, face)
     M = gn.M

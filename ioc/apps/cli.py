@@ -1,0 +1,510 @@
+"""Command line: ``ioc scenarios | simulate | fit | compare`` (docs/design.md §5).
+
+Exit codes: 0 success (also an iteration that hit its budget), 2 invalid input or usage,
+3 the data do not determine the answer, 4 a solver failed. Every failure prints one line
+starting ``error:`` on stderr and no traceback (set ``IOC_DEBUG=1`` to see one).
+
+The method flags are built from the methods' option tables (:mod:`ioc.options`), so every
+option a method takes has a flag with the same name, and a flag the chosen method does not
+take is a usage error that names the methods taking it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import math
+import os
+import sys
+import warnings
+
+from ..errors import InputError, IOCError
+
+__all__ = ["main", "build_parser"]
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that raises :class:`InputError` instead of printing usage and exiting."""
+
+    def error(self, message):
+        raise InputError(f"{message} (see '{self.prog} --help')")
+
+
+def _nonnegative_float(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite non-negative number")
+    return v
+
+
+def _positive_float(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive sampling period in seconds")
+    return v
+
+
+def _method_options():
+    """``{name: (Option, [methods])}`` over the registry, in a stable order."""
+    from ..methods import get_method, method_names
+
+    out = {}
+    for method in method_names():
+        for o in get_method(method).options:
+            if o.cli:
+                out.setdefault(o.name, (o, []))[1].append(method)
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .. import __version__
+    from ..methods import method_names
+
+    p = _Parser(prog="ioc", description="Inverse optimal control of linear-quadratic regulators.")
+    p.add_argument("--version", action="version", version=f"ioc {__version__}")
+    sub = p.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
+    sub.required = True
+
+    sub.add_parser("scenarios", help="list the built-in scenarios")
+
+    s = sub.add_parser("simulate", help="simulate a scenario's expert data to CSV")
+    s.add_argument("scenario")
+    s.add_argument("--out", required=True, metavar="DATA.csv", help="the data CSV to write")
+    s.add_argument("--system-out", metavar="SYS.json", help="also write the scenario's system file")
+    s.add_argument("--truth-out", metavar="TRUTH.json", help="also write the true S, R, K, P")
+    s.add_argument("--seed", type=int, default=0, help="seed of the probe phases and the noise (default 0)")
+    s.add_argument("--noise", type=_nonnegative_float, default=0.0, metavar="SIGMA",
+                   help="relative measurement-noise standard deviation on x, u and xi (default 0)")
+
+    f = sub.add_parser("fit", help="recover (S, R) from a data CSV")
+    f.add_argument("data", metavar="DATA", help="data CSV (.csv, .csv.gz), Parquet file, directory or glob pattern")
+    f.add_argument("--method", required=True, choices=method_names())
+    _add_data_format(f)
+    _add_common(f)
+    f.add_argument("--json", metavar="OUT.json", help="write the result JSON here")
+    f.add_argument("--uncertainty", nargs="?", const="auto", choices=("auto", "bootstrap", "linearized"),
+                   metavar="METHOD", help="standard errors and intervals for S and R: auto (default when the flag "
+                   "is given), bootstrap or linearized")
+    f.add_argument("--level", type=float, default=0.95, help="confidence level of the intervals (default 0.95)")
+    f.add_argument("--samples", type=int, default=None, help="bootstrap resamples (default 200)")
+    f.add_argument("--backend", choices=("memory", "stream", "dask"), default="memory",
+                   help="memory: read the data into memory (default); stream: read them in record batches, "
+                   "reduced to the statistics as they are read (memory independent of the data's length); dask: "
+                   "the same with each file a task on a Dask cluster (methods that work from the statistics: "
+                   "oneshot, utility-ls, sdp, hippocampal; continuous time)")
+    f.add_argument("--scheduler", metavar="ADDR", help="Dask scheduler address for --backend dask (default: a local "
+                   "cluster)")
+
+    c = sub.add_parser("compare", help="run every applicable method on one dataset")
+    c.add_argument("source", metavar="SCENARIO|DATA")
+    c.add_argument("--truth", metavar="TRUTH.json",
+                   help="true S and R (and K) for the error columns; a scenario's own truth by default")
+    c.add_argument("--methods", metavar="LIST", help="comma-separated subset of: " + ", ".join(method_names()))
+    c.add_argument("--out", metavar="DIR", help="write report.md, results.json and figures into DIR (created if "
+                   "missing; only the files a compare writes are replaced)")
+    c.add_argument("--seed", type=int, default=0, help="seed of a scenario's probe phases and noise (default 0)")
+    c.add_argument("--noise", type=_nonnegative_float, default=0.0, metavar="SIGMA",
+                   help="relative measurement noise added to a scenario's data (default 0)")
+    _add_data_format(c)
+    _add_common(c)
+    return p
+
+
+def _add_data_format(p):
+    p.add_argument("--dt", metavar="SECONDS", type=_positive_float,
+                   help="the data are discrete-time, sampled every SECONDS (a digital controller); must agree with "
+                        "the data's step and the system file's dt")
+    p.add_argument("--columns", metavar="MAP",
+                   help="rename the file's columns to ours: 't=time,x1=theta,u1=force' (our name = the file's name); "
+                        "python-control's time, x[0], u[0] are recognised as they are")
+
+
+def _add_common(p):
+    p.add_argument("--system", metavar="SYS.json", help="system file (JSON or NPZ) for model-based methods")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    g = p.add_argument_group("method options (each applies to the methods named in brackets)")
+    for name, (o, methods) in _method_options().items():
+        extra = f" [{', '.join(methods)}]"
+        default = "" if o.default is None else f" (default {o.default})"
+        g.add_argument(o.flag, dest=f"opt_{name}", metavar=o.metavar or (None if not o.choices else None),
+                       choices=o.choices, help=o.help + default + extra)
+
+
+def _given_options(args) -> dict:
+    return {k[4:]: v for k, v in vars(args).items() if k.startswith("opt_") and v is not None}
+
+
+def _check_applicable(given: dict, methods) -> None:
+    """A flag no selected method takes is a usage error (CLI wording)."""
+    from ..methods import get_method
+
+    table = _method_options()
+    for name in given:
+        takers = table[name][1]
+        if not any(m in takers for m in methods):
+            flag = table[name][0].flag
+            which = methods[0] if len(methods) == 1 else ", ".join(methods)
+            raise InputError(f"{flag} does not apply to --method{'s' if len(methods) > 1 else ''} {which}; "
+                             f"it is an option of {', '.join(takers)}")
+    for m in methods:
+        get_method(m)
+
+
+def _per_method(given: dict, methods) -> dict:
+    from ..methods import get_method
+
+    out = {}
+    for m in methods:
+        names = {o.name for o in get_method(m).options}
+        out[m] = {k: v for k, v in given.items() if k in names}
+    return out
+
+
+def _progress_callback(args, desc):
+    from ..core.progress import Progress
+
+    state = {}
+
+    def callback(i, total, note=""):
+        bar = state.get("bar")
+        if bar is None:
+            bar = state["bar"] = Progress(total, desc, enabled=None if not args.quiet else False)
+        bar.update(i, note)
+
+    def close():
+        if "bar" in state:
+            state["bar"].close()
+
+    return callback, close
+
+
+def _cmd_scenarios(args):
+    from ..data.scenarios import SCENARIOS
+
+    width = max(map(len, SCENARIOS))
+    for name, sc in SCENARIOS.items():
+        print(f"{name:<{width}}  n={sc.system.n} m={sc.system.m}  {sc.description}")
+    return 0
+
+
+def _cmd_simulate(args):
+    from ..core.outputs import atomic_path, check_output_file, write_json_atomic
+    from ..data.scenarios import get_scenario
+    from ..io import write_csv, write_system
+
+    sc = get_scenario(args.scenario)
+    outputs = _distinct_outputs([("--out", args.out), ("--system-out", args.system_out),
+                                 ("--truth-out", args.truth_out)])
+    for flag, path in outputs:
+        check_output_file(path, flag)
+    ds = sc.dataset(seed=args.seed, noise=args.noise)
+    with atomic_path(args.out) as tmp:
+        write_csv(ds, tmp)
+    if args.system_out is not None:
+        with atomic_path(args.system_out) as tmp:
+            write_system(sc.system, tmp)
+    if args.truth_out is not None:
+        write_json_atomic(sc.truth(), args.truth_out)
+    print(f"wrote {args.out}: {len(ds)} trajectories, {ds.n_samples} samples (n={ds.n}, m={ds.m})")
+    return 0
+
+
+def _distinct_outputs(pairs):
+    """The given outputs; two flags naming one file is a usage error."""
+    from pathlib import Path
+
+    given = [(flag, path) for flag, path in pairs if path is not None]
+    seen = {}
+    for flag, path in given:
+        key = Path(path).absolute() if str(path).strip() else None
+        if key is not None and key in seen:
+            raise InputError(f"{seen[key]} and {flag} name the same file {path!r}")
+        seen[key] = flag
+    return given
+
+
+def _read_data(args, path, system):
+    """The data file through the column mapping, with ``--dt`` applied."""
+    from ..io import read_csv
+
+    dataset = read_csv(path, system, columns=args.columns)
+    return _with_dt(args, dataset)
+
+
+def _with_dt(args, dataset):
+    from ..data.dataset import Dataset
+
+    if args.dt is None:
+        return dataset
+    try:
+        return Dataset(dataset.trajectories, dataset.system, dict(dataset.meta), args.dt)
+    except InputError as exc:
+        raise InputError(f"--dt {args.dt:g}: {exc}") from None
+
+
+def _load_system(args):
+    if not args.system:
+        return None
+    from ..io import read_system
+
+    return read_system(args.system)
+
+
+def _cmd_fit(args):
+    from ..core.outputs import check_output_file
+    from ..methods import get_method
+    from ..pipeline import fit
+
+    spec = get_method(args.method)
+    given = _given_options(args)
+    _check_applicable(given, [spec.name])
+    if args.json is not None:
+        _distinct_outputs([("DATA", args.data), ("--system", args.system), ("--json", args.json)])
+        check_output_file(args.json, "--json")
+    system = _load_system(args)
+    if spec.model_based and system is None:
+        raise InputError(f"method {spec.name!r} is model-based and needs the system: pass --system SYS.json")
+    streamed = args.backend in ("stream", "dask")
+    if args.scheduler is not None and args.backend != "dask":
+        raise InputError("--scheduler applies to --backend dask only")
+    if streamed and (args.dt is not None or args.columns):
+        raise InputError(f"--backend {args.backend} reads continuous-time data with our column names; --dt and "
+                         "--columns need --backend memory (for now)")
+    dataset = args.data if streamed else _read_data(args, args.data, system)
+    callback, close = _progress_callback(args, spec.name)
+    try:
+        extra = {"backend": args.backend, "scheduler": args.scheduler} if streamed else {}
+        result = fit(dataset, spec.name, system, callback=callback, uncertainty=args.uncertainty, level=args.level,
+                     samples=args.samples, **extra, **given)
+    finally:
+        close()
+    if args.json is not None:  # the file first: a closed stdout (| head) must not lose the result
+        result.to_json(args.json)
+    print(cli_wording(result.summary()))
+    return 0
+
+
+def _cmd_compare(args):
+    from pathlib import Path
+
+    from ..core.outputs import check_output_dir
+    from ..core.progress import Progress
+    from ..data.scenarios import SCENARIOS
+    from ..io import read_system, read_truth
+    from ..methods import method_names
+    from .comparison import compare
+    from .report import write_report
+
+    if args.out is not None:
+        check_output_dir(args.out, "--out")
+    if args.source in SCENARIOS:
+        if args.columns:
+            raise InputError("--columns applies to a data file, not to a built-in scenario")
+        sc = SCENARIOS[args.source]
+        dataset = _with_dt(args, sc.dataset(seed=args.seed, noise=args.noise))
+        system = read_system(args.system) if args.system else sc.system
+        truth = read_truth(args.truth) if args.truth else sc.truth()
+    elif (Path(args.source).suffix.lower() in (".csv", ".gz", ".parquet", ".pq") or Path(args.source).exists()
+          or any(ch in args.source for ch in "*?[")):  # a data file, a directory or a glob pattern
+        system = read_system(args.system) if args.system else None
+        dataset = _read_data(args, args.source, system)
+        truth = read_truth(args.truth) if args.truth else None
+    else:
+        raise InputError(f"{args.source!r} is neither a built-in scenario ({', '.join(SCENARIOS)}) nor a CSV file")
+    methods = method_names()
+    if args.methods:
+        methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+        if not methods:
+            raise InputError("--methods is empty")
+    given = _given_options(args)
+    _check_applicable(given, methods)
+    bar = Progress(len(methods), "compare", enabled=False if args.quiet else None)
+    try:
+        comp = compare(dataset, methods, system=system, truth=truth, options=_per_method(given, methods),
+                       callback=lambda i, total, note="": bar.update(i, note))
+    finally:
+        bar.close()
+    for r in comp.rows:
+        r.reason = cli_wording(r.reason)
+    print(comp.table())
+    print("\n" + cli_wording(comp.trust()))
+    if comp.truth is None and comp.succeeded:
+        print("\nrecovered costs (no --truth to compare with):")
+        print(comp.estimates())
+    if args.out is not None:
+        files = write_report(comp, Path(args.out))
+        print(f"report: {files[0]} ({', '.join(p.name for p in files[1:])})")
+    code = comp.exit_code()
+    if code:
+        print(f"error: no method gave an answer ({len(comp.rows)} refused or failed; reasons in the table"
+              + (" and the report" if args.out is not None else "") + ")", file=sys.stderr)
+    return code
+
+
+#: Library keywords that are not method options but have a flag of the same meaning.
+#: (``dt=0.01 s`` in a message states a value, so ``dt`` is not rewritten.)
+_KEYWORD_FLAGS = {"system": ("--system", "SYS.json"), "columns": ("--columns", None),
+                  "truth": ("--truth", "TRUTH.json")}
+
+
+def cli_wording(text: str) -> str:
+    """Library wording (``alpha='auto'``, ``system=(A, B)``) in command-line wording (``--alpha auto``).
+
+    The library speaks Python (its messages name keywords); the command line names flags.
+    Only names that are options or known keywords are rewritten.
+    """
+    import re
+
+    if not text:
+        return text
+    flags = {name: (o.flag, o.metavar) for name, (o, _) in _method_options().items()}
+    flags.update(_KEYWORD_FLAGS)
+    names = "|".join(sorted(map(re.escape, flags), key=len, reverse=True))
+    value = r"""'([^']*)'|"([^"]*)"|(\([^()]*\))|([^\s,;()]+)"""
+    pattern = re.compile(rf"(?<![\w.-])({names})=(?:{value})?")
+
+    def repl(m):
+        flag, meta = flags[m.group(1)]
+        v = next((g for g in m.group(2, 3, 5) if g is not None), None)
+        if v is None or m.group(4) is not None or v == "...":
+            v = meta or m.group(1).upper()
+        return f"{flag} {v}"
+
+    text = pattern.sub(repl, text)
+    # "--normalize trace, 'priess' or 'fixed'": the alternatives lose their quotes too
+    return re.sub(r"(--[\w-]+ [\w.]+)((?:,? (?:or )?'[\w.]+')+)",
+                  lambda m: m.group(1) + m.group(2).replace("'", ""), text)
+
+
+COMMANDS = {"scenarios": _cmd_scenarios, "simulate": _cmd_simulate, "fit": _cmd_fit, "compare": _cmd_compare}
+
+
+def run() -> int:
+    """The ``ioc`` command (and ``python -m ioc``): :func:`main`, then a short interpreter exit.
+
+    At exit the interpreter's collector walks every object the imports made (NumPy, SciPy,
+    pyarrow): 0.15-0.3 s after a fit, measured. Frozen objects are skipped; finalizers and
+    ``atexit`` handlers still run, and the outputs are flushed and closed before this point.
+    Not in :func:`main`, which tests and scripts call in their own process.
+
+    The process is the command's own, so its allocator is told to keep freed memory for reuse
+    (:func:`_reuse_freed_memory`).
+    """
+    import gc
+
+    _one_blas_thread()
+    _reuse_freed_memory()
+    code = main()
+    gc.freeze()
+    return code
+
+
+def _one_blas_thread():
+    """Run BLAS on one thread in the command's process, unless the user set a BLAS or OpenMP thread count.
+
+    NumPy's and SciPy's OpenBLAS each start a thread per core when loaded, and those threads
+    spin for a while waiting for work: 0.06 s of CPU for ``import numpy`` and 0.22 s for
+    ``import scipy.linalg`` on 2 cores, measured, all of it taken from the reading and the fit.
+    The fits' matrices are small (tens of columns) and their long loops run on threads of their
+    own (the reader, the statistics' two halves, a sweep's processes), so no BLAS call of a fit
+    gains from more threads. Set before NumPy loads: a no-op when it already has.
+    """
+    from ..core.parallel import THREAD_VARS
+
+    # OpenBLAS falls back to GOTO_NUM_THREADS, then OMP_NUM_THREADS: a user's setting of any is kept
+    if "numpy" not in sys.modules and not any(os.environ.get(v) for v in THREAD_VARS):
+        os.environ["OPENBLAS_NUM_THREADS"] = "1"
+
+
+def _reuse_freed_memory():
+    """Ask glibc's allocator to keep up to 64 MB of freed memory, and to map only arrays over 32 MB.
+
+    By default glibc gives the top of a heap back to the system as soon as a little of it is
+    free (and each reading or statistics thread has a heap of its own). A large log's read and
+    its fit allocate and free megabytes chunk after chunk, so every reuse faulted its pages in
+    again. Measured on a 10^6-row CSV (`ioc fit --method oneshot`, 2 cores, four runs each,
+    interleaved): 0.33-0.74 s in the kernel by default, 0.26-0.38 s with these settings, a
+    median wall time 2.24 s against 2.30 s, for a peak RSS of about 310 MB against 250 MB.
+    No-op where the C library is not glibc.
+    """
+    import ctypes
+    import ctypes.util
+
+    try:
+        mallopt = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").mallopt
+    except (OSError, AttributeError):
+        return
+    M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+    mallopt(M_TRIM_THRESHOLD, 64 << 20)
+    mallopt(M_MMAP_THRESHOLD, 32 << 20)
+
+
+
+def main(argv=None) -> int:
+    """Entry point; returns the exit code."""
+    import numpy as np
+
+    try:
+        args = build_parser().parse_args(argv)
+        # Floating-point warnings would break the one-line error contract; what they signal
+        # (non-finite results, failed solves) is caught and reported as an error instead.
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore", RuntimeWarning)
+            code = COMMANDS[args.command](args)
+        sys.stdout.flush()  # a full disk or a closed pipe shows here, not at interpreter exit
+        return code
+    except BrokenPipeError:
+        # The reader went away (``ioc fit … | head``): as the Python docs recommend, point stdout
+        # at devnull so the interpreter's final flush does not fail again, and exit quietly.
+        _silence_stdout()
+        return 141  # 128 + SIGPIPE, the shell's code for a process ended by a closed pipe
+    except IOCError as exc:
+        if os.environ.get("IOC_DEBUG"):
+            raise
+        msg = cli_wording(" ".join(str(exc).split()))
+        print(f"error: {msg}", file=sys.stderr)
+        return exc.exit_code
+    except OSError as exc:
+        if os.environ.get("IOC_DEBUG"):
+            raise
+        if getattr(exc, "errno", None) is not None and _is_stdout_error(exc):
+            _silence_stdout()
+            print(f"error: cannot write the output: {exc.strerror}", file=sys.stderr)
+            return 1
+        print(f"error: {exc.strerror or exc}" + (f": {exc.filename}" if exc.filename else ""), file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+    except MemoryError:
+        print("error: out of memory", file=sys.stderr)
+        return 1
+    except Exception as exc:  # last resort: one line, no traceback, never a silent wrong answer
+        if os.environ.get("IOC_DEBUG"):
+            raise
+        print(f"error: internal error ({type(exc).__name__}: {' '.join(str(exc).split())}); "
+              "rerun with IOC_DEBUG=1 for a traceback", file=sys.stderr)
+        return 1
+
+
+def _is_stdout_error(exc) -> bool:
+    """An OSError without a file name comes from writing stdout (a full disk, ``> /dev/full``)."""
+    return exc.filename is None
+
+
+def _silence_stdout() -> None:
+    try:
+        sys.stdout.flush()
+    except (OSError, ValueError):
+        pass
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError, io.UnsupportedOperation):  # stdout replaced (tests) or closed
+        pass

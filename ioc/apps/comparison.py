@@ -1,0 +1,325 @@
+"""Run every applicable method on one dataset and tabulate the results (``ioc compare``).
+
+A method that refuses the data (no system for a model-based method, no probe for a
+model-free one, a cost the data do not determine) appears as a row with its reason; a
+method whose solver fails appears with the failure. Nothing is left out silently.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..core.linalg import relative_error
+from ..core.riccati import gain_error, lqr
+from ..data.dataset import Dataset
+from ..data.model import LinearSystem
+from ..errors import InputError, IOCError, NotIdentifiableError, SolverError
+from ..methods import get_method, method_names
+from ..result import IOCResult
+from ..statistics.gain import estimate_gain
+
+__all__ = ["ComparisonRow", "Comparison", "compare"]
+
+
+@dataclass
+class ComparisonRow:
+    """One method's outcome on the dataset."""
+
+    method: str
+    status: str  # "ok", "refused" (the data do not allow it) or "failed" (the solver failed)
+    reason: str = ""
+    S_error: float | None = None
+    R_error: float | None = None
+    gain_error: float | None = None
+    gain_source: str = ""
+    converged: bool | None = None
+    iterations: int | None = None
+    seconds: float | None = None
+    result: IOCResult | None = field(default=None, repr=False)
+    #: Exit code of the refusal or failure (docs/design.md §5), 0 for "ok".
+    exit_code: int = 0
+    #: Factor applied to (S, R) before comparing with the truth (the data leave the scale open).
+    truth_scale: float | None = None
+    #: ``‖S_std‖ / ‖S‖`` from the result's uncertainty (None when not estimated).
+    S_spread: float | None = None
+    #: Registry name of the method (``method`` is the row's label, e.g. the paper's α = 0.5 row).
+    method_name: str = ""
+
+    @property
+    def certificate_cell(self) -> str:
+        """``passed (r)`` or ``FAILED (r)``, ``r`` the worse of the two figure / tolerance ratios."""
+        c = None if self.result is None else self.result.certificate
+        if c is None:
+            return NOT_APPLICABLE
+        r = c.worst_ratio
+        return ("passed" if c.passed else "FAILED") + ("" if r is None else f" ({r:.2g})")
+
+    @property
+    def trusted(self) -> bool:
+        return self.status == "ok" and bool(self.converged) and not (self.result and self.result.warnings)
+
+    def as_dict(self) -> dict:
+        out = {k: getattr(self, k) for k in ("method", "method_name", "status", "reason", "S_error", "R_error",
+                                             "gain_error", "gain_source", "converged", "iterations", "seconds",
+                                             "truth_scale")}
+        out["result"] = None if self.result is None else self.result.to_dict()
+        out["certificate"] = self.certificate_cell
+        out["S_spread"] = self.S_spread
+        return out
+
+
+@dataclass
+class Comparison:
+    """All rows, plus what they were measured against."""
+
+    rows: list
+    K_expert: np.ndarray
+    truth: dict | None
+    source: str
+
+    def table(self) -> str:
+        """Plain-text table: method, S/R errors, gain error, converged, iterations, seconds, note.
+
+        Every row has every column ("—" where a figure does not apply), so a refused or failed
+        method keeps the alignment; its reason goes in the last column.
+        """
+        head = ["method", "rel. err S", "rel. err R", "± S", "gain err", "certificate", "converged", "iterations",
+                "seconds", "note"]
+        lines = [_cells(r) for r in self.rows]
+        widths = [max([len(head[i])] + [len(ln[i]) for ln in lines]) for i in range(len(head) - 1)]
+        out = ["  ".join(h.ljust(w) for h, w in zip(head, widths)) + "  " + head[-1],
+               "  ".join("-" * w for w in widths) + "  " + "-" * len(head[-1])]
+        out += ["  ".join(c.ljust(w) for c, w in zip(ln, widths)) + ("  " + ln[-1] if ln[-1] else "") for ln in lines]
+        return "\n".join(ln.rstrip() for ln in out)
+
+    def markdown_table(self) -> str:
+        head = ("| method | rel. err S | rel. err R | ± S | gain err | certificate | converged | iterations | seconds "
+                "| note |")
+        out = [head, "|" + "---|" * 10]
+        for r in self.rows:
+            out.append("| " + " | ".join(c.replace("|", "\\|") for c in _cells(r)) + " |")
+        return "\n".join(out)
+
+    @property
+    def succeeded(self) -> list:
+        """The rows with an answer."""
+        return [r for r in self.rows if r.status == "ok"]
+
+    def exit_code(self) -> int:
+        """0 when some method gave an answer; else the code of why none did (docs/design.md §5).
+
+        3 (the data do not determine the answer) when any method refused the data for that
+        reason, else 4 when a solver failed, else 2 (every method lacked an input, e.g. the system).
+        """
+        if self.succeeded or not self.rows:
+            return 0
+        codes = {r.exit_code for r in self.rows}
+        for code in (3, 4, 2):
+            if code in codes:
+                return code
+        return max(codes)
+
+    def trust(self) -> str:
+        """In words: which methods' answers can be trusted, and why the others cannot."""
+        ok = [r.method for r in self.rows if r.trusted]
+        flagged = [r for r in self.rows if r.status == "ok" and not r.trusted]
+        refused = [r.method for r in self.rows if r.status != "ok"]
+        out = []
+        if ok:
+            out.append(f"Trust: {', '.join(ok)} — converged, certified against the data's own noise and quadrature "
+                       "error, no warning.")
+        else:
+            out.append("Trust: no method's answer is certified on these data.")
+        for r in flagged:
+            out.append(f"Do not trust {r.method} as it stands: {r.result.warnings[0] if r.result.warnings else ''}"
+                       if r.result is not None else f"Do not trust {r.method}.")
+        if refused:
+            out.append(f"Refused or failed (no answer): {', '.join(refused)}.")
+        return "\n".join(out)
+
+    def estimates(self) -> str:
+        """The recovered S and R of each method that gave an answer (for runs without a truth)."""
+        out = []
+        with np.printoptions(precision=6, suppress=True, linewidth=100):
+            for r in self.succeeded:
+                out.append(f"{r.method}:")
+                for key in ("S", "R"):
+                    text = np.array2string(np.asarray(getattr(r.result, key)))
+                    out.append(f"  {key} =")
+                    out += ["    " + ln for ln in text.splitlines()]
+        return "\n".join(out)
+
+    def as_dict(self) -> dict:
+        return {"source": self.source, "K_expert": self.K_expert, "truth": self.truth,
+                "rows": [r.as_dict() for r in self.rows]}
+
+
+#: The row of the paper's fixed-step rule (α = 0.5) beside the robust default.
+PAPER_ROW = "hippocampal (paper, α = 0.5)"
+
+#: Shown where a figure does not apply (not measured, or meaningless for this row).
+NOT_APPLICABLE = "—"
+
+
+def _fmt(v) -> str:
+    return NOT_APPLICABLE if v is None else f"{v:.2e}"
+
+
+def _cells(r) -> list:
+    """The table cells of one row (the same for the text and the markdown table)."""
+    if r.status != "ok":
+        secs = NOT_APPLICABLE if r.seconds is None else f"{r.seconds:.3f}"
+        return [r.method, *[NOT_APPLICABLE] * 5, r.status, NOT_APPLICABLE, secs, r.reason]
+    notes = []
+    if r.truth_scale is not None:
+        notes.append(f"errors after scaling (S, R) by {r.truth_scale:.4g} to the truth's tr R")
+    if r.gain_error is None and r.gain_source:
+        notes.append(f"gain error: {r.gain_source}")
+    spread = NOT_APPLICABLE if r.S_spread is None else f"{100 * r.S_spread:.2g}%"
+    if r.result is not None and r.result.uncertainty is not None and r.S_spread is not None:
+        from scipy.stats import norm
+
+        if norm.ppf(0.5 + r.result.uncertainty["level"] / 2) * r.S_spread >= 1:
+            spread += " (open)"
+            notes.append("the intervals of S do not close: the data leave it essentially undetermined")
+    return [r.method, _fmt(r.S_error), _fmt(r.R_error), spread, _fmt(r.gain_error), r.certificate_cell,
+            "yes" if r.converged else "NO",
+            NOT_APPLICABLE if r.iterations is None else str(r.iterations), f"{r.seconds:.3f}", "; ".join(notes)]
+
+
+def _check_truth(truth, dataset) -> dict | None:
+    """The truth's S and R must have the data's sizes (an input error naming both)."""
+    if truth is None:
+        return None
+    if not isinstance(truth, dict) or "S" not in truth or "R" not in truth:
+        raise InputError("truth must be a dict with the true 'S' and 'R'")
+    out = dict(truth)
+    for key, size, what in (("S", dataset.n, "states"), ("R", dataset.m, "inputs")):
+        M = np.atleast_2d(np.asarray(truth[key], dtype=float))
+        if M.shape != (size, size):
+            raise InputError(f"the truth's {key} is {M.shape[0]}×{M.shape[1]} but the data have {size} {what} "
+                             f"(n={dataset.n}, m={dataset.m}): the truth is for another system")
+        out[key] = M
+    if truth.get("K") is not None:
+        K = np.atleast_2d(np.asarray(truth["K"], dtype=float))
+        if K.shape != (dataset.m, dataset.n):
+            raise InputError(f"the truth's K is {K.shape[0]}×{K.shape[1]} but the data need "
+                             f"{dataset.m}×{dataset.n}")
+    return out
+
+
+#: Modules a method imports on first use; imported before any timing so that no method's
+#: seconds include the import (the first method would otherwise absorb it).
+_HEAVY_IMPORTS = ("scipy.linalg", "scipy.optimize", "control", "cvxpy", "clarabel", "casadi")
+
+
+def _warm_up(names) -> None:
+    import importlib
+
+    for name in names:
+        get_method(name)
+    for module in _HEAVY_IMPORTS:
+        try:
+            importlib.import_module(module)
+        except ImportError:
+            pass
+
+
+def compare(dataset: Dataset, methods=None, *, system=None, truth=None, options=None, callback=None,
+            uncertainty: str | None = "auto", samples: int = 50) -> Comparison:
+    """Fit ``dataset`` with each method and measure every result the same way.
+
+    Parameters
+    ----------
+    dataset : Dataset
+    methods : list of str, optional
+        Default: every registered method.
+    system : LinearSystem, optional
+        Needed by the model-based methods; ``dataset.system`` is used when not given.
+    truth : dict, optional
+        ``S`` and ``R`` (and optionally ``K``) for the error columns.
+    options : dict, optional
+        ``{method: {keyword: value}}`` passed to each method.
+    callback : callable, optional
+        ``callback(i, total, note)`` after each method (progress).
+    uncertainty : {"auto", "bootstrap", "linearized", None}
+        Each method's uncertainty (the ``± S`` column: ``‖S_std‖ / ‖S‖``); None to skip.
+    samples : int
+        Bootstrap resamples per method (fewer than a single fit's default: a comparison runs many).
+
+    Returns
+    -------
+    Comparison
+        The gain error is ``||K(Ŝ, R̂) - K̂_e|| / ||K̂_e||`` with ``K(Ŝ, R̂)`` from ``lqr`` when
+        the system is known, otherwise the method's own gain (``gain_source`` says which).
+    """
+    names = method_names() if methods is None else list(methods)
+    for name in names:
+        get_method(name)
+    system = LinearSystem.coerce(system) if system is not None else dataset.system
+    truth = _check_truth(truth, dataset)
+    options = options or {}
+    _warm_up(names)
+    K_expert = estimate_gain(dataset)
+    rows = []
+    runs = [(name, name, options.get(name, {})) for name in names]
+    if "hippocampal" in names and "alpha" not in options.get("hippocampal", {}):
+        # the paper's own rule beside the robust default (issue: the paper's method in its own regime)
+        at = names.index("hippocampal")
+        runs.insert(at, (PAPER_ROW, "hippocampal", {**options.get("hippocampal", {}), "alpha": 0.5}))
+    for i, (label, name, opts) in enumerate(runs):
+        info = get_method(name)
+        if info.model_based and system is None:
+            rows.append(ComparisonRow(label, "refused", "model-based: needs the system (A, B)", exit_code=2,
+                                      method_name=name))
+        else:
+            row = _run_one(info, dataset, system, truth, K_expert, opts, uncertainty, samples)
+            row.method, row.method_name = label, name
+            rows.append(row)
+        if callback is not None:
+            callback(i + 1, len(runs), label)
+    return Comparison(rows, K_expert, truth, str(dataset.meta.get("scenario") or dataset.meta.get("source", "")))
+
+
+def _run_one(info, dataset, system, truth, K_expert, opts, uncertainty=None, samples=50) -> ComparisonRow:
+    from ..pipeline import fit
+
+    start = time.perf_counter()
+    try:
+        result = fit(dataset, info.name, system, uncertainty=uncertainty, samples=samples, **opts)
+    except NotIdentifiableError as exc:
+        return ComparisonRow(info.name, "refused", " ".join(str(exc).split()), exit_code=exc.exit_code)
+    except (SolverError, InputError) as exc:
+        return ComparisonRow(info.name, "failed", " ".join(str(exc).split()),
+                             seconds=time.perf_counter() - start, exit_code=exc.exit_code)
+    except IOCError as exc:
+        return ComparisonRow(info.name, "failed", " ".join(str(exc).split()), exit_code=exc.exit_code)
+    row = ComparisonRow(info.name, "ok", converged=bool(result.converged), iterations=result.iterations,
+                        seconds=float(result.seconds), result=result)
+    if result.uncertainty is not None:
+        row.S_spread = float(np.linalg.norm(result.uncertainty["S_std"]) / max(np.linalg.norm(result.S), 1e-300))
+    if truth is not None:
+        S, R = result.S, result.R
+        if opts.get("normalize") is not None or opts.get("R_fixed") is not None or not dataset.has_utility:
+            # The data fix the cost only up to scale: compare in the truth's normalisation (tr R).
+            tr = float(np.trace(np.atleast_2d(R)))
+            if tr > 0:
+                row.truth_scale = float(np.trace(truth["R"])) / tr
+                S, R = row.truth_scale * S, row.truth_scale * R
+        row.S_error = relative_error(S, truth["S"])
+        row.R_error = relative_error(R, truth["R"])
+    if system is None:
+        # Without the system the recovered cost cannot be turned into a gain; the method's own
+        # gain is the estimate it started from, so a zero "error" would say nothing.
+        row.gain_source = "not applicable without the system"
+        return row
+    try:
+        K = lqr(system, result.S, result.R)[0]
+        row.gain_source = "lqr(S, R)"
+        row.gain_error = gain_error(K, K_expert)
+    except SolverError as exc:
+        row.gain_source = f"lqr failed: {exc}"
+    return row

@@ -1,0 +1,456 @@
+"""How sure a fit is: elementwise standard errors and intervals for S and R, K and P (docs/design.md §7, §8).
+
+Two estimates, both built on the block statistics (:mod:`ioc.statistics`), so that neither
+touches the samples again:
+
+``"bootstrap"`` (every method)
+    A stratified block bootstrap: each resample draws, within every trajectory, as many blocks
+    as it has, with replacement, and the method is fitted again on the resampled statistics
+    (the QR reduction of the drawn blocks' factors). Blocks are runs of whole windows, so the
+    dependence between neighbouring samples stays inside a block. Whole trajectories are not
+    resampled, even when there are several: a resample without the exploratory trajectory, or
+    without the expert one, is a different experiment (often not identifiable at all). Methods
+    that need the raw samples (the trajectory fit) are bootstrapped through a reference convex
+    method on the same data: the resample's change of the reference's answer is added to the
+    method's own answer (a delta bootstrap; the result says so). The standard error is the
+    resamples' interquartile range / 1.349, not their standard deviation (heavy tails, see
+    :func:`_robust_scale`).
+``"linearized"`` (every method)
+    The cluster sandwich over blocks, ``Cov = B/(B-p) Σ_b IF_b IF_b'`` (:mod:`ioc.influence`):
+    noise in the regressors and in the right-hand side, and through the estimated gain ``K̂``.
+    The influences are analytic where the method provides them (oneshot, utility-ls; the
+    trajectory fit's own Gauss–Newton sandwich over clusters of samples,
+    :mod:`ioc.methods.trajectory.uncertainty`) and numerical otherwise (:func:`numerical_influence`:
+    the derivative of the answer with respect to one block's weight, by central differences of
+    refits; sdp, hippocampal, and the trajectory fit through its reference sdp where its own
+    sandwich does not apply, e.g. with the state term).
+
+The result's ``K`` and ``P`` get the same estimate in the same pass (:func:`gain_rows`): the
+refits' own ``K`` and ``P`` where the estimate comes from refits (bootstrap, jackknife, central
+differences), the delta method through the Riccati equation where the influences are analytic
+and ``K``, ``P`` are the LQR solution at ``(S, R)`` of a known system
+(:func:`ioc.influence.riccati_jacobian`), and the method's own influences of them where its
+unknowns hold them (oneshot's ``P`` and ``K̂`` without a system). Where a result has no ``P`` (or
+the estimate cannot reach it) its keys are None.
+
+``"auto"`` is the linearized estimate, and the bootstrap where it cannot be had (a normalisation
+or a fixed ``R``, or a refit that fails: the note says which). Numbers measured with
+comparisons/calibration.py are in docs/design.md §8.
+Intervals are ``estimate ± z·std`` with ``z`` the normal quantile of the level. All of it runs
+in the problem's scaled units and is mapped back with the result (:func:`to_user_units`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from ..core.linalg import unvech, vech, vech_size
+from ..errors import InputError, IOCError
+
+__all__ = ["estimate_uncertainty", "numerical_influence", "UNCERTAINTY_METHODS", "DEFAULT_SAMPLES"]
+
+UNCERTAINTY_METHODS = ("auto", "bootstrap", "linearized")
+DEFAULT_SAMPLES = 200
+
+
+def check_request(uncertainty, level, samples, spec=None) -> None:
+    """Argument checks (before any work)."""
+    if uncertainty not in UNCERTAINTY_METHODS:
+        raise InputError(f"uncertainty must be one of {UNCERTAINTY_METHODS} or None, got {uncertainty!r}")
+    if not (isinstance(level, (int, float)) and 0 < float(level) < 1):
+        raise InputError(f"level must be a number strictly between 0 and 1, got {level!r}")
+    if not (isinstance(samples, (int, np.integer)) and samples >= 10):
+        raise InputError(f"bootstrap samples must be an integer of at least 10, got {samples!r}")
+
+
+def _resample(stats, rng):
+    """Statistics of one stratified block resample (blocks drawn within each trajectory)."""
+    from ..statistics.blocks import BlockFactors
+
+    index = []
+    for j in np.unique(stats.block_trajectory):
+        mine = np.flatnonzero(stats.block_trajectory == j)
+        index.extend(rng.choice(mine, size=mine.size, replace=True))
+    index = np.asarray(index)
+
+    def draw(f):
+        return BlockFactors(f.blocks, f.combined(index), f.rows)
+
+    return replace(stats, windows=draw(stats.windows), utility=draw(stats.utility), gain=draw(stats.gain),
+                   samples=int(stats.samples))
+
+
+def _refit(case) -> dict:
+    """One refit of a resample or a reweighting (a sweep case: module level, so workers can run it)."""
+    from ..methods import get_method
+
+    problem, name, opts, stats = case["options"]
+    try:
+        r = problem.with_statistics(stats).solve_with(get_method(name), opts)
+    except (IOCError, np.linalg.LinAlgError, ValueError) as exc:
+        return {"failed": " ".join(str(exc).split())}
+    return {"S": r.S, "R": r.R, "K": r.K, "P": r.P}
+
+
+def refit_all(problem, ref, opts, statistics, backend="processes", scheduler=None, callback=None, label="refit"):
+    """``ref`` refitted on each of ``statistics`` (resampled or reweighted sets), in order.
+
+    The refits are cases of :func:`ioc.core.parallel.map_cases`: joblib processes by default,
+    Dask with ``backend="dask"``, ``"serial"`` in this process. On the local backends a pilot of
+    two refits keeps the rest in this process when workers would not pay for their start-up (a
+    one-shot refit takes milliseconds, a hippocampal one a second). Returns one ``(S, R, K, P)``
+    (``P`` may be None) or ``None`` (the refit failed) per set.
+    """
+    from ..core.parallel import map_cases
+
+    base = problem.with_statistics(problem.statistics())  # without the caller's callback and caches
+    cases = [{label: i, "options": (base, ref.name, opts, st)} for i, st in enumerate(statistics)]
+    records = map_cases(_refit, cases, backend=backend, scheduler=scheduler)
+    out = []
+    for i, rec in enumerate(records):
+        if rec["status"] != "ok":  # not a failed fit but a crash of the refit: never hidden
+            raise IOCError(f"{ref.name}: {label} {i} crashed: {rec['error']}")
+        out.append(None if "failed" in rec else (rec["S"], rec["R"], rec["K"], rec["P"]))
+        if callback is not None:
+            callback(i + 1, len(records), label)
+    return out
+
+
+def _bootstrap(problem, result, spec, samples, seed, callback, backend="processes", scheduler=None):
+    from .certificate import reference
+
+    stats = problem.statistics()
+    S, R = result.S, result.R
+    ref, opts = reference(problem, spec, S, R)
+    if ref is None:
+        raise InputError(f"{spec.name}: no method works from these data's statistics alone, so they cannot be "
+                         "bootstrapped")
+    base = None
+    if ref is not spec:
+        base = problem.with_statistics(stats).solve_with(ref, opts)
+    rng = np.random.default_rng(seed)
+    resamples = [_resample(stats, rng) for _ in range(samples)]  # drawn here: the same whichever backend
+    fits = [f for f in refit_all(problem, ref, opts, resamples, backend, scheduler, callback, "bootstrap")
+            if f is not None]
+    failed = samples - len(fits)
+    if len(fits) < max(10, samples // 2):
+        raise IOCError(f"{spec.name}: the bootstrap failed on {failed} of {samples} resamples: the data are too "
+                       "short or too weakly excited to resample (record longer trajectories)")
+    own = {"S": S, "R": R, "K": result.K, "P": result.P}
+    ref_base = None if base is None else {"S": base.S, "R": base.R, "K": base.K, "P": base.P}
+    std = {}
+    for i, key in enumerate(("S", "R", "K", "P")):
+        draws = [f[i] for f in fits]
+        if not _measured(own[key], draws + ([] if ref_base is None else [ref_base[key]])):
+            std[key] = None
+            continue
+        if ref_base is not None:  # the delta bootstrap: the resample's change of the reference's answer
+            draws = [own[key] + (d - ref_base[key]) for d in draws]
+        std[key] = _robust_scale(draws)
+    note = "stratified block bootstrap" + ("" if base is None else f" through the reference method {ref.name!r}")
+    return std, len(fits), failed, note
+
+
+def _measured(value, refits) -> bool:
+    """Whether every refit has the result's matrix (``P`` is None without a system for some methods)."""
+    return value is not None and all(d is not None and np.shape(d) == np.shape(value) for d in refits)
+
+
+def _robust_scale(draws) -> np.ndarray:
+    """Interquartile range / 1.349 of the resamples (the standard deviation of a normal).
+
+    Not their standard deviation: resampling the blocks of a decaying trajectory drops or doubles
+    the few early blocks that carry most of the excitation, so the resampled estimates are
+    heavy-tailed (median kurtosis 5.9 for oneshot on f16-nondiagonal at 1 % noise, 6 seeds) and
+    their standard deviation was 1.2-7x the sandwich's; measured with comparisons/calibration.py,
+    the interquartile scale moved the median |z| from 0.39 to 0.54 (coverage 1.00 -> 0.98).
+    """
+    q75, q25 = np.percentile(np.asarray(draws), [75, 25], axis=0)
+    return (q75 - q25) / 1.3489795
+
+
+#: Relative change of one block's weight in the numerical influence (central differences). Large
+#: enough that a method's own solver tolerance (an iteration's stopping rule) stays far below the
+#: change it measures, small enough that the second-order error (ε²) is negligible.
+INFLUENCE_STEP = 0.1
+
+
+def _weighted(f, loo, b: int, weight: float):
+    """Factors with block ``b``'s rows scaled by ``sqrt(weight)`` (from its leave-one-out factor)."""
+    from ..core.qr import qr_factor
+    from ..statistics.blocks import BlockFactors
+
+    if f.blocks[b].shape[0] == 0:
+        return f
+    return BlockFactors(f.blocks, qr_factor(np.vstack([loo[b], np.sqrt(weight) * f.blocks[b]]), f.d), f.rows)
+
+
+#: Methods whose numerical sandwich is the block jackknife: sdp's answer is dominated by a few
+#: high-leverage blocks (the early blocks of a decaying trajectory), where the central-difference
+#: sandwich with CR1 was too narrow (f16-nondiagonal, 100 seeds at 0.1 %: coverage 0.86, median
+#: |z| 0.87). The jackknife is the leverage-corrected form (as CR2 is for utility-ls): on 30 seeds
+#: 0.96 / 0.55 on f16-nondiagonal (0.1 %) and 0.95 / 0.56 on two-mass-mimo (1 %), with half the
+#: refits. The hippocampal method keeps central differences (25 seeds: 0.93-0.95, 0.58-0.65).
+JACKKNIFE_METHODS = ("sdp",)
+
+
+def numerical_influence(problem, result, spec, step: float = INFLUENCE_STEP, callback=None, jackknife=None,
+                        backend="processes", scheduler=None):
+    """Per-block influences of any method that works from the block statistics, by refitting.
+
+    The influence of block ``b`` is the derivative of the estimate with respect to that block's
+    weight, ``IF_b = dθ̂/dw_b`` at ``w = 1``, taken by central differences (the block's factor
+    scaled by ``sqrt(1 ± ε)``; each refit starts at the answer where the method takes a start).
+    For a least squares this is exactly ``(M'M)⁻¹ M_b' r_b``, the analytic influence
+    (:func:`ioc.influence.least_squares_influence`); for any smooth estimator it is the
+    influence its sandwich is made of, the estimated gain's share included (the gain's rows are
+    weighted with the rest). A method that needs the raw samples (the trajectory fit) takes the
+    influences of its reference convex method (the note says so).
+    """
+    from ..equations.influence import Influence
+    from .certificate import reference
+
+    stats = problem.statistics()
+    ref, opts = reference(problem, spec, result.S, result.R)
+    if ref is None:
+        raise InputError(f"{spec.name}: no method works from these data's statistics alone, so its influence "
+                         "cannot be computed")
+    if ref is not spec:  # the reference's own answer must be smooth in the data too
+        reason = _not_linearizable(problem, problem.with_statistics(stats).solve_with(ref, opts))
+        if reason:
+            raise IOCError(f"{spec.name}: the influences of the reference method {ref.name!r} do not apply: {reason}")
+    if jackknife is None:
+        jackknife = ref.name in JACKKNIFE_METHODS
+    kinds = ("windows", "utility", "gain")
+    loo = {k: getattr(stats, k).leave_one_out() for k in kinds}
+    weights = (0.0,) if jackknife else (1.0 + step, 1.0 - step)
+    moved = [b for b in range(stats.blocks) if any(getattr(stats, k).blocks[b].shape[0] for k in kinds)]
+    sets = [replace(stats, **{k: _weighted(getattr(stats, k), loo[k], b, w) for k in kinds})
+            for b in moved for w in weights]
+    fits = refit_all(problem, ref, opts, sets, backend, scheduler, callback, "influence")
+    for i, fitted in enumerate(fits):
+        if fitted is None:
+            raise IOCError(f"{spec.name}: the refit with block {moved[i // len(weights)]}'s weight changed by "
+                           f"{step:g} failed; the estimate is not smooth in the data here")
+    # [vech S, vech R] and, in the same refits, the result's K (row-major) and P (vech) where every refit has them
+    have_P = _measured(result.P, [f[3] for f in fits])
+    sizes = (vech_size(problem.n) + vech_size(problem.m), result.K.size, vech_size(problem.n) if have_P else 0)
+
+    def flat(S, R, K, P):
+        return np.concatenate([vech(S), vech(R), np.ravel(K)] + ([vech(P)] if have_P else []))
+
+    base = flat(result.S, result.R, result.K, result.P)
+    ends = np.array([flat(*f) for f in fits]).reshape(len(moved), len(weights), -1)
+    rows = np.zeros((stats.blocks, base.size))
+    if jackknife:  # θ̂ - θ̂_(b), scaled so that the centred sum is the jackknife's (B-1)/B Σ (θ̂_(b) - θ̄)²
+        rows[moved] = np.sqrt((stats.blocks - 1) / stats.blocks) * (ends[:, 0] - base)
+    else:
+        rows[moved] = (ends[:, 0] - ends[:, 1]) / (2 * step)
+    cost, K_rows, P_rows = np.split(rows, np.cumsum(sizes)[:2], axis=1)
+    note = "cluster sandwich over blocks from numerical influences (refits with one block's weight changed)"
+    if ref is not spec:
+        note += f", those of the reference method {ref.name!r}"
+    if jackknife:
+        note = ("cluster sandwich over blocks from the block jackknife (refits with one block left out)"
+                + note[note.index(")") + 1:])
+    return Influence(cost, np.zeros((stats.blocks, 0)), note, parameters=0 if jackknife else _parameters(problem, ref),
+                     K=K_rows, P=P_rows if have_P else None)
+
+
+def _parameters(problem, spec) -> int:
+    """Unknowns of the least squares behind a method's estimate (for the CR1 factor)."""
+    pn, pm = vech_size(problem.n), vech_size(problem.m)
+    return pn + pm if spec.name in ("utility-ls", "sdp") else 2 * pn + pm
+
+
+def _trajectory_influence(problem, result, spec, callback=None, backend="processes", scheduler=None):
+    """The trajectory fit's own Gauss–Newton sandwich; the delta through its reference sdp only if that fails."""
+    try:
+        return spec.influence(problem, result)
+    except IOCError as exc:
+        inf = numerical_influence(problem, result, spec, callback=callback, backend=backend, scheduler=scheduler)
+        inf.note += f" (its own Gauss–Newton sandwich failed: {' '.join(str(exc).split())})"
+        return inf
+
+
+def _linearized(problem, result, spec, callback=None, backend="processes", scheduler=None):
+    from ..equations.influence import Influence
+
+    if spec.name == "trajectory":
+        inf = _trajectory_influence(problem, result, spec, callback, backend, scheduler)
+    elif spec.influence is not None:
+        inf = spec.influence(problem, result)
+    else:
+        inf = numerical_influence(problem, result, spec, callback=callback, backend=backend, scheduler=scheduler)
+    K_rows, P_rows = gain_rows(problem, result, inf)
+    n, m = problem.n, problem.m
+    pn = vech_size(n)
+
+    def std(rows):  # the same small-sample factor (and the leverage correction already in the rows) for all
+        return np.sqrt(np.clip(np.diag(Influence.covariance_of(rows, inf.parameters)), 0.0, None))
+
+    sd = std(inf.cost)
+    out = {"S": unvech(sd[:pn], n), "R": unvech(sd[pn:], m),
+           "K": None if K_rows is None else std(K_rows).reshape(result.K.shape),
+           "P": None if P_rows is None else unvech(std(P_rows), n)}
+    return out, inf.blocks, 0, inf.note
+
+
+def gain_rows(problem, result, inf):
+    """Per-block influences on the result's ``K`` (row-major) and ``P`` (``vech``), each None where unknown.
+
+    The method's own (``inf.K``, ``inf.P``: refits, or the unknowns that hold them) where it has
+    them; else, with a known system and ``K``, ``P`` the LQR solution at ``(S, R)``, the delta
+    method: the Riccati solution's derivative (:func:`ioc.influence.riccati_jacobian`) times the
+    influences on ``[vech S, vech R]``. A linear map of the rows, so the sandwich of the rows is
+    ``J Cov J'`` with the same small-sample factor.
+    """
+    K_rows, P_rows = inf.K, inf.P
+    if (K_rows is None or P_rows is None and result.P is not None) and problem.system is not None:
+        from ..equations.influence import riccati_jacobian
+
+        K, P = result.K, result.P
+        if not _riccati_solution(problem.system, result.S, result.R, K, P):
+            from ..core.riccati import lqr
+
+            try:  # the result's K may be the LQR gain with another P (or none)
+                K, P = lqr(problem.system, result.S, result.R)
+            except IOCError:  # no stabilising solution at the estimate: nothing to differentiate
+                return K_rows, P_rows
+        J_K, J_P = riccati_jacobian(problem.system, result.S, result.R, K, P)
+        if K_rows is None and _same(result.K, K):
+            K_rows = inf.cost @ J_K.T
+        if P_rows is None and _same(result.P, P):
+            P_rows = inf.cost @ J_P.T
+    return K_rows, P_rows
+
+
+def _same(X, Y) -> bool:
+    """Whether the result's matrix is this Riccati solution (to its rounding), not another estimate."""
+    return X is not None and np.shape(X) == np.shape(Y) and bool(
+        np.linalg.norm(np.asarray(X) - Y) <= 1e-8 * max(np.linalg.norm(Y), np.finfo(float).tiny))
+
+
+def _riccati_solution(system, S, R, K, P, rtol: float = 1e-8) -> bool:
+    """Whether ``(K, P)`` is the LQR solution at ``(S, R)``: the gain formula, the Riccati equation, a stable loop.
+
+    Checked by residuals, to rounding, instead of by a second Riccati solve (which cost more than
+    the rest of the analytic sandwich).
+    """
+    if P is None or np.shape(P) != np.shape(S):
+        return False
+    A, B = np.asarray(system.A, float), np.asarray(system.B, float)
+    S, R, K, P = (np.asarray(X, float) for X in (S, R, K, P))
+    norm = np.linalg.norm
+    if getattr(system, "dt", None) is None:
+        gain = np.linalg.solve(R, B.T @ P)
+        res, size = A.T @ P + P @ A - P @ B @ gain + S, 2 * norm(A.T @ P) + norm(P @ B @ gain) + norm(S)
+        stable = np.linalg.eigvals(A - B @ K).real.max() < 0
+    else:
+        gain = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        res, size = A.T @ P @ A - P - A.T @ P @ B @ gain + S, norm(A.T @ P @ A) + norm(P) + norm(S)
+        stable = np.abs(np.linalg.eigvals(A - B @ K)).max() < 1
+    return bool(norm(K - gain) <= rtol * norm(gain) and norm(res) <= 1e2 * rtol * size and stable)
+
+
+def estimate_uncertainty(problem, result, spec, method="auto", level=0.95, samples=DEFAULT_SAMPLES, seed=0,
+                         callback=None, backend="processes", scheduler=None) -> dict:
+    """The ``uncertainty`` entry of a result, in the problem's (scaled) units.
+
+    The refits (resamples, reweighted blocks) run through :func:`refit_all` on ``backend``
+    (``"processes"``: joblib, ``"dask"``, ``"serial"``) and ``scheduler``.
+
+    Returns a dict with ``method``, ``level``, ``samples``, ``S_std``, ``R_std``, ``K_std`` and
+    ``P_std`` (None where the result has no such matrix or the estimate cannot reach it) and a
+    ``note`` (the intervals are added by :func:`to_user_units` after the mapping back).
+    """
+    if problem.dataset is None:
+        raise InputError("uncertainty needs data: a fit from a given gain alone has no sampling error to estimate")
+    # auto: the sandwich (analytic where the method has its influence, else numerical), measured
+    # calibrated with comparisons/calibration.py; the bootstrap where the sandwich cannot be had
+    chosen, fallback = method, ""
+    if method == "auto":
+        reason = _not_linearizable(problem, result, spec)
+        chosen, fallback = ("bootstrap", f"; bootstrap chosen: {reason}") if reason else ("linearized", "")
+        if not reason and _constrained(result):
+            fallback = ("; the answer is on the boundary of the cones and is linearised as the free least squares "
+                        "(a conservative sandwich: the constraint only brings the estimate closer to a valid truth)")
+    if chosen == "linearized":
+        try:
+            std, count, failed, note = _linearized(problem, result, spec, callback, backend, scheduler)
+        except IOCError as exc:
+            if method != "auto":
+                raise
+            chosen, fallback = "bootstrap", f"; bootstrap chosen: the sandwich failed ({str(exc)[:200]})"
+    if chosen == "bootstrap":
+        std, count, failed, note = _bootstrap(problem, result, spec, samples, seed, callback, backend, scheduler)
+    note += fallback
+    return {"method": chosen, "level": float(level), "samples": int(count), "S_std": std["S"], "R_std": std["R"],
+            "K_std": std["K"], "P_std": std["P"], "failed": int(failed), "note": note}
+
+
+def _constrained(result) -> bool:
+    """Whether the answer is on the boundary of the cones (a constrained mode, or a projected estimate)."""
+    return (result.diagnostics.get("mode") in ("residual", "constrained")
+            or any("projected" in w for w in result.warnings))
+
+
+def _not_linearizable(problem, result, spec=None) -> str:
+    """Why the sandwich does not apply ("" when it does): it is of a smooth, unconstrained optimum.
+
+    A member of a family chosen by a normalisation's objective, or a fixed ``R``, is not
+    linearised. An answer on the boundary of the cones (sdp's residual mode, oneshot's constrained
+    mode, a projected estimate) is not a smooth function of the data there either; a method with
+    an analytic influence (``spec.influence``: oneshot, utility-ls, the trajectory fit) linearises
+    it as its free least squares, which is conservative (the projection onto the cones is
+    non-expansive towards a valid truth), while refits of the constrained answer itself (sdp's
+    jackknife) are replaced by the bootstrap. Measured (comparisons/calibration.py, 100 designs,
+    1 % noise, dc-servo-200hz): utility-ls's free sandwich covered 0.934 where the bootstrap of
+    its projected estimates gave 0.874; oneshot 0.867 against 0.726, with the bootstrap failing on
+    more than half its resamples in 20 fits; sdp's residual-mode jackknife 0.980 at median ``|z|``
+    0.25 (uselessly wide), its bootstrap 0.918.
+    """
+    if problem.options.get("normalize") is not None or problem.options.get("R_fixed") is not None:
+        return "a normalisation or a fixed R is not linearised"
+    if not _constrained(result) or (spec is not None and spec.influence is not None):
+        return ""
+    mode = result.diagnostics.get("mode")
+    if mode in ("residual", "constrained"):
+        return f"the answer is the {mode} mode's constrained optimum, not a smooth function of the data"
+    return "the estimate was projected onto the cones"
+
+
+def to_user_units(unc: dict, result, scaling) -> dict:
+    """Map the standard errors back with the result and add the intervals ``estimate ± z·std``.
+
+    The keys of docs/design.md §7 (``method, level, samples, S_std, R_std, S_lower, S_upper,
+    R_lower, R_upper``), then ``K_std, K_lower, K_upper, P_std, P_lower, P_upper`` (§8's
+    extension): None where ``unc`` has no ``K_std`` / ``P_std`` (a result without ``P``).
+    """
+    from scipy.stats import norm
+
+    S_std, R_std, K_std, P_std = unc["S_std"], unc["R_std"], unc.get("K_std"), unc.get("P_std")
+    if scaling is not None and not scaling.is_identity:
+        # the maps are elementwise products with positive factors: a standard error maps like its matrix
+        S_std = np.abs(scaling.state_weight(S_std, inverse=True))
+        R_std = np.abs(scaling.input_weight(R_std, inverse=True))
+        K_std = None if K_std is None else np.abs(scaling.gain(K_std, inverse=True))
+        P_std = None if P_std is None else np.abs(scaling.state_weight(P_std, inverse=True))
+    z = float(norm.ppf(0.5 + unc["level"] / 2))
+    wide = [name for name, X, sd in (("S", result.S, S_std), ("R", result.R, R_std))
+            if z * np.linalg.norm(sd) >= np.linalg.norm(X)]
+    if wide:  # docs/design.md §8: a family the data leave (all but) open shows as intervals that do not close
+        result.warnings.append(
+            f"the {100 * unc['level']:g} % intervals of {' and '.join(wide)} do not close (their half-width is at "
+            f"least the size of the estimate): the data leave {'it' if len(wide) == 1 else 'them'} essentially "
+            "undetermined; record longer or more strongly excited trajectories, or measure the utility")
+    out = {"method": unc["method"], "level": unc["level"], "samples": unc["samples"], "S_std": S_std,
+           "R_std": R_std, "S_lower": result.S - z * S_std, "S_upper": result.S + z * S_std,
+           "R_lower": result.R - z * R_std, "R_upper": result.R + z * R_std}
+    for name, X, sd in (("K", result.K, K_std), ("P", result.P, P_std)):
+        have = sd is not None and X is not None
+        out.update({f"{name}_std": sd if have else None, f"{name}_lower": X - z * sd if have else None,
+                    f"{name}_upper": X + z * sd if have else None})
+    return out

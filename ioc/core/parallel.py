@@ -1,0 +1,249 @@
+"""Running many independent cases: in this process, on joblib's worker processes or on a Dask cluster.
+
+The library's refits (:mod:`ioc.assess.uncertainty`) and the sweeps (:mod:`ioc.apps.sweep`) both
+run here. Each case is computed by the same function from its own parameters, so the records are
+the same whichever backend, number of workers or batching ran them. BLAS runs on one thread
+inside :func:`one_blas_thread` (threadpoolctl).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import threading
+import time
+import traceback
+
+from ..errors import InputError
+
+__all__ = ["BACKENDS", "THREAD_VARS", "case_id", "safe_call", "execute", "map_cases", "parallel_pays",
+           "batch_size_for", "one_blas_thread", "serial_depth", "workers_for", "run_batch", "by_value"]
+
+BACKENDS = ("serial", "processes", "dask")
+
+#: Least start-up of a local worker process (spawn + ``import ioc``), seconds (0.8–1.5 s idle on
+#: two cores); the pilot's import estimate is used when larger.
+WORKER_STARTUP_FLOOR = 1.0
+#: Target seconds of work per batch after a pilot: a dispatch costs milliseconds.
+BATCH_SECONDS = 1.0
+#: Least number of batches per worker (load balance; without a pilot, exactly this many).
+BATCHES_PER_WORKER = 4
+#: Least share of the serial time that starting workers must save (:func:`parallel_pays`).
+LEAST_SAVING = 0.2
+#: Thread-count variables of the BLAS and OpenMP runtimes (one set by the user keeps the ``ioc``
+#: command's BLAS as it is).
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "MKL_NUM_THREADS",
+               "VECLIB_MAXIMUM_THREADS")
+
+# Serial runs in progress in this process: what their cases run stays serial too (no nested pools).
+_SERIAL = {"depth": 0}
+
+
+def serial_depth(change: int = 0) -> int:
+    """Add ``change`` to the count of serial runs in progress here, and return it."""
+    _SERIAL["depth"] += change
+    return _SERIAL["depth"]
+
+
+def case_id(case: dict) -> str:
+    """Stable identifier of a case: its sorted ``key=value`` pairs."""
+    return ",".join(f"{k}={case[k]}" for k in sorted(case) if k != "options")
+
+
+def safe_call(fn, case):
+    """Run one case; an exception becomes a record with its error (the others go on)."""
+    start = time.perf_counter()
+    try:
+        record = dict(fn(case))
+        record.setdefault("status", "ok")
+    except Exception as exc:  # any failure of one case is data, not a crash of the run
+        record = {"status": "error", "error": f"{type(exc).__name__}: {' '.join(str(exc).split())}",
+                  "traceback": traceback.format_exc(limit=3)}
+    record["id"] = case_id(case)
+    record["case"] = {k: v for k, v in case.items() if k != "options"}
+    record["wall_seconds"] = time.perf_counter() - start
+    return record
+
+
+def by_value(fn):
+    """Let worker processes unpickle a case function whose module they cannot import (a script's)."""
+    import sys
+
+    module = sys.modules.get(getattr(fn, "__module__", ""), None)
+    name = getattr(module, "__name__", "")
+    if module is not None and name != "__main__" and name != "ioc" and not name.startswith("ioc."):
+        import cloudpickle
+
+        cloudpickle.register_pickle_by_value(module)
+
+
+def run_batch(fn, batch):
+    """One worker task: the cases of a batch, serially, in order (a run inside a case runs serially too)."""
+    _SERIAL["depth"] += 1
+    try:
+        return [safe_call(fn, c) for c in batch]
+    finally:
+        _SERIAL["depth"] -= 1
+
+
+def _batches(cases, size):
+    return [cases[i:i + size] for i in range(0, len(cases), size)]
+
+
+def batch_size_for(batch_size, remaining: int, workers: int, case_seconds: float | None,
+                   target: float = BATCH_SECONDS) -> int:
+    """Cases per task: about ``target`` seconds of work by the measured case time.
+
+    At least :data:`BATCHES_PER_WORKER` tasks per worker all the same (a short first estimate
+    must not hand all the cases to one worker).
+    """
+    if batch_size != "auto":
+        return int(batch_size)
+    balanced = max(1, math.ceil(remaining / (workers * BATCHES_PER_WORKER)))
+    if case_seconds is None:
+        return balanced
+    return max(1, min(balanced, math.ceil(target / max(case_seconds, 1e-3))))
+
+
+def parallel_pays(remaining: int, workers: int, case_seconds: float, startup_seconds: float,
+                  shared: bool = True) -> bool:
+    """Whether ``remaining`` cases of ``case_seconds`` each are worth starting workers for.
+
+    Serially they take ``T = remaining · case_seconds``. ``shared``: this process goes on with
+    the cases while ``workers - 1`` new workers start, then all ``workers`` share what is left,
+    ``s + (T - s) / workers`` for a start-up ``s``. Otherwise ``workers`` new workers pay their
+    start-up, then share the cases. Workers are started only when they save at least
+    :data:`LEAST_SAVING` of ``T`` (a start-up costs CPU, and the estimate comes from few cases).
+    """
+    if workers < 2 or remaining < 2:
+        return False
+    serial = remaining * case_seconds
+    if shared:
+        parallel = startup_seconds + max(serial - startup_seconds, 0.0) / workers
+    else:
+        parallel = startup_seconds + math.ceil(remaining / workers) * case_seconds
+    return parallel < (1 - LEAST_SAVING) * serial
+
+
+def workers_for(backend, n_jobs, scheduler):
+    """``(local, workers)``: whether the workers are on this machine, and how many (capped at the cores)."""
+    local = backend == "processes" or (backend == "dask" and not scheduler)
+    cores = os.cpu_count() or 1
+    return local, (max(1, min(n_jobs or cores, cores)) if local else (n_jobs or None))
+
+
+def execute(fn, cases, backend="processes", n_jobs=None, scheduler=None, batch_size="auto", pilot=True, meta=None):
+    """Yield lists of records (one per case) as cases or batches finish; ``meta["dispatch"]`` says how.
+
+    ``pilot`` (local workers): two cases run here first (the first also pays this process's
+    imports); the others go to workers only when :func:`parallel_pays` says they save time.
+    """
+    meta = {} if meta is None else meta
+    if not cases:
+        return
+    if _SERIAL["depth"] and backend == "processes":
+        backend = "serial"  # inside a serial run's case (a fit's refits): no worker processes either
+    local, workers = workers_for(backend, n_jobs, scheduler)
+    if backend == "serial" or (local and workers == 1):
+        meta["dispatch"] = "serial" if backend == "serial" else "serial (one worker: in this process)"
+        _SERIAL["depth"] += backend == "serial"
+        try:
+            for c in cases:
+                yield [safe_call(fn, c)]
+        finally:
+            _SERIAL["depth"] -= backend == "serial"
+        return
+    by_value(fn)
+    case_seconds = None
+    if local and pilot:
+        first = safe_call(fn, cases[0])
+        yield [first]
+        cases = cases[1:]
+        if not cases:
+            return
+        second = safe_call(fn, cases[0])
+        yield [second]
+        cases = cases[1:]
+        case_seconds = second["wall_seconds"]
+        startup = max(first["wall_seconds"] - case_seconds, WORKER_STARTUP_FLOOR)
+        meta["pilot"] = {"first_case_seconds": first["wall_seconds"], "case_seconds": case_seconds,
+                         "startup_seconds": startup, "remaining": len(cases), "workers": workers}
+        if not parallel_pays(len(cases), workers, case_seconds, startup, shared=False):
+            meta["dispatch"] = "serial after the pilot (workers would not pay)"
+            for c in cases:
+                yield [safe_call(fn, c)]
+            return
+    if not cases:
+        return
+    if backend == "processes":
+        from joblib import Parallel, delayed
+
+        size = batch_size_for(batch_size, len(cases), workers, case_seconds)
+        meta["dispatch"] = f"{workers} joblib workers, batches of {size}"
+        par = Parallel(n_jobs=workers, return_as="generator_unordered")
+        yield from par(delayed(run_batch)(fn, b) for b in _batches(cases, size))
+    else:
+        try:
+            from distributed import Client, LocalCluster, as_completed
+        except ImportError:
+            raise InputError("the dask backend needs the 'distributed' extra: "
+                             "pip install 'ioc-lqr[distributed]'") from None
+        cluster = None
+        if scheduler:
+            client = Client(scheduler)
+        else:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+            client = Client(cluster)
+        try:
+            n_workers = workers or max(1, sum(client.nthreads().values()))
+            size = batch_size_for(batch_size, len(cases), n_workers, case_seconds)
+            meta["dispatch"] = f"{n_workers} dask workers, batches of {size}"
+            futures = [client.submit(run_batch, fn, b, pure=False) for b in _batches(cases, size)]
+            for fut in as_completed(futures):
+                yield fut.result()
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+
+
+def map_cases(fn, cases, backend: str = "processes", scheduler=None, n_jobs=None) -> list:
+    """The records of ``fn`` over ``cases``, in case order (:func:`execute` with its pilot)."""
+    if backend not in BACKENDS:
+        raise InputError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    cases = list(cases)
+    records = {}
+    for recs in execute(fn, cases, backend, n_jobs, scheduler):
+        for rec in recs:
+            records[rec["id"]] = rec
+    return [records[case_id(c)] for c in cases]
+
+
+_BLAS_LOCK = threading.Lock()
+_BLAS_STATE = {"depth": 0, "limiter": None}
+
+
+@contextlib.contextmanager
+def one_blas_thread():
+    """Run BLAS on one thread inside the block (restored after the outermost one).
+
+    A fit's matrices are small and its QRs tall and skinny: BLAS threads only wait on each other
+    (docs/design.md §6.6).
+    """
+    with _BLAS_LOCK:
+        st = _BLAS_STATE
+        if st["depth"] == 0:
+            import scipy.linalg.lapack  # noqa: F401 — SciPy's BLAS loaded before the scan, so that it is limited too
+            from threadpoolctl import threadpool_limits
+
+            st["limiter"] = threadpool_limits(limits=1, user_api="blas")
+        st["depth"] += 1
+    try:
+        yield
+    finally:
+        with _BLAS_LOCK:
+            st["depth"] -= 1
+            if st["depth"] == 0:
+                st["limiter"].restore_original_limits()
+                st["limiter"] = None

@@ -1,0 +1,72 @@
+"""Triangular factors of rows: one QR, and a running QR over rows arriving in pieces.
+
+Every statistic is reduced to a small upper-triangular factor ``R`` with ``R'R = M'M``; two sets
+of rows merge by one more QR of their stacked factors (docs/design.md §6.6).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .linalg import canonical_factor
+
+__all__ = ["qr_factor", "fold", "Folder", "FOLD_ROWS"]
+
+
+def qr_factor(M: np.ndarray, cols: int) -> np.ndarray:
+    """Upper-triangular factor of the rows ``M`` (``min(rows, cols) × cols``)."""
+    if M.shape[0] == 0:
+        return np.zeros((0, cols))
+    return canonical_factor(np.linalg.qr(M, mode="r"))
+
+
+#: Rows per Householder QR: a few thousand rows of a few dozen columns stay in cache (about 2x faster
+#: than one QR of ~10^5 rows, measured at 25 columns).
+FOLD_ROWS = 1 << 12
+
+
+def fold(R: np.ndarray, M) -> np.ndarray:
+    """Triangular factor of the rows ``[R; M]`` (Householder QR, LAPACK's dgeqrf in place).
+
+    ``M`` is an array or a tuple of column blocks (``[Z, Y]`` without forming it). The rows are
+    copied once into a Fortran-ordered buffer that LAPACK overwrites: numpy's ``qr`` would copy
+    a C-ordered block twice more and form the factor of each chunk apart.
+    """
+    from scipy.linalg import lapack
+
+    parts = M if isinstance(M, tuple) else (M,)
+    r, cols, rows = R.shape[0], R.shape[1], parts[0].shape[0]
+    if rows == 0:
+        return R
+    buf = np.empty((r + rows, cols), order="F")
+    buf[:r] = R
+    c = 0
+    for P in parts:
+        buf[r:, c:c + P.shape[1]] = P
+        c += P.shape[1]
+    qr, _, _, info = lapack.dgeqrf(buf, overwrite_a=True)
+    if info:
+        raise np.linalg.LinAlgError(f"QR failed (dgeqrf info {info})")
+    return np.triu(qr[:min(qr.shape[0], cols)])
+
+
+class Folder:
+    """A running triangular factor of rows arriving in pieces (an array, or a tuple of column blocks)."""
+
+    __slots__ = ("R", "rows")
+
+    def __init__(self, cols: int):
+        self.R = np.zeros((0, cols))
+        self.rows = 0
+
+    def add(self, M):
+        parts = M if isinstance(M, tuple) else (M,)
+        R, k = self.R, parts[0].shape[0]
+        for i in range(0, k, FOLD_ROWS):
+            R = fold(R, tuple(P[i:i + FOLD_ROWS] for P in parts))
+        self.R = R
+        self.rows += k
+
+    @property
+    def factor(self) -> np.ndarray:
+        return canonical_factor(self.R)

@@ -1,0 +1,223 @@
+"""The dataset, and every form of data that becomes one (docs/design.md §2).
+
+:class:`Dataset` holds trajectories of one ``(n, m)`` in one time domain; :func:`as_dataset` and
+the ``Dataset`` constructor take the other forms too: a pandas DataFrame, a path of data files,
+or arrays ``(t, X, U[, V, xi])``. :func:`read_csv` reads files (:mod:`ioc.data.formats`).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import InputError
+from .formats import expand, read_one, stem
+from .formats.frames import is_frame, trajectories_from_frame
+from .formats.tables import trajectories
+from .model import LinearSystem, Trajectory, TrajectorySet, check_dt
+
+__all__ = ["Dataset", "as_dataset", "read_csv", "describe"]
+
+
+@dataclass(frozen=True)
+class Dataset(TrajectorySet):
+    """A set of trajectories of the same (n, m), optionally with the system they came from.
+
+    Parameters
+    ----------
+    trajectories : sequence of Trajectory, or any data form :func:`as_dataset` takes
+        A Trajectory, a pandas DataFrame with the data CSV's columns (``trajectory``, ``t``,
+        ``x1..``, ``u1..``, ``v1..``, ``xi``) or python-control's ``to_pandas()`` names
+        (:mod:`ioc.data.formats.frames`), a path of a data file, or arrays ``(t, X, U[, V, xi])``.
+    system : LinearSystem, optional
+    meta : dict, optional
+    dt : float, optional
+        Sampling period of discrete-time (digital controller) data; every trajectory's ``t``
+        must then be uniform with this step. ``None``: continuous time, or the system's ``dt``.
+    """
+
+    trajectories: tuple
+    system: LinearSystem | None = None
+    meta: dict = field(default_factory=dict, compare=False)
+    dt: float | None = None
+
+    def __post_init__(self):
+        trajs = self.trajectories
+        if isinstance(trajs, Trajectory):
+            trajs = (trajs,)
+        if not (isinstance(trajs, (list, tuple)) and all(isinstance(t, Trajectory) for t in trajs)):
+            # a DataFrame, a path, arrays (t, X, U[, V, xi]) or another Dataset: the forms ioc.fit takes
+            other = as_dataset(trajs)
+            trajs = other.trajectories
+            for key, value in other.meta.items():
+                self.meta.setdefault(key, value)
+            if self.dt is None and other.dt is not None:
+                object.__setattr__(self, "dt", other.dt)
+            if self.system is None and other.system is not None:
+                object.__setattr__(self, "system", other.system)
+        trajs = tuple(trajs)
+        if not trajs:
+            raise InputError("a dataset needs at least one trajectory")
+        for i, tr in enumerate(trajs):
+            if not isinstance(tr, Trajectory):
+                raise InputError(f"trajectory {i} is a {type(tr).__name__}, not an ioc.Trajectory")
+        n, m = trajs[0].n, trajs[0].m
+        for i, tr in enumerate(trajs):
+            if (tr.n, tr.m) != (n, m):
+                raise InputError(
+                    f"trajectory {tr.name or i} has (n, m) = ({tr.n}, {tr.m}); the first has ({n}, {m})")
+        system = LinearSystem.coerce(self.system)
+        if system is not None and (system.n, system.m) != (n, m):
+            raise InputError(f"the system has (n, m) = ({system.n}, {system.m}) but the data have ({n}, {m})")
+        dt = check_dt(self.dt)
+        if system is not None and system.dt is not None:
+            if dt is not None and not np.isclose(dt, system.dt, rtol=1e-9, atol=0):
+                raise InputError(f"the data's sampling period dt={dt:g} s disagrees with the system's "
+                                 f"dt={system.dt:g} s")
+            dt = system.dt
+        elif system is not None and dt is not None:
+            raise InputError(f"the data are discrete-time (dt={dt:g} s) but the system is continuous-time; "
+                             "give the system file a \"dt\" (or drop dt for continuous-time data)")
+        if dt is not None:
+            for i, tr in enumerate(trajs):
+                steps = np.diff(tr.t)
+                bad = np.flatnonzero(np.abs(steps - dt) > 1e-6 * dt)
+                if bad.size:
+                    k = int(bad[0])
+                    raise InputError(f"discrete-time data need t uniform with step dt={dt:g} s; trajectory "
+                                     f"{tr.name or i} has t[{k + 1}] - t[{k}] = {steps[k]:.9g}")
+        object.__setattr__(self, "trajectories", trajs)
+        object.__setattr__(self, "system", system)
+        object.__setattr__(self, "dt", dt)
+
+    @classmethod
+    def of(cls, trajectories: Iterable[Trajectory] | Trajectory, system=None, dt=None, **meta) -> Dataset:
+        return cls(tuple([trajectories] if isinstance(trajectories, Trajectory) else trajectories), system, meta, dt)
+
+    @property
+    def is_discrete(self) -> bool:
+        return self.dt is not None
+
+    def __repr__(self) -> str:
+        util = sum(int(tr.utility_mask.sum()) for tr in self.trajectories)
+        probed = sum(tr.is_exploratory for tr in self.trajectories)
+        time = "continuous time" if self.dt is None else f"dt={self.dt:g} s"
+        system = ", with system" if self.system is not None else ""
+        k = len(self.trajectories)
+        return (f"Dataset({k} trajector{'y' if k == 1 else 'ies'} ({probed} probed), {self.n_samples} samples, "
+                f"n={self.n}, m={self.m}, {time}, {util} utility samples{system})")
+
+    def with_system(self, system) -> Dataset:
+        return Dataset(self.trajectories, system, dict(self.meta), self.dt)
+
+    def __getitem__(self, i):
+        return self.trajectories[i]
+
+    @property
+    def n(self) -> int:
+        return self.trajectories[0].n
+
+    @property
+    def m(self) -> int:
+        return self.trajectories[0].m
+
+    @property
+    def has_utility(self) -> bool:
+        return any(tr.xi is not None for tr in self.trajectories)
+
+    def stacked(self, *fields: str) -> Sequence[np.ndarray]:
+        """Row-stack a field over trajectories (``V`` as zeros where absent, ``xi`` as NaN)."""
+        out = []
+        for f in fields:
+            parts = []
+            for tr in self.trajectories:
+                val = getattr(tr, f)
+                if val is None:
+                    val = np.zeros_like(tr.U) if f == "V" else np.full(tr.k, np.nan)
+                parts.append(val)
+            out.append(np.concatenate(parts, axis=0))
+        return out
+
+
+def as_dataset(data) -> Dataset:
+    """A :class:`Dataset` from any of the accepted data forms.
+
+    A Dataset; a Trajectory or a list/tuple of them; a pandas DataFrame with the data CSV's
+    columns (or python-control's ``to_pandas()`` names); a path (``str`` or ``Path``) of a data
+    file; or arrays ``(t, X, U)``, ``(t, X, U, V)`` or ``(t, X, U, V, xi)`` of one trajectory.
+    Anything else is an :class:`InputError` naming its type.
+    """
+    if isinstance(data, Dataset):
+        return data
+    if isinstance(data, Trajectory):
+        return Dataset((data,))
+    if is_frame(data):
+        return Dataset(trajectories_from_frame(data), meta={"source": "the DataFrame"})
+    if isinstance(data, (str, os.PathLike)):
+        return read_csv(data)
+    if isinstance(data, (list, tuple)) and data and all(isinstance(t, Trajectory) for t in data):
+        return Dataset(tuple(data))
+    if isinstance(data, tuple) and 3 <= len(data) <= 5 and not any(isinstance(a, Trajectory) for a in data):
+        return Dataset((Trajectory(*data),), meta={"source": "arrays"})
+    raise InputError("data must be an ioc.Dataset, an ioc.Trajectory or a list of them, a pandas DataFrame, a path "
+                     f"of a data file, or a tuple of arrays (t, X, U[, V, xi]); got {describe(data)}")
+
+
+def describe(obj) -> str:
+    if isinstance(obj, (list, tuple)):
+        inner = sorted({type(v).__name__ for v in obj})
+        return f"a {type(obj).__name__} of {len(obj)} ({', '.join(inner) or 'empty'})"
+    return type(obj).__name__
+
+
+def read_csv(path, system=None, columns=None) -> Dataset:
+    """Read a data file, or several as one dataset, into a :class:`~ioc.model.Dataset`.
+
+    Parameters
+    ----------
+    path : str or Path
+        A data CSV (``.csv``, or gzip-compressed ``.csv.gz``), a Parquet file, a directory
+        (its ``*.csv``, ``*.csv.gz`` and ``*.parquet`` files) or a glob pattern such as
+        ``"runs/*.csv"``.
+    system : LinearSystem, optional
+        Attached to the dataset.
+    columns : str or dict, optional
+        Renames the file's columns to ours: ``{ours: theirs}`` or ``"t=time,x1=theta"``
+        (:func:`ioc.data.formats.columns.parse_columns`); python-control's names are recognised without it.
+
+    Returns
+    -------
+    Dataset
+        One trajectory per id of the ``trajectory`` column, in order of first appearance.
+        A file without that column is one trajectory, named ``"0"`` when it is read alone
+        and after its file name (without suffixes) when it is one of several files.
+
+    Raises
+    ------
+    InputError
+        For any problem, naming the file, the line (Parquet: the row) and the column.
+    """
+    files, several = expand(path)
+    trajs, owner, shape = [], {}, None
+    for f in files:
+        name = str(f) if several else str(path)
+        cols = read_one(f, name, columns)
+        lay = cols.layout
+        if shape is None:
+            shape = (lay.n, lay.m, name)
+        elif (lay.n, lay.m) != shape[:2]:
+            raise InputError(f"{name}: n={lay.n}, m={lay.m}, but {shape[2]} has n={shape[0]}, m={shape[1]} "
+                             "(the files of one dataset need the same columns x1..xn, u1..um)")
+        for tr in trajectories(cols, stem(f) if several else "0"):
+            if tr.name in owner:
+                raise InputError(f"{name}: trajectory {tr.name!r} is also in {owner[tr.name]} (trajectory ids "
+                                 "must be distinct across the files of one dataset)")
+            owner[tr.name] = name
+            trajs.append(tr)
+    meta = {"source": str(path)}
+    if several:
+        meta["files"] = [str(f) for f in files]
+    return Dataset(tuple(trajs), system, meta)

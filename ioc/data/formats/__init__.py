@@ -1,0 +1,60 @@
+"""File formats (docs/design.md §5): the grammar of the data files, the system file and the JSON.
+
+Data: a CSV (plain or gzip-compressed, see :mod:`ioc.data.formats.csv` for the format), a
+Parquet file with the same columns (:mod:`ioc.data.formats.parquet`), or a directory or glob
+pattern of such files read as one dataset (:func:`ioc.io.read_csv`). Every problem is an
+:class:`~ioc.errors.InputError` naming the file, the line (or row) and the column.
+
+pyarrow is imported only when a data file is read, so ``import ioc`` stays fast.
+"""
+
+from __future__ import annotations
+
+import glob
+from pathlib import Path
+
+from ...errors import InputError
+
+__all__ = ["DATA_SUFFIXES", "expand", "stem", "read_one"]
+
+DATA_SUFFIXES = (".csv", ".csv.gz", ".parquet", ".pq")
+
+
+def stem(path: Path) -> str:
+    name = path.name
+    for suffix in DATA_SUFFIXES:
+        if name.lower().endswith(suffix):
+            return name[: -len(suffix)]
+    return path.stem
+
+
+def expand(path) -> tuple[list, bool]:
+    """The files behind ``path`` and whether it named several (a directory or a glob pattern)."""
+    text = str(path)
+    p = Path(path)
+    if p.is_dir():
+        files = sorted(f for f in p.iterdir() if f.is_file() and not f.name.startswith(".")
+                       and f.name.lower().endswith(DATA_SUFFIXES))
+        if not files:
+            raise InputError(f"{text}: the directory holds no data files (*.csv, *.csv.gz, *.parquet)")
+        return files, True
+    if not p.exists() and any(ch in text for ch in "*?["):
+        files = sorted(Path(f) for f in glob.glob(text) if Path(f).is_file())
+        if not files:
+            raise InputError(f"{text}: no file matches this pattern")
+        return files, True
+    return [p], False
+
+
+def read_one(path: Path, name: str, columns=None):
+    from .csv import read_csv_file
+    from .parquet import PARQUET_MAGIC, read_parquet_file
+
+    try:
+        with open(path, "rb") as f:
+            magic = f.read(4)
+    except OSError:
+        magic = b""  # the reader names the problem
+    if magic == PARQUET_MAGIC or path.name.lower().endswith((".parquet", ".pq")):
+        return read_parquet_file(path, name, columns)
+    return read_csv_file(path, name, columns)

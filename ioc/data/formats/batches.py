@@ -1,0 +1,455 @@
+"""Data files read in record batches: the streamed path of large logs (issue 14).
+
+:func:`batches` yields a data file's rows a batch at a time — pyarrow's streaming CSV reader or
+Parquet's row groups — as checked numeric arrays in our column order and the trajectory id of
+every row, so that no more than a batch of the file is ever in memory. The checks are those of
+the whole-file readers, vectorised per batch; when a batch fails them (or pyarrow refuses the
+file) the whole-file reader is run to name the first bad cell by its line and column exactly
+(and, for the few valid files only the careful reader reads, to read it after all).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ...errors import InputError
+from .layout import Layout
+
+__all__ = ["Batch", "batches", "gather", "BATCH_ROWS"]
+
+#: Rows per batch.
+BATCH_ROWS = 1 << 16
+
+
+@dataclass
+class Batch:
+    """Rows of one file: ``data`` (rows, ``layout.numeric``) and each row's trajectory id."""
+
+    layout: Layout
+    data: np.ndarray
+    codes: np.ndarray  # index into ``ids``
+    ids: list
+
+
+def batches(path, name: str, default_id: str, columns=None) -> Iterator[Batch]:
+    """The batches of one data file (CSV, ``.csv.gz`` or Parquet)."""
+    from . import read_one
+    from .parquet import PARQUET_MAGIC
+
+    try:
+        with open(path, "rb") as f:
+            magic = f.read(4)
+    except OSError:
+        magic = b""
+    parquet = magic == PARQUET_MAGIC or Path(path).name.lower().endswith((".parquet", ".pq"))
+    gen = _parquet_batches(path, name, columns) if parquet else _csv_batches(_csv_plan(path, name, columns))
+    rows = 0
+    try:
+        for lay, table, names, col, _, _ in gen:
+            out = _with_ids((lay, _numeric(table, lay, names), col), default_id)
+            rows += out.data.shape[0]
+            yield out
+    except _Fallback:
+        # a bad cell or a file only the careful reader takes: the whole-file reader names it
+        # (raises), or reads the file after all, as one batch
+        cols = read_one(Path(path), name, columns)
+        if rows:
+            raise InputError(f"{name}: the streamed reader stopped after {rows} rows at something only the "
+                             "whole-file reader reads (a comment line with as many cells as the header?); "
+                             "remove it, or read the file without streaming") from None
+        codes = np.zeros(cols.data.shape[0], np.intp) if cols.codes is None else cols.codes
+        yield Batch(cols.layout, cols.data, codes, [default_id] if cols.codes is None else cols.ids)
+
+
+class _Fallback(Exception):
+    """Something the streamed reader does not handle itself."""
+
+
+def gather(path, name: str, columns=None, parquet: bool = False, progress=None):
+    """A whole file read in one streamed pass: ``(layout, data, codes, ids)``, or ``None``.
+
+    The whole-file readers' fast path. Each batch is copied into one array as it arrives, so
+    the file's text or Arrow table is never in memory whole: pyarrow's read of the whole file
+    at once held about 3x the table (227 MB for a 10^6-row CSV), and on a machine whose
+    fresh pages are slow to fault in that cost more than the parsing. The array is sized from
+    the length of the file's first lines, with room to spare; pages beyond the rows written
+    are never touched, so they cost neither time nor memory. ``codes`` is ``None``
+    without a trajectory column. ``None`` means the careful whole-file reader must take the
+    file (a bad cell to name, gzip, an empty file, a comment line pyarrow took for a row).
+    ``progress(fraction)`` is called after each batch with the share of the file read.
+
+    A CSV file of at least twice :data:`SPLIT_BYTES` is parsed as byte ranges cut at line ends,
+    one thread each (:func:`_parallel`): pyarrow's streaming reader parses on one core.
+    """
+    if parquet:
+        return _drain(_parquet_batches(path, name, columns), progress)
+    plan = _csv_plan(path, name, columns)
+    if plan is None:
+        return None
+    spans = plan.spans(_cores())
+    if len(spans) > 1:
+        return _parallel(plan, spans, progress)
+    return _drain(_csv_batches(plan), progress)
+
+
+def _drain(gen, progress=None):
+    """All the batches of ``gen`` in one array (:meth:`_Sink.result`), or ``None`` if they fall back."""
+    sink = _Sink()
+    try:
+        for layout, table, names, col, rows_hint, done in gen:
+            sink.add(layout, table, names, col, rows_hint)
+            if progress is not None:
+                progress(done)
+    except _Fallback:
+        return None
+    return sink.result()
+
+
+class _Sink:
+    """Batches copied into one array as they arrive, the trajectory ids coded in order of first appearance.
+
+    The array is allocated at the first batch from the rows hint, or given (``slot``: a view of
+    rows reserved in a shared array, :func:`_parallel`); it grows by a copy when the hint was short.
+    """
+
+    def __init__(self, slot=None, slot_codes=None):
+        self.data, self.codes, self.in_slot = slot, slot_codes, slot is not None
+        self.lay, self.index, self.k = None, {}, 0
+
+    def add(self, layout, table, names, col, rows_hint):
+        from .csv import factorize
+
+        self.lay, b, k = layout, table.num_rows, self.k
+        if self.data is None:
+            cap = max(rows_hint, b)
+            self.data = np.empty((cap, len(names)))
+            self.codes = np.empty(cap, np.intp) if col is not None else None
+        if k + b > self.data.shape[0]:  # the estimate was short: grow (rare; one copy)
+            cap = 2 * (k + b)
+            self.data = np.concatenate([self.data[:k], np.empty((cap - k, self.data.shape[1]))])
+            if col is not None:
+                self.codes = np.concatenate([self.codes[:k], np.empty(cap - k, np.intp)])
+            self.in_slot = False
+        _numeric(table, layout, names, self.data[k:k + b])
+        if col is not None:  # batch-local ids to the file's, in order of first appearance
+            local, local_ids = factorize(col)
+            self.codes[k:k + b] = np.array([self.index.setdefault(t, len(self.index)) for t in local_ids],
+                                           np.intp)[local]
+        self.k = k + b
+
+    def result(self):
+        if self.k == 0:
+            return None
+        return self.lay, self.data[:self.k], None if self.codes is None else self.codes[:self.k], list(self.index)
+
+
+def _joined(sinks, data, codes, bases):
+    """The sinks of consecutive byte ranges as one result: their rows moved together in ``data``.
+
+    Each range's rows sit at its slot's base (``bases``); moving them down in file order never
+    overwrites a later range's rows. A range that outgrew its slot makes it one concatenation.
+    """
+    bases = [b for b, s in zip(bases, sinks) if s.k]
+    sinks = [s for s in sinks if s.k]
+    if not sinks:
+        return None
+    ids, remaps = {}, []
+    for s in sinks:
+        remaps.append(np.array([ids.setdefault(t, len(ids)) for t in s.index], np.intp))
+    has_codes = sinks[0].codes is not None
+    if not all(s.in_slot for s in sinks):
+        data = np.concatenate([s.data[:s.k] for s in sinks])
+        codes = np.concatenate([r[s.codes[:s.k]] for s, r in zip(sinks, remaps)]) if has_codes else None
+        return sinks[0].lay, data, codes, list(ids)
+    k, step = 0, 1 << 16
+    for s, r, base in zip(sinks, remaps, bases):
+        for i in range(0, s.k, step):  # in pieces: an overlapping move buffers one piece, not the range
+            j = min(s.k, i + step)
+            if base != k:
+                data[k + i:k + j] = data[base + i:base + j]
+            if has_codes:
+                codes[k + i:k + j] = r[codes[base + i:base + j]]
+        k += s.k
+    return sinks[0].lay, data[:k], codes[:k] if has_codes else None, list(ids)
+
+
+#: Least size of a byte range of a CSV file parsed in parallel ranges (:func:`gather`): a file is
+#: cut into one range per core, at most :data:`MAX_SPANS` and none smaller than this (so from
+#: twice this size on). pyarrow's streaming reader parses on one core.
+SPLIT_BYTES = 32 << 20
+MAX_SPANS = 4
+
+
+def _cores() -> int:
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def _parallel(plan, spans, progress):
+    """:func:`gather` of a CSV file's byte ranges, one thread each, joined in file order.
+
+    The rows go straight into one array, each range into a slot sized from the rows hint (pages
+    of a slot not written are never touched). The main thread waits and draws the progress; a
+    range that meets something the fast path does not take stops the others after a batch.
+    """
+    import threading
+    from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
+
+    body = plan.size - plan.start
+    caps = [int(plan.rows_hint * (b - a) / body) + 1024 for a, b in spans]
+    bases = np.concatenate([[0], np.cumsum(caps)[:-1]]).astype(int)
+    data = np.empty((sum(caps), len(plan.lay.numeric)))
+    codes = np.empty(sum(caps), np.intp) if plan.lay.has_traj else None
+    sinks = [_Sink(data[a:a + c], None if codes is None else codes[a:a + c]) for a, c in zip(bases, caps)]
+    done = [0.0] * len(spans)
+    stop = threading.Event()
+
+    def read(j):
+        for layout, table, names, col, _, frac in _csv_batches(plan, spans[j]):
+            if stop.is_set():
+                return
+            sinks[j].add(layout, table, names, col, caps[j])
+            done[j] = frac
+
+    with ThreadPoolExecutor(len(spans), thread_name_prefix="ioc-read") as pool:
+        futures = [pool.submit(read, j) for j in range(len(spans))]
+        try:
+            pending = futures
+            while pending:
+                finished, pending = wait(pending, timeout=0.1, return_when=FIRST_EXCEPTION)
+                if any(f.exception() is not None for f in finished):
+                    break
+                if progress is not None:
+                    progress(sum(done))
+        finally:
+            stop.set()
+    for f in futures:
+        exc = f.exception()
+        if isinstance(exc, _Fallback):
+            return None
+        if exc is not None:
+            raise exc
+    return _joined(sinks, data, codes, bases)
+
+
+def _with_ids(item, default_id):
+    lay, data, col = item
+    if col is None:
+        return Batch(lay, data, np.zeros(data.shape[0], np.intp), [default_id])
+    from .csv import factorize
+
+    codes, ids = factorize(col)
+    return Batch(lay, data, codes, ids)
+
+
+def _numeric(table, lay: Layout, names, out=None):
+    """The numeric columns of a batch as one array (or written into ``out``), checked (``_Fallback`` on any bad cell).
+
+    An ``xi`` cell reading ``nan`` is a bad cell too (an empty one means not measured).
+    """
+    import pyarrow as pa
+
+    from .csv import floats
+
+    data = np.empty((table.num_rows, len(lay.numeric))) if out is None else out
+    for c, ours in enumerate(lay.numeric):
+        col = table.column(names[c])
+        if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type)):
+            raise _Fallback
+        if not pa.types.is_float64(col.type):
+            col = col.cast(pa.float64())
+        null = floats(col, data[:, c])
+        if ours == "xi":
+            if np.isinf(data[:, c]).any() or (np.isnan(data[:, c]) & ~null).any():
+                raise _Fallback
+            if null.any():
+                data[null, c] = np.nan
+        elif null.any() or not np.isfinite(data[:, c]).all():
+            raise _Fallback
+    return data
+
+
+def reading_pool():
+    """The pyarrow memory pool the batched readers allocate from: the system allocator.
+
+    Each batch's buffers are freed before the next batch is read. Measured on this project's
+    machines (10^6-row CSV, fresh process), pyarrow's default mimalloc pool returned those pages
+    and faulted them in again batch after batch: 1.9-2.1 s to read, 0.6-1.2 s of it in the
+    kernel. glibc's malloc reuses them: 0.92-0.96 s. ``ARROW_DEFAULT_MEMORY_POOL`` set in the
+    environment is the user's choice and is kept. The Parquet reader takes no pool argument, so
+    pyarrow's default pool is this one while a Parquet file's batches are read.
+    """
+    import os
+
+    import pyarrow as pa
+
+    return pa.default_memory_pool() if os.environ.get("ARROW_DEFAULT_MEMORY_POOL") else pa.system_memory_pool()
+
+
+def _parquet_batches(path, name, columns):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from .layout import resolve_columns
+
+    try:
+        pf = pq.ParquetFile(path, pre_buffer=False)  # column chunks read as decoded: a third less memory
+        fnames = pf.schema_arrow.names
+    except (pa.ArrowException, OSError):
+        raise _Fallback from None
+    lay = resolve_columns([str(h).strip() for h in fnames], name, columns=columns)
+    numeric = [fnames[lay.pos[c]] for c in lay.numeric]
+    traj = fnames[lay.pos["trajectory"]] if lay.has_traj else None
+    if traj is not None and pa.types.is_string(pf.schema_arrow.field(traj).type):
+        try:  # string ids dictionary-encoded as read: csv.factorize codes each batch's few distinct values
+            pf = pq.ParquetFile(path, read_dictionary=[traj], pre_buffer=False)
+        except (pa.ArrowException, OSError):
+            raise _Fallback from None
+    total, done = max(1, pf.metadata.num_rows), 0
+    pool = pa.default_memory_pool()
+    try:
+        pa.set_memory_pool(reading_pool())  # the Parquet reader takes no pool of its own
+        for rb in pf.iter_batches(batch_size=BATCH_ROWS, columns=numeric + ([traj] if traj else [])):
+            table = pa.Table.from_batches([rb])
+            done += table.num_rows
+            col = None
+            if traj is not None:
+                col = table.column(traj)
+                if not pa.types.is_dictionary(col.type):
+                    col = col.cast(pa.string())
+                if col.null_count:
+                    raise _Fallback
+            yield lay, table, numeric, col, total, done / total
+    except (pa.ArrowException, OSError):
+        raise _Fallback from None
+    finally:
+        pa.set_memory_pool(pool)
+
+
+@dataclass
+class _CsvPlan:
+    """What the batched CSV reader needs to know before the first batch: the layout and pyarrow's options."""
+
+    path: str
+    name: str
+    lay: Layout
+    cname: list
+    read: object
+    convert: object
+    start: int  # the first data byte (after a byte-order mark and the header)
+    size: int
+    rows_hint: int  # rows ahead, from the length of the first lines, with a margin
+
+    def spans(self, cores: int) -> list:
+        """Byte ranges ``[a, b)`` of the data cut just after line ends: one per core, none under :data:`SPLIT_BYTES`."""
+        body = self.size - self.start
+        count = min(MAX_SPANS, cores, body // SPLIT_BYTES)
+        cuts = [self.start]
+        if count > 1:
+            with open(self.path, "rb") as f:
+                for j in range(1, count):
+                    f.seek(self.start + body * j // count)
+                    ahead = f.read(1 << 20)
+                    end = ahead.find(b"\n")
+                    cut = f.tell() - len(ahead) + end + 1  # just after the line end
+                    if end >= 0 and cut > cuts[-1]:
+                        cuts.append(cut)
+        return list(zip(cuts, cuts[1:] + [self.size]))
+
+
+def _csv_plan(path, name, columns):
+    """The :class:`_CsvPlan` of a plain CSV file, or ``None`` for gzip (the whole-file reader's)."""
+    import pyarrow as pa
+
+    from .csv import convert_options, read_header
+
+    header, lay = read_header(path, name, columns)
+    width = len(lay.names)
+    cname = [f"c{j}" for j in range(width)]
+    types = {cname[lay.pos[c]]: pa.float64() for c in lay.numeric}
+    if lay.has_traj:
+        types[cname[lay.pos["trajectory"]]] = pa.dictionary(pa.int32(), pa.string())  # see csv.factorize
+    read, convert = convert_options((cname, types, [cname[lay.pos[c]] for c in lay.used]))
+    read.block_size, read.use_threads = 1 << 20, False  # one block in flight: a batch's memory
+    with open(path, "rb") as f:
+        magic = f.read(3)
+        if magic[:2] == b"\x1f\x8b":
+            return None  # gzip: the whole-file reader (its offsets are in the decompressed text)
+        start = (3 if magic == b"\xef\xbb\xbf" else 0) + header.end
+        size = max(1, f.seek(0, 2))
+        f.seek(start)
+        sample = f.read(1 << 18)
+    rows_hint = int(1.3 * (size - start) * max(1, sample.count(b"\n")) / max(1, len(sample))) + 1024
+    return _CsvPlan(str(path), name, lay, cname, read, convert, start, size, rows_hint)
+
+
+class _Span:
+    """The bytes ``[a, b)`` of a file as a stream (pyarrow reads it through its Python file wrapper)."""
+
+    def __init__(self, path, a: int, b: int):
+        self._f = open(path, "rb", buffering=0)
+        self._f.seek(a)
+        self.left, self.closed = b - a, False
+
+    def readable(self):
+        return True
+
+    def seekable(self):
+        return False
+
+    def read(self, n=-1):
+        n = self.left if n is None or n < 0 else min(n, self.left)
+        out = self._f.read(n) if n else b""
+        self.left -= len(out)
+        return out
+
+    def tell(self):
+        return self._f.tell()
+
+    def close(self):
+        self._f.close()
+        self.closed = True
+
+
+def _csv_batches(plan, span=None):
+    """The checked batches of a plain CSV file (:func:`_csv_plan`; or of its byte range ``span``).
+
+    Cells are not unquoted (``quote_char=False``), so a range may start at any line end: a quote in
+    a number fails its conversion and one in a trajectory id is :func:`csv.suspicious`, and both
+    send the file to the whole-file reader, whose grammar has quoted cells.
+    """
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    from .csv import skip_comment, suspicious
+
+    if plan is None:  # gzip
+        raise _Fallback
+    a, b = span or (plan.start, plan.size)
+    lay, cname = plan.lay, plan.cname
+    raw = _Span(plan.path, a, b)
+    try:
+        parse = pacsv.ParseOptions(quote_char=False, ignore_empty_lines=True, invalid_row_handler=skip_comment)
+        reader = pacsv.open_csv(raw, read_options=plan.read, parse_options=parse, convert_options=plan.convert,
+                                memory_pool=reading_pool())
+        numeric = [cname[lay.pos[c]] for c in lay.numeric]
+        for rb in reader:
+            table = pa.Table.from_batches([rb])
+            col = None
+            if lay.has_traj:
+                col = table.column(cname[lay.pos["trajectory"]])
+                if col.null_count or suspicious(col):
+                    raise _Fallback
+            yield lay, table, numeric, col, plan.rows_hint, (raw.tell() - a) / plan.size
+    except (pa.ArrowException, OSError, EOFError, ValueError):
+        raise _Fallback from None
+    finally:
+        raw.close()

@@ -1,0 +1,440 @@
+"""The data CSV (docs/design.md §5): a fast reader (pyarrow) with exact error locations, and the writer.
+
+Format: a header row, ``#`` comment lines and blank lines allowed anywhere outside a quoted
+cell, columns by name in any order: ``trajectory`` (optional id), ``t``, ``x1..xn``,
+``u1..um``, optional ``v1..vm``, optional ``xi`` (an empty cell means not measured). Every
+other numeric cell is a plain decimal number ``[+-]?(digits[.digits]|.digits)([eE][+-]?digits)?``
+(surrounding spaces and tabs allowed); an empty, non-finite or non-numeric cell is an
+:class:`~ioc.errors.InputError` naming the file, the physical line and the column.
+
+How it reads: first in one streamed pass of record batches (:func:`._batches.gather`,
+docs/design.md §6.6), which takes nearly every valid file. Otherwise the careful reader
+(:func:`._text.records`) reads the header; pyarrow parses the rest in C, straight from the
+file, skipping comment and blank lines as rows of the wrong width; the checks run vectorised on
+the parsed columns. A comment with as many cells as the header goes through
+:class:`._text.LineFilter` first. Only when something is wrong does the careful reader go back
+over the file: to the bad row, to name its line and cell, or, when pyarrow refused the file,
+over the whole file (which also reads the few valid files pyarrow cannot, such as an ``xi``
+cell of spaces).
+"""
+
+from __future__ import annotations
+
+import gzip
+from pathlib import Path
+
+import numpy as np
+
+from ...errors import InputError
+from ..model import TrajectorySet
+from .layout import Layout, resolve_columns
+from .tables import Columns
+from .text import cell_problem, file_size, open_bytes, records, strip_cell
+
+__all__ = ["read_csv_file", "write_csv", "PROGRESS_BYTES"]
+
+#: Files larger than this show a progress bar (on a terminal) while they are read.
+PROGRESS_BYTES = 50 << 20
+_BLOCK = 8 << 20  # pyarrow block: large enough to amortise per-block work over threads
+
+
+def read_header(path, name: str, columns=None):
+    """The header record and its :class:`Layout`."""
+    with open_bytes(path, name) as raw:
+        rec = next(records(raw, name), None)
+    if rec is None:
+        raise InputError(f"{name}: empty file (no header row)")
+    if not rec.closed:
+        raise InputError(f"{name}: line {rec.lineno}: the header has a quoted cell that is never closed")
+    try:
+        names = [strip_cell(v) for v, _, _ in rec.cells()]
+    except ValueError:
+        raise InputError(f"{name}: line {rec.lineno}: the header has a quoted cell that is never closed") from None
+    return rec, resolve_columns(names, name, where=f"line {rec.lineno}", columns=columns)
+
+
+def read_csv_file(path, name: str, columns=None) -> Columns:
+    """Read and check one data CSV (plain or gzip) into :class:`Columns` (``columns``: a renaming)."""
+    import pyarrow as pa
+
+    from .batches import gather
+
+    size = file_size(path)
+    bar = _reading_bar(path, size)
+    try:
+        mib = size >> 20
+        got = gather(path, name, columns, progress=None if bar is None else (lambda f: bar.update(int(f * mib))))
+    finally:
+        if bar is not None:
+            bar.close()
+    if got is not None:  # the fast path: one streamed pass
+        lay, data, codes, ids = got
+        return Columns(name, lay, data, codes, ids, lambda r: f"line {_line_of(path, name, r)}")
+    # The whole file at once; the careful reader names a bad cell.
+    header, lay = read_header(path, name, columns)
+    width = len(lay.names)
+    cname = [f"c{j}" for j in range(width)]
+    numeric = lay.numeric
+    types = {cname[lay.pos[c]]: pa.float64() for c in numeric}
+    if lay.has_traj:
+        types[cname[lay.pos["trajectory"]]] = pa.string()
+    opts = (cname, types, [cname[lay.pos[c]] for c in lay.used])
+    bar = _reading_bar(path, size)
+    try:
+        table = _parse_direct(path, header, opts, bar)
+        if table is not None and lay.has_traj and suspicious(table.column(cname[lay.pos["trajectory"]])):
+            table = None
+        elif table is None:
+            # A bad cell? Found by a text pass (C, vectorised), then located by the careful reader.
+            r = _first_bad_text(path, header, lay, opts)
+            if r is not None:
+                _explain(path, name, lay, r)
+        if table is None:  # comments pyarrow takes for rows, or a problem only the careful reader can name
+            table = _parse_filtered(path, name, header, opts, bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    if table is None:
+        return _careful(path, name, lay)
+    k = table.num_rows
+    if k == 0:
+        raise InputError(f"{name}: header only, no data rows")
+    data = np.empty((k, len(numeric)))
+    xi_nan = None
+    codes, ids = None, []
+    if lay.has_traj:
+        codes, ids = factorize(table.column(cname[lay.pos["trajectory"]]))
+    for c, col in enumerate(numeric):
+        key = cname[lay.pos[col]]
+        null = floats(table.column(key), data[:, c])
+        table = table.drop_columns([key])  # free each column once copied: a lower peak
+        if col == "xi":
+            # A cell reading "nan" is an error in xi; an empty one (null) means not measured.
+            xi_nan = np.isnan(data[:, c]) & ~null
+        if null.any():
+            data[null, c] = np.nan  # an empty cell: an error except in xi
+    del table
+    pa.default_memory_pool().release_unused()  # else the pool keeps ~the table's size while the fit runs
+    rows = _bad_rows(data, lay, xi_nan)
+    if rows.size:
+        _explain(path, name, lay, int(rows[0]))
+        return _careful(path, name, lay)  # not reached unless the two readers disagree
+    return Columns(name, lay, data, codes, ids, lambda r: f"line {_line_of(path, name, r)}")
+
+
+def _reading_bar(path, size: int):
+    """A progress bar over the file's MiB for a large file on a terminal, else ``None``."""
+    if size <= PROGRESS_BYTES:
+        return None
+    from ...core.progress import Progress
+
+    bar = Progress(size >> 20, f"reading {Path(path).name} (MiB)")
+    return bar if bar.enabled else None
+
+
+def convert_options(opts):
+    import pyarrow.csv as pacsv
+
+    cname, types, include = opts
+    return (pacsv.ReadOptions(column_names=cname, block_size=_BLOCK),
+            pacsv.ConvertOptions(column_types=types, include_columns=include, null_values=[""],
+                                 strings_can_be_null=False, quoted_strings_can_be_null=False))
+
+
+def _first_bad_text(path, header, lay: Layout, opts):
+    """The first data row with a cell outside the number grammar, by a pass of pyarrow reading text.
+
+    ``None`` when only the careful reader can tell: this pass fails too (a ragged row, an
+    open quote), finds nothing, or meets first a comment line it took as a row (whose
+    cells are as many as the header's).
+    """
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    from .text import NUMBER
+
+    cname = opts[0]
+    table = _parse_direct(path, header, (cname, dict.fromkeys(cname, pa.string()), cname), None)
+    if table is None or table.num_rows == 0:
+        return None
+    first = None
+    lead = pc.utf8_ltrim(table.column(cname[0]), " \t\x0b\x0c")
+    for col, ours in [(lead, None)] + [(table.column(cname[lay.pos[c]]), c) for c in lay.numeric]:
+        if ours is None:
+            bad = pc.starts_with(col, "#")
+        else:
+            col = pc.utf8_trim(col, " \t")
+            bad = pc.invert(pc.match_substring_regex(col, f"^{NUMBER}$"))
+            if ours == "xi":
+                bad = pc.and_(bad, pc.not_equal(col, ""))
+        where = pc.indices_nonzero(bad.combine_chunks())
+        if len(where) and (first is None or where[0].as_py() < first[0]):
+            first = (where[0].as_py(), ours)
+    if first is None or first[1] is None:
+        return None
+    return first[0]
+
+
+def skip_comment(row) -> str:
+    """pyarrow's handler of a row whose cell count is off: skip it if it is a comment or blank line."""
+    text = row.text.rstrip("\r\n")
+    if "\n" in text or "\r" in text:
+        return "error"  # several lines: a quote opened somewhere; let the line filter decide
+    s = text.lstrip(" \t\x0b\x0c")
+    return "skip" if not s or s.startswith("#") else "error"
+
+
+def suspicious(col) -> bool:
+    """Whether trajectory ids may be comment lines with as many cells as the header (or hold NUL bytes).
+
+    A dictionary-encoded column comes from the batched reader, which does not unquote cells: an id
+    with a quote is the whole-file reader's too.
+    """
+    import pyarrow as pa
+
+    if pa.types.is_dictionary(col.type):
+        values = (v for chunk in col.chunks for v in chunk.dictionary.to_pylist())
+        return any(strip_cell(v).startswith("#") or "\x00" in v or '"' in v for v in values)
+    import pyarrow.compute as pc
+
+    col = pc.utf8_ltrim_whitespace(col)
+    return bool(pc.any(pc.starts_with(col, "#")).as_py()) or bool(pc.any(pc.match_substring(col, "\x00")).as_py())
+
+
+class _Counting:
+    """A pass-through binary stream that reports the raw file position (for the progress bar)."""
+
+    def __init__(self, stream, raw, bar):
+        self.stream, self.raw, self.bar, self.closed = stream, raw, bar, False
+
+    def readable(self):
+        return True
+
+    def seekable(self):
+        return False
+
+    def read(self, n=-1):
+        data = self.stream.read(n)
+        self.bar.update(self.raw.tell() >> 20)
+        return data
+
+    def close(self):
+        self.closed = True
+
+
+def _parse_direct(path, header, opts, bar):
+    """pyarrow on the file itself (C only): comment and blank lines are rows it skips as malformed.
+
+    ``None`` when pyarrow refuses the file (the line filter and the careful reader take over).
+    """
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    read, convert = convert_options(opts)
+    try:
+        raw = pa.OSFile(str(path))
+    except (pa.ArrowException, OSError):
+        return None
+    try:
+        magic = raw.read(3)
+        gz = magic[:2] == b"\x1f\x8b"
+        bom = 3 if magic == b"\xef\xbb\xbf" else 0
+        if gz:
+            raw.seek(0)
+            stream = pa.CompressedInputStream(raw, "gzip")
+            skip = header.end + (3 if stream.read(3) == b"\xef\xbb\xbf" else 0) - 3
+            while skip > 0:
+                got = len(stream.read(min(skip, _BLOCK)))
+                if not got:
+                    return None
+                skip -= got
+        else:
+            raw.seek(bom + header.end)
+            stream = raw
+        source = stream if bar is None else _Counting(stream, raw, bar)
+        return pacsv.read_csv(source, read_options=read, convert_options=convert, parse_options=pacsv.ParseOptions(
+            newlines_in_values=True, ignore_empty_lines=True, invalid_row_handler=skip_comment))
+    except (pa.ArrowException, OSError, EOFError, ValueError):
+        return None
+    finally:
+        raw.close()
+
+
+def _parse_filtered(path, name, header, opts, bar):
+    """pyarrow after the line filter has dropped comment and blank lines; ``None`` when it refuses the file."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    from .text import LineFilter
+
+    read, convert = convert_options(opts)
+    text = header.text
+    first_line = header.lineno + text.count("\n") + text.count("\r") - text.count("\r\n") + 1
+    with open_bytes(path, name) as raw:
+        filt = LineFilter(raw, name, header.end, first_line,
+                          progress=None if bar is None else (lambda pos: bar.update(pos >> 20)))
+        try:
+            table = pacsv.read_csv(filt, read_options=read, convert_options=convert, parse_options=pacsv.ParseOptions(
+                newlines_in_values=True, ignore_empty_lines=True))
+        except pa.ArrowInvalid:
+            return None  # ragged rows, text cells, ...: the careful reader says which and where
+    return None if filt.pending is not None else table
+
+
+def _bits(buf, offset: int, size: int) -> np.ndarray:
+    """An Arrow bitmap as booleans."""
+    bits = np.unpackbits(np.frombuffer(buf, dtype=np.uint8), bitorder="little")
+    return bits[offset:offset + size].astype(bool)
+
+
+def floats(col, out) -> np.ndarray:
+    """Copy a float64 column into ``out``; returns the null (empty cell) mask.
+
+    Straight from the Arrow buffers: ``to_numpy`` would import pandas (seconds) for a
+    column with nulls.
+    """
+    null = np.zeros(out.shape[0], dtype=bool)
+    at = 0
+    for chunk in col.chunks:
+        size = len(chunk)
+        validity, values = chunk.buffers()[:2]
+        out[at:at + size] = np.frombuffer(values, dtype=np.float64, count=size, offset=8 * chunk.offset)
+        if chunk.null_count:
+            null[at:at + size] = ~_bits(validity, chunk.offset, size)
+        at += size
+    return null
+
+
+def factorize(col):
+    """Integer codes and ids (stripped, in order of first appearance) of a string column.
+
+    A dictionary-encoded column (the streamed CSV batches read it so) is coded from each chunk's
+    few distinct values, without ``pyarrow.compute`` (slow to import).
+    """
+    import pyarrow as pa
+
+    if pa.types.is_dictionary(col.type):
+        index, parts = {}, []
+        for chunk in col.chunks:
+            remap = np.array([index.setdefault(strip_cell(v), len(index)) for v in chunk.dictionary.to_pylist()],
+                             np.intp)
+            idx = chunk.indices
+            parts.append(remap[np.frombuffer(idx.buffers()[1], dtype=np.int32, count=len(idx), offset=4 * idx.offset)])
+        return (parts[0] if len(parts) == 1 else np.concatenate(parts or [np.zeros(0, np.intp)])), list(index)
+    import pyarrow.compute as pc
+
+    col = pc.utf8_trim_whitespace(col.combine_chunks())
+    uniq = pc.unique(col)
+    index = pc.index_in(col, value_set=uniq)  # int32, no nulls: every value is in the set
+    codes = np.frombuffer(index.buffers()[1], dtype=np.int32, count=len(index), offset=4 * index.offset)
+    codes = codes.astype(np.intp)
+    return codes, [str(s) for s in uniq.to_pylist()]
+
+
+def _bad_rows(data, lay: Layout, xi_nan) -> np.ndarray:
+    """Data rows (sorted) holding an empty, non-finite or (in ``xi``) NaN cell."""
+    body = data[:, :-1] if lay.has_xi else data
+    if np.isfinite(body).all() and (not lay.has_xi or not (np.isinf(data[:, -1]).any() or xi_nan.any())):
+        return np.empty(0, dtype=np.intp)
+    bad = ~np.isfinite(body).all(axis=1)
+    if lay.has_xi:
+        bad |= np.isinf(data[:, -1]) | xi_nan
+    return np.flatnonzero(bad)
+
+
+def _line_of(path, name: str, r: int) -> int:
+    """Physical line of data row ``r`` (the careful reader, skipping the rows before it)."""
+    with open_bytes(path, name) as raw:
+        rec = next(records(raw, name, skip=r + 1), None)
+    return rec.lineno if rec is not None else -1
+
+
+def _check_record(rec, name: str, lay: Layout, width: int):
+    """The record's cells; raises :class:`InputError` for its first bad cell (file order)."""
+    if not rec.closed:
+        raise InputError(f"{name}: line {rec.lineno}: a quoted cell is never closed")
+    try:
+        cells = rec.cells()
+    except ValueError:
+        raise InputError(f"{name}: line {rec.lineno}: a quoted cell is never closed") from None
+    if len(cells) != width:
+        raise InputError(f"{name}: line {rec.lineno} has {len(cells)} cells, the header has {width}")
+    for ours in sorted(lay.numeric, key=lay.pos.__getitem__):
+        text, offset, _ = cells[lay.pos[ours]]
+        problem = cell_problem(text, ours)
+        if problem:
+            raise InputError(f"{name}: line {rec.cell_line(offset)}, column {lay.label(ours)}: {problem}")
+    return cells
+
+
+def _explain(path, name: str, lay: Layout, r: int) -> None:
+    """Raise the error of data row ``r``, which the vectorised checks found bad."""
+    with open_bytes(path, name) as raw:
+        rec = next(records(raw, name, skip=r + 1), None)
+    if rec is not None:
+        _check_record(rec, name, lay, len(lay.names))
+
+
+def _careful(path, name: str, lay: Layout) -> Columns:
+    """Read the data rows in Python: slow, but it names the line and cell of the first problem."""
+    width = len(lay.names)
+    numeric = lay.numeric
+    pos = [lay.pos[c] for c in numeric]
+    values, lines, tids = [], [], []
+    tpos = lay.pos.get("trajectory")
+    with open_bytes(path, name) as raw:
+        for rec in records(raw, name, skip=1):
+            cells = _check_record(rec, name, lay, width)
+            values.append([float(cells[j][0].strip(" \t") or "nan") for j in pos])
+            lines.append(rec.lineno)
+            if tpos is not None:
+                tids.append(strip_cell(cells[tpos][0]))
+    if not values:
+        raise InputError(f"{name}: header only, no data rows")
+    codes, ids = None, []
+    if tpos is not None:
+        first = dict.fromkeys(tids)
+        index = {t: i for i, t in enumerate(first)}
+        codes, ids = np.array([index[t] for t in tids], dtype=np.intp), list(first)
+    return Columns(name, lay, np.array(values, dtype=float), codes, ids, lambda r: f"line {lines[r]}")
+
+
+def write_csv(dataset: TrajectorySet, path) -> None:
+    """Write ``dataset`` as a data CSV (shortest round-trip digits: reading it back is exact).
+
+    Parameters
+    ----------
+    dataset : Dataset
+    path : str or Path
+        A name ending ``.gz`` writes a gzip-compressed CSV.
+    """
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    import pyarrow.csv as pacsv
+
+    n, m = dataset.n, dataset.m
+    trajs = list(dataset)
+    has_v = any(tr.V is not None for tr in trajs)
+    has_xi = any(tr.xi is not None for tr in trajs)
+    header = ["trajectory", "t", *(f"x{i + 1}" for i in range(n)), *(f"u{i + 1}" for i in range(m))]
+    header += [f"v{i + 1}" for i in range(m)] if has_v else []
+    header += ["xi"] if has_xi else []
+    names = [str(tr.name or i) for i, tr in enumerate(trajs)]
+    lengths = np.array([tr.k for tr in trajs])
+    ids = pc.take(pa.array(names, pa.string()), pa.array(np.repeat(np.arange(len(trajs)), lengths)))
+    cols = [ids, np.concatenate([tr.t for tr in trajs])]
+    cols += list(np.concatenate([tr.X for tr in trajs]).T) + list(np.concatenate([tr.U for tr in trajs]).T)
+    if has_v:
+        cols += list(np.concatenate([np.zeros_like(tr.U) if tr.V is None else tr.V for tr in trajs]).T)
+    if has_xi:
+        xi = np.concatenate([np.full(tr.k, np.nan) if tr.xi is None else tr.xi for tr in trajs])
+        cols.append(pa.array(xi, mask=np.isnan(xi)))  # not measured: an empty cell
+    table = pa.table([c if isinstance(c, (pa.Array, pa.ChunkedArray)) else pa.array(np.ascontiguousarray(c))
+                      for c in cols], names=header)
+    # Quote ids only when one needs it (a comma, quote or line break; or it would read as a comment).
+    plain = all(not any(ch in s for ch in ',"\r\n') and s == s.strip() and not s.startswith("#") for s in names)
+    options = pacsv.WriteOptions(include_header=False, quoting_style="none" if plain else "needed")
+    opener = gzip.open if str(path).endswith(".gz") else open
+    with opener(path, "wb") as f:
+        f.write((",".join(header) + "\n").encode())
+        pacsv.write_csv(table, f, write_options=options)

@@ -1,0 +1,102 @@
+"""The system file, the truth JSON and the result JSON (docs/design.md §5)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ...errors import InputError
+from ..model import LinearSystem
+from .text import readable
+
+__all__ = ["read_system", "write_system", "read_truth", "write_json"]
+
+
+def _read_text(path) -> str:
+    with readable(str(path)):
+        raw = Path(path).read_bytes()
+    if b"\x00" in raw:
+        raise InputError(f"{path}: binary data, not a text file")
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+
+
+def _json_object(path, what: str) -> dict:
+    """The JSON object in ``path`` (``what`` says what it must be when it is not an object)."""
+    try:
+        obj = json.loads(_read_text(path))
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    if not isinstance(obj, dict):
+        raise InputError(f"{path}: {what}")
+    return obj
+
+
+def _matrix(obj, key, name):
+    if key not in obj:
+        raise InputError(f"{name}: missing {key!r}")
+    try:
+        M = np.array(obj[key], dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: {key!r} is not a numeric matrix (nested lists of numbers)") from None
+    return M
+
+
+def read_system(path) -> LinearSystem:
+    """Read a system file: JSON ``{"A": [[...]], "B": [[...]]}`` (plus ``"dt"``) or NPZ with ``A``, ``B`` (``dt``)."""
+    name = str(path)
+    p = Path(path)
+    with readable(name):
+        head = p.read_bytes()[:4]
+    if head.startswith(b"PK"):
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                obj = {k: z[k] for k in z.files}
+        except Exception as exc:  # zipfile / numpy raise many types on corrupt files
+            raise InputError(f"{name}: not a readable NPZ file ({type(exc).__name__})") from None
+    else:
+        obj = _json_object(p, "the system file must be a JSON object with keys 'A' and 'B'")
+    A, B = _matrix(obj, "A", name), _matrix(obj, "B", name)
+    dt = obj.get("dt")
+    if dt is not None:  # docs/design.md §7: seconds > 0 is a discrete-time system; absent, null or 0 is continuous
+        try:
+            dt = float(np.asarray(dt, dtype=float).reshape(()))
+        except (TypeError, ValueError):
+            raise InputError(f"{name}: 'dt' must be a number of seconds, got {obj.get('dt')!r}") from None
+        if not np.isfinite(dt) or dt < 0:
+            raise InputError(f"{name}: 'dt' must be a finite number of seconds ≥ 0 (0: continuous time), got {dt!r}")
+        dt = dt or None
+    try:
+        return LinearSystem(A, B, dt)
+    except InputError as exc:
+        raise InputError(f"{name}: {exc}") from None
+
+
+def write_system(system: LinearSystem, path) -> None:
+    """Write a system file (JSON with ``A``, ``B`` and, in discrete time, ``dt``)."""
+    obj = {"A": system.A, "B": system.B}
+    if system.dt is not None:
+        obj["dt"] = float(system.dt)
+    write_json(obj, path)
+
+
+def read_truth(path) -> dict:
+    """Read a truth JSON (``S``, ``R`` and optionally ``K``, ``P``)."""
+    name = str(path)
+    obj = _json_object(path, "the truth file must be a JSON object with keys 'S' and 'R'")
+    out = {k: _matrix(obj, k, name) for k in ("S", "R")}
+    for k in ("K", "P"):
+        if obj.get(k) is not None:
+            out[k] = _matrix(obj, k, name)
+    return out
+
+
+def write_json(obj, path) -> None:
+    """Write a dict (numpy arrays become nested lists) as JSON, atomically (a unique temporary, then a rename)."""
+    from ...core.outputs import write_json_atomic
+
+    write_json_atomic(obj, path)

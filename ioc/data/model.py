@@ -1,0 +1,343 @@
+"""The one data model every method shares (docs/design.md §2).
+
+- :class:`LinearSystem` — ``dx/dt = A x + B u``, or ``x[k+1] = A x[k] + B u[k]`` with a sampling
+  period ``dt``; accepts ``control.StateSpace`` too.
+- :class:`QuadraticCost` — the stage cost ``x'S x + u'R u``. Our ``S`` is the *state weight*
+  of the paper; python-control calls that ``Q`` and uses ``S`` for the Riccati solution,
+  which we call ``P``.
+- :class:`Trajectory` — samples ``t`` (k,), states ``X`` (k, n), applied inputs ``U`` (k, m),
+  optional known probe ``V`` (k, m) with ``U = U_expert + V`` and optional utility ``xi`` (k,)
+  with NaN where not measured. Rows are samples.
+- :class:`Dataset` — one or more trajectories of the same (n, m), in one time domain
+  (``dt`` None: continuous time; a number: samples of a digital controller every ``dt`` seconds).
+
+Everything is validated on construction and raises :class:`ioc.errors.InputError` naming
+the field and the problem.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from ..core.linalg import symmetrize_checked
+from ..errors import InputError
+
+__all__ = ["LinearSystem", "QuadraticCost", "Trajectory", "TrajectorySet", "as_matrix", "matrix_option", "check_dt",
+           "MIN_WINDOW"]
+
+#: Fewest sample intervals a window may span (one Simpson panel).
+MIN_WINDOW = 2
+
+
+def as_matrix(value, name: str, *, shape=None, ndim=2, allow_nan=False) -> np.ndarray:
+    """Convert ``value`` to a float array and check dimensions, shape and finiteness."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{name} must be numeric: {exc}") from None
+    if ndim == 2 and arr.ndim == 0:
+        arr = arr.reshape(1, 1)
+    if arr.ndim != ndim:
+        raise InputError(f"{name} must be {ndim}-dimensional, got shape {arr.shape}")
+    if shape is not None:
+        for axis, (got, want) in enumerate(zip(arr.shape, shape)):
+            if want is not None and got != want:
+                raise InputError(
+                    f"{name} has shape {arr.shape}; expected {tuple('*' if s is None else s for s in shape)}"
+                    f" (axis {axis} is {got}, needs {want})")
+    bad = ~np.isfinite(arr) if not allow_nan else np.isinf(arr)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise InputError(f"{name} has a non-finite value at index {idx}")
+    return arr
+
+
+def matrix_option(value, name: str, size: int) -> np.ndarray:
+    """A square matrix option (``S0``, ``R0``, ``R_fixed``): scalar (times I), vector (diagonal) or matrix."""
+    arr = np.asarray(value, dtype=float) if not isinstance(value, np.ndarray) else value.astype(float)
+    if arr.ndim == 0:
+        arr = float(arr) * np.eye(size)
+    elif arr.ndim == 1:
+        arr = np.diag(arr)
+    return as_matrix(arr, name, shape=(size, size))
+
+
+def check_dt(dt, name: str = "dt"):
+    """``None`` (continuous time) or a positive finite sampling period; 0 means continuous time."""
+    if dt is None or dt is False:
+        return None
+    if isinstance(dt, bool):
+        raise InputError(f"{name}={dt!r} does not give a sampling period; pass the period in seconds")
+    try:
+        v = float(dt)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a sampling period in seconds (a number), got {dt!r}") from None
+    if v == 0:
+        return None
+    if not (np.isfinite(v) and v > 0):
+        raise InputError(f"{name} must be a positive finite sampling period in seconds, got {dt!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class LinearSystem:
+    """Linear system ``dx/dt = A x + B u`` (``dt`` None) or ``x[k+1] = A x[k] + B u[k]`` (``dt`` seconds).
+
+    Parameters
+    ----------
+    A : array_like, shape (n, n)
+    B : array_like, shape (n, m)
+    dt : float, optional
+        Sampling period of a discrete-time system; ``None`` or 0 for continuous time.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    dt: float | None = None
+
+    def __post_init__(self):
+        A = as_matrix(self.A, "A")
+        if A.shape[0] != A.shape[1] or A.shape[0] == 0:
+            raise InputError(f"A must be square and non-empty, got shape {A.shape}")
+        B = np.asarray(self.B, dtype=float) if not np.isscalar(self.B) else np.array([[self.B]], float)
+        if B.ndim == 1:
+            B = B.reshape(-1, 1)
+        B = as_matrix(B, "B", shape=(A.shape[0], None))
+        if B.shape[1] == 0:
+            raise InputError("B must have at least one column (input)")
+        object.__setattr__(self, "A", A)
+        object.__setattr__(self, "B", B)
+        object.__setattr__(self, "dt", check_dt(self.dt))
+
+    @property
+    def is_discrete(self) -> bool:
+        return self.dt is not None
+
+    @classmethod
+    def from_statespace(cls, sys) -> LinearSystem:
+        """Build from a ``control.StateSpace`` (C and D are ignored; ``sys.dt`` gives the time domain)."""
+        dt = getattr(sys, "dt", 0)
+        if dt is True:
+            raise InputError("the StateSpace system is discrete-time with an unspecified sampling period "
+                             "(dt=True); give it a period in seconds")
+        return cls(np.asarray(sys.A), np.asarray(sys.B), check_dt(dt, "the StateSpace's dt"))
+
+    @classmethod
+    def coerce(cls, system) -> LinearSystem | None:
+        """Accept ``None``, a :class:`LinearSystem`, a ``control.StateSpace``, ``(A, B)`` or ``(A, B, dt)``."""
+        if system is None or isinstance(system, cls):
+            return system
+        if hasattr(system, "A") and hasattr(system, "B"):
+            return cls.from_statespace(system)
+        if isinstance(system, (tuple, list)) and len(system) in (2, 3):
+            return cls(*system)
+        raise InputError("system must be a LinearSystem, a control.StateSpace, an (A, B) pair or an (A, B, dt) "
+                         f"triple, got {type(system).__name__}")
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def m(self) -> int:
+        return self.B.shape[1]
+
+    def is_stabilizable(self, tol=1e-9) -> bool:
+        """PBH test on the unstable eigenvalues of ``A`` (closed right half-plane, or ``|λ| ≥ 1``)."""
+        for lam in np.linalg.eigvals(self.A):
+            unstable = abs(lam) >= 1 - tol if self.is_discrete else lam.real >= -tol
+            if unstable:
+                M = np.hstack([lam * np.eye(self.n) - self.A, self.B])
+                if np.linalg.matrix_rank(M, tol=tol * max(1.0, np.linalg.norm(M))) < self.n:
+                    return False
+        return True
+
+
+@dataclass(frozen=True)
+class QuadraticCost:
+    """Stage cost ``x'S x + u'R u`` with ``S`` symmetric PSD and ``R`` symmetric PD.
+
+    Inputs that are symmetric within a relative tolerance of 1e-8 are symmetrised; larger
+    asymmetry, an indefinite ``S`` or a singular/indefinite ``R`` raise :class:`InputError`.
+    """
+
+    S: np.ndarray
+    R: np.ndarray
+
+    def __post_init__(self):
+        S = symmetrize_checked(as_matrix(self.S, "S"), "S")
+        R = symmetrize_checked(as_matrix(self.R, "R"), "R")
+        eS = np.linalg.eigvalsh(S)
+        if eS.min() < -1e-10 * max(1.0, np.abs(eS).max()):
+            raise InputError(f"S must be positive semidefinite; its smallest eigenvalue is {eS.min():.3g}")
+        eR = np.linalg.eigvalsh(R)
+        if eR.min() <= 1e-12 * max(1.0, np.abs(eR).max()):
+            raise InputError(f"R must be positive definite; its smallest eigenvalue is {eR.min():.3g}")
+        object.__setattr__(self, "S", S)
+        object.__setattr__(self, "R", R)
+
+    @property
+    def n(self) -> int:
+        return self.S.shape[0]
+
+    @property
+    def m(self) -> int:
+        return self.R.shape[0]
+
+    def lqr(self, system: LinearSystem):
+        """Forward oracle: ``(K, P)`` from python-control's ``lqr`` (its ``S`` is our ``P``)."""
+        from ..core.riccati import lqr
+
+        return lqr(system, self.S, self.R)
+
+    def stage_cost(self, X, U):
+        """``x'S x + u'R u`` for every row of ``X`` (k, n) and ``U`` (k, m)."""
+        return np.einsum("ki,ij,kj->k", X, self.S, X) + np.einsum("ki,ij,kj->k", U, self.R, U)
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """One recorded trajectory (rows are samples).
+
+    Parameters
+    ----------
+    t : array_like, shape (k,)
+        Sample times in seconds, strictly increasing.
+    X : array_like, shape (k, n)
+        States.
+    U : array_like, shape (k, m)
+        Applied inputs (expert input plus probe).
+    V : array_like, shape (k, m), optional
+        Known probing signal; ``None`` means a pure expert trajectory (``V = 0``).
+    xi : array_like, shape (k,), optional
+        Measured stage cost, NaN where not measured.
+
+    The arrays are copied and held read-only.
+    """
+
+    t: np.ndarray
+    X: np.ndarray
+    U: np.ndarray
+    V: np.ndarray | None = None
+    xi: np.ndarray | None = None
+    name: str = ""
+
+    def __post_init__(self):
+        t = as_matrix(self.t, "t", ndim=1)
+        k = t.shape[0]
+        if k < MIN_WINDOW + 1:
+            raise InputError(
+                f"trajectory {self.name!r} has {k} sample(s); at least {MIN_WINDOW + 1} are needed for one window")
+        dt = np.diff(t)
+        if (dt <= 0).any():
+            i = int(np.argmax(dt <= 0))
+            raise InputError(f"t must be strictly increasing; t[{i + 1}]={t[i + 1]!r} follows t[{i}]={t[i]!r}")
+        X = np.asarray(self.X, dtype=float)  # as_matrix copies (once)
+        if X.ndim == 1:
+            X = X.reshape(-1, 1)
+        X = as_matrix(X, "X", shape=(k, None))
+        U = np.asarray(self.U, dtype=float)
+        if U.ndim == 1:
+            U = U.reshape(-1, 1)
+        U = as_matrix(U, "U", shape=(k, None))
+        if X.shape[1] == 0 or U.shape[1] == 0:
+            raise InputError("X and U need at least one column each")
+        V = self.V
+        if V is not None:
+            V = np.asarray(V, dtype=float)
+            if V.ndim == 1:
+                V = V.reshape(-1, 1)
+            V = as_matrix(V, "V", shape=(k, U.shape[1]))
+        xi = self.xi
+        if xi is not None:
+            xi = as_matrix(xi, "xi", shape=(k,), ndim=1, allow_nan=True)
+            if np.isnan(xi).all():
+                xi = None
+        for name, value in (("t", t), ("X", X), ("U", U), ("V", V), ("xi", xi)):
+            # as_matrix copied the caller's arrays: read-only, so a trajectory cannot change once made
+            object.__setattr__(self, name, None if value is None else _read_only(value))
+
+    @property
+    def n(self) -> int:
+        return self.X.shape[1]
+
+    @property
+    def m(self) -> int:
+        return self.U.shape[1]
+
+    @property
+    def k(self) -> int:
+        return self.t.shape[0]
+
+    @classmethod
+    def _checked(cls, t, X, U, V, xi, name: str = "") -> Trajectory:
+        """A trajectory of float arrays its reader has already checked, kept as they are (no copy).
+
+        For the file readers, whose one buffer of the file's numbers would otherwise be copied
+        once more; they have checked what ``__init__`` checks (finite values, ``t`` strictly
+        increasing, matching lengths). The arrays are made read-only.
+        """
+        if t.shape[0] < MIN_WINDOW + 1:
+            return cls(t, X, U, V, xi, name=name)  # the constructor's message
+        self = object.__new__(cls)
+        if xi is not None and np.isnan(xi).all():
+            xi = None
+        for key, value in (("t", t), ("X", X), ("U", U), ("V", V), ("xi", xi), ("name", name)):
+            object.__setattr__(self, key, _read_only(value.view()) if isinstance(value, np.ndarray) else value)
+        return self
+
+    def __getstate__(self):  # pickles (sweeps, Dask) carry the data, not the cached derived arrays
+        return {k: v for k, v in self.__dict__.items() if k not in _TRAJECTORY_CACHED}
+
+    # Cached (read-only): the statistics, the noise estimate and the scaling each ask for these,
+    # and recomputing them made full-length temporaries a dozen times per fit.
+    @cached_property
+    def is_exploratory(self) -> bool:
+        """True when the trajectory carries a non-zero known probe."""
+        return self.V is not None and bool(np.any(self.V != 0))
+
+    @cached_property
+    def expert_input(self) -> np.ndarray:
+        """``U - V`` (the expert's own input; read-only)."""
+        return self.U if self.V is None else _read_only(self.U - self.V)
+
+    @cached_property
+    def utility_mask(self) -> np.ndarray:
+        """Boolean mask of the samples with a measured utility (read-only)."""
+        return _read_only(np.zeros(self.k, bool) if self.xi is None else np.isfinite(self.xi))
+
+    @property
+    def is_uniform(self) -> bool:
+        dt = np.diff(self.t)
+        return bool(np.ptp(dt) <= 1e-9 * np.abs(dt).max())
+
+
+_TRAJECTORY_CACHED = ("is_exploratory", "expert_input", "utility_mask")
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+class TrajectorySet:
+    """What a set of trajectories says about itself (shared by :class:`Dataset` and the streamed data)."""
+
+    trajectories: tuple
+
+    def __len__(self):
+        return len(self.trajectories)
+
+    def __iter__(self):
+        return iter(self.trajectories)
+
+    @property
+    def n_samples(self) -> int:
+        return sum(tr.k for tr in self.trajectories)
+
+    @property
+    def has_probe(self) -> bool:
+        return any(tr.is_exploratory for tr in self.trajectories)

@@ -1,0 +1,241 @@
+"""Influence functions: each block's first-order contribution to an estimate (docs/design.md §8).
+
+For an estimate ``θ̂`` computed from block statistics, the influence of block ``b`` is the
+first-order change of ``θ̂`` that block's data make, with ``θ̂ - θ ≈ Σ_b IF_b``. The cluster
+sandwich over blocks, ``Cov(θ̂) ≈ Σ_b IF_b IF_b'``, is then valid for noise that is correlated
+within a block (adjacent windows share their end points) and of any level per block
+(heteroscedastic), and it needs no raw samples. It is what the linearized uncertainty reports
+and what the certificate's gain tolerance is made of.
+
+The expert gain's influence comes from its least squares ``K̂' = -(X'X)⁻¹X'(U - V)``; an
+estimate that uses ``K̂`` adds its sensitivity to ``K̂`` times the gain's influence.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Influence", "gain_influence", "least_squares_influence", "pinv_gram", "riccati_jacobian"]
+
+
+@dataclass
+class Influence:
+    """Per-block influences of the cost ``[vech S, vech R]`` and of the expert gain ``vec K̂``.
+
+    Attributes
+    ----------
+    cost : ndarray (B, q)
+        Influence of every block on ``[vech S, vech R]`` (the whole effect, through ``K̂`` too).
+    gain : ndarray (B, m·n)
+        Influence on ``K̂`` (row-major ``vec``).
+    note : str
+        How it was obtained.
+    K, P : ndarray (B, m·n) and (B, n(n+1)/2), optional
+        Influence on the result's own ``K`` (row-major ``vec``) and ``P`` (``vech``), where the
+        method knows it (its unknowns hold them, or refits measured them); None otherwise. With a
+        known system and ``K``, ``P`` the Riccati solution at ``(S, R)``, :mod:`ioc.uncertainty`
+        derives them from ``cost`` (:func:`riccati_jacobian`).
+    """
+
+    cost: np.ndarray
+    gain: np.ndarray
+    note: str = ""
+    #: Unknowns of the least squares the influences come from (for the small-sample correction).
+    parameters: int = 1
+    K: np.ndarray | None = None
+    P: np.ndarray | None = None
+
+    @property
+    def blocks(self) -> int:
+        return self.cost.shape[0]
+
+    @staticmethod
+    def covariance_of(rows: np.ndarray, parameters: int = 1) -> np.ndarray:
+        """``Σ_b IF_b IF_b'`` with the small-sample factor ``B / (B - p)`` (``p`` unknowns).
+
+        The residuals a sandwich is made of are shorter than the errors by the fitted degrees
+        of freedom (the CR1 / HC1 correction); with 48 blocks and the 13 unknowns of a 3-state
+        one-shot solve the factor is 1.37 in variance.
+        """
+        B = rows.shape[0]
+        rows = rows - rows.mean(axis=0, keepdims=True)
+        return rows.T @ rows * (B / max(B - parameters, 1))
+
+    def cost_covariance(self) -> np.ndarray:
+        return self.covariance_of(self.cost, self.parameters)
+
+
+def pinv_gram(M: np.ndarray, rtol: float = None):
+    """``(M'M)⁺`` through the SVD of the column-scaled ``M`` (no squared condition number).
+
+    Returns a function ``v ↦ (M'M)⁺ v`` for vectors or column stacks.
+    """
+    scale = np.linalg.norm(M, axis=0)
+    scale[scale == 0] = 1.0
+    U, s, Vt = np.linalg.svd(M / scale, full_matrices=False)
+    tol = (rtol if rtol is not None else max(M.shape) * np.finfo(float).eps) * (s[0] if s.size else 0.0)
+    keep = s > tol
+    V, s2 = Vt[keep].T, s[keep] ** 2
+
+    def apply(v):
+        v = np.asarray(v, float)
+        w = v / (scale[:, None] if v.ndim == 2 else scale)
+        out = V @ ((V.T @ w) / (s2[:, None] if v.ndim == 2 else s2))
+        return out / (scale[:, None] if v.ndim == 2 else scale)
+
+    return apply
+
+
+def gain_influence(stats, K_hat: np.ndarray, leverage: bool = False) -> np.ndarray:
+    """Influence (B, m·n) of every block on the least-squares gain ``K̂`` (eq. 7).
+
+    ``K̂' - K' ≈ -(X'X)⁻¹ Σ_b X_b'(W_b + X_b K̂')`` with the block factors of ``[X, W]``;
+    ``leverage``: every block's residual corrected for its leverage as in
+    :func:`least_squares_influence`.
+    """
+    n = stats.n
+    Rz = stats.gain.total
+    Rx = Rz[:, :n]
+    G = Rx.T @ Rx  # X'X (small, n × n, well scaled by the data)
+    coef = np.vstack([K_hat.T, np.eye(K_hat.shape[0])])  # [K̂'; I]: W + X K̂' = Z [K̂'; I]
+    out = np.empty((len(stats.gain.blocks), K_hat.size))
+    for b, Rb in enumerate(stats.gain.blocks):
+        if Rb.shape[0] == 0:
+            out[b] = 0.0
+            continue
+        e = Rb @ coef
+        if leverage:
+            e = leverage_corrected(Rb[:, :n], e, lambda v: np.linalg.solve(G, v))
+        g = Rb[:, :n].T @ e  # X_b' e_b  (n × m)
+        out[b] = -np.linalg.solve(G, g).T.ravel()
+    return out
+
+
+def leverage_corrected(Mb: np.ndarray, r: np.ndarray, solve) -> np.ndarray:
+    """``(I - H_bb)^{-1/2} r`` with ``H_bb = M_b (M'M)⁺ M_b'`` (on a block's reduced rows: the same as on its rows).
+
+    One block (``Mb`` (rows, p), ``r`` (rows,) or (rows, k)) or a stack of blocks (``Mb`` (B, rows, p),
+    ``r`` (B, rows)); ``solve`` applies ``(M'M)⁺`` to columns (broadcast over a stack). The CR2
+    correction of Bell and McCaffrey.
+    """
+    H = Mb @ solve(np.swapaxes(Mb, -1, -2))
+    w, V = np.linalg.eigh(np.eye(Mb.shape[-2]) - 0.5 * (H + np.swapaxes(H, -1, -2)))
+    w = np.sqrt(np.clip(w, 1e-2, None))  # a block that alone determines a direction: at most a factor 10
+    vector = r.ndim == Mb.ndim - 1
+    if vector:
+        r = r[..., None]
+    out = V @ ((np.swapaxes(V, -1, -2) @ r) / w[..., None])
+    return out[..., 0] if vector else out
+
+
+def least_squares_influence(M: np.ndarray, theta: np.ndarray, block_rows, dM_dK=None, gain_if=None,
+                            residual=None, leverage: bool = False) -> np.ndarray:
+    """Influence (B, p) of every block on ``θ̂ = argmin ||M θ - b||``.
+
+    Parameters
+    ----------
+    M : ndarray (rows, p)
+        The whole (weighted) system.
+    theta : ndarray (p,)
+        The solution.
+    block_rows : iterable of (M_b, b_b)
+        Every block's rows of the same system (their sum of ``M_b'M_b`` is ``M'M``).
+    dM_dK : callable(Δ) -> (dM θ̂, dM' r), optional
+        When ``M`` depends on ``K̂``: for a direction ``Δ`` of ``K̂``, the change of ``M θ̂`` (rows of
+        ``M``) and ``dM'`` times the residual ``r = b - M θ̂``.
+    gain_if : ndarray (B, m·n), optional
+        The gain's influence, with ``dM_dK``.
+    residual : ndarray, optional
+        ``r = b - M θ̂`` of the whole system (for ``dM_dK``).
+    leverage : bool
+        Correct every block's residual for its leverage, ``r_b ← (I - H_bb)^{-1/2} r_b`` with
+        ``H_bb = M_b (M'M)⁺ M_b'`` (the CR2 sandwich of Bell and McCaffrey): a block that holds
+        much of the excitation (the start of a decaying trajectory) pulls the fit towards itself,
+        so its residual is shorter than its error. Then no ``B/(B - p)`` factor is applied.
+    """
+    solve = pinv_gram(M)
+    rows = []
+    for Mb, bb in block_rows:
+        if not Mb.shape[0]:
+            rows.append(np.zeros(theta.size))
+            continue
+        r = bb - Mb @ theta
+        if leverage:
+            r = leverage_corrected(Mb, r, solve)
+        rows.append(solve(Mb.T @ r))
+    IF = np.array(rows)
+    if dM_dK is not None and gain_if is not None:
+        mn = gain_if.shape[1]
+        J = np.empty((theta.size, mn))
+        for k in range(mn):
+            delta = np.zeros(mn)
+            delta[k] = 1.0
+            dMtheta, dMt_r = dM_dK(delta)
+            J[:, k] = solve(dMt_r - M.T @ dMtheta)
+        IF = IF + gain_if @ J.T
+    return IF
+
+
+#: Up to this many states the Lyapunov equations of :func:`riccati_jacobian` are solved at once in
+#: their Kronecker form (n² unknowns: 900 at 30 states, a few milliseconds); above, one by one.
+_KRONECKER_STATES = 30
+
+
+def riccati_jacobian(system, S, R, K=None, P=None):
+    """Derivatives of the LQR gain and Riccati solution with respect to ``[vech S, vech R]``.
+
+    Differentiating the Riccati equation at its stabilising solution, with ``A_c = A - BK``
+    (docs/design.md §8), every direction ``(dS, dR)`` gives ``dP`` from one Lyapunov equation
+    and ``dK`` from it::
+
+        continuous:  A_c'dP + dP A_c + dS + K'dR K = 0        dK = R⁻¹(B'dP - dR K)
+        discrete:    dP = A_c'dP A_c + dS + K'dR K           dK = (R + B'PB)⁻¹(B'dP A_c - dR K)
+
+    (the terms in ``dK`` cancel in ``dP`` because ``K`` is optimal).
+
+    Parameters
+    ----------
+    system : LinearSystem
+        ``dt`` set: discrete time.
+    S, R : ndarray
+        The cost the derivative is taken at.
+    K, P : ndarray, optional
+        Its gain and Riccati solution (from :func:`ioc.riccati.lqr` when not given).
+
+    Returns
+    -------
+    J_K : ndarray (m·n, q)
+        ``d vec K / d θ`` (row-major ``vec``), ``θ = [vech S, vech R]``, ``q = n(n+1)/2 + m(m+1)/2``.
+    J_P : ndarray (n(n+1)/2, q)
+        ``d vech P / d θ``.
+    """
+    import scipy.linalg as sl
+
+    from ..core.linalg import sym, sym_basis, vech
+    from ..core.riccati import lqr
+
+    A, B = np.asarray(system.A, float), np.asarray(system.B, float)
+    dt = getattr(system, "dt", None)
+    if K is None or P is None:
+        K, P = lqr(system, S, R)
+    n, m = B.shape
+    Acl = A - B @ K
+    E_S, E_R = sym_basis(n), sym_basis(m)
+    rhs = np.concatenate([E_S, K.T @ E_R @ K])  # dS + K'dR K for every direction (q, n, n)
+    dR = np.concatenate([np.zeros((E_S.shape[0], m, m)), E_R])
+    q = len(rhs)
+    if n <= _KRONECKER_STATES:  # all q right-hand sides in one solve of the n² × n² Kronecker form (row-major vec)
+        I = np.eye(n)
+        L = np.kron(Acl.T, I) + np.kron(I, Acl.T) if dt is None else np.eye(n * n) - np.kron(Acl.T, Acl.T)
+        dP = np.linalg.solve(L, (-rhs if dt is None else rhs).reshape(q, n * n).T).T.reshape(q, n, n)
+    elif dt is None:  # Bartels–Stewart, one per parameter
+        dP = np.stack([sl.solve_continuous_lyapunov(Acl.T, -Q) for Q in rhs])
+    else:
+        dP = np.stack([sl.solve_discrete_lyapunov(Acl.T, Q) for Q in rhs])
+    if dt is None:
+        dK = np.linalg.solve(np.asarray(R, float), B.T @ dP - dR @ K)
+    else:
+        dK = np.linalg.solve(np.asarray(R, float) + B.T @ P @ B, B.T @ dP @ Acl - dR @ K)
+    return dK.reshape(len(rhs), -1).T, vech(sym(dP)).T

@@ -1,0 +1,151 @@
+"""What the convex methods (sdp, oneshot) share: CVXPY variables, the member rule, the solve, the cone check."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..core.linalg import sym, triu, unvech, vech_size
+from ..errors import InputError, SolverError
+
+__all__ = ["MEMBER_RULE", "RESIDUAL_RULE", "CLARABEL_OPTIONS", "PSD_RTOL", "split_theta", "psd_clean", "cones_ok",
+           "cost_variables", "member_objective", "solve_problem", "check_R_fixed", "fixed_R_warning"]
+
+#: How each normalisation picks one member of an undetermined family (for the warning).
+MEMBER_RULE = {
+    "trace": "has trace(R) = 1 and the least Frobenius norm ||S||² + ||R||²",
+    "priess": "minimises Priess's condition-number bound α with R ⪰ I, S ⪯ αI, R ⪯ αI",
+    "fixed": "has the given R and the least Frobenius norm ||S||",
+}
+
+#: The normalisation of a residual-mode answer (for the warning).
+RESIDUAL_RULE = {"trace": "trace(R) = 1", "priess": "R ⪰ I", "fixed": "the given R"}
+
+#: Default Clarabel settings: tight, because noise-free data must give noise-free answers.
+CLARABEL_OPTIONS = {"tol_gap_abs": 1e-11, "tol_gap_rel": 1e-11, "tol_feas": 1e-11, "tol_ktratio": 1e-9,
+                    "max_iter": 400}
+
+#: Relative tolerance below which a negative eigenvalue of S or P counts as rounding.
+PSD_RTOL = 1e-8
+
+
+def split_theta(theta, n: int, m: int):
+    """``(P, S, R)`` from ``θ = [vech P, vech S, vech R]``."""
+    pn = vech_size(n)
+    return unvech(theta[:pn], n), unvech(theta[pn:2 * pn], n), unvech(theta[2 * pn:2 * pn + vech_size(m)], m)
+
+
+def psd_clean(M, rtol: float = PSD_RTOL):
+    """Symmetrise and set eigenvalues in ``[-rtol·||M||, 0)`` to zero; ``(M, min eigenvalue / ||M||)``."""
+    M = sym(M)
+    w, V = np.linalg.eigh(M)
+    scale = max(np.abs(w).max(), np.finfo(float).tiny)
+    lo = float(w.min() / scale)
+    if lo < 0 and lo >= -rtol:
+        M = sym((V * np.maximum(w, 0.0)) @ V.T)
+    return M, lo
+
+
+def cones_ok(P, S, R, rtol=PSD_RTOL):
+    """Clean and check ``S ⪰ 0, R ≻ 0, P ⪰ 0``; returns ``(P, S, R, ok, min eigen-ratios)``."""
+    S, s_lo = psd_clean(S, rtol)
+    P, p_lo = psd_clean(P, rtol)
+    R = sym(R)
+    wR = np.linalg.eigvalsh(R)
+    r_lo = float(wR.min() / max(np.abs(wR).max(), np.finfo(float).tiny))
+    ok = s_lo >= -rtol and p_lo >= -rtol and r_lo > 1e-12
+    return P, S, R, ok, {"S": s_lo, "P": p_lo, "R": r_lo}
+
+
+def check_R_fixed(R, method: str):
+    """A fixed R must be symmetric positive definite."""
+    if R is None:
+        return None
+    R = np.asarray(R, float)
+    if np.linalg.norm(R - R.T) > 1e-12 * np.linalg.norm(R):
+        raise InputError(f"{method}: R_fixed must be symmetric")
+    R = sym(R)
+    if np.linalg.eigvalsh(R).min() <= 0:
+        raise InputError(f"{method}: R_fixed must be positive definite")
+    return R
+
+
+def fixed_R_warning(m: int):
+    return None if m == 1 else ("a fixed R is a restriction, not a normalisation, when m > 1 (R = I forces K̂B "
+                                "to be symmetric); the answer may not exist or may be biased")
+
+
+def cost_variables(n: int, m: int):
+    """CVXPY variables ``P, S, R`` (symmetric) and ``θ = [vech P, vech S, vech R]`` over them."""
+    import cvxpy as cp
+
+    P = cp.Variable((n, n), symmetric=True, name="P")
+    S = cp.Variable((n, n), symmetric=True, name="S")
+    R = cp.Variable((m, m), symmetric=True, name="R")
+    iu, ju = triu(n)
+    ku, lu = triu(m)
+    return P, S, R, cp.hstack([P[iu, ju], S[iu, ju], R[ku, lu]])
+
+
+def member_objective(normalize, alpha, S, R):
+    """Which member of an undetermined family to return (see ``MEMBER_RULE``).
+
+    Priess: the smallest bound ``alpha`` on ``S, R`` (the condition-number objective, with
+    ``R ⪰ I``); a fixed ``R``: the smallest ``S``; otherwise the smallest ``(S, R)``.
+    """
+    import cvxpy as cp
+
+    if normalize == "priess":
+        return alpha
+    if normalize == "fixed":
+        return cp.sum_squares(S)
+    return cp.sum_squares(S) + cp.sum_squares(R)
+
+
+def solve_problem(problem, solver=None, solver_options=None, method="sdp", settings=None):
+    """Solve with the chosen CVXPY solver; returns ``(status, seconds)``.
+
+    ``settings``: Clarabel settings chosen up front for one solve (the user's ``solver_options``
+    on top). Without them, Clarabel runs with the tight :data:`CLARABEL_OPTIONS` and, when
+    those make it stop without success (insufficient progress near the optimum), once more
+    with its own defaults. Other solvers run once with the user's options. Raises
+    :class:`InputError` for an unknown or missing solver and :class:`SolverError` when the
+    solver itself fails.
+    """
+    import warnings
+
+    import cvxpy as cp
+
+    name = (solver or "CLARABEL").upper()
+    installed = cp.installed_solvers()
+    if name not in installed:
+        raise InputError(f"{method}: solver {solver!r} is not installed; "
+                         f"installed CVXPY solvers: {', '.join(installed)}")
+    if name != "CLARABEL":
+        attempts = [{}]
+    elif settings is not None:
+        attempts = [dict(settings)]
+    else:
+        attempts = [dict(CLARABEL_OPTIONS), {}]
+    t0 = time.perf_counter()
+    status, error = None, None
+    for options in attempts:
+        options.update(solver_options or {})
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # "solution may be inaccurate": reported through the status
+                problem.solve(solver=name, **options)
+            status, error = problem.status, None
+        except cp.error.SolverError as exc:
+            status, error = "solver_error", exc
+        except ValueError as exc:  # CVXPY's check of the problem data (NaN or Inf after scaling)
+            raise SolverError(f"{method}: the cone program's data are not finite ({exc}); the data or the "
+                              "system may be badly scaled or inconsistent with each other",
+                              status="invalid_data") from None
+        if status in ("optimal", "infeasible", "unbounded"):
+            break
+    if error is not None:
+        raise SolverError(f"{method}: the {name} solver failed: {' '.join(str(error).split())}",
+                          status="solver_error")
+    return status, time.perf_counter() - t0

@@ -1,0 +1,606 @@
+"""Block statistics: everything the stats-based methods and the certificate read off the data.
+
+The data are cut into blocks — contiguous runs of whole windows within a trajectory, with the
+samples they cover — and each kind of row is reduced per block to a small triangular factor
+(``R_b'R_b = F_b'F_b``):
+
+- ``windows`` — the window feature rows ``[svec δxx, svec Ixx, vec Ixu (, svec Iuu)]``;
+- ``utility`` — the utility rows ``[Fx, Fu, -ξ]`` of the measured samples;
+- ``gain`` — the gain regressor ``[X, U - V]`` of every sample.
+
+The total factor of a kind is the QR reduction of its block factors: a fit costs the same
+whatever the length of the data, the blocks give the uncertainty (the cluster sandwich over
+blocks, the block bootstrap) without touching the samples again, and two sets of statistics
+merge by one more QR (a tree of reductions: chunks of a long log, Dask partitions).
+
+Beside the data's own factors, the certificate needs what noise and quadrature alone would do
+to the same rows (docs/design.md §4.5): the statistics also hold the factors of
+
+- the difference the data's estimated noise makes (``*_noise``): the rows recomputed from the
+  data with fresh noise of the estimated level added, minus the rows of the data;
+- the estimated quadrature error (``windows_quad``, ``linear_quad``): a second rule of the
+  same order, the difference scaled to estimate the first rule's error
+  (:func:`ioc.moments.alternative_rule`), and ``windows_corrected`` (the rows plus that error);
+- the system-check rows ``[Ix, Iu, dx]`` (continuous) or ``[x_k, u_k, x_{k+1}]`` (discrete).
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..core.linalg import canonical_factor, qr_reduce, vech_size
+from ..core.parallel import one_blas_thread
+from ..core.qr import Folder, fold, qr_factor
+from ..data.dataset import Dataset
+from ..data.model import MIN_WINDOW
+from ..errors import InputError
+from .moments import (
+    DEFAULT_WINDOW,
+    alternative_rule,
+    check_rule,
+    check_utility,
+    choose_rule,
+    sample_rows,
+    segment_features,
+    segment_span,
+)
+
+__all__ = ["Statistics", "BlockFactors", "compute_statistics", "reinject", "TARGET_BLOCKS", "StatisticsAccumulator",
+           "block_bounds"]
+
+#: Blocks per dataset aimed at: enough for a sandwich or a bootstrap over blocks, few enough that
+#: every block holds many windows.
+TARGET_BLOCKS = 48
+
+
+@dataclass
+class BlockFactors:
+    """Per-block triangular factors of one kind of rows and their total.
+
+    Attributes
+    ----------
+    blocks : list of ndarray
+        ``R_b`` (at most ``d`` rows each, ``d`` columns).
+    total : ndarray
+        Factor of all the rows.
+    rows : ndarray of int
+        Rows per block.
+    """
+
+    blocks: list
+    total: np.ndarray
+    rows: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return int(self.rows.sum())
+
+    @property
+    def d(self) -> int:
+        return self.total.shape[1]
+
+    def combined(self, index) -> np.ndarray:
+        """Factor of the rows of the blocks ``index`` (with repetition: a bootstrap resample)."""
+        return qr_reduce((self.blocks[i] for i in index), out_cols=self.d)
+
+    def leave_one_out(self) -> list:
+        """Factors with each block removed in turn (prefix and suffix reductions: O(B d³))."""
+        B = len(self.blocks)
+        prefix, suffix = [np.zeros((0, self.d))], [np.zeros((0, self.d))] * (B + 1)
+        for b in range(B):
+            prefix.append(qr_factor(np.vstack([prefix[-1], self.blocks[b]]), self.d))
+        for b in range(B - 1, -1, -1):
+            suffix[b] = qr_factor(np.vstack([suffix[b + 1], self.blocks[b]]), self.d)
+        return [qr_factor(np.vstack([prefix[b], suffix[b + 1]]), self.d) for b in range(B)]
+
+
+@dataclass
+class Statistics:
+    """The reduced statistics of a dataset (see the module notes). All arrays in the data's units.
+
+    Attributes
+    ----------
+    n, m : int
+    dt : float or None
+        Sampling period of discrete-time data.
+    window : int
+    rule : str
+        Quadrature rule (``"mixed"`` when trajectories differ); ``"sum"`` in discrete time.
+    windows, utility, gain : BlockFactors
+    windows_noise, windows_quad, windows_corrected : ndarray
+        Total factors (see the module notes).
+    windows_renoised, utility_renoised, linear_renoised : ndarray
+        Total factors of the rows recomputed with fresh noise (the certificate's perturbed fit).
+    linear_corrected : ndarray
+        The system-check rows with their estimated quadrature error removed.
+    utility_noise, gain_noise : ndarray
+        Factors of the rows' noise differences (utility) and of the re-noised gain rows.
+    linear, linear_noise, linear_quad : ndarray
+        System-check rows: the data's, the noise difference, the quadrature error.
+    block_trajectory : ndarray of int
+        Trajectory of every block.
+    noise : NoiseModel
+    exploratory_utility : int
+        Utility samples on trajectories with a probe.
+    """
+
+    n: int
+    m: int
+    dt: float | None
+    window: int
+    rule: str
+    windows: BlockFactors
+    utility: BlockFactors
+    gain: BlockFactors
+    windows_noise: np.ndarray
+    windows_quad: np.ndarray
+    windows_corrected: np.ndarray
+    windows_renoised: np.ndarray
+    utility_renoised: np.ndarray
+    linear_renoised: np.ndarray
+    linear_corrected: np.ndarray
+    utility_noise: np.ndarray
+    gain_noise: np.ndarray
+    linear: np.ndarray
+    linear_noise: np.ndarray
+    linear_quad: np.ndarray
+    block_trajectory: np.ndarray
+    block_exploratory: np.ndarray
+    noise: object
+    samples: int
+    exploratory_utility: int
+    has_probe: bool
+    trajectory_names: list = field(default_factory=list)
+
+    @property
+    def discrete(self) -> bool:
+        return self.dt is not None
+
+    @property
+    def blocks(self) -> int:
+        return len(self.windows.blocks)
+
+    @property
+    def utility_count(self) -> int:
+        return self.utility.count
+
+    def reduced_utility(self):
+        return self.utility.total if self.utility.count else None
+
+    def perturbed(self, kind: str) -> Statistics:
+        """The statistics as a fit sees them with the data perturbed (the certificate's second fit).
+
+        ``"noise"``: every total factor recomputed from the data with fresh noise of the estimated
+        level; ``"quadrature"``: the window rows with their estimated quadrature error removed.
+        The block factors are kept (they serve the uncertainty, not a fit).
+        """
+        from dataclasses import replace
+
+        def swap(f: BlockFactors, total):
+            return BlockFactors(f.blocks, total, f.rows)
+
+        if kind == "noise":
+            return replace(self, windows=swap(self.windows, self.windows_renoised),
+                           utility=swap(self.utility, self.utility_renoised), gain=swap(self.gain, self.gain_noise),
+                           linear=self.linear_renoised)
+        if kind == "quadrature":
+            return replace(self, windows=swap(self.windows, self.windows_corrected), linear=self.linear_corrected)
+        raise ValueError(f"unknown perturbation {kind!r}")
+
+
+def block_bounds(windows: np.ndarray, target: int) -> list:
+    """Per trajectory, window boundaries of its blocks (about ``target`` blocks in all, ≥1 window each)."""
+    total = max(int(windows.sum()), 1)
+    out = []
+    for w in windows:
+        nb = int(np.clip(round(target * w / total), 1, w))
+        edges = np.unique(np.linspace(0, w, nb + 1).round().astype(int))
+        out.append(edges)
+    return out
+
+
+#: Windows per chunk of the accumulation: the chunk's rows are the only per-sample arrays held.
+CHUNK_WINDOWS = 1 << 12
+
+
+def _block_factors(blocks: list, cols: int) -> BlockFactors:
+    """The blocks' factors and their total (the block factors folded in order, as they were formed)."""
+    Rb = [f.factor for f in blocks]
+    total = np.zeros((0, cols))
+    for R in Rb:
+        total = canonical_factor(fold(total, R))
+    return BlockFactors(Rb, total, np.array([f.rows for f in blocks], int))
+
+
+class _Noise:
+    """Fresh noise of the estimated level for one trajectory, drawn in fixed sample blocks.
+
+    The draws of sample block ``j`` come from the generator ``[seed, trajectory, channel, j]``,
+    so any sample range is reproducible without drawing the whole trajectory at once (chunks of
+    the accumulation overlap by their stencils, and a streamed trajectory never is whole).
+    """
+
+    def __init__(self, seed, idx, sx, su, sxi, n, m, block):
+        self.key, self.scale, self.dims, self.block = (seed, idx), (sx, su, sxi), (n, m, 1), block
+        self._cache = {}
+
+    def _draws(self, j):
+        if j not in self._cache:
+            if len(self._cache) > 3:  # chunks walk forwards: older blocks are never asked for again
+                self._cache.pop(min(self._cache))
+            self._cache[j] = [np.random.default_rng([*self.key, c, j]).standard_normal((self.block, d))
+                              for c, d in enumerate(self.dims)]
+        return self._cache[j]
+
+    def noise(self, lo: int, hi: int):
+        """``(eX, eU, exi)``: the noise of samples ``lo .. hi-1`` (already scaled)."""
+        parts = [[], [], []]
+        for j in range(lo // self.block, (hi - 1) // self.block + 1):
+            a, b = max(lo, j * self.block) - j * self.block, min(hi, (j + 1) * self.block) - j * self.block
+            for c, D in enumerate(self._draws(j)):
+                parts[c].append(D[a:b])
+        eX, eU, exi = (np.concatenate(p) if len(p) > 1 else p[0] for p in parts)
+        return eX * self.scale[0], eU * self.scale[1], exi[:, 0] * self.scale[2]
+
+
+def compute_statistics(dataset: Dataset, window: int | None = None, *, target_blocks: int = TARGET_BLOCKS,
+                       rule: str = "auto", seed: int = 0, noise=None, progress=None) -> Statistics:
+    """Block statistics of an in-memory dataset (see the module notes).
+
+    The rows are built and reduced chunk by chunk (:data:`CHUNK_WINDOWS` windows and their
+    samples at a time, the data with fresh noise likewise): beside the data, the memory of the
+    accumulation does not grow with the number of samples.
+
+    Parameters
+    ----------
+    dataset : Dataset
+    window : int, optional
+        Sample intervals per window (default 10 in continuous time, 1 in discrete time).
+    target_blocks : int
+        Blocks aimed at over the whole dataset.
+    rule : {"auto", "boole", "simpson", "cubic", "trapezoid"}
+        Quadrature rule in continuous time.
+    seed : int
+        Seeds the noise re-injection (independent streams per trajectory, channel and sample block).
+    noise : NoiseModel, optional
+        The data's noise (estimated from the data when not given).
+    progress : callable(done, total), optional
+        Called after every chunk with the samples done so far.
+    """
+    discrete = dataset.is_discrete
+    L = int(window or (1 if discrete else DEFAULT_WINDOW))
+    if L < (1 if discrete else MIN_WINDOW):
+        raise InputError(f"window must be at least {1 if discrete else MIN_WINDOW} sample intervals, got {L}")
+    if not discrete:
+        check_rule(rule, L)
+    n, m = dataset.n, dataset.m
+    counts = np.array([(tr.k - 1) // L for tr in dataset])
+    for idx, (tr, w) in enumerate(zip(dataset, counts)):
+        if w == 0:
+            raise InputError(f"trajectory {tr.name or idx} has {tr.k} samples, fewer than one window of {L} intervals")
+    acc = StatisticsAccumulator(n, m, discrete, L, seed)
+    total = dataset.n_samples
+    with one_blas_thread():
+        with _FreshRows(acc, dataset, noise, threaded=dataset.n_samples >= THREADED_SAMPLES) as fresh:
+            fresh.model_bounds()
+            for idx, (tr, edges) in enumerate(zip(dataset, block_bounds(counts, target_blocks))):
+                acc.trajectory(idx, tr, edges, choose_rule(tr, L, rule, discrete), fresh, progress, total)
+        return acc.finish(dataset.dt, fresh.noise, dataset.n_samples, dataset.has_probe, [tr.name for tr in dataset])
+
+
+@dataclass
+class _Chunk:
+    """What the fresh-noise half of a chunk needs from its data half (:meth:`StatisticsAccumulator.data_rows`)."""
+
+    state: dict  # the trajectory's (``StatisticsAccumulator.begin``)
+    arrays: tuple  # t, X, U, V, xi holding samples from ``off``
+    off: int
+    start: int
+    count: int
+    weights: dict
+    F: np.ndarray
+    lin: np.ndarray
+    U_rows: np.ndarray | None
+
+
+#: Samples from which :func:`compute_statistics` folds the fresh-noise rows on a second thread
+#: (:class:`_FreshRows`); below, the thread's hand-overs cost more than they save (measured).
+THREADED_SAMPLES = 50_000
+
+
+class _FreshRows:
+    """The fresh-noise half of the accumulation, on a second thread (a context manager).
+
+    The data's rows of a chunk do not depend on the noise; their fresh-noise copy does. So the
+    main thread builds and folds the data's rows while this thread estimates the noise (when it
+    is not given: the divided differences here, the model bounds on the main thread first, see
+    :func:`ioc.noise.estimate_noise`) and then, chunk by chunk as handed over, builds and folds
+    the fresh-noise rows. The two halves fold into disjoint factors, each in chunk order, so the
+    statistics are those of the sequential accumulation to the bit; on two cores the fit takes
+    about the time of the larger half. (LAPACK's QR and numpy's array loops run without the
+    interpreter lock.) With ``threaded=False`` both halves run on the calling thread, in turn.
+    """
+
+    def __init__(self, acc, dataset, noise, threaded=True):
+        import queue
+        from concurrent.futures import Future
+
+        self.acc, self.dataset, self.noise, self.threaded = acc, dataset, noise, threaded
+        self.queue, self.error = queue.Queue(maxsize=4), None  # a few chunks ahead: bounded memory
+        self.bounds = Future()
+
+    def model_bounds(self):
+        """The noise estimate's model bounds, computed on this (the main) thread, when the noise is estimated."""
+        from .noise import model_bounds
+
+        if self.threaded and self.noise is None:
+            try:
+                self.bounds.set_result(model_bounds(self.dataset))
+            except BaseException as exc:
+                self.bounds.set_exception(exc)
+                raise
+
+    def __enter__(self):
+        from .noise import estimate_noise
+
+        if not self.threaded:  # all on this thread, in the sequential order
+            if self.noise is None:
+                self.noise = estimate_noise(self.dataset)
+            return self
+        self.thread = threading.Thread(target=self._run, name="ioc-fresh-rows", daemon=True)
+        self.thread.start()
+        return self
+
+    def fold(self, chunk):
+        c = chunk.state
+        if c["fresh"] is None:
+            i, nz = c["idx"], self.noise
+            sxi = nz.xi[i] if self.dataset[i].xi is not None else 0.0
+            c["fresh"] = self.acc.fresh_noise(i, nz.x[i], nz.u[i], sxi)
+        self.acc.fresh_rows(chunk)
+
+    def put(self, chunk):
+        if not self.threaded:
+            return self.fold(chunk)
+        if self.error is not None:
+            self.queue.put(None)
+            self.thread.join()
+            raise self.error
+        self.queue.put(chunk)
+
+    def _run(self):
+        from .noise import capped, differences
+
+        try:
+            with one_blas_thread():
+                if self.noise is None:
+                    self.noise = capped(differences(self.dataset), self.bounds.result())
+                while (chunk := self.queue.get()) is not None:
+                    self.fold(chunk)
+        except BaseException as exc:  # noqa: BLE001 - re-raised on the main thread
+            self.error = exc
+            while self.queue.get() is not None:  # let the main thread finish handing over
+                pass
+
+    def __exit__(self, kind, exc, tb):
+        if not self.threaded:
+            return False
+        self.queue.put(None)
+        self.thread.join()
+        if self.error is not None and kind is None:
+            raise self.error
+        return False
+
+
+class StatisticsAccumulator:
+    """The factors of :class:`Statistics`, folded chunk by chunk (see :func:`compute_statistics`).
+
+    A trajectory is announced with :meth:`begin` (its sample count, blocks, rule and noise) and
+    then fed in order, whole (:meth:`trajectory`) or in stretches of any size (:meth:`feed`, a
+    streamed file): the rows of a chunk of windows are built once its samples (and the stencils'
+    three beyond) have arrived. Two accumulators over disjoint trajectories :meth:`merge` (the
+    blocks are concatenated, the running factors folded): a Dask partition's statistics.
+    """
+
+    _TOTALS = ("windows_noise", "windows_quad", "windows_corrected", "windows_renoised", "utility_noise",
+               "utility_renoised", "gain_noise", "linear", "linear_noise", "linear_quad", "linear_renoised",
+               "linear_corrected")
+
+    def __init__(self, n, m, discrete, L, seed):
+        self.n, self.m, self.L, self.seed = n, m, L, seed
+        self.d = 2 * vech_size(n) + n * m + (vech_size(m) if discrete else 0)
+        self.du = vech_size(n) + vech_size(m) + 1
+        cols = {"windows": self.d, "utility": self.du, "gain": n + m, "linear": 2 * n + m}
+        self.tot = {k: Folder(cols[k.split("_")[0]]) for k in self._TOTALS}
+        self.blocks = {"windows": [], "utility": [], "gain": []}
+        self.cols = cols
+        self.rules, self.block_traj, self.block_expl = set(), [], []
+        self.util_expl, self.util_count, self.util_zero, self.util_inputs = 0, 0, True, False
+        self.samples_done = 0
+        self.cur = None
+
+    def merge(self, other: StatisticsAccumulator) -> StatisticsAccumulator:
+        """Fold ``other`` (later trajectories) into this accumulator."""
+        for k in self.tot:
+            self.tot[k].R = fold(self.tot[k].R, other.tot[k].R)
+            self.tot[k].rows += other.tot[k].rows
+        for k in self.blocks:
+            self.blocks[k] += other.blocks[k]
+        self.rules |= other.rules
+        self.block_traj += other.block_traj
+        self.block_expl += other.block_expl
+        self.util_expl += other.util_expl
+        self.util_count += other.util_count
+        self.util_zero &= other.util_zero
+        self.util_inputs |= other.util_inputs
+        self.samples_done += other.samples_done
+        return self
+
+    def begin(self, idx, k, edges, r, sx, su, sxi, exploratory):
+        """Announce trajectory ``idx``: ``k`` samples, block edges (windows), rule, noise levels (``None``: later)."""
+        L = self.L
+        alt, factor, exact = alternative_rule(r, L)
+        self.rules.add(r)
+        first_block = len(self.blocks["windows"])
+        for _ in edges[:-1]:
+            for kind in self.blocks:
+                self.blocks[kind].append(Folder(self.cols[kind]))
+            self.block_traj.append(idx)
+            self.block_expl.append(exploratory)
+        self.cur = dict(k=int(k), edges=np.asarray(edges), w=int(edges[-1]), r=r, alt=alt, factor=factor,
+                        exact=exact, first_block=first_block, exploratory=exploratory, next=0, buf=None, idx=idx,
+                        fresh=None if sx is None else self.fresh_noise(idx, sx, su, sxi))
+
+    def fresh_noise(self, idx, sx, su, sxi) -> _Noise:
+        """The fresh-noise generator of trajectory ``idx`` at the given levels."""
+        return _Noise(self.seed, idx, sx, su, sxi, self.n, self.m, CHUNK_WINDOWS * self.L)
+
+    def trajectory(self, idx, tr, edges, r, fresh: _FreshRows, progress=None, total=None):
+        """A whole in-memory trajectory (its arrays are read in place, chunk by chunk).
+
+        The data's rows are folded here, their fresh-noise copy by ``fresh`` (its noise levels too).
+        """
+        self.begin(idx, tr.k, edges, r, None, None, None, tr.is_exploratory)
+        c = self.cur
+        for start in range(0, c["w"], CHUNK_WINDOWS):
+            count = min(c["w"], start + CHUNK_WINDOWS) - start
+            fresh.put(self.data_rows(tr.t, tr.X, tr.U, tr.V, tr.xi, 0, start, count))
+            if progress is not None:
+                progress(self.samples_done, total)
+
+    def feed(self, t, X, U, V, xi):
+        """The next samples of the announced trajectory (``V``, ``xi`` None when absent)."""
+        c = self.cur
+        parts = [t, X, U, V, xi]
+        if c["buf"] is not None:
+            off, old = c["buf"]
+            parts = [None if a is None else np.concatenate([b, a]) for a, b in zip(parts, old)]
+        else:
+            off = 0
+        have = off + parts[0].shape[0]
+        L, w = self.L, c["w"]
+        while c["next"] < w:
+            start = c["next"]
+            count = min(w, start + CHUNK_WINDOWS) - start
+            last = start + count >= w
+            need = c["k"] if last else min((start + count) * L + 3, c["k"])
+            if have < need:
+                break
+            self._chunk(*parts, off, start, count)
+            c["next"] = start + count
+            if c["next"] < w:  # keep what the next chunk reads: from its stencil's first sample
+                keep = max(c["next"] * L - 2, 0) - off
+                parts = [None if a is None else a[keep:] for a in parts]
+                off += keep
+        c["buf"] = None if c["next"] >= w else (off, parts)
+
+    def end(self):
+        """The announced trajectory is complete (all its samples fed)."""
+        c = self.cur
+        if c["next"] < c["w"]:
+            raise InputError(f"a streamed trajectory ended after {c['buf'][0] + c['buf'][1][0].shape[0]} of its "
+                             f"{c['k']} samples")
+        self.cur = None
+
+    def _chunk(self, t, X, U, V, xi, off, start, count):
+        """Windows ``start .. start+count`` and their samples; the arrays hold samples from ``off``."""
+        self.fresh_rows(self.data_rows(t, X, U, V, xi, off, start, count))
+
+    def data_rows(self, t, X, U, V, xi, off, start, count) -> _Chunk:
+        """The data's half of :meth:`_chunk`: its rows folded; what the fresh-noise half needs, returned."""
+        c, L = self.cur, self.L
+        r, alt, k, w, edges = c["r"], c["alt"], c["k"], c["w"], c["edges"]
+        names = (r,) if alt is None else (r, alt)
+        weights = {}  # the quadrature weights, built once for the data and for its fresh-noise copy
+        feats = segment_features(t, X, U, L, names, start, count, offset=off, k=k, weights=weights)
+        F, lin = feats[r]
+        tot = self.tot
+        tot["linear"].add(lin)
+        if alt is not None:
+            Fa, lina = feats[alt]
+            Eq = c["factor"] * (Fa - F)  # the estimated (signed) quadrature error of the rows
+            tot["windows_quad"].add(Eq)
+            tot["windows_corrected"].add(F - Eq if c["exact"] else F)
+            Eql = c["factor"] * (lina - lin)
+            tot["linear_quad"].add(Eql)
+            tot["linear_corrected"].add(lin - Eql if c["exact"] else lin)
+        else:
+            tot["windows_corrected"].add(F)
+            tot["linear_corrected"].add(lin)
+        cuts = np.unique(np.clip(edges, start, start + count))
+        first_block = c["first_block"]
+        for b0, b1 in zip(cuts[:-1], cuts[1:]):
+            blk = first_block + int(np.searchsorted(edges, b0, side="right")) - 1
+            self.blocks["windows"][blk].add(F[b0 - start:b1 - start])
+        # samples of this chunk: from its first window's start to the next chunk's first sample
+        s0, s1 = start * L, ((start + count) * L if start + count < w else k)
+        cut = slice(s0 - off, s1 - off)
+        Z, U_rows, mask = sample_rows(X[cut], U[cut], None if V is None else V[cut], None if xi is None else xi[cut])
+        if U_rows is not None:
+            self.util_zero &= not np.any(U_rows[:, -1])
+            self.util_inputs |= bool(np.any(U_rows[:, vech_size(self.n):-1]))
+            self.util_count += U_rows.shape[0]
+            self.util_expl += U_rows.shape[0] if c["exploratory"] else 0
+            where = np.cumsum(mask)  # utility rows up to each sample
+        # sample blocks: a block's samples run from its first window's start to the next block's
+        sb = np.clip(np.where(edges < w, edges * L, k), s0, s1)
+        for b in range(len(edges) - 1):
+            a, e = int(sb[b]), int(sb[b + 1])
+            if e <= a:
+                continue
+            self.blocks["gain"][first_block + b].add(Z[a - s0:e - s0])
+            if U_rows is not None and U_rows.shape[0]:
+                ua = int(where[a - s0 - 1]) if a > s0 else 0
+                self.blocks["utility"][first_block + b].add(U_rows[ua:int(where[e - s0 - 1])])
+        self.samples_done += s1 - s0
+        return _Chunk(c, (t, X, U, V, xi), off, start, count, weights, F, lin, U_rows)
+
+    def fresh_rows(self, chunk: _Chunk):
+        """The fresh-noise half of :meth:`_chunk`: the rows of the data with fresh noise, and their differences."""
+        c, L = chunk.state, self.L
+        t, X, U, V, xi = chunk.arrays
+        r, k, w, fresh, off, start, count = c["r"], c["k"], c["w"], c["fresh"], chunk.off, chunk.start, chunk.count
+        tot = self.tot
+        lo, hi = segment_span(k, L, start, count)
+        eX, eU, _ = fresh.noise(lo, hi)
+        sl = slice(lo - off, hi - off)
+        Fn, linn = segment_features(t[sl], X[sl] + eX, U[sl] + eU, L, (r,), start, count, offset=lo, k=k,
+                                    weights=chunk.weights)[r]
+        tot["windows_noise"].add(Fn - chunk.F)
+        tot["windows_renoised"].add(Fn)
+        tot["linear_noise"].add(linn - chunk.lin)
+        tot["linear_renoised"].add(linn)
+        s0, s1 = start * L, ((start + count) * L if start + count < w else k)
+        eX, eU, exi = fresh.noise(s0, s1)
+        cut = slice(s0 - off, s1 - off)
+        xic = None if xi is None else xi[cut]
+        Zn, Un, _ = sample_rows(X[cut] + eX, U[cut] + eU, None if V is None else V[cut],
+                                None if xic is None else xic + exi)
+        tot["gain_noise"].add(Zn)
+        if chunk.U_rows is not None:
+            tot["utility_noise"].add(Un - chunk.U_rows)
+            tot["utility_renoised"].add(Un)
+
+    def finish(self, dt, noise, samples, has_probe, names) -> Statistics:
+        check_utility(self.util_count, self.util_zero, self.util_inputs)
+        f = {k: _block_factors(v, self.cols[k]) for k, v in self.blocks.items()}
+        t = {k: v.factor for k, v in self.tot.items()}
+        return Statistics(
+            n=self.n, m=self.m, dt=dt, window=self.L, rule=next(iter(self.rules)) if len(self.rules) == 1 else "mixed",
+            windows=f["windows"], utility=f["utility"], gain=f["gain"], **t,
+            block_trajectory=np.array(self.block_traj, int), block_exploratory=np.array(self.block_expl, bool),
+            noise=noise, samples=samples, exploratory_utility=self.util_expl, has_probe=has_probe,
+            trajectory_names=names)
+
+
+def reinject(tr, noise, idx, rngs):
+    """``tr`` with fresh noise of the estimated level on X, U and ξ (one generator per channel)."""
+    from ..data.model import Trajectory
+
+    X = tr.X + noise.x[idx] * rngs[0].standard_normal(tr.X.shape)
+    U = tr.U + noise.u[idx] * rngs[1].standard_normal(tr.U.shape)
+    xi = None if tr.xi is None else tr.xi + noise.xi[idx] * rngs[2].standard_normal(tr.xi.shape)
+    return Trajectory(tr.t, X, U, tr.V, xi, name=tr.name)

@@ -1,0 +1,289 @@
+"""The measurement noise of the data, estimated from the data themselves (docs/design.md §4.5).
+
+Every tolerance the toolkit uses — the certificate, the rank decisions, the misspecification
+checks — is scaled by what the data's noise explains. The noise of a channel is read off its
+high-order divided differences: a d-th divided difference annihilates polynomials of degree
+below d, so a smooth signal sampled finely contributes almost nothing (about ``(ωh)^d`` of its
+size) while white noise of standard deviation σ contributes exactly σ once the difference
+weights are normalised to unit norm. The estimate is the smallest over the orders 2..6 of a
+robust (median-based) scale, so an isolated kink or a short transient does not inflate it and
+a fast signal at low order is overtaken by a higher order.
+
+The expert's input channel is ``U - V`` (the probe ``V`` is known exactly and may be rough); the
+utility channel uses only its measured samples (with their own times). Estimates are per
+trajectory, because noise levels (and units of sensors) may differ between recordings.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["NoiseModel", "channel_noise", "estimate_noise", "noise_segments", "model_bounds", "differences", "capped",
+           "solve_factor", "KAPPA", "MEDIAN_CHI2_1", "ORDERS"]
+
+#: Tolerance multiple of one re-noised draw's effect (its size is chi-distributed): the certificate's
+#: and the methods' allowance for what the data's noise does.
+KAPPA = 4.0
+
+#: Divided-difference orders tried; the smallest robust scale wins.
+ORDERS = (2, 3, 4, 5, 6)
+#: Long channels are estimated on this many samples: ten contiguous segments spread over the record.
+MAX_SAMPLES = 200_000
+#: Median of a χ²₁ variable: median(e²) / 0.4549 estimates σ² for Gaussian e.
+MEDIAN_CHI2_1 = 0.454936
+
+
+def _difference_weights(tau: np.ndarray, d: int):
+    """Divided-difference weights, unit norm, over every run of d + 1 consecutive samples.
+
+    ``w_i = 1 / Π_{j≠i} (t_i - t_j)`` annihilates polynomials of degree < d on any grid; on a
+    uniform grid it is the binomial stencil. Returns a list of d + 1 weight vectors (length k - d)
+    or of scalars (uniform grid).
+    """
+    k = tau.size
+    steps = np.diff(tau)
+    if np.ptp(steps) <= 1e-9 * np.abs(steps).max():
+        from math import comb
+
+        w = np.array([(-1.0) ** (d - i) * comb(d, i) for i in range(d + 1)])
+        return list(w / np.linalg.norm(w))
+    cols = [tau[i:k - d + i] for i in range(d + 1)]
+    w = []
+    for i in range(d + 1):
+        prod = np.ones(k - d)
+        for j in range(d + 1):
+            if j != i:
+                prod = prod * (cols[i] - cols[j])
+        w.append(1.0 / prod)
+    norm = np.sqrt(sum(wi ** 2 for wi in w))
+    return [wi / norm for wi in w]
+
+
+def noise_segments(k: int) -> list:
+    """The samples a noise estimate of a ``k``-sample channel reads: all, or ten spread segments.
+
+    Beyond :data:`MAX_SAMPLES`, ten contiguous segments of ``MAX_SAMPLES / 10`` samples spread
+    evenly over the record; known from ``k`` alone, so a streamed record can collect them.
+    """
+    if k <= MAX_SAMPLES:
+        return [slice(0, k)]
+    seg = MAX_SAMPLES // 10
+    return [slice(int(a), int(a) + seg) for a in np.linspace(0, k - seg, 10).astype(int)]
+
+
+def channel_noise(t: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """White-noise standard deviation of each column of ``Y`` (k, c) sampled at ``t`` (k,).
+
+    Returns zeros when there are too few samples for the lowest order.
+    """
+    t = np.asarray(t, float)
+    Y = np.asarray(Y, float)
+    if Y.ndim == 1:
+        Y = Y[:, None]
+    if t.size > MAX_SAMPLES:  # the median of 2e5 differences is as good as of 1e7, and 50× cheaper
+        return np.median([channel_noise(t[sl], Y[sl]) for sl in noise_segments(t.size)], axis=0)
+    k, c = Y.shape
+    best = np.full(c, np.inf)
+    # Time in units of the typical step: high-order divided differences over tiny steps overflow.
+    tau = (t - t[0]) / max(np.median(np.diff(t)) if k > 1 else 1.0, np.finfo(float).tiny)
+    for d in ORDERS:
+        if k < d + 3:
+            break
+        w = _difference_weights(tau, d)
+        e = sum((w[i][:, None] if np.ndim(w[i]) else w[i]) * Y[i:k - d + i] for i in range(d + 1))
+        scale = np.sqrt(np.median(e ** 2, axis=0) / MEDIAN_CHI2_1)
+        best = np.minimum(best, scale)
+    best[~np.isfinite(best)] = 0.0
+    return best
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """Estimated white measurement noise, per trajectory and channel (standard deviations).
+
+    Attributes
+    ----------
+    x : ndarray (trajectories, n)
+    u : ndarray (trajectories, m)
+        Noise of the expert's input ``U - V`` (equal to that of ``U``: the probe is known).
+    xi : ndarray (trajectories,)
+        Noise of the measured utility (0 where a trajectory has none).
+    """
+
+    x: np.ndarray
+    u: np.ndarray
+    xi: np.ndarray
+
+    def relative(self, dataset) -> dict:
+        """Noise relative to each channel's RMS, pooled (the median over trajectories).
+
+        ``dataset`` is a :class:`~ioc.model.Dataset` or a streamed one's summary (whose
+        trajectories carry ``channel_rms``).
+        """
+        rms = [_channel_rms(tr) for tr in dataset]
+        rx = [self.x[i] / np.maximum(r[0], 1e-300) for i, r in enumerate(rms)]
+        ru = [self.u[i] / np.maximum(r[1], 1e-300) for i, r in enumerate(rms)]
+        out = {"x": float(np.median(rx)), "u": float(np.median(ru))}
+        rxi = [self.xi[i] / max(r[2], 1e-300) for i, r in enumerate(rms) if r[2] is not None]
+        out["xi"] = float(np.median(rxi)) if rxi else None
+        return out
+
+
+def _channel_rms(tr):
+    """``(rms of X (n,), rms of U - V (m,), rms of the measured ξ or None)`` of one trajectory."""
+    if hasattr(tr, "channel_rms"):
+        return tr.channel_rms
+    xi = None if tr.xi is None else float(np.sqrt(np.mean(tr.xi[_rows(tr.utility_mask)] ** 2)))
+    return np.sqrt(np.mean(tr.X ** 2, axis=0)), np.sqrt(np.mean(tr.expert_input ** 2, axis=0)), xi
+
+
+def _trajectory_noise(tr):
+    sx = channel_noise(tr.t, tr.X)
+    su = channel_noise(tr.t, tr.expert_input)
+    sxi = 0.0
+    if tr.xi is not None:
+        mask = tr.utility_mask
+        if mask.sum() >= ORDERS[0] + 3:
+            sxi = float(channel_noise(tr.t[_rows(mask)], tr.xi[_rows(mask)])[0])
+    return sx, su, sxi
+
+
+_ROWS = 1 << 16  # samples per chunk of the regressions: their rows are never all in memory at once
+
+
+def _regression(pieces, p: int):
+    """Least-squares coefficients of ``Y`` on ``Z`` over the row pieces ``(Z, Y)`` (None with too few rows).
+
+    Up to :data:`MAX_SAMPLES` rows in all, ``numpy.linalg.lstsq`` on them; beyond, the pieces
+    are folded into one triangular factor of ``[Z, Y]`` as they come (Householder QR, a few
+    thousand rows at a time) and the coefficients are the minimum-norm solution of the small
+    triangular system: the same least-squares solution to rounding, without holding the rows.
+    """
+    from ..core.qr import Folder
+
+    folder, rows, held = None, 0, []
+    for Z, Y in pieces:
+        rows += Z.shape[0]
+        if folder is None and rows <= MAX_SAMPLES:
+            held.append((Z, Y))  # few rows: numpy's lstsq on them, as before (the same numbers to the bit)
+            continue
+        if folder is None:
+            folder = Folder(Z.shape[1] + Y.shape[1])
+            for H in held:
+                folder.add(H)
+            held = []
+        folder.add((Z, Y))
+    if folder is None:
+        if not held or rows <= p:
+            return None
+        M = np.vstack([np.hstack(H) for H in held])
+        return np.linalg.lstsq(M[:, :p], M[:, p:], rcond=None)[0]
+    return solve_factor(folder.R, rows, p)
+
+
+def solve_factor(R, rows: int, p: int):
+    """Least-squares coefficients of the last columns on the first ``p`` from the factor ``R`` of ``[Z, Y]``."""
+    if rows <= p:
+        return None
+    R = np.vstack([R, np.zeros((max(0, R.shape[1] - R.shape[0]), R.shape[1]))])
+    return np.linalg.lstsq(R[:p, :p], R[:p, p:], rcond=None)[0]
+
+
+def _chunks(k: int):
+    return (slice(a, min(a + _ROWS, k)) for a in range(0, k, _ROWS))
+
+
+def _residual_rms(residual, k: int, c: int) -> np.ndarray:
+    """Robust RMS of a residual over the samples of :func:`noise_segments` (all of a short record).
+
+    The median of the squares over 2e5 samples spread over the record is as good as over all
+    of them, and a streamed record can collect those samples in one pass.
+    """
+    if k == 0:
+        return np.full(c, np.inf)
+    E = np.concatenate([residual(sl) for sl in noise_segments(k)])
+    return np.sqrt(np.median(E ** 2, axis=0) / MEDIAN_CHI2_1)
+
+
+def _rows(mask):
+    """``mask`` as an index: a slice (a view, no copy) when it selects every row."""
+    return slice(None) if mask.all() else mask
+
+
+def model_bounds(dataset):
+    """Upper bounds on the noise from the linear relations the data must satisfy.
+
+    The expert's input ``u - v = -K x`` leaves a residual of at least the input noise in every
+    channel, and in discrete time ``x⁺ = A x + B u`` leaves at least the state noise: a robust
+    RMS of each least-squares residual bounds that channel's noise from above. Divided
+    differences overestimate the noise of a signal that is coarsely sampled (a digital loop at
+    a few samples per time constant); the bound caps them there. Likewise the utility, quadratic in
+    ``(x, u)``, bounds its own noise. Returns ``(bx, bu, bxi)`` per trajectory (``inf`` where no
+    bound applies). The regressions run over chunks of samples, so their memory does not grow
+    with the data.
+    """
+    n, m = dataset.n, dataset.m
+    bx = np.full((len(dataset), n), np.inf)
+    bu = np.full((len(dataset), m), np.inf)
+    Kt = _regression(((tr.X[sl], tr.expert_input[sl]) for tr in dataset for sl in _chunks(tr.k)), n)
+    if Kt is not None:
+        for i, tr in enumerate(dataset):
+            W = tr.expert_input
+            bu[i] = _residual_rms(lambda sl, W=W, X=tr.X: W[sl] - X[sl] @ Kt, tr.k, m)
+    if dataset.is_discrete:
+        def xu(tr, sl):
+            return np.hstack([tr.X[sl], tr.U[sl]])
+
+        T = _regression(((xu(tr, sl), tr.X[1:][sl]) for tr in dataset for sl in _chunks(tr.k - 1)), n + m)
+        if T is not None:
+            for i, tr in enumerate(dataset):
+                bx[i] = _residual_rms(lambda sl, tr=tr: tr.X[1:][sl] - xu(tr, sl) @ T, tr.k - 1, n)
+    # the utility is quadratic in (x, u): the regression's residual bounds the utility's noise
+    bxi = np.full(len(dataset), np.inf)
+    rows = [(i, tr) for i, tr in enumerate(dataset) if tr.xi is not None and tr.utility_mask.sum()]
+    if rows:
+        from ..core.linalg import utility_features, vech_size
+
+        def feats(tr, sl):
+            mask = _rows(tr.utility_mask[sl])
+            X, U, xi = tr.X[sl][mask], tr.U[sl][mask], tr.xi[sl][mask]
+            F = np.empty((xi.shape[0], vech_size(n) + vech_size(m)))
+            utility_features(X, F[:, :vech_size(n)])
+            utility_features(U, F[:, vech_size(n):])
+            return F, xi[:, None]
+
+        p = vech_size(n) + vech_size(m)
+        theta = _regression((feats(tr, sl) for _, tr in rows for sl in _chunks(tr.k)), p)
+        if theta is not None:
+            for i, tr in rows:
+                mask = _rows(tr.utility_mask)  # the residual over the utility samples' own segments
+                X, U, xi = tr.X[mask], tr.U[mask], tr.xi[mask]
+
+                def residual(sl, X=X, U=U, xi=xi):
+                    F = np.empty((sl.stop - sl.start, p))
+                    utility_features(X[sl], F[:, :vech_size(n)])
+                    utility_features(U[sl], F[:, vech_size(n):])
+                    return (xi[sl] - F @ theta[:, 0])[:, None]
+
+                bxi[i] = float(_residual_rms(residual, xi.size, 1)[0])
+    return bx, bu, bxi
+
+
+def estimate_noise(dataset) -> NoiseModel:
+    """The :class:`NoiseModel` of a dataset (divided differences, capped by the model bounds)."""
+    return capped(differences(dataset), model_bounds(dataset))
+
+
+def differences(dataset) -> list:
+    """Each trajectory's ``(sx, su, sxi)`` from divided differences (:func:`estimate_noise` before the caps)."""
+    return [_trajectory_noise(tr) for tr in dataset]
+
+
+def capped(parts, bounds) -> NoiseModel:
+    """The :class:`NoiseModel` of the divided-difference estimates ``parts``, capped by :func:`model_bounds`."""
+    bx, bu, bxi = bounds
+    x = np.array([p[0] for p in parts])
+    u = np.array([p[1] for p in parts])
+    return NoiseModel(np.minimum(x, bx), np.minimum(u, bu), np.minimum(np.array([p[2] for p in parts], float), bxi))
