@@ -146,13 +146,14 @@ def test_python_dash_m_entry_point_has_no_traceback(tmp_path):
 
 def test_cli_start_up_does_not_import_heavy_solvers():
     heavy = "('cvxpy', 'casadi', 'control', 'matplotlib')"
-    code = f"import sys, ioc.apps.cli; ioc.apps.cli.build_parser(); print(sorted(m for m in {heavy} if m in sys.modules))"
+    code = (f"import sys, ioc.apps.cli; ioc.apps.cli.build_parser(); "
+            f"print(sorted(m for m in {heavy} if m in sys.modules))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.stdout.strip() == "[]", proc.stdout + proc.stderr
 
 
 def _python(code, **env):
-    from ioc.apps.sweep import _THREAD_VARS
+    from ioc.core.parallel import THREAD_VARS as _THREAD_VARS
 
     environ = {k: v for k, v in os.environ.items() if k not in _THREAD_VARS}
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env={**environ, **env})
@@ -170,7 +171,8 @@ def test_import_ioc_loads_no_numpy_and_keeps_its_names():
     assert _python("import ioc; print(sorted(set(ioc.__all__) - set(dir(ioc))))") == "[]"
     submodules = "import ioc; print(ioc.pipeline.Problem.__module__, ioc.methods.__name__)"
     assert _python(submodules) == "ioc.methods.problem ioc.methods"
-    assert _python("from ioc import InputError, compare, get_scenario; print(compare.__module__)") == "ioc.apps.comparison"
+    code = "from ioc import InputError, compare, get_scenario; print(compare.__module__)"
+    assert _python(code) == "ioc.apps.comparison"
     with pytest.raises(AttributeError, match="no attribute 'nonexistent'"):
         ioc.nonexistent  # noqa: B018
 
@@ -189,12 +191,14 @@ def test_the_package_pickles_by_name():
 
 
 def test_the_command_runs_blas_on_one_thread_unless_told_otherwise():
-    code = "import os, ioc.apps.cli; ioc.apps.cli._one_blas_thread(); import numpy; print(os.environ.get('OPENBLAS_NUM_THREADS'))"
+    code = ("import os, ioc.apps.cli; ioc.apps.cli._one_blas_thread(); import numpy; "
+            "print(os.environ.get('OPENBLAS_NUM_THREADS'))")
     assert _python(code) == "1"
     assert _python(code, OPENBLAS_NUM_THREADS="3") == "3"  # the user's setting is kept
     assert _python(code, OMP_NUM_THREADS="2") == "None"  # OpenBLAS's fallback: the user's choice too
     # NumPy already loaded (a script calling main() in its own process): the environment is left alone
-    late = "import numpy, os, ioc.apps.cli; ioc.apps.cli._one_blas_thread(); print(os.environ.get('OPENBLAS_NUM_THREADS'))"
+    late = ("import numpy, os, ioc.apps.cli; ioc.apps.cli._one_blas_thread(); "
+            "print(os.environ.get('OPENBLAS_NUM_THREADS'))")
     assert _python(late) == "None"
 
 

@@ -35,7 +35,8 @@ def _error(p) -> str:
 
 def _careful(p):
     """The same file through the careful (pure Python) reader."""
-    from ioc.data.formats.csv import _careful, _header
+    from ioc.data.formats.csv import _careful
+    from ioc.data.formats.csv import read_header as _header
     from ioc.data.formats.tables import trajectories
 
     _, lay = _header(p, str(p))

@@ -199,7 +199,8 @@ def test_forced_ipopt_failure_raises_solver_error_with_status(data):
 def test_ipopt_options_pass_through(data):
     sc, ds, _ = data("f16-diagonal")
     with pytest.raises(SolverError, match="Maximum_Iterations_Exceeded"):
-        ioc.fit(ds, "trajectory", sc.system, objective="input", warm_start=None, ipopt_options={"max_iter": 1, "tol": 1e-14})
+        ioc.fit(ds, "trajectory", sc.system, objective="input", warm_start=None,
+                ipopt_options={"max_iter": 1, "tol": 1e-14})
 
 
 def test_multiple_trajectories_with_different_sampling(data):

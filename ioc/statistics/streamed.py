@@ -322,7 +322,7 @@ def _files(source):
 
 def _pieces(file, name, default_id, columns, scaling=None):
     """``(trajectory id, t, X, U, V, xi)`` runs of one file, in order (each trajectory's rows together)."""
-    from ..data.formats.batches import batches
+    from ..data.formats import batches
 
     seen, current = set(), None
     for b in batches(file, name, default_id, columns):

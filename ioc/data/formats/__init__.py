@@ -15,7 +15,7 @@ from pathlib import Path
 
 from ...errors import InputError
 
-__all__ = ["DATA_SUFFIXES", "expand", "stem", "read_one"]
+__all__ = ["DATA_SUFFIXES", "expand", "stem", "read_one", "batches"]
 
 DATA_SUFFIXES = (".csv", ".csv.gz", ".parquet", ".pq")
 
@@ -47,8 +47,9 @@ def expand(path) -> tuple[list, bool]:
 
 
 def read_one(path: Path, name: str, columns=None):
+    from .arrow import PARQUET_MAGIC
     from .csv import read_csv_file
-    from .parquet import PARQUET_MAGIC, read_parquet_file
+    from .parquet import read_parquet_file
 
     try:
         with open(path, "rb") as f:
@@ -58,3 +59,28 @@ def read_one(path: Path, name: str, columns=None):
     if magic == PARQUET_MAGIC or path.name.lower().endswith((".parquet", ".pq")):
         return read_parquet_file(path, name, columns)
     return read_csv_file(path, name, columns)
+
+
+def batches(path, name: str, default_id: str, columns=None):
+    """The batches of one data file (CSV, ``.csv.gz`` or Parquet), read and checked as they come.
+
+    A bad cell, or a file only the careful reader takes, goes to the whole-file reader, which
+    names the problem (raises) or reads the file after all, as one batch.
+    """
+    import numpy as np
+
+    from .batches import Batch, Fallback, checked_batches
+
+    rows = 0
+    try:
+        for out in checked_batches(path, name, default_id, columns):
+            rows += out.data.shape[0]
+            yield out
+    except Fallback:
+        cols = read_one(Path(path), name, columns)
+        if rows:
+            raise InputError(f"{name}: the streamed reader stopped after {rows} rows at something only the "
+                             "whole-file reader reads (a comment line with as many cells as the header?); "
+                             "remove it, or read the file without streaming") from None
+        codes = np.zeros(cols.data.shape[0], np.intp) if cols.codes is None else cols.codes
+        yield Batch(cols.layout, cols.data, codes, [default_id] if cols.codes is None else cols.ids)

@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ...errors import InputError
+from .arrow import PARQUET_MAGIC
 from .layout import Layout
 
-__all__ = ["Batch", "batches", "gather", "BATCH_ROWS"]
+__all__ = ["Batch", "Fallback", "checked_batches", "gather", "BATCH_ROWS"]
 
 #: Rows per batch.
 BATCH_ROWS = 1 << 16
@@ -35,11 +35,8 @@ class Batch:
     ids: list
 
 
-def batches(path, name: str, default_id: str, columns=None) -> Iterator[Batch]:
-    """The batches of one data file (CSV, ``.csv.gz`` or Parquet)."""
-    from . import read_one
-    from .parquet import PARQUET_MAGIC
-
+def checked_batches(path, name: str, default_id: str, columns=None) -> Iterator[Batch]:
+    """The batches of one data file (CSV, ``.csv.gz`` or Parquet); :class:`Fallback` for the whole-file reader."""
     try:
         with open(path, "rb") as f:
             magic = f.read(4)
@@ -47,25 +44,11 @@ def batches(path, name: str, default_id: str, columns=None) -> Iterator[Batch]:
         magic = b""
     parquet = magic == PARQUET_MAGIC or Path(path).name.lower().endswith((".parquet", ".pq"))
     gen = _parquet_batches(path, name, columns) if parquet else _csv_batches(_csv_plan(path, name, columns))
-    rows = 0
-    try:
-        for lay, table, names, col, _, _ in gen:
-            out = _with_ids((lay, _numeric(table, lay, names), col), default_id)
-            rows += out.data.shape[0]
-            yield out
-    except _Fallback:
-        # a bad cell or a file only the careful reader takes: the whole-file reader names it
-        # (raises), or reads the file after all, as one batch
-        cols = read_one(Path(path), name, columns)
-        if rows:
-            raise InputError(f"{name}: the streamed reader stopped after {rows} rows at something only the "
-                             "whole-file reader reads (a comment line with as many cells as the header?); "
-                             "remove it, or read the file without streaming") from None
-        codes = np.zeros(cols.data.shape[0], np.intp) if cols.codes is None else cols.codes
-        yield Batch(cols.layout, cols.data, codes, [default_id] if cols.codes is None else cols.ids)
+    for lay, table, names, col, _, _ in gen:
+        yield _with_ids((lay, _numeric(table, lay, names), col), default_id)
 
 
-class _Fallback(Exception):
+class Fallback(Exception):
     """Something the streamed reader does not handle itself."""
 
 
@@ -104,7 +87,7 @@ def _drain(gen, progress=None):
             sink.add(layout, table, names, col, rows_hint)
             if progress is not None:
                 progress(done)
-    except _Fallback:
+    except Fallback:
         return None
     return sink.result()
 
@@ -121,7 +104,7 @@ class _Sink:
         self.lay, self.index, self.k = None, {}, 0
 
     def add(self, layout, table, names, col, rows_hint):
-        from .csv import factorize
+        from .arrow import factorize
 
         self.lay, b, k = layout, table.num_rows, self.k
         if self.data is None:
@@ -233,7 +216,7 @@ def _parallel(plan, spans, progress):
             stop.set()
     for f in futures:
         exc = f.exception()
-        if isinstance(exc, _Fallback):
+        if isinstance(exc, Fallback):
             return None
         if exc is not None:
             raise exc
@@ -244,36 +227,36 @@ def _with_ids(item, default_id):
     lay, data, col = item
     if col is None:
         return Batch(lay, data, np.zeros(data.shape[0], np.intp), [default_id])
-    from .csv import factorize
+    from .arrow import factorize
 
     codes, ids = factorize(col)
     return Batch(lay, data, codes, ids)
 
 
 def _numeric(table, lay: Layout, names, out=None):
-    """The numeric columns of a batch as one array (or written into ``out``), checked (``_Fallback`` on any bad cell).
+    """The numeric columns of a batch as one array (or written into ``out``), checked (``Fallback`` on any bad cell).
 
     An ``xi`` cell reading ``nan`` is a bad cell too (an empty one means not measured).
     """
     import pyarrow as pa
 
-    from .csv import floats
+    from .arrow import floats
 
     data = np.empty((table.num_rows, len(lay.numeric))) if out is None else out
     for c, ours in enumerate(lay.numeric):
         col = table.column(names[c])
         if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type)):
-            raise _Fallback
+            raise Fallback
         if not pa.types.is_float64(col.type):
             col = col.cast(pa.float64())
         null = floats(col, data[:, c])
         if ours == "xi":
             if np.isinf(data[:, c]).any() or (np.isnan(data[:, c]) & ~null).any():
-                raise _Fallback
+                raise Fallback
             if null.any():
                 data[null, c] = np.nan
         elif null.any() or not np.isfinite(data[:, c]).all():
-            raise _Fallback
+            raise Fallback
     return data
 
 
@@ -304,7 +287,7 @@ def _parquet_batches(path, name, columns):
         pf = pq.ParquetFile(path, pre_buffer=False)  # column chunks read as decoded: a third less memory
         fnames = pf.schema_arrow.names
     except (pa.ArrowException, OSError):
-        raise _Fallback from None
+        raise Fallback from None
     lay = resolve_columns([str(h).strip() for h in fnames], name, columns=columns)
     numeric = [fnames[lay.pos[c]] for c in lay.numeric]
     traj = fnames[lay.pos["trajectory"]] if lay.has_traj else None
@@ -312,7 +295,7 @@ def _parquet_batches(path, name, columns):
         try:  # string ids dictionary-encoded as read: csv.factorize codes each batch's few distinct values
             pf = pq.ParquetFile(path, read_dictionary=[traj], pre_buffer=False)
         except (pa.ArrowException, OSError):
-            raise _Fallback from None
+            raise Fallback from None
     total, done = max(1, pf.metadata.num_rows), 0
     pool = pa.default_memory_pool()
     try:
@@ -326,10 +309,10 @@ def _parquet_batches(path, name, columns):
                 if not pa.types.is_dictionary(col.type):
                     col = col.cast(pa.string())
                 if col.null_count:
-                    raise _Fallback
+                    raise Fallback
             yield lay, table, numeric, col, total, done / total
     except (pa.ArrowException, OSError):
-        raise _Fallback from None
+        raise Fallback from None
     finally:
         pa.set_memory_pool(pool)
 
@@ -369,7 +352,7 @@ def _csv_plan(path, name, columns):
     """The :class:`_CsvPlan` of a plain CSV file, or ``None`` for gzip (the whole-file reader's)."""
     import pyarrow as pa
 
-    from .csv import convert_options, read_header
+    from .arrow import convert_options, read_header
 
     header, lay = read_header(path, name, columns)
     width = len(lay.names)
@@ -429,10 +412,10 @@ def _csv_batches(plan, span=None):
     import pyarrow as pa
     import pyarrow.csv as pacsv
 
-    from .csv import skip_comment, suspicious
+    from .arrow import skip_comment, suspicious
 
     if plan is None:  # gzip
-        raise _Fallback
+        raise Fallback
     a, b = span or (plan.start, plan.size)
     lay, cname = plan.lay, plan.cname
     raw = _Span(plan.path, a, b)
@@ -447,9 +430,9 @@ def _csv_batches(plan, span=None):
             if lay.has_traj:
                 col = table.column(cname[lay.pos["trajectory"]])
                 if col.null_count or suspicious(col):
-                    raise _Fallback
+                    raise Fallback
             yield lay, table, numeric, col, plan.rows_hint, (raw.tell() - a) / plan.size
     except (pa.ArrowException, OSError, EOFError, ValueError):
-        raise _Fallback from None
+        raise Fallback from None
     finally:
         raw.close()

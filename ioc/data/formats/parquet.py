@@ -10,13 +10,12 @@ from __future__ import annotations
 import numpy as np
 
 from ...errors import InputError
-from .csv import factorize, floats
+from .arrow import PARQUET_MAGIC, factorize, floats
 from .layout import resolve_columns
 from .tables import Columns
 
 __all__ = ["read_parquet_file", "PARQUET_MAGIC"]
 
-PARQUET_MAGIC = b"PAR1"
 
 
 def read_parquet_file(path, name: str, columns=None) -> Columns:
