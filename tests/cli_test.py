@@ -4,6 +4,7 @@ import json
 import os
 import subprocess
 import sys
+import types
 
 import numpy as np
 import pytest
@@ -165,8 +166,9 @@ def test_import_ioc_loads_no_numpy_and_keeps_its_names():
     # the package loads its names on first use, so the command can set up BLAS before NumPy loads
     assert _python("import sys, ioc; print('numpy' in sys.modules)") == "False"
     # the module ioc.apps.comparison imported first must not replace the function ioc.compare
-    code = ("import ioc.apps.comparison, ioc, types; import ioc.apps.comparison as c; print(callable(ioc.compare), "
-            "isinstance(ioc.compare, types.FunctionType), c is ioc.compare, ioc.io.__name__, ioc.fit.__module__)")
+    code = ("import ioc.apps.comparison, ioc, types; import ioc.apps.comparison as c; "
+            "print(callable(ioc.compare), isinstance(ioc.compare, types.FunctionType), c.compare is ioc.compare, "
+            "ioc.io.__name__, ioc.fit.__module__)")
     assert _python(code) == "True True True ioc.io ioc.pipeline"
     assert _python("import ioc; print(sorted(set(ioc.__all__) - set(dir(ioc))))") == "[]"
     submodules = "import ioc; print(ioc.pipeline.Problem.__module__, ioc.methods.__name__)"
@@ -178,11 +180,9 @@ def test_import_ioc_loads_no_numpy_and_keeps_its_names():
 
 
 def test_the_package_pickles_by_name():
-    # a function sent to joblib or Dask workers carries the modules it refers to by name
-    import pickle
-
+    # a function sent to joblib or Dask workers carries the modules it refers to by name (a plain module)
     cloudpickle = pytest.importorskip("cloudpickle")
-    assert pickle.loads(pickle.dumps(ioc)) is ioc
+    assert type(ioc) is types.ModuleType and cloudpickle.loads(cloudpickle.dumps(ioc)) is ioc
 
     def uses_the_package():
         return ioc.fit
