@@ -36,7 +36,7 @@ def test_well_scaled_data_are_left_alone():
 
 def test_pipeline_maps_options_and_results_back(monkeypatch):
     import ioc.methods as registry
-    from ioc import options as opt
+    from ioc.methods import options as opt
 
     seen = {}
 

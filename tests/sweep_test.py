@@ -3,14 +3,15 @@
 import json
 import os
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import ioc
-from ioc.apps.sweep import _batch_size, case_id, load_results, parallel_pays, run_cases
+from ioc.apps.sweep import case_id, load_results, run_cases
+from ioc.core.parallel import batch_size_for as _batch_size
+from ioc.core.parallel import parallel_pays
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "comparisons"))
 from cases import noise_case  # noqa: E402
@@ -145,113 +146,6 @@ def test_bad_backend_and_duplicate_cases_are_input_errors():
         run_cases(_counting_case, [{"x": 1}, {"x": 1}], backend="serial")
 
 
-def _sharing_case(case):
-    """A case that tells where it ran; here (the sweep's process) it waits until a worker has run one."""
-    marker = Path(case["marker"])
-    if os.getpid() != case["parent"]:
-        marker.touch()
-        time.sleep(case.get("worker_sleep", 0.0))
-        if case.get("die_in_worker"):
-            os._exit(3)  # a worker that dies (killed, out of memory)
-    else:
-        if case["x"] >= case.get("interrupt_here", len(case["marker"]) + 10**6):
-            raise KeyboardInterrupt  # Ctrl-C here, on the first case from this one on
-        time.sleep(case.get("here_sleep", 0.0))
-        waited = 0.0
-        while case["x"] >= 2 and not marker.exists() and waited < 60:
-            time.sleep(0.01)
-            waited += 0.01
-    return {"value": case["x"] ** 2, "pid": os.getpid()}
-
-
-def _sharing_cases(tmp_path, n, **extra):
-    return [dict({"x": x, "parent": os.getpid(), "marker": str(tmp_path / "worker-ran")}, **extra) for x in range(n)]
-
-
-needs_two_cores = pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="sharing needs a second core")
-
-
-@needs_two_cores
-def test_shared_sweep_hands_cases_to_started_workers(tmp_path, monkeypatch):
-    monkeypatch.setattr(ioc.apps.sweep, "parallel_pays", lambda *a, **k: True)
-    cases = _sharing_cases(tmp_path, 12)
-    records = run_cases(_sharing_case, cases, backend="processes", n_jobs=2, results_path=tmp_path / "r.json",
-                        progress=False)
-    assert [r["value"] for r in records] == [x * x for x in range(12)]
-    pids = {r["pid"] for r in records}
-    assert os.getpid() in pids and len(pids) == 2  # this process and one worker
-    meta = json.loads((tmp_path / "r.json").read_text())["meta"]
-    assert meta["dispatch"] == "this process and 1 worker"  # started before the first case
-    assert meta["shared"]["here"] + meta["shared"]["workers"] == 12 and meta["shared"]["workers"] >= 1
-    assert meta["shared"]["workers"] == sum(r["pid"] != os.getpid() for r in records)
-
-
-def test_shared_sweep_stays_here_when_workers_would_not_pay(tmp_path):
-    cases = [{"x": x} for x in range(6)]
-    records = run_cases(_counting_case, cases, backend="processes", n_jobs=2, results_path=tmp_path / "r.json",
-                        progress=False, early_start=False)
-    assert [r["value"] for r in records] == [x * x for x in range(6)]
-    meta = json.loads((tmp_path / "r.json").read_text())["meta"]
-    assert meta["dispatch"] == "serial in this process (workers would not pay)"
-    assert meta["shared"] == {"here": 6, "workers": 0, "both": 0}
-
-
-@needs_two_cores
-def test_shared_sweep_returns_every_record(tmp_path, monkeypatch):
-    # many short cases on both sides, so that the workers' last tasks end around this process's last case
-    monkeypatch.setattr(ioc.apps.sweep, "TASK_SECONDS", 0.0)  # one case per task: the most hand-overs
-    for rep in range(3):
-        cases = _sharing_cases(tmp_path / str(rep), 300, worker_sleep=0.001, here_sleep=0.001)
-        (tmp_path / str(rep)).mkdir()
-        records = run_cases(_sharing_case, cases, backend="processes", n_jobs=2, progress=False)
-        assert [r["value"] for r in records] == [x * x for x in range(300)]
-        assert len({r["pid"] for r in records}) == 2
-
-
-@needs_two_cores
-def test_shared_sweep_takes_back_the_cases_of_a_slow_worker(tmp_path):
-    # the worker's cases take 5 s; this process runs them itself instead of waiting, and keeps its records
-    cases = _sharing_cases(tmp_path, 6, worker_sleep=5.0)
-    start = time.perf_counter()
-    records = run_cases(_sharing_case, cases, backend="processes", n_jobs=2, results_path=tmp_path / "r.json",
-                        progress=False)
-    assert [r["value"] for r in records] == [x * x for x in range(6)]
-    assert all(r["pid"] == os.getpid() for r in records)
-    assert time.perf_counter() - start < 4.5  # not the 5 s of the worker's case (nor its start-up)
-    meta = json.loads((tmp_path / "r.json").read_text())["meta"]
-    assert meta["shared"]["here"] == 6 and meta["shared"]["workers"] == 0
-    assert not _hand_out_threads()
-
-
-def _hand_out_threads():
-    import threading
-
-    return [t for t in threading.enumerate() if t.name == "ioc-sweep-hand-out"]
-
-
-@needs_two_cores
-def test_shared_sweep_interrupted_here_keeps_what_finished(tmp_path, monkeypatch):
-    monkeypatch.setattr(ioc.apps.sweep, "parallel_pays", lambda *a, **k: True)
-    path = tmp_path / "r.json"
-    cases = _sharing_cases(tmp_path, 40, interrupt_here=6, worker_sleep=0.05)
-    with pytest.raises(KeyboardInterrupt):
-        run_cases(_sharing_case, cases, backend="processes", n_jobs=2, results_path=path, progress=False)
-    assert not _hand_out_threads()
-    kept = load_results(path)
-    assert {0, 1, 2} <= {r["case"]["x"] for r in kept} and len(kept) < 40
-    assert all(r["value"] == r["case"]["x"] ** 2 for r in kept)
-
-
-@needs_two_cores
-def test_shared_sweep_raises_when_a_worker_dies(tmp_path, monkeypatch):
-    monkeypatch.setattr(ioc.apps.sweep, "parallel_pays", lambda *a, **k: True)
-    # the worker dies on its first case; this process takes 2 s over the others, loky notices in milliseconds
-    cases = _sharing_cases(tmp_path, 40, die_in_worker=True, here_sleep=0.05)
-    with pytest.raises(Exception, match="(?i)terminated"):
-        run_cases(_sharing_case, cases, backend="processes", n_jobs=2, progress=False)
-    assert not _hand_out_threads()
-
-
 def _nested_case(case):
     """A case whose own sweep (a fit's refits, say) must run serially: the outer sweep fills the cores."""
     path = Path(case["dir"]) / f"inner-{case['x']}.json"
@@ -266,17 +160,3 @@ def test_a_sweep_inside_a_workers_case_runs_serially(tmp_path):
                         progress=False)
     assert all(r["pid"] != os.getpid() for r in records)
     assert [r["inner"] for r in records] == ["serial"] * 3
-
-
-@needs_two_cores
-def test_shared_and_joblib_sweeps_in_one_process(tmp_path, serial_records):
-    # the shared queue's executor is its own: joblib's reusable one, before and after, still works
-    for rep in range(2):
-        (tmp_path / str(rep)).mkdir()
-        shared = run_cases(_sharing_case, _sharing_cases(tmp_path / str(rep), 12), backend="processes", n_jobs=2,
-                           progress=False)
-        assert len({r["pid"] for r in shared}) == 2  # a worker took cases, and is idle at the end
-        records = run_cases(noise_case, TINY, backend="processes", n_jobs=2, batch_size=1, pilot=False,
-                            progress=False)
-        _assert_same(records, serial_records)
-    assert not _hand_out_threads()

@@ -179,7 +179,12 @@ def execute(fn, cases, backend="processes", n_jobs=None, scheduler=None, batch_s
     if backend == "processes":
         from joblib import Parallel, delayed
 
-        size = batch_size_for(batch_size, len(cases), workers, case_seconds)
+        if batch_size == "auto":  # joblib batches the one-case tasks by their measured times
+            meta["dispatch"] = f"{workers} joblib workers, joblib's batching"
+            par = Parallel(n_jobs=workers, return_as="generator_unordered", batch_size="auto")
+            yield from par(delayed(run_batch)(fn, [c]) for c in cases)
+            return
+        size = int(batch_size)
         meta["dispatch"] = f"{workers} joblib workers, batches of {size}"
         par = Parallel(n_jobs=workers, return_as="generator_unordered")
         yield from par(delayed(run_batch)(fn, b) for b in _batches(cases, size))

@@ -322,10 +322,10 @@ def _files(source):
 
 def _pieces(file, name, default_id, columns, scaling=None):
     """``(trajectory id, t, X, U, V, xi)`` runs of one file, in order (each trajectory's rows together)."""
-    from ..data.formats import batches
+    from ..data.formats import read_batches
 
     seen, current = set(), None
-    for b in batches(file, name, default_id, columns):
+    for b in read_batches(file, name, default_id, columns):
         lay = b.layout
         n, m = lay.n, lay.m
         d = b.data

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from ...errors import InputError
 
-__all__ = ["DATA_SUFFIXES", "expand", "stem", "read_one", "batches"]
+__all__ = ["DATA_SUFFIXES", "expand", "stem", "read_one", "read_batches"]
 
 DATA_SUFFIXES = (".csv", ".csv.gz", ".parquet", ".pq")
 
@@ -61,7 +61,7 @@ def read_one(path: Path, name: str, columns=None):
     return read_csv_file(path, name, columns)
 
 
-def batches(path, name: str, default_id: str, columns=None):
+def read_batches(path, name: str, default_id: str, columns=None):
     """The batches of one data file (CSV, ``.csv.gz`` or Parquet), read and checked as they come.
 
     A bad cell, or a file only the careful reader takes, goes to the whole-file reader, which
