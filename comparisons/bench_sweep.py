@@ -43,7 +43,10 @@ import json, sys, time
 sys.path.insert(0, sys.argv[1])
 t0 = time.perf_counter()
 from cases import noise_case
-from ioc.apps.sweep import run_cases
+try:  # a baseline from before the layered layout first (the editable install would serve ioc.apps to it)
+    from ioc.sweep import run_cases
+except ImportError:
+    from ioc.apps.sweep import run_cases
 cfg = json.loads(sys.argv[2])
 noises, seeds, methods = {"quick": ((0.0, 0.001), 2, ("oneshot", "sdp", "hippocampal", "utility-ls")),
                           "long": ((0.0, 0.001, 0.01), 4, ("oneshot", "sdp", "hippocampal", "utility-ls")),
@@ -66,7 +69,9 @@ def run(cfg, pythonpath=None, size="quick"):
     env = dict(os.environ, PYTHONPATH=str(pythonpath or HERE.parent))
     # The package's bytecode, as installed (bench_io.compile_package): else every worker compiles ioc again.
     compileall.compile_dir(Path(pythonpath or HERE.parent) / "ioc", quiet=1)
-    out = subprocess.run([sys.executable, "-c", CHILD, str(HERE), json.dumps(cfg), size], capture_output=True,
+    # a baseline's own case functions (they import its modules)
+    here = Path(pythonpath) / "comparisons" if pythonpath and (Path(pythonpath) / "comparisons").is_dir() else HERE
+    out = subprocess.run([sys.executable, "-c", CHILD, str(here), json.dumps(cfg), size], capture_output=True,
                          text=True, env=env, cwd=tempfile.gettempdir())
     if out.returncode:
         raise RuntimeError(out.stderr[-2000:])
