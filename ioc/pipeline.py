@@ -16,7 +16,6 @@ import numpy as np
 from .data.dataset import as_dataset, describe
 from .data.model import LinearSystem
 from .errors import InputError, IOCError, SolverError
-from .methods import get_method, validate_options
 from .methods.problem import Problem, check_shapes, prepare, scaled_options
 
 __all__ = ["fit", "Problem", "as_dataset"]
@@ -96,6 +95,7 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
     SolverError
         A solver failed or diverged (exit 4).
     """
+    from .methods import get_method, validate_options
     from .statistics.streamed import StreamedData
 
     spec = get_method(method)

@@ -244,10 +244,10 @@ def test_auto_linearizes_a_constrained_least_squares_as_the_free_one():
 def test_refits_give_the_same_answer_on_every_backend(monkeypatch):
     # the resamples are drawn before dispatch and the refits return in order, so the bootstrap and the
     # numerical influences do not depend on where the refits run (serial, joblib workers, Dask workers)
-    import ioc.apps.sweep
+    import ioc.core.parallel
     from ioc.assess.uncertainty import _bootstrap, numerical_influence
 
-    monkeypatch.setattr(ioc.apps.sweep, "parallel_pays", lambda *a, **k: True)  # workers even for these quick refits
+    monkeypatch.setattr(ioc.core.parallel, "parallel_pays", lambda *a, **k: True)  # workers even for these quick refits
 
     sc = ioc.get_scenario("f16-nondiagonal")
     spec, p, r = _problem("utility-ls", sc.dataset(seed=2, noise=1e-2))
