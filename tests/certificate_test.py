@@ -4,10 +4,11 @@ import numpy as np
 import pytest
 
 import ioc
+from ioc.data.dataset import Dataset
+from ioc.data.model import LinearSystem, Trajectory
+from ioc.data.scenarios import random_scenario
+from ioc.data.simulate import simulate_trajectory
 from ioc.errors import category_of
-from ioc.model import Dataset, LinearSystem, Trajectory
-from ioc.scenarios import random_scenario
-from ioc.simulate import simulate_trajectory
 
 CERT_KEYS = {"gain_error", "gain_tolerance", "residual", "residual_tolerance", "passed"}
 
@@ -102,8 +103,8 @@ def test_saturated_digital_expert_is_named():
 
 def test_implied_gain_without_a_system_uses_the_identified_model(f16):
     sc, ds = f16
-    from ioc.certificate import identified_system
-    from ioc.statistics import compute_statistics
+    from ioc.assess.certificate import identified_system
+    from ioc.statistics.blocks import compute_statistics
 
     est = identified_system(compute_statistics(ds, 10))
     assert np.linalg.norm(est.A - sc.system.A) / np.linalg.norm(sc.system.A) < 1e-6
@@ -166,9 +167,9 @@ def test_refits_see_the_noise_of_the_data_not_of_their_own_statistics():
     Recomputed from the child's own statistics it would be zero for the noise-perturbed set (its
     re-noised totals are itself) and a design difference for a resample.
     """
-    from ioc.pipeline import Problem
-    from ioc.scaling import Scaling
-    from ioc.uncertainty import _resample
+    from ioc.assess.uncertainty import _resample
+    from ioc.data.scaling import Scaling
+    from ioc.methods.problem import Problem
 
     sc = ioc.get_scenario("f16-nondiagonal")
     ds = sc.dataset(seed=1, noise=0.01)
@@ -191,7 +192,7 @@ def test_refits_see_the_noise_of_the_data_not_of_their_own_statistics():
 def test_a_failed_misspecification_check_alone_fails_the_certificate(monkeypatch):
     # a delayed or saturated expert, or a wrong system file, may leave both figures inside their
     # tolerances and show only in its check: the check alone must make the fit unsuccessful
-    import ioc.certificate as certificate
+    import ioc.assess.certificate as certificate
 
     def failing(*args, **kwargs):
         return {"linear-policy": {"value": 2.0, "tolerance": 1.0, "passed": False,

@@ -8,11 +8,12 @@ import pytest
 from conftest import assert_one_error_line, run_cli
 
 import ioc
+from ioc.core.linalg import relative_error
+from ioc.data.dataset import Dataset
+from ioc.data.model import Trajectory
 from ioc.errors import DivergenceError, InputError, NotIdentifiableError, NotPersistentlyExcitingError
 from ioc.io import write_csv
-from ioc.linalg import relative_error
-from ioc.methods.hippocampal import DEFAULTS, fit_hippocampal
-from ioc.model import Dataset, Trajectory
+from ioc.methods.hippocampal import DEFAULTS
 
 RESULT_KEYS = {"method", "S", "R", "P", "K", "converged", "success", "status", "message", "iterations", "seconds",
                "warnings", "diagnostics", "dt",
@@ -29,7 +30,7 @@ def data():
 @pytest.fixture(scope="module")
 def fits(data):
     """The paper's iteration (α = 0.5, S0 = I, R0 = 0.8)."""
-    return {name: fit_hippocampal(data[name], alpha=0.5) for name in ("f16-diagonal", "f16-nondiagonal")}
+    return {name: ioc.fit(data[name], "hippocampal", alpha=0.5) for name in ("f16-diagonal", "f16-nondiagonal")}
 
 
 def _no_probe(ds):
@@ -80,7 +81,7 @@ def test_history_has_one_entry_per_episode_and_ends_at_the_result(fits, data):
 
 def test_no_probe_raises_the_persistent_excitation_error(data):
     with pytest.raises(NotPersistentlyExcitingError) as info:
-        fit_hippocampal(_no_probe(data["f16-diagonal"]))
+        ioc.fit(_no_probe(data["f16-diagonal"]), "hippocampal")
     assert (info.value.rank, info.value.needed) == (6, 9)
     assert "rank 6 of 9" in str(info.value) and "probing signal" in str(info.value)
 
@@ -97,7 +98,7 @@ def test_no_probe_through_the_cli_is_exit_3(capsys, tmp_path, data):
 def test_without_utility_the_cost_is_not_identifiable(data):
     ds = Dataset(tuple(Trajectory(tr.t, tr.X, tr.U, tr.V, None, tr.name) for tr in data["f16-diagonal"]))
     with pytest.raises(NotIdentifiableError) as info:
-        fit_hippocampal(ds)
+        ioc.fit(ds, "hippocampal")
     # 3 (costs with the same gain, docs/design.md §4) + 1 (scale)
     assert info.value.dimension == 4
 
@@ -109,12 +110,12 @@ def test_too_few_utility_samples_are_not_identifiable(data):
     xi[:3] = expl.xi[:3]
     few = Dataset((Trajectory(ds[0].t, ds[0].X, ds[0].U), Trajectory(expl.t, expl.X, expl.U, expl.V, xi)))
     with pytest.raises(NotIdentifiableError, match="3 utility samples"):
-        fit_hippocampal(few)
+        ioc.fit(few, "hippocampal")
 
 
 def test_small_budget_reports_not_converged_and_a_decreasing_error(data):
     name = "f16-nondiagonal-expert-utility"
-    res = fit_hippocampal(data[name], alpha=0.5, episodes=40)
+    res = ioc.fit(data[name], "hippocampal", alpha=0.5, episodes=40)
     assert res.converged is False and res.iterations == 40
     assert any("budget" in w for w in res.warnings)
     assert res.diagnostics["stop_reason"] == "budget"
@@ -141,7 +142,7 @@ def test_budget_hit_through_the_cli_is_exit_0(capsys, tmp_path, data):
 @pytest.mark.parametrize("alpha", [2.0, 50.0])
 def test_a_large_step_diverges_with_an_error_not_nan(data, alpha):
     with pytest.raises(DivergenceError) as info:
-        fit_hippocampal(data["f16-diagonal-expert-utility"], alpha=alpha)
+        ioc.fit(data["f16-diagonal-expert-utility"], "hippocampal", alpha=alpha)
     msg = str(info.value)
     assert f"episode {info.value.episode}" in msg and "smaller alpha" in msg
     assert "nan" not in msg.lower()
@@ -183,8 +184,8 @@ def _episodes_to(res, S_true, level=1e-4):
 def test_adaptive_step_needs_far_fewer_episodes(data):
     name = "f16-nondiagonal-expert-utility"
     truth = ioc.get_scenario(name).truth()
-    fixed = fit_hippocampal(data[name], alpha=0.5, episodes=200)
-    auto = fit_hippocampal(data[name], alpha="auto", episodes=200)
+    fixed = ioc.fit(data[name], "hippocampal", alpha=0.5, episodes=200)
+    auto = ioc.fit(data[name], "hippocampal", alpha="auto", episodes=200)
     assert not fixed.converged and auto.converged
     assert auto.iterations <= 200 // 4  # within a quarter of the budget the fixed step does not converge in
     assert relative_error(auto.S, truth["S"]) <= 1e-6 and relative_error(auto.R, truth["R"]) <= 1e-6
@@ -196,8 +197,8 @@ def test_modal_step_is_ten_times_faster_to_1e4_on_the_diagonal_expert_utility_ca
     """Issue 3 item 5 (the previous adaptive step, alpha="modal"): episodes to 1e-4 in S, every trial counted."""
     name = "f16-diagonal-expert-utility"
     S_true = ioc.get_scenario(name).truth()["S"]
-    fixed = fit_hippocampal(data[name], alpha=0.5, episodes=150, tol=0.0)
-    auto = fit_hippocampal(data[name], alpha="modal")
+    fixed = ioc.fit(data[name], "hippocampal", alpha=0.5, episodes=150, tol=0.0)
+    auto = ioc.fit(data[name], "hippocampal", alpha="modal")
     n_fixed, n_auto = _episodes_to(fixed, S_true), _episodes_to(auto, S_true)
     assert n_fixed is not None and n_auto is not None
     assert n_fixed >= 10 * n_auto, (n_fixed, n_auto)
@@ -206,7 +207,7 @@ def test_modal_step_is_ten_times_faster_to_1e4_on_the_diagonal_expert_utility_ca
 def test_modal_step_counts_every_trial_point_as_an_episode(data):
     """The previous adaptive step (alpha="modal"): a rejected trial is an episode with its own history entry."""
     ds = data["f16-diagonal-expert-utility"]
-    res = fit_hippocampal(ds, alpha="modal", S0=0.1)  # the first Newton trial makes R indefinite
+    res = ioc.fit(ds, "hippocampal", alpha="modal", S0=0.1)  # the first Newton trial makes R indefinite
     d, h = res.diagnostics, res.history
     assert res.converged and d["rejected_episodes"] >= 1
     assert res.iterations == len(h["S"]) == len(h["accepted"]) == d["newton_episodes"] + d["plain_episodes"] + \
@@ -220,7 +221,7 @@ def test_modal_step_counts_every_trial_point_as_an_episode(data):
         assert np.array_equal(h["S"][k], before) and np.isnan(h["step"][k])
     assert h["accepted"][-1] and np.array_equal(h["S"][-1], res.S)
     # the fixed step counts the same way: one PI per episode
-    fixed = fit_hippocampal(ds, alpha=0.5, episodes=7)
+    fixed = ioc.fit(ds, "hippocampal", alpha=0.5, episodes=7)
     assert fixed.diagnostics["policy_iteration_solves"] == 8 and fixed.history["accepted"].all()
 
 
@@ -228,8 +229,8 @@ def test_adaptive_step_recovers_where_the_fixed_step_diverges(data):
     """α = 1 diverges on the expert-utility data (docs/design.md §4); the trust region on α does not."""
     name = "f16-diagonal-expert-utility"
     with pytest.raises(DivergenceError):
-        fit_hippocampal(data[name], alpha=1.0)
-    res = fit_hippocampal(data[name], alpha="auto")
+        ioc.fit(data[name], "hippocampal", alpha=1.0)
+    res = ioc.fit(data[name], "hippocampal", alpha="auto")
     assert res.converged
     assert relative_error(res.S, ioc.get_scenario(name).truth()["S"]) <= 1e-6
 
@@ -238,7 +239,7 @@ def test_adaptive_step_recovers_where_the_fixed_step_diverges(data):
 def test_unstable_plant_stops_at_its_floor(data, alpha):
     name = "cartpole-unstable"
     truth = ioc.get_scenario(name).truth()
-    res = fit_hippocampal(data[name], alpha=alpha)
+    res = ioc.fit(data[name], "hippocampal", alpha=alpha)
     assert res.converged and res.iterations < 50
     assert relative_error(res.S, truth["S"]) <= 1e-6 and relative_error(res.R, truth["R"]) <= 1e-6
     assert np.isfinite(res.history["S"]).all()
@@ -247,32 +248,32 @@ def test_unstable_plant_stops_at_its_floor(data, alpha):
 def test_options_projection_estimators_and_given_gain(data, fits):
     ds = data["f16-diagonal"]
     truth = ioc.get_scenario("f16-diagonal").truth()
-    proj = fit_hippocampal(ds, alpha=0.5, project=True)
+    proj = ioc.fit(ds, "hippocampal", alpha=0.5, project=True)
     np.testing.assert_allclose(proj.S, fits["f16-diagonal"].S, rtol=1e-9, atol=1e-9)
-    given = fit_hippocampal(ds, gain=truth["K"])
+    given = ioc.fit(ds, "hippocampal", gain=truth["K"])
     assert given.diagnostics["gain_estimator"] == "given"
     assert relative_error(given.S, truth["S"]) <= 1e-6
-    tls = fit_hippocampal(ds, gain_estimator="tls")
+    tls = ioc.fit(ds, "hippocampal", gain_estimator="tls")
     assert relative_error(tls.S, truth["S"]) <= 1e-6
-    heavy = fit_hippocampal(ds, utility_weight=10.0, S0=2.0, R0=[[1.0]])
+    heavy = ioc.fit(ds, "hippocampal", utility_weight=10.0, S0=2.0, R0=[[1.0]])
     assert relative_error(heavy.S, truth["S"]) <= 1e-6
     with pytest.raises(InputError):
-        fit_hippocampal(ds, gain=np.ones((2, 3)))
+        ioc.fit(ds, "hippocampal", gain=np.ones((2, 3)))
     with pytest.raises(InputError):
-        fit_hippocampal(ds, alpha=-1.0)
+        ioc.fit(ds, "hippocampal", alpha=-1.0)
     with pytest.raises(InputError):
-        fit_hippocampal(ds, R0=-1.0)
+        ioc.fit(ds, "hippocampal", R0=-1.0)
 
 
 def test_callback_sees_every_episode(data):
     calls = []
-    res = fit_hippocampal(data["f16-diagonal"], callback=lambda i, total, note="": calls.append((i, total)))
+    res = ioc.fit(data["f16-diagonal"], "hippocampal", callback=lambda i, total, note="": calls.append((i, total)))
     assert [c[0] for c in calls] == list(range(1, res.iterations + 1))
     assert {c[1] for c in calls} == {DEFAULTS["episodes"]}
 
 
 def test_convergence_figure_panels(fits):
-    from ioc.plots import plot_hippocampal_convergence, pyplot
+    from ioc.apps.plots import plot_hippocampal_convergence, pyplot
 
     res = fits["f16-nondiagonal"]
     truth = ioc.get_scenario("f16-nondiagonal").truth()
@@ -310,7 +311,7 @@ def test_drift_after_the_floor_stops_and_returns_the_best_episode(data, monkeypa
         return S, R
 
     monkeypatch.setattr(hip._Episodes, "extract", drifting)
-    res = fit_hippocampal(data["f16-diagonal"], alpha=0.5, tol=0.0, episodes=500, drift_patience=10)
+    res = ioc.fit(data["f16-diagonal"], "hippocampal", alpha=0.5, tol=0.0, episodes=500, drift_patience=10)
     assert res.diagnostics["stop_reason"] == "drift" and res.converged is False
     assert res.diagnostics["episodes_run"] < 500 and res.iterations < res.diagnostics["episodes_run"]
     assert any("drifted" in w for w in res.warnings)
@@ -339,7 +340,7 @@ def test_the_default_is_the_robust_mode_and_auto_selects_it(fits, data):
     assert DEFAULTS["alpha"] == "auto"
     assert fits["f16-diagonal"].diagnostics["mode"] == "paper"  # a fixed α is the paper's rule
     # and without an α the robust mode runs (the name said so; it was not checked)
-    default = fit_hippocampal(data["f16-diagonal"])
+    default = ioc.fit(data["f16-diagonal"], "hippocampal")
     assert default.diagnostics["mode"] == "robust" and default.diagnostics["alpha"] == "auto" and _certified(default)
 
 
@@ -349,8 +350,8 @@ def test_robust_mode_recovers_where_the_paper_step_diverges(name):
     sc = ioc.get_scenario(name)
     ds, truth = sc.dataset(), sc.truth()
     with pytest.raises(DivergenceError):
-        fit_hippocampal(ds, alpha=0.5)
-    res = fit_hippocampal(ds)
+        ioc.fit(ds, "hippocampal", alpha=0.5)
+    res = ioc.fit(ds, "hippocampal")
     assert _certified(res)
     eS, eR = _normalised_errors(res, truth)
     assert eS <= 1e-5 and eR <= 1e-5
@@ -373,7 +374,7 @@ def test_a_spurious_fixed_point_is_rejected_and_the_search_goes_on(data, monkeyp
         return ("spurious" if label == "paper" else out), state, res
 
     monkeypatch.setattr(hip._Robust, "newton", paper_is_spurious)
-    res = fit_hippocampal(data["f16-diagonal"])
+    res = ioc.fit(data["f16-diagonal"], "hippocampal")
     d = res.diagnostics
     assert d["starts"][0]["start"] == "paper" and d["starts"][0]["outcome"] == "spurious"
     assert d["start"] != "paper" and len(d["starts"]) > 1 and _certified(res)
@@ -387,7 +388,7 @@ def test_a_spurious_fixed_point_is_rejected_and_the_search_goes_on(data, monkeyp
 def test_the_unforced_search_returns_only_a_certified_fixed_point(data):
     """cartpole-unstable (a spurious fixed point near the paper's start): whatever path the search takes,
     every start it calls spurious is outside the gain tolerance, and the answer is certified and right."""
-    res = fit_hippocampal(data["cartpole-unstable"])
+    res = ioc.fit(data["cartpole-unstable"], "hippocampal")
     d = res.diagnostics
     for t in d["starts"]:
         if t["outcome"] == "spurious":
@@ -405,7 +406,7 @@ def test_no_certified_start_raises_the_convergence_error(data, monkeypatch, caps
     monkeypatch.setattr(hip, "GAIN_TOL_FLOOR", 1e-15)
     monkeypatch.setattr(hip, "GAIN_TOL_FACTOR", 0.0)
     with pytest.raises(ioc.SolverError) as info:
-        fit_hippocampal(data["f16-diagonal"])
+        ioc.fit(data["f16-diagonal"], "hippocampal")
     msg = str(info.value)
     assert info.value.exit_code == 4 and info.value.status == "not-converged"
     for start in ("paper start", "batch-ls start", "continuation start"):
@@ -433,7 +434,7 @@ def test_refinement_by_the_gain_error_resolves_a_weakly_pinned_fixed_point(data,
     monkeypatch.setattr(hip._Robust, "refine", displaced)
     ds = data["f16-nondiagonal-expert-utility"]
     truth = ioc.get_scenario("f16-nondiagonal-expert-utility").truth()
-    res = fit_hippocampal(ds)
+    res = ioc.fit(ds, "hippocampal")
     errs = res.diagnostics["refine_gain_errors"]
     assert len(errs) >= 2 and errs[-1] < 1e-2 * errs[0] and all(b < a for a, b in zip(errs, errs[1:]))
     assert "refine" in list(res.history["kind"]) and _certified(res)
@@ -454,10 +455,10 @@ def test_a_fixed_point_that_fails_its_certificate_is_refused_not_returned(data):
     sc = ioc.get_scenario("f16-diagonal")
     wrong = ioc.LinearSystem(1.5 * sc.system.A, sc.system.B)
     with pytest.raises(ioc.SolverError) as info:
-        fit_hippocampal(ds, wrong)
+        ioc.fit(ds, "hippocampal", wrong)
     assert info.value.exit_code == 4 and info.value.status == "not-certified"
     assert "certificate" in str(info.value)
-    paper = fit_hippocampal(ds, wrong, alpha=0.5)
+    paper = ioc.fit(ds, "hippocampal", wrong, alpha=0.5)
     assert not paper.certificate.passed and not paper.certificate.checks["system"]["passed"]
 
 
@@ -466,20 +467,20 @@ def test_a_draw_no_cost_explains_is_never_returned_as_certified():
 
     Whether the search ends at an uncertified fixed point or at none depends on its path: either way a refusal.
     """
-    from ioc.scenarios import random_scenario
+    from ioc.data.scenarios import random_scenario
 
     ds = random_scenario(8, 3, 20, utility="expert", unstable=True).dataset(0)
     with pytest.raises(ioc.SolverError) as info:
-        fit_hippocampal(ds)
+        ioc.fit(ds, "hippocampal")
     assert info.value.exit_code == 4 and info.value.status in ("not-certified", "not-converged")
     ref = ioc.fit(ds, "oneshot")
     assert not ref.certificate.passed
 
 
 def test_gain_tolerance_follows_the_noise_of_the_gain_regression():
+    from ioc.data.scaling import Scaling
     from ioc.methods.hippocampal import GAIN_TOL_FLOOR, gain_tolerance
-    from ioc.pipeline import Problem
-    from ioc.scaling import Scaling
+    from ioc.methods.problem import Problem
 
     sc = ioc.get_scenario("f16-diagonal")
     tols = []
@@ -495,10 +496,10 @@ def test_gain_tolerance_follows_the_noise_of_the_gain_regression():
 
 def test_analytic_jacobian_matches_finite_differences_of_the_whole_episode(data):
     """The Jacobian of the episode map (PI included) against forward differences with PI re-run."""
-    from ioc.linalg import unvech
+    from ioc.core.linalg import unvech
+    from ioc.data.scaling import Scaling
     from ioc.methods.hippocampal import _Episodes, _pack
-    from ioc.pipeline import Problem
-    from ioc.scaling import Scaling
+    from ioc.methods.problem import Problem
 
     for name in ("f16-nondiagonal-expert-utility", "two-mass-100hz"):
         ds = data[name] if name in data else ioc.get_scenario(name).dataset()
@@ -526,7 +527,7 @@ def test_discrete_time_recovers_the_cost_exactly(name):
     import control
 
     sc = ioc.get_scenario(name)
-    res = fit_hippocampal(sc.dataset())
+    res = ioc.fit(sc.dataset(), "hippocampal")
     assert _certified(res)
     truth = sc.truth()
     eS, eR = _normalised_errors(res, truth)
@@ -537,9 +538,9 @@ def test_discrete_time_recovers_the_cost_exactly(name):
 
 def test_discrete_paper_step_is_the_h_uu_kernel_rule():
     """At the true cost the discrete episode is a fixed point: PI gives dlqr's (P, K), the batch LS (S, R)."""
+    from ioc.data.scaling import Scaling
     from ioc.methods.hippocampal import _Episodes
-    from ioc.pipeline import Problem
-    from ioc.scaling import Scaling
+    from ioc.methods.problem import Problem
 
     sc = ioc.get_scenario("two-mass-100hz")
     ds, truth = sc.dataset(), sc.truth()
@@ -556,9 +557,9 @@ def test_discrete_paper_step_is_the_h_uu_kernel_rule():
 
 def test_policy_iteration_converges_at_the_true_cost_on_noisy_data():
     """1 % noise: PI from K̂ at a reasonable cost converges (to the data's fixed point of the PI map)."""
+    from ioc.data.scaling import Scaling
     from ioc.methods.hippocampal import _Episodes
-    from ioc.pipeline import Problem
-    from ioc.scaling import Scaling
+    from ioc.methods.problem import Problem
 
     sc = ioc.get_scenario("f16-diagonal")
     ds, truth = sc.dataset(0, noise=0.01), sc.truth()
@@ -577,16 +578,16 @@ def test_the_certified_fixed_point_is_continued_to_a_small_alpha(monkeypatch):
     from the truth; continued by Newton to α = 0.05 it is ten times closer, and that one is returned.
     """
     import ioc.methods.hippocampal as hip
-    from ioc.scenarios import random_scenario
+    from ioc.data.scenarios import random_scenario
 
     sc = random_scenario(6, 1, 2104)
     ds, truth = sc.dataset(), sc.truth()
-    res = fit_hippocampal(ds)
+    res = ioc.fit(ds, "hippocampal")
     d = res.diagnostics
     assert _certified(res) and d["fixed_point_alpha"] == hip.FINAL_ALPHA < hip.AUTO_NEWTON_ALPHA
     assert any(t["start"] == "alpha" and t["outcome"] == "converged" for t in d["starts"])
     monkeypatch.setattr(hip, "FINAL_ALPHA", hip.AUTO_NEWTON_ALPHA)  # no continuation: the α = 0.5 fixed point
-    half = fit_hippocampal(ds)
+    half = ioc.fit(ds, "hippocampal")
     assert _certified(half) and half.diagnostics["fixed_point_alpha"] == hip.AUTO_NEWTON_ALPHA
     e_small, e_half = relative_error(res.S, truth["S"]), relative_error(half.S, truth["S"])
     assert e_small <= 1e-5 and e_small <= 0.2 * e_half

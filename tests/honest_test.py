@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 import ioc
-from ioc.linalg import relative_error
-from ioc.model import Dataset, Trajectory
-from ioc.scenarios import random_scenario
-from ioc.simulate import simulate_trajectory
+from ioc.core.linalg import relative_error
+from ioc.data.dataset import Dataset
+from ioc.data.model import Trajectory
+from ioc.data.scenarios import random_scenario
+from ioc.data.simulate import simulate_trajectory
 
 
 def _outcome(ds, method, cost, limit, system=None, **options):

@@ -1,0 +1,1 @@
+"""Applications on top of the library, which never imports them: the command, comparisons, reports, plots, sweeps."""

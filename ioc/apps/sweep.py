@@ -1,0 +1,123 @@
+"""Parallel sweeps of many cases, written incrementally and resumable.
+
+Cases run through joblib (local processes by default) or on a Dask distributed cluster
+(``backend="dask"``, with a scheduler address or a fresh ``LocalCluster``); no scheduler of
+our own. A case that fails is recorded with its error and the sweep goes on. After every
+finished case (or batch of cases) ``results.json`` is rewritten atomically, so an interrupted
+sweep keeps what it finished and ``resume=True`` computes only the missing cases.
+
+Short cases are not worth a process each: a worker pays its start-up and its imports
+(``ioc``, CVXPY, python-control: seconds) before its first case. So, on the local backends,
+the workers are capped at the number of cores, and with ``pilot=True`` (the default) two cases
+run here first; the rest go to the workers only when the measured cases say they pay
+(:func:`ioc.core.parallel.parallel_pays`), batched by joblib itself (``batch_size="auto"``) or
+in batches of ``batch_size`` cases. The cases run in :mod:`ioc.core.parallel`.
+
+Each case is computed by the same function from its own parameters (seeded), so the records
+are the same whichever backend, number of workers or batching ran them.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ..core.parallel import (
+    BACKENDS,
+    case_id,
+    execute,
+)
+from ..errors import InputError
+
+__all__ = ["run_cases", "load_results", "case_id", "BACKENDS"]
+
+def load_results(path) -> list[dict]:
+    """Records of a previous run (empty when the file does not exist)."""
+    p = Path(path)
+    if not p.exists():
+        return []
+    try:
+        obj = json.loads(p.read_text())
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{p}: not valid JSON ({exc.msg}); cannot resume from it") from None
+    return list(obj.get("cases", [])) if isinstance(obj, dict) else []
+
+
+def _write(path: Path, records: list[dict], meta: dict) -> None:
+    """Atomic rewrite with a unique temporary name (concurrent sweeps into one folder cannot collide)."""
+    from ..core.outputs import atomic_write_text, jsonable
+
+    atomic_write_text(path, json.dumps(jsonable({"meta": meta, "cases": records}), indent=1) + "\n")
+
+
+def run_cases(fn, cases, *, backend: str = "processes", n_jobs: int | None = None, scheduler: str | None = None,
+              results_path=None, resume: bool = False, progress: bool | None = None, meta: dict | None = None,
+              batch_size: int | str = "auto", pilot: bool = True):
+    """Run ``fn(case)`` for every case and collect the records.
+
+    Parameters
+    ----------
+    fn : callable
+        Module-level function ``case -> dict`` (it must be importable by worker processes).
+    cases : list of dict
+    backend : {"serial", "processes", "dask"}
+    n_jobs : int, optional
+        Processes for joblib / the LocalCluster (default, and at most: all cores). With joblib
+        and the pilot, this process is one of them.
+    scheduler : str, optional
+        Dask scheduler address (``tcp://host:8786``); without it a ``LocalCluster`` is started.
+        A remote cluster gets no pilot and no cap on its workers.
+    results_path : path, optional
+        ``results.json`` written after every finished case or batch; its ``meta`` records how the
+        cases were dispatched (``dispatch``: serial, or the workers and in what batches;
+        ``pilot``: the measure that decided).
+    resume : bool
+        Skip cases whose id is already in ``results_path``.
+    progress : bool, optional
+        Progress bar on stderr (default: when stderr is a terminal).
+    batch_size : int or "auto"
+        Cases per task sent to a worker. ``"auto"``: joblib's own batching (by the measured task
+        times); on Dask about :data:`~ioc.core.parallel.BATCH_SECONDS` of work by the pilot's case
+        time, at least :data:`~ioc.core.parallel.BATCHES_PER_WORKER` batches per worker.
+    pilot : bool
+        Local backends: measure two cases here and go on serially when workers would not pay.
+        ``False`` sends every case to the workers.
+
+    Returns
+    -------
+    list of dict
+        One record per case (previous ones included when resuming), in case order.
+    """
+    from ..core.progress import Progress
+
+    if backend not in BACKENDS:
+        raise InputError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if batch_size != "auto" and (isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1):
+        raise InputError(f"batch_size must be a positive integer or 'auto', got {batch_size!r}")
+    cases = list(cases)
+    ids = [case_id(c) for c in cases]
+    if len(set(ids)) != len(ids):
+        raise InputError("two cases have the same parameters")
+    path = Path(results_path) if results_path is not None else None
+    done = {}
+    if path is not None and resume:
+        done = {r["id"]: r for r in load_results(path) if r.get("id") in set(ids)}
+    todo = [c for c, i in zip(cases, ids) if i not in done]
+    records = dict(done)
+    meta = dict(meta or {}, backend=backend)
+    bar = Progress(len(cases), "cases", enabled=progress)
+    bar.update(len(records))
+
+    def finished(recs):
+        for rec in recs:
+            records[rec["id"]] = rec
+        if path is not None:
+            _write(path, [records[i] for i in ids if i in records], meta)
+        bar.update(len(records), recs[-1]["id"][:40])
+
+    try:
+        for recs in execute(fn, todo, backend, n_jobs, scheduler, batch_size, pilot, meta):
+            finished(recs)
+    finally:
+        bar.close()
+    return [records[i] for i in ids if i in records]

@@ -1,0 +1,1 @@
+"""Judging a result: the certificate and the uncertainty (they re-solve through the method registry)."""

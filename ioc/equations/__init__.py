@@ -1,0 +1,1 @@
+"""The equations on the statistics: Bellman window and utility rows, optimality, identifiability, influence."""
