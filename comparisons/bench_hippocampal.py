@@ -7,8 +7,8 @@
    F-16 with utility on the pure expert trajectory, so every episode really iterates. The
    episode works on the QR-reduced moments only, so the goal is a ratio <= 1.5. ``--quick``
    compares 10³ with 10⁴ windows.
-3. Episodes to a relative error of 1e-4 in ``S`` for the fixed step (α = 0.5), the previous
-   adaptive step (``alpha="modal"``) and the robust mode (``alpha="auto"``, the default) on the
+3. Episodes to a relative error of 1e-4 in ``S`` for the fixed step (α = 0.5) and the robust mode
+   (``alpha="auto"``, the default) on the
    ``-expert-utility`` scenarios, with the seconds to get there and the episodes per second of
    each (every trial point, rejected or not, is one episode).
 4. Per-episode time against the state dimension n (m = 2): the episode as it was before issue 12
@@ -271,7 +271,7 @@ def main(argv=None):
         sc = ioc.get_scenario(name)
         dsn, truth = sc.dataset(), sc.truth()
         entry = {}
-        for label, alpha in (("fixed", 0.5), ("auto", "modal")):
+        for label, alpha in (("fixed", 0.5), ("auto", "auto")):
             t0 = time.perf_counter()
             try:
                 res = ioc.fit(dsn, "hippocampal", alpha=alpha, episodes=budget)
@@ -281,10 +281,12 @@ def main(argv=None):
             secs = time.perf_counter() - t0
             hit, err = episodes_to(res, truth)
             hit_s = None
-            if hit is not None:  # wall time of a run stopped right there (the same deterministic path)
+            if hit is not None and alpha != "auto":  # wall time of a run stopped right there (the same path)
                 t0 = time.perf_counter()
                 ioc.fit(dsn, "hippocampal", alpha=alpha, episodes=hit, tol=0.0)
                 hit_s = time.perf_counter() - t0
+            elif hit is not None:  # the robust mode certifies only its end point: its whole fit
+                hit_s = secs
             d = res.diagnostics
             entry[label] = {"episodes_to_1e-4": hit, "seconds_to_1e-4": hit_s, "episodes": res.iterations,
                             "converged": res.converged, "error_S": float(err[-1]),
@@ -308,16 +310,17 @@ def main(argv=None):
                      a.get("rejected_episodes"), fmt(f.get("error_S"), ".1e"), fmt(a.get("error_S"), ".1e")))
     report["fixed_vs_auto"] = steps
     start = len(md)
-    md += ["## Episodes to a relative error of 1e-4 in S: fixed α = 0.5 against alpha=\"modal\" (the previous auto)",
+    md += ["## Episodes to a relative error of 1e-4 in S: fixed α = 0.5 against the robust mode (alpha=\"auto\")",
            "",
            "| scenario | episodes fixed | episodes auto | ratio | s fixed | s auto | ratio | episodes/s fixed "
            "| episodes/s auto | episodes run (fixed / auto) | auto rejected | final err S fixed | final err S auto |",
            "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     md += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
-    md += ["", "Every trial point of the adaptive step is one episode (PI at the trial cost, kernel step, batch "
-           "LS), accepted or rejected; an auto episode also builds the Jacobian of the episode map from the "
+    md += ["", "Every trial point of the robust mode is one episode (PI at the trial cost, kernel step, batch "
+           "LS), accepted or rejected; an accepted auto episode also builds the Jacobian of the episode map from the "
            "reduced moments (no extra policy evaluation), which is why it costs more seconds than a fixed one. "
-           "Seconds to 1e-4 are the wall time of a run stopped at that episode (setup included). "
+           "Seconds to 1e-4 are the wall time of a fixed-step run stopped at that episode (setup included), and the "
+           "robust mode's whole fit. "
            f"Budget {budget} episodes.", ""]
     print("\n".join(md[start:]), flush=True)
 

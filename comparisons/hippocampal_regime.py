@@ -6,16 +6,15 @@ Draws ``random_scenario(n, m, seed, utility="expert")`` — utility measured onl
 trajectory, as in the paper — for n 2–8, m 1–3, stable and unstable plants (odd seeds have a
 singular S), plus the ``cartpole-textbook`` (Q = diag(1, 0, 1, 0), R = 1) and ``aircraft-pitch``
 (Q = 2C'C, R = 1) scenarios, all noise-free. Each draw is fitted by ``oneshot`` (the reference),
-the robust mode (the default, ``alpha="auto"``), the paper's fixed step (``alpha=0.5``) and the
-previous adaptive step (``alpha="modal"``). Errors are relative, on ``S / tr R`` and ``R / tr R``.
+the robust mode (the default, ``alpha="auto"``) and the paper's fixed step (``alpha=0.5``). Errors are
+relative, on ``S / tr R`` and ``R / tr R``.
 
 Table 1 counts, per method: draws, recovered (S and R to 1e-5), refused (an ioc error), and the
 episodes and seconds (median, worst) of the recovered fits; the acceptance check is that the
 robust mode recovers every draw that oneshot recovers to 1e-6. Table 2 is the median relative
 error of S at 1 % noise (``scenario.dataset(seed, noise=0.01)``) for oneshot and the robust mode.
 
-Episode budgets: 5000 (robust, paper) and 200 for the modal step, whose episodes cost far more on
-draws where it does not converge. Writes ``hippocampal_regime.md`` and ``.json`` into ``--out``.
+Episode budget 5000 (the default). Writes ``hippocampal_regime.md`` and ``.json`` into ``--out``.
 """
 
 from __future__ import annotations
@@ -32,9 +31,7 @@ import ioc
 from ioc.linalg import relative_error
 from ioc.scenarios import random_scenario
 
-METHODS = {"oneshot": ("oneshot", {}), "robust": ("hippocampal", {}),
-           "paper α=0.5": ("hippocampal", {"alpha": 0.5}), "modal (previous auto)": ("hippocampal", {"alpha": "modal",
-                                                                                               "episodes": 200})}
+METHODS = {"oneshot": ("oneshot", {}), "robust": ("hippocampal", {}), "paper α=0.5": ("hippocampal", {"alpha": 0.5})}
 RECOVERED = 1e-5
 ONESHOT_EXACT = 1e-6
 #: 1 % noise: a draw counts as determined by its data when oneshot's certificate precision of S is at most this.

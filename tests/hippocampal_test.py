@@ -191,36 +191,22 @@ def test_adaptive_step_needs_far_fewer_episodes(data):
     assert auto.diagnostics["alpha"] == "auto" and auto.diagnostics["newton_episodes"] > 0
 
 
-def test_modal_step_is_ten_times_faster_to_1e4_on_the_diagonal_expert_utility_case(data):
-    """Issue 3 item 5 (the previous adaptive step, alpha="modal"): episodes to 1e-4 in S, every trial counted."""
-    name = "f16-diagonal-expert-utility"
-    S_true = ioc.get_scenario(name).truth()["S"]
-    fixed = fit_hippocampal(data[name], alpha=0.5, episodes=150, tol=0.0)
-    auto = fit_hippocampal(data[name], alpha="modal")
-    n_fixed, n_auto = _episodes_to(fixed, S_true), _episodes_to(auto, S_true)
-    assert n_fixed is not None and n_auto is not None
-    assert n_fixed >= 10 * n_auto, (n_fixed, n_auto)
-
-
-def test_modal_step_counts_every_trial_point_as_an_episode(data):
-    """The previous adaptive step (alpha="modal"): a rejected trial is an episode with its own history entry."""
+def test_every_episode_is_counted_with_its_own_history_entry(data):
+    """One PI per episode for the fixed step; every trial point of the robust mode is an episode with an entry."""
     ds = data["f16-diagonal-expert-utility"]
-    res = fit_hippocampal(ds, alpha="modal", S0=0.1)  # the first Newton trial makes R indefinite
-    d, h = res.diagnostics, res.history
-    assert res.converged and d["rejected_episodes"] >= 1
-    assert res.iterations == len(h["S"]) == len(h["accepted"]) == d["newton_episodes"] + d["plain_episodes"] + \
-        d["rejected_episodes"]
-    # a trial whose R is indefinite is rejected before its PI and still counts as an episode
-    assert d["policy_iteration_solves"] <= res.iterations + 1
-    assert len(d["rejections"]) == d["rejected_episodes"]
-    rejected = np.nonzero(~h["accepted"])[0]
-    for k in rejected:  # the state stays where it was; the step of a rejected trial is not a step
-        before = h["S0"] if k == 0 else h["S"][k - 1]
-        assert np.array_equal(h["S"][k], before) and np.isnan(h["step"][k])
-    assert h["accepted"][-1] and np.array_equal(h["S"][-1], res.S)
-    # the fixed step counts the same way: one PI per episode
     fixed = fit_hippocampal(ds, alpha=0.5, episodes=7)
     assert fixed.diagnostics["policy_iteration_solves"] == 8 and fixed.history["accepted"].all()
+    res = fit_hippocampal(ds, S0=0.1)
+    d, h = res.diagnostics, res.history
+    assert res.iterations == d["episodes"] == len(h["S"]) == len(h["accepted"]) == len(h["start"])
+    assert d["newton_episodes"] + d["plain_episodes"] + d["rejected_episodes"] <= res.iterations
+    rejected = np.nonzero(~h["accepted"])[0]
+    assert all(np.isnan(h["step"][k]) for k in rejected)  # a rejected trial is not a step
+
+
+def test_the_removed_modal_step_is_an_input_error_naming_the_valid_values(data):
+    with pytest.raises(InputError, match=r"alpha must be a positive number or 'auto', got 'modal'"):
+        fit_hippocampal(data["f16-diagonal"], alpha="modal")
 
 
 def test_adaptive_step_recovers_where_the_fixed_step_diverges(data):

@@ -63,9 +63,6 @@ point of the episode map ``θ = (vech S, vech R) ↦ θ'`` by a globalised Newto
   other counting as a tie that goes to the residual weight (the fixed point moves with the windows'
   quadrature error, less so when exact utility rows weigh more; docs/design.md §3.1).
 
-``alpha="modal"`` is the previous adaptive step (mode-by-mode Newton with a trust region on α),
-kept for comparison (continuous time only).
-
 **Episodes are counted honestly**: every trial point, accepted or rejected, is one episode
 (one PI at the trial cost + kernel step + batch LS) with its own history entry (a rejected one
 repeats the current state, with ``history["accepted"]`` False and a NaN step). In the robust mode
@@ -81,7 +78,7 @@ from dataclasses import replace
 import numpy as np
 
 from .. import options as opt
-from ..equations import bellman_coefficients, functional, gain_basis, policy_evaluation_system
+from ..equations import bellman_coefficients, functional, gain_basis
 from ..errors import DivergenceError, InputError, NotIdentifiableError, SolverError
 from ..identifiability import check_persistent_excitation, combined_rank
 from ..linalg import eig_floor, sym, sym_basis, unvech, vech, vech_size
@@ -112,24 +109,9 @@ DEFAULTS = {
 #: Relative steps below this are rounding noise; the drift rule never compares against less.
 DRIFT_NOISE = 1e-12
 
-#: alpha="auto": a trial episode is rejected when the gain error grows by more than this factor.
-AUTO_GAIN_GROWTH = 2.0
-#: alpha="auto": the α of the episode map whose fixed point the Newton step solves for (the paper's
-#: 0.5, so the limit is the fixed-step iteration's) unless the map does not contract there.
+#: Robust mode: the α of the episode map whose fixed point is solved for (the paper's 0.5).
 AUTO_NEWTON_ALPHA = 0.5
-#: alpha="auto": halvings of α tried for an episode map that contracts at the current iterate.
-AUTO_MAP_HALVINGS = 6
-#: alpha="auto": the plain fallback episode halves its α after a rejection down to this; below it a
-#: trial is not rejected for gain growth alone, only for an invalid iterate, and the step itself is
-#: halved instead (below 1e-8 of a full step the run is divergent).
-AUTO_ALPHA_MIN = 1e-4
-#: alpha="auto": the fallback α grows by this factor after an accepted plain episode, up to 0.5.
-AUTO_ALPHA_UP = 1.25
-#: alpha="auto": modes of the episode map's Jacobian with |λ| above this are not accelerated
-#: (they get the plain step, so a fixed point that the plain iteration is repelled from does not
-#: attract the Newton step either); the factor 1/(1-λ) is thus at most 1e4.
-AUTO_MODE_MAX = 0.9999
-#: Relative size of the forward-difference steps of the Jacobian of the episode map.
+#: Relative size of the forward-difference steps of the refinement's gain derivative.
 FD_STEP = 1e-7
 
 
@@ -454,85 +436,9 @@ class _Episodes:
         J = np.vstack([ds, dv[:pm]])
         return J, _pack(S1, R1)
 
-    def map_jacobian(self, S, R, P, K, Huu, alpha):
-        """Jacobian of the episode map ``θ = (vech S, vech R) ↦ θ'`` at a converged PI ``(P, K)``.
-
-        No policy evaluation at a new cost is made. The derivative of the PI result ``(P, K)``
-        is that of the policy-evaluation least squares at the converged gain ``K`` (its system
-        is linear in ``(S, R)``, so the columns are exact, all solved at once with the same
-        matrix as the last PI step); the dependence through ``K`` is left out (it vanishes at
-        a Newton–Kleinman fixed point). The kernel step and batch LS are differentiated by
-        forward differences along those directions. Returns ``(J, θ')``.
-        """
-        n, m, p = self.n, self.m, self.p
-        d = p + vech_size(m)
-        C, _ = policy_evaluation_system(K, R, S)
-        z0 = np.concatenate([vech(P), K.reshape(-1)])
-        rhs = np.zeros((self.Rf.shape[1], d))
-        rhs[p + np.arange(p), np.arange(p)] = -1.0  # S enters only as -<Ixx, S>
-        dR = unvech(np.eye(d - p), m)
-        for j in range(d - p):
-            dC, dc0 = policy_evaluation_system(K, dR[j], np.zeros((n, n)))
-            dC[:, :p] = 0.0  # the P columns do not depend on the cost
-            rhs[:, p + j] = dc0 - dC @ z0
-        dz = np.linalg.lstsq(self.Rf @ C, self.Rf @ rhs, rcond=None)[0]
-        g0 = self.episode_map(P, K, alpha)
-        J = np.zeros((d, d))
-        scale = np.linalg.norm(z0)
-        for j in range(d):
-            nz = np.linalg.norm(dz[:, j])
-            if nz == 0:
-                continue
-            h = FD_STEP * scale / nz
-            z = z0 + h * dz[:, j]
-            J[:, j] = (self.episode_map(unvech(z[:p], n), z[p:].reshape(m, n), alpha) - g0) / h
-        return J, g0
-
 
 def _pack(S, R):
     return np.concatenate([vech(S), vech(R)])
-
-
-def _modal_step(J, F):
-    """Newton step on the episode map ``θ ↦ θ + F`` with Jacobian ``J``, mode by mode.
-
-    In the eigenbasis of ``J`` the fixed-step iteration multiplies the error of mode ``k`` by
-    ``λ_k`` per episode; the Newton step removes it at once (``F_k / (1 - λ_k)``) for the
-    contracting modes (``|λ_k| <= AUTO_MODE_MAX``) and takes the plain step ``F_k`` for the others.
-    Returns the plain step when ``J`` has no usable eigenbasis.
-    """
-    try:
-        lam, V = np.linalg.eig(J)
-        if not (np.isfinite(lam).all() and np.linalg.cond(V) < 1e10):
-            return F
-        c = np.linalg.solve(V, F)
-    except np.linalg.LinAlgError:
-        return F
-    factor = np.where(np.abs(lam) <= AUTO_MODE_MAX, 1.0 / (1.0 - lam), 1.0)
-    d = np.real(V @ (factor * c))
-    return d if np.isfinite(d).all() else F
-
-
-def _contracting_map(prob, state):
-    """Jacobian of the episode map at ``state`` for the largest α (0.5, 0.25, …) that contracts there.
-
-    Returns ``(J, θ', α)``. When no α down to ``AUTO_NEWTON_ALPHA / 2**AUTO_MAP_HALVINGS`` gives a
-    spectral radius below one, the α with the smallest one.
-    """
-    best = None
-    alpha = AUTO_NEWTON_ALPHA
-    for _ in range(AUTO_MAP_HALVINGS + 1):
-        J, g = prob.map_jacobian(*state, alpha)
-        try:
-            rho = float(np.abs(np.linalg.eigvals(J)).max()) if np.isfinite(J).all() else np.inf
-        except np.linalg.LinAlgError:
-            rho = np.inf
-        if best is None or rho < best[0]:
-            best = (rho, J, g, alpha)
-        if rho < 1.0:
-            break
-        alpha *= 0.5
-    return best[1:]
 
 
 def _project(S, R):
@@ -1095,7 +1001,6 @@ def _solve(problem) -> IOCResult:
     alpha = opts["alpha"]
     project, divergence_factor, drift_patience = opts["project"], opts["divergence_factor"], opts["drift_patience"]
     n, m = dataset.n, dataset.m
-    p = vech_size(n)
     S = matrix_option(np.eye(n) if opts["S0"] is None else opts["S0"], "S0", n)
     R = matrix_option(0.8 * np.eye(m) if opts["R0"] is None else opts["R0"], "R0", m)
     S, R = sym(S), sym(R)
@@ -1147,15 +1052,12 @@ def _solve(problem) -> IOCResult:
         P_, K_ = _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings)
         return IOCResult(NAME, S_, R_, P_, K_, converged=True, iterations=diagnostics["episodes"], warnings=warnings,
                          diagnostics=diagnostics, history=history)
-    auto = isinstance(alpha, str)  # "modal": the previous adaptive step
-    a = AUTO_NEWTON_ALPHA if auto else alpha
-    if auto and discrete:
-        raise InputError(f"{NAME}: alpha={alpha!r} has no discrete-time version; use alpha='auto' or a number")
+    a = float(alpha)  # the paper's fixed step (eq. 15)
 
     def gain_err(K):
         return gain_error(K, Ke)
 
-    def validate(S_, R_, P_, K_, H_=None):
+    def validate(S_, R_, P_, K_):
         """Reason the iterate is invalid, or None."""
         for name, M in (("S", S_), ("R", R_), ("P", P_), ("K", K_)):
             if not np.isfinite(M).all():
@@ -1173,8 +1075,8 @@ def _solve(problem) -> IOCResult:
             return f"R is not positive definite (smallest eigenvalue {eR:.3g})"
         return None
 
-    def at_cost(S_, R_, K0, trial=False):
-        """PI at a cost, or raise _Diverged (a trial point is also rejected when PI does not converge)."""
+    def at_cost(S_, R_, K0):
+        """PI at a cost, or raise _Diverged."""
         if project:
             S_, R_ = _project(S_, R_)
         why = check_R(R_)
@@ -1182,15 +1084,13 @@ def _solve(problem) -> IOCResult:
             raise _Diverged(why)
         P_, K_, pi_ok, H_ = prob.policy_iteration(S_, R_, K0)
         if not pi_ok:
-            if trial:
-                raise _Diverged("policy iteration did not converge")
             prob.inner_capped += 1
         why = validate(S_, R_, P_, K_)
         if why:
             raise _Diverged(why)
         return S_, R_, P_, K_, H_
 
-    def plain_episode(state, step_alpha, trial=False):
+    def plain_episode(state, step_alpha):
         S_, R_, P_, K_, H_ = state
         Pc, Kc = prob.gradient_kernel(P_, K_, step_alpha, H_)
         if not (np.isfinite(Pc).all() and np.isfinite(Kc).all()):
@@ -1198,7 +1098,7 @@ def _solve(problem) -> IOCResult:
         Sn, Rn = prob.extract(Pc, Kc)
         if not (np.isfinite(Sn).all() and np.isfinite(Rn).all()):
             raise _Diverged("the constrained least squares produced non-finite values")
-        return at_cost(Sn, Rn, K_, trial)
+        return at_cost(Sn, Rn, K_)
 
     # ---- episode 0: PI at the initial cost from K̂_e --------------------------------------------
     try:
@@ -1215,97 +1115,36 @@ def _solve(problem) -> IOCResult:
     best = {"step": np.inf, "episode": 0}
     converged = False
     stop_reason = "budget"
-    counts = {"newton": 0, "plain": 0, "rejected": 0, "alpha_shrinks": 0, "step_shrinks": 0}
-    rejections = []
-    lam = 1.0  # alpha="auto": length of the plain fallback step (trust region)
-    pending = None  # alpha="auto": (J, θ') at the current state, computed once per accepted state
-    next_kind = "newton"
     t_loop = time.perf_counter()
 
-    def diverge(i, why, step_alpha):
-        hint = (f"no step down to {step_alpha:.1e} of an episode's step gives a valid episode, so a smaller alpha "
-                "will not help either: the data may be too noisy for the model-free policy iteration (try "
-                "--gain-estimator tls, or a model-based method)"
-                if auto else f"try a smaller alpha (got {step_alpha:g}) or --alpha auto")
-        raise DivergenceError(f"{NAME} diverged at episode {i}: {why}; {hint}", episode=i)
+    def diverge(i, why):
+        raise DivergenceError(f"{NAME} diverged at episode {i}: {why}; try a smaller alpha (got {a:g}) or "
+                              "alpha='auto'", episode=i)
 
     for i in range(1, budget + 1):
         S_prev, R_prev = state[0], state[1]
-        accepted, kind, used_damping = True, "plain", 1.0
-        if not auto:
-            try:
-                new = plain_episode(state, a)
-            except _Diverged as exc:
-                diverge(i, str(exc), a)
-            if gain_err(new[3]) > E_limit:
-                diverge(i, f"the gain error grew from {E0:.3g} to {gain_err(new[3]):.3g}", a)
-            used_alpha = a
-        else:
-            # One episode = one trial point: PI at the candidate cost (kernel step and batch LS
-            # included). A rejected trial is an episode too; the state then stays where it was.
-            E_cur = gain_err(state[3])
-            kind = next_kind
-            if pending is None:
-                pending = _contracting_map(prob, state)
-            J, g, used_alpha = pending
-            theta = _pack(state[0], state[1])
-            if kind == "newton":
-                used_damping = 1.0
-                cand = theta + _modal_step(J, g - theta)
-            else:
-                used_alpha, used_damping = a, lam
-                g_a = g if a == pending[2] else prob.episode_map(state[2], state[3], a, state[4])
-                cand = theta + lam * (g_a - theta)
-            try:
-                new = at_cost(unvech(cand[:p], n), unvech(cand[p:], m), state[3], trial=True)
-                E_new = gain_err(new[3])
-                limit = E_limit if (kind == "plain" and a < 2 * AUTO_ALPHA_MIN) else min(
-                    E_limit, max(AUTO_GAIN_GROWTH * E_cur, 1e-8))
-                if E_new > limit:
-                    raise _Diverged(f"the gain error grew from {E_cur:.3g} to {E_new:.3g}")
-            except _Diverged as exc:
-                accepted = False
-                counts["rejected"] += 1
-                rejections.append((i, kind, str(exc)))
-                if kind == "newton":
-                    pass
-                elif a >= 2 * AUTO_ALPHA_MIN:  # trust region: first a smaller α, then a shorter step
-                    a *= 0.5
-                    counts["alpha_shrinks"] += 1
-                else:
-                    lam *= 0.5
-                    counts["step_shrinks"] += 1
-                    if lam < 1e-8:
-                        diverge(i, str(exc), lam)
-                next_kind = "plain"
-                new = state
-            if accepted:
-                counts[kind] += 1
-                pending = None
-                next_kind = "newton"
-                if kind == "plain":
-                    a = min(a * AUTO_ALPHA_UP, AUTO_NEWTON_ALPHA)
-                    lam = min(2.0 * lam, 1.0)
-        state = new
+        try:
+            state = plain_episode(state, a)
+        except _Diverged as exc:
+            diverge(i, str(exc))
+        if gain_err(state[3]) > E_limit:
+            diverge(i, f"the gain error grew from {E0:.3g} to {gain_err(state[3]):.3g}")
         S_, R_, P_, K_ = state[:4]
         step = (np.linalg.norm(S_ - S_prev) + np.linalg.norm(R_ - R_prev)) / max(
-            np.linalg.norm(S_) + np.linalg.norm(R_), np.finfo(float).tiny) if accepted else np.nan
+            np.linalg.norm(S_) + np.linalg.norm(R_), np.finfo(float).tiny)
         for key, val in (("S", S_), ("R", R_), ("P", P_), ("K", K_), ("gain_error", gain_err(K_)),
-                         ("step", step), ("alpha", used_alpha), ("damping", used_damping), ("kind", kind),
-                         ("accepted", accepted)):
+                         ("step", step), ("alpha", a), ("damping", 1.0), ("kind", "plain"), ("accepted", True)):
             hist[key].append(val)
-        problem.progress(i, budget, f"step {step:.1e}" if accepted else "trial rejected")
-        if not accepted:
-            continue
+        problem.progress(i, budget, f"step {step:.1e}")
         if step < best["step"]:
             best = {"step": step, "episode": i}
         if step < tol_:
             converged = True
             stop_reason = "tolerance"
             break
-        recent = [s_ for s_ in hist["step"][-drift_patience:] if s_ == s_]
+        recent = hist["step"][-drift_patience:]
         if (best["step"] < max(np.sqrt(tol_), 1e-8) and i - best["episode"] >= drift_patience
-                and recent and min(recent) > 10 * max(best["step"], DRIFT_NOISE)):
+                and min(recent) > 10 * max(best["step"], DRIFT_NOISE)):
             stop_reason = "drift"
             break
 
@@ -1315,18 +1154,16 @@ def _solve(problem) -> IOCResult:
     n_run = len(hist["S"])
     keep = best["episode"] if stop_reason == "drift" else n_run
     history = {k: np.array(v[:keep]) for k, v in hist.items()}
-    taken = history["step"][np.isfinite(history["step"])]
-    last_step = float(taken[-1]) if taken.size else float("nan")
+    last_step = float(history["step"][-1]) if keep else float("nan")
     if stop_reason == "drift":
         warnings.append(
             f"{NAME}: the iteration reached its accuracy floor (relative step {best['step']:.2e} at episode "
             f"{keep}) and then drifted for {n_run - keep} episodes; stopped and returned episode {keep}, "
-            f"not a converged result (tolerance {tol_:.0e}); try a smaller alpha or --alpha auto")
+            f"not a converged result (tolerance {tol_:.0e}); try a smaller alpha or alpha='auto'")
     elif stop_reason == "budget":
         warnings.append(
             f"{NAME}: episode budget of {budget} reached before convergence (relative step "
-            f"{last_step:.2e} > tol {tol_:.0e}); the result is the last iterate; raise --episodes"
-            + ("" if auto else " or try --alpha auto"))
+            f"{last_step:.2e} > tol {tol_:.0e}); the result is the last iterate; raise episodes or try alpha='auto'")
     if prob.inner_capped:
         warnings.append(f"{NAME}: policy iteration hit its cap of {prob.inner_iterations} iterations in "
                         f"{prob.inner_capped} solve(s)")
@@ -1340,15 +1177,11 @@ def _solve(problem) -> IOCResult:
         "tol": tol_,
         "gain_error": float(history["gain_error"][-1]),
         "initial_gain_error": E0,
-        "mode": "modal" if auto else "paper",
-        "alpha": alpha if auto else float(alpha),
-        "alpha_last": float(history["alpha"][-1]),
-        "alpha_shrinks": counts["alpha_shrinks"],
-        "step_shrinks": counts["step_shrinks"],
-        "rejections": rejections,
-        "newton_episodes": counts["newton"],
-        "plain_episodes": counts["plain"] if auto else keep,
-        "rejected_episodes": counts["rejected"],
+        "mode": "paper",
+        "alpha": a,
+        "newton_episodes": 0,
+        "plain_episodes": keep,
+        "rejected_episodes": 0,
         "policy_iteration_solves": prob.pi_solves,
         "persistent_excitation": pe.as_dict(),
         "identifiability": ident,
@@ -1372,8 +1205,7 @@ OPTIONS = (
     opt.S0.default_to(None), opt.R0,
     opt.Option("alpha", DEFAULTS["alpha"], "auto (default): robust mode, a globalised Newton solve for the episode "
                "map's fixed point from several starts, certified by the gain error; a number: the paper's fixed-step "
-               "iteration (eq. 15; 0.5 is the published one); modal: the previous adaptive step",
-               opt.number_or("auto", "modal"), metavar="A|auto|modal"),
+               "iteration (eq. 15; 0.5 is the published one)", opt.number_or("auto"), metavar="A|auto"),
     opt.Option("episodes", DEFAULTS["episodes"], "episode budget (hitting it gives converged: false)", opt.integer(1),
                metavar="N"),
     opt.TOL.default_to(DEFAULTS["tol"]),
