@@ -188,7 +188,7 @@ def test_adaptive_step_needs_far_fewer_episodes(data):
     assert auto.iterations < 30
     assert relative_error(auto.S, truth["S"]) <= 1e-6 and relative_error(auto.R, truth["R"]) <= 1e-6
     assert relative_error(fixed.S, truth["S"]) > 1e-2
-    assert auto.diagnostics["alpha"] == "auto" and auto.diagnostics["newton_episodes"] > 0
+    assert auto.diagnostics["alpha"] == "auto" and auto.diagnostics["gain_error"] <= auto.diagnostics["gain_tolerance"]
 
 
 def test_every_episode_is_counted_with_its_own_history_entry(data):
@@ -198,7 +198,7 @@ def test_every_episode_is_counted_with_its_own_history_entry(data):
     assert fixed.diagnostics["policy_iteration_solves"] == 8 and fixed.history["accepted"].all()
     res = fit_hippocampal(ds, S0=0.1)
     d, h = res.diagnostics, res.history
-    assert res.iterations == d["episodes"] == len(h["S"]) == len(h["accepted"]) == len(h["start"])
+    assert res.iterations == d["episodes"] == len(h["S"]) == len(h["accepted"]) == len(h["kind"])
     assert d["newton_episodes"] + d["plain_episodes"] + d["rejected_episodes"] <= res.iterations
     rejected = np.nonzero(~h["accepted"])[0]
     assert all(np.isnan(h["step"][k]) for k in rejected)  # a rejected trial is not a step
@@ -340,24 +340,17 @@ def test_robust_mode_recovers_where_the_paper_step_diverges(name):
     assert ioc.gain_error(K, truth["K"]) <= 1e-5
 
 
-def test_a_spurious_fixed_point_is_rejected_and_the_search_goes_on(data):
-    """cartpole-unstable: from the paper's start Newton finds a fixed point whose PI gain is not K̂."""
+def test_the_robust_mode_recovers_an_unstable_plant_and_certifies_it(data):
+    """cartpole-unstable: from the paper's (S0, R0) Newton finds a fixed point whose PI gain is not K̂."""
     res = fit_hippocampal(data["cartpole-unstable"])
-    first = res.diagnostics["starts"][0]
-    assert first["start"] == "paper" and first["outcome"] == "spurious"
-    assert first["gain_error"] > res.diagnostics["gain_tolerance"]
-    # the start the result came from converged (later "polish" entries continue it in the utility weight)
-    won = next(t for t in reversed(res.diagnostics["starts"]) if t["start"] == res.diagnostics["start"])
-    assert won["start"] != "paper" and won["outcome"] == "converged" and _certified(res)
-    assert "did not reach a valid fixed point" in res.diagnostics["start_note"] and not res.warnings
+    assert _certified(res) and not res.warnings
     eS, eR = _normalised_errors(res, ioc.get_scenario("cartpole-unstable").truth())
     assert eS <= 1e-6 and eR <= 1e-6
-    # history: one entry per episode, each tagged with its start
-    assert len(res.history["S"]) == res.iterations == len(res.history["start"])
+    assert len(res.history["S"]) == res.iterations == len(res.history["kind"])  # one entry per episode
 
 
-def test_no_certified_start_raises_the_convergence_error(data, monkeypatch, capsys, tmp_path):
-    """With a gain tolerance no fixed point can meet, every start is refused: exit code 4, never converged=True."""
+def test_no_certified_fixed_point_raises_the_convergence_error(data, monkeypatch):
+    """With a gain tolerance no fixed point can meet, the fit is refused: exit code 4, never converged=True."""
     import ioc.methods.hippocampal as hip
 
     monkeypatch.setattr(hip, "GAIN_TOL_FLOOR", 1e-15)
@@ -366,9 +359,7 @@ def test_no_certified_start_raises_the_convergence_error(data, monkeypatch, caps
         fit_hippocampal(data["f16-diagonal"])
     msg = str(info.value)
     assert info.value.exit_code == 4 and info.value.status == "not-converged"
-    for start in ("paper start", "batch-ls start", "continuation start"):
-        assert start in msg
-    assert "spurious fixed point" in msg
+    assert "reproduces the expert gain" in msg and "spurious fixed point" in msg
 
 
 def test_refinement_by_the_gain_error_resolves_a_weakly_pinned_fixed_point(data, monkeypatch):
@@ -380,15 +371,21 @@ def test_refinement_by_the_gain_error_resolves_a_weakly_pinned_fixed_point(data,
     seen = {}
     refine = hip._Robust.refine
 
-    def displaced(self, state, alpha, label="refine"):
+    def displaced(self, state, alpha):
         theta = hip._pack(*state[:2])
         J, _ = self.prob.jacobian(*state, alpha)
         v = np.linalg.svd(J - np.eye(theta.size))[2][-1]
         moved = self.at(theta + 1e-4 * np.linalg.norm(theta) * v, state[3])
         seen["moved"] = moved
-        return refine(self, moved, alpha, label)
+        return refine(self, moved, alpha)
+
+    newton = hip._Robust.newton
+
+    def solved(self, theta, alpha, K0, accept=0.0):  # Newton to the fixed point itself, not the verified start
+        return newton(self, theta, alpha, K0)
 
     monkeypatch.setattr(hip._Robust, "refine", displaced)
+    monkeypatch.setattr(hip._Robust, "newton", solved)
     ds = data["f16-nondiagonal-expert-utility"]
     truth = ioc.get_scenario("f16-nondiagonal-expert-utility").truth()
     res = fit_hippocampal(ds)
@@ -412,7 +409,6 @@ def test_a_fixed_point_that_fails_its_certificate_is_refused_not_returned():
     msg = str(info.value)
     assert info.value.exit_code == 4 and info.value.status == "not-certified"
     assert "fails its certificate (certificate failed: the gain the returned cost implies" in msg
-    assert "batch-ls start (alpha 0.5): converged" in msg and "paper start" in msg
     # the paper's fixed step is not the robust mode: its result is returned, flagged
     ref = ioc.fit(ds, "oneshot")
     assert not ref.certificate.passed and not ref.converged
@@ -512,24 +508,15 @@ def test_policy_iteration_converges_at_the_true_cost_on_noisy_data():
     assert ok and np.linalg.eigvalsh(P).min() > 0
 
 
-def test_the_certified_fixed_point_is_continued_to_a_small_alpha(monkeypatch):
-    """The fixed point's quadrature bias is proportional to α: the robust mode continues it to FINAL_ALPHA.
-
-    Property-test draw (6, 1, 2104): the α = 0.5 fixed point from the batch-LS start is certified but 1.8e-5
-    from the truth; continued by Newton to α = 0.05 it is ten times closer, and that one is returned.
-    """
-    import ioc.methods.hippocampal as hip
+def test_the_robust_mode_recovers_a_draw_whose_fixed_point_moves_with_alpha():
+    """Property-test draw (6, 1, 2104): the α = 0.5 fixed point reached from the paper's start was 1.8e-5 from the
+    truth (a bias proportional to α from the windows' quadrature error); the default's answer is within 1e-5."""
     from ioc.scenarios import random_scenario
 
     sc = random_scenario(6, 1, 2104)
     ds, truth = sc.dataset(), sc.truth()
     res = fit_hippocampal(ds)
-    d = res.diagnostics
-    assert _certified(res) and d["fixed_point_alpha"] == hip.FINAL_ALPHA < hip.AUTO_NEWTON_ALPHA
-    last = d["starts"][-1]
-    assert last["start"] == "alpha" and last["outcome"] == "converged" and d["start"] != "alpha"
-    monkeypatch.setattr(hip, "FINAL_ALPHA", hip.AUTO_NEWTON_ALPHA)  # no continuation: the α = 0.5 fixed point
-    half = fit_hippocampal(ds)
-    assert _certified(half) and half.diagnostics["fixed_point_alpha"] == hip.AUTO_NEWTON_ALPHA
-    e_small, e_half = relative_error(res.S, truth["S"]), relative_error(half.S, truth["S"])
-    assert e_small <= 1e-5 and e_small <= 0.2 * e_half
+    assert _certified(res)
+    assert relative_error(res.S, truth["S"]) <= 1e-5 and relative_error(res.R, truth["R"]) <= 1e-5
+    K, _ = ioc.lqr(sc.system, res.S, res.R)
+    assert ioc.gain_error(K, truth["K"]) <= 1e-5

@@ -35,39 +35,30 @@ batch LS has ``H`` as a further unknown.
 iteration, from the paper's S0 = I, R0 = 0.8). It diverges on many plants of the paper's own
 regime (utility on the expert trajectory only): the first episode already makes ``R`` or ``P``
 indefinite on the cart-pole, the aircraft-pitch model, every digital scenario and most random
-draws with m ≥ 2. The default ``alpha="auto"`` is the **robust mode** (:class:`_Robust`): the fixed
-point of the episode map ``θ = (vech S, vech R) ↦ θ'`` by a globalised Newton method
+draws with m ≥ 2. The default ``alpha="auto"`` is the **robust mode** (:func:`_fit_robust`): the
+fixed point of the episode map ``θ = (vech S, vech R) ↦ θ'`` at α = 0.5, found and certified as follows
+(what each piece changes when removed: docs/design.md §3.1, *Ablation*):
 
-- the Jacobian analytic and batched over all directions (derivatives of the two projected least
-  squares and of the kernel step, one factorisation each; no PI at another cost);
-- an Armijo line search on the merit ``|F|²/|θ|² + max(E - tol_K, 0)²``, ``F = θ' - θ``, ``E`` the
+- the start is the batch LS at ``K = K̂`` (:func:`_batch_ls_start`): at zero gain error it is the
+  fixed point itself, oneshot's least squares, so Newton only verifies it (one or two episodes);
+- Newton with the analytic Jacobian, batched over all directions (derivatives of the two projected
+  least squares and of the kernel step, one factorisation each; no PI at another cost), and an
+  Armijo line search on the merit ``|F|²/|θ|² + max(E - tol_K, 0)²``, ``F = θ' - θ``, ``E`` the
   gain error of eq. 14, with the plain episode step as fallback direction;
-- several starts: the paper's ``(S0, R0)``, the batch LS at ``K = K̂`` (a member of the
-  utility-consistent family), and continuation in α (0.05, then 0.5);
-- certification: a fixed point is accepted only when the gain of PI at its cost matches ``K̂``
+- certification: the fixed point is accepted only when the gain of PI at its cost matches ``K̂``
   within ``tol_K = max(1e-5, 10 · spread)`` (:func:`gain_tolerance`: ``spread`` is the change of
-  ``K̂`` on re-noised data); a fixed point outside is spurious and the next start is tried. When
-  no start is certified the fit raises :class:`~ioc.errors.SolverError` (exit 4) listing them;
-- continuation in α: the certified fixed point found at α = 0.5 is continued by Newton to
-  ``FINAL_ALPHA`` = 0.05 and, when certified there too, returned (``diagnostics["fixed_point_alpha"]``):
-  the fixed point carries a bias proportional to α from the gain error that the windows' quadrature
-  error leaves at it, so the truth is the α -> 0 limit (docs/design.md §3.1);
-- refinement (:meth:`_Robust.refine`): the returned fixed point is refined by Gauss–Newton on the
-  gain error of eq. 14 with the fixed-point and utility residuals held (the episode map barely pins
-  some directions, and Newton stops anywhere along them within its tolerance);
+  ``K̂`` on re-noised data); otherwise the fit raises :class:`~ioc.errors.SolverError` (exit 4);
+- refinement (:meth:`_Robust.refine`): the fixed point is refined by Gauss–Newton on the gain error
+  of eq. 14 with the fixed-point and utility residuals held (the episode map barely pins some
+  directions, and Newton stops anywhere along them within its tolerance);
 - the utility weight (``utility_weight="auto"``, the default in the paper's regime, where no probed
-  sample has a utility; with utility on probed samples the default is the paper's plain stacking):
-  the starts are searched at the paper's plain stacking, the certified fixed point is continued to
-  the residual-level weight of ``oneshot`` (:func:`residual_weight`) and to ten times it, and the
-  candidate with the smallest gain error is returned, gain errors within ``10 · inner_tol`` of each
-  other counting as a tie that goes to the residual weight (the fixed point moves with the windows'
-  quadrature error, less so when exact utility rows weigh more; docs/design.md §3.1).
+  sample has a utility): the residual-level weight of ``oneshot`` (:func:`residual_weight`), with
+  which the zero-gain-error fixed point is oneshot's answer; with utility on probed samples the
+  default is the paper's plain stacking.
 
 **Episodes are counted honestly**: every trial point, accepted or rejected, is one episode
 (one PI at the trial cost + kernel step + batch LS) with its own history entry (a rejected one
-repeats the current state, with ``history["accepted"]`` False and a NaN step). In the robust mode
-the history also tags each entry with its start (``history["start"]``), and
-``diagnostics["starts"]`` gives the outcome of every start tried.
+repeats the current state, with ``history["accepted"]`` False and a NaN step).
 """
 
 from __future__ import annotations
@@ -480,35 +471,20 @@ def _identifiability(Rf, Ru, Ke, q, problem=None):
 GAIN_TOL_FACTOR = 10.0
 #: ... and never below this (noise-free data: the window quadrature moves the implied gain by ~1e-7).
 GAIN_TOL_FLOOR = 1e-5
-#: Robust mode: Newton iterations per start, and the shortest line-search step before a start stalls.
+#: Robust mode: Newton iterations, and the shortest line-search step before Newton stalls.
 NEWTON_ITERATIONS = 60
 LINE_SEARCH_MIN = 1.0 / 64
-#: Robust mode: weight of the gain-error term of the merit, and the memory of the non-monotone line search.
-MERIT_GAIN_WEIGHT = 1.0
-MERIT_MEMORY = 1
-#: Robust mode: episodes a start may use before the next start is tried (the last start gets the rest).
-START_EPISODES = 60
-#: Robust mode: a stalled search this close to a fixed point (relative residual) is at a spurious one.
-NEAR_FIXED_POINT = 1e-3
 #: Robust mode: relative fixed-point residual at which a residual that stopped shrinking is the data's floor.
 RESIDUAL_FLOOR = 1e-7
-#: Robust mode: the fixed point is continued to the residual weight and to this multiple of it (noise-free
-#: utility rows are exact, so the heavier weighting can only pull the answer towards them).
-POLISH_WEIGHT_STEP = 10.0
-#: Robust mode: gain errors of the utility-weight candidates within this multiple of the PI's ``inner_tol``
-#: of each other are a tie (the PI gain is resolved to ``inner_tol`` only).
-GAIN_TIE_FACTOR = 10.0
-#: Robust mode: Gauss–Newton steps on the fixed-point residual and the gain error after the search (``refine``).
+#: Robust mode: α to which a fixed point Newton had to move is continued: its bias from the windows' quadrature
+#: error is proportional to α (docs/design.md §3.1).
+FINAL_ALPHA = 0.05
+#: Robust mode: Gauss–Newton steps on the gain error after Newton (``refine``: Newton stops anywhere along the
+#: directions the episode map barely pins) ...
 REFINE_ITERATIONS = 3
 #: ... with the fixed-point and utility residual rows weighted this much above the gain error, so that a
-#: step moves along the directions they leave open (1e2, 1e4 and 1e6 gave the same answers on the
-#: paper-regime draws; unweighted, a step traded the utility residual for gain error and failed the certificate).
+#: step moves only along the directions they leave open.
 REFINE_HOLD = 1e4
-#: Robust mode: α of the continuation start (solved first, its fixed point then continued to α = 0.5).
-CONTINUATION_ALPHA = 0.05
-#: Robust mode: α to which a certified fixed point found at a larger α is continued (and there preferred): the
-#: fixed point's bias from the windows' quadrature error is proportional to α (docs/design.md §3.1).
-FINAL_ALPHA = CONTINUATION_ALPHA
 
 
 def gain_tolerance(problem, weight=1.0) -> float:
@@ -585,7 +561,7 @@ def _batch_ls_start(Rf, Ru, Ke, weight=1.0):
 
 
 class _Robust:
-    """Globalised Newton on the fixed point of the episode map, over several starts.
+    """Globalised Newton on the fixed point of the episode map, and the refinement by the gain error.
 
     ``F(θ) = g_α(θ) - θ`` with ``g_α`` one episode (PI at ``θ``, kernel step, batch LS). The step
     solves ``(J - I) d = -F`` with the analytic Jacobian; a backtracking line search (Armijo) on
@@ -599,8 +575,7 @@ class _Robust:
         self.budget, self.hist, self.progress = budget, hist, progress
         self.episodes = 0
         self.counts = {"newton": 0, "plain": 0, "rejected": 0}
-        n, m = prob.n, prob.m
-        self.n, self.m, self.p = n, m, prob.p
+        self.n, self.m, self.p = prob.n, prob.m, prob.p
 
     def gain_err(self, K):
         return gain_error(K, self.prob.Ke)
@@ -615,125 +590,102 @@ class _Robust:
         P, K, ok, H = self.prob.policy_iteration(S, R, K0)
         if not ok:
             raise _Diverged("policy iteration did not converge")
-        # P ≻ 0 is not required of an iterate: on noisy windows the data's P can be indefinite on the
-        # way; the answer is certified by its gain error instead.
+        # P ≻ 0 is not required of an iterate: on noisy windows the data's P can be indefinite; the gain certifies
         if not (np.isfinite(P).all() and np.isfinite(K).all()):
             raise _Diverged("non-finite values")
         return S, R, P, K, H
 
-    def residual_tol(self, alpha):
-        """The fixed-point residual tolerance at ``α``.
-
-        ``F = g_α(θ) - θ`` shrinks with α along the directions only the kernel step pins (the family
-        the windows leave open): the same relative residual is a looser θ at a smaller α, so the
-        tolerance scales with it.
-        """
-        return self.tol * min(1.0, alpha / AUTO_NEWTON_ALPHA)
-
     def merit(self, F, theta, K):
         return float((np.linalg.norm(F) / max(np.linalg.norm(theta), 1e-300)) ** 2
-                     + MERIT_GAIN_WEIGHT * max(self.gain_err(K) - self.tol_K, 0.0) ** 2)
+                     + max(self.gain_err(K) - self.tol_K, 0.0) ** 2)
 
-    def record(self, state, step, alpha, damping, kind, accepted, start):
+    def record(self, state, step, alpha, damping, kind, accepted):
         S, R, P, K = state[:4]
         for key, val in (("S", S), ("R", R), ("P", P), ("K", K), ("gain_error", self.gain_err(K)), ("step", step),
-                         ("alpha", alpha), ("damping", damping), ("kind", kind), ("accepted", accepted),
-                         ("start", start)):
+                         ("alpha", alpha), ("damping", damping), ("kind", kind), ("accepted", accepted)):
             self.hist[key].append(val)
-        self.progress(len(self.hist["S"]), self.budget, f"{start}: {kind} {'accepted' if accepted else 'rejected'}")
+        self.progress(len(self.hist["S"]), self.budget, f"{kind} {'accepted' if accepted else 'rejected'}")
 
-    def newton(self, theta, alpha, label, K0, limit=None):
-        """Newton from ``θ``: ``(outcome, state, residual)``, outcome ``"converged"``, ``"spurious"`` or a reason.
+    def certified(self, state, res):
+        return ("converged" if self.gain_err(state[3]) <= self.tol_K else "spurious"), state, res
 
-        ``limit``: episodes this start may use (default: the rest of the budget).
-        """
+    def newton(self, theta, alpha, K0, accept=0.0):
+        """Newton from ``θ``: ``(outcome, state, residual)``, outcome ``"converged"``, ``"spurious"`` (a fixed
+        point whose PI gain is not ``K̂``) or the reason it stopped; ``θ`` itself is the fixed point when its
+        relative residual is at most ``accept``."""
         prob = self.prob
-        budget = self.budget if limit is None else min(self.budget, self.episodes + limit)
-        if self.episodes >= budget:
-            return "episode budget exhausted", None, np.nan
         self.episodes += 1
         try:
             state = self.at(theta, K0)
         except _Diverged as exc:  # still an episode: a history entry of NaNs
             nan = np.full_like
-            self.record((nan(self.prob.En[0], np.nan), nan(self.prob.Em[0], np.nan), nan(self.prob.En[0], np.nan),
-                         nan(self.prob.Ke, np.nan)), np.nan, alpha, 1.0, "start", False, label)
+            self.record((nan(prob.En[0], np.nan), nan(prob.Em[0], np.nan), nan(prob.En[0], np.nan),
+                         nan(prob.Ke, np.nan)), np.nan, alpha, 1.0, "start", False)
             return f"policy iteration at the start failed ({exc})", None, np.nan
         theta = _pack(*state[:2])
         J, g = prob.jacobian(*state, alpha)
         F = g - theta
         phi = self.merit(F, theta, state[3])
         res = np.linalg.norm(F) / np.linalg.norm(theta)
-        self.record(state, np.nan, alpha, 1.0, "start", True, label)
+        self.record(state, np.nan, alpha, 1.0, "start", True)
+        if res <= accept:
+            return self.certified(state, res)
         prev = np.inf
-        recent = [phi]  # non-monotone line search: compared with the largest of the last few merits
-        tol = self.residual_tol(alpha)
         for _ in range(NEWTON_ITERATIONS):
-            if res <= tol or (res <= RESIDUAL_FLOOR and res >= 0.5 * prev):
-                ok = self.gain_err(state[3]) <= self.tol_K
-                return ("converged" if ok else "spurious"), state, res
+            if res <= self.tol or (res <= RESIDUAL_FLOOR and res >= 0.5 * prev):
+                return self.certified(state, res)
             try:
                 d = np.linalg.solve(J - np.eye(J.shape[0]), -F)
             except np.linalg.LinAlgError:
                 d = np.linalg.lstsq(J - np.eye(J.shape[0]), -F, rcond=None)[0]
             moved = False
+            # the plain episode step: where J - I is too ill-conditioned for a Newton step to descend
             for kind, direction in (("newton", d), ("plain", F)):
                 t = 1.0
                 while t >= LINE_SEARCH_MIN:
-                    if self.episodes >= budget:
+                    if self.episodes >= self.budget:
                         return f"episode budget exhausted (residual {res:.1e})", state, res
                     self.episodes += 1
-                    cand = theta + t * direction
                     try:
-                        new = self.at(cand, state[3])
-                        gn = prob.episode_map(new[2], new[3], alpha, new[4])
+                        new = self.at(theta + t * direction, state[3])
                         thn = _pack(*new[:2])
-                        Fn = gn - thn
+                        Fn = prob.episode_map(new[2], new[3], alpha, new[4]) - thn
                         phin = self.merit(Fn, thn, new[3])
                     except (_Diverged, np.linalg.LinAlgError):
                         phin = np.inf
-                    if np.isfinite(phin) and phin <= (1.0 - 1e-4 * t) * max(recent[-MERIT_MEMORY:]):
-                        step = np.linalg.norm(thn - theta) / np.linalg.norm(thn)
+                    if np.isfinite(phin) and phin <= (1.0 - 1e-4 * t) * phi:
                         self.counts[kind] += 1
-                        self.record(new, step, alpha, t, kind, True, label)
+                        self.record(new, np.linalg.norm(thn - theta) / np.linalg.norm(thn), alpha, t, kind, True)
                         prev, state, theta, F, phi = res, new, thn, Fn, phin
-                        recent.append(phi)
                         J = prob.jacobian(*state, alpha)[0]
                         res = np.linalg.norm(F) / np.linalg.norm(theta)
                         moved = True
                         break
                     self.counts["rejected"] += 1
-                    self.record(state, np.nan, alpha, t, kind, False, label)
+                    self.record(state, np.nan, alpha, t, kind, False)
                     t *= 0.5
-                    if res <= self.tol:  # already within the unscaled tolerance (a smaller α's stage): a full
-                        break            # Newton step that fails is rounding, shorter ones cannot do better
-                if moved or res <= self.tol:
+                if moved:
                     break
             if not moved:
-                E = self.gain_err(state[3])
-                if E > self.tol_K and res <= NEAR_FIXED_POINT:
-                    return "spurious", state, res  # at (or next to) a fixed point whose PI gain is not K̂
-                if res <= RESIDUAL_FLOOR:  # no step shrinks the residual any more: the floor, as in the test above
-                    return "converged", state, res
+                if res <= RESIDUAL_FLOOR:  # no step shrinks the residual any more: the data's floor, as above
+                    return self.certified(state, res)
                 return f"stalled: no step decreases the merit (fixed-point residual {res:.1e})", state, res
         return f"no convergence in {NEWTON_ITERATIONS} Newton iterations (residual {res:.1e})", state, res
 
-
-    def refine(self, state, alpha, label="refine"):
+    def refine(self, state, alpha):
         """Gauss–Newton on ``[w F/|θ|; e; w r_u]`` from a certified fixed point: ``(state, gain errors)``.
 
         The episode map's fixed points can lie along a direction the map barely pins (``J - I``
         near-singular there): Newton stops anywhere along it within the residual tolerance.
         Minimising the gain error ``e = (K - K̂)/|K̂|`` of eq. 14 (the paper's objective) with the
-        fixed-point and utility residuals held (weighted ``REFINE_HOLD``) picks the point of that
-        direction nearest ``K̂`` (``r_u`` the utility rows' residual, ``w = REFINE_HOLD``). ``de/dθ``
-        is taken by forward differences of policy iteration warm-started at the current gain. A step is kept when the
+        fixed-point and utility residuals held (``r_u`` the utility rows' residual, weighted
+        ``w = REFINE_HOLD``) picks the point of that direction nearest ``K̂``. ``de/dθ`` is taken by
+        forward differences of policy iteration warm-started at the current gain. A step is kept when the
         fixed-point residual stays within its tolerance, the gain error falls and the utility
         residual does not grow.
         """
         prob, Ke = self.prob, self.prob.Ke
         scale = np.linalg.norm(Ke)
-        tol = self.residual_tol(alpha)
         errors = [self.gain_err(state[3])]
         for _ in range(REFINE_ITERATIONS):
             if self.episodes >= self.budget:
@@ -763,16 +715,16 @@ class _Robust:
                 new = self.at(theta + d, state[3])
                 gn = prob.episode_map(new[2], new[3], alpha, new[4])
             except (_Diverged, np.linalg.LinAlgError):
-                self.record(state, np.nan, alpha, 1.0, "refine", False, label)
+                self.record(state, np.nan, alpha, 1.0, "refine", False)
                 break
             thn = _pack(*new[:2])
             res = np.linalg.norm(gn - thn) / np.linalg.norm(thn)
             E = self.gain_err(new[3])
             ru_new = np.linalg.norm(prob.U @ thn - prob.u) / un
-            if not (res <= max(tol, RESIDUAL_FLOOR) and E < errors[-1] and ru_new <= 1.01 * np.linalg.norm(ru)):
-                self.record(state, np.nan, alpha, 1.0, "refine", False, label)
+            if not (res <= max(self.tol, RESIDUAL_FLOOR) and E < errors[-1] and ru_new <= 1.01 * np.linalg.norm(ru)):
+                self.record(state, np.nan, alpha, 1.0, "refine", False)
                 break
-            self.record(new, np.linalg.norm(thn - theta) / np.linalg.norm(thn), alpha, 1.0, "refine", True, label)
+            self.record(new, np.linalg.norm(thn - theta) / np.linalg.norm(thn), alpha, 1.0, "refine", True)
             state = new
             errors.append(E)
             if E > 0.5 * errors[-2]:  # no longer a direction the map leaves open: the rest is rounding
@@ -780,104 +732,38 @@ class _Robust:
         return state, errors
 
 
-def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=None):
-    """Robust mode (the default): the episode map's fixed point by :class:`_Robust` from several starts.
+def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
+    """Robust mode (the default): the episode map's fixed point, started at oneshot's least squares.
 
-    Starts, in order: the paper's ``(S0, R0)`` at α = 0.5; the batch LS at ``K = K̂``
-    (:func:`_batch_ls_start`); continuation in α (``(S0, R0)`` at α = 0.05, then α = 0.5 from
-    that fixed point). The first fixed point whose PI gain is within the gain tolerance
-    (:func:`gain_tolerance`) of ``K̂`` is returned; a fixed point outside it is spurious and the
-    search goes on. Raises :class:`~ioc.errors.SolverError` (exit 4) when no start succeeds.
-
-    ``polish``: ``[(weight, episodes)]`` when the starts are searched at the paper's stacking and the
-    utility weight is ``auto`` (:func:`residual_weight`, then ten times it): the fixed point found is
-    continued to each by Newton ("polish" starts), and of the certified fixed points the one with the
-    smallest gain error is returned (``diagnostics["utility_weight"]`` is its weight).
-
-    Last, a fixed point certified at α = 0.5 is continued by Newton to ``FINAL_ALPHA`` (an "alpha" entry
-    of ``diagnostics["starts"]``) and, when certified there, returned in its place: the fixed point's bias
-    from the windows' quadrature error is proportional to α, and the gain error does not order the two
-    (on draw (6, 1, 2104) it is 1.31e-7 at α = 0.5 and 1.32e-7 at 0.05, for S errors 1.8e-5 and 1.9e-6).
+    At zero gain error the fixed point of the episode map is the least squares of the one-shot system at
+    ``K = K̂`` (:func:`_batch_ls_start`; docs/design.md §3.1). Its first episode verifies it: when the gain of
+    PI at that cost and the relative fixed-point residual are both within the gain tolerance
+    (:func:`gain_tolerance`), it is returned. Otherwise Newton (:meth:`_Robust.newton`) solves for the fixed
+    point at α = 0.5, which must reproduce ``K̂`` within that tolerance; it is continued to ``FINAL_ALPHA`` and
+    refined by the gain error (:meth:`_Robust.refine`). Raises :class:`~ioc.errors.SolverError` (exit 4) when
+    no fixed point reproduces ``K̂``.
     """
-    tol_K, spread = gain_tolerance(problem, float(opts["utility_weight"]))
-    hist = {k: [] for k in ("S", "R", "P", "K", "gain_error", "step", "alpha", "damping", "kind", "accepted",
-                            "start")}
+    weight = float(opts["utility_weight"])
+    tol_K, spread = gain_tolerance(problem, weight)
+    hist = {k: [] for k in ("S", "R", "P", "K", "gain_error", "step", "alpha", "damping", "kind", "accepted")}
     budget = int(opts["episodes"])
     rb = _Robust(prob, bool(opts["project"]), tol_, tol_K, budget, hist, problem.progress)
-    Ke = prob.Ke
     st = problem.statistics()
+    alpha = AUTO_NEWTON_ALPHA
     t_loop = time.perf_counter()
-    tried, found, found_alpha = [], None, None
-    paper = _pack(S0, R0)
-
-    def run(label, theta, alpha, K0=Ke, limit=START_EPISODES):
-        out, state, res = rb.newton(theta, alpha, label, K0, limit)
-        E = rb.gain_err(state[3]) if state is not None else None
-        tried.append({"start": label, "alpha": alpha, "outcome": out, "residual": float(res),
-                      "gain_error": E, "episodes": rb.episodes})
-        return out, state
-
-    out, state = run("paper", paper, AUTO_NEWTON_ALPHA)
-    if out == "converged":
-        found, found_alpha = state, AUTO_NEWTON_ALPHA
-    if found is None and rb.episodes < budget:
-        try:
-            S1, R1 = _batch_ls_start(prob.Rf, st.utility.total, Ke, float(opts["utility_weight"]))
-        except np.linalg.LinAlgError:
-            tried.append({"start": "batch-ls", "outcome": "batch least squares failed", "episodes": rb.episodes})
-        else:
-            out, state = run("batch-ls", _pack(S1, R1), AUTO_NEWTON_ALPHA, limit=None)
-            if out == "converged":
-                found, found_alpha = state, AUTO_NEWTON_ALPHA
-    if found is None and rb.episodes < budget:
-        out, state = run("continuation", paper, CONTINUATION_ALPHA)
-        if out == "converged":
-            found, found_alpha = state, CONTINUATION_ALPHA
-        elif out == "spurious" and state is not None:
-            out, state = run("continuation", _pack(*state[:2]), AUTO_NEWTON_ALPHA, state[3], None)
-            if out == "converged":
-                found, found_alpha = state, AUTO_NEWTON_ALPHA
-    used_weight = float(opts["utility_weight"]) if not polish else 1.0
-    if found is not None and polish:
-        # Continuation in the utility weight: each certified fixed point is a candidate; the one whose PI gain
-        # is nearest K̂ (the gain error of eq. 14, the paper's own objective) is kept. Gain errors within the
-        # PI's own resolution of each other do not order the candidates: there the residual weight is kept
-        # (at e = 0 its fixed point is oneshot's least squares), then the plain stacking.
-        prev = found
-        cands = [(rb.gain_err(found[3]), 1, found, None)]  # (gain error, priority on a tie, state, entry)
-        for k, (w, pp) in enumerate(polish):
-            rb.prob = pp
-            out, state = run("polish", _pack(*prev[:2]), AUTO_NEWTON_ALPHA, prev[3], None)
-            tried[-1]["utility_weight"] = w
-            if out == "converged":
-                prev = state
-                cands.append((rb.gain_err(state[3]), 0 if k == 0 else 2, state, (w, pp, len(tried) - 1)))
-        E_min = min(c[0] for c in cands)
-        tie = GAIN_TIE_FACTOR * prob.inner_tol
-        _, _, best, chosen = min((c for c in cands if c[0] <= E_min + tie), key=lambda c: c[1])
-        for _, _, _, entry in cands:
-            if entry is not None and entry is not chosen:
-                tried[entry[2]]["outcome"] = "converged, not kept (a larger or tied gain error)"
-        if chosen is None:
-            rb.prob = prob
-        else:
-            used_weight, rb.prob, _ = chosen
-            found_alpha = AUTO_NEWTON_ALPHA
-        found = best
-    if found is not None and found_alpha > FINAL_ALPHA:
-        # Continuation in α: the fixed point carries a bias proportional to α (the kernel step acts on the gain
-        # error that the windows' quadrature error leaves at it), so the certified fixed point is continued by
-        # Newton to a small α and, when certified there too, preferred (the truth is the α -> 0 limit).
-        out, state = run("alpha", _pack(*found[:2]), FINAL_ALPHA, found[3])
-        if out == "converged":
-            found, found_alpha = state, FINAL_ALPHA
-        else:
-            tried[-1]["outcome"] += f"; kept the fixed point at alpha {found_alpha:g}"
-    if found is not None:
-        found, errs = rb.refine(found, found_alpha)
-        base_diag = dict(base_diag, refine_gain_errors=errs)
-    loop_seconds = time.perf_counter() - t_loop
-    if found is None:
+    try:
+        S1, R1 = _batch_ls_start(prob.Rf, st.utility.total, prob.Ke, weight)
+    except np.linalg.LinAlgError:
+        outcome, found, res = "the batch least squares at K = K̂ failed", None, np.nan
+    else:
+        # the fixed point to the data's resolution: the gain tolerance bounds the residual too
+        outcome, found, res = rb.newton(_pack(S1, R1), alpha, prob.Ke, accept=tol_K)
+    verified = outcome == "converged" and rb.episodes == 1
+    E = rb.gain_err(found[3]) if found is not None else None
+    if outcome == "spurious":
+        outcome = f"a spurious fixed point (gain error {E:.2e} > tolerance {tol_K:.1e})"
+    newton = {"outcome": outcome, "residual": float(res), "gain_error": E, "episodes": rb.episodes}
+    if not outcome == "converged":
         rel = st.noise.relative(problem.dataset)
         noisy = rel["x"] > 1e-4 or rel["u"] > 1e-4  # above 0.01 %: noise, not quadrature, limits the windows
         cond = base_diag.get("persistent_excitation", {}).get("condition")
@@ -886,53 +772,41 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
         if noisy:
             hint = (f"the data are too noisy for the model-free policy iteration (estimated noise "
                     f"{100 * rel['x']:.2g} % on the states, {100 * rel['u']:.2g} % on the inputs; {excitation}): its "
-                    "gain is regressed on "
-                    "the probed windows, whose noise biases it by more than the tolerance, so no cost reproduces the "
-                    "expert gain; record longer or more strongly excited trajectories, lower the noise, or use the "
-                    "oneshot method, which takes the expert gain from the gain regression")
+                    "gain is regressed on the probed windows, whose noise biases it by more than the tolerance, so no "
+                    "cost reproduces the expert gain; record longer or more strongly excited trajectories, lower the "
+                    "noise, or use the oneshot method, which takes the expert gain from the gain regression")
         else:
             hint = (f"the data determine the policy iteration too weakly ({excitation}; estimated noise "
                     f"{100 * rel['x']:.2g} % on the states): record longer or more strongly excited trajectories, "
                     "or use the oneshot method")
-        raise SolverError(f"{NAME}: no start reached a fixed point that reproduces the expert gain: " + hint
-                          + f". Tried ({rb.episodes} episodes): " + _tried(tried, tol_K), status="not-converged")
+        raise SolverError(f"{NAME}: Newton from the batch least squares at K = K̂ reached no fixed point that "
+                          f"reproduces the expert gain ({outcome}; {rb.episodes} episodes): " + hint,
+                          status="not-converged")
+    errs = None
+    if not verified:
+        # Newton moved the start: continue to a small α (bias ∝ α), then refine along the weakly pinned directions
+        out, state, res_a = rb.newton(_pack(*found[:2]), FINAL_ALPHA, found[3])
+        if out == "converged":
+            found, alpha, res = state, FINAL_ALPHA, res_a
+        found, errs = rb.refine(found, alpha)
+    loop_seconds = time.perf_counter() - t_loop
     S_, R_, P_, K_ = found[:4]
-    win = next(t for t in reversed(tried) if t["outcome"] == "converged")
-    found_start = next(t["start"] for t in reversed(tried) if t["outcome"] == "converged"
-                       and t["start"] not in ("polish", "alpha"))
-    diagnostics_weight = used_weight
-    history = {k: np.array(v) if k != "start" else list(v) for k, v in hist.items()}
+    history = {k: np.array(v) for k, v in hist.items()}
     steps = history["step"][np.isfinite(history["step"])]
     diagnostics = dict(base_diag)
     diagnostics.update({
         "mode": "robust", "alpha": "auto", "episodes": rb.episodes, "episodes_run": rb.episodes,
         "stop_reason": "tolerance", "final_step": float(steps[-1]) if steps.size else float("nan"),
-        "fixed_point_residual": win["residual"], "fixed_point_alpha": found_alpha,
-        "polished": any(t["start"] == "polish" and t["outcome"] == "converged" for t in tried),
-        "utility_weight": diagnostics_weight, "tol": tol_, "gain_error": rb.gain_err(K_),
-        "gain_tolerance": tol_K, "gain_noise_spread": spread, "starts": tried, "start": found_start,
+        "fixed_point_residual": float(res), "fixed_point_alpha": alpha, "newton": newton, "verified_start": verified,
+        "refine_gain_errors": errs, "tol": tol_, "gain_error": rb.gain_err(K_),
+        "gain_tolerance": tol_K, "gain_noise_spread": spread,
         "newton_episodes": rb.counts["newton"], "plain_episodes": rb.counts["plain"],
         "rejected_episodes": rb.counts["rejected"], "policy_iteration_solves": prob.pi_solves,
         "S0": S0, "R0": R0, "min_eig_S": float(np.linalg.eigvalsh(S_).min()),
         "min_eig_R": float(np.linalg.eigvalsh(R_).min()),
         "seconds_per_episode": loop_seconds / max(rb.episodes, 1),
     })
-    if tried[0]["outcome"] != "converged":
-        # what the search did, not a doubt about the answer (that is the certificate's): a diagnostic
-        diagnostics["start_note"] = (f"the paper's start (S0, R0) did not reach a valid fixed point "
-                                     f"({tried[0]['outcome']}); the result comes from the {found_start} start")
     return S_, R_, P_, K_, history, diagnostics, warnings_
-
-
-def _tried(tried, tol_K) -> str:
-    """The starts of the robust mode and what came of each, for a refusal's message."""
-    lines = []
-    for t in tried:
-        what = t["outcome"]
-        if what == "spurious":
-            what = f"a spurious fixed point (gain error {t['gain_error']:.2e} > tolerance {tol_K:.1e})"
-        lines.append(f"{t['start']} start (alpha {t.get('alpha', '-')}): {what}")
-    return "; ".join(lines)
 
 
 def _refuse_uncertified(result) -> str | None:
@@ -946,9 +820,8 @@ def _refuse_uncertified(result) -> str | None:
     if d.get("mode") != "robust":
         return None
     failed = "; ".join(result.certificate.failures())
-    return (f"{NAME}: the fixed point reached from the {d.get('start')} start fails its certificate ({failed}), so "
-            f"it is not returned. Tried ({d.get('episodes')} episodes): "
-            f"{_tried(d.get('starts', []), d.get('gain_tolerance', float('nan')))}")
+    return (f"{NAME}: the fixed point reached by Newton from the batch least squares at K = K̂ fails its "
+            f"certificate ({failed}), so it is not returned ({d.get('episodes')} episodes)")
 
 
 def _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings):
@@ -1022,33 +895,21 @@ def _solve(problem) -> IOCResult:
     discrete = problem.dt is not None
     weight = opts["utility_weight"]
     if weight is None:
-        # The paper's regime (utility only on unprobed samples): there the utility rows alone leave S, R open
-        # and the fixed-point equations, with their quadrature error, carry the rest; the residual-level
-        # weight then keeps the fixed point where oneshot's solve is. Elsewhere the utility rows determine
-        # S, R and the paper's plain stacking is kept (see the module notes).
+        # The paper's regime (utility only on unprobed samples): there the utility rows alone leave S, R open and
+        # the fixed-point equations carry the rest; oneshot's residual-level weight keeps the answer where its
+        # solve is. Elsewhere the utility rows determine S, R and the paper's plain stacking is kept.
         weight = "auto" if alpha == "auto" and st.exploratory_utility == 0 else 1.0
-    search_weight = 1.0 if weight == "auto" else float(weight)
     if weight == "auto":
         weight = residual_weight(Rf, Ru, Ke, st.windows.count, q)
     weight = float(weight)
     opts["utility_weight"] = weight
-
-    def episodes_at(w):
-        return _Episodes(Rf, U, u, Ke, w, int(opts["inner_iterations"]), float(opts["inner_tol"]), discrete)
-
-    prob = episodes_at(weight)
+    prob = _Episodes(Rf, U, u, Ke, weight, int(opts["inner_iterations"]), float(opts["inner_tol"]), discrete)
     base = {"persistent_excitation": pe.as_dict(), "identifiability": ident, "utility_samples": q,
             "utility_weight": weight, "window": int(opts["window"]),
             "gain_estimator": ke_source, "K_hat": Ke, "projected": bool(project)}
     if alpha == "auto":  # robust mode (the default)
         warnings = [w for w in (pe.warning(NAME),) if w]
-        # the starts are searched at the paper's stacking (its basins are the wider), the fixed point found
-        # is then continued to the residual weight (a few Newton steps: the two differ by the data's error)
-        search = prob if search_weight == weight else episodes_at(search_weight)
-        polish = None if search is prob else [(w, episodes_at(w)) for w in (weight, POLISH_WEIGHT_STEP * weight)]
-        S_, R_, P_, K_, history, diagnostics, warnings = _fit_robust(problem, search, S, R, opts, tol_, warnings, base,
-                                                                     polish)
-        prob = search
+        S_, R_, P_, K_, history, diagnostics, warnings = _fit_robust(problem, prob, S, R, opts, tol_, warnings, base)
         P_, K_ = _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings)
         return IOCResult(NAME, S_, R_, P_, K_, converged=True, iterations=diagnostics["episodes"], warnings=warnings,
                          diagnostics=diagnostics, history=history)
@@ -1203,9 +1064,9 @@ def _solve(problem) -> IOCResult:
 
 OPTIONS = (
     opt.S0.default_to(None), opt.R0,
-    opt.Option("alpha", DEFAULTS["alpha"], "auto (default): robust mode, a globalised Newton solve for the episode "
-               "map's fixed point from several starts, certified by the gain error; a number: the paper's fixed-step "
-               "iteration (eq. 15; 0.5 is the published one)", opt.number_or("auto"), metavar="A|auto"),
+    opt.Option("alpha", DEFAULTS["alpha"], "auto (default): robust mode, Newton on the episode map's fixed point "
+               "from oneshot's least squares, certified by the gain error; a number: the paper's fixed-step "
+               "iteration (eq. 15; 0.5 is the published one, from S0, R0)", opt.number_or("auto"), metavar="A|auto"),
     opt.Option("episodes", DEFAULTS["episodes"], "episode budget (hitting it gives converged: false)", opt.integer(1),
                metavar="N"),
     opt.TOL.default_to(DEFAULTS["tol"]),
@@ -1214,9 +1075,8 @@ OPTIONS = (
     opt.Option("inner_tol", DEFAULTS["inner_tol"], "policy iteration stops when ||K+ - K|| <= inner_tol max(1, ||K+||)",
                opt.number(0.0), metavar="TOL"),
     replace(opt.UTILITY_WEIGHT, default=None, help="factor on the utility rows relative to plain stacking with "
-            "the window rows (default 1, the paper's batch LS); auto (robust mode): each block weighted by its "
-            "residual level (as oneshot), the fixed point continued there and to ten times it, the smallest gain "
-            "error kept"),
+            "the window rows (default 1, the paper's batch LS); auto (the robust mode's default when no probed "
+            "sample has a utility): each block weighted by its residual level, as oneshot"),
     opt.GAIN_ESTIMATOR, opt.GAIN, opt.WINDOW,
     opt.Option("project", False, "project S onto S ⪰ 0 and R onto R ≻ 0 every episode", opt.boolean),
     opt.Option("divergence_factor", DEFAULTS["divergence_factor"], "declare divergence when the gain error exceeds "
