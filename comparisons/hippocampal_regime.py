@@ -76,7 +76,7 @@ def run_one(args):
             cert = res.certificate
             row[label] = {"ok": bool(res.converged), "error_S": eS, "error_R": eR,
                           "episodes": res.iterations, "seconds": time.perf_counter() - t0,
-                          "start": res.diagnostics.get("start"),
+                          "verified": res.diagnostics.get("verified_start"),
                           "certified": None if cert is None else bool(cert.passed),
                           "precision_S": None if cert is None else float(cert.precision.get("S", np.nan))}
         except ioc.IOCError as exc:
@@ -128,13 +128,11 @@ def main(argv=None):
     md += ["", f"Acceptance: oneshot recovers {len(exact)} draws to {ONESHOT_EXACT:g}; the robust mode recovers "
            f"{len(exact) - len(missed)} of them to {RECOVERED:g}" + (f" (missed: {', '.join(missed)})" if missed
                                                                       else " (all)") + ".", ""]
-    starts = {}
-    for r in rows:
-        s = r["robust"].get("start")
-        if s:
-            starts[s] = starts.get(s, 0) + 1
+    verified = sum(bool(r["robust"].get("verified")) for r in rows)
     failed_cert = [r["name"] for r in rows if r["robust"].get("certified") is False]
-    md += [f"Robust mode, start that succeeded: {starts}. Robust fits returned with a failed certificate check: "
+    md += [f"Robust mode: {verified} fits returned the verified start (oneshot's least squares, a fixed point of the "
+           "episode map to the gain tolerance), the others Newton's fixed point. Robust fits returned with a failed "
+           "certificate check: "
            f"{len(failed_cert)}" + (f" ({', '.join(failed_cert)})" if failed_cert else "") + ".", ""]
     md += ["## Per draw (noise-free)", "", "| draw | n | m | " + " | ".join(f"{k} err S" for k in METHODS) + " |",
            "|---|---|---|" + "---|" * len(METHODS)]

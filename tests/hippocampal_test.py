@@ -362,43 +362,6 @@ def test_no_certified_fixed_point_raises_the_convergence_error(data, monkeypatch
     assert "reproduces the expert gain" in msg and "spurious fixed point" in msg
 
 
-def test_refinement_by_the_gain_error_resolves_a_weakly_pinned_fixed_point(data, monkeypatch):
-    """Newton's fixed point can sit anywhere along a direction the episode map barely pins (on the
-    draw (7, 3, 19) it stopped 6e-5 off, or at the truth, by rounding alone). Displaced along the
-    weakest direction of ``J - I``, the refinement (gain error minimised, residuals held) moves it back."""
-    import ioc.methods.hippocampal as hip
-
-    seen = {}
-    refine = hip._Robust.refine
-
-    def displaced(self, state, alpha):
-        theta = hip._pack(*state[:2])
-        J, _ = self.prob.jacobian(*state, alpha)
-        v = np.linalg.svd(J - np.eye(theta.size))[2][-1]
-        moved = self.at(theta + 1e-4 * np.linalg.norm(theta) * v, state[3])
-        seen["moved"] = moved
-        return refine(self, moved, alpha)
-
-    newton = hip._Robust.newton
-
-    def solved(self, theta, alpha, K0, accept=0.0):  # Newton to the fixed point itself, not the verified start
-        return newton(self, theta, alpha, K0)
-
-    monkeypatch.setattr(hip._Robust, "refine", displaced)
-    monkeypatch.setattr(hip._Robust, "newton", solved)
-    ds = data["f16-nondiagonal-expert-utility"]
-    truth = ioc.get_scenario("f16-nondiagonal-expert-utility").truth()
-    res = fit_hippocampal(ds)
-    errs = res.diagnostics["refine_gain_errors"]
-    assert len(errs) >= 2 and errs[-1] < 1e-2 * errs[0] and all(b < a for a, b in zip(errs, errs[1:]))
-    assert "refine" in list(res.history["kind"]) and _certified(res)
-    S_moved, R_moved = seen["moved"][:2]
-    tS = truth["S"] / np.trace(truth["R"])
-    assert relative_error(S_moved / np.trace(R_moved), tS) > 1e-5
-    eS, eR = _normalised_errors(res, truth)
-    assert eS <= 1e-6 and eR <= 1e-6
-
-
 def test_a_fixed_point_that_fails_its_certificate_is_refused_not_returned():
     """random draw (8, 3, 20), expert-only utility: the certified fixed point's LQR gain misses K̂ (oneshot too)."""
     from ioc.scenarios import random_scenario

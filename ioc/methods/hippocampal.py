@@ -40,17 +40,17 @@ fixed point of the episode map ``θ = (vech S, vech R) ↦ θ'`` at α = 0.5, fo
 (what each piece changes when removed: docs/design.md §3.1, *Ablation*):
 
 - the start is the batch LS at ``K = K̂`` (:func:`_batch_ls_start`): at zero gain error it is the
-  fixed point itself, oneshot's least squares, so Newton only verifies it (one or two episodes);
-- Newton with the analytic Jacobian, batched over all directions (derivatives of the two projected
-  least squares and of the kernel step, one factorisation each; no PI at another cost), and an
-  Armijo line search on the merit ``|F|²/|θ|² + max(E - tol_K, 0)²``, ``F = θ' - θ``, ``E`` the
-  gain error of eq. 14, with the plain episode step as fallback direction;
-- certification: the fixed point is accepted only when the gain of PI at its cost matches ``K̂``
-  within ``tol_K = max(1e-5, 10 · spread)`` (:func:`gain_tolerance`: ``spread`` is the change of
-  ``K̂`` on re-noised data); otherwise the fit raises :class:`~ioc.errors.SolverError` (exit 4);
-- refinement (:meth:`_Robust.refine`): the fixed point is refined by Gauss–Newton on the gain error
-  of eq. 14 with the fixed-point and utility residuals held (the episode map barely pins some
-  directions, and Newton stops anywhere along them within its tolerance);
+  fixed point itself, oneshot's least squares. Its first episode verifies it: when the gain of PI at
+  that cost and the relative fixed-point residual ``|F|/|θ|``, ``F = θ' - θ``, are both within the
+  gain tolerance ``tol_K``, it is the answer;
+- certification: ``tol_K = max(1e-5, 10 · spread)`` (:func:`gain_tolerance`: ``spread`` is the change
+  of ``K̂`` on re-noised data); a fixed point whose PI gain misses ``K̂`` by more is spurious and the
+  fit raises :class:`~ioc.errors.SolverError` (exit 4);
+- otherwise Newton from there (:meth:`_Robust.newton`), with the analytic Jacobian, batched over all
+  directions (derivatives of the two projected least squares and of the kernel step, one
+  factorisation each; no PI at another cost), and an Armijo line search on ``|F|²/|θ|²``; the fixed
+  point found is continued by Newton to ``FINAL_ALPHA = 0.05`` (its quadrature bias is proportional
+  to α);
 - the utility weight (``utility_weight="auto"``, the default in the paper's regime, where no probed
   sample has a utility): the residual-level weight of ``oneshot`` (:func:`residual_weight`), with
   which the zero-gain-error fixed point is oneshot's answer; with utility on probed samples the
@@ -102,8 +102,6 @@ DRIFT_NOISE = 1e-12
 
 #: Robust mode: the α of the episode map whose fixed point is solved for (the paper's 0.5).
 AUTO_NEWTON_ALPHA = 0.5
-#: Relative size of the forward-difference steps of the refinement's gain derivative.
-FD_STEP = 1e-7
 
 
 class _Diverged(Exception):
@@ -474,17 +472,12 @@ GAIN_TOL_FLOOR = 1e-5
 #: Robust mode: Newton iterations, and the shortest line-search step before Newton stalls.
 NEWTON_ITERATIONS = 60
 LINE_SEARCH_MIN = 1.0 / 64
-#: Robust mode: relative fixed-point residual at which a residual that stopped shrinking is the data's floor.
+#: Robust mode: relative fixed-point residual below which a residual that stops shrinking is the data's floor
+#: (the continuation to FINAL_ALPHA stalls there on the property-test draw (6, 1, 2104)).
 RESIDUAL_FLOOR = 1e-7
 #: Robust mode: α to which a fixed point Newton had to move is continued: its bias from the windows' quadrature
 #: error is proportional to α (docs/design.md §3.1).
 FINAL_ALPHA = 0.05
-#: Robust mode: Gauss–Newton steps on the gain error after Newton (``refine``: Newton stops anywhere along the
-#: directions the episode map barely pins) ...
-REFINE_ITERATIONS = 3
-#: ... with the fixed-point and utility residual rows weighted this much above the gain error, so that a
-#: step moves only along the directions they leave open.
-REFINE_HOLD = 1e4
 
 
 def gain_tolerance(problem, weight=1.0) -> float:
@@ -561,20 +554,18 @@ def _batch_ls_start(Rf, Ru, Ke, weight=1.0):
 
 
 class _Robust:
-    """Globalised Newton on the fixed point of the episode map, and the refinement by the gain error.
+    """Globalised Newton on the fixed point of the episode map.
 
     ``F(θ) = g_α(θ) - θ`` with ``g_α`` one episode (PI at ``θ``, kernel step, batch LS). The step
     solves ``(J - I) d = -F`` with the analytic Jacobian; a backtracking line search (Armijo) on
-    the merit ``Φ = (|F| / |θ|)² + max(E - tol_K, 0)²`` (``E`` the relative gain error of eq. 14
-    of the PI gain at the trial) accepts it, falling back to the plain episode step ``d = F`` when
-    no Newton step length decreases Φ. Every trial point is one episode.
+    ``Φ = (|F| / |θ|)²`` accepts it. Every trial point is one episode.
     """
 
     def __init__(self, prob, project, tol, tol_K, budget, hist, progress):
         self.prob, self.project, self.tol, self.tol_K = prob, project, tol, tol_K
         self.budget, self.hist, self.progress = budget, hist, progress
         self.episodes = 0
-        self.counts = {"newton": 0, "plain": 0, "rejected": 0}
+        self.counts = {"newton": 0, "rejected": 0}
         self.n, self.m, self.p = prob.n, prob.m, prob.p
 
     def gain_err(self, K):
@@ -595,9 +586,9 @@ class _Robust:
             raise _Diverged("non-finite values")
         return S, R, P, K, H
 
-    def merit(self, F, theta, K):
-        return float((np.linalg.norm(F) / max(np.linalg.norm(theta), 1e-300)) ** 2
-                     + max(self.gain_err(K) - self.tol_K, 0.0) ** 2)
+    @staticmethod
+    def merit(F, theta):
+        return float((np.linalg.norm(F) / max(np.linalg.norm(theta), 1e-300)) ** 2)
 
     def record(self, state, step, alpha, damping, kind, accepted):
         S, R, P, K = state[:4]
@@ -625,7 +616,7 @@ class _Robust:
         theta = _pack(*state[:2])
         J, g = prob.jacobian(*state, alpha)
         F = g - theta
-        phi = self.merit(F, theta, state[3])
+        phi = self.merit(F, theta)
         res = np.linalg.norm(F) / np.linalg.norm(theta)
         self.record(state, np.nan, alpha, 1.0, "start", True)
         if res <= accept:
@@ -638,98 +629,33 @@ class _Robust:
                 d = np.linalg.solve(J - np.eye(J.shape[0]), -F)
             except np.linalg.LinAlgError:
                 d = np.linalg.lstsq(J - np.eye(J.shape[0]), -F, rcond=None)[0]
-            moved = False
-            # the plain episode step: where J - I is too ill-conditioned for a Newton step to descend
-            for kind, direction in (("newton", d), ("plain", F)):
-                t = 1.0
-                while t >= LINE_SEARCH_MIN:
-                    if self.episodes >= self.budget:
-                        return f"episode budget exhausted (residual {res:.1e})", state, res
-                    self.episodes += 1
-                    try:
-                        new = self.at(theta + t * direction, state[3])
-                        thn = _pack(*new[:2])
-                        Fn = prob.episode_map(new[2], new[3], alpha, new[4]) - thn
-                        phin = self.merit(Fn, thn, new[3])
-                    except (_Diverged, np.linalg.LinAlgError):
-                        phin = np.inf
-                    if np.isfinite(phin) and phin <= (1.0 - 1e-4 * t) * phi:
-                        self.counts[kind] += 1
-                        self.record(new, np.linalg.norm(thn - theta) / np.linalg.norm(thn), alpha, t, kind, True)
-                        prev, state, theta, F, phi = res, new, thn, Fn, phin
-                        J = prob.jacobian(*state, alpha)[0]
-                        res = np.linalg.norm(F) / np.linalg.norm(theta)
-                        moved = True
-                        break
-                    self.counts["rejected"] += 1
-                    self.record(state, np.nan, alpha, t, kind, False)
-                    t *= 0.5
-                if moved:
+            t = 1.0
+            while t >= LINE_SEARCH_MIN:
+                if self.episodes >= self.budget:
+                    return f"episode budget exhausted (residual {res:.1e})", state, res
+                self.episodes += 1
+                try:
+                    new = self.at(theta + t * d, state[3])
+                    thn = _pack(*new[:2])
+                    Fn = prob.episode_map(new[2], new[3], alpha, new[4]) - thn
+                    phin = self.merit(Fn, thn)
+                except (_Diverged, np.linalg.LinAlgError):
+                    phin = np.inf
+                if np.isfinite(phin) and phin <= (1.0 - 1e-4 * t) * phi:
+                    self.counts["newton"] += 1
+                    self.record(new, np.linalg.norm(thn - theta) / np.linalg.norm(thn), alpha, t, "newton", True)
+                    prev, state, theta, F, phi = res, new, thn, Fn, phin
+                    J = prob.jacobian(*state, alpha)[0]
+                    res = np.linalg.norm(F) / np.linalg.norm(theta)
                     break
-            if not moved:
+                self.counts["rejected"] += 1
+                self.record(state, np.nan, alpha, t, "newton", False)
+                t *= 0.5
+            else:
                 if res <= RESIDUAL_FLOOR:  # no step shrinks the residual any more: the data's floor, as above
                     return self.certified(state, res)
-                return f"stalled: no step decreases the merit (fixed-point residual {res:.1e})", state, res
+                return f"stalled: no step decreases the residual (fixed-point residual {res:.1e})", state, res
         return f"no convergence in {NEWTON_ITERATIONS} Newton iterations (residual {res:.1e})", state, res
-
-    def refine(self, state, alpha):
-        """Gauss–Newton on ``[w F/|θ|; e; w r_u]`` from a certified fixed point: ``(state, gain errors)``.
-
-        The episode map's fixed points can lie along a direction the map barely pins (``J - I``
-        near-singular there): Newton stops anywhere along it within the residual tolerance.
-        Minimising the gain error ``e = (K - K̂)/|K̂|`` of eq. 14 (the paper's objective) with the
-        fixed-point and utility residuals held (``r_u`` the utility rows' residual, weighted
-        ``w = REFINE_HOLD``) picks the point of that direction nearest ``K̂``. ``de/dθ`` is taken by
-        forward differences of policy iteration warm-started at the current gain. A step is kept when the
-        fixed-point residual stays within its tolerance, the gain error falls and the utility
-        residual does not grow.
-        """
-        prob, Ke = self.prob, self.prob.Ke
-        scale = np.linalg.norm(Ke)
-        errors = [self.gain_err(state[3])]
-        for _ in range(REFINE_ITERATIONS):
-            if self.episodes >= self.budget:
-                break
-            theta = _pack(*state[:2])
-            J, g = prob.jacobian(*state, alpha)
-            nt = np.linalg.norm(theta)
-            F = (g - theta) / nt
-            e = (state[3] - Ke).ravel() / scale
-            h = FD_STEP * nt
-            cols = []
-            for k in range(theta.size):
-                th = theta.copy()
-                th[k] += h
-                try:
-                    cols.append(((self.at(th, state[3])[3] - Ke).ravel() / scale - e) / h)
-                except _Diverged:
-                    return state, errors
-            De = np.array(cols).T
-            un = max(np.linalg.norm(prob.u), 1e-300)
-            ru = (prob.U @ theta - prob.u) / un
-            w = REFINE_HOLD
-            A = np.vstack([w * (J - np.eye(theta.size)) / nt, De, w * prob.U / un])
-            d = np.linalg.lstsq(A, -np.concatenate([w * F, e, w * ru]), rcond=None)[0]
-            self.episodes += 1
-            try:
-                new = self.at(theta + d, state[3])
-                gn = prob.episode_map(new[2], new[3], alpha, new[4])
-            except (_Diverged, np.linalg.LinAlgError):
-                self.record(state, np.nan, alpha, 1.0, "refine", False)
-                break
-            thn = _pack(*new[:2])
-            res = np.linalg.norm(gn - thn) / np.linalg.norm(thn)
-            E = self.gain_err(new[3])
-            ru_new = np.linalg.norm(prob.U @ thn - prob.u) / un
-            if not (res <= max(self.tol, RESIDUAL_FLOOR) and E < errors[-1] and ru_new <= 1.01 * np.linalg.norm(ru)):
-                self.record(state, np.nan, alpha, 1.0, "refine", False)
-                break
-            self.record(new, np.linalg.norm(thn - theta) / np.linalg.norm(thn), alpha, 1.0, "refine", True)
-            state = new
-            errors.append(E)
-            if E > 0.5 * errors[-2]:  # no longer a direction the map leaves open: the rest is rounding
-                break
-        return state, errors
 
 
 def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
@@ -739,9 +665,8 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
     ``K = K̂`` (:func:`_batch_ls_start`; docs/design.md §3.1). Its first episode verifies it: when the gain of
     PI at that cost and the relative fixed-point residual are both within the gain tolerance
     (:func:`gain_tolerance`), it is returned. Otherwise Newton (:meth:`_Robust.newton`) solves for the fixed
-    point at α = 0.5, which must reproduce ``K̂`` within that tolerance; it is continued to ``FINAL_ALPHA`` and
-    refined by the gain error (:meth:`_Robust.refine`). Raises :class:`~ioc.errors.SolverError` (exit 4) when
-    no fixed point reproduces ``K̂``.
+    point at α = 0.5, which must reproduce ``K̂`` within that tolerance, and continues it to ``FINAL_ALPHA``.
+    Raises :class:`~ioc.errors.SolverError` (exit 4) when no fixed point reproduces ``K̂``.
     """
     weight = float(opts["utility_weight"])
     tol_K, spread = gain_tolerance(problem, weight)
@@ -782,13 +707,11 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
         raise SolverError(f"{NAME}: Newton from the batch least squares at K = K̂ reached no fixed point that "
                           f"reproduces the expert gain ({outcome}; {rb.episodes} episodes): " + hint,
                           status="not-converged")
-    errs = None
     if not verified:
-        # Newton moved the start: continue to a small α (bias ∝ α), then refine along the weakly pinned directions
+        # Newton moved the start: its fixed point's bias is ∝ α, so it is continued to a small α
         out, state, res_a = rb.newton(_pack(*found[:2]), FINAL_ALPHA, found[3])
         if out == "converged":
             found, alpha, res = state, FINAL_ALPHA, res_a
-        found, errs = rb.refine(found, alpha)
     loop_seconds = time.perf_counter() - t_loop
     S_, R_, P_, K_ = found[:4]
     history = {k: np.array(v) for k, v in hist.items()}
@@ -798,9 +721,9 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
         "mode": "robust", "alpha": "auto", "episodes": rb.episodes, "episodes_run": rb.episodes,
         "stop_reason": "tolerance", "final_step": float(steps[-1]) if steps.size else float("nan"),
         "fixed_point_residual": float(res), "fixed_point_alpha": alpha, "newton": newton, "verified_start": verified,
-        "refine_gain_errors": errs, "tol": tol_, "gain_error": rb.gain_err(K_),
+        "tol": tol_, "gain_error": rb.gain_err(K_),
         "gain_tolerance": tol_K, "gain_noise_spread": spread,
-        "newton_episodes": rb.counts["newton"], "plain_episodes": rb.counts["plain"],
+        "newton_episodes": rb.counts["newton"], "plain_episodes": 0,
         "rejected_episodes": rb.counts["rejected"], "policy_iteration_solves": prob.pi_solves,
         "S0": S0, "R0": R0, "min_eig_S": float(np.linalg.eigvalsh(S_).min()),
         "min_eig_R": float(np.linalg.eigvalsh(R_).min()),
@@ -859,10 +782,10 @@ def _solve(problem) -> IOCResult:
     The options are those of :data:`METHOD` (see ``OPTIONS`` below). The result holds ``S, R`` of
     the last (or best, see ``drift_patience``) episode, ``P, K`` from policy iteration at that
     cost; ``history`` holds ``K, P, S, R`` (one entry per episode, the last equal to the result),
-    ``gain_error``, ``step``, ``alpha``, ``damping`` (fraction of the plain step taken), ``kind``
-    ("newton" or "plain") and ``accepted`` per episode, and the episode-0 state ``S0, R0, P0, K0``
+    ``gain_error``, ``step``, ``alpha``, ``damping`` (fraction of the step taken), ``kind``
+    ("start", "newton" or "plain") and ``accepted`` per episode, and (fixed α) the episode-0 state ``S0, R0, P0, K0``
     (the initial cost and PI at it). ``diagnostics`` counts ``newton_episodes``,
-    ``plain_episodes`` and ``rejected_episodes`` (with the reason of each in ``rejections``).
+    ``plain_episodes`` and ``rejected_episodes``.
 
     Raises :class:`~ioc.errors.NotPersistentlyExcitingError` when the policy-iteration regressor
     is rank deficient (no probing signal), :class:`~ioc.errors.NotIdentifiableError` with too few
