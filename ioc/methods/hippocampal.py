@@ -41,8 +41,8 @@ fixed point of the episode map ``θ = (vech S, vech R) ↦ θ'`` at α = 0.5, fo
 
 - the start is the batch LS at ``K = K̂`` (:func:`_batch_ls_start`): at zero gain error it is the
   fixed point itself, oneshot's least squares. Its first episode verifies it: when the gain of PI at
-  that cost and the relative fixed-point residual ``|F|/|θ|``, ``F = θ' - θ``, are both within the
-  gain tolerance ``tol_K``, it is the answer;
+  that cost is within the gain tolerance ``tol_K`` and the relative fixed-point residual ``|F|/|θ|``,
+  ``F = θ' - θ``, within its floor ``GAIN_TOL_FLOOR`` (the quadrature's resolution), it is the answer;
 - certification: ``tol_K = max(1e-5, 10 · spread)`` (:func:`gain_tolerance`: ``spread`` is the change
   of ``K̂`` on re-noised data); a fixed point whose PI gain misses ``K̂`` by more is spurious and the
   fit raises :class:`~ioc.errors.SolverError` (exit 4);
@@ -663,8 +663,8 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
 
     At zero gain error the fixed point of the episode map is the least squares of the one-shot system at
     ``K = K̂`` (:func:`_batch_ls_start`; docs/design.md §3.1). Its first episode verifies it: when the gain of
-    PI at that cost and the relative fixed-point residual are both within the gain tolerance
-    (:func:`gain_tolerance`), it is returned. Otherwise Newton (:meth:`_Robust.newton`) solves for the fixed
+    PI at that cost is within the gain tolerance (:func:`gain_tolerance`) and the relative fixed-point residual
+    within ``GAIN_TOL_FLOOR``, it is returned. Otherwise Newton (:meth:`_Robust.newton`) solves for the fixed
     point at α = 0.5, which must reproduce ``K̂`` within that tolerance, and continues it to ``FINAL_ALPHA``.
     Raises :class:`~ioc.errors.SolverError` (exit 4) when no fixed point reproduces ``K̂``.
     """
@@ -681,8 +681,8 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
     except np.linalg.LinAlgError:
         outcome, found, res = "the batch least squares at K = K̂ failed", None, np.nan
     else:
-        # the fixed point to the data's resolution: the gain tolerance bounds the residual too
-        outcome, found, res = rb.newton(_pack(S1, R1), alpha, prob.Ke, accept=tol_K)
+        # a fixed point to the quadrature's resolution; on noisy data only Newton's exact one passes the certificate
+        outcome, found, res = rb.newton(_pack(S1, R1), alpha, prob.Ke, accept=GAIN_TOL_FLOOR)
     verified = outcome == "converged" and rb.episodes == 1
     E = rb.gain_err(found[3]) if found is not None else None
     if outcome == "spurious":
