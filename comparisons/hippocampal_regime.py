@@ -131,8 +131,8 @@ def main(argv=None):
     verified = sum(bool(r["robust"].get("verified")) for r in rows)
     failed_cert = [r["name"] for r in rows if r["robust"].get("certified") is False]
     md += [f"Robust mode: {verified} fits returned the verified start (oneshot's least squares, a fixed point of the "
-           "episode map to the gain tolerance), the others Newton's fixed point. Robust fits returned with a failed "
-           "certificate check: "
+           "episode map to the quadrature's resolution), the others Newton's fixed point. Robust fits returned "
+           "with a failed certificate check: "
            f"{len(failed_cert)}" + (f" ({', '.join(failed_cert)})" if failed_cert else "") + ".", ""]
     md += ["## Per draw (noise-free)", "", "| draw | n | m | " + " | ".join(f"{k} err S" for k in METHODS) + " |",
            "|---|---|---|" + "---|" * len(METHODS)]

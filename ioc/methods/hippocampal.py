@@ -42,7 +42,8 @@ fixed point of the episode map ``θ = (vech S, vech R) ↦ θ'`` at α = 0.5, fo
 - the start is the batch LS at ``K = K̂`` (:func:`_batch_ls_start`): at zero gain error it is the
   fixed point itself, oneshot's least squares. Its first episode verifies it: when the gain of PI at
   that cost is within the gain tolerance ``tol_K`` and the relative fixed-point residual ``|F|/|θ|``,
-  ``F = θ' - θ``, within its floor ``GAIN_TOL_FLOOR`` (the quadrature's resolution), it is the answer;
+  ``F = θ' - θ``, within its floor ``GAIN_TOL_FLOOR`` (the quadrature's resolution), it is the answer
+  (``S0``, ``R0`` are the fixed step's start only);
 - certification: ``tol_K = max(1e-5, 10 · spread)`` (:func:`gain_tolerance`: ``spread`` is the change
   of ``K̂`` on re-noised data); a fixed point whose PI gain misses ``K̂`` by more is spurious and the
   fit raises :class:`~ioc.errors.SolverError` (exit 4);
