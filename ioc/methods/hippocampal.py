@@ -473,11 +473,9 @@ GAIN_TOL_FLOOR = 1e-5
 #: Robust mode: Newton iterations, and the shortest line-search step before Newton stalls.
 NEWTON_ITERATIONS = 60
 LINE_SEARCH_MIN = 1.0 / 64
-#: Robust mode: relative fixed-point residual below which a residual that stops shrinking is the data's floor
-#: (the continuation to FINAL_ALPHA stalls there on the property-test draw (6, 1, 2104)).
+#: Robust mode: below this relative residual one that stops shrinking is the windows' floor, not a failure.
 RESIDUAL_FLOOR = 1e-7
-#: Robust mode: α to which a fixed point Newton had to move is continued: its bias from the windows' quadrature
-#: error is proportional to α (docs/design.md §3.1).
+#: Robust mode: α to which Newton's fixed point is continued (its quadrature bias is proportional to α).
 FINAL_ALPHA = 0.05
 
 
@@ -528,9 +526,8 @@ def residual_weight(Rf, Ru, Ke, windows, samples):
     Solve the stacked system at ``K = K̂`` with unit-scaled blocks, then weight each block by the
     inverse of its RMS residual per original row (ratio capped at 1e6). At ``e = 0`` the episode
     map's fixed point is the least squares of exactly that system, so with this weight it is
-    oneshot's answer: exact utility rows are not pulled by the window quadrature error (plain
-    stacking moved S by 7e-3 on a 7-state draw that oneshot recovers to 6e-7), and noisy ones do
-    not dominate accurate windows.
+    oneshot's answer: exact utility rows are not pulled by the window quadrature error, and noisy
+    ones do not dominate accurate windows.
     """
     if not samples:
         return 1.0
