@@ -27,7 +27,7 @@ refused or certificate failed; **silent wrong**: converged, certificate passed a
 than 5 % off.
 
 Each case is computed from its own parameters (seeded), so the records repeat whichever runner
-or order ran them (``ioc.sweep.run_cases``: serial, or ``--jobs J`` processes).
+or order ran them (``ioc.apps.sweep.run_cases``: serial, or ``--jobs J`` processes).
 
 Usage::
 
@@ -57,7 +57,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import generators as gen  # noqa: E402
 
 import ioc  # noqa: E402
-from ioc.sweep import run_cases  # noqa: E402
+from ioc.apps.sweep import run_cases  # noqa: E402
 
 METHODS = ("oneshot", "sdp", "utility-ls", "hippocampal", "trajectory")
 MODEL_BASED = ("sdp", "trajectory")
@@ -497,7 +497,7 @@ def main(argv=None):
     ap.add_argument("--trajectory-seeds", type=int, default=None,
                     help="run the trajectory method on the first N seeds only (it is the slowest)")
     ap.add_argument("--give-system", action="store_true", help="give the true system to the model-free methods too")
-    ap.add_argument("--jobs", type=int, default=1, help="worker processes (ioc.sweep.run_cases)")
+    ap.add_argument("--jobs", type=int, default=1, help="worker processes (ioc.apps.sweep.run_cases)")
     ap.add_argument("--resume", action="store_true", help="skip cases already in OUT/results.json")
     ap.add_argument("--out", default="results/false_alarms")
     ap.add_argument("--table-only", action="store_true", help="rebuild the tables from OUT/results.json")

@@ -190,39 +190,25 @@ def test_adaptive_step_needs_far_fewer_episodes(data):
     assert auto.iterations <= 200 // 4  # within a quarter of the budget the fixed step does not converge in
     assert relative_error(auto.S, truth["S"]) <= 1e-6 and relative_error(auto.R, truth["R"]) <= 1e-6
     assert relative_error(fixed.S, truth["S"]) > 1e-2
-    assert auto.diagnostics["alpha"] == "auto" and auto.diagnostics["newton_episodes"] > 0
+    assert auto.diagnostics["alpha"] == "auto" and auto.diagnostics["gain_error"] <= auto.diagnostics["gain_tolerance"]
 
 
-def test_modal_step_is_ten_times_faster_to_1e4_on_the_diagonal_expert_utility_case(data):
-    """Issue 3 item 5 (the previous adaptive step, alpha="modal"): episodes to 1e-4 in S, every trial counted."""
-    name = "f16-diagonal-expert-utility"
-    S_true = ioc.get_scenario(name).truth()["S"]
-    fixed = ioc.fit(data[name], "hippocampal", alpha=0.5, episodes=150, tol=0.0)
-    auto = ioc.fit(data[name], "hippocampal", alpha="modal")
-    n_fixed, n_auto = _episodes_to(fixed, S_true), _episodes_to(auto, S_true)
-    assert n_fixed is not None and n_auto is not None
-    assert n_fixed >= 10 * n_auto, (n_fixed, n_auto)
-
-
-def test_modal_step_counts_every_trial_point_as_an_episode(data):
-    """The previous adaptive step (alpha="modal"): a rejected trial is an episode with its own history entry."""
+def test_every_episode_is_counted_with_its_own_history_entry(data):
+    """One PI per episode for the fixed step; every trial point of the robust mode is an episode with an entry."""
     ds = data["f16-diagonal-expert-utility"]
-    res = ioc.fit(ds, "hippocampal", alpha="modal", S0=0.1)  # the first Newton trial makes R indefinite
-    d, h = res.diagnostics, res.history
-    assert res.converged and d["rejected_episodes"] >= 1
-    assert res.iterations == len(h["S"]) == len(h["accepted"]) == d["newton_episodes"] + d["plain_episodes"] + \
-        d["rejected_episodes"]
-    # a trial whose R is indefinite is rejected before its PI and still counts as an episode
-    assert d["policy_iteration_solves"] <= res.iterations + 1
-    assert len(d["rejections"]) == d["rejected_episodes"]
-    rejected = np.nonzero(~h["accepted"])[0]
-    for k in rejected:  # the state stays where it was; the step of a rejected trial is not a step
-        before = h["S0"] if k == 0 else h["S"][k - 1]
-        assert np.array_equal(h["S"][k], before) and np.isnan(h["step"][k])
-    assert h["accepted"][-1] and np.array_equal(h["S"][-1], res.S)
-    # the fixed step counts the same way: one PI per episode
     fixed = ioc.fit(ds, "hippocampal", alpha=0.5, episodes=7)
     assert fixed.diagnostics["policy_iteration_solves"] == 8 and fixed.history["accepted"].all()
+    res = ioc.fit(ds, "hippocampal", S0=0.1)
+    d, h = res.diagnostics, res.history
+    assert res.iterations == d["episodes"] == len(h["S"]) == len(h["accepted"]) == len(h["kind"])
+    assert d["newton_episodes"] + d["plain_episodes"] + d["rejected_episodes"] <= res.iterations
+    rejected = np.nonzero(~h["accepted"])[0]
+    assert all(np.isnan(h["step"][k]) for k in rejected)  # a rejected trial is not a step
+
+
+def test_the_removed_modal_step_is_an_input_error_naming_the_valid_values(data):
+    with pytest.raises(InputError, match=r"alpha must be a positive number or 'auto', got 'modal'"):
+        ioc.fit(data["f16-diagonal"], "hippocampal", alpha="modal")
 
 
 def test_adaptive_step_recovers_where_the_fixed_step_diverges(data):
@@ -359,48 +345,17 @@ def test_robust_mode_recovers_where_the_paper_step_diverges(name):
     assert ioc.gain_error(K, truth["K"]) <= 1e-5
 
 
-def test_a_spurious_fixed_point_is_rejected_and_the_search_goes_on(data, monkeypatch):
-    """A start that ends at a spurious fixed point is not returned; the next start is tried.
-
-    Forced: the paper start's Newton outcome is reported spurious (which start the unforced search
-    ends at depends on rounding); the result must still come from a certified start.
-    """
-    import ioc.methods.hippocampal as hip
-
-    newton = hip._Robust.newton
-
-    def paper_is_spurious(self, theta, alpha, label, K0, limit=None):
-        out, state, res = newton(self, theta, alpha, label, K0, limit)
-        return ("spurious" if label == "paper" else out), state, res
-
-    monkeypatch.setattr(hip._Robust, "newton", paper_is_spurious)
-    res = ioc.fit(data["f16-diagonal"], "hippocampal")
-    d = res.diagnostics
-    assert d["starts"][0]["start"] == "paper" and d["starts"][0]["outcome"] == "spurious"
-    assert d["start"] != "paper" and len(d["starts"]) > 1 and _certified(res)
-    assert "start_note" in d  # the search's detour is a diagnostic, not a warning about the answer
-    eS, eR = _normalised_errors(res, ioc.get_scenario("f16-diagonal").truth())
-    assert eS <= 1e-6 and eR <= 1e-6
-    # history: one entry per episode, each tagged with its start
-    assert len(res.history["S"]) == res.iterations == len(res.history["start"])
-
-
-def test_the_unforced_search_returns_only_a_certified_fixed_point(data):
-    """cartpole-unstable (a spurious fixed point near the paper's start): whatever path the search takes,
-    every start it calls spurious is outside the gain tolerance, and the answer is certified and right."""
+def test_the_robust_mode_recovers_an_unstable_plant_and_certifies_it(data):
+    """cartpole-unstable: from the paper's (S0, R0) Newton finds a fixed point whose PI gain is not K̂."""
     res = ioc.fit(data["cartpole-unstable"], "hippocampal")
-    d = res.diagnostics
-    for t in d["starts"]:
-        if t["outcome"] == "spurious":
-            assert t["gain_error"] > d["gain_tolerance"]
     assert _certified(res) and not res.warnings
-    assert d["start_note"] if d["starts"][0]["outcome"] != "converged" else "start_note" not in d
     eS, eR = _normalised_errors(res, ioc.get_scenario("cartpole-unstable").truth())
     assert eS <= 1e-6 and eR <= 1e-6
+    assert len(res.history["S"]) == res.iterations == len(res.history["kind"])  # one entry per episode
 
 
-def test_no_certified_start_raises_the_convergence_error(data, monkeypatch, capsys, tmp_path):
-    """With a gain tolerance no fixed point can meet, every start is refused: exit code 4, never converged=True."""
+def test_no_certified_fixed_point_raises_the_convergence_error(data, monkeypatch):
+    """With a gain tolerance no fixed point can meet, the fit is refused: exit code 4, never converged=True."""
     import ioc.methods.hippocampal as hip
 
     monkeypatch.setattr(hip, "GAIN_TOL_FLOOR", 1e-15)
@@ -409,40 +364,7 @@ def test_no_certified_start_raises_the_convergence_error(data, monkeypatch, caps
         ioc.fit(data["f16-diagonal"], "hippocampal")
     msg = str(info.value)
     assert info.value.exit_code == 4 and info.value.status == "not-converged"
-    for start in ("paper start", "batch-ls start", "continuation start"):
-        assert start in msg
-    assert "spurious fixed point" in msg
-
-
-def test_refinement_by_the_gain_error_resolves_a_weakly_pinned_fixed_point(data, monkeypatch):
-    """Newton's fixed point can sit anywhere along a direction the episode map barely pins (on the
-    draw (7, 3, 19) it stopped 6e-5 off, or at the truth, by rounding alone). Displaced along the
-    weakest direction of ``J - I``, the refinement (gain error minimised, residuals held) moves it back."""
-    import ioc.methods.hippocampal as hip
-
-    seen = {}
-    refine = hip._Robust.refine
-
-    def displaced(self, state, alpha, label="refine"):
-        theta = hip._pack(*state[:2])
-        J, _ = self.prob.jacobian(*state, alpha)
-        v = np.linalg.svd(J - np.eye(theta.size))[2][-1]
-        moved = self.at(theta + 1e-4 * np.linalg.norm(theta) * v, state[3])
-        seen["moved"] = moved
-        return refine(self, moved, alpha, label)
-
-    monkeypatch.setattr(hip._Robust, "refine", displaced)
-    ds = data["f16-nondiagonal-expert-utility"]
-    truth = ioc.get_scenario("f16-nondiagonal-expert-utility").truth()
-    res = ioc.fit(ds, "hippocampal")
-    errs = res.diagnostics["refine_gain_errors"]
-    assert len(errs) >= 2 and errs[-1] < 1e-2 * errs[0] and all(b < a for a, b in zip(errs, errs[1:]))
-    assert "refine" in list(res.history["kind"]) and _certified(res)
-    S_moved, R_moved = seen["moved"][:2]
-    tS = truth["S"] / np.trace(truth["R"])
-    assert relative_error(S_moved / np.trace(R_moved), tS) > 1e-5
-    eS, eR = _normalised_errors(res, truth)
-    assert eS <= 1e-6 and eR <= 1e-6
+    assert "reproduces the expert gain" in msg and "spurious fixed point" in msg
 
 
 def test_a_fixed_point_that_fails_its_certificate_is_refused_not_returned(data):
@@ -472,7 +394,10 @@ def test_a_draw_no_cost_explains_is_never_returned_as_certified():
     ds = random_scenario(8, 3, 20, utility="expert", unstable=True).dataset(0)
     with pytest.raises(ioc.SolverError) as info:
         ioc.fit(ds, "hippocampal")
-    assert info.value.exit_code == 4 and info.value.status in ("not-certified", "not-converged")
+    msg = str(info.value)
+    assert info.value.exit_code == 4 and info.value.status == "not-certified"
+    assert "fails its certificate (certificate failed: the gain the returned cost implies" in msg
+    # the paper's fixed step is not the robust mode: its result is returned, flagged
     ref = ioc.fit(ds, "oneshot")
     assert not ref.certificate.passed
 
@@ -571,23 +496,15 @@ def test_policy_iteration_converges_at_the_true_cost_on_noisy_data():
     assert ok and np.linalg.eigvalsh(P).min() > 0
 
 
-def test_the_certified_fixed_point_is_continued_to_a_small_alpha(monkeypatch):
-    """The fixed point's quadrature bias is proportional to α: the robust mode continues it to FINAL_ALPHA.
-
-    Property-test draw (6, 1, 2104): the α = 0.5 fixed point from the batch-LS start is certified but 1.8e-5
-    from the truth; continued by Newton to α = 0.05 it is ten times closer, and that one is returned.
-    """
-    import ioc.methods.hippocampal as hip
+def test_the_robust_mode_recovers_a_draw_whose_fixed_point_moves_with_alpha():
+    """Property-test draw (6, 1, 2104): the α = 0.5 fixed point reached from the paper's start was 1.8e-5 from the
+    truth (a bias proportional to α from the windows' quadrature error); the default's answer is within 1e-5."""
     from ioc.data.scenarios import random_scenario
 
     sc = random_scenario(6, 1, 2104)
     ds, truth = sc.dataset(), sc.truth()
     res = ioc.fit(ds, "hippocampal")
-    d = res.diagnostics
-    assert _certified(res) and d["fixed_point_alpha"] == hip.FINAL_ALPHA < hip.AUTO_NEWTON_ALPHA
-    assert any(t["start"] == "alpha" and t["outcome"] == "converged" for t in d["starts"])
-    monkeypatch.setattr(hip, "FINAL_ALPHA", hip.AUTO_NEWTON_ALPHA)  # no continuation: the α = 0.5 fixed point
-    half = ioc.fit(ds, "hippocampal")
-    assert _certified(half) and half.diagnostics["fixed_point_alpha"] == hip.AUTO_NEWTON_ALPHA
-    e_small, e_half = relative_error(res.S, truth["S"]), relative_error(half.S, truth["S"])
-    assert e_small <= 1e-5 and e_small <= 0.2 * e_half
+    assert _certified(res)
+    assert relative_error(res.S, truth["S"]) <= 1e-5 and relative_error(res.R, truth["R"]) <= 1e-5
+    K, _ = ioc.lqr(sc.system, res.S, res.R)
+    assert ioc.gain_error(K, truth["K"]) <= 1e-5

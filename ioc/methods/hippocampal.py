@@ -35,42 +35,31 @@ batch LS has ``H`` as a further unknown.
 iteration, from the paper's S0 = I, R0 = 0.8). It diverges on many plants of the paper's own
 regime (utility on the expert trajectory only): the first episode already makes ``R`` or ``P``
 indefinite on the cart-pole, the aircraft-pitch model, every digital scenario and most random
-draws with m ≥ 2. The default ``alpha="auto"`` is the **robust mode** (:class:`_Robust`): the fixed
-point of the episode map ``θ = (vech S, vech R) ↦ θ'`` by a globalised Newton method
+draws with m ≥ 2. The default ``alpha="auto"`` is the **robust mode** (:func:`_fit_robust`): the
+fixed point of the episode map ``θ = (vech S, vech R) ↦ θ'`` at α = 0.5, found and certified as follows
+(what each piece changes when removed: docs/design.md §3.1, *Ablation*):
 
-- the Jacobian analytic and batched over all directions (derivatives of the two projected least
-  squares and of the kernel step, one factorisation each; no PI at another cost);
-- an Armijo line search on the merit ``|F|²/|θ|² + max(E - tol_K, 0)²``, ``F = θ' - θ``, ``E`` the
-  gain error of eq. 14, with the plain episode step as fallback direction;
-- several starts: the paper's ``(S0, R0)``, the batch LS at ``K = K̂`` (a member of the
-  utility-consistent family), and continuation in α (0.05, then 0.5);
-- certification: a fixed point is accepted only when the gain of PI at its cost matches ``K̂``
-  within ``tol_K = max(1e-5, 10 · spread)`` (:func:`gain_tolerance`: ``spread`` is the change of
-  ``K̂`` on re-noised data); a fixed point outside is spurious and the next start is tried. When
-  no start is certified the fit raises :class:`~ioc.errors.SolverError` (exit 4) listing them;
-- continuation in α: the certified fixed point found at α = 0.5 is continued by Newton to
-  ``FINAL_ALPHA`` = 0.05 and, when certified there too, returned (``diagnostics["fixed_point_alpha"]``):
-  the fixed point carries a bias proportional to α from the gain error that the windows' quadrature
-  error leaves at it, so the truth is the α -> 0 limit (docs/design.md §3.1);
-- refinement (:meth:`_Robust.refine`): the returned fixed point is refined by Gauss–Newton on the
-  gain error of eq. 14 with the fixed-point and utility residuals held (the episode map barely pins
-  some directions, and Newton stops anywhere along them within its tolerance);
+- the start is the batch LS at ``K = K̂`` (:func:`_batch_ls_start`): at zero gain error it is the
+  fixed point itself, oneshot's least squares. Its first episode verifies it: when the gain of PI at
+  that cost is within the gain tolerance ``tol_K`` and the relative fixed-point residual ``|F|/|θ|``,
+  ``F = θ' - θ``, within its floor ``GAIN_TOL_FLOOR`` (the quadrature's resolution), it is the answer
+  (``S0``, ``R0`` are the fixed step's start only);
+- certification: ``tol_K = max(1e-5, 10 · spread)`` (:func:`gain_tolerance`: ``spread`` is the change
+  of ``K̂`` on re-noised data); a fixed point whose PI gain misses ``K̂`` by more is spurious and the
+  fit raises :class:`~ioc.errors.SolverError` (exit 4);
+- otherwise Newton from there (:meth:`_Robust.newton`), with the analytic Jacobian, batched over all
+  directions (derivatives of the two projected least squares and of the kernel step, one
+  factorisation each; no PI at another cost), and an Armijo line search on ``|F|²/|θ|²``; the fixed
+  point found is continued by Newton to ``FINAL_ALPHA = 0.05`` (its quadrature bias is proportional
+  to α);
 - the utility weight (``utility_weight="auto"``, the default in the paper's regime, where no probed
-  sample has a utility; with utility on probed samples the default is the paper's plain stacking):
-  the starts are searched at the paper's plain stacking, the certified fixed point is continued to
-  the residual-level weight of ``oneshot`` (:func:`residual_weight`) and to ten times it, and the
-  candidate with the smallest gain error is returned, gain errors within ``10 · inner_tol`` of each
-  other counting as a tie that goes to the residual weight (the fixed point moves with the windows'
-  quadrature error, less so when exact utility rows weigh more; docs/design.md §3.1).
-
-``alpha="modal"`` is the previous adaptive step (mode-by-mode Newton with a trust region on α),
-kept for comparison (continuous time only).
+  sample has a utility): the residual-level weight of ``oneshot`` (:func:`residual_weight`), with
+  which the zero-gain-error fixed point is oneshot's answer; with utility on probed samples the
+  default is the paper's plain stacking.
 
 **Episodes are counted honestly**: every trial point, accepted or rejected, is one episode
 (one PI at the trial cost + kernel step + batch LS) with its own history entry (a rejected one
-repeats the current state, with ``history["accepted"]`` False and a NaN step). In the robust mode
-the history also tags each entry with its start (``history["start"]``), and
-``diagnostics["starts"]`` gives the outcome of every start tried.
+repeats the current state, with ``history["accepted"]`` False and a NaN step).
 """
 
 from __future__ import annotations
@@ -83,7 +72,7 @@ import numpy as np
 from ..core.linalg import eig_floor, sym, sym_basis, unvech, vech, vech_size
 from ..core.riccati import gain_error
 from ..data.model import matrix_option
-from ..equations.bellman import bellman_coefficients, functional, gain_basis, policy_evaluation_system
+from ..equations.bellman import bellman_coefficients, functional, gain_basis
 from ..equations.identifiability import check_persistent_excitation, combined_rank
 from ..errors import ConvergenceWarning, DivergenceError, InputError, NotIdentifiableError, SolverError, warning_text
 from ..result import IOCResult
@@ -112,25 +101,8 @@ DEFAULTS = {
 #: Relative steps below this are rounding noise; the drift rule never compares against less.
 DRIFT_NOISE = 1e-12
 
-#: alpha="auto": a trial episode is rejected when the gain error grows by more than this factor.
-AUTO_GAIN_GROWTH = 2.0
-#: alpha="auto": the α of the episode map whose fixed point the Newton step solves for (the paper's
-#: 0.5, so the limit is the fixed-step iteration's) unless the map does not contract there.
+#: Robust mode: the α of the episode map whose fixed point is solved for (the paper's 0.5).
 AUTO_NEWTON_ALPHA = 0.5
-#: alpha="auto": halvings of α tried for an episode map that contracts at the current iterate.
-AUTO_MAP_HALVINGS = 6
-#: alpha="auto": the plain fallback episode halves its α after a rejection down to this; below it a
-#: trial is not rejected for gain growth alone, only for an invalid iterate, and the step itself is
-#: halved instead (below 1e-8 of a full step the run is divergent).
-AUTO_ALPHA_MIN = 1e-4
-#: alpha="auto": the fallback α grows by this factor after an accepted plain episode, up to 0.5.
-AUTO_ALPHA_UP = 1.25
-#: alpha="auto": modes of the episode map's Jacobian with |λ| above this are not accelerated
-#: (they get the plain step, so a fixed point that the plain iteration is repelled from does not
-#: attract the Newton step either); the factor 1/(1-λ) is thus at most 1e4.
-AUTO_MODE_MAX = 0.9999
-#: Relative size of the forward-difference steps of the Jacobian of the episode map.
-FD_STEP = 1e-7
 
 
 class _Diverged(Exception):
@@ -454,85 +426,9 @@ class _Episodes:
         J = np.vstack([ds, dv[:pm]])
         return J, _pack(S1, R1)
 
-    def map_jacobian(self, S, R, P, K, Huu, alpha):
-        """Jacobian of the episode map ``θ = (vech S, vech R) ↦ θ'`` at a converged PI ``(P, K)``.
-
-        No policy evaluation at a new cost is made. The derivative of the PI result ``(P, K)``
-        is that of the policy-evaluation least squares at the converged gain ``K`` (its system
-        is linear in ``(S, R)``, so the columns are exact, all solved at once with the same
-        matrix as the last PI step); the dependence through ``K`` is left out (it vanishes at
-        a Newton–Kleinman fixed point). The kernel step and batch LS are differentiated by
-        forward differences along those directions. Returns ``(J, θ')``.
-        """
-        n, m, p = self.n, self.m, self.p
-        d = p + vech_size(m)
-        C, _ = policy_evaluation_system(K, R, S)
-        z0 = np.concatenate([vech(P), K.reshape(-1)])
-        rhs = np.zeros((self.Rf.shape[1], d))
-        rhs[p + np.arange(p), np.arange(p)] = -1.0  # S enters only as -<Ixx, S>
-        dR = unvech(np.eye(d - p), m)
-        for j in range(d - p):
-            dC, dc0 = policy_evaluation_system(K, dR[j], np.zeros((n, n)))
-            dC[:, :p] = 0.0  # the P columns do not depend on the cost
-            rhs[:, p + j] = dc0 - dC @ z0
-        dz = np.linalg.lstsq(self.Rf @ C, self.Rf @ rhs, rcond=None)[0]
-        g0 = self.episode_map(P, K, alpha)
-        J = np.zeros((d, d))
-        scale = np.linalg.norm(z0)
-        for j in range(d):
-            nz = np.linalg.norm(dz[:, j])
-            if nz == 0:
-                continue
-            h = FD_STEP * scale / nz
-            z = z0 + h * dz[:, j]
-            J[:, j] = (self.episode_map(unvech(z[:p], n), z[p:].reshape(m, n), alpha) - g0) / h
-        return J, g0
-
 
 def _pack(S, R):
     return np.concatenate([vech(S), vech(R)])
-
-
-def _modal_step(J, F):
-    """Newton step on the episode map ``θ ↦ θ + F`` with Jacobian ``J``, mode by mode.
-
-    In the eigenbasis of ``J`` the fixed-step iteration multiplies the error of mode ``k`` by
-    ``λ_k`` per episode; the Newton step removes it at once (``F_k / (1 - λ_k)``) for the
-    contracting modes (``|λ_k| <= AUTO_MODE_MAX``) and takes the plain step ``F_k`` for the others.
-    Returns the plain step when ``J`` has no usable eigenbasis.
-    """
-    try:
-        lam, V = np.linalg.eig(J)
-        if not (np.isfinite(lam).all() and np.linalg.cond(V) < 1e10):
-            return F
-        c = np.linalg.solve(V, F)
-    except np.linalg.LinAlgError:
-        return F
-    factor = np.where(np.abs(lam) <= AUTO_MODE_MAX, 1.0 / (1.0 - lam), 1.0)
-    d = np.real(V @ (factor * c))
-    return d if np.isfinite(d).all() else F
-
-
-def _contracting_map(prob, state):
-    """Jacobian of the episode map at ``state`` for the largest α (0.5, 0.25, …) that contracts there.
-
-    Returns ``(J, θ', α)``. When no α down to ``AUTO_NEWTON_ALPHA / 2**AUTO_MAP_HALVINGS`` gives a
-    spectral radius below one, the α with the smallest one.
-    """
-    best = None
-    alpha = AUTO_NEWTON_ALPHA
-    for _ in range(AUTO_MAP_HALVINGS + 1):
-        J, g = prob.map_jacobian(*state, alpha)
-        try:
-            rho = float(np.abs(np.linalg.eigvals(J)).max()) if np.isfinite(J).all() else np.inf
-        except np.linalg.LinAlgError:
-            rho = np.inf
-        if best is None or rho < best[0]:
-            best = (rho, J, g, alpha)
-        if rho < 1.0:
-            break
-        alpha *= 0.5
-    return best[1:]
 
 
 def _project(S, R):
@@ -574,35 +470,13 @@ def _identifiability(Rf, Ru, Ke, q, problem=None):
 GAIN_TOL_FACTOR = 10.0
 #: ... and never below this (noise-free data: the window quadrature moves the implied gain by ~1e-7).
 GAIN_TOL_FLOOR = 1e-5
-#: Robust mode: Newton iterations per start, and the shortest line-search step before a start stalls.
+#: Robust mode: Newton iterations, and the shortest line-search step before Newton stalls.
 NEWTON_ITERATIONS = 60
 LINE_SEARCH_MIN = 1.0 / 64
-#: Robust mode: weight of the gain-error term of the merit, and the memory of the non-monotone line search.
-MERIT_GAIN_WEIGHT = 1.0
-MERIT_MEMORY = 1
-#: Robust mode: episodes a start may use before the next start is tried (the last start gets the rest).
-START_EPISODES = 60
-#: Robust mode: a stalled search this close to a fixed point (relative residual) is at a spurious one.
-NEAR_FIXED_POINT = 1e-3
-#: Robust mode: relative fixed-point residual at which a residual that stopped shrinking is the data's floor.
+#: Robust mode: below this relative residual one that stops shrinking is the windows' floor, not a failure.
 RESIDUAL_FLOOR = 1e-7
-#: Robust mode: the fixed point is continued to the residual weight and to this multiple of it (noise-free
-#: utility rows are exact, so the heavier weighting can only pull the answer towards them).
-POLISH_WEIGHT_STEP = 10.0
-#: Robust mode: gain errors of the utility-weight candidates within this multiple of the PI's ``inner_tol``
-#: of each other are a tie (the PI gain is resolved to ``inner_tol`` only).
-GAIN_TIE_FACTOR = 10.0
-#: Robust mode: Gauss–Newton steps on the fixed-point residual and the gain error after the search (``refine``).
-REFINE_ITERATIONS = 3
-#: ... with the fixed-point and utility residual rows weighted this much above the gain error, so that a
-#: step moves along the directions they leave open (1e2, 1e4 and 1e6 gave the same answers on the
-#: paper-regime draws; unweighted, a step traded the utility residual for gain error and failed the certificate).
-REFINE_HOLD = 1e4
-#: Robust mode: α of the continuation start (solved first, its fixed point then continued to α = 0.5).
-CONTINUATION_ALPHA = 0.05
-#: Robust mode: α to which a certified fixed point found at a larger α is continued (and there preferred): the
-#: fixed point's bias from the windows' quadrature error is proportional to α (docs/design.md §3.1).
-FINAL_ALPHA = CONTINUATION_ALPHA
+#: Robust mode: α to which Newton's fixed point is continued (its quadrature bias is proportional to α).
+FINAL_ALPHA = 0.05
 
 
 def gain_tolerance(problem, weight=1.0) -> float:
@@ -652,9 +526,8 @@ def residual_weight(Rf, Ru, Ke, windows, samples):
     Solve the stacked system at ``K = K̂`` with unit-scaled blocks, then weight each block by the
     inverse of its RMS residual per original row (ratio capped at 1e6). At ``e = 0`` the episode
     map's fixed point is the least squares of exactly that system, so with this weight it is
-    oneshot's answer: exact utility rows are not pulled by the window quadrature error (plain
-    stacking moved S by 7e-3 on a 7-state draw that oneshot recovers to 6e-7), and noisy ones do
-    not dominate accurate windows.
+    oneshot's answer: exact utility rows are not pulled by the window quadrature error, and noisy
+    ones do not dominate accurate windows.
     """
     if not samples:
         return 1.0
@@ -679,22 +552,19 @@ def _batch_ls_start(Rf, Ru, Ke, weight=1.0):
 
 
 class _Robust:
-    """Globalised Newton on the fixed point of the episode map, over several starts.
+    """Globalised Newton on the fixed point of the episode map.
 
     ``F(θ) = g_α(θ) - θ`` with ``g_α`` one episode (PI at ``θ``, kernel step, batch LS). The step
     solves ``(J - I) d = -F`` with the analytic Jacobian; a backtracking line search (Armijo) on
-    the merit ``Φ = (|F| / |θ|)² + max(E - tol_K, 0)²`` (``E`` the relative gain error of eq. 14
-    of the PI gain at the trial) accepts it, falling back to the plain episode step ``d = F`` when
-    no Newton step length decreases Φ. Every trial point is one episode.
+    ``Φ = (|F| / |θ|)²`` accepts it. Every trial point is one episode.
     """
 
     def __init__(self, prob, project, tol, tol_K, budget, hist, progress):
         self.prob, self.project, self.tol, self.tol_K = prob, project, tol, tol_K
         self.budget, self.hist, self.progress = budget, hist, progress
         self.episodes = 0
-        self.counts = {"newton": 0, "plain": 0, "rejected": 0}
-        n, m = prob.n, prob.m
-        self.n, self.m, self.p = n, m, prob.p
+        self.counts = {"newton": 0, "rejected": 0}
+        self.n, self.m, self.p = prob.n, prob.m, prob.p
 
     def gain_err(self, K):
         return gain_error(K, self.prob.Ke)
@@ -709,269 +579,114 @@ class _Robust:
         P, K, ok, H = self.prob.policy_iteration(S, R, K0)
         if not ok:
             raise _Diverged("policy iteration did not converge")
-        # P ≻ 0 is not required of an iterate: on noisy windows the data's P can be indefinite on the
-        # way; the answer is certified by its gain error instead.
+        # P ≻ 0 is not required of an iterate: on noisy windows the data's P can be indefinite; the gain certifies
         if not (np.isfinite(P).all() and np.isfinite(K).all()):
             raise _Diverged("non-finite values")
         return S, R, P, K, H
 
-    def residual_tol(self, alpha):
-        """The fixed-point residual tolerance at ``α``.
+    @staticmethod
+    def merit(F, theta):
+        return float((np.linalg.norm(F) / max(np.linalg.norm(theta), 1e-300)) ** 2)
 
-        ``F = g_α(θ) - θ`` shrinks with α along the directions only the kernel step pins (the family
-        the windows leave open): the same relative residual is a looser θ at a smaller α, so the
-        tolerance scales with it.
-        """
-        return self.tol * min(1.0, alpha / AUTO_NEWTON_ALPHA)
-
-    def merit(self, F, theta, K):
-        return float((np.linalg.norm(F) / max(np.linalg.norm(theta), 1e-300)) ** 2
-                     + MERIT_GAIN_WEIGHT * max(self.gain_err(K) - self.tol_K, 0.0) ** 2)
-
-    def record(self, state, step, alpha, damping, kind, accepted, start):
+    def record(self, state, step, alpha, damping, kind, accepted):
         S, R, P, K = state[:4]
         for key, val in (("S", S), ("R", R), ("P", P), ("K", K), ("gain_error", self.gain_err(K)), ("step", step),
-                         ("alpha", alpha), ("damping", damping), ("kind", kind), ("accepted", accepted),
-                         ("start", start)):
+                         ("alpha", alpha), ("damping", damping), ("kind", kind), ("accepted", accepted)):
             self.hist[key].append(val)
-        self.progress(len(self.hist["S"]), self.budget, f"{start}: {kind} {'accepted' if accepted else 'rejected'}")
+        self.progress(len(self.hist["S"]), self.budget, f"{kind} {'accepted' if accepted else 'rejected'}")
 
-    def newton(self, theta, alpha, label, K0, limit=None):
-        """Newton from ``θ``: ``(outcome, state, residual)``, outcome ``"converged"``, ``"spurious"`` or a reason.
+    def certified(self, state, res):
+        return ("converged" if self.gain_err(state[3]) <= self.tol_K else "spurious"), state, res
 
-        ``limit``: episodes this start may use (default: the rest of the budget).
-        """
+    def newton(self, theta, alpha, K0, accept=0.0):
+        """Newton from ``θ``: ``(outcome, state, residual)``, outcome ``"converged"``, ``"spurious"`` (a fixed
+        point whose PI gain is not ``K̂``) or the reason it stopped; ``θ`` itself is the fixed point when its
+        relative residual is at most ``accept``."""
         prob = self.prob
-        budget = self.budget if limit is None else min(self.budget, self.episodes + limit)
-        if self.episodes >= budget:
-            return "episode budget exhausted", None, np.nan
         self.episodes += 1
         try:
             state = self.at(theta, K0)
         except _Diverged as exc:  # still an episode: a history entry of NaNs
             nan = np.full_like
-            self.record((nan(self.prob.En[0], np.nan), nan(self.prob.Em[0], np.nan), nan(self.prob.En[0], np.nan),
-                         nan(self.prob.Ke, np.nan)), np.nan, alpha, 1.0, "start", False, label)
+            self.record((nan(prob.En[0], np.nan), nan(prob.Em[0], np.nan), nan(prob.En[0], np.nan),
+                         nan(prob.Ke, np.nan)), np.nan, alpha, 1.0, "start", False)
             return f"policy iteration at the start failed ({exc})", None, np.nan
         theta = _pack(*state[:2])
         J, g = prob.jacobian(*state, alpha)
         F = g - theta
-        phi = self.merit(F, theta, state[3])
+        phi = self.merit(F, theta)
         res = np.linalg.norm(F) / np.linalg.norm(theta)
-        self.record(state, np.nan, alpha, 1.0, "start", True, label)
+        self.record(state, np.nan, alpha, 1.0, "start", True)
+        if res <= accept:
+            return self.certified(state, res)
         prev = np.inf
-        recent = [phi]  # non-monotone line search: compared with the largest of the last few merits
-        tol = self.residual_tol(alpha)
         for _ in range(NEWTON_ITERATIONS):
-            if res <= tol or (res <= RESIDUAL_FLOOR and res >= 0.5 * prev):
-                ok = self.gain_err(state[3]) <= self.tol_K
-                return ("converged" if ok else "spurious"), state, res
+            if res <= self.tol or (res <= RESIDUAL_FLOOR and res >= 0.5 * prev):
+                return self.certified(state, res)
             try:
                 d = np.linalg.solve(J - np.eye(J.shape[0]), -F)
             except np.linalg.LinAlgError:
                 d = np.linalg.lstsq(J - np.eye(J.shape[0]), -F, rcond=None)[0]
-            moved = False
-            for kind, direction in (("newton", d), ("plain", F)):
-                t = 1.0
-                while t >= LINE_SEARCH_MIN:
-                    if self.episodes >= budget:
-                        return f"episode budget exhausted (residual {res:.1e})", state, res
-                    self.episodes += 1
-                    cand = theta + t * direction
-                    try:
-                        new = self.at(cand, state[3])
-                        gn = prob.episode_map(new[2], new[3], alpha, new[4])
-                        thn = _pack(*new[:2])
-                        Fn = gn - thn
-                        phin = self.merit(Fn, thn, new[3])
-                    except (_Diverged, np.linalg.LinAlgError):
-                        phin = np.inf
-                    if np.isfinite(phin) and phin <= (1.0 - 1e-4 * t) * max(recent[-MERIT_MEMORY:]):
-                        step = np.linalg.norm(thn - theta) / np.linalg.norm(thn)
-                        self.counts[kind] += 1
-                        self.record(new, step, alpha, t, kind, True, label)
-                        prev, state, theta, F, phi = res, new, thn, Fn, phin
-                        recent.append(phi)
-                        J = prob.jacobian(*state, alpha)[0]
-                        res = np.linalg.norm(F) / np.linalg.norm(theta)
-                        moved = True
-                        break
-                    self.counts["rejected"] += 1
-                    self.record(state, np.nan, alpha, t, kind, False, label)
-                    t *= 0.5
-                    if res <= self.tol:  # already within the unscaled tolerance (a smaller α's stage): a full
-                        break            # Newton step that fails is rounding, shorter ones cannot do better
-                if moved or res <= self.tol:
+            t = 1.0
+            while t >= LINE_SEARCH_MIN:
+                if self.episodes >= self.budget:
+                    return f"episode budget exhausted (residual {res:.1e})", state, res
+                self.episodes += 1
+                try:
+                    new = self.at(theta + t * d, state[3])
+                    thn = _pack(*new[:2])
+                    Fn = prob.episode_map(new[2], new[3], alpha, new[4]) - thn
+                    phin = self.merit(Fn, thn)
+                except (_Diverged, np.linalg.LinAlgError):
+                    phin = np.inf
+                if np.isfinite(phin) and phin <= (1.0 - 1e-4 * t) * phi:
+                    self.counts["newton"] += 1
+                    self.record(new, np.linalg.norm(thn - theta) / np.linalg.norm(thn), alpha, t, "newton", True)
+                    prev, state, theta, F, phi = res, new, thn, Fn, phin
+                    J = prob.jacobian(*state, alpha)[0]
+                    res = np.linalg.norm(F) / np.linalg.norm(theta)
                     break
-            if not moved:
-                E = self.gain_err(state[3])
-                if E > self.tol_K and res <= NEAR_FIXED_POINT:
-                    return "spurious", state, res  # at (or next to) a fixed point whose PI gain is not K̂
-                if res <= RESIDUAL_FLOOR:  # no step shrinks the residual any more: the floor, as in the test above
-                    return "converged", state, res
-                return f"stalled: no step decreases the merit (fixed-point residual {res:.1e})", state, res
+                self.counts["rejected"] += 1
+                self.record(state, np.nan, alpha, t, "newton", False)
+                t *= 0.5
+            else:
+                if res <= RESIDUAL_FLOOR:  # no step shrinks the residual any more: the data's floor, as above
+                    return self.certified(state, res)
+                return f"stalled: no step decreases the residual (fixed-point residual {res:.1e})", state, res
         return f"no convergence in {NEWTON_ITERATIONS} Newton iterations (residual {res:.1e})", state, res
 
 
-    def refine(self, state, alpha, label="refine"):
-        """Gauss–Newton on ``[w F/|θ|; e; w r_u]`` from a certified fixed point: ``(state, gain errors)``.
+def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
+    """Robust mode (the default): the episode map's fixed point, started at oneshot's least squares.
 
-        The episode map's fixed points can lie along a direction the map barely pins (``J - I``
-        near-singular there): Newton stops anywhere along it within the residual tolerance.
-        Minimising the gain error ``e = (K - K̂)/|K̂|`` of eq. 14 (the paper's objective) with the
-        fixed-point and utility residuals held (weighted ``REFINE_HOLD``) picks the point of that
-        direction nearest ``K̂`` (``r_u`` the utility rows' residual, ``w = REFINE_HOLD``). ``de/dθ``
-        is taken by forward differences of policy iteration warm-started at the current gain. A step is kept when the
-        fixed-point residual stays within its tolerance, the gain error falls and the utility
-        residual does not grow.
-        """
-        prob, Ke = self.prob, self.prob.Ke
-        scale = np.linalg.norm(Ke)
-        tol = self.residual_tol(alpha)
-        errors = [self.gain_err(state[3])]
-        for _ in range(REFINE_ITERATIONS):
-            if self.episodes >= self.budget:
-                break
-            theta = _pack(*state[:2])
-            J, g = prob.jacobian(*state, alpha)
-            nt = np.linalg.norm(theta)
-            F = (g - theta) / nt
-            e = (state[3] - Ke).ravel() / scale
-            h = FD_STEP * nt
-            cols = []
-            for k in range(theta.size):
-                th = theta.copy()
-                th[k] += h
-                try:
-                    cols.append(((self.at(th, state[3])[3] - Ke).ravel() / scale - e) / h)
-                except _Diverged:
-                    return state, errors
-            De = np.array(cols).T
-            un = max(np.linalg.norm(prob.u), 1e-300)
-            ru = (prob.U @ theta - prob.u) / un
-            w = REFINE_HOLD
-            A = np.vstack([w * (J - np.eye(theta.size)) / nt, De, w * prob.U / un])
-            d = np.linalg.lstsq(A, -np.concatenate([w * F, e, w * ru]), rcond=None)[0]
-            self.episodes += 1
-            try:
-                new = self.at(theta + d, state[3])
-                gn = prob.episode_map(new[2], new[3], alpha, new[4])
-            except (_Diverged, np.linalg.LinAlgError):
-                self.record(state, np.nan, alpha, 1.0, "refine", False, label)
-                break
-            thn = _pack(*new[:2])
-            res = np.linalg.norm(gn - thn) / np.linalg.norm(thn)
-            E = self.gain_err(new[3])
-            ru_new = np.linalg.norm(prob.U @ thn - prob.u) / un
-            if not (res <= max(tol, RESIDUAL_FLOOR) and E < errors[-1] and ru_new <= 1.01 * np.linalg.norm(ru)):
-                self.record(state, np.nan, alpha, 1.0, "refine", False, label)
-                break
-            self.record(new, np.linalg.norm(thn - theta) / np.linalg.norm(thn), alpha, 1.0, "refine", True, label)
-            state = new
-            errors.append(E)
-            if E > 0.5 * errors[-2]:  # no longer a direction the map leaves open: the rest is rounding
-                break
-        return state, errors
-
-
-def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=None):
-    """Robust mode (the default): the episode map's fixed point by :class:`_Robust` from several starts.
-
-    Starts, in order: the paper's ``(S0, R0)`` at α = 0.5; the batch LS at ``K = K̂``
-    (:func:`_batch_ls_start`); continuation in α (``(S0, R0)`` at α = 0.05, then α = 0.5 from
-    that fixed point). The first fixed point whose PI gain is within the gain tolerance
-    (:func:`gain_tolerance`) of ``K̂`` is returned; a fixed point outside it is spurious and the
-    search goes on. Raises :class:`~ioc.errors.SolverError` (exit 4) when no start succeeds.
-
-    ``polish``: ``[(weight, episodes)]`` when the starts are searched at the paper's stacking and the
-    utility weight is ``auto`` (:func:`residual_weight`, then ten times it): the fixed point found is
-    continued to each by Newton ("polish" starts), and of the certified fixed points the one with the
-    smallest gain error is returned (``diagnostics["utility_weight"]`` is its weight).
-
-    Last, a fixed point certified at α = 0.5 is continued by Newton to ``FINAL_ALPHA`` (an "alpha" entry
-    of ``diagnostics["starts"]``) and, when certified there, returned in its place: the fixed point's bias
-    from the windows' quadrature error is proportional to α, and the gain error does not order the two
-    (on draw (6, 1, 2104) it is 1.31e-7 at α = 0.5 and 1.32e-7 at 0.05, for S errors 1.8e-5 and 1.9e-6).
+    At zero gain error the fixed point of the episode map is the least squares of the one-shot system at
+    ``K = K̂`` (:func:`_batch_ls_start`; docs/design.md §3.1). Its first episode verifies it: when the gain of
+    PI at that cost is within the gain tolerance (:func:`gain_tolerance`) and the relative fixed-point residual
+    within ``GAIN_TOL_FLOOR``, it is returned. Otherwise Newton (:meth:`_Robust.newton`) solves for the fixed
+    point at α = 0.5, which must reproduce ``K̂`` within that tolerance, and continues it to ``FINAL_ALPHA``.
+    Raises :class:`~ioc.errors.SolverError` (exit 4) when no fixed point reproduces ``K̂``.
     """
-    tol_K, spread = gain_tolerance(problem, float(opts["utility_weight"]))
-    hist = {k: [] for k in ("S", "R", "P", "K", "gain_error", "step", "alpha", "damping", "kind", "accepted",
-                            "start")}
+    weight = float(opts["utility_weight"])
+    tol_K, spread = gain_tolerance(problem, weight)
+    hist = {k: [] for k in ("S", "R", "P", "K", "gain_error", "step", "alpha", "damping", "kind", "accepted")}
     budget = int(opts["episodes"])
     rb = _Robust(prob, bool(opts["project"]), tol_, tol_K, budget, hist, problem.progress)
-    Ke = prob.Ke
     st = problem.statistics()
+    alpha = AUTO_NEWTON_ALPHA
     t_loop = time.perf_counter()
-    tried, found, found_alpha = [], None, None
-    paper = _pack(S0, R0)
-
-    def run(label, theta, alpha, K0=Ke, limit=START_EPISODES):
-        out, state, res = rb.newton(theta, alpha, label, K0, limit)
-        E = rb.gain_err(state[3]) if state is not None else None
-        tried.append({"start": label, "alpha": alpha, "outcome": out, "residual": float(res),
-                      "gain_error": E, "episodes": rb.episodes})
-        return out, state
-
-    out, state = run("paper", paper, AUTO_NEWTON_ALPHA)
-    if out == "converged":
-        found, found_alpha = state, AUTO_NEWTON_ALPHA
-    if found is None and rb.episodes < budget:
-        try:
-            S1, R1 = _batch_ls_start(prob.Rf, st.utility.total, Ke, float(opts["utility_weight"]))
-        except np.linalg.LinAlgError:
-            tried.append({"start": "batch-ls", "outcome": "batch least squares failed", "episodes": rb.episodes})
-        else:
-            out, state = run("batch-ls", _pack(S1, R1), AUTO_NEWTON_ALPHA, limit=None)
-            if out == "converged":
-                found, found_alpha = state, AUTO_NEWTON_ALPHA
-    if found is None and rb.episodes < budget:
-        out, state = run("continuation", paper, CONTINUATION_ALPHA)
-        if out == "converged":
-            found, found_alpha = state, CONTINUATION_ALPHA
-        elif out == "spurious" and state is not None:
-            out, state = run("continuation", _pack(*state[:2]), AUTO_NEWTON_ALPHA, state[3], None)
-            if out == "converged":
-                found, found_alpha = state, AUTO_NEWTON_ALPHA
-    used_weight = float(opts["utility_weight"]) if not polish else 1.0
-    if found is not None and polish:
-        # Continuation in the utility weight: each certified fixed point is a candidate; the one whose PI gain
-        # is nearest K̂ (the gain error of eq. 14, the paper's own objective) is kept. Gain errors within the
-        # PI's own resolution of each other do not order the candidates: there the residual weight is kept
-        # (at e = 0 its fixed point is oneshot's least squares), then the plain stacking.
-        prev = found
-        cands = [(rb.gain_err(found[3]), 1, found, None)]  # (gain error, priority on a tie, state, entry)
-        for k, (w, pp) in enumerate(polish):
-            rb.prob = pp
-            out, state = run("polish", _pack(*prev[:2]), AUTO_NEWTON_ALPHA, prev[3], None)
-            tried[-1]["utility_weight"] = w
-            if out == "converged":
-                prev = state
-                cands.append((rb.gain_err(state[3]), 0 if k == 0 else 2, state, (w, pp, len(tried) - 1)))
-        E_min = min(c[0] for c in cands)
-        tie = GAIN_TIE_FACTOR * prob.inner_tol
-        _, _, best, chosen = min((c for c in cands if c[0] <= E_min + tie), key=lambda c: c[1])
-        for _, _, _, entry in cands:
-            if entry is not None and entry is not chosen:
-                tried[entry[2]]["outcome"] = "converged, not kept (a larger or tied gain error)"
-        if chosen is None:
-            rb.prob = prob
-        else:
-            used_weight, rb.prob, _ = chosen
-            found_alpha = AUTO_NEWTON_ALPHA
-        found = best
-    if found is not None and found_alpha > FINAL_ALPHA:
-        # Continuation in α: the fixed point carries a bias proportional to α (the kernel step acts on the gain
-        # error that the windows' quadrature error leaves at it), so the certified fixed point is continued by
-        # Newton to a small α and, when certified there too, preferred (the truth is the α -> 0 limit).
-        out, state = run("alpha", _pack(*found[:2]), FINAL_ALPHA, found[3])
-        if out == "converged":
-            found, found_alpha = state, FINAL_ALPHA
-        else:
-            tried[-1]["outcome"] += f"; kept the fixed point at alpha {found_alpha:g}"
-    if found is not None:
-        found, errs = rb.refine(found, found_alpha)
-        base_diag = dict(base_diag, refine_gain_errors=errs)
-    loop_seconds = time.perf_counter() - t_loop
-    if found is None:
+    try:
+        S1, R1 = _batch_ls_start(prob.Rf, st.utility.total, prob.Ke, weight)
+    except np.linalg.LinAlgError:
+        outcome, found, res = "the batch least squares at K = K̂ failed", None, np.nan
+    else:
+        # a fixed point to the quadrature's resolution; on noisy data only Newton's exact one passes the certificate
+        outcome, found, res = rb.newton(_pack(S1, R1), alpha, prob.Ke, accept=GAIN_TOL_FLOOR)
+    verified = outcome == "converged" and rb.episodes == 1
+    E = rb.gain_err(found[3]) if found is not None else None
+    if outcome == "spurious":
+        outcome = f"a spurious fixed point (gain error {E:.2e} > tolerance {tol_K:.1e})"
+    newton = {"outcome": outcome, "residual": float(res), "gain_error": E, "episodes": rb.episodes}
+    if not outcome == "converged":
         rel = st.noise.relative(problem.dataset)
         noisy = rel["x"] > 1e-4 or rel["u"] > 1e-4  # above 0.01 %: noise, not quadrature, limits the windows
         cond = base_diag.get("persistent_excitation", {}).get("condition")
@@ -980,53 +695,39 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag, polish=
         if noisy:
             hint = (f"the data are too noisy for the model-free policy iteration (estimated noise "
                     f"{100 * rel['x']:.2g} % on the states, {100 * rel['u']:.2g} % on the inputs; {excitation}): its "
-                    "gain is regressed on "
-                    "the probed windows, whose noise biases it by more than the tolerance, so no cost reproduces the "
-                    "expert gain; record longer or more strongly excited trajectories, lower the noise, or use the "
-                    "oneshot method, which takes the expert gain from the gain regression")
+                    "gain is regressed on the probed windows, whose noise biases it by more than the tolerance, so no "
+                    "cost reproduces the expert gain; record longer or more strongly excited trajectories, lower the "
+                    "noise, or use the oneshot method, which takes the expert gain from the gain regression")
         else:
             hint = (f"the data determine the policy iteration too weakly ({excitation}; estimated noise "
                     f"{100 * rel['x']:.2g} % on the states): record longer or more strongly excited trajectories, "
                     "or use the oneshot method")
-        raise SolverError(f"{NAME}: no start reached a fixed point that reproduces the expert gain: " + hint
-                          + f". Tried ({rb.episodes} episodes): " + _tried(tried, tol_K), status="not-converged")
+        raise SolverError(f"{NAME}: Newton from the batch least squares at K = K̂ reached no fixed point that "
+                          f"reproduces the expert gain ({outcome}; {rb.episodes} episodes): " + hint,
+                          status="not-converged")
+    if not verified:
+        # Newton moved the start: its fixed point's bias is ∝ α, so it is continued to a small α
+        out, state, res_a = rb.newton(_pack(*found[:2]), FINAL_ALPHA, found[3])
+        if out == "converged":
+            found, alpha, res = state, FINAL_ALPHA, res_a
+    loop_seconds = time.perf_counter() - t_loop
     S_, R_, P_, K_ = found[:4]
-    win = next(t for t in reversed(tried) if t["outcome"] == "converged")
-    found_start = next(t["start"] for t in reversed(tried) if t["outcome"] == "converged"
-                       and t["start"] not in ("polish", "alpha"))
-    diagnostics_weight = used_weight
-    history = {k: np.array(v) if k != "start" else list(v) for k, v in hist.items()}
+    history = {k: np.array(v) for k, v in hist.items()}
     steps = history["step"][np.isfinite(history["step"])]
     diagnostics = dict(base_diag)
     diagnostics.update({
         "mode": "robust", "alpha": "auto", "episodes": rb.episodes, "episodes_run": rb.episodes,
         "stop_reason": "tolerance", "final_step": float(steps[-1]) if steps.size else float("nan"),
-        "fixed_point_residual": win["residual"], "fixed_point_alpha": found_alpha,
-        "polished": any(t["start"] == "polish" and t["outcome"] == "converged" for t in tried),
-        "utility_weight": diagnostics_weight, "tol": tol_, "gain_error": rb.gain_err(K_),
-        "gain_tolerance": tol_K, "gain_noise_spread": spread, "starts": tried, "start": found_start,
-        "newton_episodes": rb.counts["newton"], "plain_episodes": rb.counts["plain"],
+        "fixed_point_residual": float(res), "fixed_point_alpha": alpha, "newton": newton, "verified_start": verified,
+        "tol": tol_, "gain_error": rb.gain_err(K_),
+        "gain_tolerance": tol_K, "gain_noise_spread": spread,
+        "newton_episodes": rb.counts["newton"], "plain_episodes": 0,
         "rejected_episodes": rb.counts["rejected"], "policy_iteration_solves": prob.pi_solves,
         "S0": S0, "R0": R0, "min_eig_S": float(np.linalg.eigvalsh(S_).min()),
         "min_eig_R": float(np.linalg.eigvalsh(R_).min()),
         "seconds_per_episode": loop_seconds / max(rb.episodes, 1),
     })
-    if tried[0]["outcome"] != "converged":
-        # what the search did, not a doubt about the answer (that is the certificate's): a diagnostic
-        diagnostics["start_note"] = (f"the paper's start (S0, R0) did not reach a valid fixed point "
-                                     f"({tried[0]['outcome']}); the result comes from the {found_start} start")
     return S_, R_, P_, K_, history, diagnostics, warnings_
-
-
-def _tried(tried, tol_K) -> str:
-    """The starts of the robust mode and what came of each, for a refusal's message."""
-    lines = []
-    for t in tried:
-        what = t["outcome"]
-        if what == "spurious":
-            what = f"a spurious fixed point (gain error {t['gain_error']:.2e} > tolerance {tol_K:.1e})"
-        lines.append(f"{t['start']} start (alpha {t.get('alpha', '-')}): {what}")
-    return "; ".join(lines)
 
 
 def _refuse_uncertified(result) -> str | None:
@@ -1040,9 +741,8 @@ def _refuse_uncertified(result) -> str | None:
     if d.get("mode") != "robust":
         return None
     failed = "; ".join(result.certificate.failures())
-    return (f"{NAME}: the fixed point reached from the {d.get('start')} start fails its certificate ({failed}), so "
-            f"it is not returned. Tried ({d.get('episodes')} episodes): "
-            f"{_tried(d.get('starts', []), d.get('gain_tolerance', float('nan')))}")
+    return (f"{NAME}: the fixed point reached by Newton from the batch least squares at K = K̂ fails its "
+            f"certificate ({failed}), so it is not returned ({d.get('episodes')} episodes)")
 
 
 def _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings):
@@ -1080,10 +780,10 @@ def _solve(problem) -> IOCResult:
     The options are those of :data:`METHOD` (see ``OPTIONS`` below). The result holds ``S, R`` of
     the last (or best, see ``drift_patience``) episode, ``P, K`` from policy iteration at that
     cost; ``history`` holds ``K, P, S, R`` (one entry per episode, the last equal to the result),
-    ``gain_error``, ``step``, ``alpha``, ``damping`` (fraction of the plain step taken), ``kind``
-    ("newton" or "plain") and ``accepted`` per episode, and the episode-0 state ``S0, R0, P0, K0``
+    ``gain_error``, ``step``, ``alpha``, ``damping`` (fraction of the step taken), ``kind``
+    ("start", "newton" or "plain") and ``accepted`` per episode, and (fixed α) the episode-0 state ``S0, R0, P0, K0``
     (the initial cost and PI at it). ``diagnostics`` counts ``newton_episodes``,
-    ``plain_episodes`` and ``rejected_episodes`` (with the reason of each in ``rejections``).
+    ``plain_episodes`` and ``rejected_episodes``.
 
     Raises :class:`~ioc.errors.NotPersistentlyExcitingError` when the policy-iteration regressor
     is rank deficient (no probing signal), :class:`~ioc.errors.NotIdentifiableError` with too few
@@ -1095,7 +795,6 @@ def _solve(problem) -> IOCResult:
     alpha = opts["alpha"]
     project, divergence_factor, drift_patience = opts["project"], opts["divergence_factor"], opts["drift_patience"]
     n, m = dataset.n, dataset.m
-    p = vech_size(n)
     S = matrix_option(np.eye(n) if opts["S0"] is None else opts["S0"], "S0", n)
     R = matrix_option(0.8 * np.eye(m) if opts["R0"] is None else opts["R0"], "R0", m)
     S, R = sym(S), sym(R)
@@ -1117,45 +816,30 @@ def _solve(problem) -> IOCResult:
     discrete = problem.dt is not None
     weight = opts["utility_weight"]
     if weight is None:
-        # The paper's regime (utility only on unprobed samples): there the utility rows alone leave S, R open
-        # and the fixed-point equations, with their quadrature error, carry the rest; the residual-level
-        # weight then keeps the fixed point where oneshot's solve is. Elsewhere the utility rows determine
-        # S, R and the paper's plain stacking is kept (see the module notes).
+        # The paper's regime (utility only on unprobed samples): there the utility rows alone leave S, R open and
+        # the fixed-point equations carry the rest; oneshot's residual-level weight keeps the answer where its
+        # solve is. Elsewhere the utility rows determine S, R and the paper's plain stacking is kept.
         weight = "auto" if alpha == "auto" and st.exploratory_utility == 0 else 1.0
-    search_weight = 1.0 if weight == "auto" else float(weight)
     if weight == "auto":
         weight = residual_weight(Rf, Ru, Ke, st.windows.count, q)
     weight = float(weight)
     opts["utility_weight"] = weight
-
-    def episodes_at(w):
-        return _Episodes(Rf, U, u, Ke, w, int(opts["inner_iterations"]), float(opts["inner_tol"]), discrete)
-
-    prob = episodes_at(weight)
+    prob = _Episodes(Rf, U, u, Ke, weight, int(opts["inner_iterations"]), float(opts["inner_tol"]), discrete)
     base = {"persistent_excitation": pe.as_dict(), "identifiability": ident, "utility_samples": q,
             "utility_weight": weight, "window": int(opts["window"]),
             "gain_estimator": ke_source, "K_hat": Ke, "projected": bool(project)}
     if alpha == "auto":  # robust mode (the default)
         warnings = [w for w in (pe.warning(NAME),) if w]
-        # the starts are searched at the paper's stacking (its basins are the wider), the fixed point found
-        # is then continued to the residual weight (a few Newton steps: the two differ by the data's error)
-        search = prob if search_weight == weight else episodes_at(search_weight)
-        polish = None if search is prob else [(w, episodes_at(w)) for w in (weight, POLISH_WEIGHT_STEP * weight)]
-        S_, R_, P_, K_, history, diagnostics, warnings = _fit_robust(problem, search, S, R, opts, tol_, warnings, base,
-                                                                     polish)
-        prob = search
+        S_, R_, P_, K_, history, diagnostics, warnings = _fit_robust(problem, prob, S, R, opts, tol_, warnings, base)
         P_, K_ = _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings)
         return IOCResult(NAME, S_, R_, P_, K_, converged=True, iterations=diagnostics["episodes"], warnings=warnings,
                          diagnostics=diagnostics, history=history)
-    auto = isinstance(alpha, str)  # "modal": the previous adaptive step
-    a = AUTO_NEWTON_ALPHA if auto else alpha
-    if auto and discrete:
-        raise InputError(f"{NAME}: alpha={alpha!r} has no discrete-time version; use alpha='auto' or a number")
+    a = float(alpha)  # the paper's fixed step (eq. 15)
 
     def gain_err(K):
         return gain_error(K, Ke)
 
-    def validate(S_, R_, P_, K_, H_=None):
+    def validate(S_, R_, P_, K_):
         """Reason the iterate is invalid, or None."""
         for name, M in (("S", S_), ("R", R_), ("P", P_), ("K", K_)):
             if not np.isfinite(M).all():
@@ -1173,8 +857,8 @@ def _solve(problem) -> IOCResult:
             return f"R is not positive definite (smallest eigenvalue {eR:.3g})"
         return None
 
-    def at_cost(S_, R_, K0, trial=False):
-        """PI at a cost, or raise _Diverged (a trial point is also rejected when PI does not converge)."""
+    def at_cost(S_, R_, K0):
+        """PI at a cost, or raise _Diverged."""
         if project:
             S_, R_ = _project(S_, R_)
         why = check_R(R_)
@@ -1182,15 +866,13 @@ def _solve(problem) -> IOCResult:
             raise _Diverged(why)
         P_, K_, pi_ok, H_ = prob.policy_iteration(S_, R_, K0)
         if not pi_ok:
-            if trial:
-                raise _Diverged("policy iteration did not converge")
             prob.inner_capped += 1
         why = validate(S_, R_, P_, K_)
         if why:
             raise _Diverged(why)
         return S_, R_, P_, K_, H_
 
-    def plain_episode(state, step_alpha, trial=False):
+    def plain_episode(state, step_alpha):
         S_, R_, P_, K_, H_ = state
         Pc, Kc = prob.gradient_kernel(P_, K_, step_alpha, H_)
         if not (np.isfinite(Pc).all() and np.isfinite(Kc).all()):
@@ -1198,7 +880,7 @@ def _solve(problem) -> IOCResult:
         Sn, Rn = prob.extract(Pc, Kc)
         if not (np.isfinite(Sn).all() and np.isfinite(Rn).all()):
             raise _Diverged("the constrained least squares produced non-finite values")
-        return at_cost(Sn, Rn, K_, trial)
+        return at_cost(Sn, Rn, K_)
 
     # ---- episode 0: PI at the initial cost from K̂_e --------------------------------------------
     try:
@@ -1215,97 +897,36 @@ def _solve(problem) -> IOCResult:
     best = {"step": np.inf, "episode": 0}
     converged = False
     stop_reason = "budget"
-    counts = {"newton": 0, "plain": 0, "rejected": 0, "alpha_shrinks": 0, "step_shrinks": 0}
-    rejections = []
-    lam = 1.0  # alpha="auto": length of the plain fallback step (trust region)
-    pending = None  # alpha="auto": (J, θ') at the current state, computed once per accepted state
-    next_kind = "newton"
     t_loop = time.perf_counter()
 
-    def diverge(i, why, step_alpha):
-        hint = (f"no step down to {step_alpha:.1e} of an episode's step gives a valid episode, so a smaller alpha "
-                "will not help either: the data may be too noisy for the model-free policy iteration (try "
-                "--gain-estimator tls, or a model-based method)"
-                if auto else f"try a smaller alpha (got {step_alpha:g}) or --alpha auto")
-        raise DivergenceError(f"{NAME} diverged at episode {i}: {why}; {hint}", episode=i)
+    def diverge(i, why):
+        raise DivergenceError(f"{NAME} diverged at episode {i}: {why}; try a smaller alpha (got {a:g}) or "
+                              "alpha='auto'", episode=i)
 
     for i in range(1, budget + 1):
         S_prev, R_prev = state[0], state[1]
-        accepted, kind, used_damping = True, "plain", 1.0
-        if not auto:
-            try:
-                new = plain_episode(state, a)
-            except _Diverged as exc:
-                diverge(i, str(exc), a)
-            if gain_err(new[3]) > E_limit:
-                diverge(i, f"the gain error grew from {E0:.3g} to {gain_err(new[3]):.3g}", a)
-            used_alpha = a
-        else:
-            # One episode = one trial point: PI at the candidate cost (kernel step and batch LS
-            # included). A rejected trial is an episode too; the state then stays where it was.
-            E_cur = gain_err(state[3])
-            kind = next_kind
-            if pending is None:
-                pending = _contracting_map(prob, state)
-            J, g, used_alpha = pending
-            theta = _pack(state[0], state[1])
-            if kind == "newton":
-                used_damping = 1.0
-                cand = theta + _modal_step(J, g - theta)
-            else:
-                used_alpha, used_damping = a, lam
-                g_a = g if a == pending[2] else prob.episode_map(state[2], state[3], a, state[4])
-                cand = theta + lam * (g_a - theta)
-            try:
-                new = at_cost(unvech(cand[:p], n), unvech(cand[p:], m), state[3], trial=True)
-                E_new = gain_err(new[3])
-                limit = E_limit if (kind == "plain" and a < 2 * AUTO_ALPHA_MIN) else min(
-                    E_limit, max(AUTO_GAIN_GROWTH * E_cur, 1e-8))
-                if E_new > limit:
-                    raise _Diverged(f"the gain error grew from {E_cur:.3g} to {E_new:.3g}")
-            except _Diverged as exc:
-                accepted = False
-                counts["rejected"] += 1
-                rejections.append((i, kind, str(exc)))
-                if kind == "newton":
-                    pass
-                elif a >= 2 * AUTO_ALPHA_MIN:  # trust region: first a smaller α, then a shorter step
-                    a *= 0.5
-                    counts["alpha_shrinks"] += 1
-                else:
-                    lam *= 0.5
-                    counts["step_shrinks"] += 1
-                    if lam < 1e-8:
-                        diverge(i, str(exc), lam)
-                next_kind = "plain"
-                new = state
-            if accepted:
-                counts[kind] += 1
-                pending = None
-                next_kind = "newton"
-                if kind == "plain":
-                    a = min(a * AUTO_ALPHA_UP, AUTO_NEWTON_ALPHA)
-                    lam = min(2.0 * lam, 1.0)
-        state = new
+        try:
+            state = plain_episode(state, a)
+        except _Diverged as exc:
+            diverge(i, str(exc))
+        if gain_err(state[3]) > E_limit:
+            diverge(i, f"the gain error grew from {E0:.3g} to {gain_err(state[3]):.3g}")
         S_, R_, P_, K_ = state[:4]
         step = (np.linalg.norm(S_ - S_prev) + np.linalg.norm(R_ - R_prev)) / max(
-            np.linalg.norm(S_) + np.linalg.norm(R_), np.finfo(float).tiny) if accepted else np.nan
+            np.linalg.norm(S_) + np.linalg.norm(R_), np.finfo(float).tiny)
         for key, val in (("S", S_), ("R", R_), ("P", P_), ("K", K_), ("gain_error", gain_err(K_)),
-                         ("step", step), ("alpha", used_alpha), ("damping", used_damping), ("kind", kind),
-                         ("accepted", accepted)):
+                         ("step", step), ("alpha", a), ("damping", 1.0), ("kind", "plain"), ("accepted", True)):
             hist[key].append(val)
-        problem.progress(i, budget, f"step {step:.1e}" if accepted else "trial rejected")
-        if not accepted:
-            continue
+        problem.progress(i, budget, f"step {step:.1e}")
         if step < best["step"]:
             best = {"step": step, "episode": i}
         if step < tol_:
             converged = True
             stop_reason = "tolerance"
             break
-        recent = [s_ for s_ in hist["step"][-drift_patience:] if s_ == s_]
+        recent = hist["step"][-drift_patience:]
         if (best["step"] < max(np.sqrt(tol_), 1e-8) and i - best["episode"] >= drift_patience
-                and recent and min(recent) > 10 * max(best["step"], DRIFT_NOISE)):
+                and min(recent) > 10 * max(best["step"], DRIFT_NOISE)):
             stop_reason = "drift"
             break
 
@@ -1315,19 +936,18 @@ def _solve(problem) -> IOCResult:
     n_run = len(hist["S"])
     keep = best["episode"] if stop_reason == "drift" else n_run
     history = {k: np.array(v[:keep]) for k, v in hist.items()}
-    taken = history["step"][np.isfinite(history["step"])]
-    last_step = float(taken[-1]) if taken.size else float("nan")
+    last_step = float(history["step"][-1]) if keep else float("nan")
     if stop_reason == "drift":
         warnings.append(warning_text(
             f"{NAME}: the iteration reached its accuracy floor (relative step {best['step']:.2e} at episode "
             f"{keep}) and then drifted for {n_run - keep} episodes; stopped and returned episode {keep}, "
-            f"not a converged result (tolerance {tol_:.0e}); try a smaller alpha or --alpha auto",
+            f"not a converged result (tolerance {tol_:.0e}); try a smaller alpha or alpha='auto'",
             ConvergenceWarning))
     elif stop_reason == "budget":
         warnings.append(warning_text(
             f"{NAME}: episode budget of {budget} reached before convergence (relative step "
-            f"{last_step:.2e} > tol {tol_:.0e}); the result is the last iterate; raise --episodes"
-            + ("" if auto else " or try --alpha auto"), ConvergenceWarning))
+            f"{last_step:.2e} > tol {tol_:.0e}); the result is the last iterate; raise episodes or try alpha='auto'",
+            ConvergenceWarning))
     if prob.inner_capped:
         warnings.append(f"{NAME}: policy iteration hit its cap of {prob.inner_iterations} iterations in "
                         f"{prob.inner_capped} solve(s)")
@@ -1341,15 +961,11 @@ def _solve(problem) -> IOCResult:
         "tol": tol_,
         "gain_error": float(history["gain_error"][-1]),
         "initial_gain_error": E0,
-        "mode": "modal" if auto else "paper",
-        "alpha": alpha if auto else float(alpha),
-        "alpha_last": float(history["alpha"][-1]),
-        "alpha_shrinks": counts["alpha_shrinks"],
-        "step_shrinks": counts["step_shrinks"],
-        "rejections": rejections,
-        "newton_episodes": counts["newton"],
-        "plain_episodes": counts["plain"] if auto else keep,
-        "rejected_episodes": counts["rejected"],
+        "mode": "paper",
+        "alpha": a,
+        "newton_episodes": 0,
+        "plain_episodes": keep,
+        "rejected_episodes": 0,
         "policy_iteration_solves": prob.pi_solves,
         "persistent_excitation": pe.as_dict(),
         "identifiability": ident,
@@ -1371,10 +987,9 @@ def _solve(problem) -> IOCResult:
 
 OPTIONS = (
     opt.S0.default_to(None), opt.R0,
-    opt.Option("alpha", DEFAULTS["alpha"], "auto (default): robust mode, a globalised Newton solve for the episode "
-               "map's fixed point from several starts, certified by the gain error; a number: the paper's fixed-step "
-               "iteration (eq. 15; 0.5 is the published one); modal: the previous adaptive step",
-               opt.number_or("auto", "modal"), metavar="A|auto|modal"),
+    opt.Option("alpha", DEFAULTS["alpha"], "auto (default): robust mode, Newton on the episode map's fixed point "
+               "from oneshot's least squares, certified by the gain error; a number: the paper's fixed-step "
+               "iteration (eq. 15; 0.5 is the published one, from S0, R0)", opt.number_or("auto"), metavar="A|auto"),
     opt.Option("episodes", DEFAULTS["episodes"], "episode budget (hitting it gives converged: false)", opt.integer(1),
                metavar="N"),
     opt.TOL.default_to(DEFAULTS["tol"]),
@@ -1383,9 +998,8 @@ OPTIONS = (
     opt.Option("inner_tol", DEFAULTS["inner_tol"], "policy iteration stops when ||K+ - K|| <= inner_tol max(1, ||K+||)",
                opt.number(0.0), metavar="TOL"),
     replace(opt.UTILITY_WEIGHT, default=None, help="factor on the utility rows relative to plain stacking with "
-            "the window rows (default 1, the paper's batch LS); auto (robust mode): each block weighted by its "
-            "residual level (as oneshot), the fixed point continued there and to ten times it, the smallest gain "
-            "error kept"),
+            "the window rows (default 1, the paper's batch LS); auto (the robust mode's default when no probed "
+            "sample has a utility): each block weighted by its residual level, as oneshot"),
     opt.GAIN_ESTIMATOR, opt.GAIN, opt.WINDOW,
     opt.Option("project", False, "project S onto S ⪰ 0 and R onto R ≻ 0 every episode", opt.boolean),
     opt.Option("divergence_factor", DEFAULTS["divergence_factor"], "declare divergence when the gain error exceeds "
