@@ -38,7 +38,7 @@ Misspecified experts (:func:`misspecified_data`), the patterns of ``comparisons/
 non-optimal gain ``K (1 + 0.3 N(0, 1))``, an input saturated at 0.4 max|K x0|, a 0.1 s delay (both
 simulated by RK4 with the input held over each sample, as there) and the wrong system (A x 1.5 given
 to the methods). They are re-implemented here through the public names (silent_wrong.py imports
-internal modules); :func:`_rk4_policy` is the same integrator as silent_wrong.py's.
+internal modules); :func:`rk4_policy` is the integrator silent_wrong.py uses too.
 """
 
 from __future__ import annotations
@@ -371,9 +371,12 @@ def well_specified(generator, plant_name, design_name, kind, level, seed):
 # misspecified experts (comparisons/silent_wrong.py's patterns)
 # --------------------------------------------------------------------------------------------
 
-def _rk4_policy(A, B, x0, t, probe, policy, substeps=4):
-    """silent_wrong.py's integrator: ``dx/dt = Ax + Bu``, ``u = policy(k, X) + v`` held over each interval
-    (the probe evaluated continuously)."""
+def rk4_policy(A, B, x0, t, probe, policy, substeps=4):
+    """The integrator of the misspecified experts (here and in silent_wrong.py).
+
+    ``dx/dt = Ax + Bu`` by RK4, ``u = policy(k, X) + v`` held over each interval (the probe evaluated
+    continuously).
+    """
     n, m = B.shape
     X = np.zeros((t.size, n))
     U = np.zeros((t.size, m))
@@ -434,7 +437,7 @@ def misspecified_data(pattern: str, plant_name: str, level: float, seed: int):
 
                 def policy(k, X, lag=lag):
                     return -K @ X[max(k - lag, 0)]
-            X, U, V = _rk4_policy(p.A, p.B, s.x0, t, s.probe, policy)
+            X, U, V = rk4_policy(p.A, p.B, s.x0, t, s.probe, policy)
             trajs.append((t, X, U, V, _xi(p, X, U)))
     else:
         raise ValueError(f"unknown pattern {pattern!r}")

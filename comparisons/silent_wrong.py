@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from generators import rk4_policy
 
 import ioc
 from ioc.data.dataset import Dataset
@@ -38,39 +39,6 @@ METHODS = ("oneshot", "sdp", "utility-ls", "trajectory", "hippocampal")
 # --------------------------------------------------------------------------------------------
 # data a user could have
 # --------------------------------------------------------------------------------------------
-
-def _rk4_policy(system, x0, t, probe, policy, substeps=4):
-    """States and inputs of ``dx/dt = Ax + Bu`` under a (possibly non-linear, delayed) policy.
-
-    ``policy(k, X) -> u`` sees the sampled states up to sample ``k``; the input is held over each
-    sample interval (plus the probe, evaluated continuously).
-    """
-    n, m = system.n, system.m
-    X = np.zeros((t.size, n))
-    U = np.zeros((t.size, m))
-    X[0] = x0
-    V = probe(t, m) if probe is not None else np.zeros((t.size, m))
-    for k in range(t.size):
-        U[k] = policy(k, X) + V[k]
-        if k + 1 == t.size:
-            break
-        h = (t[k + 1] - t[k]) / substeps
-        x = X[k].copy()
-        base = U[k] - V[k]
-        for s in range(substeps):
-            tt = t[k] + s * h
-
-            def f(x, tau, base=base):
-                v = probe(np.array([tau]), m)[0] if probe is not None else 0.0
-                return system.A @ x + system.B @ (base + v)
-            k1 = f(x, tt)
-            k2 = f(x + h / 2 * k1, tt + h / 2)
-            k3 = f(x + h / 2 * k2, tt + h / 2)
-            k4 = f(x + h * k3, tt + h)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        X[k + 1] = x
-    return X, U, (V if probe is not None else None)
-
 
 def _nonlinear_dataset(sc, kind, seed):
     """The scenario's trajectories under a saturated or delayed expert (held inputs, RK4)."""
@@ -89,7 +57,8 @@ def _nonlinear_dataset(sc, kind, seed):
 
             def policy(k, X, lag=lag):
                 return -K @ X[max(k - lag, 0)]
-        X, U, V = _rk4_policy(sc.system, x0, t, spec.probe, policy)
+        probe = None if spec.probe is None else (lambda tt, probe=spec.probe: probe(tt, sc.system.m))
+        X, U, V = rk4_policy(sc.system.A, sc.system.B, x0, t, probe, policy)
         trajs.append(Trajectory(t, X, U, V, sc.cost.stage_cost(X, U), name=spec.name))
     return Dataset(trajs, sc.system)
 

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import delayed_digital_expert
 
 import ioc
 from ioc.data.dataset import Dataset
@@ -111,24 +112,6 @@ def test_implied_gain_without_a_system_uses_the_identified_model(f16):
     assert np.linalg.norm(est.B - sc.system.B) / np.linalg.norm(sc.system.B) < 1e-6
 
 
-def _delayed_digital_expert(delay):
-    """dc-servo-200hz with the expert acting on the state ``delay`` samples old: optimal for no cost."""
-    sc = ioc.get_scenario("dc-servo-200hz")
-    K, A, B = sc.truth()["K"], sc.system.A, sc.system.B
-    trajs = []
-    for spec in sc.specs:
-        t = np.arange(0, spec.duration + spec.dt / 2, spec.dt)
-        V = spec.probe(t, 1) if spec.probe is not None else np.zeros((t.size, 1))
-        X, U = np.zeros((t.size, 3)), np.zeros((t.size, 1))
-        X[0] = spec.x0
-        for k in range(t.size):
-            U[k] = -K @ X[max(k - delay, 0)] + V[k]
-            if k + 1 < t.size:
-                X[k + 1] = A @ X[k] + B @ U[k]
-        trajs.append(Trajectory(t, X, U, V if spec.probe is not None else None, sc.cost.stage_cost(X, U), spec.name))
-    return Dataset(trajs, sc.system)
-
-
 @pytest.mark.parametrize("seed", [0, 2])
 def test_the_certificate_passes_well_specified_data_and_fails_a_non_optimal_expert(seed):
     """Replaces a check that was true by construction: the certificate must tell the two apart.
@@ -152,7 +135,7 @@ def test_the_certificate_passes_well_specified_data_and_fails_a_non_optimal_expe
 
 @pytest.mark.parametrize("delay", [1, 3])
 def test_the_certificate_fails_a_delayed_expert(delay):
-    ds = _delayed_digital_expert(delay)
+    ds = delayed_digital_expert(delay)
     for method in ("oneshot", "sdp", "utility-ls"):
         r = ioc.fit(ds, method)
         c = r.certificate

@@ -32,3 +32,24 @@ def assert_one_error_line(err):
     assert len(lines) == 1, err
     assert lines[0].startswith("error: "), err
     assert "Traceback" not in err
+
+
+def delayed_digital_expert(delay):
+    """dc-servo-200hz with the expert acting on the state ``delay`` samples old: optimal for no cost."""
+    import ioc
+
+    sc = ioc.get_scenario("dc-servo-200hz")
+    K, A, B = sc.truth()["K"], sc.system.A, sc.system.B
+    trajs = []
+    for spec in sc.specs:
+        t = np.arange(0, spec.duration + spec.dt / 2, spec.dt)
+        V = spec.probe(t, 1) if spec.probe is not None else np.zeros((t.size, 1))
+        X, U = np.zeros((t.size, 3)), np.zeros((t.size, 1))
+        X[0] = spec.x0
+        for k in range(t.size):
+            U[k] = -K @ X[max(k - delay, 0)] + V[k]
+            if k + 1 < t.size:
+                X[k + 1] = A @ X[k] + B @ U[k]
+        trajs.append(ioc.Trajectory(t, X, U, V if spec.probe is not None else None, sc.cost.stage_cost(X, U),
+                                    spec.name))
+    return ioc.Dataset(trajs, sc.system)

@@ -8,6 +8,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from conftest import delayed_digital_expert
 
 import ioc
 from ioc.core.linalg import relative_error
@@ -108,20 +109,6 @@ def test_weak_probe_with_noise_is_not_answered_silently():
 
 def test_delayed_expert_is_flagged():
     sc = ioc.get_scenario("dc-servo-200hz")
-    K = sc.truth()["K"]
-    A, B = sc.system.A, sc.system.B
-    lag = 20  # 0.1 s at 200 Hz
-    trajs = []
-    for spec in sc.specs:
-        t = np.arange(0, spec.duration + spec.dt / 2, spec.dt)
-        V = spec.probe(t, 1) if spec.probe is not None else np.zeros((t.size, 1))
-        X, U = np.zeros((t.size, 3)), np.zeros((t.size, 1))
-        X[0] = spec.x0
-        for k in range(t.size):
-            U[k] = -K @ X[max(k - lag, 0)] + V[k]
-            if k + 1 < t.size:
-                X[k + 1] = A @ X[k] + B @ U[k]
-        trajs.append(Trajectory(t, X, U, V if spec.probe is not None else None, sc.cost.stage_cost(X, U), spec.name))
-    ds = Dataset(trajs, sc.system)
+    ds = delayed_digital_expert(20)  # 0.1 s at 200 Hz
     for method in ("oneshot", "sdp", "utility-ls"):
         assert _outcome(ds, method, sc.cost, 1e-3) in ("refused", "flagged"), method
