@@ -15,7 +15,7 @@ import numpy as np
 
 from .data.dataset import as_dataset, describe
 from .data.model import LinearSystem
-from .errors import CertificateWarning, InputError, IOCError, SolverError, emit, warning_text
+from .errors import CertificateWarning, InputError, IOCError, NotIdentifiableError, SolverError, emit, warning_text
 from .methods.problem import Problem, check_shapes, prepare, scaled_options
 
 __all__ = ["fit", "Problem", "as_dataset"]
@@ -192,6 +192,50 @@ def _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, c
         return _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits)
 
 
+#: Stated precision (relative) at and beyond which an answer carries no information about the cost.
+UNDETERMINED = 1.0
+
+
+def _refuse_undetermined(spec, certificate) -> None:
+    """An answer whose stated precision is 100 % or worse is no answer: refuse it (exit 3)."""
+    worst = max(certificate.precision.items(), key=lambda kv: kv[1], default=(None, 0.0))
+    if worst[1] >= UNDETERMINED:
+        raise NotIdentifiableError(
+            f"{spec.name}: the data determine the cost only to about {100 * worst[1]:.0f} % ({worst[0]} moves by "
+            "that much under their noise and quadrature error), so the answer says nothing about it; record longer "
+            "or better-excited trajectories, measure the utility on more samples, or lower the noise")
+
+
+def _sandwich_precision(problem, result, spec, certificate) -> None:
+    """Raise the certificate's stated precision to the block sandwich's spread where it is larger.
+
+    The certificate's precision comes from one re-noised refit; where the method has analytic
+    influences (oneshot, utility-ls, the trajectory fit) the cluster sandwich over blocks is cheap
+    and sees what that draw misses (ill-conditioned designs, noise that is not white). An answer the
+    cones moved away from the data's own least squares is no more precise than that move.
+    """
+    if not certificate.precision or problem.dataset is None:
+        return
+    tiny = np.finfo(float).tiny
+    if "free_cost" in result.extras:
+        for key, X, F in zip("SR", (result.S, result.R), result.extras["free_cost"]):
+            moved = float(np.linalg.norm(np.asarray(F) - X) / max(np.linalg.norm(X), tiny))
+            certificate.precision[key] = max(float(certificate.precision.get(key, 0.0)), moved)
+    if spec.influence is None or problem.options.get("normalize") is not None or (
+            problem.options.get("R_fixed") is not None):
+        return  # a normalised member of a family is not a smooth function of the data
+    from .assess.uncertainty import estimate_uncertainty
+
+    try:
+        unc = estimate_uncertainty(problem, result, spec, "linearized", backend="serial")
+    except IOCError:
+        return
+    for key, X in (("S", result.S), ("R", result.R)):
+        spread = float(np.linalg.norm(unc[f"{key}_std"]) / max(np.linalg.norm(X), tiny))
+        if np.isfinite(spread):
+            certificate.precision[key] = max(float(certificate.precision.get(key, 0.0)), spread)
+
+
 def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits):
     start = time.perf_counter()
     try:
@@ -206,7 +250,10 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
         from .assess.certificate import certify as make_certificate
 
         try:
-            apply(result, make_certificate(problem, result, spec))
+            certificate = make_certificate(problem, result, spec)
+            _sandwich_precision(problem, result, spec, certificate)
+            _refuse_undetermined(spec, certificate)
+            apply(result, certificate)
         except _NUMERICAL_FAILURES as exc:
             result.certificate = None
             result.warnings.append(warning_text(f"the certificate could not be computed ({type(exc).__name__}: "

@@ -112,3 +112,34 @@ def test_delayed_expert_is_flagged():
     ds = delayed_digital_expert(20)  # 0.1 s at 200 Hz
     for method in ("oneshot", "sdp", "utility-ls"):
         assert _outcome(ds, method, sc.cost, 1e-3) in ("refused", "flagged"), method
+
+
+def test_an_answer_the_data_do_not_determine_is_refused(monkeypatch):
+    # forced: a certificate stating that noise moves S by 150 %; such an answer says nothing about the cost
+    import ioc.assess.certificate as certificate
+
+    certify = certificate.certify
+
+    def imprecise(problem, result, spec):
+        c = certify(problem, result, spec)
+        c.precision["S"] = 1.5
+        return c
+
+    monkeypatch.setattr(certificate, "certify", imprecise)
+    sc = ioc.get_scenario("f16-nondiagonal")
+    with pytest.raises(ioc.NotIdentifiableError) as exc:
+        ioc.fit(sc.dataset(), "utility-ls")
+    assert exc.value.exit_code == 3 and "150" in str(exc.value)
+
+
+def test_a_constrained_answer_is_no_more_precise_than_its_move_from_the_least_squares():
+    # noisy draws whose plain least squares is not a valid cost (oneshot solves the constrained problem)
+    moved = 0
+    for seed in (0, 3, 7, 9):
+        r = ioc.fit(random_scenario(3, 1, seed).dataset(seed, noise=1e-2), "oneshot")
+        if "free_cost" in r.extras:
+            moved += 1
+            S_free, R_free = r.extras["free_cost"]
+            assert r.certificate.precision["S"] >= relative_error(S_free, r.S) * (1 - 1e-12), seed
+            assert r.certificate.precision["R"] >= relative_error(R_free, r.R) * (1 - 1e-12), seed
+    assert moved >= 2  # the branch was exercised

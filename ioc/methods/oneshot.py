@@ -216,9 +216,11 @@ def _solve(problem) -> IOCResult:
     used, status, solver_name, solve_seconds = None, "optimal", "lstsq", 0.0
     P = S = R = None
     eps_R = eps
+    free_cost = None  # the plain least squares' (S, R) where a constrained answer replaces it
     if has_utility and lin.dimension == 0:
         theta_sol = lin.theta
         P, S, R = split_theta(lin.theta, n, m)
+        free_cost = (S, R)
         eps_R = eps * max(np.abs(np.linalg.eigvalsh(R)).max(), 1e-300)
     else:
         # Homogeneous or rank-deficient: the open directions are the trailing right singular vectors.
@@ -325,6 +327,8 @@ def _solve(problem) -> IOCResult:
     problem.progress(3, 3, used)
     extras = {"least_squares": {"M": M, "b": b, "theta": theta, "K_hat": K_hat, "weight": weight, "wn": wn,
                                 "un": un}}
+    if free_cost is not None and used != "lstsq":
+        extras["free_cost"] = free_cost
     return IOCResult("oneshot", S, R, P_out, K, converged=True, iterations=None, warnings=warnings,
                      diagnostics=diagnostics, extras=extras)
 
