@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["NoiseModel", "channel_noise", "estimate_noise", "noise_segments", "model_bounds", "differences", "capped",
-           "solve_factor", "KAPPA", "MEDIAN_CHI2_1", "ORDERS"]
+           "solve_factor", "NoiseSamples", "KAPPA", "MEDIAN_CHI2_1", "ORDERS"]
 
 #: Tolerance multiple of one re-noised draw's effect (its size is chi-distributed): the certificate's
 #: and the methods' allowance for what the data's noise does.
@@ -139,15 +139,80 @@ def _channel_rms(tr):
     return np.sqrt(np.mean(tr.X ** 2, axis=0)), np.sqrt(np.mean(tr.expert_input ** 2, axis=0)), xi
 
 
-def _trajectory_noise(tr):
-    sx = channel_noise(tr.t, tr.X)
-    su = channel_noise(tr.t, tr.expert_input)
-    sxi = 0.0
-    if tr.xi is not None:
-        mask = tr.utility_mask
-        if mask.sum() >= ORDERS[0] + 3:
-            sxi = float(channel_noise(tr.t[_rows(mask)], tr.xi[_rows(mask)])[0])
-    return sx, su, sxi
+class NoiseSamples:
+    """The samples one trajectory's noise estimate reads (:func:`noise_segments`), collected as they arrive.
+
+    ``k`` samples in all, ``q`` of them with a measured utility. :meth:`add` takes the rows in
+    order, all at once (the in-memory dataset) or a batch at a time (the streamed log); the
+    estimate is the same either way, since it reads only these segments.
+    """
+
+    def __init__(self, k: int, q: int, copy: bool = True):
+        self.segs, self.useg = noise_segments(k), noise_segments(q)
+        self.at = self.uat = 0
+        self.q = q
+        self.keep = np.array if copy else (lambda v: v)  # copies: views would keep whole batches alive
+        self.parts, self.uparts = [], []
+
+    def add(self, t, X, W, U=None, xi=None):
+        """The next rows: times, states, expert inputs ``U - V``; ``U`` and ``xi`` for the utility."""
+        a, b = self.at, self.at + t.size
+        for sl in self.segs:
+            lo, hi = max(sl.start, a), min(sl.stop, b)
+            if lo < hi:
+                self.parts.append((sl.start, *(self.keep(v[lo - a:hi - a]) for v in (t, X, W))))
+        self.at = b
+        if xi is None or not self.useg[0].stop:
+            return
+        mask = _rows(np.isfinite(xi))
+        tm, xm, Xm, Um = t[mask], xi[mask], X[mask], U[mask]
+        ua, ub = self.uat, self.uat + tm.size
+        for sl in self.useg:
+            lo, hi = max(sl.start, ua), min(sl.stop, ub)
+            if lo < hi:
+                self.uparts.append((sl.start, *(self.keep(v[lo - ua:hi - ua]) for v in (tm, xm, Xm, Um))))
+        self.uat = ub
+
+    @staticmethod
+    def _joined(parts):
+        segs = {}
+        for key, *arrays in parts:
+            segs.setdefault(key, []).append(arrays)
+        return [[a[0] if len(a) == 1 else np.concatenate(a) for a in zip(*segs[key])] for key in sorted(segs)]
+
+    def differences(self):
+        """``(sx, su, sxi)`` from divided differences, the median over the segments."""
+        segs = self._joined(self.parts)
+        sx = np.median([channel_noise(t, X) for t, X, _ in segs], axis=0)
+        su = np.median([channel_noise(t, W) for t, _, W in segs], axis=0)
+        sxi = 0.0
+        if self.q >= ORDERS[0] + 3:
+            sxi = float(np.median([channel_noise(t, xi)[0] for t, xi, _, _ in self._joined(self.uparts)]))
+        return sx, su, sxi
+
+    def input_bound(self, Kt, m: int) -> np.ndarray:
+        """Robust RMS of ``U - V - X Kt`` over the segments: the bound on the input noise."""
+        E = [W - X @ Kt for _, X, W in self._joined(self.parts)]
+        return np.sqrt(np.median(np.concatenate(E) ** 2, axis=0) / MEDIAN_CHI2_1) if E else np.full(m, np.inf)
+
+    def utility_bound(self, theta, n: int, m: int) -> float:
+        """Robust RMS of the utility's residual on its quadratic features: the bound on its noise."""
+        from ..core.linalg import utility_features, vech_size
+
+        res = []
+        for _, xi, X, U in self._joined(self.uparts):
+            F = np.empty((xi.size, vech_size(n) + vech_size(m)))
+            utility_features(X, F[:, :vech_size(n)])
+            utility_features(U, F[:, vech_size(n):])
+            res.append(xi - F @ theta[:, 0])
+        return float(np.sqrt(np.median(np.concatenate(res) ** 2) / MEDIAN_CHI2_1)) if res else np.inf
+
+
+def _samples(tr) -> NoiseSamples:
+    q = 0 if tr.xi is None else int(tr.utility_mask.sum())
+    s = NoiseSamples(tr.k, q, copy=False)
+    s.add(tr.t, tr.X, tr.expert_input, tr.U, tr.xi)
+    return s
 
 
 _ROWS = 1 << 16  # samples per chunk of the regressions: their rows are never all in memory at once
@@ -195,18 +260,6 @@ def _chunks(k: int):
     return (slice(a, min(a + _ROWS, k)) for a in range(0, k, _ROWS))
 
 
-def _residual_rms(residual, k: int, c: int) -> np.ndarray:
-    """Robust RMS of a residual over the samples of :func:`noise_segments` (all of a short record).
-
-    The median of the squares over 2e5 samples spread over the record is as good as over all
-    of them, and a streamed record can collect those samples in one pass.
-    """
-    if k == 0:
-        return np.full(c, np.inf)
-    E = np.concatenate([residual(sl) for sl in noise_segments(k)])
-    return np.sqrt(np.median(E ** 2, axis=0) / MEDIAN_CHI2_1)
-
-
 def _rows(mask):
     """``mask`` as an index: a slice (a view, no copy) when it selects every row."""
     return slice(None) if mask.all() else mask
@@ -228,10 +281,10 @@ def model_bounds(dataset):
     bx = np.full((len(dataset), n), np.inf)
     bu = np.full((len(dataset), m), np.inf)
     Kt = _regression(((tr.X[sl], tr.expert_input[sl]) for tr in dataset for sl in _chunks(tr.k)), n)
+    samples = [_samples(tr) for tr in dataset]
     if Kt is not None:
-        for i, tr in enumerate(dataset):
-            W = tr.expert_input
-            bu[i] = _residual_rms(lambda sl, W=W, X=tr.X: W[sl] - X[sl] @ Kt, tr.k, m)
+        for i, s in enumerate(samples):
+            bu[i] = s.input_bound(Kt, m)
     if dataset.is_discrete:
         def xu(tr, sl):
             return np.hstack([tr.X[sl], tr.U[sl]])
@@ -239,7 +292,8 @@ def model_bounds(dataset):
         T = _regression(((xu(tr, sl), tr.X[1:][sl]) for tr in dataset for sl in _chunks(tr.k - 1)), n + m)
         if T is not None:
             for i, tr in enumerate(dataset):
-                bx[i] = _residual_rms(lambda sl, tr=tr: tr.X[1:][sl] - xu(tr, sl) @ T, tr.k - 1, n)
+                E = np.concatenate([tr.X[1:][sl] - xu(tr, sl) @ T for sl in noise_segments(tr.k - 1)])
+                bx[i] = np.sqrt(np.median(E ** 2, axis=0) / MEDIAN_CHI2_1) if E.size else np.inf
     # the utility is quadratic in (x, u): the regression's residual bounds the utility's noise
     bxi = np.full(len(dataset), np.inf)
     rows = [(i, tr) for i, tr in enumerate(dataset) if tr.xi is not None and tr.utility_mask.sum()]
@@ -257,17 +311,8 @@ def model_bounds(dataset):
         p = vech_size(n) + vech_size(m)
         theta = _regression((feats(tr, sl) for _, tr in rows for sl in _chunks(tr.k)), p)
         if theta is not None:
-            for i, tr in rows:
-                mask = _rows(tr.utility_mask)  # the residual over the utility samples' own segments
-                X, U, xi = tr.X[mask], tr.U[mask], tr.xi[mask]
-
-                def residual(sl, X=X, U=U, xi=xi):
-                    F = np.empty((sl.stop - sl.start, p))
-                    utility_features(X[sl], F[:, :vech_size(n)])
-                    utility_features(U[sl], F[:, vech_size(n):])
-                    return (xi[sl] - F @ theta[:, 0])[:, None]
-
-                bxi[i] = float(_residual_rms(residual, xi.size, 1)[0])
+            for i, _ in rows:
+                bxi[i] = samples[i].utility_bound(theta, n, m)
     return bx, bu, bxi
 
 
@@ -278,7 +323,7 @@ def estimate_noise(dataset) -> NoiseModel:
 
 def differences(dataset) -> list:
     """Each trajectory's ``(sx, su, sxi)`` from divided differences (:func:`estimate_noise` before the caps)."""
-    return [_trajectory_noise(tr) for tr in dataset]
+    return [_samples(tr).differences() for tr in dataset]
 
 
 def capped(parts, bounds) -> NoiseModel:

@@ -190,89 +190,31 @@ class _Survey:
 
 
 class _NoisePass:
-    """Pass two over a log: each trajectory's noise, from the samples of ``noise.noise_segments`` only."""
+    """Pass two over a log: each trajectory's noise, from the samples :class:`~.noise.NoiseSamples` collects."""
 
     def __init__(self, survey: _Survey, scaling, Kt, theta):
         self.survey, self.scaling, self.Kt, self.theta = survey, scaling, Kt, theta
         self.out = {}
-        self.cur = None
-
-    def _start(self, tid):
-        from .noise import noise_segments
-
-        s = self.survey.trajs[tid]
-        self.cur = dict(tid=tid, at=0, uat=0, segs=noise_segments(s.k), useg=noise_segments(s.utility),
-                        parts=[], uparts=[])
+        self.tid = self.cur = None
 
     def add(self, tid, t, X, U, V, xi):
-        if self.cur is None or self.cur["tid"] != tid:
+        from .noise import NoiseSamples
+
+        if self.cur is None or self.tid != tid:
             self._finish()
-            self._start(tid)
-        c = self.cur
-        a, b = c["at"], c["at"] + t.size
-        W = U if V is None else U - V
-        for sl in c["segs"]:
-            lo, hi = max(sl.start, a), min(sl.stop, b)
-            if lo < hi:  # copies, not views that would keep whole batches alive
-                c["parts"].append((sl.start, *(np.array(v[lo - a:hi - a]) for v in (t, X, W))))
-        c["at"] = b
-        if xi is not None and c["useg"][0].stop:
-            mask = np.isfinite(xi)
-            q = int(mask.sum())
-            ua, ub = c["uat"], c["uat"] + q
-            if q:
-                tm, xm, Xm, Um = t[mask], xi[mask], X[mask], U[mask]
-                for sl in c["useg"]:
-                    lo, hi = max(sl.start, ua), min(sl.stop, ub)
-                    if lo < hi:
-                        c["uparts"].append((sl.start, *(np.array(v[lo - ua:hi - ua]) for v in (tm, xm, Xm, Um))))
-            c["uat"] = ub
+            s = self.survey.trajs[tid]
+            self.tid, self.cur = tid, NoiseSamples(s.k, s.utility)
+        self.cur.add(t, X, U if V is None else U - V, U, xi)
 
     def _finish(self):
-        from ..core.linalg import utility_features
-        from .noise import MEDIAN_CHI2_1, ORDERS, channel_noise
-
-        c = self.cur
-        if c is None:
+        if self.cur is None:
             return
-        self.cur = None
         n, m = self.survey.layout
-        segs = {}
-        for key, *arrays in c["parts"]:
-            segs.setdefault(key, []).append(arrays)
-        segs = [[np.concatenate(a) for a in zip(*segs[key])] for key in sorted(segs)]
-        sx = np.median([channel_noise(t, X) for t, X, _ in segs], axis=0)
-        su = np.median([channel_noise(t, W) for t, _, W in segs], axis=0)
-        bu = np.full(m, np.inf)
-        if self.Kt is not None:
-            E = np.concatenate([W - X @ self.Kt for _, X, W in segs])
-            bu = np.sqrt(np.median(E ** 2, axis=0) / MEDIAN_CHI2_1) if E.shape[0] else bu
-        sxi, bxi = 0.0, np.inf
-        if c["uparts"]:
-            useg = {}
-            for key, *arrays in c["uparts"]:
-                useg.setdefault(key, []).append(arrays)
-            useg = [[np.concatenate(a) for a in zip(*useg[key])] for key in sorted(useg)]
-            if self.survey.trajs[c["tid"]].utility >= ORDERS[0] + 3:
-                sxi = float(np.median([channel_noise(t, xi)[0] for t, xi, _, _ in useg]))
-            if self.theta is not None:
-                p = vech_size(n) + vech_size(m)
-                res = []
-                for _, xi, X, U in useg:
-                    F = np.empty((xi.size, p))
-                    utility_features(X, F[:, :vech_size(n)])
-                    utility_features(U, F[:, vech_size(n):])
-                    res.append(xi - F @ self.theta[:, 0])
-                E = np.concatenate(res)
-                bxi = float(np.sqrt(np.median(E ** 2) / MEDIAN_CHI2_1))
-        self.out[c["tid"]] = (np.minimum(sx, np.inf), np.minimum(su, bu), min(sxi, bxi))
-
-    def result(self, names):
-        from .noise import NoiseModel
-
-        self._finish()
-        return NoiseModel(np.array([self.out[t][0] for t in names]), np.array([self.out[t][1] for t in names]),
-                          np.array([self.out[t][2] for t in names], float))
+        sx, su, sxi = self.cur.differences()
+        bu = np.full(m, np.inf) if self.Kt is None else self.cur.input_bound(self.Kt, m)
+        bxi = np.inf if self.theta is None else self.cur.utility_bound(self.theta, n, m)
+        self.out[self.tid] = (sx, np.minimum(su, bu), min(sxi, bxi))
+        self.cur = None
 
 
 @dataclass
