@@ -53,17 +53,16 @@ def skip_comment(row) -> str:
     return "skip" if not s or s.startswith("#") else "error"
 
 
-def suspicious(col) -> bool:
+def suspicious(col, quoted: bool = False) -> bool:
     """Whether trajectory ids may be comment lines with as many cells as the header (or hold NUL bytes).
 
-    A dictionary-encoded column comes from the batched reader, which does not unquote cells: an id
-    with a quote is the whole-file reader's too.
+    Without ``quoted`` (a byte range read without unquoting) an id with a quote is suspicious too.
     """
     import pyarrow as pa
 
     if pa.types.is_dictionary(col.type):
         values = (v for chunk in col.chunks for v in chunk.dictionary.to_pylist())
-        return any(strip_cell(v).startswith("#") or "\x00" in v or '"' in v for v in values)
+        return any(strip_cell(v).startswith("#") or "\x00" in v or ('"' in v and not quoted) for v in values)
     import pyarrow.compute as pc
 
     col = pc.utf8_ltrim_whitespace(col)

@@ -49,7 +49,11 @@ def checked_batches(path, name: str, default_id: str, columns=None) -> Iterator[
 
 
 class Fallback(Exception):
-    """Something the streamed reader does not handle itself."""
+    """Something the streamed reader does not handle itself, met in the batch starting at data row ``rows``."""
+
+    def __init__(self, rows: int = 0):
+        super().__init__(rows)
+        self.rows = rows
 
 
 def gather(path, name: str, columns=None, parquet: bool = False, progress=None):
@@ -61,26 +65,28 @@ def gather(path, name: str, columns=None, parquet: bool = False, progress=None):
     fresh pages are slow to fault in that cost more than the parsing. The array is sized from
     the length of the file's first lines, with room to spare; pages beyond the rows written
     are never touched, so they cost neither time nor memory. ``codes`` is ``None``
-    without a trajectory column. ``None`` means the careful whole-file reader must take the
-    file (a bad cell to name, gzip, an empty file, a comment line pyarrow took for a row).
+    without a trajectory column; ``None`` for a file without data rows. :class:`Fallback` means
+    the careful reader must take the file from the failing batch on (a bad cell to name, a
+    comment line pyarrow took for a row).
     ``progress(fraction)`` is called after each batch with the share of the file read.
 
-    A CSV file of at least twice :data:`SPLIT_BYTES` is parsed as byte ranges cut at line ends,
-    one thread each (:func:`_parallel`): pyarrow's streaming reader parses on one core.
+    A plain CSV file of at least twice :data:`SPLIT_BYTES` is parsed as byte ranges cut at line
+    ends, one thread each (:func:`_parallel`), quoted cells not read; if a range meets a quote, the
+    file is read again in one serial pass.
     """
     if parquet:
         return _drain(_parquet_batches(path, name, columns), progress)
     plan = _csv_plan(path, name, columns)
-    if plan is None:
-        return None
     spans = plan.spans(_cores())
     if len(spans) > 1:
-        return _parallel(plan, spans, progress)
-    return _drain(_csv_batches(plan), progress)
+        got = _parallel(plan, spans, progress)
+        if got is not None:
+            return got
+    return _drain(_csv_batches(plan), progress)  # one serial pass, quoted cells read
 
 
 def _drain(gen, progress=None):
-    """All the batches of ``gen`` in one array (:meth:`_Sink.result`), or ``None`` if they fall back."""
+    """All the batches of ``gen`` in one array (:meth:`_Sink.result`); :class:`Fallback` names the failing batch."""
     sink = _Sink()
     try:
         for layout, table, names, col, rows_hint, done in gen:
@@ -88,7 +94,7 @@ def _drain(gen, progress=None):
             if progress is not None:
                 progress(done)
     except Fallback:
-        return None
+        raise Fallback(sink.k) from None
     return sink.result()
 
 
@@ -330,11 +336,12 @@ class _CsvPlan:
     start: int  # the first data byte (after a byte-order mark and the header)
     size: int
     rows_hint: int  # rows ahead, from the length of the first lines, with a margin
+    gzip: bool = False  # ``start`` counts the decompressed text
 
     def spans(self, cores: int) -> list:
         """Byte ranges ``[a, b)`` of the data cut just after line ends: one per core, none under :data:`SPLIT_BYTES`."""
         body = self.size - self.start
-        count = min(MAX_SPANS, cores, body // SPLIT_BYTES)
+        count = 1 if self.gzip else min(MAX_SPANS, cores, body // SPLIT_BYTES)
         cuts = [self.start]
         if count > 1:
             with open(self.path, "rb") as f:
@@ -349,7 +356,9 @@ class _CsvPlan:
 
 
 def _csv_plan(path, name, columns):
-    """The :class:`_CsvPlan` of a plain CSV file, or ``None`` for gzip (the whole-file reader's)."""
+    """The :class:`_CsvPlan` of a CSV file (plain or gzip)."""
+    import gzip
+
     import pyarrow as pa
 
     from .arrow import convert_options, read_header
@@ -363,15 +372,16 @@ def _csv_plan(path, name, columns):
     read, convert = convert_options((cname, types, [cname[lay.pos[c]] for c in lay.used]))
     read.block_size, read.use_threads = 1 << 20, False  # one block in flight: a batch's memory
     with open(path, "rb") as f:
-        magic = f.read(3)
-        if magic[:2] == b"\x1f\x8b":
-            return None  # gzip: the whole-file reader (its offsets are in the decompressed text)
-        start = (3 if magic == b"\xef\xbb\xbf" else 0) + header.end
+        gz = f.read(2) == b"\x1f\x8b"
         size = max(1, f.seek(0, 2))
-        f.seek(start)
-        sample = f.read(1 << 18)
-    rows_hint = int(1.3 * (size - start) * max(1, sample.count(b"\n")) / max(1, len(sample))) + 1024
-    return _CsvPlan(str(path), name, lay, cname, read, convert, start, size, rows_hint)
+        f.seek(0)
+        text = gzip.GzipFile(fileobj=f) if gz else f
+        start = (3 if text.read(3) == b"\xef\xbb\xbf" else 0) + header.end
+        text.seek(start)
+        sample = text.read(1 << 18)
+    body = (4 if gz else 1) * (size - (0 if gz else start))  # gzip: about 4 text bytes a byte; short: the sink grows
+    rows_hint = int(1.3 * body * max(1, sample.count(b"\n")) / max(1, len(sample))) + 1024
+    return _CsvPlan(str(path), name, lay, cname, read, convert, start, size, rows_hint, gz)
 
 
 class _Span:
@@ -403,25 +413,37 @@ class _Span:
 
 
 def _csv_batches(plan, span=None):
-    """The checked batches of a plain CSV file (:func:`_csv_plan`; or of its byte range ``span``).
+    """The checked batches of a CSV file (:func:`_csv_plan`), or of its byte range ``span`` (plain files).
 
-    Cells are not unquoted (``quote_char=False``), so a range may start at any line end: a quote in
-    a number fails its conversion and one in a trajectory id is :func:`csv.suspicious`, and both
-    send the file to the whole-file reader, whose grammar has quoted cells.
+    The whole file is read with quoted cells. A range is not unquoted (``quote_char=False``),
+    since it may start at any line end: a quote in a number fails its conversion and one in a
+    trajectory id is :func:`.arrow.suspicious`, and both send the file to one serial pass.
     """
     import pyarrow as pa
     import pyarrow.csv as pacsv
 
     from .arrow import skip_comment, suspicious
 
-    if plan is None:  # gzip
-        raise Fallback
     a, b = span or (plan.start, plan.size)
     lay, cname = plan.lay, plan.cname
-    raw = _Span(plan.path, a, b)
+    if plan.gzip:
+        raw = pa.OSFile(plan.path)
+        stream = pa.CompressedInputStream(raw, "gzip")
+        skip = plan.start
+        while skip > 0:
+            got = len(stream.read(min(skip, 1 << 20)))
+            if not got:
+                raw.close()
+                raise Fallback
+            skip -= got
+        a = 0
+    else:
+        raw = stream = _Span(plan.path, a, b)
+    quoted = span is None
     try:
-        parse = pacsv.ParseOptions(quote_char=False, ignore_empty_lines=True, invalid_row_handler=skip_comment)
-        reader = pacsv.open_csv(raw, read_options=plan.read, parse_options=parse, convert_options=plan.convert,
+        parse = pacsv.ParseOptions(quote_char='"' if quoted else False, newlines_in_values=quoted,
+                                   ignore_empty_lines=True, invalid_row_handler=skip_comment)
+        reader = pacsv.open_csv(stream, read_options=plan.read, parse_options=parse, convert_options=plan.convert,
                                 memory_pool=reading_pool())
         numeric = [cname[lay.pos[c]] for c in lay.numeric]
         for rb in reader:
@@ -429,7 +451,7 @@ def _csv_batches(plan, span=None):
             col = None
             if lay.has_traj:
                 col = table.column(cname[lay.pos["trajectory"]])
-                if col.null_count or suspicious(col):
+                if col.null_count or suspicious(col, quoted):
                     raise Fallback
             yield lay, table, numeric, col, plan.rows_hint, (raw.tell() - a) / plan.size
     except (pa.ArrowException, OSError, EOFError, ValueError):

@@ -7,15 +7,12 @@ other numeric cell is a plain decimal number ``[+-]?(digits[.digits]|.digits)([e
 (surrounding spaces and tabs allowed); an empty, non-finite or non-numeric cell is an
 :class:`~ioc.errors.InputError` naming the file, the physical line and the column.
 
-How it reads: first in one streamed pass of record batches (:func:`._batches.gather`,
-docs/design.md §6.6), which takes nearly every valid file. Otherwise the careful reader
-(:func:`._text.records`) reads the header; pyarrow parses the rest in C, straight from the
-file, skipping comment and blank lines as rows of the wrong width; the checks run vectorised on
-the parsed columns. A comment with as many cells as the header goes through
-:class:`._text.LineFilter` first. Only when something is wrong does the careful reader go back
-over the file: to the bad row, to name its line and cell, or, when pyarrow refused the file,
-over the whole file (which also reads the few valid files pyarrow cannot, such as an ``xi``
-cell of spaces).
+How it reads: every file (plain or gzip) goes through one streamed pass of pyarrow record
+batches (:func:`.batches.gather`, docs/design.md §6.6), checked vectorised batch by batch. When a
+batch fails, the careful reader (:func:`.text.records`) checks that batch's records and names the
+line and column of the first bad cell. Only a file that is valid but that pyarrow misreads (a
+comment line with as many cells as the header, an ``xi`` cell of spaces) is read again, through
+:class:`.text.LineFilter` and, failing that, by the careful reader alone.
 """
 
 from __future__ import annotations
@@ -27,7 +24,7 @@ import numpy as np
 
 from ...errors import InputError
 from ..model import TrajectorySet
-from .arrow import BLOCK_BYTES, convert_options, factorize, floats, read_header, skip_comment, suspicious
+from .arrow import convert_options, factorize, floats, read_header
 from .layout import Layout
 from .tables import Columns
 from .text import cell_problem, file_size, open_bytes, records, strip_cell
@@ -42,40 +39,34 @@ def read_csv_file(path, name: str, columns=None) -> Columns:
     """Read and check one data CSV (plain or gzip) into :class:`Columns` (``columns``: a renaming)."""
     import pyarrow as pa
 
-    from .batches import gather
+    from .batches import Fallback, gather
 
     size = file_size(path)
     bar = _reading_bar(path, size)
     try:
         mib = size >> 20
         got = gather(path, name, columns, progress=None if bar is None else (lambda f: bar.update(int(f * mib))))
+        if got is None:
+            raise InputError(f"{name}: header only, no data rows")
+        lay, data, codes, ids = got
+        return Columns(name, lay, data, codes, ids, lambda r: f"line {_line_of(path, name, r)}")
+    except Fallback as stop:
+        failed = stop.rows
     finally:
         if bar is not None:
             bar.close()
-    if got is not None:  # the fast path: one streamed pass
-        lay, data, codes, ids = got
-        return Columns(name, lay, data, codes, ids, lambda r: f"line {_line_of(path, name, r)}")
-    # The whole file at once; the careful reader names a bad cell.
+    # A bad cell in the failing batch is named; else comments pyarrow took for rows go through the line filter.
     header, lay = read_header(path, name, columns)
+    _explain_from(path, name, lay, failed)
     width = len(lay.names)
     cname = [f"c{j}" for j in range(width)]
     numeric = lay.numeric
     types = {cname[lay.pos[c]]: pa.float64() for c in numeric}
     if lay.has_traj:
         types[cname[lay.pos["trajectory"]]] = pa.string()
-    opts = (cname, types, [cname[lay.pos[c]] for c in lay.used])
     bar = _reading_bar(path, size)
     try:
-        table = _parse_direct(path, header, opts, bar)
-        if table is not None and lay.has_traj and suspicious(table.column(cname[lay.pos["trajectory"]])):
-            table = None
-        elif table is None:
-            # A bad cell? Found by a text pass (C, vectorised), then located by the careful reader.
-            r = _first_bad_text(path, header, lay, opts)
-            if r is not None:
-                _explain(path, name, lay, r)
-        if table is None:  # comments pyarrow takes for rows, or a problem only the careful reader can name
-            table = _parse_filtered(path, name, header, opts, bar)
+        table = _parse_filtered(path, name, header, (cname, types, [cname[lay.pos[c]] for c in lay.used]), bar)
     finally:
         if bar is not None:
             bar.close()
@@ -107,6 +98,10 @@ def read_csv_file(path, name: str, columns=None) -> Columns:
     return Columns(name, lay, data, codes, ids, lambda r: f"line {_line_of(path, name, r)}")
 
 
+#: Records the careful reader checks from the start of a failing batch (more than a 1 MiB block holds).
+LOCATE_RECORDS = 1 << 17
+
+
 def _reading_bar(path, size: int):
     """A progress bar over the file's MiB for a large file on a terminal, else ``None``."""
     if size <= PROGRESS_BYTES:
@@ -117,97 +112,14 @@ def _reading_bar(path, size: int):
     return bar if bar.enabled else None
 
 
-def _first_bad_text(path, header, lay: Layout, opts):
-    """The first data row with a cell outside the number grammar, by a pass of pyarrow reading text.
-
-    ``None`` when only the careful reader can tell: this pass fails too (a ragged row, an
-    open quote), finds nothing, or meets first a comment line it took as a row (whose
-    cells are as many as the header's).
-    """
-    import pyarrow as pa
-    import pyarrow.compute as pc
-
-    from .text import NUMBER
-
-    cname = opts[0]
-    table = _parse_direct(path, header, (cname, dict.fromkeys(cname, pa.string()), cname), None)
-    if table is None or table.num_rows == 0:
-        return None
-    first = None
-    lead = pc.utf8_ltrim(table.column(cname[0]), " \t\x0b\x0c")
-    for col, ours in [(lead, None)] + [(table.column(cname[lay.pos[c]]), c) for c in lay.numeric]:
-        if ours is None:
-            bad = pc.starts_with(col, "#")
-        else:
-            col = pc.utf8_trim(col, " \t")
-            bad = pc.invert(pc.match_substring_regex(col, f"^{NUMBER}$"))
-            if ours == "xi":
-                bad = pc.and_(bad, pc.not_equal(col, ""))
-        where = pc.indices_nonzero(bad.combine_chunks())
-        if len(where) and (first is None or where[0].as_py() < first[0]):
-            first = (where[0].as_py(), ours)
-    if first is None or first[1] is None:
-        return None
-    return first[0]
-
-
-class _Counting:
-    """A pass-through binary stream that reports the raw file position (for the progress bar)."""
-
-    def __init__(self, stream, raw, bar):
-        self.stream, self.raw, self.bar, self.closed = stream, raw, bar, False
-
-    def readable(self):
-        return True
-
-    def seekable(self):
-        return False
-
-    def read(self, n=-1):
-        data = self.stream.read(n)
-        self.bar.update(self.raw.tell() >> 20)
-        return data
-
-    def close(self):
-        self.closed = True
-
-
-def _parse_direct(path, header, opts, bar):
-    """pyarrow on the file itself (C only): comment and blank lines are rows it skips as malformed.
-
-    ``None`` when pyarrow refuses the file (the line filter and the careful reader take over).
-    """
-    import pyarrow as pa
-    import pyarrow.csv as pacsv
-
-    read, convert = convert_options(opts)
-    try:
-        raw = pa.OSFile(str(path))
-    except (pa.ArrowException, OSError):
-        return None
-    try:
-        magic = raw.read(3)
-        gz = magic[:2] == b"\x1f\x8b"
-        bom = 3 if magic == b"\xef\xbb\xbf" else 0
-        if gz:
-            raw.seek(0)
-            stream = pa.CompressedInputStream(raw, "gzip")
-            skip = header.end + (3 if stream.read(3) == b"\xef\xbb\xbf" else 0) - 3
-            while skip > 0:
-                got = len(stream.read(min(skip, BLOCK_BYTES)))
-                if not got:
-                    return None
-                skip -= got
-        else:
-            raw.seek(bom + header.end)
-            stream = raw
-        source = stream if bar is None else _Counting(stream, raw, bar)
-        return pacsv.read_csv(source, read_options=read, convert_options=convert, parse_options=pacsv.ParseOptions(
-            newlines_in_values=True, ignore_empty_lines=True, invalid_row_handler=skip_comment))
-    except (pa.ArrowException, OSError, EOFError, ValueError):
-        return None
-    finally:
-        raw.close()
+def _explain_from(path, name: str, lay: Layout, r: int) -> None:
+    """Raise the error of the first bad record among the :data:`LOCATE_RECORDS` from data row ``r``, if any."""
+    width = len(lay.names)
+    with open_bytes(path, name) as raw:
+        for count, rec in enumerate(records(raw, name, skip=r + 1)):
+            if count == LOCATE_RECORDS:
+                return
+            _check_record(rec, name, lay, width)
 
 
 def _parse_filtered(path, name, header, opts, bar):

@@ -17,15 +17,17 @@ from .tables import Columns
 __all__ = ["read_parquet_file", "PARQUET_MAGIC"]
 
 
-
 def read_parquet_file(path, name: str, columns=None) -> Columns:
     """Read and check one Parquet data file into :class:`Columns` (``columns``: a renaming)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from .batches import gather
+    from .batches import Fallback, gather
 
-    got = gather(path, name, columns, parquet=True)
+    try:
+        got = gather(path, name, columns, parquet=True)
+    except Fallback:
+        got = None  # the whole-table read below names the problem
     if got is not None:  # the fast path: row groups copied as they are read
         lay, data, codes, ids = got
         return Columns(name, lay, data, codes, ids, lambda r: f"row {r + 1}")
