@@ -12,19 +12,87 @@ import warnings as _warnings
 
 
 class IOCError(Exception):
-    """Base class of every error raised by :mod:`ioc`."""
+    """Base class of every error raised by :mod:`ioc`.
+
+    Attributes
+    ----------
+    exit_code : int
+        The ``ioc`` command's exit status for this error (1 here; each subclass sets its own).
+
+    See Also
+    --------
+    InputError, NotIdentifiableError, SolverError : The errors a fit raises.
+    IOCWarning : The base class of the warnings.
+
+    Examples
+    --------
+    One ``except`` clause catches every error of the package:
+
+    >>> import ioc
+    >>> try:
+    ...     ioc.fit(None, "newton")
+    ... except ioc.IOCError as exc:
+    ...     print(type(exc).__name__, exc.exit_code)
+    InputError 2
+    """
 
     exit_code = 1
 
 
 class InputError(IOCError, ValueError):
-    """Invalid input: a malformed array, file, option or command-line argument."""
+    """Invalid input: a malformed array, file, option or command-line argument.
+
+    Also a :class:`ValueError`, so code that expects NumPy's or SciPy's convention catches it.
+    The message names the argument, the file, line and column, or the option at fault.
+
+    See Also
+    --------
+    IOCError : The base class.
+    ioc.read_csv : Its errors name the file, the line and the column.
+
+    Examples
+    --------
+    >>> import ioc
+    >>> try:
+    ...     ioc.fit(None, "newton")
+    ... except ioc.InputError as exc:
+    ...     print(exc)
+    unknown method 'newton'; choose from hippocampal, oneshot, sdp, trajectory, utility-ls
+    >>> issubclass(ioc.InputError, ValueError)
+    True
+    """
 
     exit_code = 2
 
 
 class NotIdentifiableError(IOCError):
-    """The data do not determine the answer (the cost is not identifiable)."""
+    """The data do not determine the answer (the cost is not identifiable).
+
+    Parameters
+    ----------
+    message : str
+    dimension : int, optional
+        Dimension of the family of costs the data leave open, when known.
+
+    See Also
+    --------
+    NotPersistentlyExcitingError : The subclass for a rank-deficient regressor.
+    identifiability_report : What given data determine, before fitting.
+
+    Examples
+    --------
+    States that span one direction of two determine no gain:
+
+    >>> import numpy as np
+    >>> import ioc
+    >>> flat = ioc.Trajectory(np.linspace(0.0, 0.4, 5), np.ones((5, 2)), np.ones((5, 1)))
+    >>> try:
+    ...     ioc.estimate_gain(ioc.Dataset([flat]))
+    ... except ioc.NotIdentifiableError as exc:
+    ...     print(exc)  # doctest: +NORMALIZE_WHITESPACE
+    the states span only 1 of 2 directions, so the expert gain cannot be estimated; record
+    trajectories from more initial states
+    """
 
     exit_code = 3
 
@@ -34,7 +102,31 @@ class NotIdentifiableError(IOCError):
 
 
 class NotPersistentlyExcitingError(NotIdentifiableError):
-    """The data-driven regressor is rank deficient: the data carry no probing signal."""
+    """The data-driven regressor is rank deficient: the data carry no probing signal.
+
+    Parameters
+    ----------
+    message : str
+    rank, needed : int, optional
+        The regressor's rank and the rank the method needs.
+
+    See Also
+    --------
+    NotIdentifiableError : The base class.
+    SinusoidProbe : A probing signal that excites the data.
+
+    Examples
+    --------
+    The pure expert trajectory of a scenario (no probe) is not enough for oneshot:
+
+    >>> import ioc
+    >>> expert = ioc.get_scenario("f16-nondiagonal").dataset()[0]
+    >>> try:
+    ...     ioc.fit(ioc.Dataset([expert]), "oneshot")
+    ... except ioc.NotPersistentlyExcitingError as exc:
+    ...     print(exc.rank, exc.needed)
+    6 9
+    """
 
     def __init__(self, message, *, rank=None, needed=None):
         super().__init__(message)
@@ -43,7 +135,31 @@ class NotPersistentlyExcitingError(NotIdentifiableError):
 
 
 class SolverError(IOCError):
-    """A numerical solver failed (infeasible problem, IPOPT failure, ...)."""
+    """A numerical solver failed (infeasible problem, IPOPT failure, ...).
+
+    Parameters
+    ----------
+    message : str
+    status : str, optional
+        A short machine-readable reason, e.g. ``"lqr-failed"`` or ``"non-finite"``.
+
+    See Also
+    --------
+    DivergenceError : The subclass for an iteration that diverged.
+    lqr : Raises it when the Riccati equation has no stabilising solution.
+
+    Examples
+    --------
+    An input that moves no state leaves the Riccati equation without a stabilising solution:
+
+    >>> import numpy as np
+    >>> import ioc
+    >>> try:
+    ...     ioc.lqr((np.eye(2), np.zeros((2, 1))), np.eye(2), 1.0)
+    ... except ioc.SolverError as exc:
+    ...     print(exc.status)
+    lqr-failed
+    """
 
     exit_code = 4
 
@@ -53,7 +169,27 @@ class SolverError(IOCError):
 
 
 class DivergenceError(SolverError):
-    """An iterative method diverged."""
+    """An iterative method diverged.
+
+    Parameters
+    ----------
+    message : str
+    episode : int, optional
+        The episode (iteration) at which the divergence was detected.
+    status : str, default "diverged"
+
+    See Also
+    --------
+    SolverError : The base class; catch it to handle every solver failure.
+    ConvergenceWarning : An iteration that stopped without diverging.
+
+    Examples
+    --------
+    >>> import ioc
+    >>> exc = ioc.DivergenceError("hippocampal: the value kernel grew without bound", episode=7)
+    >>> isinstance(exc, ioc.SolverError), exc.status, exc.episode, exc.exit_code
+    (True, 'diverged', 7, 4)
+    """
 
     def __init__(self, message, *, episode=None, status="diverged"):
         super().__init__(message, status=status)
@@ -67,19 +203,103 @@ class OutputError(IOCError):
 
 
 class IOCWarning(UserWarning):
-    """Base class of every warning :mod:`ioc` emits (each entry of a result's ``warnings``)."""
+    """Base class of every warning :mod:`ioc` emits (each entry of a result's ``warnings``).
+
+    :func:`ioc.fit` emits each entry of ``result.warnings`` as a Python warning of its category,
+    so the standard :mod:`warnings` filters select, silence or escalate them.
+
+    See Also
+    --------
+    CertificateWarning, PrecisionWarning, ConvergenceWarning : The categories.
+    warnings.catch_warnings : Record or silence them around a fit.
+
+    Examples
+    --------
+    A hippocampal fit stopped at a budget of three episodes warns, and the warning is recorded
+    like any other:
+
+    >>> import warnings
+    >>> import ioc
+    >>> data = ioc.get_scenario("f16-nondiagonal").dataset()
+    >>> with warnings.catch_warnings(record=True) as caught:
+    ...     warnings.simplefilter("always", ioc.IOCWarning)
+    ...     result = ioc.fit(data, "hippocampal", episodes=3, alpha=0.5)
+    >>> [issubclass(w.category, ioc.IOCWarning) for w in caught]
+    [True]
+    >>> result.status
+    'not-converged'
+    """
 
 
 class CertificateWarning(IOCWarning):
-    """The certificate failed: a figure or a check beyond what the data's noise explains."""
+    """The certificate failed: a figure or a check beyond what the data's noise explains.
+
+    The result comes back with ``success=False`` and ``status="not-certified"``.
+
+    See Also
+    --------
+    IOCWarning : The base class.
+    ioc.IOCResult.certificate : The figures and the tolerances.
+
+    Examples
+    --------
+    Make a failed certificate an error where an uncertified answer must not pass:
+
+    >>> import warnings
+    >>> import ioc
+    >>> with warnings.catch_warnings():
+    ...     warnings.simplefilter("error", ioc.CertificateWarning)
+    ...     result = ioc.fit(ioc.get_scenario("f16-nondiagonal").dataset(), "utility-ls")
+    >>> result.success
+    True
+    """
 
 
 class PrecisionWarning(IOCWarning):
-    """The data determine the cost only to a stated precision (leaves ``converged`` and ``success`` alone)."""
+    """The data determine the cost only to a stated precision (leaves ``converged`` and ``success`` alone).
+
+    See Also
+    --------
+    IOCWarning : The base class.
+    ioc.fit : ``uncertainty=`` gives the elementwise standard errors.
+
+    Examples
+    --------
+    A precision statement informs and does not fail the fit; a script may silence it alone:
+
+    >>> import warnings
+    >>> import ioc
+    >>> issubclass(ioc.PrecisionWarning, ioc.IOCWarning)
+    True
+    >>> with warnings.catch_warnings():
+    ...     warnings.simplefilter("ignore", ioc.PrecisionWarning)
+    ...     result = ioc.fit(ioc.get_scenario("f16-nondiagonal").dataset(), "oneshot")
+    >>> result.status
+    'certified'
+    """
 
 
 class ConvergenceWarning(IOCWarning):
-    """The method's solve stopped before its stopping test was met (a budget, a drift)."""
+    """The method's solve stopped before its stopping test was met (a budget, a drift).
+
+    The result comes back with ``converged=False`` and ``status="not-converged"``.
+
+    See Also
+    --------
+    IOCWarning : The base class.
+    DivergenceError : Raised instead when the iteration diverges.
+
+    Examples
+    --------
+    >>> import warnings
+    >>> import ioc
+    >>> data = ioc.get_scenario("f16-nondiagonal").dataset()
+    >>> with warnings.catch_warnings(record=True) as caught:
+    ...     warnings.simplefilter("always", ioc.IOCWarning)
+    ...     result = ioc.fit(data, "hippocampal", episodes=3, alpha=0.5)
+    >>> [w.category.__name__ for w in caught], result.converged
+    (['ConvergenceWarning'], False)
+    """
 
 
 class WarningText(str):
