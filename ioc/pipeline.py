@@ -56,13 +56,13 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
         Run in normalised units (states, inputs and utility scaled by powers of ten when their
         RMS is outside [1e-2, 1e2]) and map the answer back.
     certify : bool, default True
-        Attach the certificate (:mod:`ioc.certificate`): a result whose implied gain or equation
+        Attach the certificate (:mod:`ioc.assess.certificate`): a result whose implied gain or equation
         residual exceeds what the data's noise and quadrature explain is returned with
         ``success=False`` (``status="not-certified"``) and a warning saying which figure and by
         how much. Without it ``status`` is ``"not-certified"`` too.
     uncertainty : {None, "auto", "bootstrap", "linearized"}
         Estimate elementwise standard errors and ``level`` intervals for S and R
-        (:mod:`ioc.uncertainty`): ``result.uncertainty``.
+        (:mod:`ioc.assess.uncertainty`): ``result.uncertainty``.
     level : float, default 0.95
     samples : int, default 200
         Bootstrap resamples.
@@ -99,6 +99,44 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
         The data do not determine the cost (exit 3).
     SolverError
         A solver failed or diverged (exit 4).
+
+    See Also
+    --------
+    method_names, get_method : The methods and their option tables.
+    IOCResult : What every method returns.
+    lqr : The forward problem: the gain of a given cost.
+    compare : Every method on the same data, measured the same way.
+    scipy.optimize.minimize : The same pattern of one entry point over named methods.
+
+    Examples
+    --------
+    Recover the cost of a built-in scenario from its noise-free data:
+
+    >>> import numpy as np
+    >>> import ioc
+    >>> scenario = ioc.get_scenario("f16-nondiagonal")
+    >>> result = ioc.fit(scenario.dataset(), "oneshot")
+    >>> result.status
+    'certified'
+    >>> np.round(result.S, 3), np.round(result.R, 3)
+    (array([[5., 2., 1.],
+           [2., 3., 2.],
+           [1., 2., 4.]]), array([[2.]]))
+    >>> bool(np.allclose(result.S, scenario.cost.S, rtol=1e-5))
+    True
+
+    A model-based method takes the system; options are keywords:
+
+    >>> result = ioc.fit(scenario.dataset(), "sdp", scenario.system)
+    >>> ioc.gain_error(result.K, scenario.truth()["K"]) < 1e-8
+    True
+
+    An option of another method is an error that names the methods taking it:
+
+    >>> ioc.fit(scenario.dataset(), "oneshot", episodes=3)
+    Traceback (most recent call last):
+    ...
+    ioc.errors.InputError: option 'episodes' does not apply to method 'oneshot'; it is an option of hippocampal
     """
     from .methods import get_method, validate_options
     from .statistics.streamed import StreamedData

@@ -42,6 +42,44 @@ class IOCResult:
         Method-specific facts: ranks, residuals, solver status, ...
     history : dict of ndarray
         Per-iteration arrays (e.g. ``"K"``, ``"P"``, ``"S"``, ``"R"`` of shape (i, ...)).
+    certificate : Certificate or None
+        The certificate of the fit (:mod:`ioc.assess.certificate`).
+    uncertainty : dict or None
+        Elementwise standard errors and intervals, when :func:`ioc.fit` was asked for them.
+    dt : float or None
+        Sampling period of a discrete-time result (None: continuous time).
+
+    See Also
+    --------
+    fit : Returns it.
+    scipy.optimize.OptimizeResult : The model: attributes, item access, ``success`` and ``message``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import ioc
+    >>> result = ioc.fit(ioc.get_scenario("f16-nondiagonal").dataset(), "oneshot")
+    >>> result.success, result.status, result.converged
+    (True, 'certified', True)
+    >>> result.message
+    'certified: the solve converged and the certificate passed'
+    >>> np.round(result["R"], 6)  # item access, as OptimizeResult's
+    array([[2.]])
+    >>> print(result.summary())  # doctest: +ELLIPSIS
+    method:     oneshot
+    converged:  True
+    status:     certified
+    iterations: -
+    seconds:    ...
+    certificate: passed: gain error ...
+    S =
+        [[5. 2. 1.]
+         [2. 3. 2.]
+         [1. 2. 4.]]
+    R =
+        [[2.]]
+    >>> sorted(result.to_dict())[:4]
+    ['K', 'P', 'R', 'S']
     """
 
     method: str

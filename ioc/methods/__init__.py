@@ -32,11 +32,61 @@ _MODULES = {
 
 
 def method_names() -> list[str]:
+    """The names :func:`ioc.fit` takes as ``method``, in registry order.
+
+    Returns
+    -------
+    list of str
+
+    See Also
+    --------
+    get_method : The method's summary and option table.
+    fit : Runs one of them.
+
+    Examples
+    --------
+    >>> import ioc
+    >>> ioc.method_names()
+    ['hippocampal', 'oneshot', 'sdp', 'trajectory', 'utility-ls']
+    """
     return list(_MODULES)
 
 
 def get_method(name: str) -> Method:
-    """The :class:`Method` registered as ``name`` (imports its module: numpy-only, cheap)."""
+    """The :class:`Method` registered as ``name`` (imports its module: numpy-only, cheap).
+
+    Parameters
+    ----------
+    name : str
+        One of :func:`method_names`.
+
+    Returns
+    -------
+    Method
+        Its ``summary``, whether it is ``model_based``, and its ``options`` (the keywords
+        :func:`ioc.fit` accepts for it, each with its default and help).
+
+    Raises
+    ------
+    InputError
+        An unknown name (the message lists the known ones).
+
+    See Also
+    --------
+    method_names : The registered names.
+    fit : Validates the options against this table.
+
+    Examples
+    --------
+    >>> import ioc
+    >>> spec = ioc.get_method("oneshot")
+    >>> spec.model_based, spec.summary
+    (False, "model-free one-shot convex IOC at the paper's fixed point")
+    >>> [option.name for option in spec.options][:3]
+    ['window', 'gain_estimator', 'gain']
+    >>> ioc.get_method("sdp").model_based
+    True
+    """
     try:
         module = _MODULES[name]
     except (KeyError, TypeError):
