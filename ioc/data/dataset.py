@@ -37,6 +37,38 @@ class Dataset(TrajectorySet):
     dt : float, optional
         Sampling period of discrete-time (digital controller) data; every trajectory's ``t``
         must then be uniform with this step. ``None``: continuous time, or the system's ``dt``.
+
+    Raises
+    ------
+    InputError
+        No trajectory, trajectories of different ``(n, m)``, a system of another size, or
+        time domains that disagree.
+
+    See Also
+    --------
+    read_csv : A dataset from data files.
+    simulate_dataset : A dataset simulated from a system and a cost.
+    get_scenario : Built-in datasets (``ioc.get_scenario(name).dataset()``).
+    fit : Takes a dataset, or any form its constructor takes.
+
+    Examples
+    --------
+    A dataset from arrays ``(t, X, U)`` of one trajectory:
+
+    >>> import numpy as np
+    >>> import ioc
+    >>> t = np.linspace(0.0, 1.0, 11)
+    >>> X = np.column_stack([np.cos(t), np.sin(t)])
+    >>> ioc.Dataset((t, X, -X[:, :1]))
+    Dataset(1 trajectory (0 probed), 11 samples, n=2, m=1, continuous time, 0 utility samples)
+
+    A scenario's dataset carries its system:
+
+    >>> data = ioc.get_scenario("f16-nondiagonal").dataset()
+    >>> data
+    Dataset(2 trajectories (1 probed), 2002 samples, n=3, m=1, continuous time, 2002 utility samples, with system)
+    >>> [tr.name for tr in data], data.system.n
+    (['expert', 'exploratory'], 3)
     """
 
     trajectories: tuple
@@ -199,6 +231,37 @@ def read_csv(path, system=None, columns=None) -> Dataset:
     ------
     InputError
         For any problem, naming the file, the line (Parquet: the row) and the column.
+
+    See Also
+    --------
+    write_csv : Writes a dataset in the same format (reading it back is exact).
+    read_system : The system file.
+    pandas.read_csv : For other layouts: a DataFrame with the data CSV's columns is data too.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> import ioc
+    >>> data = ioc.get_scenario("f16-nondiagonal").dataset()
+    >>> with tempfile.TemporaryDirectory() as folder:
+    ...     path = Path(folder) / "expert.csv"
+    ...     ioc.write_csv(data, path)
+    ...     back = ioc.read_csv(path)
+    >>> [tr.name for tr in back], back.n_samples, back.n, back.m
+    (['expert', 'exploratory'], 2002, 3, 1)
+    >>> bool(all((a.X == b.X).all() for a, b in zip(data, back)))
+    True
+
+    Every problem names the file, the line and the column:
+
+    >>> with tempfile.TemporaryDirectory() as folder:
+    ...     path = Path(folder) / "bad.csv"
+    ...     _ = path.write_text("t,x1,u1\\n0,1,2\\n0.1,oops,2\\n")
+    ...     ioc.read_csv(path)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    ioc.errors.InputError: ...bad.csv...line 3...
     """
     files, several = expand(path)
     trajs, owner, shape = [], {}, None

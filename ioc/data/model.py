@@ -92,6 +92,29 @@ class LinearSystem:
     B : array_like, shape (n, m)
     dt : float, optional
         Sampling period of a discrete-time system; ``None`` or 0 for continuous time.
+
+    Raises
+    ------
+    InputError
+        A non-square or empty ``A``, a ``B`` whose rows do not match, non-finite entries, or a bad ``dt``.
+
+    See Also
+    --------
+    QuadraticCost : The cost whose optimal controller runs on the system.
+    lqr : The optimal gain on the system.
+    control.StateSpace, control.ss : python-control's systems, accepted wherever a system is
+        (:meth:`coerce`); ``C`` and ``D`` are ignored.
+
+    Examples
+    --------
+    >>> import ioc
+    >>> plant = ioc.LinearSystem([[0.0, 1.0], [0.0, 0.0]], [0.0, 1.0])  # a vector B is one input
+    >>> plant.n, plant.m, plant.is_discrete, plant.is_stabilizable()
+    (2, 1, False, True)
+    >>> plant.B.shape
+    (2, 1)
+    >>> ioc.LinearSystem([[1.0, 0.1], [0.0, 1.0]], [[0.005], [0.1]], dt=0.1).dt
+    0.1
     """
 
     A: np.ndarray
@@ -162,6 +185,39 @@ class QuadraticCost:
 
     Inputs that are symmetric within a relative tolerance of 1e-8 are symmetrised; larger
     asymmetry, an indefinite ``S`` or a singular/indefinite ``R`` raise :class:`InputError`.
+
+    Parameters
+    ----------
+    S : array_like, shape (n, n)
+        State weight (python-control's ``Q``), symmetric positive semidefinite.
+    R : array_like, shape (m, m)
+        Input weight, symmetric positive definite; a scalar for ``m = 1``.
+
+    Raises
+    ------
+    InputError
+        A weight that is not symmetric, ``S`` not semidefinite, or ``R`` not definite.
+
+    See Also
+    --------
+    lqr : The optimal gain and Riccati solution of the cost.
+    fit : Recovers ``(S, R)`` from data.
+    control.lqr : python-control's ``lqr(A, B, Q, R)`` takes the same weights as ``Q`` and ``R``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import ioc
+    >>> cost = ioc.QuadraticCost(np.eye(2), 1.0)
+    >>> K, P = cost.lqr(ioc.LinearSystem([[0.0, 1.0], [0.0, 0.0]], [0.0, 1.0]))
+    >>> np.round(K, 4)
+    array([[1.    , 1.7321]])
+    >>> cost.stage_cost(np.array([[1.0, 2.0]]), np.array([[3.0]]))
+    array([14.])
+    >>> ioc.QuadraticCost([[1.0, 0.0], [0.0, -1.0]], 1.0)
+    Traceback (most recent call last):
+    ...
+    ioc.errors.InputError: S must be positive semidefinite; its smallest eigenvalue is -1
     """
 
     S: np.ndarray
@@ -214,8 +270,35 @@ class Trajectory:
         Known probing signal; ``None`` means a pure expert trajectory (``V = 0``).
     xi : array_like, shape (k,), optional
         Measured stage cost, NaN where not measured.
+    name : str, optional
+        The trajectory's id (the data CSV's ``trajectory`` column).
 
     The arrays are copied and held read-only.
+
+    Raises
+    ------
+    InputError
+        Shapes that disagree, non-finite values, or sample times that do not increase.
+
+    See Also
+    --------
+    Dataset : Several trajectories of one system.
+    simulate_trajectory : An expert trajectory from a system and a cost.
+    control.TimeResponseData : python-control's simulation output; its ``to_pandas()`` frame is
+        accepted as data (:func:`ioc.data.dataset.as_dataset`).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import ioc
+    >>> t = np.linspace(0.0, 1.0, 11)
+    >>> X = np.column_stack([np.cos(t), np.sin(t)])
+    >>> U = -X[:, :1]
+    >>> tr = ioc.Trajectory(t, X, U, name="expert")
+    >>> tr.k, tr.n, tr.m, tr.is_exploratory
+    (11, 2, 1, False)
+    >>> tr.X.flags.writeable
+    False
     """
 
     t: np.ndarray
