@@ -212,11 +212,65 @@ def random_scenario(n: int, m: int, seed: int = 0, *, trajectories: int | None =
 
 
 def scenario_names() -> list[str]:
+    """The names :func:`get_scenario` takes, in a stable order.
+
+    Returns
+    -------
+    list of str
+
+    See Also
+    --------
+    get_scenario : One scenario by name.
+
+    Examples
+    --------
+    >>> import ioc
+    >>> ioc.scenario_names()[:4]
+    ['f16-diagonal', 'f16-diagonal-expert-utility', 'f16-nondiagonal', 'f16-nondiagonal-expert-utility']
+    >>> "two-mass-100hz" in ioc.scenario_names()
+    True
+    """
     return list(SCENARIOS)
 
 
 def get_scenario(name: str) -> Scenario:
-    """Look a scenario up by name; an unknown name raises :class:`InputError` listing the known ones."""
+    """Look a built-in scenario up by name: a system, a hidden cost and the recipe of its data.
+
+    Parameters
+    ----------
+    name : str
+        One of :func:`scenario_names`.
+
+    Returns
+    -------
+    Scenario
+        ``system``, ``cost``, ``dataset(seed=0, noise=0.0)`` (simulated on each call) and
+        ``truth()`` (``S``, ``R`` and the forward-oracle ``K``, ``P``).
+
+    Raises
+    ------
+    InputError
+        An unknown name (the message lists the known ones).
+
+    See Also
+    --------
+    scenario_names : The names.
+    simulate_dataset : Data of another system or cost.
+    fit : Recovers the cost from ``dataset()``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import ioc
+    >>> scenario = ioc.get_scenario("f16-nondiagonal")
+    >>> scenario.system.n, scenario.system.m, scenario.utility
+    (3, 1, 'all')
+    >>> np.round(scenario.truth()["K"], 4)
+    array([[-0.05  ,  0.0852,  0.7235]])
+    >>> data = scenario.dataset(noise=0.01, seed=3)  # 1 % measurement noise
+    >>> data.n_samples
+    2002
+    """
     try:
         return SCENARIOS[name]
     except KeyError:

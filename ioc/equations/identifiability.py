@@ -195,6 +195,25 @@ class IdentifiabilityReport:
         ``(n-m)(n-m+1)/2 + m - 1``.
     source : str
         Where ``undetermined`` comes from.
+
+    See Also
+    --------
+    identifiability_report : Builds it.
+    NotIdentifiableError : What a fit raises on data that leave the cost open.
+
+    Examples
+    --------
+    >>> import ioc
+    >>> report = ioc.identifiability_report(ioc.get_scenario("f16-nondiagonal").dataset())
+    >>> report.identifiable, report.undetermined, report.formula
+    (True, 0, 3)
+    >>> print(report.summary())
+    utility: rank 7 of 7 needed
+    policy-iteration: rank 9 of 9 needed
+    fixed-point: rank 9 of 9 needed
+    fixed-point + utility: rank 13 of 13 needed
+    undetermined from the gain alone (up to scale): 3 (formula (n-m)(n-m+1)/2 + m - 1 = 3)
+    undetermined by these data: 0 (model-based map with the utility rows)
     """
 
     n: int
@@ -274,6 +293,25 @@ def identifiability_report(dataset=None, system=None, K=None, *, window: int = D
     Returns
     -------
     IdentifiabilityReport
+
+    See Also
+    --------
+    IdentifiabilityReport : The fields of the report.
+    estimate_gain : The gain estimate it uses when ``K`` is not given.
+    fit : Raises :class:`~ioc.errors.NotIdentifiableError` on data the report finds short.
+
+    Examples
+    --------
+    A scenario's data determine its cost; its pure expert trajectory alone leaves a
+    one-dimensional family of costs open:
+
+    >>> import ioc
+    >>> data = ioc.get_scenario("f16-nondiagonal").dataset()
+    >>> ioc.identifiability_report(data).undetermined
+    0
+    >>> report = ioc.identifiability_report(ioc.Dataset([data[0]]))
+    >>> report.identifiable, report.undetermined
+    (False, 1)
     """
     from ..data.model import LinearSystem
     from ..errors import InputError

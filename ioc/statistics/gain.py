@@ -67,10 +67,38 @@ def estimate_gain(dataset: Dataset, method: str = "ls") -> np.ndarray:
         ``"ls"``: eq. 7, ``K̂' = -(X'X)⁻¹ X'(U - V)``. ``"tls"``: eq. 8's SVD variant
         (total least squares on ``[X, U - V]`` with each column scaled by its noise level).
 
+    Returns
+    -------
+    ndarray, shape (m, n)
+        The gain of ``u_expert = -K̂_e x`` (python-control's sign convention, as :func:`lqr`'s ``K``).
+
     Raises
     ------
     NotIdentifiableError
         When the states do not span all directions (``X'X`` singular).
+    InputError
+        An unknown ``method``.
+
+    See Also
+    --------
+    gain_error : Compares the estimate with another gain.
+    lqr : The gain a cost implies, to compare with this one.
+    numpy.linalg.lstsq : The least-squares solve of eq. 7.
+
+    Examples
+    --------
+    Noise-free data give the expert's gain to rounding:
+
+    >>> import numpy as np
+    >>> import ioc
+    >>> scenario = ioc.get_scenario("f16-nondiagonal")
+    >>> K = ioc.estimate_gain(scenario.dataset())
+    >>> np.round(K, 4)
+    array([[-0.05  ,  0.0852,  0.7235]])
+    >>> ioc.gain_error(K, scenario.truth()["K"]) < 1e-10
+    True
+    >>> K.shape == ioc.estimate_gain(scenario.dataset(), "tls").shape
+    True
     """
     if method not in GAIN_ESTIMATORS:
         raise InputError(f"gain estimator must be one of {GAIN_ESTIMATORS}, got {method!r}")

@@ -296,6 +296,20 @@ class WindowMoments:
         ``"simpson"``, ``"cubic"``, ``"trapezoid"``, ``"sum"`` or ``"mixed"`` (per trajectory).
     window : int
         Sample intervals per window.
+
+    See Also
+    --------
+    window_moments : Computes them.
+    utility_rows : The utility equations, the other statistic of the data-driven methods.
+
+    Examples
+    --------
+    >>> import ioc
+    >>> moments = ioc.window_moments(ioc.get_scenario("f16-nondiagonal").dataset())
+    >>> moments.count, moments.F.shape, moments.rule  # 6 + 6 + 3 columns for n = 3, m = 1
+    (200, (200, 15), 'simpson')
+    >>> moments.Ixx.shape, moments.reduced().shape
+    ((200, 3, 3), (15, 15))
     """
 
     F: np.ndarray
@@ -377,6 +391,27 @@ def window_moments(dataset: Dataset, window: int = DEFAULT_WINDOW, rule: str = "
     Returns
     -------
     WindowMoments
+
+    Raises
+    ------
+    InputError
+        A window or rule the data's grid does not allow.
+
+    See Also
+    --------
+    WindowMoments : The result and its reductions.
+    utility_rows : The utility equations of the same data.
+    scipy.integrate.simpson : The composite rule behind ``"simpson"``.
+
+    Examples
+    --------
+    >>> import ioc
+    >>> data = ioc.get_scenario("f16-nondiagonal").dataset()  # two trajectories of 1000 intervals
+    >>> moments = ioc.window_moments(data, window=10)
+    >>> moments.count, int(moments.exploratory.sum()), moments.rule
+    (200, 100, 'simpson')
+    >>> ioc.window_moments(data, window=8).rule
+    'boole'
     """
     if not isinstance(dataset, Dataset):
         raise InputError(f"window_moments needs an ioc.Dataset, got {type(dataset).__name__}")
@@ -442,7 +477,32 @@ def check_utility(count: int, all_zero: bool, inputs_nonzero: bool) -> None:
 
 
 def utility_rows(dataset: Dataset) -> UtilityRows:
-    """Collect the utility equations of the samples where ``xi`` is measured."""
+    """Collect the utility equations of the samples where ``xi`` is measured.
+
+    Parameters
+    ----------
+    dataset : Dataset
+
+    Returns
+    -------
+    UtilityRows
+        One equation ``<x x', S> + <u u', R> = ξ`` per measured sample: ``matrix()`` is its
+        regressor ``[Fx, Fu]``, ``reduced()`` the triangular factor of ``[Fx, Fu, -ξ]``.
+
+    See Also
+    --------
+    window_moments : The window equations of the same data.
+    identifiability_report : The rank these rows reach.
+
+    Examples
+    --------
+    >>> import ioc
+    >>> rows = ioc.utility_rows(ioc.get_scenario("f16-nondiagonal").dataset())
+    >>> rows.count, rows.matrix().shape  # every sample measured; 6 + 1 unknowns for n = 3, m = 1
+    (2002, (2002, 7))
+    >>> rows.reduced().shape
+    (8, 8)
+    """
     n = dataset.n
     pn = vech_size(n)
     parts = []
