@@ -35,6 +35,26 @@ class SinusoidProbe:
     seed : int
         Seeds the random phases φ_ij (uniform on [0, 2π)) unless ``phases`` is given.
     phases : array_like (f, m), optional
+
+    Raises
+    ------
+    InputError
+        Non-positive frequencies, or amplitudes or phases of the wrong shape (when evaluated).
+
+    See Also
+    --------
+    simulate_trajectory : Adds the probe to the expert's input.
+    NotPersistentlyExcitingError : What the data-driven methods raise on data without a probe.
+    scipy.signal.chirp : Another probing signal (pass its samples as the ``V`` of a :class:`Trajectory`).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import ioc
+    >>> probe = ioc.SinusoidProbe([1.0, 2.3, 4.1], 0.5, phases=np.zeros((3, 1)))
+    >>> np.round(probe(np.array([0.0, 0.5]), 1), 6)  # the values at two times, for one input
+    array([[0.      ],
+           [1.139776]])
     """
 
     frequencies: tuple
@@ -163,8 +183,38 @@ def simulate_trajectory(system: LinearSystem, cost: QuadraticCost, x0, t, probe:
         Known probing signal ``v``; ``None`` gives a pure expert trajectory.
     utility : bool
         Record ``ξ = x'Sx + u'Ru`` on every sample (else ``xi`` is None).
+    name : str, optional
+        The trajectory's id.
     gain : array_like (m, n), optional
         Use this gain instead of ``lqr``'s (for testing off-optimal experts).
+
+    Returns
+    -------
+    Trajectory
+        ``U`` is the applied input ``-K_e x + v``, ``V`` the probe (None without one), ``xi``
+        the stage cost.
+
+    See Also
+    --------
+    simulate_dataset : Several trajectories into one dataset.
+    lqr : The expert's gain.
+    control.forced_response : python-control's simulator, for closed loops of another kind.
+
+    Examples
+    --------
+    The double integrator's expert from ``x0 = (1, 0)``, sampled every 0.01 s for 5 s:
+
+    >>> import numpy as np
+    >>> import ioc
+    >>> plant = ioc.LinearSystem([[0.0, 1.0], [0.0, 0.0]], [0.0, 1.0])
+    >>> cost = ioc.QuadraticCost(np.eye(2), 1.0)
+    >>> tr = ioc.simulate_trajectory(plant, cost, [1.0, 0.0], np.linspace(0.0, 5.0, 501))
+    >>> tr.k, np.round(tr.X[-1], 6), np.round(tr.xi[:2], 6)
+    (501, array([ 0.0031  , -0.015759]), array([2.      , 1.965854]))
+    >>> probed = ioc.simulate_trajectory(plant, cost, [0.0, 1.0], np.linspace(0.0, 5.0, 501),
+    ...                                  probe=ioc.SinusoidProbe([1.0, 2.3, 4.1], 0.5))
+    >>> probed.is_exploratory
+    True
     """
     system = LinearSystem.coerce(system)
     n, m = system.n, system.m
@@ -235,12 +285,47 @@ def simulate_dataset(system, cost, specs, utility: str = "all", noise: float = 0
 
     Parameters
     ----------
+    system : LinearSystem
+    cost : QuadraticCost
+    specs : sequence of TrajectorySpec
+        One recipe per trajectory (:class:`ioc.data.simulate.TrajectorySpec`): ``x0``,
+        ``duration`` and ``dt`` in seconds, an optional ``probe`` and a ``name``.
     utility : {"all", "expert", "none"}
         Where ``ξ`` is measured: on every trajectory, only on the pure expert ones, or nowhere.
     noise : float
         Relative measurement-noise level (see :func:`add_noise`).
     seed : int
         Seeds the probe phases (offset per trajectory) and the noise.
+
+    Returns
+    -------
+    Dataset
+        With ``system`` attached.
+
+    See Also
+    --------
+    simulate_trajectory : One trajectory.
+    get_scenario : Built-in systems, costs and recipes.
+    fit : Recovers ``cost`` from the dataset.
+
+    Examples
+    --------
+    One expert trajectory and one probed trajectory determine the cost:
+
+    >>> import numpy as np
+    >>> import ioc
+    >>> from ioc.data.simulate import TrajectorySpec
+    >>> plant = ioc.LinearSystem([[0.0, 1.0], [0.0, 0.0]], [0.0, 1.0])
+    >>> cost = ioc.QuadraticCost(np.eye(2), 1.0)
+    >>> probe = ioc.SinusoidProbe([1.0, 2.3, 4.1], 0.5)
+    >>> specs = [TrajectorySpec((1.0, 0.0), 5.0, 0.01, name="expert"),
+    ...          TrajectorySpec((0.0, 1.0), 5.0, 0.01, probe, name="probed")]
+    >>> data = ioc.simulate_dataset(plant, cost, specs)
+    >>> data
+    Dataset(2 trajectories (1 probed), 1002 samples, n=2, m=1, continuous time, 1002 utility samples, with system)
+    >>> result = ioc.fit(data, "utility-ls")
+    >>> bool(np.allclose(result.S, np.eye(2), atol=1e-6)), bool(np.allclose(result.R, 1.0))
+    (True, True)
     """
     if utility not in ("all", "expert", "none"):
         raise InputError(f"utility must be 'all', 'expert' or 'none', got {utility!r}")
