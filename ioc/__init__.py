@@ -8,6 +8,15 @@ Recover the hidden cost ``(S, R)`` of an optimal linear controller from expert d
     print(result.S, result.R, result.converged)
 
 See docs/design.md for the equations, the data model and the contracts.
+
+Examples
+--------
+>>> import numpy as np
+>>> import ioc
+>>> scenario = ioc.get_scenario("f16-nondiagonal")
+>>> result = ioc.fit(scenario.dataset(), "utility-ls")
+>>> result.success, bool(np.allclose(result.S, scenario.cost.S))
+(True, True)
 """
 
 import importlib

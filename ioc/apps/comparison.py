@@ -73,7 +73,37 @@ class ComparisonRow:
 
 @dataclass
 class Comparison:
-    """All rows, plus what they were measured against."""
+    """All rows, plus what they were measured against.
+
+    Attributes
+    ----------
+    rows : list of ComparisonRow
+        One per method: ``status`` (``"ok"``, ``"refused"`` or ``"failed"``), the errors against
+        the truth, the gain error, ``result`` (the :class:`~ioc.result.IOCResult`) or ``reason``.
+    K_expert : ndarray
+        The expert's gain estimated from the data, which every gain error is measured against.
+    truth : dict or None
+    source : str
+        Where the data came from (the scenario's name or the file).
+
+    See Also
+    --------
+    compare : Builds it.
+
+    Examples
+    --------
+    >>> import ioc
+    >>> scenario = ioc.get_scenario("f16-nondiagonal")
+    >>> comparison = ioc.compare(scenario.dataset(), ["oneshot", "utility-ls"], truth=scenario.truth(),
+    ...                          uncertainty=None)
+    >>> [(row.method, row.status, row.S_error < 1e-9) for row in comparison.rows]
+    [('oneshot', 'ok', True), ('utility-ls', 'ok', True)]
+    >>> print(comparison.table())  # doctest: +ELLIPSIS
+    method      rel. err S  rel. err R  ± S  gain err  certificate  ...
+    ...
+    oneshot     ...
+    utility-ls  ...
+    """
 
     rows: list
     K_expert: np.ndarray
@@ -255,6 +285,29 @@ def compare(dataset: Dataset, methods=None, *, system=None, truth=None, options=
     Comparison
         The gain error is ``||K(Ŝ, R̂) - K̂_e|| / ||K̂_e||`` with ``K(Ŝ, R̂)`` from ``lqr`` when
         the system is known, otherwise the method's own gain (``gain_source`` says which).
+
+    Raises
+    ------
+    InputError
+        An unknown method, or a truth whose shapes do not fit the data. A method the data do
+        not allow, or whose solver fails, is a row (``"refused"``, ``"failed"``), not an error.
+
+    See Also
+    --------
+    fit : One method.
+    Comparison : The rows and the table.
+    method_names : The default ``methods``.
+
+    Examples
+    --------
+    >>> import ioc
+    >>> scenario = ioc.get_scenario("f16-nondiagonal")
+    >>> comparison = ioc.compare(scenario.dataset(), ["oneshot", "utility-ls"], truth=scenario.truth(),
+    ...                          uncertainty=None)
+    >>> [row.method for row in comparison.succeeded]
+    ['oneshot', 'utility-ls']
+    >>> print(comparison.trust())
+    Trust: oneshot, utility-ls — converged, and certified against the data's own noise and quadrature error.
     """
     names = method_names() if methods is None else list(methods)
     for name in names:
