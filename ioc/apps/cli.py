@@ -354,7 +354,8 @@ def _cmd_compare(args):
 #: Library keywords that are not method options but have a flag of the same meaning.
 #: (``dt=0.01 s`` in a message states a value, so ``dt`` is not rewritten.)
 _KEYWORD_FLAGS = {"system": ("--system", "SYS.json"), "columns": ("--columns", None),
-                  "truth": ("--truth", "TRUTH.json")}
+                  "truth": ("--truth", "TRUTH.json"), "backend": ("--backend", None),
+                  "scheduler": ("--scheduler", "ADDR")}
 
 
 def cli_wording(text: str) -> str:
@@ -392,8 +393,8 @@ COMMANDS = {"scenarios": _cmd_scenarios, "simulate": _cmd_simulate, "fit": _cmd_
 def run() -> int:
     """The ``ioc`` command (and ``python -m ioc``): :func:`main`, then a short interpreter exit.
 
-    At exit the interpreter's collector walks every object the imports made (NumPy, SciPy,
-    pyarrow): 0.15-0.3 s after a fit, measured. Frozen objects are skipped; finalizers and
+    At exit the interpreter's collector would walk every object the imports made (NumPy, SciPy,
+    pyarrow; docs/design.md §6.1 has the cost). Frozen objects are skipped; finalizers and
     ``atexit`` handlers still run, and the outputs are flushed and closed before this point.
     Not in :func:`main`, which tests and scripts call in their own process.
 
@@ -413,8 +414,7 @@ def _one_blas_thread():
     """Run BLAS on one thread in the command's process, unless the user set a BLAS or OpenMP thread count.
 
     NumPy's and SciPy's OpenBLAS each start a thread per core when loaded, and those threads
-    spin for a while waiting for work: 0.06 s of CPU for ``import numpy`` and 0.22 s for
-    ``import scipy.linalg`` on 2 cores, measured, all of it taken from the reading and the fit.
+    spin for a while waiting for work, CPU taken from the reading and the fit (docs/design.md §6.1).
     The fits' matrices are small (tens of columns) and their long loops run on threads of their
     own (the reader, the statistics' two halves, a sweep's processes), so no BLAS call of a fit
     gains from more threads. Set before NumPy loads: a no-op when it already has.
@@ -432,10 +432,8 @@ def _reuse_freed_memory():
     By default glibc gives the top of a heap back to the system as soon as a little of it is
     free (and each reading or statistics thread has a heap of its own). A large log's read and
     its fit allocate and free megabytes chunk after chunk, so every reuse faulted its pages in
-    again. Measured on a 10^6-row CSV (`ioc fit --method oneshot`, 2 cores, four runs each,
-    interleaved): 0.33-0.74 s in the kernel by default, 0.26-0.38 s with these settings, a
-    median wall time 2.24 s against 2.30 s, for a peak RSS of about 310 MB against 250 MB.
-    No-op where the C library is not glibc.
+    again; keeping them spares those faults (docs/design.md §6.1
+    has the measurements). No-op where the C library is not glibc.
     """
     import ctypes
     import ctypes.util

@@ -175,8 +175,7 @@ def random_scenario(n: int, m: int, seed: int = 0, *, trajectories: int | None =
     are persistently exciting. By default the number of trajectories (``max(3, n // 2)``) and
     their duration (``max(10, n / 2)`` s) grow with ``n`` so that they stay so. ``dt = 0.005``
     keeps the quadrature error of the moments near 1e-8 for probes up to 12 rad/s and the
-    closed-loop speeds these draws produce (docs/design.md §4); at 0.01 the hippocampal iteration's
-    limit already moves by up to 2e-4 on some draws, while the one-shot solve stays at 4e-8.
+    closed-loop speeds these draws produce (docs/design.md §4.4 says what a coarser step costs).
 
     ``digital=True`` gives the same plant under a digital controller: the zero-order-hold
     model at the sampling period ``dt`` (default then 0.05 s) with a ``dlqr`` expert.

@@ -750,9 +750,8 @@ def _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings):
 
     As oneshot's: the gain the cost implies, which is what the certificate tests and the truth
     holds. The policy iteration's own last ``P``, ``K`` (regressed on the probed windows, biased
-    by their noise) stay in ``diagnostics["P_iterate"]``, ``["K_iterate"]``; measured at 1 % noise
-    on f16-nondiagonal and two-mass-mimo, seeds 0-2: the iterate's gain error 0.09-1.45 against the truth,
-    the LQR gain's 0.004-0.010.
+    by their noise, so further from the truth: docs/design.md §8) stay in
+    ``diagnostics["P_iterate"]``, ``["K_iterate"]``.
     ``diagnostics["lqr_gain_error"]`` is the LQR gain against ``K̂``. Without a model, or when
     the re-solve fails (an indefinite recovered ``S``: reported), the iterate is the result's.
     """
@@ -946,7 +945,8 @@ def _solve(problem) -> IOCResult:
     elif stop_reason == "budget":
         warnings.append(warning_text(
             f"{NAME}: episode budget of {budget} reached before convergence (relative step "
-            f"{last_step:.2e} > tol {tol_:.0e}); the result is the last iterate; raise episodes or try alpha='auto'",
+            f"{last_step:.2e} > tol {tol_:.0e}); the result is the last iterate; pass a larger episodes= or "
+            "alpha='auto'",
             ConvergenceWarning))
     if prob.inner_capped:
         warnings.append(f"{NAME}: policy iteration hit its cap of {prob.inner_iterations} iterations in "
