@@ -13,10 +13,16 @@ import time
 
 import numpy as np
 
+from .assess.certificate import apply
+from .assess.certificate import certify as make_certificate
+from .assess.uncertainty import DEFAULT_SAMPLES, check_request, estimate_uncertainty, to_user_units
+from .core.parallel import one_blas_thread
 from .data.dataset import as_dataset, describe
 from .data.model import LinearSystem
 from .errors import CertificateWarning, InputError, IOCError, NotIdentifiableError, SolverError, emit, warning_text
+from .methods import get_method, validate_options
 from .methods.problem import Problem, check_shapes, prepare, scaled_options
+from .statistics.streamed import STATISTICS_METHODS, StreamedData, dask_client, stream_statistics
 
 __all__ = ["fit", "Problem", "as_dataset"]
 
@@ -138,8 +144,6 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
     ...
     ioc.errors.InputError: option 'episodes' does not apply to method 'oneshot'; it is an option of hippocampal
     """
-    from .methods import get_method, validate_options
-    from .statistics.streamed import StreamedData
 
     spec = get_method(method)
     opts = validate_options(spec, options)
@@ -153,7 +157,6 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
     if scheduler is not None and backend != "dask":
         raise InputError("scheduler= applies to backend='dask' only")
     if uncertainty is not None:
-        from .assess.uncertainty import DEFAULT_SAMPLES, check_request
 
         samples = DEFAULT_SAMPLES if samples is None else samples
         check_request(uncertainty, level, samples, spec)
@@ -173,7 +176,6 @@ def _fit_streamed(data, spec, opts, system, backend, scheduler, *, callback, res
     """:func:`fit` on statistics streamed from files (or given as a :class:`StreamedData`)."""
     import os
 
-    from .statistics.streamed import STATISTICS_METHODS, StreamedData, stream_statistics
 
     if spec.name not in STATISTICS_METHODS:
         raise InputError(f"method {spec.name!r} needs the raw samples, which a streamed log does not keep; read the "
@@ -187,7 +189,6 @@ def _fit_streamed(data, spec, opts, system, backend, scheduler, *, callback, res
                              f"(got {describe(data)})")
         window = opts.get("window")
         if backend == "dask":
-            from .statistics.streamed import dask_client
 
             with dask_client(scheduler) as client:
                 data = stream_statistics(data, window, system=system, rescale=rescale, seed=seed, client=client)
@@ -224,7 +225,6 @@ def _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, c
     On one BLAS thread: every matrix of a fit is small (the statistics' factors, at most a few
     hundred columns), and OpenBLAS's threads only contend on them (:func:`ioc.core.parallel.one_blas_thread`).
     """
-    from .core.parallel import one_blas_thread
 
     with one_blas_thread():
         return _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits)
@@ -262,7 +262,6 @@ def _sandwich_precision(problem, result, spec, certificate) -> None:
     if spec.influence is None or problem.options.get("normalize") is not None or (
             problem.options.get("R_fixed") is not None):
         return  # a normalised member of a family is not a smooth function of the data
-    from .assess.uncertainty import estimate_uncertainty
 
     try:
         unc = estimate_uncertainty(problem, result, spec, "linearized", backend="serial")
@@ -284,8 +283,6 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
     result.method = spec.name
     result.dt = problem.dt
     if certify:
-        from .assess.certificate import apply
-        from .assess.certificate import certify as make_certificate
 
         try:
             certificate = make_certificate(problem, result, spec)
@@ -303,7 +300,6 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
     unc = None
     fit_seconds = time.perf_counter() - start  # the fit and its certificate; the uncertainty is timed apart
     if uncertainty is not None:
-        from .assess.uncertainty import estimate_uncertainty
 
         try:
             unc = estimate_uncertainty(problem, result, spec, uncertainty, level, samples, seed, callback, *refits)
@@ -314,7 +310,6 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
         result.diagnostics["scaling"] = {"dx": scaling.dx, "du": scaling.du, "cost": scaling.c,
                                          "note": "residuals and tolerances are in the scaled units"}
     if unc is not None:
-        from .assess.uncertainty import to_user_units
 
         result.uncertainty = to_user_units(unc, result, scaling)
         result.diagnostics["uncertainty"] = {"note": unc["note"], "failed_resamples": unc["failed"],

@@ -7,7 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from .core.outputs import jsonable
+from .core.outputs import atomic_write_text, dumps_json, jsonable
+from .errors import CertificateWarning, ConvergenceWarning, category_of
 
 __all__ = ["IOCResult"]
 
@@ -116,7 +117,6 @@ class IOCResult:
 
     @property
     def message(self) -> str:
-        from .errors import CertificateWarning, ConvergenceWarning, category_of
 
         status = self.status
 
@@ -158,7 +158,6 @@ class IOCResult:
 
     def to_json(self, path=None) -> str:
         """The result JSON text (:meth:`to_dict`); written atomically to ``path`` when given."""
-        from .core.outputs import atomic_write_text, dumps_json
 
         text = dumps_json(self.to_dict())
         if path is not None:

@@ -125,7 +125,7 @@ def test_an_answer_the_data_do_not_determine_is_refused(monkeypatch):
         c.precision["S"] = 1.5
         return c
 
-    monkeypatch.setattr(certificate, "certify", imprecise)
+    monkeypatch.setattr(ioc.pipeline, "make_certificate", imprecise)  # where ioc.fit looks it up
     sc = ioc.get_scenario("f16-nondiagonal")
     with pytest.raises(ioc.NotIdentifiableError) as exc:
         ioc.fit(sc.dataset(), "utility-ls")

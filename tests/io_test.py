@@ -279,7 +279,6 @@ def test_directory_and_glob_read_as_one_dataset(tmp_path):
 
 
 def test_large_files_report_progress(tmp_path, monkeypatch):
-    import ioc.core.progress
     import ioc.data.formats.csv as iocsv
 
     seen = []
@@ -296,7 +295,7 @@ def test_large_files_report_progress(tmp_path, monkeypatch):
         def close(self):
             seen.append(("close",))
 
-    monkeypatch.setattr(ioc.core.progress, "Progress", Recorder)
+    monkeypatch.setattr(iocsv, "Progress", Recorder)  # where the reader looks it up
     p = _write(tmp_path, HEAD + "\n".join(ROWS) + "\n")
     read_csv(p)
     assert seen == []  # small file: no bar

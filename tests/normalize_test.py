@@ -50,7 +50,9 @@ def test_pipeline_maps_options_and_results_back(monkeypatch):
     fake = registry.Method("fake", "a test method", model_based=False, needs_probe=False, options=(opt.S0, opt.R0),
                            solve=solve)
     real = registry.get_method
-    monkeypatch.setattr(registry, "get_method", lambda name: fake if name == "fake" else real(name))
+    lookup = lambda name: fake if name == "fake" else real(name)  # noqa: E731
+    monkeypatch.setattr(registry, "get_method", lookup)
+    monkeypatch.setattr(ioc.pipeline, "get_method", lookup)  # where ioc.fit looks it up
     ds = _rescaled(ioc.get_scenario("f16-diagonal").dataset(), 1e6, 1.0)
     res = ioc.fit(ds, "fake", S0=np.eye(3), R0=np.eye(1), certify=False)  # the certificate refits with other S0
     sc = Scaling.decades(ds)

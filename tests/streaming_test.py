@@ -209,7 +209,7 @@ def test_an_error_in_either_half_of_the_accumulation_is_raised_not_hung(monkeypa
         raise ValueError("noise estimate broke")
 
     with monkeypatch.context() as mp:
-        mp.setattr(ioc.statistics.noise, "differences", broken)
+        mp.setattr(st, "differences", broken)  # where the accumulation looks it up
         with pytest.raises(ValueError, match="noise estimate broke"):
             st.compute_statistics(ds, 10)
     calls = []

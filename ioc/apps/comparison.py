@@ -18,6 +18,7 @@ from ..data.dataset import Dataset
 from ..data.model import LinearSystem
 from ..errors import InputError, IOCError, NotIdentifiableError, SolverError
 from ..methods import get_method, method_names
+from ..pipeline import fit
 from ..result import IOCResult
 from ..statistics.gain import estimate_gain
 
@@ -338,7 +339,6 @@ def compare(dataset: Dataset, methods=None, *, system=None, truth=None, options=
 
 
 def _run_one(info, dataset, system, truth, K_expert, opts, uncertainty=None, samples=50) -> ComparisonRow:
-    from ..pipeline import fit
 
     start = time.perf_counter()
     try:

@@ -6,7 +6,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.outputs import atomic_path, atomic_write_text, dumps_json
+from ..errors import OutputError
 from ..methods import get_method
+from . import plots
+from .comparison import PAPER_ROW
+from .plots import heatmap, pyplot
 
 __all__ = ["write_report", "REPORT_FILES"]
 
@@ -22,8 +27,6 @@ def write_report(comp, out: Path) -> list[Path]:
     Each file is written atomically; the files of an earlier report that this one does not
     write are removed first (only :data:`REPORT_FILES`, never other files of the folder).
     """
-    from ..core.outputs import atomic_write_text, dumps_json
-    from ..errors import OutputError
 
     out = Path(out)
     try:
@@ -66,7 +69,6 @@ def write_report(comp, out: Path) -> list[Path]:
 
 
 def _savefig(fig, path: Path) -> None:
-    from ..core.outputs import atomic_path
 
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=100, format=path.suffix.lstrip("."))
@@ -113,7 +115,6 @@ def _half_width(r, key: str = "S") -> float:
 
 
 def _figures(comp, out: Path) -> list[Path]:
-    from .plots import heatmap, pyplot
 
     plt = pyplot()
     files = []
@@ -161,12 +162,10 @@ def _figures(comp, out: Path) -> list[Path]:
         files.append(out / "errors_times.png")
         _savefig(fig, files[-1])
         plt.close(fig)
-    from .comparison import PAPER_ROW
 
     hip = next((r for name in (PAPER_ROW, "hippocampal") for r in ok if r.method == name and r.result.history
                 and len(r.result.history.get("S", ())) > 1), None)
     if hip is not None:
-        from . import plots
 
         fig, (ac, ad) = plt.subplots(1, 2, figsize=(11, 3.8))
         plots.plot_hippocampal_convergence(ac, ad, hip.result, comp.truth)

@@ -22,11 +22,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ..core.outputs import atomic_write_text, jsonable
 from ..core.parallel import (
     BACKENDS,
     case_id,
     execute,
 )
+from ..core.progress import Progress
 from ..errors import InputError
 
 __all__ = ["run_cases", "load_results", "case_id", "BACKENDS"]
@@ -45,7 +47,6 @@ def load_results(path) -> list[dict]:
 
 def _write(path: Path, records: list[dict], meta: dict) -> None:
     """Atomic rewrite with a unique temporary name (concurrent sweeps into one folder cannot collide)."""
-    from ..core.outputs import atomic_write_text, jsonable
 
     atomic_write_text(path, json.dumps(jsonable({"meta": meta, "cases": records}), indent=1) + "\n")
 
@@ -88,7 +89,6 @@ def run_cases(fn, cases, *, backend: str = "processes", n_jobs: int | None = Non
     list of dict
         One record per case (previous ones included when resuming), in case order.
     """
-    from ..core.progress import Progress
 
     if backend not in BACKENDS:
         raise InputError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")

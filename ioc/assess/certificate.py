@@ -43,7 +43,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..core.linalg import sym, vech, vech_size
+from ..core.riccati import lqr
+from ..data.dataset import Dataset
+from ..data.model import LinearSystem
+from ..equations.bellman import fixed_point_system
 from ..errors import CertificateWarning, IOCError, PrecisionWarning, warning_text
+from ..methods import get_method
+from ..methods.problem import Problem
+from ..statistics.blocks import reinject
 from ..statistics.noise import KAPPA
 
 __all__ = ["Certificate", "certify", "KAPPA", "identified_system"]
@@ -149,7 +156,6 @@ def identified_system(stats):
     ``δx = A Ix + B Iu`` over every window (``δx = (A - I) Σx + B Σu`` in discrete time). None
     when the rows do not determine ``B`` (no exploratory data: ``Iu = -K Ix``).
     """
-    from ..data.model import LinearSystem
 
     n, m = stats.n, stats.m
     Rl = stats.linear
@@ -167,7 +173,6 @@ def identified_system(stats):
 
 def _implied_gain(problem, stats, S, R, K_hat):
     """``K(S, R)``: Riccati on the given system, else on the system the data identify."""
-    from ..core.riccati import lqr
 
     system = problem.system
     if system is None:
@@ -193,7 +198,6 @@ def _fixed_point_rows(Rf, K, S, R, discrete, kernel=None):
     Returns ``(rows, scale, kernel)``: ``kernel`` the least-squares ``[vech P (, vech H)]`` (or
     the one given), ``scale`` the size of the ``(S, R)`` term (no cancellation).
     """
-    from ..equations.bellman import fixed_point_system
 
     m, n = K.shape
     pn, pm = vech_size(n), vech_size(m)
@@ -226,7 +230,6 @@ def reference(problem, spec, S, R, allow_self: bool = True):
     """The method repeated on perturbed statistics: the method itself when it works from the
     statistics alone (started at its answer where it takes a start), else a convex method on the
     same data path."""
-    from ..methods import get_method
 
     if allow_self and spec.name in _REFIT:
         opts = dict(problem.options)
@@ -268,9 +271,6 @@ def _refit_on_samples(problem, spec, S, R, renoise: bool = True):
 
     ``renoise=False``: on the samples themselves, from the same start (the solver's own restart scatter).
     """
-    from ..data.dataset import Dataset
-    from ..methods.problem import Problem
-    from ..statistics.blocks import reinject
 
     trajs = list(problem.dataset)
     if renoise:

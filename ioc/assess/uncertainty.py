@@ -47,7 +47,14 @@ from dataclasses import replace
 import numpy as np
 
 from ..core.linalg import unvech, vech, vech_size
+from ..core.parallel import map_cases
+from ..core.qr import qr_factor
+from ..core.riccati import lqr
+from ..equations.influence import Influence, riccati_jacobian
 from ..errors import InputError, IOCError
+from ..methods import get_method
+from ..statistics.blocks import BlockFactors
+from .certificate import reference
 
 __all__ = ["estimate_uncertainty", "numerical_influence", "UNCERTAINTY_METHODS", "DEFAULT_SAMPLES"]
 
@@ -67,7 +74,6 @@ def check_request(uncertainty, level, samples, spec=None) -> None:
 
 def _resample(stats, rng):
     """Statistics of one stratified block resample (blocks drawn within each trajectory)."""
-    from ..statistics.blocks import BlockFactors
 
     index = []
     for j in np.unique(stats.block_trajectory):
@@ -84,7 +90,6 @@ def _resample(stats, rng):
 
 def _refit(case) -> dict:
     """One refit of a resample or a reweighting (a sweep case: module level, so workers can run it)."""
-    from ..methods import get_method
 
     problem, name, opts, stats = case["options"]
     try:
@@ -103,7 +108,6 @@ def refit_all(problem, ref, opts, statistics, backend="processes", scheduler=Non
     one-shot refit takes milliseconds, a hippocampal one a second). Returns one ``(S, R, K, P)``
     (``P`` may be None) or ``None`` (the refit failed) per set.
     """
-    from ..core.parallel import map_cases
 
     base = problem.with_statistics(problem.statistics())  # without the caller's callback and caches
     cases = [{label: i, "options": (base, ref.name, opts, st)} for i, st in enumerate(statistics)]
@@ -119,7 +123,6 @@ def refit_all(problem, ref, opts, statistics, backend="processes", scheduler=Non
 
 
 def _bootstrap(problem, result, spec, samples, seed, callback, backend="processes", scheduler=None):
-    from .certificate import reference
 
     stats = problem.statistics()
     S, R = result.S, result.R
@@ -179,8 +182,6 @@ INFLUENCE_STEP = 0.1
 
 def _weighted(f, loo, b: int, weight: float):
     """Factors with block ``b``'s rows scaled by ``sqrt(weight)`` (from its leave-one-out factor)."""
-    from ..core.qr import qr_factor
-    from ..statistics.blocks import BlockFactors
 
     if f.blocks[b].shape[0] == 0:
         return f
@@ -209,8 +210,6 @@ def numerical_influence(problem, result, spec, step: float = INFLUENCE_STEP, cal
     weighted with the rest). A method that needs the raw samples (the trajectory fit) takes the
     influences of its reference convex method (the note says so).
     """
-    from ..equations.influence import Influence
-    from .certificate import reference
 
     stats = problem.statistics()
     ref, opts = reference(problem, spec, result.S, result.R)
@@ -276,7 +275,6 @@ def _trajectory_influence(problem, result, spec, callback=None, backend="process
 
 
 def _linearized(problem, result, spec, callback=None, backend="processes", scheduler=None):
-    from ..equations.influence import Influence
 
     if spec.name == "trajectory":
         inf = _trajectory_influence(problem, result, spec, callback, backend, scheduler)
@@ -309,11 +307,9 @@ def gain_rows(problem, result, inf):
     """
     K_rows, P_rows = inf.K, inf.P
     if (K_rows is None or P_rows is None and result.P is not None) and problem.system is not None:
-        from ..equations.influence import riccati_jacobian
 
         K, P = result.K, result.P
         if not _riccati_solution(problem.system, result.S, result.R, K, P):
-            from ..core.riccati import lqr
 
             try:  # the result's K may be the LQR gain with another P (or none)
                 K, P = lqr(problem.system, result.S, result.R)

@@ -12,6 +12,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from ..errors import InputError
+
 __all__ = [
     "triu", "eig_floor", "sym", "vech", "unvech", "vech_size", "svec_coeff", "sym_basis", "qr_reduce",
     "relative_error", "is_symmetric", "symmetrize_checked", "equilibrate", "NullSpace", "solve_with_nullspace",
@@ -151,7 +153,6 @@ def symmetrize_checked(M, name: str, rtol=1e-8):
     python-control compares ``M - M'`` against an absolute tolerance, which rejects
     symmetric-in-intent matrices with large entries; here the tolerance scales with ``M``.
     """
-    from ..errors import InputError
 
     M = np.asarray(M, dtype=float)
     if M.ndim != 2 or M.shape[0] != M.shape[1]:

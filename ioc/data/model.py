@@ -23,6 +23,7 @@ from functools import cached_property
 import numpy as np
 
 from ..core.linalg import symmetrize_checked
+from ..core.riccati import lqr
 from ..errors import InputError
 
 __all__ = ["LinearSystem", "QuadraticCost", "Trajectory", "TrajectorySet", "as_matrix", "matrix_option", "check_dt",
@@ -245,7 +246,6 @@ class QuadraticCost:
 
     def lqr(self, system: LinearSystem):
         """Forward oracle: ``(K, P)`` from python-control's ``lqr`` (its ``S`` is our ``P``)."""
-        from ..core.riccati import lqr
 
         return lqr(system, self.S, self.R)
 

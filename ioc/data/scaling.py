@@ -27,6 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.linalg import sym, triu
+from .dataset import Dataset
+from .model import Trajectory
 
 __all__ = ["Scaling"]
 
@@ -146,8 +148,6 @@ class Scaling:
 
     def dataset(self, ds):
         """The dataset in scaled units (``t`` and the time domain unchanged)."""
-        from .dataset import Dataset
-        from .model import Trajectory
 
         trajs = [Trajectory(tr.t, tr.X / self.dx, tr.U / self.du, None if tr.V is None else tr.V / self.du,
                             None if tr.xi is None else tr.xi / self.c, name=tr.name) for tr in ds]

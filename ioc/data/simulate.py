@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import InputError
 from .dataset import Dataset
-from .model import LinearSystem, QuadraticCost, Trajectory, as_matrix
+from .model import LinearSystem, QuadraticCost, Trajectory, as_matrix, check_dt
 
 __all__ = ["SinusoidProbe", "simulate_trajectory", "simulate_dataset", "add_noise", "TrajectorySpec",
            "zero_order_hold"]
@@ -152,7 +152,6 @@ def zero_order_hold(system: LinearSystem, dt: float) -> LinearSystem:
     """
     from scipy.linalg import expm
 
-    from .model import check_dt
 
     system = LinearSystem.coerce(system)
     if system.is_discrete:

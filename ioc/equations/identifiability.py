@@ -19,9 +19,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.linalg import vech_size
-from ..errors import NotPersistentlyExcitingError
-from ..statistics.moments import DEFAULT_WINDOW
+from ..core.linalg import determined_count, vech_size
+from ..data.model import LinearSystem
+from ..errors import InputError, NotPersistentlyExcitingError
+from ..statistics.gain import estimate_gain
+from ..statistics.moments import DEFAULT_WINDOW, utility_rows, window_moments
 from .bellman import (
     feature_block_scales,
     fixed_point_system,
@@ -29,6 +31,7 @@ from .bellman import (
     is_discrete_features,
     policy_evaluation_system,
 )
+from .optimality import model_based_nullity
 
 __all__ = ["RankReport", "numerical_rank", "feature_block_scales", "policy_iteration_rank",
            "check_persistent_excitation", "conditioning_warning", "CONDITION_WARN", "MODEL_RTOL", "DATA_RTOL",
@@ -84,7 +87,6 @@ def numerical_rank(M: np.ndarray, rtol: float = RANK_RTOL, scales=None, perturba
     ``NOISE_MULTIPLE`` times what they put along it (docs/design.md §4.5): noise cannot lift an
     open direction into a determined one.
     """
-    from ..core.linalg import determined_count
 
     M = np.asarray(M, float)
     norms = np.linalg.norm(M, axis=0) if scales is None else np.asarray(scales, float).copy()
@@ -313,8 +315,6 @@ def identifiability_report(dataset=None, system=None, K=None, *, window: int = D
     >>> report.identifiable, report.undetermined
     (False, 1)
     """
-    from ..data.model import LinearSystem
-    from ..errors import InputError
 
     system = LinearSystem.coerce(system)
     if system is None and dataset is not None:
@@ -322,7 +322,6 @@ def identifiability_report(dataset=None, system=None, K=None, *, window: int = D
     if K is None:
         if dataset is None:
             raise InputError("identifiability_report needs a dataset or a gain K")
-        from ..statistics.gain import estimate_gain
 
         K = estimate_gain(dataset)
     K = np.atleast_2d(np.asarray(K, float))
@@ -331,7 +330,6 @@ def identifiability_report(dataset=None, system=None, K=None, *, window: int = D
     regressors = {}
     Ru = None
     if dataset is not None:
-        from ..statistics.moments import utility_rows, window_moments
 
         rows = utility_rows(dataset) if utility is None else utility
         if rows.count:
@@ -343,7 +341,6 @@ def identifiability_report(dataset=None, system=None, K=None, *, window: int = D
         if Ru is not None:
             regressors["fixed-point + utility"] = combined_rank(Rf, Ru, K)
     if system is not None:
-        from .optimality import model_based_nullity
 
         from_gain = model_based_nullity(system, K) - 1
         if dataset is None:

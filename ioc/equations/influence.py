@@ -17,6 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.linalg import sym, sym_basis, vech
+from ..core.riccati import lqr
+
 __all__ = ["Influence", "gain_influence", "least_squares_influence", "pinv_gram", "riccati_jacobian"]
 
 
@@ -213,8 +216,6 @@ def riccati_jacobian(system, S, R, K=None, P=None):
     """
     import scipy.linalg as sl
 
-    from ..core.linalg import sym, sym_basis, vech
-    from ..core.riccati import lqr
 
     A, B = np.asarray(system.A, float), np.asarray(system.B, float)
     dt = getattr(system, "dt", None)

@@ -25,7 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.linalg import NullSpace, solve_with_nullspace, sym_basis, triu, vech_size
+from ..core.linalg import NullSpace, solve_with_nullspace, sym_basis, triu, vech, vech_size
+from ..data.model import LinearSystem
+from ..data.scaling import Scaling
 
 __all__ = ["optimality_conditions", "optimality_map", "OptimalityResiduals", "optimality_residuals",
            "model_based_map", "solve_model_based", "model_based_nullity", "ModelBasedMap",
@@ -104,7 +106,6 @@ def optimality_residuals(A, B, K, P, S, R, dt=None, utility=None) -> OptimalityR
         s2 = np.linalg.norm(AK.T @ P @ AK) + np.linalg.norm(P) + np.linalg.norm(K.T @ R @ K) + np.linalg.norm(S)
     E3 = None
     if utility is not None:
-        from ..core.linalg import vech
 
         th = np.concatenate([vech(S), vech(R), [1.0]])
         E3 = float(np.linalg.norm(utility @ th) / max(np.linalg.norm(utility[:, -1]), tiny))
@@ -144,8 +145,6 @@ def model_based_map(system, K, utility=None, extra_rows=None) -> ModelBasedMap:
     extra_rows : (Mx, bx), optional
         Further linear equations on θ in original units (normalisation rows).
     """
-    from ..data.model import LinearSystem
-    from ..data.scaling import Scaling
 
     system = LinearSystem.coerce(system)
     A, B = system.A, system.B
@@ -233,7 +232,6 @@ def model_based_nullity(system, K, utility=None, rtol: float = 1e-9) -> int:
     including the common scale (subtract one for "up to scale"). (E2) only defines ``S``, so
     without utility the null space is that of ``(P, R) ↦ E1`` on its own.
     """
-    from ..data.model import LinearSystem
 
     system = LinearSystem.coerce(system)
     mbm = model_based_map(system, K, utility)

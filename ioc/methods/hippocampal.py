@@ -72,10 +72,17 @@ import numpy as np
 from ..core.linalg import eig_floor, sym, sym_basis, unvech, vech, vech_size
 from ..core.riccati import gain_error
 from ..data.model import matrix_option
-from ..equations.bellman import bellman_coefficients, functional, gain_basis
+from ..equations.bellman import (
+    bellman_coefficients,
+    fixed_point_utility_system,
+    functional,
+    gain_basis,
+    implied_gain_from_data,
+)
 from ..equations.identifiability import check_persistent_excitation, combined_rank
 from ..errors import ConvergenceWarning, DivergenceError, InputError, NotIdentifiableError, SolverError, warning_text
 from ..result import IOCResult
+from ..statistics.gain import gain_from_factor
 from . import options as opt
 from .problem import Method
 
@@ -489,8 +496,6 @@ def gain_tolerance(problem, weight=1.0) -> float:
     biased by tens of per cent), which a fixed point's gain error inherits; a gain error ten times
     larger than either is not explained by the noise.
     """
-    from ..equations.bellman import implied_gain_from_data
-    from ..statistics.gain import gain_from_factor
 
     st = problem.statistics()
     Ke = np.asarray(problem.gain(), float)
@@ -512,7 +517,6 @@ def gain_tolerance(problem, weight=1.0) -> float:
 def _stacked_system(Rf, Ru, Ke, weight=1.0):
     """The one-shot system at ``K = K̂`` (:func:`ioc.equations.fixed_point_utility_system`) with the
     utility rows at ``weight`` relative to plain stacking (the episode's batch LS weighting)."""
-    from ..equations.bellman import fixed_point_utility_system
 
     M, b, _, (wn, un) = fixed_point_utility_system(Rf, Ru, Ke, 1.0)
     if weight != 1.0 and un:  # its blocks are unit-scaled: a plain-stacking weight w is w · un / wn there

@@ -36,6 +36,7 @@ from ..equations.identifiability import (
     numerical_rank,
     undetermined_from_gain,
 )
+from ..equations.influence import Influence, gain_influence, least_squares_influence
 from ..errors import NotIdentifiableError, SolverError
 from ..result import IOCResult
 from . import options as opt
@@ -335,7 +336,6 @@ def _solve(problem) -> IOCResult:
 
 def _influence(problem, result):
     """Per-block influence of the one-shot least squares, with its dependence on ``K̂`` (docs/design.md §8)."""
-    from ..equations.influence import Influence, gain_influence, least_squares_influence
 
     ls = result.extras["least_squares"]
     st = problem.statistics()

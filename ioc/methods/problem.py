@@ -15,6 +15,8 @@ from ..data.dataset import Dataset, as_dataset
 from ..data.model import LinearSystem
 from ..data.scaling import Scaling
 from ..errors import InputError
+from ..statistics.blocks import compute_statistics
+from ..statistics.gain import gain_from_factor, pooled_noise
 from .options import validate
 
 __all__ = ["Method", "Problem", "prepare", "check_shapes", "scaled_options"]
@@ -131,7 +133,6 @@ class Problem:
 
     def statistics(self):
         """Block statistics of the data (:func:`ioc.statistics.blocks.compute_statistics`)."""
-        from ..statistics.blocks import compute_statistics
 
         return self._cached(("statistics", self.window),
                             lambda: compute_statistics(self.dataset, self.window, seed=self.seed))
@@ -140,7 +141,6 @@ class Problem:
         """The expert gain ``K̂``: the ``gain`` option when given, else estimated (eq. 7 / eq. 8)."""
         if self.options.get("gain") is not None:
             return np.asarray(self.options["gain"], float).reshape(self.m, self.n)
-        from ..statistics.gain import gain_from_factor, pooled_noise
 
         est = estimator or self.options.get("gain_estimator") or "ls"
 
@@ -167,7 +167,6 @@ class Problem:
     def gain_noise(self) -> np.ndarray:
         """What the data's noise does to ``K̂``: the least-squares gain re-noised minus that on the data."""
         def make():
-            from ..statistics.gain import gain_from_factor
 
             st = self.statistics()
             ps = st.perturbed("noise")

@@ -14,6 +14,7 @@ import numpy as np
 from ..core.linalg import eig_floor, unvech, vech, vech_size
 from ..core.riccati import lqr
 from ..equations.identifiability import DATA_RTOL, utility_rank
+from ..equations.influence import Influence, gain_influence, least_squares_influence
 from ..errors import NotIdentifiableError
 from ..result import IOCResult
 from ..statistics.noise import KAPPA
@@ -100,7 +101,6 @@ def _influence(problem, result):
     estimate does not use ``K̂`` (no gain term). The projection onto the cones is not linearised
     (it is inactive on identifiable data).
     """
-    from ..equations.influence import Influence, gain_influence, least_squares_influence
 
     st = problem.statistics()
     Ru = problem.reduced_utility()

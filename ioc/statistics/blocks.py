@@ -35,7 +35,7 @@ from ..core.linalg import canonical_factor, qr_reduce, vech_size
 from ..core.parallel import one_blas_thread
 from ..core.qr import Folder, fold, qr_factor
 from ..data.dataset import Dataset
-from ..data.model import MIN_WINDOW
+from ..data.model import MIN_WINDOW, Trajectory
 from ..errors import InputError
 from .moments import (
     DEFAULT_WINDOW,
@@ -47,6 +47,7 @@ from .moments import (
     segment_features,
     segment_span,
 )
+from .noise import capped, differences, estimate_noise, model_bounds
 
 __all__ = ["Statistics", "BlockFactors", "compute_statistics", "reinject", "TARGET_BLOCKS", "StatisticsAccumulator",
            "block_bounds"]
@@ -334,7 +335,6 @@ class _FreshRows:
 
     def model_bounds(self):
         """The noise estimate's model bounds, computed on this (the main) thread, when the noise is estimated."""
-        from .noise import model_bounds
 
         if self.threaded and self.noise is None:
             try:
@@ -344,7 +344,6 @@ class _FreshRows:
                 raise
 
     def __enter__(self):
-        from .noise import estimate_noise
 
         if not self.threaded:  # all on this thread, in the sequential order
             if self.noise is None:
@@ -372,7 +371,6 @@ class _FreshRows:
         self.queue.put(chunk)
 
     def _run(self):
-        from .noise import capped, differences
 
         try:
             with one_blas_thread():
@@ -598,7 +596,6 @@ class StatisticsAccumulator:
 
 def reinject(tr, noise, idx, rngs):
     """``tr`` with fresh noise of the estimated level on X, U and ξ (one generator per channel)."""
-    from ..data.model import Trajectory
 
     X = tr.X + noise.x[idx] * rngs[0].standard_normal(tr.X.shape)
     U = tr.U + noise.u[idx] * rngs[1].standard_normal(tr.U.shape)

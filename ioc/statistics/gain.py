@@ -15,6 +15,7 @@ import numpy as np
 from ..core.linalg import qr_reduce
 from ..data.dataset import Dataset
 from ..errors import InputError, NotIdentifiableError
+from .noise import estimate_noise
 
 __all__ = ["estimate_gain", "gain_from_factor", "GAIN_ESTIMATORS"]
 
@@ -105,7 +106,6 @@ def estimate_gain(dataset: Dataset, method: str = "ls") -> np.ndarray:
     Rz = qr_reduce(np.hstack([tr.X, tr.expert_input]) for tr in dataset)
     noise = None
     if method == "tls":
-        from .noise import estimate_noise
 
         noise = pooled_noise(estimate_noise(dataset), dataset)
     return gain_from_factor(Rz, dataset.n, dataset.n_samples, method, noise)

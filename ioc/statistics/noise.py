@@ -20,6 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.linalg import utility_features, vech_size
+from ..core.qr import Folder
+
 __all__ = ["NoiseModel", "channel_noise", "estimate_noise", "noise_segments", "model_bounds", "differences", "capped",
            "solve_factor", "NoiseSamples", "KAPPA", "MEDIAN_CHI2_1", "ORDERS"]
 
@@ -197,7 +200,6 @@ class NoiseSamples:
 
     def utility_bound(self, theta, n: int, m: int) -> float:
         """Robust RMS of the utility's residual on its quadratic features: the bound on its noise."""
-        from ..core.linalg import utility_features, vech_size
 
         res = []
         for _, xi, X, U in self._joined(self.uparts):
@@ -226,7 +228,6 @@ def _regression(pieces, p: int):
     thousand rows at a time) and the coefficients are the minimum-norm solution of the small
     triangular system: the same least-squares solution to rounding, without holding the rows.
     """
-    from ..core.qr import Folder
 
     folder, rows, held = None, 0, []
     for Z, Y in pieces:
@@ -298,7 +299,6 @@ def model_bounds(dataset):
     bxi = np.full(len(dataset), np.inf)
     rows = [(i, tr) for i, tr in enumerate(dataset) if tr.xi is not None and tr.utility_mask.sum()]
     if rows:
-        from ..core.linalg import utility_features, vech_size
 
         def feats(tr, sl):
             mask = _rows(tr.utility_mask[sl])

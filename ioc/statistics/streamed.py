@@ -12,13 +12,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core.linalg import vech_size
+from ..core.linalg import utility_features, vech_size
 from ..core.parallel import one_blas_thread
+from ..core.progress import Progress
 from ..core.qr import Folder, fold
-from ..data.model import MIN_WINDOW, TrajectorySet
+from ..data.formats import expand, read_batches, stem
+from ..data.model import MIN_WINDOW, LinearSystem, TrajectorySet
+from ..data.scaling import Scaling
 from ..errors import InputError
 from .blocks import TARGET_BLOCKS, Statistics, StatisticsAccumulator, block_bounds
 from .moments import DEFAULT_WINDOW, check_rule, trajectory_rule
+from .noise import NoiseModel, NoiseSamples, solve_factor
 
 __all__ = ["STATISTICS_METHODS", "StreamedData", "StreamedTrajectory", "stream_statistics", "dask_client"]
 
@@ -87,7 +91,6 @@ class _Survey:
         self.gain_factor = self.utility_factor = None
 
     def add(self, tid, source, lay, t, X, U, V, xi):
-        from ..core.linalg import utility_features
 
         n, m = X.shape[1], U.shape[1]
         if self.layout is None:
@@ -147,7 +150,6 @@ class _Survey:
 
     def scaling(self, rescale: bool):
         """The :class:`~ioc.scaling.Scaling` ``Scaling.decades`` gives the whole data."""
-        from ..data.scaling import Scaling
 
         n, m = self.layout
         if not rescale:
@@ -169,8 +171,6 @@ class _Survey:
 
     def coefficients(self, scaling):
         """The noise bounds' regression coefficients in scaled units (``noise.model_bounds``)."""
-        from ..core.linalg import utility_features
-        from .noise import solve_factor
 
         n, m = self.layout
         Kt = solve_factor(self.gain_factor.R * np.concatenate([1 / scaling.dx, 1 / scaling.du])[None, :],
@@ -198,7 +198,6 @@ class _NoisePass:
         self.tid = self.cur = None
 
     def add(self, tid, t, X, U, V, xi):
-        from .noise import NoiseSamples
 
         if self.cur is None or self.tid != tid:
             self._finish()
@@ -256,7 +255,6 @@ class StreamedData(TrajectorySet):
 
 
 def _files(source):
-    from ..data.formats import expand, stem
 
     files, several = expand(source)
     return [(f, str(f) if several else str(source), stem(f) if several else "0") for f in files]
@@ -264,7 +262,6 @@ def _files(source):
 
 def _pieces(file, name, default_id, columns, scaling=None):
     """``(trajectory id, t, X, U, V, xi)`` runs of one file, in order (each trajectory's rows together)."""
-    from ..data.formats import read_batches
 
     seen, current = set(), None
     for b in read_batches(file, name, default_id, columns):
@@ -385,7 +382,6 @@ def stream_statistics(source, window: int | None = None, *, system=None, columns
     StreamedData
         Its ``statistics`` (in scaled units) and ``scaling``; pass it to :func:`ioc.fit`.
     """
-    from ..data.model import LinearSystem
 
     if system is not None:
         system = LinearSystem.coerce(system)
@@ -408,7 +404,6 @@ def stream_statistics(source, window: int | None = None, *, system=None, columns
                                  for f, name, default in files], bar):
         noise.update(part)
     names = list(survey.trajs)
-    from .noise import NoiseModel
 
     noise_model = NoiseModel(np.array([noise[t][0] for t in names]), np.array([noise[t][1] for t in names]),
                              np.array([noise[t][2] for t in names], float))
@@ -426,7 +421,6 @@ def stream_statistics(source, window: int | None = None, *, system=None, columns
 def _bar(progress, total):
     if progress is False:
         return None
-    from ..core.progress import Progress
 
     bar = Progress(total, "streaming (file passes)", enabled=None if progress is None else bool(progress))
     return bar if bar.enabled else None
@@ -475,6 +469,6 @@ def dask_client(scheduler=None):
     try:
         client = Client(scheduler, timeout="20s")
     except (OSError, TimeoutError, ValueError) as exc:
-        raise InputError(f"--scheduler {scheduler}: cannot connect to a Dask scheduler there ({exc})") from None
+        raise InputError(f"scheduler={scheduler!r}: cannot connect to a Dask scheduler there ({exc})") from None
     with client:
         yield client

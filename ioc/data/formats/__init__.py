@@ -14,6 +14,10 @@ import glob
 from pathlib import Path
 
 from ...errors import InputError
+from .arrow import PARQUET_MAGIC
+from .batches import Batch, Fallback, checked_batches
+from .csv import read_csv_file
+from .parquet import read_parquet_file
 
 __all__ = ["DATA_SUFFIXES", "expand", "stem", "read_one", "read_batches"]
 
@@ -47,9 +51,6 @@ def expand(path) -> tuple[list, bool]:
 
 
 def read_one(path: Path, name: str, columns=None):
-    from .arrow import PARQUET_MAGIC
-    from .csv import read_csv_file
-    from .parquet import read_parquet_file
 
     try:
         with open(path, "rb") as f:
@@ -69,7 +70,6 @@ def read_batches(path, name: str, default_id: str, columns=None):
     """
     import numpy as np
 
-    from .batches import Batch, Fallback, checked_batches
 
     rows = 0
     try:

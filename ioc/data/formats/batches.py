@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .arrow import PARQUET_MAGIC
-from .layout import Layout
+from .arrow import PARQUET_MAGIC, convert_options, factorize, floats, read_header, skip_comment, suspicious
+from .layout import Layout, resolve_columns
 
 __all__ = ["Batch", "Fallback", "checked_batches", "gather", "BATCH_ROWS"]
 
@@ -110,7 +110,6 @@ class _Sink:
         self.lay, self.index, self.k = None, {}, 0
 
     def add(self, layout, table, names, col, rows_hint):
-        from .arrow import factorize
 
         self.lay, b, k = layout, table.num_rows, self.k
         if self.data is None:
@@ -233,7 +232,6 @@ def _with_ids(item, default_id):
     lay, data, col = item
     if col is None:
         return Batch(lay, data, np.zeros(data.shape[0], np.intp), [default_id])
-    from .arrow import factorize
 
     codes, ids = factorize(col)
     return Batch(lay, data, codes, ids)
@@ -246,7 +244,6 @@ def _numeric(table, lay: Layout, names, out=None):
     """
     import pyarrow as pa
 
-    from .arrow import floats
 
     data = np.empty((table.num_rows, len(lay.numeric))) if out is None else out
     for c, ours in enumerate(lay.numeric):
@@ -287,7 +284,6 @@ def _parquet_batches(path, name, columns):
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from .layout import resolve_columns
 
     try:
         pf = pq.ParquetFile(path, pre_buffer=False)  # column chunks read as decoded: a third less memory
@@ -361,7 +357,6 @@ def _csv_plan(path, name, columns):
 
     import pyarrow as pa
 
-    from .arrow import convert_options, read_header
 
     header, lay = read_header(path, name, columns)
     width = len(lay.names)
@@ -422,7 +417,6 @@ def _csv_batches(plan, span=None):
     import pyarrow as pa
     import pyarrow.csv as pacsv
 
-    from .arrow import skip_comment, suspicious
 
     a, b = span or (plan.start, plan.size)
     lay, cname = plan.lay, plan.cname

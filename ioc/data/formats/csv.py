@@ -22,12 +22,14 @@ from pathlib import Path
 
 import numpy as np
 
+from ...core.progress import Progress
 from ...errors import InputError
 from ..model import TrajectorySet
 from .arrow import convert_options, factorize, floats, read_header
+from .batches import Fallback, gather
 from .layout import Layout
 from .tables import Columns
-from .text import cell_problem, file_size, open_bytes, records, strip_cell
+from .text import LineFilter, cell_problem, file_size, open_bytes, records, strip_cell
 
 __all__ = ["read_csv_file", "write_csv", "PROGRESS_BYTES"]
 
@@ -39,7 +41,6 @@ def read_csv_file(path, name: str, columns=None) -> Columns:
     """Read and check one data CSV (plain or gzip) into :class:`Columns` (``columns``: a renaming)."""
     import pyarrow as pa
 
-    from .batches import Fallback, gather
 
     size = file_size(path)
     bar = _reading_bar(path, size)
@@ -106,7 +107,6 @@ def _reading_bar(path, size: int):
     """A progress bar over the file's MiB for a large file on a terminal, else ``None``."""
     if size <= PROGRESS_BYTES:
         return None
-    from ...core.progress import Progress
 
     bar = Progress(size >> 20, f"reading {Path(path).name} (MiB)")
     return bar if bar.enabled else None
@@ -127,7 +127,6 @@ def _parse_filtered(path, name, header, opts, bar):
     import pyarrow as pa
     import pyarrow.csv as pacsv
 
-    from .text import LineFilter
 
     read, convert = convert_options(opts)
     text = header.text

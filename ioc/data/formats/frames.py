@@ -13,6 +13,7 @@ import re
 import numpy as np
 
 from ...errors import InputError
+from ..model import Trajectory
 from .columns import rename_header
 
 __all__ = ["is_frame", "trajectories_from_frame"]
@@ -63,7 +64,6 @@ def _numeric(frame, j, name, source, allow_nan):
 
 def trajectories_from_frame(frame, columns=None, *, source: str = "the DataFrame") -> tuple:
     """The trajectories of ``frame`` in order of first appearance of their ``trajectory`` id."""
-    from ..model import Trajectory
 
     names = rename_header([str(c) for c in frame.columns], columns, source=source)
     cols = {}

@@ -14,6 +14,7 @@ import re
 from dataclasses import dataclass, field
 
 from ...errors import InputError
+from .columns import parse_columns
 
 __all__ = ["Layout", "resolve_columns", "suggest", "OURS_HELP"]
 
@@ -126,7 +127,6 @@ def resolve_columns(names, source: str, *, where: str = "", columns=None) -> Lay
     names = [str(h) for h in names]
     rename = {}
     if columns:
-        from .columns import parse_columns
 
         rename = {theirs: ours for ours, theirs in parse_columns(columns).items()}
         missing = [v for v in rename if v not in names]

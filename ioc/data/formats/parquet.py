@@ -11,6 +11,7 @@ import numpy as np
 
 from ...errors import InputError
 from .arrow import PARQUET_MAGIC, factorize, floats
+from .batches import Fallback, gather
 from .layout import resolve_columns
 from .tables import Columns
 
@@ -22,7 +23,6 @@ def read_parquet_file(path, name: str, columns=None) -> Columns:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from .batches import Fallback, gather
 
     try:
         got = gather(path, name, columns, parquet=True)

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ...core.outputs import write_json_atomic
 from ...errors import InputError
 from ..model import LinearSystem
 from .text import readable
@@ -97,6 +98,5 @@ def read_truth(path) -> dict:
 
 def write_json(obj, path) -> None:
     """Write a dict (numpy arrays become nested lists) as JSON, atomically (a unique temporary, then a rename)."""
-    from ...core.outputs import write_json_atomic
 
     write_json_atomic(obj, path)

@@ -57,6 +57,7 @@ import numpy as np
 from ...core.linalg import sym, vech
 from ...core.riccati import gain_error, lqr
 from ...data.model import LinearSystem, matrix_option
+from ...equations.optimality import model_based_nullity, solve_model_based_against_noise
 from ...errors import InputError, NotIdentifiableError, SolverError
 from ...result import IOCResult
 from .. import options as opt
@@ -65,6 +66,7 @@ from . import nlp
 from .data import prepare
 from .nlp import ACCEPTED, DEFAULT_IPOPT_OPTIONS, Setup
 from .symbolic import CHOL, tril_values
+from .uncertainty import influence
 
 __all__ = ["OBJECTIVES", "DEFAULT_IPOPT_OPTIONS", "gain_family_dimension", "METHOD", "OPTIONS"]
 
@@ -84,7 +86,6 @@ def gain_family_dimension(system, K, R_fixed: bool = False) -> int:
     (:func:`ioc.optimality.model_based_nullity`) or, with ``R`` fixed, the dimension of
     ``{P : B'P = 0}`` (``{P : B'P(A - BK) = 0}``).
     """
-    from ...equations.optimality import model_based_nullity
 
     system = LinearSystem.coerce(system)
     if not R_fixed:
@@ -406,7 +407,6 @@ def _solve(problem) -> IOCResult:
     if Ru is not None and o.get("utility") is not False and o.get("normalize") is None and o.get("R_fixed") is None:
         # with utility the scale is fixed, but the utility may still leave a family open (utility only
         # on an expert trajectory that excites a subspace): the same decision as sdp's, against the noise
-        from ...equations.optimality import solve_model_based_against_noise
 
         _, lin = solve_model_based_against_noise(problem, problem.gain(), Ru, rtol=1e-9)
         if lin.dimension > 0:
@@ -450,7 +450,6 @@ OPTIONS = (
 
 def _influence(problem, result):
     """Per-block influences from the fit's own Gauss–Newton information (:mod:`.uncertainty`, docs/design.md §8)."""
-    from .uncertainty import influence
 
     return influence(problem, result)
 

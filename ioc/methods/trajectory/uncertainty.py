@@ -38,8 +38,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...core.linalg import vech, vech_size
-from ...equations.influence import leverage_corrected
+from ...equations.influence import Influence, leverage_corrected
 from ...errors import IOCError
+from ...statistics.moments import sample_rows
+from .symbolic import riccati_sx, sym_sx, vech_sx
 
 __all__ = ["GaussNewton", "gauss_newton", "tangent", "influence", "IDENTIFIABILITY_RTOL"]
 
@@ -96,7 +98,6 @@ def _coefficients(system, n: int, m: int, R_fixed, terms):
     """CasADi function ``y ↦ ([vec [K'; I]], z, riccati)`` with ``y = [vech S, vech R, vech P]``."""
     import casadi as ca
 
-    from .symbolic import riccati_sx, sym_sx, vech_sx
 
     nS, nR = vech_size(n), vech_size(m)
     y = ca.SX.sym("y", 2 * nS + (0 if R_fixed is not None else nR))
@@ -142,7 +143,6 @@ def tangent(result, n: int, m: int, q: int, scale_by_trace: bool, face: bool = F
 
 def _rows(problem):
     """Per sample: the gain regressor ``[x', (u - v)']`` and the utility row ``[Fx, Fu, -ξ]`` (0 where unmeasured)."""
-    from ...statistics.moments import sample_rows
 
     n, m = problem.n, problem.m
     Z, F, traj = [], [], []
@@ -292,7 +292,6 @@ def influence(problem, result, leverage: bool = True, face: bool = False):
         What :func:`gauss_newton` refuses, or a singular Gauss–Newton information (the data leave
         a direction of the cost open).
     """
-    from ...equations.influence import Influence
 
     gn = gauss_newton(problem, result, face)
     M = gn.M
