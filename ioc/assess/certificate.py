@@ -176,9 +176,8 @@ def _implied_gain(problem, stats, S, R, K_hat):
 
     system = problem.system
     if system is None:
-        # The window rows identify (A, B) far more precisely than policy evaluation on the same
-        # windows determines the gain (an errors-in-variables regression: at 1 % noise on the
-        # F-16 data, 0.4 % against 30-67 %, see implied_gain_from_data).
+        # the identified (A, B): policy evaluation on the same windows is an errors-in-variables
+        # regression, far less precise under noise (design §4.5)
         system = identified_system(stats) if stats is not None and stats.has_probe else None
         if system is None:
             return None
@@ -313,8 +312,7 @@ def certify(problem, result, spec) -> Certificate:
         cond = float(sv[0] / max(sv[-1], np.finfo(float).tiny)) if sv.size else 1.0
     else:
         cond = float(np.linalg.cond(problem.system.A)) if problem.system is not None else 1.0
-    # (the Riccati re-solve and the least squares each lose up to ~1e3·eps times the conditioning:
-    # measured on the sweep, clean draws reached 2e-13 where 1e2·eps·cond gave 5e-14)
+    # the Riccati re-solve and the least squares each lose up to ~1e3·eps times the conditioning (design §4.5)
     floor = 1e3 * _EPS * max(cond, 1.0) * np.sqrt(n * m) + accuracy
 
     # the perturbed statistics and the fit repeated on them

@@ -34,8 +34,8 @@ unknowns hold them (oneshot's ``P`` and ``K̂`` without a system). Where a resul
 the estimate cannot reach it) its keys are None.
 
 ``"auto"`` is the linearized estimate, and the bootstrap where it cannot be had (a normalisation
-or a fixed ``R``, or a refit that fails: the note says which). Numbers measured with
-comparisons/calibration.py are in docs/design.md §8.
+or a fixed ``R``, or a refit that fails: the note says which); its calibration is in
+docs/design.md §8.
 Intervals are ``estimate ± z·std`` with ``z`` the normal quantile of the level. All of it runs
 in the problem's scaled units and is mapped back with the result (:func:`to_user_units`).
 """
@@ -166,9 +166,7 @@ def _robust_scale(draws) -> np.ndarray:
 
     Not their standard deviation: resampling the blocks of a decaying trajectory drops or doubles
     the few early blocks that carry most of the excitation, so the resampled estimates are
-    heavy-tailed (median kurtosis 5.9 for oneshot on f16-nondiagonal at 1 % noise, 6 seeds) and
-    their standard deviation was 1.2-7x the sandwich's; measured with comparisons/calibration.py,
-    the interquartile scale moved the median |z| from 0.39 to 0.54 (coverage 1.00 -> 0.98).
+    heavy-tailed and their standard deviation overstates the spread (docs/design.md §8).
     """
     q75, q25 = np.percentile(np.asarray(draws), [75, 25], axis=0)
     return (q75 - q25) / 1.3489795
@@ -188,12 +186,9 @@ def _weighted(f, loo, b: int, weight: float):
     return BlockFactors(f.blocks, qr_factor(np.vstack([loo[b], np.sqrt(weight) * f.blocks[b]]), f.d), f.rows)
 
 
-#: Methods whose numerical sandwich is the block jackknife: sdp's answer is dominated by a few
-#: high-leverage blocks (the early blocks of a decaying trajectory), where the central-difference
-#: sandwich with CR1 was too narrow (f16-nondiagonal, 100 seeds at 0.1 %: coverage 0.86, median
-#: |z| 0.87). The jackknife is the leverage-corrected form (as CR2 is for utility-ls): on 30 seeds
-#: 0.96 / 0.55 on f16-nondiagonal (0.1 %) and 0.95 / 0.56 on two-mass-mimo (1 %), with half the
-#: refits. The hippocampal method keeps central differences (25 seeds: 0.93-0.95, 0.58-0.65).
+#: Methods whose numerical sandwich is the block jackknife, not central differences: sdp's answer
+#: rests on a few high-leverage blocks (the early blocks of a decaying trajectory), which the
+#: jackknife corrects for, as CR2 does for utility-ls (docs/design.md §8).
 JACKKNIFE_METHODS = ("sdp",)
 
 
@@ -364,8 +359,8 @@ def estimate_uncertainty(problem, result, spec, method="auto", level=0.95, sampl
     """
     if problem.dataset is None:
         raise InputError("uncertainty needs data: a fit from a given gain alone has no sampling error to estimate")
-    # auto: the sandwich (analytic where the method has its influence, else numerical), measured
-    # calibrated with comparisons/calibration.py; the bootstrap where the sandwich cannot be had
+    # auto: the sandwich (analytic where the method has its influence, else numerical), the
+    # better calibrated (design §8); the bootstrap where the sandwich cannot be had
     chosen, fallback = method, ""
     if method == "auto":
         reason = _not_linearizable(problem, result, spec)
@@ -402,11 +397,7 @@ def _not_linearizable(problem, result, spec=None) -> str:
     an analytic influence (``spec.influence``: oneshot, utility-ls, the trajectory fit) linearises
     it as its free least squares, which is conservative (the projection onto the cones is
     non-expansive towards a valid truth), while refits of the constrained answer itself (sdp's
-    jackknife) are replaced by the bootstrap. Measured (comparisons/calibration.py, 100 designs,
-    1 % noise, dc-servo-200hz): utility-ls's free sandwich covered 0.934 where the bootstrap of
-    its projected estimates gave 0.874; oneshot 0.867 against 0.726, with the bootstrap failing on
-    more than half its resamples in 20 fits; sdp's residual-mode jackknife 0.980 at median ``|z|``
-    0.25 (uselessly wide), its bootstrap 0.918.
+    jackknife) are replaced by the bootstrap, which covers better there (docs/design.md §8).
     """
     if problem.options.get("normalize") is not None or problem.options.get("R_fixed") is not None:
         return "a normalisation or a fixed R is not linearised"
