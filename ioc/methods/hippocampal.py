@@ -368,7 +368,7 @@ class _Episodes:
             dWk = np.zeros_like(dw)
             dWr = None
         else:  # W is linear in R: W(dR) k and W(dR)' r̃
-            # matmul rather than einsum throughout: the same sums on BLAS (c_einsum took 2/3 of the time at n = 20)
+            # matmul rather than einsum throughout: the same sums on BLAS, far faster at large n (design §3.1)
             GR = self.Em[:, None] @ self.Eg[None]  # G = E_j E_c for each R basis matrix E_j: (pm, nm, m, n)
             WR = _tr(self._coef(*bellman_coefficients(K, G=GR)[1:]) @ self.Rx.T)  # (pm, rows, nm)
             dWk = np.zeros_like(dw)
@@ -492,8 +492,8 @@ def gain_tolerance(problem, weight=1.0) -> float:
     ``spread`` is the larger of two changes one more noise realisation makes (the data re-noised
     at their estimated level, :mod:`ioc.statistics`): of the gain regression ``K̂`` (eq. 7), and of
     the policy-iteration gain of the batch-LS cost on the windows. The second is the PI's own
-    sensitivity to noise in its regressors (an errors-in-variables regression: at 1 % noise it is
-    biased by tens of per cent), which a fixed point's gain error inherits; a gain error ten times
+    sensitivity to noise in its regressors (an errors-in-variables regression, biased under
+    noise: docs/design.md §4.5), which a fixed point's gain error inherits; a gain error ten times
     larger than either is not explained by the noise.
     """
 

@@ -75,7 +75,7 @@ CONSISTENT_RTOL = 1e-8
 #: feasibility 1e-8), since the answer is polished onto the exact solution set of the linear
 #: equations afterwards (tighter tolerances buy no accuracy and end in "insufficient progress"), and
 #: a static regularisation of 1e-7 instead of 1e-8: with the default, the first Newton step fails
-#: (NumericalError) on the Priess problem at n = 20–30.
+#: on the larger Priess problems (docs/design.md §3.3).
 SDP_CLARABEL_OPTIONS = {"static_regularization_constant": 1e-7}
 
 
@@ -184,14 +184,13 @@ def _residual_weights(problem, bal, A, B, K, theta, utility, scale_R, dt):
     in them at the least-squares ``θ₀`` (balanced ``A, B, K``), that of (3) the utility rows'
     noise difference applied to ``θ₀``, each floored at 1e-8 of its terms' size (noise-free data:
     the residuals are then a misspecification, weighed by size alone). (2) is weighted at its
-    own, tiny, noise level: in effect imposed, but its residual stays a penalty (with the equality
-    and a singular true ``S`` the interior point failed on 2 of 30 designs at 0.1 %); without
-    noise (2) is imposed (``w2`` None).
+    own, tiny, noise level: in effect imposed, but its residual stays a penalty (the equality
+    with a singular true ``S`` makes the interior point fail); without noise (2) is imposed
+    (``w2`` None).
 
-    Why: with (1) weighted by its terms' size the residual mode collapsed towards a zero cost on
-    a digital plant sampled fast (dc-servo-200hz at 1 % noise, 100 designs: median S error 0.98):
-    ``B'PA_K = RK̂`` has ``B'PB ≫ R`` there, so the noise of ``K̂`` makes (1) far noisier than
-    its size ``‖RK̂‖`` suggests. With these weights: median 0.011, worst 0.24 (docs/design.md §3.3).
+    Why: weighted by its terms' size, the residual mode collapses towards a zero cost on a digital
+    plant sampled fast: ``B'PA_K = RK̂`` has ``B'PB ≫ R`` there, so the noise of ``K̂`` makes (1)
+    far noisier than its size ``‖RK̂‖`` suggests (docs/design.md §3.3).
     Returns the weights (normalised, the largest of ``w1, w3`` is 1) and the noise levels.
     """
     n, m = B.shape
@@ -387,8 +386,7 @@ def _solve(problem) -> IOCResult:
         problem.progress(2, 3, "residual-mode cone program")
         weights, diagnostics["residual_noise"] = _residual_weights(problem, bal, Ab, Bb, Kb, lin.theta, Ru_b, scale_R,
                                                                    dt)
-        # P in units of its size: on a fast-sampled digital plant P is ~1/dt times S, and with P unscaled
-        # Clarabel failed (NumericalError) on 2 of the 200 dc-servo-200hz designs of the calibration
+        # P in units of its size: on a fast-sampled digital plant P is ~1/dt times S, too far apart for Clarabel
         P0b, S0b, _ = split_theta(lin.theta, n, m)
         sizes = np.linalg.norm(P0b), np.linalg.norm(S0b)
         p_scale = float(sizes[0] / sizes[1]) if min(sizes) > 0 else 1.0

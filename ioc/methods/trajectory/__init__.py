@@ -118,8 +118,8 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
         ``callback(i, total, note)`` progress hook (stages: warm start, build, IPOPT, check).
     objective : {"input", "state", "both"}
         Which of (a) the input residuals and (b) the state output error to fit. The default
-        ``"input"`` is as accurate as the others in the noise sweep of docs/trajectory.md and
-        about ten times faster; (b) does not use the measured ``u`` at all.
+        ``"input"`` is as accurate as the others and much faster (the noise sweep of
+        docs/trajectory.md); (b) does not use the measured ``u`` at all.
     utility : {"auto", True, False}
         (c) the utility residuals: on whenever the data carry utility (``"auto"``).
     weights : dict, optional
@@ -159,7 +159,7 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
         Hessian of the state term given to IPOPT: Gauss-Newton ``2 J'J`` of its residuals (the
         curvature of the continuity constraints dropped; the other terms and constraints keep
         their exact Hessian) or CasADi's exact one. Both reach the same optimum (same gradients
-        and constraints); Gauss-Newton is about 1.5-2 times faster per solve.
+        and constraints); Gauss-Newton is the faster per solve (docs/design.md §3.4).
     free_x0 : bool
         Estimate each trajectory's initial state instead of simulating from its first
         (measured, possibly noisy) sample.

@@ -20,8 +20,8 @@ for its leverage (CR2, as for utility-ls), mapped to ``θ`` by ``T``.
 
 Clusters are runs of consecutive samples, as long as the scores are serially correlated
 (:func:`cluster_length`): single samples under white measurement noise. The statistics' ~48
-blocks were too few (measured with comparisons/calibration.py: a few early blocks of a decaying
-trajectory carry most of the information, and the meat from them scatters).
+blocks are too few: a few early blocks of a decaying trajectory carry most of the information,
+and the meat from them scatters (docs/design.md §8).
 
 Not covered, so falling back to the delta method through the reference sdp
 (:func:`ioc.uncertainty.numerical_influence`, the note says why): the state term (simulated
