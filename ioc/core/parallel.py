@@ -22,8 +22,8 @@ __all__ = ["BACKENDS", "THREAD_VARS", "case_id", "safe_call", "execute", "map_ca
 
 BACKENDS = ("serial", "processes", "dask")
 
-#: Least start-up of a local worker process (spawn + ``import ioc``), seconds (0.8–1.5 s idle on
-#: two cores); the pilot's import estimate is used when larger.
+#: Least start-up of a local worker process (spawn + ``import ioc``), seconds (docs/design.md §6.7);
+#: the pilot's import estimate is used when larger.
 WORKER_STARTUP_FLOOR = 1.0
 #: Target seconds of work per batch after a pilot: a dispatch costs milliseconds.
 BATCH_SECONDS = 1.0

@@ -20,8 +20,7 @@ def qr_factor(M: np.ndarray, cols: int) -> np.ndarray:
     return canonical_factor(np.linalg.qr(M, mode="r"))
 
 
-#: Rows per Householder QR: a few thousand rows of a few dozen columns stay in cache (about 2x faster
-#: than one QR of ~10^5 rows, measured at 25 columns).
+#: Rows per Householder QR: a few thousand rows of a few dozen columns stay in cache (docs/design.md §6.6).
 FOLD_ROWS = 1 << 12
 
 

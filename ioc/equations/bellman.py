@@ -226,7 +226,7 @@ def implied_gain_from_data(Rf: np.ndarray, K0: np.ndarray, S: np.ndarray, R: np.
     ``noise_factor`` (the factor of the rows' noise, ``Rn'Rn ≈ E[N'N]``) makes each step a
     bias-compensated least squares on the Gram ``Rf'Rf - Rn'Rn``: the end-point products and
     integrals of noisy states are regressors with noise, and plain least squares shrinks the
-    kernel towards zero (at 1 % noise the implied gain of the true cost was off by half).
+    kernel towards zero (docs/design.md §4.5).
     """
     K = np.asarray(K0, float)
     m, n = K.shape

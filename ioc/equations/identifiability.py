@@ -163,8 +163,8 @@ def check_persistent_excitation(has_probe: bool, reduced_moments, K, method: str
 #: Relative singular-value threshold for the exact model-based map (coefficients known to rounding).
 MODEL_RTOL = 1e-9
 #: Relative threshold for regressors built from sampled data: noise-free window equations are
-#: quadrature-limited (null directions of the F-16 fixed-point regressor sit at 2e-8 relative,
-#: the smallest genuine singular value at 1e-2), so anything below 1e-6 counts as missing.
+#: quadrature-limited, so null directions sit well above rounding but far below any genuine
+#: singular value (docs/design.md §4.2); anything below it counts as missing.
 DATA_RTOL = 1e-6
 
 

@@ -308,7 +308,7 @@ class _Chunk:
 
 
 #: Samples from which :func:`compute_statistics` folds the fresh-noise rows on a second thread
-#: (:class:`_FreshRows`); below, the thread's hand-overs cost more than they save (measured).
+#: (:class:`_FreshRows`); below, the thread's hand-overs cost more than they save (design §6.6).
 THREADED_SAMPLES = 50_000
 
 

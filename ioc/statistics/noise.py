@@ -85,7 +85,7 @@ def channel_noise(t: np.ndarray, Y: np.ndarray) -> np.ndarray:
     Y = np.asarray(Y, float)
     if Y.ndim == 1:
         Y = Y[:, None]
-    if t.size > MAX_SAMPLES:  # the median of 2e5 differences is as good as of 1e7, and 50× cheaper
+    if t.size > MAX_SAMPLES:  # segments: a median over fewer differences is as good and far cheaper (design §4.5)
         return np.median([channel_noise(t[sl], Y[sl]) for sl in noise_segments(t.size)], axis=0)
     k, c = Y.shape
     best = np.full(c, np.inf)
