@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from .assess.certificate import apply
+from .assess.certificate import DEFAULT_LEVEL, apply
 from .assess.certificate import certify as make_certificate
 from .assess.uncertainty import DEFAULT_SAMPLES, check_request, estimate_uncertainty, to_user_units
 from .core.parallel import one_blas_thread
@@ -41,7 +41,8 @@ def _check_finite(result):
 
 
 def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, certify: bool = True,
-        uncertainty: str | None = None, level: float = 0.95, samples: int | None = None, seed: int | None = None,
+        certificate_level: float = DEFAULT_LEVEL, uncertainty: str | None = None, level: float = 0.95,
+        samples: int | None = None, seed: int | None = None,
         backend: str | None = None, scheduler=None, **options):
     """Recover the cost ``(S, R)`` of an optimal controller from its data with the named method.
 
@@ -66,6 +67,10 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
         residual exceeds what the data's noise and quadrature explain is returned with
         ``success=False`` (``status="not-certified"``) and a warning saying which figure and by
         how much. Without it ``status`` is ``"not-certified"`` too.
+    certificate_level : float, default 0.01
+        The certificate's false-alarm rate per fit: on well-specified data it fails at most that
+        often, whatever the noise (a test at that level, :mod:`ioc.assess.jackknife`). Smaller
+        levels flag fewer good fits and detect less.
     uncertainty : {None, "auto", "bootstrap", "linearized"}
         Estimate elementwise standard errors and ``level`` intervals for S and R
         (:mod:`ioc.assess.uncertainty`): ``result.uncertainty``.
@@ -73,8 +78,9 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
     samples : int, default 200
         Bootstrap resamples.
     seed : int, optional
-        Seeds every random draw of the fit: the certificate's re-noised statistics and refits, and
-        the uncertainty's resamples. ``None`` is a fixed default (0), so a fit repeats exactly.
+        Seeds every random draw of the fit: the statistics' re-noised rows (which scale the
+        methods' rank decisions) and the uncertainty's resamples; the certificate draws nothing.
+        ``None`` is a fixed default (0), so a fit repeats exactly.
     backend : {None, "memory", "stream", "dask"}
         How a path of data files is read. ``None``/``"memory"``: into memory (a :class:`Dataset`);
         ``"stream"``: in record batches, reduced to the statistics as they are read, in memory
@@ -152,6 +158,10 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
     elif isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise InputError(f"seed must be a non-negative integer or None, got {seed!r}")
     seed = int(seed)
+    if isinstance(certificate_level, bool) or not isinstance(certificate_level, (int, float, np.floating)) or not (
+            0 < float(certificate_level) < 0.5):
+        raise InputError(f"certificate_level must be a number in (0, 0.5), got {certificate_level!r}")
+    certify = float(certificate_level) if certify else None
     if backend not in (None, "memory", "stream", "dask"):
         raise InputError(f"backend must be 'memory', 'stream' or 'dask', got {backend!r}")
     if scheduler is not None and backend != "dask":
@@ -244,35 +254,6 @@ def _refuse_undetermined(spec, certificate) -> None:
             "or better-excited trajectories, measure the utility on more samples, or lower the noise")
 
 
-def _sandwich_precision(problem, result, spec, certificate) -> None:
-    """Raise the certificate's stated precision to the block sandwich's spread where it is larger.
-
-    The certificate's precision comes from one re-noised refit; where the method has analytic
-    influences (oneshot, utility-ls, the trajectory fit) the cluster sandwich over blocks is cheap
-    and sees what that draw misses (ill-conditioned designs, noise that is not white). An answer the
-    cones moved away from the data's own least squares is no more precise than that move.
-    """
-    if not certificate.precision or problem.dataset is None:
-        return
-    tiny = np.finfo(float).tiny
-    if "free_cost" in result.extras:
-        for key, X, F in zip("SR", (result.S, result.R), result.extras["free_cost"]):
-            moved = float(np.linalg.norm(np.asarray(F) - X) / max(np.linalg.norm(X), tiny))
-            certificate.precision[key] = max(float(certificate.precision.get(key, 0.0)), moved)
-    if spec.influence is None or problem.options.get("normalize") is not None or (
-            problem.options.get("R_fixed") is not None):
-        return  # a normalised member of a family is not a smooth function of the data
-
-    try:
-        unc = estimate_uncertainty(problem, result, spec, "linearized", backend="serial")
-    except IOCError:
-        return
-    for key, X in (("S", result.S), ("R", result.R)):
-        spread = float(np.linalg.norm(unc[f"{key}_std"]) / max(np.linalg.norm(X), tiny))
-        if np.isfinite(spread):
-            certificate.precision[key] = max(float(certificate.precision.get(key, 0.0)), spread)
-
-
 def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits):
     start = time.perf_counter()
     try:
@@ -282,11 +263,9 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
                           "degenerate or badly scaled", status="numerical-failure") from None
     result.method = spec.name
     result.dt = problem.dt
-    if certify:
-
+    if certify is not None:
         try:
-            certificate = make_certificate(problem, result, spec)
-            _sandwich_precision(problem, result, spec, certificate)
+            certificate = make_certificate(problem, result, spec, certify)
             _refuse_undetermined(spec, certificate)
             apply(result, certificate)
         except _NUMERICAL_FAILURES as exc:

@@ -11,7 +11,7 @@ from ioc.data.scenarios import random_scenario
 from ioc.data.simulate import simulate_trajectory
 from ioc.errors import category_of
 
-CERT_KEYS = {"gain_error", "gain_tolerance", "residual", "residual_tolerance", "passed"}
+CERT_KEYS = {"gain_error", "gain_tolerance", "residual", "residual_tolerance", "passed", "level"}
 
 
 @pytest.fixture(scope="module")

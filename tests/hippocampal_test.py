@@ -396,7 +396,7 @@ def test_a_draw_no_cost_explains_is_never_returned_as_certified():
         ioc.fit(ds, "hippocampal")
     msg = str(info.value)
     assert info.value.exit_code == 4 and info.value.status == "not-certified"
-    assert "fails its certificate (certificate failed: the gain the returned cost implies" in msg
+    assert "fails its certificate" in msg
     # the paper's fixed step is not the robust mode: its result is returned, flagged
     ref = ioc.fit(ds, "oneshot")
     assert not ref.certificate.passed

@@ -96,7 +96,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--strict", action="store_true",
                    help="exit 5 when the fit returns without success (not converged or not certified); the result "
                         "files are still written")
-    f.add_argument("--seed", type=int, default=None, help="seed of the fit's random draws (certificate, uncertainty)")
+    f.add_argument("--seed", type=int, default=None, help="seed of the fit's random draws (statistics, uncertainty)")
+    f.add_argument("--certificate-level", type=float, default=0.01, metavar="ALPHA",
+                   help="the certificate's false-alarm rate per fit on well-specified data (default 0.01)")
     f.add_argument("--backend", choices=("memory", "stream", "dask"), default="memory",
                    help="memory: read the data into memory (default); stream: read them in record batches, "
                    "reduced to the statistics as they are read (memory independent of the data's length); dask: "
@@ -285,7 +287,7 @@ def _cmd_fit(args):
     try:
         extra = {"backend": args.backend, "scheduler": args.scheduler} if streamed else {}
         result = fit(dataset, spec.name, system, callback=callback, uncertainty=args.uncertainty, level=args.level,
-                     samples=args.samples, seed=args.seed, **extra, **given)
+                     samples=args.samples, seed=args.seed, certificate_level=args.certificate_level, **extra, **given)
     finally:
         close()
     if args.json is not None:  # the file first: a closed stdout (| head) must not lose the result

@@ -14,22 +14,23 @@ Every result carries two figures, each against a tolerance estimated from the da
     equations at ``K̂`` (model-free methods, with the best value kernel ``P`` for the returned
     ``(S, R)``) and the utility rows (wherever utility is measured, at the best scale).
 
-**Tolerances.** What noise and quadrature alone do to each figure is measured, not assumed: the
-statistics hold the rows recomputed from the data with fresh noise of the level estimated from
-them (:mod:`ioc.noise`) and the rows with their estimated quadrature error removed
-(:func:`ioc.moments.alternative_rule`). The fit is repeated on each perturbed set of statistics
-(the method itself when its solve is a cheap convex one, else a reference convex method on the
-same data), and the change it makes to the figure's vector — ``K(S, R) - K̂`` for the gain, the
-residual rows for the equations — is the effect of that error source. A tolerance is
-``KAPPA`` times the root sum of squares of those effects, plus the floating-point floor of the
-computation (rounding at the conditioning of the gain regression, and the solver's own stopping
-tolerance). One re-noised draw has a chi-distributed size; ``KAPPA = 4`` covers its spread.
+**A test at a stated level.** Every figure is the size of a vector that is zero for a
+well-specified expert up to noise and quadrature: ``K(S, R) - K̂`` for the gain; for a family,
+the answer's move from the family's own least-squares answer, in the metric of its rows (so
+that the residual at the answer is the family's least residual plus that excess); for the
+system check, the given ``[A B]`` against the one the window rows identify, in theirs. What the
+data's noise does to each vector is measured by the delete-a-group jackknife over blocks
+(:mod:`ioc.assess.jackknife`): the fit repeated with each group of blocks left out (the method
+itself when it works from the statistics, else a convex reference's change added to the
+answer). A figure fails beyond the ``1 - level/k`` quantile of its null distribution (``k``
+figures tested: the certificate fails on well-specified data at most at ``level``), plus the
+estimated quadrature error (the move the quadrature-corrected rows make, :data:`QUAD_MARGIN`
+times) and the arithmetic's floor (rounding at the conditioning of the gain regression, the
+solver's stopping tolerance). No random draw enters: the verdict does not depend on a seed.
 
-**Misspecification checks** (also estimated against the noise): the expert's input must be a
-linear function of the state (the gain regression's residual against the input and state
-noise: saturation, delays and non-linear controllers fail it) and, when a system is given, the
-data must follow it (the window or one-step prediction error under ``A, B`` against what noise
-and quadrature explain).
+**Linear policy** (against the data's noise model): the expert's input must be a linear function of
+the state (the gain regression's residual against the input and state noise: saturation,
+delays and non-linear controllers fail it).
 
 A failed figure or check makes the result's ``success`` false (``status`` "not-certified") and adds
 one warning sentence with the figure and its tolerance; the result is still returned so that it
@@ -44,17 +45,23 @@ import numpy as np
 
 from ..core.linalg import sym, vech, vech_size
 from ..core.riccati import lqr
-from ..data.dataset import Dataset
 from ..data.model import LinearSystem
 from ..equations.bellman import fixed_point_system
 from ..errors import CertificateWarning, IOCError, PrecisionWarning, warning_text
 from ..methods import get_method
-from ..methods.problem import Problem
-from ..statistics.blocks import reinject
 from ..statistics.noise import KAPPA
+from .jackknife import STEP, deleted_statistics, group_blocks, influence_covariance, quadratic_test
 
-__all__ = ["Certificate", "certify", "KAPPA", "identified_system"]
+__all__ = ["Certificate", "certify", "identified_system", "DEFAULT_LEVEL"]
 
+#: The false-alarm rate per fit that the tolerances are set for (DESIGN §8 ``certificate_level``).
+DEFAULT_LEVEL = 0.01
+#: The quadrature error is estimated by a second rule's difference; its sign and size are trusted to within this factor.
+QUAD_MARGIN = 2.0
+_TINY = np.finfo(float).tiny
+#: An iterative method's answer may sit this far (relative) from the convex reference's by its stopping
+#: test alone; beyond it the two are different answers, not one answer twice.
+ITERATION_SCATTER = 1e-6
 #: Relative change of the cost under the data's own noise above which a result says it is imprecise.
 PRECISION_WARN = 0.01
 _EPS = np.finfo(float).eps
@@ -91,17 +98,21 @@ class Certificate:
     family: str | None = None
     checks: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
-    #: Relative change of S and R (scale fixed by tr R) that noise and quadrature make in the fit.
+    #: Relative standard error of S and R under the data's noise and quadrature error (the jackknife's).
     precision: dict = field(default_factory=dict)
+    #: The false-alarm rate per fit the tolerances are set for.
+    level: float = DEFAULT_LEVEL
+    #: Each tested figure's p-value (its excess over the quadrature bias and the floor, against the noise).
+    p_values: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
-        """The result JSON's ``certificate`` (docs/design.md §7): exactly its five keys."""
+        """The result JSON's ``certificate`` (docs/design.md §7, §8): its five keys and ``level``."""
         def num(v):
             return None if v is None or not np.isfinite(v) else float(v)
 
         return {"gain_error": num(self.gain_error), "gain_tolerance": num(self.gain_tolerance),
                 "residual": num(self.residual), "residual_tolerance": num(self.residual_tolerance),
-                "passed": bool(self.passed)}
+                "passed": bool(self.passed), "level": float(self.level)}
 
     @property
     def worst_ratio(self) -> float | None:
@@ -117,9 +128,9 @@ class Certificate:
         if worst > PRECISION_WARN:
             out.append(warning_text(
                 f"the data determine the cost only roughly: their noise and quadrature error move S by about "
-                f"{100 * self.precision['S']:.2g} % and R by about {100 * self.precision['R']:.2g} % (a refit on "
-                "re-noised data); ask for uncertainty='bootstrap' for intervals, or record longer or better-excited "
-                "data", PrecisionWarning))
+                f"{100 * self.precision['S']:.2g} % and R by about {100 * self.precision['R']:.2g} % (one standard "
+                "error); ask for uncertainty='bootstrap' for intervals, or record longer or better-excited data",
+                PrecisionWarning))
         return out
 
     def failures(self) -> list:
@@ -188,40 +199,6 @@ def _implied_gain(problem, stats, S, R, K_hat):
 
 
 # --------------------------------------------------------------------------------------------
-# the equation families
-# --------------------------------------------------------------------------------------------
-
-def _fixed_point_rows(Rf, K, S, R, discrete, kernel=None):
-    """Residual rows of the fixed-point window equations at ``K`` with the best kernel for ``(S, R)``.
-
-    Returns ``(rows, scale, kernel)``: ``kernel`` the least-squares ``[vech P (, vech H)]`` (or
-    the one given), ``scale`` the size of the ``(S, R)`` term (no cancellation).
-    """
-
-    m, n = K.shape
-    pn, pm = vech_size(n), vech_size(m)
-    C = fixed_point_system(K, discrete)
-    M = Rf @ C
-    sr = np.concatenate([vech(S), vech(R)])
-    idx_k = np.r_[0:pn, (2 * pn + pm + np.arange(pm if discrete else 0))]
-    idx_sr = np.arange(pn, 2 * pn + pm)
-    rhs = M[:, idx_sr] @ sr
-    if kernel is None:
-        kernel = np.linalg.lstsq(M[:, idx_k], -rhs, rcond=None)[0]
-    rows = M[:, idx_k] @ kernel + rhs
-    return rows, max(np.linalg.norm(rhs), np.finfo(float).tiny), kernel
-
-
-def _utility_rows(Ru, S, R, c=None):
-    """Residual rows of the utility at the best scale ``c`` of ``(S, R)`` (``c`` given or fitted)."""
-    a = Ru[:, :-1] @ np.concatenate([vech(S), vech(R)])
-    xi = -Ru[:, -1]
-    if c is None:
-        c = float(a @ xi / max(a @ a, np.finfo(float).tiny))
-    return c * a - xi, max(np.linalg.norm(xi), np.finfo(float).tiny), c
-
-
-# --------------------------------------------------------------------------------------------
 # the perturbed fits
 # --------------------------------------------------------------------------------------------
 
@@ -260,34 +237,6 @@ def _refit(problem, spec, options, stats):
     return res.S, res.R
 
 
-def _moved(SR, S, R) -> float:
-    """How far ``SR = (S', R')`` is from ``(S, R)``, relative to the size of ``(S, R)``."""
-    return float((np.linalg.norm(SR[0] - S) + np.linalg.norm(SR[1] - R)) / (np.linalg.norm(S) + np.linalg.norm(R)))
-
-
-def _refit_on_samples(problem, spec, S, R, renoise: bool = True):
-    """``(S, R)`` of the method on the samples with fresh noise of the estimated level added.
-
-    ``renoise=False``: on the samples themselves, from the same start (the solver's own restart scatter).
-    """
-
-    trajs = list(problem.dataset)
-    if renoise:
-        noise = problem.statistics().noise
-        trajs = [reinject(tr, noise, i, [np.random.default_rng([problem.seed + 1, 7919, i, c]) for c in range(3)])
-                 for i, tr in enumerate(trajs)]
-    ds = Dataset(trajs, problem.dataset.system)  # built alike either way: the two re-solves differ by the noise only
-    opts = dict(problem.options, S0=S, R0=R)
-    if "warm_start" in opts:
-        opts["warm_start"] = None
-    p = Problem(problem.method, ds, problem.system, opts, problem.scaling, None, seed=problem.seed)
-    try:
-        res = spec.solve(p)
-    except (IOCError, np.linalg.LinAlgError, ValueError):
-        return None
-    return res.S, res.R
-
-
 # --------------------------------------------------------------------------------------------
 # the certificate
 # --------------------------------------------------------------------------------------------
@@ -296,120 +245,218 @@ def _rss(*vectors):
     return float(np.sqrt(sum(float(np.sum(np.square(v))) for v in vectors if v is not None)))
 
 
-def certify(problem, result, spec) -> Certificate:
-    """The certificate of ``result`` (in the problem's scaled units); see the module notes."""
+def _answers(problem, spec, S, R):
+    """``answer(stats) -> (S', R')``: the fit repeated on other statistics (None where refused).
+
+    The method itself where it works from the statistics alone and is cheap; else a convex
+    reference on the same data path, whose change is added to the method's answer (a delta).
+    """
+    ref, opts = reference(problem, spec, S, R, allow_self=spec.name not in _SLOW_ITERATIONS)
+    if ref is None:
+        return None, None, None
+    if ref is spec:
+        return (lambda st: _refit(problem, spec, opts, st)), spec, None
+    base = _refit(problem, ref, opts, problem.statistics())
+    if base is None:
+        return None, ref, None
+
+    def answer(st):
+        SR = _refit(problem, ref, opts, st)
+        return None if SR is None else (S + SR[0] - base[0], R + SR[1] - base[1])
+
+    return answer, ref, base
+
+
+class _Figures:
+    """The figure vectors of the certificate at one set of statistics (see the module notes)."""
+
+    def __init__(self, problem, spec, stats, S, R, K_hat):
+        self.problem, self.spec, self.stats = problem, spec, stats
+        m, n = K_hat.shape
+        self.n, self.m = n, m
+        self.scale_K = max(np.linalg.norm(K_hat), _TINY)
+        #: the size of each figure's parameter vector (its metric's floor is relative to it)
+        self.magnitude = {"gain": 1.0, "fixed-point": 1.0,
+                          "utility": float(np.linalg.norm(np.concatenate([vech(S), vech(R)]))),
+                          "system": float(np.linalg.norm(np.hstack([problem.system.A, problem.system.B])))
+                          if problem.system is not None else 1.0}
+        base = self.evaluate(stats, K_hat, S, R, first=True)
+        self.base = base
+
+    def evaluate(self, st, K, S, R, first=False):
+        """``{name: vector}`` at statistics ``st``, gain ``K`` and cost ``(S, R)``."""
+        out = {}
+        S, R = sym(S), sym(R)
+        Ki = _implied_gain(self.problem, st, S, R, K)
+        if Ki is not None:
+            out["gain"] = (Ki - K).ravel() / self.scale_K
+        elif first:
+            self.no_gain = True
+        if st is None:
+            return out
+        theta = np.concatenate([vech(S), vech(R)])
+        # with utility measured its family and the gain say what the fixed-point rows would (their
+        # least-squares direction is biased by the noise in the window integrals)
+        if not self.spec.model_based and "fixed-point" in self.spec.equations and not st.utility_count:
+            G, Msr = _fixed_point_metric(st.windows.total, K, st.discrete)
+            lam, V = np.linalg.eigh(G)
+            u = theta / max(np.linalg.norm(theta), _TINY)
+            uf = V[:, 0] * np.sign(V[:, 0] @ u or 1.0)
+            out["fixed-point"] = u - uf
+            if first:
+                self.fp = (G - lam[0] * np.eye(G.shape[0]), lam[0], float(np.linalg.norm(Msr @ u)), u)
+        if st.utility_count:
+            Ru = st.utility.total
+            A, xi = Ru[:, :-1], -Ru[:, -1]
+            a = A @ theta
+            c = float(a @ xi / max(a @ a, _TINY))
+            free = np.linalg.lstsq(A, xi, rcond=None)[0]
+            out["utility"] = c * theta - free
+            if first:
+                self.util = (A.T @ A, float(np.linalg.norm(A @ free - xi)), max(float(np.linalg.norm(xi)), _TINY), c)
+                # the least residual's share of the data's noise (a noise-model figure, like the linear policy)
+                self.util_noise = float(np.linalg.norm(st.utility_noise @ np.r_[free, 1.0]))
+        system = self.problem.system
+        if system is not None and st.linear.size and np.any(st.linear):
+            n, m = self.n, self.m
+            Rl = st.linear
+            Ad = system.A - np.eye(n) if st.discrete else system.A
+            given = np.vstack([Ad.T, system.B.T])
+            free = np.linalg.lstsq(Rl[:, :n + m], Rl[:, n + m:], rcond=None)[0]
+            out["system"] = (given - free).ravel(order="F")
+            if first:
+                X = Rl[:, :n + m]
+                self.sys = (np.kron(np.eye(n), X.T @ X), float(np.linalg.norm(X @ free - Rl[:, n + m:])),
+                            max(float(np.linalg.norm(Rl[:, n + m:])), _TINY))
+        return out
+
+
+def _fixed_point_metric(Rf, K, discrete):
+    """``(G, M_sr)``: the fixed-point rows at ``K`` with the kernel profiled out, as a Gram in ``(vech S, vech R)``."""
+    m, n = K.shape
+    pn, pm = vech_size(n), vech_size(m)
+    M = Rf @ fixed_point_system(K, discrete)
+    idx_k = np.r_[0:pn, (2 * pn + pm + np.arange(pm if discrete else 0))]
+    Msr = M[:, pn:2 * pn + pm]
+    Q, _ = np.linalg.qr(M[:, idx_k])
+    perp = Msr - Q @ (Q.T @ Msr)
+    return perp.T @ perp, Msr
+
+
+def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
+    """The certificate of ``result`` (in the problem's scaled units) at false-alarm rate ``level``."""
     S, R = sym(np.asarray(result.S, float)), sym(np.asarray(result.R, float))
     notes, checks = [], {}
     # the solver's own stopping tolerance (an iteration's ``tol``), or the accuracy a method reports
-    accuracy = max(float(result.extras.get("accuracy", 0.0)), float(problem.options.get("tol") or 0.0))
+    # (an iteration that verifies its fixed point reports the residual it verified)
+    accuracy = max(float(result.extras.get("accuracy", 0.0)), float(problem.options.get("tol") or 0.0),
+                   float(result.diagnostics.get("fixed_point_residual") or 0.0))
     stats = problem.statistics() if problem.dataset is not None else None
     K_hat = problem.gain()
     m, n = K_hat.shape
-    scale_K = max(np.linalg.norm(K_hat), np.finfo(float).tiny)
     # floating-point floor: the gain regression's conditioning times the rounding unit
     if stats is not None:
         sv = np.linalg.svd(stats.gain.total[:, :n], compute_uv=False)
-        cond = float(sv[0] / max(sv[-1], np.finfo(float).tiny)) if sv.size else 1.0
+        cond = float(sv[0] / max(sv[-1], _TINY)) if sv.size else 1.0
     else:
         cond = float(np.linalg.cond(problem.system.A)) if problem.system is not None else 1.0
     # the Riccati re-solve and the least squares each lose up to ~1e3·eps times the conditioning (design §4.5)
-    floor = 1e3 * _EPS * max(cond, 1.0) * np.sqrt(n * m) + accuracy
+    # an iteration stopped at relative step ``tol`` is that far from its fixed point, amplified alike
+    floor = (1e3 * _EPS * np.sqrt(n * m) + accuracy) * max(cond, 1.0)
 
-    # the perturbed statistics and the fit repeated on them
-    perturbed = []
-    scatter = None  # a re-solve's change that its own restart scatter swamps: the precision only
+    figs = _Figures(problem, spec, stats, S, R, K_hat)
+    base = figs.base
+    if getattr(figs, "no_gain", False):
+        notes.append("the implied gain cannot be computed (no system and no exploratory data)")
+
+    # the replicates: the fit with each group of blocks left out, and on the quadrature-corrected rows
+    reps, strata, SRs = {k: [] for k in base}, [], []
+    bias = {k: np.zeros_like(v) for k, v in base.items()}
+    bias_SR = (np.zeros_like(S), np.zeros_like(R))
+    offset = {}
     if stats is not None:
-        ref, ref_opts = reference(problem, spec, S, R)
-        if ref is None:
-            notes.append("no convex reference method applies to these data: the tolerances hold the noise of the "
-                         "expert gain only")
-        elif ref is not spec:
-            notes.append(f"the fit was repeated with the reference method {ref.name!r}")
-        base = None  # the reference's own answer on the data (computed once, when needed)
-        for kind, st, Kp in problem.perturbations():
-            if kind == "noise" and spec.name not in _REFIT and {"S0", "R0"} <= set(problem.options):
-                # a method on the raw samples (the trajectory fit): itself, on re-noised samples,
-                # started at its answer
-                SR = _refit_on_samples(problem, spec, S, R)
-                if SR is not None:
-                    # the re-solve measures the noise only if the solver, restarted at its answer on the
-                    # same samples, stays there: else its change is the solve's stopping scatter (a
-                    # nonconvex solve stopped short), not the noise, and the convex reference's is used
-                    null = _refit_on_samples(problem, spec, S, R, renoise=False)
-                    if null is not None and _moved(null, S, R) <= max(_moved(SR, S, R) / KAPPA, floor):
-                        perturbed.append((kind, st, Kp, SR))
-                        continue
-                    scatter = SR
-                    restart = "was refused" if null is None else (
-                        f"moved by {_moved(null, S, R):.2g} (relative; {_moved(SR, S, R):.2g} on re-noised samples)")
-                    notes.append(f"the fit, re-solved from its answer on the same samples, {restart}: its noise "
-                                 "change is the reference's")
-            SR = _refit(problem, ref, ref_opts, st) if ref is not None else None
-            use = ref
-            if ref is spec and spec.name in _SLOW_ITERATIONS:
-                # an iteration started at its answer may stop short of the perturbed data's fixed point,
-                # or refuse them: the change of a convex method on the same data path is the floor
-                alt, alt_opts = reference(problem, spec, S, R, allow_self=False)
-                if alt is not None and alt is not spec:
-                    SRa = _refit(problem, alt, alt_opts, st)
-                    alt_base = _refit(problem, alt, alt_opts, stats) if SRa is not None else None
-                    if alt_base is not None:
-                        SRa = (S + SRa[0] - alt_base[0], R + SRa[1] - alt_base[1])
-                        own = 0.0 if SR is None else np.linalg.norm(SR[0] - S) + np.linalg.norm(SR[1] - R)
-                        if SR is None or np.linalg.norm(SRa[0] - S) + np.linalg.norm(SRa[1] - R) > own:
-                            SR, use = SRa, None
-                            notes.append(f"the {kind}-perturbed change of {alt.name!r} is used (the larger)")
-            if SR is None and ref is not None:
-                notes.append(f"the {kind}-perturbed fit was refused; its cost change is left out")
-            if use is not None and use is not spec and SR is not None:
-                # the change is taken between the reference's two fits and added to the method's answer
-                base = _refit(problem, ref, ref_opts, stats) if base is None else base
-                SR = None if base is None else (S + SR[0] - base[0], R + SR[1] - base[1])
-            perturbed.append((kind, st, Kp, SR if SR is not None else (S, R)))
+        answer, ref, ref_base = _answers(problem, spec, S, R)
+        if answer is None:
+            notes.append("no convex reference method applies to these data: the tolerances hold the arithmetic only")
+        else:
+            if ref is not spec:
+                notes.append(f"the error model comes from the reference method {ref.name!r} (its change is added "
+                             "to the answer)")
+                if ref_base is not None:  # an iteration's stopping scatter: its figures' distance from the reference's
+                    apart = figs.evaluate(stats, K_hat, *ref_base)
+                    offset = {k: v - apart[k] for k, v in base.items() if k in apart}
 
-    # how much noise and quadrature move the cost itself (scale fixed by tr R)
-    precision = {}
-    if perturbed:
-        dS, dR = [], []
-        for Sp, Rp in [SR for *_, SR in perturbed] + ([] if scatter is None else [scatter]):
-            c = np.trace(R) / np.trace(Rp) if np.trace(Rp) != 0 else 1.0
-            dS.append(c * Sp - S)
-            dR.append(c * Rp - R)
-        precision = {"S": _rss(*dS) / max(np.linalg.norm(S), np.finfo(float).tiny),
-                     "R": _rss(*dR) / max(np.linalg.norm(R), np.finfo(float).tiny)}
+            index, stratum = group_blocks(stats)
+            refused = 0
+            for idx, h in zip(index, stratum):
+                st = deleted_statistics(stats, idx, 1.0 - STEP)
+                Kg = problem.with_statistics(st).gain()
+                SR = answer(st)
+                if SR is None:
+                    refused += 1
+                    continue
+                vals = figs.evaluate(st, Kg, *SR)
+                if set(vals) != set(base):
+                    refused += 1
+                    continue
+                for k in base:
+                    reps[k].append((vals[k] - base[k]) / STEP)
+                strata.append(h)
+                SRs.append(SR)
+            if refused:
+                notes.append(f"{refused} of {len(index)} deleted-group refits were refused or had no figure; "
+                             "the error model comes from the others")
+            if np.any(stats.windows_quad) or np.any(stats.linear_quad):
+                stq = stats.perturbed("quadrature")
+                SRq = answer(stq)
+                if SRq is not None:
+                    vals = figs.evaluate(stq, K_hat, *SRq)
+                    bias = {k: QUAD_MARGIN * (vals[k] - v) if k in vals else np.zeros_like(v) for k, v in base.items()}
+                    bias_SR = (QUAD_MARGIN * (SRq[0] - S), QUAD_MARGIN * (SRq[1] - R))
+    strata = np.asarray(strata)
+
+    # each figure is tested at level / (figures tested), so that the certificate fails at most at ``level``
+    share = level / max(len(base), 1)
+    tests = {}
+    for k, d in base.items():
+        cov, df = (influence_covariance(np.array(reps[k]), strata) if len(reps[k]) else
+                   (np.zeros((d.size, d.size)), 0))
+        metric = None
+        if k == "fixed-point":
+            metric = figs.fp[0]
+        elif k == "utility":
+            metric = figs.util[0]
+        elif k == "system":
+            metric = figs.sys[0]
+        # the floor in the metric's units: the figure's own size at relative rounding
+        size = 1.0 if metric is None else float(np.sqrt(max(np.trace(metric), _TINY))) * figs.magnitude[k]
+        scatter = 0.0
+        if k in offset:
+            o = offset[k]
+            scatter = min(float(np.sqrt(max(o @ (o if metric is None else metric @ o), 0.0))), ITERATION_SCATTER * size)
+        tests[k] = quadratic_test(d, cov, df, share, metric, bias[k], floor * size + scatter)
 
     # the gain figure
-    K_impl = _implied_gain(problem, stats, S, R, K_hat)
     gain_err = gain_tol = None
-    if K_impl is None:
-        notes.append("the implied gain cannot be computed (no system and no exploratory data)")
-    else:
-        d0 = K_impl - K_hat
-        gain_err = float(np.linalg.norm(d0) / scale_K)
-        effects = []
-        for _kind, st, Kp, (Sp, Rp) in perturbed:
-            Ki = _implied_gain(problem, st, sym(Sp), sym(Rp), Kp)
-            effects.append(None if Ki is None else (Ki - Kp) - d0)
-        gain_tol = KAPPA * _rss(*effects) / scale_K + floor
-
-    # the equation families
+    if "gain" in tests:
+        gain_err, gain_tol = tests["gain"].value, tests["gain"].tolerance
+    # the equation families: the residual at the answer, the smallest the family allows plus the test's excess
     fams = {}
-    if stats is not None and not spec.model_based and "fixed-point" in spec.equations:
-        rows, sc, _ = _fixed_point_rows(stats.windows.total, K_hat, S, R, stats.discrete)
-        effects = []
-        for _kind, st, Kp, (Sp, Rp) in perturbed:
-            rp, _, _ = _fixed_point_rows(st.windows.total, Kp, sym(Sp), sym(Rp), stats.discrete)
-            effects.append(_pad(rp, rows) - _pad(rows, rp))
-        fams["fixed-point"] = (float(np.linalg.norm(rows) / sc), KAPPA * _rss(*effects) / sc + floor)
-    if stats is not None and stats.utility_count:
-        Ru = stats.utility.total
-        rows, sc, c = _utility_rows(Ru, S, R)
-        effects = []
-        for _kind, st, _Kp, (Sp, Rp) in perturbed:  # the quadrature moves a window-based fit's cost too
-            rp, _, _ = _utility_rows(st.utility.total, sym(Sp), sym(Rp))
-            effects.append(_pad(rp, rows) - _pad(rows, rp))
-        # rounding of the utility rows themselves: ξ to its last digits
-        fams["utility"] = (float(np.linalg.norm(rows) / sc), KAPPA * _rss(*effects) / sc + floor)
+    if "fixed-point" in tests:
+        _, lam, scale, _u = figs.fp
+        t = tests["fixed-point"]
+        fams["fixed-point"] = (np.sqrt(max(lam, 0) + t.value ** 2) / max(scale, _TINY),
+                               np.sqrt(max(lam, 0) + t.tolerance ** 2) / max(scale, _TINY))
+    if "utility" in tests:
+        _, least, size, c = figs.util
+        t = tests["utility"]
+        fams["utility"] = (np.hypot(least, t.value) / size, np.hypot(least, t.tolerance) / size)
+        fit_tol = (KAPPA * figs.util_noise) / size + floor
+        checks["utility-fit"] = {"value": least / size, "tolerance": fit_tol, "passed": bool(least / size <= fit_tol),
+                                 "message": (
+            f"no quadratic cost explains the measured utility: its least-squares residual is {least / size:.3g} "
+            f"(relative), beyond the {fit_tol:.2g} that the data's noise explains (a utility that is not "
+            "x'Sx + u'Ru, a cross term or an offset?)")}
         if c <= 0:
             checks["utility-sign"] = {"value": c, "tolerance": 0.0, "passed": False, "message":
                                       "the measured utility is not explained by any positive multiple of the "
@@ -417,55 +464,70 @@ def certify(problem, result, spec) -> Certificate:
                                       "inconsistent with the expert or negative"}
     residual = residual_tol = family = None
     for name, (v, t) in fams.items():
-        checks[name] = {"value": v, "tolerance": t, "passed": bool(v <= t)}
+        checks[name] = {"value": float(v), "tolerance": float(t), "passed": bool(tests[name].passed),
+                        "p_value": tests[name].p_value}
         if family is None or v / t > residual / residual_tol:
-            residual, residual_tol, family = v, t, name
-    if stats is not None:
-        checks.update(_misspecification(problem, stats, K_hat, floor))
-    # every figure and every misspecification check (a delayed or saturated expert, a wrong system file)
-    passed = ((gain_err is None or gain_err <= gain_tol) and (residual is None or residual <= residual_tol)
-              and all(c["passed"] for c in checks.values()))
-    return Certificate(gain_err, gain_tol, residual, residual_tol, bool(passed), family, checks, notes, precision)
-
-
-def _pad(a, b):
-    """``a`` zero-padded to the length of the longer of ``a`` and ``b`` (triangular factors may differ in rows)."""
-    k = max(a.size, b.size)
-    return np.concatenate([a, np.zeros(k - a.size)])
-
-
-def _misspecification(problem, stats, K_hat, floor) -> dict:
-    """The linear-policy check and, when a system is given, the system check."""
-    out = {}
-    n, m = stats.n, stats.m
-    if problem.options.get("gain") is None:
-        # the expert's input u - v = -K̂x + noise: the regression residual against the noise it implies
-        coef = np.vstack([K_hat.T, np.eye(m)])
-        res = float(np.linalg.norm(stats.gain.total @ coef))
-        expected = _rss(*(np.sqrt(tr.k) * np.sqrt(stats.noise.u[i] ** 2 + (K_hat ** 2) @ stats.noise.x[i] ** 2)
-                          for i, tr in enumerate(problem.dataset)))
-        size = max(float(np.linalg.norm(stats.gain.total[:, n:])), np.finfo(float).tiny)
-        value, tol = res / size, KAPPA * expected / size + floor
-        ok = bool(value <= tol)
-        out["linear-policy"] = {"value": value, "tolerance": tol, "passed": ok, "message": (
-            f"the expert's input is not a linear function of the state: the gain regression leaves a relative "
-            f"residual of {value:.3g} where the data's noise explains {tol:.2g} (a saturated input, a delay or a "
-            "non-linear controller?)")}
-    if problem.system is not None and np.any(stats.linear):
-        A, B = problem.system.A, problem.system.B
-        # rows [Ix, Iu, δx]: δx = A Ix + B Iu over a window, or δx = (A - I) Σx + B Σu in discrete time
-        Ad = A - np.eye(n) if stats.discrete else A
-        coef = np.vstack([-Ad.T, -B.T, np.eye(n)])
-        res = float(np.linalg.norm(stats.linear @ coef))
-        tol_abs = KAPPA * _rss(stats.linear_noise @ coef, stats.linear_quad @ coef)
-        size = max(float(np.linalg.norm(stats.linear[:, n + m:])), np.finfo(float).tiny)  # the dx (or x⁺) rows
-        value, tol = res / size, tol_abs / size + floor
-        ok = bool(value <= tol)
+            residual, residual_tol, family = float(v), float(t), name
+    if "system" in tests:
+        _, least, size = figs.sys
+        t = tests["system"]
+        value, tol = np.hypot(least, t.value) / size, np.hypot(least, t.tolerance) / size
         step = "one-step" if stats.discrete else "window"
-        out["system"] = {"value": value, "tolerance": tol, "passed": ok, "message": (
+        checks["system"] = {"value": float(value), "tolerance": float(tol), "passed": t.passed,
+                            "p_value": t.p_value, "message": (
             f"the system does not match the data: the {step} prediction error under the given A, B is "
             f"{value:.3g} (relative), beyond the {tol:.2g} that noise and quadrature explain")}
+    if stats is not None:
+        checks.update(_linear_policy(problem, stats, K_hat, floor))
+
+    precision = _precision(S, R, SRs, strata, bias_SR, stats)
+    if "free_cost" in result.extras:  # a constrained answer is no more precise than the constraints' move
+        for key, X, F in zip("SR", (S, R), result.extras["free_cost"]):
+            moved = float(np.linalg.norm(np.asarray(F) - X) / max(np.linalg.norm(X), _TINY))
+            precision[key] = max(precision.get(key, 0.0), moved)
+    passed = ((gain_err is None or gain_err <= gain_tol) and (residual is None or residual <= residual_tol)
+              and all(c["passed"] for c in checks.values()))
+    cert = Certificate(gain_err, gain_tol, residual, residual_tol, bool(passed), family, checks, notes, precision,
+                       level=float(level))
+    cert.p_values = {k: t.p_value for k, t in tests.items()}
+    return cert
+
+
+def _precision(S, R, SRs, strata, bias, stats) -> dict:
+    """Relative standard error of S and R from the influence replicates (scale fixed by tr R without utility)."""
+    if not SRs:
+        return {}
+    free_scale = stats is None or not stats.utility_count
+
+    def scaled(Sp, Rp):
+        c = np.trace(R) / np.trace(Rp) if free_scale and np.trace(Rp) != 0 else 1.0
+        return c * Sp, c * Rp
+
+    moved = [scaled(*SR) for SR in SRs]
+    biased = scaled(S + bias[0], R + bias[1])
+    out = {}
+    for i, (key, X) in enumerate((("S", S), ("R", R))):
+        cov, _ = influence_covariance(np.array([(r[i] - X).ravel() / STEP for r in moved]), strata)
+        out[key] = float(np.sqrt(np.trace(cov) + np.sum(np.square(biased[i] - X))) / max(np.linalg.norm(X), _TINY))
     return out
+
+
+def _linear_policy(problem, stats, K_hat, floor) -> dict:
+    """The linear-policy check: the gain regression's residual against the noise the data's noise model implies."""
+    if problem.options.get("gain") is not None:
+        return {}
+    m = stats.m
+    # the expert's input u - v = -K̂x + noise: the regression residual against the noise it implies
+    coef = np.vstack([K_hat.T, np.eye(m)])
+    res = float(np.linalg.norm(stats.gain.total @ coef))
+    expected = _rss(*(np.sqrt(tr.k) * np.sqrt(stats.noise.u[i] ** 2 + (K_hat ** 2) @ stats.noise.x[i] ** 2)
+                      for i, tr in enumerate(problem.dataset)))
+    size = max(float(np.linalg.norm(stats.gain.total[:, stats.n:])), _TINY)
+    value, tol = res / size, KAPPA * expected / size + floor
+    return {"linear-policy": {"value": value, "tolerance": tol, "passed": bool(value <= tol), "message": (
+        f"the expert's input is not a linear function of the state: the gain regression leaves a relative "
+        f"residual of {value:.3g} where the data's noise explains {tol:.2g} (a saturated input, a delay or a "
+        "non-linear controller?)")}}
 
 
 def apply(result, certificate: Certificate) -> None:

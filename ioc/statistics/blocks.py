@@ -155,6 +155,8 @@ class Statistics:
     exploratory_utility: int
     has_probe: bool
     trajectory_names: list = field(default_factory=list)
+    #: The system-check rows per block (``linear`` is their total): the jackknife's deleted-group systems.
+    linear_factors: BlockFactors | None = None
 
     @property
     def discrete(self) -> bool:
@@ -413,7 +415,7 @@ class StatisticsAccumulator:
         self.du = vech_size(n) + vech_size(m) + 1
         cols = {"windows": self.d, "utility": self.du, "gain": n + m, "linear": 2 * n + m}
         self.tot = {k: Folder(cols[k.split("_")[0]]) for k in self._TOTALS}
-        self.blocks = {"windows": [], "utility": [], "gain": []}
+        self.blocks = {"windows": [], "utility": [], "gain": [], "linear": []}
         self.cols = cols
         self.rules, self.block_traj, self.block_expl = set(), [], []
         self.util_expl, self.util_count, self.util_zero, self.util_inputs = 0, 0, True, False
@@ -533,6 +535,7 @@ class StatisticsAccumulator:
         for b0, b1 in zip(cuts[:-1], cuts[1:]):
             blk = first_block + int(np.searchsorted(edges, b0, side="right")) - 1
             self.blocks["windows"][blk].add(F[b0 - start:b1 - start])
+            self.blocks["linear"][blk].add(lin[b0 - start:b1 - start])
         # samples of this chunk: from its first window's start to the next chunk's first sample
         s0, s1 = start * L, ((start + count) * L if start + count < w else k)
         cut = slice(s0 - off, s1 - off)
@@ -588,7 +591,7 @@ class StatisticsAccumulator:
         t = {k: v.factor for k, v in self.tot.items()}
         return Statistics(
             n=self.n, m=self.m, dt=dt, window=self.L, rule=next(iter(self.rules)) if len(self.rules) == 1 else "mixed",
-            windows=f["windows"], utility=f["utility"], gain=f["gain"], **t,
+            windows=f["windows"], utility=f["utility"], gain=f["gain"], linear_factors=f["linear"], **t,
             block_trajectory=np.array(self.block_traj, int), block_exploratory=np.array(self.block_expl, bool),
             noise=noise, samples=samples, exploratory_utility=self.util_expl, has_probe=has_probe,
             trajectory_names=names)

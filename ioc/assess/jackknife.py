@@ -1,0 +1,134 @@
+"""The delete-a-group jackknife over blocks: the error model of the certificate and the precision.
+
+The blocks of the statistics (:mod:`ioc.statistics.blocks`, runs of whole windows) are gathered
+into about :data:`GROUPS` contiguous groups within each trajectory, and the fit is repeated with
+each group left out. The spread of any figure of the fit over those replicates estimates its
+covariance under the data's own noise, whatever that noise is — white, coloured within a group,
+proportional to the signal, heavy-tailed, at any level per channel — since nothing is assumed of
+it beyond independence between distant groups (docs/design.md §4.5). Trajectories are strata:
+the variance is summed over them, each from its own groups, so that leaving out part of the
+exploratory trajectory is never compared with leaving out part of the expert's.
+
+A figure ``d`` (a vector that is zero for a well-specified expert up to noise and quadrature) is
+tested by :func:`quadratic_test`: its size ``d'Wd`` in a metric ``W`` against the ``1 - level``
+quantile of its null distribution, ``tr(M)·F(h, ν)`` with ``M = W^½ Σ W^½``, ``h`` its
+Satterthwaite degrees of freedom and ``ν = (G - H)·h`` those of the jackknife's own estimate
+(``G`` groups in ``H`` strata). The quadrature error is a bias, not noise: it is added to the
+tolerance as the move the quadrature-corrected statistics make.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..core.qr import qr_factor
+from ..statistics.blocks import BlockFactors
+
+__all__ = ["GROUPS", "STEP", "group_blocks", "deleted_statistics", "influence_covariance", "quadratic_test"]
+
+#: Groups aimed at over a dataset: enough degrees of freedom for the test (``ν ≥ 15 h``), few refits.
+GROUPS = 16
+#: How much of a group's weight the influence step removes: small enough that a group of high
+#: leverage (a probe's transient) is not extrapolated from its deletion, large against rounding.
+STEP = 0.1
+#: Kinds of block factors a deleted-group replicate recomputes.
+_KINDS = ("windows", "utility", "gain", "linear_factors")
+
+
+def group_blocks(stats, groups: int = GROUPS) -> tuple[list, np.ndarray]:
+    """``(index, stratum)``: the block indices of each group and the trajectory each lies in.
+
+    Each trajectory gets groups in proportion to its blocks (at least one; at least two where it
+    has two blocks, so that it contributes to the variance), each a contiguous run of its blocks.
+    """
+    traj = np.asarray(stats.block_trajectory)
+    total = max(traj.size, 1)
+    index, stratum = [], []
+    for j in np.unique(traj):
+        mine = np.flatnonzero(traj == j)
+        g = int(np.clip(round(groups * mine.size / total), min(2, mine.size), mine.size))
+        for part in np.array_split(mine, g):
+            index.append(part)
+            stratum.append(j)
+    return index, np.asarray(stratum)
+
+
+def deleted_statistics(stats, group, weight: float = 0.0) -> object:
+    """The statistics with the blocks ``group`` given ``weight`` (0: left out), every kind recomputed."""
+    keep = np.setdiff1d(np.arange(stats.blocks), group)
+    changes = {}
+    for kind in _KINDS:
+        f = getattr(stats, kind)
+        if f is None:
+            continue
+        total = f.combined(keep)
+        if weight > 0.0:
+            total = qr_factor(np.vstack([total, np.sqrt(weight) * f.combined(group)]), f.d)
+        changes[kind] = BlockFactors(f.blocks, total, f.rows)
+    if "linear_factors" in changes:
+        changes["linear"] = changes["linear_factors"].total
+    return replace(stats, **changes)
+
+
+def influence_covariance(influences: np.ndarray, stratum: np.ndarray) -> tuple[np.ndarray, int]:
+    """``(Σ, df)``: the stratified sandwich of per-group influences (rows of ``influences``).
+
+    ``Σ = Σ_h G_h/(G_h - 1) Σ_{g∈h} (δ_g - δ̄_h)(δ_g - δ̄_h)'`` over strata with at least two
+    groups; ``df = Σ_h (G_h - 1)``.
+    """
+    D = np.asarray(influences, float)
+    p = D.shape[1] if D.ndim == 2 else 0
+    cov, df = np.zeros((p, p)), 0
+    for h in np.unique(stratum):
+        Dh = D[stratum == h]
+        if Dh.shape[0] < 2:
+            continue
+        E = Dh - Dh.mean(axis=0)
+        cov += Dh.shape[0] / (Dh.shape[0] - 1) * (E.T @ E)
+        df += Dh.shape[0] - 1
+    return 0.5 * (cov + cov.T), df
+
+
+@dataclass
+class QuadraticTest:
+    """The outcome of :func:`quadratic_test` (all sizes are square roots of ``d'Wd``)."""
+
+    value: float
+    tolerance: float
+    p_value: float
+    dof: float
+    noise: float
+    bias: float
+
+    @property
+    def passed(self) -> bool:
+        return bool(self.value <= self.tolerance)
+
+
+def quadratic_test(d, cov, df, level, metric=None, bias=None, floor: float = 0.0) -> QuadraticTest:
+    """Is ``sqrt(d'Wd)`` larger than noise of covariance ``cov`` (estimated on ``df`` dof) explains?
+
+    The noise part of the tolerance is the ``1 - level`` quantile of ``sqrt(d'Wd)`` under
+    ``d ~ N(0, cov)`` (Satterthwaite's scaled F, see the module notes); the bias part is the
+    size of ``bias`` in the same metric; ``floor`` (the arithmetic's) is added last.
+    """
+    from scipy.stats import f as fisher
+
+    d = np.asarray(d, float).ravel()
+    W = np.eye(d.size) if metric is None else 0.5 * (metric + metric.T)
+    value = float(np.sqrt(max(d @ W @ d, 0.0)))
+    # eigenvalues of W^½ Σ W^½ are those of Σ W (both symmetric PSD)
+    w, V = np.linalg.eigh(W)
+    half = (V * np.sqrt(np.clip(w, 0.0, None))) @ V.T
+    lam = np.clip(np.linalg.eigvalsh(half @ cov @ half), 0.0, None)
+    trace = float(lam.sum())
+    b = 0.0 if bias is None else float(np.sqrt(max(np.ravel(bias) @ W @ np.ravel(bias), 0.0)))
+    if trace <= 0.0 or df < 1:
+        return QuadraticTest(value, b + floor, float(value <= b + floor), 0.0, 0.0, b)
+    h = trace ** 2 / float(np.sum(lam ** 2))
+    nu = df * h
+    noise = float(np.sqrt(trace * fisher.isf(level, h, nu)))
+    p = float(fisher.sf(max(value - b - floor, 0.0) ** 2 / trace, h, nu))
+    return QuadraticTest(value, noise + b + floor, p, h, noise, b)

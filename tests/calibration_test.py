@@ -1,0 +1,82 @@
+"""The certificate as a test at a stated level (DESIGN §8): its false alarms, its seed-independence, its precision.
+
+Data come from comparisons/generators.py (the false-alarm sweep's generators: ioc's simulator and
+scipy's solve_ivp, white, proportional and heavy-tailed noise), not from the scenario the
+methods were developed on. Rates are bounded with binomial margins: at a true rate of 2 % the
+chance of 3 or more false alarms in 12 fits is 0.2 %.
+"""
+
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import ioc
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "comparisons"))
+import generators as gen  # noqa: E402
+
+
+def _fit(method, generator, kind, level, seed, design="own", plant="f16", **kw):
+    ds, system, p = gen.well_specified(generator, plant, design, kind, level, seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ioc.IOCWarning)
+        r = ioc.fit(ds, method, system=system if method == "sdp" else None, **kw)
+    return r, p
+
+
+@pytest.mark.parametrize("generator,kind,design", [("ioc-sim", "white", "own"), ("scipy-ivp", "proportional", "own"),
+                                                   ("ioc-sim", "student-t", "three-short")])
+def test_false_alarms_on_well_specified_data_stay_near_the_level(generator, kind, design):
+    failed = [s for s in range(12) if not _fit("oneshot", generator, kind, 0.01, s, design)[0].certificate.passed]
+    assert len(failed) <= 2, failed
+
+
+def test_sdp_false_alarms_on_white_noise():
+    failed = [s for s in range(8) if not _fit("sdp", "ioc-sim", "white", 0.01, s)[0].certificate.passed]
+    assert len(failed) <= 1, failed
+
+
+@pytest.mark.parametrize("kind", ["white", "proportional"])
+def test_verdict_and_tolerances_do_not_move_with_the_seed(kind):
+    for data_seed in range(3):
+        runs = [_fit("oneshot", "ioc-sim", kind, 0.01, data_seed, seed=s)[0] for s in range(4)]
+        c0 = runs[0].certificate
+        for r in runs[1:]:
+            assert r.certificate.passed == c0.passed
+            if np.allclose(r.S, runs[0].S, rtol=1e-12, atol=0):  # the same answer: the same test
+                assert r.certificate.gain_tolerance == pytest.approx(c0.gain_tolerance, rel=1e-9)
+                assert r.certificate.residual_tolerance == pytest.approx(c0.residual_tolerance, rel=1e-9)
+
+
+def test_stated_precision_tracks_the_real_error():
+    ratios = []
+    for s in range(12):
+        r, p = _fit("oneshot", "ioc-sim", "white", 0.01, s)
+        err = np.linalg.norm(r.S - p.cost.S) / np.linalg.norm(p.cost.S)
+        ratios.append(r.certificate.precision["S"] / err)
+    # a standard error against one draw's error: their ratio scatters, its median is near one
+    assert 0.4 < np.median(ratios) < 2.5, np.round(ratios, 2)
+
+
+def test_level_orders_the_tolerances_and_reaches_the_json():
+    strict = _fit("oneshot", "ioc-sim", "white", 0.01, 0, certificate_level=0.001)[0]
+    loose = _fit("oneshot", "ioc-sim", "white", 0.01, 0, certificate_level=0.2)[0]
+    assert strict.certificate.gain_tolerance > loose.certificate.gain_tolerance
+    assert strict.to_dict()["certificate"]["level"] == 0.001 and loose.certificate.level == 0.2
+    assert all(0 <= p <= 1 for p in loose.certificate.p_values.values())
+
+
+@pytest.mark.parametrize("bad", [0, 0.5, -0.1, "0.01", True, float("nan")])
+def test_bad_level_is_an_input_error(bad):
+    ds = ioc.get_scenario("f16-nondiagonal").dataset()
+    with pytest.raises(ioc.InputError, match="certificate_level"):
+        ioc.fit(ds, "oneshot", certificate_level=bad)
+
+
+def test_noise_free_data_keep_rounding_tolerances():
+    r, _ = _fit("oneshot", "ioc-sim", "white", 0.0, 0)
+    c = r.certificate
+    assert c.passed and c.gain_tolerance < 1e-5
