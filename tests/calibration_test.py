@@ -19,8 +19,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "comparisons"))
 import generators as gen  # noqa: E402
 
 
-def _fit(method, generator, kind, level, seed, design="own", plant="f16", **kw):
-    ds, system, p = gen.well_specified(generator, plant, design, kind, level, seed)
+def _fit(method, generator, kind, level, data_seed, design="own", plant="f16", **kw):
+    ds, system, p = gen.well_specified(generator, plant, design, kind, level, data_seed)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ioc.IOCWarning)
         r = ioc.fit(ds, method, system=system if method == "sdp" else None, **kw)

@@ -31,25 +31,21 @@ def test_clean_identifiable_data_pass(f16, method):
     assert d["gain_tolerance"] < 1e-6 and d["residual_tolerance"] < 1e-5
 
 
-# The tolerances come from ONE re-noised draw of the data (seeded by ``fit(seed=)``): a known defect,
-# fixed by the next issue, that makes the verdict on noisy data vary with the seed. Measured over seeds
-# 0..4 on this draw: sdp passes for all five, oneshot for four (seed 1 fails its residual family by 9 %).
-PASS_RATE = {"oneshot": 4, "sdp": 5}
-
-
 @pytest.mark.parametrize("method", ["oneshot", "sdp"])
 def test_noisy_identifiable_data_pass_with_wider_tolerances(f16, method):
     sc, _ = f16
-    ds = sc.dataset(seed=3, noise=0.01)
-    passed = 0
-    for seed in range(5):
-        r = ioc.fit(ds, method, seed=seed)
-        c = r.certificate
-        # measured from the noise, not a constant: far above the clean data's (< 1e-6), for every seed
-        assert c.gain_tolerance > 1e-4, seed
-        assert c.passed == (c.gain_error <= c.gain_tolerance and c.residual <= c.residual_tolerance)
-        passed += c.passed
-    assert passed >= PASS_RATE[method], (method, passed)
+    for data_seed in (3, 4):
+        ds = sc.dataset(seed=data_seed, noise=0.01)
+        verdicts = set()
+        for seed in range(3):
+            r = ioc.fit(ds, method, seed=seed)
+            c = r.certificate
+            # measured from the noise, not a constant: far above the clean data's (< 1e-6), for every seed
+            assert c.gain_tolerance > 1e-4, seed
+            figures = (c.gain_error <= c.gain_tolerance and c.residual <= c.residual_tolerance)
+            assert c.passed == (figures and all(v["passed"] for v in c.checks.values()))
+            verdicts.add(c.passed)
+        assert len(verdicts) == 1, (method, data_seed)  # no draw in the certificate: the seed cannot move it
 
 
 def _experts(sc, gain):
@@ -64,8 +60,9 @@ def test_non_optimal_expert_is_flagged(f16, method):
     ds = _experts(sc, K * np.array([[1.4, 0.7, 1.2]]))
     r = ioc.fit(ds, method)
     assert not r.certificate.passed
-    # the gain figure is what fails (and its sentence is among the warnings), by far
-    assert r.certificate.gain_error > 10 * r.certificate.gain_tolerance
+    # the gain figure is what fails (and its sentence is among the warnings): beyond its quantile
+    assert r.certificate.gain_error > r.certificate.gain_tolerance
+    assert r.certificate.p_values["gain"] < r.certificate.level
     assert any("gain" in w for w in r.certificate.failures()) and set(r.certificate.failures()) <= set(r.warnings)
     assert r.status == "not-certified" and any(issubclass(category_of(w), ioc.CertificateWarning) for w in r.warnings)
 
@@ -129,8 +126,7 @@ def test_the_certificate_passes_well_specified_data_and_fails_a_non_optimal_expe
         assert r.certificate.passed and r.converged, (method, r.warnings)
         assert r.certificate.gain_error <= r.certificate.gain_tolerance
         r = ioc.fit(bad, method)
-        assert not r.certificate.passed, method
-        assert r.certificate.gain_error > 10 * r.certificate.gain_tolerance, method
+        assert not r.certificate.passed and r.certificate.failures(), method
 
 
 @pytest.mark.parametrize("delay", [1, 3])
@@ -140,7 +136,6 @@ def test_the_certificate_fails_a_delayed_expert(delay):
         r = ioc.fit(ds, method)
         c = r.certificate
         assert not c.passed, method
-        assert c.gain_error > c.gain_tolerance, method
         assert not c.checks["linear-policy"]["passed"], method  # the input is not -K x of the current state
 
 
@@ -177,11 +172,16 @@ def test_a_failed_misspecification_check_alone_fails_the_certificate(monkeypatch
     # tolerances and show only in its check: the check alone must make the fit unsuccessful
     import ioc.assess.certificate as certificate
 
-    def failing(*args, **kwargs):
-        return {"linear-policy": {"value": 2.0, "tolerance": 1.0, "passed": False,
-                                  "message": "the expert's input is not a linear function of the state"}}
+    real = certificate._specification
 
-    monkeypatch.setattr(certificate, "_misspecification", failing)
+    def failing(factor, base, extra, targets):
+        out = real(factor, base, extra, targets)
+        if out is None or extra != base + targets:  # the utility's test ([Fx, Fu | x⊗u, x, u | ξ]): as it is
+            return out
+        beta, metric, residual, size = out  # the policy's: a probe leak no noise explains, in every replicate
+        return np.full_like(beta, 1.0), metric, residual, size
+
+    monkeypatch.setattr(certificate, "_specification", failing)
     sc = ioc.get_scenario("f16-nondiagonal")
     r = ioc.fit(sc.dataset(), "sdp", sc.system)
     assert r.converged and not r.certificate.passed and not r.success

@@ -120,8 +120,8 @@ def test_an_answer_the_data_do_not_determine_is_refused(monkeypatch):
 
     certify = certificate.certify
 
-    def imprecise(problem, result, spec):
-        c = certify(problem, result, spec)
+    def imprecise(problem, result, spec, *level):
+        c = certify(problem, result, spec, *level)
         c.precision["S"] = 1.5
         return c
 

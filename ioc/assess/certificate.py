@@ -39,17 +39,17 @@ can be examined, and ``converged`` stays the solve's own.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from ..core.linalg import sym, vech, vech_size
+from ..core.qr import qr_factor
 from ..core.riccati import lqr
 from ..data.model import LinearSystem
 from ..equations.bellman import fixed_point_system
 from ..errors import CertificateWarning, IOCError, PrecisionWarning, warning_text
 from ..methods import get_method
-from ..statistics.noise import KAPPA
 from .jackknife import STEP, deleted_statistics, group_blocks, influence_covariance, quadratic_test
 
 __all__ = ["Certificate", "certify", "identified_system", "DEFAULT_LEVEL"]
@@ -62,6 +62,13 @@ _TINY = np.finfo(float).tiny
 #: An iterative method's answer may sit this far (relative) from the convex reference's by its stopping
 #: test alone; beyond it the two are different answers, not one answer twice.
 ITERATION_SCATTER = 1e-6
+#: The gate: a figure beyond this many times what one draw of the data's estimated noise does to it
+#: is misfit, whatever the jackknife says (under a misfit the groups disagree and its error model
+#: widens with it). The estimate sees a fraction of coloured or proportional noise; on well-specified
+#: data the largest ratio measured was far below this (docs/design.md §4.5).
+GROSS = 100.0
+#: The figures the gate applies to (those the re-noised statistics carry).
+_GATED = ("gain", "utility", "fixed-point", "system")
 #: Relative change of the cost under the data's own noise above which a result says it is imprecise.
 PRECISION_WARN = 0.01
 _EPS = np.finfo(float).eps
@@ -276,7 +283,7 @@ class _Figures:
         self.n, self.m = n, m
         self.scale_K = max(np.linalg.norm(K_hat), _TINY)
         #: the size of each figure's parameter vector (its metric's floor is relative to it)
-        self.magnitude = {"gain": 1.0, "fixed-point": 1.0,
+        self.magnitude = {"gain": 1.0, "fixed-point": 1.0, "linear-policy": 1.0, "utility-fit": 1.0,
                           "utility": float(np.linalg.norm(np.concatenate([vech(S), vech(R)]))),
                           "system": float(np.linalg.norm(np.hstack([problem.system.A, problem.system.B])))
                           if problem.system is not None else 1.0}
@@ -314,8 +321,20 @@ class _Figures:
             out["utility"] = c * theta - free
             if first:
                 self.util = (A.T @ A, float(np.linalg.norm(A @ free - xi)), max(float(np.linalg.norm(xi)), _TINY), c)
-                # the least residual's share of the data's noise (a noise-model figure, like the linear policy)
-                self.util_noise = float(np.linalg.norm(st.utility_noise @ np.r_[free, 1.0]))
+        n, m = self.n, self.m
+        if st.policy is not None and self.problem.options.get("gain") is None:
+            spec_fig = _specification(st.policy, n, n + m, m)
+            if spec_fig is not None:
+                out["linear-policy"] = spec_fig[0]
+                if first:
+                    self.policy = spec_fig[1:]
+        if st.specification is not None and st.utility_count:
+            p = vech_size(n) + vech_size(m)
+            spec_fig = _specification(st.specification, p, n * m + n + m, 1)
+            if spec_fig is not None:
+                out["utility-fit"] = spec_fig[0]
+                if first:
+                    self.utility_fit = spec_fig[1:]
         system = self.problem.system
         if system is not None and st.linear.size and np.any(st.linear):
             n, m = self.n, self.m
@@ -329,6 +348,29 @@ class _Figures:
                 self.sys = (np.kron(np.eye(n), X.T @ X), float(np.linalg.norm(X @ free - Rl[:, n + m:])),
                             max(float(np.linalg.norm(Rl[:, n + m:])), _TINY))
         return out
+
+
+def _specification(factor, base: int, extra: int, targets: int):
+    """``(β, metric, residual, size)`` of a specification test on the factor of ``[base, extra, targets]``.
+
+    ``β`` (flattened column-major) are the extra regressors' coefficients once the base ones are
+    profiled out; ``β' metric β`` is the residual sum of squares they remove (the F-test's
+    numerator). None when the extra columns carry nothing (e.g. no probe and a flat state).
+    """
+    Rt = factor.total
+    if Rt.shape[0] == 0:
+        return None
+    # the triangular factor's lower-right blocks are the profiled problem (Householder order)
+    full = qr_factor(Rt, Rt.shape[1])
+    Ree = full[base:base + extra, base:base + extra]
+    Rey = full[base:base + extra, base + extra:]
+    if not np.any(Ree):
+        return None
+    beta = np.linalg.lstsq(Ree, Rey, rcond=1e-12)[0]
+    metric = np.kron(np.eye(targets), Ree.T @ Ree)
+    size = max(float(np.linalg.norm(Rt[:, base + extra:])), _TINY)
+    residual = float(np.linalg.norm(full[base + extra:, base + extra:]))
+    return beta.ravel(order="F"), metric, residual, size
 
 
 def _fixed_point_metric(Rf, K, discrete):
@@ -414,6 +456,15 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
                     bias = {k: QUAD_MARGIN * (vals[k] - v) if k in vals else np.zeros_like(v) for k, v in base.items()}
                     bias_SR = (QUAD_MARGIN * (SRq[0] - S), QUAD_MARGIN * (SRq[1] - R))
     strata = np.asarray(strata)
+    # one draw of the data's estimated noise: a sanity gate against misfit the jackknife takes for noise
+    effect = {}
+    if stats is not None and answer is not None:
+        for kind, st, Kp in problem.perturbations():
+            if kind != "noise":
+                continue
+            SRn = answer(st)
+            vals = figs.evaluate(st, Kp, *SRn) if SRn is not None else {}
+            effect = {k: vals[k] - v for k, v in base.items() if k in vals and k in _GATED}
 
     # each figure is tested at level / (figures tested), so that the certificate fails at most at ``level``
     share = level / max(len(base), 1)
@@ -428,6 +479,10 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             metric = figs.util[0]
         elif k == "system":
             metric = figs.sys[0]
+        elif k == "linear-policy":
+            metric = figs.policy[0]
+        elif k == "utility-fit":
+            metric = figs.utility_fit[0]
         # the floor in the metric's units: the figure's own size at relative rounding
         size = 1.0 if metric is None else float(np.sqrt(max(np.trace(metric), _TINY))) * figs.magnitude[k]
         scatter = 0.0
@@ -435,6 +490,12 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             o = offset[k]
             scatter = min(float(np.sqrt(max(o @ (o if metric is None else metric @ o), 0.0))), ITERATION_SCATTER * size)
         tests[k] = quadratic_test(d, cov, df, share, metric, bias[k], floor * size + scatter)
+        if k in effect:
+            e = effect[k]
+            gate = GROSS * float(np.sqrt(max(e @ (e if metric is None else metric @ e), 0.0))) + (
+                tests[k].bias + floor * size + scatter)
+            if gate < tests[k].tolerance:
+                tests[k] = replace(tests[k], tolerance=gate, gated=True)
 
     # the gain figure
     gain_err = gain_tol = None
@@ -451,12 +512,6 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
         _, least, size, c = figs.util
         t = tests["utility"]
         fams["utility"] = (np.hypot(least, t.value) / size, np.hypot(least, t.tolerance) / size)
-        fit_tol = (KAPPA * figs.util_noise) / size + floor
-        checks["utility-fit"] = {"value": least / size, "tolerance": fit_tol, "passed": bool(least / size <= fit_tol),
-                                 "message": (
-            f"no quadratic cost explains the measured utility: its least-squares residual is {least / size:.3g} "
-            f"(relative), beyond the {fit_tol:.2g} that the data's noise explains (a utility that is not "
-            "x'Sx + u'Ru, a cross term or an offset?)")}
         if c <= 0:
             checks["utility-sign"] = {"value": c, "tolerance": 0.0, "passed": False, "message":
                                       "the measured utility is not explained by any positive multiple of the "
@@ -477,10 +532,27 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
                             "p_value": t.p_value, "message": (
             f"the system does not match the data: the {step} prediction error under the given A, B is "
             f"{value:.3g} (relative), beyond the {tol:.2g} that noise and quadrature explain")}
-    if stats is not None:
-        checks.update(_linear_policy(problem, stats, K_hat, floor))
+    specification = {"linear-policy": ("policy", (
+            "the expert's input is not a linear function of the state: the probe or cubes of the state explain "
+            "{value:.3g} (relative) of it, beyond the {tol:.2g} that the data's noise explains (a delay, a "
+            "saturated input or a non-linear controller?)")), "utility-fit": ("utility_fit", (
+            "no quadratic cost explains the measured utility: cross terms x'Nu or linear terms (an operating "
+            "point) explain {value:.3g} (relative) of it, beyond the {tol:.2g} that the data's noise explains"))}
+    for name, (fig, why) in specification.items():
+        if name not in tests:
+            continue
+        _, least, size = getattr(figs, fig)
+        t = tests[name]
+        value, tol = np.hypot(least, t.value) / size, np.hypot(least, t.tolerance) / size
+        checks[name] = {"value": float(value), "tolerance": float(tol), "passed": t.passed, "p_value": t.p_value,
+                        "message": why.format(value=value, tol=tol)}
 
     precision = _precision(S, R, SRs, strata, bias_SR, stats)
+    restart = _restart(problem, spec, S, R) if stats is not None else None
+    if restart is not None:  # a nonconvex solve stopped short moves on when restarted at its answer
+        for key, X, Y in zip("SR", (S, R), restart):
+            moved = float(np.linalg.norm(Y - X) / max(np.linalg.norm(X), _TINY))
+            precision[key] = float(np.hypot(precision.get(key, 0.0), moved))
     if "free_cost" in result.extras:  # a constrained answer is no more precise than the constraints' move
         for key, X, F in zip("SR", (S, R), result.extras["free_cost"]):
             moved = float(np.linalg.norm(np.asarray(F) - X) / max(np.linalg.norm(X), _TINY))
@@ -491,6 +563,23 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
                        level=float(level))
     cert.p_values = {k: t.p_value for k, t in tests.items()}
     return cert
+
+
+def _restart(problem, spec, S, R):
+    """``(S', R')`` of a method on the raw samples re-solved from its own answer (None where not applicable)."""
+    if spec.name in _REFIT or not {"S0", "R0"} <= set(problem.options):
+        return None
+    opts = dict(problem.options, S0=S, R0=R)
+    if "warm_start" in opts:
+        opts["warm_start"] = None
+    default = {o.name: o.default for o in spec.options}
+    if "ipopt_options" in opts:  # restarted under the method's own stopping test, not a relaxed one
+        opts["ipopt_options"] = default.get("ipopt_options")
+    try:
+        res = problem.solve_with(spec, opts)
+    except (IOCError, np.linalg.LinAlgError, ValueError):
+        return None
+    return sym(res.S), sym(res.R)
 
 
 def _precision(S, R, SRs, strata, bias, stats) -> dict:
@@ -510,24 +599,6 @@ def _precision(S, R, SRs, strata, bias, stats) -> dict:
         cov, _ = influence_covariance(np.array([(r[i] - X).ravel() / STEP for r in moved]), strata)
         out[key] = float(np.sqrt(np.trace(cov) + np.sum(np.square(biased[i] - X))) / max(np.linalg.norm(X), _TINY))
     return out
-
-
-def _linear_policy(problem, stats, K_hat, floor) -> dict:
-    """The linear-policy check: the gain regression's residual against the noise the data's noise model implies."""
-    if problem.options.get("gain") is not None:
-        return {}
-    m = stats.m
-    # the expert's input u - v = -K̂x + noise: the regression residual against the noise it implies
-    coef = np.vstack([K_hat.T, np.eye(m)])
-    res = float(np.linalg.norm(stats.gain.total @ coef))
-    expected = _rss(*(np.sqrt(tr.k) * np.sqrt(stats.noise.u[i] ** 2 + (K_hat ** 2) @ stats.noise.x[i] ** 2)
-                      for i, tr in enumerate(problem.dataset)))
-    size = max(float(np.linalg.norm(stats.gain.total[:, stats.n:])), _TINY)
-    value, tol = res / size, KAPPA * expected / size + floor
-    return {"linear-policy": {"value": value, "tolerance": tol, "passed": bool(value <= tol), "message": (
-        f"the expert's input is not a linear function of the state: the gain regression leaves a relative "
-        f"residual of {value:.3g} where the data's noise explains {tol:.2g} (a saturated input, a delay or a "
-        "non-linear controller?)")}}
 
 
 def apply(result, certificate: Certificate) -> None:

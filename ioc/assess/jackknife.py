@@ -34,7 +34,7 @@ GROUPS = 16
 #: leverage (a probe's transient) is not extrapolated from its deletion, large against rounding.
 STEP = 0.1
 #: Kinds of block factors a deleted-group replicate recomputes.
-_KINDS = ("windows", "utility", "gain", "linear_factors")
+_KINDS = ("windows", "utility", "gain", "linear_factors", "policy", "specification")
 
 
 def group_blocks(stats, groups: int = GROUPS) -> tuple[list, np.ndarray]:
@@ -101,6 +101,8 @@ class QuadraticTest:
     dof: float
     noise: float
     bias: float
+    #: The tolerance is the certificate's gate on one noise draw, not the jackknife's quantile.
+    gated: bool = False
 
     @property
     def passed(self) -> bool:

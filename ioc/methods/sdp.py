@@ -433,8 +433,9 @@ def _solve(problem) -> IOCResult:
         "P_vs_lqr": float(np.linalg.norm(P - P_lqr) / max(np.linalg.norm(P_lqr), 1e-300)),
     })
     problem.progress(3, 3, used)
+    # the cone solve's answer holds the linear equations to their consistency tolerance, no closer
     return IOCResult("sdp", S, R, P_lqr, K, converged=True, iterations=None, warnings=warnings,
-                     diagnostics=diagnostics)
+                     diagnostics=diagnostics, extras={"accuracy": CONSISTENT_RTOL})
 
 
 METHOD = Method(

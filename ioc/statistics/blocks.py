@@ -46,6 +46,7 @@ from .moments import (
     sample_rows,
     segment_features,
     segment_span,
+    specification_rows,
 )
 from .noise import capped, differences, estimate_noise, model_bounds
 
@@ -157,6 +158,9 @@ class Statistics:
     trajectory_names: list = field(default_factory=list)
     #: The system-check rows per block (``linear`` is their total): the jackknife's deleted-group systems.
     linear_factors: BlockFactors | None = None
+    #: The specification tests' rows per block (:func:`ioc.statistics.moments.specification_rows`).
+    policy: BlockFactors | None = None
+    specification: BlockFactors | None = None
 
     @property
     def discrete(self) -> bool:
@@ -413,9 +417,10 @@ class StatisticsAccumulator:
         self.n, self.m, self.L, self.seed = n, m, L, seed
         self.d = 2 * vech_size(n) + n * m + (vech_size(m) if discrete else 0)
         self.du = vech_size(n) + vech_size(m) + 1
-        cols = {"windows": self.d, "utility": self.du, "gain": n + m, "linear": 2 * n + m}
+        cols = {"windows": self.d, "utility": self.du, "gain": n + m, "linear": 2 * n + m,
+                "policy": 2 * (n + m), "specification": self.du + n * m + n + m}
         self.tot = {k: Folder(cols[k.split("_")[0]]) for k in self._TOTALS}
-        self.blocks = {"windows": [], "utility": [], "gain": [], "linear": []}
+        self.blocks = {"windows": [], "utility": [], "gain": [], "linear": [], "policy": [], "specification": []}
         self.cols = cols
         self.rules, self.block_traj, self.block_expl = set(), [], []
         self.util_expl, self.util_count, self.util_zero, self.util_inputs = 0, 0, True, False
@@ -539,7 +544,9 @@ class StatisticsAccumulator:
         # samples of this chunk: from its first window's start to the next chunk's first sample
         s0, s1 = start * L, ((start + count) * L if start + count < w else k)
         cut = slice(s0 - off, s1 - off)
-        Z, U_rows, mask = sample_rows(X[cut], U[cut], None if V is None else V[cut], None if xi is None else xi[cut])
+        Vc = None if V is None else V[cut]
+        Z, U_rows, mask = sample_rows(X[cut], U[cut], Vc, None if xi is None else xi[cut])
+        P_rows, S_rows = specification_rows(X[cut], U[cut], Vc, U_rows, mask)
         if U_rows is not None:
             self.util_zero &= not np.any(U_rows[:, -1])
             self.util_inputs |= bool(np.any(U_rows[:, vech_size(self.n):-1]))
@@ -553,9 +560,11 @@ class StatisticsAccumulator:
             if e <= a:
                 continue
             self.blocks["gain"][first_block + b].add(Z[a - s0:e - s0])
+            self.blocks["policy"][first_block + b].add(P_rows[a - s0:e - s0])
             if U_rows is not None and U_rows.shape[0]:
                 ua = int(where[a - s0 - 1]) if a > s0 else 0
                 self.blocks["utility"][first_block + b].add(U_rows[ua:int(where[e - s0 - 1])])
+                self.blocks["specification"][first_block + b].add(S_rows[ua:int(where[e - s0 - 1])])
         self.samples_done += s1 - s0
         return _Chunk(c, (t, X, U, V, xi), off, start, count, weights, F, lin, U_rows)
 
@@ -591,7 +600,8 @@ class StatisticsAccumulator:
         t = {k: v.factor for k, v in self.tot.items()}
         return Statistics(
             n=self.n, m=self.m, dt=dt, window=self.L, rule=next(iter(self.rules)) if len(self.rules) == 1 else "mixed",
-            windows=f["windows"], utility=f["utility"], gain=f["gain"], linear_factors=f["linear"], **t,
+            windows=f["windows"], utility=f["utility"], gain=f["gain"], linear_factors=f["linear"],
+            policy=f["policy"], specification=f["specification"], **t,
             block_trajectory=np.array(self.block_traj, int), block_exploratory=np.array(self.block_expl, bool),
             noise=noise, samples=samples, exploratory_utility=self.util_expl, has_probe=has_probe,
             trajectory_names=names)
