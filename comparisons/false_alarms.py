@@ -377,14 +377,14 @@ def summarize(records, methods):
             continue
         q = np.percentile(worst, [50, 90, 99])
         per = {name: np.percentile([r["ratios"][name] for r in mine if name in r["ratios"]], 90)
-               for name in ("gain", "fixed-point", "utility", "linear-policy", "system")
+               for name in ("gain", "fixed-point", "utility", "linear-policy", "utility-fit", "system")
                if any(name in r["ratios"] for r in mine)}
         rows.append([key[1], len(mine), f"{q[0]:.2g}", f"{q[1]:.2g}", f"{q[2]:.2g}",
                      f"{100 * np.mean(worst > 1):.0f} %", ", ".join(f"{k} {v:.2g}" for k, v in per.items())])
     md += ["## Value/tolerance ratios on well-specified data (returned fits)", "",
            "worst = the largest value/tolerance over the gain, the equation families and the checks of one fit; a "
-           "certificate at level 0.01 needs its 99th percentile at or below 1 on every kind (today each tolerance is "
-           "KAPPA = 4 times one re-noised draw).", "",
+           "certificate at level 0.01 needs its 99th percentile at or below 1 on every kind (each tolerance is its "
+           "figure's quantile at level/k under the influence jackknife, or the one-draw gate where smaller).", "",
            table(["noise kind", "fits", "worst: median", "90 %", "99 %", "share > 1", "90 % per figure"], rows), ""]
 
     # --- the full cell table
