@@ -2,9 +2,10 @@
 
 **False alarms.** Well-specified data — an optimal LQR expert, a known probe, utility on every
 sample — made in independent ways (``comparisons/generators.py``: ioc's simulator, python-control's
-``forced_response`` on a 16x finer and on the sample grid, scipy's ``solve_ivp``, a digital ``dlqr``
-expert in discrete time), on three plants (F-16, two-mass, a random stable plant), three designs
-(the scenario's own, three short trajectories, two long ones) and five noise kinds (white, AR(1)
+``forced_response`` on a 16x finer and on the sample grid, scipy's ``solve_ivp`` with a smooth or a
+first-order-held probe and with a zero-order-held input, a digital ``dlqr`` expert in discrete
+time), on three plants (F-16, two-mass, a random stable plant), three designs (the scenario's own,
+three short trajectories, two long ones) and five noise kinds (white, AR(1)
 φ = 0.9, proportional to the signal, Student t with 3 dof, per-channel levels) at 0, 0.1 % and 1 %
 of each channel's RMS. Every dataset is fitted by every method (``ioc.fit(data, method,
 system=..., seed=k)``; the model-based ones get the true system, the model-free ones none unless
@@ -107,12 +108,15 @@ def run_one(case: dict) -> dict:
     ds, system, p = _data(block, case["gen"], case["plant"], case["design"], case["kind"], case["level"],
                           case["seed"])
     given = system if (method in MODEL_BASED or case.get("give_system") or block == "detect") else None
+    hold = case.get("hold", "auto")
+    if ds.dt is not None and hold not in ("auto", "zoh"):
+        hold = "auto"  # discrete-time data hold their input by definition
     rec = {"plant_name": p.name, "n": p.n, "m": p.m, "discrete": ds.dt is not None}
     start = time.perf_counter()
     try:
         with warnings.catch_warnings():  # each result's warnings are recorded below, not printed
             warnings.simplefilter("ignore")
-            r = ioc.fit(ds, method, system=given, seed=case["seed"],
+            r = ioc.fit(ds, method, system=given, seed=case["seed"], hold=hold,
                         uncertainty="auto" if case.get("unc") else None)
     except ioc.IOCError as exc:
         rec.update(outcome="refused", error_type=type(exc).__name__, exit=getattr(exc, "exit_code", None),
@@ -123,6 +127,7 @@ def run_one(case: dict) -> dict:
                    seconds=time.perf_counter() - start)
         return rec
     rec["seconds"] = time.perf_counter() - start
+    rec["hold"] = r.diagnostics.get("hold", {}).get("hold")
     S, R = p.S, p.R
     c = float(np.trace(r.R) / np.trace(R))
     eS, eR = _rel(r.S, S), _rel(r.R, R)
@@ -497,6 +502,8 @@ def main(argv=None):
     ap.add_argument("--trajectory-seeds", type=int, default=None,
                     help="run the trajectory method on the first N seeds only (it is the slowest)")
     ap.add_argument("--give-system", action="store_true", help="give the true system to the model-free methods too")
+    ap.add_argument("--hold", default="auto", choices=("auto", "smooth", "foh", "zoh"),
+                    help="the input hold given to every continuous-time fit (default auto: decided from the data)")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes (ioc.apps.sweep.run_cases)")
     ap.add_argument("--resume", action="store_true", help="skip cases already in OUT/results.json")
     ap.add_argument("--out", default="results/false_alarms")
@@ -528,6 +535,8 @@ def main(argv=None):
             c["unc"] = True
         if args.give_system:
             c["give_system"] = True
+        if args.hold != "auto":
+            c["hold"] = args.hold
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     meta = {"argv": sys.argv[1:] if argv is None else list(argv), "git": _git(), "ioc_version": ioc.__version__,

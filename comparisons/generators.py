@@ -25,6 +25,11 @@ Generators (:func:`clean_data`), each an optimal LQR expert ``u = -K x + v`` wit
   well-specified continuous-time expert whose probe is piecewise linear);
 - ``scipy-ivp``: ``scipy.linalg.solve_continuous_are`` for K and ``solve_ivp`` (DOP853, rtol 1e-12) with the
   smooth sinusoidal probe;
+- ``scipy-foh``: the same, sample interval by sample interval, with the probe linear between samples
+  and the feedback continuous (first-order-held probe, as ``pc-foh-sample`` from another integrator);
+- ``scipy-zoh``: a digital controller on the continuous plant recorded in continuous time: the
+  continuous LQR gain applied at each sample, ``u_k = -K x_k + v_k`` held over ``[t_k, t_k+1)``,
+  ``solve_ivp`` interval by interval (zero-order-held input);
 - ``digital``: a digital expert, ``control.dlqr`` on the zero-order-hold plant (``control.c2d``),
   ``x[k+1] = A_d x[k] + B_d u[k]``, discrete-time data (``ioc.Dataset(..., dt=dt)``).
 
@@ -52,7 +57,10 @@ import ioc
 
 PLANTS = ("f16", "two-mass", "random")
 DESIGNS = ("own", "three-short", "long")
-GENERATORS = ("ioc-sim", "pc-foh-fine", "pc-foh-sample", "scipy-ivp", "digital")
+GENERATORS = ("ioc-sim", "pc-foh-fine", "pc-foh-sample", "scipy-ivp", "scipy-foh", "scipy-zoh", "digital")
+#: The input hold of each continuous-time generator's data (``ioc.fit(..., hold=...)``).
+HOLD = {"ioc-sim": "smooth", "pc-foh-fine": "smooth", "pc-foh-sample": "foh", "scipy-ivp": "smooth",
+        "scipy-foh": "foh", "scipy-zoh": "zoh", "digital": "zoh"}
 NOISE_KINDS = ("white", "ar1", "proportional", "student-t", "per-channel")
 PATTERNS = ("nonoptimal", "saturated", "delay", "wrong-system")
 _SCENARIO = {"f16": "f16-nondiagonal", "two-mass": "two-mass-mimo"}
@@ -251,6 +259,44 @@ def _scipy_ivp(p, specs):
     return out, None
 
 
+def held_ivp(A, B, K, x0, t, V, hold):
+    """``(X, U)`` of the expert ``u = -K x + v`` by ``solve_ivp`` (DOP853), one sample interval at a time.
+
+    ``hold="zoh"``: the input ``u_k = -K x_k + v_k`` held over ``[t_k, t_k+1)`` (a digital controller);
+    ``"foh"``: the probe linear between samples, the feedback continuous.
+    """
+    from scipy.integrate import solve_ivp
+
+    Acl = A - B @ K
+    X = np.zeros((t.size, A.shape[0]))
+    X[0] = x0
+    for k in range(t.size - 1):
+        if hold == "zoh":
+            uk = -K @ X[k] + V[k]
+
+            def f(tau, x, uk=uk):
+                return A @ x + B @ uk
+        else:
+            t0, h, v0, dv = t[k], t[k + 1] - t[k], V[k], V[k + 1] - V[k]
+
+            def f(tau, x, t0=t0, h=h, v0=v0, dv=dv):
+                return Acl @ x + B @ (v0 + (tau - t0) / h * dv)
+        sol = solve_ivp(f, (t[k], t[k + 1]), X[k], method="DOP853", rtol=1e-12, atol=1e-14)
+        X[k + 1] = sol.y[:, -1]
+    return X, -X @ K.T + V
+
+
+def _scipy_held(p, specs, hold):
+    K = p.gain()
+    out = []
+    for s in specs:
+        t = _grid(s)
+        V = np.zeros((t.size, p.m)) if s.probe is None else s.probe(t)
+        X, U = held_ivp(p.A, p.B, K, s.x0, t, V, hold)
+        out.append((t, X, U, None if s.probe is None else V, _xi(p, X, U)))
+    return out, None
+
+
 def discrete_plant(p: Plant):
     """``(A_d, B_d, K_d)``: the zero-order-hold plant (python-control's ``c2d``) and its ``dlqr`` gain."""
     import control
@@ -293,6 +339,8 @@ def clean_data(generator: str, p: Plant, design_name: str, seed: int):
         return _pc_foh(p, specs, 1)
     if generator == "scipy-ivp":
         return _scipy_ivp(p, specs)
+    if generator in ("scipy-foh", "scipy-zoh"):
+        return _scipy_held(p, specs, generator[-3:])
     if generator == "digital":
         return _digital(p, specs)
     raise ValueError(f"unknown generator {generator!r}")

@@ -22,6 +22,7 @@ from .data.model import LinearSystem
 from .errors import CertificateWarning, InputError, IOCError, NotIdentifiableError, SolverError, emit, warning_text
 from .methods import get_method, validate_options
 from .methods.problem import Problem, check_shapes, prepare, scaled_options
+from .statistics.hold import check_hold
 from .statistics.streamed import STATISTICS_METHODS, StreamedData, dask_client, stream_statistics
 
 __all__ = ["fit", "Problem", "as_dataset"]
@@ -42,7 +43,7 @@ def _check_finite(result):
 
 def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, certify: bool = True,
         uncertainty: str | None = None, level: float = 0.95, samples: int | None = None, seed: int | None = None,
-        backend: str | None = None, scheduler=None, **options):
+        hold: str = "auto", backend: str | None = None, scheduler=None, **options):
     """Recover the cost ``(S, R)`` of an optimal controller from its data with the named method.
 
     Parameters
@@ -75,6 +76,16 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
     seed : int, optional
         Seeds every random draw of the fit: the certificate's re-noised statistics and refits, and
         the uncertainty's resamples. ``None`` is a fixed default (0), so a fit repeats exactly.
+    hold : {"auto", "smooth", "foh", "zoh"}, default "auto"
+        How the recorded input (and probe) moved between samples, which sets how the window
+        integrals are computed (:mod:`ioc.statistics.hold`): ``"smooth"`` (a smooth input),
+        ``"foh"`` (the probe piecewise linear between samples with the feedback acting
+        continuously, as python-control's ``forced_response`` of a closed loop holds its input),
+        ``"zoh"`` (the input piecewise constant over each sample interval: a digital controller on
+        a continuous plant). A held input is integrated exactly from the interval model its samples
+        identify. ``"auto"`` decides from the data, and says ``"smooth"`` when they cannot tell.
+        ``result.diagnostics["hold"]`` reports the hold used and how it was decided.
+        Discrete-time data are ``"zoh"`` by definition (another explicit hold is an InputError).
     backend : {None, "memory", "stream", "dask"}
         How a path of data files is read. ``None``/``"memory"``: into memory (a :class:`Dataset`);
         ``"stream"``: in record batches, reduced to the statistics as they are read, in memory
@@ -152,6 +163,7 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
     elif isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise InputError(f"seed must be a non-negative integer or None, got {seed!r}")
     seed = int(seed)
+    check_hold(hold)
     if backend not in (None, "memory", "stream", "dask"):
         raise InputError(f"backend must be 'memory', 'stream' or 'dask', got {backend!r}")
     if scheduler is not None and backend != "dask":
@@ -162,17 +174,18 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
         check_request(uncertainty, level, samples, spec)
     if backend in ("stream", "dask") or isinstance(data, StreamedData):
         result = _fit_streamed(data, spec, opts, system, backend, scheduler, callback=callback, rescale=rescale,
-                               certify=certify, uncertainty=uncertainty, level=level, samples=samples, seed=seed)
+                               certify=certify, uncertainty=uncertainty, level=level, samples=samples, seed=seed,
+                               hold=hold)
         emit(result.warnings, stacklevel=2)
         return result
-    problem, scaling = prepare(data, spec, opts, system, rescale=rescale, callback=callback, seed=seed)
+    problem, scaling = prepare(data, spec, opts, system, rescale=rescale, callback=callback, seed=seed, hold=hold)
     result = _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback)
     emit(result.warnings, stacklevel=2)  # each entry also a Python warning of its category, at the caller
     return result
 
 
 def _fit_streamed(data, spec, opts, system, backend, scheduler, *, callback, rescale, certify, uncertainty, level,
-                  samples, seed):
+                  samples, seed, hold="auto"):
     """:func:`fit` on statistics streamed from files (or given as a :class:`StreamedData`)."""
     import os
 
@@ -191,9 +204,10 @@ def _fit_streamed(data, spec, opts, system, backend, scheduler, *, callback, res
         if backend == "dask":
 
             with dask_client(scheduler) as client:
-                data = stream_statistics(data, window, system=system, rescale=rescale, seed=seed, client=client)
+                data = stream_statistics(data, window, system=system, rescale=rescale, seed=seed, client=client,
+                                         hold=hold)
         else:
-            data = stream_statistics(data, window, system=system, rescale=rescale, seed=seed)
+            data = stream_statistics(data, window, system=system, rescale=rescale, seed=seed, hold=hold)
     system = system if system is not None else data.system
     if system is not None and system.dt is not None:
         raise InputError("the streamed statistics are continuous-time only; the system is discrete-time")
@@ -205,8 +219,11 @@ def _fit_streamed(data, spec, opts, system, backend, scheduler, *, callback, res
     window = data.statistics.window
     if opts.get("window") is not None and int(opts["window"]) != window:
         raise InputError(f"window={opts['window']} but the streamed statistics have window {window}")
+    made = data.statistics.hold.get("hold")
+    if hold != "auto" and made is not None and hold != made:
+        raise InputError(f"hold={hold!r} but the streamed statistics were computed for hold {made!r}")
     problem = Problem(spec.name, data, scaling.system(system), scaled_options(opts, spec.options, scaling), scaling,
-                      callback, {("statistics", window): data.statistics}, seed)
+                      callback, {("statistics", window): data.statistics}, seed, hold)
     read_seconds = 0.0 if given else time.perf_counter() - t_read
     # the uncertainty's refits on the same cluster as the reading when it is Dask's
     refits = ("dask", scheduler if isinstance(scheduler, str) else None) if backend == "dask" else ("processes", None)
@@ -216,6 +233,13 @@ def _fit_streamed(data, spec, opts, system, backend, scheduler, *, callback, res
                                       "note": "result.seconds is the fit on the statistics; read_seconds the passes "
                                               "over the files"}
     return result
+
+
+def _hold_diagnostics(problem) -> dict:
+    """``diagnostics["hold"]``: the input hold the data's rows assume and how it was decided."""
+    if problem.dataset is None:
+        return {"hold": None, "requested": problem.hold, "how": "no data"}
+    return dict(problem.statistics().hold)
 
 
 def _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback,
@@ -282,6 +306,7 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
                           "degenerate or badly scaled", status="numerical-failure") from None
     result.method = spec.name
     result.dt = problem.dt
+    result.diagnostics["hold"] = _hold_diagnostics(problem)
     if certify:
 
         try:

@@ -121,12 +121,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_data_format(p):
+    from ..statistics.hold import HOLDS
+
     p.add_argument("--dt", metavar="SECONDS", type=_positive_float,
                    help="the data are discrete-time, sampled every SECONDS (a digital controller); must agree with "
                         "the data's step and the system file's dt")
     p.add_argument("--columns", metavar="MAP",
                    help="rename the file's columns to ours: 't=time,x1=theta,u1=force' (our name = the file's name); "
                         "python-control's time, x[0], u[0] are recognised as they are")
+    p.add_argument("--hold", choices=HOLDS, default="auto",
+                   help="how the input moved between samples: auto (default: decided from the data), smooth, foh "
+                        "(the probe piecewise linear, feedback continuous: python-control's forced_response) or zoh "
+                        "(the input piecewise constant: a digital controller); discrete-time data are zoh")
 
 
 def _add_common(p):
@@ -285,7 +291,7 @@ def _cmd_fit(args):
     try:
         extra = {"backend": args.backend, "scheduler": args.scheduler} if streamed else {}
         result = fit(dataset, spec.name, system, callback=callback, uncertainty=args.uncertainty, level=args.level,
-                     samples=args.samples, seed=args.seed, **extra, **given)
+                     samples=args.samples, seed=args.seed, hold=args.hold, **extra, **given)
     finally:
         close()
     if args.json is not None:  # the file first: a closed stdout (| head) must not lose the result
@@ -331,7 +337,7 @@ def _cmd_compare(args):
     bar = Progress(len(methods), "compare", enabled=False if args.quiet else None)
     try:
         comp = compare(dataset, methods, system=system, truth=truth, options=_per_method(given, methods),
-                       callback=lambda i, total, note="": bar.update(i, note))
+                       callback=lambda i, total, note="": bar.update(i, note), hold=args.hold)
     finally:
         bar.close()
     for r in comp.rows:

@@ -21,6 +21,7 @@ from ..methods import get_method, method_names
 from ..pipeline import fit
 from ..result import IOCResult
 from ..statistics.gain import estimate_gain
+from ..statistics.hold import check_hold
 
 __all__ = ["ComparisonRow", "Comparison", "compare"]
 
@@ -260,7 +261,7 @@ def _warm_up(names) -> None:
 
 
 def compare(dataset: Dataset, methods=None, *, system=None, truth=None, options=None, callback=None,
-            uncertainty: str | None = "auto", samples: int = 50) -> Comparison:
+            uncertainty: str | None = "auto", samples: int = 50, hold: str = "auto") -> Comparison:
     """Fit ``dataset`` with each method and measure every result the same way.
 
     Parameters
@@ -280,6 +281,8 @@ def compare(dataset: Dataset, methods=None, *, system=None, truth=None, options=
         Each method's uncertainty (the ``± S`` column: ``‖S_std‖ / ‖S‖``); None to skip.
     samples : int
         Bootstrap resamples per method (fewer than a single fit's default: a comparison runs many).
+    hold : {"auto", "smooth", "foh", "zoh"}
+        How the input moved between samples, for every fit (:func:`ioc.fit`).
 
     Returns
     -------
@@ -313,6 +316,7 @@ def compare(dataset: Dataset, methods=None, *, system=None, truth=None, options=
     names = method_names() if methods is None else list(methods)
     for name in names:
         get_method(name)
+    check_hold(hold, dataset.is_discrete)
     system = LinearSystem.coerce(system) if system is not None else dataset.system
     truth = _check_truth(truth, dataset)
     options = options or {}
@@ -330,7 +334,7 @@ def compare(dataset: Dataset, methods=None, *, system=None, truth=None, options=
             rows.append(ComparisonRow(label, "refused", "model-based: needs the system (A, B)", exit_code=2,
                                       method_name=name))
         else:
-            row = _run_one(info, dataset, system, truth, K_expert, opts, uncertainty, samples)
+            row = _run_one(info, dataset, system, truth, K_expert, opts, uncertainty, samples, hold)
             row.method, row.method_name = label, name
             rows.append(row)
         if callback is not None:
@@ -338,11 +342,12 @@ def compare(dataset: Dataset, methods=None, *, system=None, truth=None, options=
     return Comparison(rows, K_expert, truth, str(dataset.meta.get("scenario") or dataset.meta.get("source", "")))
 
 
-def _run_one(info, dataset, system, truth, K_expert, opts, uncertainty=None, samples=50) -> ComparisonRow:
+def _run_one(info, dataset, system, truth, K_expert, opts, uncertainty=None, samples=50,
+             hold="auto") -> ComparisonRow:
 
     start = time.perf_counter()
     try:
-        result = fit(dataset, info.name, system, uncertainty=uncertainty, samples=samples, **opts)
+        result = fit(dataset, info.name, system, uncertainty=uncertainty, samples=samples, hold=hold, **opts)
     except NotIdentifiableError as exc:
         return ComparisonRow(info.name, "refused", " ".join(str(exc).split()), exit_code=exc.exit_code)
     except (SolverError, InputError) as exc:

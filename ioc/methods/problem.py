@@ -17,6 +17,7 @@ from ..data.scaling import Scaling
 from ..errors import InputError
 from ..statistics.blocks import compute_statistics
 from ..statistics.gain import gain_from_factor, pooled_noise
+from ..statistics.hold import check_hold
 from .options import validate
 
 __all__ = ["Method", "Problem", "prepare", "check_shapes", "scaled_options"]
@@ -87,6 +88,8 @@ class Problem:
         The method's validated options, matrix options in scaled units.
     scaling : Scaling
         Scaled units to the user's.
+    hold : {"auto", "smooth", "foh", "zoh"}
+        How the input moved between samples (:mod:`ioc.statistics.hold`), for the statistics.
 
     Statistics of the data (window moments, their QR reduction, the utility rows, the expert
     gain) are computed on first use and cached, so a solver and the diagnostics never compute
@@ -101,6 +104,7 @@ class Problem:
     callback: object = None
     _cache: dict = field(default_factory=dict, repr=False)
     seed: int = 0
+    hold: str = "auto"
 
     @property
     def n(self) -> int:
@@ -135,7 +139,7 @@ class Problem:
         """Block statistics of the data (:func:`ioc.statistics.blocks.compute_statistics`)."""
 
         return self._cached(("statistics", self.window),
-                            lambda: compute_statistics(self.dataset, self.window, seed=self.seed))
+                            lambda: compute_statistics(self.dataset, self.window, seed=self.seed, hold=self.hold))
 
     def gain(self, estimator: str | None = None) -> np.ndarray:
         """The expert gain ``K̂``: the ``gain`` option when given, else estimated (eq. 7 / eq. 8)."""
@@ -162,7 +166,8 @@ class Problem:
         cache = {("statistics", self.window): stats}
         if self.dataset is not None and self.options.get("gain") is None:
             cache["gain_noise"] = self.gain_noise()
-        return Problem(self.method, self.dataset, self.system, self.options, self.scaling, None, cache, self.seed)
+        return Problem(self.method, self.dataset, self.system, self.options, self.scaling, None, cache, self.seed,
+                       self.hold)
 
     def gain_noise(self) -> np.ndarray:
         """What the data's noise does to ``K̂``: the least-squares gain re-noised minus that on the data."""
@@ -178,7 +183,7 @@ class Problem:
     def solve_with(self, spec, options=None):
         """Run ``spec``'s solver on this problem (with ``options`` instead of the problem's own)."""
         p = self if options is None else Problem(self.method, self.dataset, self.system, options, self.scaling,
-                                                 None, self._cache, self.seed)
+                                                 None, self._cache, self.seed, self.hold)
         return spec.solve(p)
 
     def perturbations(self) -> list:
@@ -271,7 +276,8 @@ def scaled_options(opts: dict, table, scaling: Scaling) -> dict:
     return out
 
 
-def prepare(data, spec: Method, opts: dict, system=None, *, rescale: bool = True, callback=None, seed: int = 0):
+def prepare(data, spec: Method, opts: dict, system=None, *, rescale: bool = True, callback=None, seed: int = 0,
+            hold: str = "auto"):
     """``(problem, scaling)``: the in-memory data and the system checked for ``spec`` and normalised.
 
     ``opts`` are the method's validated options in the user's units; ``scaling`` maps the
@@ -298,6 +304,8 @@ def prepare(data, spec: Method, opts: dict, system=None, *, rescale: bool = True
     scaling = Scaling.decades(dataset) if (rescale and dataset is not None) else Scaling.identity(
         system.n if dataset is None else dataset.n, system.m if dataset is None else dataset.m)
     scaled = None if dataset is None else (dataset if scaling.is_identity else scaling.dataset(dataset))
+    if dataset is not None:
+        check_hold(hold, dataset.is_discrete)
     problem = Problem(spec.name, scaled, scaling.system(system), scaled_options(opts, spec.options, scaling), scaling,
-                      callback, seed=seed)
+                      callback, seed=seed, hold=hold)
     return problem, scaling

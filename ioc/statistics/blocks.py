@@ -20,7 +20,8 @@ to the same rows (docs/design.md §4.5): the statistics also hold the factors of
   data with fresh noise of the estimated level added, minus the rows of the data;
 - the estimated quadrature error (``windows_quad``, ``linear_quad``): a second rule of the
   same order, the difference scaled to estimate the first rule's error
-  (:func:`ioc.moments.alternative_rule`), and ``windows_corrected`` (the rows plus that error);
+  (:func:`ioc.moments.alternative_rule`; for a held input, :mod:`ioc.statistics.hold`), and
+  ``windows_corrected`` (the rows plus that error);
 - the system-check rows ``[Ix, Iu, dx]`` (continuous) or ``[x_k, u_k, x_{k+1}]`` (discrete).
 """
 
@@ -37,12 +38,15 @@ from ..core.qr import Folder, fold, qr_factor
 from ..data.dataset import Dataset
 from ..data.model import MIN_WINDOW, Trajectory
 from ..errors import InputError
+from .hold import dataset_hold
 from .moments import (
     DEFAULT_WINDOW,
     alternative_rule,
     check_rule,
     check_utility,
     choose_rule,
+    held_rule,
+    rule_name,
     sample_rows,
     segment_features,
     segment_span,
@@ -126,6 +130,9 @@ class Statistics:
     noise : NoiseModel
     exploratory_utility : int
         Utility samples on trajectories with a probe.
+    hold : dict
+        The input hold the rows assume (``"hold"``) and how it was decided (``"how"``,
+        ``"requested"``, the detection's evidence): ``diagnostics["hold"]`` of a fit.
     """
 
     n: int
@@ -155,6 +162,7 @@ class Statistics:
     exploratory_utility: int
     has_probe: bool
     trajectory_names: list = field(default_factory=list)
+    hold: dict = field(default_factory=dict)
 
     @property
     def discrete(self) -> bool:
@@ -248,7 +256,7 @@ class _Noise:
 
 
 def compute_statistics(dataset: Dataset, window: int | None = None, *, target_blocks: int = TARGET_BLOCKS,
-                       rule: str = "auto", seed: int = 0, noise=None, progress=None) -> Statistics:
+                       rule: str = "auto", seed: int = 0, noise=None, progress=None, hold: str = "auto") -> Statistics:
     """Block statistics of an in-memory dataset (see the module notes).
 
     The rows are built and reduced chunk by chunk (:data:`CHUNK_WINDOWS` windows and their
@@ -263,13 +271,22 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
     target_blocks : int
         Blocks aimed at over the whole dataset.
     rule : {"auto", "boole", "simpson", "cubic", "trapezoid"}
-        Quadrature rule in continuous time.
+        Quadrature rule of a smooth input in continuous time.
     seed : int
         Seeds the noise re-injection (independent streams per trajectory, channel and sample block).
     noise : NoiseModel, optional
         The data's noise (estimated from the data when not given).
     progress : callable(done, total), optional
         Called after every chunk with the samples done so far.
+    hold : {"auto", "smooth", "foh", "zoh"}
+        How the input moved between samples (:mod:`ioc.statistics.hold`): a held input's rows
+        come from its exact rule; ``"auto"`` decides from the data (``Statistics.hold`` says how).
+        Discrete-time data are ``"zoh"`` (any other but ``"auto"`` is an InputError).
+
+    Raises
+    ------
+    InputError
+        A window, rule or hold the data do not allow.
     """
     discrete = dataset.is_discrete
     L = int(window or (1 if discrete else DEFAULT_WINDOW))
@@ -285,11 +302,14 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
     acc = StatisticsAccumulator(n, m, discrete, L, seed)
     total = dataset.n_samples
     with one_blas_thread():
+        held, hold_info = dataset_hold(dataset, hold, rule)
         with _FreshRows(acc, dataset, noise, threaded=dataset.n_samples >= THREADED_SAMPLES) as fresh:
             fresh.model_bounds()
             for idx, (tr, edges) in enumerate(zip(dataset, block_bounds(counts, target_blocks))):
-                acc.trajectory(idx, tr, edges, choose_rule(tr, L, rule, discrete), fresh, progress, total)
-        return acc.finish(dataset.dt, fresh.noise, dataset.n_samples, dataset.has_probe, [tr.name for tr in dataset])
+                r = held_rule(held, choose_rule(tr, L, rule, discrete))
+                acc.trajectory(idx, tr, edges, r, fresh, progress, total)
+        return acc.finish(dataset.dt, fresh.noise, dataset.n_samples, dataset.has_probe, [tr.name for tr in dataset],
+                          hold_info)
 
 
 @dataclass
@@ -441,7 +461,7 @@ class StatisticsAccumulator:
         """Announce trajectory ``idx``: ``k`` samples, block edges (windows), rule, noise levels (``None``: later)."""
         L = self.L
         alt, factor, exact = alternative_rule(r, L)
-        self.rules.add(r)
+        self.rules.add(rule_name(r))
         first_block = len(self.blocks["windows"])
         for _ in edges[:-1]:
             for kind in self.blocks:
@@ -513,7 +533,7 @@ class StatisticsAccumulator:
         r, alt, k, w, edges = c["r"], c["alt"], c["k"], c["w"], c["edges"]
         names = (r,) if alt is None else (r, alt)
         weights = {}  # the quadrature weights, built once for the data and for its fresh-noise copy
-        feats = segment_features(t, X, U, L, names, start, count, offset=off, k=k, weights=weights)
+        feats = segment_features(t, X, U, L, names, start, count, offset=off, k=k, weights=weights, V=V)
         F, lin = feats[r]
         tot = self.tot
         tot["linear"].add(lin)
@@ -566,7 +586,7 @@ class StatisticsAccumulator:
         eX, eU, _ = fresh.noise(lo, hi)
         sl = slice(lo - off, hi - off)
         Fn, linn = segment_features(t[sl], X[sl] + eX, U[sl] + eU, L, (r,), start, count, offset=lo, k=k,
-                                    weights=chunk.weights)[r]
+                                    weights=chunk.weights, V=None if V is None else V[sl])[r]
         tot["windows_noise"].add(Fn - chunk.F)
         tot["windows_renoised"].add(Fn)
         tot["linear_noise"].add(linn - chunk.lin)
@@ -582,7 +602,7 @@ class StatisticsAccumulator:
             tot["utility_noise"].add(Un - chunk.U_rows)
             tot["utility_renoised"].add(Un)
 
-    def finish(self, dt, noise, samples, has_probe, names) -> Statistics:
+    def finish(self, dt, noise, samples, has_probe, names, hold=None) -> Statistics:
         check_utility(self.util_count, self.util_zero, self.util_inputs)
         f = {k: _block_factors(v, self.cols[k]) for k, v in self.blocks.items()}
         t = {k: v.factor for k, v in self.tot.items()}
@@ -591,7 +611,7 @@ class StatisticsAccumulator:
             windows=f["windows"], utility=f["utility"], gain=f["gain"], **t,
             block_trajectory=np.array(self.block_traj, int), block_exploratory=np.array(self.block_expl, bool),
             noise=noise, samples=samples, exploratory_utility=self.util_expl, has_probe=has_probe,
-            trajectory_names=names)
+            trajectory_names=names, hold=dict(hold or {}))
 
 
 def reinject(tr, noise, idx, rngs):

@@ -14,11 +14,15 @@ and, for the system check, ``dx = x_b - x_a``, ``Ix = ∫ x``, ``Iu = ∫ u``. Q
   (fourth order on any grid): the default for irregular sampling or an odd window;
 - ``trapezoid`` — available on request;
 - ``sum`` — discrete time (digital controllers): ``Σ_{k=a}^{b-1}``, no quadrature error at all,
-  and the windows also carry ``Iuu = Σ uu'``.
+  and the windows also carry ``Iuu = Σ uu'``;
+- ``foh``, ``zoh`` — a held input (:mod:`ioc.statistics.hold`): the signals between samples
+  reconstructed from the interval model the samples identify, integrated exactly.
 
-Every rule is a sparse matrix of weights from samples to windows, so the moments of any rule
-are one sparse product with the per-sample products ``x x'``, ``x u'``, ``u u'``, and a second,
-different rule of the same order estimates the first one's error (:func:`alternative_rule`).
+The first five assume a smooth input; the data's hold (``hold=``) picks between them and the held
+input's rules. Every smooth rule is a sparse matrix of weights from samples to windows, so the
+moments of any rule are one sparse product with the per-sample products ``x x'``, ``x u'``,
+``u u'``, and a second, different rule of the same order estimates the first one's error
+(:func:`alternative_rule`).
 
 The feature row of a window is ``[svec δxx, svec Ixx, vec Ixu (, svec Iuu)]`` (``svec``: upper
 triangle, off-diagonals doubled, so ``<M, A> = svec(M) @ vech(A)``); every window equation of
@@ -32,13 +36,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.linalg import qr_reduce, triu, unvech, utility_features, vech_size
+from ..core.parallel import one_blas_thread
 from ..data.dataset import Dataset
 from ..data.model import MIN_WINDOW
 from ..errors import InputError
+from .hold import Blend, HoldRule, SubSample, SubSampled, dataset_hold
 
 __all__ = ["WindowMoments", "window_moments", "UtilityRows", "utility_rows", "DEFAULT_WINDOW", "RULES",
            "auto_rule", "check_rule", "trajectory_rule", "choose_rule", "alternative_rule", "segment_features",
-           "segment_span", "sample_rows"]
+           "segment_span", "sample_rows", "rule_name", "held_rule"]
 
 #: Default number of sample intervals per window.
 DEFAULT_WINDOW = 10
@@ -77,6 +83,18 @@ def trajectory_rule(name: str, uniform: bool, window: int, rule: str) -> str:
     return rule
 
 
+def rule_name(rule) -> str:
+    """The name of a rule (a held input's rule is named by its hold)."""
+    return rule.name if isinstance(rule, (HoldRule, SubSampled)) else rule
+
+
+def held_rule(held, base: str):
+    """The rule of a trajectory: the hold's (:func:`~ioc.statistics.hold.resolve_hold`), else the smooth ``base``."""
+    if held is None:
+        return base
+    return held.rule(base) if isinstance(held, SubSample) else held
+
+
 def choose_rule(trajectory, window: int, rule: str, discrete: bool) -> str:
     """The quadrature rule of one trajectory."""
     if discrete:
@@ -84,10 +102,13 @@ def choose_rule(trajectory, window: int, rule: str, discrete: bool) -> str:
     return trajectory_rule(trajectory.name, trajectory.is_uniform, window, rule)
 
 
-def alternative_rule(rule: str, window: int) -> tuple[str | None, float, bool]:
+def alternative_rule(rule, window: int) -> tuple[str | None, float, bool]:
     """A second rule and the factor ``f`` with ``f · (alternative − rule) ≈`` the rule's (signed) error.
 
     Returns ``(alternative, f, exact)``; ``exact`` is False when the estimate is only a bound.
+    A held input's rule (:class:`~ioc.statistics.hold.HoldRule`) is exact for its hold up to its
+    identified model; its alternative is the rule with the model identified on every second
+    interval, whose rows differ from the rule's by about the model's own error (``f = 1``).
     For composite Simpson over ``L = 2q`` intervals the error is ``-(q/90) h⁵ f⁗``; Simpson's 3/8
     rule at both ends with Simpson between errs by ``-(3/40 + (q-3)/90) h⁵ f⁗``, so their
     difference is ``q/3.75`` times smaller than Simpson's own error (L ≥ 6); for ``L % 4 == 0``
@@ -96,6 +117,11 @@ def alternative_rule(rule: str, window: int) -> tuple[str | None, float, bool]:
     stencil shifted back one sample: the difference is ``-30/11`` times the error. Discrete-time
     sums have no quadrature error.
     """
+    if isinstance(rule, HoldRule):
+        return rule.alternative, 1.0, True
+    if isinstance(rule, SubSampled):
+        alt, factor, exact = alternative_rule(rule.base, window)
+        return Blend(rule, alt, factor), 1.0, exact
     if rule == "sum":
         return None, 0.0, True
     if rule == "boole":
@@ -193,10 +219,11 @@ def segment_span(k: int, L: int, first_window: int, windows: int) -> tuple[int, 
 
 
 def segment_features(t, X, U, L: int, rules, first_window: int, windows: int, offset: int | None = None,
-                     k: int | None = None, weights: dict | None = None):
+                     k: int | None = None, weights: dict | None = None, V=None):
     """Feature rows of ``windows`` consecutive windows (from ``first_window``) of one trajectory.
 
-    ``rules`` is a sequence of rule names; returns ``{rule: (F, linear)}`` with ``F`` the feature
+    ``rules`` is a sequence of rule names or held-input rules (:class:`~ioc.statistics.hold.HoldRule`,
+    which read the probe ``V`` too, None for none); returns ``{rule: (F, linear)}`` with ``F`` the feature
     rows (w, d) and ``linear`` the rows ``[Ix, Iu, dx]`` (w, 2n + m). The cubic stencils reach one
     sample before and two after a window. ``t, X, U`` are the whole trajectory's; or, with
     ``offset`` (and ``k``, the trajectory's sample count) given, a stretch of it that starts at
@@ -211,16 +238,34 @@ def segment_features(t, X, U, L: int, rules, first_window: int, windows: int, of
     lo, hi = segment_span(k, L, first_window, windows)
     o = 0 if offset is None else int(offset)
     Xs, Us = X[lo - o:hi - o], U[lo - o:hi - o]
+    Vs = None if V is None else V[lo - o:hi - o]
     Qx = np.empty((hi - lo, vech_size(n)))
     utility_features(Xs, Qx)
     XU = (Xs[:, :, None] * Us[:, None, :]).reshape(hi - lo, n * m)
-    Qu = None
     ends, starts = np.arange(a + L, b + 1, L) - lo, np.arange(a, b, L) - lo
     dxx = Qx[ends] - Qx[starts]
     dx = Xs[ends] - Xs[starts]
     ts = t[lo - o:hi - o]
     out = {}
-    for rule in rules:
+    def one(rule):
+        if rule in out:
+            return out[rule]
+        if isinstance(rule, Blend):  # the sub-sample hold's alternative: from its parts' rows
+            F, lin = one(rule.rule.base)
+            Fh, linh = one(rule.rule.foh)
+            Fa, lina = (F, lin) if rule.alt is None else one(rule.alt)
+            f, phi = rule.factor, rule.rule.phi
+            out[rule] = (F + f * (Fa - F) + phi * (F - Fh), lin + f * (lina - lin) + phi * (lin - linh))
+        elif isinstance(rule, SubSampled):
+            out[rule] = one(rule.base)
+        elif isinstance(rule, HoldRule):
+            Ixx, Ixu, Ix, Iu = rule.window_integrals(ts, Xs, Us, Vs, a - lo, windows, L)
+            out[rule] = (np.hstack([dxx, Ixx, Ixu]), np.hstack([Ix, Iu, dx]))
+        else:
+            out[rule] = smooth(rule)
+        return out[rule]
+
+    def smooth(rule):
         # weights of these windows only: offset the windows' start, keep the trajectory's grid
         W = None if weights is None else weights.get(rule)
         if W is None:
@@ -229,12 +274,12 @@ def segment_features(t, X, U, L: int, rules, first_window: int, windows: int, of
                 weights[rule] = W
         parts = [dxx, W @ Qx, W @ XU]
         if rule == "sum":
-            if Qu is None:
-                Qu = np.empty((hi - lo, vech_size(m)))
-                utility_features(Us, Qu)
+            Qu = np.empty((hi - lo, vech_size(m)))
+            utility_features(Us, Qu)
             parts.append(W @ Qu)
-        out[rule] = (np.hstack(parts), np.hstack([W @ Xs, W @ Us, dx]))
-    return out
+        return np.hstack(parts), np.hstack([W @ Xs, W @ Us, dx])
+
+    return {rule: one(rule) for rule in rules}
 
 
 def _window_block_weights(ts, L, first, windows, rule, lo, hi, k):
@@ -293,7 +338,8 @@ class WindowMoments:
     exploratory : ndarray of bool, shape (w,)
         Whether that trajectory carries a probe.
     rule : str
-        ``"simpson"``, ``"cubic"``, ``"trapezoid"``, ``"sum"`` or ``"mixed"`` (per trajectory).
+        ``"boole"``, ``"simpson"``, ``"cubic"``, ``"trapezoid"``, ``"sum"``, a held input's ``"foh"`` or
+        ``"zoh"``, or ``"mixed"`` (per trajectory).
     window : int
         Sample intervals per window.
 
@@ -375,7 +421,8 @@ def _check_window(window, rule):
     return int(window)
 
 
-def window_moments(dataset: Dataset, window: int = DEFAULT_WINDOW, rule: str = "auto") -> WindowMoments:
+def window_moments(dataset: Dataset, window: int = DEFAULT_WINDOW, rule: str = "auto",
+                   hold: str = "auto") -> WindowMoments:
     """Compute the window moments of every trajectory of ``dataset``.
 
     Parameters
@@ -387,6 +434,10 @@ def window_moments(dataset: Dataset, window: int = DEFAULT_WINDOW, rule: str = "
     rule : {"auto", "boole", "simpson", "cubic", "trapezoid"}
         ``"auto"`` picks Simpson for uniformly sampled trajectories when ``window`` is even and the
         cubic rule otherwise. Discrete-time data (``dataset.dt``) always use sums.
+    hold : {"auto", "smooth", "foh", "zoh"}
+        How the input moved between samples (:mod:`ioc.statistics.hold`): a held input (``"foh"``,
+        ``"zoh"``) is integrated exactly by its own rule (``rule`` must then be ``"auto"``); ``"auto"``
+        decides from the data. Discrete-time data are ``"zoh"``.
 
     Returns
     -------
@@ -418,17 +469,19 @@ def window_moments(dataset: Dataset, window: int = DEFAULT_WINDOW, rule: str = "
     window = _check_window(window, rule)
     if not dataset.is_discrete and window < MIN_WINDOW:
         raise InputError(f"window must be at least {MIN_WINDOW} sample intervals in continuous time, got {window}")
+    with one_blas_thread():
+        held, _ = dataset_hold(dataset, hold, rule)
     parts, rules, traj, expl = [], set(), [], []
     for idx, tr in enumerate(dataset.trajectories):
         w = (tr.k - 1) // window
         if w == 0:
             raise InputError(
                 f"trajectory {tr.name or idx} has {tr.k} samples, fewer than one window of {window} intervals")
-        r = choose_rule(tr, window, rule, dataset.is_discrete)
-        rules.add(r)
+        r = held_rule(held, choose_rule(tr, window, rule, dataset.is_discrete))
+        rules.add(rule_name(r))
         for start in range(0, w, _CHUNK):
             count = min(w, start + _CHUNK) - start
-            parts.append(segment_features(tr.t, tr.X, tr.U, window, (r,), start, count)[r][0])
+            parts.append(segment_features(tr.t, tr.X, tr.U, window, (r,), start, count, V=tr.V)[r][0])
         traj.append(np.full(w, idx))
         expl.append(np.full(w, tr.is_exploratory))
     return WindowMoments(np.vstack(parts), dataset.n, dataset.m, np.concatenate(traj), np.concatenate(expl),

@@ -21,7 +21,8 @@ from ..data.model import MIN_WINDOW, LinearSystem, TrajectorySet
 from ..data.scaling import Scaling
 from ..errors import InputError
 from .blocks import TARGET_BLOCKS, Statistics, StatisticsAccumulator, block_bounds
-from .moments import DEFAULT_WINDOW, check_rule, trajectory_rule
+from .hold import JACKKNIFE_BLOCKS, HoldRegressions, check_hold, resolve_hold
+from .moments import DEFAULT_WINDOW, check_rule, held_rule, trajectory_rule
 from .noise import NoiseModel, NoiseSamples, solve_factor
 
 __all__ = ["STATISTICS_METHODS", "StreamedData", "StreamedTrajectory", "stream_statistics", "dask_client"]
@@ -190,10 +191,12 @@ class _Survey:
 
 
 class _NoisePass:
-    """Pass two over a log: each trajectory's noise, from the samples :class:`~.noise.NoiseSamples` collects."""
+    """Pass two over a log: each trajectory's noise, from the samples :class:`~.noise.NoiseSamples` collects,
+    and the input hold's regressions (:class:`~.hold.HoldRegressions`), in scaled units."""
 
-    def __init__(self, survey: _Survey, scaling, Kt, theta):
-        self.survey, self.scaling, self.Kt, self.theta = survey, scaling, Kt, theta
+    def __init__(self, survey: _Survey, scaling, Kt, theta, regs=None):
+        self.survey, self.scaling, self.Kt, self.theta, self.regs = survey, scaling, Kt, theta, regs
+        self.index = {tid: i for i, tid in enumerate(survey.trajs)}
         self.out = {}
         self.tid = self.cur = None
 
@@ -203,11 +206,17 @@ class _NoisePass:
             self._finish()
             s = self.survey.trajs[tid]
             self.tid, self.cur = tid, NoiseSamples(s.k, s.utility)
+            if self.regs is not None:
+                self.regs.begin(self.index[tid])
         self.cur.add(t, X, U if V is None else U - V, U, xi)
+        if self.regs is not None:
+            self.regs.add(t, X, U, V if self.survey.trajs[tid].exploratory else None)
 
     def _finish(self):
         if self.cur is None:
             return
+        if self.regs is not None:
+            self.regs.end()
         n, m = self.survey.layout
         sx, su, sxi = self.cur.differences()
         bu = np.full(m, np.inf) if self.Kt is None else self.cur.input_bound(self.Kt, m)
@@ -297,14 +306,19 @@ def survey_file(file, name, default_id, columns=None) -> _Survey:
     return sv
 
 
-def noise_file(file, name, default_id, survey, scaling, Kt, theta, columns=None) -> dict:
-    """Pass two over one file: ``{trajectory: (σx, σu, σξ)}`` (a Dask task)."""
-    np_ = _NoisePass(survey, scaling, Kt, theta)
+def noise_file(file, name, default_id, survey, scaling, Kt, theta, columns=None, hold_block=None):
+    """Pass two over one file: ``({trajectory: (σx, σu, σξ)}, HoldRegressions or None)`` (a Dask task).
+
+    ``hold_block``: samples per block of the hold's detection (None: no hold regressions).
+    """
+    n, m = survey.layout
+    regs = None if hold_block is None else HoldRegressions(n, m, hold_block)
+    np_ = _NoisePass(survey, scaling, Kt, theta, regs)
     with one_blas_thread():
         for tid, t, X, U, V, xi in _pieces(file, name, default_id, columns, scaling):
             np_.add(tid, t, X, U, V, xi)
         np_._finish()
-    return np_.out
+    return np_.out, regs
 
 
 def statistics_file(file, name, default_id, plan, columns=None) -> StatisticsAccumulator:
@@ -328,7 +342,7 @@ def statistics_file(file, name, default_id, plan, columns=None) -> StatisticsAcc
         return acc
 
 
-def _plan(survey: _Survey, noise: dict, scaling, window, rule, seed, target_blocks):
+def _plan(survey: _Survey, noise: dict, scaling, window, rule, seed, target_blocks, held=None):
     names = list(survey.trajs)
     L = int(window or DEFAULT_WINDOW)
     if L < MIN_WINDOW:
@@ -340,7 +354,7 @@ def _plan(survey: _Survey, noise: dict, scaling, window, rule, seed, target_bloc
             raise InputError(f"{s.source}: trajectory {tid!r} has {s.k} samples; at least 3 are needed")
         if (s.k - 1) // L == 0:
             raise InputError(f"trajectory {tid} has {s.k} samples, fewer than one window of {L} intervals")
-        rules[tid] = trajectory_rule(tid, s.is_uniform, L, rule)
+        rules[tid] = held_rule(held, trajectory_rule(tid, s.is_uniform, L, rule))
     counts = np.array([(survey.trajs[t].k - 1) // L for t in names])
     return {"n": survey.layout[0], "m": survey.layout[1], "window": L, "seed": seed, "scaling": scaling,
             "index": {t: i for i, t in enumerate(names)}, "noise": noise, "rule": rules,
@@ -363,7 +377,7 @@ def _summary(survey, noise_model, stats, scaling, system, source, files):
 
 def stream_statistics(source, window: int | None = None, *, system=None, columns=None, rescale: bool = True,
                       rule: str = "auto", seed: int = 0, target_blocks: int = TARGET_BLOCKS, client=None,
-                      progress=None) -> StreamedData:
+                      progress=None, hold: str = "auto") -> StreamedData:
     """The statistics of a log read in record batches, in memory bounded by the batch and chunk sizes.
 
     Three passes over the files (data CSV, ``.csv.gz``, Parquet; a directory or glob of them):
@@ -377,12 +391,20 @@ def stream_statistics(source, window: int | None = None, *, system=None, columns
     With ``client`` (a ``dask.distributed.Client``), every file is one task per pass on the
     workers, and the files' statistics are merged on the client by a tree of QR reductions.
 
+    ``hold`` (``"auto"``, ``"smooth"``, ``"foh"``, ``"zoh"``): how the input moved between samples
+    (:mod:`ioc.statistics.hold`); its regressions are folded in the second pass, so a held input's
+    rule is known before the third (``statistics.hold`` says which hold and how it was decided).
+
     Returns
     -------
     StreamedData
         Its ``statistics`` (in scaled units) and ``scaling``; pass it to :func:`ioc.fit`.
     """
 
+    hold = check_hold(hold)
+    if rule != "auto" and hold in ("foh", "zoh"):
+        raise InputError(f"rule={rule!r} integrates a smooth input; hold={hold!r} has its own rule (leave rule "
+                         "'auto')")
     if system is not None:
         system = LinearSystem.coerce(system)
         if system.dt is not None:
@@ -399,20 +421,30 @@ def stream_statistics(source, window: int | None = None, *, system=None, columns
         raise InputError(f"{source}: no data rows")
     scaling = survey.scaling(rescale)
     Kt, theta = survey.coefficients(scaling)
-    noise = {}
-    for part in run(noise_file, [(f, name, default, survey, scaling, Kt, theta, columns)
-                                 for f, name, default in files], bar):
+    detect = rule == "auto" and hold != "smooth"
+    samples = sum(s.k for s in survey.trajs.values())
+    block = max(samples // JACKKNIFE_BLOCKS, 1) if detect else None
+    noise, regs = {}, None
+    for part, r in run(noise_file, [(f, name, default, survey, scaling, Kt, theta, columns, block)
+                                    for f, name, default in files], bar):
         noise.update(part)
+        regs = r if regs is None else regs.merge(r)
+    if detect:
+        held, hold_info = resolve_hold(regs, hold, None if Kt is None else -Kt.T)
+    else:
+        held, hold_info = resolve_hold(None, "smooth", None)
+        if rule != "auto":
+            hold_info = {"hold": "smooth", "requested": hold, "how": f"rule={rule!r} given: a smooth input's rule"}
     names = list(survey.trajs)
 
     noise_model = NoiseModel(np.array([noise[t][0] for t in names]), np.array([noise[t][1] for t in names]),
                              np.array([noise[t][2] for t in names], float))
-    plan = _plan(survey, noise, scaling, window, rule, seed, target_blocks)
+    plan = _plan(survey, noise, scaling, window, rule, seed, target_blocks, held)
     accs = run(statistics_file, [(f, name, default, plan, columns) for f, name, default in files], bar)
     while len(accs) > 1:  # a tree of QR reductions, in file order
         accs = [accs[i].merge(accs[i + 1]) if i + 1 < len(accs) else accs[i] for i in range(0, len(accs), 2)]
-    samples = sum(s.k for s in survey.trajs.values())
-    stats = accs[0].finish(None, noise_model, samples, any(s.exploratory for s in survey.trajs.values()), names)
+    stats = accs[0].finish(None, noise_model, samples, any(s.exploratory for s in survey.trajs.values()), names,
+                           hold_info)
     if bar is not None:
         bar.close()
     return _summary(survey, noise_model, stats, scaling, system, source, files)
