@@ -127,8 +127,9 @@ class HoldRegressions:
     Trajectories are announced with :meth:`begin` and fed in order, whole or in pieces
     (:meth:`add`); two sets over disjoint trajectories :meth:`merge`. Rows:
 
-    - detection (per block of ``block`` samples of a trajectory): ``[∫x, ∫v, h Δv, h δ³v | x_b - x_a]``
-      over every window of :data:`DETECT_WINDOW` intervals;
+    - detection (per block of ``block`` samples of a trajectory):
+      ``[∫x, ∫v, h (v_b - v_a), h (v_b+1 - v_b-1 - v_a+1 + v_a-1) | x_b - x_a]`` over every window of
+      :data:`DETECT_WINDOW` intervals (see the module notes);
     - identification, in alternate runs of :data:`HALF_BLOCK` intervals:
       ``[x̄, v_k, v_k+1 - v_k, u_k | x_k+1 - x_k]``, ``x̄`` the mean of the interval's end samples
       (foh regresses on the first three blocks, zoh on ``x̄`` and ``u_k``).
@@ -236,7 +237,7 @@ class HoldRegressions:
 # --------------------------------------------------------------------------------------------
 
 def _ratios(R, n, m):
-    """``(ρ_zoh, ρ_smooth, h‖A‖-free ‖H‖)`` from the factor of the detection rows."""
+    """``(zoh ratio, smooth ratio, ‖A‖)`` from the factor of the detection rows (``A`` the coefficient of ``∫x``)."""
     p = n + 3 * m
     R = np.vstack([R, np.zeros((max(0, R.shape[1] - R.shape[0]), R.shape[1]))])
     Z, Y = R[:p, :p], R[:p, p:]
