@@ -107,8 +107,11 @@ def alternative_rule(rule, window: int) -> tuple[str | None, float, bool]:
 
     Returns ``(alternative, f, exact)``; ``exact`` is False when the estimate is only a bound.
     A held input's rule (:class:`~ioc.statistics.hold.HoldRule`) is exact for its hold up to its
-    identified model; its alternative is the rule with the model identified on every second
-    interval, whose rows differ from the rule's by about the model's own error (``f = 1``).
+    identified model; its alternative is the rule with the model identified on every second run of
+    intervals, whose rows differ from the rule's by about the model's own error (``f = 1``). A
+    smooth rule on data with a first-order hold below the sample grid
+    (:class:`~ioc.statistics.hold.SubSampled`) adds that hold's share of ``rule − foh`` to its own
+    estimate (:class:`~ioc.statistics.hold.Blend`, ``f = 1``).
     For composite Simpson over ``L = 2q`` intervals the error is ``-(q/90) h⁵ f⁗``; Simpson's 3/8
     rule at both ends with Simpson between errs by ``-(3/40 + (q-3)/90) h⁵ f⁗``, so their
     difference is ``q/3.75`` times smaller than Simpson's own error (L ≥ 6); for ``L % 4 == 0``
@@ -222,8 +225,8 @@ def segment_features(t, X, U, L: int, rules, first_window: int, windows: int, of
                      k: int | None = None, weights: dict | None = None, V=None):
     """Feature rows of ``windows`` consecutive windows (from ``first_window``) of one trajectory.
 
-    ``rules`` is a sequence of rule names or held-input rules (:class:`~ioc.statistics.hold.HoldRule`,
-    which read the probe ``V`` too, None for none); returns ``{rule: (F, linear)}`` with ``F`` the feature
+    ``rules`` is a sequence of rule names or the rule objects of :mod:`ioc.statistics.hold` (a held
+    input's rules read the probe ``V`` too, None for none); returns ``{rule: (F, linear)}`` with ``F`` the feature
     rows (w, d) and ``linear`` the rows ``[Ix, Iu, dx]`` (w, 2n + m). The cubic stencils reach one
     sample before and two after a window. ``t, X, U`` are the whole trajectory's; or, with
     ``offset`` (and ``k``, the trajectory's sample count) given, a stretch of it that starts at
