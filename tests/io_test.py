@@ -34,13 +34,27 @@ def _error(p) -> str:
 
 
 def _careful(p):
-    """The same file through the careful (pure Python) reader."""
-    from ioc.data.formats.csv import _careful
-    from ioc.data.formats.csv import read_header as _header
-    from ioc.data.formats.tables import trajectories
+    """The same file through the careful (pure Python) reader: records, each checked, as the reference."""
+    from ioc.data.formats.arrow import read_header
+    from ioc.data.formats.tables import Columns, trajectories
+    from ioc.data.formats.text import check_record, open_bytes, records, strip_cell
 
-    _, lay = _header(p, str(p))
-    return trajectories(_careful(p, str(p), lay), "0")
+    name = str(p)
+    _, lay = read_header(p, name)
+    pos, tpos = [lay.pos[c] for c in lay.numeric], lay.pos.get("trajectory")
+    values, tids = [], []
+    with open_bytes(p, name) as raw:
+        for rec in records(raw, name, skip=1):
+            cells = check_record(rec, name, lay, len(lay.names))
+            values.append([float(cells[j][0].strip(" \t") or "nan") for j in pos])
+            if tpos is not None:
+                tids.append(strip_cell(cells[tpos][0]))
+    codes, ids = None, []
+    if tpos is not None:
+        ids = list(dict.fromkeys(tids))
+        index = {t: i for i, t in enumerate(ids)}
+        codes = np.array([index[t] for t in tids], dtype=np.intp)
+    return trajectories(Columns(name, lay, np.array(values, dtype=float), codes, ids, lambda r: f"row {r}"), "0")
 
 
 def test_fast_path_agrees_with_the_careful_reader(tmp_path):
@@ -392,7 +406,7 @@ def test_a_bad_cell_deep_in_a_large_file_is_located(tmp_path):
 
 
 def test_common_files_take_the_pyarrow_path_alone(tmp_path, monkeypatch):
-    import ioc.data.formats.csv as iocsv
+    import ioc.data.formats.batches as batches
 
     ds = ioc.get_scenario("f16-nondiagonal").dataset()
     write_csv(ds, tmp_path / "d.csv")
@@ -402,10 +416,11 @@ def test_common_files_take_the_pyarrow_path_alone(tmp_path, monkeypatch):
     (tmp_path / "c.csv").write_bytes(b"\xef\xbb\xbf# first line\n" + "\r\n".join(lines).encode() + b"\r\n")
 
     def fail(*args, **kwargs):
-        raise AssertionError("the slow path ran")
+        raise AssertionError("the filtered pass ran")
 
-    monkeypatch.setattr(iocsv, "_parse_filtered", fail)
-    monkeypatch.setattr(iocsv, "_careful", fail)
+    real = batches._csv_batches
+    monkeypatch.setattr(batches, "_csv_batches", lambda plan, span=None, filtered=False:
+                        fail() if filtered else real(plan, span))
     for name in ("d.csv", "d.csv.gz", "c.csv"):
         back = read_csv(tmp_path / name)
         for a, b in zip(ds, back):
@@ -451,7 +466,6 @@ def test_batched_pass_grows_its_buffer_and_keeps_ids_across_batches(tmp_path, mo
     # ones make the estimate short, so the buffer must grow; small batches put each id in many
     # batches, interleaved, so the ids must keep their order of first appearance across batches.
     import ioc.data.formats.batches as batches
-    import ioc.data.formats.csv as iocsv
 
     long, k = 4000, 64000
     rng = np.random.default_rng(0)
@@ -462,7 +476,9 @@ def test_batched_pass_grows_its_buffer_and_keeps_ids_across_batches(tmp_path, mo
     ids = np.where(np.arange(k) % 7 < 4, "b", "a")  # "b" first, then interleaved in every batch
     rows = [f"{ids[i]},{i},{float(X[i, 0])!r},{float(X[i, 1])!r},{float(U[i, 0])!r}," for i in range(k)]
     p = _write(tmp_path, "trajectory,t,x1,x2,u1,xi\n" + "\n".join(rows) + "\n")
-    monkeypatch.setattr(iocsv, "_parse_filtered", lambda *a, **k: pytest.fail("the slow path ran"))
+    real_batches = batches._csv_batches
+    monkeypatch.setattr(batches, "_csv_batches", lambda plan, span=None, filtered=False:
+                        pytest.fail("the filtered pass ran") if filtered else real_batches(plan, span))
     real = np.concatenate
     grown = _watch_concatenate(monkeypatch, batches)
     got = batches.gather(p, "d.csv")

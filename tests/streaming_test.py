@@ -235,3 +235,41 @@ def test_an_error_in_either_half_of_the_accumulation_is_raised_not_hung(monkeypa
     assert real_fresh is st.StatisticsAccumulator.fresh_rows
     # and the statistics afterwards are those of a clean run (no state left behind)
     _close(st.compute_statistics(ds, 10), st.compute_statistics(ds, 10), 0.0)
+
+
+@pytest.mark.parametrize("case", ["comment with the header's cells", "xi of spaces", "both, gzip"])
+def test_files_pyarrow_alone_misreads_are_read_whole_and_streamed(tmp_path, case):
+    """A comment line with as many cells as the header, an xi cell of only spaces: one streamed reader."""
+    import gzip
+
+    from ioc.data.formats import read_batches
+
+    rows = [f"{'a' if i < 7 else 'b'},{0.1 * i!r},{i},{2 * i},{-i},{'' if i % 3 else repr(0.5 * i)}" for i in range(12)]
+    if case != "xi of spaces":
+        rows.insert(4, "# a, comment, with, as many, cells, as the header")
+        rows.insert(9, "  #b,1,2,3,4,5")
+    if case != "comment with the header's cells":
+        rows = [r + "   " if r.endswith(",") else r for r in rows]
+        rows[1] = rows[1].rsplit(",", 1)[0] + ", \t "
+    text = ("trajectory,t,x1,x2,u1,xi\n" + "\n".join(rows) + "\n").encode()
+    p = tmp_path / ("d.csv.gz" if "gzip" in case else "d.csv")
+    p.write_bytes(gzip.compress(text) if "gzip" in case else text)
+    t = 0.1 * np.arange(12)
+    xi = np.array([np.nan if i % 3 else 0.5 * i for i in range(12)])
+    whole = ioc.io.read_csv(p)
+    assert [tr.name for tr in whole] == ["a", "b"]
+    np.testing.assert_array_equal(np.concatenate([tr.t for tr in whole]), t)
+    np.testing.assert_array_equal(np.concatenate([tr.xi for tr in whole]), xi)
+    np.testing.assert_array_equal(np.concatenate([tr.X[:, 1] for tr in whole]), 2 * np.arange(12))
+    batches = list(read_batches(p, "d.csv", "0"))
+    data = np.concatenate([b.data for b in batches])
+    np.testing.assert_array_equal(data[:, 0], t)
+    np.testing.assert_array_equal(data[:, -1], xi)
+    names = np.concatenate([np.array(b.ids)[b.codes] for b in batches])
+    assert list(names) == ["a"] * 7 + ["b"] * 5
+    bad = text.replace(b",8,16,", b",8,1 6,")  # a bad cell after the comments: still named exactly
+    (tmp_path / "bad.csv").write_bytes(bad)
+    line = 1 + bad.split(b"\n").index(next(ln for ln in bad.split(b"\n") if b"1 6" in ln))
+    for read in (ioc.io.read_csv, lambda q: list(read_batches(q, "bad.csv", "0"))):
+        with pytest.raises(ioc.InputError, match=f"line {line}, column 'x2': '1 6' is not a number"):
+            read(tmp_path / "bad.csv")

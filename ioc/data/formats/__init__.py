@@ -65,8 +65,9 @@ def read_one(path: Path, name: str, columns=None):
 def read_batches(path, name: str, default_id: str, columns=None):
     """The batches of one data file (CSV, ``.csv.gz`` or Parquet), read and checked as they come.
 
-    A bad cell, or a file only the careful reader takes, goes to the whole-file reader, which
-    names the problem (raises) or reads the file after all, as one batch.
+    A CSV file's bad cell is an :class:`InputError` naming its line and column, raised when its
+    batch is reached. A Parquet file that the batched reader refuses goes to its whole-table
+    reader, which names the problem (raises) or reads the file after all, as one batch.
     """
     import numpy as np
 
@@ -76,11 +77,10 @@ def read_batches(path, name: str, default_id: str, columns=None):
         for out in checked_batches(path, name, default_id, columns):
             rows += out.data.shape[0]
             yield out
-    except Fallback:
-        cols = read_one(Path(path), name, columns)
+    except Fallback:  # Parquet only
+        cols = read_parquet_file(Path(path), name, columns)
         if rows:
             raise InputError(f"{name}: the streamed reader stopped after {rows} rows at something only the "
-                             "whole-file reader reads (a comment line with as many cells as the header?); "
-                             "remove it, or read the file without streaming") from None
+                             "whole-table Parquet reader reads; read the file without streaming") from None
         codes = np.zeros(cols.data.shape[0], np.intp) if cols.codes is None else cols.codes
         yield Batch(cols.layout, cols.data, codes, [default_id] if cols.codes is None else cols.ids)

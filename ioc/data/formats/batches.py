@@ -3,9 +3,13 @@
 :func:`batches` yields a data file's rows a batch at a time — pyarrow's streaming CSV reader or
 Parquet's row groups — as checked numeric arrays in our column order and the trajectory id of
 every row, so that no more than a batch of the file is ever in memory. The checks are those of
-the whole-file readers, vectorised per batch; when a batch fails them (or pyarrow refuses the
-file) the whole-file reader is run to name the first bad cell by its line and column exactly
-(and, for the few valid files only the careful reader reads, to read it after all).
+the whole-file readers, vectorised per batch. When a CSV batch fails them (or pyarrow refuses
+the file), the careful reader (:func:`.text.explain_from`) checks that batch's records and names
+the first bad cell by its line and column exactly; when it finds none, pyarrow took a comment
+line for a row (one with as many cells as the header), and the file is read on through
+:class:`.text.LineFilter`, which drops comment and blank lines before pyarrow parses the rest.
+``xi`` is read as text and converted here (trimmed, empty: not measured), so that a cell of only
+spaces is the empty cell it is.
 """
 
 from __future__ import annotations
@@ -16,8 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ...errors import InputError
 from .arrow import PARQUET_MAGIC, convert_options, factorize, floats, read_header, skip_comment, suspicious
 from .layout import Layout, resolve_columns
+from .text import NUMBER_SPACE, LineFilter, explain_from, open_bytes
 
 __all__ = ["Batch", "Fallback", "checked_batches", "gather", "BATCH_ROWS"]
 
@@ -36,16 +42,57 @@ class Batch:
 
 
 def checked_batches(path, name: str, default_id: str, columns=None) -> Iterator[Batch]:
-    """The batches of one data file (CSV, ``.csv.gz`` or Parquet); :class:`Fallback` for the whole-file reader."""
+    """The batches of one data file (CSV, ``.csv.gz`` or Parquet).
+
+    A CSV file's problem is an :class:`InputError` naming its line and column; a Parquet file's
+    is :class:`Fallback`, for its whole-table reader to name.
+    """
     try:
         with open(path, "rb") as f:
             magic = f.read(4)
     except OSError:
         magic = b""
-    parquet = magic == PARQUET_MAGIC or Path(path).name.lower().endswith((".parquet", ".pq"))
-    gen = _parquet_batches(path, name, columns) if parquet else _csv_batches(_csv_plan(path, name, columns))
-    for lay, table, names, col, _, _ in gen:
-        yield _with_ids((lay, _numeric(table, lay, names), col), default_id)
+    if magic == PARQUET_MAGIC or Path(path).name.lower().endswith((".parquet", ".pq")):
+        for lay, table, names, col, _, _ in _parquet_batches(path, name, columns):
+            yield _with_ids((lay, _numeric(table, lay, names), col), default_id)
+        return
+    plan = _csv_plan(path, name, columns)
+    rows = 0  # data rows yielded
+    try:
+        for lay, table, names, col, _, _ in _csv_batches(plan):
+            out = _with_ids((lay, _numeric(table, lay, names), col), default_id)
+            yield out
+            rows += table.num_rows
+        return
+    except Fallback:
+        explain_from(plan.path, name, plan.lay, rows)  # a bad cell in the failing batch: raises
+    seen, at = 0, rows  # a comment pyarrow took for a row: on from row ``rows``, comment lines filtered out
+    try:
+        for lay, table, names, col, _, _ in _csv_batches(plan, filtered=True):
+            b = table.num_rows
+            if seen + b > at:
+                if seen < at:
+                    table = table.slice(at - seen)
+                    col = None if col is None else col.slice(at - seen)
+                out = _with_ids((lay, _numeric(table, lay, names), col), default_id)
+                yield out
+                rows += table.num_rows
+            seen += b
+    except Fallback:
+        _located(plan, rows)
+    if not rows:
+        raise InputError(f"{name}: header only, no data rows")
+
+
+def _located(plan, rows: int) -> None:
+    """Raise the error of the first bad record from data row ``rows`` on (the careful reader).
+
+    Returns when there is no record from there on: pyarrow refuses an empty stream (header only).
+    """
+    if not explain_from(plan.path, plan.name, plan.lay, rows, limit=None) and rows == 0:
+        return
+    raise InputError(f"{plan.name}: pyarrow could not read the data from row {rows + 1} on, but the careful "
+                     "reader finds nothing wrong there; please report this file")
 
 
 class Fallback(Exception):
@@ -65,9 +112,10 @@ def gather(path, name: str, columns=None, parquet: bool = False, progress=None):
     fresh pages are slow to fault in that cost more than the parsing. The array is sized from
     the length of the file's first lines, with room to spare; pages beyond the rows written
     are never touched, so they cost neither time nor memory. ``codes`` is ``None``
-    without a trajectory column; ``None`` for a file without data rows. :class:`Fallback` means
-    the careful reader must take the file from the failing batch on (a bad cell to name, a
-    comment line pyarrow took for a row).
+    without a trajectory column; ``None`` for a file without data rows. A CSV file's bad cell is
+    an :class:`InputError` naming its line and column (the careful reader checks the failing
+    batch); when the failing batch holds none, pyarrow took a comment line for a row and the file
+    is read again through :class:`.text.LineFilter`. A Parquet file's problem is :class:`Fallback`.
     ``progress(fraction)`` is called after each batch with the share of the file read.
 
     A plain CSV file of at least twice :data:`SPLIT_BYTES` is parsed as byte ranges cut at line
@@ -82,7 +130,15 @@ def gather(path, name: str, columns=None, parquet: bool = False, progress=None):
         got = _parallel(plan, spans, progress)
         if got is not None:
             return got
-    return _drain(_csv_batches(plan), progress)  # one serial pass, quoted cells read
+    try:
+        return _drain(_csv_batches(plan), progress)  # one serial pass, quoted cells read
+    except Fallback as stop:
+        explain_from(plan.path, name, plan.lay, stop.rows)  # a bad cell in the failing batch: raises
+    try:
+        return _drain(_csv_batches(plan, filtered=True), progress)  # comment lines filtered out
+    except Fallback as stop:
+        _located(plan, stop.rows)
+    return None  # no data rows
 
 
 def _drain(gen, progress=None):
@@ -240,7 +296,8 @@ def _with_ids(item, default_id):
 def _numeric(table, lay: Layout, names, out=None):
     """The numeric columns of a batch as one array (or written into ``out``), checked (``Fallback`` on any bad cell).
 
-    An ``xi`` cell reading ``nan`` is a bad cell too (an empty one means not measured).
+    An ``xi`` cell reading ``nan`` is a bad cell too (an empty one means not measured). A CSV
+    file's ``xi`` comes as text (:func:`_xi_floats`).
     """
     import pyarrow as pa
 
@@ -248,6 +305,8 @@ def _numeric(table, lay: Layout, names, out=None):
     data = np.empty((table.num_rows, len(lay.numeric))) if out is None else out
     for c, ours in enumerate(lay.numeric):
         col = table.column(names[c])
+        if ours == "xi" and pa.types.is_string(col.type):
+            col = _xi_floats(col)
         if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type)):
             raise Fallback
         if not pa.types.is_float64(col.type):
@@ -261,6 +320,23 @@ def _numeric(table, lay: Layout, names, out=None):
         elif null.any() or not np.isfinite(data[:, c]).all():
             raise Fallback
     return data
+
+
+def _xi_floats(col):
+    """A CSV file's ``xi`` column (text) as numbers: trimmed of spaces and tabs, an empty cell null.
+
+    Converted by pyarrow's cast, whose number grammar is that of its CSV reader for the other
+    columns; a cell it does not take is :class:`Fallback`, for the careful reader to name.
+    """
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    text = pc.utf8_trim(col, characters=NUMBER_SPACE)
+    text = pc.if_else(pc.equal(text, ""), pa.scalar(None, pa.string()), text)
+    try:
+        return text.cast(pa.float64())
+    except pa.ArrowInvalid:
+        raise Fallback from None
 
 
 def reading_pool():
@@ -330,6 +406,8 @@ class _CsvPlan:
     read: object
     convert: object
     start: int  # the first data byte (after a byte-order mark and the header)
+    header_end: int  # the first data byte after a byte-order mark (:class:`.text.LineFilter` counts so)
+    lineno: int  # the physical line of the first data byte
     size: int
     rows_hint: int  # rows ahead, from the length of the first lines, with a margin
     gzip: bool = False  # ``start`` counts the decompressed text
@@ -362,6 +440,8 @@ def _csv_plan(path, name, columns):
     width = len(lay.names)
     cname = [f"c{j}" for j in range(width)]
     types = {cname[lay.pos[c]]: pa.float64() for c in lay.numeric}
+    if lay.has_xi:
+        types[cname[lay.pos["xi"]]] = pa.string()  # converted by _xi_floats: a cell of spaces is empty
     if lay.has_traj:
         types[cname[lay.pos["trajectory"]]] = pa.dictionary(pa.int32(), pa.string())  # see csv.factorize
     read, convert = convert_options((cname, types, [cname[lay.pos[c]] for c in lay.used]))
@@ -376,7 +456,9 @@ def _csv_plan(path, name, columns):
         sample = text.read(1 << 18)
     body = (4 if gz else 1) * (size - (0 if gz else start))  # gzip: about 4 text bytes a byte; short: the sink grows
     rows_hint = int(1.3 * body * max(1, sample.count(b"\n")) / max(1, len(sample))) + 1024
-    return _CsvPlan(str(path), name, lay, cname, read, convert, start, size, rows_hint, gz)
+    text = header.text
+    lineno = header.lineno + text.count("\n") + text.count("\r") - text.count("\r\n") + 1
+    return _CsvPlan(str(path), name, lay, cname, read, convert, start, header.end, lineno, size, rows_hint, gz)
 
 
 class _Span:
@@ -407,8 +489,11 @@ class _Span:
         self.closed = True
 
 
-def _csv_batches(plan, span=None):
+def _csv_batches(plan, span=None, filtered=False):
     """The checked batches of a CSV file (:func:`_csv_plan`), or of its byte range ``span`` (plain files).
+
+    ``filtered``: the whole file read through :class:`.text.LineFilter` (no comment or blank
+    line reaches pyarrow, so an id starting with ``#`` is one).
 
     The whole file is read with quoted cells. A range is not unquoted (``quote_char=False``),
     since it may start at any line end: a quote in a number fails its conversion and one in a
@@ -420,7 +505,12 @@ def _csv_batches(plan, span=None):
 
     a, b = span or (plan.start, plan.size)
     lay, cname = plan.lay, plan.cname
-    if plan.gzip:
+    filt = None
+    if filtered:
+        raw = open_bytes(plan.path, plan.name)
+        stream = filt = LineFilter(raw, plan.name, plan.header_end, plan.lineno)
+        a = 0
+    elif plan.gzip:
         raw = pa.OSFile(plan.path)
         stream = pa.CompressedInputStream(raw, "gzip")
         skip = plan.start
@@ -445,9 +535,12 @@ def _csv_batches(plan, span=None):
             col = None
             if lay.has_traj:
                 col = table.column(cname[lay.pos["trajectory"]])
-                if col.null_count or suspicious(col, quoted):
+                if col.null_count or (filt is None and suspicious(col, quoted)):
                     raise Fallback
-            yield lay, table, numeric, col, plan.rows_hint, (raw.tell() - a) / plan.size
+            at = raw.tell_raw() if filt is not None else raw.tell() - a
+            yield lay, table, numeric, col, plan.rows_hint, min(1.0, at / plan.size)
+        if filt is not None and filt.pending is not None:
+            raise Fallback  # a quoted cell never closed: the careful reader names its line
     except (pa.ArrowException, OSError, EOFError, ValueError):
         raise Fallback from None
     finally:

@@ -47,8 +47,8 @@ class readable:
             raise InputError(f"{self.name}: is a directory, not a file") from None
         raise InputError(f"{self.name}: cannot read: {exc.strerror}") from None
 
-__all__ = ["readable", "open_bytes", "records", "LineFilter", "split_cells", "cell_problem", "NUMBER", "strip_cell",
-           "is_number"]
+__all__ = ["readable", "open_bytes", "records", "LineFilter", "check_record", "explain_from", "LOCATE_RECORDS",
+           "split_cells", "cell_problem", "NUMBER", "strip_cell", "is_number"]
 
 BLOCK = 1 << 20
 FILTER_BLOCK = 4 << 20
@@ -441,28 +441,34 @@ class LineFilter:
         ends = _line_ends(a, b"\r" in buf, final)
         if final and (not ends.size or ends[-1] != a.size - 1):
             ends = np.append(ends, a.size - 1)  # the last line needs no terminator
-        quoted = b'"' in buf
-        if quoted:  # the buffer starts outside a quoted cell: cut after the last line that ends outside one
-            q = np.flatnonzero(a == 34)
-            even = np.flatnonzero((np.searchsorted(q, ends, side="right") & 1) == 0)
-            last = int(even[-1]) if even.size else -1
+        starts = np.concatenate(([0], ends[:-1] + 1))
+        if b'"' in buf:  # the buffer starts outside a quoted cell: the careful reader's rule, line by line
+            inside, last, drop = False, -1, []
+            for k in range(ends.size):
+                s, e = int(starts[k]), int(ends[k]) + 1
+                if not inside and _SKIP_LUT[a[s]] and _skippable(buf[s:e]):
+                    drop.append(k)  # a comment or blank line, outside a quoted cell (its quotes do not count)
+                    last = k
+                    continue
+                if b'"' in buf[s:e]:
+                    inside = _open_after(buf[s:e], inside)
+                if not inside:
+                    last = k
+            drop = [k for k in drop if k <= last]
         else:
             last = ends.size - 1
+            drop = [k for k in np.flatnonzero(_SKIP_LUT[a[starts]]).tolist()
+                    if _skippable(buf[int(starts[k]):int(ends[k]) + 1])]
         cut = int(ends[last]) + 1 if last >= 0 else 0
         if cut:
             head = buf[:cut]
             if b"\x00" in head or not head.isascii():
                 _decode(head, self.name, self.offset, self.lineno)
-            starts = np.concatenate(([0], ends[:last] + 1))
-            cand = np.flatnonzero(_SKIP_LUT[a[starts]])
-            if cand.size and quoted:
-                cand = cand[(np.searchsorted(q, starts[cand], side="left") & 1) == 0]
             pos = 0
-            for k in cand.tolist():
+            for k in drop:
                 s, e = int(starts[k]), int(ends[k]) + 1
-                if _skippable(buf[s:e]):
-                    self._emit(buf[pos:s])
-                    pos = e
+                self._emit(buf[pos:s])
+                pos = e
             self._emit(head if pos == 0 else buf[pos:cut])
             self.lineno += last + 1
             self.offset += cut
@@ -488,3 +494,40 @@ def file_size(path) -> int:
         return Path(path).stat().st_size
     except OSError:
         return 0
+
+
+#: Records :func:`explain_from` checks from the start of a failing batch (more than a 1 MiB block holds).
+LOCATE_RECORDS = 1 << 17
+
+
+def check_record(rec, name: str, lay, width: int):
+    """The record's cells; raises :class:`InputError` for its first bad cell (file order)."""
+    if not rec.closed:
+        raise InputError(f"{name}: line {rec.lineno}: a quoted cell is never closed")
+    try:
+        cells = rec.cells()
+    except ValueError:
+        raise InputError(f"{name}: line {rec.lineno}: a quoted cell is never closed") from None
+    if len(cells) != width:
+        raise InputError(f"{name}: line {rec.lineno} has {len(cells)} cells, the header has {width}")
+    for ours in sorted(lay.numeric, key=lay.pos.__getitem__):
+        text, offset, _ = cells[lay.pos[ours]]
+        problem = cell_problem(text, ours)
+        if problem:
+            raise InputError(f"{name}: line {rec.cell_line(offset)}, column {lay.label(ours)}: {problem}")
+    return cells
+
+
+def explain_from(path, name: str, lay, r: int, limit: int | None = LOCATE_RECORDS) -> int:
+    """Raise the error of the first bad record among the ``limit`` (``None``: all) from data row ``r``, if any.
+
+    Returns the number of records checked (all good).
+    """
+    width, count = len(lay.names), 0
+    with open_bytes(path, name) as raw:
+        for rec in records(raw, name, skip=r + 1):
+            if count == limit:
+                break
+            check_record(rec, name, lay, width)
+            count += 1
+    return count
