@@ -1,8 +1,7 @@
 """The numpydoc Examples of the public API run as written (doctest), as scipy's and python-control's do.
 
-Every name in ``ioc.__all__`` has at least one example in its own docstring; the three whose
-docstrings live in ``ioc.data.formats`` are shown in the ``ioc.io`` module docstring. An example
-that emits an :class:`ioc.IOCWarning` it does not catch fails: the rendered docs would show it.
+Every name in ``ioc.__all__`` has at least one example in its own docstring. An example that
+emits an :class:`ioc.IOCWarning` it does not catch fails: the rendered docs would show it.
 """
 
 import doctest
@@ -16,9 +15,8 @@ import ioc
 
 MODULES = ("ioc", "ioc.pipeline", "ioc.result", "ioc.methods", "ioc.data.dataset", "ioc.data.model",
            "ioc.data.scenarios", "ioc.data.simulate", "ioc.statistics.gain", "ioc.statistics.moments",
-           "ioc.equations.identifiability", "ioc.core.riccati", "ioc.apps.comparison", "ioc.errors", "ioc.io")
-# their docstrings are in ioc.data.formats (owned by the readers' branch); ioc.io's module docstring shows them
-SHOWN_IN_IO = ("read_system", "read_truth", "write_csv")
+           "ioc.equations.identifiability", "ioc.core.riccati", "ioc.apps.comparison", "ioc.errors", "ioc.io",
+           "ioc.data.formats.csv", "ioc.data.formats.system")
 FLAGS = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE
 
 _RUNS = {}
@@ -58,12 +56,6 @@ def _qualified(obj):
 
 @pytest.mark.parametrize("name", sorted(ioc.__all__))
 def test_every_public_name_has_a_running_example(name):
-    if name in SHOWN_IN_IO:
-        counts, _ = run_examples("ioc.io")
-        attempted, _, test = counts["ioc.io"]
-        assert attempted and any(f"{name}(" in ex.source for ex in test.examples), \
-            f"the ioc.io module docstring shows no example of {name}"
-        return
     key = _qualified(getattr(ioc, name))
     module_name = next((m for m in sorted(MODULES, key=len, reverse=True) if key == m or key.startswith(m + ".")),
                        None)

@@ -416,11 +416,10 @@ def test_common_files_take_the_pyarrow_path_alone(tmp_path, monkeypatch):
     (tmp_path / "c.csv").write_bytes(b"\xef\xbb\xbf# first line\n" + "\r\n".join(lines).encode() + b"\r\n")
 
     def fail(*args, **kwargs):
-        raise AssertionError("the filtered pass ran")
+        raise AssertionError("a slow chunk was read")
 
-    real = batches._csv_batches
-    monkeypatch.setattr(batches, "_csv_batches", lambda plan, span=None, filtered=False:
-                        fail() if filtered else real(plan, span))
+    monkeypatch.setattr(batches, "_slow_batches", fail)
+    monkeypatch.setattr(batches, "_xi_floats", fail)
     for name in ("d.csv", "d.csv.gz", "c.csv"):
         back = read_csv(tmp_path / name)
         for a, b in zip(ds, back):
@@ -476,9 +475,7 @@ def test_batched_pass_grows_its_buffer_and_keeps_ids_across_batches(tmp_path, mo
     ids = np.where(np.arange(k) % 7 < 4, "b", "a")  # "b" first, then interleaved in every batch
     rows = [f"{ids[i]},{i},{float(X[i, 0])!r},{float(X[i, 1])!r},{float(U[i, 0])!r}," for i in range(k)]
     p = _write(tmp_path, "trajectory,t,x1,x2,u1,xi\n" + "\n".join(rows) + "\n")
-    real_batches = batches._csv_batches
-    monkeypatch.setattr(batches, "_csv_batches", lambda plan, span=None, filtered=False:
-                        pytest.fail("the filtered pass ran") if filtered else real_batches(plan, span))
+    monkeypatch.setattr(batches, "_slow_batches", lambda *a: pytest.fail("a slow chunk was read"))
     real = np.concatenate
     grown = _watch_concatenate(monkeypatch, batches)
     got = batches.gather(p, "d.csv")
@@ -593,3 +590,216 @@ def test_a_range_that_outgrows_its_slot_is_joined_by_a_copy(tmp_path, split_read
     assert got is not None and got[1].shape[0] == 400 + ids.size
     np.testing.assert_array_equal(got[1][400:, 0], np.arange(ids.size))
     np.testing.assert_array_equal(np.array(got[3])[got[2][400:]], ids)
+
+
+def _long_rows(k, spaces=()):
+    """``k`` data rows of trajectories ``a`` then ``b`` (about 60 bytes each), ``xi`` empty in every third.
+
+    An empty ``xi`` cell of a row in ``spaces`` is written as spaces and a tab instead.
+    """
+    rows = [f"{'a' if i < k // 3 else 'b'},{0.001 * i!r},{i % 97}.25,{i % 89}.5,{-i},"
+            + ("  \t " if i % 3 and i in spaces else "" if i % 3 else repr(0.5 * i)) for i in range(k)]
+    t, xi = 0.001 * np.arange(k), np.where(np.arange(k) % 3 > 0, np.nan, 0.5 * np.arange(k))
+    return rows, t, xi
+
+
+def _count_slow(monkeypatch):
+    """The rows read in slow chunks, a list per chunk, as :func:`batches._slow_batches` yields them."""
+    import ioc.data.formats.batches as batches
+
+    chunks, real = [], batches._slow_batches
+
+    def counted(plan, filt):
+        chunks.append(0)
+        for item in real(plan, filt):
+            chunks[-1] += item[1].num_rows
+            yield item
+
+    monkeypatch.setattr(batches, "_slow_batches", counted)
+    return chunks
+
+
+@pytest.mark.parametrize("case", ["xi of spaces", "comment with the header's cells"])
+@pytest.mark.parametrize("suffix", [".csv", ".csv.gz"])
+def test_one_batch_pyarrow_refuses_is_read_slowly_and_the_rest_fast(tmp_path, monkeypatch, case, suffix):
+    """A cell of spaces in xi, or a comment pyarrow takes for a row, deep in a file of many batches.
+
+    The whole-file and the streamed reader read it exactly; only about one pyarrow block around
+    it goes through the slow chunk (line filter, xi as text), the rest through the fast pass.
+    """
+    import ioc.data.formats.batches as batches_module
+    from ioc.data.formats import read_batches
+
+    k = 120_000  # about 4 MB: four 1 MiB batches
+    rows, t, xi = _long_rows(k, spaces={80_002} if case == "xi of spaces" else ())
+    if case != "xi of spaces":
+        rows.insert(80_000, "# note, with, as many, cells, as the, header")
+    text = ("trajectory,t,x1,x2,u1,xi\n" + "\n".join(rows) + "\n").encode()
+    chunk_rows = 1.5 * batches_module.CHUNK_BYTES * k / len(text)  # the slow chunk: about a pyarrow block
+    p = tmp_path / f"d{suffix}"
+    p.write_bytes(gzip.compress(text) if suffix.endswith(".gz") else text)
+    chunks = _count_slow(monkeypatch)
+    ds = read_csv(p)
+    assert [tr.name for tr in ds] == ["a", "b"]
+    np.testing.assert_array_equal(np.concatenate([tr.t for tr in ds]), t)
+    np.testing.assert_array_equal(np.concatenate([tr.xi for tr in ds]), xi)
+    np.testing.assert_array_equal(np.concatenate([tr.U[:, 0] for tr in ds]), -np.arange(k))
+    assert len(chunks) == 1 and 0 < chunks[0] < chunk_rows, (chunks, chunk_rows)
+    batches = list(read_batches(p, p.name, "0"))
+    data = np.concatenate([b.data for b in batches])
+    np.testing.assert_array_equal(data[:, 0], t)
+    np.testing.assert_array_equal(data[:, -1], xi)
+    assert list(np.concatenate([np.array(b.ids)[b.codes] for b in batches])) == ["a"] * (k // 3) + ["b"] * (k - k // 3)
+    assert len(chunks) == 2 and 0 < chunks[1] < chunk_rows, (chunks, chunk_rows)
+
+
+def test_a_file_whose_every_batch_holds_a_cell_of_spaces_takes_a_few_slow_chunks(tmp_path, monkeypatch):
+    """Every empty xi cell written as spaces: each slow chunk that follows one is twice as long."""
+    import ioc.data.formats.batches as batches
+
+    monkeypatch.setattr(batches, "CHUNK_BYTES", 1 << 16)
+    k = 20_000  # about 1.2 MB: 64 KiB, then 128, 256, 512 KiB... cover it in 5 chunks
+    rows, t, xi = _long_rows(k, spaces=range(k))
+    p = _write(tmp_path, "trajectory,t,x1,x2,u1,xi\n" + "\n".join(rows) + "\n")
+    chunks = _count_slow(monkeypatch)
+    ds = read_csv(p)
+    np.testing.assert_array_equal(np.concatenate([tr.t for tr in ds]), t)
+    np.testing.assert_array_equal(np.concatenate([tr.xi for tr in ds]), xi)
+    assert sum(chunks) == k and len(chunks) <= 6, chunks
+
+
+@pytest.mark.parametrize("where, cell, column, hint, suffix", [
+    *((where, cell, column, hint, suffix) for suffix in (".csv", ".csv.gz") for where, cell, column, hint in [
+        ("in the chunk", "1_0", "x2", "digit separators"),
+        ("in the chunk", "1_0", "xi", "digit separators"),
+        ("in the chunk", "\u0661", "xi", "ASCII digits"),
+        ("in the chunk", "(1+2j)", "xi", "complex values"),
+        ("in the chunk", "nan", "xi", "leave the cell empty"),
+        ("in the chunk", "inf", "xi", "non-finite"),
+        ("in the chunk", " ", "u1", "empty value"),
+    ]),
+    ("after the chunk", "1.5x", "x1", "not a number", ".csv"),
+    ("after the chunk", "1_0", "xi", "digit separators", ".csv.gz"),
+])
+def test_a_bad_cell_near_or_after_a_slow_chunk_is_located_exactly(tmp_path, monkeypatch, where, cell, column, hint,
+                                                                  suffix):
+    """The strict grammar and exact locations hold in a slow chunk (xi as text) and in the fast pass after one."""
+    from ioc.data.formats import read_batches
+
+    k = 70_000  # about 2 MB: the first chunk ends near row 35000
+    rows, _, _ = _long_rows(k, spaces={1_001})
+    bad = 1_010 if where == "in the chunk" else 65_000
+    cells = rows[bad].split(",")
+    cells[{"x1": 2, "x2": 3, "u1": 4, "xi": 5}[column]] = cell
+    rows[bad] = ",".join(cells)
+    rows.insert(500, "# a comment")
+    line = 1 + 1 + bad + 1  # the header, the comment before, 1-based
+    text = ("trajectory,t,x1,x2,u1,xi\n" + "\n".join(rows) + "\n").encode()
+    p = tmp_path / f"d{suffix}"
+    p.write_bytes(gzip.compress(text) if suffix.endswith(".gz") else text)
+    for read in (read_csv, lambda q: list(read_batches(q, str(q), "0"))):
+        chunks = _count_slow(monkeypatch)
+        with pytest.raises(ioc.InputError) as exc:
+            read(p)
+        msg = str(exc.value)
+        assert f"line {line}, column '{column}'" in msg and hint in msg, msg
+        # after the chunk: the fast pass goes on, and the batch it refuses is read in a second chunk
+        assert len(chunks) == (2 if where == "after the chunk" else 1) and chunks[0] < 60_000, chunks
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(cell=st.text(alphabet="0123456789.+-eE_ \tnaifNIFxdj()\u00a0\u0660", min_size=1, max_size=7))
+def test_an_xi_cell_of_a_slow_chunk_is_read_exactly_when_it_is_empty_or_a_plain_decimal(cell, tmp_path):
+    """xi read as text (a batch with a cell of spaces) keeps the grammar of the fast pass."""
+    if "," in cell:
+        return
+    p = _write(tmp_path, "t,x1,u1,xi\n0,1,2,   \n0.1,1,2," + cell + "\n0.2,1,2,1\n")
+    s = cell.strip(" \t")
+    if not s:
+        assert np.isnan(read_csv(p)[0].xi[1])
+    elif NUMBER.fullmatch(s) is not None and np.isfinite(float(s)):
+        assert read_csv(p)[0].xi[1] == float(s)
+    else:
+        assert "line 3, column 'xi'" in _error(p)
+
+
+def test_csv_files_are_read_without_pyarrow_compute(tmp_path):
+    """Neither pyarrow.compute (slow to import) nor pandas: a common file, whole or streamed, or a slow chunk."""
+    ds = ioc.get_scenario("f16-nondiagonal").dataset()
+    write_csv(ds, tmp_path / "d.csv")
+    write_csv(ds, tmp_path / "d.csv.gz")
+    lines = (tmp_path / "d.csv").read_text().splitlines()
+    lines[10] = lines[10].rsplit(",", 1)[0] + ",  "
+    (tmp_path / "spaces.csv").write_text("\n".join(lines) + "\n")
+    code = ("import sys, ioc; from ioc.data.formats import read_batches; "
+            f"ioc.read_csv({str(tmp_path / 'd.csv')!r}); list(read_batches({str(tmp_path / 'd.csv.gz')!r}, 'd', '0')); "
+            "print('pyarrow.compute' in sys.modules); "
+            f"ioc.read_csv({str(tmp_path / 'spaces.csv')!r}); "
+            "print('pyarrow.compute' in sys.modules, 'pandas' in sys.modules)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.stdout.split() == ["False", "False", "False"], proc.stdout + proc.stderr
+
+
+@pytest.mark.parametrize("gz", [False, True])
+def test_line_filter_stops_at_a_record_boundary_and_the_careful_reader_resumes_there(tmp_path, gz):
+    """LineFilter's stop: whole records up to it (quoted line breaks, comments, CR ends); the rest from its offset."""
+    import ioc.data.formats.text as text
+
+    lines = ["t,x1,u1"]
+    for i in range(400):
+        lines.append(f'{i},"{i}\n.5",2' if i % 9 == 0 else f"{i},{i}.5,2")
+        if i % 7 == 0:
+            lines.append("  # comment, with, cells")
+    body = "\ufeff" + "\r\n".join(lines[:150]) + "\r\n" + "\r".join(lines[150:250]) + "\r" + "\n".join(lines[250:])
+    data = body.encode("utf-8")
+    p = _write(tmp_path, gzip.compress(data) if gz else data, "d.csv.gz" if gz else "d.csv")
+    with text.open_bytes(p, "d") as raw:
+        every = [(r.lineno, r.text) for r in text.records(raw, "d")][1:]
+    header, _ = ioc.data.formats.arrow.read_header(p, "d")
+    for stop in (header.end + 1, 300, 1000, 2500, 4000, 10**6):
+        with text.open_bytes(p, "d") as raw:
+            filt = text.LineFilter(raw, "d", header.end, 2, stop=stop)
+            out = filt.read()
+        assert filt.stopped == (filt.offset < len(data) - 3)
+        assert not filt.stopped or filt.offset >= stop
+        q = _write(tmp_path, out, "part.csv")
+        with text.open_bytes(q, "q") as raw:
+            head = [r.text for r in text.records(raw, "q")]
+        assert b"#" not in out
+        with text.open_bytes(p, "d") as raw:
+            rest = [(r.lineno, r.text) for r in text.records(raw, "d", at=(filt.offset, filt.lineno))]
+        assert head + [r[1] for r in rest] == [r[1] for r in every], stop
+        assert rest == every[len(head):], stop
+
+
+@pytest.mark.parametrize("gz", [False, True])
+def test_slow_chunks_end_outside_quoted_cells_and_an_open_one_is_located(tmp_path, monkeypatch, gz):
+    """Small chunks whose stops fall inside quoted cells with line breaks: the same data as the careful reader.
+
+    The file starts with a byte-order mark, which the chunks' byte offsets do not count.
+    """
+    import ioc.data.formats.batches as batches
+    import ioc.data.formats.text as text
+
+    monkeypatch.setattr(batches, "CHUNK_BYTES", 50)
+    monkeypatch.setattr(text, "FILTER_MIN", 16)
+    rows = []
+    for i in range(300):
+        name = '"run\n' + str(i // 100) + '"' if i % 2 else f"r{i // 100}"
+        xi = "   " if i % 3 else repr(0.25 * i)
+        rows.append(f"{name},{0.1 * (i // 2)!r},{i}.5,{-i},{i % 7},{xi}")
+        if i % 13 == 0:
+            rows.append("# a, comment, with, as many, cells, as that")
+    data = ("\ufeff" + HEAD + "\n".join(rows) + "\n").encode()
+    p = _write(tmp_path, gzip.compress(data) if gz else data, "d.csv.gz" if gz else "d.csv")
+    chunks = _count_slow(monkeypatch)
+    fast, slow = read_csv(p), _careful(p)
+    assert len(chunks) > 3
+    assert [tr.name for tr in fast] == [tr.name for tr in slow]
+    for a, c in zip(fast, slow):
+        for f in ("t", "X", "U", "xi"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(c, f))
+    text = HEAD + "\n".join(rows) + "\n"
+    line = text.count("\n") + 1
+    text += '"r9,99,1,2,3,   \n' + "9,9,9,9,9,9\n" * 3000  # a quoted cell opened and never closed
+    assert f"line {line}: a quoted cell is never closed" in _error(_write(tmp_path, text, "open.csv"))

@@ -3,13 +3,15 @@
 :func:`batches` yields a data file's rows a batch at a time — pyarrow's streaming CSV reader or
 Parquet's row groups — as checked numeric arrays in our column order and the trajectory id of
 every row, so that no more than a batch of the file is ever in memory. The checks are those of
-the whole-file readers, vectorised per batch. When a CSV batch fails them (or pyarrow refuses
-the file), the careful reader (:func:`.text.explain_from`) checks that batch's records and names
-the first bad cell by its line and column exactly; when it finds none, pyarrow took a comment
-line for a row (one with as many cells as the header), and the file is read on through
-:class:`.text.LineFilter`, which drops comment and blank lines before pyarrow parses the rest.
-``xi`` is read as text and converted here (trimmed, empty: not measured), so that a cell of only
-spaces is the empty cell it is.
+the whole-file readers, vectorised per batch.
+
+A CSV file is read in one streamed pass (:func:`_csv_read`). pyarrow parses every numeric
+column, ``xi`` too, as numbers. A batch it refuses (or that fails the checks) is read again from
+its first record as a short slow chunk (:func:`_slow_batches`): :class:`.text.LineFilter` drops
+the comment and blank lines (a comment with as many cells as the header is a row to pyarrow)
+and ``xi`` is read as text (:func:`_xi_floats`: a cell of only spaces is empty, not measured);
+then the fast pass goes on after the chunk. A chunk that fails too holds a bad cell, which the
+careful reader (:func:`.text.explain_from`) names by its line and column exactly.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import numpy as np
 from ...errors import InputError
 from .arrow import PARQUET_MAGIC, convert_options, factorize, floats, read_header, skip_comment, suspicious
 from .layout import Layout, resolve_columns
-from .text import NUMBER_SPACE, LineFilter, explain_from, open_bytes
+from .text import NUMBER_SPACE, LineFilter, explain_from, find_record, open_bytes
 
 __all__ = ["Batch", "Fallback", "checked_batches", "gather", "BATCH_ROWS"]
 
@@ -56,43 +58,16 @@ def checked_batches(path, name: str, default_id: str, columns=None) -> Iterator[
         for lay, table, names, col, _, _ in _parquet_batches(path, name, columns):
             yield _with_ids((lay, _numeric(table, lay, names), col), default_id)
         return
-    plan = _csv_plan(path, name, columns)
-    rows = 0  # data rows yielded
-    try:
-        for lay, table, names, col, _, _ in _csv_batches(plan):
-            out = _with_ids((lay, _numeric(table, lay, names), col), default_id)
-            yield out
-            rows += table.num_rows
-        return
-    except Fallback:
-        explain_from(plan.path, name, plan.lay, rows)  # a bad cell in the failing batch: raises
-    seen, at = 0, rows  # a comment pyarrow took for a row: on from row ``rows``, comment lines filtered out
-    try:
-        for lay, table, names, col, _, _ in _csv_batches(plan, filtered=True):
-            b = table.num_rows
-            if seen + b > at:
-                if seen < at:
-                    table = table.slice(at - seen)
-                    col = None if col is None else col.slice(at - seen)
-                out = _with_ids((lay, _numeric(table, lay, names), col), default_id)
-                yield out
-                rows += table.num_rows
-            seen += b
-    except Fallback:
-        _located(plan, rows)
+
+    def take(lay, table, names, col, rows_hint, done):
+        return _with_ids((lay, _numeric(table, lay, names), col), default_id)
+
+    rows = 0
+    for out in _csv_read(_csv_plan(path, name, columns), take):
+        rows += out.data.shape[0]
+        yield out
     if not rows:
         raise InputError(f"{name}: header only, no data rows")
-
-
-def _located(plan, rows: int) -> None:
-    """Raise the error of the first bad record from data row ``rows`` on (the careful reader).
-
-    Returns when there is no record from there on: pyarrow refuses an empty stream (header only).
-    """
-    if not explain_from(plan.path, plan.name, plan.lay, rows, limit=None) and rows == 0:
-        return
-    raise InputError(f"{plan.name}: pyarrow could not read the data from row {rows + 1} on, but the careful "
-                     "reader finds nothing wrong there; please report this file")
 
 
 class Fallback(Exception):
@@ -113,14 +88,13 @@ def gather(path, name: str, columns=None, parquet: bool = False, progress=None):
     the length of the file's first lines, with room to spare; pages beyond the rows written
     are never touched, so they cost neither time nor memory. ``codes`` is ``None``
     without a trajectory column; ``None`` for a file without data rows. A CSV file's bad cell is
-    an :class:`InputError` naming its line and column (the careful reader checks the failing
-    batch); when the failing batch holds none, pyarrow took a comment line for a row and the file
-    is read again through :class:`.text.LineFilter`. A Parquet file's problem is :class:`Fallback`.
+    an :class:`InputError` naming its line and column (:func:`_csv_read`); a Parquet file's
+    problem is :class:`Fallback`.
     ``progress(fraction)`` is called after each batch with the share of the file read.
 
     A plain CSV file of at least twice :data:`SPLIT_BYTES` is parsed as byte ranges cut at line
-    ends, one thread each (:func:`_parallel`), quoted cells not read; if a range meets a quote, the
-    file is read again in one serial pass.
+    ends, one thread each (:func:`_parallel`), quoted cells not read; if a range meets a quote (or
+    anything else the fast pass refuses), the file is read again in one serial pass.
     """
     if parquet:
         return _drain(_parquet_batches(path, name, columns), progress)
@@ -130,15 +104,74 @@ def gather(path, name: str, columns=None, parquet: bool = False, progress=None):
         got = _parallel(plan, spans, progress)
         if got is not None:
             return got
-    try:
-        return _drain(_csv_batches(plan), progress)  # one serial pass, quoted cells read
-    except Fallback as stop:
-        explain_from(plan.path, name, plan.lay, stop.rows)  # a bad cell in the failing batch: raises
-    try:
-        return _drain(_csv_batches(plan, filtered=True), progress)  # comment lines filtered out
-    except Fallback as stop:
-        _located(plan, stop.rows)
-    return None  # no data rows
+    sink = _Sink()
+
+    def take(lay, table, names, col, rows_hint, done):
+        sink.add(lay, table, names, col, rows_hint)
+        return done
+
+    for done in _csv_read(plan, take):
+        if progress is not None:
+            progress(done)
+    return sink.result()
+
+
+@dataclass
+class _Point:
+    """A record of a CSV file: its first byte (after a byte-order mark), its physical line and its data row."""
+
+    offset: int
+    lineno: int
+    row: int
+
+
+#: Bytes of the first slow chunk after a batch the fast pass refuses (pyarrow's block).
+CHUNK_BYTES = 1 << 20
+#: pyarrow's block in a slow chunk: a bad cell's batch, which the careful reader checks in Python
+#: from its first record, is this short.
+SLOW_BLOCK = 1 << 16
+
+
+def _csv_read(plan, take):
+    """What ``take(layout, table, names, col, rows_hint, done)`` returns for each batch of a CSV file, in file order.
+
+    The fast pass (:func:`_csv_batches`) reads ``xi`` as numbers. From the first record of a
+    batch that it refuses, or that ``take`` refuses (:class:`Fallback`), a slow chunk of about
+    :data:`CHUNK_BYTES` is read (:func:`_slow_batches`), and the fast pass goes on after it. Each
+    chunk that directly follows a chunk, the fast pass refusing its first batch, is twice as
+    long: a file whose every batch holds such a cell is read in a few chunks, not one per batch.
+    A chunk that fails holds a bad cell: the careful reader names it (:class:`InputError`).
+    """
+    at, rows, chunk, resumed = _Point(plan.header_end, plan.lineno, 0), 0, CHUNK_BYTES, False
+    while True:
+        try:
+            for item in _csv_batches(plan, start=at.offset):
+                out = take(*item)
+                rows += item[1].num_rows
+                yield out
+            return
+        except Fallback:
+            pass
+        chunk = 2 * chunk if resumed and rows == at.row else CHUNK_BYTES
+        rec = find_record(plan.path, plan.name, rows - at.row, at=(at.offset, at.lineno))
+        if rec is None:
+            return  # only comment lines (taken for rows) after the last row
+        first = _Point(rec.start, rec.lineno, rows)
+        with open_bytes(plan.path, plan.name) as raw:
+            filt = LineFilter(raw, plan.name, first.offset, first.lineno, stop=first.offset + chunk)
+            try:
+                for item in _slow_batches(plan, filt):
+                    out = take(*item)
+                    rows += item[1].num_rows
+                    yield out
+            except Fallback:
+                explain_from(plan.path, plan.name, plan.lay, rows - first.row,
+                             at=(first.offset, first.lineno))  # the first bad cell from the failing batch: raises
+                raise InputError(f"{plan.name}: pyarrow could not read the data from row {rows + 1} on, but the "
+                                 "careful reader finds nothing wrong there; please report this file") from None
+        if not filt.stopped:
+            return
+        at, resumed = _Point(filt.offset, filt.lineno, rows), True
 
 
 def _drain(gen, progress=None):
@@ -296,8 +329,7 @@ def _with_ids(item, default_id):
 def _numeric(table, lay: Layout, names, out=None):
     """The numeric columns of a batch as one array (or written into ``out``), checked (``Fallback`` on any bad cell).
 
-    An ``xi`` cell reading ``nan`` is a bad cell too (an empty one means not measured). A CSV
-    file's ``xi`` comes as text (:func:`_xi_floats`).
+    An ``xi`` cell reading ``nan`` is a bad cell too (an empty one means not measured).
     """
     import pyarrow as pa
 
@@ -305,8 +337,6 @@ def _numeric(table, lay: Layout, names, out=None):
     data = np.empty((table.num_rows, len(lay.numeric))) if out is None else out
     for c, ours in enumerate(lay.numeric):
         col = table.column(names[c])
-        if ours == "xi" and pa.types.is_string(col.type):
-            col = _xi_floats(col)
         if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type)):
             raise Fallback
         if not pa.types.is_float64(col.type):
@@ -323,20 +353,51 @@ def _numeric(table, lay: Layout, names, out=None):
 
 
 def _xi_floats(col):
-    """A CSV file's ``xi`` column (text) as numbers: trimmed of spaces and tabs, an empty cell null.
+    """A slow chunk's ``xi`` column (text) as numbers: an empty cell, or one of only spaces and tabs, is null.
 
-    Converted by pyarrow's cast, whose number grammar is that of its CSV reader for the other
-    columns; a cell it does not take is :class:`Fallback`, for the careful reader to name.
+    The cells go through pyarrow's CSV reader once more, a line each, so that their number
+    grammar is the fast pass's; a cell it does not take is :class:`Fallback`, for the careful
+    reader to name. Without ``pyarrow.compute``, which is slow to import.
     """
     import pyarrow as pa
-    import pyarrow.compute as pc
+    import pyarrow.csv as pacsv
 
-    text = pc.utf8_trim(col, characters=NUMBER_SPACE)
-    text = pc.if_else(pc.equal(text, ""), pa.scalar(None, pa.string()), text)
+    lines = []
+    for chunk in col.chunks:
+        if not len(chunk):
+            continue
+        _, offsets, data = chunk.buffers()
+        ends = np.frombuffer(offsets, np.int32, count=chunk.offset + len(chunk) + 1)[chunk.offset:]
+        text = np.frombuffer(data, np.uint8)[ends[0]:ends[-1]] if ends[-1] > ends[0] else np.zeros(0, np.uint8)
+        ends = ends - ends[0]
+        if _LINE_CUTS[text].any():
+            raise Fallback  # a line end, comma or quote: no number, and it would cut the lines wrongly
+        solid = np.concatenate(([0], np.cumsum(~_NUMBER_SPACE[text])))[ends]  # bytes not space nor tab so far
+        blank = solid[1:] == solid[:-1]
+        if blank.any():  # only spaces and tabs: made empty (pyarrow takes only an empty cell for null)
+            sizes = np.where(blank, 0, np.diff(ends))
+            text = text[np.repeat(~blank, np.diff(ends))]
+            ends = np.concatenate(([0], np.cumsum(sizes)))
+        lines.append(np.insert(text, ends[1:], 10))
+    if not lines:
+        return pa.chunked_array([], pa.float64())
     try:
-        return text.cast(pa.float64())
+        table = pacsv.read_csv(pa.BufferReader(pa.py_buffer(np.concatenate(lines))),
+                               read_options=pacsv.ReadOptions(column_names=["xi"], use_threads=False),
+                               parse_options=pacsv.ParseOptions(quote_char=False, ignore_empty_lines=False),
+                               convert_options=pacsv.ConvertOptions(column_types={"xi": pa.float64()},
+                                                                    null_values=[""]))
     except pa.ArrowInvalid:
         raise Fallback from None
+    if table.num_rows != len(col):
+        raise Fallback
+    return table.column("xi")
+
+
+_NUMBER_SPACE = np.zeros(256, dtype=bool)
+_NUMBER_SPACE[[ord(c) for c in NUMBER_SPACE]] = True
+_LINE_CUTS = np.zeros(256, dtype=bool)
+_LINE_CUTS[[10, 13, 44, 34]] = True
 
 
 def reading_pool():
@@ -405,6 +466,8 @@ class _CsvPlan:
     cname: list
     read: object
     convert: object
+    read_slow: object  # ``read`` with blocks of :data:`SLOW_BLOCK`, for the slow chunks
+    convert_text: object  # ``convert`` with ``xi`` read as text, for the slow chunks
     start: int  # the first data byte (after a byte-order mark and the header)
     header_end: int  # the first data byte after a byte-order mark (:class:`.text.LineFilter` counts so)
     lineno: int  # the physical line of the first data byte
@@ -440,12 +503,16 @@ def _csv_plan(path, name, columns):
     width = len(lay.names)
     cname = [f"c{j}" for j in range(width)]
     types = {cname[lay.pos[c]]: pa.float64() for c in lay.numeric}
-    if lay.has_xi:
-        types[cname[lay.pos["xi"]]] = pa.string()  # converted by _xi_floats: a cell of spaces is empty
     if lay.has_traj:
         types[cname[lay.pos["trajectory"]]] = pa.dictionary(pa.int32(), pa.string())  # see csv.factorize
-    read, convert = convert_options((cname, types, [cname[lay.pos[c]] for c in lay.used]))
+    include = [cname[lay.pos[c]] for c in lay.used]
+    read, convert = convert_options((cname, types, include))
+    convert_text = convert
+    if lay.has_xi:  # a cell of only spaces is no number to pyarrow: the slow chunks trim it (_xi_floats)
+        _, convert_text = convert_options((cname, {**types, cname[lay.pos["xi"]]: pa.string()}, include))
     read.block_size, read.use_threads = 1 << 20, False  # one block in flight: a batch's memory
+    read_slow, _ = convert_options((cname, types, include))
+    read_slow.block_size, read_slow.use_threads = SLOW_BLOCK, False
     with open(path, "rb") as f:
         gz = f.read(2) == b"\x1f\x8b"
         size = max(1, f.seek(0, 2))
@@ -458,7 +525,8 @@ def _csv_plan(path, name, columns):
     rows_hint = int(1.3 * body * max(1, sample.count(b"\n")) / max(1, len(sample))) + 1024
     text = header.text
     lineno = header.lineno + text.count("\n") + text.count("\r") - text.count("\r\n") + 1
-    return _CsvPlan(str(path), name, lay, cname, read, convert, start, header.end, lineno, size, rows_hint, gz)
+    return _CsvPlan(str(path), name, lay, cname, read, convert, read_slow, convert_text, start, header.end, lineno,
+                    size, rows_hint, gz)
 
 
 class _Span:
@@ -489,45 +557,75 @@ class _Span:
         self.closed = True
 
 
-def _csv_batches(plan, span=None, filtered=False):
-    """The checked batches of a CSV file (:func:`_csv_plan`), or of its byte range ``span`` (plain files).
+def _csv_batches(plan, span=None, start=None):
+    """The batches of a CSV file (:func:`_csv_plan`) from byte ``start`` on, or of its byte range ``span`` (plain).
 
-    ``filtered``: the whole file read through :class:`.text.LineFilter` (no comment or blank
-    line reaches pyarrow, so an id starting with ``#`` is one).
-
-    The whole file is read with quoted cells. A range is not unquoted (``quote_char=False``),
-    since it may start at any line end: a quote in a number fails its conversion and one in a
-    trajectory id is :func:`.arrow.suspicious`, and both send the file to one serial pass.
+    ``start`` counts the text after a byte-order mark, as :class:`.text.LineFilter` does; it is
+    a record's first byte (the header's end by default). The file is read with quoted cells. A
+    range is not unquoted (``quote_char=False``), since it may start at any line end: a quote in
+    a number fails its conversion and one in a trajectory id is :func:`.arrow.suspicious`, and
+    both send the file to one serial pass.
     """
     import pyarrow as pa
-    import pyarrow.csv as pacsv
 
 
-    a, b = span or (plan.start, plan.size)
-    lay, cname = plan.lay, plan.cname
-    filt = None
-    if filtered:
-        raw = open_bytes(plan.path, plan.name)
-        stream = filt = LineFilter(raw, plan.name, plan.header_end, plan.lineno)
-        a = 0
+    lay = plan.lay
+    first = plan.start if start is None else plan.start - plan.header_end + start  # a byte-order mark counted
+    if span is not None:
+        a, b = span
+        raw = stream = _Span(plan.path, a, b)
     elif plan.gzip:
+        a = 0
         raw = pa.OSFile(plan.path)
         stream = pa.CompressedInputStream(raw, "gzip")
-        skip = plan.start
+        skip = first
         while skip > 0:
             got = len(stream.read(min(skip, 1 << 20)))
             if not got:
                 raw.close()
                 raise Fallback
             skip -= got
-        a = 0
     else:
-        raw = stream = _Span(plan.path, a, b)
+        a = 0
+        raw = stream = _Span(plan.path, first, plan.size)
     quoted = span is None
+    try:
+        for table, numeric, col in _arrow_batches(plan, stream, plan.read, plan.convert, quoted):
+            if col is not None and suspicious(col, quoted):
+                raise Fallback
+            yield lay, table, numeric, col, plan.rows_hint, min(1.0, (raw.tell() - a) / plan.size)
+    finally:
+        raw.close()
+
+
+def _slow_batches(plan, filt):
+    """The batches of the records :class:`.text.LineFilter` ``filt`` hands on, ``xi`` read as text (:func:`_xi_floats`).
+
+    No comment or blank line reaches pyarrow, so an id starting with ``#`` is one.
+    """
+    lay = plan.lay
+    xi = plan.cname[lay.pos["xi"]] if lay.has_xi else None
+    for table, numeric, col in _arrow_batches(plan, filt, plan.read_slow, plan.convert_text, True):
+        if xi is not None:
+            table = table.set_column(table.schema.get_field_index(xi), xi, _xi_floats(table.column(xi)))
+        yield lay, table, numeric, col, plan.rows_hint, min(1.0, filt.raw.tell_raw() / plan.size)
+    if filt.pending is not None:
+        raise Fallback  # a quoted cell never closed: the careful reader names its line
+
+
+def _arrow_batches(plan, stream, read, convert, quoted: bool):
+    """``(table, numeric column names, trajectory column)`` of each record batch pyarrow parses from ``stream``.
+
+    :class:`Fallback` when pyarrow refuses the text or a trajectory id is missing.
+    """
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    lay, cname = plan.lay, plan.cname
     try:
         parse = pacsv.ParseOptions(quote_char='"' if quoted else False, newlines_in_values=quoted,
                                    ignore_empty_lines=True, invalid_row_handler=skip_comment)
-        reader = pacsv.open_csv(stream, read_options=plan.read, parse_options=parse, convert_options=plan.convert,
+        reader = pacsv.open_csv(stream, read_options=read, parse_options=parse, convert_options=convert,
                                 memory_pool=reading_pool())
         numeric = [cname[lay.pos[c]] for c in lay.numeric]
         for rb in reader:
@@ -535,13 +633,8 @@ def _csv_batches(plan, span=None, filtered=False):
             col = None
             if lay.has_traj:
                 col = table.column(cname[lay.pos["trajectory"]])
-                if col.null_count or (filt is None and suspicious(col, quoted)):
+                if col.null_count:
                     raise Fallback
-            at = raw.tell_raw() if filt is not None else raw.tell() - a
-            yield lay, table, numeric, col, plan.rows_hint, min(1.0, at / plan.size)
-        if filt is not None and filt.pending is not None:
-            raise Fallback  # a quoted cell never closed: the careful reader names its line
-    except (pa.ArrowException, OSError, EOFError, ValueError):
+            yield table, numeric, col
+    except (pa.ArrowException, OSError, EOFError, ValueError):  # ValueError: also an InputError of the line filter
         raise Fallback from None
-    finally:
-        raw.close()

@@ -8,12 +8,12 @@ other numeric cell is a plain decimal number ``[+-]?(digits[.digits]|.digits)([e
 :class:`~ioc.errors.InputError` naming the file, the physical line and the column.
 
 How it reads: every file (plain or gzip) goes through one streamed pass of pyarrow record
-batches (:func:`.batches.gather`, docs/design.md §6.6), checked vectorised batch by batch. When a
-batch fails, the careful reader (:func:`.text.records`) checks that batch's records and names the
-line and column of the first bad cell. When it finds none, pyarrow took a comment line with as
-many cells as the header for a row, and the file is read again in one streamed pass through
-:class:`.text.LineFilter`, which drops comment and blank lines. ``xi`` is read as text, so a cell
-of only spaces is an empty one (not measured).
+batches (:func:`.batches.gather`, docs/design.md §6.6), checked vectorised batch by batch, every
+numeric column parsed as numbers. A batch pyarrow refuses though the file is valid (a comment
+line with as many cells as the header, an ``xi`` cell of only spaces) is read again as a short
+slow chunk in the same pass, through :class:`.text.LineFilter` (which drops comment and blank
+lines) with ``xi`` as text; when that fails too, the careful reader (:func:`.text.records`)
+names the line and column of the first bad cell.
 """
 
 from __future__ import annotations
@@ -76,6 +76,27 @@ def write_csv(dataset: TrajectorySet, path) -> None:
     dataset : Dataset
     path : str or Path
         A name ending ``.gz`` writes a gzip-compressed CSV.
+
+    See Also
+    --------
+    ioc.read_csv : Reads it back (and Parquet, directories and glob patterns).
+    ioc.io.write_system : The system file that goes with it.
+    ioc.Dataset.of : A dataset of trajectories, to write.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> import ioc
+    >>> data = ioc.get_scenario("f16-nondiagonal").dataset()
+    >>> with tempfile.TemporaryDirectory() as folder:
+    ...     ioc.write_csv(data, Path(folder) / "data.csv")
+    ...     header = (Path(folder) / "data.csv").read_text().splitlines()[0]
+    ...     back = ioc.read_csv(Path(folder) / "data.csv")
+    >>> header
+    'trajectory,t,x1,x2,x3,u1,v1,xi'
+    >>> bool(all((a.X == b.X).all() and (a.U == b.U).all() for a, b in zip(data, back)))
+    True
     """
     import pyarrow as pa
     import pyarrow.compute as pc

@@ -48,7 +48,40 @@ def _matrix(obj, key, name):
 
 
 def read_system(path) -> LinearSystem:
-    """Read a system file: JSON ``{"A": [[...]], "B": [[...]]}`` (plus ``"dt"``) or NPZ with ``A``, ``B`` (``dt``)."""
+    """Read a system file: JSON ``{"A": [[...]], "B": [[...]]}`` (plus ``"dt"``) or NPZ with ``A``, ``B`` (``dt``).
+
+    Parameters
+    ----------
+    path : str or Path
+        ``dt`` in seconds > 0 makes it a discrete-time system; absent, ``null`` or 0: continuous time.
+
+    Returns
+    -------
+    LinearSystem
+
+    Raises
+    ------
+    InputError
+        An unreadable file, a missing or non-numeric matrix, a bad ``dt`` or mismatched shapes.
+
+    See Also
+    --------
+    write_system : Writes one (JSON).
+    ioc.read_csv : The data, which ``system=`` attaches it to.
+    numpy.savez : An NPZ with ``A`` and ``B`` is a system file too.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> import ioc
+    >>> with tempfile.TemporaryDirectory() as folder:
+    ...     path = Path(folder) / "system.json"
+    ...     _ = path.write_text('{"A": [[0, 1], [-2, -0.5]], "B": [[0], [1]], "dt": 0.01}')
+    ...     system = ioc.read_system(path)
+    >>> system.A.shape, system.B.shape, system.dt
+    ((2, 2), (2, 1), 0.01)
+    """
     name = str(path)
     p = Path(path)
     with readable(name):
@@ -86,7 +119,41 @@ def write_system(system: LinearSystem, path) -> None:
 
 
 def read_truth(path) -> dict:
-    """Read a truth JSON (``S``, ``R`` and optionally ``K``, ``P``)."""
+    """Read a truth JSON (``S``, ``R`` and optionally ``K``, ``P``).
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    dict
+        ``{"S": ndarray, "R": ndarray}``, with ``"K"`` and ``"P"`` when the file has them.
+
+    Raises
+    ------
+    InputError
+        An unreadable file, or ``S`` or ``R`` missing or not a numeric matrix.
+
+    See Also
+    --------
+    write_json : Writes one (``Scenario.truth()`` is such a dict).
+    ioc.compare : Scores methods against a truth (``truth=``).
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> import numpy as np
+    >>> import ioc
+    >>> from ioc.io import write_json
+    >>> scenario = ioc.get_scenario("f16-nondiagonal")
+    >>> with tempfile.TemporaryDirectory() as folder:
+    ...     write_json(scenario.truth(), Path(folder) / "truth.json")
+    ...     truth = ioc.read_truth(Path(folder) / "truth.json")
+    >>> sorted(truth), bool(np.array_equal(truth["R"], scenario.cost.R))
+    (['K', 'P', 'R', 'S'], True)
+    """
     name = str(path)
     obj = _json_object(path, "the truth file must be a JSON object with keys 'S' and 'R'")
     out = {k: _matrix(obj, k, name) for k in ("S", "R")}

@@ -9,11 +9,11 @@ more when a quoted cell holds a line break.
 Three readers share these rules. pyarrow reads the file itself and skips a comment or
 blank line as a row whose cell count is off (:mod:`ioc.io.csv`). When it cannot (a comment
 with as many cells as the header), :class:`LineFilter` (byte searches, numpy where needed)
-drops comment and blank lines before pyarrow parses the rest; it counts quotes to stay out of
-quoted cells, so a stray quote inside a cell only makes it keep lines, never drop data. And
-:func:`records`, the careful one (Python, line by line, pyarrow's quoting rule: a quote opens
-a quoted cell only at the start of a cell), reads the header and, once an error is known,
-finds its physical line and cell.
+drops comment and blank lines before pyarrow parses the records of that stretch of the file
+(:mod:`.batches`); it counts quotes to stay out of quoted cells, so a stray quote inside a cell
+only makes it keep lines, never drop data. And :func:`records`, the careful one (Python, line
+by line, pyarrow's quoting rule: a quote opens a quoted cell only at the start of a cell),
+reads the header and, once an error is known, finds its physical line and cell.
 """
 
 from __future__ import annotations
@@ -47,11 +47,12 @@ class readable:
             raise InputError(f"{self.name}: is a directory, not a file") from None
         raise InputError(f"{self.name}: cannot read: {exc.strerror}") from None
 
-__all__ = ["readable", "open_bytes", "records", "LineFilter", "check_record", "explain_from", "LOCATE_RECORDS",
+__all__ = ["readable", "open_bytes", "records", "LineFilter", "check_record", "explain_from", "find_record",
            "split_cells", "cell_problem", "NUMBER", "strip_cell", "is_number"]
 
 BLOCK = 1 << 20
 FILTER_BLOCK = 4 << 20
+FILTER_MIN = 1 << 16  # least read of a LineFilter near its stop
 #: Largest open quoted cell accepted (beyond it the quote is taken as never closed).
 QUOTE_CAP = 1 << 23
 _BLANK = b" \t\x0b\x0c"
@@ -121,6 +122,26 @@ class _Raw:
             if data.startswith(_BOM):
                 data = data[3:]
         return data
+
+    def skip_to(self, offset: int) -> None:
+        """Go on from byte ``offset`` of the text (counted after a byte-order mark) of a stream not yet read.
+
+        A plain file seeks; a gzip file is decompressed up to there.
+        """
+        if not offset:
+            return
+        if not self.gzip:
+            with readable(self.name):
+                bom = 3 if self.file.read(3) == _BOM else 0
+                self.file.seek(bom + offset)
+            self.first = False
+            return
+        left = offset
+        while left > 0:
+            got = self.read(min(left, BLOCK))
+            if not got:
+                break
+            left -= len(got)
 
     def tell_raw(self) -> int:
         try:
@@ -203,13 +224,16 @@ class Record:
         return self.lineno + _count_lines(self.text[:offset].encode())
 
 
-def records(raw: _Raw, name: str, *, skip: int = 0):
+def records(raw: _Raw, name: str, *, skip: int = 0, at=None):
     """The records of a CSV stream that are not comments or blank lines (the careful reader).
 
     The first ``skip`` records are passed over without decoding them. A record whose quoted
-    cell is never closed is yielded last with ``closed=False``.
+    cell is never closed is yielded last with ``closed=False``. ``at``: ``(byte offset, line)``
+    of a record's start (outside a quoted cell) in a stream not yet read, to begin there.
     """
-    state = _skip_fast(raw, skip) if skip else (1, 0, b"", 0)
+    offset, lineno = at or (0, 1)
+    raw.skip_to(offset)
+    state = _skip_fast(raw, skip, lineno, offset) if skip else (lineno, offset, b"", 0)
     skip = state[3]
     parity, parts, first, start = False, [], 0, 0
     for lineno, offset, line in _physical_lines(raw, *state[:3]):
@@ -232,13 +256,14 @@ def records(raw: _Raw, name: str, *, skip: int = 0):
         yield Record(first, start, start + len(data), _decode(data, name, start, first), False)
 
 
-def _skip_fast(raw: _Raw, skip: int):
+def _skip_fast(raw: _Raw, skip: int, lineno: int = 1, offset: int = 0):
     """Pass over ``skip`` records in whole blocks (numpy), while no quote is met.
 
-    Returns ``(lineno, offset, carry, skip left)`` for :func:`_physical_lines` to resume
-    from: the line and byte offset of ``carry``, the bytes read but not passed over.
+    ``lineno`` and ``offset``: where the stream is. Returns ``(lineno, offset, carry, skip left)``
+    for :func:`_physical_lines` to resume from: the line and byte offset of ``carry``, the bytes
+    read but not passed over.
     """
-    lineno, offset, carry = 1, 0, b""
+    carry = b""
     while skip:
         block = raw.read(FILTER_BLOCK)
         buf = carry + block
@@ -353,30 +378,30 @@ def cell_problem(text: str, column: str) -> str | None:
 
 
 class LineFilter:
-    """A read-only byte stream: the data records of a CSV after the header, without comment and blank lines.
+    """A read-only byte stream: the data records of a CSV from a record on, without comment and blank lines.
 
     pyarrow reads it. It checks for NUL bytes and invalid UTF-8 as it goes, hands on only
     whole records (never an open quoted cell), and keeps a quoted cell that is never
-    closed as :attr:`pending` (``(lineno, text)``) instead of passing it on.
+    closed as :attr:`pending` (``(lineno, text)``) instead of passing it on. ``start`` and
+    ``lineno``: the byte offset (after a byte-order mark) and physical line of the first record,
+    outside a quoted cell. With ``stop``, it ends at the first record boundary at or past that
+    byte; :attr:`stopped` then says so, and :attr:`offset` and :attr:`lineno` are where the
+    rest of the file begins.
     """
 
-    def __init__(self, raw: _Raw, name: str, start: int, lineno: int, progress=None, total: int = 0):
+    def __init__(self, raw: _Raw, name: str, start: int, lineno: int, stop: int | None = None):
         self.raw, self.name = raw, name
         self.lineno = lineno  # physical line at the start of the carry
         self.offset = start  # byte offset of the carry in the uncompressed stream
         self.pending = None
         self.closed = False
+        self.stopped = False
+        self._stop = stop
         self._carry = b""
         self._out: list[bytes] = []
         self._size = 0
         self._eof = False
-        self._progress, self._total = progress, total
-        left = start
-        while left > 0:  # the header has been read by the careful reader
-            got = raw.read(min(left, BLOCK))
-            if not got:
-                break
-            left -= len(got)
+        raw.skip_to(start)
 
     def readable(self):
         return True
@@ -425,9 +450,10 @@ class LineFilter:
         return True
 
     def _fill(self):
-        block = self.raw.read(FILTER_BLOCK)
-        if self._progress is not None:
-            self._progress(self.raw.tell_raw())
+        size = FILTER_BLOCK
+        if self._stop is not None:  # about the records up to the stop; an open quoted cell's carry doubles
+            size = min(size, max(FILTER_MIN, len(self._carry), self._stop - self.offset - len(self._carry)))
+        block = self.raw.read(size)
         final = not block
         buf = self._carry + block
         self._carry = b""
@@ -436,6 +462,7 @@ class LineFilter:
         if not buf:
             return
         if not final and self._plain(buf):
+            self.stopped = self._eof = self._stop is not None and self.offset >= self._stop
             return
         a = np.frombuffer(buf, dtype=np.uint8)
         ends = _line_ends(a, b"\r" in buf, final)
@@ -473,6 +500,10 @@ class LineFilter:
             self.lineno += last + 1
             self.offset += cut
         rest = buf[cut:]
+        if not final and self._stop is not None and self.offset >= self._stop:
+            self.stopped = self._eof = True
+            self._carry = rest
+            return
         if final:
             if rest:  # a quoted cell still open at the end of the file
                 self.pending = (self.lineno, _decode(rest, self.name, self.offset, self.lineno))
@@ -496,10 +527,6 @@ def file_size(path) -> int:
         return 0
 
 
-#: Records :func:`explain_from` checks from the start of a failing batch (more than a 1 MiB block holds).
-LOCATE_RECORDS = 1 << 17
-
-
 def check_record(rec, name: str, lay, width: int):
     """The record's cells; raises :class:`InputError` for its first bad cell (file order)."""
     if not rec.closed:
@@ -518,16 +545,21 @@ def check_record(rec, name: str, lay, width: int):
     return cells
 
 
-def explain_from(path, name: str, lay, r: int, limit: int | None = LOCATE_RECORDS) -> int:
-    """Raise the error of the first bad record among the ``limit`` (``None``: all) from data row ``r``, if any.
+def explain_from(path, name: str, lay, r: int, at=None) -> int:
+    """Raise the error of the first bad record from data row ``r`` on, if any.
 
-    Returns the number of records checked (all good).
+    ``r`` counts from the file's first data row, or from the record at ``at`` (``(byte offset,
+    line)``, as :func:`records` takes it). Returns the number of records checked (all good).
     """
     width, count = len(lay.names), 0
     with open_bytes(path, name) as raw:
-        for rec in records(raw, name, skip=r + 1):
-            if count == limit:
-                break
+        for rec in records(raw, name, skip=r if at else r + 1, at=at):
             check_record(rec, name, lay, width)
             count += 1
     return count
+
+
+def find_record(path, name: str, r: int, at=None):
+    """The :class:`Record` of data row ``r`` (counted as :func:`explain_from` counts), ``None`` past the last."""
+    with open_bytes(path, name) as raw:
+        return next(records(raw, name, skip=r if at else r + 1, at=at), None)
