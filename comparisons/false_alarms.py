@@ -553,7 +553,9 @@ def main(argv=None):
             meta = dict(previous["meta"], argv=[a for a in previous["meta"]["argv"] if a != note] + [note])
             start -= previous.get("wall_seconds", 0.0)
     else:
-        records = run_cases(run_one, cases, backend="serial" if args.jobs <= 1 else "processes", n_jobs=args.jobs,
+        # the case function by module, not by __main__: its cached helpers unpickle in the workers
+        import false_alarms
+        records = run_cases(false_alarms.run_one, cases, backend="serial" if args.jobs <= 1 else "processes", n_jobs=args.jobs,
                             results_path=out / "results.json", resume=args.resume, meta=meta)
     wall = time.perf_counter() - start
     for r in records:  # the record's own fields at top level, the case's under "case"

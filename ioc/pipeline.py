@@ -278,6 +278,28 @@ def _refuse_undetermined(spec, certificate) -> None:
             "or better-excited trajectories, measure the utility on more samples, or lower the noise")
 
 
+def _sandwich_precision(problem, result, spec, certificate) -> None:
+    """Raise the stated precision to the linearized uncertainty's spread where the method has one.
+
+    The certificate's influence jackknife over 16 groups understates a single entry's spread
+    (its 95 % intervals covered 0.76–0.89 on the F-16 at 1 % noise); the analytic cluster
+    sandwich over all blocks (oneshot, utility-ls, the trajectory fit) is cheap, and the
+    precision is the larger of the two, so that it and the intervals stand on one footing.
+    """
+    if not certificate.precision or problem.dataset is None or spec.influence is None or (
+            problem.options.get("normalize") is not None or problem.options.get("R_fixed") is not None):
+        return
+    try:
+        unc = estimate_uncertainty(problem, result, spec, "linearized", backend="serial")
+    except IOCError:
+        return
+    tiny = np.finfo(float).tiny
+    for key, X in (("S", result.S), ("R", result.R)):
+        spread = float(np.linalg.norm(unc[f"{key}_std"]) / max(np.linalg.norm(X), tiny))
+        if np.isfinite(spread):
+            certificate.precision[key] = max(float(certificate.precision.get(key, 0.0)), spread)
+
+
 def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits):
     start = time.perf_counter()
     try:
@@ -291,6 +313,7 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
     if certify is not None:
         try:
             certificate = make_certificate(problem, result, spec, certify)
+            _sandwich_precision(problem, result, spec, certificate)
             _refuse_undetermined(spec, certificate)
             apply(result, certificate)
         except _NUMERICAL_FAILURES as exc:

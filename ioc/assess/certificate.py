@@ -50,6 +50,7 @@ from ..data.model import LinearSystem
 from ..equations.bellman import fixed_point_system
 from ..errors import CertificateWarning, IOCError, PrecisionWarning, warning_text
 from ..methods import get_method
+from ..statistics.blocks import BlockFactors
 from .jackknife import STEP, deleted_statistics, group_blocks, influence_covariance, quadratic_test
 
 __all__ = ["Certificate", "certify", "identified_system", "DEFAULT_LEVEL"]
@@ -67,6 +68,8 @@ ITERATION_SCATTER = 1e-6
 #: widens with it). The estimate sees a fraction of coloured or proportional noise; on well-specified
 #: data the largest ratio measured was far below this (docs/design.md §4.5).
 GROSS = 100.0
+#: The specification tests (regressions on the data alone: replicated per block, without refits).
+_SPECIFICATION = ("linear-policy", "utility-fit")
 #: The figures the gate applies to (those the re-noised statistics carry).
 _GATED = ("gain", "utility", "fixed-point", "system")
 #: Relative change of the cost under the data's own noise above which a result says it is imprecise.
@@ -111,6 +114,8 @@ class Certificate:
     level: float = DEFAULT_LEVEL
     #: Each tested figure's p-value (its excess over the quadrature bias and the floor, against the noise).
     p_values: dict = field(default_factory=dict)
+    #: Elementwise standard errors of S and R behind ``precision`` (``"S"``, ``"R"``, and ``"df"``).
+    standard_errors: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         """The result JSON's ``certificate`` (docs/design.md §7, §8): its five keys and ``level``."""
@@ -290,6 +295,25 @@ class _Figures:
         base = self.evaluate(stats, K_hat, S, R, first=True)
         self.base = base
 
+    def specification(self, st, first=False):
+        """The specification tests' vectors at statistics ``st`` (they do not depend on the answer)."""
+        out = {}
+        n, m = self.n, self.m
+        if st.policy is not None and self.problem.options.get("gain") is None:
+            spec_fig = _specification(st.policy, n, n + m, m)
+            if spec_fig is not None:
+                out["linear-policy"] = spec_fig[0]
+                if first:
+                    self.policy = spec_fig[1:]
+        if st.specification is not None and st.utility_count:
+            p = vech_size(n) + vech_size(m)
+            spec_fig = _specification(st.specification, p, n * m + n + m, 1)
+            if spec_fig is not None:
+                out["utility-fit"] = spec_fig[0]
+                if first:
+                    self.utility_fit = spec_fig[1:]
+        return out
+
     def evaluate(self, st, K, S, R, first=False):
         """``{name: vector}`` at statistics ``st``, gain ``K`` and cost ``(S, R)``."""
         out = {}
@@ -321,20 +345,8 @@ class _Figures:
             out["utility"] = c * theta - free
             if first:
                 self.util = (A.T @ A, float(np.linalg.norm(A @ free - xi)), max(float(np.linalg.norm(xi)), _TINY), c)
-        n, m = self.n, self.m
-        if st.policy is not None and self.problem.options.get("gain") is None:
-            spec_fig = _specification(st.policy, n, n + m, m)
-            if spec_fig is not None:
-                out["linear-policy"] = spec_fig[0]
-                if first:
-                    self.policy = spec_fig[1:]
-        if st.specification is not None and st.utility_count:
-            p = vech_size(n) + vech_size(m)
-            spec_fig = _specification(st.specification, p, n * m + n + m, 1)
-            if spec_fig is not None:
-                out["utility-fit"] = spec_fig[0]
-                if first:
-                    self.utility_fit = spec_fig[1:]
+        if first:
+            out.update(self.specification(st, first=True))
         system = self.problem.system
         if system is not None and st.linear.size and np.any(st.linear):
             n, m = self.n, self.m
@@ -438,6 +450,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
                     refused += 1
                     continue
                 vals = figs.evaluate(st, Kg, *SR)
+                vals.update({k: base[k] for k in _SPECIFICATION if k in base})  # their own replicates below
                 if set(vals) != set(base):
                     refused += 1
                     continue
@@ -456,6 +469,25 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
                     bias = {k: QUAD_MARGIN * (vals[k] - v) if k in vals else np.zeros_like(v) for k, v in base.items()}
                     bias_SR = (QUAD_MARGIN * (SRq[0] - S), QUAD_MARGIN * (SRq[1] - R))
     strata = np.asarray(strata)
+    # the specification tests need no refit: every block is its own group (more degrees of freedom)
+    spec_reps, spec_strata = {k: [] for k in _SPECIFICATION if k in base}, []
+    if stats is not None and spec_reps:
+        for idx, h in zip(*group_blocks(stats, stats.blocks)):
+            vals = figs.specification(deleted_statistics(stats, idx, 1.0 - STEP))
+            if set(vals) >= set(spec_reps):
+                for k in spec_reps:
+                    spec_reps[k].append((vals[k] - base[k]) / STEP)
+                spec_strata.append(h)
+    spec_strata = np.asarray(spec_strata)
+    if stats is not None and spec_reps and stats.policy_renoised is not None:
+        # errors in the regressors bias these regressions by about what as much noise again adds
+        renoised = {kind: BlockFactors(getattr(stats, kind).blocks, getattr(stats, kind + "_renoised"),
+                                       getattr(stats, kind).rows)
+                    for kind in ("policy", "specification") if getattr(stats, kind + "_renoised") is not None}
+        vals = figs.specification(replace(stats, **renoised))
+        for k in spec_reps:
+            if k in vals:
+                bias[k] = vals[k] - base[k]
     # one draw of the data's estimated noise: a sanity gate against misfit the jackknife takes for noise
     effect = {}
     if stats is not None and answer is not None:
@@ -470,8 +502,8 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     share = level / max(len(base), 1)
     tests = {}
     for k, d in base.items():
-        cov, df = (influence_covariance(np.array(reps[k]), strata) if len(reps[k]) else
-                   (np.zeros((d.size, d.size)), 0))
+        own, where = (spec_reps[k], spec_strata) if k in spec_reps else (reps[k], strata)
+        cov, df = (influence_covariance(np.array(own), where) if len(own) else (np.zeros((d.size, d.size)), 0))
         metric = None
         if k == "fixed-point":
             metric = figs.fp[0]
@@ -547,7 +579,8 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
         checks[name] = {"value": float(value), "tolerance": float(tol), "passed": t.passed, "p_value": t.p_value,
                         "message": why.format(value=value, tol=tol)}
 
-    precision = _precision(S, R, SRs, strata, bias_SR, stats)
+    entries = {}
+    precision = _precision(S, R, SRs, strata, bias_SR, stats, entries)
     restart = _restart(problem, spec, S, R) if stats is not None else None
     if restart is not None:  # a nonconvex solve stopped short moves on when restarted at its answer
         for key, X, Y in zip("SR", (S, R), restart):
@@ -562,6 +595,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     cert = Certificate(gain_err, gain_tol, residual, residual_tol, bool(passed), family, checks, notes, precision,
                        level=float(level))
     cert.p_values = {k: t.p_value for k, t in tests.items()}
+    cert.standard_errors = entries
     return cert
 
 
@@ -582,8 +616,12 @@ def _restart(problem, spec, S, R):
     return sym(res.S), sym(res.R)
 
 
-def _precision(S, R, SRs, strata, bias, stats) -> dict:
-    """Relative standard error of S and R from the influence replicates (scale fixed by tr R without utility)."""
+def _precision(S, R, SRs, strata, bias, stats, entries=None) -> dict:
+    """Relative standard error of S and R from the influence replicates (scale fixed by tr R without utility).
+
+    ``entries`` (a dict), when given, receives each matrix's elementwise standard errors and the
+    jackknife's degrees of freedom.
+    """
     if not SRs:
         return {}
     free_scale = stats is None or not stats.utility_count
@@ -596,8 +634,11 @@ def _precision(S, R, SRs, strata, bias, stats) -> dict:
     biased = scaled(S + bias[0], R + bias[1])
     out = {}
     for i, (key, X) in enumerate((("S", S), ("R", R))):
-        cov, _ = influence_covariance(np.array([(r[i] - X).ravel() / STEP for r in moved]), strata)
+        cov, df = influence_covariance(np.array([(r[i] - X).ravel() / STEP for r in moved]), strata)
         out[key] = float(np.sqrt(np.trace(cov) + np.sum(np.square(biased[i] - X))) / max(np.linalg.norm(X), _TINY))
+        if entries is not None:
+            entries[key] = np.sqrt(np.clip(np.diag(cov), 0.0, None) + np.square(biased[i] - X).ravel()).reshape(X.shape)
+            entries["df"] = df
     return out
 
 

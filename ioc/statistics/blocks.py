@@ -168,6 +168,9 @@ class Statistics:
     #: The specification tests' rows per block (:func:`ioc.statistics.moments.specification_rows`).
     policy: BlockFactors | None = None
     specification: BlockFactors | None = None
+    #: Their totals recomputed with fresh noise of the estimated level (the tests' errors-in-variables allowance).
+    policy_renoised: np.ndarray | None = None
+    specification_renoised: np.ndarray | None = None
     hold: dict = field(default_factory=dict)
 
     @property
@@ -431,7 +434,7 @@ class StatisticsAccumulator:
 
     _TOTALS = ("windows_noise", "windows_quad", "windows_corrected", "windows_renoised", "utility_noise",
                "utility_renoised", "gain_noise", "linear", "linear_noise", "linear_quad", "linear_renoised",
-               "linear_corrected")
+               "linear_corrected", "policy_renoised", "specification_renoised")
 
     def __init__(self, n, m, discrete, L, seed):
         self.n, self.m, self.L, self.seed = n, m, L, seed
@@ -607,9 +610,13 @@ class StatisticsAccumulator:
         eX, eU, exi = fresh.noise(s0, s1)
         cut = slice(s0 - off, s1 - off)
         xic = None if xi is None else xi[cut]
-        Zn, Un, _ = sample_rows(X[cut] + eX, U[cut] + eU, None if V is None else V[cut],
-                                None if xic is None else xic + exi)
+        Xn, Unoisy, Vc = X[cut] + eX, U[cut] + eU, None if V is None else V[cut]
+        Zn, Un, mask = sample_rows(Xn, Unoisy, Vc, None if xic is None else xic + exi)
         tot["gain_noise"].add(Zn)
+        Pn, Sn = specification_rows(Xn, Unoisy, Vc, Un, mask)
+        tot["policy_renoised"].add(Pn)
+        if Sn is not None:
+            tot["specification_renoised"].add(Sn)
         if chunk.U_rows is not None:
             tot["utility_noise"].add(Un - chunk.U_rows)
             tot["utility_renoised"].add(Un)

@@ -34,6 +34,10 @@ KAPPA = 4.0
 ORDERS = (2, 3, 4, 5, 6)
 #: Long channels are estimated on this many samples: ten contiguous segments spread over the record.
 MAX_SAMPLES = 200_000
+#: Strides (samples) at which the differences are also taken, for noise correlated between samples.
+STRIDES = (1, 2, 4, 8, 16, 32)
+#: A scale that grows by less than this factor when the stride doubles has levelled off (noise).
+LEVELLED = 1.6
 #: Median of a χ²₁ variable: median(e²) / 0.4549 estimates σ² for Gaussian e.
 MEDIAN_CHI2_1 = 0.454936
 
@@ -77,9 +81,14 @@ def noise_segments(k: int) -> list:
 
 
 def channel_noise(t: np.ndarray, Y: np.ndarray) -> np.ndarray:
-    """White-noise standard deviation of each column of ``Y`` (k, c) sampled at ``t`` (k,).
+    """Measurement-noise standard deviation of each column of ``Y`` (k, c) sampled at ``t`` (k,).
 
-    Returns zeros when there are too few samples for the lowest order.
+    The divided-difference scale at every sample (:func:`_difference_scale`), and at strides of
+    2, 4, … samples where the scale has stopped growing: coloured noise is correlated between
+    neighbouring samples, so its differences are small at stride 1 and reach its level once the
+    stride passes its correlation length, where they level off; a signal's differences instead
+    keep growing with the stride (as ``stride^d``), and are never taken. Returns zeros when
+    there are too few samples for the lowest order.
     """
     t = np.asarray(t, float)
     Y = np.asarray(Y, float)
@@ -87,6 +96,22 @@ def channel_noise(t: np.ndarray, Y: np.ndarray) -> np.ndarray:
         Y = Y[:, None]
     if t.size > MAX_SAMPLES:  # segments: a median over fewer differences is as good and far cheaper (design §4.5)
         return np.median([channel_noise(t[sl], Y[sl]) for sl in noise_segments(t.size)], axis=0)
+    scales = [_difference_scale(t, Y)]
+    for stride in STRIDES[1:]:
+        if t.size < stride * (ORDERS[0] + 3) * 4:
+            break
+        # every offset's subsampled record, pooled by the median (a few offsets suffice)
+        scales.append(np.median([_difference_scale(t[o::stride], Y[o::stride]) for o in range(min(stride, 4))],
+                                axis=0))
+    best = scales[0].copy()
+    for low, high in zip(scales[:-1], scales[1:]):
+        level = high < LEVELLED * low  # the growth from ``low`` to ``high`` has stopped: ``low`` is noise
+        best = np.where(level, np.maximum(best, low), best)
+    return best
+
+
+def _difference_scale(t: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """White-noise standard deviation of each column of ``Y`` from its divided differences (the smallest order's)."""
     k, c = Y.shape
     best = np.full(c, np.inf)
     # Time in units of the typical step: high-order divided differences over tiny steps overflow.
