@@ -404,7 +404,7 @@ def test_a_draw_no_cost_explains_is_never_returned_as_certified():
 
 def test_gain_tolerance_follows_the_noise_of_the_gain_regression():
     from ioc.data.scaling import Scaling
-    from ioc.methods.hippocampal import GAIN_TOL_FLOOR, gain_tolerance
+    from ioc.methods.hippocampal import GAIN_TOL_FLOOR, NOISY_TOL_FACTOR, gain_tolerance
     from ioc.methods.problem import Problem
 
     sc = ioc.get_scenario("f16-diagonal")
@@ -416,7 +416,7 @@ def test_gain_tolerance_follows_the_noise_of_the_gain_regression():
         tols.append(gain_tolerance(pr))
     (t0, s0), (t1, s1) = tols
     assert t0 == GAIN_TOL_FLOOR and s0 < GAIN_TOL_FLOOR / 10
-    assert s1 > 1e-4 and t1 == pytest.approx(10 * s1)
+    assert s1 > 1e-4 and t1 == pytest.approx(NOISY_TOL_FACTOR * s1)
 
 
 def test_analytic_jacobian_matches_finite_differences_of_the_whole_episode(data):

@@ -235,9 +235,9 @@ def implied_gain_from_data(Rf: np.ndarray, K0: np.ndarray, S: np.ndarray, R: np.
         np.linalg.cholesky(sym(R))  # the policy improvement needs R ≻ 0
     except np.linalg.LinAlgError:
         return None
-    G = None
+    gram = None
     if noise_factor is not None and noise_factor.size:
-        G = Rf.T @ Rf - noise_factor.T @ noise_factor
+        gram = Rf.T @ Rf - noise_factor.T @ noise_factor
     for _ in range(iterations):
         C, c0 = policy_evaluation_system(K, R, S, discrete)
         M, b = Rf @ C, Rf @ c0
@@ -245,11 +245,11 @@ def implied_gain_from_data(Rf: np.ndarray, K0: np.ndarray, S: np.ndarray, R: np.
         if sv.size < M.shape[1] or sv[-1] <= M.shape[1] * _EPS * 1e2 * sv[0]:
             return None
         theta = None
-        if G is not None:
-            H = C.T @ G @ C
+        if gram is not None:
+            H = C.T @ gram @ C
             try:
                 np.linalg.cholesky(sym(H))  # the compensated Gram must stay positive definite
-                theta = np.linalg.solve(sym(H), C.T @ G @ c0)
+                theta = np.linalg.solve(sym(H), C.T @ gram @ c0)
             except np.linalg.LinAlgError:
                 theta = None
         if theta is None:

@@ -147,8 +147,10 @@ class _Episodes:
     factorisations, so an episode costs ``O(d² · (nm + m²))`` flops (``d`` the feature size).
     """
 
-    def __init__(self, Rf, U, u, Ke, weight, inner_iterations, inner_tol, discrete=False):
+    def __init__(self, Rf, U, u, Ke, weight, inner_iterations, inner_tol, discrete=False, Rpe=None):
         self.Rf = Rf
+        Rpe = Rf if Rpe is None else Rpe  # policy evaluation's factor: the noise-compensated one on noisy data
+        self.Rpe = Rpe
         self.U = weight * U
         self.u = weight * u
         self.Ke = Ke
@@ -161,9 +163,10 @@ class _Episodes:
         self.inner_tol = inner_tol
         self.pi_solves = 0
         self.inner_capped = 0
-        self.Rx = Rf[:, p:]  # acts on the coefficients of Ixx, Ixu (, Iuu)
+        self.Rx = Rpe[:, p:]  # acts on the coefficients of Ixx, Ixu (, Iuu) in policy evaluation
+        self.Rxe = Rf[:, p:]  # ... and in cost extraction
         # policy evaluation: the P block [I; 0] of C is constant
-        self.Qp, self.Rp = np.linalg.qr(Rf[:, :p])
+        self.Qp, self.Rp = np.linalg.qr(Rpe[:, :p])
         # cost extraction: the S block (window and utility rows) is constant
         self.rows_w = Rf.shape[0]
         self.Qs, self.Rs = np.linalg.qr(np.vstack([Rf[:, p:2 * p], self.U[:, :p]]))
@@ -323,7 +326,7 @@ class _Episodes:
         cols = [self._coef(*bellman_coefficients(Kc, R=self.Em, G=self.Em @ Kc)[1:])]
         if self.discrete:
             cols.append(self._coef(*bellman_coefficients(Kc, H=self.Em)[1:]))
-        Aw = self.Rx @ np.vstack(cols).T
+        Aw = self.Rxe @ np.vstack(cols).T
         Au = np.zeros((self.U.shape[0], Aw.shape[1]))
         Au[:, :self.pm] = self.U[:, self.p:]
         return np.vstack([Aw, Au])
@@ -417,7 +420,7 @@ class _Episodes:
         dA3 = -2.0 * dKE
         dC = self._coef(dA2, dA3, np.zeros((D, pm, m, m)) if self.discrete else None)  # (D, pm, f)
         rw = self.rows_w
-        dAw = (dC.reshape(-1, dC.shape[-1]) @ self.Rx.T).reshape(D, pm, rw)  # dA' on the window rows, one product
+        dAw = (dC.reshape(-1, dC.shape[-1]) @ self.Rxe.T).reshape(D, pm, rw)  # dA' on the window rows, one product
         if self.discrete:  # the H columns have the same derivative as the R columns
             dAw = np.concatenate([dAw, dAw], axis=1)
         # dA (rows, k) per direction is zero on the utility rows: only its window block dAw (D, k, rows_w) is formed
@@ -475,6 +478,9 @@ def _identifiability(Rf, Ru, Ke, q, problem=None):
 #: Robust mode: the gain error of a fixed point must be within this multiple of the gain's noise
 #: spread (the change of K̂ when the data are re-noised at their estimated level, ioc.statistics) ...
 GAIN_TOL_FACTOR = 10.0
+#: ... on noisy data (:func:`is_noisy`) this multiple, of the policy evaluation's noise as well: one re-noised
+#: draw measures that spread, and the ratio of two such sizes is heavy-tailed (docs/design.md §3.1, *Noise*).
+NOISY_TOL_FACTOR = 20.0
 #: ... and never below this (noise-free data: the window quadrature moves the implied gain by ~1e-7).
 GAIN_TOL_FLOOR = 1e-5
 #: Robust mode: Newton iterations, and the shortest line-search step before Newton stalls.
@@ -487,14 +493,15 @@ FINAL_ALPHA = 0.05
 
 
 def gain_tolerance(problem, weight=1.0) -> float:
-    """Relative gain-error tolerance of a fixed point: ``max(1e-5, 10 · spread)``.
+    """Relative gain-error tolerance of a fixed point, and its spread: ``max(1e-5, 10 · spread)``
+    (``NOISY_TOL_FACTOR = 20`` in place of 10 on noisy data, :func:`is_noisy`).
 
     ``spread`` is the larger of two changes one more noise realisation makes (the data re-noised
     at their estimated level, :mod:`ioc.statistics`): of the gain regression ``K̂`` (eq. 7), and of
     the policy-iteration gain of the batch-LS cost on the windows. The second is the PI's own
-    sensitivity to noise in its regressors (an errors-in-variables regression, biased under
-    noise: docs/design.md §4.5), which a fixed point's gain error inherits; a gain error ten times
-    larger than either is not explained by the noise.
+    sensitivity to noise in its regressors (an errors-in-variables regression, compensated for the
+    noise's bias on noisy data, :func:`compensated_factor`), which a fixed point's gain error
+    inherits; a gain error that many times larger than either is not explained by the noise.
     """
 
     st = problem.statistics()
@@ -505,13 +512,94 @@ def gain_tolerance(problem, weight=1.0) -> float:
         spread = gain_error(Kn, Ke)
         if st.utility_count:
             S1, R1 = _batch_ls_start(st.windows.total, st.utility.total, Ke, weight)
-            K1 = implied_gain_from_data(st.windows.total, Ke, S1, R1, st.discrete)
-            K2 = implied_gain_from_data(st.windows_renoised, Ke, S1, R1, st.discrete)
+            # on noisy data both compensated for their noise (the re-noised rows carry twice the data's)
+            Rf, Rr = pe_factor(problem), st.windows_renoised
+            if is_noisy(problem):
+                Rr = compensated_factor(Rr, st.windows_noise, np.sqrt(2.0))
+            K1 = implied_gain_from_data(Rf, Ke, S1, R1, st.discrete)
+            K2 = implied_gain_from_data(Rr, Ke, S1, R1, st.discrete)
             if K1 is not None and K2 is not None:
                 spread = max(spread, float(np.linalg.norm(K2 - K1) / max(np.linalg.norm(Ke), 1e-300)))
     except Exception:  # noqa: BLE001 - a degenerate re-noised factor: fall back to the floor
         pass
-    return float(max(GAIN_TOL_FLOOR, GAIN_TOL_FACTOR * spread)), float(spread)
+    factor = NOISY_TOL_FACTOR if is_noisy(problem) else GAIN_TOL_FACTOR
+    return float(max(GAIN_TOL_FLOOR, factor * spread)), float(spread)
+
+
+#: Relative size of the windows' noise (``‖windows_noise‖ / ‖windows‖``) from which policy evaluation is
+#: compensated for it; below, the noise's share of the window Gram is rounding, and the data are left as they are.
+COMPENSATION_FLOOR = 1e-6
+
+
+def compensated_factor(Rf, Rn, scale=1.0):
+    """A factor ``Rc`` of the window Gram less its noise part: ``Rc'Rc = Rf'(I - W)₊ Rf``.
+
+    ``W = T'T`` with ``T = scale · Rn Rf⁻¹`` is the noise Gram ``scale² Rn'Rn`` whitened by the data's Gram
+    ``Rf'Rf``; ``(·)₊`` floors its eigenvalues at zero (directions the noise fills completely, such as the
+    window equations' own null space, are left with none). Least squares on ``Rc`` solves the
+    bias-compensated normal equations of an errors-in-variables regression (Fuller 1987, §2.2): noisy states
+    and inputs make every window moment a noisy regressor, and plain least squares on them shrinks the
+    policy-evaluation kernel and gain towards zero. Returns ``Rf`` itself when ``Rf`` is singular.
+    """
+    if Rn is None or not Rn.size or not np.any(Rn) or Rf.shape[0] < Rf.shape[1]:
+        return Rf
+    with np.errstate(all="ignore"):
+        T = scale * _solve_tri(Rf, Rn.T, trans="T").T  # Rn Rf⁻¹
+    if not np.isfinite(T).all():
+        return Rf
+    _, s, Vt = np.linalg.svd(T, full_matrices=True)
+    lam = np.zeros(Rf.shape[1])
+    lam[:s.size] = s ** 2
+    return (np.sqrt(np.clip(1.0 - lam, 0.0, None))[:, None] * Vt) @ Rf
+
+
+def is_noisy(problem) -> bool:
+    """Whether the windows' estimated noise reaches :data:`COMPENSATION_FLOOR` (relative Frobenius size)."""
+    return problem.relative_noise()["windows"] >= COMPENSATION_FLOOR
+
+
+def pe_factor(problem):
+    """The window factor policy evaluation regresses on: noise-compensated (:func:`compensated_factor`) on
+    noisy data (:func:`is_noisy`), else the data's own."""
+    st = problem.statistics()
+    return compensated_factor(st.windows.total, st.windows_noise) if is_noisy(problem) else st.windows.total
+
+
+def _start_residual(Rf, Rpe, Ru, Ke, weight, alpha, inner, discrete):
+    """The batch LS at ``K = K̂`` and its episode's fixed-point residual: ``(F, θ)``, ``F = θ' - θ``."""
+    S1, R1 = _batch_ls_start(Rf, Ru, Ke, weight)
+    prob = _Episodes(Rf, Ru[:, :-1], -Ru[:, -1], Ke, weight, *inner, discrete, Rpe=Rpe)
+    P, K, ok, H = prob.policy_iteration(S1, R1, Ke)
+    theta = _pack(S1, R1)
+    return prob.episode_map(P, K, alpha, H) - theta, theta
+
+
+def residual_tolerance(problem, prob, weight, alpha=AUTO_NEWTON_ALPHA):
+    """Relative fixed-point residual within which the start is the fixed point: ``(tolerance, spread)``.
+
+    ``max(GAIN_TOL_FLOOR, NOISY_TOL_FACTOR · spread)``, ``spread`` the change of the start's residual vector
+    ``F = θ' - θ`` (relative to ``|θ|``) when the whole start is recomputed on the data re-noised at their
+    estimated level (batch LS, policy evaluation compensated for twice the noise, ``K̂`` re-noised). On noisy
+    data the start's residual is the policy evaluation's noise: its gain, regressed on the probed windows, is far
+    less precise than ``K̂`` (about 10 % at 1 % noise on the F-16's 200 windows, against 0.2 %), and the kernel
+    step turns that into a residual. Noise-free (below :data:`COMPENSATION_FLOOR`): ``GAIN_TOL_FLOOR``.
+    """
+    if not is_noisy(problem):
+        return GAIN_TOL_FLOOR, 0.0
+    st = problem.statistics()
+    inner = (prob.inner_iterations, prob.inner_tol)
+    try:
+        F0, th0 = _start_residual(prob.Rf, prob.Rpe, st.utility.total, prob.Ke, weight, alpha, inner, prob.discrete)
+        _, ps, Kp = next(p for p in problem.perturbations() if p[0] == "noise")
+        Rr = ps.windows.total
+        Fr, _ = _start_residual(Rr, compensated_factor(Rr, st.windows_noise, np.sqrt(2.0)), ps.utility.total, Kp,
+                                weight, alpha, inner, prob.discrete)
+        spread = float(np.linalg.norm(Fr - F0) / max(np.linalg.norm(th0), 1e-300))
+    except (_Diverged, np.linalg.LinAlgError, StopIteration, ValueError):  # no measure of the noise: the floor
+        return GAIN_TOL_FLOOR, float("nan")
+    if not np.isfinite(spread):
+        return GAIN_TOL_FLOOR, float("nan")
+    return float(max(GAIN_TOL_FLOOR, NOISY_TOL_FACTOR * spread)), spread
 
 
 def _stacked_system(Rf, Ru, Ke, weight=1.0):
@@ -602,10 +690,10 @@ class _Robust:
     def certified(self, state, res):
         return ("converged" if self.gain_err(state[3]) <= self.tol_K else "spurious"), state, res
 
-    def newton(self, theta, alpha, K0, accept=0.0):
+    def newton(self, theta, alpha, K0, accept=0.0, search=True):
         """Newton from ``θ``: ``(outcome, state, residual)``, outcome ``"converged"``, ``"spurious"`` (a fixed
         point whose PI gain is not ``K̂``) or the reason it stopped; ``θ`` itself is the fixed point when its
-        relative residual is at most ``accept``."""
+        relative residual is at most ``accept``. ``search=False``: the start is verified, not searched from."""
         prob = self.prob
         self.episodes += 1
         try:
@@ -623,6 +711,9 @@ class _Robust:
         self.record(state, np.nan, alpha, 1.0, "start", True)
         if res <= accept:
             return self.certified(state, res)
+        if not search:
+            return (f"the start's fixed-point residual {res:.1e} exceeds the {accept:.1e} the data's noise explains, "
+                    f"with a gain error of {self.gain_err(state[3]):.2e} (tolerance {self.tol_K:.1e})"), state, res
         prev = np.inf
         for _ in range(NEWTON_ITERATIONS):
             if res <= self.tol or (res <= RESIDUAL_FLOOR and res >= 0.5 * prev):
@@ -672,6 +763,7 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
     """
     weight = float(opts["utility_weight"])
     tol_K, spread = gain_tolerance(problem, weight)
+    res_tol, res_spread = residual_tolerance(problem, prob, weight)
     hist = {k: [] for k in ("S", "R", "P", "K", "gain_error", "step", "alpha", "damping", "kind", "accepted")}
     budget = int(opts["episodes"])
     rb = _Robust(prob, bool(opts["project"]), tol_, tol_K, budget, hist, problem.progress)
@@ -683,8 +775,9 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
     except np.linalg.LinAlgError:
         outcome, found, res = "the batch least squares at K = K̂ failed", None, np.nan
     else:
-        # a fixed point to the quadrature's resolution; on noisy data only Newton's exact one passes the certificate
-        outcome, found, res = rb.newton(_pack(S1, R1), alpha, prob.Ke, accept=GAIN_TOL_FLOOR)
+        # a fixed point to the quadrature's resolution, or on noisy data to what their noise explains; there a
+        # search from it would trade the policy evaluation's noise for a cost away from the data's least squares
+        outcome, found, res = rb.newton(_pack(S1, R1), alpha, prob.Ke, accept=res_tol, search=not is_noisy(problem))
     verified = outcome == "converged" and rb.episodes == 1
     E = rb.gain_err(found[3]) if found is not None else None
     if outcome == "spurious":
@@ -724,7 +817,8 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
         "stop_reason": "tolerance", "final_step": float(steps[-1]) if steps.size else float("nan"),
         "fixed_point_residual": float(res), "fixed_point_alpha": alpha, "newton": newton, "verified_start": verified,
         "tol": tol_, "gain_error": rb.gain_err(K_),
-        "gain_tolerance": tol_K, "gain_noise_spread": spread,
+        "gain_tolerance": tol_K, "gain_noise_spread": spread, "residual_tolerance": res_tol,
+        "residual_noise_spread": res_spread, "noise_compensated": is_noisy(problem),
         "newton_episodes": rb.counts["newton"], "plain_episodes": 0,
         "rejected_episodes": rb.counts["rejected"], "policy_iteration_solves": prob.pi_solves,
         "S0": S0, "R0": R0, "min_eig_S": float(np.linalg.eigvalsh(S_).min()),
@@ -817,17 +911,20 @@ def _solve(problem) -> IOCResult:
     U, u = Ru[:, :-1], -Ru[:, -1]
     ident = _identifiability(Rf, Ru, Ke, q, problem)
     discrete = problem.dt is not None
+    Rpe = pe_factor(problem)
     weight = opts["utility_weight"]
     if weight is None:
         # The paper's regime (utility only on unprobed samples): there the utility rows alone leave S, R open and
         # the fixed-point equations carry the rest; oneshot's residual-level weight keeps the answer where its
-        # solve is. Elsewhere the utility rows determine S, R and the paper's plain stacking is kept.
-        weight = "auto" if alpha == "auto" and st.exploratory_utility == 0 else 1.0
+        # solve is. So it does on noisy data, where noisy utility rows must not dominate the windows, nor the
+        # reverse. Elsewhere the utility rows determine S, R and the paper's plain stacking is kept.
+        weight = "auto" if alpha == "auto" and (st.exploratory_utility == 0 or is_noisy(problem)) else 1.0
     if weight == "auto":
         weight = residual_weight(Rf, Ru, Ke, st.windows.count, q)
     weight = float(weight)
     opts["utility_weight"] = weight
-    prob = _Episodes(Rf, U, u, Ke, weight, int(opts["inner_iterations"]), float(opts["inner_tol"]), discrete)
+    prob = _Episodes(Rf, U, u, Ke, weight, int(opts["inner_iterations"]), float(opts["inner_tol"]), discrete,
+                     Rpe=Rpe)
     base = {"persistent_excitation": pe.as_dict(), "identifiability": ident, "utility_samples": q,
             "utility_weight": weight, "window": int(opts["window"]),
             "gain_estimator": ke_source, "K_hat": Ke, "projected": bool(project)}
