@@ -833,10 +833,15 @@ def _refuse_uncertified(result) -> str | None:
 
     The certificate is the robust mode's test of success (docs/design.md §3.1): its gain figure is
     the PI gain's, but its other checks (the implied LQR gain, the utility residual, the system and
-    linear-policy checks) can still fail at a fixed point that passed it.
+    linear-policy checks) can still fail at a fixed point that passed it. On noisy data a verified start
+    (the batch least squares at ``K = K̂``, a fixed point within what the noise explains) is returned
+    flagged instead (``success`` false), as oneshot returns the same cost.
     """
     d = result.diagnostics
     if d.get("mode") != "robust":
+        return None
+    if d.get("noise_compensated") and d.get("verified_start"):
+        # noisy data, a fixed point within their noise: the data's least squares, flagged as oneshot returns it
         return None
     failed = "; ".join(result.certificate.failures())
     return (f"{NAME}: the fixed point reached by Newton from the batch least squares at K = K̂ fails its "
