@@ -508,3 +508,95 @@ def test_the_robust_mode_recovers_a_draw_whose_fixed_point_moves_with_alpha():
     assert relative_error(res.S, truth["S"]) <= 1e-5 and relative_error(res.R, truth["R"]) <= 1e-5
     K, _ = ioc.lqr(sc.system, res.S, res.R)
     assert ioc.gain_error(K, truth["K"]) <= 1e-5
+
+
+# ---- noisy data: the errors-in-variables policy evaluation (issue 28, item 4; docs/design.md §3.1, *Noise*) ----
+
+def _noisy_problem(name, seed, noise):
+    from ioc.data.scaling import Scaling
+    from ioc.methods.problem import Problem
+
+    ds = ioc.get_scenario(name).dataset(seed, noise=noise)
+    return Problem("hippocampal", ds, None, {"window": None, "gain": None, "gain_estimator": "ls"},
+                   Scaling.identity(ds.n, ds.m))
+
+
+def test_the_compensated_factor_carries_the_window_gram_less_its_noise():
+    from scipy.linalg import solve_triangular
+
+    from ioc.methods.hippocampal import compensated_factor
+
+    st = _noisy_problem("f16-nondiagonal", 0, 0.01).statistics()
+    Rf, Rn = st.windows.total, st.windows_noise
+    Rc = compensated_factor(Rf, Rn)
+    T = solve_triangular(Rf, Rn.T, trans="T").T
+    lam, V = np.linalg.eigh(T.T @ T)
+    expected = Rf.T @ (V * np.clip(1 - lam, 0, None)) @ V.T @ Rf
+    np.testing.assert_allclose(Rc.T @ Rc, expected, atol=1e-10 * np.abs(expected).max())
+    assert (lam > 1).any()  # the noise fills some directions completely (the window equations' null space)
+    assert compensated_factor(Rf, np.zeros_like(Rn)) is Rf
+
+
+def test_compensated_policy_evaluation_removes_most_of_the_noise_bias():
+    """1 % noise on the F-16 data: PI at the true cost by plain least squares on the windows is off by a
+    third or more (attenuation of an errors-in-variables regression); compensated, by a fraction of that."""
+    from ioc.equations.bellman import implied_gain_from_data
+    from ioc.methods.hippocampal import pe_factor
+
+    sc = ioc.get_scenario("f16-nondiagonal")
+    truth = sc.truth()
+    plain, comp = [], []
+    for seed in range(3):
+        pr = _noisy_problem("f16-nondiagonal", seed, 0.01)
+        st = pr.statistics()
+        for out, Rf in ((plain, st.windows.total), (comp, pe_factor(pr))):
+            out.append(ioc.gain_error(implied_gain_from_data(Rf, pr.gain(), truth["S"], truth["R"], False),
+                                      truth["K"]))
+    assert np.mean(plain) > 0.3 and np.mean(comp) < 0.5 * np.mean(plain)
+
+
+def test_noise_free_data_are_not_compensated():
+    from ioc.methods.hippocampal import is_noisy, pe_factor
+
+    pr = _noisy_problem("f16-diagonal", 0, 0.0)
+    assert not is_noisy(pr) and pe_factor(pr) is pr.statistics().windows.total
+
+
+@pytest.mark.parametrize(("name", "seed"), [("f16-diagonal", 0), ("f16-nondiagonal", 1), ("two-mass-100hz", 0)])
+def test_noisy_data_are_answered_with_the_data_least_squares(name, seed):
+    """1 % noise: the start (the batch LS at K = K̂, oneshot's least squares) is a fixed point within what the
+    noise explains, so it is the answer (refused before: its PI gain was 30–60 % off K̂ from the EIV bias)."""
+    sc = ioc.get_scenario(name)
+    ds = sc.dataset(seed, noise=0.01)
+    res = ioc.fit(ds, "hippocampal")
+    ref = ioc.fit(ds, "oneshot")
+    d = res.diagnostics
+    assert d["noise_compensated"] and d["verified_start"] and d["newton_episodes"] == 0
+    assert relative_error(res.S, ref.S) <= 1e-8 and relative_error(res.R, ref.R) <= 1e-8
+
+
+def test_a_noisy_non_optimal_expert_is_never_returned_certified():
+    """A gain K (1 + 0.3 N(0, 1)) at 1 % noise: flagged or refused, never a confident answer."""
+    rng = np.random.default_rng(3)
+    sc = ioc.get_scenario("f16-nondiagonal")
+    bad = sc.truth()["K"] * (1 + 0.3 * rng.standard_normal(sc.truth()["K"].shape))
+    from ioc.data.simulate import add_noise, simulate_trajectory
+
+    trajs = [add_noise(simulate_trajectory(sc.system, sc.cost, s.x0, np.arange(0, s.duration + s.dt / 2, s.dt),
+                                           s.probe, name=s.name, gain=bad), 0.01, rng) for s in sc.specs]
+    try:
+        res = ioc.fit(Dataset(trajs, sc.system), "hippocampal")
+    except ioc.SolverError:
+        return
+    assert not res.success
+
+
+def test_discrete_policy_iteration_on_window_moments_runs_more_than_one_step():
+    """implied_gain_from_data in discrete time: the gain of each step is not the Gram of the next (a name clash)."""
+    from ioc.equations.bellman import implied_gain_from_data
+
+    sc = ioc.get_scenario("two-mass-100hz")
+    pr = _noisy_problem("two-mass-100hz", 0, 0.0)
+    truth = sc.truth()
+    K = implied_gain_from_data(pr.statistics().windows.total, 0.9 * truth["K"], truth["S"], truth["R"], True)
+    assert relative_error(K, truth["K"]) <= 1e-9

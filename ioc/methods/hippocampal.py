@@ -55,7 +55,17 @@ fixed point of the episode map ``θ = (vech S, vech R) ↦ θ'`` at α = 0.5, fo
 - the utility weight (``utility_weight="auto"``, the default in the paper's regime, where no probed
   sample has a utility): the residual-level weight of ``oneshot`` (:func:`residual_weight`), with
   which the zero-gain-error fixed point is oneshot's answer; with utility on probed samples the
-  default is the paper's plain stacking.
+  default is the paper's plain stacking (on noisy data the residual-level weight there too).
+
+**Noisy data** (windows' estimated noise above ``COMPENSATION_FLOOR``; docs/design.md §3.1, *Noise*): policy
+evaluation is an errors-in-variables regression (every window moment of noisy states and inputs is a noisy
+regressor), so it regresses on the window factor less the noise's share of its Gram
+(:func:`compensated_factor`, bias compensation). The start is verified against the noise, not the quadrature:
+its gain error within ``NOISY_TOL_FACTOR`` times the compensated PI gain's change on re-noised data, its
+residual within as many times the change of the whole start's residual there (:func:`residual_tolerance`).
+A start that fails is refused: no Newton search, which would trade the PI's noise (far above ``K̂``'s) for a
+cost away from the data's least squares. A verified start whose certificate fails is returned flagged, as
+oneshot returns the same cost. Noise-free data take none of these paths.
 
 **Episodes are counted honestly**: every trial point, accepted or rejected, is one episode
 (one PI at the trial cost + kernel step + batch LS) with its own history entry (a rejected one
@@ -475,6 +485,26 @@ def _identifiability(Rf, Ru, Ke, q, problem=None):
     return report.as_dict()
 
 
+def _weighted_identifiability(problem, Rf, Ru, Ke, weight):
+    """Oneshot's check after its reweighting: at the residual-level ``weight`` (relative to plain stacking),
+    the one-shot system must determine every direction against the data's noise, else
+    :class:`~ioc.errors.NotIdentifiableError` (a noisy start on a direction the data leave open is noise)."""
+    from ..core.linalg import solve_with_nullspace
+    from ..equations.identifiability import DATA_RTOL, fixed_point_utility_perturbations
+
+    _, _, _, (wn, un) = fixed_point_utility_system(Rf, Ru, Ke, 1.0)
+    unit = weight * un / wn  # the weight of the unit-scaled blocks
+    M, b, scales, _ = fixed_point_utility_system(Rf, Ru, Ke, unit)
+    gains = [Kp for kind, _, Kp in problem.perturbations() if kind == "noise"]
+    dM = fixed_point_utility_perturbations(problem.statistics(), Ke, gains, (wn, un), unit, True)
+    open_dirs = solve_with_nullspace(M, b, rtol=DATA_RTOL, col_scales=scales, perturbations=dM).dimension
+    if open_dirs:
+        raise NotIdentifiableError(
+            f"{NAME}: the cost is not identifiable: after weighting the utility rows against the window equations, "
+            f"the noise of the data leaves {open_dirs} of {M.shape[1]} directions undetermined; measure the utility "
+            "on more (or better-excited) samples, or lower the noise", dimension=int(open_dirs))
+
+
 #: Robust mode: the gain error of a fixed point must be within this multiple of the gain's noise
 #: spread (the change of K̂ when the data are re-noised at their estimated level, ioc.statistics) ...
 GAIN_TOL_FACTOR = 10.0
@@ -757,9 +787,10 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
     At zero gain error the fixed point of the episode map is the least squares of the one-shot system at
     ``K = K̂`` (:func:`_batch_ls_start`; docs/design.md §3.1). Its first episode verifies it: when the gain of
     PI at that cost is within the gain tolerance (:func:`gain_tolerance`) and the relative fixed-point residual
-    within ``GAIN_TOL_FLOOR``, it is returned. Otherwise Newton (:meth:`_Robust.newton`) solves for the fixed
-    point at α = 0.5, which must reproduce ``K̂`` within that tolerance, and continues it to ``FINAL_ALPHA``.
-    Raises :class:`~ioc.errors.SolverError` (exit 4) when no fixed point reproduces ``K̂``.
+    within ``GAIN_TOL_FLOOR`` (on noisy data within :func:`residual_tolerance`), it is returned. Otherwise Newton
+    (:meth:`_Robust.newton`; not on noisy data) solves for the fixed point at α = 0.5, which must reproduce ``K̂``
+    within that tolerance, and continues it to ``FINAL_ALPHA``. Raises :class:`~ioc.errors.SolverError` (exit 4)
+    when no fixed point reproduces ``K̂``.
     """
     weight = float(opts["utility_weight"])
     tol_K, spread = gain_tolerance(problem, weight)
@@ -792,9 +823,10 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
         if noisy:
             hint = (f"the data are too noisy for the model-free policy iteration (estimated noise "
                     f"{100 * rel['x']:.2g} % on the states, {100 * rel['u']:.2g} % on the inputs; {excitation}): its "
-                    "gain is regressed on the probed windows, whose noise biases it by more than the tolerance, so no "
-                    "cost reproduces the expert gain; record longer or more strongly excited trajectories, lower the "
-                    "noise, or use the oneshot method, which takes the expert gain from the gain regression")
+                    "gain is regressed on the probed windows, and at the data's least squares it misses the expert "
+                    "gain by more than their noise explains (coloured or misestimated noise, or an expert that is not "
+                    "optimal); record longer or more strongly excited trajectories, lower the noise, or use the "
+                    "oneshot method, which takes the expert gain from the gain regression")
         else:
             hint = (f"the data determine the policy iteration too weakly ({excitation}; estimated noise "
                     f"{100 * rel['x']:.2g} % on the states): record longer or more strongly excited trajectories, "
@@ -926,6 +958,8 @@ def _solve(problem) -> IOCResult:
         weight = "auto" if alpha == "auto" and (st.exploratory_utility == 0 or is_noisy(problem)) else 1.0
     if weight == "auto":
         weight = residual_weight(Rf, Ru, Ke, st.windows.count, q)
+        if is_noisy(problem):
+            _weighted_identifiability(problem, Rf, Ru, Ke, weight)
     weight = float(weight)
     opts["utility_weight"] = weight
     prob = _Episodes(Rf, U, u, Ke, weight, int(opts["inner_iterations"]), float(opts["inner_tol"]), discrete,
