@@ -513,6 +513,9 @@ GAIN_TOL_FACTOR = 10.0
 NOISY_TOL_FACTOR = 20.0
 #: ... and never below this (noise-free data: the window quadrature moves the implied gain by ~1e-7).
 GAIN_TOL_FLOOR = 1e-5
+#: Robust mode, noisy data: a batch least squares whose S or R has an eigenvalue below minus this fraction of
+#: its largest is outside the cones (the noise-free start is clipped at rounding and the quadrature's level).
+NOISY_CONE_TOL = 1e-6
 #: Robust mode: Newton iterations, and the shortest line-search step before Newton stalls.
 NEWTON_ITERATIONS = 60
 LINE_SEARCH_MIN = 1.0 / 64
@@ -662,15 +665,22 @@ def residual_weight(Rf, Ru, Ke, windows, samples):
     return factor * wn / un
 
 
-def _batch_ls_start(Rf, Ru, Ke, weight=1.0):
+def _batch_ls_start(Rf, Ru, Ke, weight=1.0, violation=False):
     """A data-derived start: ``(S, R)`` of the batch LS at the fixed point ``K = K̂`` (eq. 19-21 with
     ``P`` unknown, i.e. the utility-consistent member of the family the windows allow; utility rows
-    at ``weight`` relative to plain stacking), projected onto ``S ⪰ 0``, ``R ≻ 0``."""
+    at ``weight`` relative to plain stacking), projected onto ``S ⪰ 0``, ``R ≻ 0``. ``violation``: also
+    how far the least squares lies outside the cones (the most negative eigenvalue of ``S`` or ``R``
+    relative to its largest, 0 inside)."""
     M, b, _ = _stacked_system(Rf, Ru, Ke, weight)
     theta = np.linalg.lstsq(M, b, rcond=None)[0]
     m, n = Ke.shape
     p, pm = vech_size(n), vech_size(m)
-    return _project(unvech(theta[p:2 * p], n), unvech(theta[2 * p:2 * p + pm], m))
+    S, R = unvech(theta[p:2 * p], n), unvech(theta[2 * p:2 * p + pm], m)
+    if not violation:
+        return _project(S, R)
+    eig = [np.linalg.eigvalsh(sym(A)) for A in (S, R)]
+    out = max(max(-e.min(), 0.0) / max(np.abs(e).max(), np.finfo(float).tiny) for e in eig)
+    return (*_project(S, R), float(out))
 
 
 class _Robust:
@@ -801,8 +811,9 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
     st = problem.statistics()
     alpha = AUTO_NEWTON_ALPHA
     t_loop = time.perf_counter()
+    outside = 0.0
     try:
-        S1, R1 = _batch_ls_start(prob.Rf, st.utility.total, prob.Ke, weight)
+        S1, R1, outside = _batch_ls_start(prob.Rf, st.utility.total, prob.Ke, weight, violation=True)
     except np.linalg.LinAlgError:
         outcome, found, res = "the batch least squares at K = K̂ failed", None, np.nan
     else:
@@ -810,6 +821,13 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
         # search from it would trade the policy evaluation's noise for a cost away from the data's least squares
         outcome, found, res = rb.newton(_pack(S1, R1), alpha, prob.Ke, accept=res_tol, search=not is_noisy(problem))
     verified = outcome == "converged" and rb.episodes == 1
+    if verified and is_noisy(problem) and outside > NOISY_CONE_TOL:
+        # the data's least squares is no cost: its projection is a fixed point of the noise only, returned flagged
+        warnings_.append(warning_text(
+            f"{NAME}: the batch least squares at K = K̂ lies outside the cones S ⪰ 0, R ≻ 0 (an eigenvalue of "
+            f"-{outside:.2g} relative to the largest), so the data determine no valid cost there; returned its "
+            "projection onto the cones, not converged (oneshot solves the constrained problem instead)",
+            ConvergenceWarning))
     E = rb.gain_err(found[3]) if found is not None else None
     if outcome == "spurious":
         outcome = f"a spurious fixed point (gain error {E:.2e} > tolerance {tol_K:.1e})"
@@ -851,6 +869,8 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
         "tol": tol_, "gain_error": rb.gain_err(K_),
         "gain_tolerance": tol_K, "gain_noise_spread": spread, "residual_tolerance": res_tol,
         "residual_noise_spread": res_spread, "noise_compensated": is_noisy(problem),
+        "start_outside_cones": outside,
+        "converged": not (verified and is_noisy(problem) and outside > NOISY_CONE_TOL),
         "newton_episodes": rb.counts["newton"], "plain_episodes": 0,
         "rejected_episodes": rb.counts["rejected"], "policy_iteration_solves": prob.pi_solves,
         "S0": S0, "R0": R0, "min_eig_S": float(np.linalg.eigvalsh(S_).min()),
@@ -971,8 +991,9 @@ def _solve(problem) -> IOCResult:
         warnings = [w for w in (pe.warning(NAME),) if w]
         S_, R_, P_, K_, history, diagnostics, warnings = _fit_robust(problem, prob, S, R, opts, tol_, warnings, base)
         P_, K_ = _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings)
-        return IOCResult(NAME, S_, R_, P_, K_, converged=True, iterations=diagnostics["episodes"], warnings=warnings,
-                         diagnostics=diagnostics, history=history)
+        converged = diagnostics.pop("converged")
+        return IOCResult(NAME, S_, R_, P_, K_, converged=converged, iterations=diagnostics["episodes"],
+                         warnings=warnings, diagnostics=diagnostics, history=history)
     a = float(alpha)  # the paper's fixed step (eq. 15)
 
     def gain_err(K):
