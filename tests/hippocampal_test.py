@@ -600,3 +600,15 @@ def test_discrete_policy_iteration_on_window_moments_runs_more_than_one_step():
     truth = sc.truth()
     K = implied_gain_from_data(pr.statistics().windows.total, 0.9 * truth["K"], truth["S"], truth["R"], True)
     assert relative_error(K, truth["K"]) <= 1e-9
+
+
+def test_a_noisy_least_squares_outside_the_cones_is_flagged_not_certified():
+    """Paper-regime draw (4, 2, 30) at 1 % noise: the batch LS at K = K̂ has an indefinite S; its projection
+    passed the noisy verification and the certificate with an S error of 1.0 (a stated precision of 18 %)."""
+    from ioc.data.scenarios import random_scenario
+
+    ds = random_scenario(4, 2, 30, utility="expert", unstable=False).dataset(0, noise=0.01)
+    res = ioc.fit(ds, "hippocampal")
+    assert not res.converged and not res.success
+    assert res.diagnostics["start_outside_cones"] > 1e-6
+    assert any("outside the cones" in w for w in res.warnings)

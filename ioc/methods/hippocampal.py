@@ -570,9 +570,10 @@ def compensated_factor(Rf, Rn, scale=1.0):
     ``W = T'T`` with ``T = scale · Rn Rf⁻¹`` is the noise Gram ``scale² Rn'Rn`` whitened by the data's Gram
     ``Rf'Rf``; ``(·)₊`` floors its eigenvalues at zero (directions the noise fills completely, such as the
     window equations' own null space, are left with none). Least squares on ``Rc`` solves the
-    bias-compensated normal equations of an errors-in-variables regression (Fuller 1987, §2.2): noisy states
-    and inputs make every window moment a noisy regressor, and plain least squares on them shrinks the
-    policy-evaluation kernel and gain towards zero. Returns ``Rf`` itself when ``Rf`` is singular.
+    bias-compensated normal equations of an errors-in-variables regression (Fuller, *Measurement Error
+    Models*): noisy states and inputs make every window moment a noisy regressor, and plain least squares on
+    them shrinks the policy-evaluation kernel and gain towards zero. Returns ``Rf`` itself when ``Rf`` is
+    singular or has fewer rows than columns.
     """
     if Rn is None or not Rn.size or not np.any(Rn) or Rf.shape[0] < Rf.shape[1]:
         return Rf
