@@ -514,7 +514,8 @@ NOISY_TOL_FACTOR = 20.0
 #: ... and never below this (noise-free data: the window quadrature moves the implied gain by ~1e-7).
 GAIN_TOL_FLOOR = 1e-5
 #: Robust mode, noisy data: a batch least squares whose S or R has an eigenvalue below minus this fraction of
-#: its largest is outside the cones (the noise-free start is clipped at rounding and the quadrature's level).
+#: its largest is outside the cones; its projection is returned not converged when the residual tolerance is
+#: at least 1 (the noise then verifies nothing).
 NOISY_CONE_TOL = 1e-6
 #: Robust mode: Newton iterations, and the shortest line-search step before Newton stalls.
 NEWTON_ITERATIONS = 60
@@ -822,13 +823,15 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
         # search from it would trade the policy evaluation's noise for a cost away from the data's least squares
         outcome, found, res = rb.newton(_pack(S1, R1), alpha, prob.Ke, accept=res_tol, search=not is_noisy(problem))
     verified = outcome == "converged" and rb.episodes == 1
-    if verified and is_noisy(problem) and outside > NOISY_CONE_TOL:
-        # the data's least squares is no cost: its projection is a fixed point of the noise only, returned flagged
+    # noisy data: a projected least squares is only as good as its verification, which is void when the
+    # noise lets the residual exceed the cost itself
+    unverified_projection = verified and is_noisy(problem) and outside > NOISY_CONE_TOL and res_tol >= 1.0
+    if unverified_projection:
         warnings_.append(warning_text(
             f"{NAME}: the batch least squares at K = K̂ lies outside the cones S ⪰ 0, R ≻ 0 (an eigenvalue of "
-            f"-{outside:.2g} relative to the largest), so the data determine no valid cost there; returned its "
-            "projection onto the cones, not converged (oneshot solves the constrained problem instead)",
-            ConvergenceWarning))
+            f"-{outside:.2g} relative to the largest), and the data's noise moves its fixed-point residual by "
+            f"{res_spread:.2g} of the cost, so no policy evaluation verifies its projection; returned the "
+            "projection, not converged (oneshot solves the constrained problem instead)", ConvergenceWarning))
     E = rb.gain_err(found[3]) if found is not None else None
     if outcome == "spurious":
         outcome = f"a spurious fixed point (gain error {E:.2e} > tolerance {tol_K:.1e})"
@@ -871,7 +874,7 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
         "gain_tolerance": tol_K, "gain_noise_spread": spread, "residual_tolerance": res_tol,
         "residual_noise_spread": res_spread, "noise_compensated": is_noisy(problem),
         "start_outside_cones": outside,
-        "converged": not (verified and is_noisy(problem) and outside > NOISY_CONE_TOL),
+        "converged": not unverified_projection,
         "newton_episodes": rb.counts["newton"], "plain_episodes": 0,
         "rejected_episodes": rb.counts["rejected"], "policy_iteration_solves": prob.pi_solves,
         "S0": S0, "R0": R0, "min_eig_S": float(np.linalg.eigvalsh(S_).min()),
