@@ -11,11 +11,14 @@ noise=level)``): ``f16-diagonal`` (utility on all samples) and ``f16-diagonal-ex
 ``f16-nondiagonal-expert-utility`` (the paper's regime, utility on the expert trajectory only).
 
 Every case is fitted by ``oneshot`` and by ``hippocampal`` (its default, robust mode), each with the true
-system (the certificate's implied gain is then the Riccati gain). Per cell: the refusal rate of each
-(an :class:`ioc.IOCError`), the rate of certified answers, and over the cases both answer the ratio of the
-relative S errors hippocampal / oneshot (scale fixed by tr R), median and 90th percentile. The goal: at
-1 % noise the hippocampal method answers wherever oneshot does, with an S error within 1.5 times oneshot's.
-Noise-free cells give the largest difference of the two answers (they coincide at the verified start).
+system (the certificate's implied gain is then the Riccati gain). Per cell: the refusals of each (an
+:class:`ioc.IOCError`), the certified answers (``success``: converged, certificate passed), the cases oneshot
+answers and the hippocampal method refuses, and over the cases both answer the ratio of the relative S errors
+hippocampal / oneshot (scale fixed by tr R), median and 90th percentile (noise-free, both are at rounding or
+quadrature level and the ratio says nothing). The goal: at 1 % noise the hippocampal method answers wherever
+oneshot does, with an S error within 1.5 times oneshot's. Misspecified experts (``generators.misspecified_data``)
+are counted apart: there a certified answer is a confident wrong one. The JSON keeps every case, with the
+hippocampal ``S / tr R`` (noise-free results are compared across versions with it).
 
 Writes ``hippocampal_noise.md`` and ``.json`` into ``--out``.
 """
@@ -86,7 +89,7 @@ def run_case(args):
         t0 = time.perf_counter()
         try:
             res = ioc.fit(ds, method, system)
-            row[method] = {"error_S": _error_S(res, S, R), "certified": bool(res.certificate.passed),
+            row[method] = {"error_S": _error_S(res, S, R), "certified": bool(res.success),
                            "converged": bool(res.converged), "seconds": time.perf_counter() - t0,
                            "verified": res.diagnostics.get("verified_start"),
                            "S": (res.S / np.trace(res.R)).tolist()}
