@@ -1164,7 +1164,7 @@ OPTIONS = (
                opt.number(0.0), metavar="TOL"),
     replace(opt.UTILITY_WEIGHT, default=None, help="factor on the utility rows relative to plain stacking with "
             "the window rows (default 1, the paper's batch LS); auto (the robust mode's default when no probed "
-            "sample has a utility): each block weighted by its residual level, as oneshot"),
+            "sample has a utility, or the data are noisy): each block weighted by its residual level, as oneshot"),
     opt.GAIN_ESTIMATOR, opt.GAIN, opt.WINDOW,
     opt.Option("project", False, "project S onto S ⪰ 0 and R onto R ≻ 0 every episode", opt.boolean),
     opt.Option("divergence_factor", DEFAULTS["divergence_factor"], "declare divergence when the gain error exceeds "
