@@ -55,7 +55,17 @@ fixed point of the episode map ``θ = (vech S, vech R) ↦ θ'`` at α = 0.5, fo
 - the utility weight (``utility_weight="auto"``, the default in the paper's regime, where no probed
   sample has a utility): the residual-level weight of ``oneshot`` (:func:`residual_weight`), with
   which the zero-gain-error fixed point is oneshot's answer; with utility on probed samples the
-  default is the paper's plain stacking.
+  default is the paper's plain stacking (on noisy data the residual-level weight there too).
+
+**Noisy data** (windows' estimated noise above ``COMPENSATION_FLOOR``; docs/design.md §3.1, *Noise*): policy
+evaluation is an errors-in-variables regression (every window moment of noisy states and inputs is a noisy
+regressor), so it regresses on the window factor less the noise's share of its Gram
+(:func:`compensated_factor`, bias compensation). The start is verified against the noise, not the quadrature:
+its gain error within ``NOISY_TOL_FACTOR`` times the compensated PI gain's change on re-noised data, its
+residual within as many times the change of the whole start's residual there (:func:`residual_tolerance`).
+A start that fails is refused: no Newton search, which would trade the PI's noise (far above ``K̂``'s) for a
+cost away from the data's least squares. A verified start whose certificate fails is returned flagged, as
+oneshot returns the same cost. Noise-free data take none of these paths.
 
 **Episodes are counted honestly**: every trial point, accepted or rejected, is one episode
 (one PI at the trial cost + kernel step + batch LS) with its own history entry (a rejected one
@@ -147,8 +157,10 @@ class _Episodes:
     factorisations, so an episode costs ``O(d² · (nm + m²))`` flops (``d`` the feature size).
     """
 
-    def __init__(self, Rf, U, u, Ke, weight, inner_iterations, inner_tol, discrete=False):
+    def __init__(self, Rf, U, u, Ke, weight, inner_iterations, inner_tol, discrete=False, Rpe=None):
         self.Rf = Rf
+        Rpe = Rf if Rpe is None else Rpe  # policy evaluation's factor: the noise-compensated one on noisy data
+        self.Rpe = Rpe
         self.U = weight * U
         self.u = weight * u
         self.Ke = Ke
@@ -161,9 +173,10 @@ class _Episodes:
         self.inner_tol = inner_tol
         self.pi_solves = 0
         self.inner_capped = 0
-        self.Rx = Rf[:, p:]  # acts on the coefficients of Ixx, Ixu (, Iuu)
+        self.Rx = Rpe[:, p:]  # acts on the coefficients of Ixx, Ixu (, Iuu) in policy evaluation
+        self.Rxe = Rf[:, p:]  # ... and in cost extraction
         # policy evaluation: the P block [I; 0] of C is constant
-        self.Qp, self.Rp = np.linalg.qr(Rf[:, :p])
+        self.Qp, self.Rp = np.linalg.qr(Rpe[:, :p])
         # cost extraction: the S block (window and utility rows) is constant
         self.rows_w = Rf.shape[0]
         self.Qs, self.Rs = np.linalg.qr(np.vstack([Rf[:, p:2 * p], self.U[:, :p]]))
@@ -323,7 +336,7 @@ class _Episodes:
         cols = [self._coef(*bellman_coefficients(Kc, R=self.Em, G=self.Em @ Kc)[1:])]
         if self.discrete:
             cols.append(self._coef(*bellman_coefficients(Kc, H=self.Em)[1:]))
-        Aw = self.Rx @ np.vstack(cols).T
+        Aw = self.Rxe @ np.vstack(cols).T
         Au = np.zeros((self.U.shape[0], Aw.shape[1]))
         Au[:, :self.pm] = self.U[:, self.p:]
         return np.vstack([Aw, Au])
@@ -417,7 +430,7 @@ class _Episodes:
         dA3 = -2.0 * dKE
         dC = self._coef(dA2, dA3, np.zeros((D, pm, m, m)) if self.discrete else None)  # (D, pm, f)
         rw = self.rows_w
-        dAw = (dC.reshape(-1, dC.shape[-1]) @ self.Rx.T).reshape(D, pm, rw)  # dA' on the window rows, one product
+        dAw = (dC.reshape(-1, dC.shape[-1]) @ self.Rxe.T).reshape(D, pm, rw)  # dA' on the window rows, one product
         if self.discrete:  # the H columns have the same derivative as the R columns
             dAw = np.concatenate([dAw, dAw], axis=1)
         # dA (rows, k) per direction is zero on the utility rows: only its window block dAw (D, k, rows_w) is formed
@@ -472,11 +485,38 @@ def _identifiability(Rf, Ru, Ke, q, problem=None):
     return report.as_dict()
 
 
+def _weighted_identifiability(problem, Rf, Ru, Ke, weight):
+    """Oneshot's check after its reweighting: at the residual-level ``weight`` (relative to plain stacking),
+    the one-shot system must determine every direction against the data's noise, else
+    :class:`~ioc.errors.NotIdentifiableError` (a noisy start on a direction the data leave open is noise)."""
+    from ..core.linalg import solve_with_nullspace
+    from ..equations.identifiability import DATA_RTOL, fixed_point_utility_perturbations
+
+    _, _, _, (wn, un) = fixed_point_utility_system(Rf, Ru, Ke, 1.0)
+    unit = weight * un / wn  # the weight of the unit-scaled blocks
+    M, b, scales, _ = fixed_point_utility_system(Rf, Ru, Ke, unit)
+    gains = [Kp for kind, _, Kp in problem.perturbations() if kind == "noise"]
+    dM = fixed_point_utility_perturbations(problem.statistics(), Ke, gains, (wn, un), unit, True)
+    open_dirs = solve_with_nullspace(M, b, rtol=DATA_RTOL, col_scales=scales, perturbations=dM).dimension
+    if open_dirs:
+        raise NotIdentifiableError(
+            f"{NAME}: the cost is not identifiable: after weighting the utility rows against the window equations, "
+            f"the noise of the data leaves {open_dirs} of {M.shape[1]} directions undetermined; measure the utility "
+            "on more (or better-excited) samples, or lower the noise", dimension=int(open_dirs))
+
+
 #: Robust mode: the gain error of a fixed point must be within this multiple of the gain's noise
 #: spread (the change of K̂ when the data are re-noised at their estimated level, ioc.statistics) ...
 GAIN_TOL_FACTOR = 10.0
+#: ... on noisy data (:func:`is_noisy`) this multiple, of the policy evaluation's noise as well: one re-noised
+#: draw measures that spread, and the ratio of two such sizes is heavy-tailed (docs/design.md §3.1, *Noise*).
+NOISY_TOL_FACTOR = 20.0
 #: ... and never below this (noise-free data: the window quadrature moves the implied gain by ~1e-7).
 GAIN_TOL_FLOOR = 1e-5
+#: Robust mode, noisy data: a batch least squares whose S or R has an eigenvalue below minus this fraction of
+#: its largest is outside the cones; its projection is returned not converged when the residual tolerance is
+#: at least 1 (the noise then verifies nothing).
+NOISY_CONE_TOL = 1e-6
 #: Robust mode: Newton iterations, and the shortest line-search step before Newton stalls.
 NEWTON_ITERATIONS = 60
 LINE_SEARCH_MIN = 1.0 / 64
@@ -487,14 +527,15 @@ FINAL_ALPHA = 0.05
 
 
 def gain_tolerance(problem, weight=1.0) -> float:
-    """Relative gain-error tolerance of a fixed point: ``max(1e-5, 10 · spread)``.
+    """Relative gain-error tolerance of a fixed point, and its spread: ``max(1e-5, 10 · spread)``
+    (``NOISY_TOL_FACTOR = 20`` in place of 10 on noisy data, :func:`is_noisy`).
 
     ``spread`` is the larger of two changes one more noise realisation makes (the data re-noised
     at their estimated level, :mod:`ioc.statistics`): of the gain regression ``K̂`` (eq. 7), and of
     the policy-iteration gain of the batch-LS cost on the windows. The second is the PI's own
-    sensitivity to noise in its regressors (an errors-in-variables regression, biased under
-    noise: docs/design.md §4.5), which a fixed point's gain error inherits; a gain error ten times
-    larger than either is not explained by the noise.
+    sensitivity to noise in its regressors (an errors-in-variables regression, compensated for the
+    noise's bias on noisy data, :func:`compensated_factor`), which a fixed point's gain error
+    inherits; a gain error that many times larger than either is not explained by the noise.
     """
 
     st = problem.statistics()
@@ -505,13 +546,95 @@ def gain_tolerance(problem, weight=1.0) -> float:
         spread = gain_error(Kn, Ke)
         if st.utility_count:
             S1, R1 = _batch_ls_start(st.windows.total, st.utility.total, Ke, weight)
-            K1 = implied_gain_from_data(st.windows.total, Ke, S1, R1, st.discrete)
-            K2 = implied_gain_from_data(st.windows_renoised, Ke, S1, R1, st.discrete)
+            # on noisy data both compensated for their noise (the re-noised rows carry twice the data's)
+            Rf, Rr = pe_factor(problem), st.windows_renoised
+            if is_noisy(problem):
+                Rr = compensated_factor(Rr, st.windows_noise, np.sqrt(2.0))
+            K1 = implied_gain_from_data(Rf, Ke, S1, R1, st.discrete)
+            K2 = implied_gain_from_data(Rr, Ke, S1, R1, st.discrete)
             if K1 is not None and K2 is not None:
                 spread = max(spread, float(np.linalg.norm(K2 - K1) / max(np.linalg.norm(Ke), 1e-300)))
     except Exception:  # noqa: BLE001 - a degenerate re-noised factor: fall back to the floor
         pass
-    return float(max(GAIN_TOL_FLOOR, GAIN_TOL_FACTOR * spread)), float(spread)
+    factor = NOISY_TOL_FACTOR if is_noisy(problem) else GAIN_TOL_FACTOR
+    return float(max(GAIN_TOL_FLOOR, factor * spread)), float(spread)
+
+
+#: Relative size of the windows' noise (``‖windows_noise‖ / ‖windows‖``) from which policy evaluation is
+#: compensated for it; below, the noise's share of the window Gram is rounding, and the data are left as they are.
+COMPENSATION_FLOOR = 1e-6
+
+
+def compensated_factor(Rf, Rn, scale=1.0):
+    """A factor ``Rc`` of the window Gram less its noise part: ``Rc'Rc = Rf'(I - W)₊ Rf``.
+
+    ``W = T'T`` with ``T = scale · Rn Rf⁻¹`` is the noise Gram ``scale² Rn'Rn`` whitened by the data's Gram
+    ``Rf'Rf``; ``(·)₊`` floors its eigenvalues at zero (directions the noise fills completely, such as the
+    window equations' own null space, are left with none). Least squares on ``Rc`` solves the
+    bias-compensated normal equations of an errors-in-variables regression (Fuller, *Measurement Error
+    Models*): noisy states and inputs make every window moment a noisy regressor, and plain least squares on
+    them shrinks the policy-evaluation kernel and gain towards zero. Returns ``Rf`` itself when ``Rf`` is
+    singular or has fewer rows than columns.
+    """
+    if Rn is None or not Rn.size or not np.any(Rn) or Rf.shape[0] < Rf.shape[1]:
+        return Rf
+    with np.errstate(all="ignore"):
+        T = scale * _solve_tri(Rf, Rn.T, trans="T").T  # Rn Rf⁻¹
+    if not np.isfinite(T).all():
+        return Rf
+    _, s, Vt = np.linalg.svd(T, full_matrices=True)
+    lam = np.zeros(Rf.shape[1])
+    lam[:s.size] = s ** 2
+    return (np.sqrt(np.clip(1.0 - lam, 0.0, None))[:, None] * Vt) @ Rf
+
+
+def is_noisy(problem) -> bool:
+    """Whether the windows' estimated noise reaches :data:`COMPENSATION_FLOOR` (relative Frobenius size)."""
+    return problem.relative_noise()["windows"] >= COMPENSATION_FLOOR
+
+
+def pe_factor(problem):
+    """The window factor policy evaluation regresses on: noise-compensated (:func:`compensated_factor`) on
+    noisy data (:func:`is_noisy`), else the data's own."""
+    st = problem.statistics()
+    return compensated_factor(st.windows.total, st.windows_noise) if is_noisy(problem) else st.windows.total
+
+
+def _start_residual(Rf, Rpe, Ru, Ke, weight, alpha, inner, discrete):
+    """The batch LS at ``K = K̂`` and its episode's fixed-point residual: ``(F, θ)``, ``F = θ' - θ``."""
+    S1, R1 = _batch_ls_start(Rf, Ru, Ke, weight)
+    prob = _Episodes(Rf, Ru[:, :-1], -Ru[:, -1], Ke, weight, *inner, discrete, Rpe=Rpe)
+    P, K, ok, H = prob.policy_iteration(S1, R1, Ke)
+    theta = _pack(S1, R1)
+    return prob.episode_map(P, K, alpha, H) - theta, theta
+
+
+def residual_tolerance(problem, prob, weight, alpha=AUTO_NEWTON_ALPHA):
+    """Relative fixed-point residual within which the start is the fixed point: ``(tolerance, spread)``.
+
+    ``max(GAIN_TOL_FLOOR, NOISY_TOL_FACTOR · spread)``, ``spread`` the change of the start's residual vector
+    ``F = θ' - θ`` (relative to ``|θ|``) when the whole start is recomputed on the data re-noised at their
+    estimated level (batch LS, policy evaluation compensated for twice the noise, ``K̂`` re-noised). On noisy
+    data the start's residual is the policy evaluation's noise: its gain, regressed on the probed windows, is far
+    less precise than ``K̂`` (about 10 % at 1 % noise on the F-16's 200 windows, against 0.2 %), and the kernel
+    step turns that into a residual. Noise-free (below :data:`COMPENSATION_FLOOR`): ``GAIN_TOL_FLOOR``.
+    """
+    if not is_noisy(problem):
+        return GAIN_TOL_FLOOR, 0.0
+    st = problem.statistics()
+    inner = (prob.inner_iterations, prob.inner_tol)
+    try:
+        F0, th0 = _start_residual(prob.Rf, prob.Rpe, st.utility.total, prob.Ke, weight, alpha, inner, prob.discrete)
+        _, ps, Kp = next(p for p in problem.perturbations() if p[0] == "noise")
+        Rr = ps.windows.total
+        Fr, _ = _start_residual(Rr, compensated_factor(Rr, st.windows_noise, np.sqrt(2.0)), ps.utility.total, Kp,
+                                weight, alpha, inner, prob.discrete)
+        spread = float(np.linalg.norm(Fr - F0) / max(np.linalg.norm(th0), 1e-300))
+    except (_Diverged, np.linalg.LinAlgError, StopIteration, ValueError):  # no measure of the noise: the floor
+        return GAIN_TOL_FLOOR, float("nan")
+    if not np.isfinite(spread):
+        return GAIN_TOL_FLOOR, float("nan")
+    return float(max(GAIN_TOL_FLOOR, NOISY_TOL_FACTOR * spread)), spread
 
 
 def _stacked_system(Rf, Ru, Ke, weight=1.0):
@@ -544,15 +667,22 @@ def residual_weight(Rf, Ru, Ke, windows, samples):
     return factor * wn / un
 
 
-def _batch_ls_start(Rf, Ru, Ke, weight=1.0):
+def _batch_ls_start(Rf, Ru, Ke, weight=1.0, violation=False):
     """A data-derived start: ``(S, R)`` of the batch LS at the fixed point ``K = K̂`` (eq. 19-21 with
     ``P`` unknown, i.e. the utility-consistent member of the family the windows allow; utility rows
-    at ``weight`` relative to plain stacking), projected onto ``S ⪰ 0``, ``R ≻ 0``."""
+    at ``weight`` relative to plain stacking), projected onto ``S ⪰ 0``, ``R ≻ 0``. ``violation``: also
+    how far the least squares lies outside the cones (the most negative eigenvalue of ``S`` or ``R``
+    relative to its largest, 0 inside)."""
     M, b, _ = _stacked_system(Rf, Ru, Ke, weight)
     theta = np.linalg.lstsq(M, b, rcond=None)[0]
     m, n = Ke.shape
     p, pm = vech_size(n), vech_size(m)
-    return _project(unvech(theta[p:2 * p], n), unvech(theta[2 * p:2 * p + pm], m))
+    S, R = unvech(theta[p:2 * p], n), unvech(theta[2 * p:2 * p + pm], m)
+    if not violation:
+        return _project(S, R)
+    eig = [np.linalg.eigvalsh(sym(A)) for A in (S, R)]
+    out = max(max(-e.min(), 0.0) / max(np.abs(e).max(), np.finfo(float).tiny) for e in eig)
+    return (*_project(S, R), float(out))
 
 
 class _Robust:
@@ -602,10 +732,10 @@ class _Robust:
     def certified(self, state, res):
         return ("converged" if self.gain_err(state[3]) <= self.tol_K else "spurious"), state, res
 
-    def newton(self, theta, alpha, K0, accept=0.0):
+    def newton(self, theta, alpha, K0, accept=0.0, search=True):
         """Newton from ``θ``: ``(outcome, state, residual)``, outcome ``"converged"``, ``"spurious"`` (a fixed
         point whose PI gain is not ``K̂``) or the reason it stopped; ``θ`` itself is the fixed point when its
-        relative residual is at most ``accept``."""
+        relative residual is at most ``accept``. ``search=False``: the start is verified, not searched from."""
         prob = self.prob
         self.episodes += 1
         try:
@@ -623,6 +753,9 @@ class _Robust:
         self.record(state, np.nan, alpha, 1.0, "start", True)
         if res <= accept:
             return self.certified(state, res)
+        if not search:
+            return (f"the start's fixed-point residual {res:.1e} exceeds the {accept:.1e} the data's noise explains, "
+                    f"with a gain error of {self.gain_err(state[3]):.2e} (tolerance {self.tol_K:.1e})"), state, res
         prev = np.inf
         for _ in range(NEWTON_ITERATIONS):
             if res <= self.tol or (res <= RESIDUAL_FLOOR and res >= 0.5 * prev):
@@ -666,26 +799,39 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
     At zero gain error the fixed point of the episode map is the least squares of the one-shot system at
     ``K = K̂`` (:func:`_batch_ls_start`; docs/design.md §3.1). Its first episode verifies it: when the gain of
     PI at that cost is within the gain tolerance (:func:`gain_tolerance`) and the relative fixed-point residual
-    within ``GAIN_TOL_FLOOR``, it is returned. Otherwise Newton (:meth:`_Robust.newton`) solves for the fixed
-    point at α = 0.5, which must reproduce ``K̂`` within that tolerance, and continues it to ``FINAL_ALPHA``.
-    Raises :class:`~ioc.errors.SolverError` (exit 4) when no fixed point reproduces ``K̂``.
+    within ``GAIN_TOL_FLOOR`` (on noisy data within :func:`residual_tolerance`), it is returned. Otherwise Newton
+    (:meth:`_Robust.newton`; not on noisy data) solves for the fixed point at α = 0.5, which must reproduce ``K̂``
+    within that tolerance, and continues it to ``FINAL_ALPHA``. Raises :class:`~ioc.errors.SolverError` (exit 4)
+    when no fixed point reproduces ``K̂``.
     """
     weight = float(opts["utility_weight"])
     tol_K, spread = gain_tolerance(problem, weight)
+    res_tol, res_spread = residual_tolerance(problem, prob, weight)
     hist = {k: [] for k in ("S", "R", "P", "K", "gain_error", "step", "alpha", "damping", "kind", "accepted")}
     budget = int(opts["episodes"])
     rb = _Robust(prob, bool(opts["project"]), tol_, tol_K, budget, hist, problem.progress)
     st = problem.statistics()
     alpha = AUTO_NEWTON_ALPHA
     t_loop = time.perf_counter()
+    outside = 0.0
     try:
-        S1, R1 = _batch_ls_start(prob.Rf, st.utility.total, prob.Ke, weight)
+        S1, R1, outside = _batch_ls_start(prob.Rf, st.utility.total, prob.Ke, weight, violation=True)
     except np.linalg.LinAlgError:
         outcome, found, res = "the batch least squares at K = K̂ failed", None, np.nan
     else:
-        # a fixed point to the quadrature's resolution; on noisy data only Newton's exact one passes the certificate
-        outcome, found, res = rb.newton(_pack(S1, R1), alpha, prob.Ke, accept=GAIN_TOL_FLOOR)
+        # a fixed point to the quadrature's resolution, or on noisy data to what their noise explains; there a
+        # search from it would trade the policy evaluation's noise for a cost away from the data's least squares
+        outcome, found, res = rb.newton(_pack(S1, R1), alpha, prob.Ke, accept=res_tol, search=not is_noisy(problem))
     verified = outcome == "converged" and rb.episodes == 1
+    # noisy data: a projected least squares is only as good as its verification, which is void when the
+    # noise lets the residual exceed the cost itself
+    unverified_projection = verified and is_noisy(problem) and outside > NOISY_CONE_TOL and res_tol >= 1.0
+    if unverified_projection:
+        warnings_.append(warning_text(
+            f"{NAME}: the batch least squares at K = K̂ lies outside the cones S ⪰ 0, R ≻ 0 (an eigenvalue of "
+            f"-{outside:.2g} relative to the largest), and the data's noise moves its fixed-point residual by "
+            f"{res_spread:.2g} of the cost, so no policy evaluation verifies its projection; returned the "
+            "projection, not converged (oneshot solves the constrained problem instead)", ConvergenceWarning))
     E = rb.gain_err(found[3]) if found is not None else None
     if outcome == "spurious":
         outcome = f"a spurious fixed point (gain error {E:.2e} > tolerance {tol_K:.1e})"
@@ -699,9 +845,10 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
         if noisy:
             hint = (f"the data are too noisy for the model-free policy iteration (estimated noise "
                     f"{100 * rel['x']:.2g} % on the states, {100 * rel['u']:.2g} % on the inputs; {excitation}): its "
-                    "gain is regressed on the probed windows, whose noise biases it by more than the tolerance, so no "
-                    "cost reproduces the expert gain; record longer or more strongly excited trajectories, lower the "
-                    "noise, or use the oneshot method, which takes the expert gain from the gain regression")
+                    "gain is regressed on the probed windows, and at the data's least squares it misses the expert "
+                    "gain by more than their noise explains (coloured or misestimated noise, or an expert that is not "
+                    "optimal); record longer or more strongly excited trajectories, lower the noise, or use the "
+                    "oneshot method, which takes the expert gain from the gain regression")
         else:
             hint = (f"the data determine the policy iteration too weakly ({excitation}; estimated noise "
                     f"{100 * rel['x']:.2g} % on the states): record longer or more strongly excited trajectories, "
@@ -724,7 +871,10 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
         "stop_reason": "tolerance", "final_step": float(steps[-1]) if steps.size else float("nan"),
         "fixed_point_residual": float(res), "fixed_point_alpha": alpha, "newton": newton, "verified_start": verified,
         "tol": tol_, "gain_error": rb.gain_err(K_),
-        "gain_tolerance": tol_K, "gain_noise_spread": spread,
+        "gain_tolerance": tol_K, "gain_noise_spread": spread, "residual_tolerance": res_tol,
+        "residual_noise_spread": res_spread, "noise_compensated": is_noisy(problem),
+        "start_outside_cones": outside,
+        "converged": not unverified_projection,
         "newton_episodes": rb.counts["newton"], "plain_episodes": 0,
         "rejected_episodes": rb.counts["rejected"], "policy_iteration_solves": prob.pi_solves,
         "S0": S0, "R0": R0, "min_eig_S": float(np.linalg.eigvalsh(S_).min()),
@@ -739,10 +889,15 @@ def _refuse_uncertified(result) -> str | None:
 
     The certificate is the robust mode's test of success (docs/design.md §3.1): its gain figure is
     the PI gain's, but its other checks (the implied LQR gain, the utility residual, the system and
-    linear-policy checks) can still fail at a fixed point that passed it.
+    linear-policy checks) can still fail at a fixed point that passed it. On noisy data a verified start
+    (the batch least squares at ``K = K̂``, a fixed point within what the noise explains) is returned
+    flagged instead (``success`` false), as oneshot returns the same cost.
     """
     d = result.diagnostics
     if d.get("mode") != "robust":
+        return None
+    if d.get("noise_compensated") and d.get("verified_start"):
+        # noisy data, a fixed point within their noise: the data's least squares, flagged as oneshot returns it
         return None
     failed = "; ".join(result.certificate.failures())
     return (f"{NAME}: the fixed point reached by Newton from the batch least squares at K = K̂ fails its "
@@ -817,17 +972,22 @@ def _solve(problem) -> IOCResult:
     U, u = Ru[:, :-1], -Ru[:, -1]
     ident = _identifiability(Rf, Ru, Ke, q, problem)
     discrete = problem.dt is not None
+    Rpe = pe_factor(problem)
     weight = opts["utility_weight"]
     if weight is None:
         # The paper's regime (utility only on unprobed samples): there the utility rows alone leave S, R open and
         # the fixed-point equations carry the rest; oneshot's residual-level weight keeps the answer where its
-        # solve is. Elsewhere the utility rows determine S, R and the paper's plain stacking is kept.
-        weight = "auto" if alpha == "auto" and st.exploratory_utility == 0 else 1.0
+        # solve is. So it does on noisy data, where noisy utility rows must not dominate the windows, nor the
+        # reverse. Elsewhere the utility rows determine S, R and the paper's plain stacking is kept.
+        weight = "auto" if alpha == "auto" and (st.exploratory_utility == 0 or is_noisy(problem)) else 1.0
     if weight == "auto":
         weight = residual_weight(Rf, Ru, Ke, st.windows.count, q)
+        if is_noisy(problem):
+            _weighted_identifiability(problem, Rf, Ru, Ke, weight)
     weight = float(weight)
     opts["utility_weight"] = weight
-    prob = _Episodes(Rf, U, u, Ke, weight, int(opts["inner_iterations"]), float(opts["inner_tol"]), discrete)
+    prob = _Episodes(Rf, U, u, Ke, weight, int(opts["inner_iterations"]), float(opts["inner_tol"]), discrete,
+                     Rpe=Rpe)
     base = {"persistent_excitation": pe.as_dict(), "identifiability": ident, "utility_samples": q,
             "utility_weight": weight, "window": int(opts["window"]),
             "gain_estimator": ke_source, "K_hat": Ke, "projected": bool(project)}
@@ -835,8 +995,9 @@ def _solve(problem) -> IOCResult:
         warnings = [w for w in (pe.warning(NAME),) if w]
         S_, R_, P_, K_, history, diagnostics, warnings = _fit_robust(problem, prob, S, R, opts, tol_, warnings, base)
         P_, K_ = _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings)
-        return IOCResult(NAME, S_, R_, P_, K_, converged=True, iterations=diagnostics["episodes"], warnings=warnings,
-                         diagnostics=diagnostics, history=history)
+        converged = diagnostics.pop("converged")
+        return IOCResult(NAME, S_, R_, P_, K_, converged=converged, iterations=diagnostics["episodes"],
+                         warnings=warnings, diagnostics=diagnostics, history=history)
     a = float(alpha)  # the paper's fixed step (eq. 15)
 
     def gain_err(K):
@@ -1003,7 +1164,7 @@ OPTIONS = (
                opt.number(0.0), metavar="TOL"),
     replace(opt.UTILITY_WEIGHT, default=None, help="factor on the utility rows relative to plain stacking with "
             "the window rows (default 1, the paper's batch LS); auto (the robust mode's default when no probed "
-            "sample has a utility): each block weighted by its residual level, as oneshot"),
+            "sample has a utility, or the data are noisy): each block weighted by its residual level, as oneshot"),
     opt.GAIN_ESTIMATOR, opt.GAIN, opt.WINDOW,
     opt.Option("project", False, "project S onto S ⪰ 0 and R onto R ≻ 0 every episode", opt.boolean),
     opt.Option("divergence_factor", DEFAULTS["divergence_factor"], "declare divergence when the gain error exceeds "
