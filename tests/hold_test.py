@@ -8,6 +8,8 @@ property rests on one solver's path or on one seed.
 """
 
 import os
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,6 +20,9 @@ from hypothesis import strategies as st
 import ioc
 from ioc.errors import InputError
 from ioc.statistics.hold import HoldRegressions, dataset_hold
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "comparisons"))
+import generators as gen  # noqa: E402  (the sweep's held-input simulator, shared)
 
 settings.register_profile("ci", max_examples=6, deadline=None, derandomize=True,
                           suppress_health_check=[HealthCheck.too_slow])
@@ -72,7 +77,7 @@ def _dataset(case, generator, duration=5.0, noise=0.0, kind="white", seed=0):
             Y = Y.reshape(n + m, -1).T[::r]
             X, U = Y[:, :n], Y[:, n:]
         elif generator in ("ivp-zoh", "ivp-foh"):
-            X, U = _held_ivp(A, B, K, x0[i], t, V, generator[-3:])
+            X, U = gen.held_ivp(A, B, K, x0[i], t, V, generator[-3:])
         else:  # ioc's own simulator: smooth sinusoidal probe, continuous feedback
             probe = ioc.SinusoidProbe(tuple(freqs), np.full((freqs.size, m), 1 / np.sqrt(freqs.size)),
                                       phases=phases[i])
@@ -94,26 +99,6 @@ def _noisy(Y, level, kind, rng):
 
         e = lfilter([np.sqrt(1 - 0.81)], [1, -0.9], e, axis=0, zi=0.9 * rng.standard_normal((1, Y.shape[1])))[0]
     return Y + level * np.sqrt(np.mean(Y ** 2, axis=0)) * e
-
-
-def _held_ivp(A, B, K, x0, t, V, hold):
-    from scipy.integrate import solve_ivp
-
-    X = np.zeros((t.size, A.shape[0]))
-    X[0] = x0
-    for k in range(t.size - 1):
-        if hold == "zoh":
-            uk = -K @ X[k] + V[k]
-
-            def f(tau, x, uk=uk):
-                return A @ x + B @ uk
-        else:
-            t0, v0, dv = t[k], V[k], (V[k + 1] - V[k]) / (t[k + 1] - t[k])
-
-            def f(tau, x, t0=t0, v0=v0, dv=dv):
-                return (A - B @ K) @ x + B @ (v0 + (tau - t0) * dv)
-        X[k + 1] = solve_ivp(f, (t[k], t[k + 1]), X[k], method="DOP853", rtol=1e-12, atol=1e-14).y[:, -1]
-    return X, -X @ K.T + V
 
 
 def _rel(a, b):
