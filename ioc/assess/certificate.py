@@ -51,7 +51,7 @@ from ..equations.bellman import fixed_point_system
 from ..errors import CertificateWarning, IOCError, PrecisionWarning, warning_text
 from ..methods import get_method
 from ..statistics.blocks import BlockFactors
-from .jackknife import STEP, deleted_statistics, group_blocks, influence_covariance, quadratic_test
+from .jackknife import SPECIFICATION_KINDS, STEP, Deletions, group_blocks, influence_covariance, quadratic_test
 
 __all__ = ["Certificate", "certify", "identified_system", "DEFAULT_LEVEL"]
 
@@ -442,8 +442,9 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
 
             index, stratum = group_blocks(stats)
             refused = 0
+            deletions = Deletions(stats)
             for idx, h in zip(index, stratum):
-                st = deleted_statistics(stats, idx, 1.0 - STEP)
+                st = deletions.statistics(idx, 1.0 - STEP)
                 Kg = problem.with_statistics(st).gain()
                 SR = answer(st)
                 if SR is None:
@@ -472,8 +473,9 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     # the specification tests need no refit: every block is its own group (more degrees of freedom)
     spec_reps, spec_strata = {k: [] for k in _SPECIFICATION if k in base}, []
     if stats is not None and spec_reps:
+        deletions = Deletions(stats, SPECIFICATION_KINDS)
         for idx, h in zip(*group_blocks(stats, stats.blocks)):
-            vals = figs.specification(deleted_statistics(stats, idx, 1.0 - STEP))
+            vals = figs.specification(deletions.statistics(idx, 1.0 - STEP))
             if set(vals) >= set(spec_reps):
                 for k in spec_reps:
                     spec_reps[k].append((vals[k] - base[k]) / STEP)

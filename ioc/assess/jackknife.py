@@ -26,15 +26,18 @@ import numpy as np
 from ..core.qr import qr_factor
 from ..statistics.blocks import BlockFactors
 
-__all__ = ["GROUPS", "STEP", "group_blocks", "deleted_statistics", "influence_covariance", "quadratic_test"]
+__all__ = ["GROUPS", "STEP", "group_blocks", "Deletions", "deleted_statistics", "influence_covariance",
+           "quadratic_test"]
 
 #: Groups aimed at over a dataset: enough degrees of freedom for the test (``ν ≥ 15 h``), few refits.
 GROUPS = 16
 #: How much of a group's weight the influence step removes: small enough that a group of high
 #: leverage (a probe's transient) is not extrapolated from its deletion, large against rounding.
 STEP = 0.1
-#: Kinds of block factors a deleted-group replicate recomputes.
-_KINDS = ("windows", "utility", "gain", "linear_factors", "policy", "specification")
+#: Kinds of block factors a deleted-group replicate recomputes (those a refit reads).
+_KINDS = ("windows", "utility", "gain", "linear_factors")
+#: Those the specification tests read.
+SPECIFICATION_KINDS = ("policy", "specification")
 
 
 def group_blocks(stats, groups: int = GROUPS) -> tuple[list, np.ndarray]:
@@ -55,21 +58,45 @@ def group_blocks(stats, groups: int = GROUPS) -> tuple[list, np.ndarray]:
     return index, np.asarray(stratum)
 
 
-def deleted_statistics(stats, group, weight: float = 0.0) -> object:
-    """The statistics with the blocks ``group`` given ``weight`` (0: left out), every kind recomputed."""
-    keep = np.setdiff1d(np.arange(stats.blocks), group)
-    changes = {}
-    for kind in _KINDS:
-        f = getattr(stats, kind)
-        if f is None:
-            continue
-        total = f.combined(keep)
-        if weight > 0.0:
-            total = qr_factor(np.vstack([total, np.sqrt(weight) * f.combined(group)]), f.d)
-        changes[kind] = BlockFactors(f.blocks, total, f.rows)
-    if "linear_factors" in changes:
-        changes["linear"] = changes["linear_factors"].total
-    return replace(stats, **changes)
+class Deletions:
+    """The statistics with a contiguous run of blocks down-weighted, for many runs at O(1) QRs each.
+
+    The prefix and suffix factors of every kind (the blocks before ``i`` and from ``j`` on) are
+    reduced once; a run ``[a, b)`` then costs the QR of ``[prefix_a; suffix_b; √w·(its blocks)]``.
+    """
+
+    def __init__(self, stats, kinds=_KINDS):
+        self.stats = stats
+        self.parts = {}
+        for kind in kinds:
+            f = getattr(stats, kind)
+            if f is None:
+                continue
+            B, d = len(f.blocks), f.d
+            prefix, suffix = [np.zeros((0, d))], [np.zeros((0, d))] * (B + 1)
+            for i in range(B):
+                prefix.append(qr_factor(np.vstack([prefix[-1], f.blocks[i]]), d))
+            for i in range(B - 1, -1, -1):
+                suffix[i] = qr_factor(np.vstack([suffix[i + 1], f.blocks[i]]), d)
+            self.parts[kind] = (f, prefix, suffix)
+
+    def statistics(self, group, weight: float = 0.0):
+        """The statistics with the blocks ``group`` (a contiguous run) given ``weight`` (0: left out)."""
+        a, b = int(np.min(group)), int(np.max(group)) + 1
+        changes = {}
+        for kind, (f, prefix, suffix) in self.parts.items():
+            pieces = [prefix[a], suffix[b]]
+            if weight > 0.0:
+                pieces += [np.sqrt(weight) * f.blocks[i] for i in range(a, b)]
+            changes[kind] = BlockFactors(f.blocks, qr_factor(np.vstack(pieces), f.d), f.rows)
+        if "linear_factors" in changes:
+            changes["linear"] = changes["linear_factors"].total
+        return replace(self.stats, **changes)
+
+
+def deleted_statistics(stats, group, weight: float = 0.0, kinds=_KINDS) -> object:
+    """The statistics with the blocks ``group`` (a contiguous run) given ``weight`` (0: left out)."""
+    return Deletions(stats, kinds).statistics(group, weight)
 
 
 def influence_covariance(influences: np.ndarray, stratum: np.ndarray) -> tuple[np.ndarray, int]:
