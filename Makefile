@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 DOCSTAMP := $(VENV)/.installed-docs
 
-.PHONY: demo test test-random bench lint docs clean
+.PHONY: demo test test-ordered bench lint docs clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -27,12 +27,13 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
-# In file order; test-random runs the suite again in an order drawn afresh (the seed is printed).
+# In an order drawn afresh each run (pytest-randomly prints the seed; -p randomly --randomly-seed=N
+# repeats it); test-ordered runs the suite in file order.
 test: $(STAMP) lint
-	$(BIN)/python -m pytest -q -p no:randomly
+	$(BIN)/python -m pytest -q -p randomly
 
-test-random: $(STAMP)
-	$(BIN)/python -m pytest -p randomly
+test-ordered: $(STAMP)
+	$(BIN)/python -m pytest -q -p no:randomly
 
 # The documentation tools (the "docs" extra), once; then the HTML site, warnings as errors.
 $(DOCSTAMP): pyproject.toml $(STAMP)
