@@ -555,8 +555,8 @@ def main(argv=None):
     else:
         # the case function by module, not by __main__: its cached helpers unpickle in the workers
         import false_alarms
-        records = run_cases(false_alarms.run_one, cases, backend="serial" if args.jobs <= 1 else "processes", n_jobs=args.jobs,
-                            results_path=out / "results.json", resume=args.resume, meta=meta)
+        records = run_cases(false_alarms.run_one, cases, backend="serial" if args.jobs <= 1 else "processes",
+                            n_jobs=args.jobs, results_path=out / "results.json", resume=args.resume, meta=meta)
     wall = time.perf_counter() - start
     for r in records:  # the record's own fields at top level, the case's under "case"
         r.setdefault("outcome", "crash" if r.get("status") == "error" else None)
