@@ -51,7 +51,15 @@ from ..equations.bellman import fixed_point_system
 from ..errors import CertificateWarning, IOCError, PrecisionWarning, warning_text
 from ..methods import get_method
 from ..statistics.blocks import BlockFactors
-from .jackknife import SPECIFICATION_KINDS, STEP, Deletions, group_blocks, influence_covariance, quadratic_test
+from .jackknife import (
+    SPECIFICATION_KINDS,
+    STEP,
+    Deletions,
+    group_blocks,
+    influence_covariance,
+    metric_size,
+    quadratic_test,
+)
 
 __all__ = ["Certificate", "certify", "identified_system", "DEFAULT_LEVEL"]
 
@@ -253,10 +261,6 @@ def _refit(problem, spec, options, stats):
 # the certificate
 # --------------------------------------------------------------------------------------------
 
-def _rss(*vectors):
-    return float(np.sqrt(sum(float(np.sum(np.square(v))) for v in vectors if v is not None)))
-
-
 def _answers(problem, spec, S, R):
     """``answer(stats) -> (S', R')``: the fit repeated on other statistics (None where refused).
 
@@ -283,7 +287,7 @@ class _Figures:
     """The figure vectors of the certificate at one set of statistics (see the module notes)."""
 
     def __init__(self, problem, spec, stats, S, R, K_hat):
-        self.problem, self.spec, self.stats = problem, spec, stats
+        self.problem, self.spec = problem, spec
         m, n = K_hat.shape
         self.n, self.m = n, m
         self.scale_K = max(np.linalg.norm(K_hat), _TINY)
@@ -294,6 +298,12 @@ class _Figures:
                           if problem.system is not None else 1.0}
         base = self.evaluate(stats, K_hat, S, R, first=True)
         self.base = base
+
+    def metric(self, name):
+        """The metric of figure ``name`` (None: the identity), as the base evaluation left it."""
+        where = {"fixed-point": "fp", "utility": "util", "system": "sys", "linear-policy": "policy",
+                 "utility-fit": "utility_fit"}.get(name)
+        return None if where is None else getattr(self, where)[0]
 
     def specification(self, st, first=False):
         """The specification tests' vectors at statistics ``st`` (they do not depend on the answer)."""
@@ -506,30 +516,15 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     for k, d in base.items():
         own, where = (spec_reps[k], spec_strata) if k in spec_reps else (reps[k], strata)
         cov, df = (influence_covariance(np.array(own), where) if len(own) else (np.zeros((d.size, d.size)), 0))
-        metric = None
-        if k == "fixed-point":
-            metric = figs.fp[0]
-        elif k == "utility":
-            metric = figs.util[0]
-        elif k == "system":
-            metric = figs.sys[0]
-        elif k == "linear-policy":
-            metric = figs.policy[0]
-        elif k == "utility-fit":
-            metric = figs.utility_fit[0]
+        metric = figs.metric(k)
         # the floor in the metric's units: the figure's own size at relative rounding
         size = 1.0 if metric is None else float(np.sqrt(max(np.trace(metric), _TINY))) * figs.magnitude[k]
-        scatter = 0.0
-        if k in offset:
-            o = offset[k]
-            scatter = min(float(np.sqrt(max(o @ (o if metric is None else metric @ o), 0.0))), ITERATION_SCATTER * size)
+        scatter = min(metric_size(offset[k], metric), ITERATION_SCATTER * size) if k in offset else 0.0
         tests[k] = quadratic_test(d, cov, df, share, metric, bias[k], floor * size + scatter)
         if k in effect:
-            e = effect[k]
-            gate = GROSS * float(np.sqrt(max(e @ (e if metric is None else metric @ e), 0.0))) + (
-                tests[k].bias + floor * size + scatter)
+            gate = GROSS * metric_size(effect[k], metric) + tests[k].bias + floor * size + scatter
             if gate < tests[k].tolerance:
-                tests[k] = replace(tests[k], tolerance=gate, gated=True)
+                tests[k] = replace(tests[k], tolerance=gate)
 
     # the gain figure
     gain_err = gain_tol = None

@@ -26,7 +26,7 @@ import numpy as np
 from ..core.qr import qr_factor
 from ..statistics.blocks import BlockFactors
 
-__all__ = ["GROUPS", "STEP", "group_blocks", "Deletions", "deleted_statistics", "influence_covariance",
+__all__ = ["GROUPS", "STEP", "group_blocks", "Deletions", "influence_covariance", "metric_size",
            "quadratic_test"]
 
 #: Groups aimed at over a dataset: enough degrees of freedom for the test (``ν ≥ 15 h``), few refits.
@@ -94,9 +94,10 @@ class Deletions:
         return replace(self.stats, **changes)
 
 
-def deleted_statistics(stats, group, weight: float = 0.0, kinds=_KINDS) -> object:
-    """The statistics with the blocks ``group`` (a contiguous run) given ``weight`` (0: left out)."""
-    return Deletions(stats, kinds).statistics(group, weight)
+def metric_size(v, metric=None) -> float:
+    """``sqrt(v' W v)`` (``W`` the identity when None), never negative from rounding."""
+    v = np.ravel(v)
+    return float(np.sqrt(max(v @ (v if metric is None else metric @ v), 0.0)))
 
 
 def influence_covariance(influences: np.ndarray, stratum: np.ndarray) -> tuple[np.ndarray, int]:
@@ -128,8 +129,6 @@ class QuadraticTest:
     dof: float
     noise: float
     bias: float
-    #: The tolerance is the certificate's gate on one noise draw, not the jackknife's quantile.
-    gated: bool = False
 
     @property
     def passed(self) -> bool:
@@ -147,13 +146,13 @@ def quadratic_test(d, cov, df, level, metric=None, bias=None, floor: float = 0.0
 
     d = np.asarray(d, float).ravel()
     W = np.eye(d.size) if metric is None else 0.5 * (metric + metric.T)
-    value = float(np.sqrt(max(d @ W @ d, 0.0)))
+    value = metric_size(d, W)
     # eigenvalues of W^½ Σ W^½ are those of Σ W (both symmetric PSD)
     w, V = np.linalg.eigh(W)
     half = (V * np.sqrt(np.clip(w, 0.0, None))) @ V.T
     lam = np.clip(np.linalg.eigvalsh(half @ cov @ half), 0.0, None)
     trace = float(lam.sum())
-    b = 0.0 if bias is None else float(np.sqrt(max(np.ravel(bias) @ W @ np.ravel(bias), 0.0)))
+    b = 0.0 if bias is None else metric_size(bias, W)
     if trace <= 0.0 or df < 1:
         return QuadraticTest(value, b + floor, float(value <= b + floor), 0.0, 0.0, b)
     h = trace ** 2 / float(np.sum(lam ** 2))

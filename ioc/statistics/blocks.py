@@ -36,7 +36,7 @@ from ..core.linalg import canonical_factor, qr_reduce, vech_size
 from ..core.parallel import one_blas_thread
 from ..core.qr import Folder, fold, qr_factor
 from ..data.dataset import Dataset
-from ..data.model import MIN_WINDOW, Trajectory
+from ..data.model import MIN_WINDOW
 from ..errors import InputError
 from .hold import dataset_hold
 from .moments import (
@@ -54,7 +54,7 @@ from .moments import (
 )
 from .noise import capped, differences, estimate_noise, model_bounds
 
-__all__ = ["Statistics", "BlockFactors", "compute_statistics", "reinject", "TARGET_BLOCKS", "StatisticsAccumulator",
+__all__ = ["Statistics", "BlockFactors", "compute_statistics", "TARGET_BLOCKS", "StatisticsAccumulator",
            "block_bounds"]
 
 #: Blocks per dataset aimed at: enough for a sandwich or a bootstrap over blocks, few enough that
@@ -632,12 +632,3 @@ class StatisticsAccumulator:
             block_trajectory=np.array(self.block_traj, int), block_exploratory=np.array(self.block_expl, bool),
             noise=noise, samples=samples, exploratory_utility=self.util_expl, has_probe=has_probe,
             trajectory_names=names, hold=dict(hold or {}))
-
-
-def reinject(tr, noise, idx, rngs):
-    """``tr`` with fresh noise of the estimated level on X, U and ξ (one generator per channel)."""
-
-    X = tr.X + noise.x[idx] * rngs[0].standard_normal(tr.X.shape)
-    U = tr.U + noise.u[idx] * rngs[1].standard_normal(tr.U.shape)
-    xi = None if tr.xi is None else tr.xi + noise.xi[idx] * rngs[2].standard_normal(tr.xi.shape)
-    return Trajectory(tr.t, X, U, tr.V, xi, name=tr.name)
