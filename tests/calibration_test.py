@@ -83,3 +83,42 @@ def test_noise_free_data_keep_rounding_tolerances():
     r, _ = _fit("oneshot", "ioc-sim", "white", 0.0, 0)
     c = r.certificate
     assert c.passed and c.gain_tolerance < 1e-5
+
+
+def test_specification_tests_are_calibrated_where_a_few_groups_carry_the_excitation():
+    # two-mass's own design: a decaying expert trajectory whose start holds most of the excitation of the
+    # utility's extra regressors; a sandwich without the groups' leverage put 7 of these 12 p-values below 0.05
+    p = [_fit("utility-ls", "ioc-sim", "white", 1e-3, s, plant="two-mass")[0].certificate.checks["utility-fit"]["p_value"]
+         for s in range(12)]
+    assert sum(v < 0.05 for v in p) <= 3, sorted(p)
+    assert min(p) > 0.0025 / 4, sorted(p)
+
+
+def test_regression_influences_are_the_hc2_cluster_influences_of_the_rows():
+    # the factor-space formula against Bell and McCaffrey's on the raw rows (a different computation)
+    from scipy.linalg import sqrtm
+
+    from ioc.assess.jackknife import regression_influences
+    from ioc.core.qr import qr_factor
+    from ioc.statistics.blocks import BlockFactors
+
+    rng = np.random.default_rng(0)
+    base, extra, targets = 2, 3, 2
+    sizes = rng.integers(4, 12, size=10)
+    X = rng.standard_normal((sizes.sum(), base + extra)) * np.geomspace(1, 30, base + extra)
+    X[:sizes[0]] *= 8.0  # one group of high leverage
+    Y = X @ rng.standard_normal((base + extra, targets)) + rng.standard_normal((X.shape[0], targets))
+    rows = np.hstack([X, Y])
+    edges = np.r_[0, np.cumsum(sizes)]
+    blocks = [qr_factor(rows[a:b], rows.shape[1]) for a, b in zip(edges[:-1], edges[1:])]
+    factor = BlockFactors(blocks, qr_factor(rows, rows.shape[1]), sizes)
+    groups = [[0, 1], [2], [3, 4, 5], [6], [7, 8, 9]]
+    got = regression_influences(factor, groups, base, extra, targets)
+    G = np.linalg.inv(X.T @ X)
+    b = G @ X.T @ Y
+    for g, idx in enumerate(groups):
+        sel = np.concatenate([np.arange(edges[i], edges[i + 1]) for i in idx])
+        Xg, eg = X[sel], Y[sel] - X[sel] @ b
+        H = Xg @ G @ Xg.T
+        want = G @ Xg.T @ np.real(sqrtm(np.linalg.inv(np.eye(sel.size) - H))) @ eg
+        np.testing.assert_allclose(got[g], want[base:].ravel(order="F"), rtol=1e-8, atol=1e-12)

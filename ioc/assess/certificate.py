@@ -53,13 +53,13 @@ from ..errors import CertificateWarning, IOCError, PrecisionWarning, warning_tex
 from ..methods import get_method
 from ..statistics.blocks import BlockFactors
 from .jackknife import (
-    SPECIFICATION_KINDS,
     STEP,
     Deletions,
     group_blocks,
     influence_covariance,
     metric_size,
     quadratic_test,
+    regression_influences,
 )
 
 __all__ = ["Certificate", "certify", "identified_system", "DEFAULT_LEVEL"]
@@ -84,7 +84,8 @@ GROSS = 100.0
 EIV_MARGIN = 3.0
 #: The specification tests (regressions on the data alone: replicated over the same groups, without refits).
 _SPECIFICATION = ("linear-policy", "utility-fit")
-#: The figures the gate applies to (those the re-noised statistics carry).
+#: The figures the gate applies to (those the re-noised statistics carry; the specification tests' is
+#: the random part of their antithetic pair).
 _GATED = ("gain", "utility", "fixed-point", "system")
 #: Relative change of the cost under the data's own noise above which a result says it is imprecise.
 PRECISION_WARN = 0.01
@@ -503,18 +504,27 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
                     bias = {k: QUAD_MARGIN * (vals[k] - v) if k in vals else np.zeros_like(v) for k, v in base.items()}
                     bias_SR = (QUAD_MARGIN * (SRq[0] - S), QUAD_MARGIN * (SRq[1] - R))
     strata = np.asarray(strata)
-    # the specification tests need no refit; the same contiguous groups (single blocks are correlated under
-    # coloured noise: per block, AR(1) at φ = 0.9 failed them at p ~ 1e-3 on 5 of 7 datasets that groups pass)
+    # the specification tests need no refit: each group's influence on their regressions, over the same
+    # contiguous groups (single blocks are correlated under coloured noise: per block, AR(1) at φ = 0.9 failed
+    # them at p ~ 1e-3 on 5 of 7 datasets that groups pass)
     spec_reps, spec_strata = {k: [] for k in _SPECIFICATION if k in base}, []
     if stats is not None and spec_reps:
-        deletions = Deletions(stats, SPECIFICATION_KINDS)
-        for idx, h in zip(*group_blocks(stats)):
-            vals = figs.specification(deletions.statistics(idx, 1.0 - STEP))
-            if set(vals) >= set(spec_reps):
-                for k in spec_reps:
-                    spec_reps[k].append((vals[k] - base[k]) / STEP)
-                spec_strata.append(h)
+        index, spec_strata = group_blocks(stats)
+        n_, m_ = K_hat.shape[1], K_hat.shape[0]
+        # the utility-fit test with the groups' leverage (HC2); the linear-policy test keeps the plain sandwich:
+        # with HC2 it lost the saturated experts, whose misfit sits in the same high-leverage start, and
+        # without it its p-values were near nominal (1 of 98 well-specified datasets below 0.0025)
+        if "utility-fit" in spec_reps and stats.specification is not None:
+            rows = regression_influences(stats.specification, index, vech_size(n_) + vech_size(m_),
+                                         n_ * m_ + n_ + m_, 1)
+            spec_reps["utility-fit"] = [] if rows is None else list(rows)
+        if "linear-policy" in spec_reps:
+            deletions = Deletions(stats, ("policy",))
+            vals = [figs.specification(deletions.statistics(idx, 1.0 - STEP)).get("linear-policy") for idx in index]
+            if all(v is not None for v in vals):
+                spec_reps["linear-policy"] = [(v - base["linear-policy"]) / STEP for v in vals]
     spec_strata = np.asarray(spec_strata)
+    spec_effect = {}
     if stats is not None and spec_reps and stats.policy_renoised is not None:
         # errors in the regressors bias these regressions by about what as much noise again adds: the
         # mean change of an antithetic pair of fresh draws (their first-order, random parts cancel)
@@ -527,6 +537,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
         for k in spec_reps:
             if all(k in vals for vals in pair):
                 bias[k] = EIV_MARGIN * (0.5 * (pair[0][k] + pair[1][k]) - base[k])
+                spec_effect[k] = 0.5 * (pair[0][k] - pair[1][k])  # one draw's random part: the gate's scale
     # fresh draws of the data's estimated noise: the draw the statistics hold and, where they hold it, its negation
     draws = {}
     if stats is not None and answer is not None:
@@ -566,8 +577,9 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
         tests[k] = quadratic_test(d, cov, df, share, metric, bias[k], floor * size + scatter + allowance)
         if k == "system":
             system_z = d / np.sqrt(np.maximum(np.diag(cov), _TINY))  # each entry against its own spread
-        if k in effect:
-            gate = GROSS * metric_size(effect[k], metric) + tests[k].bias + floor * size + scatter + allowance
+        if k in effect or k in spec_effect:
+            gate = GROSS * metric_size(effect[k] if k in effect else spec_effect[k], metric) + tests[k].bias \
+                + floor * size + scatter + allowance
             if gate < tests[k].tolerance:
                 tests[k] = replace(tests[k], tolerance=gate)
 

@@ -27,7 +27,7 @@ from ..core.qr import qr_factor
 from ..statistics.blocks import BlockFactors
 
 __all__ = ["GROUPS", "STEP", "group_blocks", "Deletions", "influence_covariance", "metric_size",
-           "quadratic_test"]
+           "quadratic_test", "regression_influences"]
 
 #: Groups aimed at over a dataset: enough degrees of freedom for the test (``ν ≥ 15 h``), few refits.
 GROUPS = 16
@@ -36,8 +36,6 @@ GROUPS = 16
 STEP = 0.1
 #: Kinds of block factors a deleted-group replicate recomputes (those a refit reads).
 _KINDS = ("windows", "utility", "gain", "linear_factors")
-#: Those the specification tests read.
-SPECIFICATION_KINDS = ("policy", "specification")
 
 
 def group_blocks(stats, groups: int = GROUPS) -> tuple[list, np.ndarray]:
@@ -92,6 +90,47 @@ class Deletions:
         if "linear_factors" in changes:
             changes["linear"] = changes["linear_factors"].total
         return replace(self.stats, **changes)
+
+
+#: Leverage at which a group's HC2 weight stops growing: a group that alone carries a direction
+#: (leverage 1) cannot say how well the rest determine it, and its weight would be unbounded.
+MAX_LEVERAGE = 0.99
+
+
+def regression_influences(factor, groups, base: int, extra: int, targets: int):
+    """Per-group HC2 influences on the ``extra`` regressors' coefficients (flattened column-major), or None.
+
+    ``factor`` holds the block factors of the rows ``[base, extra, targets]``. Group ``g``'s
+    influence is Bell and McCaffrey's ``(X'X)⁻¹ X_g' (I - H_g)^-½ e_g`` with ``H_g`` its
+    leverage, computed on the stacked block factors (an orthogonal transform of its rows, which
+    leaves the formula unchanged). The plain sandwich (``H_g`` dropped) is too small where a few
+    groups carry the excitation, as the start of a decaying trajectory does: p-values below 0.01
+    on 10–12 % of well-specified datasets (docs/design.md §4.5).
+    """
+    p = base + extra
+    Rt = factor.total
+    if Rt.shape[0] == 0:
+        return None
+    # (X'X)⁺ from the SVD of the factor itself (never its square: cubes of the state span decades)
+    U, sv, Vt = np.linalg.svd(Rt[:, :p], full_matrices=False)
+    keep = sv > 1e-12 * sv[0] if sv.size and sv[0] > 0 else np.zeros(sv.size, bool)
+    if not keep.any():
+        return None
+    T = Vt[keep].T / sv[keep]  # X⁺ = T U', (X'X)⁺ = T T'
+    b = T @ (U[:, keep].T @ Rt[:, p:])
+    out = []
+    for idx in groups:
+        Z = np.vstack([factor.blocks[i] for i in idx])
+        if Z.shape[0] == 0:
+            out.append(np.zeros(extra * targets))
+            continue
+        W = Z[:, :p] @ T  # H_g = W W'
+        lam, V = np.linalg.eigh(W @ W.T)
+        scale = 1.0 / np.sqrt(1.0 - np.clip(lam, 0.0, MAX_LEVERAGE))
+        e = Z[:, p:] - Z[:, :p] @ b
+        delta = T @ (W.T @ (V @ (scale[:, None] * (V.T @ e))))
+        out.append(delta[base:].ravel(order="F"))
+    return np.array(out)
 
 
 def metric_size(v, metric=None) -> float:

@@ -579,7 +579,8 @@ def gain_tolerance(problem, weight=1.0) -> float:
     (``NOISY_TOL_FACTOR = 20`` in place of 10 on noisy data, :func:`is_noisy`).
 
     ``spread`` is the larger of two changes one more noise realisation makes (the data re-noised
-    at their estimated level, :mod:`ioc.statistics`): of the gain regression ``K̂`` (eq. 7), and of
+    at their estimated level, :mod:`ioc.statistics`; each the root mean square over the antithetic
+    pair of draws): of the gain regression ``K̂`` (eq. 7), and of
     the policy-iteration gain of the batch-LS cost on the windows. The second is the PI's own
     sensitivity to noise in its regressors (an errors-in-variables regression, compensated for the
     noise's bias on noisy data, :func:`compensated_factor`), which a fixed point's gain error
@@ -590,18 +591,26 @@ def gain_tolerance(problem, weight=1.0) -> float:
     Ke = np.asarray(problem.gain(), float)
     spread = 0.0
     try:
-        Kn = gain_from_factor(st.gain_noise, problem.n, st.samples, "ls")
-        spread = gain_error(Kn, Ke)
+        # each change's root mean square over the antithetic pair of draws (one draw's size moves with the seed)
+        pairs = [(st.gain_noise, st.windows_renoised)]
+        if st.gain_antithetic is not None and st.windows_antithetic is not None:
+            pairs.append((st.gain_antithetic, st.windows_antithetic))
+        spread = float(np.sqrt(np.mean([gain_error(gain_from_factor(g, problem.n, st.samples, "ls"), Ke) ** 2
+                                        for g, _ in pairs])))
         if st.utility_count:
             S1, R1 = _batch_ls_start(st.windows.total, st.utility.total, Ke, weight)
-            # on noisy data both compensated for their noise (the re-noised rows carry twice the data's)
-            Rf, Rr = pe_factor(problem), st.windows_renoised
-            if is_noisy(problem):
-                Rr = compensated_factor(Rr, st.windows_noise, np.sqrt(2.0))
+            Rf = pe_factor(problem)
             K1 = implied_gain_from_data(Rf, Ke, S1, R1, st.discrete)
-            K2 = implied_gain_from_data(Rr, Ke, S1, R1, st.discrete)
-            if K1 is not None and K2 is not None:
-                spread = max(spread, float(np.linalg.norm(K2 - K1) / max(np.linalg.norm(Ke), 1e-300)))
+            moves = []
+            for _, Rr in pairs:
+                # on noisy data both compensated for their noise (the re-noised rows carry twice the data's)
+                if is_noisy(problem):
+                    Rr = compensated_factor(Rr, st.windows_noise, np.sqrt(2.0))
+                K2 = implied_gain_from_data(Rr, Ke, S1, R1, st.discrete)
+                if K1 is not None and K2 is not None:
+                    moves.append(float(np.linalg.norm(K2 - K1) / max(np.linalg.norm(Ke), 1e-300)))
+            if moves:
+                spread = max(spread, float(np.sqrt(np.mean(np.square(moves)))))
     except Exception:  # noqa: BLE001 - a degenerate re-noised factor: fall back to the floor
         pass
     factor = NOISY_TOL_FACTOR if is_noisy(problem) else GAIN_TOL_FACTOR
@@ -657,12 +666,28 @@ def _start_residual(Rf, Rpe, Ru, Ke, weight, alpha, inner, discrete):
     return prob.episode_map(P, K, alpha, H) - theta, theta
 
 
+def _fresh_draws(problem) -> list:
+    """``[(statistics, K̂)]`` with fresh noise of the estimated level: the draw and, where held, its negation.
+
+    A tolerance scaled by one draw's effect moves with the seed (its size is chi-distributed with few
+    degrees of freedom); the root mean square over the antithetic pair halves that spread's variance.
+    """
+    st = problem.statistics()
+    _, ps, Kp = next(p for p in problem.perturbations() if p[0] == "noise")
+    out = [(ps, Kp)]
+    if st.windows_antithetic is not None:
+        pa = st.perturbed("antithetic")
+        out.append((pa, problem.with_statistics(pa).gain()))
+    return out
+
+
 def residual_tolerance(problem, prob, weight, alpha=AUTO_NEWTON_ALPHA):
     """Relative fixed-point residual within which the start is the fixed point: ``(tolerance, spread)``.
 
     ``max(GAIN_TOL_FLOOR, NOISY_TOL_FACTOR · spread)``, ``spread`` the change of the start's residual vector
     ``F = θ' - θ`` (relative to ``|θ|``) when the whole start is recomputed on the data re-noised at their
-    estimated level (batch LS, policy evaluation compensated for twice the noise, ``K̂`` re-noised). On noisy
+    estimated level (batch LS, policy evaluation compensated for twice the noise, ``K̂`` re-noised), its root
+    mean square over the antithetic pair of draws (:func:`_fresh_draws`). On noisy
     data the start's residual is the policy evaluation's noise: its gain, regressed on the probed windows, is far
     less precise than ``K̂`` (about 10 % at 1 % noise on the F-16's 200 windows, against 0.2 %), and the kernel
     step turns that into a residual. Noise-free (below :data:`COMPENSATION_FLOOR`): ``GAIN_TOL_FLOOR``.
@@ -673,11 +698,13 @@ def residual_tolerance(problem, prob, weight, alpha=AUTO_NEWTON_ALPHA):
     inner = (prob.inner_iterations, prob.inner_tol)
     try:
         F0, th0 = _start_residual(prob.Rf, prob.Rpe, st.utility.total, prob.Ke, weight, alpha, inner, prob.discrete)
-        _, ps, Kp = next(p for p in problem.perturbations() if p[0] == "noise")
-        Rr = ps.windows.total
-        Fr, _ = _start_residual(Rr, compensated_factor(Rr, st.windows_noise, np.sqrt(2.0)), ps.utility.total, Kp,
-                                weight, alpha, inner, prob.discrete)
-        spread = float(np.linalg.norm(Fr - F0) / max(np.linalg.norm(th0), 1e-300))
+        changes = []
+        for ps, Kp in _fresh_draws(problem):
+            Rr = ps.windows.total
+            Fr, _ = _start_residual(Rr, compensated_factor(Rr, st.windows_noise, np.sqrt(2.0)), ps.utility.total, Kp,
+                                    weight, alpha, inner, prob.discrete)
+            changes.append(float(np.linalg.norm(Fr - F0) / max(np.linalg.norm(th0), 1e-300)))
+        spread = float(np.sqrt(np.mean(np.square(changes))))
     except (_Diverged, np.linalg.LinAlgError, StopIteration, ValueError):  # no measure of the noise: the floor
         return GAIN_TOL_FLOOR, float("nan")
     if not np.isfinite(spread):
@@ -891,7 +918,15 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
             f"{NAME}: the episode budget ({budget}) ran out before Newton reached the fixed point (relative "
             f"fixed-point residual {res:.1e}); returned the last iterate, not converged; pass a larger episodes=",
             ConvergenceWarning))
-    if not outcome == "converged" and not spent:
+    # noisy data: the start is the answer (no search from it); a residual or gain error beyond one draw's
+    # allowance is the certificate's to judge, whose tolerances come from the groups and an antithetic pair
+    # (a one-draw refusal moved with the seed on 4 of 24 noisy F-16 datasets); an unverified start whose
+    # certificate fails is refused then (:func:`_refuse_uncertified`)
+    unverified = not outcome == "converged" and not spent and found is not None and is_noisy(problem) \
+        and rb.episodes == 1
+    if unverified:
+        newton["unverified_start"] = outcome
+    if not outcome == "converged" and not spent and not unverified:
         rel = st.noise.relative(problem.dataset)
         noisy = rel["x"] > 1e-4 or rel["u"] > 1e-4  # above 0.01 %: noise, not quadrature, limits the windows
         cond = base_diag.get("persistent_excitation", {}).get("condition")
@@ -911,7 +946,7 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
         raise SolverError(f"{NAME}: Newton from the batch least squares at K = K̂ reached no fixed point that "
                           f"reproduces the expert gain ({outcome}; {rb.episodes} episodes): " + hint,
                           status="not-converged")
-    if not verified and not spent:
+    if not verified and not spent and not unverified:
         # Newton moved the start: its fixed point's bias is ∝ α, so it is continued to a small α
         out, state, res_a = rb.newton(_pack(*found[:2]), FINAL_ALPHA, found[3])
         if out == "converged":
@@ -956,6 +991,11 @@ def _refuse_uncertified(result) -> str | None:
         # noisy data, a fixed point within their noise: the data's least squares, flagged as oneshot returns it
         return None
     failed = "; ".join(result.certificate.failures())
+    unverified = (d.get("newton") or {}).get("unverified_start")
+    if unverified:
+        return (f"{NAME}: the batch least squares at K = K̂ is no fixed point within the data's noise ({unverified}) "
+                f"and fails its certificate ({failed}), so it is not returned; the oneshot method returns the same "
+                "cost, flagged")
     return (f"{NAME}: the fixed point reached by Newton from the batch least squares at K = K̂ fails its "
             f"certificate ({failed}), so it is not returned ({d.get('episodes')} episodes)")
 

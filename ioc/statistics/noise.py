@@ -24,7 +24,7 @@ from ..core.linalg import utility_features, vech_size
 from ..core.qr import Folder
 
 __all__ = ["NoiseModel", "channel_noise", "estimate_noise", "noise_segments", "model_bounds", "differences", "capped",
-           "solve_factor", "NoiseSamples", "KAPPA", "MEDIAN_CHI2_1", "ORDERS", "robust_rms"]
+           "solve_factor", "NoiseSamples", "KAPPA", "MEDIAN_CHI2_1", "ORDERS", "robust_rms", "quantisation_noise"]
 
 #: Tolerance multiple of one re-noised draw's effect (its size is chi-distributed): the certificate's
 #: and the methods' allowance for what the data's noise does.
@@ -52,6 +52,39 @@ SIGNAL_DROP = 4.0
 #: median square is higher: robust_rms² of white noise's unit-norm d-th differences, by simulation
 #: (10⁶ samples × 20 repeats, standard error below 0.001).
 LOCAL_ORDER_BIAS = {2: 1.0423, 3: 1.0598, 4: 1.0754, 5: 1.0886, 6: 1.0994}
+
+
+#: A channel whose distinct values lie on a grid of at most this many steps over its range is quantised.
+LATTICE_STEPS = 1 << 24
+
+
+def quantisation_noise(Y: np.ndarray) -> np.ndarray:
+    """The quantisation noise ``q / √12`` of each column of ``Y`` (k, c) whose values lie on a grid of step ``q``.
+
+    A sensor read through an ``b``-bit converter, or a file written with a fixed number of
+    decimals, records every value as an integer multiple of one step ``q`` (its grid may be offset).
+    Rounding to that grid is an error uniform on ``±q/2`` where the signal moves by more than
+    ``q`` between samples, and a deterministic one where it moves less, which the divided
+    differences read as no noise at all; either way the channel is known only to about
+    ``q/√12``, which is a floor on its noise. Columns with fewer than three distinct values,
+    or whose values lie on no grid of at most :data:`LATTICE_STEPS` steps, give 0.
+    """
+    Y = np.asarray(Y, float)
+    if Y.ndim == 1:
+        Y = Y[:, None]
+    out = np.zeros(Y.shape[1])
+    for c in range(Y.shape[1]):
+        v = np.unique(Y[:, c][np.isfinite(Y[:, c])])
+        if v.size < 3:
+            continue
+        gaps = np.diff(v)
+        q = gaps.min()
+        if not q > 0 or (v[-1] - v[0]) / q > LATTICE_STEPS:
+            continue
+        r = gaps / q  # on a grid every gap is a whole number of steps (to the rounding of the values)
+        if np.all(np.abs(r - np.round(r)) <= 1e-3):
+            out[c] = q / np.sqrt(12.0)
+    return out
 
 
 def robust_rms(E: np.ndarray) -> np.ndarray:
@@ -247,7 +280,7 @@ class NoiseSamples:
         for sl in self.segs:
             lo, hi = max(sl.start, a), min(sl.stop, b)
             if lo < hi:
-                self.parts.append((sl.start, *(self.keep(v[lo - a:hi - a]) for v in (t, X, W))))
+                self.parts.append((sl.start, *(self.keep(v[lo - a:hi - a]) for v in (t, X, W, W if U is None else U))))
         self.at = b
         if xi is None or not self.useg[0].stop:
             return
@@ -268,18 +301,23 @@ class NoiseSamples:
         return [[a[0] if len(a) == 1 else np.concatenate(a) for a in zip(*segs[key])] for key in sorted(segs)]
 
     def differences(self):
-        """``(sx, su, sxi)`` from divided differences, the median over the segments."""
+        """``(sx, su, sxi)`` from divided differences, the median over the segments.
+
+        Each at least the channel's quantisation noise (:func:`quantisation_noise`; the input's is
+        that of the recorded ``U``, the probe being known exactly).
+        """
         segs = self._joined(self.parts)
-        sx = np.median([channel_noise(t, X) for t, X, _ in segs], axis=0)
-        su = np.median([channel_noise(t, W) for t, _, W in segs], axis=0)
+        sx = np.median([np.maximum(channel_noise(t, X), quantisation_noise(X)) for t, X, _, _ in segs], axis=0)
+        su = np.median([np.maximum(channel_noise(t, W), quantisation_noise(U)) for t, _, W, U in segs], axis=0)
         sxi = 0.0
         if self.q >= ORDERS[0] + 3:
-            sxi = float(np.median([channel_noise(t, xi)[0] for t, xi, _, _ in self._joined(self.uparts)]))
+            sxi = float(np.median([max(channel_noise(t, xi)[0], quantisation_noise(xi)[0])
+                                   for t, xi, _, _ in self._joined(self.uparts)]))
         return sx, su, sxi
 
     def input_bound(self, Kt, m: int) -> np.ndarray:
         """Robust RMS of ``U - V - X Kt`` over the segments: the bound on the input noise."""
-        E = [W - X @ Kt for _, X, W in self._joined(self.parts)]
+        E = [W - X @ Kt for _, X, W, _ in self._joined(self.parts)]
         return robust_rms(np.concatenate(E)) if E else np.full(m, np.inf)
 
     def utility_bound(self, theta, n: int, m: int) -> float:
