@@ -122,3 +122,15 @@ def test_regression_influences_are_the_hc2_cluster_influences_of_the_rows():
         H = Xg @ G @ Xg.T
         want = G @ Xg.T @ np.real(sqrtm(np.linalg.inv(np.eye(sel.size) - H))) @ eg
         np.testing.assert_allclose(got[g], want[base:].ravel(order="F"), rtol=1e-8, atol=1e-12)
+
+
+@pytest.mark.parametrize("generator,kind", [("digital", "student-t")])
+def test_hippocampal_verdict_does_not_move_with_the_seed(generator, kind):
+    # its start's verification once used one re-noised draw, and refused some seeds of these datasets (exit 4)
+    verdicts = []
+    for s in range(4):
+        try:
+            verdicts.append(_fit("hippocampal", generator, kind, 0.01, 1, seed=s)[0].certificate.passed)
+        except ioc.IOCError as e:
+            verdicts.append(type(e).__name__)
+    assert len(set(verdicts)) == 1, verdicts
