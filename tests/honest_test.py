@@ -18,20 +18,23 @@ from ioc.data.scenarios import random_scenario
 from ioc.data.simulate import simulate_trajectory
 
 
-def _outcome(ds, method, cost, limit, system=None, **options):
+def _outcome(ds, method, cost, limit, system=None, seen=None, **options):
     """``refused``, ``flagged`` (not converged or certificate failed), ``right`` or ``silent wrong``.
 
     A warning alone is not a flag: a library that warned on everything must not pass. A result is
     right when its error is within ``limit``, or within three times the precision it states for itself.
+    ``seen`` (a list), when given, receives ``(result, error)`` of a fit that returned.
     """
     try:
         r = ioc.fit(ds, method, system=system, **options)
     except ioc.IOCError:
         return "refused"
-    if not r.converged or not r.certificate.passed:
-        return "flagged"
     c = np.trace(cost.R) / np.trace(r.R)
     err = max(relative_error(c * r.S, cost.S), relative_error(c * r.R, cost.R))
+    if seen is not None:
+        seen.append((r, err))
+    if not r.converged or not r.certificate.passed:
+        return "flagged"
     stated = max(r.certificate.precision.values(), default=0.0) if r.certificate.precision else 0.0
     return "right" if err <= max(limit, 3 * stated) else f"silent wrong ({err:.2e}, stated {stated:.1e})"
 
@@ -66,15 +69,25 @@ def test_a_trajectory_fit_stopped_short_does_not_certify_itself():
     # short has a small residual and a large error in S. Stopped there on purpose, the fit must come
     # back flagged or refused, or state a precision that covers its error. From S0 = I, R0 = I: from the
     # convex warm start the solve with S free takes one step on these clean data, before any stop can bite.
+    # IPOPT's note of the early stop is in diagnostics (how the solve went), not a warning: the flag is the
+    # certificate's (whose floor holds the accuracy the stop accepted) or the stated precision's.
     sc = dataclasses.replace(random_scenario(5, 1, 8, duration=8.0), utility="expert")
     ds = sc.dataset(8)
     short = 0
     for tol, iters in _EARLY_STOPS:
         ipopt = {"acceptable_tol": tol, "acceptable_iter": iters, "acceptable_constr_viol_tol": 1e10,
                  "acceptable_dual_inf_tol": 1e10, "acceptable_compl_inf_tol": 1e10}
-        outcome = _outcome(ds, "trajectory", sc.cost, 1e-3, ipopt_options=ipopt, warm_start=None)
+        seen = []
+        outcome = _outcome(ds, "trajectory", sc.cost, 1e-3, seen=seen, ipopt_options=ipopt, warm_start=None)
         assert not outcome.startswith("silent"), (tol, iters, outcome)
-        short += outcome != "right"
+        if not seen:
+            short += 1  # refused: left short enough that it says nothing
+            continue
+        r, err = seen[0]
+        noted = any("acceptable level" in note for note in r.diagnostics["solver_notes"])
+        assert noted == (r.diagnostics["return_status"] != "Solve_Succeeded"), r.diagnostics["solver_notes"]
+        assert not any("acceptable level" in w for w in r.warnings)
+        short += err > 1e-3
     assert short >= 2  # the early stops did leave the fit short, so the check above was exercised
 
 

@@ -139,7 +139,8 @@ def test_singular_state_weight_is_recovered_exactly_by_the_polish(n, m, seed):
     d = res.diagnostics
     assert d["S_parametrisation"] in ("free", "face"), d["polish"]
     assert res.iterations == d["iter_count"] + d["polish_iterations"] + d["presolve_iterations"]
-    off = ioc.fit(ds, "trajectory", sc.system, polish=False)
+    # without the polish, from S0 = I (from the exact convex start a stalled L L' solve gives way to that start)
+    off = ioc.fit(ds, "trajectory", sc.system, polish=False, warm_start=None)
     assert off.diagnostics["polish"] == "off" and off.diagnostics["S_parametrisation"] == "chol"
     # the polish is kept only if it fits the data at least as well as the L L' solution
     assert sum(d["objective_terms"].values()) <= sum(off.diagnostics["objective_terms"].values())
@@ -192,20 +193,22 @@ def test_polish_also_tightens_an_interior_optimum_ipopt_left_loose(monkeypatch):
 
 def test_main_solve_stopped_by_max_iter_is_rescued_by_the_polish(monkeypatch):
     """Forced: the main solve reports Maximum_Iterations_Exceeded (on random_scenario(3, 2, 15), a singular S,
-    it does on some machines); the polish from there converges, and the warning names the main solve's status."""
+    it does on some machines); the polish from there converges, and diagnostics name the main solve's status
+    (a note on how the solve went, not a warning: the answer means what it would have)."""
     sc = random_scenario(3, 2, seed=15)
     _main_solve_altered(monkeypatch, status="Maximum_Iterations_Exceeded")
     res = ioc.fit(sc.dataset(), "trajectory", sc.system)
     assert res.converged and max(_errors(res, sc.truth())) <= 1e-6
-    assert any("Maximum_Iterations_Exceeded" in w for w in res.warnings), res.warnings
+    assert any("Maximum_Iterations_Exceeded" in note for note in res.diagnostics["solver_notes"])
+    assert not any("Maximum_Iterations_Exceeded" in w for w in res.warnings), res.warnings
     assert res.diagnostics["S_parametrisation"] in ("free", "face")
 
 
 def test_a_failed_main_solve_without_the_polish_is_a_solver_error(monkeypatch, data):
     sc, ds, _ = data("f16-diagonal")
     _main_solve_altered(monkeypatch, status="Maximum_Iterations_Exceeded")
-    with pytest.raises(SolverError) as exc:
-        ioc.fit(ds, "trajectory", sc.system, polish=False)
+    with pytest.raises(SolverError) as exc:  # from S0 = I: no convex start to return instead
+        ioc.fit(ds, "trajectory", sc.system, polish=False, warm_start=None)
     assert exc.value.status == "Maximum_Iterations_Exceeded"
 
 
@@ -349,3 +352,95 @@ def test_ctrl_c_during_the_solve_is_raised_when_it_returns():
             done.append("the solve went on to its end")
     assert done
     assert signal.getsignal(signal.SIGINT) is before
+
+
+# ---- the certificate's floor, solver notes, and the convex start where the fit cannot improve on it (issue 34) ----
+
+def _accuracy_stats(inf_pr, inf_du):
+    return {"iterations": {"inf_pr": [1.0, inf_pr], "inf_du": [1.0, inf_du]}}
+
+
+def test_stopping_accuracy_is_what_the_fit_accepts_whichever_status_ipopt_ends_with():
+    opts = dict(trajectory_nlp.DEFAULT_IPOPT_OPTIONS)
+    stats = _accuracy_stats(1e-15, 1e-14)
+    done = trajectory_nlp.stopping_accuracy(stats, "Solve_Succeeded", opts)
+    acceptable = trajectory_nlp.stopping_accuracy(stats, "Solved_To_Acceptable_Level", opts)
+    assert done == acceptable >= opts["acceptable_tol"] >= opts["tol"]  # IPOPT's path is no property of the point
+    loose = trajectory_nlp.stopping_accuracy(stats, "Solve_Succeeded", {**opts, "tol": 1e-3})
+    assert loose >= 1e-3  # a tolerance asked for counts as it is
+    assert trajectory_nlp.stopping_accuracy(_accuracy_stats(1e-2, 1e-15), "Solve_Succeeded", opts) >= 1e-2
+    assert trajectory_nlp.stopping_accuracy({}, "Maximum_Iterations_Exceeded", opts) == np.inf
+
+
+@pytest.fixture(scope="module")
+def expert_utility_6x1():
+    """random_scenario(6, 1, 0) with utility on the pure expert trajectory only, noise-free: the trajectory
+    fit ends a step or two from sdp's answer, whose utility figure is rounding-level (4e-10 relative)."""
+    sc = dataclasses.replace(random_scenario(6, 1, 0), utility="expert")
+    return sc, sc.dataset(0)
+
+
+def test_trajectory_certificate_is_no_tighter_than_its_accuracy_nor_looser_than_sdps(expert_utility_6x1):
+    sc, ds = expert_utility_6x1
+    sdp = ioc.fit(ds, "sdp", sc.system)
+    res = ioc.fit(ds, "trajectory", sc.system)
+    assert sdp.success and max(_errors(sdp, sc.truth())[:2]) < 1e-5
+    assert max(_errors(res, sc.truth())[:2]) < 1e-5
+    assert res.success, res.warnings  # a right answer at rounding level is not a false alarm
+    assert res.extras["accuracy"] >= trajectory_nlp.DEFAULT_IPOPT_OPTIONS["acceptable_tol"]
+    assert res.certificate.gain_tolerance <= sdp.certificate.gain_tolerance
+    assert res.certificate.residual_tolerance <= sdp.certificate.residual_tolerance
+
+
+def test_ipopt_status_notes_go_to_diagnostics_not_warnings(monkeypatch):
+    sc = random_scenario(3, 1, seed=22)
+    _main_solve_altered(monkeypatch, status="Solved_To_Acceptable_Level")  # the L L' solve, not polished
+    res = ioc.fit(sc.dataset(), "trajectory", sc.system, warm_start=None, certify=False, polish=False)
+    assert res.diagnostics["return_status"] == "Solved_To_Acceptable_Level"
+    assert any("acceptable level" in note for note in res.diagnostics["solver_notes"])
+    assert not res.warnings and res.converged
+
+
+@pytest.fixture(scope="module")
+def ill_conditioned_R():
+    """cond(R) = 1e6 on a random 3x2 plant: IPOPT ends with Search_Direction_Becomes_Too_Small (exit 4 before),
+    where sdp's convex answer is exact to 1e-10."""
+    sc = random_scenario(3, 2, 0)
+    sc = dataclasses.replace(sc, cost=ioc.QuadraticCost(sc.cost.S, np.diag([1.0, 1e-6])))
+    return sc, sc.dataset()
+
+
+def test_a_failed_fit_returns_its_convex_start_instead_of_exit_4(ill_conditioned_R, monkeypatch):
+    sc, ds = ill_conditioned_R
+    solve = trajectory_nlp.ipopt_solve
+
+    def failing(*args, **kwargs):  # whatever IPOPT's path on this CPU: every solve fails
+        return dataclasses.replace(solve(*args, **kwargs), status="Search_Direction_Becomes_Too_Small")
+
+    monkeypatch.setattr(trajectory_nlp, "ipopt_solve", failing)
+    res = ioc.fit(ds, "trajectory", sc.system, certify=False)
+    assert "warm start" in res.diagnostics["returned"] and "failed" in res.diagnostics["returned"]
+    assert res.converged and max(_errors(res, sc.truth())[:2]) < 1e-6
+    monkeypatch.undo()
+    res = ioc.fit(ds, "trajectory", sc.system, certify=False)  # unforced: no exit 4, and as exact
+    assert res.converged and max(_errors(res, sc.truth())[:2]) < 1e-6
+    with pytest.raises(SolverError):  # without a convex start there is nothing to fall back on
+        monkeypatch.setattr(trajectory_nlp, "ipopt_solve", failing)
+        ioc.fit(ds, "trajectory", sc.system, certify=False, warm_start=None)
+
+
+def test_a_fit_that_moves_away_from_an_exact_start_returns_the_start(monkeypatch):
+    """Forced: every solve ends at a point 30 % off in S (its misfit the NLP's own at that point); the exact
+    convex start fits the data far better, and stands."""
+    sc = random_scenario(3, 1, seed=22)
+    solve = trajectory_nlp.ipopt_solve
+
+    def moved(setup, S_param, St, rest, nodes, **kwargs):
+        out = solve(setup, S_param, St, rest, nodes, **kwargs)
+        St = 1.3 * out.St
+        return dataclasses.replace(out, St=St, fit=trajectory_nlp.misfit(setup, St, out.rest))
+
+    monkeypatch.setattr(trajectory_nlp, "ipopt_solve", moved)
+    res = ioc.fit(sc.dataset(), "trajectory", sc.system, certify=False)
+    assert "warm start" in res.diagnostics["returned"] and "worse" in res.diagnostics["returned"]
+    assert max(_errors(res, sc.truth())) < 1e-6

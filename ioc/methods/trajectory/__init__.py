@@ -80,6 +80,8 @@ OBJECTIVES = {"input": ("input",), "state": ("state",), "both": ("input", "state
 #: With the state term, ``polish="auto"`` re-solves only when ``λmin(S) ≤ _POLISH_RATIO · λmax(S)``
 #: (near the PSD boundary) or IPOPT did not report ``Solve_Succeeded``.
 _POLISH_RATIO = 1e-3
+#: A data misfit (a relative sum of squares) at rounding level: residuals of 1e-12 relative, IPOPT's ``tol``.
+_ROUNDING_MISFIT = 1e-24
 
 
 def gain_family_dimension(system, K, R_fixed: bool = False) -> int:
@@ -240,6 +242,9 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
     if Rfix is not None and np.linalg.eigvalsh(Rfix).min() <= 0:
         raise InputError("R_fixed must be positive definite")
     warnings = []
+    # IPOPT's status notes: how the solve went, not what the answer means (its accuracy enters the
+    # certificate's floor, and a solve stopped short is restarted there): diagnostics, not warnings
+    notes = []
 
     # 1. start
     progress(0, 4, "warm start")
@@ -252,11 +257,17 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
         scale = (1.0 / np.linalg.eigvalsh(R_init).min() if normalize == "priess"
                  else np.trace(R0) / np.trace(R_init))
         S_init, R_init = S_init * scale, R_init * scale
+    # the convex answer as it stands (the same gain, on the fit's scale): returned where the fit cannot
+    # improve on it. Not with R fixed under utility (then the start is not the convex answer) nor for m > 1
+    # without utility (R replaced by R_fixed changes the gain)
+    keep_start = ws_note.startswith("convex") and (Rfix is None or (m == 1 and not use_utility))
     try:
         K_init, P_init = lqr(system, S_init, R_init)
     except SolverError:
+        keep_start = False  # nudged off the convex answer: no longer it
         S_init = S_init + 1e-6 * max(np.trace(S_init) / n, 1.0) * np.eye(n)
         K_init, P_init = lqr(system, S_init, R_init)
+    start = (S_init, R_init, K_init, P_init) if keep_start else None
 
     family_dim = 0
     if not use_utility:
@@ -312,90 +323,108 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
     # optimum too and regular there, so IPOPT converges quadratically to it. S = L L' with the diagonals
     # kept non-negative is the fall-back for an indefinite free optimum (the constrained one on the
     # boundary of the cone): there IPOPT crept (499 iterations at n = 12 against 1 with S free)
-    progress(2, 4, "IPOPT")
-    first, first_note, first_runs = None, None, []
-    spent = False
-    if polish == "auto":
-        first, first_note = _free_first(setup, St0, rest0, system)
-        first_runs = [] if first is None else [first]
-    if first is not None and first_note is None:
-        main = best = first
-        status, iters = main.status, main.iters
-        polish_iters, polish_runs = 0, []
-        polish_note = "not needed (S free from the start: an interior optimum)"
-        if status != "Solve_Succeeded":  # stopped at IPOPT's acceptable level: re-solve from there
-            polished = nlp.polish(setup, main)
-            best, polish_iters, polish_runs = polished.best, polished.iterations, polished.runs
-            polish_note = f"S free from the start stopped at {status}; re-solved: {polished.note}"
-    else:
-        main = nlp.ipopt_solve(setup, CHOL, St0, rest0, None, bounded=True)
-        status, iters = main.status, main.iters
-        # the caller's own iteration budget, spent: the last iterate, not converged (docs/design.md §5), not a failure
-        spent = max_iter is not None and status == "Maximum_Iterations_Exceeded" and np.isfinite(main.xs).all()
-        failed = status not in ACCEPTED and not spent
-        fail_msg = (f"trajectory: IPOPT did not solve the problem: return status {status} after {iters} "
-                    f"iterations")
-        if failed and (polish is False or not np.isfinite(main.xs).all()):
-            raise SolverError(fail_msg, status=status)
-
-        # polish: S = L L' is degenerate on the boundary of the PSD cone (the objective is flat to
-        # fourth order in a vanishing diagonal of L) and ill-conditioned near it, where IPOPT creeps
-        # (sublinearly, or stops at a loose point); re-solve in a parametrisation that is regular at
-        # the optimum and keep the result only if it is PSD and fits the data at least as well
-        lam = np.linalg.eigvalsh(main.St)
-        near = lam[0] <= _POLISH_RATIO * max(lam[-1], np.finfo(float).tiny)
-        if spent:
-            run = False  # a polish would spend a budget of its own
-        elif polish is True or failed:
-            run = True
-        elif polish == "auto":
-            # in continuous time the state term makes a re-solve cost as much as the solve, and its
-            # O(h⁴) probe interpolation (~1e-8) is coarser than IPOPT's tolerance in the L L'
-            # parametrisation (~1e-9): re-solve only where needed. In discrete time the state term is
-            # exact and cheap, so the polish's accuracy (rounding level) is worth it every time.
-            run = "state" not in terms or system.dt is not None or near or status != "Solve_Succeeded"
+    try:
+        progress(2, 4, "IPOPT")
+        first, first_note, first_runs = None, None, []
+        spent = False
+        if polish == "auto":
+            first, first_note = _free_first(setup, St0, rest0, system)
+            first_runs = [] if first is None else [first]
+        if first is not None and first_note is None:
+            main = best = first
+            status, iters = main.status, main.iters
+            polish_iters, polish_runs = 0, []
+            polish_note = "not needed (S free from the start: an interior optimum)"
+            if status != "Solve_Succeeded":  # stopped at IPOPT's acceptable level: re-solve from there
+                polished = nlp.polish(setup, main)
+                best, polish_iters, polish_runs = polished.best, polished.iterations, polished.runs
+                polish_note = f"S free from the start stopped at {status}; re-solved: {polished.note}"
         else:
-            run = False
-        best, polish_iters, polish_runs = main, 0, []
-        polish_note = "off" if polish is False else "not needed (state term on, S well inside the PSD cone)"
-        if spent:
-            polish_note = "skipped (the iteration budget was spent)"
-            warnings.append(warning_text(
-                f"trajectory: IPOPT spent its budget of max_iter={int(max_iter)} iterations before meeting its "
-                "tolerance; returned the last iterate, not converged; pass a larger max_iter=", ConvergenceWarning))
-        if run:
-            polished = nlp.polish(setup, main, rescue=failed)
-            best, polish_note, polish_iters, polish_runs = (polished.best, polished.note, polished.iterations,
-                                                            polished.runs)
-        if failed:
-            if best is main:
-                raise SolverError(f"{fail_msg}; the polish from there did not converge either ({polish_note})",
-                                  status=status)
-            warnings.append(f"the S = L L' solve stopped with {status} after {iters} iterations; the polish from "
-                            f"there converged ({best.status})")
-        if first_note is not None:  # the free start was tried first
-            polish_note = f"S free from the start: {first_note}; S = L L', then the polish: {polish_note}"
-    status = best.status
-    if status != "Solve_Succeeded" and not spent:
-        warnings.append(f"IPOPT stopped at its acceptable level ({status})")
+            main = nlp.ipopt_solve(setup, CHOL, St0, rest0, None, bounded=True)
+            status, iters = main.status, main.iters
+            # the caller's own iteration budget, spent: the last iterate, not converged (docs/design.md §5),
+            # not a failure
+            spent = max_iter is not None and status == "Maximum_Iterations_Exceeded" and np.isfinite(main.xs).all()
+            failed = status not in ACCEPTED and not spent
+            fail_msg = (f"trajectory: IPOPT did not solve the problem: return status {status} after {iters} "
+                        f"iterations")
+            if failed and (polish is False or not np.isfinite(main.xs).all()):
+                raise SolverError(fail_msg, status=status)
 
-    # 4. read back and check with the forward oracle
-    progress(3, 4, "checking")
-    # the main stage: the free start (when it was tried and not kept) and the L L' solve
-    iters += sum(max(r.iters, 0) for r in first_runs if r is not main)
-    solve_seconds = main.seconds + sum(r.seconds for r in polish_runs + first_runs if r is not main)
-    S, R, P_fit = sc.cost(best.St, best.Rt, best.Pt, inverse=True)
-    if Rfix is not None:
-        R = Rfix
-    if not (np.isfinite(S).all() and np.isfinite(R).all() and np.isfinite(P_fit).all()):
-        raise SolverError("trajectory: IPOPT returned non-finite values", status="non-finite")
-    K_fit, riccati = _riccati(system, S, R, P_fit)
-    closed = _stability(system, K_fit)
-    if closed >= (0 if system.dt is None else 1) and not spent:  # a budget's iterate claims no solution
-        what = "eigenvalue real part" if system.dt is None else "spectral radius"
-        raise SolverError(f"trajectory: IPOPT converged to a non-stabilising Riccati solution (closed-loop "
-                          f"{what} {closed:.3g}); try another start", status="non-stabilising")
-    K, P = lqr(system, S, R)
+            # polish: S = L L' is degenerate on the boundary of the PSD cone (the objective is flat to
+            # fourth order in a vanishing diagonal of L) and ill-conditioned near it, where IPOPT creeps
+            # (sublinearly, or stops at a loose point); re-solve in a parametrisation that is regular at
+            # the optimum and keep the result only if it is PSD and fits the data at least as well
+            lam = np.linalg.eigvalsh(main.St)
+            near = lam[0] <= _POLISH_RATIO * max(lam[-1], np.finfo(float).tiny)
+            if spent:
+                run = False  # a polish would spend a budget of its own
+            elif polish is True or failed:
+                run = True
+            elif polish == "auto":
+                # in continuous time the state term makes a re-solve cost as much as the solve, and its
+                # O(h⁴) probe interpolation (~1e-8) is coarser than IPOPT's tolerance in the L L'
+                # parametrisation (~1e-9): re-solve only where needed. In discrete time the state term is
+                # exact and cheap, so the polish's accuracy (rounding level) is worth it every time.
+                run = "state" not in terms or system.dt is not None or near or status != "Solve_Succeeded"
+            else:
+                run = False
+            best, polish_iters, polish_runs = main, 0, []
+            polish_note = "off" if polish is False else "not needed (state term on, S well inside the PSD cone)"
+            if spent:
+                polish_note = "skipped (the iteration budget was spent)"
+                warnings.append(warning_text(
+                    f"trajectory: IPOPT spent its budget of max_iter={int(max_iter)} iterations before meeting its "
+                    "tolerance; returned the last iterate, not converged; pass a larger max_iter=", ConvergenceWarning))
+            if run:
+                polished = nlp.polish(setup, main, rescue=failed)
+                best, polish_note, polish_iters, polish_runs = (polished.best, polished.note, polished.iterations,
+                                                                polished.runs)
+            if failed:
+                if best is main:
+                    raise SolverError(f"{fail_msg}; the polish from there did not converge either ({polish_note})",
+                                      status=status)
+                notes.append(f"the S = L L' solve stopped with {status} after {iters} iterations; the polish from "
+                             f"there converged ({best.status})")
+            if first_note is not None:  # the free start was tried first
+                polish_note = f"S free from the start: {first_note}; S = L L', then the polish: {polish_note}"
+        status = best.status
+        if status != "Solve_Succeeded" and not spent:
+            notes.append(f"IPOPT stopped at its acceptable level ({status})")
+
+        # 4. read back and check with the forward oracle
+        progress(3, 4, "checking")
+        # the main stage: the free start (when it was tried and not kept) and the L L' solve
+        iters += sum(max(r.iters, 0) for r in first_runs if r is not main)
+        solve_seconds = main.seconds + sum(r.seconds for r in polish_runs + first_runs if r is not main)
+        S, R, P_fit = sc.cost(best.St, best.Rt, best.Pt, inverse=True)
+        if Rfix is not None:
+            R = Rfix
+        if not (np.isfinite(S).all() and np.isfinite(R).all() and np.isfinite(P_fit).all()):
+            raise SolverError("trajectory: IPOPT returned non-finite values", status="non-finite")
+        K_fit, riccati = _riccati(system, S, R, P_fit)
+        closed = _stability(system, K_fit)
+        if closed >= (0 if system.dt is None else 1) and not spent:  # a budget's iterate claims no solution
+            what = "eigenvalue real part" if system.dt is None else "spectral radius"
+            raise SolverError(f"trajectory: IPOPT converged to a non-stabilising Riccati solution (closed-loop "
+                              f"{what} {closed:.3g}); try another start", status="non-stabilising")
+        K, P = lqr(system, S, R)
+    except SolverError as exc:
+        if start is None:
+            raise
+        # the fit failed where its start, the convex answer, stands: return that start, not exit 4
+        return _start_result(start, ws_note, f"the trajectory fit failed ({' '.join(str(exc).split())})",
+                             warnings, notes, family_dim)
+    # the fit moved from the convex answer to a point that fits the data worse (a flat valley, or a stop
+    # short of it): that start stands. Compared on the fit's own objective, whose constraints the start
+    # meets (its P solves the Riccati equation), beyond rounding (both exact: the fit's own answer); not
+    # with the state term, whose shooting nodes the start does not have
+    if start is not None and "state" not in terms and not spent:
+        start_fit = nlp.misfit(setup, St0, rest0)
+        if best.fit > 2.0 * start_fit + _ROUNDING_MISFIT:
+            return _start_result(start, ws_note, f"the trajectory fit ended at a data misfit of {best.fit:.3g}, worse "
+                                 f"than its start's {start_fit:.3g}", warnings, notes, family_dim,
+                                 iterations=iters)
     diagnostics = {
         "return_status": status,
         "iter_count": iters,
@@ -422,15 +451,31 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
         "n_constraints": main.n_constraints,
         "shooting_segments": data.segments,
         "samples": int(dataset.n_samples),
+        "solver_notes": notes,
+        "returned": "the fit's optimum",
     }
     progress(4, 4, status)
     # the state term's relative misfit bounds how well its interpolated probe lets the cost be fitted
     # (O(h⁴), ~1e-8, in continuous time): the certificate's floor for this method
     state_term = diagnostics.get("objective_terms", {}).get("state")
-    extras = {"accuracy": float(np.sqrt(max(state_term, 0.0))) if state_term is not None else 0.0}
+    # and the accuracy the returned point has by the solve's own stopping test (the floor may be no finer)
+    extras = {"accuracy": max(float(np.sqrt(max(state_term, 0.0))) if state_term is not None else 0.0,
+                              float(best.accuracy))}
     return IOCResult("trajectory", S=S, R=R, P=P, K=K, converged=not spent,
                      iterations=iters + presolve_iters + polish_iters,
                      warnings=warnings, diagnostics=diagnostics, extras=extras)
+
+
+def _start_result(start, ws_note, why, warnings, notes, family_dim, iterations=0) -> IOCResult:
+    """The convex warm start returned as the answer, where the fit cannot improve on it (``why``)."""
+    S, R, K, P = start
+    from ..sdp import CONSISTENT_RTOL  # the convex answer's own accuracy (sdp states it)
+
+    note = f"the convex warm start (sdp's answer): {why}"
+    diagnostics = {"return_status": None, "iter_count": int(iterations), "warm_start": ws_note,
+                   "undetermined_dimension": family_dim, "solver_notes": notes + [note], "returned": note}
+    return IOCResult("trajectory", S=S, R=R, P=P, K=K, converged=True, iterations=int(iterations),
+                     warnings=warnings, diagnostics=diagnostics, extras={"accuracy": CONSISTENT_RTOL})
 
 
 def _free_first(setup, St0, rest0, system):

@@ -19,7 +19,7 @@ from .data import TrajectoryData
 from .symbolic import FREE, SParam, riccati_sx, step_matrices_sx, sym_sx, tril, vech_col
 
 __all__ = ["DEFAULT_IPOPT_OPTIONS", "ACCEPTED", "Setup", "Layout", "SolveResult", "Polished", "build_nlp",
-           "ipopt_solve", "polish", "warm_start"]
+           "ipopt_solve", "misfit", "stopping_accuracy", "polish", "warm_start"]
 
 #: IPOPT defaults (quiet, tight: the problem is balanced, so the tolerances are relative).
 DEFAULT_IPOPT_OPTIONS = {
@@ -129,7 +129,8 @@ class SolveResult:
     """One IPOPT solve: its status, the solution and the balanced ``(S̃, R̃, P̃)``.
 
     ``fit`` is the weighted data misfit (without the pull towards the start), to compare
-    parametrisations.
+    parametrisations. ``accuracy`` is how far the returned point may be from the optimum by the
+    fit's own stopping test (:func:`stopping_accuracy`).
     """
 
     status: str
@@ -144,6 +145,7 @@ class SolveResult:
     fit: float
     n_variables: int
     n_constraints: int
+    accuracy: float = 0.0
 
     @property
     def rest(self) -> np.ndarray:
@@ -354,12 +356,46 @@ def ipopt_solve(setup: Setup, S_param: SParam, St_start, rest0, nodes0, *, bound
     Pt[np.triu_indices(n)] = xs[nth - nS:nth]
     vals = lay.terms(xs)
     vals = vals if isinstance(vals, (list, tuple)) else [vals]
+    status = str(stats.get("return_status", "unknown"))
     return SolveResult(
-        status=str(stats.get("return_status", "unknown")), iters=int(stats.get("iter_count", -1)),
+        status=status, iters=int(stats.get("iter_count", -1)),
         seconds=time.perf_counter() - t0, xs=xs, layout=lay, S_param=S_param,
         St=sym(S_param.value(xs[:nSp], n)), Rt=Rt, Pt=Pt + np.triu(Pt, 1).T,
         fit=float(sum(setup.weights[k] * float(v) for k, v in zip(lay.term_names, vals))),
-        n_variables=int(x0.size), n_constraints=int(ng))
+        n_variables=int(x0.size), n_constraints=int(ng), accuracy=stopping_accuracy(stats, status, setup.ipopt))
+
+
+def stopping_accuracy(stats: dict, status: str, options: dict) -> float:
+    """How accurate IPOPT's returned point is: what the fit accepts, or its final infeasibility if larger.
+
+    The fit accepts a point at IPOPT's acceptable level (``acceptable_tol``, 1e-9 by default) as
+    well as at ``tol`` (1e-12): which of the two a solve ends with is IPOPT's path (the CPU, the
+    start), not a property of the answer, so the accuracy a returned point has is the larger of
+    the two. Its final primal and dual infeasibility count when larger (a solve stopped short);
+    a status that is no solution and reports none is infinitely inaccurate.
+    """
+    it = stats.get("iterations") or {}
+    final = [float(np.max(np.abs(v[-1]))) for key in ("inf_pr", "inf_du") if len(v := np.ravel(it.get(key, []))) > 0]
+    accepted = [float(options.get("tol", 1e-8)), float(options.get("acceptable_tol", 1e-6))]
+    if status not in ACCEPTED and not final:
+        return float("inf")
+    values = final + accepted
+    return float(max(values)) if all(np.isfinite(values)) else float("inf")
+
+
+def misfit(setup: Setup, St, rest) -> float:
+    """The weighted data misfit (:attr:`SolveResult.fit`) at balanced ``S̃`` and ``rest = [tril L_R, vech P]``.
+
+    Without the state term (its shooting nodes are variables of their own); the Riccati equation
+    is not checked here: ``rest`` must hold the ``P`` of ``(S̃, R̃)``.
+    """
+    if "state" in setup.terms:
+        raise InputError("misfit: the state term's nodes are not given")
+    n = setup.data.B.shape[0]
+    _, lay = build_nlp(setup, FREE)
+    vals = lay.terms(np.concatenate([FREE.start(St, n), rest, lay.node_guess]))
+    vals = vals if isinstance(vals, (list, tuple)) else [vals]
+    return float(sum(setup.weights[k] * float(v) for k, v in zip(lay.term_names, vals)))
 
 
 @contextlib.contextmanager
