@@ -9,11 +9,12 @@ progress. Each method module contributes one solver over a prepared :class:`Prob
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
 
-from .assess.certificate import DEFAULT_LEVEL, apply
+from .assess.certificate import DEFAULT_LEVEL, apply, identified_system
 from .assess.certificate import certify as make_certificate
 from .assess.uncertainty import DEFAULT_SAMPLES, check_request, estimate_uncertainty, to_user_units
 from .core.parallel import one_blas_thread
@@ -55,9 +56,12 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
     method : str
         One of :func:`ioc.method_names`: ``"hippocampal"``, ``"oneshot"``, ``"sdp"``,
         ``"trajectory"``, ``"utility-ls"``.
-    system : LinearSystem, control.StateSpace, (A, B) or (A, B, dt), optional
+    system : LinearSystem, control.StateSpace, (A, B) or (A, B, dt), or "identify", optional
         The plant. Needed by the model-based methods (``data.system`` otherwise); used by the
-        others to re-solve the recovered cost (the returned ``K`` and ``P``).
+        others to re-solve the recovered cost (the returned ``K`` and ``P``). ``"identify"``:
+        the data's own least-squares estimate of ``[A B]`` from the window rows (the one the
+        certificate's system check compares a given system with; it needs probed data), stated
+        in ``result.diagnostics["system"]`` (in the user's units).
     callback : callable(i, total, note), optional
         Progress.
     rescale : bool, default True
@@ -188,6 +192,8 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
         samples = DEFAULT_SAMPLES if samples is None else samples
         check_request(uncertainty, level, samples, spec)
     if backend in ("stream", "dask") or isinstance(data, StreamedData):
+        if _identify_requested(system):
+            raise InputError("system='identify' reads the data into memory (backend='memory')")
         if dt is not None:
             raise InputError("dt= applies to data read into memory (backend='memory'); the streamed statistics are "
                              "continuous-time only")
@@ -200,12 +206,49 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
         data = as_dataset(data, dt=dt, columns=columns)
     elif dt is not None or columns is not None:
         raise InputError("dt= and columns= describe data; none were given")
-    problem, scaling = prepare(data, spec, opts, system, rescale=rescale, callback=callback, seed=seed, hold=hold)
+    identify = _identify_requested(system)
+    if identify and data is None:
+        raise InputError("system='identify' estimates A, B from the data; none were given")
+    problem, scaling = prepare(data, spec, opts, None if identify else system, rescale=rescale, callback=callback,
+                               seed=seed, hold=hold, identify=identify)
+    if identify:
+        problem = _identified(problem)
     result = _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback)
+    if identify:
+        result.diagnostics["system"] = _system_note(problem.system, scaling)
     if data is not None and data.meta.get("notes"):  # what the reading left out (columns ignored), once more
         result.diagnostics.setdefault("notes", list(data.meta["notes"]))
     emit(result.warnings, stacklevel=2)  # each entry also a Python warning of its category, at the caller
     return result
+
+
+def _identify_requested(system) -> bool:
+    """Whether ``system`` asks for the data's own estimate (``"identify"``); any other string is an error."""
+    if isinstance(system, str):
+        if system != "identify":
+            raise InputError(f"system must be a LinearSystem, (A, B), a control.StateSpace or 'identify', "
+                             f"got {system!r}")
+        return True
+    return False
+
+
+def _identified(problem):
+    """``problem`` with the system its data identify: the certificate's least-squares ``[A B]`` on the window rows."""
+    system = identified_system(problem.statistics())
+    if system is None:
+        raise InputError("system='identify': the data do not determine A, B (the input is a function of the state "
+                         "on every window); record probed trajectories, or give the system")
+    return dataclasses.replace(problem, system=system)
+
+
+def _system_note(system, scaling) -> dict:
+    """``diagnostics["system"]``: the identified system in the user's units, and how it was obtained."""
+    dx, du = np.asarray(scaling.dx, float), np.asarray(scaling.du, float)
+    A = system.A * dx[:, None] / dx[None, :]  # the inverse of Ã = Dx⁻¹ A Dx, B̃ = Dx⁻¹ B Du
+    B = system.B * dx[:, None] / du[None, :]
+    return {"source": "identified", "A": A.tolist(), "B": B.tolist(), "dt": system.dt,
+            "note": "the data's own least-squares estimate of [A B] on the window rows (system='identify'), the "
+                    "one the certificate's system check compares a given system with"}
 
 
 def _fit_streamed(data, spec, opts, system, backend, scheduler, *, callback, rescale, certify, uncertainty, level,

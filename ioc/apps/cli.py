@@ -178,7 +178,8 @@ def _add_data_format(p, light=False):
 def _add_common(p, light=False, only=None):
     if light:
         return
-    p.add_argument("--system", metavar="SYS.json", help="system file (JSON or NPZ) for model-based methods")
+    p.add_argument("--system", metavar="SYS.json", help="system file (JSON or NPZ) for model-based methods, or "
+                   "'identify': the data's own least-squares estimate of [A B] (probed data)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     title = (f"options of the method {only}" if only else
              "method options (each applies to the methods named in brackets; 'ioc methods NAME' lists one method's)")
@@ -368,6 +369,8 @@ def _with_dt(args, dataset):
 def _load_system(args):
     if not args.system:
         return None
+    if args.system == "identify":  # the data's own estimate (ioc.fit(system="identify"))
+        return "identify"
     from ..io import read_system
 
     return read_system(args.system)
@@ -382,7 +385,8 @@ def _cmd_fit(args):
     given = _given_options(args)
     _check_applicable(given, [spec.name])
     if args.json is not None:
-        check_distinct(_input_files("DATA", args.data) + [("--system", args.system)], [("--json", args.json)])
+        given_files = [] if args.system == "identify" else [("--system", args.system)]
+        check_distinct(_input_files("DATA", args.data) + given_files, [("--json", args.json)])
         check_output_file(args.json, "--json")
     system = _load_system(args)
     if spec.model_based and system is None:
@@ -394,7 +398,7 @@ def _cmd_fit(args):
         raise InputError(f"--backend {args.backend} reads continuous-time data; --dt needs --backend memory (for now)")
     callback, close = _progress_callback(args, spec.name)
     with _DataSource(args.data) if streamed else contextlib.nullcontext(args.data) as source:
-        dataset = source if streamed else _read_data(args, args.data, system)
+        dataset = source if streamed else _read_data(args, args.data, None if system == "identify" else system)
         try:
             extra = {"backend": args.backend, "scheduler": args.scheduler, "columns": args.columns} if streamed else {}
             result = fit(dataset, spec.name, system, callback=callback, uncertainty=args.uncertainty,

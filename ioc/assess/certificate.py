@@ -607,7 +607,8 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
                             "p_value": t.p_value, "message": (
             f"the system does not match the data: the {step} prediction error under the given A, B is "
             f"{value:.3g} (relative), beyond the {tol:.2g} that noise and quadrature explain; the entries "
-            f"furthest from the data's own least-squares estimate: {worst}")}
+            f"furthest from the data's own least-squares estimate: {worst}; system='identify' (--system identify) "
+            "fits with that estimate instead")}
     specification = {"linear-policy": ("policy", (
             "the expert's input is not a linear function of the state: the probe or cubes of the state explain "
             "{value:.3g} (relative) of it, beyond the {tol:.2g} that the data's noise explains (a delay, a "

@@ -277,11 +277,12 @@ def scaled_options(opts: dict, table, scaling: Scaling) -> dict:
 
 
 def prepare(data, spec: Method, opts: dict, system=None, *, rescale: bool = True, callback=None, seed: int = 0,
-            hold: str = "auto"):
+            hold: str = "auto", identify: bool = False):
     """``(problem, scaling)``: the in-memory data and the system checked for ``spec`` and normalised.
 
     ``opts`` are the method's validated options in the user's units; ``scaling`` maps the
-    solver's answer back (:meth:`ioc.data.scaling.Scaling.result`).
+    solver's answer back (:meth:`ioc.data.scaling.Scaling.result`). ``identify``: the system is to
+    be identified from the data (the caller sets it), so a model-based method needs none here.
     """
     if data is None:
         if not spec.data_optional:
@@ -296,9 +297,9 @@ def prepare(data, spec: Method, opts: dict, system=None, *, rescale: bool = True
     if discrete and not spec.discrete:
         raise InputError(f"method {spec.name!r} has no discrete-time version; the data (or the system) are "
                          "discrete-time")
-    if spec.model_based and system is None:
+    if spec.model_based and system is None and not identify:
         raise InputError(f"method {spec.name!r} is model-based and needs the system (A, B): pass system=(A, B) "
-                         "(or a LinearSystem, or a control.StateSpace)")
+                         "(or a LinearSystem, or a control.StateSpace, or 'identify' to estimate it from the data)")
     check_shapes(opts, spec.options, system.n if dataset is None else dataset.n,
                  system.m if dataset is None else dataset.m)
     scaling = Scaling.decades(dataset) if (rescale and dataset is not None) else Scaling.identity(
