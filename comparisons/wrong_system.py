@@ -10,15 +10,19 @@ time, white noise at each ``--levels``). A run is
 - **silent wrong** when it returns ``success`` and S or R is more than 5 % off (relative Frobenius),
 - **harmless** otherwise (a passed certificate and an answer within 5 %: the file was close enough).
 
-Also recorded: on the true system, the gain tolerance of each method relative to sdp's on the same
-data (the trajectory certificate must be no looser than sdp's), and the false alarms there.
+Also recorded: on the true system (the clean sets, noise-free included), the false alarms (a clean
+set refused or flagged) and the gain and residual tolerances of each method relative to sdp's on the
+same data (the trajectory certificate must be no looser than sdp's); and the **detection curve**:
+the rate at which wrong files are caught against the file's distance over the noise,
+``‖[A B]_file - [A B]‖ / ‖[A B]‖`` divided by the noise level (log-spaced bins; noise-free wrong files
+are the curve's last point, at an infinite ratio), per method, as a table and a plot.
 
 Usage::
 
-    python comparisons/wrong_system.py [--seeds N] [--deltas 0.015,0.05,0.2] [--levels 0.002,0.01]
+    python comparisons/wrong_system.py [--seeds N] [--deltas 0.015,0.05,0.2] [--levels 0,0.002,0.01]
         [--methods sdp,trajectory,oneshot] [--jobs J] [--out DIR]
 
-writes ``OUT/wrong_system.md`` and ``OUT/wrong_system.json``.
+writes ``OUT/wrong_system.md``, ``OUT/wrong_system.json`` and ``OUT/detection_curve.png``.
 """
 
 from __future__ import annotations
@@ -76,7 +80,7 @@ def run_case(case: dict) -> dict:
     eS, eR = _error(r.S, p.cost.S), _error(r.R, p.cost.R)
     system_check = c.checks.get("system", {})
     rec.update(outcome="ok", success=bool(r.success), passed=bool(c.passed), eS=eS, eR=eR,
-               gain_tolerance=c.gain_tolerance, gain_error=c.gain_error,
+               gain_tolerance=c.gain_tolerance, gain_error=c.gain_error, residual_tolerance=c.residual_tolerance,
                system_ratio=(system_check["value"] / system_check["tolerance"]) if system_check else None,
                system_passed=system_check.get("passed"), precision=max(c.precision.values(), default=None))
     return rec
@@ -88,11 +92,78 @@ def _verdict(rec):
     return "silent wrong" if max(rec["eS"], rec["eR"]) > WRONG else "harmless"
 
 
+def detection_curve(rows, per_decade: int = 2) -> dict:
+    """``{method: [(lo, hi, fits, caught), ...]}``: wrong files caught, binned by distance over the noise.
+
+    The distance over the noise is ``off / level`` (log-spaced bins, ``per_decade`` a decade);
+    noise-free wrong files form the last bin, ``(inf, inf, ...)``.
+    """
+    out = {}
+    for method in sorted({r["method"] for r in rows}):
+        mine = [r for r in rows if r["method"] == method and r["delta"] > 0]
+        ratio = np.array([r["off"] / r["level"] if r["level"] > 0 else np.inf for r in mine])
+        caught = np.array([_verdict(r) == "caught" for r in mine])
+        bins = []
+        finite = np.isfinite(ratio)
+        if finite.any():
+            lo = np.floor(np.log10(ratio[finite].min()) * per_decade) / per_decade
+            hi = np.ceil(np.log10(ratio[finite].max()) * per_decade) / per_decade
+            edges = 10.0 ** np.arange(lo, hi + 0.5 / per_decade, 1.0 / per_decade)
+            if edges.size < 2:
+                edges = np.array([10.0 ** lo, 10.0 ** (lo + 1.0 / per_decade)])
+            idx = np.clip(np.searchsorted(edges, ratio[finite], side="right") - 1, 0, edges.size - 2)
+            for b in range(edges.size - 1):
+                sel = idx == b
+                if sel.any():
+                    bins.append((float(edges[b]), float(edges[b + 1]), int(sel.sum()), int(caught[finite][sel].sum())))
+        if (~finite).any():
+            bins.append((np.inf, np.inf, int((~finite).sum()), int(caught[~finite].sum())))
+        out[method] = bins
+    return out
+
+
+def false_alarms(rows) -> dict:
+    """``{(method, time base, level): (fits, false alarms)}`` on the true system (the clean sets)."""
+    out = defaultdict(lambda: [0, 0])
+    for r in rows:
+        if r["delta"] == 0:
+            key = (r["method"], "discrete" if r["discrete"] else "continuous", r["level"])
+            out[key][0] += 1
+            out[key][1] += _verdict(r) == "caught"
+    return {k: tuple(v) for k, v in sorted(out.items())}
+
+
+def plot_detection(curve: dict, path) -> None:
+    """The detection curve as a PNG (rate against distance over the noise; the noise-free point at the right)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    finite_hi = [hi for bins in curve.values() for _, hi, _, _ in bins if np.isfinite(hi)]
+    right = 10 * max(finite_hi) if finite_hi else 10.0
+    for method, bins in curve.items():
+        x = [np.sqrt(lo * hi) if np.isfinite(hi) else right for lo, hi, _, _ in bins]
+        y = [c / f for _, _, f, c in bins]
+        ax.semilogx(x, y, "o-", label=method)
+    if any(not np.isfinite(hi) for bins in curve.values() for _, hi, _, _ in bins):
+        ax.axvline(right / 3, color="0.7", lw=0.8, ls=":")
+        ax.annotate("noise-free", (right, 0.02), ha="center", fontsize=7)
+    ax.set_xlabel("file's distance from the plant / noise level")
+    ax.set_ylabel("detection rate (refused or flagged)")
+    ax.set_ylim(-0.02, 1.02)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--deltas", default="0.015,0.05,0.2")
-    ap.add_argument("--levels", default="0.002,0.01")
+    ap.add_argument("--levels", default="0,0.002,0.01")
     ap.add_argument("--methods", default="sdp,trajectory")
     ap.add_argument("--plants", default=",".join(gen.PLANTS))
     ap.add_argument("--jobs", type=int, default=1)
@@ -130,18 +201,36 @@ def main(argv=None):
                   f"{v.count('harmless')} | {v.count('silent wrong')} |")
     md.append(f"\nAll wrong files: caught {total['caught']}, harmless {total['harmless']}, "
               f"**silent wrong {total['silent wrong']}**.\n")
-    md += ["## The true system: false alarms and gain tolerance against sdp's on the same data\n",
-           "| method | fits | false alarms | gain tolerance / sdp's: median | max |", "|---|---|---|---|---|"]
+    md += ["## The true system (clean sets): false alarms\n",
+           "| method | time | noise | fits | false alarms |", "|---|---|---|---|---|"]
+    for (m, time_base, lv), (fits, fa) in false_alarms(rows).items():
+        md.append(f"| {m} | {time_base} | {lv:g} | {fits} | {fa} |")
+    md += ["\n## The true system: tolerances against sdp's on the same data (ratio; <= 1: no looser)\n",
+           "| method | fits | gain: median | gain: max | residual: median | residual: max |",
+           "|---|---|---|---|---|---|"]
     true = [r for r in rows if r["delta"] == 0]
-    sdp_tol = {(r["plant"], r["discrete"], r["level"], r["seed"]): r.get("gain_tolerance") for r in true
-               if r["method"] == "sdp" and r["outcome"] == "ok"}
+    sdp = {(r["plant"], r["discrete"], r["level"], r["seed"]): r for r in true
+           if r["method"] == "sdp" and r["outcome"] == "ok"}
     for m in args.methods.split(","):
-        mine = [r for r in true if r["method"] == m]
-        fa = sum(_verdict(r) == "caught" for r in mine)
-        ratio = [r["gain_tolerance"] / sdp_tol[k] for r in mine if r["outcome"] == "ok" and r.get("gain_tolerance")
-                 and sdp_tol.get(k := (r["plant"], r["discrete"], r["level"], r["seed"]))]
-        md.append(f"| {m} | {len(mine)} | {fa} | {np.median(ratio) if ratio else float('nan'):.2f} | "
-                  f"{max(ratio) if ratio else float('nan'):.2f} |")
+        mine = [r for r in true if r["method"] == m and r["outcome"] == "ok"]
+        cells = []
+        for key in ("gain_tolerance", "residual_tolerance"):
+            ratio = [r[key] / ref[key] for r in mine if r.get(key) and (
+                ref := sdp.get((r["plant"], r["discrete"], r["level"], r["seed"]))) and ref.get(key)]
+            cells += [f"{np.median(ratio):.2f}" if ratio else "—", f"{max(ratio):.2f}" if ratio else "—"]
+        md.append(f"| {m} | {len(mine)} | " + " | ".join(cells) + " |")
+    curve = detection_curve(rows)
+    md += ["\n## Detection curve: wrong files caught against the file's distance over the noise\n",
+           "| method | distance / noise | fits | caught | rate |", "|---|---|---|---|---|"]
+    for m, bins in curve.items():
+        for lo, hi, fits, caught in bins:
+            where = "noise-free" if not np.isfinite(hi) else f"{lo:.3g}–{hi:.3g}"
+            md.append(f"| {m} | {where} | {fits} | {caught} | {caught / fits:.2f} |")
+    try:
+        plot_detection(curve, out / "detection_curve.png")
+        md.append("\n![detection curve](detection_curve.png)")
+    except Exception as exc:  # the tables are the result; a missing plot is not a failure
+        print(f"(no plot: {exc})", file=sys.stderr)
     (out / "wrong_system.md").write_text("\n".join(md) + "\n")
     (out / "wrong_system.json").write_text(json.dumps({"records": rows}, default=float, indent=1))
     print("\n".join(md))
