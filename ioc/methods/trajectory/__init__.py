@@ -133,7 +133,9 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
         term is normalised by the sum of squares of the data it fits).
     warm_start : {"convex", None}
         ``"convex"``: start from the ``sdp`` method when it is importable and
-        succeeds, else from ``S0``/``R0`` (``diagnostics["warm_start"]`` says which).
+        succeeds, else from ``S0``/``R0`` (``diagnostics["warm_start"]`` says which). Where the
+        fit cannot improve on the convex start it returns that start: when every solve fails, or
+        (without the state term) when it ends at a worse data misfit (``diagnostics["returned"]``).
     S0, R0 : array_like or float, optional
         Starting cost (default identity); a scalar means that multiple of ``I``.
     R_fixed : array_like, optional
@@ -196,7 +198,11 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
     IOCResult
         ``K``, ``P`` are python-control's re-solve for the recovered ``(S, R)``. Diagnostics:
         ``return_status``, ``iter_count``, ``objective_terms`` (final value of each term),
-        ``solve_seconds``, ``warm_start``, ``care_residual``, ``gain_consistency``.
+        ``solve_seconds``, ``warm_start``, ``care_residual``, ``gain_consistency``,
+        ``solver_notes`` (IPOPT's status notes: an acceptable-level stop, a rescued solve) and
+        ``returned`` (the fit's optimum, or the convex start and why). ``extras["accuracy"]``: the
+        accuracy the fit's stopping test accepts (:func:`.nlp.stopping_accuracy`), the floor of its
+        certificate.
 
     Raises
     ------
@@ -206,7 +212,7 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
         No utility and the gain leaves a family of costs (``normalize=None``).
     SolverError
         IPOPT failed (its return status is in the message), or it converged to a
-        non-stabilising Riccati solution.
+        non-stabilising Riccati solution, and there is no convex start to return instead.
     """
     n, m = dataset.n, dataset.m
     if objective not in OBJECTIVES:
