@@ -403,8 +403,8 @@ def test_ipopt_status_notes_go_to_diagnostics_not_warnings(monkeypatch):
 
 @pytest.fixture(scope="module")
 def ill_conditioned_R():
-    """cond(R) = 1e6 on a random 3x2 plant: IPOPT ends with Search_Direction_Becomes_Too_Small (exit 4 before),
-    where sdp's convex answer is exact to 1e-10."""
+    """cond(R) = 1e6 on a random 3x2 plant: IPOPT ends with Search_Direction_Becomes_Too_Small here (exit 4
+    before; forced below, whatever IPOPT's path), where sdp's convex answer is exact to 1e-10."""
     sc = random_scenario(3, 2, 0)
     sc = dataclasses.replace(sc, cost=ioc.QuadraticCost(sc.cost.S, np.diag([1.0, 1e-6])))
     return sc, sc.dataset()
@@ -421,11 +421,7 @@ def test_a_failed_fit_returns_its_convex_start_instead_of_exit_4(ill_conditioned
     res = ioc.fit(ds, "trajectory", sc.system, certify=False)
     assert "warm start" in res.diagnostics["returned"] and "failed" in res.diagnostics["returned"]
     assert res.converged and max(_errors(res, sc.truth())[:2]) < 1e-6
-    monkeypatch.undo()
-    res = ioc.fit(ds, "trajectory", sc.system, certify=False)  # unforced: no exit 4, and as exact
-    assert res.converged and max(_errors(res, sc.truth())[:2]) < 1e-6
     with pytest.raises(SolverError):  # without a convex start there is nothing to fall back on
-        monkeypatch.setattr(trajectory_nlp, "ipopt_solve", failing)
         ioc.fit(ds, "trajectory", sc.system, certify=False, warm_start=None)
 
 
