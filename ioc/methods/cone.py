@@ -10,8 +10,8 @@ from ..core.linalg import sym, triu, unvech, vech_size
 from ..errors import InputError, SolverError
 
 __all__ = ["MEMBER_RULE", "RESIDUAL_RULE", "CLARABEL_OPTIONS", "PSD_RTOL", "split_theta", "psd_clean", "cones_ok",
-           "cost_variables", "member_objective", "solve_problem", "check_R_fixed", "fixed_R_warning",
-           "user_factors", "user_rescale", "FEASIBLE"]
+           "invalid_cost_note", "cost_variables", "member_objective", "solve_problem", "check_R_fixed",
+           "fixed_R_warning", "user_factors", "user_rescale", "FEASIBLE"]
 
 #: How each normalisation picks one member of an undetermined family (for the warning); every
 #: matrix in the user's units.
@@ -53,14 +53,23 @@ def psd_clean(M, rtol: float = PSD_RTOL):
 
 
 def cones_ok(P, S, R, rtol=PSD_RTOL):
-    """Clean and check ``S ⪰ 0, R ≻ 0, P ⪰ 0``; returns ``(P, S, R, ok, min eigen-ratios)``."""
+    """Clean and check ``S ⪰ 0, R ≻ 0, P ⪰ 0``; returns ``(P, S, R, ok, min eigen-ratios)``.
+
+    ``P=None`` checks the cost alone (``eig["P"]`` is then None).
+    """
     S, s_lo = psd_clean(S, rtol)
-    P, p_lo = psd_clean(P, rtol)
+    P, p_lo = (None, None) if P is None else psd_clean(P, rtol)
     R = sym(R)
     wR = np.linalg.eigvalsh(R)
     r_lo = float(wR.min() / max(np.abs(wR).max(), np.finfo(float).tiny))
-    ok = s_lo >= -rtol and p_lo >= -rtol and r_lo > 1e-12
+    ok = s_lo >= -rtol and (p_lo is None or p_lo >= -rtol) and r_lo > 1e-12
     return P, S, R, ok, {"S": s_lo, "P": p_lo, "R": r_lo}
+
+
+def invalid_cost_note(what: str, eig: dict) -> str:
+    """The one sentence every method gives for an answer outside the cones (``eig`` from :func:`cones_ok`)."""
+    ratios = ", ".join(f"{k} {eig[k]:.2e}" for k in ("S", "R", "P") if eig.get(k) is not None)
+    return f"{what} is not a valid cost (smallest eigenvalue ratios {ratios})"
 
 
 def check_R_fixed(R, method: str):

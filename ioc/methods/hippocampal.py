@@ -89,11 +89,21 @@ from ..equations.bellman import (
     gain_basis,
     implied_gain_from_data,
 )
-from ..equations.identifiability import check_persistent_excitation, combined_rank
-from ..errors import ConvergenceWarning, DivergenceError, InputError, NotIdentifiableError, SolverError, warning_text
+from ..equations.identifiability import DATA_RTOL, check_persistent_excitation, combined_rank
+from ..errors import (
+    CertificateWarning,
+    ConvergenceWarning,
+    DivergenceError,
+    InputError,
+    NotIdentifiableError,
+    SolverError,
+    warning_text,
+)
 from ..result import IOCResult
 from ..statistics.gain import gain_from_factor
+from ..statistics.noise import KAPPA
 from . import options as opt
+from .cone import cones_ok, invalid_cost_note
 from .problem import Method
 
 __all__ = ["DEFAULTS", "METHOD"]
@@ -952,6 +962,8 @@ def _refuse_uncertified(result) -> str | None:
     d = result.diagnostics
     if d.get("mode") != "robust" or d.get("stop_reason") == "budget":  # a spent budget returns its iterate, flagged
         return None
+    if d.get("invalid_cost"):  # reported as the other methods report it: the projection, flagged
+        return None
     if d.get("noise_compensated") and d.get("verified_start"):
         # noisy data, a fixed point within their noise: the data's least squares, flagged as oneshot returns it
         return None
@@ -986,6 +998,30 @@ def _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings):
     diagnostics["P_iterate"], diagnostics["K_iterate"] = P_, K_
     diagnostics["K_source"] = "lqr on the recovered cost (system known; the policy iteration's is K_iterate)"
     return P_lqr, K_lqr
+
+
+def _valid_cost(problem, prob, S_, R_, P_, K_, diagnostics, warnings):
+    """The answer inside the model (``S ⪰ 0``, ``R ≻ 0``), as every method checks it.
+
+    The fixed point solves the data's equations without cones: on noise-free data whose expert no valid
+    cost explains (an indefinite ``S`` gives a stabilising gain too) it lies outside them. Eigenvalues
+    below zero by no more than the data's noise and quadrature error explain are a singular ``S``; a
+    larger violation is reported as the other methods report it, and the projection onto the cones is
+    returned, for its certificate to judge. Returns ``(S, R, P, K)``.
+    """
+    rel = problem.relative_noise()
+    rtol = max(DATA_RTOL, KAPPA * (rel["windows"] + rel["quadrature"] + rel["utility"]))
+    _, _, _, ok, eig = cones_ok(None, S_, R_, rtol)
+    if ok:
+        return S_, R_, P_, K_
+    diagnostics["invalid_cost"] = {k: v for k, v in eig.items() if v is not None}
+    S_, R_ = _project(S_, R_)
+    P_, K_, _, _ = prob.policy_iteration(S_, R_, K_)
+    warnings.append(warning_text(
+        f"{NAME}: {invalid_cost_note('the fixed point of the data', eig)}: K̂ is not optimal for any cost; "
+        "returned its projection onto S ⪰ 0, R ≻ 0 (oneshot solves the constrained problem instead)",
+        CertificateWarning))
+    return S_, R_, P_, K_
 
 
 def _solve(problem) -> IOCResult:
@@ -1050,6 +1086,7 @@ def _solve(problem) -> IOCResult:
     if alpha == "auto":  # robust mode (the default)
         warnings = [w for w in (pe.warning(NAME),) if w]
         S_, R_, P_, K_, history, diagnostics, warnings = _fit_robust(problem, prob, S, R, opts, tol_, warnings, base)
+        S_, R_, P_, K_ = _valid_cost(problem, prob, S_, R_, P_, K_, diagnostics, warnings)
         P_, K_ = _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings)
         converged = diagnostics.pop("converged")
         return IOCResult(NAME, S_, R_, P_, K_, converged=converged, iterations=diagnostics["episodes"],
@@ -1201,6 +1238,7 @@ def _solve(problem) -> IOCResult:
         "min_eig_S": float(np.linalg.eigvalsh(S_).min()),
         "min_eig_R": float(np.linalg.eigvalsh(R_).min()),
     }
+    S_, R_, P_, K_ = _valid_cost(problem, prob, S_, R_, P_, K_, diagnostics, warnings)
     P_, K_ = _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings)
     diagnostics["seconds_per_episode"] = loop_seconds / max(n_run, 1)
     return IOCResult(NAME, S_, R_, P_, K_, converged=converged, iterations=keep, warnings=warnings,

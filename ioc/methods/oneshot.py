@@ -48,6 +48,7 @@ from .cone import (
     cones_ok,
     cost_variables,
     fixed_R_warning,
+    invalid_cost_note,
     member_objective,
     solve_problem,
     split_theta,
@@ -335,8 +336,7 @@ def _solve(problem) -> IOCResult:
         if used is None:
             used = "lstsq"
         if not ok:
-            note = (f"the least-squares estimate is not a valid cost (smallest eigenvalue ratios S {eig['S']:.2e}, "
-                    f"R {eig['R']:.2e}, P {eig['P']:.2e})")
+            note = invalid_cost_note("the least-squares estimate", eig)
             if constrained is False:
                 raise SolverError(f"oneshot: {note}; use mode='residual'", status="invalid_cost")
             if used == "lstsq" and not has_utility:  # the one direction the equations leave: no cost gives K̂

@@ -58,6 +58,7 @@ from .cone import (
     check_R_fixed,
     cones_ok,
     fixed_R_warning,
+    invalid_cost_note,
     member_objective,
     solve_problem,
     split_theta,
@@ -481,8 +482,7 @@ def _solve(problem) -> IOCResult:
             if ok:
                 used, status = "exact", "optimal"
             else:
-                note = (f"the unique solution of the equations is not a valid cost (smallest eigenvalue ratios "
-                        f"S {eig['S']:.2e}, R {eig['R']:.2e}, P {eig['P']:.2e})")
+                note = invalid_cost_note("the unique solution of the equations", eig)
                 proof = True
                 if mode == "exact":
                     raise SolverError(f"sdp: exact mode infeasible: {note}: K̂ is not optimal for any cost; use "
