@@ -30,3 +30,34 @@ def test_indefinite_published_cost_is_reported_not_a_valid_cost_by_every_method(
     assert np.linalg.eigvalsh(r.S).min() >= -1e-9 * np.abs(r.S).max()  # what is returned lies inside S ⪰ 0
     assert np.linalg.eigvalsh(r.R).min() > 0
     assert any("not a valid cost" in w for w in r.warnings)  # the shared sentence (ioc.methods.cone)
+
+
+# ---- the deadbeat plant (python-control's dlqr test: A = 0, B = 1, so K = 0 for every cost) ----------
+
+@pytest.fixture(scope="module")
+def deadbeat_all():
+    np.testing.assert_array_equal(expert(DEADBEAT)[0], [[0.0]])
+    return data(DEADBEAT, "all")
+
+
+def test_hippocampal_recovers_the_deadbeat_cost(deadbeat_all):
+    # a zero expert gain: the gain error is measured against the data's scale, not against ‖K̂‖ = 0
+    r = ioc.fit(deadbeat_all, "hippocampal")
+    _, _, Q, R, _ = arrays(DEADBEAT)
+    assert r.success
+    np.testing.assert_allclose(r.S, Q, rtol=1e-9)
+    np.testing.assert_allclose(r.R, R, rtol=1e-9)
+    assert np.abs(r.K).max() < 1e-12
+
+
+@pytest.mark.parametrize("utility", ["none", "expert"])
+def test_sdp_residual_mode_on_the_deadbeat_plant_returns_a_member(utility):
+    # B'P(A - BK) = RK holds for every cost here (both sides vanish): the residual weights must not divide by it
+    ds = data(DEADBEAT, utility)
+    r = ioc.fit(ds, "sdp", normalize="trace", mode="residual")
+    assert np.linalg.eigvalsh(r.S).min() >= 0 and np.linalg.eigvalsh(r.R).min() > 0
+    assert np.abs(r.K).max() < 1e-12  # every cost gives the deadbeat gain
+    if utility == "expert":  # u = 0 there, so the utility x'Sx fixes S
+        np.testing.assert_allclose(r.S, arrays(DEADBEAT)[2], rtol=1e-8)
+    else:
+        assert np.trace(r.R) == pytest.approx(1.0)

@@ -80,7 +80,6 @@ from dataclasses import replace
 import numpy as np
 
 from ..core.linalg import eig_floor, sym, sym_basis, unvech, vech, vech_size
-from ..core.riccati import gain_error
 from ..data.model import matrix_option
 from ..equations.bellman import (
     bellman_coefficients,
@@ -509,6 +508,28 @@ def _pack(S, R):
     return np.concatenate([vech(S), vech(R)])
 
 
+def gain_scale(problem) -> float:
+    """What a gain error is relative to: ``‖K̂‖``, floored at ``DATA_RTOL`` times the data's input per unit state
+    (``‖U‖/‖X‖`` over every sample, probe included).
+
+    A deadbeat expert has ``K̂ = 0`` (python-control's ``dlqr(0, 1, ...)``): relative to its norm a gain error
+    of rounding size reads 1e292, and a fixed point that reproduces it exactly is called spurious. The floor
+    is far below the gain of any expert that acts on its states, whose errors stay relative to ``‖K̂‖``.
+    """
+    Ke = np.asarray(problem.gain(), float)
+    floor = 0.0
+    if problem.dataset is not None:
+        tr = problem.dataset.trajectories
+        x, u = (np.sqrt(sum(float(np.sum(np.square(getattr(t, k)))) for t in tr)) for k in ("X", "U"))
+        floor = DATA_RTOL * u / x if x > 0 else 0.0
+    return float(max(np.linalg.norm(Ke), floor, np.finfo(float).tiny))
+
+
+def _gain_error(K, Ke, scale):
+    """``‖K - K̂‖ / scale`` (:func:`gain_scale`)."""
+    return float(np.linalg.norm(np.asarray(K, float) - Ke) / scale)
+
+
 def _project(S, R):
     """S onto the PSD cone, R onto the PD cone (eigenvalues floored at 1e-8·max)."""
     floor = 1e-8 * max(float(np.abs(np.linalg.eigvalsh(sym(R))).max()), np.finfo(float).tiny)
@@ -601,7 +622,8 @@ def gain_tolerance(problem, weight=1.0) -> float:
     spread = 0.0
     try:
         Kn = gain_from_factor(st.gain_noise, problem.n, st.samples, "ls")
-        spread = gain_error(Kn, Ke)
+        scale = gain_scale(problem)
+        spread = _gain_error(Kn, Ke, scale)
         if st.utility_count:
             S1, R1 = _batch_ls_start(st.windows.total, st.utility.total, Ke, weight)
             # on noisy data both compensated for their noise (the re-noised rows carry twice the data's)
@@ -611,7 +633,7 @@ def gain_tolerance(problem, weight=1.0) -> float:
             K1 = implied_gain_from_data(Rf, Ke, S1, R1, st.discrete)
             K2 = implied_gain_from_data(Rr, Ke, S1, R1, st.discrete)
             if K1 is not None and K2 is not None:
-                spread = max(spread, float(np.linalg.norm(K2 - K1) / max(np.linalg.norm(Ke), 1e-300)))
+                spread = max(spread, _gain_error(K2, K1, scale))
     except Exception:  # noqa: BLE001 - a degenerate re-noised factor: fall back to the floor
         pass
     factor = NOISY_TOL_FACTOR if is_noisy(problem) else GAIN_TOL_FACTOR
@@ -759,7 +781,7 @@ class _Robust:
         self.n, self.m, self.p = prob.n, prob.m, prob.p
 
     def gain_err(self, K):
-        return gain_error(K, self.prob.Ke)
+        return _gain_error(K, self.prob.Ke, self.prob.K_scale)
 
     def at(self, theta, K0):
         """PI at the cost ``θ`` from ``K0``: the state ``(S, R, P, K, H_uu)``, or raise :class:`_Diverged`."""
@@ -972,7 +994,7 @@ def _refuse_uncertified(result) -> str | None:
             f"certificate ({failed}), so it is not returned ({d.get('episodes')} episodes)")
 
 
-def _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings):
+def _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings, scale):
     """The result's ``(P, K)``: with a model, the Riccati solution and LQR gain of the recovered cost.
 
     As oneshot's: the gain the cost implies, which is what the certificate tests and the truth
@@ -994,7 +1016,7 @@ def _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings):
         diagnostics["K_source"] = "the last policy-iteration gain (the LQR re-solve failed)"
         warnings.append(f"{NAME}: LQR re-solve of the recovered cost failed ({exc})")
         return P_, K_
-    diagnostics["lqr_gain_error"] = gain_error(K_lqr, Ke)
+    diagnostics["lqr_gain_error"] = _gain_error(K_lqr, Ke, scale)
     diagnostics["P_iterate"], diagnostics["K_iterate"] = P_, K_
     diagnostics["K_source"] = "lqr on the recovered cost (system known; the policy iteration's is K_iterate)"
     return P_lqr, K_lqr
@@ -1080,6 +1102,7 @@ def _solve(problem) -> IOCResult:
     opts["utility_weight"] = weight
     prob = _Episodes(Rf, U, u, Ke, weight, int(opts["inner_iterations"]), float(opts["inner_tol"]), discrete,
                      Rpe=Rpe)
+    prob.K_scale = gain_scale(problem)
     base = {"persistent_excitation": pe.as_dict(), "identifiability": ident, "utility_samples": q,
             "utility_weight": weight, "window": int(opts["window"]),
             "gain_estimator": ke_source, "K_hat": Ke, "projected": bool(project)}
@@ -1087,14 +1110,14 @@ def _solve(problem) -> IOCResult:
         warnings = [w for w in (pe.warning(NAME),) if w]
         S_, R_, P_, K_, history, diagnostics, warnings = _fit_robust(problem, prob, S, R, opts, tol_, warnings, base)
         S_, R_, P_, K_ = _valid_cost(problem, prob, S_, R_, P_, K_, diagnostics, warnings)
-        P_, K_ = _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings)
+        P_, K_ = _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings, prob.K_scale)
         converged = diagnostics.pop("converged")
         return IOCResult(NAME, S_, R_, P_, K_, converged=converged, iterations=diagnostics["episodes"],
                          warnings=warnings, diagnostics=diagnostics, history=history)
     a = float(alpha)  # the paper's fixed step (eq. 15)
 
     def gain_err(K):
-        return gain_error(K, Ke)
+        return _gain_error(K, Ke, prob.K_scale)
 
     def validate(S_, R_, P_, K_):
         """Reason the iterate is invalid, or None."""
@@ -1239,7 +1262,7 @@ def _solve(problem) -> IOCResult:
         "min_eig_R": float(np.linalg.eigvalsh(R_).min()),
     }
     S_, R_, P_, K_ = _valid_cost(problem, prob, S_, R_, P_, K_, diagnostics, warnings)
-    P_, K_ = _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings)
+    P_, K_ = _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings, prob.K_scale)
     diagnostics["seconds_per_episode"] = loop_seconds / max(n_run, 1)
     return IOCResult(NAME, S_, R_, P_, K_, converged=converged, iterations=keep, warnings=warnings,
                      diagnostics=diagnostics, history=history)

@@ -219,6 +219,11 @@ def _residual_weights(problem, bal, A, B, K, theta, utility, scale_R, dt):
     pn = vech_size(n)
     P0, S0, R0 = split_theta(theta, n, m)
     size1 = scale_R * max(np.linalg.norm(K), 1e-300)
+    # both terms of (1), B'P (B'P A_K) and RK̂, vanish for a deadbeat expert (A_K = 0, K̂ = 0): (1) then holds
+    # for every cost and carries no weight (its size, and the floor, would be zero)
+    BP = B.T @ P0 if dt is None else B.T @ P0 @ (A - B @ K)
+    vacuous1 = (np.linalg.norm(BP) + scale_R * np.linalg.norm(K)
+                <= ROUNDING * (np.linalg.norm(B) * np.linalg.norm(P0) + scale_R))
     size2 = max(np.linalg.norm(S0), 1e-300)
     size3 = max(np.linalg.norm(utility[:, -1]), 1e-300) if utility is not None else 1.0
     s1 = s2 = s3 = 0.0
@@ -233,11 +238,11 @@ def _residual_weights(problem, bal, A, B, K, theta, utility, scale_R, dt):
             Un[:, :-1] *= bal.theta_factor()[pn:][None, :]
             s3 = float(np.linalg.norm(Un @ np.r_[theta[pn:], 1.0]))
     floor = 1e-8
-    w1 = 1.0 / max(s1, floor * size1) ** 2
+    w1 = 0.0 if vacuous1 else 1.0 / max(s1, floor * size1, np.sqrt(np.finfo(float).tiny)) ** 2
     w3 = 1.0 / max(s3, floor * size3) ** 2 if utility is not None else 0.0
-    top = max(w1, w3)
+    top = max(w1, w3) or 1.0
     w2 = None if s2 <= ROUNDING * size2 else 1.0 / s2 ** 2 / top  # noise-free: (2) imposed, as before
-    return (w1 / top, w2, w3 / top), {"E1": s1 / size1, "E2": s2 / size2, "E3": s3 / size3}
+    return (w1 / top, w2, w3 / top), {"E1": 0.0 if vacuous1 else s1 / size1, "E2": s2 / size2, "E3": s3 / size3}
 
 
 def _sym(X):
