@@ -195,8 +195,12 @@ def test_trace_normalisation_in_the_users_units(carex1_milli, method):
 @pytest.mark.parametrize("method", ["sdp", "oneshot"])
 def test_priess_normalisation_in_the_users_units(carex1_milli, method):
     case, ds = carex1_milli
-    r = ioc.fit(ds, method, normalize="priess", certify=False)
+    r = ioc.fit(ds, method, normalize="priess-relaxed", certify=False)
     assert np.linalg.eigvalsh(r.R).min() == pytest.approx(1.0, rel=1e-9)  # R ⪰ I, tight
+    assert ioc.gain_error(r.K, expert(case)[0]) < 1e-5
+    r = ioc.fit(ds, method, normalize="priess", certify=False)  # Priess et al.'s LMI: S ⪰ I and R ⪰ I, one tight
+    low = min(np.linalg.eigvalsh(r.S).min(), np.linalg.eigvalsh(r.R).min())
+    assert low == pytest.approx(1.0, rel=1e-6)
     assert ioc.gain_error(r.K, expert(case)[0]) < 1e-5
 
 
@@ -233,7 +237,7 @@ def test_optimal_gain_without_utility_is_still_refused_as_undetermined():
 
 # ---- optimal experts on the boundary of the cone are found -----------------------------------------
 
-@pytest.mark.parametrize("options", [{"normalize": "trace"}, {"normalize": "priess"}, {"R_fixed": 1.0}])
+@pytest.mark.parametrize("options", [{"normalize": "trace"}, {"normalize": "priess-relaxed"}, {"R_fixed": 1.0}])
 def test_altair_zero_gain_entry_and_singular_Q(options):
     A, B, _, _, _ = arrays(ALTAIR1)
     K = expert(ALTAIR1)[0]

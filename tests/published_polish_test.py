@@ -9,7 +9,7 @@ stabilising, but no cost with ``S ⪰ 0`` gives it.
 
 import numpy as np
 import pytest
-from published_cases_test import DEADBEAT, arrays, data, expert
+from published_cases_test import ALTAIR1, CAREX1, DAREX5, DEADBEAT, DIESEL, INTEGRATOR, arrays, data, expert
 
 import ioc
 
@@ -61,3 +61,81 @@ def test_sdp_residual_mode_on_the_deadbeat_plant_returns_a_member(utility):
         np.testing.assert_allclose(r.S, arrays(DEADBEAT)[2], rtol=1e-8)
     else:
         assert np.trace(r.R) == pytest.approx(1.0)
+
+
+# ---- Priess et al. 2015's LMI and its relaxation ---------------------------------------------------
+
+def lmi_bound(case, relaxed):
+    """The optimal value α of Priess et al.'s LMI, transcribed from the paper (unique even where its member
+    is not): min α over P, Q, R with the optimality conditions for the known gain, P ⪰ 0,
+    I ⪯ Q ⪯ αI (relaxed: 0 ⪯ Q ⪯ αI) and I ⪯ R ⪯ αI. None when infeasible."""
+    import cvxpy as cp
+
+    A, B, _, _, dt = arrays(case)
+    K = expert(case)[0]
+    n, m = B.shape
+    P, Q, R = (cp.Variable((k, k), symmetric=True) for k in (n, n, m))
+    a = cp.Variable()
+    if dt is None:
+        cons = [B.T @ P == R @ K, A.T @ P + P @ A - K.T @ R @ K + Q == 0]
+    else:
+        AK = A - B @ K
+        cons = [B.T @ P @ AK == R @ K, AK.T @ P @ AK - P + K.T @ R @ K + Q == 0]
+    cons += [P >> 0, Q >> (0 if relaxed else 1) * np.eye(n), Q << a * np.eye(n), R >> np.eye(m), R << a * np.eye(m)]
+    problem = cp.Problem(cp.Minimize(a), cons)
+    problem.solve(solver="CLARABEL")
+    return float(a.value) if problem.status == "optimal" else None
+
+
+def bound_of(r):
+    """The member's α at its scale (min eigenvalue of S, R set to 1 for the published rule)."""
+    wS, wR = np.linalg.eigvalsh(r.S), np.linalg.eigvalsh(r.R)
+    return max(wS.max(), wR.max()) / wR.min()
+
+
+@pytest.mark.parametrize("name, case", [("carex1", CAREX1), ("darex5", DAREX5), ("diesel", DIESEL),
+                                        ("deadbeat", DEADBEAT)])
+@pytest.mark.parametrize("rule", ["priess", "priess-relaxed"])
+def test_priess_rules_attain_the_published_lmi_optimum(name, case, rule):
+    A, B, _, _, dt = arrays(case)
+    r = ioc.fit(None, "sdp", ioc.LinearSystem(A, B, dt), gain=expert(case)[0], normalize=rule)
+    wS, wR = np.linalg.eigvalsh(r.S), np.linalg.eigvalsh(r.R)
+    assert wR.min() >= 1 - 1e-6 and wS.min() >= (1 - 1e-6 if rule == "priess" else -1e-9)  # inside the LMI
+    assert min(wS.min(), wR.min()) == pytest.approx(1.0, rel=1e-6) or rule == "priess-relaxed"
+    alpha = max(wS.max(), wR.max())
+    assert alpha == pytest.approx(lmi_bound(case, relaxed=rule == "priess-relaxed"), rel=1e-5)
+    assert ioc.gain_error(r.K, expert(case)[0]) < 1e-8
+
+
+def test_published_lmi_differs_from_its_relaxation_where_S_would_be_singular():
+    # DAREX #5: the relaxation's bound 2 needs a singular S; the LMI's is 7 (both by the transcription)
+    assert lmi_bound(DAREX5, relaxed=True) == pytest.approx(2.0, rel=1e-6)
+    assert lmi_bound(DAREX5, relaxed=False) == pytest.approx(7.0, rel=1e-6)
+
+
+@pytest.mark.parametrize("name, case, S, R", [
+    ("deadbeat", DEADBEAT, [[1.0]], [[1.0]]),              # K = 0 for every cost: α = 1 forces S = R = 1
+    ("integrator", INTEGRATOR, [[5.0]], [[1.0]]),          # S/R = 5 (truth 10, 2): R = 1 is the least bound
+    ("carex1", CAREX1, np.diag([1.0, 2.0]), [[1.0]])])     # family S = [[r, c], [c, 2r]]: α = 2r at c = 0, r = 1
+def test_published_lmi_members_derived_by_hand(name, case, S, R):
+    A, B, _, _, dt = arrays(case)
+    for ds in (None, data(case, "none", duration=4.0)):
+        kw = dict(gain=expert(case)[0]) if ds is None else {}
+        r = ioc.fit(ds, "sdp", ioc.LinearSystem(A, B, dt) if ds is None else None, normalize="priess", **kw)
+        np.testing.assert_allclose(r.S, S, atol=1e-6)
+        np.testing.assert_allclose(r.R, R, atol=1e-6)
+
+
+def test_published_lmi_refuses_a_gain_whose_every_cost_has_a_singular_S():
+    # Altair example 1: B'P = rK with K₁ = 0 gives p₁₂ = -p₁₁, so S₁₁ = -(A'P + PA)₁₁ = -1.6(p₁₁ + p₁₂) = 0
+    A, B, _, _, _ = arrays(ALTAIR1)
+    K = expert(ALTAIR1)[0]
+    for method, ds in (("sdp", None), ("oneshot", data(ALTAIR1, "none", duration=4.0))):
+        kw = dict(gain=K) if ds is None else {}
+        system = ioc.LinearSystem(A, B) if ds is None else None
+        with pytest.raises(ioc.SolverError, match="priess-relaxed") as exc:
+            ioc.fit(ds, method, system, normalize="priess", **kw)
+        assert exc.value.exit_code == 4
+        r = ioc.fit(ds, method, system, normalize="priess-relaxed", **kw)
+        assert np.linalg.eigvalsh(r.R).min() == pytest.approx(1.0, rel=1e-6)
+        assert abs(r.S[0, 0]) < 1e-6 * np.abs(r.S).max()

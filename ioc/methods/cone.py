@@ -9,7 +9,8 @@ import numpy as np
 from ..core.linalg import sym, triu, unvech, vech_size
 from ..errors import InputError, SolverError
 
-__all__ = ["MEMBER_RULE", "RESIDUAL_RULE", "CLARABEL_OPTIONS", "PSD_RTOL", "split_theta", "psd_clean", "cones_ok",
+__all__ = ["MEMBER_RULE", "RESIDUAL_RULE", "PRIESS_RULES", "check_priess", "CLARABEL_OPTIONS", "PSD_RTOL",
+           "split_theta", "psd_clean", "cones_ok",
            "invalid_cost_note", "cost_variables", "member_objective", "solve_problem", "check_R_fixed",
            "fixed_R_warning", "user_factors", "user_rescale", "FEASIBLE"]
 
@@ -17,12 +18,19 @@ __all__ = ["MEMBER_RULE", "RESIDUAL_RULE", "CLARABEL_OPTIONS", "PSD_RTOL", "spli
 #: matrix in the user's units.
 MEMBER_RULE = {
     "trace": "has trace(R) = 1 and the least Frobenius norm ||S||² + ||R||² (in the data's units)",
-    "priess": "minimises Priess's condition-number bound α with R ⪰ I, S ⪯ αI, R ⪯ αI (in the data's units)",
+    "priess": "minimises the condition-number bound α of Priess et al.'s LMI, I ⪯ S ⪯ αI, I ⪯ R ⪯ αI (in the "
+              "data's units)",
+    "priess-relaxed": "minimises the condition-number bound α with R ⪰ I, S ⪯ αI, R ⪯ αI (Priess et al.'s LMI "
+                      "without S ⪰ I; in the data's units)",
     "fixed": "has the given R and the least Frobenius norm ||S|| (in the data's units)",
 }
 
 #: The normalisation of a residual-mode answer (for the warning).
-RESIDUAL_RULE = {"trace": "trace(R) = 1", "priess": "R ⪰ I", "fixed": "the given R"}
+RESIDUAL_RULE = {"trace": "trace(R) = 1", "priess": "S ⪰ I, R ⪰ I", "priess-relaxed": "R ⪰ I",
+                 "fixed": "the given R"}
+
+#: The condition-number rules: Priess et al. 2015's LMI (``S ⪰ I, R ⪰ I``) and its relaxation (``R ⪰ I``).
+PRIESS_RULES = ("priess", "priess-relaxed")
 
 #: Statuses of a cone program that count as "a member exists" (any other is no proof either way).
 FEASIBLE = ("optimal", "optimal_inaccurate")
@@ -119,20 +127,39 @@ def user_factors(units, n: int, m: int):
     return Ws / top, Wr / top
 
 
-def user_rescale(normalize, R, units=None):
-    """The factor that makes the cost ``(·, R)`` (solver units) meet the scale rule in the user's units.
+def user_rescale(normalize, R, units=None, S=None):
+    """The factor that makes the cost ``(S, R)`` (solver units) meet the scale rule in the user's units.
 
-    ``trace``: ``1 / tr R_user``; ``priess``: ``1 / λmin(R_user)`` (``R_user ⪰ I``, tight); else 1.
-    Only for homogeneous problems (no utility), whose equations any multiple of a cost solves.
+    ``trace``: ``1 / tr R_user``; ``priess-relaxed``: ``1 / λmin(R_user)`` (``R_user ⪰ I``, tight);
+    ``priess``: ``1 / min(λmin(S_user), λmin(R_user))`` (``S_user, R_user ⪰ I``, one of them tight;
+    ``S`` None: as ``priess-relaxed``); else 1. Only for homogeneous problems (no utility), whose
+    equations any multiple of a cost solves.
     """
     R_user = np.asarray(R, float) if units is None else units.input_weight(R, inverse=True)
     if normalize == "trace":
         t = float(np.trace(R_user))
         return 1.0 / t if t > 0 else 1.0
-    if normalize == "priess":
+    if normalize in PRIESS_RULES:
         lo = float(np.linalg.eigvalsh(sym(R_user)).min())
+        if normalize == "priess" and S is not None:
+            S_user = np.asarray(S, float) if units is None else units.state_weight(S, inverse=True)
+            lo = min(lo, float(np.linalg.eigvalsh(sym(S_user)).min()))
         return 1.0 / lo if lo > 0 else 1.0
     return 1.0
+
+
+def check_priess(S, R, units, method):
+    """Priess et al.'s LMI needs a member with ``S ≻ 0``; refuse (exit 4) when every cost that gives K̂ has a
+    singular ``S`` (the member the fit fell back on has one), which the relaxation, ``normalize="priess-relaxed"``,
+    admits. Singular: ``λmin(S) ≤ 1e-6 λmax(S)`` in the user's units (the data's resolution, ``DATA_RTOL``)."""
+    S_user = np.asarray(S, float) if units is None else units.state_weight(S, inverse=True)
+    wS = np.linalg.eigvalsh(sym(S_user))
+    ratio = float(wS.min() / max(wS.max(), np.finfo(float).tiny))
+    if ratio <= 1e-6:
+        raise SolverError(
+            f"{method}: Priess et al.'s LMI (S ⪰ I, R ⪰ I) has no solution: every cost that gives K̂ has a singular "
+            f"S (the nearest has λmin(S) = {max(ratio, 0.0):.1e} λmax(S)); normalize='priess-relaxed' drops S ⪰ I "
+            "and returns one of them", status="infeasible")
 
 
 def member_objective(normalize, alpha, S, R, factors=None):
@@ -144,7 +171,7 @@ def member_objective(normalize, alpha, S, R, factors=None):
     """
     import cvxpy as cp
 
-    if normalize == "priess":
+    if normalize in PRIESS_RULES:
         return alpha
     if factors is not None:
         S, R = cp.multiply(S, factors[0]), cp.multiply(R, factors[1])

@@ -43,7 +43,9 @@ from . import options as opt
 from .cone import (
     FEASIBLE,
     MEMBER_RULE,
+    PRIESS_RULES,
     RESIDUAL_RULE,
+    check_priess,
     check_R_fixed,
     cones_ok,
     cost_variables,
@@ -99,12 +101,17 @@ def build_problem(M, b, n: int, m: int, *, affine=None, normalize=None, R_fixed=
     residual = M @ theta - b                                  # (1) windows and (2) utility rows, stacked
     Ws, Wr = user_factors(units, n, m)                        # the user's S = Ws ⊙ S, R = Wr ⊙ R (up to scale)
     I_S, I_R = np.diag(1 / np.diag(Ws)), np.diag(1 / np.diag(Wr))  # the user's I in these units (up to scale)
+    if not has_utility:  # homogeneous: any common scale will do; the largest entry one keeps the cone program near 1
+        top = max(I_S.max(), I_R.max())
+        I_S, I_R = I_S / top, I_R / top
     alpha = None
     if normalize == "fixed":                                  # (4) R = R_fixed
         constraints.append(R == R_fixed)
-    elif normalize == "priess":                               # (4) R ⪰ I (+ condition-number bound α)
+    elif normalize in PRIESS_RULES:                           # (4) R ⪰ I (+ condition-number bound α)
         if not has_utility:
             constraints.append(R >> I_R)
+            if normalize == "priess" and not margin:          # Priess et al.'s S ⪰ I (the margin program
+                constraints.append(S >> I_S)                  # tests any valid cost instead)
         if affine is not None:
             alpha = cp.Variable(name="alpha")
             constraints += [S << alpha * I_S, R << alpha * I_R]
@@ -290,14 +297,21 @@ def _solve(problem) -> IOCResult:
             # One direction: the normalisation fixes its scale (and sign).
             v = N[:, 0] * np.sign(np.trace(split_theta(N[:, 0], n, m)[2]))
             Rn = split_theta(v, n, m)[2]
-            c = R_fixed[0, 0] / Rn[0, 0] if rule == "fixed" else user_rescale(rule, Rn, units)
+            c = R_fixed[0, 0] / Rn[0, 0] if rule == "fixed" else user_rescale(rule, Rn, units,
+                                                                              split_theta(v, n, m)[1])
             theta_sol = c * v
             P, S, R = split_theta(theta_sol, n, m)
         elif constrained is not False:
             problem.progress(2, 3, "cone program over the open directions")
             cp_problem, var = build_problem(M, b, n, m, affine=(theta0, N), normalize=rule, R_fixed=R_solve, eps=eps,
                                             has_utility=has_utility, discrete=discrete, units=units)
-            status, solve_seconds = solve_problem(cp_problem, o["solver"], o["solver_options"], method="oneshot")
+            lmi = rule == "priess" and not has_utility  # Priess et al.'s S ⪰ I is in the member program
+            try:
+                status, solve_seconds = solve_problem(cp_problem, o["solver"], o["solver_options"], method="oneshot")
+            except SolverError as exc:  # Clarabel fails, rather than reports, on a feasible set without interior
+                if getattr(exc, "status", None) != "solver_error":
+                    raise
+                status = "solver_error"  # as sdp: the margin program decides
             solver_name = o["solver"]
             if status in FEASIBLE:
                 theta_sol = theta0 + N @ np.asarray(var["z"].value, float)
@@ -312,6 +326,11 @@ def _solve(problem) -> IOCResult:
                     theta_sol = member
                     P, S, R = split_theta(theta_sol, n, m)
                     used = "selected"
+                    if lmi:  # a valid cost exists, but the LMI gave none: which is a singular S, or a stalled solve
+                        check_priess(S, R, units, "oneshot")
+                        raise SolverError(f"oneshot: the cone program of Priess et al.'s LMI stopped with status "
+                                          f"{status}, although costs with S ≻ 0 give K̂; use normalize='trace' or "
+                                          "'priess-relaxed'", status=status)
                     face_rtol = 2 * shortfall  # its S is clipped onto the cone by that much at most
                     warnings.append(f"the member program stopped with status {status}: the costs that give K̂ "
                                     "lie on the boundary of S ⪰ 0 (to within the data's error); returned the one "
@@ -370,8 +389,10 @@ def _solve(problem) -> IOCResult:
     if not has_utility:
         # The rule in the user's units, exactly: the equations are homogeneous here, so a multiple of
         # the whole cost (and of H) solves them as well and gives the same gain.
+        if rule == "priess" and not not_optimal:
+            check_priess(S, R, units, "oneshot")
         f = (float(np.trace(R_fixed) / np.trace(R)) if rule == "fixed" and np.trace(R) > 0
-             else user_rescale(rule, R, units))
+             else user_rescale(rule, R, units, S))
         P, S, R, theta_sol = P * f, S * f, R * f, theta_sol * f
     if normalize == "fixed":
         mismatch = np.linalg.norm(R - R_fixed) / np.linalg.norm(R_fixed)

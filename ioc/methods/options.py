@@ -201,7 +201,7 @@ class Option:
         return self.read(value, self.name) if self.read is not None else value
 
 
-NORMALIZATIONS = ("trace", "priess", "fixed")
+NORMALIZATIONS = ("trace", "priess", "priess-relaxed", "fixed")
 
 # ---- options shared by several methods (one meaning each) ---------------------------------------
 
@@ -212,7 +212,9 @@ GAIN_ESTIMATOR = Option("gain_estimator", "ls", "expert-gain estimator: ls (eq. 
 GAIN = Option("gain", None, "use this expert gain K̂ (m×n) instead of estimating it from the data", matrix, kind="gain",
               metavar="K")
 NORMALIZE = Option("normalize", None, "scale normalisation and member choice when the data leave a family of costs "
-                   "open: trace (tr R = 1), priess (R ⪰ I) or fixed (R = R_fixed); default: refuse (exit 3)",
+                   "open: trace (tr R = 1), priess (Priess et al.'s LMI: S ⪰ I, R ⪰ I, least condition-number bound), "
+                   "priess-relaxed (the same without S ⪰ I, for a singular S) or fixed (R = R_fixed); default: "
+                   "refuse (exit 3)",
                    choice(*NORMALIZATIONS), choices=NORMALIZATIONS)
 R_FIXED = Option("R_fixed", None, "fix R to this matrix (scalar, diagonal '1,2' or '1,0;0,2'); implies "
                  "normalize=fixed", matrix, kind="input_weight", metavar="R")

@@ -54,7 +54,9 @@ from . import options as opt
 from .cone import (
     FEASIBLE,
     MEMBER_RULE,
+    PRIESS_RULES,
     RESIDUAL_RULE,
+    check_priess,
     check_R_fixed,
     cones_ok,
     fixed_R_warning,
@@ -100,7 +102,9 @@ def build_problem(A, B, K, *, utility=None, mode="exact", normalize="trace", R_f
     mode : {"exact", "residual"}
         Exact: (1) and (3) are equalities and the normalisation's objective picks one member of
         the solution set. Residual: (1) and (3) are minimised.
-    normalize : {"trace", "priess", "fixed"} or None
+    normalize : {"trace", "priess", "priess-relaxed", "fixed"} or None
+        ``priess``: Priess et al.'s LMI (without utility ``S ⪰ I``, ``R ⪰ I``; exact mode
+        ``S ⪯ αI``, ``R ⪯ αI``, minimising ``α``); ``priess-relaxed``: the same without ``S ⪰ I``.
     R_fixed : ndarray, optional
         For ``normalize="fixed"`` (original units).
     eps : float
@@ -157,7 +161,7 @@ def build_problem(A, B, K, *, utility=None, mode="exact", normalize="trace", R_f
         Wx, Wu = _vec_weights(utility[:, :vech_size(n)], n), _vec_weights(utility[:, vech_size(n):-1], m)
         E3 = Wx @ cp.vec(S, order="F") + Wu @ cp.vec(R, order="F") + utility[:, -1]
 
-    priess_scale = normalize == "priess" and not has_utility
+    priess_scale = normalize in PRIESS_RULES and not has_utility
     soft2 = mode != "exact" and weights[1] is not None                # residual mode: (2) at its noise level
     t = cp.Variable(name="margin") if margin else None
     constraints = ([] if soft2 else [_sym(E2) == 0]) + [S >> 0 if t is None else S >> t * I_S]  # (2); (4) S ⪰ 0
@@ -169,9 +173,11 @@ def build_problem(A, B, K, *, utility=None, mode="exact", normalize="trace", R_f
     alpha = None
     if normalize == "fixed":                                          # (5c) R = R_fixed
         constraints.append(R == np.diag(e) @ R_fixed @ np.diag(e))
-    elif normalize == "priess":                                       # (5b) R ⪰ I; exact mode: S, R ⪯ αI
+    elif normalize in PRIESS_RULES:                                   # (5b) R ⪰ I; exact mode: S, R ⪯ αI
         if priess_scale:
             constraints.append(R >> I_R)
+            if normalize == "priess" and t is None:                   # Priess et al.'s S ⪰ I (the margin
+                constraints.append(S >> I_S)                          # program tests any valid cost instead)
         if mode == "exact":
             alpha = variables["alpha"] = cp.Variable(name="alpha")
             constraints += [alpha * I_S - S >> 0, alpha * I_R - R >> 0]
@@ -533,6 +539,12 @@ def _solve(problem) -> IOCResult:
                 # the margin program always has a solution; a margin below -RELAX (S's scale is one under
                 # the normalisation) is the proof, one above it a member the polish could not reach
                 proof = found is None and t is not None and t < -RELAX
+                if found is not None and rule == "priess" and not has_utility:
+                    # a valid cost exists, but Priess et al.'s LMI gave none: a singular S, or a stalled solve
+                    check_priess(found[1], found[2], units, "sdp")
+                    raise SolverError(f"sdp: the cone program of Priess et al.'s LMI stopped with status {first}, "
+                                      "although costs with S ≻ 0 give K̂; use normalize='trace' or 'priess-relaxed'",
+                                      status=first)
                 if found is None and not proof:
                     status = first if status in FEASIBLE else status
                 if found is not None:
@@ -600,7 +612,9 @@ def _solve(problem) -> IOCResult:
     elif not has_utility:
         # The rule in the user's units, exactly: the equations are homogeneous here, so a multiple of
         # the whole cost solves them as well and gives the same gain.
-        f = user_rescale(rule, R, units)
+        if rule == "priess" and not proof:
+            check_priess(S, R, units, "sdp")
+        f = user_rescale(rule, R, units, S)
         P, S, R = P * f, S * f, R * f
     scale_open = "" if has_utility or normalize == "fixed" else "and its scale "
     if proof and used == "residual":  # no cost gives K̂: there is no family, only the nearest cost under the rule

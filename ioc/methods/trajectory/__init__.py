@@ -65,6 +65,7 @@ from ...equations.optimality import model_based_nullity, solve_model_based_again
 from ...errors import ConvergenceWarning, InputError, NotIdentifiableError, SolverError, warning_text
 from ...result import IOCResult
 from .. import options as opt
+from ..cone import PRIESS_RULES
 from ..problem import Method
 from . import nlp
 from .data import prepare
@@ -182,12 +183,12 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
         Expand the whole NLP to SX (faster iterations, much slower set-up for long data).
     problem : Problem, optional
         The fit's problem when ``dataset`` is its data: the warm start then shares its statistics.
-    normalize : {None, "trace", "priess", "fixed"}
+    normalize : {None, "trace", "priess", "priess-relaxed", "fixed"}
         Without utility only the gain is determined. ``None``: raise
         :class:`~ioc.errors.NotIdentifiableError` naming the dimension of the family of costs with
         that gain (the scale alone is fixed by ``tr(R) = tr(R0)``); ``"trace"`` (``tr(R) = tr(R0)``),
-        ``"priess"`` (``R ⪰ I``) or ``"fixed"`` (``R = R_fixed``): return the member nearest the start
-        with a warning.
+        ``"priess"``, ``"priess-relaxed"`` (``R ⪰ I``; the start is the convex member under that rule) or
+        ``"fixed"`` (``R = R_fixed``): return the member nearest the start with a warning.
 
     Returns
     -------
@@ -249,7 +250,7 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
             S_init = S_init * np.trace(Rfix) / np.trace(R_init)
         R_init = Rfix
     elif not use_utility:
-        scale = (1.0 / np.linalg.eigvalsh(R_init).min() if normalize == "priess"
+        scale = (1.0 / np.linalg.eigvalsh(R_init).min() if normalize in PRIESS_RULES
                  else np.trace(R0) / np.trace(R_init))
         S_init, R_init = S_init * scale, R_init * scale
     try:
@@ -289,9 +290,9 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
     sc = data.scaling
     St0, Rt0, Pt0 = sc.cost(S_init, R_init, P_init)
     Rfix_t = None if Rfix is None else sc.input_weight(Rfix)
-    trace_target = None if (use_utility or Rfix is not None or normalize == "priess") else float(np.trace(R0))
+    trace_target = None if (use_utility or Rfix is not None or normalize in PRIESS_RULES) else float(np.trace(R0))
     # R ⪰ I (Priess) without utility: R̃ = L L' + Du I Du / c in balanced units, else L L' + εI
-    R_floor = sc.input_weight(np.eye(m)) if (normalize == "priess" and not use_utility) else eps * np.eye(m)
+    R_floor = sc.input_weight(np.eye(m)) if (normalize in PRIESS_RULES and not use_utility) else eps * np.eye(m)
     K_init_t = sc.gain(K_init)
     rest0 = [] if Rfix is not None else [tril_values(np.linalg.cholesky(Rt0 - R_floor + 1e-12 * np.eye(m)))]
     rest0 = np.concatenate(rest0 + [vech(Pt0)])
@@ -412,7 +413,7 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
         "polish_solves": len(polish_runs),
         "S_parametrisation": best.S_param.kind,
         "undetermined_dimension": family_dim,
-        "scale": "utility" if use_utility else ("R fixed" if Rfix is not None else "R ⪰ I" if normalize == "priess"
+        "scale": "utility" if use_utility else ("R fixed" if Rfix is not None else "R ⪰ I" if normalize in PRIESS_RULES
                                                 else f"tr(R) = {np.trace(R0):g}"),
         "care_residual" if system.dt is None else "dare_residual":
             float(np.linalg.norm(riccati) / max(np.linalg.norm(S), np.linalg.norm(P_fit), 1e-300)),
