@@ -72,7 +72,10 @@ class NotIdentifiableError(IOCError):
     ----------
     message : str
     dimension : int, optional
-        Dimension of the family of costs the data leave open, when known.
+        Dimension of the family of costs the data leave open, when known, counted as every method
+        counts it: up to scale where no utility fixes the scale (the directions left open less
+        one), as :func:`identifiability_report`'s ``undetermined_from_gain`` and the formula
+        ``(n−m)(n−m+1)/2 + m − 1``; with utility, every open direction.
 
     See Also
     --------

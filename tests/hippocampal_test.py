@@ -100,8 +100,8 @@ def test_without_utility_the_cost_is_not_identifiable(data):
     ds = Dataset(tuple(Trajectory(tr.t, tr.X, tr.U, tr.V, None, tr.name) for tr in data["f16-diagonal"]))
     with pytest.raises(NotIdentifiableError) as info:
         ioc.fit(ds, "hippocampal")
-    # 3 (costs with the same gain, docs/design.md §4) + 1 (scale)
-    assert info.value.dimension == 4
+    # 3: the costs with the same gain, up to scale, as every method counts them (docs/design.md §4.2)
+    assert info.value.dimension == 3
 
 
 def test_too_few_utility_samples_are_not_identifiable(data):

@@ -139,3 +139,47 @@ def test_published_lmi_refuses_a_gain_whose_every_cost_has_a_singular_S():
         r = ioc.fit(ds, method, system, normalize="priess-relaxed", **kw)
         assert np.linalg.eigvalsh(r.R).min() == pytest.approx(1.0, rel=1e-6)
         assert abs(r.S[0, 0]) < 1e-6 * np.abs(r.S).max()
+
+
+# ---- what the messages claim ------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name, case", [("carex1", CAREX1), ("darex5", DAREX5), ("deadbeat", DEADBEAT)])
+def test_every_method_counts_the_family_as_the_identifiability_report_does(name, case):
+    # one convention: without utility the family is counted up to scale (docs/design.md §4.2)
+    ds = data(case, "none", duration=4.0)
+    expected = ioc.identifiability_report(system=ds.system, K=expert(case)[0]).undetermined_from_gain
+    for method in ("hippocampal", "oneshot", "sdp", "trajectory"):
+        with pytest.raises(ioc.NotIdentifiableError) as exc:
+            ioc.fit(ds, method)
+        assert exc.value.dimension == expected, method
+
+
+def test_full_rank_without_a_probe_on_noise_free_data_is_not_blamed_on_noise():
+    # the probe is in the inputs but not recorded: noise-free data whose rank comes from it
+    ds = data(CAREX1, "all", duration=4.0)
+    hidden = ioc.Dataset([ioc.Trajectory(t.t, t.X, t.U, None, t.xi, t.name) for t in ds], ds.system)
+    for method in ("oneshot", "hippocampal"):
+        with pytest.raises(ioc.NotPersistentlyExcitingError) as exc:
+            ioc.fit(hidden, method)
+        assert exc.value.rank == exc.value.needed
+        assert "noise alone" not in str(exc.value)
+
+
+def test_a_small_condition_number_is_not_called_near_singular():
+    from ioc.equations.identifiability import CONDITION_WARN, RankReport
+
+    def report(cond):
+        return RankReport("policy-iteration regressor", 5, 5, np.array([cond, 1.0]), cond)
+
+    small = report(4.9).warning("oneshot", data_error=5e-3)  # costs up to 2.5 %: worth a warning
+    assert small is not None and "near-singular" not in small
+    assert "near-singular" in report(10 * CONDITION_WARN).warning("oneshot", data_error=1e-6)
+    assert report(4.9).warning("oneshot", data_error=1e-6) is None  # costs 5e-6: nothing to say
+
+
+@pytest.mark.parametrize("name, case", [("altair", ALTAIR1), ("darex5", DAREX5)])
+def test_utility_ls_on_noise_free_data_with_a_singular_S_reports_no_invalid_cost(name, case):
+    r = ioc.fit(data(case, "all", duration=4.0), "utility-ls")
+    assert np.linalg.eigvalsh(np.asarray(case["Q"], float)).min() == 0  # the published S is singular
+    assert r.success and not r.warnings
+    np.testing.assert_allclose(r.S, case["Q"], atol=1e-9)

@@ -52,7 +52,7 @@ def test_weak_probe_warns_only_when_the_data_error_makes_it_matter():
         res = ioc.fit(noisy, "oneshot")
     except ioc.NotIdentifiableError:
         return
-    assert res.warnings and (not res.success or any("near-singular" in w or "roughly" in w for w in res.warnings))
+    assert res.warnings and (not res.success or any("(condition number " in w or "roughly" in w for w in res.warnings))
 
 
 def test_vanishing_probe_is_refused_not_answered():

@@ -60,18 +60,24 @@ class RankReport:
         return {"rank": self.rank, "needed": self.needed, "condition": self.condition}
 
     def warning(self, method: str, limit: float | None = None, data_error: float | None = None) -> str | None:
-        """A warning when the regressor has full rank but is near-singular (condition > ``limit``).
+        """A warning when the regressor has full rank but its conditioning costs accuracy (condition > ``limit``).
 
         ``data_error``: the data's relative error (noise and quadrature, ``Problem.relative_noise``);
-        the limit is then the condition at which that error could move the answer by 1 %.
+        the limit is then the condition at which that error could move the answer by 1 %, and the
+        warning states that cost. Only a condition number above ``CONDITION_WARN`` is called
+        near-singular: a small one that matters only because the data are noisy is not.
         """
         if data_error is not None:
             limit = 0.01 / max(data_error, np.finfo(float).eps)
         limit = CONDITION_WARN if limit is None else limit
         if not self.ok or not np.isfinite(self.condition) or self.condition <= limit:
             return None
-        return (f"{method}: the {self.name} is near-singular (condition number {self.condition:.1e}); the answer "
-                "may be inaccurate by up to that factor times the data error — use a larger or richer probe")
+        cost = (f"the answer may be off by up to {100 * self.condition * data_error:.2g} % (that factor times "
+                f"the data's {100 * data_error:.2g} % error)" if data_error is not None else
+                "the answer may be inaccurate by up to that factor times the data error")
+        what = "is near-singular" if self.condition > CONDITION_WARN else "amplifies the data's error"
+        return (f"{method}: the {self.name} {what} (condition number {self.condition:.2g}); {cost} — use a larger "
+                "or richer probe")
 
 
 def numerical_rank(M: np.ndarray, rtol: float = RANK_RTOL, scales=None, perturbations=None):
@@ -137,11 +143,13 @@ def policy_iteration_rank(reduced_moments: np.ndarray, K: np.ndarray, R=None) ->
     return RankReport("policy-iteration regressor", rank, C.shape[1], sv, cond)
 
 
-def check_persistent_excitation(has_probe: bool, reduced_moments, K, method: str) -> RankReport:
+def check_persistent_excitation(has_probe: bool, reduced_moments, K, method: str,
+                                noise: float | None = None) -> RankReport:
     """Raise :class:`NotPersistentlyExcitingError` unless the PI regressor has full rank.
 
-    Data without any known probe are refused even when noise lifts the numerical rank: the
-    extra directions then come from noise alone.
+    Data without any known probe are refused even when the numerical rank is full: the extra
+    directions then come from noise, or, where the data show none (``noise``, their relative
+    noise, below ``DATA_RTOL``), from inputs that are not a static linear feedback of the states.
     """
     report = policy_iteration_rank(reduced_moments, K)
     remedy = ("record exploratory trajectories with a known probing signal (v columns), "
@@ -151,9 +159,13 @@ def check_persistent_excitation(has_probe: bool, reduced_moments, K, method: str
             f"{method}: not persistently exciting: the policy-iteration regressor has rank {report.rank} "
             f"of {report.needed} needed; {remedy}", rank=report.rank, needed=report.needed)
     if not has_probe:
+        source = ("from noise, or from inputs that are not a linear feedback of the states"
+                  if noise is None or noise > DATA_RTOL else
+                  "from inputs that are not a linear feedback of the states (the data show no noise): an "
+                  "unrecorded probe, an operating-point offset, saturation or a time-varying expert")
         raise NotPersistentlyExcitingError(
             f"{method}: not persistently exciting: no trajectory carries a known probe, so the rank "
-            f"{report.rank} of {report.needed} comes from noise alone; {remedy}",
+            f"{report.rank} of {report.needed} comes {source}; {remedy}",
             rank=report.rank, needed=report.needed)
     return report
 

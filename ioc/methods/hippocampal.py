@@ -551,11 +551,13 @@ def _identifiability(Rf, Ru, Ke, q, problem=None):
     report = combined_rank(Rf, Ru if q else None, Ke, stats=stats, gains=gains)
     rank, needed = report.rank, report.needed
     if q == 0:
+        # the family's dimension up to scale, as every method counts it (docs/design.md §4.2)
+        family = max(needed - rank - 1, 0)
         raise NotIdentifiableError(
             f"{NAME}: the cost is not identifiable: no utility ξ is measured, and the window equations "
-            f"alone determine only {rank} of {needed} unknowns (P, S, R), leaving a {needed - rank}-dimensional "
-            "family of costs with the same expert gain; measure the stage cost ξ (an xi column) on some samples",
-            dimension=needed - rank)
+            f"alone determine only {rank} of {needed} unknowns (P, S, R), leaving a {family}-dimensional "
+            "family of costs with the same expert gain, and its scale; measure the stage cost ξ (an xi column) on "
+            "some samples", dimension=family)
     if rank < needed:
         raise NotIdentifiableError(
             f"{NAME}: the cost is not identifiable: the window equations and the {q} utility samples determine "
@@ -1079,7 +1081,8 @@ def _solve(problem) -> IOCResult:
     Rf = problem.reduced_moments()
     Ke = np.asarray(problem.gain(), float)
     ke_source = "given" if opts["gain"] is not None else opts["gain_estimator"]
-    pe = check_persistent_excitation(problem.statistics().has_probe, Rf, Ke, NAME)
+    pe = check_persistent_excitation(problem.statistics().has_probe, Rf, Ke, NAME,
+                                     noise=problem.relative_noise()["windows"])
     st = problem.statistics()
     q = st.utility_count
     Ru = st.utility.total

@@ -198,7 +198,7 @@ def _solve(problem) -> IOCResult:
     Rf = problem.reduced_moments()
     Ru = problem.reduced_utility()
     moments_seconds = time.perf_counter() - t_m
-    pe = check_persistent_excitation(st.has_probe, Rf, K_hat, "oneshot")
+    pe = check_persistent_excitation(st.has_probe, Rf, K_hat, "oneshot", noise=problem.relative_noise()["windows"])
     warnings += [w for w in (pe.warning("oneshot", data_error=_data_error(problem)),) if w]
     perturbed = problem.perturbations()
     fp = fixed_point_rank(Rf, K_hat, rtol=rtol, perturbations=[st.windows_noise, st.windows_quad])
@@ -240,9 +240,9 @@ def _solve(problem) -> IOCResult:
     units = problem.scaling      # the rules hold in the user's units
 
     def refuse():
-        what = ("the window and utility equations leave " f"{open_dirs} of {M.shape[1]} directions open"
-                if has_utility else "no utility is measured, and the window equations always leave the "
-                f"{structural} directions of the optimality conditions open (one of them the scale)")
+        what = (f"the window and utility equations leave {open_dirs} of {M.shape[1]} directions open"
+                if has_utility else "no utility is measured, and the window equations leave "
+                f"{open_dirs} of {M.shape[1]} directions open, one of them the scale")
         what = f"a {family}-dimensional family ({what})" if family > 0 else "its scale (no utility is measured)"
         raise NotIdentifiableError(
             f"oneshot: not identifiable: the data determine the cost only up to {what}; measure the utility, or "

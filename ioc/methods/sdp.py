@@ -458,8 +458,10 @@ def _solve(problem) -> IOCResult:
     undetermined = normalize is None and (family > 0 or not has_utility)
 
     def refuse():
-        what = (f"a {family}-dimensional family (the linear optimality map leaves {lin.dimension} of "
-                f"{mbm.M.shape[1]} directions open{'' if has_utility else ', one of them the scale'})"
+        # without utility the trace row has fixed the scale: it is the one further open direction
+        what = (f"a {family}-dimensional family (the linear optimality map leaves "
+                f"{family + (0 if has_utility else 1)} of {mbm.M.shape[1]} directions open"
+                f"{'' if has_utility else ', one of them the scale'})"
                 if family > 0 else "its scale (no utility is measured; the gain fixes the rest)")
         raise NotIdentifiableError(
             f"sdp: not identifiable: the data determine the cost only up to {what}; measure the utility on the "

@@ -19,6 +19,7 @@ from ..errors import NotIdentifiableError
 from ..result import IOCResult
 from ..statistics.noise import KAPPA
 from . import options as opt
+from .cone import PSD_RTOL, cones_ok, invalid_cost_note
 from .problem import Method
 
 __all__ = ["METHOD"]
@@ -40,8 +41,9 @@ def _solve(problem) -> IOCResult:
     st = problem.statistics()
     q = st.utility_count
     if q == 0:
+        # every direction is open, the scale among them: the family's dimension up to scale is one less
         raise NotIdentifiableError("utility-ls: not identifiable: no utility ξ is measured in the data "
-                                   f"(the regression has {needed} unknowns and no equations)", dimension=needed)
+                                   f"(the regression has {needed} unknowns and no equations)", dimension=needed - 1)
     Ru = problem.reduced_utility()  # one QR of [Fx, Fu, -ξ], for the rank and the solve
     report = utility_rank(Ru, needed, rtol=rtol, noise=st.utility_noise)
     if st.exploratory_utility == 0:
@@ -66,16 +68,21 @@ def _solve(problem) -> IOCResult:
     S, R = unvech(theta[:pn], n), unvech(theta[pn:], m)
     warnings = []
     # eigenvalues below zero by no more than rounding and the utility's noise explain are zero (a
-    # singular S); only a larger violation means the data say something no cost can
+    # singular S); only a larger violation means the data say something no cost can. Rounding is
+    # floored where the convex methods floor it (PSD_RTOL): a least squares of condition c loses
+    # more than c·eps in its small eigenvalues.
     size = max(np.abs(np.linalg.eigvalsh(S)).max(), np.abs(np.linalg.eigvalsh(R)).max(), 1e-300)
-    allowed = (KAPPA * problem.relative_noise()["utility"] + 1e2 * np.finfo(float).eps * report.condition) * size
+    allowed = max(PSD_RTOL, KAPPA * problem.relative_noise()["utility"]
+                  + 1e2 * np.finfo(float).eps * report.condition) * size
     low_S, low_R = np.linalg.eigvalsh(S).min(), np.linalg.eigvalsh(R).min()
+    eig = cones_ok(None, S, R)[4]
     S, _ = eig_floor(S, 0.0)
     R_floor = 1e-8 * max(np.abs(np.linalg.eigvalsh(R)).max(), 1e-300)
     R, _ = eig_floor(R, R_floor)
     clipped_S, clipped_R = low_S < -allowed, low_R < R_floor - allowed
-    if clipped_S or clipped_R:
-        warnings.append("the regression's estimate was not a valid cost (noisy utility); projected "
+    if clipped_S or clipped_R:  # beyond what the utility's noise explains: not noise, a utility no valid cost has
+        warnings.append(invalid_cost_note("the regression's estimate", eig)
+                        + ", by more than the utility's noise and rounding explain; projected "
                         + " and ".join(x for x, c in (("S onto S ⪰ 0", clipped_S), ("R onto R ≻ 0", clipped_R)) if c))
     resid = float(np.linalg.norm(Ru @ np.concatenate([theta, [1.0]])) / max(np.linalg.norm(Ru[:, -1]), 1e-300))
     diagnostics = {"rank": report.rank, "needed": needed, "condition": report.condition,
