@@ -38,7 +38,7 @@ for x0 in ([0.05, 0.0, 0.01, 0.0], [-0.02, 0.3, 0.0, -1.0]):
     runs.append((control.forced_response(loop, t, v, X0=x0), v))
 
 # --- into ioc: a response with its roles stated, or a DataFrame in python-control's names --------------------------
-trajectories = []
+trajectories: list[ioc.Trajectory] = []
 for resp, v in runs:
     X, U = resp.states.T, (v - K @ resp.states).T
     xi = np.einsum("ki,ij,kj->k", X, Q, X) + np.einsum("ki,ij,kj->k", U, R, U)  # the measured stage cost

@@ -20,8 +20,39 @@ Examples
 """
 
 import importlib
+from typing import TYPE_CHECKING
 
 __version__ = "0.2.0"
+
+if TYPE_CHECKING:  # what type checkers see; at run time each name is loaded on first use (below)
+    from . import io
+    from .apps.comparison import Comparison, compare
+    from .apps.plots import plot_fit
+    from .core.riccati import gain_error, lqr
+    from .data.dataset import Dataset
+    from .data.model import LinearSystem, QuadraticCost, Trajectory
+    from .data.scenarios import get_scenario, scenario_names
+    from .data.simulate import SinusoidProbe, simulate_dataset, simulate_trajectory
+    from .equations.identifiability import IdentifiabilityReport, identifiability_report
+    from .errors import (
+        CertificateWarning,
+        ConvergenceWarning,
+        DataWarning,
+        DivergenceError,
+        InputError,
+        IOCError,
+        IOCWarning,
+        NotIdentifiableError,
+        NotPersistentlyExcitingError,
+        PrecisionWarning,
+        SolverError,
+    )
+    from .io import read_csv, read_system, read_truth, write_csv
+    from .methods import get_method, method_names
+    from .pipeline import fit
+    from .result import IOCResult
+    from .statistics.gain import estimate_gain
+    from .statistics.moments import WindowMoments, utility_rows, window_moments
 
 # Every public name, loaded from its module on first use (PEP 562, as scipy's submodules): ``import ioc``
 # imports no NumPy, so that the ``ioc`` command can set up NumPy's BLAS before loading it.
@@ -48,7 +79,7 @@ _SUBMODULES = ("apps", "assess", "core", "data", "equations", "errors", "io", "m
                "statistics")
 
 
-def __getattr__(name):
+def __getattr__(name: str):
     if name in _LAZY:
         value = globals()[name] = getattr(importlib.import_module(f"{__name__}.{_LAZY[name]}"), name)
         return value
@@ -57,7 +88,7 @@ def __getattr__(name):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-def __dir__():
+def __dir__() -> list[str]:
     return sorted(set(globals()) | set(_LAZY) | set(_SUBMODULES))
 
 

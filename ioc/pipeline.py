@@ -10,6 +10,7 @@ progress. Each method module contributes one solver over a prepared :class:`Prob
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -24,6 +25,10 @@ from .methods import get_method, validate_options
 from .methods.problem import Problem, check_shapes, prepare, scaled_options
 from .statistics.hold import check_hold
 from .statistics.streamed import STATISTICS_METHODS, StreamedData, dask_client, stream_statistics
+
+if TYPE_CHECKING:
+    from .core.hints import Columns, DataLike, Progress, SystemLike
+    from .result import IOCResult
 
 __all__ = ["fit", "Problem", "as_dataset"]
 
@@ -41,10 +46,11 @@ def _check_finite(result):
     return result
 
 
-def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, certify: bool = True,
-        certificate_level: float = DEFAULT_LEVEL, uncertainty: str | None = None, level: float = 0.95,
-        samples: int | None = None, seed: int | None = None, hold: str = "auto", backend: str | None = None,
-        scheduler=None, dt=None, columns=None, **options):
+def fit(data: DataLike | None, method: str, system: SystemLike | None = None, *, callback: Progress | None = None,
+        rescale: bool = True, certify: bool = True, certificate_level: float = DEFAULT_LEVEL,
+        uncertainty: str | None = None, level: float = 0.95, samples: int | None = None, seed: int | None = None,
+        hold: str = "auto", backend: str | None = None, scheduler: Any = None, dt: float | None = None,
+        columns: Columns | None = None, **options: Any) -> IOCResult:
     """Recover the cost ``(S, R)`` of an optimal controller from its data with the named method.
 
     Parameters

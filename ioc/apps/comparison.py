@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -22,6 +23,11 @@ from ..pipeline import fit
 from ..result import IOCResult
 from ..statistics.gain import estimate_gain
 from ..statistics.hold import check_hold
+
+if TYPE_CHECKING:
+    from collections.abc import Mapping, Sequence
+
+    from ..core.hints import Progress, SystemLike
 
 __all__ = ["ComparisonRow", "Comparison", "compare"]
 
@@ -284,7 +290,9 @@ def _warm_up(names) -> None:
             pass
 
 
-def compare(dataset: Dataset, methods=None, *, system=None, truth=None, options=None, callback=None,
+def compare(dataset: Dataset, methods: Sequence[str] | None = None, *, system: SystemLike | None = None,
+            truth: Mapping[str, Any] | None = None, options: Mapping[str, Mapping[str, Any]] | None = None,
+            callback: Progress | None = None,
             uncertainty: str | None = "auto", samples: int = 50, hold: str = "auto") -> Comparison:
     """Fit ``dataset`` with each method and measure every result the same way.
 

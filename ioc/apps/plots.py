@@ -2,10 +2,18 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from ..data.dataset import as_dataset
 from ..errors import InputError
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+    from ..core.hints import DataLike, SystemLike
+    from ..result import IOCResult
 
 __all__ = ["pyplot", "plot_fit", "plot_trajectories", "plot_states_inputs", "heatmap"]
 
@@ -137,7 +145,8 @@ def _closed_loop(system, K, trajectory, dt):
     return X, V - X @ K.T
 
 
-def plot_fit(result, data, *, system=None, trajectories=3):
+def plot_fit(result: IOCResult, data: DataLike, *, system: SystemLike | None = None,
+             trajectories: int = 3) -> Figure:
     """The fit beside its data: re-simulated closed loop, utility residuals and the certificate.
 
     One row per trajectory (the first ``trajectories`` of them): the recorded states and inputs

@@ -16,15 +16,29 @@ would dominate a command line fit's start-up (docs/design.md §6.1).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any, overload
+
 import numpy as np
 
 from ..errors import SolverError
 from .linalg import sym
 
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from .hints import SystemLike
+
 __all__ = ["lqr", "gain_error"]
 
 
-def lqr(*args):
+@overload
+def lqr(system: SystemLike, S: ArrayLike, R: ArrayLike, /) -> tuple[np.ndarray, np.ndarray]: ...
+@overload
+def lqr(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, N: ArrayLike = ...,
+        /) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+@overload
+def lqr(sys: Any, Q: ArrayLike, R: ArrayLike, N: ArrayLike = ..., /) -> tuple[np.ndarray, ...]: ...
+def lqr(*args: Any) -> tuple[np.ndarray, ...]:
     """Optimal gain and Riccati solution for a quadratic cost, in ioc's or python-control's calling convention.
 
     The forward oracle of every method: the recovered cost is judged by the gain it implies.
@@ -150,7 +164,7 @@ def _is_statespace(obj) -> bool:
     return (hasattr(obj, "A") and hasattr(obj, "B") and hasattr(obj, "C") and not isinstance(obj, np.ndarray))
 
 
-def gain_error(K, K_ref) -> float:
+def gain_error(K: ArrayLike, K_ref: ArrayLike) -> float:
     """Relative gain error ``||K - K_ref|| / ||K_ref||`` (Frobenius norms).
 
     Parameters

@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -19,6 +20,11 @@ from .formats.frames import frame_layout, is_frame, trajectories_from_frame
 from .formats.layout import ignored_note
 from .formats.tables import trajectories
 from .model import LinearSystem, Trajectory, TrajectorySet, check_dt
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from ..core.hints import Columns, PathLike, SystemLike
 
 __all__ = ["Dataset", "as_dataset", "read_csv", "describe"]
 
@@ -72,7 +78,8 @@ class Dataset(TrajectorySet):
     (['expert', 'exploratory'], 3)
     """
 
-    trajectories: tuple
+    #: The trajectories (a tuple once built; also a Trajectory, or any form :func:`as_dataset` reads).
+    trajectories: Sequence[Trajectory]
     system: LinearSystem | None = None
     meta: dict = field(default_factory=dict, compare=False)
     dt: float | None = None
@@ -127,11 +134,14 @@ class Dataset(TrajectorySet):
         object.__setattr__(self, "dt", dt)
 
     @classmethod
-    def of(cls, trajectories: Iterable[Trajectory] | Trajectory, system=None, dt=None, **meta) -> Dataset:
+    def of(cls, trajectories: Iterable[Trajectory] | Trajectory, system: SystemLike | None = None,
+           dt: float | None = None, **meta: Any) -> Dataset:
         return cls(tuple([trajectories] if isinstance(trajectories, Trajectory) else trajectories), system, meta, dt)
 
     @classmethod
-    def from_response(cls, responses, U=None, V=None, xi=None, *, gain=None, system=None, dt=None) -> Dataset:
+    def from_response(cls, responses: Any, U: Any = None, V: Any = None, xi: Any = None, *,
+                      gain: ArrayLike | None = None, system: SystemLike | None = None,
+                      dt: float | None = None) -> Dataset:
         """A dataset of every trace of one or several python-control ``TimeResponseData``.
 
         The roles of the signals are those of :meth:`Trajectory.from_response` (states ``X``;
@@ -192,10 +202,10 @@ class Dataset(TrajectorySet):
         return (f"Dataset({k} trajector{'y' if k == 1 else 'ies'} ({probed} probed), {self.n_samples} samples, "
                 f"n={self.n}, m={self.m}, {time}, {util} utility samples{system})")
 
-    def with_system(self, system) -> Dataset:
+    def with_system(self, system: SystemLike | None) -> Dataset:
         return Dataset(self.trajectories, system, dict(self.meta), self.dt)
 
-    def __getitem__(self, i):
+    def __getitem__(self, i: int) -> Trajectory:
         return self.trajectories[i]
 
     @property
@@ -312,7 +322,8 @@ def describe(obj) -> str:
     return type(obj).__name__
 
 
-def read_csv(path, system=None, columns=None) -> Dataset:
+def read_csv(path: PathLike | Sequence[PathLike], system: SystemLike | None = None,
+             columns: Columns | None = None) -> Dataset:
     """Read a data file, or several as one dataset, into a :class:`~ioc.model.Dataset`.
 
     Parameters

@@ -17,8 +17,10 @@ the field and the problem.
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -26,6 +28,9 @@ from ..core.linalg import symmetrize_checked
 from ..core.numbers import real_array
 from ..core.riccati import lqr
 from ..errors import InputError
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["LinearSystem", "QuadraticCost", "Trajectory", "TrajectorySet", "as_matrix", "matrix_option", "check_dt",
            "MIN_WINDOW"]
@@ -303,7 +308,7 @@ class QuadraticCost:
     S: np.ndarray
     R: np.ndarray
 
-    def __init__(self, S=None, R=None, *, Q=None):
+    def __init__(self, S: ArrayLike | None = None, R: ArrayLike | None = None, *, Q: ArrayLike | None = None):
         if Q is not None:
             if S is not None:
                 raise InputError("give the state weight once: as S (ours) or as Q (python-control's name)")
@@ -339,7 +344,7 @@ class QuadraticCost:
     def m(self) -> int:
         return self.R.shape[0]
 
-    def lqr(self, system: LinearSystem):
+    def lqr(self, system: LinearSystem) -> tuple[np.ndarray, np.ndarray]:
         """Forward oracle: ``(K, P)`` from python-control's ``lqr`` (its ``S`` is our ``P``)."""
 
         return lqr(system, self.S, self.R)
@@ -460,7 +465,8 @@ class Trajectory:
         return self
 
     @classmethod
-    def from_response(cls, response, U=None, V=None, xi=None, *, gain=None, trace=None, name=None) -> Trajectory:
+    def from_response(cls, response: Any, U: Any = None, V: Any = None, xi: ArrayLike | None = None, *,
+                      gain: ArrayLike | None = None, trace: Any = None, name: str | None = None) -> Trajectory:
         """One trajectory from a python-control ``TimeResponseData``.
 
         The roles of its signals: the **states** ``X`` are the response's states (all of them);
@@ -652,12 +658,12 @@ def _read_only(a: np.ndarray) -> np.ndarray:
 class TrajectorySet:
     """What a set of trajectories says about itself (shared by :class:`Dataset` and the streamed data)."""
 
-    trajectories: tuple
+    trajectories: Sequence[Trajectory]
 
-    def __len__(self):
+    def __len__(self) -> int:
         return len(self.trajectories)
 
-    def __iter__(self):
+    def __iter__(self) -> Iterator[Trajectory]:
         return iter(self.trajectories)
 
     @property

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import gzip
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -29,6 +30,9 @@ from ..model import TrajectorySet
 from .batches import gather
 from .tables import Columns
 from .text import file_size, open_bytes, records
+
+if TYPE_CHECKING:
+    from ...core.hints import PathLike
 
 __all__ = ["read_csv_file", "write_csv", "PROGRESS_BYTES"]
 
@@ -68,7 +72,7 @@ def _line_of(path, name: str, r: int) -> int:
     return rec.lineno if rec is not None else -1
 
 
-def write_csv(dataset: TrajectorySet, path) -> None:
+def write_csv(dataset: TrajectorySet, path: PathLike) -> None:
     """Write ``dataset`` as a data CSV (shortest round-trip digits: reading it back is exact).
 
     Parameters

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -11,6 +12,9 @@ from ...core.outputs import write_json_atomic
 from ...errors import InputError
 from ..model import LinearSystem
 from .text import check_regular, readable
+
+if TYPE_CHECKING:
+    from ...core.hints import PathLike
 
 #: Largest system, truth or result JSON file read (a system of thousands of states is megabytes).
 JSON_CAP = 1 << 28
@@ -83,7 +87,7 @@ def _has_text(value) -> bool:
     return False
 
 
-def read_system(path) -> LinearSystem:
+def read_system(path: PathLike) -> LinearSystem:
     """Read a system file: JSON ``{"A": [[...]], "B": [[...]]}`` (plus ``"dt"``) or NPZ with ``A``, ``B`` (``dt``).
 
     Parameters
@@ -153,7 +157,7 @@ def write_system(system: LinearSystem, path) -> None:
     write_json(obj, path)
 
 
-def read_truth(path) -> dict:
+def read_truth(path: PathLike) -> dict[str, Any]:
     """Read a truth JSON (``S``, ``R`` and optionally ``K``, ``P``).
 
     Parameters
