@@ -183,3 +183,10 @@ def test_utility_ls_on_noise_free_data_with_a_singular_S_reports_no_invalid_cost
     assert np.linalg.eigvalsh(np.asarray(case["Q"], float)).min() == 0  # the published S is singular
     assert r.success and not r.warnings
     np.testing.assert_allclose(r.S, case["Q"], atol=1e-9)
+
+
+def test_trajectory_refuses_the_published_lmi_it_does_not_impose():
+    ds = data(CAREX1, "none", duration=4.0)
+    with pytest.raises(ioc.InputError, match="priess-relaxed") as exc:
+        ioc.fit(ds, "trajectory", normalize="priess")
+    assert exc.value.exit_code == 2

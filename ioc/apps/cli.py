@@ -529,7 +529,7 @@ def cli_wording(text: str) -> str:
 
     text = pattern.sub(repl, text)
     # "--normalize trace, 'priess' or 'fixed'": the alternatives lose their quotes too
-    return re.sub(r"(--[\w-]+ [\w.]+)((?:,? (?:or )?'[\w.]+')+)",
+    return re.sub(r"(--[\w-]+ [\w.-]+)((?:,? (?:or )?'[\w.-]+')+)",
                   lambda m: m.group(1) + m.group(2).replace("'", ""), text)
 
 

@@ -187,8 +187,9 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
         Without utility only the gain is determined. ``None``: raise
         :class:`~ioc.errors.NotIdentifiableError` naming the dimension of the family of costs with
         that gain (the scale alone is fixed by ``tr(R) = tr(R0)``); ``"trace"`` (``tr(R) = tr(R0)``),
-        ``"priess"``, ``"priess-relaxed"`` (``R ⪰ I``; the start is the convex member under that rule) or
-        ``"fixed"`` (``R = R_fixed``): return the member nearest the start with a warning.
+        ``"priess-relaxed"`` (``R ⪰ I``) or ``"fixed"`` (``R = R_fixed``): return the member nearest
+        the start with a warning. ``"priess"`` (Priess et al.'s LMI, with ``S ⪰ I``) is not imposed
+        by this fit and raises :class:`~ioc.errors.InputError`.
 
     Returns
     -------
@@ -214,6 +215,10 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
         raise InputError(f"utility must be 'auto', True or False, got {utility!r}")
     if utility is True and not dataset.has_utility:
         raise InputError("utility=True but the data carry no measured utility (xi)")
+    if normalize == "priess":  # the published LMI's S ⪰ I is no constraint of this fit: not silently dropped
+        raise InputError("trajectory: normalize='priess' is Priess et al.'s LMI (S ⪰ I, R ⪰ I, least condition "
+                         "bound), which the trajectory fit does not impose; use normalize='priess-relaxed' (R ⪰ I), "
+                         "or the sdp method for the LMI")
     # normalize None: the scale (without utility) is tr(R) = tr(R0) and a family of costs is refused;
     # trace / priess / fixed: the scale is tr(R) = tr(R0) / R ⪰ I / R = R_fixed and one member is returned.
     ambiguous = "raise" if normalize is None else "warn"
@@ -267,7 +272,7 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
                    f"giving that gain form a {dim}-dimensional family after fixing the scale")
             if ambiguous == "raise":
                 raise NotIdentifiableError(msg + "; measure the utility xi on some samples (or pass normalize="
-                                           "'trace', 'priess' or 'fixed' to accept one member)", dimension=dim)
+                                           "'trace', 'priess-relaxed' or 'fixed' to accept one member)", dimension=dim)
             warnings.append(msg + "; the returned (S, R) is one member of it (the one nearest the start)")
 
     # the output error is not convex in K: start it where the input (and utility) fit ends
@@ -487,7 +492,7 @@ def _solve(problem) -> IOCResult:
             raise NotIdentifiableError(
                 f"trajectory: not identifiable: the gain and the measured utility determine the cost only up to a "
                 f"{lin.dimension}-dimensional family (beyond what the data's noise allows); measure the utility on "
-                "exploratory samples, or pass normalize='trace', 'priess' or 'fixed' to return one member",
+                "exploratory samples, or pass normalize='trace', 'priess-relaxed' or 'fixed' to return one member",
                 dimension=int(lin.dimension))
     return _fit(problem.dataset, problem.system, problem.progress, problem=problem, **o)
 
