@@ -515,13 +515,18 @@ def gain_scale(problem) -> float:
     A deadbeat expert has ``K̂ = 0`` (python-control's ``dlqr(0, 1, ...)``): relative to its norm a gain error
     of rounding size reads 1e292, and a fixed point that reproduces it exactly is called spurious. The floor
     is far below the gain of any expert that acts on its states, whose errors stay relative to ``‖K̂‖``.
+    Streamed data hold no samples: there the expert input's size stands in (a streamed deadbeat expert keeps
+    the bare ``‖K̂‖``).
     """
     Ke = np.asarray(problem.gain(), float)
-    floor = 0.0
-    if problem.dataset is not None:
-        tr = problem.dataset.trajectories
-        x, u = (np.sqrt(sum(float(np.sum(np.square(getattr(t, k)))) for t in tr)) for k in ("X", "U"))
-        floor = DATA_RTOL * u / x if x > 0 else 0.0
+    x2 = u2 = 0.0
+    for t in () if problem.dataset is None else problem.dataset.trajectories:
+        if hasattr(t, "X"):
+            x2, u2 = x2 + float(np.sum(np.square(t.X))), u2 + float(np.sum(np.square(t.U)))
+        else:  # streamed: the channels' sizes only, and of the expert input U - V (zero for a deadbeat expert)
+            x2 += t.k * float(np.sum(np.square(t.channel_rms[0])))
+            u2 += t.k * float(np.sum(np.square(t.channel_rms[1])))
+    floor = DATA_RTOL * np.sqrt(u2 / x2) if x2 > 0 else 0.0
     return float(max(np.linalg.norm(Ke), floor, np.finfo(float).tiny))
 
 
