@@ -80,7 +80,6 @@ from dataclasses import replace
 import numpy as np
 
 from ..core.linalg import eig_floor, sym, sym_basis, unvech, vech, vech_size
-from ..core.riccati import gain_error
 from ..data.model import matrix_option
 from ..equations.bellman import (
     bellman_coefficients,
@@ -89,11 +88,21 @@ from ..equations.bellman import (
     gain_basis,
     implied_gain_from_data,
 )
-from ..equations.identifiability import check_persistent_excitation, combined_rank
-from ..errors import ConvergenceWarning, DivergenceError, InputError, NotIdentifiableError, SolverError, warning_text
+from ..equations.identifiability import DATA_RTOL, check_persistent_excitation, combined_rank
+from ..errors import (
+    CertificateWarning,
+    ConvergenceWarning,
+    DivergenceError,
+    InputError,
+    NotIdentifiableError,
+    SolverError,
+    warning_text,
+)
 from ..result import IOCResult
 from ..statistics.gain import gain_from_factor
+from ..statistics.noise import KAPPA
 from . import options as opt
+from .cone import cones_ok, invalid_cost_note
 from .problem import Method
 
 __all__ = ["DEFAULTS", "METHOD"]
@@ -499,6 +508,33 @@ def _pack(S, R):
     return np.concatenate([vech(S), vech(R)])
 
 
+def gain_scale(problem) -> float:
+    """What a gain error is relative to: ``‖K̂‖``, floored at ``DATA_RTOL`` times the data's input per unit state
+    (``‖U‖/‖X‖`` over every sample, probe included).
+
+    A deadbeat expert has ``K̂ = 0`` (python-control's ``dlqr(0, 1, ...)``): relative to its norm a gain error
+    of rounding size reads 1e292, and a fixed point that reproduces it exactly is called spurious. The floor
+    is far below the gain of any expert that acts on its states, whose errors stay relative to ``‖K̂‖``.
+    Streamed data hold no samples: there the expert input's size stands in (a streamed deadbeat expert keeps
+    the bare ``‖K̂‖``).
+    """
+    Ke = np.asarray(problem.gain(), float)
+    x2 = u2 = 0.0
+    for t in () if problem.dataset is None else problem.dataset.trajectories:
+        if hasattr(t, "X"):
+            x2, u2 = x2 + float(np.sum(np.square(t.X))), u2 + float(np.sum(np.square(t.U)))
+        else:  # streamed: the channels' sizes only, and of the expert input U - V (zero for a deadbeat expert)
+            x2 += t.k * float(np.sum(np.square(t.channel_rms[0])))
+            u2 += t.k * float(np.sum(np.square(t.channel_rms[1])))
+    floor = DATA_RTOL * np.sqrt(u2 / x2) if x2 > 0 else 0.0
+    return float(max(np.linalg.norm(Ke), floor, np.finfo(float).tiny))
+
+
+def _gain_error(K, Ke, scale):
+    """``‖K - K̂‖ / scale`` (:func:`gain_scale`)."""
+    return float(np.linalg.norm(np.asarray(K, float) - Ke) / scale)
+
+
 def _project(S, R):
     """S onto the PSD cone, R onto the PD cone (eigenvalues floored at 1e-8·max)."""
     floor = 1e-8 * max(float(np.abs(np.linalg.eigvalsh(sym(R))).max()), np.finfo(float).tiny)
@@ -520,11 +556,13 @@ def _identifiability(Rf, Ru, Ke, q, problem=None):
     report = combined_rank(Rf, Ru if q else None, Ke, stats=stats, gains=gains)
     rank, needed = report.rank, report.needed
     if q == 0:
+        # the family's dimension up to scale, as every method counts it (docs/design.md §4.2)
+        family = max(needed - rank - 1, 0)
         raise NotIdentifiableError(
             f"{NAME}: the cost is not identifiable: no utility ξ is measured, and the window equations "
-            f"alone determine only {rank} of {needed} unknowns (P, S, R), leaving a {needed - rank}-dimensional "
-            "family of costs with the same expert gain; measure the stage cost ξ (an xi column) on some samples",
-            dimension=needed - rank)
+            f"alone determine only {rank} of {needed} unknowns (P, S, R), leaving a {family}-dimensional "
+            "family of costs with the same expert gain, and its scale; measure the stage cost ξ (an xi column) on "
+            "some samples", dimension=family)
     if rank < needed:
         raise NotIdentifiableError(
             f"{NAME}: the cost is not identifiable: the window equations and the {q} utility samples determine "
@@ -592,10 +630,11 @@ def gain_tolerance(problem, weight=1.0) -> float:
     spread = 0.0
     try:
         # each change's root mean square over the antithetic pair of draws (one draw's size moves with the seed)
+        scale = gain_scale(problem)
         pairs = [(st.gain_noise, st.windows_renoised)]
         if st.gain_antithetic is not None and st.windows_antithetic is not None:
             pairs.append((st.gain_antithetic, st.windows_antithetic))
-        spread = float(np.sqrt(np.mean([gain_error(gain_from_factor(g, problem.n, st.samples, "ls"), Ke) ** 2
+        spread = float(np.sqrt(np.mean([_gain_error(gain_from_factor(g, problem.n, st.samples, "ls"), Ke, scale) ** 2
                                         for g, _ in pairs])))
         if st.utility_count:
             S1, R1 = _batch_ls_start(st.windows.total, st.utility.total, Ke, weight)
@@ -608,7 +647,7 @@ def gain_tolerance(problem, weight=1.0) -> float:
                     Rr = compensated_factor(Rr, st.windows_noise, np.sqrt(2.0))
                 K2 = implied_gain_from_data(Rr, Ke, S1, R1, st.discrete)
                 if K1 is not None and K2 is not None:
-                    moves.append(float(np.linalg.norm(K2 - K1) / max(np.linalg.norm(Ke), 1e-300)))
+                    moves.append(_gain_error(K2, K1, scale))
             if moves:
                 spread = max(spread, float(np.sqrt(np.mean(np.square(moves)))))
     except Exception:  # noqa: BLE001 - a degenerate re-noised factor: fall back to the floor
@@ -776,7 +815,7 @@ class _Robust:
         self.n, self.m, self.p = prob.n, prob.m, prob.p
 
     def gain_err(self, K):
-        return gain_error(K, self.prob.Ke)
+        return _gain_error(K, self.prob.Ke, self.prob.K_scale)
 
     def at(self, theta, K0):
         """PI at the cost ``θ`` from ``K0``: the state ``(S, R, P, K, H_uu)``, or raise :class:`_Diverged`."""
@@ -987,6 +1026,8 @@ def _refuse_uncertified(result) -> str | None:
     d = result.diagnostics
     if d.get("mode") != "robust" or d.get("stop_reason") == "budget":  # a spent budget returns its iterate, flagged
         return None
+    if d.get("invalid_cost"):  # reported as the other methods report it: the projection, flagged
+        return None
     if d.get("noise_compensated") and d.get("verified_start"):
         # noisy data, a fixed point within their noise: the data's least squares, flagged as oneshot returns it
         return None
@@ -1000,7 +1041,7 @@ def _refuse_uncertified(result) -> str | None:
             f"certificate ({failed}), so it is not returned ({d.get('episodes')} episodes)")
 
 
-def _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings):
+def _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings, scale):
     """The result's ``(P, K)``: with a model, the Riccati solution and LQR gain of the recovered cost.
 
     As oneshot's: the gain the cost implies, which is what the certificate tests and the truth
@@ -1022,10 +1063,34 @@ def _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings):
         diagnostics["K_source"] = "the last policy-iteration gain (the LQR re-solve failed)"
         warnings.append(f"{NAME}: LQR re-solve of the recovered cost failed ({exc})")
         return P_, K_
-    diagnostics["lqr_gain_error"] = gain_error(K_lqr, Ke)
+    diagnostics["lqr_gain_error"] = _gain_error(K_lqr, Ke, scale)
     diagnostics["P_iterate"], diagnostics["K_iterate"] = P_, K_
     diagnostics["K_source"] = "lqr on the recovered cost (system known; the policy iteration's is K_iterate)"
     return P_lqr, K_lqr
+
+
+def _valid_cost(problem, prob, S_, R_, P_, K_, diagnostics, warnings):
+    """The answer inside the model (``S ⪰ 0``, ``R ≻ 0``), as every method checks it.
+
+    The fixed point solves the data's equations without cones: on noise-free data whose expert no valid
+    cost explains (an indefinite ``S`` gives a stabilising gain too) it lies outside them. Eigenvalues
+    below zero by no more than the data's noise and quadrature error explain are a singular ``S``; a
+    larger violation is reported as the other methods report it, and the projection onto the cones is
+    returned, for its certificate to judge. Returns ``(S, R, P, K)``.
+    """
+    rel = problem.relative_noise()
+    rtol = max(DATA_RTOL, KAPPA * (rel["windows"] + rel["quadrature"] + rel["utility"]))
+    _, _, _, ok, eig = cones_ok(None, S_, R_, rtol)
+    if ok:
+        return S_, R_, P_, K_
+    diagnostics["invalid_cost"] = {k: v for k, v in eig.items() if v is not None}
+    S_, R_ = _project(S_, R_)
+    P_, K_, _, _ = prob.policy_iteration(S_, R_, K_)
+    warnings.append(warning_text(
+        f"{NAME}: {invalid_cost_note('the fixed point of the data', eig)}: K̂ is not optimal for any cost; "
+        "returned its projection onto S ⪰ 0, R ≻ 0 (oneshot solves the constrained problem instead)",
+        CertificateWarning))
+    return S_, R_, P_, K_
 
 
 def _solve(problem) -> IOCResult:
@@ -1061,7 +1126,8 @@ def _solve(problem) -> IOCResult:
     Rf = problem.reduced_moments()
     Ke = np.asarray(problem.gain(), float)
     ke_source = "given" if opts["gain"] is not None else opts["gain_estimator"]
-    pe = check_persistent_excitation(problem.statistics().has_probe, Rf, Ke, NAME)
+    pe = check_persistent_excitation(problem.statistics().has_probe, Rf, Ke, NAME,
+                                     noise=problem.relative_noise()["windows"])
     st = problem.statistics()
     q = st.utility_count
     Ru = st.utility.total
@@ -1084,20 +1150,22 @@ def _solve(problem) -> IOCResult:
     opts["utility_weight"] = weight
     prob = _Episodes(Rf, U, u, Ke, weight, int(opts["inner_iterations"]), float(opts["inner_tol"]), discrete,
                      Rpe=Rpe)
+    prob.K_scale = gain_scale(problem)
     base = {"persistent_excitation": pe.as_dict(), "identifiability": ident, "utility_samples": q,
             "utility_weight": weight, "window": int(opts["window"]),
             "gain_estimator": ke_source, "K_hat": Ke, "projected": bool(project)}
     if alpha == "auto":  # robust mode (the default)
         warnings = [w for w in (pe.warning(NAME),) if w]
         S_, R_, P_, K_, history, diagnostics, warnings = _fit_robust(problem, prob, S, R, opts, tol_, warnings, base)
-        P_, K_ = _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings)
+        S_, R_, P_, K_ = _valid_cost(problem, prob, S_, R_, P_, K_, diagnostics, warnings)
+        P_, K_ = _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings, prob.K_scale)
         converged = diagnostics.pop("converged")
         return IOCResult(NAME, S_, R_, P_, K_, converged=converged, iterations=diagnostics["episodes"],
                          warnings=warnings, diagnostics=diagnostics, history=history)
     a = float(alpha)  # the paper's fixed step (eq. 15)
 
     def gain_err(K):
-        return gain_error(K, Ke)
+        return _gain_error(K, Ke, prob.K_scale)
 
     def validate(S_, R_, P_, K_):
         """Reason the iterate is invalid, or None."""
@@ -1241,7 +1309,8 @@ def _solve(problem) -> IOCResult:
         "min_eig_S": float(np.linalg.eigvalsh(S_).min()),
         "min_eig_R": float(np.linalg.eigvalsh(R_).min()),
     }
-    P_, K_ = _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings)
+    S_, R_, P_, K_ = _valid_cost(problem, prob, S_, R_, P_, K_, diagnostics, warnings)
+    P_, K_ = _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings, prob.K_scale)
     diagnostics["seconds_per_episode"] = loop_seconds / max(n_run, 1)
     return IOCResult(NAME, S_, R_, P_, K_, converged=converged, iterations=keep, warnings=warnings,
                      diagnostics=diagnostics, history=history)

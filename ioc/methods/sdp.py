@@ -54,10 +54,13 @@ from . import options as opt
 from .cone import (
     FEASIBLE,
     MEMBER_RULE,
+    PRIESS_RULES,
     RESIDUAL_RULE,
+    check_priess,
     check_R_fixed,
     cones_ok,
     fixed_R_warning,
+    invalid_cost_note,
     member_objective,
     solve_problem,
     split_theta,
@@ -99,7 +102,9 @@ def build_problem(A, B, K, *, utility=None, mode="exact", normalize="trace", R_f
     mode : {"exact", "residual"}
         Exact: (1) and (3) are equalities and the normalisation's objective picks one member of
         the solution set. Residual: (1) and (3) are minimised.
-    normalize : {"trace", "priess", "fixed"} or None
+    normalize : {"trace", "priess", "priess-relaxed", "fixed"} or None
+        ``priess``: Priess et al.'s LMI (without utility ``S ⪰ I``, ``R ⪰ I``; exact mode
+        ``S ⪯ αI``, ``R ⪯ αI``, minimising ``α``); ``priess-relaxed``: the same without ``S ⪰ I``.
     R_fixed : ndarray, optional
         For ``normalize="fixed"`` (original units).
     eps : float
@@ -156,7 +161,7 @@ def build_problem(A, B, K, *, utility=None, mode="exact", normalize="trace", R_f
         Wx, Wu = _vec_weights(utility[:, :vech_size(n)], n), _vec_weights(utility[:, vech_size(n):-1], m)
         E3 = Wx @ cp.vec(S, order="F") + Wu @ cp.vec(R, order="F") + utility[:, -1]
 
-    priess_scale = normalize == "priess" and not has_utility
+    priess_scale = normalize in PRIESS_RULES and not has_utility
     soft2 = mode != "exact" and weights[1] is not None                # residual mode: (2) at its noise level
     t = cp.Variable(name="margin") if margin else None
     constraints = ([] if soft2 else [_sym(E2) == 0]) + [S >> 0 if t is None else S >> t * I_S]  # (2); (4) S ⪰ 0
@@ -168,9 +173,11 @@ def build_problem(A, B, K, *, utility=None, mode="exact", normalize="trace", R_f
     alpha = None
     if normalize == "fixed":                                          # (5c) R = R_fixed
         constraints.append(R == np.diag(e) @ R_fixed @ np.diag(e))
-    elif normalize == "priess":                                       # (5b) R ⪰ I; exact mode: S, R ⪯ αI
+    elif normalize in PRIESS_RULES:                                   # (5b) R ⪰ I; exact mode: S, R ⪯ αI
         if priess_scale:
             constraints.append(R >> I_R)
+            if normalize == "priess" and t is None:                   # Priess et al.'s S ⪰ I (the margin
+                constraints.append(S >> I_S)                          # program tests any valid cost instead)
         if mode == "exact":
             alpha = variables["alpha"] = cp.Variable(name="alpha")
             constraints += [alpha * I_S - S >> 0, alpha * I_R - R >> 0]
@@ -218,6 +225,11 @@ def _residual_weights(problem, bal, A, B, K, theta, utility, scale_R, dt):
     pn = vech_size(n)
     P0, S0, R0 = split_theta(theta, n, m)
     size1 = scale_R * max(np.linalg.norm(K), 1e-300)
+    # both terms of (1), B'P (B'P A_K) and RK̂, vanish for a deadbeat expert (A_K = 0, K̂ = 0): (1) then holds
+    # for every cost and carries no weight (its size, and the floor, would be zero)
+    BP = B.T @ P0 if dt is None else B.T @ P0 @ (A - B @ K)
+    vacuous1 = (np.linalg.norm(BP) + scale_R * np.linalg.norm(K)
+                <= ROUNDING * (np.linalg.norm(B) * np.linalg.norm(P0) + scale_R))
     size2 = max(np.linalg.norm(S0), 1e-300)
     size3 = max(np.linalg.norm(utility[:, -1]), 1e-300) if utility is not None else 1.0
     s1 = s2 = s3 = 0.0
@@ -232,11 +244,11 @@ def _residual_weights(problem, bal, A, B, K, theta, utility, scale_R, dt):
             Un[:, :-1] *= bal.theta_factor()[pn:][None, :]
             s3 = float(np.linalg.norm(Un @ np.r_[theta[pn:], 1.0]))
     floor = 1e-8
-    w1 = 1.0 / max(s1, floor * size1) ** 2
+    w1 = 0.0 if vacuous1 else 1.0 / max(s1, floor * size1, np.sqrt(np.finfo(float).tiny)) ** 2
     w3 = 1.0 / max(s3, floor * size3) ** 2 if utility is not None else 0.0
-    top = max(w1, w3)
+    top = max(w1, w3) or 1.0
     w2 = None if s2 <= ROUNDING * size2 else 1.0 / s2 ** 2 / top  # noise-free: (2) imposed, as before
-    return (w1 / top, w2, w3 / top), {"E1": s1 / size1, "E2": s2 / size2, "E3": s3 / size3}
+    return (w1 / top, w2, w3 / top), {"E1": 0.0 if vacuous1 else s1 / size1, "E2": s2 / size2, "E3": s3 / size3}
 
 
 def _sym(X):
@@ -446,8 +458,10 @@ def _solve(problem) -> IOCResult:
     undetermined = normalize is None and (family > 0 or not has_utility)
 
     def refuse():
-        what = (f"a {family}-dimensional family (the linear optimality map leaves {lin.dimension} of "
-                f"{mbm.M.shape[1]} directions open{'' if has_utility else ', one of them the scale'})"
+        # without utility the trace row has fixed the scale: it is the one further open direction
+        what = (f"a {family}-dimensional family (the linear optimality map leaves "
+                f"{family + (0 if has_utility else 1)} of {mbm.M.shape[1]} directions open"
+                f"{'' if has_utility else ', one of them the scale'})"
                 if family > 0 else "its scale (no utility is measured; the gain fixes the rest)")
         raise NotIdentifiableError(
             f"sdp: not identifiable: the data determine the cost only up to {what}; measure the utility on the "
@@ -481,8 +495,7 @@ def _solve(problem) -> IOCResult:
             if ok:
                 used, status = "exact", "optimal"
             else:
-                note = (f"the unique solution of the equations is not a valid cost (smallest eigenvalue ratios "
-                        f"S {eig['S']:.2e}, R {eig['R']:.2e}, P {eig['P']:.2e})")
+                note = invalid_cost_note("the unique solution of the equations", eig)
                 proof = True
                 if mode == "exact":
                     raise SolverError(f"sdp: exact mode infeasible: {note}: K̂ is not optimal for any cost; use "
@@ -528,6 +541,12 @@ def _solve(problem) -> IOCResult:
                 # the margin program always has a solution; a margin below -RELAX (S's scale is one under
                 # the normalisation) is the proof, one above it a member the polish could not reach
                 proof = found is None and t is not None and t < -RELAX
+                if found is not None and rule == "priess" and not has_utility:
+                    # a valid cost exists, but Priess et al.'s LMI gave none: a singular S, or a stalled solve
+                    check_priess(found[1], found[2], units, "sdp")
+                    raise SolverError(f"sdp: the cone program of Priess et al.'s LMI stopped with status {first}, "
+                                      "although costs with S ≻ 0 give K̂; use normalize='trace' or 'priess-relaxed'",
+                                      status=first)
                 if found is None and not proof:
                     status = first if status in FEASIBLE else status
                 if found is not None:
@@ -595,7 +614,9 @@ def _solve(problem) -> IOCResult:
     elif not has_utility:
         # The rule in the user's units, exactly: the equations are homogeneous here, so a multiple of
         # the whole cost solves them as well and gives the same gain.
-        f = user_rescale(rule, R, units)
+        if rule == "priess" and not proof:
+            check_priess(S, R, units, "sdp")
+        f = user_rescale(rule, R, units, S)
         P, S, R = P * f, S * f, R * f
     scale_open = "" if has_utility or normalize == "fixed" else "and its scale "
     if proof and used == "residual":  # no cost gives K̂: there is no family, only the nearest cost under the rule

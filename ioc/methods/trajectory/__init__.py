@@ -65,6 +65,7 @@ from ...equations.optimality import model_based_nullity, solve_model_based_again
 from ...errors import ConvergenceWarning, InputError, NotIdentifiableError, SolverError, warning_text
 from ...result import IOCResult
 from .. import options as opt
+from ..cone import PRIESS_RULES
 from ..problem import Method
 from . import nlp
 from .data import prepare
@@ -186,12 +187,13 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
         Expand the whole NLP to SX (faster iterations, much slower set-up for long data).
     problem : Problem, optional
         The fit's problem when ``dataset`` is its data: the warm start then shares its statistics.
-    normalize : {None, "trace", "priess", "fixed"}
+    normalize : {None, "trace", "priess", "priess-relaxed", "fixed"}
         Without utility only the gain is determined. ``None``: raise
         :class:`~ioc.errors.NotIdentifiableError` naming the dimension of the family of costs with
         that gain (the scale alone is fixed by ``tr(R) = tr(R0)``); ``"trace"`` (``tr(R) = tr(R0)``),
-        ``"priess"`` (``R ⪰ I``) or ``"fixed"`` (``R = R_fixed``): return the member nearest the start
-        with a warning.
+        ``"priess-relaxed"`` (``R ⪰ I``) or ``"fixed"`` (``R = R_fixed``): return the member nearest
+        the start with a warning. ``"priess"`` (Priess et al.'s LMI, with ``S ⪰ I``) is not imposed
+        by this fit and raises :class:`~ioc.errors.InputError`.
 
     Returns
     -------
@@ -221,6 +223,10 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
         raise InputError(f"utility must be 'auto', True or False, got {utility!r}")
     if utility is True and not dataset.has_utility:
         raise InputError("utility=True but the data carry no measured utility (xi)")
+    if normalize == "priess":  # the published LMI's S ⪰ I is no constraint of this fit: not silently dropped
+        raise InputError("trajectory: normalize='priess' is Priess et al.'s LMI (S ⪰ I, R ⪰ I, least condition "
+                         "bound), which the trajectory fit does not impose; use normalize='priess-relaxed' (R ⪰ I), "
+                         "or the sdp method for the LMI")
     # normalize None: the scale (without utility) is tr(R) = tr(R0) and a family of costs is refused;
     # trace / priess / fixed: the scale is tr(R) = tr(R0) / R ⪰ I / R = R_fixed and one member is returned.
     ambiguous = "raise" if normalize is None else "warn"
@@ -260,7 +266,7 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
             S_init = S_init * np.trace(Rfix) / np.trace(R_init)
         R_init = Rfix
     elif not use_utility:
-        scale = (1.0 / np.linalg.eigvalsh(R_init).min() if normalize == "priess"
+        scale = (1.0 / np.linalg.eigvalsh(R_init).min() if normalize in PRIESS_RULES
                  else np.trace(R0) / np.trace(R_init))
         S_init, R_init = S_init * scale, R_init * scale
     # the convex answer as it stands (the same gain, on the fit's scale): returned where the fit cannot
@@ -283,7 +289,7 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
                    f"giving that gain form a {dim}-dimensional family after fixing the scale")
             if ambiguous == "raise":
                 raise NotIdentifiableError(msg + "; measure the utility xi on some samples (or pass normalize="
-                                           "'trace', 'priess' or 'fixed' to accept one member)", dimension=dim)
+                                           "'trace', 'priess-relaxed' or 'fixed' to accept one member)", dimension=dim)
             warnings.append(msg + "; the returned (S, R) is one member of it (the one nearest the start)")
 
     # the output error is not convex in K: start it where the input (and utility) fit ends
@@ -306,9 +312,9 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
     sc = data.scaling
     St0, Rt0, Pt0 = sc.cost(S_init, R_init, P_init)
     Rfix_t = None if Rfix is None else sc.input_weight(Rfix)
-    trace_target = None if (use_utility or Rfix is not None or normalize == "priess") else float(np.trace(R0))
+    trace_target = None if (use_utility or Rfix is not None or normalize in PRIESS_RULES) else float(np.trace(R0))
     # R ⪰ I (Priess) without utility: R̃ = L L' + Du I Du / c in balanced units, else L L' + εI
-    R_floor = sc.input_weight(np.eye(m)) if (normalize == "priess" and not use_utility) else eps * np.eye(m)
+    R_floor = sc.input_weight(np.eye(m)) if (normalize in PRIESS_RULES and not use_utility) else eps * np.eye(m)
     K_init_t = sc.gain(K_init)
     rest0 = [] if Rfix is not None else [tril_values(np.linalg.cholesky(Rt0 - R_floor + 1e-12 * np.eye(m)))]
     rest0 = np.concatenate(rest0 + [vech(Pt0)])
@@ -447,7 +453,7 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
         "polish_solves": len(polish_runs),
         "S_parametrisation": best.S_param.kind,
         "undetermined_dimension": family_dim,
-        "scale": "utility" if use_utility else ("R fixed" if Rfix is not None else "R ⪰ I" if normalize == "priess"
+        "scale": "utility" if use_utility else ("R fixed" if Rfix is not None else "R ⪰ I" if normalize in PRIESS_RULES
                                                 else f"tr(R) = {np.trace(R0):g}"),
         "care_residual" if system.dt is None else "dare_residual":
             float(np.linalg.norm(riccati) / max(np.linalg.norm(S), np.linalg.norm(P_fit), 1e-300)),
@@ -537,7 +543,7 @@ def _solve(problem) -> IOCResult:
             raise NotIdentifiableError(
                 f"trajectory: not identifiable: the gain and the measured utility determine the cost only up to a "
                 f"{lin.dimension}-dimensional family (beyond what the data's noise allows); measure the utility on "
-                "exploratory samples, or pass normalize='trace', 'priess' or 'fixed' to return one member",
+                "exploratory samples, or pass normalize='trace', 'priess-relaxed' or 'fixed' to return one member",
                 dimension=int(lin.dimension))
     return _fit(problem.dataset, problem.system, problem.progress, problem=problem, **o)
 
