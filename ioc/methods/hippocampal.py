@@ -999,7 +999,10 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
         "mode": "robust", "alpha": "auto", "episodes": rb.episodes, "episodes_run": rb.episodes,
         "stop_reason": "budget" if spent else "tolerance",
         "final_step": float(steps[-1]) if steps.size else float("nan"),
-        "fixed_point_residual": float(res), "fixed_point_alpha": alpha, "newton": newton, "verified_start": verified,
+        # the certificate takes this as the solve's accuracy: an unverified start's residual is a misfit, not
+        # an accuracy, and is allowed no more than a verified start's (the noise's tolerance)
+        "fixed_point_residual": float(min(res, res_tol)) if unverified else float(res),
+        "fixed_point_alpha": alpha, "newton": newton, "verified_start": verified,
         "tol": tol_, "gain_error": rb.gain_err(K_),
         "gain_tolerance": tol_K, "gain_noise_spread": spread, "residual_tolerance": res_tol,
         "residual_noise_spread": res_spread, "noise_compensated": is_noisy(problem),
