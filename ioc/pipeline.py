@@ -317,6 +317,74 @@ def _sandwich_precision(problem, result, spec, certificate) -> None:
             certificate.precision[key] = max(float(certificate.precision.get(key, 0.0)), spread)
 
 
+def _without_cross(problem, result):
+    """The problem and the answer seen through ``w = u + R⁻¹N'x``: a cost without a cross term.
+
+    ``x'Sx + 2x'Nu + u'Ru = x'(S - NR⁻¹N')x + w'Rw`` and ``Ax + Bu = (A - BL)x + Bw`` with
+    ``L = R⁻¹N'``: the data recorded as ``(x, w, ξ)`` come from the expert ``w = -(K - L)x + v``,
+    optimal for ``(S - NR⁻¹N', R)`` (positive semidefinite: the Schur complement of the block)
+    on ``(A - BL, B)``. The certificate of a fit with a cross term is that of this problem, at the
+    returned ``L``; its refit without the cross term supplies what the figures need.
+    """
+    from dataclasses import replace
+
+    from .data.dataset import Dataset
+    from .data.model import Trajectory
+
+    S, R, N = result.S, result.R, result.N
+    L = np.linalg.solve(R, N.T)
+    ds = problem.dataset
+    data = None if ds is None else Dataset(tuple(Trajectory(tr.t, tr.X, tr.U + tr.X @ L.T, tr.V, tr.xi, name=tr.name)
+                                                 for tr in ds.trajectories), None, dict(ds.meta), ds.dt)
+    system = problem.system
+    if system is not None:
+        system = LinearSystem(system.A - system.B @ L, system.B, system.dt)
+    options = dict(problem.options, cross=False)
+    if options.get("gain") is not None:
+        options["gain"] = np.asarray(options["gain"], float).reshape(L.shape) - L
+    plain = Problem(problem.method, data, system, options, problem.scaling, None, {}, problem.seed, problem.hold)
+    Sw = S - N @ L
+    mapped = replace(result, S=(Sw + Sw.T) / 2, K=result.K - L, N=None, warnings=[], diagnostics={}, extras={})
+    return plain, mapped
+
+
+def _certify(problem, result, spec, certify):
+    """The certificate of ``result`` (of a fit with a cross term: on the problem without it, :func:`_without_cross`)."""
+    if result.N is None:
+        certificate = make_certificate(problem, result, spec, certify)
+        _sandwich_precision(problem, result, spec, certificate)
+        return certificate
+    plain, mapped = _without_cross(problem, result)
+    try:  # the figures' own least squares (the influence, a constrained answer's move) from the refit
+        refit = spec.solve(plain)
+        mapped.extras = refit.extras
+    except IOCError:
+        refit = None
+    certificate = make_certificate(plain, mapped, spec, certify)
+    if refit is not None:
+        _sandwich_precision(plain, mapped, spec, certificate)
+    certificate.notes.append("certified without the cross term, through w = u + R⁻¹N'x at the returned N (the "
+                             "precision holds N fixed)")
+    return certificate
+
+
+def _cross_hint(problem, spec, certify) -> str | None:
+    """Whether a cost with a cross term explains data that fail the certificate (a refit with ``cross=True``)."""
+    if problem.dataset is None or not any(o.name == "cross" for o in spec.options):
+        return None
+    try:
+        result = spec.solve(Problem(problem.method, problem.dataset, problem.system,
+                                    dict(problem.options, cross=True), problem.scaling, None, problem._cache,
+                                    problem.seed, problem.hold))
+        passed = _certify(problem, result, spec, certify).passed
+    except (IOCError, *_NUMERICAL_FAILURES):
+        return None
+    if not passed:
+        return None
+    return (f"a cost with a cross term x'Sx + 2x'Nu + u'Ru explains the data: refitted with cross=True (--cross), "
+            f"{spec.name} passes the certificate")
+
+
 def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits):
     start = time.perf_counter()
     try:
@@ -329,13 +397,16 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
     result.diagnostics["hold"] = _hold_diagnostics(problem)
     if certify is not None:
         try:
-            certificate = make_certificate(problem, result, spec, certify)
-            _sandwich_precision(problem, result, spec, certificate)
+            certificate = _certify(problem, result, spec, certify)
             # a failed certificate says more (no cost of this form explains the data), and a spent budget's
             # answer is imprecise because the solve stopped, not because of the data
             if certificate.passed and result.converged:
                 _refuse_undetermined(spec, certificate)
             apply(result, certificate)
+            if not certificate.passed and result.N is None:
+                hint = _cross_hint(problem, spec, certify)
+                if hint:
+                    result.warnings.append(warning_text(hint, CertificateWarning))
         except _NUMERICAL_FAILURES as exc:
             result.certificate = None
             result.warnings.append(warning_text(f"the certificate could not be computed ({type(exc).__name__}: "

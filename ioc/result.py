@@ -49,6 +49,11 @@ class IOCResult:
         Elementwise standard errors and intervals, when :func:`ioc.fit` was asked for them.
     dt : float or None
         Sampling period of a discrete-time result (None: continuous time).
+    N : ndarray or None
+        Cross weight of the cost ``x'Sx + 2x'Nu + u'Ru`` (``cross=True``; None otherwise).
+    x_ref, u_ref : ndarray or None
+        The operating point ``(x*, u*)`` of an expert ``u = u* - K (x - x*)``, whose cost is in
+        deviations from it (``offset=True``; None otherwise).
 
     Notes
     -----
@@ -89,8 +94,10 @@ class IOCResult:
     ==============================================================================
     Certificate (false-alarm level 0.01): passed
     ...
-    >>> sorted(result.to_dict())[:4]
-    ['K', 'P', 'R', 'S']
+    >>> sorted(result.to_dict())[:5]
+    ['K', 'N', 'P', 'R', 'S']
+    >>> result.N is None, result.x_ref is None  # no cross term (cross=True), no operating point (offset=True)
+    (True, True)
     >>> bool((result.Q == result.S).all())  # python-control's name of the state weight
     True
     """
@@ -114,6 +121,11 @@ class IOCResult:
     dt: float | None = None
     #: Internal: what the certificate and the uncertainty need from the solve (not serialised).
     extras: dict = field(default_factory=dict, repr=False)
+    #: Cross weight of the cost ``x'Sx + 2x'Nu + u'Ru`` (``cross=True``; None otherwise).
+    N: np.ndarray | None = None
+    #: Operating point ``(x*, u*)`` of an expert ``u = u* - K (x - x*)`` (``offset=True``; None otherwise).
+    x_ref: np.ndarray | None = None
+    u_ref: np.ndarray | None = None
 
     @property
     def success(self) -> bool:
@@ -256,6 +268,9 @@ class IOCResult:
             "dt": None if self.dt is None else float(self.dt),
             "certificate": None if self.certificate is None else self.certificate.to_dict(),
             "uncertainty": None if self.uncertainty is None else jsonable(self.uncertainty),
+            "N": None if self.N is None else jsonable(self.N),
+            "x_ref": None if self.x_ref is None else jsonable(self.x_ref),
+            "u_ref": None if self.u_ref is None else jsonable(self.u_ref),
         }
 
     def to_json(self, path=None) -> str:

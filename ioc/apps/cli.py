@@ -185,8 +185,9 @@ def _add_common(p, light=False, only=None):
     g = p.add_argument_group(title)
     for name, (o, methods) in _method_options(only).items():
         extra = "" if only else f" [{', '.join(methods)}]"
+        switch = {"nargs": "?", "const": "true"} if o.default is False else {}  # a bare --flag is true
         g.add_argument(o.flag, dest=f"opt_{name}", metavar=_metavar(o), choices=o.choices,
-                       help=o.help + _default_text(name, methods) + extra)
+                       help=o.help + _default_text(name, methods) + extra, **switch)
 
 
 def _given_options(args) -> dict:

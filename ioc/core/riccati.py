@@ -24,13 +24,14 @@ from .linalg import sym
 __all__ = ["lqr", "gain_error"]
 
 
-def lqr(*args):
+def lqr(*args, N=None):
     """Optimal gain and Riccati solution for a quadratic cost, in ioc's or python-control's calling convention.
 
     The forward oracle of every method: the recovered cost is judged by the gain it implies.
 
     - ``K, P = lqr(system, S, R)`` (ioc's): ``system`` a :class:`~ioc.data.model.LinearSystem`,
-      ``(A, B)`` or ``(A, B, dt)``; ``S`` the state weight, ``P`` the Riccati solution.
+      ``(A, B)`` or ``(A, B, dt)``; ``S`` the state weight, ``P`` the Riccati solution;
+      ``lqr(system, S, R, N=N)`` with a cross weight.
     - ``K, S, E = lqr(A, B, Q, R[, N])`` or ``lqr(sys, Q, R[, N])`` with ``sys`` a
       ``control.StateSpace`` (python-control's): ``Q`` the state weight, ``S`` the Riccati
       solution, ``E`` the closed-loop eigenvalues, ``N`` an optional cross weight
@@ -48,7 +49,9 @@ def lqr(*args):
     R : array_like, shape (m, m)
         Input weight, symmetric positive definite; a scalar for ``m = 1``.
     N : array_like, shape (n, m), optional
-        Cross weight, python-control's form only.
+        Cross weight of ``x'Sx + 2x'Nu + u'Ru``: the fifth positional argument in python-control's
+        form, the keyword ``N=`` in ioc's. Then ``K = R⁻¹(B'P + N')`` (continuous) or
+        ``K = (R + B'PB)⁻¹(B'PA + N')`` (discrete).
 
     Returns
     -------
@@ -105,6 +108,8 @@ def lqr(*args):
     import scipy.linalg as sl
 
     pycontrol = len(args) in (4, 5) or (len(args) in (3, 4) and _is_statespace(args[0]))
+    if N is not None and pycontrol:
+        raise TypeError("lqr: pass the cross weight N positionally in python-control's form")
     if pycontrol and _is_statespace(args[0]):
         system, S, R, *rest = args
         A, B = system.A, system.B
@@ -118,7 +123,7 @@ def lqr(*args):
         dt = None
     elif len(args) == 3:
         system, S, R = args
-        rest = []
+        rest = [] if N is None else [N]
         A, B = (system.A, system.B) if hasattr(system, "A") else system[:2]
         dt = getattr(system, "dt", None) if hasattr(system, "A") else (system[2] if len(system) == 3 else None)
         dt = dt or None

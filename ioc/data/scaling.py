@@ -165,6 +165,13 @@ class Scaling:
         d = self.du if not inverse else 1 / self.du
         return M * np.outer(d, d) * (self.c if inverse else 1 / self.c)
 
+    def cross_weight(self, N, inverse: bool = False):
+        """``Ñ = Dx N Du / c`` (or back): ``x'Nu = c x̃'Ñũ``."""
+        N = np.asarray(N, float).reshape(self.dx.size, self.du.size)
+        if inverse:
+            return N / np.outer(self.dx, self.du) * self.c
+        return N * np.outer(self.dx, self.du) / self.c
+
     def gain(self, K, inverse: bool = False):
         """``K̃ = Du⁻¹ K Dx`` (or back)."""
         K = np.asarray(K, float)
@@ -200,6 +207,8 @@ class Scaling:
         if result.P is not None:
             result.P = self.state_weight(result.P, inverse=True)
         result.K = self.gain(result.K, inverse=True)
+        if getattr(result, "N", None) is not None:
+            result.N = self.cross_weight(result.N, inverse=True)
         hist = result.history or {}
         maps = {"S": self.state_weight, "P": self.state_weight, "R": self.input_weight, "K": self.gain}
         for key, fn in maps.items():

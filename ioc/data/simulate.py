@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.riccati import lqr
 from ..errors import InputError
 from .dataset import Dataset
 from .model import LinearSystem, QuadraticCost, Trajectory, as_matrix, check_dt
@@ -279,7 +280,8 @@ class TrajectorySpec:
     name: str = ""
 
 
-def simulate_dataset(system, cost, specs, utility: str = "all", noise: float = 0.0, seed: int = 0) -> Dataset:
+def simulate_dataset(system, cost, specs, utility: str = "all", noise: float = 0.0, seed: int = 0, *, N=None,
+                     x_ref=None, u_ref=None) -> Dataset:
     """Simulate several trajectories into one :class:`Dataset`.
 
     Parameters
@@ -295,6 +297,15 @@ def simulate_dataset(system, cost, specs, utility: str = "all", noise: float = 0
         Relative measurement-noise level (see :func:`add_noise`).
     seed : int
         Seeds the probe phases (offset per trajectory) and the noise.
+    N : array_like (n, m), optional
+        A cross weight: the expert is optimal for ``x'Sx + 2x'Nu + u'Ru`` (``lqr(system, S, R, N=N)``)
+        and ``ξ`` records that cost.
+    x_ref, u_ref : array_like (n,), (m,), optional
+        An operating point: the expert is ``u = u* - K (x - x*) + v``, the system moves as
+        ``A (x - x*) + B (u - u*)`` and ``ξ`` records the cost in deviations; each ``x0`` is the
+        deviation at the start. A set-point needs ``A x* + B u* = 0`` (``x* = A x* + B u*`` in
+        discrete time) for the recorded data to follow ``A x + B u``; a sensor bias is ``x*``
+        alone, an input bias ``u*`` alone.
 
     Returns
     -------
@@ -330,7 +341,14 @@ def simulate_dataset(system, cost, specs, utility: str = "all", noise: float = 0
         raise InputError(f"utility must be 'all', 'expert' or 'none', got {utility!r}")
     system = LinearSystem.coerce(system)
     rng = np.random.default_rng(seed)
-    K, _ = cost.lqr(system)
+    n, m = system.n, system.m
+    if N is None:
+        K, _ = cost.lqr(system)
+    else:
+        N = as_matrix(N, "N", shape=(n, m))
+        K, _ = lqr(system, cost.S, cost.R, N=N)
+    shift_x = np.zeros(n) if x_ref is None else as_matrix(x_ref, "x_ref", shape=(n,), ndim=1)
+    shift_u = np.zeros(m) if u_ref is None else as_matrix(u_ref, "u_ref", shape=(m,), ndim=1)
     trajs = []
     for i, spec in enumerate(specs):
         k = int(round(spec.duration / spec.dt)) + 1
@@ -346,6 +364,14 @@ def simulate_dataset(system, cost, specs, utility: str = "all", noise: float = 0
             probe = SinusoidProbe(probe.frequencies, probe.amplitudes, seed=probe.seed + 1000 * seed + i)
         has_xi = utility == "all" or (utility == "expert" and probe is None)
         tr = simulate_trajectory(system, cost, spec.x0, t, probe, utility=has_xi, name=spec.name or str(i), gain=K)
+        if N is not None or x_ref is not None or u_ref is not None:
+            xi = None
+            if has_xi:  # the stage cost in deviations, with the cross term
+                xi = cost.stage_cost(tr.X, tr.U) + (0.0 if N is None else 2.0 * np.einsum("ki,ij,kj->k", tr.X, N,
+                                                                                          tr.U))
+            tr = Trajectory(tr.t, tr.X + shift_x, tr.U + shift_u, tr.V, xi, name=tr.name)
         trajs.append(add_noise(tr, noise, rng))
-    return Dataset(tuple(trajs), system, {"noise": noise, "seed": seed, "utility": utility}, system.dt)
+    meta = {"noise": noise, "seed": seed, "utility": utility}
+    meta.update({k: np.asarray(v, float) for k, v in (("N", N), ("x_ref", x_ref), ("u_ref", u_ref)) if v is not None})
+    return Dataset(tuple(trajs), system, meta, system.dt)
 

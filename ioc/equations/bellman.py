@@ -145,8 +145,14 @@ def cost_extraction_system(K_kernel, P_kernel, discrete: bool = False):
     return np.hstack(parts), c0
 
 
-def fixed_point_system(K, discrete: bool = False):
-    """``C`` of the homogeneous one-shot window equation for unknowns ``[vech P, vech S, vech R (, vech H)]``."""
+def fixed_point_system(K, discrete: bool = False, cross: bool = False):
+    """``C`` of the homogeneous one-shot window equation for unknowns ``[vech P, vech S, vech R (, vech H)]``.
+
+    ``cross``: the cost ``x'Sx + 2x'Nu + u'Ru`` with ``vec N`` (row-major) appended to the unknowns.
+    At the fixed point ``G = RK̂ - N'`` in both time domains (the optimal gain is ``R⁻¹(B'P + N')``,
+    resp. ``(R + H)⁻¹(B'PA + N')``); the stage cost under ``K̂`` adds ``-2 sym(NK̂)`` to the ``Ixx``
+    coefficient, which ``G``'s share cancels, so ``N`` enters as ``2 <Ixu, N>`` alone.
+    """
     K = np.asarray(K, float)
     m, n = K.shape
     Em = sym_basis(m)
@@ -155,14 +161,17 @@ def fixed_point_system(K, discrete: bool = False):
              _columns(n, m, discrete, bellman_coefficients(K, R=Em, G=Em @ K))]
     if discrete:
         parts.append(_columns(n, m, discrete, bellman_coefficients(K, H=Em)))
+    if cross:
+        parts.append(functional(n, m, A3=2.0 * gain_basis(n, m), discrete=discrete).T)
     return np.hstack(parts)
 
 
-def fixed_point_utility_system(Rf, Ru, K, utility_weight: float = 1.0):
+def fixed_point_utility_system(Rf, Ru, K, utility_weight: float = 1.0, cross: bool = False):
     """The one-shot least squares on ``θ = [vech P, vech S, vech R (, vech H)]`` (docs/design.md §3.2).
 
     Rows: the QR-reduced fixed-point window equations ``Rf C θ = 0`` and, when ``Ru`` (the
-    triangular factor of ``[Fx, Fu, -ξ]``) is given, the utility rows ``Ru[:, :-1] θ_SR =
+    triangular factor of ``[Fx, Fu, -ξ]``, with ``cross`` of ``[Fx, Fu, 2 X⊗U, -ξ]`` and ``vec N``
+    appended to ``θ``) is given, the utility rows ``Ru[:, :-1] θ_SR =
     -Ru[:, -1]``. Each block is divided by its Frobenius scale (the utility block further
     multiplied by ``utility_weight``).
 
@@ -179,14 +188,16 @@ def fixed_point_utility_system(Rf, Ru, K, utility_weight: float = 1.0):
     K = np.atleast_2d(np.asarray(K, float))
     m, n = K.shape
     pn, pm = vech_size(n), vech_size(m)
-    C = fixed_point_system(K, is_discrete_features(Rf.shape[1], n, m))  # discrete: + vech H
+    C = fixed_point_system(K, is_discrete_features(Rf.shape[1], n, m), cross)  # discrete: + vech H
     Mw = Rf @ C
     scale_w = feature_block_scales(Rf, C, n, m)
     wn = max(np.linalg.norm(scale_w), 1e-300)
     if Ru is None or Ru.shape[0] == 0:
         return Mw / wn, np.zeros(Mw.shape[0]), scale_w / wn, (wn, None)
     Mu = np.zeros((Ru.shape[0], C.shape[1]))
-    Mu[:, pn:2 * pn + pm] = Ru[:, :-1]
+    Mu[:, pn:2 * pn + pm] = Ru[:, :pn + pm]
+    if cross:  # the factor of [Fx, Fu, 2 X⊗U, -ξ]: the cross features go with vec N, the last unknowns
+        Mu[:, -n * m:] = Ru[:, pn + pm:-1]
     un0 = max(np.linalg.norm(Mu), 1e-300)
     un = un0 / utility_weight
     M = np.vstack([Mw / wn, Mu / un])

@@ -35,8 +35,8 @@ from .optimality import model_based_nullity
 
 __all__ = ["CONDITION_NOTE", "RankReport", "numerical_rank", "feature_block_scales", "policy_iteration_rank",
            "check_persistent_excitation", "conditioning_warning", "CONDITION_WARN", "MODEL_RTOL", "DATA_RTOL",
-           "undetermined_from_gain", "IdentifiabilityReport", "utility_rank", "fixed_point_rank",
-           "identifiability_report", "combined_rank"]
+           "undetermined_from_gain", "undetermined_with_cross", "IdentifiabilityReport", "utility_rank",
+           "fixed_point_rank", "identifiability_report", "combined_rank"]
 
 #: Relative singular-value threshold for numerical rank (after column normalisation).
 RANK_RTOL = 1e-8
@@ -180,6 +180,16 @@ def undetermined_from_gain(n: int, m: int) -> int:
     the map itself when the system is known.
     """
     return (n - m) * (n - m + 1) // 2 + m - 1
+
+
+def undetermined_with_cross(n: int, m: int) -> int:
+    """Dimension of the set of costs ``(S, R, N)`` with the same optimal gain, up to scale: ``n(n+1)/2 + m(m+1)/2 - 1``.
+
+    With the cross weight free, any stabilising gain is optimal for some cost: ``P`` and ``R``
+    may be chosen freely, ``N' = RK - B'P`` (continuous; ``RK - B'PA_K`` discrete) and ``S`` then
+    follows from the Lyapunov equation of the closed loop (docs/design.md §4).
+    """
+    return vech_size(n) + vech_size(m) - 1
 
 
 @dataclass
@@ -366,7 +376,8 @@ def identifiability_report(dataset=None, system=None, K=None, *, window: int = D
     return IdentifiabilityReport(n, m, regressors, undetermined, from_gain, formula, source, Ru is not None)
 
 
-def fixed_point_utility_perturbations(stats, K, gains, block_norms, weight: float = 1.0, with_utility: bool = True):
+def fixed_point_utility_perturbations(stats, K, gains, block_norms, weight: float = 1.0, with_utility: bool = True,
+                                      cross: bool = False):
     """What the data's noise and quadrature error do to :func:`ioc.equations.fixed_point_utility_system`.
 
     Row blocks with the system's columns: the windows' noise and quadrature-error rows (their
@@ -377,9 +388,9 @@ def fixed_point_utility_perturbations(stats, K, gains, block_norms, weight: floa
     m, n = np.atleast_2d(K).shape
     wn, un = block_norms
     discrete = is_discrete_features(stats.windows.total.shape[1], n, m)
-    C = fixed_point_system(K, discrete)
+    C = fixed_point_system(K, discrete, cross)
     out = [stats.windows_noise @ C / wn, stats.windows_quad @ C / wn]
-    out += [stats.windows.total @ (fixed_point_system(Kp, discrete) - C) / wn for Kp in gains]
+    out += [stats.windows.total @ (fixed_point_system(Kp, discrete, cross) - C) / wn for Kp in gains]
     if with_utility and un and stats.utility_noise.size:
         Du = np.zeros((stats.utility_noise.shape[0], C.shape[1]))
         Du[:, vech_size(n):2 * vech_size(n) + vech_size(m)] = stats.utility_noise[:, :-1] * (weight / un)

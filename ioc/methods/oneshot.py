@@ -35,6 +35,7 @@ from ..equations.identifiability import (
     fixed_point_utility_perturbations,
     numerical_rank,
     undetermined_from_gain,
+    undetermined_with_cross,
 )
 from ..equations.influence import Influence, gain_influence, least_squares_influence
 from ..errors import NotIdentifiableError, SolverError
@@ -60,7 +61,7 @@ __all__ = ["build_problem", "METHOD"]
 
 
 def build_problem(M, b, n: int, m: int, *, affine=None, normalize=None, R_fixed=None, eps=1e-8,
-                  has_utility=True, discrete=False, units=None, margin=False):
+                  has_utility=True, discrete=False, units=None, margin=False, cross=False):
     """The CVXPY problem of docs/design.md §3.2 (§3.6 in discrete time, with ``H = B'PB ⪰ 0`` unknown too).
 
     Parameters
@@ -79,11 +80,14 @@ def build_problem(M, b, n: int, m: int, *, affine=None, normalize=None, R_fixed=
     margin : bool
         With ``affine``: instead of the member rule, maximise the margin ``t ≤ 0`` of ``S ⪰ t·I``
         (the user's ``I``) — how far the family is from any valid cost.
+    cross : bool or "minimal"
+        The cost ``x'Sx + 2x'Nu + u'Ru``: ``vec N`` is the last block of ``θ`` and the cone is
+        ``[[S, N], [N', R]] ⪰ 0``; ``"minimal"``: the member rule is the least ``||N||``.
 
     Returns
     -------
     problem : cvxpy.Problem
-    variables : dict with ``P``, ``S``, ``R``
+    variables : dict with ``P``, ``S``, ``R`` (and ``N``)
     """
     import cvxpy as cp
 
@@ -95,6 +99,12 @@ def build_problem(M, b, n: int, m: int, *, affine=None, normalize=None, R_fixed=
         ku, lu = np.triu_indices(m)
         theta = cp.hstack([theta, H[ku, lu]])
         constraints.append(H >> 0)
+    block = None
+    if cross:                                                 # the whole quadratic form is PSD
+        Nx = variables["N"] = cp.Variable((n, m), name="N")
+        theta = cp.hstack([theta, cp.vec(Nx, order="C")])     # row-major vec N
+        block = len(constraints)
+        constraints.append(cp.bmat([[S, Nx], [Nx.T, R]]) >> 0)
     residual = M @ theta - b                                  # (1) windows and (2) utility rows, stacked
     Ws, Wr = user_factors(units, n, m)                        # the user's S = Ws ⊙ S, R = Wr ⊙ R (up to scale)
     I_S, I_R = np.diag(1 / np.diag(Ws)), np.diag(1 / np.diag(Wr))  # the user's I in these units (up to scale)
@@ -116,24 +126,45 @@ def build_problem(M, b, n: int, m: int, *, affine=None, normalize=None, R_fixed=
         z = variables["z"] = cp.Variable(N.shape[1], name="z")
         constraints.append(theta == theta0 + N @ z)
         objective = member_objective(normalize, alpha, S, R, (Ws, Wr))
+        if cross == "minimal":
+            objective = cp.sum_squares(cp.multiply(variables["N"], np.sqrt(Ws.diagonal()[:, None] * Wr.diagonal())))
+        elif cross:
+            objective = objective + cp.sum_squares(cp.multiply(variables["N"],
+                                                               np.sqrt(Ws.diagonal()[:, None] * Wr.diagonal())))
         if margin:
             t = variables["margin"] = cp.Variable(name="margin")
             constraints[0] = S >> t * I_S
+            if block is not None:
+                constraints[block] = cp.bmat([[S - t * I_S, Nx], [Nx.T, R]]) >> 0
             constraints.append(t <= 0)
             objective = -t
     return cp.Problem(cp.Minimize(objective), constraints), variables
 
 
 def _theta_value(var, discrete):
-    """``[vech P, vech S, vech R (, vech H)]`` of a solved CVXPY problem."""
+    """``[vech P, vech S, vech R (, vech H) (, vec N)]`` of a solved CVXPY problem."""
     parts = [vech(np.asarray(var[k].value, float)) for k in ("P", "S", "R")]
     if discrete:
         parts.append(vech(np.asarray(var["H"].value, float)))
+    if "N" in var:
+        parts.append(np.asarray(var["N"].value, float).ravel())
     return np.concatenate(parts)
 
 
+def _cross_of(theta, n, m, cross):
+    """``N`` (n, m) from the last block of ``θ`` (None without a cross term)."""
+    return theta[theta.size - n * m:].reshape(n, m).copy() if cross else None
+
+
+def _block_ok(S, R, N, rtol):
+    """Whether ``[[S, N], [N', R]] ⪰ 0`` to within ``rtol`` of its size (the cone of a cost with a cross term)."""
+    W = np.block([[S, N], [N.T, R]])
+    w = np.linalg.eigvalsh((W + W.T) / 2)
+    return bool(w.min() >= -rtol * max(np.abs(w).max(), np.finfo(float).tiny))
+
+
 def _margin_member(problem, M, b, n, m, theta0, N, rule, R_fixed, eps, has_utility, discrete, units, o,
-                   condition=1.0):
+                   condition=1.0, cross=False):
     """``(beyond, θ, t)``: whether the family ``θ₀ + N z`` is farther from every valid cost than the data's
     error explains, and its member of the largest margin (None when the program has no answer).
 
@@ -143,7 +174,8 @@ def _margin_member(problem, M, b, n, m, theta0, N, rule, R_fixed, eps, has_utili
     beyond that (at most 10 %) says that no cost gives the expert's gain.
     """
     cp_problem, var = build_problem(M, b, n, m, affine=(theta0, N), normalize=rule, R_fixed=R_fixed, eps=eps,
-                                    has_utility=has_utility, discrete=discrete, units=units, margin=True)
+                                    has_utility=has_utility, discrete=discrete, units=units, margin=True,
+                                    cross=cross)
     try:
         status, _ = solve_problem(cp_problem, o["solver"], o["solver_options"], method="oneshot")
     except SolverError:
@@ -176,6 +208,7 @@ def _solve(problem) -> IOCResult:
     quadrature error of the window equations, and noisy ones do not dominate accurate windows.
     """
     o = opt.resolve_normalization(dict(problem.options), "oneshot")
+    cross = o.get("cross") or False
     constrained = {"auto": "auto", "exact": False, "residual": True}[o["mode"]]
     normalize, utility_weight, eps, rtol = o["normalize"], o["utility_weight"], o["eps"], DATA_RTOL
     dataset, system = problem.dataset, problem.system
@@ -188,7 +221,7 @@ def _solve(problem) -> IOCResult:
     t_m = time.perf_counter()
     st = problem.statistics()
     Rf = problem.reduced_moments()
-    Ru = problem.reduced_utility()
+    Ru = problem.reduced_cross_utility() if cross else problem.reduced_utility()
     moments_seconds = time.perf_counter() - t_m
     pe = check_persistent_excitation(st.has_probe, Rf, K_hat, "oneshot")
     warnings += [w for w in (pe.warning("oneshot", data_error=_data_error(problem)),) if w]
@@ -200,18 +233,19 @@ def _solve(problem) -> IOCResult:
     def noise_of(weight):
         """What the data's noise and quadrature error do to the system at this weight (the rank's floor)."""
         return fixed_point_utility_perturbations(st, K_hat, [Kp for kind, _, Kp in perturbed if kind == "noise"],
-                                                 (wn, un), weight, has_utility)
+                                                 (wn, un), weight, has_utility, bool(cross))
 
     # (1)–(2) as one scaled least-squares system and its null space (blocks scaled to unit size;
     # a numeric utility_weight is relative to plain stacking of the two blocks).
-    M, b, col_scales, (wn, un) = fixed_point_utility_system(Rf, Ru, K_hat, 1.0)
+    M, b, col_scales, (wn, un) = fixed_point_utility_system(Rf, Ru, K_hat, 1.0, bool(cross))
     weight = 1.0
     if utility_weight != "auto" and has_utility:
         weight = float(utility_weight) * un / wn
-        M, b, col_scales, _ = fixed_point_utility_system(Rf, Ru, K_hat, weight)
+        M, b, col_scales, _ = fixed_point_utility_system(Rf, Ru, K_hat, weight, bool(cross))
     dM = noise_of(weight)
     rank, sv, _ = numerical_rank(M, rtol=rtol, scales=col_scales, perturbations=dM)
-    structural = undetermined_from_gain(n, m) + 1  # directions (1) can never fix
+    # directions (1) can never fix (with N free, any stabilising gain is optimal for some cost)
+    structural = (undetermined_with_cross(n, m) if cross else undetermined_from_gain(n, m)) + 1
     if has_utility:
         open_dirs = M.shape[1] - rank
         family = open_dirs
@@ -222,12 +256,13 @@ def _solve(problem) -> IOCResult:
         "windows": st.windows.count, "window": st.window, "quadrature": st.rule, "utility_samples": st.utility_count,
         "persistent_excitation": pe.as_dict(), "fixed_point_rank": fp.as_dict(),
         "combined_rank": {"rank": rank, "needed": M.shape[1]}, "undetermined": int(family),
-        "undetermined_formula": undetermined_from_gain(n, m), "normalize": normalize,
+        "undetermined_formula": undetermined_with_cross(n, m) if cross else undetermined_from_gain(n, m),
+        "normalize": normalize, "cross": cross,
         "moments_seconds": moments_seconds,
     }
     # Without a rule, a family (or, without utility, the scale) left open is refused — once a member is
     # known to exist: a gain that no cost explains is not a question of measuring more.
-    undetermined = normalize is None and (family > 0 or not has_utility)
+    undetermined = normalize is None and cross != "minimal" and (family > 0 or not has_utility)
     rule = normalize or "trace"  # the member tried (and, for a gain no cost explains, returned)
     units = problem.scaling      # the rules hold in the user's units
 
@@ -238,7 +273,8 @@ def _solve(problem) -> IOCResult:
         what = f"a {family}-dimensional family ({what})" if family > 0 else "its scale (no utility is measured)"
         raise NotIdentifiableError(
             f"oneshot: not identifiable: the data determine the cost only up to {what}; measure the utility, or "
-            "pass normalize='trace', 'priess' or 'fixed' to return one member", dimension=int(family))
+            "pass normalize='trace', 'priess' or 'fixed'" + (" (or cross='minimal')" if cross else "")
+            + " to return one member", dimension=int(family))
 
     if undetermined and family > 0 and constrained is False:
         refuse()  # the exact mode has no cone program to test the family for a member
@@ -254,7 +290,7 @@ def _solve(problem) -> IOCResult:
         su = np.linalg.norm(r[pw:]) / np.sqrt(max(st.utility_count, 1))
         factor = float(np.clip(sw / su, 1e-6, 1e6)) if su > 0 else 1e6
         weight = factor
-        M, b, col_scales, _ = fixed_point_utility_system(Rf, Ru, K_hat, weight)
+        M, b, col_scales, _ = fixed_point_utility_system(Rf, Ru, K_hat, weight, bool(cross))
         dM = noise_of(weight)  # the same decision after the reweighting, against its own noise
         lin = solve_with_nullspace(M, b, rtol=rtol, col_scales=col_scales, perturbations=dM)
         if lin.dimension:
@@ -295,7 +331,7 @@ def _solve(problem) -> IOCResult:
         elif constrained is not False:
             problem.progress(2, 3, "cone program over the open directions")
             cp_problem, var = build_problem(M, b, n, m, affine=(theta0, N), normalize=rule, R_fixed=R_solve, eps=eps,
-                                            has_utility=has_utility, discrete=discrete, units=units)
+                                            has_utility=has_utility, discrete=discrete, units=units, cross=cross)
             status, solve_seconds = solve_problem(cp_problem, o["solver"], o["solver_options"], method="oneshot")
             solver_name = o["solver"]
             if status in FEASIBLE:
@@ -306,7 +342,8 @@ def _solve(problem) -> IOCResult:
                 # the member program stalls (or reports infeasible) where the family touches the cone only
                 # on its boundary — a singular true S, moved out by the data's error: the margin decides
                 beyond, member, shortfall = _margin_member(problem, M, b, n, m, theta0, N, rule, R_solve, eps,
-                                                           has_utility, discrete, units, o, diagnostics["condition"])
+                                                           has_utility, discrete, units, o, diagnostics["condition"],
+                                                           cross)
                 if member is not None:
                     theta_sol = member
                     P, S, R = split_theta(theta_sol, n, m)
@@ -331,6 +368,8 @@ def _solve(problem) -> IOCResult:
         # Quadrature-limited data: a true S on the cone's boundary (singular) comes back with
         # eigenvalues of about -1e-7 relative; those are clipped, not treated as invalid.
         P, S, R, ok, eig = cones_ok(P, S, R, max(rtol, 1e-8, face_rtol))
+        if ok and cross:  # the cone of a cost with a cross term is the whole block's
+            ok = _block_ok(S, R, _cross_of(theta_sol, n, m, cross), max(rtol, 1e-8, face_rtol))
         diagnostics["min_eigenvalue_ratio"] = eig
         if used is None:
             used = "lstsq"
@@ -350,7 +389,7 @@ def _solve(problem) -> IOCResult:
         problem.progress(2, 3, "constrained least squares")
         cp_problem, var = build_problem(M, b, n, m, normalize=rule if not has_utility else normalize,
                                         R_fixed=R_solve, eps=eps_R, has_utility=has_utility, discrete=discrete,
-                                        units=units)
+                                        units=units, cross=bool(cross))
         status, solve_seconds = solve_problem(cp_problem, o["solver"], o["solver_options"], method="oneshot")
         solver_name = o["solver"]
         if status not in ("optimal", "optimal_inaccurate"):
@@ -361,6 +400,8 @@ def _solve(problem) -> IOCResult:
         theta_sol = _theta_value(var, discrete)
         P, S, R = (np.asarray(var[k].value, float) for k in ("P", "S", "R"))
         P, S, R, ok, eig = cones_ok(P, S, R, 1e-6)
+        if ok and cross:
+            ok = _block_ok(S, R, _cross_of(theta_sol, n, m, cross), 1e-6)
         diagnostics["min_eigenvalue_ratio"] = eig
         if not ok:
             raise SolverError(f"oneshot: the constrained problem returned a point outside the cones ({eig})",
@@ -389,10 +430,15 @@ def _solve(problem) -> IOCResult:
         what = f"a {family}-dimensional family {scale_open}" if family > 0 else "its scale "
         how = MEMBER_RULE[rule] if used in ("selected", "lstsq") else \
             f"minimises the residuals under {RESIDUAL_RULE[rule]}"
+        if cross == "minimal" and used == "selected":
+            how = f"has the least ||N|| under {RESIDUAL_RULE[rule]} (in the data's units)"
+        elif cross and used == "selected":
+            how += " (with ||N||² added to the norm)"
         warnings.append(f"the cost is determined only up to {what.rstrip()}; returned the member that {how}")
     theta = np.concatenate([vech(P), vech(S), vech(R)])
-    if discrete:  # H from the solution it came with (the least squares or the cone program)
+    if discrete or cross:  # H and N from the solution they came with (the least squares or the cone program)
         theta = np.concatenate([theta, theta_sol[theta.size:]])
+    N_out = _cross_of(theta, n, m, cross)
     res = M @ theta - b
     pw = Rf.shape[0]
     diagnostics["residuals"] = {
@@ -400,7 +446,7 @@ def _solve(problem) -> IOCResult:
         "utility": float(np.linalg.norm(res[pw:])) if has_utility else None,
     }
     if system is not None:
-        K, P_out = lqr(system, S, R)
+        K, P_out = lqr(system, S, R, N=N_out)
         diagnostics["K_source"] = "lqr on the recovered cost (system known)"
         diagnostics["P_source"] = "lqr"
     else:
@@ -415,12 +461,15 @@ def _solve(problem) -> IOCResult:
     if free_cost is not None and used != "lstsq":
         extras["free_cost"] = free_cost
     return IOCResult("oneshot", S, R, P_out, K, converged=True, iterations=None, warnings=warnings,
-                     diagnostics=diagnostics, extras=extras)
+                     diagnostics=diagnostics, extras=extras, N=N_out)
 
 
 def _influence(problem, result):
     """Per-block influence of the one-shot least squares, with its dependence on ``K̂`` (docs/design.md §8)."""
 
+    if result.N is not None:
+        raise NotIdentifiableError("oneshot: the linearized influence of a fit with a cross term is not "
+                                   "implemented; use uncertainty='bootstrap'")
     ls = result.extras["least_squares"]
     st = problem.statistics()
     n, m = problem.n, problem.m
@@ -467,5 +516,5 @@ UTILITY_WEIGHT = opt.UTILITY_WEIGHT.default_to("auto")
 METHOD = Method(
     "oneshot", "model-free one-shot convex IOC at the paper's fixed point", model_based=False, needs_probe=True,
     options=(opt.WINDOW, opt.GAIN_ESTIMATOR, opt.GAIN, opt.MODE, opt.NORMALIZE, opt.R_FIXED, opt.SOLVER,
-             opt.SOLVER_OPTIONS, UTILITY_WEIGHT, opt.EPS),
+             opt.SOLVER_OPTIONS, UTILITY_WEIGHT, opt.EPS, opt.CROSS),
     solve=_solve, discrete=True, equations=("fixed-point", "utility"), influence=_influence)

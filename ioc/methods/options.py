@@ -21,7 +21,7 @@ from ..errors import InputError
 
 __all__ = ["Option", "parse_matrix", "validate", "WINDOW", "GAIN_ESTIMATOR", "GAIN", "NORMALIZE", "R_FIXED", "S0",
            "R0", "SOLVER", "SOLVER_OPTIONS", "EPS", "MODE", "TOL", "MAX_ITER", "UTILITY_WEIGHT", "NORMALIZATIONS",
-           "resolve_normalization"]
+           "resolve_normalization", "CROSS"]
 
 
 def parse_matrix(text: str, name: str) -> np.ndarray:
@@ -228,6 +228,10 @@ MODE = Option("mode", "auto", "exact: impose the linear equations; residual: min
 UTILITY_WEIGHT = Option("utility_weight", 1.0, "factor on the utility rows relative to plain stacking with the "
                         "window rows (1 = the paper's batch LS); auto (oneshot): weight each block by its residual "
                         "level", number_or("auto"), metavar="W")
+CROSS = Option("cross", False, "fit a cost with a cross term x'Sx + 2x'Nu + u'Ru (result key N), with "
+               "[[S, N], [N', R]] ⪰ 0; minimal: where the data leave a family open, return its member of least "
+               "||N|| (trace(R) = 1 unless normalize says otherwise)", bool_or("minimal"),
+               metavar="{true,false,minimal}")
 TOL = Option("tol", None, "convergence tolerance of the method's iteration", number(0.0), metavar="TOL")
 MAX_ITER = Option("max_iter", None, "iteration budget of each of the method's solves (spending it gives converged: "
                   "false)", integer(1), metavar="N")

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..core.linalg import vech_size
 from ..data.dataset import Dataset, as_dataset
 from ..data.model import LinearSystem
 from ..data.scaling import Scaling
@@ -245,6 +246,27 @@ class Problem:
         if self.dataset is None:
             return None
         return self.statistics().reduced_utility()
+
+    def reduced_cross_utility(self) -> np.ndarray | None:
+        """Triangular factor of ``[Fx, Fu, 2 X⊗U, -ξ]`` (the utility of ``x'Sx + 2x'Nu + u'Ru``), or None.
+
+        Taken from the specification test's factor of ``[Fx, Fu, X⊗U, X, U, -ξ]`` (``R'R`` is the
+        Gram of the columns, so its selected columns factor the selected regressor).
+        """
+        if self.dataset is None:
+            return None
+        st = self.statistics()
+        if not st.utility_count or st.specification is None:
+            return None
+
+        def make():
+            n, m = self.n, self.m
+            p = vech_size(n) + vech_size(m)
+            F = st.specification.total
+            G = np.hstack([F[:, :p], 2.0 * F[:, p:p + n * m], F[:, -1:]])
+            return np.linalg.qr(G, mode="r")
+
+        return self._cached("cross_utility", make)
 
 
 def check_shapes(opts: dict, table, n: int, m: int) -> None:

@@ -5,6 +5,9 @@ regression on ``(vech(xx'), vech(uu'))`` (with off-diagonal features doubled) th
 ``S`` and ``R``. On pure expert samples ``u = -K x``, so ``vech(uu')`` is a linear function of
 ``vech(xx')``: the regressor has rank at most ``n(n+1)/2`` and ``m(m+1)/2`` directions are
 left open — the method refuses such data with :class:`NotIdentifiableError`.
+
+``cross=True``: the cost ``x'Sx + 2x'Nu + u'Ru``, with ``2 vec(xu')`` among the regressors
+(``nm`` more unknowns; on expert samples they too are functions of ``vech(xx')``).
 """
 
 from __future__ import annotations
@@ -36,14 +39,18 @@ def _solve(problem) -> IOCResult:
     rtol = DATA_RTOL
     n, m = dataset.n, dataset.m
     pn, pm = vech_size(n), vech_size(m)
-    needed = pn + pm
+    cross = bool(problem.options.get("cross"))
+    needed = pn + pm + (n * m if cross else 0)
     st = problem.statistics()
     q = st.utility_count
     if q == 0:
         raise NotIdentifiableError("utility-ls: not identifiable: no utility ξ is measured in the data "
                                    f"(the regression has {needed} unknowns and no equations)", dimension=needed)
-    Ru = problem.reduced_utility()  # one QR of [Fx, Fu, -ξ], for the rank and the solve
-    report = utility_rank(Ru, needed, rtol=rtol, noise=st.utility_noise)
+    Ru = problem.reduced_cross_utility() if cross else problem.reduced_utility()  # one QR of [Fx, Fu, -ξ]
+    noise = st.utility_noise
+    if cross:  # the cross features' noise is not tracked: theirs counts as none (the others' still bounds the rank)
+        noise = np.hstack([noise[:, :-1], np.zeros((noise.shape[0], n * m)), noise[:, -1:]])
+    report = utility_rank(Ru, needed, rtol=rtol, noise=noise)
     if st.exploratory_utility == 0:
         rank = min(report.rank, pn)
         raise NotIdentifiableError(
@@ -63,7 +70,8 @@ def _solve(problem) -> IOCResult:
     scale[scale == 0] = 1.0
     theta, *_ = np.linalg.lstsq(F / scale, -Ru[:, -1], rcond=None)
     theta = theta / scale
-    S, R = unvech(theta[:pn], n), unvech(theta[pn:], m)
+    S, R = unvech(theta[:pn], n), unvech(theta[pn:pn + pm], m)
+    N = theta[pn + pm:].reshape(n, m).copy() if cross else None
     warnings = []
     # eigenvalues below zero by no more than rounding and the utility's noise explain are zero (a
     # singular S); only a larger violation means the data say something no cost can
@@ -74,22 +82,43 @@ def _solve(problem) -> IOCResult:
     R_floor = 1e-8 * max(np.abs(np.linalg.eigvalsh(R)).max(), 1e-300)
     R, _ = eig_floor(R, R_floor)
     clipped_S, clipped_R = low_S < -allowed, low_R < R_floor - allowed
+    if cross:  # the whole block [[S, N], [N', R]] ⪰ 0: N shrunk onto it where the regression leaves it
+        N, shrunk = _block_feasible(S, R, N, allowed)
+        if shrunk:
+            warnings.append("the regression's cross weight N made [[S, N], [N', R]] indefinite (noisy utility); "
+                            "shrank N onto the cone")
     if clipped_S or clipped_R:
         warnings.append("the regression's estimate was not a valid cost (noisy utility); projected "
                         + " and ".join(x for x, c in (("S onto S ⪰ 0", clipped_S), ("R onto R ≻ 0", clipped_R)) if c))
     resid = float(np.linalg.norm(Ru @ np.concatenate([theta, [1.0]])) / max(np.linalg.norm(Ru[:, -1]), 1e-300))
+    if N is not None:
+        theta = np.concatenate([vech(S), vech(R), N.ravel()])
     diagnostics = {"rank": report.rank, "needed": needed, "condition": report.condition,
                    "utility_samples": q, "exploratory_samples": st.exploratory_utility,
                    "relative_residual": resid}
     if system is not None:
-        K, P = lqr(system, S, R)
+        K, P = lqr(system, S, R, N=N)
         diagnostics["K_source"] = "lqr on the recovered cost (system known)"
     else:
         K, P = problem.gain(), None
         diagnostics["K_source"] = "estimated expert gain K̂ (no system)"
     problem.progress(1, 1, "done")
     return IOCResult("utility-ls", S, R, P, K, converged=True, iterations=None, warnings=warnings,
-                     diagnostics=diagnostics)
+                     diagnostics=diagnostics, N=N)
+
+
+def _block_feasible(S, R, N, allowed):
+    """``(N', shrunk)``: ``N`` scaled by the largest ``c ≤ 1`` with ``[[S, cN], [cN', R]] ⪰ 0`` (to ``allowed``).
+
+    The block is PSD iff ``S - c² N R⁻¹ N' ⪰ 0``: ``c² ≤ 1 / λmax(S^+ N R⁻¹ N')`` on the range of S.
+    """
+    W = np.block([[S, N], [N.T, R]])
+    if np.linalg.eigvalsh((W + W.T) / 2).min() >= -allowed:
+        return N, False
+    T = N @ np.linalg.solve(R, N.T)
+    lam = np.linalg.eigvals(np.linalg.pinv(S) @ T).real.max()
+    c = min(1.0, 1.0 / np.sqrt(lam)) if lam > 0 else 0.0
+    return c * N, True
 
 
 def _influence(problem, result):
@@ -102,6 +131,9 @@ def _influence(problem, result):
     (it is inactive on identifiable data).
     """
 
+    if result.N is not None:
+        raise NotIdentifiableError("utility-ls: the linearized influence of a fit with a cross term is not "
+                                   "implemented; use uncertainty='bootstrap'")
     st = problem.statistics()
     Ru = problem.reduced_utility()
     theta = np.concatenate([vech(result.S), vech(result.R)])
@@ -116,5 +148,5 @@ def _influence(problem, result):
 
 
 METHOD = Method("utility-ls", "baseline: regress the measured utility on (xx', uu')", model_based=False,
-                needs_probe=False, options=(opt.GAIN_ESTIMATOR, opt.GAIN), solve=_solve, discrete=True,
+                needs_probe=False, options=(opt.GAIN_ESTIMATOR, opt.GAIN, opt.CROSS), solve=_solve, discrete=True,
                 influence=_influence)
