@@ -23,6 +23,7 @@ from .errors import CertificateWarning, InputError, IOCError, NotIdentifiableErr
 from .methods import get_method, validate_options
 from .methods.problem import Problem, check_shapes, prepare, scaled_options
 from .statistics.hold import check_hold
+from .statistics.offset import operating_point
 from .statistics.streamed import STATISTICS_METHODS, StreamedData, dask_client, stream_statistics
 
 __all__ = ["fit", "Problem", "as_dataset"]
@@ -44,7 +45,7 @@ def _check_finite(result):
 def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, certify: bool = True,
         certificate_level: float = DEFAULT_LEVEL, uncertainty: str | None = None, level: float = 0.95,
         samples: int | None = None, seed: int | None = None, hold: str = "auto", backend: str | None = None,
-        scheduler=None, dt=None, columns=None, **options):
+        scheduler=None, dt=None, columns=None, offset: bool = False, **options):
     """Recover the cost ``(S, R)`` of an optimal controller from its data with the named method.
 
     Parameters
@@ -107,6 +108,13 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
     columns : str or dict, optional
         Renames a DataFrame's or a data file's columns to ours, ``{ours: theirs}`` or
         ``"t=time,x1=theta"`` (``--columns``); python-control's names need none.
+    offset : bool, default False
+        The expert acts around an operating point, ``u = u* - K (x - x*)``, and the cost is in
+        deviations from it (``--offset``): ``(x*, u*)`` is estimated first
+        (:func:`ioc.statistics.offset.operating_point`: the recorded closed loop's equilibrium and
+        the gain regression's intercept), the method fits the data in deviations, and
+        ``result.x_ref``, ``result.u_ref`` hold the point (with their standard errors in
+        ``result.uncertainty`` when it is asked for). Every method; data in memory only.
     **options
         The method's options (see ``ioc.get_method(name).options`` or ``ioc fit --help``). An
         option the method does not take is an :class:`~ioc.errors.InputError` naming the
@@ -187,6 +195,11 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
 
         samples = DEFAULT_SAMPLES if samples is None else samples
         check_request(uncertainty, level, samples, spec)
+    if not isinstance(offset, (bool, np.bool_)):
+        raise InputError(f"offset must be true or false, got {offset!r}")
+    if offset and (backend in ("stream", "dask") or isinstance(data, StreamedData)):
+        raise InputError("offset=True estimates the operating point from the samples: read the data into memory "
+                         "(backend='memory')")
     if backend in ("stream", "dask") or isinstance(data, StreamedData):
         if dt is not None:
             raise InputError("dt= applies to data read into memory (backend='memory'); the streamed statistics are "
@@ -200,12 +213,34 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
         data = as_dataset(data, dt=dt, columns=columns)
     elif dt is not None or columns is not None:
         raise InputError("dt= and columns= describe data; none were given")
+    point = None
+    if offset:
+        if data is None:
+            raise InputError("offset=True estimates the operating point from data; none were given")
+        point = operating_point(data, opts.get("window"), hold)
+        data = point.shift(data)
     problem, scaling = prepare(data, spec, opts, system, rescale=rescale, callback=callback, seed=seed, hold=hold)
     result = _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback)
+    if point is not None:
+        _attach_point(result, point, uncertainty is not None, level)
     if data is not None and data.meta.get("notes"):  # what the reading left out (columns ignored), once more
         result.diagnostics.setdefault("notes", list(data.meta["notes"]))
     emit(result.warnings, stacklevel=2)  # each entry also a Python warning of its category, at the caller
     return result
+
+
+def _attach_point(result, point, with_uncertainty: bool, level: float) -> None:
+    """``x_ref``, ``u_ref`` on the result, their standard errors and intervals with its uncertainty."""
+    from scipy.stats import norm
+
+    result.x_ref, result.u_ref = point.x.copy(), point.u.copy()
+    result.diagnostics["offset"] = point.as_dict()
+    if with_uncertainty and result.uncertainty is not None and point.x_std is not None:
+        z = float(norm.ppf(0.5 + level / 2))
+        for key, est, std in (("x_ref", point.x, point.x_std), ("u_ref", point.u, point.u_std)):
+            result.uncertainty[f"{key}_std"] = std
+            result.uncertainty[f"{key}_lower"] = est - z * std
+            result.uncertainty[f"{key}_upper"] = est + z * std
 
 
 def _fit_streamed(data, spec, opts, system, backend, scheduler, *, callback, rescale, certify, uncertainty, level,
@@ -385,6 +420,35 @@ def _cross_hint(problem, spec, certify) -> str | None:
             f"{spec.name} passes the certificate")
 
 
+#: Standard errors from zero beyond which an operating point is tried as the explanation of a failed certificate.
+OFFSET_Z = 5.0
+
+
+def _offset_hint(problem, spec, certify, scaling) -> str | None:
+    """Whether an operating point explains data that fail the certificate (a refit in deviations from it)."""
+    if problem.dataset is None:
+        return None
+    try:
+        point = operating_point(problem.dataset, problem.options.get("window"), problem.hold)
+        if point.significance() < OFFSET_Z:
+            return None
+        shifted = Problem(problem.method, point.shift(problem.dataset), problem.system, problem.options,
+                          problem.scaling, None, {}, problem.seed, problem.hold)
+        passed = _certify(shifted, spec.solve(shifted), spec, certify).passed
+    except (IOCError, *_NUMERICAL_FAILURES):
+        return None
+    if not passed:
+        return None
+    x, u = point.x * scaling.dx, point.u * scaling.du  # the user's units
+
+    def show(v):
+        return "[" + ", ".join(f"{e:.4g}" for e in v) + "]"
+
+    return (f"an expert around an operating point explains the data: the data put it at x* = {show(x)}, "
+            f"u* = {show(u)}; refitted in deviations from it (offset=True, --offset), {spec.name} passes the "
+            "certificate")
+
+
 def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits):
     start = time.perf_counter()
     try:
@@ -403,8 +467,13 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
             if certificate.passed and result.converged:
                 _refuse_undetermined(spec, certificate)
             apply(result, certificate)
-            if not certificate.passed and result.N is None:
-                hint = _cross_hint(problem, spec, certify)
+            if not certificate.passed:
+                # what would explain the data: an operating point (where the data put one), else a cross
+                # term (where the measured utility has terms a cost without one lacks)
+                hint = _offset_hint(problem, spec, certify, scaling)
+                if hint is None and result.N is None and not certificate.checks.get("utility-fit", {}).get(
+                        "passed", True):
+                    hint = _cross_hint(problem, spec, certify)
                 if hint:
                     result.warnings.append(warning_text(hint, CertificateWarning))
         except _NUMERICAL_FAILURES as exc:

@@ -282,7 +282,7 @@ class IOCResult:
         return text
 
     def to_frame(self):
-        """Tidy pandas DataFrame, one row per matrix entry (S, R, P, K).
+        """Tidy pandas DataFrame, one row per matrix entry (S, R, P, K; N, x_ref, u_ref where fitted).
 
         Columns ``matrix, row, col, value`` and, as :meth:`summary`'s table, ``std`` (the standard
         error), ``lower`` and ``upper`` (the uncertainty's intervals at its level); NaN where the
@@ -302,7 +302,7 @@ class IOCResult:
         import pandas as pd
 
         rows = []
-        for key in ("S", "R", "P", "K"):
+        for key in ("S", "R", "P", "K", "N", "x_ref", "u_ref"):
             M = getattr(self, key)
             if M is None:
                 continue
@@ -398,18 +398,21 @@ class Summary(str):
             tail = (1 - level) / 2
             columns = ["estimate", "std err", f"[{tail:.3g}", f"{1 - tail:.3g}]"]
         rows = []
-        for key in ("S", "R", "K"):
+        for key in ("S", "R", "N", "K", "x_ref", "u_ref"):
+            if getattr(result, key, None) is None:
+                continue
             M = np.atleast_2d(np.asarray(getattr(result, key), float))
             if key == "K" and (u is None or u.get("K_std") is None):
                 continue
             std, lower, upper = (result._uncertainty_of(key, part, M.shape) for part in ("std", "lower", "upper"))
-            square = key != "K"
+            square = key in ("S", "R")
             for i in range(M.shape[0]):
                 for j in range(i if square else 0, M.shape[1]):
                     fixed = u is not None and std[i, j] == 0 and lower[i, j] == upper[i, j]
                     cells = [float(M[i, j])] + ([None] * 3 if fixed else
                                                 [float(std[i, j]), float(lower[i, j]), float(upper[i, j])])
-                    rows.append((f"{key}[{i},{j}]" + (" (fixed)" if fixed else ""), cells))
+                    label = f"{key}[{j}]" if key in ("x_ref", "u_ref") else f"{key}[{i},{j}]"
+                    rows.append((label + (" (fixed)" if fixed else ""), cells))
         footer = []
         c = result.certificate
         if c is None:

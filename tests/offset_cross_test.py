@@ -10,8 +10,10 @@ import warnings
 import control
 import numpy as np
 import pytest
+from conftest import run_cli
 
 import ioc
+from ioc.data.formats.csv import write_csv
 from ioc.data.scenarios import get_scenario
 from ioc.data.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset, zero_order_hold
 
@@ -143,3 +145,109 @@ def test_methods_without_cross_terms_refuse_the_option_by_name(cross_data):
     system, ds = cross_data
     with pytest.raises(ioc.InputError, match="cross.*sdp|sdp.*cross"):
         ioc.fit(ds, "sdp", system, cross=True)
+
+
+# --- operating points -----------------------------------------------------------------------------------------------
+
+def _points(system):
+    """A set-point (a steady state of the model), a sensor bias (x* alone) and an input bias (u* alone)."""
+    A, B = system.A, system.B
+    u_sp = np.array([0.5])
+    x_sp = -np.linalg.solve(A - (np.eye(3) if system.dt is not None else 0.0), B @ u_sp)
+    return {"set-point": (x_sp, u_sp), "sensor-bias": (np.array([0.3, -0.2, 0.1]), np.zeros(1)),
+            "input-bias": (np.zeros(3), np.array([0.7]))}
+
+
+@pytest.fixture(scope="module", params=[False, True], ids=["continuous", "digital"])
+def offset_data(request):
+    digital = request.param
+    system = _plant(digital)
+    return system, {name: (x, u, simulate_dataset(system, _cost(), _specs(digital), x_ref=x, u_ref=u))
+                    for name, (x, u) in _points(system).items()}
+
+
+def _shifted_closed_loop_oracle(system, ds, x_ref, u_ref, K):
+    """The recorded inputs are those of the shifted closed loop ``u = u* - K (x - x*) + v``."""
+    return max(float(np.abs(tr.U - (u_ref - (tr.X - x_ref) @ K.T + (0 if tr.V is None else tr.V))).max())
+               for tr in ds)
+
+
+@pytest.mark.parametrize("method", ["oneshot", "utility-ls", "sdp"])
+def test_an_expert_around_an_operating_point_is_recovered_with_offset(offset_data, method):
+    system, cases = offset_data
+    cost = _cost()
+    K = ioc.lqr(system, cost.S, cost.R)[0]
+    for name, (x_ref, u_ref, ds) in cases.items():
+        if method == "sdp" and name != "set-point":  # the model-based method once: on the model's steady state
+            continue
+        assert _shifted_closed_loop_oracle(system, ds, x_ref, u_ref, K) <= 1e-9  # the data are what they claim
+        r = _quiet_fit(ds, method, system if method == "sdp" else None, offset=True)
+        assert r.status == "certified", (name, r.warnings)
+        assert np.linalg.norm(r.S - cost.S) <= 1e-8 * np.linalg.norm(cost.S), name
+        assert np.linalg.norm(r.R - cost.R) <= 1e-8 * np.linalg.norm(cost.R), name
+        assert np.abs(r.x_ref - x_ref).max() <= 1e-8 and np.abs(r.u_ref - u_ref).max() <= 1e-8, name
+        assert ioc.gain_error(r.K, K) <= 1e-8
+        d = r.to_dict()
+        assert np.allclose(d["x_ref"], x_ref, atol=1e-8) and np.allclose(d["u_ref"], u_ref, atol=1e-8)
+        assert d["N"] is None
+
+
+@pytest.mark.parametrize("method", ["oneshot", "utility-ls"])
+def test_without_offset_the_fit_is_flagged_and_names_the_operating_point(offset_data, method):
+    _, cases = offset_data
+    x_ref, u_ref, ds = cases["sensor-bias"]
+    r = _quiet_fit(ds, method)
+    assert r.status == "not-certified" and r.x_ref is None and r.to_dict()["x_ref"] is None
+    hint = [w for w in r.warnings if "operating point" in w and "offset=True" in w]
+    assert hint
+    assert f"{x_ref[0]:.4g}" in hint[0]  # the point it would take, in the user's units
+
+
+def test_a_plain_expert_fitted_with_offset_gets_a_zero_point():
+    sc = get_scenario("f16-nondiagonal")
+    ds = simulate_dataset(sc.system, sc.cost, _SPECS)
+    r = _quiet_fit(ds, "utility-ls", offset=True)
+    assert r.status == "certified"
+    assert np.abs(r.x_ref).max() <= 1e-8 and np.abs(r.u_ref).max() <= 1e-8
+
+
+def test_the_operating_point_comes_back_with_its_uncertainty():
+    sc = get_scenario("f16-nondiagonal")
+    x_ref, u_ref = np.array([0.3, -0.2, 0.1]), np.array([0.2])
+    ds = simulate_dataset(sc.system, sc.cost, _SPECS, noise=0.01, seed=3, x_ref=x_ref, u_ref=u_ref)
+    r = _quiet_fit(ds, "utility-ls", offset=True, uncertainty="linearized")
+    u = r.uncertainty
+    for key, truth in (("x_ref", x_ref), ("u_ref", u_ref)):
+        assert np.all(u[f"{key}_std"] > 0)
+        assert np.all(u[f"{key}_lower"] < getattr(r, key)) and np.all(getattr(r, key) < u[f"{key}_upper"])
+        # the truth within a generous band of the stated error (a property, not one seed's draw)
+        assert np.all(np.abs(getattr(r, key) - truth) <= 6 * u[f"{key}_std"] + 1e-9)
+    assert "x_ref[0]" in str(r.summary())
+
+
+def test_offset_with_streamed_statistics_is_an_input_error(tmp_path):
+    with pytest.raises(ioc.InputError, match="offset"):
+        ioc.fit(str(tmp_path / "none.csv"), "oneshot", backend="stream", offset=True)
+
+
+# --- the command line -----------------------------------------------------------------------------------------------
+
+def test_cli_offset_and_cross_flags_and_json_keys(capsys, tmp_path):
+    import json
+
+    sc = get_scenario("f16-nondiagonal")
+    x_ref, u_ref = np.array([0.3, -0.2, 0.1]), np.zeros(1)
+    for name, ds in (("offset", simulate_dataset(sc.system, sc.cost, _SPECS, x_ref=x_ref, u_ref=u_ref)),
+                     ("cross", simulate_dataset(sc.system, sc.cost, _SPECS, N=_N))):
+        path = tmp_path / f"{name}.csv"
+        write_csv(ds, path)
+        out = tmp_path / f"{name}.json"
+        code, _, _ = run_cli(capsys, "fit", str(path), "--method", "utility-ls", f"--{name}", "--json", str(out),
+                             "--quiet")
+        assert code == 0
+        d = json.loads(out.read_text())
+        assert d["status"] == "certified"
+        if name == "offset":
+            assert np.allclose(d["x_ref"], x_ref, atol=1e-8) and d["N"] is None
+        else:
+            assert np.allclose(d["N"], _N, atol=1e-8) and d["x_ref"] is None and d["u_ref"] is None

@@ -119,6 +119,10 @@ def build_parser(light: bool = False, method: str | None = None) -> argparse.Arg
                    "'-' reads standard input")
     f.add_argument("--method", required=True, choices=method_names())
     _add_data_format(f, light)
+    if not light:
+        f.add_argument("--offset", action="store_true",
+                       help="the expert acts around an operating point, u = u* - K (x - x*), with the cost in "
+                            "deviations: estimate x*, u* first (result keys x_ref, u_ref); every method")
     _add_common(f, light, only=method)
     f.add_argument("--json", metavar="OUT.json", help="write the result JSON here")
     f.add_argument("--uncertainty", nargs="?", const="auto", choices=("auto", "bootstrap", "linearized"),
@@ -400,7 +404,8 @@ def _cmd_fit(args):
             extra = {"backend": args.backend, "scheduler": args.scheduler, "columns": args.columns} if streamed else {}
             result = fit(dataset, spec.name, system, callback=callback, uncertainty=args.uncertainty,
                          level=args.level, samples=args.samples, seed=args.seed,
-                         certificate_level=args.certificate_level, hold=args.hold, **extra, **given)
+                         certificate_level=args.certificate_level, hold=args.hold, offset=args.offset, **extra,
+                         **given)
         finally:
             close()
     if args.json is not None:  # the file first: a closed stdout (| head) must not lose the result

@@ -1,0 +1,273 @@
+"""The operating point of an expert ``u = u* - K (x - x*)`` (``offset=True``, docs/design.md §3.8).
+
+An expert around an operating point, with the cost in deviations from it, records data that obey
+``dx/dt = A (x - x*) + B (u - u*)`` (``x⁺ - x* = A (x - x*) + B (u - u*)`` in discrete time). A
+set-point (``A x* + B u* = 0``), a sensor bias (``x*`` alone) and an input bias (``u*`` alone) are
+all of this form. Two linear regressions on the data determine ``(x*, u*)``:
+
+- the gain regression with an intercept, ``u - v = c - K x``: ``c = u* + K x*``;
+- the window rows with a constant, ``δx = Ā Ix + B Iu + d T`` (``Ā = A``, or ``A - I`` in discrete
+  time; ``T`` the window's length): ``d = -(Ā x* + B u*)``.
+
+Together, ``[[Ā, B], [K, I]] [x*; u*] = [-d; c]``, whose Schur complement ``Ā - BK`` is nonsingular
+for a stable closed loop: ``x*`` is the recorded closed loop's equilibrium and ``u* = c - K x*``,
+determined even from pure expert data (where ``Iu = cT - K Ix`` leaves ``Ā`` and ``B`` apart
+undetermined, every solution of the regression gives the same point). What the data do not say
+is which physical cause it is: a set-point, a sensor bias and an input bias with the same
+``(x*, u*)`` record the same data (only a given system's check ``Ā x* + B u* = 0`` tells a set-point
+from a bias). A utility recorded with a constant offset ``ξ = cost + ξ₀`` has ``ξ₀`` estimated
+by the regression of ``ξ`` on the quadratic features of the deviations and a constant.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core.linalg import utility_features, vech_size
+from ..data.dataset import Dataset
+from ..data.model import Trajectory
+from ..errors import InputError, NotIdentifiableError
+from .hold import dataset_hold
+from .moments import alternative_rule, choose_rule, held_rule, segment_features
+
+__all__ = ["OperatingPoint", "operating_point"]
+
+#: Contiguous groups of the delete-a-group jackknife of the operating point.
+GROUPS = 16
+#: Standard errors within which the exact recursion's point must agree with the windows' to replace it.
+AGREE = 3.0
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """``x*``, ``u*`` (and the utility's constant ``ξ₀``), with jackknife standard errors.
+
+    Attributes
+    ----------
+    x, u : ndarray (n,), (m,)
+    x_std, u_std : ndarray or None
+        Delete-a-group jackknife standard errors (None with too few windows).
+    xi_offset : float or None
+        The utility's own constant, None without utility.
+    intercept : ndarray (m,)
+        ``c = u* + K x*`` of the gain regression.
+    """
+
+    x: np.ndarray
+    u: np.ndarray
+    x_std: np.ndarray | None
+    u_std: np.ndarray | None
+    xi_offset: float | None
+    intercept: np.ndarray
+
+    def shift(self, dataset: Dataset) -> Dataset:
+        """The dataset in deviations ``(x - x*, u - u*, ξ - ξ₀)`` (the probe ``v`` stays)."""
+        xi0 = self.xi_offset or 0.0
+        trajs = tuple(Trajectory(tr.t, tr.X - self.x, tr.U - self.u, tr.V, None if tr.xi is None else tr.xi - xi0,
+                                 name=tr.name) for tr in dataset.trajectories)
+        return Dataset(trajs, dataset.system, dict(dataset.meta), dataset.dt)
+
+    def significance(self) -> float:
+        """The largest ``|x*|``, ``|u*|`` entry in standard errors (inf without them and a non-zero point)."""
+        if self.x_std is None:
+            return float("inf") if np.any(self.x) or np.any(self.u) else 0.0
+        z = np.abs(np.concatenate([self.x, self.u])) / np.maximum(np.concatenate([self.x_std, self.u_std]),
+                                                                  np.finfo(float).tiny)
+        return float(z.max())
+
+    def as_dict(self) -> dict:
+        return {"x_ref": self.x, "u_ref": self.u, "x_ref_std": self.x_std, "u_ref_std": self.u_std,
+                "utility_offset": self.xi_offset, "intercept": self.intercept,
+                "note": "x* is the recorded closed loop's equilibrium and u* = c - K x*; a set-point, a sensor "
+                        "bias and an input bias with the same (x*, u*) give the same data"}
+
+
+def _rows(dataset: Dataset, window: int, hold: str):
+    """Per window ``[Ix, Iu, T, δx]``, per sample ``[X, 1, U - V]`` and the utility samples, with group ids."""
+    held, _ = dataset_hold(dataset, hold)
+    discrete = dataset.is_discrete
+    lin, gain, util = [], [], []
+    for tr in dataset.trajectories:
+        w = (tr.k - 1) // window
+        if w == 0:
+            raise InputError(f"trajectory {tr.name} has {tr.k} samples, fewer than one window of {window} intervals")
+        r = held_rule(held, choose_rule(tr, window, "auto", discrete))
+        alt, factor, exact = alternative_rule(r, window)
+        rows = segment_features(tr.t, tr.X, tr.U, window, (r,) if alt is None else (r, alt), 0, w, V=tr.V)
+        Ix_Iu_dx = rows[r][1]
+        if alt is not None and exact:  # the rule's estimated quadrature error removed (as the statistics do)
+            Ix_Iu_dx = Ix_Iu_dx - factor * (rows[alt][1] - Ix_Iu_dx)
+        n, m = tr.n, tr.m
+        edges = np.arange(w + 1) * window
+        T = np.full(w, float(window)) if discrete else np.diff(tr.t[edges])
+        lin.append(np.column_stack([Ix_Iu_dx[:, :n + m], T, Ix_Iu_dx[:, n + m:]]))
+        U = tr.U if tr.V is None else tr.U - tr.V
+        gain.append(np.column_stack([tr.X[:edges[-1] + 1], np.ones(edges[-1] + 1), U[:edges[-1] + 1]]))
+        if tr.xi is not None:
+            mask = np.isfinite(tr.xi)
+            util.append((tr.X[mask], tr.U[mask], tr.xi[mask]))
+    return lin, gain, util
+
+
+def _steps(dataset: Dataset):
+    """Per pure expert trajectory on a uniform grid, the rows ``[x_k, 1, x_{k+1}]`` (exact: no quadrature).
+
+    Without a probe the recorded closed loop is autonomous and affine, ``x' = A_K x + f``, so its
+    samples obey ``x_{k+1} = Φ x_k + g`` exactly on a uniform grid, in either time domain; ``x*`` is
+    its fixed point ``(I - Φ)⁻¹ g``.
+    """
+    out = {}
+    for tr in dataset.trajectories:
+        if tr.is_exploratory or tr.k < 3:
+            continue
+        h = np.diff(tr.t)
+        if np.abs(h - h.mean()).max() > 1e-9 * h.mean():
+            continue
+        key = round(float(h.mean()), 12)
+        out.setdefault(key, []).append(np.column_stack([tr.X[:-1], np.ones(tr.k - 1), tr.X[1:]]))
+    return [np.vstack(v) for v in out.values()]
+
+
+def _step_point(steps, n):
+    """``x*`` from the pure expert trajectories' step rows (None where they do not determine it)."""
+    Z = np.vstack(steps) if len(steps) == 1 else None
+    if Z is None or Z.shape[0] < 4 * (n + 1):
+        return None
+    sv = np.linalg.svd(Z[:, :n + 1], compute_uv=False)
+    if sv[-1] <= 1e-10 * sv[0]:
+        return None
+    theta = np.linalg.lstsq(Z[:, :n + 1], Z[:, n + 1:], rcond=None)[0]
+    Phi, g = theta[:n].T, theta[n]
+    try:
+        return np.linalg.solve(np.eye(n) - Phi, g)
+    except np.linalg.LinAlgError:
+        return None
+
+
+def _point(lin, gain, n, m):
+    """``(x*, u*, c, K)`` from the stacked rows."""
+    Z = np.vstack(gain)
+    coef = np.linalg.lstsq(Z[:, :n + 1], Z[:, n + 1:], rcond=None)[0]  # u - v = c - K x
+    K, c = -coef[:n].T, coef[n]
+    L = np.vstack(lin)
+    theta = np.linalg.lstsq(L[:, :n + m + 1], L[:, n + m + 1:], rcond=None)[0]  # δx = Ā Ix + B Iu + d T
+    Abar, B, d = theta[:n].T, theta[n:n + m].T, theta[n + m]
+    M = np.block([[Abar, B], [K, np.eye(m)]])
+    sv = np.linalg.svd(M, compute_uv=False)
+    if sv[-1] <= 1e-12 * sv[0]:
+        raise NotIdentifiableError("offset: the recorded closed loop has no unique equilibrium (A - BK is singular "
+                                   "on the data), so the operating point is not determined")
+    z = np.linalg.solve(M, np.concatenate([-d, c]))
+    return z[:n], z[n:], c, K
+
+
+def _utility_offset(util, x, u):
+    """``ξ₀`` of ``ξ = <zz', S> + <vv', R> + ξ₀`` on the deviations (None without utility)."""
+    if not util:
+        return None
+    X = np.vstack([a for a, _, _ in util]) - x
+    U = np.vstack([b for _, b, _ in util]) - u
+    xi = np.concatenate([c for _, _, c in util])
+    n, m = X.shape[1], U.shape[1]
+    F = np.empty((X.shape[0], vech_size(n) + vech_size(m) + 1))
+    utility_features(X, F[:, :vech_size(n)])
+    utility_features(U, F[:, vech_size(n):-1])
+    F[:, -1] = 1.0
+    scale = np.linalg.norm(F, axis=0)
+    scale[scale == 0] = 1.0
+    return float(np.linalg.lstsq(F / scale, xi, rcond=None)[0][-1] / scale[-1])
+
+
+def operating_point(dataset: Dataset, window: int | None = None, hold: str = "auto") -> OperatingPoint:
+    """Estimate the operating point ``(x*, u*)`` of an expert ``u = u* - K (x - x*)`` from its data.
+
+    Parameters
+    ----------
+    dataset : Dataset
+    window : int, optional
+        Sample intervals per window of the dynamics' rows (default 10; 1 in discrete time).
+    hold : {"auto", "smooth", "foh", "zoh"}
+        The input's hold, for the window integrals (:mod:`ioc.statistics.hold`).
+
+    Returns
+    -------
+    OperatingPoint
+
+    Raises
+    ------
+    NotIdentifiableError
+        The recorded closed loop has no unique equilibrium.
+
+    See Also
+    --------
+    fit : ``offset=True`` fits the cost on the data shifted by this point.
+
+    Examples
+    --------
+    A set-point of the F-16 model (``A x* + B u* = 0``), recovered from its data:
+
+    >>> import numpy as np
+    >>> import ioc
+    >>> from ioc.data.simulate import simulate_dataset
+    >>> from ioc.statistics.offset import operating_point
+    >>> sc = ioc.get_scenario("f16-nondiagonal")
+    >>> A, B = sc.system.A, sc.system.B
+    >>> u_ref = np.array([0.5])
+    >>> x_ref = -np.linalg.solve(A, B @ u_ref)
+    >>> point = operating_point(simulate_dataset(sc.system, sc.cost, sc.specs, x_ref=x_ref, u_ref=u_ref))
+    >>> bool(np.allclose(point.x, x_ref, atol=1e-8)), bool(np.allclose(point.u, u_ref, atol=1e-8))
+    (True, True)
+    """
+    if not isinstance(dataset, Dataset):
+        raise InputError(f"operating_point needs an ioc.Dataset, got {type(dataset).__name__}")
+    window = (1 if dataset.is_discrete else 10) if window is None else int(window)
+    lin, gain, util = _rows(dataset, window, hold)
+    steps = _steps(dataset)
+    n, m = dataset.n, dataset.m
+    x, u, c, K = _point(lin, gain, n, m)
+    L, Z = np.vstack(lin), np.vstack(gain)
+    std = _jackknife(lambda a, b: np.concatenate(_point([np.delete(L, a, axis=0)], [np.delete(Z, b, axis=0)], n,
+                                                        m)[:2]), L.shape[0], Z.shape[0])
+    xs = _step_point(steps, n)
+    if xs is not None:  # the pure expert's exact recursion, where it is the more precise of the two
+        Zs = steps[0]
+
+        def step_rep(a, b):
+            x_a = _step_point([np.delete(Zs, a, axis=0)], n)
+            if x_a is None:
+                raise NotIdentifiableError("offset: a deleted group leaves the recursion undetermined")
+            Zg = np.delete(Z, b, axis=0)
+            coef = np.linalg.lstsq(Zg[:, :n + 1], Zg[:, n + 1:], rcond=None)[0]
+            return np.concatenate([x_a, coef[n] + coef[:n].T @ x_a])
+
+        std_s = _jackknife(step_rep, Zs.shape[0], Z.shape[0])
+        # noise in x_k biases Φ (errors in the variables), and (I - Φ)⁻¹ magnifies it on a fine grid: the
+        # recursion's point is taken only where it agrees with the windows' to within their error
+        agree = std is not None and bool(np.all(np.abs(np.concatenate([xs, c - K @ xs]) - np.concatenate([x, u]))
+                                                <= AGREE * std))
+        if std_s is not None and agree and std_s.max() < std.max():
+            x, u, std = xs, c - K @ xs, std_s
+    xi0 = _utility_offset(util, x, u)
+    x_std, u_std = (None, None) if std is None else (std[:n], std[n:])
+    return OperatingPoint(x, u, x_std, u_std, xi0, c)
+
+
+def _jackknife(estimate, rows_a: int, rows_b: int):
+    """Delete-a-group jackknife standard errors of ``estimate(deleted rows of a, of b)`` (None: too few rows)."""
+    if rows_a < 4 * GROUPS:
+        return None
+    ga = np.array_split(np.arange(rows_a), GROUPS)
+    gb = np.array_split(np.arange(rows_b), GROUPS)
+    reps = []
+    for a, b in zip(ga, gb):
+        try:
+            reps.append(estimate(a, b))
+        except (NotIdentifiableError, np.linalg.LinAlgError):
+            continue
+    if len(reps) < 2:
+        return None
+    R = np.array(reps)
+    g = R.shape[0]
+    return np.sqrt((g - 1) / g * np.sum((R - R.mean(axis=0)) ** 2, axis=0))
