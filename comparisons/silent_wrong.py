@@ -13,7 +13,12 @@ a delay, the wrong system file) — and every method is run on it. Each run is c
 - ``silent wrong``: neither, and not right (for a misspecified expert, every unflagged answer);
 - ``false alarm``: flagged although the data are clean and identifiable and the answer is right.
 
-Usage: ``python comparisons/silent_wrong.py [--cases N] [--methods LIST] [--out DIR] [--jobs J]``.
+The operating-point and cross-term patterns (issue 33: a set-point, an input bias, a sensor bias,
+a cross term; ``--patterns K`` cases of each) are misspecified for a plain fit, which must flag
+them; each is also fitted with the option that describes it (``offset=True``, ``cross=True``
+where the method takes it), classified the same way against the generating cost (``with option``).
+
+Usage: ``python comparisons/silent_wrong.py [--cases N] [--patterns K] [--methods LIST] [--out DIR] [--jobs J]``.
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ import ioc
 from ioc.data.dataset import Dataset
 from ioc.data.model import LinearSystem, Trajectory
 from ioc.data.scenarios import get_scenario, random_scenario
-from ioc.data.simulate import add_noise, simulate_trajectory
+from ioc.data.simulate import add_noise, simulate_dataset, simulate_trajectory
 
 METHODS = ("oneshot", "sdp", "utility-ls", "trajectory", "hippocampal")
 
@@ -147,18 +152,67 @@ def cases(count: int):
     return out
 
 
+PATTERNS = ("set-point", "input-bias", "sensor-bias", "cross-term")
+
+
+def pattern_cases(count: int):
+    """``count`` cases of each operating-point and cross-term pattern (noise-free and 1 % alternately)."""
+    out = []
+    for i in range(count):
+        for j, kind in enumerate(PATTERNS):
+            seed = 1000 + 10 * i + j
+            n, m = 2 + seed % 3, 1 + (i % 2)
+            sc = random_scenario(n, m, seed, digital=i % 3 == 2, duration=8.0)
+            rng = np.random.default_rng(seed)
+            sigma = 0.0 if i % 2 == 0 else 1e-2
+            A, B, S, R = sc.system.A, sc.system.B, sc.cost.S, sc.cost.R
+            extra = {}
+            if kind == "set-point":
+                u_ref = rng.uniform(0.3, 1.0, m)
+                Abar = A - np.eye(n) if sc.system.dt is not None else A
+                extra = {"x_ref": -np.linalg.solve(Abar, B @ u_ref), "u_ref": u_ref}
+            elif kind == "input-bias":
+                extra = {"u_ref": rng.uniform(0.3, 1.0, m)}
+            elif kind == "sensor-bias":
+                extra = {"x_ref": rng.uniform(0.2, 0.6, n) * rng.choice([-1, 1], n)}
+            else:  # N = S^½ W R^½ with ||W|| < 1: the block [[S, N], [N', R]] stays positive semidefinite
+                w, V = np.linalg.eigh(S)
+                Sh = (V * np.sqrt(np.clip(w, 0, None))) @ V.T
+                W = rng.standard_normal((n, m))
+                W *= 0.8 / np.linalg.norm(W, 2)
+                extra = {"N": Sh @ W @ np.linalg.cholesky(R).T}
+            ds = simulate_dataset(sc.system, sc.cost, sc.specs, sc.utility, noise=sigma, seed=seed, **extra)
+            out.append((f"{sc.name}-{kind}", kind, ds, sc.system, sc.cost, sigma))
+    return out
+
+
 # --------------------------------------------------------------------------------------------
 # one run
 # --------------------------------------------------------------------------------------------
 
-MISSPECIFIED = ("nonoptimal", "saturated", "delay", "wrong-system")
+MISSPECIFIED = ("nonoptimal", "saturated", "delay", "wrong-system") + PATTERNS
 
 
-def classify(case, method):
+def with_option(case, method):
+    """The pattern case fitted with the option that describes it: the outcome, as :func:`classify` (None: n/a)."""
+    name, kind, ds, system, cost, sigma = case
+    if kind not in PATTERNS:
+        return None
+    if kind == "cross-term":
+        if not any(o.name == "cross" for o in ioc.get_method(method).options):
+            return None
+        option = {"cross": True}
+    else:
+        option = {"offset": True}
+    row = classify((name, "option", ds, system, cost, sigma), method, option)
+    return row["outcome"], row["error"]
+
+
+def classify(case, method, option=None):
     name, kind, ds, system, cost, sigma = case
     start = time.perf_counter()
     try:
-        r = ioc.fit(ds, method, system=system)
+        r = ioc.fit(ds, method, system=system, **(option or {}))
     except ioc.IOCError as exc:
         return {"case": name, "kind": kind, "method": method, "outcome": "refused", "error": None,
                 "exit": exc.exit_code, "why": str(exc)[:160], "seconds": time.perf_counter() - start}
@@ -177,30 +231,42 @@ def classify(case, method):
     else:
         outcome = "right" if right else "silent wrong"
     cert = r.certificate.to_dict() if r.certificate is not None else None
+    # a plain fit of a pattern case must say what would explain it (an operating point, a cross term)
+    named = any(("operating point explains" in w) or ("cross term x'Sx" in w) for w in r.warnings)
     return {"case": name, "kind": kind, "method": method, "outcome": outcome, "error": float(err), "exit": 0,
-            "why": r.warnings[0][:160] if r.warnings else "", "certificate": cert,
+            "why": r.warnings[0][:160] if r.warnings else "", "certificate": cert, "named": named,
             "seconds": time.perf_counter() - start}
+
+
+def run(case, method):
+    """:func:`classify`, and for a pattern case the fit with its option."""
+    row = classify(case, method)
+    opt = with_option(case, method)
+    if opt is not None:
+        row["with_option"], row["with_option_error"] = opt
+    return row
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=150)
+    ap.add_argument("--patterns", type=int, default=4, help="cases of each operating-point / cross-term pattern")
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--out", default="results/silent_wrong")
     ap.add_argument("--jobs", type=int, default=1)
     args = ap.parse_args(argv)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    all_cases = cases(args.cases)
+    all_cases = cases(args.cases) + pattern_cases(args.patterns)
     work = [(c, m) for c in all_cases for m in methods]
     print(f"{len(all_cases)} cases × {len(methods)} methods = {len(work)} runs", file=sys.stderr)
     if args.jobs > 1:
         from joblib import Parallel, delayed
 
-        rows = Parallel(n_jobs=args.jobs, batch_size=4)(delayed(classify)(c, m) for c, m in work)
+        rows = Parallel(n_jobs=args.jobs, batch_size=4)(delayed(run)(c, m) for c, m in work)
     else:
         rows = []
         for i, (c, m) in enumerate(work):
-            rows.append(classify(c, m))
+            rows.append(run(c, m))
             if (i + 1) % 25 == 0:
                 print(f"  {i + 1}/{len(work)}", file=sys.stderr)
     out = Path(args.out)
@@ -212,6 +278,22 @@ def main(argv=None):
         mine = [r for r in rows if r["method"] == m]
         lines.append(f"| {m} | {len(mine)} | " + " | ".join(str(sum(r["outcome"] == o for r in mine))
                                                           for o in outcomes) + " |")
+    mine = [r for r in rows if r["kind"] in PATTERNS]
+    if mine:
+        options = ("right", "flagged", "refused", "silent wrong", "crash")
+        lines += ["", "Pattern cases (plain fit flagged, and the hint named), and fitted with their option:", "",
+                  f"| method | kind | runs | plain flagged | named | with option: {' | '.join(options)} |",
+                  "|---" * (len(options) + 5) + "|"]
+        for m in methods:
+            for kind in PATTERNS:
+                sel = [r for r in mine if r["method"] == m and r["kind"] == kind]
+                if not sel:
+                    continue
+                opt = [r.get("with_option") for r in sel]
+                lines.append(f"| {m} | {kind} | {len(sel)} | "
+                             f"{sum(r['outcome'] in ('flagged', 'refused') for r in sel)} | "
+                             f"{sum(bool(r.get('named')) for r in sel)} | "
+                             + " | ".join(str(sum(o == x for o in opt)) for x in options) + " |")
     table = "\n".join(lines)
     (out / "table.md").write_text(table + "\n")
     print(table)

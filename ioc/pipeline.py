@@ -23,6 +23,7 @@ from .errors import CertificateWarning, InputError, IOCError, NotIdentifiableErr
 from .methods import get_method, validate_options
 from .methods.problem import Problem, check_shapes, prepare, scaled_options
 from .statistics.hold import check_hold
+from .statistics.offset import GROUPS as OFFSET_JACKKNIFE_GROUPS
 from .statistics.offset import operating_point
 from .statistics.streamed import STATISTICS_METHODS, StreamedData, dask_client, stream_statistics
 
@@ -220,7 +221,7 @@ def fit(data, method: str, system=None, *, callback=None, rescale: bool = True, 
         point = operating_point(data, opts.get("window"), hold)
         data = point.shift(data)
     problem, scaling = prepare(data, spec, opts, system, rescale=rescale, callback=callback, seed=seed, hold=hold)
-    result = _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback)
+    result = _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, point=point)
     if point is not None:
         _attach_point(result, point, uncertainty is not None, level)
     if data is not None and data.meta.get("notes"):  # what the reading left out (columns ignored), once more
@@ -305,7 +306,7 @@ def _hold_diagnostics(problem) -> dict:
 
 
 def _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback,
-           refits=("processes", None)):
+           refits=("processes", None), point=None):
     """The method's solve, the certificate, the uncertainty and the mapping back to the user's units.
 
     On one BLAS thread: every matrix of a fit is small (the statistics' factors, at most a few
@@ -313,7 +314,8 @@ def _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, c
     """
 
     with one_blas_thread():
-        return _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits)
+        return _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits,
+                         point)
 
 
 #: Stated precision (relative) at and beyond which an answer carries no information about the cost.
@@ -374,7 +376,7 @@ def _without_cross(problem, result):
     system = problem.system
     if system is not None:
         system = LinearSystem(system.A - system.B @ L, system.B, system.dt)
-    options = dict(problem.options, cross=False)
+    options = dict(problem.options, cross=False, cross_fitted=True)  # the certificate's form test knows N
     if options.get("gain") is not None:
         options["gain"] = np.asarray(options["gain"], float).reshape(L.shape) - L
     plain = Problem(problem.method, data, system, options, problem.scaling, None, {}, problem.seed, problem.hold)
@@ -408,9 +410,7 @@ def _cross_hint(problem, spec, certify) -> str | None:
     if problem.dataset is None or not any(o.name == "cross" for o in spec.options):
         return None
     try:
-        result = spec.solve(Problem(problem.method, problem.dataset, problem.system,
-                                    dict(problem.options, cross=True), problem.scaling, None, problem._cache,
-                                    problem.seed, problem.hold))
+        result = problem.solve_with(spec, dict(problem.options, cross=True))
         passed = _certify(problem, result, spec, certify).passed
     except (IOCError, *_NUMERICAL_FAILURES):
         return None
@@ -422,6 +422,8 @@ def _cross_hint(problem, spec, certify) -> str | None:
 
 #: Standard errors from zero beyond which an operating point is tried as the explanation of a failed certificate.
 OFFSET_Z = 5.0
+#: Groups of the operating point's jackknife (its degrees of freedom are one less).
+OFFSET_GROUPS = OFFSET_JACKKNIFE_GROUPS
 
 
 def _offset_hint(problem, spec, certify, scaling) -> str | None:
@@ -449,7 +451,84 @@ def _offset_hint(problem, spec, certify, scaling) -> str | None:
             "certificate")
 
 
-def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits):
+def _point_allowance(problem, result, point, scaling) -> float:
+    """The relative utility residual an error of three standard errors in the estimated operating point explains.
+
+    A shift ``δ`` of the point moves the utility of the deviations by ``2 z'Sδx + 2 v'Rδu`` (to first
+    order): part of what the certificate's utility figures see is the point's error, not the cost's.
+    """
+    if point is None or point.x_std is None or problem.dataset is None:
+        return 0.0
+    dx, du = 3 * point.x_std / scaling.dx, 3 * point.u_std / scaling.du
+    num = den = 0.0
+    for tr in problem.dataset.trajectories:
+        if tr.xi is None:
+            continue
+        mask = np.isfinite(tr.xi)
+        shift = 2 * (np.abs(tr.X[mask] @ result.S) @ dx + np.abs(tr.U[mask] @ result.R) @ du)
+        num += float(shift @ shift)
+        den += float(tr.xi[mask] @ tr.xi[mask])
+    return float(np.sqrt(num / den)) if den > 0 else 0.0
+
+
+def _allow_point(certificate, allowance) -> None:
+    """Widen the utility figures' tolerances by what the operating point's own error explains."""
+    if allowance <= 0:
+        return
+    for name in ("utility-fit",):
+        c = certificate.checks.get(name)
+        if c is not None:
+            c["tolerance"] = float(c["tolerance"] + allowance)
+            c["passed"] = bool(c["value"] <= c["tolerance"])
+    if certificate.family == "utility" and certificate.residual_tolerance is not None:
+        certificate.residual_tolerance += allowance
+        if "utility" in certificate.checks:
+            certificate.checks["utility"]["tolerance"] = float(certificate.residual_tolerance)
+            certificate.checks["utility"]["passed"] = bool(certificate.residual <= certificate.residual_tolerance)
+    certificate.passed = bool(
+        (certificate.gain_error is None or certificate.gain_error <= certificate.gain_tolerance)
+        and (certificate.residual is None or certificate.residual <= certificate.residual_tolerance)
+        and all(c.get("passed", True) for c in certificate.checks.values()))
+    certificate.notes.append(f"the utility figures allow {allowance:.2g} (relative) for the estimated operating "
+                             "point's error (three standard errors)")
+
+
+def _point_check(problem, certificate, certify, scaling) -> None:
+    """Fail the certificate of a fit without ``offset`` whose data put an operating point away from zero.
+
+    The expert's input has an intercept, or its closed loop rests away from the origin, by more than
+    the jackknife's standard errors allow at the certificate's level (Bonferroni over the ``n + m``
+    entries): no expert ``u = -Kx`` gives such data.
+    """
+    from scipy.stats import t as student
+
+    if problem.dataset is None:
+        return
+    try:
+        point = operating_point(problem.dataset, problem.options.get("window"), problem.hold)
+    except (IOCError, *_NUMERICAL_FAILURES):
+        return
+    if point.x_std is None:
+        return
+    k = point.x.size + point.u.size
+    limit = float(student.ppf(1 - certify / (2 * k), OFFSET_GROUPS - 1))
+    z = point.significance()
+    passed = bool(z <= limit)
+    x, u = point.x * scaling.dx, point.u * scaling.du
+
+    def show(v):
+        return "[" + ", ".join(f"{e:.4g}" for e in v) + "]"
+
+    certificate.checks["operating-point"] = {
+        "value": z, "tolerance": limit, "passed": passed,
+        "message": (f"the data rest at an operating point away from zero: x* = {show(x)}, u* = {show(u)} "
+                    f"({z:.3g} standard errors, beyond {limit:.2g}); an expert u = u* - K(x - x*) is not "
+                    "u = -Kx — fit it with offset=True (--offset)")}
+    if not passed:
+        certificate.passed = False
+
+
+def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits, point=None):
     start = time.perf_counter()
     try:
         result = spec.solve(problem)
@@ -462,6 +541,10 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
     if certify is not None:
         try:
             certificate = _certify(problem, result, spec, certify)
+            if point is not None:
+                _allow_point(certificate, _point_allowance(problem, result, point, scaling))
+            else:
+                _point_check(problem, certificate, certify, scaling)
             # a failed certificate says more (no cost of this form explains the data), and a spent budget's
             # answer is imprecise because the solve stopped, not because of the data
             if certificate.passed and result.converged:

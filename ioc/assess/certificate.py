@@ -323,7 +323,9 @@ class _Figures:
                     self.policy = spec_fig[1:]
         if st.specification is not None and st.utility_count:
             p = vech_size(n) + vech_size(m)
-            spec_fig = _specification(st.specification, p, n * m + n + m, 1)
+            # a fit with a cross term has x⊗u in its model: only the linear terms test its form
+            cross = n * m if self.problem.options.get("cross_fitted") else 0
+            spec_fig = _specification(st.specification, p + cross, n * m + n + m - cross, 1)
             if spec_fig is not None:
                 out["utility-fit"] = spec_fig[0]
                 if first:

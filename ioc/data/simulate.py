@@ -305,7 +305,8 @@ def simulate_dataset(system, cost, specs, utility: str = "all", noise: float = 0
         ``A (x - x*) + B (u - u*)`` and ``ξ`` records the cost in deviations; each ``x0`` is the
         deviation at the start. A set-point needs ``A x* + B u* = 0`` (``x* = A x* + B u*`` in
         discrete time) for the recorded data to follow ``A x + B u``; a sensor bias is ``x*``
-        alone, an input bias ``u*`` alone.
+        alone, an input bias ``u*`` alone. The noise is relative to the deviations' RMS (the same
+        draws as without the point).
 
     Returns
     -------
@@ -369,8 +370,11 @@ def simulate_dataset(system, cost, specs, utility: str = "all", noise: float = 0
             if has_xi:  # the stage cost in deviations, with the cross term
                 xi = cost.stage_cost(tr.X, tr.U) + (0.0 if N is None else 2.0 * np.einsum("ki,ij,kj->k", tr.X, N,
                                                                                           tr.U))
-            tr = Trajectory(tr.t, tr.X + shift_x, tr.U + shift_u, tr.V, xi, name=tr.name)
-        trajs.append(add_noise(tr, noise, rng))
+            tr = Trajectory(tr.t, tr.X, tr.U, tr.V, xi, name=tr.name)
+        tr = add_noise(tr, noise, rng)  # relative to the deviations' RMS: an operating point adds no noise
+        if x_ref is not None or u_ref is not None:
+            tr = Trajectory(tr.t, tr.X + shift_x, tr.U + shift_u, tr.V, tr.xi, name=tr.name)
+        trajs.append(tr)
     meta = {"noise": noise, "seed": seed, "utility": utility}
     meta.update({k: np.asarray(v, float) for k, v in (("N", N), ("x_ref", x_ref), ("u_ref", u_ref)) if v is not None})
     return Dataset(tuple(trajs), system, meta, system.dt)

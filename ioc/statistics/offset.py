@@ -1,4 +1,4 @@
-"""The operating point of an expert ``u = u* - K (x - x*)`` (``offset=True``, docs/design.md §3.8).
+"""The operating point of an expert ``u = u* - K (x - x*)`` (``offset=True``, docs/design.md §3.7).
 
 An expert around an operating point, with the cost in deviations from it, records data that obey
 ``dx/dt = A (x - x*) + B (u - u*)`` (``x⁺ - x* = A (x - x*) + B (u - u*)`` in discrete time). A
@@ -38,6 +38,10 @@ __all__ = ["OperatingPoint", "operating_point"]
 GROUPS = 16
 #: Standard errors within which the exact recursion's point must agree with the windows' to replace it.
 AGREE = 3.0
+#: Relative size (of the data's RMS) below which an operating point counts as rounding.
+ROUNDING = 1e-8
+#: The exact recursion's point serves data whose point it states to this (relative to the data's RMS) or better.
+QUIET = 1e-7
 
 
 @dataclass(frozen=True)
@@ -61,6 +65,8 @@ class OperatingPoint:
     u_std: np.ndarray | None
     xi_offset: float | None
     intercept: np.ndarray
+    #: RMS of the recorded states and inputs (a point below rounding of them is no point).
+    scale: np.ndarray | None = None
 
     def shift(self, dataset: Dataset) -> Dataset:
         """The dataset in deviations ``(x - x*, u - u*, ξ - ξ₀)`` (the probe ``v`` stays)."""
@@ -73,8 +79,8 @@ class OperatingPoint:
         """The largest ``|x*|``, ``|u*|`` entry in standard errors (inf without them and a non-zero point)."""
         if self.x_std is None:
             return float("inf") if np.any(self.x) or np.any(self.u) else 0.0
-        z = np.abs(np.concatenate([self.x, self.u])) / np.maximum(np.concatenate([self.x_std, self.u_std]),
-                                                                  np.finfo(float).tiny)
+        floor = np.finfo(float).tiny if self.scale is None else ROUNDING * self.scale
+        z = np.abs(np.concatenate([self.x, self.u])) / np.maximum(np.concatenate([self.x_std, self.u_std]), floor)
         return float(z.max())
 
     def as_dict(self) -> dict:
@@ -88,7 +94,7 @@ def _rows(dataset: Dataset, window: int, hold: str):
     """Per window ``[Ix, Iu, T, δx]``, per sample ``[X, 1, U - V]`` and the utility samples, with group ids."""
     held, _ = dataset_hold(dataset, hold)
     discrete = dataset.is_discrete
-    lin, gain, util = [], [], []
+    lin, raw, gain, util = [], [], [], []
     for tr in dataset.trajectories:
         w = (tr.k - 1) // window
         if w == 0:
@@ -97,18 +103,19 @@ def _rows(dataset: Dataset, window: int, hold: str):
         alt, factor, exact = alternative_rule(r, window)
         rows = segment_features(tr.t, tr.X, tr.U, window, (r,) if alt is None else (r, alt), 0, w, V=tr.V)
         Ix_Iu_dx = rows[r][1]
-        if alt is not None and exact:  # the rule's estimated quadrature error removed (as the statistics do)
-            Ix_Iu_dx = Ix_Iu_dx - factor * (rows[alt][1] - Ix_Iu_dx)
         n, m = tr.n, tr.m
         edges = np.arange(w + 1) * window
         T = np.full(w, float(window)) if discrete else np.diff(tr.t[edges])
+        raw.append(np.column_stack([Ix_Iu_dx[:, :n + m], T, Ix_Iu_dx[:, n + m:]]))
+        if alt is not None and exact:  # the rule's estimated quadrature error removed (as the statistics do)
+            Ix_Iu_dx = Ix_Iu_dx - factor * (rows[alt][1] - Ix_Iu_dx)
         lin.append(np.column_stack([Ix_Iu_dx[:, :n + m], T, Ix_Iu_dx[:, n + m:]]))
         U = tr.U if tr.V is None else tr.U - tr.V
         gain.append(np.column_stack([tr.X[:edges[-1] + 1], np.ones(edges[-1] + 1), U[:edges[-1] + 1]]))
         if tr.xi is not None:
             mask = np.isfinite(tr.xi)
             util.append((tr.X[mask], tr.U[mask], tr.xi[mask]))
-    return lin, gain, util
+    return lin, raw, gain, util
 
 
 def _steps(dataset: Dataset):
@@ -223,11 +230,14 @@ def operating_point(dataset: Dataset, window: int | None = None, hold: str = "au
     if not isinstance(dataset, Dataset):
         raise InputError(f"operating_point needs an ioc.Dataset, got {type(dataset).__name__}")
     window = (1 if dataset.is_discrete else 10) if window is None else int(window)
-    lin, gain, util = _rows(dataset, window, hold)
+    lin, raw, gain, util = _rows(dataset, window, hold)
     steps = _steps(dataset)
     n, m = dataset.n, dataset.m
     x, u, c, K = _point(lin, gain, n, m)
+    x_raw, u_raw, _, _ = _point(raw, gain, n, m)
+    quadrature = np.abs(np.concatenate([x_raw - x, u_raw - u]))  # the correction's size: the rule's error
     L, Z = np.vstack(lin), np.vstack(gain)
+    scale = np.sqrt(np.mean(np.square(Z[:, np.r_[:n, n + 1:n + 1 + m]]), axis=0))
     std = _jackknife(lambda a, b: np.concatenate(_point([np.delete(L, a, axis=0)], [np.delete(Z, b, axis=0)], n,
                                                         m)[:2]), L.shape[0], Z.shape[0])
     xs = _step_point(steps, n)
@@ -244,14 +254,17 @@ def operating_point(dataset: Dataset, window: int | None = None, hold: str = "au
 
         std_s = _jackknife(step_rep, Zs.shape[0], Z.shape[0])
         # noise in x_k biases Φ (errors in the variables), and (I - Φ)⁻¹ magnifies it on a fine grid: the
-        # recursion's point is taken only where it agrees with the windows' to within their error
+        # recursion's point serves only data whose noise is below the windows' quadrature error (where its
+        # jackknife is at rounding level), and where it agrees with the windows' to within their error
+        # (and their quadrature error, which the jackknife does not see)
         agree = std is not None and bool(np.all(np.abs(np.concatenate([xs, c - K @ xs]) - np.concatenate([x, u]))
-                                                <= AGREE * std))
-        if std_s is not None and agree and std_s.max() < std.max():
+                                                <= AGREE * std + 2 * quadrature))
+        quiet = std_s is not None and bool(np.all(std_s <= QUIET * scale))
+        if quiet and agree and std_s.max() < std.max():
             x, u, std = xs, c - K @ xs, std_s
     xi0 = _utility_offset(util, x, u)
     x_std, u_std = (None, None) if std is None else (std[:n], std[n:])
-    return OperatingPoint(x, u, x_std, u_std, xi0, c)
+    return OperatingPoint(x, u, x_std, u_std, xi0, c, scale)
 
 
 def _jackknife(estimate, rows_a: int, rows_b: int):
