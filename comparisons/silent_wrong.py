@@ -232,7 +232,7 @@ def classify(case, method, option=None):
         outcome = "right" if right else "silent wrong"
     cert = r.certificate.to_dict() if r.certificate is not None else None
     # a plain fit of a pattern case must say what would explain it (an operating point, a cross term)
-    named = any(("operating point explains" in w) or ("cross term x'Sx" in w) for w in r.warnings)
+    named = any(("operating point" in w and "x* = " in w) or ("cross term x'Sx" in w) for w in r.warnings)
     return {"case": name, "kind": kind, "method": method, "outcome": outcome, "error": float(err), "exit": 0,
             "why": r.warnings[0][:160] if r.warnings else "", "certificate": cert, "named": named,
             "seconds": time.perf_counter() - start}

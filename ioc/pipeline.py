@@ -23,7 +23,6 @@ from .errors import CertificateWarning, InputError, IOCError, NotIdentifiableErr
 from .methods import get_method, validate_options
 from .methods.problem import Problem, check_shapes, prepare, scaled_options
 from .statistics.hold import check_hold
-from .statistics.offset import GROUPS as OFFSET_JACKKNIFE_GROUPS
 from .statistics.offset import operating_point
 from .statistics.streamed import STATISTICS_METHODS, StreamedData, dask_client, stream_statistics
 
@@ -422,8 +421,6 @@ def _cross_hint(problem, spec, certify) -> str | None:
 
 #: Standard errors from zero beyond which an operating point is tried as the explanation of a failed certificate.
 OFFSET_Z = 5.0
-#: Groups of the operating point's jackknife (its degrees of freedom are one less).
-OFFSET_GROUPS = OFFSET_JACKKNIFE_GROUPS
 
 
 def _offset_hint(problem, spec, certify, scaling) -> str | None:
@@ -511,7 +508,7 @@ def _point_check(problem, certificate, certify, scaling) -> None:
     if point.x_std is None:
         return
     k = point.x.size + point.u.size
-    limit = float(student.ppf(1 - certify / (2 * k), OFFSET_GROUPS - 1))
+    limit = float(student.ppf(1 - certify / (2 * k), point.groups - 1))
     z = point.significance()
     passed = bool(z <= limit)
     x, u = point.x * scaling.dx, point.u * scaling.du

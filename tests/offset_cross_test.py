@@ -106,6 +106,7 @@ def test_a_plain_expert_gives_no_cross_hint_and_a_near_zero_N():
     assert np.linalg.norm(r.N) <= 1e-8 * np.linalg.norm(sc.cost.S)
     plain = _quiet_fit(ds, "utility-ls")
     assert not any("cross=True" in w for w in plain.warnings)
+    assert plain.diagnostics["certificate"]["checks"]["operating-point"]["passed"] is True  # no false alarm
 
 
 def test_the_least_norm_member_gives_the_expert_gain_and_no_larger_N():
@@ -200,6 +201,7 @@ def test_without_offset_the_fit_is_flagged_and_names_the_operating_point(offset_
     assert r.status == "not-certified" and r.x_ref is None and r.to_dict()["x_ref"] is None
     hint = [w for w in r.warnings if "operating point" in w and "offset=True" in w]
     assert hint
+    assert r.diagnostics["certificate"]["checks"]["operating-point"]["passed"] is False
     assert f"{x_ref[0]:.4g}" in hint[0]  # the point it would take, in the user's units
 
 
@@ -251,3 +253,19 @@ def test_cli_offset_and_cross_flags_and_json_keys(capsys, tmp_path):
             assert np.allclose(d["x_ref"], x_ref, atol=1e-8) and d["N"] is None
         else:
             assert np.allclose(d["N"], _N, atol=1e-8) and d["x_ref"] is None and d["u_ref"] is None
+
+
+def test_the_operating_point_estimate_is_within_its_stated_error():
+    """The jackknife standard errors of the point cover its error at 1 % noise (no fit needed)."""
+    from ioc.statistics.offset import operating_point
+
+    sc = get_scenario("f16-nondiagonal")
+    x_ref, u_ref = _points(sc.system)["set-point"]
+    z = []
+    for seed in range(3):
+        ds = simulate_dataset(sc.system, sc.cost, _SPECS, noise=0.01, seed=seed, x_ref=x_ref, u_ref=u_ref)
+        p = operating_point(ds)
+        z.append(np.abs(np.concatenate([p.x - x_ref, p.u - u_ref])) / np.concatenate([p.x_std, p.u_std]))
+    assert np.max(z) <= 6.0
+    clean = operating_point(simulate_dataset(sc.system, sc.cost, _SPECS, noise=0.01, seed=0))
+    assert clean.significance() <= 6.0  # a regulator to zero shows no point

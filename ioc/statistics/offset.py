@@ -67,6 +67,8 @@ class OperatingPoint:
     intercept: np.ndarray
     #: RMS of the recorded states and inputs (a point below rounding of them is no point).
     scale: np.ndarray | None = None
+    #: Groups of the jackknife behind the standard errors (their degrees of freedom are one less).
+    groups: int = 0
 
     def shift(self, dataset: Dataset) -> Dataset:
         """The dataset in deviations ``(x - x*, u - u*, ξ - ξ₀)`` (the probe ``v`` stays)."""
@@ -194,7 +196,8 @@ def operating_point(dataset: Dataset, window: int | None = None, hold: str = "au
     ----------
     dataset : Dataset
     window : int, optional
-        Sample intervals per window of the dynamics' rows (default 10; 1 in discrete time).
+        Sample intervals per window of the dynamics' rows in continuous time (default 10); discrete-time
+        data have one row per step.
     hold : {"auto", "smooth", "foh", "zoh"}
         The input's hold, for the window integrals (:mod:`ioc.statistics.hold`).
 
@@ -229,7 +232,8 @@ def operating_point(dataset: Dataset, window: int | None = None, hold: str = "au
     """
     if not isinstance(dataset, Dataset):
         raise InputError(f"operating_point needs an ioc.Dataset, got {type(dataset).__name__}")
-    window = (1 if dataset.is_discrete else 10) if window is None else int(window)
+    # discrete time: one row per step (sums: exact), whatever the method's window
+    window = 1 if dataset.is_discrete else 10 if window is None else int(window)
     lin, raw, gain, util = _rows(dataset, window, hold)
     steps = _steps(dataset)
     n, m = dataset.n, dataset.m
@@ -264,15 +268,16 @@ def operating_point(dataset: Dataset, window: int | None = None, hold: str = "au
             x, u, std = xs, c - K @ xs, std_s
     xi0 = _utility_offset(util, x, u)
     x_std, u_std = (None, None) if std is None else (std[:n], std[n:])
-    return OperatingPoint(x, u, x_std, u_std, xi0, c, scale)
+    return OperatingPoint(x, u, x_std, u_std, xi0, c, scale, min(GROUPS, L.shape[0] // 4) if std is not None else 0)
 
 
 def _jackknife(estimate, rows_a: int, rows_b: int):
     """Delete-a-group jackknife standard errors of ``estimate(deleted rows of a, of b)`` (None: too few rows)."""
-    if rows_a < 4 * GROUPS:
+    groups = min(GROUPS, rows_a // 4)
+    if groups < 4:
         return None
-    ga = np.array_split(np.arange(rows_a), GROUPS)
-    gb = np.array_split(np.arange(rows_b), GROUPS)
+    ga = np.array_split(np.arange(rows_a), groups)
+    gb = np.array_split(np.arange(rows_b), groups)
     reps = []
     for a, b in zip(ga, gb):
         try:
