@@ -18,7 +18,7 @@ from ioc.methods.hippocampal import DEFAULTS
 
 RESULT_KEYS = {"method", "S", "R", "P", "K", "converged", "success", "status", "message", "iterations", "seconds",
                "warnings", "diagnostics", "dt",
-               "certificate", "uncertainty"}
+               "certificate", "uncertainty", "N", "x_ref", "u_ref"}  # the last three: DESIGN §8 (issue 33)
 
 
 @pytest.fixture(scope="module")
