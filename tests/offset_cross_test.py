@@ -269,3 +269,11 @@ def test_the_operating_point_estimate_is_within_its_stated_error():
     assert np.max(z) <= 6.0
     clean = operating_point(simulate_dataset(sc.system, sc.cost, _SPECS, noise=0.01, seed=0))
     assert clean.significance() <= 6.0  # a regulator to zero shows no point
+
+
+def test_no_uncertainty_is_claimed_for_a_cross_term_fit(cross_data):
+    """Its resamples would not move the cross term's rows: it says so instead of stating zero spread."""
+    _, ds = cross_data
+    r = _quiet_fit(ds, "utility-ls", cross=True, uncertainty="bootstrap", samples=10)
+    assert r.uncertainty is None
+    assert any("uncertainty could not be estimated" in w and "cross" in w for w in r.warnings)
