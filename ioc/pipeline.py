@@ -25,6 +25,7 @@ from .errors import CertificateWarning, InputError, IOCError, NotIdentifiableErr
 from .methods import get_method, validate_options
 from .methods.problem import Problem, check_shapes, prepare, scaled_options
 from .statistics.hold import check_hold
+from .statistics.offset import operating_point
 from .statistics.streamed import STATISTICS_METHODS, StreamedData, dask_client, stream_statistics
 
 if TYPE_CHECKING:
@@ -51,7 +52,7 @@ def fit(data: DataLike | None, method: str, system: SystemLike | None = None, *,
         rescale: bool = True, certify: bool = True, certificate_level: float = DEFAULT_LEVEL,
         uncertainty: str | None = None, level: float = 0.95, samples: int | None = None, seed: int | None = None,
         hold: str = "auto", backend: str | None = None, scheduler: Any = None, dt: float | None = None,
-        columns: Columns | None = None, **options: Any) -> IOCResult:
+        columns: Columns | None = None, offset: bool = False, **options: Any) -> IOCResult:
     """Recover the cost ``(S, R)`` of an optimal controller from its data with the named method.
 
     Parameters
@@ -117,6 +118,13 @@ def fit(data: DataLike | None, method: str, system: SystemLike | None = None, *,
     columns : str or dict, optional
         Renames a DataFrame's or a data file's columns to ours, ``{ours: theirs}`` or
         ``"t=time,x1=theta"`` (``--columns``); python-control's names need none.
+    offset : bool, default False
+        The expert acts around an operating point, ``u = u* - K (x - x*)``, and the cost is in
+        deviations from it (``--offset``): ``(x*, u*)`` is estimated first
+        (:func:`ioc.statistics.offset.operating_point`: the recorded closed loop's equilibrium and
+        the gain regression's intercept), the method fits the data in deviations, and
+        ``result.x_ref``, ``result.u_ref`` hold the point (with their standard errors in
+        ``result.uncertainty`` when it is asked for). Every method; data in memory only.
     **options
         The method's options (see ``ioc.get_method(name).options`` or ``ioc fit --help``). An
         option the method does not take is an :class:`~ioc.errors.InputError` naming the
@@ -197,6 +205,11 @@ def fit(data: DataLike | None, method: str, system: SystemLike | None = None, *,
 
         samples = DEFAULT_SAMPLES if samples is None else samples
         check_request(uncertainty, level, samples, spec)
+    if not isinstance(offset, (bool, np.bool_)):
+        raise InputError(f"offset must be true or false, got {offset!r}")
+    if offset and (backend in ("stream", "dask") or isinstance(data, StreamedData)):
+        raise InputError("offset=True estimates the operating point from the samples: read the data into memory "
+                         "(backend='memory')")
     if backend in ("stream", "dask") or isinstance(data, StreamedData):
         if _identify_requested(system):
             raise InputError("system='identify' reads the data into memory (backend='memory')")
@@ -215,13 +228,21 @@ def fit(data: DataLike | None, method: str, system: SystemLike | None = None, *,
     identify = _identify_requested(system)
     if identify and data is None:
         raise InputError("system='identify' estimates A, B from the data; none were given")
+    point = None
+    if offset:
+        if data is None:
+            raise InputError("offset=True estimates the operating point from data; none were given")
+        point = operating_point(data, opts.get("window"), hold)
+        data = point.shift(data)
     problem, scaling = prepare(data, spec, opts, None if identify else system, rescale=rescale, callback=callback,
                                seed=seed, hold=hold, identify=identify)
     if identify:
         problem = _identified(problem)
-    result = _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback)
+    result = _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, point=point)
     if identify:
         result.diagnostics["system"] = _system_note(problem.system, scaling)
+    if point is not None:
+        _attach_point(result, point, uncertainty is not None, level)
     if data is not None and data.meta.get("notes"):  # what the reading left out (columns ignored), once more
         result.diagnostics.setdefault("notes", list(data.meta["notes"]))
     emit(result.warnings, stacklevel=2)  # each entry also a Python warning of its category, at the caller
@@ -255,6 +276,20 @@ def _system_note(system, scaling) -> dict:
     return {"source": "identified", "A": A.tolist(), "B": B.tolist(), "dt": system.dt,
             "note": "the data's own least-squares estimate of [A B] on the window rows (system='identify'), the "
                     "one the certificate's system check compares a given system with"}
+
+
+def _attach_point(result, point, with_uncertainty: bool, level: float) -> None:
+    """``x_ref``, ``u_ref`` on the result, their standard errors and intervals with its uncertainty."""
+    from scipy.stats import norm
+
+    result.x_ref, result.u_ref = point.x.copy(), point.u.copy()
+    result.diagnostics["offset"] = point.as_dict()
+    if with_uncertainty and result.uncertainty is not None and point.x_std is not None:
+        z = float(norm.ppf(0.5 + level / 2))
+        for key, est, std in (("x_ref", point.x, point.x_std), ("u_ref", point.u, point.u_std)):
+            result.uncertainty[f"{key}_std"] = std
+            result.uncertainty[f"{key}_lower"] = est - z * std
+            result.uncertainty[f"{key}_upper"] = est + z * std
 
 
 def _fit_streamed(data, spec, opts, system, backend, scheduler, *, callback, rescale, certify, uncertainty, level,
@@ -319,7 +354,7 @@ def _hold_diagnostics(problem) -> dict:
 
 
 def _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback,
-           refits=("processes", None)):
+           refits=("processes", None), point=None):
     """The method's solve, the certificate, the uncertainty and the mapping back to the user's units.
 
     On one BLAS thread: every matrix of a fit is small (the statistics' factors, at most a few
@@ -327,7 +362,8 @@ def _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, c
     """
 
     with one_blas_thread():
-        return _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits)
+        return _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits,
+                         point)
 
 
 #: Stated precision (relative) at and beyond which an answer carries no information about the cost.
@@ -366,7 +402,179 @@ def _sandwich_precision(problem, result, spec, certificate) -> None:
             certificate.precision[key] = max(float(certificate.precision.get(key, 0.0)), spread)
 
 
-def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits):
+def _without_cross(problem, result):
+    """The problem and the answer seen through ``w = u + R⁻¹N'x``: a cost without a cross term.
+
+    ``x'Sx + 2x'Nu + u'Ru = x'(S - NR⁻¹N')x + w'Rw`` and ``Ax + Bu = (A - BL)x + Bw`` with
+    ``L = R⁻¹N'``: the data recorded as ``(x, w, ξ)`` come from the expert ``w = -(K - L)x + v``,
+    optimal for ``(S - NR⁻¹N', R)`` (positive semidefinite: the Schur complement of the block)
+    on ``(A - BL, B)``. The certificate of a fit with a cross term is that of this problem, at the
+    returned ``L``; its refit without the cross term supplies what the figures need.
+    """
+    from dataclasses import replace
+
+    from .data.dataset import Dataset
+    from .data.model import Trajectory
+
+    S, R, N = result.S, result.R, result.N
+    L = np.linalg.solve(R, N.T)
+    ds = problem.dataset
+    data = None if ds is None else Dataset(tuple(Trajectory(tr.t, tr.X, tr.U + tr.X @ L.T, tr.V, tr.xi, name=tr.name)
+                                                 for tr in ds.trajectories), None, dict(ds.meta), ds.dt)
+    system = problem.system
+    if system is not None:
+        system = LinearSystem(system.A - system.B @ L, system.B, system.dt)
+    options = dict(problem.options, cross=False, cross_fitted=True)  # the certificate's form test knows N
+    if options.get("gain") is not None:
+        options["gain"] = np.asarray(options["gain"], float).reshape(L.shape) - L
+    plain = Problem(problem.method, data, system, options, problem.scaling, None, {}, problem.seed, problem.hold)
+    Sw = S - N @ L
+    mapped = replace(result, S=(Sw + Sw.T) / 2, K=result.K - L, N=None, warnings=[], diagnostics={}, extras={})
+    return plain, mapped
+
+
+def _certify(problem, result, spec, certify):
+    """The certificate of ``result`` (of a fit with a cross term: on the problem without it, :func:`_without_cross`)."""
+    if result.N is None:
+        certificate = make_certificate(problem, result, spec, certify)
+        _sandwich_precision(problem, result, spec, certificate)
+        return certificate
+    plain, mapped = _without_cross(problem, result)
+    try:  # the figures' own least squares (the influence, a constrained answer's move) from the refit
+        refit = spec.solve(plain)
+        mapped.extras = refit.extras
+    except IOCError:
+        refit = None
+    certificate = make_certificate(plain, mapped, spec, certify)
+    if refit is not None:
+        _sandwich_precision(plain, mapped, spec, certificate)
+    certificate.notes.append("certified without the cross term, through w = u + R⁻¹N'x at the returned N (the "
+                             "precision holds N fixed)")
+    return certificate
+
+
+def _cross_hint(problem, spec, certify) -> str | None:
+    """Whether a cost with a cross term explains data that fail the certificate (a refit with ``cross=True``)."""
+    if problem.dataset is None or not any(o.name == "cross" for o in spec.options):
+        return None
+    try:
+        result = problem.solve_with(spec, dict(problem.options, cross=True))
+        passed = _certify(problem, result, spec, certify).passed
+    except (IOCError, *_NUMERICAL_FAILURES):
+        return None
+    if not passed:
+        return None
+    return (f"a cost with a cross term x'Sx + 2x'Nu + u'Ru explains the data: refitted with cross=True (--cross), "
+            f"{spec.name} passes the certificate")
+
+
+#: Standard errors from zero beyond which an operating point is tried as the explanation of a failed certificate.
+OFFSET_Z = 5.0
+
+
+def _offset_hint(problem, spec, certify, scaling) -> str | None:
+    """Whether an operating point explains data that fail the certificate (a refit in deviations from it)."""
+    if problem.dataset is None:
+        return None
+    try:
+        point = operating_point(problem.dataset, problem.options.get("window"), problem.hold)
+        if point.significance() < OFFSET_Z:
+            return None
+        shifted = Problem(problem.method, point.shift(problem.dataset), problem.system, problem.options,
+                          problem.scaling, None, {}, problem.seed, problem.hold)
+        passed = _certify(shifted, spec.solve(shifted), spec, certify).passed
+    except (IOCError, *_NUMERICAL_FAILURES):
+        return None
+    if not passed:
+        return None
+    x, u = point.x * scaling.dx, point.u * scaling.du  # the user's units
+
+    def show(v):
+        return "[" + ", ".join(f"{e:.4g}" for e in v) + "]"
+
+    return (f"an expert around an operating point explains the data: the data put it at x* = {show(x)}, "
+            f"u* = {show(u)}; refitted in deviations from it (offset=True, --offset), {spec.name} passes the "
+            "certificate")
+
+
+def _point_allowance(problem, result, point, scaling) -> float:
+    """The relative utility residual an error of three standard errors in the estimated operating point explains.
+
+    A shift ``δ`` of the point moves the utility of the deviations by ``2 z'Sδx + 2 v'Rδu`` (to first
+    order): part of what the certificate's utility figures see is the point's error, not the cost's.
+    """
+    if point is None or point.x_std is None or problem.dataset is None:
+        return 0.0
+    dx, du = 3 * point.x_std / scaling.dx, 3 * point.u_std / scaling.du
+    num = den = 0.0
+    for tr in problem.dataset.trajectories:
+        if tr.xi is None:
+            continue
+        mask = np.isfinite(tr.xi)
+        shift = 2 * (np.abs(tr.X[mask] @ result.S) @ dx + np.abs(tr.U[mask] @ result.R) @ du)
+        num += float(shift @ shift)
+        den += float(tr.xi[mask] @ tr.xi[mask])
+    return float(np.sqrt(num / den)) if den > 0 else 0.0
+
+
+def _allow_point(certificate, allowance) -> None:
+    """Widen the utility figures' tolerances by what the operating point's own error explains."""
+    if allowance <= 0:
+        return
+    for name in ("utility-fit",):
+        c = certificate.checks.get(name)
+        if c is not None:
+            c["tolerance"] = float(c["tolerance"] + allowance)
+            c["passed"] = bool(c["value"] <= c["tolerance"])
+    if certificate.family == "utility" and certificate.residual_tolerance is not None:
+        certificate.residual_tolerance += allowance
+        if "utility" in certificate.checks:
+            certificate.checks["utility"]["tolerance"] = float(certificate.residual_tolerance)
+            certificate.checks["utility"]["passed"] = bool(certificate.residual <= certificate.residual_tolerance)
+    certificate.passed = bool(
+        (certificate.gain_error is None or certificate.gain_error <= certificate.gain_tolerance)
+        and (certificate.residual is None or certificate.residual <= certificate.residual_tolerance)
+        and all(c.get("passed", True) for c in certificate.checks.values()))
+    certificate.notes.append(f"the utility figures allow {allowance:.2g} (relative) for the estimated operating "
+                             "point's error (three standard errors)")
+
+
+def _point_check(problem, certificate, certify, scaling) -> None:
+    """Fail the certificate of a fit without ``offset`` whose data put an operating point away from zero.
+
+    The expert's input has an intercept, or its closed loop rests away from the origin, by more than
+    the jackknife's standard errors allow at the certificate's level (Bonferroni over the ``n + m``
+    entries): no expert ``u = -Kx`` gives such data.
+    """
+    from scipy.stats import t as student
+
+    if problem.dataset is None:
+        return
+    try:
+        point = operating_point(problem.dataset, problem.options.get("window"), problem.hold)
+    except (IOCError, *_NUMERICAL_FAILURES):
+        return
+    if point.x_std is None:
+        return
+    k = point.x.size + point.u.size
+    limit = float(student.ppf(1 - certify / (2 * k), point.groups - 1))
+    z = point.significance()
+    passed = bool(z <= limit)
+    x, u = point.x * scaling.dx, point.u * scaling.du
+
+    def show(v):
+        return "[" + ", ".join(f"{e:.4g}" for e in v) + "]"
+
+    certificate.checks["operating-point"] = {
+        "value": z, "tolerance": limit, "passed": passed,
+        "message": (f"the data rest at an operating point away from zero: x* = {show(x)}, u* = {show(u)} "
+                    f"({z:.3g} standard errors, beyond {limit:.2g}); an expert u = u* - K(x - x*) is not "
+                    "u = -Kx — fit it with offset=True (--offset)")}
+    if not passed:
+        certificate.passed = False
+
+
+def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits, point=None):
     start = time.perf_counter()
     try:
         result = spec.solve(problem)
@@ -378,13 +586,25 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
     result.diagnostics["hold"] = _hold_diagnostics(problem)
     if certify is not None:
         try:
-            certificate = make_certificate(problem, result, spec, certify)
-            _sandwich_precision(problem, result, spec, certificate)
+            certificate = _certify(problem, result, spec, certify)
+            if point is not None:
+                _allow_point(certificate, _point_allowance(problem, result, point, scaling))
+            else:
+                _point_check(problem, certificate, certify, scaling)
             # a failed certificate says more (no cost of this form explains the data), and a spent budget's
             # answer is imprecise because the solve stopped, not because of the data
             if certificate.passed and result.converged:
                 _refuse_undetermined(spec, certificate)
             apply(result, certificate)
+            if not certificate.passed:
+                # what would explain the data: an operating point (where the data put one), else a cross
+                # term (where the measured utility has terms a cost without one lacks)
+                hint = _offset_hint(problem, spec, certify, scaling)
+                if hint is None and result.N is None and not certificate.checks.get("utility-fit", {}).get(
+                        "passed", True):
+                    hint = _cross_hint(problem, spec, certify)
+                if hint:
+                    result.warnings.append(warning_text(hint, CertificateWarning))
         except _NUMERICAL_FAILURES as exc:
             result.certificate = None
             result.warnings.append(warning_text(f"the certificate could not be computed ({type(exc).__name__}: "
@@ -395,6 +615,11 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
                 raise SolverError(refusal, status="not-certified")
     unc = None
     fit_seconds = time.perf_counter() - start  # the fit and its certificate; the uncertainty is timed apart
+    if uncertainty is not None and result.N is not None:
+        # the resamples would refit the cross term's utility rows from the unresampled totals: no spread
+        result.warnings.append("the uncertainty could not be estimated: uncertainty of a fit with a cross term "
+                               "(cross=True) is not implemented")
+        uncertainty = None
     if uncertainty is not None:
 
         try:

@@ -49,6 +49,11 @@ class IOCResult:
         Elementwise standard errors and intervals, when :func:`ioc.fit` was asked for them.
     dt : float or None
         Sampling period of a discrete-time result (None: continuous time).
+    N : ndarray or None
+        Cross weight of the cost ``x'Sx + 2x'Nu + u'Ru`` (``cross=True``; None otherwise).
+    x_ref, u_ref : ndarray or None
+        The operating point ``(x*, u*)`` of an expert ``u = u* - K (x - x*)``, whose cost is in
+        deviations from it (``offset=True``; None otherwise).
 
     Notes
     -----
@@ -89,8 +94,10 @@ class IOCResult:
     ==============================================================================
     Certificate (false-alarm level 0.01): passed
     ...
-    >>> sorted(result.to_dict())[:4]
-    ['K', 'P', 'R', 'S']
+    >>> sorted(result.to_dict())[:5]
+    ['K', 'N', 'P', 'R', 'S']
+    >>> result.N is None, result.x_ref is None  # no cross term (cross=True), no operating point (offset=True)
+    (True, True)
     >>> bool((result.Q == result.S).all())  # python-control's name of the state weight
     True
     """
@@ -114,6 +121,11 @@ class IOCResult:
     dt: float | None = None
     #: Internal: what the certificate and the uncertainty need from the solve (not serialised).
     extras: dict = field(default_factory=dict, repr=False)
+    #: Cross weight of the cost ``x'Sx + 2x'Nu + u'Ru`` (``cross=True``; None otherwise).
+    N: np.ndarray | None = None
+    #: Operating point ``(x*, u*)`` of an expert ``u = u* - K (x - x*)`` (``offset=True``; None otherwise).
+    x_ref: np.ndarray | None = None
+    u_ref: np.ndarray | None = None
 
     @property
     def success(self) -> bool:
@@ -256,6 +268,9 @@ class IOCResult:
             "dt": None if self.dt is None else float(self.dt),
             "certificate": None if self.certificate is None else self.certificate.to_dict(),
             "uncertainty": None if self.uncertainty is None else jsonable(self.uncertainty),
+            "N": None if self.N is None else jsonable(self.N),
+            "x_ref": None if self.x_ref is None else jsonable(self.x_ref),
+            "u_ref": None if self.u_ref is None else jsonable(self.u_ref),
         }
 
     def to_json(self, path=None) -> str:
@@ -267,7 +282,7 @@ class IOCResult:
         return text
 
     def to_frame(self):
-        """Tidy pandas DataFrame, one row per matrix entry (S, R, P, K).
+        """Tidy pandas DataFrame, one row per matrix entry (S, R, P, K; N, x_ref, u_ref where fitted).
 
         Columns ``matrix, row, col, value`` and, as :meth:`summary`'s table, ``std`` (the standard
         error), ``lower`` and ``upper`` (the uncertainty's intervals at its level); NaN where the
@@ -287,7 +302,7 @@ class IOCResult:
         import pandas as pd
 
         rows = []
-        for key in ("S", "R", "P", "K"):
+        for key in ("S", "R", "P", "K", "N", "x_ref", "u_ref"):
             M = getattr(self, key)
             if M is None:
                 continue
@@ -383,18 +398,21 @@ class Summary(str):
             tail = (1 - level) / 2
             columns = ["estimate", "std err", f"[{tail:.3g}", f"{1 - tail:.3g}]"]
         rows = []
-        for key in ("S", "R", "K"):
+        for key in ("S", "R", "N", "K", "x_ref", "u_ref"):
+            if getattr(result, key, None) is None:
+                continue
             M = np.atleast_2d(np.asarray(getattr(result, key), float))
             if key == "K" and (u is None or u.get("K_std") is None):
                 continue
             std, lower, upper = (result._uncertainty_of(key, part, M.shape) for part in ("std", "lower", "upper"))
-            square = key != "K"
+            square = key in ("S", "R")
             for i in range(M.shape[0]):
                 for j in range(i if square else 0, M.shape[1]):
                     fixed = u is not None and std[i, j] == 0 and lower[i, j] == upper[i, j]
                     cells = [float(M[i, j])] + ([None] * 3 if fixed else
                                                 [float(std[i, j]), float(lower[i, j]), float(upper[i, j])])
-                    rows.append((f"{key}[{i},{j}]" + (" (fixed)" if fixed else ""), cells))
+                    label = f"{key}[{j}]" if key in ("x_ref", "u_ref") else f"{key}[{i},{j}]"
+                    rows.append((label + (" (fixed)" if fixed else ""), cells))
         footer = []
         c = result.certificate
         if c is None:

@@ -88,8 +88,8 @@ def test_noise_free_data_keep_rounding_tolerances():
 def test_specification_tests_are_calibrated_where_a_few_groups_carry_the_excitation():
     # two-mass's own design: a decaying expert trajectory whose start holds most of the excitation of the
     # utility's extra regressors; a sandwich without the groups' leverage put 7 of these 12 p-values below 0.05
-    p = [_fit("utility-ls", "ioc-sim", "white", 1e-3, s, plant="two-mass")[0].certificate.checks["utility-fit"]["p_value"]
-         for s in range(12)]
+    fits = [_fit("utility-ls", "ioc-sim", "white", 1e-3, s, plant="two-mass")[0] for s in range(12)]
+    p = [r.certificate.checks["utility-fit"]["p_value"] for r in fits]
     assert sum(v < 0.05 for v in p) <= 3, sorted(p)
     assert min(p) > 0.0025 / 4, sorted(p)
 

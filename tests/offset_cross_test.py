@@ -1,0 +1,279 @@
+"""Experts around an operating point and costs with a cross term (issue 33, DESIGN §8).
+
+The oracles are python-control's ``lqr(A, B, Q, R, N)`` / ``dlqr`` for the cross term and the
+closed loop shifted by the operating point; one dataset is simulated independently with
+``control.forced_response``.
+"""
+
+import warnings
+
+import control
+import numpy as np
+import pytest
+from conftest import run_cli
+
+import ioc
+from ioc.data.formats.csv import write_csv
+from ioc.data.scenarios import get_scenario
+from ioc.data.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset, zero_order_hold
+
+_PROBE = SinusoidProbe(frequencies=(0.7, 1.9, 4.3, 8.9), amplitudes=(1.0, 0.8, 0.5, 0.3), seed=1)
+_SPECS = (TrajectorySpec((1.0, -0.5, 0.8), 6.0, 0.01, name="expert"),
+          TrajectorySpec((-0.4, 0.6, -0.3), 6.0, 0.01, _PROBE, name="exploratory"))
+_N = np.array([[0.5], [-0.3], [0.4]])
+
+
+def _plant(digital):
+    system = get_scenario("f16-nondiagonal").system
+    return zero_order_hold(system, 0.05) if digital else system
+
+
+def _specs(digital):
+    if not digital:
+        return _SPECS
+    return tuple(TrajectorySpec(s.x0, 6.0, 0.05, s.probe, s.name) for s in _SPECS)
+
+
+def _cost():
+    return get_scenario("f16-nondiagonal").cost
+
+
+def _quiet_fit(*args, **kwargs):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return ioc.fit(*args, **kwargs)
+
+
+def _oracle(system, S, R, N):
+    """python-control's gain of the cost with the cross term."""
+    if system.dt is None:
+        return control.lqr(system.A, system.B, S, R, N)[0]
+    return control.dlqr(system.A, system.B, S, R, N)[0]
+
+
+# --- the forward oracle ---------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("digital", [False, True])
+def test_lqr_takes_a_cross_weight_as_python_control_does(digital):
+    system, cost = _plant(digital), _cost()
+    K, P = ioc.lqr(system, cost.S, cost.R, N=_N)
+    assert np.allclose(K, _oracle(system, cost.S, cost.R, _N), rtol=1e-10, atol=1e-12)
+    A, B = system.A, system.B
+    if not digital:  # K = R⁻¹(B'P + N')
+        assert np.allclose(cost.R @ K, B.T @ P + _N.T, atol=1e-10)
+    else:
+        assert np.allclose((cost.R + B.T @ P @ B) @ K, B.T @ P @ A + _N.T, atol=1e-10)
+
+
+# --- cross terms ----------------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module", params=[False, True], ids=["continuous", "digital"])
+def cross_data(request):
+    digital = request.param
+    system = _plant(digital)
+    return system, simulate_dataset(system, _cost(), _specs(digital), N=_N)
+
+
+@pytest.mark.parametrize("method", ["oneshot", "utility-ls"])
+def test_a_cross_term_expert_is_recovered_with_cross(cross_data, method):
+    system, ds = cross_data
+    cost = _cost()
+    r = _quiet_fit(ds, method, cross=True)
+    assert r.status == "certified"
+    scale = np.linalg.norm(np.block([[cost.S, _N], [_N.T, cost.R]]))
+    for got, want in ((r.S, cost.S), (r.R, cost.R), (r.N, _N)):
+        assert np.linalg.norm(got - want) <= 1e-8 * scale
+    assert ioc.gain_error(r.K, _oracle(system, cost.S, cost.R, _N)) <= 1e-8
+    W = np.block([[r.S, r.N], [r.N.T, r.R]])
+    assert np.linalg.eigvalsh(W).min() >= -1e-10 * np.linalg.norm(W)
+    d = r.to_dict()
+    assert np.allclose(d["N"], r.N) and d["x_ref"] is None and d["u_ref"] is None
+
+
+@pytest.mark.parametrize("method", ["oneshot", "utility-ls"])
+def test_without_cross_the_fit_is_flagged_and_says_a_cross_term_explains_it(cross_data, method):
+    _, ds = cross_data
+    r = _quiet_fit(ds, method)
+    assert r.status == "not-certified" and r.N is None and r.to_dict()["N"] is None
+    assert any("cross" in w and "certificate" in w for w in r.warnings)
+
+
+def test_a_plain_expert_gives_no_cross_hint_and_a_near_zero_N():
+    sc = get_scenario("f16-nondiagonal")
+    ds = simulate_dataset(sc.system, sc.cost, _SPECS)
+    r = _quiet_fit(ds, "utility-ls", cross=True)
+    assert r.status == "certified"
+    assert np.linalg.norm(r.N) <= 1e-8 * np.linalg.norm(sc.cost.S)
+    plain = _quiet_fit(ds, "utility-ls")
+    assert not any("cross=True" in w for w in plain.warnings)
+    assert plain.diagnostics["certificate"]["checks"]["operating-point"]["passed"] is True  # no false alarm
+
+
+def test_the_least_norm_member_gives_the_expert_gain_and_no_larger_N():
+    """Without utility the family is open; ``cross='minimal'`` returns the member of least ||N||."""
+    sc = get_scenario("f16-nondiagonal")
+    ds = simulate_dataset(sc.system, sc.cost, _SPECS, utility="none", N=_N)
+    r = _quiet_fit(ds, "oneshot", cross="minimal")
+    K_true = _oracle(sc.system, sc.cost.S, sc.cost.R, _N)
+    assert ioc.gain_error(ioc.lqr(sc.system, r.S, r.R, N=r.N)[0], K_true) <= 1e-6
+    assert np.isclose(np.trace(r.R), 1.0)
+    # the truth, scaled to trace(R) = 1, is a member: the least-norm one is no larger
+    assert np.linalg.norm(r.N) <= np.linalg.norm(_N) / np.trace(sc.cost.R) * (1 + 1e-6)
+    with pytest.raises(ioc.NotIdentifiableError, match="cross"):
+        _quiet_fit(ds, "oneshot", cross=True)
+
+
+def test_forced_response_cross_expert_is_recovered():
+    """Data simulated apart from ioc: python-control's closed loop under a probe, its own lqr gain."""
+    sc = get_scenario("f16-nondiagonal")
+    A, B, S, R = sc.system.A, sc.system.B, sc.cost.S, sc.cost.R
+    K = control.lqr(A, B, S, R, _N)[0]
+    t = np.linspace(0.0, 6.0, 601)
+    parts = []
+    for x0, probe in (((1.0, -0.5, 0.8), None), ((-0.4, 0.6, -0.3), _PROBE)):
+        v = np.zeros((1, t.size)) if probe is None else np.asarray(probe(t, 1)).reshape(1, -1)
+        resp = control.forced_response(control.ss(A - B @ K, B, np.eye(3), 0), t, v, X0=x0)
+        X = resp.states.T
+        U = -X @ K.T + v.T
+        xi = np.einsum("ki,ij,kj->k", X, S, X) + 2 * np.einsum("ki,ij,kj->k", X, _N, U) + R[0, 0] * U[:, 0] ** 2
+        parts.append(ioc.Trajectory(t, X, U, None if probe is None else v.T, xi))
+    r = _quiet_fit(ioc.Dataset(parts), "utility-ls", cross=True)
+    assert np.linalg.norm(r.N - _N) <= 1e-6 * np.linalg.norm(_N)
+    assert np.linalg.norm(r.S - S) <= 1e-6 * np.linalg.norm(S)
+
+
+def test_methods_without_cross_terms_refuse_the_option_by_name(cross_data):
+    system, ds = cross_data
+    with pytest.raises(ioc.InputError, match="cross.*sdp|sdp.*cross"):
+        ioc.fit(ds, "sdp", system, cross=True)
+
+
+# --- operating points -----------------------------------------------------------------------------------------------
+
+def _points(system):
+    """A set-point (a steady state of the model), a sensor bias (x* alone) and an input bias (u* alone)."""
+    A, B = system.A, system.B
+    u_sp = np.array([0.5])
+    x_sp = -np.linalg.solve(A - (np.eye(3) if system.dt is not None else 0.0), B @ u_sp)
+    return {"set-point": (x_sp, u_sp), "sensor-bias": (np.array([0.3, -0.2, 0.1]), np.zeros(1)),
+            "input-bias": (np.zeros(3), np.array([0.7]))}
+
+
+@pytest.fixture(scope="module", params=[False, True], ids=["continuous", "digital"])
+def offset_data(request):
+    digital = request.param
+    system = _plant(digital)
+    return system, {name: (x, u, simulate_dataset(system, _cost(), _specs(digital), x_ref=x, u_ref=u))
+                    for name, (x, u) in _points(system).items()}
+
+
+def _shifted_closed_loop_oracle(system, ds, x_ref, u_ref, K):
+    """The recorded inputs are those of the shifted closed loop ``u = u* - K (x - x*) + v``."""
+    return max(float(np.abs(tr.U - (u_ref - (tr.X - x_ref) @ K.T + (0 if tr.V is None else tr.V))).max())
+               for tr in ds)
+
+
+@pytest.mark.parametrize("method", ["oneshot", "utility-ls", "sdp"])
+def test_an_expert_around_an_operating_point_is_recovered_with_offset(offset_data, method):
+    system, cases = offset_data
+    cost = _cost()
+    K = ioc.lqr(system, cost.S, cost.R)[0]
+    for name, (x_ref, u_ref, ds) in cases.items():
+        if method == "sdp" and name != "set-point":  # the model-based method once: on the model's steady state
+            continue
+        assert _shifted_closed_loop_oracle(system, ds, x_ref, u_ref, K) <= 1e-9  # the data are what they claim
+        r = _quiet_fit(ds, method, system if method == "sdp" else None, offset=True)
+        assert r.status == "certified", (name, r.warnings)
+        assert np.linalg.norm(r.S - cost.S) <= 1e-8 * np.linalg.norm(cost.S), name
+        assert np.linalg.norm(r.R - cost.R) <= 1e-8 * np.linalg.norm(cost.R), name
+        assert np.abs(r.x_ref - x_ref).max() <= 1e-8 and np.abs(r.u_ref - u_ref).max() <= 1e-8, name
+        assert ioc.gain_error(r.K, K) <= 1e-8
+        d = r.to_dict()
+        assert np.allclose(d["x_ref"], x_ref, atol=1e-8) and np.allclose(d["u_ref"], u_ref, atol=1e-8)
+        assert d["N"] is None
+
+
+@pytest.mark.parametrize("method", ["oneshot", "utility-ls"])
+def test_without_offset_the_fit_is_flagged_and_names_the_operating_point(offset_data, method):
+    _, cases = offset_data
+    x_ref, u_ref, ds = cases["sensor-bias"]
+    r = _quiet_fit(ds, method)
+    assert r.status == "not-certified" and r.x_ref is None and r.to_dict()["x_ref"] is None
+    hint = [w for w in r.warnings if "operating point" in w and "offset=True" in w]
+    assert hint
+    assert r.diagnostics["certificate"]["checks"]["operating-point"]["passed"] is False
+    assert f"{x_ref[0]:.4g}" in hint[0]  # the point it would take, in the user's units
+
+
+def test_a_plain_expert_fitted_with_offset_gets_a_zero_point():
+    sc = get_scenario("f16-nondiagonal")
+    ds = simulate_dataset(sc.system, sc.cost, _SPECS)
+    r = _quiet_fit(ds, "utility-ls", offset=True)
+    assert r.status == "certified"
+    assert np.abs(r.x_ref).max() <= 1e-8 and np.abs(r.u_ref).max() <= 1e-8
+
+
+def test_the_operating_point_comes_back_with_its_uncertainty():
+    sc = get_scenario("f16-nondiagonal")
+    x_ref, u_ref = np.array([0.3, -0.2, 0.1]), np.array([0.2])
+    ds = simulate_dataset(sc.system, sc.cost, _SPECS, noise=0.01, seed=3, x_ref=x_ref, u_ref=u_ref)
+    r = _quiet_fit(ds, "utility-ls", offset=True, uncertainty="linearized")
+    u = r.uncertainty
+    for key, truth in (("x_ref", x_ref), ("u_ref", u_ref)):
+        assert np.all(u[f"{key}_std"] > 0)
+        assert np.all(u[f"{key}_lower"] < getattr(r, key)) and np.all(getattr(r, key) < u[f"{key}_upper"])
+        # the truth within a generous band of the stated error (a property, not one seed's draw)
+        assert np.all(np.abs(getattr(r, key) - truth) <= 6 * u[f"{key}_std"] + 1e-9)
+    assert "x_ref[0]" in str(r.summary())
+
+
+def test_offset_with_streamed_statistics_is_an_input_error(tmp_path):
+    with pytest.raises(ioc.InputError, match="offset"):
+        ioc.fit(str(tmp_path / "none.csv"), "oneshot", backend="stream", offset=True)
+
+
+# --- the command line -----------------------------------------------------------------------------------------------
+
+def test_cli_offset_and_cross_flags_and_json_keys(capsys, tmp_path):
+    import json
+
+    sc = get_scenario("f16-nondiagonal")
+    x_ref, u_ref = np.array([0.3, -0.2, 0.1]), np.zeros(1)
+    for name, ds in (("offset", simulate_dataset(sc.system, sc.cost, _SPECS, x_ref=x_ref, u_ref=u_ref)),
+                     ("cross", simulate_dataset(sc.system, sc.cost, _SPECS, N=_N))):
+        path = tmp_path / f"{name}.csv"
+        write_csv(ds, path)
+        out = tmp_path / f"{name}.json"
+        code, _, _ = run_cli(capsys, "fit", str(path), "--method", "utility-ls", f"--{name}", "--json", str(out),
+                             "--quiet")
+        assert code == 0
+        d = json.loads(out.read_text())
+        assert d["status"] == "certified"
+        if name == "offset":
+            assert np.allclose(d["x_ref"], x_ref, atol=1e-8) and d["N"] is None
+        else:
+            assert np.allclose(d["N"], _N, atol=1e-8) and d["x_ref"] is None and d["u_ref"] is None
+
+
+def test_the_operating_point_estimate_is_within_its_stated_error():
+    """The jackknife standard errors of the point cover its error at 1 % noise (no fit needed)."""
+    from ioc.statistics.offset import operating_point
+
+    sc = get_scenario("f16-nondiagonal")
+    x_ref, u_ref = _points(sc.system)["set-point"]
+    z = []
+    for seed in range(3):
+        ds = simulate_dataset(sc.system, sc.cost, _SPECS, noise=0.01, seed=seed, x_ref=x_ref, u_ref=u_ref)
+        p = operating_point(ds)
+        z.append(np.abs(np.concatenate([p.x - x_ref, p.u - u_ref])) / np.concatenate([p.x_std, p.u_std]))
+    assert np.max(z) <= 6.0
+    clean = operating_point(simulate_dataset(sc.system, sc.cost, _SPECS, noise=0.01, seed=0))
+    assert clean.significance() <= 6.0  # a regulator to zero shows no point
+
+
+def test_no_uncertainty_is_claimed_for_a_cross_term_fit(cross_data):
+    """Its resamples would not move the cross term's rows: it says so instead of stating zero spread."""
+    _, ds = cross_data
+    r = _quiet_fit(ds, "utility-ls", cross=True, uncertainty="bootstrap", samples=10)
+    assert r.uncertainty is None
+    assert any("uncertainty could not be estimated" in w and "cross" in w for w in r.warnings)
