@@ -517,8 +517,9 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
         # with HC2 it lost the saturated experts, whose misfit sits in the same high-leverage start, and
         # without it its p-values were near nominal (1 of 98 well-specified datasets below 0.0025)
         if "utility-fit" in spec_reps and stats.specification is not None:
-            rows = regression_influences(stats.specification, index, vech_size(n_) + vech_size(m_),
-                                         n_ * m_ + n_ + m_, 1)
+            cross = n_ * m_ if problem.options.get("cross_fitted") else 0  # x⊗u in the model: as the figure's split
+            rows = regression_influences(stats.specification, index, vech_size(n_) + vech_size(m_) + cross,
+                                         n_ * m_ + n_ + m_ - cross, 1)
             spec_reps["utility-fit"] = [] if rows is None else list(rows)
         if "linear-policy" in spec_reps:
             deletions = Deletions(stats, ("policy",))
