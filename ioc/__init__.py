@@ -28,6 +28,7 @@ __version__ = "0.2.0"
 _EXPORTS = {
     "apps.comparison": ["Comparison", "compare"],
     "apps.plots": ["plot_fit"],
+    "assess.crlb": ["crlb"],
     "errors": ["CertificateWarning", "ConvergenceWarning", "DataWarning", "DivergenceError", "InputError", "IOCError",
                "IOCWarning", "NotIdentifiableError", "NotPersistentlyExcitingError", "PrecisionWarning", "SolverError"],
     "statistics.gain": ["estimate_gain"],
@@ -68,5 +69,5 @@ __all__ = [
     "NotIdentifiableError", "NotPersistentlyExcitingError", "SolverError", "DivergenceError", "read_csv",
     "read_system", "read_truth", "write_csv", "compare", "Comparison", "identifiability_report",
     "IdentifiabilityReport", "io", "IOCWarning", "CertificateWarning", "PrecisionWarning", "ConvergenceWarning",
-    "DataWarning", "plot_fit",
+    "DataWarning", "plot_fit", "crlb",
 ]

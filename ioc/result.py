@@ -112,6 +112,8 @@ class IOCResult:
     uncertainty: dict | None = None
     #: Sampling period of a discrete-time result (None: continuous time).
     dt: float | None = None
+    #: The Cramér–Rao bound of the data design (:func:`ioc.crlb`: ``S_std``, ``R_std``), when asked for.
+    crlb: dict | None = None
     #: Internal: what the certificate and the uncertainty need from the solve (not serialised).
     extras: dict = field(default_factory=dict, repr=False)
 
@@ -256,6 +258,7 @@ class IOCResult:
             "dt": None if self.dt is None else float(self.dt),
             "certificate": None if self.certificate is None else self.certificate.to_dict(),
             "uncertainty": None if self.uncertainty is None else jsonable(self.uncertainty),
+            "crlb": None if self.crlb is None else jsonable(self.crlb),
         }
 
     def to_json(self, path=None) -> str:

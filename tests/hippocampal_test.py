@@ -18,7 +18,7 @@ from ioc.methods.hippocampal import DEFAULTS
 
 RESULT_KEYS = {"method", "S", "R", "P", "K", "converged", "success", "status", "message", "iterations", "seconds",
                "warnings", "diagnostics", "dt",
-               "certificate", "uncertainty"}
+               "certificate", "uncertainty", "crlb"}
 
 
 @pytest.fixture(scope="module")

@@ -121,11 +121,14 @@ def build_parser(light: bool = False, method: str | None = None) -> argparse.Arg
     _add_data_format(f, light)
     _add_common(f, light, only=method)
     f.add_argument("--json", metavar="OUT.json", help="write the result JSON here")
-    f.add_argument("--uncertainty", nargs="?", const="auto", choices=("auto", "bootstrap", "linearized"),
+    f.add_argument("--uncertainty", nargs="?", const="auto", choices=("auto", "bootstrap", "linearized", "fisher"),
                    metavar="METHOD", help="standard errors and intervals for S and R: auto (default when the flag "
-                   "is given), bootstrap or linearized")
+                   "is given), bootstrap, linearized or fisher (mle: its observed Fisher information)")
     f.add_argument("--level", type=float, default=0.95, help="confidence level of the intervals (default 0.95)")
     f.add_argument("--samples", type=int, default=None, help="bootstrap resamples (default 200)")
+    f.add_argument("--crlb", action="store_true",
+                   help="add the Cramér–Rao bound of the data design at the fitted cost (result key crlb: S_std, "
+                   "R_std; model-based with --system, else A and B unknown too)")
     f.add_argument("--strict", action="store_true",
                    help="exit 5 when the fit returns without success (not converged or not certified); the result "
                         "files are still written")
@@ -392,6 +395,8 @@ def _cmd_fit(args):
         raise InputError("--scheduler applies to --backend dask only")
     if streamed and args.dt is not None:
         raise InputError(f"--backend {args.backend} reads continuous-time data; --dt needs --backend memory (for now)")
+    if streamed and args.crlb:
+        raise InputError(f"--crlb needs the samples themselves; use --backend memory (not {args.backend})")
     callback, close = _progress_callback(args, spec.name)
     with _DataSource(args.data) if streamed else contextlib.nullcontext(args.data) as source:
         dataset = source if streamed else _read_data(args, args.data, system)
@@ -402,6 +407,10 @@ def _cmd_fit(args):
                          certificate_level=args.certificate_level, hold=args.hold, **extra, **given)
         finally:
             close()
+    if args.crlb:
+        from ..assess.crlb import crlb
+
+        result.crlb = crlb(dataset, system if system is not None else None, result, hold=args.hold)
     if args.json is not None:  # the file first: a closed stdout (| head) must not lose the result
         result.to_json(args.json)
     print(cli_wording(result.summary()))

@@ -49,6 +49,9 @@ class ComparisonRow:
     S_spread: float | None = None
     #: Registry name of the method (``method`` is the row's label, e.g. the paper's α = 0.5 row).
     method_name: str = ""
+    #: ``‖Ŝ - S‖ / ‖S_std‖`` and the same for R: the error against the Cramér–Rao bound (:func:`ioc.crlb`).
+    S_over_bound: float | None = None
+    R_over_bound: float | None = None
 
     @property
     def certificate_cell(self) -> str:
@@ -77,6 +80,7 @@ class ComparisonRow:
         out["result"] = None if self.result is None else self.result.to_dict()
         out["certificate"] = self.certificate_cell
         out["S_spread"] = self.S_spread
+        out["S_over_bound"], out["R_over_bound"] = self.S_over_bound, self.R_over_bound
         return out
 
 
@@ -121,6 +125,10 @@ class Comparison:
     #: The data and the system the methods were fitted to (for :func:`ioc.plot_fit` in the report).
     dataset: Dataset | None = field(default=None, repr=False)
     system: LinearSystem | None = field(default=None, repr=False)
+    #: The Cramér–Rao bound of the design at the truth (:func:`ioc.crlb`), where the truth is known.
+    bound: dict | None = None
+    #: Why there is no bound (no truth, a design that leaves the cost open, noise-free data), or "".
+    bound_note: str = ""
 
     def table(self) -> str:
         """Plain-text table: method, S/R errors, gain error, converged, iterations, seconds, note.
@@ -138,7 +146,7 @@ class Comparison:
 
     def markdown_table(self) -> str:
         head = "| " + " | ".join(_head(self.rows)) + " |"
-        out = [head, "|" + "---|" * 10]
+        out = [head, "|" + "---|" * len(_head(self.rows))]
         for r in self.rows:
             out.append("| " + " | ".join(c.replace("|", "\\|") for c in _cells(r)) + " |")
         return "\n".join(out)
@@ -194,7 +202,7 @@ class Comparison:
 
     def as_dict(self) -> dict:
         return {"source": self.source, "K_expert": self.K_expert, "truth": self.truth,
-                "rows": [r.as_dict() for r in self.rows]}
+                "rows": [r.as_dict() for r in self.rows], "crlb": self.bound, "crlb_note": self.bound_note}
 
 
 #: The row of the paper's fixed-step rule (α = 0.5) beside the robust default.
@@ -219,7 +227,7 @@ def interval_level(rows) -> float:
 def _head(rows) -> list:
     """The table's column labels: the interval's level and what the certificate's ratio is, said in the head."""
     return ["method", "rel. err S", "rel. err R", f"±S ({100 * interval_level(rows):g} % CI)", "gain err",
-            "certificate (figure/tol.)", "converged", "iterations", "seconds", "note"]
+            "err/CRLB S, R", "certificate (figure/tol.)", "converged", "iterations", "seconds", "note"]
 
 
 def _fmt(v) -> str:
@@ -230,7 +238,7 @@ def _cells(r) -> list:
     """The table cells of one row (the same for the text and the markdown table)."""
     if r.status != "ok":
         secs = NOT_APPLICABLE if r.seconds is None else f"{r.seconds:.3f}"
-        return [r.method, *[NOT_APPLICABLE] * 5, r.status, NOT_APPLICABLE, secs, r.reason]
+        return [r.method, *[NOT_APPLICABLE] * 6, r.status, NOT_APPLICABLE, secs, r.reason]
     notes = []
     if r.truth_scale is not None:
         notes.append(f"errors after scaling (S, R) by {r.truth_scale:.4g} to the truth's tr R")
@@ -241,7 +249,8 @@ def _cells(r) -> list:
     if half is not None and half >= 1:
         spread += " (open)"
         notes.append("the intervals of S do not close: the data leave it essentially undetermined")
-    return [r.method, _fmt(r.S_error), _fmt(r.R_error), spread, _fmt(r.gain_error), r.certificate_cell,
+    bound = (NOT_APPLICABLE if r.S_over_bound is None else f"{r.S_over_bound:.3g}, {r.R_over_bound:.3g}")
+    return [r.method, _fmt(r.S_error), _fmt(r.R_error), spread, _fmt(r.gain_error), bound, r.certificate_cell,
             "yes" if r.converged else "NO",
             NOT_APPLICABLE if r.iterations is None else str(r.iterations), f"{r.seconds:.3f}", "; ".join(notes)]
 
@@ -285,7 +294,7 @@ def _warm_up(names) -> None:
 
 
 def compare(dataset: Dataset, methods=None, *, system=None, truth=None, options=None, callback=None,
-            uncertainty: str | None = "auto", samples: int = 50, hold: str = "auto") -> Comparison:
+            uncertainty: str | None = "auto", samples: int = 50, hold: str = "auto", crlb: bool = True) -> Comparison:
     """Fit ``dataset`` with each method and measure every result the same way.
 
     Parameters
@@ -308,6 +317,10 @@ def compare(dataset: Dataset, methods=None, *, system=None, truth=None, options=
         Bootstrap resamples per method (fewer than a single fit's default: a comparison runs many).
     hold : {"auto", "smooth", "foh", "zoh"}
         How the input moved between samples, for every fit (:func:`ioc.fit`).
+    crlb : bool
+        Where the truth is known, rate each error against the Cramér–Rao bound of the design at the
+        truth (:func:`ioc.crlb`, noise estimated from the data; model-based when the system is known):
+        the ``err/CRLB`` column, ``‖Ŝ - S‖ / ‖S_std‖`` (about 1 for an efficient estimator).
 
     Returns
     -------
@@ -364,8 +377,36 @@ def compare(dataset: Dataset, methods=None, *, system=None, truth=None, options=
             rows.append(row)
         if callback is not None:
             callback(i + 1, len(runs), label)
+    bound, note = _bound(dataset, system, truth, hold) if crlb else (None, "not asked for")
+    if bound is not None:
+        for row in rows:
+            if row.S_error is not None:
+                scale = row.truth_scale or 1.0
+                row.S_over_bound = float(np.linalg.norm(scale * row.result.S - truth["S"]) /
+                                         max(np.linalg.norm(bound["S_std"]), 1e-300))
+                row.R_over_bound = float(np.linalg.norm(scale * row.result.R - truth["R"]) /
+                                         max(np.linalg.norm(bound["R_std"]), 1e-300))
     return Comparison(rows, K_expert, truth, str(dataset.meta.get("scenario") or dataset.meta.get("source", "")),
-                      dataset, system)
+                      dataset, system, bound, note)
+
+
+#: A bound below this (relative to the truth) says the data carry no noise the estimate can see: not shown.
+_NOISELESS = 1e-7
+
+
+def _bound(dataset, system, truth, hold):
+    """``(bound or None, note)``: the Cramér–Rao bound of the design at the truth."""
+    if truth is None:
+        return None, "no truth"
+    from ..assess.crlb import crlb
+
+    try:
+        bound = crlb(dataset, system, truth, hold=hold)
+    except IOCError as exc:
+        return None, " ".join(str(exc).split())
+    if np.linalg.norm(bound["S_std"]) < _NOISELESS * np.linalg.norm(truth["S"]):
+        return None, "the data show no measurement noise: the bound is zero to the model's accuracy"
+    return bound, ""
 
 
 def _run_one(info, dataset, system, truth, K_expert, opts, uncertainty=None, samples=50,

@@ -46,9 +46,9 @@ import numpy as np
 from ..core.linalg import sym, vech, vech_size
 from ..core.qr import qr_factor
 from ..core.riccati import lqr
-from ..data.model import LinearSystem
 from ..equations.bellman import fixed_point_system
 from ..equations.identifiability import CONDITION_NOTE
+from ..equations.likelihood import identified_system
 from ..errors import CertificateWarning, IOCError, PrecisionWarning, warning_text
 from ..methods import get_method
 from ..statistics.blocks import BlockFactors
@@ -186,27 +186,6 @@ _FAMILIES = ("fixed-point", "utility")
 # --------------------------------------------------------------------------------------------
 # the implied gain
 # --------------------------------------------------------------------------------------------
-
-def identified_system(stats):
-    """``(A, B)`` identified from the data's window rows ``[Ix, Iu, δx]`` by least squares, or None.
-
-    ``δx = A Ix + B Iu`` over every window (``δx = (A - I) Σx + B Σu`` in discrete time). None
-    when the rows do not determine ``B`` (no exploratory data: ``Iu = -K Ix``).
-    """
-
-    n, m = stats.n, stats.m
-    Rl = stats.linear
-    if Rl.shape[0] < n + m:
-        return None
-    sv = np.linalg.svd(Rl[:, :n + m], compute_uv=False)
-    if sv[-1] <= (n + m) * 1e2 * _EPS * sv[0]:
-        return None
-    theta = np.linalg.lstsq(Rl[:, :n + m], Rl[:, n + m:], rcond=None)[0]
-    A, B = theta[:n].T, theta[n:].T
-    if stats.discrete:
-        A = A + np.eye(n)
-    return LinearSystem(A, B, stats.dt)
-
 
 def _implied_gain(problem, stats, S, R, K_hat):
     """``K(S, R)``: Riccati on the given system, else on the system the data identify."""
@@ -636,6 +615,8 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
         for key, X, F in zip("SR", (S, R), result.extras["free_cost"]):
             moved = float(np.linalg.norm(np.asarray(F) - X) / max(np.linalg.norm(X), _TINY))
             precision[key] = max(precision.get(key, 0.0), moved)
+    if "likelihood" in result.extras and problem.dataset is not None:
+        checks["likelihood-fit"] = _likelihood_fit(problem, result.extras["likelihood"], level)
     passed = ((gain_err is None or gain_err <= gain_tol) and (residual is None or residual <= residual_tol)
               and all(c["passed"] for c in checks.values()))
     cert = Certificate(gain_err, gain_tol, residual, residual_tol, bool(passed), family, checks, notes, precision,
@@ -643,6 +624,44 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     cert.p_values = {k: t.p_value for k, t in tests.items()}
     cert.standard_errors = entries
     return cert
+
+
+#: Standard error of a channel's residual level against its divided-difference noise estimate, times
+#: √N (measured 0.4–2.2 on well-specified data, white noise, 0.1 % and 1 %: docs/design.md §3.8).
+LIKELIHOOD_SE = 2.0
+#: Allowance for the divided-difference estimate's own bias (it sees a fraction of coloured noise).
+LIKELIHOOD_MARGIN = 0.1
+#: Residual level (relative to a channel's RMS) that the exact closed loop's interpolated probe explains.
+MODEL_ACCURACY = 1e-6
+
+
+def _likelihood_fit(problem, fit: dict, level: float) -> dict:
+    """The goodness of fit of a likelihood's residuals: each channel's level against the model-free noise estimate.
+
+    A well-specified model leaves residuals at the noise level, which the divided differences measure
+    without any model (:func:`ioc.statistics.noise.estimate_noise`); a cost of another form, a wrong
+    system or a non-linear expert leaves more. The worst channel's ratio is tested at ``level``
+    (Bonferroni over the channels).
+    """
+    from scipy.stats import norm
+
+    from ..equations.likelihood import design, noise_weights
+
+    des = design(problem.dataset, problem.hold, who="certificate")
+    model_free = noise_weights(des, problem.dataset, None, who="certificate")
+    sigma, sizes = np.asarray(fit["sigma"], float), np.asarray(fit["sizes"], float)
+    # the model's own accuracy (the probe's cubic between samples, O(h⁴): about 1e-8 of a channel) is no misfit
+    floor = MODEL_ACCURACY * np.asarray(fit["rms"], float)
+    ratio = sigma / np.maximum(model_free, np.maximum(floor, _TINY))
+    z = float(norm.ppf(1.0 - level / max(ratio.size, 1)))
+    tol = 1.0 + z * LIKELIHOOD_SE / np.sqrt(sizes) + LIKELIHOOD_MARGIN
+    worst = int(np.argmax(ratio / tol))
+    value, bound = float(ratio[worst]), float(tol[worst])
+    return {"value": value, "tolerance": bound, "passed": bool(value <= bound),
+            "message": f"the likelihood's residuals do not fit the data's noise: channel {worst} (of "
+                       f"{ratio.size}, per trajectory: the states, the inputs, the utility) is left at {value:.3g} "
+                       f"times the noise level the data show, beyond the {bound:.3g} their noise explains (a "
+                       "wrong system, a non-linear or non-optimal expert, or a cost of another form?)"}
 
 
 def _restart(problem, spec, S, R):

@@ -58,7 +58,9 @@ from .certificate import reference
 
 __all__ = ["estimate_uncertainty", "numerical_influence", "UNCERTAINTY_METHODS", "DEFAULT_SAMPLES"]
 
-UNCERTAINTY_METHODS = ("auto", "bootstrap", "linearized")
+UNCERTAINTY_METHODS = ("auto", "bootstrap", "linearized", "fisher")
+#: Methods whose solve leaves the observed Fisher information of its likelihood (``extras["fisher"]``).
+FISHER_METHODS = ("mle",)
 DEFAULT_SAMPLES = 200
 
 
@@ -70,6 +72,10 @@ def check_request(uncertainty, level, samples, spec=None) -> None:
         raise InputError(f"level must be a number strictly between 0 and 1, got {level!r}")
     if not (isinstance(samples, (int, np.integer)) and samples >= 10):
         raise InputError(f"bootstrap samples must be an integer of at least 10, got {samples!r}")
+    if uncertainty == "fisher" and spec is not None and spec.name not in FISHER_METHODS:
+        raise InputError(f"uncertainty='fisher' is the observed Fisher information of a likelihood: method "
+                         f"{spec.name!r} has none (it applies to {', '.join(FISHER_METHODS)}); use 'auto', "
+                         "'linearized' or 'bootstrap'")
 
 
 def _resample(stats, rng):
@@ -379,6 +385,16 @@ def estimate_uncertainty(problem, result, spec, method="auto", level=0.95, sampl
     """
     if problem.dataset is None:
         raise InputError("uncertainty needs data: a fit from a given gain alone has no sampling error to estimate")
+    if method in ("auto", "fisher") and result.extras.get("fisher") is not None:
+        # a likelihood's own: the inverse observed Fisher information at the optimum (docs/design.md §3.8)
+        f = result.extras["fisher"]
+        return {"method": "fisher", "level": float(level), "samples": int(problem.dataset.n_samples), "S_std": f["S"],
+                "R_std": f["R"], "K_std": f.get("K"), "P_std": f.get("P"), "dof": None, "failed": 0,
+                "note": "the inverse observed Fisher information of the likelihood at its optimum, the initial "
+                        "states (and A, B when estimated) profiled out; it assumes the likelihood's model (white "
+                        "Gaussian noise per channel) where the sandwich does not"}
+    if method == "fisher":
+        raise InputError(f"uncertainty='fisher' applies to {', '.join(FISHER_METHODS)} only")
     # auto: the sandwich (analytic where the method has its influence, else numerical), the
     # better calibrated (design §8); the bootstrap where the sandwich cannot be had
     chosen, fallback = method, ""

@@ -24,6 +24,7 @@ __all__ = ["Method", "Problem", "get_method", "method_names", "option_takers", "
 #: Registry name -> module under ioc.methods.
 _MODULES = {
     "hippocampal": "hippocampal",
+    "mle": "mle",
     "oneshot": "oneshot",
     "sdp": "sdp",
     "trajectory": "trajectory",
@@ -47,7 +48,7 @@ def method_names() -> list[str]:
     --------
     >>> import ioc
     >>> ioc.method_names()
-    ['hippocampal', 'oneshot', 'sdp', 'trajectory', 'utility-ls']
+    ['hippocampal', 'mle', 'oneshot', 'sdp', 'trajectory', 'utility-ls']
     """
     return list(_MODULES)
 

@@ -16,6 +16,7 @@ import numpy as np
 from ...core.linalg import qr_reduce
 from ...data.dataset import Dataset
 from ...data.scaling import Scaling
+from ...equations.likelihood import input_jets
 from ...errors import InputError
 from ...statistics.moments import utility_rows
 
@@ -111,31 +112,6 @@ class TrajectoryData:
     @property
     def segments(self) -> int:
         return int(sum(g.nseg for g in self.groups))
-
-
-def input_jets(V: np.ndarray, h: float) -> np.ndarray:
-    """Derivatives ``[v, v', v'', v''']`` at the start of every sample interval (k-1, 4m).
-
-    On interval ``[t_j, t_{j+1}]`` the probe is the cubic through the samples ``j-1 .. j+2``
-    (shifted inwards at the ends; quadratic/linear for 3/2 samples).
-    """
-    k, m = V.shape
-    p = min(3, k - 1)
-    steps = np.arange(k - 1)
-    j0 = np.clip(steps - 1, 0, k - 1 - p)
-    off = j0 - steps  # the points sit at τ = off, off+1, ..., off+p (in units of h)
-    jets = np.zeros((k - 1, 4 * m))
-    for o in np.unique(off):
-        tau = o + np.arange(p + 1)
-        coef = np.linalg.inv(np.vander(tau, p + 1, increasing=True))  # values -> monomial coefficients
-        fact = np.array([np.prod(np.arange(1, q + 1)) / h ** q for q in range(p + 1)])
-        deriv = fact[:, None] * coef  # (p+1, p+1): values -> derivatives at τ = 0
-        sel = np.flatnonzero(off == o)
-        idx = j0[sel][:, None] + np.arange(p + 1)  # (s, p+1)
-        vals = V[idx]  # (s, p+1, m)
-        der = np.einsum("qp,spm->sqm", deriv, vals)  # (s, p+1, m)
-        jets[sel, :(p + 1) * m] = der.reshape(sel.size, -1)
-    return jets
 
 
 def _segments(tr, n: int, m: int, L: int, h: float, discrete: bool):

@@ -1,0 +1,164 @@
+"""The Cramér–Rao bound of a data design: how well any unbiased estimator can recover S and R (docs/design.md §3.8).
+
+The data model is that of :mod:`ioc.equations.likelihood`: the exact LQR closed loop from each
+trajectory's initial state, the probe modelled by its hold, and white Gaussian noise of one level
+per channel and trajectory on the recorded states, inputs and utility. The unknowns are the cost,
+the initial states (nuisance), ``A`` and ``B`` (nuisance, when no system is given) and the noise
+levels; the latter are orthogonal to the rest in the Fisher information, so the bound on the
+cost is the inverse of its information with the other nuisance profiled out (a Schur complement).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..core.linalg import sym, unvech
+from ..data.dataset import as_dataset
+from ..data.model import LinearSystem
+from ..equations import likelihood as lk
+from ..errors import InputError, NotIdentifiableError
+
+__all__ = ["crlb", "cost_of"]
+
+
+
+def cost_of(cost, n: int, m: int, who: str = "crlb"):
+    """``(S, R)`` of a :class:`~ioc.QuadraticCost`, an :class:`~ioc.IOCResult`, a dict or an ``(S, R)`` pair."""
+    if isinstance(cost, dict):
+        if "S" not in cost or "R" not in cost:
+            raise InputError(f"{who}: cost must have keys 'S' and 'R', got {sorted(cost)}")
+        S, R = cost["S"], cost["R"]
+    elif hasattr(cost, "S") and hasattr(cost, "R"):
+        S, R = cost.S, cost.R
+    elif isinstance(cost, (tuple, list)) and len(cost) == 2:
+        S, R = cost
+    else:
+        raise InputError(f"{who}: cost must be a QuadraticCost, an IOCResult, a dict with 'S' and 'R' or an (S, R) "
+                         f"pair, got {type(cost).__name__}")
+    try:
+        S = np.array(S, dtype=float)
+        R = np.array(R, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"{who}: the cost's S and R must be numeric matrices") from None
+    S = S * np.eye(n) if S.ndim == 0 else S
+    R = R.reshape(1, 1) if R.size == 1 and m == 1 else (R * np.eye(m) if R.ndim == 0 else R)
+    if S.shape != (n, n) or R.shape != (m, m):
+        raise InputError(f"{who}: the cost has S {S.shape} and R {R.shape}; the data need ({n}, {n}) and ({m}, {m})")
+    if not (np.isfinite(S).all() and np.isfinite(R).all()):
+        raise InputError(f"{who}: the cost has a non-finite entry")
+    if np.abs(S - S.T).max() > 1e-8 * max(np.abs(S).max(), 1e-300) or np.abs(R - R.T).max() > 1e-8 * np.abs(R).max():
+        raise InputError(f"{who}: the cost's S and R must be symmetric")
+    S, R = sym(S), sym(R)
+    if np.linalg.eigvalsh(R).min() <= 0:
+        raise InputError(f"{who}: the cost's R must be positive definite")
+    if np.linalg.eigvalsh(S).min() < -1e-9 * max(np.abs(S).max(), 1e-300):
+        raise InputError(f"{who}: the cost's S must be positive semidefinite")
+    return S, R
+
+
+def crlb(data, system=None, cost=None, *, noise=None, hold: str = "auto", step: float = lk.FD_STEP) -> dict:
+    """The Cramér–Rao standard deviations of ``S`` and ``R`` for a data design.
+
+    The lower bound on the standard deviation of any unbiased estimate of each entry of ``S`` and
+    ``R`` from these data: white Gaussian noise per channel (states, inputs, utility) and
+    trajectory around the exact LQR closed loop (continuous time: the matrix exponential between
+    samples, the probe modelled by its hold; discrete time: the difference equation), with the
+    initial states as nuisance, and ``A`` and ``B`` too when ``system`` is None. The cost's scale
+    is fixed as :func:`ioc.fit` fixes it: by the measured utility, or (without utility) by
+    ``tr(R)`` at its value, the parametrisation every method reports.
+
+    Parameters
+    ----------
+    data : Dataset or any form :func:`ioc.fit` takes
+        The design: sample times, the probes and the initial states; its noise level per channel
+        when ``noise`` is None.
+    system : LinearSystem, (A, B), control.StateSpace, optional
+        The known system (the model-based bound). None: ``A`` and ``B`` are unknown (the model-free
+        bound), evaluated at the data's system when they carry one, else at the one their window
+        rows identify.
+    cost : QuadraticCost, IOCResult, dict or (S, R), optional
+        The cost at which the bound is evaluated. None: the data's fitted cost (``sdp`` with a
+        known system, else ``oneshot``).
+    noise : None, float or dict, optional
+        None: each channel's level estimated from the data (:func:`ioc.statistics.noise.estimate_noise`);
+        a number: that fraction of each channel's RMS (the noise of :func:`ioc.simulate_dataset`);
+        a dict ``{"x", "u", "xi"}`` of absolute standard deviations.
+    hold : {"auto", "smooth", "foh", "zoh"}
+        How the probe moved between samples (continuous time; as in :func:`ioc.fit`).
+    step : float
+        Relative step of the central differences of the Jacobian (the bound does not depend on it
+        over many decades).
+
+    Returns
+    -------
+    dict
+        ``{"S_std": [[...]], "R_std": [[...]]}``, nested lists shaped like ``S`` and ``R``.
+
+    Raises
+    ------
+    InputError
+        Bad data, system, cost or noise; a trajectory not uniformly sampled.
+    NotIdentifiableError
+        The data leave a direction of the cost undetermined (the information is singular): the
+        bound is infinite.
+
+    See Also
+    --------
+    fit : ``ioc fit ... --crlb`` adds this bound to the result JSON.
+    compare : Each method's error against the bound, where the truth is known.
+
+    Examples
+    --------
+    The F-16 at 1 % noise, model-based: S to about 0.3 %, R to a few hundredths of a percent.
+
+    >>> import numpy as np
+    >>> import ioc
+    >>> sc = ioc.get_scenario("f16-nondiagonal")
+    >>> bound = ioc.crlb(sc.dataset(), sc.system, sc.cost, noise=0.01)
+    >>> S_rel = np.linalg.norm(bound["S_std"]) / np.linalg.norm(sc.cost.S)
+    >>> bool(1e-4 < S_rel < 1e-2)
+    True
+
+    The bound is linear in the noise level:
+
+    >>> half = ioc.crlb(sc.dataset(), sc.system, sc.cost, noise=0.005)
+    >>> bool(np.allclose(np.array(half["R_std"]) * 2, bound["R_std"], rtol=1e-6))
+    True
+    """
+    if data is None:
+        raise InputError("crlb: needs data (the design whose bound is asked for)")
+    dataset = as_dataset(data)
+    given = LinearSystem.coerce(system)
+    if given is not None:
+        dataset = dataset.with_system(given)  # checks sizes and the time domain
+    n, m = dataset.n, dataset.m
+    model_free = given is None
+    at = given if given is not None else dataset.system
+    if at is None:
+        from ..methods import get_method
+        from ..methods.problem import prepare
+
+        spec = get_method("oneshot")
+        problem, _ = prepare(dataset, spec, spec.validate({}), None, rescale=False, hold=hold)
+        at = lk.identified_system(problem.statistics())
+        if at is None:
+            raise NotIdentifiableError("crlb: no system was given and the data do not identify A and B (no "
+                                       "exploratory trajectory excites the inputs); pass system=(A, B)")
+    if cost is None:
+        from ..pipeline import fit
+
+        cost = fit(dataset, "sdp" if given is not None else "oneshot", given, hold=hold)
+    S, R = cost_of(cost, n, m)
+    if isinstance(step, bool) or not isinstance(step, (int, float)) or not 1e-9 <= step <= 1e-2:
+        raise InputError(f"crlb: step must be a number in [1e-9, 1e-2], got {step!r}")
+    des = lk.design(dataset, hold, who="crlb")
+    lay = lk.Layout(n, m, len(des.tracks), model_free)
+    theta = lay.pack(S, R, [tr.X[0] for tr in des.tracks], at.A, at.B)
+    sigma = lk.noise_weights(des, dataset, noise)
+    theta = lk.initial_states(des, lay, theta, at, sigma)
+    J = lk.jacobian(des, lay, theta, at, rel=step)
+    w = 1.0 / sigma[lk.channel_index(des)]
+    constraint = None if des.has_utility else lk.scale_constraint(lay)
+    C = lk.information_covariance(J, w, lay, theta, constraint=constraint, who="crlb")
+    sd = np.sqrt(np.clip(np.diag(C), 0.0, None))
+    return {"S_std": unvech(sd[:lay.ns], n).tolist(), "R_std": unvech(sd[lay.ns:], m).tolist()}

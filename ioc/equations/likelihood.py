@@ -1,0 +1,472 @@
+"""The errors-in-variables likelihood of the data (docs/design.md §3.8): the exact closed loop, sample by sample.
+
+The data model behind :func:`ioc.crlb` and the ``mle`` method: every trajectory is the exact LQR
+closed loop ``u = -K x + v`` of the system from its own initial state ``x0``, with the probe ``v``
+known and modelled between samples by its hold; the recorded states, inputs and utility are that
+loop's samples plus white Gaussian noise, of one standard deviation per channel and trajectory.
+
+One sampling step ``x⁺ = Φ x + G q``:
+
+- continuous time, smooth probe: ``q`` the local cubic's jets ``[v, v', v'', v''']`` (those of the
+  trajectory fit, :func:`ioc.methods.trajectory.data.input_jets`) and ``[Φ G]`` the exponential of
+  the closed loop augmented with a chain of integrators (exact for the cubic);
+- ``foh``: the same with the linear interpolant's jets ``[v_k, (v_k+1 - v_k)/h, 0, 0]``;
+- ``zoh``: the whole input held, ``u(t) = -K x_k + v_k``: ``Φ = E_xx - E_xu K``, ``G = E_xu`` of
+  ``expm([[A, B], [0, 0]] h)``;
+- discrete time: the difference equation, ``Φ = A - BK``, ``G = B``, ``q = v_k``.
+
+The mean of a sample is then a smooth function of the parameters ``θ = (vech S, vech R, x0 of each
+trajectory[, vec A, vec B])``; its Jacobian is taken by central differences (the ``x0`` columns are
+exact, the model being linear in them), all parameter perturbations simulated together.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core.linalg import sym
+from ..core.riccati import lqr
+from ..data.model import LinearSystem
+from ..errors import InputError, NotIdentifiableError, SolverError
+
+__all__ = ["Design", "design", "Layout", "means", "observations", "channel_index", "jacobian", "residuals",
+           "information_covariance", "initial_states", "scale_constraint", "steps_of", "noise_weights",
+           "identified_system", "input_jets", "FD_STEP", "IDENTIFIABLE", "NOISE_FLOOR"]
+
+#: Relative step of the central differences (their error is O(step²), far below any noise).
+FD_STEP = 1e-5
+#: Singular values of the whitened, column-normalised Jacobian below this fraction of the largest
+#: are directions the data do not determine (the differences' own error is about 1e-10).
+IDENTIFIABLE = 1e-7
+#: A channel's noise level is floored at this fraction of its RMS: the model is exact only to the
+#: probe interpolation's O(h⁴) (about 1e-8), so a noise-free channel is no exact constraint.
+NOISE_FLOOR = 1e-9
+#: Parameter perturbations simulated together (memory: batch × samples × channels floats).
+BATCH = 48
+
+
+@dataclass
+class Track:
+    """One trajectory as the likelihood sees it."""
+
+    X: np.ndarray        # (k, n) measured states
+    U: np.ndarray        # (k, m) measured inputs
+    V: np.ndarray        # (k, m) probe (zeros for a pure expert)
+    xi: np.ndarray       # (c,) measured utility at ``rows``
+    rows: np.ndarray     # indices of the utility samples
+    q: np.ndarray        # (k-1, w) the step's input sequence (jets, or v_k)
+    h: float             # sampling step
+
+
+@dataclass
+class Design:
+    """The data's layout for the likelihood: trajectories, the hold, and the time domain."""
+
+    tracks: list
+    n: int
+    m: int
+    dt: float | None
+    hold: str
+
+    @property
+    def has_utility(self) -> bool:
+        return any(tr.rows.size for tr in self.tracks)
+
+    def channel_sizes(self) -> list:
+        """Samples of each channel, in the order of :func:`residuals`: per trajectory x (n), u (m), ξ."""
+        out = []
+        for tr in self.tracks:
+            k = tr.X.shape[0]
+            out += [k] * (self.n + self.m) + ([tr.rows.size] if tr.rows.size else [])
+        return out
+
+
+def input_jets(V: np.ndarray, h: float) -> np.ndarray:
+    """Derivatives ``[v, v', v'', v''']`` at the start of every sample interval (k-1, 4m).
+
+    On interval ``[t_j, t_{j+1}]`` the probe is the cubic through the samples ``j-1 .. j+2``
+    (shifted inwards at the ends; quadratic/linear for 3/2 samples).
+    """
+    k, m = V.shape
+    p = min(3, k - 1)
+    steps = np.arange(k - 1)
+    j0 = np.clip(steps - 1, 0, k - 1 - p)
+    off = j0 - steps  # the points sit at τ = off, off+1, ..., off+p (in units of h)
+    jets = np.zeros((k - 1, 4 * m))
+    for o in np.unique(off):
+        tau = o + np.arange(p + 1)
+        coef = np.linalg.inv(np.vander(tau, p + 1, increasing=True))  # values -> monomial coefficients
+        fact = np.array([np.prod(np.arange(1, q + 1)) / h ** q for q in range(p + 1)])
+        deriv = fact[:, None] * coef  # (p+1, p+1): values -> derivatives at τ = 0
+        sel = np.flatnonzero(off == o)
+        idx = j0[sel][:, None] + np.arange(p + 1)  # (s, p+1)
+        vals = V[idx]  # (s, p+1, m)
+        der = np.einsum("qp,spm->sqm", deriv, vals)  # (s, p+1, m)
+        jets[sel, :(p + 1) * m] = der.reshape(sel.size, -1)
+    return jets
+
+
+def _jets(V: np.ndarray, h: float, hold: str) -> np.ndarray:
+    if hold == "foh":
+        k, m = V.shape
+        q = np.zeros((k - 1, 4 * m))
+        q[:, :m] = V[:-1]
+        q[:, m:2 * m] = np.diff(V, axis=0) / h
+        return q
+    return input_jets(V, h)
+
+
+def design(dataset, hold: str = "auto", who: str = "likelihood") -> Design:
+    """The :class:`Design` of a dataset; continuous-time trajectories must be uniformly sampled.
+
+    ``hold``: the probe's hold (``"auto"``: decided from the data, :func:`ioc.statistics.hold.dataset_hold`).
+    """
+    n, m = dataset.n, dataset.m
+    dt = dataset.dt
+    if dt is not None:
+        hold = "zoh"
+    elif any(tr.is_exploratory for tr in dataset):
+        from ..statistics.hold import dataset_hold
+
+        hold = dataset_hold(dataset, hold)[1]["hold"]
+        hold = hold if hold in ("foh", "zoh") else "smooth"
+    else:
+        hold = "smooth" if hold == "auto" else hold  # a pure expert: no probe, any hold of v = 0 is the same
+    tracks = []
+    for i, tr in enumerate(dataset):
+        steps = np.diff(tr.t)
+        h = float(dt) if dt is not None else float((tr.t[-1] - tr.t[0]) / (tr.k - 1))
+        if np.abs(steps - h).max() > 1e-6 * h:
+            raise InputError(f"{who}: trajectory {tr.name or i} is not uniformly sampled; the exact closed loop is "
+                             "stepped sample by sample at one step per trajectory (resample it, or split it where "
+                             "the step changes)")
+        V = np.zeros((tr.k, m)) if tr.V is None else np.asarray(tr.V, float)
+        if dt is not None or hold == "zoh":
+            q = V[:-1]
+        else:
+            q = _jets(V, h, hold)
+        rows = np.flatnonzero(tr.utility_mask) if tr.xi is not None else np.zeros(0, int)
+        xi = np.asarray(tr.xi, float)[rows] if rows.size else np.zeros(0)
+        tracks.append(Track(np.asarray(tr.X, float), np.asarray(tr.U, float), V, xi, rows, q, h))
+    return Design(tracks, n, m, dt, hold)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where each parameter sits in ``θ``: ``vech S``, ``vech R``, each ``x0``, then ``vec A``, ``vec B`` if free."""
+
+    n: int
+    m: int
+    trajectories: int
+    model_free: bool
+
+    @property
+    def ns(self) -> int:
+        return self.n * (self.n + 1) // 2
+
+    @property
+    def nr(self) -> int:
+        return self.m * (self.m + 1) // 2
+
+    @property
+    def cost(self) -> slice:
+        return slice(0, self.ns + self.nr)
+
+    @property
+    def x0(self) -> slice:
+        a = self.ns + self.nr
+        return slice(a, a + self.trajectories * self.n)
+
+    @property
+    def system(self) -> slice:
+        a = self.x0.stop
+        return slice(a, a + (self.n * self.n + self.n * self.m if self.model_free else 0))
+
+    @property
+    def size(self) -> int:
+        return self.system.stop
+
+    def pack(self, S, R, x0s, A=None, B=None) -> np.ndarray:
+        iu, ju = np.triu_indices(self.n)
+        ir, jr = np.triu_indices(self.m)
+        parts = [np.asarray(S, float)[iu, ju], np.asarray(R, float)[ir, jr], np.ravel(x0s)]
+        if self.model_free:
+            parts += [np.ravel(A), np.ravel(B)]
+        return np.concatenate(parts)
+
+    def unpack(self, theta):
+        """``(S, R, x0s (T, n), A or None, B or None)``."""
+        n, m = self.n, self.m
+        S = np.zeros((n, n))
+        S[np.triu_indices(n)] = theta[:self.ns]
+        S = S + np.triu(S, 1).T
+        R = np.zeros((m, m))
+        R[np.triu_indices(m)] = theta[self.ns:self.ns + self.nr]
+        R = R + np.triu(R, 1).T
+        x0s = theta[self.x0].reshape(self.trajectories, n)
+        A = B = None
+        if self.model_free:
+            s = theta[self.system]
+            A, B = s[:n * n].reshape(n, n), s[n * n:].reshape(n, m)
+        return S, R, x0s, A, B
+
+
+def step(A, B, K, h: float, hold: str, dt):
+    """``(Φ, G)`` of one sampling step of the closed loop (see the module notes)."""
+    from scipy.linalg import expm
+
+    n, m = B.shape
+    if dt is not None:
+        return A - B @ K, B
+    if hold == "zoh":
+        E = expm(np.block([[A, B], [np.zeros((m, n + m))]]) * h)
+        return E[:n, :n] - E[:n, n:] @ K, E[:n, n:]
+    q = 4 * m
+    M = np.zeros((n + q, n + q))
+    M[:n, :n] = A - B @ K
+    M[:n, n:n + m] = B
+    M[n:n + q - m, n + m:] = np.eye(q - m)
+    E = expm(M * h)
+    return E[:n, :n], E[:n, n:]
+
+
+def _gains(des: Design, lay: Layout, thetas, system):
+    """Per perturbation: ``(S, R, K, x0s, A, B)``; a non-stabilisable or indefinite cost is a SolverError."""
+    out = []
+    for th in thetas:
+        S, R, x0s, A, B = lay.unpack(th)
+        if A is None:
+            A, B = system.A, system.B
+        K, _ = lqr((A, B) if des.dt is None else (A, B, des.dt), sym(S), sym(R))
+        out.append((S, R, K, x0s, A, B))
+    return out
+
+
+def means(des: Design, lay: Layout, thetas, system) -> np.ndarray:
+    """The noise-free samples ``(P, rows)`` at each parameter vector of ``thetas`` (P, p).
+
+    Rows, trajectory by trajectory: the states (sample-major), the inputs, then the utility at its
+    samples — the order of :func:`residuals`.
+    """
+    thetas = np.atleast_2d(thetas)
+    sets = _gains(des, lay, thetas, system)
+    P = len(sets)
+    blocks = []
+    for j, tr in enumerate(des.tracks):
+        k = tr.X.shape[0]
+        steps = [step(A, B, K, tr.h, des.hold, des.dt) for (_, _, K, _, A, B) in sets]
+        Phi = np.stack([s[0] for s in steps])          # (P, n, n)
+        G = np.stack([s[1] for s in steps])            # (P, n, w)
+        Gq = np.einsum("piw,kw->kpi", G, tr.q)         # (k-1, P, n)
+        X = np.empty((k, P, des.n))
+        X[0] = np.stack([s[3][j] for s in sets])
+        for i in range(k - 1):
+            X[i + 1] = np.einsum("pij,pj->pi", Phi, X[i]) + Gq[i]
+        Ks = np.stack([s[2] for s in sets])            # (P, m, n)
+        U = -np.einsum("pmn,kpn->kpm", Ks, X) + tr.V[:, None, :]
+        part = [X.transpose(1, 2, 0).reshape(P, -1), U.transpose(1, 2, 0).reshape(P, -1)]
+        if tr.rows.size:
+            Ss = np.stack([s[0] for s in sets])
+            Rs = np.stack([s[1] for s in sets])
+            Xr, Ur = X[tr.rows], U[tr.rows]
+            part.append(np.einsum("kpi,pij,kpj->pk", Xr, Ss, Xr) + np.einsum("kpi,pij,kpj->pk", Ur, Rs, Ur))
+        blocks.append(np.hstack(part))
+    return np.hstack(blocks)
+
+
+def observations(des: Design) -> np.ndarray:
+    """The measured samples in the order of :func:`means` (channel-major within each trajectory)."""
+    parts = []
+    for tr in des.tracks:
+        parts += [tr.X.T.ravel(), tr.U.T.ravel(), tr.xi]
+    return np.concatenate(parts)
+
+
+def channel_index(des: Design) -> np.ndarray:
+    """For each row of :func:`means`, the index of its channel (of :meth:`Design.channel_sizes`)."""
+    return np.repeat(np.arange(len(des.channel_sizes())), des.channel_sizes())
+
+
+def residuals(des: Design, lay: Layout, theta, system) -> np.ndarray:
+    """Measured minus modelled samples at ``theta`` (unweighted)."""
+    return observations(des) - means(des, lay, theta, system)[0]
+
+
+def scale_constraint(lay: Layout) -> np.ndarray:
+    """The row of ``tr(R)`` over the cost parameters: the scale without utility (ioc's ``normalize='trace'``)."""
+    row = np.zeros(lay.ns + lay.nr)
+    ir, jr = np.triu_indices(lay.m)
+    row[lay.ns + np.flatnonzero(ir == jr)] = 1.0
+    return row
+
+
+def initial_states(des: Design, lay: Layout, theta, system, sigma) -> np.ndarray:
+    """``theta`` with each trajectory's initial state fitted by weighted least squares (the model is linear in it).
+
+    ``sigma``: each channel's noise level (the weights are ``1/σ``).
+    """
+    theta = np.array(theta, float)
+    sl = lay.x0
+    idx = np.arange(sl.start, sl.stop)
+    E = np.zeros((idx.size, theta.size))
+    E[np.arange(idx.size), idx] = 1.0
+    base = means(des, lay, theta, system)[0]
+    cols = (means(des, lay, theta + E, system) - base).T
+    r = observations(des) - base
+    w = 1.0 / np.asarray(sigma, float)[channel_index(des)]
+    theta[sl] += np.linalg.lstsq(cols * w[:, None], r * w, rcond=None)[0]
+    return theta
+
+
+def steps_of(lay: Layout, theta, rel: float) -> np.ndarray:
+    """Central-difference steps: ``rel`` times each parameter's size, or its block's typical size."""
+    scale = np.abs(theta).astype(float)
+    for sl in (slice(0, lay.ns), slice(lay.ns, lay.ns + lay.nr), lay.x0, lay.system):
+        block = np.abs(theta[sl])
+        if block.size:
+            scale[sl] = np.maximum(scale[sl], np.max(block) if np.max(block) > 0 else 1.0)
+    return rel * scale
+
+
+def jacobian(des: Design, lay: Layout, theta, system, rel: float = FD_STEP) -> np.ndarray:
+    """``∂ mean / ∂θ`` (rows, p) by central differences, the perturbations simulated in batches."""
+    theta = np.asarray(theta, float)
+    p = theta.size
+    h = steps_of(lay, theta, rel)
+    cols = []
+    for a in range(0, p, BATCH // 2):
+        idx = np.arange(a, min(p, a + BATCH // 2))
+        E = np.zeros((idx.size, p))
+        E[np.arange(idx.size), idx] = h[idx]
+        plus = means(des, lay, theta + E, system)
+        minus = means(des, lay, theta - E, system)
+        cols.append(((plus - minus) / (2 * h[idx])[:, None]).T)
+    return np.hstack(cols)
+
+
+def information_covariance(J: np.ndarray, weights: np.ndarray, lay: Layout, theta, *, constraint=None,
+                           who: str = "crlb") -> np.ndarray:
+    """The Cramér–Rao covariance of the cost parameters, the nuisance profiled out.
+
+    ``J`` the Jacobian of the means, ``weights`` each row's ``1/σ`` (the Fisher information is
+    ``J' W² J``). The nuisance columns (initial states, ``A``, ``B``) are projected out of the
+    cost's (the Schur complement of the information, robust to nuisance the data leave open);
+    ``constraint`` (a row over the cost parameters) fixes the scale when no utility is measured:
+    the constrained bound ``U (U' F U)⁻¹ U'`` on the constraint's null space ``U``.
+
+    Raises NotIdentifiableError when the data leave a direction of the cost undetermined.
+    """
+    Jw = J * weights[:, None]
+    c = lay.cost
+    Jc, Jn = Jw[:, c], np.delete(Jw, np.arange(c.start, c.stop), axis=1)
+    if Jn.shape[1]:
+        # the nuisance's column space, its rank decided on column-normalised columns
+        norms = np.linalg.norm(Jn, axis=0)
+        keep = norms > 0
+        Q, s, _ = np.linalg.svd(Jn[:, keep] / norms[keep], full_matrices=False)
+        Q = Q[:, s > IDENTIFIABLE * s[0]]
+        Jc = Jc - Q @ (Q.T @ Jc)
+    # in units of each parameter's size (the rank decision and the conditioning then mean the same at any scale)
+    # (one size per matrix, its largest entry: a zero entry's column is no less determined than another's)
+    scale = np.empty(c.stop - c.start)
+    for sl in (slice(0, lay.ns), slice(lay.ns, lay.ns + lay.nr)):
+        top = np.abs(theta[sl]).max()
+        scale[sl] = top if top > 0 else 1.0
+    U = np.eye(Jc.shape[1])
+    if constraint is not None:
+        _, _, vt = np.linalg.svd(np.atleast_2d(constraint) * scale)
+        U = vt[np.atleast_2d(constraint).shape[0]:].T
+    Jr = (Jc * scale) @ U
+    sv = np.linalg.svd(Jr, compute_uv=False)
+    if sv.size == 0 or not np.isfinite(sv).all():
+        raise SolverError(f"{who}: the information matrix is not finite", status="numerical-failure")
+    loose = int(np.sum(sv <= IDENTIFIABLE * sv[0])) if sv[0] > 0 else sv.size
+    if loose:
+        raise NotIdentifiableError(
+            f"{who}: the data do not determine the cost: the Fisher information of (S, R) is singular in {loose} "
+            f"direction(s) (singular values below {IDENTIFIABLE:g} of the largest), so no unbiased estimator has a "
+            "finite variance; record probed (exploratory) trajectories, measure the utility on more samples, or fix "
+            "the scale", dimension=loose)
+    Fr = Jr.T @ Jr
+    Cr = np.linalg.inv(Fr)
+    D = np.diag(scale) @ U
+    return D @ Cr @ D.T
+
+
+def _channel_rms(des):
+    out = []
+    for tr in des.tracks:
+        rx = np.sqrt(np.mean(tr.X ** 2, axis=0))
+        ru = np.sqrt(np.mean(tr.U ** 2, axis=0))
+        rxi = np.sqrt(np.mean(tr.xi ** 2)) if tr.xi.size else None
+        out.append((rx, ru, rxi))
+    return out
+
+
+def noise_weights(des, dataset, noise=None, who: str = "crlb") -> np.ndarray:
+    """Each channel's noise standard deviation, in the order of :meth:`Design.channel_sizes`.
+
+    ``noise``: None (estimated from the data, :func:`ioc.statistics.noise.estimate_noise`), a number
+    (that fraction of each channel's RMS, as :func:`ioc.simulate_dataset` adds it), or a dict
+    ``{"x", "u", "xi"}`` of absolute standard deviations (scalars, per channel, or per trajectory
+    and channel).
+    """
+    T, n, m = len(des.tracks), des.n, des.m
+    rms = _channel_rms(des)
+    if noise is None:
+        from ..statistics.noise import estimate_noise
+
+        model = estimate_noise(dataset)
+        sx, su, sxi = np.asarray(model.x, float), np.asarray(model.u, float), np.asarray(model.xi, float)
+    elif isinstance(noise, dict):
+        unknown = set(noise) - {"x", "u", "xi"}
+        if unknown:
+            raise InputError(f"{who}: noise has unknown keys {sorted(unknown)}; use 'x', 'u' and 'xi'")
+        try:
+            sx = np.broadcast_to(np.asarray(noise.get("x", 0.0), float), (T, n)).copy()
+            su = np.broadcast_to(np.asarray(noise.get("u", 0.0), float), (T, m)).copy()
+            sxi = np.broadcast_to(np.asarray(noise.get("xi", 0.0), float), (T,)).copy()
+        except ValueError:
+            raise InputError(f"{who}: noise's 'x', 'u', 'xi' must be scalars or of shapes ({n},) / ({T}, {n}), "
+                             f"({m},) / ({T}, {m}) and ({T},)") from None
+    else:
+        if isinstance(noise, bool) or not isinstance(noise, (int, float, np.integer, np.floating)):
+            raise InputError(f"{who}: noise must be None (estimated), a relative level or a dict of standard "
+                             f"deviations, got {type(noise).__name__}")
+        sx = np.array([noise * r[0] for r in rms])
+        su = np.array([noise * r[1] for r in rms])
+        sxi = np.array([noise * (r[2] or 0.0) for r in rms])
+    for name, s in (("x", sx), ("u", su), ("xi", sxi)):
+        if not np.isfinite(s).all() or (s < 0).any():
+            raise InputError(f"{who}: noise {name!r} must be finite and non-negative")
+    out = []
+    for i, tr in enumerate(des.tracks):
+        rx, ru, rxi = rms[i]
+        out += list(np.maximum(sx[i], NOISE_FLOOR * np.maximum(rx, 1e-300)))
+        out += list(np.maximum(su[i], NOISE_FLOOR * np.maximum(ru, 1e-300)))
+        if tr.xi.size:
+            out.append(max(float(sxi[i]), NOISE_FLOOR * max(rxi, 1e-300)))
+    return np.array(out)
+
+
+def identified_system(stats):
+    """``(A, B)`` identified from the data's window rows ``[Ix, Iu, δx]`` by least squares, or None.
+
+    ``δx = A Ix + B Iu`` over every window (``δx = (A - I) Σx + B Σu`` in discrete time). None
+    when the rows do not determine ``B`` (no exploratory data: ``Iu = -K Ix``).
+    """
+
+    n, m = stats.n, stats.m
+    Rl = stats.linear
+    if Rl.shape[0] < n + m:
+        return None
+    sv = np.linalg.svd(Rl[:, :n + m], compute_uv=False)
+    if sv[-1] <= (n + m) * 1e2 * np.finfo(float).eps * sv[0]:
+        return None
+    theta = np.linalg.lstsq(Rl[:, :n + m], Rl[:, n + m:], rcond=None)[0]
+    A, B = theta[:n].T, theta[n:].T
+    if stats.discrete:
+        A = A + np.eye(n)
+    return LinearSystem(A, B, stats.dt)

@@ -1,0 +1,348 @@
+"""Maximum likelihood (docs/design.md §3.8): the errors-in-variables estimate of the cost from the samples.
+
+The data model is :mod:`ioc.equations.likelihood`'s: each trajectory the exact LQR closed loop from
+its own initial state (the probe modelled between samples by its hold; discrete time, the
+difference equation), every recorded channel (each state, each input, the utility; per trajectory)
+that loop's samples plus white Gaussian noise of its own unknown level. The likelihood is
+maximised over the cost, the initial states, ``A`` and ``B`` (when no system is given, or with
+``estimate_system=True``) and the noise levels; the levels are profiled out, leaving
+
+    -2 log L = Σ_c N_c log(RSS_c / N_c)     (+ const)
+
+over the channels ``c`` with ``N_c`` samples and residual sum of squares ``RSS_c``. The Riccati
+(CARE / DARE) condition is eliminated: ``K`` is the LQR gain of the current ``(S, R)``.
+
+The iteration is Gauss–Newton on that profiled likelihood (each step a weighted least squares
+with the current levels, a backtracking line search on ``-2 log L``), started from the best convex
+answer (``sdp``, ``oneshot``, ``utility-ls``: whichever applies and fits the data best). It stops by
+the likelihood's own test: when the step's predicted gain in ``log L`` falls below ``tol`` (1e-6
+by default: far below one unit, the likelihood's statistical resolution). Its Jacobian is that of
+:func:`ioc.equations.likelihood.jacobian`: central differences of the exact closed loop (the
+initial states' columns exact).
+
+Without utility only the gain is determined: ``tr(R)`` is held at the start's (the scale), and a
+family of costs beyond the scale is refused (:class:`~ioc.errors.NotIdentifiableError`).
+
+``uncertainty`` (``"auto"`` or ``"fisher"``) is the inverse of the observed Fisher information at
+the optimum, the nuisance profiled out (a Schur complement): the Cramér–Rao covariance at the
+estimate. Where it differs from the sandwich: docs/design.md §3.8.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..core.linalg import eig_floor, sym, unvech
+from ..core.riccati import lqr
+from ..equations import likelihood as lk
+from ..errors import ConvergenceWarning, InputError, IOCError, NotIdentifiableError, SolverError, warning_text
+from ..result import IOCResult
+from . import options as opt
+from .problem import Method
+
+__all__ = ["METHOD", "profiled"]
+
+#: Backtracking halvings of one Gauss–Newton step before the iteration gives up.
+HALVINGS = 30
+
+
+def profiled(r: np.ndarray, index: np.ndarray, sizes: np.ndarray, floor: np.ndarray) -> tuple:
+    """``(-2 log L, σ per channel)`` of residuals ``r`` with each channel's level profiled out.
+
+    ``floor``: each channel's least level (the model's own accuracy, :data:`~ioc.equations.likelihood.NOISE_FLOOR`
+    of its RMS), so that noise-free data leave the likelihood bounded.
+    """
+    rss = np.bincount(index, weights=r * r, minlength=sizes.size)
+    var = np.maximum(rss / sizes, floor ** 2)
+    return float(np.sum(sizes * np.log(var))), np.sqrt(var)
+
+
+def _candidates(problem, model_free: bool):
+    """``[(name, S, R)]``: the convex answers that apply to these data (their failures skipped)."""
+    from .oneshot import METHOD as ONESHOT
+    from .sdp import METHOD as SDP
+    from .utility_ls import METHOD as UTILITY_LS
+
+    specs = ([] if model_free else [SDP]) + [ONESHOT, UTILITY_LS]
+    out, notes = [], []
+    for spec in specs:
+        name = spec.name
+        try:
+            opts = spec.validate({} if problem.dataset.has_utility or name == "utility-ls"
+                                 else {"normalize": "trace"})
+            res = spec.solve(dataclasses.replace(problem, method=name, options=opts, callback=None))
+            S, R = sym(np.asarray(res.S, float)), sym(np.asarray(res.R, float))
+            if not (np.isfinite(S).all() and np.isfinite(R).all()) or np.linalg.eigvalsh(R).min() <= 0:
+                raise SolverError("non-finite S or R not positive definite")
+            out.append((name, eig_floor(S)[0], R))
+        except (IOCError, ValueError, np.linalg.LinAlgError, ZeroDivisionError, FloatingPointError) as exc:
+            notes.append(f"{name}: {' '.join(str(exc).split())[:120]}")
+    return out, notes
+
+
+class _Model:
+    """The likelihood of one problem: its design, layout and fixed system."""
+
+    def __init__(self, problem, model_free):
+        self.des = lk.design(problem.dataset, problem.hold, who="mle")
+        self.lay = lk.Layout(problem.n, problem.m, len(self.des.tracks), model_free)
+        self.system = problem.system
+        self.y = lk.observations(self.des)
+        self.index = lk.channel_index(self.des)
+        self.sizes = np.array(self.des.channel_sizes(), float)
+        rms = np.sqrt(np.bincount(self.index, weights=self.y ** 2, minlength=self.sizes.size) / self.sizes)
+        self.rms = rms
+        self.floor = lk.NOISE_FLOOR * np.maximum(rms, np.finfo(float).tiny)
+        self.constraint = None if self.des.has_utility else np.concatenate(
+            [lk.scale_constraint(self.lay), np.zeros(self.lay.size - self.lay.ns - self.lay.nr)])
+
+    def objective(self, theta):
+        """``(-2 log L, residuals, σ)`` or ``(inf, None, None)`` where the cost has no stabilising LQR gain."""
+        S, R, _, A, B = self.lay.unpack(theta)
+        if np.linalg.eigvalsh(R).min() <= 0 or np.linalg.eigvalsh(S).min() < -1e-12 * max(np.abs(S).max(), 1.0):
+            return np.inf, None, None
+        try:
+            with np.errstate(all="ignore"):
+                r = self.y - lk.means(self.des, self.lay, theta, self.system)[0]
+        except (IOCError, np.linalg.LinAlgError, ValueError):
+            return np.inf, None, None
+        if not np.isfinite(r).all():
+            return np.inf, None, None
+        f, sigma = profiled(r, self.index, self.sizes, self.floor)
+        return f, r, sigma
+
+
+def _gauss_newton(model, theta, tol, max_iter, progress):
+    """Maximise the profiled likelihood from ``theta``.
+
+    Returns ``(theta, f, residuals, σ, iterations, converged, stalled, history)``; ``stalled``: the line
+    search found no decrease before the stopping test.
+    """
+    f, r, sigma = model.objective(theta)
+    if not np.isfinite(f):
+        raise SolverError("mle: the starting cost has no stabilising LQR gain", status="bad-start")
+    lay = model.lay
+    history = []
+    converged = stalled = False
+    it = 0
+    for it in range(1, max_iter + 1):
+        progress(it, max_iter, f"-2 log L = {f:.6g}")
+        w = 1.0 / sigma[model.index]
+        J = lk.jacobian(model.des, lay, theta, model.system) * w[:, None]
+        rw = r * w
+        # the scale (without utility) and, where S is singular, its face of the PSD cone are held
+        rows = [] if model.constraint is None else [model.constraint[None, :]]
+        rows.append(_face_rows(lay, theta))
+        U = _null_space(np.vstack(rows))
+        Jr = J if U is None else J @ U
+        norms = np.linalg.norm(Jr, axis=0)
+        norms = np.where(norms > 0, norms, 1.0)
+        step, *_ = np.linalg.lstsq(Jr / norms, rw, rcond=1e-12)
+        step = step / norms
+        gain = float(rw @ (Jr @ step))  # predicted decrease of the weighted squares: twice the gain in log L
+        delta = step if U is None else U @ step
+        history.append({"objective": f, "predicted_gain": 0.5 * gain})
+        if 0.5 * gain <= tol or np.linalg.norm(delta) <= 1e-13 * np.linalg.norm(theta):
+            converged = True
+            break
+        t = 1.0
+        for _ in range(HALVINGS):
+            trial = _psd(lay, theta + t * delta)  # S stays in the cone: a singular S is the optimum on its face
+            f_new, r_new, s_new = model.objective(trial)
+            if f_new < f:
+                break
+            t *= 0.5
+        else:
+            # no decrease along the Gauss–Newton direction: at the optimum to the arithmetic (the
+            # differences' and the model's own accuracy) when the step left is that small
+            converged = np.linalg.norm(delta) <= 1e-6 * np.linalg.norm(theta)
+            stalled = not converged
+            break
+        theta = trial
+        f, r, sigma = f_new, r_new, s_new
+    return theta, f, r, sigma, it, converged, stalled, history
+
+
+def _psd(lay, theta):
+    """``theta`` with its ``S`` projected onto the PSD cone (unchanged when it is in it)."""
+    S = lay.unpack(theta)[0]
+    lam, V = np.linalg.eigh(S)
+    if lam[0] >= 0:
+        return theta
+    out = np.array(theta, float)
+    out[:lay.ns] = ((V * np.maximum(lam, 0.0)) @ V.T)[np.triu_indices(lay.n)]
+    return out
+
+
+#: An eigenvalue of S below this fraction of the largest puts S on a face of the PSD cone.
+FACE = 1e-10
+
+
+def _face_rows(lay, theta) -> np.ndarray:
+    """Rows over ``θ`` that keep ``v'Sv = 0`` for each null direction ``v`` of ``S`` (its face of the cone)."""
+    S = lay.unpack(theta)[0]
+    lam, V = np.linalg.eigh(S)
+    iu, ju = np.triu_indices(lay.n)
+    rows = []
+    for k in np.flatnonzero(lam <= FACE * max(lam[-1], np.finfo(float).tiny)):
+        v = V[:, k]
+        row = np.zeros(lay.size)
+        row[:lay.ns] = v[iu] * v[ju] * np.where(iu == ju, 1.0, 2.0)
+        rows.append(row)
+    return np.array(rows).reshape(-1, lay.size)
+
+
+def _null_space(rows):
+    """An orthonormal basis of ``{d : rows @ d = 0}`` (None when there are no rows)."""
+    if rows is None or not len(rows):
+        return None
+    _, sv, vt = np.linalg.svd(rows)
+    rank = int(np.sum(sv > 1e-12 * sv[0]))
+    return vt[rank:].T
+
+
+def _fisher(model, theta, sigma):
+    """Observed Fisher covariance of the cost parameters (nuisance profiled out) and the Jacobian behind it."""
+    w = 1.0 / sigma[model.index]
+    J = lk.jacobian(model.des, model.lay, theta, model.system)
+    constraint = None if model.constraint is None else model.constraint[:model.lay.ns + model.lay.nr]
+    C = lk.information_covariance(J, w, model.lay, theta, constraint=constraint, who="mle")
+    return C
+
+
+def _gain_std(model, theta, C, system):
+    """Delta-method standard errors of ``K`` and ``P`` at the known system (central differences of the LQR)."""
+    lay = model.lay
+    S, R, _, A, B = lay.unpack(theta)
+    sysm = system if A is None else type(system)(A, B, system.dt) if system is not None else None
+    if sysm is None:
+        return None, None
+    p = lay.ns + lay.nr
+    h = lk.steps_of(lay, theta, 1e-6)[:p]
+    dK, dP = [], []
+    for i in range(p):
+        e = np.zeros(lay.size)
+        e[i] = h[i]
+        Sp, Rp, *_ = lay.unpack(theta + e)
+        Sm, Rm, *_ = lay.unpack(theta - e)
+        Kp, Pp = lqr(sysm, sym(Sp), sym(Rp))
+        Km, Pm = lqr(sysm, sym(Sm), sym(Rm))
+        dK.append(((Kp - Km) / (2 * h[i])).ravel())
+        dP.append(((Pp - Pm) / (2 * h[i])).ravel())
+    dK, dP = np.array(dK).T, np.array(dP).T
+    K_std = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", dK, C, dK), 0, None)).reshape(np.shape(lqr(sysm, S, R)[0]))
+    P_std = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", dP, C, dP), 0, None)).reshape(S.shape)
+    return K_std, P_std
+
+
+def _solve(problem) -> IOCResult:
+    o = problem.options
+    dataset = problem.dataset
+    if dataset is None:
+        raise InputError("mle needs data")
+    model_free = problem.system is None or bool(o.get("estimate_system"))
+    n, m = problem.n, problem.m
+    system = problem.system
+    if model_free:
+        ident = lk.identified_system(problem.statistics())
+        start_system = ident if system is None else system
+        if start_system is None:
+            raise NotIdentifiableError("mle: no system was given and the data do not identify A and B (no "
+                                       "exploratory trajectory excites the inputs); pass the system")
+    problem.progress(0, 1, "warm start")
+    model = _Model(problem, model_free)
+    lay = model.lay
+    x0s = [tr.X[0] for tr in model.des.tracks]
+    starts, notes = [], []
+    if o.get("S0") is not None or o.get("R0") is not None or o.get("warm_start") in (None, "none"):
+        from ..data.model import matrix_option
+
+        starts = [("S0/R0", sym(matrix_option(1.0 if o.get("S0") is None else o["S0"], "S0", n)),
+                   sym(matrix_option(1.0 if o.get("R0") is None else o["R0"], "R0", m)))]
+    else:
+        starts, notes = _candidates(problem, model_free)
+        if not starts:
+            raise SolverError(f"mle: no convex method gives a start on these data ({'; '.join(notes)}); pass S0= "
+                              "and R0=", status="no-start")
+    best = None
+    for name, S, R in starts:
+        if model_free:
+            theta = lay.pack(S, R, x0s, start_system.A, start_system.B)
+            sysm = None
+        else:
+            theta = lay.pack(S, R, x0s)
+            sysm = system
+        try:
+            lqr(system if system is not None else start_system, S, R)
+        except IOCError:
+            S = S + 1e-6 * max(np.trace(S) / n, 1.0) * np.eye(n)
+            theta[:lay.ns] = S[np.triu_indices(n)]
+        del sysm
+        f, _, sigma = model.objective(theta)
+        if np.isfinite(f):
+            theta = lk.initial_states(model.des, lay, theta, model.system, sigma)
+            f = model.objective(theta)[0]
+        if best is None or f < best[0]:
+            best = (f, name, theta)
+    if best is None or not np.isfinite(best[0]):
+        raise SolverError("mle: no start has a stabilising LQR gain", status="bad-start")
+    _, start_name, theta = best
+    tol = 1e-6 if o.get("tol") is None else float(o["tol"])
+    max_iter = 50 if o.get("max_iter") is None else int(o["max_iter"])
+    theta, f, r, sigma, iters, converged, stalled, history = _gauss_newton(model, theta, tol, max_iter,
+                                                                           problem.progress)
+    warnings = []
+    if stalled:
+        warnings.append(warning_text("mle: the line search found no decrease of the likelihood along the Gauss–Newton "
+                                     "step before the stopping test; returned the last iterate, not converged",
+                                     ConvergenceWarning))
+    elif not converged:
+        warnings.append(warning_text(f"mle: the Gauss–Newton iteration spent its budget of {max_iter} iterations "
+                                     "before the likelihood's stopping test; returned the last iterate, not "
+                                     "converged; pass a larger max_iter=", ConvergenceWarning))
+    S, R, _, A, B = lay.unpack(theta)
+    S, R = sym(S), sym(R)
+    sysm = system if not model_free else type(start_system)(A, B, start_system.dt)
+    K, P = lqr(sysm, S, R)
+    # the observed Fisher information at the optimum: the uncertainty, and the identifiability verdict
+    C = _fisher(model, theta, sigma)
+    sd = np.sqrt(np.clip(np.diag(C), 0, None))
+    K_std, P_std = _gain_std(model, theta, C, sysm)
+    fisher = {"S": unvech(sd[:lay.ns], n), "R": unvech(sd[lay.ns:], m), "K": K_std, "P": P_std}
+    resid_rms = {"x": [], "u": [], "xi": []}
+    c = 0
+    for tr in model.des.tracks:
+        resid_rms["x"].append(sigma[c:c + n].tolist())
+        resid_rms["u"].append(sigma[c + n:c + n + m].tolist())
+        c += n + m
+        if tr.rows.size:
+            resid_rms["xi"].append(float(sigma[c]))
+            c += 1
+        else:
+            resid_rms["xi"].append(None)
+    diagnostics = {"start": start_name, "starts_failed": notes, "neg2_log_likelihood": f, "iterations": iters,
+                   "hold": model.des.hold, "model": "model-free (A, B estimated)" if model_free else "model-based",
+                   "scale": "utility" if model.des.has_utility else f"tr(R) = {np.trace(R):g} (the start's)",
+                   "noise_levels": resid_rms, "history": history[-5:]}
+    extras = {"fisher": fisher, "likelihood": {"sigma": sigma, "sizes": model.sizes, "rms": model.rms}}
+    if model_free:
+        diagnostics["A"], diagnostics["B"] = A.tolist(), B.tolist()
+    return IOCResult("mle", S=S, R=R, P=P, K=K, converged=converged, iterations=iters, warnings=warnings,
+                     diagnostics=diagnostics, extras=extras)
+
+
+OPTIONS = (
+    opt.Option("warm_start", "convex", "start from the best convex answer (sdp, oneshot, utility-ls), or from S0/R0",
+               opt.choice("convex", None, "none"), choices=("convex", "none")),
+    opt.S0, opt.R0,
+    opt.Option("estimate_system", False, "estimate A and B with the cost even when a system is given "
+               "(the model-free likelihood)", opt.boolean),
+    opt.MAX_ITER,
+    opt.Option("tol", None, "stopping test: the step's predicted gain in log-likelihood (default 1e-6)",
+               opt.number(0.0), metavar="TOL"),
+)
+
+METHOD = Method("mle", "errors-in-variables maximum likelihood over the exact closed loop", model_based=False,
+                needs_probe=False, options=OPTIONS, solve=_solve, discrete=True)
