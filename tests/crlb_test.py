@@ -1,4 +1,4 @@
-"""ioc.crlb: the Cramér–Rao bound of a data design (docs/design.md §3.8)."""
+"""ioc.crlb: the Cramér–Rao bound of a data design (docs/design.md §3.7)."""
 
 import json
 
@@ -149,3 +149,16 @@ def test_cli_fit_crlb_key(tmp_path, capsys):
                            tmp_path / "r2.json")
     assert code == 0, err
     assert json.loads((tmp_path / "r2.json").read_text())["crlb"] is None
+
+
+def test_compare_rates_errors_against_the_bound():
+    data = small(noise=0.01, seed=5)
+    truth = {"S": COST.S, "R": COST.R}
+    cmp = ioc.compare(data, ["utility-ls"], system=PLANT, truth=truth, uncertainty=None)
+    row = cmp.rows[0]
+    assert cmp.bound is not None and row.S_over_bound is not None
+    expected = np.linalg.norm(row.result.S - COST.S) / np.linalg.norm(cmp.bound["S_std"])
+    assert row.S_over_bound == pytest.approx(expected)
+    assert "err/CRLB" in cmp.table()
+    # no truth: no bound, and the column says so
+    assert ioc.compare(data, ["utility-ls"], system=PLANT, uncertainty=None).rows[0].S_over_bound is None

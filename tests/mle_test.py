@@ -1,4 +1,4 @@
-"""Method mle: errors-in-variables maximum likelihood over the exact closed loop (docs/design.md §3.8)."""
+"""Method mle: errors-in-variables maximum likelihood over the exact closed loop (docs/design.md §3.7)."""
 
 import warnings
 

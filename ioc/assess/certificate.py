@@ -627,7 +627,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
 
 
 #: Standard error of a channel's residual level against its divided-difference noise estimate, times
-#: √N (measured 0.4–2.2 on well-specified data, white noise, 0.1 % and 1 %: docs/design.md §3.8).
+#: √N (measured 0.4–2.2 on well-specified data, white noise, 0.1 % and 1 %: docs/design.md §3.7).
 LIKELIHOOD_SE = 2.0
 #: Allowance for the divided-difference estimate's own bias (it sees a fraction of coloured noise).
 LIKELIHOOD_MARGIN = 0.1

@@ -1,4 +1,4 @@
-"""The Cramér–Rao bound of a data design: how well any unbiased estimator can recover S and R (docs/design.md §3.8).
+"""The Cramér–Rao bound of a data design: how well any unbiased estimator can recover S and R (docs/design.md §3.7).
 
 The data model is that of :mod:`ioc.equations.likelihood`: the exact LQR closed loop from each
 trajectory's initial state, the probe modelled by its hold, and white Gaussian noise of one level

@@ -386,7 +386,7 @@ def estimate_uncertainty(problem, result, spec, method="auto", level=0.95, sampl
     if problem.dataset is None:
         raise InputError("uncertainty needs data: a fit from a given gain alone has no sampling error to estimate")
     if method in ("auto", "fisher") and result.extras.get("fisher") is not None:
-        # a likelihood's own: the inverse observed Fisher information at the optimum (docs/design.md §3.8)
+        # a likelihood's own: the inverse observed Fisher information at the optimum (docs/design.md §3.7)
         f = result.extras["fisher"]
         return {"method": "fisher", "level": float(level), "samples": int(problem.dataset.n_samples), "S_std": f["S"],
                 "R_std": f["R"], "K_std": f.get("K"), "P_std": f.get("P"), "dof": None, "failed": 0,

@@ -1,4 +1,4 @@
-"""The errors-in-variables likelihood of the data (docs/design.md §3.8): the exact closed loop, sample by sample.
+"""The errors-in-variables likelihood of the data (docs/design.md §3.7): the exact closed loop, sample by sample.
 
 The data model behind :func:`ioc.crlb` and the ``mle`` method: every trajectory is the exact LQR
 closed loop ``u = -K x + v`` of the system from its own initial state ``x0``, with the probe ``v``
@@ -331,19 +331,65 @@ def steps_of(lay: Layout, theta, rel: float) -> np.ndarray:
 
 
 def jacobian(des: Design, lay: Layout, theta, system, rel: float = FD_STEP) -> np.ndarray:
-    """``∂ mean / ∂θ`` (rows, p) by central differences, the perturbations simulated in batches."""
+    """``∂ mean / ∂θ`` (rows, p): central differences for the cost and the system, the perturbations
+    simulated in batches; the initial states' columns exact (:func:`initial_state_columns`)."""
     theta = np.asarray(theta, float)
     p = theta.size
     h = steps_of(lay, theta, rel)
-    cols = []
-    for a in range(0, p, BATCH // 2):
-        idx = np.arange(a, min(p, a + BATCH // 2))
+    J = np.empty((observations(des).size, p))
+    J[:, lay.x0] = initial_state_columns(des, lay, theta, system)
+    rest = np.concatenate([np.arange(lay.cost.start, lay.cost.stop), np.arange(lay.system.start, lay.system.stop)])
+    for a in range(0, rest.size, BATCH // 2):
+        idx = rest[a:a + BATCH // 2]
         E = np.zeros((idx.size, p))
         E[np.arange(idx.size), idx] = h[idx]
         plus = means(des, lay, theta + E, system)
         minus = means(des, lay, theta - E, system)
-        cols.append(((plus - minus) / (2 * h[idx])[:, None]).T)
-    return np.hstack(cols)
+        J[:, idx] = ((plus - minus) / (2 * h[idx])[:, None]).T
+    return J
+
+
+def initial_state_columns(des: Design, lay: Layout, theta, system) -> np.ndarray:
+    """``∂ mean / ∂x0`` of every trajectory, exactly: ``∂x_k = Φ^k``, ``∂u_k = -K ∂x_k`` and
+    ``∂ξ_k = 2 x_k'S ∂x_k + 2 u_k'R ∂u_k`` (the model is linear in ``x0`` but for the utility)."""
+    (S, R, K, _, A, B), = _gains(des, lay, np.atleast_2d(theta), system)
+    n = des.n
+    out = np.zeros((observations(des).size, lay.trajectories * n))
+    row = 0
+    for j, tr in enumerate(des.tracks):
+        k = tr.X.shape[0]
+        Phi = step(A, B, K, tr.h, des.hold, des.dt)[0]
+        D = np.empty((k, n, n))
+        D[0] = np.eye(n)
+        for i in range(k - 1):
+            D[i + 1] = Phi @ D[i]
+        dU = -np.einsum("mn,knj->kmj", K, D)
+        cols = slice(j * n, (j + 1) * n)
+        out[row:row + n * k, cols] = D.transpose(1, 0, 2).reshape(n * k, n)
+        row += n * k
+        out[row:row + des.m * k, cols] = dU.transpose(1, 0, 2).reshape(des.m * k, n)
+        row += des.m * k
+        if tr.rows.size:
+            X = means_of_track(des, lay, theta, system, j)
+            Xr, Ur = X[0][tr.rows], X[1][tr.rows]
+            out[row:row + tr.rows.size, cols] = 2 * (np.einsum("ki,ij,kjl->kl", Xr, S, D[tr.rows])
+                                                    + np.einsum("ki,ij,kjl->kl", Ur, R, dU[tr.rows]))
+            row += tr.rows.size
+    return out
+
+
+def means_of_track(des: Design, lay: Layout, theta, system, j: int):
+    """``(X, U)`` of trajectory ``j`` at ``theta`` (noise-free samples)."""
+    mu = means(des, lay, theta, system)[0]
+    start = 0
+    for i, tr in enumerate(des.tracks):
+        k = tr.X.shape[0]
+        if i == j:
+            X = mu[start:start + des.n * k].reshape(des.n, k).T
+            U = mu[start + des.n * k:start + (des.n + des.m) * k].reshape(des.m, k).T
+            return X, U
+        start += (des.n + des.m) * k + tr.rows.size
+    raise IndexError(j)
 
 
 def information_covariance(J: np.ndarray, weights: np.ndarray, lay: Layout, theta, *, constraint=None,

@@ -1,4 +1,4 @@
-"""Maximum likelihood (docs/design.md §3.8): the errors-in-variables estimate of the cost from the samples.
+"""Maximum likelihood (docs/design.md §3.7): the errors-in-variables estimate of the cost from the samples.
 
 The data model is :mod:`ioc.equations.likelihood`'s: each trajectory the exact LQR closed loop from
 its own initial state (the probe modelled between samples by its hold; discrete time, the
@@ -25,7 +25,7 @@ family of costs beyond the scale is refused (:class:`~ioc.errors.NotIdentifiable
 
 ``uncertainty`` (``"auto"`` or ``"fisher"``) is the inverse of the observed Fisher information at
 the optimum, the nuisance profiled out (a Schur complement): the Cramér–Rao covariance at the
-estimate. Where it differs from the sandwich: docs/design.md §3.8.
+estimate. Where it differs from the sandwich: docs/design.md §3.7.
 """
 
 from __future__ import annotations
@@ -59,20 +59,25 @@ def profiled(r: np.ndarray, index: np.ndarray, sizes: np.ndarray, floor: np.ndar
     return float(np.sum(sizes * np.log(var))), np.sqrt(var)
 
 
-def _candidates(problem, model_free: bool):
-    """``[(name, S, R)]``: the convex answers that apply to these data (their failures skipped)."""
+def _candidates(problem, system):
+    """``[(name, S, R)]``: the convex answers that apply to these data (their failures skipped).
+
+    ``system``: the given one, or (model-free) the one the data's window rows identify, for ``sdp``.
+    """
     from .oneshot import METHOD as ONESHOT
     from .sdp import METHOD as SDP
     from .utility_ls import METHOD as UTILITY_LS
 
-    specs = ([] if model_free else [SDP]) + [ONESHOT, UTILITY_LS]
+    identified = system is not problem.system
     out, notes = [], []
-    for spec in specs:
-        name = spec.name
+    for spec in (SDP, ONESHOT, UTILITY_LS):
+        name = spec.name + (" (at the identified A, B)" if spec is SDP and identified else "")
         try:
-            opts = spec.validate({} if problem.dataset.has_utility or name == "utility-ls"
+            opts = spec.validate({} if problem.dataset.has_utility or spec is UTILITY_LS
                                  else {"normalize": "trace"})
-            res = spec.solve(dataclasses.replace(problem, method=name, options=opts, callback=None))
+            sub = dataclasses.replace(problem, method=spec.name, options=opts, callback=None,
+                                      system=system if spec is SDP else problem.system)
+            res = spec.solve(sub)
             S, R = sym(np.asarray(res.S, float)), sym(np.asarray(res.R, float))
             if not (np.isfinite(S).all() and np.isfinite(R).all()) or np.linalg.eigvalsh(R).min() <= 0:
                 raise SolverError("non-finite S or R not positive definite")
@@ -262,7 +267,7 @@ def _solve(problem) -> IOCResult:
         starts = [("S0/R0", sym(matrix_option(1.0 if o.get("S0") is None else o["S0"], "S0", n)),
                    sym(matrix_option(1.0 if o.get("R0") is None else o["R0"], "R0", m)))]
     else:
-        starts, notes = _candidates(problem, model_free)
+        starts, notes = _candidates(problem, start_system if model_free else system)
         if not starts:
             raise SolverError(f"mle: no convex method gives a start on these data ({'; '.join(notes)}); pass S0= "
                               "and R0=", status="no-start")
@@ -340,8 +345,7 @@ OPTIONS = (
     opt.Option("estimate_system", False, "estimate A and B with the cost even when a system is given "
                "(the model-free likelihood)", opt.boolean),
     opt.MAX_ITER,
-    opt.Option("tol", None, "stopping test: the step's predicted gain in log-likelihood (default 1e-6)",
-               opt.number(0.0), metavar="TOL"),
+    opt.TOL,  # mle: the step's predicted gain in log-likelihood (default 1e-6)
 )
 
 METHOD = Method("mle", "errors-in-variables maximum likelihood over the exact closed loop", model_based=False,
