@@ -16,7 +16,7 @@ import ioc
 MODULES = ("ioc", "ioc.pipeline", "ioc.result", "ioc.methods", "ioc.data.dataset", "ioc.data.model",
            "ioc.data.scenarios", "ioc.data.simulate", "ioc.statistics.gain", "ioc.statistics.moments",
            "ioc.equations.identifiability", "ioc.core.riccati", "ioc.apps.comparison", "ioc.apps.plots", "ioc.errors",
-           "ioc.io", "ioc.data.formats.csv", "ioc.data.formats.system")
+           "ioc.io", "ioc.data.formats.csv", "ioc.data.formats.system", "ioc.assess.crlb")
 FLAGS = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE
 
 _RUNS = {}

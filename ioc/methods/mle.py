@@ -273,18 +273,12 @@ def _solve(problem) -> IOCResult:
                               "and R0=", status="no-start")
     best = None
     for name, S, R in starts:
-        if model_free:
-            theta = lay.pack(S, R, x0s, start_system.A, start_system.B)
-            sysm = None
-        else:
-            theta = lay.pack(S, R, x0s)
-            sysm = system
+        theta = lay.pack(S, R, x0s, start_system.A, start_system.B) if model_free else lay.pack(S, R, x0s)
         try:
-            lqr(system if system is not None else start_system, S, R)
-        except IOCError:
+            lqr(start_system if model_free else system, S, R)
+        except IOCError:  # a singular S without a stabilising solution: nudged into the interior
             S = S + 1e-6 * max(np.trace(S) / n, 1.0) * np.eye(n)
             theta[:lay.ns] = S[np.triu_indices(n)]
-        del sysm
         f, _, sigma = model.objective(theta)
         if np.isfinite(f):
             theta = lk.initial_states(model.des, lay, theta, model.system, sigma)
