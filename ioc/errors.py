@@ -57,7 +57,7 @@ class InputError(IOCError, ValueError):
     ...     ioc.fit(None, "newton")
     ... except ioc.InputError as exc:
     ...     print(exc)
-    unknown method 'newton'; choose from hippocampal, oneshot, sdp, trajectory, utility-ls
+    unknown method 'newton'; choose from hippocampal, mle, oneshot, sdp, trajectory, utility-ls
     >>> issubclass(ioc.InputError, ValueError)
     True
     """
