@@ -59,6 +59,7 @@ if TYPE_CHECKING:  # what type checkers see; at run time each name is loaded on 
 _EXPORTS = {
     "apps.comparison": ["Comparison", "compare"],
     "apps.plots": ["plot_fit"],
+    "assess.crlb": ["crlb"],
     "errors": ["CertificateWarning", "ConvergenceWarning", "DataWarning", "DivergenceError", "InputError", "IOCError",
                "IOCWarning", "NotIdentifiableError", "NotPersistentlyExcitingError", "PrecisionWarning", "SolverError"],
     "statistics.gain": ["estimate_gain"],
@@ -99,5 +100,5 @@ __all__ = [
     "NotIdentifiableError", "NotPersistentlyExcitingError", "SolverError", "DivergenceError", "read_csv",
     "read_system", "read_truth", "write_csv", "compare", "Comparison", "identifiability_report",
     "IdentifiabilityReport", "io", "IOCWarning", "CertificateWarning", "PrecisionWarning", "ConvergenceWarning",
-    "DataWarning", "plot_fit",
+    "DataWarning", "plot_fit", "crlb",
 ]

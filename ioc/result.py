@@ -119,6 +119,8 @@ class IOCResult:
     uncertainty: dict | None = None
     #: Sampling period of a discrete-time result (None: continuous time).
     dt: float | None = None
+    #: The Cramér–Rao bound of the data design (:func:`ioc.crlb`: ``S_std``, ``R_std``), when asked for.
+    crlb: dict | None = None
     #: Internal: what the certificate and the uncertainty need from the solve (not serialised).
     extras: dict = field(default_factory=dict, repr=False)
     #: Cross weight of the cost ``x'Sx + 2x'Nu + u'Ru`` (``cross=True``; None otherwise).
@@ -271,6 +273,7 @@ class IOCResult:
             "N": None if self.N is None else jsonable(self.N),
             "x_ref": None if self.x_ref is None else jsonable(self.x_ref),
             "u_ref": None if self.u_ref is None else jsonable(self.u_ref),
+            "crlb": None if self.crlb is None else jsonable(self.crlb),
         }
 
     def to_json(self, path=None) -> str:
