@@ -81,9 +81,14 @@ class OperatingPoint:
         """The largest ``|x*|``, ``|u*|`` entry in standard errors (inf without them and a non-zero point)."""
         if self.x_std is None:
             return float("inf") if np.any(self.x) or np.any(self.u) else 0.0
-        floor = np.finfo(float).tiny if self.scale is None else ROUNDING * self.scale
-        z = np.abs(np.concatenate([self.x, self.u])) / np.maximum(np.concatenate([self.x_std, self.u_std]), floor)
-        return float(z.max())
+        floor = np.finfo(float).tiny
+        if self.scale is not None:  # rounding of the data's size; a degenerate (zero, nan) scale gives none
+            scale = ROUNDING * np.asarray(self.scale, float)
+            floor = np.where(np.isfinite(scale) & (scale > 0), scale, np.finfo(float).tiny)
+        size, std = np.abs(np.concatenate([self.x, self.u])), np.concatenate([self.x_std, self.u_std])
+        known = np.isfinite(std)  # an entry without a standard error (a degenerate jackknife): zero or not
+        z = np.where(known, size / np.maximum(np.where(known, std, 1.0), floor), np.where(size > floor, np.inf, 0.0))
+        return float(np.nan_to_num(z, nan=0.0).max())  # 0/0: a zero point with a zero spread
 
     def as_dict(self) -> dict:
         return {"x_ref": self.x, "u_ref": self.u, "x_ref_std": self.x_std, "u_ref_std": self.u_std,
