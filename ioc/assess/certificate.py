@@ -291,21 +291,25 @@ class _Figures:
                  "utility-fit": "utility_fit"}.get(name)
         return None if where is None else getattr(self, where)[0]
 
-    def specification(self, st, first=False):
+    def utility_fit_split(self):
+        """``(base, extra)`` columns of the utility-fit regression: a fit with a cross term has x⊗u in its model,
+        so only the linear terms test its form."""
+        n, m = self.n, self.m
+        cross = n * m if self.problem.options.get("cross_fitted") else 0
+        return vech_size(n) + vech_size(m) + cross, n * m + n + m - cross
+
+    def specification(self, st, first=False, names=_SPECIFICATION):
         """The specification tests' vectors at statistics ``st`` (they do not depend on the answer)."""
         out = {}
         n, m = self.n, self.m
-        if st.policy is not None and self.problem.options.get("gain") is None:
+        if "linear-policy" in names and st.policy is not None and self.problem.options.get("gain") is None:
             spec_fig = _specification(st.policy, n, n + m, m)
             if spec_fig is not None:
                 out["linear-policy"] = spec_fig[0]
                 if first:
                     self.policy = spec_fig[1:]
-        if st.specification is not None and st.utility_count:
-            p = vech_size(n) + vech_size(m)
-            # a fit with a cross term has x⊗u in its model: only the linear terms test its form
-            cross = n * m if self.problem.options.get("cross_fitted") else 0
-            spec_fig = _specification(st.specification, p + cross, n * m + n + m - cross, 1)
+        if "utility-fit" in names and st.specification is not None and st.utility_count:
+            spec_fig = _specification(st.specification, *self.utility_fit_split(), 1)
             if spec_fig is not None:
                 out["utility-fit"] = spec_fig[0]
                 if first:
@@ -491,18 +495,16 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     spec_reps, spec_strata = {k: [] for k in _SPECIFICATION if k in base}, []
     if stats is not None and spec_reps:
         index, spec_strata = group_blocks(stats)
-        n_, m_ = K_hat.shape[1], K_hat.shape[0]
         # the utility-fit test with the groups' leverage (HC2); the linear-policy test keeps the plain sandwich:
         # with HC2 it lost the saturated experts, whose misfit sits in the same high-leverage start, and
         # without it its p-values were near nominal (1 of 98 well-specified datasets below 0.0025)
         if "utility-fit" in spec_reps and stats.specification is not None:
-            cross = n_ * m_ if problem.options.get("cross_fitted") else 0  # x⊗u in the model: as the figure's split
-            rows = regression_influences(stats.specification, index, vech_size(n_) + vech_size(m_) + cross,
-                                         n_ * m_ + n_ + m_ - cross, 1)
+            rows = regression_influences(stats.specification, index, *figs.utility_fit_split(), 1)
             spec_reps["utility-fit"] = [] if rows is None else list(rows)
         if "linear-policy" in spec_reps:
             deletions = Deletions(stats, ("policy",))
-            vals = [figs.specification(deletions.statistics(idx, 1.0 - STEP)).get("linear-policy") for idx in index]
+            vals = [figs.specification(deletions.statistics(idx, 1.0 - STEP), names=("linear-policy",)).get(
+                "linear-policy") for idx in index]
             if all(v is not None for v in vals):
                 spec_reps["linear-policy"] = [(v - base["linear-policy"]) / STEP for v in vals]
     spec_strata = np.asarray(spec_strata)
