@@ -101,3 +101,53 @@ def test_budget_spent_is_not_converged():
         warnings.simplefilter("ignore")
         r = ioc.fit(design(noise=0.01, seed=6), "mle", warm_start="none", max_iter=1, certify=False)
     assert not r.converged and any("max_iter" in w for w in r.warnings)
+
+
+def with_noise(data, kind, level, seed):
+    """``data`` with noise added per channel: white or Student t (3 dof, heavy tails) at ``level`` of the
+    channel's RMS, or white noise proportional to the signal (``level`` of each sample)."""
+    rng = np.random.default_rng(seed)
+
+    def add(Y):
+        Y = np.asarray(Y, float)
+        rms = np.sqrt(np.mean(Y ** 2, axis=0))
+        if kind == "student-t":
+            return Y + level * rms * rng.standard_t(3, Y.shape) / np.sqrt(3.0)
+        if kind == "white":
+            return Y + level * rms * rng.standard_normal(Y.shape)
+        return Y + level * Y * rng.standard_normal(Y.shape)
+
+    return ioc.Dataset(tuple(ioc.Trajectory(tr.t, add(tr.X), add(tr.U), tr.V, None if tr.xi is None else add(tr.xi),
+                                            name=tr.name) for tr in data), data.system)
+
+
+@pytest.mark.parametrize("kind", ["student-t", "proportional"])
+def test_certificate_holds_under_heavy_tailed_and_proportional_noise(kind):
+    # the residuals and the model-free noise estimate are read by the same robust estimator: heavy tails or a
+    # level that follows the signal move both alike (the residuals' RMS against a robust scale failed every time)
+    for seed in (0, 1):
+        r = ioc.fit(with_noise(design(), kind, 0.01, seed), "mle")
+        check = r.diagnostics["certificate"]["checks"]["likelihood-fit"]
+        assert check["passed"], (seed, check)
+        assert rel(r.S, COST.S) < 0.05
+
+
+def test_certificate_of_an_efficient_answer_holds_on_white_noise():
+    # an efficient answer's figures vary as the data's free estimates do (Hausman): a convex reference's moves,
+    # which track the free estimates more closely, made its tolerances too tight (p-values 0 to 0.05 here)
+    fits = [ioc.fit(design(noise=0.001, seed=20 + s, duration=8.0), "mle") for s in range(4)]
+    p = [r.certificate.checks["utility"]["p_value"] for r in fits]
+    assert np.median(p) > 0.1 and min(p) > 0.001, p
+    assert all(r.certificate.passed for r in fits)
+
+
+def test_a_non_optimal_expert_is_flagged():
+    K = ioc.lqr(PLANT, COST.S, COST.R)[0] * np.array([[1.3, 0.8]])  # no cost has this gain's ratio of entries
+    t = np.arange(0.0, 4.0 + 1e-9, 0.02)
+    trajs = (ioc.simulate_trajectory(PLANT, COST, (1.0, -0.5), t, name="expert", gain=K),
+             ioc.simulate_trajectory(PLANT, COST, (-0.5, 0.5), t, PROBE, name="probed", gain=K))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = ioc.fit(with_noise(ioc.Dataset(trajs, PLANT), "white", 0.01, 3), "mle")
+    assert r.certificate is not None and not r.certificate.passed
+    assert not r.success

@@ -92,6 +92,11 @@ PRECISION_WARN = 0.01
 _EPS = np.finfo(float).eps
 #: Iterative methods whose perturbed refit is compared with a convex reference's (the larger counts).
 _SLOW_ITERATIONS = ("hippocampal",)
+#: Efficient estimators (maximum likelihood): their figures' spread is the data's free estimates' alone.
+#: An efficient answer is uncorrelated with its difference from any other consistent estimate
+#: (Hausman), so ``var(figure) = var(free) - var(answer) <= var(free)``; a convex reference's moves
+#: stand in for a less efficient answer, whose difference from the free estimate they understate.
+_EFFICIENT = ("mle",)
 #: Methods that work from the statistics alone, so their solve can be repeated on perturbed statistics.
 _REFIT = ("oneshot", "utility-ls", "sdp", "hippocampal")
 
@@ -469,7 +474,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
                 if SR is None:
                     refused += 1
                     continue
-                vals = figs.evaluate(st, Kg, *SR)
+                vals = figs.evaluate(st, Kg, *((S, R) if spec.name in _EFFICIENT else SR))
                 vals.update({k: base[k] for k in _SPECIFICATION if k in base})  # their own replicates below
                 if set(vals) != set(base):
                     refused += 1
@@ -533,7 +538,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             if SRp is None:
                 break
             Kp = noise_gain if kind == "noise" else problem.with_statistics(st).gain()
-            draws[kind] = (figs.evaluate(st, Kp, *SRp), SRp)
+            draws[kind] = (figs.evaluate(st, Kp, *((S, R) if spec.name in _EFFICIENT else SRp)), SRp)
     # one draw: a sanity gate against misfit the jackknife takes for noise
     effect = {}
     if "noise" in draws:
@@ -644,33 +649,33 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     return cert
 
 
-#: Standard error of a channel's residual level against its divided-difference noise estimate, times
-#: √N (measured 0.4–2.2 on well-specified data, white noise, 0.1 % and 1 %: docs/design.md §3.8).
+#: Standard error of a channel's robust residual level over the white noise of its differences, times √N:
+#: 1.3 for white noise, 2.5 for white noise whose level follows a signal through zero (300 draws of 201
+#: samples each; docs/design.md §3.8).
 LIKELIHOOD_SE = 2.0
-#: Allowance for the divided-difference estimate's own bias (it sees a fraction of coloured noise).
+#: Allowance for a misfit too small to matter: a tenth of the noise level (the answer it biases is
+#: far inside its own precision).
 LIKELIHOOD_MARGIN = 0.1
 #: Residual level (relative to a channel's RMS) that the exact closed loop's interpolated probe explains.
 MODEL_ACCURACY = 1e-6
 
 
 def _likelihood_fit(problem, fit: dict, level: float) -> dict:
-    """The goodness of fit of a likelihood's residuals: each channel's level against the model-free noise estimate.
+    """The goodness of fit of a likelihood's residuals: each channel's level against the noise in it.
 
-    A well-specified model leaves residuals at the noise level, which the divided differences measure
-    without any model (:func:`ioc.statistics.noise.estimate_noise`); a cost of another form, a wrong
-    system or a non-linear expert leaves more. The worst channel's ratio is tested at ``level``
-    (Bonferroni over the channels).
+    A well-specified model leaves residuals that are noise; a cost of another form, a wrong system or
+    a non-linear expert leaves a misfit besides, smooth on the sampling scale. Each channel's robust
+    residual level is tested against the noise its divided differences show
+    (:func:`ioc.methods.mle.residual_levels`: heavy tails and a level that follows the signal move both
+    alike), the worst channel's ratio at ``level`` (Bonferroni over the channels). Noise correlated
+    between samples is outside this likelihood's model, and fails the test as a misfit does.
     """
     from scipy.stats import norm
 
-    from ..equations.likelihood import design, noise_weights
-
-    des = design(problem.dataset, problem.hold, who="certificate")
-    model_free = noise_weights(des, problem.dataset, None, who="certificate")
-    sigma, sizes = np.asarray(fit["sigma"], float), np.asarray(fit["sizes"], float)
+    sizes = np.asarray(fit["sizes"], float)
     # the model's own accuracy (the probe's cubic between samples, O(h⁴): about 1e-8 of a channel) is no misfit
     floor = MODEL_ACCURACY * np.asarray(fit["rms"], float)
-    ratio = sigma / np.maximum(model_free, np.maximum(floor, _TINY))
+    ratio = np.asarray(fit["robust"], float) / np.maximum(np.asarray(fit["white"], float), np.maximum(floor, _TINY))
     z = float(norm.ppf(1.0 - level / max(ratio.size, 1)))
     tol = 1.0 + z * LIKELIHOOD_SE / np.sqrt(sizes) + LIKELIHOOD_MARGIN
     worst = int(np.argmax(ratio / tol))
@@ -678,8 +683,9 @@ def _likelihood_fit(problem, fit: dict, level: float) -> dict:
     return {"value": value, "tolerance": bound, "passed": bool(value <= bound),
             "message": f"the likelihood's residuals do not fit the data's noise: channel {worst} (of "
                        f"{ratio.size}, per trajectory: the states, the inputs, the utility) is left at {value:.3g} "
-                       f"times the noise level the data show, beyond the {bound:.3g} their noise explains (a "
-                       "wrong system, a non-linear or non-optimal expert, or a cost of another form?)"}
+                       f"times the noise in it, beyond the {bound:.3g} that noise explains: a misfit smooth on the "
+                       "sampling scale (a wrong system, a non-linear or non-optimal expert, or a cost of another "
+                       "form?) or noise correlated between samples, which this likelihood does not model"}
 
 
 def _restart(problem, spec, S, R):
