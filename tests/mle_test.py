@@ -151,3 +151,10 @@ def test_a_non_optimal_expert_is_flagged():
         r = ioc.fit(with_noise(ioc.Dataset(trajs, PLANT), "white", 0.01, 3), "mle")
     assert r.certificate is not None and not r.certificate.passed
     assert not r.success
+
+
+def test_tol_in_likelihood_units_does_not_loosen_the_certificate():
+    # mle's tol is a gain in log-likelihood; the certificate's floor reads the answer's own accuracy instead
+    data = design(noise=0.001, seed=7)
+    tight, loose = (ioc.fit(data, "mle", tol=t).certificate.gain_tolerance for t in (1e-6, 1e-1))
+    assert loose < 10 * tight

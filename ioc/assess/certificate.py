@@ -425,7 +425,9 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     notes, checks = [], {}
     # the solver's own stopping tolerance (an iteration's ``tol``), or the accuracy a method reports
     # (an iteration that verifies its fixed point reports the residual it verified)
-    accuracy = max(float(result.extras.get("accuracy", 0.0)), float(problem.options.get("tol") or 0.0),
+    # (mle's ``tol`` is in log-likelihood units: it reports its accuracy itself)
+    tol = 0.0 if spec.name in _EFFICIENT else float(problem.options.get("tol") or 0.0)
+    accuracy = max(float(result.extras.get("accuracy", 0.0)), tol,
                    float(result.diagnostics.get("fixed_point_residual") or 0.0))
     stats = problem.statistics() if problem.dataset is not None else None
     K_hat = problem.gain()

@@ -171,7 +171,9 @@ def _gauss_newton(model, theta, tol, max_iter, progress):
         step = step / norms
         gain = float(rw @ (Jr @ step))  # predicted decrease of the weighted squares: twice the gain in log L
         delta = step if U is None else U @ step
-        history.append({"objective": f, "predicted_gain": 0.5 * gain})
+        p = lay.ns + lay.nr  # the step left in the cost, relative: the answer's own accuracy
+        history.append({"objective": f, "predicted_gain": 0.5 * gain,
+                        "cost_step": float(np.linalg.norm(delta[:p]) / max(np.linalg.norm(theta[:p]), 1e-300))})
         if 0.5 * gain <= tol or np.linalg.norm(delta) <= 1e-13 * np.linalg.norm(theta):
             converged = True
             break
@@ -349,7 +351,9 @@ def _solve(problem) -> IOCResult:
                    "scale": "utility" if model.des.has_utility else f"tr(R) = {np.trace(R):g} (the start's)",
                    "noise_levels": resid_rms, "history": history[-5:]}
     robust, white = residual_levels(model.des, r)
-    extras = {"fisher": fisher, "likelihood": {"sigma": sigma, "robust": robust, "white": white,
+    # the certificate's floor reads the accuracy in the cost's relative units (``tol`` is in log-likelihood units)
+    accuracy = history[-1]["cost_step"] if converged and history else 0.0
+    extras = {"accuracy": accuracy, "fisher": fisher, "likelihood": {"sigma": sigma, "robust": robust, "white": white,
                                                "sizes": model.sizes, "rms": model.rms}}
     if model_free:
         diagnostics["A"], diagnostics["B"] = A.tolist(), B.tolist()
