@@ -33,7 +33,7 @@ from ..errors import InputError, NotIdentifiableError, SolverError
 
 __all__ = ["Design", "design", "Layout", "means", "observations", "channel_index", "jacobian", "residuals",
            "information_covariance", "initial_states", "scale_constraint", "steps_of", "noise_weights",
-           "identified_system", "input_jets", "FD_STEP", "IDENTIFIABLE", "NOISE_FLOOR"]
+           "identified_system", "input_jets", "closed_loop_states", "FD_STEP", "IDENTIFIABLE", "NOISE_FLOOR"]
 
 #: Relative step of the central differences (their error is O(step²), far below any noise).
 FD_STEP = 1e-5
@@ -232,6 +232,28 @@ def step(A, B, K, h: float, hold: str, dt):
     return E[:n, :n], E[:n, n:]
 
 
+def closed_loop_states(Phi: np.ndarray, x0: np.ndarray, Gq: np.ndarray) -> np.ndarray:
+    """``X`` (k, P, n) of ``x_{i+1} = Φ x_i + g_i`` from ``x_0``, for ``P`` loops at once.
+
+    ``Phi`` (P, n, n), ``x0`` (P, n), ``Gq`` (k-1, P, n). By recursive doubling (a Hillis–Steele scan):
+    ``x_i = Σ_j Φ^(i-j) e_j`` with ``e_0 = x_0``, ``e_j = g_(j-1)``, summed over windows of 1, 2, 4, …
+    samples with ``Φ^(2^l)``, so that the record costs log₂ k batched products instead of k small
+    ones (each sample's sum is the sequential one's, in another order).
+    """
+    k = Gq.shape[0] + 1
+    X = np.empty((k,) + x0.shape)
+    X[0] = x0
+    X[1:] = Gq
+    power = Phi
+    d = 1
+    while d < k:
+        # (P, n, n) @ (P, n, k - d): one batched product; the right side is formed before the update
+        X[d:] += np.matmul(power, X[:-d].transpose(1, 2, 0)).transpose(2, 0, 1)
+        power = power @ power
+        d *= 2
+    return X
+
+
 def _gains(des: Design, lay: Layout, thetas, system):
     """Per perturbation: ``(S, R, K, x0s, A, B)``; a non-stabilisable or indefinite cost is a SolverError."""
     out = []
@@ -259,19 +281,16 @@ def means(des: Design, lay: Layout, thetas, system) -> np.ndarray:
         steps = [step(A, B, K, tr.h, des.hold, des.dt) for (_, _, K, _, A, B) in sets]
         Phi = np.stack([s[0] for s in steps])          # (P, n, n)
         G = np.stack([s[1] for s in steps])            # (P, n, w)
-        Gq = np.einsum("piw,kw->kpi", G, tr.q)         # (k-1, P, n)
-        X = np.empty((k, P, des.n))
-        X[0] = np.stack([s[3][j] for s in sets])
-        for i in range(k - 1):
-            X[i + 1] = np.einsum("pij,pj->pi", Phi, X[i]) + Gq[i]
+        Gq = np.matmul(tr.q, G.transpose(0, 2, 1)).transpose(1, 0, 2)  # (k-1, P, n)
+        X = closed_loop_states(Phi, np.stack([s[3][j] for s in sets]), Gq).transpose(1, 0, 2)  # (P, k, n)
         Ks = np.stack([s[2] for s in sets])            # (P, m, n)
-        U = -np.einsum("pmn,kpn->kpm", Ks, X) + tr.V[:, None, :]
-        part = [X.transpose(1, 2, 0).reshape(P, -1), U.transpose(1, 2, 0).reshape(P, -1)]
+        U = tr.V[None] - np.matmul(X, Ks.transpose(0, 2, 1))  # (P, k, m)
+        part = [X.transpose(0, 2, 1).reshape(P, -1), U.transpose(0, 2, 1).reshape(P, -1)]
         if tr.rows.size:
             Ss = np.stack([s[0] for s in sets])
             Rs = np.stack([s[1] for s in sets])
-            Xr, Ur = X[tr.rows], U[tr.rows]
-            part.append(np.einsum("kpi,pij,kpj->pk", Xr, Ss, Xr) + np.einsum("kpi,pij,kpj->pk", Ur, Rs, Ur))
+            Xr, Ur = X[:, tr.rows], U[:, tr.rows]
+            part.append(np.sum(np.matmul(Xr, Ss) * Xr, axis=2) + np.sum(np.matmul(Ur, Rs) * Ur, axis=2))
         blocks.append(np.hstack(part))
     return np.hstack(blocks)
 
@@ -359,10 +378,8 @@ def initial_state_columns(des: Design, lay: Layout, theta, system) -> np.ndarray
     for j, tr in enumerate(des.tracks):
         k = tr.X.shape[0]
         Phi = step(A, B, K, tr.h, des.hold, des.dt)[0]
-        D = np.empty((k, n, n))
-        D[0] = np.eye(n)
-        for i in range(k - 1):
-            D[i + 1] = Phi @ D[i]
+        # Φ^i: the loop from each unit initial state (the columns), unforced
+        D = closed_loop_states(np.broadcast_to(Phi, (n, n, n)), np.eye(n), np.zeros((k - 1, n, n))).transpose(0, 2, 1)
         dU = -np.einsum("mn,knj->kmj", K, D)
         cols = slice(j * n, (j + 1) * n)
         out[row:row + n * k, cols] = D.transpose(1, 0, 2).reshape(n * k, n)
