@@ -277,7 +277,6 @@ def means(des: Design, lay: Layout, thetas, system) -> np.ndarray:
     P = len(sets)
     blocks = []
     for j, tr in enumerate(des.tracks):
-        k = tr.X.shape[0]
         steps = [step(A, B, K, tr.h, des.hold, des.dt) for (_, _, K, _, A, B) in sets]
         Phi = np.stack([s[0] for s in steps])          # (P, n, n)
         G = np.stack([s[1] for s in steps])            # (P, n, w)
