@@ -26,7 +26,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.linalg import utility_features, vech_size
-from ..core.qr import Folder
 from ..data.dataset import Dataset
 from ..data.model import Trajectory
 from ..errors import InputError, NotIdentifiableError
@@ -145,15 +144,10 @@ def _steps(dataset: Dataset):
     return [np.vstack(v) for v in out.values()]
 
 
-def _step_point(steps, n, rows=None):
-    """``x*`` from the pure expert trajectories' step rows (None where they do not determine it).
-
-    ``steps``: the rows of one grid, or (with ``rows``, their count) the triangular factors of their groups.
-    """
-    if rows is None and len(steps) != 1:
-        return None
-    Z = np.vstack(steps)
-    if (Z.shape[0] if rows is None else rows) < 4 * (n + 1):
+def _step_point(steps, n):
+    """``x*`` from the pure expert trajectories' step rows (None where they do not determine it)."""
+    Z = np.vstack(steps) if len(steps) == 1 else None
+    if Z is None or Z.shape[0] < 4 * (n + 1):
         return None
     sv = np.linalg.svd(Z[:, :n + 1], compute_uv=False)
     if sv[-1] <= 1e-10 * sv[0]:
@@ -248,34 +242,26 @@ def operating_point(dataset: Dataset, window: int | None = None, hold: str = "au
     lin, raw, gain, util = _rows(dataset, window, hold)
     steps = _steps(dataset)
     n, m = dataset.n, dataset.m
-    L, Z = np.vstack(lin), np.vstack(gain)
-    del gain
-    scale = np.sqrt(np.mean(np.square(Z[:, np.r_[:n, n + 1:n + 1 + m]]), axis=0))
-    # Every regression works on the triangular factors of contiguous row groups (R'R = M'M: the same least
-    # squares): a deleted group is a factor left out, not a copy of the per-sample rows (at 10^6 samples the
-    # copies took 10 s and 350 MB, issue 32)
-    groups = _groups(L.shape[0])
-    FL, FZ = _factors(L, groups), _factors(Z, groups)
-    x, u, c, K = _point(FL, FZ, n, m)
-    x_raw, u_raw, _, _ = _point(_factors(np.vstack(raw), groups), FZ, n, m)
+    x, u, c, K = _point(lin, gain, n, m)
+    x_raw, u_raw, _, _ = _point(raw, gain, n, m)
     quadrature = np.abs(np.concatenate([x_raw - x, u_raw - u]))  # the correction's size: the rule's error
-    std = _jackknife(lambda g: np.concatenate(_point(_without(FL, g), _without(FZ, g), n, m)[:2]), groups)
+    L, Z = np.vstack(lin), np.vstack(gain)
+    scale = np.sqrt(np.mean(np.square(Z[:, np.r_[:n, n + 1:n + 1 + m]]), axis=0))
+    std = _jackknife(lambda a, b: np.concatenate(_point([np.delete(L, a, axis=0)], [np.delete(Z, b, axis=0)], n,
+                                                        m)[:2]), L.shape[0], Z.shape[0])
     xs = _step_point(steps, n)
     if xs is not None:  # the pure expert's exact recursion, where it is the more precise of the two
         Zs = steps[0]
-        gs = _groups(Zs.shape[0])
-        FS, FZs = _factors(Zs, gs), (FZ if gs == groups else _factors(Z, gs))
-        sizes = [len(r) for r in np.array_split(np.arange(Zs.shape[0]), gs)]
 
-        def step_rep(g):
-            x_a = _step_point(_without(FS, g), n, rows=Zs.shape[0] - sizes[g])
+        def step_rep(a, b):
+            x_a = _step_point([np.delete(Zs, a, axis=0)], n)
             if x_a is None:
                 raise NotIdentifiableError("offset: a deleted group leaves the recursion undetermined")
-            Zg = np.vstack(_without(FZs, g))
+            Zg = np.delete(Z, b, axis=0)
             coef = np.linalg.lstsq(Zg[:, :n + 1], Zg[:, n + 1:], rcond=None)[0]
             return np.concatenate([x_a, coef[n] + coef[:n].T @ x_a])
 
-        std_s = _jackknife(step_rep, gs)
+        std_s = _jackknife(step_rep, Zs.shape[0], Z.shape[0])
         # noise in x_k biases Φ (errors in the variables), and (I - Φ)⁻¹ magnifies it on a fine grid: the
         # recursion's point serves only data whose noise is below the windows' quadrature error (where its
         # jackknife is at rounding level), and where it agrees with the windows' to within their error
@@ -287,37 +273,20 @@ def operating_point(dataset: Dataset, window: int | None = None, hold: str = "au
             x, u, std = xs, c - K @ xs, std_s
     xi0 = _utility_offset(util, x, u)
     x_std, u_std = (None, None) if std is None else (std[:n], std[n:])
-    return OperatingPoint(x, u, x_std, u_std, xi0, c, scale, groups if std is not None else 0)
+    return OperatingPoint(x, u, x_std, u_std, xi0, c, scale, min(GROUPS, L.shape[0] // 4) if std is not None else 0)
 
 
-def _groups(rows: int) -> int:
-    """Groups of the jackknife over ``rows`` window rows (fewer than 4: no jackknife, one group)."""
-    return max(1, min(GROUPS, rows // 4))
-
-
-def _factors(M: np.ndarray, groups: int) -> list:
-    """Triangular factors of ``M``'s rows in ``groups`` contiguous groups (``np.array_split``'s), each folded
-    in pieces of :data:`~ioc.core.qr.FOLD_ROWS` rows."""
-    out = []
-    for P in np.array_split(M, groups):
-        f = Folder(M.shape[1])
-        f.add(P)
-        out.append(f.R)
-    return out
-
-
-def _without(factors: list, g: int) -> list:
-    return factors[:g] + factors[g + 1:]
-
-
-def _jackknife(estimate, groups: int):
-    """Delete-a-group jackknife standard errors of ``estimate(deleted group)`` (None: fewer than 4 groups)."""
+def _jackknife(estimate, rows_a: int, rows_b: int):
+    """Delete-a-group jackknife standard errors of ``estimate(deleted rows of a, of b)`` (None: too few rows)."""
+    groups = min(GROUPS, rows_a // 4)
     if groups < 4:
         return None
+    ga = np.array_split(np.arange(rows_a), groups)
+    gb = np.array_split(np.arange(rows_b), groups)
     reps = []
-    for g in range(groups):
+    for a, b in zip(ga, gb):
         try:
-            reps.append(estimate(g))
+            reps.append(estimate(a, b))
         except (NotIdentifiableError, np.linalg.LinAlgError):
             continue
     if len(reps) < 2:
