@@ -158,3 +158,17 @@ def test_tol_in_likelihood_units_does_not_loosen_the_certificate():
     data = design(noise=0.001, seed=7)
     tight, loose = (ioc.fit(data, "mle", tol=t).certificate.gain_tolerance for t in (1e-6, 1e-1))
     assert loose < 10 * tight
+
+
+def test_stated_precision_is_at_least_its_own_information():
+    # DAREX #5 (a nilpotent A): the convex reference's deleted-group refits barely move, which stated 1e-7 for an
+    # answer 0.5 % off; the Fisher information's own spread is the floor
+    from published_cases_test import DAREX5, data
+
+    clean = data(DAREX5, "all")
+    ratios = []
+    for seed in range(2):
+        r = ioc.fit(with_noise(clean, "white", 0.01, seed), "mle")
+        truth = np.asarray(DAREX5["Q"], float)
+        ratios.append(rel(r.S, truth) / r.certificate.precision["S"])
+    assert max(ratios) < 5, ratios

@@ -640,6 +640,12 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
         for key, X, F in zip("SR", (S, R), result.extras["free_cost"]):
             moved = float(np.linalg.norm(np.asarray(F) - X) / max(np.linalg.norm(X), _TINY))
             precision[key] = max(precision.get(key, 0.0), moved)
+    if "fisher" in result.extras:  # an efficient answer is no more precise than its own information says
+        for key, X in (("S", S), ("R", R)):
+            sd = np.asarray(result.extras["fisher"][key], float)
+            precision[key] = max(precision.get(key, 0.0), float(np.linalg.norm(sd) / max(np.linalg.norm(X), _TINY)))
+            if key in entries:
+                entries[key] = np.maximum(entries[key], sd)
     if "likelihood" in result.extras and problem.dataset is not None:
         checks["likelihood-fit"] = _likelihood_fit(problem, result.extras["likelihood"], level)
     passed = ((gain_err is None or gain_err <= gain_tol) and (residual is None or residual <= residual_tol)
