@@ -217,3 +217,29 @@ def test_conditioning_warnings_give_way_to_a_good_measured_precision():
     assert any("(condition number " in w for w in raw.warnings)  # what the bound alone says
     assert not any("(condition number " in w for w in r.warnings)
     assert r.diagnostics["condition"] > 1
+
+
+def test_deletions_at_the_groups_ends_are_the_blocks_left(f16):
+    # the down-weighted statistics' factors, reduced at the groups' ends only (and lazily for any other run),
+    # hold exactly the Gram of the blocks left plus the weighted run: Σ_{b ∉ g} R_b'R_b + w Σ_{b ∈ g} R_b'R_b
+    from ioc.assess.jackknife import Deletions, group_blocks
+    from ioc.methods import get_method
+    from ioc.methods.problem import prepare
+
+    sc, ds = f16
+    problem, _ = prepare(ds, get_method("oneshot"), get_method("oneshot").validate({}))
+    stats = problem.statistics()
+    index, _ = group_blocks(stats)
+    assert len(index) > 2
+    kinds = ("windows", "utility", "gain")
+    for deletions in (Deletions(stats, kinds, groups=index), Deletions(stats, kinds)):
+        runs = [index[0], index[len(index) // 2], index[-1], np.arange(3, 7)]  # the last: no group's ends
+        for run in runs:
+            for w in (0.0, 0.9):
+                st = deletions.statistics(run, w)
+                for kind in kinds:
+                    f = getattr(stats, kind)
+                    gram = sum((w if i in set(run.tolist()) else 1.0) * (B.T @ B) for i, B in enumerate(f.blocks))
+                    got = getattr(st, kind).total
+                    np.testing.assert_allclose(got.T @ got, gram, rtol=1e-10, atol=1e-10 * np.abs(gram).max())
+

@@ -197,3 +197,48 @@ def test_state_term_falls_back_to_the_delta_method_and_says_so():
     note = r.diagnostics["uncertainty"]["note"]
     assert "reference method 'sdp'" in note and "Gauss–Newton sandwich failed" in note and "state term" in note
     assert np.all(r.uncertainty["S_std"] > 0)
+
+
+@pytest.mark.parametrize("rows", [3, 12])
+def test_leverage_correction_is_the_inverse_square_root_of_i_minus_h(rows):
+    # CR2: r ← (I - H_bb)^{-1/2} r with H_bb = M_b (M'M)⁻¹ M_b', computed here from the full rows × rows matrix
+    # (scipy's fractional power), for clusters with fewer and with more rows than parameters (4)
+    from scipy.linalg import fractional_matrix_power
+
+    from ioc.equations.influence import leverage_corrected
+
+    rng = np.random.default_rng(3)
+    Mb = rng.standard_normal((6, rows, 4))
+    r = rng.standard_normal((6, rows))
+    A = np.linalg.inv(np.einsum("bki,bkj->ij", Mb, Mb))
+    got = leverage_corrected(Mb, r, lambda v: A @ v)
+    for b in range(6):
+        H = Mb[b] @ A @ Mb[b].T
+        assert np.linalg.eigvalsh(H).max() < 0.99  # no clipping here
+        want = np.real(fractional_matrix_power(np.eye(rows) - H, -0.5)) @ r[b]
+        np.testing.assert_allclose(got[b], want, rtol=1e-9, atol=1e-12)
+        one = leverage_corrected(Mb[b], np.column_stack([r[b], 2 * r[b]]), lambda v: A @ v)  # a matrix of residuals
+        np.testing.assert_allclose(one, np.column_stack([want, 2 * want]), rtol=1e-9, atol=1e-12)
+
+
+def test_leverage_correction_is_capped_where_a_cluster_alone_determines_a_direction():
+    # a cluster that alone carries a direction has leverage 1 there: its residual along it is scaled by
+    # 1/sqrt(0.01) = 10 (the cap), and left alone off the range of its rows
+    from ioc.equations.influence import leverage_corrected
+
+    rng = np.random.default_rng(4)
+    Mb = rng.standard_normal((3, 8, 2))
+    Mb[0, :, 1] = 0.0
+    Mb[1:, :, 1] = 0.0
+    Mb[0, 0, 1] = 1.0  # only sample 0 of cluster 0 sees parameter 1
+    A = np.linalg.pinv(np.einsum("bki,bkj->ij", Mb, Mb))
+    r = np.zeros((3, 8))
+    r[0, 1:] = rng.standard_normal(7)
+    r[0, 1:] -= Mb[0, 1:, 0] * (Mb[0, 1:, 0] @ r[0, 1:]) / (Mb[0, 1:, 0] @ Mb[0, 1:, 0])  # off range(M_b)
+    np.testing.assert_allclose(leverage_corrected(Mb, r, lambda v: A @ v)[0], r[0], atol=1e-12)
+    e0 = np.zeros((3, 8))
+    e0[0, 0] = 1.0
+    H = Mb[0] @ A @ Mb[0].T
+    assert abs(H[0, 0] - 1.0) < 1e-9
+    out = leverage_corrected(Mb, e0, lambda v: A @ v)[0]
+    assert abs(out[0] - 10.0) < 1e-8

@@ -461,7 +461,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
 
             index, stratum = group_blocks(stats)
             refused = 0
-            deletions = Deletions(stats)
+            deletions = Deletions(stats, groups=index)
             for idx, h in zip(index, stratum):
                 st = deletions.statistics(idx, 1.0 - STEP)
                 Kg = problem.with_statistics(st).gain()
@@ -502,7 +502,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             rows = regression_influences(stats.specification, index, *figs.utility_fit_split(), 1)
             spec_reps["utility-fit"] = [] if rows is None else list(rows)
         if "linear-policy" in spec_reps:
-            deletions = Deletions(stats, ("policy",))
+            deletions = Deletions(stats, ("policy",), groups=index)
             vals = [figs.specification(deletions.statistics(idx, 1.0 - STEP), names=("linear-policy",)).get(
                 "linear-policy") for idx in index]
             if all(v is not None for v in vals):

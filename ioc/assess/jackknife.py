@@ -59,11 +59,14 @@ def group_blocks(stats, groups: int = GROUPS) -> tuple[list, np.ndarray]:
 class Deletions:
     """The statistics with a contiguous run of blocks down-weighted, for many runs at O(1) QRs each.
 
-    The prefix and suffix factors of every kind (the blocks before ``i`` and from ``j`` on) are
-    reduced once; a run ``[a, b)`` then costs the QR of ``[prefix_a; suffix_b; √w·(its blocks)]``.
+    The prefix and suffix factors of every kind (the blocks before ``a`` and from ``b`` on) are
+    reduced where a run starts or ends: a run ``[a, b)`` then costs the QR of
+    ``[prefix_a; suffix_b; √w·(its blocks)]``. With ``groups`` (the runs that will be asked for)
+    they are reduced at those runs' ends only, each from the previous one (one QR per run, not per
+    block); any other run is reduced from the nearest one already known.
     """
 
-    def __init__(self, stats, kinds=_KINDS):
+    def __init__(self, stats, kinds=_KINDS, groups=None):
         self.stats = stats
         self.parts = {}
         for kind in kinds:
@@ -71,19 +74,37 @@ class Deletions:
             if f is None:
                 continue
             B, d = len(f.blocks), f.d
-            prefix, suffix = [np.zeros((0, d))], [np.zeros((0, d))] * (B + 1)
-            for i in range(B):
-                prefix.append(qr_factor(np.vstack([prefix[-1], f.blocks[i]]), d))
-            for i in range(B - 1, -1, -1):
-                suffix[i] = qr_factor(np.vstack([suffix[i + 1], f.blocks[i]]), d)
-            self.parts[kind] = (f, prefix, suffix)
+            # {index: factor of the blocks before it} and {index: factor of the blocks from it on}
+            self.parts[kind] = (f, {0: np.zeros((0, d))}, {B: np.zeros((0, d))})
+        if groups is not None:
+            starts = sorted({int(np.min(g)) for g in groups})
+            ends = sorted({int(np.max(g)) + 1 for g in groups}, reverse=True)
+            for kind in self.parts:
+                for a in starts:
+                    self._prefix(kind, a)
+                for b in ends:
+                    self._suffix(kind, b)
+
+    def _prefix(self, kind, a):
+        f, prefix, _ = self.parts[kind]
+        if a not in prefix:
+            k = max(i for i in prefix if i < a)
+            prefix[a] = qr_factor(np.vstack([prefix[k], *f.blocks[k:a]]), f.d)
+        return prefix[a]
+
+    def _suffix(self, kind, b):
+        f, _, suffix = self.parts[kind]
+        if b not in suffix:
+            k = min(i for i in suffix if i > b)
+            suffix[b] = qr_factor(np.vstack([suffix[k], *f.blocks[b:k]]), f.d)
+        return suffix[b]
 
     def statistics(self, group, weight: float = 0.0):
         """The statistics with the blocks ``group`` (a contiguous run) given ``weight`` (0: left out)."""
         a, b = int(np.min(group)), int(np.max(group)) + 1
         changes = {}
-        for kind, (f, prefix, suffix) in self.parts.items():
-            pieces = [prefix[a], suffix[b]]
+        for kind, (f, _, _) in self.parts.items():
+            pieces = [self._prefix(kind, a), self._suffix(kind, b)]
             if weight > 0.0:
                 pieces += [np.sqrt(weight) * f.blocks[i] for i in range(a, b)]
             changes[kind] = BlockFactors(f.blocks, qr_factor(np.vstack(pieces), f.d), f.rows)

@@ -123,13 +123,24 @@ def leverage_corrected(Mb: np.ndarray, r: np.ndarray, solve) -> np.ndarray:
     ``r`` (B, rows)); ``solve`` applies ``(M'M)⁺`` to columns (broadcast over a stack). The CR2
     correction of Bell and McCaffrey.
     """
-    H = Mb @ solve(np.swapaxes(Mb, -1, -2))
-    w, V = np.linalg.eigh(np.eye(Mb.shape[-2]) - 0.5 * (H + np.swapaxes(H, -1, -2)))
-    w = np.sqrt(np.clip(w, 1e-2, None))  # a block that alone determines a direction: at most a factor 10
     vector = r.ndim == Mb.ndim - 1
     if vector:
         r = r[..., None]
-    out = V @ ((np.swapaxes(V, -1, -2) @ r) / w[..., None])
+    rows, p = Mb.shape[-2:]
+    if rows <= p:
+        H = Mb @ solve(np.swapaxes(Mb, -1, -2))
+        w, V = np.linalg.eigh(np.eye(rows) - 0.5 * (H + np.swapaxes(H, -1, -2)))
+        w = np.sqrt(np.clip(w, 1e-2, None))  # a block that alone determines a direction: at most a factor 10
+        out = V @ ((np.swapaxes(V, -1, -2) @ r) / w[..., None])
+    else:
+        # more rows than columns (a cluster of samples): H = Q (R (M'M)⁺ R') Q' with M_b = QR has rank ≤ p,
+        # and I - H is the identity off range(Q), so only the p × p core needs an eigendecomposition
+        Q, Rb = np.linalg.qr(Mb)
+        T = Rb @ solve(np.swapaxes(Rb, -1, -2))
+        lam, U = np.linalg.eigh(0.5 * (T + np.swapaxes(T, -1, -2)))
+        scale = 1.0 / np.sqrt(np.clip(1.0 - lam, 1e-2, None)) - 1.0  # the same clip as above
+        QU = Q @ U
+        out = r + QU @ ((np.swapaxes(QU, -1, -2) @ r) * scale[..., None])
     return out[..., 0] if vector else out
 
 

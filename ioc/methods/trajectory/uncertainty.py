@@ -34,6 +34,7 @@ cone only brings the estimate closer to any PSD truth), not within the face (``f
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -75,15 +76,15 @@ class GaussNewton:
     trajectory: np.ndarray
     T: np.ndarray
 
-    @property
+    @cached_property
     def M(self) -> np.ndarray:
         """``J T`` per sample (N, p, d): the Jacobian in the coordinates of the tangent space."""
         return self.J @ self.T
 
     def information(self) -> np.ndarray:
         """The Gauss–Newton information ``T'J'JT`` (d, d)."""
-        M = self.M
-        return np.einsum("npi,npj->ij", M, M)
+        M2 = self.M.reshape(-1, self.M.shape[-1])  # one matrix product (einsum's loop was a third of the influence)
+        return M2.T @ M2
 
     def covariance(self) -> np.ndarray:
         """The model-based ``T (T'J'JT)⁻¹ T'`` (for residuals of unit variance; for tests)."""
@@ -264,7 +265,8 @@ def cluster_influence(M: np.ndarray, r: np.ndarray, cluster: np.ndarray, leverag
     """
     N, p, d = M.shape
     B = int(cluster.max()) + 1
-    G = np.einsum("npi,npj->ij", M, M)
+    M2 = M.reshape(-1, d)
+    G = M2.T @ M2
     A = np.linalg.inv(G)
     if not leverage:
         s = np.zeros((B, d))
