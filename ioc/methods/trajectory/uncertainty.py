@@ -236,13 +236,21 @@ def cluster_length(scores: np.ndarray, trajectory: np.ndarray, max_lag: int = MA
     sequential: beyond a correlated lag the products are themselves correlated and the standard
     error too short).
     """
-    for lag in range(1, min(max_lag, scores.shape[0] - 1) + 1):
-        keep = (trajectory[lag:] == trajectory[:-lag])
-        if not keep.any():
+    top = min(max_lag, scores.shape[0] - 1)
+    # the trajectories apart by ``top`` zero rows: a pair across two of them then contributes nothing, and
+    # every lag's sums are two products of shifted views (no masked copies of the scores)
+    start = np.flatnonzero(np.r_[True, trajectory[1:] != trajectory[:-1]])
+    longest = int(np.diff(np.r_[start, trajectory.size]).max()) if trajectory.size else 0
+    parts = np.split(scores, start[1:])
+    gap = np.zeros((max(top, 0), scores.shape[1]))
+    s = np.vstack([x for part in parts for x in (part, gap)][:-1]) if len(parts) > 1 else scores
+    q = s * s
+    for lag in range(1, top + 1):
+        if lag >= longest:  # no two samples of one trajectory this far apart
             return lag
-        prod = scores[lag:][keep] * scores[:-lag][keep]
-        se = np.sqrt(np.sum(prod ** 2, axis=0))
-        if not np.any(np.abs(prod.sum(axis=0)) > threshold * np.where(se > 0, se, np.inf)):
+        total = np.einsum("ij,ij->j", s[lag:], s[:-lag])
+        se = np.sqrt(np.einsum("ij,ij->j", q[lag:], q[:-lag]))
+        if not np.any(np.abs(total) > threshold * np.where(se > 0, se, np.inf)):
             return lag
     return max_lag + 1
 
