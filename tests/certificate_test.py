@@ -243,3 +243,24 @@ def test_deletions_at_the_groups_ends_are_the_blocks_left(f16):
                     got = getattr(st, kind).total
                     np.testing.assert_allclose(got.T @ got, gram, rtol=1e-10, atol=1e-10 * np.abs(gram).max())
 
+
+
+@pytest.mark.parametrize("utility", [True, False])
+def test_an_answer_only_solve_gives_the_full_solves_cost(f16, utility):
+    # the certificate's refits read S and R alone; the solve that leaves out K, P and the diagnostics
+    # must return the same cost (with and without utility: the member under the trace rule)
+    from dataclasses import replace
+
+    from ioc.methods import get_method
+    from ioc.methods.problem import prepare
+
+    sc, ds = f16
+    if not utility:
+        ds = Dataset(tuple(Trajectory(tr.t, tr.X, tr.U, tr.V, None, name=tr.name) for tr in ds), None, dict(ds.meta),
+                     ds.dt)
+    spec = get_method("sdp")
+    problem, _ = prepare(ds, spec, spec.validate({} if utility else {"normalize": "trace"}), sc.system)
+    full = spec.solve(problem)
+    alone = replace(problem, answer_only=True).solve_with(spec, dict(problem.options))
+    np.testing.assert_allclose(alone.S, full.S, rtol=1e-12, atol=1e-14 * np.abs(full.S).max())
+    np.testing.assert_allclose(alone.R, full.R, rtol=1e-12, atol=1e-14 * np.abs(full.R).max())

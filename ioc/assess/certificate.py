@@ -237,7 +237,7 @@ def reference(problem, spec, S, R, allow_self: bool = True):
 def _refit(problem, spec, options, stats):
     """``(S, R)`` of the method on ``stats`` instead of the data's own statistics (None if it refuses)."""
     try:
-        res = problem.with_statistics(stats).solve_with(spec, options)
+        res = replace(problem.with_statistics(stats), answer_only=True).solve_with(spec, options)  # S, R read alone
     except (IOCError, np.linalg.LinAlgError, ValueError):
         return None
     return res.S, res.R

@@ -91,6 +91,10 @@ class Problem:
         Scaled units to the user's.
     hold : {"auto", "smooth", "foh", "zoh"}
         How the input moved between samples (:mod:`ioc.statistics.hold`), for the statistics.
+    answer_only : bool
+        The caller reads the answer's ``S`` and ``R`` alone (the certificate's refits on perturbed
+        statistics): a solver may then leave out what only the result reports (``K`` and ``P``
+        from the Riccati equation, diagnostics).
 
     Statistics of the data (window moments, their QR reduction, the utility rows, the expert
     gain) are computed on first use and cached, so a solver and the diagnostics never compute
@@ -106,6 +110,7 @@ class Problem:
     _cache: dict = field(default_factory=dict, repr=False)
     seed: int = 0
     hold: str = "auto"
+    answer_only: bool = False
 
     @property
     def n(self) -> int:
@@ -184,7 +189,7 @@ class Problem:
     def solve_with(self, spec, options=None):
         """Run ``spec``'s solver on this problem (with ``options`` instead of the problem's own)."""
         p = self if options is None else Problem(self.method, self.dataset, self.system, options, self.scaling,
-                                                 None, self._cache, self.seed, self.hold)
+                                                 None, self._cache, self.seed, self.hold, self.answer_only)
         return spec.solve(p)
 
     def perturbations(self) -> list:

@@ -437,7 +437,9 @@ def _solve(problem) -> IOCResult:
     mbm, lin = solve_model_based_against_noise(problem, K_hat, Ru, extra, rtol=MODEL_RTOL)
     bal = mbm.scaling
     cs = bal.theta_factor()
-    if has_utility or normalize == "fixed":
+    if problem.answer_only:
+        from_gain = None  # a diagnostic: a second SVD of the map
+    elif has_utility or normalize == "fixed":
         from_gain = model_based_nullity(system, K_hat, rtol=MODEL_RTOL) - 1
     else:  # the map is the gain's own (with trace(R) = 1 fixing the scale, or no row at all): no second SVD
         from_gain = lin.dimension if scale_fixed else lin.dimension - 1
@@ -448,7 +450,8 @@ def _solve(problem) -> IOCResult:
     consistent = lin.residual <= consistent_tol
     diagnostics = {
         "linear_rank": lin.rank, "unknowns": mbm.M.shape[1], "undetermined": int(family),
-        "undetermined_from_gain": int(from_gain), "undetermined_formula": undetermined_from_gain(n, m),
+        "undetermined_from_gain": None if from_gain is None else int(from_gain),
+        "undetermined_formula": undetermined_from_gain(n, m),
         "linear_residual": lin.residual, "consistent": bool(consistent), "normalize": normalize,
         "has_utility": has_utility, "utility_samples": 0 if Ru is None else problem.statistics().utility_count,
         "balancing": {"state": bal.dx.tolist(), "input": bal.du.tolist()},
@@ -626,6 +629,9 @@ def _solve(problem) -> IOCResult:
         what = f"a {family}-dimensional family {scale_open}" if family > 0 else "its scale "
         how = MEMBER_RULE[rule] if used == "exact" else f"minimises the residuals under {RESIDUAL_RULE[rule]}"
         warnings.append(f"the cost is determined only up to {what.rstrip()}; returned the member that {how}")
+    if problem.answer_only:  # the answer alone (a certificate's refit): no Riccati re-solve, no residuals
+        return IOCResult("sdp", S, R, P, None, converged=True, iterations=None, warnings=warnings,
+                         diagnostics=diagnostics, extras={"accuracy": CONSISTENT_RTOL})
     K, P_lqr = lqr(system, S, R)
     diagnostics.update({
         "mode": used, "solver": solver_name, "status": status, "solve_seconds": solve_seconds,
