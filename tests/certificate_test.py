@@ -245,8 +245,8 @@ def test_deletions_at_the_groups_ends_are_the_blocks_left(f16):
 
 
 
-@pytest.mark.parametrize("utility", [True, False])
-def test_an_answer_only_solve_gives_the_full_solves_cost(f16, utility):
+@pytest.mark.parametrize("method, utility", [("sdp", True), ("sdp", False), ("oneshot", True), ("utility-ls", True)])
+def test_an_answer_only_solve_gives_the_full_solves_cost(f16, method, utility):
     # the certificate's refits read S and R alone; the solve that leaves out K, P and the diagnostics
     # must return the same cost (with and without utility: the member under the trace rule)
     from dataclasses import replace
@@ -258,7 +258,7 @@ def test_an_answer_only_solve_gives_the_full_solves_cost(f16, utility):
     if not utility:
         ds = Dataset(tuple(Trajectory(tr.t, tr.X, tr.U, tr.V, None, name=tr.name) for tr in ds), None, dict(ds.meta),
                      ds.dt)
-    spec = get_method("sdp")
+    spec = get_method(method)
     problem, _ = prepare(ds, spec, spec.validate({} if utility else {"normalize": "trace"}), sc.system)
     full = spec.solve(problem)
     alone = replace(problem, answer_only=True).solve_with(spec, dict(problem.options))

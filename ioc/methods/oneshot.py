@@ -466,7 +466,9 @@ def _solve(problem) -> IOCResult:
         "windows": float(np.linalg.norm(res[:pw])),
         "utility": float(np.linalg.norm(res[pw:])) if has_utility else None,
     }
-    if system is not None:
+    if system is not None and problem.answer_only:  # a certificate's refit reads S and R alone
+        K, P_out = None, P
+    elif system is not None:
         K, P_out = lqr(system, S, R, N=N_out)
         diagnostics["K_source"] = "lqr on the recovered cost (system known)"
         diagnostics["P_source"] = "lqr"

@@ -103,7 +103,9 @@ def _solve(problem) -> IOCResult:
     diagnostics = {"rank": report.rank, "needed": needed, "condition": report.condition,
                    "utility_samples": q, "exploratory_samples": st.exploratory_utility,
                    "relative_residual": resid}
-    if system is not None:
+    if system is not None and problem.answer_only:  # a certificate's refit reads S and R alone
+        K, P = None, None
+    elif system is not None:
         K, P = lqr(system, S, R, N=N)
         diagnostics["K_source"] = "lqr on the recovered cost (system known)"
     else:
