@@ -146,10 +146,17 @@ def regression_influences(factor, groups, base: int, extra: int, targets: int):
             out.append(np.zeros(extra * targets))
             continue
         W = Z[:, :p] @ T  # H_g = W W'
-        lam, V = np.linalg.eigh(W @ W.T)
-        scale = 1.0 / np.sqrt(1.0 - np.clip(lam, 0.0, MAX_LEVERAGE))
         e = Z[:, p:] - Z[:, :p] @ b
-        delta = T @ (W.T @ (V @ (scale[:, None] * (V.T @ e))))
+        if W.shape[0] <= W.shape[1]:
+            lam, V = np.linalg.eigh(W @ W.T)
+            scale = 1.0 / np.sqrt(1.0 - np.clip(lam, 0.0, MAX_LEVERAGE))
+            delta = T @ (W.T @ (V @ (scale[:, None] * (V.T @ e))))
+        else:
+            # more rows than columns: H_g = Q s² Q' from the thin SVD of W (I - H_g is the identity off range Q),
+            # not the eigendecomposition of the rows × rows H_g
+            Q, sw, _ = np.linalg.svd(W, full_matrices=False)
+            scale = 1.0 / np.sqrt(1.0 - np.clip(sw ** 2, 0.0, MAX_LEVERAGE)) - 1.0
+            delta = T @ (W.T @ (e + Q @ (scale[:, None] * (Q.T @ e))))
         out.append(delta[base:].ravel(order="F"))
     return np.array(out)
 
