@@ -538,7 +538,9 @@ def _solve(problem) -> IOCResult:
         # with utility the scale is fixed, but the utility may still leave a family open (utility only
         # on an expert trajectory that excites a subspace): the same decision as sdp's, against the noise
 
-        _, lin = solve_model_based_against_noise(problem, problem.gain(), Ru, rtol=1e-9)
+        # a function of the statistics alone: computed once for the fit and the certificate's restart of it
+        _, lin = problem._cached(("trajectory", "identifiable"),
+                                 lambda: solve_model_based_against_noise(problem, problem.gain(), Ru, rtol=1e-9))
         if lin.dimension > 0:
             raise NotIdentifiableError(
                 f"trajectory: not identifiable: the gain and the measured utility determine the cost only up to a "
