@@ -217,3 +217,50 @@ def test_conditioning_warnings_give_way_to_a_good_measured_precision():
     assert any("(condition number " in w for w in raw.warnings)  # what the bound alone says
     assert not any("(condition number " in w for w in r.warnings)
     assert r.diagnostics["condition"] > 1
+
+
+def test_deletions_at_the_groups_ends_are_the_blocks_left(f16):
+    # the down-weighted statistics' factors, reduced at the groups' ends only (and lazily for any other run),
+    # hold exactly the Gram of the blocks left plus the weighted run: Σ_{b ∉ g} R_b'R_b + w Σ_{b ∈ g} R_b'R_b
+    from ioc.assess.jackknife import Deletions, group_blocks
+    from ioc.methods import get_method
+    from ioc.methods.problem import prepare
+
+    sc, ds = f16
+    problem, _ = prepare(ds, get_method("oneshot"), get_method("oneshot").validate({}))
+    stats = problem.statistics()
+    index, _ = group_blocks(stats)
+    assert len(index) > 2
+    kinds = ("windows", "utility", "gain")
+    for deletions in (Deletions(stats, kinds, groups=index), Deletions(stats, kinds)):
+        runs = [index[0], index[len(index) // 2], index[-1], np.arange(3, 7)]  # the last: no group's ends
+        for run in runs:
+            for w in (0.0, 0.9):
+                st = deletions.statistics(run, w)
+                for kind in kinds:
+                    f = getattr(stats, kind)
+                    gram = sum((w if i in set(run.tolist()) else 1.0) * (B.T @ B) for i, B in enumerate(f.blocks))
+                    got = getattr(st, kind).total
+                    np.testing.assert_allclose(got.T @ got, gram, rtol=1e-10, atol=1e-10 * np.abs(gram).max())
+
+
+
+@pytest.mark.parametrize("method, utility", [("sdp", True), ("sdp", False), ("oneshot", True), ("utility-ls", True)])
+def test_an_answer_only_solve_gives_the_full_solves_cost(f16, method, utility):
+    # the certificate's refits read S and R alone; the solve that leaves out K, P and the diagnostics
+    # must return the same cost (with and without utility: the member under the trace rule)
+    from dataclasses import replace
+
+    from ioc.methods import get_method
+    from ioc.methods.problem import prepare
+
+    sc, ds = f16
+    if not utility:
+        ds = Dataset(tuple(Trajectory(tr.t, tr.X, tr.U, tr.V, None, name=tr.name) for tr in ds), None, dict(ds.meta),
+                     ds.dt)
+    spec = get_method(method)
+    problem, _ = prepare(ds, spec, spec.validate({} if utility else {"normalize": "trace"}), sc.system)
+    full = spec.solve(problem)
+    alone = replace(problem, answer_only=True).solve_with(spec, dict(problem.options))
+    np.testing.assert_allclose(alone.S, full.S, rtol=1e-12, atol=1e-14 * np.abs(full.S).max())
+    np.testing.assert_allclose(alone.R, full.R, rtol=1e-12, atol=1e-14 * np.abs(full.R).max())

@@ -242,7 +242,7 @@ def reference(problem, spec, S, R, allow_self: bool = True):
 def _refit(problem, spec, options, stats):
     """``(S, R)`` of the method on ``stats`` instead of the data's own statistics (None if it refuses)."""
     try:
-        res = problem.with_statistics(stats).solve_with(spec, options)
+        res = replace(problem.with_statistics(stats), answer_only=True).solve_with(spec, options)  # S, R read alone
     except (IOCError, np.linalg.LinAlgError, ValueError):
         return None
     return res.S, res.R
@@ -468,7 +468,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
 
             index, stratum = group_blocks(stats)
             refused = 0
-            deletions = Deletions(stats)
+            deletions = Deletions(stats, groups=index)
             for idx, h in zip(index, stratum):
                 st = deletions.statistics(idx, 1.0 - STEP)
                 Kg = problem.with_statistics(st).gain()
@@ -509,7 +509,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             rows = regression_influences(stats.specification, index, *figs.utility_fit_split(), 1)
             spec_reps["utility-fit"] = [] if rows is None else list(rows)
         if "linear-policy" in spec_reps:
-            deletions = Deletions(stats, ("policy",))
+            deletions = Deletions(stats, ("policy",), groups=index)
             vals = [figs.specification(deletions.statistics(idx, 1.0 - STEP), names=("linear-policy",)).get(
                 "linear-policy") for idx in index]
             if all(v is not None for v in vals):
