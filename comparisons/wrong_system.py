@@ -7,8 +7,12 @@ F-16, two-mass, random stable plants; ``ioc-sim`` in continuous time and ``digit
 time, white noise at each ``--levels``). A run is
 
 - **caught** when it is refused or its certificate fails (the system check or any other figure),
-- **silent wrong** when it returns ``success`` and S or R is more than 5 % off (relative Frobenius),
-- **harmless** otherwise (a passed certificate and an answer within 5 %: the file was close enough).
+- **silent wrong** when it returns ``success`` and S or R is more than 5 % off (relative Frobenius)
+  and more than three times the precision the result states for itself (``comparisons/silent_wrong.py``'s
+  rule: an answer within its own stated precision is not a confident wrong answer),
+- **harmless** otherwise (a passed certificate and an answer within 5 %, or within three times its
+  stated precision: the file was close enough, or the result said how far to trust it); the tables
+  also count the harmless ones beyond 5 % (**stated**).
 
 Also recorded: on the true system (the clean sets, noise-free included), the false alarms (a clean
 set refused or flagged) and the gain and residual tolerances of each method relative to sdp's on the
@@ -89,7 +93,13 @@ def run_case(case: dict) -> dict:
 def _verdict(rec):
     if rec["outcome"] != "ok" or not rec["success"]:
         return "caught"
-    return "silent wrong" if max(rec["eS"], rec["eR"]) > WRONG else "harmless"
+    error = max(rec["eS"], rec["eR"])
+    return "silent wrong" if error > max(WRONG, 3 * (rec.get("precision") or 0.0)) else "harmless"
+
+
+def _stated(rec) -> bool:
+    """A harmless run beyond 5 %: within three times the precision it states."""
+    return _verdict(rec) == "harmless" and max(rec["eS"], rec["eR"]) > WRONG
 
 
 def detection_curve(rows, per_decade: int = 2) -> dict:
@@ -184,9 +194,10 @@ def main(argv=None):
     rows = [dict(r["case"], **{k: v for k, v in r.items() if k != "case"}) for r in records if "outcome" in r]
     md = [f"# A system file off the data\n\n`python comparisons/wrong_system.py {' '.join(argv or sys.argv[1:])}` — "
           f"{len(rows)} fits, {time.time() - t0:.0f} s wall.\n"]
-    md += ["## Wrong files: caught / harmless / silent wrong (S or R > 5 % off with success)\n",
-           "| method | time | matrix | delta | noise | fits | caught | harmless | silent wrong |",
-           "|---|---|---|---|---|---|---|---|---|"]
+    md += ["## Wrong files: caught / harmless / silent wrong (success, S or R > 5 % and > 3× the stated precision "
+           "off)\n",
+           "| method | time | matrix | delta | noise | fits | caught | harmless | of which stated | silent wrong |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
     groups = defaultdict(list)
     for r in rows:
         if r["delta"] > 0:
@@ -195,12 +206,14 @@ def main(argv=None):
     total = defaultdict(int)
     for key in sorted(groups):
         v = [_verdict(r) for r in groups[key]]
+        stated = sum(_stated(r) for r in groups[key])
         for k in ("caught", "harmless", "silent wrong"):
             total[k] += v.count(k)
+        total["stated"] += stated
         md.append("| " + " | ".join(str(k) for k in key) + f" | {len(v)} | {v.count('caught')} | "
-                  f"{v.count('harmless')} | {v.count('silent wrong')} |")
-    md.append(f"\nAll wrong files: caught {total['caught']}, harmless {total['harmless']}, "
-              f"**silent wrong {total['silent wrong']}**.\n")
+                  f"{v.count('harmless')} | {stated} | {v.count('silent wrong')} |")
+    md.append(f"\nAll wrong files: caught {total['caught']}, harmless {total['harmless']} (of which {total['stated']} "
+              f"beyond 5 % within 3× their stated precision), **silent wrong {total['silent wrong']}**.\n")
     md += ["## The true system (clean sets): false alarms\n",
            "| method | time | noise | fits | false alarms |", "|---|---|---|---|---|"]
     for (m, time_base, lv), (fits, fa) in false_alarms(rows).items():

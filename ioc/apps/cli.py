@@ -433,7 +433,7 @@ def _cmd_compare(args):
     from ..core.outputs import check_distinct, check_output_dir
     from ..core.progress import Progress
     from ..data.scenarios import SCENARIOS
-    from ..io import read_system, read_truth
+    from ..io import read_truth
     from ..methods import method_names
     from .comparison import compare
 
@@ -441,7 +441,7 @@ def _cmd_compare(args):
         from .report import REPORT_FILES
 
         check_output_dir(args.out, "--out")
-        inputs = [("--system", args.system), ("--truth", args.truth)]
+        inputs = [("--system", None if args.system == "identify" else args.system), ("--truth", args.truth)]
         if args.source not in SCENARIOS:
             inputs += _input_files("DATA", args.source)
         check_distinct(inputs, [(f"--out (its {name})", Path(args.out) / name) for name in REPORT_FILES])
@@ -450,12 +450,12 @@ def _cmd_compare(args):
             raise InputError("--columns applies to a data file, not to a built-in scenario")
         sc = SCENARIOS[args.source]
         dataset = _with_dt(args, sc.dataset(seed=args.seed, noise=args.noise))
-        system = read_system(args.system) if args.system else sc.system
+        system = _load_system(args) if args.system else sc.system
         truth = read_truth(args.truth) if args.truth else sc.truth()
     elif (Path(args.source).suffix.lower() in (".csv", ".gz", ".parquet", ".pq") or Path(args.source).exists()
           or any(ch in args.source for ch in "*?[") or args.source == "-"):  # a data file, directory or pattern
-        system = read_system(args.system) if args.system else None
-        dataset = _read_data(args, args.source, system)
+        system = _load_system(args)
+        dataset = _read_data(args, args.source, None if system == "identify" else system)
         truth = read_truth(args.truth) if args.truth else None
     else:
         raise InputError(f"{args.source!r} is neither a built-in scenario ({', '.join(SCENARIOS)}) nor a CSV file")

@@ -310,8 +310,11 @@ def compare(dataset: Dataset, methods: Sequence[str] | None = None, *, system: S
     dataset : Dataset
     methods : list of str, optional
         Default: every registered method.
-    system : LinearSystem, optional
+    system : LinearSystem or "identify", optional
         Needed by the model-based methods; ``dataset.system`` is used when not given.
+        ``"identify"``: every method is fitted with the data's own estimate of ``[A B]``
+        (:func:`ioc.fit`'s ``system="identify"``, probed data), the gain error uses the system
+        each fit identified, and the Cramér–Rao bound is the model-free one (the system unknown).
     truth : dict, optional
         ``S`` and ``R`` (and optionally ``K``) for the error columns.
     options : dict, optional
@@ -363,7 +366,10 @@ def compare(dataset: Dataset, methods: Sequence[str] | None = None, *, system: S
     for name in names:
         get_method(name)
     check_hold(hold, dataset.is_discrete)
-    system = LinearSystem.coerce(system) if system is not None else dataset.system
+    identify = isinstance(system, str)
+    if identify and system != "identify":
+        raise InputError(f"system must be a LinearSystem, (A, B), a control.StateSpace or 'identify', got {system!r}")
+    system = "identify" if identify else LinearSystem.coerce(system) if system is not None else dataset.system
     truth = _check_truth(truth, dataset)
     options = options or {}
     _warm_up(names)
@@ -385,7 +391,12 @@ def compare(dataset: Dataset, methods: Sequence[str] | None = None, *, system: S
             rows.append(row)
         if callback is not None:
             callback(i + 1, len(runs), label)
-    bound, note = _bound(dataset, system, truth, hold) if crlb else (None, "not asked for")
+    if identify:  # the report's system: the one the fits identified (the same data: the same estimate)
+        system = next((_identified(row.result) for row in rows if row.result is not None
+                       and _identified(row.result) is not None), None)
+        bound, note = _bound(dataset, None, truth, hold) if crlb else (None, "not asked for")
+    else:
+        bound, note = _bound(dataset, system, truth, hold) if crlb else (None, "not asked for")
     if bound is not None:
         for row in rows:
             if row.S_error is not None:
@@ -400,6 +411,14 @@ def compare(dataset: Dataset, methods: Sequence[str] | None = None, *, system: S
 
 #: A bound below this (relative to the truth) says the data carry no noise the estimate can see: not shown.
 _NOISELESS = 1e-7
+
+
+def _identified(result):
+    """The system a ``system="identify"`` fit estimated (its ``diagnostics["system"]``), or None."""
+    note = result.diagnostics.get("system") or {}
+    if note.get("source") != "identified":
+        return None
+    return LinearSystem(np.asarray(note["A"], float), np.asarray(note["B"], float), note.get("dt"))
 
 
 def _bound(dataset, system, truth, hold):
@@ -444,6 +463,8 @@ def _run_one(info, dataset, system, truth, K_expert, opts, uncertainty=None, sam
                 S, R = row.truth_scale * S, row.truth_scale * R
         row.S_error = relative_error(S, truth["S"])
         row.R_error = relative_error(R, truth["R"])
+    if isinstance(system, str):  # "identify": the system this fit estimated
+        system = _identified(result)
     if system is None:
         # Without the system the recovered cost cannot be turned into a gain; the method's own
         # gain is the estimate it started from, so a zero "error" would say nothing.

@@ -82,6 +82,12 @@ GROSS = 100.0
 #: noise (measured 0.4–0.9 of AR(1) noise at φ = 0.9, 0.7–0.9 of Student t₃; docs/design.md §4.5),
 #: so the bias, quadratic in the level, is trusted to within this factor.
 EIV_MARGIN = 3.0
+#: The system check compares a given system with the data's estimate corrected for its
+#: errors-in-variables bias; what is left of that bias where the noise estimate is low (the
+#: correction undershoots by ``1 - (estimated / true level)²``) is allowed for up to this many
+#: times the correction: the same low estimate (down to 0.58 of the level) that ``EIV_MARGIN``
+#: covers uncorrected. The stated precision holds the answer's move over that allowance.
+SYSTEM_MARGIN = EIV_MARGIN - 1.0
 #: The specification tests (regressions on the data alone: replicated over the same groups, without refits).
 _SPECIFICATION = ("linear-policy", "utility-fit")
 #: The figures the gate applies to (those the re-noised statistics carry; the specification tests' is
@@ -131,6 +137,9 @@ class Certificate:
     p_values: dict = field(default_factory=dict)
     #: Elementwise standard errors of S and R behind ``precision`` (``"S"``, ``"R"``, and ``"df"``).
     standard_errors: dict = field(default_factory=dict)
+    #: Where ``precision`` holds the system's own error (a system and probed data): ``"noise"``, the
+    #: precision with the system held exact, and ``"source"``, ``"given"`` or ``"identified"``.
+    system_precision: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         """The result JSON's ``certificate`` (docs/design.md §7, §8): its five keys and ``level``."""
@@ -153,11 +162,18 @@ class Certificate:
         out = [warning_text(f, CertificateWarning) for f in self.failures()]
         worst = max(self.precision.values(), default=0.0)
         if worst > PRECISION_WARN:
+            why = ""
+            alone = self.system_precision.get("noise") or {}
+            if alone and worst > 1.5 * max(alone.values(), default=0.0):
+                why = (" with the system's own error: these data check the given A, B only to within their "
+                       "estimate's bias, which moves the answer that much (held exact, the noise alone moves S by "
+                       f"about {100 * alone['S']:.2g} %)" if self.system_precision.get("source") == "given" else
+                       " with the identified system's own error (A, B estimated from the same noisy data)")
             out.append(warning_text(
                 f"the data determine the cost only roughly: their noise and quadrature error move S by about "
                 f"{100 * self.precision['S']:.2g} % and R by about {100 * self.precision['R']:.2g} % (one standard "
-                "error); ask for uncertainty='bootstrap' for intervals, or record longer or better-excited data",
-                PrecisionWarning))
+                f"error){why}; ask for uncertainty='bootstrap' for intervals, or record longer or better-excited "
+                "data", PrecisionWarning))
         return out
 
     def failures(self) -> list:
@@ -234,8 +250,13 @@ def reference(problem, spec, S, R, allow_self: bool = True):
     return ref, opts
 
 
-def _refit(problem, spec, options, stats):
-    """``(S, R)`` of the method on ``stats`` instead of the data's own statistics (None if it refuses)."""
+def _refit(problem, spec, options, stats, system=None):
+    """``(S, R)`` of the method on ``stats`` instead of the data's own statistics (None if it refuses).
+
+    ``system``, when given, replaces the problem's (a refit on a moved ``[A B]``).
+    """
+    if system is not None:
+        problem = replace(problem, system=system)
     try:
         res = problem.with_statistics(stats).solve_with(spec, options)
     except (IOCError, np.linalg.LinAlgError, ValueError):
@@ -248,7 +269,8 @@ def _refit(problem, spec, options, stats):
 # --------------------------------------------------------------------------------------------
 
 def _answers(problem, spec, S, R):
-    """``answer(stats) -> (S', R')``: the fit repeated on other statistics (None where refused).
+    """``answer(stats, system=None) -> (S', R')``: the fit repeated on other statistics (and, where
+    given, another system); None where refused.
 
     The method itself where it works from the statistics alone and is cheap; else a convex
     reference on the same data path, whose change is added to the method's answer (a delta).
@@ -257,13 +279,13 @@ def _answers(problem, spec, S, R):
     if ref is None:
         return None, None, None
     if ref is spec:
-        return (lambda st: _refit(problem, spec, opts, st)), spec, None
+        return (lambda st, system=None: _refit(problem, spec, opts, st, system)), spec, None
     base = _refit(problem, ref, opts, problem.statistics())
     if base is None:
         return None, ref, None
 
-    def answer(st):
-        SR = _refit(problem, ref, opts, st)
+    def answer(st, system=None):
+        SR = _refit(problem, ref, opts, st, system)
         return None if SR is None else (S + SR[0] - base[0], R + SR[1] - base[1])
 
     return answer, ref, base
@@ -447,6 +469,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     bias = {k: np.zeros_like(v) for k, v in base.items()}
     bias_SR = (np.zeros_like(S), np.zeros_like(R))
     offset = {}
+    system_spread = None
     if stats is not None:
         answer, ref, ref_base = _answers(problem, spec, S, R)
         if answer is None:
@@ -488,6 +511,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
                     vals = figs.evaluate(stq, K_hat, *SRq)
                     bias = {k: QUAD_MARGIN * (vals[k] - v) if k in vals else np.zeros_like(v) for k, v in base.items()}
                     bias_SR = (QUAD_MARGIN * (SRq[0] - S), QUAD_MARGIN * (SRq[1] - R))
+            system_spread = _system_spread(problem, stats, answer, index, stratum, deletions, S, R)
     strata = np.asarray(strata)
     # the specification tests need no refit: each group's influence on their regressions, over the same
     # contiguous groups (single blocks are correlated under coloured noise: per block, AR(1) at φ = 0.9 failed
@@ -558,6 +582,12 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
         size = 1.0 if metric is None else float(np.sqrt(max(np.trace(metric), _TINY))) * figs.magnitude[k]
         scatter = min(metric_size(offset[k], metric), ITERATION_SCATTER * size) if k in offset else 0.0
         allowance = EIV_MARGIN * metric_size(eiv[k], metric) if k in eiv else 0.0
+        if k == "system" and k in eiv:
+            # the data's estimate of [A B] is biased by their noise, by about what fresh noise adds (in
+            # discrete time, one step at a time, as much as a file a few % off): the given system is compared
+            # with the corrected estimate; the allowance keeps the margin for a low noise estimate
+            d = d - eiv[k]
+            allowance = SYSTEM_MARGIN * metric_size(eiv[k], metric)
         tests[k] = quadratic_test(d, cov, df, share, metric, bias[k], floor * size + scatter + allowance)
         if k == "system":
             system_z = d / np.sqrt(np.maximum(np.diag(cov), _TINY))  # each entry against its own spread
@@ -624,6 +654,15 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     if eiv_SR is not None:  # the noise's bias is part of the error the precision states
         bias_SR = tuple(b + e for b, e in zip(bias_SR, eiv_SR))
     precision = _precision(S, R, SRs, strata, bias_SR, stats, entries)
+    system_precision = {}
+    if system_spread is not None:  # the system is known only as well as these data check it (design §4.5)
+        sys_reps, sys_strata, sys_moved = system_spread
+        sys_entries = {}
+        joint = _precision(S, R, SRs if sys_reps is None else sys_reps, strata if sys_reps is None else sys_strata,
+                           bias_SR, stats, sys_entries, sys_moved)
+        if joint:
+            system_precision = {"noise": precision, "source": "given" if sys_reps is None else "identified"}
+            precision, entries = joint, sys_entries
     restart = _restart(problem, spec, S, R) if stats is not None else None
     if restart is not None:  # a nonconvex solve stopped short moves on when restarted at its answer
         for key, X, Y in zip("SR", (S, R), restart):
@@ -640,6 +679,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     cert = Certificate(gain_err, gain_tol, residual, residual_tol, bool(passed), family, checks, notes, precision,
                        level=float(level))
     cert.p_values = {k: t.p_value for k, t in tests.items()}
+    cert.system_precision = system_precision
     cert.standard_errors = entries
     return cert
 
@@ -699,11 +739,65 @@ def _restart(problem, spec, S, R):
     return sym(res.S), sym(res.R)
 
 
-def _precision(S, R, SRs, strata, bias, stats, entries=None) -> dict:
+def _system_spread(problem, stats, answer, index, stratum, deletions, S, R):
+    """``(replicates, strata, biased)``: the answer as the data's own ``[A B]`` estimate errs, or None.
+
+    The window rows' least-squares ``[A B]`` carries an errors-in-variables bias (noise on both
+    sides of ``δx = A Ix + B Iu``; in discrete time, one step at a time, it is of the order of the
+    dynamics themselves at 1 % noise). The system check corrects for it and allows
+    :data:`SYSTEM_MARGIN` times the correction for what is left, so a given system that far off
+    passes: ``biased`` is the fit on the system moved by that allowance (the bias is the mean change
+    of the estimate under the antithetic pair of fresh noise draws); for an identified system, by
+    the bias itself.
+
+    A system the data identified (``system="identify"``) also carries the estimate's spread:
+    ``replicates`` (None for a given system) are then the fit on the statistics without part of
+    each group, as the precision's, and on the system moved by what that deletion does to the
+    estimate (the first-order jackknife of the estimate carried into the answer). None without a
+    system or where the window rows do not determine ``[A B]`` (no exploratory data).
+    """
+    system = problem.system
+    if system is None or not stats.linear.size or not np.any(stats.linear) or identified_system(stats) is None:
+        return None
+    n, m = stats.n, stats.m
+
+    def estimate(st):  # [A' ; B'] (A - I in discrete time)
+        Rl = st.linear
+        return np.linalg.lstsq(Rl[:, :n + m], Rl[:, n + m:], rcond=None)[0]
+
+    def moved(delta):  # the system with ``[A' ; B']`` changed by ``delta``
+        return type(system)(system.A + delta[:n].T, system.B + delta[n:].T, system.dt)
+
+    free = estimate(stats)
+    given = np.vstack([(system.A - np.eye(n) if stats.discrete else system.A).T, system.B.T])
+    reps = strata = None
+    if np.allclose(given, free, rtol=1e-10, atol=0.0):  # the data's own estimate: its spread is the answer's
+        reps, strata = [], []
+        for idx, h in zip(index, stratum):
+            st = deletions.statistics(idx, 1.0 - STEP)
+            SR = answer(st, moved(estimate(st) - free))
+            if SR is not None:
+                reps.append(SR)
+                strata.append(h)
+        if len(reps) < 2:
+            reps = strata = None
+    biased = None
+    if stats.linear_renoised is not None and getattr(stats, "linear_antithetic", None) is not None:
+        eiv = 0.5 * (estimate(stats.perturbed("noise")) + estimate(stats.perturbed("antithetic"))) - free
+        # an identified system carries that bias itself; a given one passes the check up to the allowance
+        margin = 1.0 if reps is not None else SYSTEM_MARGIN
+        biased = answer(stats, moved(margin * eiv)) if np.any(eiv) else None
+    if reps is None and biased is None:
+        return None
+    return reps, (None if strata is None else np.asarray(strata)), biased
+
+
+def _precision(S, R, SRs, strata, bias, stats, entries=None, extra=None) -> dict:
     """Relative standard error of S and R from the influence replicates (scale fixed by tr R without utility).
 
     ``entries`` (a dict), when given, receives each matrix's elementwise standard errors and the
-    jackknife's degrees of freedom.
+    jackknife's degrees of freedom. ``extra`` (an answer ``(S', R')``), when given, is a second,
+    independent bias: its move from the answer is added in quadrature.
     """
     if not SRs:
         return {}
@@ -715,12 +809,14 @@ def _precision(S, R, SRs, strata, bias, stats, entries=None) -> dict:
 
     moved = [scaled(*SR) for SR in SRs]
     biased = scaled(S + bias[0], R + bias[1])
+    other = (S, R) if extra is None else scaled(*extra)
     out = {}
     for i, (key, X) in enumerate((("S", S), ("R", R))):
         cov, df = influence_covariance(np.array([(r[i] - X).ravel() / STEP for r in moved]), strata)
-        out[key] = float(np.sqrt(np.trace(cov) + np.sum(np.square(biased[i] - X))) / max(np.linalg.norm(X), _TINY))
+        squares = np.square(biased[i] - X) + np.square(other[i] - X)
+        out[key] = float(np.sqrt(np.trace(cov) + np.sum(squares)) / max(np.linalg.norm(X), _TINY))
         if entries is not None:
-            entries[key] = np.sqrt(np.clip(np.diag(cov), 0.0, None) + np.square(biased[i] - X).ravel()).reshape(X.shape)
+            entries[key] = np.sqrt(np.clip(np.diag(cov), 0.0, None) + squares.ravel()).reshape(X.shape)
             entries["df"] = df
     return out
 
@@ -742,4 +838,6 @@ def apply(result, certificate: Certificate) -> None:
     result.diagnostics["certificate"] = {"family": certificate.family, "checks": {
         k: {kk: vv for kk, vv in v.items() if kk != "message"} for k, v in certificate.checks.items()},
         "notes": certificate.notes, "precision": certificate.precision}
+    if certificate.system_precision:  # how much of the precision is the system's (design §4.5)
+        result.diagnostics["certificate"]["precision_system_exact"] = certificate.system_precision["noise"]
 

@@ -51,6 +51,7 @@ from ..core.parallel import map_cases
 from ..core.qr import qr_factor
 from ..core.riccati import lqr
 from ..equations.influence import Influence, riccati_jacobian
+from ..equations.likelihood import identified_system
 from ..errors import InputError, IOCError
 from ..methods import get_method
 from ..statistics.blocks import BlockFactors
@@ -90,14 +91,32 @@ def _resample(stats, rng):
     def draw(f):
         return BlockFactors(f.blocks, f.combined(index), f.rows)
 
+    linear = {}
+    if getattr(stats, "linear_factors", None) is not None:  # the system-check rows, for a system identified again
+        factors = draw(stats.linear_factors)
+        linear = {"linear_factors": factors, "linear": factors.total}
     return replace(stats, windows=draw(stats.windows), utility=draw(stats.utility), gain=draw(stats.gain),
-                   samples=int(stats.samples))
+                   samples=int(stats.samples), **linear)
+
+
+def _identified(problem) -> bool:
+    """Whether the problem's system is its data's own estimate (``system="identify"``)."""
+    if problem.system is None or problem.dataset is None:
+        return False
+    system = identified_system(problem.statistics())
+    return system is not None and np.allclose(np.hstack([system.A, system.B]),
+                                              np.hstack([problem.system.A, problem.system.B]), rtol=1e-10, atol=0.0)
 
 
 def _refit(case) -> dict:
     """One refit of a resample or a reweighting (a sweep case: module level, so workers can run it)."""
 
-    problem, name, opts, stats = case["options"]
+    problem, name, opts, stats = case["options"][:4]
+    if len(case["options"]) > 4 and case["options"][4]:  # an identified system: identified again from these data
+        system = identified_system(stats)
+        if system is None:
+            return {"failed": "the resampled data do not determine A, B"}
+        problem = replace(problem, system=system)
     try:
         r = problem.with_statistics(stats).solve_with(get_method(name), opts)
     except (IOCError, np.linalg.LinAlgError, ValueError) as exc:
@@ -105,8 +124,12 @@ def _refit(case) -> dict:
     return {"S": r.S, "R": r.R, "K": r.K, "P": r.P}
 
 
-def refit_all(problem, ref, opts, statistics, backend="processes", scheduler=None, callback=None, label="refit"):
+def refit_all(problem, ref, opts, statistics, backend="processes", scheduler=None, callback=None, label="refit",
+              reidentify: bool = False):
     """``ref`` refitted on each of ``statistics`` (resampled or reweighted sets), in order.
+
+    ``reidentify``: the problem's system is the data's own estimate (``system="identify"``), and
+    each refit identifies it again from its set, so that its spread is in the refits'.
 
     The refits are cases of :func:`ioc.core.parallel.map_cases`: joblib processes by default,
     Dask with ``backend="dask"``, ``"serial"`` in this process. On the local backends a pilot of
@@ -116,7 +139,7 @@ def refit_all(problem, ref, opts, statistics, backend="processes", scheduler=Non
     """
 
     base = problem.with_statistics(problem.statistics())  # without the caller's callback and caches
-    cases = [{label: i, "options": (base, ref.name, opts, st)} for i, st in enumerate(statistics)]
+    cases = [{label: i, "options": (base, ref.name, opts, st, reidentify)} for i, st in enumerate(statistics)]
     records = map_cases(_refit, cases, backend=backend, scheduler=scheduler)
     out = []
     for i, rec in enumerate(records):
@@ -141,8 +164,8 @@ def _bootstrap(problem, result, spec, samples, seed, callback, backend="processe
         base = problem.with_statistics(stats).solve_with(ref, opts)
     rng = np.random.default_rng(seed)
     resamples = [_resample(stats, rng) for _ in range(samples)]  # drawn here: the same whichever backend
-    fits = [f for f in refit_all(problem, ref, opts, resamples, backend, scheduler, callback, "bootstrap")
-            if f is not None]
+    fits = [f for f in refit_all(problem, ref, opts, resamples, backend, scheduler, callback, "bootstrap",
+                                 _identified(problem)) if f is not None]
     failed = samples - len(fits)
     if len(fits) < max(10, samples // 2):
         raise IOCError(f"{spec.name}: the bootstrap failed on {failed} of {samples} resamples: the data are too "
@@ -223,13 +246,16 @@ def numerical_influence(problem, result, spec, step: float = INFLUENCE_STEP, cal
             raise IOCError(f"{spec.name}: the influences of the reference method {ref.name!r} do not apply: {reason}")
     if jackknife is None:
         jackknife = ref.name in JACKKNIFE_METHODS
-    kinds = ("windows", "utility", "gain")
+    reidentify = _identified(problem)  # the system identified again from each set: its spread is the answer's
+    kinds = ("windows", "utility", "gain") + (("linear_factors",) if reidentify else ())
     loo = {k: getattr(stats, k).leave_one_out() for k in kinds}
     weights = (0.0,) if jackknife else (1.0 + step, 1.0 - step)
     moved = [b for b in range(stats.blocks) if any(getattr(stats, k).blocks[b].shape[0] for k in kinds)]
     sets = [replace(stats, **{k: _weighted(getattr(stats, k), loo[k], b, w) for k in kinds})
             for b in moved for w in weights]
-    fits = refit_all(problem, ref, opts, sets, backend, scheduler, callback, "influence")
+    if reidentify:
+        sets = [replace(st, linear=st.linear_factors.total) for st in sets]
+    fits = refit_all(problem, ref, opts, sets, backend, scheduler, callback, "influence", reidentify)
     for i, fitted in enumerate(fits):
         if fitted is None:
             raise IOCError(f"{spec.name}: the refit with block {moved[i // len(weights)]}'s weight changed by "
