@@ -5,8 +5,11 @@ sources; the expert simulated by python-control's ``lqr``/``dlqr`` and ``forced_
 of ``ioc.simulate``; one pure expert and two probed trajectories, utility on every sample):
 
 - CAREX #1 (Benner, Laub & Mehrmann 1995; continuous, n = 2, m = 1);
-- Jiang & Jiang 2012's diesel engine (continuous, n = 6, m = 2);
-- DAREX #5 (the same benchmark collection; discrete, n = 2, m = 1, 60 steps).
+- the Altair Compose ``lqr`` example 1 (continuous, n = 2, m = 1, a singular ``Q`` and a zero gain entry);
+- DAREX #5 (the same benchmark collection as CAREX; discrete, n = 2, m = 1, 60 steps);
+- Jiang & Jiang 2012's diesel engine (continuous, n = 6, m = 2; ``--cases diesel``: not in the default
+  set, since at 1 % noise its design leaves the cost undetermined — the bound is many times the cost —
+  and mle takes minutes a fit there).
 
 White noise of ``--level`` times each channel's RMS is added to the states, the inputs and the
 utility (the probe ``v`` exact), seeded per case, level and seed (``comparisons/generators.py``'s
@@ -19,7 +22,7 @@ level given: ``‖S_std‖/‖S‖`` with the system known (the bound for sdp, t
 
 Usage::
 
-    python comparisons/published_noise.py [--seeds 5] [--level 0.01] [--methods LIST] [--out DIR]
+    python comparisons/published_noise.py [--seeds 5] [--level 0.01] [--methods LIST] [--cases LIST] [--out DIR]
 
 writes ``OUT/published_noise.md`` and ``OUT/published_noise.json``.
 """
@@ -44,7 +47,9 @@ import published_cases_test as published  # noqa: E402
 
 import ioc  # noqa: E402
 
-CASES = {"carex1": published.CAREX1, "diesel": published.DIESEL, "darex5": published.DAREX5}
+CASES = {"carex1": published.CAREX1, "altair1": published.ALTAIR1, "darex5": published.DAREX5,
+         "diesel": published.DIESEL}
+DEFAULT_CASES = ("carex1", "altair1", "darex5")
 METHODS = ("oneshot", "sdp", "utility-ls", "trajectory", "hippocampal", "mle")
 MODEL_FREE = ("oneshot", "utility-ls", "hippocampal")
 
@@ -96,7 +101,7 @@ def main(argv=None):
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--level", type=float, default=0.01)
     ap.add_argument("--methods", default=",".join(METHODS))
-    ap.add_argument("--cases", default=",".join(CASES))
+    ap.add_argument("--cases", default=",".join(DEFAULT_CASES))
     ap.add_argument("--out", default="results/published_noise")
     args = ap.parse_args(argv)
     methods, cases = args.methods.split(","), args.cases.split(",")
@@ -111,7 +116,7 @@ def main(argv=None):
                 rec = dict(case=case, method=method, seed=seed, **run(case, method, args.level, seed))
                 rows.append(rec)
                 print(json.dumps(rec), flush=True)
-    md = [f"# Every method at {100 * args.level:g} % noise on three published systems\n",
+    md = [f"# Every method at {100 * args.level:g} % noise on published systems\n",
           f"`python comparisons/published_noise.py {' '.join(argv if argv is not None else sys.argv[1:])}` — "
           f"{len(rows)} fits, {time.time() - t0:.0f} s wall. Error: `max(‖Ŝ − S‖/‖S‖, ‖R̂ − R‖/‖R‖)`, the "
           "median over the seeds of the answered fits (certified or flagged); CRLB: `‖S_std‖/‖S‖` of "
