@@ -18,7 +18,8 @@ Every result carries two figures, each against a tolerance estimated from the da
 well-specified expert up to noise and quadrature: ``K(S, R) - K̂`` for the gain; for a family,
 the answer's move from the family's own least-squares answer, in the metric of its rows (so
 that the residual at the answer is the family's least residual plus that excess); for the
-system check, the given ``[A B]`` against the one the window rows identify, in theirs. What the
+system check, the given ``[A B]`` against the one the window rows identify (corrected for its
+errors-in-variables bias, :data:`SYSTEM_MARGIN`), in theirs. What the
 data's noise does to each vector is measured by the delete-a-group jackknife over blocks
 (:mod:`ioc.assess.jackknife`): the fit repeated with each group of blocks left out (the method
 itself when it works from the statistics, else a convex reference's change added to the
