@@ -37,3 +37,26 @@ def test_the_light_parser_is_the_full_one_at_the_top_level():
     with pytest.raises(SystemExit) as exc:
         light.parse_args(["--version"])
     assert exc.value.code == 0
+
+
+def _console_script_target():
+    """``(module, function)`` of the ``ioc`` console script, from the package's metadata (pyproject.toml's)."""
+    import tomllib
+
+    spec = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]["ioc"]
+    module, _, func = spec.partition(":")
+    return module, func
+
+
+@pytest.mark.parametrize("flag", ["--version", "--help"])
+def test_the_console_script_does_not_import_numpy(flag):
+    # What pip's ``ioc`` launcher runs: import the entry point and exit with its return value.
+    module, func = _console_script_target()
+    launcher = f"import sys; from {module} import {func}; sys.argv[0] = 'ioc'; sys.exit({func}())"
+    proc = subprocess.run([sys.executable, "-X", "importtime", "-c", launcher, flag], capture_output=True, text=True,
+                          cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    modules = _imported(proc.stderr)
+    assert module in modules
+    assert not {m for m in modules if m == "numpy" or m.startswith("numpy.")}, flag
+    assert proc.stdout.startswith("ioc ") if flag == "--version" else proc.stdout.startswith("usage: ioc")
