@@ -333,3 +333,30 @@ def test_stiff_plant_in_raw_units_shows_its_first_order_hold():
     assert r.diagnostics["hold"]["hold"] == "foh"
     assert r.certificate.passed
     assert np.linalg.norm(r.S - Q) <= 1e-8 * np.linalg.norm(Q)
+
+
+def test_the_hold_detection_of_a_long_trajectory_works_in_pieces(monkeypatch):
+    # Its working memory is a piece's, not the trajectory's (a 10^6-sample fit held 240 MB of rows), and the
+    # decision is the one of the whole trajectory at once (issue 32).
+    import tracemalloc
+
+    import ioc.statistics.hold as hold
+    from ioc.data.simulate import TrajectorySpec
+
+    scenario = ioc.get_scenario("f16-nondiagonal")
+    probed = scenario.specs[1]
+    spec = TrajectorySpec(probed.x0, 200.0, probed.dt, probed.probe, name=probed.name)
+    long = ioc.simulate_dataset(scenario.system, scenario.cost, (spec,))
+    whole = dataset_hold(long)
+    monkeypatch.setattr(hold, "PIECE_SAMPLES", 256)
+    tr = long[0]
+    size = sum(a.nbytes for a in (tr.t, tr.X, tr.U, tr.V))
+    tracemalloc.start()
+    try:
+        pieces = dataset_hold(long)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < size
+    assert pieces[1]["hold"] == whole[1]["hold"]
+    assert (pieces[0] is None) == (whole[0] is None)

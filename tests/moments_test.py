@@ -167,3 +167,23 @@ def test_utility_rows_reproduce_the_stage_cost():
     theta = np.concatenate([vech(sc.cost.S), vech(sc.cost.R)])
     np.testing.assert_allclose(ur.matrix() @ theta, ur.xi, rtol=1e-10)
     assert ur.exploratory.any() and (~ur.exploratory).any()
+
+
+@pytest.mark.parametrize("rule", ["simpson", "trapezoid", "cubic"])
+def test_segment_features_leave_no_reference_cycle(rule):
+    # A cycle holding a chunk's arrays is freed only when the collector next runs, which arrays do not
+    # trigger: a 10^6-row streamed fit held 150 MB of them (issue 32).
+    import gc
+
+    from ioc.statistics.moments import segment_features
+
+    tr = ioc.get_scenario("f16-nondiagonal").dataset()[1]
+    gc.collect()
+    gc.disable()
+    try:
+        out = segment_features(tr.t, tr.X, tr.U, 10, (rule,), 0, 50)
+        assert gc.collect() == 0
+    finally:
+        gc.enable()
+    F, lin = out[rule]
+    assert F.shape[0] == lin.shape[0] == 50

@@ -89,6 +89,9 @@ MAX_PROBE_STEP = 0.5
 #: the full model's).
 HALF_BLOCK = 128
 
+#: Samples of an in-memory trajectory fed to the regressions at a time (:func:`dataset_hold`).
+PIECE_SAMPLES = 1 << 16
+
 #: The smooth probe's ratio is ``-(1 + SMOOTH_CURVATURE (hω)²)/24`` (Euler–Maclaurin, one frequency).
 SMOOTH_CURVATURE = 11 / 60
 
@@ -587,9 +590,13 @@ def dataset_hold(dataset, hold: str = "auto", rule: str = "auto"):
     for idx, tr in enumerate(dataset):
         V = tr.V if tr.is_exploratory else None
         regs.begin(idx)
-        regs.add(tr.t, tr.X, tr.U, V)
+        # in pieces, as a streamed log is fed: the rows of a whole 10^6-sample trajectory at once held
+        # about 240 MB beside the data
+        for a in range(0, tr.k, PIECE_SAMPLES):
+            b = a + PIECE_SAMPLES
+            regs.add(tr.t[a:b], tr.X[a:b], tr.U[a:b], None if V is None else V[a:b])
+            gain.add(np.hstack([tr.X[a:b], tr.expert_input[a:b]]))
         regs.end()
-        gain.add(np.hstack([tr.X, tr.expert_input]))
     R = gain.factor
     K = None
     if R.shape[0] >= n:

@@ -282,7 +282,12 @@ def segment_features(t, X, U, L: int, rules, first_window: int, windows: int, of
             parts.append(W @ Qu)
         return np.hstack(parts), np.hstack([W @ Xs, W @ Us, dx])
 
-    return {rule: one(rule) for rule in rules}
+    try:
+        return {rule: one(rule) for rule in rules}
+    finally:
+        # ``one`` calls itself, so its closure is a reference cycle that would keep these chunk-sized
+        # arrays until the collector runs (rarely: arrays do not count towards its thresholds)
+        one = None
 
 
 def _window_block_weights(ts, L, first, windows, rule, lo, hi, k):
