@@ -273,3 +273,31 @@ def test_files_pyarrow_alone_misreads_are_read_whole_and_streamed(tmp_path, case
     for read in (ioc.io.read_csv, lambda q: list(read_batches(q, "bad.csv", "0"))):
         with pytest.raises(ioc.InputError, match=f"line {line}, column 'x2': '1 6' is not a number"):
             read(tmp_path / "bad.csv")
+
+
+@pytest.mark.parametrize("budget", [None, 0, 60_000])
+def test_a_streamed_log_is_parsed_once(monkeypatch, tmp_path, noisy, budget):
+    """Each file is parsed once, its rows kept on disk for the later passes (issue 32); with no room for them
+    (``budget`` 0, or room for the first file only) the later passes parse the files again. The statistics
+    are the same either way."""
+    import ioc.data.formats.batches as batches
+    import ioc.statistics.streamed as streamed
+
+    monkeypatch.setattr(batches, "BATCH_ROWS", 500)
+    folder = _files(noisy, tmp_path, "csv")
+    reference = stream_statistics(folder, 10, client=None, progress=False)
+    parsed = []
+    read = streamed.read_batches
+
+    def counted(path, *args, **kwargs):
+        parsed.append(str(path))
+        return read(path, *args, **kwargs)
+
+    monkeypatch.setattr(streamed, "read_batches", counted)
+    if budget is not None:
+        monkeypatch.setattr(streamed, "SPILL_BYTES", budget)
+    got = stream_statistics(folder, 10, progress=False)
+    files = sorted(str(p) for p in folder.iterdir())
+    assert sorted(set(parsed)) == files
+    assert len(parsed) == {None: len(files), 0: 3 * len(files), 60_000: len(files) + 2}[budget]
+    _close(reference.statistics, got.statistics, 0.0)

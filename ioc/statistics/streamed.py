@@ -269,13 +269,90 @@ def _files(source):
     return [(f, str(f) if several else str(source), stem(f) if several else "0") for f in files]
 
 
-def _pieces(file, name, default_id, columns, scaling=None):
-    """``(trajectory id, t, X, U, V, xi)`` runs of one file, in order (each trajectory's rows together)."""
+#: Most bytes of parsed rows a streamed read keeps on disk for its later passes (:class:`_Spill`), and at most
+#: half the temporary directory's free space; past it, those passes parse the file again.
+SPILL_BYTES = 4 << 30
 
+
+class _SpillStore:
+    """The anonymous temporary file the :class:`_Spill` of every file of a streamed read is written to, in turn."""
+
+    def __init__(self):
+        self.file, self.size, self.budget = None, 0, None
+
+    def reserve(self, nbytes: int) -> bool:
+        """Whether ``nbytes`` more may be written (the file is made at the first write)."""
+        import shutil
+        import tempfile
+
+        if self.file is None:
+            try:
+                self.budget = min(SPILL_BYTES, shutil.disk_usage(tempfile.gettempdir()).free // 2)
+                self.file = tempfile.TemporaryFile(prefix="ioc-stream-")  # noqa: SIM115 - closed by close()
+            except OSError:
+                self.budget = 0
+        if self.file is None or self.size + nbytes > self.budget:
+            return False
+        self.size += nbytes
+        return True
+
+    def close(self):
+        if self.file is not None:
+            self.file.close()
+
+
+class _Spill:
+    """One file's checked rows, written to the :class:`_SpillStore` as the first pass parses them.
+
+    The later passes read these numbers back instead of parsing the text again (a CSV's parse is
+    most of a pass). Memory: the index of the runs (a few per record batch). When the disk is full
+    or the budget (:data:`SPILL_BYTES`) is spent, :attr:`complete` turns false and the later
+    passes read the file itself.
+    """
+
+    def __init__(self, store: _SpillStore):
+        self.store, self.start, self.runs, self.complete = store, None, [], True
+
+    def write(self, tid, lay, rows):
+        if not self.complete:
+            return
+        rows = np.ascontiguousarray(rows, dtype=float)
+        try:
+            if not self.store.reserve(rows.nbytes):
+                raise OSError("over the budget")
+            f = self.store.file
+            if self.start is None:
+                self.start = f.seek(0, 2)
+            f.write(memoryview(rows).cast("B"))
+        except OSError:
+            self.complete, self.runs = False, []  # the later passes parse the file again
+            return
+        self.runs.append((tid, lay, rows.shape))
+
+    def read(self):
+        """The runs ``(trajectory id, layout, rows)`` as written."""
+        if not self.runs:
+            return
+        f = self.store.file
+        f.flush()
+        f.seek(self.start)
+        for tid, lay, shape in self.runs:
+            rows = np.empty(shape)
+            if f.readinto(memoryview(rows).cast("B")) != rows.nbytes:
+                raise OSError("the streamed read's temporary file was cut short")
+            yield tid, lay, rows
+
+
+def _runs(file, name, default_id, columns, spill=None):
+    """``(trajectory id, layout, rows)`` runs of one file, in order; a :class:`_Spill` ``file`` is read back.
+
+    ``spill``: also written there as they are read.
+    """
+    if isinstance(file, _Spill):
+        yield from file.read()
+        return
     seen, current = set(), None
     for b in read_batches(file, name, default_id, columns):
-        lay = b.layout
-        n, m = lay.n, lay.m
         d = b.data
         cuts = np.concatenate([[0], np.flatnonzero(np.diff(b.codes)) + 1, [d.shape[0]]])
         for a, e in zip(cuts[:-1], cuts[1:]):
@@ -286,22 +363,32 @@ def _pieces(file, name, default_id, columns, scaling=None):
                                      "reads a log once, in order: sort it by trajectory (or read it whole)")
                 seen.add(tid)
                 current = tid
-            rows = d[a:e]
-            t, X, U = rows[:, 0], rows[:, 1:1 + n], rows[:, 1 + n:1 + n + m]
-            V = rows[:, 1 + n + m:1 + n + 2 * m] if lay.has_v else None
-            xi = rows[:, -1] if lay.has_xi else None
-            if scaling is not None and not scaling.is_identity:
-                X, U = X / scaling.dx, U / scaling.du
-                V = None if V is None else V / scaling.du
-                xi = None if xi is None else xi / scaling.c
-            yield tid, t, X, U, V, xi
+            if spill is not None:
+                spill.write(tid, b.layout, d[a:e])
+            yield tid, b.layout, d[a:e]
 
 
-def survey_file(file, name, default_id, columns=None) -> _Survey:
-    """Pass one over one file (a Dask task)."""
+def _pieces(file, name, default_id, columns, scaling=None, spill=None):
+    """``(trajectory id, t, X, U, V, xi)`` runs of one file (or of its :class:`_Spill`), in order (each
+    trajectory's rows together)."""
+
+    for tid, lay, rows in _runs(file, name, default_id, columns, spill):
+        n, m = lay.n, lay.m
+        t, X, U = rows[:, 0], rows[:, 1:1 + n], rows[:, 1 + n:1 + n + m]
+        V = rows[:, 1 + n + m:1 + n + 2 * m] if lay.has_v else None
+        xi = rows[:, -1] if lay.has_xi else None
+        if scaling is not None and not scaling.is_identity:
+            X, U = X / scaling.dx, U / scaling.du
+            V = None if V is None else V / scaling.du
+            xi = None if xi is None else xi / scaling.c
+        yield tid, t, X, U, V, xi
+
+
+def survey_file(file, name, default_id, columns=None, spill=None) -> _Survey:
+    """Pass one over one file (a Dask task); ``spill``: a :class:`_Spill` its rows are kept in."""
     sv = _Survey()
     with one_blas_thread():
-        for tid, t, X, U, V, xi in _pieces(file, name, default_id, columns):
+        for tid, t, X, U, V, xi in _pieces(file, name, default_id, columns, spill=spill):
             sv.add(tid, name, None, t, X, U, V, xi)
     return sv
 
@@ -411,9 +498,30 @@ def stream_statistics(source, window: int | None = None, *, system=None, columns
             raise InputError("the streamed statistics are continuous-time only (for now); read a digital "
                              "controller's log into memory")
     files = _files(source)
-    run = _local_map if client is None else _dask_map(client)
+    if client is not None:
+        return _stream(files, source, _dask_map(client), window, system, columns, rescale, rule, seed, target_blocks,
+                       progress, hold)
+    # In this process each file is parsed once: its rows are kept on disk for the later passes (_Spill).
+    store = _SpillStore()
+    try:
+        return _stream(files, source, _local_map, window, system, columns, rescale, rule, seed, target_blocks,
+                       progress, hold, [_Spill(store) for _ in files])
+    finally:
+        store.close()
+
+
+def _stream(files, source, run, window, system, columns, rescale, rule, seed, target_blocks, progress, hold,
+            spills=None):
+    """:func:`stream_statistics`'s three passes over ``files``, each a ``run`` (in this process or on Dask).
+
+    ``spills``: one :class:`_Spill` per file, written in the first pass and read by the others.
+    """
     bar = _bar(progress, 3 * len(files))
-    surveys = run(survey_file, [(f, name, default, columns) for f, name, default in files], bar)
+    surveys = run(survey_file, [(f, name, default, columns, None if spills is None else spills[i])
+                                for i, (f, name, default) in enumerate(files)], bar)
+    given = files
+    if spills is not None:  # the later passes read a file's spill when it holds all of its rows
+        files = [(sp if sp.complete else f, name, default) for sp, (f, name, default) in zip(spills, files)]
     survey = surveys[0]
     for sv in surveys[1:]:
         survey.merge(sv)
@@ -447,7 +555,7 @@ def stream_statistics(source, window: int | None = None, *, system=None, columns
                            hold_info)
     if bar is not None:
         bar.close()
-    return _summary(survey, noise_model, stats, scaling, system, source, files)
+    return _summary(survey, noise_model, stats, scaling, system, source, given)
 
 
 def _bar(progress, total):
