@@ -1,7 +1,7 @@
 """Sweep engine benchmark: the quick 16-case noise sweep on 1, 2 and 4 workers, before and after batching.
 
     python comparisons/bench_sweep.py [--out results/bench] [--reps 2] [--workers 1 2 4] [--backends processes dask]
-                                      [--baseline DIR] [--dispatch one-by-one auto]
+                                      [--baseline DIR] [--dispatch one-by-one auto] [--busy N]
 
 Cases: ``f16-nondiagonal``, noise 0 and 0.001, seeds 0 and 1, methods oneshot, sdp, hippocampal and
 utility-ls (16 short cases, 0.1–1 s each once imported); ``--size long``: noise 0, 0.001 and 0.01,
@@ -96,7 +96,19 @@ def main(argv=None):
                    help="quick: the 16 cases; long: 48 (noise 0, 0.001, 0.01; seeds 0-3); short: 32 oneshot "
                         "cases (noise 0, 0.001; seeds 0-15)")
     p.add_argument("--dispatch", nargs="+", default=["one-by-one", "auto"], choices=("one-by-one", "auto"))
+    p.add_argument("--busy", type=int, default=0, metavar="N",
+                   help="keep N cores busy with spinning processes during every run (a busy machine, issue 32)")
     args = p.parse_args(argv)
+    spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.busy)]
+    try:
+        return _main(args)
+    finally:
+        for sp in spinners:
+            sp.kill()
+            sp.wait()
+
+
+def _main(args):
     configs = [("serial", "serial", None, {"backend": "serial"}, None)]
     for backend in args.backends:
         for w in args.workers:
@@ -137,9 +149,10 @@ def main(argv=None):
                      "same_numbers_as_serial": same(results[i]["numbers"], ref["numbers"]),
                      "all_ok": all(s == "ok" for s in results[i]["status"]), "ran": results[i]["dispatch"]})
     count = {"quick": "quick 16", "long": "long 48", "short": "short 32"}[args.size]
+    busy = f" {args.busy} core(s) kept busy by spinning processes during every run;" if args.busy else ""
     lines = [f"# Sweep engine: the {count}-case noise sweep", "",
-             f"{os.cpu_count()} cores; load average {os.getloadavg()[0]:.1f} at the end (other sessions share the "
-             f"machine); {args.reps} runs of each configuration, each in a fresh process (imports included) "
+             f"{os.cpu_count()} cores;{busy} load average {os.getloadavg()[0]:.1f} at the end (other sessions share "
+             f"the machine); {args.reps} runs of each configuration, each in a fresh process (imports included) "
              "and each next to a serial run of its own. Speed-up: the median of these paired ratios "
              "(serial seconds / seconds); seconds: the median.", "",
              "| backend | dispatch | workers | seconds | speed-up vs serial (paired) | range | same numbers as serial |"
@@ -153,8 +166,9 @@ def main(argv=None):
     md = "\n".join(lines) + "\n"
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / f"bench_sweep_{args.size}.json").write_text(json.dumps(rows, indent=2))
-    (out / f"bench_sweep_{args.size}.md").write_text(md)
+    tag = f"{args.size}_busy{args.busy}" if args.busy else args.size
+    (out / f"bench_sweep_{tag}.json").write_text(json.dumps(rows, indent=2))
+    (out / f"bench_sweep_{tag}.md").write_text(md)
     print("\n" + md)
     return 0
 

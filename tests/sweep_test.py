@@ -160,3 +160,54 @@ def test_a_sweep_inside_a_workers_case_runs_serially(tmp_path):
                         progress=False)
     assert all(r["pid"] != os.getpid() for r in records)
     assert [r["inner"] for r in records] == ["serial"] * 3
+
+
+@pytest.mark.parametrize("shared", [True, False])
+@pytest.mark.parametrize("remaining, workers, case_seconds, startup", [
+    (2, 2, 0.01, 0.0), (14, 2, 0.5, 2.0), (1000, 2, 10.0, 0.0), (1000, 8, 10.0, 0.0), (7, 4, 3.0, 0.1)])
+def test_workers_on_cores_others_keep_busy_never_pay(remaining, workers, case_seconds, startup, shared):
+    # Workers that only take turns on this process's one core are never faster than serial (issue 32) ...
+    assert not parallel_pays(remaining, workers, case_seconds, startup, shared=shared, cores=1.0)
+    # ... and free cores count as before: the measure alone decides
+    assert parallel_pays(remaining, workers, case_seconds, startup, shared=shared, cores=workers) == \
+        parallel_pays(remaining, workers, case_seconds, startup, shared=shared)
+
+
+def test_free_cores_are_read_from_the_idle_time_or_the_load(monkeypatch):
+    import ioc.core.parallel as parallel
+
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    # idle ticks over total ticks of both CPUs, while this process kept one busy
+    assert parallel.capacity((0, 0), (0, 200), cores=2) == 1.0  # the other core busy too
+    assert parallel.capacity((0, 0), (100, 200), cores=2) == 2.0  # the other core idle
+    assert parallel.capacity((0, 0), (50, 200), cores=2) == 1.5
+    assert parallel.capacity((0, 0), (100, 200), cores=1) == 1.0  # at most the cores it may run on
+    # too short a stretch to read: the load average, in which this process counts as one
+    monkeypatch.setattr(os, "getloadavg", lambda: (2.0, 2.0, 2.0))
+    assert parallel.capacity((0, 0), (1, 2), cores=2) == 1.0
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.3, 0.3, 0.3))
+    assert parallel.capacity(cores=2) == 2.0
+
+
+def _sleep_case(case):
+    import time
+
+    time.sleep(0.1)
+    return {"x": case["x"]}
+
+
+def test_a_sweep_on_a_busy_machine_stays_serial(monkeypatch):
+    # Cases that would pay on idle cores (no start-up to speak of), on a machine whose other cores are busy.
+    import ioc.core.parallel as parallel
+
+    monkeypatch.setattr(parallel, "WORKER_STARTUP_FLOOR", 0.0)
+    monkeypatch.setattr(parallel, "available_cores", lambda: 2)
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    cases = [{"x": i} for i in range(8)]
+    ticks = iter([(0, 0), (0, 1000)])  # no idle tick while the pilot ran
+    monkeypatch.setattr(parallel, "cpu_times", lambda: next(ticks))
+    meta = {}
+    records = [r for recs in parallel.execute(_sleep_case, cases, "processes", 2, None, meta=meta) for r in recs]
+    assert sorted(r["x"] for r in records) == list(range(8))
+    assert meta["dispatch"].startswith("serial") and meta["pilot"]["free_cores"] == 1.0
+    assert parallel.parallel_pays(6, 2, 0.1, 0.0, shared=False)  # on idle cores the same cases would pay

@@ -16,8 +16,9 @@ Short cases are not worth a process each: a worker pays its start-up and its imp
 (``ioc``, CVXPY, python-control: seconds) before its first case. So, on the local backends,
 the workers are capped at the number of cores, and with ``pilot=True`` (the default) two cases
 run here first; the rest go to the workers only when the measured cases say they pay
-(:func:`ioc.core.parallel.parallel_pays`), batched by joblib itself (``batch_size="auto"``) or
-in batches of ``batch_size`` cases. The cases run in :mod:`ioc.core.parallel`.
+(:func:`ioc.core.parallel.parallel_pays`) on the cores that were idle meanwhile
+(:func:`ioc.core.parallel.capacity`: on a busy machine workers only take turns), batched by
+joblib itself (``batch_size="auto"``) or in batches of ``batch_size`` cases. The cases run in :mod:`ioc.core.parallel`.
 
 Each case is computed by the same function from its own parameters (seeded), so the records
 are the same whichever backend, number of workers or batching ran them.
@@ -106,8 +107,9 @@ def run_cases(fn, cases, *, backend: str = "processes", n_jobs: int | None = Non
         times); on Dask about :data:`~ioc.core.parallel.BATCH_SECONDS` of work by the pilot's case
         time, at least :data:`~ioc.core.parallel.BATCHES_PER_WORKER` batches per worker.
     pilot : bool
-        Local backends: measure two cases here and go on serially when workers would not pay.
-        ``False`` sends every case to the workers.
+        Local backends: measure two cases here and go on serially when workers would not pay, on
+        the cores left idle by other work while those two ran. ``False`` sends every case to the
+        workers, whatever the load.
     inputs : iterable of path
         Files the cases read: ``results_path`` (and its lock) must be none of them, however spelled
         (:func:`ioc.core.outputs.check_distinct`; an :class:`~ioc.errors.InputError` before any case).

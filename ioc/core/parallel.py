@@ -22,7 +22,8 @@ import traceback
 from ..errors import InputError
 
 __all__ = ["BACKENDS", "THREAD_VARS", "case_id", "safe_call", "execute", "map_cases", "parallel_pays",
-           "batch_size_for", "one_blas_thread", "serial_depth", "workers_for", "run_batch", "by_value", "watch_owner",
+           "batch_size_for", "one_blas_thread", "serial_depth", "workers_for", "capacity", "cpu_times",
+           "available_cores", "run_batch", "by_value", "watch_owner",
            "owner", "WATCH_SECONDS"]
 
 BACKENDS = ("serial", "processes", "dask")
@@ -164,29 +165,79 @@ def batch_size_for(batch_size, remaining: int, workers: int, case_seconds: float
 
 
 def parallel_pays(remaining: int, workers: int, case_seconds: float, startup_seconds: float,
-                  shared: bool = True) -> bool:
+                  shared: bool = True, cores: float | None = None) -> bool:
     """Whether ``remaining`` cases of ``case_seconds`` each are worth starting workers for.
 
     Serially they take ``T = remaining · case_seconds``. ``shared``: this process goes on with
     the cases while ``workers - 1`` new workers start, then all ``workers`` share what is left,
     ``s + (T - s) / workers`` for a start-up ``s``. Otherwise ``workers`` new workers pay their
-    start-up, then share the cases. Workers are started only when they save at least
-    :data:`LEAST_SAVING` of ``T`` (a start-up costs CPU, and the estimate comes from few cases).
+    start-up, then share the cases. ``cores``: the cores the workers may have (:func:`capacity`;
+    default one each); more workers than that share them, each case taking ``workers / cores``
+    times longer. Workers are started only when they save at least :data:`LEAST_SAVING` of ``T``
+    (a start-up costs CPU, and the estimate comes from few cases); so never on one core.
     """
     if workers < 2 or remaining < 2:
         return False
     serial = remaining * case_seconds
+    slowdown = 1.0 if cores is None else max(1.0, workers / max(cores, 1.0))
     if shared:
-        parallel = startup_seconds + max(serial - startup_seconds, 0.0) / workers
+        parallel = startup_seconds + max(serial - startup_seconds, 0.0) * slowdown / workers
     else:
-        parallel = startup_seconds + math.ceil(remaining / workers) * case_seconds
+        parallel = startup_seconds + math.ceil(remaining / workers) * case_seconds * slowdown
     return parallel < (1 - LEAST_SAVING) * serial
+
+
+def cpu_times():
+    """``(idle, total)`` CPU time of the whole machine so far, in clock ticks (Linux's ``/proc/stat``), or None."""
+    try:
+        with open("/proc/stat", "rb") as f:
+            fields = f.readline().split()
+    except OSError:
+        return None
+    if len(fields) < 5 or fields[0] != b"cpu":
+        return None
+    ticks = [int(v) for v in fields[1:9]]  # user nice system idle iowait irq softirq steal (guest is in user)
+    return ticks[3] + ticks[4], sum(ticks)
+
+
+#: Least clock ticks (all CPUs) between two :func:`cpu_times` for their idle share to be read; shorter,
+#: the load average is read instead.
+LEAST_TICKS = 20
+
+
+def capacity(before=None, after=None, cores: int | None = None) -> float:
+    """The cores a sweep may count on: its own process's, plus those idle beside it.
+
+    ``before`` and ``after``: :func:`cpu_times` around a stretch of this process's work (the
+    pilot's cases), whose idle share of the machine's CPUs counts the cores nobody else used
+    meanwhile. Without them (or over too short a stretch), the one-minute load average, in which
+    this process counts as one. ``cores``: the cores this process may run on (its affinity). A
+    sweep's workers on a busy machine only take turns on the cores other work leaves: measured
+    0.80× the serial speed at 2 workers with the other of two cores busy (issue 32).
+    """
+    cores = available_cores() if cores is None else int(cores)
+    if before is not None and after is not None and after[1] - before[1] >= LEAST_TICKS:
+        idle = (after[0] - before[0]) / (after[1] - before[1]) * (os.cpu_count() or cores)
+    else:
+        try:
+            idle = cores - max(os.getloadavg()[0], 1.0)
+        except (AttributeError, OSError):  # no load average here: every core counts
+            idle = cores - 1.0
+    return float(min(max(1.0 + idle, 1.0), cores))
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the system has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def workers_for(backend, n_jobs, scheduler):
     """``(local, workers)``: whether the workers are on this machine, and how many (capped at the cores)."""
     local = backend == "processes" or (backend == "dask" and not scheduler)
-    cores = os.cpu_count() or 1
+    cores = available_cores()
     return local, (max(1, min(n_jobs or cores, cores)) if local else (n_jobs or None))
 
 
@@ -214,6 +265,7 @@ def execute(fn, cases, backend="processes", n_jobs=None, scheduler=None, batch_s
     by_value(fn)
     case_seconds = None
     if local and pilot:
+        before = cpu_times()
         first = safe_call(fn, cases[0])
         yield [first]
         cases = cases[1:]
@@ -224,10 +276,15 @@ def execute(fn, cases, backend="processes", n_jobs=None, scheduler=None, batch_s
         cases = cases[1:]
         case_seconds = second["wall_seconds"]
         startup = max(first["wall_seconds"] - case_seconds, WORKER_STARTUP_FLOOR)
+        # the cores idle while this process ran the pilot: workers beyond them only take turns
+        free = capacity(before, cpu_times())
+        workers = min(workers, max(1, math.floor(free + 0.5)))
         meta["pilot"] = {"first_case_seconds": first["wall_seconds"], "case_seconds": case_seconds,
-                         "startup_seconds": startup, "remaining": len(cases), "workers": workers}
-        if not parallel_pays(len(cases), workers, case_seconds, startup, shared=False):
-            meta["dispatch"] = "serial after the pilot (workers would not pay)"
+                         "startup_seconds": startup, "remaining": len(cases), "workers": workers,
+                         "free_cores": round(free, 2)}
+        if not parallel_pays(len(cases), workers, case_seconds, startup, shared=False, cores=free):
+            meta["dispatch"] = ("serial after the pilot (workers would not pay)" if free >= 1.5 else
+                                f"serial after the pilot (no idle core: {free:.1f} free)")
             for c in cases:
                 yield [safe_call(fn, c)]
             return
