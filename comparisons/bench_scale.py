@@ -12,9 +12,10 @@ side by side in one run, as subprocesses with their peak RSS (``ru_maxrss`` thro
   ``--method hippocampal`` (the hippocampal method works from the statistics too);
 * for the smallest size only, the in-memory backend (``--backend memory``) for comparison.
 
-Goals: peak RSS at most 1 GB at 10^7 samples for oneshot and hippocampal, and time linear in the
-samples: the slope (seconds per 10^6 samples) and intercept of a least-squares line through the
-streamed runs, with the largest relative deviation from it. Writes ``bench_scale.md`` and
+Goals: both methods answer at every size (exit 0), peak RSS at most 1 GB at 10^7 samples for oneshot
+and hippocampal, and time linear in the samples: the slope (seconds per 10^6 samples) and intercept
+of a least-squares line through the streamed runs that answered (a refusal is reported, never
+fitted), with the largest relative deviation from it. Writes ``bench_scale.md`` and
 ``bench_scale.json`` into ``--out``. ``--quick``: 10^5 rows per file, 1 and 3 files.
 """
 
@@ -35,7 +36,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "comparisons"))
 
 from bench_convex import _random_plant  # noqa: E402
-from bench_io import compile_package, run_child  # noqa: E402
+from bench_io import compile_package, measure_child  # noqa: E402
 
 from ioc.data.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset  # noqa: E402
 
@@ -95,24 +96,32 @@ def main(argv=None):
                 for backend in backends:
                     cmd = [sys.executable, "-m", "ioc", "fit", str(folders[c]), "--method", method, "--backend",
                            backend, "--json", str(base / "out.json"), "--quiet"]
-                    sec, rss, code = run_child(cmd, env)
+                    got = measure_child(cmd, env)
+                    sec, rss, code = got["wall"], got["rss"], got["exit"]
                     converged = None
                     if code == 0:
                         converged = json.loads((base / "out.json").read_text()).get("converged")
                     results.append({"samples": c * rows, "method": method, "backend": backend, "seconds": sec,
-                                    "peak_rss_mb": rss, "exit": code, "converged": converged})
-                    print(f"  {c * rows:>9} samples {method:12s} {backend:7s} {sec:7.2f} s {rss:7.0f} MB exit {code}",
-                          flush=True)
+                                    "cpu_seconds": got["cpu"], "peak_rss_mb": rss, "exit": code,
+                                    "converged": converged})
+                    print(f"  {c * rows:>9} samples {method:12s} {backend:7s} {sec:7.2f} s (CPU {got['cpu']:.2f} s) "
+                          f"{rss:7.0f} MB exit {code}", flush=True)
     lines = [f"# bench_scale: n = {N}, m = {M}, {rows} samples per Parquet file, {os.cpu_count()} cores", "",
-             "| samples | method | backend | seconds | peak RSS (MB) | exit | converged |",
-             "|---:|---|---|---:|---:|---:|---|"]
+             "| samples | method | backend | seconds | CPU seconds | peak RSS (MB) | exit | converged |",
+             "|---:|---|---|---:|---:|---:|---:|---|"]
     for r in results:
-        lines.append(f"| {r['samples']} | {r['method']} | {r['backend']} | {r['seconds']:.2f} | {r['peak_rss_mb']:.0f} "
-                     f"| {r['exit']} | {r['converged']} |")
+        lines.append(f"| {r['samples']} | {r['method']} | {r['backend']} | {r['seconds']:.2f} | "
+                     f"{r['cpu_seconds']:.2f} | {r['peak_rss_mb']:.0f} | {r['exit']} | {r['converged']} |")
     lines.append("")
     fits = {}
     for method in ("oneshot", "hippocampal"):
-        pts = [(r["samples"], r["seconds"]) for r in results if r["method"] == method and r["backend"] == "stream"]
+        # the line goes through the runs that answered only: a refusal stops early, and says nothing of the time
+        streamed = [r for r in results if r["method"] == method and r["backend"] == "stream"]
+        failed = [r["samples"] for r in streamed if r["exit"] != 0]
+        if failed:
+            lines.append(f"{method} (stream) did not answer at {', '.join(map(str, failed))} samples (exit "
+                         f"{', '.join(str(r['exit']) for r in streamed if r['exit'] != 0)}): left out of the line")
+        pts = [(r["samples"], r["seconds"]) for r in streamed if r["exit"] == 0]
         if len(pts) >= 2:
             x, y = np.array(pts, float).T
             slope, icpt = np.polyfit(x / 1e6, y, 1)
@@ -120,16 +129,19 @@ def main(argv=None):
             fits[method] = {"seconds_per_1e6": float(slope), "intercept_s": float(icpt), "max_rel_deviation": dev}
             lines.append(f"{method} (stream): {slope:.2f} s per 10^6 samples + {icpt:.2f} s; largest deviation from "
                          f"the line {dev:.0%}")
-        big = max((r for r in results if r["method"] == method and r["backend"] == "stream"),
-                  key=lambda r: r["samples"], default=None)
+        big = max((r for r in streamed if r["exit"] == 0), key=lambda r: r["samples"], default=None)
         if big is not None:
             lines.append(f"{method} (stream) at {big['samples']} samples: peak RSS {big['peak_rss_mb']:.0f} MB "
                          f"(goal <= {GOAL_RSS_MB:.0f} at 10^7)")
+    answered = {(r["method"], r["samples"]) for r in results if r["exit"] == 0}
+    every = all((m, r["samples"]) in answered for r in results for m in ("oneshot", "hippocampal"))
+    lines.append(f"every method answered at every size: {every}")
     text = "\n".join(lines)
     print(text)
     (out / "bench_scale.md").write_text(text + "\n")
     (out / "bench_scale.json").write_text(json.dumps({"rows_per_file": rows, "cores": os.cpu_count(),
                                                       "results": results, "linear_fits": fits,
+                                                      "every_method_answered": every,
                                                       "goal_rss_mb": GOAL_RSS_MB}, indent=2) + "\n")
     return 0
 

@@ -361,6 +361,7 @@ def test_no_certified_fixed_point_raises_the_convergence_error(data, monkeypatch
 
     monkeypatch.setattr(hip, "GAIN_TOL_FLOOR", 1e-15)
     monkeypatch.setattr(hip, "GAIN_TOL_FACTOR", 0.0)
+    monkeypatch.setattr(hip, "QUAD_TOL_FACTOR", 0.0)
     with pytest.raises(ioc.SolverError) as info:
         ioc.fit(data["f16-diagonal"], "hippocampal")
     msg = str(info.value)
@@ -620,3 +621,27 @@ def test_a_noisy_least_squares_outside_the_cones_is_flagged_not_certified():
     assert not res.converged and not res.success
     assert res.diagnostics["start_outside_cones"] > 1e-6
     assert any("outside the cones" in w for w in res.warnings)
+
+
+def test_a_probe_at_the_quadratures_resolution_is_fitted_however_long_the_record():
+    """Noise-free data probed from rest (n = 6, m = 2; eight sinusoids up to 12 rad/s at 100 Hz): the window
+    quadrature moves the start's PI gain by about 2e-5 whatever the record's length, above the fixed floor of
+    1e-5, while the noise spread shrinks with the length; 10^5 and 10^6 samples of such data were refused
+    (exit 4) where oneshot fits them (issue 32). The tolerance allows for the quadrature, and the answer is
+    as close to the true cost as that quadrature allows."""
+    from ioc.data.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset
+
+    rng = np.random.default_rng(6)
+    n, m = 6, 2
+    A = rng.standard_normal((n, n)) / np.sqrt(n)
+    A -= (np.linalg.eigvals(A).real.max() + 0.5) * np.eye(n)
+    B = rng.standard_normal((n, m))
+    L, G = rng.standard_normal((n, n)), rng.standard_normal((m, m))
+    cost = ioc.QuadraticCost(L @ L.T / n + 0.1 * np.eye(n), G @ G.T / m + 0.5 * np.eye(m))
+    spec = TrajectorySpec((0.0,) * n, 49.99, 0.01, SinusoidProbe(np.geomspace(0.3, 12.0, 8), 0.5, seed=0))
+    ds = simulate_dataset(ioc.LinearSystem(A, B), cost, (spec,), "all", seed=0)
+    res = ioc.fit(ds, "hippocampal")
+    assert _certified(res) and res.diagnostics["gain_error"] > 1e-5  # beyond the old fixed tolerance
+    assert ioc.fit(ds, "oneshot").converged
+    eS, eR = _normalised_errors(res, {"S": cost.S, "R": cost.R})
+    assert max(eS, eR) < 1e-3

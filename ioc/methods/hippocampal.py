@@ -597,8 +597,12 @@ GAIN_TOL_FACTOR = 10.0
 #: ... on noisy data (:func:`is_noisy`) this multiple, of the policy evaluation's noise as well: one re-noised
 #: draw measures that spread, and the ratio of two such sizes is heavy-tailed (docs/design.md §3.1, *Noise*).
 NOISY_TOL_FACTOR = 20.0
-#: ... and never below this (noise-free data: the window quadrature moves the implied gain by ~1e-7).
+#: ... and never below this (noise-free data: the window quadrature moves the implied gain by ~1e-7) ...
 GAIN_TOL_FLOOR = 1e-5
+#: ... nor below this multiple of the change of the batch-LS start's PI gain when the windows are corrected by
+#: their estimated quadrature error: a probe near the quadrature's resolution moves it by 2e-5 on noise-free
+#: data, the same however long the record, while the noise spread shrinks with its length (issue 32).
+QUAD_TOL_FACTOR = 3.0
 #: Robust mode, noisy data: a batch least squares whose S or R has an eigenvalue below minus this fraction of
 #: its largest is outside the cones; its projection is returned not converged when the residual tolerance is
 #: at least 1 (the noise then verifies nothing).
@@ -613,7 +617,7 @@ FINAL_ALPHA = 0.05
 
 
 def gain_tolerance(problem, weight=1.0) -> float:
-    """Relative gain-error tolerance of a fixed point, and its spread: ``max(1e-5, 10 · spread)``
+    """Relative gain-error tolerance of a fixed point, and its spread: ``max(1e-5, 10 · spread, 3 · quadrature)``
     (``NOISY_TOL_FACTOR = 20`` in place of 10 on noisy data, :func:`is_noisy`).
 
     ``spread`` is the larger of two changes one more noise realisation makes (the data re-noised
@@ -623,11 +627,13 @@ def gain_tolerance(problem, weight=1.0) -> float:
     sensitivity to noise in its regressors (an errors-in-variables regression, compensated for the
     noise's bias on noisy data, :func:`compensated_factor`), which a fixed point's gain error
     inherits; a gain error that many times larger than either is not explained by the noise.
+    ``quadrature`` is the change of that PI gain when the windows are corrected by their estimated
+    quadrature error (``Statistics.windows_corrected``): the fixed point inherits that bias too.
     """
 
     st = problem.statistics()
     Ke = np.asarray(problem.gain(), float)
-    spread = 0.0
+    spread = quadrature = 0.0
     try:
         # each change's root mean square over the antithetic pair of draws (one draw's size moves with the seed)
         scale = gain_scale(problem)
@@ -650,10 +656,15 @@ def gain_tolerance(problem, weight=1.0) -> float:
                     moves.append(_gain_error(K2, K1, scale))
             if moves:
                 spread = max(spread, float(np.sqrt(np.mean(np.square(moves)))))
+            Rq = st.windows_corrected
+            Kq = None if K1 is None or Rq is None or not Rq.size else \
+                implied_gain_from_data(Rq, Ke, S1, R1, st.discrete)
+            if Kq is not None:
+                quadrature = float(_gain_error(Kq, K1, scale))
     except Exception:  # noqa: BLE001 - a degenerate re-noised factor: fall back to the floor
         pass
     factor = NOISY_TOL_FACTOR if is_noisy(problem) else GAIN_TOL_FACTOR
-    return float(max(GAIN_TOL_FLOOR, factor * spread)), float(spread)
+    return float(max(GAIN_TOL_FLOOR, factor * spread, QUAD_TOL_FACTOR * np.nan_to_num(quadrature))), float(spread)
 
 
 #: Relative size of the windows' noise (``‖windows_noise‖ / ‖windows‖``) from which policy evaluation is
