@@ -277,3 +277,59 @@ def test_no_uncertainty_is_claimed_for_a_cross_term_fit(cross_data):
     r = _quiet_fit(ds, "utility-ls", cross=True, uncertainty="bootstrap", samples=10)
     assert r.uncertainty is None
     assert any("uncertainty could not be estimated" in w and "cross" in w for w in r.warnings)
+
+
+def _long_probed():
+    sc = get_scenario("f16-nondiagonal")
+    probed = sc.specs[1]
+    return simulate_dataset(sc.system, sc.cost, (sc.specs[0], TrajectorySpec(probed.x0, 400.0, probed.dt,
+                                                                              probed.probe, name=probed.name)))
+
+
+def test_the_operating_points_jackknife_is_the_delete_a_group_one_on_the_rows():
+    """The point and its standard errors from the groups' triangular factors equal the plain delete-a-group
+    jackknife of the two least squares on the rows themselves (issue 32: the factors spare the rows' copies)."""
+    import ioc.statistics.offset as off
+
+    ds = get_scenario("f16-nondiagonal").dataset(noise=0.01, seed=3)
+    point = off.operating_point(ds)
+    lin, _, gain, _ = off._rows(ds, 10, "auto")
+    L, Z = np.vstack(lin), np.asarray(gain)
+    n, m = ds.n, ds.m
+
+    def solve(Lr, Zr):
+        coef = np.linalg.lstsq(Zr[:, :n + 1], Zr[:, n + 1:], rcond=None)[0]
+        K, c = -coef[:n].T, coef[n]
+        theta = np.linalg.lstsq(Lr[:, :n + m + 1], Lr[:, n + m + 1:], rcond=None)[0]
+        M = np.block([[theta[:n].T, theta[n:n + m].T], [K, np.eye(m)]])
+        return np.linalg.solve(M, np.concatenate([-theta[n + m], c]))
+
+    g = point.groups
+    assert g == min(off.GROUPS, L.shape[0] // 4)
+    ga, gb = np.array_split(np.arange(L.shape[0]), g), np.array_split(np.arange(Z.shape[0]), g)
+    reps = np.array([solve(np.delete(L, a, axis=0), np.delete(Z, b, axis=0)) for a, b in zip(ga, gb)])
+    std = np.sqrt((g - 1) / g * np.sum((reps - reps.mean(axis=0)) ** 2, axis=0))
+    np.testing.assert_allclose(np.concatenate([point.x, point.u]), solve(L, Z), rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(np.concatenate([point.x_std, point.u_std]), std, rtol=1e-6)
+
+
+def test_the_operating_point_of_a_long_record_works_in_pieces(monkeypatch):
+    # Working memory a few times the data, not the many copies of its rows a long record's fit held
+    # (10^6 samples: 350 MB beside the data, issue 32); chunks made small so that a short record shows it.
+    import tracemalloc
+
+    import ioc.statistics.hold as hold
+    import ioc.statistics.offset as off
+
+    ds = _long_probed()
+    monkeypatch.setattr(hold, "PIECE_SAMPLES", 256)
+    monkeypatch.setattr(off, "CHUNK_WINDOWS", 64)
+    size = sum(a.nbytes for tr in ds for a in (tr.t, tr.X, tr.U))
+    tracemalloc.start()
+    try:
+        point = off.operating_point(ds)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 6 * size
+    assert point.significance() < 5  # a plain expert: no operating point

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.linalg import utility_features, vech_size
+from ..core.qr import Folder
 from ..data.dataset import Dataset
 from ..data.model import Trajectory
 from ..errors import InputError, NotIdentifiableError
@@ -36,6 +37,8 @@ __all__ = ["OperatingPoint", "operating_point"]
 
 #: Contiguous groups of the delete-a-group jackknife of the operating point.
 GROUPS = 16
+#: Windows (and utility samples) whose rows are built at a time.
+CHUNK_WINDOWS = 1 << 12
 #: Standard errors within which the exact recursion's point must agree with the windows' to replace it.
 AGREE = 3.0
 #: Relative size (of the data's RMS) below which an operating point counts as rounding.
@@ -101,14 +104,23 @@ def _rows(dataset: Dataset, window: int, hold: str):
     """Per window ``[Ix, Iu, T, δx]``, per sample ``[X, 1, U - V]`` and the utility samples, with group ids."""
     held, _ = dataset_hold(dataset, hold)
     discrete = dataset.is_discrete
-    lin, raw, gain, util = [], [], [], []
-    for tr in dataset.trajectories:
+    lin, raw, util = [], [], []
+    # the per-sample rows [X, 1, U - V] of every trajectory in one array, filled in place
+    ends = [((tr.k - 1) // window) * window + 1 for tr in dataset.trajectories]
+    gain = np.empty((sum(ends), dataset.n + 1 + dataset.m))
+    at = 0
+    for tr, e in zip(dataset.trajectories, ends):
         w = (tr.k - 1) // window
         if w == 0:
             raise InputError(f"trajectory {tr.name} has {tr.k} samples, fewer than one window of {window} intervals")
         r = held_rule(held, choose_rule(tr, window, "auto", discrete))
         alt, factor, exact = alternative_rule(r, window)
-        rows = segment_features(tr.t, tr.X, tr.U, window, (r,) if alt is None else (r, alt), 0, w, V=tr.V)
+        rules = (r,) if alt is None else (r, alt)
+        # in chunks of windows: a whole long trajectory's quadratic features at once held hundreds of MB
+        parts = [segment_features(tr.t, tr.X, tr.U, window, rules, a, min(CHUNK_WINDOWS, w - a), V=tr.V)
+                 for a in range(0, w, CHUNK_WINDOWS)]
+        rows = {q: (None, np.vstack([p[q][1] for p in parts])) for q in rules}
+        del parts
         Ix_Iu_dx = rows[r][1]
         n, m = tr.n, tr.m
         edges = np.arange(w + 1) * window
@@ -117,11 +129,11 @@ def _rows(dataset: Dataset, window: int, hold: str):
         if alt is not None and exact:  # the rule's estimated quadrature error removed (as the statistics do)
             Ix_Iu_dx = Ix_Iu_dx - factor * (rows[alt][1] - Ix_Iu_dx)
         lin.append(np.column_stack([Ix_Iu_dx[:, :n + m], T, Ix_Iu_dx[:, n + m:]]))
-        U = tr.U if tr.V is None else tr.U - tr.V
-        gain.append(np.column_stack([tr.X[:edges[-1] + 1], np.ones(edges[-1] + 1), U[:edges[-1] + 1]]))
+        gain[at:at + e, :n], gain[at:at + e, n] = tr.X[:e], 1.0
+        gain[at:at + e, n + 1:] = tr.U[:e] if tr.V is None else tr.U[:e] - tr.V[:e]
+        at += e
         if tr.xi is not None:
-            mask = np.isfinite(tr.xi)
-            util.append((tr.X[mask], tr.U[mask], tr.xi[mask]))
+            util.append(tr)  # its utility samples, read in chunks (_utility_offset)
     return lin, raw, gain, util
 
 
@@ -144,10 +156,15 @@ def _steps(dataset: Dataset):
     return [np.vstack(v) for v in out.values()]
 
 
-def _step_point(steps, n):
-    """``x*`` from the pure expert trajectories' step rows (None where they do not determine it)."""
-    Z = np.vstack(steps) if len(steps) == 1 else None
-    if Z is None or Z.shape[0] < 4 * (n + 1):
+def _step_point(steps, n, rows=None):
+    """``x*`` from the pure expert trajectories' step rows (None where they do not determine it).
+
+    ``steps``: the rows of one grid, or (with ``rows``, their count) the triangular factors of their groups.
+    """
+    if rows is None and len(steps) != 1:
+        return None
+    Z = np.vstack(steps)
+    if (Z.shape[0] if rows is None else rows) < 4 * (n + 1):
         return None
     sv = np.linalg.svd(Z[:, :n + 1], compute_uv=False)
     if sv[-1] <= 1e-10 * sv[0]:
@@ -181,17 +198,24 @@ def _utility_offset(util, x, u):
     """``ξ₀`` of ``ξ = <zz', S> + <vv', R> + ξ₀`` on the deviations (None without utility)."""
     if not util:
         return None
-    X = np.vstack([a for a, _, _ in util]) - x
-    U = np.vstack([b for _, b, _ in util]) - u
-    xi = np.concatenate([c for _, _, c in util])
-    n, m = X.shape[1], U.shape[1]
-    F = np.empty((X.shape[0], vech_size(n) + vech_size(m) + 1))
-    utility_features(X, F[:, :vech_size(n)])
-    utility_features(U, F[:, vech_size(n):-1])
-    F[:, -1] = 1.0
-    scale = np.linalg.norm(F, axis=0)
+    n, m = util[0].n, util[0].m
+    p = vech_size(n) + vech_size(m) + 1
+    # the rows [features, 1 | ξ] of the utility samples folded in pieces into their triangular factor (the
+    # same least squares)
+    folder = Folder(p + 1)
+    for tr in util:
+        for a in range(0, tr.k, CHUNK_WINDOWS):
+            sl = slice(a, a + CHUNK_WINDOWS)
+            mask = np.isfinite(tr.xi[sl])
+            F = np.empty((int(mask.sum()), p + 1))
+            utility_features(tr.X[sl][mask] - x, F[:, :vech_size(n)])
+            utility_features(tr.U[sl][mask] - u, F[:, vech_size(n):p - 1])
+            F[:, p - 1], F[:, p] = 1.0, tr.xi[sl][mask]
+            folder.add(F)
+    R = folder.R
+    scale = np.linalg.norm(R[:, :p], axis=0)  # the columns' norms, as the rows' (R'R = F'F)
     scale[scale == 0] = 1.0
-    return float(np.linalg.lstsq(F / scale, xi, rcond=None)[0][-1] / scale[-1])
+    return float(np.linalg.lstsq(R[:, :p] / scale, R[:, p], rcond=None)[0][-1] / scale[-1])
 
 
 def operating_point(dataset: Dataset, window: int | None = None, hold: str = "auto") -> OperatingPoint:
@@ -242,26 +266,33 @@ def operating_point(dataset: Dataset, window: int | None = None, hold: str = "au
     lin, raw, gain, util = _rows(dataset, window, hold)
     steps = _steps(dataset)
     n, m = dataset.n, dataset.m
-    x, u, c, K = _point(lin, gain, n, m)
-    x_raw, u_raw, _, _ = _point(raw, gain, n, m)
-    quadrature = np.abs(np.concatenate([x_raw - x, u_raw - u]))  # the correction's size: the rule's error
-    L, Z = np.vstack(lin), np.vstack(gain)
+    L, Z = np.vstack(lin), gain
     scale = np.sqrt(np.mean(np.square(Z[:, np.r_[:n, n + 1:n + 1 + m]]), axis=0))
-    std = _jackknife(lambda a, b: np.concatenate(_point([np.delete(L, a, axis=0)], [np.delete(Z, b, axis=0)], n,
-                                                        m)[:2]), L.shape[0], Z.shape[0])
+    # Every regression works on the triangular factors of contiguous row groups (R'R = M'M: the same least
+    # squares): a deleted group is a factor left out, not a copy of the per-sample rows (at 10^6 samples the
+    # copies took 10 s and 350 MB, issue 32)
+    groups = _groups(L.shape[0])
+    FL, FZ = _factors(L, groups), _factors(Z, groups)
+    x, u, c, K = _point(FL, FZ, n, m)
+    x_raw, u_raw, _, _ = _point(_factors(np.vstack(raw), groups), FZ, n, m)
+    quadrature = np.abs(np.concatenate([x_raw - x, u_raw - u]))  # the correction's size: the rule's error
+    std = _jackknife(lambda g: np.concatenate(_point(_without(FL, g), _without(FZ, g), n, m)[:2]), groups)
     xs = _step_point(steps, n)
     if xs is not None:  # the pure expert's exact recursion, where it is the more precise of the two
         Zs = steps[0]
+        gs = _groups(Zs.shape[0])
+        FS, FZs = _factors(Zs, gs), (FZ if gs == groups else _factors(Z, gs))
+        sizes = [len(r) for r in np.array_split(np.arange(Zs.shape[0]), gs)]
 
-        def step_rep(a, b):
-            x_a = _step_point([np.delete(Zs, a, axis=0)], n)
+        def step_rep(g):
+            x_a = _step_point(_without(FS, g), n, rows=Zs.shape[0] - sizes[g])
             if x_a is None:
                 raise NotIdentifiableError("offset: a deleted group leaves the recursion undetermined")
-            Zg = np.delete(Z, b, axis=0)
+            Zg = np.vstack(_without(FZs, g))
             coef = np.linalg.lstsq(Zg[:, :n + 1], Zg[:, n + 1:], rcond=None)[0]
             return np.concatenate([x_a, coef[n] + coef[:n].T @ x_a])
 
-        std_s = _jackknife(step_rep, Zs.shape[0], Z.shape[0])
+        std_s = _jackknife(step_rep, gs)
         # noise in x_k biases Φ (errors in the variables), and (I - Φ)⁻¹ magnifies it on a fine grid: the
         # recursion's point serves only data whose noise is below the windows' quadrature error (where its
         # jackknife is at rounding level), and where it agrees with the windows' to within their error
@@ -273,20 +304,37 @@ def operating_point(dataset: Dataset, window: int | None = None, hold: str = "au
             x, u, std = xs, c - K @ xs, std_s
     xi0 = _utility_offset(util, x, u)
     x_std, u_std = (None, None) if std is None else (std[:n], std[n:])
-    return OperatingPoint(x, u, x_std, u_std, xi0, c, scale, min(GROUPS, L.shape[0] // 4) if std is not None else 0)
+    return OperatingPoint(x, u, x_std, u_std, xi0, c, scale, groups if std is not None else 0)
 
 
-def _jackknife(estimate, rows_a: int, rows_b: int):
-    """Delete-a-group jackknife standard errors of ``estimate(deleted rows of a, of b)`` (None: too few rows)."""
-    groups = min(GROUPS, rows_a // 4)
+def _groups(rows: int) -> int:
+    """Groups of the jackknife over ``rows`` window rows (fewer than 4: no jackknife, one group)."""
+    return max(1, min(GROUPS, rows // 4))
+
+
+def _factors(M: np.ndarray, groups: int) -> list:
+    """Triangular factors of ``M``'s rows in ``groups`` contiguous groups (``np.array_split``'s), each folded
+    in pieces of :data:`~ioc.core.qr.FOLD_ROWS` rows."""
+    out = []
+    for P in np.array_split(M, groups):
+        f = Folder(M.shape[1])
+        f.add(P)
+        out.append(f.R)
+    return out
+
+
+def _without(factors: list, g: int) -> list:
+    return factors[:g] + factors[g + 1:]
+
+
+def _jackknife(estimate, groups: int):
+    """Delete-a-group jackknife standard errors of ``estimate(deleted group)`` (None: fewer than 4 groups)."""
     if groups < 4:
         return None
-    ga = np.array_split(np.arange(rows_a), groups)
-    gb = np.array_split(np.arange(rows_b), groups)
     reps = []
-    for a, b in zip(ga, gb):
+    for g in range(groups):
         try:
-            reps.append(estimate(a, b))
+            reps.append(estimate(g))
         except (NotIdentifiableError, np.linalg.LinAlgError):
             continue
     if len(reps) < 2:
