@@ -84,11 +84,20 @@ def write_variant(path: Path, variant: str) -> None:
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--against", required=True, type=Path, help="a directory holding the other ioc package")
+    p.add_argument("--against", type=Path, help="a directory holding the other ioc package (without it, nothing "
+                   "to compare: the script says so and exits 0, as under 'make bench')")
     p.add_argument("--rows", type=int, default=200_000)
     p.add_argument("--repeats", type=int, default=7)
     p.add_argument("--variant", choices=("plain", "spaces", "comment", "bad"), default="plain")
+    p.add_argument("--out", help="accepted for comparisons/bench.py; the table is printed")
+    p.add_argument("--quick", action="store_true", help="2*10^4 rows, 3 repeats")
     args = p.parse_args(argv)
+    if args.against is None:
+        print("bench_reader compares two checkouts' readers: pass --against DIR (e.g. main's package from "
+              "'git archive main ioc | tar -x -C DIR'); skipped")
+        return 0
+    if args.quick:
+        args.rows, args.repeats = 20_000, 3
     other = args.against.resolve()
     for root in (ROOT, other):
         compile_package(root)
