@@ -167,3 +167,29 @@ def test_utility_rows_reproduce_the_stage_cost():
     theta = np.concatenate([vech(sc.cost.S), vech(sc.cost.R)])
     np.testing.assert_allclose(ur.matrix() @ theta, ur.xi, rtol=1e-10)
     assert ur.exploratory.any() and (~ur.exploratory).any()
+
+
+@pytest.mark.parametrize("rule", ["simpson", "trapezoid", "cubic"])
+def test_segment_features_leave_no_reference_cycle(rule):
+    # A cycle holding a chunk's arrays is freed only when the collector next runs, which arrays do not
+    # trigger: a 10^6-row streamed fit held 150 MB of them (issue 32).
+    import gc
+
+    from ioc.statistics.moments import segment_features
+
+    tr = ioc.get_scenario("f16-nondiagonal").dataset()[1]
+    gc.collect()
+    gc.disable()
+    gc.set_debug(gc.DEBUG_SAVEALL)  # what the collector finds unreachable is kept in gc.garbage to look at
+    try:
+        out = segment_features(tr.t, tr.X, tr.U, 10, (rule,), 0, 50)
+        gc.collect()
+        # other threads of the test session may leave garbage of their own meanwhile: only this call's counts
+        left = [g for g in gc.garbage if getattr(g, "__qualname__", "").startswith("segment_features.")]
+        assert not left
+    finally:
+        gc.set_debug(0)
+        gc.garbage.clear()
+        gc.enable()
+    F, lin = out[rule]
+    assert F.shape[0] == lin.shape[0] == 50
