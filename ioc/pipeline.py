@@ -229,16 +229,17 @@ def fit(data: DataLike | None, method: str, system: SystemLike | None = None, *,
     if identify and data is None:
         raise InputError("system='identify' estimates A, B from the data; none were given")
     point = None
-    if offset:
-        if data is None:
-            raise InputError("offset=True estimates the operating point from data; none were given")
-        point = operating_point(data, opts.get("window"), hold)
-        data = point.shift(data)
-    problem, scaling = prepare(data, spec, opts, None if identify else system, rescale=rescale, callback=callback,
-                               seed=seed, hold=hold, identify=identify)
-    if identify:
-        problem = _identified(problem)
-    result = _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, point=point)
+    if offset and data is None:
+        raise InputError("offset=True estimates the operating point from data; none were given")
+    with one_blas_thread():  # the operating point and the hold's detection too, not the solve alone (_solve)
+        if offset:
+            point = operating_point(data, opts.get("window"), hold)
+            data = point.shift(data)
+        problem, scaling = prepare(data, spec, opts, None if identify else system, rescale=rescale,
+                                   callback=callback, seed=seed, hold=hold, identify=identify)
+        if identify:
+            problem = _identified(problem)
+        result = _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, point=point)
     if identify:
         result.diagnostics["system"] = _system_note(problem.system, scaling)
     if point is not None:
