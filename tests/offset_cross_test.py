@@ -74,7 +74,7 @@ def cross_data(request):
     return system, simulate_dataset(system, _cost(), _specs(digital), N=_N)
 
 
-@pytest.mark.parametrize("method", ["oneshot", "utility-ls"])
+@pytest.mark.parametrize("method", ["oneshot", "utility-ls", "sdp"])
 def test_a_cross_term_expert_is_recovered_with_cross(cross_data, method):
     system, ds = cross_data
     cost = _cost()
@@ -90,7 +90,7 @@ def test_a_cross_term_expert_is_recovered_with_cross(cross_data, method):
     assert np.allclose(d["N"], r.N) and d["x_ref"] is None and d["u_ref"] is None
 
 
-@pytest.mark.parametrize("method", ["oneshot", "utility-ls"])
+@pytest.mark.parametrize("method", ["oneshot", "utility-ls", "sdp"])
 def test_without_cross_the_fit_is_flagged_and_says_a_cross_term_explains_it(cross_data, method):
     _, ds = cross_data
     r = _quiet_fit(ds, method)
@@ -142,10 +142,11 @@ def test_forced_response_cross_expert_is_recovered():
     assert np.linalg.norm(r.S - S) <= 1e-6 * np.linalg.norm(S)
 
 
-def test_methods_without_cross_terms_refuse_the_option_by_name(cross_data):
+@pytest.mark.parametrize("method", ["hippocampal", "trajectory"])
+def test_methods_without_cross_terms_refuse_the_option_by_name(cross_data, method):
     system, ds = cross_data
-    with pytest.raises(ioc.InputError, match="cross.*sdp|sdp.*cross"):
-        ioc.fit(ds, "sdp", system, cross=True)
+    with pytest.raises(ioc.InputError, match="cross"):
+        ioc.fit(ds, method, system if method == "trajectory" else None, cross=True)
 
 
 # --- operating points -----------------------------------------------------------------------------------------------

@@ -68,6 +68,7 @@ from .cone import (
     user_rescale,
 )
 from .problem import Method
+from .sdp_cross import solve_cross
 
 __all__ = ["build_problem", "METHOD"]
 
@@ -413,6 +414,8 @@ def _normalisation_rows(n: int, m: int, normalize, R_fixed, has_utility: bool, u
 
 def _solve(problem) -> IOCResult:
     o = opt.resolve_normalization(dict(problem.options), "sdp")
+    if o.get("cross"):  # the cost x'Sx + 2x'Nu + u'Ru: its own equations and cone (docs/design.md §3.7)
+        return solve_cross(problem, o)
     mode, normalize, eps = o["mode"], o["normalize"], o["eps"]
     system = problem.system
     n, m = system.n, system.m
@@ -642,5 +645,5 @@ def _solve(problem) -> IOCResult:
 METHOD = Method(
     "sdp", "SDP-constrained inverse LQR (CVXPY + Clarabel)", model_based=True, needs_probe=False,
     options=(opt.GAIN_ESTIMATOR, opt.GAIN, opt.MODE, opt.NORMALIZE, opt.R_FIXED, opt.SOLVER, opt.SOLVER_OPTIONS,
-             opt.EPS),
+             opt.EPS, opt.CROSS),
     solve=_solve, data_optional=True, discrete=True)
