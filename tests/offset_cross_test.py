@@ -145,8 +145,10 @@ def test_forced_response_cross_expert_is_recovered():
 @pytest.mark.parametrize("method", ["hippocampal", "trajectory"])
 def test_methods_without_cross_terms_refuse_the_option_by_name(cross_data, method):
     system, ds = cross_data
-    with pytest.raises(ioc.InputError, match="cross"):
+    with pytest.raises(ioc.InputError, match="cross") as info:
         ioc.fit(ds, method, system if method == "trajectory" else None, cross=True)
+    # it says why, and which methods take the option
+    assert "not implemented" in str(info.value) and "sdp" in str(info.value) and "oneshot" in str(info.value)
 
 
 # --- operating points -----------------------------------------------------------------------------------------------
@@ -278,3 +280,21 @@ def test_no_uncertainty_is_claimed_for_a_cross_term_fit(cross_data):
     r = _quiet_fit(ds, "utility-ls", cross=True, uncertainty="bootstrap", samples=10)
     assert r.uncertainty is None
     assert any("uncertainty could not be estimated" in w and "cross" in w for w in r.warnings)
+
+
+def test_cli_cross_with_sdp_and_the_refusal_of_methods_without_it(capsys, tmp_path):
+    import json
+
+    sc = get_scenario("f16-nondiagonal")
+    path = tmp_path / "cross.csv"
+    write_csv(simulate_dataset(sc.system, sc.cost, _SPECS, N=_N), path)
+    from ioc.data.formats.system import write_system
+
+    write_system(sc.system, tmp_path / "system.json")
+    out = tmp_path / "cross.json"
+    code, _, _ = run_cli(capsys, "fit", str(path), "--method", "sdp", "--system", str(tmp_path / "system.json"),
+                         "--cross", "--json", str(out), "--quiet")
+    assert code == 0 and np.allclose(json.loads(out.read_text())["N"], _N, atol=1e-8)
+    for method in ("hippocampal", "trajectory"):
+        code, _, err = run_cli(capsys, "fit", str(path), "--method", method, "--cross")
+        assert code == 2 and "not implemented" in err and "Traceback" not in err

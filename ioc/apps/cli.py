@@ -205,6 +205,7 @@ def _given_options(args) -> dict:
 def _check_applicable(given: dict, methods) -> None:
     """A flag no selected method takes is a usage error (CLI wording)."""
     from ..methods import get_method
+    from ..methods.options import NOT_TAKEN
 
     table = _method_options()
     for name in given:
@@ -212,8 +213,9 @@ def _check_applicable(given: dict, methods) -> None:
         if not any(m in takers for m in methods):
             flag = table[name][0].flag
             which = methods[0] if len(methods) == 1 else ", ".join(methods)
-            raise InputError(f"{flag} does not apply to --method{'s' if len(methods) > 1 else ''} {which}; "
-                             f"it is an option of {', '.join(takers)}")
+            why = "; ".join(w for w in (NOT_TAKEN.get((name, m)) for m in methods) if w)
+            raise InputError(f"{flag} does not apply to --method{'s' if len(methods) > 1 else ''} {which}"
+                             f"{f' ({why})' if why else ''}; it is an option of {', '.join(takers)}")
     for m in methods:
         get_method(m)
 

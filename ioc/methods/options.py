@@ -250,6 +250,17 @@ def resolve_normalization(opts: dict, method: str) -> dict:
     return opts
 
 
+#: Why a method does not take an option that others do (said with the refusal, docs/design.md §3.7).
+NOT_TAKEN = {
+    ("cross", "hippocampal"): "the paper's iteration (policy iteration, the kernel step and its batch least "
+                              "squares, design §3.1) is posed for x'Sx + u'Ru only; a cross term is not implemented "
+                              "there",
+    ("cross", "trajectory"): "its NLP parametrises the gain through the Riccati equation of x'Sx + u'Ru (design "
+                             "§3.4); a cross term is not implemented there (sdp is the model-based fit that takes "
+                             "one)",
+}
+
+
 def validate(method: str, table, options: dict, takers: dict) -> dict:
     """Options of ``method`` from ``options``: every one known to its table, read and defaulted.
 
@@ -261,8 +272,9 @@ def validate(method: str, table, options: dict, takers: dict) -> dict:
     for key, value in options.items():
         if key not in by_name:
             if key in takers:
-                raise InputError(f"option {key!r} does not apply to method {method!r}; it is an option of "
-                                 f"{', '.join(takers[key])}")
+                why = NOT_TAKEN.get((key, method))
+                raise InputError(f"option {key!r} does not apply to method {method!r}"
+                                 f"{f' ({why})' if why else ''}; it is an option of {', '.join(takers[key])}")
             near = [n for n in by_name if n.lower() == key.lower().replace("-", "_")]
             hint = f"; did you mean {near[0]!r}?" if near else ""
             raise InputError(f"unknown option {key!r} for method {method!r}{hint} (its options: "
