@@ -615,11 +615,6 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
                 raise SolverError(refusal, status="not-certified")
     unc = None
     fit_seconds = time.perf_counter() - start  # the fit and its certificate; the uncertainty is timed apart
-    if uncertainty is not None and result.N is not None:
-        # the resamples would refit the cross term's utility rows from the unresampled totals: no spread
-        result.warnings.append("the uncertainty could not be estimated: uncertainty of a fit with a cross term "
-                               "(cross=True) is not implemented")
-        uncertainty = None
     if uncertainty is not None:
 
         try:

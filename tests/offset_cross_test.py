@@ -274,12 +274,26 @@ def test_the_operating_point_estimate_is_within_its_stated_error():
     assert clean.significance() <= 6.0  # a regulator to zero shows no point
 
 
-def test_no_uncertainty_is_claimed_for_a_cross_term_fit(cross_data):
-    """Its resamples would not move the cross term's rows: it says so instead of stating zero spread."""
-    _, ds = cross_data
-    r = _quiet_fit(ds, "utility-ls", cross=True, uncertainty="bootstrap", samples=10)
-    assert r.uncertainty is None
-    assert any("uncertainty could not be estimated" in w and "cross" in w for w in r.warnings)
+@pytest.mark.parametrize("method", ["utility-ls", "sdp"])
+def test_a_cross_term_fit_states_the_spread_of_N(method):
+    """The bootstrap resamples the cross term's utility rows too: N's stated error is of the size of its spread
+    over independent noise draws (5 draws: a factor of 3 either way, far outside the draws' own error)."""
+    sc = get_scenario("f16-nondiagonal")
+    specs = tuple(TrajectorySpec(x0, 4.0, 0.01, _PROBE if i % 2 else None, name=f"t{i}")
+                  for i, x0 in enumerate([(1.0, -0.5, 0.8), (-0.4, 0.6, -0.3), (0.7, 0.2, -0.5), (0.3, -0.8, 0.4)]))
+    Ns, stds = [], []
+    for seed in range(5):
+        ds = simulate_dataset(sc.system, sc.cost, specs, N=_N, noise=0.01, seed=seed)
+        r = _quiet_fit(ds, method, sc.system if method == "sdp" else None, cross=True, uncertainty="auto",
+                       samples=20, certify=None)
+        u = r.uncertainty
+        assert u is not None and u["method"] == "bootstrap"
+        assert np.all(np.isfinite(u["N_std"])) and np.all(u["N_std"] > 0)
+        assert np.allclose(u["N_upper"] - u["N_lower"], 2 * 1.959964 * u["N_std"])
+        Ns.append(r.N)
+        stds.append(u["N_std"])
+    spread, stated = np.linalg.norm(np.std(Ns, axis=0, ddof=1)), np.linalg.norm(np.mean(stds, axis=0))
+    assert spread / 3 <= stated <= 3 * spread
 
 
 def test_cli_cross_with_sdp_and_the_refusal_of_methods_without_it(capsys, tmp_path):

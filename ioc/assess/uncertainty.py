@@ -90,8 +90,10 @@ def _resample(stats, rng):
     def draw(f):
         return BlockFactors(f.blocks, f.combined(index), f.rows)
 
+    # the specification test's factor too: a fit with a cross term takes its utility rows from it
+    spec = None if stats.specification is None else draw(stats.specification)
     return replace(stats, windows=draw(stats.windows), utility=draw(stats.utility), gain=draw(stats.gain),
-                   samples=int(stats.samples))
+                   specification=spec, samples=int(stats.samples))
 
 
 def _refit(case) -> dict:
@@ -102,7 +104,7 @@ def _refit(case) -> dict:
         r = problem.with_statistics(stats).solve_with(get_method(name), opts)
     except (IOCError, np.linalg.LinAlgError, ValueError) as exc:
         return {"failed": " ".join(str(exc).split())}
-    return {"S": r.S, "R": r.R, "K": r.K, "P": r.P}
+    return {"S": r.S, "R": r.R, "K": r.K, "P": r.P, "N": r.N}
 
 
 def refit_all(problem, ref, opts, statistics, backend="processes", scheduler=None, callback=None, label="refit"):
@@ -111,8 +113,8 @@ def refit_all(problem, ref, opts, statistics, backend="processes", scheduler=Non
     The refits are cases of :func:`ioc.core.parallel.map_cases`: joblib processes by default,
     Dask with ``backend="dask"``, ``"serial"`` in this process. On the local backends a pilot of
     two refits keeps the rest in this process when workers would not pay for their start-up (a
-    one-shot refit takes milliseconds, a hippocampal one a second). Returns one ``(S, R, K, P)``
-    (``P`` may be None) or ``None`` (the refit failed) per set.
+    one-shot refit takes milliseconds, a hippocampal one a second). Returns one ``(S, R, K, P, N)``
+    (``P`` and ``N`` may be None) or ``None`` (the refit failed) per set.
     """
 
     base = problem.with_statistics(problem.statistics())  # without the caller's callback and caches
@@ -122,7 +124,7 @@ def refit_all(problem, ref, opts, statistics, backend="processes", scheduler=Non
     for i, rec in enumerate(records):
         if rec["status"] != "ok":  # not a failed fit but a crash of the refit: never hidden
             raise IOCError(f"{ref.name}: {label} {i} crashed: {rec['error']}")
-        out.append(None if "failed" in rec else (rec["S"], rec["R"], rec["K"], rec["P"]))
+        out.append(None if "failed" in rec else (rec["S"], rec["R"], rec["K"], rec["P"], rec.get("N")))
         if callback is not None:
             callback(i + 1, len(records), label)
     return out
@@ -147,10 +149,10 @@ def _bootstrap(problem, result, spec, samples, seed, callback, backend="processe
     if len(fits) < max(10, samples // 2):
         raise IOCError(f"{spec.name}: the bootstrap failed on {failed} of {samples} resamples: the data are too "
                        "short or too weakly excited to resample (record longer trajectories)")
-    own = {"S": S, "R": R, "K": result.K, "P": result.P}
-    ref_base = None if base is None else {"S": base.S, "R": base.R, "K": base.K, "P": base.P}
+    own = {"S": S, "R": R, "K": result.K, "P": result.P, "N": result.N}
+    ref_base = None if base is None else {"S": base.S, "R": base.R, "K": base.K, "P": base.P, "N": base.N}
     std = {}
-    for i, key in enumerate(("S", "R", "K", "P")):
+    for i, key in enumerate(("S", "R", "K", "P", "N")):
         draws = [f[i] for f in fits]
         if not _measured(own[key], draws + ([] if ref_base is None else [ref_base[key]])):
             std[key] = None
@@ -238,7 +240,7 @@ def numerical_influence(problem, result, spec, step: float = INFLUENCE_STEP, cal
     have_P = _measured(result.P, [f[3] for f in fits])
     sizes = (vech_size(problem.n) + vech_size(problem.m), result.K.size, vech_size(problem.n) if have_P else 0)
 
-    def flat(S, R, K, P):
+    def flat(S, R, K, P, N=None):
         return np.concatenate([vech(S), vech(R), np.ravel(K)] + ([vech(P)] if have_P else []))
 
     base = flat(result.S, result.R, result.K, result.P)
@@ -276,6 +278,9 @@ def _trajectory_influence(problem, result, spec, callback=None, backend="process
 
 
 def _linearized(problem, result, spec, callback=None, backend="processes", scheduler=None):
+    if result.N is not None:  # the influences would hold the cross term's rows fixed
+        raise IOCError(f"{spec.name}: the linearized uncertainty of a fit with a cross term is not implemented; "
+                       "uncertainty='bootstrap' (or 'auto') resamples it")
 
     if spec.name == "trajectory":
         inf = _trajectory_influence(problem, result, spec, callback, backend, scheduler)
@@ -415,7 +420,8 @@ def estimate_uncertainty(problem, result, spec, method="auto", level=0.95, sampl
         std, count, failed, note = _bootstrap(problem, result, spec, samples, seed, callback, backend, scheduler)
     note += fallback
     return {"method": chosen, "level": float(level), "samples": int(count), "S_std": std["S"], "R_std": std["R"],
-            "K_std": std["K"], "P_std": std["P"], "dof": std.get("dof"), "failed": int(failed), "note": note}
+            "K_std": std["K"], "P_std": std["P"], "N_std": std.get("N"), "dof": std.get("dof"), "failed": int(failed),
+            "note": note}
 
 
 def _constrained(result) -> bool:
@@ -437,6 +443,8 @@ def _not_linearizable(problem, result, spec=None) -> str:
     """
     if problem.options.get("normalize") is not None or problem.options.get("R_fixed") is not None:
         return "a normalisation or a fixed R is not linearised"
+    if result.N is not None:
+        return "the sandwich of a fit with a cross term is not implemented"
     if not _constrained(result) or (spec is not None and spec.influence is not None):
         return ""
     mode = result.diagnostics.get("mode")
@@ -451,18 +459,21 @@ def to_user_units(unc: dict, result, scaling) -> dict:
     The keys of docs/design.md §7 (``method, level, samples, S_std, R_std, S_lower, S_upper,
     R_lower, R_upper``), then ``S_dof, R_dof`` (each entry's degrees of freedom where the
     sandwich has them: ``q`` is Student's t quantile there, else the normal one) and ``K_std,
-    K_lower, K_upper, P_std, P_lower, P_upper`` (§8's extension): None where ``unc`` has no
+    K_lower, K_upper, P_std, P_lower, P_upper`` (§8's extension), and for a fit with a cross term only
+    ``N_std, N_lower, N_upper, N_dof`` (its bootstrap): None where ``unc`` has no
     ``K_std`` / ``P_std`` (a result without ``P``).
     """
     from scipy.stats import norm
 
     S_std, R_std, K_std, P_std = unc["S_std"], unc["R_std"], unc.get("K_std"), unc.get("P_std")
+    N_std = unc.get("N_std")
     if scaling is not None and not scaling.is_identity:
         # the maps are elementwise products with positive factors: a standard error maps like its matrix
         S_std = np.abs(scaling.state_weight(S_std, inverse=True))
         R_std = np.abs(scaling.input_weight(R_std, inverse=True))
         K_std = None if K_std is None else np.abs(scaling.gain(K_std, inverse=True))
         P_std = None if P_std is None else np.abs(scaling.state_weight(P_std, inverse=True))
+        N_std = None if N_std is None else np.abs(scaling.cross_weight(N_std, inverse=True))
     z = float(norm.ppf(0.5 + unc["level"] / 2))
     wide = [name for name, X, sd in (("S", result.S, S_std), ("R", result.R, R_std))
             if z * np.linalg.norm(sd) >= np.linalg.norm(X)]
@@ -484,7 +495,8 @@ def to_user_units(unc: dict, result, scaling) -> dict:
            "R_std": R_std, "S_lower": result.S - quantile("S") * S_std, "S_upper": result.S + quantile("S") * S_std,
            "R_lower": result.R - quantile("R") * R_std, "R_upper": result.R + quantile("R") * R_std,
            "S_dof": dof.get("S"), "R_dof": dof.get("R")}
-    for name, X, sd in (("K", result.K, K_std), ("P", result.P, P_std)):
+    cross = (("N", result.N, N_std),) if result.N is not None else ()  # the keys of a fit with a cross term only
+    for name, X, sd in (("K", result.K, K_std), ("P", result.P, P_std)) + cross:
         have = sd is not None and X is not None
         q = quantile(name) if have else None
         out.update({f"{name}_std": sd if have else None, f"{name}_lower": X - q * sd if have else None,
