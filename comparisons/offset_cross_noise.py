@@ -4,7 +4,9 @@ same method's error on the same expert without the operating point or the cross 
 Same plant, cost, trajectories, noise draw (seed) and method; only the operating point (or ``N``) differs.
 The ratio of the medians over seeds is what the issue's "within 1.5x" asks about.
 
-Usage: ``python comparisons/offset_cross_noise.py [--seeds N] [--noise SIGMA] [--methods LIST]``.
+Usage: ``python comparisons/offset_cross_noise.py [--seeds N] [--noise SIGMA] [--methods LIST] [--digital DT]
+[--without-system] [--patterns LIST]``. The simulated data carry their system, which an offset fit uses for the
+operating point (docs/design.md §3.7); ``--without-system`` strips it from the data of the model-free methods.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import numpy as np
 
 import ioc
 from ioc.data.scenarios import get_scenario
-from ioc.data.simulate import simulate_dataset
+from ioc.data.simulate import TrajectorySpec, simulate_dataset, zero_order_hold
 
 _N = np.array([[0.5], [-0.3], [0.4]])
 PATTERNS = {
@@ -39,22 +41,40 @@ def main(argv=None):
     ap.add_argument("--noise", type=float, default=0.01)
     ap.add_argument("--methods", default="oneshot,utility-ls,sdp")
     ap.add_argument("--scenario", default="f16-nondiagonal")
+    ap.add_argument("--digital", type=float, default=None, help="sample the plant with a ZOH of this period")
+    ap.add_argument("--without-system", action="store_true", help="the model-free methods' data carry no system")
+    ap.add_argument("--patterns", default=",".join(PATTERNS))
     args = ap.parse_args(argv)
     sc = get_scenario(args.scenario)
+    plant, specs = sc.system, sc.specs
+    if args.digital:
+        plant = zero_order_hold(sc.system, args.digital)
+        specs = tuple(TrajectorySpec(s.x0, s.duration, args.digital, s.probe, s.name) for s in sc.specs)
+
+    def simulate(method, **kw):
+        ds = simulate_dataset(plant, sc.cost, specs, noise=args.noise, **kw)
+        if args.without_system and not ioc.get_method(method).model_based:
+            ds = ioc.Dataset(ds.trajectories, None, dict(ds.meta), ds.dt)
+        return ds
+
     methods = [m for m in args.methods.split(",") if m]
     print("| pattern | method | median error, plain expert | median error, with option | ratio |")
     print("|---|---|---|---|---|")
     for pattern, make in PATTERNS.items():
+        if pattern not in args.patterns.split(","):
+            continue
         extra = make(sc)
+        if args.digital and "x_ref" in extra and "u_ref" in extra:  # a digital set-point: x* = A x* + B u*
+            extra["x_ref"] = np.linalg.solve(np.eye(plant.n) - plant.A, plant.B @ extra["u_ref"])
         option = {"cross": True} if "N" in extra else {"offset": True}
         for method in methods:
             if "cross" in option and not any(o.name == "cross" for o in ioc.get_method(method).options):
                 continue
-            system = sc.system if ioc.get_method(method).model_based else None
+            system = plant if ioc.get_method(method).model_based else None
             base, mine = [], []
             for seed in range(args.seeds):
-                plain = simulate_dataset(sc.system, sc.cost, sc.specs, noise=args.noise, seed=seed)
-                data = simulate_dataset(sc.system, sc.cost, sc.specs, noise=args.noise, seed=seed, **extra)
+                plain = simulate(method, seed=seed)
+                data = simulate(method, seed=seed, **extra)
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     try:

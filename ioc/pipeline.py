@@ -232,7 +232,9 @@ def fit(data: DataLike | None, method: str, system: SystemLike | None = None, *,
     if offset:
         if data is None:
             raise InputError("offset=True estimates the operating point from data; none were given")
-        point = operating_point(data, opts.get("window"), hold)
+        # the given system (passed, or carried by the data) makes the point several times more precise
+        given = None if identify else (LinearSystem.coerce(system) if system is not None else data.system)
+        point = operating_point(data, opts.get("window"), hold, given)
         data = point.shift(data)
     problem, scaling = prepare(data, spec, opts, None if identify else system, rescale=rescale, callback=callback,
                                seed=seed, hold=hold, identify=identify)

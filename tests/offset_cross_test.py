@@ -274,6 +274,31 @@ def test_the_operating_point_estimate_is_within_its_stated_error():
     assert clean.significance() <= 6.0  # a regulator to zero shows no point
 
 
+@pytest.mark.parametrize("digital", [False, True], ids=["continuous", "digital"])
+def test_a_given_system_makes_the_operating_point_more_precise(digital):
+    """With A, B given, the window rows estimate the constant alone: exact on clean data, and at 1 % noise a
+    smaller error and a smaller stated error than with A, B estimated, still covering the error."""
+    from ioc.statistics.offset import operating_point
+
+    system = _plant(digital)
+    x_ref, u_ref = _points(system)["set-point"]
+    clean = simulate_dataset(system, _cost(), _specs(digital), x_ref=x_ref, u_ref=u_ref)
+    p = operating_point(clean, system=system)
+    assert np.allclose(p.x, x_ref, atol=1e-8) and np.allclose(p.u, u_ref, atol=1e-8)
+    err, std = {True: [], False: []}, {True: [], False: []}
+    for seed in range(3):
+        ds = simulate_dataset(system, _cost(), _specs(digital), noise=0.01, seed=seed, x_ref=x_ref, u_ref=u_ref)
+        for given in (True, False):
+            p = operating_point(ds, system=system if given else None)
+            e, sd = np.concatenate([p.x - x_ref, p.u - u_ref]), np.concatenate([p.x_std, p.u_std])
+            assert np.max(np.abs(e) / sd) <= 6.0
+            err[given].append(np.linalg.norm(e))
+            std[given].append(np.linalg.norm(sd))
+    assert np.median(err[True]) < np.median(err[False]) and np.median(std[True]) < np.median(std[False])
+    with pytest.raises(ioc.InputError, match="system"):
+        operating_point(clean, system=_plant(not digital))
+
+
 @pytest.mark.parametrize("method", ["utility-ls", "sdp"])
 def test_a_cross_term_fit_states_the_spread_of_N(method):
     """The bootstrap resamples the cross term's utility rows too: N's stated error is of the size of its spread

@@ -160,14 +160,20 @@ def _step_point(steps, n):
         return None
 
 
-def _point(lin, gain, n, m):
-    """``(x*, u*, c, K)`` from the stacked rows."""
+def _point(lin, gain, n, m, model=None):
+    """``(x*, u*, c, K)`` from the stacked rows (``model``: a given ``(Ā, B)``, else estimated with ``d``)."""
     Z = np.vstack(gain)
     coef = np.linalg.lstsq(Z[:, :n + 1], Z[:, n + 1:], rcond=None)[0]  # u - v = c - K x
     K, c = -coef[:n].T, coef[n]
     L = np.vstack(lin)
-    theta = np.linalg.lstsq(L[:, :n + m + 1], L[:, n + m + 1:], rcond=None)[0]  # δx = Ā Ix + B Iu + d T
-    Abar, B, d = theta[:n].T, theta[n:n + m].T, theta[n + m]
+    if model is None:
+        theta = np.linalg.lstsq(L[:, :n + m + 1], L[:, n + m + 1:], rcond=None)[0]  # δx = Ā Ix + B Iu + d T
+        Abar, B, d = theta[:n].T, theta[n:n + m].T, theta[n + m]
+    else:  # the system given: d alone from the rows' residual, n unknowns instead of n(n + m + 1)
+        Abar, B = model
+        T = L[:, n + m]
+        resid = L[:, n + m + 1:] - L[:, :n] @ Abar.T - L[:, n:n + m] @ B.T
+        d = T @ resid / (T @ T)
     M = np.block([[Abar, B], [K, np.eye(m)]])
     sv = np.linalg.svd(M, compute_uv=False)
     if sv[-1] <= 1e-12 * sv[0]:
@@ -194,7 +200,8 @@ def _utility_offset(util, x, u):
     return float(np.linalg.lstsq(F / scale, xi, rcond=None)[0][-1] / scale[-1])
 
 
-def operating_point(dataset: Dataset, window: int | None = None, hold: str = "auto") -> OperatingPoint:
+def operating_point(dataset: Dataset, window: int | None = None, hold: str = "auto",
+                    system=None) -> OperatingPoint:
     """Estimate the operating point ``(x*, u*)`` of an expert ``u = u* - K (x - x*)`` from its data.
 
     Parameters
@@ -205,6 +212,11 @@ def operating_point(dataset: Dataset, window: int | None = None, hold: str = "au
         data have one row per step.
     hold : {"auto", "smooth", "foh", "zoh"}
         The input's hold, for the window integrals (:mod:`ioc.statistics.hold`).
+    system : LinearSystem, optional
+        The plant, where the fit is given one (``fit(..., offset=True)`` passes it). The window rows
+        then estimate the constant ``d`` alone, not ``A``, ``B`` with it: the point is several times
+        more precise on noisy data (docs/design.md §3.7). Without it (the default, also for a dataset
+        that carries a system), ``A`` and ``B`` are estimated with ``d``.
 
     Returns
     -------
@@ -242,13 +254,19 @@ def operating_point(dataset: Dataset, window: int | None = None, hold: str = "au
     lin, raw, gain, util = _rows(dataset, window, hold)
     steps = _steps(dataset)
     n, m = dataset.n, dataset.m
-    x, u, c, K = _point(lin, gain, n, m)
-    x_raw, u_raw, _, _ = _point(raw, gain, n, m)
+    model = None
+    if system is not None:
+        if system.n != n or system.m != m or (system.dt is None) != (not dataset.is_discrete):
+            raise InputError(f"operating_point: the system ({system.n} states, {system.m} inputs, "
+                             f"{'discrete' if system.dt is not None else 'continuous'} time) does not fit the data")
+        model = (system.A - np.eye(n) if dataset.is_discrete else system.A, system.B)
+    x, u, c, K = _point(lin, gain, n, m, model)
+    x_raw, u_raw, _, _ = _point(raw, gain, n, m, model)
     quadrature = np.abs(np.concatenate([x_raw - x, u_raw - u]))  # the correction's size: the rule's error
     L, Z = np.vstack(lin), np.vstack(gain)
     scale = np.sqrt(np.mean(np.square(Z[:, np.r_[:n, n + 1:n + 1 + m]]), axis=0))
     std = _jackknife(lambda a, b: np.concatenate(_point([np.delete(L, a, axis=0)], [np.delete(Z, b, axis=0)], n,
-                                                        m)[:2]), L.shape[0], Z.shape[0])
+                                                        m, model)[:2]), L.shape[0], Z.shape[0])
     xs = _step_point(steps, n)
     if xs is not None:  # the pure expert's exact recursion, where it is the more precise of the two
         Zs = steps[0]
