@@ -456,18 +456,34 @@ def _certify(problem, result, spec, certify):
 
 
 def _cross_hint(problem, spec, certify) -> str | None:
-    """Whether a cost with a cross term explains data that fail the certificate (a refit with ``cross=True``)."""
-    if problem.dataset is None or not any(o.name == "cross" for o in spec.options):
+    """Whether a cost with a cross term explains data that fail the certificate (a refit with ``cross=True``).
+
+    A method without the option (hippocampal, trajectory) is stood in for by one that has it on the
+    same data: sdp where a system is given, else oneshot.
+    """
+    if problem.dataset is None:
         return None
+    via = spec
+    if not any(o.name == "cross" for o in spec.options):
+        via = get_method("sdp" if problem.system is not None else "oneshot")
     try:
-        result = problem.solve_with(spec, dict(problem.options, cross=True))
-        passed = _certify(problem, result, spec, certify).passed
+        if via is spec:
+            plain, options = problem, dict(problem.options, cross=True)
+        else:
+            options = validate_options(via, {"cross": True})
+            plain = Problem(via.name, problem.dataset, problem.system, options, problem.scaling, None, {},
+                            problem.seed, problem.hold)
+        result = plain.solve_with(via, options)
+        passed = _certify(plain, result, via, certify).passed
     except (IOCError, *_NUMERICAL_FAILURES):
         return None
     if not passed:
         return None
-    return (f"a cost with a cross term x'Sx + 2x'Nu + u'Ru explains the data: refitted with cross=True (--cross), "
-            f"{spec.name} passes the certificate")
+    if via is spec:
+        return (f"a cost with a cross term x'Sx + 2x'Nu + u'Ru explains the data: refitted with cross=True "
+                f"(--cross), {spec.name} passes the certificate")
+    return (f"a cost with a cross term x'Sx + 2x'Nu + u'Ru explains the data: {via.name} with cross=True "
+            f"(--method {via.name} --cross) passes the certificate ({spec.name} does not take the option)")
 
 
 #: Standard errors from zero beyond which an operating point is tried as the explanation of a failed certificate.

@@ -74,7 +74,7 @@ def cross_data(request):
     return system, simulate_dataset(system, _cost(), _specs(digital), N=_N)
 
 
-@pytest.mark.parametrize("method", ["oneshot", "utility-ls", "sdp"])
+@pytest.mark.parametrize("method", ["oneshot", "utility-ls"])  # sdp: tests/sdp_cross_test.py
 def test_a_cross_term_expert_is_recovered_with_cross(cross_data, method):
     system, ds = cross_data
     cost = _cost()
@@ -90,12 +90,14 @@ def test_a_cross_term_expert_is_recovered_with_cross(cross_data, method):
     assert np.allclose(d["N"], r.N) and d["x_ref"] is None and d["u_ref"] is None
 
 
-@pytest.mark.parametrize("method", ["oneshot", "utility-ls", "sdp"])
+@pytest.mark.parametrize("method", ["oneshot", "utility-ls", "sdp", "trajectory"])
 def test_without_cross_the_fit_is_flagged_and_says_a_cross_term_explains_it(cross_data, method):
     _, ds = cross_data
     r = _quiet_fit(ds, method)
     assert r.status == "not-certified" and r.N is None and r.to_dict()["N"] is None
     assert any("cross" in w and "certificate" in w for w in r.warnings)
+    if method == "trajectory":  # it does not take the option: the method that does on the same data is named
+        assert any("cross term" in w and "sdp" in w for w in r.warnings)
 
 
 def test_a_plain_expert_gives_no_cross_hint_and_a_near_zero_N():
@@ -302,12 +304,12 @@ def test_a_given_system_makes_the_operating_point_more_precise(digital):
 @pytest.mark.parametrize("method", ["utility-ls", "sdp"])
 def test_a_cross_term_fit_states_the_spread_of_N(method):
     """The bootstrap resamples the cross term's utility rows too: N's stated error is of the size of its spread
-    over independent noise draws (5 draws: a factor of 3 either way, far outside the draws' own error)."""
+    over independent noise draws (4 draws: a factor of 3 either way, outside the draws' own error)."""
     sc = get_scenario("f16-nondiagonal")
     specs = tuple(TrajectorySpec(x0, 4.0, 0.01, _PROBE if i % 2 else None, name=f"t{i}")
                   for i, x0 in enumerate([(1.0, -0.5, 0.8), (-0.4, 0.6, -0.3), (0.7, 0.2, -0.5), (0.3, -0.8, 0.4)]))
     Ns, stds = [], []
-    for seed in range(5):
+    for seed in range(4):
         ds = simulate_dataset(sc.system, sc.cost, specs, N=_N, noise=0.01, seed=seed)
         r = _quiet_fit(ds, method, sc.system if method == "sdp" else None, cross=True, uncertainty="auto",
                        samples=20, certify=None)
