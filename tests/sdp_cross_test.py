@@ -123,9 +123,12 @@ def test_noisy_cross_fit_stays_in_the_cone_and_near_the_truth():
     specs = (TrajectorySpec((1.0, -0.5, 0.8), 4.0, 0.01, name="expert"),
              TrajectorySpec((-0.4, 0.6, -0.3), 4.0, 0.01, _PROBE, name="exploratory"))
     ds = simulate_dataset(sc.system, sc.cost, specs, N=_N, noise=0.01, seed=3)
-    r = _fit(ds, "sdp", sc.system, cross=True)
     W_true = np.block([[sc.cost.S, _N], [_N.T, sc.cost.R]])
-    W = np.block([[r.S, r.N], [r.N.T, r.R]])
-    assert np.linalg.eigvalsh(W).min() >= -1e-6 * np.linalg.norm(W)
-    # 1 % noise on the samples: the cost within a few times that (0.8-0.9 % measured over three draws)
-    assert np.linalg.norm(W - W_true) <= 0.05 * np.linalg.norm(W_true)
+    for mode in ("auto", "residual"):  # residual: the cone program of the weighted residuals, as asked
+        r = _fit(ds, "sdp", sc.system, cross=True, mode=mode)
+        if mode == "residual":
+            assert r.diagnostics["mode"] == "residual"
+        W = np.block([[r.S, r.N], [r.N.T, r.R]])
+        assert np.linalg.eigvalsh(W).min() >= -1e-6 * np.linalg.norm(W)
+        # 1 % noise on the samples: the cost within a few times that (0.8-0.9 % measured over three draws)
+        assert np.linalg.norm(W - W_true) <= 0.05 * np.linalg.norm(W_true)

@@ -271,7 +271,9 @@ def solve_cross(problem, o: dict) -> IOCResult:
 
     p_cone = True
     theta, used, status, solve_seconds = None, None, "lstsq", 0.0
-    if lin.dimension == 0:
+    if mode == "residual":
+        pass  # the residual program only, as asked
+    elif lin.dimension == 0:
         P, S, R, N = _split(lin.theta, n, m)
         if _block_ratio(S, R, N) >= -1e-10 and np.linalg.eigvalsh(sym(P)).min() >= -1e-10 * max(
                 np.abs(np.linalg.eigvalsh(sym(P))).max(), 1e-300) and np.linalg.eigvalsh(sym(R)).min() > 0:
@@ -295,16 +297,18 @@ def solve_cross(problem, o: dict) -> IOCResult:
             raise SolverError("sdp: exact mode infeasible: no solution of the equations has [[S, N], [N', R]] ⪰ 0, "
                               "R ≻ 0, P ⪰ 0 (e.g. a noisy K̂ or ξ); use mode='residual'", status="infeasible")
         problem.progress(2, 3, "residual-mode cone program")
-        cp_problem, var = _cone_program(n, m, theta0=None, M=M, b=b, rule=rule, cross=cross, R_fixed=R_fixed,
-                                        eps=eps, has_utility=has_utility, units=units, p_cone=True)
+        top = max(np.abs(M).max(), np.finfo(float).tiny)  # the weighted rows near one for the solver
+        cp_problem, var = _cone_program(n, m, theta0=None, M=M / top, b=b / top, rule=rule, cross=cross,
+                                        R_fixed=R_fixed, eps=eps, has_utility=has_utility, units=units, p_cone=True)
         status, more = solve_problem(cp_problem, o["solver"], o["solver_options"], settings=CLARABEL_SETTINGS)
         solve_seconds += more
         if status not in FEASIBLE or var.value is None:
             raise SolverError(f"sdp: residual mode failed: {o['solver']} status {status}", status=status)
         theta, used = np.asarray(var.value, float), "residual"
-        if lin.dimension > (1 if scale_open else 0):
-            warnings.append(f"the cost is determined only up to a {family}-dimensional family; the residual "
-                            f"program returned one member under {RESIDUAL_RULE[rule]}")
+        if family > 0 or scale_open:
+            warnings.append(f"the cost is determined only up to a {family}-dimensional family"
+                            f"{' and its scale' if scale_open else ''}; the residual program returned one member "
+                            f"under {RESIDUAL_RULE[rule]}")
     P, S, R, N = _split(theta, n, m)
     S, R = sym(S), sym(R)
     if R_fixed is not None:
@@ -312,7 +316,7 @@ def solve_cross(problem, o: dict) -> IOCResult:
     elif scale_open:  # the rule in the user's units, exactly (the equations are homogeneous here)
         f = user_rescale(rule, R, units, S)
         P, S, R, N = P * f, S * f, R * f, N * f
-    if family > 0 or scale_open:
+    if (family > 0 or scale_open) and used != "residual":  # the residual program's own warning said it
         how = ("has the least ||N|| under " + RESIDUAL_RULE[rule] if cross == "minimal"
                else MEMBER_RULE[rule] + " (with ||N||² added to the norm)")
         what = f"a {family}-dimensional family and its scale" if family > 0 and scale_open else (
