@@ -74,7 +74,7 @@ def cross_data(request):
     return system, simulate_dataset(system, _cost(), _specs(digital), N=_N)
 
 
-@pytest.mark.parametrize("method", ["oneshot", "utility-ls"])
+@pytest.mark.parametrize("method", ["oneshot", "utility-ls"])  # sdp: tests/sdp_cross_test.py
 def test_a_cross_term_expert_is_recovered_with_cross(cross_data, method):
     system, ds = cross_data
     cost = _cost()
@@ -90,12 +90,14 @@ def test_a_cross_term_expert_is_recovered_with_cross(cross_data, method):
     assert np.allclose(d["N"], r.N) and d["x_ref"] is None and d["u_ref"] is None
 
 
-@pytest.mark.parametrize("method", ["oneshot", "utility-ls"])
+@pytest.mark.parametrize("method", ["oneshot", "utility-ls", "sdp", "trajectory"])
 def test_without_cross_the_fit_is_flagged_and_says_a_cross_term_explains_it(cross_data, method):
     _, ds = cross_data
     r = _quiet_fit(ds, method)
     assert r.status == "not-certified" and r.N is None and r.to_dict()["N"] is None
     assert any("cross" in w and "certificate" in w for w in r.warnings)
+    if method == "trajectory":  # it does not take the option: the method that does on the same data is named
+        assert any("cross term" in w and "sdp" in w for w in r.warnings)
 
 
 def test_a_plain_expert_gives_no_cross_hint_and_a_near_zero_N():
@@ -142,10 +144,13 @@ def test_forced_response_cross_expert_is_recovered():
     assert np.linalg.norm(r.S - S) <= 1e-6 * np.linalg.norm(S)
 
 
-def test_methods_without_cross_terms_refuse_the_option_by_name(cross_data):
+@pytest.mark.parametrize("method", ["hippocampal", "trajectory"])
+def test_methods_without_cross_terms_refuse_the_option_by_name(cross_data, method):
     system, ds = cross_data
-    with pytest.raises(ioc.InputError, match="cross.*sdp|sdp.*cross"):
-        ioc.fit(ds, "sdp", system, cross=True)
+    with pytest.raises(ioc.InputError, match="cross") as info:
+        ioc.fit(ds, method, system if method == "trajectory" else None, cross=True)
+    # it says why, and which methods take the option
+    assert "not implemented" in str(info.value) and "sdp" in str(info.value) and "oneshot" in str(info.value)
 
 
 # --- operating points -----------------------------------------------------------------------------------------------
@@ -271,14 +276,6 @@ def test_the_operating_point_estimate_is_within_its_stated_error():
     assert clean.significance() <= 6.0  # a regulator to zero shows no point
 
 
-def test_no_uncertainty_is_claimed_for_a_cross_term_fit(cross_data):
-    """Its resamples would not move the cross term's rows: it says so instead of stating zero spread."""
-    _, ds = cross_data
-    r = _quiet_fit(ds, "utility-ls", cross=True, uncertainty="bootstrap", samples=10)
-    assert r.uncertainty is None
-    assert any("uncertainty could not be estimated" in w and "cross" in w for w in r.warnings)
-
-
 def _long_probed():
     sc = get_scenario("f16-nondiagonal")
     probed = sc.specs[1]
@@ -333,3 +330,68 @@ def test_the_operating_point_of_a_long_record_works_in_pieces(monkeypatch):
         tracemalloc.stop()
     assert peak < 6 * size
     assert point.significance() < 5  # a plain expert: no operating point
+
+
+@pytest.mark.parametrize("digital", [False, True], ids=["continuous", "digital"])
+def test_a_given_system_makes_the_operating_point_more_precise(digital):
+    """With A, B given, the window rows estimate the constant alone: exact on clean data, and at 1 % noise a
+    smaller error and a smaller stated error than with A, B estimated, still covering the error."""
+    from ioc.statistics.offset import operating_point
+
+    system = _plant(digital)
+    x_ref, u_ref = _points(system)["set-point"]
+    clean = simulate_dataset(system, _cost(), _specs(digital), x_ref=x_ref, u_ref=u_ref)
+    p = operating_point(clean, system=system)
+    assert np.allclose(p.x, x_ref, atol=1e-8) and np.allclose(p.u, u_ref, atol=1e-8)
+    err, std = {True: [], False: []}, {True: [], False: []}
+    for seed in range(3):
+        ds = simulate_dataset(system, _cost(), _specs(digital), noise=0.01, seed=seed, x_ref=x_ref, u_ref=u_ref)
+        for given in (True, False):
+            p = operating_point(ds, system=system if given else None)
+            e, sd = np.concatenate([p.x - x_ref, p.u - u_ref]), np.concatenate([p.x_std, p.u_std])
+            assert np.max(np.abs(e) / sd) <= 6.0
+            err[given].append(np.linalg.norm(e))
+            std[given].append(np.linalg.norm(sd))
+    assert np.median(err[True]) < np.median(err[False]) and np.median(std[True]) < np.median(std[False])
+    with pytest.raises(ioc.InputError, match="system"):
+        operating_point(clean, system=_plant(not digital))
+
+
+@pytest.mark.parametrize("method", ["utility-ls", "sdp"])
+def test_a_cross_term_fit_states_the_spread_of_N(method):
+    """The bootstrap resamples the cross term's utility rows too: N's stated error is of the size of its spread
+    over independent noise draws (4 draws: a factor of 3 either way, outside the draws' own error)."""
+    sc = get_scenario("f16-nondiagonal")
+    specs = tuple(TrajectorySpec(x0, 4.0, 0.01, _PROBE if i % 2 else None, name=f"t{i}")
+                  for i, x0 in enumerate([(1.0, -0.5, 0.8), (-0.4, 0.6, -0.3), (0.7, 0.2, -0.5), (0.3, -0.8, 0.4)]))
+    Ns, stds = [], []
+    for seed in range(4):
+        ds = simulate_dataset(sc.system, sc.cost, specs, N=_N, noise=0.01, seed=seed)
+        r = _quiet_fit(ds, method, sc.system if method == "sdp" else None, cross=True, uncertainty="auto",
+                       samples=20, certify=None)
+        u = r.uncertainty
+        assert u is not None and u["method"] == "bootstrap"
+        assert np.all(np.isfinite(u["N_std"])) and np.all(u["N_std"] > 0)
+        assert np.allclose(u["N_upper"] - u["N_lower"], 2 * 1.959964 * u["N_std"])
+        Ns.append(r.N)
+        stds.append(u["N_std"])
+    spread, stated = np.linalg.norm(np.std(Ns, axis=0, ddof=1)), np.linalg.norm(np.mean(stds, axis=0))
+    assert spread / 3 <= stated <= 3 * spread
+
+
+def test_cli_cross_with_sdp_and_the_refusal_of_methods_without_it(capsys, tmp_path):
+    import json
+
+    sc = get_scenario("f16-nondiagonal")
+    path = tmp_path / "cross.csv"
+    write_csv(simulate_dataset(sc.system, sc.cost, _SPECS, N=_N), path)
+    from ioc.data.formats.system import write_system
+
+    write_system(sc.system, tmp_path / "system.json")
+    out = tmp_path / "cross.json"
+    code, _, _ = run_cli(capsys, "fit", str(path), "--method", "sdp", "--system", str(tmp_path / "system.json"),
+                         "--cross", "--json", str(out), "--quiet")
+    assert code == 0 and np.allclose(json.loads(out.read_text())["N"], _N, atol=1e-8)
+    for method in ("hippocampal", "trajectory"):
+        code, _, err = run_cli(capsys, "fit", str(path), "--method", method, "--cross")
+        assert code == 2 and "not implemented" in err and "Traceback" not in err

@@ -177,14 +177,20 @@ def _step_point(steps, n, rows=None):
         return None
 
 
-def _point(lin, gain, n, m):
-    """``(x*, u*, c, K)`` from the stacked rows."""
+def _point(lin, gain, n, m, model=None):
+    """``(x*, u*, c, K)`` from the stacked rows (``model``: a given ``(Ā, B)``, else estimated with ``d``)."""
     Z = np.vstack(gain)
     coef = np.linalg.lstsq(Z[:, :n + 1], Z[:, n + 1:], rcond=None)[0]  # u - v = c - K x
     K, c = -coef[:n].T, coef[n]
     L = np.vstack(lin)
-    theta = np.linalg.lstsq(L[:, :n + m + 1], L[:, n + m + 1:], rcond=None)[0]  # δx = Ā Ix + B Iu + d T
-    Abar, B, d = theta[:n].T, theta[n:n + m].T, theta[n + m]
+    if model is None:
+        theta = np.linalg.lstsq(L[:, :n + m + 1], L[:, n + m + 1:], rcond=None)[0]  # δx = Ā Ix + B Iu + d T
+        Abar, B, d = theta[:n].T, theta[n:n + m].T, theta[n + m]
+    else:  # the system given: d alone from the rows' residual, n unknowns instead of n(n + m + 1)
+        Abar, B = model
+        T = L[:, n + m]
+        resid = L[:, n + m + 1:] - L[:, :n] @ Abar.T - L[:, n:n + m] @ B.T
+        d = T @ resid / (T @ T)
     M = np.block([[Abar, B], [K, np.eye(m)]])
     sv = np.linalg.svd(M, compute_uv=False)
     if sv[-1] <= 1e-12 * sv[0]:
@@ -218,7 +224,8 @@ def _utility_offset(util, x, u):
     return float(np.linalg.lstsq(R[:, :p] / scale, R[:, p], rcond=None)[0][-1] / scale[-1])
 
 
-def operating_point(dataset: Dataset, window: int | None = None, hold: str = "auto") -> OperatingPoint:
+def operating_point(dataset: Dataset, window: int | None = None, hold: str = "auto",
+                    system=None) -> OperatingPoint:
     """Estimate the operating point ``(x*, u*)`` of an expert ``u = u* - K (x - x*)`` from its data.
 
     Parameters
@@ -229,6 +236,11 @@ def operating_point(dataset: Dataset, window: int | None = None, hold: str = "au
         data have one row per step.
     hold : {"auto", "smooth", "foh", "zoh"}
         The input's hold, for the window integrals (:mod:`ioc.statistics.hold`).
+    system : LinearSystem, optional
+        The plant, where the fit is given one (``fit(..., offset=True)`` passes it). The window rows
+        then estimate the constant ``d`` alone, not ``A``, ``B`` with it: the point is several times
+        more precise on noisy data (docs/design.md §3.7). Without it (the default, also for a dataset
+        that carries a system), ``A`` and ``B`` are estimated with ``d``.
 
     Returns
     -------
@@ -266,17 +278,23 @@ def operating_point(dataset: Dataset, window: int | None = None, hold: str = "au
     lin, raw, gain, util = _rows(dataset, window, hold)
     steps = _steps(dataset)
     n, m = dataset.n, dataset.m
+    model = None
+    if system is not None:
+        if system.n != n or system.m != m or (system.dt is None) != (not dataset.is_discrete):
+            raise InputError(f"operating_point: the system ({system.n} states, {system.m} inputs, "
+                             f"{'discrete' if system.dt is not None else 'continuous'} time) does not fit the data")
+        model = (system.A - np.eye(n) if dataset.is_discrete else system.A, system.B)
     L, Z = np.vstack(lin), gain
     scale = np.sqrt(np.mean(np.square(Z[:, np.r_[:n, n + 1:n + 1 + m]]), axis=0))
     # Every regression works on the triangular factors of contiguous row groups (R'R = M'M: the same least
-    # squares): a deleted group is a factor left out, not a copy of the per-sample rows (at 10^6 samples the
-    # copies took 10 s and 350 MB, issue 32)
+    # squares, and the same inner products for the given system's d): a deleted group is a factor left out,
+    # not a copy of the per-sample rows (at 10^6 samples the copies took 10 s and 350 MB, issue 32)
     groups = _groups(L.shape[0])
     FL, FZ = _factors(L, groups), _factors(Z, groups)
-    x, u, c, K = _point(FL, FZ, n, m)
-    x_raw, u_raw, _, _ = _point(_factors(np.vstack(raw), groups), FZ, n, m)
+    x, u, c, K = _point(FL, FZ, n, m, model)
+    x_raw, u_raw, _, _ = _point(_factors(np.vstack(raw), groups), FZ, n, m, model)
     quadrature = np.abs(np.concatenate([x_raw - x, u_raw - u]))  # the correction's size: the rule's error
-    std = _jackknife(lambda g: np.concatenate(_point(_without(FL, g), _without(FZ, g), n, m)[:2]), groups)
+    std = _jackknife(lambda g: np.concatenate(_point(_without(FL, g), _without(FZ, g), n, m, model)[:2]), groups)
     xs = _step_point(steps, n)
     if xs is not None:  # the pure expert's exact recursion, where it is the more precise of the two
         Zs = steps[0]
