@@ -66,3 +66,37 @@ def assert_same_samples(a, b, names: bool = False):
             assert (u is None) == (v is None), field
             if u is not None:
                 np.testing.assert_array_equal(u, v)
+
+
+def quiet_fit(*args, **kwargs):
+    """``ioc.fit`` with its warnings silenced (tests that read the result's own warnings and flags)."""
+    import warnings
+
+    import ioc
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return ioc.fit(*args, **kwargs)
+
+
+def cross_oracle(system, S, R, N):
+    """python-control's gain of the cost with the cross term ``2 x'Nu``."""
+    import control
+
+    if system.dt is None:
+        return control.lqr(system.A, system.B, S, R, N)[0]
+    return control.dlqr(system.A, system.B, S, R, N)[0]
+
+
+def assert_cross_recovered(r, system, cost, N, tol=1e-8):
+    """A certified fit with a cross term: ``S``, ``R``, ``N`` and python-control's gain to ``tol``, and
+    ``[[S, N], [N', R]] ⪰ 0``."""
+    import ioc
+
+    assert r.status == "certified"
+    scale = np.linalg.norm(np.block([[cost.S, N], [N.T, cost.R]]))
+    for got, want in ((r.S, cost.S), (r.R, cost.R), (r.N, N)):
+        assert np.linalg.norm(got - want) <= tol * scale
+    assert ioc.gain_error(r.K, cross_oracle(system, cost.S, cost.R, N)) <= tol
+    W = np.block([[r.S, r.N], [r.N.T, r.R]])
+    assert np.linalg.eigvalsh(W).min() >= -1e-10 * np.linalg.norm(W)

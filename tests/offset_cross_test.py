@@ -5,12 +5,11 @@ closed loop shifted by the operating point; one dataset is simulated independent
 ``control.forced_response``.
 """
 
-import warnings
 
 import control
 import numpy as np
 import pytest
-from conftest import run_cli
+from conftest import assert_cross_recovered, cross_oracle, quiet_fit, run_cli
 
 import ioc
 from ioc.data.formats.csv import write_csv
@@ -38,17 +37,6 @@ def _cost():
     return get_scenario("f16-nondiagonal").cost
 
 
-def _quiet_fit(*args, **kwargs):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return ioc.fit(*args, **kwargs)
-
-
-def _oracle(system, S, R, N):
-    """python-control's gain of the cost with the cross term."""
-    if system.dt is None:
-        return control.lqr(system.A, system.B, S, R, N)[0]
-    return control.dlqr(system.A, system.B, S, R, N)[0]
 
 
 # --- the forward oracle ---------------------------------------------------------------------------------------------
@@ -57,7 +45,7 @@ def _oracle(system, S, R, N):
 def test_lqr_takes_a_cross_weight_as_python_control_does(digital):
     system, cost = _plant(digital), _cost()
     K, P = ioc.lqr(system, cost.S, cost.R, N=_N)
-    assert np.allclose(K, _oracle(system, cost.S, cost.R, _N), rtol=1e-10, atol=1e-12)
+    assert np.allclose(K, cross_oracle(system, cost.S, cost.R, _N), rtol=1e-10, atol=1e-12)
     A, B = system.A, system.B
     if not digital:  # K = R⁻¹(B'P + N')
         assert np.allclose(cost.R @ K, B.T @ P + _N.T, atol=1e-10)
@@ -78,14 +66,8 @@ def cross_data(request):
 def test_a_cross_term_expert_is_recovered_with_cross(cross_data, method):
     system, ds = cross_data
     cost = _cost()
-    r = _quiet_fit(ds, method, cross=True)
-    assert r.status == "certified"
-    scale = np.linalg.norm(np.block([[cost.S, _N], [_N.T, cost.R]]))
-    for got, want in ((r.S, cost.S), (r.R, cost.R), (r.N, _N)):
-        assert np.linalg.norm(got - want) <= 1e-8 * scale
-    assert ioc.gain_error(r.K, _oracle(system, cost.S, cost.R, _N)) <= 1e-8
-    W = np.block([[r.S, r.N], [r.N.T, r.R]])
-    assert np.linalg.eigvalsh(W).min() >= -1e-10 * np.linalg.norm(W)
+    r = quiet_fit(ds, method, cross=True)
+    assert_cross_recovered(r, system, cost, _N)
     d = r.to_dict()
     assert np.allclose(d["N"], r.N) and d["x_ref"] is None and d["u_ref"] is None
 
@@ -93,7 +75,7 @@ def test_a_cross_term_expert_is_recovered_with_cross(cross_data, method):
 @pytest.mark.parametrize("method", ["oneshot", "utility-ls", "sdp", "trajectory"])
 def test_without_cross_the_fit_is_flagged_and_says_a_cross_term_explains_it(cross_data, method):
     _, ds = cross_data
-    r = _quiet_fit(ds, method)
+    r = quiet_fit(ds, method)
     assert r.status == "not-certified" and r.N is None and r.to_dict()["N"] is None
     assert any("cross" in w and "certificate" in w for w in r.warnings)
     if method == "trajectory":  # it does not take the option: the method that does on the same data is named
@@ -103,10 +85,10 @@ def test_without_cross_the_fit_is_flagged_and_says_a_cross_term_explains_it(cros
 def test_a_plain_expert_gives_no_cross_hint_and_a_near_zero_N():
     sc = get_scenario("f16-nondiagonal")
     ds = simulate_dataset(sc.system, sc.cost, _SPECS)
-    r = _quiet_fit(ds, "utility-ls", cross=True)
+    r = quiet_fit(ds, "utility-ls", cross=True)
     assert r.status == "certified"
     assert np.linalg.norm(r.N) <= 1e-8 * np.linalg.norm(sc.cost.S)
-    plain = _quiet_fit(ds, "utility-ls")
+    plain = quiet_fit(ds, "utility-ls")
     assert not any("cross=True" in w for w in plain.warnings)
     assert plain.diagnostics["certificate"]["checks"]["operating-point"]["passed"] is True  # no false alarm
 
@@ -115,14 +97,14 @@ def test_the_least_norm_member_gives_the_expert_gain_and_no_larger_N():
     """Without utility the family is open; ``cross='minimal'`` returns the member of least ||N||."""
     sc = get_scenario("f16-nondiagonal")
     ds = simulate_dataset(sc.system, sc.cost, _SPECS, utility="none", N=_N)
-    r = _quiet_fit(ds, "oneshot", cross="minimal")
-    K_true = _oracle(sc.system, sc.cost.S, sc.cost.R, _N)
+    r = quiet_fit(ds, "oneshot", cross="minimal")
+    K_true = cross_oracle(sc.system, sc.cost.S, sc.cost.R, _N)
     assert ioc.gain_error(ioc.lqr(sc.system, r.S, r.R, N=r.N)[0], K_true) <= 1e-6
     assert np.isclose(np.trace(r.R), 1.0)
     # the truth, scaled to trace(R) = 1, is a member: the least-norm one is no larger
     assert np.linalg.norm(r.N) <= np.linalg.norm(_N) / np.trace(sc.cost.R) * (1 + 1e-6)
     with pytest.raises(ioc.NotIdentifiableError, match="cross"):
-        _quiet_fit(ds, "oneshot", cross=True)
+        quiet_fit(ds, "oneshot", cross=True)
 
 
 def test_forced_response_cross_expert_is_recovered():
@@ -139,7 +121,7 @@ def test_forced_response_cross_expert_is_recovered():
         U = -X @ K.T + v.T
         xi = np.einsum("ki,ij,kj->k", X, S, X) + 2 * np.einsum("ki,ij,kj->k", X, _N, U) + R[0, 0] * U[:, 0] ** 2
         parts.append(ioc.Trajectory(t, X, U, None if probe is None else v.T, xi))
-    r = _quiet_fit(ioc.Dataset(parts), "utility-ls", cross=True)
+    r = quiet_fit(ioc.Dataset(parts), "utility-ls", cross=True)
     assert np.linalg.norm(r.N - _N) <= 1e-6 * np.linalg.norm(_N)
     assert np.linalg.norm(r.S - S) <= 1e-6 * np.linalg.norm(S)
 
@@ -187,7 +169,7 @@ def test_an_expert_around_an_operating_point_is_recovered_with_offset(offset_dat
         if method == "sdp" and name != "set-point":  # the model-based method once: on the model's steady state
             continue
         assert _shifted_closed_loop_oracle(system, ds, x_ref, u_ref, K) <= 1e-9  # the data are what they claim
-        r = _quiet_fit(ds, method, system if method == "sdp" else None, offset=True)
+        r = quiet_fit(ds, method, system if method == "sdp" else None, offset=True)
         assert r.status == "certified", (name, r.warnings)
         assert np.linalg.norm(r.S - cost.S) <= 1e-8 * np.linalg.norm(cost.S), name
         assert np.linalg.norm(r.R - cost.R) <= 1e-8 * np.linalg.norm(cost.R), name
@@ -202,7 +184,7 @@ def test_an_expert_around_an_operating_point_is_recovered_with_offset(offset_dat
 def test_without_offset_the_fit_is_flagged_and_names_the_operating_point(offset_data, method):
     _, cases = offset_data
     x_ref, u_ref, ds = cases["sensor-bias"]
-    r = _quiet_fit(ds, method)
+    r = quiet_fit(ds, method)
     assert r.status == "not-certified" and r.x_ref is None and r.to_dict()["x_ref"] is None
     hint = [w for w in r.warnings if "operating point" in w and "offset=True" in w]
     assert hint
@@ -213,7 +195,7 @@ def test_without_offset_the_fit_is_flagged_and_names_the_operating_point(offset_
 def test_a_plain_expert_fitted_with_offset_gets_a_zero_point():
     sc = get_scenario("f16-nondiagonal")
     ds = simulate_dataset(sc.system, sc.cost, _SPECS)
-    r = _quiet_fit(ds, "utility-ls", offset=True)
+    r = quiet_fit(ds, "utility-ls", offset=True)
     assert r.status == "certified"
     assert np.abs(r.x_ref).max() <= 1e-8 and np.abs(r.u_ref).max() <= 1e-8
 
@@ -222,7 +204,7 @@ def test_the_operating_point_comes_back_with_its_uncertainty():
     sc = get_scenario("f16-nondiagonal")
     x_ref, u_ref = np.array([0.3, -0.2, 0.1]), np.array([0.2])
     ds = simulate_dataset(sc.system, sc.cost, _SPECS, noise=0.01, seed=3, x_ref=x_ref, u_ref=u_ref)
-    r = _quiet_fit(ds, "utility-ls", offset=True, uncertainty="linearized")
+    r = quiet_fit(ds, "utility-ls", offset=True, uncertainty="linearized")
     u = r.uncertainty
     for key, truth in (("x_ref", x_ref), ("u_ref", u_ref)):
         assert np.all(u[f"{key}_std"] > 0)
@@ -367,7 +349,7 @@ def test_a_cross_term_fit_states_the_spread_of_N(method):
     Ns, stds = [], []
     for seed in range(4):
         ds = simulate_dataset(sc.system, sc.cost, specs, N=_N, noise=0.01, seed=seed)
-        r = _quiet_fit(ds, method, sc.system if method == "sdp" else None, cross=True, uncertainty="auto",
+        r = quiet_fit(ds, method, sc.system if method == "sdp" else None, cross=True, uncertainty="auto",
                        samples=20, certify=None)
         u = r.uncertainty
         assert u is not None and u["method"] == "bootstrap"

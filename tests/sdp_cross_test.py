@@ -7,10 +7,10 @@ CVXPY, in the Riccati form rather than the method's closed-loop Lyapunov form.
 
 import warnings
 
-import control
 import cvxpy as cp
 import numpy as np
 import pytest
+from conftest import assert_cross_recovered, cross_oracle, quiet_fit
 
 import ioc
 from ioc.data.scenarios import get_scenario
@@ -21,16 +21,6 @@ _PROBE = SinusoidProbe(frequencies=(0.7, 1.9, 4.3, 8.9), amplitudes=(1.0, 0.8, 0
 _N = np.array([[0.5], [-0.3], [0.4]])
 
 
-def _fit(*args, **kwargs):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return ioc.fit(*args, **kwargs)
-
-
-def _oracle(system, S, R, N):
-    if system.dt is None:
-        return control.lqr(system.A, system.B, S, R, N)[0]
-    return control.dlqr(system.A, system.B, S, R, N)[0]
 
 
 @pytest.fixture(scope="module", params=[False, True], ids=["continuous", "digital"])
@@ -45,14 +35,8 @@ def cross_expert(request):
 
 def test_sdp_recovers_a_cross_term_expert_to_rounding(cross_expert):
     system, cost, ds = cross_expert
-    r = _fit(ds, "sdp", system, cross=True)
-    assert r.status == "certified"
-    scale = np.linalg.norm(np.block([[cost.S, _N], [_N.T, cost.R]]))
-    for got, want in ((r.S, cost.S), (r.R, cost.R), (r.N, _N)):
-        assert np.linalg.norm(got - want) <= 1e-8 * scale
-    assert ioc.gain_error(r.K, _oracle(system, cost.S, cost.R, _N)) <= 1e-8
-    W = np.block([[r.S, r.N], [r.N.T, r.R]])
-    assert np.linalg.eigvalsh(W).min() >= -1e-10 * np.linalg.norm(W)
+    r = quiet_fit(ds, "sdp", system, cross=True)
+    assert_cross_recovered(r, system, cost, _N)
     assert r.diagnostics["undetermined"] == 0
 
 
@@ -90,11 +74,11 @@ def test_minimal_member_agrees_with_an_independent_lmi(discrete):
         assert np.abs(np.linalg.eigvals(system.A - system.B @ K)).max() < 1
     N_lmi, norm_lmi = _lmi_minimal_N(system.A, system.B, K, discrete)
     assert norm_lmi > 1e-3  # a cross term is needed: the comparison is not at N = 0
-    r = _fit(None, "sdp", system, gain=K, cross="minimal")
+    r = quiet_fit(None, "sdp", system, gain=K, cross="minimal")
     assert np.isclose(np.trace(r.R), 1.0, rtol=1e-10)
     assert np.linalg.norm(r.N - N_lmi) <= 1e-6 * np.linalg.norm(N_lmi)
     assert np.linalg.norm(r.N) <= norm_lmi * (1 + 1e-8)  # and no larger than the LMI's least norm
-    assert ioc.gain_error(_oracle(system, r.S, r.R, r.N), K) <= 1e-8
+    assert ioc.gain_error(cross_oracle(system, r.S, r.R, r.N), K) <= 1e-8
     W = np.block([[r.S, r.N], [r.N.T, r.R]])
     assert np.linalg.eigvalsh(W).min() >= -1e-6 * np.linalg.norm(W)
     assert any("family" in w for w in r.warnings)
@@ -105,17 +89,17 @@ def test_the_gain_alone_leaves_the_stated_family_open():
     A, B = np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]])
     system = ioc.LinearSystem(A, B)
     with pytest.raises(ioc.NotIdentifiableError) as info:
-        _fit(None, "sdp", system, gain=np.array([[1.0, 0.2]]), cross=True)
+        quiet_fit(None, "sdp", system, gain=np.array([[1.0, 0.2]]), cross=True)
     assert info.value.dimension == undetermined_with_cross(2, 1)
     # a rule picks one member, which gives the gain
-    r = _fit(None, "sdp", system, gain=np.array([[1.0, 0.2]]), cross=True, normalize="trace")
+    r = quiet_fit(None, "sdp", system, gain=np.array([[1.0, 0.2]]), cross=True, normalize="trace")
     assert ioc.gain_error(ioc.lqr(system, r.S, r.R, N=r.N)[0], np.array([[1.0, 0.2]])) <= 1e-8
 
 
 def test_an_unstable_gain_with_cross_is_an_input_error():
     A, B = np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]])
     with pytest.raises(ioc.InputError, match="stabil"):
-        _fit(None, "sdp", ioc.LinearSystem(A, B), gain=np.array([[-1.0, 0.2]]), cross="minimal")
+        quiet_fit(None, "sdp", ioc.LinearSystem(A, B), gain=np.array([[-1.0, 0.2]]), cross="minimal")
 
 
 def test_noisy_cross_fit_stays_in_the_cone_and_near_the_truth():
@@ -125,7 +109,7 @@ def test_noisy_cross_fit_stays_in_the_cone_and_near_the_truth():
     ds = simulate_dataset(sc.system, sc.cost, specs, N=_N, noise=0.01, seed=3)
     W_true = np.block([[sc.cost.S, _N], [_N.T, sc.cost.R]])
     for mode in ("auto", "residual"):  # residual: the cone program of the weighted residuals, as asked
-        r = _fit(ds, "sdp", sc.system, cross=True, mode=mode)
+        r = quiet_fit(ds, "sdp", sc.system, cross=True, mode=mode)
         if mode == "residual":
             assert r.diagnostics["mode"] == "residual"
         W = np.block([[r.S, r.N], [r.N.T, r.R]])
