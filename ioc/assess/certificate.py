@@ -104,6 +104,9 @@ _SLOW_ITERATIONS = ("hippocampal",)
 #: (Hausman), so ``var(figure) = var(free) - var(answer) <= var(free)``; a convex reference's moves
 #: stand in for a less efficient answer, whose difference from the free estimate they understate.
 _EFFICIENT = ("mle",)
+#: Methods whose ``tol`` is no relative accuracy of the answer (mle's is a gain in log-likelihood): they
+#: report the accuracy themselves (``extras["accuracy"]``).
+_OWN_ACCURACY = ("mle",)
 #: Methods that work from the statistics alone, so their solve can be repeated on perturbed statistics.
 _REFIT = ("oneshot", "utility-ls", "sdp", "hippocampal")
 
@@ -448,8 +451,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     notes, checks = [], {}
     # the solver's own stopping tolerance (an iteration's ``tol``), or the accuracy a method reports
     # (an iteration that verifies its fixed point reports the residual it verified)
-    # (mle's ``tol`` is in log-likelihood units: it reports its accuracy itself)
-    tol = 0.0 if spec.name in _EFFICIENT else float(problem.options.get("tol") or 0.0)
+    tol = 0.0 if spec.name in _OWN_ACCURACY else float(problem.options.get("tol") or 0.0)
     accuracy = max(float(result.extras.get("accuracy", 0.0)), tol,
                    float(result.diagnostics.get("fixed_point_residual") or 0.0))
     stats = problem.statistics() if problem.dataset is not None else None
@@ -687,7 +689,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             if key in entries:
                 entries[key] = np.maximum(entries[key], sd)
     if "likelihood" in result.extras and problem.dataset is not None:
-        checks["likelihood-fit"] = _likelihood_fit(problem, result.extras["likelihood"], level)
+        checks["likelihood-fit"] = _likelihood_fit(result.extras["likelihood"], level)
     passed = ((gain_err is None or gain_err <= gain_tol) and (residual is None or residual <= residual_tol)
               and all(c["passed"] for c in checks.values()))
     cert = Certificate(gain_err, gain_tol, residual, residual_tol, bool(passed), family, checks, notes, precision,
@@ -709,7 +711,7 @@ LIKELIHOOD_MARGIN = 0.1
 MODEL_ACCURACY = 1e-6
 
 
-def _likelihood_fit(problem, fit: dict, level: float) -> dict:
+def _likelihood_fit(fit: dict, level: float) -> dict:
     """The goodness of fit of a likelihood's residuals: each channel's level against the noise in it.
 
     A well-specified model leaves residuals that are noise; a cost of another form, a wrong system or

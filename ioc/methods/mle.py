@@ -39,7 +39,7 @@ from ..core.riccati import lqr
 from ..equations import likelihood as lk
 from ..errors import ConvergenceWarning, InputError, IOCError, NotIdentifiableError, SolverError, warning_text
 from ..result import IOCResult
-from ..statistics.noise import robust_rms
+from ..statistics.noise import LOCAL_ORDER_BIAS, robust_rms
 from . import options as opt
 from .problem import Method
 
@@ -60,16 +60,11 @@ def profiled(r: np.ndarray, index: np.ndarray, sizes: np.ndarray, floor: np.ndar
     return float(np.sum(sizes * np.log(var))), np.sqrt(var)
 
 
-#: robust_rms² of white noise's first differences over √2, relative to the noise's own (neighbouring
-#: differences share a sample, so a run's median square is higher), by simulation (10⁶ samples).
-DIFFERENCE_BIAS = 1.0218
-
-
 def residual_levels(des, r: np.ndarray) -> tuple:
     """``(level, noise)`` of each channel's residuals ``r`` (in the order of :meth:`Design.channel_sizes`).
 
     ``level``: their robust RMS (the mean of local median squares, :func:`ioc.statistics.noise.robust_rms`).
-    ``noise``: the same of their first differences over √2, the white noise in them. A misfit of the
+    ``noise``: the same of their unit-norm first differences, the white noise in them. A misfit of the
     model is smooth on the sampling scale: it is in ``level`` and not in ``noise``. Both read the same
     local scales, so that heavy tails and a noise level that follows the signal move them alike.
     Noise correlated between samples is smooth too, and reads as a misfit (docs/design.md §3.8).
@@ -77,7 +72,7 @@ def residual_levels(des, r: np.ndarray) -> tuple:
     level, noise = [], []
     for e in np.split(r, np.cumsum(des.channel_sizes())[:-1]):
         level.append(float(robust_rms(e)))
-        noise.append(float(robust_rms(np.diff(e) / np.sqrt(2.0)) / np.sqrt(DIFFERENCE_BIAS)) if e.size > 2
+        noise.append(float(robust_rms(np.diff(e) / np.sqrt(2.0)) / np.sqrt(LOCAL_ORDER_BIAS[1])) if e.size > 2
                      else level[-1])
     return np.array(level), np.array(noise)
 
@@ -353,8 +348,8 @@ def _solve(problem) -> IOCResult:
     robust, white = residual_levels(model.des, r)
     # the certificate's floor reads the accuracy in the cost's relative units (``tol`` is in log-likelihood units)
     accuracy = history[-1]["cost_step"] if converged and history else 0.0
-    extras = {"accuracy": accuracy, "fisher": fisher, "likelihood": {"sigma": sigma, "robust": robust, "white": white,
-                                               "sizes": model.sizes, "rms": model.rms}}
+    extras = {"accuracy": accuracy, "fisher": fisher,
+              "likelihood": {"robust": robust, "white": white, "sizes": model.sizes, "rms": model.rms}}
     if model_free:
         diagnostics["A"], diagnostics["B"] = A.tolist(), B.tolist()
     return IOCResult("mle", S=S, R=R, P=P, K=K, converged=converged, iterations=iters, warnings=warnings,

@@ -51,7 +51,7 @@ SIGNAL_DROP = 4.0
 #: Neighbouring differences of order d share samples, so a run holds fewer independent ones and its
 #: median square is higher: robust_rms² of white noise's unit-norm d-th differences, by simulation
 #: (10⁶ samples × 20 repeats, standard error below 0.001).
-LOCAL_ORDER_BIAS = {2: 1.0423, 3: 1.0598, 4: 1.0754, 5: 1.0886, 6: 1.0994}
+LOCAL_ORDER_BIAS = {1: 1.0218, 2: 1.0423, 3: 1.0598, 4: 1.0754, 5: 1.0886, 6: 1.0994}
 
 
 #: A channel whose distinct values lie on a grid of at most this many steps over its range is quantised.
