@@ -12,7 +12,8 @@ from ..errors import InputError, SolverError
 __all__ = ["MEMBER_RULE", "RESIDUAL_RULE", "PRIESS_RULES", "check_priess", "CLARABEL_OPTIONS", "PSD_RTOL",
            "split_theta", "psd_clean", "cones_ok",
            "invalid_cost_note", "cost_variables", "member_objective", "solve_problem", "check_R_fixed",
-           "fixed_R_warning", "user_factors", "user_rescale", "FEASIBLE"]
+           "fixed_R_warning", "user_factors", "user_rescale", "FEASIBLE", "MODEL_RTOL", "SDP_CLARABEL_OPTIONS",
+           "stable_loop"]
 
 #: How each normalisation picks one member of an undetermined family (for the warning); every
 #: matrix in the user's units.
@@ -41,6 +42,23 @@ CLARABEL_OPTIONS = {"tol_gap_abs": 1e-11, "tol_gap_rel": 1e-11, "tol_feas": 1e-1
 
 #: Relative tolerance below which a negative eigenvalue of S or P counts as rounding.
 PSD_RTOL = 1e-8
+
+#: Relative singular-value threshold of the exact model-based map (coefficients known to rounding).
+MODEL_RTOL = 1e-9
+#: Clarabel settings of sdp's cone solves (with or without a cross term), chosen up front: its default
+#: tolerances (gaps and feasibility 1e-8), since the answer is polished onto the exact solution set of
+#: the linear equations afterwards (tighter tolerances buy no accuracy and end in "insufficient
+#: progress"), and a static regularisation of 1e-7 instead of 1e-8: with the default, the first Newton
+#: step fails on the larger Priess problems (docs/design.md §3.3).
+SDP_CLARABEL_OPTIONS = {"static_regularization_constant": 1e-7}
+
+
+def stable_loop(AK, dt) -> bool:
+    """Whether the closed loop ``A - BK̂`` is stable (continuous: Hurwitz; discrete: Schur), with a margin."""
+    lam = np.linalg.eigvals(AK)
+    if dt is None:
+        return bool(lam.real.max() < -1e-9 * max(np.abs(lam).max(), 1.0))
+    return bool(np.abs(lam).max() < 1 - 1e-9)
 
 
 def split_theta(theta, n: int, m: int):

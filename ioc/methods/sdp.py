@@ -54,8 +54,10 @@ from . import options as opt
 from .cone import (
     FEASIBLE,
     MEMBER_RULE,
+    MODEL_RTOL,
     PRIESS_RULES,
     RESIDUAL_RULE,
+    SDP_CLARABEL_OPTIONS,
     check_priess,
     check_R_fixed,
     cones_ok,
@@ -64,6 +66,7 @@ from .cone import (
     member_objective,
     solve_problem,
     split_theta,
+    stable_loop,
     user_factors,
     user_rescale,
 )
@@ -72,18 +75,10 @@ from .sdp_cross import solve_cross
 
 __all__ = ["build_problem", "METHOD"]
 
-#: Relative singular-value threshold of the exact model-based map (coefficients known to rounding).
-MODEL_RTOL = 1e-9
 #: Relative noise of (2) below which the residual mode imposes it (noise-free data, rounding only).
 ROUNDING = 1e-12
 #: Relative residual below which the linear equations count as consistent.
 CONSISTENT_RTOL = 1e-8
-#: Clarabel settings of sdp's one cone solve, chosen up front: its default tolerances (gaps and
-#: feasibility 1e-8), since the answer is polished onto the exact solution set of the linear
-#: equations afterwards (tighter tolerances buy no accuracy and end in "insufficient progress"), and
-#: a static regularisation of 1e-7 instead of 1e-8: with the default, the first Newton step fails
-#: on the larger Priess problems (docs/design.md §3.3).
-SDP_CLARABEL_OPTIONS = {"static_regularization_constant": 1e-7}
 
 
 def build_problem(A, B, K, *, utility=None, mode="exact", normalize="trace", R_fixed=None, eps=1e-8, scales=None,
@@ -263,14 +258,6 @@ def _vec_weights(F, n):
     W = np.zeros((F.shape[0], n * n))
     W[:, iu + ju * n] = F
     return W
-
-
-def _stable(AK, dt) -> bool:
-    """Whether the closed loop ``A - BK̂`` is stable (continuous: Hurwitz; discrete: Schur), with a margin."""
-    lam = np.linalg.eigvals(AK)
-    if dt is None:
-        return bool(lam.real.max() < -1e-9 * max(np.abs(lam).max(), 1.0))
-    return bool(np.abs(lam).max() < 1 - 1e-9)
 
 
 #: Relative eigenvalue below which the cone program's S counts as singular there (its boundary face).
@@ -509,7 +496,7 @@ def _solve(problem) -> IOCResult:
                 warnings.append(f"{note}: K̂ is not optimal for any cost; fell back to residual mode")
         else:
             problem.progress(1, 3, "cone program over the open directions")
-            p_cone = not _stable(Ab - Bb @ Kb, dt)
+            p_cone = not stable_loop(Ab - Bb @ Kb, dt)
 
             def attempt(margin):
                 """Solve the member (or the margin) program and polish; ``(status, (P, S, R) or None, extra)``."""

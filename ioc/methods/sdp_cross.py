@@ -34,23 +34,22 @@ from ..result import IOCResult
 from .cone import (
     FEASIBLE,
     MEMBER_RULE,
+    MODEL_RTOL,
     PRIESS_RULES,
     RESIDUAL_RULE,
+    SDP_CLARABEL_OPTIONS,
     check_R_fixed,
     member_objective,
     solve_problem,
+    stable_loop,
     user_factors,
     user_rescale,
 )
 
 __all__ = ["solve_cross", "cross_conditions"]
 
-#: Relative singular-value threshold of the exact map (coefficients known to rounding).
-MODEL_RTOL = 1e-9
 #: Relative tolerance of the block's smallest eigenvalue (the cone solver's accuracy, then polished).
 BLOCK_RTOL = 1e-6
-#: Clarabel settings of the cone programs (as sdp's own: a static regularisation of 1e-7, docs/design.md §3.3).
-CLARABEL_SETTINGS = {"static_regularization_constant": 1e-7}
 #: Relative floor of each block's noise (noise-free data: the blocks are weighed by their size).
 NOISE_FLOOR = 1e-8
 
@@ -111,13 +110,6 @@ def _block_ratio(S, R, N):
     W = sym(np.block([[S, N], [N.T, R]]))
     w = np.linalg.eigvalsh(W)
     return float(w.min() / max(np.abs(w).max(), np.finfo(float).tiny))
-
-
-def _stable(AK, dt) -> bool:
-    lam = np.linalg.eigvals(AK)
-    if dt is None:
-        return bool(lam.real.max() < -1e-9 * max(np.abs(lam).max(), 1.0))
-    return bool(np.abs(lam).max() < 1 - 1e-9)
 
 
 def _cone_program(n, m, *, theta0, basis=None, M=None, b=None, rule, cross, R_fixed, eps, has_utility, units,
@@ -199,7 +191,7 @@ def solve_cross(problem, o: dict) -> IOCResult:
     if K_hat.shape != (m, n):
         raise InputError(f"sdp: the gain has shape {K_hat.shape}; the system needs ({m}, {n})")
     A, B = system.A, system.B
-    if not _stable(A - B @ K_hat, dt):
+    if not stable_loop(A - B @ K_hat, dt):
         raise InputError("sdp: with cross=True the gain must stabilise the system (A - BK̂ is not stable): an "
                          "optimal gain of a cost with [[S, N], [N', R]] ⪰ 0 always does")
     R_fixed = None if o["R_fixed"] is None else check_R_fixed(matrix_option(o["R_fixed"], "R_fixed", m), "sdp")
@@ -269,7 +261,6 @@ def solve_cross(problem, o: dict) -> IOCResult:
             "cross='minimal' (the member of least ||N||) or normalize='trace', 'priess' or 'fixed' to return one "
             "member", dimension=int(family))
 
-    p_cone = True
     theta, used, status, solve_seconds = None, None, "lstsq", 0.0
     if mode == "residual":
         pass  # the residual program only, as asked
@@ -280,14 +271,13 @@ def solve_cross(problem, o: dict) -> IOCResult:
             theta, used, status = lin.theta, "exact", "optimal"
     else:
         problem.progress(1, 3, "cone program over the open directions")
-        p_cone = not _stable(A - B @ K_hat, dt)
         cp_problem, var = _cone_program(n, m, theta0=lin.theta, basis=lin.basis, rule=rule, cross=cross,
                                         R_fixed=R_fixed, eps=eps, has_utility=has_utility, units=units,
-                                        p_cone=p_cone)
+                                        p_cone=False)  # the loop is stable (checked above): P ⪰ 0 holds
         # the least ||N|| is flat along the sphere ||N|| = const: its error is the square root of the solver's
         # gap, so that program runs at Clarabel's tight tolerances (falling back to its defaults)
         status, solve_seconds = solve_problem(cp_problem, o["solver"], o["solver_options"],
-                                              settings=None if cross == "minimal" else CLARABEL_SETTINGS)
+                                              settings=None if cross == "minimal" else SDP_CLARABEL_OPTIONS)
         if status in FEASIBLE and var.value is not None:
             th = _polish(np.asarray(var.value, float), lin.theta, lin.basis)
             if _block_ratio(*_split(th, n, m)[1:]) >= -BLOCK_RTOL:
@@ -300,7 +290,7 @@ def solve_cross(problem, o: dict) -> IOCResult:
         top = max(np.abs(M).max(), np.finfo(float).tiny)  # the weighted rows near one for the solver
         cp_problem, var = _cone_program(n, m, theta0=None, M=M / top, b=b / top, rule=rule, cross=cross,
                                         R_fixed=R_fixed, eps=eps, has_utility=has_utility, units=units, p_cone=True)
-        status, more = solve_problem(cp_problem, o["solver"], o["solver_options"], settings=CLARABEL_SETTINGS)
+        status, more = solve_problem(cp_problem, o["solver"], o["solver_options"], settings=SDP_CLARABEL_OPTIONS)
         solve_seconds += more
         if status not in FEASIBLE or var.value is None:
             raise SolverError(f"sdp: residual mode failed: {o['solver']} status {status}", status=status)

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ...core.parallel import available_cores
 from ...errors import InputError, NotIdentifiableError
 from ..model import MIN_WINDOW
 from .arrow import PARQUET_MAGIC, convert_options, factorize, floats, read_header, skip_comment, suspicious
@@ -118,7 +119,7 @@ def gather(path, name: str, columns=None, parquet: bool = False, progress=None):
     if parquet:
         return _drain(_parquet_batches(path, name, columns), progress)
     plan = _csv_plan(path, name, columns)
-    spans = plan.spans(_cores())
+    spans = plan.spans(available_cores())
     if len(spans) > 1:
         got = _parallel(plan, spans, progress)
         if got is not None:
@@ -278,15 +279,6 @@ def _joined(sinks, data, codes, bases):
 #: twice this size on). pyarrow's streaming reader parses on one core.
 SPLIT_BYTES = 32 << 20
 MAX_SPANS = 4
-
-
-def _cores() -> int:
-    import os
-
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
 
 
 def _parallel(plan, spans, progress):
