@@ -510,7 +510,7 @@ def split_reads(monkeypatch):
 
     monkeypatch.setattr(batches, "SPLIT_BYTES", 2000)
     monkeypatch.setattr(batches, "MAX_SPANS", 4)
-    monkeypatch.setattr(batches, "_cores", lambda: 4)
+    monkeypatch.setattr(batches, "available_cores", lambda: 4)
     return batches
 
 
