@@ -13,6 +13,7 @@ from conftest import assert_cross_recovered, cross_oracle, quiet_fit, run_cli
 
 import ioc
 from ioc.data.formats.csv import write_csv
+from ioc.equations.identifiability import undetermined_with_cross
 from ioc.data.scenarios import get_scenario
 from ioc.data.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset, zero_order_hold
 
@@ -78,8 +79,7 @@ def test_without_cross_the_fit_is_flagged_and_says_a_cross_term_explains_it(cros
     r = quiet_fit(ds, method)
     assert r.status == "not-certified" and r.N is None and r.to_dict()["N"] is None
     assert any("cross" in w and "certificate" in w for w in r.warnings)
-    if method == "trajectory":  # it does not take the option: the method that does on the same data is named
-        assert any("cross term" in w and "sdp" in w for w in r.warnings)
+    assert any("cross=True" in w and method in w for w in r.warnings)  # its own refit with the option passes
 
 
 def test_a_plain_expert_gives_no_cross_hint_and_a_near_zero_N():
@@ -126,7 +126,39 @@ def test_forced_response_cross_expert_is_recovered():
     assert np.linalg.norm(r.S - S) <= 1e-6 * np.linalg.norm(S)
 
 
-@pytest.mark.parametrize("method", ["hippocampal", "trajectory"])
+def test_the_trajectory_fit_recovers_a_cross_term_expert_from_a_cold_start(cross_data):
+    """The NLP itself (not its convex start): from S = I, R = I, N = 0, python-control's gain with N to 1e-8."""
+    system, ds = cross_data
+    r = quiet_fit(ds, "trajectory", system, cross=True, warm_start=None)
+    assert_cross_recovered(r, system, _cost(), _N)
+    assert r.diagnostics["returned"] == "the fit's optimum"
+
+
+def test_the_trajectory_fit_of_a_singular_block_stays_in_the_cone():
+    """A cost whose block [[S, N], [N', R]] is singular: the answer on the cone's boundary, not outside it."""
+    system = _plant(True)
+    R = _cost().R
+    S = np.diag([2.0, 1.0, 0.0]) + _N @ np.linalg.solve(R, _N.T)  # S - NR⁻¹N' of rank 2
+    cost = ioc.QuadraticCost(S, R)
+    r = quiet_fit(simulate_dataset(system, cost, _specs(True), N=_N), "trajectory", system, cross=True)
+    assert_cross_recovered(r, system, cost, _N)
+
+
+def test_the_trajectory_fit_states_the_family_a_free_N_leaves_open():
+    """Without utility, as sdp: refused (exit 3) naming the family, or its least-||N|| member with a warning."""
+    sc = get_scenario("f16-nondiagonal")
+    ds = simulate_dataset(sc.system, sc.cost, _SPECS, utility="none", N=_N)
+    with pytest.raises(ioc.NotIdentifiableError, match="cross") as info:
+        quiet_fit(ds, "trajectory", sc.system, cross=True)
+    assert info.value.dimension == undetermined_with_cross(3, 1)
+    r = quiet_fit(ds, "trajectory", sc.system, cross="minimal")
+    assert ioc.gain_error(r.K, cross_oracle(sc.system, sc.cost.S, sc.cost.R, _N)) <= 1e-8
+    ref = quiet_fit(ds, "sdp", sc.system, cross="minimal")  # sdp's member (its LMI: tests/sdp_cross_test.py)
+    assert np.linalg.norm(r.N / np.trace(r.R) - ref.N / np.trace(ref.R)) <= 1e-6 * max(np.linalg.norm(_N), 1.0)
+    assert any("family" in w for w in r.warnings)
+
+
+@pytest.mark.parametrize("method", ["hippocampal"])
 def test_methods_without_cross_terms_refuse_the_option_by_name(cross_data, method):
     system, ds = cross_data
     with pytest.raises(ioc.InputError, match="cross") as info:
@@ -374,6 +406,6 @@ def test_cli_cross_with_sdp_and_the_refusal_of_methods_without_it(capsys, tmp_pa
     code, _, _ = run_cli(capsys, "fit", str(path), "--method", "sdp", "--system", str(tmp_path / "system.json"),
                          "--cross", "--json", str(out), "--quiet")
     assert code == 0 and np.allclose(json.loads(out.read_text())["N"], _N, atol=1e-8)
-    for method in ("hippocampal", "trajectory"):
+    for method in ("hippocampal",):
         code, _, err = run_cli(capsys, "fit", str(path), "--method", method, "--cross")
         assert code == 2 and "not implemented" in err and "Traceback" not in err

@@ -255,9 +255,6 @@ NOT_TAKEN = {
     ("cross", "hippocampal"): "the paper's iteration (policy iteration, the kernel step and its batch least "
                               "squares, design §3.1) is posed for x'Sx + u'Ru only; a cross term is not implemented "
                               "there",
-    ("cross", "trajectory"): "its NLP parametrises the gain through the Riccati equation of x'Sx + u'Ru (design "
-                             "§3.4); a cross term is not implemented there (sdp is the model-based fit that takes "
-                             "one)",
 }
 
 

@@ -58,9 +58,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...core.linalg import sym, vech
+from ...core.linalg import eig_floor, sym, vech
 from ...core.riccati import gain_error, lqr
 from ...data.model import LinearSystem, matrix_option
+from ...equations.identifiability import undetermined_with_cross
 from ...equations.optimality import model_based_nullity, solve_model_based_against_noise
 from ...errors import ConvergenceWarning, InputError, NotIdentifiableError, SolverError, warning_text
 from ...result import IOCResult
@@ -113,7 +114,7 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
          warm_start="convex", S0=None, R0=None, normalize=None, R_fixed=None,
          shooting_interval=50, eps=1e-10, max_iter=None, tol=None, ipopt_options=None,
          presolve=True, polish="auto", hessian="gauss-newton", free_x0=False,
-         parallelization="serial", expand=False, problem=None) -> IOCResult:
+         parallelization="serial", expand=False, problem=None, cross=False, N0=None) -> IOCResult:
     """Fit ``(S, R)`` to what was observed: inputs, states and utility (docs/design.md §3.4).
 
     Parameters
@@ -187,6 +188,17 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
         Expand the whole NLP to SX (faster iterations, much slower set-up for long data).
     problem : Problem, optional
         The fit's problem when ``dataset`` is its data: the warm start then shares its statistics.
+    cross : bool or "minimal"
+        Fit a cost with a cross term ``x'Sx + 2x'Nu + u'Ru`` (docs/design.md §3.7): ``N`` among the
+        unknowns, ``S`` parametrised through the Schur complement ``S - NR⁻¹N' ⪰ 0`` (so the whole
+        block ``[[S, N], [N', R]]`` is PSD), the gain ``K = R⁻¹(B'P + N')`` (discrete
+        ``(R + B'PB)⁻¹(B'PA + N')``) and the utility rows with ``2x'Nu``. With ``N`` free any
+        stabilising gain is optimal for some cost: the family the data leave open is ``sdp``'s
+        (its cross-term fit is the start and decides it; refused without a member rule),
+        ``"minimal"`` starts from its member of least ``‖N‖`` and keeps to it along the open
+        directions.
+    N0 : array_like, optional
+        Starting cross weight with ``cross`` and no convex start (default zero; internal: the presolve).
     normalize : {None, "trace", "priess", "priess-relaxed", "fixed"}
         Without utility only the gain is determined. ``None``: raise
         :class:`~ioc.errors.NotIdentifiableError` naming the dimension of the family of costs with
@@ -258,31 +270,56 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
     # certificate's floor, and a solve stopped short is restarted there): diagnostics, not warnings
     notes = []
 
-    # 1. start
+    # 1. start (with a cross term: sdp's fit with it, which also decides the family the data leave open)
     progress(0, 4, "warm start")
-    S_init, R_init, ws_note = nlp.warm_start(dataset, system, warm_start, S0, R0, problem)
+    if cross and N0 is not None:  # the presolve's start: the outer fit has decided the family
+        S_init, R_init, N_init, ws_note, cross_family = S0, R0, np.asarray(N0, float).reshape(n, m), \
+            "S0/R0/N0 (given)", 0
+    else:
+        S_init, R_init, N_init, ws_note, cross_family = nlp.warm_start(
+            dataset, system, warm_start, S0, R0, problem, cross=cross, normalize=normalize, R_fixed=Rfix)
     if Rfix is not None:
         if not use_utility:  # same gain: rescale the start to R's scale
-            S_init = S_init * np.trace(Rfix) / np.trace(R_init)
+            f = np.trace(Rfix) / np.trace(R_init)
+            S_init, N_init = S_init * f, None if N_init is None else N_init * f
         R_init = Rfix
     elif not use_utility:
         scale = (1.0 / np.linalg.eigvalsh(R_init).min() if normalize in PRIESS_RULES
                  else np.trace(R0) / np.trace(R_init))
         S_init, R_init = S_init * scale, R_init * scale
+        N_init = None if N_init is None else N_init * scale
     # the convex answer as it stands (the same gain, on the fit's scale): returned where the fit cannot
     # improve on it. Not with R fixed under utility (then the start is not the convex answer) nor for m > 1
     # without utility (R replaced by R_fixed changes the gain)
     keep_start = ws_note.startswith("convex") and (Rfix is None or (m == 1 and not use_utility))
     try:
-        K_init, P_init = lqr(system, S_init, R_init)
+        K_init, P_init = lqr(system, S_init, R_init, N=N_init)
     except SolverError:
         keep_start = False  # nudged off the convex answer: no longer it
         S_init = S_init + 1e-6 * max(np.trace(S_init) / n, 1.0) * np.eye(n)
-        K_init, P_init = lqr(system, S_init, R_init)
-    start = (S_init, R_init, K_init, P_init) if keep_start else None
+        K_init, P_init = lqr(system, S_init, R_init, N=N_init)
+    start = (S_init, R_init, K_init, P_init, N_init) if keep_start else None
 
     family_dim = 0
-    if not use_utility:
+    if cross:
+        # the family with N free is sdp's (its cross-term fit refused it above where no member rule is given);
+        # without that fit, the gain alone leaves undetermined_with_cross(n, m) directions
+        family_dim = cross_family
+        if family_dim is None:  # sdp's cross fit failed: the gain alone leaves this much (utility: unknown)
+            family_dim = 0 if use_utility else undetermined_with_cross(n, m)
+            if not use_utility and normalize is None and cross != "minimal":
+                raise NotIdentifiableError(
+                    f"trajectory: not identifiable: with the cross weight N free, any stabilising gain is optimal "
+                    f"for some cost (the gain alone leaves {family_dim} directions open up to scale); measure the "
+                    "utility on exploratory samples, or pass cross='minimal' or normalize='trace', "
+                    "'priess-relaxed' or 'fixed' to return one member", dimension=family_dim)
+        if family_dim > 0:
+            warnings.append(f"trajectory: the cost is determined only up to a {family_dim}-dimensional family "
+                            "(with N free, any stabilising gain is optimal for some cost); returned the member "
+                            "nearest the start, " + ("sdp's member of least ||N||" if cross == "minimal"
+                                                     else "sdp's member under the normalize rule"
+                                                     if ws_note.startswith("convex") else "S0/R0/N0"))
+    elif not use_utility:
         family_dim = dim = gain_family_dimension(system, K_init, R_fixed=Rfix is not None)
         if dim > 0:
             msg = (f"trajectory: without measured utility the data determine only the gain K; the costs "
@@ -298,8 +335,9 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
         try:
             pre = _fit(dataset, system, lambda *a: None, objective="input", utility=utility, weights=weights,
                        warm_start=None, S0=S_init, R0=R_init, normalize=normalize or "trace", R_fixed=R_fixed,
-                       eps=eps, tol=tol, max_iter=max_iter, ipopt_options=ipopt_options, polish="auto")
-            S_init, R_init, K_init, P_init = pre.S, pre.R, pre.K, pre.P
+                       eps=eps, tol=tol, max_iter=max_iter, ipopt_options=ipopt_options, polish="auto",
+                       cross=cross, N0=N_init)
+            S_init, R_init, K_init, P_init, N_init = pre.S, pre.R, pre.K, pre.P, pre.N
             presolve_iters = pre.iterations
             presolve_note = f"input fit: {pre.iterations} iterations, {pre.diagnostics['return_status']}"
         except SolverError as exc:
@@ -308,16 +346,20 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
     # 2. build
     progress(1, 4, "building the NLP")
     data = prepare(dataset, system, R_init, use_input="input" in terms, use_state="state" in terms,
-                   use_utility="utility" in terms, L=int(shooting_interval))
+                   use_utility="utility" in terms, L=int(shooting_interval), cross=bool(cross))
     sc = data.scaling
     St0, Rt0, Pt0 = sc.cost(S_init, R_init, P_init)
+    Nt0 = None
+    if cross:  # the parametrised part is the Schur complement S̃ - ÑR̃⁻¹Ñ' (⪰ 0 for a start in the cone)
+        Nt0 = sc.cross_weight(N_init)
+        St0 = eig_floor(sym(St0 - Nt0 @ np.linalg.solve(Rt0, Nt0.T)))[0]
     Rfix_t = None if Rfix is None else sc.input_weight(Rfix)
     trace_target = None if (use_utility or Rfix is not None or normalize in PRIESS_RULES) else float(np.trace(R0))
     # R ⪰ I (Priess) without utility: R̃ = L L' + Du I Du / c in balanced units, else L L' + εI
     R_floor = sc.input_weight(np.eye(m)) if (normalize in PRIESS_RULES and not use_utility) else eps * np.eye(m)
     K_init_t = sc.gain(K_init)
     rest0 = [] if Rfix is not None else [tril_values(np.linalg.cholesky(Rt0 - R_floor + 1e-12 * np.eye(m)))]
-    rest0 = np.concatenate(rest0 + [vech(Pt0)])
+    rest0 = np.concatenate(rest0 + ([] if Nt0 is None else [Nt0.ravel()]) + [vech(Pt0)])
     opts = dict(DEFAULT_IPOPT_OPTIONS)
     if max_iter is not None:
         opts["max_iter"] = int(max_iter)
@@ -329,7 +371,8 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
                   expand=expand,
                   # an undetermined family (accepted with a normalize rule): a faint pull towards the
                   # start makes the member unique (the one nearest the start) and the KKT system regular
-                  prox_weight=1e-8 if family_dim > 0 else None, gauss_newton=hessian == "gauss-newton")
+                  prox_weight=1e-8 if family_dim > 0 else None, gauss_newton=hessian == "gauss-newton",
+                  cross=bool(cross))
 
     # 3. solve. "auto": S free first; its optimum, when PSD (and stabilising), is the PSD-constrained
     # optimum too and regular there, so IPOPT converges quadratically to it. S = L L' with the diagonals
@@ -367,7 +410,7 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
             # fourth order in a vanishing diagonal of L) and ill-conditioned near it, where IPOPT creeps
             # (sublinearly, or stops at a loose point); re-solve in a parametrisation that is regular at
             # the optimum and keep the result only if it is PSD and fits the data at least as well
-            lam = np.linalg.eigvalsh(main.St)
+            lam = np.linalg.eigvalsh(main.St)  # with a cross term: the Schur complement's (the block's boundary)
             near = lam[0] <= _POLISH_RATIO * max(lam[-1], np.finfo(float).tiny)
             if spent:
                 run = False  # a polish would spend a budget of its own
@@ -409,18 +452,20 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
         # the main stage: the free start (when it was tried and not kept) and the L L' solve
         iters += sum(max(r.iters, 0) for r in first_runs if r is not main)
         solve_seconds = main.seconds + sum(r.seconds for r in polish_runs + first_runs if r is not main)
-        S, R, P_fit = sc.cost(best.St, best.Rt, best.Pt, inverse=True)
+        S, R, P_fit = sc.cost(best.S_full, best.Rt, best.Pt, inverse=True)
+        N = None if best.Nt is None else sc.cross_weight(best.Nt, inverse=True)
         if Rfix is not None:
             R = Rfix
-        if not (np.isfinite(S).all() and np.isfinite(R).all() and np.isfinite(P_fit).all()):
+        if not (np.isfinite(S).all() and np.isfinite(R).all() and np.isfinite(P_fit).all()
+                and (N is None or np.isfinite(N).all())):
             raise SolverError("trajectory: IPOPT returned non-finite values", status="non-finite")
-        K_fit, riccati = _riccati(system, S, R, P_fit)
+        K_fit, riccati = _riccati(system, S, R, P_fit, N)
         closed = _stability(system, K_fit)
         if closed >= (0 if system.dt is None else 1) and not spent:  # a budget's iterate claims no solution
             what = "eigenvalue real part" if system.dt is None else "spectral radius"
             raise SolverError(f"trajectory: IPOPT converged to a non-stabilising Riccati solution (closed-loop "
                               f"{what} {closed:.3g}); try another start", status="non-stabilising")
-        K, P = lqr(system, S, R)
+        K, P = lqr(system, S, R, N=N)
     except SolverError as exc:
         if start is None:
             raise
@@ -453,6 +498,7 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
         "polish_solves": len(polish_runs),
         "S_parametrisation": best.S_param.kind,
         "undetermined_dimension": family_dim,
+        "cross": cross,
         "scale": "utility" if use_utility else ("R fixed" if Rfix is not None else "R ⪰ I" if normalize in PRIESS_RULES
                                                 else f"tr(R) = {np.trace(R0):g}"),
         "care_residual" if system.dt is None else "dare_residual":
@@ -475,19 +521,19 @@ def _fit(dataset, system, progress, *, objective="input", utility="auto", weight
                               float(best.accuracy))}
     return IOCResult("trajectory", S=S, R=R, P=P, K=K, converged=not spent,
                      iterations=iters + presolve_iters + polish_iters,
-                     warnings=warnings, diagnostics=diagnostics, extras=extras)
+                     warnings=warnings, diagnostics=diagnostics, extras=extras, N=N)
 
 
 def _start_result(start, ws_note, why, warnings, notes, family_dim, iterations=0) -> IOCResult:
     """The convex warm start returned as the answer, where the fit cannot improve on it (``why``)."""
-    S, R, K, P = start
+    S, R, K, P, N = start
     from ..sdp import CONSISTENT_RTOL  # the convex answer's own accuracy (sdp states it)
 
     note = f"the convex warm start (sdp's answer): {why}"
     diagnostics = {"return_status": None, "iter_count": int(iterations), "warm_start": ws_note,
                    "undetermined_dimension": family_dim, "solver_notes": notes + [note], "returned": note}
     return IOCResult("trajectory", S=S, R=R, P=P, K=K, converged=True, iterations=int(iterations),
-                     warnings=warnings, diagnostics=diagnostics, extras={"accuracy": CONSISTENT_RTOL})
+                     warnings=warnings, diagnostics=diagnostics, extras={"accuracy": CONSISTENT_RTOL}, N=N)
 
 
 def _free_first(setup, St0, rest0, system):
@@ -506,23 +552,26 @@ def _free_first(setup, St0, rest0, system):
     if lam[0] < 0:
         return sol, f"indefinite (λmin/λmax = {lam[0] / max(lam[-1], np.finfo(float).tiny):.1e})"
     A, B = setup.data.A, setup.data.B  # balanced: the closed loop's eigenvalues are the same
+    Nt = np.zeros(B.shape) if sol.Nt is None else sol.Nt
     if system.dt is None:
-        closed = np.linalg.eigvals(A - B @ np.linalg.solve(sol.Rt, B.T @ sol.Pt)).real.max()
+        closed = np.linalg.eigvals(A - B @ np.linalg.solve(sol.Rt, B.T @ sol.Pt + Nt.T)).real.max()
     else:
-        closed = np.abs(np.linalg.eigvals(A - B @ np.linalg.solve(sol.Rt + B.T @ sol.Pt @ B, B.T @ sol.Pt @ A))).max()
+        closed = np.abs(np.linalg.eigvals(A - B @ np.linalg.solve(sol.Rt + B.T @ sol.Pt @ B,
+                                                                  B.T @ sol.Pt @ A + Nt.T))).max()
     if not closed < (0 if system.dt is None else 1):
         return sol, "not the stabilising Riccati solution"
     return sol, None
 
 
-def _riccati(system, S, R, P):
-    """The gain of the value kernel ``P`` and the Riccati residual (CARE, or DARE in discrete time)."""
+def _riccati(system, S, R, P, N=None):
+    """The gain of the value kernel ``P`` and the Riccati residual (CARE or DARE), cross term ``N``."""
     A, B = system.A, system.B
+    N = np.zeros(B.shape) if N is None else N
     if system.dt is None:
-        K = np.linalg.solve(R, B.T @ P)
-        return K, A.T @ P + P @ A - P @ B @ K + S
-    K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
-    return K, A.T @ P @ A - P - A.T @ P @ B @ K + S
+        K = np.linalg.solve(R, B.T @ P + N.T)
+        return K, A.T @ P + P @ A - (P @ B + N) @ K + S
+    K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A + N.T)
+    return K, A.T @ P @ A - P - (A.T @ P @ B + N) @ K + S
 
 
 def _stability(system, K) -> float:
@@ -533,8 +582,10 @@ def _stability(system, K) -> float:
 
 def _solve(problem) -> IOCResult:
     o = opt.resolve_normalization(dict(problem.options), "trajectory")
+    o.pop("cross_fitted", None)  # the certificate's refit of a cross-term fit says so to its form test, not here
     Ru = problem.reduced_utility()
-    if Ru is not None and o.get("utility") is not False and o.get("normalize") is None and o.get("R_fixed") is None:
+    if Ru is not None and o.get("utility") is not False and o.get("normalize") is None and o.get("R_fixed") is None \
+            and not o.get("cross"):  # with a cross term the family is sdp's with it (decided by the fit's start)
         # with utility the scale is fixed, but the utility may still leave a family open (utility only
         # on an expert trajectory that excites a subspace): the same decision as sdp's, against the noise
 
@@ -563,7 +614,7 @@ OPTIONS = (
                cli=False),
     opt.Option("warm_start", "convex", "start from the convex (sdp) solution, or none",
                opt.choice("convex", None, "none"), choices=("convex", "none")),
-    opt.S0, opt.R0, opt.NORMALIZE, opt.R_FIXED,
+    opt.S0, opt.R0, opt.NORMALIZE, opt.R_FIXED, opt.CROSS,
     opt.Option("shooting_interval", 50, "samples per multiple-shooting segment of the state term", opt.integer(1),
                metavar="N"),
     opt.EPS.default_to(1e-10),
@@ -583,6 +634,9 @@ OPTIONS = (
 def _influence(problem, result):
     """Per-block influences from the fit's own Gauss–Newton information (:mod:`.uncertainty`, docs/design.md §8)."""
 
+    if result.N is not None:
+        raise NotIdentifiableError("trajectory: the linearized influence of a fit with a cross term is not "
+                                   "implemented; use uncertainty='bootstrap'")
     return influence(problem, result)
 
 

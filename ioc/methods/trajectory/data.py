@@ -88,7 +88,8 @@ class TrajectoryData:
     input_norm : float
         ``Σ‖W̃‖²``, the input term's normalisation.
     utility_factor : ndarray or None
-        Triangular factor of the utility rows ``[Fx, Fu, -ξ̃]`` (the utility term).
+        Triangular factor of the utility rows ``[Fx, Fu, -ξ̃]`` (the utility term); with a cross term
+        ``[Fx, Fu, 2 X⊗U, -ξ̃]`` (``X⊗U`` the products ``x_i u_j``, row-major as ``vec N``).
     utility_norm : float
         ``Σξ̃²``.
     groups : list of ShootingGroup
@@ -153,8 +154,11 @@ def shooting_groups(trajs, n: int, m: int, L: int, dt: float | None = None) -> l
 
 
 def prepare(dataset, system, R_init, *, use_input: bool, use_state: bool, use_utility: bool,
-            L: int) -> TrajectoryData:
-    """Balance the data and precompute every data-dependent quantity of the objective."""
+            L: int, cross: bool = False) -> TrajectoryData:
+    """Balance the data and precompute every data-dependent quantity of the objective.
+
+    ``cross``: the utility rows of a cost with a cross term ``x'Sx + 2x'Nu + u'Ru``.
+    """
     n, m = dataset.n, dataset.m
     X, U = dataset.stacked("X", "U")
     channels = Scaling.rms(X, U)
@@ -173,7 +177,13 @@ def prepare(dataset, system, R_init, *, use_input: bool, use_state: bool, use_ut
         data.input_norm = max(float(sum(np.sum(tr.expert_input ** 2) for tr in trajs)), np.finfo(float).tiny)
     if use_utility:
         rows = utility_rows(Dataset(tuple(trajs)))
-        data.utility_factor = rows.reduced()
+        if cross:  # the measured samples in utility_rows' order (trajectory by trajectory, ξ finite)
+            XU = [(tr.X[mk], tr.U[mk]) for tr in trajs if tr.xi is not None for mk in [np.isfinite(tr.xi)]]
+            Xu, Uu = np.vstack([x for x, _ in XU]), np.vstack([u for _, u in XU])
+            cross_cols = 2.0 * (Xu[:, :, None] * Uu[:, None, :]).reshape(Xu.shape[0], n * m)
+            data.utility_factor = qr_reduce([np.hstack([rows.Fx, rows.Fu, cross_cols, -rows.xi[:, None]])])
+        else:
+            data.utility_factor = rows.reduced()
         data.utility_norm = float(np.sum(rows.xi ** 2))
     if use_state:
         data.groups = shooting_groups(trajs, n, m, L, system.dt)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...core.linalg import eig_floor, sym, vech_size
-from ...errors import InputError, IOCError, SolverError
+from ...errors import InputError, IOCError, NotIdentifiableError, SolverError
 from .data import TrajectoryData
 from .symbolic import FREE, SParam, riccati_sx, step_matrices_sx, sym_sx, tril, vech_col
 
@@ -68,6 +68,9 @@ class Setup:
         Weight of the pull towards the start (an undetermined family accepted with a rule).
     gauss_newton : bool
         Gauss-Newton Hessian of the state term.
+    cross : bool
+        A cost with a cross term ``x'Sx + 2x'Nu + u'Ru``: ``Ñ`` among the unknowns and the
+        parametrisation of ``S`` that of the Schur complement ``S - NR⁻¹N'`` (docs/design.md §3.7).
     """
 
     data: TrajectoryData
@@ -83,6 +86,7 @@ class Setup:
     expand: bool = False
     prox_weight: float | None = None
     gauss_newton: bool = False
+    cross: bool = False
 
 
 @dataclass(frozen=True)
@@ -90,7 +94,8 @@ class Layout:
     """Where the unknowns sit in the NLP's variable vector, and how to read the solution back.
 
     ``x = [θ, K (with the state term), nodes of every shooting group]`` with
-    ``θ = [parameters of S, tril L_R (unless R is fixed), vech P]``.
+    ``θ = [parameters of S, tril L_R (unless R is fixed), vec N (row-major, with a cross term), vech P]``;
+    with a cross term the parameters of ``S`` are those of its Schur complement ``S - NR⁻¹N'``.
 
     Attributes
     ----------
@@ -109,6 +114,8 @@ class Layout:
         Number of constraints on ``θ`` alone (Riccati equation, trace).
     hess_lag : casadi.Function or None
         The Gauss-Newton Hessian of the Lagrangian, when used.
+    nN : int
+        Length of ``vec N`` (0 without a cross term).
     """
 
     n_theta: int
@@ -122,11 +129,15 @@ class Layout:
     term_names: list
     n_g_theta: int
     hess_lag: object = None
+    nN: int = 0
 
 
 @dataclass(frozen=True)
 class SolveResult:
-    """One IPOPT solve: its status, the solution and the balanced ``(S̃, R̃, P̃)``.
+    """One IPOPT solve: its status, the solution and the balanced ``(S̃, R̃, P̃)`` (and ``Ñ``).
+
+    With a cross term ``St`` is the Schur complement ``S̃ - ÑR̃⁻¹Ñ'`` (the parametrised, PSD
+    part; :attr:`S_full` is the state weight itself) and ``Nt`` the cross weight.
 
     ``fit`` is the weighted data misfit (without the pull towards the start), to compare
     parametrisations. ``accuracy`` is how far the returned point may be from the optimum by the
@@ -146,10 +157,18 @@ class SolveResult:
     n_variables: int
     n_constraints: int
     accuracy: float = 0.0
+    Nt: np.ndarray | None = None
+
+    @property
+    def S_full(self) -> np.ndarray:
+        """The balanced state weight ``S̃`` (with a cross term ``St + Ñ R̃⁻¹ Ñ'``)."""
+        if self.Nt is None:
+            return self.St
+        return sym(self.St + self.Nt @ np.linalg.solve(self.Rt, self.Nt.T))
 
     @property
     def rest(self) -> np.ndarray:
-        """``[tril L_R, vech P]``: the part of ``θ`` that does not depend on the parametrisation of S."""
+        """``[tril L_R, vec N, vech P]``: the part of ``θ`` that does not depend on the parametrisation of S."""
         return self.xs[self.layout.nSp:self.layout.n_theta]
 
     @property
@@ -204,17 +223,25 @@ def build_nlp(setup: Setup, S_param: SParam, prox=None):
     # then differentiates matrix products and one linear solve, not an entry-by-entry SX graph (whose
     # exact Hessian took seconds to build at n = 12 and dominated the fit)
     nSp = S_param.size(n)
-    th = ca.MX.sym("theta", nSp + (0 if R_fixed_t is not None else nR) + nS)
+    nRp = 0 if R_fixed_t is not None else nR
+    nN = n * m if setup.cross else 0
+    th = ca.MX.sym("theta", nSp + nRp + nN + nS)
     S = S_param.sx(th[:nSp], n)
     if R_fixed_t is None:
         L_R = tril(th[nSp:nSp + nR], m)
         R = L_R @ L_R.T + ca.DM(setup.R_floor)
     else:
         R = ca.DM(R_fixed_t)
+    N = None
+    if setup.cross:
+        # [[S, N], [N', R]] ⪰ 0 with R ≻ 0 iff the Schur complement S - NR⁻¹N' ⪰ 0: S_param parametrises that
+        # complement (PSD, free or on a face, as S itself without N), so the polish's logic carries over
+        N = ca.reshape(th[nSp + nRp:nSp + nRp + nN], m, n).T     # vec N row-major
+        S = S + N @ ca.solve(R, N.T)
     P = sym_sx(th[th.shape[0] - nS:], n)
-    # K = R⁻¹B'P and the CARE A'P + PA - P B R⁻¹ B'P + S = 0, or in discrete time
-    # K = (R + B'PB)⁻¹ B'PA and the DARE A'PA - P - A'PB (R + B'PB)⁻¹ B'PA + S = 0
-    K, riccati = riccati_sx(ca.DM(A), ca.DM(B), P, R, S, data.dt)
+    # K = R⁻¹(B'P + N') and the CARE A'P + PA - (PB + N) R⁻¹ (B'P + N') + S = 0, or in discrete time
+    # K = (R + B'PB)⁻¹ (B'PA + N') and the DARE A'PA - P - (A'PB + N) (R + B'PB)⁻¹ (B'PA + N') + S = 0
+    K, riccati = riccati_sx(ca.DM(A), ca.DM(B), P, R, S, data.dt, N)
     g_theta = [vech_col(riccati, n)]                            # upper triangle only
     if setup.trace_target is not None:                          # scale: tr(R) fixed (original units)
         sc = data.scaling                                       # R = c Du⁻¹ R̃ Du⁻¹
@@ -224,8 +251,9 @@ def build_nlp(setup: Setup, S_param: SParam, prox=None):
     if "input" in terms:                                        # (a) Σ‖u - v + K x‖² / Σ‖u - v‖²
         Z = ca.vertcat(K.T, ca.DM.eye(m))                        # [X̃, W̃] [K'; I] = W̃ + X̃K'
         f_val["input"] = ca.sumsqr(ca.mtimes(ca.DM(data.input_factor), Z)) / data.input_norm
-    if "utility" in terms:                                      # (c) Σ(x'Sx + u'Ru - ξ)² / Σξ²
-        z = ca.vertcat(vech_col(S, n), vech_col(R, m), ca.DM.ones(1))
+    if "utility" in terms:                                      # (c) Σ(x'Sx + 2x'Nu + u'Ru - ξ)² / Σξ²
+        parts = [vech_col(S, n), vech_col(R, m)] + ([ca.vec(N.T)] if N is not None else [])
+        z = ca.vertcat(*parts, ca.DM.ones(1))                   # the factor's columns: [Fx, Fu, (2 X⊗U), -ξ]
         f_val["utility"] = ca.sumsqr(ca.mtimes(ca.DM(data.utility_factor), z)) / data.utility_norm
     g_list = [ca.vertcat(*g_theta)]
 
@@ -300,16 +328,16 @@ def build_nlp(setup: Setup, S_param: SParam, prox=None):
         node_guess=np.concatenate(node_guess) if node_guess else np.zeros(0),
         node_fixed=np.concatenate(node_fixed) if node_fixed else np.zeros(0, bool),
         terms=ca.Function("terms", [x], list(f_val.values())), term_names=list(f_val),
-        n_g_theta=int(sum(gg.shape[0] for gg in g_theta)), hess_lag=hess_lag)
+        n_g_theta=int(sum(gg.shape[0] for gg in g_theta)), hess_lag=hess_lag, nN=nN)
     return nlp, layout
 
 
 def ipopt_solve(setup: Setup, S_param: SParam, St_start, rest0, nodes0, *, bounded: bool) -> SolveResult:
     """Build the NLP with the parametrisation ``S_param`` of ``S`` and solve it with IPOPT.
 
-    ``rest0`` are the starting ``[tril L_R, vech P]`` (balanced), ``nodes0`` the shooting nodes
-    (``None``: the measured states). ``bounded`` keeps the diagonals of ``L_S`` and ``L_R``
-    non-negative (the main solve); the polish is unbounded (its ``S`` is checked afterwards and
+    ``rest0`` are the starting ``[tril L_R, vec N, vech P]`` (balanced; ``vec N`` with a cross term),
+    ``nodes0`` the shooting nodes (``None``: the measured states). ``bounded`` keeps the diagonals of
+    ``L_S`` and ``L_R`` non-negative (the main solve); the polish is unbounded (its ``S`` is checked afterwards and
     ``R = L_R L_R' + εI`` is positive definite for any sign). IPOPT's exceptions become
     :class:`SolverError`.
     """
@@ -352,6 +380,7 @@ def ipopt_solve(setup: Setup, S_param: SParam, St_start, rest0, nodes0, *, bound
         Rt = LR @ LR.T + setup.R_floor
     else:
         Rt = setup.R_fixed
+    Nt = xs[nSp + nR:nSp + nR + lay.nN].reshape(n, m).copy() if lay.nN else None
     Pt = np.zeros((n, n))
     Pt[np.triu_indices(n)] = xs[nth - nS:nth]
     vals = lay.terms(xs)
@@ -362,7 +391,8 @@ def ipopt_solve(setup: Setup, S_param: SParam, St_start, rest0, nodes0, *, bound
         seconds=time.perf_counter() - t0, xs=xs, layout=lay, S_param=S_param,
         St=sym(S_param.value(xs[:nSp], n)), Rt=Rt, Pt=Pt + np.triu(Pt, 1).T,
         fit=float(sum(setup.weights[k] * float(v) for k, v in zip(lay.term_names, vals))),
-        n_variables=int(x0.size), n_constraints=int(ng), accuracy=stopping_accuracy(stats, status, setup.ipopt))
+        n_variables=int(x0.size), n_constraints=int(ng), accuracy=stopping_accuracy(stats, status, setup.ipopt),
+        Nt=Nt)
 
 
 def stopping_accuracy(stats: dict, status: str, options: dict) -> float:
@@ -384,7 +414,9 @@ def stopping_accuracy(stats: dict, status: str, options: dict) -> float:
 
 
 def misfit(setup: Setup, St, rest) -> float:
-    """The weighted data misfit (:attr:`SolveResult.fit`) at balanced ``S̃`` and ``rest = [tril L_R, vech P]``.
+    """The weighted data misfit (:attr:`SolveResult.fit`) at balanced ``S̃`` and ``rest = [tril L_R, vec N, vech P]``.
+
+    With a cross term ``S̃`` is the Schur complement ``S̃ - ÑR̃⁻¹Ñ'`` (as :attr:`SolveResult.St`).
 
     Without the state term (its shooting nodes are variables of their own); the Riccati equation
     is not checked here: ``rest`` must hold the ``P`` of ``(S̃, R̃)``.
@@ -466,25 +498,34 @@ def polish(setup: Setup, main: SolveResult, rescue: bool = False) -> Polished:
     return Polished(main, False, f"rejected: {note}", iters, runs)
 
 
-def warm_start(dataset, system, mode, S0, R0, problem=None):
-    """``(S, R, note)``: the convex solution if asked for and available, else ``(S0, R0)``.
+def warm_start(dataset, system, mode, S0, R0, problem=None, *, cross=False, normalize=None, R_fixed=None):
+    """``(S, R, N, note, family)``: the convex solution if asked for and available, else ``(S0, R0, N0)``.
 
     ``problem``: the fit's own problem, when ``dataset`` is its data: the ``sdp`` solve then reads
     the statistics the fit and its certificate share, instead of computing them once more.
+    ``N`` is None without a cross term. With one (``cross`` truthy) the start is ``sdp``'s fit with
+    the same ``cross``, ``normalize`` and ``R_fixed``, and its decision on the family the data leave
+    open stands (docs/design.md §3.7): its :class:`~ioc.errors.NotIdentifiableError` is raised (as
+    the trajectory fit's), whatever ``mode``; ``mode=None`` then only drops its answer as the start.
+    ``family``: the dimension of the family it left open beyond the scale (``sdp``'s
+    ``diagnostics["undetermined"]``), None without a cross term or where that fit failed.
     """
-    if mode in (None, False, "none"):
-        return S0, R0, "S0/R0 (warm start off)"
-    if mode not in ("convex", True):
+    N0 = None if not cross else np.zeros((S0.shape[0], R0.shape[0]))
+    if mode not in (None, False, "none", "convex", True):
         raise InputError(f"warm_start must be 'convex' or None, got {mode!r}")
+    if mode in (None, False, "none") and not cross:
+        return S0, R0, N0, "S0/R0 (warm start off)", None
     try:
         from ...data.scaling import Scaling
         from ..problem import prepare
         from ..sdp import METHOD as SDP
     except ImportError as exc:
-        return S0, R0, f"S0/R0 (convex warm start unavailable: {exc})"
+        return S0, R0, N0, f"S0/R0 (convex warm start unavailable: {exc})", None
     try:
-        # without utility only the gain is determined: ask for the trace-normalised member
-        opts = SDP.validate({} if dataset.has_utility else {"normalize": "trace"})
+        if cross:
+            opts = SDP.validate({"cross": cross, "normalize": normalize, "R_fixed": R_fixed})
+        else:  # without utility only the gain is determined: ask for the trace-normalised member
+            opts = SDP.validate({} if dataset.has_utility else {"normalize": "trace"})
         scaling = Scaling.decades(dataset)
         if problem is not None and problem.dataset is dataset and scaling.is_identity:
             # the same units as a problem of its own (prepare() would find nothing to rescale)
@@ -496,8 +537,21 @@ def warm_start(dataset, system, mode, S0, R0, problem=None):
             if not scaling.is_identity:
                 scaling.result(res)
         S, R = np.asarray(res.S, float), np.asarray(res.R, float)
-        if not (np.isfinite(S).all() and np.isfinite(R).all()) or np.linalg.eigvalsh(sym(R)).min() <= 0:
+        N = None if not cross else np.asarray(res.N, float)
+        if not (np.isfinite(S).all() and np.isfinite(R).all()) or np.linalg.eigvalsh(sym(R)).min() <= 0 or (
+                N is not None and not np.isfinite(N).all()):
             raise SolverError("non-finite S or R not positive definite")
+    except NotIdentifiableError as exc:
+        if not cross:
+            return S0, R0, N0, f"S0/R0 (convex warm start failed: {' '.join(str(exc).split())})", None
+        # the family the data leave open with N free: sdp's count, said as this fit's refusal
+        msg = str(exc).replace("sdp: ", "trajectory: ", 1).replace("'priess' or", "'priess-relaxed' or")
+        raise NotIdentifiableError(msg, dimension=exc.dimension) from None
     except (IOCError, ValueError, np.linalg.LinAlgError, ZeroDivisionError, FloatingPointError, OverflowError) as exc:
-        return S0, R0, f"S0/R0 (convex warm start failed: {' '.join(str(exc).split())})"
-    return eig_floor(S)[0], sym(R), "convex (sdp)"
+        return S0, R0, N0, f"S0/R0 (convex warm start failed: {' '.join(str(exc).split())})", None
+    family = int(res.diagnostics.get("undetermined", 0)) if cross else None
+    if mode in (None, False, "none"):
+        return S0, R0, N0, "S0/R0 (warm start off; sdp --cross decided the family left open)", family
+    if cross:
+        return sym(S), sym(R), N, "convex (sdp --cross)", family
+    return eig_floor(S)[0], sym(R), N, "convex (sdp)", family

@@ -99,20 +99,23 @@ def sym_sx(v, k: int):
     return M
 
 
-def riccati_sx(A, B, P, R, S, dt=None):
+def riccati_sx(A, B, P, R, S, dt=None, N=None):
     """The optimal gain of the value kernel ``P`` and the Riccati residual: ``(K, residual)``.
 
-    Continuous time (``dt`` None): ``K = R⁻¹B'P`` and the CARE ``A'P + PA - P B K + S``;
-    discrete time: ``K = (R + B'PB)⁻¹ B'PA`` and the DARE ``A'PA - P - A'PB K + S``.
+    Continuous time (``dt`` None): ``K = R⁻¹(B'P + N')`` and the CARE ``A'P + PA - (PB + N) K + S``;
+    discrete time: ``K = (R + B'PB)⁻¹(B'PA + N')`` and the DARE ``A'PA - P - (A'PB + N) K + S``
+    (python-control's ``lqr`` / ``dlqr`` with the cross weight ``N``; ``N`` None: no cross term).
     """
     import casadi as ca
 
     if dt is None:
-        K = ca.solve(R, B.T @ P)
-        return K, A.T @ P + P @ A - P @ B @ K + S
+        PB = P @ B if N is None else P @ B + N
+        K = ca.solve(R, PB.T)
+        return K, A.T @ P + P @ A - PB @ K + S
     PB = P @ B
-    K = ca.solve(R + B.T @ PB, PB.T @ A)
-    return K, A.T @ P @ A - P - A.T @ PB @ K + S
+    APB = A.T @ PB if N is None else A.T @ PB + N
+    K = ca.solve(R + B.T @ PB, APB.T)
+    return K, A.T @ P @ A - P - APB @ K + S
 
 
 def expm_sx(M, squarings: int):
