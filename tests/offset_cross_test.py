@@ -158,13 +158,31 @@ def test_the_trajectory_fit_states_the_family_a_free_N_leaves_open():
     assert any("family" in w for w in r.warnings)
 
 
-@pytest.mark.parametrize("method", ["hippocampal"])
-def test_methods_without_cross_terms_refuse_the_option_by_name(cross_data, method):
+def test_hippocampal_recovers_a_cross_term_expert(cross_data):
+    """The paper's iteration with 2x'Nu in its policy evaluation and batch LS: the robust mode's fixed point."""
     system, ds = cross_data
-    with pytest.raises(ioc.InputError, match="cross") as info:
-        ioc.fit(ds, method, system if method == "trajectory" else None, cross=True)
-    # it says why, and which methods take the option
-    assert "not implemented" in str(info.value) and "sdp" in str(info.value) and "oneshot" in str(info.value)
+    r = quiet_fit(ds, "hippocampal", cross=True)
+    assert_cross_recovered(r, system, _cost(), _N)
+
+
+def test_hippocampal_fixed_step_iteration_takes_the_cross_term():
+    """The paper's fixed step (alpha = 0.5, from S0 = I, R0 = 0.8, N = 0) converges to the cross-term cost."""
+    system = _plant(False)
+    r = quiet_fit(simulate_dataset(system, _cost(), _SPECS, N=_N), "hippocampal", cross=True, alpha=0.5)
+    assert r.diagnostics["mode"] == "paper" and r.converged
+    assert_cross_recovered(r, system, _cost(), _N)
+    assert r.history["N"].shape[1:] == _N.shape
+
+
+def test_hippocampal_states_what_a_cross_term_leaves_open():
+    """Without utility a free N leaves a family (exit 3, its dimension named); cross='minimal' is refused by name."""
+    sc = get_scenario("f16-nondiagonal")
+    ds = simulate_dataset(sc.system, sc.cost, _SPECS, utility="none", N=_N)
+    with pytest.raises(ioc.NotIdentifiableError, match="cross") as info:
+        quiet_fit(ds, "hippocampal", cross=True)
+    assert info.value.dimension == undetermined_with_cross(3, 1)
+    with pytest.raises(ioc.InputError, match="minimal"):
+        quiet_fit(simulate_dataset(sc.system, sc.cost, _SPECS, N=_N), "hippocampal", cross="minimal")
 
 
 # --- operating points -----------------------------------------------------------------------------------------------
@@ -393,7 +411,7 @@ def test_a_cross_term_fit_states_the_spread_of_N(method):
     assert spread / 3 <= stated <= 3 * spread
 
 
-def test_cli_cross_with_sdp_and_the_refusal_of_methods_without_it(capsys, tmp_path):
+def test_cli_cross_in_every_method_that_takes_a_system_or_not(capsys, tmp_path):
     import json
 
     sc = get_scenario("f16-nondiagonal")
@@ -406,6 +424,8 @@ def test_cli_cross_with_sdp_and_the_refusal_of_methods_without_it(capsys, tmp_pa
     code, _, _ = run_cli(capsys, "fit", str(path), "--method", "sdp", "--system", str(tmp_path / "system.json"),
                          "--cross", "--json", str(out), "--quiet")
     assert code == 0 and np.allclose(json.loads(out.read_text())["N"], _N, atol=1e-8)
-    for method in ("hippocampal",):
-        code, _, err = run_cli(capsys, "fit", str(path), "--method", method, "--cross")
-        assert code == 2 and "not implemented" in err and "Traceback" not in err
+    for method in ("hippocampal", "trajectory"):  # every method takes --cross
+        out = tmp_path / f"{method}.json"
+        code, _, err = run_cli(capsys, "fit", str(path), "--method", method, "--system", str(tmp_path / "system.json"),
+                               "--cross", "--json", str(out), "--quiet")
+        assert code == 0 and np.allclose(json.loads(out.read_text())["N"], _N, atol=1e-7), err

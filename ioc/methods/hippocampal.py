@@ -214,8 +214,11 @@ class _Episodes:
     factorisations, so an episode costs ``O(d² · (nm + m²))`` flops (``d`` the feature size).
     """
 
-    def __init__(self, Rf, U, u, Ke, weight, inner_iterations, inner_tol, discrete=False, Rpe=None):
+    def __init__(self, Rf, U, u, Ke, weight, inner_iterations, inner_tol, discrete=False, Rpe=None, cross=False):
         self.Rf = Rf
+        # a cost with a cross term x'Sx + 2x'Nu + u'Ru (docs/design.md §3.7): U is the factor of
+        # [Fx, Fu, 2 X⊗U], and vec N (row-major) joins S in the batch LS's constant block
+        self.cross = bool(cross)
         Rpe = Rf if Rpe is None else Rpe  # policy evaluation's factor: the noise-compensated one on noisy data
         self.Rpe = Rpe
         self.U = weight * U
@@ -236,7 +239,11 @@ class _Episodes:
         self.Qp, self.Rp = np.linalg.qr(Rpe[:, :p])
         # cost extraction: the S block (window and utility rows) is constant
         self.rows_w = Rf.shape[0]
-        self.Qs, self.Rs = np.linalg.qr(np.vstack([Rf[:, p:2 * p], self.U[:, :p]]))
+        const_w, const_u = Rf[:, p:2 * p], self.U[:, :p]
+        if self.cross:  # N enters the window rows as 2 <Ixu, N> and the utility rows as 2 x'Nu, whatever 𝒦
+            const_w = np.hstack([const_w, 2.0 * Rf[:, 2 * p:2 * p + n * m]])
+            const_u = np.hstack([const_u, self.U[:, p + self.pm:]])
+        self.Qs, self.Rs = np.linalg.qr(np.vstack([const_w, const_u]))
         self.Em, self.En = sym_basis(m), sym_basis(n)
         self.Eg = gain_basis(m, n)
         # Policy evaluation on the complement of the P block, compressed once: the projected window
@@ -287,13 +294,17 @@ class _Episodes:
             out = out + Xuu.reshape(Xuu.shape[0], -1) @ np.ravel(A4)
         return out
 
-    def _pe_blocks(self, X, K, R, S):
+    def _pe_blocks(self, X, K, R, S, N=None):
         """Policy evaluation's non-P columns and right-hand side on the blocks ``X``: ``(W, w)``.
 
         Continuous: with ``G = R K⁺`` the window term is ``-2<Ixx, K'G> - 2<Ixu, G'>``, so the
         column of ``G_bi`` is ``Z_bi = -2 (K Xx + Xu')_bi`` and that of ``K⁺_ai`` is ``(R Z)_ai``.
         Discrete: the G columns are ``Z`` itself and the H columns ``-(K Xx K' + 2 sym(K Xu) + Xuu)``
         on the symmetric basis.
+
+        A cross weight ``N``: continuous, ``B'P = RK⁺ - N'``, whose ``N'`` share of the window term and
+        the stage cost's ``-2 sym(NK)`` leave ``-2<Ixu, N>`` on the right (the unknown stays ``K⁺``);
+        discrete, the stage cost under ``K`` is ``S + K'RK - 2 sym(NK)`` (``G = B'P(A - BK)`` unchanged).
         """
         Xx, Xu, Xuu = X
         rows = Xx.shape[0]
@@ -304,7 +315,12 @@ class _Episodes:
             W = np.hstack([Z.reshape(rows, -1), T.reshape(rows, -1) @ self.Em.reshape(self.pm, -1).T])
         else:
             W = np.matmul(R, Z).reshape(rows, -1)
-        w = -self._apply(X, S + K.T @ R @ K)
+        if N is None:
+            w = -self._apply(X, S + K.T @ R @ K)
+        elif self.discrete:
+            w = -self._apply(X, S + K.T @ R @ K - N @ K - K.T @ N.T)
+        else:
+            w = -self._apply(X, S + K.T @ R @ K, 2.0 * N)
         return W, w
 
     # -- 1. policy iteration (eq. 11-12; discrete: the Q-function PI of docs/design.md §3.6) -------
@@ -316,17 +332,17 @@ class _Episodes:
             return self.Rx @ np.vstack(cols).T
         return self.Rx @ self._coef(*bellman_coefficients(K, G=R @ self.Eg)[1:]).T
 
-    def evaluate(self, K, S, R):
-        """Off-policy policy evaluation at gain ``K`` for ``(S, R)``: ``(P, K⁺, k)``.
+    def evaluate(self, K, S, R, N=None):
+        """Off-policy policy evaluation at gain ``K`` for ``(S, R)`` (and a cross weight ``N``): ``(P, K⁺, k)``.
 
         One small least squares on the compressed complement of the P block (:meth:`_pe_blocks`),
         then ``P`` by back-substitution: the same solution as :meth:`evaluate_system`.
         """
-        W, w = self._pe_blocks(self.Xpe, K, R, S)
+        W, w = self._pe_blocks(self.Xpe, K, R, S, N)
         c = self.rows_c
         k = _lstsq(W[:c], w[:c])
         P = unvech(_solve_tri(self.Rp, w[c:] - W[c:] @ k), self.n)
-        return P, self._next_gain(k, K, R), k
+        return P, self._next_gain(k, K, R, N), k
 
     def evaluate_system(self, K, S, R):
         """Policy evaluation with its reduced system: ``(P, K⁺, W, w, k)`` (for the Jacobian)."""
@@ -336,16 +352,17 @@ class _Episodes:
         P = unvech(_solve_tri(self.Rp, self.Qp.T @ (w - W @ k)), self.n)
         return P, self._next_gain(k, K, R), W, w, k
 
-    def _next_gain(self, k, K, R):
+    def _next_gain(self, k, K, R, N=None):
         n, m = self.n, self.m
         if not self.discrete:
             return k.reshape(m, n)
         G, H = k[:m * n].reshape(m, n), unvech(k[m * n:], m)
-        return np.linalg.solve(R + H, G + H @ K)
+        # (R + B'PB)⁻¹(B'PA + N'), B'PA = G + HK
+        return np.linalg.solve(R + H, G + H @ K if N is None else G + H @ K + N.T)
 
-    def policy_iteration(self, S, R, K0):
-        """Off-policy PI for ``(S, R)`` from gain ``K0``: ``(P, K, converged, H_uu)`` (``H_uu = R + B'PB``
-        in discrete time, else None).
+    def policy_iteration(self, S, R, K0, N=None):
+        """Off-policy PI for ``(S, R)`` (and a cross weight ``N``) from gain ``K0``: ``(P, K, converged, H_uu)``
+        (``H_uu = R + B'PB`` in discrete time, else None).
 
         Stops at ``inner_tol``, or at the data's accuracy floor: once the gain change is below
         1e-8 relative and has stopped shrinking for three iterations (noisy data: the fixed point
@@ -356,7 +373,7 @@ class _Episodes:
         converged = False
         history = []
         for _ in range(self.inner_iterations):
-            P, K_next, k = self.evaluate(K, S, R)
+            P, K_next, k = self.evaluate(K, S, R, N)
             if self.discrete:
                 Huu = R + unvech(k[self.m * self.n:], self.m)
             if not (np.isfinite(K_next).all() and np.isfinite(P).all()):
@@ -395,23 +412,29 @@ class _Episodes:
             cols.append(self._coef(*bellman_coefficients(Kc, H=self.Em)[1:]))
         Aw = self.Rxe @ np.vstack(cols).T
         Au = np.zeros((self.U.shape[0], Aw.shape[1]))
-        Au[:, :self.pm] = self.U[:, self.p:]
+        Au[:, :self.pm] = self.U[:, self.p:self.p + self.pm]
         return np.vstack([Aw, Au])
 
     def _ext_rhs(self, Pc):
         return np.concatenate([-(self.Rf[:, :self.p] @ vech(Pc)), self.u])
 
     def extract(self, Pc, Kc, full=False):
-        """Constrained batch LS for ``(S, R)`` given the kernel ``(𝒫, 𝒦)`` (``full``: also ``(A, b, v, s)``)."""
+        """Constrained batch LS for ``(S, R)`` given the kernel ``(𝒫, 𝒦)`` (``full``: also ``(A, b, v, s)``).
+
+        With a cross term ``(S, R, N)`` (not ``full``): ``N`` in the constant block with ``S``.
+        """
         A = self._ext_columns(Kc)
         b = self._ext_rhs(Pc)
         v = np.linalg.lstsq(self._project(self.Qs, A), self._project(self.Qs, b), rcond=None)[0]
         s = _solve_tri(self.Rs, self.Qs.T @ (b - A @ v))
+        if self.cross:
+            p = self.p
+            return unvech(s[:p], self.n), unvech(v[:self.pm], self.m), s[p:].reshape(self.n, self.m)
         S, R = unvech(s, self.n), unvech(v[:self.pm], self.m)
         return (S, R, A, b, v) if full else (S, R)
 
     def episode_map(self, P, K, alpha, Huu=None):
-        """Kernel step and batch LS from a PI result: the next ``(vech S, vech R)``."""
+        """Kernel step and batch LS from a PI result: the next ``(vech S, vech R)`` (with ``vec N``: cross term)."""
         Pc, Kc = self.gradient_kernel(P, K, alpha, Huu)
         return _pack(*self.extract(Pc, Kc))
 
@@ -504,8 +527,14 @@ class _Episodes:
         return J, _pack(S1, R1)
 
 
-def _pack(S, R):
-    return np.concatenate([vech(S), vech(R)])
+def _pack(S, R, N=None):
+    return np.concatenate([vech(S), vech(R)] + ([] if N is None else [np.ravel(N)]))
+
+
+def _unpack(theta, n, m, cross=False):
+    """``(S, R, N)`` from :func:`_pack`'s vector (``N`` None without a cross term)."""
+    p, pm = vech_size(n), vech_size(m)
+    return unvech(theta[:p], n), unvech(theta[p:p + pm], m), (theta[p + pm:].reshape(n, m) if cross else None)
 
 
 def gain_scale(problem) -> float:
@@ -535,10 +564,50 @@ def _gain_error(K, Ke, scale):
     return float(np.linalg.norm(np.asarray(K, float) - Ke) / scale)
 
 
-def _project(S, R):
-    """S onto the PSD cone, R onto the PD cone (eigenvalues floored at 1e-8·max)."""
+def _project(S, R, N=None):
+    """S onto the PSD cone, R onto the PD cone (eigenvalues floored at 1e-8·max).
+
+    With a cross weight ``N``: ``(S, R, N)``, the whole block ``[[S, N], [N', R]]`` onto the PSD cone
+    (its ``R`` then floored as without ``N``).
+    """
     floor = 1e-8 * max(float(np.abs(np.linalg.eigvalsh(sym(R))).max()), np.finfo(float).tiny)
-    return eig_floor(S)[0], eig_floor(R, floor)[0]
+    if N is None:
+        return eig_floor(S)[0], eig_floor(R, floor)[0]
+    n = S.shape[0]
+    W = eig_floor(sym(np.block([[S, N], [N.T, R]])))[0]
+    return W[:n, :n], eig_floor(W[n:, n:], floor)[0], W[:n, n:].copy()
+
+
+def _identifiability_cross(Rf, Ru, Ke, q, problem):
+    """:func:`_identifiability` of a cost with a cross term: the one-shot system with ``vec N`` against the noise.
+
+    With ``N`` free any stabilising gain is optimal for some cost (docs/design.md §3.7): the window equations
+    alone leave ``undetermined_with_cross(n, m)`` directions and the scale, which only measured utility fixes.
+    """
+    from ..equations.identifiability import fixed_point_utility_perturbations, numerical_rank, undetermined_with_cross
+
+    m, n = Ke.shape
+    if q == 0:
+        family = undetermined_with_cross(n, m)
+        raise NotIdentifiableError(
+            f"{NAME}: the cost is not identifiable: with the cross weight N free, any stabilising gain is optimal for "
+            f"some cost, and no utility ξ is measured: the data leave a {family}-dimensional family and its scale; "
+            "measure the stage cost ξ (an xi column) on exploratory samples, or use oneshot with cross='minimal'",
+            dimension=family)
+    M, _, scales, norms = fixed_point_utility_system(Rf, Ru, Ke, 1.0, True)
+    gains = [Kp for kind, _, Kp in problem.perturbations() if kind == "noise"]
+    dM = fixed_point_utility_perturbations(problem.statistics(), Ke, gains, norms, 1.0, True, cross=True)
+    rank, sv, cond = numerical_rank(M, rtol=DATA_RTOL, scales=scales, perturbations=dM)
+    needed = M.shape[1]
+    if rank < needed:
+        raise NotIdentifiableError(
+            f"{NAME}: the cost is not identifiable: with the cross weight N free, the window equations and the {q} "
+            f"utility samples determine {rank} of {needed} unknowns (P, S, R, N), leaving a "
+            f"{needed - rank}-dimensional family of costs; measure ξ on more samples, preferably on exploratory "
+            "trajectories",
+            dimension=needed - rank)
+    return {"name": "fixed-point + utility regressor (with N)", "rank": int(rank), "needed": int(needed),
+            "condition": float(cond)}
 
 
 def _identifiability(Rf, Ru, Ke, q, problem=None):
@@ -571,18 +640,18 @@ def _identifiability(Rf, Ru, Ke, q, problem=None):
     return report.as_dict()
 
 
-def _weighted_identifiability(problem, Rf, Ru, Ke, weight):
+def _weighted_identifiability(problem, Rf, Ru, Ke, weight, cross=False):
     """Oneshot's check after its reweighting: at the residual-level ``weight`` (relative to plain stacking),
     the one-shot system must determine every direction against the data's noise, else
     :class:`~ioc.errors.NotIdentifiableError` (a noisy start on a direction the data leave open is noise)."""
     from ..core.linalg import solve_with_nullspace
     from ..equations.identifiability import DATA_RTOL, fixed_point_utility_perturbations
 
-    _, _, _, (wn, un) = fixed_point_utility_system(Rf, Ru, Ke, 1.0)
+    _, _, _, (wn, un) = fixed_point_utility_system(Rf, Ru, Ke, 1.0, cross)
     unit = weight * un / wn  # the weight of the unit-scaled blocks
-    M, b, scales, _ = fixed_point_utility_system(Rf, Ru, Ke, unit)
+    M, b, scales, _ = fixed_point_utility_system(Rf, Ru, Ke, unit, cross)
     gains = [Kp for kind, _, Kp in problem.perturbations() if kind == "noise"]
-    dM = fixed_point_utility_perturbations(problem.statistics(), Ke, gains, (wn, un), unit, True)
+    dM = fixed_point_utility_perturbations(problem.statistics(), Ke, gains, (wn, un), unit, True, cross=cross)
     open_dirs = solve_with_nullspace(M, b, rtol=DATA_RTOL, col_scales=scales, perturbations=dM).dimension
     if open_dirs:
         raise NotIdentifiableError(
@@ -614,9 +683,12 @@ LINE_SEARCH_MIN = 1.0 / 64
 RESIDUAL_FLOOR = 1e-7
 #: Robust mode: α to which Newton's fixed point is continued (its quadrature bias is proportional to α).
 FINAL_ALPHA = 0.05
+#: Robust mode with a cross term: why a start that one episode does not verify is not searched from.
+CROSS_NO_NEWTON = ("with a cross term the robust mode's Newton search is not implemented (its analytic Jacobian of "
+                   "the episode map is in (S, R) only)")
 
 
-def gain_tolerance(problem, weight=1.0) -> float:
+def gain_tolerance(problem, weight=1.0, cross=False) -> float:
     """Relative gain-error tolerance of a fixed point, and its spread: ``max(1e-5, 10 · spread, 3 · quadrature)``
     (``NOISY_TOL_FACTOR = 20`` in place of 10 on noisy data, :func:`is_noisy`).
 
@@ -643,22 +715,29 @@ def gain_tolerance(problem, weight=1.0) -> float:
         spread = float(np.sqrt(np.mean([_gain_error(gain_from_factor(g, problem.n, st.samples, "ls"), Ke, scale) ** 2
                                         for g, _ in pairs])))
         if st.utility_count:
-            S1, R1 = _batch_ls_start(st.windows.total, st.utility.total, Ke, weight)
+            Ru = problem.reduced_cross_utility() if cross else st.utility.total
+            S1, R1, *N1 = _batch_ls_start(st.windows.total, Ru, Ke, weight, cross=cross)
             Rf = pe_factor(problem)
-            K1 = implied_gain_from_data(Rf, Ke, S1, R1, st.discrete)
+
+            def implied(Rr):  # the PI gain of the start's cost on the windows Rr (with its N: an episode's PI)
+                if not cross:
+                    return implied_gain_from_data(Rr, Ke, S1, R1, st.discrete)
+                pi = _Episodes(Rr, np.zeros((0, Ru.shape[1] - 1)), np.zeros(0), Ke, 1.0, 30, 1e-12, st.discrete)
+                return pi.policy_iteration(S1, R1, Ke, N1[0])[1]
+
+            K1 = implied(Rf)
             moves = []
             for _, Rr in pairs:
                 # on noisy data both compensated for their noise (the re-noised rows carry twice the data's)
                 if is_noisy(problem):
                     Rr = compensated_factor(Rr, st.windows_noise, np.sqrt(2.0))
-                K2 = implied_gain_from_data(Rr, Ke, S1, R1, st.discrete)
+                K2 = implied(Rr)
                 if K1 is not None and K2 is not None:
                     moves.append(_gain_error(K2, K1, scale))
             if moves:
                 spread = max(spread, float(np.sqrt(np.mean(np.square(moves)))))
             Rq = st.windows_corrected
-            Kq = None if K1 is None or Rq is None or not Rq.size else \
-                implied_gain_from_data(Rq, Ke, S1, R1, st.discrete)
+            Kq = None if K1 is None or Rq is None or not Rq.size else implied(Rq)
             if Kq is not None:
                 quadrature = float(_gain_error(Kq, K1, scale))
     except Exception:  # noqa: BLE001 - a degenerate re-noised factor: fall back to the floor
@@ -707,12 +786,12 @@ def pe_factor(problem):
     return compensated_factor(st.windows.total, st.windows_noise) if is_noisy(problem) else st.windows.total
 
 
-def _start_residual(Rf, Rpe, Ru, Ke, weight, alpha, inner, discrete):
+def _start_residual(Rf, Rpe, Ru, Ke, weight, alpha, inner, discrete, cross=False):
     """The batch LS at ``K = K̂`` and its episode's fixed-point residual: ``(F, θ)``, ``F = θ' - θ``."""
-    S1, R1 = _batch_ls_start(Rf, Ru, Ke, weight)
-    prob = _Episodes(Rf, Ru[:, :-1], -Ru[:, -1], Ke, weight, *inner, discrete, Rpe=Rpe)
-    P, K, ok, H = prob.policy_iteration(S1, R1, Ke)
-    theta = _pack(S1, R1)
+    S1, R1, *N1 = _batch_ls_start(Rf, Ru, Ke, weight, cross=cross)
+    prob = _Episodes(Rf, Ru[:, :-1], -Ru[:, -1], Ke, weight, *inner, discrete, Rpe=Rpe, cross=cross)
+    P, K, ok, H = prob.policy_iteration(S1, R1, Ke, *N1)
+    theta = _pack(S1, R1, *N1)
     return prob.episode_map(P, K, alpha, H) - theta, theta
 
 
@@ -747,12 +826,14 @@ def residual_tolerance(problem, prob, weight, alpha=AUTO_NEWTON_ALPHA):
     st = problem.statistics()
     inner = (prob.inner_iterations, prob.inner_tol)
     try:
-        F0, th0 = _start_residual(prob.Rf, prob.Rpe, st.utility.total, prob.Ke, weight, alpha, inner, prob.discrete)
+        cross = prob.cross
+        F0, th0 = _start_residual(prob.Rf, prob.Rpe, prob.Ru, prob.Ke, weight, alpha, inner, prob.discrete, cross)
         changes = []
         for ps, Kp in _fresh_draws(problem):
             Rr = ps.windows.total
-            Fr, _ = _start_residual(Rr, compensated_factor(Rr, st.windows_noise, np.sqrt(2.0)), ps.utility.total, Kp,
-                                    weight, alpha, inner, prob.discrete)
+            Rur = problem.with_statistics(ps).reduced_cross_utility() if cross else ps.utility.total
+            Fr, _ = _start_residual(Rr, compensated_factor(Rr, st.windows_noise, np.sqrt(2.0)), Rur, Kp,
+                                    weight, alpha, inner, prob.discrete, cross)
             changes.append(float(np.linalg.norm(Fr - F0) / max(np.linalg.norm(th0), 1e-300)))
         spread = float(np.sqrt(np.mean(np.square(changes))))
     except (_Diverged, np.linalg.LinAlgError, StopIteration, ValueError):  # no measure of the noise: the floor
@@ -762,17 +843,17 @@ def residual_tolerance(problem, prob, weight, alpha=AUTO_NEWTON_ALPHA):
     return float(max(GAIN_TOL_FLOOR, NOISY_TOL_FACTOR * spread)), spread
 
 
-def _stacked_system(Rf, Ru, Ke, weight=1.0):
+def _stacked_system(Rf, Ru, Ke, weight=1.0, cross=False):
     """The one-shot system at ``K = K̂`` (:func:`ioc.equations.fixed_point_utility_system`) with the
     utility rows at ``weight`` relative to plain stacking (the episode's batch LS weighting)."""
 
-    M, b, _, (wn, un) = fixed_point_utility_system(Rf, Ru, Ke, 1.0)
+    M, b, _, (wn, un) = fixed_point_utility_system(Rf, Ru, Ke, 1.0, cross)
     if weight != 1.0 and un:  # its blocks are unit-scaled: a plain-stacking weight w is w · un / wn there
-        M, b, _, _ = fixed_point_utility_system(Rf, Ru, Ke, weight * un / wn)
+        M, b, _, _ = fixed_point_utility_system(Rf, Ru, Ke, weight * un / wn, cross)
     return M, b, (wn, un)
 
 
-def residual_weight(Rf, Ru, Ke, windows, samples):
+def residual_weight(Rf, Ru, Ke, windows, samples, cross=False):
     """Robust mode's utility weight (relative to plain stacking): the two-step weighting of ``oneshot``.
 
     Solve the stacked system at ``K = K̂`` with unit-scaled blocks, then weight each block by the
@@ -783,7 +864,7 @@ def residual_weight(Rf, Ru, Ke, windows, samples):
     """
     if not samples:
         return 1.0
-    M, b, (wn, un) = _stacked_system(Rf, Ru, Ke)
+    M, b, (wn, un) = _stacked_system(Rf, Ru, Ke, cross=cross)
     r = M @ np.linalg.lstsq(M, b, rcond=None)[0] - b
     pw = Rf.shape[0]
     sw = np.linalg.norm(r[:pw]) / np.sqrt(max(windows, 1))
@@ -792,22 +873,25 @@ def residual_weight(Rf, Ru, Ke, windows, samples):
     return factor * wn / un
 
 
-def _batch_ls_start(Rf, Ru, Ke, weight=1.0, violation=False):
+def _batch_ls_start(Rf, Ru, Ke, weight=1.0, violation=False, cross=False):
     """A data-derived start: ``(S, R)`` of the batch LS at the fixed point ``K = K̂`` (eq. 19-21 with
     ``P`` unknown, i.e. the utility-consistent member of the family the windows allow; utility rows
     at ``weight`` relative to plain stacking), projected onto ``S ⪰ 0``, ``R ≻ 0``. ``violation``: also
     how far the least squares lies outside the cones (the most negative eigenvalue of ``S`` or ``R``
-    relative to its largest, 0 inside)."""
-    M, b, _ = _stacked_system(Rf, Ru, Ke, weight)
+    relative to its largest, 0 inside). ``cross`` (``Ru`` the factor of ``[Fx, Fu, 2 X⊗U, -ξ]``):
+    ``(S, R, N)``, projected onto ``[[S, N], [N', R]] ⪰ 0``, the violation the block's."""
+    M, b, _ = _stacked_system(Rf, Ru, Ke, weight, cross)
     theta = np.linalg.lstsq(M, b, rcond=None)[0]
     m, n = Ke.shape
     p, pm = vech_size(n), vech_size(m)
     S, R = unvech(theta[p:2 * p], n), unvech(theta[2 * p:2 * p + pm], m)
+    N = theta[theta.size - n * m:].reshape(n, m) if cross else None
+    cost = (S, R) if N is None else (S, R, N)
     if not violation:
-        return _project(S, R)
-    eig = [np.linalg.eigvalsh(sym(A)) for A in (S, R)]
+        return _project(*cost)
+    eig = [np.linalg.eigvalsh(sym(A)) for A in ((S, R) if N is None else (np.block([[S, N], [N.T, R]]), R))]
     out = max(max(-e.min(), 0.0) / max(np.abs(e).max(), np.finfo(float).tiny) for e in eig)
-    return (*_project(S, R), float(out))
+    return (*_project(*cost), float(out))
 
 
 class _Robust:
@@ -829,19 +913,21 @@ class _Robust:
         return _gain_error(K, self.prob.Ke, self.prob.K_scale)
 
     def at(self, theta, K0):
-        """PI at the cost ``θ`` from ``K0``: the state ``(S, R, P, K, H_uu)``, or raise :class:`_Diverged`."""
-        S, R = unvech(theta[:self.p], self.n), unvech(theta[self.p:], self.m)
+        """PI at the cost ``θ`` from ``K0``: the state ``(S, R, P, K, H_uu)`` (with a cross term ``(…, N)``),
+        or raise :class:`_Diverged`."""
+        S, R, N = _unpack(theta, self.n, self.m, self.prob.cross)
         if self.project:
-            S, R = _project(S, R)
+            S, R, *rest = _project(S, R, N)
+            N = rest[0] if rest else None
         if not np.isfinite(R).all() or np.linalg.eigvalsh(R).min() <= 0:
             raise _Diverged("R is not positive definite")
-        P, K, ok, H = self.prob.policy_iteration(S, R, K0)
+        P, K, ok, H = self.prob.policy_iteration(S, R, K0, N)
         if not ok:
             raise _Diverged("policy iteration did not converge")
         # P ≻ 0 is not required of an iterate: on noisy windows the data's P can be indefinite; the gain certifies
         if not (np.isfinite(P).all() and np.isfinite(K).all()):
             raise _Diverged("non-finite values")
-        return S, R, P, K, H
+        return (S, R, P, K, H) if N is None else (S, R, P, K, H, N)
 
     @staticmethod
     def merit(F, theta):
@@ -870,8 +956,12 @@ class _Robust:
             self.record((nan(prob.En[0], np.nan), nan(prob.Em[0], np.nan), nan(prob.En[0], np.nan),
                          nan(prob.Ke, np.nan)), np.nan, alpha, 1.0, "start", False)
             return f"policy iteration at the start failed ({exc})", None, np.nan
-        theta = _pack(*state[:2])
-        J, g = prob.jacobian(*state, alpha)
+        if prob.cross:  # one episode verifies the start; the Jacobian (in (S, R) only) is not formed
+            theta = _pack(state[0], state[1], state[5])
+            J, g = None, prob.episode_map(state[2], state[3], alpha, state[4])
+        else:
+            theta = _pack(*state[:2])
+            J, g = prob.jacobian(*state, alpha)
         F = g - theta
         phi = self.merit(F, theta)
         res = np.linalg.norm(F) / np.linalg.norm(theta)
@@ -881,6 +971,9 @@ class _Robust:
         if not search:
             return (f"the start's fixed-point residual {res:.1e} exceeds the {accept:.1e} the data's noise explains, "
                     f"with a gain error of {self.gain_err(state[3]):.2e} (tolerance {self.tol_K:.1e})"), state, res
+        if prob.cross:
+            return (f"{CROSS_NO_NEWTON}: the batch least squares at K = K̂ is not the episode map's fixed point on "
+                    f"these data (relative residual {res:.1e} > {accept:.1e})"), state, res
         prev = np.inf
         for _ in range(NEWTON_ITERATIONS):
             if res <= self.tol or (res <= RESIDUAL_FLOOR and res >= 0.5 * prev):
@@ -930,7 +1023,7 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
     when no fixed point reproduces ``K̂``.
     """
     weight = float(opts["utility_weight"])
-    tol_K, spread = gain_tolerance(problem, weight)
+    tol_K, spread = gain_tolerance(problem, weight, prob.cross)
     res_tol, res_spread = residual_tolerance(problem, prob, weight)
     hist = {k: [] for k in ("S", "R", "P", "K", "gain_error", "step", "alpha", "damping", "kind", "accepted")}
     budget = int(opts["episodes"])
@@ -940,13 +1033,13 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
     t_loop = time.perf_counter()
     outside = 0.0
     try:
-        S1, R1, outside = _batch_ls_start(prob.Rf, st.utility.total, prob.Ke, weight, violation=True)
+        *start, outside = _batch_ls_start(prob.Rf, prob.Ru, prob.Ke, weight, violation=True, cross=prob.cross)
     except np.linalg.LinAlgError:
         outcome, found, res = "the batch least squares at K = K̂ failed", None, np.nan
     else:
         # a fixed point to the quadrature's resolution, or on noisy data to what their noise explains; there a
         # search from it would trade the policy evaluation's noise for a cost away from the data's least squares
-        outcome, found, res = rb.newton(_pack(S1, R1), alpha, prob.Ke, accept=res_tol, search=not is_noisy(problem))
+        outcome, found, res = rb.newton(_pack(*start), alpha, prob.Ke, accept=res_tol, search=not is_noisy(problem))
     verified = outcome == "converged" and rb.episodes == 1
     # noisy data: a projected least squares is only as good as its verification, which is void when the
     # noise lets the residual exceed the cost itself
@@ -976,6 +1069,10 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
         and rb.episodes == 1
     if unverified:
         newton["unverified_start"] = outcome
+    if outcome.startswith(CROSS_NO_NEWTON):
+        raise SolverError(f"{NAME}: {outcome}; the paper's fixed-step iteration takes the cross term (alpha=0.5), "
+                          "as do oneshot and utility-ls (model-free) and sdp (model-based) with cross=True",
+                          status="not-converged")
     if not outcome == "converged" and not spent and not unverified:
         rel = st.noise.relative(problem.dataset)
         noisy = rel["x"] > 1e-4 or rel["u"] > 1e-4  # above 0.01 %: noise, not quadrature, limits the windows
@@ -1003,6 +1100,7 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
             found, alpha, res = state, FINAL_ALPHA, res_a
     loop_seconds = time.perf_counter() - t_loop
     S_, R_, P_, K_ = found[:4]
+    N_ = found[5] if prob.cross else None
     history = {k: np.array(v) for k, v in hist.items()}
     steps = history["step"][np.isfinite(history["step"])]
     diagnostics = dict(base_diag)
@@ -1025,7 +1123,7 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
         "min_eig_R": float(np.linalg.eigvalsh(R_).min()),
         "seconds_per_episode": loop_seconds / max(rb.episodes, 1),
     })
-    return S_, R_, P_, K_, history, diagnostics, warnings_
+    return S_, R_, P_, K_, history, diagnostics, warnings_, N_
 
 
 def _refuse_uncertified(result) -> str | None:
@@ -1055,7 +1153,7 @@ def _refuse_uncertified(result) -> str | None:
             f"certificate ({failed}), so it is not returned ({d.get('episodes')} episodes)")
 
 
-def _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings, scale):
+def _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings, scale, N_=None):
     """The result's ``(P, K)``: with a model, the Riccati solution and LQR gain of the recovered cost.
 
     As oneshot's: the gain the cost implies, which is what the certificate tests and the truth
@@ -1071,7 +1169,7 @@ def _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings, scale):
     try:
         from ..core.riccati import lqr
 
-        K_lqr, P_lqr = lqr(system, S_, R_)
+        K_lqr, P_lqr = lqr(system, S_, R_, N=N_)
     except Exception as exc:  # an indefinite recovered S: report, do not fail the fit
         diagnostics["lqr_gain_error"] = None
         diagnostics["K_source"] = "the last policy-iteration gain (the LQR re-solve failed)"
@@ -1083,28 +1181,34 @@ def _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings, scale):
     return P_lqr, K_lqr
 
 
-def _valid_cost(problem, prob, S_, R_, P_, K_, diagnostics, warnings):
+def _valid_cost(problem, prob, S_, R_, P_, K_, diagnostics, warnings, N_=None):
     """The answer inside the model (``S ⪰ 0``, ``R ≻ 0``), as every method checks it.
 
     The fixed point solves the data's equations without cones: on noise-free data whose expert no valid
     cost explains (an indefinite ``S`` gives a stabilising gain too) it lies outside them. Eigenvalues
     below zero by no more than the data's noise and quadrature error explain are a singular ``S``; a
     larger violation is reported as the other methods report it, and the projection onto the cones is
-    returned, for its certificate to judge. Returns ``(S, R, P, K)``.
+    returned, for its certificate to judge. Returns ``(S, R, P, K, N)``; with a cross weight ``N`` the cone
+    is the whole block's, ``[[S, N], [N', R]] ⪰ 0`` (its smallest eigenvalue ratio reported as ``S``'s).
     """
     rel = problem.relative_noise()
     rtol = max(DATA_RTOL, KAPPA * (rel["windows"] + rel["quadrature"] + rel["utility"]))
-    _, _, _, ok, eig = cones_ok(None, S_, R_, rtol)
+    block = S_ if N_ is None else np.block([[S_, N_], [N_.T, R_]])
+    _, _, _, ok, eig = cones_ok(None, block, R_, rtol)
     if ok:
-        return S_, R_, P_, K_
+        return S_, R_, P_, K_, N_
     diagnostics["invalid_cost"] = {k: v for k, v in eig.items() if v is not None}
-    S_, R_ = _project(S_, R_)
-    P_, K_, _, _ = prob.policy_iteration(S_, R_, K_)
+    if N_ is None:
+        S_, R_ = _project(S_, R_)
+    else:
+        S_, R_, N_ = _project(S_, R_, N_)
+    P_, K_, _, _ = prob.policy_iteration(S_, R_, K_, N_)
+    cone = "S ⪰ 0, R ≻ 0" if N_ is None else "[[S, N], [N', R]] ⪰ 0, R ≻ 0"
     warnings.append(warning_text(
         f"{NAME}: {invalid_cost_note('the fixed point of the data', eig)}: K̂ is not optimal for any cost; "
-        "returned its projection onto S ⪰ 0, R ≻ 0 (oneshot solves the constrained problem instead)",
+        f"returned its projection onto {cone} (oneshot solves the constrained problem instead)",
         CertificateWarning))
-    return S_, R_, P_, K_
+    return S_, R_, P_, K_, N_
 
 
 def _solve(problem) -> IOCResult:
@@ -1135,6 +1239,12 @@ def _solve(problem) -> IOCResult:
         raise InputError("R0 must be positive definite")
     budget = int(opts["episodes"])
     tol_ = float(opts["tol"])
+    cross = opts.get("cross") or False
+    if cross == "minimal":
+        raise InputError(f"{NAME}: cross='minimal' picks a member of a family the data leave open, and the iteration "
+                         "needs the measured utility to fix every direction of (S, R, N); pass cross=True, or use "
+                         "oneshot or sdp with cross='minimal'")
+    cross = bool(cross)
 
     # ---- computed once: moments, reductions, K̂_e, data checks -------------------------------
     Rf = problem.reduced_moments()
@@ -1145,8 +1255,15 @@ def _solve(problem) -> IOCResult:
     st = problem.statistics()
     q = st.utility_count
     Ru = st.utility.total
+    if cross:  # the utility of x'Sx + 2x'Nu + u'Ru: the factor of [Fx, Fu, 2 X⊗U, -ξ]
+        Ru = problem.reduced_cross_utility() if q else None
+        if q and Ru is None:
+            raise InputError(f"{NAME}: cross=True needs the utility rows' cross features x⊗u, which these "
+                             "statistics do not hold")
+        ident = _identifiability_cross(Rf, Ru, Ke, q, problem)
+    else:
+        ident = _identifiability(Rf, Ru, Ke, q, problem)
     U, u = Ru[:, :-1], -Ru[:, -1]
-    ident = _identifiability(Rf, Ru, Ke, q, problem)
     discrete = problem.dt is not None
     Rpe = pe_factor(problem)
     weight = opts["utility_weight"]
@@ -1155,27 +1272,33 @@ def _solve(problem) -> IOCResult:
         # the fixed-point equations carry the rest; oneshot's residual-level weight keeps the answer where its
         # solve is. So it does on noisy data, where noisy utility rows must not dominate the windows, nor the
         # reverse. Elsewhere the utility rows determine S, R and the paper's plain stacking is kept.
-        weight = "auto" if alpha == "auto" and (st.exploratory_utility == 0 or is_noisy(problem)) else 1.0
+        # With a cross term (no part of the paper) the robust mode takes that weight everywhere: with the n·m
+        # more unknowns the window quadrature pulled the plain stacking's answer to 1.5e-8 on the noise-free
+        # F-16 (against 1e-12 at oneshot's weight, docs/design.md §3.7).
+        weight = "auto" if alpha == "auto" and (st.exploratory_utility == 0 or is_noisy(problem) or cross) else 1.0
     if weight == "auto":
-        weight = residual_weight(Rf, Ru, Ke, st.windows.count, q)
+        weight = residual_weight(Rf, Ru, Ke, st.windows.count, q, cross)
         if is_noisy(problem):
-            _weighted_identifiability(problem, Rf, Ru, Ke, weight)
+            _weighted_identifiability(problem, Rf, Ru, Ke, weight, cross)
     weight = float(weight)
     opts["utility_weight"] = weight
     prob = _Episodes(Rf, U, u, Ke, weight, int(opts["inner_iterations"]), float(opts["inner_tol"]), discrete,
-                     Rpe=Rpe)
+                     Rpe=Rpe, cross=cross)
     prob.K_scale = gain_scale(problem)
+    prob.Ru = Ru
     base = {"persistent_excitation": pe.as_dict(), "identifiability": ident, "utility_samples": q,
             "utility_weight": weight, "window": int(opts["window"]),
             "gain_estimator": ke_source, "K_hat": Ke, "projected": bool(project)}
     if alpha == "auto":  # robust mode (the default)
         warnings = [w for w in (pe.warning(NAME),) if w]
-        S_, R_, P_, K_, history, diagnostics, warnings = _fit_robust(problem, prob, S, R, opts, tol_, warnings, base)
-        S_, R_, P_, K_ = _valid_cost(problem, prob, S_, R_, P_, K_, diagnostics, warnings)
-        P_, K_ = _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings, prob.K_scale)
+        S_, R_, P_, K_, history, diagnostics, warnings, N_ = _fit_robust(problem, prob, S, R, opts, tol_, warnings,
+                                                                         base)
+        S_, R_, P_, K_, N_ = _valid_cost(problem, prob, S_, R_, P_, K_, diagnostics, warnings, N_)
+        P_, K_ = _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings, prob.K_scale, N_)
         converged = diagnostics.pop("converged")
+        diagnostics["cross"] = cross
         return IOCResult(NAME, S_, R_, P_, K_, converged=converged, iterations=diagnostics["episodes"],
-                         warnings=warnings, diagnostics=diagnostics, history=history)
+                         warnings=warnings, diagnostics=diagnostics, history=history, N=N_)
     a = float(alpha)  # the paper's fixed step (eq. 15)
 
     def gain_err(K):
@@ -1199,34 +1322,35 @@ def _solve(problem) -> IOCResult:
             return f"R is not positive definite (smallest eigenvalue {eR:.3g})"
         return None
 
-    def at_cost(S_, R_, K0):
-        """PI at a cost, or raise _Diverged."""
+    def at_cost(S_, R_, K0, N_=None):
+        """PI at a cost (with a cross weight ``N_``), or raise _Diverged: the state ``(S, R, P, K, H, N)``."""
         if project:
-            S_, R_ = _project(S_, R_)
+            S_, R_, *rest = _project(S_, R_, N_)
+            N_ = rest[0] if rest else None
         why = check_R(R_)
         if why:
             raise _Diverged(why)
-        P_, K_, pi_ok, H_ = prob.policy_iteration(S_, R_, K0)
+        P_, K_, pi_ok, H_ = prob.policy_iteration(S_, R_, K0, N_)
         if not pi_ok:
             prob.inner_capped += 1
         why = validate(S_, R_, P_, K_)
         if why:
             raise _Diverged(why)
-        return S_, R_, P_, K_, H_
+        return S_, R_, P_, K_, H_, N_
 
     def plain_episode(state, step_alpha):
-        S_, R_, P_, K_, H_ = state
-        Pc, Kc = prob.gradient_kernel(P_, K_, step_alpha, H_)
+        S_, R_, P_, K_, H_, _ = state
+        Pc, Kc = prob.gradient_kernel(P_, K_, step_alpha, H_)  # unchanged with a cross term (design §3.7)
         if not (np.isfinite(Pc).all() and np.isfinite(Kc).all()):
             raise _Diverged("the gradient step produced non-finite values")
-        Sn, Rn = prob.extract(Pc, Kc)
-        if not (np.isfinite(Sn).all() and np.isfinite(Rn).all()):
+        Sn, Rn, *Nn = prob.extract(Pc, Kc)
+        if not (np.isfinite(Sn).all() and np.isfinite(Rn).all() and all(np.isfinite(x).all() for x in Nn)):
             raise _Diverged("the constrained least squares produced non-finite values")
-        return at_cost(Sn, Rn, K_)
+        return at_cost(Sn, Rn, K_, *Nn)
 
-    # ---- episode 0: PI at the initial cost from K̂_e --------------------------------------------
+    # ---- episode 0: PI at the initial cost from K̂_e (with a cross term from N = 0) --------------
     try:
-        state = at_cost(S, R, Ke)
+        state = at_cost(S, R, Ke, np.zeros((n, m)) if cross else None)
     except _Diverged as exc:
         raise DivergenceError(
             f"{NAME}: policy iteration at the initial cost (S0, R0) failed: {exc}; choose another S0/R0",
@@ -1235,7 +1359,8 @@ def _solve(problem) -> IOCResult:
     E0 = gain_err(state[3])
     E_limit = divergence_factor * max(E0, 1e-12)
 
-    hist = {k: [] for k in ("S", "R", "P", "K", "gain_error", "step", "alpha", "damping", "kind", "accepted")}
+    hist = {k: [] for k in ("S", "R", "P", "K", "gain_error", "step", "alpha", "damping", "kind", "accepted")
+            + (("N",) if cross else ())}
     best = {"step": np.inf, "episode": 0}
     converged = False
     stop_reason = "budget"
@@ -1246,7 +1371,7 @@ def _solve(problem) -> IOCResult:
                               "alpha='auto'", episode=i)
 
     for i in range(1, budget + 1):
-        S_prev, R_prev = state[0], state[1]
+        S_prev, R_prev, N_prev = state[0], state[1], state[5]
         try:
             state = plain_episode(state, a)
         except _Diverged as exc:
@@ -1255,11 +1380,16 @@ def _solve(problem) -> IOCResult:
         if E > E_limit:
             diverge(i, f"the gain error grew from {E0:.3g} to {E:.3g}")
         S_, R_, P_, K_ = state[:4]
-        step = (np.linalg.norm(S_ - S_prev) + np.linalg.norm(R_ - R_prev)) / max(
-            np.linalg.norm(S_) + np.linalg.norm(R_), np.finfo(float).tiny)
+        N_ = state[5]
+        moved, size = np.linalg.norm(S_ - S_prev) + np.linalg.norm(R_ - R_prev), np.linalg.norm(S_) + np.linalg.norm(R_)
+        if N_ is not None:
+            moved, size = moved + np.linalg.norm(N_ - N_prev), size + np.linalg.norm(N_)
+        step = moved / max(size, np.finfo(float).tiny)
         for key, val in (("S", S_), ("R", R_), ("P", P_), ("K", K_), ("gain_error", E),
                          ("step", step), ("alpha", a), ("damping", 1.0), ("kind", "plain"), ("accepted", True)):
             hist[key].append(val)
+        if N_ is not None:
+            hist["N"].append(N_)
         problem.progress(i, budget, f"step {step:.1e}")
         if step < best["step"]:
             best = {"step": step, "episode": i}
@@ -1297,6 +1427,7 @@ def _solve(problem) -> IOCResult:
                         f"{prob.inner_capped} solve(s)")
     history.update({"S0": initial[0], "R0": initial[1], "P0": initial[2], "K0": initial[3]})
     S_, R_, P_, K_ = (history[k][-1] for k in ("S", "R", "P", "K"))
+    N_ = history["N"][-1] if cross else None
     diagnostics = {
         "episodes": keep,
         "episodes_run": n_run,
@@ -1322,12 +1453,13 @@ def _solve(problem) -> IOCResult:
         "projected": bool(project),
         "min_eig_S": float(np.linalg.eigvalsh(S_).min()),
         "min_eig_R": float(np.linalg.eigvalsh(R_).min()),
+        "cross": cross,
     }
-    S_, R_, P_, K_ = _valid_cost(problem, prob, S_, R_, P_, K_, diagnostics, warnings)
-    P_, K_ = _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings, prob.K_scale)
+    S_, R_, P_, K_, N_ = _valid_cost(problem, prob, S_, R_, P_, K_, diagnostics, warnings, N_)
+    P_, K_ = _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings, prob.K_scale, N_)
     diagnostics["seconds_per_episode"] = loop_seconds / max(n_run, 1)
     return IOCResult(NAME, S_, R_, P_, K_, converged=converged, iterations=keep, warnings=warnings,
-                     diagnostics=diagnostics, history=history)
+                     diagnostics=diagnostics, history=history, N=N_)
 
 
 OPTIONS = (
@@ -1345,7 +1477,7 @@ OPTIONS = (
     replace(opt.UTILITY_WEIGHT, default=None, help="factor on the utility rows relative to plain stacking with "
             "the window rows (default 1, the paper's batch LS); auto (the robust mode's default when no probed "
             "sample has a utility, or the data are noisy): each block weighted by its residual level, as oneshot"),
-    opt.GAIN_ESTIMATOR, opt.GAIN, opt.WINDOW,
+    opt.GAIN_ESTIMATOR, opt.GAIN, opt.WINDOW, opt.CROSS,
     opt.Option("project", False, "project S onto S ⪰ 0 and R onto R ≻ 0 every episode", opt.boolean),
     opt.Option("divergence_factor", DEFAULTS["divergence_factor"], "declare divergence when the gain error exceeds "
                "this multiple of its initial value", opt.number(1.0, strict=True), metavar="F"),

@@ -251,11 +251,7 @@ def resolve_normalization(opts: dict, method: str) -> dict:
 
 
 #: Why a method does not take an option that others do (said with the refusal, docs/design.md §3.7).
-NOT_TAKEN = {
-    ("cross", "hippocampal"): "the paper's iteration (policy iteration, the kernel step and its batch least "
-                              "squares, design §3.1) is posed for x'Sx + u'Ru only; a cross term is not implemented "
-                              "there",
-}
+NOT_TAKEN: dict = {}
 
 
 def validate(method: str, table, options: dict, takers: dict) -> dict:
