@@ -13,9 +13,9 @@ from conftest import assert_cross_recovered, cross_oracle, quiet_fit, run_cli
 
 import ioc
 from ioc.data.formats.csv import write_csv
-from ioc.equations.identifiability import undetermined_with_cross
 from ioc.data.scenarios import get_scenario
 from ioc.data.simulate import SinusoidProbe, TrajectorySpec, simulate_dataset, zero_order_hold
+from ioc.equations.identifiability import undetermined_with_cross
 
 _PROBE = SinusoidProbe(frequencies=(0.7, 1.9, 4.3, 8.9), amplitudes=(1.0, 0.8, 0.5, 0.3), seed=1)
 _SPECS = (TrajectorySpec((1.0, -0.5, 0.8), 6.0, 0.01, name="expert"),

@@ -67,6 +67,13 @@ A start that fails is refused: no Newton search, which would trade the PI's nois
 cost away from the data's least squares. A verified start whose certificate fails is returned flagged, as
 oneshot returns the same cost. Noise-free data take none of these paths.
 
+**A cross term** (``cross=True``, docs/design.md §3.7): the cost ``x'Sx + 2x'Nu + u'Ru``. Policy evaluation
+takes ``N`` (continuous: ``-2<Ixu, N>`` on the right, the unknown still ``K⁺``; discrete: the stage cost
+``S + K'RK - 2 sym(NK)`` and ``K⁺ = (R + H)⁻¹(G + HK + N')``), the kernel step is unchanged, and the batch LS
+has ``vec N`` beside ``S`` in its constant block (``2<Ixu, N>``, ``2x'Nu``). Robust mode verifies the start
+by one episode; its Newton search (the Jacobian is in ``(S, R)``) is not implemented with ``N`` and a start
+that needs it is refused by name. The fixed step iterates ``(S, R, N)``.
+
 **Episodes are counted honestly**: every trial point, accepted or rejected, is one episode
 (one PI at the trial cost + kernel step + batch LS) with its own history entry (a rejected one
 repeats the current state, with ``history["accepted"]`` False and a NaN step).

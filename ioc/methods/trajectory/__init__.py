@@ -41,6 +41,11 @@ Without utility the scale of the cost is not determined by the data: ``tr(R)`` i
 same gain form a family whose dimension (``(n-m)(n-m+1)/2 + m - 1`` for a generic system) is
 reported by :class:`~ioc.errors.NotIdentifiableError` unless a ``normalize`` rule is given.
 
+A cross term (``cross=True``, docs/design.md §3.7): ``N`` joins the unknowns and the parametrisation of
+``S`` is that of the Schur complement ``S - NR⁻¹N'`` (so ``[[S, N], [N', R]] ⪰ 0``), the gain
+``K = R⁻¹(B'P + N')`` (discrete ``(R + B'PB)⁻¹(B'PA + N')``); ``sdp --cross`` is the start and decides
+the family a free ``N`` leaves open.
+
 The state term's Hessian is Gauss-Newton by default (``hessian=``).
 
 Warm start: the convex SDP solution (the ``sdp`` method) when available, else
