@@ -459,8 +459,8 @@ def _certify(problem, result, spec, certify):
 def _cross_hint(problem, spec, certify) -> str | None:
     """Whether a cost with a cross term explains data that fail the certificate (a refit with ``cross=True``).
 
-    A method without the option (hippocampal, trajectory) is stood in for by one that has it on the
-    same data: sdp where a system is given, else oneshot.
+    A method without the option (every built-in method has it since issue 33; a method added without
+    it) is stood in for by one that has it on the same data: sdp where a system is given, else oneshot.
     """
     if problem.dataset is None:
         return None
