@@ -5,8 +5,10 @@ Same plant, cost, trajectories, noise draw (seed) and method; only the operating
 The ratio of the medians over seeds is what the issue's "within 1.5x" asks about.
 
 Usage: ``python comparisons/offset_cross_noise.py [--seeds N] [--noise SIGMA] [--methods LIST] [--digital DT]
-[--without-system] [--patterns LIST]``. The simulated data carry their system, which an offset fit uses for the
-operating point (docs/design.md §3.7); ``--without-system`` strips it from the data of the model-free methods.
+[--without-system] [--patterns LIST] [--on-plain]``. The simulated data carry their system, which an offset fit
+uses for the operating point (docs/design.md §3.7); ``--without-system`` strips it from the data of the model-free
+methods. ``--on-plain`` fits with the option on the plain expert's own data (the option's model, no pattern in the
+data): what the larger model alone costs, apart from the pattern.
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ def main(argv=None):
     ap.add_argument("--digital", type=float, default=None, help="sample the plant with a ZOH of this period")
     ap.add_argument("--without-system", action="store_true", help="the model-free methods' data carry no system")
     ap.add_argument("--patterns", default=",".join(PATTERNS))
+    ap.add_argument("--on-plain", action="store_true", help="fit with the option on the plain expert's data")
     args = ap.parse_args(argv)
     sc = get_scenario(args.scenario)
     plant, specs = sc.system, sc.specs
@@ -74,7 +77,7 @@ def main(argv=None):
             base, mine = [], []
             for seed in range(args.seeds):
                 plain = simulate(method, seed=seed)
-                data = simulate(method, seed=seed, **extra)
+                data = plain if args.on_plain else simulate(method, seed=seed, **extra)
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     try:
