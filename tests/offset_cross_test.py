@@ -411,6 +411,17 @@ def test_a_cross_term_fit_states_the_spread_of_N(method):
     assert spread / 3 <= stated <= 3 * spread
 
 
+def test_the_trajectory_fit_of_a_cross_term_states_the_spread_of_N():
+    """Its bootstrap goes through sdp with the same cross term (the delta bootstrap): N gets a standard error."""
+    sc = get_scenario("f16-nondiagonal")
+    specs = tuple(TrajectorySpec(s.x0, 4.0, 0.01, s.probe, s.name) for s in _SPECS)
+    ds = simulate_dataset(sc.system, sc.cost, specs, N=_N, noise=0.01, seed=1)
+    r = quiet_fit(ds, "trajectory", sc.system, cross=True, uncertainty="auto", samples=10, certify=None)
+    u = r.uncertainty
+    assert u is not None and u["method"] == "bootstrap"
+    assert np.all(np.isfinite(u["N_std"])) and np.all(u["N_std"] > 0)
+
+
 def test_cli_cross_in_every_method_that_takes_a_system_or_not(capsys, tmp_path):
     import json
 

@@ -255,7 +255,7 @@ def reference(problem, spec, S, R, allow_self: bool = True):
     ref = get_method(name)
     keep = {o.name for o in ref.options}
     opts = ref.validate({k: v for k, v in problem.options.items() if k in keep and v is not None
-                         and k in ("window", "normalize", "R_fixed", "gain_estimator")})
+                         and k in ("window", "normalize", "R_fixed", "gain_estimator", "cross")})
     return ref, opts
 
 
