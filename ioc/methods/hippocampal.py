@@ -1053,7 +1053,8 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
     unverified_projection = verified and is_noisy(problem) and outside > NOISY_CONE_TOL and res_tol >= 1.0
     if unverified_projection:
         warnings_.append(warning_text(
-            f"{NAME}: the batch least squares at K = K̂ lies outside the cones S ⪰ 0, R ≻ 0 (an eigenvalue of "
+            f"{NAME}: the batch least squares at K = K̂ lies outside the cones "
+            f"{'[[S, N], [Nᵀ, R]] ⪰ 0' if prob.cross else 'S ⪰ 0'}, R ≻ 0 (an eigenvalue of "
             f"-{outside:.2g} relative to the largest), and the data's noise moves its fixed-point residual by "
             f"{res_spread:.2g} of the cost, so no policy evaluation verifies its projection; returned the "
             "projection, not converged (oneshot solves the constrained problem instead)", ConvergenceWarning))
