@@ -190,3 +190,27 @@ def test_trajectory_refuses_the_published_lmi_it_does_not_impose():
     with pytest.raises(ioc.InputError, match="priess-relaxed") as exc:
         ioc.fit(ds, "trajectory", normalize="priess")
     assert exc.value.exit_code == 2
+
+
+# ---- DAREX #5 under noise: a zero gain entry's condition is its noise alone -------------------------
+
+def _white(ds, level, rng):
+    """``ds`` with white noise of ``level`` times each channel's RMS on the states, inputs and utility."""
+    def noisy(Y):
+        return Y + level * np.sqrt(np.mean(Y ** 2, axis=0)) * rng.standard_normal(Y.shape)
+    return ioc.Dataset(tuple(ioc.Trajectory(tr.t, noisy(tr.X), noisy(tr.U), tr.V, noisy(tr.xi[:, None])[:, 0],
+                                            name=tr.name) for tr in ds), dt=ds.dt)
+
+
+@pytest.mark.parametrize("method", ["sdp", "trajectory"])
+def test_darex5_with_utility_everywhere_is_answered_under_noise(method):
+    # K = [0, k]: the gain condition's row of the zero entry holds only the estimate's noise. Equilibrated up
+    # to unit size it outweighed the utility and 9 of 20 noisy draws were refused as "not identifiable",
+    # though the utility on every sample fixes the cost.
+    A, B, Q, R, dt = arrays(DAREX5)
+    clean = data(DAREX5, "all")
+    rng = np.random.default_rng()
+    for _ in range(4):
+        r = ioc.fit(_white(clean, 0.01, rng), method, system=ioc.LinearSystem(A, B, dt))
+        assert np.linalg.norm(r.S - Q) / np.linalg.norm(Q) < 0.1  # the ~1 % noise's answer, not a refusal
+        assert np.linalg.norm(r.R - R) / np.linalg.norm(R) < 0.1

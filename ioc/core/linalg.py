@@ -163,13 +163,20 @@ def symmetrize_checked(M, name: str, rtol=1e-8):
     return sym(M)
 
 
-def equilibrate(M: np.ndarray, iters: int = 8, groups=None):
+#: A row of a capped group (:func:`equilibrate`) is scaled up at most this much beyond its group's strongest.
+ROW_CAP = 16.0
+
+
+def equilibrate(M: np.ndarray, iters: int = 8, groups=None, capped=None):
     """Ruiz row/column equilibration: ``(r, c)`` with ``diag(r) M diag(c)`` of unit row and column ∞-norms.
 
     Powers of two only, so the scaling is exact; zero rows and columns are left alone.
     ``groups`` lists row slices that share one factor: the rows of a QR-reduced data block
     must not be scaled individually, or rows that are pure rounding (the factor's trailing
-    rows when the block is rank deficient) would be blown up to unit size.
+    rows when the block is rank deficient) would be blown up to unit size. ``capped`` lists
+    row slices scaled individually, but none to more than :data:`ROW_CAP` times its slice's
+    strongest row: where a weak row may be noise alone (the gain condition of a gain entry
+    that is zero in truth), it stays weak.
     """
     M = np.abs(np.asarray(M, float))
     r = np.ones(M.shape[0])
@@ -183,6 +190,9 @@ def equilibrate(M: np.ndarray, iters: int = 8, groups=None):
         cn = W.max(axis=0) if W.shape[0] else np.zeros(W.shape[1])
         r /= np.where(rn > 0, 2.0 ** np.round(np.log2(np.where(rn > 0, rn, 1.0)) / 2), 1.0)
         c /= np.where(cn > 0, 2.0 ** np.round(np.log2(np.where(cn > 0, cn, 1.0)) / 2), 1.0)
+    for g in capped or ():
+        if r[g].size:
+            r[g] = np.minimum(r[g], ROW_CAP * r[g].min())
     return r, c
 
 
@@ -258,15 +268,16 @@ NOISE_MULTIPLE = 1.0
 
 
 def solve_with_nullspace(M, b=None, rtol: float = 1e-9, refine: int = 2, groups=None,
-                         col_scales=None, perturbations=None) -> NullSpace:
+                         col_scales=None, perturbations=None, capped=None) -> NullSpace:
     """Solve ``M θ ≈ b`` exactly where consistent and return the directions the equations leave open.
 
     Rows and columns are Ruiz-equilibrated first (scale-aware tolerance: a singular value
     counts when above ``rtol`` times the largest of the equilibrated matrix); the truncated
     SVD solution is refined by ``refine`` steps of iterative refinement. ``groups``: row
-    slices equilibrated jointly (see :func:`equilibrate`). ``col_scales`` replaces the
-    equilibration by dividing each column by the given scale and keeps the rows as they are,
-    so that an inconsistent (data) system keeps its own least-squares weighting.
+    slices equilibrated jointly, ``capped``: row slices kept within a range (see
+    :func:`equilibrate`). ``col_scales`` replaces the equilibration by dividing each
+    column by the given scale and keeps the rows as they are, so that an inconsistent (data)
+    system keeps its own least-squares weighting.
     ``perturbations``: what the data's noise and quadrature error do to ``M`` (matrices with its
     columns); a direction counts only where its singular value exceeds ``NOISE_MULTIPLE`` times
     what they put along it (:func:`determined_count`), so noise cannot make an open direction
@@ -275,7 +286,7 @@ def solve_with_nullspace(M, b=None, rtol: float = 1e-9, refine: int = 2, groups=
     M = np.asarray(M, float)
     b = np.zeros(M.shape[0]) if b is None else np.asarray(b, float)
     if col_scales is None:
-        r, c = equilibrate(M, groups=groups)
+        r, c = equilibrate(M, groups=groups, capped=capped)
     else:
         cs = np.asarray(col_scales, float)
         r, c = np.ones(M.shape[0]), 1.0 / np.where(cs > 0, cs, 1.0)

@@ -236,7 +236,7 @@ def solve_model_based(mbm: ModelBasedMap, n: int, m: int, rtol: float, perturbat
     shifted = [slice(g.start - pn, g.stop - pn) for g in mbm.groups]
     dM = None if perturbations is None else [D[keep] @ T for D in perturbations]
     red = solve_with_nullspace(_without_rounding_rows(M[keep] @ T, m, n), b[keep], rtol=rtol, groups=shifted,
-                               perturbations=dM)
+                               perturbations=dM, capped=[slice(0, m * n)])
     return NullSpace(T @ red.theta, T @ red.basis, red.rank + pn, red.dimension, red.singular_values, red.residual)
 
 
