@@ -645,3 +645,29 @@ def test_a_probe_at_the_quadratures_resolution_is_fitted_however_long_the_record
     assert ioc.fit(ds, "oneshot").converged
     eS, eR = _normalised_errors(res, {"S": cost.S, "R": cost.R})
     assert max(eS, eR) < 1e-3
+
+
+def test_policy_iteration_still_contracting_at_its_budget_is_converged_to_its_tail():
+    """Noisy windows make PI contract linearly; a budget spent while the geometric tail is below the 1e-8
+    floor is converged (it refused a short noisy record on one seed in eight), and is the fixed point."""
+    from ioc.data.scaling import Scaling
+    from ioc.methods.hippocampal import _Episodes
+    from ioc.methods.problem import Problem
+
+    sc = ioc.get_scenario("f16-diagonal")
+    ds, truth = sc.dataset(noise=0.01), sc.truth()
+    pr = Problem("hippocampal", ds, None, {"window": None, "gain": None, "gain_estimator": "ls"},
+                 Scaling.identity(ds.n, ds.m))
+    Ru = pr.statistics().utility.total
+
+    def pi(budget):
+        prob = _Episodes(pr.reduced_moments(), Ru[:, :-1], -Ru[:, -1], pr.gain(), 1.0, budget, 1e-13, False)
+        return prob.policy_iteration(truth["S"], truth["R"], pr.gain())
+
+    P, K, ok, _ = pi(400)
+    assert ok
+    budgets = [b for b in range(8, 60) if pi(b)[2]]
+    assert budgets and budgets[0] < 30  # accepted well before the plain test's 1e-13 (at 36-38 here)
+    _, K_b, _, _ = pi(budgets[0])
+    assert np.linalg.norm(K_b - K) <= 1e-7 * np.linalg.norm(K)
+    assert not pi(3)[2]  # far from the fixed point: not converged

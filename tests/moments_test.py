@@ -193,3 +193,19 @@ def test_segment_features_leave_no_reference_cycle(rule):
         gc.enable()
     F, lin = out[rule]
     assert F.shape[0] == lin.shape[0] == 50
+
+
+def test_noise_factor_size_hardly_moves_with_the_seed_on_a_short_record():
+    # What the noise puts along a direction (‖windows_noise v‖) decides identifiability; on a short
+    # record one fresh-noise draw moved it by ±12-29 % with the seed (the median direction ±19 %).
+    from ioc.statistics.blocks import compute_statistics
+
+    ds = ioc.get_scenario("f16-nondiagonal").dataset(noise=0.01)
+    short = ioc.Dataset(tuple(ioc.Trajectory(tr.t[:120], tr.X[:120], tr.U[:120],
+                                             None if tr.V is None else tr.V[:120],
+                                             None if tr.xi is None else tr.xi[:120], name=tr.name) for tr in ds))
+    stats = [compute_statistics(short, seed=seed) for seed in range(8)]
+    V = np.linalg.svd(stats[0].windows.total)[2].T
+    sizes = np.array([np.linalg.norm(st.windows_noise @ V, axis=0) for st in stats])
+    spread = sizes.std(axis=0) / sizes.mean(axis=0)
+    assert np.median(spread) < 0.1

@@ -367,6 +367,10 @@ class _Episodes:
             if delta <= self.inner_tol or (delta < 1e-8 and len(history) > 3 and delta >= min(history[-4:-1])):
                 converged = True
                 break
+        else:  # the budget spent while still contracting: converged if the geometric tail is below the floor
+            q = float(np.max(np.divide(history[-3:], np.maximum(history[-4:-1], np.finfo(float).tiny)))) \
+                if len(history) > 3 else 1.0
+            converged = q < 1.0 and history[-1] * q / (1.0 - q) < 1e-8
         self.pi_solves += 1
         return P, K, converged, Huu
 

@@ -246,6 +246,22 @@ def _block_factors(blocks: list, cols: int) -> BlockFactors:
     return BlockFactors(Rb, total, np.array([f.rows for f in blocks], int))
 
 
+#: Fresh-noise draws behind ``windows_noise`` and ``utility_noise`` hold at least this many windows
+#: (per trajectory; :func:`noise_draws`): these factors size what the noise puts along each direction
+#: (the identifiability decisions, hippocampal's compensation), and on short records one draw's
+#: size moved with the seed by ±25 %, and a decision with it.
+NOISE_DRAW_WINDOWS = 4096
+#: At most this many draws.
+MAX_NOISE_DRAWS = 16
+#: The generator key that sets the further draws apart from the first (any fixed number).
+NOISE_DRAW_KEY = 7919
+
+
+def noise_draws(windows: int) -> int:
+    """How many fresh-noise draws a trajectory of ``windows`` windows averages its noise factors over."""
+    return int(np.clip(-(-NOISE_DRAW_WINDOWS // max(int(windows), 1)), 1, MAX_NOISE_DRAWS))
+
+
 class _Noise:
     """Fresh noise of the estimated level for one trajectory, drawn in fixed sample blocks.
 
@@ -254,24 +270,28 @@ class _Noise:
     the accumulation overlap by their stencils, and a streamed trajectory never is whole).
     """
 
-    def __init__(self, seed, idx, sx, su, sxi, n, m, block):
+    def __init__(self, seed, idx, sx, su, sxi, n, m, block, samples=None):
         self.key, self.scale, self.dims, self.block = (seed, idx), (sx, su, sxi), (n, m, 1), block
+        self.samples = samples  # the trajectory's length: the further draws draw no more than it
         self._cache = {}
 
-    def _draws(self, j):
-        if j not in self._cache:
-            if len(self._cache) > 3:  # chunks walk forwards: older blocks are never asked for again
-                self._cache.pop(min(self._cache))
-            self._cache[j] = [np.random.default_rng([*self.key, c, j]).standard_normal((self.block, d))
-                              for c, d in enumerate(self.dims)]
-        return self._cache[j]
+    def _draws(self, j, draw=0):
+        if (draw, j) not in self._cache:
+            if len(self._cache) > 3 * MAX_NOISE_DRAWS:  # chunks walk forwards: older blocks are not asked for again
+                self._cache.pop(min(self._cache, key=lambda dj: dj[1]))
+            # the first draw keeps its generators; the further ones (:func:`noise_draws`) have their own
+            key = [*self.key] if draw == 0 else [*self.key, NOISE_DRAW_KEY, draw]
+            size = self.block if draw == 0 or self.samples is None else min(self.block, self.samples - j * self.block)
+            self._cache[(draw, j)] = [np.random.default_rng([*key, c, j]).standard_normal((size, d))
+                                      for c, d in enumerate(self.dims)]
+        return self._cache[(draw, j)]
 
-    def noise(self, lo: int, hi: int):
-        """``(eX, eU, exi)``: the noise of samples ``lo .. hi-1`` (already scaled)."""
+    def noise(self, lo: int, hi: int, draw: int = 0):
+        """``(eX, eU, exi)``: the noise of samples ``lo .. hi-1`` (already scaled) in draw ``draw``."""
         parts = [[], [], []]
         for j in range(lo // self.block, (hi - 1) // self.block + 1):
             a, b = max(lo, j * self.block) - j * self.block, min(hi, (j + 1) * self.block) - j * self.block
-            for c, D in enumerate(self._draws(j)):
+            for c, D in enumerate(self._draws(j, draw)):
                 parts[c].append(D[a:b])
         eX, eU, exi = (np.concatenate(p) if len(p) > 1 else p[0] for p in parts)
         return eX * self.scale[0], eU * self.scale[1], exi[:, 0] * self.scale[2]
@@ -400,7 +420,7 @@ class _FreshRows:
         if c["fresh"] is None:
             i, nz = c["idx"], self.noise
             sxi = nz.xi[i] if self.dataset[i].xi is not None else 0.0
-            c["fresh"] = self.acc.fresh_noise(i, nz.x[i], nz.u[i], sxi)
+            c["fresh"] = self.acc.fresh_noise(i, nz.x[i], nz.u[i], sxi, c["k"])
         self.acc.fresh_rows(chunk)
 
     def put(self, chunk):
@@ -495,11 +515,11 @@ class StatisticsAccumulator:
             self.block_expl.append(exploratory)
         self.cur = dict(k=int(k), edges=np.asarray(edges), w=int(edges[-1]), r=r, alt=alt, factor=factor,
                         exact=exact, first_block=first_block, exploratory=exploratory, next=0, buf=None, idx=idx,
-                        fresh=None if sx is None else self.fresh_noise(idx, sx, su, sxi))
+                        fresh=None if sx is None else self.fresh_noise(idx, sx, su, sxi, k))
 
-    def fresh_noise(self, idx, sx, su, sxi) -> _Noise:
-        """The fresh-noise generator of trajectory ``idx`` at the given levels."""
-        return _Noise(self.seed, idx, sx, su, sxi, self.n, self.m, CHUNK_WINDOWS * self.L)
+    def fresh_noise(self, idx, sx, su, sxi, samples=None) -> _Noise:
+        """The fresh-noise generator of trajectory ``idx`` (``samples`` long, when known) at the given levels."""
+        return _Noise(self.seed, idx, sx, su, sxi, self.n, self.m, CHUNK_WINDOWS * self.L, samples)
 
     def trajectory(self, idx, tr, edges, r, fresh: _FreshRows, progress=None, total=None):
         """A whole in-memory trajectory (its arrays are read in place, chunk by chunk).
@@ -617,7 +637,17 @@ class StatisticsAccumulator:
         sl = slice(lo - off, hi - off)
         Fn, linn = segment_features(t[sl], X[sl] + eX, U[sl] + eU, L, (r,), start, count, offset=lo, k=k,
                                     weights=chunk.weights, V=None if V is None else V[sl])[r]
-        tot["windows_noise"].add(Fn - chunk.F)
+        draws = noise_draws(w)
+        # windows_noise, utility_noise: the mean square over the draws (each draw's rows over √draws)
+        extra_rows = []
+        for d in range(1, draws):
+            eXd, eUd, _ = fresh.noise(lo, hi, d)
+            Fd, _ = segment_features(t[sl], X[sl] + eXd, U[sl] + eUd, L, (r,), start, count, offset=lo, k=k,
+                                     weights=chunk.weights, V=None if V is None else V[sl])[r]
+            extra_rows.append(Fd - chunk.F)
+        tot["windows_noise"].add(np.vstack([Fn - chunk.F] + extra_rows) / np.sqrt(draws) if extra_rows
+                                 else Fn - chunk.F)
+        del extra_rows
         tot["windows_renoised"].add(Fn)
         tot["linear_noise"].add(linn - chunk.lin)
         tot["linear_renoised"].add(linn)
@@ -646,7 +676,12 @@ class StatisticsAccumulator:
             tot["specification_renoised"].add(Sn)
             tot["specification_antithetic"].add(Sa)
         if chunk.U_rows is not None:
-            tot["utility_noise"].add(Un - chunk.U_rows)
+            rows = [Un - chunk.U_rows]
+            for d in range(1, draws):
+                eXd, eUd, exid = fresh.noise(s0, s1, d)
+                Und = sample_rows(X[cut] + eXd, U[cut] + eUd, Vc, None if xic is None else xic + exid)[1]
+                rows.append(Und - chunk.U_rows)
+            tot["utility_noise"].add(np.vstack(rows) / np.sqrt(draws) if draws > 1 else rows[0])
             tot["utility_renoised"].add(Un)
             tot["utility_antithetic"].add(Una)
 
