@@ -211,3 +211,27 @@ def test_a_sweep_on_a_busy_machine_stays_serial(monkeypatch):
     assert sorted(r["x"] for r in records) == list(range(8))
     assert meta["dispatch"].startswith("serial") and meta["pilot"]["free_cores"] == 1.0
     assert parallel.parallel_pays(6, 2, 0.1, 0.0, shared=False)  # on idle cores the same cases would pay
+
+
+def _depth_case(case):
+    from ioc.core.parallel import serial_depth
+
+    return {"x": case["x"], "depth": serial_depth()}
+
+
+def test_cases_kept_in_this_process_run_their_own_sweeps_serially(monkeypatch):
+    # The pilot's cases and those a busy machine keeps here run as the serial backend's and a worker's do:
+    # a fit's refits inside them start no workers of their own (they made such a sweep 0.91x serial, issue 32).
+    import ioc.core.parallel as parallel
+
+    monkeypatch.setattr(parallel, "available_cores", lambda: 2)
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    ticks = iter([(0, 0), (0, 1000)])  # no idle tick while the pilot ran
+    monkeypatch.setattr(parallel, "cpu_times", lambda: next(ticks))
+    meta = {}
+    records = [r for recs in parallel.execute(_depth_case, [{"x": i} for i in range(5)], "processes", 2, None,
+                                              meta=meta) for r in recs]
+    assert meta["dispatch"].startswith("serial")
+    assert sorted(r["x"] for r in records) == list(range(5))
+    assert all(r["depth"] >= 1 for r in records)
+    assert parallel.serial_depth() == 0  # and restored afterwards

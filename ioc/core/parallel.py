@@ -145,6 +145,19 @@ def run_batch(fn, batch, who=None):
         _SERIAL["depth"] -= 1
 
 
+def _here(fn, case):
+    """One case in this process, as a worker or the serial backend runs it: what runs inside it runs serially.
+
+    The pilot's cases and those it keeps here ran with their own refits free to start workers; on a busy
+    machine that made a sweep kept serial 0.91× the serial backend's speed (issue 32).
+    """
+    _SERIAL["depth"] += 1
+    try:
+        return safe_call(fn, case)
+    finally:
+        _SERIAL["depth"] -= 1
+
+
 def _batches(cases, size):
     return [cases[i:i + size] for i in range(0, len(cases), size)]
 
@@ -266,12 +279,12 @@ def execute(fn, cases, backend="processes", n_jobs=None, scheduler=None, batch_s
     case_seconds = None
     if local and pilot:
         before = cpu_times()
-        first = safe_call(fn, cases[0])
+        first = _here(fn, cases[0])
         yield [first]
         cases = cases[1:]
         if not cases:
             return
-        second = safe_call(fn, cases[0])
+        second = _here(fn, cases[0])
         yield [second]
         cases = cases[1:]
         case_seconds = second["wall_seconds"]
@@ -286,7 +299,7 @@ def execute(fn, cases, backend="processes", n_jobs=None, scheduler=None, batch_s
             meta["dispatch"] = ("serial after the pilot (workers would not pay)" if free >= 1.5 else
                                 f"serial after the pilot (no idle core: {free:.1f} free)")
             for c in cases:
-                yield [safe_call(fn, c)]
+                yield [_here(fn, c)]
             return
     if not cases:
         return
