@@ -21,6 +21,7 @@ from .assess.uncertainty import DEFAULT_SAMPLES, check_request, estimate_uncerta
 from .core.parallel import one_blas_thread
 from .data.dataset import as_dataset, describe
 from .data.model import LinearSystem
+from .equations.likelihood import system_bias
 from .errors import CertificateWarning, InputError, IOCError, NotIdentifiableError, SolverError, emit, warning_text
 from .methods import get_method, validate_options
 from .methods.problem import Problem, check_shapes, prepare, scaled_options
@@ -263,8 +264,10 @@ def _identify_requested(system) -> bool:
 
 
 def _identified(problem):
-    """``problem`` with the system its data identify: the certificate's least-squares ``[A B]`` on the window rows."""
-    system = identified_system(problem.statistics())
+    """``problem`` with the system its data identify: the least-squares ``[A B]`` on the window rows, its
+    errors-in-variables bias removed (:func:`~ioc.equations.likelihood.system_bias`)."""
+    stats = problem.statistics()
+    system = identified_system(stats, system_bias(stats))
     if system is None:
         raise InputError("system='identify': the data do not determine A, B (the input is a function of the state "
                          "on every window); record probed trajectories, or give the system")

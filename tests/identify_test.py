@@ -14,6 +14,8 @@ from conftest import assert_one_error_line, run_cli
 import ioc
 from ioc.core.linalg import relative_error
 from ioc.data.scenarios import random_scenario
+from ioc.equations.likelihood import identified_system
+from ioc.statistics.blocks import compute_statistics
 
 
 def _off(diag_system, system):
@@ -91,3 +93,19 @@ def test_cli_system_identify(tmp_path, f16, capsys):
     code, out, err = run_cli(capsys, "fit", tmp_path / "e.csv", "--method", "sdp", "--system", "identify")
     assert code == 2
     assert_one_error_line(err)
+
+
+def test_identified_system_is_corrected_for_its_errors_in_variables_bias():
+    # One-step least squares on noisy states is biased by about the dynamics' own size at 1 % noise: on the
+    # 200 Hz servo sdp with system="identify" was 38-56 % off (the true system given: 0.4-0.7 %).
+    sc = ioc.get_scenario("dc-servo-200hz")
+    truth = sc.truth()
+    rng = np.random.default_rng()
+    for seed in rng.integers(0, 10_000, size=2):
+        ds = sc.dataset(int(seed), noise=0.01)
+        r = ioc.fit(ds, "sdp", system="identify", certify=False)
+        assert relative_error(r.S, truth["S"]) < 0.15
+        A_id = np.asarray(r.diagnostics["system"]["A"])
+        # the corrected estimate is closer to the truth than the plain least squares
+        plain = identified_system(compute_statistics(ds, seed=0))
+        assert relative_error(A_id, sc.system.A) < relative_error(plain.A, sc.system.A)

@@ -49,7 +49,7 @@ from ..core.qr import qr_factor
 from ..core.riccati import lqr
 from ..equations.bellman import fixed_point_system
 from ..equations.identifiability import CONDITION_NOTE
-from ..equations.likelihood import identified_system
+from ..equations.likelihood import identified_system, system_bias
 from ..errors import CertificateWarning, IOCError, PrecisionWarning, warning_text
 from ..methods import get_method
 from ..statistics.blocks import BlockFactors
@@ -787,8 +787,10 @@ def _system_spread(problem, stats, answer, index, stratum, deletions, S, R):
 
     free = estimate(stats)
     given = np.vstack([(system.A - np.eye(n) if stats.discrete else system.A).T, system.B.T])
+    bias = system_bias(stats)
+    own = free if bias is None else free - bias  # system="identify"'s estimate (design §4.5)
     reps = strata = None
-    if np.allclose(given, free, rtol=1e-10, atol=0.0):  # the data's own estimate: its spread is the answer's
+    if np.allclose(given, own, rtol=1e-10, atol=0.0):  # the data's own estimate: its spread is the answer's
         reps, strata = [], []
         for idx, h in zip(index, stratum):
             st = deletions.statistics(idx, 1.0 - STEP)
@@ -799,11 +801,12 @@ def _system_spread(problem, stats, answer, index, stratum, deletions, S, R):
         if len(reps) < 2:
             reps = strata = None
     biased = None
-    if stats.linear_renoised is not None and getattr(stats, "linear_antithetic", None) is not None:
-        eiv = 0.5 * (estimate(stats.perturbed("noise")) + estimate(stats.perturbed("antithetic"))) - free
-        # an identified system carries that bias itself; a given one passes the check up to the allowance
+    if bias is not None:
+        # an identified system is corrected by the bias estimate, whose own error (the fresh noise is white
+        # at the estimated level: coloured or proportional noise bias it otherwise) may be as large; a
+        # given one passes the check up to the allowance
         margin = 1.0 if reps is not None else SYSTEM_MARGIN
-        biased = answer(stats, moved(margin * eiv)) if np.any(eiv) else None
+        biased = answer(stats, moved(margin * bias)) if np.any(bias) else None
     if reps is None and biased is None:
         return None
     return reps, (None if strata is None else np.asarray(strata)), biased

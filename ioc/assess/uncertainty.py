@@ -51,7 +51,7 @@ from ..core.parallel import map_cases
 from ..core.qr import qr_factor
 from ..core.riccati import lqr
 from ..equations.influence import Influence, riccati_jacobian
-from ..equations.likelihood import identified_system
+from ..equations.likelihood import identified_system, system_bias
 from ..errors import InputError, IOCError
 from ..methods import get_method
 from ..statistics.blocks import BlockFactors
@@ -105,7 +105,8 @@ def _identified(problem) -> bool:
     """Whether the problem's system is its data's own estimate (``system="identify"``)."""
     if problem.system is None or problem.dataset is None:
         return False
-    system = identified_system(problem.statistics())
+    stats = problem.statistics()
+    system = identified_system(stats, system_bias(stats))
     return system is not None and np.allclose(np.hstack([system.A, system.B]),
                                               np.hstack([problem.system.A, problem.system.B]), rtol=1e-10, atol=0.0)
 
@@ -115,7 +116,8 @@ def _refit(case) -> dict:
 
     problem, name, opts, stats = case["options"][:4]
     if len(case["options"]) > 4 and case["options"][4]:  # an identified system: identified again from these data
-        system = identified_system(stats)
+        # the whole data's bias estimate (a resample's fresh-noise rows are the whole data's: system_bias)
+        system = identified_system(stats, system_bias(problem.statistics()))
         if system is None:
             return {"failed": "the resampled data do not determine A, B"}
         problem = replace(problem, system=system)

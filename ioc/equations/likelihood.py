@@ -33,7 +33,8 @@ from ..errors import InputError, NotIdentifiableError, SolverError
 
 __all__ = ["Design", "design", "Layout", "means", "observations", "channel_index", "jacobian", "residuals",
            "information_covariance", "initial_states", "scale_constraint", "steps_of", "noise_weights",
-           "identified_system", "input_jets", "closed_loop_states", "FD_STEP", "IDENTIFIABLE", "NOISE_FLOOR"]
+           "identified_system", "system_bias", "input_jets", "closed_loop_states", "FD_STEP", "IDENTIFIABLE",
+           "NOISE_FLOOR"]
 
 #: Relative step of the central differences (their error is O(step²), far below any noise).
 FD_STEP = 1e-5
@@ -513,11 +514,35 @@ def noise_weights(des, dataset, noise=None, who: str = "crlb") -> np.ndarray:
     return np.array(out)
 
 
-def identified_system(stats):
+def _system_rows_estimate(Rl, n: int, m: int) -> np.ndarray:
+    """``[A' ; B']`` (``A - I`` in discrete time): least squares on the factor ``Rl`` of ``[Ix, Iu, δx]``."""
+    return np.linalg.lstsq(Rl[:, :n + m], Rl[:, n + m:], rcond=None)[0]
+
+
+def system_bias(stats) -> np.ndarray | None:
+    """The errors-in-variables bias of :func:`identified_system`'s least squares, as ``[A' ; B']``, or None.
+
+    Noise on both sides of ``δx = A Ix + B Iu`` biases the estimate (in discrete time, one step at
+    a time, by about the dynamics' own size at 1 % noise). Fresh noise of the estimated level added
+    once more biases it about as much again, so the bias is the mean change of the estimate under
+    the statistics' antithetic pair of such draws (the pair cancels the draws' first-order, random
+    part). Only for the statistics of the whole data (a resample's fresh-noise rows are the whole
+    data's); None without them.
+    """
+    ren, anti = getattr(stats, "linear_renoised", None), getattr(stats, "linear_antithetic", None)
+    if ren is None or anti is None or not np.any(stats.linear) or ren.shape[0] < stats.n + stats.m:
+        return None
+    n, m = stats.n, stats.m
+    return 0.5 * (_system_rows_estimate(ren, n, m) + _system_rows_estimate(anti, n, m)) \
+        - _system_rows_estimate(stats.linear, n, m)
+
+
+def identified_system(stats, bias=None):
     """``(A, B)`` identified from the data's window rows ``[Ix, Iu, δx]`` by least squares, or None.
 
     ``δx = A Ix + B Iu`` over every window (``δx = (A - I) Σx + B Σu`` in discrete time). None
-    when the rows do not determine ``B`` (no exploratory data: ``Iu = -K Ix``).
+    when the rows do not determine ``B`` (no exploratory data: ``Iu = -K Ix``). ``bias``: an
+    estimate of the least squares' bias as ``[A' ; B']`` (:func:`system_bias`), subtracted.
     """
 
     n, m = stats.n, stats.m
@@ -527,7 +552,9 @@ def identified_system(stats):
     sv = np.linalg.svd(Rl[:, :n + m], compute_uv=False)
     if sv[-1] <= (n + m) * 1e2 * np.finfo(float).eps * sv[0]:
         return None
-    theta = np.linalg.lstsq(Rl[:, :n + m], Rl[:, n + m:], rcond=None)[0]
+    theta = _system_rows_estimate(Rl, n, m)
+    if bias is not None:
+        theta = theta - bias
     A, B = theta[:n].T, theta[n:].T
     if stats.discrete:
         A = A + np.eye(n)
