@@ -134,3 +134,22 @@ def test_hippocampal_verdict_does_not_move_with_the_seed(generator, kind):
         except ioc.IOCError as e:
             verdicts.append(type(e).__name__)
     assert len(set(verdicts)) == 1, verdicts
+
+
+def test_oneshot_sandwich_holds_the_spread_of_ar1_noise():
+    # one clean discrete-time design, AR(1) noise (phi = 0.9) at 1 % redrawn: the stated standard errors
+    # against the spread of the answers over the draws. CR1 stated about 0.55 of it: the errors of the
+    # blocks that carry the excitation grow with it (errors in the variables), which CR3 allows for
+    p = gen.plant("random", 0)
+    trajs, dt = gen.clean_data("digital", p, "own", 0)
+    iu, ju = np.triu_indices(p.n), np.triu_indices(p.m)
+    est, std = [], []
+    for s in range(10):
+        ds = gen.to_dataset(gen.add_noise(trajs, "ar1", 0.01, np.random.default_rng(500 + s)), dt)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ioc.IOCWarning)
+            r = ioc.fit(ds, "oneshot", uncertainty="linearized", certify=False)
+        est.append(np.r_[r.S[iu], r.R[ju]])
+        std.append(np.r_[r.uncertainty["S_std"][iu], r.uncertainty["R_std"][ju]])
+    ratio = np.median(std, axis=0) / np.std(est, axis=0, ddof=1)
+    assert 0.75 <= np.median(ratio) <= 1.6, np.round(ratio, 2)

@@ -106,12 +106,13 @@ def test_delta_method_of_the_analytic_sandwich_agrees_with_refits():
 
 def test_without_a_system_oneshots_K_is_the_gain_estimate_and_its_P_the_least_squares():
     # no system: K is K̂ (its influence is the gain regression's) and P the least squares' own block
-    from ioc.equations.influence import gain_influence
+    from ioc.equations.influence import BLOCK_LEVERAGE, gain_influence
 
     sc = ioc.get_scenario("f16-nondiagonal")
     spec, p, r = _problem("oneshot", _without_system(sc.dataset(seed=1, noise=1e-2)))
     inf = spec.influence(p, r)
-    np.testing.assert_allclose(inf.K, gain_influence(p.statistics(), p.gain()))
+    # (leverage-corrected as the cost's influences are: the same footing for S, R and K)
+    np.testing.assert_allclose(inf.K, gain_influence(p.statistics(), p.gain(), leverage=BLOCK_LEVERAGE))
     assert inf.P.shape == (p.statistics().blocks, 6) and np.abs(inf.P).max() > 0
     spec, p, r = _problem("oneshot", sc.dataset(seed=1, noise=1e-2), sc.system)
     inf = spec.influence(p, r)

@@ -207,6 +207,33 @@ def test_leverage_correction_is_the_cr2_sandwich():
     np.testing.assert_allclose(IF, expected, rtol=1e-8, atol=1e-12)
 
 
+@pytest.mark.parametrize("rows", [2, 12])  # fewer and more rows per block than unknowns (both code paths)
+def test_leverage_correction_of_power_one_is_the_block_jackknife(rows):
+    # known answer: for a least squares, (I - H_bb)^-1 r_b gives (M'M)⁻¹M_b'(I - H_bb)^-1 r_b = θ̂ - θ̂_(-b),
+    # the change of the answer when block b is left out (CR3), here against refits without each block
+    rng = np.random.default_rng(11)
+    X = rng.standard_normal((20 * rows, 4)) * np.repeat(np.geomspace(8.0, 0.5, 20), rows)[:, None]
+    y = X @ np.array([0.5, -1.0, 2.0, 0.3]) + 0.1 * np.abs(X[:, 0]) * rng.standard_normal(X.shape[0])
+    beta = np.linalg.lstsq(X, y, rcond=None)[0]
+    blocks = [(X[i:i + rows], y[i:i + rows]) for i in range(0, X.shape[0], rows)]
+    IF = least_squares_influence(X, beta, blocks, leverage=1.0)
+    keep = [np.setdiff1d(np.arange(X.shape[0]), np.arange(i, i + rows)) for i in range(0, X.shape[0], rows)]
+    deleted = np.array([beta - np.linalg.lstsq(X[k], y[k], rcond=None)[0] for k in keep])
+    h = [np.linalg.eigvalsh(Mb @ np.linalg.solve(X.T @ X, Mb.T)).max() for Mb, _ in blocks]
+    assert max(h) < 0.9  # (inside the cap of the factor at 10)
+    np.testing.assert_allclose(IF, deleted, rtol=1e-8, atol=1e-10 * np.abs(deleted).max())
+    # CR2 lies between the plain sandwich and the jackknife
+    plain, cr2 = (np.abs(least_squares_influence(X, beta, blocks, leverage=a)).sum() for a in (False, True))
+    assert plain < cr2 < np.abs(IF).sum()
+
+
+@pytest.mark.parametrize("bad", [-0.5, 1.5])
+def test_leverage_exponent_outside_zero_one_is_refused(bad):
+    X = np.eye(3)
+    with pytest.raises(ValueError, match="leverage"):
+        least_squares_influence(X, np.zeros(3), [(X, np.zeros(3))], leverage=bad)
+
+
 def test_auto_does_not_linearize_a_constrained_optimum():
     # sdp's residual mode (the equations have no solution inside the cones) is a constrained optimum, not a
     # smooth function of the data: auto bootstraps it and says why

@@ -20,7 +20,14 @@ import numpy as np
 from ..core.linalg import sym, sym_basis, vech
 from ..core.riccati import lqr
 
-__all__ = ["Influence", "gain_influence", "least_squares_influence", "pinv_gram", "riccati_jacobian"]
+__all__ = ["Influence", "gain_influence", "least_squares_influence", "pinv_gram", "riccati_jacobian", "BLOCK_LEVERAGE"]
+
+#: The leverage correction of the analytic block sandwiches (oneshot, utility-ls): CR3, the block
+#: jackknife of their least squares. The errors of a block grow with its excitation (errors in the
+#: variables), where CR2 (½) stays short; 3 seeds x 7 generators at 1 %, coverage of 95 % intervals
+#: under AR(1) noise: oneshot 0.85 (CR1) / 0.92 (¾) / 0.96 (CR3), utility-ls 0.84 (CR2) / 0.89 / 0.95
+#: (docs/design.md §8).
+BLOCK_LEVERAGE = 1.0
 
 
 @dataclass
@@ -91,13 +98,14 @@ def pinv_gram(M: np.ndarray, rtol: float = None):
     return apply
 
 
-def gain_influence(stats, K_hat: np.ndarray, leverage: bool = False) -> np.ndarray:
+def gain_influence(stats, K_hat: np.ndarray, leverage: bool | float = False) -> np.ndarray:
     """Influence (B, m·n) of every block on the least-squares gain ``K̂`` (eq. 7).
 
     ``K̂' - K' ≈ -(X'X)⁻¹ Σ_b X_b'(W_b + X_b K̂')`` with the block factors of ``[X, W]``;
     ``leverage``: every block's residual corrected for its leverage as in
     :func:`least_squares_influence`.
     """
+    power = _leverage_power(leverage)
     n = stats.n
     Rz = stats.gain.total
     Rx = Rz[:, :n]
@@ -109,20 +117,33 @@ def gain_influence(stats, K_hat: np.ndarray, leverage: bool = False) -> np.ndarr
             out[b] = 0.0
             continue
         e = Rb @ coef
-        if leverage:
-            e = leverage_corrected(Rb[:, :n], e, lambda v: np.linalg.solve(G, v))
+        if power:
+            e = leverage_corrected(Rb[:, :n], e, lambda v: np.linalg.solve(G, v), power)
         g = Rb[:, :n].T @ e  # X_b' e_b  (n × m)
         out[b] = -np.linalg.solve(G, g).T.ravel()
     return out
 
 
-def leverage_corrected(Mb: np.ndarray, r: np.ndarray, solve) -> np.ndarray:
-    """``(I - H_bb)^{-1/2} r`` with ``H_bb = M_b (M'M)⁺ M_b'`` (on a block's reduced rows: the same as on its rows).
+def _leverage_power(leverage) -> float:
+    """The exponent of a ``leverage`` argument: False none, True CR2 (½), a number itself."""
+    if leverage is True:
+        return 0.5
+    power = float(leverage or 0.0)
+    if not 0.0 <= power <= 1.0:
+        raise ValueError(f"leverage must be a bool or an exponent in [0, 1], got {leverage!r}")
+    return power
+
+
+def leverage_corrected(Mb: np.ndarray, r: np.ndarray, solve, power: float = 0.5) -> np.ndarray:
+    """``(I - H_bb)^{-power} r`` with ``H_bb = M_b (M'M)⁺ M_b'`` (on a block's reduced rows: the same as on its rows).
 
     One block (``Mb`` (rows, p), ``r`` (rows,) or (rows, k)) or a stack of blocks (``Mb`` (B, rows, p),
-    ``r`` (B, rows)); ``solve`` applies ``(M'M)⁺`` to columns (broadcast over a stack). The CR2
-    correction of Bell and McCaffrey.
+    ``r`` (B, rows)); ``solve`` applies ``(M'M)⁺`` to columns (broadcast over a stack). ``power``
+    ½ is the CR2 correction of Bell and McCaffrey; 1 is CR3, the block jackknife of the least
+    squares (``(M'M - M_b'M_b)⁻¹ M_b' r_b``), which also allows for errors that grow with the
+    block's excitation (errors in the variables). Either factor is capped at 10.
     """
+    floor = 0.1 ** (1.0 / power)  # (1 - h)^-power ≤ 10: a block that alone determines a direction
     vector = r.ndim == Mb.ndim - 1
     if vector:
         r = r[..., None]
@@ -130,7 +151,7 @@ def leverage_corrected(Mb: np.ndarray, r: np.ndarray, solve) -> np.ndarray:
     if rows <= p:
         H = Mb @ solve(np.swapaxes(Mb, -1, -2))
         w, V = np.linalg.eigh(np.eye(rows) - 0.5 * (H + np.swapaxes(H, -1, -2)))
-        w = np.sqrt(np.clip(w, 1e-2, None))  # a block that alone determines a direction: at most a factor 10
+        w = np.clip(w, floor, None) ** power
         out = V @ ((np.swapaxes(V, -1, -2) @ r) / w[..., None])
     else:
         # more rows than columns (a cluster of samples): H = Q (R (M'M)⁺ R') Q' with M_b = QR has rank ≤ p,
@@ -138,14 +159,14 @@ def leverage_corrected(Mb: np.ndarray, r: np.ndarray, solve) -> np.ndarray:
         Q, Rb = np.linalg.qr(Mb)
         T = Rb @ solve(np.swapaxes(Rb, -1, -2))
         lam, U = np.linalg.eigh(0.5 * (T + np.swapaxes(T, -1, -2)))
-        scale = 1.0 / np.sqrt(np.clip(1.0 - lam, 1e-2, None)) - 1.0  # the same clip as above
+        scale = np.clip(1.0 - lam, floor, None) ** -power - 1.0  # the same cap as above
         QU = Q @ U
         out = r + QU @ ((np.swapaxes(QU, -1, -2) @ r) * scale[..., None])
     return out[..., 0] if vector else out
 
 
 def least_squares_influence(M: np.ndarray, theta: np.ndarray, block_rows, dM_dK=None, gain_if=None,
-                            residual=None, leverage: bool = False) -> np.ndarray:
+                            residual=None, leverage: bool | float = False) -> np.ndarray:
     """Influence (B, p) of every block on ``θ̂ = argmin ||M θ - b||``.
 
     Parameters
@@ -163,12 +184,14 @@ def least_squares_influence(M: np.ndarray, theta: np.ndarray, block_rows, dM_dK=
         The gain's influence, with ``dM_dK``.
     residual : ndarray, optional
         ``r = b - M θ̂`` of the whole system (for ``dM_dK``).
-    leverage : bool
-        Correct every block's residual for its leverage, ``r_b ← (I - H_bb)^{-1/2} r_b`` with
-        ``H_bb = M_b (M'M)⁺ M_b'`` (the CR2 sandwich of Bell and McCaffrey): a block that holds
-        much of the excitation (the start of a decaying trajectory) pulls the fit towards itself,
-        so its residual is shorter than its error. Then no ``B/(B - p)`` factor is applied.
+    leverage : bool or float
+        Correct every block's residual for its leverage, ``r_b ← (I - H_bb)^{-a} r_b`` with
+        ``H_bb = M_b (M'M)⁺ M_b'``: a block that holds much of the excitation (the start of a
+        decaying trajectory) pulls the fit towards itself, so its residual is shorter than its
+        error. ``True`` or ½ is the CR2 sandwich of Bell and McCaffrey, 1 the CR3 one (the block
+        jackknife, see :func:`leverage_corrected`). Then no ``B/(B - p)`` factor is applied.
     """
+    power = _leverage_power(leverage)
     solve = pinv_gram(M)
     rows = []
     for Mb, bb in block_rows:
@@ -176,8 +199,8 @@ def least_squares_influence(M: np.ndarray, theta: np.ndarray, block_rows, dM_dK=
             rows.append(np.zeros(theta.size))
             continue
         r = bb - Mb @ theta
-        if leverage:
-            r = leverage_corrected(Mb, r, solve)
+        if power:
+            r = leverage_corrected(Mb, r, solve, power)
         rows.append(solve(Mb.T @ r))
     IF = np.array(rows)
     if dM_dK is not None and gain_if is not None:

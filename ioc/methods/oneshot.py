@@ -37,7 +37,7 @@ from ..equations.identifiability import (
     undetermined_from_gain,
     undetermined_with_cross,
 )
-from ..equations.influence import Influence, gain_influence, least_squares_influence
+from ..equations.influence import BLOCK_LEVERAGE, Influence, gain_influence, least_squares_influence
 from ..errors import NotIdentifiableError, SolverError
 from ..result import IOCResult
 from . import options as opt
@@ -488,7 +488,11 @@ def _solve(problem) -> IOCResult:
 
 
 def _influence(problem, result):
-    """Per-block influence of the one-shot least squares, with its dependence on ``K̂`` (docs/design.md §8)."""
+    """Per-block influence of the one-shot least squares, with its dependence on ``K̂`` (docs/design.md §8).
+
+    Every block's residual (of the window and utility rows, and of the gain regression) is
+    corrected for its leverage as the block jackknife would (CR3, :data:`BLOCK_LEVERAGE`).
+    """
 
     if result.N is not None:
         raise NotIdentifiableError("oneshot: the linearized influence of a fit with a cross term is not "
@@ -525,13 +529,15 @@ def _influence(problem, result):
         dMtheta = np.concatenate([dMw @ theta, np.zeros(M.shape[0] - rw)])
         return dMtheta, dMw.T @ r[:rw]
 
-    gain_if = gain_influence(st, K) if problem.options.get("gain") is None else np.zeros((st.blocks, m * n))
-    IF = least_squares_influence(M, theta, blocks, dM_dK, gain_if, r)
+    gain_if = (gain_influence(st, K, leverage=BLOCK_LEVERAGE) if problem.options.get("gain") is None
+               else np.zeros((st.blocks, m * n)))
+    IF = least_squares_influence(M, theta, blocks, dM_dK, gain_if, r, leverage=BLOCK_LEVERAGE)
     # without a system the result's K is K̂ and its P the least squares' own (with one, both are the
     # Riccati solution at (S, R): ioc.uncertainty differentiates it)
     own = problem.system is None
-    return Influence(IF[:, pn:2 * pn + pm], gain_if, "cluster sandwich of the one-shot least squares over blocks",
-                     parameters=p, K=gain_if if own else None, P=IF[:, :pn] if own else None)
+    return Influence(IF[:, pn:2 * pn + pm], gain_if, "cluster sandwich (CR3, the block jackknife of the least "
+                     "squares) of the one-shot least squares over blocks", parameters=0,
+                     K=gain_if if own else None, P=IF[:, :pn] if own else None)
 
 
 UTILITY_WEIGHT = opt.UTILITY_WEIGHT.default_to("auto")
