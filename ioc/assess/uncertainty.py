@@ -23,7 +23,8 @@ touches the samples again:
     :mod:`ioc.methods.trajectory.uncertainty`) and numerical otherwise (:func:`numerical_influence`:
     the derivative of the answer with respect to one block's weight, by central differences of
     refits; sdp, hippocampal, and the trajectory fit through its reference sdp where its own
-    sandwich does not apply, e.g. with the state term).
+    sandwich does not apply, e.g. with the state term); sdp and hippocampal take the block
+    jackknife instead (:data:`JACKKNIFE_METHODS`).
 
 The result's ``K`` and ``P`` get the same estimate in the same pass (:func:`gain_rows`): the
 refits' own ``K`` and ``P`` where the estimate comes from refits (bootstrap, jackknife, central
@@ -217,10 +218,12 @@ def _weighted(f, loo, b: int, weight: float):
     return BlockFactors(f.blocks, qr_factor(np.vstack([loo[b], np.sqrt(weight) * f.blocks[b]]), f.d), f.rows)
 
 
-#: Methods whose numerical sandwich is the block jackknife, not central differences: sdp's answer
-#: rests on a few high-leverage blocks (the early blocks of a decaying trajectory), which the
-#: jackknife corrects for, as CR2 does for utility-ls (docs/design.md §8).
-JACKKNIFE_METHODS = ("sdp",)
+#: Methods whose numerical sandwich is the block jackknife, not central differences: their answers
+#: rest on a few high-leverage blocks (the early blocks of a decaying trajectory), whose errors grow
+#: with their excitation; the jackknife corrects for it, as CR3 does for the analytic sandwiches
+#: of oneshot and utility-ls, with B refits instead of 2B (hippocampal under AR(1) noise: 95 %
+#: intervals covered 0.69 with central differences, 0.94 with the jackknife; docs/design.md §8).
+JACKKNIFE_METHODS = ("sdp", "hippocampal")
 
 
 def numerical_influence(problem, result, spec, step: float = INFLUENCE_STEP, callback=None, jackknife=None,
