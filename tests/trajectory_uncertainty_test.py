@@ -73,7 +73,7 @@ def test_utility_only_fit_is_the_utility_regression_and_its_sandwich():
     # the trajectory objective with only its utility term is the linear least squares of utility-ls in
     # disguise (P and K enter only through the Riccati constraint): the Gauss-Newton Jacobian is the
     # utility rows, σ̂²(J'J)⁻¹ is the regression's textbook covariance, and over the statistics' blocks
-    # its CR2 sandwich is utility-ls's analytic one
+    # its CR2 sandwich is the utility regression's CR2 one (utility-ls's own sandwich is CR3)
     sc = ioc.get_scenario("two-mass-mimo")
     ds = sc.dataset(seed=3, noise=1e-2)
     _, p, r = _problem("trajectory", ds, weights={"input": 0.0})
@@ -88,8 +88,11 @@ def test_utility_only_fit_is_the_utility_regression_and_its_sandwich():
     s2_w = float(np.sum(gn.r ** 2)) / (N - q)  # the same in the fit's weighted units
     np.testing.assert_allclose(gn.covariance() * s2_w, s2 * np.linalg.inv(F.T @ F), rtol=1e-6)
 
-    ul_spec, ul_p, ul = _problem("utility-ls", ds)
-    ref = ul_spec.influence(ul_p, ul).cost_covariance()
+    _, ul_p, ul = _problem("utility-ls", ds)
+    Ru = ul_p.reduced_utility()
+    cr2 = least_squares_influence(Ru[:, :-1], np.concatenate([vech(ul.S), vech(ul.R)]),
+                                  [(Rb[:, :-1], -Rb[:, -1]) for Rb in ul_p.statistics().utility.blocks], leverage=True)
+    ref = Influence.covariance_of(cr2, 0)
     IF = tu.cluster_influence(gn.M, gn.r, _sample_blocks(p), leverage=True) @ gn.T.T
     np.testing.assert_allclose(Influence.covariance_of(IF, 0), ref, rtol=1e-6, atol=1e-12 * np.abs(ref).max())
 
