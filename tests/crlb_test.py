@@ -44,8 +44,10 @@ def test_linear_in_the_noise_level():
 def test_does_not_move_with_the_difference_step():
     data = small()
     a, b = (ioc.crlb(data, PLANT, COST, noise=0.01, step=h) for h in (1e-4, 1e-6))
+    exact = ioc.crlb(data, PLANT, COST, noise=0.01)  # the exact Jacobian (the default)
     for key in ("S_std", "R_std"):
         assert np.allclose(a[key], b[key], rtol=1e-4)
+        assert np.allclose(exact[key], b[key], rtol=1e-6)
 
 
 def test_model_free_bound_is_no_smaller_than_model_based():

@@ -172,3 +172,48 @@ def test_stated_precision_is_at_least_its_own_information():
         truth = np.asarray(DAREX5["Q"], float)
         ratios.append(rel(r.S, truth) / r.certificate.precision["S"])
     assert max(ratios) < 5, ratios
+
+
+@pytest.mark.parametrize("system,hold", [(PLANT, "smooth"), (PLANT, "foh"), (PLANT, "zoh"), (DIGITAL, "auto")],
+                         ids=["smooth", "foh", "zoh", "discrete"])
+@pytest.mark.parametrize("model_free", [False, True], ids=["model-based", "model-free"])
+def test_exact_jacobian_agrees_with_central_differences(system, hold, model_free):
+    from ioc.equations import likelihood as lk
+
+    data = design(system, noise=0.01, duration=2.0)
+    des = lk.design(data, hold)
+    lay = lk.Layout(2, 1, len(des.tracks), model_free)
+    # off the truth, so that no term vanishes at a special point
+    theta = lay.pack(COST.S * [[1.1, 0.8], [0.8, 0.9]], COST.R * 1.2, [tr.X[0] for tr in des.tracks],
+                     system.A * 1.05, system.B * 0.9)
+    J = lk.jacobian(des, lay, theta, system, rel=None)  # exact (rel=None), the default
+    # the reference: central differences of the means themselves, column by column
+    h = 1e-5 * np.maximum(np.abs(theta), 1.0)
+    E = np.diag(h)
+    ref = ((lk.means(des, lay, theta + E, system) - lk.means(des, lay, theta - E, system)) / (2 * h)[:, None]).T
+    assert J.shape == ref.shape
+    err = np.linalg.norm(J - ref, axis=0) / np.linalg.norm(ref, axis=0)
+    assert err.max() < 1e-6
+
+
+@pytest.mark.parametrize("system", [PLANT, DIGITAL], ids=["continuous", "discrete"])
+def test_gain_sensitivities_are_the_riccati_derivatives(system):
+    from ioc.equations import likelihood as lk
+
+    lay = lk.Layout(2, 1, 1, True)
+    rng = np.random.default_rng(0)
+    theta = lay.pack(COST.S, COST.R, np.zeros(2), system.A, system.B)
+    idx = np.r_[lay.cost.start:lay.cost.stop, lay.system.start:lay.system.stop]
+    d = rng.standard_normal(idx.size)  # one random direction through every parameter
+    dS, dR, dA, dB = (np.tensordot(d, x, 1)[None] for x in lk.directions(lay, idx))
+    K, P = ioc.lqr(system, COST.S, COST.R)
+    dK, dP = lk.gain_sensitivities(system.A, system.B, COST.R, K, P, dS, dR, dA, dB, system.dt is not None)
+
+    def at(t):
+        sysm = ioc.LinearSystem(system.A + t * dA[0], system.B + t * dB[0], system.dt)
+        return ioc.lqr(sysm, COST.S + t * dS[0], COST.R + t * dR[0])
+
+    h = 1e-5
+    (Kp, Pp), (Km, Pm) = at(h), at(-h)
+    assert rel(dK[0], (Kp - Km) / (2 * h)) < 1e-6
+    assert rel(dP[0], (Pp - Pm) / (2 * h)) < 1e-6

@@ -56,7 +56,7 @@ def cost_of(cost, n: int, m: int, who: str = "crlb"):
     return S, R
 
 
-def crlb(data, system=None, cost=None, *, noise=None, hold: str = "auto", step: float = lk.FD_STEP) -> dict:
+def crlb(data, system=None, cost=None, *, noise=None, hold: str = "auto", step: float | None = None) -> dict:
     """The Cramér–Rao standard deviations of ``S`` and ``R`` for a data design.
 
     The lower bound on the standard deviation of any unbiased estimate of each entry of ``S`` and
@@ -85,9 +85,11 @@ def crlb(data, system=None, cost=None, *, noise=None, hold: str = "auto", step: 
         a dict ``{"x", "u", "xi"}`` of absolute standard deviations.
     hold : {"auto", "smooth", "foh", "zoh"}
         How the probe moved between samples (continuous time; as in :func:`ioc.fit`).
-    step : float
-        Relative step of the central differences of the Jacobian (the bound does not depend on it
-        over many decades).
+    step : float, optional
+        None (default): the Jacobian of the samples is exact (the Riccati condition and the matrix
+        exponential differentiated, :func:`ioc.equations.likelihood.jacobian`). A number: central
+        differences of that relative step instead (the bound agrees with the exact one to about
+        step² over many decades; a check).
 
     Returns
     -------
@@ -149,8 +151,8 @@ def crlb(data, system=None, cost=None, *, noise=None, hold: str = "auto", step: 
 
         cost = fit(dataset, "sdp" if given is not None else "oneshot", given, hold=hold)
     S, R = cost_of(cost, n, m)
-    if isinstance(step, bool) or not isinstance(step, (int, float)) or not 1e-9 <= step <= 1e-2:
-        raise InputError(f"crlb: step must be a number in [1e-9, 1e-2], got {step!r}")
+    if step is not None and (isinstance(step, bool) or not isinstance(step, (int, float)) or not 1e-9 <= step <= 1e-2):
+        raise InputError(f"crlb: step must be None (exact) or a number in [1e-9, 1e-2], got {step!r}")
     des = lk.design(dataset, hold, who="crlb")
     lay = lk.Layout(n, m, len(des.tracks), model_free)
     theta = lay.pack(S, R, [tr.X[0] for tr in des.tracks], at.A, at.B)

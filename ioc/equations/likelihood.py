@@ -16,8 +16,10 @@ One sampling step ``x⁺ = Φ x + G q``:
 - discrete time: the difference equation, ``Φ = A - BK``, ``G = B``, ``q = v_k``.
 
 The mean of a sample is then a smooth function of the parameters ``θ = (vech S, vech R, x0 of each
-trajectory[, vec A, vec B])``; its Jacobian is taken by central differences (the ``x0`` columns are
-exact, the model being linear in them), all parameter perturbations simulated together.
+trajectory[, vec A, vec B])``. Its Jacobian is exact (:func:`jacobian`): the Riccati condition
+eliminated and differentiated by the implicit function theorem (a Lyapunov equation of the closed
+loop, :func:`gain_sensitivities`), the step's exponential by Van Loan's block-triangular exponential
+(:func:`step_sensitivities`), and the samples by the loop's own recursion, all directions batched.
 """
 
 from __future__ import annotations
@@ -33,17 +35,19 @@ from ..errors import InputError, NotIdentifiableError, SolverError
 
 __all__ = ["Design", "design", "Layout", "means", "observations", "channel_index", "jacobian", "residuals",
            "information_covariance", "initial_states", "scale_constraint", "steps_of", "noise_weights",
-           "identified_system", "input_jets", "closed_loop_states", "FD_STEP", "IDENTIFIABLE", "NOISE_FLOOR"]
+           "identified_system", "input_jets", "closed_loop_states", "directions", "gain_sensitivities",
+           "step_sensitivities", "FD_STEP", "IDENTIFIABLE", "NOISE_FLOOR"]
 
-#: Relative step of the central differences (their error is O(step²), far below any noise).
+#: Relative step of the central differences, where asked for (their error is O(step²), far below any noise).
 FD_STEP = 1e-5
 #: Singular values of the whitened, column-normalised Jacobian below this fraction of the largest
-#: are directions the data do not determine (the differences' own error is about 1e-10).
+#: are directions the data do not determine (far above the exact Jacobian's rounding, and above the
+#: central differences' error of about 1e-10).
 IDENTIFIABLE = 1e-7
 #: A channel's noise level is floored at this fraction of its RMS: the model is exact only to the
 #: probe interpolation's O(h⁴) (about 1e-8), so a noise-free channel is no exact constraint.
 NOISE_FLOOR = 1e-9
-#: Parameter perturbations simulated together (memory: batch × samples × channels floats).
+#: Parameter directions simulated together (memory: batch × samples × channels floats).
 BATCH = 48
 
 
@@ -348,64 +352,205 @@ def steps_of(lay: Layout, theta, rel: float) -> np.ndarray:
     return rel * scale
 
 
-def jacobian(des: Design, lay: Layout, theta, system, rel: float = FD_STEP) -> np.ndarray:
-    """``∂ mean / ∂θ`` (rows, p): central differences for the cost and the system, the perturbations
-    simulated in batches; the initial states' columns exact (:func:`initial_state_columns`)."""
+def jacobian(des: Design, lay: Layout, theta, system, rel: float | None = None) -> np.ndarray:
+    """``∂ mean / ∂θ`` (rows, p), exactly; or by central differences of relative step ``rel``.
+
+    Exact (``rel=None``): the gain's derivative by the implicit function theorem on the Riccati
+    condition (:func:`gain_sensitivities`), the sampling step's by the Fréchet derivative of the
+    matrix exponential (:func:`step_sensitivities`), and the states' by the loop's own recursion
+    ``dx_(i+1) = Φ dx_i + dΦ x_i + dG q_i`` (:func:`closed_loop_states`, the directions batched);
+    ``du = -dK x - K dx`` and ``dξ = 2x'S dx + x'dS x + 2u'R du + u'dR u``. The initial states'
+    columns are ``Φ^i`` (the model is linear in them but for the utility).
+
+    With ``rel``: the cost's and the system's columns by central differences (the perturbations
+    simulated in batches), the initial states' exact as above; the reference the exact columns are
+    checked against.
+    """
     theta = np.asarray(theta, float)
-    p = theta.size
-    h = steps_of(lay, theta, rel)
-    J = np.empty((observations(des).size, p))
-    J[:, lay.x0] = initial_state_columns(des, lay, theta, system)
+    n, m = des.n, des.m
+    S, R, x0s, A, B = lay.unpack(theta)
+    if A is None:
+        A, B = system.A, system.B
+    K, Pr = lqr((A, B) if des.dt is None else (A, B, des.dt), sym(S), sym(R))
     rest = np.concatenate([np.arange(lay.cost.start, lay.cost.stop), np.arange(lay.system.start, lay.system.stop)])
-    for a in range(0, rest.size, BATCH // 2):
-        idx = rest[a:a + BATCH // 2]
-        E = np.zeros((idx.size, p))
-        E[np.arange(idx.size), idx] = h[idx]
-        plus = means(des, lay, theta + E, system)
-        minus = means(des, lay, theta - E, system)
-        J[:, idx] = ((plus - minus) / (2 * h[idx])[:, None]).T
-    return J
-
-
-def initial_state_columns(des: Design, lay: Layout, theta, system) -> np.ndarray:
-    """``∂ mean / ∂x0`` of every trajectory, exactly: ``∂x_k = Φ^k``, ``∂u_k = -K ∂x_k`` and
-    ``∂ξ_k = 2 x_k'S ∂x_k + 2 u_k'R ∂u_k`` (the model is linear in ``x0`` but for the utility)."""
-    (S, R, K, _, A, B), = _gains(des, lay, np.atleast_2d(theta), system)
-    n = des.n
-    out = np.zeros((observations(des).size, lay.trajectories * n))
+    exact = rel is None
+    if exact:
+        dS, dR, dA, dB = directions(lay, rest)
+        dK = gain_sensitivities(A, B, R, K, Pr, dS, dR, dA, dB, des.dt is not None)[0]
+    J = np.zeros((observations(des).size, theta.size))
     row = 0
     for j, tr in enumerate(des.tracks):
         k = tr.X.shape[0]
-        Phi = step(A, B, K, tr.h, des.hold, des.dt)[0]
-        # Φ^i: the loop from each unit initial state (the columns), unforced
+        if exact:
+            Phi, G, dPhi, dG = step_sensitivities(A, B, K, dA, dB, dK, tr.h, des.hold, des.dt)
+        else:
+            Phi, G = step(A, B, K, tr.h, des.hold, des.dt)
+        X = closed_loop_states(Phi[None], x0s[j][None], (tr.q @ G.T)[:, None])[:, 0]  # (k, n)
+        U = tr.V - X @ K.T
+        Xr, Ur = X[tr.rows], U[tr.rows]
+        ix, iu, ixi = slice(row, row + n * k), slice(row + n * k, row + (n + m) * k), \
+            slice(row + (n + m) * k, row + (n + m) * k + tr.rows.size)
+        row = ixi.stop
+        # the initial state: Φ^i from each unit initial state (the columns), unforced
         D = closed_loop_states(np.broadcast_to(Phi, (n, n, n)), np.eye(n), np.zeros((k - 1, n, n))).transpose(0, 2, 1)
-        dU = -np.einsum("mn,knj->kmj", K, D)
-        cols = slice(j * n, (j + 1) * n)
-        out[row:row + n * k, cols] = D.transpose(1, 0, 2).reshape(n * k, n)
-        row += n * k
-        out[row:row + des.m * k, cols] = dU.transpose(1, 0, 2).reshape(des.m * k, n)
-        row += des.m * k
+        dU0 = -np.einsum("mn,knj->kmj", K, D)
+        cols = lay.x0.start + np.arange(j * n, (j + 1) * n)
+        J[ix, cols] = D.transpose(1, 0, 2).reshape(n * k, n)
+        J[iu, cols] = dU0.transpose(1, 0, 2).reshape(m * k, n)
         if tr.rows.size:
-            X = means_of_track(des, lay, theta, system, j)
-            Xr, Ur = X[0][tr.rows], X[1][tr.rows]
-            out[row:row + tr.rows.size, cols] = 2 * (np.einsum("ki,ij,kjl->kl", Xr, S, D[tr.rows])
-                                                    + np.einsum("ki,ij,kjl->kl", Ur, R, dU[tr.rows]))
-            row += tr.rows.size
-    return out
+            J[ixi, cols] = 2 * (np.einsum("ki,ij,kjl->kl", Xr, S, D[tr.rows])
+                                + np.einsum("ki,ij,kjl->kl", Ur, R, dU0[tr.rows]))
+        if not exact:
+            continue
+        for a in range(0, rest.size, BATCH):
+            sl = slice(a, a + BATCH)
+            P = rest[sl].size
+            # the loop's forcing along each direction: dΦ x_i + dG q_i, (k-1, P, n)
+            F = (np.matmul(X[None, :-1], dPhi[sl].transpose(0, 2, 1))
+                 + np.matmul(tr.q[None], dG[sl].transpose(0, 2, 1))).transpose(1, 0, 2)
+            dX = closed_loop_states(np.broadcast_to(Phi, (P, n, n)), np.zeros((P, n)), F)  # (k, P, n)
+            dU = -np.matmul(X[None], dK[sl].transpose(0, 2, 1)).transpose(1, 0, 2) - dX @ K.T  # (k, P, m)
+            J[ix, rest[sl]] = dX.transpose(2, 0, 1).reshape(n * k, P)
+            J[iu, rest[sl]] = dU.transpose(2, 0, 1).reshape(m * k, P)
+            if tr.rows.size:
+                dXr, dUr = dX[tr.rows], dU[tr.rows]
+                J[ixi, rest[sl]] = (2 * np.einsum("ki,kpi->kp", Xr @ S, dXr) + 2 * np.einsum("ki,kpi->kp", Ur @ R, dUr)
+                                    + np.einsum("ki,pij,kj->kp", Xr, dS[sl], Xr)
+                                    + np.einsum("ki,pij,kj->kp", Ur, dR[sl], Ur))
+    if not exact:
+        h = steps_of(lay, theta, rel)
+        for a in range(0, rest.size, BATCH // 2):
+            idx = rest[a:a + BATCH // 2]
+            E = np.zeros((idx.size, theta.size))
+            E[np.arange(idx.size), idx] = h[idx]
+            plus = means(des, lay, theta + E, system)
+            minus = means(des, lay, theta - E, system)
+            J[:, idx] = ((plus - minus) / (2 * h[idx])[:, None]).T
+    return J
 
 
-def means_of_track(des: Design, lay: Layout, theta, system, j: int):
-    """``(X, U)`` of trajectory ``j`` at ``theta`` (noise-free samples)."""
-    mu = means(des, lay, theta, system)[0]
-    start = 0
-    for i, tr in enumerate(des.tracks):
-        k = tr.X.shape[0]
-        if i == j:
-            X = mu[start:start + des.n * k].reshape(des.n, k).T
-            U = mu[start + des.n * k:start + (des.n + des.m) * k].reshape(des.m, k).T
-            return X, U
-        start += (des.n + des.m) * k + tr.rows.size
-    raise IndexError(j)
+def directions(lay: Layout, idx) -> tuple:
+    """``(dS, dR, dA, dB)`` (P, ·, ·) of the unit perturbation of each parameter ``idx`` (cost or system).
+
+    ``vech`` entries perturb both symmetric places; ``vec A`` and ``vec B`` one entry each.
+    """
+    n, m = lay.n, lay.m
+    idx = np.asarray(idx, int)
+    P = idx.size
+    dS, dR = np.zeros((P, n, n)), np.zeros((P, m, m))
+    dA, dB = np.zeros((P, n, n)), np.zeros((P, n, m))
+    rows = np.arange(P)
+    iu, ju = np.triu_indices(n)
+    ir, jr = np.triu_indices(m)
+    s = idx < lay.ns
+    dS[rows[s], iu[idx[s]], ju[idx[s]]] = 1.0
+    dS[rows[s], ju[idx[s]], iu[idx[s]]] = 1.0
+    r = (idx >= lay.ns) & (idx < lay.ns + lay.nr)
+    dR[rows[r], ir[idx[r] - lay.ns], jr[idx[r] - lay.ns]] = 1.0
+    dR[rows[r], jr[idx[r] - lay.ns], ir[idx[r] - lay.ns]] = 1.0
+    a = (idx >= lay.system.start) & (idx < lay.system.start + n * n)
+    dA.reshape(P, -1)[rows[a], idx[a] - lay.system.start] = 1.0
+    b = idx >= lay.system.start + n * n
+    dB.reshape(P, -1)[rows[b], idx[b] - lay.system.start - n * n] = 1.0
+    return dS, dR, dA, dB
+
+
+def _lyapunov(Acl: np.ndarray, Q: np.ndarray, discrete: bool) -> np.ndarray:
+    """``X`` (P, n, n) of ``Acl'X + X Acl = -Q`` (continuous) or ``X - Acl'X Acl = Q`` (discrete), every ``Q`` at once.
+
+    One factorisation of the Kronecker operator (row-major ``vec``) serves all right-hand sides; past
+    n = 30 (an n² × n² system) each is solved by Bartels–Stewart instead.
+    """
+    n = Acl.shape[0]
+    if n <= 30:
+        I = np.eye(n)
+        if discrete:
+            L, rhs = np.eye(n * n) - np.kron(Acl.T, Acl.T), Q
+        else:
+            L, rhs = np.kron(Acl.T, I) + np.kron(I, Acl.T), -Q
+        X = np.linalg.solve(L, rhs.reshape(len(Q), n * n).T).T.reshape(Q.shape)
+    else:
+        from scipy.linalg import solve_continuous_lyapunov, solve_discrete_lyapunov
+
+        X = np.stack([solve_discrete_lyapunov(Acl.T, q) if discrete else solve_continuous_lyapunov(Acl.T, -q)
+                      for q in Q])
+    return 0.5 * (X + X.transpose(0, 2, 1))
+
+
+def gain_sensitivities(A, B, R, K, P, dS, dR, dA, dB, discrete: bool) -> tuple:
+    """``(dK, dP)`` (each (P, ·, ·)): the LQR gain's and the Riccati solution's derivatives along each direction.
+
+    The implicit function theorem on the CARE / DARE at the stabilising solution: with
+    ``Acl = A - BK`` and ``D = dA - dB K`` (the loop's change at the fixed gain; the gain's own
+    change drops out at the optimum), ``dP`` solves the closed loop's Lyapunov equation
+
+    - continuous: ``Acl'dP + dP Acl + dS + K'dR K + D'P + P D = 0``, ``dK = R⁻¹(dB'P + B'dP - dR K)``;
+    - discrete: ``dP - Acl'dP Acl = dS + K'dR K + D'P Acl + Acl'P D``, ``dK = H⁻¹(dB'PA + B'dP A + B'P dA
+      - dH K)`` with ``H = R + B'PB``, ``dH = dR + dB'PB + B'dP B + B'P dB``.
+    """
+    Acl = A - B @ K
+    D = dA - dB @ K
+    Kt = K.T
+    if discrete:
+        Q = dS + Kt @ dR @ K + D.transpose(0, 2, 1) @ (P @ Acl) + (Acl.T @ P) @ D
+        dP = _lyapunov(Acl, Q, True)
+        H = R + B.T @ P @ B
+        dH = dR + dB.transpose(0, 2, 1) @ (P @ B) + B.T @ dP @ B + (B.T @ P) @ dB
+        rhs = dB.transpose(0, 2, 1) @ (P @ A) + B.T @ dP @ A + (B.T @ P) @ dA - dH @ K
+        dK = np.linalg.solve(H, rhs)
+    else:
+        Q = dS + Kt @ dR @ K + D.transpose(0, 2, 1) @ P + P @ D
+        dP = _lyapunov(Acl, Q, False)
+        dK = np.linalg.solve(R, dB.transpose(0, 2, 1) @ P + B.T @ dP - dR @ K)
+    return dK, dP
+
+
+def _expm_frechet(M: np.ndarray, dM: np.ndarray) -> tuple:
+    """``(expm(M), L)`` with ``L`` (P, ·, ·) the Fréchet derivative of the exponential at ``M`` along each ``dM``.
+
+    Van Loan's block-triangular exponential: ``expm([[M, dM], [0, M]]) = [[E, L], [0, E]]``.
+    """
+    from scipy.linalg import expm
+
+    s = M.shape[0]
+    if not len(dM):
+        return expm(M), dM
+    big = np.zeros((len(dM), 2 * s, 2 * s))
+    big[:, :s, :s] = M
+    big[:, s:, s:] = M
+    big[:, :s, s:] = dM
+    E = expm(big)
+    return E[0, :s, :s], E[:, :s, s:]
+
+
+def step_sensitivities(A, B, K, dA, dB, dK, h: float, hold: str, dt) -> tuple:
+    """``(Φ, G, dΦ, dG)`` of one sampling step (:func:`step`) and its derivatives along each direction."""
+    n, m = B.shape
+    if dt is not None:
+        return A - B @ K, B, dA - dB @ K - B @ dK, dB
+    if hold == "zoh":
+        M = np.zeros((n + m, n + m))
+        M[:n, :n], M[:n, n:] = A, B
+        dM = np.zeros((len(dK), n + m, n + m))
+        dM[:, :n, :n], dM[:, :n, n:] = dA, dB
+        # only the system's directions move the exponential; the cost's move the gain alone
+        moves = np.flatnonzero(np.abs(dM).reshape(len(dM), -1).max(axis=1) > 0)
+        E, L = _expm_frechet(M * h, dM[moves] * h)
+        dE = np.zeros_like(dM)
+        dE[moves] = L
+        Exu = E[:n, n:]
+        dExu = dE[:, :n, n:]
+        return (E[:n, :n] - Exu @ K, Exu, dE[:, :n, :n] - dExu @ K - Exu @ dK, dExu)
+    q = 4 * m
+    M = np.zeros((n + q, n + q))
+    M[:n, :n] = A - B @ K
+    M[:n, n:n + m] = B
+    M[n:n + q - m, n + m:] = np.eye(q - m)
+    dM = np.zeros((len(dK), n + q, n + q))
+    dM[:, :n, :n] = dA - dB @ K - B @ dK
+    dM[:, :n, n:n + m] = dB
+    E, L = _expm_frechet(M * h, dM * h)
+    return E[:n, :n], E[:n, n:], L[:, :n, :n], L[:, :n, n:]
 
 
 def information_covariance(J: np.ndarray, weights: np.ndarray, lay: Layout, theta, *, constraint=None,

@@ -16,9 +16,9 @@ The iteration is Gauss–Newton on that profiled likelihood (each step a weighte
 with the current levels, a backtracking line search on ``-2 log L``), started from the best convex
 answer (``sdp``, ``oneshot``, ``utility-ls``: whichever applies and fits the data best). It stops by
 the likelihood's own test: when the step's predicted gain in ``log L`` falls below ``tol`` (1e-6
-by default: far below one unit, the likelihood's statistical resolution). Its Jacobian is that of
-:func:`ioc.equations.likelihood.jacobian`: central differences of the exact closed loop (the
-initial states' columns exact).
+by default: far below one unit, the likelihood's statistical resolution). Its Jacobian is
+:func:`ioc.equations.likelihood.jacobian`'s, exact: the Riccati condition differentiated by the
+implicit function theorem, the step's exponential by Van Loan's block exponential.
 
 Without utility only the gain is determined: ``tr(R)`` is held at the start's (the scale), and a
 family of costs beyond the scale is refused (:class:`~ioc.errors.NotIdentifiableError`).
@@ -238,26 +238,17 @@ def _fisher(model, theta, sigma):
 
 
 def _gain_std(model, theta, C, system):
-    """Delta-method standard errors of ``K`` and ``P`` at the known system (central differences of the LQR)."""
+    """Delta-method standard errors of ``K`` and ``P`` at the system (their exact derivatives in the cost)."""
     lay = model.lay
     S, R, _, A, B = lay.unpack(theta)
     sysm = system if A is None else type(system)(A, B, system.dt) if system is not None else None
     if sysm is None:
         return None, None
-    p = lay.ns + lay.nr
-    h = lk.steps_of(lay, theta, 1e-6)[:p]
-    dK, dP = [], []
-    for i in range(p):
-        e = np.zeros(lay.size)
-        e[i] = h[i]
-        Sp, Rp, *_ = lay.unpack(theta + e)
-        Sm, Rm, *_ = lay.unpack(theta - e)
-        Kp, Pp = lqr(sysm, sym(Sp), sym(Rp))
-        Km, Pm = lqr(sysm, sym(Sm), sym(Rm))
-        dK.append(((Kp - Km) / (2 * h[i])).ravel())
-        dP.append(((Pp - Pm) / (2 * h[i])).ravel())
-    dK, dP = np.array(dK).T, np.array(dP).T
-    K_std = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", dK, C, dK), 0, None)).reshape(np.shape(lqr(sysm, S, R)[0]))
+    K, P = lqr(sysm, sym(S), sym(R))
+    dS, dR, dA, dB = lk.directions(lay, np.arange(lay.ns + lay.nr))
+    dK, dP = lk.gain_sensitivities(sysm.A, sysm.B, sym(R), K, P, dS, dR, dA, dB, sysm.dt is not None)
+    dK, dP = dK.reshape(len(dK), -1).T, dP.reshape(len(dP), -1).T
+    K_std = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", dK, C, dK), 0, None)).reshape(K.shape)
     P_std = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", dP, C, dP), 0, None)).reshape(S.shape)
     return K_std, P_std
 
