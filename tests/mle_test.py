@@ -202,7 +202,6 @@ def test_gain_sensitivities_are_the_riccati_derivatives(system):
 
     lay = lk.Layout(2, 1, 1, True)
     rng = np.random.default_rng(0)
-    theta = lay.pack(COST.S, COST.R, np.zeros(2), system.A, system.B)
     idx = np.r_[lay.cost.start:lay.cost.stop, lay.system.start:lay.system.stop]
     d = rng.standard_normal(idx.size)  # one random direction through every parameter
     dS, dR, dA, dB = (np.tensordot(d, x, 1)[None] for x in lk.directions(lay, idx))
@@ -217,3 +216,27 @@ def test_gain_sensitivities_are_the_riccati_derivatives(system):
     (Kp, Pp), (Km, Pm) = at(h), at(-h)
     assert rel(dK[0], (Kp - Km) / (2 * h)) < 1e-6
     assert rel(dP[0], (Pp - Pm) / (2 * h)) < 1e-6
+
+
+@pytest.mark.parametrize("budget,segments", [(30_000, False), (3_000, True)], ids=["trajectories", "segments"])
+def test_per_block_fit_agrees_with_the_whole_fit(budget, segments):
+    starts = [(1.0, -0.5), (-0.5, 0.5), (0.8, 0.3), (-0.3, -0.9)]
+    specs = tuple(TrajectorySpec(x0, 4.0, 0.02, PROBE if i % 2 else None, name=f"t{i}") for i, x0 in enumerate(starts))
+    data = ioc.simulate_dataset(PLANT, COST, specs, noise=0.01, seed=3)
+    data = ioc.Dataset(data.trajectories)  # model-free: A and B shared by the blocks too
+    whole = ioc.fit(data, "mle", certify=False)
+    blocked = ioc.fit(data, "mle", certify=False, jacobian_budget=budget)
+    assert "blocks" not in whole.diagnostics
+    blocks = blocked.diagnostics["blocks"]
+    assert blocks["count"] > 1 and "block" in blocks["note"]
+    # a trajectory cut into segments: more pieces than trajectories
+    assert (sum(blocks["trajectories"]) > len(starts)) == segments
+    assert blocked.converged
+    for key in ("S", "R"):
+        sd = np.asarray(blocked.extras["fisher"][key])
+        sd_whole = np.asarray(whole.extras["fisher"][key])
+        # the same data, within the blocked answer's stated spread; cutting loses information, never adds it
+        assert (np.abs(getattr(blocked, key) - getattr(whole, key)) <= 3 * sd).all()
+        assert (sd >= sd_whole * (1 - 1e-3)).all()
+        if not segments:  # whole trajectories per block: the blocks' steps sum to the whole data's
+            assert (np.abs(getattr(blocked, key) - getattr(whole, key)) <= 0.05 * sd).all()

@@ -324,21 +324,20 @@ def scale_constraint(lay: Layout) -> np.ndarray:
     return row
 
 
-def initial_states(des: Design, lay: Layout, theta, system, sigma) -> np.ndarray:
-    """``theta`` with each trajectory's initial state fitted by weighted least squares (the model is linear in it).
+def initial_states(des: Design, lay: Layout, theta, system, sigma, iterations: int = 1) -> np.ndarray:
+    """``theta`` with each trajectory's initial state fitted by weighted least squares.
 
-    ``sigma``: each channel's noise level (the weights are ``1/σ``).
+    ``sigma``: each channel's noise level (the weights are ``1/σ``). Gauss–Newton steps in the
+    initial states alone, on their exact columns: one is the optimum for the states and inputs (the
+    model is linear in them), the utility (quadratic in them) takes ``iterations`` more to converge.
     """
     theta = np.array(theta, float)
     sl = lay.x0
-    idx = np.arange(sl.start, sl.stop)
-    E = np.zeros((idx.size, theta.size))
-    E[np.arange(idx.size), idx] = 1.0
-    base = means(des, lay, theta, system)[0]
-    cols = (means(des, lay, theta + E, system) - base).T
-    r = observations(des) - base
     w = 1.0 / np.asarray(sigma, float)[channel_index(des)]
-    theta[sl] += np.linalg.lstsq(cols * w[:, None], r * w, rcond=None)[0]
+    for _ in range(iterations):
+        r = observations(des) - means(des, lay, theta, system)[0]
+        cols = jacobian(des, lay, theta, system, initial_states_only=True)[:, sl]
+        theta[sl] += np.linalg.lstsq(cols * w[:, None], r * w, rcond=None)[0]
     return theta
 
 
@@ -352,7 +351,8 @@ def steps_of(lay: Layout, theta, rel: float) -> np.ndarray:
     return rel * scale
 
 
-def jacobian(des: Design, lay: Layout, theta, system, rel: float | None = None) -> np.ndarray:
+def jacobian(des: Design, lay: Layout, theta, system, rel: float | None = None, *,
+             initial_states_only: bool = False) -> np.ndarray:
     """``∂ mean / ∂θ`` (rows, p), exactly; or by central differences of relative step ``rel``.
 
     Exact (``rel=None``): the gain's derivative by the implicit function theorem on the Riccati
@@ -364,7 +364,7 @@ def jacobian(des: Design, lay: Layout, theta, system, rel: float | None = None) 
 
     With ``rel``: the cost's and the system's columns by central differences (the perturbations
     simulated in batches), the initial states' exact as above; the reference the exact columns are
-    checked against.
+    checked against. ``initial_states_only``: the initial states' columns alone (the others zero).
     """
     theta = np.asarray(theta, float)
     n, m = des.n, des.m
@@ -373,7 +373,9 @@ def jacobian(des: Design, lay: Layout, theta, system, rel: float | None = None) 
         A, B = system.A, system.B
     K, Pr = lqr((A, B) if des.dt is None else (A, B, des.dt), sym(S), sym(R))
     rest = np.concatenate([np.arange(lay.cost.start, lay.cost.stop), np.arange(lay.system.start, lay.system.stop)])
-    exact = rel is None
+    if initial_states_only:
+        rest, rel = rest[:0], None
+    exact = rel is None and rest.size > 0  # the sensitivities of the cost's and the system's directions
     if exact:
         dS, dR, dA, dB = directions(lay, rest)
         dK = gain_sensitivities(A, B, R, K, Pr, dS, dR, dA, dB, des.dt is not None)[0]
@@ -417,7 +419,7 @@ def jacobian(des: Design, lay: Layout, theta, system, rel: float | None = None) 
                 J[ixi, rest[sl]] = (2 * np.einsum("ki,kpi->kp", Xr @ S, dXr) + 2 * np.einsum("ki,kpi->kp", Ur @ R, dUr)
                                     + np.einsum("ki,pij,kj->kp", Xr, dS[sl], Xr)
                                     + np.einsum("ki,pij,kj->kp", Ur, dR[sl], Ur))
-    if not exact:
+    if rel is not None:
         h = steps_of(lay, theta, rel)
         for a in range(0, rest.size, BATCH // 2):
             idx = rest[a:a + BATCH // 2]

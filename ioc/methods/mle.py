@@ -106,10 +106,13 @@ def _candidates(problem, system):
 
 
 class _Model:
-    """The likelihood of one problem: its design, layout and fixed system."""
+    """The likelihood of one problem, or of one block of its trajectories: its design, layout and fixed system.
 
-    def __init__(self, problem, model_free):
-        self.des = lk.design(problem.dataset, problem.hold, who="mle")
+    ``utility``: whether the whole data measure the utility (else ``tr(R)`` is held in every block).
+    """
+
+    def __init__(self, problem, model_free, des, utility):
+        self.des = des
         self.lay = lk.Layout(problem.n, problem.m, len(self.des.tracks), model_free)
         self.system = problem.system
         self.y = lk.observations(self.des)
@@ -118,7 +121,7 @@ class _Model:
         rms = np.sqrt(np.bincount(self.index, weights=self.y ** 2, minlength=self.sizes.size) / self.sizes)
         self.rms = rms
         self.floor = lk.NOISE_FLOOR * np.maximum(rms, np.finfo(float).tiny)
-        self.constraint = None if self.des.has_utility else np.concatenate(
+        self.constraint = None if utility else np.concatenate(
             [lk.scale_constraint(self.lay), np.zeros(self.lay.size - self.lay.ns - self.lay.nr)])
 
     def objective(self, theta):
@@ -237,9 +240,8 @@ def _fisher(model, theta, sigma):
     return C
 
 
-def _gain_std(model, theta, C, system):
+def _gain_std(lay, theta, C, system):
     """Delta-method standard errors of ``K`` and ``P`` at the system (their exact derivatives in the cost)."""
-    lay = model.lay
     S, R, _, A, B = lay.unpack(theta)
     sysm = system if A is None else type(system)(A, B, system.dt) if system is not None else None
     if sysm is None:
@@ -251,6 +253,144 @@ def _gain_std(model, theta, C, system):
     K_std = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", dK, C, dK), 0, None)).reshape(K.shape)
     P_std = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", dP, C, dP), 0, None)).reshape(S.shape)
     return K_std, P_std
+
+
+#: Most Jacobian entries (rows × parameters) held at once: 5·10⁷ (400 MB; the Gauss–Newton step holds a
+#: few copies). Larger data are fitted per block (:func:`_partition`).
+JACOBIAN_BUDGET = 50_000_000
+
+
+def _shared(lay, theta) -> np.ndarray:
+    """The parameters every block shares: the cost, then ``A``, ``B`` (model-free)."""
+    return np.concatenate([theta[lay.cost], theta[lay.system]])
+
+
+def _segment(tr, a: int, b: int):
+    """Samples ``a .. b-1`` of a track: a trajectory of its own, from its own initial state."""
+    keep = (tr.rows >= a) & (tr.rows < b)
+    return lk.Track(tr.X[a:b], tr.U[a:b], tr.V[a:b], tr.xi[keep], tr.rows[keep] - a, tr.q[a:b - 1], tr.h)
+
+
+def _partition(des, model_free: bool, budget: int) -> list:
+    """The design itself when its Jacobian fits in ``budget`` entries, else contiguous blocks of it that do.
+
+    A trajectory too long for the budget alone is cut into segments (each fitted from its own initial
+    state: the link across the cut is the only information lost); the pieces are then grouped in order.
+    """
+    n, m = des.n, des.m
+    shared = n * (n + 1) // 2 + m * (m + 1) // 2 + (n * n + n * m if model_free else 0)
+
+    def rows(tracks):
+        return sum(tr.X.shape[0] * (n + m) + tr.rows.size for tr in tracks)
+
+    if rows(des.tracks) * (shared + n * len(des.tracks)) <= budget:
+        return [des]
+    pieces = []
+    for tr in des.tracks:
+        k = tr.X.shape[0]
+        longest = max(int(budget / ((shared + n) * rows([tr]) / k)), 20 * n)
+        cuts = np.linspace(0, k, -(-k // longest) + 1).round().astype(int)
+        pieces += [tr] if cuts.size == 2 else [_segment(tr, a, b) for a, b in zip(cuts[:-1], cuts[1:])]
+    blocks, current = [], []
+    for piece in pieces:
+        if current and rows(current + [piece]) * (shared + n * (len(current) + 1)) > budget:
+            blocks.append(current)
+            current = []
+        current.append(piece)
+    blocks.append(current)
+    return [lk.Design(b, n, m, des.dt, des.hold) for b in blocks]
+
+
+def _with_states(model, z, x0s=None):
+    """The block's ``θ`` at the shared parameters ``z``, its initial states fitted from ``x0s`` (default: each
+    trajectory's first sample); ``(θ, (-2 log L, residuals, σ))``."""
+    lay = model.lay
+    p = lay.ns + lay.nr
+    x0s = np.ravel([tr.X[0] for tr in model.des.tracks]) if x0s is None else np.ravel(x0s)
+    theta = np.concatenate([z[:p], x0s, z[p:]])
+    f, _, sigma = model.objective(theta)
+    if np.isfinite(f):
+        theta = lk.initial_states(model.des, lay, theta, model.system, sigma, iterations=3)
+    return theta, model.objective(theta)
+
+
+def _normal_equations(models, thetas, states) -> tuple:
+    """The whole data's Gauss–Newton normal equations ``(F, g)`` in the shared parameters, block by block.
+
+    Each block's initial states are its own: they are projected out of its weighted rows (a Schur
+    complement), so that the blocks' sums are the whole data's information and gradient with the
+    initial states profiled out, while only one block's Jacobian is held at a time.
+    """
+    F = g = 0.0
+    for model, theta, (_, r, sigma) in zip(models, thetas, states):
+        lay = model.lay
+        w = 1.0 / sigma[model.index]
+        J = lk.jacobian(model.des, lay, theta, model.system) * w[:, None]
+        rw = r * w
+        Jz, Jx = np.hstack([J[:, lay.cost], J[:, lay.system]]), J[:, lay.x0]
+        del J
+        norms = np.linalg.norm(Jx, axis=0)
+        keep = norms > 0
+        if keep.any():
+            Q, sv, _ = np.linalg.svd(Jx[:, keep] / norms[keep], full_matrices=False)
+            Q = Q[:, sv > lk.IDENTIFIABLE * sv[0]]
+            Jz = Jz - Q @ (Q.T @ Jz)
+            rw = rw - Q @ (Q.T @ rw)
+        F = F + Jz.T @ Jz
+        g = g + Jz.T @ rw
+    return F, g
+
+
+def _blocked_gauss_newton(models, lay_z, z, thetas, scale, tol, max_iter, progress):
+    """:func:`_gauss_newton` on the whole data's likelihood, its steps from :func:`_normal_equations`.
+
+    The profiled likelihood is a sum over the blocks (each channel is one trajectory's); each trial
+    refits every block's initial states at the trial ``z`` (the model is linear in them). Returns
+    ``(z, thetas, states, iterations, converged, stalled, history, F)``, ``F`` the information at ``z``.
+    """
+    states = [model.objective(theta) for model, theta in zip(models, thetas)]
+    f = sum(st[0] for st in states)
+    history = []
+    converged = stalled = False
+    it = 0
+    F = None
+    for it in range(1, max_iter + 1):
+        progress(it, max_iter, f"-2 log L = {f:.6g} ({len(models)} blocks)")
+        F, g = _normal_equations(models, thetas, states)
+        rows = [] if scale is None else [scale[None, :]]
+        rows.append(_face_rows(lay_z, z))
+        U = _null_space(np.vstack(rows))
+        Fr, gr = (F, g) if U is None else (U.T @ F @ U, U.T @ g)
+        d = np.sqrt(np.clip(np.diag(Fr), 0.0, None))
+        d = np.where(d > 0, d, 1.0)
+        # rcond 1e-14 on the information: 1e-7 on the Jacobian's singular values, the identifiability threshold
+        step = np.linalg.lstsq(Fr / np.outer(d, d), gr / d, rcond=1e-14)[0] / d
+        gain = float(gr @ step)
+        delta = step if U is None else U @ step
+        p = lay_z.ns + lay_z.nr
+        history.append({"objective": f, "predicted_gain": 0.5 * gain,
+                        "cost_step": float(np.linalg.norm(delta[:p]) / max(np.linalg.norm(z[:p]), 1e-300))})
+        if 0.5 * gain <= tol or np.linalg.norm(delta) <= 1e-13 * np.linalg.norm(z):
+            converged = True
+            break
+        t = 1.0
+        for _ in range(HALVINGS):
+            trial = _psd(lay_z, z + t * delta)
+            fitted = [_with_states(model, trial, theta[model.lay.x0]) for model, theta in zip(models, thetas)]
+            f_new = sum(fit[1][0] for fit in fitted)
+            if f_new < f:
+                break
+            t *= 0.5
+        else:
+            converged = np.linalg.norm(delta) <= 1e-6 * np.linalg.norm(z)
+            stalled = not converged
+            break
+        z, f = trial, f_new
+        thetas, states = [fit[0] for fit in fitted], [fit[1] for fit in fitted]
+        F = None  # the information is now that of the previous point
+    if F is None:
+        F = _normal_equations(models, thetas, states)[0]
+    return z, thetas, states, it, converged, stalled, history, F
 
 
 def _solve(problem) -> IOCResult:
@@ -268,9 +408,10 @@ def _solve(problem) -> IOCResult:
             raise NotIdentifiableError("mle: no system was given and the data do not identify A and B (no "
                                        "exploratory trajectory excites the inputs); pass the system")
     problem.progress(0, 1, "warm start")
-    model = _Model(problem, model_free)
-    lay = model.lay
-    x0s = [tr.X[0] for tr in model.des.tracks]
+    whole = lk.design(dataset, problem.hold, who="mle")
+    budget = JACOBIAN_BUDGET if o.get("jacobian_budget") is None else int(o["jacobian_budget"])
+    models = [_Model(problem, model_free, des, whole.has_utility) for des in _partition(whole, model_free, budget)]
+    lay_z = lk.Layout(n, m, 0, model_free)  # the shared parameters: the cost[, A, B]
     starts, notes = [], []
     if o.get("S0") is not None or o.get("R0") is not None or o.get("warm_start") in (None, "none"):
         from ..data.model import matrix_option
@@ -284,25 +425,47 @@ def _solve(problem) -> IOCResult:
                               "and R0=", status="no-start")
     best = None
     for name, S, R in starts:
-        theta = lay.pack(S, R, x0s, start_system.A, start_system.B) if model_free else lay.pack(S, R, x0s)
         try:
             lqr(start_system if model_free else system, S, R)
         except IOCError:  # a singular S without a stabilising solution: nudged into the interior
             S = S + 1e-6 * max(np.trace(S) / n, 1.0) * np.eye(n)
-            theta[:lay.ns] = S[np.triu_indices(n)]
-        f, _, sigma = model.objective(theta)
-        if np.isfinite(f):
-            theta = lk.initial_states(model.des, lay, theta, model.system, sigma)
-            f = model.objective(theta)[0]
+        z = lay_z.pack(S, R, np.zeros((0, n)), start_system.A, start_system.B) if model_free else \
+            lay_z.pack(S, R, np.zeros((0, n)))
+        thetas, f = [], 0.0
+        for model in models:
+            theta, state = _with_states(model, z)
+            thetas.append(theta)
+            f += state[0]
         if best is None or f < best[0]:
-            best = (f, name, theta)
+            best = (f, name, thetas)
     if best is None or not np.isfinite(best[0]):
         raise SolverError("mle: no start has a stabilising LQR gain", status="bad-start")
-    _, start_name, theta = best
+    _, start_name, thetas = best
     tol = 1e-6 if o.get("tol") is None else float(o["tol"])
     max_iter = 50 if o.get("max_iter") is None else int(o["max_iter"])
-    theta, f, r, sigma, iters, converged, stalled, history = _gauss_newton(model, theta, tol, max_iter,
-                                                                           problem.progress)
+    if len(models) == 1:
+        model = models[0]
+        theta, f, r, sigma, iters, converged, stalled, history = _gauss_newton(model, thetas[0], tol, max_iter,
+                                                                               problem.progress)
+        z = _shared(model.lay, theta)
+        # the observed Fisher information at the optimum: the uncertainty, and the identifiability verdict
+        C = _fisher(model, theta, sigma)
+        des = model.des
+    else:
+        scale = None if whole.has_utility else np.concatenate([lk.scale_constraint(lay_z),
+                                                               np.zeros(lay_z.size - lay_z.ns - lay_z.nr)])
+        z = _shared(models[0].lay, thetas[0])
+        z, thetas, states, iters, converged, stalled, history, F = _blocked_gauss_newton(
+            models, lay_z, z, thetas, scale, tol, max_iter, problem.progress)
+        # the information as a Jacobian (root'root = F) for the covariance and the identifiability verdict
+        lam, V = np.linalg.eigh(F)
+        root = (V * np.sqrt(np.clip(lam, 0.0, None))).T
+        C = lk.information_covariance(root, np.ones(root.shape[0]), lay_z, z,
+                                      constraint=None if scale is None else scale[:lay_z.ns + lay_z.nr], who="mle")
+        f = float(sum(st[0] for st in states))
+        r = np.concatenate([st[1] for st in states])
+        sigma = np.concatenate([st[2] for st in states])
+        des = lk.Design([tr for model in models for tr in model.des.tracks], n, m, whole.dt, whole.hold)
     warnings = []
     if stalled:
         warnings.append(warning_text("mle: the line search found no decrease of the likelihood along the Gauss–Newton "
@@ -312,18 +475,16 @@ def _solve(problem) -> IOCResult:
         warnings.append(warning_text(f"mle: the Gauss–Newton iteration spent its budget of {max_iter} iterations "
                                      "before the likelihood's stopping test; returned the last iterate, not "
                                      "converged; pass a larger max_iter=", ConvergenceWarning))
-    S, R, _, A, B = lay.unpack(theta)
+    S, R, _, A, B = lay_z.unpack(z)
     S, R = sym(S), sym(R)
     sysm = system if not model_free else type(start_system)(A, B, start_system.dt)
     K, P = lqr(sysm, S, R)
-    # the observed Fisher information at the optimum: the uncertainty, and the identifiability verdict
-    C = _fisher(model, theta, sigma)
     sd = np.sqrt(np.clip(np.diag(C), 0, None))
-    K_std, P_std = _gain_std(model, theta, C, sysm)
-    fisher = {"S": unvech(sd[:lay.ns], n), "R": unvech(sd[lay.ns:], m), "K": K_std, "P": P_std}
+    K_std, P_std = _gain_std(lay_z, z, C, sysm)
+    fisher = {"S": unvech(sd[:lay_z.ns], n), "R": unvech(sd[lay_z.ns:], m), "K": K_std, "P": P_std}
     resid_rms = {"x": [], "u": [], "xi": []}
     c = 0
-    for tr in model.des.tracks:
+    for tr in des.tracks:
         resid_rms["x"].append(sigma[c:c + n].tolist())
         resid_rms["u"].append(sigma[c + n:c + n + m].tolist())
         c += n + m
@@ -333,14 +494,26 @@ def _solve(problem) -> IOCResult:
         else:
             resid_rms["xi"].append(None)
     diagnostics = {"start": start_name, "starts_failed": notes, "neg2_log_likelihood": f, "iterations": iters,
-                   "hold": model.des.hold, "model": "model-free (A, B estimated)" if model_free else "model-based",
-                   "scale": "utility" if model.des.has_utility else f"tr(R) = {np.trace(R):g} (the start's)",
+                   "hold": whole.hold, "model": "model-free (A, B estimated)" if model_free else "model-based",
+                   "scale": "utility" if whole.has_utility else f"tr(R) = {np.trace(R):g} (the start's)",
                    "noise_levels": resid_rms, "history": history[-5:]}
-    robust, white = residual_levels(model.des, r)
+    if len(models) > 1:
+        rows = lk.observations(whole).size
+        diagnostics["blocks"] = {
+            "count": len(models), "trajectories": [len(model.des.tracks) for model in models],
+            "budget": budget,
+            "note": f"the whole data's Jacobian ({rows} rows × {lk.Layout(n, m, len(whole.tracks), model_free).size} "
+                    f"parameters) exceeds jacobian_budget={budget:g} entries: fitted per block of trajectories (a "
+                    "trajectory too long alone cut into segments, each from its own initial state), each "
+                    "Gauss–Newton step combining the blocks by their Fisher information (docs/design.md §3.8); "
+                    "noise_levels are per block trajectory"}
+    robust, white = residual_levels(des, r)
     # the certificate's floor reads the accuracy in the cost's relative units (``tol`` is in log-likelihood units)
     accuracy = history[-1]["cost_step"] if converged and history else 0.0
+    sizes = np.concatenate([model.sizes for model in models])
+    rms = np.concatenate([model.rms for model in models])
     extras = {"accuracy": accuracy, "fisher": fisher,
-              "likelihood": {"robust": robust, "white": white, "sizes": model.sizes, "rms": model.rms}}
+              "likelihood": {"robust": robust, "white": white, "sizes": sizes, "rms": rms}}
     if model_free:
         diagnostics["A"], diagnostics["B"] = A.tolist(), B.tolist()
     return IOCResult("mle", S=S, R=R, P=P, K=K, converged=converged, iterations=iters, warnings=warnings,
@@ -353,6 +526,9 @@ OPTIONS = (
     opt.S0, opt.R0,
     opt.Option("estimate_system", False, "estimate A and B with the cost even when a system is given "
                "(the model-free likelihood)", opt.boolean),
+    opt.Option("jacobian_budget", None, "most Jacobian entries (rows × parameters) held at once (default 5e7, "
+               "400 MB); larger data are fitted per block of trajectories and the blocks combined by their "
+               "information", opt.number(1000.0), metavar="ENTRIES"),
     opt.MAX_ITER,
     opt.TOL,  # mle: the step's predicted gain in log-likelihood (default 1e-6)
 )
