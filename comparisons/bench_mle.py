@@ -9,6 +9,9 @@
 2. **Growth.** The random plant with its trajectories 1, 4 and 16 times longer (6·10³ to 10⁵
    samples): mle's CPU time, its iterations and the exponent of CPU against samples (goal: 10⁵
    samples at n = 6 in under a minute).
+3. **Per block.** The longest of those again with ``jacobian_budget`` a quarter of its Jacobian, so that
+   it is fitted per block (docs/design.md §3.8): CPU, the blocks, and the answer's distance from the
+   whole fit in its own standard deviations.
 
 CPU time (``time.process_time``) is what is compared: the machine is shared, and wall time moves with
 its load. OpenBLAS runs on one thread, as inside every fit.
@@ -40,10 +43,10 @@ import ioc  # noqa: E402
 PLANTS = ("f16-nondiagonal", "two-mass-mimo", "two-mass-100hz", "random-n6")
 
 
-def cpu(method, data, system):
+def cpu(method, data, system, **options):
     """``(CPU seconds, result)`` of one fit without certificate."""
     start = time.process_time()
-    r = ioc.fit(data, method, system, certify=False)
+    r = ioc.fit(data, method, system, certify=False, **options)
     return time.process_time() - start, r
 
 
@@ -80,7 +83,19 @@ def growth(factors):
         rows.append({"samples": int(sum(tr.X.shape[0] for tr in data)), "mle_cpu": secs,
                      "iterations": int(r.iterations), "converged": bool(r.converged), "S_error": err})
         print(f"{rows[-1]['samples']} samples: mle {secs:.1f} s CPU, {r.iterations} iterations", flush=True)
-    return rows
+    # the longest per block: a quarter of its Jacobian's entries
+    n, m, T = sc.system.A.shape[0], sc.system.B.shape[1], len(data)
+    rows_ = sum(tr.X.shape[0] * (n + m + 1) for tr in data)  # states, inputs and the utility on every sample
+    entries = rows_ * (n * (n + 1) // 2 + m * (m + 1) // 2 + n * T)
+    secs_b, b = cpu("mle", data, sc.system, jacobian_budget=entries // 4)
+    sd = np.concatenate([np.ravel(b.extras["fisher"]["S"]), np.ravel(b.extras["fisher"]["R"])])
+    diff = np.concatenate([np.ravel(b.S - r.S), np.ravel(b.R - r.R)])
+    blocked = {"samples": rows[-1]["samples"], "mle_cpu": secs_b, "whole_cpu": secs,
+               "blocks": int(b.diagnostics.get("blocks", {}).get("count", 1)), "iterations": int(b.iterations),
+               "max_diff_in_std": float(np.max(np.abs(diff) / sd))}
+    print(f"per block: {blocked['blocks']} blocks, {secs_b:.1f} s CPU, at {blocked['max_diff_in_std']:.2g} std of "
+          "the whole fit", flush=True)
+    return rows, blocked
 
 
 def main(argv=None):
@@ -91,7 +106,7 @@ def main(argv=None):
     warnings.simplefilter("ignore")
     out = out_dir(args.out)
     side = beside_sdp(PLANTS, 2 if args.quick else 4)
-    grow = growth((1, 4) if args.quick else (1, 4, 16))
+    grow, blocked = growth((1, 4) if args.quick else (1, 4, 16))
     slope = fit_slope([r["samples"] for r in grow], [r["mle_cpu"] for r in grow])
     md = ["# mle's cost", "", "CPU seconds per fit (`certify=False`), 1 % noise, utility on every sample; median of "
           "paired runs.", "", markdown_table(["plant", "n", "samples", "mle", "sdp", "mle / sdp"], [
@@ -99,9 +114,13 @@ def main(argv=None):
               for r in side]), "", "Growth on the random plant (n = 6, m = 2):", "",
           markdown_table(["samples", "mle CPU (s)", "iterations", "S error"], [
               (r["samples"], f"{r['mle_cpu']:.1f}", r["iterations"], f"{r['S_error']:.2g}") for r in grow]),
-          "", f"CPU grows as samples^{slope:.2f}."]
+          "", f"CPU grows as samples^{slope:.2f}.", "",
+          f"Per block ({blocked['samples']} samples, `jacobian_budget` a quarter of its Jacobian): "
+          f"{blocked['blocks']} blocks, {blocked['mle_cpu']:.1f} s CPU (whole: {blocked['whole_cpu']:.1f} s), "
+          f"{blocked['iterations']} iterations, the answer within {blocked['max_diff_in_std']:.2g} standard "
+          "deviations of the whole fit's."]
     (out / "bench_mle.md").write_text("\n".join(md) + "\n")
-    write_json({"beside_sdp": side, "growth": grow, "slope": slope}, out / "bench_mle.json")
+    write_json({"beside_sdp": side, "growth": grow, "slope": slope, "blocked": blocked}, out / "bench_mle.json")
     print("\n".join(md))
     return 0
 
