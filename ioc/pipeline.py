@@ -283,12 +283,12 @@ def _system_note(system, scaling) -> dict:
 
 def _attach_point(result, point, with_uncertainty: bool, level: float) -> None:
     """``x_ref``, ``u_ref`` on the result, their standard errors and intervals with its uncertainty."""
-    from scipy.stats import norm
+    from .core.distributions import normal_quantile
 
     result.x_ref, result.u_ref = point.x.copy(), point.u.copy()
     result.diagnostics["offset"] = point.as_dict()
     if with_uncertainty and result.uncertainty is not None and point.x_std is not None:
-        z = float(norm.ppf(0.5 + level / 2))
+        z = float(normal_quantile(0.5 + level / 2))
         for key, est, std in (("x_ref", point.x, point.x_std), ("u_ref", point.u, point.u_std)):
             result.uncertainty[f"{key}_std"] = std
             result.uncertainty[f"{key}_lower"] = est - z * std
@@ -565,7 +565,7 @@ def _point_check(problem, certificate, certify, scaling) -> None:
     the jackknife's standard errors allow at the certificate's level (Bonferroni over the ``n + m``
     entries): no expert ``u = -Kx`` gives such data.
     """
-    from scipy.stats import t as student
+    from .core.distributions import student_quantile
 
     if problem.dataset is None:
         return
@@ -576,7 +576,7 @@ def _point_check(problem, certificate, certify, scaling) -> None:
     if point.x_std is None:
         return
     k = point.x.size + point.u.size
-    limit = float(student.ppf(1 - certify / (2 * k), point.groups - 1))
+    limit = float(student_quantile(1 - certify / (2 * k), point.groups - 1))
     z = point.significance()
     passed = bool(z <= limit)
     x, u = point.x * scaling.dx, point.u * scaling.du

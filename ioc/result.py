@@ -244,9 +244,9 @@ class IOCResult:
             else:
                 z = _z(level)
                 if u.get(f"{key}_dof") is not None:  # a sandwich's intervals: Student's t at each entry's dof
-                    from scipy.stats import t as student
+                    from .core.distributions import student_quantile
 
-                    z = student.ppf(0.5 + float(level) / 2, np.asarray(u[f"{key}_dof"], float))
+                    z = student_quantile(0.5 + float(level) / 2, np.asarray(u[f"{key}_dof"], float))
                 est = np.asarray(getattr(self, key), float)
                 out[key] = (est - z * np.asarray(std, float), est + z * np.asarray(std, float))
         return out
@@ -349,9 +349,9 @@ class IOCResult:
 
 
 def _z(level: float) -> float:
-    from scipy.stats import norm
+    from .core.distributions import normal_quantile
 
-    return float(norm.ppf(0.5 + float(level) / 2))
+    return float(normal_quantile(0.5 + float(level) / 2))
 
 
 def _sci(v) -> str:

@@ -60,3 +60,23 @@ def test_the_console_script_does_not_import_numpy(flag):
     assert module in modules
     assert not {m for m in modules if m == "numpy" or m.startswith("numpy.")}, flag
     assert proc.stdout.startswith("ioc ") if flag == "--version" else proc.stdout.startswith("usage: ioc")
+
+
+def test_a_certified_fit_does_not_import_scipy_stats(tmp_path):
+    # scipy.stats parses every distribution's docstring at import (about a second of CPU, issue 32): the
+    # quantiles the certificate, the intervals and the operating-point check use come from scipy.special
+    from ioc.io import write_csv
+
+    path = tmp_path / "data.csv"
+    write_csv(ioc.get_scenario("f16-nondiagonal").dataset(), path)
+    proc = subprocess.run([sys.executable, "-X", "importtime", "-m", "ioc", "fit", str(path), "--method", "oneshot",
+                           "--uncertainty", "linearized", "--json", str(tmp_path / "out.json"), "--quiet"],
+                          capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    modules = _imported(proc.stderr)
+    assert "ioc.assess.certificate" in modules and "scipy.special" in modules  # certified, with intervals
+    assert not {m for m in modules if m == "scipy.stats" or m.startswith("scipy.stats.")}
+    import json
+
+    out = json.loads((tmp_path / "out.json").read_text())
+    assert out["uncertainty"] is not None and out["certificate"] is not None

@@ -220,9 +220,9 @@ NOT_APPLICABLE = "—"
 
 def z_of(level: float) -> float:
     """The normal quantile of a two-sided interval at ``level`` (intervals are ``estimate ± z·std``)."""
-    from scipy.stats import norm
+    from ..core.distributions import normal_quantile
 
-    return float(norm.ppf(0.5 + float(level) / 2))
+    return float(normal_quantile(0.5 + float(level) / 2))
 
 
 def interval_level(rows) -> float:

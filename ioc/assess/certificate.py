@@ -721,13 +721,13 @@ def _likelihood_fit(fit: dict, level: float) -> dict:
     alike), the worst channel's ratio at ``level`` (Bonferroni over the channels). Noise correlated
     between samples is outside this likelihood's model, and fails the test as a misfit does.
     """
-    from scipy.stats import norm
+    from ..core.distributions import normal_quantile
 
     sizes = np.asarray(fit["sizes"], float)
     # the model's own accuracy (the probe's cubic between samples, O(h⁴): about 1e-8 of a channel) is no misfit
     floor = MODEL_ACCURACY * np.asarray(fit["rms"], float)
     ratio = np.asarray(fit["robust"], float) / np.maximum(np.asarray(fit["white"], float), np.maximum(floor, _TINY))
-    z = float(norm.ppf(1.0 - level / max(ratio.size, 1)))
+    z = float(normal_quantile(1.0 - level / max(ratio.size, 1)))
     tol = 1.0 + z * LIKELIHOOD_SE / np.sqrt(sizes) + LIKELIHOOD_MARGIN
     worst = int(np.argmax(ratio / tol))
     value, bound = float(ratio[worst]), float(tol[worst])

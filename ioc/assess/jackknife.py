@@ -209,7 +209,7 @@ def quadratic_test(d, cov, df, level, metric=None, bias=None, floor: float = 0.0
     ``d ~ N(0, cov)`` (Satterthwaite's scaled F, see the module notes); the bias part is the
     size of ``bias`` in the same metric; ``floor`` (the arithmetic's) is added last.
     """
-    from scipy.stats import f as fisher
+    from ..core.distributions import fisher_isf, fisher_sf
 
     d = np.asarray(d, float).ravel()
     W = np.eye(d.size) if metric is None else 0.5 * (metric + metric.T)
@@ -224,6 +224,6 @@ def quadratic_test(d, cov, df, level, metric=None, bias=None, floor: float = 0.0
         return QuadraticTest(value, b + floor, float(value <= b + floor), 0.0, 0.0, b)
     h = trace ** 2 / float(np.sum(lam ** 2))
     nu = df * h
-    noise = float(np.sqrt(trace * fisher.isf(level, h, nu)))
-    p = float(fisher.sf(max(value - b - floor, 0.0) ** 2 / trace, h, nu))
+    noise = float(np.sqrt(trace * fisher_isf(level, h, nu)))
+    p = float(fisher_sf(max(value - b - floor, 0.0) ** 2 / trace, h, nu))
     return QuadraticTest(value, noise + b + floor, p, h, noise, b)

@@ -489,7 +489,7 @@ def to_user_units(unc: dict, result, scaling) -> dict:
     ``N_std, N_lower, N_upper, N_dof`` (its bootstrap): None where ``unc`` has no
     ``K_std`` / ``P_std`` (a result without ``P``).
     """
-    from scipy.stats import norm
+    from ..core.distributions import normal_quantile
 
     S_std, R_std, K_std, P_std = unc["S_std"], unc["R_std"], unc.get("K_std"), unc.get("P_std")
     N_std = unc.get("N_std")
@@ -500,7 +500,7 @@ def to_user_units(unc: dict, result, scaling) -> dict:
         K_std = None if K_std is None else np.abs(scaling.gain(K_std, inverse=True))
         P_std = None if P_std is None else np.abs(scaling.state_weight(P_std, inverse=True))
         N_std = None if N_std is None else np.abs(scaling.cross_weight(N_std, inverse=True))
-    z = float(norm.ppf(0.5 + unc["level"] / 2))
+    z = float(normal_quantile(0.5 + unc["level"] / 2))
     wide = [name for name, X, sd in (("S", result.S, S_std), ("R", result.R, R_std))
             if z * np.linalg.norm(sd) >= np.linalg.norm(X)]
     if wide:  # docs/design.md §8: a family the data leave (all but) open shows as intervals that do not close
@@ -513,9 +513,9 @@ def to_user_units(unc: dict, result, scaling) -> dict:
     def quantile(name):  # Student's t at each entry's degrees of freedom where the sandwich has them
         if dof.get(name) is None:
             return z
-        from scipy.stats import t as student
+        from ..core.distributions import student_quantile
 
-        return student.ppf(0.5 + unc["level"] / 2, np.asarray(dof[name], float))
+        return student_quantile(0.5 + unc["level"] / 2, np.asarray(dof[name], float))
 
     out = {"method": unc["method"], "level": unc["level"], "samples": unc["samples"], "S_std": S_std,
            "R_std": R_std, "S_lower": result.S - quantile("S") * S_std, "S_upper": result.S + quantile("S") * S_std,

@@ -56,6 +56,9 @@ smooth rules keep their rows and their error estimate takes in ``share · (smoot
 
 from __future__ import annotations
 
+import copy
+import threading
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -577,6 +580,24 @@ def dataset_hold(dataset, hold: str = "auto", rule: str = "auto"):
     """
     discrete = dataset.is_discrete
     hold = check_hold(hold, discrete)
+    key = (hold, rule)
+    with _LAST_LOCK:
+        ref, last_key, last = _LAST
+    if ref is not None and ref() is dataset and last_key == key:
+        return last[0], copy.deepcopy(last[1])
+    out = _dataset_hold(dataset, hold, rule, discrete)
+    with _LAST_LOCK:  # a dataset and its arrays are immutable: its hold is the same the next time it is asked
+        _LAST[:] = [weakref.ref(dataset), key, (out[0], copy.deepcopy(out[1]))]
+    return out
+
+
+#: The last dataset's resolved hold: the statistics and the operating-point check of one fit both ask
+#: for it, and at 10⁶ samples its regressions take half a second (issue 32).
+_LAST = [None, None, None]
+_LAST_LOCK = threading.Lock()
+
+
+def _dataset_hold(dataset, hold, rule, discrete):
     if rule != "auto" and not discrete:
         if hold in ("foh", "zoh"):
             raise InputError(f"rule={rule!r} integrates a smooth input; hold={hold!r} has its own rule (leave rule "

@@ -109,7 +109,43 @@ def robust_rms(E: np.ndarray) -> np.ndarray:
 
 def _local_squares(E: np.ndarray, runs: int, start: int = 0) -> np.ndarray:
     """The median square of each of ``runs`` consecutive runs of :data:`LOCAL` rows of ``E`` from ``start``."""
-    return np.median(E[start:start + runs * LOCAL].reshape(runs, LOCAL, *E.shape[1:]) ** 2, axis=1)
+    # LOCAL is odd: the median is the middle order statistic, which partition finds (np.median's value, less work)
+    sq = E[start:start + runs * LOCAL].reshape(runs, LOCAL, *E.shape[1:]) ** 2
+    return np.partition(sq, LOCAL // 2, axis=1)[:, LOCAL // 2]
+
+
+def uniform_grid(tau: np.ndarray) -> bool:
+    """Are the sample times ``tau`` evenly spaced (to 1e-9 of the largest step)?"""
+    steps = np.diff(tau)
+    return bool(steps.size) and bool(np.ptp(steps) <= 1e-9 * np.abs(steps).max())
+
+
+def _differences(tau: np.ndarray, Y: np.ndarray) -> dict:
+    """The unit-norm divided differences of ``Y`` of every order in :data:`ORDERS` the record allows.
+
+    On an even grid the d-th difference is the first difference of the (d-1)-th, scaled by the
+    binomial stencil's norm: one subtraction per order instead of d + 1 products (the same
+    numbers to rounding).
+    """
+    k = Y.shape[0]
+    diffs = {}
+    if uniform_grid(tau):
+        from math import comb
+
+        raw = Y
+        for d in range(1, max(ORDERS) + 1):
+            if k < d + 3:
+                break
+            raw = raw[1:] - raw[:-1]
+            if d in ORDERS:
+                diffs[d] = raw / np.sqrt(comb(2 * d, d))  # Σ_i C(d, i)² = C(2d, d)
+        return diffs
+    for d in ORDERS:
+        if k < d + 3:
+            break
+        w = _difference_weights(tau, d)
+        diffs[d] = sum(w[i][:, None] * Y[i:k - d + i] for i in range(d + 1))
+    return diffs
 
 
 def _difference_weights(tau: np.ndarray, d: int):
@@ -120,8 +156,7 @@ def _difference_weights(tau: np.ndarray, d: int):
     or of scalars (uniform grid).
     """
     k = tau.size
-    steps = np.diff(tau)
-    if np.ptp(steps) <= 1e-9 * np.abs(steps).max():
+    if uniform_grid(tau):
         from math import comb
 
         w = np.array([(-1.0) ** (d - i) * comb(d, i) for i in range(d + 1)])
@@ -193,12 +228,7 @@ def _difference_scale(t: np.ndarray, Y: np.ndarray) -> np.ndarray:
     best = np.full(c, np.inf)
     # Time in units of the typical step: high-order divided differences over tiny steps overflow.
     tau = (t - t[0]) / max(np.median(np.diff(t)) if k > 1 else 1.0, np.finfo(float).tiny)
-    diffs = {}
-    for d in ORDERS:
-        if k < d + 3:
-            break
-        w = _difference_weights(tau, d)
-        diffs[d] = sum((w[i][:, None] if np.ndim(w[i]) else w[i]) * Y[i:k - d + i] for i in range(d + 1))
+    diffs = _differences(tau, Y)
     if not diffs:
         return np.zeros(c)
     runs = (k - max(diffs)) // LOCAL
@@ -209,9 +239,10 @@ def _difference_scale(t: np.ndarray, Y: np.ndarray) -> np.ndarray:
         # a channel where few runs show noise (noise-free data, where rounding is all): the median over the record
         few = noise.sum(axis=0) < max(2, runs // 4)
         for d, L in local.items():
-            mean = np.mean(L, axis=0)
-            median = np.median(diffs[d] ** 2, axis=0) / MEDIAN_CHI2_1
-            best = np.minimum(best, np.sqrt(np.where(few, median, mean / MEDIAN_CHI2_1_LOCAL)))
+            scale = np.mean(L, axis=0) / MEDIAN_CHI2_1_LOCAL
+            if few.any():  # the record's median square, read only where it is used
+                scale[few] = np.median(diffs[d][:, few] ** 2, axis=0) / MEDIAN_CHI2_1
+            best = np.minimum(best, np.sqrt(scale))
     else:
         for d, e in diffs.items():
             best = np.minimum(best, robust_rms(e) / np.sqrt(LOCAL_ORDER_BIAS[d]))
