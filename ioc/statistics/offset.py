@@ -101,15 +101,13 @@ class OperatingPoint:
 
 
 def _rows(dataset: Dataset, window: int, hold: str):
-    """Per window ``[Ix, Iu, T, δx]``, per sample ``[X, 1, U - V]`` and the utility samples, with group ids."""
+    """Per window ``[Ix, Iu, T, δx]`` (with and without the quadrature correction), the per-sample rows
+    ``[X, 1, U - V]`` (:class:`_GainRows`, never formed) and the trajectories with a utility."""
     held, _ = dataset_hold(dataset, hold)
     discrete = dataset.is_discrete
     lin, raw, util = [], [], []
-    # the per-sample rows [X, 1, U - V] of every trajectory in one array, filled in place
     ends = [((tr.k - 1) // window) * window + 1 for tr in dataset.trajectories]
-    gain = np.empty((sum(ends), dataset.n + 1 + dataset.m))
-    at = 0
-    for tr, e in zip(dataset.trajectories, ends):
+    for tr in dataset.trajectories:
         w = (tr.k - 1) // window
         if w == 0:
             raise InputError(f"trajectory {tr.name} has {tr.k} samples, fewer than one window of {window} intervals")
@@ -117,10 +115,13 @@ def _rows(dataset: Dataset, window: int, hold: str):
         alt, factor, exact = alternative_rule(r, window)
         rules = (r,) if alt is None else (r, alt)
         # in chunks of windows: a whole long trajectory's quadratic features at once held hundreds of MB
-        parts = [segment_features(tr.t, tr.X, tr.U, window, rules, a, min(CHUNK_WINDOWS, w - a), V=tr.V)
-                 for a in range(0, w, CHUNK_WINDOWS)]
-        rows = {q: (None, np.vstack([p[q][1] for p in parts])) for q in rules}
-        del parts
+        parts = {q: [] for q in rules}
+        for a in range(0, w, CHUNK_WINDOWS):  # the linear rows kept, each chunk's quadratic ones dropped
+            feats = segment_features(tr.t, tr.X, tr.U, window, rules, a, min(CHUNK_WINDOWS, w - a), V=tr.V)
+            for q in rules:
+                parts[q].append(feats[q][1])
+        rows = {q: (None, np.vstack(parts[q])) for q in rules}
+        del parts, feats
         Ix_Iu_dx = rows[r][1]
         n, m = tr.n, tr.m
         edges = np.arange(w + 1) * window
@@ -129,12 +130,58 @@ def _rows(dataset: Dataset, window: int, hold: str):
         if alt is not None and exact:  # the rule's estimated quadrature error removed (as the statistics do)
             Ix_Iu_dx = Ix_Iu_dx - factor * (rows[alt][1] - Ix_Iu_dx)
         lin.append(np.column_stack([Ix_Iu_dx[:, :n + m], T, Ix_Iu_dx[:, n + m:]]))
-        gain[at:at + e, :n], gain[at:at + e, n] = tr.X[:e], 1.0
-        gain[at:at + e, n + 1:] = tr.U[:e] if tr.V is None else tr.U[:e] - tr.V[:e]
-        at += e
         if tr.xi is not None:
             util.append(tr)  # its utility samples, read in chunks (_utility_offset)
-    return lin, raw, gain, util
+    return lin, raw, _GainRows(dataset.trajectories, ends), util
+
+
+class _GainRows:
+    """The per-sample rows ``[X, 1, U - V]`` of the first ``ends[i]`` samples of each trajectory, stacked.
+
+    Only their group factors and column scales are read, so they are built a piece at a time from the
+    trajectories' arrays: at 10⁶ samples the stacked rows and their copies held about 120 MB (issue 32).
+    """
+
+    def __init__(self, trajectories, ends):
+        self.trajectories, self.ends = trajectories, ends
+        self.shape = (int(sum(ends)), trajectories[0].n + 1 + trajectories[0].m)
+
+    def pieces(self):
+        """``(X, U - V)`` of consecutive pieces of at most ``CHUNK_WINDOWS`` samples, in row order."""
+        for tr, e in zip(self.trajectories, self.ends):
+            for a in range(0, e, CHUNK_WINDOWS):
+                b = min(a + CHUNK_WINDOWS, e)
+                yield tr.X[a:b], (tr.U[a:b] if tr.V is None else tr.U[a:b] - tr.V[a:b])
+
+    def factors(self, groups: int) -> list:
+        """Triangular factors of the rows in ``groups`` contiguous groups (``np.array_split``'s)."""
+        rows, cols = self.shape
+        size, extra = divmod(rows, groups)
+        stops = np.cumsum([size + (g < extra) for g in range(groups)])
+        folders = [Folder(cols) for _ in range(groups)]
+        at, g = 0, 0
+        for X, W in self.pieces():
+            i = 0
+            while i < X.shape[0]:
+                j = min(X.shape[0], i + int(stops[g]) - at)
+                folders[g].add((X[i:j], np.ones((j - i, 1)), W[i:j]))
+                at += j - i
+                i = j
+                if at == stops[g] and g + 1 < groups:
+                    g += 1
+        return [f.R for f in folders]
+
+    def __array__(self, dtype=None, copy=None):
+        """The stacked rows themselves (for a check on a small dataset; the fit reads only the factors)."""
+        M = np.vstack([np.hstack([X, np.ones((X.shape[0], 1)), W]) for X, W in self.pieces()])
+        return M if dtype is None else M.astype(dtype)
+
+    def scale(self) -> np.ndarray:
+        """The root mean square of each column of ``X`` and ``U - V``."""
+        total = np.zeros(self.shape[1] - 1)
+        for X, W in self.pieces():
+            total += np.concatenate([np.einsum("ij,ij->j", X, X), np.einsum("ij,ij->j", W, W)])
+        return np.sqrt(total / self.shape[0])
 
 
 def _steps(dataset: Dataset):
@@ -285,12 +332,12 @@ def operating_point(dataset: Dataset, window: int | None = None, hold: str = "au
                              f"{'discrete' if system.dt is not None else 'continuous'} time) does not fit the data")
         model = (system.A - np.eye(n) if dataset.is_discrete else system.A, system.B)
     L, Z = np.vstack(lin), gain
-    scale = np.sqrt(np.mean(np.square(Z[:, np.r_[:n, n + 1:n + 1 + m]]), axis=0))
+    scale = Z.scale()
     # Every regression works on the triangular factors of contiguous row groups (R'R = M'M: the same least
     # squares, and the same inner products for the given system's d): a deleted group is a factor left out,
     # not a copy of the per-sample rows (at 10^6 samples the copies took 10 s and 350 MB, issue 32)
     groups = _groups(L.shape[0])
-    FL, FZ = _factors(L, groups), _factors(Z, groups)
+    FL, FZ = _factors(L, groups), Z.factors(groups)
     x, u, c, K = _point(FL, FZ, n, m, model)
     x_raw, u_raw, _, _ = _point(_factors(np.vstack(raw), groups), FZ, n, m, model)
     quadrature = np.abs(np.concatenate([x_raw - x, u_raw - u]))  # the correction's size: the rule's error
@@ -299,7 +346,7 @@ def operating_point(dataset: Dataset, window: int | None = None, hold: str = "au
     if xs is not None:  # the pure expert's exact recursion, where it is the more precise of the two
         Zs = steps[0]
         gs = _groups(Zs.shape[0])
-        FS, FZs = _factors(Zs, gs), (FZ if gs == groups else _factors(Z, gs))
+        FS, FZs = _factors(Zs, gs), (FZ if gs == groups else Z.factors(gs))
         sizes = [len(r) for r in np.array_split(np.arange(Zs.shape[0]), gs)]
 
         def step_rep(g):

@@ -1,0 +1,46 @@
+"""What the fit's steps hold beside the data on a long record (issue 32: peak memory at 10⁶ samples).
+
+Measured with ``tracemalloc`` (NumPy reports its buffers to it): byte counts, not timings, so the
+same on any machine.
+"""
+
+import tracemalloc
+
+import numpy as np
+
+import ioc
+from ioc.core.parallel import one_blas_thread
+from ioc.data.simulate import TrajectorySpec, simulate_dataset
+from ioc.statistics.offset import operating_point
+
+
+def _long_dataset(samples):
+    sc = ioc.get_scenario("f16-nondiagonal")
+    expert, explore = sc.specs
+    long = TrajectorySpec(explore.x0, samples * explore.dt, explore.dt, explore.probe, name=explore.name)
+    return simulate_dataset(sc.system, sc.cost, (expert, long), sc.utility)
+
+
+def _peak(fn):
+    tracemalloc.start()
+    try:
+        fn()
+        return tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+def test_the_operating_points_memory_grows_slower_than_the_data():
+    # its gain regression's per-sample rows [X, 1, U - V] are folded a piece at a time into the jackknife
+    # groups' factors; stacked (with the copies taken for their scale) they grew by about the data's size
+    grow = {}
+    with one_blas_thread():
+        for samples in (60_000, 180_000):
+            ds = _long_dataset(samples)
+            data = sum(a.nbytes for tr in ds for a in (tr.t, tr.X, tr.U, tr.V, tr.xi) if a is not None)
+            first = operating_point(ds)  # the input's hold resolved once (it is kept for the dataset)
+            grow[samples] = data, _peak(lambda ds=ds: operating_point(ds))
+            again = operating_point(ds)
+            np.testing.assert_array_equal(again.x, first.x)
+    (d0, p0), (d1, p1) = grow.values()
+    assert p1 - p0 < 0.6 * (d1 - d0), grow
