@@ -635,13 +635,14 @@ def _one_blas_thread():
 
 
 def _reuse_freed_memory():
-    """Ask glibc's allocator to keep up to 64 MB of freed memory, and to map only arrays over 32 MB.
+    """Ask glibc's allocator to keep up to 32 MB of freed memory in one heap, and to map only arrays over 32 MB.
 
     By default glibc gives the top of a heap back to the system as soon as a little of it is
-    free (and each reading or statistics thread has a heap of its own). A large log's read and
-    its fit allocate and free megabytes chunk after chunk, so every reuse faulted its pages in
-    again; keeping them spares those faults (docs/design.md §6.1
-    has the measurements). No-op where the C library is not glibc.
+    free. A large log's read and its fit allocate and free megabytes chunk after chunk, so every
+    reuse faulted its pages in again; keeping them spares those faults. By default each reading
+    or statistics thread also allocates from a heap of its own, each keeping its freed pages: one
+    heap for all (``M_ARENA_MAX``) kept about 110 MB less at the peak of a 10⁶-row fit, at the
+    same CPU (docs/design.md §6.1 has the measurements). No-op where the C library is not glibc.
     """
     import ctypes
     import ctypes.util
@@ -650,9 +651,10 @@ def _reuse_freed_memory():
         mallopt = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").mallopt
     except (OSError, AttributeError):
         return
-    M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
-    mallopt(M_TRIM_THRESHOLD, 64 << 20)
+    M_TRIM_THRESHOLD, M_MMAP_THRESHOLD, M_ARENA_MAX = -1, -3, -8
+    mallopt(M_TRIM_THRESHOLD, 32 << 20)
     mallopt(M_MMAP_THRESHOLD, 32 << 20)
+    mallopt(M_ARENA_MAX, 1)
 
 
 

@@ -334,6 +334,11 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
                           hold_info)
 
 
+def _rows(blocks: tuple, a: int, b: int) -> tuple:
+    """Rows ``a:b`` of the rows given as a tuple of column blocks (views)."""
+    return tuple(P[a:b] for P in blocks)
+
+
 @dataclass
 class _Chunk:
     """What the fresh-noise half of a chunk needs from its data half (:meth:`StatisticsAccumulator.data_rows`)."""
@@ -584,7 +589,7 @@ class StatisticsAccumulator:
         cut = slice(s0 - off, s1 - off)
         Vc = None if V is None else V[cut]
         Z, U_rows, mask = sample_rows(X[cut], U[cut], Vc, None if xi is None else xi[cut])
-        P_rows, S_rows = specification_rows(X[cut], U[cut], Vc, U_rows, mask)
+        P_rows, S_rows = specification_rows(X[cut], U[cut], Vc, U_rows, mask, blocks=True)
         if U_rows is not None:
             self.util_zero &= not np.any(U_rows[:, -1])
             self.util_inputs |= bool(np.any(U_rows[:, vech_size(self.n):-1]))
@@ -598,11 +603,11 @@ class StatisticsAccumulator:
             if e <= a:
                 continue
             self.blocks["gain"][first_block + b].add(Z[a - s0:e - s0])
-            self.blocks["policy"][first_block + b].add(P_rows[a - s0:e - s0])
+            self.blocks["policy"][first_block + b].add(_rows(P_rows, a - s0, e - s0))
             if U_rows is not None and U_rows.shape[0]:
                 ua = int(where[a - s0 - 1]) if a > s0 else 0
                 self.blocks["utility"][first_block + b].add(U_rows[ua:int(where[e - s0 - 1])])
-                self.blocks["specification"][first_block + b].add(S_rows[ua:int(where[e - s0 - 1])])
+                self.blocks["specification"][first_block + b].add(_rows(S_rows, ua, int(where[e - s0 - 1])))
         self.samples_done += s1 - s0
         return _Chunk(c, (t, X, U, V, xi), off, start, count, weights, F, lin, U_rows)
 
@@ -633,14 +638,14 @@ class StatisticsAccumulator:
         Xn, Unoisy, Vc = X[cut] + eX, U[cut] + eU, None if V is None else V[cut]
         Zn, Un, mask = sample_rows(Xn, Unoisy, Vc, None if xic is None else xic + exi)
         tot["gain_noise"].add(Zn)
-        Pn, Sn = specification_rows(Xn, Unoisy, Vc, Un, mask)
+        Pn, Sn = specification_rows(Xn, Unoisy, Vc, Un, mask, blocks=True)
         tot["policy_renoised"].add(Pn)
         # the same draw negated: the pair's mean change keeps the noise's second-order (bias) effect and
         # cancels its first-order (random) one, so the tests' allowance hardly depends on the draw
         Xa, Ua = X[cut] - eX, U[cut] - eU
         Za, Una, _ = sample_rows(Xa, Ua, Vc, None if xic is None else xic - exi)
         tot["gain_antithetic"].add(Za)
-        Pa, Sa = specification_rows(Xa, Ua, Vc, Una, mask)
+        Pa, Sa = specification_rows(Xa, Ua, Vc, Una, mask, blocks=True)
         tot["policy_antithetic"].add(Pa)
         if Sn is not None:
             tot["specification_renoised"].add(Sn)

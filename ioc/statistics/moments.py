@@ -332,22 +332,25 @@ def sample_rows(X, U, V, xi):
     return Z, rows, mask
 
 
-def specification_rows(X, U, V, U_rows, mask):
+def specification_rows(X, U, V, U_rows, mask, blocks: bool = False):
     """Per-sample rows of the two specification tests (docs/design.md §4.5).
 
     ``policy``: ``[X, V, X∘X∘X, U - V]`` — a linear expert's input owes nothing to the probe (a delay
     lets it through) nor to cubes of the state (saturation); ``utility``: ``[Fx, Fu, X⊗U, X, U, -ξ]``
     of the measured samples — a quadratic cost has no cross term and no linear term (an offset).
+    ``blocks=True``: each as the tuple of its column blocks, not stacked (:class:`~ioc.core.qr.Folder`
+    folds a tuple as the stacked rows, copying each block once into its buffer).
     """
     W = U if V is None else U - V
     probe = np.zeros_like(U) if V is None else V
-    policy = np.hstack([X, probe, X ** 3, W])
+    policy = (X, probe, X ** 3, W)
     if U_rows is None:
-        return policy, None
+        return (policy if blocks else np.hstack(policy)), None
     sel = slice(None) if mask.all() else mask
     Xs, Us = X[sel], U[sel]
     cross = (Xs[:, :, None] * Us[:, None, :]).reshape(Xs.shape[0], -1)
-    return policy, np.hstack([U_rows[:, :-1], cross, Xs, Us, U_rows[:, -1:]])
+    spec = (U_rows[:, :-1], cross, Xs, Us, U_rows[:, -1:])
+    return (policy, spec) if blocks else (np.hstack(policy), np.hstack(spec))
 
 
 @dataclass(frozen=True)
