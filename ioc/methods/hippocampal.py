@@ -202,6 +202,21 @@ def _tr(M):
     return np.swapaxes(M, -1, -2)
 
 
+def _times_sparse(M, C):
+    """``M @ C.T`` for a mostly zero ``C``: each direction of ``θ`` moves only a few feature coefficients.
+
+    The S directions' coefficients are those of the ``Ixx`` block alone, so ``C`` holds about
+    ``3 / n`` nonzeros: as a sparse matrix the product costs ``rows · nnz`` instead of the dense
+    ``rows · f · dim θ`` (n⁶ flops, the Jacobian's largest at n = 24). Small ones stay dense, where
+    building the sparse matrix costs more than it saves.
+    """
+    if C.size < 20_000:
+        return M @ C.T
+    from scipy.sparse import csr_matrix
+
+    return np.asarray((csr_matrix(C) @ M.T).T)
+
+
 class _Episodes:
     """Everything that stays fixed across episodes, and the three steps of an episode.
 
@@ -433,7 +448,7 @@ class _Episodes:
         _, _, W, w, k = self.evaluate_system(K, S, R)
         Wt = self._project(self.Qp, W)
         r_t = self._project(self.Qp, w) - Wt @ k
-        dw = -(self.Rx @ self._coef(*bellman_coefficients(K, S=Eth_S, R=Eth_R)[1:]).T)  # (rows, D)
+        dw = -_times_sparse(self.Rx, self._coef(*bellman_coefficients(K, S=Eth_S, R=Eth_R)[1:]))  # (rows, D)
         if self.discrete:
             dWk = np.zeros_like(dw)
             dWr = None
@@ -446,11 +461,14 @@ class _Episodes:
             dWr = np.zeros((W.shape[1], D))
             dWr[:, p:] = (_tr(WR) @ r_t).T  # ((I - Qp Qp') W(dR))' r̃ = W(dR)' r̃: r̃ is orthogonal to Qp
         Qw, Rw = np.linalg.qr(Wt)
-        rhs = self._project(self.Qp, dw - dWk)
-        dk = _solve_tri(Rw, Qw.T @ rhs)
+        # Qp' M serves both the projected right-hand side Qw'(I - Qp Qp') M and P's back-substitution: one
+        # (p x rows) x (rows x D) product, not three (the projection's two and P's; design §3.1)
+        M = dw - dWk
+        QpM = self.Qp.T @ M
+        dk = _solve_tri(Rw, Qw.T @ M - (Qw.T @ self.Qp) @ QpM)
         if dWr is not None:  # the residual term of a least-squares derivative
             dk += _solve_tri(Rw, _solve_tri(Rw, dWr, trans="T"))
-        dP = unvech(_solve_tri(self.Rp, self.Qp.T @ (dw - dWk - W @ dk)).T, n)  # (D, n, n)
+        dP = unvech(_solve_tri(self.Rp, QpM - (self.Qp.T @ W) @ dk).T, n)  # (D, n, n)
         if self.discrete:
             dG = dk[:m * n].T.reshape(D, m, n)
             dH = unvech(dk[m * n:].T, m)
@@ -487,19 +505,25 @@ class _Episodes:
         dA3 = -2.0 * dKE
         dC = self._coef(dA2, dA3, np.zeros((D, pm, m, m)) if self.discrete else None)  # (D, pm, f)
         rw = self.rows_w
-        dAw = (dC.reshape(-1, dC.shape[-1]) @ self.Rxe.T).reshape(D, pm, rw)  # dA' on the window rows, one product
-        if self.discrete:  # the H columns have the same derivative as the R columns
-            dAw = np.concatenate([dAw, dAw], axis=1)
-        # dA (rows, k) per direction is zero on the utility rows: only its window block dAw (D, k, rows_w) is formed
+        # dA (rows, k) per direction is zero on the utility rows, and on the window rows it is dC_j Rxe' (the H
+        # columns of discrete time have the R columns' derivative). Only dA v and dA' r_e are needed, so both
+        # are taken through dC's small side: one (D x f) x (f x rows) product instead of pm of them, and dA'
+        # itself (D x pm x rows) is never formed.
+        vw = v[:pm] + v[pm:2 * pm] if self.discrete else v[:pm]
         db = np.zeros((A.shape[0], D))
         db[:rw] = -(self.Rf[:, :p] @ vech(dPc).T)
         dAv = np.zeros_like(db)
-        dAv[:rw] = (v @ dAw).T
+        dAv[:rw] = self.Rxe @ (vw @ dC).T
+        dAr = (dC @ (self.Rxe.T @ r_e[:rw])).T  # (pm, D)
+        if self.discrete:
+            dAr = np.vstack([dAr, dAr])
         Qa, Ra = np.linalg.qr(At)
-        dv = _solve_tri(Ra, Qa.T @ self._project(self.Qs, db - dAv))
+        M = db - dAv
+        QsM = self.Qs.T @ M  # serves the projected right-hand side and S's back-substitution, as above
+        dv = _solve_tri(Ra, Qa.T @ M - (Qa.T @ self.Qs) @ QsM)
         # residual term ((I - Qs Qs') dA)' r_e = dA' r_e, since r_e is orthogonal to Qs
-        dv += _solve_tri(Ra, _solve_tri(Ra, (dAw @ r_e[:rw]).T, trans="T"))
-        ds = _solve_tri(self.Rs, self.Qs.T @ (db - dAv - A @ dv))
+        dv += _solve_tri(Ra, _solve_tri(Ra, dAr, trans="T"))
+        ds = _solve_tri(self.Rs, QsM - (self.Qs.T @ A) @ dv)
         J = np.vstack([ds, dv[:pm]])
         return J, _pack(S1, R1)
 
