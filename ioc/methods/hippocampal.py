@@ -431,6 +431,14 @@ class _Episodes:
         return _pack(*self.extract(Pc, Kc))
 
     # -- the derivative of the episode map (robust mode) --------------------------------------------
+    def _jacobian_constants(self) -> dict:
+        """Products of the fixed factors that every Jacobian reads (computed at its first call)."""
+        if getattr(self, "_jac", None) is None:
+            rw = self.rows_w
+            self._jac = {"QpRx": self.Qp.T @ self.Rx, "QsRfp": self.Qs[:rw].T @ self.Rf[:, :self.p],
+                         "QsRxe": self.Qs[:rw].T @ self.Rxe}
+        return self._jac
+
     def jacobian(self, S, R, P, K, Huu, alpha):
         """Jacobian ``J = dθ'/dθ`` of the episode map ``θ = (vech S, vech R) ↦ θ'`` at a converged PI.
 
@@ -448,24 +456,24 @@ class _Episodes:
         _, _, W, w, k = self.evaluate_system(K, S, R)
         Wt = self._project(self.Qp, W)
         r_t = self._project(self.Qp, w) - Wt @ k
-        dw = -_times_sparse(self.Rx, self._coef(*bellman_coefficients(K, S=Eth_S, R=Eth_R)[1:]))  # (rows, D)
-        if self.discrete:
-            dWk = np.zeros_like(dw)
-            dWr = None
-        else:  # W is linear in R: W(dR) k and W(dR)' r̃
+        # dw = -Rx C' (rows, D) is needed only through Qp' dw and Qw' dw: both from the constant Qp' Rx and the
+        # small Qw' Rx, times the mostly zero coefficients C (no (rows x f) x (f x D) product; design §3.1)
+        C = self._coef(*bellman_coefficients(K, S=Eth_S, R=Eth_R)[1:])  # (D, f)
+        Qw, Rw = np.linalg.qr(Wt)
+        QpM = -_times_sparse(self._jacobian_constants()["QpRx"], C)  # Qp' (dw - dWk), (p, D)
+        QwM = -_times_sparse(Qw.T @ self.Rx, C)  # Qw' (dw - dWk)
+        dWr = None
+        if not self.discrete:  # W is linear in R: W(dR) k and W(dR)' r̃ (the R directions: the last pm)
             # matmul rather than einsum throughout: the same sums on BLAS, far faster at large n (design §3.1)
             GR = self.Em[:, None] @ self.Eg[None]  # G = E_j E_c for each R basis matrix E_j: (pm, nm, m, n)
             WR = _tr(self._coef(*bellman_coefficients(K, G=GR)[1:]) @ self.Rx.T)  # (pm, rows, nm)
-            dWk = np.zeros_like(dw)
-            dWk[:, p:] = (WR @ k).T
+            dWk = (WR @ k).T  # (rows, pm)
+            QpM[:, p:] -= self.Qp.T @ dWk
+            QwM[:, p:] -= Qw.T @ dWk
             dWr = np.zeros((W.shape[1], D))
             dWr[:, p:] = (_tr(WR) @ r_t).T  # ((I - Qp Qp') W(dR))' r̃ = W(dR)' r̃: r̃ is orthogonal to Qp
-        Qw, Rw = np.linalg.qr(Wt)
-        # Qp' M serves both the projected right-hand side Qw'(I - Qp Qp') M and P's back-substitution: one
-        # (p x rows) x (rows x D) product, not three (the projection's two and P's; design §3.1)
-        M = dw - dWk
-        QpM = self.Qp.T @ M
-        dk = _solve_tri(Rw, Qw.T @ M - (Qw.T @ self.Qp) @ QpM)
+        # the projected right-hand side Qw'(I - Qp Qp') M and P's back-substitution share Qp' M
+        dk = _solve_tri(Rw, QwM - (Qw.T @ self.Qp) @ QpM)
         if dWr is not None:  # the residual term of a least-squares derivative
             dk += _solve_tri(Rw, _solve_tri(Rw, dWr, trans="T"))
         dP = unvech(_solve_tri(self.Rp, QpM - (self.Qp.T @ W) @ dk).T, n)  # (D, n, n)
@@ -507,20 +515,20 @@ class _Episodes:
         rw = self.rows_w
         # dA (rows, k) per direction is zero on the utility rows, and on the window rows it is dC_j Rxe' (the H
         # columns of discrete time have the R columns' derivative). Only dA v and dA' r_e are needed, so both
-        # are taken through dC's small side: one (D x f) x (f x rows) product instead of pm of them, and dA'
-        # itself (D x pm x rows) is never formed.
+        # are taken through dC's small side, and dA itself (D x pm x rows) is never formed.
         vw = v[:pm] + v[pm:2 * pm] if self.discrete else v[:pm]
-        db = np.zeros((A.shape[0], D))
-        db[:rw] = -(self.Rf[:, :p] @ vech(dPc).T)
-        dAv = np.zeros_like(db)
-        dAv[:rw] = self.Rxe @ (vw @ dC).T
-        dAr = (dC @ (self.Rxe.T @ r_e[:rw])).T  # (pm, D)
+        dPv, dCv = vech(dPc).T, (vw @ dC).T  # (p, D), (f, D)
+        # db - dAv = -[Rf_p dPv + Rxe dCv; 0] is needed only through Qs' and Qa' of it: Qs' from constant
+        # products, Qa' from small ones (never the (rows x D) matrix itself)
+        c = self._jacobian_constants()
+        Qa, Ra = np.linalg.qr(At)
+        QsM = -(c["QsRfp"] @ dPv + c["QsRxe"] @ dCv)
+        Qaw = Qa[:rw].T
+        QaM = -((Qaw @ self.Rf[:, :p]) @ dPv + (Qaw @ self.Rxe) @ dCv)
+        dAr = (dC @ (self.Rxe.T @ r_e[:rw])).T  # dA' r_e (pm, D)
         if self.discrete:
             dAr = np.vstack([dAr, dAr])
-        Qa, Ra = np.linalg.qr(At)
-        M = db - dAv
-        QsM = self.Qs.T @ M  # serves the projected right-hand side and S's back-substitution, as above
-        dv = _solve_tri(Ra, Qa.T @ M - (Qa.T @ self.Qs) @ QsM)
+        dv = _solve_tri(Ra, QaM - (Qa.T @ self.Qs) @ QsM)
         # residual term ((I - Qs Qs') dA)' r_e = dA' r_e, since r_e is orthogonal to Qs
         dv += _solve_tri(Ra, _solve_tri(Ra, dAr, trans="T"))
         ds = _solve_tri(self.Rs, QsM - (self.Qs.T @ A) @ dv)
