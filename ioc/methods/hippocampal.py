@@ -209,6 +209,21 @@ def _tr(M):
     return np.swapaxes(M, -1, -2)
 
 
+def _times_sparse(M, C):
+    """``M @ C.T`` for a mostly zero ``C``: each direction of ``θ`` moves only a few feature coefficients.
+
+    The S directions' coefficients are those of the ``Ixx`` block alone, so ``C`` holds about
+    ``3 / n`` nonzeros: as a sparse matrix the product costs ``rows · nnz`` instead of the dense
+    ``rows · f · dim θ`` (n⁶ flops, the Jacobian's largest at n = 24). Small ones stay dense, where
+    building the sparse matrix costs more than it saves.
+    """
+    if C.size < 20_000:
+        return M @ C.T
+    from scipy.sparse import csr_matrix
+
+    return np.asarray((csr_matrix(C) @ M.T).T)
+
+
 class _Episodes:
     """Everything that stays fixed across episodes, and the three steps of an episode.
 
@@ -450,6 +465,14 @@ class _Episodes:
         return _pack(*self.extract(Pc, Kc))
 
     # -- the derivative of the episode map (robust mode) --------------------------------------------
+    def _jacobian_constants(self) -> dict:
+        """Products of the fixed factors that every Jacobian reads (computed at its first call)."""
+        if getattr(self, "_jac", None) is None:
+            rw = self.rows_w
+            self._jac = {"QpRx": self.Qp.T @ self.Rx, "QsRfp": self.Qs[:rw].T @ self.Rf[:, :self.p],
+                         "QsRxe": self.Qs[:rw].T @ self.Rxe}
+        return self._jac
+
     def jacobian(self, S, R, P, K, Huu, alpha):
         """Jacobian ``J = dθ'/dθ`` of the episode map ``θ = (vech S, vech R) ↦ θ'`` at a converged PI.
 
@@ -467,24 +490,27 @@ class _Episodes:
         _, _, W, w, k = self.evaluate_system(K, S, R)
         Wt = self._project(self.Qp, W)
         r_t = self._project(self.Qp, w) - Wt @ k
-        dw = -(self.Rx @ self._coef(*bellman_coefficients(K, S=Eth_S, R=Eth_R)[1:]).T)  # (rows, D)
-        if self.discrete:
-            dWk = np.zeros_like(dw)
-            dWr = None
-        else:  # W is linear in R: W(dR) k and W(dR)' r̃
+        # dw = -Rx C' (rows, D) is needed only through Qp' dw and Qw' dw: both from the constant Qp' Rx and the
+        # small Qw' Rx, times the mostly zero coefficients C (no (rows x f) x (f x D) product; design §3.1)
+        C = self._coef(*bellman_coefficients(K, S=Eth_S, R=Eth_R)[1:])  # (D, f)
+        Qw, Rw = np.linalg.qr(Wt)
+        QpM = -_times_sparse(self._jacobian_constants()["QpRx"], C)  # Qp' (dw - dWk), (p, D)
+        QwM = -_times_sparse(Qw.T @ self.Rx, C)  # Qw' (dw - dWk)
+        dWr = None
+        if not self.discrete:  # W is linear in R: W(dR) k and W(dR)' r̃ (the R directions: the last pm)
             # matmul rather than einsum throughout: the same sums on BLAS, far faster at large n (design §3.1)
             GR = self.Em[:, None] @ self.Eg[None]  # G = E_j E_c for each R basis matrix E_j: (pm, nm, m, n)
             WR = _tr(self._coef(*bellman_coefficients(K, G=GR)[1:]) @ self.Rx.T)  # (pm, rows, nm)
-            dWk = np.zeros_like(dw)
-            dWk[:, p:] = (WR @ k).T
+            dWk = (WR @ k).T  # (rows, pm)
+            QpM[:, p:] -= self.Qp.T @ dWk
+            QwM[:, p:] -= Qw.T @ dWk
             dWr = np.zeros((W.shape[1], D))
             dWr[:, p:] = (_tr(WR) @ r_t).T  # ((I - Qp Qp') W(dR))' r̃ = W(dR)' r̃: r̃ is orthogonal to Qp
-        Qw, Rw = np.linalg.qr(Wt)
-        rhs = self._project(self.Qp, dw - dWk)
-        dk = _solve_tri(Rw, Qw.T @ rhs)
+        # the projected right-hand side Qw'(I - Qp Qp') M and P's back-substitution share Qp' M
+        dk = _solve_tri(Rw, QwM - (Qw.T @ self.Qp) @ QpM)
         if dWr is not None:  # the residual term of a least-squares derivative
             dk += _solve_tri(Rw, _solve_tri(Rw, dWr, trans="T"))
-        dP = unvech(_solve_tri(self.Rp, self.Qp.T @ (dw - dWk - W @ dk)).T, n)  # (D, n, n)
+        dP = unvech(_solve_tri(self.Rp, QpM - (self.Qp.T @ W) @ dk).T, n)  # (D, n, n)
         if self.discrete:
             dG = dk[:m * n].T.reshape(D, m, n)
             dH = unvech(dk[m * n:].T, m)
@@ -521,19 +547,25 @@ class _Episodes:
         dA3 = -2.0 * dKE
         dC = self._coef(dA2, dA3, np.zeros((D, pm, m, m)) if self.discrete else None)  # (D, pm, f)
         rw = self.rows_w
-        dAw = (dC.reshape(-1, dC.shape[-1]) @ self.Rxe.T).reshape(D, pm, rw)  # dA' on the window rows, one product
-        if self.discrete:  # the H columns have the same derivative as the R columns
-            dAw = np.concatenate([dAw, dAw], axis=1)
-        # dA (rows, k) per direction is zero on the utility rows: only its window block dAw (D, k, rows_w) is formed
-        db = np.zeros((A.shape[0], D))
-        db[:rw] = -(self.Rf[:, :p] @ vech(dPc).T)
-        dAv = np.zeros_like(db)
-        dAv[:rw] = (v @ dAw).T
+        # dA (rows, k) per direction is zero on the utility rows, and on the window rows it is dC_j Rxe' (the H
+        # columns of discrete time have the R columns' derivative). Only dA v and dA' r_e are needed, so both
+        # are taken through dC's small side, and dA itself (D x pm x rows) is never formed.
+        vw = v[:pm] + v[pm:2 * pm] if self.discrete else v[:pm]
+        dPv, dCv = vech(dPc).T, (vw @ dC).T  # (p, D), (f, D)
+        # db - dAv = -[Rf_p dPv + Rxe dCv; 0] is needed only through Qs' and Qa' of it: Qs' from constant
+        # products, Qa' from small ones (never the (rows x D) matrix itself)
+        c = self._jacobian_constants()
         Qa, Ra = np.linalg.qr(At)
-        dv = _solve_tri(Ra, Qa.T @ self._project(self.Qs, db - dAv))
+        QsM = -(c["QsRfp"] @ dPv + c["QsRxe"] @ dCv)
+        Qaw = Qa[:rw].T
+        QaM = -((Qaw @ self.Rf[:, :p]) @ dPv + (Qaw @ self.Rxe) @ dCv)
+        dAr = (dC @ (self.Rxe.T @ r_e[:rw])).T  # dA' r_e (pm, D)
+        if self.discrete:
+            dAr = np.vstack([dAr, dAr])
+        dv = _solve_tri(Ra, QaM - (Qa.T @ self.Qs) @ QsM)
         # residual term ((I - Qs Qs') dA)' r_e = dA' r_e, since r_e is orthogonal to Qs
-        dv += _solve_tri(Ra, _solve_tri(Ra, (dAw @ r_e[:rw]).T, trans="T"))
-        ds = _solve_tri(self.Rs, self.Qs.T @ (db - dAv - A @ dv))
+        dv += _solve_tri(Ra, _solve_tri(Ra, dAr, trans="T"))
+        ds = _solve_tri(self.Rs, QsM - (self.Qs.T @ A) @ dv)
         J = np.vstack([ds, dv[:pm]])
         return J, _pack(S1, R1)
 
