@@ -150,7 +150,10 @@ def test_a_constrained_answer_is_no_more_precise_than_its_move_from_the_least_sq
     # noisy draws whose plain least squares is not a valid cost (oneshot solves the constrained problem)
     moved = 0
     for seed in (0, 3, 7, 9):
-        r = ioc.fit(random_scenario(3, 1, seed).dataset(seed, noise=1e-2), "oneshot")
+        try:
+            r = ioc.fit(random_scenario(3, 1, seed).dataset(seed, noise=1e-2), "oneshot")
+        except ioc.NotIdentifiableError:  # a direction the noise leaves open (draw 0: 10 % off when answered)
+            continue
         if "free_cost" in r.extras:
             moved += 1
             S_free, R_free = r.extras["free_cost"]
