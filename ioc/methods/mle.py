@@ -49,6 +49,15 @@ __all__ = ["METHOD", "profiled", "residual_levels"]
 HALVINGS = 30
 
 
+def _step_done(history: list, f: float, gain: float, delta, theta, p: int, tol: float) -> bool:
+    """Record a Gauss–Newton step; the likelihood's own stopping test: its predicted gain in ``log L``
+    (``gain / 2``) at most ``tol``, or a step at rounding. ``p``: the cost's parameters, whose relative
+    step is the answer's own accuracy."""
+    history.append({"objective": f, "predicted_gain": 0.5 * gain,
+                    "cost_step": float(np.linalg.norm(delta[:p]) / max(np.linalg.norm(theta[:p]), 1e-300))})
+    return 0.5 * gain <= tol or np.linalg.norm(delta) <= 1e-13 * np.linalg.norm(theta)
+
+
 def profiled(r: np.ndarray, index: np.ndarray, sizes: np.ndarray, floor: np.ndarray) -> tuple:
     """``(-2 log L, σ per channel)`` of residuals ``r`` with each channel's level profiled out.
 
@@ -169,10 +178,7 @@ def _gauss_newton(model, theta, tol, max_iter, progress):
         step = step / norms
         gain = float(rw @ (Jr @ step))  # predicted decrease of the weighted squares: twice the gain in log L
         delta = step if U is None else U @ step
-        p = lay.ns + lay.nr  # the step left in the cost, relative: the answer's own accuracy
-        history.append({"objective": f, "predicted_gain": 0.5 * gain,
-                        "cost_step": float(np.linalg.norm(delta[:p]) / max(np.linalg.norm(theta[:p]), 1e-300))})
-        if 0.5 * gain <= tol or np.linalg.norm(delta) <= 1e-13 * np.linalg.norm(theta):
+        if _step_done(history, f, gain, delta, theta, lay.ns + lay.nr, tol):
             converged = True
             break
         t = 1.0
@@ -367,10 +373,7 @@ def _blocked_gauss_newton(models, lay_z, z, thetas, scale, tol, max_iter, progre
         step = np.linalg.lstsq(Fr / np.outer(d, d), gr / d, rcond=1e-14)[0] / d
         gain = float(gr @ step)
         delta = step if U is None else U @ step
-        p = lay_z.ns + lay_z.nr
-        history.append({"objective": f, "predicted_gain": 0.5 * gain,
-                        "cost_step": float(np.linalg.norm(delta[:p]) / max(np.linalg.norm(z[:p]), 1e-300))})
-        if 0.5 * gain <= tol or np.linalg.norm(delta) <= 1e-13 * np.linalg.norm(z):
+        if _step_done(history, f, gain, delta, z, lay_z.ns + lay_z.nr, tol):
             converged = True
             break
         t = 1.0
