@@ -58,6 +58,22 @@ def _step_done(history: list, f: float, gain: float, delta, theta, p: int, tol: 
     return 0.5 * gain <= tol or np.linalg.norm(delta) <= 1e-13 * np.linalg.norm(theta)
 
 
+def _backtrack(lay, theta, delta, f: float, evaluate):
+    """``(trial, evaluate(trial))`` of the longest halving of ``delta`` that lowers ``f``, or None.
+
+    ``evaluate(trial)`` returns a tuple whose first entry is the objective. ``S`` stays in the cone
+    (:func:`_psd`): a singular ``S`` is the optimum on its face.
+    """
+    t = 1.0
+    for _ in range(HALVINGS):
+        trial = _psd(lay, theta + t * delta)
+        out = evaluate(trial)
+        if out[0] < f:
+            return trial, out
+        t *= 0.5
+    return None
+
+
 def profiled(r: np.ndarray, index: np.ndarray, sizes: np.ndarray, floor: np.ndarray) -> tuple:
     """``(-2 log L, σ per channel)`` of residuals ``r`` with each channel's level profiled out.
 
@@ -181,21 +197,14 @@ def _gauss_newton(model, theta, tol, max_iter, progress):
         if _step_done(history, f, gain, delta, theta, lay.ns + lay.nr, tol):
             converged = True
             break
-        t = 1.0
-        for _ in range(HALVINGS):
-            trial = _psd(lay, theta + t * delta)  # S stays in the cone: a singular S is the optimum on its face
-            f_new, r_new, s_new = model.objective(trial)
-            if f_new < f:
-                break
-            t *= 0.5
-        else:
+        found = _backtrack(lay, theta, delta, f, model.objective)
+        if found is None:
             # no decrease along the Gauss–Newton direction: at the optimum to the arithmetic (the
             # differences' and the model's own accuracy) when the step left is that small
             converged = np.linalg.norm(delta) <= 1e-6 * np.linalg.norm(theta)
             stalled = not converged
             break
-        theta = trial
-        f, r, sigma = f_new, r_new, s_new
+        theta, (f, r, sigma) = found
     return theta, f, r, sigma, it, converged, stalled, history
 
 
@@ -376,19 +385,16 @@ def _blocked_gauss_newton(models, lay_z, z, thetas, scale, tol, max_iter, progre
         if _step_done(history, f, gain, delta, z, lay_z.ns + lay_z.nr, tol):
             converged = True
             break
-        t = 1.0
-        for _ in range(HALVINGS):
-            trial = _psd(lay_z, z + t * delta)
+        def blocks_at(trial, thetas=thetas):  # bound now: called within this step
             fitted = [_with_states(model, trial, theta[model.lay.x0]) for model, theta in zip(models, thetas)]
-            f_new = sum(fit[1][0] for fit in fitted)
-            if f_new < f:
-                break
-            t *= 0.5
-        else:
+            return sum(fit[1][0] for fit in fitted), fitted
+
+        found = _backtrack(lay_z, z, delta, f, blocks_at)
+        if found is None:
             converged = np.linalg.norm(delta) <= 1e-6 * np.linalg.norm(z)
             stalled = not converged
             break
-        z, f = trial, f_new
+        z, (f, fitted) = found
         thetas, states = [fit[0] for fit in fitted], [fit[1] for fit in fitted]
         F = None  # the information is now that of the previous point
     if F is None:
