@@ -44,3 +44,22 @@ def test_the_operating_points_memory_grows_slower_than_the_data():
             np.testing.assert_array_equal(again.x, first.x)
     (d0, p0), (d1, p1) = grow.values()
     assert p1 - p0 < 0.6 * (d1 - d0), grow
+
+
+def test_operating_point_called_directly_runs_on_one_blas_thread(monkeypatch):
+    # outside ioc.fit (which limits BLAS for the whole fit) it ran its QRs on every BLAS thread: 7-11 s of CPU
+    # instead of about 1 s at 10^6 samples on a 2-core machine
+    from threadpoolctl import threadpool_info
+
+    import ioc.statistics.offset as offset
+
+    seen = []
+    work = offset._operating_point
+
+    def spy(*args):
+        seen.append([p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"])
+        return work(*args)
+
+    monkeypatch.setattr(offset, "_operating_point", spy)
+    offset.operating_point(ioc.get_scenario("f16-nondiagonal").dataset())
+    assert seen and seen[0] and all(n == 1 for n in seen[0])

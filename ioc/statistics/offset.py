@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.linalg import utility_features, vech_size
+from ..core.parallel import one_blas_thread
 from ..core.qr import Folder
 from ..data.dataset import Dataset
 from ..data.model import Trajectory
@@ -320,6 +321,13 @@ def operating_point(dataset: Dataset, window: int | None = None, hold: str = "au
     """
     if not isinstance(dataset, Dataset):
         raise InputError(f"operating_point needs an ioc.Dataset, got {type(dataset).__name__}")
+    # tall, skinny QRs: BLAS threads only contend on them (7-11 s of CPU instead of about 1 s at 10^6 samples)
+    with one_blas_thread():
+        return _operating_point(dataset, window, hold, system)
+
+
+def _operating_point(dataset, window, hold, system) -> OperatingPoint:
+    """:func:`operating_point`'s work, on one BLAS thread."""
     # discrete time: one row per step (sums: exact), whatever the method's window
     window = 1 if dataset.is_discrete else 10 if window is None else int(window)
     lin, raw, gain, util = _rows(dataset, window, hold)
