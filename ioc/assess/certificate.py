@@ -49,7 +49,7 @@ from ..core.qr import qr_factor
 from ..core.riccati import lqr
 from ..equations.bellman import fixed_point_system
 from ..equations.identifiability import CONDITION_NOTE
-from ..equations.likelihood import identified_system, system_bias
+from ..equations.likelihood import identified_system, system_bias, system_least_squares
 from ..errors import CertificateWarning, IOCError, PrecisionWarning, warning_text
 from ..methods import get_method
 from ..statistics.blocks import BlockFactors
@@ -779,8 +779,7 @@ def _system_spread(problem, stats, answer, index, stratum, deletions, S, R):
     n, m = stats.n, stats.m
 
     def estimate(st):  # [A' ; B'] (A - I in discrete time)
-        Rl = st.linear
-        return np.linalg.lstsq(Rl[:, :n + m], Rl[:, n + m:], rcond=None)[0]
+        return system_least_squares(st.linear, n, m)
 
     def moved(delta):  # the system with ``[A' ; B']`` changed by ``delta``
         return type(system)(system.A + delta[:n].T, system.B + delta[n:].T, system.dt)

@@ -35,7 +35,7 @@ from ..errors import InputError, NotIdentifiableError, SolverError
 
 __all__ = ["Design", "design", "Layout", "means", "observations", "channel_index", "jacobian", "residuals",
            "information_covariance", "initial_states", "scale_constraint", "steps_of", "noise_weights",
-           "identified_system", "system_bias", "input_jets", "closed_loop_states", "directions",
+           "identified_system", "system_bias", "system_least_squares", "input_jets", "closed_loop_states", "directions",
            "gain_sensitivities", "step_sensitivities", "FD_STEP", "IDENTIFIABLE", "NOISE_FLOOR"]
 
 #: Relative step of the central differences, where asked for (their error is O(step²), far below any noise).
@@ -660,7 +660,7 @@ def noise_weights(des, dataset, noise=None, who: str = "crlb") -> np.ndarray:
     return np.array(out)
 
 
-def _system_rows_estimate(Rl, n: int, m: int) -> np.ndarray:
+def system_least_squares(Rl, n: int, m: int) -> np.ndarray:
     """``[A' ; B']`` (``A - I`` in discrete time): least squares on the factor ``Rl`` of ``[Ix, Iu, δx]``."""
     return np.linalg.lstsq(Rl[:, :n + m], Rl[:, n + m:], rcond=None)[0]
 
@@ -679,8 +679,8 @@ def system_bias(stats) -> np.ndarray | None:
     if ren is None or anti is None or not np.any(stats.linear) or ren.shape[0] < stats.n + stats.m:
         return None
     n, m = stats.n, stats.m
-    return 0.5 * (_system_rows_estimate(ren, n, m) + _system_rows_estimate(anti, n, m)) \
-        - _system_rows_estimate(stats.linear, n, m)
+    return 0.5 * (system_least_squares(ren, n, m) + system_least_squares(anti, n, m)) \
+        - system_least_squares(stats.linear, n, m)
 
 
 def identified_system(stats, bias=None):
@@ -698,7 +698,7 @@ def identified_system(stats, bias=None):
     sv = np.linalg.svd(Rl[:, :n + m], compute_uv=False)
     if sv[-1] <= (n + m) * 1e2 * np.finfo(float).eps * sv[0]:
         return None
-    theta = _system_rows_estimate(Rl, n, m)
+    theta = system_least_squares(Rl, n, m)
     if bias is not None:
         theta = theta - bias
     A, B = theta[:n].T, theta[n:].T
