@@ -7,6 +7,7 @@ same on any machine.
 import tracemalloc
 
 import numpy as np
+import pytest
 
 import ioc
 from ioc.core.parallel import one_blas_thread
@@ -60,6 +61,8 @@ def test_operating_point_called_directly_runs_on_one_blas_thread(monkeypatch):
         seen.append([p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"])
         return work(*args)
 
+    if not [p for p in threadpool_info() if p["user_api"] == "blas"]:
+        pytest.skip("threadpoolctl sees no BLAS library here")
     monkeypatch.setattr(offset, "_operating_point", spy)
     offset.operating_point(ioc.get_scenario("f16-nondiagonal").dataset())
     assert seen and seen[0] and all(n == 1 for n in seen[0])
