@@ -206,6 +206,20 @@ def test_a_wrong_system_entry_is_named():
     assert named.startswith(f"A[{i},{j}]")
 
 
+def test_a_noiseless_system_entry_is_named_without_a_ratio_to_round_off():
+    # where the data show no noise along an entry its standard error is zero: the message names the entry
+    # and says so, rather than printing the difference over a floor (it printed 1e149 standard errors)
+    from ioc.assess.certificate import _disagreeing_entries
+    n, m = 2, 1
+    d = np.array([0.0, 0.5, 0.0, 0.0, 0.02, 0.0])
+    se = np.array([0.0, 0.0, 1e-3, 1e-3, 1e-3, 1e-3])
+    text = _disagreeing_entries(d, se, n, m)
+    first, second = text.split(", ")[:2]
+    assert first.startswith("A[0,1]") and "no noise" in first  # no spread at all: first, without a ratio
+    assert second.startswith("A[1,1]") and "+20.0 standard errors" in second
+    assert "e+" not in text
+
+
 def test_conditioning_warnings_give_way_to_a_good_measured_precision():
     # a regressor's condition number times the data error only bounds the answer's error; where the
     # certificate measured the precision as good, that bound is no warning (it stays in diagnostics)

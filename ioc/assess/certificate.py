@@ -395,18 +395,25 @@ class _Figures:
         return out
 
 
-def _disagreeing_entries(z, n: int, m: int, discrete: bool, count: int = 3) -> str:
+def _disagreeing_entries(d, se, n: int, m: int, count: int = 3) -> str:
     """The ``count`` entries of ``[A B]`` whose given value is most standard errors from the data's estimate.
 
-    ``z`` is the system figure's vector (``[A' ; B']`` column-major, ``A - I`` in discrete time) over
-    its jackknife standard errors.
+    ``d`` is the system figure's vector (given minus estimated ``[A' ; B']``, column-major, ``A - I`` in
+    discrete time) and ``se`` its jackknife standard errors. Where the data show no noise (a standard
+    error below 1e-9 of the difference) the entry is named without a ratio to round-off.
     """
-    order = np.argsort(-np.abs(z))[:count]
+    d, se = np.asarray(d, float), np.asarray(se, float)
+    noiseless = (d != 0) & (se <= 1e-9 * np.abs(d))
+    z = np.where(noiseless, np.inf, np.abs(d) / np.maximum(se, _TINY))
+    order = np.lexsort((-np.abs(d), -z))[:count]  # most standard errors first, then the largest difference
     out = []
     for i in order:
         col, row = divmod(int(i), n + m)  # given[row, col]: A[col, row] for row < n, else B[col, row - n]
         name = f"A[{col},{row}]" if row < n else f"B[{col},{row - n}]"
-        out.append(f"{name} ({z[i]:+.1f} standard errors)")
+        if noiseless[i]:
+            out.append(f"{name} (the data show no noise there to explain the difference)")
+        else:
+            out.append(f"{name} ({d[i] / se[i]:+.1f} standard errors)")
     return ", ".join(out)
 
 
@@ -600,7 +607,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             allowance = SYSTEM_MARGIN * metric_size(eiv[k], metric)
         tests[k] = quadratic_test(d, cov, df, share, metric, bias[k], floor * size + scatter + allowance)
         if k == "system":
-            system_z = d / np.sqrt(np.maximum(np.diag(cov), _TINY))  # each entry against its own spread
+            system_d, system_se = d, np.sqrt(np.maximum(np.diag(cov), 0.0))  # each entry against its own spread
         if k in effect or k in spec_effect:
             gate = GROSS * metric_size(effect[k] if k in effect else spec_effect[k], metric) + tests[k].bias \
                 + floor * size + scatter + allowance
@@ -638,7 +645,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
         t = tests["system"]
         value, tol = np.hypot(least, t.value) / size, np.hypot(least, t.tolerance) / size
         step = "one-step" if stats.discrete else "window"
-        worst = _disagreeing_entries(system_z, stats.n, stats.m, stats.discrete)
+        worst = _disagreeing_entries(system_d, system_se, stats.n, stats.m)
         checks["system"] = {"value": float(value), "tolerance": float(tol), "passed": t.passed,
                             "p_value": t.p_value, "message": (
             f"the system does not match the data: the {step} prediction error under the given A, B is "
