@@ -236,7 +236,7 @@ def fit(data: DataLike | None, method: str, system: SystemLike | None = None, *,
         if offset:
             # the given system (passed, or carried by the data) makes the point several times more precise
             given = None if identify else (LinearSystem.coerce(system) if system is not None else data.system)
-            point = operating_point(data, opts.get("window"), hold, given)
+            point = operating_point(data, opts.get("window"), hold, given, cross=bool(opts.get("cross")))
             data = point.shift(data)
         problem, scaling = prepare(data, spec, opts, None if identify else system, rescale=rescale,
                                    callback=callback, seed=seed, hold=hold, identify=identify)
@@ -499,7 +499,8 @@ def _offset_hint(problem, spec, certify, scaling) -> str | None:
     if problem.dataset is None:
         return None
     try:
-        point = operating_point(problem.dataset, problem.options.get("window"), problem.hold)
+        point = operating_point(problem.dataset, problem.options.get("window"), problem.hold,
+                                cross=bool(problem.options.get("cross")))
         if point.significance() < OFFSET_Z:
             return None
         shifted = Problem(problem.method, point.shift(problem.dataset), problem.system, problem.options,
@@ -573,7 +574,8 @@ def _point_check(problem, certificate, certify, scaling) -> None:
     if problem.dataset is None:
         return
     try:
-        point = operating_point(problem.dataset, problem.options.get("window"), problem.hold)
+        point = operating_point(problem.dataset, problem.options.get("window"), problem.hold,
+                                cross=bool(problem.options.get("cross")))
     except (IOCError, *_NUMERICAL_FAILURES):
         return
     if point.x_std is None:

@@ -204,6 +204,25 @@ def offset_data(request):
                     for name, (x, u) in _points(system).items()}
 
 
+@pytest.fixture(scope="module", params=[False, True], ids=["continuous", "digital"])
+def cross_offset_data(request):
+    digital = request.param
+    system = _plant(digital)
+    x_ref, u_ref = np.array([0.3, -0.2, 0.1]), np.array([0.5])
+    return system, x_ref, u_ref, simulate_dataset(system, _cost(), _specs(digital), N=_N, x_ref=x_ref, u_ref=u_ref)
+
+
+@pytest.mark.parametrize("method", ["oneshot", "utility-ls", "sdp", "hippocampal", "trajectory"])
+def test_a_cross_term_expert_around_an_operating_point_is_recovered_with_both(cross_offset_data, method):
+    # the utility's constant is estimated beside N's features: without them the probe's share of 2z'Nv
+    # was read as a constant, and every method came back about 1 % off (flagged)
+    system, x_ref, u_ref, ds = cross_offset_data
+    cost = _cost()
+    r = quiet_fit(ds, method, system if ioc.get_method(method).model_based else None, cross=True, offset=True)
+    assert_cross_recovered(r, system, cost, _N)
+    assert np.abs(r.x_ref - x_ref).max() <= 1e-8 and np.abs(r.u_ref - u_ref).max() <= 1e-8
+
+
 def _shifted_closed_loop_oracle(system, ds, x_ref, u_ref, K):
     """The recorded inputs are those of the shifted closed loop ``u = u* - K (x - x*) + v``."""
     return max(float(np.abs(tr.U - (u_ref - (tr.X - x_ref) @ K.T + (0 if tr.V is None else tr.V))).max())

@@ -248,12 +248,17 @@ def _point(lin, gain, n, m, model=None):
     return z[:n], z[n:], c, K
 
 
-def _utility_offset(util, x, u):
-    """``ξ₀`` of ``ξ = <zz', S> + <vv', R> + ξ₀`` on the deviations (None without utility)."""
+def _utility_offset(util, x, u, cross: bool = False):
+    """``ξ₀`` of ``ξ = <zz', S> + <vv', R> + ξ₀`` on the deviations (None without utility).
+
+    With ``cross`` the cost's ``2 z'N v`` takes its ``n·m`` features too: left out, the probe's
+    share of it is read as part of the constant.
+    """
     if not util:
         return None
     n, m = util[0].n, util[0].m
-    p = vech_size(n) + vech_size(m) + 1
+    quad = vech_size(n) + vech_size(m)
+    p = quad + (n * m if cross else 0) + 1
     # the rows [features, 1 | ξ] of the utility samples folded in pieces into their triangular factor (the
     # same least squares)
     folder = Folder(p + 1)
@@ -262,8 +267,11 @@ def _utility_offset(util, x, u):
             sl = slice(a, a + CHUNK_WINDOWS)
             mask = np.isfinite(tr.xi[sl])
             F = np.empty((int(mask.sum()), p + 1))
-            utility_features(tr.X[sl][mask] - x, F[:, :vech_size(n)])
-            utility_features(tr.U[sl][mask] - u, F[:, vech_size(n):p - 1])
+            Z, V = tr.X[sl][mask] - x, tr.U[sl][mask] - u
+            utility_features(Z, F[:, :vech_size(n)])
+            utility_features(V, F[:, vech_size(n):quad])
+            if cross:
+                F[:, quad:p - 1] = 2.0 * (Z[:, :, None] * V[:, None, :]).reshape(len(Z), n * m)
             F[:, p - 1], F[:, p] = 1.0, tr.xi[sl][mask]
             folder.add(F)
     R = folder.R
@@ -273,7 +281,7 @@ def _utility_offset(util, x, u):
 
 
 def operating_point(dataset: Dataset, window: int | None = None, hold: str = "auto",
-                    system=None) -> OperatingPoint:
+                    system=None, cross: bool = False) -> OperatingPoint:
     """Estimate the operating point ``(x*, u*)`` of an expert ``u = u* - K (x - x*)`` from its data.
 
     Parameters
@@ -289,6 +297,9 @@ def operating_point(dataset: Dataset, window: int | None = None, hold: str = "au
         then estimate the constant ``d`` alone, not ``A``, ``B`` with it: the point is several times
         more precise on noisy data (docs/design.md §3.7). Without it (the default, also for a dataset
         that carries a system), ``A`` and ``B`` are estimated with ``d``.
+    cross : bool
+        The cost has a cross term ``2 z'N v`` (``fit(..., cross=True)`` passes it): the utility's
+        constant ``ξ₀`` is then estimated beside ``N``'s features too.
 
     Returns
     -------
@@ -323,10 +334,10 @@ def operating_point(dataset: Dataset, window: int | None = None, hold: str = "au
         raise InputError(f"operating_point needs an ioc.Dataset, got {type(dataset).__name__}")
     # tall, skinny QRs: BLAS threads only contend on them (7-11 s of CPU instead of about 1 s at 10^6 samples)
     with one_blas_thread():
-        return _operating_point(dataset, window, hold, system)
+        return _operating_point(dataset, window, hold, system, bool(cross))
 
 
-def _operating_point(dataset, window, hold, system) -> OperatingPoint:
+def _operating_point(dataset, window, hold, system, cross=False) -> OperatingPoint:
     """:func:`operating_point`'s work, on one BLAS thread."""
     # discrete time: one row per step (sums: exact), whatever the method's window
     window = 1 if dataset.is_discrete else 10 if window is None else int(window)
@@ -375,7 +386,7 @@ def _operating_point(dataset, window, hold, system) -> OperatingPoint:
         quiet = std_s is not None and bool(np.all(std_s <= QUIET * scale))
         if quiet and agree and std_s.max() < std.max():
             x, u, std = xs, c - K @ xs, std_s
-    xi0 = _utility_offset(util, x, u)
+    xi0 = _utility_offset(util, x, u, cross)
     x_std, u_std = (None, None) if std is None else (std[:n], std[n:])
     return OperatingPoint(x, u, x_std, u_std, xi0, c, scale, groups if std is not None else 0)
 
