@@ -454,8 +454,8 @@ def _certify(problem, result, spec, certify):
     certificate = make_certificate(plain, mapped, spec, certify)
     if refit is not None:
         _sandwich_precision(plain, mapped, spec, certificate)
-    certificate.notes.append("certified without the cross term, through w = u + R⁻¹N'x at the returned N (the "
-                             "precision holds N fixed)")
+    certificate.notes.append("certified without the cross term, through w = u + R⁻¹N'x at the returned N; its "
+                             "refits fit N again, and the precision is that of S - NR⁻¹N' and R")
     return certificate
 
 

@@ -459,3 +459,19 @@ def test_cli_cross_in_every_method_that_takes_a_system_or_not(capsys, tmp_path):
         code, _, err = run_cli(capsys, "fit", str(path), "--method", method, "--system", str(tmp_path / "system.json"),
                                "--cross", "--json", str(out), "--quiet")
         assert code == 0 and np.allclose(json.loads(out.read_text())["N"], _N, atol=1e-7), err
+
+
+def test_a_cross_term_fits_gain_figure_is_calibrated_as_a_plain_fits():
+    # the certificate's refits of a cross-term fit fit N again: held at the answer's N, the replicates
+    # missed N's own error, the gain figure sat at 0.55 of its tolerance in the median (4 of 20 such fits
+    # failed at level 0.01) against 0.37 for the plain model's fit of a plain expert on the same design
+    sc = get_scenario("f16-nondiagonal")
+    ratios = {}
+    for cross in (False, True):
+        figs = []
+        for seed in range(100, 112):
+            ds = simulate_dataset(sc.system, sc.cost, sc.specs, noise=0.01, seed=seed, N=_N if cross else None)
+            c = quiet_fit(ds, "oneshot", cross=cross).certificate
+            figs.append(c.gain_error / c.gain_tolerance)
+        ratios[cross] = float(np.median(figs))
+    assert ratios[True] <= 1.25 * ratios[False], ratios

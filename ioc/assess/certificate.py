@@ -54,6 +54,7 @@ from ..errors import CertificateWarning, IOCError, PrecisionWarning, warning_tex
 from ..methods import get_method
 from ..statistics.blocks import BlockFactors
 from .jackknife import (
+    DELETED_KINDS,
     STEP,
     Deletions,
     group_blocks,
@@ -213,8 +214,8 @@ _FAMILIES = ("fixed-point", "utility")
 # the implied gain
 # --------------------------------------------------------------------------------------------
 
-def _implied_gain(problem, stats, S, R, K_hat):
-    """``K(S, R)``: Riccati on the given system, else on the system the data identify."""
+def _implied_gain(problem, stats, S, R, K_hat, N=None):
+    """``K(S, R, N)``: Riccati on the given system, else on the system the data identify."""
 
     system = problem.system
     if system is None:
@@ -224,7 +225,7 @@ def _implied_gain(problem, stats, S, R, K_hat):
         if system is None:
             return None
     try:
-        return lqr(system, S, R)[0]
+        return lqr(system, S, R, N=N)[0] if N is not None and np.any(N) else lqr(system, S, R)[0]
     except IOCError:
         return None
 
@@ -242,6 +243,8 @@ def reference(problem, spec, S, R, allow_self: bool = True):
         opts = dict(problem.options)
         if {"S0", "R0"} <= set(opts):  # a perturbed fit starts where the fit ended: a few steps
             opts.update(S0=S, R0=R)
+        if _cross_fitted(problem):
+            opts["cross"] = True
         return spec, opts
     st = problem.statistics()
     if st.has_probe and not spec.model_based:  # the same window moments (and quadrature) as the method
@@ -256,13 +259,26 @@ def reference(problem, spec, S, R, allow_self: bool = True):
     keep = {o.name for o in ref.options}
     opts = ref.validate({k: v for k, v in problem.options.items() if k in keep and v is not None
                          and k in ("window", "normalize", "R_fixed", "gain_estimator", "cross")})
+    if _cross_fitted(problem):
+        opts["cross"] = True
     return ref, opts
+
+
+def _cross_fitted(problem) -> bool:
+    """Whether the problem is a cross-term fit's, seen through ``w = u + R⁻¹N'x`` (``pipeline._without_cross``).
+
+    Its refits then fit ``N`` again (in those coordinates, about zero at the answer): held fixed at the
+    answer's, the replicates missed ``N``'s own error, and 4 of 20 well-specified model-free fits failed
+    the gain figure at level 0.01.
+    """
+    return bool(problem.options.get("cross_fitted"))
 
 
 def _refit(problem, spec, options, stats, system=None):
     """``(S, R)`` of the method on ``stats`` instead of the data's own statistics (None if it refuses).
 
-    ``system``, when given, replaces the problem's (a refit on a moved ``[A B]``).
+    ``system``, when given, replaces the problem's (a refit on a moved ``[A B]``). A refit with a
+    cross term gives ``(S, R, N)``.
     """
     if system is not None:
         problem = replace(problem, system=system)
@@ -270,6 +286,8 @@ def _refit(problem, spec, options, stats, system=None):
         res = replace(problem.with_statistics(stats), answer_only=True).solve_with(spec, options)  # S, R read alone
     except (IOCError, np.linalg.LinAlgError, ValueError):
         return None
+    if options.get("cross") and res.N is not None:
+        return res.S, res.R, res.N
     return res.S, res.R
 
 
@@ -287,17 +305,21 @@ def _answers(problem, spec, S, R):
     ref, opts = reference(problem, spec, S, R, allow_self=spec.name not in _SLOW_ITERATIONS)
     if ref is None:
         return None, None, None
-    if ref is spec:
+    cross = _cross_fitted(problem)
+    if ref is spec and not cross:
         return (lambda st, system=None: _refit(problem, spec, opts, st, system)), spec, None
     base = _refit(problem, ref, opts, problem.statistics())
     if base is None:
         return None, ref, None
 
-    def answer(st, system=None):
+    def answer(st, system=None):  # the reference's change added to the answer (N: zero at the answer, here)
         SR = _refit(problem, ref, opts, st, system)
-        return None if SR is None else (S + SR[0] - base[0], R + SR[1] - base[1])
+        if SR is None:
+            return None
+        moved = (S + SR[0] - base[0], R + SR[1] - base[1])
+        return moved + (SR[2] - base[2],) if cross and len(SR) == 3 and len(base) == 3 else moved
 
-    return answer, ref, base
+    return answer, ref, (base if ref is not spec else None)
 
 
 class _Figures:
@@ -347,11 +369,11 @@ class _Figures:
                     self.utility_fit = spec_fig[1:]
         return out
 
-    def evaluate(self, st, K, S, R, first=False):
-        """``{name: vector}`` at statistics ``st``, gain ``K`` and cost ``(S, R)``."""
+    def evaluate(self, st, K, S, R, N=None, first=False):
+        """``{name: vector}`` at statistics ``st``, gain ``K`` and cost ``(S, R)`` (with a cross term ``N``)."""
         out = {}
         S, R = sym(S), sym(R)
-        Ki = _implied_gain(self.problem, st, S, R, K)
+        Ki = _implied_gain(self.problem, st, S, R, K, N)
         if Ki is not None:
             out["gain"] = (Ki - K).ravel() / self.scale_K
         elif first:
@@ -371,6 +393,12 @@ class _Figures:
                 self.fp = (G - lam[0] * np.eye(G.shape[0]), lam[0], float(np.linalg.norm(Msr @ u)), u)
         if st.utility_count:
             Ru = st.utility.total
+            if _cross_fitted(self.problem) and st.specification is not None:
+                # the cross-term model's utility rows [Fx, Fu, 2 X⊗U | -ξ] (N: zero at the answer)
+                p = theta.size
+                F = st.specification.total
+                Ru = np.hstack([F[:, :p], 2.0 * F[:, p:p + self.n * self.m], F[:, -1:]])
+                theta = np.concatenate([theta, np.zeros(self.n * self.m) if N is None else np.ravel(N)])
             A, xi = Ru[:, :-1], -Ru[:, -1]
             a = A @ theta
             c = float(a @ xi / max(a @ a, _TINY))
@@ -501,7 +529,9 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
 
             index, stratum = group_blocks(stats)
             refused = 0
-            deletions = Deletions(stats, groups=index)
+            # a cross-term refit reads its utility rows from the specification factor: deleted too
+            kinds = DELETED_KINDS + ("specification",) if _cross_fitted(problem) else DELETED_KINDS
+            deletions = Deletions(stats, kinds, groups=index)
             for idx, h in zip(index, stratum):
                 st = deletions.statistics(idx, 1.0 - STEP)
                 Kg = problem.with_statistics(st).gain()
@@ -829,7 +859,7 @@ def _precision(S, R, SRs, strata, bias, stats, entries=None, extra=None) -> dict
         return {}
     free_scale = stats is None or not stats.utility_count
 
-    def scaled(Sp, Rp):
+    def scaled(Sp, Rp, *_):  # (a cross-term refit's N is not stated here)
         c = np.trace(R) / np.trace(Rp) if free_scale and np.trace(Rp) != 0 else 1.0
         return c * Sp, c * Rp
 

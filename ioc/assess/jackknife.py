@@ -26,7 +26,7 @@ import numpy as np
 from ..core.qr import qr_factor
 from ..statistics.blocks import BlockFactors
 
-__all__ = ["GROUPS", "STEP", "group_blocks", "Deletions", "influence_covariance", "metric_size",
+__all__ = ["GROUPS", "STEP", "DELETED_KINDS", "group_blocks", "Deletions", "influence_covariance", "metric_size",
            "quadratic_test", "regression_influences"]
 
 #: Groups aimed at over a dataset: enough degrees of freedom for the test (``ν ≥ 15 h``), few refits.
@@ -34,8 +34,9 @@ GROUPS = 16
 #: How much of a group's weight the influence step removes: small enough that a group of high
 #: leverage (a probe's transient) is not extrapolated from its deletion, large against rounding.
 STEP = 0.1
-#: Kinds of block factors a deleted-group replicate recomputes (those a refit reads).
-_KINDS = ("windows", "utility", "gain", "linear_factors")
+#: Kinds of block factors a deleted-group replicate recomputes (those a refit reads; a cross-term fit's refits
+#: read "specification" too).
+DELETED_KINDS = ("windows", "utility", "gain", "linear_factors")
 
 
 def group_blocks(stats, groups: int = GROUPS) -> tuple[list, np.ndarray]:
@@ -66,7 +67,7 @@ class Deletions:
     block); any other run is reduced from the nearest one already known.
     """
 
-    def __init__(self, stats, kinds=_KINDS, groups=None):
+    def __init__(self, stats, kinds=DELETED_KINDS, groups=None):
         self.stats = stats
         self.parts = {}
         for kind in kinds:

@@ -209,14 +209,20 @@ class Statistics:
         def swap(f: BlockFactors, total):
             return BlockFactors(f.blocks, total, f.rows)
 
+        # the specification rows with the same draw: a cross-term fit reads its utility rows there
+        def spec(total):
+            return self.specification if self.specification is None or total is None else swap(self.specification,
+                                                                                                  total)
+
         if kind == "noise":
             return replace(self, windows=swap(self.windows, self.windows_renoised),
                            utility=swap(self.utility, self.utility_renoised), gain=swap(self.gain, self.gain_noise),
-                           linear=self.linear_renoised)
+                           linear=self.linear_renoised, specification=spec(self.specification_renoised))
         if kind == "antithetic":  # the same fresh draw, negated
             return replace(self, windows=swap(self.windows, self.windows_antithetic),
                            utility=swap(self.utility, self.utility_antithetic),
-                           gain=swap(self.gain, self.gain_antithetic), linear=self.linear_antithetic)
+                           gain=swap(self.gain, self.gain_antithetic), linear=self.linear_antithetic,
+                           specification=spec(self.specification_antithetic))
         if kind == "quadrature":
             return replace(self, windows=swap(self.windows, self.windows_corrected), linear=self.linear_corrected)
         raise ValueError(f"unknown perturbation {kind!r}")
