@@ -454,8 +454,11 @@ def _certify(problem, result, spec, certify):
     certificate = make_certificate(plain, mapped, spec, certify)
     if refit is not None:
         _sandwich_precision(plain, mapped, spec, certificate)
-    certificate.notes.append("certified without the cross term, through w = u + R⁻¹N'x at the returned N; its "
-                             "refits fit N again, and the precision is that of S - NR⁻¹N' and R")
+    # a model-free fit's refits fit N again; a model-based one's hold it (on the given system a free N meets
+    # the gain exactly: refits that fit it leave that figure at the solver's rounding)
+    refits = "hold N fixed" if spec.model_based else "fit N again"
+    certificate.notes.append(f"certified without the cross term, through w = u + R⁻¹N'x at the returned N; its "
+                             f"refits {refits}, and the precision is that of S - NR⁻¹N' and R")
     return certificate
 
 

@@ -243,7 +243,7 @@ def reference(problem, spec, S, R, allow_self: bool = True):
         opts = dict(problem.options)
         if {"S0", "R0"} <= set(opts):  # a perturbed fit starts where the fit ended: a few steps
             opts.update(S0=S, R0=R)
-        if _cross_fitted(problem):
+        if _cross_fitted(problem, spec):
             opts["cross"] = True
         return spec, opts
     st = problem.statistics()
@@ -259,19 +259,21 @@ def reference(problem, spec, S, R, allow_self: bool = True):
     keep = {o.name for o in ref.options}
     opts = ref.validate({k: v for k, v in problem.options.items() if k in keep and v is not None
                          and k in ("window", "normalize", "R_fixed", "gain_estimator", "cross")})
-    if _cross_fitted(problem):
+    if _cross_fitted(problem, spec) and not ref.model_based:
         opts["cross"] = True
     return ref, opts
 
 
-def _cross_fitted(problem) -> bool:
-    """Whether the problem is a cross-term fit's, seen through ``w = u + R⁻¹N'x`` (``pipeline._without_cross``).
+def _cross_fitted(problem, spec) -> bool:
+    """Whether the problem is a model-free cross-term fit's, seen through ``w = u + R⁻¹N'x`` (pipeline's mapping).
 
     Its refits then fit ``N`` again (in those coordinates, about zero at the answer): held fixed at the
     answer's, the replicates missed ``N``'s own error, and 4 of 20 well-specified model-free fits failed
-    the gain figure at level 0.01.
+    the gain figure at level 0.01. A model-based fit keeps ``N`` fixed: on a given system a free ``N``
+    meets the gain exactly, so refits that fit it again leave the gain figure at the solver's rounding
+    (the trajectory fit, whose reference is sdp, then failed 20 of 20), and with it fixed none of 20 failed.
     """
-    return bool(problem.options.get("cross_fitted"))
+    return bool(problem.options.get("cross_fitted")) and not spec.model_based
 
 
 def _refit(problem, spec, options, stats, system=None):
@@ -305,7 +307,7 @@ def _answers(problem, spec, S, R):
     ref, opts = reference(problem, spec, S, R, allow_self=spec.name not in _SLOW_ITERATIONS)
     if ref is None:
         return None, None, None
-    cross = _cross_fitted(problem)
+    cross = _cross_fitted(problem, spec) and not ref.model_based
     if ref is spec and not cross:
         return (lambda st, system=None: _refit(problem, spec, opts, st, system)), spec, None
     base = _refit(problem, ref, opts, problem.statistics())
@@ -393,7 +395,7 @@ class _Figures:
                 self.fp = (G - lam[0] * np.eye(G.shape[0]), lam[0], float(np.linalg.norm(Msr @ u)), u)
         if st.utility_count:
             Ru = st.utility.total
-            if _cross_fitted(self.problem) and st.specification is not None:
+            if _cross_fitted(self.problem, self.spec) and st.specification is not None:
                 # the cross-term model's utility rows [Fx, Fu, 2 X⊗U | -ξ] (N: zero at the answer)
                 p = theta.size
                 F = st.specification.total
@@ -530,7 +532,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             index, stratum = group_blocks(stats)
             refused = 0
             # a cross-term refit reads its utility rows from the specification factor: deleted too
-            kinds = DELETED_KINDS + ("specification",) if _cross_fitted(problem) else DELETED_KINDS
+            kinds = DELETED_KINDS + ("specification",) if _cross_fitted(problem, spec) else DELETED_KINDS
             deletions = Deletions(stats, kinds, groups=index)
             for idx, h in zip(index, stratum):
                 st = deletions.statistics(idx, 1.0 - STEP)
