@@ -14,9 +14,10 @@ a delay, the wrong system file) — and every method is run on it. Each run is c
 - ``false alarm``: flagged although the data are clean and identifiable and the answer is right.
 
 The operating-point and cross-term patterns (issue 33: a set-point, an input bias, a sensor bias,
-a cross term; ``--patterns K`` cases of each) are misspecified for a plain fit, which must flag
-them; each is also fitted with the option that describes it (``offset=True``, ``cross=True``
-where the method takes it), classified the same way against the generating cost (``with option``).
+a cross term, a cross term with a set-point; ``--patterns K`` cases of each) are misspecified for a
+plain fit, which must flag them; each is also fitted with the options that describe it
+(``offset=True``, ``cross=True`` where the method takes it, both for the last), classified the same
+way against the generating cost (``with option``).
 
 Usage: ``python comparisons/silent_wrong.py [--cases N] [--patterns K] [--methods LIST] [--out DIR] [--jobs J]``.
 """
@@ -152,7 +153,7 @@ def cases(count: int):
     return out
 
 
-PATTERNS = ("set-point", "input-bias", "sensor-bias", "cross-term")
+PATTERNS = ("set-point", "input-bias", "sensor-bias", "cross-term", "cross-set-point")
 
 
 def pattern_cases(count: int):
@@ -167,7 +168,7 @@ def pattern_cases(count: int):
             sigma = 0.0 if i % 2 == 0 else 1e-2
             A, B, S, R = sc.system.A, sc.system.B, sc.cost.S, sc.cost.R
             extra = {}
-            if kind == "set-point":
+            if kind in ("set-point", "cross-set-point"):
                 u_ref = rng.uniform(0.3, 1.0, m)
                 Abar = A - np.eye(n) if sc.system.dt is not None else A
                 extra = {"x_ref": -np.linalg.solve(Abar, B @ u_ref), "u_ref": u_ref}
@@ -175,12 +176,13 @@ def pattern_cases(count: int):
                 extra = {"u_ref": rng.uniform(0.3, 1.0, m)}
             elif kind == "sensor-bias":
                 extra = {"x_ref": rng.uniform(0.2, 0.6, n) * rng.choice([-1, 1], n)}
-            else:  # N = S^½ W R^½ with ||W|| < 1: the block [[S, N], [N', R]] stays positive semidefinite
+            if kind in ("cross-term", "cross-set-point"):
+                # N = S^½ W R^½ with ||W|| < 1: the block [[S, N], [N', R]] stays positive semidefinite
                 w, V = np.linalg.eigh(S)
                 Sh = (V * np.sqrt(np.clip(w, 0, None))) @ V.T
                 W = rng.standard_normal((n, m))
                 W *= 0.8 / np.linalg.norm(W, 2)
-                extra = {"N": Sh @ W @ np.linalg.cholesky(R).T}
+                extra["N"] = Sh @ W @ np.linalg.cholesky(R).T
             ds = simulate_dataset(sc.system, sc.cost, sc.specs, sc.utility, noise=sigma, seed=seed, **extra)
             out.append((f"{sc.name}-{kind}", kind, ds, sc.system, sc.cost, sigma))
     return out
@@ -198,12 +200,11 @@ def with_option(case, method):
     name, kind, ds, system, cost, sigma = case
     if kind not in PATTERNS:
         return None
-    if kind == "cross-term":
+    option = {"offset": True} if kind != "cross-term" else {}
+    if kind.startswith("cross"):
         if not any(o.name == "cross" for o in ioc.get_method(method).options):
             return None
-        option = {"cross": True}
-    else:
-        option = {"offset": True}
+        option["cross"] = True
     row = classify((name, "option", ds, system, cost, sigma), method, option)
     return row["outcome"], row["error"]
 
