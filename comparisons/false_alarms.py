@@ -245,6 +245,32 @@ def _cov_part(rows, part):
     return "–" if n == 0 else f"{k / n:.3f}"
 
 
+def precision_ratio(rows, part="S"):
+    """Stated precision / real RMS error over seeds, per cell: ``{cell: 1 / sqrt(mean((e / p)²))}``.
+
+    A cell is a (method, generator, kind, level) condition; where every cell's records share their plant
+    and design (``--full``) it is split by them too. Each draw's relative error ``e`` is taken in units of
+    its own stated precision ``p`` (a standard error: the RMS of ``e``), so that draws of different
+    plants or designs pool; a cell whose precision is the same on every draw gets ``p / RMS(e)``.
+    Cells with fewer than two draws are left out.
+    """
+    key = ("method", "gen", "kind", "level")
+    mine = [r for r in rows if r.get("precision") and r["precision"].get(part, 0) > 0
+            and np.isfinite(r.get(f"e{part}", np.inf))]
+    fine = _group(mine, *key, "plant", "design")
+    if fine and all(len(v) > 1 for v in fine.values()):
+        cells = fine
+    else:
+        cells = _group(mine, *key)
+    out = {}
+    for k, v in cells.items():
+        if len(v) < 2:
+            continue
+        q = np.mean([(r[f"e{part}"] / r["precision"][part]) ** 2 for r in v])
+        out[k] = float(np.inf if q == 0 else 1.0 / np.sqrt(q))
+    return out
+
+
 def table(header, rows):
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
@@ -412,15 +438,31 @@ def summarize(records, methods):
 
     # --- precision statement against the real error
     rows = []
+    js["precision_ratio"] = {}
     for m in methods:
         mine = [r for r in noisy if r["case"]["method"] == m and r["outcome"] == "ok" and r.get("precision")]
-        ratio = [r["precision"]["S"] / r["eS"] for r in mine if r["eS"] > 0]
-        ratioR = [r["precision"]["R"] / r["eR"] for r in mine if r["eR"] > 0]
-        rows.append([m, len(mine), _med(ratio), f"{np.percentile(ratio, 10):.3g}–{np.percentile(ratio, 90):.3g}"
-                     if ratio else "–", _med(ratioR)])
-    md += ["## Stated precision / real error (noisy data)", "",
-           table(["method", "fits", "median precision_S / error_S", "10–90 %", "median precision_R / error_R"],
-                 rows), ""]
+        cellS, cellR = precision_ratio(mine, "S"), precision_ratio(mine, "R")
+        kinds = sorted({r["case"]["kind"] for r in mine})
+        per_kind = {k: precision_ratio([r for r in mine if r["case"]["kind"] == k], "S") for k in kinds}
+        single = [r["precision"]["S"] / r["eS"] for r in mine if r["eS"] > 0]
+        vS = list(cellS.values())
+        rows.append([m, len(mine), len(vS), _med(vS),
+                     f"{np.percentile(vS, 10):.3g}–{np.percentile(vS, 90):.3g}" if vS else "–",
+                     _med(list(cellR.values())),
+                     ", ".join(f"{k} {_med(list(v.values()))}" for k, v in per_kind.items()), _med(single)])
+        js["precision_ratio"][m] = {"S": _med(vS), "R": _med(list(cellR.values())),
+                                    "per_kind_S": {k: _med(list(v.values())) for k, v in per_kind.items()},
+                                    "single_draw_S": _med(single)}
+    md += ["## Stated precision / real RMS error (noisy data)", "",
+           "Per cell (method, generator, noise kind, level; and plant, design under --full), over its seeds: "
+           "the stated precision over the RMS error, each draw's error in units of its own stated precision, "
+           "`1 / sqrt(mean((error / precision)²))` (the precision is a standard error, the RMS of the "
+           "relative Frobenius error; the plant and design rotate with the seed). Median over cells; goal "
+           "0.7–1.4. The last column is the median of single draws' precision / error, which is not 1 for a "
+           "calibrated precision (one draw's error of a few dominant directions is chi-distributed: with one, "
+           "the median of precision / error is 1.48).", "",
+           table(["method", "fits", "cells", "median precision_S / RMS error_S", "10–90 % of cells",
+                  "median precision_R / RMS error_R", "per noise kind (S)", "single draws (S)"], rows), ""]
 
     # --- detection
     if detect:
