@@ -245,3 +245,47 @@ def test_leverage_correction_is_capped_where_a_cluster_alone_determines_a_direct
     assert abs(H[0, 0] - 1.0) < 1e-9
     out = leverage_corrected(Mb, e0, lambda v: A @ v)[0]
     assert abs(out[0] - 10.0) < 1e-8
+
+
+def test_cr3_cluster_influence_is_the_change_of_the_answer_without_the_cluster():
+    # known answer: with leverage 1 the influence of a cluster is θ̂ - θ̂_(-b), refitted here without it, for
+    # clusters with fewer and with more rows than unknowns; the trajectory fit's default is this correction
+    rng = np.random.default_rng(12)
+    for c in (1, 8):
+        X = rng.standard_normal((40 * c, 3)) * np.repeat(np.geomspace(6.0, 0.5, 40 * c), 1)[:, None]
+        y = X @ np.array([1.0, -0.5, 2.0]) + 0.1 * np.abs(X[:, 0]) * rng.standard_normal(X.shape[0])
+        beta = np.linalg.lstsq(X, y, rcond=None)[0]
+        cluster = np.arange(X.shape[0]) // c
+        IF = tu.cluster_influence(X[:, None, :], (X @ beta - y)[:, None], cluster, leverage=1.0)
+        deleted = np.array([beta - np.linalg.lstsq(X[cluster != b], y[cluster != b], rcond=None)[0]
+                            for b in range(40)])
+        np.testing.assert_allclose(IF, deleted, rtol=1e-8, atol=1e-10 * np.abs(deleted).max())
+    assert tu.influence.__defaults__[0] == tu.BLOCK_LEVERAGE == 1.0
+
+
+def test_cluster_sandwich_holds_the_variance_of_ar1_correlated_errors():
+    # known answer: a least squares whose errors are AR(1) at φ = 0.9 (as coloured measurement noise puts into
+    # the scores) over two decaying trajectories; the Monte Carlo variance of the estimate over 300 draws
+    # against the mean of the sandwich built on sandwich_clusters' clusters. Clusters as long as the
+    # correlation test's lag hold about 60 % of it here; the bound leaves the mean's sampling error
+    # (about 5 %) and the cluster jackknife's slight excess
+    rng = np.random.default_rng(13)
+    N, phi = 600, 0.9
+    traj = np.repeat([0, 1], N)
+    t = np.tile(np.arange(N) * 0.01, 2)
+    X = np.column_stack([np.exp(-0.5 * t) * np.cos(3 * t), np.exp(-0.3 * t) * np.sin(2 * t) + 0.2])
+    est, var = [], []
+    for _ in range(300):
+        w = rng.standard_normal(2 * N)
+        e = np.empty(2 * N)
+        for k in range(2 * N):  # AR(1) within each trajectory, stationary from its start
+            e[k] = w[k] if k % N == 0 else phi * e[k - 1] + np.sqrt(1 - phi ** 2) * w[k]
+        y = X @ np.array([1.0, 2.0]) + 0.1 * e
+        beta = np.linalg.lstsq(X, y, rcond=None)[0]
+        r = X @ beta - y
+        cluster, c = tu.sandwich_clusters(X * r[:, None], traj)
+        IF = tu.cluster_influence(X[:, None, :], r[:, None], cluster, leverage=tu.BLOCK_LEVERAGE)
+        est.append(beta)
+        var.append(np.diag(IF.T @ IF))
+    ratio = np.mean(var, axis=0) / np.var(est, axis=0)
+    assert np.all((0.85 <= ratio) & (ratio <= 1.35)), ratio

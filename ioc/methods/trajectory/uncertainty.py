@@ -16,10 +16,12 @@ Jacobian, a Lyapunov operator, is invertible), gives every sample's residual Jac
 in its tangent space ``T`` (:func:`tangent`), and the Gauss–Newton problem in the coordinates ``α``
 of ``T`` is the least squares ``min Σ_i ‖J_i T α + r_i‖²``. The influence of a cluster of samples
 is that least squares' influence ``-(T'J'JT)⁻¹ T'J_b' r_b`` with the cluster's residual corrected
-for its leverage (CR2, as for utility-ls), mapped to ``θ`` by ``T``.
+for its leverage (CR3, :data:`ioc.influence.BLOCK_LEVERAGE`, as for oneshot and utility-ls: the
+cluster jackknife of that least squares), mapped to ``θ`` by ``T``.
 
-Clusters are runs of consecutive samples, as long as the scores are serially correlated
-(:func:`cluster_length`): single samples under white measurement noise. The statistics' ~48
+Clusters are runs of consecutive samples (:func:`sandwich_clusters`): single samples under white
+measurement noise, else :data:`CLUSTER_SPAN` times as long as the scores are serially correlated
+(:func:`cluster_length`). The statistics' ~48
 blocks are too few: a few early blocks of a decaying trajectory carry most of the information,
 and the meat from them scatters (docs/design.md §8).
 
@@ -39,12 +41,13 @@ from functools import cached_property
 import numpy as np
 
 from ...core.linalg import vech, vech_size
-from ...equations.influence import Influence, leverage_corrected
+from ...equations.influence import BLOCK_LEVERAGE, Influence, leverage_corrected
 from ...errors import IOCError
 from ...statistics.moments import sample_rows
 from .symbolic import riccati_sx, sym_sx, vech_col
 
-__all__ = ["GaussNewton", "gauss_newton", "tangent", "influence", "IDENTIFIABILITY_RTOL"]
+__all__ = ["GaussNewton", "gauss_newton", "tangent", "influence", "sandwich_clusters", "IDENTIFIABILITY_RTOL",
+           "CLUSTER_SPAN"]
 
 #: The Gauss–Newton information counts as singular below this condition (of its column-scaled square root).
 IDENTIFIABILITY_RTOL = 1e-7
@@ -223,6 +226,15 @@ def gauss_newton(problem, result, face: bool = False) -> GaussNewton:
 #: standard errors (a margin for the d components tested at every lag).
 MAX_LAG, LAG_THRESHOLD = 50, 4.0
 
+#: Clusters of correlated scores span this many times the lag at which the correlation stops being
+#: significant (:func:`sandwich_clusters`). The test stops where the correlation is small, not zero:
+#: under AR(1) noise at φ = 0.9 (lag-ℓ correlation 0.9^ℓ) a cluster of ``c`` samples holds only
+#: ``1 - 2φ(1 - φ^c) / (c (1 - φ²))`` of the long-run variance, 58 % at ``c = 20``, 79 % at 40.
+#: Measured (false_alarms.py's AR(1) grid, 8 seeds, 56 datasets, 1 % noise): coverage of the 95 %
+#: intervals / median |error|/std 0.906 / 0.81 (CR2, span 1), 0.923 / 0.70 (CR3), 0.951 / 0.61 (CR3,
+#: span 2), 0.952 / 0.58 (span 3), 0.954 / 0.49 (span 5); white noise (single samples) unchanged.
+CLUSTER_SPAN = 2
+
 
 def cluster_length(scores: np.ndarray, trajectory: np.ndarray, max_lag: int = MAX_LAG,
                    threshold: float = LAG_THRESHOLD) -> int:
@@ -263,20 +275,37 @@ def _clusters(trajectory: np.ndarray, c: int) -> np.ndarray:
     return np.repeat(np.r_[0, np.cumsum(per)[:-1]], np.diff(np.r_[start, trajectory.size])) + pos // c
 
 
-def cluster_influence(M: np.ndarray, r: np.ndarray, cluster: np.ndarray, leverage: bool = True) -> np.ndarray:
+def sandwich_clusters(scores: np.ndarray, trajectory: np.ndarray) -> tuple[np.ndarray, int]:
+    """``(cluster, length)``: every sample's cluster of the sandwich, and the clusters' length in samples.
+
+    Single samples where the scores show no serial correlation (:func:`cluster_length` is 1), else
+    runs of :data:`CLUSTER_SPAN` times the lag at which it stops being significant, within each
+    trajectory (``cluster`` (N,) consecutive indices).
+    """
+    c = cluster_length(scores, trajectory)
+    if c > 1:
+        c *= CLUSTER_SPAN
+    return _clusters(trajectory, c), c
+
+
+def cluster_influence(M: np.ndarray, r: np.ndarray, cluster: np.ndarray, leverage: bool | float = True) -> np.ndarray:
     """Influences ``-(M'M)⁻¹ M_b' r_b`` of the clusters of the least squares ``min Σ_i ‖M_i α + r_i‖`` at ``α = 0``.
 
     ``M`` (N, p, d) and ``r`` (N, p) per sample, ``cluster`` (N,) consecutive cluster indices.
-    ``leverage``: every cluster's residual corrected for its leverage, ``r_b ← (I - H_bb)^{-1/2} r_b``
-    with ``H_bb = M_b (M'M)⁻¹ M_b'`` (CR2: :func:`ioc.influence.leverage_corrected` on the stack of
-    clusters). Returns (clusters, d).
+    ``leverage``: every cluster's residual corrected for its leverage, ``r_b ← (I - H_bb)^{-a} r_b``
+    with ``H_bb = M_b (M'M)⁻¹ M_b'`` (:func:`ioc.influence.leverage_corrected` on the stack of
+    clusters): ``True`` or ½ is CR2, 1 is CR3 (then the influence is exactly the change of the answer
+    when the cluster is left out), False none. Returns (clusters, d).
     """
+    power = 0.5 if leverage is True else float(leverage or 0.0)
+    if not 0.0 <= power <= 1.0:
+        raise ValueError(f"leverage must be a bool or an exponent in [0, 1], got {leverage!r}")
     N, p, d = M.shape
     B = int(cluster.max()) + 1
     M2 = M.reshape(-1, d)
     G = M2.T @ M2
     A = np.linalg.inv(G)
-    if not leverage:
+    if not power:
         s = np.zeros((B, d))
         np.add.at(s, cluster, np.einsum("npi,np->ni", M, r))
         return -s @ A
@@ -288,16 +317,22 @@ def cluster_influence(M: np.ndarray, r: np.ndarray, cluster: np.ndarray, leverag
     rb = np.zeros((B, c, p))
     Mb[cluster, slot], rb[cluster, slot] = M, r
     Mb, rb = Mb.reshape(B, c * p, d), rb.reshape(B, c * p)
-    rc = leverage_corrected(Mb, rb, lambda v: A @ v)
+    rc = leverage_corrected(Mb, rb, lambda v: A @ v, power)
     return -np.einsum("bri,br->bi", Mb, rc) @ A
 
 
-def influence(problem, result, leverage: bool = True, face: bool = False):
+def _correction(leverage) -> str:
+    power = 0.5 if leverage is True else float(leverage or 0.0)
+    return {0.0: "CR1", 0.5: "CR2", 1.0: "CR3"}.get(power, f"(I - H)^-{power:g}")
+
+
+def influence(problem, result, leverage: bool | float = BLOCK_LEVERAGE, face: bool = False):
     """Per-cluster influences on ``[vech S, vech R]`` of the trajectory fit (its own Gauss–Newton sandwich).
 
-    Clusters are runs of consecutive samples of :func:`cluster_length` (single samples when the
+    Clusters are runs of consecutive samples (:func:`sandwich_clusters`: single samples when the
     scores show no serial correlation). ``leverage``: every cluster's residual corrected for its
-    leverage (CR2); else the CR1 factor.
+    leverage (:func:`cluster_influence`; CR3 by default, :data:`~ioc.influence.BLOCK_LEVERAGE`);
+    False: the CR1 factor instead.
 
     Raises
     ------
@@ -315,12 +350,11 @@ def influence(problem, result, leverage: bool = True, face: bool = False):
         cond = np.sqrt(ev[-1] / max(ev[0], 1e-300))
         raise IOCError(f"its Gauss–Newton information is singular (condition {cond:.1e} of its square root): the "
                        "data leave a direction of the cost open")
-    c = cluster_length(gn.scores(), gn.trajectory)
-    cluster = _clusters(gn.trajectory, c)
+    cluster, c = sandwich_clusters(gn.scores(), gn.trajectory)
     IF = cluster_influence(M, gn.r, cluster, leverage) @ gn.T.T
     n, m = problem.n, problem.m
     if IF.shape[1] < vech_size(n) + vech_size(m):  # R fixed: no influence on it
         IF = np.hstack([IF, np.zeros((IF.shape[0], vech_size(m)))])
     note = ("cluster sandwich of the trajectory fit's own Gauss–Newton information (CasADi's Jacobian of its "
-            f"residuals; {'CR2' if leverage else 'CR1'}, clusters of {c} sample{'s' if c > 1 else ''})")
+            f"residuals; {_correction(leverage)}, clusters of {c} sample{'s' if c > 1 else ''})")
     return Influence(IF, np.zeros((IF.shape[0], 0)), note, parameters=0 if leverage else gn.T.shape[1])
