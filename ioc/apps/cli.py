@@ -422,7 +422,9 @@ def _cmd_fit(args):
     if args.crlb:
         from ..assess.crlb import crlb
 
-        result.crlb = crlb(dataset, system if system is not None else None, result, hold=args.hold)
+        # the bound of the model the fit used (with N, around the operating point)
+        result.crlb = crlb(dataset, system if system is not None else None, result, hold=args.hold,
+                           cross=result.N is not None, offset=result.x_ref is not None)
     if args.json is not None:  # the file first: a closed stdout (| head) must not lose the result
         result.to_json(args.json)
     print(cli_wording(result.summary()))

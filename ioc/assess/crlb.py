@@ -56,7 +56,8 @@ def cost_of(cost, n: int, m: int, who: str = "crlb"):
     return S, R
 
 
-def crlb(data, system=None, cost=None, *, noise=None, hold: str = "auto", step: float | None = None) -> dict:
+def crlb(data, system=None, cost=None, *, noise=None, hold: str = "auto", step: float | None = None,
+         cross: bool = False, offset: bool = False) -> dict:
     """The Cramér–Rao standard deviations of ``S`` and ``R`` for a data design.
 
     The lower bound on the standard deviation of any unbiased estimate of each entry of ``S`` and
@@ -90,11 +91,22 @@ def crlb(data, system=None, cost=None, *, noise=None, hold: str = "auto", step: 
         exponential differentiated, :func:`ioc.equations.likelihood.jacobian`). A number: central
         differences of that relative step instead (the bound agrees with the exact one to about
         step² over many decades; a check).
+    cross : bool
+        The model with a cross term ``x'Sx + 2x'Nu + u'Ru`` (:func:`ioc.fit`'s ``cross=True``): ``N``
+        joins the unknowns, evaluated at the cost's ``N`` (zero where it has none). With ``N`` free
+        the gain fixes fewer directions of ``(S, R)`` (docs/design.md §3.7), so the bound is larger.
+    offset : bool
+        The model of an expert around an operating point (:func:`ioc.fit`'s ``offset=True``):
+        ``x*``, ``u*`` and the utility's constant ``ξ₀`` join the nuisance, evaluated at the cost's
+        ``x_ref``, ``u_ref`` where it carries them (a fit with ``offset=True``), else at the data's
+        point (:func:`ioc.statistics.offset.operating_point`, with the system where one is given).
+        The noise levels are then those of the deviations.
 
     Returns
     -------
     dict
-        ``{"S_std": [[...]], "R_std": [[...]]}``, nested lists shaped like ``S`` and ``R``.
+        ``{"S_std": [[...]], "R_std": [[...]]}``, nested lists shaped like ``S`` and ``R``; with
+        ``cross``, also ``"N_std"`` shaped like ``N``.
 
     Raises
     ------
@@ -129,11 +141,16 @@ def crlb(data, system=None, cost=None, *, noise=None, hold: str = "auto", step: 
     """
     if data is None:
         raise InputError("crlb: needs data (the design whose bound is asked for)")
+    for name, flag in (("cross", cross), ("offset", offset)):
+        if not isinstance(flag, (bool, np.bool_)):
+            raise InputError(f"crlb: {name} must be true or false, got {flag!r}")
     dataset = as_dataset(data)
     given = LinearSystem.coerce(system)
     if given is not None:
         dataset = dataset.with_system(given)  # checks sizes and the time domain
     n, m = dataset.n, dataset.m
+    if offset:
+        dataset = _deviations(dataset, cost, given, hold)
     model_free = given is None
     at = given if given is not None else dataset.system
     if at is None:
@@ -149,13 +166,16 @@ def crlb(data, system=None, cost=None, *, noise=None, hold: str = "auto", step: 
     if cost is None:
         from ..pipeline import fit
 
-        cost = fit(dataset, "sdp" if given is not None else "oneshot", given, hold=hold)
+        cost = fit(dataset, "sdp" if given is not None else "oneshot", given, hold=hold,
+                   **({"cross": True} if cross else {}))
     S, R = cost_of(cost, n, m)
+    N = _cross_of(cost, n, m) if cross else None
     if step is not None and (isinstance(step, bool) or not isinstance(step, (int, float)) or not 1e-9 <= step <= 1e-2):
         raise InputError(f"crlb: step must be None (exact) or a number in [1e-9, 1e-2], got {step!r}")
     des = lk.design(dataset, hold, who="crlb")
-    lay = lk.Layout(n, m, len(des.tracks), model_free)
-    theta = lay.pack(S, R, [tr.X[0] for tr in des.tracks], at.A, at.B)
+    lay = lk.Layout(n, m, len(des.tracks), model_free, cross=bool(cross), offset=bool(offset))
+    # with an operating point the data are its deviations: the point's columns do not depend on its value
+    theta = lay.pack(S, R, [tr.X[0] for tr in des.tracks], at.A, at.B, N=N)
     sigma = lk.noise_weights(des, dataset, noise)
     theta = lk.initial_states(des, lay, theta, at, sigma)
     J = lk.jacobian(des, lay, theta, at, rel=step)
@@ -163,4 +183,43 @@ def crlb(data, system=None, cost=None, *, noise=None, hold: str = "auto", step: 
     constraint = None if des.has_utility else lk.scale_constraint(lay)
     C = lk.information_covariance(J, w, lay, theta, constraint=constraint, who="crlb")
     sd = np.sqrt(np.clip(np.diag(C), 0.0, None))
-    return {"S_std": unvech(sd[:lay.ns], n).tolist(), "R_std": unvech(sd[lay.ns:], m).tolist()}
+    out = {"S_std": unvech(sd[:lay.ns], n).tolist(), "R_std": unvech(sd[lay.ns:lay.ns + lay.nr], m).tolist()}
+    if cross:
+        out["N_std"] = sd[lay.N].reshape(n, m).tolist()
+    return out
+
+
+def _cross_of(cost, n: int, m: int) -> np.ndarray:
+    """The cost's cross weight ``N`` (n, m): its ``N`` (attribute or key), zero where it has none."""
+    N = cost.get("N") if isinstance(cost, dict) else getattr(cost, "N", None)
+    if N is None:
+        return np.zeros((n, m))
+    try:
+        N = np.array(N, dtype=float).reshape(n, m)
+    except (TypeError, ValueError):
+        raise InputError(f"crlb: the cost's N must be a numeric ({n}, {m}) matrix") from None
+    if not np.isfinite(N).all():
+        raise InputError("crlb: the cost's N has a non-finite entry")
+    return N
+
+
+def _deviations(dataset, cost, given, hold: str):
+    """The data in deviations from their operating point: the cost's ``x_ref``, ``u_ref`` where it carries them,
+    else the data's own estimate (the utility's constant always the data's)."""
+    import dataclasses
+
+    from ..statistics.offset import operating_point
+
+    point = operating_point(dataset, None, hold, given)
+    x, u = (getattr(cost, "x_ref", None), getattr(cost, "u_ref", None)) if cost is not None else (None, None)
+    if isinstance(cost, dict):
+        x, u = cost.get("x_ref"), cost.get("u_ref")
+    if x is not None and u is not None:
+        try:
+            x = np.array(x, dtype=float).reshape(dataset.n)
+            u = np.array(u, dtype=float).reshape(dataset.m)
+        except (TypeError, ValueError):
+            raise InputError(f"crlb: the cost's x_ref and u_ref must be numeric vectors of {dataset.n} and "
+                             f"{dataset.m} entries") from None
+        point = dataclasses.replace(point, x=x, u=u)
+    return point.shift(dataset)

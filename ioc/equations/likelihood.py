@@ -36,6 +36,7 @@ from ..errors import InputError, NotIdentifiableError, SolverError
 __all__ = ["Design", "design", "Layout", "means", "observations", "channel_index", "jacobian", "residuals",
            "information_covariance", "initial_states", "scale_constraint", "steps_of", "noise_weights",
            "identified_system", "system_bias", "system_least_squares", "input_jets", "closed_loop_states", "directions",
+           "cross_directions",
            "gain_sensitivities", "step_sensitivities", "FD_STEP", "IDENTIFIABLE", "NOISE_FLOOR"]
 
 #: Relative step of the central differences, where asked for (their error is O(step²), far below any noise).
@@ -159,12 +160,21 @@ def design(dataset, hold: str = "auto", who: str = "likelihood") -> Design:
 
 @dataclass(frozen=True)
 class Layout:
-    """Where each parameter sits in ``θ``: ``vech S``, ``vech R``, each ``x0``, then ``vec A``, ``vec B`` if free."""
+    """Where each parameter sits in ``θ``: ``vech S``, ``vech R`` (``vec N``), each ``x0``, ``vec A``, ``vec B``
+    if free, then ``(x*, u*, ξ₀)`` with an operating point.
+
+    ``cross``: the cost ``x'Sx + 2x'Nu + u'Ru`` (``vec N`` row-major, part of the cost's block).
+    ``offset``: the expert ``u = u* - K(x - x*)`` around an operating point, the cost (and ``x0``) in the
+    deviations, and the utility recorded with its own constant ``ξ₀`` (as :func:`ioc.fit` with
+    ``offset=True`` estimates it); these ``n + m + 1`` are nuisance.
+    """
 
     n: int
     m: int
     trajectories: int
     model_free: bool
+    cross: bool = False
+    offset: bool = False
 
     @property
     def ns(self) -> int:
@@ -175,12 +185,21 @@ class Layout:
         return self.m * (self.m + 1) // 2
 
     @property
+    def nn(self) -> int:
+        """Entries of ``N`` (0 without a cross term)."""
+        return self.n * self.m if self.cross else 0
+
+    @property
     def cost(self) -> slice:
-        return slice(0, self.ns + self.nr)
+        return slice(0, self.ns + self.nr + self.nn)
+
+    @property
+    def N(self) -> slice:
+        return slice(self.ns + self.nr, self.cost.stop)
 
     @property
     def x0(self) -> slice:
-        a = self.ns + self.nr
+        a = self.cost.stop
         return slice(a, a + self.trajectories * self.n)
 
     @property
@@ -189,19 +208,30 @@ class Layout:
         return slice(a, a + (self.n * self.n + self.n * self.m if self.model_free else 0))
 
     @property
-    def size(self) -> int:
-        return self.system.stop
+    def point(self) -> slice:
+        a = self.system.stop
+        return slice(a, a + (self.n + self.m + 1 if self.offset else 0))
 
-    def pack(self, S, R, x0s, A=None, B=None) -> np.ndarray:
+    @property
+    def size(self) -> int:
+        return self.point.stop
+
+    def pack(self, S, R, x0s, A=None, B=None, *, N=None, x_ref=None, u_ref=None, xi_ref=0.0) -> np.ndarray:
         iu, ju = np.triu_indices(self.n)
         ir, jr = np.triu_indices(self.m)
-        parts = [np.asarray(S, float)[iu, ju], np.asarray(R, float)[ir, jr], np.ravel(x0s)]
+        parts = [np.asarray(S, float)[iu, ju], np.asarray(R, float)[ir, jr]]
+        if self.cross:
+            parts.append(np.zeros(self.nn) if N is None else np.ravel(np.asarray(N, float).reshape(self.n, self.m)))
+        parts.append(np.ravel(x0s))
         if self.model_free:
             parts += [np.ravel(A), np.ravel(B)]
+        if self.offset:
+            parts += [np.zeros(self.n) if x_ref is None else np.ravel(x_ref),
+                      np.zeros(self.m) if u_ref is None else np.ravel(u_ref), [float(xi_ref)]]
         return np.concatenate(parts)
 
     def unpack(self, theta):
-        """``(S, R, x0s (T, n), A or None, B or None)``."""
+        """``(S, R, x0s (T, n), A or None, B or None)``; ``N`` and the point: :meth:`cross_weight`, :meth:`point_of`."""
         n, m = self.n, self.m
         S = np.zeros((n, n))
         S[np.triu_indices(n)] = theta[:self.ns]
@@ -215,6 +245,17 @@ class Layout:
             s = theta[self.system]
             A, B = s[:n * n].reshape(n, n), s[n * n:].reshape(n, m)
         return S, R, x0s, A, B
+
+    def cross_weight(self, theta):
+        """``N`` (n, m) of ``theta``, or None without a cross term."""
+        return np.asarray(theta[self.N], float).reshape(self.n, self.m) if self.cross else None
+
+    def point_of(self, theta) -> tuple:
+        """``(x*, u*, ξ₀)`` of ``theta`` (zeros without an operating point)."""
+        if not self.offset:
+            return np.zeros(self.n), np.zeros(self.m), 0.0
+        p = np.asarray(theta[self.point], float)
+        return p[:self.n], p[self.n:self.n + self.m], float(p[-1])
 
 
 def step(A, B, K, h: float, hold: str, dt):
@@ -259,14 +300,15 @@ def closed_loop_states(Phi: np.ndarray, x0: np.ndarray, Gq: np.ndarray) -> np.nd
 
 
 def _gains(des: Design, lay: Layout, thetas, system):
-    """Per perturbation: ``(S, R, K, x0s, A, B)``; a non-stabilisable or indefinite cost is a SolverError."""
+    """Per perturbation: ``(S, R, K, x0s, A, B, N)``; a non-stabilisable or indefinite cost is a SolverError."""
     out = []
     for th in thetas:
         S, R, x0s, A, B = lay.unpack(th)
+        N = lay.cross_weight(th)
         if A is None:
             A, B = system.A, system.B
-        K, _ = lqr((A, B) if des.dt is None else (A, B, des.dt), sym(S), sym(R))
-        out.append((S, R, K, x0s, A, B))
+        K, _ = lqr((A, B) if des.dt is None else (A, B, des.dt), sym(S), sym(R), N=N)
+        out.append((S, R, K, x0s, A, B, N))
     return out
 
 
@@ -274,26 +316,33 @@ def means(des: Design, lay: Layout, thetas, system) -> np.ndarray:
     """The noise-free samples ``(P, rows)`` at each parameter vector of ``thetas`` (P, p).
 
     Rows, trajectory by trajectory: the states (sample-major), the inputs, then the utility at its
-    samples — the order of :func:`residuals`.
+    samples — the order of :func:`residuals`. With an operating point the loop runs in the deviations
+    ``z = x - x*``, ``w = u - u* = v - Kz`` and the samples are ``x* + z``, ``u* + w``, ``ξ₀ + cost(z, w)``.
     """
     thetas = np.atleast_2d(thetas)
     sets = _gains(des, lay, thetas, system)
     P = len(sets)
     blocks = []
     for j, tr in enumerate(des.tracks):
-        steps = [step(A, B, K, tr.h, des.hold, des.dt) for (_, _, K, _, A, B) in sets]
+        steps = [step(A, B, K, tr.h, des.hold, des.dt) for (_, _, K, _, A, B, _) in sets]
         Phi = np.stack([s[0] for s in steps])          # (P, n, n)
         G = np.stack([s[1] for s in steps])            # (P, n, w)
         Gq = np.matmul(tr.q, G.transpose(0, 2, 1)).transpose(1, 0, 2)  # (k-1, P, n)
         X = closed_loop_states(Phi, np.stack([s[3][j] for s in sets]), Gq).transpose(1, 0, 2)  # (P, k, n)
         Ks = np.stack([s[2] for s in sets])            # (P, m, n)
         U = tr.V[None] - np.matmul(X, Ks.transpose(0, 2, 1))  # (P, k, m)
-        part = [X.transpose(0, 2, 1).reshape(P, -1), U.transpose(0, 2, 1).reshape(P, -1)]
+        points = [lay.point_of(th) for th in thetas]
+        xs, us = np.stack([p[0] for p in points]), np.stack([p[1] for p in points])
+        part = [(X + xs[:, None]).transpose(0, 2, 1).reshape(P, -1),
+                (U + us[:, None]).transpose(0, 2, 1).reshape(P, -1)]
         if tr.rows.size:
             Ss = np.stack([s[0] for s in sets])
             Rs = np.stack([s[1] for s in sets])
             Xr, Ur = X[:, tr.rows], U[:, tr.rows]
-            part.append(np.sum(np.matmul(Xr, Ss) * Xr, axis=2) + np.sum(np.matmul(Ur, Rs) * Ur, axis=2))
+            xi = np.sum(np.matmul(Xr, Ss) * Xr, axis=2) + np.sum(np.matmul(Ur, Rs) * Ur, axis=2)
+            if lay.cross:
+                xi = xi + 2 * np.sum(np.matmul(Xr, np.stack([s[6] for s in sets])) * Ur, axis=2)
+            part.append(xi + np.array([p[2] for p in points])[:, None])
         blocks.append(np.hstack(part))
     return np.hstack(blocks)
 
@@ -318,7 +367,7 @@ def residuals(des: Design, lay: Layout, theta, system) -> np.ndarray:
 
 def scale_constraint(lay: Layout) -> np.ndarray:
     """The row of ``tr(R)`` over the cost parameters: the scale without utility (ioc's ``normalize='trace'``)."""
-    row = np.zeros(lay.ns + lay.nr)
+    row = np.zeros(lay.cost.stop)
     ir, jr = np.triu_indices(lay.m)
     row[lay.ns + np.flatnonzero(ir == jr)] = 1.0
     return row
@@ -344,7 +393,7 @@ def initial_states(des: Design, lay: Layout, theta, system, sigma, iterations: i
 def steps_of(lay: Layout, theta, rel: float) -> np.ndarray:
     """Central-difference steps: ``rel`` times each parameter's size, or its block's typical size."""
     scale = np.abs(theta).astype(float)
-    for sl in (slice(0, lay.ns), slice(lay.ns, lay.ns + lay.nr), lay.x0, lay.system):
+    for sl in (slice(0, lay.ns), slice(lay.ns, lay.ns + lay.nr), lay.N, lay.x0, lay.system, lay.point):
         block = np.abs(theta[sl])
         if block.size:
             scale[sl] = np.maximum(scale[sl], np.max(block) if np.max(block) > 0 else 1.0)
@@ -359,26 +408,29 @@ def jacobian(des: Design, lay: Layout, theta, system, rel: float | None = None, 
     condition (:func:`gain_sensitivities`), the sampling step's by the Fréchet derivative of the
     matrix exponential (:func:`step_sensitivities`), and the states' by the loop's own recursion
     ``dx_(i+1) = Φ dx_i + dΦ x_i + dG q_i`` (:func:`closed_loop_states`, the directions batched);
-    ``du = -dK x - K dx`` and ``dξ = 2x'S dx + x'dS x + 2u'R du + u'dR u``. The initial states'
-    columns are ``Φ^i`` (the model is linear in them but for the utility).
+    ``du = -dK x - K dx`` and ``dξ = 2x'S dx + x'dS x + 2u'R du + u'dR u`` (with a cross term
+    ``+ 2dx'Nu + 2x'N du + 2x'dN u``). The initial states' columns are ``Φ^i`` (the model is linear
+    in them but for the utility); an operating point's are constant (ones on its own channel).
 
-    With ``rel``: the cost's and the system's columns by central differences (the perturbations
-    simulated in batches), the initial states' exact as above; the reference the exact columns are
-    checked against. ``initial_states_only``: the initial states' columns alone (the others zero).
+    With ``rel``: the cost's, the system's and the point's columns by central differences (the
+    perturbations simulated in batches), the initial states' exact as above; the reference the exact
+    columns are checked against. ``initial_states_only``: the initial states' columns alone (the others zero).
     """
     theta = np.asarray(theta, float)
     n, m = des.n, des.m
     S, R, x0s, A, B = lay.unpack(theta)
+    N = lay.cross_weight(theta)
     if A is None:
         A, B = system.A, system.B
-    K, Pr = lqr((A, B) if des.dt is None else (A, B, des.dt), sym(S), sym(R))
+    K, Pr = lqr((A, B) if des.dt is None else (A, B, des.dt), sym(S), sym(R), N=N)
     rest = np.concatenate([np.arange(lay.cost.start, lay.cost.stop), np.arange(lay.system.start, lay.system.stop)])
     if initial_states_only:
         rest, rel = rest[:0], None
     exact = rel is None and rest.size > 0  # the sensitivities of the cost's and the system's directions
     if exact:
         dS, dR, dA, dB = directions(lay, rest)
-        dK = gain_sensitivities(A, B, R, K, Pr, dS, dR, dA, dB, des.dt is not None)[0]
+        dN = cross_directions(lay, rest)
+        dK = gain_sensitivities(A, B, R, K, Pr, dS, dR, dA, dB, des.dt is not None, dN=dN)[0]
     J = np.zeros((observations(des).size, theta.size))
     row = 0
     for j, tr in enumerate(des.tracks):
@@ -393,6 +445,11 @@ def jacobian(des: Design, lay: Layout, theta, system, rel: float | None = None, 
         ix, iu, ixi = slice(row, row + n * k), slice(row + n * k, row + (n + m) * k), \
             slice(row + (n + m) * k, row + (n + m) * k + tr.rows.size)
         row = ixi.stop
+        if lay.offset and not initial_states_only and rel is None:  # x* and u* shift their channels, ξ₀ the utility
+            p0 = lay.point.start
+            J[ix, p0:p0 + n] = np.kron(np.eye(n), np.ones((k, 1)))
+            J[iu, p0 + n:p0 + n + m] = np.kron(np.eye(m), np.ones((k, 1)))
+            J[ixi, p0 + n + m] = 1.0
         # the initial state: Φ^i from each unit initial state (the columns), unforced
         D = closed_loop_states(np.broadcast_to(Phi, (n, n, n)), np.eye(n), np.zeros((k - 1, n, n))).transpose(0, 2, 1)
         dU0 = -np.einsum("mn,knj->kmj", K, D)
@@ -400,8 +457,10 @@ def jacobian(des: Design, lay: Layout, theta, system, rel: float | None = None, 
         J[ix, cols] = D.transpose(1, 0, 2).reshape(n * k, n)
         J[iu, cols] = dU0.transpose(1, 0, 2).reshape(m * k, n)
         if tr.rows.size:
-            J[ixi, cols] = 2 * (np.einsum("ki,ij,kjl->kl", Xr, S, D[tr.rows])
-                                + np.einsum("ki,ij,kjl->kl", Ur, R, dU0[tr.rows]))
+            XS, UR = Xr @ S, Ur @ R
+            if N is not None:  # the cross term's share: x'Nu moves with x and with u
+                XS, UR = XS + Ur @ N.T, UR + Xr @ N
+            J[ixi, cols] = 2 * (np.einsum("ki,kil->kl", XS, D[tr.rows]) + np.einsum("ki,kil->kl", UR, dU0[tr.rows]))
         if not exact:
             continue
         for a in range(0, rest.size, BATCH):
@@ -416,10 +475,13 @@ def jacobian(des: Design, lay: Layout, theta, system, rel: float | None = None, 
             J[iu, rest[sl]] = dU.transpose(2, 0, 1).reshape(m * k, P)
             if tr.rows.size:
                 dXr, dUr = dX[tr.rows], dU[tr.rows]
-                J[ixi, rest[sl]] = (2 * np.einsum("ki,kpi->kp", Xr @ S, dXr) + 2 * np.einsum("ki,kpi->kp", Ur @ R, dUr)
+                J[ixi, rest[sl]] = (2 * np.einsum("ki,kpi->kp", XS, dXr) + 2 * np.einsum("ki,kpi->kp", UR, dUr)
                                     + np.einsum("ki,pij,kj->kp", Xr, dS[sl], Xr)
                                     + np.einsum("ki,pij,kj->kp", Ur, dR[sl], Ur))
+                if N is not None:
+                    J[ixi, rest[sl]] += 2 * np.einsum("ki,pij,kj->kp", Xr, dN[sl], Ur)
     if rel is not None:
+        rest = np.concatenate([rest, np.arange(lay.point.start, lay.point.stop)])
         h = steps_of(lay, theta, rel)
         for a in range(0, rest.size, BATCH // 2):
             idx = rest[a:a + BATCH // 2]
@@ -452,9 +514,18 @@ def directions(lay: Layout, idx) -> tuple:
     dR[rows[r], jr[idx[r] - lay.ns], ir[idx[r] - lay.ns]] = 1.0
     a = (idx >= lay.system.start) & (idx < lay.system.start + n * n)
     dA.reshape(P, -1)[rows[a], idx[a] - lay.system.start] = 1.0
-    b = idx >= lay.system.start + n * n
+    b = (idx >= lay.system.start + n * n) & (idx < lay.system.stop)
     dB.reshape(P, -1)[rows[b], idx[b] - lay.system.start - n * n] = 1.0
     return dS, dR, dA, dB
+
+
+def cross_directions(lay: Layout, idx) -> np.ndarray:
+    """``dN`` (P, n, m) of the unit perturbation of each parameter ``idx`` (zero but for ``vec N``'s own)."""
+    idx = np.asarray(idx, int)
+    dN = np.zeros((idx.size, lay.n * lay.m))
+    c = (idx >= lay.N.start) & (idx < lay.N.stop)
+    dN[np.flatnonzero(c), idx[c] - lay.N.start] = 1.0
+    return dN.reshape(idx.size, lay.n, lay.m)
 
 
 def _lyapunov(Acl: np.ndarray, Q: np.ndarray, discrete: bool) -> np.ndarray:
@@ -479,7 +550,7 @@ def _lyapunov(Acl: np.ndarray, Q: np.ndarray, discrete: bool) -> np.ndarray:
     return 0.5 * (X + X.transpose(0, 2, 1))
 
 
-def gain_sensitivities(A, B, R, K, P, dS, dR, dA, dB, discrete: bool) -> tuple:
+def gain_sensitivities(A, B, R, K, P, dS, dR, dA, dB, discrete: bool, dN=None) -> tuple:
     """``(dK, dP)`` (each (P, ·, ·)): the LQR gain's and the Riccati solution's derivatives along each direction.
 
     The implicit function theorem on the CARE / DARE at the stabilising solution: with
@@ -489,21 +560,34 @@ def gain_sensitivities(A, B, R, K, P, dS, dR, dA, dB, discrete: bool) -> tuple:
     - continuous: ``Acl'dP + dP Acl + dS + K'dR K + D'P + P D = 0``, ``dK = R⁻¹(dB'P + B'dP - dR K)``;
     - discrete: ``dP - Acl'dP Acl = dS + K'dR K + D'P Acl + Acl'P D``, ``dK = H⁻¹(dB'PA + B'dP A + B'P dA
       - dH K)`` with ``H = R + B'PB``, ``dH = dR + dB'PB + B'dP B + B'P dB``.
+
+    ``dN`` (a cross weight's directions; ``K``, ``P`` then those of the cost with ``N``): the stage
+    cost under ``K`` gains ``-dN K - K'dN'`` and the gain condition ``dN'`` (python-control's
+    ``K = R⁻¹(B'P + N')``, discrete ``H⁻¹(B'PA + N')``).
     """
     Acl = A - B @ K
     D = dA - dB @ K
     Kt = K.T
+    Q0 = dS + Kt @ dR @ K
+    if dN is not None:
+        NK = dN @ K
+        Q0 = Q0 - NK - NK.transpose(0, 2, 1)
     if discrete:
-        Q = dS + Kt @ dR @ K + D.transpose(0, 2, 1) @ (P @ Acl) + (Acl.T @ P) @ D
+        Q = Q0 + D.transpose(0, 2, 1) @ (P @ Acl) + (Acl.T @ P) @ D
         dP = _lyapunov(Acl, Q, True)
         H = R + B.T @ P @ B
         dH = dR + dB.transpose(0, 2, 1) @ (P @ B) + B.T @ dP @ B + (B.T @ P) @ dB
         rhs = dB.transpose(0, 2, 1) @ (P @ A) + B.T @ dP @ A + (B.T @ P) @ dA - dH @ K
+        if dN is not None:
+            rhs = rhs + dN.transpose(0, 2, 1)
         dK = np.linalg.solve(H, rhs)
     else:
-        Q = dS + Kt @ dR @ K + D.transpose(0, 2, 1) @ P + P @ D
+        Q = Q0 + D.transpose(0, 2, 1) @ P + P @ D
         dP = _lyapunov(Acl, Q, False)
-        dK = np.linalg.solve(R, dB.transpose(0, 2, 1) @ P + B.T @ dP - dR @ K)
+        rhs = dB.transpose(0, 2, 1) @ P + B.T @ dP - dR @ K
+        if dN is not None:
+            rhs = rhs + dN.transpose(0, 2, 1)
+        dK = np.linalg.solve(R, rhs)
     return dK, dP
 
 
@@ -580,9 +664,10 @@ def information_covariance(J: np.ndarray, weights: np.ndarray, lay: Layout, thet
     # in units of each parameter's size (the rank decision and the conditioning then mean the same at any scale)
     # (one size per matrix, its largest entry: a zero entry's column is no less determined than another's)
     scale = np.empty(c.stop - c.start)
-    for sl in (slice(0, lay.ns), slice(lay.ns, lay.ns + lay.nr)):
-        top = np.abs(theta[sl]).max()
-        scale[sl] = top if top > 0 else 1.0
+    for sl in (slice(0, lay.ns), slice(lay.ns, lay.ns + lay.nr), lay.N):
+        if sl.stop > sl.start:
+            top = np.abs(theta[sl]).max()
+            scale[sl] = top if top > 0 else 1.0
     U = np.eye(Jc.shape[1])
     if constraint is not None:
         _, _, vt = np.linalg.svd(np.atleast_2d(constraint) * scale)
