@@ -5,10 +5,15 @@ Same plant, cost, trajectories, noise draw (seed) and method; only the operating
 The ratio of the medians over seeds is what the issue's "within 1.5x" asks about.
 
 Usage: ``python comparisons/offset_cross_noise.py [--seeds N] [--noise SIGMA] [--methods LIST] [--digital DT]
-[--without-system] [--patterns LIST] [--on-plain]``. The simulated data carry their system, which an offset fit
-uses for the operating point (docs/design.md §3.7); ``--without-system`` strips it from the data of the model-free
-methods. ``--on-plain`` fits with the option on the plain expert's own data (the option's model, no pattern in the
-data): what the larger model alone costs, apart from the pattern.
+[--without-system] [--patterns LIST] [--on-plain] [--bound]``. The simulated data carry their system, which an
+offset fit uses for the operating point (docs/design.md §3.7); ``--without-system`` strips it from the data of the
+model-free methods. ``--on-plain`` fits with the option on the plain expert's own data (the option's model, no
+pattern in the data): what the larger model alone costs, apart from the pattern.
+
+``--bound`` adds the Cramér–Rao bound's ratio on the same data (``ioc.crlb`` with ``cross=`` / ``offset=``
+against the plain model's on the plain data; the bound's RMS error ``max(‖S_std‖/‖S‖, ‖R_std‖/‖R‖)``, median
+over the seeds; known system for model-based methods, A and B unknown for the others) and each method's ratio
+divided by it: near 1, the method loses what the larger model must lose; well above 1, it wastes information.
 """
 
 from __future__ import annotations
@@ -32,6 +37,12 @@ PATTERNS = {
 }
 
 
+def bound_error(data, system, cost, **model):
+    b = ioc.crlb(data, system, cost, noise=data.meta.get("noise"), **model)
+    return max(np.linalg.norm(b["S_std"]) / np.linalg.norm(cost["S"]),
+               np.linalg.norm(b["R_std"]) / np.linalg.norm(cost["R"]))
+
+
 def error(r, cost):
     return max(np.linalg.norm(r.S - cost.S) / np.linalg.norm(cost.S), np.linalg.norm(r.R - cost.R) / np.linalg.norm(
         cost.R))
@@ -47,6 +58,7 @@ def main(argv=None):
     ap.add_argument("--without-system", action="store_true", help="the model-free methods' data carry no system")
     ap.add_argument("--patterns", default=",".join(PATTERNS))
     ap.add_argument("--on-plain", action="store_true", help="fit with the option on the plain expert's data")
+    ap.add_argument("--bound", action="store_true", help="the Cramér–Rao bound's ratio beside each method's")
     args = ap.parse_args(argv)
     sc = get_scenario(args.scenario)
     plant, specs = sc.system, sc.specs
@@ -61,8 +73,13 @@ def main(argv=None):
         return ds
 
     methods = [m for m in args.methods.split(",") if m]
-    print("| pattern | method | median error, plain expert | median error, with option | ratio |")
-    print("|---|---|---|---|---|")
+    if args.bound:
+        print("| pattern | method | median error, plain expert | median error, with option | ratio | bound ratio | "
+              "ratio / bound ratio |")
+        print("|---|---|---|---|---|---|---|")
+    else:
+        print("| pattern | method | median error, plain expert | median error, with option | ratio |")
+        print("|---|---|---|---|---|")
     for pattern, make in PATTERNS.items():
         if pattern not in args.patterns.split(","):
             continue
@@ -74,7 +91,13 @@ def main(argv=None):
             if "cross" in option and not any(o.name == "cross" for o in ioc.get_method(method).options):
                 continue
             system = plant if ioc.get_method(method).model_based else None
-            base, mine = [], []
+            truth = {"S": sc.cost.S, "R": sc.cost.R}
+            if not args.on_plain:
+                truth.update({k: v for k, v in extra.items() if k == "N"})
+                if "N" not in extra:
+                    truth.update(x_ref=extra.get("x_ref", np.zeros(plant.n)),
+                                 u_ref=extra.get("u_ref", np.zeros(plant.m)))
+            base, mine, bounds = [], [], []
             for seed in range(args.seeds):
                 plain = simulate(method, seed=seed)
                 data = plain if args.on_plain else simulate(method, seed=seed, **extra)
@@ -83,11 +106,18 @@ def main(argv=None):
                     try:
                         base.append(error(ioc.fit(plain, method, system), sc.cost))
                         mine.append(error(ioc.fit(data, method, system, **option), sc.cost))
+                        if args.bound:
+                            bounds.append(bound_error(data, system, truth, **option)
+                                          / bound_error(plain, system, {"S": sc.cost.S, "R": sc.cost.R}))
                     except ioc.IOCError as exc:
                         print(f"  {pattern} {method} seed {seed}: {type(exc).__name__}: {exc}"[:160], file=sys.stderr)
             if base and mine:
                 b, o = float(np.median(base)), float(np.median(mine))
-                print(f"| {pattern} | {method} | {b:.3g} | {o:.3g} | {o / b:.2f} |")
+                if args.bound and bounds:
+                    r = float(np.median(bounds))
+                    print(f"| {pattern} | {method} | {b:.3g} | {o:.3g} | {o / b:.2f} | {r:.2f} | {o / b / r:.2f} |")
+                else:
+                    print(f"| {pattern} | {method} | {b:.3g} | {o:.3g} | {o / b:.2f} |")
     return 0
 
 

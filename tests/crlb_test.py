@@ -164,3 +164,81 @@ def test_compare_rates_errors_against_the_bound():
     assert "err/CRLB" in cmp.table()
     # no truth: no bound, and the column says so
     assert ioc.compare(data, ["utility-ls"], system=PLANT, uncertainty=None).rows[0].S_over_bound is None
+
+
+# ---- the cross-term and operating-point models (issue 33) ----------------------------------------------------------
+
+CROSS_N = np.array([[0.3], [-0.2]])
+DIGITAL = ioc.LinearSystem(PLANT.A * 0.05 + np.eye(2), PLANT.B * 0.05, 0.05)
+DIGITAL_SPECS = tuple(TrajectorySpec(s.x0, 4.0, 0.05, s.probe, s.name) for s in SPECS)
+
+
+def _fd_bound(data, system, cost, sigma, cross, offset):
+    """The bound from first principles: central differences of the model's samples, F = J'W²J, its inverse's cost
+    block (the nuisance profiled out by the inverse itself, not by the projection crlb uses)."""
+    from ioc.equations import likelihood as lk
+
+    des = lk.design(data)
+    lay = lk.Layout(2, 1, len(des.tracks), system is None, cross=cross, offset=offset)
+    point = data.meta.get("x_ref", np.zeros(2)), data.meta.get("u_ref", np.zeros(1))
+    # noise-free data: each trajectory's first sample less the point is its initial deviation
+    theta = lay.pack(cost.S, cost.R, [tr.X[0] - point[0] for tr in des.tracks], data.system.A, data.system.B,
+                     N=data.meta.get("N"), x_ref=point[0], u_ref=point[1])
+    h = 1e-6 * np.maximum(np.abs(theta), 1.0)
+    J = np.stack([(lk.means(des, lay, theta + e, system)[0] - lk.means(des, lay, theta - e, system)[0]) / (2 * hi)
+                  for e, hi in zip(np.diag(h), h)], axis=1)
+    w = np.concatenate([np.full(size, 1 / s) for size, s in zip(des.channel_sizes(), sigma(des))])
+    F = (J * w[:, None]).T @ (J * w[:, None])
+    return np.sqrt(np.diag(np.linalg.inv(F))[lay.cost])
+
+
+@pytest.mark.parametrize("system", [PLANT, DIGITAL], ids=["continuous", "discrete"])
+@pytest.mark.parametrize("model_free", [False, True], ids=["model-based", "model-free"])
+@pytest.mark.parametrize("cross,offset", [(True, False), (False, True), (True, True)],
+                         ids=["cross", "offset", "both"])
+def test_cross_and_offset_bounds_are_the_finite_difference_fisher_information(system, model_free, cross, offset):
+    pattern = ({"N": CROSS_N} if cross else {}) | ({"x_ref": [0.2, -0.1], "u_ref": [0.3]} if offset else {})
+    data = ioc.simulate_dataset(system, COST, DIGITAL_SPECS if system.dt else SPECS, **pattern)
+    cost = {"S": COST.S, "R": COST.R, "N": pattern.get("N"), "x_ref": pattern.get("x_ref"),
+            "u_ref": pattern.get("u_ref")}
+    noise = {"x": [0.01, 0.02], "u": 0.015, "xi": 0.03}  # absolute levels: the same whatever the point
+
+    def sigma(des):
+        return np.concatenate([[0.01, 0.02, 0.015] + ([0.03] if tr.rows.size else []) for tr in des.tracks])
+
+    b = ioc.crlb(data, None if model_free else system, cost, noise=noise, cross=cross, offset=offset)
+    got = np.concatenate([np.array(b["S_std"])[np.triu_indices(2)], np.ravel(b["R_std"])]
+                         + ([np.ravel(b["N_std"])] if cross else []))
+    ref = _fd_bound(data, None if model_free else system, COST, sigma, cross, offset)
+    assert got.shape == ref.shape
+    assert np.allclose(got, ref, rtol=1e-4), (got, ref)
+
+
+@pytest.mark.parametrize("model", [{"cross": True}, {"offset": True}, {"cross": True, "offset": True}],
+                         ids=["cross", "offset", "both"])
+def test_the_larger_model_never_has_a_smaller_bound(model):
+    # on the plain expert's data (N = 0, no point) the models are nested: more unknowns, no more information
+    data = small(noise=0.01)
+    plain = ioc.crlb(data, PLANT, COST, noise=0.01)
+    big = ioc.crlb(data, PLANT, COST, noise=0.01, **model)
+    for key in ("S_std", "R_std"):
+        assert (np.array(big[key]) >= np.array(plain[key]) * (1 - 1e-9)).all(), key
+    assert "N_std" in big if model.get("cross") else "N_std" not in big
+
+
+@pytest.mark.parametrize("utility", ["none", "expert"])
+def test_cross_term_without_utility_on_probed_samples_is_not_identifiable(utility):
+    # with N free any stabilising gain is optimal for some cost, and on the expert's own samples x'Nu = -x'NKx
+    # folds into S: only utility on probed samples fixes (S, R, N)
+    data = small(utility=utility)
+    if utility == "expert":
+        ioc.crlb(data, PLANT, COST, noise=0.01)  # the plain model: identifiable from the same data
+    with pytest.raises(ioc.NotIdentifiableError):
+        ioc.crlb(data, PLANT, COST, noise=0.01, cross=True)
+
+
+def test_cross_and_offset_flags_are_checked():
+    with pytest.raises(ioc.InputError, match="cross"):
+        ioc.crlb(small(), PLANT, COST, noise=0.01, cross="yes")
+    with pytest.raises(ioc.InputError, match="N"):
+        ioc.crlb(small(), PLANT, {"S": COST.S, "R": COST.R, "N": [[1.0, 2.0, 3.0]]}, noise=0.01, cross=True)

@@ -240,3 +240,34 @@ def test_per_block_fit_agrees_with_the_whole_fit(budget, segments):
         assert (sd >= sd_whole * (1 - 1e-3)).all()
         if not segments:  # whole trajectories per block: the blocks' steps sum to the whole data's
             assert (np.abs(getattr(blocked, key) - getattr(whole, key)) <= 0.05 * sd).all()
+
+
+# ---- a cost with a cross term (issue 33) ---------------------------------------------------------------------------
+
+CROSS_N = np.array([[0.3], [-0.2]])
+
+
+@pytest.mark.parametrize("system", [PLANT, DIGITAL], ids=["continuous", "discrete"])
+def test_cross_term_noise_free_recovers_python_controls_lqr_with_N(system):
+    control = pytest.importorskip("control")
+    # continuous time at 100 Hz: the model's cubic between samples is exact to O(h⁴), below 1e-8 here (5e-8 at 50 Hz)
+    dt = system.dt or 0.01
+    specs = (TrajectorySpec((1.0, -0.5), 4.0, dt, name="expert"), TrajectorySpec((-0.5, 0.5), 4.0, dt, PROBE))
+    data = ioc.simulate_dataset(system, COST, specs, N=CROSS_N)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = ioc.fit(data, "mle", system, cross=True, certify=False)
+    oracle = control.dlqr if system.dt else control.lqr
+    K = oracle(system.A, system.B, COST.S, COST.R, CROSS_N)[0]
+    assert r.N is not None and r.N.shape == (2, 1)
+    assert max(rel(r.S, COST.S), rel(r.R, COST.R), rel(r.N, CROSS_N), rel(r.K, K)) < 1e-8
+    assert r.extras["fisher"]["N"].shape == (2, 1)
+
+
+def test_cross_term_is_refused_by_name_where_N_is_not_identifiable():
+    # utility on the expert alone: x'Nu = -x'NKx folds into S, and with N free any gain is optimal for some cost
+    for utility in ("none", "expert"):
+        with pytest.raises(ioc.NotIdentifiableError, match="N"):
+            ioc.fit(design(utility=utility), "mle", PLANT, cross=True)
+    with pytest.raises(ioc.InputError, match="minimal"):
+        ioc.fit(design(), "mle", PLANT, cross="minimal")

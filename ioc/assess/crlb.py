@@ -150,7 +150,7 @@ def crlb(data, system=None, cost=None, *, noise=None, hold: str = "auto", step: 
         dataset = dataset.with_system(given)  # checks sizes and the time domain
     n, m = dataset.n, dataset.m
     if offset:
-        dataset = _deviations(dataset, cost, given, hold)
+        dataset = _deviations(dataset, cost, given, hold, cross)
     model_free = given is None
     at = given if given is not None else dataset.system
     if at is None:
@@ -174,7 +174,8 @@ def crlb(data, system=None, cost=None, *, noise=None, hold: str = "auto", step: 
         raise InputError(f"crlb: step must be None (exact) or a number in [1e-9, 1e-2], got {step!r}")
     des = lk.design(dataset, hold, who="crlb")
     lay = lk.Layout(n, m, len(des.tracks), model_free, cross=bool(cross), offset=bool(offset))
-    # with an operating point the data are its deviations: the point's columns do not depend on its value
+    # with an operating point the data are its deviations (the point's columns do not depend on its value, and
+    # what is left of it is fitted with the initial states)
     theta = lay.pack(S, R, [tr.X[0] for tr in des.tracks], at.A, at.B, N=N)
     sigma = lk.noise_weights(des, dataset, noise)
     theta = lk.initial_states(des, lay, theta, at, sigma)
@@ -203,9 +204,10 @@ def _cross_of(cost, n: int, m: int) -> np.ndarray:
     return N
 
 
-def _deviations(dataset, cost, given, hold: str):
+def _deviations(dataset, cost, given, hold: str, cross: bool):
     """The data in deviations from their operating point: the cost's ``x_ref``, ``u_ref`` where it carries them,
-    else the data's own estimate (the utility's constant always the data's)."""
+    else the data's own estimate; the utility less the estimate's constant, but with a cross term (which that
+    regression does not model). What is left of the point is fitted with the initial states."""
     import dataclasses
 
     from ..statistics.offset import operating_point
@@ -222,4 +224,6 @@ def _deviations(dataset, cost, given, hold: str):
             raise InputError(f"crlb: the cost's x_ref and u_ref must be numeric vectors of {dataset.n} and "
                              f"{dataset.m} entries") from None
         point = dataclasses.replace(point, x=x, u=u)
+    if cross:
+        point = dataclasses.replace(point, xi_offset=None)
     return point.shift(dataset)

@@ -374,14 +374,15 @@ def scale_constraint(lay: Layout) -> np.ndarray:
 
 
 def initial_states(des: Design, lay: Layout, theta, system, sigma, iterations: int = 1) -> np.ndarray:
-    """``theta`` with each trajectory's initial state fitted by weighted least squares.
+    """``theta`` with each trajectory's initial state (and an operating point) fitted by weighted least squares.
 
     ``sigma``: each channel's noise level (the weights are ``1/σ``). Gauss–Newton steps in the
-    initial states alone, on their exact columns: one is the optimum for the states and inputs (the
-    model is linear in them), the utility (quadratic in them) takes ``iterations`` more to converge.
+    initial states (and ``x*``, ``u*``, ``ξ₀``) alone, on their exact columns: one is the optimum for
+    the states and inputs (the model is linear in them), the utility (quadratic in the initial
+    states) takes ``iterations`` more to converge.
     """
     theta = np.array(theta, float)
-    sl = lay.x0
+    sl = np.r_[lay.x0.start:lay.x0.stop, lay.point.start:lay.point.stop]
     w = 1.0 / np.asarray(sigma, float)[channel_index(des)]
     for _ in range(iterations):
         r = observations(des) - means(des, lay, theta, system)[0]
@@ -414,7 +415,8 @@ def jacobian(des: Design, lay: Layout, theta, system, rel: float | None = None, 
 
     With ``rel``: the cost's, the system's and the point's columns by central differences (the
     perturbations simulated in batches), the initial states' exact as above; the reference the exact
-    columns are checked against. ``initial_states_only``: the initial states' columns alone (the others zero).
+    columns are checked against. ``initial_states_only``: the initial states' (and an operating point's)
+    columns alone, the others zero.
     """
     theta = np.asarray(theta, float)
     n, m = des.n, des.m
@@ -445,7 +447,7 @@ def jacobian(des: Design, lay: Layout, theta, system, rel: float | None = None, 
         ix, iu, ixi = slice(row, row + n * k), slice(row + n * k, row + (n + m) * k), \
             slice(row + (n + m) * k, row + (n + m) * k + tr.rows.size)
         row = ixi.stop
-        if lay.offset and not initial_states_only and rel is None:  # x* and u* shift their channels, ξ₀ the utility
+        if lay.offset and rel is None:  # x* and u* shift their channels, ξ₀ the utility
             p0 = lay.point.start
             J[ix, p0:p0 + n] = np.kron(np.eye(n), np.ones((k, 1)))
             J[iu, p0 + n:p0 + n + m] = np.kron(np.eye(m), np.ones((k, 1)))

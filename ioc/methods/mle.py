@@ -23,6 +23,13 @@ implicit function theorem, the step's exponential by Van Loan's block exponentia
 Without utility only the gain is determined: ``tr(R)`` is held at the start's (the scale), and a
 family of costs beyond the scale is refused (:class:`~ioc.errors.NotIdentifiableError`).
 
+``cross=True``: the cost ``x'Sx + 2x'Nu + u'Ru`` (docs/design.md §3.7), ``vec N`` among the cost's
+parameters, ``K`` python-control's gain with ``N``, the utility's model ``+ 2x'Nu``; the start is the
+convex methods' fits with the same option. With ``N`` free any stabilising gain is optimal for some cost,
+so without utility the fit is refused by name; ``cross="minimal"`` (a member of a family the data leave
+open) is refused too, since the likelihood has no member rule. The block ``[[S, N], [N', R]]`` is kept
+in the cone through its Schur complement ``S - NR⁻¹N'``.
+
 ``uncertainty`` (``"auto"`` or ``"fisher"``) is the inverse of the observed Fisher information at
 the optimum, the nuisance profiled out (a Schur complement): the Cramér–Rao covariance at the
 estimate. Where it differs from the sandwich: docs/design.md §3.8.
@@ -37,6 +44,7 @@ import numpy as np
 from ..core.linalg import eig_floor, sym, unvech
 from ..core.riccati import lqr
 from ..equations import likelihood as lk
+from ..equations.identifiability import undetermined_with_cross
 from ..errors import ConvergenceWarning, InputError, IOCError, NotIdentifiableError, SolverError, warning_text
 from ..result import IOCResult
 from ..statistics.noise import LOCAL_ORDER_BIAS, robust_rms
@@ -102,10 +110,11 @@ def residual_levels(des, r: np.ndarray) -> tuple:
     return np.array(level), np.array(noise)
 
 
-def _candidates(problem, system):
-    """``[(name, S, R)]``: the convex answers that apply to these data (their failures skipped).
+def _candidates(problem, system, cross: bool = False):
+    """``[(name, S, R, N)]``: the convex answers that apply to these data (their failures skipped).
 
-    ``system``: the given one, or (model-free) the one the data's window rows identify, for ``sdp``.
+    ``system``: the given one, or (model-free) the one the data's window rows identify, for ``sdp``;
+    ``cross``: their fits with a cross term (``N`` None without).
     """
     from .oneshot import METHOD as ONESHOT
     from .sdp import METHOD as SDP
@@ -116,15 +125,18 @@ def _candidates(problem, system):
     for spec in (SDP, ONESHOT, UTILITY_LS):
         name = spec.name + (" (at the identified A, B)" if spec is SDP and identified else "")
         try:
-            opts = spec.validate({} if problem.dataset.has_utility or spec is UTILITY_LS
-                                 else {"normalize": "trace"})
+            opts = spec.validate(({} if problem.dataset.has_utility or spec is UTILITY_LS
+                                  else {"normalize": "trace"}) | ({"cross": True} if cross else {}))
             sub = dataclasses.replace(problem, method=spec.name, options=opts, callback=None,
                                       system=system if spec is SDP else problem.system)
             res = spec.solve(sub)
             S, R = sym(np.asarray(res.S, float)), sym(np.asarray(res.R, float))
             if not (np.isfinite(S).all() and np.isfinite(R).all()) or np.linalg.eigvalsh(R).min() <= 0:
                 raise SolverError("non-finite S or R not positive definite")
-            out.append((name, eig_floor(S)[0], R))
+            N = np.asarray(res.N, float).reshape(S.shape[0], R.shape[0]) if cross and res.N is not None else None
+            if cross and (N is None or not np.isfinite(N).all()):
+                raise SolverError("no finite cross weight N")
+            out.append((name, eig_floor(S)[0] if N is None else S, R, N))
         except (IOCError, ValueError, np.linalg.LinAlgError, ZeroDivisionError, FloatingPointError) as exc:
             notes.append(f"{name}: {' '.join(str(exc).split())[:120]}")
     return out, notes
@@ -136,9 +148,9 @@ class _Model:
     ``utility``: whether the whole data measure the utility (else ``tr(R)`` is held in every block).
     """
 
-    def __init__(self, problem, model_free, des, utility):
+    def __init__(self, problem, model_free, des, utility, cross=False):
         self.des = des
-        self.lay = lk.Layout(problem.n, problem.m, len(self.des.tracks), model_free)
+        self.lay = lk.Layout(problem.n, problem.m, len(self.des.tracks), model_free, cross=cross)
         self.system = problem.system
         self.y = lk.observations(self.des)
         self.index = lk.channel_index(self.des)
@@ -147,12 +159,15 @@ class _Model:
         self.rms = rms
         self.floor = lk.NOISE_FLOOR * np.maximum(rms, np.finfo(float).tiny)
         self.constraint = None if utility else np.concatenate(
-            [lk.scale_constraint(self.lay), np.zeros(self.lay.size - self.lay.ns - self.lay.nr)])
+            [lk.scale_constraint(self.lay), np.zeros(self.lay.size - self.lay.cost.stop)])
 
     def objective(self, theta):
         """``(-2 log L, residuals, σ)`` or ``(inf, None, None)`` where the cost has no stabilising LQR gain."""
         S, R, _, A, B = self.lay.unpack(theta)
-        if np.linalg.eigvalsh(R).min() <= 0 or np.linalg.eigvalsh(S).min() < -1e-12 * max(np.abs(S).max(), 1.0):
+        if np.linalg.eigvalsh(R).min() <= 0:
+            return np.inf, None, None
+        S = _schur(self.lay, theta, S, R)  # with a cross term the block's cone: its Schur complement ⪰ 0
+        if np.linalg.eigvalsh(S).min() < -1e-12 * max(np.abs(S).max(), 1.0):
             return np.inf, None, None
         try:
             with np.errstate(all="ignore"):
@@ -194,7 +209,7 @@ def _gauss_newton(model, theta, tol, max_iter, progress):
         step = step / norms
         gain = float(rw @ (Jr @ step))  # predicted decrease of the weighted squares: twice the gain in log L
         delta = step if U is None else U @ step
-        if _step_done(history, f, gain, delta, theta, lay.ns + lay.nr, tol):
+        if _step_done(history, f, gain, delta, theta, lay.cost.stop, tol):
             converged = True
             break
         found = _backtrack(lay, theta, delta, f, model.objective)
@@ -208,14 +223,21 @@ def _gauss_newton(model, theta, tol, max_iter, progress):
     return theta, f, r, sigma, it, converged, stalled, history
 
 
+def _schur(lay, theta, S, R):
+    """``S``, or with a cross term the Schur complement ``S - NR⁻¹N'`` (the block ``⪰ 0`` exactly when it is)."""
+    N = lay.cross_weight(theta)
+    return S if N is None else sym(S - N @ np.linalg.solve(R, N.T))
+
+
 def _psd(lay, theta):
-    """``theta`` with its ``S`` projected onto the PSD cone (unchanged when it is in it)."""
-    S = lay.unpack(theta)[0]
-    lam, V = np.linalg.eigh(S)
+    """``theta`` with its ``S`` (with a cross term: its Schur complement) projected onto the PSD cone."""
+    S, R = lay.unpack(theta)[:2]
+    Sc = _schur(lay, theta, S, R)
+    lam, V = np.linalg.eigh(Sc)
     if lam[0] >= 0:
         return theta
     out = np.array(theta, float)
-    out[:lay.ns] = ((V * np.maximum(lam, 0.0)) @ V.T)[np.triu_indices(lay.n)]
+    out[:lay.ns] = (S - Sc + (V * np.maximum(lam, 0.0)) @ V.T)[np.triu_indices(lay.n)]
     return out
 
 
@@ -224,8 +246,13 @@ FACE = 1e-10
 
 
 def _face_rows(lay, theta) -> np.ndarray:
-    """Rows over ``θ`` that keep ``v'Sv = 0`` for each null direction ``v`` of ``S`` (its face of the cone)."""
-    S = lay.unpack(theta)[0]
+    """Rows over ``θ`` that keep ``v'Sv = 0`` for each null direction ``v`` of ``S`` (its face of the cone).
+
+    With a cross term, ``v'(S - NR⁻¹N')v = 0`` on the Schur complement's, linearised in ``S``, ``N`` and ``R``.
+    """
+    S, R = lay.unpack(theta)[:2]
+    N = lay.cross_weight(theta)
+    S = _schur(lay, theta, S, R)
     lam, V = np.linalg.eigh(S)
     iu, ju = np.triu_indices(lay.n)
     rows = []
@@ -233,6 +260,11 @@ def _face_rows(lay, theta) -> np.ndarray:
         v = V[:, k]
         row = np.zeros(lay.size)
         row[:lay.ns] = v[iu] * v[ju] * np.where(iu == ju, 1.0, 2.0)
+        if N is not None:  # d(v'NR⁻¹N'v) = 2 a'dN'v - a'dR a with a = R⁻¹N'v
+            a = np.linalg.solve(R, N.T @ v)
+            ir, jr = np.triu_indices(lay.m)
+            row[lay.ns:lay.ns + lay.nr] = a[ir] * a[jr] * np.where(ir == jr, 1.0, 2.0)
+            row[lay.N] = -2 * np.outer(v, a).ravel()
         rows.append(row)
     return np.array(rows).reshape(-1, lay.size)
 
@@ -250,7 +282,7 @@ def _fisher(model, theta, sigma):
     """Observed Fisher covariance of the cost parameters (nuisance profiled out) and the Jacobian behind it."""
     w = 1.0 / sigma[model.index]
     J = lk.jacobian(model.des, model.lay, theta, model.system)
-    constraint = None if model.constraint is None else model.constraint[:model.lay.ns + model.lay.nr]
+    constraint = None if model.constraint is None else model.constraint[:model.lay.cost.stop]
     C = lk.information_covariance(J, w, model.lay, theta, constraint=constraint, who="mle")
     return C
 
@@ -261,9 +293,11 @@ def _gain_std(lay, theta, C, system):
     sysm = system if A is None else type(system)(A, B, system.dt) if system is not None else None
     if sysm is None:
         return None, None
-    K, P = lqr(sysm, sym(S), sym(R))
-    dS, dR, dA, dB = lk.directions(lay, np.arange(lay.ns + lay.nr))
-    dK, dP = lk.gain_sensitivities(sysm.A, sysm.B, sym(R), K, P, dS, dR, dA, dB, sysm.dt is not None)
+    K, P = lqr(sysm, sym(S), sym(R), N=lay.cross_weight(theta))
+    idx = np.arange(lay.cost.stop)
+    dS, dR, dA, dB = lk.directions(lay, idx)
+    dK, dP = lk.gain_sensitivities(sysm.A, sysm.B, sym(R), K, P, dS, dR, dA, dB, sysm.dt is not None,
+                                   dN=lk.cross_directions(lay, idx) if lay.cross else None)
     dK, dP = dK.reshape(len(dK), -1).T, dP.reshape(len(dP), -1).T
     K_std = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", dK, C, dK), 0, None)).reshape(K.shape)
     P_std = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", dP, C, dP), 0, None)).reshape(S.shape)
@@ -286,14 +320,14 @@ def _segment(tr, a: int, b: int):
     return lk.Track(tr.X[a:b], tr.U[a:b], tr.V[a:b], tr.xi[keep], tr.rows[keep] - a, tr.q[a:b - 1], tr.h)
 
 
-def _partition(des, model_free: bool, budget: int) -> list:
+def _partition(des, model_free: bool, budget: int, cross: bool = False) -> list:
     """The design itself when its Jacobian fits in ``budget`` entries, else contiguous blocks of it that do.
 
     A trajectory too long for the budget alone is cut into segments (each fitted from its own initial
     state: the link across the cut is the only information lost); the pieces are then grouped in order.
     """
     n, m = des.n, des.m
-    shared = n * (n + 1) // 2 + m * (m + 1) // 2 + (n * n + n * m if model_free else 0)
+    shared = n * (n + 1) // 2 + m * (m + 1) // 2 + (n * m if cross else 0) + (n * n + n * m if model_free else 0)
 
     def rows(tracks):
         return sum(tr.X.shape[0] * (n + m) + tr.rows.size for tr in tracks)
@@ -320,7 +354,7 @@ def _with_states(model, z, x0s=None):
     """The block's ``θ`` at the shared parameters ``z``, its initial states fitted from ``x0s`` (default: each
     trajectory's first sample); ``(θ, (-2 log L, residuals, σ))``."""
     lay = model.lay
-    p = lay.ns + lay.nr
+    p = lay.cost.stop
     x0s = np.ravel([tr.X[0] for tr in model.des.tracks]) if x0s is None else np.ravel(x0s)
     theta = np.concatenate([z[:p], x0s, z[p:]])
     f, _, sigma = model.objective(theta)
@@ -382,7 +416,7 @@ def _blocked_gauss_newton(models, lay_z, z, thetas, scale, tol, max_iter, progre
         step = np.linalg.lstsq(Fr / np.outer(d, d), gr / d, rcond=1e-14)[0] / d
         gain = float(gr @ step)
         delta = step if U is None else U @ step
-        if _step_done(history, f, gain, delta, z, lay_z.ns + lay_z.nr, tol):
+        if _step_done(history, f, gain, delta, z, lay_z.cost.stop, tol):
             converged = True
             break
         def blocks_at(trial, thetas=thetas):  # bound now: called within this step
@@ -410,6 +444,20 @@ def _solve(problem) -> IOCResult:
     model_free = problem.system is None or bool(o.get("estimate_system"))
     n, m = problem.n, problem.m
     system = problem.system
+    cross = o.get("cross") or False
+    if cross == "minimal":
+        raise InputError("mle: cross='minimal' picks a member of a family the data leave open, and the likelihood has "
+                         "no member rule; pass cross=True with measured utility, or use oneshot or sdp with "
+                         "cross='minimal'")
+    cross = bool(cross)
+    if cross and not any(tr.is_exploratory and tr.xi is not None and np.any(tr.utility_mask) for tr in dataset):
+        # on a pure expert's samples x'Nu = -x'NKx folds into S: only utility on probed samples fixes N
+        family = undetermined_with_cross(n, m)
+        raise NotIdentifiableError(
+            f"mle: the cost is not identifiable: with the cross weight N free, any stabilising gain is optimal for "
+            f"some cost (a {family}-dimensional family and its scale), and no utility ξ is measured on an "
+            "exploratory (probed) trajectory, the only samples that tell N from S; measure the stage cost ξ (an "
+            "xi column) on probed samples, or use oneshot or sdp with cross='minimal'", dimension=family)
     if model_free:
         ident = lk.identified_system(problem.statistics())
         start_system = ident if system is None else system
@@ -419,27 +467,30 @@ def _solve(problem) -> IOCResult:
     problem.progress(0, 1, "warm start")
     whole = lk.design(dataset, problem.hold, who="mle")
     budget = JACOBIAN_BUDGET if o.get("jacobian_budget") is None else int(o["jacobian_budget"])
-    models = [_Model(problem, model_free, des, whole.has_utility) for des in _partition(whole, model_free, budget)]
-    lay_z = lk.Layout(n, m, 0, model_free)  # the shared parameters: the cost[, A, B]
+    models = [_Model(problem, model_free, des, whole.has_utility, cross)
+              for des in _partition(whole, model_free, budget, cross)]
+    lay_z = lk.Layout(n, m, 0, model_free, cross=cross)  # the shared parameters: the cost[, A, B]
     starts, notes = [], []
     if o.get("S0") is not None or o.get("R0") is not None or o.get("warm_start") in (None, "none"):
         from ..data.model import matrix_option
 
         starts = [("S0/R0", sym(matrix_option(1.0 if o.get("S0") is None else o["S0"], "S0", n)),
-                   sym(matrix_option(1.0 if o.get("R0") is None else o["R0"], "R0", m)))]
+                   sym(matrix_option(1.0 if o.get("R0") is None else o["R0"], "R0", m)), None)]
     else:
-        starts, notes = _candidates(problem, start_system if model_free else system)
+        starts, notes = _candidates(problem, start_system if model_free else system, cross)
         if not starts:
             raise SolverError(f"mle: no convex method gives a start on these data ({'; '.join(notes)}); pass S0= "
                               "and R0=", status="no-start")
     best = None
-    for name, S, R in starts:
+    for name, S, R, N in starts:
+        if cross and N is None:
+            N = np.zeros((n, m))
         try:
-            lqr(start_system if model_free else system, S, R)
+            lqr(start_system if model_free else system, S, R, N=N)
         except IOCError:  # a singular S without a stabilising solution: nudged into the interior
             S = S + 1e-6 * max(np.trace(S) / n, 1.0) * np.eye(n)
-        z = lay_z.pack(S, R, np.zeros((0, n)), start_system.A, start_system.B) if model_free else \
-            lay_z.pack(S, R, np.zeros((0, n)))
+        z = lay_z.pack(S, R, np.zeros((0, n)), start_system.A, start_system.B, N=N) if model_free else \
+            lay_z.pack(S, R, np.zeros((0, n)), N=N)
         thetas, f = [], 0.0
         for model in models:
             theta, state = _with_states(model, z)
@@ -462,7 +513,7 @@ def _solve(problem) -> IOCResult:
         des = model.des
     else:
         scale = None if whole.has_utility else np.concatenate([lk.scale_constraint(lay_z),
-                                                               np.zeros(lay_z.size - lay_z.ns - lay_z.nr)])
+                                                               np.zeros(lay_z.size - lay_z.cost.stop)])
         z = _shared(models[0].lay, thetas[0])
         z, thetas, states, iters, converged, stalled, history, F = _blocked_gauss_newton(
             models, lay_z, z, thetas, scale, tol, max_iter, problem.progress)
@@ -470,7 +521,7 @@ def _solve(problem) -> IOCResult:
         lam, V = np.linalg.eigh(F)
         root = (V * np.sqrt(np.clip(lam, 0.0, None))).T
         C = lk.information_covariance(root, np.ones(root.shape[0]), lay_z, z,
-                                      constraint=None if scale is None else scale[:lay_z.ns + lay_z.nr], who="mle")
+                                      constraint=None if scale is None else scale[:lay_z.cost.stop], who="mle")
         f = float(sum(st[0] for st in states))
         r = np.concatenate([st[1] for st in states])
         sigma = np.concatenate([st[2] for st in states])
@@ -485,12 +536,14 @@ def _solve(problem) -> IOCResult:
                                      "before the likelihood's stopping test; returned the last iterate, not "
                                      "converged; pass a larger max_iter=", ConvergenceWarning))
     S, R, _, A, B = lay_z.unpack(z)
-    S, R = sym(S), sym(R)
+    S, R, N = sym(S), sym(R), lay_z.cross_weight(z)
     sysm = system if not model_free else type(start_system)(A, B, start_system.dt)
-    K, P = lqr(sysm, S, R)
+    K, P = lqr(sysm, S, R, N=N)
     sd = np.sqrt(np.clip(np.diag(C), 0, None))
     K_std, P_std = _gain_std(lay_z, z, C, sysm)
-    fisher = {"S": unvech(sd[:lay_z.ns], n), "R": unvech(sd[lay_z.ns:], m), "K": K_std, "P": P_std}
+    fisher = {"S": unvech(sd[:lay_z.ns], n), "R": unvech(sd[lay_z.ns:lay_z.ns + lay_z.nr], m), "K": K_std, "P": P_std}
+    if cross:
+        fisher["N"] = sd[lay_z.N].reshape(n, m)
     resid_rms = {"x": [], "u": [], "xi": []}
     c = 0
     for tr in des.tracks:
@@ -526,7 +579,7 @@ def _solve(problem) -> IOCResult:
     if model_free:
         diagnostics["A"], diagnostics["B"] = A.tolist(), B.tolist()
     return IOCResult("mle", S=S, R=R, P=P, K=K, converged=converged, iterations=iters, warnings=warnings,
-                     diagnostics=diagnostics, extras=extras)
+                     diagnostics=diagnostics, extras=extras, N=N)
 
 
 OPTIONS = (
@@ -540,6 +593,7 @@ OPTIONS = (
                "information", opt.number(1000.0), metavar="ENTRIES"),
     opt.MAX_ITER,
     opt.TOL,  # mle: the step's predicted gain in log-likelihood (default 1e-6)
+    opt.CROSS,
 )
 
 METHOD = Method("mle", "errors-in-variables maximum likelihood over the exact closed loop", model_based=False,
