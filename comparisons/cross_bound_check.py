@@ -53,8 +53,9 @@ def main(argv=None):
         errs = {"S": [], "R": [], "N": []}
         for draw in range(args.draws):
             rng = np.random.default_rng(10_000 + draw)
-            data = Dataset(tuple(add_noise(tr, args.noise, rng) for tr in clean.trajectories), plant, dict(clean.meta),
-                           clean.dt)
+            # model-free: the data carry no system either (mle would use theirs)
+            data = Dataset(tuple(add_noise(tr, args.noise, rng) for tr in clean.trajectories), system,
+                           dict(clean.meta), clean.dt)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 try:

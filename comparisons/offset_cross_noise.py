@@ -10,10 +10,13 @@ offset fit uses for the operating point (docs/design.md §3.7); ``--without-syst
 model-free methods. ``--on-plain`` fits with the option on the plain expert's own data (the option's model, no
 pattern in the data): what the larger model alone costs, apart from the pattern.
 
-``--bound`` adds the Cramér–Rao bound's ratio on the same data (``ioc.crlb`` with ``cross=`` / ``offset=``
-against the plain model's on the plain data; the bound's RMS error ``max(‖S_std‖/‖S‖, ‖R_std‖/‖R‖)``, median
-over the seeds; known system for model-based methods, A and B unknown for the others) and each method's ratio
-divided by it: near 1, the method loses what the larger model must lose; well above 1, it wastes information.
+``--bound`` adds the Cramér–Rao bound's ratio on the same data (the cross or offset model's bound on the pattern's
+data, ``ioc.assess.crlb.crlb_covariance`` with ``cross=`` / ``offset=``, against the plain model's on the plain
+data; known system for model-based methods and for mle on data that carry it, A and B unknown for the others). The
+bound's error is the same median of ``max(‖δS‖/‖S‖, ‖δR‖/‖R‖)`` as the methods', over draws of ``δ`` from the
+bound's Gaussian (200 per seed, pooled over the seeds): what an efficient unbiased estimate would score. Each
+method's ratio is divided by the bound's: near 1, the method loses what the larger model must lose; well above 1,
+it wastes information.
 """
 
 from __future__ import annotations
@@ -37,10 +40,20 @@ PATTERNS = {
 }
 
 
-def bound_error(data, system, cost, **model):
-    b = ioc.crlb(data, system, cost, noise=data.meta.get("noise"), **model)
-    return max(np.linalg.norm(b["S_std"]) / np.linalg.norm(cost["S"]),
-               np.linalg.norm(b["R_std"]) / np.linalg.norm(cost["R"]))
+def bound_errors(data, system, cost, draws=200, seed=0, **model):
+    """The error metric of ``draws`` draws from the bound's Gaussian (an efficient unbiased estimate's errors)."""
+    from ioc.assess.crlb import crlb_covariance
+    from ioc.core.linalg import unvech
+
+    C = crlb_covariance(data, system, cost, noise=data.meta.get("noise"), **model)
+    n, m = np.shape(cost["S"])[0], np.shape(cost["R"])[0]
+    ns, nr = n * (n + 1) // 2, m * (m + 1) // 2
+    lam, V = np.linalg.eigh(0.5 * (C + C.T))
+    d = np.random.default_rng(seed).standard_normal((draws, lam.size)) * np.sqrt(np.clip(lam, 0, None)) @ V.T
+    dS = unvech(d[:, :ns], n)
+    dR = unvech(d[:, ns:ns + nr], m)
+    return np.maximum(np.linalg.norm(dS, axis=(1, 2)) / np.linalg.norm(cost["S"]),
+                      np.linalg.norm(dR, axis=(1, 2)) / np.linalg.norm(cost["R"]))
 
 
 def error(r, cost):
@@ -74,9 +87,9 @@ def main(argv=None):
 
     methods = [m for m in args.methods.split(",") if m]
     if args.bound:
-        print("| pattern | method | median error, plain expert | median error, with option | ratio | bound ratio | "
-              "ratio / bound ratio |")
-        print("|---|---|---|---|---|---|---|")
+        print("| pattern | method | median error, plain expert | median error, with option | ratio | bound, plain | "
+              "bound, with option | bound ratio | ratio / bound ratio |")
+        print("|---|---|---|---|---|---|---|---|---|")
     else:
         print("| pattern | method | median error, plain expert | median error, with option | ratio |")
         print("|---|---|---|---|---|")
@@ -91,13 +104,15 @@ def main(argv=None):
             if "cross" in option and not any(o.name == "cross" for o in ioc.get_method(method).options):
                 continue
             system = plant if ioc.get_method(method).model_based else None
+            # mle is model-based on data that carry their system: its bound is the one with the system known
+            known = system if method != "mle" or args.without_system else plant
             truth = {"S": sc.cost.S, "R": sc.cost.R}
             if not args.on_plain:
                 truth.update({k: v for k, v in extra.items() if k == "N"})
                 if "N" not in extra:
                     truth.update(x_ref=extra.get("x_ref", np.zeros(plant.n)),
                                  u_ref=extra.get("u_ref", np.zeros(plant.m)))
-            base, mine, bounds = [], [], []
+            base, mine, bound_plain, bound_mine = [], [], [], []
             for seed in range(args.seeds):
                 plain = simulate(method, seed=seed)
                 data = plain if args.on_plain else simulate(method, seed=seed, **extra)
@@ -107,15 +122,18 @@ def main(argv=None):
                         base.append(error(ioc.fit(plain, method, system), sc.cost))
                         mine.append(error(ioc.fit(data, method, system, **option), sc.cost))
                         if args.bound:
-                            bounds.append(bound_error(data, system, truth, **option)
-                                          / bound_error(plain, system, {"S": sc.cost.S, "R": sc.cost.R}))
+                            bound_mine.append(bound_errors(data, known, truth, seed=seed, **option))
+                            bound_plain.append(bound_errors(plain, known, {"S": sc.cost.S, "R": sc.cost.R},
+                                                            seed=seed))
                     except ioc.IOCError as exc:
                         print(f"  {pattern} {method} seed {seed}: {type(exc).__name__}: {exc}"[:160], file=sys.stderr)
             if base and mine:
                 b, o = float(np.median(base)), float(np.median(mine))
-                if args.bound and bounds:
-                    r = float(np.median(bounds))
-                    print(f"| {pattern} | {method} | {b:.3g} | {o:.3g} | {o / b:.2f} | {r:.2f} | {o / b / r:.2f} |")
+                if args.bound and bound_mine:
+                    bp, bo = float(np.median(np.concatenate(bound_plain))), float(np.median(np.concatenate(bound_mine)))
+                    r = bo / bp
+                    print(f"| {pattern} | {method} | {b:.3g} | {o:.3g} | {o / b:.2f} | {bp:.3g} | {bo:.3g} | {r:.2f} "
+                          f"| {o / b / r:.2f} |")
                 else:
                     print(f"| {pattern} | {method} | {b:.3g} | {o:.3g} | {o / b:.2f} |")
     return 0

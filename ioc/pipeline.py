@@ -237,6 +237,10 @@ def fit(data: DataLike | None, method: str, system: SystemLike | None = None, *,
             # the given system (passed, or carried by the data) makes the point several times more precise
             given = None if identify else (LinearSystem.coerce(system) if system is not None else data.system)
             point = operating_point(data, opts.get("window"), hold, given)
+            if any(o.name == "offset" for o in spec.options):  # a method that fits the point's remainder itself
+                opts = dict(opts, offset=True)
+                point = _method_point(point, data, spec, opts, None if identify else system, rescale, seed, hold,
+                                      identify)
             data = point.shift(data)
         problem, scaling = prepare(data, spec, opts, None if identify else system, rescale=rescale,
                                    callback=callback, seed=seed, hold=hold, identify=identify)
@@ -246,6 +250,7 @@ def fit(data: DataLike | None, method: str, system: SystemLike | None = None, *,
     if identify:
         result.diagnostics["system"] = _system_note(problem.system, scaling)
     if point is not None:
+        point = _refined_point(point, result, scaling)
         _attach_point(result, point, uncertainty is not None, level)
     if data is not None and data.meta.get("notes"):  # what the reading left out (columns ignored), once more
         result.diagnostics.setdefault("notes", list(data.meta["notes"]))
@@ -282,6 +287,34 @@ def _system_note(system, scaling) -> dict:
     return {"source": "identified", "A": A.tolist(), "B": B.tolist(), "dt": system.dt,
             "note": "the data's own least-squares estimate of [A B] on the window rows (system='identify'), the "
                     "one the certificate's system check compares a given system with"}
+
+
+def _method_point(point, data, spec, opts, system, rescale, seed, hold, identify):
+    """The operating point of a method that fits it with the cost (``mle``: the likelihood's), from the windows'
+    estimate ``point``: one solve on the data in deviations from it, without certificate or uncertainty.
+
+    The fit itself then runs in deviations from this point, so that its certificate and uncertainty read the data
+    as the answer does (the windows' point is several times less precise, docs/design.md §3.7).
+    """
+    problem, scaling = prepare(point.shift(data), spec, opts, system, rescale=rescale, seed=seed, hold=hold,
+                               identify=identify)
+    if identify:
+        problem = _identified(problem)
+    return _refined_point(point, spec.solve(problem), scaling)
+
+
+def _refined_point(point, result, scaling):
+    """``point`` moved by what the method's own fit of it added (``extras["point"]``, in the solver's units), with
+    that fit's standard errors where it states them (the likelihood's, of the point it estimated)."""
+    moved = result.extras.get("point") if isinstance(result.extras, dict) else None
+    if moved is None:
+        return point
+    dx, du = np.asarray(moved["x"], float) * scaling.dx, np.asarray(moved["u"], float) * scaling.du
+    out = dataclasses.replace(point, x=point.x + dx, u=point.u + du)
+    if moved.get("x_std") is not None:
+        out = dataclasses.replace(out, x_std=np.asarray(moved["x_std"], float) * scaling.dx,
+                                  u_std=np.asarray(moved["u_std"], float) * scaling.du)
+    return out
 
 
 def _attach_point(result, point, with_uncertainty: bool, level: float) -> None:

@@ -242,3 +242,18 @@ def test_cross_and_offset_flags_are_checked():
         ioc.crlb(small(), PLANT, COST, noise=0.01, cross="yes")
     with pytest.raises(ioc.InputError, match="N"):
         ioc.crlb(small(), PLANT, {"S": COST.S, "R": COST.R, "N": [[1.0, 2.0, 3.0]]}, noise=0.01, cross=True)
+
+
+def test_cli_fit_crlb_bounds_the_model_the_fit_used(tmp_path, capsys):
+    from conftest import run_cli
+
+    data = ioc.simulate_dataset(PLANT, COST, SPECS, noise=0.01, seed=2, N=CROSS_N)
+    ioc.write_csv(data, tmp_path / "d.csv")
+    (tmp_path / "sys.json").write_text(json.dumps({"A": PLANT.A.tolist(), "B": PLANT.B.tolist()}))
+    code, _, err = run_cli(capsys, "fit", tmp_path / "d.csv", "--method", "utility-ls", "--system",
+                           tmp_path / "sys.json", "--cross", "--crlb", "--json", tmp_path / "r.json")
+    assert code == 0, err
+    bound = json.loads((tmp_path / "r.json").read_text())["crlb"]
+    assert np.array(bound["N_std"]).shape == (2, 1)
+    plain = ioc.crlb(data, PLANT, {"S": COST.S, "R": COST.R}, noise=None)
+    assert np.linalg.norm(bound["S_std"]) > np.linalg.norm(plain["S_std"])  # N free: a weaker bound on S

@@ -271,3 +271,33 @@ def test_cross_term_is_refused_by_name_where_N_is_not_identifiable():
             ioc.fit(design(utility=utility), "mle", PLANT, cross=True)
     with pytest.raises(ioc.InputError, match="minimal"):
         ioc.fit(design(), "mle", PLANT, cross="minimal")
+
+
+# ---- an expert around an operating point (issue 33): the point fitted with the cost --------------------------------
+
+POINT = {"x_ref": [0.2, -0.1], "u_ref": [0.3]}
+
+
+@pytest.mark.parametrize("system", [PLANT, DIGITAL], ids=["continuous", "discrete"])
+def test_offset_noise_free_recovers_the_point_and_the_cost(system):
+    dt = system.dt or 0.01
+    specs = (TrajectorySpec((1.0, -0.5), 4.0, dt, name="expert"), TrajectorySpec((-0.5, 0.5), 4.0, dt, PROBE))
+    data = ioc.simulate_dataset(system, COST, specs, **POINT)
+    r = ioc.fit(data, "mle", system, offset=True, certify=False)
+    assert max(rel(r.S, COST.S), rel(r.R, COST.R)) < 1e-8
+    assert np.allclose(r.x_ref, POINT["x_ref"], atol=1e-9) and np.allclose(r.u_ref, POINT["u_ref"], atol=1e-9)
+
+
+def test_offset_point_is_the_likelihoods_with_its_fisher_errors():
+    from ioc.statistics.offset import operating_point
+
+    specs = (TrajectorySpec((1.0, -0.5), 4.0, 0.02, name="expert"), TrajectorySpec((-0.5, 0.5), 4.0, 0.02, PROBE))
+    data = ioc.simulate_dataset(PLANT, COST, specs, noise=0.01, seed=3, **POINT)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = ioc.fit(data, "mle", PLANT, offset=True, uncertainty="auto")
+    windows = operating_point(data, system=PLANT)
+    std = np.r_[r.uncertainty["x_ref_std"], r.uncertainty["u_ref_std"]]
+    assert (std < np.r_[windows.x_std, windows.u_std]).all()  # the likelihood's point is the more precise
+    err = np.r_[r.x_ref - POINT["x_ref"], r.u_ref - POINT["u_ref"]]
+    assert (np.abs(err) < 5 * std).all(), (err, std)

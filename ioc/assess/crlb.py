@@ -18,7 +18,7 @@ from ..data.model import LinearSystem
 from ..equations import likelihood as lk
 from ..errors import InputError, NotIdentifiableError
 
-__all__ = ["crlb", "cost_of"]
+__all__ = ["crlb", "crlb_covariance", "cost_of"]
 
 
 
@@ -139,6 +139,42 @@ def crlb(data, system=None, cost=None, *, noise=None, hold: str = "auto", step: 
     >>> bool(np.allclose(np.array(half["R_std"]) * 2, bound["R_std"], rtol=1e-6))
     True
     """
+    C, n, m = _bound(data, system, cost, noise, hold, step, cross, offset)
+    sd = np.sqrt(np.clip(np.diag(C), 0.0, None))
+    ns, nr = n * (n + 1) // 2, m * (m + 1) // 2
+    out = {"S_std": unvech(sd[:ns], n).tolist(), "R_std": unvech(sd[ns:ns + nr], m).tolist()}
+    if cross:
+        out["N_std"] = sd[ns + nr:].reshape(n, m).tolist()
+    return out
+
+
+def crlb_covariance(data, system=None, cost=None, *, noise=None, hold: str = "auto", step: float | None = None,
+                    cross: bool = False, offset: bool = False) -> np.ndarray:
+    """The Cramér–Rao covariance of the cost's parameters, of which :func:`crlb` gives the standard deviations.
+
+    The parameters are ``vech S`` and ``vech R`` (the upper triangles, row by row) and, with
+    ``cross``, ``vec N`` (row-major). The arguments are :func:`crlb`'s. The covariance says how the
+    errors of an efficient estimate are shared between entries (e.g. the median of a norm of the
+    error, :mod:`comparisons.offset_cross_noise`), which the standard deviations alone do not.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import ioc
+    >>> from ioc.assess.crlb import crlb_covariance
+    >>> sc = ioc.get_scenario("f16-nondiagonal")
+    >>> C = crlb_covariance(sc.dataset(), sc.system, sc.cost, noise=0.01)
+    >>> C.shape
+    (7, 7)
+    >>> std = ioc.crlb(sc.dataset(), sc.system, sc.cost, noise=0.01)["S_std"]
+    >>> bool(np.isclose(np.sqrt(C[0, 0]), std[0][0]))
+    True
+    """
+    return _bound(data, system, cost, noise, hold, step, cross, offset)[0]
+
+
+def _bound(data, system, cost, noise, hold, step, cross, offset):
+    """``(C, n, m)``: the covariance of the cost's parameters (see :func:`crlb`)."""
     if data is None:
         raise InputError("crlb: needs data (the design whose bound is asked for)")
     for name, flag in (("cross", cross), ("offset", offset)):
@@ -182,12 +218,7 @@ def crlb(data, system=None, cost=None, *, noise=None, hold: str = "auto", step: 
     J = lk.jacobian(des, lay, theta, at, rel=step)
     w = 1.0 / sigma[lk.channel_index(des)]
     constraint = None if des.has_utility else lk.scale_constraint(lay)
-    C = lk.information_covariance(J, w, lay, theta, constraint=constraint, who="crlb")
-    sd = np.sqrt(np.clip(np.diag(C), 0.0, None))
-    out = {"S_std": unvech(sd[:lay.ns], n).tolist(), "R_std": unvech(sd[lay.ns:lay.ns + lay.nr], m).tolist()}
-    if cross:
-        out["N_std"] = sd[lay.N].reshape(n, m).tolist()
-    return out
+    return lk.information_covariance(J, w, lay, theta, constraint=constraint, who="crlb"), n, m
 
 
 def _cross_of(cost, n: int, m: int) -> np.ndarray:

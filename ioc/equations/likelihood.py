@@ -373,16 +373,17 @@ def scale_constraint(lay: Layout) -> np.ndarray:
     return row
 
 
-def initial_states(des: Design, lay: Layout, theta, system, sigma, iterations: int = 1) -> np.ndarray:
+def initial_states(des: Design, lay: Layout, theta, system, sigma, iterations: int = 1, *,
+                   point: bool = True) -> np.ndarray:
     """``theta`` with each trajectory's initial state (and an operating point) fitted by weighted least squares.
 
     ``sigma``: each channel's noise level (the weights are ``1/σ``). Gauss–Newton steps in the
     initial states (and ``x*``, ``u*``, ``ξ₀``) alone, on their exact columns: one is the optimum for
     the states and inputs (the model is linear in them), the utility (quadratic in the initial
-    states) takes ``iterations`` more to converge.
+    states) takes ``iterations`` more to converge. ``point=False``: the operating point held.
     """
     theta = np.array(theta, float)
-    sl = np.r_[lay.x0.start:lay.x0.stop, lay.point.start:lay.point.stop]
+    sl = np.r_[lay.x0.start:lay.x0.stop, lay.point.start:lay.point.stop if point else lay.point.start]
     w = 1.0 / np.asarray(sigma, float)[channel_index(des)]
     for _ in range(iterations):
         r = observations(des) - means(des, lay, theta, system)[0]

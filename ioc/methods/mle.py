@@ -30,6 +30,12 @@ so without utility the fit is refused by name; ``cross="minimal"`` (a member of 
 open) is refused too, since the likelihood has no member rule. The block ``[[S, N], [N', R]]`` is kept
 in the cone through its Schur complement ``S - NR⁻¹N'``.
 
+``offset=True`` (:func:`ioc.fit`'s): the data come in deviations from the operating point that
+:func:`ioc.statistics.offset.operating_point` estimates, and what is left of the point (and the
+utility's constant) is fitted with the cost, as the likelihood's nuisance: the point's estimate is
+then the likelihood's, far more precise than the windows' regression (docs/design.md §3.7), and
+``ioc.fit`` adds the correction to ``x_ref``, ``u_ref``.
+
 ``uncertainty`` (``"auto"`` or ``"fisher"``) is the inverse of the observed Fisher information at
 the optimum, the nuisance profiled out (a Schur complement): the Cramér–Rao covariance at the
 estimate. Where it differs from the sandwich: docs/design.md §3.8.
@@ -148,9 +154,9 @@ class _Model:
     ``utility``: whether the whole data measure the utility (else ``tr(R)`` is held in every block).
     """
 
-    def __init__(self, problem, model_free, des, utility, cross=False):
+    def __init__(self, problem, model_free, des, utility, cross=False, offset=False):
         self.des = des
-        self.lay = lk.Layout(problem.n, problem.m, len(self.des.tracks), model_free, cross=cross)
+        self.lay = lk.Layout(problem.n, problem.m, len(self.des.tracks), model_free, cross=cross, offset=offset)
         self.system = problem.system
         self.y = lk.observations(self.des)
         self.index = lk.channel_index(self.des)
@@ -287,6 +293,20 @@ def _fisher(model, theta, sigma):
     return C
 
 
+def _point_std(model, theta, sigma):
+    """Fisher standard errors of ``(x*, u*, ξ₀)``, every other parameter profiled out (None where singular)."""
+    lay = model.lay
+    J = lk.jacobian(model.des, lay, theta, model.system) / sigma[model.index][:, None]
+    norms = np.linalg.norm(J, axis=0)
+    norms = np.where(norms > 0, norms, 1.0)
+    sv = np.linalg.svd(J / norms, compute_uv=False)
+    if sv[-1] <= lk.IDENTIFIABLE * sv[0]:
+        return None
+    F = (J / norms).T @ (J / norms)
+    C = np.linalg.inv(F) / np.outer(norms, norms)
+    return np.sqrt(np.clip(np.diag(C)[lay.point], 0.0, None))
+
+
 def _gain_std(lay, theta, C, system):
     """Delta-method standard errors of ``K`` and ``P`` at the system (their exact derivatives in the cost)."""
     S, R, _, A, B = lay.unpack(theta)
@@ -310,8 +330,8 @@ JACOBIAN_BUDGET = 50_000_000
 
 
 def _shared(lay, theta) -> np.ndarray:
-    """The parameters every block shares: the cost, then ``A``, ``B`` (model-free)."""
-    return np.concatenate([theta[lay.cost], theta[lay.system]])
+    """The parameters every block shares: the cost, then ``A``, ``B`` (model-free), then the operating point."""
+    return np.concatenate([theta[lay.cost], theta[lay.system], theta[lay.point]])
 
 
 def _segment(tr, a: int, b: int):
@@ -358,8 +378,8 @@ def _with_states(model, z, x0s=None):
     x0s = np.ravel([tr.X[0] for tr in model.des.tracks]) if x0s is None else np.ravel(x0s)
     theta = np.concatenate([z[:p], x0s, z[p:]])
     f, _, sigma = model.objective(theta)
-    if np.isfinite(f):
-        theta = lk.initial_states(model.des, lay, theta, model.system, sigma, iterations=3)
+    if np.isfinite(f):  # the point is shared by the blocks: the Gauss–Newton steps move it
+        theta = lk.initial_states(model.des, lay, theta, model.system, sigma, iterations=3, point=False)
     return theta, model.objective(theta)
 
 
@@ -376,7 +396,7 @@ def _normal_equations(models, thetas, states) -> tuple:
         w = 1.0 / sigma[model.index]
         J = lk.jacobian(model.des, lay, theta, model.system) * w[:, None]
         rw = r * w
-        Jz, Jx = np.hstack([J[:, lay.cost], J[:, lay.system]]), J[:, lay.x0]
+        Jz, Jx = np.hstack([J[:, lay.cost], J[:, lay.system], J[:, lay.point]]), J[:, lay.x0]
         del J
         norms = np.linalg.norm(Jx, axis=0)
         keep = norms > 0
@@ -449,7 +469,7 @@ def _solve(problem) -> IOCResult:
         raise InputError("mle: cross='minimal' picks a member of a family the data leave open, and the likelihood has "
                          "no member rule; pass cross=True with measured utility, or use oneshot or sdp with "
                          "cross='minimal'")
-    cross = bool(cross)
+    cross, offset = bool(cross), bool(o.get("offset"))
     if cross and not any(tr.is_exploratory and tr.xi is not None and np.any(tr.utility_mask) for tr in dataset):
         # on a pure expert's samples x'Nu = -x'NKx folds into S: only utility on probed samples fixes N
         family = undetermined_with_cross(n, m)
@@ -467,9 +487,9 @@ def _solve(problem) -> IOCResult:
     problem.progress(0, 1, "warm start")
     whole = lk.design(dataset, problem.hold, who="mle")
     budget = JACOBIAN_BUDGET if o.get("jacobian_budget") is None else int(o["jacobian_budget"])
-    models = [_Model(problem, model_free, des, whole.has_utility, cross)
+    models = [_Model(problem, model_free, des, whole.has_utility, cross, offset)
               for des in _partition(whole, model_free, budget, cross)]
-    lay_z = lk.Layout(n, m, 0, model_free, cross=cross)  # the shared parameters: the cost[, A, B]
+    lay_z = lk.Layout(n, m, 0, model_free, cross=cross, offset=offset)  # shared: the cost[, A, B][, x*, u*, ξ₀]
     starts, notes = [], []
     if o.get("S0") is not None or o.get("R0") is not None or o.get("warm_start") in (None, "none"):
         from ..data.model import matrix_option
@@ -510,6 +530,7 @@ def _solve(problem) -> IOCResult:
         z = _shared(model.lay, theta)
         # the observed Fisher information at the optimum: the uncertainty, and the identifiability verdict
         C = _fisher(model, theta, sigma)
+        point_std = _point_std(model, theta, sigma) if offset and whole.has_utility else None
         des = model.des
     else:
         scale = None if whole.has_utility else np.concatenate([lk.scale_constraint(lay_z),
@@ -526,6 +547,7 @@ def _solve(problem) -> IOCResult:
         r = np.concatenate([st[1] for st in states])
         sigma = np.concatenate([st[2] for st in states])
         des = lk.Design([tr for model in models for tr in model.des.tracks], n, m, whole.dt, whole.hold)
+        point_std = None
     warnings = []
     if stalled:
         warnings.append(warning_text("mle: the line search found no decrease of the likelihood along the Gauss–Newton "
@@ -578,6 +600,11 @@ def _solve(problem) -> IOCResult:
               "likelihood": {"robust": robust, "white": white, "sizes": sizes, "rms": rms}}
     if model_free:
         diagnostics["A"], diagnostics["B"] = A.tolist(), B.tolist()
+    if offset:  # what the likelihood moved the estimated operating point by (ioc.fit adds it to x_ref, u_ref)
+        dx, du, xi0 = lay_z.point_of(z)
+        extras["point"] = {"x": dx.copy(), "u": du.copy(), "xi": xi0}
+        if point_std is not None:
+            extras["point"].update(x_std=point_std[:n], u_std=point_std[n:n + m])
     return IOCResult("mle", S=S, R=R, P=P, K=K, converged=converged, iterations=iters, warnings=warnings,
                      diagnostics=diagnostics, extras=extras, N=N)
 
@@ -594,6 +621,8 @@ OPTIONS = (
     opt.MAX_ITER,
     opt.TOL,  # mle: the step's predicted gain in log-likelihood (default 1e-6)
     opt.CROSS,
+    opt.Option("offset", False, "internal (ioc.fit's offset=True): the data are deviations from an estimated "
+               "operating point, whose remainder is fitted with the cost", opt.boolean, cli=False),
 )
 
 METHOD = Method("mle", "errors-in-variables maximum likelihood over the exact closed loop", model_based=False,
