@@ -1,28 +1,38 @@
 """The robust mode's Jacobian and one episode against the state dimension (issue 32).
 
-    python comparisons/bench_robust.py [--sizes 4 8 12 16 20 24] [--repeats R] [--quick]
+    python comparisons/bench_robust.py [--sizes 4 8 12 16 20 24] [--repeats R] [--quick] [--duration T]
                                        [--reference OLD_HIPPOCAMPAL.py] [--out results/bench]
 
-For each ``n`` (m = 2; ``random_scenario(n, 2, 0)`` with ``max(3, n // 2)`` trajectories of 4 s, as in
+For each ``n`` (m = 2; ``random_scenario(n, 2, 0)`` with ``max(3, n // 2)`` trajectories of ``T`` = 4 s, as in
 ``bench_hippocampal.py``'s section 4) the CPU time (``time.process_time``, one BLAS thread, best of
 ``R``) of
 
 * one Jacobian of the episode map (``_Episodes.jacobian`` at a converged policy iteration: what
-  every Newton step of ``alpha="auto"`` computes), and
+  every Newton step of ``alpha="auto"`` computes), with the fit's constant products already made;
+* the first Jacobian of a fit, which also makes those constants (``T1``, ``T2``, ``T3``, ``T21``: once per fit);
 * one episode (5 policy-evaluation solves, the kernel step and the batch least squares).
 
 The growth exponents are the slopes of log time on log n, fitted over all sizes (the goal: at most
 3 from n = 4 to 24) and between neighbouring sizes (where the cost changes regime). ``--reference``
 times the ``_Episodes`` of another copy of ``ioc/methods/hippocampal.py`` side by side on the same
-reduced moments (e.g. ``git show abd9fde:ioc/methods/hippocampal.py > /tmp/old.py``), with the
-relative difference of the two Jacobians.
+reduced moments (e.g. ``git show main:ioc/methods/hippocampal.py > /tmp/old.py``), with the
+relative difference of the two Jacobians beside the *rounding spread*: the difference of the
+reference's Jacobian from itself on the same moments turned by a random orthogonal matrix (the same
+least squares, other rounding). Where the window regressors are ill-conditioned (here n ≥ 20 at 4 s,
+condition numbers of the triangular factors near 1e13) that spread, not 1e-12, is what two correct
+formulas can agree to.
 
-The Jacobian is a dense ``dim θ × dim θ`` matrix (``dim θ ≈ n²/2``) of a least squares in about
-``n²/2`` unknowns over ``d ≈ n²`` reduced rows, so its few largest products cost about
-``d · (n²/2) · (n²/2)`` flops each, n⁶; the episode's are ``d²`` per right-hand side, n⁴. Below
-n ≈ 12 both are dominated by the fixed cost of their ~100 NumPy and LAPACK calls (about a
-millisecond), which is what the n = 12–16 "cliff" is: the passage from the calls' fixed cost to
-the flops. The script prints the flops of the dominant products beside the times.
+Cost model (``p = n(n+1)/2``, ``D = dim θ = p + m(m+1)/2``, ``d ≈ n²`` reduced rows, ``f ≈ p + nm`` coefficients).
+The Jacobian is dense, ``D × D``: n⁴ numbers. Every column's ``d vech S'`` is a constant of the fit,
+``T21 = (Rs⁻¹ Qs' Rf_P)(Rp⁻¹ Qp' Rx)`` (``p × f``, one ``p²f`` product per fit, n⁶/4 flops) times the
+direction's coefficients (a column of ``T21`` for an S direction), plus products of ``p × nm`` factors
+with the ``nm`` small derivatives of each direction (``dK⁺``, ``Δ = dK' - dP X``, ``d𝒦``): ``3 · p · nm · D``
+multiply-adds, about ``1.5 m n⁵``, and the factors' ``3 · p² · nm``. That low-rank part is the Jacobian's
+floor as a dense matrix: n⁵ for a fixed m, n times its size. The earlier code applied ``p × p`` and
+``p × f`` factors to all ``D`` directions (five such products, n⁶). The episode's products are ``d`` by
+``d`` per right-hand side (n⁴). Below n ≈ 12 both are dominated by the fixed cost of their NumPy and
+LAPACK calls (about a millisecond): the n = 12-16 "cliff" is the passage from that fixed cost to the
+flops. The script prints the model's flops beside the times.
 
 Writes ``bench_robust.md`` and ``bench_robust.json`` into ``--out``.
 """
@@ -59,18 +69,20 @@ def reference_episodes(path):
     return module._Episodes
 
 
-def problem_at(n, m=2, inner=5, cls=_Episodes):
-    """``(episodes, S, R, P, K)``: the reduced moments of a random n-state plant and a converged PI on them."""
+def problem_at(n, m=2, inner=5, duration=4.0):
+    """``(make, S, R, P, K)``: the reduced moments of a random n-state plant and a converged PI on them;
+    ``make(cls, turn=None)`` builds ``cls`` on them (``turn``: an orthogonal matrix applied to the window factor)."""
     from bench_hippocampal import random_scenario
 
-    sc = random_scenario(n, m, 0, trajectories=max(3, n // 2), duration=4.0)
+    sc = random_scenario(n, m, 0, trajectories=max(3, n // 2), duration=duration)
     ds, truth = sc.dataset(), sc.truth()
     problem = ioc.pipeline.Problem("hippocampal", ds, ds.system, {"window": None, "gain": None,
                                                                    "gain_estimator": "ls"}, Scaling.identity(n, m))
     Rf, Ru, Ke = problem.reduced_moments(), problem.statistics().utility.total, problem.gain()
     S, R = 1.2 * truth["S"] + 0.1 * np.eye(n), 0.9 * truth["R"]
     P, K, _, _ = _Episodes(Rf, Ru[:, :-1], -Ru[:, -1], Ke, 1.0, 500, 1e-14).policy_iteration(S, R, Ke)
-    return (lambda c: c(Rf, Ru[:, :-1], -Ru[:, -1], Ke, 1.0, inner, 0.0)), S, R, P, K
+    return (lambda c, turn=None: c(Rf if turn is None else turn @ Rf, Ru[:, :-1], -Ru[:, -1], Ke, 1.0, inner, 0.0)), \
+        S, R, P, K
 
 
 def cpu_best(fn, repeats):
@@ -89,21 +101,35 @@ def episode(e, S, R, K, inner=5):
     return e.extract(Pc, Kc)
 
 
-def measure(n, repeats, ref_cls=None) -> dict:
+def first_jacobian(e, *args):
+    """A Jacobian with the fit's constant products made again (the first of a fit)."""
+    e._jac = None
+    return e.jacobian(*args)
+
+
+def measure(n, repeats, ref_cls=None, duration=4.0) -> dict:
     """CPU seconds of one Jacobian and one episode at ``n`` (and of ``ref_cls``'s, side by side)."""
-    make, S, R, P, K = problem_at(n)
+    make, S, R, P, K = problem_at(n, duration=duration)
     e = make(_Episodes)
+    args = (S, R, P, K, None, 0.5)
     entry = {}
-    entry["jacobian"], (J, _) = cpu_best(lambda: e.jacobian(S, R, P, K, None, 0.5), repeats)
+    entry["jacobian"], (J, _) = cpu_best(lambda: e.jacobian(*args), repeats)
+    entry["first_jacobian"], _ = cpu_best(lambda: first_jacobian(e, *args), repeats)
     entry["episode"], _ = cpu_best(lambda: episode(e, S, R, K), repeats)
-    D, d = e.p + e.pm, e.Rf.shape[0]
+    p, D, d, f = e.p, e.p + e.pm, e.Rf.shape[0], e.Rf.shape[1] - e.p
     entry["dim_theta"], entry["rows"] = D, d
-    entry["dominant_gflop"] = 2.0 * d * e.p * D / 1e9  # one (p x d) x (d x D) product
+    entry["lowrank_gflop"] = 2.0 * 3 * p * e.n * e.m * (D + p) / 1e9  # the p x nm factors and their products
+    entry["constants_gflop"] = 2.0 * p * p * f / 1e9  # T21, once per fit
+    entry["earlier_gflop"] = 2.0 * d * p * D / 1e9  # one of the earlier code's (p x d) x (d x D) products
     if ref_cls is not None:
         old = make(ref_cls)
-        entry["reference_jacobian"], (J_old, _) = cpu_best(lambda: old.jacobian(S, R, P, K, None, 0.5), repeats)
+        entry["reference_jacobian"], (J_old, _) = cpu_best(lambda: old.jacobian(*args), repeats)
         entry["reference_episode"], _ = cpu_best(lambda: episode(old, S, R, K), repeats)
-        entry["jacobian_difference"] = float(np.linalg.norm(J - J_old) / np.linalg.norm(J_old))
+        turn = np.linalg.qr(np.random.default_rng(n).standard_normal((d, d)))[0]
+        J_turned = make(ref_cls, turn).jacobian(*args)[0]
+        scale = np.linalg.norm(J_old)
+        entry["jacobian_difference"] = float(np.linalg.norm(J - J_old) / scale)
+        entry["rounding_spread"] = float(np.linalg.norm(J_turned - J_old) / scale)
     return entry
 
 
@@ -119,6 +145,7 @@ def main(argv=None):
     p.add_argument("--sizes", type=int, nargs="+")
     p.add_argument("--repeats", type=int, default=7)
     p.add_argument("--quick", action="store_true", help="n = 4, 8, 12, three repeats")
+    p.add_argument("--duration", type=float, default=4.0, help="seconds per trajectory (default 4)")
     p.add_argument("--reference", help="another copy of ioc/methods/hippocampal.py, timed side by side")
     p.add_argument("--out", default="results/bench")
     args = p.parse_args(argv)
@@ -128,33 +155,43 @@ def main(argv=None):
     record = {}
     with one_blas_thread():
         for n in sizes:
-            record[n] = entry = measure(n, repeats, ref_cls)
+            record[n] = entry = measure(n, repeats, ref_cls, args.duration)
             line = (f"n = {n:2d} (dim θ {entry['dim_theta']}, rows {entry['rows']}): Jacobian "
-                    f"{1e3 * entry['jacobian']:8.2f} ms, episode {1e3 * entry['episode']:6.2f} ms, dominant product "
-                    f"{entry['dominant_gflop']:.3f} Gflop")
+                    f"{1e3 * entry['jacobian']:8.2f} ms (first of a fit {1e3 * entry['first_jacobian']:8.2f} ms), "
+                    f"episode {1e3 * entry['episode']:6.2f} ms, low-rank products {entry['lowrank_gflop']:.3f} Gflop")
             if ref_cls is not None:
                 line += (f"; reference Jacobian {1e3 * entry['reference_jacobian']:8.2f} ms "
                          f"({entry['reference_jacobian'] / entry['jacobian']:.2f}x), episode "
                          f"{1e3 * entry['reference_episode']:6.2f} ms; Jacobians differ by "
-                         f"{entry['jacobian_difference']:.1e}")
+                         f"{entry['jacobian_difference']:.1e} (rounding spread {entry['rounding_spread']:.1e})")
             print(line, flush=True)
-    keys = ["jacobian", "episode"] + (["reference_jacobian", "reference_episode"] if ref_cls is not None else [])
+    keys = ["jacobian", "first_jacobian", "episode"] + (["reference_jacobian", "reference_episode"]
+                                                        if ref_cls is not None else [])
     fits = {k: slopes(sizes, [record[n][k] for n in sizes]) for k in keys}
-    md = [f"# bench_robust: the robust mode's Jacobian and episode against n (m = 2, CPU, best of {repeats})", "",
-          "| n | dim θ | rows | Jacobian ms | episode ms | dominant product Gflop |"
-          + (" reference Jacobian ms | reference episode ms | Jacobian difference |" if ref_cls else ""),
-          "|---|---|---|---|---|---|" + ("---|---|---|" if ref_cls else "")]
+    md = [f"# bench_robust: the robust mode's Jacobian and episode against n (m = 2, CPU, best of {repeats}, "
+          f"{args.duration:g} s trajectories)", "",
+          "| n | dim θ | rows | Jacobian ms | first of a fit ms | episode ms | low-rank Gflop | constants Gflop |"
+          + (" reference Jacobian ms | ratio | reference episode ms | Jacobian difference | rounding spread |"
+             if ref_cls else ""),
+          "|---|---|---|---|---|---|---|---|" + ("---|---|---|---|---|" if ref_cls else "")]
     for n in sizes:
         r = record[n]
-        md.append(f"| {n} | {r['dim_theta']} | {r['rows']} | {1e3 * r['jacobian']:.2f} | {1e3 * r['episode']:.2f} | "
-                  f"{r['dominant_gflop']:.3f} |" + (f" {1e3 * r['reference_jacobian']:.2f} | "
-                                                    f"{1e3 * r['reference_episode']:.2f} | "
-                                                    f"{r['jacobian_difference']:.1e} |" if ref_cls else ""))
+        md.append(f"| {n} | {r['dim_theta']} | {r['rows']} | {1e3 * r['jacobian']:.2f} | "
+                  f"{1e3 * r['first_jacobian']:.2f} | {1e3 * r['episode']:.2f} | {r['lowrank_gflop']:.3f} | "
+                  f"{r['constants_gflop']:.3f} |"
+                  + (f" {1e3 * r['reference_jacobian']:.2f} | {r['reference_jacobian'] / r['jacobian']:.2f} | "
+                     f"{1e3 * r['reference_episode']:.2f} | {r['jacobian_difference']:.1e} | "
+                     f"{r['rounding_spread']:.1e} |" if ref_cls else ""))
     md += ["", f"Growth exponents (log-log slope from n = {sizes[0]} to {sizes[-1]}; between neighbouring sizes):"]
     md += [f"- {k}: {fits[k][0]:.2f} overall; " + ", ".join(f"{a}→{b}: {s:.1f}" for a, b, s in
                                                              zip(sizes[:-1], sizes[1:], fits[k][1])) for k in keys]
-    md += ["", f"- {'met' if fits['jacobian'][0] <= 3 else 'NOT met'}: the Jacobian at most n³ over the sizes",
-           f"- {'met' if fits['episode'][0] <= 3 else 'NOT met'}: the episode at most n³ over the sizes"]
+    big = [i for i, n in enumerate(sizes[:-1]) if n >= 12]  # the neighbours past the calls' fixed cost
+    for key, what in (("jacobian", "the Jacobian"), ("first_jacobian", "the first Jacobian of a fit"),
+                      ("episode", "the episode")):
+        local = max((fits[key][1][i] for i in big), default=float("nan"))
+        md.append(f"- {'met' if fits[key][0] <= 3 else 'NOT met'}: {what} at most n³ over the sizes "
+                  f"({fits[key][0]:.2f})" + (f"; {'met' if local <= 3 else 'NOT met'} between neighbours from "
+                                             f"n = 12 (largest {local:.1f})" if big else ""))
     text = "\n".join(md)
     print(text)
     out = Path(args.out)

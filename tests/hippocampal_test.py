@@ -455,6 +455,50 @@ def test_analytic_jacobian_matches_finite_differences_of_the_whole_episode(data)
         assert ok and np.linalg.norm(J - J_fd) <= 1e-4 * np.linalg.norm(J_fd)
 
 
+@pytest.mark.parametrize("digital", [False, True])
+def test_analytic_jacobian_matches_central_differences_at_the_converged_gain(digital):
+    """Issue 32: the Jacobian taken through the fit's constant factors and the small derivatives of each direction
+    is the derivative of the episode map at the converged gain (m = 2, so R has off-diagonal directions)."""
+    from ioc.core.linalg import unvech
+    from ioc.data.scaling import Scaling
+    from ioc.data.scenarios import random_scenario
+    from ioc.methods.hippocampal import _Episodes, _pack
+    from ioc.methods.problem import Problem
+
+    sc = random_scenario(3, 2, 2, digital=digital)
+    ds, truth = sc.dataset(), sc.truth()
+    pr = Problem("hippocampal", ds, None, {"window": None, "gain": None, "gain_estimator": "ls"},
+                 Scaling.identity(3, 2))
+    Ru = pr.statistics().utility.total
+    prob = _Episodes(pr.reduced_moments(), Ru[:, :-1], -Ru[:, -1], pr.gain(), 1.0, 200, 1e-14, digital)
+    S, R = 1.3 * truth["S"] + 0.1 * np.eye(3), 0.8 * truth["R"] + 0.05
+    P, K, ok, H = prob.policy_iteration(S, R, pr.gain())
+    J, g = prob.jacobian(S, R, P, K, H, 0.5)
+    theta, p = _pack(S, R), prob.p
+
+    def episode(t):  # policy evaluation at the converged gain, the kernel step and the batch least squares
+        S_, R_ = unvech(t[:p], 3), unvech(t[p:], 2)
+        P_, K_, k = prob.evaluate(K, S_, R_)
+        return prob.episode_map(P_, K_, 0.5, R_ + unvech(k[6:], 2) if digital else None)
+
+    h = 1e-5 * np.linalg.norm(theta)
+    J_cd = np.column_stack([(episode(theta + h * d) - episode(theta - h * d)) / (2 * h) for d in np.eye(theta.size)])
+    assert ok and np.allclose(g, prob.episode_map(P, K, 0.5, H), rtol=1e-12, atol=0)
+    assert np.linalg.norm(J - J_cd) <= 1e-6 * np.linalg.norm(J_cd)
+
+
+def test_an_accepted_start_forms_no_jacobian(data, monkeypatch):
+    """Issue 32: the robust mode's start verified by its own episode needs no Newton step, so no Jacobian."""
+    from ioc.methods import hippocampal
+
+    calls = []
+    jacobian = hippocampal._Episodes.jacobian
+    monkeypatch.setattr(hippocampal._Episodes, "jacobian", lambda self, *a: calls.append(a) or jacobian(self, *a))
+    res = ioc.fit(data["f16-diagonal"], "hippocampal")
+    assert res.diagnostics["verified_start"] and res.diagnostics["newton_episodes"] == 0
+    assert calls == []
+
+
 @pytest.mark.parametrize("name", ["dc-servo-200hz", "dc-servo-200hz-expert-utility", "two-mass-100hz"])
 def test_discrete_time_recovers_the_cost_exactly(name):
     """Issue 13: the Q-function PI on the per-sample Bellman equation; python-control's dlqr as the oracle."""

@@ -209,21 +209,6 @@ def _tr(M):
     return np.swapaxes(M, -1, -2)
 
 
-def _times_sparse(M, C):
-    """``M @ C.T`` for a mostly zero ``C``: each direction of ``θ`` moves only a few feature coefficients.
-
-    The S directions' coefficients are those of the ``Ixx`` block alone, so ``C`` holds about
-    ``3 / n`` nonzeros: as a sparse matrix the product costs ``rows · nnz`` instead of the dense
-    ``rows · f · dim θ`` (n⁶ flops, the Jacobian's largest at n = 24). Small ones stay dense, where
-    building the sparse matrix costs more than it saves.
-    """
-    if C.size < 20_000:
-        return M @ C.T
-    from scipy.sparse import csr_matrix
-
-    return np.asarray((csr_matrix(C) @ M.T).T)
-
-
 class _Episodes:
     """Everything that stays fixed across episodes, and the three steps of an episode.
 
@@ -276,7 +261,8 @@ class _Episodes:
         # Both sit in one stack (the compressed rows first) so that a step forms its blocks once.
         Rc = np.linalg.qr(self._project(self.Qp, self.Rx), mode="r")
         self.rows_c = Rc.shape[0]
-        self.Xpe = self._full_blocks(np.vstack([Rc, self.Qp.T @ self.Rx]))
+        self.Mpe = np.vstack([Rc, self.Qp.T @ self.Rx])  # (the Jacobian reads these rows as a matrix)
+        self.Xpe = self._full_blocks(self.Mpe)
 
     # -- helpers ------------------------------------------------------------------------------------
     def _coef(self, A2=None, A3=None, A4=None):
@@ -346,33 +332,17 @@ class _Episodes:
         return W, w
 
     # -- 1. policy iteration (eq. 11-12; discrete: the Q-function PI of docs/design.md §3.6) -------
-    def _pe_columns(self, K, R):
-        """Reduced columns ``Rf C_v`` (rows, k) of the non-P unknowns of policy evaluation at ``K``."""
-        if self.discrete:
-            cols = [self._coef(*bellman_coefficients(K, G=self.Eg)[1:]),
-                    self._coef(*bellman_coefficients(K, H=self.Em)[1:])]
-            return self.Rx @ np.vstack(cols).T
-        return self.Rx @ self._coef(*bellman_coefficients(K, G=R @ self.Eg)[1:]).T
-
     def evaluate(self, K, S, R, N=None):
         """Off-policy policy evaluation at gain ``K`` for ``(S, R)`` (and a cross weight ``N``): ``(P, K⁺, k)``.
 
         One small least squares on the compressed complement of the P block (:meth:`_pe_blocks`),
-        then ``P`` by back-substitution: the same solution as :meth:`evaluate_system`.
+        then ``P`` by back-substitution: the least squares of the window rows with the ``P`` block projected out.
         """
         W, w = self._pe_blocks(self.Xpe, K, R, S, N)
         c = self.rows_c
         k = _lstsq(W[:c], w[:c])
         P = unvech(_solve_tri(self.Rp, w[c:] - W[c:] @ k), self.n)
         return P, self._next_gain(k, K, R, N), k
-
-    def evaluate_system(self, K, S, R):
-        """Policy evaluation with its reduced system: ``(P, K⁺, W, w, k)`` (for the Jacobian)."""
-        W = self._pe_columns(K, R)
-        w = -(self.Rx @ self._coef(*bellman_coefficients(K, S=S, R=R)[1:]))
-        k = np.linalg.lstsq(self._project(self.Qp, W), self._project(self.Qp, w), rcond=None)[0]
-        P = unvech(_solve_tri(self.Rp, self.Qp.T @ (w - W @ k)), self.n)
-        return P, self._next_gain(k, K, R), W, w, k
 
     def _next_gain(self, k, K, R, N=None):
         n, m = self.n, self.m
@@ -466,11 +436,19 @@ class _Episodes:
 
     # -- the derivative of the episode map (robust mode) --------------------------------------------
     def _jacobian_constants(self) -> dict:
-        """Products of the fixed factors that every Jacobian reads (computed at its first call)."""
+        """Products of the fixed factors that every Jacobian reads (computed once per fit, at its first call).
+
+        ``T1 = Rp⁻¹ Qp' Rx`` is the ``vech P`` of a unit change of policy evaluation's right-hand side
+        coefficients, ``T2 = Rs⁻¹ Qs' Rf_P`` the ``vech S`` of a unit change of ``vech 𝒫``, and ``T21 = T2 T1``
+        (on the Ixx coefficients) chains the two for the S directions. With them a Jacobian applies no ``p × p``
+        matrix to all ``dim θ`` directions (docs/design.md §3.1, *Speed*).
+        """
         if getattr(self, "_jac", None) is None:
-            rw = self.rows_w
-            self._jac = {"QpRx": self.Qp.T @ self.Rx, "QsRfp": self.Qs[:rw].T @ self.Rf[:, :self.p],
-                         "QsRxe": self.Qs[:rw].T @ self.Rxe}
+            rw, p = self.rows_w, self.p
+            QsRfp, QsRxe = self.Qs[:rw].T @ self.Rf[:, :p], self.Qs[:rw].T @ self.Rxe
+            T1, T2 = _solve_tri(self.Rp, self.Mpe[self.rows_c:]), _solve_tri(self.Rs, QsRfp)
+            # T21's S columns only: the R directions' share goes through T1 C' (pm columns) in each Jacobian
+            self._jac = {"QsRfp": QsRfp, "QsRxe": QsRxe, "T1": T1, "T2": T2, "T21": T2 @ T1[:, :p]}
         return self._jac
 
     def jacobian(self, S, R, P, K, Huu, alpha):
@@ -481,46 +459,61 @@ class _Episodes:
         at the converged gain (the dependence through that gain vanishes at a Newton–Kleinman
         fixed point), of the kernel step (eq. 15-16) and of the batch least squares (eq. 19-21,
         with the residual term of a least-squares derivative). Returns ``(J, θ')``.
+
+        Every direction's ``d vech S'`` is ``-T21 C'`` (``C`` the mostly zero coefficients of the direction,
+        ``T21`` a constant of the fit) plus products of ``p × nm`` matrices with the ``nm`` small derivatives
+        of each direction (``dK⁺``, ``dP X``, ``d𝒦``): ``O(n⁵)`` flops for ``m`` fixed, ``n²`` times the output's
+        size at most (the product of dense ``p × p`` factors with all directions, ``n⁶``, is never formed).
         """
         n, m, p, pm = self.n, self.m, self.p, self.pm
-        D = p + pm
-        Eth_S = np.concatenate([self.En, np.zeros((pm, n, n))])  # dS of each direction (D, n, n)
-        Eth_R = np.concatenate([np.zeros((p, m, m)), self.Em])   # dR (D, m, m)
-        # 1. policy evaluation at the converged K: W z_v ≈ w, the P part by back-substitution
-        _, _, W, w, k = self.evaluate_system(K, S, R)
-        Wt = self._project(self.Qp, W)
-        r_t = self._project(self.Qp, w) - Wt @ k
-        # dw = -Rx C' (rows, D) is needed only through Qp' dw and Qw' dw: both from the constant Qp' Rx and the
-        # small Qw' Rx, times the mostly zero coefficients C (no (rows x f) x (f x D) product; design §3.1)
-        C = self._coef(*bellman_coefficients(K, S=Eth_S, R=Eth_R)[1:])  # (D, f)
-        Qw, Rw = np.linalg.qr(Wt)
-        QpM = -_times_sparse(self._jacobian_constants()["QpRx"], C)  # Qp' (dw - dWk), (p, D)
-        QwM = -_times_sparse(Qw.T @ self.Rx, C)  # Qw' (dw - dWk)
+        D, nm = p + pm, n * m
+        c = self._jacobian_constants()
+        Eth_R = np.concatenate([np.zeros((p, m, m)), self.Em])   # dR of each direction (D, m, m)
+        # 1. policy evaluation at the converged K, on its compressed rows (those of evaluate): the complement
+        # of the P block (first rows_c) and Qp' (the rest), so no projection is formed
+        rc = self.rows_c
+        W, w = self._pe_blocks(self.Xpe, K, R, S)
+        k = _lstsq(W[:rc], w[:rc])
+        r_c = w[:rc] - W[:rc] @ k
+        Wc = W[:rc] if rc >= W.shape[1] else np.vstack([W[:rc], np.zeros((W.shape[1] - rc, W.shape[1]))])
+        Qw, Rw = np.linalg.qr(Wc)
+        Qw = Qw[:rc]
+        # dw = -M C' on the compressed rows, C (D, f) the right-hand side's coefficients of each direction. A unit
+        # dS moves its own Ixx coefficient alone (C = [I 0] on the S directions), so M C' is M's first p columns
+        # there and a product for the pm R directions only
+        CR = self._coef(*bellman_coefficients(K, S=np.zeros((pm, n, n)), R=self.Em)[1:])  # (pm, f)
+
+        def times_C(M):
+            return np.hstack([M[:, :p], M @ CR.T])
+
+        QwM = -np.hstack([Qw.T @ self.Mpe[:rc, :p], Qw.T @ (self.Mpe[:rc] @ CR.T)])  # Qw' (dw - dW k), (k, D)
+        dP0 = -times_C(c["T1"])  # Rp⁻¹ Qp' (dw - dW k): the P part before the gain's share, (p, D)
         dWr = None
-        if not self.discrete:  # W is linear in R: W(dR) k and W(dR)' r̃ (the R directions: the last pm)
-            # matmul rather than einsum throughout: the same sums on BLAS, far faster at large n (design §3.1)
-            GR = self.Em[:, None] @ self.Eg[None]  # G = E_j E_c for each R basis matrix E_j: (pm, nm, m, n)
-            WR = _tr(self._coef(*bellman_coefficients(K, G=GR)[1:]) @ self.Rx.T)  # (pm, rows, nm)
+        if not self.discrete:  # W = R Z is linear in R: W(dR) k and W(dR)' r (the R directions: the last pm)
+            Zg = -2.0 * (np.matmul(K, self.Xpe[0]) + _tr(self.Xpe[1]))  # (rows, m, n)
+            WR = np.matmul(self.Em[:, None], Zg[None]).reshape(pm, Zg.shape[0], nm)  # W(E_j) (pm, rows, nm)
             dWk = (WR @ k).T  # (rows, pm)
-            QpM[:, p:] -= self.Qp.T @ dWk
-            QwM[:, p:] -= Qw.T @ dWk
+            QwM[:, p:] -= Qw.T @ dWk[:rc]
+            dP0[:, p:] -= _solve_tri(self.Rp, dWk[rc:])
             dWr = np.zeros((W.shape[1], D))
-            dWr[:, p:] = (_tr(WR) @ r_t).T  # ((I - Qp Qp') W(dR))' r̃ = W(dR)' r̃: r̃ is orthogonal to Qp
-        # the projected right-hand side Qw'(I - Qp Qp') M and P's back-substitution share Qp' M
-        dk = _solve_tri(Rw, QwM - (Qw.T @ self.Qp) @ QpM)
+            dWr[:, p:] = (_tr(WR[:, :rc]) @ r_c).T  # W(dR)' r on the complement: r lies in it
+        dk = _solve_tri(Rw, QwM)
         if dWr is not None:  # the residual term of a least-squares derivative
             dk += _solve_tri(Rw, _solve_tri(Rw, dWr, trans="T"))
-        dP = unvech(_solve_tri(self.Rp, QpM - (self.Qp.T @ W) @ dk).T, n)  # (D, n, n)
+        RpW = _solve_tri(self.Rp, W[rc:])  # Rp⁻¹ Qp' W (p, k)
+        dP = unvech((dP0 - RpW @ dk).T, n)  # (D, n, n)
         if self.discrete:
-            dG = dk[:m * n].T.reshape(D, m, n)
-            dH = unvech(dk[m * n:].T, m)
+            dG = dk[:nm].T.reshape(D, m, n)
+            dH = unvech(dk[nm:].T, m)
             Kp = self._next_gain(k, K, R)
             dHuu = Eth_R + dH
             dK = np.linalg.solve(Huu, dG + dH @ K - dHuu @ Kp)
         else:
             dK = dk.T.reshape(D, m, n)
-        # 2. kernel step
+        # 2. kernel step; T2 vech(d𝒫) is taken through the small derivatives: dP's share through T21 and
+        # T2 Rp⁻¹ Qp' W (times dK⁺), the step's own (linear in dK and Δ = dK' - dP X) through its p × 2nm matrix Psi
         e = K - self.Ke
+        T2dPc = np.hstack([-c["T21"], -c["T2"] @ (c["T1"] @ CR.T)])
         if self.discrete:
             Y = np.linalg.solve(Huu, e)
             Z = np.linalg.solve(Huu, Y)
@@ -529,43 +522,54 @@ class _Episodes:
             Pc, Kc = P, K - alpha * Z
             dPc, dKc = dP, dK - alpha * dZ
         else:
-            X = np.linalg.solve(P, K.T)
+            X = np.linalg.solve(P, K.T)  # as gradient_kernel computes it: θ' is the episode's to the last bit
+            Pinv = np.linalg.solve(P, np.eye(n))
             Gm = X @ e
             Pc = sym(P - alpha * (Gm + Gm.T))
             Kc = X.T @ Pc
-            dX = np.linalg.solve(P, _tr(dK) - dP @ X)
-            dGm = dX @ e + X @ dK
+            Dt = dK - X.T @ dP  # Δ' (D, m, n)
+            dXt = Dt @ Pinv  # dX' = (P⁻¹ Δ)' for every direction, one inverse
+            dGm = _tr(dXt) @ e + X @ dK
             dPc = dP - alpha * (dGm + _tr(dGm))
-            dKc = _tr(dX) @ Pc + X.T @ dPc
+            dKc = dXt @ Pc + X.T @ dPc
+            # d𝒫 - dP = -α sym2(P⁻¹ Δ e + X dK), Δ' = dK - X' dP: Psi on the unit m × n matrices of dK and Δ'
+            G = np.concatenate([X @ self.Eg, Pinv @ _tr(self.Eg) @ e])  # (2nm, n, n)
+            Psi = -alpha * vech(G + _tr(G)).T  # (p, 2nm)
+            Psi[:, :nm] -= RpW  # dK = dK⁺ multiplies both dP's share and the step's
+            T2dPc[:, p:] -= c["T2"] @ _solve_tri(self.Rp, dWk[rc:])
+            T2dPc += (c["T2"] @ Psi) @ np.vstack([dk, Dt.reshape(D, nm).T])
+        if self.discrete:
+            T2dPc -= (c["T2"] @ RpW) @ dk
         # 3. batch least squares: v from the projected system, s by back-substitution
         S1, R1, A, b, v = self.extract(Pc, Kc, full=True)
         At = self._project(self.Qs, A)
         r_e = self._project(self.Qs, b) - At @ v
-        dKE = _tr(dKc)[:, None] @ self.Em[None]  # dKc' E_j: (D, pm, n, m)
-        dA2 = dKE @ Kc  # dKc' E_j Kc; the other term Kc' E_j dKc is its transpose (E_j symmetric)
+        # the extraction columns' coefficients are linear in d𝒦: their change per unit m × n matrix of d𝒦
+        dKE = _tr(self.Eg)[:, None] @ self.Em[None]  # E_ai' E_j: (nm, pm, n, m)
+        dA2 = dKE @ Kc  # E_ai' E_j Kc; the other term Kc' E_j E_ai is its transpose (E_j symmetric)
         dA2 = -(dA2 + _tr(dA2))
-        dA3 = -2.0 * dKE
-        dC = self._coef(dA2, dA3, np.zeros((D, pm, m, m)) if self.discrete else None)  # (D, pm, f)
+        dCu = self._coef(dA2, -2.0 * dKE, np.zeros((nm, pm, m, m)) if self.discrete else None)  # (nm, pm, f)
         rw = self.rows_w
         # dA (rows, k) per direction is zero on the utility rows, and on the window rows it is dC_j Rxe' (the H
-        # columns of discrete time have the R columns' derivative). Only dA v and dA' r_e are needed, so both
-        # are taken through dC's small side, and dA itself (D x pm x rows) is never formed.
+        # columns of discrete time have the R columns' derivative). Only dA v and dA' r_e are needed, both
+        # linear in d𝒦 (nm numbers per direction): Phi' vec d𝒦 = dC v, dAu' vec d𝒦 = dA' r_e
         vw = v[:pm] + v[pm:2 * pm] if self.discrete else v[:pm]
-        dPv, dCv = vech(dPc).T, (vw @ dC).T  # (p, D), (f, D)
-        # db - dAv = -[Rf_p dPv + Rxe dCv; 0] is needed only through Qs' and Qa' of it: Qs' from constant
-        # products, Qa' from small ones (never the (rows x D) matrix itself)
-        c = self._jacobian_constants()
+        Phi = vw @ dCu  # (nm, f)
+        dAu = dCu @ (self.Rxe.T @ r_e[:rw])  # (nm, pm)
+        dKcv, dPv = dKc.reshape(D, nm).T, vech(dPc).T  # (nm, D), (p, D)
         Qa, Ra = np.linalg.qr(At)
-        QsM = -(c["QsRfp"] @ dPv + c["QsRxe"] @ dCv)
-        Qaw = Qa[:rw].T
-        QaM = -((Qaw @ self.Rf[:, :p]) @ dPv + (Qaw @ self.Rxe) @ dCv)
-        dAr = (dC @ (self.Rxe.T @ r_e[:rw])).T  # dA' r_e (pm, D)
+        QaQs = Qa.T @ self.Qs
+        # Qa'(I - Qs Qs')(db - dA v), db - dA v = -[Rf_p dPv + Rxe dCv; 0], from small left factors
+        LaP = Qa[:rw].T @ self.Rf[:, :p] - QaQs @ c["QsRfp"]
+        LaC = (Qa[:rw].T @ self.Rxe - QaQs @ c["QsRxe"]) @ Phi.T
+        dAr = (dKcv.T @ dAu).T  # dA' r_e (pm, D)
         if self.discrete:
             dAr = np.vstack([dAr, dAr])
-        dv = _solve_tri(Ra, QaM - (Qa.T @ self.Qs) @ QsM)
+        dv = _solve_tri(Ra, -(LaP @ dPv + LaC @ dKcv))
         # residual term ((I - Qs Qs') dA)' r_e = dA' r_e, since r_e is orthogonal to Qs
         dv += _solve_tri(Ra, _solve_tri(Ra, dAr, trans="T"))
-        ds = _solve_tri(self.Rs, QsM - (self.Qs.T @ A) @ dv)
+        # ds = Rs⁻¹ Qs' (db - dA v - A dv) = -T2 dPv - T3 dC v - Rs⁻¹ Qs' A dv
+        ds = -T2dPc - _solve_tri(self.Rs, c["QsRxe"] @ Phi.T) @ dKcv - _solve_tri(self.Rs, self.Qs.T @ A) @ dv
         J = np.vstack([ds, dv[:pm]])
         return J, _pack(S1, R1)
 
@@ -999,13 +1003,9 @@ class _Robust:
             self.record((nan(prob.En[0], np.nan), nan(prob.Em[0], np.nan), nan(prob.En[0], np.nan),
                          nan(prob.Ke, np.nan)), np.nan, alpha, 1.0, "start", False)
             return f"policy iteration at the start failed ({exc})", None, np.nan
-        if prob.cross:  # one episode verifies the start; the Jacobian (in (S, R) only) is not formed
-            theta = _pack(state[0], state[1], state[5])
-            J, g = None, prob.episode_map(state[2], state[3], alpha, state[4])
-        else:
-            theta = _pack(*state[:2])
-            J, g = prob.jacobian(*state, alpha)
-        F = g - theta
+        # one episode verifies the start; the Jacobian (in (S, R) only) is formed when a Newton step is taken
+        theta = _pack(state[0], state[1], state[5]) if prob.cross else _pack(*state[:2])
+        F = prob.episode_map(state[2], state[3], alpha, state[4]) - theta
         phi = self.merit(F, theta)
         res = np.linalg.norm(F) / np.linalg.norm(theta)
         self.record(state, np.nan, alpha, 1.0, "start", True)
@@ -1017,10 +1017,12 @@ class _Robust:
         if prob.cross:
             return (f"{CROSS_NO_NEWTON}: the batch least squares at K = K̂ is not the episode map's fixed point on "
                     f"these data (relative residual {res:.1e} > {accept:.1e})"), state, res
-        prev = np.inf
+        prev, J = np.inf, None
         for _ in range(NEWTON_ITERATIONS):
             if res <= self.tol or (res <= RESIDUAL_FLOOR and res >= 0.5 * prev):
                 return self.certified(state, res)
+            if J is None:  # only where a step is taken (not at an accepted start, nor at the last iterate)
+                J = prob.jacobian(*state, alpha)[0]
             try:
                 d = np.linalg.solve(J - np.eye(J.shape[0]), -F)
             except np.linalg.LinAlgError:
@@ -1040,8 +1042,7 @@ class _Robust:
                 if np.isfinite(phin) and phin <= (1.0 - 1e-4 * t) * phi:
                     self.counts["newton"] += 1
                     self.record(new, np.linalg.norm(thn - theta) / np.linalg.norm(thn), alpha, t, "newton", True)
-                    prev, state, theta, F, phi = res, new, thn, Fn, phin
-                    J = prob.jacobian(*state, alpha)[0]
+                    prev, state, theta, F, phi, J = res, new, thn, Fn, phin, None
                     res = np.linalg.norm(F) / np.linalg.norm(theta)
                     break
                 self.counts["rejected"] += 1
