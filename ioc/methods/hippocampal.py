@@ -461,9 +461,10 @@ class _Episodes:
         with the residual term of a least-squares derivative). Returns ``(J, θ')``.
 
         Every direction's ``d vech S'`` is ``-T21 C'`` (``C`` the mostly zero coefficients of the direction,
-        ``T21`` a constant of the fit) plus products of ``p × nm`` matrices with the ``nm`` small derivatives
-        of each direction (``dK⁺``, ``dP X``, ``d𝒦``): ``O(n⁵)`` flops for ``m`` fixed, ``n²`` times the output's
-        size at most (the product of dense ``p × p`` factors with all directions, ``n⁶``, is never formed).
+        ``T21`` a constant of the fit, :meth:`_jacobian_constants`) plus products of ``p × nm`` matrices with
+        the ``nm`` small derivatives of each direction (``dK⁺``, ``Δ' = dK⁺ - X' dP``, ``d𝒦``): ``O(m n⁵)``
+        flops, ``n`` times the output's size (a dense ``p × p`` factor times all directions, ``n⁶``, is never
+        formed; docs/design.md §3.1, *Speed*).
         """
         n, m, p, pm = self.n, self.m, self.p, self.pm
         D, nm = p + pm, n * m
@@ -482,12 +483,9 @@ class _Episodes:
         # dS moves its own Ixx coefficient alone (C = [I 0] on the S directions), so M C' is M's first p columns
         # there and a product for the pm R directions only
         CR = self._coef(*bellman_coefficients(K, S=np.zeros((pm, n, n)), R=self.Em)[1:])  # (pm, f)
-
-        def times_C(M):
-            return np.hstack([M[:, :p], M @ CR.T])
-
+        T1CR = c["T1"] @ CR.T
         QwM = -np.hstack([Qw.T @ self.Mpe[:rc, :p], Qw.T @ (self.Mpe[:rc] @ CR.T)])  # Qw' (dw - dW k), (k, D)
-        dP0 = -times_C(c["T1"])  # Rp⁻¹ Qp' (dw - dW k): the P part before the gain's share, (p, D)
+        dP0 = -np.hstack([c["T1"][:, :p], T1CR])  # Rp⁻¹ Qp' (dw - dW k): dP before the gain's share, (p, D)
         dWr = None
         if not self.discrete:  # W = R Z is linear in R: W(dR) k and W(dR)' r (the R directions: the last pm)
             Zg = -2.0 * (np.matmul(K, self.Xpe[0]) + _tr(self.Xpe[1]))  # (rows, m, n)
@@ -513,7 +511,7 @@ class _Episodes:
         # 2. kernel step; T2 vech(d𝒫) is taken through the small derivatives: dP's share through T21 and
         # T2 Rp⁻¹ Qp' W (times dK⁺), the step's own (linear in dK and Δ = dK' - dP X) through its p × 2nm matrix Psi
         e = K - self.Ke
-        T2dPc = np.hstack([-c["T21"], -c["T2"] @ (c["T1"] @ CR.T)])
+        T2dPc = -np.hstack([c["T21"], c["T2"] @ T1CR])
         if self.discrete:
             Y = np.linalg.solve(Huu, e)
             Z = np.linalg.solve(Huu, Y)
@@ -568,7 +566,7 @@ class _Episodes:
         dv = _solve_tri(Ra, -(LaP @ dPv + LaC @ dKcv))
         # residual term ((I - Qs Qs') dA)' r_e = dA' r_e, since r_e is orthogonal to Qs
         dv += _solve_tri(Ra, _solve_tri(Ra, dAr, trans="T"))
-        # ds = Rs⁻¹ Qs' (db - dA v - A dv) = -T2 dPv - T3 dC v - Rs⁻¹ Qs' A dv
+        # ds = Rs⁻¹ Qs' (db - dA v - A dv) = -T2 dPv - Rs⁻¹ Qs' Rxe Phi' vec d𝒦 - Rs⁻¹ Qs' A dv
         ds = -T2dPc - _solve_tri(self.Rs, c["QsRxe"] @ Phi.T) @ dKcv - _solve_tri(self.Rs, self.Qs.T @ A) @ dv
         J = np.vstack([ds, dv[:pm]])
         return J, _pack(S1, R1)
