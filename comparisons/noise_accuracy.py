@@ -1,22 +1,35 @@
 """How close the noise estimate is to the true level, per channel and noise kind (issue "Calibrated trust").
 
-Every well-specified generator of ``comparisons/generators.py`` (``--generators``), on each plant's
-own design, two seeds, noise at ``--level`` of each channel's RMS; the estimate
-(:func:`ioc.statistics.noise.estimate_noise`, the model bounds included) against the standard
-deviation of the noise actually added, per trajectory and channel (states, the expert's input,
-the utility). Prints, per noise kind (and per kind × channel, kind × generator), the median ratio,
-its 10 % and 90 % quantiles and the share within ±30 %; the rows "kind channel, differences" are
-the divided-difference estimate alone, before the model bounds cap it (where the two differ, the
-bound decided).
+Noise-free data of ``comparisons/generators.py`` (``--generators``; by default ioc's simulator in
+continuous time, a zero-order-held digital controller recorded in continuous time and the digital
+``dlqr`` expert in discrete time), on the three plants and the designs ``--designs`` (the plant's
+own, three short trajectories, two long ones), ``--seeds`` seeds each; noise of each kind added here
+at ``--level`` of each channel's RMS, on the states, the inputs and the utility:
+
+- ``white``: Gaussian;
+- ``ar1-0.5``, ``ar1-0.9``: coloured, AR(1) per sample at φ = 0.5 and 0.9 (stationary variance at the level);
+- ``proportional``: each sample's noise proportional to the sample;
+- ``t3``: Student t with 3 degrees of freedom, scaled to the level's variance;
+- ``per-channel``: white, each channel at the level times a factor from 1/√10 to √10 (levels 10x apart).
+
+The estimate (:func:`ioc.statistics.noise.estimate_noise`, the model bounds included) is compared
+with the standard deviation of the noise actually added, per trajectory and channel (states, the
+expert's input, the utility). Prints, per kind (and per kind × channel, × generator, × design), the
+median ratio estimate / true, its 10 % and 90 % quantiles and the share within ±30 %; the rows
+"kind channel, differences" are the divided-difference estimate alone, before the model bounds cap
+it. ``--json FILE`` writes every ratio; ``--cache DIR`` keeps the noise-free data between runs.
 
 Usage::
 
-    python comparisons/noise_accuracy.py [--generators ioc-sim,scipy-foh,digital] [--kinds ar1,white]
-                                         [--level 0.01] [--seeds 2]
+    python comparisons/noise_accuracy.py [--generators ioc-sim,scipy-zoh,digital] [--kinds ar1-0.9,white]
+                                         [--designs own,three-short,long] [--level 0.01] [--seeds 2]
 """
 
 import argparse
+import json
+import pickle
 import sys
+import time
 import warnings
 from collections import defaultdict
 from pathlib import Path
@@ -29,50 +42,133 @@ import generators as gen  # noqa: E402
 
 from ioc.statistics.noise import capped, differences, model_bounds  # noqa: E402
 
+KINDS = ("white", "ar1-0.5", "ar1-0.9", "proportional", "t3", "per-channel")
+#: The per-channel kind's factors span this ratio (geometric mean 1).
+SPREAD = 10.0
 
-def ratios(generator, plant, kind, level, seed):
-    """``{channel: [estimate / true]}`` of one dataset."""
-    ds, _, _ = gen.well_specified(generator, plant, "own", kind, level, seed)
-    clean, _, _ = gen.well_specified(generator, plant, "own", kind, 0.0, seed)
+
+def unit_noise(kind, shape, rng):
+    """Zero-mean, unit-variance noise of the kind, per column."""
+    if kind.startswith("ar1"):
+        phi = float(kind.split("-")[1])
+        w = rng.standard_normal(shape)
+        e = np.empty(shape)
+        e[0] = w[0]
+        c = np.sqrt(1 - phi ** 2)
+        for k in range(1, shape[0]):
+            e[k] = phi * e[k - 1] + c * w[k]
+        return e
+    if kind == "t3":
+        return rng.standard_t(3, shape) / np.sqrt(3.0)
+    return rng.standard_normal(shape)
+
+
+def noisy(trajs, kind, level, rng):
+    """``[(t, X, U, V, xi)]`` with noise of the kind added, and the noise itself ``[(EX, EU, Exi)]``."""
+    n, m = trajs[0][1].shape[1], trajs[0][2].shape[1]
+    fac = np.ones(n + m + 1)
+    if kind == "per-channel":
+        fac = rng.permutation(np.geomspace(SPREAD ** -0.5, SPREAD ** 0.5, n + m + 1))
+    out, noise = [], []
+    for t, X, U, V, xi in trajs:
+        parts = []
+        for Y, f in ((X, fac[:n]), (U, fac[n:n + m]), (None if xi is None else xi[:, None], fac[n + m:])):
+            if Y is None:
+                parts.append(None)
+                continue
+            e = unit_noise(kind, Y.shape, rng)
+            E = level * f * (Y * e if kind == "proportional" else np.sqrt(np.mean(Y ** 2, axis=0)) * e)
+            parts.append(E)
+        EX, EU, Exi = parts
+        out.append((t, X + EX, U + EU, V, None if xi is None else xi + Exi[:, 0]))
+        noise.append((EX, EU, None if Exi is None else Exi[:, 0]))
+    return out, noise
+
+
+def clean(generator, plant_name, design, seed, cache):
+    """Noise-free trajectories and the sampling period (None: continuous time), cached under ``cache``."""
+    path = None if cache is None else Path(cache) / f"{generator}-{plant_name}-{design}-{seed}.pkl"
+    if path is not None and path.exists():
+        return pickle.loads(path.read_bytes())
+    p = gen.plant(plant_name, seed)
+    out = gen.clean_data(generator, p, design, seed)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(pickle.dumps(out))
+    return out
+
+
+def ratios(trajs, dt, kind, level, rng):
+    """``{channel: [estimate / true]}`` of one dataset, and the seconds the estimate took."""
+    data, noise = noisy(trajs, kind, level, rng)
+    ds = gen.to_dataset(data, dt)
+    t0 = time.perf_counter()
     parts = differences(ds)
     est = capped(parts, model_bounds(ds))  # what estimate_noise returns
+    seconds = time.perf_counter() - t0
     out = defaultdict(list)
-    for i, (a, b) in enumerate(zip(ds, clean)):
-        sx, su = np.std(a.X - b.X, axis=0), np.std(a.U - b.U, axis=0)
+    for i, (EX, EU, Exi) in enumerate(noise):
+        sx, su = np.std(EX, axis=0), np.std(EU, axis=0)
         out["x"] += list(est.x[i] / sx)
         out["u"] += list(est.u[i] / su)
         out["x, differences"] += list(parts[i][0] / sx)
         out["u, differences"] += list(parts[i][1] / su)
-        if a.xi is not None:
-            sxi = np.std(a.xi - b.xi)
+        if Exi is not None:
+            sxi = np.std(Exi)
             out["xi"].append(est.xi[i] / sxi)
             out["xi, differences"].append(parts[i][2] / sxi)
-    return out
+    return out, seconds
+
+
+def row(key, r):
+    r = np.asarray(r)
+    return (f"| {key} | {r.size} | {np.median(r):.2f} | {np.quantile(r, 0.1):.2f} | {np.quantile(r, 0.9):.2f} | "
+            f"{np.mean(np.abs(r - 1) <= 0.3):.0%} |")
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--generators", default="ioc-sim,scipy-foh,digital")
-    ap.add_argument("--kinds", default=",".join(gen.NOISE_KINDS))
+    ap.add_argument("--generators", default="ioc-sim,scipy-zoh,digital")
+    ap.add_argument("--kinds", default=",".join(KINDS))
+    ap.add_argument("--designs", default="own,three-short,long")
+    ap.add_argument("--plants", default=",".join(gen.PLANTS))
     ap.add_argument("--level", type=float, default=0.01)
     ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--cache", default=None, help="directory keeping the noise-free data between runs")
+    ap.add_argument("--json", default=None, help="write every ratio here")
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore")
     table = defaultdict(list)
-    for kind in args.kinds.split(","):
-        for generator in args.generators.split(","):
-            for plant in gen.PLANTS:
+    seconds = defaultdict(float)
+    records = []
+    for generator in args.generators.split(","):
+        for plant_name in args.plants.split(","):
+            for design in args.designs.split(","):
                 for seed in range(args.seeds):
-                    for channel, r in ratios(generator, plant, kind, args.level, seed).items():
-                        keys = ((f"{kind} {channel}",) if channel.endswith("differences")
-                                else (kind, f"{kind} {channel}", f"{kind} {generator}"))
-                        for key in keys:
-                            table[key] += r
+                    trajs, dt = clean(generator, plant_name, design, seed, args.cache)
+                    for kind in args.kinds.split(","):
+                        rng = gen.rng_for("noise-accuracy", generator, plant_name, design, kind, args.level, seed)
+                        out, s = ratios(trajs, dt, kind, args.level, rng)
+                        seconds[kind] += s
+                        records.append({"generator": generator, "plant": plant_name, "design": design,
+                                        "seed": seed, "kind": kind, "ratios": {c: list(map(float, r))
+                                                                               for c, r in out.items()}})
+                        for channel, r in out.items():
+                            if channel.endswith("differences"):
+                                table[(kind, f"{kind} {channel}")] += r
+                                continue
+                            for key in (kind, f"{kind} {channel}", f"{kind} {generator}", f"{kind} {design}"):
+                                table[(kind, key)] += r
     print("| data | channels | median | 10 % | 90 % | within ±30 % |\n|---|---|---|---|---|---|")
-    for key, r in table.items():
-        r = np.asarray(r)
-        print(f"| {key} | {r.size} | {np.median(r):.2f} | {np.quantile(r, 0.1):.2f} | {np.quantile(r, 0.9):.2f} | "
-              f"{np.mean(np.abs(r - 1) <= 0.3):.0%} |")
+    for kind in args.kinds.split(","):
+        for (k, key), r in table.items():
+            if k == kind:
+                print(row(key, r))
+    print("\n| kind | estimate's seconds |\n|---|---|")
+    for kind, s in seconds.items():
+        print(f"| {kind} | {s:.2f} |")
+    if args.json:
+        Path(args.json).write_text(json.dumps(records))
 
 
 if __name__ == "__main__":

@@ -101,3 +101,52 @@ def test_quantised_noise_free_data_certify():
         r = ioc.fit(qd, method="utility-ls")
     assert r.certificate.passed
     assert np.linalg.norm(r.S - sc.cost.S) / np.linalg.norm(sc.cost.S) < 1e-3
+
+
+def _ar1(rng, shape, phi):
+    """Stationary AR(1) noise per column, unit variance."""
+    w = rng.standard_normal(shape)
+    e = np.empty(shape)
+    e[0] = w[0]
+    for k in range(1, shape[0]):
+        e[k] = phi * e[k - 1] + np.sqrt(1 - phi ** 2) * w[k]
+    return e
+
+
+@pytest.mark.parametrize("phi", [0.0, 0.5, 0.9])
+def test_white_and_coloured_noise_is_read_at_its_level(phi):
+    # AR(1) noise at φ = 0.9 is correlated over ~10 samples: its differences at neighbouring samples see a
+    # quarter of its level, and the growth of the differences over longer strides has to be read for the rest
+    t = np.arange(2000) * 0.01
+    Y = np.column_stack([np.sin(0.5 * t) + 0.5 * np.cos(0.2 * t), 2.0 * np.exp(-0.1 * t) * np.sin(0.8 * t)])
+    sigma = np.array([1e-2, 3e-3])
+    ratios = []
+    for seed in range(4):
+        noise = sigma * _ar1(np.random.default_rng(seed), (t.size, 2), phi)
+        ratios.append(channel_noise(t, Y + noise) / noise.std(axis=0))
+    assert np.all(np.abs(np.array(ratios) - 1) < 0.3)
+    assert abs(np.median(ratios) - 1) < 0.15  # read at its level, not below it
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_coloured_state_noise_of_discrete_data_is_not_capped_by_the_one_step_bound(seed):
+    # x⁺ − A x − B u leaves white noise's level but only coloured noise's innovation (~0.44 of it at φ = 0.9)
+    import ioc
+    from ioc.statistics.noise import estimate_noise
+
+    rng = np.random.default_rng(10 + seed)
+    A = np.array([[0.999, 0.005], [-0.005, 0.998]])  # a loop slow against the noise's ~10-sample correlation
+    B = np.array([[0.0], [0.005]])
+    K = np.array([[0.5, 1.0]])
+    k = 3000
+    V = 0.5 * np.sin(0.006 * np.arange(k))[:, None] + 0.3 * np.sin(0.017 * np.arange(k) + 1)[:, None]
+    X, U = np.zeros((k, 2)), np.zeros((k, 1))
+    X[0] = [1.0, -0.5]
+    for i in range(k):
+        U[i] = -K @ X[i] + V[i]
+        if i + 1 < k:
+            X[i + 1] = A @ X[i] + B @ U[i]
+    ex = 0.01 * np.sqrt(np.mean(X ** 2, axis=0)) * _ar1(rng, X.shape, 0.9)
+    ds = ioc.Dataset((ioc.Trajectory(np.arange(k) * 0.01, X + ex, U, V),), dt=0.01)
+    est = estimate_noise(ds)
+    assert np.all(np.abs(est.x[0] / ex.std(axis=0) - 1) < 0.3)

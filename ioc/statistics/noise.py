@@ -36,8 +36,34 @@ ORDERS = (2, 3, 4, 5, 6)
 MAX_SAMPLES = 200_000
 #: Strides (samples) at which the differences are also taken, for noise correlated between samples.
 STRIDES = (1, 2, 4, 8, 16, 32)
-#: A scale that grows by less than this factor when the stride doubles has levelled off (noise).
+#: A scale that grows by less than this factor when the stride doubles has levelled off (noise): the noise's
+#: variance grows at most in proportion to the stride (a random walk's, at lags within its correlation
+#: length), a smooth signal's as ``stride^(2d)``.
 LEVELLED = 1.6
+#: A reading of the coloured-noise fit that grows by more than this factor per doubling of the stride shows
+#: the signal (noise grows by at most √2, a smooth signal by about ``2^d``; short records scatter).
+COLOUR_GROWTH = 2.0
+#: Strides of the coloured-noise fit (:func:`coloured_noise`), on an even grid.
+COLOUR_STRIDES = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32)
+#: A stride is read where the record spans this many times its stencil (``k ≥ s (d + 3) ×`` this).
+COLOUR_SPAN = 4
+#: A reading of the coloured-noise fit more than this factor (in scale) above the highest orders' at its
+#: stride shows the signal: noise of any correlation has nearly the same unit-norm scale at every order.
+ORDER_SPREAD = 1.35
+#: Orders whose readings the coloured-noise fit takes (the highest: the signal is smallest there).
+FIT_ORDERS = (4, 5, 6)
+#: The AR(1) coefficients per sample the coloured-noise fit tries (0: white).
+AR_GRID = np.concatenate([[0.0], 1.0 - np.geomspace(0.9, 0.003, 120)])
+#: The fitted level replaces the strided scale where it is higher by more than this factor: below, the
+#: colour changes little, and white noise's scattered readings would raise its level.
+COLOURED_GAIN = 1.1
+#: Noise whose highest-order reading grows by less than this factor (in variance) from stride 1 to 2 is
+#: white at the sampling, and not fitted (AR(1) at φ = 0.1 grows by about 1.2, white noise by 1 ± 0.1 on
+#: a few hundred samples).
+WHITE_GROWTH = 1.1
+#: The fit extrapolates at most to a level this much above (in variance) the largest reading it fits:
+#: beyond, the noise is correlated over longer than the signal-free strides, and is not told from the signal.
+EXTRAPOLATION = 2.0
 #: Median of a χ²₁ variable: median(e²) / 0.4549 estimates σ² for Gaussian e.
 MEDIAN_CHI2_1 = 0.454936
 #: Samples of a run whose median square is one local scale (odd: the median is one sample).
@@ -190,17 +216,26 @@ def channel_noise(t: np.ndarray, Y: np.ndarray) -> np.ndarray:
 
     The divided-difference scale at every sample (:func:`_difference_scale`), and at strides of
     2, 4, … samples where the scale has stopped growing: coloured noise is correlated between
-    neighbouring samples, so its differences are small at stride 1 and reach its level once the
-    stride passes its correlation length, where they level off; a signal's differences instead
-    keep growing with the stride (as ``stride^d``), and are never taken. Returns zeros when
-    there are too few samples for the lowest order.
+    neighbouring samples, so its differences are small at stride 1 and grow towards its level as
+    the stride passes its correlation length, where they level off; a signal's differences instead
+    keep growing with the stride (as ``stride^d``), and are never taken. Noise correlated over
+    more than a few samples has not reached its level by then: on an even grid, where the
+    differences' growth over the strides shows such noise (:func:`coloured_noise`), its fitted
+    level is taken when higher (by more than :data:`COLOURED_GAIN`). Returns zeros when there are
+    too few samples for the lowest order.
     """
+    return _channel_noise(t, Y)[0]
+
+
+def _channel_noise(t: np.ndarray, Y: np.ndarray):
+    """:func:`channel_noise` and, per column, whether the noise was found coloured (correlated between samples)."""
     t = np.asarray(t, float)
     Y = np.asarray(Y, float)
     if Y.ndim == 1:
         Y = Y[:, None]
     if t.size > MAX_SAMPLES:  # segments: a median over fewer differences is as good and far cheaper (design §4.5)
-        return np.median([channel_noise(t[sl], Y[sl]) for sl in noise_segments(t.size)], axis=0)
+        parts = [_channel_noise(t[sl], Y[sl]) for sl in noise_segments(t.size)]
+        return np.median([p[0] for p in parts], axis=0), np.mean([p[1] for p in parts], axis=0) > 0.5
     scales = [_difference_scale(t, Y)]
     for stride in STRIDES[1:]:
         if t.size < stride * (ORDERS[0] + 3) * 4:
@@ -212,7 +247,114 @@ def channel_noise(t: np.ndarray, Y: np.ndarray) -> np.ndarray:
     for low, high in zip(scales[:-1], scales[1:]):
         level = high < LEVELLED * low  # the growth from ``low`` to ``high`` has stopped: ``low`` is noise
         best = np.where(level, np.maximum(best, low), best)
-    return best
+    if not uniform_grid(t):
+        return best, np.zeros(Y.shape[1], bool)
+    level, phi = coloured_noise(Y)
+    coloured = (phi > 0) & (level > COLOURED_GAIN * best)
+    return np.where(coloured, level, best), coloured
+
+
+def _ar1_log_gain():
+    """``log g_d(φ^s)`` of every order and stride: the variance of unit-norm d-th differences at stride ``s``
+    of unit AR(1) noise, ``Σ_ij w_i w_j φ^(s|i-j|) = a_0 + 2 Σ_l a_l φ^(s l)`` (``a_l`` the stencil's
+    autocorrelation), on :data:`AR_GRID`."""
+    from math import comb
+
+    out = {}
+    for d in ORDERS:
+        w = np.array([(-1.0) ** (d - i) * comb(d, i) for i in range(d + 1)])
+        w /= np.linalg.norm(w)
+        a = [float(np.dot(w[:d + 1 - lag], w[lag:])) for lag in range(d + 1)]
+        for s in COLOUR_STRIDES:
+            g = a[0] + 2 * sum(a[lag] * AR_GRID ** (s * lag) for lag in range(1, d + 1))
+            out[d, s] = np.log(np.maximum(g, 1e-300))
+    return out
+
+
+_LOG_GAIN = _ar1_log_gain()
+
+
+def coloured_noise(Y: np.ndarray):
+    """The level and AR(1) coefficient per sample of noise on each column of ``Y`` (k, c), on an even grid.
+
+    The unit-norm d-th differences at a stride of ``s`` samples, at every start, carry
+    ``σ² g_d(φ^s)`` of AR(1) noise (``g_d = 1`` for white noise, and near 0 at small strides when
+    ``φ`` is near 1) and a smooth signal's ``(ωhs)^(2d)``, which grows far faster with the stride
+    and falls with the order. Each order's median square is read at :data:`COLOUR_STRIDES`; a
+    reading of an order in :data:`FIT_ORDERS` is kept up to the stride where it grows by more than
+    :data:`COLOUR_GROWTH` per doubling or where any of those orders' readings exceeds the lowest
+    at its stride by more than :data:`ORDER_SPREAD` (the signal), and ``(σ, φ)`` is the weighted least-squares fit of
+    ``log σ² + log g_d(φ^s)`` to the kept readings' logs (weights: the number of differences over
+    the stride, about each log's inverse variance), ``σ`` profiled out over :data:`AR_GRID`. ``φ``
+    is limited so that the fitted level is at most :data:`EXTRAPOLATION` times the largest kept
+    reading (in variance): noise correlated over longer than the signal-free strides is not told
+    from the signal. Columns where no order kept two strides give ``φ = 0`` and the stride-1
+    reading. The median square of Gaussian noise reads its level at any correlation; the
+    record's is taken, not local runs' (neighbouring strided differences share their noise).
+    """
+    Y = np.asarray(Y, float)
+    k, c = Y.shape
+    level, phi = np.zeros(c), np.zeros(c)
+    top = max(FIT_ORDERS)
+    first = _strided_readings(Y, COLOUR_STRIDES[:2], (top,))
+    if (top, 1) in first:
+        level = np.sqrt(first[top, 1])
+    if (top, 2) not in first:
+        return level, phi
+    # white at the sampling where the highest order does not grow from stride 1 to 2: no fit (and no cost)
+    cols = np.flatnonzero(first[top, 2] > WHITE_GROWTH * first[top, 1])
+    if not cols.size:
+        return level, phi
+    c = cols.size
+    readings = _strided_readings(Y[:, cols], COLOUR_STRIDES)
+    logs, weights, gains = [], [], []
+    fitted = np.zeros(c, bool)  # some order kept two strides or more
+    for d in FIT_ORDERS:
+        kept = {}
+        for s in COLOUR_STRIDES:
+            if (d, s) not in readings:
+                break
+            v = np.maximum(readings[d, s], 1e-300)
+            at = [readings[e, s] for e in FIT_ORDERS if (e, s) in readings]
+            # the signal shows first in the lower orders: every fitted order's reading near the lowest
+            kept[s] = np.max(at, axis=0) <= ORDER_SPREAD ** 2 * np.min(at, axis=0)
+            half = [r for r in kept if r <= s // 2]
+            if half:  # the growth from the stride at most half as long, which must be kept too
+                r = half[-1]
+                kept[s] &= kept[r] & (v < COLOUR_GROWTH ** (2 * np.log2(s / r)) * readings[d, r])
+            logs.append(np.log(v))
+            weights.append(kept[s] * (k - d * s) / s)
+            gains.append(_LOG_GAIN[d, s])
+        fitted |= np.sum(list(kept.values()), axis=0) >= 2
+    L, W, G = np.array(logs), np.array(weights), np.array(gains)  # (readings, c), (readings, c), (readings, φ)
+    total = W.sum(axis=0)
+    mu = (np.einsum("nc,nc->c", W, L)[None] - G.T @ W) / np.maximum(total, 1e-300)  # log σ² per (φ, c)
+    cost = np.einsum("nc,npc->pc", W, (L[:, None, :] - G[:, :, None] - mu[None]) ** 2)
+    largest = np.where(W[:, None, :] > 0, G[:, :, None], -np.inf).max(axis=0)  # the kept readings' largest log g
+    cost[largest < -np.log(EXTRAPOLATION)] = np.inf
+    p = np.argmin(cost, axis=0)
+    level[cols] = np.where(fitted, np.sqrt(np.exp(mu[p, np.arange(c)])), level[cols])
+    phi[cols] = np.where(fitted, AR_GRID[p], 0.0)
+    return level, phi
+
+
+def _strided_readings(Y: np.ndarray, strides, orders=FIT_ORDERS) -> dict:
+    """``{(d, s): variance}``: the median square of the unit-norm d-th differences of ``Y`` at stride ``s``,
+    Gaussian-scaled, for ``d`` in ``orders``. The differences at every ``⌈s/4⌉``-th start only: neighbouring
+    starts of a long stride hold nearly the same information, at the same cost."""
+    from math import comb
+
+    k = Y.shape[0]
+    readings = {}
+    for s in strides:
+        D = Y
+        for d in range(1, max(orders) + 1):
+            if k < s * (d + 3) * COLOUR_SPAN:
+                break
+            D = D[s:] - D[:-s]
+            if d in orders:
+                readings[d, s] = np.median(D[::-(-s // 4)] ** 2, axis=0) / (comb(2 * d, d) * MEDIAN_CHI2_1)
+    return readings
 
 
 def _difference_scale(t: np.ndarray, Y: np.ndarray) -> np.ndarray:
@@ -302,6 +444,7 @@ class NoiseSamples:
         self.segs, self.useg = noise_segments(k), noise_segments(q)
         self.at = self.uat = 0
         self.q = q
+        self.coloured_x = None  # set by differences()
         self.keep = np.array if copy else (lambda v: v)  # copies: views would keep whole batches alive
         self.parts, self.uparts = [], []
 
@@ -338,7 +481,10 @@ class NoiseSamples:
         that of the recorded ``U``, the probe being known exactly).
         """
         segs = self._joined(self.parts)
-        sx = np.median([np.maximum(channel_noise(t, X), quantisation_noise(X)) for t, X, _, _ in segs], axis=0)
+        xs = [_channel_noise(t, X) for t, X, _, _ in segs]
+        sx = np.median([np.maximum(s, quantisation_noise(X)) for (s, _), (_, X, _, _) in zip(xs, segs)], axis=0)
+        #: the states whose noise is coloured: the discrete-time state bound, white noise's, does not hold there
+        self.coloured_x = np.mean([c for _, c in xs], axis=0) > 0.5
         su = np.median([np.maximum(channel_noise(t, W), quantisation_noise(U)) for t, _, W, U in segs], axis=0)
         sxi = 0.0
         if self.q >= ORDERS[0] + 3:
@@ -475,13 +621,27 @@ def estimate_noise(dataset) -> NoiseModel:
 
 
 def differences(dataset) -> list:
-    """Each trajectory's ``(sx, su, sxi)`` from divided differences (:func:`estimate_noise` before the caps)."""
-    return [_samples(tr).differences() for tr in dataset]
+    """Each trajectory's ``(sx, su, sxi, cx)`` from divided differences (:func:`estimate_noise` before the caps).
+
+    ``cx`` (n,) marks the states whose noise was found coloured (:func:`coloured_noise`).
+    """
+    out = []
+    for tr in dataset:
+        s = _samples(tr)
+        out.append((*s.differences(), s.coloured_x))
+    return out
 
 
 def capped(parts, bounds) -> NoiseModel:
-    """The :class:`NoiseModel` of the divided-difference estimates ``parts``, capped by :func:`model_bounds`."""
+    """The :class:`NoiseModel` of the divided-difference estimates ``parts``, capped by :func:`model_bounds`.
+
+    The discrete-time state bound is not applied to states whose noise is coloured (``parts``' fourth
+    entry): the one-step regression on noisy states absorbs the noise's own correlation, and its
+    residual is about the noise's innovation (at φ = 0.9 about 0.45 of its level), not its level.
+    """
     bx, bu, bxi = bounds
     x = np.array([p[0] for p in parts])
+    if parts and len(parts[0]) > 3:
+        bx = np.where(np.array([p[3] for p in parts]), np.inf, bx)
     u = np.array([p[1] for p in parts])
     return NoiseModel(np.minimum(x, bx), np.minimum(u, bu), np.minimum(np.array([p[2] for p in parts], float), bxi))
