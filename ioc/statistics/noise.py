@@ -47,6 +47,8 @@ COLOUR_GROWTH = 2.0
 COLOUR_STRIDES = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32)
 #: A stride is read where the record spans this many times its stencil (``k ≥ s (d + 3) ×`` this).
 COLOUR_SPAN = 4
+#: The strided readings take the differences at every ⌈s / this⌉-th start.
+COLOUR_THIN = 4
 #: A reading of the coloured-noise fit more than this factor (in scale) above the highest orders' at its
 #: stride shows the signal: noise of any correlation has nearly the same unit-norm scale at every order.
 ORDER_SPREAD = 1.35
@@ -353,7 +355,7 @@ def _strided_readings(Y: np.ndarray, strides, orders=FIT_ORDERS) -> dict:
                 break
             D = D[s:] - D[:-s]
             if d in orders:
-                readings[d, s] = np.median(D[::-(-s // 4)] ** 2, axis=0) / (comb(2 * d, d) * MEDIAN_CHI2_1)
+                readings[d, s] = np.median(D[::-(-s // COLOUR_THIN)] ** 2, axis=0) / (comb(2 * d, d) * MEDIAN_CHI2_1)
     return readings
 
 
