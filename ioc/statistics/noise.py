@@ -47,8 +47,10 @@ COLOUR_GROWTH = 2.0
 COLOUR_STRIDES = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32)
 #: A stride is read where the record spans this many times its stencil (``k ≥ s (d + 3) ×`` this).
 COLOUR_SPAN = 4
-#: The strided readings take the differences at every ⌈s / this⌉-th start.
+#: The strided readings take the differences at every ⌈s / this⌉-th start, and at most
+#: :data:`COLOUR_MEDIAN` of them (evenly spread): a median of a few thousand is precise to about 2 %.
 COLOUR_THIN = 4
+COLOUR_MEDIAN = 4096
 #: A reading of the coloured-noise fit more than this factor (in scale) above the highest orders' at its
 #: stride shows the signal: noise of any correlation has nearly the same unit-norm scale at every order.
 ORDER_SPREAD = 1.35
@@ -342,8 +344,9 @@ def coloured_noise(Y: np.ndarray):
 
 def _strided_readings(Y: np.ndarray, strides, orders=FIT_ORDERS) -> dict:
     """``{(d, s): variance}``: the median square of the unit-norm d-th differences of ``Y`` at stride ``s``,
-    Gaussian-scaled, for ``d`` in ``orders``. The differences at every ``⌈s/4⌉``-th start only: neighbouring
-    starts of a long stride hold nearly the same information, at the same cost."""
+    Gaussian-scaled, for ``d`` in ``orders``. The differences at every ``⌈s/4⌉``-th start only (neighbouring
+    starts of a long stride hold nearly the same information, at the same cost), at most
+    :data:`COLOUR_MEDIAN` of them."""
     from math import comb
 
     k = Y.shape[0]
@@ -355,7 +358,8 @@ def _strided_readings(Y: np.ndarray, strides, orders=FIT_ORDERS) -> dict:
                 break
             D = D[s:] - D[:-s]
             if d in orders:
-                readings[d, s] = np.median(D[::-(-s // COLOUR_THIN)] ** 2, axis=0) / (comb(2 * d, d) * MEDIAN_CHI2_1)
+                step = max(-(-s // COLOUR_THIN), -(-D.shape[0] // COLOUR_MEDIAN))
+                readings[d, s] = np.median(D[::step] ** 2, axis=0) / (comb(2 * d, d) * MEDIAN_CHI2_1)
     return readings
 
 
