@@ -7,7 +7,9 @@ below d, so a smooth signal sampled finely contributes almost nothing (about ``(
 size) while white noise of standard deviation σ contributes exactly σ once the difference
 weights are normalised to unit norm. The estimate is the smallest over the orders 2..6 of a
 robust (median-based) scale, so an isolated kink or a short transient does not inflate it and
-a fast signal at low order is overtaken by a higher order.
+a fast signal at low order is overtaken by a higher order. Noise correlated between samples
+(coloured) is read from the growth of the differences over longer strides, by an AR(1) fit
+(:func:`coloured_noise`).
 
 The expert's input channel is ``U - V`` (the probe ``V`` is known exactly and may be rough); the
 utility channel uses only its measured samples (with their own times). Estimates are per
@@ -23,8 +25,9 @@ import numpy as np
 from ..core.linalg import utility_features, vech_size
 from ..core.qr import Folder
 
-__all__ = ["NoiseModel", "channel_noise", "estimate_noise", "noise_segments", "model_bounds", "differences", "capped",
-           "solve_factor", "NoiseSamples", "KAPPA", "MEDIAN_CHI2_1", "ORDERS", "robust_rms", "quantisation_noise"]
+__all__ = ["NoiseModel", "channel_noise", "coloured_noise", "estimate_noise", "noise_segments", "model_bounds",
+           "differences", "capped", "solve_factor", "NoiseSamples", "KAPPA", "MEDIAN_CHI2_1", "ORDERS", "robust_rms",
+           "quantisation_noise"]
 
 #: Tolerance multiple of one re-noised draw's effect (its size is chi-distributed): the certificate's
 #: and the methods' allowance for what the data's noise does.
@@ -51,8 +54,8 @@ COLOUR_SPAN = 4
 #: :data:`COLOUR_MEDIAN` of them (evenly spread): a median of a few thousand is precise to about 2 %.
 COLOUR_THIN = 4
 COLOUR_MEDIAN = 4096
-#: A reading of the coloured-noise fit more than this factor (in scale) above the highest orders' at its
-#: stride shows the signal: noise of any correlation has nearly the same unit-norm scale at every order.
+#: Where the fitted orders' readings at a stride spread by more than this factor (in scale), the stride shows
+#: the signal: noise of any correlation has nearly the same unit-norm scale at every order, a signal falls with it.
 ORDER_SPREAD = 1.35
 #: Orders whose readings the coloured-noise fit takes (the highest: the signal is smallest there).
 FIT_ORDERS = (4, 5, 6)
@@ -286,13 +289,14 @@ def coloured_noise(Y: np.ndarray):
     ``φ`` is near 1) and a smooth signal's ``(ωhs)^(2d)``, which grows far faster with the stride
     and falls with the order. Each order's median square is read at :data:`COLOUR_STRIDES`; a
     reading of an order in :data:`FIT_ORDERS` is kept up to the stride where it grows by more than
-    :data:`COLOUR_GROWTH` per doubling or where any of those orders' readings exceeds the lowest
-    at its stride by more than :data:`ORDER_SPREAD` (the signal), and ``(σ, φ)`` is the weighted least-squares fit of
+    :data:`COLOUR_GROWTH` per doubling or where those orders' readings spread by more than
+    :data:`ORDER_SPREAD` (the signal), and ``(σ, φ)`` is the weighted least-squares fit of
     ``log σ² + log g_d(φ^s)`` to the kept readings' logs (weights: the number of differences over
     the stride, about each log's inverse variance), ``σ`` profiled out over :data:`AR_GRID`. ``φ``
     is limited so that the fitted level is at most :data:`EXTRAPOLATION` times the largest kept
     reading (in variance): noise correlated over longer than the signal-free strides is not told
-    from the signal. Columns where no order kept two strides give ``φ = 0`` and the stride-1
+    from the signal. Columns whose highest order grows by less than :data:`WHITE_GROWTH` from
+    stride 1 to 2, or where no order kept two strides, give ``φ = 0`` and that order's stride-1
     reading. The median square of Gaussian noise reads its level at any correlation; the
     record's is taken, not local runs' (neighbouring strided differences share their noise).
     """
