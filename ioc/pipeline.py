@@ -26,7 +26,7 @@ from .errors import CertificateWarning, InputError, IOCError, NotIdentifiableErr
 from .methods import get_method, validate_options
 from .methods.problem import Problem, check_shapes, prepare, scaled_options
 from .statistics.hold import check_hold
-from .statistics.offset import operating_point
+from .statistics.offset import operating_point, point_check
 from .statistics.streamed import STATISTICS_METHODS, StreamedData, dask_client, stream_statistics
 
 if TYPE_CHECKING:
@@ -240,6 +240,9 @@ def fit(data: DataLike | None, method: str, system: SystemLike | None = None, *,
             data = point.shift(data)
         problem, scaling = prepare(data, spec, opts, None if identify else system, rescale=rescale,
                                    callback=callback, seed=seed, hold=hold, identify=identify)
+        if certify is not None and point is None and data is not None:
+            # the certificate's operating-point check reads its rows from the statistics (_point_check)
+            problem = dataclasses.replace(problem, point_rows=True)
         if identify:
             problem = _identified(problem)
         result = _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, point=point)
@@ -573,7 +576,8 @@ def _point_check(problem, certificate, certify, scaling) -> None:
     if problem.dataset is None:
         return
     try:
-        point = operating_point(problem.dataset, problem.options.get("window"), problem.hold)
+        rows = problem.statistics().point_rows if problem.point_rows else None
+        point = point_check(problem.dataset, problem.options.get("window"), problem.hold, rows)
     except (IOCError, *_NUMERICAL_FAILURES):
         return
     if point.x_std is None:

@@ -46,7 +46,7 @@ import numpy as np
 
 from ..core.linalg import sym, vech, vech_size
 from ..core.qr import qr_factor
-from ..core.riccati import lqr
+from ..core.riccati import stable_gain
 from ..equations.bellman import fixed_point_system
 from ..equations.identifiability import CONDITION_NOTE
 from ..equations.likelihood import identified_system, system_bias, system_least_squares
@@ -224,7 +224,7 @@ def _implied_gain(problem, stats, S, R, K_hat):
         if system is None:
             return None
     try:
-        return lqr(system, S, R)[0]
+        return stable_gain(system, S, R)
     except IOCError:
         return None
 

@@ -28,7 +28,7 @@ if TYPE_CHECKING:
 
     from .hints import SystemLike
 
-__all__ = ["lqr", "gain_error"]
+__all__ = ["lqr", "gain_error", "stable_gain"]
 
 
 @overload
@@ -163,6 +163,53 @@ def lqr(*args: Any, N: ArrayLike | None = None) -> tuple[np.ndarray, ...]:
     if pycontrol:
         return K, P, np.linalg.eigvals(A - B @ K)
     return K, P
+
+
+#: Relative CARE residual beyond which :func:`stable_gain` hands the problem to :func:`lqr`'s solver.
+SCHUR_RESIDUAL = 1e-10
+
+
+def stable_gain(system, S, R) -> np.ndarray:
+    """``K`` of :func:`lqr` (``lqr(system, S, R)[0]``) from the Hamiltonian's ordered Schur form directly.
+
+    SciPy's ``solve_continuous_are`` checks and balances its arguments and solves a generalised
+    eigenproblem: about a millisecond at n = 3, where this one Schur decomposition takes a tenth of
+    that. The certificate asks for about twenty such gains of nearby costs (issue 32). The answer is
+    :func:`lqr`'s to rounding; discrete-time systems, an indefinite stable subspace and a residual
+    above :data:`SCHUR_RESIDUAL` (relative) go to :func:`lqr` itself, whose errors it raises.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import ioc
+    >>> from ioc.core.riccati import stable_gain
+    >>> A, B = np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]])
+    >>> bool(np.allclose(stable_gain((A, B), np.eye(2), 1.0), ioc.lqr((A, B), np.eye(2), 1.0)[0]))
+    True
+    """
+    import scipy.linalg as sl
+
+    A, B = (system.A, system.B) if hasattr(system, "A") else system[:2]
+    dt = getattr(system, "dt", None) if hasattr(system, "A") else (system[2] if len(system) == 3 else None)
+    if dt:
+        return lqr(system, S, R)[0]
+    S = sym(np.atleast_2d(np.asarray(S, dtype=float)))
+    R = sym(np.atleast_2d(np.asarray(R, dtype=float)))
+    A, B = np.asarray(A, float), np.asarray(B, float)
+    n = A.shape[0]
+    try:
+        G = B @ np.linalg.solve(R, B.T)
+        _, U, stable = sl.schur(np.block([[A, -G], [-S, -A.T]]), sort="lhp")
+        if stable == n:
+            P = sym(np.linalg.solve(U[:n, :n].T, U[n:, :n].T).T)  # U21 U11⁻¹
+            K = np.linalg.solve(R, B.T @ P)
+            residual = np.abs(A.T @ P + P @ A - P @ G @ P + S).max()
+            size = max(np.abs(A.T @ P).max(), np.abs(S).max(), np.finfo(float).tiny)
+            if np.all(np.isfinite(K)) and residual <= SCHUR_RESIDUAL * size:
+                return K
+    except (np.linalg.LinAlgError, ValueError):
+        pass
+    return lqr(system, S, R)[0]
 
 
 def _is_statespace(obj) -> bool:

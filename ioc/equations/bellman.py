@@ -32,6 +32,8 @@ equation is ``F @ c = 0`` and its least squares can be posed on the QR-reduced f
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from ..core.linalg import sym, sym_basis, unvech, vech, vech_size
@@ -154,6 +156,14 @@ def fixed_point_system(K, discrete: bool = False, cross: bool = False):
     coefficient, which ``G``'s share cancels, so ``N`` enters as ``2 <Ixu, N>`` alone.
     """
     K = np.asarray(K, float)
+    # a fit and its certificate ask for the same few gains many times over (each refit's rank decision
+    # against its noise, the figures): the system is a function of K alone, kept read-only
+    return _fixed_point_system(K.tobytes(), K.shape, bool(discrete), bool(cross))
+
+
+@functools.lru_cache(maxsize=64)
+def _fixed_point_system(key: bytes, shape: tuple, discrete: bool, cross: bool) -> np.ndarray:
+    K = np.frombuffer(key, float).reshape(shape)
     m, n = K.shape
     Em = sym_basis(m)
     parts = [_columns(n, m, discrete, bellman_coefficients(K, P=sym_basis(n))),
@@ -163,7 +173,9 @@ def fixed_point_system(K, discrete: bool = False, cross: bool = False):
         parts.append(_columns(n, m, discrete, bellman_coefficients(K, H=Em)))
     if cross:
         parts.append(functional(n, m, A3=2.0 * gain_basis(n, m), discrete=discrete).T)
-    return np.hstack(parts)
+    C = np.hstack(parts)
+    C.flags.writeable = False
+    return C
 
 
 def fixed_point_utility_system(Rf, Ru, K, utility_weight: float = 1.0, cross: bool = False):

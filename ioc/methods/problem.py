@@ -111,6 +111,8 @@ class Problem:
     seed: int = 0
     hold: str = "auto"
     answer_only: bool = False
+    #: The statistics also fold the certificate's operating-point check's rows (a certified fit without offset).
+    point_rows: bool = False
 
     @property
     def n(self) -> int:
@@ -145,7 +147,8 @@ class Problem:
         """Block statistics of the data (:func:`ioc.statistics.blocks.compute_statistics`)."""
 
         return self._cached(("statistics", self.window),
-                            lambda: compute_statistics(self.dataset, self.window, seed=self.seed, hold=self.hold))
+                            lambda: compute_statistics(self.dataset, self.window, seed=self.seed, hold=self.hold,
+                                                               point=self.point_rows))
 
     def gain(self, estimator: str | None = None) -> np.ndarray:
         """The expert gain ``K̂``: the ``gain`` option when given, else estimated (eq. 7 / eq. 8)."""

@@ -53,6 +53,7 @@ from .moments import (
     specification_rows,
 )
 from .noise import capped, differences, estimate_noise, model_bounds
+from .offset import PointRowsFolder, point_window
 
 __all__ = ["Statistics", "BlockFactors", "compute_statistics", "TARGET_BLOCKS", "StatisticsAccumulator",
            "block_bounds"]
@@ -180,6 +181,9 @@ class Statistics:
     gain_antithetic: np.ndarray | None = None
     linear_antithetic: np.ndarray | None = None
     hold: dict = field(default_factory=dict)
+    #: The operating-point check's rows, folded beside the window rows (``compute_statistics(point=True)``;
+    #: :func:`ioc.statistics.offset.point_check`).
+    point_rows: object = None
 
     @property
     def discrete(self) -> bool:
@@ -298,7 +302,8 @@ class _Noise:
 
 
 def compute_statistics(dataset: Dataset, window: int | None = None, *, target_blocks: int = TARGET_BLOCKS,
-                       rule: str = "auto", seed: int = 0, noise=None, progress=None, hold: str = "auto") -> Statistics:
+                       rule: str = "auto", seed: int = 0, noise=None, progress=None, hold: str = "auto",
+                       point: bool = False) -> Statistics:
     """Block statistics of an in-memory dataset (see the module notes).
 
     The rows are built and reduced chunk by chunk (:data:`CHUNK_WINDOWS` windows and their
@@ -324,6 +329,10 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
         How the input moved between samples (:mod:`ioc.statistics.hold`): a held input's rows
         come from its exact rule; ``"auto"`` decides from the data (``Statistics.hold`` says how).
         Discrete-time data are ``"zoh"`` (any other but ``"auto"`` is an InputError).
+    point : bool
+        Also fold the rows of the certificate's operating-point check (``Statistics.point_rows``,
+        :func:`ioc.statistics.offset.point_check`) from the same window integrals, where its windows
+        and rule are these (``rule="auto"``; one step per window in discrete time).
 
     Raises
     ------
@@ -342,6 +351,8 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
         if w == 0:
             raise InputError(f"trajectory {tr.name or idx} has {tr.k} samples, fewer than one window of {L} intervals")
     acc = StatisticsAccumulator(n, m, discrete, L, seed)
+    if point and rule == "auto" and point_window(discrete, L) == L:
+        acc.point = PointRowsFolder(counts, L, n, m)
     total = dataset.n_samples
     with one_blas_thread():
         held, hold_info = dataset_hold(dataset, hold, rule)
@@ -352,6 +363,14 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
                 acc.trajectory(idx, tr, edges, r, fresh, progress, total)
         return acc.finish(dataset.dt, fresh.noise, dataset.n_samples, dataset.has_probe, [tr.name for tr in dataset],
                           hold_info)
+
+
+@dataclass
+class _Columns:
+    """A block's factor read off another's columns (:attr:`StatisticsAccumulator._DERIVED`), as a folder has it."""
+
+    factor: np.ndarray
+    rows: int
 
 
 def _rows(blocks: tuple, a: int, b: int) -> tuple:
@@ -471,24 +490,31 @@ class StatisticsAccumulator:
     """
 
     _TOTALS = ("windows_noise", "windows_quad", "windows_corrected", "windows_renoised", "utility_noise",
-               "utility_renoised", "gain_noise", "linear", "linear_noise", "linear_quad", "linear_renoised",
-               "linear_corrected", "policy_renoised", "specification_renoised", "policy_antithetic",
-               "specification_antithetic", "windows_antithetic", "utility_antithetic", "gain_antithetic",
+               "linear", "linear_noise", "linear_quad", "linear_renoised", "linear_corrected", "policy_renoised",
+               "specification_renoised", "policy_antithetic", "specification_antithetic", "windows_antithetic",
                "linear_antithetic")
+    #: Factors read off others' columns, never folded themselves: the gain rows ``[X, U - V]`` are columns of
+    #: the policy rows ``[X, V, X∘X∘X, U - V]``, the utility rows ``[Fx, Fu, -ξ]`` of the specification rows
+    #: ``[Fx, Fu, X⊗U, X, U, -ξ]`` on the same samples (``R'R = M'M``: the factor of some of ``M``'s columns
+    #: is that of the same columns of ``R``), with the data, with fresh noise and with it negated.
+    _DERIVED = {"gain": "policy", "utility": "specification", "gain_noise": "policy_renoised",
+                "gain_antithetic": "policy_antithetic", "utility_renoised": "specification_renoised",
+                "utility_antithetic": "specification_antithetic"}
 
     def __init__(self, n, m, discrete, L, seed):
-        self.n, self.m, self.L, self.seed = n, m, L, seed
+        self.n, self.m, self.L, self.seed, self.discrete = n, m, L, seed, bool(discrete)
         self.d = 2 * vech_size(n) + n * m + (vech_size(m) if discrete else 0)
         self.du = vech_size(n) + vech_size(m) + 1
         cols = {"windows": self.d, "utility": self.du, "gain": n + m, "linear": 2 * n + m,
                 "policy": 2 * (n + m), "specification": self.du + n * m + n + m}
         self.tot = {k: Folder(cols[k.split("_")[0]]) for k in self._TOTALS}
-        self.blocks = {"windows": [], "utility": [], "gain": [], "linear": [], "policy": [], "specification": []}
+        self.blocks = {"windows": [], "linear": [], "policy": [], "specification": []}
         self.cols = cols
         self.rules, self.block_traj, self.block_expl = set(), [], []
         self.util_expl, self.util_count, self.util_zero, self.util_inputs = 0, 0, True, False
         self.samples_done = 0
         self.cur = None
+        self.point = None  # the operating-point check's rows (compute_statistics(point=True))
 
     def merge(self, other: StatisticsAccumulator) -> StatisticsAccumulator:
         """Fold ``other`` (later trajectories) into this accumulator."""
@@ -598,6 +624,12 @@ class StatisticsAccumulator:
         else:
             tot["windows_corrected"].add(F)
             tot["linear_corrected"].add(lin)
+        if self.point is not None:  # the same integrals, the same correction
+            if self.discrete:
+                T = np.full(count, float(L))
+            else:
+                T = t[np.arange(start + 1, start + count + 1) * L - off] - t[np.arange(start, start + count) * L - off]
+            self.point.windows(c["idx"], start, lin, lin - Eql if alt is not None and c["exact"] else lin, T)
         cuts = np.unique(np.clip(edges, start, start + count))
         first_block = c["first_block"]
         for b0, b1 in zip(cuts[:-1], cuts[1:]):
@@ -609,6 +641,8 @@ class StatisticsAccumulator:
         cut = slice(s0 - off, s1 - off)
         Vc = None if V is None else V[cut]
         Z, U_rows, mask = sample_rows(X[cut], U[cut], Vc, None if xi is None else xi[cut])
+        if self.point is not None:
+            self.point.samples(c["idx"], s0, Z[:, :self.n], Z[:, self.n:])
         P_rows, S_rows = specification_rows(X[cut], U[cut], Vc, U_rows, mask, blocks=True)
         if U_rows is not None:
             self.util_zero &= not np.any(U_rows[:, -1])
@@ -622,11 +656,9 @@ class StatisticsAccumulator:
             a, e = int(sb[b]), int(sb[b + 1])
             if e <= a:
                 continue
-            self.blocks["gain"][first_block + b].add(Z[a - s0:e - s0])
-            self.blocks["policy"][first_block + b].add(_rows(P_rows, a - s0, e - s0))
+            self.blocks["policy"][first_block + b].add(_rows(P_rows, a - s0, e - s0))  # the gain rows' too
             if U_rows is not None and U_rows.shape[0]:
                 ua = int(where[a - s0 - 1]) if a > s0 else 0
-                self.blocks["utility"][first_block + b].add(U_rows[ua:int(where[e - s0 - 1])])
                 self.blocks["specification"][first_block + b].add(_rows(S_rows, ua, int(where[e - s0 - 1])))
         self.samples_done += s1 - s0
         return _Chunk(c, (t, X, U, V, xi), off, start, count, weights, F, lin, U_rows)
@@ -666,15 +698,13 @@ class StatisticsAccumulator:
         cut = slice(s0 - off, s1 - off)
         xic = None if xi is None else xi[cut]
         Xn, Unoisy, Vc = X[cut] + eX, U[cut] + eU, None if V is None else V[cut]
-        Zn, Un, mask = sample_rows(Xn, Unoisy, Vc, None if xic is None else xic + exi)
-        tot["gain_noise"].add(Zn)
+        Un, mask = sample_rows(Xn, Unoisy, Vc, None if xic is None else xic + exi)[1:]
         Pn, Sn = specification_rows(Xn, Unoisy, Vc, Un, mask, blocks=True)
         tot["policy_renoised"].add(Pn)
         # the same draw negated: the pair's mean change keeps the noise's second-order (bias) effect and
         # cancels its first-order (random) one, so the tests' allowance hardly depends on the draw
         Xa, Ua = X[cut] - eX, U[cut] - eU
-        Za, Una, _ = sample_rows(Xa, Ua, Vc, None if xic is None else xic - exi)
-        tot["gain_antithetic"].add(Za)
+        Una = sample_rows(Xa, Ua, Vc, None if xic is None else xic - exi)[1]
         Pa, Sa = specification_rows(Xa, Ua, Vc, Una, mask, blocks=True)
         tot["policy_antithetic"].add(Pa)
         if Sn is not None:
@@ -687,17 +717,27 @@ class StatisticsAccumulator:
                 Und = sample_rows(X[cut] + eXd, U[cut] + eUd, Vc, None if xic is None else xic + exid)[1]
                 rows.append(Und - chunk.U_rows)
             tot["utility_noise"].add(np.vstack(rows) / np.sqrt(draws) if draws > 1 else rows[0])
-            tot["utility_renoised"].add(Un)
-            tot["utility_antithetic"].add(Una)
 
     def finish(self, dt, noise, samples, has_probe, names, hold=None) -> Statistics:
         check_utility(self.util_count, self.util_zero, self.util_inputs)
         f = {k: _block_factors(v, self.cols[k]) for k, v in self.blocks.items()}
         t = {k: v.factor for k, v in self.tot.items()}
+        n, m, du = self.n, self.m, self.du
+        # the columns [X, U - V] of [X, V, X∘X∘X, U - V] and [Fx, Fu, -ξ] of [Fx, Fu, X⊗U, X, U, -ξ]
+        sel = {"policy": np.r_[0:n, 2 * n + m:2 * (n + m)],
+               "specification": np.r_[0:du - 1, self.cols["specification"] - 1]}
+        for kind, source in self._DERIVED.items():
+            cols = sel[source.split("_")[0]]
+            if kind in ("gain", "utility"):
+                f[kind] = _block_factors([_Columns(qr_factor(R[:, cols], cols.size), rows)
+                                          for R, rows in zip(f[source].blocks, f[source].rows)], cols.size)
+            else:
+                t[kind] = qr_factor(t[source][:, cols], cols.size)
         return Statistics(
             n=self.n, m=self.m, dt=dt, window=self.L, rule=next(iter(self.rules)) if len(self.rules) == 1 else "mixed",
             windows=f["windows"], utility=f["utility"], gain=f["gain"], linear_factors=f["linear"],
             policy=f["policy"], specification=f["specification"], **t,
             block_trajectory=np.array(self.block_traj, int), block_exploratory=np.array(self.block_expl, bool),
             noise=noise, samples=samples, exploratory_utility=self.util_expl, has_probe=has_probe,
-            trajectory_names=names, hold=dict(hold or {}))
+            trajectory_names=names, hold=dict(hold or {}),
+            point_rows=None if self.point is None else self.point.result())

@@ -34,7 +34,7 @@ from ..errors import InputError, NotIdentifiableError
 from .hold import dataset_hold
 from .moments import alternative_rule, choose_rule, held_rule, segment_features
 
-__all__ = ["OperatingPoint", "operating_point"]
+__all__ = ["OperatingPoint", "operating_point", "point_check", "PointRows", "PointRowsFolder", "point_window"]
 
 #: Contiguous groups of the delete-a-group jackknife of the operating point.
 GROUPS = 16
@@ -185,6 +185,104 @@ class _GainRows:
         return np.sqrt(total / self.shape[0])
 
 
+def point_window(discrete: bool, window: int | None) -> int:
+    """Sample intervals per window of the operating point's rows: one step in discrete time, else ``window`` (10)."""
+    return 1 if discrete else 10 if window is None else int(window)
+
+
+@dataclass
+class PointRows:
+    """The operating point's rows reduced to their groups' factors (:class:`PointRowsFolder`).
+
+    ``linear``, ``raw``: per group, the factor of the window rows ``[Ix, Iu, T, δx]`` with and without the
+    quadrature correction; ``gain``: of the per-sample rows ``[X, 1, U - V]`` (the first ``ends[i]``
+    samples of trajectory ``i``, as :func:`_rows` has them).
+    """
+
+    window: int
+    groups: int
+    linear: list
+    raw: list
+    gain: list
+    ends: list
+    samples: int
+    n: int
+
+    def scale(self) -> np.ndarray:
+        """The root mean square of each column of ``X`` and ``U - V`` (``R'R = M'M``: the columns' norms)."""
+        total = sum(np.einsum("ij,ij->j", R, R) for R in self.gain)  # columns: X (n), 1, U - V (m)
+        return np.sqrt(np.delete(total, self.n) / self.samples)
+
+
+class PointRowsFolder:
+    """Folds the operating point's rows into their groups' factors as they are built elsewhere.
+
+    The statistics (:func:`ioc.statistics.blocks.compute_statistics`) compute the same window integrals
+    ``[Ix, Iu, δx]`` (and their quadrature correction) for their own rows; the certificate's
+    operating-point check then reads these factors instead of integrating the windows again (issue 32).
+    The groups are those of :func:`_operating_point` (:func:`_groups` contiguous groups of the stacked
+    windows, and as many of the stacked samples), so the point and its jackknife are the same to rounding.
+
+    Parameters
+    ----------
+    windows : sequence of int
+        Windows per trajectory.
+    window : int
+        Sample intervals per window.
+    n, m : int
+    """
+
+    def __init__(self, windows, window: int, n: int, m: int):
+        windows = np.asarray(windows, int)
+        self.window, self.n, self.m = int(window), n, m
+        self.ends = [int(w) * self.window + 1 for w in windows]
+        self.groups = _groups(int(windows.sum()))
+        self.win_base = np.concatenate([[0], np.cumsum(windows)[:-1]]).astype(int)
+        self.sample_base = np.concatenate([[0], np.cumsum(self.ends)[:-1]]).astype(int)
+        self.win_stops = _stops(int(windows.sum()), self.groups)
+        self.sample_stops = _stops(int(sum(self.ends)), self.groups)
+        self.linear = [Folder(2 * n + m + 1) for _ in range(self.groups)]
+        self.raw = [Folder(2 * n + m + 1) for _ in range(self.groups)]
+        self.gain = [Folder(n + 1 + m) for _ in range(self.groups)]
+
+    def windows(self, idx: int, first: int, lin, corrected, T) -> None:
+        """Windows ``first ..`` of trajectory ``idx``: rows ``[Ix, Iu, δx]`` (raw and corrected), lengths ``T``."""
+        k = self.n + self.m
+        T = np.asarray(T, float).reshape(-1, 1)
+        at = int(self.win_base[idx]) + int(first)
+        _split(self.raw, self.win_stops, at, (lin[:, :k], T, lin[:, k:]))
+        _split(self.linear, self.win_stops, at, (corrected[:, :k], T, corrected[:, k:]))
+
+    def samples(self, idx: int, first: int, X, W) -> None:
+        """Samples ``first ..`` of trajectory ``idx``: ``X`` and ``U - V`` (those past its last window dropped)."""
+        keep = max(min(X.shape[0], self.ends[idx] - int(first)), 0)
+        if keep:
+            X, W = X[:keep], W[:keep]
+            _split(self.gain, self.sample_stops, int(self.sample_base[idx]) + int(first),
+                   (X, np.ones((keep, 1)), W))
+
+    def result(self) -> PointRows:
+        return PointRows(self.window, self.groups, [f.R for f in self.linear], [f.R for f in self.raw],
+                         [f.R for f in self.gain], list(self.ends), int(sum(self.ends)), self.n)
+
+
+def _stops(rows: int, groups: int) -> np.ndarray:
+    """The end row of each of ``np.array_split``'s ``groups`` groups of ``rows`` rows."""
+    size, extra = divmod(rows, groups)
+    return np.cumsum([size + (g < extra) for g in range(groups)])
+
+
+def _split(folders, stops, at: int, parts: tuple) -> None:
+    """Fold the rows ``parts`` (column blocks), global rows ``at ..``, into the folders of their groups."""
+    rows = parts[0].shape[0]
+    i = 0
+    while i < rows:
+        g = int(np.searchsorted(stops, at + i, side="right"))
+        j = min(rows, int(stops[g]) - at)
+        folders[g].add(tuple(P[i:j] for P in parts))
+        i = j
+
+
 def _steps(dataset: Dataset):
     """Per pure expert trajectory on a uniform grid, the rows ``[x_k, 1, x_{k+1}]`` (exact: no quadrature).
 
@@ -326,11 +424,41 @@ def operating_point(dataset: Dataset, window: int | None = None, hold: str = "au
         return _operating_point(dataset, window, hold, system)
 
 
-def _operating_point(dataset, window, hold, system) -> OperatingPoint:
-    """:func:`operating_point`'s work, on one BLAS thread."""
+def point_check(dataset: Dataset, window: int | None = None, hold: str = "auto",
+                rows: PointRows | None = None) -> OperatingPoint:
+    """The operating point the certificate's check of a fit without ``offset`` reads (``ξ₀`` left out).
+
+    ``rows``: the statistics' own factors of its rows (``Statistics.point_rows``), read instead of
+    integrating the windows again; the point and its standard errors are those of
+    :func:`operating_point` to rounding.
+    """
+    if not isinstance(dataset, Dataset):
+        raise InputError(f"point_check needs an ioc.Dataset, got {type(dataset).__name__}")
+    with one_blas_thread():
+        return _operating_point(dataset, window, hold, None, rows, utility=False)
+
+
+def _operating_point(dataset, window, hold, system, rows: PointRows | None = None,
+                     utility: bool = True) -> OperatingPoint:
+    """:func:`operating_point`'s work, on one BLAS thread.
+
+    ``rows``: the rows' group factors as the statistics folded them (:class:`PointRows`), instead of
+    recomputing the window integrals; ``utility=False`` leaves out the utility's constant (``ξ₀`` None).
+    """
     # discrete time: one row per step (sums: exact), whatever the method's window
-    window = 1 if dataset.is_discrete else 10 if window is None else int(window)
-    lin, raw, gain, util = _rows(dataset, window, hold)
+    window = point_window(dataset.is_discrete, window)
+    if rows is None:
+        lin, raw, gain, util = _rows(dataset, window, hold)
+        L = np.vstack(lin)
+        groups = _groups(L.shape[0])
+        FL, FR, FZ, scale = _factors(L, groups), _factors(np.vstack(raw), groups), gain.factors(groups), gain.scale()
+        del L
+    else:
+        if rows.window != window:
+            raise ValueError(f"the statistics' point rows have windows of {rows.window} intervals, not {window}")
+        FL, FR, FZ, scale, groups = rows.linear, rows.raw, rows.gain, rows.scale(), rows.groups
+        gain = _GainRows(dataset.trajectories, rows.ends)
+        util = [tr for tr in dataset.trajectories if tr.xi is not None]
     steps = _steps(dataset)
     n, m = dataset.n, dataset.m
     model = None
@@ -339,15 +467,12 @@ def _operating_point(dataset, window, hold, system) -> OperatingPoint:
             raise InputError(f"operating_point: the system ({system.n} states, {system.m} inputs, "
                              f"{'discrete' if system.dt is not None else 'continuous'} time) does not fit the data")
         model = (system.A - np.eye(n) if dataset.is_discrete else system.A, system.B)
-    L, Z = np.vstack(lin), gain
-    scale = Z.scale()
     # Every regression works on the triangular factors of contiguous row groups (R'R = M'M: the same least
     # squares, and the same inner products for the given system's d): a deleted group is a factor left out,
     # not a copy of the per-sample rows (at 10^6 samples the copies took 10 s and 350 MB, issue 32)
-    groups = _groups(L.shape[0])
-    FL, FZ = _factors(L, groups), Z.factors(groups)
+    Z = gain
     x, u, c, K = _point(FL, FZ, n, m, model)
-    x_raw, u_raw, _, _ = _point(_factors(np.vstack(raw), groups), FZ, n, m, model)
+    x_raw, u_raw, _, _ = _point(FR, FZ, n, m, model)
     quadrature = np.abs(np.concatenate([x_raw - x, u_raw - u]))  # the correction's size: the rule's error
     std = _jackknife(lambda g: np.concatenate(_point(_without(FL, g), _without(FZ, g), n, m, model)[:2]), groups)
     xs = _step_point(steps, n)
@@ -375,7 +500,7 @@ def _operating_point(dataset, window, hold, system) -> OperatingPoint:
         quiet = std_s is not None and bool(np.all(std_s <= QUIET * scale))
         if quiet and agree and std_s.max() < std.max():
             x, u, std = xs, c - K @ xs, std_s
-    xi0 = _utility_offset(util, x, u)
+    xi0 = _utility_offset(util, x, u) if utility else None
     x_std, u_std = (None, None) if std is None else (std[:n], std[n:])
     return OperatingPoint(x, u, x_std, u_std, xi0, c, scale, groups if std is not None else 0)
 

@@ -1,0 +1,125 @@
+"""Work shared instead of repeated (issue 32): each shared result equals the one computed on its own.
+
+- the gain and utility factors are read off the policy and specification factors' columns;
+- the certificate's operating-point check reads its rows from the statistics;
+- the one-shot fixed-point system is kept per gain.
+"""
+
+import numpy as np
+import pytest
+
+import ioc
+from ioc.data.simulate import simulate_dataset
+from ioc.equations import bellman
+from ioc.statistics import offset
+from ioc.statistics.blocks import compute_statistics
+
+
+def _noisy(name, seed=3):
+    sc = ioc.get_scenario(name)
+    return simulate_dataset(sc.system, sc.cost, sc.specs, noise=0.01, seed=seed)
+
+
+def _same_gram(R1, R2, rtol=1e-12):
+    """``R1'R1 == R2'R2`` to ``rtol`` of its size (a factor is unique only up to its rank)."""
+    G1, G2 = R1.T @ R1, R2.T @ R2
+    assert np.abs(G1 - G2).max() <= rtol * np.abs(G1).max()
+
+
+@pytest.mark.parametrize("name", ["f16-nondiagonal", "two-mass-100hz"])
+def test_gain_and_utility_factors_are_those_of_their_own_rows(name):
+    ds = _noisy(name)
+    st = compute_statistics(ds)
+    # the rows themselves, stacked: [X, U - V] on every sample, [vech-features of x, of u, -xi] where measured
+    Z = np.vstack([np.hstack([tr.X, tr.U if tr.V is None else tr.U - tr.V]) for tr in ds])
+    _same_gram(st.gain.total, np.linalg.qr(Z, mode="r"))
+    assert st.gain.count == Z.shape[0]
+    rows = []
+    for tr in ds:
+        if tr.xi is None:
+            continue
+        keep = np.isfinite(tr.xi)
+        X, U = tr.X[keep], tr.U[keep]
+        fx = [X[:, i] * X[:, j] for i in range(ds.n) for j in range(i, ds.n)]
+        fu = [U[:, i] * U[:, j] for i in range(ds.m) for j in range(i, ds.m)]
+        rows.append(np.column_stack(fx + fu + [-tr.xi[keep]]))
+    F = np.vstack(rows)
+    # vech features weight the off-diagonal products by 2: compare the Gram in those units
+    w = np.concatenate([[1.0 if i == j else 2.0 for i in range(ds.n) for j in range(i, ds.n)],
+                        [1.0 if i == j else 2.0 for i in range(ds.m) for j in range(i, ds.m)], [1.0]])
+    _same_gram(st.utility.total, np.linalg.qr(F * w, mode="r"))
+    assert st.utility.count == F.shape[0]
+    # with fresh noise and with it negated: the gain (utility) columns of the policy (specification) rows
+    n, m, du = ds.n, ds.m, st.utility.d
+    gain_cols = np.r_[0:n, 2 * n + m:2 * (n + m)]
+    util_cols = np.r_[0:du - 1, st.specification.d - 1]
+    for derived, source, cols in (("gain_noise", "policy_renoised", gain_cols),
+                                  ("gain_antithetic", "policy_antithetic", gain_cols),
+                                  ("utility_renoised", "specification_renoised", util_cols),
+                                  ("utility_antithetic", "specification_antithetic", util_cols)):
+        _same_gram(getattr(st, derived), getattr(st, source)[:, cols])
+    for kind, cols in (("gain", gain_cols), ("utility", util_cols)):
+        own, source = getattr(st, kind), st.policy if kind == "gain" else st.specification
+        np.testing.assert_array_equal(own.rows, source.rows)
+        for R, S in zip(own.blocks, source.blocks):
+            if S.size:
+                _same_gram(R, S[:, cols])
+
+
+@pytest.mark.parametrize("name, hold", [("f16-nondiagonal", "auto"), ("f16-nondiagonal", "zoh"),
+                                        ("two-mass-100hz", "auto"), ("aircraft-pitch", "auto")])
+def test_the_point_check_from_the_statistics_rows_is_the_recomputed_one(name, hold):
+    ds = _noisy(name)
+    st = compute_statistics(ds, hold=hold, point=True)
+    assert st.point_rows is not None
+    own = offset.point_check(ds, None, hold)
+    shared = offset.point_check(ds, None, hold, st.point_rows)
+    assert shared.groups == own.groups > 0
+    for a, b in ((own.x, shared.x), (own.u, shared.u), (own.x_std, shared.x_std), (own.u_std, shared.u_std),
+                 (own.scale, shared.scale)):
+        np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-12 * np.abs(a).max())
+    assert shared.significance() == pytest.approx(own.significance(), rel=1e-9)
+    assert own.xi_offset is None and shared.xi_offset is None  # the check reads no utility constant
+    full = offset.operating_point(ds, None, hold)  # the same point as the public estimate's
+    np.testing.assert_allclose(shared.x, full.x, rtol=1e-9, atol=1e-12 * np.abs(full.x).max())
+
+
+def test_point_rows_are_left_out_where_the_checks_windows_differ():
+    ds = _noisy("two-mass-100hz")
+    assert compute_statistics(ds, 2, point=True).point_rows is None  # discrete: the check steps one sample
+    assert compute_statistics(ds, point=False).point_rows is None
+    f16 = _noisy("f16-nondiagonal")
+    assert compute_statistics(f16, 8, rule="boole", point=True).point_rows is None  # the check's rule is auto
+    with_rows = compute_statistics(f16, 8, point=True).point_rows
+    assert with_rows is not None and with_rows.window == 8
+
+
+def test_a_certified_fit_reads_the_check_from_its_statistics(monkeypatch):
+    ds = _noisy("f16-nondiagonal")
+    calls = []
+    work = offset._operating_point
+
+    def spy(*args, **kw):
+        calls.append(args[4] if len(args) > 4 else kw.get("rows"))
+        return work(*args, **kw)
+
+    monkeypatch.setattr(offset, "_operating_point", spy)
+    result = ioc.fit(ds, "oneshot")
+    assert "operating-point" in result.certificate.checks
+    assert calls and all(rows is not None for rows in calls)
+
+
+@pytest.mark.parametrize("discrete, cross", [(False, False), (True, False), (False, True)])
+def test_the_kept_fixed_point_system_is_the_computed_one(discrete, cross, rng):
+    K = rng.standard_normal((2, 3))
+    first = bellman.fixed_point_system(K, discrete, cross)
+    again = bellman.fixed_point_system(K.copy(), discrete, cross)
+    fresh = bellman._fixed_point_system.__wrapped__(K.tobytes(), K.shape, discrete, cross)
+    np.testing.assert_array_equal(first, fresh)
+    np.testing.assert_array_equal(again, fresh)
+    assert not first.flags.writeable  # shared between callers: nobody may change it in place
+    other = bellman.fixed_point_system(K + 1e-3, discrete, cross)
+    assert np.abs(other - first).max() > 0
+    # a non-contiguous gain (a transposed view) gives the system of its values
+    Kt = np.ascontiguousarray(K.T).T
+    np.testing.assert_array_equal(bellman.fixed_point_system(Kt, discrete, cross), fresh)
