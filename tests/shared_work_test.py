@@ -123,3 +123,42 @@ def test_the_kept_fixed_point_system_is_the_computed_one(discrete, cross, rng):
     # a non-contiguous gain (a transposed view) gives the system of its values
     Kt = np.ascontiguousarray(K.T).T
     np.testing.assert_array_equal(bellman.fixed_point_system(Kt, discrete, cross), fresh)
+
+
+def test_the_certificates_gain_is_lqrs(rng):
+    from ioc.core.riccati import lqr, stable_gain
+    from ioc.errors import SolverError
+
+    for _ in range(20):
+        n, m = int(rng.integers(2, 6)), int(rng.integers(1, 3))
+        A, B = rng.standard_normal((n, n)), rng.standard_normal((n, m))
+        L = rng.standard_normal((n, n))
+        S, R = L @ L.T + 0.1 * np.eye(n), np.diag(rng.uniform(0.5, 2.0, m))
+        K = lqr((A, B), S, R)[0]
+        np.testing.assert_allclose(stable_gain((A, B), S, R), K, rtol=0, atol=1e-9 * np.abs(K).max())
+        Kd = lqr((0.1 * A, B, 0.1), S, R)[0]  # discrete time: lqr's own DARE
+        np.testing.assert_array_equal(stable_gain((0.1 * A, B, 0.1), S, R), Kd)
+    # no stabilising solution (an uncontrollable unstable mode): lqr's refusal
+    A, B = np.diag([1.0, -1.0]), np.array([[0.0], [1.0]])
+    with pytest.raises(SolverError):
+        stable_gain((A, B), np.eye(2), np.eye(1))
+
+
+@pytest.mark.parametrize("dt", [None, 0.1])
+def test_the_kept_model_based_map_is_the_computed_one(dt, rng):
+    from ioc.data.model import LinearSystem
+    from ioc.data.scaling import Scaling
+    from ioc.equations.optimality import model_based_map, optimality_map
+
+    A, B = rng.standard_normal((3, 3)) * [1.0, 10.0, 100.0], rng.standard_normal((3, 2))
+    K = rng.standard_normal((2, 3))
+    for _ in range(2):  # computed, then kept
+        got = model_based_map(LinearSystem(A, B, dt), K)
+        bal = Scaling.balancing(A, B)
+        Ab, Bb = bal.matrices(A, B)
+        np.testing.assert_array_equal(got.M, optimality_map(Ab, Bb, bal.gain(K), dt))
+        np.testing.assert_array_equal(got.scaling.dx, bal.dx)
+        np.testing.assert_array_equal(got.scaling.du, bal.du)
+        got.M[0, 0] = np.nan  # the returned rows are the caller's own
+    other = model_based_map(LinearSystem(A, B, dt), K + 1.0)
+    assert np.all(np.isfinite(other.M)) and np.abs(other.M - optimality_map(Ab, Bb, bal.gain(K), dt)).max() > 0

@@ -21,6 +21,7 @@ convex program cannot drift apart.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -147,12 +148,12 @@ def model_based_map(system, K, utility=None, extra_rows=None) -> ModelBasedMap:
     """
 
     system = LinearSystem.coerce(system)
-    A, B = system.A, system.B
+    A, B = np.asarray(system.A, float), np.asarray(system.B, float)
     K = np.atleast_2d(np.asarray(K, float))
-    bal = Scaling.balancing(A, B)
-    Ab, Bb = bal.matrices(A, B)
-    H = optimality_map(Ab, Bb, bal.gain(K), system.dt)
-    cs = bal.theta_factor()
+    # a certificate refits on one system about twenty times, each against the same re-noised gain: the
+    # balancing and the map are functions of (A, B) and of (A, B, K) alone, kept read-only
+    bal, cs = _balancing(A.tobytes(), B.tobytes(), B.shape)
+    H = _optimality_map(A.tobytes(), B.tobytes(), np.ascontiguousarray(K).tobytes(), B.shape, system.dt)
     blocks, rhs, groups = [H], [np.zeros(H.shape[0])], []
     pn = vech_size(A.shape[0])
     if utility is not None and utility.shape[0]:
@@ -165,6 +166,28 @@ def model_based_map(system, K, utility=None, extra_rows=None) -> ModelBasedMap:
         blocks.append(extra_rows[0] * cs[None, :])
         rhs.append(np.asarray(extra_rows[1], float))
     return ModelBasedMap(np.vstack(blocks), np.concatenate(rhs), bal, groups)
+
+
+@functools.lru_cache(maxsize=16)
+def _balancing(A: bytes, B: bytes, shape: tuple):
+    """``(Scaling.balancing(A, B), its theta_factor())`` of the arrays' bytes (B of ``shape``)."""
+    n, m = shape
+    bal = Scaling.balancing(np.frombuffer(A, float).reshape(n, n), np.frombuffer(B, float).reshape(n, m))
+    cs = bal.theta_factor()
+    cs.flags.writeable = False
+    return bal, cs
+
+
+@functools.lru_cache(maxsize=64)
+def _optimality_map(A: bytes, B: bytes, K: bytes, shape: tuple, dt) -> np.ndarray:
+    """:func:`optimality_map` of the balanced system and gain (the arrays' bytes; B of ``shape``)."""
+    n, m = shape
+    A_, B_ = np.frombuffer(A, float).reshape(n, n), np.frombuffer(B, float).reshape(n, m)
+    bal = _balancing(A, B, shape)[0]
+    Ab, Bb = bal.matrices(A_, B_)
+    H = optimality_map(Ab, Bb, bal.gain(np.frombuffer(K, float).reshape(m, n)), dt)
+    H.flags.writeable = False
+    return H
 
 
 def eliminate_S(mbm: ModelBasedMap, n: int, m: int):

@@ -95,6 +95,9 @@ class Problem:
         The caller reads the answer's ``S`` and ``R`` alone (the certificate's refits on perturbed
         statistics): a solver may then leave out what only the result reports (``K`` and ``P``
         from the Riccati equation, diagnostics).
+    point_rows : bool
+        The statistics also fold the rows of the certificate's operating-point check
+        (``compute_statistics(point=True)``): a certified fit without ``offset`` sets it.
 
     Statistics of the data (window moments, their QR reduction, the utility rows, the expert
     gain) are computed on first use and cached, so a solver and the diagnostics never compute
@@ -111,7 +114,6 @@ class Problem:
     seed: int = 0
     hold: str = "auto"
     answer_only: bool = False
-    #: The statistics also fold the certificate's operating-point check's rows (a certified fit without offset).
     point_rows: bool = False
 
     @property
