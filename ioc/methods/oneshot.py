@@ -234,7 +234,8 @@ def _solve(problem) -> IOCResult:
     pe = check_persistent_excitation(st.has_probe, Rf, K_hat, "oneshot", noise=problem.relative_noise()["windows"])
     warnings += [w for w in (pe.warning("oneshot", data_error=_data_error(problem)),) if w]
     perturbed = problem.perturbations()
-    # a certificate's refit reads S and R alone: the diagnostics' rank reports are left out
+    # a certificate's refit reads S and R alone: the diagnostics' fixed-point rank report is left out (the
+    # conditioning below stays: the margin member reads it)
     fp = None if problem.answer_only else fixed_point_rank(Rf, K_hat, rtol=rtol,
                                                            perturbations=[st.windows_noise, st.windows_quad])
     has_utility = Ru is not None
@@ -309,12 +310,11 @@ def _solve(problem) -> IOCResult:
                 f"the noise of the data leaves {lin.dimension} of {M.shape[1]} directions undetermined; measure the "
                 "utility on more (or better-excited) samples, or lower the noise", dimension=int(lin.dimension))
     diagnostics["utility_weight"] = weight * wn / un if has_utility else None  # relative to plain stacking
-    if not problem.answer_only:
-        rank_w, sv_w, _ = numerical_rank(M, rtol=rtol, scales=col_scales, perturbations=dM)
-        diagnostics["condition"], note = conditioning_warning(
-            "oneshot", "least-squares system (windows and utility)", sv_w, rank_w, limit=0.01 / _data_error(problem))
-        if note:
-            warnings.append(note)
+    rank_w, sv_w, _ = numerical_rank(M, rtol=rtol, scales=col_scales, perturbations=dM)
+    diagnostics["condition"], note = conditioning_warning("oneshot", "least-squares system (windows and utility)",
+                                                          sv_w, rank_w, limit=0.01 / _data_error(problem))
+    if note:
+        warnings.append(note)
     used, status, solver_name, solve_seconds = None, "optimal", "lstsq", 0.0
     not_optimal = False  # proved: no cost in the cones solves the equations
     face_rtol = 0.0      # the margin member's shortfall from the cone (within the data's error)
