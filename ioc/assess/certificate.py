@@ -46,7 +46,7 @@ import numpy as np
 
 from ..core.linalg import sym, vech, vech_size
 from ..core.qr import qr_factor
-from ..core.riccati import lqr
+from ..core.riccati import stable_gain
 from ..equations.bellman import fixed_point_system
 from ..equations.identifiability import CONDITION_NOTE
 from ..equations.likelihood import identified_system, system_bias, system_least_squares
@@ -225,7 +225,7 @@ def _implied_gain(problem, stats, S, R, K_hat, N=None):
         if system is None:
             return None
     try:
-        return lqr(system, S, R, N=N)[0] if N is not None and np.any(N) else lqr(system, S, R)[0]
+        return lqr(system, S, R, N=N)[0] if N is not None and np.any(N) else stable_gain(system, S, R)
     except IOCError:
         return None
 

@@ -234,7 +234,10 @@ def _solve(problem) -> IOCResult:
     pe = check_persistent_excitation(st.has_probe, Rf, K_hat, "oneshot", noise=problem.relative_noise()["windows"])
     warnings += [w for w in (pe.warning("oneshot", data_error=_data_error(problem)),) if w]
     perturbed = problem.perturbations()
-    fp = fixed_point_rank(Rf, K_hat, rtol=rtol, perturbations=[st.windows_noise, st.windows_quad])
+    # a certificate's refit reads S and R alone: the diagnostics' fixed-point rank report is left out (the
+    # conditioning below stays: the margin member reads it)
+    fp = None if problem.answer_only else fixed_point_rank(Rf, K_hat, rtol=rtol,
+                                                           perturbations=[st.windows_noise, st.windows_quad])
     has_utility = Ru is not None
     problem.progress(1, 3, "least squares")
 
@@ -262,7 +265,7 @@ def _solve(problem) -> IOCResult:
         family = open_dirs - 1  # less the scale, which the normalisation fixes
     diagnostics = {
         "windows": st.windows.count, "window": st.window, "quadrature": st.rule, "utility_samples": st.utility_count,
-        "persistent_excitation": pe.as_dict(), "fixed_point_rank": fp.as_dict(),
+        "persistent_excitation": pe.as_dict(), "fixed_point_rank": None if fp is None else fp.as_dict(),
         "combined_rank": {"rank": rank, "needed": M.shape[1]}, "undetermined": int(family),
         "undetermined_formula": undetermined_with_cross(n, m) if cross else undetermined_from_gain(n, m),
         "normalize": normalize, "cross": cross,

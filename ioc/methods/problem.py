@@ -95,6 +95,9 @@ class Problem:
         The caller reads the answer's ``S`` and ``R`` alone (the certificate's refits on perturbed
         statistics): a solver may then leave out what only the result reports (``K`` and ``P``
         from the Riccati equation, diagnostics).
+    point_rows : bool
+        The statistics also fold the rows of the certificate's operating-point check
+        (``compute_statistics(point=True)``): a certified fit without ``offset`` sets it.
 
     Statistics of the data (window moments, their QR reduction, the utility rows, the expert
     gain) are computed on first use and cached, so a solver and the diagnostics never compute
@@ -111,6 +114,7 @@ class Problem:
     seed: int = 0
     hold: str = "auto"
     answer_only: bool = False
+    point_rows: bool = False
 
     @property
     def n(self) -> int:
@@ -145,7 +149,8 @@ class Problem:
         """Block statistics of the data (:func:`ioc.statistics.blocks.compute_statistics`)."""
 
         return self._cached(("statistics", self.window),
-                            lambda: compute_statistics(self.dataset, self.window, seed=self.seed, hold=self.hold))
+                            lambda: compute_statistics(self.dataset, self.window, seed=self.seed, hold=self.hold,
+                                                               point=self.point_rows))
 
     def gain(self, estimator: str | None = None) -> np.ndarray:
         """The expert gain ``K̂``: the ``gain`` option when given, else estimated (eq. 7 / eq. 8)."""
