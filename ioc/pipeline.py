@@ -26,7 +26,7 @@ from .errors import CertificateWarning, InputError, IOCError, NotIdentifiableErr
 from .methods import get_method, validate_options
 from .methods.problem import Problem, check_shapes, prepare, scaled_options
 from .statistics.hold import check_hold
-from .statistics.offset import operating_point
+from .statistics.offset import QUIET, operating_point, utility_offset
 from .statistics.streamed import STATISTICS_METHODS, StreamedData, dask_client, stream_statistics
 
 if TYPE_CHECKING:
@@ -241,6 +241,8 @@ def fit(data: DataLike | None, method: str, system: SystemLike | None = None, *,
                 opts = dict(opts, offset=True)
                 point = _method_point(point, data, spec, opts, None if identify else system, rescale, seed, hold,
                                       identify)
+            elif given is None:
+                point = _likelihood_point(point, data, opts, rescale, seed, hold)
             data = point.shift(data)
         problem, scaling = prepare(data, spec, opts, None if identify else system, rescale=rescale,
                                    callback=callback, seed=seed, hold=hold, identify=identify)
@@ -301,6 +303,44 @@ def _method_point(point, data, spec, opts, system, rescale, seed, hold, identify
     if identify:
         problem = _identified(problem)
     return _refined_point(point, spec.solve(problem), scaling)
+
+
+#: Samples up to which an operating point without a system is refined by the likelihood's joint fit.
+LIKELIHOOD_POINT_SAMPLES = 50_000
+
+
+def _likelihood_point(point, data, opts, rescale, seed, hold):
+    """The windows' operating point refined by ``mle``'s joint fit of the point and the cost, for a method that
+    has no system to estimate it from (docs/design.md §3.7).
+
+    Without a system the windows' regression estimates ``A``, ``B`` beside the constant: its point was 10–40×
+    less precise than the bound, and the cost fitted in deviations from it 1.8× the plain expert's error
+    (1.00× from this point, F-16 at 1 % noise). Records above :data:`LIKELIHOOD_POINT_SAMPLES`, and data the
+    likelihood refuses, keep the windows' point (``diagnostics["offset"]["point"]`` says which).
+    """
+    samples = sum(tr.k for tr in data.trajectories)
+    if point.x_std is not None and point.scale is not None and np.all(
+            np.concatenate([point.x_std, point.u_std]) <= QUIET * point.scale):
+        # noise-free: the windows' point is exact to rounding, the likelihood's to its model's quadrature
+        return dataclasses.replace(point, source="windows (exact to rounding)")
+    if samples > LIKELIHOOD_POINT_SAMPLES:
+        return dataclasses.replace(point, source="windows (the record is beyond the likelihood's refinement)")
+    mle = get_method("mle")
+    keep = {o.name for o in mle.options}
+    try:
+        mopts = validate_options(mle, {k: v for k, v in opts.items() if k in keep and k in ("cross", "window")
+                                       and v is not None} | {"offset": True})
+        # two solves, as mle's own fit: the first moves the windows' point most of the way, the second (from
+        # there) removes what the first's start left (one alone left the cost 1.21× the plain error, two 1.00×)
+        refined = point
+        for _ in range(2):
+            refined = _method_point(refined, data, mle, mopts, None, rescale, seed, hold, False)
+    except (IOCError, *_NUMERICAL_FAILURES) as exc:
+        return dataclasses.replace(point, source=f"windows (the likelihood's refinement failed: {exc})"[:200])
+    # the utility's constant again at the moved point (at the windows' it absorbed their point's error: the
+    # cost then came back 1.21× the plain error, 1.00× with it re-estimated)
+    xi0 = utility_offset(data, refined.x, refined.u, bool(opts.get("cross")))
+    return dataclasses.replace(refined, source="likelihood", xi_offset=xi0)
 
 
 def _refined_point(point, result, scaling):

@@ -475,3 +475,29 @@ def test_a_cross_term_fits_gain_figure_is_calibrated_as_a_plain_fits():
             figs.append(c.gain_error / c.gain_tolerance)
         ratios[cross] = float(np.median(figs))
     assert ratios[True] <= 1.25 * ratios[False], ratios
+
+
+def test_without_a_system_the_operating_point_is_the_likelihoods_and_costs_little():
+    # without a system the windows' regression estimates A, B beside the point's constant: the cost fitted in
+    # deviations from that point was 1.8× the plain expert's error (F-16 at 1 %); the likelihood's joint fit of
+    # the point (mle) serves the model-free methods, within 1.5× (issue 33)
+    sc = get_scenario("f16-nondiagonal")
+    u_ref = np.array([0.5])
+    x_ref = -np.linalg.solve(sc.system.A, sc.system.B @ u_ref)
+
+    def data(seed, **kw):
+        ds = simulate_dataset(sc.system, sc.cost, sc.specs, noise=0.01, seed=seed, **kw)
+        return ioc.Dataset(ds.trajectories, None, dict(ds.meta), ds.dt)
+
+    def err(r):
+        return np.linalg.norm(r.S - sc.cost.S) / np.linalg.norm(sc.cost.S)
+
+    plain, shifted = [], []
+    for seed in range(4):
+        plain.append(err(quiet_fit(data(seed), "oneshot")))
+        r = quiet_fit(data(seed, x_ref=x_ref, u_ref=u_ref), "oneshot", offset=True)
+        assert r.diagnostics["offset"]["point"] == "likelihood"
+        std = np.concatenate([r.diagnostics["offset"]["x_ref_std"], r.diagnostics["offset"]["u_ref_std"]])
+        assert np.all(np.abs(np.concatenate([r.x_ref - x_ref, r.u_ref - u_ref])) <= 5 * std)
+        shifted.append(err(r))
+    assert np.median(shifted) <= 1.5 * np.median(plain), (shifted, plain)

@@ -34,7 +34,7 @@ from ..errors import InputError, NotIdentifiableError
 from .hold import dataset_hold
 from .moments import alternative_rule, choose_rule, held_rule, segment_features
 
-__all__ = ["OperatingPoint", "operating_point"]
+__all__ = ["OperatingPoint", "operating_point", "utility_offset"]
 
 #: Contiguous groups of the delete-a-group jackknife of the operating point.
 GROUPS = 16
@@ -73,6 +73,8 @@ class OperatingPoint:
     scale: np.ndarray | None = None
     #: Groups of the jackknife behind the standard errors (their degrees of freedom are one less).
     groups: int = 0
+    #: Which estimate the point is: the windows' regressions, or the likelihood's joint fit with the cost.
+    source: str = "windows"
 
     def shift(self, dataset: Dataset) -> Dataset:
         """The dataset in deviations ``(x - x*, u - u*, ξ - ξ₀)`` (the probe ``v`` stays)."""
@@ -96,7 +98,7 @@ class OperatingPoint:
 
     def as_dict(self) -> dict:
         return {"x_ref": self.x, "u_ref": self.u, "x_ref_std": self.x_std, "u_ref_std": self.u_std,
-                "utility_offset": self.xi_offset, "intercept": self.intercept,
+                "utility_offset": self.xi_offset, "intercept": self.intercept, "point": self.source,
                 "note": "x* is the recorded closed loop's equilibrium and u* = c - K x*; a set-point, a sensor "
                         "bias and an input bias with the same (x*, u*) give the same data"}
 
@@ -278,6 +280,17 @@ def _utility_offset(util, x, u, cross: bool = False):
     scale = np.linalg.norm(R[:, :p], axis=0)  # the columns' norms, as the rows' (R'R = F'F)
     scale[scale == 0] = 1.0
     return float(np.linalg.lstsq(R[:, :p] / scale, R[:, p], rcond=None)[0][-1] / scale[-1])
+
+
+def utility_offset(dataset: Dataset, x, u, cross: bool = False) -> float | None:
+    """The utility's own constant ``ξ₀`` in deviations from the point ``(x, u)`` (None without utility).
+
+    The regression of ``ξ`` on the deviations' quadratic features (with ``cross``, ``2 z⊗v`` too) and a
+    constant, as :func:`operating_point` does at its own point: a point moved afterwards (a refinement)
+    needs it again, since the constant absorbs what the point's error leaves of the linear terms.
+    """
+    util = [tr for tr in dataset.trajectories if tr.xi is not None]
+    return _utility_offset(util, np.asarray(x, float), np.asarray(u, float), cross)
 
 
 def operating_point(dataset: Dataset, window: int | None = None, hold: str = "auto",
