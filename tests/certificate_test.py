@@ -218,6 +218,9 @@ def test_a_noiseless_system_entry_is_named_without_a_ratio_to_round_off():
     assert first.startswith("A[0,1]") and "no noise" in first  # no spread at all: first, without a ratio
     assert second.startswith("A[1,1]") and "+20.0 standard errors" in second
     assert "e+" not in text
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # an entry with neither a difference nor a spread divides nothing
+        assert "nan" not in _disagreeing_entries(np.zeros(6), np.zeros(6), n, m)
 
 
 def test_conditioning_warnings_give_way_to_a_good_measured_precision():

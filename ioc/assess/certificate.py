@@ -442,6 +442,8 @@ def _disagreeing_entries(d, se, n: int, m: int, count: int = 3) -> str:
         name = f"A[{col},{row}]" if row < n else f"B[{col},{row - n}]"
         if noiseless[i]:
             out.append(f"{name} (the data show no noise there to explain the difference)")
+        elif se[i] == 0:  # no difference and no spread
+            out.append(f"{name} (as the data's estimate)")
         else:
             out.append(f"{name} ({d[i] / se[i]:+.1f} standard errors)")
     return ", ".join(out)
