@@ -46,7 +46,7 @@ import numpy as np
 
 from ..core.linalg import sym, vech, vech_size
 from ..core.qr import qr_factor
-from ..core.riccati import stable_gain
+from ..core.riccati import lqr, stable_gain
 from ..equations.bellman import fixed_point_system
 from ..equations.identifiability import CONDITION_NOTE
 from ..equations.likelihood import identified_system, system_bias, system_least_squares
@@ -442,6 +442,8 @@ def _disagreeing_entries(d, se, n: int, m: int, count: int = 3) -> str:
         name = f"A[{col},{row}]" if row < n else f"B[{col},{row - n}]"
         if noiseless[i]:
             out.append(f"{name} (the data show no noise there to explain the difference)")
+        elif se[i] == 0:  # no difference and no spread
+            out.append(f"{name} (as the data's estimate)")
         else:
             out.append(f"{name} ({d[i] / se[i]:+.1f} standard errors)")
     return ", ".join(out)
