@@ -57,9 +57,9 @@ def test_operating_point_called_directly_runs_on_one_blas_thread(monkeypatch):
     seen = []
     work = offset._operating_point
 
-    def spy(*args):
+    def spy(*args, **kwargs):
         seen.append([p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"])
-        return work(*args)
+        return work(*args, **kwargs)
 
     if not [p for p in threadpool_info() if p["user_api"] == "blas"]:
         pytest.skip("threadpoolctl sees no BLAS library here")
