@@ -357,14 +357,19 @@ def _unit_noise(kind, shape, rng):
     if kind == "student-t":
         return rng.standard_t(T_DOF, shape) / np.sqrt(T_DOF / (T_DOF - 2))
     if kind == "ar1":
-        w = rng.standard_normal(shape)
-        e = np.empty(shape)
-        e[0] = w[0]
-        c = np.sqrt(1 - AR_PHI ** 2)
-        for k in range(1, shape[0]):
-            e[k] = AR_PHI * e[k - 1] + c * w[k]
-        return e
+        return ar1_noise(shape, AR_PHI, rng)
     raise ValueError(f"unknown noise kind {kind!r}")
+
+
+def ar1_noise(shape, phi: float, rng: np.random.Generator) -> np.ndarray:
+    """Stationary unit-variance AR(1) noise along the first axis: ``e₀ = w₀``, ``e_k = φ e_{k-1} + √(1-φ²) w_k``."""
+    from scipy.signal import lfilter
+
+    w = rng.standard_normal(shape)
+    c = np.sqrt(1 - phi ** 2)
+    # the filter's state makes e₀ = c·w₀ + zi equal w₀ (a stationary start)
+    zi = ((1 - c) * w[:1]).reshape((1,) + tuple(shape[1:]))
+    return lfilter([c], [1.0, -phi], w, axis=0, zi=zi)[0]
 
 
 def add_noise(trajs, kind: str, level: float, rng: np.random.Generator):

@@ -50,14 +50,7 @@ SPREAD = 10.0
 def unit_noise(kind, shape, rng):
     """Zero-mean, unit-variance noise of the kind, per column."""
     if kind.startswith("ar1"):
-        phi = float(kind.split("-")[1])
-        w = rng.standard_normal(shape)
-        e = np.empty(shape)
-        e[0] = w[0]
-        c = np.sqrt(1 - phi ** 2)
-        for k in range(1, shape[0]):
-            e[k] = phi * e[k - 1] + c * w[k]
-        return e
+        return gen.ar1_noise(shape, float(kind.split("-")[1]), rng)
     if kind == "t3":
         return rng.standard_t(3, shape) / np.sqrt(3.0)
     return rng.standard_normal(shape)
