@@ -19,6 +19,7 @@ import numpy as np
 
 from ..core.linalg import sym, sym_basis, vech
 from ..core.riccati import lqr
+from .likelihood import gain_sensitivities
 
 __all__ = ["Influence", "gain_influence", "least_squares_influence", "pinv_gram", "riccati_jacobian", "BLOCK_LEVERAGE"]
 
@@ -215,11 +216,6 @@ def least_squares_influence(M: np.ndarray, theta: np.ndarray, block_rows, dM_dK=
     return IF
 
 
-#: Up to this many states the Lyapunov equations of :func:`riccati_jacobian` are solved at once in
-#: their Kronecker form (n² unknowns: 900 at 30 states, a few milliseconds); above, one by one.
-_KRONECKER_STATES = 30
-
-
 def riccati_jacobian(system, S, R, K=None, P=None):
     """Derivatives of the LQR gain and Riccati solution with respect to ``[vech S, vech R]``.
 
@@ -248,29 +244,15 @@ def riccati_jacobian(system, S, R, K=None, P=None):
     J_P : ndarray (n(n+1)/2, q)
         ``d vech P / d θ``.
     """
-    import scipy.linalg as sl
-
-
     A, B = np.asarray(system.A, float), np.asarray(system.B, float)
-    dt = getattr(system, "dt", None)
     if K is None or P is None:
         K, P = lqr(system, S, R)
     n, m = B.shape
-    Acl = A - B @ K
     E_S, E_R = sym_basis(n), sym_basis(m)
-    rhs = np.concatenate([E_S, K.T @ E_R @ K])  # dS + K'dR K for every direction (q, n, n)
-    dR = np.concatenate([np.zeros((E_S.shape[0], m, m)), E_R])
-    q = len(rhs)
-    if n <= _KRONECKER_STATES:  # all q right-hand sides in one solve of the n² × n² Kronecker form (row-major vec)
-        I = np.eye(n)
-        L = np.kron(Acl.T, I) + np.kron(I, Acl.T) if dt is None else np.eye(n * n) - np.kron(Acl.T, Acl.T)
-        dP = np.linalg.solve(L, (-rhs if dt is None else rhs).reshape(q, n * n).T).T.reshape(q, n, n)
-    elif dt is None:  # Bartels–Stewart, one per parameter
-        dP = np.stack([sl.solve_continuous_lyapunov(Acl.T, -Q) for Q in rhs])
-    else:
-        dP = np.stack([sl.solve_discrete_lyapunov(Acl.T, Q) for Q in rhs])
-    if dt is None:
-        dK = np.linalg.solve(np.asarray(R, float), B.T @ dP - dR @ K)
-    else:
-        dK = np.linalg.solve(np.asarray(R, float) + B.T @ P @ B, B.T @ dP @ Acl - dR @ K)
-    return dK.reshape(len(rhs), -1).T, vech(sym(dP)).T
+    q = len(E_S) + len(E_R)
+    dS = np.concatenate([E_S, np.zeros((len(E_R), n, n))])
+    dR = np.concatenate([np.zeros((len(E_S), m, m)), E_R])
+    # the cost's directions only: the system's stay (likelihood.gain_sensitivities serves both)
+    dK, dP = gain_sensitivities(A, B, np.asarray(R, float), K, P, dS, dR, np.zeros((q, n, n)), np.zeros((q, n, m)),
+                                getattr(system, "dt", None) is not None)
+    return dK.reshape(q, -1).T, vech(sym(dP)).T
