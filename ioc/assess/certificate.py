@@ -396,10 +396,8 @@ class _Figures:
         if st.utility_count:
             Ru = st.utility.total
             if _cross_fitted(self.problem, self.spec) and st.specification is not None:
-                # the cross-term model's utility rows [Fx, Fu, 2 X⊗U | -ξ] (N: zero at the answer)
-                p = theta.size
-                F = st.specification.total
-                Ru = np.hstack([F[:, :p], 2.0 * F[:, p:p + self.n * self.m], F[:, -1:]])
+                # the cross-term model's utility rows (N: zero at the answer)
+                Ru = st.cross_utility_rows()
                 theta = np.concatenate([theta, np.zeros(self.n * self.m) if N is None else np.ravel(N)])
             A, xi = Ru[:, :-1], -Ru[:, -1]
             a = A @ theta

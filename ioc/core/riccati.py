@@ -139,9 +139,7 @@ def lqr(*args: Any, N: ArrayLike | None = None) -> tuple[np.ndarray, ...]:
     elif len(args) == 3:
         system, S, R = args
         rest = [] if N is None else [N]
-        A, B = (system.A, system.B) if hasattr(system, "A") else system[:2]
-        dt = getattr(system, "dt", None) if hasattr(system, "A") else (system[2] if len(system) == 3 else None)
-        dt = dt or None
+        A, B, dt = _system_parts(system)
     else:
         raise TypeError(f"lqr takes (system, S, R), (A, B, Q, R[, N]) or (StateSpace, Q, R[, N]); got {len(args)} "
                         "arguments")
@@ -169,6 +167,13 @@ def lqr(*args: Any, N: ArrayLike | None = None) -> tuple[np.ndarray, ...]:
 SCHUR_RESIDUAL = 1e-10
 
 
+def _system_parts(system) -> tuple:
+    """``(A, B, dt)`` of a system or an ``(A, B[, dt])`` tuple (``dt`` None in continuous time, 0 too)."""
+    if hasattr(system, "A"):
+        return system.A, system.B, getattr(system, "dt", None) or None
+    return system[0], system[1], (system[2] if len(system) == 3 else None) or None
+
+
 def stable_gain(system, S, R) -> np.ndarray:
     """``K`` of :func:`lqr` (``lqr(system, S, R)[0]``) from the Hamiltonian's ordered Schur form directly.
 
@@ -189,9 +194,8 @@ def stable_gain(system, S, R) -> np.ndarray:
     """
     import scipy.linalg as sl
 
-    A, B = (system.A, system.B) if hasattr(system, "A") else system[:2]
-    dt = getattr(system, "dt", None) if hasattr(system, "A") else (system[2] if len(system) == 3 else None)
-    if dt:
+    A, B, dt = _system_parts(system)
+    if dt is not None:
         return lqr(system, S, R)[0]
     S = sym(np.atleast_2d(np.asarray(S, dtype=float)))
     R = sym(np.atleast_2d(np.asarray(R, dtype=float)))

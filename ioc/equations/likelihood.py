@@ -385,8 +385,9 @@ def initial_states(des: Design, lay: Layout, theta, system, sigma, iterations: i
     theta = np.array(theta, float)
     sl = np.r_[lay.x0.start:lay.x0.stop, lay.point.start:lay.point.stop if point else lay.point.start]
     w = 1.0 / np.asarray(sigma, float)[channel_index(des)]
+    y = observations(des)
     for _ in range(iterations):
-        r = observations(des) - means(des, lay, theta, system)[0]
+        r = y - means(des, lay, theta, system)[0]
         cols = jacobian(des, lay, theta, system, initial_states_only=True)[:, sl]
         theta[sl] += np.linalg.lstsq(cols * w[:, None], r * w, rcond=None)[0]
     return theta
@@ -432,7 +433,7 @@ def jacobian(des: Design, lay: Layout, theta, system, rel: float | None = None, 
     exact = rel is None and rest.size > 0  # the sensitivities of the cost's and the system's directions
     if exact:
         dS, dR, dA, dB = directions(lay, rest)
-        dN = cross_directions(lay, rest)
+        dN = cross_directions(lay, rest) if lay.cross else None  # without N its directions are zeros
         dK = gain_sensitivities(A, B, R, K, Pr, dS, dR, dA, dB, des.dt is not None, dN=dN)[0]
     J = np.zeros((observations(des).size, theta.size))
     row = 0

@@ -492,7 +492,8 @@ class _Episodes:
             WR = np.matmul(self.Em[:, None], Zg[None]).reshape(pm, Zg.shape[0], nm)  # W(E_j) (pm, rows, nm)
             dWk = (WR @ k).T  # (rows, pm)
             QwM[:, p:] -= Qw.T @ dWk[:rc]
-            dP0[:, p:] -= _solve_tri(self.Rp, dWk[rc:])
+            RpdWk = _solve_tri(self.Rp, dWk[rc:])  # also the kernel step's, below
+            dP0[:, p:] -= RpdWk
             dWr = np.zeros((W.shape[1], D))
             dWr[:, p:] = (_tr(WR[:, :rc]) @ r_c).T  # W(dR)' r on the complement: r lies in it
         dk = _solve_tri(Rw, QwM)
@@ -534,7 +535,7 @@ class _Episodes:
             G = np.concatenate([X @ self.Eg, Pinv @ _tr(self.Eg) @ e])  # (2nm, n, n)
             Psi = -alpha * vech(G + _tr(G)).T  # (p, 2nm)
             Psi[:, :nm] -= RpW  # dK = dK⁺ multiplies both dP's share and the step's
-            T2dPc[:, p:] -= c["T2"] @ _solve_tri(self.Rp, dWk[rc:])
+            T2dPc[:, p:] -= c["T2"] @ RpdWk
             T2dPc += (c["T2"] @ Psi) @ np.vstack([dk, Dt.reshape(D, nm).T])
         if self.discrete:
             T2dPc -= (c["T2"] @ RpW) @ dk

@@ -290,13 +290,14 @@ def _fisher(model, theta, sigma):
     J = lk.jacobian(model.des, model.lay, theta, model.system)
     constraint = None if model.constraint is None else model.constraint[:model.lay.cost.stop]
     C = lk.information_covariance(J, w, model.lay, theta, constraint=constraint, who="mle")
-    return C
+    return C, J
 
 
-def _point_std(model, theta, sigma):
-    """Fisher standard errors of ``(x*, u*, ξ₀)``, every other parameter profiled out (None where singular)."""
+def _point_std(model, J, sigma):
+    """Fisher standard errors of ``(x*, u*, ξ₀)`` from the Jacobian ``J`` at the answer, every other parameter
+    profiled out (None where singular)."""
     lay = model.lay
-    J = lk.jacobian(model.des, lay, theta, model.system) / sigma[model.index][:, None]
+    J = J / sigma[model.index][:, None]
     norms = np.linalg.norm(J, axis=0)
     norms = np.where(norms > 0, norms, 1.0)
     sv = np.linalg.svd(J / norms, compute_uv=False)
@@ -529,8 +530,8 @@ def _solve(problem) -> IOCResult:
                                                                                problem.progress)
         z = _shared(model.lay, theta)
         # the observed Fisher information at the optimum: the uncertainty, and the identifiability verdict
-        C = _fisher(model, theta, sigma)
-        point_std = _point_std(model, theta, sigma) if offset and whole.has_utility else None
+        C, J = _fisher(model, theta, sigma)
+        point_std = _point_std(model, J, sigma) if offset and whole.has_utility else None
         des = model.des
     else:
         scale = None if whole.has_utility else np.concatenate([lk.scale_constraint(lay_z),

@@ -11,7 +11,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core.linalg import vech_size
 from ..data.dataset import Dataset, as_dataset
 from ..data.model import LinearSystem
 from ..data.scaling import Scaling
@@ -269,14 +268,7 @@ class Problem:
         if not st.utility_count or st.specification is None:
             return None
 
-        def make():
-            n, m = self.n, self.m
-            p = vech_size(n) + vech_size(m)
-            F = st.specification.total
-            G = np.hstack([F[:, :p], 2.0 * F[:, p:p + n * m], F[:, -1:]])
-            return np.linalg.qr(G, mode="r")
-
-        return self._cached("cross_utility", make)
+        return self._cached("cross_utility", lambda: np.linalg.qr(st.cross_utility_rows(), mode="r"))
 
 
 def check_shapes(opts: dict, table, n: int, m: int) -> None:

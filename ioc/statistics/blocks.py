@@ -200,6 +200,15 @@ class Statistics:
     def reduced_utility(self):
         return self.utility.total if self.utility.count else None
 
+    def cross_utility_rows(self):
+        """``[Fx, Fu, 2 X⊗U, -ξ]``: the utility rows of ``x'Sx + 2x'Nu + u'Ru``, as columns of the
+        specification test's factor of ``[Fx, Fu, X⊗U, X, U, -ξ]`` (None without it)."""
+        if self.specification is None:
+            return None
+        p = vech_size(self.n) + vech_size(self.m)
+        F = self.specification.total
+        return np.hstack([F[:, :p], 2.0 * F[:, p:p + self.n * self.m], F[:, -1:]])
+
     def perturbed(self, kind: str) -> Statistics:
         """The statistics as a fit sees them with the data perturbed (the certificate's second fit).
 

@@ -181,19 +181,22 @@ def _differences(tau: np.ndarray, Y: np.ndarray) -> dict:
     return diffs
 
 
+def _binomial_stencil(d: int) -> np.ndarray:
+    """The unit-norm d-th difference stencil of an even grid, ``(-1)^(d-i) C(d, i)``."""
+    from math import comb
+
+    w = np.array([(-1.0) ** (d - i) * comb(d, i) for i in range(d + 1)])
+    return w / np.linalg.norm(w)
+
+
 def _difference_weights(tau: np.ndarray, d: int):
     """Divided-difference weights, unit norm, over every run of d + 1 consecutive samples.
 
-    ``w_i = 1 / Π_{j≠i} (t_i - t_j)`` annihilates polynomials of degree < d on any grid; on a
-    uniform grid it is the binomial stencil. Returns a list of d + 1 weight vectors (length k - d)
-    or of scalars (uniform grid).
+    ``w_i = 1 / Π_{j≠i} (t_i - t_j)`` annihilates polynomials of degree < d on any grid (on a
+    uniform grid it is :func:`_binomial_stencil`, which :func:`_differences` applies by recursion
+    instead). Returns a list of d + 1 weight vectors (length k - d).
     """
     k = tau.size
-    if uniform_grid(tau):
-        from math import comb
-
-        w = np.array([(-1.0) ** (d - i) * comb(d, i) for i in range(d + 1)])
-        return list(w / np.linalg.norm(w))
     cols = [tau[i:k - d + i] for i in range(d + 1)]
     w = []
     for i in range(d + 1):
@@ -265,12 +268,9 @@ def _ar1_log_gain():
     """``log g_d(φ^s)`` of every order and stride: the variance of unit-norm d-th differences at stride ``s``
     of unit AR(1) noise, ``Σ_ij w_i w_j φ^(s|i-j|) = a_0 + 2 Σ_l a_l φ^(s l)`` (``a_l`` the stencil's
     autocorrelation), on :data:`AR_GRID`."""
-    from math import comb
-
     out = {}
     for d in ORDERS:
-        w = np.array([(-1.0) ** (d - i) * comb(d, i) for i in range(d + 1)])
-        w /= np.linalg.norm(w)
+        w = _binomial_stencil(d)
         a = [float(np.dot(w[:d + 1 - lag], w[lag:])) for lag in range(d + 1)]
         for s in COLOUR_STRIDES:
             g = a[0] + 2 * sum(a[lag] * AR_GRID ** (s * lag) for lag in range(1, d + 1))
