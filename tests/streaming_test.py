@@ -34,6 +34,7 @@ def _close(a, b, rtol):
     assert (a.rule, a.blocks, a.samples, a.exploratory_utility, a.has_probe) == \
         (b.rule, b.blocks, b.samples, b.exploratory_utility, b.has_probe)
     np.testing.assert_array_equal(a.block_trajectory, b.block_trajectory)
+    np.testing.assert_array_equal(a.block_first_sample, b.block_first_sample)
 
 
 @pytest.mark.parametrize("threaded", [False, True])

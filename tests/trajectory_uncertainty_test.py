@@ -289,3 +289,56 @@ def test_cluster_sandwich_holds_the_variance_of_ar1_correlated_errors():
         var.append(np.diag(IF.T @ IF))
     ratio = np.mean(var, axis=0) / np.var(est, axis=0)
     assert np.all((0.85 <= ratio) & (ratio <= 1.35)), ratio
+
+
+def test_block_samples_are_the_statistics_cut_of_the_samples():
+    # independent truth: the cut rebuilt from the block bounds (_sample_blocks); every sample in one block
+    sc = ioc.get_scenario("f16-nondiagonal")
+    _, p, _ = _problem("sdp", sc.dataset(seed=1, noise=1e-2))
+    blocks = p.statistics().block_samples([tr.k for tr in p.dataset])
+    expected = _sample_blocks(p)
+    assert len(blocks) == p.statistics().blocks == expected.max() + 1
+    np.testing.assert_array_equal(np.concatenate(blocks), np.arange(expected.size))
+    for b, idx in enumerate(blocks):
+        np.testing.assert_array_equal(idx, np.flatnonzero(expected == b))
+
+
+def test_deleted_answers_are_the_leave_out_changes_of_the_linearised_fit():
+    # a group left out (weight 0) moves the answer by minus its CR3 influence, the linearised fit's exact
+    # leave-out change; a weight of 1 moves nothing
+    sc = ioc.get_scenario("two-mass-mimo")
+    _, p, r = _problem("trajectory", sc.dataset(seed=2, noise=1e-2))
+    gn = tu.gauss_newton(p, r)
+    cluster = np.arange(gn.trajectory.size) // 9
+    IF = tu.cluster_influence(gn.M, gn.r, cluster, leverage=1.0) @ gn.T.T
+    groups = [np.flatnonzero(cluster == b) for b in range(0, cluster.max() + 1, 7)]
+    theta = np.concatenate([vech(r.S), vech(r.R)])
+
+    def moved(weight):
+        return np.array([np.concatenate([vech(S), vech(R)]) - theta for S, R in
+                         tu.deleted_answers(p, r, groups, weight)])
+
+    np.testing.assert_allclose(moved(0.0), -IF[::7], rtol=1e-8, atol=1e-10 * np.abs(IF).max())
+    np.testing.assert_allclose(moved(1.0), 0.0, atol=1e-12 * np.abs(theta).max())
+    # a partial weight: the weighted least squares min Σ w_i ‖M_i α + r_i‖² solved directly, less the whole fit's
+    d = gn.M.shape[-1]
+    for g, idx in enumerate(groups[:3]):
+        w = np.ones(gn.trajectory.size)
+        w[idx] = 0.9
+        root = np.sqrt(w)[:, None]
+        step = [np.linalg.lstsq((gn.M * s[:, :, None]).reshape(-1, d), -(gn.r * s).ravel(), rcond=None)[0]
+                for s in (root, np.ones_like(root))]
+        np.testing.assert_allclose(moved(0.9)[g], gn.T @ (step[0] - step[1]), rtol=1e-6,
+                                   atol=1e-9 * np.abs(IF).max())
+
+
+@pytest.mark.parametrize("plant", ["f16-nondiagonal", "two-mass-mimo"])
+def test_certificate_tests_a_utility_weighted_fit_against_its_own_estimator(plant):
+    # a fit weighted to the utility is another estimator than sdp's, whose implied gain follows the data's
+    # gain estimate: tested against sdp's replicates, 11 of 12 such well-specified fits failed the gain
+    # figure (1.4-7.0 times its tolerance); against its own linearisation every one passes
+    sc = ioc.get_scenario(plant)
+    for seed in range(3):
+        r = ioc.fit(sc.dataset(seed=seed, noise=1e-2), "trajectory", sc.system, weights={"input": 1e-3, "utility": 1.0})
+        c = r.certificate
+        assert c.gain_error <= c.gain_tolerance, (seed, c.gain_error / c.gain_tolerance)

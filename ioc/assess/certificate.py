@@ -324,6 +324,25 @@ def _answers(problem, spec, S, R):
     return answer, ref, (base if ref is not spec else None)
 
 
+def _own_deletions(problem, result, spec, stats, index, notes):
+    """The method's own deleted-group answers (``spec.deleted``), where it has them; else None.
+
+    A convex reference's changes added to the answer follow the reference's estimator: where the
+    method's answer is another estimator (the trajectory fit's), the figures' replicates then miss
+    the two estimators' difference, and the gain figure failed 1 of 20 and 1 of 12 well-specified
+    digital F-16 fits that sdp passed on the same data.
+    """
+    if spec.deleted is None or stats.block_first_sample is None or problem.dataset is None:
+        return None
+    samples = stats.block_samples([tr.k for tr in problem.dataset])
+    try:
+        return spec.deleted(problem, result, [np.concatenate([samples[b] for b in idx]) for idx in index], 1.0 - STEP)
+    except IOCError as exc:
+        notes.append(f"the fit's own linearisation is not available ({' '.join(str(exc).split())}): the reference's "
+                     "changes stand in for its deleted-group answers")
+        return None
+
+
 class _Figures:
     """The figure vectors of the certificate at one set of statistics (see the module notes)."""
 
@@ -530,14 +549,15 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
                     offset = {k: v - apart[k] for k, v in base.items() if k in apart}
 
             index, stratum = group_blocks(stats)
+            own = _own_deletions(problem, result, spec, stats, index, notes) if ref is not spec else None
             refused = 0
             # a cross-term refit reads its utility rows from the specification factor: deleted too
             kinds = DELETED_KINDS + ("specification",) if _cross_fitted(problem, spec) else DELETED_KINDS
             deletions = Deletions(stats, kinds, groups=index)
-            for idx, h in zip(index, stratum):
+            for g, (idx, h) in enumerate(zip(index, stratum)):
                 st = deletions.statistics(idx, 1.0 - STEP)
                 Kg = problem.with_statistics(st).gain()
-                SR = answer(st)
+                SR = answer(st) if own is None else own[g]
                 if SR is None:
                     refused += 1
                     continue

@@ -50,6 +50,10 @@ class Method:
     influence : callable(Problem, IOCResult) -> Influence, optional
         Per-block first-order influences (:mod:`ioc.influence`), for the linearized uncertainty
         and the certificate's gain tolerance.
+    deleted : callable(Problem, IOCResult, groups, weight) -> list of (S, R), optional
+        The answer with each group of samples down-weighted, from the method's own linearisation:
+        the certificate's replicates of a method that does not refit from the statistics (else a
+        convex reference's changes stand in for them).
     refuse_uncertified : callable(IOCResult) -> str or None, optional
         For a method (or mode) whose only test of success is its certificate: given a result whose
         certificate failed, the refusal's message (the fit then raises
@@ -66,6 +70,7 @@ class Method:
     discrete: bool = False
     equations: tuple = ()
     influence: Callable = field(default=None, repr=False)
+    deleted: Callable = field(default=None, repr=False)
     refuse_uncertified: Callable = field(default=None, repr=False)
 
     def validate(self, options: dict, takers: dict | None = None) -> dict:

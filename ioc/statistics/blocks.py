@@ -129,6 +129,9 @@ class Statistics:
         System-check rows: the data's, the noise difference, the quadrature error.
     block_trajectory : ndarray of int
         Trajectory of every block.
+    block_first_sample : ndarray of int
+        Every block's first sample within its trajectory (its samples run to the next block's first,
+        the last block's to the trajectory's end): :meth:`block_samples`.
     noise : NoiseModel
     exploratory_utility : int
         Utility samples on trajectories with a probe.
@@ -164,6 +167,7 @@ class Statistics:
     exploratory_utility: int
     has_probe: bool
     trajectory_names: list = field(default_factory=list)
+    block_first_sample: np.ndarray | None = None
     #: The system-check rows per block (``linear`` is their total): the jackknife's deleted-group systems.
     linear_factors: BlockFactors | None = None
     #: The specification tests' rows per block (:func:`ioc.statistics.moments.specification_rows`).
@@ -192,6 +196,17 @@ class Statistics:
     @property
     def blocks(self) -> int:
         return len(self.windows.blocks)
+
+    def block_samples(self, lengths) -> list:
+        """Every block's samples, as indices into the trajectories stacked in order (``lengths`` samples each)."""
+        if self.block_first_sample is None:
+            raise ValueError("these statistics do not record where their blocks start")
+        lengths = np.asarray(lengths, int)
+        offsets = np.r_[0, np.cumsum(lengths)[:-1]]
+        traj, first = self.block_trajectory, self.block_first_sample
+        same = np.r_[traj[1:] == traj[:-1], False]  # the next block is the same trajectory's
+        end = np.where(same, np.r_[first[1:], 0], lengths[traj])
+        return [offsets[j] + np.arange(a, e) for j, a, e in zip(traj, first, end)]
 
     @property
     def utility_count(self) -> int:
@@ -525,7 +540,7 @@ class StatisticsAccumulator:
         self.tot = {k: Folder(cols[k.split("_")[0]]) for k in self._TOTALS}
         self.blocks = {"windows": [], "linear": [], "policy": [], "specification": []}
         self.cols = cols
-        self.rules, self.block_traj, self.block_expl = set(), [], []
+        self.rules, self.block_traj, self.block_expl, self.block_first = set(), [], [], []
         self.util_expl, self.util_count, self.util_zero, self.util_inputs = 0, 0, True, False
         self.samples_done = 0
         self.cur = None
@@ -541,6 +556,7 @@ class StatisticsAccumulator:
         self.rules |= other.rules
         self.block_traj += other.block_traj
         self.block_expl += other.block_expl
+        self.block_first += other.block_first
         self.util_expl += other.util_expl
         self.util_count += other.util_count
         self.util_zero &= other.util_zero
@@ -554,11 +570,12 @@ class StatisticsAccumulator:
         alt, factor, exact = alternative_rule(r, L)
         self.rules.add(rule_name(r))
         first_block = len(self.blocks["windows"])
-        for _ in edges[:-1]:
+        for edge in edges[:-1]:
             for kind in self.blocks:
                 self.blocks[kind].append(Folder(self.cols[kind]))
             self.block_traj.append(idx)
             self.block_expl.append(exploratory)
+            self.block_first.append(int(edge) * L)  # a block's samples run from its first window's start
         self.cur = dict(k=int(k), edges=np.asarray(edges), w=int(edges[-1]), r=r, alt=alt, factor=factor,
                         exact=exact, first_block=first_block, exploratory=exploratory, next=0, buf=None, idx=idx,
                         fresh=None if sx is None else self.fresh_noise(idx, sx, su, sxi, k))
@@ -753,6 +770,7 @@ class StatisticsAccumulator:
             windows=f["windows"], utility=f["utility"], gain=f["gain"], linear_factors=f["linear"],
             policy=f["policy"], specification=f["specification"], **t,
             block_trajectory=np.array(self.block_traj, int), block_exploratory=np.array(self.block_expl, bool),
-            noise=noise, samples=samples, exploratory_utility=self.util_expl, has_probe=has_probe,
+            block_first_sample=np.array(self.block_first, int), noise=noise, samples=samples,
+            exploratory_utility=self.util_expl, has_probe=has_probe,
             trajectory_names=names, hold=dict(hold or {}),
             point_rows=None if self.point is None else self.point.result())

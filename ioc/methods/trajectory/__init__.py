@@ -77,7 +77,7 @@ from . import nlp
 from .data import prepare
 from .nlp import ACCEPTED, DEFAULT_IPOPT_OPTIONS, Setup
 from .symbolic import CHOL, FREE, tril_values
-from .uncertainty import influence
+from .uncertainty import deleted_answers, influence
 
 __all__ = ["OBJECTIVES", "DEFAULT_IPOPT_OPTIONS", "gain_family_dimension", "METHOD", "OPTIONS"]
 
@@ -645,5 +645,12 @@ def _influence(problem, result):
     return influence(problem, result)
 
 
+def _deleted(problem, result, groups, weight):
+    """The certificate's deleted-group answers from the fit's own linearisation (:mod:`.uncertainty`)."""
+    if result.N is not None:  # its cross term is held fixed by the certificate (a model-based fit)
+        raise NotIdentifiableError("trajectory: the linearisation of a fit with a cross term is not implemented")
+    return deleted_answers(problem, result, groups, weight)
+
+
 METHOD = Method("trajectory", "CasADi/IPOPT fit of inputs, states and utility", model_based=True, needs_probe=False,
-                options=OPTIONS, solve=_solve, discrete=True, influence=_influence)
+                options=OPTIONS, solve=_solve, discrete=True, influence=_influence, deleted=_deleted)

@@ -40,14 +40,14 @@ from functools import cached_property
 
 import numpy as np
 
-from ...core.linalg import vech, vech_size
+from ...core.linalg import unvech, vech, vech_size
 from ...equations.influence import BLOCK_LEVERAGE, Influence, leverage_corrected
 from ...errors import IOCError
 from ...statistics.moments import sample_rows
 from .symbolic import riccati_sx, sym_sx, vech_col
 
-__all__ = ["GaussNewton", "gauss_newton", "tangent", "influence", "sandwich_clusters", "IDENTIFIABILITY_RTOL",
-           "CLUSTER_SPAN"]
+__all__ = ["GaussNewton", "gauss_newton", "tangent", "influence", "deleted_answers", "sandwich_clusters",
+           "IDENTIFIABILITY_RTOL", "CLUSTER_SPAN"]
 
 #: The Gauss–Newton information counts as singular below this condition (of its column-scaled square root).
 IDENTIFIABILITY_RTOL = 1e-7
@@ -321,6 +321,54 @@ def cluster_influence(M: np.ndarray, r: np.ndarray, cluster: np.ndarray, leverag
     return -np.einsum("bri,br->bi", Mb, rc) @ A
 
 
+def _regular(G: np.ndarray) -> np.ndarray:
+    """``G``, or an :class:`~ioc.errors.IOCError` where the Gauss–Newton information is singular."""
+    col = np.sqrt(np.diag(G))
+    ev = np.linalg.eigvalsh(G / np.outer(col, col)) if col.min() > 0 else np.zeros(1)
+    if ev[0] <= IDENTIFIABILITY_RTOL ** 2 * ev[-1]:
+        cond = np.sqrt(ev[-1] / max(ev[0], 1e-300))
+        raise IOCError(f"its Gauss–Newton information is singular (condition {cond:.1e} of its square root): the "
+                       "data leave a direction of the cost open")
+    return G
+
+
+def deleted_answers(problem, result, groups, weight: float) -> list:
+    """``[(S, R)]``: the fit with each group of samples weighted by ``weight``, by its Gauss–Newton linearisation.
+
+    The certificate's replicates of the trajectory fit (:func:`ioc.assess.certificate.certify`): a
+    convex reference's changes added to the answer follow the reference's own estimator, which
+    tracks the data's gain estimate more closely than this fit does, and so miss the difference
+    between the two that the gain figure measures. With every sample's weight ``w_i`` (``weight`` in
+    the group, else 1) the linearised fit solves ``(Σ w_i M_i'M_i) α = -Σ w_i M_i'r_i``; the change is
+    that step less the whole data's (about zero at the optimum), mapped to ``θ`` by ``T``. The
+    terms' balancing weights stay the fit's (a deletion's change of them is not the estimator's error).
+
+    ``groups``: sample indices into the trajectories stacked in order (``Statistics.block_samples``).
+
+    Raises
+    ------
+    IOCError
+        What :func:`gauss_newton` refuses, or a singular Gauss–Newton information.
+    """
+    gn = gauss_newton(problem, result)
+    M, G = gn.M, _regular(gn.information())
+    scores = gn.scores()
+    total = scores.sum(axis=0)
+    base = np.linalg.solve(G, -total)
+    n, m = problem.n, problem.m
+    pn = vech_size(n)
+    theta = np.concatenate([vech(result.S), vech(result.R)])[:gn.J.shape[-1]]
+    out = []
+    for idx in groups:
+        Mg = M[idx].reshape(-1, M.shape[-1])
+        cut = 1.0 - weight
+        step = np.linalg.solve(G - cut * (Mg.T @ Mg), -(total - cut * scores[idx].sum(axis=0))) - base
+        th = theta + gn.T @ step
+        R = unvech(th[pn:], m) if th.size > pn else np.asarray(result.R, float)
+        out.append((unvech(th[:pn], n), R))
+    return out
+
+
 def _correction(leverage) -> str:
     power = 0.5 if leverage is True else float(leverage or 0.0)
     return {0.0: "CR1", 0.5: "CR2", 1.0: "CR3"}.get(power, f"(I - H)^-{power:g}")
@@ -343,13 +391,7 @@ def influence(problem, result, leverage: bool | float = BLOCK_LEVERAGE, face: bo
 
     gn = gauss_newton(problem, result, face)
     M = gn.M
-    G = gn.information()
-    col = np.sqrt(np.diag(G))
-    ev = np.linalg.eigvalsh(G / np.outer(col, col)) if col.min() > 0 else np.zeros(1)
-    if ev[0] <= IDENTIFIABILITY_RTOL ** 2 * ev[-1]:
-        cond = np.sqrt(ev[-1] / max(ev[0], 1e-300))
-        raise IOCError(f"its Gauss–Newton information is singular (condition {cond:.1e} of its square root): the "
-                       "data leave a direction of the cost open")
+    _regular(gn.information())
     cluster, c = sandwich_clusters(gn.scores(), gn.trajectory)
     IF = cluster_influence(M, gn.r, cluster, leverage) @ gn.T.T
     n, m = problem.n, problem.m
