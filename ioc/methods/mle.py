@@ -341,14 +341,16 @@ def _segment(tr, a: int, b: int):
     return lk.Track(tr.X[a:b], tr.U[a:b], tr.V[a:b], tr.xi[keep], tr.rows[keep] - a, tr.q[a:b - 1], tr.h)
 
 
-def _partition(des, model_free: bool, budget: int, cross: bool = False) -> list:
+def _partition(des, shared_layout, budget: int) -> list:
     """The design itself when its Jacobian fits in ``budget`` entries, else contiguous blocks of it that do.
 
-    A trajectory too long for the budget alone is cut into segments (each fitted from its own initial
-    state: the link across the cut is the only information lost); the pieces are then grouped in order.
+    ``shared_layout``: the parameters every block shares (a :class:`~ioc.equations.likelihood.Layout` without
+    trajectories: the cost, the system if free, the operating point). A trajectory too long for the budget
+    alone is cut into segments (each fitted from its own initial state: the link across the cut is the only
+    information lost); the pieces are then grouped in order.
     """
     n, m = des.n, des.m
-    shared = n * (n + 1) // 2 + m * (m + 1) // 2 + (n * m if cross else 0) + (n * n + n * m if model_free else 0)
+    shared = shared_layout.size
 
     def rows(tracks):
         return sum(tr.X.shape[0] * (n + m) + tr.rows.size for tr in tracks)
@@ -488,9 +490,9 @@ def _solve(problem) -> IOCResult:
     problem.progress(0, 1, "warm start")
     whole = lk.design(dataset, problem.hold, who="mle")
     budget = JACOBIAN_BUDGET if o.get("jacobian_budget") is None else int(o["jacobian_budget"])
-    models = [_Model(problem, model_free, des, whole.has_utility, cross, offset)
-              for des in _partition(whole, model_free, budget, cross)]
     lay_z = lk.Layout(n, m, 0, model_free, cross=cross, offset=offset)  # shared: the cost[, A, B][, x*, u*, ξ₀]
+    models = [_Model(problem, model_free, des, whole.has_utility, cross, offset)
+              for des in _partition(whole, lay_z, budget)]
     starts, notes = [], []
     if o.get("S0") is not None or o.get("R0") is not None or o.get("warm_start") in (None, "none"):
         from ..data.model import matrix_option
