@@ -66,3 +66,29 @@ def test_operating_point_called_directly_runs_on_one_blas_thread(monkeypatch):
     monkeypatch.setattr(offset, "_operating_point", spy)
     offset.operating_point(ioc.get_scenario("f16-nondiagonal").dataset())
     assert seen and seen[0] and all(n == 1 for n in seen[0])
+
+
+def test_the_statistics_hold_fresh_noise_for_a_few_chunks_not_the_record(monkeypatch):
+    # the fresh-noise draws are made per block of a chunk's samples and were kept for 48 blocks: the whole
+    # record's (40 bytes a sample at n = 3, m = 1) up to 2·10⁶ samples; chunks walk forwards, so a block
+    # before the current chunk's stencil is never read again
+    import ioc.statistics.blocks as blocks
+    from ioc.statistics.blocks import compute_statistics
+    from ioc.statistics.noise import estimate_noise
+
+    # both halves on this thread (the same statistics to the bit): a second thread's lag would move the peak
+    monkeypatch.setattr(blocks, "THREADED_SAMPLES", 10 ** 12)
+    grow, stats = {}, {}
+    with one_blas_thread():
+        for samples in (60_000, 180_000):
+            ds = _long_dataset(samples)
+            data = sum(a.nbytes for tr in ds for a in (tr.t, tr.X, tr.U, tr.V, tr.xi) if a is not None)
+            noise = estimate_noise(ds)  # given: the accumulation's own memory alone is measured
+            first = compute_statistics(ds, noise=noise)  # the dataset's cached arrays made (its U - V, its hold)
+            grow[samples] = data, _peak(lambda ds=ds, noise=noise, samples=samples: stats.update(
+                {samples: compute_statistics(ds, noise=noise)}))
+            # the draws are the same however long they are kept
+            np.testing.assert_array_equal(stats[samples].windows_noise, first.windows_noise)
+            np.testing.assert_array_equal(stats[samples].specification_antithetic, first.specification_antithetic)
+    (d0, p0), (d1, p1) = grow.values()
+    assert p1 - p0 < 0.3 * (d1 - d0), grow

@@ -296,8 +296,10 @@ class _Noise:
 
     def _draws(self, j, draw=0):
         if (draw, j) not in self._cache:
-            if len(self._cache) > 3 * MAX_NOISE_DRAWS:  # chunks walk forwards: older blocks are not asked for again
-                self._cache.pop(min(self._cache, key=lambda dj: dj[1]))
+            # chunks walk forwards, each from its stencil's first sample (in the block before its first): older
+            # blocks are not asked for again. Kept, a 10⁶-sample trajectory's draws held 40 MB (issue 32).
+            for old in [dj for dj in self._cache if dj[1] < j - 1]:
+                del self._cache[old]
             # the first draw keeps its generators; the further ones (:func:`noise_draws`) have their own
             key = [*self.key] if draw == 0 else [*self.key, NOISE_DRAW_KEY, draw]
             size = self.block if draw == 0 or self.samples is None else min(self.block, self.samples - j * self.block)
