@@ -180,43 +180,52 @@ class HoldRegressions:
         self.cur = None
 
     def _intervals(self, t, X, U, W, g0, c):
-        j = np.arange(c["next_j"], g0 + t.size - 1) - g0  # intervals j .. j+1 inside the buffer
-        if not j.size:
+        j0, j1 = c["next_j"] - g0, t.size - 1  # intervals j .. j+1 inside the buffer, j0 <= j < j1
+        if j1 <= j0:
             return
-        Xm = (X[j] + X[j + 1]) / 2
-        dX = X[j + 1] - X[j]
-        dW = W[j + 1] - W[j]
-        rows = np.hstack([Xm, W[j], dW, U[j], dX])
-        even = ((j + g0) // HALF_BLOCK) % 2 == 0  # runs of intervals: their noise telescopes, as the full set's
+        # the intervals are consecutive: slices (views), not gathers of every sample (issue 32)
+        now, nxt = slice(j0, j1), slice(j0 + 1, j1 + 1)
+        Xm = (X[now] + X[nxt]) / 2
+        dX = X[nxt] - X[now]
+        dW = W[nxt] - W[now]
+        rows = np.hstack([Xm, W[now], dW, U[now], dX])
+        even = ((np.arange(j0, j1) + g0) // HALF_BLOCK) % 2 == 0  # runs of intervals: their noise telescopes
         self.ident["even"].add(rows[even])
         self.ident["odd"].add(rows[~even])
-        self.probe[:2] += [float(np.sum(W[j] ** 2)), float(np.sum(dW ** 2))]
+        self.probe[:2] += [float(np.sum(W[now] ** 2)), float(np.sum(dW ** 2))]
         c["next_j"] = g0 + t.size - 1
 
     def _windows(self, t, X, W, g0, c):
         L = DETECT_WINDOW
-        a = np.arange(c["next_a"], g0 + t.size - L - 1) - g0  # windows a .. a+L, stencils a-1 .. a+L+1
-        if not a.size:
+        a0, a1 = c["next_a"] - g0, t.size - L - 1  # windows a .. a+L (a0 <= a < a1), stencils a-1 .. a+L+1
+        if a1 <= a0:
             return
-        b = a + L
-        h = ((t[b] - t[a]) / L)[:, None]
+
+        def at(shift):  # the samples a + shift of every window: a slice (a view), not a gather (issue 32)
+            return slice(a0 + shift, a1 + shift)
+
+        A, B = at(0), at(L)
+        h = ((t[B] - t[A]) / L)[:, None]
         XW = np.hstack([X, W])
         trap = np.vstack([np.zeros((1, XW.shape[1])), np.cumsum((XW[1:] + XW[:-1]) / 2, axis=0)])
         n = X.shape[1]
-        T = trap[b] - trap[a]
-        Ix = h * (T[:, :n] - (X[b + 1] - X[b - 1] - X[a + 1] + X[a - 1]) / 24)
-        rows = np.hstack([Ix, h * T[:, n:], h * (W[b] - W[a]), h * (W[b + 1] - W[b - 1] - W[a + 1] + W[a - 1]),
-                          X[b] - X[a]])
-        d2 = W[a + 1] - 2 * W[a] + W[a - 1]  # at every start once: the probe's higher differences
-        d3 = W[a + 2] - 3 * W[a + 1] + 3 * W[a] - W[a - 1]
+        T = trap[B] - trap[A]
+        Ix = h * (T[:, :n] - (X[at(L + 1)] - X[at(L - 1)] - X[at(1)] + X[at(-1)]) / 24)
+        # the rows as column blocks: a folder copies each into its buffer once (no stacked copy)
+        rows = (Ix, h * T[:, n:], h * (W[B] - W[A]), h * (W[at(L + 1)] - W[at(L - 1)] - W[at(1)] + W[at(-1)]),
+                X[B] - X[A])
+        d2 = W[at(1)] - 2 * W[A] + W[at(-1)]  # at every start once: the probe's higher differences
+        d3 = W[at(2)] - 3 * W[at(1)] + 3 * W[A] - W[at(-1)]
         self.probe[2:] += [float(np.sum(d2 ** 2)), float(np.sum(d3 ** 2))]
-        blocks = (a + g0) // self.block
+        blocks = (np.arange(a0, a1) + g0) // self.block
         cuts = np.flatnonzero(np.diff(blocks)) + 1
-        for r, blk in zip(np.split(rows, cuts), blocks[np.r_[0, cuts]]):
-            key = (c["key"], int(blk))
+        edges = np.r_[0, cuts, blocks.size]
+        cols = sum(P.shape[1] for P in rows)
+        for r0, r1 in zip(edges[:-1], edges[1:]):
+            key = (c["key"], int(blocks[r0]))
             if key not in self.detect:
-                self.detect[key] = Folder(rows.shape[1])
-            self.detect[key].add(r)
+                self.detect[key] = Folder(cols)
+            self.detect[key].add(tuple(P[r0:r1] for P in rows))
         c["next_a"] = g0 + t.size - L - 1
 
     def merge(self, other: HoldRegressions) -> HoldRegressions:
@@ -616,7 +625,7 @@ def _dataset_hold(dataset, hold, rule, discrete):
         for a in range(0, tr.k, PIECE_SAMPLES):
             b = a + PIECE_SAMPLES
             regs.add(tr.t[a:b], tr.X[a:b], tr.U[a:b], None if V is None else V[a:b])
-            gain.add(np.hstack([tr.X[a:b], tr.expert_input[a:b]]))
+            gain.add((tr.X[a:b], tr.expert_input[a:b]))  # column blocks: folded as stacked, never stacked
         regs.end()
     R = gain.factor
     K = None
