@@ -393,7 +393,8 @@ def _difference_scale(t: np.ndarray, Y: np.ndarray) -> np.ndarray:
         for d, L in local.items():
             scale = np.mean(L, axis=0) / MEDIAN_CHI2_1_LOCAL
             if few.any():  # the record's median square, read only where it is used
-                scale[few] = np.median(diffs[d][:, few] ** 2, axis=0) / MEDIAN_CHI2_1
+                # by row of the transpose: np.median partitions contiguous rows, not gathered strided columns
+                scale[few] = np.median(diffs[d].T[few] ** 2, axis=1) / MEDIAN_CHI2_1  # (the same numbers)
             best = np.minimum(best, np.sqrt(scale))
     else:
         for d, e in diffs.items():
