@@ -6,6 +6,8 @@ of rows merge by one more QR of their stacked factors (docs/design.md §6.6).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from .linalg import canonical_factor
@@ -46,7 +48,16 @@ def fold(R: np.ndarray, M) -> np.ndarray:
     qr, _, _, info = lapack.dgeqrf(buf, overwrite_a=True)
     if info:
         raise np.linalg.LinAlgError(f"QR failed (dgeqrf info {info})")
-    return np.triu(qr[:min(qr.shape[0], cols)])
+    k = min(qr.shape[0], cols)
+    return np.where(_below_diagonal(k, cols), 0.0, qr[:k])  # np.triu's result, its mask made once per shape
+
+
+@functools.lru_cache(maxsize=64)
+def _below_diagonal(rows: int, cols: int) -> np.ndarray:
+    """The entries below the diagonal of a ``rows × cols`` matrix (read-only; np.triu builds it on every call)."""
+    mask = np.tri(rows, cols, -1, dtype=bool)
+    mask.setflags(write=False)
+    return mask
 
 
 class Folder:
