@@ -343,7 +343,7 @@ def specification_rows(X, U, V, U_rows, mask, blocks: bool = False):
     """
     W = U if V is None else U - V
     probe = np.zeros_like(U) if V is None else V
-    policy = (X, probe, X ** 3, W)
+    policy = (X, probe, X * X * X, W)  # products: ``X ** 3`` calls libm's pow for every entry (3x the time)
     if U_rows is None:
         return (policy if blocks else np.hstack(policy)), None
     sel = slice(None) if mask.all() else mask
