@@ -162,3 +162,47 @@ def test_the_kept_model_based_map_is_the_computed_one(dt, rng):
         got.M[0, 0] = np.nan  # the returned rows are the caller's own
     other = model_based_map(LinearSystem(A, B, dt), K + 1.0)
     assert np.all(np.isfinite(other.M)) and np.abs(other.M - optimality_map(Ab, Bb, bal.gain(K), dt)).max() > 0
+
+
+def _deleted_refits(ds, method, options, groups=5):
+    """The fit, and ``(shared, own)`` refits on deleted-group statistics: with the fit's rank decisions, and
+    deciding them."""
+    from ioc.assess import certificate
+    from ioc.assess.jackknife import DELETED_KINDS, STEP, Deletions, group_blocks
+    from ioc.methods import get_method
+    from ioc.methods.problem import prepare
+
+    spec = get_method(method)
+    problem, _ = prepare(ds, spec, spec.validate(options), None)
+    fit = spec.solve(problem)
+    st = problem.statistics()
+    index, _ = group_blocks(st)
+    deletions = Deletions(st, DELETED_KINDS, groups=index)
+    pairs = []
+    for idx in index[::max(len(index) // groups, 1)]:
+        deleted = deletions.statistics(idx, 1.0 - STEP)
+        pairs.append(tuple(certificate._refit(problem, spec, problem.options, deleted, ranks=ranks, full=True)
+                           for ranks in (fit.extras["ranks"], None)))
+    return fit, pairs
+
+
+@pytest.mark.parametrize("name, utility", [("f16-nondiagonal", True), ("two-mass-100hz", True),
+                                           ("f16-nondiagonal", False)])
+def test_refits_with_the_fits_rank_decisions_are_the_refits_that_decide_them(name, utility):
+    ds = _noisy(name)
+    if not utility:  # the window equations alone: a family of one direction (the scale), fixed by the rule
+        from ioc.data.dataset import Dataset
+        from ioc.data.model import Trajectory
+
+        ds = Dataset(tuple(Trajectory(tr.t, tr.X, tr.U, tr.V, None, name=tr.name) for tr in ds.trajectories),
+                     ds.system, dict(ds.meta), ds.dt)
+    fit, pairs = _deleted_refits(ds, "oneshot", {} if utility else {"normalize": "trace"})
+    assert pairs
+    for shared, own in pairs:
+        assert shared is not None and own is not None
+        assert shared.diagnostics["combined_rank"] == own.diagnostics["combined_rank"]
+        for X, Y in ((shared.S, own.S), (shared.R, own.R)):
+            assert np.abs(X - Y).max() <= 1e-10 * np.abs(Y).max()
+        # a refit of statistics near the fit's: the same ranks as the fit's own
+        assert {k: own.extras["ranks"][k] for k in ("columns", "rank", "lin")} == {
+            k: fit.extras["ranks"][k] for k in ("columns", "rank", "lin")}

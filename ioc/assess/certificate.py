@@ -276,18 +276,22 @@ def _cross_fitted(problem, spec) -> bool:
     return bool(problem.options.get("cross_fitted")) and not spec.model_based
 
 
-def _refit(problem, spec, options, stats, system=None):
+def _refit(problem, spec, options, stats, system=None, ranks=None, full=False):
     """``(S, R)`` of the method on ``stats`` instead of the data's own statistics (None if it refuses).
 
     ``system``, when given, replaces the problem's (a refit on a moved ``[A B]``). A refit with a
-    cross term gives ``(S, R, N)``.
+    cross term gives ``(S, R, N)``. ``ranks``: the rank decisions of the fit repeated (``extras["ranks"]``,
+    :class:`ioc.methods.problem.Problem`), which the refit takes. ``full``: the result itself.
     """
     if system is not None:
         problem = replace(problem, system=system)
     try:
-        res = replace(problem.with_statistics(stats), answer_only=True).solve_with(spec, options)  # S, R read alone
+        # S, R read alone
+        res = replace(problem.with_statistics(stats), answer_only=True, ranks=ranks).solve_with(spec, options)
     except (IOCError, np.linalg.LinAlgError, ValueError):
         return None
+    if full:
+        return res
     if options.get("cross") and res.N is not None:
         return res.S, res.R, res.N
     return res.S, res.R
@@ -297,25 +301,29 @@ def _refit(problem, spec, options, stats, system=None):
 # the certificate
 # --------------------------------------------------------------------------------------------
 
-def _answers(problem, spec, S, R):
+def _answers(problem, spec, S, R, ranks=None):
     """``answer(stats, system=None) -> (S', R')``: the fit repeated on other statistics (and, where
     given, another system); None where refused.
 
     The method itself where it works from the statistics alone and is cheap; else a convex
     reference on the same data path, whose change is added to the method's answer (a delta).
+    Every refit takes the rank decisions of the fit it repeats (``ranks``, the fit's own; for a
+    reference, those of its fit on the data's statistics): the same identifiable directions.
     """
     ref, opts = reference(problem, spec, S, R, allow_self=spec.name not in _SLOW_ITERATIONS)
     if ref is None:
         return None, None, None
     cross = _cross_fitted(problem, spec) and not ref.model_based
     if ref is spec and not cross:
-        return (lambda st, system=None: _refit(problem, spec, opts, st, system)), spec, None
-    base = _refit(problem, ref, opts, problem.statistics())
-    if base is None:
+        return (lambda st, system=None: _refit(problem, spec, opts, st, system, ranks)), spec, None
+    res = _refit(problem, ref, opts, problem.statistics(), full=True)
+    if res is None:
         return None, ref, None
+    base = (res.S, res.R, res.N) if opts.get("cross") and res.N is not None else (res.S, res.R)
+    ranks = res.extras.get("ranks")
 
     def answer(st, system=None):  # the reference's change added to the answer (N: zero at the answer, here)
-        SR = _refit(problem, ref, opts, st, system)
+        SR = _refit(problem, ref, opts, st, system, ranks)
         if SR is None:
             return None
         moved = (S + SR[0] - base[0], R + SR[1] - base[1])
@@ -518,7 +526,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     offset = {}
     system_spread = None
     if stats is not None:
-        answer, ref, ref_base = _answers(problem, spec, S, R)
+        answer, ref, ref_base = _answers(problem, spec, S, R, result.extras.get("ranks"))
         if answer is None:
             notes.append("no convex reference method applies to these data: the tolerances hold the arithmetic only")
         else:

@@ -268,7 +268,7 @@ NOISE_MULTIPLE = 1.0
 
 
 def solve_with_nullspace(M, b=None, rtol: float = 1e-9, refine: int = 2, groups=None,
-                         col_scales=None, perturbations=None, capped=None) -> NullSpace:
+                         col_scales=None, perturbations=None, capped=None, rank: int | None = None) -> NullSpace:
     """Solve ``M θ ≈ b`` exactly where consistent and return the directions the equations leave open.
 
     Rows and columns are Ruiz-equilibrated first (scale-aware tolerance: a singular value
@@ -281,7 +281,8 @@ def solve_with_nullspace(M, b=None, rtol: float = 1e-9, refine: int = 2, groups=
     ``perturbations``: what the data's noise and quadrature error do to ``M`` (matrices with its
     columns); a direction counts only where its singular value exceeds ``NOISE_MULTIPLE`` times
     what they put along it (:func:`determined_count`), so noise cannot make an open direction
-    look determined.
+    look determined. ``rank``, when given, is that decision taken before (a certificate's refit takes its
+    fit's: the same identifiable directions), and ``perturbations`` are not read.
     """
     M = np.asarray(M, float)
     b = np.zeros(M.shape[0]) if b is None else np.asarray(b, float)
@@ -293,7 +294,7 @@ def solve_with_nullspace(M, b=None, rtol: float = 1e-9, refine: int = 2, groups=
     Ms = M * r[:, None] * c[None, :]
     bs = b * r
     U, sv, Vt = np.linalg.svd(Ms, full_matrices=Ms.shape[0] < Ms.shape[1])  # Vt is square either way
-    rank = determined_count(sv, Vt, rtol, perturbations, r, c)
+    rank = determined_count(sv, Vt, rtol, perturbations, r, c) if rank is None else min(int(rank), int(np.sum(sv > 0)))
     Ur, Vr, sr = U[:, :rank], Vt[:rank].T, sv[:rank]
 
     def lsq(rhs):

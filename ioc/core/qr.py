@@ -14,10 +14,21 @@ __all__ = ["qr_factor", "fold", "Folder", "FOLD_ROWS"]
 
 
 def qr_factor(M: np.ndarray, cols: int) -> np.ndarray:
-    """Upper-triangular factor of the rows ``M`` (``min(rows, cols) × cols``)."""
+    """Upper-triangular factor of the rows ``M`` (``min(rows, cols) × cols``), with a non-negative diagonal."""
     if M.shape[0] == 0:
         return np.zeros((0, cols))
-    return canonical_factor(np.linalg.qr(M, mode="r"))
+    from scipy.linalg import lapack
+
+    # LAPACK's dgeqrf on one Fortran copy: numpy's ``qr(mode="r")`` takes about twice as long on the certificate's
+    # small factors (a few dozen rows), most of it in its own checks and copies
+    qr, _, _, info = lapack.dgeqrf(np.asarray(M, float))
+    if info:
+        raise np.linalg.LinAlgError(f"QR failed (dgeqrf info {info})")
+    R = np.triu(qr[:min(qr.shape[0], qr.shape[1])])
+    d = np.sign(np.diagonal(R))
+    d[d == 0] = 1.0
+    R *= d[:, None]
+    return R
 
 
 #: Rows per Householder QR: a few thousand rows of a few dozen columns stay in cache (docs/design.md §6.6).

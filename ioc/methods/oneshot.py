@@ -231,9 +231,17 @@ def _solve(problem) -> IOCResult:
     Rf = problem.reduced_moments()
     Ru = problem.reduced_cross_utility() if cross else problem.reduced_utility()
     moments_seconds = time.perf_counter() - t_m
-    pe = check_persistent_excitation(st.has_probe, Rf, K_hat, "oneshot", noise=problem.relative_noise()["windows"])
-    warnings += [w for w in (pe.warning("oneshot", data_error=_data_error(problem)),) if w]
-    perturbed = problem.perturbations()
+    # a certificate's refit takes the fit's rank decisions (Problem.ranks): the statistics it repeats the fit
+    # on are the fit's with part of a group moved, so the identifiable directions are the fit's. Deciding
+    # them against the data's noise again was most of a refit's time (six SVDs, four noise projections).
+    decided = problem.ranks if problem.answer_only and problem.ranks is not None else None
+    ranks = {"columns": None, "lin": []}
+    if decided is not None:
+        pe = None  # the fit's regressor passed the persistent-excitation test, and the refit's directions are its
+    else:
+        pe = check_persistent_excitation(st.has_probe, Rf, K_hat, "oneshot",
+                                         noise=problem.relative_noise()["windows"])
+        warnings += [w for w in (pe.warning("oneshot", data_error=_data_error(problem)),) if w]
     # a certificate's refit reads S and R alone: the diagnostics' fixed-point rank report is left out (the
     # conditioning below stays: the margin member reads it)
     fp = None if problem.answer_only else fixed_point_rank(Rf, K_hat, rtol=rtol,
@@ -241,10 +249,23 @@ def _solve(problem) -> IOCResult:
     has_utility = Ru is not None
     problem.progress(1, 3, "least squares")
 
-    def noise_of(weight):
+    def noise_of(weight, needed=False):
         """What the data's noise and quadrature error do to the system at this weight (the rank's floor)."""
+        if decided is not None and not needed:  # the ranks are the fit's: nothing reads the noise
+            return None
+        perturbed = problem.perturbations()
         return fixed_point_utility_perturbations(st, K_hat, [Kp for kind, _, Kp in perturbed if kind == "noise"],
                                                  (wn, un), weight, has_utility, bool(cross))
+
+    def solve_ls(M, b, col_scales, dM, weight):
+        """The least squares at the fit's rank decision where a refit has one, else decided against ``dM``."""
+        i = len(ranks["lin"])
+        given = decided["lin"][i] if decided is not None and i < len(decided["lin"]) else None
+        if given is None and dM is None and decided is not None:  # a solve the fit did not make
+            dM = noise_of(weight, needed=True)
+        lin = solve_with_nullspace(M, b, rtol=rtol, col_scales=col_scales, perturbations=dM, rank=given)
+        ranks["lin"].append(lin.rank)
+        return lin
 
     # (1)–(2) as one scaled least-squares system and its null space (blocks scaled to unit size;
     # a numeric utility_weight is relative to plain stacking of the two blocks).
@@ -254,7 +275,14 @@ def _solve(problem) -> IOCResult:
         weight = float(utility_weight) * un / wn
         M, b, col_scales, _ = fixed_point_utility_system(Rf, Ru, K_hat, weight, bool(cross))
     dM = noise_of(weight)
-    rank, sv, _ = numerical_rank(M, rtol=rtol, scales=col_scales, perturbations=dM)
+    if decided is not None and decided.get("columns") == M.shape[1]:
+        rank = decided["rank"]
+    else:
+        if decided is not None:  # the fit's decisions are of another system (a cross term): decide afresh
+            decided = None
+            dM = noise_of(weight)
+        rank, sv, _ = numerical_rank(M, rtol=rtol, scales=col_scales, perturbations=dM)
+    ranks.update(columns=M.shape[1], rank=rank)
     # directions (1) can never fix (with N free, any stabilising gain is optimal for some cost)
     structural = (undetermined_with_cross(n, m) if cross else undetermined_from_gain(n, m)) + 1
     if has_utility:
@@ -265,7 +293,8 @@ def _solve(problem) -> IOCResult:
         family = open_dirs - 1  # less the scale, which the normalisation fixes
     diagnostics = {
         "windows": st.windows.count, "window": st.window, "quadrature": st.rule, "utility_samples": st.utility_count,
-        "persistent_excitation": pe.as_dict(), "fixed_point_rank": None if fp is None else fp.as_dict(),
+        "persistent_excitation": None if pe is None else pe.as_dict(),
+        "fixed_point_rank": None if fp is None else fp.as_dict(),
         "combined_rank": {"rank": rank, "needed": M.shape[1]}, "undetermined": int(family),
         "undetermined_formula": undetermined_with_cross(n, m) if cross else undetermined_from_gain(n, m),
         "normalize": normalize, "cross": cross,
@@ -292,7 +321,7 @@ def _solve(problem) -> IOCResult:
     # without utility the scale is free: a fixed R of unit size, rescaled onto the user's afterwards
     R_solve = R_fixed if (R_fixed is None or has_utility) else R_fixed / np.linalg.norm(R_fixed)
 
-    lin = solve_with_nullspace(M, b, rtol=rtol, col_scales=col_scales, perturbations=dM)
+    lin = solve_ls(M, b, col_scales, dM, weight)
     if has_utility and lin.dimension == 0 and utility_weight == "auto":
         # Two-step weighting by each block's residual level (per original row).
         pw = Rf.shape[0]
@@ -303,18 +332,22 @@ def _solve(problem) -> IOCResult:
         weight = factor
         M, b, col_scales, _ = fixed_point_utility_system(Rf, Ru, K_hat, weight, bool(cross))
         dM = noise_of(weight)  # the same decision after the reweighting, against its own noise
-        lin = solve_with_nullspace(M, b, rtol=rtol, col_scales=col_scales, perturbations=dM)
+        lin = solve_ls(M, b, col_scales, dM, weight)
         if lin.dimension:
             raise NotIdentifiableError(
                 f"oneshot: not identifiable: after weighting the utility rows against the window equations, "
                 f"the noise of the data leaves {lin.dimension} of {M.shape[1]} directions undetermined; measure the "
                 "utility on more (or better-excited) samples, or lower the noise", dimension=int(lin.dimension))
     diagnostics["utility_weight"] = weight * wn / un if has_utility else None  # relative to plain stacking
-    rank_w, sv_w, _ = numerical_rank(M, rtol=rtol, scales=col_scales, perturbations=dM)
-    diagnostics["condition"], note = conditioning_warning("oneshot", "least-squares system (windows and utility)",
-                                                          sv_w, rank_w, limit=0.01 / _data_error(problem))
-    if note:
-        warnings.append(note)
+    if decided is not None:  # a refit's answer alone: the conditioning is the fit's (the margin member reads it)
+        diagnostics["condition"] = decided["condition"]
+    else:
+        rank_w, sv_w, _ = numerical_rank(M, rtol=rtol, scales=col_scales, perturbations=dM)
+        diagnostics["condition"], note = conditioning_warning(
+            "oneshot", "least-squares system (windows and utility)", sv_w, rank_w, limit=0.01 / _data_error(problem))
+        if note:
+            warnings.append(note)
+    ranks["condition"] = diagnostics["condition"]
     used, status, solver_name, solve_seconds = None, "optimal", "lstsq", 0.0
     not_optimal = False  # proved: no cost in the cones solves the equations
     face_rtol = 0.0      # the margin member's shortfall from the cone (within the data's error)
@@ -480,10 +513,10 @@ def _solve(problem) -> IOCResult:
         diagnostics["K_source"] = "estimated expert gain K̂ (no system; the fixed point has K = K̂)"
         diagnostics["P_source"] = "least squares"
     diagnostics.update({"mode": used, "solver": solver_name, "status": status, "solve_seconds": solve_seconds,
-                        "pe_rank": pe.rank})
+                        "pe_rank": None if pe is None else pe.rank})
     problem.progress(3, 3, used)
     extras = {"least_squares": {"M": M, "b": b, "theta": theta, "K_hat": K_hat, "weight": weight, "wn": wn,
-                                "un": un}}
+                                "un": un}, "ranks": ranks}
     if free_cost is not None and used != "lstsq":
         extras["free_cost"] = free_cost
     return IOCResult("oneshot", S, R, P_out, K, converged=True, iterations=None, warnings=warnings,

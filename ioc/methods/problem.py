@@ -97,6 +97,10 @@ class Problem:
     point_rows : bool
         The statistics also fold the rows of the certificate's operating-point check
         (``compute_statistics(point=True)``): a certified fit without ``offset`` sets it.
+    ranks : dict or None
+        Rank decisions taken before, by the fit a certificate's refit repeats (a solver records them in
+        ``extras["ranks"]``): the refit of statistics near the fit's has the same identifiable
+        directions, so it takes them instead of deciding them against the data's noise again.
 
     Statistics of the data (window moments, their QR reduction, the utility rows, the expert
     gain) are computed on first use and cached, so a solver and the diagnostics never compute
@@ -114,6 +118,7 @@ class Problem:
     hold: str = "auto"
     answer_only: bool = False
     point_rows: bool = False
+    ranks: dict | None = None
 
     @property
     def n(self) -> int:
@@ -193,7 +198,8 @@ class Problem:
     def solve_with(self, spec, options=None):
         """Run ``spec``'s solver on this problem (with ``options`` instead of the problem's own)."""
         p = self if options is None else Problem(self.method, self.dataset, self.system, options, self.scaling,
-                                                 None, self._cache, self.seed, self.hold, self.answer_only)
+                                                 None, self._cache, self.seed, self.hold, self.answer_only,
+                                                 ranks=self.ranks)
         return spec.solve(p)
 
     def perturbations(self) -> list:
