@@ -206,3 +206,26 @@ def test_refits_with_the_fits_rank_decisions_are_the_refits_that_decide_them(nam
         # a refit of statistics near the fit's: the same ranks as the fit's own
         assert {k: own.extras["ranks"][k] for k in ("columns", "rank", "lin")} == {
             k: fit.extras["ranks"][k] for k in ("columns", "rank", "lin")}
+
+
+@pytest.mark.parametrize("name", ["f16-nondiagonal", "two-mass-100hz"])
+def test_the_batched_deleted_group_factors_are_those_of_their_own_rows(name):
+    from ioc.assess.jackknife import DELETED_KINDS, Deletions, group_blocks
+
+    st = compute_statistics(_noisy(name))
+    index, _ = group_blocks(st)
+    w = 0.9
+    batched = Deletions(st, DELETED_KINDS, groups=index).every(index, w)
+    alone = Deletions(st, DELETED_KINDS)  # no precomputed prefixes: each run reduced on its own
+    assert len(batched) == len(index)
+    for idx, got in list(zip(index, batched))[::8]:
+        one = alone.statistics(idx, w)
+        for kind in DELETED_KINDS:
+            f = getattr(st, kind)
+            # the rows themselves: every other block, and this run's at √w
+            rows = np.vstack([np.sqrt(w) * B if i in set(idx) else B for i, B in enumerate(f.blocks)])
+            _same_gram(getattr(got, kind).total, np.linalg.qr(rows, mode="r"))
+            R = getattr(got, kind).total
+            assert np.all(np.diagonal(R) >= 0) and np.allclose(R, np.triu(R), rtol=0, atol=0)
+            np.testing.assert_allclose(R, getattr(one, kind).total, rtol=0, atol=1e-12 * np.abs(R).max())
+        np.testing.assert_array_equal(got.linear, got.linear_factors.total)

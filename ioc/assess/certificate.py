@@ -542,8 +542,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             # a cross-term refit reads its utility rows from the specification factor: deleted too
             kinds = DELETED_KINDS + ("specification",) if _cross_fitted(problem, spec) else DELETED_KINDS
             deletions = Deletions(stats, kinds, groups=index)
-            for idx, h in zip(index, stratum):
-                st = deletions.statistics(idx, 1.0 - STEP)
+            for h, st in zip(stratum, deletions.every(index, 1.0 - STEP)):
                 Kg = problem.with_statistics(st).gain()
                 SR = answer(st)
                 if SR is None:
@@ -584,8 +583,8 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             spec_reps["utility-fit"] = [] if rows is None else list(rows)
         if "linear-policy" in spec_reps:
             deletions = Deletions(stats, ("policy",), groups=index)
-            vals = [figs.specification(deletions.statistics(idx, 1.0 - STEP), names=("linear-policy",)).get(
-                "linear-policy") for idx in index]
+            vals = [figs.specification(st, names=("linear-policy",)).get("linear-policy")
+                    for st in deletions.every(index, 1.0 - STEP)]
             if all(v is not None for v in vals):
                 spec_reps["linear-policy"] = [(v - base["linear-policy"]) / STEP for v in vals]
     spec_strata = np.asarray(spec_strata)

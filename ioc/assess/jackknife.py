@@ -70,6 +70,7 @@ class Deletions:
     def __init__(self, stats, kinds=DELETED_KINDS, groups=None):
         self.stats = stats
         self.parts = {}
+        self._kept = {}  # (a, b, weight): the statistics already computed (every()'s, or asked for before)
         for kind in kinds:
             f = getattr(stats, kind)
             if f is None:
@@ -78,13 +79,30 @@ class Deletions:
             # {index: factor of the blocks before it} and {index: factor of the blocks from it on}
             self.parts[kind] = (f, {0: np.zeros((0, d))}, {B: np.zeros((0, d))})
         if groups is not None:
-            starts = sorted({int(np.min(g)) for g in groups})
-            ends = sorted({int(np.max(g)) + 1 for g in groups}, reverse=True)
-            for kind in self.parts:
-                for a in starts:
-                    self._prefix(kind, a)
-                for b in ends:
-                    self._suffix(kind, b)
+            # each step's factors of every kind in one batched QR (they differ in width: padded with zero columns)
+            kinds = list(self.parts)
+            for a in sorted({int(np.min(g)) for g in groups}):
+                self._extend(kinds, a, True)
+            for b in sorted({int(np.max(g)) + 1 for g in groups}, reverse=True):
+                self._extend(kinds, b, False)
+
+    def _extend(self, kinds, i, before):
+        """The prefix (``before``) or suffix factors at block ``i`` of every kind, from the nearest known ones."""
+        todo, stacks = [], []
+        for kind in kinds:
+            f, prefix, suffix = self.parts[kind]
+            known = prefix if before else suffix
+            if i in known:
+                continue
+            if before:
+                k = max(j for j in known if j < i)
+                stacks.append(np.vstack([known[k], *f.blocks[k:i]]))
+            else:
+                k = min(j for j in known if j > i)
+                stacks.append(np.vstack([known[k], *f.blocks[i:k]]))
+            todo.append(kind)
+        for kind, R in zip(todo, _batched_factors(stacks, [self.parts[kind][0].d for kind in todo])):
+            self.parts[kind][1 if before else 2][i] = R
 
     def _prefix(self, kind, a):
         f, prefix, _ = self.parts[kind]
@@ -100,18 +118,72 @@ class Deletions:
             suffix[b] = qr_factor(np.vstack([suffix[k], *f.blocks[b:k]]), f.d)
         return suffix[b]
 
+    def _rows(self, kind, a, b, weight):
+        """The rows whose factor is the run ``[a, b)`` at ``weight``: ``[prefix_a; suffix_b; √w·(its blocks)]``."""
+        f = self.parts[kind][0]
+        pieces = [self._prefix(kind, a), self._suffix(kind, b)]
+        if weight > 0.0:
+            pieces += [np.sqrt(weight) * f.blocks[i] for i in range(a, b)]
+        return np.vstack(pieces)
+
+    def _made(self, a, b, weight, factors):
+        """The statistics of the run ``[a, b)`` from its factors of every kind (kept for :meth:`statistics`)."""
+        changes = {kind: BlockFactors(self.parts[kind][0].blocks, R, self.parts[kind][0].rows)
+                   for kind, R in factors.items()}
+        if "linear_factors" in changes:
+            changes["linear"] = changes["linear_factors"].total
+        st = self._kept[(a, b, float(weight))] = replace(self.stats, **changes)
+        return st
+
     def statistics(self, group, weight: float = 0.0):
         """The statistics with the blocks ``group`` (a contiguous run) given ``weight`` (0: left out)."""
         a, b = int(np.min(group)), int(np.max(group)) + 1
-        changes = {}
-        for kind, (f, _, _) in self.parts.items():
-            pieces = [self._prefix(kind, a), self._suffix(kind, b)]
-            if weight > 0.0:
-                pieces += [np.sqrt(weight) * f.blocks[i] for i in range(a, b)]
-            changes[kind] = BlockFactors(f.blocks, qr_factor(np.vstack(pieces), f.d), f.rows)
-        if "linear_factors" in changes:
-            changes["linear"] = changes["linear_factors"].total
-        return replace(self.stats, **changes)
+        if (a, b, float(weight)) in self._kept:
+            return self._kept[(a, b, float(weight))]
+        return self._made(a, b, weight, {kind: qr_factor(self._rows(kind, a, b, weight), f.d)
+                                         for kind, (f, _, _) in self.parts.items()})
+
+    def every(self, groups, weight: float = 0.0) -> list:
+        """:meth:`statistics` of each run in ``groups``, the factors of a kind for all of them in one batched QR.
+
+        The certificate asks for about 16 runs of each of four or five kinds: one LAPACK call per kind
+        instead of one per run and kind (each factor is :func:`ioc.core.qr.qr_factor`'s of the same rows,
+        to rounding).
+        """
+        runs = [(int(np.min(g)), int(np.max(g)) + 1) for g in groups]
+        todo = sorted({r for r in runs if (r[0], r[1], float(weight)) not in self._kept})
+        factors = {r: {} for r in todo}
+        for kind, (f, _, _) in self.parts.items() if todo else ():
+            rows = [self._rows(kind, a, b, weight) for a, b in todo]
+            for r, R in zip(todo, _batched_factors(rows, [f.d] * len(rows))):
+                factors[r][kind] = R
+        for (a, b), fs in factors.items():
+            self._made(a, b, weight, fs)
+        return [self._kept[(a, b, float(weight))] for a, b in runs]
+
+
+def _batched_factors(stacks: list, widths: list) -> list:
+    """:func:`ioc.core.qr.qr_factor` of each row set in ``stacks`` (of ``widths`` columns), by one stacked QR.
+
+    The row sets are padded with rows and trailing columns of zeros. Those change no Householder
+    step on the columns before them (zero rows stay zero; a zero column's reflector is the
+    identity), so each factor is the leading ``min(rows, width)`` rows and ``width`` columns of its
+    padded one's; the signs are made non-negative on the diagonal.
+    """
+    if not stacks:
+        return []
+    rows, d = max(s.shape[0] for s in stacks), max(widths)
+    if rows == 0:
+        return [np.zeros((0, w)) for w in widths]
+    buf = np.zeros((len(stacks), rows, d))
+    for i, s in enumerate(stacks):
+        buf[i, :s.shape[0], :s.shape[1]] = s
+    R = np.linalg.qr(buf, mode="r")
+    k = min(rows, d)
+    sign = np.sign(np.diagonal(R, axis1=1, axis2=2)[:, :k])
+    sign[sign == 0] = 1.0
+    R[:, :k] *= sign[:, :, None]
+    return [R[i, :min(s.shape[0], w), :w] for i, (s, w) in enumerate(zip(stacks, widths))]
 
 
 #: Leverage at which a group's HC2 weight stops growing: a group that alone carries a direction

@@ -188,8 +188,12 @@ def equilibrate(M: np.ndarray, iters: int = 8, groups=None, capped=None):
         for g in groups:
             rn[g] = rn[g].max() if rn[g].size else 0.0
         cn = W.max(axis=0) if W.shape[0] else np.zeros(W.shape[1])
-        r /= np.where(rn > 0, 2.0 ** np.round(np.log2(np.where(rn > 0, rn, 1.0)) / 2), 1.0)
-        c /= np.where(cn > 0, 2.0 ** np.round(np.log2(np.where(cn > 0, cn, 1.0)) / 2), 1.0)
+        fr = np.where(rn > 0, 2.0 ** np.round(np.log2(np.where(rn > 0, rn, 1.0)) / 2), 1.0)
+        fc = np.where(cn > 0, 2.0 ** np.round(np.log2(np.where(cn > 0, cn, 1.0)) / 2), 1.0)
+        if np.all(fr == 1.0) and np.all(fc == 1.0):
+            break  # a fixed point: every further sweep would leave r and c as they are
+        r /= fr
+        c /= fc
     for g in capped or ():
         if r[g].size:
             r[g] = np.minimum(r[g], ROW_CAP * r[g].min())

@@ -244,22 +244,24 @@ def reduced_map(mbm: ModelBasedMap, n: int, m: int):
     return _without_rounding_rows(mbm.M[keep] @ T, m, n), mbm.b[keep], T
 
 
-def solve_model_based(mbm: ModelBasedMap, n: int, m: int, rtol: float, perturbations=None) -> NullSpace:
+def solve_model_based(mbm: ModelBasedMap, n: int, m: int, rtol: float, perturbations=None,
+                      rank: int | None = None) -> NullSpace:
     """:func:`ioc.linalg.solve_with_nullspace` for a :func:`model_based_map` system, with ``S`` eliminated.
 
     (E2) only defines ``S`` (its ``S`` coefficient is the identity): substituting it exactly
     leaves a system in ``(P, R)`` alone (half the unknowns, a quarter of the SVD's work), whose
     solution and null space are mapped back to ``θ = [vech P, vech S, vech R]``.
     ``perturbations``: changes of ``mbm.M`` under the data's noise (see
-    :func:`ioc.linalg.solve_with_nullspace`), transformed the same way.
+    :func:`ioc.linalg.solve_with_nullspace`), transformed the same way. ``rank`` (of the whole map, as
+    returned), when given, is that decision taken before.
     """
     M, b = mbm.M, mbm.b
     pn = vech_size(n)
     T, keep = eliminate_S(mbm, n, m)
     shifted = [slice(g.start - pn, g.stop - pn) for g in mbm.groups]
-    dM = None if perturbations is None else [D[keep] @ T for D in perturbations]
+    dM = None if perturbations is None or rank is not None else [D[keep] @ T for D in perturbations]
     red = solve_with_nullspace(_without_rounding_rows(M[keep] @ T, m, n), b[keep], rtol=rtol, groups=shifted,
-                               perturbations=dM, capped=[slice(0, m * n)])
+                               perturbations=dM, capped=[slice(0, m * n)], rank=None if rank is None else rank - pn)
     return NullSpace(T @ red.theta, T @ red.basis, red.rank + pn, red.dimension, red.singular_values, red.residual)
 
 
@@ -268,11 +270,16 @@ def solve_model_based_against_noise(problem, K_hat, Ru=None, extra=None, rtol: f
 
     A direction counts as determined only where the map's singular value exceeds what the
     noise of ``K̂`` (re-estimated from re-noised data) and of the utility rows put along it
-    (:func:`ioc.linalg.determined_count`). The one decision of sdp and the trajectory fit.
+    (:func:`ioc.linalg.determined_count`). The one decision of sdp and the trajectory fit. A certificate's
+    refit takes its fit's (``problem.ranks["model_based"]``, the rank of a map of as many unknowns): the same
+    identifiable directions, and no re-noised map to build.
     """
     system = problem.system
     n, m = system.n, system.m
     mbm = model_based_map(system, K_hat, Ru, extra)
+    decided = problem.ranks if problem.answer_only and problem.ranks is not None else {}
+    if decided.get("columns") == mbm.M.shape[1] and "model_based" in decided:
+        return mbm, solve_model_based(mbm, n, m, rtol=rtol, rank=decided["model_based"])
     dM = [model_based_map(system, Kp, Ru, extra).M - mbm.M for kind, _, Kp in problem.perturbations()
           if kind == "noise"]
     if Ru is not None and mbm.groups and problem.dataset is not None and problem.statistics().utility_noise.size:

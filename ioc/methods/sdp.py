@@ -619,9 +619,11 @@ def _solve(problem) -> IOCResult:
         what = f"a {family}-dimensional family {scale_open}" if family > 0 else "its scale "
         how = MEMBER_RULE[rule] if used == "exact" else f"minimises the residuals under {RESIDUAL_RULE[rule]}"
         warnings.append(f"the cost is determined only up to {what.rstrip()}; returned the member that {how}")
+    # the rank decision, which a certificate's refit takes (Problem.ranks)
+    extras = {"accuracy": CONSISTENT_RTOL, "ranks": {"columns": mbm.M.shape[1], "model_based": lin.rank}}
     if problem.answer_only:  # the answer alone (a certificate's refit): no Riccati re-solve, no residuals
         return IOCResult("sdp", S, R, P, None, converged=True, iterations=None, warnings=warnings,
-                         diagnostics=diagnostics, extras={"accuracy": CONSISTENT_RTOL})
+                         diagnostics=diagnostics, extras=extras)
     K, P_lqr = lqr(system, S, R)
     diagnostics.update({
         "mode": used, "solver": solver_name, "status": status, "solve_seconds": solve_seconds,
@@ -632,7 +634,7 @@ def _solve(problem) -> IOCResult:
     problem.progress(3, 3, used)
     # the cone solve's answer holds the linear equations to their consistency tolerance, no closer
     return IOCResult("sdp", S, R, P_lqr, K, converged=True, iterations=None, warnings=warnings,
-                     diagnostics=diagnostics, extras={"accuracy": CONSISTENT_RTOL})
+                     diagnostics=diagnostics, extras=extras)
 
 
 METHOD = Method(
