@@ -276,18 +276,20 @@ def _cross_fitted(problem, spec) -> bool:
     return bool(problem.options.get("cross_fitted")) and not spec.model_based
 
 
-def _refit(problem, spec, options, stats, system=None, ranks=None, full=False):
+def _refit(problem, spec, options, stats, system=None, ranks=None, full=False, seen=None):
     """``(S, R)`` of the method on ``stats`` instead of the data's own statistics (None if it refuses).
 
     ``system``, when given, replaces the problem's (a refit on a moved ``[A B]``). A refit with a
     cross term gives ``(S, R, N)``. ``ranks``: the rank decisions of the fit repeated (``extras["ranks"]``,
-    :class:`ioc.methods.problem.Problem`), which the refit takes. ``full``: the result itself.
+    :class:`ioc.methods.problem.Problem`), which the refit takes. ``full``: the result itself. ``seen``:
+    ``problem.with_statistics(stats)`` made before (what it computed, the gain first, is not computed again).
     """
+    derived = problem.with_statistics(stats) if seen is None else seen
     if system is not None:
-        problem = replace(problem, system=system)
+        derived = replace(derived, system=system)
     try:
         # S, R read alone
-        res = replace(problem.with_statistics(stats), answer_only=True, ranks=ranks).solve_with(spec, options)
+        res = replace(derived, answer_only=True, ranks=ranks).solve_with(spec, options)
     except (IOCError, np.linalg.LinAlgError, ValueError):
         return None
     if full:
@@ -315,15 +317,18 @@ def _answers(problem, spec, S, R, ranks=None):
         return None, None, None
     cross = _cross_fitted(problem, spec) and not ref.model_based
     if ref is spec and not cross:
-        return (lambda st, system=None: _refit(problem, spec, opts, st, system, ranks)), spec, None
+        def own(st, system=None, seen=None):
+            return _refit(problem, spec, opts, st, system, ranks, seen=seen)
+
+        return own, spec, None
     res = _refit(problem, ref, opts, problem.statistics(), full=True)
     if res is None:
         return None, ref, None
     base = (res.S, res.R, res.N) if opts.get("cross") and res.N is not None else (res.S, res.R)
     ranks = res.extras.get("ranks")
 
-    def answer(st, system=None):  # the reference's change added to the answer (N: zero at the answer, here)
-        SR = _refit(problem, ref, opts, st, system, ranks)
+    def answer(st, system=None, seen=None):  # the reference's change added to the answer (N: zero at the answer)
+        SR = _refit(problem, ref, opts, st, system, ranks, seen=seen)
         if SR is None:
             return None
         moved = (S + SR[0] - base[0], R + SR[1] - base[1])
@@ -465,8 +470,10 @@ def _specification(factor, base: int, extra: int, targets: int):
     Rt = factor.total
     if Rt.shape[0] == 0:
         return None
-    # the triangular factor's lower-right blocks are the profiled problem (Householder order)
-    full = qr_factor(Rt, Rt.shape[1])
+    # the triangular factor's lower-right blocks are the profiled problem (Householder order); the statistics'
+    # factors are triangular already (a QR of one leaves it as it is: every reflector is the identity)
+    triangular = Rt.shape[0] <= Rt.shape[1] and not np.any(np.tril(Rt, -1)) and np.all(np.diagonal(Rt) >= 0)
+    full = Rt if triangular else qr_factor(Rt, Rt.shape[1])
     Ree = full[base:base + extra, base:base + extra]
     Rey = full[base:base + extra, base + extra:]
     if not np.any(Ree):
@@ -543,8 +550,9 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             kinds = DELETED_KINDS + ("specification",) if _cross_fitted(problem, spec) else DELETED_KINDS
             deletions = Deletions(stats, kinds, groups=index)
             for h, st in zip(stratum, deletions.every(index, 1.0 - STEP)):
-                Kg = problem.with_statistics(st).gain()
-                SR = answer(st)
+                seen = problem.with_statistics(st)  # its gain, computed once for the figures and the refit
+                Kg = seen.gain()
+                SR = answer(st, seen=seen)
                 if SR is None:
                     refused += 1
                     continue

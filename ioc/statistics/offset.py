@@ -502,7 +502,13 @@ def _operating_point(dataset, window, hold, system, rows: PointRows | None = Non
     quadrature = np.abs(np.concatenate([x_raw - x, u_raw - u]))  # the correction's size: the rule's error
     std = _jackknife(lambda g: np.concatenate(_point(_without(FL, g), _without(FZ, g), n, m, model)[:2]), groups)
     xs = _step_point(steps, n)
-    if xs is not None:  # the pure expert's exact recursion, where it is the more precise of the two
+    # noise in x_k biases Φ (errors in the variables), and (I - Φ)⁻¹ magnifies it on a fine grid: the
+    # recursion's point serves only data whose noise is below the windows' quadrature error (where its
+    # jackknife is at rounding level), and where it agrees with the windows' to within their error
+    # (and their quadrature error, which the jackknife does not see); its own jackknife only then
+    agree = xs is not None and std is not None and bool(
+        np.all(np.abs(np.concatenate([xs, c - K @ xs]) - np.concatenate([x, u])) <= AGREE * std + 2 * quadrature))
+    if agree:  # the pure expert's exact recursion, where it is the more precise of the two
         Zs = steps[0]
         gs = _groups(Zs.shape[0])
         FS, FZs = _factors(Zs, gs), (FZ if gs == groups else Z.factors(gs))
@@ -517,14 +523,8 @@ def _operating_point(dataset, window, hold, system, rows: PointRows | None = Non
             return np.concatenate([x_a, coef[n] + coef[:n].T @ x_a])
 
         std_s = _jackknife(step_rep, gs)
-        # noise in x_k biases Φ (errors in the variables), and (I - Φ)⁻¹ magnifies it on a fine grid: the
-        # recursion's point serves only data whose noise is below the windows' quadrature error (where its
-        # jackknife is at rounding level), and where it agrees with the windows' to within their error
-        # (and their quadrature error, which the jackknife does not see)
-        agree = std is not None and bool(np.all(np.abs(np.concatenate([xs, c - K @ xs]) - np.concatenate([x, u]))
-                                                <= AGREE * std + 2 * quadrature))
         quiet = std_s is not None and bool(np.all(std_s <= QUIET * scale))
-        if quiet and agree and std_s.max() < std.max():
+        if quiet and std_s.max() < std.max():
             x, u, std = xs, c - K @ xs, std_s
     xi0 = _utility_offset(util, x, u, cross) if utility else None
     x_std, u_std = (None, None) if std is None else (std[:n], std[n:])
