@@ -229,3 +229,45 @@ def test_the_batched_deleted_group_factors_are_those_of_their_own_rows(name):
             assert np.all(np.diagonal(R) >= 0) and np.allclose(R, np.triu(R), rtol=0, atol=0)
             np.testing.assert_allclose(R, getattr(one, kind).total, rtol=0, atol=1e-12 * np.abs(R).max())
         np.testing.assert_array_equal(got.linear, got.linear_factors.total)
+
+
+def test_the_stacked_influences_are_the_block_by_block_ones(rng):
+    from ioc.equations.influence import (
+        BLOCK_LEVERAGE,
+        gain_influence,
+        least_squares_influence,
+        leverage_corrected,
+        pinv_gram,
+    )
+    from ioc.statistics.gain import gain_from_factor
+
+    st = compute_statistics(_noisy("f16-nondiagonal"))
+    n = st.n
+    K = gain_from_factor(st.gain.total, n, st.samples, "ls")
+    Rz = st.gain.total
+    G = Rz[:, :n].T @ Rz[:, :n]
+    coef = np.vstack([K.T, np.eye(K.shape[0])])
+    # block by block: X_b'(I - H_bb)^-a (Z_b [K'; I]), through (X'X)⁻¹
+    want = np.array([np.zeros(K.size) if not Rb.shape[0] else -np.linalg.solve(G, Rb[:, :n].T @ leverage_corrected(
+        Rb[:, :n], Rb @ coef, lambda v: np.linalg.solve(G, v), BLOCK_LEVERAGE)).T.ravel() for Rb in st.gain.blocks])
+    got = gain_influence(st, K, leverage=BLOCK_LEVERAGE)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * np.abs(want).max())
+    # a least squares whose blocks differ in shape (one empty, one taller than wide)
+    p = 5
+    blocks = [(rng.standard_normal((k, p)), rng.standard_normal(k)) for k in (3, 3, 0, 4, 3, 8, 4)]
+    M = np.vstack([Mb for Mb, _ in blocks])
+    b = np.concatenate([bb for _, bb in blocks])
+    theta = np.linalg.lstsq(M, b, rcond=None)[0]
+    solve = pinv_gram(M)
+    for power in (0.0, 0.5, 1.0):
+        want = np.array([np.zeros(p) if not Mb.shape[0] else solve(Mb.T @ (
+            leverage_corrected(Mb, bb - Mb @ theta, solve, power) if power else bb - Mb @ theta)) for Mb, bb in blocks])
+        got = least_squares_influence(M, theta, blocks, leverage=power)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * np.abs(want).max())
+        if power:  # a stack of blocks at once, through the least squares' own (M'M)⁺
+            same = [0, 1, 4]
+            stack = leverage_corrected(np.stack([blocks[i][0] for i in same]),
+                                       np.stack([blocks[i][1] - blocks[i][0] @ theta for i in same]), solve, power)
+            for i, r in zip(same, stack):
+                one = leverage_corrected(blocks[i][0], blocks[i][1] - blocks[i][0] @ theta, solve, power)
+                np.testing.assert_allclose(r, one, rtol=0, atol=1e-12 * np.abs(one).max())

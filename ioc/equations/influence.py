@@ -90,11 +90,11 @@ def pinv_gram(M: np.ndarray, rtol: float = None):
     keep = s > tol
     V, s2 = Vt[keep].T, s[keep] ** 2
 
-    def apply(v):
+    def apply(v):  # columns of v, or of each matrix of a stack
         v = np.asarray(v, float)
-        w = v / (scale[:, None] if v.ndim == 2 else scale)
-        out = V @ ((V.T @ w) / (s2[:, None] if v.ndim == 2 else s2))
-        return out / (scale[:, None] if v.ndim == 2 else scale)
+        w = v / (scale[:, None] if v.ndim >= 2 else scale)
+        out = V @ ((V.T @ w) / (s2[:, None] if v.ndim >= 2 else s2))
+        return out / (scale[:, None] if v.ndim >= 2 else scale)
 
     return apply
 
@@ -112,17 +112,23 @@ def gain_influence(stats, K_hat: np.ndarray, leverage: bool | float = False) -> 
     Rx = Rz[:, :n]
     G = Rx.T @ Rx  # X'X (small, n × n, well scaled by the data)
     coef = np.vstack([K_hat.T, np.eye(K_hat.shape[0])])  # [K̂'; I]: W + X K̂' = Z [K̂'; I]
-    out = np.empty((len(stats.gain.blocks), K_hat.size))
-    for b, Rb in enumerate(stats.gain.blocks):
-        if Rb.shape[0] == 0:
-            out[b] = 0.0
-            continue
+    out = np.zeros((len(stats.gain.blocks), K_hat.size))
+    for idx, Rb in _stacks(stats.gain.blocks):  # the blocks of one shape at once (B, rows, n + m)
         e = Rb @ coef
         if power:
-            e = leverage_corrected(Rb[:, :n], e, lambda v: np.linalg.solve(G, v), power)
-        g = Rb[:, :n].T @ e  # X_b' e_b  (n × m)
-        out[b] = -np.linalg.solve(G, g).T.ravel()
+            e = leverage_corrected(Rb[..., :n], e, lambda v: np.linalg.solve(G, v), power)
+        g = np.swapaxes(Rb[..., :n], -1, -2) @ e  # X_b' e_b  (n × m)
+        out[idx] = -np.swapaxes(np.linalg.solve(G, g), -1, -2).reshape(len(idx), -1)
     return out
+
+
+def _stacks(blocks):
+    """``(indices, stack)`` of the non-empty blocks of each shape: the per-block algebra on a stack at once."""
+    shapes = {}
+    for b, Rb in enumerate(blocks):
+        if Rb.shape[0]:
+            shapes.setdefault(Rb.shape, []).append(b)
+    return [(idx, np.stack([blocks[b] for b in idx])) for idx in shapes.values()]
 
 
 def _leverage_power(leverage) -> float:
@@ -194,16 +200,14 @@ def least_squares_influence(M: np.ndarray, theta: np.ndarray, block_rows, dM_dK=
     """
     power = _leverage_power(leverage)
     solve = pinv_gram(M)
-    rows = []
-    for Mb, bb in block_rows:
-        if not Mb.shape[0]:
-            rows.append(np.zeros(theta.size))
-            continue
-        r = bb - Mb @ theta
+    block_rows = list(block_rows)
+    IF = np.zeros((len(block_rows), theta.size))
+    # the blocks of one shape at once (a stack): the same algebra as block by block
+    for idx, Mb in _stacks([Mb for Mb, _ in block_rows]):
+        r = np.stack([block_rows[b][1] for b in idx]) - Mb @ theta
         if power:
             r = leverage_corrected(Mb, r, solve, power)
-        rows.append(solve(Mb.T @ r))
-    IF = np.array(rows)
+        IF[idx] = solve(np.swapaxes(Mb, -1, -2) @ r[..., None])[..., 0]
     if dM_dK is not None and gain_if is not None:
         mn = gain_if.shape[1]
         J = np.empty((theta.size, mn))
