@@ -531,7 +531,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     bias = {k: np.zeros_like(v) for k, v in base.items()}
     bias_SR = (np.zeros_like(S), np.zeros_like(R))
     offset = {}
-    system_spread = None
+    system_spread = deletions = None
     if stats is not None:
         answer, ref, ref_base = _answers(problem, spec, S, R, result.extras.get("ranks"))
         if answer is None:
@@ -548,6 +548,8 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             refused = 0
             # a cross-term refit reads its utility rows from the specification factor: deleted too
             kinds = DELETED_KINDS + ("specification",) if _cross_fitted(problem, spec) else DELETED_KINDS
+            if "linear-policy" in base:  # that test's replicates (below) from the same runs; no refit reads policy
+                kinds += ("policy",)
             deletions = Deletions(stats, kinds, groups=index)
             for h, st in zip(stratum, deletions.every(index, 1.0 - STEP)):
                 seen = problem.with_statistics(st)  # its gain, computed once for the figures and the refit
@@ -590,7 +592,8 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             rows = regression_influences(stats.specification, index, *figs.utility_fit_split(), 1)
             spec_reps["utility-fit"] = [] if rows is None else list(rows)
         if "linear-policy" in spec_reps:
-            deletions = Deletions(stats, ("policy",), groups=index)
+            if deletions is None or "policy" not in deletions.parts:
+                deletions = Deletions(stats, ("policy",), groups=index)
             vals = [figs.specification(st, names=("linear-policy",)).get("linear-policy")
                     for st in deletions.every(index, 1.0 - STEP)]
             if all(v is not None for v in vals):
