@@ -39,7 +39,8 @@ import numpy as np
 from ..core.linalg import sym, sym_basis, unvech, vech, vech_size
 
 __all__ = ["feature_size", "functional", "bellman_coefficients", "policy_evaluation_system",
-           "cost_extraction_system", "fixed_point_system", "fixed_point_utility_system", "feature_block_scales",
+           "cost_extraction_system", "fixed_point_system", "fixed_point_utility_system", "fixed_point_utility_rows",
+           "feature_block_scales",
            "is_discrete_features", "implied_gain_from_data",
            "gain_basis"]
 
@@ -197,6 +198,25 @@ def fixed_point_utility_system(Rf, Ru, K, utility_weight: float = 1.0, cross: bo
         The Frobenius scales of the window and utility blocks: a utility weight ``w`` relative to
         plain stacking of the two blocks is ``utility_weight = w · un / wn`` here.
     """
+    return fixed_point_utility_rows(Rf, Ru, K, cross)(utility_weight)
+
+
+def fixed_point_utility_rows(Rf, Ru, K, cross: bool = False):
+    """``system(utility_weight)``: :func:`fixed_point_utility_system` at any weight, its blocks formed once.
+
+    A fit that reweights the utility rows (oneshot's two-step weighting) asks for the system at two
+    weights; the window block, the utility block and their scales do not depend on the weight.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from ioc.equations.bellman import fixed_point_utility_rows, fixed_point_utility_system
+    >>> rng = np.random.default_rng(0)
+    >>> Rf, Ru, K = rng.standard_normal((20, 15)), rng.standard_normal((9, 8)), rng.standard_normal((1, 3))
+    >>> system = fixed_point_utility_rows(Rf, Ru, K)
+    >>> all(np.array_equal(a, b) for a, b in zip(system(2.0)[:3], fixed_point_utility_system(Rf, Ru, K, 2.0)[:3]))
+    True
+    """
     K = np.atleast_2d(np.asarray(K, float))
     m, n = K.shape
     pn, pm = vech_size(n), vech_size(m)
@@ -205,17 +225,22 @@ def fixed_point_utility_system(Rf, Ru, K, utility_weight: float = 1.0, cross: bo
     scale_w = feature_block_scales(Rf, C, n, m)
     wn = max(np.linalg.norm(scale_w), 1e-300)
     if Ru is None or Ru.shape[0] == 0:
-        return Mw / wn, np.zeros(Mw.shape[0]), scale_w / wn, (wn, None)
+        return lambda utility_weight=1.0: (Mw / wn, np.zeros(Mw.shape[0]), scale_w / wn, (wn, None))
     Mu = np.zeros((Ru.shape[0], C.shape[1]))
     Mu[:, pn:2 * pn + pm] = Ru[:, :pn + pm]
     if cross:  # the factor of [Fx, Fu, 2 X⊗U, -ξ]: the cross features go with vec N, the last unknowns
         Mu[:, -n * m:] = Ru[:, pn + pm:-1]
     un0 = max(np.linalg.norm(Mu), 1e-300)
-    un = un0 / utility_weight
-    M = np.vstack([Mw / wn, Mu / un])
-    b = np.concatenate([np.zeros(Mw.shape[0]), -Ru[:, -1] / un])
-    scales = np.sqrt((scale_w / wn) ** 2 + (np.linalg.norm(Mu, axis=0) / un) ** 2)
-    return M, b, scales, (wn, un0)
+    col_u = np.linalg.norm(Mu, axis=0)
+
+    def system(utility_weight=1.0):
+        un = un0 / utility_weight
+        M = np.vstack([Mw / wn, Mu / un])
+        b = np.concatenate([np.zeros(Mw.shape[0]), -Ru[:, -1] / un])
+        scales = np.sqrt((scale_w / wn) ** 2 + (col_u / un) ** 2)
+        return M, b, scales, (wn, un0)
+
+    return system
 
 
 def feature_block_scales(reduced_moments: np.ndarray, C: np.ndarray, n: int, m: int | None = None) -> np.ndarray:

@@ -26,7 +26,7 @@ import numpy as np
 from ..core.linalg import solve_with_nullspace, vech, vech_size
 from ..core.riccati import lqr
 from ..data.model import matrix_option
-from ..equations.bellman import fixed_point_system, fixed_point_utility_system
+from ..equations.bellman import fixed_point_system, fixed_point_utility_rows
 from ..equations.identifiability import (
     DATA_RTOL,
     check_persistent_excitation,
@@ -269,11 +269,12 @@ def _solve(problem) -> IOCResult:
 
     # (1)–(2) as one scaled least-squares system and its null space (blocks scaled to unit size;
     # a numeric utility_weight is relative to plain stacking of the two blocks).
-    M, b, col_scales, (wn, un) = fixed_point_utility_system(Rf, Ru, K_hat, 1.0, bool(cross))
+    system_at = fixed_point_utility_rows(Rf, Ru, K_hat, bool(cross))  # the system at any utility weight
+    M, b, col_scales, (wn, un) = system_at(1.0)
     weight = 1.0
     if utility_weight != "auto" and has_utility:
         weight = float(utility_weight) * un / wn
-        M, b, col_scales, _ = fixed_point_utility_system(Rf, Ru, K_hat, weight, bool(cross))
+        M, b, col_scales, _ = system_at(weight)
     dM = noise_of(weight)
     if decided is not None and decided.get("columns") == M.shape[1]:
         rank = decided["rank"]
@@ -330,7 +331,7 @@ def _solve(problem) -> IOCResult:
         su = np.linalg.norm(r[pw:]) / np.sqrt(max(st.utility_count, 1))
         factor = float(np.clip(sw / su, 1e-6, 1e6)) if su > 0 else 1e6
         weight = factor
-        M, b, col_scales, _ = fixed_point_utility_system(Rf, Ru, K_hat, weight, bool(cross))
+        M, b, col_scales, _ = system_at(weight)
         dM = noise_of(weight)  # the same decision after the reweighting, against its own noise
         lin = solve_ls(M, b, col_scales, dM, weight)
         if lin.dimension:
