@@ -164,7 +164,7 @@ def test_the_kept_model_based_map_is_the_computed_one(dt, rng):
     assert np.all(np.isfinite(other.M)) and np.abs(other.M - optimality_map(Ab, Bb, bal.gain(K), dt)).max() > 0
 
 
-def _deleted_refits(ds, method, options, groups=5):
+def _deleted_refits(ds, method, options, groups=5, system=None):
     """The fit, and ``(shared, own)`` refits on deleted-group statistics: with the fit's rank decisions, and
     deciding them."""
     from ioc.assess import certificate
@@ -173,7 +173,7 @@ def _deleted_refits(ds, method, options, groups=5):
     from ioc.methods.problem import prepare
 
     spec = get_method(method)
-    problem, _ = prepare(ds, spec, spec.validate(options), None)
+    problem, _ = prepare(ds, spec, spec.validate(options), system)
     fit = spec.solve(problem)
     st = problem.statistics()
     index, _ = group_blocks(st)
@@ -186,9 +186,11 @@ def _deleted_refits(ds, method, options, groups=5):
     return fit, pairs
 
 
-@pytest.mark.parametrize("name, utility", [("f16-nondiagonal", True), ("two-mass-100hz", True),
-                                           ("f16-nondiagonal", False)])
-def test_refits_with_the_fits_rank_decisions_are_the_refits_that_decide_them(name, utility):
+@pytest.mark.parametrize("method, name, utility", [("oneshot", "f16-nondiagonal", True),
+                                                   ("oneshot", "two-mass-100hz", True),
+                                                   ("oneshot", "f16-nondiagonal", False),
+                                                   ("sdp", "f16-nondiagonal", True), ("sdp", "two-mass-100hz", False)])
+def test_refits_with_the_fits_rank_decisions_are_the_refits_that_decide_them(method, name, utility):
     ds = _noisy(name)
     if not utility:  # the window equations alone: a family of one direction (the scale), fixed by the rule
         from ioc.data.dataset import Dataset
@@ -196,16 +198,18 @@ def test_refits_with_the_fits_rank_decisions_are_the_refits_that_decide_them(nam
 
         ds = Dataset(tuple(Trajectory(tr.t, tr.X, tr.U, tr.V, None, name=tr.name) for tr in ds.trajectories),
                      ds.system, dict(ds.meta), ds.dt)
-    fit, pairs = _deleted_refits(ds, "oneshot", {} if utility else {"normalize": "trace"})
+    system = ioc.get_scenario(name).system if method == "sdp" else None
+    fit, pairs = _deleted_refits(ds, method, {} if utility else {"normalize": "trace"}, system=system)
     assert pairs
+    rank = "combined_rank" if method == "oneshot" else "linear_rank"
     for shared, own in pairs:
         assert shared is not None and own is not None
-        assert shared.diagnostics["combined_rank"] == own.diagnostics["combined_rank"]
+        assert shared.diagnostics[rank] == own.diagnostics[rank]
         for X, Y in ((shared.S, own.S), (shared.R, own.R)):
             assert np.abs(X - Y).max() <= 1e-10 * np.abs(Y).max()
         # a refit of statistics near the fit's: the same ranks as the fit's own
-        assert {k: own.extras["ranks"][k] for k in ("columns", "rank", "lin")} == {
-            k: fit.extras["ranks"][k] for k in ("columns", "rank", "lin")}
+        kept = [k for k in fit.extras["ranks"] if k != "condition"]
+        assert {k: own.extras["ranks"][k] for k in kept} == {k: fit.extras["ranks"][k] for k in kept}
 
 
 @pytest.mark.parametrize("name", ["f16-nondiagonal", "two-mass-100hz"])
