@@ -162,3 +162,116 @@ def test_the_kept_model_based_map_is_the_computed_one(dt, rng):
         got.M[0, 0] = np.nan  # the returned rows are the caller's own
     other = model_based_map(LinearSystem(A, B, dt), K + 1.0)
     assert np.all(np.isfinite(other.M)) and np.abs(other.M - optimality_map(Ab, Bb, bal.gain(K), dt)).max() > 0
+
+
+def _deleted_refits(ds, method, options, groups=5, system=None):
+    """The fit, and ``(shared, own)`` refits on deleted-group statistics: with the fit's rank decisions, and
+    deciding them."""
+    from ioc.assess import certificate
+    from ioc.assess.jackknife import DELETED_KINDS, STEP, Deletions, group_blocks
+    from ioc.methods import get_method
+    from ioc.methods.problem import prepare
+
+    spec = get_method(method)
+    problem, _ = prepare(ds, spec, spec.validate(options), system)
+    fit = spec.solve(problem)
+    st = problem.statistics()
+    index, _ = group_blocks(st)
+    deletions = Deletions(st, DELETED_KINDS, groups=index)
+    pairs = []
+    for idx in index[::max(len(index) // groups, 1)]:
+        deleted = deletions.statistics(idx, 1.0 - STEP)
+        pairs.append(tuple(certificate._refit(problem, spec, problem.options, deleted, ranks=ranks, full=True)
+                           for ranks in (fit.extras["ranks"], None)))
+    return fit, pairs
+
+
+@pytest.mark.parametrize("method, name, utility", [("oneshot", "f16-nondiagonal", True),
+                                                   ("oneshot", "two-mass-100hz", True),
+                                                   ("oneshot", "f16-nondiagonal", False),
+                                                   ("sdp", "f16-nondiagonal", True), ("sdp", "two-mass-100hz", False)])
+def test_refits_with_the_fits_rank_decisions_are_the_refits_that_decide_them(method, name, utility):
+    ds = _noisy(name)
+    if not utility:  # the window equations alone: a family of one direction (the scale), fixed by the rule
+        from ioc.data.dataset import Dataset
+        from ioc.data.model import Trajectory
+
+        ds = Dataset(tuple(Trajectory(tr.t, tr.X, tr.U, tr.V, None, name=tr.name) for tr in ds.trajectories),
+                     ds.system, dict(ds.meta), ds.dt)
+    system = ioc.get_scenario(name).system if method == "sdp" else None
+    fit, pairs = _deleted_refits(ds, method, {} if utility else {"normalize": "trace"}, system=system)
+    assert pairs
+    rank = "combined_rank" if method == "oneshot" else "linear_rank"
+    for shared, own in pairs:
+        assert shared is not None and own is not None
+        assert shared.diagnostics[rank] == own.diagnostics[rank]
+        for X, Y in ((shared.S, own.S), (shared.R, own.R)):
+            assert np.abs(X - Y).max() <= 1e-10 * np.abs(Y).max()
+        # a refit of statistics near the fit's: the same ranks as the fit's own
+        kept = [k for k in fit.extras["ranks"] if k != "condition"]
+        assert {k: own.extras["ranks"][k] for k in kept} == {k: fit.extras["ranks"][k] for k in kept}
+
+
+@pytest.mark.parametrize("name", ["f16-nondiagonal", "two-mass-100hz"])
+def test_the_batched_deleted_group_factors_are_those_of_their_own_rows(name):
+    from ioc.assess.jackknife import DELETED_KINDS, Deletions, group_blocks
+
+    st = compute_statistics(_noisy(name))
+    index, _ = group_blocks(st)
+    w = 0.9
+    batched = Deletions(st, DELETED_KINDS, groups=index).every(index, w)
+    alone = Deletions(st, DELETED_KINDS)  # no precomputed prefixes: each run reduced on its own
+    assert len(batched) == len(index)
+    for idx, got in list(zip(index, batched))[::8]:
+        one = alone.statistics(idx, w)
+        for kind in DELETED_KINDS:
+            f = getattr(st, kind)
+            # the rows themselves: every other block, and this run's at √w
+            rows = np.vstack([np.sqrt(w) * B if i in set(idx) else B for i, B in enumerate(f.blocks)])
+            _same_gram(getattr(got, kind).total, np.linalg.qr(rows, mode="r"))
+            R = getattr(got, kind).total
+            assert np.all(np.diagonal(R) >= 0) and np.allclose(R, np.triu(R), rtol=0, atol=0)
+            np.testing.assert_allclose(R, getattr(one, kind).total, rtol=0, atol=1e-12 * np.abs(R).max())
+        np.testing.assert_array_equal(got.linear, got.linear_factors.total)
+
+
+def test_the_stacked_influences_are_the_block_by_block_ones(rng):
+    from ioc.equations.influence import (
+        BLOCK_LEVERAGE,
+        gain_influence,
+        least_squares_influence,
+        leverage_corrected,
+        pinv_gram,
+    )
+    from ioc.statistics.gain import gain_from_factor
+
+    st = compute_statistics(_noisy("f16-nondiagonal"))
+    n = st.n
+    K = gain_from_factor(st.gain.total, n, st.samples, "ls")
+    Rz = st.gain.total
+    G = Rz[:, :n].T @ Rz[:, :n]
+    coef = np.vstack([K.T, np.eye(K.shape[0])])
+    # block by block: X_b'(I - H_bb)^-a (Z_b [K'; I]), through (X'X)⁻¹
+    want = np.array([np.zeros(K.size) if not Rb.shape[0] else -np.linalg.solve(G, Rb[:, :n].T @ leverage_corrected(
+        Rb[:, :n], Rb @ coef, lambda v: np.linalg.solve(G, v), BLOCK_LEVERAGE)).T.ravel() for Rb in st.gain.blocks])
+    got = gain_influence(st, K, leverage=BLOCK_LEVERAGE)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * np.abs(want).max())
+    # a least squares whose blocks differ in shape (one empty, one taller than wide)
+    p = 5
+    blocks = [(rng.standard_normal((k, p)), rng.standard_normal(k)) for k in (3, 3, 0, 4, 3, 8, 4)]
+    M = np.vstack([Mb for Mb, _ in blocks])
+    b = np.concatenate([bb for _, bb in blocks])
+    theta = np.linalg.lstsq(M, b, rcond=None)[0]
+    solve = pinv_gram(M)
+    for power in (0.0, 0.5, 1.0):
+        want = np.array([np.zeros(p) if not Mb.shape[0] else solve(Mb.T @ (
+            leverage_corrected(Mb, bb - Mb @ theta, solve, power) if power else bb - Mb @ theta)) for Mb, bb in blocks])
+        got = least_squares_influence(M, theta, blocks, leverage=power)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * np.abs(want).max())
+        if power:  # a stack of blocks at once, through the least squares' own (M'M)⁺
+            same = [0, 1, 4]
+            stack = leverage_corrected(np.stack([blocks[i][0] for i in same]),
+                                       np.stack([blocks[i][1] - blocks[i][0] @ theta for i in same]), solve, power)
+            for i, r in zip(same, stack):
+                one = leverage_corrected(blocks[i][0], blocks[i][1] - blocks[i][0] @ theta, solve, power)
+                np.testing.assert_allclose(r, one, rtol=0, atol=1e-12 * np.abs(one).max())

@@ -276,18 +276,24 @@ def _cross_fitted(problem, spec) -> bool:
     return bool(problem.options.get("cross_fitted")) and not spec.model_based
 
 
-def _refit(problem, spec, options, stats, system=None):
+def _refit(problem, spec, options, stats, system=None, ranks=None, full=False, seen=None):
     """``(S, R)`` of the method on ``stats`` instead of the data's own statistics (None if it refuses).
 
     ``system``, when given, replaces the problem's (a refit on a moved ``[A B]``). A refit with a
-    cross term gives ``(S, R, N)``.
+    cross term gives ``(S, R, N)``. ``ranks``: the rank decisions of the fit repeated (``extras["ranks"]``,
+    :class:`ioc.methods.problem.Problem`), which the refit takes. ``full``: the result itself. ``seen``:
+    ``problem.with_statistics(stats)`` made before (what it computed, the gain first, is not computed again).
     """
+    derived = problem.with_statistics(stats) if seen is None else seen
     if system is not None:
-        problem = replace(problem, system=system)
+        derived = replace(derived, system=system)
     try:
-        res = replace(problem.with_statistics(stats), answer_only=True).solve_with(spec, options)  # S, R read alone
+        # S, R read alone
+        res = replace(derived, answer_only=True, ranks=ranks).solve_with(spec, options)
     except (IOCError, np.linalg.LinAlgError, ValueError):
         return None
+    if full:
+        return res
     if options.get("cross") and res.N is not None:
         return res.S, res.R, res.N
     return res.S, res.R
@@ -297,25 +303,32 @@ def _refit(problem, spec, options, stats, system=None):
 # the certificate
 # --------------------------------------------------------------------------------------------
 
-def _answers(problem, spec, S, R):
+def _answers(problem, spec, S, R, ranks=None):
     """``answer(stats, system=None) -> (S', R')``: the fit repeated on other statistics (and, where
     given, another system); None where refused.
 
     The method itself where it works from the statistics alone and is cheap; else a convex
     reference on the same data path, whose change is added to the method's answer (a delta).
+    Every refit takes the rank decisions of the fit it repeats (``ranks``, the fit's own; for a
+    reference, those of its fit on the data's statistics): the same identifiable directions.
     """
     ref, opts = reference(problem, spec, S, R, allow_self=spec.name not in _SLOW_ITERATIONS)
     if ref is None:
         return None, None, None
     cross = _cross_fitted(problem, spec) and not ref.model_based
     if ref is spec and not cross:
-        return (lambda st, system=None: _refit(problem, spec, opts, st, system)), spec, None
-    base = _refit(problem, ref, opts, problem.statistics())
-    if base is None:
-        return None, ref, None
+        def own(st, system=None, seen=None):
+            return _refit(problem, spec, opts, st, system, ranks, seen=seen)
 
-    def answer(st, system=None):  # the reference's change added to the answer (N: zero at the answer, here)
-        SR = _refit(problem, ref, opts, st, system)
+        return own, spec, None
+    res = _refit(problem, ref, opts, problem.statistics(), full=True)
+    if res is None:
+        return None, ref, None
+    base = (res.S, res.R, res.N) if opts.get("cross") and res.N is not None else (res.S, res.R)
+    ranks = res.extras.get("ranks")
+
+    def answer(st, system=None, seen=None):  # the reference's change added to the answer (N: zero at the answer)
+        SR = _refit(problem, ref, opts, st, system, ranks, seen=seen)
         if SR is None:
             return None
         moved = (S + SR[0] - base[0], R + SR[1] - base[1])
@@ -476,8 +489,10 @@ def _specification(factor, base: int, extra: int, targets: int):
     Rt = factor.total
     if Rt.shape[0] == 0:
         return None
-    # the triangular factor's lower-right blocks are the profiled problem (Householder order)
-    full = qr_factor(Rt, Rt.shape[1])
+    # the triangular factor's lower-right blocks are the profiled problem (Householder order); the statistics'
+    # factors are triangular already (a QR of one leaves it as it is: every reflector is the identity)
+    triangular = Rt.shape[0] <= Rt.shape[1] and not np.any(np.tril(Rt, -1)) and np.all(np.diagonal(Rt) >= 0)
+    full = Rt if triangular else qr_factor(Rt, Rt.shape[1])
     Ree = full[base:base + extra, base:base + extra]
     Rey = full[base:base + extra, base + extra:]
     if not np.any(Ree):
@@ -535,9 +550,9 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     bias = {k: np.zeros_like(v) for k, v in base.items()}
     bias_SR = (np.zeros_like(S), np.zeros_like(R))
     offset = {}
-    system_spread = None
+    system_spread = deletions = None
     if stats is not None:
-        answer, ref, ref_base = _answers(problem, spec, S, R)
+        answer, ref, ref_base = _answers(problem, spec, S, R, result.extras.get("ranks"))
         if answer is None:
             notes.append("no convex reference method applies to these data: the tolerances hold the arithmetic only")
         else:
@@ -553,11 +568,13 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             refused = 0
             # a cross-term refit reads its utility rows from the specification factor: deleted too
             kinds = DELETED_KINDS + ("specification",) if _cross_fitted(problem, spec) else DELETED_KINDS
+            if "linear-policy" in base:  # that test's replicates (below) from the same runs; no refit reads policy
+                kinds += ("policy",)
             deletions = Deletions(stats, kinds, groups=index)
-            for g, (idx, h) in enumerate(zip(index, stratum)):
-                st = deletions.statistics(idx, 1.0 - STEP)
-                Kg = problem.with_statistics(st).gain()
-                SR = answer(st) if own is None else own[g]
+            for g, (h, st) in enumerate(zip(stratum, deletions.every(index, 1.0 - STEP))):
+                seen = problem.with_statistics(st)  # its gain, computed once for the figures and the refit
+                Kg = seen.gain()
+                SR = answer(st, seen=seen) if own is None else own[g]
                 if SR is None:
                     refused += 1
                     continue
@@ -595,9 +612,10 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             rows = regression_influences(stats.specification, index, *figs.utility_fit_split(), 1)
             spec_reps["utility-fit"] = [] if rows is None else list(rows)
         if "linear-policy" in spec_reps:
-            deletions = Deletions(stats, ("policy",), groups=index)
-            vals = [figs.specification(deletions.statistics(idx, 1.0 - STEP), names=("linear-policy",)).get(
-                "linear-policy") for idx in index]
+            if deletions is None or "policy" not in deletions.parts:
+                deletions = Deletions(stats, ("policy",), groups=index)
+            vals = [figs.specification(st, names=("linear-policy",)).get("linear-policy")
+                    for st in deletions.every(index, 1.0 - STEP)]
             if all(v is not None for v in vals):
                 spec_reps["linear-policy"] = [(v - base["linear-policy"]) / STEP for v in vals]
     spec_strata = np.asarray(spec_strata)
