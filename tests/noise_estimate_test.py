@@ -150,3 +150,56 @@ def test_coloured_state_noise_of_discrete_data_is_not_capped_by_the_one_step_bou
     ds = ioc.Dataset((ioc.Trajectory(np.arange(k) * 0.01, X + ex, U, V),), dt=0.01)
     est = estimate_noise(ds)
     assert np.all(np.abs(est.x[0] / ex.std(axis=0) - 1) < 0.3)
+
+
+def test_heavy_tailed_noise_is_read_at_its_rms():
+    # the certificate's error model needs the noise's variance: a median-based scale reads 0.8 of Student t₃'s RMS,
+    # whose few large samples carry much of it. Compared with the distribution's level: t₃'s realised RMS on a
+    # few thousand samples can rest on one sample, which no estimate tells from a spike of the signal.
+    t = np.arange(3000) * 0.01
+    sigma = np.array([1e-2, 3e-3])
+    ratios = []
+    for seed in range(6):
+        noise = sigma * np.random.default_rng(20 + seed).standard_t(3, (t.size, 2)) / np.sqrt(3.0)
+        ratios.append(channel_noise(t, _signal(t) + noise) / sigma)
+    assert np.all(np.abs(np.array(ratios) - 1) < 0.3)
+    assert abs(np.median(ratios) - 1) < 0.08
+
+
+def test_tail_rms_reads_the_variance_and_clips_isolated_outliers():
+    from ioc.statistics.noise import WINSOR, tail_rms
+
+    rng = np.random.default_rng(5)
+    e = rng.standard_normal(100_000)
+    assert tail_rms(e) == pytest.approx(np.sqrt(np.mean(e ** 2)), rel=1e-3)  # Gaussian noise: its plain RMS
+    heavy = rng.standard_t(5, 100_000) / np.sqrt(5 / 3)  # unit variance, a finite fourth moment
+    assert tail_rms(heavy) == pytest.approx(1.0, rel=0.05)
+    assert robust_rms(heavy) < 0.9 * tail_rms(heavy)
+    spiked = e.copy()
+    spiked[rng.choice(e.size, e.size // 1000, replace=False)] = 1e3  # each counts as at most WINSOR local deviations
+    assert tail_rms(spiked) ** 2 < np.mean(e ** 2) + 1.2 * WINSOR ** 2 / 1000
+
+
+@pytest.mark.parametrize("k", [1000, 3000])
+def test_white_noise_is_not_read_high(k):
+    # the longer strides' readings are taken only where they have grown: the largest of equal readings is biased
+    t = np.arange(k) * 0.01
+    ratios = []
+    for seed in range(20):
+        noise = np.array([1e-2, 3e-3]) * np.random.default_rng(40 + seed).standard_normal((t.size, 2))
+        ratios.append(channel_noise(t, _signal(t) + noise) / noise.std(axis=0))
+    assert abs(np.median(ratios) - 1) < 0.012
+
+
+def test_a_step_of_the_signal_does_not_raise_the_level():
+    # a step enters d differences at stride 1 (clipped at WINSOR local deviations each) and, in a record
+    # subsampled at stride s, s times as heavily: the strides' readings are the robust ones
+    t = np.arange(3000) * 0.01
+    ratios = []
+    for seed in range(6):
+        noise = np.array([1e-2, 3e-3]) * np.random.default_rng(60 + seed).standard_normal((t.size, 2))
+        Y = _signal(t) + noise
+        Y[1500:] += 1.0  # 100 and 300 times the noise
+        ratios.append(channel_noise(t, Y) / channel_noise(t, _signal(t) + noise))
+    assert np.median(ratios) < 1.04
+    assert np.all(np.array(ratios) < 1.15)  # a stride-16 record's few runs: one local median moved

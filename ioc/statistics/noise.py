@@ -5,9 +5,11 @@ checks — is scaled by what the data's noise explains. The noise of a channel i
 high-order divided differences: a d-th divided difference annihilates polynomials of degree
 below d, so a smooth signal sampled finely contributes almost nothing (about ``(ωh)^d`` of its
 size) while white noise of standard deviation σ contributes exactly σ once the difference
-weights are normalised to unit norm. The estimate is the smallest over the orders 2..6 of a
-robust (median-based) scale, so an isolated kink or a short transient does not inflate it and
-a fast signal at low order is overtaken by a higher order. Noise correlated between samples
+weights are normalised to unit norm. The order is the one of the smallest robust (median-based)
+scale over the orders 2..6, so a fast signal at low order is overtaken by a higher order, and the
+level is that order's RMS with each difference clipped at a few local deviations (:func:`tail_rms`):
+the variance of Gaussian and of heavy-tailed noise, which an isolated kink or a short transient
+moves little. Noise correlated between samples
 (coloured) is read from the growth of the differences over longer strides, by an AR(1) fit
 (:func:`coloured_noise`).
 
@@ -27,7 +29,7 @@ from ..core.qr import Folder
 
 __all__ = ["NoiseModel", "channel_noise", "coloured_noise", "estimate_noise", "noise_segments", "model_bounds",
            "differences", "capped", "solve_factor", "NoiseSamples", "KAPPA", "MEDIAN_CHI2_1", "ORDERS", "robust_rms",
-           "quantisation_noise"]
+           "tail_rms", "quantisation_noise", "WINSOR"]
 
 #: Tolerance multiple of one re-noised draw's effect (its size is chi-distributed): the certificate's
 #: and the methods' allowance for what the data's noise does.
@@ -85,6 +87,12 @@ SIGNAL_DROP = 4.0
 #: median square is higher: robust_rms² of white noise's unit-norm d-th differences, by simulation
 #: (10⁶ samples × 20 repeats, standard error below 0.001).
 LOCAL_ORDER_BIAS = {1: 1.0218, 2: 1.0423, 3: 1.0598, 4: 1.0754, 5: 1.0886, 6: 1.0994}
+#: The noise's variance is the mean square of its differences with each clipped at this many local standard
+#: deviations (its run's median-based scale): Gaussian noise passes unclipped (beyond 6σ: 2e-9 of samples), so
+#: the level is its plain RMS; a heavy tail's few large samples, which carry much of its variance (Student t₃:
+#: a median-based scale reads 0.8 of its RMS), count up to there; a spike or a step of the signal counts at
+#: most as one such sample per difference it enters.
+WINSOR = 6.0
 
 
 #: A channel whose distinct values lie on a grid of at most this many steps over its range is quantised.
@@ -140,11 +148,50 @@ def robust_rms(E: np.ndarray) -> np.ndarray:
     return np.sqrt(np.mean(local, axis=0) / MEDIAN_CHI2_1_LOCAL)
 
 
-def _local_squares(E: np.ndarray, runs: int, start: int = 0) -> np.ndarray:
-    """The median square of each of ``runs`` consecutive runs of :data:`LOCAL` rows of ``E`` from ``start``."""
-    # LOCAL is odd: the median is the middle order statistic, which partition finds (np.median's value, less work)
+def tail_rms(E: np.ndarray) -> np.ndarray:
+    """The RMS of the noise in each column of ``E`` (k, c) or ``E`` (k,), heavy tails included.
+
+    Like :func:`robust_rms`, the median square of each run of :data:`LOCAL` samples is a local
+    scale; the level is the mean square of all samples, each clipped at :data:`WINSOR` of its
+    run's local standard deviations. Gaussian noise is read at its plain RMS and a heavy-tailed
+    one near it (the variance the errors of a fit follow), while an isolated outlier counts as at
+    most one sample of ``WINSOR`` local deviations. Records shorter than two runs use
+    :func:`robust_rms`.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from ioc.statistics.noise import robust_rms, tail_rms
+    >>> e = np.random.default_rng(0).standard_t(3, 100_000) / np.sqrt(3.0)  # unit variance
+    >>> bool(robust_rms(e) < 0.7 < 0.85 < tail_rms(e) < 1.0)
+    True
+    """
+    E = np.asarray(E, float)
+    k = E.shape[0]
+    runs = k // LOCAL
+    if runs < 2:
+        return robust_rms(E)
+    return np.sqrt(np.mean(_local_moments(E, runs, (k - runs * LOCAL) // 2)[1], axis=0))
+
+
+def _local_moments(E: np.ndarray, runs: int, start: int = 0):
+    """``(median squares, clipped mean squares)`` of each of ``runs`` runs of :data:`LOCAL` rows of ``E`` from
+    ``start``: the run's median square (:func:`_local_squares`) and the mean of its squares, each at most
+    :data:`WINSOR` ² times the run's variance read from that median."""
+    sq = _local_squares(E, runs, start, keep=True)
+    med = sq[:, LOCAL // 2].copy()
+    cap = (WINSOR ** 2 / MEDIAN_CHI2_1_LOCAL) * med
+    return med, np.minimum(sq, cap[:, None], out=sq).mean(axis=1)  # a mean: the partition's order is no matter
+
+
+def _local_squares(E: np.ndarray, runs: int, start: int = 0, keep: bool = False) -> np.ndarray:
+    """The median square of each of ``runs`` consecutive runs of :data:`LOCAL` rows of ``E`` from ``start``
+    (with ``keep``, all the runs' squares, partitioned about their medians: ``[:, LOCAL // 2]``)."""
+    # LOCAL is odd: the median is the middle order statistic, which partition finds (np.median's value, less work),
+    # in place: the squares are a fresh array
     sq = E[start:start + runs * LOCAL].reshape(runs, LOCAL, *E.shape[1:]) ** 2
-    return np.partition(sq, LOCAL // 2, axis=1)[:, LOCAL // 2]
+    sq.partition(LOCAL // 2, axis=1)
+    return sq if keep else sq[:, LOCAL // 2]
 
 
 def uniform_grid(tau: np.ndarray) -> bool:
@@ -224,7 +271,8 @@ def noise_segments(k: int) -> list:
 def channel_noise(t: np.ndarray, Y: np.ndarray) -> np.ndarray:
     """Measurement-noise standard deviation of each column of ``Y`` (k, c) sampled at ``t`` (k,).
 
-    The divided-difference scale at every sample (:func:`_difference_scale`), and at strides of
+    The divided-difference level at every sample (:func:`_difference_scale`; the differences'
+    RMS with their tails clipped, so that a heavy tail's variance is read), and at strides of
     2, 4, … samples where the scale has stopped growing: coloured noise is correlated between
     neighbouring samples, so its differences are small at stride 1 and grow towards its level as
     the stride passes its correlation length, where they level off; a signal's differences instead
@@ -246,17 +294,20 @@ def _channel_noise(t: np.ndarray, Y: np.ndarray):
     if t.size > MAX_SAMPLES:  # segments: a median over fewer differences is as good and far cheaper (design §4.5)
         parts = [_channel_noise(t[sl], Y[sl]) for sl in noise_segments(t.size)]
         return np.median([p[0] for p in parts], axis=0), np.mean([p[1] for p in parts], axis=0) > 0.5
-    scales = [_difference_scale(t, Y)]
+    # the variance at stride 1 (heavy tails included); the strides' growth read by the robust scale, which a step
+    # of the signal does not move (it enters a subsampled record's few differences ``stride`` times as heavily)
+    robust, best = _difference_scale(t, Y, tails=True)
+    scales = [robust]
     for stride in STRIDES[1:]:
         if t.size < stride * (ORDERS[0] + 3) * 4:
             break
         # every offset's subsampled record, pooled by the median (a few offsets suffice)
         scales.append(np.median([_difference_scale(t[o::stride], Y[o::stride]) for o in range(min(stride, 4))],
                                 axis=0))
-    best = scales[0].copy()
     for low, high in zip(scales[:-1], scales[1:]):
         level = high < LEVELLED * low  # the growth from ``low`` to ``high`` has stopped: ``low`` is noise
-        best = np.where(level, np.maximum(best, low), best)
+        # taken where it has grown beyond white noise's scatter: the largest of equal readings is biased high
+        best = np.where(level & (low > COLOURED_GAIN * best), low, best)
     if not uniform_grid(t):
         return best, np.zeros(Y.shape[1], bool)
     level, phi = coloured_noise(Y)
@@ -367,39 +418,53 @@ def _strided_readings(Y: np.ndarray, strides, orders=FIT_ORDERS) -> dict:
     return readings
 
 
-def _difference_scale(t: np.ndarray, Y: np.ndarray) -> np.ndarray:
+def _difference_scale(t: np.ndarray, Y: np.ndarray, tails: bool = False):
     """White-noise standard deviation of each column of ``Y`` from its divided differences (the smallest order's).
 
     Each order's scale is the RMS of the local scales of runs of :data:`LOCAL` differences
-    (:func:`robust_rms`). Where few runs show noise (their local scale the same at every order, as
-    noise of any level has; a run whose scale falls by more than :data:`SIGNAL_DROP` in variance shows
-    the signal), the data are all but noise-free and the rounding is read by the median over the
-    record instead: a mean would take in the fast start of a decaying trajectory.
+    (:func:`robust_rms`), Gaussian-consistent, and the order whose scale is smallest (the signal's least)
+    is taken. With ``tails``, ``(robust, clipped)`` is returned, ``clipped`` the RMS of that order's
+    differences each clipped at :data:`WINSOR` local standard deviations of its run (:func:`tail_rms`),
+    which reads a heavy tail's variance too. Where few runs show noise (their local scale the same at
+    every order, as noise of any level has; a run whose scale falls by more than :data:`SIGNAL_DROP` in
+    variance shows the signal), the data are all but noise-free and the rounding is read by the median
+    over the record instead, in both: a mean would take in the fast start of a decaying trajectory.
     """
     k, c = Y.shape
-    best = np.full(c, np.inf)
     # Time in units of the typical step: high-order divided differences over tiny steps overflow.
     tau = (t - t[0]) / max(np.median(np.diff(t)) if k > 1 else 1.0, np.finfo(float).tiny)
     diffs = _differences(tau, Y)
     if not diffs:
-        return np.zeros(c)
+        return (np.zeros(c), np.zeros(c)) if tails else np.zeros(c)
     runs = (k - max(diffs)) // LOCAL
+    orders = list(diffs)
     if runs >= 2:
         local = {d: _local_squares(e, runs) / LOCAL_ORDER_BIAS[d] for d, e in diffs.items()}
         stack = np.array(list(local.values()))  # (orders, runs, c)
         noise = stack.max(axis=0) <= SIGNAL_DROP * stack.min(axis=0)
         # a channel where few runs show noise (noise-free data, where rounding is all): the median over the record
         few = noise.sum(axis=0) < max(2, runs // 4)
-        for d, L in local.items():
-            scale = np.mean(L, axis=0) / MEDIAN_CHI2_1_LOCAL
-            if few.any():  # the record's median square, read only where it is used
-                scale[few] = np.median(diffs[d][:, few] ** 2, axis=0) / MEDIAN_CHI2_1
-            best = np.minimum(best, np.sqrt(scale))
+        var = np.mean(stack, axis=1) / MEDIAN_CHI2_1_LOCAL  # (orders, c)
+        if few.any():  # the record's median square, read only where it is used
+            var[:, few] = [np.median(diffs[d][:, few] ** 2, axis=0) / MEDIAN_CHI2_1 for d in orders]
     else:
-        for d, e in diffs.items():
-            best = np.minimum(best, robust_rms(e) / np.sqrt(LOCAL_ORDER_BIAS[d]))
+        var = np.array([robust_rms(diffs[d]) ** 2 / LOCAL_ORDER_BIAS[d] for d in orders])
+        few = np.ones(c, bool)  # too short for local runs: the robust scale only
+    var[np.isnan(var)] = np.inf
+    pick = np.argmin(var, axis=0)
+    best = np.sqrt(var[pick, np.arange(c)])
     best[~np.isfinite(best)] = 0.0
-    return best
+    if not tails:
+        return best
+    clip = best.copy()
+    for i, d in enumerate(orders):  # the picked order's clipped RMS only: one pass over the differences
+        cols = np.flatnonzero((pick == i) & ~few & (best > 0))
+        if cols.size:
+            E = diffs[d][:runs * LOCAL, cols].reshape(runs, LOCAL, cols.size)
+            cap = (WINSOR ** 2 * LOCAL_ORDER_BIAS[d] / MEDIAN_CHI2_1_LOCAL) * local[d][:, cols]  # local median squares
+            clip[cols] = np.sqrt(np.minimum(E ** 2, cap[:, None]).mean(axis=(0, 1)))
+    clip[~np.isfinite(clip)] = 0.0
+    return best, clip
 
 
 @dataclass(frozen=True)
@@ -503,12 +568,12 @@ class NoiseSamples:
         return sx, su, sxi
 
     def input_bound(self, Kt, m: int) -> np.ndarray:
-        """Robust RMS of ``U - V - X Kt`` over the segments: the bound on the input noise."""
+        """RMS of ``U - V - X Kt`` over the segments (:func:`tail_rms`): the bound on the input noise."""
         E = [W - X @ Kt for _, X, W, _ in self._joined(self.parts)]
-        return robust_rms(np.concatenate(E)) if E else np.full(m, np.inf)
+        return tail_rms(np.concatenate(E)) if E else np.full(m, np.inf)
 
     def utility_bound(self, theta, n: int, m: int) -> float:
-        """Robust RMS of the utility's residual on its quadratic features: the bound on its noise."""
+        """RMS of the utility's residual on its quadratic features (:func:`tail_rms`): the bound on its noise."""
 
         res = []
         for _, xi, X, U in self._joined(self.uparts):
@@ -516,7 +581,7 @@ class NoiseSamples:
             utility_features(X, F[:, :vech_size(n)])
             utility_features(U, F[:, vech_size(n):])
             res.append(xi - F @ theta[:, 0])
-        return float(robust_rms(np.concatenate(res))) if res else np.inf
+        return float(tail_rms(np.concatenate(res))) if res else np.inf
 
 
 def _samples(tr) -> NoiseSamples:
@@ -579,8 +644,8 @@ def model_bounds(dataset):
     """Upper bounds on the noise from the linear relations the data must satisfy.
 
     The expert's input ``u - v = -K x`` leaves a residual of at least the input noise in every
-    channel, and in discrete time ``x⁺ = A x + B u`` leaves at least the state noise: a robust
-    RMS of each least-squares residual bounds that channel's noise from above. Divided
+    channel, and in discrete time ``x⁺ = A x + B u`` leaves at least the state noise: the RMS
+    (:func:`tail_rms`) of each least-squares residual bounds that channel's noise from above. Divided
     differences overestimate the noise of a signal that is coarsely sampled (a digital loop at
     a few samples per time constant); the bound caps them there. Likewise the utility, quadratic in
     ``(x, u)``, bounds its own noise. Returns ``(bx, bu, bxi)`` per trajectory (``inf`` where no
@@ -603,7 +668,7 @@ def model_bounds(dataset):
         if T is not None:
             for i, tr in enumerate(dataset):
                 E = np.concatenate([tr.X[1:][sl] - xu(tr, sl) @ T for sl in noise_segments(tr.k - 1)])
-                bx[i] = robust_rms(E) if E.size else np.inf
+                bx[i] = tail_rms(E) if E.size else np.inf
     # the utility is quadratic in (x, u): the regression's residual bounds the utility's noise
     bxi = np.full(len(dataset), np.inf)
     rows = [(i, tr) for i, tr in enumerate(dataset) if tr.xi is not None and tr.utility_mask.sum()]
