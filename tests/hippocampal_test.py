@@ -488,15 +488,105 @@ def test_analytic_jacobian_matches_central_differences_at_the_converged_gain(dig
 
 
 def test_an_accepted_start_forms_no_jacobian(data, monkeypatch):
-    """Issue 32: the robust mode's start verified by its own episode needs no Newton step, so no Jacobian."""
+    """Issue 32: the robust mode's start verified by its own episode needs no Newton step, so no Jacobian (dense
+    or as products)."""
     from ioc.methods import hippocampal
 
     calls = []
-    jacobian = hippocampal._Episodes.jacobian
-    monkeypatch.setattr(hippocampal._Episodes, "jacobian", lambda self, *a: calls.append(a) or jacobian(self, *a))
+    for name in ("jacobian", "tangent"):
+        f = getattr(hippocampal._Episodes, name)
+        monkeypatch.setattr(hippocampal._Episodes, name, lambda self, *a, f=f: calls.append(a) or f(self, *a))
     res = ioc.fit(data["f16-diagonal"], "hippocampal")
     assert res.diagnostics["verified_start"] and res.diagnostics["newton_episodes"] == 0
     assert calls == []
+
+
+def _robust_state(digital, n=3, m=2, seed=2):
+    """A converged PI away from the fixed point on a random draw: ``(prob, S, R, P, K, H, θ)``."""
+    from ioc.data.scaling import Scaling
+    from ioc.data.scenarios import random_scenario
+    from ioc.methods.hippocampal import _Episodes, _pack
+    from ioc.methods.problem import Problem
+
+    sc = random_scenario(n, m, seed, digital=digital)
+    ds, truth = sc.dataset(), sc.truth()
+    pr = Problem("hippocampal", ds, None, {"window": None, "gain": None, "gain_estimator": "ls"},
+                 Scaling.identity(n, m))
+    Ru = pr.statistics().utility.total
+    prob = _Episodes(pr.reduced_moments(), Ru[:, :-1], -Ru[:, -1], pr.gain(), 1.0, 200, 1e-14, digital)
+    S, R = 1.3 * truth["S"] + 0.1 * np.eye(n), 0.8 * truth["R"] + 0.05
+    P, K, ok, H = prob.policy_iteration(S, R, pr.gain())
+    assert ok
+    return prob, S, R, P, K, H, _pack(S, R)
+
+
+@pytest.mark.parametrize("digital", [False, True])
+def test_the_jacobian_vector_product_is_the_derivative_of_the_episode_map(digital):
+    """Issue 32: the matrix-free product J δθ agrees with Richardson-extrapolated central differences of the
+    episode at the converged gain, and, over the unit directions, with the dense Jacobian."""
+    from ioc.core.linalg import unvech
+
+    prob, S, R, P, K, H, theta = _robust_state(digital)
+    p, n, m = prob.p, prob.n, prob.m
+    jvp, g = prob.tangent(S, R, P, K, H, 0.5)
+
+    def episode(t):  # policy evaluation at the converged gain, the kernel step and the batch least squares
+        S_, R_ = unvech(t[:p], n), unvech(t[p:], m)
+        P_, K_, k = prob.evaluate(K, S_, R_)
+        return prob.episode_map(P_, K_, 0.5, R_ + unvech(k[n * m:], m) if digital else None)
+
+    assert np.array_equal(g, prob.episode_map(P, K, 0.5, H))
+    h = 3e-4
+    for d in np.random.default_rng(0).standard_normal((3, theta.size)):
+        d *= np.linalg.norm(theta) / np.linalg.norm(d)
+        c1 = (episode(theta + h * d) - episode(theta - h * d)) / (2 * h)
+        c2 = (episode(theta + 2 * h * d) - episode(theta - 2 * h * d)) / (4 * h)
+        cd = (4 * c1 - c2) / 3  # the h² term cancelled: truncation far below the episode's rounding / h
+        assert np.linalg.norm(jvp(d) - cd) <= 5e-8 * np.linalg.norm(cd)
+    J = prob.jacobian(S, R, P, K, H, 0.5)[0]
+    assert np.linalg.norm(jvp(np.eye(theta.size)) - J) <= 1e-12 * np.linalg.norm(J)
+
+
+@pytest.mark.parametrize("digital", [False, True])
+def test_the_krylov_newton_step_is_the_dense_step_to_its_tolerance(digital, monkeypatch):
+    """Issue 32: GMRES on (J - I) d = -F with Jacobian-vector products leaves a residual within its stated
+    tolerance, so its step is the dense solve's to that tolerance times the condition number."""
+    from ioc.methods import hippocampal
+
+    prob, S, R, P, K, H, theta = _robust_state(digital)
+    F = prob.episode_map(P, K, 0.5, H) - theta
+    A = prob.jacobian(S, R, P, K, H, 0.5)[0] - np.eye(theta.size)
+    d_dense = np.linalg.solve(A, -F)
+    steps = {}
+    for solver, budget in (("krylov", 1e9), ("dense", 0.0)):  # the cost model's budget: any, or no product
+        monkeypatch.setattr(hippocampal._Episodes, "_step_costs", lambda self, b=budget: (b, 0.0, 1.0))
+        monkeypatch.setattr(hippocampal, "KRYLOV_MIN_ITERATIONS", 1)
+        d, how = prob.newton_step(S, R, P, K, H, 0.5, F)
+        assert how["solver"] == solver and (how["products"] > 0) == (solver == "krylov")
+        steps[solver] = d
+    assert np.linalg.norm(A @ steps["krylov"] + F) <= 10 * hippocampal.KRYLOV_RTOL * np.linalg.norm(F)
+    tol = 10 * hippocampal.KRYLOV_RTOL * np.linalg.cond(A)
+    assert np.linalg.norm(steps["krylov"] - d_dense) <= tol * np.linalg.norm(d_dense)
+    assert np.linalg.norm(steps["dense"] - d_dense) <= 1e-14 * np.linalg.norm(d_dense)
+
+
+def test_the_robust_fit_is_the_same_with_either_newton_step(monkeypatch):
+    """Issue 32: the draw (6, 1, 2104) takes Newton steps; solved matrix-free or by the dense Jacobian, the
+    fit ends at the same cost, with the same convergence and the same episodes."""
+    from ioc.data.scenarios import random_scenario
+    from ioc.methods import hippocampal
+
+    ds = random_scenario(6, 1, 2104).dataset()
+    fits = {}
+    for solver, budget in (("krylov", 1e9), ("dense", 0.0)):
+        monkeypatch.setattr(hippocampal._Episodes, "_step_costs", lambda self, b=budget: (b, 0.0, 1.0))
+        monkeypatch.setattr(hippocampal, "KRYLOV_MIN_ITERATIONS", 1)
+        fits[solver] = ioc.fit(ds, "hippocampal", certify=False)
+    kry, den = fits["krylov"], fits["dense"]
+    assert kry.diagnostics["newton"]["steps"]["krylov_steps"] > 0 == kry.diagnostics["newton"]["steps"]["dense_steps"]
+    assert den.diagnostics["newton"]["steps"]["krylov_steps"] == 0 < den.diagnostics["newton"]["steps"]["dense_steps"]
+    assert kry.converged == den.converged and kry.iterations == den.iterations
+    assert relative_error(kry.S, den.S) <= 1e-10 and relative_error(kry.R, den.R) <= 1e-10
 
 
 @pytest.mark.parametrize("name", ["dc-servo-200hz", "dc-servo-200hz-expert-utility", "two-mass-100hz"])

@@ -205,6 +205,41 @@ def _lstsq(A, b):
     return x[:n] if m > n else x
 
 
+def _gmres(matvec, b, rtol, maxiter):
+    """GMRES for ``A x = b`` from ``x = 0`` without restarts: ``(x, iterations, converged)``.
+
+    Arnoldi with classical Gram–Schmidt applied twice (vectorised, orthogonal to rounding), the small
+    least squares on the Hessenberg matrix solved at every iteration; stops once that residual is at most
+    ``rtol · ‖b‖``, at a breakdown (the Krylov space holds the solution), or after ``maxiter`` products (at most
+    ``b.size``: the whole space, where exact arithmetic has solved the system).
+    """
+    maxiter = min(int(maxiter), b.size)
+    beta = float(np.linalg.norm(b))
+    if beta == 0.0 or maxiter < 1:
+        return np.zeros_like(b), 0, beta == 0.0
+    V = np.zeros((maxiter + 1, b.size))
+    H = np.zeros((maxiter + 1, maxiter))
+    V[0] = b / beta
+    e1 = np.zeros(maxiter + 1)
+    e1[0] = beta
+    y, converged, j = np.zeros(0), False, 0
+    for j in range(1, maxiter + 1):
+        w = matvec(V[j - 1])
+        h = V[:j] @ w
+        w = w - h @ V[:j]
+        h2 = V[:j] @ w  # the second pass: one pass loses orthogonality on ill-conditioned Krylov spaces
+        w = w - h2 @ V[:j]
+        H[:j, j - 1] = h + h2
+        H[j, j - 1] = hn = float(np.linalg.norm(w))
+        y, res = np.linalg.lstsq(H[:j + 1, :j], e1[:j + 1], rcond=None)[:2]
+        r = float(np.sqrt(res[0])) if res.size else float(np.linalg.norm(H[:j + 1, :j] @ y - e1[:j + 1]))
+        converged = r <= rtol * beta
+        if converged or hn <= np.finfo(float).eps * float(np.linalg.norm(H[:j + 1, j - 1])):  # or a breakdown
+            break
+        V[j] = w / hn
+    return y @ V[:j], j, converged
+
+
 def _tr(M):
     return np.swapaxes(M, -1, -2)
 
@@ -302,7 +337,7 @@ class _Episodes:
             out = out + Xuu.reshape(Xuu.shape[0], -1) @ np.ravel(A4)
         return out
 
-    def _pe_blocks(self, X, K, R, S, N=None):
+    def _pe_blocks(self, X, K, R, S, N=None, with_z=False):
         """Policy evaluation's non-P columns and right-hand side on the blocks ``X``: ``(W, w)``.
 
         Continuous: with ``G = R K⁺`` the window term is ``-2<Ixx, K'G> - 2<Ixu, G'>``, so the
@@ -313,6 +348,7 @@ class _Episodes:
         A cross weight ``N``: continuous, ``B'P = RK⁺ - N'``, whose ``N'`` share of the window term and
         the stage cost's ``-2 sym(NK)`` leave ``-2<Ixu, N>`` on the right (the unknown stays ``K⁺``);
         discrete, the stage cost under ``K`` is ``S + K'RK - 2 sym(NK)`` (``G = B'P(A - BK)`` unchanged).
+        ``with_z``: also ``Z`` (rows, m, n), of which a continuous ``W`` is ``R Z``.
         """
         Xx, Xu, Xuu = X
         rows = Xx.shape[0]
@@ -329,7 +365,7 @@ class _Episodes:
             w = -self._apply(X, S + K.T @ R @ K - N @ K - K.T @ N.T)
         else:
             w = -self._apply(X, S + K.T @ R @ K, 2.0 * N)
-        return W, w
+        return (W, w, Z) if with_z else (W, w)
 
     # -- 1. policy iteration (eq. 11-12; discrete: the Q-function PI of docs/design.md §3.6) -------
     def evaluate(self, K, S, R, N=None):
@@ -415,19 +451,23 @@ class _Episodes:
         return np.concatenate([-(self.Rf[:, :self.p] @ vech(Pc)), self.u])
 
     def extract(self, Pc, Kc, full=False):
-        """Constrained batch LS for ``(S, R)`` given the kernel ``(𝒫, 𝒦)`` (``full``: also ``(A, b, v, s)``).
+        """Constrained batch LS for ``(S, R)`` given the kernel ``(𝒫, 𝒦)`` (``full``: also ``(A, b, v, Ã, r, Qs'A)``,
+        the columns, right-hand side and solution of the projected system, the projected columns ``Ã`` and
+        residual ``r`` it leaves, for the derivatives).
 
         With a cross term ``(S, R, N)`` (not ``full``): ``N`` in the constant block with ``S``.
         """
         A = self._ext_columns(Kc)
         b = self._ext_rhs(Pc)
-        v = np.linalg.lstsq(self._project(self.Qs, A), self._project(self.Qs, b), rcond=None)[0]
+        QsA = self.Qs.T @ A
+        At, bt = A - self.Qs @ QsA, self._project(self.Qs, b)  # (the projections of _project)
+        v = np.linalg.lstsq(At, bt, rcond=None)[0]
         s = _solve_tri(self.Rs, self.Qs.T @ (b - A @ v))
         if self.cross:
             p = self.p
             return unvech(s[:p], self.n), unvech(v[:self.pm], self.m), s[p:].reshape(self.n, self.m)
         S, R = unvech(s, self.n), unvech(v[:self.pm], self.m)
-        return (S, R, A, b, v) if full else (S, R)
+        return (S, R, A, b, v, At, bt - At @ v, QsA) if full else (S, R)
 
     def episode_map(self, P, K, alpha, Huu=None):
         """Kernel step and batch LS from a PI result: the next ``(vech S, vech R)`` (with ``vec N``: cross term)."""
@@ -540,9 +580,7 @@ class _Episodes:
         if self.discrete:
             T2dPc -= (c["T2"] @ RpW) @ dk
         # 3. batch least squares: v from the projected system, s by back-substitution
-        S1, R1, A, b, v = self.extract(Pc, Kc, full=True)
-        At = self._project(self.Qs, A)
-        r_e = self._project(self.Qs, b) - At @ v
+        S1, R1, A, b, v, At, r_e, QsA = self.extract(Pc, Kc, full=True)
         # the extraction columns' coefficients are linear in d𝒦: their change per unit m × n matrix of d𝒦
         dKE = _tr(self.Eg)[:, None] @ self.Em[None]  # E_ai' E_j: (nm, pm, n, m)
         dA2 = dKE @ Kc  # E_ai' E_j Kc; the other term Kc' E_j E_ai is its transpose (E_j symmetric)
@@ -568,9 +606,142 @@ class _Episodes:
         # residual term ((I - Qs Qs') dA)' r_e = dA' r_e, since r_e is orthogonal to Qs
         dv += _solve_tri(Ra, _solve_tri(Ra, dAr, trans="T"))
         # ds = Rs⁻¹ Qs' (db - dA v - A dv) = -T2 dPv - Rs⁻¹ Qs' Rxe Phi' vec d𝒦 - Rs⁻¹ Qs' A dv
-        ds = -T2dPc - _solve_tri(self.Rs, c["QsRxe"] @ Phi.T) @ dKcv - _solve_tri(self.Rs, self.Qs.T @ A) @ dv
+        ds = -T2dPc - _solve_tri(self.Rs, c["QsRxe"] @ Phi.T) @ dKcv - _solve_tri(self.Rs, QsA) @ dv
         J = np.vstack([ds, dv[:pm]])
         return J, _pack(S1, R1)
+
+    def tangent(self, S, R, P, K, Huu, alpha):
+        """The episode map's derivative as a product: ``(jvp, θ')`` with ``jvp(δθ) = J δθ`` (:meth:`jacobian`'s
+        ``J``, never formed; ``δθ`` a vector or a ``(D, q)`` block).
+
+        The same derivative as :meth:`jacobian` (policy evaluation's least squares at the converged gain, the
+        kernel step, the batch least squares with its residual term) taken along one direction: what does not
+        depend on the direction (the two small QRs, the kernel step's matrices, the extraction's columns and
+        residual) is made here once, and a product is a few matrix-vector products with the episode's reduced
+        factors, ``O(d²)`` flops (``d ≈ n²`` rows): about an episode's work, no ``p × p`` constant of the fit.
+        """
+        n, m, p, pm = self.n, self.m, self.p, self.pm
+        nm, rc, rw = n * m, self.rows_c, self.rows_w
+        # policy evaluation at the converged K on its compressed rows, as jacobian
+        W, w, Zg = self._pe_blocks(self.Xpe, K, R, S, with_z=True)
+        k = _lstsq(W[:rc], w[:rc])
+        r_c = w[:rc] - W[:rc] @ k
+        Wc = W[:rc] if rc >= W.shape[1] else np.vstack([W[:rc], np.zeros((W.shape[1] - rc, W.shape[1]))])
+        Qw, Rw = np.linalg.qr(Wc)
+        QwT, W_p, Mp = Qw[:rc].T, W[rc:], self.Mpe[:, :p]
+        if not self.discrete:  # W = R Z is linear in R: W(dR) k = Z vec(dR k), W(dR)' r = vec(dR Σ r Z)
+            Zg = Zg.reshape(-1, nm)
+            kmat, Zr = k.reshape(m, n), (r_c @ Zg[:rc]).reshape(m, n)
+        else:
+            Kp = self._next_gain(k, K, R)
+        e = K - self.Ke
+        if self.discrete:
+            Y = np.linalg.solve(Huu, e)
+            Z = np.linalg.solve(Huu, Y)
+            Pc, Kc = P, K - alpha * Z
+        else:
+            X = np.linalg.solve(P, K.T)  # as gradient_kernel
+            Pinv = np.linalg.solve(P, np.eye(n))
+            Gm = X @ e
+            Pc = sym(P - alpha * (Gm + Gm.T))
+            Kc = X.T @ Pc
+        # the batch least squares at (𝒫, 𝒦) and what its derivative reads
+        S1, R1, A, b, v, At, r_e, QsA = self.extract(Pc, Kc, full=True)
+        Qa, Ra = np.linalg.qr(At)  # Qa' Qs = 0: Ã is the columns' part the constant block cannot fit
+        QaT, QsT, QsA = Qa[:rw].T, self.Qs[:rw].T, _solve_tri(self.Rs, QsA)
+        Vw = unvech(v[:pm] + v[pm:2 * pm] if self.discrete else v[:pm], m)  # the R (and H) columns' weights
+        g = self.Rxe.T @ r_e[:rw]  # the extraction's window residual on the coefficients: dA' r_e = <dC, g>
+        g2, g3 = unvech(g[:p], n), g[p:p + nm].reshape(n, m)
+        g2 = 0.5 * (g2 + np.diag(np.diag(g2)))  # <vech(sym A), g[:p]> = <A, g2> for symmetric A
+        Rf_p, Rxe, zeros_u = self.Rf[:, :p], self.Rxe, np.zeros(pm) if self.discrete else None
+
+        def one(d):
+            dS, dR = unvech(d[:p], n), unvech(d[p:], m)
+            # 1. policy evaluation: dw = -M coef(dS + K'dR K) on the compressed rows, dW from dR (continuous)
+            dw = -(Mp @ vech(dS + K.T @ dR @ K))
+            if self.discrete:
+                dk = _solve_tri(Rw, QwT @ dw[:rc])
+            else:
+                dWk = Zg @ (dR @ kmat).ravel()
+                dw = dw - dWk
+                dk = _solve_tri(Rw, QwT @ dw[:rc]) + _solve_tri(Rw, _solve_tri(Rw, (dR @ Zr).ravel(), trans="T"))
+            dP = unvech(_solve_tri(self.Rp, dw[rc:] - W_p @ dk), n)
+            # 2. the kernel step
+            if self.discrete:
+                dH = unvech(dk[nm:], m)
+                dHuu = dR + dH
+                dK = np.linalg.solve(Huu, dk[:nm].reshape(m, n) + dH @ K - dHuu @ Kp)
+                dY = np.linalg.solve(Huu, dK - dHuu @ Y)
+                dPc, dKc = dP, dK - alpha * np.linalg.solve(Huu, dY - dHuu @ Z)
+            else:
+                dK = dk.reshape(m, n)
+                dXt = (dK - X.T @ dP) @ Pinv
+                dGm = dXt.T @ e + X @ dK
+                dPc = dP - alpha * (dGm + dGm.T)
+                dKc = dXt @ Pc + X.T @ dPc
+            # 3. the batch least squares: db - dA v on the window rows (zero on the utility rows), dA' r_e
+            KVd = Kc.T @ Vw @ dKc
+            dC = np.concatenate([vech(-(KVd + KVd.T)), (-2.0 * dKc.T @ Vw).ravel()]
+                                + ([zeros_u] if self.discrete else []))
+            y = -(Rf_p @ vech(dPc) + Rxe @ dC)
+            Mr = Kc @ g2 @ dKc.T + dKc @ g3  # dA_j' r_e = -2 <E_j, Mr>
+            dAr = -2.0 * vech(Mr + Mr.T - np.diag(np.diag(Mr)))
+            Qy = QsT @ y
+            dv = _solve_tri(Ra, QaT @ y
+                            + _solve_tri(Ra, np.concatenate([dAr, dAr]) if self.discrete else dAr, trans="T"))
+            ds = _solve_tri(self.Rs, Qy) - QsA @ dv
+            return np.concatenate([ds, dv[:pm]])
+
+        def jvp(d):
+            d = np.asarray(d, float)
+            return one(d) if d.ndim == 1 else np.column_stack([one(c) for c in d.T])
+
+        return jvp, _pack(S1, R1)
+
+    def _step_costs(self):
+        """Modelled flops of a Newton step's parts: ``(dense, setup, product)``.
+
+        ``dense``: :meth:`jacobian` (with the fit's constants while they are not made) and its LU; ``setup``:
+        :meth:`tangent`'s direction-free part; ``product``: one Jacobian-vector product with its Arnoldi step.
+        Each counts the multiply-adds of its products and solves (twice, as flops) and each NumPy or LAPACK call
+        as :data:`CALL_FLOPS`, the fixed cost that dominates below n ≈ 12 (docs/design.md §3.1, *Speed*).
+        """
+        n, m, p, pm = self.n, self.m, self.p, self.pm
+        nm, rc, rw, D = n * m, self.rows_c, self.rows_w, self.p + self.pm
+        rows, f, ru = self.Mpe.shape[0], self.Rxe.shape[1], self.U.shape[0]
+        kp, ke = (nm + pm, 2 * pm) if self.discrete else (nm, pm)
+        # the extraction at (𝒫, 𝒦) and policy evaluation's blocks, least squares and QR: shared by both paths
+        shared = rows * n * n * m + 2 * rc * kp * kp + rw * f * ke + 3 * (rw + ru) * p * ke + (rw + ru) * ke * ke
+        dense = shared + 3 * p * nm * (D + p) + nm * rc * p + D ** 3 / 3
+        if getattr(self, "_jac", None) is None:  # T1, T2, T21 and Qs'Rf: once per fit
+            dense += p * p * f / 2 + 1.5 * p ** 3 + rw * p * (p + f)
+        product = rows * (p + nm) + rc * kp + 1.5 * kp * kp + p * p + p * kp + rw * (2 * p + f + ke) + p * ke \
+            + 12 * m * n * n + 4 * NEWTON_KRYLOV_BASIS * D
+        return 2.0 * dense + 280 * CALL_FLOPS, 2.0 * shared + 160 * CALL_FLOPS, 2.0 * product + 40 * CALL_FLOPS
+
+    def newton_step(self, S, R, P, K, Huu, alpha, F):
+        """The Newton step ``d`` of the fixed point, ``(J - I) d = -F``, at a converged PI: ``(d, how)``.
+
+        Matrix-free where the model of :meth:`_step_costs` lets a Krylov solve take at least
+        :data:`KRYLOV_MIN_ITERATIONS` Jacobian-vector products (:meth:`tangent`) in a dense Jacobian's flops:
+        GMRES to a residual of :data:`KRYLOV_RTOL` ``· ‖F‖``, given that many products. Otherwise, or where
+        GMRES has not converged within them, the dense Jacobian (:meth:`jacobian`) and its LU, as before.
+        ``how``: ``{"solver": "krylov" | "dense", "products": …}``.
+        """
+        dense, setup, product = self._step_costs()
+        budget = int((dense - setup) // product)
+        products = 0
+        if budget >= KRYLOV_MIN_ITERATIONS:
+            jvp = self.tangent(S, R, P, K, Huu, alpha)[0]
+            d, products, ok = _gmres(lambda x: jvp(x) - x, -F, KRYLOV_RTOL, budget)
+            if ok:
+                return d, {"solver": "krylov", "products": products}
+        J = self.jacobian(S, R, P, K, Huu, alpha)[0] - np.eye(F.size)
+        try:
+            d = np.linalg.solve(J, -F)
+        except np.linalg.LinAlgError:
+            d = np.linalg.lstsq(J, -F, rcond=None)[0]
+        return d, {"solver": "dense", "products": products}
 
 
 def _pack(S, R, N=None):
@@ -725,6 +896,16 @@ NOISY_CONE_TOL = 1e-6
 #: Robust mode: Newton iterations, and the shortest line-search step before Newton stalls.
 NEWTON_ITERATIONS = 60
 LINE_SEARCH_MIN = 1.0 / 64
+#: Robust mode's Newton step, matrix-free (:meth:`_Episodes.newton_step`): GMRES stops at this residual relative to
+#: ``‖F‖`` (the dense LU's backward error on these systems: the step, and so every iterate, as the dense solve's) ...
+KRYLOV_RTOL = 1e-12
+#: ... and is taken where the dense Jacobian's modelled flops buy at least this many Jacobian-vector products (a
+#: step from a start near the fixed point took 4-8 at n = 6-16) ...
+KRYLOV_MIN_ITERATIONS = 8
+#: ... counting each NumPy or LAPACK call as this many flops (its fixed cost, a few microseconds) ...
+CALL_FLOPS = 2e4
+#: ... and each product's Arnoldi step at this many basis vectors.
+NEWTON_KRYLOV_BASIS = 10
 #: Robust mode: below this relative residual one that stops shrinking is the windows' floor, not a failure.
 RESIDUAL_FLOOR = 1e-7
 #: Robust mode: α to which Newton's fixed point is continued (its quadrature bias is proportional to α).
@@ -952,7 +1133,7 @@ class _Robust:
         self.prob, self.project, self.tol, self.tol_K = prob, project, tol, tol_K
         self.budget, self.hist, self.progress = budget, hist, progress
         self.episodes = 0
-        self.counts = {"newton": 0, "rejected": 0}
+        self.counts = {"newton": 0, "rejected": 0, "krylov_steps": 0, "dense_steps": 0, "products": 0}
         self.n, self.m, self.p = prob.n, prob.m, prob.p
 
     def gain_err(self, K):
@@ -1016,16 +1197,15 @@ class _Robust:
         if prob.cross:
             return (f"{CROSS_NO_NEWTON}: the batch least squares at K = K̂ is not the episode map's fixed point on "
                     f"these data (relative residual {res:.1e} > {accept:.1e})"), state, res
-        prev, J = np.inf, None
+        prev = np.inf
         for _ in range(NEWTON_ITERATIONS):
             if res <= self.tol or (res <= RESIDUAL_FLOOR and res >= 0.5 * prev):
                 return self.certified(state, res)
-            if J is None:  # only where a step is taken (not at an accepted start, nor at the last iterate)
-                J = prob.jacobian(*state, alpha)[0]
-            try:
-                d = np.linalg.solve(J - np.eye(J.shape[0]), -F)
-            except np.linalg.LinAlgError:
-                d = np.linalg.lstsq(J - np.eye(J.shape[0]), -F, rcond=None)[0]
+            # only where a step is taken (not at an accepted start, nor at the last iterate): matrix-free where
+            # that is cheaper, else the dense Jacobian
+            d, how = prob.newton_step(*state, alpha, F)
+            self.counts[f"{how['solver']}_steps"] += 1
+            self.counts["products"] += how["products"]
             t = 1.0
             while t >= LINE_SEARCH_MIN:
                 if self.episodes >= self.budget:
@@ -1041,7 +1221,7 @@ class _Robust:
                 if np.isfinite(phin) and phin <= (1.0 - 1e-4 * t) * phi:
                     self.counts["newton"] += 1
                     self.record(new, np.linalg.norm(thn - theta) / np.linalg.norm(thn), alpha, t, "newton", True)
-                    prev, state, theta, F, phi, J = res, new, thn, Fn, phin, None
+                    prev, state, theta, F, phi = res, new, thn, Fn, phin
                     res = np.linalg.norm(F) / np.linalg.norm(theta)
                     break
                 self.counts["rejected"] += 1
@@ -1147,6 +1327,9 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
     N_ = found[5] if prob.cross else None
     history = {k: np.array(v) for k, v in hist.items()}
     steps = history["step"][np.isfinite(history["step"])]
+    # the Newton steps (the continuation's included) solved matrix-free and by the dense Jacobian, and GMRES's
+    # Jacobian-vector products
+    newton["steps"] = {k: rb.counts[k] for k in ("krylov_steps", "dense_steps", "products")}
     diagnostics = dict(base_diag)
     diagnostics.update({
         "mode": "robust", "alpha": "auto", "episodes": rb.episodes, "episodes_run": rb.episodes,
