@@ -68,14 +68,16 @@ def reference_episodes(path):
     return module._Episodes
 
 
-def problem_at(n, m=2, inner=5, duration=4.0):
+def problem_at(n, m=2, inner=5, duration=4.0, design="short"):
     """``(make, states)``: the reduced moments of a random n-state plant and converged PIs on them;
     ``make(cls, turn=None)`` builds ``cls`` on them (``turn``: an orthogonal matrix applied to the window factor),
     ``states[name] = (S, R, P, K)`` at *start* (the batch least squares at ``K = K̂``) and *far* (``1.2 S + 0.1 I``,
-    ``0.9 R`` of the truth)."""
+    ``0.9 R`` of the truth). ``design``: ``"short"``, ``max(3, n // 2)`` trajectories of ``duration`` seconds;
+    ``"long"``, ``max(3, n)`` trajectories of 10 s (better-conditioned window regressors)."""
     from bench_hippocampal import random_scenario
 
-    sc = random_scenario(n, m, 0, trajectories=max(3, n // 2), duration=duration)
+    trajectories, duration = (max(3, n // 2), duration) if design == "short" else (max(3, n), 10.0)
+    sc = random_scenario(n, m, 0, trajectories=trajectories, duration=duration)
     ds, truth = sc.dataset(), sc.truth()
     problem = ioc.pipeline.Problem("hippocampal", ds, ds.system, {"window": None, "gain": None,
                                                                    "gain_estimator": "ls"}, Scaling.identity(n, m))
@@ -132,10 +134,10 @@ def new_step(e, S, R, P, K):
     return e.newton_step(S, R, P, K, None, 0.5, F)
 
 
-def measure(n, repeats, ref_cls=None, duration=4.0) -> dict:
+def measure(n, repeats, ref_cls=None, duration=4.0, design="short") -> dict:
     """CPU seconds of a Newton step at both states, the dense Jacobian, a product and an episode at ``n`` (and of
     ``ref_cls``'s, side by side)."""
-    make, states = problem_at(n, duration=duration)
+    make, states = problem_at(n, duration=duration, design=design)
     e = make(_Episodes)
     old = make(ref_cls) if ref_cls is not None else None
     entry = {}
@@ -177,6 +179,7 @@ def measure(n, repeats, ref_cls=None, duration=4.0) -> dict:
     dense, setup, product = e._step_costs()
     p, D, d_rows, f = e.p, e.p + e.pm, e.Rf.shape[0], e.Rf.shape[1] - e.p
     entry["dim_theta"], entry["rows"] = D, d_rows
+    entry["condition_Rp"] = float(np.linalg.cond(e.Rp))  # policy evaluation's P block: the data's conditioning
     entry["budget"] = int((dense - setup) // product)  # the products a Krylov step may take (the cost model)
     entry["lowrank_gflop"] = 2.0 * 3 * p * e.n * e.m * (D + p) / 1e9  # the dense Jacobian's p x nm factors
     entry["constants_gflop"] = 2.0 * p * p * f / 1e9  # T21, once per fit
@@ -197,6 +200,8 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=7)
     p.add_argument("--quick", action="store_true", help="n = 4, 8, 12, three repeats")
     p.add_argument("--duration", type=float, default=4.0, help="seconds per trajectory (default 4)")
+    p.add_argument("--design", choices=("short", "long"), default="short",
+                   help="short: max(3, n // 2) trajectories of --duration s; long: max(3, n) of 10 s")
     p.add_argument("--reference", help="another copy of ioc/methods/hippocampal.py, timed side by side")
     p.add_argument("--out", default="results/bench")
     args = p.parse_args(argv)
@@ -207,8 +212,9 @@ def main(argv=None):
     ref = ref_cls is not None
     with one_blas_thread():
         for n in sizes:
-            record[n] = r = measure(n, repeats, ref_cls, args.duration)
-            line = (f"n = {n:2d} (dim θ {r['dim_theta']}, rows {r['rows']}, budget {r['budget']}): Newton step at the "
+            record[n] = r = measure(n, repeats, ref_cls, args.duration, args.design)
+            line = (f"n = {n:2d} (dim θ {r['dim_theta']}, rows {r['rows']}, cond Rp {r['condition_Rp']:.0e}, budget "
+                    f"{r['budget']}): Newton step at the "
                     f"start {1e3 * r['step_start']:.2f} ms ({r['solver_start']}, {r['products_start']} products), far "
                     f"{1e3 * r['step_far']:.2f} ms ({r['solver_far']}, {r['products_far']}); dense Jacobian "
                     f"{1e3 * r['jacobian']:.2f} ms, product {1e3 * r['product']:.3f} ms, set-up "
@@ -230,21 +236,24 @@ def main(argv=None):
     def ms(v):
         return f"{1e3 * v:.2f}"
 
+    design = (f"max(3, n // 2) trajectories of {args.duration:g} s" if args.design == "short"
+              else "max(3, n) trajectories of 10 s")
     md = [f"# bench_robust: the robust mode's Newton step and episode against n (m = 2, CPU, best of {repeats}"
-          f"{', interleaved with the reference' if ref else ''}, {args.duration:g} s trajectories)", "",
+          f"{', interleaved with the reference' if ref else ''}, {design})", "",
           "The Newton step solves (J - I) d = -F: matrix-free (GMRES on Jacobian-vector products, `krylov`) or by the "
           "dense Jacobian and its LU (`dense`), as the cost model decides; *start* is the state the robust mode's "
           "Newton runs from (the batch least squares at K = K̂), *far* the earlier figure's (1.2 S + 0.1 I, 0.9 R).", "",
-          "| n | dim θ | rows | step at start ms | solver, products | first of a fit ms | step far ms |"
+          "| n | dim θ | rows | cond Rp | step at start ms | solver, products | first of a fit ms | step far ms |"
           " solver, products | dense Jacobian ms | product ms | set-up ms | episode ms | budget |"
           " step residual start / far |"
           + (" reference step start ms | ratio | reference step far ms | ratio | reference first step start ms |"
              " reference Jacobian ms | reference episode ms | step difference start / far |"
              " rounding spread start / far |" if ref else ""),
-          "|" + "---|" * (14 + (9 if ref else 0))]
+          "|" + "---|" * (15 + (9 if ref else 0))]
     for n in sizes:
         r = record[n]
-        md.append(f"| {n} | {r['dim_theta']} | {r['rows']} | {ms(r['step_start'])} | {r['solver_start']}, "
+        md.append(f"| {n} | {r['dim_theta']} | {r['rows']} | {r['condition_Rp']:.0e} | {ms(r['step_start'])} | "
+                  f"{r['solver_start']}, "
                   f"{r['products_start']} | {ms(r['first_step_start'])} | {ms(r['step_far'])} | {r['solver_far']}, "
                   f"{r['products_far']} | {ms(r['jacobian'])} | {1e3 * r['product']:.3f} | {ms(r['setup'])} | "
                   f"{ms(r['episode'])} | {r['budget']} | {r['step_residual_start']:.0e} / "

@@ -208,37 +208,41 @@ def _lstsq(A, b):
 def _gmres(matvec, b, rtol, maxiter):
     """GMRES for ``A x = b`` from ``x = 0`` without restarts: ``(x, iterations, converged)``.
 
-    Arnoldi with classical Gram–Schmidt applied twice (vectorised, orthogonal to rounding), the small
-    least squares on the Hessenberg matrix solved at every iteration; stops once that residual is at most
-    ``rtol · ‖b‖``, at a breakdown (the Krylov space holds the solution), or after ``maxiter`` products (at most
-    ``b.size``: the whole space, where exact arithmetic has solved the system).
+    Arnoldi with classical Gram–Schmidt applied twice (vectorised, orthogonal to rounding), the Hessenberg
+    matrix reduced by Givens rotations as it grows (its least-squares residual is then the last entry of the
+    rotated right-hand side); stops once that residual is at most ``rtol · ‖b‖``, at a breakdown (the Krylov
+    space holds the solution), or after ``maxiter`` products (at most ``b.size``: the whole space, where exact
+    arithmetic has solved the system).
     """
     maxiter = min(int(maxiter), b.size)
     beta = float(np.linalg.norm(b))
     if beta == 0.0 or maxiter < 1:
         return np.zeros_like(b), 0, beta == 0.0
     V = np.zeros((maxiter + 1, b.size))
-    H = np.zeros((maxiter + 1, maxiter))
-    V[0] = b / beta
-    e1 = np.zeros(maxiter + 1)
-    e1[0] = beta
-    y, converged, j = np.zeros(0), False, 0
+    H = np.zeros((maxiter + 1, maxiter))  # rotated to upper triangular, column by column
+    cs, sn, g = np.zeros(maxiter), np.zeros(maxiter), np.zeros(maxiter + 1)
+    V[0], g[0] = b / beta, beta
+    converged, j = False, 0
     for j in range(1, maxiter + 1):
         w = matvec(V[j - 1])
         h = V[:j] @ w
         w = w - h @ V[:j]
         h2 = V[:j] @ w  # the second pass: one pass loses orthogonality on ill-conditioned Krylov spaces
         w = w - h2 @ V[:j]
-        H[:j, j - 1] = h + h2
-        H[j, j - 1] = hn = float(np.linalg.norm(w))
-        y, res = np.linalg.lstsq(H[:j + 1, :j], e1[:j + 1], rcond=None)[:2]
-        r = float(np.sqrt(res[0])) if res.size else float(np.linalg.norm(H[:j + 1, :j] @ y - e1[:j + 1]))
-        converged = r <= rtol * beta
-        if converged or hn <= np.finfo(float).eps * float(np.linalg.norm(H[:j + 1, j - 1])):  # or a breakdown
+        col = np.append(h + h2, np.linalg.norm(w))
+        for i in range(j - 1):  # the earlier rotations, then the one that zeroes the new subdiagonal entry
+            col[i], col[i + 1] = cs[i] * col[i] + sn[i] * col[i + 1], cs[i] * col[i + 1] - sn[i] * col[i]
+        hn, r = float(col[j]), float(np.hypot(col[j - 1], col[j]))
+        cs[j - 1], sn[j - 1] = (col[j - 1] / r, hn / r) if r > 0.0 else (1.0, 0.0)
+        col[j - 1], col[j] = r, 0.0
+        H[:j + 1, j - 1] = col
+        g[j], g[j - 1] = -sn[j - 1] * g[j - 1], cs[j - 1] * g[j - 1]
+        converged = abs(g[j]) <= rtol * beta
+        if converged or hn <= np.finfo(float).eps * r:  # or a breakdown
             break
         V[j] = w / hn
+    y = _solve_tri(np.asfortranarray(H[:j, :j]), g[:j]) if j else np.zeros(0)
     return y @ V[:j], j, converged
-
 
 def _tr(M):
     return np.swapaxes(M, -1, -2)
@@ -703,8 +707,10 @@ class _Episodes:
 
         ``dense``: :meth:`jacobian` (with the fit's constants while they are not made) and its LU; ``setup``:
         :meth:`tangent`'s direction-free part; ``product``: one Jacobian-vector product with its Arnoldi step.
-        Each counts the multiply-adds of its products and solves (twice, as flops) and each NumPy or LAPACK call
-        as :data:`CALL_FLOPS`, the fixed cost that dominates below n ≈ 12 (docs/design.md §3.1, *Speed*).
+        Each counts the multiply-adds of its products and solves (twice, as flops; the constants' square products
+        at :data:`GEMM_RATE` times the rate) and the fixed cost of its NumPy and LAPACK calls as :data:`CALL_FLOPS`
+        each, which dominates below n ≈ 12 (docs/design.md §3.1, *Speed*). A model, never a timing: the same
+        data take the same path on any machine.
         """
         n, m, p, pm = self.n, self.m, self.p, self.pm
         nm, rc, rw, D = n * m, self.rows_c, self.rows_w, self.p + self.pm
@@ -713,8 +719,8 @@ class _Episodes:
         # the extraction at (𝒫, 𝒦) and policy evaluation's blocks, least squares and QR: shared by both paths
         shared = rows * n * n * m + 2 * rc * kp * kp + rw * f * ke + 3 * (rw + ru) * p * ke + (rw + ru) * ke * ke
         dense = shared + 3 * p * nm * (D + p) + nm * rc * p + D ** 3 / 3
-        if getattr(self, "_jac", None) is None:  # T1, T2, T21 and Qs'Rf: once per fit
-            dense += p * p * f / 2 + 1.5 * p ** 3 + rw * p * (p + f)
+        if getattr(self, "_jac", None) is None:  # T1, T2, T21 and Qs'Rf: once per fit, square products
+            dense += (p * p * f / 2 + 1.5 * p ** 3 + rw * p * (p + f)) / GEMM_RATE
         product = rows * (p + nm) + rc * kp + 1.5 * kp * kp + p * p + p * kp + rw * (2 * p + f + ke) + p * ke \
             + 12 * m * n * n + 4 * NEWTON_KRYLOV_BASIS * D
         return 2.0 * dense + 280 * CALL_FLOPS, 2.0 * shared + 160 * CALL_FLOPS, 2.0 * product + 40 * CALL_FLOPS
@@ -733,7 +739,10 @@ class _Episodes:
         products = 0
         if budget >= KRYLOV_MIN_ITERATIONS:
             jvp = self.tangent(S, R, P, K, Huu, alpha)[0]
-            d, products, ok = _gmres(lambda x: jvp(x) - x, -F, KRYLOV_RTOL, budget)
+            try:
+                d, products, ok = _gmres(lambda x: jvp(x) - x, -F, KRYLOV_RTOL, budget)
+            except np.linalg.LinAlgError:  # a singular Hessenberg factor: the dense path's least squares decides
+                ok = False
             if ok:
                 return d, {"solver": "krylov", "products": products}
         J = self.jacobian(S, R, P, K, Huu, alpha)[0] - np.eye(F.size)
@@ -902,8 +911,10 @@ KRYLOV_RTOL = 1e-12
 #: ... and is taken where the dense Jacobian's modelled flops buy at least this many Jacobian-vector products (a
 #: step from a start near the fixed point took 4-8 at n = 6-16) ...
 KRYLOV_MIN_ITERATIONS = 8
-#: ... counting each NumPy or LAPACK call as this many flops (its fixed cost, a few microseconds) ...
+#: ... counting each NumPy or LAPACK call as this many flops (its fixed cost, a few microseconds), and the square
+#: products of the dense path's constants at this many times the rate of the thin ones (5.4-5.5x at n = 16-24) ...
 CALL_FLOPS = 2e4
+GEMM_RATE = 5.0
 #: ... and each product's Arnoldi step at this many basis vectors.
 NEWTON_KRYLOV_BASIS = 10
 #: Robust mode: below this relative residual one that stops shrinking is the windows' floor, not a failure.
