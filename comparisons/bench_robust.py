@@ -121,16 +121,14 @@ def fresh(e):
     return e
 
 
-def dense_step(e, S, R, P, K):
-    """A Newton step by the dense Jacobian and its LU (the earlier code's step)."""
-    J, g = e.jacobian(S, R, P, K, None, 0.5)
-    F = g - _pack(S, R)
+def dense_step(e, S, R, P, K, F):
+    """A Newton step by the dense Jacobian and its LU (the earlier code's step; ``F`` from the episode)."""
+    J = e.jacobian(S, R, P, K, None, 0.5)[0]
     return np.linalg.solve(J - np.eye(F.size), -F)
 
 
-def new_step(e, S, R, P, K):
+def new_step(e, S, R, P, K, F):
     """A Newton step as the robust mode takes it: ``(d, how)``."""
-    F = e.episode_map(P, K, 0.5) - _pack(S, R)
     return e.newton_step(S, R, P, K, None, 0.5, F)
 
 
@@ -142,7 +140,8 @@ def measure(n, repeats, ref_cls=None, duration=4.0, design="short") -> dict:
     old = make(ref_cls) if ref_cls is not None else None
     entry = {}
     for name, (S, R, P, K) in states.items():
-        st = (S, R, P, K)
+        F = e.episode_map(P, K, 0.5) - _pack(S, R)  # the episode's, which the fit has before its step
+        st = (S, R, P, K, F)
         fns = {"step": lambda st=st: new_step(e, *st), "first_step": lambda st=st: new_step(fresh(e), *st)}
         if old is not None:
             fns.update({"reference_step": lambda st=st: dense_step(old, *st),
@@ -152,16 +151,17 @@ def measure(n, repeats, ref_cls=None, duration=4.0, design="short") -> dict:
         entry[f"step_{name}"], entry[f"first_step_{name}"] = best["step"], best["first_step"]
         entry[f"solver_{name}"], entry[f"products_{name}"] = how["solver"], how["products"]
         # the step's accuracy: its residual in the dense system (J - I) d = -F, relative to ‖F‖
-        J, g = e.jacobian(S, R, P, K, None, 0.5)
-        F = g - _pack(S, R)
+        J = e.jacobian(S, R, P, K, None, 0.5)[0]
         entry[f"step_residual_{name}"] = float(np.linalg.norm((J - np.eye(F.size)) @ d + F) / np.linalg.norm(F))
+        d_lu = np.linalg.solve(J - np.eye(F.size), -F)  # the dense LU's own residual, beside it
+        entry[f"lu_residual_{name}"] = float(np.linalg.norm((J - np.eye(F.size)) @ d_lu + F) / np.linalg.norm(F))
         entry[f"condition_{name}"] = float(np.linalg.cond(J - np.eye(F.size)))
         if old is not None:
             entry[f"reference_step_{name}"] = best["reference_step"]
             entry[f"reference_first_step_{name}"] = best["reference_first_step"]
             d_old = out["reference_step"]
             turn = np.linalg.qr(np.random.default_rng(n).standard_normal((e.Rf.shape[0],) * 2))[0]
-            d_turned = dense_step(make(ref_cls, turn), S, R, P, K)
+            d_turned = dense_step(make(ref_cls, turn), *st)
             entry[f"step_difference_{name}"] = float(np.linalg.norm(d - d_old) / np.linalg.norm(d_old))
             entry[f"rounding_spread_{name}"] = float(np.linalg.norm(d_turned - d_old) / np.linalg.norm(d_old))
     S, R, P, K = states["start"]
@@ -245,11 +245,11 @@ def main(argv=None):
           "Newton runs from (the batch least squares at K = K̂), *far* the earlier figure's (1.2 S + 0.1 I, 0.9 R).", "",
           "| n | dim θ | rows | cond Rp | step at start ms | solver, products | first of a fit ms | step far ms |"
           " solver, products | dense Jacobian ms | product ms | set-up ms | episode ms | budget |"
-          " step residual start / far |"
+          " step residual start / far | LU residual start / far |"
           + (" reference step start ms | ratio | reference step far ms | ratio | reference first step start ms |"
              " reference Jacobian ms | reference episode ms | step difference start / far |"
              " rounding spread start / far |" if ref else ""),
-          "|" + "---|" * (15 + (9 if ref else 0))]
+          "|" + "---|" * (16 + (9 if ref else 0))]
     for n in sizes:
         r = record[n]
         md.append(f"| {n} | {r['dim_theta']} | {r['rows']} | {r['condition_Rp']:.0e} | {ms(r['step_start'])} | "
@@ -257,7 +257,7 @@ def main(argv=None):
                   f"{r['products_start']} | {ms(r['first_step_start'])} | {ms(r['step_far'])} | {r['solver_far']}, "
                   f"{r['products_far']} | {ms(r['jacobian'])} | {1e3 * r['product']:.3f} | {ms(r['setup'])} | "
                   f"{ms(r['episode'])} | {r['budget']} | {r['step_residual_start']:.0e} / "
-                  f"{r['step_residual_far']:.0e} |"
+                  f"{r['step_residual_far']:.0e} | {r['lu_residual_start']:.0e} / {r['lu_residual_far']:.0e} |"
                   + (f" {ms(r['reference_step_start'])} | {r['reference_step_start'] / r['step_start']:.2f} | "
                      f"{ms(r['reference_step_far'])} | {r['reference_step_far'] / r['step_far']:.2f} | "
                      f"{ms(r['reference_first_step_start'])} | {ms(r['reference_jacobian'])} | "

@@ -47,9 +47,11 @@ fixed point of the episode map ``θ = (vech S, vech R) ↦ θ'`` at α = 0.5, fo
 - certification: ``tol_K = max(1e-5, 10 · spread)`` (:func:`gain_tolerance`: ``spread`` is the change
   of ``K̂`` on re-noised data); a fixed point whose PI gain misses ``K̂`` by more is spurious and the
   fit raises :class:`~ioc.errors.SolverError` (exit 4);
-- otherwise Newton from there (:meth:`_Robust.newton`), with the analytic Jacobian, batched over all
-  directions (derivatives of the two projected least squares and of the kernel step, one
-  factorisation each; no PI at another cost), and an Armijo line search on ``|F|²/|θ|²``; the fixed
+- otherwise Newton from there (:meth:`_Robust.newton`), with the analytic derivative of the episode map
+  (of the two projected least squares and of the kernel step, one factorisation each; no PI at another
+  cost): each step solves ``(J - I) d = -F`` matrix-free, by GMRES on Jacobian-vector products
+  (:meth:`_Episodes.tangent`), where a flop model says that is cheaper, else by the dense Jacobian batched
+  over all directions (:meth:`_Episodes.newton_step`), and an Armijo line search on ``|F|²/|θ|²``; the fixed
   point found is continued by Newton to ``FINAL_ALPHA = 0.05`` (its quadrature bias is proportional
   to α);
 - the utility weight (``utility_weight="auto"``, the default in the paper's regime, where no probed
@@ -1136,8 +1138,9 @@ class _Robust:
     """Globalised Newton on the fixed point of the episode map.
 
     ``F(θ) = g_α(θ) - θ`` with ``g_α`` one episode (PI at ``θ``, kernel step, batch LS). The step
-    solves ``(J - I) d = -F`` with the analytic Jacobian; a backtracking line search (Armijo) on
-    ``Φ = (|F| / |θ|)²`` accepts it. Every trial point is one episode.
+    solves ``(J - I) d = -F`` with the analytic derivative (:meth:`_Episodes.newton_step`: matrix-free or by the
+    dense Jacobian); a backtracking line search (Armijo) on ``Φ = (|F| / |θ|)²`` accepts it. Every trial point
+    is one episode.
     """
 
     def __init__(self, prob, project, tol, tol_K, budget, hist, progress):
