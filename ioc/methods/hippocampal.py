@@ -732,8 +732,9 @@ class _Episodes:
 
         Matrix-free where the model of :meth:`_step_costs` lets a Krylov solve take at least
         :data:`KRYLOV_MIN_ITERATIONS` Jacobian-vector products (:meth:`tangent`) in a dense Jacobian's flops:
-        GMRES to a residual of :data:`KRYLOV_RTOL` ``· ‖F‖``, given that many products. Otherwise, or where
-        GMRES has not converged within them, the dense Jacobian (:meth:`jacobian`) and its LU, as before.
+        GMRES to a residual of :data:`KRYLOV_RTOL` ``· ‖F‖``, given that many products, its step checked by one
+        more (:data:`KRYLOV_CHECK`). Otherwise, or where GMRES has not converged within them or its step fails the
+        check, the dense Jacobian (:meth:`jacobian`) and its LU, as before.
         ``how``: ``{"solver": "krylov" | "dense", "products": …}``.
         """
         dense, setup, product = self._step_costs()
@@ -742,9 +743,12 @@ class _Episodes:
         if budget >= KRYLOV_MIN_ITERATIONS:
             jvp = self.tangent(S, R, P, K, Huu, alpha)[0]
             try:
-                d, products, ok = _gmres(lambda x: jvp(x) - x, -F, KRYLOV_RTOL, budget)
+                d, products, ok = _gmres(lambda x: jvp(x) - x, -F, KRYLOV_RTOL, budget - 1)
             except np.linalg.LinAlgError:  # a singular Hessenberg factor: the dense path's least squares decides
                 ok = False
+            if ok:  # GMRES's residual is a recurrence: the step's own, one product more, decides
+                products += 1
+                ok = np.linalg.norm(jvp(d) - d + F) <= KRYLOV_CHECK * np.linalg.norm(F)
             if ok:
                 return d, {"solver": "krylov", "products": products}
         J = self.jacobian(S, R, P, K, Huu, alpha)[0] - np.eye(F.size)
@@ -910,6 +914,9 @@ LINE_SEARCH_MIN = 1.0 / 64
 #: Robust mode's Newton step, matrix-free (:meth:`_Episodes.newton_step`): GMRES stops at this residual relative to
 #: ``‖F‖`` (the dense LU's backward error on these systems: the step, and so every iterate, as the dense solve's) ...
 KRYLOV_RTOL = 1e-12
+#: ... and its step is taken when its true residual ``‖(J - I) d + F‖`` is within this of ``‖F‖``: where ``‖J‖`` is
+#: 1e10 (window regressors numerically rank-deficient) a product's rounding leaves 1e-7, and the dense LU decides
+KRYLOV_CHECK = 1e-9
 #: ... and is taken where the dense Jacobian's modelled flops buy at least this many Jacobian-vector products (a
 #: step from a start near the fixed point took 4-8 at n = 6-16) ...
 KRYLOV_MIN_ITERATIONS = 8
