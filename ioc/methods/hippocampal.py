@@ -734,7 +734,8 @@ class _Episodes:
         :data:`KRYLOV_MIN_ITERATIONS` Jacobian-vector products (:meth:`tangent`) in a dense Jacobian's flops:
         GMRES to a residual of :data:`KRYLOV_RTOL` ``· ‖F‖``, given that many products, its step checked by one
         more (:data:`KRYLOV_CHECK`). Otherwise, or where GMRES has not converged within them or its step fails the
-        check, the dense Jacobian (:meth:`jacobian`) and its LU, as before.
+        check, or where a product's rounding (``eps ‖J v‖``) already exceeds the check, the dense Jacobian
+        (:meth:`jacobian`) and its LU, as before.
         ``how``: ``{"solver": "krylov" | "dense", "products": …}``.
         """
         dense, setup, product = self._step_costs()
@@ -742,10 +743,21 @@ class _Episodes:
         products = 0
         if budget >= KRYLOV_MIN_ITERATIONS:
             jvp = self.tangent(S, R, P, K, Huu, alpha)[0]
+            floor = [0.0, 0]  # eps ‖J v‖ over the unit vectors v seen (the least rounding of a product), products
+
+            def matvec(x):
+                Jx = jvp(x)
+                floor[0] = max(floor[0], np.finfo(float).eps * float(np.linalg.norm(Jx)))
+                floor[1] += 1
+                if floor[0] > KRYLOV_CHECK:  # no step can pass the check: leave the products to the dense path
+                    raise _Diverged("the products' rounding exceeds the step's check")
+                return Jx - x
+
             try:
-                d, products, ok = _gmres(lambda x: jvp(x) - x, -F, KRYLOV_RTOL, budget - 1)
-            except np.linalg.LinAlgError:  # a singular Hessenberg factor: the dense path's least squares decides
+                d, _, ok = _gmres(matvec, -F, KRYLOV_RTOL, budget - 1)
+            except (np.linalg.LinAlgError, _Diverged):  # a singular Hessenberg factor, or the rounding above
                 ok = False
+            products = floor[1]
             if ok:  # GMRES's residual is a recurrence: the step's own, one product more, decides
                 products += 1
                 ok = np.linalg.norm(jvp(d) - d + F) <= KRYLOV_CHECK * np.linalg.norm(F)
