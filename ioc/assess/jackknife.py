@@ -88,34 +88,31 @@ class Deletions:
 
     def _extend(self, kinds, i, before):
         """The prefix (``before``) or suffix factors at block ``i`` of every kind, from the nearest known ones."""
-        todo, stacks = [], []
-        for kind in kinds:
-            f, prefix, suffix = self.parts[kind]
-            known = prefix if before else suffix
-            if i in known:
-                continue
-            if before:
-                k = max(j for j in known if j < i)
-                stacks.append(np.vstack([known[k], *f.blocks[k:i]]))
-            else:
-                k = min(j for j in known if j > i)
-                stacks.append(np.vstack([known[k], *f.blocks[i:k]]))
-            todo.append(kind)
+        todo = [kind for kind in kinds if i not in self.parts[kind][1 if before else 2]]
+        stacks = [self._from_nearest(kind, i, before) for kind in todo]
         for kind, R in zip(todo, _batched_factors(stacks, [self.parts[kind][0].d for kind in todo])):
             self.parts[kind][1 if before else 2][i] = R
 
+    def _from_nearest(self, kind, i, before):
+        """The rows whose factor is the prefix (``before``) or suffix at block ``i``: the nearest known one and the
+        blocks between."""
+        f, prefix, suffix = self.parts[kind]
+        if before:
+            k = max(j for j in prefix if j < i)
+            return np.vstack([prefix[k], *f.blocks[k:i]])
+        k = min(j for j in suffix if j > i)
+        return np.vstack([suffix[k], *f.blocks[i:k]])
+
     def _prefix(self, kind, a):
-        f, prefix, _ = self.parts[kind]
+        prefix = self.parts[kind][1]
         if a not in prefix:
-            k = max(i for i in prefix if i < a)
-            prefix[a] = qr_factor(np.vstack([prefix[k], *f.blocks[k:a]]), f.d)
+            prefix[a] = qr_factor(self._from_nearest(kind, a, True), self.parts[kind][0].d)
         return prefix[a]
 
     def _suffix(self, kind, b):
-        f, _, suffix = self.parts[kind]
+        suffix = self.parts[kind][2]
         if b not in suffix:
-            k = min(i for i in suffix if i > b)
-            suffix[b] = qr_factor(np.vstack([suffix[k], *f.blocks[b:k]]), f.d)
+            suffix[b] = qr_factor(self._from_nearest(kind, b, False), self.parts[kind][0].d)
         return suffix[b]
 
     def _rows(self, kind, a, b, weight):

@@ -26,11 +26,7 @@ def qr_factor(M: np.ndarray, cols: int) -> np.ndarray:
     qr, _, _, info = lapack.dgeqrf(np.asarray(M, float))
     if info:
         raise np.linalg.LinAlgError(f"QR failed (dgeqrf info {info})")
-    R = np.triu(qr[:min(qr.shape[0], qr.shape[1])])
-    d = np.sign(np.diagonal(R))
-    d[d == 0] = 1.0
-    R *= d[:, None]
-    return R
+    return canonical_factor(np.triu(qr[:min(qr.shape[0], qr.shape[1])]))
 
 
 #: Rows per Householder QR: a few thousand rows of a few dozen columns stay in cache (docs/design.md §6.6).
