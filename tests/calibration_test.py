@@ -153,3 +153,17 @@ def test_oneshot_sandwich_holds_the_spread_of_ar1_noise():
         std.append(np.r_[r.uncertainty["S_std"][iu], r.uncertainty["R_std"][ju]])
     ratio = np.median(std, axis=0) / np.std(est, axis=0, ddof=1)
     assert 0.75 <= np.median(ratio) <= 1.6, np.round(ratio, 2)
+
+
+@pytest.mark.parametrize("generator", ["pc-foh-fine", "scipy-foh"])
+def test_hippocampal_answers_where_oneshot_does_when_its_policy_iteration_has_no_fixed_point(generator):
+    # two-mass plant, 1 % noise proportional to the signal: on some records the data's policy iteration at the
+    # start cost cycles (its evaluation is an errors-in-variables regression); the cost is still the data's least
+    # squares, as oneshot's, and its certificate judges it (issue "Calibrated trust", item 4)
+    for seed in (1, 2):
+        one, p = _fit("oneshot", generator, "proportional", 0.01, seed, plant="two-mass")
+        if not one.certificate.passed:
+            continue
+        hip, _ = _fit("hippocampal", generator, "proportional", 0.01, seed, plant="two-mass")
+        err = [np.linalg.norm(r.S - p.S) / np.linalg.norm(p.S) for r in (one, hip)]
+        assert err[1] <= 1.5 * err[0], (seed, err)

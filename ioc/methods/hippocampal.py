@@ -89,6 +89,7 @@ from dataclasses import replace
 import numpy as np
 
 from ..core.linalg import eig_floor, sym, sym_basis, unvech, vech, vech_size
+from ..core.riccati import lqr
 from ..data.model import matrix_option
 from ..equations.bellman import (
     bellman_coefficients,
@@ -98,11 +99,13 @@ from ..equations.bellman import (
     implied_gain_from_data,
 )
 from ..equations.identifiability import DATA_RTOL, check_persistent_excitation, combined_rank
+from ..equations.likelihood import identified_system
 from ..errors import (
     CertificateWarning,
     ConvergenceWarning,
     DivergenceError,
     InputError,
+    IOCError,
     NotIdentifiableError,
     SolverError,
     warning_text,
@@ -942,6 +945,8 @@ NEWTON_KRYLOV_BASIS = 10
 RESIDUAL_FLOOR = 1e-7
 #: Robust mode: α to which Newton's fixed point is continued (its quadrature bias is proportional to α).
 FINAL_ALPHA = 0.05
+#: How the robust mode's first episode reports a policy iteration that reached no fixed point at the start.
+START_PI_FAILED = "policy iteration at the start failed"
 #: Robust mode with a cross term: why a start that one episode does not verify is not searched from.
 CROSS_NO_NEWTON = ("with a cross term the robust mode's Newton search is not implemented (its analytic Jacobian of "
                    "the episode map is in (S, R) only)")
@@ -1215,7 +1220,7 @@ class _Robust:
             nan = np.full_like
             self.record((nan(prob.En[0], np.nan), nan(prob.Em[0], np.nan), nan(prob.En[0], np.nan),
                          nan(prob.Ke, np.nan)), np.nan, alpha, 1.0, "start", False)
-            return f"policy iteration at the start failed ({exc})", None, np.nan
+            return f"{START_PI_FAILED} ({exc})", None, np.nan
         # one episode verifies the start; the Jacobian (in (S, R) only) is formed when a Newton step is taken
         theta = _pack(state[0], state[1], state[5]) if prob.cross else _pack(*state[:2])
         F = prob.episode_map(state[2], state[3], alpha, state[4]) - theta
@@ -1296,6 +1301,13 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
         # a fixed point to the quadrature's resolution, or on noisy data to what their noise explains; there a
         # search from it would trade the policy evaluation's noise for a cost away from the data's least squares
         outcome, found, res = rb.newton(_pack(*start), alpha, prob.Ke, accept=res_tol, search=not is_noisy(problem))
+        if found is None and is_noisy(problem) and not prob.cross and outcome.startswith(START_PI_FAILED):
+            # noisy windows can leave the data's policy iteration without a fixed point at a good cost: its
+            # policy evaluation is an errors-in-variables regression (two-mass plant, 1 % proportional noise:
+            # a first step 47 % away from K̂ at a cost 1 % from the truth, then a cycle). The start is then
+            # judged as an unverified start is, by its certificate; its gain and kernel are those of the cost
+            # on the system the data identify, as the certificate's implied gain (design §3.1)
+            found = _identified_state(problem, *start[:2])
     verified = outcome == "converged" and rb.episodes == 1
     # noisy data: a projected least squares is only as good as its verification, which is void when the
     # noise lets the residual exceed the cost itself
@@ -1370,7 +1382,7 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
         "final_step": float(steps[-1]) if steps.size else float("nan"),
         # the certificate takes this as the solve's accuracy: an unverified start's residual is a misfit, not
         # an accuracy, and is allowed no more than a verified start's (the noise's tolerance)
-        "fixed_point_residual": float(min(res, res_tol)) if unverified else float(res),
+        "fixed_point_residual": float(min(res, res_tol) if np.isfinite(res) else res_tol) if unverified else float(res),
         "fixed_point_alpha": alpha, "newton": newton, "verified_start": verified,
         "tol": tol_, "gain_error": rb.gain_err(K_),
         "gain_tolerance": tol_K, "gain_noise_spread": spread, "residual_tolerance": res_tol,
@@ -1384,6 +1396,19 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
         "seconds_per_episode": loop_seconds / max(rb.episodes, 1),
     })
     return S_, R_, P_, K_, history, diagnostics, warnings_, N_
+
+
+def _identified_state(problem, S, R):
+    """``(S, R, P, K, H_uu)`` of a cost on the system the data identify (LQR), or None where it has none."""
+    system = identified_system(problem.statistics())
+    if system is None:
+        return None
+    try:
+        K, P = lqr(system, S, R)
+    except (IOCError, np.linalg.LinAlgError, ValueError):
+        return None
+    Huu = R + system.B.T @ P @ system.B if problem.dt is not None else None
+    return S, R, P, K, Huu
 
 
 def _refuse_uncertified(result) -> str | None:
@@ -1427,8 +1452,6 @@ def _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings, scale, N_=None)
         diagnostics["K_source"] = "the last policy-iteration gain (no system)"
         return P_, K_
     try:
-        from ..core.riccati import lqr
-
         K_lqr, P_lqr = lqr(system, S_, R_, N=N_)
     except Exception as exc:  # an indefinite recovered S: report, do not fail the fit
         diagnostics["lqr_gain_error"] = None
