@@ -19,10 +19,18 @@ median ratio estimate / true, its 10 % and 90 % quantiles and the share within Â
 "kind channel, differences" are the divided-difference estimate alone, before the model bounds cap
 it. ``--json FILE`` writes every ratio; ``--cache DIR`` keeps the noise-free data between runs.
 
+These designs are below ``noise.MAX_SAMPLES``, where the estimate reads every sample. ``--subset ROWS``
+checks instead the fixed subset a longer record is estimated on (:func:`ioc.statistics.noise.noise_segments`):
+on the F-16 data of ``comparisons/bench_io.py`` (``ROWS`` samples, its long probed trajectory's channels), each
+kind at ``--level``, ``--seeds`` draws, the estimate from the subset against the estimate from all samples
+(``MAX_SAMPLES`` raised past the record) and both against the noise added: the median and largest departure
+of subset / all per kind, each one's standard error over the draws (of estimate / true), and their CPU.
+
 Usage::
 
     python comparisons/noise_accuracy.py [--generators ioc-sim,scipy-zoh,digital] [--kinds ar1-0.9,white]
                                          [--designs own,three-short,long] [--level 0.01] [--seeds 2]
+    python comparisons/noise_accuracy.py --subset 1000000 [--kinds white,t3] [--seeds 4]
 """
 
 import argparse
@@ -40,6 +48,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import generators as gen  # noqa: E402
 
+import ioc.statistics.noise as noise_module  # noqa: E402
 from ioc.statistics.noise import capped, differences, model_bounds  # noqa: E402
 
 KINDS = ("white", "ar1-0.5", "ar1-0.9", "proportional", "t3", "per-channel")
@@ -119,6 +128,59 @@ def row(key, r):
             f"{np.mean(np.abs(r - 1) <= 0.3):.0%} |")
 
 
+def subset_check(rows, kinds, level, seeds):
+    """The estimate from the subset of a ``rows``-sample record against the estimate from all its samples.
+
+    Returns ``{kind: {"subset/all": [...], "subset/true": [[...] per draw], "all/true": ..., "seconds": ...}}``
+    over the long trajectory's channels (states, input, utility) and ``seeds`` draws.
+    """
+    from bench_io import dataset
+
+    ds, _ = dataset(rows)
+    trajs = [(tr.t, tr.X, tr.U, tr.V, tr.xi) for tr in ds]
+    long = int(np.argmax([tr.k for tr in ds]))
+    out = {}
+    saved = noise_module.MAX_SAMPLES
+    for kind in kinds:
+        got = out.setdefault(kind, defaultdict(list))
+        for seed in range(seeds):
+            data, added = noisy(trajs, kind, level, gen.rng_for("noise-subset", kind, rows, level, seed))
+            EX, EU, Exi = added[long]
+            true = np.r_[np.std(EX, axis=0), np.std(EU, axis=0), np.std(Exi)]
+            noisy_ds = gen.to_dataset(data)
+            est = {}
+            for name, limit in (("subset", saved), ("all", rows + 1)):
+                noise_module.MAX_SAMPLES = limit
+                try:
+                    t0 = time.process_time()
+                    p = differences(noisy_ds)[long]
+                    got[f"{name} seconds"].append(time.process_time() - t0)
+                finally:
+                    noise_module.MAX_SAMPLES = saved
+                est[name] = np.r_[p[0], p[1], p[2]]
+                got[f"{name}/true"].append(list(est[name] / true))
+            got["subset/all"] += list(est["subset"] / est["all"])
+    return out
+
+
+def _subset_report(rows, results, level):
+    print(f"Noise estimate of a {rows}-sample record (F-16 of bench_io.py, noise at {level:g} of each channel's "
+          f"RMS): the subset of noise_segments ({noise_module.SEGMENTS} segments of "
+          f"{noise_module.MAX_SAMPLES // 10} samples) against all samples\n")
+    print("| kind | channels | subset / all: median | largest departure | standard error of subset / true "
+          "| of all / true | CPU subset (s) | CPU all (s) |\n|---|---|---|---|---|---|---|---|")
+    for kind, r in results.items():
+        ratio = np.asarray(r["subset/all"])
+
+        def se(key, r=r):  # over the draws, per channel, pooled
+            a = np.asarray(r[key])
+            return float(np.sqrt(np.mean(np.var(a, axis=0, ddof=1)))) if a.shape[0] > 1 else float("nan")
+
+        print(f"| {kind} | {ratio.size} | {np.median(ratio):.4f} | {np.max(np.abs(ratio - 1)):.2%} | "
+              f"{se('subset/true'):.2%} | {se('all/true'):.2%} | {np.median(r['subset seconds']):.2f} | "
+              f"{np.median(r['all seconds']):.2f} |")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--generators", default="ioc-sim,scipy-zoh,digital")
@@ -129,8 +191,16 @@ def main(argv=None):
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--cache", default=None, help="directory keeping the noise-free data between runs")
     ap.add_argument("--json", default=None, help="write every ratio here")
+    ap.add_argument("--subset", type=int, metavar="ROWS", default=None,
+                    help="check the subset a record of ROWS samples is estimated on against all its samples")
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore")
+    if args.subset:
+        results = subset_check(args.subset, args.kinds.split(","), args.level, args.seeds)
+        _subset_report(args.subset, results, args.level)
+        if args.json:
+            Path(args.json).write_text(json.dumps(results))
+        return
     table = defaultdict(list)
     seconds = defaultdict(float)
     records = []

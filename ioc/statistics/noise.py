@@ -37,8 +37,14 @@ KAPPA = 4.0
 
 #: Divided-difference orders tried; the smallest robust scale wins.
 ORDERS = (2, 3, 4, 5, 6)
-#: Long channels are estimated on this many samples: ten contiguous segments spread over the record.
+#: Channels of up to this many samples are estimated on all of them; longer ones on :data:`SEGMENTS` contiguous
+#: segments of ``MAX_SAMPLES // 10`` samples spread evenly over the record (:func:`noise_segments`).
 MAX_SAMPLES = 200_000
+#: Segments a channel longer than :data:`MAX_SAMPLES` is estimated on: 10⁵ samples in all, whatever its length.
+#: Each segment is estimated as a record of its length is; the median over five has a standard error of 0.2-0.3 %
+#: of the level under white, proportional and per-channel noise, 0.9 % under Student t₃, and is within 1.2 % of the
+#: estimate from every sample (10⁶ samples, design §4.5). The cost is mostly per segment: five cost half of ten.
+SEGMENTS = 5
 #: Strides (samples) at which the differences are also taken, for noise correlated between samples.
 STRIDES = (1, 2, 4, 8, 16, 32)
 #: A scale that grows by less than this factor when the stride doubles has levelled off (noise): the noise's
@@ -257,15 +263,26 @@ def _difference_weights(tau: np.ndarray, d: int):
 
 
 def noise_segments(k: int) -> list:
-    """The samples a noise estimate of a ``k``-sample channel reads: all, or ten spread segments.
+    """The samples a noise estimate of a ``k``-sample channel reads: all, or a few spread segments.
 
-    Beyond :data:`MAX_SAMPLES`, ten contiguous segments of ``MAX_SAMPLES / 10`` samples spread
-    evenly over the record; known from ``k`` alone, so a streamed record can collect them.
+    Beyond :data:`MAX_SAMPLES`, :data:`SEGMENTS` contiguous segments of ``MAX_SAMPLES // 10``
+    samples, the first at the start, the last at the end and the rest evenly between, so that noise
+    whose level changes along the record (proportional to the signal, a sensor's drift) is read at
+    its typical level. The subset is fixed by ``k`` alone: no draw, and a streamed record can
+    collect it.
+
+    Examples
+    --------
+    >>> from ioc.statistics.noise import noise_segments
+    >>> noise_segments(1000)
+    [slice(0, 1000, None)]
+    >>> [(s.start, s.stop) for s in noise_segments(1_000_000)]
+    [(0, 20000), (245000, 265000), (490000, 510000), (735000, 755000), (980000, 1000000)]
     """
     if k <= MAX_SAMPLES:
         return [slice(0, k)]
     seg = MAX_SAMPLES // 10
-    return [slice(int(a), int(a) + seg) for a in np.linspace(0, k - seg, 10).astype(int)]
+    return [slice(int(a), int(a) + seg) for a in np.linspace(0, k - seg, SEGMENTS).astype(int)]
 
 
 def channel_noise(t: np.ndarray, Y: np.ndarray) -> np.ndarray:
