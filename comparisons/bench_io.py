@@ -89,17 +89,19 @@ def load_average() -> float:
         return float("nan")
 
 
-def measure_child(cmd, env) -> dict:
+def measure_child(cmd, env, cwd=None) -> dict:
     """Wall seconds, CPU seconds (user + system, all its threads), peak RSS (MB) and exit code of one child process.
 
     A small launcher process runs the child and reports its ``RUSAGE_CHILDREN``: measured from
     this (large) process, the child's peak would include this process's memory, which Linux
     counts into a child's high-water mark when it forks and execs. CPU time is the measure to
     trust on a shared machine: wall time depends on whether a second core happened to be free.
+    ``cwd``: the child's directory; ``python -m ioc`` imports the ``ioc`` found there before any on
+    ``PYTHONPATH``, so a child running another checkout's ``ioc`` must start in that checkout.
     """
     load = load_average()
     proc = subprocess.run([sys.executable, "-c", _LAUNCHER, *map(str, cmd)], env=env, capture_output=True,
-                          text=True, check=True)
+                          text=True, check=True, cwd=cwd)
     seconds, rss, code, err, cpu = json.loads(proc.stdout)  # ru_maxrss is in KiB on Linux
     if code:
         print(f"  {' '.join(map(str, cmd))} failed ({code}): {err.strip()}", file=sys.stderr)
@@ -191,7 +193,7 @@ def phases(csv_path, env) -> dict:
     """
     env = dict(env, OPENBLAS_NUM_THREADS="1")
     proc = subprocess.run([sys.executable, "-c", _PHASES, str(csv_path)], env=env, capture_output=True, text=True,
-                          check=True)
+                          check=True, cwd=ROOT)
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
@@ -282,11 +284,12 @@ def main(argv=None):
             "ioc fit --method oneshot --backend stream (Parquet)": fit_cmd(pq_path, "--backend", "stream"),
         }
         envs = {k: env for k in children}
+        cwds = {k: ROOT for k in children}
         if args.only == "e2e":
             children = {k: v for k, v in children.items() if k.startswith(("numpy", "ioc fit --method oneshot (CSV)"))}
         if against is not None:
             key = f"ioc fit --method oneshot (CSV), {args.against}"
-            children[key], envs[key] = fit_cmd(csv_path), against
+            children[key], envs[key], cwds[key] = fit_cmd(csv_path), against, Path(args.against).resolve()
         runs = {k: [] for k in children}
         best = {}
 
@@ -296,7 +299,7 @@ def main(argv=None):
 
         for rep in range(repeats):  # interleaved, the order reversed every other time: a slow spell hits all alike
             for key in (list(children) if rep % 2 == 0 else list(reversed(children))):
-                runs[key].append(measure_child(children[key], envs[key]))
+                runs[key].append(measure_child(children[key], envs[key], cwds[key]))
                 r = runs[key][-1]
                 print(f"  rep {rep} {key}: wall {r['wall']:.2f} s, CPU {r['cpu']:.2f} s, {r['rss']:.0f} MB, "
                       f"exit {r['exit']} (load {r['load']:.1f})", flush=True)

@@ -10,7 +10,8 @@ side by side in one run, as subprocesses with their peak RSS (``ru_maxrss`` thro
 
 * ``ioc fit DIR --method oneshot --backend stream --json out.json`` and the same with
   ``--method hippocampal`` (the hippocampal method works from the statistics too);
-* for the smallest size only, the in-memory backend (``--backend memory``) for comparison.
+* for the smallest size only, the in-memory backend (``--backend memory``) for comparison (not with
+  ``--no-memory``: ``--files 10 --no-memory`` measures 10^7 samples streamed alone).
 
 Goals: both methods answer at every size (exit 0), peak RSS at most 1 GB at 10^7 samples for oneshot
 and hippocampal, and time linear in the samples: the slope (seconds per 10^6 samples) and intercept
@@ -72,6 +73,7 @@ def main(argv=None):
     p.add_argument("--rows-per-file", type=int, default=1_000_000)
     p.add_argument("--out", default="results/bench")
     p.add_argument("--keep", metavar="DIR", help="write the data files here instead of a temporary directory")
+    p.add_argument("--no-memory", action="store_true", help="skip the in-memory backend (the smallest size's)")
     args = p.parse_args(argv)
     counts = [1, 3] if args.quick else [int(c) for c in args.files.split(",")]
     rows = 100_000 if args.quick else args.rows_per_file
@@ -92,7 +94,7 @@ def main(argv=None):
         print(f"data written in {time.perf_counter() - t0:.0f} s ({rows} rows per file; n={N}, m={M})", flush=True)
         for c in counts:
             for method in ("oneshot", "hippocampal"):
-                backends = ("stream", "memory") if c == counts[0] else ("stream",)
+                backends = ("stream", "memory") if c == counts[0] and not args.no_memory else ("stream",)
                 for backend in backends:
                     cmd = [sys.executable, "-m", "ioc", "fit", str(folders[c]), "--method", method, "--backend",
                            backend, "--json", str(base / "out.json"), "--quiet"]
