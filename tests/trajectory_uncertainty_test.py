@@ -342,3 +342,70 @@ def test_certificate_tests_a_utility_weighted_fit_against_its_own_estimator(plan
         r = ioc.fit(sc.dataset(seed=seed, noise=1e-2), "trajectory", sc.system, weights={"input": 1e-3, "utility": 1.0})
         c = r.certificate
         assert c.gain_error <= c.gain_tolerance, (seed, c.gain_error / c.gain_tolerance)
+
+
+@pytest.mark.parametrize("dt", [None, 0.05])
+@pytest.mark.parametrize("R_fixed", [False, True])
+def test_gain_derivative_equals_central_differences_of_python_control(dt, R_fixed):
+    # the implicit-function derivative of K(S, R) through the Riccati equation against python-control's
+    # lqr (continuous) / dlqr (discrete) re-solved at S ± εdS, R ± εdR
+    import control
+
+    from ioc.data.model import LinearSystem
+
+    rng = np.random.default_rng(7)
+    n, m = 3, 2
+    A = rng.standard_normal((n, n)) - (2.0 * np.eye(n) if dt is None else 0.0)
+    A = A if dt is None else 0.9 * A / max(np.abs(np.linalg.eigvals(A)))
+    B = rng.standard_normal((n, m))
+    system = LinearSystem(A, B, dt)
+    L = rng.standard_normal((n, n))
+    S, R = L @ L.T + np.eye(n), np.array([[2.0, 0.3], [0.3, 1.0]])
+
+    def gain(S, R):
+        return (control.lqr(A, B, S, R) if dt is None else control.dlqr(A, B, S, R))[0]
+
+    P = (control.lqr(A, B, S, R) if dt is None else control.dlqr(A, B, S, R))[1]
+    K, dK = tu.gain_derivative(system, S, R, P, R_fixed=R_fixed)
+    np.testing.assert_allclose(K, gain(S, R), rtol=1e-10, atol=1e-12)
+    q = vech_size(n) + (0 if R_fixed else vech_size(m))
+    assert dK.shape == (m, n, q)
+    for _ in range(3):
+        d = rng.standard_normal(q)
+        dS, dR = unvech(d[:vech_size(n)], n), unvech(d[vech_size(n):], m) if not R_fixed else np.zeros((m, m))
+        eps = 1e-5 / np.linalg.norm(d)
+        fd = (gain(S + eps * dS, R + eps * dR) - gain(S - eps * dS, R - eps * dR)) / (2 * eps)
+        np.testing.assert_allclose(dK @ d, fd, rtol=0, atol=1e-7 * np.abs(fd).max())
+
+
+def test_restart_step_moves_a_loosely_stopped_fit_onto_its_optimum():
+    # the certificate's restart of the trajectory fit is one Gauss-Newton step of its own linearisation: from
+    # a solve stopped at IPOPT's tol = 1e-2 it lands on the fully converged answer (to well within the distance
+    # it started from); from a converged answer it moves by round-off alone
+    sc = ioc.get_scenario("two-mass-mimo")
+    ds = sc.dataset(seed=3, noise=1e-3)
+    spec, p, loose = _problem("trajectory", ds, tol=1e-2)
+    _, pc, tight = _problem("trajectory", ds)
+
+    def far(S, R, to):
+        return max(np.linalg.norm(S - to.S) / np.linalg.norm(to.S), np.linalg.norm(R - to.R) / np.linalg.norm(to.R))
+
+    before = far(loose.S, loose.R, tight)
+    assert before > 1e-6  # stopped short: the case is a real one
+    assert far(*spec.restart(p, loose), tight) <= 1e-3 * before
+    assert far(*spec.restart(pc, tight), tight) <= 1e-10
+
+
+def test_precision_of_a_loosely_stopped_fit_holds_its_stopping_error():
+    # the precision is the noise's and the solve's: a fit stopped at tol = 1e-2 states at least the converged
+    # fit's precision and (in quadrature) a good part of the distance it stopped short by
+    from ioc.assess.certificate import certify
+
+    sc = ioc.get_scenario("two-mass-mimo")
+    ds = sc.dataset(seed=3, noise=1e-4)
+    spec, p, loose = _problem("trajectory", ds, tol=1e-2)
+    _, pc, tight = _problem("trajectory", ds)
+    short = np.linalg.norm(loose.S - tight.S) / np.linalg.norm(tight.S)
+    assert short > 1e-6
+    noise = certify(pc, tight, spec).precision["S"]
+    assert certify(p, loose, spec).precision["S"] >= np.hypot(noise, 0.5 * short)

@@ -750,7 +750,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
         if joint:
             system_precision = {"noise": precision, "source": "given" if sys_reps is None else "identified"}
             precision, entries = joint, sys_entries
-    restart = _restart(problem, spec, S, R) if stats is not None else None
+    restart = _restart(problem, result, spec, S, R) if stats is not None else None
     if restart is not None:  # a nonconvex solve stopped short moves on when restarted at its answer
         for key, X, Y in zip("SR", (S, R), restart):
             moved = float(np.linalg.norm(Y - X) / max(np.linalg.norm(X), _TINY))
@@ -816,10 +816,20 @@ def _likelihood_fit(fit: dict, level: float) -> dict:
                        "form?) or noise correlated between samples, which this likelihood does not model"}
 
 
-def _restart(problem, spec, S, R):
-    """``(S', R')`` of a method on the raw samples re-solved from its own answer (None where not applicable)."""
+def _restart(problem, result, spec, S, R):
+    """``(S', R')`` of a method on the raw samples re-solved from its own answer (None where not applicable).
+
+    Where the method moves its answer on by its own linearisation (``spec.restart``), that step stands
+    in for the re-solve (the trajectory fit: IPOPT's set-up and solve cost more than the rest of the
+    certificate); where that does not apply, the method is solved again from its answer.
+    """
     if spec.name in _REFIT or not {"S0", "R0"} <= set(problem.options):
         return None
+    if spec.restart is not None:
+        try:
+            return tuple(sym(np.asarray(X, float)) for X in spec.restart(problem, result))
+        except (IOCError, np.linalg.LinAlgError):
+            pass  # re-solved below
     opts = dict(problem.options, S0=S, R0=R)
     if "warm_start" in opts:
         opts["warm_start"] = None

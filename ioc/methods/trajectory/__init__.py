@@ -77,7 +77,7 @@ from . import nlp
 from .data import prepare
 from .nlp import ACCEPTED, DEFAULT_IPOPT_OPTIONS, Setup
 from .symbolic import CHOL, FREE, tril_values
-from .uncertainty import deleted_answers, influence
+from .uncertainty import deleted_answers, influence, restarted
 
 __all__ = ["OBJECTIVES", "DEFAULT_IPOPT_OPTIONS", "gain_family_dimension", "METHOD", "OPTIONS"]
 
@@ -652,5 +652,13 @@ def _deleted(problem, result, groups, weight):
     return deleted_answers(problem, result, groups, weight)
 
 
+def _restarted(problem, result):
+    """The certificate's restart: the answer one Gauss–Newton step on (its own linearisation, :mod:`.uncertainty`)."""
+    if result.N is not None:
+        raise NotIdentifiableError("trajectory: the linearisation of a fit with a cross term is not implemented")
+    return restarted(problem, result)
+
+
 METHOD = Method("trajectory", "CasADi/IPOPT fit of inputs, states and utility", model_based=True, needs_probe=False,
-                options=OPTIONS, solve=_solve, discrete=True, influence=_influence, deleted=_deleted)
+                options=OPTIONS, solve=_solve, discrete=True, influence=_influence, deleted=_deleted,
+                restart=_restarted)

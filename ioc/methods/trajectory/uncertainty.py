@@ -8,11 +8,10 @@ terms are sums over samples and linear in a small coefficient vector of the unkn
   balancing of the inputs, the RMS of ``u``);
 - utility: ``x'Sx + u'Ru - ξ = [Fx, Fu, -ξ] [vech S; vech R; 1]``.
 
-``K = K(S, R)`` goes through the Riccati equation: CasADi's Jacobian of ``[vec [K'; I], z]`` with
-respect to ``y = [vech S, vech R, vech P]``, with ``dP`` eliminated through the Riccati
-equation's linearisation (``P`` is the stabilising solution, so its block of the constraint
-Jacobian, a Lyapunov operator, is invertible), gives every sample's residual Jacobian ``J_i`` in
-``θ = (vech S, vech R)``. The scale (``tr(R)`` fixed) is a linear constraint: the estimate moves
+``K = K(S, R)`` goes through the Riccati equation: its derivative, with ``dP`` eliminated through
+the Riccati equation's linearisation (``P`` is the stabilising solution, so that linearisation, a
+Lyapunov operator, is invertible: :func:`gain_derivative`), gives every sample's residual Jacobian
+``J_i`` in ``θ = (vech S, vech R)``. The scale (``tr(R)`` fixed) is a linear constraint: the estimate moves
 in its tangent space ``T`` (:func:`tangent`), and the Gauss–Newton problem in the coordinates ``α``
 of ``T`` is the least squares ``min Σ_i ‖J_i T α + r_i‖²``. The influence of a cluster of samples
 is that least squares' influence ``-(T'J'JT)⁻¹ T'J_b' r_b`` with the cluster's residual corrected
@@ -44,9 +43,9 @@ from ...core.linalg import unvech, vech, vech_size
 from ...equations.influence import BLOCK_LEVERAGE, Influence, leverage_corrected
 from ...errors import IOCError
 from ...statistics.moments import sample_rows
-from .symbolic import riccati_sx, sym_sx, vech_col
 
-__all__ = ["GaussNewton", "gauss_newton", "tangent", "influence", "deleted_answers", "sandwich_clusters",
+__all__ = ["GaussNewton", "gauss_newton", "gain_derivative", "linearised", "tangent", "influence", "deleted_answers",
+           "restarted", "sandwich_clusters",
            "IDENTIFIABILITY_RTOL", "CLUSTER_SPAN"]
 
 #: The Gauss–Newton information counts as singular below this condition (of its column-scaled square root).
@@ -98,25 +97,52 @@ class GaussNewton:
         return np.einsum("npi,np->ni", self.M, self.r)
 
 
-def _coefficients(system, n: int, m: int, R_fixed, terms):
-    """CasADi function ``y ↦ ([vec [K'; I]], z, riccati)`` with ``y = [vech S, vech R, vech P]``.
+def _unit_symmetric(k: int) -> np.ndarray:
+    """``E[l]`` (vech_size(k), k, k): the symmetric matrix of the ``l``-th entry of ``vech`` (both triangles)."""
+    i, j = np.triu_indices(k)
+    E = np.zeros((i.size, k, k))
+    E[np.arange(i.size), i, j] = 1.0
+    E[np.arange(i.size), j, i] = 1.0
+    return E
 
-    Whole-matrix MX operations, as the fit's NLP: their Jacobians build in milliseconds where the
-    entry-by-entry SX graph took a fifth of a second at n = 12.
+
+def gain_derivative(system, S, R, P, R_fixed: bool = False) -> tuple:
+    """``(K, dK)``: the gain of the value kernel ``P`` and its derivative in ``θ = [vech S, vech R]`` (m, n, q).
+
+    ``K = R⁻¹B'P`` (discrete ``(R + B'PB)⁻¹B'PA``) with ``P`` tied to ``(S, R)`` by the Riccati
+    equation, differentiated by the implicit function theorem: along ``(dS, dR)``, ``dP`` solves the
+    Lyapunov equation ``A_c'dP + dP A_c + dS + K'dR K = 0`` (discrete ``A_c'dP A_c - dP + dS + K'dR K = 0``)
+    with ``A_c = A - BK``, and ``dK = R⁻¹(B'dP - dR K)`` (discrete ``(R + B'PB)⁻¹(B'dP A_c - dR K)``).
+    The Lyapunov operator is solved in ``vech`` coordinates (``P``'s own: the equation's upper triangle).
+    ``R_fixed``: ``θ = vech S`` alone. Exact, and a few small dense solves (CasADi's Jacobian of the same
+    graph took 10-20 ms to build, per fit).
+
+    Raises
+    ------
+    IOCError
+        The Lyapunov operator is singular (``P`` is not the stabilising solution).
     """
-    import casadi as ca
-
-    nS, nR = vech_size(n), vech_size(m)
-    y = ca.MX.sym("y", 2 * nS + (0 if R_fixed is not None else nR))
-    S = sym_sx(y[:nS], n)
-    R = ca.DM(R_fixed) if R_fixed is not None else sym_sx(y[nS:nS + nR], m)
-    P = sym_sx(y[y.shape[0] - nS:], n)
-    K, ric = riccati_sx(ca.DM(system.A), ca.DM(system.B), P, R, S, system.dt)
-    out = [ca.vec(ca.vertcat(K.T, ca.DM.eye(m)))]  # column-major: column j is [K[j, :]'; e_j]
-    out.append(ca.vertcat(vech_col(S, n), vech_col(R, m), ca.DM.ones(1)))
-    out.append(vech_col(ric, n))
-    jac = [ca.jacobian(o, y) for o in out]
-    return ca.Function("coefficients", [y], out + jac)
+    A, B = system.A, system.B
+    n, m = B.shape
+    S, R, P = (np.asarray(X, float) for X in (S, R, P))
+    discrete = system.dt is not None
+    H = R + B.T @ P @ B if discrete else R
+    K = np.linalg.solve(H, B.T @ P @ A if discrete else B.T @ P)
+    Ac = A - B @ K
+    En, Em = _unit_symmetric(n), _unit_symmetric(m)
+    iu, ju = np.triu_indices(n)
+    # the Lyapunov operator on vech P, column l its image of E_l (upper triangle of the equation)
+    image = Ac.T @ En @ Ac - En if discrete else Ac.T @ En + En @ Ac
+    C_P = image[:, iu, ju].T
+    if np.linalg.cond(C_P) > 1e12:
+        raise IOCError("the Riccati equation's linearisation in P is singular (P is not the stabilising solution)")
+    dS = np.concatenate([En, np.zeros((0 if R_fixed else Em.shape[0], n, n))])
+    dR = np.concatenate([np.zeros((En.shape[0], m, m))] + ([] if R_fixed else [Em]))
+    forcing = dS + K.T @ dR @ K  # (q, n, n)
+    dP = np.einsum("lk,kij->lij", np.linalg.solve(C_P, -forcing[:, iu, ju].T).T, En)
+    rhs = (B.T @ dP @ Ac if discrete else B.T @ dP) - dR @ K
+    dK = np.linalg.solve(H, rhs)  # (q, m, n)
+    return K, np.moveaxis(dK, 0, -1)
 
 
 def tangent(result, n: int, m: int, q: int, scale_by_trace: bool, face: bool = False) -> np.ndarray:
@@ -184,23 +210,15 @@ def gauss_newton(problem, result, face: bool = False) -> GaussNewton:
         raise IOCError("a member of a family of costs chosen by a normalisation is not linearised")
     system = problem.system
     n, m = problem.n, problem.m
-    nS = vech_size(n)
     R_fixed = problem.options.get("R_fixed")
     R_fixed = None if R_fixed is None else np.asarray(R_fixed, float)
     use_input, use_utility = "input" in terms, "utility" in terms
     if not (use_input or use_utility):
         raise IOCError("the fit has no residuals to linearise")
-    fn = _coefficients(system, n, m, R_fixed, terms)
-    y0 = np.concatenate([vech(result.S)] + ([] if R_fixed is not None else [vech(result.R)]) + [vech(result.P)])
-    c_K, z, _, dK, dz, dric = (np.asarray(v, float) for v in fn(y0))
-    c_K, z = c_K.ravel(), z.ravel()
-    q = y0.size - nS  # [vech S, vech R]
-    # dP/dθ from the Riccati equation's linearisation: dric/dθ + dric/dP dP/dθ = 0
-    C_P = dric[:, q:]
-    if np.linalg.cond(C_P) > 1e12:
-        raise IOCError("the Riccati equation's linearisation in P is singular (P is not the stabilising solution)")
-    E = np.vstack([np.eye(q), -np.linalg.solve(C_P, dric[:, :q])])  # dy/dθ
-    dK, dz = dK @ E, dz @ E
+    K, dK = gain_derivative(system, result.S, result.R if R_fixed is None else R_fixed, result.P,
+                            R_fixed=R_fixed is not None)
+    q = dK.shape[-1]  # [vech S, vech R]
+    theta = np.concatenate([vech(result.S), vech(result.R if R_fixed is None else R_fixed), [1.0]])
 
     # the fit's weighted rows (its balancing and normalisations: docs/design.md §3.4, trajectory/data.py)
     Z, F, traj = _rows(problem)
@@ -210,17 +228,29 @@ def gauss_newton(problem, result, face: bool = False) -> GaussNewton:
         du = np.where(du > 0, du, 1.0)  # the RMS of U: the fit's balancing of the inputs
         scale = np.sqrt(weights.get("input", 1.0) / max(float(np.sum((Z[:, n:] / du) ** 2)), np.finfo(float).tiny))
         w = scale / du
-        Zc = c_K.reshape(m, n + m).T  # [K'; I], column-major as CasADi's vec
-        dZ = dK.reshape(m, n + m, q)  # ∂[K'; I][:, j] / ∂θ
-        r.append(Z @ Zc * w)  # u - v + K x, channel by channel
-        J.append(np.einsum("ni,jiq->njq", Z, dZ) * w[None, :, None])
+        r.append((Z[:, :n] @ K.T + Z[:, n:]) * w)  # u - v + K x, channel by channel
+        J.append(np.einsum("ni,jiq->njq", Z[:, :n], dK) * w[None, :, None])
     if use_utility:
         scale = np.sqrt(weights.get("utility", 1.0) / max(float(np.sum(F[:, -1] ** 2)), np.finfo(float).tiny))
-        r.append((F @ z * scale)[:, None])
-        J.append((F @ dz * scale)[:, None, :])
+        r.append((F @ theta * scale)[:, None])  # x'Sx + u'Ru - ξ
+        J.append((F[:, :q] * scale)[:, None, :])  # linear in θ
     T = tangent(result, n, m, q, scale_by_trace=not use_utility and R_fixed is None, face=face)
     return GaussNewton(np.concatenate(J, axis=1), np.concatenate(r, axis=1), traj, T)
 
+
+
+def linearised(problem, result, face: bool = False) -> GaussNewton:
+    """:func:`gauss_newton`, once per problem and answer.
+
+    The certificate (its deleted-group answers, :func:`deleted_answers`, and its restart,
+    :func:`restarted`) and the uncertainty (:func:`influence`) of one fit read the same
+    linearisation; it is kept in the problem's cache under the answer it linearises.
+    """
+    d = result.diagnostics
+    key = ("trajectory", "gauss-newton", bool(face), tuple(d.get("terms", ())),
+           tuple(sorted(dict(d.get("weights", {})).items())), d.get("S_parametrisation"),
+           *(np.asarray(X, float).tobytes() for X in (result.S, result.R, result.P)))
+    return problem._cached(key, lambda: gauss_newton(problem, result, face))
 
 #: Longest lag (samples) tested for serial correlation of the scores, and the test's threshold in
 #: standard errors (a margin for the d components tested at every lag).
@@ -350,7 +380,7 @@ def deleted_answers(problem, result, groups, weight: float) -> list:
     IOCError
         What :func:`gauss_newton` refuses, or a singular Gauss–Newton information.
     """
-    gn = gauss_newton(problem, result)
+    gn = linearised(problem, result)
     M, G = gn.M, _regular(gn.information())
     scores = gn.scores()
     total = scores.sum(axis=0)
@@ -368,6 +398,39 @@ def deleted_answers(problem, result, groups, weight: float) -> list:
         out.append((unvech(th[:pn], n), R))
     return out
 
+
+
+def restarted(problem, result) -> tuple:
+    """``(S, R)``: the fit moved on from its answer by one Gauss–Newton step of its own linearisation.
+
+    The certificate's restart (:func:`ioc.assess.certificate.certify`): a solve stopped short of its
+    optimum moves on when restarted at its answer, and the precision holds that move. The step
+    ``-(T'J'JT)⁻¹ T'J'r`` of the linearisation the deleted-group answers use gives that move without
+    building and running IPOPT again: at the optimum it is the gradient left by the stopping test
+    (IPOPT's re-solve from there moved as little), and from a solve stopped early it is where
+    Gauss–Newton's model puts the optimum. With ``S`` on a face of the PSD cone (the polish's) the
+    step stays in the face, which the fit keeps.
+
+    Raises
+    ------
+    IOCError
+        What :func:`gauss_newton` refuses, a singular Gauss–Newton information, an answer that is
+        not the fit's own optimum (the convex start returned), or ``S`` kept in the ``L L'``
+        parametrisation (whose optimum may be on the cone's boundary, where the free step is no
+        stopping error). The certificate then re-solves from the answer.
+    """
+    d = result.diagnostics
+    where = d.get("S_parametrisation")
+    if d.get("returned") != "the fit's optimum" or where not in ("free", "face"):
+        raise IOCError(f"the answer is not an interior optimum of the fit's own problem ({d.get('returned')}; "
+                       f"S parametrised as {where!r})")
+    gn = linearised(problem, result, face=where == "face")
+    step = gn.T @ np.linalg.solve(_regular(gn.information()), -gn.scores().sum(axis=0))
+    n, m = problem.n, problem.m
+    pn = vech_size(n)
+    theta = np.concatenate([vech(result.S), vech(result.R)])[:gn.J.shape[-1]] + step
+    R = unvech(theta[pn:], m) if theta.size > pn else np.asarray(result.R, float)
+    return unvech(theta[:pn], n), R
 
 def _correction(leverage) -> str:
     power = 0.5 if leverage is True else float(leverage or 0.0)
@@ -389,7 +452,7 @@ def influence(problem, result, leverage: bool | float = BLOCK_LEVERAGE, face: bo
         a direction of the cost open).
     """
 
-    gn = gauss_newton(problem, result, face)
+    gn = linearised(problem, result, face)
     M = gn.M
     _regular(gn.information())
     cluster, c = sandwich_clusters(gn.scores(), gn.trajectory)
@@ -397,6 +460,6 @@ def influence(problem, result, leverage: bool | float = BLOCK_LEVERAGE, face: bo
     n, m = problem.n, problem.m
     if IF.shape[1] < vech_size(n) + vech_size(m):  # R fixed: no influence on it
         IF = np.hstack([IF, np.zeros((IF.shape[0], vech_size(m)))])
-    note = ("cluster sandwich of the trajectory fit's own Gauss–Newton information (CasADi's Jacobian of its "
-            f"residuals; {_correction(leverage)}, clusters of {c} sample{'s' if c > 1 else ''})")
+    note = ("cluster sandwich of the trajectory fit's own Gauss–Newton information (the Riccati equation's "
+            f"derivative through its residuals; {_correction(leverage)}, clusters of {c} sample{'s' if c > 1 else ''})")
     return Influence(IF, np.zeros((IF.shape[0], 0)), note, parameters=0 if leverage else gn.T.shape[1])
