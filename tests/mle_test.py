@@ -301,3 +301,50 @@ def test_offset_point_is_the_likelihoods_with_its_fisher_errors():
     assert (std < np.r_[windows.x_std, windows.u_std]).all()  # the likelihood's point is the more precise
     err = np.r_[r.x_ref - POINT["x_ref"], r.u_ref - POINT["u_ref"]]
     assert (np.abs(err) < 5 * std).all(), (err, std)
+
+
+# ---- the certificate's restart (issue 32) --------------------------------------------------------------------------
+
+def test_line_search_with_rounding_stops_where_the_step_is_below_the_answers_rounding():
+    # no decrease anywhere: the plain search tries all its halvings; with ``rounding`` it stops once the halved
+    # step is below eps·‖θ‖, where a trial is θ to rounding, and a decrease found there would move nothing
+    from ioc.equations import likelihood as lk
+    from ioc.methods import mle
+
+    lay = lk.Layout(2, 1, 0, False)
+    theta = lay.pack(np.array(COST.S), np.array(COST.R), np.zeros((0, 2)))
+    delta = 1e-10 * np.linalg.norm(theta) * np.ones_like(theta) / np.sqrt(theta.size)
+    seen = []
+
+    def flat(trial):
+        seen.append(np.linalg.norm(trial - theta))
+        return (1.0,)
+
+    assert mle._backtrack(lay, theta, delta, 1.0, flat) is None
+    assert len(seen) == mle.HALVINGS
+    seen.clear()
+    assert mle._backtrack(lay, theta, delta, 1.0, flat, rounding=True) is None
+    assert 0 < len(seen) < mle.HALVINGS
+    assert min(seen) >= 0.5 * np.finfo(float).eps * np.linalg.norm(theta)
+    # a decrease above the rounding is still found
+    assert mle._backtrack(lay, theta, delta, 1.0, lambda trial: (0.0,), rounding=True) is not None
+
+
+def test_restart_at_the_answer_reading_it_alone_moves_it_as_the_full_solve_does():
+    # the certificate's restart (answer_only: S and R alone, the line search stopped at rounding) against the
+    # same restart reporting everything: the same move, to rounding (noise-free data, where the line search
+    # at the optimum reaches the rounding)
+    from dataclasses import replace
+
+    from ioc.data.scaling import Scaling
+    from ioc.pipeline import Problem
+
+    data = design(duration=2.0)
+    spec = ioc.get_method("mle")
+    p = Problem("mle", data, data.system, spec.validate({}), Scaling.identity(2, 1))
+    r = spec.solve(p)
+    opts = dict(p.options, S0=r.S, R0=r.R)
+    full, alone = (replace(p, answer_only=a).solve_with(spec, opts) for a in (False, True))
+    for key in ("S", "R"):
+        X = getattr(r, key)
+        assert np.linalg.norm(getattr(alone, key) - getattr(full, key)) <= 1e-13 * np.linalg.norm(X)

@@ -836,8 +836,8 @@ def _restart(problem, result, spec, S, R):
     default = {o.name: o.default for o in spec.options}
     if "ipopt_options" in opts:  # restarted under the method's own stopping test, not a relaxed one
         opts["ipopt_options"] = default.get("ipopt_options")
-    try:
-        res = problem.solve_with(spec, opts)
+    try:  # S and R alone are read (a solver may leave out what only its result reports)
+        res = replace(problem, answer_only=True).solve_with(spec, opts)
     except (IOCError, np.linalg.LinAlgError, ValueError):
         return None
     return sym(res.S), sym(res.R)

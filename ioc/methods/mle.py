@@ -61,6 +61,7 @@ __all__ = ["METHOD", "profiled", "residual_levels"]
 
 #: Backtracking halvings of one Gauss–Newton step before the iteration gives up.
 HALVINGS = 30
+_EPS = np.finfo(float).eps
 
 
 def _step_done(history: list, f: float, gain: float, delta, theta, p: int, tol: float) -> bool:
@@ -72,14 +73,20 @@ def _step_done(history: list, f: float, gain: float, delta, theta, p: int, tol: 
     return 0.5 * gain <= tol or np.linalg.norm(delta) <= 1e-13 * np.linalg.norm(theta)
 
 
-def _backtrack(lay, theta, delta, f: float, evaluate):
+def _backtrack(lay, theta, delta, f: float, evaluate, rounding: bool = False):
     """``(trial, evaluate(trial))`` of the longest halving of ``delta`` that lowers ``f``, or None.
 
     ``evaluate(trial)`` returns a tuple whose first entry is the objective. ``S`` stays in the cone
-    (:func:`_psd`): a singular ``S`` is the optimum on its face.
+    (:func:`_psd`): a singular ``S`` is the optimum on its face. ``rounding``: give up once the halved
+    step is below the rounding of ``theta`` (the certificate's restart, which reads the answer alone: a
+    decrease found further down is the objective's own rounding, and moves the answer by none).
     """
     t = 1.0
+    smallest = _EPS * np.linalg.norm(theta) if rounding else 0.0
+    size = np.linalg.norm(delta)
     for _ in range(HALVINGS):
+        if t * size < smallest:
+            return None
         trial = _psd(lay, theta + t * delta)
         out = evaluate(trial)
         if out[0] < f:
@@ -186,11 +193,11 @@ class _Model:
         return f, r, sigma
 
 
-def _gauss_newton(model, theta, tol, max_iter, progress):
+def _gauss_newton(model, theta, tol, max_iter, progress, rounding=False):
     """Maximise the profiled likelihood from ``theta``.
 
     Returns ``(theta, f, residuals, σ, iterations, converged, stalled, history)``; ``stalled``: the line
-    search found no decrease before the stopping test.
+    search found no decrease before the stopping test. ``rounding``: :func:`_backtrack`'s.
     """
     f, r, sigma = model.objective(theta)
     if not np.isfinite(f):
@@ -218,7 +225,7 @@ def _gauss_newton(model, theta, tol, max_iter, progress):
         if _step_done(history, f, gain, delta, theta, lay.cost.stop, tol):
             converged = True
             break
-        found = _backtrack(lay, theta, delta, f, model.objective)
+        found = _backtrack(lay, theta, delta, f, model.objective, rounding)
         if found is None:
             # no decrease along the Gauss–Newton direction: at the optimum to the arithmetic (the
             # differences' and the model's own accuracy) when the step left is that small
@@ -413,7 +420,7 @@ def _normal_equations(models, thetas, states) -> tuple:
     return F, g
 
 
-def _blocked_gauss_newton(models, lay_z, z, thetas, scale, tol, max_iter, progress):
+def _blocked_gauss_newton(models, lay_z, z, thetas, scale, tol, max_iter, progress, rounding=False):
     """:func:`_gauss_newton` on the whole data's likelihood, its steps from :func:`_normal_equations`.
 
     The profiled likelihood is a sum over the blocks (each channel is one trajectory's); each trial
@@ -446,7 +453,7 @@ def _blocked_gauss_newton(models, lay_z, z, thetas, scale, tol, max_iter, progre
             fitted = [_with_states(model, trial, theta[model.lay.x0]) for model, theta in zip(models, thetas)]
             return sum(fit[1][0] for fit in fitted), fitted
 
-        found = _backtrack(lay_z, z, delta, f, blocks_at)
+        found = _backtrack(lay_z, z, delta, f, blocks_at, rounding)
         if found is None:
             converged = np.linalg.norm(delta) <= 1e-6 * np.linalg.norm(z)
             stalled = not converged
@@ -526,11 +533,16 @@ def _solve(problem) -> IOCResult:
     _, start_name, thetas = best
     tol = 1e-6 if o.get("tol") is None else float(o["tol"])
     max_iter = 50 if o.get("max_iter") is None else int(o["max_iter"])
+    # the certificate's restart at the answer reads S and R alone: no information, levels or residual tests, and a
+    # line search that stops at the answer's rounding (at the optimum on noise-free data it halved 30 times)
+    restart = problem.answer_only
     if len(models) == 1:
         model = models[0]
         theta, f, r, sigma, iters, converged, stalled, history = _gauss_newton(model, thetas[0], tol, max_iter,
-                                                                               problem.progress)
+                                                                               problem.progress, restart)
         z = _shared(model.lay, theta)
+        if restart:
+            return _answer(lay_z, z, converged)
         # the observed Fisher information at the optimum: the uncertainty, and the identifiability verdict
         C, J = _fisher(model, theta, sigma)
         point_std = _point_std(model, J, sigma) if offset and whole.has_utility else None
@@ -540,7 +552,9 @@ def _solve(problem) -> IOCResult:
                                                                np.zeros(lay_z.size - lay_z.cost.stop)])
         z = _shared(models[0].lay, thetas[0])
         z, thetas, states, iters, converged, stalled, history, F = _blocked_gauss_newton(
-            models, lay_z, z, thetas, scale, tol, max_iter, problem.progress)
+            models, lay_z, z, thetas, scale, tol, max_iter, problem.progress, restart)
+        if restart:
+            return _answer(lay_z, z, converged)
         # the information as a Jacobian (root'root = F) for the covariance and the identifiability verdict
         lam, V = np.linalg.eigh(F)
         root = (V * np.sqrt(np.clip(lam, 0.0, None))).T
@@ -610,6 +624,12 @@ def _solve(problem) -> IOCResult:
             extras["point"].update(x_std=point_std[:n], u_std=point_std[n:n + m])
     return IOCResult("mle", S=S, R=R, P=P, K=K, converged=converged, iterations=iters, warnings=warnings,
                      diagnostics=diagnostics, extras=extras, N=N)
+
+
+def _answer(lay_z, z, converged) -> IOCResult:
+    """The answer alone (``Problem.answer_only``: the certificate's restart reads ``S`` and ``R``)."""
+    S, R = lay_z.unpack(z)[:2]
+    return IOCResult("mle", S=sym(S), R=sym(R), P=None, K=None, converged=converged, N=lay_z.cross_weight(z))
 
 
 OPTIONS = (
