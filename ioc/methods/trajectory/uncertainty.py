@@ -81,12 +81,17 @@ class GaussNewton:
     @cached_property
     def M(self) -> np.ndarray:
         """``J T`` per sample (N, p, d): the Jacobian in the coordinates of the tangent space."""
-        return self.J @ self.T
+        N, p, q = self.J.shape  # one matrix product (a stack of N small ones took 45 ms at n = 12)
+        return (self.J.reshape(N * p, q) @ self.T).reshape(N, p, -1)
+
+    @cached_property
+    def _information(self) -> np.ndarray:
+        M2 = self.M.reshape(-1, self.M.shape[-1])  # one matrix product (einsum's loop was a third of the influence)
+        return M2.T @ M2
 
     def information(self) -> np.ndarray:
         """The Gauss–Newton information ``T'J'JT`` (d, d)."""
-        M2 = self.M.reshape(-1, self.M.shape[-1])  # one matrix product (einsum's loop was a third of the influence)
-        return M2.T @ M2
+        return self._information.copy()
 
     def covariance(self) -> np.ndarray:
         """The model-based ``T (T'J'JT)⁻¹ T'`` (for residuals of unit variance; for tests)."""
@@ -94,7 +99,7 @@ class GaussNewton:
 
     def scores(self) -> np.ndarray:
         """Every sample's score ``T'J_i' r_i`` (N, d)."""
-        return np.einsum("npi,np->ni", self.M, self.r)
+        return (self.M * self.r[:, :, None]).sum(axis=1)
 
 
 def _unit_symmetric(k: int) -> np.ndarray:
@@ -139,7 +144,7 @@ def gain_derivative(system, S, R, P, R_fixed: bool = False) -> tuple:
     dS = np.concatenate([En, np.zeros((0 if R_fixed else Em.shape[0], n, n))])
     dR = np.concatenate([np.zeros((En.shape[0], m, m))] + ([] if R_fixed else [Em]))
     forcing = dS + K.T @ dR @ K  # (q, n, n)
-    dP = np.einsum("lk,kij->lij", np.linalg.solve(C_P, -forcing[:, iu, ju].T).T, En)
+    dP = (np.linalg.solve(C_P, -forcing[:, iu, ju].T).T @ En.reshape(En.shape[0], n * n)).reshape(-1, n, n)
     rhs = (B.T @ dP @ Ac if discrete else B.T @ dP) - dR @ K
     dK = np.linalg.solve(H, rhs)  # (q, m, n)
     return K, np.moveaxis(dK, 0, -1)
@@ -229,7 +234,8 @@ def gauss_newton(problem, result, face: bool = False) -> GaussNewton:
         scale = np.sqrt(weights.get("input", 1.0) / max(float(np.sum((Z[:, n:] / du) ** 2)), np.finfo(float).tiny))
         w = scale / du
         r.append((Z[:, :n] @ K.T + Z[:, n:]) * w)  # u - v + K x, channel by channel
-        J.append(np.einsum("ni,jiq->njq", Z[:, :n], dK) * w[None, :, None])
+        N = Z.shape[0]  # ∂(K x)_j / ∂θ for every sample, as one matrix product
+        J.append((Z[:, :n] @ dK.transpose(1, 0, 2).reshape(n, m * q)).reshape(N, m, q) * w[None, :, None])
     if use_utility:
         scale = np.sqrt(weights.get("utility", 1.0) / max(float(np.sum(F[:, -1] ** 2)), np.finfo(float).tiny))
         r.append((F @ theta * scale)[:, None])  # x'Sx + u'Ru - ξ
