@@ -54,15 +54,15 @@ class Method:
         The answer with each group of samples down-weighted, from the method's own linearisation:
         the certificate's replicates of a method that does not refit from the statistics (else a
         convex reference's changes stand in for them).
+    refuse_uncertified : callable(IOCResult) -> str or None, optional
+        For a method (or mode) whose only test of success is its certificate: given a result whose
+        certificate failed, the refusal's message (the fit then raises
+        :class:`~ioc.errors.SolverError`, exit 4), or None to return it flagged ``converged=False``.
     restart : callable(Problem, IOCResult) -> (S, R), optional
         The answer moved on from itself by one step of the method's own linearisation: the
         certificate's restart of a method that does not refit from the statistics (how far a solve
         stopped short moves on), without re-solving. It raises :class:`~ioc.errors.IOCError` where
         it does not apply; the certificate then re-solves from the answer.
-    refuse_uncertified : callable(IOCResult) -> str or None, optional
-        For a method (or mode) whose only test of success is its certificate: given a result whose
-        certificate failed, the refusal's message (the fit then raises
-        :class:`~ioc.errors.SolverError`, exit 4), or None to return it flagged ``converged=False``.
     """
 
     name: str
@@ -76,8 +76,8 @@ class Method:
     equations: tuple = ()
     influence: Callable = field(default=None, repr=False)
     deleted: Callable = field(default=None, repr=False)
-    restart: Callable = field(default=None, repr=False)
     refuse_uncertified: Callable = field(default=None, repr=False)
+    restart: Callable = field(default=None, repr=False)
 
     def validate(self, options: dict, takers: dict | None = None) -> dict:
         """The options read and defaulted by the method's table (``takers``: :func:`ioc.methods.option_takers`)."""
