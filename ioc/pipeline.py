@@ -21,6 +21,7 @@ from .assess.uncertainty import DEFAULT_SAMPLES, check_request, estimate_uncerta
 from .core.parallel import one_blas_thread
 from .data.dataset import as_dataset, describe
 from .data.model import LinearSystem
+from .equations.influence import PRECISION_LEVERAGE
 from .equations.likelihood import system_bias
 from .errors import CertificateWarning, InputError, IOCError, NotIdentifiableError, SolverError, emit, warning_text
 from .methods import get_method, validate_options
@@ -462,25 +463,36 @@ def _refuse_undetermined(spec, certificate) -> None:
             "or better-excited trajectories, measure the utility on more samples, or lower the noise")
 
 
+#: Methods whose analytic sandwich is that of a linear least squares of the block statistics: their
+#: stated precision takes the sandwich at CR2 (:data:`~ioc.equations.influence.PRECISION_LEVERAGE`).
+LEAST_SQUARES_SANDWICH = ("oneshot", "utility-ls")
+
+
 def _sandwich_precision(problem, result, spec, certificate) -> None:
     """Raise the stated precision to the linearized uncertainty's spread where the method has one.
 
     The certificate's influence jackknife over 16 groups understates a single entry's spread
     (its 95 % intervals covered 0.76–0.89 on the F-16 at 1 % noise); the analytic cluster
-    sandwich over all blocks (oneshot, utility-ls, the trajectory fit) is cheap, and the
-    precision is the larger of the two, so that it and the intervals stand on one footing.
+    sandwich over all blocks (oneshot, utility-ls, the trajectory fit) is cheap. The precision is
+    the larger of the two, the sandwich's spread with the certificate's bias part (the quadrature
+    and errors-in-variables moves) added in quadrature, as the certificate's own precision adds it.
+    A least squares' sandwich enters at CR2, the unbiased variance of a least squares (CR3, the
+    intervals', overstated its root mean square error 1.2–1.7 times on white noise:
+    docs/design.md §8).
     """
     if not certificate.precision or problem.dataset is None or spec.influence is None or (
             problem.options.get("normalize") is not None or problem.options.get("R_fixed") is not None):
         return
+    leverage = PRECISION_LEVERAGE if spec.name in LEAST_SQUARES_SANDWICH else None
     try:
-        unc = estimate_uncertainty(problem, result, spec, "linearized", backend="serial")
+        unc = estimate_uncertainty(problem, result, spec, "linearized", backend="serial", leverage=leverage)
     except IOCError:
         return
     tiny = np.finfo(float).tiny
     for key, X in (("S", result.S), ("R", result.R)):
         spread = float(np.linalg.norm(unc[f"{key}_std"]) / max(np.linalg.norm(X), tiny))
         if np.isfinite(spread):
+            spread = float(np.hypot(spread, certificate.precision_bias.get(key, 0.0)))
             certificate.precision[key] = max(float(certificate.precision.get(key, 0.0)), spread)
 
 

@@ -153,3 +153,37 @@ def test_oneshot_sandwich_holds_the_spread_of_ar1_noise():
         std.append(np.r_[r.uncertainty["S_std"][iu], r.uncertainty["R_std"][ju]])
     ratio = np.median(std, axis=0) / np.std(est, axis=0, ddof=1)
     assert 0.75 <= np.median(ratio) <= 1.6, np.round(ratio, 2)
+
+
+def _white_draws(method, draws, **kw):
+    """``(errors of S, fits)`` of ``method`` on one clean design (two-mass, three short trajectories) redrawn."""
+    p = gen.plant("two-mass", 0)
+    trajs, dt = gen.clean_data("ioc-sim", p, "three-short", 0)
+    err, fits = [], []
+    for s in range(draws):
+        ds = gen.to_dataset(gen.add_noise(trajs, "white", 0.01, np.random.default_rng(1000 + s)), dt)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ioc.IOCWarning)
+            r = ioc.fit(ds, method, **kw)
+        err.append(np.linalg.norm(r.S - p.cost.S) / np.linalg.norm(p.cost.S))
+        fits.append(r)
+    return np.array(err), fits
+
+
+def test_least_squares_precision_states_the_rms_error_of_white_noise():
+    # the precision is a standard error: the root mean square of the relative error over noise draws.
+    # Raised to the intervals' CR3 sandwich it stated 1.3 times it here (the deletion jackknife
+    # overstates a least squares' variance by 1/(1 - h) per block)
+    err, fits = _white_draws("oneshot", 10)
+    ratio = np.median([r.certificate.precision["S"] for r in fits]) / np.sqrt(np.mean(err ** 2))
+    assert 0.75 <= ratio <= 1.2, ratio
+
+
+@pytest.mark.parametrize("method", ["oneshot", "utility-ls"])
+def test_least_squares_precision_holds_its_bias_and_stays_inside_the_intervals_spread(method):
+    # the precision: the CR2 sandwich's spread with the certificate's bias part in quadrature; the
+    # intervals' CR3 spread is wider where blocks carry leverage (three short trajectories)
+    _, (r,) = _white_draws(method, 1, uncertainty="linearized")
+    prec, bias = r.certificate.precision["S"], r.certificate.precision_bias["S"]
+    cr3 = np.linalg.norm(r.uncertainty["S_std"]) / np.linalg.norm(r.S)
+    assert 0.0 < bias < prec < cr3, (bias, prec, cr3)

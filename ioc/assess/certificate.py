@@ -150,6 +150,10 @@ class Certificate:
     #: Where ``precision`` holds the system's own error (a system and probed data): ``"noise"``, the
     #: precision with the system held exact, and ``"source"``, ``"given"`` or ``"identified"``.
     system_precision: dict = field(default_factory=dict)
+    #: The bias part of ``precision`` (``"S"``, ``"R"``: relative, as ``precision``): the quadrature
+    #: correction's and the noise's errors-in-variables move, and a given system's allowance, that the
+    #: precision adds in quadrature to the replicates' spread.
+    precision_bias: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         """The result JSON's ``certificate`` (docs/design.md §7, §8): its five keys and ``level``."""
@@ -740,16 +744,17 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     entries = {}
     if eiv_SR is not None:  # the noise's bias is part of the error the precision states
         bias_SR = tuple(b + e for b, e in zip(bias_SR, eiv_SR))
-    precision = _precision(S, R, SRs, strata, bias_SR, stats, entries)
+    biased = {}
+    precision = _precision(S, R, SRs, strata, bias_SR, stats, entries, parts=biased)
     system_precision = {}
     if system_spread is not None:  # the system is known only as well as these data check it (design §4.5)
         sys_reps, sys_strata, sys_moved = system_spread
-        sys_entries = {}
+        sys_entries, sys_biased = {}, {}
         joint = _precision(S, R, SRs if sys_reps is None else sys_reps, strata if sys_reps is None else sys_strata,
-                           bias_SR, stats, sys_entries, sys_moved)
+                           bias_SR, stats, sys_entries, sys_moved, sys_biased)
         if joint:
             system_precision = {"noise": precision, "source": "given" if sys_reps is None else "identified"}
-            precision, entries = joint, sys_entries
+            precision, entries, biased = joint, sys_entries, sys_biased
     restart = _restart(problem, spec, S, R) if stats is not None else None
     if restart is not None:  # a nonconvex solve stopped short moves on when restarted at its answer
         for key, X, Y in zip("SR", (S, R), restart):
@@ -774,6 +779,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     cert.p_values = {k: t.p_value for k, t in tests.items()}
     cert.system_precision = system_precision
     cert.standard_errors = entries
+    cert.precision_bias = biased
     return cert
 
 
@@ -888,12 +894,13 @@ def _system_spread(problem, stats, answer, index, stratum, deletions, S, R):
     return reps, (None if strata is None else np.asarray(strata)), biased
 
 
-def _precision(S, R, SRs, strata, bias, stats, entries=None, extra=None) -> dict:
+def _precision(S, R, SRs, strata, bias, stats, entries=None, extra=None, parts=None) -> dict:
     """Relative standard error of S and R from the influence replicates (scale fixed by tr R without utility).
 
     ``entries`` (a dict), when given, receives each matrix's elementwise standard errors and the
     jackknife's degrees of freedom. ``extra`` (an answer ``(S', R')``), when given, is a second,
-    independent bias: its move from the answer is added in quadrature.
+    independent bias: its move from the answer is added in quadrature. ``parts`` (a dict), when
+    given, receives the relative size of the bias part alone (what is added to the spread).
     """
     if not SRs:
         return {}
@@ -911,6 +918,8 @@ def _precision(S, R, SRs, strata, bias, stats, entries=None, extra=None) -> dict
         cov, df = influence_covariance(np.array([(r[i] - X).ravel() / STEP for r in moved]), strata)
         squares = np.square(biased[i] - X) + np.square(other[i] - X)
         out[key] = float(np.sqrt(np.trace(cov) + np.sum(squares)) / max(np.linalg.norm(X), _TINY))
+        if parts is not None:
+            parts[key] = float(np.sqrt(np.sum(squares)) / max(np.linalg.norm(X), _TINY))
         if entries is not None:
             entries[key] = np.sqrt(np.clip(np.diag(cov), 0.0, None) + squares.ravel()).reshape(X.shape)
             entries["df"] = df

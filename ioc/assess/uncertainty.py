@@ -308,7 +308,7 @@ def _trajectory_influence(problem, result, spec, callback=None, backend="process
         return inf
 
 
-def _linearized(problem, result, spec, callback=None, backend="processes", scheduler=None):
+def _linearized(problem, result, spec, callback=None, backend="processes", scheduler=None, leverage=None):
     if result.N is not None:  # the influences would hold the cross term's rows fixed
         raise IOCError(f"{spec.name}: the linearized uncertainty of a fit with a cross term is not implemented; "
                        "uncertainty='bootstrap' (or 'auto') resamples it")
@@ -316,7 +316,7 @@ def _linearized(problem, result, spec, callback=None, backend="processes", sched
     if spec.name == "trajectory":
         inf = _trajectory_influence(problem, result, spec, callback, backend, scheduler)
     elif spec.influence is not None:
-        inf = spec.influence(problem, result)
+        inf = spec.influence(problem, result, **({} if leverage is None else {"leverage": leverage}))
     else:
         inf = numerical_influence(problem, result, spec, callback=callback, backend=backend, scheduler=scheduler)
     K_rows, P_rows = gain_rows(problem, result, inf)
@@ -409,11 +409,13 @@ def _riccati_solution(system, S, R, K, P, rtol: float = 1e-8) -> bool:
 
 
 def estimate_uncertainty(problem, result, spec, method="auto", level=0.95, samples=DEFAULT_SAMPLES, seed=0,
-                         callback=None, backend="processes", scheduler=None) -> dict:
+                         callback=None, backend="processes", scheduler=None, leverage=None) -> dict:
     """The ``uncertainty`` entry of a result, in the problem's (scaled) units.
 
     The refits (resamples, reweighted blocks) run through :func:`refit_all` on ``backend``
-    (``"processes"``: joblib, ``"dask"``, ``"serial"``) and ``scheduler``.
+    (``"processes"``: joblib, ``"dask"``, ``"serial"``) and ``scheduler``. ``leverage`` (with
+    ``method="linearized"`` and a method's own analytic influence): the power of the blocks'
+    leverage correction, instead of the method's default (CR3; the stated precision asks for CR2).
 
     Returns a dict with ``method``, ``level``, ``samples``, ``S_std``, ``R_std``, ``K_std`` and
     ``P_std`` (None where the result has no such matrix or the estimate cannot reach it) and a
@@ -442,7 +444,7 @@ def estimate_uncertainty(problem, result, spec, method="auto", level=0.95, sampl
                         "(a conservative sandwich: the constraint only brings the estimate closer to a valid truth)")
     if chosen == "linearized":
         try:
-            std, count, failed, note = _linearized(problem, result, spec, callback, backend, scheduler)
+            std, count, failed, note = _linearized(problem, result, spec, callback, backend, scheduler, leverage)
         except IOCError as exc:
             if method != "auto":
                 raise

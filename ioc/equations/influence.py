@@ -21,7 +21,8 @@ from ..core.linalg import sym, sym_basis, vech
 from ..core.riccati import lqr
 from .likelihood import gain_sensitivities
 
-__all__ = ["Influence", "gain_influence", "least_squares_influence", "pinv_gram", "riccati_jacobian", "BLOCK_LEVERAGE"]
+__all__ = ["Influence", "gain_influence", "least_squares_influence", "pinv_gram", "riccati_jacobian", "BLOCK_LEVERAGE",
+           "PRECISION_LEVERAGE"]
 
 #: The leverage correction of the analytic block sandwiches (oneshot, utility-ls): CR3, the block
 #: jackknife of their least squares. The errors of a block grow with its excitation (errors in the
@@ -29,6 +30,13 @@ __all__ = ["Influence", "gain_influence", "least_squares_influence", "pinv_gram"
 #: under AR(1) noise: oneshot 0.85 (CR1) / 0.92 (¾) / 0.96 (CR3), utility-ls 0.84 (CR2) / 0.89 / 0.95
 #: (docs/design.md §8).
 BLOCK_LEVERAGE = 1.0
+#: The leverage correction of the stated precision from the same least-squares sandwiches: CR2. The
+#: precision states the root mean square error, and for a least squares with independent, equal
+#: block errors ``E[r_b r_b'] = σ²(I - H_bb)``, so CR2 is unbiased for the variance, while CR3 (the
+#: deletion jackknife) overstates it by about ``1/(1 - h_b)`` (Efron–Stein). The intervals keep CR3:
+#: where the error lies along a block's own regressors (noise as smooth as the signal, AR(1) at
+#: φ = 0.9) the residual is short by ``(1 - h)²`` and only CR3 covers (docs/design.md §8).
+PRECISION_LEVERAGE = 0.5
 
 
 @dataclass

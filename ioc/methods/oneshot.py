@@ -524,11 +524,12 @@ def _solve(problem) -> IOCResult:
                      diagnostics=diagnostics, extras=extras, N=N_out)
 
 
-def _influence(problem, result):
+def _influence(problem, result, leverage: float = BLOCK_LEVERAGE):
     """Per-block influence of the one-shot least squares, with its dependence on ``K̂`` (docs/design.md §8).
 
     Every block's residual (of the window and utility rows, and of the gain regression) is
-    corrected for its leverage as the block jackknife would (CR3, :data:`BLOCK_LEVERAGE`).
+    corrected for its leverage: ``(I - H_bb)^-leverage``, by default as the block jackknife would
+    (CR3, :data:`BLOCK_LEVERAGE`; the stated precision takes CR2, ``PRECISION_LEVERAGE``).
     """
 
     if result.N is not None:
@@ -566,14 +567,15 @@ def _influence(problem, result):
         dMtheta = np.concatenate([dMw @ theta, np.zeros(M.shape[0] - rw)])
         return dMtheta, dMw.T @ r[:rw]
 
-    gain_if = (gain_influence(st, K, leverage=BLOCK_LEVERAGE) if problem.options.get("gain") is None
+    gain_if = (gain_influence(st, K, leverage=leverage) if problem.options.get("gain") is None
                else np.zeros((st.blocks, m * n)))
-    IF = least_squares_influence(M, theta, blocks, dM_dK, gain_if, r, leverage=BLOCK_LEVERAGE)
+    IF = least_squares_influence(M, theta, blocks, dM_dK, gain_if, r, leverage=leverage)
     # without a system the result's K is K̂ and its P the least squares' own (with one, both are the
     # Riccati solution at (S, R): ioc.uncertainty differentiates it)
     own = problem.system is None
-    return Influence(IF[:, pn:2 * pn + pm], gain_if, "cluster sandwich (CR3, the block jackknife of the least "
-                     "squares) of the one-shot least squares over blocks", parameters=0,
+    kind = "CR3, the block jackknife of the least squares" if leverage == 1 else f"leverage power {leverage:g}"
+    return Influence(IF[:, pn:2 * pn + pm], gain_if, f"cluster sandwich ({kind}) of the one-shot least squares "
+                     "over blocks", parameters=0,
                      K=gain_if if own else None, P=IF[:, :pn] if own else None)
 
 

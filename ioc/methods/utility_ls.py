@@ -130,13 +130,14 @@ def _block_feasible(S, R, N, allowed):
     return c * N, True
 
 
-def _influence(problem, result):
+def _influence(problem, result, leverage: float = BLOCK_LEVERAGE):
     """Per-block influence of the utility regression (docs/design.md §8).
 
     ``θ̂ = argmin ||F θ + (-ξ)||`` over the blocks' factors of ``[Fx, Fu, -ξ]``: the influence of
     block ``b`` is ``(F'F)⁻¹ F_b' r_b``, with ``r_b`` corrected for the block's leverage (CR3,
     :data:`~ioc.equations.influence.BLOCK_LEVERAGE`: under noise proportional to the signal, or
-    errors in the variables, a block's error grows with its excitation). Noise in the states and
+    errors in the variables, a block's error grows with its excitation; ``leverage`` is the power
+    of ``(I - H_bb)^-1``, CR2 for the stated precision). Noise in the states and
     inputs (inside ``F``) and in ``ξ`` both reach the residual ``r_b``, so the sandwich covers the
     errors in the variables; the
     estimate does not use ``K̂`` (no gain term). The projection onto the cones is not linearised
@@ -150,13 +151,13 @@ def _influence(problem, result):
     Ru = problem.reduced_utility()
     theta = np.concatenate([vech(result.S), vech(result.R)])
     blocks = [(Rb[:, :-1], -Rb[:, -1]) for Rb in st.utility.blocks]
-    IF = least_squares_influence(Ru[:, :-1], theta, blocks, leverage=BLOCK_LEVERAGE)
+    IF = least_squares_influence(Ru[:, :-1], theta, blocks, leverage=leverage)
     K_if = None  # with a system K is the Riccati solution at (S, R): ioc.uncertainty differentiates it
     if problem.system is None:  # the result's K is K̂ (a given gain has no sampling error)
-        K_if = (gain_influence(st, result.K, leverage=BLOCK_LEVERAGE) if problem.options.get("gain") is None
+        K_if = (gain_influence(st, result.K, leverage=leverage) if problem.options.get("gain") is None
                 else np.zeros((st.blocks, result.K.size)))
-    return Influence(IF, np.zeros((st.blocks, 0)),
-                     "cluster sandwich (CR3, the block jackknife) of the utility regression over blocks",
+    kind = "CR3, the block jackknife" if leverage == 1 else f"leverage power {leverage:g}"
+    return Influence(IF, np.zeros((st.blocks, 0)), f"cluster sandwich ({kind}) of the utility regression over blocks",
                      parameters=0, K=K_if)
 
 
