@@ -203,3 +203,38 @@ def test_a_step_of_the_signal_does_not_raise_the_level():
         ratios.append(channel_noise(t, Y) / channel_noise(t, _signal(t) + noise))
     assert np.median(ratios) < 1.04
     assert np.all(np.array(ratios) < 1.15)  # a stride-16 record's few runs: one local median moved
+
+
+def test_a_short_record_borrows_the_noise_correlation_of_a_long_one():
+    # φ is the sensor's, the same in every recording: a 301-sample record alone reaches only ~0.4 of an AR(1) level
+    # at φ = 0.9 before its strides run out; with a 3000-sample record of the same channels, which shares its φ, it
+    # is read at its own level
+    import ioc
+    from ioc.statistics.noise import differences
+
+    ratios = []
+    for seed in range(12):
+        rng = np.random.default_rng(30 + seed)
+        trajectories = []
+        for i, k in enumerate((3000, 301)):
+            t = np.arange(k) * 0.01
+            noise = _ar1(rng, (k, 4), 0.9)
+            Y = 10 * np.sin(t[:, None] * [1.0, 1.3, 0.7, 1.1] + rng.uniform(0, 6, 4)) + noise
+            trajectories.append(ioc.Trajectory(t, Y[:, :3], Y[:, 3:], name=f"t{i}"))
+        sx, su, _, _ = differences(ioc.Dataset(tuple(trajectories)))[1]
+        ratios.append(np.r_[sx, su] / noise.std(axis=0))
+    assert abs(np.median(ratios) - 1) < 0.1
+    assert np.mean(np.abs(np.array(ratios) - 1) <= 0.3) >= 0.85
+
+
+def test_a_signal_at_the_longest_kept_strides_is_not_read_as_longer_correlated_noise():
+    # a signal whose differences approach the noise's at the longest strides passes the growth and spread tests; the
+    # fit carries its share as a term growing as stride^(2d), instead of a larger φ extrapolated to a higher level
+    t = np.arange(3000) * 0.01
+    ratios = []
+    for seed in range(12):
+        noise = _ar1(np.random.default_rng(50 + seed), (t.size, 2), 0.9)
+        Y = 3 * np.column_stack([np.sin(4.5 * t + 0.3), np.cos(5.85 * t)]) + noise
+        ratios.append(channel_noise(t, Y) / noise.std(axis=0))
+    assert abs(np.median(ratios) - 1) < 0.1
+    assert np.mean(np.abs(np.array(ratios) - 1) <= 0.3) >= 0.85

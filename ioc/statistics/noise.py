@@ -287,13 +287,21 @@ def channel_noise(t: np.ndarray, Y: np.ndarray) -> np.ndarray:
 
 def _channel_noise(t: np.ndarray, Y: np.ndarray):
     """:func:`channel_noise` and, per column, whether the noise was found coloured (correlated between samples)."""
+    records = _channel_records(t, Y)
+    fits = [r[1] for r in records]
+    return _channel_result(records, _colour_solve(fits, [np.arange(np.shape(r[0])[0]) for r in records]))
+
+
+def _channel_records(t: np.ndarray, Y: np.ndarray) -> list:
+    """The records (all of ``Y``, or its segments beyond :data:`MAX_SAMPLES`) of one channel set, each
+    ``(best, fit)``: the level without the coloured-noise fit and the fit's readings (:func:`_colour_readings`;
+    None off an even grid)."""
     t = np.asarray(t, float)
     Y = np.asarray(Y, float)
     if Y.ndim == 1:
         Y = Y[:, None]
     if t.size > MAX_SAMPLES:  # segments: a median over fewer differences is as good and far cheaper (design §4.5)
-        parts = [_channel_noise(t[sl], Y[sl]) for sl in noise_segments(t.size)]
-        return np.median([p[0] for p in parts], axis=0), np.mean([p[1] for p in parts], axis=0) > 0.5
+        return [r for sl in noise_segments(t.size) for r in _channel_records(t[sl], Y[sl])]
     # the variance at stride 1 (heavy tails included); the strides' growth read by the robust scale, which a step
     # of the signal does not move (it enters a subsampled record's few differences ``stride`` times as heavily)
     robust, best = _difference_scale(t, Y, tails=True)
@@ -308,11 +316,25 @@ def _channel_noise(t: np.ndarray, Y: np.ndarray):
         level = high < LEVELLED * low  # the growth from ``low`` to ``high`` has stopped: ``low`` is noise
         # taken where it has grown beyond white noise's scatter: the largest of equal readings is biased high
         best = np.where(level & (low > COLOURED_GAIN * best), low, best)
-    if not uniform_grid(t):
-        return best, np.zeros(Y.shape[1], bool)
-    level, phi = coloured_noise(Y)
-    coloured = (phi > 0) & (level > COLOURED_GAIN * best)
-    return np.where(coloured, level, best), coloured
+    return [(best, _colour_readings(Y) if uniform_grid(t) else None)]
+
+
+def _channel_result(records, solved):
+    """``(estimate, coloured)`` of a channel set from its records' ``(best, fit)`` and their solved
+    ``(level, phi)`` (:func:`_colour_solve`): the median over the records."""
+    est, col = [], []
+    for (best, fit), sol in zip(records, solved):
+        if fit is None:
+            est.append(best)
+            col.append(np.zeros(best.shape, bool))
+            continue
+        level, phi = sol
+        coloured = (phi > 0) & (level > COLOURED_GAIN * best)
+        est.append(np.where(coloured, level, best))
+        col.append(coloured)
+    if len(est) == 1:
+        return est[0], col[0]
+    return np.median(est, axis=0), np.mean(col, axis=0) > 0.5
 
 
 def _ar1_log_gain():
@@ -351,23 +373,33 @@ def coloured_noise(Y: np.ndarray):
     reading. The median square of Gaussian noise reads its level at any correlation; the
     record's is taken, not local runs' (neighbouring strided differences share their noise).
     """
+    level, phi = _colour_solve([_colour_readings(Y)], [np.arange(np.shape(Y)[1])])[0]
+    return level, phi
+
+
+def _colour_readings(Y: np.ndarray) -> dict:
+    """One record's coloured-noise fit for every φ of :data:`AR_GRID` (:func:`coloured_noise`), before φ is chosen.
+
+    ``level`` (c,): the highest order's stride-1 reading (``φ = 0``); ``cols``: the columns fitted; over
+    them, ``mu`` (φ, cols) the profiled ``log σ²``, ``cost`` (φ, cols) the weighted squares, ``reach``
+    (φ, cols) the largest kept reading's ``log g``, and ``fitted`` (cols,) whether some order kept two strides.
+    """
     Y = np.asarray(Y, float)
     k, c = Y.shape
-    level, phi = np.zeros(c), np.zeros(c)
+    out = {"level": np.zeros(c), "cols": np.zeros(0, int)}
     top = max(FIT_ORDERS)
     first = _strided_readings(Y, COLOUR_STRIDES[:2], (top,))
     if (top, 1) in first:
-        level = np.sqrt(first[top, 1])
+        out["level"] = np.sqrt(first[top, 1])
     if (top, 2) not in first:
-        return level, phi
+        return out
     # white at the sampling where the highest order does not grow from stride 1 to 2: no fit (and no cost)
     cols = np.flatnonzero(first[top, 2] > WHITE_GROWTH * first[top, 1])
     if not cols.size:
-        return level, phi
-    c = cols.size
+        return out
     readings = _strided_readings(Y[:, cols], COLOUR_STRIDES)
-    logs, weights, gains = [], [], []
-    fitted = np.zeros(c, bool)  # some order kept two strides or more
+    logs, weights, gains, orders_of, strides_of = [], [], [], [], []
+    fitted = np.zeros(cols.size, bool)  # some order kept two strides or more
     for d in FIT_ORDERS:
         kept = {}
         for s in COLOUR_STRIDES:
@@ -384,17 +416,94 @@ def coloured_noise(Y: np.ndarray):
             logs.append(np.log(v))
             weights.append(kept[s] * (k - d * s) / s)
             gains.append(_LOG_GAIN[d, s])
+            orders_of.append(d)
+            strides_of.append(s)
         fitted |= np.sum(list(kept.values()), axis=0) >= 2
     L, W, G = np.array(logs), np.array(weights), np.array(gains)  # (readings, c), (readings, c), (readings, φ)
-    total = W.sum(axis=0)
-    mu = (np.einsum("nc,nc->c", W, L)[None] - G.T @ W) / np.maximum(total, 1e-300)  # log σ² per (φ, c)
-    cost = np.einsum("nc,npc->pc", W, (L[:, None, :] - G[:, :, None] - mu[None]) ** 2)
-    largest = np.where(W[:, None, :] > 0, G[:, :, None], -np.inf).max(axis=0)  # the kept readings' largest log g
-    cost[largest < -np.log(EXTRAPOLATION)] = np.inf
-    p = np.argmin(cost, axis=0)
-    level[cols] = np.where(fitted, np.sqrt(np.exp(mu[p, np.arange(c)])), level[cols])
-    phi[cols] = np.where(fitted, AR_GRID[p], 0.0)
-    return level, phi
+    mu, cost = _nuisance_fit(L, W, G, orders_of, strides_of)
+    reach = np.where(W[:, None, :] > 0, G[:, :, None], -np.inf).max(axis=0)  # the kept readings' largest log g
+    out.update(cols=cols, mu=mu, cost=cost, reach=reach, fitted=fitted)
+    return out
+
+
+def _nuisance_fit(L, W, G, orders, strides):
+    """``(mu, cost)`` (φ, c): the fit of ``σ² g_d(φ^s) + c_d (s / 32)^(2d)`` to the readings, for every φ.
+
+    ``L`` (readings, c) the readings' logs, ``W`` their weights, ``G`` (readings, φ) the log gains, ``orders``
+    and ``strides`` each reading's. ``c_d ≥ 0`` is a smooth signal's share (a d-th difference of a signal
+    of frequency ω carries ``(ωhs)^(2d)``), one per order, a nuisance: the signal passing the growth and
+    spread tests at the longest kept strides is then not read as noise correlated over longer. For each φ
+    the fit is linear in ``(σ², c_d)``; it is solved in the readings' relative errors, and ``cost`` is the
+    weighted squares of the logs. ``mu = log σ²``; ``cost`` is infinite where ``σ² ≤ 0``.
+    """
+    orders, strides = np.asarray(orders), np.asarray(strides)
+    n, c = L.shape
+    P = G.shape[1]
+    q = 1 + len(FIT_ORDERS)
+    sig = np.zeros((n, q - 1))  # the signal's column of each order, scaled to at most 1
+    for j, d in enumerate(FIT_ORDERS):
+        sig[orders == d, j] = (strides[orders == d] / max(COLOUR_STRIDES)) ** (2 * d)
+    g = np.exp(G)  # (n, P)
+    # in units of each column's largest reading; one below e^-50 of it counts as that (a noise-free record)
+    top = L.max(axis=0)
+    L = np.maximum(L - top, -50.0)
+    # the normal equations of the relative errors (each row divided by its reading), by products
+    W1, W2 = W * np.exp(-L), W * np.exp(-2 * L)  # (n, c)
+    A = np.empty((P, c, q, q))
+    A[..., 0, 0] = (g * g).T @ W2
+    for j in range(1, q):
+        A[..., 0, j] = A[..., j, 0] = g.T @ (W2 * sig[:, j - 1:j])
+    A[..., 1:, 1:] = np.einsum("nc,ni,nj->cij", W2, sig, sig)[None]
+    b = np.empty((P, c, q))
+    b[..., 0] = g.T @ W1
+    b[..., 1:] = (W1.T @ sig)[None]
+    eye = np.eye(q)
+    trace = np.trace(A, axis1=2, axis2=3)[..., None, None]
+    ridge = np.where(trace > 0, 1e-12 * trace, 1.0) * eye  # an order (or a column) with no kept reading
+    free = np.ones((P, c, q), bool)
+    for _ in range(q):  # c_d ≥ 0: a negative share is fixed at 0 and the rest refitted (an active set)
+        both = free[..., :, None] & free[..., None, :]
+        x = np.linalg.solve(np.where(both, A, 0.0) + ridge + eye * ~free[..., :, None],
+                            np.where(free, b, 0.0)[..., None])[..., 0]
+        neg = (x < 0) & free
+        neg[..., 0] = False
+        if not neg.any():
+            break
+        free &= ~neg
+    x = np.where(free, x, 0.0)
+    model = g[:, :, None] * x[None, ..., 0] + np.einsum("nj,pcj->npc", sig, x[..., 1:])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cost = np.einsum("nc,npc->pc", W, (L[:, None, :] - np.log(np.maximum(model, 1e-300))) ** 2)
+    cost[~(x[..., 0] > 0)] = np.inf
+    return np.log(np.maximum(x[..., 0], 1e-300)) + top, cost
+
+
+def _colour_solve(fits, columns):
+    """``[(level, phi)]`` of each record's :func:`_colour_readings` ``fits``; ``columns[i]`` names record ``i``'s
+    columns: the same name shares one φ over the records (one sensor's noise process), each record its own σ."""
+    names = np.unique(np.concatenate([np.asarray(c)[f["cols"]] for f, c in zip(fits, columns)] or [[]]))
+    P = AR_GRID.size
+    cost = np.zeros((P, names.size))
+    reach = np.full((P, names.size), -np.inf)
+    for f, c in zip(fits, columns):
+        if not f["cols"].size:
+            continue
+        j = np.searchsorted(names, np.asarray(c)[f["cols"]])
+        ok = f["fitted"]
+        np.add.at(cost, (slice(None), j[ok]), f["cost"][:, ok])
+        np.maximum.at(reach, (slice(None), j[ok]), f["reach"][:, ok])
+    cost[reach < -np.log(EXTRAPOLATION)] = np.inf
+    pick = np.argmin(cost, axis=0)
+    out = []
+    for f, c in zip(fits, columns):
+        level, phi = f["level"].copy(), np.zeros(f["level"].size)
+        if f["cols"].size:
+            p = pick[np.searchsorted(names, np.asarray(c)[f["cols"]])]
+            fitted = f["fitted"]
+            level[f["cols"]] = np.where(fitted, np.sqrt(np.exp(f["mu"][p, np.arange(p.size)])), level[f["cols"]])
+            phi[f["cols"]] = np.where(fitted, AR_GRID[p], 0.0)
+        out.append((level, phi))
+    return out
 
 
 def _strided_readings(Y: np.ndarray, strides, orders=FIT_ORDERS) -> dict:
@@ -556,17 +665,20 @@ class NoiseSamples:
         Each at least the channel's quantisation noise (:func:`quantisation_noise`; the input's is
         that of the recorded ``U``, the probe being known exactly).
         """
-        segs = self._joined(self.parts)
-        xs = [_channel_noise(t, X) for t, X, _, _ in segs]
-        sx = np.median([np.maximum(s, quantisation_noise(X)) for (s, _), (_, X, _, _) in zip(xs, segs)], axis=0)
-        #: the states whose noise is coloured: the discrete-time state bound, white noise's, does not hold there
-        self.coloured_x = np.mean([c for _, c in xs], axis=0) > 0.5
-        su = np.median([np.maximum(channel_noise(t, W), quantisation_noise(U)) for t, _, W, U in segs], axis=0)
-        sxi = 0.0
-        if self.q >= ORDERS[0] + 3:
-            sxi = float(np.median([max(channel_noise(t, xi)[0], quantisation_noise(xi)[0])
-                                   for t, xi, _, _ in self._joined(self.uparts)]))
+        sx, su, sxi, self.coloured_x = resolve([self.records()])[0]
         return sx, su, sxi
+
+    def records(self):
+        """This trajectory's channels read before the coloured-noise fit chooses φ (:func:`resolve`): per segment,
+        ``(best, fit, floor)`` of the states, of the input and of the utility (:func:`_channel_records`; ``floor``
+        the quantisation noise)."""
+        segs = self._joined(self.parts)
+        x = [(*_channel_records(t, X)[0], quantisation_noise(X)) for t, X, _, _ in segs]
+        u = [(*_channel_records(t, W)[0], quantisation_noise(U)) for t, _, W, U in segs]
+        xi = []
+        if self.q >= ORDERS[0] + 3:
+            xi = [(*_channel_records(t, v)[0], quantisation_noise(v)) for t, v, _, _ in self._joined(self.uparts)]
+        return x, u, xi
 
     def input_bound(self, Kt, m: int) -> np.ndarray:
         """RMS of ``U - V - X Kt`` over the segments (:func:`tail_rms`): the bound on the input noise."""
@@ -701,10 +813,34 @@ def differences(dataset) -> list:
 
     ``cx`` (n,) marks the states whose noise was found coloured (:func:`coloured_noise`).
     """
+    return resolve([_samples(tr).records() for tr in dataset])
+
+
+def resolve(records) -> list:
+    """Each trajectory's ``(sx, su, sxi, cx)`` from the :meth:`NoiseSamples.records` of all of them.
+
+    The coloured-noise fit chooses one AR(1) coefficient per channel (:func:`_colour_solve`): φ is a
+    property of the sensor's noise process, the same in every trajectory, so short records borrow the
+    strength of the others; each trajectory (each segment) keeps its own level. Then, per trajectory,
+    each segment's estimate at least its quantisation noise, and the median over the segments.
+    """
+    fits, columns = [], []
+    for x, u, xi in records:
+        n, m = x[0][0].size, u[0][0].size
+        for group, cols in ((x, np.arange(n)), (u, n + np.arange(m)), (xi, np.array([n + m]))):
+            fits += [fit for _, fit, _ in group if fit is not None]
+            columns += [cols for _, fit, _ in group if fit is not None]
+    solved = iter(_colour_solve(fits, columns))
     out = []
-    for tr in dataset:
-        s = _samples(tr)
-        out.append((*s.differences(), s.coloured_x))
+    for x, u, xi in records:
+        res = []
+        for group in (x, u, xi):
+            parts = [(*_channel_result([(best, fit)], [None if fit is None else next(solved)]), floor)
+                     for best, fit, floor in group]
+            res.append(([np.maximum(e, floor) for e, _, floor in parts], [c for _, c, _ in parts]))
+        sxi = float(np.median(res[2][0])) if res[2][0] else 0.0
+        out.append((np.median(res[0][0], axis=0), np.median(res[1][0], axis=0), sxi,
+                    np.mean(res[0][1], axis=0) > 0.5))
     return out
 
 

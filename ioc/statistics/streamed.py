@@ -23,7 +23,7 @@ from ..errors import InputError
 from .blocks import TARGET_BLOCKS, Statistics, StatisticsAccumulator, block_bounds
 from .hold import JACKKNIFE_BLOCKS, HoldRegressions, check_hold, resolve_hold
 from .moments import DEFAULT_WINDOW, check_rule, held_rule, trajectory_rule
-from .noise import NoiseModel, NoiseSamples, solve_factor
+from .noise import NoiseModel, NoiseSamples, resolve, solve_factor
 
 __all__ = ["STATISTICS_METHODS", "StreamedData", "StreamedTrajectory", "stream_statistics", "dask_client"]
 
@@ -218,10 +218,10 @@ class _NoisePass:
         if self.regs is not None:
             self.regs.end()
         n, m = self.survey.layout
-        sx, su, sxi = self.cur.differences()
         bu = np.full(m, np.inf) if self.Kt is None else self.cur.input_bound(self.Kt, m)
         bxi = np.inf if self.theta is None else self.cur.utility_bound(self.theta, n, m)
-        self.out[self.tid] = (sx, np.minimum(su, bu), min(sxi, bxi))
+        # the readings, not the levels: the coloured-noise fit shares each channel's φ over all trajectories
+        self.out[self.tid] = (self.cur.records(), bu, bxi)
         self.cur = None
 
 
@@ -394,7 +394,8 @@ def survey_file(file, name, default_id, columns=None, spill=None) -> _Survey:
 
 
 def noise_file(file, name, default_id, survey, scaling, Kt, theta, columns=None, hold_block=None):
-    """Pass two over one file: ``({trajectory: (σx, σu, σξ)}, HoldRegressions or None)`` (a Dask task).
+    """Pass two over one file: ``({trajectory: (records, bound u, bound ξ)}, HoldRegressions or None)`` (a Dask
+    task); :func:`noise_levels` makes them ``{trajectory: (σx, σu, σξ)}`` once every file is read.
 
     ``hold_block``: samples per block of the hold's detection (None: no hold regressions).
     """
@@ -406,6 +407,13 @@ def noise_file(file, name, default_id, survey, scaling, Kt, theta, columns=None,
             np_.add(tid, t, X, U, V, xi)
         np_._finish()
     return np_.out, regs
+
+
+def noise_levels(parts: dict, names) -> dict:
+    """``{trajectory: (σx, σu, σξ)}`` of :func:`noise_file`'s merged ``parts`` (:func:`~.noise.resolve`)."""
+    levels = resolve([parts[t][0] for t in names])
+    return {t: (sx, np.minimum(su, parts[t][1]), min(sxi, parts[t][2]))
+            for t, (sx, su, sxi, _) in zip(names, levels)}
 
 
 def statistics_file(file, name, default_id, plan, columns=None) -> StatisticsAccumulator:
@@ -544,7 +552,7 @@ def _stream(files, source, run, window, system, columns, rescale, rule, seed, ta
         if rule != "auto":
             hold_info = {"hold": "smooth", "requested": hold, "how": f"rule={rule!r} given: a smooth input's rule"}
     names = list(survey.trajs)
-
+    noise = noise_levels(noise, names)
     noise_model = NoiseModel(np.array([noise[t][0] for t in names]), np.array([noise[t][1] for t in names]),
                              np.array([noise[t][2] for t in names], float))
     plan = _plan(survey, noise, scaling, window, rule, seed, target_blocks, held)
