@@ -302,3 +302,22 @@ def test_a_streamed_log_is_parsed_once(monkeypatch, tmp_path, noisy, budget):
     assert sorted(set(parsed)) == files
     assert len(parsed) == {None: len(files), 0: 3 * len(files), 60_000: len(files) + 2}[budget]
     _close(reference.statistics, got.statistics, 0.0)
+
+
+def test_streamed_coloured_noise_shares_its_correlation_over_the_files(tmp_path):
+    """AR(1) noise, one file per trajectory: the coloured-noise fit's φ, one per channel over the trajectories, is
+    chosen once every file is read, so the streamed levels are the in-memory ones."""
+    from scipy.signal import lfilter
+
+    clean = ioc.get_scenario("f16-nondiagonal").dataset(noise=0.0)
+    rng = np.random.default_rng(3)
+    trajectories = []
+    for tr in clean:
+        e = lfilter([np.sqrt(1 - 0.9 ** 2)], [1.0, -0.9], rng.standard_normal(tr.X.shape), axis=0)
+        trajectories.append(Trajectory(tr.t, tr.X + 0.01 * np.std(tr.X, axis=0) * e, tr.U, tr.V, tr.xi, name=tr.name))
+    data = Dataset(tuple(trajectories), clean.system)
+    streamed = stream_statistics(_files(data, tmp_path, "csv"), 10, progress=False)
+    whole = estimate_noise(streamed.scaling.dataset(data))
+    assert len(data) > 1
+    np.testing.assert_allclose(streamed.statistics.noise.x, whole.x, rtol=1e-9)
+    np.testing.assert_allclose(streamed.statistics.noise.u, whole.u, rtol=1e-9)

@@ -11,11 +11,12 @@ level is that order's RMS with each difference clipped at a few local deviations
 the variance of Gaussian and of heavy-tailed noise, which an isolated kink or a short transient
 moves little. Noise correlated between samples
 (coloured) is read from the growth of the differences over longer strides, by an AR(1) fit
-(:func:`coloured_noise`).
+(:func:`coloured_noise`) whose coefficient is one per channel over all trajectories (:func:`resolve`).
 
 The expert's input channel is ``U - V`` (the probe ``V`` is known exactly and may be rough); the
 utility channel uses only its measured samples (with their own times). Estimates are per
-trajectory, because noise levels (and units of sensors) may differ between recordings.
+trajectory, because noise levels (and units of sensors) may differ between recordings; only the noise's
+correlation (its AR(1) coefficient) is shared, per channel.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from ..core.qr import Folder
 
 __all__ = ["NoiseModel", "channel_noise", "coloured_noise", "estimate_noise", "noise_segments", "model_bounds",
            "differences", "capped", "solve_factor", "NoiseSamples", "KAPPA", "MEDIAN_CHI2_1", "ORDERS", "robust_rms",
-           "tail_rms", "quantisation_noise", "WINSOR"]
+           "tail_rms", "quantisation_noise", "WINSOR", "resolve"]
 
 #: Tolerance multiple of one re-noised draw's effect (its size is chi-distributed): the certificate's
 #: and the methods' allowance for what the data's noise does.
@@ -365,7 +366,8 @@ def coloured_noise(Y: np.ndarray):
     :data:`COLOUR_GROWTH` per doubling or where those orders' readings spread by more than
     :data:`ORDER_SPREAD` (the signal), and ``(σ, φ)`` is the weighted least-squares fit of
     ``log σ² + log g_d(φ^s)`` to the kept readings' logs (weights: the number of differences over
-    the stride, about each log's inverse variance), ``σ`` profiled out over :data:`AR_GRID`. ``φ``
+    the stride, about each log's inverse variance), with a smooth signal's share ``c_d s^(2d)`` per order
+as a nuisance (:func:`_nuisance_fit`), ``σ`` profiled out over :data:`AR_GRID`. ``φ``
     is limited so that the fitted level is at most :data:`EXTRAPOLATION` times the largest kept
     reading (in variance): noise correlated over longer than the signal-free strides is not told
     from the signal. Columns whose highest order grows by less than :data:`WHITE_GROWTH` from
@@ -660,7 +662,8 @@ class NoiseSamples:
         return [[a[0] if len(a) == 1 else np.concatenate(a) for a in zip(*segs[key])] for key in sorted(segs)]
 
     def differences(self):
-        """``(sx, su, sxi)`` from divided differences, the median over the segments.
+        """``(sx, su, sxi)`` from divided differences, the median over the segments, this trajectory alone
+        (:func:`resolve` of several shares the coloured-noise fit's φ over them).
 
         Each at least the channel's quantisation noise (:func:`quantisation_noise`; the input's is
         that of the recorded ``U``, the probe being known exactly).
