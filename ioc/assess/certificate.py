@@ -550,7 +550,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     bias = {k: np.zeros_like(v) for k, v in base.items()}
     bias_SR = (np.zeros_like(S), np.zeros_like(R))
     offset = {}
-    system_spread = deletions = None
+    system_spread = deletions = policy_runs = None
     if stats is not None:
         answer, ref, ref_base = _answers(problem, spec, S, R, result.extras.get("ranks"))
         if answer is None:
@@ -571,7 +571,16 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             if "linear-policy" in base:  # that test's replicates (below) from the same runs; no refit reads policy
                 kinds += ("policy",)
             deletions = Deletions(stats, kinds, groups=index)
-            for g, (h, st) in enumerate(zip(stratum, deletions.every(index, 1.0 - STEP))):
+            # a refit from the statistics sees each group's utility rows down-weighted with their targets moved
+            # by the group's leverage excess: the down-weighting alone is short by the group's leverage, which a
+            # few groups carrying the excitation make large (noise proportional to the signal: sdp's precision at
+            # 0.44 of its real error). The fit's own deletions are down-weighted samples, and the statistics
+            # beside them must be the same
+            leverage = {"utility": stats.utility.d - 1} if own is None and stats.utility_count else None
+            runs = deletions.every(index, 1.0 - STEP, leverage)
+            if "policy" in deletions.parts:
+                policy_runs = runs  # (policy rows down-weighted: that test keeps the plain sandwich, below)
+            for g, (h, st) in enumerate(zip(stratum, runs)):
                 seen = problem.with_statistics(st)  # its gain, computed once for the figures and the refit
                 Kg = seen.gain()
                 SR = answer(st, seen=seen) if own is None else own[g]
@@ -597,7 +606,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
                     vals = figs.evaluate(stq, K_hat, *SRq)
                     bias = {k: QUAD_MARGIN * (vals[k] - v) if k in vals else np.zeros_like(v) for k, v in base.items()}
                     bias_SR = (QUAD_MARGIN * (SRq[0] - S), QUAD_MARGIN * (SRq[1] - R))
-            system_spread = _system_spread(problem, stats, answer, index, stratum, deletions, S, R)
+            system_spread = _system_spread(problem, stats, answer, stratum, runs, S, R)
     strata = np.asarray(strata)
     # the specification tests need no refit: each group's influence on their regressions, over the same
     # contiguous groups (single blocks are correlated under coloured noise: per block, AR(1) at φ = 0.9 failed
@@ -612,10 +621,9 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             rows = regression_influences(stats.specification, index, *figs.utility_fit_split(), 1)
             spec_reps["utility-fit"] = [] if rows is None else list(rows)
         if "linear-policy" in spec_reps:
-            if deletions is None or "policy" not in deletions.parts:
-                deletions = Deletions(stats, ("policy",), groups=index)
-            vals = [figs.specification(st, names=("linear-policy",)).get("linear-policy")
-                    for st in deletions.every(index, 1.0 - STEP)]
+            if policy_runs is None:
+                policy_runs = Deletions(stats, ("policy",), groups=index).every(index, 1.0 - STEP)
+            vals = [figs.specification(st, names=("linear-policy",)).get("linear-policy") for st in policy_runs]
             if all(v is not None for v in vals):
                 spec_reps["linear-policy"] = [(v - base["linear-policy"]) / STEP for v in vals]
     spec_strata = np.asarray(spec_strata)
@@ -833,7 +841,7 @@ def _restart(problem, spec, S, R):
     return sym(res.S), sym(res.R)
 
 
-def _system_spread(problem, stats, answer, index, stratum, deletions, S, R):
+def _system_spread(problem, stats, answer, stratum, runs, S, R):
     """``(replicates, strata, biased)``: the answer as the data's own ``[A B]`` estimate errs, or None.
 
     The window rows' least-squares ``[A B]`` carries an errors-in-variables bias (noise on both
@@ -845,8 +853,8 @@ def _system_spread(problem, stats, answer, index, stratum, deletions, S, R):
     the bias itself.
 
     A system the data identified (``system="identify"``) also carries the estimate's spread:
-    ``replicates`` (None for a given system) are then the fit on the statistics without part of
-    each group, as the precision's, and on the system moved by what that deletion does to the
+    ``replicates`` (None for a given system) are then the fit on each group's deleted-group statistics
+    ``runs`` (the precision's), and on the system moved by what that deletion does to the
     estimate (the first-order jackknife of the estimate carried into the answer). None without a
     system or where the window rows do not determine ``[A B]`` (no exploratory data).
     """
@@ -868,8 +876,7 @@ def _system_spread(problem, stats, answer, index, stratum, deletions, S, R):
     reps = strata = None
     if np.allclose(given, own, rtol=1e-10, atol=0.0):  # the data's own estimate: its spread is the answer's
         reps, strata = [], []
-        for idx, h in zip(index, stratum):
-            st = deletions.statistics(idx, 1.0 - STEP)
+        for st, h in zip(runs, stratum):
             SR = answer(st, moved(estimate(st) - free))
             if SR is not None:
                 reps.append(SR)

@@ -70,7 +70,7 @@ class Deletions:
     def __init__(self, stats, kinds=DELETED_KINDS, groups=None):
         self.stats = stats
         self.parts = {}
-        self._kept = {}  # (a, b, weight): the statistics already computed (every()'s, or asked for before)
+        self._kept = {}  # (a, b, weight, leverage): the statistics already computed (every()'s, or asked for before)
         for kind in kinds:
             f = getattr(stats, kind)
             if f is None:
@@ -115,48 +115,64 @@ class Deletions:
             suffix[b] = qr_factor(self._from_nearest(kind, b, False), self.parts[kind][0].d)
         return suffix[b]
 
-    def _rows(self, kind, a, b, weight):
-        """The rows whose factor is the run ``[a, b)`` at ``weight``: ``[prefix_a; suffix_b; √w·(its blocks)]``."""
+    def _rows(self, kind, a, b, weight, moved=None):
+        """The rows whose factor is the run ``[a, b)`` at ``weight``: ``[prefix_a; suffix_b; √w·(its blocks)]``
+        (``moved``, when given: those blocks' rows to put in instead)."""
         f = self.parts[kind][0]
         pieces = [self._prefix(kind, a), self._suffix(kind, b)]
-        if weight > 0.0:
+        if moved is not None:
+            pieces.append(moved)
+        elif weight > 0.0:
             pieces += [np.sqrt(weight) * f.blocks[i] for i in range(a, b)]
         return np.vstack(pieces)
 
-    def _made(self, a, b, weight, factors):
-        """The statistics of the run ``[a, b)`` from its factors of every kind (kept for :meth:`statistics`)."""
+    def _made(self, key, factors):
+        """The statistics of the run ``key[:2]`` from its factors of every kind (kept for :meth:`statistics`)."""
         changes = {kind: BlockFactors(self.parts[kind][0].blocks, R, self.parts[kind][0].rows)
                    for kind, R in factors.items()}
         if "linear_factors" in changes:
             changes["linear"] = changes["linear_factors"].total
-        st = self._kept[(a, b, float(weight))] = replace(self.stats, **changes)
+        st = self._kept[key] = replace(self.stats, **changes)
         return st
 
     def statistics(self, group, weight: float = 0.0):
         """The statistics with the blocks ``group`` (a contiguous run) given ``weight`` (0: left out)."""
         a, b = int(np.min(group)), int(np.max(group)) + 1
-        if (a, b, float(weight)) in self._kept:
-            return self._kept[(a, b, float(weight))]
-        return self._made(a, b, weight, {kind: qr_factor(self._rows(kind, a, b, weight), f.d)
-                                         for kind, (f, _, _) in self.parts.items()})
+        key = (a, b, float(weight), None)
+        if key in self._kept:
+            return self._kept[key]
+        return self._made(key, {kind: qr_factor(self._rows(kind, a, b, weight), f.d)
+                                for kind, (f, _, _) in self.parts.items()})
 
-    def every(self, groups, weight: float = 0.0) -> list:
+    def every(self, groups, weight: float = 0.0, leverage=None) -> list:
         """:meth:`statistics` of each run in ``groups``, the factors of a kind for all of them in one batched QR.
 
         The certificate asks for about 16 runs of each of four or five kinds: one LAPACK call per kind
         instead of one per run and kind (each factor is :func:`ioc.core.qr.qr_factor`'s of the same rows,
         to rounding).
+
+        ``leverage`` (``{kind: p}``, optional): kinds that are read as the least squares of their last
+        columns on their first ``p``. A run's rows of those kinds are down-weighted and their targets moved
+        by its leverage excess (:func:`leverage_weighted_rows`), so that the regression's coefficients move
+        by exactly ``1 - weight`` times the run's CR2 influence, unbiased for white noise, instead of about
+        its plain influence, whose variance is short by ``1 - h`` for a run of leverage ``h``
+        (docs/design.md §4.5).
         """
+        lev = tuple(sorted((leverage or {}).items())) or None
         runs = [(int(np.min(g)), int(np.max(g)) + 1) for g in groups]
-        todo = sorted({r for r in runs if (r[0], r[1], float(weight)) not in self._kept})
+        todo = sorted({r for r in runs if (r[0], r[1], float(weight), lev) not in self._kept})
         factors = {r: {} for r in todo}
         for kind, (f, _, _) in self.parts.items() if todo else ():
-            rows = [self._rows(kind, a, b, weight) for a, b in todo]
+            if lev is not None and kind in dict(lev):
+                moved = leverage_weighted_rows(f, [range(a, b) for a, b in todo], dict(lev)[kind], 1.0 - weight)
+                rows = [self._rows(kind, a, b, weight, z) for (a, b), z in zip(todo, moved)]
+            else:
+                rows = [self._rows(kind, a, b, weight) for a, b in todo]
             for r, R in zip(todo, _batched_factors(rows, [f.d] * len(rows))):
                 factors[r][kind] = R
         for (a, b), fs in factors.items():
-            self._made(a, b, weight, fs)
-        return [self._kept[(a, b, float(weight))] for a, b in runs]
+            self._made((a, b, float(weight), lev), fs)
+        return [self._kept[(a, b, float(weight), lev)] for a, b in runs]
 
 
 def _batched_factors(stacks: list, widths: list) -> list:
@@ -188,17 +204,16 @@ def _batched_factors(stacks: list, widths: list) -> list:
 MAX_LEVERAGE = 0.99
 
 
-def regression_influences(factor, groups, base: int, extra: int, targets: int):
-    """Per-group HC2 influences on the ``extra`` regressors' coefficients (flattened column-major), or None.
+def _group_leverage(factor, groups, p: int):
+    """``(T, [(Z_g, e_g, Q_g, h_g)])`` of a least squares of ``Y`` on ``X`` over groups, or None.
 
-    ``factor`` holds the block factors of the rows ``[base, extra, targets]``. Group ``g``'s
-    influence is Bell and McCaffrey's ``(X'X)⁻¹ X_g' (I - H_g)^-½ e_g`` with ``H_g`` its
-    leverage, computed on the stacked block factors (an orthogonal transform of its rows, which
-    leaves the formula unchanged). The plain sandwich (``H_g`` dropped) is too small where a few
-    groups carry the excitation, as the start of a decaying trajectory does: p-values below 0.01
-    on 10–12 % of well-specified datasets (docs/design.md §4.5).
+    ``factor`` holds the block factors of the rows ``[X (p columns), Y]``. Per group: its stacked
+    block rows ``Z_g`` (an orthogonal transform of its rows, which leaves every formula here
+    unchanged), its residuals ``e_g = Y_g - X_g b`` at the least squares ``b`` on all rows, and its
+    leverage ``H_g = W W' = Q_g diag(h_g) Q_g'`` (``W = X_g T``, ``T T' = (X'X)⁺``; ``h_g`` clipped
+    at :data:`MAX_LEVERAGE`), from the thin SVD of ``W``: ``I - H_g`` is the identity off range ``Q_g``,
+    and the rows × rows ``H_g`` is never formed.
     """
-    p = base + extra
     Rt = factor.total
     if Rt.shape[0] == 0:
         return None
@@ -211,22 +226,62 @@ def regression_influences(factor, groups, base: int, extra: int, targets: int):
     b = T @ (U[:, keep].T @ Rt[:, p:])
     out = []
     for idx in groups:
-        Z = np.vstack([factor.blocks[i] for i in idx])
+        Z = np.vstack([factor.blocks[i] for i in idx] or [np.zeros((0, Rt.shape[1]))])
+        e = Z[:, p:] - Z[:, :p] @ b
+        if Z.shape[0] == 0:
+            out.append((Z, e, np.zeros((0, 0)), np.zeros(0)))
+            continue
+        Q, sw, _ = np.linalg.svd(Z[:, :p] @ T, full_matrices=False)
+        out.append((Z, e, Q, np.clip(sw ** 2, 0.0, MAX_LEVERAGE)))
+    return T, out
+
+
+def leverage_weighted_rows(factor, groups, p: int, step: float) -> list:
+    """Per group, its rows down-weighted by ``step`` with their targets moved by the group's leverage excess.
+
+    ``factor`` holds the block factors of ``[X (p columns), Y]``, a least squares of ``Y`` on ``X``.
+    A group's rows ``Z`` are weighted ``1 - step`` and their targets moved by
+    ``s = step/(1 - step)·((I - step H_g)(I - H_g)^-½ - I) e_g`` (``H_g`` its leverage, ``e_g`` its
+    residuals): refitting the least squares then moves its coefficients by exactly
+    ``-step·(X'X)⁻¹X_g'(I - H_g)^-½ e_g``, ``step`` times the group's CR2 influence, where the weight
+    alone moves them by ``-step·(X'X)⁻¹X_g'(I - step H_g)⁻¹e_g``, whose spread is short by about
+    ``1 - h`` for a group of leverage ``h``. A fit that reads these rows beside other equations (sdp)
+    still sees the group down-weighted, so its replicates keep its own residual (misfit included);
+    the move adds the leverage's excess of this regression alone. Where the regression is not
+    determined the plain weight stands.
+    """
+    made = _group_leverage(factor, groups, p)
+    plain = np.sqrt(1.0 - step)
+    if made is None:
+        return [plain * np.vstack([factor.blocks[i] for i in idx] or [np.zeros((0, factor.d))]) for idx in groups]
+    out = []
+    for Z, e, Q, h in made[1]:
+        excess = step / (1.0 - step) * ((1.0 - step * h) / np.sqrt(1.0 - h) - 1.0)
+        out.append(plain * np.hstack([Z[:, :p], Z[:, p:] - Q @ (excess[:, None] * (Q.T @ e))]))
+    return out
+
+
+def regression_influences(factor, groups, base: int, extra: int, targets: int):
+    """Per-group HC2 influences on the ``extra`` regressors' coefficients (flattened column-major), or None.
+
+    ``factor`` holds the block factors of the rows ``[base, extra, targets]``. Group ``g``'s
+    influence is Bell and McCaffrey's ``(X'X)⁻¹ X_g' (I - H_g)^-½ e_g`` with ``H_g`` its
+    leverage, computed on the stacked block factors (an orthogonal transform of its rows, which
+    leaves the formula unchanged). The plain sandwich (``H_g`` dropped) is too small where a few
+    groups carry the excitation, as the start of a decaying trajectory does: p-values below 0.01
+    on 10–12 % of well-specified datasets (docs/design.md §4.5).
+    """
+    made = _group_leverage(factor, groups, base + extra)
+    if made is None:
+        return None
+    T, rows = made
+    out = []
+    for Z, e, Q, h in rows:
         if Z.shape[0] == 0:
             out.append(np.zeros(extra * targets))
             continue
-        W = Z[:, :p] @ T  # H_g = W W'
-        e = Z[:, p:] - Z[:, :p] @ b
-        if W.shape[0] <= W.shape[1]:
-            lam, V = np.linalg.eigh(W @ W.T)
-            scale = 1.0 / np.sqrt(1.0 - np.clip(lam, 0.0, MAX_LEVERAGE))
-            delta = T @ (W.T @ (V @ (scale[:, None] * (V.T @ e))))
-        else:
-            # more rows than columns: H_g = Q s² Q' from the thin SVD of W (I - H_g is the identity off range Q),
-            # not the eigendecomposition of the rows × rows H_g
-            Q, sw, _ = np.linalg.svd(W, full_matrices=False)
-            scale = 1.0 / np.sqrt(1.0 - np.clip(sw ** 2, 0.0, MAX_LEVERAGE)) - 1.0
-            delta = T @ (W.T @ (e + Q @ (scale[:, None] * (Q.T @ e))))
+        c = e + Q @ ((1.0 / np.sqrt(1.0 - h) - 1.0)[:, None] * (Q.T @ e))  # (I - H_g)^-½ e_g
+        delta = T @ ((Z[:, :base + extra] @ T).T @ c)
         out.append(delta[base:].ravel(order="F"))
     return np.array(out)
 
@@ -297,3 +352,4 @@ def quadratic_test(d, cov, df, level, metric=None, bias=None, floor: float = 0.0
     noise = float(np.sqrt(trace * fisher_isf(level, h, nu)))
     p = float(fisher_sf(max(value - b - floor, 0.0) ** 2 / trace, h, nu))
     return QuadraticTest(value, noise + b + floor, p, h, noise, b)
+
