@@ -570,6 +570,34 @@ def test_the_krylov_newton_step_is_the_dense_step_to_its_tolerance(digital, monk
     assert np.linalg.norm(steps["dense"] - d_dense) <= 1e-14 * np.linalg.norm(d_dense)
 
 
+def test_a_krylov_step_at_the_rounding_floor_is_taken(monkeypatch):
+    """Issue 32: where ‖J‖ is large (far from a fixed point), rounding the step alone leaves a residual above
+    1e-9 ‖F‖; a GMRES step at that floor is the solve's accuracy (its normwise backward error within
+    KRYLOV_BACKWARD) and is taken, equal to the dense solve to that backward error times the condition number."""
+    from ioc.methods import hippocampal
+
+    prob, S, R, P, K, H, theta = _robust_state(False)
+    D = theta.size
+    # J of the episode map's kind: small eigenvalues and a large non-normal low-rank part (‖J‖ = 1e9)
+    Q = np.linalg.qr(np.cos(np.outer(np.arange(1, D + 1), np.arange(1, D + 1))))[0]
+    J = np.diag(np.linspace(-0.3, 0.3, D)) + 1e9 * np.outer(Q[:, 0], Q[:, 1])
+    A = J - np.eye(D)
+    d_true = Q[:, 2:5] @ np.array([1.0, -2.0, 0.5])
+    F = -A @ d_true
+    monkeypatch.setattr(hippocampal._Episodes, "tangent", lambda self, *a: (lambda x: J @ x, None))
+    monkeypatch.setattr(hippocampal._Episodes, "jacobian", lambda self, *a: (J, None))
+    monkeypatch.setattr(hippocampal._Episodes, "_step_costs", lambda self: (1e9, 0.0, 1.0))
+    d, how = prob.newton_step(S, R, P, K, H, 0.5, F)
+    r = np.linalg.norm(A @ d + F)
+    assert r > hippocampal.KRYLOV_CHECK * np.linalg.norm(F)  # the case: above the relative check
+    assert how["solver"] == "krylov" and how["products"] > 0
+    backward = r / (np.linalg.norm(A, 2) * np.linalg.norm(d) + np.linalg.norm(F))
+    assert backward <= hippocampal.KRYLOV_BACKWARD
+    d_dense = np.linalg.solve(A, -F)
+    tol = 10 * hippocampal.KRYLOV_BACKWARD * np.linalg.cond(A)
+    assert np.linalg.norm(d - d_dense) <= tol * np.linalg.norm(d_dense)
+
+
 def test_the_robust_fit_is_the_same_with_either_newton_step(monkeypatch):
     """Issue 32: the draw (6, 1, 2104) takes Newton steps; solved matrix-free or by the dense Jacobian, the
     fit ends at the same cost, with the same convergence and the same episodes."""

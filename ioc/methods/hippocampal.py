@@ -733,9 +733,12 @@ class _Episodes:
         Matrix-free where the model of :meth:`_step_costs` lets a Krylov solve take at least
         :data:`KRYLOV_MIN_ITERATIONS` Jacobian-vector products (:meth:`tangent`) in a dense Jacobian's flops:
         GMRES to a residual of :data:`KRYLOV_RTOL` ``· ‖F‖``, given that many products, its step checked by one
-        more (:data:`KRYLOV_CHECK`). Otherwise, or where GMRES has not converged within them or its step fails the
-        check, or where a product's rounding (``eps ‖J v‖``) already exceeds the check, the dense Jacobian
-        (:meth:`jacobian`) and its LU, as before.
+        more. The step is taken when its true residual ``r`` is within :data:`KRYLOV_CHECK` ``· ‖F‖``, or its
+        normwise backward error within :data:`KRYLOV_BACKWARD`: ``‖r‖ ≤ KRYLOV_BACKWARD · ν ‖d‖`` with ``ν ≤ ‖J - I‖``
+        the largest ``‖(J - I) v‖ / ‖v‖`` seen, a generic ``v`` among them (one product more). That is the
+        accuracy of any solve in floating point: rounding ``d`` alone moves its residual by ``eps ‖J - I‖ ‖d‖``,
+        which far from a fixed point exceeds ``KRYLOV_CHECK ‖F‖`` (docs/design.md §3.1, *Speed*). Otherwise, or
+        where GMRES has not converged within its products, the dense Jacobian (:meth:`jacobian`) and its LU.
         ``how``: ``{"solver": "krylov" | "dense", "products": …}``.
         """
         dense, setup, product = self._step_costs()
@@ -743,24 +746,25 @@ class _Episodes:
         products = 0
         if budget >= KRYLOV_MIN_ITERATIONS:
             jvp = self.tangent(S, R, P, K, Huu, alpha)[0]
-            floor = [0.0, 0]  # eps ‖J v‖ over the unit vectors v seen (the least rounding of a product), products
+            seen = [0.0, 0]  # the largest ‖(J - I) v‖ / ‖v‖ (a lower bound of ‖J - I‖), the products
 
             def matvec(x):
-                Jx = jvp(x)
-                floor[0] = max(floor[0], np.finfo(float).eps * float(np.linalg.norm(Jx)))
-                floor[1] += 1
-                if floor[0] > KRYLOV_CHECK:  # no step can pass the check: leave the products to the dense path
-                    raise _Diverged("the products' rounding exceeds the step's check")
-                return Jx - x
+                y = jvp(x) - x
+                seen[0] = max(seen[0], float(np.linalg.norm(y)) / max(float(np.linalg.norm(x)), np.finfo(float).tiny))
+                seen[1] += 1
+                return y
 
             try:
                 d, _, ok = _gmres(matvec, -F, KRYLOV_RTOL, budget - 1)
-            except (np.linalg.LinAlgError, _Diverged):  # a singular Hessenberg factor, or the rounding above
+            except np.linalg.LinAlgError:  # a singular Hessenberg factor
                 ok = False
-            products = floor[1]
             if ok:  # GMRES's residual is a recurrence: the step's own, one product more, decides
-                products += 1
-                ok = np.linalg.norm(jvp(d) - d + F) <= KRYLOV_CHECK * np.linalg.norm(F)
+                r, nF = float(np.linalg.norm(matvec(d) + F)), float(np.linalg.norm(F))
+                if r > KRYLOV_CHECK * nF:
+                    # the Krylov vectors see little of J's largest directions, a generic vector (as d's rounding) does
+                    matvec(_generic(F.size))
+                    ok = r <= KRYLOV_BACKWARD * seen[0] * float(np.linalg.norm(d))
+            products = seen[1]
             if ok:
                 return d, {"solver": "krylov", "products": products}
         J = self.jacobian(S, R, P, K, Huu, alpha)[0] - np.eye(F.size)
@@ -769,6 +773,12 @@ class _Episodes:
         except np.linalg.LinAlgError:
             d = np.linalg.lstsq(J, -F, rcond=None)[0]
         return d, {"solver": "dense", "products": products}
+
+
+def _generic(size):
+    """A fixed vector with no structure (a Weyl sequence ``frac(k φ) - ½``): what ``‖A v‖ / ‖v‖`` reads of ``‖A‖``
+    on it is what a step's componentwise rounding sees."""
+    return np.modf(np.arange(1, size + 1) * 0.6180339887498949)[0] - 0.5
 
 
 def _pack(S, R, N=None):
@@ -926,9 +936,12 @@ LINE_SEARCH_MIN = 1.0 / 64
 #: Robust mode's Newton step, matrix-free (:meth:`_Episodes.newton_step`): GMRES stops at this residual relative to
 #: ``‖F‖`` (the dense LU's backward error on these systems: the step, and so every iterate, as the dense solve's) ...
 KRYLOV_RTOL = 1e-12
-#: ... and its step is taken when its true residual ``‖(J - I) d + F‖`` is within this of ``‖F‖``: where ``‖J‖`` is
-#: 1e10 (window regressors numerically rank-deficient) a product's rounding leaves 1e-7, and the dense LU decides
+#: ... and its step is taken when its true residual ``‖(J - I) d + F‖`` is within this of ``‖F‖`` ...
 KRYLOV_CHECK = 1e-9
+#: ... or within this of ``‖J - I‖ ‖d‖`` (a normwise backward error, ``‖J - I‖`` bounded below by the products):
+#: where ``‖J‖`` is 1e7-1e8 (far from a fixed point at n = 20-24) rounding ``d`` alone leaves 4e-9-2e-8 ``‖F‖``
+#: (the dense LU's own residual 2e-10-2e-9), and GMRES's steps are at 2e-15-8e-15 by this measure
+KRYLOV_BACKWARD = 1e-13
 #: ... and is taken where the dense Jacobian's modelled flops buy at least this many Jacobian-vector products (a
 #: step from a start near the fixed point took 4-8 at n = 6-16) ...
 KRYLOV_MIN_ITERATIONS = 8
