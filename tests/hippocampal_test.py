@@ -598,6 +598,40 @@ def test_a_krylov_step_at_the_rounding_floor_is_taken(monkeypatch):
     assert np.linalg.norm(d - d_dense) <= tol * np.linalg.norm(d_dense)
 
 
+def test_policy_evaluation_poses_the_window_least_squares_of_its_blocks():
+    """Issue 32: a continuous PI step on the compressed rows (the blocks with Ixx coefficients, P's rows by their
+    coefficients) is the least squares of the full window blocks (_pe_blocks), to rounding."""
+    from ioc.core.linalg import unvech
+    from ioc.methods.hippocampal import _lstsq, _solve_tri
+
+    prob, S, R, P, K, H, theta = _robust_state(False, n=4)
+    W, w = prob._pe_blocks(prob.Xpe, K, R, S)
+    c = prob.rows_c
+    k = _lstsq(W[:c], w[:c])
+    P_blocks = unvech(_solve_tri(prob.Rp, w[c:] - W[c:] @ k), prob.n)
+    P_, K_, k_ = prob.evaluate(K, S, R)
+    assert np.linalg.norm(k_ - k) <= 1e-12 * np.linalg.norm(k)
+    assert np.linalg.norm(P_ - P_blocks) <= 1e-12 * np.linalg.norm(P_blocks)
+    assert np.array_equal(K_, k_.reshape(prob.m, prob.n))
+
+
+def test_the_batch_least_squares_reuses_only_its_own_kernel():
+    """Issue 32: the batch least squares kept for the Newton step's derivative is returned for the same kernel
+    only; another kernel gets its own answer, as a fresh solve gives it."""
+    from ioc.methods.hippocampal import _Episodes
+
+    prob, S, R, P, K, H, theta = _robust_state(False)
+    Pc, Kc = prob.gradient_kernel(P, K, 0.5)
+    first = prob.extract(Pc, Kc, full=True)
+    again = prob.extract(Pc.copy(), Kc.copy(), full=True)
+    assert all(np.array_equal(a, b) for a, b in zip(first, again))
+    other = _Episodes(prob.Rf, prob.U, prob.u, prob.Ke, 1.0, 200, 1e-14)
+    Pc2 = Pc + 1e-3 * np.eye(prob.n)
+    for a, b in zip(prob.extract(Pc2, Kc, full=True), other.extract(Pc2, Kc, full=True)):
+        assert np.array_equal(a, b)
+    assert not np.array_equal(prob.extract(Pc2, Kc)[0], first[0])
+
+
 def test_the_robust_fit_is_the_same_with_either_newton_step(monkeypatch):
     """Issue 32: the draw (6, 1, 2104) takes Newton steps; solved matrix-free or by the dense Jacobian, the
     fit ends at the same cost, with the same convergence and the same episodes."""

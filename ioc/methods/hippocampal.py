@@ -304,6 +304,21 @@ class _Episodes:
         self.rows_c = Rc.shape[0]
         self.Mpe = np.vstack([Rc, self.Qp.T @ self.Rx])  # (the Jacobian reads these rows as a matrix)
         self.Xpe = self._full_blocks(self.Mpe)
+        # a continuous PI step (evaluate) needs the n×n blocks on the compressed rows only, and there only on the
+        # rows whose Ixx coefficients are not zero (Rc is triangular: its first p rows); P's rows take the
+        # coefficients as one matrix-vector product. Laid out so that K times every block is one product
+        if not self.discrete:
+            Xx, Xu = self.Xpe[0], self.Xpe[1]
+            nz = np.flatnonzero(np.any(self.Mpe[:self.rows_c, :p] != 0, axis=1))
+            self._top = top = int(nz[-1]) + 1 if nz.size else 0
+            self._XxT = np.ascontiguousarray(Xx[:top].transpose(1, 0, 2)).reshape(n, top * n)  # (n, top·n)
+            self._XuT = np.ascontiguousarray(Xu[:self.rows_c].transpose(2, 0, 1))  # (m, rows_c, n): Xu[r]'
+            self._Mx = np.ascontiguousarray(self.Mpe[:top, :p])
+            self._Mp = np.ascontiguousarray(self.Mpe[self.rows_c:])
+        # the batch least squares: the rows where the P columns of the window factor are not zero
+        nzp = np.flatnonzero(np.any(Rf[:, :p] != 0, axis=1))
+        self._Rfp = np.ascontiguousarray(Rf[:int(nzp[-1]) + 1 if nzp.size else 0, :p])
+        self._extracted = None  # the last batch least squares (its kernel and outputs), which a Newton step reads
 
     # -- helpers ------------------------------------------------------------------------------------
     def _coef(self, A2=None, A3=None, A4=None):
@@ -380,10 +395,28 @@ class _Episodes:
         One small least squares on the compressed complement of the P block (:meth:`_pe_blocks`),
         then ``P`` by back-substitution: the least squares of the window rows with the ``P`` block projected out.
         """
-        W, w = self._pe_blocks(self.Xpe, K, R, S, N)
         c = self.rows_c
-        k = _lstsq(W[:c], w[:c])
-        P = unvech(_solve_tri(self.Rp, w[c:] - W[c:] @ k), self.n)
+        if self.discrete or N is not None:
+            W, w = self._pe_blocks(self.Xpe, K, R, S, N)
+            k = _lstsq(W[:c], w[:c])
+            P = unvech(_solve_tri(self.Rp, w[c:] - W[c:] @ k), self.n)
+            return P, self._next_gain(k, K, R, N), k
+        # the same least squares as _pe_blocks poses, on the compressed rows only: Z = -2 (K Xx + Xu') there, with
+        # K Xx one product over the rows that have Ixx coefficients, and w = -<Xx, S> - <K Xx, R K>
+        n, m, top = self.n, self.m, self._top
+        Y = (K @ self._XxT).reshape(m, top, n)
+        Z = -2.0 * self._XuT
+        Z[:, :top] -= 2.0 * Y
+        W = (R @ Z.reshape(m, -1)).reshape(m, c, n).transpose(1, 0, 2).reshape(c, m * n)
+        RK = R @ K
+        w = np.zeros(c)
+        w[:top] = -(self._Mx @ vech(S)) - np.einsum("ari,ai->r", Y, RK)
+        k = _lstsq(W, w)
+        # P's rows: w - W k = -M [vech(S + K'RK - 2 sym(K'G)); -2 vec G'], G = R K⁺, on their coefficients
+        G = R @ k.reshape(m, n)
+        KG = K.T @ G
+        coef = np.concatenate([vech(S + K.T @ RK - KG - KG.T), -2.0 * G.T.ravel()])
+        P = unvech(_solve_tri(self.Rp, -(self._Mp @ coef)), n)
         return P, self._next_gain(k, K, R, N), k
 
     def _next_gain(self, k, K, R, N=None):
@@ -454,7 +487,10 @@ class _Episodes:
         return np.vstack([Aw, Au])
 
     def _ext_rhs(self, Pc):
-        return np.concatenate([-(self.Rf[:, :self.p] @ vech(Pc)), self.u])
+        b = np.zeros(self.rows_w + self.u.size)
+        b[:self._Rfp.shape[0]] = -(self._Rfp @ vech(Pc))  # the rows of Rf's P columns that are not zero
+        b[self.rows_w:] = self.u
+        return b
 
     def extract(self, Pc, Kc, full=False):
         """Constrained batch LS for ``(S, R)`` given the kernel ``(𝒫, 𝒦)`` (``full``: also ``(A, b, v, Ã, r, Qs'A)``,
@@ -463,17 +499,27 @@ class _Episodes:
 
         With a cross term ``(S, R, N)`` (not ``full``): ``N`` in the constant block with ``S``.
         """
-        A = self._ext_columns(Kc)
-        b = self._ext_rhs(Pc)
-        QsA = self.Qs.T @ A
-        At, bt = A - self.Qs @ QsA, self._project(self.Qs, b)  # (the projections of _project)
-        v = np.linalg.lstsq(At, bt, rcond=None)[0]
-        s = _solve_tri(self.Rs, self.Qs.T @ (b - A @ v))
+        last = self._extracted
+        if last is not None and np.array_equal(last[0], Pc) and np.array_equal(last[1], Kc):
+            out = last[2]  # the episode's own, which a Newton step's derivative reads again
+        else:
+            A = self._ext_columns(Kc)
+            b = self._ext_rhs(Pc)
+            Ab = np.column_stack([A, b])
+            QsAb = self.Qs.T @ Ab  # one pass over Qs for the columns and the right-hand side, one to project them
+            QsA, Qsb = QsAb[:, :-1], QsAb[:, -1]
+            Atb = Ab - self.Qs @ QsAb
+            At, bt = Atb[:, :-1], Atb[:, -1]
+            v = np.linalg.lstsq(At, bt, rcond=None)[0]
+            s = _solve_tri(self.Rs, Qsb - QsA @ v)  # Rs⁻¹ Qs'(b - A v)
+            out = (s, v, A, b, At, bt - At @ v, QsA)
+            self._extracted = (Pc.copy(), Kc.copy(), out)
+        s, v, A, b, At, r_e, QsA = out
         if self.cross:
             p = self.p
             return unvech(s[:p], self.n), unvech(v[:self.pm], self.m), s[p:].reshape(self.n, self.m)
         S, R = unvech(s, self.n), unvech(v[:self.pm], self.m)
-        return (S, R, A, b, v, At, bt - At @ v, QsA) if full else (S, R)
+        return (S, R, A, b, v, At, r_e, QsA) if full else (S, R)
 
     def episode_map(self, P, K, alpha, Huu=None):
         """Kernel step and batch LS from a PI result: the next ``(vech S, vech R)`` (with ``vec N``: cross term)."""
