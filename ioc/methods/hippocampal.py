@@ -24,7 +24,9 @@ whatever the length of the data. Within an episode the constant blocks (the ``P`
 policy evaluation, the ``S`` columns of the batch LS) are factored once per fit and the solves
 are projections onto their complements (:class:`_Episodes`); policy evaluation works on the
 compressed complement held as full-matrix blocks, so a PI step is a few small products with ``K``,
-``R``, ``S`` and one least squares for the ``n·m`` gain unknowns.
+``R``, ``S`` and one least squares for the ``n·m`` gain unknowns (in continuous time ``K`` multiplies only the
+blocks of the compressed rows with ``Ixx`` coefficients, about half of them, in one product, and ``P`` comes
+from its rows' coefficients).
 
 **Discrete time** (docs/design.md §3.6): PI on the per-sample Bellman equation with unknowns
 ``(P, G, H)``, ``G = B'P(A - BK)``, ``H = B'PB``, so ``K⁺ = (R + H)⁻¹(G + HK) = H_uu⁻¹ H_ux``; the
