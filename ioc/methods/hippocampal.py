@@ -24,7 +24,9 @@ whatever the length of the data. Within an episode the constant blocks (the ``P`
 policy evaluation, the ``S`` columns of the batch LS) are factored once per fit and the solves
 are projections onto their complements (:class:`_Episodes`); policy evaluation works on the
 compressed complement held as full-matrix blocks, so a PI step is a few small products with ``K``,
-``R``, ``S`` and one least squares for the ``n·m`` gain unknowns.
+``R``, ``S`` and one least squares for the ``n·m`` gain unknowns (in continuous time ``K`` multiplies only the
+blocks of the compressed rows with ``Ixx`` coefficients, about half of them, in one product, and ``P`` comes
+from its rows' coefficients).
 
 **Discrete time** (docs/design.md §3.6): PI on the per-sample Bellman equation with unknowns
 ``(P, G, H)``, ``G = B'P(A - BK)``, ``H = B'PB``, so ``K⁺ = (R + H)⁻¹(G + HK) = H_uu⁻¹ H_ux``; the
@@ -307,6 +309,21 @@ class _Episodes:
         self.rows_c = Rc.shape[0]
         self.Mpe = np.vstack([Rc, self.Qp.T @ self.Rx])  # (the Jacobian reads these rows as a matrix)
         self.Xpe = self._full_blocks(self.Mpe)
+        # a continuous PI step (evaluate) needs the n×n blocks on the compressed rows only, and there only on the
+        # rows whose Ixx coefficients are not zero (Rc is triangular: its first p rows); P's rows take the
+        # coefficients as one matrix-vector product. Laid out so that K times every block is one product
+        if not self.discrete:
+            Xx, Xu = self.Xpe[0], self.Xpe[1]
+            nz = np.flatnonzero(np.any(self.Mpe[:self.rows_c, :p] != 0, axis=1))
+            self._top = top = int(nz[-1]) + 1 if nz.size else 0
+            self._XxT = np.ascontiguousarray(Xx[:top].transpose(1, 0, 2)).reshape(n, top * n)  # (n, top·n)
+            self._XuT = np.ascontiguousarray(Xu[:self.rows_c].transpose(2, 0, 1))  # (m, rows_c, n): Xu[r]'
+            self._Mx = np.ascontiguousarray(self.Mpe[:top, :p])
+            self._Mp = np.ascontiguousarray(self.Mpe[self.rows_c:])
+        # the batch least squares: the rows where the P columns of the window factor are not zero
+        nzp = np.flatnonzero(np.any(Rf[:, :p] != 0, axis=1))
+        self._Rfp = np.ascontiguousarray(Rf[:int(nzp[-1]) + 1 if nzp.size else 0, :p])
+        self._extracted = None  # the last batch least squares (its kernel and outputs), which a Newton step reads
 
     # -- helpers ------------------------------------------------------------------------------------
     def _coef(self, A2=None, A3=None, A4=None):
@@ -383,10 +400,28 @@ class _Episodes:
         One small least squares on the compressed complement of the P block (:meth:`_pe_blocks`),
         then ``P`` by back-substitution: the least squares of the window rows with the ``P`` block projected out.
         """
-        W, w = self._pe_blocks(self.Xpe, K, R, S, N)
         c = self.rows_c
-        k = _lstsq(W[:c], w[:c])
-        P = unvech(_solve_tri(self.Rp, w[c:] - W[c:] @ k), self.n)
+        if self.discrete or N is not None:
+            W, w = self._pe_blocks(self.Xpe, K, R, S, N)
+            k = _lstsq(W[:c], w[:c])
+            P = unvech(_solve_tri(self.Rp, w[c:] - W[c:] @ k), self.n)
+            return P, self._next_gain(k, K, R, N), k
+        # the same least squares as _pe_blocks poses, on the compressed rows only: Z = -2 (K Xx + Xu') there, with
+        # K Xx one product over the rows that have Ixx coefficients, and w = -<Xx, S> - <K Xx, R K>
+        n, m, top = self.n, self.m, self._top
+        Y = (K @ self._XxT).reshape(m, top, n)
+        Z = -2.0 * self._XuT
+        Z[:, :top] -= 2.0 * Y
+        W = (R @ Z.reshape(m, -1)).reshape(m, c, n).transpose(1, 0, 2).reshape(c, m * n)
+        RK = R @ K
+        w = np.zeros(c)
+        w[:top] = -(self._Mx @ vech(S)) - np.einsum("ari,ai->r", Y, RK)
+        k = _lstsq(W, w)
+        # P's rows: w - W k = -M [vech(S + K'RK - 2 sym(K'G)); -2 vec G'], G = R K⁺, on their coefficients
+        G = R @ k.reshape(m, n)
+        KG = K.T @ G
+        coef = np.concatenate([vech(S + K.T @ RK - KG - KG.T), -2.0 * G.T.ravel()])
+        P = unvech(_solve_tri(self.Rp, -(self._Mp @ coef)), n)
         return P, self._next_gain(k, K, R, N), k
 
     def _next_gain(self, k, K, R, N=None):
@@ -457,7 +492,10 @@ class _Episodes:
         return np.vstack([Aw, Au])
 
     def _ext_rhs(self, Pc):
-        return np.concatenate([-(self.Rf[:, :self.p] @ vech(Pc)), self.u])
+        b = np.zeros(self.rows_w + self.u.size)
+        b[:self._Rfp.shape[0]] = -(self._Rfp @ vech(Pc))  # the rows of Rf's P columns that are not zero
+        b[self.rows_w:] = self.u
+        return b
 
     def extract(self, Pc, Kc, full=False):
         """Constrained batch LS for ``(S, R)`` given the kernel ``(𝒫, 𝒦)`` (``full``: also ``(A, b, v, Ã, r, Qs'A)``,
@@ -466,17 +504,27 @@ class _Episodes:
 
         With a cross term ``(S, R, N)`` (not ``full``): ``N`` in the constant block with ``S``.
         """
-        A = self._ext_columns(Kc)
-        b = self._ext_rhs(Pc)
-        QsA = self.Qs.T @ A
-        At, bt = A - self.Qs @ QsA, self._project(self.Qs, b)  # (the projections of _project)
-        v = np.linalg.lstsq(At, bt, rcond=None)[0]
-        s = _solve_tri(self.Rs, self.Qs.T @ (b - A @ v))
+        last = self._extracted
+        if last is not None and np.array_equal(last[0], Pc) and np.array_equal(last[1], Kc):
+            out = last[2]  # the episode's own, which a Newton step's derivative reads again
+        else:
+            A = self._ext_columns(Kc)
+            b = self._ext_rhs(Pc)
+            Ab = np.column_stack([A, b])
+            QsAb = self.Qs.T @ Ab  # one pass over Qs for the columns and the right-hand side, one to project them
+            QsA, Qsb = QsAb[:, :-1], QsAb[:, -1]
+            Atb = Ab - self.Qs @ QsAb
+            At, bt = Atb[:, :-1], Atb[:, -1]
+            v = np.linalg.lstsq(At, bt, rcond=None)[0]
+            s = _solve_tri(self.Rs, Qsb - QsA @ v)  # Rs⁻¹ Qs'(b - A v)
+            out = (s, v, A, b, At, bt - At @ v, QsA)
+            self._extracted = (Pc.copy(), Kc.copy(), out)
+        s, v, A, b, At, r_e, QsA = out
         if self.cross:
             p = self.p
             return unvech(s[:p], self.n), unvech(v[:self.pm], self.m), s[p:].reshape(self.n, self.m)
         S, R = unvech(s, self.n), unvech(v[:self.pm], self.m)
-        return (S, R, A, b, v, At, bt - At @ v, QsA) if full else (S, R)
+        return (S, R, A, b, v, At, r_e, QsA) if full else (S, R)
 
     def episode_map(self, P, K, alpha, Huu=None):
         """Kernel step and batch LS from a PI result: the next ``(vech S, vech R)`` (with ``vec N``: cross term)."""
@@ -736,9 +784,12 @@ class _Episodes:
         Matrix-free where the model of :meth:`_step_costs` lets a Krylov solve take at least
         :data:`KRYLOV_MIN_ITERATIONS` Jacobian-vector products (:meth:`tangent`) in a dense Jacobian's flops:
         GMRES to a residual of :data:`KRYLOV_RTOL` ``· ‖F‖``, given that many products, its step checked by one
-        more (:data:`KRYLOV_CHECK`). Otherwise, or where GMRES has not converged within them or its step fails the
-        check, or where a product's rounding (``eps ‖J v‖``) already exceeds the check, the dense Jacobian
-        (:meth:`jacobian`) and its LU, as before.
+        more. The step is taken when its true residual ``r`` is within :data:`KRYLOV_CHECK` ``· ‖F‖``, or its
+        normwise backward error within :data:`KRYLOV_BACKWARD`: ``‖r‖ ≤ KRYLOV_BACKWARD · ν ‖d‖`` with ``ν ≤ ‖J - I‖``
+        the largest ``‖(J - I) v‖ / ‖v‖`` seen, a generic ``v`` among them (one product more). That is the
+        accuracy of any solve in floating point: rounding ``d`` alone moves its residual by ``eps ‖J - I‖ ‖d‖``,
+        which far from a fixed point exceeds ``KRYLOV_CHECK ‖F‖`` (docs/design.md §3.1, *Speed*). Otherwise, or
+        where GMRES has not converged within its products, the dense Jacobian (:meth:`jacobian`) and its LU.
         ``how``: ``{"solver": "krylov" | "dense", "products": …}``.
         """
         dense, setup, product = self._step_costs()
@@ -746,24 +797,25 @@ class _Episodes:
         products = 0
         if budget >= KRYLOV_MIN_ITERATIONS:
             jvp = self.tangent(S, R, P, K, Huu, alpha)[0]
-            floor = [0.0, 0]  # eps ‖J v‖ over the unit vectors v seen (the least rounding of a product), products
+            seen = [0.0, 0]  # the largest ‖(J - I) v‖ / ‖v‖ (a lower bound of ‖J - I‖), the products
 
             def matvec(x):
-                Jx = jvp(x)
-                floor[0] = max(floor[0], np.finfo(float).eps * float(np.linalg.norm(Jx)))
-                floor[1] += 1
-                if floor[0] > KRYLOV_CHECK:  # no step can pass the check: leave the products to the dense path
-                    raise _Diverged("the products' rounding exceeds the step's check")
-                return Jx - x
+                y = jvp(x) - x
+                seen[0] = max(seen[0], float(np.linalg.norm(y)) / max(float(np.linalg.norm(x)), np.finfo(float).tiny))
+                seen[1] += 1
+                return y
 
             try:
                 d, _, ok = _gmres(matvec, -F, KRYLOV_RTOL, budget - 1)
-            except (np.linalg.LinAlgError, _Diverged):  # a singular Hessenberg factor, or the rounding above
+            except np.linalg.LinAlgError:  # a singular Hessenberg factor
                 ok = False
-            products = floor[1]
             if ok:  # GMRES's residual is a recurrence: the step's own, one product more, decides
-                products += 1
-                ok = np.linalg.norm(jvp(d) - d + F) <= KRYLOV_CHECK * np.linalg.norm(F)
+                r, nF = float(np.linalg.norm(matvec(d) + F)), float(np.linalg.norm(F))
+                if r > KRYLOV_CHECK * nF:
+                    # the Krylov vectors see little of J's largest directions, a generic vector (as d's rounding) does
+                    matvec(_generic(F.size))
+                    ok = r <= KRYLOV_BACKWARD * seen[0] * float(np.linalg.norm(d))
+            products = seen[1]
             if ok:
                 return d, {"solver": "krylov", "products": products}
         J = self.jacobian(S, R, P, K, Huu, alpha)[0] - np.eye(F.size)
@@ -772,6 +824,12 @@ class _Episodes:
         except np.linalg.LinAlgError:
             d = np.linalg.lstsq(J, -F, rcond=None)[0]
         return d, {"solver": "dense", "products": products}
+
+
+def _generic(size):
+    """A fixed vector with no structure (a Weyl sequence ``frac(k φ) - ½``): what ``‖A v‖ / ‖v‖`` reads of ``‖A‖``
+    on it is what a step's componentwise rounding sees."""
+    return np.modf(np.arange(1, size + 1) * 0.6180339887498949)[0] - 0.5
 
 
 def _pack(S, R, N=None):
@@ -929,9 +987,12 @@ LINE_SEARCH_MIN = 1.0 / 64
 #: Robust mode's Newton step, matrix-free (:meth:`_Episodes.newton_step`): GMRES stops at this residual relative to
 #: ``‖F‖`` (the dense LU's backward error on these systems: the step, and so every iterate, as the dense solve's) ...
 KRYLOV_RTOL = 1e-12
-#: ... and its step is taken when its true residual ``‖(J - I) d + F‖`` is within this of ``‖F‖``: where ``‖J‖`` is
-#: 1e10 (window regressors numerically rank-deficient) a product's rounding leaves 1e-7, and the dense LU decides
+#: ... and its step is taken when its true residual ``‖(J - I) d + F‖`` is within this of ``‖F‖`` ...
 KRYLOV_CHECK = 1e-9
+#: ... or within this of ``‖J - I‖ ‖d‖`` (a normwise backward error, ``‖J - I‖`` bounded below by the products):
+#: where ``‖J‖`` is 1e7-1e8 (far from a fixed point at n = 20-24) rounding ``d`` alone leaves 4e-9-2e-8 ``‖F‖``
+#: (the dense LU's own residual 2e-10-2e-9), and GMRES's steps are at 2e-15-8e-15 by this measure
+KRYLOV_BACKWARD = 1e-13
 #: ... and is taken where the dense Jacobian's modelled flops buy at least this many Jacobian-vector products (a
 #: step from a start near the fixed point took 4-8 at n = 6-16) ...
 KRYLOV_MIN_ITERATIONS = 8
