@@ -605,6 +605,7 @@ def test_policy_evaluation_poses_the_window_least_squares_of_its_blocks():
     from ioc.methods.hippocampal import _lstsq, _solve_tri
 
     prob, S, R, P, K, H, theta = _robust_state(False, n=4)
+    prob._compressed = True  # (a flop model keeps the full blocks at this size; the path is tested here)
     W, w = prob._pe_blocks(prob.Xpe, K, R, S)
     c = prob.rows_c
     k = _lstsq(W[:c], w[:c])
@@ -621,11 +622,13 @@ def test_the_batch_least_squares_reuses_only_its_own_kernel():
     from ioc.methods.hippocampal import _Episodes
 
     prob, S, R, P, K, H, theta = _robust_state(False)
+    prob._compressed = True  # (the kept least squares is the compressed path's)
     Pc, Kc = prob.gradient_kernel(P, K, 0.5)
     first = prob.extract(Pc, Kc, full=True)
     again = prob.extract(Pc.copy(), Kc.copy(), full=True)
     assert all(np.array_equal(a, b) for a, b in zip(first, again))
     other = _Episodes(prob.Rf, prob.U, prob.u, prob.Ke, 1.0, 200, 1e-14)
+    other._compressed = True
     Pc2 = Pc + 1e-3 * np.eye(prob.n)
     for a, b in zip(prob.extract(Pc2, Kc, full=True), other.extract(Pc2, Kc, full=True)):
         assert np.array_equal(a, b)

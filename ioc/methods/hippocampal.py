@@ -324,6 +324,11 @@ class _Episodes:
         nzp = np.flatnonzero(np.any(Rf[:, :p] != 0, axis=1))
         self._Rfp = np.ascontiguousarray(Rf[:int(nzp[-1]) + 1 if nzp.size else 0, :p])
         self._extracted = None  # the last batch least squares (its kernel and outputs), which a Newton step reads
+        # those compressed paths pay only where they skip enough of the blocks' products: on the paper's F-16
+        # (n = 3, 162 flops skipped) their extra calls cost 10 % more an episode; from n = 8 they save 14 % and
+        # more (docs/design.md §3.1, *Speed*). A flop count, never a timing
+        skipped = 2.0 * m * n * n * (self.Mpe.shape[0] - getattr(self, "_top", 0))
+        self._compressed = not self.discrete and skipped >= COMPRESSED_MIN_FLOPS
 
     # -- helpers ------------------------------------------------------------------------------------
     def _coef(self, A2=None, A3=None, A4=None):
@@ -401,7 +406,7 @@ class _Episodes:
         then ``P`` by back-substitution: the least squares of the window rows with the ``P`` block projected out.
         """
         c = self.rows_c
-        if self.discrete or N is not None:
+        if not self._compressed or N is not None:
             W, w = self._pe_blocks(self.Xpe, K, R, S, N)
             k = _lstsq(W[:c], w[:c])
             P = unvech(_solve_tri(self.Rp, w[c:] - W[c:] @ k), self.n)
@@ -505,7 +510,15 @@ class _Episodes:
         With a cross term ``(S, R, N)`` (not ``full``): ``N`` in the constant block with ``S``.
         """
         last = self._extracted
-        if last is not None and np.array_equal(last[0], Pc) and np.array_equal(last[1], Kc):
+        if not self._compressed:
+            A = self._ext_columns(Kc)
+            b = self._ext_rhs(Pc)
+            QsA = self.Qs.T @ A
+            At, bt = A - self.Qs @ QsA, self._project(self.Qs, b)
+            v = np.linalg.lstsq(At, bt, rcond=None)[0]
+            s = _solve_tri(self.Rs, self.Qs.T @ (b - A @ v))
+            out = (s, v, A, b, At, bt - At @ v, QsA)
+        elif last is not None and np.array_equal(last[0], Pc) and np.array_equal(last[1], Kc):
             out = last[2]  # the episode's own, which a Newton step's derivative reads again
         else:
             A = self._ext_columns(Kc)
@@ -999,6 +1012,9 @@ KRYLOV_MIN_ITERATIONS = 8
 #: ... counting each NumPy or LAPACK call as this many flops (its fixed cost, a few microseconds), and the square
 #: products of the dense path's constants at this many times the rate of the thin ones (5.4-5.5x at n = 16-24) ...
 CALL_FLOPS = 2e4
+#: The compressed policy evaluation and kept batch least squares (:class:`_Episodes`) are taken where the block
+#: products they skip come to at least this many flops (n = 3, m = 1: 162; n = 4, m = 2: 1152).
+COMPRESSED_MIN_FLOPS = 1e3
 GEMM_RATE = 5.0
 #: ... and each product's Arnoldi step at this many basis vectors.
 NEWTON_KRYLOV_BASIS = 10
