@@ -510,15 +510,7 @@ class _Episodes:
         With a cross term ``(S, R, N)`` (not ``full``): ``N`` in the constant block with ``S``.
         """
         last = self._extracted
-        if not self._compressed:
-            A = self._ext_columns(Kc)
-            b = self._ext_rhs(Pc)
-            QsA = self.Qs.T @ A
-            At, bt = A - self.Qs @ QsA, self._project(self.Qs, b)
-            v = np.linalg.lstsq(At, bt, rcond=None)[0]
-            s = _solve_tri(self.Rs, self.Qs.T @ (b - A @ v))
-            out = (s, v, A, b, At, bt - At @ v, QsA)
-        elif last is not None and np.array_equal(last[0], Pc) and np.array_equal(last[1], Kc):
+        if self._compressed and last is not None and np.array_equal(last[0], Pc) and np.array_equal(last[1], Kc):
             out = last[2]  # the episode's own, which a Newton step's derivative reads again
         else:
             A = self._ext_columns(Kc)
@@ -531,7 +523,8 @@ class _Episodes:
             v = np.linalg.lstsq(At, bt, rcond=None)[0]
             s = _solve_tri(self.Rs, Qsb - QsA @ v)  # Rs⁻¹ Qs'(b - A v)
             out = (s, v, A, b, At, bt - At @ v, QsA)
-            self._extracted = (Pc.copy(), Kc.copy(), out)
+            if self._compressed:  # (below that size the comparison and copies cost more than they save)
+                self._extracted = (Pc.copy(), Kc.copy(), out)
         s, v, A, b, At, r_e, QsA = out
         if self.cross:
             p = self.p
