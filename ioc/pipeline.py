@@ -23,7 +23,17 @@ from .data.dataset import as_dataset, describe
 from .data.model import LinearSystem
 from .equations.influence import PRECISION_LEVERAGE
 from .equations.likelihood import system_bias
-from .errors import CertificateWarning, InputError, IOCError, NotIdentifiableError, SolverError, emit, warning_text
+from .errors import (
+    CertificateWarning,
+    InputError,
+    IOCError,
+    NotIdentifiableError,
+    NotPersistentlyExcitingError,
+    PrecisionWarning,
+    SolverError,
+    emit,
+    warning_text,
+)
 from .methods import get_method, validate_options
 from .methods.problem import Problem, check_shapes, prepare, scaled_options
 from .statistics.hold import check_hold
@@ -453,14 +463,87 @@ def _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, c
 UNDETERMINED = 1.0
 
 
-def _refuse_undetermined(spec, certificate) -> None:
-    """An answer whose stated precision is 100 % or worse is no answer: refuse it (exit 3)."""
+def _refuse_undetermined(spec, certificate, weak=None) -> None:
+    """An answer whose stated precision is 100 % or worse is no answer: refuse it (exit 3).
+
+    ``weak``: the refusal of the fit with its weak directions counted as open (:func:`_keep_weak`), whose
+    directions the message names.
+    """
     worst = max(certificate.precision.items(), key=lambda kv: kv[1], default=(None, 0.0))
     if worst[1] >= UNDETERMINED:
+        kept = "" if weak is None else (f" with the {_weak_count(weak)} that are below the noise along them "
+                                        "kept")
         raise NotIdentifiableError(
             f"{spec.name}: the data determine the cost only to about {100 * worst[1]:.0f} % ({worst[0]} moves by "
-            "that much under their noise and quadrature error), so the answer says nothing about it; record longer "
-            "or better-excited trajectories, measure the utility on more samples, or lower the noise")
+            f"that much under their noise and quadrature error{kept}), so the answer says nothing about it; record "
+            "longer or better-excited trajectories, measure the utility on more samples, or lower the noise",
+            dimension=getattr(weak, "dimension", None))
+
+
+def _weak_count(exc) -> str:
+    """"1 direction" / "3 directions" of a weak-direction refusal (its ``dimension``)."""
+    d = getattr(exc, "dimension", None)
+    return "directions" if d is None else f"{d} direction{'s' if d != 1 else ''}"
+
+
+#: The methods retried with their weak directions kept (their rank decisions follow ``Problem.keep_weak``;
+#: utility-ls's do too, but its own answer is the test that allows the retry).
+KEEPS_WEAK = ("oneshot", "hippocampal", "sdp")
+
+
+def _keep_weak(problem, spec, exc, certify):
+    """``(problem, result)`` of a fit refused for directions its noise swamps, refitted with them kept.
+
+    A direction whose singular value is below what the data's noise puts along it counts as open,
+    and a fit that finds one refuses. Where the utility rows alone determine ``S`` and ``R`` (utility-ls
+    answers them, certified: :func:`_utility_determines`) the refusal is wrong:
+    with them kept the answer's error is what the certificate's stated precision says
+    (``comparisons/weak_excitation.py``). So the fit is repeated with the ranks decided as for
+    noise-free data (``Problem.keep_weak``); its certificate then judges it and its stated precision
+    must stay under :data:`UNDETERMINED`. The refusal stands without a certificate (no precision to
+    state), where utility-ls refuses or fails its certificate, with a cross term, and where the refit
+    refuses too (directions open even to rounding: no probe, no utility).
+    """
+    if (certify is None or spec.name not in KEEPS_WEAK or problem.dataset is None or problem.keep_weak
+            or problem.options.get("cross")
+            or isinstance(exc, NotPersistentlyExcitingError) or not _utility_determines(problem, certify)):
+        raise exc
+    weak = dataclasses.replace(problem, keep_weak=True)
+    try:
+        return weak, spec.solve(weak)
+    except (IOCError, *_NUMERICAL_FAILURES):
+        raise exc from None
+
+
+def _utility_determines(problem, certify) -> bool:
+    """Whether the utility rows alone determine ``S`` and ``R``: utility-ls answers, certified, under the limit.
+
+    Then keeping the window equations' weak directions moves ``S`` and ``R`` only by what the precision
+    states. Where the utility rows do not, the weak directions carry the cost, and the jackknife does not
+    see an errors-in-variables fit's bias along them: a state that records only sensor noise gave answers
+    50 % off with a stated precision of 0.1 % (tests/weak_directions_test.py), and a probe of 3 % on a
+    random plant (n = 6, m = 2; utility-ls: 633 %) answers 567 % off with a stated 96 %.
+    """
+    via = get_method("utility-ls")
+    try:
+        options = validate_options(via, {})
+        plain = Problem(via.name, problem.dataset, problem.system, options, problem.scaling, None, problem._cache,
+                        problem.seed, problem.hold, point_rows=problem.point_rows)
+        certificate = _certify(plain, plain.solve_with(via, options), via, certify)
+    except (IOCError, *_NUMERICAL_FAILURES):
+        return False
+    return bool(certificate.passed) and max(certificate.precision.values(), default=np.inf) < UNDETERMINED
+
+
+def _weak_note(spec, exc, certificate) -> str:
+    """The precision statement of an answer that kept its weak directions (a :class:`~ioc.PrecisionWarning`)."""
+    p = certificate.precision
+    verb = "is" if getattr(exc, "dimension", None) == 1 else "are"
+    return (f"{spec.name}: the data determine the cost only weakly: {_weak_count(exc)} of its equations {verb} below "
+            f"the noise along them (counted as open, they would leave the cost not identifiable); with them kept "
+            f"the noise and quadrature error move S by about {100 * p.get('S', 0.0):.2g} % and R by about "
+            f"{100 * p.get('R', 0.0):.2g} % (one standard error); record longer or better-excited trajectories "
+            "for a sharper answer")
 
 
 #: Methods whose analytic sandwich is that of a linear least squares of the block statistics: their
@@ -691,8 +774,13 @@ def _point_check(problem, certificate, certify, scaling) -> None:
 
 def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits, point=None):
     start = time.perf_counter()
+    weak = None  # the refusal for directions the noise swamps, where the fit was repeated with them kept
     try:
-        result = spec.solve(problem)
+        try:
+            result = spec.solve(problem)
+        except NotIdentifiableError as exc:
+            problem, result = _keep_weak(problem, spec, exc, certify)
+            weak = exc
     except _NUMERICAL_FAILURES as exc:
         raise SolverError(f"{spec.name}: numerical failure ({type(exc).__name__}: {exc}); the data may be "
                           "degenerate or badly scaled", status="numerical-failure") from None
@@ -709,8 +797,11 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
             # a failed certificate says more (no cost of this form explains the data), and a spent budget's
             # answer is imprecise because the solve stopped, not because of the data
             if certificate.passed and result.converged:
-                _refuse_undetermined(spec, certificate)
+                _refuse_undetermined(spec, certificate, weak)
             apply(result, certificate)
+            if weak is not None:
+                result.warnings.append(warning_text(_weak_note(spec, weak, certificate), PrecisionWarning))
+                result.diagnostics["weak_directions"] = getattr(weak, "dimension", None)
             if not certificate.passed:
                 # what would explain the data: an operating point (where the data put one), else a cross
                 # term (where the measured utility has terms a cost without one lacks)
@@ -721,6 +812,8 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
                 if hint:
                     result.warnings.append(warning_text(hint, CertificateWarning))
         except _NUMERICAL_FAILURES as exc:
+            if weak is not None:  # no precision to state for the weak directions kept
+                raise weak from None
             result.certificate = None
             result.warnings.append(warning_text(f"the certificate could not be computed ({type(exc).__name__}: "
                                                 f"{exc}); the result is not certified", CertificateWarning))
@@ -736,6 +829,13 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
             unc = estimate_uncertainty(problem, result, spec, uncertainty, level, samples, seed, callback, *refits)
         except IOCError as exc:  # the answer stands; only how sure it is could not be estimated
             result.warnings.append(f"the uncertainty could not be estimated: {exc}")
+        if unc is not None and unc["method"] == "linearized" and spec.influence is not None and (
+                result.certificate is not None and result.certificate.bias):
+            # an analytic sandwich's standard errors hold the certificate's bias (quadrature, errors in the
+            # variables) beside the noise, in quadrature as the stated precision does (docs/design.md §8)
+            unc["bias"] = {k: np.abs(v) for k, v in result.certificate.bias.items()}
+            unc["note"] += ("; with the certificate's bias estimate (quadrature, errors in the variables) in "
+                            "quadrature")
     if not scaling.is_identity:
         scaling.result(result)
         result.diagnostics["scaling"] = {"dx": scaling.dx, "du": scaling.du, "cost": scaling.c,

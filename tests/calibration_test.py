@@ -94,7 +94,13 @@ def test_specification_tests_are_calibrated_where_a_few_groups_carry_the_excitat
     assert min(p) > 0.0025 / 4, sorted(p)
 
 
-def test_regression_influences_are_the_hc2_cluster_influences_of_the_rows():
+@pytest.mark.parametrize("sizes,groups,dims", [
+    # one group of high leverage (its rows scaled 8x)
+    ((5, 11, 4, 9, 7, 6, 10, 8, 4, 5), [[0, 1], [2], [3, 4, 5], [6], [7, 8, 9]], (2, 3, 2)),
+    # groups of one short block (fewer rows than regressors: the leverage from W W') beside long ones (from W'W)
+    ((3, 2, 9, 12, 4, 10, 11, 3), [[0], [1], [2, 3], [4], [5, 6, 7]], (3, 3, 1)),
+])
+def test_regression_influences_are_the_hc2_cluster_influences_of_the_rows(rng, sizes, groups, dims):
     # the factor-space formula against Bell and McCaffrey's on the raw rows (a different computation)
     from scipy.linalg import sqrtm
 
@@ -102,17 +108,16 @@ def test_regression_influences_are_the_hc2_cluster_influences_of_the_rows():
     from ioc.core.qr import qr_factor
     from ioc.statistics.blocks import BlockFactors
 
-    rng = np.random.default_rng(0)
-    base, extra, targets = 2, 3, 2
-    sizes = rng.integers(4, 12, size=10)
+    base, extra, targets = dims
+    sizes = np.array(sizes)
     X = rng.standard_normal((sizes.sum(), base + extra)) * np.geomspace(1, 30, base + extra)
-    X[:sizes[0]] *= 8.0  # one group of high leverage
+    if len(groups[0]) > 1:
+        X[:sizes[0]] *= 8.0
     Y = X @ rng.standard_normal((base + extra, targets)) + rng.standard_normal((X.shape[0], targets))
     rows = np.hstack([X, Y])
     edges = np.r_[0, np.cumsum(sizes)]
     blocks = [qr_factor(rows[a:b], rows.shape[1]) for a, b in zip(edges[:-1], edges[1:])]
     factor = BlockFactors(blocks, qr_factor(rows, rows.shape[1]), sizes)
-    groups = [[0, 1], [2], [3, 4, 5], [6], [7, 8, 9]]
     got = regression_influences(factor, groups, base, extra, targets)
     G = np.linalg.inv(X.T @ X)
     b = G @ X.T @ Y
@@ -196,8 +201,9 @@ def test_least_squares_precision_states_the_rms_error_of_white_noise():
 @pytest.mark.parametrize("method", ["oneshot", "utility-ls"])
 def test_least_squares_precision_holds_its_bias_and_stays_inside_the_intervals_spread(method):
     # the precision: the CR2 sandwich's spread with the certificate's bias part in quadrature; the
-    # intervals' CR3 spread is wider where blocks carry leverage (three short trajectories)
+    # intervals' standard errors hold the same bias, entry by entry, beside their own sandwich
     _, (r,) = _white_draws(method, 1, uncertainty="linearized")
     prec, bias = r.certificate.precision["S"], r.certificate.precision_bias["S"]
-    cr3 = np.linalg.norm(r.uncertainty["S_std"]) / np.linalg.norm(r.S)
-    assert 0.0 < bias < prec < cr3, (bias, prec, cr3)
+    assert 0.0 < bias < prec, (bias, prec)
+    S_std, S_bias = np.asarray(r.uncertainty["S_std"]), np.asarray(r.uncertainty["S_bias"])
+    assert np.all(S_bias >= 0) and np.any(S_bias > 0) and np.all(S_std > S_bias), (S_std, S_bias)

@@ -153,6 +153,22 @@ def test_cli_start_up_does_not_import_heavy_solvers():
     assert proc.stdout.strip() == "[]", proc.stdout + proc.stderr
 
 
+
+def test_a_oneshot_fit_imports_no_module_it_does_not_use(tmp_path):
+    # `ioc fit --method oneshot` reads a CSV, fits, certifies and writes: no convex or NLP solver, plotting,
+    # python-control, DataFrame library, Dask, pyarrow.compute, nor any SciPy beyond linalg and special
+    data, out = tmp_path / "d.csv", tmp_path / "out.json"
+    write_csv(ioc.get_scenario("f16-nondiagonal").dataset(), data)
+    unused = ("cvxpy", "casadi", "control", "matplotlib", "pandas", "dask", "pyarrow.compute", "pyarrow.dataset",
+              "scipy.stats", "scipy.optimize", "scipy.signal", "scipy.integrate", "scipy.interpolate", "scipy.spatial")
+    code = (f"import sys; from ioc.apps.cli import main; code = main(['fit', {str(data)!r}, '--method', 'oneshot', "
+            f"'--json', {str(out)!r}, '--quiet']); print(); "
+            f"print(code, sorted(m for m in {unused!r} if m in sys.modules))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.stdout.strip().splitlines()[-1] == "0 []", proc.stdout + proc.stderr
+    assert json.loads(out.read_text())["method"] == "oneshot"
+
+
 def _python(code, **env):
     from ioc.core.parallel import THREAD_VARS as _THREAD_VARS
 

@@ -505,12 +505,12 @@ def test_batched_pass_grows_its_buffer_and_keeps_ids_across_batches(tmp_path, mo
 
 @pytest.fixture
 def split_reads(monkeypatch):
-    """The batched CSV reader cuts any file over 2 KB into up to four byte ranges, one thread each."""
+    """The batched CSV reader cuts any file over 2 KB into up to four byte ranges, one thread each (cores idle)."""
     import ioc.data.formats.batches as batches
 
     monkeypatch.setattr(batches, "SPLIT_BYTES", 2000)
     monkeypatch.setattr(batches, "MAX_SPANS", 4)
-    monkeypatch.setattr(batches, "available_cores", lambda: 4)
+    monkeypatch.setattr(batches, "reading_threads", lambda: 4)
     return batches
 
 
@@ -598,6 +598,34 @@ def test_a_range_that_outgrows_its_slot_is_joined_by_a_copy(tmp_path, split_read
     assert got is not None and got[1].shape[0] == 400 + ids.size
     np.testing.assert_array_equal(got[1][400:, 0], np.arange(ids.size))
     np.testing.assert_array_equal(np.array(got[3])[got[2][400:]], ids)
+
+
+
+def test_a_busy_machine_reads_a_large_csv_in_one_pass(tmp_path, monkeypatch):
+    # Byte ranges on threads only where cores are idle beside the reader's (parallel.capacity): on a busy
+    # machine the ranges' threads would only take turns on its cores. The same rows either way.
+    import ioc.data.formats.batches as batches
+
+    monkeypatch.setattr(batches, "SPLIT_BYTES", 2000)
+    monkeypatch.setattr(batches, "MAX_SPANS", 4)
+    ranges, real = [], batches._parallel
+
+    def parallel(plan, spans, progress):
+        ranges.append(len(spans))
+        return real(plan, spans, progress)
+
+    monkeypatch.setattr(batches, "_parallel", parallel)
+    p = _write(tmp_path, _interleaved()[0])
+    got = {}
+    for cores in (1.0, 1.5, 2.0):
+        monkeypatch.setattr(batches, "capacity", lambda cores=cores: cores)
+        ranges.clear()
+        got[cores] = batches.gather(p, "d.csv")
+        assert ranges == ([] if cores < 2 else [2]), (cores, ranges)
+    for cores in (1.5, 2.0):
+        assert got[cores][0] == got[1.0][0] and got[cores][3] == got[1.0][3]
+        np.testing.assert_array_equal(got[cores][1], got[1.0][1])
+        np.testing.assert_array_equal(got[cores][2], got[1.0][2])
 
 
 def _long_rows(k, spaces=()):

@@ -11,6 +11,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 import ioc
 
@@ -77,3 +78,54 @@ def test_sdp_precision_covers_its_error_where_a_few_groups_carry_the_excitation(
         assert r.certificate.passed
         z.append(np.linalg.norm(r.S - p.S) / np.linalg.norm(p.S) / r.certificate.precision["S"])
     assert np.sqrt(np.mean(np.square(z))) < 2.0, z
+
+
+@pytest.mark.parametrize("generator,plant,design,kind,seed", [("ioc-sim", "two-mass", "three-short", "white", 0),
+                                                             ("scipy-ivp", "two-mass", "own", "proportional", 2)])
+def test_sdp_replicates_give_the_cr2_sandwich_of_its_own_weighted_least_squares(generator, plant, design, kind, seed):
+    # with the gain given, sdp is a weighted least squares of the gain condition (1) and the utility rows, with S
+    # eliminated through (2): its replicates' spread must be that least squares' CR2 cluster sandwich over the
+    # certificate's groups, each group's leverage taken in the whole weighted design (computed here from the block
+    # rows with Bell and McCaffrey's formula). The utility regression's leverage alone is larger (the gain
+    # condition determines part of the cost): 0.93-1.08 of this sandwich instead of 1
+    from scipy.linalg import sqrtm
+
+    from ioc.assess.certificate import certify
+    from ioc.assess.jackknife import group_blocks, influence_covariance
+    from ioc.core.linalg import equilibrate, unvech, vech, vech_size
+    from ioc.data.scaling import Scaling
+    from ioc.equations.optimality import model_based_map, reduced_map
+    from ioc.methods import get_method
+    from ioc.methods.problem import Problem
+
+    ds, system, p = gen.well_specified(generator, plant, design, kind, 0.01, seed)
+    K = ioc.lqr(system, p.S, p.R)[0]
+    spec = get_method("sdp")
+    opts = dict(spec.validate({"gain": K}), window=None, gain_estimator="ls")
+    problem = Problem("sdp", ds, system, opts, Scaling.identity(p.n, p.m))
+    result = spec.solve(problem)
+    cert = certify(problem, result, spec)
+    assert result.diagnostics["mode"] == "exact"
+    spread = np.sqrt(cert.precision["S"] ** 2 - cert.precision_bias["S"] ** 2)
+
+    st, n, m = problem.statistics(), p.n, p.m
+    pn = vech_size(n)
+    mbm = model_based_map(system, K, st.utility.total)
+    Mr, _, T = reduced_map(mbm, n, m)  # the rows (1) and (3) on φ = [vech P, vech R]
+    util = slice(mbm.groups[0].start - pn, mbm.groups[0].stop - pn)
+    w = equilibrate(Mr, groups=[util], capped=[slice(0, m * n)])[0]  # sdp's row weights (its exact mode)
+    A = Mr * w[:, None]
+    N = np.linalg.inv(A.T @ A)
+    L = mbm.scaling.theta_factor()[pn:, None] * T[pn:]  # [vech S, vech R] = L φ
+    theta = np.r_[vech(result.S), vech(result.R)]
+    index, stratum = group_blocks(st)
+    moves = []
+    for idx in index:
+        Z = np.vstack([st.utility.blocks[i] for i in idx])  # [Fx, Fu, -ξ] of the group (an orthogonal transform)
+        X, e = w[util.start] * Z[:, :-1] @ L, w[util.start] * (-Z[:, -1] - Z[:, :-1] @ theta)
+        H = X @ N @ X.T
+        assert np.linalg.eigvalsh(H).max() < 0.99  # below the clipping of the certificate's leverage
+        cr2 = L @ (N @ X.T @ np.real(sqrtm(np.linalg.inv(np.eye(len(e)) - H))) @ e)
+        moves.append(unvech(cr2[:pn], n).ravel())
+    cov, _ = influence_covariance(np.array(moves), stratum)
+    np.testing.assert_allclose(spread, np.sqrt(np.trace(cov)) / np.linalg.norm(result.S), rtol=1e-6)

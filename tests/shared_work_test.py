@@ -2,7 +2,10 @@
 
 - the gain and utility factors are read off the policy and specification factors' columns;
 - the certificate's operating-point check reads its rows from the statistics;
-- the one-shot fixed-point system is kept per gain.
+- the one-shot fixed-point system is kept per gain;
+- the certificate's cheaper computations (trajectory fit: the window rows left undeleted, the whitened cluster
+  influences; the groups' HC2 influences, the batched factors of unlike widths, the back substitution) give the
+  reference computations' numbers.
 """
 
 import numpy as np
@@ -275,3 +278,93 @@ def test_the_stacked_influences_are_the_block_by_block_ones(rng):
             for i, r in zip(same, stack):
                 one = leverage_corrected(blocks[i][0], blocks[i][1] - blocks[i][0] @ theta, solve, power)
                 np.testing.assert_allclose(r, one, rtol=0, atol=1e-12 * np.abs(one).max())
+
+
+def test_the_batched_factors_of_row_sets_of_unlike_widths_are_their_own_factors(rng):
+    # widths as the certificate's kinds at n = 12 and n = 3 (some batched together, some apart): each factor is
+    # the QR factor of its own rows (the same Gram, triangular, a non-negative diagonal)
+    from ioc.assess.jackknife import _batched_factors
+
+    for widths in ((85, 30, 27, 15), (8, 4, 7, 8), (40, 39, 3)):
+        stacks = [rng.standard_normal((int(rng.integers(w // 2, 3 * w)), w)) * np.geomspace(1, 1e3, w)
+                  for w in widths]
+        for S, R in zip(stacks, _batched_factors(stacks, list(widths))):
+            assert R.shape == (min(S.shape), S.shape[1])
+            _same_gram(R, np.linalg.qr(S, mode="r"))
+            assert np.all(np.diagonal(R) >= 0) and np.array_equal(R, np.triu(R))
+
+
+@pytest.mark.parametrize("name, system", [("two-mass-100hz", "given"), ("f16-nondiagonal", "given"),
+                                          ("f16-nondiagonal", "identify")])
+def test_the_trajectory_certificate_is_the_one_whose_replicates_delete_the_window_rows(name, system, monkeypatch):
+    # the fit's own deleted answers stand in for refits, so the certificate leaves the window rows of its
+    # deleted-group statistics undeleted (no figure reads them); deleting them too is the reference computation
+    from ioc.assess import certificate
+
+    ds = _noisy(name)
+    given = ioc.get_scenario(name).system if system == "given" else "identify"
+    kinds_seen = []
+
+    class Recording(certificate.Deletions):
+        def __init__(self, stats, kinds, groups=None):
+            kinds_seen.append(tuple(kinds))
+            super().__init__(stats, kinds, groups)
+
+    class WithWindows(Recording):
+        def __init__(self, stats, kinds, groups=None):
+            super().__init__(stats, tuple(dict.fromkeys(("windows", *kinds))), groups)
+
+    results = []
+    for deletions in (Recording, WithWindows):
+        monkeypatch.setattr(certificate, "Deletions", deletions)
+        results.append(ioc.fit(ds, "trajectory", given).certificate)
+    # the two computations differ (the window rows deleted or not) where the system is given, and give one
+    # certificate: the same verdict, figures, tolerances and stated precision to rounding
+    assert ("windows" in kinds_seen[0]) == (system == "identify") and "windows" in kinds_seen[-1]
+    got, ref = results
+    assert got.passed == ref.passed and got.checks.keys() == ref.checks.keys()
+    for a, b in [(got.gain_error, ref.gain_error), (got.gain_tolerance, ref.gain_tolerance),
+                 (got.residual, ref.residual), (got.residual_tolerance, ref.residual_tolerance),
+                 *((got.precision[k], ref.precision[k]) for k in ref.precision),
+                 *((got.p_values[k], ref.p_values[k]) for k in ref.p_values)]:
+        assert a == pytest.approx(b, rel=1e-9, abs=1e-15)
+
+
+def test_the_whitened_cluster_influences_are_those_of_the_rows_leverage(rng):
+    # clusters longer than the unknowns (and a ragged last one): -(M'M)⁻¹ M_b'(I - H_bb)^-a r_b with the rows ×
+    # rows leverage H_bb = M_b (M'M)⁻¹ M_b' decomposed directly, the factor (1 - h)^-a capped at 10
+    from ioc.methods.trajectory import uncertainty as tu
+
+    N, p, d = 75, 2, 5
+    M = rng.standard_normal((N, p, d)) * np.geomspace(1, 20, d)
+    M[:7] *= 30.0  # a first cluster of high leverage (the start of a decaying trajectory): the cap binds
+    r = rng.standard_normal((N, p))
+    cluster = np.arange(N) // 7
+    A = np.linalg.inv(np.einsum("npi,npj->ij", M, M))
+    capped = False
+    for power in (0.5, 1.0):
+        got = tu.cluster_influence(M, r, cluster, leverage=power)
+        for b in range(cluster.max() + 1):
+            Mb, rb = M[cluster == b].reshape(-1, d), r[cluster == b].reshape(-1)
+            lam, U = np.linalg.eigh(np.eye(Mb.shape[0]) - Mb @ A @ Mb.T)
+            capped |= bool(lam.min() < 0.1 ** (1 / power))
+            corrected = U @ ((U.T @ rb) / np.clip(lam, 0.1 ** (1 / power), None) ** power)
+            np.testing.assert_allclose(got[b], -A @ Mb.T @ corrected, rtol=1e-9, atol=1e-12 * np.abs(got).max())
+    assert capped
+
+
+def test_factor_least_squares_is_numpys(rng):
+    # QR factors (square, with zero rows below, several right-hand sides), an ill-conditioned triangle, a wide
+    # factor and a full matrix: numpy's minimum-norm least squares in every case
+    from ioc.core.linalg import factor_lstsq
+
+    k = 20  # at least TRIANGULAR_MIN columns: the triangle is tried
+    R = np.linalg.qr(rng.standard_normal((60, k)) * np.geomspace(1, 1e3, k), mode="r")
+    ill = R.copy()
+    ill[-1, -1] = 1e-14 * ill[0, 0]
+    cases = [(R, rng.standard_normal(k)), (np.vstack([R, np.zeros((3, k))]), rng.standard_normal((k + 3, 2))),
+             (R[:, :-1], R[:, -1]), (ill, rng.standard_normal(k)), (R[:6], rng.standard_normal(6)),
+             (rng.standard_normal((30, k)), rng.standard_normal(30)), (R[:5, :5], rng.standard_normal(5))]
+    for A, y in cases:
+        want = np.linalg.lstsq(A, y, rcond=None)[0]
+        np.testing.assert_allclose(factor_lstsq(A, y), want, rtol=1e-10, atol=1e-12 * np.abs(want).max())

@@ -47,6 +47,7 @@ def test_accumulator_fed_in_stretches_equals_the_whole_trajectory(monkeypatch, n
     """
     monkeypatch.setattr(st, "CHUNK_WINDOWS", 16)
     monkeypatch.setattr(st, "THREADED_SAMPLES", 0 if threaded else 10**12)
+    monkeypatch.setattr(st, "capacity", lambda: 2.0)  # a core idle beside this one, whatever the machine's load
     ds = ioc.get_scenario(name).dataset(noise=0.01)
     whole = st.compute_statistics(ds, window, target_blocks=5)
     noise = estimate_noise(ds)
@@ -65,6 +66,29 @@ def test_accumulator_fed_in_stretches_equals_the_whole_trajectory(monkeypatch, n
         acc.end()
     fed = acc.finish(ds.dt, noise, ds.n_samples, ds.has_probe, [tr.name for tr in ds])
     _close(whole, fed, 0.0)
+
+
+
+def test_a_busy_machine_folds_both_halves_of_the_accumulation_on_one_thread(monkeypatch):
+    """No second thread where no core is idle beside this one (``parallel.capacity``): the same factors to the bit."""
+    import threading
+
+    started, real = [], threading.Thread.start
+
+    def start(self):
+        started.append(self.name)
+        return real(self)
+
+    monkeypatch.setattr(threading.Thread, "start", start)
+    monkeypatch.setattr(st, "THREADED_SAMPLES", 0)
+    ds = ioc.get_scenario("f16-nondiagonal").dataset(noise=0.01)
+    got = {}
+    for cores in (1.0, 2.0):
+        monkeypatch.setattr(st, "capacity", lambda cores=cores: cores)
+        started.clear()
+        got[cores] = st.compute_statistics(ds, 10)
+        assert ("ioc-fresh-rows" in started) == (cores >= 2), (cores, started)
+    _close(got[1.0], got[2.0], 0.0)
 
 
 def _units(ds, scale):
@@ -204,6 +228,7 @@ def test_an_error_in_either_half_of_the_accumulation_is_raised_not_hung(monkeypa
     import ioc.statistics.noise
 
     monkeypatch.setattr(st, "THREADED_SAMPLES", 0)
+    monkeypatch.setattr(st, "capacity", lambda: 2.0)  # as on an idle machine
     ds = ioc.get_scenario("f16-nondiagonal").dataset(noise=0.01)
 
     def broken(*args):

@@ -15,6 +15,7 @@ from ioc.equations.influence import least_squares_influence, riccati_jacobian
 UNC_KEYS = {"method", "level", "samples", "S_std", "R_std", "S_lower", "S_upper", "R_lower", "R_upper"}
 KP_KEYS = {f"{k}_{s}" for k in "KP" for s in ("std", "lower", "upper")}
 DOF_KEYS = {f"{k}_dof" for k in "SRKP"}  # each entry's degrees of freedom (None for the bootstrap)
+BIAS_KEYS = {"S_bias", "R_bias"}  # the certificate's bias in S's and R's standard errors (None for the bootstrap)
 
 
 def _without_system(ds):
@@ -150,7 +151,7 @@ def test_json_round_trip_of_the_gains_intervals(method, kind):
     sc = ioc.get_scenario("f16-nondiagonal")
     r = ioc.fit(sc.dataset(seed=2, noise=1e-2), method, uncertainty=kind, samples=30)
     u = json.loads(r.to_json())["uncertainty"]
-    assert set(u) == UNC_KEYS | KP_KEYS | DOF_KEYS and u["method"] == kind
+    assert set(u) == UNC_KEYS | KP_KEYS | DOF_KEYS | BIAS_KEYS and u["method"] == kind
     from scipy.stats import t as student
 
     for key, X in (("K", r.K), ("P", r.P)):
@@ -170,7 +171,7 @@ def test_keys_are_null_where_the_result_has_no_P():
     r = ioc.fit(_without_system(sc.dataset(seed=2, noise=1e-2)), "utility-ls", uncertainty="auto")
     assert r.P is None
     u = json.loads(r.to_json())["uncertainty"]
-    assert set(u) == UNC_KEYS | KP_KEYS | DOF_KEYS
+    assert set(u) == UNC_KEYS | KP_KEYS | DOF_KEYS | BIAS_KEYS
     assert u["P_std"] is None and u["P_lower"] is None and u["P_upper"] is None
     assert np.all(np.array(u["K_std"]) > 0)  # K is K̂ there: the gain regression's own sandwich
     assert "K[0,0]" in r.summary()
@@ -196,21 +197,21 @@ def test_gains_intervals_map_back_like_the_gain():
 
 def test_gains_intervals_are_in_the_users_units_end_to_end():
     # the same data with the states in milli-units: x → 1000 x, so K → K / 1000 and P → P / 10⁶; the fit
-    # runs in scaled units (Scaling.decades). The fit itself is scale-equivariant only to about 3 % here (its
-    # automatic utility weight is estimated in its own units: S_std moves as much), so the check is the
-    # factor 1000, which a standard error left in the scaled units would miss
+    # runs in scaled units (Scaling.decades). With the utility weight given, the fit and its intervals are
+    # equivariant to rounding (the automatic weight is estimated in the fit's own units, which moves the
+    # answer by about 0.1 % and its grouped sandwich by up to 10 %)
     sc = ioc.get_scenario("f16-nondiagonal")
     ds = sc.dataset(seed=3, noise=1e-2)
     c = 1e3
     milli = Dataset(tuple(Trajectory(tr.t, c * tr.X, tr.U, tr.V, tr.xi, name=tr.name) for tr in ds),
                     LinearSystem(sc.system.A, c * sc.system.B), dict(ds.meta))
-    plain = ioc.fit(ds, "oneshot", uncertainty="linearized").uncertainty
-    scaled_fit = ioc.fit(milli, "oneshot", uncertainty="linearized")
+    plain = ioc.fit(ds, "oneshot", uncertainty="linearized", utility_weight=1.0).uncertainty
+    scaled_fit = ioc.fit(milli, "oneshot", uncertainty="linearized", utility_weight=1.0)
     assert not np.all(scaled_fit.diagnostics["scaling"]["dx"] == 1)  # the fit did run in other units
     u = scaled_fit.uncertainty
-    np.testing.assert_allclose(c ** 2 * u["S_std"], plain["S_std"], rtol=0.05)
-    np.testing.assert_allclose(c * u["K_std"], plain["K_std"], rtol=0.05)
-    np.testing.assert_allclose(c ** 2 * u["P_std"], plain["P_std"], rtol=0.05)
+    np.testing.assert_allclose(c ** 2 * u["S_std"], plain["S_std"], rtol=1e-8)
+    np.testing.assert_allclose(c * u["K_std"], plain["K_std"], rtol=1e-8)
+    np.testing.assert_allclose(c ** 2 * u["P_std"], plain["P_std"], rtol=1e-8)
 
 
 def test_bootstrap_through_a_reference_moves_K_with_the_references_change():

@@ -30,11 +30,13 @@ def test_result_json_carries_the_uncertainty(kind):
     sc = ioc.get_scenario("f16-nondiagonal")
     r = ioc.fit(sc.dataset(seed=2, noise=0.01), "oneshot", uncertainty=kind, samples=30)
     u = r.to_dict()["uncertainty"]
-    # the §7 keys exactly, §8's extension for K and P (tests/uncertainty_gain_test.py), and each matrix's
-    # degrees of freedom (None for the bootstrap: its intervals use the normal quantile)
+    # the §7 keys exactly, §8's extension for K and P (tests/uncertainty_gain_test.py), each matrix's
+    # degrees of freedom (None for the bootstrap: its intervals use the normal quantile) and the size of the
+    # certificate's bias in S's and R's standard errors (None for the bootstrap)
     assert UNC_KEYS <= set(u) and set(u) - UNC_KEYS == (
-        {f"{k}_{s}" for k in "KP" for s in ("std", "lower", "upper")} | {f"{k}_dof" for k in "SRKP"})
-    assert (u["S_dof"] is None) == (kind == "bootstrap")
+        {f"{k}_{s}" for k in "KP" for s in ("std", "lower", "upper")} | {f"{k}_dof" for k in "SRKP"}
+        | {"S_bias", "R_bias"})
+    assert (u["S_dof"] is None) == (kind == "bootstrap") == (u["S_bias"] is None)
     assert u["method"] == kind and u["level"] == 0.95
     S_std = np.array(u["S_std"])
     assert S_std.shape == (3, 3) and np.all(S_std > 0) and np.allclose(S_std, S_std.T)

@@ -31,7 +31,8 @@ solver's stopping tolerance). No random draw enters: the verdict does not depend
 
 **Linear policy** (against the data's noise model): the expert's input must be a linear function of
 the state (the gain regression's residual against the input and state noise: saturation,
-delays and non-linear controllers fail it).
+delays and non-linear controllers fail it). Its groups' sandwich is corrected for what the design alone
+makes it miss (:func:`~ioc.assess.jackknife.sandwich_working_model`: a few groups carrying the excitation).
 
 A failed figure or check makes the result's ``success`` false (``status`` "not-certified") and adds
 one warning sentence with the figure and its tolerance; the result is still returned so that it
@@ -44,7 +45,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..core.linalg import sym, vech, vech_size
+from ..core.linalg import factor_lstsq, sym, vech, vech_size
 from ..core.qr import qr_factor
 from ..core.riccati import lqr, stable_gain
 from ..equations.bellman import fixed_point_system
@@ -62,6 +63,7 @@ from .jackknife import (
     metric_size,
     quadratic_test,
     regression_influences,
+    sandwich_working_model,
 )
 
 __all__ = ["Certificate", "certify", "identified_system", "DEFAULT_LEVEL"]
@@ -154,6 +156,10 @@ class Certificate:
     #: correction's and the noise's errors-in-variables move, and a given system's allowance, that the
     #: precision adds in quadrature to the replicates' spread.
     precision_bias: dict = field(default_factory=dict)
+    #: The bias part elementwise (``"S"``, ``"R"``: signed matrices in the problem's units): the quadrature
+    #: correction's move (times ``QUAD_MARGIN``) plus the noise's errors-in-variables move, without a given
+    #: system's allowance. The 95 % intervals of a least-squares sandwich add its size (docs/design.md §8).
+    bias: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         """The result JSON's ``certificate`` (docs/design.md §7, §8): its five keys and ``level``."""
@@ -438,7 +444,7 @@ class _Figures:
             A, xi = Ru[:, :-1], -Ru[:, -1]
             a = A @ theta
             c = float(a @ xi / max(a @ a, _TINY))
-            free = np.linalg.lstsq(A, xi, rcond=None)[0]
+            free = factor_lstsq(A, xi)
             out["utility"] = c * theta - free
             if first:
                 self.util = (A.T @ A, float(np.linalg.norm(A @ free - xi)), max(float(np.linalg.norm(xi)), _TINY), c)
@@ -450,7 +456,7 @@ class _Figures:
             Rl = st.linear
             Ad = system.A - np.eye(n) if st.discrete else system.A
             given = np.vstack([Ad.T, system.B.T])
-            free = np.linalg.lstsq(Rl[:, :n + m], Rl[:, n + m:], rcond=None)[0]
+            free = factor_lstsq(Rl[:, :n + m], Rl[:, n + m:])
             out["system"] = (given - free).ravel(order="F")
             if first:
                 X = Rl[:, :n + m]
@@ -572,6 +578,11 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             refused = 0
             # a cross-term refit reads its utility rows from the specification factor: deleted too
             kinds = DELETED_KINDS + ("specification",) if _cross_fitted(problem, spec) else DELETED_KINDS
+            if own is not None and "fixed-point" not in base and not _system_is_estimate(problem, stats):
+                # no refit reads these runs (the fit's own deleted answers stand in): the figures read the gain,
+                # utility and system rows alone, and the window rows, the widest (192 columns at n = 12), were
+                # half the certificate's CPU as the batched QRs' padding
+                kinds = tuple(k for k in kinds if k != "windows")
             if "linear-policy" in base:  # that test's replicates (below) from the same runs; no refit reads policy
                 kinds += ("policy",)
             deletions = Deletions(stats, kinds, groups=index)
@@ -581,7 +592,11 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             # 0.44 of its real error). The fit's own deletions are down-weighted samples, and the statistics
             # beside them must be the same
             leverage = {"utility": stats.utility.d - 1} if own is None and stats.utility_count else None
-            runs = deletions.every(index, 1.0 - STEP, leverage)
+            # a fit that reads the utility rows beside other equations (sdp): their leverage in its own least
+            # squares, lower than in the regression alone (which overstated sdp's white-noise precision 1.5×)
+            design = spec.utility_design(problem, result) if leverage and ref is spec and spec.utility_design \
+                else None
+            runs = deletions.every(index, 1.0 - STEP, leverage, None if design is None else {"utility": design})
             if "policy" in deletions.parts:
                 policy_runs = runs  # (policy rows down-weighted: that test keeps the plain sandwich, below)
             for g, (h, st) in enumerate(zip(stratum, runs)):
@@ -616,6 +631,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     # contiguous groups (single blocks are correlated under coloured noise: per block, AR(1) at φ = 0.9 failed
     # them at p ~ 1e-3 on 5 of 7 datasets that groups pass)
     spec_reps, spec_strata = {k: [] for k in _SPECIFICATION if k in base}, []
+    policy_design = None
     if stats is not None and spec_reps:
         index, spec_strata = group_blocks(stats)
         # the utility-fit test with the groups' leverage (HC2); the linear-policy test keeps the plain sandwich:
@@ -630,6 +646,10 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             vals = [figs.specification(st, names=("linear-policy",)).get("linear-policy") for st in policy_runs]
             if all(v is not None for v in vals):
                 spec_reps["linear-policy"] = [(v - base["linear-policy"]) / STEP for v in vals]
+            # the groups' sandwich of that test is short where a few groups carry the excitation (the start of a
+            # decaying trajectory carries the cubes), and rests on fewer dof than the groups': both from the design
+            # alone (jackknife.sandwich_working_model)
+            policy_design = sandwich_working_model(stats.policy, index, spec_strata, n, n + m)
     spec_strata = np.asarray(spec_strata)
     spec_effect = {}
     if stats is not None and spec_reps and stats.policy_renoised is not None:
@@ -687,7 +707,10 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             # with the corrected estimate; the allowance keeps the margin for a low noise estimate
             d = d - eiv[k]
             allowance = SYSTEM_MARGIN * metric_size(eiv[k], metric)
-        tests[k] = quadratic_test(d, cov, df, share, metric, bias[k], floor * size + scatter + allowance)
+        max_dof = None
+        if k == "linear-policy" and policy_design is not None:
+            cov, max_dof = cov / policy_design[0], policy_design[1]
+        tests[k] = quadratic_test(d, cov, df, share, metric, bias[k], floor * size + scatter + allowance, max_dof)
         if k == "system":
             system_d, system_se = d, np.sqrt(np.maximum(np.diag(cov), 0.0))  # each entry against its own spread
         if k in effect or k in spec_effect:
@@ -752,8 +775,8 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     entries = {}
     if eiv_SR is not None:  # the noise's bias is part of the error the precision states
         bias_SR = tuple(b + e for b, e in zip(bias_SR, eiv_SR))
-    biased = {}
-    precision = _precision(S, R, SRs, strata, bias_SR, stats, entries, parts=biased)
+    biased, moves = {}, {}
+    precision = _precision(S, R, SRs, strata, bias_SR, stats, entries, parts=biased, moves=moves)
     system_precision = {}
     if system_spread is not None:  # the system is known only as well as these data check it (design §4.5)
         sys_reps, sys_strata, sys_moved = system_spread
@@ -788,6 +811,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     cert.system_precision = system_precision
     cert.standard_errors = entries
     cert.precision_bias = biased
+    cert.bias = moves
     return cert
 
 
@@ -857,6 +881,22 @@ def _restart(problem, result, spec, S, R):
     return sym(res.S), sym(res.R)
 
 
+def _system_is_estimate(problem, stats, free=None, bias=None) -> bool:
+    """Whether the given system is the data's own ``[A B]`` estimate (``system="identify"``, design §4.5).
+
+    Its spread is then the answer's, from refits on the deleted-group statistics (:func:`_system_spread`).
+    ``free`` and ``bias``: the window rows' least squares and its bias (:func:`system_bias`), when known.
+    """
+    system = problem.system
+    if system is None or stats is None or not stats.linear.size or not np.any(stats.linear):
+        return False
+    n, m = stats.n, stats.m
+    free = system_least_squares(stats.linear, n, m) if free is None else free
+    bias = system_bias(stats) if bias is None else bias
+    given = np.vstack([(system.A - np.eye(n) if stats.discrete else system.A).T, system.B.T])
+    return bool(np.allclose(given, free if bias is None else free - bias, rtol=1e-10, atol=0.0))
+
+
 def _system_spread(problem, stats, answer, stratum, runs, S, R):
     """``(replicates, strata, biased)``: the answer as the data's own ``[A B]`` estimate errs, or None.
 
@@ -886,11 +926,9 @@ def _system_spread(problem, stats, answer, stratum, runs, S, R):
         return type(system)(system.A + delta[:n].T, system.B + delta[n:].T, system.dt)
 
     free = estimate(stats)
-    given = np.vstack([(system.A - np.eye(n) if stats.discrete else system.A).T, system.B.T])
     bias = system_bias(stats)
-    own = free if bias is None else free - bias  # system="identify"'s estimate (design §4.5)
     reps = strata = None
-    if np.allclose(given, own, rtol=1e-10, atol=0.0):  # the data's own estimate: its spread is the answer's
+    if _system_is_estimate(problem, stats, free, bias):  # the data's own estimate: its spread is the answer's
         reps, strata = [], []
         for st, h in zip(runs, stratum):
             SR = answer(st, moved(estimate(st) - free))
@@ -911,13 +949,14 @@ def _system_spread(problem, stats, answer, stratum, runs, S, R):
     return reps, (None if strata is None else np.asarray(strata)), biased
 
 
-def _precision(S, R, SRs, strata, bias, stats, entries=None, extra=None, parts=None) -> dict:
+def _precision(S, R, SRs, strata, bias, stats, entries=None, extra=None, parts=None, moves=None) -> dict:
     """Relative standard error of S and R from the influence replicates (scale fixed by tr R without utility).
 
     ``entries`` (a dict), when given, receives each matrix's elementwise standard errors and the
     jackknife's degrees of freedom. ``extra`` (an answer ``(S', R')``), when given, is a second,
     independent bias: its move from the answer is added in quadrature. ``parts`` (a dict), when
-    given, receives the relative size of the bias part alone (what is added to the spread).
+    given, receives the relative size of the bias part alone (what is added to the spread), and
+    ``moves`` (a dict), when given, the bias elementwise (``bias`` at the answer's scale, without ``extra``).
     """
     if not SRs:
         return {}
@@ -937,6 +976,8 @@ def _precision(S, R, SRs, strata, bias, stats, entries=None, extra=None, parts=N
         out[key] = float(np.sqrt(np.trace(cov) + np.sum(squares)) / max(np.linalg.norm(X), _TINY))
         if parts is not None:
             parts[key] = float(np.sqrt(np.sum(squares)) / max(np.linalg.norm(X), _TINY))
+        if moves is not None:
+            moves[key] = biased[i] - X
         if entries is not None:
             entries[key] = np.sqrt(np.clip(np.diag(cov), 0.0, None) + squares.ravel()).reshape(X.shape)
             entries["df"] = df

@@ -37,8 +37,11 @@ the estimate cannot reach it) its keys are None.
 ``"auto"`` is the linearized estimate, and the bootstrap where it cannot be had (a normalisation
 or a fixed ``R``, or a refit that fails: the note says which); its calibration is in
 docs/design.md §8.
-Intervals are ``estimate ± z·std`` with ``z`` the normal quantile of the level. All of it runs
-in the problem's scaled units and is mapped back with the result (:func:`to_user_units`).
+Intervals are ``estimate ± q·std`` with ``q`` Student's t quantile at each entry's degrees of freedom
+for a sandwich, the normal one otherwise; a least squares' analytic sandwich (oneshot, utility-ls) is
+taken at CR2 over the certificate's groups of blocks (:data:`GROUPED_SANDWICH`), and an analytic
+sandwich's ``std`` holds the certificate's bias estimate in quadrature (the pipeline passes it). All of
+it runs in the problem's scaled units and is mapped back with the result (:func:`to_user_units`).
 """
 
 from __future__ import annotations
@@ -51,12 +54,13 @@ from ..core.linalg import unvech, vech, vech_size
 from ..core.parallel import map_cases
 from ..core.qr import qr_factor
 from ..core.riccati import lqr
-from ..equations.influence import Influence, riccati_jacobian
+from ..equations.influence import PRECISION_LEVERAGE, Influence, riccati_jacobian
 from ..equations.likelihood import identified_system, system_bias
 from ..errors import InputError, IOCError
 from ..methods import get_method
 from ..statistics.blocks import BlockFactors
 from .certificate import reference
+from .jackknife import grouped_statistics
 
 __all__ = ["estimate_uncertainty", "numerical_influence", "UNCERTAINTY_METHODS", "DEFAULT_SAMPLES"]
 
@@ -220,6 +224,15 @@ def _weighted(f, loo, b: int, weight: float):
     return BlockFactors(f.blocks, qr_factor(np.vstack([loo[b], np.sqrt(weight) * f.blocks[b]]), f.d), f.rows)
 
 
+#: Methods whose intervals take their analytic least-squares sandwich at CR2 (the unbiased variance of a least
+#: squares, :data:`~ioc.equations.influence.PRECISION_LEVERAGE`, as their stated precision) over the
+#: certificate's contiguous groups of blocks (:func:`~ioc.assess.jackknife.grouped_statistics`), with the
+#: certificate's bias added to the half-width (:func:`to_user_units`). Over single blocks at CR3 they were
+#: too wide on white noise (the deletion jackknife overstates the variance by ``1/(1 - h)``) and right under
+#: AR(1) noise only because that excess made up for the correlation between neighbouring short blocks; CR2
+#: over single blocks covered AR(1) 0.90-0.92 (docs/design.md §8).
+GROUPED_SANDWICH = ("oneshot", "utility-ls")
+
 #: Methods whose numerical sandwich is the block jackknife, not central differences: their answers
 #: rest on a few high-leverage blocks (the early blocks of a decaying trajectory), whose errors grow
 #: with their excitation; the jackknife corrects for it, as CR3 does for the analytic sandwiches
@@ -315,6 +328,11 @@ def _linearized(problem, result, spec, callback=None, backend="processes", sched
 
     if spec.name == "trajectory":
         inf = _trajectory_influence(problem, result, spec, callback, backend, scheduler)
+    elif spec.influence is not None and leverage is None and spec.name in GROUPED_SANDWICH:
+        # the intervals: CR2 over the certificate's contiguous groups of blocks (see GROUPED_SANDWICH)
+        grouped = problem.with_statistics(grouped_statistics(problem.statistics()))
+        inf = spec.influence(grouped, result, leverage=PRECISION_LEVERAGE)
+        inf.note += f", over {grouped.statistics().blocks} contiguous groups of blocks"
     elif spec.influence is not None:
         inf = spec.influence(problem, result, **({} if leverage is None else {"leverage": leverage}))
     else:
@@ -492,7 +510,10 @@ def to_user_units(unc: dict, result, scaling) -> dict:
     The keys of docs/design.md §7 (``method, level, samples, S_std, R_std, S_lower, S_upper,
     R_lower, R_upper``), then ``S_dof, R_dof`` (each entry's degrees of freedom where the
     sandwich has them: ``q`` is Student's t quantile there, else the normal one) and ``K_std,
-    K_lower, K_upper, P_std, P_lower, P_upper`` (§8's extension), and for a fit with a cross term only
+    K_lower, K_upper, P_std, P_lower, P_upper`` (§8's extension), ``S_bias, R_bias`` (the size of the
+    certificate's bias estimate where ``unc`` has a ``bias``, else None: ``S_std`` is then the root mean
+    square error ``sqrt(sandwich² + bias²)``, as the stated precision adds them), and for a fit with a
+    cross term only
     ``N_std, N_lower, N_upper, N_dof`` (its bootstrap): None where ``unc`` has no
     ``K_std`` / ``P_std`` (a result without ``P``).
     """
@@ -500,6 +521,8 @@ def to_user_units(unc: dict, result, scaling) -> dict:
 
     S_std, R_std, K_std, P_std = unc["S_std"], unc["R_std"], unc.get("K_std"), unc.get("P_std")
     N_std = unc.get("N_std")
+    bias = unc.get("bias") or {}
+    S_bias, R_bias = bias.get("S"), bias.get("R")
     if scaling is not None and not scaling.is_identity:
         # the maps are elementwise products with positive factors: a standard error maps like its matrix
         S_std = np.abs(scaling.state_weight(S_std, inverse=True))
@@ -507,6 +530,8 @@ def to_user_units(unc: dict, result, scaling) -> dict:
         K_std = None if K_std is None else np.abs(scaling.gain(K_std, inverse=True))
         P_std = None if P_std is None else np.abs(scaling.state_weight(P_std, inverse=True))
         N_std = None if N_std is None else np.abs(scaling.cross_weight(N_std, inverse=True))
+        S_bias = None if S_bias is None else np.abs(scaling.state_weight(S_bias, inverse=True))
+        R_bias = None if R_bias is None else np.abs(scaling.input_weight(R_bias, inverse=True))
     z = float(normal_quantile(0.5 + unc["level"] / 2))
     wide = [name for name, X, sd in (("S", result.S, S_std), ("R", result.R, R_std))
             if z * np.linalg.norm(sd) >= np.linalg.norm(X)]
@@ -524,10 +549,12 @@ def to_user_units(unc: dict, result, scaling) -> dict:
 
         return student_quantile(0.5 + unc["level"] / 2, np.asarray(dof[name], float))
 
+    if S_bias is not None:  # the root mean square error of each entry: the noise's spread and the bias's size
+        S_std, R_std = np.hypot(S_std, S_bias), np.hypot(R_std, R_bias)
     out = {"method": unc["method"], "level": unc["level"], "samples": unc["samples"], "S_std": S_std,
            "R_std": R_std, "S_lower": result.S - quantile("S") * S_std, "S_upper": result.S + quantile("S") * S_std,
            "R_lower": result.R - quantile("R") * R_std, "R_upper": result.R + quantile("R") * R_std,
-           "S_dof": dof.get("S"), "R_dof": dof.get("R")}
+           "S_dof": dof.get("S"), "R_dof": dof.get("R"), "S_bias": S_bias, "R_bias": R_bias}
     cross = (("N", result.N, N_std),) if result.N is not None else ()  # the keys of a fit with a cross term only
     for name, X, sd in (("K", result.K, K_std), ("P", result.P, P_std)) + cross:
         have = sd is not None and X is not None

@@ -17,6 +17,7 @@ from ..errors import InputError
 __all__ = [
     "triu", "eig_floor", "sym", "vech", "unvech", "vech_size", "svec_coeff", "sym_basis", "qr_reduce",
     "relative_error", "is_symmetric", "symmetrize_checked", "equilibrate", "NullSpace", "solve_with_nullspace",
+    "factor_lstsq", "orthonormalizer", "TRIANGULAR_RCOND", "TRIANGULAR_MIN",
 ]
 
 
@@ -117,6 +118,45 @@ def canonical_factor(Rf: np.ndarray) -> np.ndarray:
     out = Rf.copy()
     out[:k] *= d[:, None]
     return out
+
+
+#: Reciprocal condition (LAPACK's estimate) above which :func:`factor_lstsq` solves the triangle: its
+#: forward error is then at most about ``eps / rcond``, as the SVD's is, and no singular value is near
+#: numpy's rank cutoff ``eps · max(shape)``.
+TRIANGULAR_RCOND = 1e-10
+#: Columns from which :func:`factor_lstsq` tries the triangle: below, numpy's SVD is faster than the checks
+#: (17 µs more per call at 7 columns, 78 µs less at 24 and 0.9 ms less at 84).
+TRIANGULAR_MIN = 16
+
+
+def orthonormalizer(X: np.ndarray, rtol: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
+    """``(T, U)``: ``X T = U`` with orthonormal columns, over the singular directions of ``X`` kept above ``rtol``.
+
+    ``X⁺ = T U'`` and ``(X'X)⁺ = T T'``, from the SVD of ``X`` itself (never of its square). No direction is
+    kept for a zero ``X``: ``T`` then has no columns.
+    """
+    U, sv, Vt = np.linalg.svd(X, full_matrices=False)
+    keep = sv > rtol * sv[0] if sv.size and sv[0] > 0 else np.zeros(sv.size, bool)
+    return Vt[keep].T / sv[keep], U[:, keep]
+
+
+def factor_lstsq(R: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``numpy.linalg.lstsq(R, b, rcond=None)[0]`` for a QR factor ``R`` (upper triangular, zero below its width).
+
+    A well-conditioned square triangle of :data:`TRIANGULAR_MIN` columns or more is solved by back
+    substitution (O(k²); the SVD of the utility factor at n = 12, 85 columns, took 0.6 ms, and the
+    certificate makes two per replicate); anything else (fewer rows than columns, a poor condition,
+    a matrix that is not a factor, a small one) goes to ``lstsq`` itself.
+    """
+    k = R.shape[1]
+    if R.shape[0] >= k >= TRIANGULAR_MIN and not np.any(R[k:]) and not np.any(np.tril(R[:k], -1)):
+        from scipy.linalg import lapack, solve_triangular
+
+        T = R[:k]
+        rcond, info = lapack.dtrcon(T, norm="1", uplo="U", diag="N")
+        if info == 0 and rcond > TRIANGULAR_RCOND:
+            return solve_triangular(T, b[:k], lower=False, check_finite=False)
+    return np.linalg.lstsq(R, b, rcond=None)[0]
 
 
 def eig_floor(M, floor=0.0):

@@ -22,20 +22,22 @@ from ..core.riccati import lqr
 from .likelihood import gain_sensitivities
 
 __all__ = ["Influence", "gain_influence", "least_squares_influence", "pinv_gram", "riccati_jacobian", "BLOCK_LEVERAGE",
-           "PRECISION_LEVERAGE"]
+           "PRECISION_LEVERAGE", "leverage_scale"]
 
 #: The leverage correction of the analytic block sandwiches (oneshot, utility-ls): CR3, the block
 #: jackknife of their least squares. The errors of a block grow with its excitation (errors in the
 #: variables), where CR2 (½) stays short; 3 seeds x 7 generators at 1 %, coverage of 95 % intervals
 #: under AR(1) noise: oneshot 0.85 (CR1) / 0.92 (¾) / 0.96 (CR3), utility-ls 0.84 (CR2) / 0.89 / 0.95
-#: (docs/design.md §8).
+#: (docs/design.md §8). Their intervals now take CR2 over the certificate's groups of blocks instead
+#: (:data:`ioc.assess.uncertainty.GROUPED_SANDWICH`): the excess of CR3 over single blocks only made up for
+#: the correlation between neighbouring short blocks.
 BLOCK_LEVERAGE = 1.0
 #: The leverage correction of the stated precision from the same least-squares sandwiches: CR2. The
 #: precision states the root mean square error, and for a least squares with independent, equal
 #: block errors ``E[r_b r_b'] = σ²(I - H_bb)``, so CR2 is unbiased for the variance, while CR3 (the
-#: deletion jackknife) overstates it by about ``1/(1 - h_b)`` (Efron–Stein). The intervals keep CR3:
-#: where the error lies along a block's own regressors (noise as smooth as the signal, AR(1) at
-#: φ = 0.9) the residual is short by ``(1 - h)²`` and only CR3 covers (docs/design.md §8).
+#: deletion jackknife) overstates it by about ``1/(1 - h_b)`` (Efron–Stein). The intervals take it too, over
+#: the certificate's groups of blocks (over single blocks CR2 covered AR(1) noise at φ = 0.9 only 0.90-0.92:
+#: the noise is correlated across neighbouring short blocks; docs/design.md §8).
 PRECISION_LEVERAGE = 0.5
 
 
@@ -149,6 +151,14 @@ def _leverage_power(leverage) -> float:
     return power
 
 
+def leverage_scale(lam: np.ndarray, power: float) -> np.ndarray:
+    """``(1 - λ)^-power - 1`` of a leverage's eigenvalues ``λ``, the factor capped at 10 (:func:`leverage_corrected`).
+
+    The cap: a block that alone determines a direction (``λ = 1``) cannot say how well the rest do.
+    """
+    return np.clip(1.0 - lam, 0.1 ** (1.0 / power), None) ** -power - 1.0
+
+
 def leverage_corrected(Mb: np.ndarray, r: np.ndarray, solve, power: float = 0.5) -> np.ndarray:
     """``(I - H_bb)^{-power} r`` with ``H_bb = M_b (M'M)⁺ M_b'`` (on a block's reduced rows: the same as on its rows).
 
@@ -174,7 +184,7 @@ def leverage_corrected(Mb: np.ndarray, r: np.ndarray, solve, power: float = 0.5)
         Q, Rb = np.linalg.qr(Mb)
         T = Rb @ solve(np.swapaxes(Rb, -1, -2))
         lam, U = np.linalg.eigh(0.5 * (T + np.swapaxes(T, -1, -2)))
-        scale = np.clip(1.0 - lam, floor, None) ** -power - 1.0  # the same cap as above
+        scale = leverage_scale(lam, power)  # the same cap as above
         QU = Q @ U
         out = r + QU @ ((np.swapaxes(QU, -1, -2) @ r) * scale[..., None])
     return out[..., 0] if vector else out

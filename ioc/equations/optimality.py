@@ -280,6 +280,8 @@ def solve_model_based_against_noise(problem, K_hat, Ru=None, extra=None, rtol: f
     decided = problem.ranks if problem.answer_only and problem.ranks is not None else {}
     if decided.get("columns") == mbm.M.shape[1] and "model_based" in decided:
         return mbm, solve_model_based(mbm, n, m, rtol=rtol, rank=decided["model_based"])
+    if problem.keep_weak:  # the directions the noise swamps are kept (as for noise-free data)
+        return mbm, solve_model_based(mbm, n, m, rtol=rtol)
     dM = [model_based_map(system, Kp, Ru, extra).M - mbm.M for kind, _, Kp in problem.perturbations()
           if kind == "noise"]
     if Ru is not None and mbm.groups and problem.dataset is not None and problem.statistics().utility_noise.size:

@@ -907,7 +907,8 @@ def _identifiability_cross(Rf, Ru, Ke, q, problem):
             dimension=family)
     M, _, scales, norms = fixed_point_utility_system(Rf, Ru, Ke, 1.0, True)
     gains = [Kp for kind, _, Kp in problem.perturbations() if kind == "noise"]
-    dM = fixed_point_utility_perturbations(problem.statistics(), Ke, gains, norms, 1.0, True, cross=True)
+    dM = None if problem.keep_weak else fixed_point_utility_perturbations(problem.statistics(), Ke, gains, norms,
+                                                                           1.0, True, cross=True)
     rank, sv, cond = numerical_rank(M, rtol=DATA_RTOL, scales=scales, perturbations=dM)
     needed = M.shape[1]
     if rank < needed:
@@ -930,7 +931,7 @@ def _identifiability(Rf, Ru, Ke, q, problem=None):
     method and the diagnostics agree on what the data determine.
     """
     stats, gains = None, ()
-    if problem is not None:  # decided against the data's noise, as in every method
+    if problem is not None and not problem.keep_weak:  # decided against the data's noise, as in every method
         stats = problem.statistics()
         gains = [Kp for kind, _, Kp in problem.perturbations() if kind == "noise"]
     report = combined_rank(Rf, Ru if q else None, Ke, stats=stats, gains=gains)
@@ -962,7 +963,8 @@ def _weighted_identifiability(problem, Rf, Ru, Ke, weight, cross=False):
     unit = weight * un / wn  # the weight of the unit-scaled blocks
     M, b, scales, _ = fixed_point_utility_system(Rf, Ru, Ke, unit, cross)
     gains = [Kp for kind, _, Kp in problem.perturbations() if kind == "noise"]
-    dM = fixed_point_utility_perturbations(problem.statistics(), Ke, gains, (wn, un), unit, True, cross=cross)
+    dM = None if problem.keep_weak else fixed_point_utility_perturbations(problem.statistics(), Ke, gains, (wn, un),
+                                                                           unit, True, cross=cross)
     open_dirs = solve_with_nullspace(M, b, rtol=DATA_RTOL, col_scales=scales, perturbations=dM).dimension
     if open_dirs:
         raise NotIdentifiableError(

@@ -251,8 +251,8 @@ def _solve(problem) -> IOCResult:
 
     def noise_of(weight, needed=False):
         """What the data's noise and quadrature error do to the system at this weight (the rank's floor)."""
-        if decided is not None and not needed:  # the ranks are the fit's: nothing reads the noise
-            return None
+        if decided is not None and not needed or problem.keep_weak:  # the ranks are the fit's, or kept as for
+            return None                                                  # noise-free data: nothing reads the noise
         perturbed = problem.perturbations()
         return fixed_point_utility_perturbations(st, K_hat, [Kp for kind, _, Kp in perturbed if kind == "noise"],
                                                  (wn, un), weight, has_utility, bool(cross))

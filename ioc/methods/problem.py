@@ -63,6 +63,12 @@ class Method:
         certificate's restart of a method that does not refit from the statistics (how far a solve
         stopped short moves on), without re-solving. It raises :class:`~ioc.errors.IOCError` where
         it does not apply; the certificate then re-solves from the answer.
+    utility_design : callable(Problem, IOCResult) -> (T, b) or None, optional
+        Where the method's answer is a weighted least squares with the utility rows among other
+        equations: the rows' leverage factor ``T`` (``T T'`` the inverse normal matrix on their
+        coefficients, times their weight) and the answer ``b`` in the utility regression's terms
+        (:func:`ioc.assess.jackknife.leverage_weighted_rows`), for the certificate's deleted-group
+        refits; None where it does not apply (the utility regression's own leverage then stands).
     """
 
     name: str
@@ -78,6 +84,7 @@ class Method:
     deleted: Callable = field(default=None, repr=False)
     refuse_uncertified: Callable = field(default=None, repr=False)
     restart: Callable = field(default=None, repr=False)
+    utility_design: Callable = field(default=None, repr=False)
 
     def validate(self, options: dict, takers: dict | None = None) -> dict:
         """The options read and defaulted by the method's table (``takers``: :func:`ioc.methods.option_takers`)."""
@@ -112,6 +119,11 @@ class Problem:
         Rank decisions taken before, by the fit a certificate's refit repeats (a solver records them in
         ``extras["ranks"]``): the refit of statistics near the fit's has the same identifiable
         directions, so it takes them instead of deciding them against the data's noise again.
+    keep_weak : bool
+        Decide the rank of every system as for noise-free data (above rounding and the data-regressor
+        tolerance), keeping the directions the data's noise swamps instead of counting them as open. The
+        pipeline retries a fit refused for such *weak* directions with it; the certificate's stated
+        precision then says how well they are determined (docs/design.md §4.2, "Weak directions").
 
     Statistics of the data (window moments, their QR reduction, the utility rows, the expert
     gain) are computed on first use and cached, so a solver and the diagnostics never compute
@@ -130,6 +142,7 @@ class Problem:
     answer_only: bool = False
     point_rows: bool = False
     ranks: dict | None = None
+    keep_weak: bool = False
 
     @property
     def n(self) -> int:
@@ -193,7 +206,7 @@ class Problem:
         if self.dataset is not None and self.options.get("gain") is None:
             cache["gain_noise"] = self.gain_noise()
         return Problem(self.method, self.dataset, self.system, self.options, self.scaling, None, cache, self.seed,
-                       self.hold)
+                       self.hold, keep_weak=self.keep_weak)
 
     def gain_noise(self) -> np.ndarray:
         """What the data's noise does to ``K̂``: the least-squares gain re-noised minus that on the data."""
@@ -210,7 +223,7 @@ class Problem:
         """Run ``spec``'s solver on this problem (with ``options`` instead of the problem's own)."""
         p = self if options is None else Problem(self.method, self.dataset, self.system, options, self.scaling,
                                                  None, self._cache, self.seed, self.hold, self.answer_only,
-                                                 ranks=self.ranks)
+                                                 ranks=self.ranks, keep_weak=self.keep_weak)
         return spec.solve(p)
 
     def perturbations(self) -> list:

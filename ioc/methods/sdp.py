@@ -36,11 +36,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.linalg import triu, unvech, vech, vech_size
+from ..core.linalg import equilibrate, orthonormalizer, triu, unvech, vech, vech_size
 from ..core.riccati import gain_error, lqr
 from ..data.model import matrix_option
 from ..equations.identifiability import undetermined_from_gain
 from ..equations.optimality import (
+    model_based_map,
     model_based_nullity,
     optimality_conditions,
     optimality_residuals,
@@ -245,6 +246,42 @@ def _residual_weights(problem, bal, A, B, K, theta, utility, scale_R, dt):
     top = max(w1, w3) or 1.0
     w2 = None if s2 <= ROUNDING * size2 else 1.0 / s2 ** 2 / top  # noise-free: (2) imposed, as before
     return (w1 / top, w2, w3 / top), {"E1": 0.0 if vacuous1 else s1 / size1, "E2": s2 / size2, "E3": s3 / size3}
+
+
+def _utility_design(problem, result):
+    """``(T, b)``: the utility rows' leverage in the least squares sdp solves, and its answer, or None.
+
+    The exact mode's answer is the weighted least squares of (1) and (3) with ``S`` eliminated
+    through (2) (:func:`ioc.equations.optimality.reduced_map`), the rows weighted by their
+    equilibration (:func:`ioc.core.linalg.solve_with_nullspace`). A group of utility rows ``X_g`` (the
+    utility regression's terms) has the leverage ``X_g T T' X_g'`` there, lower than in the
+    regression alone, since (1) determines part of the cost as well; ``b = -[vech S, vech R]`` gives
+    its residuals at the answer (:func:`ioc.assess.jackknife.leverage_weighted_rows`). None without
+    utility, with a fixed ``R`` or a cross term, and in residual mode: its answer is the cone program's
+    (the equations disagree beyond their noise, or a cone is active), whose utility residuals hold that
+    disagreement; moved by a leverage they made the precision 270 % where the error was 21 %.
+    """
+    Ru = problem.reduced_utility()
+    if (Ru is None or problem.options.get("R_fixed") is not None or result.N is not None
+            or result.diagnostics.get("mode") != "exact"):
+        return None
+    system = problem.system
+    n, m = system.n, system.m
+    pn = vech_size(n)
+    mbm = model_based_map(system, problem.gain(), Ru)
+    Mr, _, T = reduced_map(mbm, n, m)
+    util = slice(mbm.groups[0].start - pn, mbm.groups[0].stop - pn)
+    r = equilibrate(Mr, groups=[util], capped=[slice(0, m * n)])[0]  # the rows' weights, as solve_model_based's
+    A = Mr * r[:, None]
+    cols = np.linalg.norm(A, axis=0)
+    cols[cols == 0] = 1.0
+    T_A = orthonormalizer(A / cols)[0]
+    if not T_A.shape[1]:
+        return None
+    # the utility rows act on φ = [vech P, vech R] through θ's S and R part (balanced): X_g (cs ⊙ T) φ
+    cs = mbm.scaling.theta_factor()
+    G = r[util.start] * (cs[pn:, None] * T[pn:]) / cols[None, :]
+    return G @ T_A, -np.r_[vech(result.S), vech(result.R)]
 
 
 def _sym(X):
@@ -641,4 +678,4 @@ METHOD = Method(
     "sdp", "SDP-constrained inverse LQR (CVXPY + Clarabel)", model_based=True, needs_probe=False,
     options=(opt.GAIN_ESTIMATOR, opt.GAIN, opt.MODE, opt.NORMALIZE, opt.R_FIXED, opt.SOLVER, opt.SOLVER_OPTIONS,
              opt.EPS, opt.CROSS),
-    solve=_solve, data_optional=True, discrete=True)
+    solve=_solve, data_optional=True, discrete=True, utility_design=_utility_design)

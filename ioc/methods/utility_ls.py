@@ -52,7 +52,7 @@ def _solve(problem) -> IOCResult:
     noise = st.utility_noise
     if cross:  # the cross features' noise is not tracked: theirs counts as none (the others' still bounds the rank)
         noise = np.hstack([noise[:, :-1], np.zeros((noise.shape[0], n * m)), noise[:, -1:]])
-    report = utility_rank(Ru, needed, rtol=rtol, noise=noise)
+    report = utility_rank(Ru, needed, rtol=rtol, noise=None if problem.keep_weak else noise)
     if st.exploratory_utility == 0:
         rank = min(report.rank, pn)
         raise NotIdentifiableError(

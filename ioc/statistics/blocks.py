@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..core.linalg import canonical_factor, qr_reduce, vech_size
-from ..core.parallel import one_blas_thread
+from ..core.parallel import capacity, one_blas_thread
 from ..core.qr import Folder, fold, qr_factor
 from ..data.dataset import Dataset
 from ..data.model import MIN_WINDOW
@@ -388,7 +388,8 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
     total = dataset.n_samples
     with one_blas_thread():
         held, hold_info = dataset_hold(dataset, hold, rule)
-        with _FreshRows(acc, dataset, noise, threaded=dataset.n_samples >= THREADED_SAMPLES) as fresh:
+        threaded = dataset.n_samples >= THREADED_SAMPLES and capacity() >= 2  # a second thread only on an idle core
+        with _FreshRows(acc, dataset, noise, threaded=threaded) as fresh:
             fresh.model_bounds()
             for idx, (tr, edges) in enumerate(zip(dataset, block_bounds(counts, target_blocks))):
                 r = held_rule(held, choose_rule(tr, L, rule, discrete))
@@ -426,7 +427,9 @@ class _Chunk:
 
 
 #: Samples from which :func:`compute_statistics` folds the fresh-noise rows on a second thread
-#: (:class:`_FreshRows`); below, the thread's hand-overs cost more than they save (design §6.6).
+#: (:class:`_FreshRows`), where a core is idle beside this one (:func:`~ioc.core.parallel.capacity`);
+#: below, the thread's hand-overs cost more than they save (design §6.6), and on a busy machine the
+#: two halves only take turns on the same cores.
 THREADED_SAMPLES = 50_000
 
 

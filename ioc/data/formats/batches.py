@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ...core.parallel import available_cores
+from ...core.parallel import capacity
 from ...errors import InputError, NotIdentifiableError
 from ..model import MIN_WINDOW
 from .arrow import PARQUET_MAGIC, convert_options, factorize, floats, read_header, skip_comment, suspicious
@@ -113,13 +113,14 @@ def gather(path, name: str, columns=None, parquet: bool = False, progress=None):
     ``progress(fraction)`` is called after each batch with the share of the file read.
 
     A plain CSV file of at least twice :data:`SPLIT_BYTES` is parsed as byte ranges cut at line
-    ends, one thread each (:func:`_parallel`), quoted cells not read; if a range meets a quote (or
-    anything else the fast pass refuses), the file is read again in one serial pass.
+    ends, one thread each (:func:`_parallel`), quoted cells not read, where a core is idle beside
+    this one (:func:`reading_threads`); if a range meets a quote (or anything else the fast pass
+    refuses), the file is read again in one serial pass.
     """
     if parquet:
         return _drain(_parquet_batches(path, name, columns), progress)
     plan = _csv_plan(path, name, columns)
-    spans = plan.spans(available_cores())
+    spans = plan.spans(reading_threads())
     if len(spans) > 1:
         got = _parallel(plan, spans, progress)
         if got is not None:
@@ -134,6 +135,15 @@ def gather(path, name: str, columns=None, parquet: bool = False, progress=None):
         if progress is not None:
             progress(done)
     return sink.result()
+
+
+def reading_threads() -> int:
+    """Threads a large CSV file is parsed on: this one and each idle core beside it (``parallel.capacity``).
+
+    On a busy machine a second range's thread only takes turns with the first on the same cores, and
+    the ranges' slots held about 30 MB more at the peak (docs/design.md §6.6).
+    """
+    return int(capacity())
 
 
 @dataclass

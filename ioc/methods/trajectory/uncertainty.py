@@ -40,7 +40,7 @@ from functools import cached_property
 import numpy as np
 
 from ...core.linalg import unvech, vech, vech_size
-from ...equations.influence import BLOCK_LEVERAGE, Influence, leverage_corrected
+from ...equations.influence import BLOCK_LEVERAGE, Influence, leverage_corrected, leverage_scale
 from ...errors import IOCError
 from ...statistics.moments import sample_rows
 
@@ -97,9 +97,15 @@ class GaussNewton:
         """The model-based ``T (T'J'JT)⁻¹ T'`` (for residuals of unit variance; for tests)."""
         return self.T @ np.linalg.inv(self.information()) @ self.T.T
 
+    @cached_property
+    def _scores(self) -> np.ndarray:
+        out = (self.M * self.r[:, :, None]).sum(axis=1)
+        out.flags.writeable = False  # shared by the deleted answers, the restart and the sandwich
+        return out
+
     def scores(self) -> np.ndarray:
-        """Every sample's score ``T'J_i' r_i`` (N, d)."""
-        return (self.M * self.r[:, :, None]).sum(axis=1)
+        """Every sample's score ``T'J_i' r_i`` (N, d; read-only, computed once)."""
+        return self._scores
 
 
 def _unit_symmetric(k: int) -> np.ndarray:
@@ -340,21 +346,32 @@ def cluster_influence(M: np.ndarray, r: np.ndarray, cluster: np.ndarray, leverag
     B = int(cluster.max()) + 1
     M2 = M.reshape(-1, d)
     G = M2.T @ M2
-    A = np.linalg.inv(G)
     if not power:
         s = np.zeros((B, d))
         np.add.at(s, cluster, np.einsum("npi,np->ni", M, r))
-        return -s @ A
-    # clusters as padded stacks (B, c·p, ·): zero rows change neither the fit nor the leverage
+        return -s @ np.linalg.inv(G)
+    # in the whitened coordinates N_i = M_i W (W W' = (M'M)⁻¹, one matrix product) the leverage is
+    # H_bb = N_b N_b' and the influence -W N_b'(I - H_bb)^-a r_b; ‖N_b‖ ≤ 1, so its rounding is the QR's
+    mu, V = np.linalg.eigh(G)
+    W = V / np.sqrt(mu)
+    Nw = (M2 @ W).reshape(N, p, d)
+    # clusters as padded stacks (B, c·p, d): zero rows change neither the fit nor the leverage
     first = np.r_[0, np.flatnonzero(np.diff(cluster)) + 1]
     c = int(np.max(np.diff(np.r_[first, N])))
     slot = np.arange(N) - np.repeat(first, np.diff(np.r_[first, N]))
-    Mb = np.zeros((B, c, p, d))
+    Nb = np.zeros((B, c, p, d))
     rb = np.zeros((B, c, p))
-    Mb[cluster, slot], rb[cluster, slot] = M, r
-    Mb, rb = Mb.reshape(B, c * p, d), rb.reshape(B, c * p)
-    rc = leverage_corrected(Mb, rb, lambda v: A @ v, power)
-    return -np.einsum("bri,br->bi", Mb, rc) @ A
+    Nb[cluster, slot], rb[cluster, slot] = Nw, r
+    Nb, rb = Nb.reshape(B, c * p, d), rb.reshape(B, c * p)
+    if c * p <= d:
+        return -np.einsum("bri,br->bi", Nb, leverage_corrected(Nb, rb, lambda v: v, power)) @ W.T
+    # more rows than unknowns (clusters of correlated samples): H_bb acts through the d × d core
+    # N_b'N_b = U diag(λ) U' alone, and N_b'(I - H_bb)^-a r_b = (I + U diag((1 - λ)^-a - 1) U') N_b'r_b:
+    # two matrix products per cluster instead of a QR of its rows (most of the precision's CPU at n = 12)
+    y = np.einsum("bri,br->bi", Nb, rb)
+    lam, U = np.linalg.eigh(np.swapaxes(Nb, 1, 2) @ Nb)
+    z = y + np.einsum("bij,bj->bi", U, leverage_scale(lam, power) * np.einsum("bji,bj->bi", U, y))
+    return -z @ W.T
 
 
 def _regular(G: np.ndarray) -> np.ndarray:

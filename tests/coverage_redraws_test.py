@@ -1,0 +1,69 @@
+"""The 95 % intervals over seeded redraws of one fixed design (issue "Calibrated trust", item 3).
+
+A design is kept (its noise-free trajectories) and only the noise is drawn again, so the spread of
+the estimates over the draws is the sampling error the stated standard errors estimate.
+"""
+
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+import ioc
+from ioc.assess.jackknife import GROUPS, grouped_statistics
+from ioc.statistics.blocks import compute_statistics
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "comparisons"))
+import generators as gen  # noqa: E402
+
+
+def _redraws(method, kind, draws, plant="f16", generator="ioc-sim", design="three-short"):
+    """``(estimates, stated std, covered)`` of the distinct S and R entries, one row per noise draw."""
+    p = gen.plant(plant, 0)
+    trajs, dt = gen.clean_data(generator, p, design, 0)
+    iu, ju = np.triu_indices(p.n), np.triu_indices(p.m)
+    truth = np.r_[p.S[iu], p.R[ju]]
+    est, std, covered = [], [], []
+    for s in range(draws):
+        ds = gen.to_dataset(gen.add_noise(trajs, kind, 0.01, np.random.default_rng(7000 + s)), dt)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ioc.IOCWarning)
+            r = ioc.fit(ds, method, uncertainty="auto", seed=s)
+        u = r.uncertainty
+
+        def flat(key, u=u):
+            return np.r_[np.asarray(u[f"S_{key}"])[iu], np.asarray(u[f"R_{key}"])[ju]]
+
+        est.append(np.r_[r.S[iu], r.R[ju]])
+        std.append(flat("std"))
+        covered.append((flat("lower") <= truth) & (truth <= flat("upper")))
+    return np.array(est), np.array(std), np.array(covered)
+
+
+def test_least_squares_intervals_hold_the_spread_of_white_noise_redraws():
+    # F-16, three short trajectories, white noise at 1 %, 16 draws: the stated standard errors against the
+    # draws' spread, and the coverage within a binomial band (112 entries: 0.95 ± 2.6 sd). The CR3 sandwich
+    # over single blocks stated 1.35 times the spread here (the deletion jackknife overstates a least
+    # squares' variance by 1/(1 - h) per block)
+    est, std, covered = _redraws("utility-ls", "white", 16)
+    ratio = np.sqrt(np.mean(std ** 2, axis=0)) / np.std(est, axis=0, ddof=1)
+    assert 0.8 <= np.median(ratio) <= 1.25, np.round(ratio, 2)
+    band = 2.6 * np.sqrt(0.95 * 0.05 / covered.size)
+    assert 0.95 - band <= covered.mean() <= 1.0, covered.mean()
+
+
+def test_grouped_statistics_keep_the_fit_and_merge_contiguous_blocks():
+    ds = ioc.get_scenario("f16-nondiagonal").dataset(seed=1, noise=0.01)
+    st = compute_statistics(ds)
+    g = grouped_statistics(st)
+    assert g.blocks <= GROUPS + len(np.unique(st.block_trajectory)) and g.blocks < st.blocks
+    for kind in ("windows", "utility", "gain"):
+        a, b = getattr(st, kind), getattr(g, kind)
+        np.testing.assert_array_equal(a.total, b.total)  # the totals, so any fit, are the same
+        assert b.rows.sum() == a.rows.sum()
+        # each group's factor holds its blocks' rows: the same Gram matrix
+        gram = sum(B.T @ B for B in a.blocks)
+        np.testing.assert_allclose(sum(B.T @ B for B in b.blocks), gram, rtol=1e-10, atol=1e-10 * np.abs(gram).max())
+    # groups never straddle two trajectories
+    assert set(np.unique(g.block_trajectory)) == set(np.unique(st.block_trajectory))
