@@ -810,7 +810,7 @@ def model_bounds(dataset):
         def feats(tr, sl):
             mask = _rows(tr.utility_mask[sl])
             X, U, xi = tr.X[sl][mask], tr.U[sl][mask], tr.xi[sl][mask]
-            F = np.empty((xi.shape[0], vech_size(n) + vech_size(m)))
+            F = np.empty((xi.shape[0], vech_size(n) + vech_size(m)), order="F")  # written column by column
             utility_features(X, F[:, :vech_size(n)])
             utility_features(U, F[:, vech_size(n):])
             return F, xi[:, None]

@@ -367,7 +367,7 @@ def _utility_offset(util, x, u, cross: bool = False):
         for a in range(0, tr.k, CHUNK_WINDOWS):
             sl = slice(a, a + CHUNK_WINDOWS)
             mask = np.isfinite(tr.xi[sl])
-            F = np.empty((int(mask.sum()), p + 1))
+            F = np.empty((int(mask.sum()), p + 1), order="F")  # written column by column
             Z, V = tr.X[sl][mask] - x, tr.U[sl][mask] - u
             utility_features(Z, F[:, :vech_size(n)])
             utility_features(V, F[:, vech_size(n):quad])

@@ -124,7 +124,7 @@ class _Survey:
                 s.utility += q
                 s.xi.add(xi[mask][:, None])
                 s.xu_util.add(np.hstack([X[mask], U[mask]]))
-                F = np.empty((q, vech_size(n) + vech_size(m) + 1))
+                F = np.empty((q, vech_size(n) + vech_size(m) + 1), order="F")  # written column by column
                 utility_features(X[mask], F[:, :vech_size(n)])
                 utility_features(U[mask], F[:, vech_size(n):-1])
                 F[:, -1] = xi[mask]
