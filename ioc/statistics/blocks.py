@@ -596,9 +596,15 @@ class StatisticsAccumulator:
         """
         self.begin(idx, tr.k, edges, r, None, None, None, tr.is_exploratory)
         c = self.cur
+        arrays = (tr.t, tr.X, tr.U, tr.V, tr.xi)
         for start in range(0, c["w"], CHUNK_WINDOWS):
             count = min(c["w"], start + CHUNK_WINDOWS) - start
-            fresh.put(self.data_rows(tr.t, tr.X, tr.U, tr.V, tr.xi, 0, start, count))
+            # the chunk's samples (stencils included) copied once into contiguous arrays: a read CSV's columns are
+            # strided views of its table, and every row product and sparse product would copy or stride them
+            lo, hi = segment_span(c["k"], self.L, start, count)
+            hi = c["k"] if start + count >= c["w"] else hi  # the last chunk's samples run to the trajectory's end
+            part = [None if a is None else np.ascontiguousarray(a[lo:hi]) for a in arrays]
+            fresh.put(self.data_rows(*part, lo, start, count))
             if progress is not None:
                 progress(self.samples_done, total)
 

@@ -244,6 +244,7 @@ def segment_features(t, X, U, L: int, rules, first_window: int, windows: int, of
     Vs = None if V is None else V[lo - o:hi - o]
     Qx = np.empty((hi - lo, vech_size(n)), order="F")  # column by column: contiguous writes (3x faster)
     utility_features(Xs, Qx)
+    Qx = np.ascontiguousarray(Qx)  # row-major once: each sparse product would copy it so
     XU = (Xs[:, :, None] * Us[:, None, :]).reshape(hi - lo, n * m)
     ends, starts = np.arange(a + L, b + 1, L) - lo, np.arange(a, b, L) - lo
     dxx = Qx[ends] - Qx[starts]
