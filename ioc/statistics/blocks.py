@@ -683,7 +683,8 @@ class StatisticsAccumulator:
         s0, s1 = start * L, ((start + count) * L if start + count < w else k)
         cut = slice(s0 - off, s1 - off)
         Vc = None if V is None else V[cut]
-        Z, U_rows, mask = sample_rows(X[cut], U[cut], Vc, None if xi is None else xi[cut])
+        # the gain rows [X, U - V] are read off the policy rows' columns: formed only for the operating point
+        Z, U_rows, mask = sample_rows(X[cut], U[cut], Vc, None if xi is None else xi[cut], gain=self.point is not None)
         if self.point is not None:
             self.point.samples(c["idx"], s0, Z[:, :self.n], Z[:, self.n:])
         P_rows, S_rows = specification_rows(X[cut], U[cut], Vc, U_rows, mask, blocks=True)
@@ -713,7 +714,10 @@ class StatisticsAccumulator:
         r, k, w, fresh, off, start, count = c["r"], c["k"], c["w"], c["fresh"], chunk.off, chunk.start, chunk.count
         tot = self.tot
         lo, hi = segment_span(k, L, start, count)
-        eX, eU, _ = fresh.noise(lo, hi)
+        s0, s1 = start * L, ((start + count) * L if start + count < w else k)
+        # one draw over the windows' samples and the sample rows' (s0 .. s1 lies inside, save the last chunk's tail)
+        drawn = fresh.noise(lo, max(hi, s1))
+        eX, eU = (e[:hi - lo] for e in drawn[:2])
         sl = slice(lo - off, hi - off)
         Fn, linn = segment_features(t[sl], X[sl] + eX, U[sl] + eU, L, (r,), start, count, offset=lo, k=k,
                                     weights=chunk.weights, V=None if V is None else V[sl])[r]
@@ -736,18 +740,17 @@ class StatisticsAccumulator:
                                     weights=chunk.weights, V=None if V is None else V[sl])[r]
         tot["windows_antithetic"].add(Fa)
         tot["linear_antithetic"].add(lina)
-        s0, s1 = start * L, ((start + count) * L if start + count < w else k)
-        eX, eU, exi = fresh.noise(s0, s1)
+        eX, eU, exi = (e[s0 - lo:s1 - lo] for e in drawn)
         cut = slice(s0 - off, s1 - off)
         xic = None if xi is None else xi[cut]
         Xn, Unoisy, Vc = X[cut] + eX, U[cut] + eU, None if V is None else V[cut]
-        Un, mask = sample_rows(Xn, Unoisy, Vc, None if xic is None else xic + exi)[1:]
+        Un, mask = sample_rows(Xn, Unoisy, Vc, None if xic is None else xic + exi, gain=False)[1:]
         Pn, Sn = specification_rows(Xn, Unoisy, Vc, Un, mask, blocks=True)
         tot["policy_renoised"].add(Pn)
         # the same draw negated: the pair's mean change keeps the noise's second-order (bias) effect and
         # cancels its first-order (random) one, so the tests' allowance hardly depends on the draw
         Xa, Ua = X[cut] - eX, U[cut] - eU
-        Una = sample_rows(Xa, Ua, Vc, None if xic is None else xic - exi)[1]
+        Una = sample_rows(Xa, Ua, Vc, None if xic is None else xic - exi, gain=False)[1]
         Pa, Sa = specification_rows(Xa, Ua, Vc, Una, mask, blocks=True)
         tot["policy_antithetic"].add(Pa)
         if Sn is not None:
@@ -757,7 +760,7 @@ class StatisticsAccumulator:
             rows = [Un - chunk.U_rows]
             for d in range(1, draws):
                 eXd, eUd, exid = fresh.noise(s0, s1, d)
-                Und = sample_rows(X[cut] + eXd, U[cut] + eUd, Vc, None if xic is None else xic + exid)[1]
+                Und = sample_rows(X[cut] + eXd, U[cut] + eUd, Vc, None if xic is None else xic + exid, gain=False)[1]
                 rows.append(Und - chunk.U_rows)
             tot["utility_noise"].add(np.vstack(rows) / np.sqrt(draws) if draws > 1 else rows[0])
 

@@ -624,7 +624,9 @@ def _dataset_hold(dataset, hold, rule, discrete):
         # about 240 MB beside the data
         for a in range(0, tr.k, PIECE_SAMPLES):
             b = a + PIECE_SAMPLES
-            regs.add(tr.t[a:b], tr.X[a:b], tr.U[a:b], None if V is None else V[a:b])
+            # each piece copied once into contiguous arrays: a read CSV's columns are strided views of its table
+            t, X, U = (np.ascontiguousarray(v[a:b]) for v in (tr.t, tr.X, tr.U))
+            regs.add(t, X, U, None if V is None else np.ascontiguousarray(V[a:b]))
             gain.add((tr.X[a:b], tr.expert_input[a:b]))  # column blocks: folded as stacked, never stacked
         regs.end()
     R = gain.factor

@@ -315,10 +315,13 @@ def _window_block_weights(ts, L, first, windows, rule, lo, hi, k):
     return csr_matrix((vals, (rows, cols + a - lo)), shape=(windows, hi - lo))
 
 
-def sample_rows(X, U, V, xi):
-    """Per-sample rows: the gain regressor ``[X, U - V]`` and, where ξ is measured, ``[Fx, Fu, -ξ]``."""
-    W = U if V is None else U - V
-    Z = np.hstack([X, W])
+def sample_rows(X, U, V, xi, gain: bool = True):
+    """Per-sample rows: the gain regressor ``[X, U - V]`` and, where ξ is measured, ``[Fx, Fu, -ξ]``.
+
+    With ``gain=False`` the gain regressor is not formed (``None`` in its place): a caller that reads
+    it off other rows.
+    """
+    Z = None if not gain else np.hstack([X, U if V is None else U - V])
     if xi is None:
         return Z, None, None
     mask = np.isfinite(xi)
@@ -590,7 +593,7 @@ def utility_rows(dataset: Dataset) -> UtilityRows:
     pn = vech_size(n)
     parts = []
     for tr in dataset.trajectories:
-        _, rows, _ = sample_rows(tr.X, tr.U, tr.V, tr.xi)
+        _, rows, _ = sample_rows(tr.X, tr.U, tr.V, tr.xi, gain=False)
         if rows is not None and rows.shape[0]:
             parts.append((rows, tr.is_exploratory))
     if not parts:

@@ -575,7 +575,9 @@ def _difference_scale(t: np.ndarray, Y: np.ndarray, tails: bool = False):
         var = np.mean(stack, axis=1) / MEDIAN_CHI2_1_LOCAL  # (orders, c)
         if few.any():  # the record's median square, read only where it is used
             # by row of the transpose: np.median partitions contiguous rows, not gathered strided columns
-            var[:, few] = [np.median(diffs[d].T[few] ** 2, axis=1) / MEDIAN_CHI2_1 for d in orders]
+            # (the squares are a fresh array: partitioned in place, np.median's value without its copy)
+            var[:, few] = [np.median(diffs[d].T[few] ** 2, axis=1, overwrite_input=True) / MEDIAN_CHI2_1
+                           for d in orders]
     else:
         var = np.array([robust_rms(diffs[d]) ** 2 / LOCAL_ORDER_BIAS[d] for d in orders])
         few = np.ones(c, bool)  # too short for local runs: the robust scale only
