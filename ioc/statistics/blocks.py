@@ -590,7 +590,7 @@ class StatisticsAccumulator:
         return _Noise(self.seed, idx, sx, su, sxi, self.n, self.m, CHUNK_WINDOWS * self.L, samples)
 
     def trajectory(self, idx, tr, edges, r, fresh: _FreshRows, progress=None, total=None):
-        """A whole in-memory trajectory (its arrays are read in place, chunk by chunk).
+        """A whole in-memory trajectory (chunk by chunk, each chunk's samples copied into contiguous arrays).
 
         The data's rows are folded here, their fresh-noise copy by ``fresh`` (its noise levels too).
         """
