@@ -148,3 +148,32 @@ def test_a_weak_probe_whose_utility_rows_leave_the_cost_open_is_refused_or_answe
     c = np.trace(r.R) / np.trace(sc.cost.R)
     error = np.linalg.norm(r.S / c - sc.cost.S) / np.linalg.norm(sc.cost.S)
     assert error <= WITHIN * max(r.certificate.precision.values()) or not r.success, error
+
+
+# --------------------------------------------------------------------------------------------
+# the weakly excited plant of comparisons/false_alarms.py's seed 4: refusals that are right
+# --------------------------------------------------------------------------------------------
+
+#: random-n4-m1-s4 at 1 % noise, one draw per design and noise kind of comparisons/weak_excitation.py's datasets
+#: (ioc's simulator). Most model-free fits refuse there, rightly (comparisons/weak_refusals.py, docs/design.md
+#: §4.2): with every direction kept their answers state 100 % or more, or the data's own-noise Cramér–Rao bound
+#: of S is of the order of S. What answers must be as good as it says: sdp's answer on ("own", "ar1", 2) is 2.4×
+#: its stated precision off, so a precision statement 25 % shorter on weak designs fails here.
+WEAK4 = [("long", "per-channel", 3), ("own", "ar1", 2), ("three-short", "white", 0)]
+
+
+@pytest.mark.parametrize("design,kind,draw", WEAK4)
+@pytest.mark.parametrize("method", ["oneshot", "hippocampal", "utility-ls", "sdp"])
+def test_on_a_weakly_excited_plant_every_method_refuses_flags_or_answers_within_its_precision(method, design, kind,
+                                                                                              draw):
+    case = {"plant": "random", "pseed": 4, "gen": "ioc-sim", "design": design, "kind": kind, "level": 0.01,
+            "draw": draw}
+    ds, system, p = wx.dataset(case)
+    try:
+        r = _fit(ds, method, seed=draw, system=system if method == "sdp" else None)
+    except ioc.NotIdentifiableError as exc:
+        assert exc.exit_code == 3  # the refusal is "not identifiable" (exit 3), never a crash or a solver error
+        return
+    error = np.linalg.norm(r.S - p.S) / np.linalg.norm(p.S)
+    # silent_wrong.py's rule: a certified, converged answer is within 3× of its stated precision
+    assert error <= WITHIN * r.certificate.precision["S"] or not r.success, (error, r.certificate.precision)
