@@ -38,7 +38,9 @@ Usage::
         [--out DIR]
 
 writes ``OUT/coverage.md`` (the table) and ``OUT/runs.jsonl`` (one line per fit, appended as it
-finishes; a rerun with the same ``--out`` reuses the fits it finds there). Every draw is seeded by
+finishes; a rerun with the same ``--out`` reuses the fits it finds there; each fit's record holds its
+certificate's verdict, ``passed``, so that two trees' verdicts on the same redraws can be compared,
+and the bias part of its ``std``, ``bias``). Every draw is seeded by
 its parameters (``generators.rng_for``), so the records repeat in any order or process.
 """
 
@@ -114,6 +116,8 @@ def run_one(case: dict) -> dict:
         return None if S is None else np.r_[np.asarray(S)[iu], np.asarray(R)[ju]].tolist()
 
     truth = np.r_[p.S[iu], p.R[ju]]
+    cert = r.certificate
+    rec.update(passed=None if cert is None else bool(cert.passed), bias=flat("bias"))
     rec.update(estimate=np.r_[r.S[iu], r.R[ju]].tolist(), truth=truth.tolist(), std=flat("std"), dof=flat("dof"),
                lower=flat("lower"), upper=flat("upper"), group=entry_groups(p.n, p.m).tolist(),
                unc_method=u["method"])
