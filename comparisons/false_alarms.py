@@ -59,6 +59,9 @@ import generators as gen  # noqa: E402
 
 import ioc  # noqa: E402
 from ioc.apps.sweep import run_cases  # noqa: E402
+from ioc.core.linalg import unvech  # noqa: E402
+from ioc.data.dataset import as_dataset  # noqa: E402
+from ioc.equations import likelihood as lk  # noqa: E402
 
 METHODS = ("oneshot", "sdp", "utility-ls", "hippocampal", "trajectory")
 MODEL_BASED = ("sdp", "trajectory")
@@ -66,6 +69,8 @@ LEVELS = (0.0, 1e-3, 1e-2)
 GOAL = 0.02
 WRONG = 0.05
 PRECISION_NOTE = "the data determine the cost only roughly"
+# a refusal is justified where even the Cramér–Rao bound of S under the data's own noise is this large
+JUSTIFIED = 0.3
 
 
 # --------------------------------------------------------------------------------------------
@@ -102,6 +107,49 @@ def _coverage(r, S, R):
     return out
 
 
+def noise_bound(case, given: bool, model: str = "own") -> float:
+    """The Cramér–Rao bound of S (relative Frobenius) of the case's dataset; ``model="white"``: ioc.crlb's model."""
+    c = case
+    ds, system, p = _data("clean", c["gen"], c["plant"], c["design"], c["kind"], c["level"], c["seed"])
+    n, m = p.n, p.m
+    factors = np.ones(n + m + 1)
+    if model == "own" and c["kind"] == "per-channel":  # the generator's own draw of the channels' levels
+        rng = gen.rng_for("noise", c["gen"], c["plant"], c["design"], c["kind"], c["level"], c["seed"])
+        factors = rng.permutation(np.geomspace(1 / 3, 3, n + m + 1))
+    dataset = as_dataset(ds)
+    if given:
+        dataset = dataset.with_system(system)
+    des = lk.design(dataset, gen.HOLD[c["gen"]] if ds.dt is None else "auto", who="weak_refusals")
+    lay = lk.Layout(n, m, len(des.tracks), not given)
+    theta = lay.pack(p.S, p.R, [tr.X[0] for tr in des.tracks], system.A, system.B)
+    sigma = lk.noise_weights(des, dataset, c["level"])
+    sigma = sigma * np.concatenate([factors[:n + m + (1 if tr.xi.size else 0)] for tr in des.tracks])
+    theta = lk.initial_states(des, lay, theta, system, sigma)
+    Jw = lk.jacobian(des, lay, theta, system) / sigma[lk.channel_index(des)][:, None]
+    if model == "own" and c["kind"] == "ar1":
+        # e_k = φ e_(k-1) + √(1-φ²) w_k: (r_k - φ r_(k-1)) / √(1-φ²) is white (the first sample is as it is)
+        phi, sizes = gen.AR_PHI, des.channel_sizes()
+        first = np.zeros(Jw.shape[0], bool)
+        first[np.cumsum([0] + sizes[:-1])] = True
+        prev = np.vstack([np.zeros((1, Jw.shape[1])), Jw[:-1]])
+        Jw = np.where(first[:, None], Jw, (Jw - phi * prev) / np.sqrt(1 - phi ** 2))
+    C = lk.information_covariance(Jw, np.ones(Jw.shape[0]), lay, theta,
+                                  constraint=None if des.has_utility else lk.scale_constraint(lay), who="weak_refusals")
+    sd = np.sqrt(np.clip(np.diag(C)[:lay.ns], 0.0, None))
+    return float(np.linalg.norm(unvech(sd, n)) / np.linalg.norm(p.S))
+
+
+
+def _bound_or_none(case, given):
+    """:func:`noise_bound` of a refused case, or None where the bound itself cannot be computed."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return noise_bound(case, given)
+    except Exception:  # noqa: BLE001 - a missing bound leaves the refusal counted as a false alarm
+        return None
+
+
 def run_one(case: dict) -> dict:
     """Build the case's dataset from its parameters and fit it (module level: the sweep's workers import it)."""
     block, method = case["block"], case["method"]
@@ -121,6 +169,8 @@ def run_one(case: dict) -> dict:
     except ioc.IOCError as exc:
         rec.update(outcome="refused", error_type=type(exc).__name__, exit=getattr(exc, "exit_code", None),
                    why=" ".join(str(exc).split())[:240], seconds=time.perf_counter() - start)
+        if block == "clean" and case["level"] > 0:
+            rec["crb_own"] = _bound_or_none(case, given is not None)
         return rec
     except Exception as exc:  # a crash is a defect to report, not a reason to stop the sweep
         rec.update(outcome="crash", error_type=type(exc).__name__, why=" ".join(str(exc).split())[:240],
@@ -200,6 +250,11 @@ def _is_alarm(r):
 def _is_alarm_passed(r):
     """Refused or ``certificate.passed`` False (what ``success`` follows; ignores the misspecification checks)."""
     return r["outcome"] == "refused" or (r["outcome"] == "ok" and r["passed"] is False)
+
+
+def _justified(r):
+    """Refused where the data's own Cramér–Rao bound of S is at least ``JUSTIFIED``: no estimator could answer."""
+    return r["outcome"] == "refused" and (r.get("crb_own") or 0.0) >= JUSTIFIED
 
 
 def _check_only(r):
@@ -303,6 +358,7 @@ def summarize(records, methods):
         mine = [r for r in clean if r["case"]["method"] == m]
         mine01 = [r for r in mine if r["case"]["level"] == 1e-2]
         n, fa = len(mine), sum(map(_is_alarm, mine))
+        jr = sum(map(_justified, mine))
         ref = sum(r["outcome"] == "refused" for r in mine)
         cf = sum(r["outcome"] == "ok" and r["passed"] is False for r in mine)
         co = sum(map(_check_only, mine))
@@ -315,13 +371,15 @@ def summarize(records, methods):
         cov, z = _cov([r for r in mine if r["case"]["level"] > 0])
         ns = sum(r["outcome"] == "refused" or (r["outcome"] == "ok" and r.get("fit_success") is False)
                  for r in mine) if any("fit_success" in r for r in mine) else None
-        rows.append([m, n, _pct(fa, n), "yes" if n and fa / n <= GOAL else "no", _pct(fap, n), ref, cf, co,
+        rows.append([m, n, _pct(fa, n), "yes" if n and fa / n <= GOAL else "no", jr, _pct(fa - jr, n),
+                     "yes" if n and (fa - jr) / n <= GOAL else "no", _pct(fap, n), ref, cf, co,
                      _pct(sum(map(_is_alarm, mine01)), len(mine01)), _pct(un, n),
                      "–" if ns is None or all(r.get("fit_success") is None for r in mine) else _pct(ns, n), po, sw,
                      sws, crash, cov,
                      _cov_part([r for r in mine if r["case"]["level"] > 0], "S"),
                      _cov_part([r for r in mine if r["case"]["level"] > 0], "R"), z])
-        js["per_method"][m] = {"fits": n, "false_alarms": fa, "refused": ref, "certificate_failed": cf,
+        js["per_method"][m] = {"fits": n, "false_alarms": fa, "justified_refusals": jr,
+                               "refused": ref, "certificate_failed": cf,
                                "unconverged": un, "unconverged_precision_only": po, "silent_wrong": sw,
                                "silent_wrong_beyond_stated": sws,
                                "crash": crash}
@@ -331,12 +389,16 @@ def summarize(records, methods):
            "certificate.passed False only (the library's `passed`, and so `success`, ignores the "
            "misspecification checks); 'check only' = passed, but a misspecification check failed. "
            f"Goal: at most {100 * GOAL:.0f} % at the certificate's "
-           "level 0.01. Unconverged = returned with converged=False; precision-only = certificate passed, "
+           "level 0.01. Justified = refused where even the Cramér–Rao bound of S under the data's own noise "
+           f"(AR(1) whitened, per-channel levels as drawn; `noise_bound`) is ≥ {100 * JUSTIFIED:.0f} % of S: the "
+           "data cannot determine S, and a refusal is the right answer; the next column counts the false alarms "
+           "without them. Unconverged = returned with converged=False; precision-only = certificate passed, "
            "converged=False set only by the precision note (before design §9); success (where the result has it) = "
            "converged and certificate passed. Silent wrong = converged, passed, error > 5 % (and, last "
            "column, also beyond 3× the stated precision, silent_wrong.py's rule). "
            "Coverage of the nominal 95 % intervals (distinct S and R entries, noisy data only).", "",
-           table(["method", "fits", "false alarms", f"≤ {100 * GOAL:.0f} %", "by passed", "refused", "cert failed",
+           table(["method", "fits", "false alarms", f"≤ {100 * GOAL:.0f} %", "justified",
+                  "without justified", f"≤ {100 * GOAL:.0f} %", "by passed", "refused", "cert failed",
                   "check only", "FA at 1 % noise", "unconverged", "refused or not success", "precision-only",
                   "silent wrong > 5 %", "> 3× stated", "crash", "coverage (entries)",
                   "cov S", "cov R", "median abs(err)/std"], rows), ""]
@@ -602,6 +664,10 @@ def main(argv=None):
     wall = time.perf_counter() - start
     for r in records:  # the record's own fields at top level, the case's under "case"
         r.setdefault("outcome", "crash" if r.get("status") == "error" else None)
+        if (args.table_only and r["outcome"] == "refused" and "crb_own" not in r and r["case"]["block"] == "clean"
+                and r["case"]["level"] > 0):  # records of a run before the bound was recorded
+            r["crb_own"] = _bound_or_none(r["case"], r["case"]["method"] in MODEL_BASED
+                                          or bool(r["case"].get("give_system")))
     text, js = summarize(records, methods)
     root = Path(__file__).resolve().parent.parent
     ours = Path(meta["ioc_path"]).resolve() == (root / "ioc").resolve()

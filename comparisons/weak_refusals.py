@@ -38,41 +38,8 @@ import false_alarms as fa  # noqa: E402
 import generators as gen  # noqa: E402
 import weak_excitation as wx  # noqa: E402
 
-from ioc.core.linalg import unvech  # noqa: E402
-from ioc.data.dataset import as_dataset  # noqa: E402
-from ioc.equations import likelihood as lk  # noqa: E402
+noise_bound = fa.noise_bound  # where it lived first: tests and notes name it here
 
-
-def noise_bound(case, given: bool, model: str = "own") -> float:
-    """The Cramér–Rao bound of S (relative Frobenius) of the case's dataset; ``model="white"``: ioc.crlb's model."""
-    c = case
-    ds, system, p = gen.well_specified(c["gen"], c["plant"], c["design"], c["kind"], c["level"], c["seed"])
-    n, m = p.n, p.m
-    factors = np.ones(n + m + 1)
-    if model == "own" and c["kind"] == "per-channel":  # the generator's own draw of the channels' levels
-        rng = gen.rng_for("noise", c["gen"], c["plant"], c["design"], c["kind"], c["level"], c["seed"])
-        factors = rng.permutation(np.geomspace(1 / 3, 3, n + m + 1))
-    dataset = as_dataset(ds)
-    if given:
-        dataset = dataset.with_system(system)
-    des = lk.design(dataset, gen.HOLD[c["gen"]] if ds.dt is None else "auto", who="weak_refusals")
-    lay = lk.Layout(n, m, len(des.tracks), not given)
-    theta = lay.pack(p.S, p.R, [tr.X[0] for tr in des.tracks], system.A, system.B)
-    sigma = lk.noise_weights(des, dataset, c["level"])
-    sigma = sigma * np.concatenate([factors[:n + m + (1 if tr.xi.size else 0)] for tr in des.tracks])
-    theta = lk.initial_states(des, lay, theta, system, sigma)
-    Jw = lk.jacobian(des, lay, theta, system) / sigma[lk.channel_index(des)][:, None]
-    if model == "own" and c["kind"] == "ar1":
-        # e_k = φ e_(k-1) + √(1-φ²) w_k: (r_k - φ r_(k-1)) / √(1-φ²) is white (the first sample is as it is)
-        phi, sizes = gen.AR_PHI, des.channel_sizes()
-        first = np.zeros(Jw.shape[0], bool)
-        first[np.cumsum([0] + sizes[:-1])] = True
-        prev = np.vstack([np.zeros((1, Jw.shape[1])), Jw[:-1]])
-        Jw = np.where(first[:, None], Jw, (Jw - phi * prev) / np.sqrt(1 - phi ** 2))
-    C = lk.information_covariance(Jw, np.ones(Jw.shape[0]), lay, theta,
-                                  constraint=None if des.has_utility else lk.scale_constraint(lay), who="weak_refusals")
-    sd = np.sqrt(np.clip(np.diag(C)[:lay.ns], 0.0, None))
-    return float(np.linalg.norm(unvech(sd, n)) / np.linalg.norm(p.S))
 
 
 def cases_of(plant_name, level, seeds):
@@ -90,7 +57,7 @@ def run(cases):
         given = c["method"] in fa.MODEL_BASED
         key = (c["gen"], c["design"], c["kind"], c["seed"], given)
         if key not in bounds:
-            bounds[key] = {model: noise_bound(c, given, model) for model in ("own", "white")}
+            bounds[key] = {model: fa.noise_bound(c, given, model) for model in ("own", "white")}
         rec["crb"] = bounds[key]
         if fa._is_alarm(rec):
             ds, system, p = fa._data("clean", c["gen"], c["plant"], c["design"], c["kind"], c["level"], c["seed"])
