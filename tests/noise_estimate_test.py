@@ -5,7 +5,7 @@ from math import comb
 import numpy as np
 import pytest
 
-from ioc.statistics.noise import LOCAL, LOCAL_ORDER_BIAS, MEDIAN_CHI2_1_LOCAL, channel_noise, robust_rms
+from ioc.statistics.noise import LOCAL, LOCAL_ORDER_BIAS, MEDIAN_CHI2_1_LOCAL, channel_noise, median, robust_rms
 
 
 def _signal(t):
@@ -238,3 +238,25 @@ def test_a_signal_at_the_longest_kept_strides_is_not_read_as_longer_correlated_n
         ratios.append(channel_noise(t, Y) / noise.std(axis=0))
     assert abs(np.median(ratios) - 1) < 0.1
     assert np.mean(np.abs(np.array(ratios) - 1) <= 0.3) >= 0.85
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_median_is_numpys_to_the_bit(seed):
+    # the noise estimate's median (one partition of contiguous rows) must give np.median's numbers exactly: odd and
+    # even lengths, ties, zeros, NaN, both axes, 1-d, strided and in-place input
+    rng = np.random.default_rng(seed)
+    for trial in range(400):
+        k, c = int(rng.integers(1, 120)), int(rng.integers(1, 5))
+        a = rng.standard_normal((k, c)) ** 2
+        if trial % 4 == 1:
+            a = np.round(a, 1)  # ties
+        elif trial % 4 == 2:
+            a = np.where(rng.random((k, c)) < 0.6, 0.0, 1e-30)  # a noise-free record's rounding
+        elif trial % 4 == 3:
+            a[rng.integers(k), rng.integers(c)] = np.nan
+        for axis in (0, 1):
+            assert np.array_equal(median(a, axis=axis), np.median(a, axis=axis), equal_nan=True)
+        assert np.array_equal(median(a[::2, 0]), np.median(a[::2, 0]), equal_nan=True)
+        rows = np.ascontiguousarray(a.T)
+        want = np.median(rows, axis=1)
+        assert np.array_equal(median(rows, axis=1, overwrite_input=True), want, equal_nan=True)

@@ -30,7 +30,7 @@ from ..core.qr import Folder
 
 __all__ = ["NoiseModel", "channel_noise", "coloured_noise", "estimate_noise", "noise_segments", "model_bounds",
            "differences", "capped", "solve_factor", "NoiseSamples", "KAPPA", "MEDIAN_CHI2_1", "ORDERS", "robust_rms",
-           "tail_rms", "quantisation_noise", "WINSOR", "resolve"]
+           "tail_rms", "quantisation_noise", "WINSOR", "resolve", "median"]
 
 #: Tolerance multiple of one re-noised draw's effect (its size is chi-distributed): the certificate's
 #: and the methods' allowance for what the data's noise does.
@@ -135,6 +135,34 @@ def quantisation_noise(Y: np.ndarray) -> np.ndarray:
     return out
 
 
+def median(a: np.ndarray, axis: int = 0, overwrite_input: bool = False):
+    """``np.median(a, axis)`` to the bit, of a 1-d or 2-d float array, by one partition of contiguous rows.
+
+    np.median partitions about two middle positions and the last (for NaN) at once, along the axis as laid
+    out: on the noise estimate's strided columns and long records that took 2-4x longer than one
+    partition about the upper middle of contiguous rows, the lower middle read as the largest value below
+    it. The two middle values' mean is np.mean's ``(a + b) / 2``; a row with a NaN gives NaN, as np.median's.
+    With ``overwrite_input``, a C-contiguous ``a`` whose ``axis`` is its last is partitioned in place.
+    """
+    a = np.asarray(a)
+    n = a.shape[axis] if a.ndim else 0
+    if n == 0 or a.dtype != np.float64 or a.ndim > 2:
+        return np.median(a, axis=axis, overwrite_input=overwrite_input)
+    h = n // 2
+    if overwrite_input and axis % a.ndim == a.ndim - 1 and a.flags.c_contiguous:
+        p = a
+    else:
+        p = np.moveaxis(a, axis, -1).copy(order="C")
+    p.partition(h, axis=-1)
+    mid = p[..., h]
+    if n % 2 == 0:
+        mid = (p[..., :h].max(axis=-1) + mid) / 2
+    nan = np.isnan(p[..., h:].max(axis=-1))  # NaN sorts last: into the upper part
+    if np.any(nan):
+        mid = np.where(nan, np.nan, mid)
+    return mid[()] if np.ndim(mid) == 0 else mid
+
+
 def robust_rms(E: np.ndarray) -> np.ndarray:
     """The RMS of the noise in each column of ``E`` (k, c) or ``E`` (k,), robust to outliers.
 
@@ -149,7 +177,7 @@ def robust_rms(E: np.ndarray) -> np.ndarray:
         return np.full(E.shape[1:], np.inf)
     runs = k // LOCAL
     if runs < 2:
-        return np.sqrt(np.median(E ** 2, axis=0) / MEDIAN_CHI2_1)
+        return np.sqrt(median(E ** 2, axis=0) / MEDIAN_CHI2_1)
     # the runs tile the record from both ends alike (the remainder split between them)
     local = _local_squares(E, runs, (k - runs * LOCAL) // 2)
     return np.sqrt(np.mean(local, axis=0) / MEDIAN_CHI2_1_LOCAL)
@@ -542,7 +570,7 @@ def _strided_readings(Y: np.ndarray, strides, orders=FIT_ORDERS) -> dict:
             D = D[s:] - D[:-s]
             if d in orders:
                 step = max(-(-s // COLOUR_THIN), -(-D.shape[0] // COLOUR_MEDIAN))
-                readings[d, s] = np.median(D[::step] ** 2, axis=0) / (comb(2 * d, d) * MEDIAN_CHI2_1)
+                readings[d, s] = median(D[::step] ** 2, axis=0) / (comb(2 * d, d) * MEDIAN_CHI2_1)
     return readings
 
 
@@ -560,7 +588,7 @@ def _difference_scale(t: np.ndarray, Y: np.ndarray, tails: bool = False):
     """
     k, c = Y.shape
     # Time in units of the typical step: high-order divided differences over tiny steps overflow.
-    tau = (t - t[0]) / max(np.median(np.diff(t)) if k > 1 else 1.0, np.finfo(float).tiny)
+    tau = (t - t[0]) / max(median(np.diff(t)) if k > 1 else 1.0, np.finfo(float).tiny)
     diffs = _differences(tau, Y)
     if not diffs:
         return (np.zeros(c), np.zeros(c)) if tails else np.zeros(c)
@@ -574,9 +602,9 @@ def _difference_scale(t: np.ndarray, Y: np.ndarray, tails: bool = False):
         few = noise.sum(axis=0) < max(2, runs // 4)
         var = np.mean(stack, axis=1) / MEDIAN_CHI2_1_LOCAL  # (orders, c)
         if few.any():  # the record's median square, read only where it is used
-            # by row of the transpose: np.median partitions contiguous rows, not gathered strided columns
-            # (the squares are a fresh array: partitioned in place, np.median's value without its copy)
-            var[:, few] = [np.median(diffs[d].T[few] ** 2, axis=1, overwrite_input=True) / MEDIAN_CHI2_1
+            # by row of the transpose: contiguous rows, not gathered strided columns (the squares are a fresh
+            # array: partitioned in place, np.median's value without its copy)
+            var[:, few] = [median(diffs[d].T[few] ** 2, axis=1, overwrite_input=True) / MEDIAN_CHI2_1
                            for d in orders]
     else:
         var = np.array([robust_rms(diffs[d]) ** 2 / LOCAL_ORDER_BIAS[d] for d in orders])
