@@ -324,13 +324,14 @@ class _Noise:
 
     def noise(self, lo: int, hi: int, draw: int = 0):
         """``(eX, eU, exi)``: the noise of samples ``lo .. hi-1`` (already scaled) in draw ``draw``."""
-        parts = [[], [], []]
+        # each block's draws scaled straight into the result: one pass, not a concatenation and then a product
+        out = [np.empty((hi - lo, d)) for d in self.dims]
         for j in range(lo // self.block, (hi - 1) // self.block + 1):
             a, b = max(lo, j * self.block) - j * self.block, min(hi, (j + 1) * self.block) - j * self.block
+            at = j * self.block + a - lo
             for c, D in enumerate(self._draws(j, draw)):
-                parts[c].append(D[a:b])
-        eX, eU, exi = (np.concatenate(p) if len(p) > 1 else p[0] for p in parts)
-        return eX * self.scale[0], eU * self.scale[1], exi[:, 0] * self.scale[2]
+                np.multiply(D[a:b], self.scale[c], out=out[c][at:at + b - a])
+        return out[0], out[1], out[2][:, 0]
 
 
 def compute_statistics(dataset: Dataset, window: int | None = None, *, target_blocks: int = TARGET_BLOCKS,
