@@ -647,12 +647,18 @@ def _reuse_freed_memory():
     same CPU (docs/design.md §6.1 has the measurements). No-op where the C library is not glibc.
     """
     import ctypes
-    import ctypes.util
 
     try:
-        mallopt = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").mallopt
+        # the C library's symbols are the interpreter's own (dlopen of the program): ``ctypes.util.find_library``
+        # imported subprocess and ran ldconfig, about 15 ms of CPU on every command (issue 32)
+        mallopt = ctypes.CDLL(None).mallopt
     except (OSError, AttributeError):
-        return
+        import ctypes.util
+
+        try:
+            mallopt = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").mallopt
+        except (OSError, AttributeError):
+            return
     M_TRIM_THRESHOLD, M_MMAP_THRESHOLD, M_ARENA_MAX = -1, -3, -8
     mallopt(M_TRIM_THRESHOLD, 32 << 20)
     mallopt(M_MMAP_THRESHOLD, 32 << 20)
