@@ -17,7 +17,7 @@ import numpy as np
 
 from .assess.certificate import DEFAULT_LEVEL, apply, identified_system
 from .assess.certificate import certify as make_certificate
-from .assess.uncertainty import DEFAULT_SAMPLES, check_request, estimate_uncertainty, to_user_units
+from .assess.uncertainty import BIASED_JACKKNIFE, DEFAULT_SAMPLES, check_request, estimate_uncertainty, to_user_units
 from .core.parallel import one_blas_thread
 from .data.dataset import as_dataset, describe
 from .data.model import LinearSystem
@@ -829,10 +829,11 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
             unc = estimate_uncertainty(problem, result, spec, uncertainty, level, samples, seed, callback, *refits)
         except IOCError as exc:  # the answer stands; only how sure it is could not be estimated
             result.warnings.append(f"the uncertainty could not be estimated: {exc}")
-        if unc is not None and unc["method"] == "linearized" and spec.influence is not None and (
+        if unc is not None and unc["method"] == "linearized" and (
+                spec.influence is not None or spec.name in BIASED_JACKKNIFE) and (
                 result.certificate is not None and result.certificate.bias):
-            # an analytic sandwich's standard errors hold the certificate's bias (quadrature, errors in the
-            # variables) beside the noise, in quadrature as the stated precision does (docs/design.md §8)
+            # an analytic sandwich's (and sdp's jackknife's) standard errors hold the certificate's bias (quadrature,
+            # errors in the variables) beside the noise, in quadrature as the stated precision does (design §8)
             unc["bias"] = {k: np.abs(v) for k, v in result.certificate.bias.items()}
             unc["note"] += ("; with the certificate's bias estimate (quadrature, errors in the variables) in "
                             "quadrature")

@@ -67,3 +67,29 @@ def test_grouped_statistics_keep_the_fit_and_merge_contiguous_blocks():
         np.testing.assert_allclose(sum(B.T @ B for B in b.blocks), gram, rtol=1e-10, atol=1e-10 * np.abs(gram).max())
     # groups never straddle two trajectories
     assert set(np.unique(g.block_trajectory)) == set(np.unique(st.block_trajectory))
+
+
+def test_sdp_intervals_hold_the_errors_in_variables_bias_under_heavy_tailed_noise():
+    # F-16, one long trajectory, Student t₃ noise at 5 %: sdp's R is biased by the noise in its regressors by
+    # about twice the block jackknife's spread, which the replicates (centred on the biased answer) do not see.
+    # With the certificate's bias in quadrature the errors are standard-sized: over k independent fits the mean
+    # of z² stays below the 99.9 % point of χ²_k / k and R's 95 % interval misses at most where a binomial
+    # (k, 0.05) count exceeds its 99.9 % point. The jackknife alone gave mean z² 6.4 over these 4 fits (R's z
+    # -3.7 to -1.4, all below: the bias is downwards).
+    from scipy.stats import binom, chi2
+
+    z, covered = [], []
+    for seed in range(5):
+        ds, system, p = gen.well_specified("ioc-sim", "f16", "long", "student-t", 0.05, seed)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ioc.IOCWarning)
+            r = ioc.fit(ds, "sdp", system=system, uncertainty="linearized")
+        u = r.uncertainty
+        if u is None:  # the residual mode's constrained answer is not linearised (auto takes the bootstrap there)
+            continue
+        z.append((r.R - p.R)[0, 0] / u["R_std"][0, 0])
+        covered.append(u["R_lower"][0, 0] <= p.R[0, 0] <= u["R_upper"][0, 0])
+    k = len(z)
+    assert k >= 3, k
+    assert np.mean(np.square(z)) <= chi2.ppf(0.999, k) / k, np.round(z, 2)
+    assert k - sum(covered) <= binom.ppf(0.999, k, 0.05), covered

@@ -62,7 +62,8 @@ from ..statistics.blocks import BlockFactors
 from .certificate import reference
 from .jackknife import grouped_statistics
 
-__all__ = ["estimate_uncertainty", "numerical_influence", "UNCERTAINTY_METHODS", "DEFAULT_SAMPLES"]
+__all__ = ["estimate_uncertainty", "numerical_influence", "UNCERTAINTY_METHODS", "DEFAULT_SAMPLES",
+           "BIASED_JACKKNIFE"]
 
 UNCERTAINTY_METHODS = ("auto", "bootstrap", "linearized", "fisher")
 #: Methods whose solve leaves the observed Fisher information of its likelihood (``extras["fisher"]``).
@@ -239,6 +240,13 @@ GROUPED_SANDWICH = ("oneshot", "utility-ls")
 #: of oneshot and utility-ls, with B refits instead of 2B (hippocampal under AR(1) noise: 95 %
 #: intervals covered 0.69 with central differences, 0.94 with the jackknife; docs/design.md §8).
 JACKKNIFE_METHODS = ("sdp", "hippocampal")
+
+#: Methods whose block jackknife's standard errors also hold the certificate's bias estimate in quadrature, as
+#: an analytic sandwich's do (the pipeline adds it): the replicates spread about the answer, and the answer's
+#: errors-in-variables bias, which they do not see, is a third to a half of its spread on short records (sdp's
+#: ``R``, white and t₃ noise at 1 %: mean error -0.44 and -0.23 of the spread, the certificate's bias estimate
+#: within 20 % of it; docs/design.md §8).
+BIASED_JACKKNIFE = ("sdp",)
 
 
 def numerical_influence(problem, result, spec, step: float = INFLUENCE_STEP, callback=None, jackknife=None,
