@@ -40,7 +40,8 @@ docs/design.md §8.
 Intervals are ``estimate ± q·std`` with ``q`` Student's t quantile at each entry's degrees of freedom
 for a sandwich, the normal one otherwise; a least squares' analytic sandwich (oneshot, utility-ls) is
 taken at CR2 over the certificate's groups of blocks (:data:`GROUPED_SANDWICH`), and an analytic
-sandwich's ``std`` holds the certificate's bias estimate in quadrature (the pipeline passes it). All of
+sandwich's ``std`` (and sdp's jackknife's, :data:`BIASED_JACKKNIFE`) holds the certificate's bias estimate in
+quadrature (the pipeline passes it). All of
 it runs in the problem's scaled units and is mapped back with the result (:func:`to_user_units`).
 """
 
