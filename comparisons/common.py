@@ -44,6 +44,14 @@ def out_dir(path) -> Path:
     return p
 
 
+def write_report(out, stem: str, text: str, records) -> None:
+    """A script's report: ``OUT/STEM.md`` (the text, also printed) and ``OUT/STEM.json`` (its records)."""
+    out = out_dir(out)
+    (out / f"{stem}.md").write_text(text)
+    (out / f"{stem}.json").write_text(json.dumps(records, indent=1, default=float))
+    print(text)
+
+
 def write_json(obj, path) -> None:
     from ioc.io import write_json as _write
 

@@ -30,7 +30,6 @@ writes ``OUT/utility_gls.md`` and ``OUT/utility_gls.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -40,6 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import false_alarms as fa  # noqa: E402
 import generators as gen  # noqa: E402
+from common import write_report  # noqa: E402
 
 from ioc.core.linalg import unvech, vech_size  # noqa: E402
 from ioc.statistics.moments import sample_rows  # noqa: E402
@@ -199,11 +199,7 @@ def main(argv=None):
         print(records[-1]["plant_name"], c["gen"], c["design"], c["kind"], file=sys.stderr, flush=True)
     text = (f"# The utility regression, weighted by the data's noise\n\n`python comparisons/utility_gls.py "
             f"{' '.join(sys.argv[1:] if argv is None else argv)}`\n\n" + summarize(records))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "utility_gls.md").write_text(text)
-    (out / "utility_gls.json").write_text(json.dumps(records, indent=1, default=float))
-    print(text)
+    write_report(args.out, "utility_gls", text, records)
     return 0
 
 

@@ -24,7 +24,6 @@ writes ``OUT/weak_refusals.md`` and ``OUT/weak_refusals.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 import warnings
@@ -37,6 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import false_alarms as fa  # noqa: E402
 import generators as gen  # noqa: E402
 import weak_excitation as wx  # noqa: E402
+from common import write_report  # noqa: E402
 
 noise_bound = fa.noise_bound  # where it lived first: tests and notes name it here
 
@@ -120,11 +120,7 @@ def main(argv=None):
         records = run(cases)
     text = (f"# False alarms on {args.plant} at {100 * args.level:g} % noise\n\n`python comparisons/weak_refusals.py "
             f"{' '.join(sys.argv[1:] if argv is None else argv)}`\n\n" + summarize(records, args.limit))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "weak_refusals.md").write_text(text)
-    (out / "weak_refusals.json").write_text(json.dumps(records, indent=1, default=float))
-    print(text)
+    write_report(args.out, "weak_refusals", text, records)
     return 0
 
 
