@@ -330,6 +330,33 @@ def test_line_search_with_rounding_stops_where_the_step_is_below_the_answers_rou
     assert mle._backtrack(lay, theta, delta, 1.0, lambda trial: (0.0,), rounding=True) is not None
 
 
+@pytest.mark.parametrize("seed", [1, 2])
+def test_restart_step_moves_a_loosely_stopped_fit_onto_its_optimum(seed):
+    # the certificate's restart of mle is the Gauss–Newton step left at the answer (``spec.restart``): from a
+    # fit stopped at a loose tol it lands far closer to the converged answer than the fit stopped; from the
+    # converged answer it moves by round-off alone
+    from ioc.data.scaling import Scaling
+    from ioc.pipeline import Problem
+
+    data = design(noise=1e-3, seed=seed, duration=2.0)
+    spec = ioc.get_method("mle")
+
+    def solved(**options):  # from S0 = I, R0 = 1: no convex warm start
+        p = Problem("mle", data, data.system, spec.validate(dict(options, warm_start="none")),
+                    Scaling.identity(2, 1))
+        return p, spec.solve(p)
+
+    def far(S, R, to):
+        return max(np.linalg.norm(S - to.S) / np.linalg.norm(to.S), np.linalg.norm(R - to.R) / np.linalg.norm(to.R))
+
+    _, loose = solved(tol=10.0)
+    p, tight = solved(tol=1e-10)
+    before = far(loose.S, loose.R, tight)
+    assert before > 1e-6  # stopped short: the case is a real one
+    assert far(*spec.restart(p, loose), tight) <= 0.1 * before
+    assert far(*spec.restart(p, tight), tight) <= 1e-8
+
+
 def test_restart_at_the_answer_reading_it_alone_moves_it_as_the_full_solve_does():
     # the certificate's restart (answer_only: S and R alone, the line search stopped at rounding) against the
     # same restart reporting everything: the same move, to rounding (noise-free data, where the line search

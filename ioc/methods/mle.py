@@ -196,8 +196,9 @@ class _Model:
 def _gauss_newton(model, theta, tol, max_iter, progress, rounding=False):
     """Maximise the profiled likelihood from ``theta``.
 
-    Returns ``(theta, f, residuals, σ, iterations, converged, stalled, history)``; ``stalled``: the line
-    search found no decrease before the stopping test. ``rounding``: :func:`_backtrack`'s.
+    Returns ``(theta, f, residuals, σ, iterations, converged, stalled, history, step)``; ``stalled``: the line
+    search found no decrease before the stopping test; ``step``: the Gauss–Newton step left at the returned
+    ``theta`` when converged (else None). ``rounding``: :func:`_backtrack`'s.
     """
     f, r, sigma = model.objective(theta)
     if not np.isfinite(f):
@@ -205,7 +206,7 @@ def _gauss_newton(model, theta, tol, max_iter, progress, rounding=False):
     lay = model.lay
     history = []
     converged = stalled = False
-    it = 0
+    it, left = 0, None
     for it in range(1, max_iter + 1):
         progress(it, max_iter, f"-2 log L = {f:.6g}")
         w = 1.0 / sigma[model.index]
@@ -223,7 +224,7 @@ def _gauss_newton(model, theta, tol, max_iter, progress, rounding=False):
         gain = float(rw @ (Jr @ step))  # predicted decrease of the weighted squares: twice the gain in log L
         delta = step if U is None else U @ step
         if _step_done(history, f, gain, delta, theta, lay.cost.stop, tol):
-            converged = True
+            converged, left = True, delta
             break
         found = _backtrack(lay, theta, delta, f, model.objective, rounding)
         if found is None:
@@ -231,9 +232,10 @@ def _gauss_newton(model, theta, tol, max_iter, progress, rounding=False):
             # differences' and the model's own accuracy) when the step left is that small
             converged = np.linalg.norm(delta) <= 1e-6 * np.linalg.norm(theta)
             stalled = not converged
+            left = delta if converged else None
             break
         theta, (f, r, sigma) = found
-    return theta, f, r, sigma, it, converged, stalled, history
+    return theta, f, r, sigma, it, converged, stalled, history, left
 
 
 def _schur(lay, theta, S, R):
@@ -538,11 +540,13 @@ def _solve(problem) -> IOCResult:
     restart = problem.answer_only
     if len(models) == 1:
         model = models[0]
-        theta, f, r, sigma, iters, converged, stalled, history = _gauss_newton(model, thetas[0], tol, max_iter,
-                                                                               problem.progress, restart)
+        theta, f, r, sigma, iters, converged, stalled, history, left = _gauss_newton(
+            model, thetas[0], tol, max_iter, problem.progress, restart)
         z = _shared(model.lay, theta)
         if restart:
             return _answer(lay_z, z, converged)
+        # the answer moved on by the step left at it: the certificate's restart (:func:`_restarted`)
+        moved = None if left is None else lay_z.unpack(_shared(model.lay, _psd(model.lay, theta + left)))[:2]
         # the observed Fisher information at the optimum: the uncertainty, and the identifiability verdict
         C, J = _fisher(model, theta, sigma)
         point_std = _point_std(model, J, sigma) if offset and whole.has_utility else None
@@ -565,6 +569,7 @@ def _solve(problem) -> IOCResult:
         sigma = np.concatenate([st[2] for st in states])
         des = lk.Design([tr for model in models for tr in model.des.tracks], n, m, whole.dt, whole.hold)
         point_std = None
+        moved = None  # the certificate re-solves from the answer
     warnings = []
     if stalled:
         warnings.append(warning_text("mle: the line search found no decrease of the likelihood along the Gauss–Newton "
@@ -615,6 +620,8 @@ def _solve(problem) -> IOCResult:
     rms = np.concatenate([model.rms for model in models])
     extras = {"accuracy": accuracy, "fisher": fisher,
               "likelihood": {"robust": robust, "white": white, "sizes": sizes, "rms": rms}}
+    if moved is not None:
+        extras["restarted"] = tuple(sym(X) for X in moved)
     if model_free:
         diagnostics["A"], diagnostics["B"] = A.tolist(), B.tolist()
     if offset:  # what the likelihood moved the estimated operating point by (ioc.fit adds it to x_ref, u_ref)
@@ -624,6 +631,21 @@ def _solve(problem) -> IOCResult:
             extras["point"].update(x_std=point_std[:n], u_std=point_std[n:n + m])
     return IOCResult("mle", S=S, R=R, P=P, K=K, converged=converged, iterations=iters, warnings=warnings,
                      diagnostics=diagnostics, extras=extras, N=N)
+
+
+def _restarted(problem, result) -> tuple:
+    """``(S, R)``: the certificate's restart, the answer moved on by the Gauss–Newton step left at it.
+
+    The step is where the likelihood's own Gauss–Newton model puts its optimum from the answer, the
+    first move a re-solve from the answer makes (which then stops: the step passed the stopping test);
+    it stands in for that second solve, which cost as much as the rest of the certificate. Raises
+    :class:`~ioc.errors.IOCError` where the fit has none (a blocked fit, or one that did not converge):
+    the certificate then re-solves from the answer.
+    """
+    moved = result.extras.get("restarted")
+    if moved is None:
+        raise IOCError("mle: no Gauss–Newton step at the answer to restart by")
+    return moved
 
 
 def _answer(lay_z, z, converged) -> IOCResult:
@@ -649,4 +671,4 @@ OPTIONS = (
 )
 
 METHOD = Method("mle", "errors-in-variables maximum likelihood over the exact closed loop", model_based=False,
-                needs_probe=False, options=OPTIONS, solve=_solve, discrete=True)
+                needs_probe=False, options=OPTIONS, solve=_solve, discrete=True, restart=_restarted)
