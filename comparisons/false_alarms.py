@@ -112,10 +112,7 @@ def noise_bound(case, given: bool, model: str = "own") -> float:
     c = case
     ds, system, p = _data("clean", c["gen"], c["plant"], c["design"], c["kind"], c["level"], c["seed"])
     n, m = p.n, p.m
-    factors = np.ones(n + m + 1)
-    if model == "own" and c["kind"] == "per-channel":  # the generator's own draw of the channels' levels
-        rng = gen.rng_for("noise", c["gen"], c["plant"], c["design"], c["kind"], c["level"], c["seed"])
-        factors = rng.permutation(np.geomspace(1 / 3, 3, n + m + 1))
+    factors = _channel_factors(c, n, m) if model == "own" else np.ones(n + m + 1)
     dataset = as_dataset(ds)
     if given:
         dataset = dataset.with_system(system)
@@ -140,14 +137,94 @@ def noise_bound(case, given: bool, model: str = "own") -> float:
 
 
 
-def _bound_or_none(case, given):
-    """:func:`noise_bound` of a refused case, or None where the bound itself cannot be computed."""
+def _channel_factors(case, n, m):
+    """Each channel's noise level over the case's level: the generator's own draw for per-channel noise, else 1."""
+    c = case
+    if c["kind"] != "per-channel":
+        return np.ones(n + m + 1)
+    rng = gen.rng_for("noise", c["gen"], c["plant"], c["design"], c["kind"], c["level"], c["seed"])
+    return rng.permutation(np.geomspace(1 / 3, 3, n + m + 1))  # add_noise's first draw
+
+
+def _clean_trajectories(case):
+    """``([(X, U, xi)], plant)``: the case's noise-free samples (before the generator adds its noise)."""
+    c = case
+    p = gen.plant(c["plant"], c["seed"])
+    if c["gen"] == "ioc-sim" and c["design"] == "own" and p.scenario is not None and c["kind"] == "white":
+        # gen.well_specified's branch with ioc's own noise model (level × each channel's RMS, white)
+        ds = ioc.get_scenario(p.scenario).dataset(seed=c["seed"], noise=0.0)
+        return [(tr.X, tr.U, tr.xi) for tr in ds], p
+    trajs, _ = gen.clean_data(c["gen"], p, c["design"], c["seed"])
+    return [(X, U, xi) for _, X, U, _, xi in trajs], p
+
+
+def utility_bound(case) -> float:
+    """The Cramér–Rao bound of S (relative Frobenius) from the data utility-ls reads: its samples (x, u, ξ) alone.
+
+    :func:`ioc.assess.crlb.utility_information` at the case's true cost and noise-free samples, with
+    the generator's noise as drawn: each channel's level × its RMS (per-channel: × the drawn
+    factor; proportional: × each sample's |value|), AR(1) along time with φ = ``gen.AR_PHI``, and
+    Student t's information per unit variance (2 at 3 dof; the Gaussian model of :func:`noise_bound`
+    gives it 1). Every sample's true (x, u) is a nuisance: no dynamics, as in the regression.
+    Infinite where the information is singular.
+    """
+    from ioc.assess.crlb import utility_information
+
+    trajs, p = _clean_trajectories(case)
+    kind, level = case["kind"], case["level"]
+    n, m = p.n, p.m
+    fac = _channel_factors(case, n, m)
+    nu = gen.T_DOF
+    scale = (nu + 1) / (nu + 3) * nu / (nu - 2) if kind == "student-t" else 1.0
+    info = 0.0
+    for X, U, xi in trajs:
+        if xi is None:
+            continue
+        ok = np.isfinite(xi)
+        X, U, xi = X[ok], U[ok], xi[ok]
+        Y = np.hstack([X, U, xi[:, None]])
+        rms = np.sqrt(np.mean(Y ** 2, axis=0))
+        sd = level * fac * (np.abs(Y) if kind == "proportional" else np.broadcast_to(rms, Y.shape))
+        sd = np.maximum(sd, lk.NOISE_FLOOR * np.maximum(rms, 1e-300))  # a zero sample's proportional noise
+        info = info + utility_information(X, U, p.S, p.R, sd[:, :n], sd[:, n:n + m], sd[:, -1],
+                                          phi=gen.AR_PHI if kind == "ar1" else 0.0, scale=scale)
+    if np.ndim(info) == 0:
+        return float("inf")
+    d = np.sqrt(np.diag(info))
+    if not (d > 0).all():
+        return float("inf")
+    w, V = np.linalg.eigh(info / np.outer(d, d))  # scaled: the entries of S and R differ in size
+    if w.min() <= 1e3 * np.finfo(float).eps * w.max():
+        return float("inf")
+    C = (V / w) @ V.T / np.outer(d, d)
+    ns = n * (n + 1) // 2
+    sdS = np.sqrt(np.clip(np.diag(C)[:ns], 0.0, None))
+    return float(np.linalg.norm(unvech(sdS, n)) / np.linalg.norm(p.S))
+
+
+# the bound a refusal is judged by, beyond the full likelihood's: that of the data the method reads
+METHOD_BOUND = {"utility-ls": utility_bound}
+
+
+def _bound_or_none(case, given, bound=None):
+    """:func:`noise_bound` (or ``bound``) of a refused case, or None where the bound itself cannot be computed."""
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            return noise_bound(case, given)
+            return noise_bound(case, given) if bound is None else bound(case)
     except Exception:  # noqa: BLE001 - a missing bound leaves the refusal counted as a false alarm
         return None
+
+
+def _add_bounds(rec, case, given: bool, backfill: bool = False):
+    """Record a refused noisy well-specified fit's bounds: ``crb_own`` and, for METHOD_BOUND's, ``crb_method``."""
+    if not (rec.get("outcome") == "refused" and case["block"] == "clean" and case["level"] > 0):
+        return rec
+    if not backfill or "crb_own" not in rec:
+        rec["crb_own"] = _bound_or_none(case, given)
+    if case["method"] in METHOD_BOUND and (not backfill or "crb_method" not in rec):
+        rec["crb_method"] = _bound_or_none(case, given, METHOD_BOUND[case["method"]])
+    return rec
 
 
 def run_one(case: dict) -> dict:
@@ -169,9 +246,7 @@ def run_one(case: dict) -> dict:
     except ioc.IOCError as exc:
         rec.update(outcome="refused", error_type=type(exc).__name__, exit=getattr(exc, "exit_code", None),
                    why=" ".join(str(exc).split())[:240], seconds=time.perf_counter() - start)
-        if block == "clean" and case["level"] > 0:
-            rec["crb_own"] = _bound_or_none(case, given is not None)
-        return rec
+        return _add_bounds(rec, case, given is not None)
     except Exception as exc:  # a crash is a defect to report, not a reason to stop the sweep
         rec.update(outcome="crash", error_type=type(exc).__name__, why=" ".join(str(exc).split())[:240],
                    seconds=time.perf_counter() - start)
@@ -253,8 +328,15 @@ def _is_alarm_passed(r):
 
 
 def _justified(r):
-    """Refused where the data's own Cramér–Rao bound of S is at least ``JUSTIFIED``: no estimator could answer."""
-    return r["outcome"] == "refused" and (r.get("crb_own") or 0.0) >= JUSTIFIED
+    """Refused where the Cramér–Rao bound of S is at least ``JUSTIFIED``: no estimator could answer.
+
+    The bound is that of the data's own noise under the full likelihood (``crb_own``), except for the
+    methods of METHOD_BOUND: that of the data the method reads (``crb_method``; for utility-ls its
+    samples (x, u, ξ), without the dynamics), where it was computed. No estimator using those inputs could answer.
+    """
+    bound = r.get("crb_method") if r["case"]["method"] in METHOD_BOUND else None
+    bound = r.get("crb_own") if bound is None else bound
+    return r["outcome"] == "refused" and (bound or 0.0) >= JUSTIFIED
 
 
 def _check_only(r):
@@ -664,10 +746,9 @@ def main(argv=None):
     wall = time.perf_counter() - start
     for r in records:  # the record's own fields at top level, the case's under "case"
         r.setdefault("outcome", "crash" if r.get("status") == "error" else None)
-        if (args.table_only and r["outcome"] == "refused" and "crb_own" not in r and r["case"]["block"] == "clean"
-                and r["case"]["level"] > 0):  # records of a run before the bound was recorded
-            r["crb_own"] = _bound_or_none(r["case"], r["case"]["method"] in MODEL_BASED
-                                          or bool(r["case"].get("give_system")))
+        if args.table_only:  # records of a run before the bounds were recorded
+            _add_bounds(r, r["case"], r["case"]["method"] in MODEL_BASED or bool(r["case"].get("give_system")),
+                        backfill=True)
     text, js = summarize(records, methods)
     root = Path(__file__).resolve().parent.parent
     ours = Path(meta["ioc_path"]).resolve() == (root / "ioc").resolve()

@@ -18,7 +18,7 @@ from ..data.model import LinearSystem
 from ..equations import likelihood as lk
 from ..errors import InputError, NotIdentifiableError
 
-__all__ = ["crlb", "crlb_covariance", "cost_of"]
+__all__ = ["crlb", "crlb_covariance", "cost_of", "utility_information"]
 
 
 
@@ -258,3 +258,102 @@ def _deviations(dataset, cost, given, hold: str, cross: bool):
     if cross:
         point = dataclasses.replace(point, xi_offset=None)
     return point.shift(dataset)
+
+
+def utility_information(X, U, S, R, sx, su, sxi, *, phi: float = 0.0, scale: float = 1.0) -> np.ndarray:
+    """Fisher information of ``(vech S, vech R)`` in one trajectory's utility samples, the true states unknown.
+
+    The data model of the utility regression (``utility-ls``, docs/design.md §3.5), which does not use
+    the dynamics: ``x = x⁰ + e_x``, ``u = u⁰ + e_u``, ``ξ = x⁰'Sx⁰ + u⁰'Ru⁰ + e_ξ``, with every
+    sample's true ``(x⁰, u⁰)`` a nuisance parameter (errors in variables) and Gaussian noise,
+    independent between channels. Eliminating the nuisance (a Schur complement; Woodbury) leaves
+    ``Φ' (Σ_ξ + G Σ_z G')⁻¹ Φ``, with ``Φ`` the utility's features (the rows of
+    :func:`~ioc.core.linalg.utility_features`) and ``G`` the block diagonal of the rows
+    ``g_k = ∂ξ/∂(x⁰, u⁰) = 2 (S x⁰_k, R u⁰_k)``. With white noise each sample contributes
+    ``φ_k φ_k' / (σ_ξk² + g_k' Σ_zk g_k)`` (Sherman–Morrison); with AR(1) noise of coefficient
+    ``phi`` in every channel (stationary start) the joint information is whitened along time and
+    its banded nuisance block solved.
+
+    Parameters
+    ----------
+    X, U : ndarray, shapes (N, n), (N, m)
+        The true states and inputs of the samples (the point at which the bound is evaluated).
+    S, R : ndarray
+        The true cost.
+    sx, su, sxi : array_like
+        Noise standard deviations: scalars, per channel (``(n,)``, ``(m,)``), or per sample and
+        channel (``(N, n)``, ``(N, m)``, ``(N,)``).
+    phi : float
+        The AR(1) coefficient of every channel's noise along the samples (0: white).
+    scale : float
+        A factor on the whole information: the Fisher information of the noise's distribution per
+        unit variance (1 for Gaussian noise; ``(ν + 1) / (ν + 3) · ν / (ν − 2)`` for Student t with
+        ``ν`` degrees of freedom, independent samples).
+
+    Returns
+    -------
+    ndarray, shape (p, p)
+        ``p = n(n+1)/2 + m(m+1)/2``; summed over trajectories and inverted, the Cramér–Rao
+        covariance of any unbiased estimate that reads the utility samples alone.
+
+    Examples
+    --------
+    One state, one input, white noise: each sample's weight is ``1 / (σ_ξ² + 4 s²x² σ_x² + 4 r²u² σ_u²)``.
+
+    >>> import numpy as np
+    >>> from ioc.assess.crlb import utility_information
+    >>> X, U = np.array([[1.0], [2.0]]), np.array([[1.0], [0.0]])
+    >>> info = utility_information(X, U, np.eye(1), np.eye(1), 0.1, 0.1, 0.1)
+    >>> w = 1 / (0.01 + 4 * np.array([1.0, 4.0]) * 0.01 + 4 * np.array([1.0, 0.0]) * 0.01)
+    >>> bool(np.allclose(info, [[w[0] + 16 * w[1], w[0]], [w[0], w[0]]]))
+    True
+    """
+    from ..core.linalg import utility_features, vech_size
+
+    X, U = np.atleast_2d(np.asarray(X, float)), np.atleast_2d(np.asarray(U, float))
+    N, n, m = X.shape[0], X.shape[1], U.shape[1]
+    pn = vech_size(n)
+    F = np.empty((N, pn + vech_size(m)))
+    utility_features(X, F[:, :pn])
+    utility_features(U, F[:, pn:])
+    G = 2 * np.hstack([X @ S, U @ R])  # ∂ξ/∂(x⁰, u⁰), S and R symmetric
+    sz = np.hstack([np.broadcast_to(np.asarray(sx, float), (N, n)), np.broadcast_to(np.asarray(su, float), (N, m))])
+    sxi = np.broadcast_to(np.asarray(sxi, float), (N,))
+    if phi == 0.0:
+        w = 1.0 / (sxi ** 2 + np.sum((sz * G) ** 2, axis=1))
+        return scale * sym(F.T @ (w[:, None] * F))
+    return scale * _ar1_utility_information(F, G, sz, sxi, phi)
+
+
+def _ar1_utility_information(F, G, sz, sxi, phi):
+    """:func:`utility_information` under AR(1) noise: the joint information, its nuisance block eliminated."""
+    from scipy import sparse
+    from scipy.sparse.linalg import splu
+
+    N, q = G.shape
+    # Γ⁻¹ of a stationary unit AR(1) (Prais–Winsten's P'P): tridiagonal, 1/c² inside, 1 at the ends
+    c2 = 1 - phi ** 2
+    d0 = np.full(N, (1 + phi ** 2) / c2)
+    d0[[0, -1]] = 1 / c2
+    if N == 1:
+        d0[:] = 1.0
+    d1 = np.full(N - 1, -phi / c2)
+    # the utility channel's weight Wξ = D Γ⁻¹ D, D = diag(1/σ_ξ)
+    wxi0, wxi1 = d0 / sxi ** 2, d1 / (sxi[:-1] * sxi[1:])
+    Wxi = sparse.diags([wxi1, wxi0, wxi1], [-1, 0, 1], format="csr")
+    WF = Wxi @ F
+    I_tt = F.T @ WF
+    # nuisance z⁰ ordered sample by sample (k q + j): G as the (N, N q) block diagonal of its rows
+    rows = np.repeat(np.arange(N), q)
+    cols = np.arange(N * q)
+    Gm = sparse.csr_matrix((G.ravel(), (rows, cols)), shape=(N, N * q))
+    I_zt = Gm.T @ WF
+    # the states' and inputs' own channels: each D_j Γ⁻¹ D_j on its samples k q + j
+    k = np.arange(N)[:, None] * q + np.arange(q)[None, :]
+    diag = d0[:, None] / sz ** 2
+    off = d1[:, None] / (sz[:-1] * sz[1:])
+    own = sparse.coo_matrix((np.concatenate([diag.ravel(), off.ravel(), off.ravel()]),
+                             (np.concatenate([k.ravel(), k[:-1].ravel(), k[1:].ravel()]),
+                              np.concatenate([k.ravel(), k[1:].ravel(), k[:-1].ravel()]))), shape=(N * q, N * q))
+    I_zz = (Gm.T @ Wxi @ Gm + own).tocsc()
+    return sym(I_tt - I_zt.T @ splu(I_zz).solve(np.asarray(I_zt)))
