@@ -158,7 +158,7 @@ def _clean_trajectories(case):
     return [(X, U, xi) for _, X, U, _, xi in trajs], p
 
 
-def utility_bound(case) -> float:
+def utility_bound(case, sigmas=None) -> float:
     """The Cramér–Rao bound of S (relative Frobenius) from the data utility-ls reads: its samples (x, u, ξ) alone.
 
     :func:`ioc.assess.crlb.utility_information` at the case's true cost and noise-free samples, with
@@ -166,7 +166,8 @@ def utility_bound(case) -> float:
     factor; proportional: × each sample's |value|), AR(1) along time with φ = ``gen.AR_PHI``, and
     Student t's information per unit variance (2 at 3 dof; the Gaussian model of :func:`noise_bound`
     gives it 1). Every sample's true (x, u) is a nuisance: no dynamics, as in the regression.
-    Infinite where the information is singular.
+    ``sigmas``: instead, each trajectory's noise standard deviations, ``(N or 1, n + m + 1)``
+    (a redraw's, ``comparisons/utility_gls.py``). Infinite where the information is singular.
     """
     from ioc.assess.crlb import utility_information
 
@@ -177,17 +178,24 @@ def utility_bound(case) -> float:
     nu = gen.T_DOF
     scale = (nu + 1) / (nu + 3) * nu / (nu - 2) if kind == "student-t" else 1.0
     info = 0.0
-    for X, U, xi in trajs:
+    for i, (X, U, xi) in enumerate(trajs):
         if xi is None:
             continue
-        ok = np.isfinite(xi)
-        X, U, xi = X[ok], U[ok], xi[ok]
         Y = np.hstack([X, U, xi[:, None]])
         rms = np.sqrt(np.mean(Y ** 2, axis=0))
-        sd = level * fac * (np.abs(Y) if kind == "proportional" else np.broadcast_to(rms, Y.shape))
+        if sigmas is not None:
+            sd = np.broadcast_to(np.asarray(sigmas[i], float), Y.shape)
+        else:
+            sd = level * fac * (np.abs(Y) if kind == "proportional" else np.broadcast_to(rms, Y.shape))
         sd = np.maximum(sd, lk.NOISE_FLOOR * np.maximum(rms, 1e-300))  # a zero sample's proportional noise
         info = info + utility_information(X, U, p.S, p.R, sd[:, :n], sd[:, n:n + m], sd[:, -1],
                                           phi=gen.AR_PHI if kind == "ar1" else 0.0, scale=scale)
+    return _relative_bound(info, p.S)
+
+
+def _relative_bound(info, S) -> float:
+    """``‖sd(S)‖_F / ‖S‖_F`` of the inverse of ``info`` (vech S first); infinite where it is singular."""
+    n = S.shape[0]
     if np.ndim(info) == 0:
         return float("inf")
     d = np.sqrt(np.diag(info))
@@ -197,9 +205,8 @@ def utility_bound(case) -> float:
     if w.min() <= 1e3 * np.finfo(float).eps * w.max():
         return float("inf")
     C = (V / w) @ V.T / np.outer(d, d)
-    ns = n * (n + 1) // 2
-    sdS = np.sqrt(np.clip(np.diag(C)[:ns], 0.0, None))
-    return float(np.linalg.norm(unvech(sdS, n)) / np.linalg.norm(p.S))
+    sdS = np.sqrt(np.clip(np.diag(C)[:n * (n + 1) // 2], 0.0, None))
+    return float(np.linalg.norm(unvech(sdS, n)) / np.linalg.norm(S))
 
 
 # the bound a refusal is judged by, beyond the full likelihood's: that of the data the method reads
@@ -472,9 +479,13 @@ def summarize(records, methods):
            "misspecification checks); 'check only' = passed, but a misspecification check failed. "
            f"Goal: at most {100 * GOAL:.0f} % at the certificate's "
            "level 0.01. Justified = refused where even the Cramér–Rao bound of S under the data's own noise "
-           f"(AR(1) whitened, per-channel levels as drawn; `noise_bound`) is ≥ {100 * JUSTIFIED:.0f} % of S: the "
-           "data cannot determine S, and a refusal is the right answer; the next column counts the false alarms "
-           "without them. Unconverged = returned with converged=False; precision-only = certificate passed, "
+           f"(AR(1) whitened, per-channel levels as drawn; `noise_bound`, recorded as `crb_own`) is ≥ "
+           f"{100 * JUSTIFIED:.0f} % of S: the data cannot determine S, and a refusal is the right answer; for "
+           "utility-ls the bound is instead that of the data it reads, its samples (x, u, ξ) without the dynamics "
+           "(every sample's true x, u unknown, the same noise; `utility_bound`, recorded as `crb_method`), so a "
+           "refusal counts as justified where no estimator using utility-ls's inputs could determine S to "
+           f"{100 * JUSTIFIED:.0f} %. The next column counts the false alarms without the justified refusals. "
+           "Unconverged = returned with converged=False; precision-only = certificate passed, "
            "converged=False set only by the precision note (before design §9); success (where the result has it) = "
            "converged and certificate passed. Silent wrong = converged, passed, error > 5 % (and, last "
            "column, also beyond 3× the stated precision, silent_wrong.py's rule). "
