@@ -10,7 +10,10 @@ three short trajectories, two long ones) and five noise kinds (white, AR(1)
 of each channel's RMS. Every dataset is fitted by every method (``ioc.fit(data, method,
 system=..., seed=k)``; the model-based ones get the true system, the model-free ones none unless
 ``--give-system``). A run is a **false alarm** when it is refused (an ``ioc.IOCError``) or its
-certificate fails: nothing is misspecified. Also recorded: ``converged`` (and whether only the
+certificate fails: nothing is misspecified. A refused noisy fit also records the Cramér–Rao bound of S
+under the data's own noise (``crb_own``, the full likelihood) and, for utility-ls, that of the samples
+(x, u, ξ) it reads without the dynamics (``crb_method``); the tables set apart the refusals where the bound
+is at least ``JUSTIFIED`` of S. Also recorded: ``converged`` (and whether only the
 precision note unset it), the failed checks with their value/tolerance ratios, S and R errors
 (relative Frobenius, raw, and after fixing the scale by tr R), the stated precision, and with
 ``--uncertainty`` the coverage of the 95 % intervals of the distinct S and R entries and the
