@@ -260,3 +260,27 @@ def test_median_is_numpys_to_the_bit(seed):
         rows = np.ascontiguousarray(a.T)
         want = np.median(rows, axis=1)
         assert np.array_equal(median(rows, axis=1, overwrite_input=True), want, equal_nan=True)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_states_and_input_read_together_are_each_read_alone(seed):
+    # NoiseSamples.records reads [X, W] in one pass and splits the record: each column's reading, its
+    # coloured-noise fit included, is that column's alone (white and AR(1) noise, noise-free columns)
+    from ioc.statistics.noise import _channel_records, _split_record
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(6000) * 0.01
+    X = np.column_stack([_signal(t), np.cos(0.7 * t)])
+    W = np.sin(0.9 * t)[:, None] + 0.3 * np.cos(2.3 * t)[:, None]
+    e = rng.standard_normal((t.size, 4))
+    for j in range(1, t.size):  # AR(1) noise of coefficient 0.8 on the second state and the input
+        e[j, [1, 3]] = 0.8 * e[j - 1, [1, 3]] + 0.6 * e[j, [1, 3]]
+    X = X + np.array([1e-2, 3e-3, 0.0]) * e[:, :3]
+    W = W + 2e-3 * e[:, 3:]
+    together = _split_record(_channel_records(t, np.hstack([X, W]))[0], X.shape[1])
+    for got, Y in zip(together, (X, W)):
+        best, fit = _channel_records(t, Y)[0]
+        np.testing.assert_allclose(got[0], best, rtol=1e-12, atol=0)
+        assert set(got[1]) == set(fit) and np.array_equal(got[1]["cols"], fit["cols"])
+        for key in set(fit) - {"cols"}:
+            np.testing.assert_allclose(got[1][key], fit[key], rtol=1e-12, atol=0)

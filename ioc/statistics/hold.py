@@ -190,8 +190,9 @@ class HoldRegressions:
         dW = W[nxt] - W[now]
         rows = np.hstack([Xm, W[now], dW, U[now], dX])
         even = ((np.arange(j0, j1) + g0) // HALF_BLOCK) % 2 == 0  # runs of intervals: their noise telescopes
-        self.ident["even"].add(rows[even])
-        self.ident["odd"].add(rows[~even])
+        # gathered by index: a boolean mask's gather of rows took about three times as long (issue 32)
+        self.ident["even"].add(rows.take(np.flatnonzero(even), axis=0))
+        self.ident["odd"].add(rows.take(np.flatnonzero(~even), axis=0))
         self.probe[:2] += [float(np.sum(W[now] ** 2)), float(np.sum(dW ** 2))]
         c["next_j"] = g0 + t.size - 1
 

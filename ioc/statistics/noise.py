@@ -365,6 +365,24 @@ def _channel_records(t: np.ndarray, Y: np.ndarray) -> list:
     return [(best, _colour_readings(Y) if uniform_grid(t) else None)]
 
 
+def _split_record(record, n: int):
+    """One :func:`_channel_records` record of the columns ``[X, W]`` as the records of ``X`` (its first ``n``
+    columns) and of ``W``: ``(best, fit)`` each, the fit's columns renumbered within their own."""
+    best, fit = record
+    if fit is None:
+        return (best[:n], None), (best[n:], None)
+    out = []
+    for keep, first, own in ((fit["cols"] < n, 0, slice(None, n)), (fit["cols"] >= n, n, slice(n, None))):
+        part = {"level": fit["level"][own], "cols": fit["cols"][keep] - first}
+        for key in ("mu", "cost", "reach"):
+            if key in fit:
+                part[key] = fit[key][:, keep]
+        if "fitted" in fit:
+            part["fitted"] = fit["fitted"][keep]
+        out.append(part)
+    return (best[:n], out[0]), (best[n:], out[1])
+
+
 def _channel_result(records, solved):
     """``(estimate, coloured)`` of a channel set from its records' ``(best, fit)`` and their solved
     ``(level, phi)`` (:func:`_colour_solve`): the median over the records."""
@@ -723,8 +741,11 @@ class NoiseSamples:
         ``(best, fit, floor)`` of the states, of the input and of the utility (:func:`_channel_records`; ``floor``
         the quantisation noise)."""
         segs = self._joined(self.parts)
-        x = [(*_channel_records(t, X)[0], quantisation_noise(X)) for t, X, _, _ in segs]
-        u = [(*_channel_records(t, W)[0], quantisation_noise(U)) for t, _, W, U in segs]
+        # the states and the input on one time grid: one pass over the segment's differences, not two (each
+        # column is read alone; about a fifth of the noise estimate's CPU at 10⁶ samples, issue 32)
+        both = [_split_record(_channel_records(t, np.hstack([X, W]))[0], X.shape[1]) for t, X, W, _ in segs]
+        x = [(*rx, quantisation_noise(X)) for (rx, _), (_, X, _, _) in zip(both, segs)]
+        u = [(*ru, quantisation_noise(U)) for (_, ru), (_, _, _, U) in zip(both, segs)]
         xi = []
         if self.q >= ORDERS[0] + 3:
             xi = [(*_channel_records(t, v)[0], quantisation_noise(v)) for t, v, _, _ in self._joined(self.uparts)]
