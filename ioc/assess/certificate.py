@@ -27,7 +27,8 @@ answer). A figure fails beyond the ``1 - level/k`` quantile of its null distribu
 figures tested: the certificate fails on well-specified data at most at ``level``), plus the
 estimated quadrature error (the move the quadrature-corrected rows make, :data:`QUAD_MARGIN`
 times) and the arithmetic's floor (rounding at the conditioning of the gain regression, the
-solver's stopping tolerance). No random draw enters: the verdict does not depend on a seed.
+solver's stopping tolerance; the figures that read the data alone, the system and specification
+figures, take the rounding only, so every method fitting the same data gets their verdict). No random draw enters: the verdict does not depend on a seed.
 
 **Linear policy** (against the data's noise model): the expert's input must be a linear function of
 the state (the gain regression's residual against the input and state noise: saturation,
@@ -94,6 +95,12 @@ EIV_MARGIN = 3.0
 SYSTEM_MARGIN = EIV_MARGIN - 1.0
 #: The specification tests (regressions on the data alone: replicated over the same groups, without refits).
 _SPECIFICATION = ("linear-policy", "utility-fit")
+#: The figures that read the data alone, not the answer (the given system against the data's estimate, and the
+#: specification tests): their floor is the arithmetic's, never the solver's accuracy, which bounds how far the
+#: answer is from its own fixed point and so moves only the figures evaluated at the answer. An iteration's
+#: noisy verification residual there (hippocampal: 0.3-0.6 at 1 %, times the conditioning) made a floor of
+#: 10-30 on a linear-policy figure of 0.4, and the same data's misfit certified (docs/design.md §4.5).
+_DATA_ONLY = _SPECIFICATION + ("system",)
 #: The figures the gate applies to (those the re-noised statistics carry; the specification tests' is
 #: the random part of their antithetic pair).
 _GATED = ("gain", "utility", "fixed-point", "system")
@@ -548,7 +555,8 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             else 1.0
     # the Riccati re-solve and the least squares each lose up to ~1e3·eps times the conditioning (design §4.5)
     # an iteration stopped at relative step ``tol`` is that far from its fixed point, amplified alike
-    floor = (1e3 * _EPS * np.sqrt(n * m) + accuracy) * max(cond, 1.0)
+    rounding = 1e3 * _EPS * np.sqrt(n * m) * max(cond, 1.0)
+    floor = rounding + accuracy * max(cond, 1.0)
 
     figs = _Figures(problem, spec, stats, S, R, K_hat)
     base = figs.base
@@ -700,6 +708,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
         # the floor in the metric's units: the figure's own size at relative rounding
         size = 1.0 if metric is None else float(np.sqrt(max(np.trace(metric), _TINY))) * figs.magnitude[k]
         scatter = min(metric_size(offset[k], metric), ITERATION_SCATTER * size) if k in offset else 0.0
+        floor_k = rounding if k in _DATA_ONLY else floor  # (the same for every method fitting these data)
         allowance = EIV_MARGIN * metric_size(eiv[k], metric) if k in eiv else 0.0
         if k == "system" and k in eiv:
             # the data's estimate of [A B] is biased by their noise, by about what fresh noise adds (in
@@ -710,12 +719,12 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
         max_dof = None
         if k == "linear-policy" and policy_design is not None:
             cov, max_dof = cov / policy_design[0], policy_design[1]
-        tests[k] = quadratic_test(d, cov, df, share, metric, bias[k], floor * size + scatter + allowance, max_dof)
+        tests[k] = quadratic_test(d, cov, df, share, metric, bias[k], floor_k * size + scatter + allowance, max_dof)
         if k == "system":
             system_d, system_se = d, np.sqrt(np.maximum(np.diag(cov), 0.0))  # each entry against its own spread
         if k in effect or k in spec_effect:
             gate = GROSS * metric_size(effect[k] if k in effect else spec_effect[k], metric) + tests[k].bias \
-                + floor * size + scatter + allowance
+                + floor_k * size + scatter + allowance
             if gate < tests[k].tolerance:
                 tests[k] = replace(tests[k], tolerance=gate)
 
