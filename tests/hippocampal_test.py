@@ -2,6 +2,7 @@
 
 import json
 import re
+import warnings
 
 import control
 import numpy as np
@@ -810,16 +811,58 @@ def test_discrete_policy_iteration_on_window_moments_runs_more_than_one_step():
     assert relative_error(K, truth["K"]) <= 1e-9
 
 
-def test_a_noisy_least_squares_outside_the_cones_is_flagged_not_certified():
-    """Paper-regime draw (4, 2, 30) at 1 % noise: the batch LS at K = K̂ has an indefinite S; its projection
-    passed the noisy verification and the certificate with an S error of 1.0 (a stated precision of 18 %)."""
+@pytest.mark.parametrize("seed", [0, 3, 4])
+def test_a_noisy_least_squares_outside_the_cones_is_solved_on_them(seed):
+    """Paper-regime draw (4, 2, 30) at 1 % noise, the first three noise seeds whose batch LS at K = K̂ has an
+    indefinite S (seeds 1, 2 are refused for their precision): the least squares constrained to S ⪰ 0, R ≻ 0
+    is a converged solve, inside the cones, and its certificate fails or its error is within 3x its stated
+    precision (its eigenvalue-floored projection was returned unconverged, 0.38-0.42 off at a stated 8-22 %)."""
     from ioc.data.scenarios import random_scenario
 
-    ds = random_scenario(4, 2, 30, utility="expert", unstable=False).dataset(0, noise=0.01)
-    res = ioc.fit(ds, "hippocampal")
-    assert not res.converged and not res.success
-    assert res.diagnostics["start_outside_cones"] > 1e-6
-    assert any("outside the cones" in w for w in res.warnings)
+    sc = random_scenario(4, 2, 30, utility="expert", unstable=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = ioc.fit(sc.dataset(seed, noise=0.01), "hippocampal", seed=seed)
+    d = res.diagnostics
+    assert d["start_outside_cones"] > 1e-6 and d["start_constrained"]
+    assert res.converged
+    assert np.linalg.eigvalsh(res.S).min() >= -1e-9 * np.abs(res.S).max() and np.linalg.eigvalsh(res.R).min() > 0
+    error = relative_error(res.S, sc.truth()["S"])
+    assert not res.certificate.passed or error <= 3 * res.certificate.precision["S"]
+
+
+def test_the_cone_least_squares_solves_its_problem():
+    """cone_lstsq: inside the cones it is the least squares; outside, a feasible point no worse than the
+    eigenvalue-floored projection of the least squares and optimal (no feasible direction lowers it)."""
+    from ioc.core.linalg import eig_floor, unvech, vech
+    from ioc.methods.cone import cone_lstsq
+
+    rng = np.random.default_rng(1)
+    M = rng.standard_normal((30, 9))  # θ = [free (3), vech S (3), vech R (3)], 2x2 blocks
+    blocks = [(3, 2, 0.0), (6, 2, 1e-8)]
+    inside = np.concatenate([rng.standard_normal(3), vech(np.diag([1.0, 2.0])), vech(np.diag([1.0, 0.5]))])
+    theta, _ = cone_lstsq(M, M @ inside, blocks)
+    assert np.allclose(theta, inside, atol=1e-6)
+    outside = inside.copy()
+    outside[3:6] = vech(np.array([[1.0, 0.0], [0.0, -2.0]]))
+    b = M @ outside + 0.1 * rng.standard_normal(30)
+    theta, _ = cone_lstsq(M, b, blocks)
+    S, R = unvech(theta[3:6], 2), unvech(theta[6:9], 2)
+    assert np.linalg.eigvalsh(S).min() >= -1e-9 and np.linalg.eigvalsh(R).min() > 0
+
+    def f(t):
+        return float(np.sum((M @ t - b) ** 2))
+
+    free = np.linalg.lstsq(M, b, rcond=None)[0]
+    proj = free.copy()
+    proj[3:6] = vech(eig_floor(unvech(free[3:6], 2))[0])
+    proj[6:9] = vech(eig_floor(unvech(free[6:9], 2), 1e-8)[0])
+    assert f(theta) <= f(proj) + 1e-9
+    for _ in range(20):  # feasible trial points along random directions: none is better beyond rounding
+        trial = theta + 1e-3 * rng.standard_normal(9)
+        trial[3:6] = vech(eig_floor(unvech(trial[3:6], 2))[0])
+        trial[6:9] = vech(eig_floor(unvech(trial[6:9], 2), 1e-8)[0])
+        assert f(trial) >= f(theta) - 1e-7 * max(f(theta), 1.0)
 
 
 def test_a_probe_at_the_quadratures_resolution_is_fitted_however_long_the_record():

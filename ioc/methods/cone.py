@@ -6,14 +6,14 @@ import time
 
 import numpy as np
 
-from ..core.linalg import sym, triu, unvech, vech_size
+from ..core.linalg import eig_floor, sym, triu, unvech, vech, vech_size
 from ..errors import InputError, SolverError
 
 __all__ = ["MEMBER_RULE", "RESIDUAL_RULE", "PRIESS_RULES", "check_priess", "CLARABEL_OPTIONS", "PSD_RTOL",
            "split_theta", "psd_clean", "cones_ok",
            "invalid_cost_note", "cost_variables", "member_objective", "solve_problem", "check_R_fixed",
            "fixed_R_warning", "user_factors", "user_rescale", "FEASIBLE", "MODEL_RTOL", "SDP_CLARABEL_OPTIONS",
-           "stable_loop"]
+           "stable_loop", "cone_lstsq"]
 
 #: How each normalisation picks one member of an undetermined family (for the warning); every
 #: matrix in the user's units.
@@ -51,6 +51,42 @@ MODEL_RTOL = 1e-9
 #: progress"), and a static regularisation of 1e-7 instead of 1e-8: with the default, the first Newton
 #: step fails on the larger Priess problems (docs/design.md §3.3).
 SDP_CLARABEL_OPTIONS = {"static_regularization_constant": 1e-7}
+
+
+def cone_lstsq(M, b, blocks, solver=None, method="hippocampal"):
+    """Least squares ``min ‖M θ - b‖`` with symmetric blocks of ``θ`` in cones: ``(θ, status)``.
+
+    ``blocks``: ``(offset, k, floor)`` per block, ``vech`` of a k×k symmetric matrix at ``θ[offset:]``
+    constrained to ``⪰ floor·I``; the other entries of ``θ`` are free. A convex problem with one minimiser
+    where ``M`` has full column rank, solved by a cone program (CVXPY with Clarabel, imported here) on the
+    columns scaled to unit norm and the rows compressed by QR (its data near one whatever the units). The
+    blocks of the returned ``θ`` are the program's, floored onto their cones (its rounding). ``θ`` is None
+    where the solver reports no optimum.
+    """
+    import cvxpy as cp
+
+    M, b = np.asarray(M, float), np.asarray(b, float)
+    c = np.linalg.norm(M, axis=0)
+    c = np.where(c > 0, c, 1.0)
+    Q, T = np.linalg.qr(M / c)
+    beta = Q.T @ b
+    sb = max(float(np.linalg.norm(beta)), np.finfo(float).tiny)  # θ = sb · φ / c: the program's data near one
+    phi = cp.Variable(M.shape[1])
+    constraints, mats = [], []
+    for off, k, floor in blocks:
+        X = cp.Variable((k, k), symmetric=True)
+        iu, ju = triu(k)
+        idx = np.arange(off, off + vech_size(k))
+        constraints += [cp.multiply(1.0 / c[idx], phi[idx]) == X[iu, ju], X >> (floor / sb) * np.eye(k)]
+        mats.append((idx, floor, X))
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(T @ phi - beta / sb)), constraints)
+    status, _ = solve_problem(prob, solver, method=method)
+    if status not in FEASIBLE or phi.value is None:
+        return None, status
+    theta = sb * np.asarray(phi.value, float) / c
+    for idx, floor, X in mats:
+        theta[idx] = vech(eig_floor(sb * np.asarray(X.value, float), floor)[0])
+    return theta, status
 
 
 def stable_loop(AK, dt) -> bool:

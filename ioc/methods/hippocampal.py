@@ -109,6 +109,7 @@ from ..errors import (
     InputError,
     IOCError,
     NotIdentifiableError,
+    PrecisionWarning,
     SolverError,
     warning_text,
 )
@@ -116,7 +117,7 @@ from ..result import IOCResult
 from ..statistics.gain import gain_from_factor
 from ..statistics.noise import KAPPA
 from . import options as opt
-from .cone import cones_ok, invalid_cost_note
+from .cone import FEASIBLE, cone_lstsq, cones_ok, invalid_cost_note
 from .problem import Method
 
 __all__ = ["DEFAULTS", "METHOD"]
@@ -324,6 +325,9 @@ class _Episodes:
         nzp = np.flatnonzero(np.any(Rf[:, :p] != 0, axis=1))
         self._Rfp = np.ascontiguousarray(Rf[:int(nzp[-1]) + 1 if nzp.size else 0, :p])
         self._extracted = None  # the last batch least squares (its kernel and outputs), which a Newton step reads
+        # noisy data (no cross term): the batch LS constrained to S ⪰ 0, R ≻ 0 where its least squares lies outside
+        # them (:meth:`episode_map`); robust mode sets it where its start is the constrained least squares
+        self.cones = False
         # those compressed paths pay only where they skip enough of the blocks' products: on the paper's F-16
         # (n = 3, 162 flops skipped) their extra calls cost 10 % more an episode; from n = 8 they save 14 % and
         # more (docs/design.md §3.1, *Speed*). A flop count, never a timing
@@ -532,10 +536,29 @@ class _Episodes:
         S, R = unvech(s, self.n), unvech(v[:self.pm], self.m)
         return (S, R, A, b, v, At, r_e, QsA) if full else (S, R)
 
+    def extract_constrained(self, Pc, Kc):
+        """The batch LS of :meth:`extract` constrained to ``S ⪰ 0``, ``R ≻ 0`` (no cross term): ``(S, R)``, or
+        None where the cone program reports no optimum (:func:`ioc.methods.cone.cone_lstsq`)."""
+        A = self._ext_columns(Kc)
+        const = np.vstack([self.Rxe[:, :self.p], self.U[:, :self.p]])  # the S block, window and utility rows
+        M = np.hstack([const, A])
+        R0 = self.extract(Pc, Kc)[1]
+        theta, status = cone_lstsq(M, self._ext_rhs(Pc), _cone_blocks(0, self.p, self.n, self.m, R0))
+        if status not in FEASIBLE or theta is None:
+            return None
+        return unvech(theta[:self.p], self.n), unvech(theta[self.p:self.p + self.pm], self.m)
+
     def episode_map(self, P, K, alpha, Huu=None):
-        """Kernel step and batch LS from a PI result: the next ``(vech S, vech R)`` (with ``vec N``: cross term)."""
+        """Kernel step and batch LS from a PI result: the next ``(vech S, vech R)`` (with ``vec N``: cross term).
+
+        With :attr:`cones` the batch LS is constrained to ``S ⪰ 0``, ``R ≻ 0`` where its least squares lies
+        outside them by more than ``NOISY_CONE_TOL`` (:meth:`extract_constrained`).
+        """
         Pc, Kc = self.gradient_kernel(P, K, alpha, Huu)
-        return _pack(*self.extract(Pc, Kc))
+        cost = self.extract(Pc, Kc)
+        if self.cones and not self.cross and _cone_violation(*cost) > NOISY_CONE_TOL:
+            cost = self.extract_constrained(Pc, Kc) or cost
+        return _pack(*cost)
 
     # -- the derivative of the episode map (robust mode) --------------------------------------------
     def _jacobian_constants(self) -> dict:
@@ -1024,7 +1047,7 @@ CROSS_NO_NEWTON = ("with a cross term the robust mode's Newton search is not imp
                    "the episode map is in (S, R) only)")
 
 
-def gain_tolerance(problem, weight=1.0, cross=False) -> float:
+def gain_tolerance(problem, weight=1.0, cross=False, cones=False) -> float:
     """Relative gain-error tolerance of a fixed point, and its spread: ``max(1e-5, 10 · spread, 3 · quadrature)``
     (``NOISY_TOL_FACTOR = 20`` in place of 10 on noisy data, :func:`is_noisy`).
 
@@ -1037,6 +1060,7 @@ def gain_tolerance(problem, weight=1.0, cross=False) -> float:
     inherits; a gain error that many times larger than either is not explained by the noise.
     ``quadrature`` is the change of that PI gain when the windows are corrected by their estimated
     quadrature error (``Statistics.windows_corrected``): the fixed point inherits that bias too.
+    ``cones``: the batch-LS start constrained to the cones where it lies outside (:func:`_batch_ls_start`).
     """
 
     st = problem.statistics()
@@ -1052,7 +1076,7 @@ def gain_tolerance(problem, weight=1.0, cross=False) -> float:
                                         for g, _ in pairs])))
         if st.utility_count:
             Ru = problem.reduced_cross_utility() if cross else st.utility.total
-            S1, R1, *N1 = _batch_ls_start(st.windows.total, Ru, Ke, weight, cross=cross)
+            S1, R1, *N1 = _batch_ls_start(st.windows.total, Ru, Ke, weight, cross=cross, cones=cones)
             Rf = pe_factor(problem)
 
             def implied(Rr):  # the PI gain of the start's cost on the windows Rr (with its N: an episode's PI)
@@ -1122,10 +1146,12 @@ def pe_factor(problem):
     return compensated_factor(st.windows.total, st.windows_noise) if is_noisy(problem) else st.windows.total
 
 
-def _start_residual(Rf, Rpe, Ru, Ke, weight, alpha, inner, discrete, cross=False):
-    """The batch LS at ``K = K̂`` and its episode's fixed-point residual: ``(F, θ)``, ``F = θ' - θ``."""
-    S1, R1, *N1 = _batch_ls_start(Rf, Ru, Ke, weight, cross=cross)
+def _start_residual(Rf, Rpe, Ru, Ke, weight, alpha, inner, discrete, cross=False, cones=False):
+    """The batch LS at ``K = K̂`` and its episode's fixed-point residual: ``(F, θ)``, ``F = θ' - θ`` (``cones``:
+    both batch least squares constrained to the cones where theirs lie outside, as the fit's)."""
+    S1, R1, *N1 = _batch_ls_start(Rf, Ru, Ke, weight, cross=cross, cones=cones)
     prob = _Episodes(Rf, Ru[:, :-1], -Ru[:, -1], Ke, weight, *inner, discrete, Rpe=Rpe, cross=cross)
+    prob.cones = cones
     P, K, ok, H = prob.policy_iteration(S1, R1, Ke, *N1)
     theta = _pack(S1, R1, *N1)
     return prob.episode_map(P, K, alpha, H) - theta, theta
@@ -1163,13 +1189,14 @@ def residual_tolerance(problem, prob, weight, alpha=AUTO_NEWTON_ALPHA):
     inner = (prob.inner_iterations, prob.inner_tol)
     try:
         cross = prob.cross
-        F0, th0 = _start_residual(prob.Rf, prob.Rpe, prob.Ru, prob.Ke, weight, alpha, inner, prob.discrete, cross)
+        F0, th0 = _start_residual(prob.Rf, prob.Rpe, prob.Ru, prob.Ke, weight, alpha, inner, prob.discrete, cross,
+                                  prob.cones)
         changes = []
         for ps, Kp in _fresh_draws(problem):
             Rr = ps.windows.total
             Rur = problem.with_statistics(ps).reduced_cross_utility() if cross else ps.utility.total
             Fr, _ = _start_residual(Rr, compensated_factor(Rr, st.windows_noise, np.sqrt(2.0)), Rur, Kp,
-                                    weight, alpha, inner, prob.discrete, cross)
+                                    weight, alpha, inner, prob.discrete, cross, prob.cones)
             changes.append(float(np.linalg.norm(Fr - F0) / max(np.linalg.norm(th0), 1e-300)))
         spread = float(np.sqrt(np.mean(np.square(changes))))
     except (_Diverged, np.linalg.LinAlgError, StopIteration, ValueError):  # no measure of the noise: the floor
@@ -1209,13 +1236,39 @@ def residual_weight(Rf, Ru, Ke, windows, samples, cross=False):
     return factor * wn / un
 
 
-def _batch_ls_start(Rf, Ru, Ke, weight=1.0, violation=False, cross=False):
+def _cone_violation(*mats) -> float:
+    """How far symmetric matrices lie outside the PSD cone: the most negative eigenvalue relative to the largest
+    (0 inside), the worst of them."""
+    eig = [np.linalg.eigvalsh(sym(A)) for A in mats]
+    return float(max(max(-e.min(), 0.0) / max(np.abs(e).max(), np.finfo(float).tiny) for e in eig))
+
+
+def _cone_floor(R) -> float:
+    """The floor of ``R ≻ 0`` (:func:`_project`'s): 1e-8 of its largest eigenvalue's size."""
+    return 1e-8 * max(float(np.abs(np.linalg.eigvalsh(sym(R))).max()), np.finfo(float).tiny)
+
+
+def _cone_blocks(offset_S, offset_R, n, m, R):
+    """:func:`ioc.methods.cone.cone_lstsq`'s blocks of ``S ⪰ 0``, ``R ⪰ floor·I`` (:func:`_cone_floor`)."""
+    return [(offset_S, n, 0.0), (offset_R, m, _cone_floor(R))]
+
+
+def _batch_ls_start(Rf, Ru, Ke, weight=1.0, violation=False, cross=False, cones=False):
     """A data-derived start: ``(S, R)`` of the batch LS at the fixed point ``K = K̂`` (eq. 19-21 with
     ``P`` unknown, i.e. the utility-consistent member of the family the windows allow; utility rows
     at ``weight`` relative to plain stacking), projected onto ``S ⪰ 0``, ``R ≻ 0``. ``violation``: also
     how far the least squares lies outside the cones (the most negative eigenvalue of ``S`` or ``R``
-    relative to its largest, 0 inside). ``cross`` (``Ru`` the factor of ``[Fx, Fu, 2 X⊗U, -ξ]``):
-    ``(S, R, N)``, projected onto ``[[S, N], [N', R]] ⪰ 0``, the violation the block's."""
+    relative to its largest, 0 inside) and, where the cone-constrained least squares replaced it, the least
+    squares' own ``(S, R)`` (else None).
+    ``cross`` (``Ru`` the factor of ``[Fx, Fu, 2 X⊗U, -ξ]``): ``(S, R, N)``, projected onto
+    ``[[S, N], [N', R]] ⪰ 0``, the violation the block's.
+
+    ``cones`` (noisy data, no cross term): where the least squares lies outside the cones by more than
+    ``NOISY_CONE_TOL``, the least squares of the same system constrained to ``S ⪰ 0``, ``R ≻ 0``
+    (:func:`ioc.methods.cone.cone_lstsq`; ``P`` free) instead of the projection: the paper's constrained
+    batch LS at ``K = K̂``, the zero-gain-error fixed point of the episode map with its batch LS constrained
+    alike (:attr:`_Episodes.cones`). A least squares inside the cones is its own constrained solution.
+    """
     M, b, _ = _stacked_system(Rf, Ru, Ke, weight, cross)
     theta = np.linalg.lstsq(M, b, rcond=None)[0]
     m, n = Ke.shape
@@ -1223,11 +1276,16 @@ def _batch_ls_start(Rf, Ru, Ke, weight=1.0, violation=False, cross=False):
     S, R = unvech(theta[p:2 * p], n), unvech(theta[2 * p:2 * p + pm], m)
     N = theta[theta.size - n * m:].reshape(n, m) if cross else None
     cost = (S, R) if N is None else (S, R, N)
-    if not violation:
+    if not violation and not cones:
         return _project(*cost)
-    eig = [np.linalg.eigvalsh(sym(A)) for A in ((S, R) if N is None else (np.block([[S, N], [N.T, R]]), R))]
-    out = max(max(-e.min(), 0.0) / max(np.abs(e).max(), np.finfo(float).tiny) for e in eig)
-    return (*_project(*cost), float(out))
+    out = _cone_violation(*((S, R) if N is None else (np.block([[S, N], [N.T, R]]), R)))
+    free = None
+    if cones and not cross and out > NOISY_CONE_TOL:
+        theta_c, _ = cone_lstsq(M, b, _cone_blocks(p, 2 * p, n, m, R))
+        if theta_c is not None:  # else (no optimum reported) the projection, as without cones
+            free, cost = cost, (unvech(theta_c[p:2 * p], n), unvech(theta_c[2 * p:2 * p + pm], m))
+    start = _project(*cost) if free is None else cost
+    return (*start, out, free) if violation else start
 
 
 class _Robust:
@@ -1356,7 +1414,17 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
     when no fixed point reproduces ``K̂``.
     """
     weight = float(opts["utility_weight"])
-    tol_K, spread = gain_tolerance(problem, weight, prob.cross)
+    # noisy data whose least squares lies outside the cones: the least squares constrained to them, and so the
+    # batch LS of its verifying episode and of the tolerances' draws; inside, the constraints are inactive at
+    # the answer and nothing changes. Noise-free data keep the projection and Newton's search
+    outside, free, start = 0.0, None, None
+    try:
+        *start, outside, free = _batch_ls_start(prob.Rf, prob.Ru, prob.Ke, weight, violation=True,
+                                                cross=prob.cross, cones=is_noisy(problem) and not prob.cross)
+    except np.linalg.LinAlgError:
+        pass
+    prob.cones = free is not None
+    tol_K, spread = gain_tolerance(problem, weight, prob.cross, prob.cones)
     res_tol, res_spread = residual_tolerance(problem, prob, weight)
     hist = {k: [] for k in ("S", "R", "P", "K", "gain_error", "step", "alpha", "damping", "kind", "accepted")}
     budget = int(opts["episodes"])
@@ -1364,10 +1432,7 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
     st = problem.statistics()
     alpha = AUTO_NEWTON_ALPHA
     t_loop = time.perf_counter()
-    outside = 0.0
-    try:
-        *start, outside = _batch_ls_start(prob.Rf, prob.Ru, prob.Ke, weight, violation=True, cross=prob.cross)
-    except np.linalg.LinAlgError:
+    if start is None:
         outcome, found, res = "the batch least squares at K = K̂ failed", None, np.nan
     else:
         # a fixed point to the quadrature's resolution, or on noisy data to what their noise explains; there a
@@ -1382,8 +1447,17 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
             found = _identified_state(problem, *start[:2])
     verified = outcome == "converged" and rb.episodes == 1
     # noisy data: a projected least squares is only as good as its verification, which is void when the
-    # noise lets the residual exceed the cost itself
-    unverified_projection = verified and is_noisy(problem) and outside > NOISY_CONE_TOL and res_tol >= 1.0
+    # noise lets the residual exceed the cost itself; the constrained least squares is a solve of its own
+    # (a convex program to its optimum), as the least squares inside the cones is
+    constrained = free is not None and found is not None  # noisy data: no search, the answer is that start
+    unverified_projection = verified and is_noisy(problem) and outside > NOISY_CONE_TOL and res_tol >= 1.0 \
+        and not constrained
+    if constrained:
+        warnings_.append(warning_text(
+            f"{NAME}: the batch least squares at K = K̂ lies outside the cones S ⪰ 0, R ≻ 0 (an eigenvalue of "
+            f"-{outside:.2g} relative to the largest); returned the least squares constrained to them, on their "
+            "boundary (its precision, at least its move from the least squares, and its certificate say how well "
+            "the data determine it)", PrecisionWarning))
     if unverified_projection:
         warnings_.append(warning_text(
             f"{NAME}: the batch least squares at K = K̂ lies outside the cones "
@@ -1459,7 +1533,9 @@ def _fit_robust(problem, prob, S0, R0, opts, tol_, warnings_, base_diag):
         "tol": tol_, "gain_error": rb.gain_err(K_),
         "gain_tolerance": tol_K, "gain_noise_spread": spread, "residual_tolerance": res_tol,
         "residual_noise_spread": res_spread, "noise_compensated": is_noisy(problem),
-        "start_outside_cones": outside,
+        "start_outside_cones": outside, "start_constrained": constrained,
+        # a constrained answer is no more precise than its move from the least squares (the certificate reads it)
+        "free_cost": free if constrained else None,
         "converged": not (unverified_projection or spent),
         "newton_episodes": rb.counts["newton"], "plain_episodes": 0,
         "rejected_episodes": rb.counts["rejected"], "policy_iteration_solves": prob.pi_solves,
@@ -1651,9 +1727,11 @@ def _solve(problem) -> IOCResult:
         S_, R_, P_, K_, N_ = _valid_cost(problem, prob, S_, R_, P_, K_, diagnostics, warnings, N_)
         P_, K_ = _lqr_gain(system, S_, R_, P_, K_, Ke, diagnostics, warnings, prob.K_scale, N_)
         converged = diagnostics.pop("converged")
+        free = diagnostics.pop("free_cost")
         diagnostics["cross"] = cross
         return IOCResult(NAME, S_, R_, P_, K_, converged=converged, iterations=diagnostics["episodes"],
-                         warnings=warnings, diagnostics=diagnostics, history=history, N=N_)
+                         warnings=warnings, diagnostics=diagnostics, history=history, N=N_,
+                         extras={} if free is None else {"free_cost": free})
     a = float(alpha)  # the paper's fixed step (eq. 15)
 
     def gain_err(K):
