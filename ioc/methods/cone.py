@@ -61,7 +61,7 @@ def cone_lstsq(M, b, blocks, solver=None, method="hippocampal"):
     where ``M`` has full column rank, solved by a cone program (CVXPY with Clarabel, imported here) on the
     columns scaled to unit norm and the rows compressed by QR (its data near one whatever the units). The
     blocks of the returned ``θ`` are the program's, floored onto their cones (its rounding). ``θ`` is None
-    where the solver reports no optimum.
+    where the solver reports no optimum or fails.
     """
     import cvxpy as cp
 
@@ -80,7 +80,10 @@ def cone_lstsq(M, b, blocks, solver=None, method="hippocampal"):
         constraints += [cp.multiply(1.0 / c[idx], phi[idx]) == X[iu, ju], X >> (floor / sb) * np.eye(k)]
         mats.append((idx, floor, X))
     prob = cp.Problem(cp.Minimize(cp.sum_squares(T @ phi - beta / sb)), constraints)
-    status, _ = solve_problem(prob, solver, method=method)
+    try:
+        status, _ = solve_problem(prob, solver, method=method)
+    except SolverError as exc:  # the solver's own failure: no optimum, as a status says
+        return None, getattr(exc, "status", "solver_error")
     if status not in FEASIBLE or phi.value is None:
         return None, status
     theta = sb * np.asarray(phi.value, float) / c

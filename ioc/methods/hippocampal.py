@@ -69,7 +69,11 @@ its gain error within ``NOISY_TOL_FACTOR`` times the compensated PI gain's chang
 residual within as many times the change of the whole start's residual there (:func:`residual_tolerance`).
 A start that fails is refused: no Newton search, which would trade the PI's noise (far above ``K̂``'s) for a
 cost away from the data's least squares. A verified start whose certificate fails is returned flagged, as
-oneshot returns the same cost. Noise-free data take none of these paths.
+oneshot returns the same cost. Where the data's least squares lies outside the cones (no cross term), the
+start is the least squares constrained to ``S ⪰ 0``, ``R ≻ 0`` (:func:`ioc.methods.cone.cone_lstsq`), and the
+batch LS of its verifying episode and of the tolerances' draws is constrained alike: a converged solve of the
+constrained problem, whose stated precision is at least its move from the least squares
+(``extras["free_cost"]``, as oneshot's). Noise-free data take none of these paths.
 
 **A cross term** (``cross=True``, docs/design.md §3.7): the cost ``x'Sx + 2x'Nu + u'Ru``. Policy evaluation
 takes ``N`` (continuous: ``-2<Ixu, N>`` on the right, the unknown still ``K⁺``; discrete: the stage cost
@@ -117,7 +121,7 @@ from ..result import IOCResult
 from ..statistics.gain import gain_from_factor
 from ..statistics.noise import KAPPA
 from . import options as opt
-from .cone import FEASIBLE, cone_lstsq, cones_ok, invalid_cost_note
+from .cone import cone_lstsq, cones_ok, invalid_cost_note
 from .problem import Method
 
 __all__ = ["DEFAULTS", "METHOD"]
@@ -543,8 +547,8 @@ class _Episodes:
         const = np.vstack([self.Rxe[:, :self.p], self.U[:, :self.p]])  # the S block, window and utility rows
         M = np.hstack([const, A])
         R0 = self.extract(Pc, Kc)[1]
-        theta, status = cone_lstsq(M, self._ext_rhs(Pc), _cone_blocks(0, self.p, self.n, self.m, R0))
-        if status not in FEASIBLE or theta is None:
+        theta, _ = cone_lstsq(M, self._ext_rhs(Pc), _cone_blocks(0, self.p, self.n, self.m, R0))
+        if theta is None:
             return None
         return unvech(theta[:self.p], self.n), unvech(theta[self.p:self.p + self.pm], self.m)
 
