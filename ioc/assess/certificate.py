@@ -28,7 +28,8 @@ figures tested: the certificate fails on well-specified data at most at ``level`
 estimated quadrature error (the move the quadrature-corrected rows make, :data:`QUAD_MARGIN`
 times) and the arithmetic's floor (rounding at the conditioning of the gain regression, the
 solver's stopping tolerance; the figures that read the data alone, the system and specification
-figures, take the rounding only, so every method fitting the same data gets their verdict). No random draw enters: the verdict does not depend on a seed.
+figures, take the rounding only, so every method fitting the same data gets their verdict).
+No random draw enters: the verdict does not depend on a seed.
 
 **Linear policy** (against the data's noise model): the expert's input must be a linear function of
 the state (the gain regression's residual against the input and state noise: saturation,
