@@ -638,11 +638,14 @@ def test_the_batch_least_squares_reuses_only_its_own_kernel():
 
 def test_the_robust_fit_is_the_same_with_either_newton_step(monkeypatch):
     """Issue 32: the draw (6, 1, 2104) takes Newton steps; solved matrix-free or by the dense Jacobian, the
-    fit ends at the same cost, with the same convergence and the same episodes."""
+    fit converges to the same cost. The two paths' rounding differs (and with the BLAS's thread count), so
+    their iteration counts may too (12 against 19 on one thread, 8 against 8 on two): what must agree is
+    the answer, to far within its own distance from the true cost (the quadrature's, about 2e-6)."""
     from ioc.data.scenarios import random_scenario
     from ioc.methods import hippocampal
 
-    ds = random_scenario(6, 1, 2104).dataset()
+    sc = random_scenario(6, 1, 2104)
+    ds = sc.dataset()
     fits = {}
     for solver, budget in (("krylov", 1e9), ("dense", 0.0)):
         monkeypatch.setattr(hippocampal._Episodes, "_step_costs", lambda self, b=budget: (b, 0.0, 1.0))
@@ -651,8 +654,11 @@ def test_the_robust_fit_is_the_same_with_either_newton_step(monkeypatch):
     kry, den = fits["krylov"], fits["dense"]
     assert kry.diagnostics["newton"]["steps"]["krylov_steps"] > 0 == kry.diagnostics["newton"]["steps"]["dense_steps"]
     assert den.diagnostics["newton"]["steps"]["krylov_steps"] == 0 < den.diagnostics["newton"]["steps"]["dense_steps"]
-    assert kry.converged == den.converged and kry.iterations == den.iterations
-    assert relative_error(kry.S, den.S) <= 1e-10 and relative_error(kry.R, den.R) <= 1e-10
+    assert kry.converged and den.converged
+    truth = sc.truth()
+    for key in ("S", "R"):
+        off = min(relative_error(getattr(f, key), truth[key]) for f in (kry, den))
+        assert relative_error(getattr(kry, key), getattr(den, key)) <= 1e-3 * max(off, 1e-12), key
 
 
 @pytest.mark.parametrize("name", ["dc-servo-200hz", "dc-servo-200hz-expert-utility", "two-mass-100hz"])
