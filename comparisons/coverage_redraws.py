@@ -30,12 +30,16 @@ Per cell and entry group (S's diagonal, S's off-diagonal, R) it reports
 ``std / spread`` near 1 with a low coverage points at the quantile or at a bias, and a low
 ``std / spread`` at the sandwich itself; its group split says where the width is put.
 
+``--without-bias`` adds the same table with the certificate's bias part taken out of every fit's ``std``
+(:func:`without_bias`: ``sqrt(std² - bias²)`` at the same quantile), so that one run measures a method's
+intervals with and without the bias term on the same fits.
+
 Usage::
 
     python comparisons/coverage_redraws.py --quick
     python comparisons/coverage_redraws.py [--methods LIST] [--kinds LIST] [--cells METHOD:KIND,...]
-        [--grid sweep|fixed] [--seeds S] [--designs N] [--draws R] [--level L] [--no-certify] [--jobs J]
-        [--out DIR]
+        [--grid sweep|fixed] [--seeds S] [--designs N] [--draws R] [--level L] [--no-certify] [--without-bias]
+        [--jobs J] [--out DIR]
 
 writes ``OUT/coverage.md`` (the table) and ``OUT/runs.jsonl`` (one line per fit, appended as it
 finishes; a rerun with the same ``--out`` reuses the fits it finds there; each fit's record holds its
@@ -150,6 +154,25 @@ def run_design(group: list) -> list:
     return [run_one(c) for c in group]
 
 
+def without_bias(rec: dict) -> dict:
+    """``rec`` with the certificate's bias part taken out of its ``std`` and intervals (a copy; as is without one).
+
+    The stated ``std`` is ``sqrt(spread² + bias²)`` and the interval ``estimate ± q·std``: the spread part
+    alone, ``sqrt(std² - bias²)``, at the same quantile ``q`` (Student's t at the entry's dof, else the
+    normal one) is what the fit states without the bias term.
+    """
+    if "estimate" not in rec or rec.get("bias") is None:
+        return rec
+    from ioc.core.distributions import student_quantile
+
+    est, std, bias = (np.asarray(rec[k], float) for k in ("estimate", "std", "bias"))
+    dof = np.array([np.nan if d is None else d for d in (rec.get("dof") or [None] * est.size)], float)
+    q = np.where(np.isfinite(dof), student_quantile(0.975, np.where(np.isfinite(dof), dof, 1.0)), Z95)
+    spread = np.sqrt(np.clip(np.square(std) - np.square(bias), 0.0, None))
+    return {**rec, "std": spread.tolist(), "lower": (est - q * spread).tolist(), "upper": (est + q * spread).tolist(),
+            "bias": None}
+
+
 def _key(c):
     return (c["method"], c["kind"], tuple(c["design"]), c["draw"], c["level"])
 
@@ -229,6 +252,8 @@ def main(argv=None):
     ap.add_argument("--out", default="results/coverage_redraws")
     ap.add_argument("--no-certify", action="store_true",
                     help="fit without the certificate (faster; the intervals then hold no bias estimate)")
+    ap.add_argument("--without-bias", action="store_true",
+                    help="also the table with the bias part taken out of each fit's std (the same fits)")
     ap.add_argument("--quick", action="store_true", help="oneshot and utility-ls, white and AR(1), 1 design × 8")
     args = ap.parse_args(argv)
     methods = [m for m in args.methods.split(",") if m]
@@ -278,7 +303,11 @@ def main(argv=None):
                 records.append(rec)
             fh.flush()
     keys = {_key(c) for c in wanted}
-    text = table([r for r in records if _key(r) in keys], methods, kinds)
+    mine = [r for r in records if _key(r) in keys]
+    text = table(mine, methods, kinds)
+    if args.without_bias:
+        stripped = [without_bias(r) for r in mine]
+        text += "\n\nWithout the bias part of std (the same fits):\n\n" + table(stripped, methods, kinds)
     (out / "coverage.md").write_text(text + "\n")
     print(text)
     return 0

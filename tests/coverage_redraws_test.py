@@ -93,3 +93,24 @@ def test_sdp_intervals_hold_the_errors_in_variables_bias_under_heavy_tailed_nois
     assert k >= 3, k
     assert np.mean(np.square(z)) <= chi2.ppf(0.999, k) / k, np.round(z, 2)
     assert k - sum(covered) <= binom.ppf(0.999, k, 0.05), covered
+
+
+def test_without_bias_takes_the_bias_part_out_of_the_std_at_the_same_quantile():
+    # a record as run_one writes it: std = sqrt(spread² + bias²), intervals estimate ± q·std with q Student's t
+    # at each entry's dof (the normal quantile where it has none); without the bias part, the spread at that q
+    import coverage_redraws as cr
+    from scipy.stats import norm, t
+
+    rng = np.random.default_rng(3)
+    est, spread, bias = rng.normal(size=7), rng.uniform(0.1, 1.0, 7), rng.uniform(0.0, 1.0, 7)
+    dof = [float(d) for d in rng.uniform(2.0, 15.0, 6)] + [None]
+    q = np.array([norm.ppf(0.975) if d is None else t.ppf(0.975, d) for d in dof])
+    std = np.hypot(spread, bias)
+    rec = {"estimate": est.tolist(), "std": std.tolist(), "bias": bias.tolist(), "dof": dof,
+           "lower": (est - q * std).tolist(), "upper": (est + q * std).tolist()}
+    out = cr.without_bias(rec)
+    np.testing.assert_allclose(out["std"], spread, rtol=1e-12)
+    np.testing.assert_allclose(out["lower"], est - q * spread, rtol=1e-10)
+    np.testing.assert_allclose(out["upper"], est + q * spread, rtol=1e-10)
+    assert out["bias"] is None and rec["std"] == std.tolist()  # a copy: the record itself is kept
+    assert cr.without_bias({"refused": "x"}) == {"refused": "x"}
