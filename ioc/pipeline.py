@@ -832,8 +832,9 @@ def _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed
         if unc is not None and unc["method"] == "linearized" and (
                 spec.influence is not None or spec.name in BIASED_JACKKNIFE) and (
                 result.certificate is not None and result.certificate.bias):
-            # an analytic sandwich's (and sdp's jackknife's) standard errors hold the certificate's bias (quadrature,
-            # errors in the variables) beside the noise, in quadrature as the stated precision does (design §8)
+            # an analytic sandwich's (and sdp's and hippocampal's jackknife's) standard errors hold the certificate's
+            # bias (quadrature, errors in the variables) beside the noise, in quadrature as the stated precision does
+            # (design §8)
             unc["bias"] = {k: np.abs(v) for k, v in result.certificate.bias.items()}
             unc["note"] += ("; with the certificate's bias estimate (quadrature, errors in the variables) in "
                             "quadrature")

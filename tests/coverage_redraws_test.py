@@ -114,3 +114,21 @@ def test_without_bias_takes_the_bias_part_out_of_the_std_at_the_same_quantile():
     np.testing.assert_allclose(out["upper"], est + q * spread, rtol=1e-10)
     assert out["bias"] is None and rec["std"] == std.tolist()  # a copy: the record itself is kept
     assert cr.without_bias({"refused": "x"}) == {"refused": "x"}
+
+
+def test_hippocampal_intervals_hold_the_certificates_bias_beside_their_jackknife():
+    # hippocampal's block jackknife, like sdp's, is centred on the answer and cannot see its errors-in-variables
+    # bias; its standard errors hold the certificate's bias estimate in quadrature, the jackknife part unchanged
+    # (a fit without the certificate has no bias estimate: its standard errors are the jackknife's alone)
+    ds = ioc.get_scenario("f16-nondiagonal").dataset(seed=1, noise=0.01)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ioc.IOCWarning)
+        r = ioc.fit(ds, "hippocampal", uncertainty="linearized")
+        bare = ioc.fit(ds, "hippocampal", uncertainty="linearized", certify=False)
+    u, b = r.uncertainty, bare.uncertainty
+    assert b["S_bias"] is None and b["R_bias"] is None
+    for name in "SR":
+        std, bias = np.asarray(u[f"{name}_std"]), np.asarray(u[f"{name}_bias"])
+        assert np.all(bias >= 0) and np.all(std >= bias)
+        np.testing.assert_allclose(np.square(std) - np.square(bias), np.square(b[f"{name}_std"]), rtol=1e-8)
+    assert np.any(np.asarray(u["S_bias"]) > 0)

@@ -40,9 +40,9 @@ docs/design.md §8.
 Intervals are ``estimate ± q·std`` with ``q`` Student's t quantile at each entry's degrees of freedom
 for a sandwich, the normal one otherwise; a least squares' analytic sandwich (oneshot, utility-ls) is
 taken at CR2 over the certificate's groups of blocks (:data:`GROUPED_SANDWICH`), and an analytic
-sandwich's ``std`` (and sdp's jackknife's, :data:`BIASED_JACKKNIFE`) holds the certificate's bias estimate in
-quadrature (the pipeline passes it). All of
-it runs in the problem's scaled units and is mapped back with the result (:func:`to_user_units`).
+sandwich's ``std`` (and sdp's and hippocampal's jackknife's, :data:`BIASED_JACKKNIFE`) holds the
+certificate's bias estimate in quadrature (the pipeline passes it). All of it runs in the problem's scaled
+units and is mapped back with the result (:func:`to_user_units`).
 """
 
 from __future__ import annotations
@@ -246,8 +246,9 @@ JACKKNIFE_METHODS = ("sdp", "hippocampal")
 #: an analytic sandwich's do (the pipeline adds it): the replicates spread about the answer, and the answer's
 #: errors-in-variables bias, which they do not see, is a third to a half of its spread on short records (sdp's
 #: ``R``, white and t₃ noise at 1 %: mean error -0.44 and -0.23 of the spread, the certificate's bias estimate
-#: within 20 % of it; docs/design.md §8).
-BIASED_JACKKNIFE = ("sdp",)
+#: within 20 % of it; hippocampal's R under per-channel noise: coverage 0.884 → 0.958 with it, on the same fits;
+#: docs/design.md §8).
+BIASED_JACKKNIFE = ("sdp", "hippocampal")
 
 
 def numerical_influence(problem, result, spec, step: float = INFLUENCE_STEP, callback=None, jackknife=None,
