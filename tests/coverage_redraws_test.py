@@ -93,3 +93,42 @@ def test_sdp_intervals_hold_the_errors_in_variables_bias_under_heavy_tailed_nois
     assert k >= 3, k
     assert np.mean(np.square(z)) <= chi2.ppf(0.999, k) / k, np.round(z, 2)
     assert k - sum(covered) <= binom.ppf(0.999, k, 0.05), covered
+
+
+def test_without_bias_takes_the_bias_part_out_of_the_std_at_the_same_quantile():
+    # a record as run_one writes it: std = sqrt(spread² + bias²), intervals estimate ± q·std with q Student's t
+    # at each entry's dof (the normal quantile where it has none); without the bias part, the spread at that q
+    import coverage_redraws as cr
+    from scipy.stats import norm, t
+
+    rng = np.random.default_rng(3)
+    est, spread, bias = rng.normal(size=7), rng.uniform(0.1, 1.0, 7), rng.uniform(0.0, 1.0, 7)
+    dof = [float(d) for d in rng.uniform(2.0, 15.0, 6)] + [None]
+    q = np.array([norm.ppf(0.975) if d is None else t.ppf(0.975, d) for d in dof])
+    std = np.hypot(spread, bias)
+    rec = {"estimate": est.tolist(), "std": std.tolist(), "bias": bias.tolist(), "dof": dof,
+           "lower": (est - q * std).tolist(), "upper": (est + q * std).tolist()}
+    out = cr.without_bias(rec)
+    np.testing.assert_allclose(out["std"], spread, rtol=1e-12)
+    np.testing.assert_allclose(out["lower"], est - q * spread, rtol=1e-10)
+    np.testing.assert_allclose(out["upper"], est + q * spread, rtol=1e-10)
+    assert out["bias"] is None and rec["std"] == std.tolist()  # a copy: the record itself is kept
+    assert cr.without_bias({"refused": "x"}) == {"refused": "x"}
+
+
+def test_hippocampal_intervals_hold_the_certificates_bias_beside_their_jackknife():
+    # hippocampal's block jackknife, like sdp's, is centred on the answer and cannot see its errors-in-variables
+    # bias; its standard errors hold the certificate's bias estimate in quadrature, the jackknife part unchanged
+    # (a fit without the certificate has no bias estimate: its standard errors are the jackknife's alone)
+    ds = ioc.get_scenario("f16-nondiagonal").dataset(seed=1, noise=0.01)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ioc.IOCWarning)
+        r = ioc.fit(ds, "hippocampal", uncertainty="linearized")
+        bare = ioc.fit(ds, "hippocampal", uncertainty="linearized", certify=False)
+    u, b = r.uncertainty, bare.uncertainty
+    assert b["S_bias"] is None and b["R_bias"] is None
+    for name in "SR":
+        std, bias = np.asarray(u[f"{name}_std"]), np.asarray(u[f"{name}_bias"])
+        assert np.all(bias >= 0) and np.all(std >= bias)
+        np.testing.assert_allclose(np.square(std) - np.square(bias), np.square(b[f"{name}_std"]), rtol=1e-8)
+    assert np.any(np.asarray(u["S_bias"]) > 0)
