@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.linalg import sym, unvech
+from ..core.linalg import sym, unvech, utility_features, vech_size
 from ..data.dataset import as_dataset
 from ..data.model import LinearSystem
 from ..equations import likelihood as lk
@@ -308,8 +308,6 @@ def utility_information(X, U, S, R, sx, su, sxi, *, phi: float = 0.0, scale: flo
     >>> bool(np.allclose(info, [[w[0] + 16 * w[1], w[0]], [w[0], w[0]]]))
     True
     """
-    from ..core.linalg import utility_features, vech_size
-
     X, U = np.atleast_2d(np.asarray(X, float)), np.atleast_2d(np.asarray(U, float))
     N, n, m = X.shape[0], X.shape[1], U.shape[1]
     pn = vech_size(n)

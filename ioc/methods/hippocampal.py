@@ -540,13 +540,13 @@ class _Episodes:
         S, R = unvech(s, self.n), unvech(v[:self.pm], self.m)
         return (S, R, A, b, v, At, r_e, QsA) if full else (S, R)
 
-    def extract_constrained(self, Pc, Kc):
+    def extract_constrained(self, Pc, Kc, R0):
         """The batch LS of :meth:`extract` constrained to ``S ⪰ 0``, ``R ≻ 0`` (no cross term): ``(S, R)``, or
-        None where the cone program reports no optimum (:func:`ioc.methods.cone.cone_lstsq`)."""
+        None where the cone program reports no optimum (:func:`ioc.methods.cone.cone_lstsq`). ``R0``: the
+        unconstrained least squares' ``R``, whose size sets the floor of ``R ≻ 0``."""
         A = self._ext_columns(Kc)
         const = np.vstack([self.Rxe[:, :self.p], self.U[:, :self.p]])  # the S block, window and utility rows
         M = np.hstack([const, A])
-        R0 = self.extract(Pc, Kc)[1]
         theta, _ = cone_lstsq(M, self._ext_rhs(Pc), _cone_blocks(0, self.p, self.n, self.m, R0))
         if theta is None:
             return None
@@ -561,7 +561,7 @@ class _Episodes:
         Pc, Kc = self.gradient_kernel(P, K, alpha, Huu)
         cost = self.extract(Pc, Kc)
         if self.cones and not self.cross and _cone_violation(*cost) > NOISY_CONE_TOL:
-            cost = self.extract_constrained(Pc, Kc) or cost
+            cost = self.extract_constrained(Pc, Kc, cost[1]) or cost
         return _pack(*cost)
 
     # -- the derivative of the episode map (robust mode) --------------------------------------------
