@@ -111,7 +111,11 @@ def _coverage(r, S, R):
 
 
 def noise_bound(case, given: bool, model: str = "own") -> float:
-    """The Cramér–Rao bound of S (relative Frobenius) of the case's dataset; ``model="white"``: ioc.crlb's model."""
+    """The Cramér–Rao bound of S (relative Frobenius) of the case's dataset; ``model="white"``: ioc.crlb's model.
+
+    ``model="own"``: the generator's noise as drawn: per-channel levels, AR(1) whitened exactly, Student t's
+    information per unit variance. Proportional noise is modelled at each channel's RMS level.
+    """
     c = case
     ds, system, p = _data("clean", c["gen"], c["plant"], c["design"], c["kind"], c["level"], c["seed"])
     n, m = p.n, p.m
@@ -133,11 +137,18 @@ def noise_bound(case, given: bool, model: str = "own") -> float:
         first[np.cumsum([0] + sizes[:-1])] = True
         prev = np.vstack([np.zeros((1, Jw.shape[1])), Jw[:-1]])
         Jw = np.where(first[:, None], Jw, (Jw - phi * prev) / np.sqrt(1 - phi ** 2))
+    if model == "own" and c["kind"] == "student-t":
+        Jw = Jw * np.sqrt(_t_information(gen.T_DOF))  # Student t's information per unit variance (2 at 3 dof)
     C = lk.information_covariance(Jw, np.ones(Jw.shape[0]), lay, theta,
                                   constraint=None if des.has_utility else lk.scale_constraint(lay), who="weak_refusals")
     sd = np.sqrt(np.clip(np.diag(C)[:lay.ns], 0.0, None))
     return float(np.linalg.norm(unvech(sd, n)) / np.linalg.norm(p.S))
 
+
+
+def _t_information(nu: float) -> float:
+    """Fisher information of a location under Student t noise of ``nu`` dof, per unit variance (Gaussian: 1)."""
+    return (nu + 1) / (nu + 3) * nu / (nu - 2)
 
 
 def _channel_factors(case, n, m):
@@ -167,8 +178,8 @@ def utility_bound(case, sigmas=None) -> float:
     :func:`ioc.assess.crlb.utility_information` at the case's true cost and noise-free samples, with
     the generator's noise as drawn: each channel's level × its RMS (per-channel: × the drawn
     factor; proportional: × each sample's |value|), AR(1) along time with φ = ``gen.AR_PHI``, and
-    Student t's information per unit variance (2 at 3 dof; the Gaussian model of :func:`noise_bound`
-    gives it 1). Every sample's true (x, u) is a nuisance: no dynamics, as in the regression.
+    Student t's information per unit variance (2 at 3 dof, as in :func:`noise_bound`). Every sample's true
+    (x, u) is a nuisance: no dynamics, as in the regression.
     ``sigmas``: instead, each trajectory's noise standard deviations, ``(N or 1, n + m + 1)``
     (a redraw's, ``comparisons/utility_gls.py``). Infinite where the information is singular.
     """
@@ -178,8 +189,7 @@ def utility_bound(case, sigmas=None) -> float:
     kind, level = case["kind"], case["level"]
     n, m = p.n, p.m
     fac = _channel_factors(case, n, m)
-    nu = gen.T_DOF
-    scale = (nu + 1) / (nu + 3) * nu / (nu - 2) if kind == "student-t" else 1.0
+    scale = _t_information(gen.T_DOF) if kind == "student-t" else 1.0
     info = 0.0
     for i, (X, U, xi) in enumerate(trajs):
         if xi is None:

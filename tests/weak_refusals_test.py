@@ -34,3 +34,12 @@ def test_correlated_noise_carries_less_information_than_white_noise_of_its_level
     case = dict(CASE, kind="ar1")
     own, white = wr.noise_bound(case, given=False, model="own"), wr.noise_bound(case, given=False, model="white")
     assert 1.0 < own / white <= np.sqrt((1 + gen.AR_PHI) / (1 - gen.AR_PHI)) * 1.01
+
+
+def test_heavy_tailed_noise_of_a_level_carries_more_information_than_gaussian_noise():
+    # Student t at ν dof, per unit variance, has (ν + 1) ν / ((ν + 3)(ν − 2)) times a Gaussian's information about a
+    # location (2 at ν = 3): the same design's bound is the Gaussian one over its square root
+    case = dict(CASE, kind="student-t")
+    own, white = wr.noise_bound(case, given=True, model="own"), wr.noise_bound(case, given=True, model="white")
+    nu = gen.T_DOF
+    assert np.isclose(own / white, np.sqrt((nu + 3) * (nu - 2) / ((nu + 1) * nu)), rtol=1e-9)
