@@ -96,7 +96,7 @@ def run_case(case: dict, draws: int) -> dict:
     rec = ug.run_case(case, draws)
     if case["kind"] == "per-channel":
         clean, _ = gen.clean_data(case["gen"], gen.plant(case["plant"], case["seed"]), case["design"], case["seed"])
-        rec["bounds"] = [fa.utility_bound(case, ug._noisy(clean, case, d)[1]) for d in range(draws)]
+        rec["bounds"] = [fa.utility_bound(case, ug.noisy_draw(clean, case, d)[1]) for d in range(draws)]
     else:
         rec["bounds"] = [fa.utility_bound(case)] * draws
     return rec

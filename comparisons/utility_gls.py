@@ -104,7 +104,7 @@ def estimates(ds, true_sigma, true_phi, p) -> dict:
     return th
 
 
-def _noisy(clean, case, draw):
+def noisy_draw(clean, case, draw):
     """The case's noisy trajectories (draw 0: the sweep's own) and each trajectory's true noise levels."""
     c = case
     key = ("noise", c["gen"], c["plant"], c["design"], c["kind"], c["level"], c["seed"])
@@ -128,7 +128,7 @@ def run_case(case, draws: int) -> dict:
     clean, dt = gen.clean_data(c["gen"], p, c["design"], c["seed"])
     errors = {k: [] for k in ESTIMATORS}
     for d in range(draws):
-        trajs, sig = _noisy(clean, c, d)
+        trajs, sig = noisy_draw(clean, c, d)
         th = estimates(gen.to_dataset(trajs, dt), sig, gen.AR_PHI if c["kind"] == "ar1" else 0.0, p)
         for k, v in th.items():
             errors[k].append(float(np.linalg.norm(unvech(v[:vech_size(p.n)], p.n) - p.S) / np.linalg.norm(p.S)))
