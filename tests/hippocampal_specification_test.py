@@ -65,3 +65,34 @@ def test_a_cross_term_expert_fitted_without_it_is_flagged_by_hippocampal(seed):
     res = _fit(ds, "hippocampal", system)
     assert not res.certificate.checks["utility-fit"]["passed"]
     assert not res.certificate.passed and not res.success
+
+
+@pytest.mark.parametrize("fit_seed", [0, 1])
+def test_a_non_optimal_expert_is_flagged_by_hippocampal_as_by_oneshot(fit_seed):
+    """A 30 %-perturbed gain at 1 % noise: oneshot's gain check fails; hippocampal's answer is oneshot's, so its
+    certificate fails too (before: its noisy verification residual times the conditioning put its gain tolerance
+    at 18 times oneshot's, and it certified the expert at every seed)."""
+    ds, system, _ = gen.misspecified_data("nonoptimal", "random", 0.01, 0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        one = ioc.fit(ds, "oneshot", seed=fit_seed)
+        try:
+            hipp = ioc.fit(ds, "hippocampal", seed=fit_seed)
+        except ioc.IOCError:  # a refusal flags it too
+            return
+    assert not one.certificate.passed
+    assert not hipp.certificate.passed and not hipp.success
+
+
+@pytest.mark.parametrize("generator, plant, design, kind", [("ioc-sim", "f16", "own", "white"),
+                                                            ("pc-foh-sample", "random", "three-short", "white"),
+                                                            ("scipy-zoh", "two-mass", "long", "ar1")])
+def test_hippocampal_and_oneshot_at_the_same_answer_get_the_same_gain_tolerance(generator, plant, design, kind):
+    """Well-specified noisy data: hippocampal's answer is oneshot's to a few digits, so the gain figure and its
+    tolerance are too (the answer's offset from the reference is in the tolerance, not the data's misfit)."""
+    ds, _, _ = gen.well_specified(generator, plant, design, kind, 0.01, 0)
+    hipp, one = _fit(ds, "hippocampal", None), _fit(ds, "oneshot", None)
+    assert np.linalg.norm(hipp.S - one.S) <= 1e-2 * np.linalg.norm(one.S)
+    h, o = hipp.certificate, one.certificate
+    assert h.gain_error == pytest.approx(o.gain_error, rel=1e-2)
+    assert h.gain_tolerance == pytest.approx(o.gain_tolerance, rel=5e-2)

@@ -534,15 +534,30 @@ def _fixed_point_metric(Rf, K, discrete):
     return perp.T @ perp, Msr
 
 
+def _accuracy(accuracy: float, residual: float, result, offset: dict) -> float:
+    """How far the answer may be from its own fixed point, relative: the floor's share beyond rounding.
+
+    A verified fixed-point residual counts, except on noisy data where the answer's offset from a convex
+    reference's is measured: there the residual is mostly the data's misfit (hippocampal's at 1 % noise:
+    0.2-0.6, times the conditioning), which the replicates already hold, and the offset is the answer's
+    distance from the reference. Counted, it gave hippocampal a gain tolerance up to 18 times oneshot's on the
+    same answer, one that moved with the fit's seed, and certified non-optimal experts oneshot flags.
+    """
+    if result.diagnostics.get("noise_compensated") and offset:
+        return accuracy
+    return max(accuracy, residual)
+
+
 def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     """The certificate of ``result`` (in the problem's scaled units) at false-alarm rate ``level``."""
     S, R = sym(np.asarray(result.S, float)), sym(np.asarray(result.R, float))
     notes, checks = [], {}
     # the solver's own stopping tolerance (an iteration's ``tol``), or the accuracy a method reports
-    # (an iteration that verifies its fixed point reports the residual it verified)
     tol = 0.0 if spec.name in _OWN_ACCURACY else float(problem.options.get("tol") or 0.0)
-    accuracy = max(float(result.extras.get("accuracy", 0.0)), tol,
-                   float(result.diagnostics.get("fixed_point_residual") or 0.0))
+    accuracy = max(float(result.extras.get("accuracy", 0.0)), tol)
+    # an iteration that verifies its fixed point reports the residual it verified: on exact data its distance from
+    # that fixed point, on noisy data mostly the data's misfit (see _accuracy)
+    residual = float(result.diagnostics.get("fixed_point_residual") or 0.0)
     stats = problem.statistics() if problem.dataset is not None else None
     K_hat = problem.gain()
     m, n = K_hat.shape
@@ -557,7 +572,6 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     # the Riccati re-solve and the least squares each lose up to ~1e3·eps times the conditioning (design §4.5)
     # an iteration stopped at relative step ``tol`` is that far from its fixed point, amplified alike
     rounding = 1e3 * _EPS * np.sqrt(n * m) * max(cond, 1.0)
-    floor = rounding + accuracy * max(cond, 1.0)
 
     figs = _Figures(problem, spec, stats, S, R, K_hat)
     base = figs.base
@@ -699,6 +713,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
         eiv = {k: 0.5 * (plus[k] + minus[k]) - v for k, v in base.items() if k in _GATED and k in plus and k in minus}
         eiv_SR = tuple(0.5 * (P + M) - X for P, M, X in zip(SRplus, SRminus, (S, R)))
 
+    floor = rounding + _accuracy(accuracy, residual, result, offset) * max(cond, 1.0)
     # each figure is tested at level / (figures tested), so that the certificate fails at most at ``level``
     share = level / max(len(base), 1)
     tests = {}
