@@ -80,3 +80,32 @@ def test_a_certified_fit_does_not_import_scipy_stats(tmp_path):
 
     out = json.loads((tmp_path / "out.json").read_text())
     assert out["uncertainty"] is not None and out["certificate"] is not None
+
+
+def test_a_fit_imports_only_its_own_method():
+    # The registry's other methods (their modules and what they import) are loaded only to name the methods
+    # that take an option the chosen one does not (issue 32): not for a fit whose options are its own
+    code = ("import sys, ioc; ds = ioc.get_scenario('f16-nondiagonal').dataset(); "
+            "r = ioc.fit(ds, 'oneshot', window=10); assert r.success; "
+            "print(' '.join(m for m in sys.modules if m.startswith('ioc.methods.')))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    loaded = set(proc.stdout.split())
+    others = {f"ioc.methods.{module}" for name, module in ioc.methods._MODULES.items() if name != "oneshot"}
+    assert "ioc.methods.oneshot" in loaded and not others & loaded
+
+
+def test_an_option_of_other_methods_names_them():
+    import inspect
+
+    from ioc.methods import get_method, method_names, option_takers
+
+    ds = ioc.get_scenario("f16-nondiagonal").dataset()
+    own = {o.name for o in get_method("oneshot").options} | set(inspect.signature(ioc.fit).parameters)
+    for name, takers in option_takers().items():
+        if name in own:
+            continue
+        with pytest.raises(ioc.InputError, match="it is an option of") as exc:
+            ioc.fit(ds, "oneshot", **{name: None})
+        named = str(exc.value).rsplit("it is an option of", 1)[1]
+        assert {m for m in method_names() if m in named.replace(",", " ").split()} == set(takers), name

@@ -97,7 +97,7 @@ def get_method(name: str) -> Method:
 
 def validate_options(spec: Method, options: dict) -> dict:
     """``spec``'s options read and defaulted; an option of other methods only is named with them."""
-    return spec.validate(options, option_takers())
+    return spec.validate(options, option_takers)  # the whole registry only for an option the method lacks
 
 
 def option_takers() -> dict:

@@ -254,16 +254,19 @@ def resolve_normalization(opts: dict, method: str) -> dict:
 NOT_TAKEN: dict = {}
 
 
-def validate(method: str, table, options: dict, takers: dict) -> dict:
+def validate(method: str, table, options: dict, takers) -> dict:
     """Options of ``method`` from ``options``: every one known to its table, read and defaulted.
 
     ``takers`` maps every option name of every method to the methods that take it, for the
-    message when an option does not apply.
+    message when an option does not apply; or it is a function returning that map, called only
+    then (building it imports every method's module, about 0.04 s of CPU: issue 32).
     """
     by_name = {o.name: o for o in table}
     out = {}
     for key, value in options.items():
         if key not in by_name:
+            if callable(takers):
+                takers = takers()
             if key in takers:
                 why = NOT_TAKEN.get((key, method))
                 raise InputError(f"option {key!r} does not apply to method {method!r}"

@@ -86,8 +86,9 @@ class Method:
     restart: Callable = field(default=None, repr=False)
     utility_design: Callable = field(default=None, repr=False)
 
-    def validate(self, options: dict, takers: dict | None = None) -> dict:
-        """The options read and defaulted by the method's table (``takers``: :func:`ioc.methods.option_takers`)."""
+    def validate(self, options: dict, takers=None) -> dict:
+        """The options read and defaulted by the method's table (``takers``: :func:`ioc.methods.option_takers`,
+        its result or the function itself, called only for an option the method does not take)."""
         return validate(self.name, self.options, options, takers or {})
 
 
