@@ -91,7 +91,10 @@ def test_a_fit_imports_only_its_own_method():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-2000:]
     loaded = set(proc.stdout.split())
-    others = {f"ioc.methods.{module}" for name, module in ioc.methods._MODULES.items() if name != "oneshot"}
+    from ioc.methods import get_method, method_names
+
+    others = {get_method(name).solve.__module__ for name in method_names() if name != "oneshot"}
+    assert len(others) == len(method_names()) - 1
     assert "ioc.methods.oneshot" in loaded and not others & loaded
 
 
