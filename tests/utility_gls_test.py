@@ -25,7 +25,7 @@ def test_the_first_draw_is_the_sweeps_dataset_and_the_levels_are_its_noise():
     ds, _, p = gen.well_specified(case["gen"], case["plant"], case["design"], case["kind"], case["level"],
                                   case["seed"])
     clean, _ = gen.clean_data(case["gen"], p, case["design"], case["seed"])
-    trajs, sigma = ug._noisy(clean, case, 0)
+    trajs, sigma = ug.noisy_draw(clean, case, 0)
     noise = []
     for tr, (_, X, U, _, xi), (_, Xc, Uc, _, xic), s in zip(ds, trajs, clean, sigma):
         assert np.array_equal(tr.X, X) and np.array_equal(tr.U, U) and np.array_equal(tr.xi, xi)
