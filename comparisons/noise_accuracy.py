@@ -10,7 +10,9 @@ at ``--level`` of each channel's RMS, on the states, the inputs and the utility:
 - ``ar1-0.5``, ``ar1-0.9``: coloured, AR(1) per sample at φ = 0.5 and 0.9 (stationary variance at the level);
 - ``proportional``: each sample's noise proportional to the sample;
 - ``t3``: Student t with 3 degrees of freedom, scaled to the level's variance;
-- ``per-channel``: white, each channel at the level times a factor from 1/√10 to √10 (levels 10x apart).
+- ``per-channel``: white, each channel at the level times a factor from 1/√10 to √10 (levels 10x apart);
+- ``ar1-mixed``: AR(1), each channel's φ its own, from 0.3 to 0.95 (sensors of different noise processes; not
+  in the default kinds).
 
 The estimate (:func:`ioc.statistics.noise.estimate_noise`, the model bounds included) is compared
 with the standard deviation of the noise actually added, per trajectory and channel (states, the
@@ -56,8 +58,14 @@ KINDS = ("white", "ar1-0.5", "ar1-0.9", "proportional", "t3", "per-channel")
 SPREAD = 10.0
 
 
-def unit_noise(kind, shape, rng):
-    """Zero-mean, unit-variance noise of the kind, per column."""
+#: The ``ar1-mixed`` kind's coefficients per channel span this range (a permutation over the channels).
+MIXED_PHI = (0.3, 0.95)
+
+
+def unit_noise(kind, shape, rng, phi=None):
+    """Zero-mean, unit-variance noise of the kind, per column (``phi`` per column for ``ar1-mixed``)."""
+    if kind == "ar1-mixed":
+        return np.column_stack([gen.ar1_noise(shape[:1], p, rng) for p in phi])
     if kind.startswith("ar1"):
         return gen.ar1_noise(shape, float(kind.split("-")[1]), rng)
     if kind == "t3":
@@ -71,14 +79,16 @@ def noisy(trajs, kind, level, rng):
     fac = np.ones(n + m + 1)
     if kind == "per-channel":
         fac = rng.permutation(np.geomspace(SPREAD ** -0.5, SPREAD ** 0.5, n + m + 1))
+    phi = rng.permutation(np.linspace(*MIXED_PHI, n + m + 1)) if kind == "ar1-mixed" else np.zeros(n + m + 1)
     out, noise = [], []
     for t, X, U, V, xi in trajs:
         parts = []
-        for Y, f in ((X, fac[:n]), (U, fac[n:n + m]), (None if xi is None else xi[:, None], fac[n + m:])):
+        for Y, f, p in ((X, fac[:n], phi[:n]), (U, fac[n:n + m], phi[n:n + m]),
+                        (None if xi is None else xi[:, None], fac[n + m:], phi[n + m:])):
             if Y is None:
                 parts.append(None)
                 continue
-            e = unit_noise(kind, Y.shape, rng)
+            e = unit_noise(kind, Y.shape, rng, p)
             E = level * f * (Y * e if kind == "proportional" else np.sqrt(np.mean(Y ** 2, axis=0)) * e)
             parts.append(E)
         EX, EU, Exi = parts

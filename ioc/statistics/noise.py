@@ -80,6 +80,11 @@ WHITE_GROWTH = 1.1
 #: The fit extrapolates at most to a level this much above (in variance) the largest reading it fits:
 #: beyond, the noise is correlated over longer than the signal-free strides, and is not told from the signal.
 EXTRAPOLATION = 2.0
+#: A channel takes the φ pooled over the channels (:func:`_colour_solve`) where its own fit's cost (weighted squares
+#: of the logs) there is within this much of its least: on AR(1) noise at φ = 0.9 the true φ costs up to 55–100
+#: more than the least on 95 % of channels (short to long records), φ = 0.5 read at 0.9 or the reverse 290–6000.
+POOL_CONSISTENT = 100.0
+POOL_EXTRAPOLATION = 2.0
 #: Median of a χ²₁ variable: median(e²) / 0.4549 estimates σ² for Gaussian e.
 MEDIAN_CHI2_1 = 0.454936
 #: Samples of a run whose median square is one local scale (odd: the median is one sample).
@@ -557,8 +562,7 @@ def _colour_solve(fits, columns):
         ok = f["fitted"]
         np.add.at(cost, (slice(None), j[ok]), f["cost"][:, ok])
         np.maximum.at(reach, (slice(None), j[ok]), f["reach"][:, ok])
-    cost[reach < -np.log(EXTRAPOLATION)] = np.inf
-    pick = np.argmin(cost, axis=0)
+    pick = _pooled_pick(cost, reach)
     out = []
     for f, c in zip(fits, columns):
         level, phi = f["level"].copy(), np.zeros(f["level"].size)
@@ -569,6 +573,35 @@ def _colour_solve(fits, columns):
             phi[f["cols"]] = np.where(fitted, AR_GRID[p], 0.0)
         out.append((level, phi))
     return out
+
+
+def _pooled_pick(cost, reach):
+    """The index in :data:`AR_GRID` of each channel's φ from the fit's ``cost`` and ``reach`` (φ, channels).
+
+    A channel's own φ is its least cost within the extrapolation limit. Where its readings cannot resolve φ (a
+    short record, a fast signal: the limit binds, or the cost is flat), the φ of the channels' summed cost (within
+    the limit of the largest reach over them) is taken if the channel's own cost there is within
+    :data:`POOL_CONSISTENT` of its least: a prior its own readings do not reject. The pool is taken once more over
+    the channels that accept it, so that a sensor of different noise does not pull it (it keeps its own φ).
+    """
+    limit = -np.log(EXTRAPOLATION)
+    own = np.where(reach < limit, np.inf, cost)
+    pick = np.argmin(own, axis=0)
+    fitted = np.isfinite(reach).any(axis=0)
+    if fitted.sum() < 2:
+        return pick
+    least = cost.min(axis=0)
+    use = fitted
+    for _ in range(2):  # the pool, then the pool of the channels that accept it
+        pooled = np.where(reach[:, use].max(axis=1) < -np.log(POOL_EXTRAPOLATION), np.inf, cost[:, use].sum(axis=1))
+        if not np.isfinite(pooled).any():
+            return pick
+        p = int(np.argmin(pooled))
+        accept = fitted & (cost[p] - least <= POOL_CONSISTENT)
+        if accept.sum() < 2 or np.array_equal(accept, use):
+            break
+        use = accept
+    return np.where(accept & (accept.sum() >= 2), p, pick)
 
 
 def _strided_readings(Y: np.ndarray, strides, orders=FIT_ORDERS) -> dict:
