@@ -83,7 +83,7 @@ EXTRAPOLATION = 2.0
 #: A channel takes the φ pooled over the channels (:func:`_colour_solve`) where its own fit's cost (weighted squares
 #: of the logs) there is within this much of its least: on AR(1) noise at φ = 0.9 the true φ costs up to 55–100
 #: more than the least on 95 % of channels (short to long records), φ = 0.5 read at 0.9 or the reverse 290–6000.
-POOL_CONSISTENT = 100.0
+POOL_CONSISTENT = 25.0
 POOL_EXTRAPOLATION = 2.0
 #: Median of a χ²₁ variable: median(e²) / 0.4549 estimates σ² for Gaussian e.
 MEDIAN_CHI2_1 = 0.454936
