@@ -80,11 +80,11 @@ WHITE_GROWTH = 1.1
 #: The fit extrapolates at most to a level this much above (in variance) the largest reading it fits:
 #: beyond, the noise is correlated over longer than the signal-free strides, and is not told from the signal.
 EXTRAPOLATION = 2.0
-#: A channel takes the φ pooled over the channels (:func:`_colour_solve`) where its own fit's cost (weighted squares
-#: of the logs) there is within this much of its least: on AR(1) noise at φ = 0.9 the true φ costs up to 55–100
-#: more than the least on 95 % of channels (short to long records), φ = 0.5 read at 0.9 or the reverse 290–6000.
+#: A channel takes the φ pooled over the channels (:func:`_pooled_pick`) where its own fit's cost (weighted squares
+#: of the logs) there is within this much of its least. The true φ of AR(1) noise at 0.9 is within it on about 3
+#: of 4 channels of three short records; φ = 0.5 read at 0.75 or 0.9 (or the reverse) costs 290–6000 more; a
+#: sensor of other noise that cannot resolve its φ is pulled less the lower this is (docs/design.md §4.5).
 POOL_CONSISTENT = 25.0
-POOL_EXTRAPOLATION = 2.0
 #: Median of a χ²₁ variable: median(e²) / 0.4549 estimates σ² for Gaussian e.
 MEDIAN_CHI2_1 = 0.454936
 #: Samples of a run whose median square is one local scale (odd: the median is one sample).
@@ -593,7 +593,7 @@ def _pooled_pick(cost, reach):
     least = cost.min(axis=0)
     use = fitted
     for _ in range(2):  # the pool, then the pool of the channels that accept it
-        pooled = np.where(reach[:, use].max(axis=1) < -np.log(POOL_EXTRAPOLATION), np.inf, cost[:, use].sum(axis=1))
+        pooled = np.where(reach[:, use].max(axis=1) < limit, np.inf, cost[:, use].sum(axis=1))
         if not np.isfinite(pooled).any():
             return pick
         p = int(np.argmin(pooled))
