@@ -11,7 +11,8 @@ level is that order's RMS with each difference clipped at a few local deviations
 the variance of Gaussian and of heavy-tailed noise, which an isolated kink or a short transient
 moves little. Noise correlated between samples
 (coloured) is read from the growth of the differences over longer strides, by an AR(1) fit
-(:func:`coloured_noise`) whose coefficient is one per channel over all trajectories (:func:`resolve`).
+(:func:`coloured_noise`) whose coefficient is one per channel over all trajectories (:func:`resolve`), and where
+a channel's readings cannot resolve it, the one they accept from the channels' pooled fit (:func:`_pooled_pick`).
 
 The expert's input channel is ``U - V`` (the probe ``V`` is known exactly and may be rough); the
 utility channel uses only its measured samples (with their own times). Estimates are per
