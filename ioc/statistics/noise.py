@@ -56,6 +56,10 @@ LEVELLED = 1.6
 #: A reading of the coloured-noise fit that grows by more than this factor per doubling of the stride shows
 #: the signal (noise grows by at most √2, a smooth signal by about ``2^d``; short records scatter).
 COLOUR_GROWTH = 2.0
+#: A reading at a doubled stride larger than this factor shows the signal, not noise: a smooth signal's grow by
+#: ``2^d ≥ 4`` (orders from 2), AR(1) noise's by up to about 1.9 at φ = 0.9 (its spectrum at the differences'
+#: peak frequency, which halves with the stride), a short record's readings scatter (:func:`_channel_records`).
+NOISE_GROWTH = 3.0
 #: Strides of the coloured-noise fit (:func:`coloured_noise`), on an even grid.
 COLOUR_STRIDES = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32)
 #: A stride is read where the record spans this many times its stencil (``k ≥ s (d + 3) ×`` this).
@@ -364,8 +368,14 @@ def _channel_records(t: np.ndarray, Y: np.ndarray) -> list:
         # every offset's subsampled record, pooled by the median (a few offsets suffice)
         scales.append(np.median([_difference_scale(t[o::stride], Y[o::stride]) for o in range(min(stride, 4))],
                                 axis=0))
-    for low, high in zip(scales[:-1], scales[1:]):
-        level = high < LEVELLED * low  # the growth from ``low`` to ``high`` has stopped: ``low`` is noise
+    # a reading is noise's only while every doubling of the stride before it grew it as noise can (at most
+    # NOISE_GROWTH): a signal's grow as ``stride^d`` and then level off too, where the stride nears half its period
+    # (a probe's sines at 2.4 Hz sampled at 100 Hz read at 27 % of the state's RMS, noise-free)
+    noise_like = np.ones(Y.shape[1], bool)
+    for i, (low, high) in enumerate(zip(scales[:-1], scales[1:])):
+        if i:
+            noise_like &= low <= NOISE_GROWTH * scales[i - 1]
+        level = noise_like & (high < LEVELLED * low)  # the growth from ``low`` to ``high`` has stopped: noise
         # taken where it has grown beyond white noise's scatter: the largest of equal readings is biased high
         best = np.where(level & (low > COLOURED_GAIN * best), low, best)
     return [(best, _colour_readings(Y) if uniform_grid(t) else None)]
