@@ -534,7 +534,7 @@ def _fixed_point_metric(Rf, K, discrete):
     return perp.T @ perp, Msr
 
 
-def _accuracy(accuracy: float, residual: float, result, offset: dict) -> float:
+def _accuracy(accuracy: float, residual: float, noisy: bool, offset: dict) -> float:
     """How far the answer may be from its own fixed point, relative: the floor's share beyond rounding.
 
     A verified fixed-point residual counts, except on noisy data where the answer's offset from a convex
@@ -543,7 +543,7 @@ def _accuracy(accuracy: float, residual: float, result, offset: dict) -> float:
     distance from the reference. Counted, it gave hippocampal a gain tolerance up to 18 times oneshot's on the
     same answer, one that moved with the fit's seed, and certified non-optimal experts oneshot flags.
     """
-    if result.diagnostics.get("noise_compensated") and offset:
+    if noisy and offset:
         return accuracy
     return max(accuracy, residual)
 
@@ -713,7 +713,8 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
         eiv = {k: 0.5 * (plus[k] + minus[k]) - v for k, v in base.items() if k in _GATED and k in plus and k in minus}
         eiv_SR = tuple(0.5 * (P + M) - X for P, M, X in zip(SRplus, SRminus, (S, R)))
 
-    floor = rounding + _accuracy(accuracy, residual, result, offset) * max(cond, 1.0)
+    noisy = bool(result.diagnostics.get("noise_compensated"))  # the method compensated the data's noise
+    floor = rounding + _accuracy(accuracy, residual, noisy, offset) * max(cond, 1.0)
     # each figure is tested at level / (figures tested), so that the certificate fails at most at ``level``
     share = level / max(len(base), 1)
     tests = {}

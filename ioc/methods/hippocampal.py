@@ -908,7 +908,7 @@ def _project(S, R, N=None):
     With a cross weight ``N``: ``(S, R, N)``, the whole block ``[[S, N], [N', R]]`` onto the PSD cone
     (its ``R`` then floored as without ``N``).
     """
-    floor = 1e-8 * max(float(np.abs(np.linalg.eigvalsh(sym(R))).max()), np.finfo(float).tiny)
+    floor = _cone_floor(R)
     if N is None:
         return eig_floor(S)[0], eig_floor(R, floor)[0]
     n = S.shape[0]
