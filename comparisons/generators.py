@@ -31,7 +31,10 @@ Generators (:func:`clean_data`), each an optimal LQR expert ``u = -K x + v`` wit
   continuous LQR gain applied at each sample, ``u_k = -K x_k + v_k`` held over ``[t_k, t_k+1)``,
   ``solve_ivp`` interval by interval (zero-order-held input);
 - ``digital``: a digital expert, ``control.dlqr`` on the zero-order-hold plant (``control.c2d``),
-  ``x[k+1] = A_d x[k] + B_d u[k]``, discrete-time data (``ioc.Dataset(..., dt=dt)``).
+  ``x[k+1] = A_d x[k] + B_d u[k]``, discrete-time data (``ioc.Dataset(..., dt=dt)``);
+- ``digital-white``: the same expert probed by white Gaussian noise (each input at the sine probe's RMS),
+  the closed loop simulated by python-control's ``forced_response`` of the discrete-time system: the
+  design of discrete-time identification, whose states are rough at the sample scale.
 
 Noise (:func:`add_noise`), relative to each channel's RMS on each trajectory, on X, U and the
 utility (the probe V is known exactly): ``white`` Gaussian, ``ar1`` (coloured, φ = 0.9, stationary
@@ -57,10 +60,11 @@ import ioc
 
 PLANTS = ("f16", "two-mass", "random")
 DESIGNS = ("own", "three-short", "long")
-GENERATORS = ("ioc-sim", "pc-foh-fine", "pc-foh-sample", "scipy-ivp", "scipy-foh", "scipy-zoh", "digital")
+GENERATORS = ("ioc-sim", "pc-foh-fine", "pc-foh-sample", "scipy-ivp", "scipy-foh", "scipy-zoh", "digital",
+              "digital-white")
 #: The input hold of each continuous-time generator's data (``ioc.fit(..., hold=...)``).
 HOLD = {"ioc-sim": "smooth", "pc-foh-fine": "smooth", "pc-foh-sample": "foh", "scipy-ivp": "smooth",
-        "scipy-foh": "foh", "scipy-zoh": "zoh", "digital": "zoh"}
+        "scipy-foh": "foh", "scipy-zoh": "zoh", "digital": "zoh", "digital-white": "zoh"}
 NOISE_KINDS = ("white", "ar1", "proportional", "student-t", "per-channel")
 PATTERNS = ("nonoptimal", "saturated", "delay", "wrong-system")
 _SCENARIO = {"f16": "f16-nondiagonal", "two-mass": "two-mass-mimo"}
@@ -324,6 +328,26 @@ def _digital(p, specs):
     return out, p.dt
 
 
+def _digital_white(p, specs, seed):
+    import control
+
+    Ad, Bd, K = discrete_plant(p)
+    n, m = p.n, p.m
+    loop = control.ss(Ad - Bd @ K, Bd, np.vstack([np.eye(n), -K]), np.vstack([np.zeros((n, m)), np.eye(m)]), p.dt)
+    out = []
+    for s in specs:
+        t = _grid(s)
+        V = None
+        if s.probe is not None:
+            rms = np.sqrt(0.5 * np.sum(np.asarray(s.probe.amplitudes) ** 2, axis=0))
+            V = rng_for("white-probe", p.name, s.name, seed).standard_normal((t.size, m)) * rms
+        resp = control.forced_response(loop, t, np.zeros((m, t.size)) if V is None else V.T, s.x0)
+        Y = np.asarray(resp.outputs).reshape(n + m, -1).T
+        X, U = Y[:, :n], Y[:, n:]
+        out.append((t, X, U, V, _xi(p, X, U)))
+    return out, p.dt
+
+
 def _xi(p, X, U):
     return np.einsum("ki,ij,kj->k", X, p.S, X) + np.einsum("ki,ij,kj->k", U, p.R, U)
 
@@ -343,6 +367,8 @@ def clean_data(generator: str, p: Plant, design_name: str, seed: int):
         return _scipy_held(p, specs, generator[-3:])
     if generator == "digital":
         return _digital(p, specs)
+    if generator == "digital-white":
+        return _digital_white(p, specs, seed)
     raise ValueError(f"unknown generator {generator!r}")
 
 

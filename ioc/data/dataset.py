@@ -117,6 +117,8 @@ class Dataset(TrajectorySet):
             if dt is not None and not np.isclose(dt, system.dt, rtol=1e-9, atol=0):
                 raise InputError(f"the data's sampling period dt={dt:g} s disagrees with the system's "
                                  f"dt={system.dt:g} s")
+            if dt is None:
+                _check_discrete_reading(trajs, system)
             dt = system.dt
         elif system is not None and dt is not None:
             raise InputError(f"the data are discrete-time (dt={dt:g} s) but the system is continuous-time; "
@@ -232,6 +234,38 @@ class Dataset(TrajectorySet):
                 parts.append(val)
             out.append(np.concatenate(parts, axis=0))
         return out
+
+
+def _check_discrete_reading(trajs, system) -> None:
+    """Refuse a discrete-time system for data without ``dt`` whose samples follow its ``(A, B)`` read as continuous.
+
+    Data without a ``dt`` take the system's, so a continuous-time ``(A, B)`` given a ``dt`` by mistake would
+    turn continuous-time samples into a wrong discrete model, and only the certificate would notice. Where
+    the zero-order-hold discretisation of ``(A, B)`` predicts the next sample ten times better than
+    ``(A, B)`` itself, and ``(A, B)`` misses more than a tenth of it, the mistake is named instead.
+    """
+    from scipy.linalg import expm
+
+    n, m = system.n, system.m
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = system.A, system.B
+    E = expm(M * system.dt)[:n]
+    pairs = [(tr.X[1:], np.hstack([tr.X[:-1], tr.U[:-1]])) for tr in trajs if tr.k > 1]
+    if not pairs:
+        return
+    nxt = np.concatenate([p[0] for p in pairs])
+    now = np.concatenate([p[1] for p in pairs])
+    size = np.linalg.norm(nxt)
+    if not (np.isfinite(size) and size > 0):
+        return
+    as_given = np.linalg.norm(nxt - now @ np.hstack([system.A, system.B]).T) / size
+    as_continuous = np.linalg.norm(nxt - now @ E.T) / size
+    if as_given > 0.1 and as_continuous < 0.1 * as_given:
+        raise InputError(
+            f"the system is discrete-time (dt={system.dt:g} s) and the data carry no dt, so they would be read "
+            f"as its samples; but its (A, B) predict the next sample with {as_given:.0%} error, and the same "
+            f"(A, B) read as continuous-time with {as_continuous:.2%}: give the continuous-time system (no dt), "
+            "or the discretised one (e.g. control.c2d)")
 
 
 def as_dataset(data, *, dt=None, columns=None) -> Dataset:

@@ -100,7 +100,7 @@ class Scaling:
             # The cost unit relative to the (scaled) quadratic forms it weighs, so that the scaled
             # S̃ and R̃ are of order one whatever the units of ξ: c ≈ rms(ξ) / mean(|x̃|² + |ũ|²).
             xi_rms, xu_rms = utility
-            size = float(np.sum(np.asarray(xu_rms) ** 2 / np.concatenate([dx, du]) ** 2))  # mean(|x̃|² + |ũ|²)
+            size = float(np.sum((np.asarray(xu_rms) / np.concatenate([dx, du])) ** 2))  # mean(|x̃|² + |ũ|²), no overflow
             if size > 0 and xi_rms > 0 and np.isfinite(xi_rms / size):
                 c = float(_decade(xi_rms / size))
         return cls(dx, du, c)
@@ -153,24 +153,23 @@ class Scaling:
                             None if tr.xi is None else tr.xi / self.c, name=tr.name) for tr in ds]
         return Dataset(tuple(trajs), self.system(ds.system), dict(ds.meta), dt=ds.dt)
 
+    def _factor(self, left, right, inverse: bool):
+        """``outer(left, right) / c`` (or ``c / outer(left, right)``), each side taking ``√c``, so that data
+        in extreme units (say 1e200 with a cost unit near one) neither overflow nor underflow on the way."""
+        r = np.sqrt(self.c)
+        return np.outer(r / left, r / right) if inverse else np.outer(left / r, right / r)
+
     def state_weight(self, M, inverse: bool = False):
         """``S̃ = Dx S Dx / c`` (or back, with ``inverse``); also for ``P``."""
-        M = _as_square(M, self.dx.size)
-        d = self.dx if not inverse else 1 / self.dx
-        return M * np.outer(d, d) * (self.c if inverse else 1 / self.c)
+        return _as_square(M, self.dx.size) * self._factor(self.dx, self.dx, inverse)
 
     def input_weight(self, M, inverse: bool = False):
         """``R̃ = Du R Du / c`` (or back)."""
-        M = _as_square(M, self.du.size)
-        d = self.du if not inverse else 1 / self.du
-        return M * np.outer(d, d) * (self.c if inverse else 1 / self.c)
+        return _as_square(M, self.du.size) * self._factor(self.du, self.du, inverse)
 
     def cross_weight(self, N, inverse: bool = False):
         """``Ñ = Dx N Du / c`` (or back): ``x'Nu = c x̃'Ñũ``."""
-        N = np.asarray(N, float).reshape(self.dx.size, self.du.size)
-        if inverse:
-            return N / np.outer(self.dx, self.du) * self.c
-        return N * np.outer(self.dx, self.du) / self.c
+        return np.asarray(N, float).reshape(self.dx.size, self.du.size) * self._factor(self.dx, self.du, inverse)
 
     def gain(self, K, inverse: bool = False):
         """``K̃ = Du⁻¹ K Dx`` (or back)."""
@@ -196,8 +195,7 @@ class Scaling:
         parts = []
         for b in blocks:
             d = self.dx if b == "x" else self.du
-            i, j = triu(d.size)
-            parts.append(self.c / (d[i] * d[j]))
+            parts.append(self._factor(d, d, inverse=True)[triu(d.size)])
         return np.concatenate(parts)
 
     def result(self, result):

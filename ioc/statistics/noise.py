@@ -75,6 +75,19 @@ ORDER_SPREAD = 1.35
 FIT_ORDERS = (4, 5, 6)
 #: The AR(1) coefficients per sample the coloured-noise fit tries (0: white).
 AR_GRID = np.concatenate([[0.0], 1.0 - np.geomspace(0.9, 0.003, 120)])
+#: A state's noise read as coloured is capped at this multiple of its one-step (discrete-time) residual. No
+#: predictor from the past removes an AR(1) process's innovation, ``√(1 - φ²)`` of its level, so this bound
+#: holds for φ up to 0.995. A digital loop driven by a white probe has states that read as coloured noise
+#: (they are an AR process), but the one-step regression leaves nothing of them.
+COLOURED_BOUND = 10.0
+#: A state's one-step residual reads as white noise where its lag-1 covariance is within this many standard
+#: errors of white noise's (:func:`white_residual_noise`); records of fewer than ``WHITE_SAMPLES × n`` residuals
+#: are not read. AR(1) noise at φ ≥ 0.5 is > 4 standard errors away on 300 samples at a sample per time constant.
+WHITE_Z = 3.0
+WHITE_SAMPLES = 20
+#: The white level read off the residuals caps a coloured reading at this multiple: its sampling error on a few
+#: hundred samples, and AR(1) noise of small φ that passes for white (read at about ``√(1 - φ)`` of its level).
+WHITE_MARGIN = 1.2
 #: The fitted level replaces the strided scale where it is higher by more than this factor: below, the
 #: colour changes little, and white noise's scattered readings would raise its level.
 COLOURED_GAIN = 1.1
@@ -882,6 +895,7 @@ def model_bounds(dataset):
     """
     n, m = dataset.n, dataset.m
     bx = np.full((len(dataset), n), np.inf)
+    wx = np.full((len(dataset), n), np.inf)
     bu = np.full((len(dataset), m), np.inf)
     Kt = _regression(((tr.X[sl], tr.expert_input[sl]) for tr in dataset for sl in _chunks(tr.k)), n)
     samples = [_samples(tr) for tr in dataset]
@@ -895,8 +909,10 @@ def model_bounds(dataset):
         T = _regression(((xu(tr, sl), tr.X[1:][sl]) for tr in dataset for sl in _chunks(tr.k - 1)), n + m)
         if T is not None:
             for i, tr in enumerate(dataset):
-                E = np.concatenate([tr.X[1:][sl] - xu(tr, sl) @ T for sl in noise_segments(tr.k - 1)])
+                segs = [tr.X[1:][sl] - xu(tr, sl) @ T for sl in noise_segments(tr.k - 1)]
+                E = np.concatenate(segs)
                 bx[i] = tail_rms(E) if E.size else np.inf
+                wx[i] = white_residual_noise(segs, T[:n].T, T[n:].T, bu[i])
     # the utility is quadratic in (x, u): the regression's residual bounds the utility's noise
     bxi = np.full(len(dataset), np.inf)
     rows = [(i, tr) for i, tr in enumerate(dataset) if tr.xi is not None and tr.utility_mask.sum()]
@@ -915,7 +931,35 @@ def model_bounds(dataset):
         if theta is not None:
             for i, _ in rows:
                 bxi[i] = samples[i].utility_bound(theta, n, m)
-    return bx, bu, bxi
+    return bx, bu, bxi, wx
+
+
+def white_residual_noise(segments, A, B, su) -> np.ndarray:
+    """The states' noise levels (n,) that the one-step residuals ``r = x⁺ - A x - B u`` show, where they
+    show white noise; ``inf`` where they do not (or the record is short).
+
+    White state noise ``e`` (levels ``σ``) and input noise (levels ``su``) give ``r_k = e_{k+1} - A e_k -
+    B e_u,k``: lag-0 covariance ``Σ + AΣA' + B Σ_u B'`` (solved for the diagonal ``Σ``) and lag-1 ``-AΣ``.
+    A channel whose residual lag-1 covariance is within :data:`WHITE_Z` standard errors of that is read as
+    white at ``σ``. Coloured noise moves it away (AR(1) at ``φ`` by about ``φ`` times the lag-0 covariance
+    at a sample per time constant), so a coloured channel is not read here. ``segments``: the residuals
+    of contiguous stretches of samples, (k_s, n) each.
+    """
+    n = A.shape[0]
+    segs = [E for E in segments if E.shape[0] > 2]
+    k = sum(E.shape[0] for E in segs)
+    if k < WHITE_SAMPLES * n:
+        return np.full(n, np.inf)
+    G0 = sum(E.T @ E for E in segs) / k
+    G1 = sum(E[1:].T @ E[:-1] for E in segs) / (k - len(segs))  # E[r_{k+1} r_k']
+    su2 = np.where(np.isfinite(su), su, 0.0) ** 2
+    target = (G0 - (B * su2) @ B.T).ravel()
+    # column j: E_jj + a_j a_j', the lag-0 covariance of unit white noise on state j alone
+    D = np.stack([np.outer(np.eye(n)[j], np.eye(n)[j]) + np.outer(A[:, j], A[:, j]) for j in range(n)], axis=-1)
+    var = np.maximum(np.linalg.lstsq(D.reshape(n * n, n), target, rcond=None)[0], 0.0)
+    lag1 = -A * var[None, :]
+    z = np.abs(np.diag(G1) - np.diag(lag1)) / np.maximum(np.diag(G0), np.finfo(float).tiny) * np.sqrt(k)
+    return np.where(z <= WHITE_Z, np.sqrt(var), np.inf)
 
 
 def estimate_noise(dataset) -> NoiseModel:
@@ -962,13 +1006,15 @@ def resolve(records) -> list:
 def capped(parts, bounds) -> NoiseModel:
     """The :class:`NoiseModel` of the divided-difference estimates ``parts``, capped by :func:`model_bounds`.
 
-    The discrete-time state bound is not applied to states whose noise is coloured (``parts``' fourth
-    entry): the one-step regression on noisy states absorbs the noise's own correlation, and its
-    residual is about the noise's innovation (at φ = 0.9 about 0.45 of its level), not its level.
+    For states whose noise reads coloured (``parts``' fourth entry) the discrete-time state bound is
+    :data:`COLOURED_BOUND` times the one-step residual: the regression on noisy states absorbs the
+    noise's own correlation, and its residual is about the noise's innovation, not its level. Where
+    the residuals show white noise (:func:`white_residual_noise`), the reading is capped at
+    :data:`WHITE_MARGIN` times that level: the colour was the signal's (a loop driven by a white probe).
     """
-    bx, bu, bxi = bounds
+    bx, bu, bxi, wx = bounds
     x = np.array([p[0] for p in parts])
     if parts and len(parts[0]) > 3:
-        bx = np.where(np.array([p[3] for p in parts]), np.inf, bx)
+        bx = np.where(np.array([p[3] for p in parts]), np.minimum(bx * COLOURED_BOUND, wx * WHITE_MARGIN), bx)
     u = np.array([p[1] for p in parts])
     return NoiseModel(np.minimum(x, bx), np.minimum(u, bu), np.minimum(np.array([p[2] for p in parts], float), bxi))
