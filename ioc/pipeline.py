@@ -471,6 +471,14 @@ def _refuse_undetermined(spec, certificate, weak=None) -> None:
     """
     worst = max(certificate.precision.items(), key=lambda kv: kv[1], default=(None, 0.0))
     if worst[1] >= UNDETERMINED:
+        exact = (certificate.system_precision or {}).get("noise") or {}
+        if exact and max(exact.values()) < UNDETERMINED:  # the system's own uncertainty decides, not the noise
+            raise NotIdentifiableError(
+                f"{spec.name}: the data determine the cost only to about {100 * worst[1]:.0f} % ({worst[0]} moves by "
+                f"that much within what the data confirm of the {certificate.system_precision.get('source', 'given')}"
+                f" system; with the system held exact it would be {100 * exact.get(worst[0], 0.0):.2g} %), so the "
+                "answer says nothing about it; a model-free method (oneshot, utility-ls) does not need the system, "
+                "and more strongly probed data confirm it better", dimension=getattr(weak, "dimension", None))
         kept = "" if weak is None else (f" with the {_weak_count(weak)} that are below the noise along them "
                                         "kept")
         raise NotIdentifiableError(

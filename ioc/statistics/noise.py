@@ -1009,12 +1009,14 @@ def capped(parts, bounds) -> NoiseModel:
     For states whose noise reads coloured (``parts``' fourth entry) the discrete-time state bound is
     :data:`COLOURED_BOUND` times the one-step residual: the regression on noisy states absorbs the
     noise's own correlation, and its residual is about the noise's innovation, not its level. Where
-    the residuals show white noise (:func:`white_residual_noise`), the reading is capped at
-    :data:`WHITE_MARGIN` times that level: the colour was the signal's (a loop driven by a white probe).
+    the residuals show white noise (:func:`white_residual_noise`), every state's reading is capped at
+    :data:`WHITE_MARGIN` times that level: a colour read there was the signal's (a loop driven by a white
+    probe), and a white reading above it holds some of the signal too.
     """
     bx, bu, bxi, wx = bounds
     x = np.array([p[0] for p in parts])
     if parts and len(parts[0]) > 3:
-        bx = np.where(np.array([p[3] for p in parts]), np.minimum(bx * COLOURED_BOUND, wx * WHITE_MARGIN), bx)
+        bx = np.where(np.array([p[3] for p in parts]), bx * COLOURED_BOUND, bx)
+    bx = np.minimum(bx, wx * WHITE_MARGIN)
     u = np.array([p[1] for p in parts])
     return NoiseModel(np.minimum(x, bx), np.minimum(u, bu), np.minimum(np.array([p[2] for p in parts], float), bxi))
