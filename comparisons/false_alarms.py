@@ -62,7 +62,7 @@ import generators as gen  # noqa: E402
 
 import ioc  # noqa: E402
 from ioc.apps.sweep import run_cases  # noqa: E402
-from ioc.core.linalg import unvech  # noqa: E402
+from ioc.core.linalg import ar1_whiten, unvech  # noqa: E402
 from ioc.data.dataset import as_dataset  # noqa: E402
 from ioc.equations import likelihood as lk  # noqa: E402
 
@@ -132,11 +132,10 @@ def noise_bound(case, given: bool, model: str = "own") -> float:
     Jw = lk.jacobian(des, lay, theta, system) / sigma[lk.channel_index(des)][:, None]
     if model == "own" and c["kind"] == "ar1":
         # e_k = φ e_(k-1) + √(1-φ²) w_k: (r_k - φ r_(k-1)) / √(1-φ²) is white (the first sample is as it is)
-        phi, sizes = gen.AR_PHI, des.channel_sizes()
+        sizes = des.channel_sizes()
         first = np.zeros(Jw.shape[0], bool)
         first[np.cumsum([0] + sizes[:-1])] = True
-        prev = np.vstack([np.zeros((1, Jw.shape[1])), Jw[:-1]])
-        Jw = np.where(first[:, None], Jw, (Jw - phi * prev) / np.sqrt(1 - phi ** 2))
+        Jw = ar1_whiten(Jw, np.full(Jw.shape[0], gen.AR_PHI), first)
     if model == "own" and c["kind"] == "student-t":
         Jw = Jw * np.sqrt(_t_information(gen.T_DOF))  # Student t's information per unit variance (2 at 3 dof)
     C = lk.information_covariance(Jw, np.ones(Jw.shape[0]), lay, theta,

@@ -221,7 +221,7 @@ def test_a_short_record_borrows_the_noise_correlation_of_a_long_one():
             noise = _ar1(rng, (k, 4), 0.9)
             Y = 10 * np.sin(t[:, None] * [1.0, 1.3, 0.7, 1.1] + rng.uniform(0, 6, 4)) + noise
             trajectories.append(ioc.Trajectory(t, Y[:, :3], Y[:, 3:], name=f"t{i}"))
-        sx, su, _, _ = differences(ioc.Dataset(tuple(trajectories)))[1]
+        sx, su, *_ = differences(ioc.Dataset(tuple(trajectories)))[1]
         ratios.append(np.r_[sx, su] / noise.std(axis=0))
     assert abs(np.median(ratios) - 1) < 0.1
     assert np.mean(np.abs(np.array(ratios) - 1) <= 0.3) >= 0.85

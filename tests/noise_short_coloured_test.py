@@ -30,7 +30,7 @@ def _ratios(plant, seed, phi):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         est = differences(gen.to_dataset(data, dt))
-    return np.array([np.r_[sx, su, sxi] / a for (sx, su, sxi, _), a in zip(est, added)])
+    return np.array([np.r_[sx, su, sxi] / a for (sx, su, sxi, *_), a in zip(est, added)])
 
 
 def test_three_short_records_of_one_noise_process_are_read_near_their_level():

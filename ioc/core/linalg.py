@@ -366,3 +366,23 @@ def utility_features(Y: np.ndarray, out: np.ndarray) -> None:
         np.multiply(YT[i], YT[j], out=out[:, c])
         if i != j:
             out[:, c] *= 2.0
+
+
+def ar1_whiten(A: np.ndarray, phi: np.ndarray, first: np.ndarray) -> np.ndarray:
+    """Rows of ``A`` whitened along time under AR(1) noise of coefficient ``phi`` per row (Prais–Winsten).
+
+    ``A`` (rows, ...) holds records one after another (each a channel's samples in time order),
+    ``first`` (rows,) marks each record's first row and ``phi`` (rows,) the coefficient of the row's
+    record. Noise ``e_k = φ e_(k-1) + √(1-φ²) w_k`` (stationary) becomes white of the same level:
+    the first row is kept, then ``(a_k - φ a_(k-1)) / √(1-φ²)`` (Prais–Winsten's transform over
+    ``√(1-φ²)``, so that the level stays the noise's own). Returns ``A`` itself where every ``φ`` is 0.
+    """
+    phi = np.where(first, 0.0, np.asarray(phi, float))
+    if not phi.any():
+        return A
+    A = np.asarray(A, float)
+    shape = (-1,) + (1,) * (A.ndim - 1)
+    out = A.copy()
+    out[1:] -= phi[1:].reshape(shape) * A[:-1]
+    out /= np.sqrt(1.0 - phi ** 2).reshape(shape)
+    return out

@@ -63,6 +63,7 @@ class Track:
     rows: np.ndarray     # indices of the utility samples
     q: np.ndarray        # (k-1, w) the step's input sequence (jets, or v_k)
     h: float             # sampling step
+    phi: np.ndarray | None = None  # (n + m + 1,) each channel's AR(1) noise coefficient (None: white)
 
 
 @dataclass
@@ -86,6 +87,19 @@ class Design:
             k = tr.X.shape[0]
             out += [k] * (self.n + self.m) + ([tr.rows.size] if tr.rows.size else [])
         return out
+
+    def colour(self):
+        """``(phi, first)`` per row of :func:`means`: its channel's AR(1) noise coefficient and whether it is the
+        channel's first sample (:func:`ioc.core.linalg.ar1_whiten`'s); None where every channel's noise is white."""
+        phi = np.concatenate([np.zeros(self.n + self.m + (1 if tr.rows.size else 0)) if tr.phi is None else
+                              np.asarray(tr.phi, float)[:self.n + self.m + (1 if tr.rows.size else 0)]
+                              for tr in self.tracks])
+        if not phi.any():
+            return None
+        sizes = self.channel_sizes()
+        first = np.zeros(sum(sizes), bool)
+        first[np.cumsum([0] + sizes[:-1])] = True
+        return np.repeat(phi, sizes), first
 
 
 def input_jets(V: np.ndarray, h: float) -> np.ndarray:
@@ -374,22 +388,24 @@ def scale_constraint(lay: Layout) -> np.ndarray:
 
 
 def initial_states(des: Design, lay: Layout, theta, system, sigma, iterations: int = 1, *,
-                   point: bool = True) -> np.ndarray:
+                   point: bool = True, whiten=None) -> np.ndarray:
     """``theta`` with each trajectory's initial state (and an operating point) fitted by weighted least squares.
 
     ``sigma``: each channel's noise level (the weights are ``1/σ``). Gauss–Newton steps in the
     initial states (and ``x*``, ``u*``, ``ξ₀``) alone, on their exact columns: one is the optimum for
     the states and inputs (the model is linear in them), the utility (quadratic in the initial
-    states) takes ``iterations`` more to converge. ``point=False``: the operating point held.
+    states) takes ``iterations`` more to converge. ``point=False``: the operating point held. ``whiten``: a
+    map of rows (residuals and columns) to white noise, for noise correlated along time (none: white).
     """
     theta = np.array(theta, float)
     sl = np.r_[lay.x0.start:lay.x0.stop, lay.point.start:lay.point.stop if point else lay.point.start]
     w = 1.0 / np.asarray(sigma, float)[channel_index(des)]
     y = observations(des)
+    white = (lambda a: a) if whiten is None else whiten
     for _ in range(iterations):
         r = y - means(des, lay, theta, system)[0]
         cols = jacobian(des, lay, theta, system, initial_states_only=True)[:, sl]
-        theta[sl] += np.linalg.lstsq(cols * w[:, None], r * w, rcond=None)[0]
+        theta[sl] += np.linalg.lstsq(white(cols) * w[:, None], white(r) * w, rcond=None)[0]
     return theta
 
 

@@ -47,7 +47,7 @@ import dataclasses
 
 import numpy as np
 
-from ..core.linalg import eig_floor, sym, unvech
+from ..core.linalg import ar1_whiten, eig_floor, sym, unvech
 from ..core.riccati import lqr
 from ..equations import likelihood as lk
 from ..equations.identifiability import undetermined_with_cross
@@ -123,6 +123,22 @@ def residual_levels(des, r: np.ndarray) -> tuple:
     return np.array(level), np.array(noise)
 
 
+def _colour(problem, des):
+    """Each track's AR(1) noise coefficients (set on ``des``'s tracks): the noise estimate's, per channel.
+
+    They are read from the data's divided differences (:func:`ioc.statistics.noise.coloured_noise`), not from
+    the likelihood's residuals: a misfit smooth on the sampling scale would read as noise correlated over
+    long and be whitened away, and the residuals' test (:func:`residual_levels`) then miss it. Returns the
+    coefficients per trajectory (``{"x", "u", "xi"}``) for the diagnostics, or None where all are 0.
+    """
+    noise = problem.noise()
+    if noise.phi_x is None or not (noise.phi_x.any() or noise.phi_u.any() or noise.phi_xi.any()):
+        return None
+    for i, tr in enumerate(des.tracks):
+        tr.phi = np.r_[noise.phi_x[i], noise.phi_u[i], noise.phi_xi[i]]
+    return {"x": noise.phi_x.tolist(), "u": noise.phi_u.tolist(), "xi": noise.phi_xi.tolist()}
+
+
 def _candidates(problem, system, cross: bool = False):
     """``[(name, S, R, N)]``: the convex answers that apply to these data (their failures skipped).
 
@@ -171,11 +187,23 @@ class _Model:
         rms = np.sqrt(np.bincount(self.index, weights=self.y ** 2, minlength=self.sizes.size) / self.sizes)
         self.rms = rms
         self.floor = lk.NOISE_FLOOR * np.maximum(rms, np.finfo(float).tiny)
+        # AR(1) noise along time (the noise estimate's φ per channel): residuals and Jacobian whitened, GLS
+        self.colour = self.des.colour()
+        # -2 log of the whitening's Jacobian determinant: the likelihood of the raw samples, not of the whitened
+        self.logdet = 0.0 if self.colour is None else float(np.sum(np.log1p(-np.where(
+            self.colour[1], 0.0, self.colour[0]) ** 2)))
         self.constraint = None if utility else np.concatenate(
             [lk.scale_constraint(self.lay), np.zeros(self.lay.size - self.lay.cost.stop)])
 
+    def white(self, A):
+        """Rows of ``A`` (residuals, Jacobian columns) whitened along time under the channels' AR(1) noise."""
+        return A if self.colour is None else ar1_whiten(A, *self.colour)
+
     def objective(self, theta):
-        """``(-2 log L, residuals, σ)`` or ``(inf, None, None)`` where the cost has no stabilising LQR gain."""
+        """``(-2 log L, residuals, σ)`` or ``(inf, None, None)`` where the cost has no stabilising LQR gain.
+
+        The residuals are whitened along time (:meth:`white`; as measured where the noise is white), ``σ``
+        each channel's level."""
         S, R, _, A, B = self.lay.unpack(theta)
         if np.linalg.eigvalsh(R).min() <= 0:
             return np.inf, None, None
@@ -189,8 +217,9 @@ class _Model:
             return np.inf, None, None
         if not np.isfinite(r).all():
             return np.inf, None, None
+        r = self.white(r)
         f, sigma = profiled(r, self.index, self.sizes, self.floor)
-        return f, r, sigma
+        return f + self.logdet, r, sigma
 
 
 def _gauss_newton(model, theta, tol, max_iter, progress, rounding=False):
@@ -210,7 +239,7 @@ def _gauss_newton(model, theta, tol, max_iter, progress, rounding=False):
     for it in range(1, max_iter + 1):
         progress(it, max_iter, f"-2 log L = {f:.6g}")
         w = 1.0 / sigma[model.index]
-        J = lk.jacobian(model.des, lay, theta, model.system) * w[:, None]
+        J = model.white(lk.jacobian(model.des, lay, theta, model.system)) * w[:, None]
         rw = r * w
         # the scale (without utility) and, where S is singular, its face of the PSD cone are held
         rows = [] if model.constraint is None else [model.constraint[None, :]]
@@ -294,9 +323,10 @@ def _null_space(rows):
 
 
 def _fisher(model, theta, sigma):
-    """Observed Fisher covariance of the cost parameters (nuisance profiled out) and the Jacobian behind it."""
+    """Observed Fisher covariance of the cost parameters (nuisance profiled out) and the Jacobian behind it
+    (whitened along time, unweighted)."""
     w = 1.0 / sigma[model.index]
-    J = lk.jacobian(model.des, model.lay, theta, model.system)
+    J = model.white(lk.jacobian(model.des, model.lay, theta, model.system))
     constraint = None if model.constraint is None else model.constraint[:model.lay.cost.stop]
     C = lk.information_covariance(J, w, model.lay, theta, constraint=constraint, who="mle")
     return C, J
@@ -347,7 +377,7 @@ def _shared(lay, theta) -> np.ndarray:
 def _segment(tr, a: int, b: int):
     """Samples ``a .. b-1`` of a track: a trajectory of its own, from its own initial state."""
     keep = (tr.rows >= a) & (tr.rows < b)
-    return lk.Track(tr.X[a:b], tr.U[a:b], tr.V[a:b], tr.xi[keep], tr.rows[keep] - a, tr.q[a:b - 1], tr.h)
+    return lk.Track(tr.X[a:b], tr.U[a:b], tr.V[a:b], tr.xi[keep], tr.rows[keep] - a, tr.q[a:b - 1], tr.h, tr.phi)
 
 
 def _partition(des, shared_layout, budget: int) -> list:
@@ -391,7 +421,8 @@ def _with_states(model, z, x0s=None):
     theta = np.concatenate([z[:p], x0s, z[p:]])
     f, _, sigma = model.objective(theta)
     if np.isfinite(f):  # the point is shared by the blocks: the Gauss–Newton steps move it
-        theta = lk.initial_states(model.des, lay, theta, model.system, sigma, iterations=3, point=False)
+        theta = lk.initial_states(model.des, lay, theta, model.system, sigma, iterations=3, point=False,
+                                  whiten=model.white)
     return theta, model.objective(theta)
 
 
@@ -406,7 +437,7 @@ def _normal_equations(models, thetas, states) -> tuple:
     for model, theta, (_, r, sigma) in zip(models, thetas, states):
         lay = model.lay
         w = 1.0 / sigma[model.index]
-        J = lk.jacobian(model.des, lay, theta, model.system) * w[:, None]
+        J = model.white(lk.jacobian(model.des, lay, theta, model.system)) * w[:, None]
         rw = r * w
         Jz, Jx = np.hstack([J[:, lay.cost], J[:, lay.system], J[:, lay.point]]), J[:, lay.x0]
         del J
@@ -500,8 +531,6 @@ def _solve(problem) -> IOCResult:
     whole = lk.design(dataset, problem.hold, who="mle")
     budget = JACOBIAN_BUDGET if o.get("jacobian_budget") is None else int(o["jacobian_budget"])
     lay_z = lk.Layout(n, m, 0, model_free, cross=cross, offset=offset)  # shared: the cost[, A, B][, x*, u*, ξ₀]
-    models = [_Model(problem, model_free, des, whole.has_utility, cross, offset)
-              for des in _partition(whole, lay_z, budget)]
     starts, notes = [], []
     if o.get("S0") is not None or o.get("R0") is not None or o.get("warm_start") in (None, "none"):
         from ..data.model import matrix_option
@@ -513,6 +542,9 @@ def _solve(problem) -> IOCResult:
         if not starts:
             raise SolverError(f"mle: no convex method gives a start on these data ({'; '.join(notes)}); pass S0= "
                               "and R0=", status="no-start")
+    colour = _colour(problem, whole)  # after the convex starts: their statistics hold the noise estimate
+    models = [_Model(problem, model_free, des, whole.has_utility, cross, offset)
+              for des in _partition(whole, lay_z, budget)]
     best = None
     for name, S, R, N in starts:
         if cross and N is None:
@@ -603,6 +635,8 @@ def _solve(problem) -> IOCResult:
                    "hold": whole.hold, "model": "model-free (A, B estimated)" if model_free else "model-based",
                    "scale": "utility" if whole.has_utility else f"tr(R) = {np.trace(R):g} (the start's)",
                    "noise_levels": resid_rms, "history": history[-5:]}
+    if colour is not None:
+        diagnostics["noise_colour"] = colour
     if len(models) > 1:
         rows = lk.observations(whole).size
         diagnostics["blocks"] = {

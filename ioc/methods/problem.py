@@ -18,6 +18,7 @@ from ..errors import InputError
 from ..statistics.blocks import compute_statistics
 from ..statistics.gain import gain_from_factor, pooled_noise
 from ..statistics.hold import check_hold
+from ..statistics.noise import estimate_noise
 from .options import validate
 
 __all__ = ["Method", "Problem", "prepare", "check_shapes", "scaled_options"]
@@ -180,6 +181,14 @@ class Problem:
         return self._cached(("statistics", self.window),
                             lambda: compute_statistics(self.dataset, self.window, seed=self.seed, hold=self.hold,
                                                                point=self.point_rows))
+
+    def noise(self):
+        """The data's noise estimate (:class:`~ioc.statistics.noise.NoiseModel`): the statistics' where they are
+        computed, else read alone (:func:`~ioc.statistics.noise.estimate_noise`, the same)."""
+        key = ("statistics", self.window)
+        if key in self._cache:
+            return self._cache[key].noise
+        return self._cached("noise", lambda: estimate_noise(self.dataset))
 
     def gain(self, estimator: str | None = None) -> np.ndarray:
         """The expert gain ``K̂``: the ``gain`` option when given, else estimated (eq. 7 / eq. 8)."""

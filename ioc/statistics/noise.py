@@ -85,6 +85,10 @@ WHITE_GROWTH = 1.1
 #: The fit extrapolates at most to a level this much above (in variance) the largest reading it fits:
 #: beyond, the noise is correlated over longer than the signal-free strides, and is not told from the signal.
 EXTRAPOLATION = 2.0
+#: A fitted φ at least this is the noise's correlation even where the level needs no extrapolation (the levelled
+#: strided reading reads it): white noise's readings scatter the fit to φ of 0.1–0.3 (measured on the sweep's
+#: white and proportional noise), and AR(1) noise below it moves a residual's lag-one test by at most 1/√(1-φ) = 1.4.
+CORRELATED_PHI = 0.5
 #: A channel takes the φ pooled over the channels (:func:`_pooled_pick`) where its own fit's cost (weighted squares
 #: of the logs) there is within this much of its least. The true φ of AR(1) noise at 0.9 is within it on about 3
 #: of 4 channels of three short records; φ = 0.5 read at 0.75 or 0.9 (or the reverse) costs 290–6000 more; a
@@ -345,7 +349,7 @@ def _channel_noise(t: np.ndarray, Y: np.ndarray):
     """:func:`channel_noise` and, per column, whether the noise was found coloured (correlated between samples)."""
     records = _channel_records(t, Y)
     fits = [r[1] for r in records]
-    return _channel_result(records, _colour_solve(fits, [np.arange(np.shape(r[0])[0]) for r in records]))
+    return _channel_result(records, _colour_solve(fits, [np.arange(np.shape(r[0])[0]) for r in records]))[:2]
 
 
 def _channel_records(t: np.ndarray, Y: np.ndarray) -> list:
@@ -400,21 +404,26 @@ def _split_record(record, n: int):
 
 
 def _channel_result(records, solved):
-    """``(estimate, coloured)`` of a channel set from its records' ``(best, fit)`` and their solved
-    ``(level, phi)`` (:func:`_colour_solve`): the median over the records."""
-    est, col = [], []
+    """``(estimate, coloured, phi)`` of a channel set from its records' ``(best, fit)`` and their solved
+    ``(level, phi)`` (:func:`_colour_solve`): the median over the records. ``phi``: the AR(1) coefficient of
+    the noise where it was found coloured or the fit's φ is at least :data:`CORRELATED_PHI`, else 0."""
+    est, col, ar = [], [], []
     for (best, fit), sol in zip(records, solved):
         if fit is None:
             est.append(best)
             col.append(np.zeros(best.shape, bool))
+            ar.append(np.zeros(best.shape))
             continue
         level, phi = sol
         coloured = (phi > 0) & (level > COLOURED_GAIN * best)
         est.append(np.where(coloured, level, best))
         col.append(coloured)
+        # φ also where the levelled strided reading (``best``) already reads the level: the noise is correlated all
+        # the same; not where a white-noise scatter of the readings can put it (φ of 0.1–0.3 on white noise)
+        ar.append(np.where(coloured | (phi >= CORRELATED_PHI), phi, 0.0))
     if len(est) == 1:
-        return est[0], col[0]
-    return np.median(est, axis=0), np.mean(col, axis=0) > 0.5
+        return est[0], col[0], ar[0]
+    return np.median(est, axis=0), np.mean(col, axis=0) > 0.5, np.median(ar, axis=0)
 
 
 def _ar1_log_gain():
@@ -699,11 +708,17 @@ class NoiseModel:
         Noise of the expert's input ``U - V`` (equal to that of ``U``: the probe is known).
     xi : ndarray (trajectories,)
         Noise of the measured utility (0 where a trajectory has none).
+    phi_x, phi_u, phi_xi : ndarray or None
+        Each channel's AR(1) coefficient per sample, of the same shapes: where the divided differences found
+        the noise coloured (:func:`coloured_noise`), else 0; None where the levels were given, not read.
     """
 
     x: np.ndarray
     u: np.ndarray
     xi: np.ndarray
+    phi_x: np.ndarray | None = None
+    phi_u: np.ndarray | None = None
+    phi_xi: np.ndarray | None = None
 
     def relative(self, dataset) -> dict:
         """Noise relative to each channel's RMS, pooled (the median over trajectories).
@@ -777,7 +792,7 @@ class NoiseSamples:
         Each at least the channel's quantisation noise (:func:`quantisation_noise`; the input's is
         that of the recorded ``U``, the probe being known exactly).
         """
-        sx, su, sxi, self.coloured_x = resolve([self.records()])[0]
+        sx, su, sxi, self.coloured_x, _ = resolve([self.records()])[0]
         return sx, su, sxi
 
     def records(self):
@@ -924,15 +939,16 @@ def estimate_noise(dataset) -> NoiseModel:
 
 
 def differences(dataset) -> list:
-    """Each trajectory's ``(sx, su, sxi, cx)`` from divided differences (:func:`estimate_noise` before the caps).
+    """Each trajectory's ``(sx, su, sxi, cx, phi)`` from divided differences (:func:`estimate_noise` before the caps).
 
-    ``cx`` (n,) marks the states whose noise was found coloured (:func:`coloured_noise`).
+    ``cx`` (n,) marks the states whose noise was found coloured (:func:`coloured_noise`); ``phi``
+    ``(px (n,), pu (m,), pxi)`` each channel's AR(1) coefficient there (0 where white).
     """
     return resolve([_samples(tr).records() for tr in dataset])
 
 
 def resolve(records) -> list:
-    """Each trajectory's ``(sx, su, sxi, cx)`` from the :meth:`NoiseSamples.records` of all of them.
+    """Each trajectory's ``(sx, su, sxi, cx, phi)`` from the :meth:`NoiseSamples.records` of all of them.
 
     The coloured-noise fit chooses one AR(1) coefficient per channel (:func:`_colour_solve`): φ is a
     property of the sensor's noise process, the same in every trajectory, so short records borrow the
@@ -952,10 +968,14 @@ def resolve(records) -> list:
         for group in (x, u, xi):
             parts = [(*_channel_result([(best, fit)], [None if fit is None else next(solved)]), floor)
                      for best, fit, floor in group]
-            res.append(([np.maximum(e, floor) for e, _, floor in parts], [c for _, c, _ in parts]))
+            res.append(([np.maximum(e, floor) for e, _, _, floor in parts], [c for _, c, _, _ in parts],
+                        [p for _, _, p, _ in parts]))
         sxi = float(np.median(res[2][0])) if res[2][0] else 0.0
+        # φ as the levels: the median over the segments (0 where a segment read the channel white)
+        phi = (np.median(res[0][2], axis=0), np.median(res[1][2], axis=0),
+               float(np.median(res[2][2])) if res[2][2] else 0.0)
         out.append((np.median(res[0][0], axis=0), np.median(res[1][0], axis=0), sxi,
-                    np.mean(res[0][1], axis=0) > 0.5))
+                    np.mean(res[0][1], axis=0) > 0.5, phi))
     return out
 
 
@@ -971,4 +991,9 @@ def capped(parts, bounds) -> NoiseModel:
     if parts and len(parts[0]) > 3:
         bx = np.where(np.array([p[3] for p in parts]), np.inf, bx)
     u = np.array([p[1] for p in parts])
-    return NoiseModel(np.minimum(x, bx), np.minimum(u, bu), np.minimum(np.array([p[2] for p in parts], float), bxi))
+    phi = {}
+    if parts and len(parts[0]) > 4:  # the noise's colour, read with the levels (not capped: a bound is no colour)
+        phi = {"phi_x": np.array([p[4][0] for p in parts], float), "phi_u": np.array([p[4][1] for p in parts], float),
+               "phi_xi": np.array([p[4][2] for p in parts], float)}
+    return NoiseModel(np.minimum(x, bx), np.minimum(u, bu), np.minimum(np.array([p[2] for p in parts], float), bxi),
+                      **phi)

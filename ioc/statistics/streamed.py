@@ -413,7 +413,7 @@ def noise_levels(parts: dict, names) -> dict:
     """``{trajectory: (σx, σu, σξ)}`` of :func:`noise_file`'s merged ``parts`` (:func:`~.noise.resolve`)."""
     levels = resolve([parts[t][0] for t in names])
     return {t: (sx, np.minimum(su, parts[t][1]), min(sxi, parts[t][2]))
-            for t, (sx, su, sxi, _) in zip(names, levels)}
+            for t, (sx, su, sxi, *_) in zip(names, levels)}
 
 
 def statistics_file(file, name, default_id, plan, columns=None) -> StatisticsAccumulator:
