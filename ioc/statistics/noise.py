@@ -406,7 +406,7 @@ def _split_record(record, n: int):
 def _channel_result(records, solved):
     """``(estimate, coloured, phi)`` of a channel set from its records' ``(best, fit)`` and their solved
     ``(level, phi)`` (:func:`_colour_solve`): the median over the records. ``phi``: the AR(1) coefficient of
-    the noise where it was found coloured or the fit's φ is at least :data:`CORRELATED_PHI`, else 0."""
+    the noise where it was found coloured or the sensor's fitted φ is at least :data:`CORRELATED_PHI`, else 0."""
     est, col, ar = [], [], []
     for (best, fit), sol in zip(records, solved):
         if fit is None:
@@ -414,13 +414,14 @@ def _channel_result(records, solved):
             col.append(np.zeros(best.shape, bool))
             ar.append(np.zeros(best.shape))
             continue
-        level, phi = sol
+        level, phi, sensor = sol
         coloured = (phi > 0) & (level > COLOURED_GAIN * best)
         est.append(np.where(coloured, level, best))
         col.append(coloured)
-        # φ also where the levelled strided reading (``best``) already reads the level: the noise is correlated all
-        # the same; not where a white-noise scatter of the readings can put it (φ of 0.1–0.3 on white noise)
-        ar.append(np.where(coloured | (phi >= CORRELATED_PHI), phi, 0.0))
+        # φ also where the levelled strided reading (``best``) already reads the level, or where only the sensor's
+        # other records fitted it: the noise is correlated all the same; not where a white-noise scatter of the
+        # readings can put it (φ of 0.1–0.3 on white noise)
+        ar.append(np.where(coloured | (sensor >= CORRELATED_PHI), sensor, 0.0))
     if len(est) == 1:
         return est[0], col[0], ar[0]
     return np.median(est, axis=0), np.mean(col, axis=0) > 0.5, np.median(ar, axis=0)
@@ -463,7 +464,7 @@ as a nuisance (:func:`_nuisance_fit`), ``σ`` profiled out over :data:`AR_GRID`.
     reading. The median square of Gaussian noise reads its level at any correlation; the
     record's is taken, not local runs' (neighbouring strided differences share their noise).
     """
-    level, phi = _colour_solve([_colour_readings(Y)], [np.arange(np.shape(Y)[1])])[0]
+    level, phi, _ = _colour_solve([_colour_readings(Y)], [np.arange(np.shape(Y)[1])])[0]
     return level, phi
 
 
@@ -569,8 +570,10 @@ def _nuisance_fit(L, W, G, orders, strides):
 
 
 def _colour_solve(fits, columns):
-    """``[(level, phi)]`` of each record's :func:`_colour_readings` ``fits``; ``columns[i]`` names record ``i``'s
-    columns: the same name shares one φ over the records (one sensor's noise process), each record its own σ."""
+    """``[(level, phi, sensor)]`` of each record's :func:`_colour_readings` ``fits``; ``columns[i]`` names record
+    ``i``'s columns: the same name shares one φ over the records (one sensor's noise process), each record its own
+    σ. ``phi`` is 0 on a column the record's own readings did not fit (its level is then the stride-1 reading);
+    ``sensor`` is the name's φ there too, where another record fitted it (the noise's colour, not its level)."""
     names = np.unique(np.concatenate([np.asarray(c)[f["cols"]] for f, c in zip(fits, columns)] or [[]]))
     P = AR_GRID.size
     cost = np.zeros((P, names.size))
@@ -583,15 +586,22 @@ def _colour_solve(fits, columns):
         np.add.at(cost, (slice(None), j[ok]), f["cost"][:, ok])
         np.maximum.at(reach, (slice(None), j[ok]), f["reach"][:, ok])
     pick = _pooled_pick(cost, reach)
+    named = np.isfinite(reach).any(axis=0)  # some record fitted the name
     out = []
     for f, c in zip(fits, columns):
-        level, phi = f["level"].copy(), np.zeros(f["level"].size)
+        level, phi, sensor = f["level"].copy(), np.zeros(f["level"].size), np.zeros(f["level"].size)
         if f["cols"].size:
-            p = pick[np.searchsorted(names, np.asarray(c)[f["cols"]])]
+            j = np.searchsorted(names, np.asarray(c)[f["cols"]])
+            p = pick[j]
             fitted = f["fitted"]
             level[f["cols"]] = np.where(fitted, np.sqrt(np.exp(f["mu"][p, np.arange(p.size)])), level[f["cols"]])
             phi[f["cols"]] = np.where(fitted, AR_GRID[p], 0.0)
-        out.append((level, phi))
+        if names.size:  # every column of a name some record fitted, those this record's readings left out too
+            c = np.asarray(c)
+            j = np.minimum(np.searchsorted(names, c), names.size - 1)
+            known = (names[j] == c) & named[j]
+            sensor = np.where(known, AR_GRID[pick[j]], 0.0)
+        out.append((level, phi, sensor))
     return out
 
 
