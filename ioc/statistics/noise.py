@@ -85,9 +85,9 @@ WHITE_GROWTH = 1.1
 #: The fit extrapolates at most to a level this much above (in variance) the largest reading it fits:
 #: beyond, the noise is correlated over longer than the signal-free strides, and is not told from the signal.
 EXTRAPOLATION = 2.0
-#: A fitted φ at least this is the noise's correlation even where the level needs no extrapolation (the levelled
-#: strided reading reads it): white noise's readings scatter the fit to φ of 0.1–0.3 (measured on the sweep's
-#: white and proportional noise), and AR(1) noise below it moves a residual's lag-one test by at most 1/√(1-φ) = 1.4.
+#: The least fitted φ reported as the noise's colour (:attr:`NoiseModel.phi_x` …; the levels do not use it): white
+#: noise's readings scatter the fit to φ of 0.1–0.3 (the sweep's white and proportional noise, some read as
+#: coloured), and AR(1) noise below it moves a residual's lag-one test (mle's) by at most 1/√(1-φ) = 1.4.
 CORRELATED_PHI = 0.5
 #: A channel takes the φ pooled over the channels (:func:`_pooled_pick`) where its own fit's cost (weighted squares
 #: of the logs) there is within this much of its least. The true φ of AR(1) noise at 0.9 is within it on about 3
@@ -406,7 +406,7 @@ def _split_record(record, n: int):
 def _channel_result(records, solved):
     """``(estimate, coloured, phi)`` of a channel set from its records' ``(best, fit)`` and their solved
     ``(level, phi)`` (:func:`_colour_solve`): the median over the records. ``phi``: the AR(1) coefficient of
-    the noise where it was found coloured or the sensor's fitted φ is at least :data:`CORRELATED_PHI`, else 0."""
+    the noise where the sensor's fitted φ is at least :data:`CORRELATED_PHI`, else 0."""
     est, col, ar = [], [], []
     for (best, fit), sol in zip(records, solved):
         if fit is None:
@@ -420,8 +420,8 @@ def _channel_result(records, solved):
         col.append(coloured)
         # φ also where the levelled strided reading (``best``) already reads the level, or where only the sensor's
         # other records fitted it: the noise is correlated all the same; not where a white-noise scatter of the
-        # readings can put it (φ of 0.1–0.3 on white noise)
-        ar.append(np.where(coloured | (sensor >= CORRELATED_PHI), sensor, 0.0))
+        # readings can put it (φ of 0.1–0.3 on white noise, some of them read as coloured)
+        ar.append(np.where(sensor >= CORRELATED_PHI, sensor, 0.0))
     if len(est) == 1:
         return est[0], col[0], ar[0]
     return np.median(est, axis=0), np.mean(col, axis=0) > 0.5, np.median(ar, axis=0)
