@@ -9,7 +9,11 @@ maximised over the cost, the initial states, ``A`` and ``B`` (when no system is 
 
     -2 log L = Σ_c N_c log(RSS_c / N_c)     (+ const)
 
-over the channels ``c`` with ``N_c`` samples and residual sum of squares ``RSS_c``. The Riccati
+over the channels ``c`` with ``N_c`` samples and residual sum of squares ``RSS_c``. Where the noise estimate
+reads a channel's noise as AR(1) (coefficient φ, :attr:`ioc.statistics.noise.NoiseModel.phi_x` …), that
+channel's residuals and Jacobian rows are whitened along time within each trajectory first
+(:func:`ioc.core.linalg.ar1_whiten`), and ``-2 log L`` gains the transform's ``Σ log(1 - φ²)``: the same
+fit, by generalised least squares (docs/design.md §3.8). The Riccati
 (CARE / DARE) condition is eliminated: ``K`` is the LQR gain of the current ``(S, R)``.
 
 The iteration is Gauss–Newton on that profiled likelihood (each step a weighted least squares
