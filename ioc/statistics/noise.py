@@ -98,6 +98,10 @@ WHITE_GROWTH = 1.1
 #: The fit extrapolates at most to a level this much above (in variance) the largest reading it fits:
 #: beyond, the noise is correlated over longer than the signal-free strides, and is not told from the signal.
 EXTRAPOLATION = 2.0
+#: The least fitted φ reported as the noise's colour (:attr:`NoiseModel.phi_x` …; the levels do not use it): white
+#: noise's readings scatter the fit to φ of 0.1–0.3 (the sweep's white and proportional noise, some read as
+#: coloured), and AR(1) noise below it moves a residual's lag-one test (mle's) by at most 1/√(1-φ) = 1.4.
+CORRELATED_PHI = 0.5
 #: A channel takes the φ pooled over the channels (:func:`_pooled_pick`) where its own fit's cost (weighted squares
 #: of the logs) there is within this much of its least. The true φ of AR(1) noise at 0.9 is within it on about 3
 #: of 4 channels of three short records; φ = 0.5 read at 0.75 or 0.9 (or the reverse) costs 290–6000 more; a
@@ -358,7 +362,7 @@ def _channel_noise(t: np.ndarray, Y: np.ndarray):
     """:func:`channel_noise` and, per column, whether the noise was found coloured (correlated between samples)."""
     records = _channel_records(t, Y)
     fits = [r[1] for r in records]
-    return _channel_result(records, _colour_solve(fits, [np.arange(np.shape(r[0])[0]) for r in records]))
+    return _channel_result(records, _colour_solve(fits, [np.arange(np.shape(r[0])[0]) for r in records]))[:2]
 
 
 def _channel_records(t: np.ndarray, Y: np.ndarray) -> list:
@@ -413,21 +417,27 @@ def _split_record(record, n: int):
 
 
 def _channel_result(records, solved):
-    """``(estimate, coloured)`` of a channel set from its records' ``(best, fit)`` and their solved
-    ``(level, phi)`` (:func:`_colour_solve`): the median over the records."""
-    est, col = [], []
+    """``(estimate, coloured, phi)`` of a channel set from its records' ``(best, fit)`` and their solved
+    ``(level, phi)`` (:func:`_colour_solve`): the median over the records. ``phi``: the AR(1) coefficient of
+    the noise where the sensor's fitted φ is at least :data:`CORRELATED_PHI`, else 0."""
+    est, col, ar = [], [], []
     for (best, fit), sol in zip(records, solved):
         if fit is None:
             est.append(best)
             col.append(np.zeros(best.shape, bool))
+            ar.append(np.zeros(best.shape))
             continue
-        level, phi = sol
+        level, phi, sensor = sol
         coloured = (phi > 0) & (level > COLOURED_GAIN * best)
         est.append(np.where(coloured, level, best))
         col.append(coloured)
+        # φ also where the levelled strided reading (``best``) already reads the level, or where only the sensor's
+        # other records fitted it: the noise is correlated all the same; not where a white-noise scatter of the
+        # readings can put it (φ of 0.1–0.3 on white noise, some of them read as coloured)
+        ar.append(np.where(sensor >= CORRELATED_PHI, sensor, 0.0))
     if len(est) == 1:
-        return est[0], col[0]
-    return np.median(est, axis=0), np.mean(col, axis=0) > 0.5
+        return est[0], col[0], ar[0]
+    return np.median(est, axis=0), np.mean(col, axis=0) > 0.5, np.median(ar, axis=0)
 
 
 def _ar1_log_gain():
@@ -467,7 +477,7 @@ as a nuisance (:func:`_nuisance_fit`), ``σ`` profiled out over :data:`AR_GRID`.
     reading. The median square of Gaussian noise reads its level at any correlation; the
     record's is taken, not local runs' (neighbouring strided differences share their noise).
     """
-    level, phi = _colour_solve([_colour_readings(Y)], [np.arange(np.shape(Y)[1])])[0]
+    level, phi, _ = _colour_solve([_colour_readings(Y)], [np.arange(np.shape(Y)[1])])[0]
     return level, phi
 
 
@@ -573,8 +583,10 @@ def _nuisance_fit(L, W, G, orders, strides):
 
 
 def _colour_solve(fits, columns):
-    """``[(level, phi)]`` of each record's :func:`_colour_readings` ``fits``; ``columns[i]`` names record ``i``'s
-    columns: the same name shares one φ over the records (one sensor's noise process), each record its own σ."""
+    """``[(level, phi, sensor)]`` of each record's :func:`_colour_readings` ``fits``; ``columns[i]`` names record
+    ``i``'s columns: the same name shares one φ over the records (one sensor's noise process), each record its own
+    σ. ``phi`` is 0 on a column the record's own readings did not fit (its level is then the stride-1 reading);
+    ``sensor`` is the name's φ there too, where another record fitted it (the noise's colour, not its level)."""
     names = np.unique(np.concatenate([np.asarray(c)[f["cols"]] for f, c in zip(fits, columns)] or [[]]))
     P = AR_GRID.size
     cost = np.zeros((P, names.size))
@@ -587,15 +599,22 @@ def _colour_solve(fits, columns):
         np.add.at(cost, (slice(None), j[ok]), f["cost"][:, ok])
         np.maximum.at(reach, (slice(None), j[ok]), f["reach"][:, ok])
     pick = _pooled_pick(cost, reach)
+    named = np.isfinite(reach).any(axis=0)  # some record fitted the name
     out = []
     for f, c in zip(fits, columns):
-        level, phi = f["level"].copy(), np.zeros(f["level"].size)
+        level, phi, sensor = f["level"].copy(), np.zeros(f["level"].size), np.zeros(f["level"].size)
         if f["cols"].size:
-            p = pick[np.searchsorted(names, np.asarray(c)[f["cols"]])]
+            j = np.searchsorted(names, np.asarray(c)[f["cols"]])
+            p = pick[j]
             fitted = f["fitted"]
             level[f["cols"]] = np.where(fitted, np.sqrt(np.exp(f["mu"][p, np.arange(p.size)])), level[f["cols"]])
             phi[f["cols"]] = np.where(fitted, AR_GRID[p], 0.0)
-        out.append((level, phi))
+        if names.size:  # every column of a name some record fitted, those this record's readings left out too
+            c = np.asarray(c)
+            j = np.minimum(np.searchsorted(names, c), names.size - 1)
+            known = (names[j] == c) & named[j]
+            sensor = np.where(known, AR_GRID[pick[j]], 0.0)
+        out.append((level, phi, sensor))
     return out
 
 
@@ -712,11 +731,17 @@ class NoiseModel:
         Noise of the expert's input ``U - V`` (equal to that of ``U``: the probe is known).
     xi : ndarray (trajectories,)
         Noise of the measured utility (0 where a trajectory has none).
+    phi_x, phi_u, phi_xi : ndarray or None
+        Each channel's AR(1) coefficient per sample, of the same shapes: where the divided differences found
+        the noise coloured (:func:`coloured_noise`), else 0; None where the levels were given, not read.
     """
 
     x: np.ndarray
     u: np.ndarray
     xi: np.ndarray
+    phi_x: np.ndarray | None = None
+    phi_u: np.ndarray | None = None
+    phi_xi: np.ndarray | None = None
 
     def relative(self, dataset) -> dict:
         """Noise relative to each channel's RMS, pooled (the median over trajectories).
@@ -790,7 +815,7 @@ class NoiseSamples:
         Each at least the channel's quantisation noise (:func:`quantisation_noise`; the input's is
         that of the recorded ``U``, the probe being known exactly).
         """
-        sx, su, sxi, self.coloured_x = resolve([self.records()])[0]
+        sx, su, sxi, self.coloured_x, _ = resolve([self.records()])[0]
         return sx, su, sxi
 
     def records(self):
@@ -968,15 +993,16 @@ def estimate_noise(dataset) -> NoiseModel:
 
 
 def differences(dataset) -> list:
-    """Each trajectory's ``(sx, su, sxi, cx)`` from divided differences (:func:`estimate_noise` before the caps).
+    """Each trajectory's ``(sx, su, sxi, cx, phi)`` from divided differences (:func:`estimate_noise` before the caps).
 
-    ``cx`` (n,) marks the states whose noise was found coloured (:func:`coloured_noise`).
+    ``cx`` (n,) marks the states whose noise was found coloured (:func:`coloured_noise`); ``phi``
+    ``(px (n,), pu (m,), pxi)`` each channel's AR(1) coefficient there (0 where white).
     """
     return resolve([_samples(tr).records() for tr in dataset])
 
 
 def resolve(records) -> list:
-    """Each trajectory's ``(sx, su, sxi, cx)`` from the :meth:`NoiseSamples.records` of all of them.
+    """Each trajectory's ``(sx, su, sxi, cx, phi)`` from the :meth:`NoiseSamples.records` of all of them.
 
     The coloured-noise fit chooses one AR(1) coefficient per channel (:func:`_colour_solve`): φ is a
     property of the sensor's noise process, the same in every trajectory, so short records borrow the
@@ -996,10 +1022,14 @@ def resolve(records) -> list:
         for group in (x, u, xi):
             parts = [(*_channel_result([(best, fit)], [None if fit is None else next(solved)]), floor)
                      for best, fit, floor in group]
-            res.append(([np.maximum(e, floor) for e, _, floor in parts], [c for _, c, _ in parts]))
+            res.append(([np.maximum(e, floor) for e, _, _, floor in parts], [c for _, c, _, _ in parts],
+                        [p for _, _, p, _ in parts]))
         sxi = float(np.median(res[2][0])) if res[2][0] else 0.0
+        # φ as the levels: the median over the segments (0 where a segment read the channel white)
+        phi = (np.median(res[0][2], axis=0), np.median(res[1][2], axis=0),
+               float(np.median(res[2][2])) if res[2][2] else 0.0)
         out.append((np.median(res[0][0], axis=0), np.median(res[1][0], axis=0), sxi,
-                    np.mean(res[0][1], axis=0) > 0.5))
+                    np.mean(res[0][1], axis=0) > 0.5, phi))
     return out
 
 
@@ -1019,4 +1049,9 @@ def capped(parts, bounds) -> NoiseModel:
         bx = np.where(np.array([p[3] for p in parts]), bx * COLOURED_BOUND, bx)
     bx = np.minimum(bx, wx * WHITE_MARGIN)
     u = np.array([p[1] for p in parts])
-    return NoiseModel(np.minimum(x, bx), np.minimum(u, bu), np.minimum(np.array([p[2] for p in parts], float), bxi))
+    phi = {}
+    if parts and len(parts[0]) > 4:  # the noise's colour, read with the levels (not capped: a bound is no colour)
+        phi = {"phi_x": np.array([p[4][0] for p in parts], float), "phi_u": np.array([p[4][1] for p in parts], float),
+               "phi_xi": np.array([p[4][2] for p in parts], float)}
+    return NoiseModel(np.minimum(x, bx), np.minimum(u, bu), np.minimum(np.array([p[2] for p in parts], float), bxi),
+                      **phi)
