@@ -673,7 +673,7 @@ def _offset_hint(problem, spec, certify, scaling) -> str | None:
     if problem.dataset is None:
         return None
     try:
-        point = operating_point(problem.dataset, problem.options.get("window"), problem.hold,
+        point = operating_point(problem.dataset, problem.window, problem.hold,
                                 cross=bool(problem.options.get("cross")))
         if point.significance() < OFFSET_Z:
             return None
@@ -749,7 +749,7 @@ def _point_check(problem, certificate, certify, scaling) -> None:
         return
     try:
         rows = problem.statistics().point_rows if problem.point_rows else None
-        point = point_check(problem.dataset, problem.options.get("window"), problem.hold, rows)
+        point = point_check(problem.dataset, problem.window, problem.hold, rows)
     except (IOCError, *_NUMERICAL_FAILURES):
         return
     if point.x_std is None:

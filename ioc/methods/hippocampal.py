@@ -1722,7 +1722,7 @@ def _solve(problem) -> IOCResult:
     prob.K_scale = gain_scale(problem)
     prob.Ru = Ru
     base = {"persistent_excitation": pe.as_dict(), "identifiability": ident, "utility_samples": q,
-            "utility_weight": weight, "window": int(opts["window"]),
+            "utility_weight": weight, "window": problem.window,
             "gain_estimator": ke_source, "K_hat": Ke, "projected": bool(project)}
     if alpha == "auto":  # robust mode (the default)
         warnings = [w for w in (pe.warning(NAME),) if w]
@@ -1883,7 +1883,7 @@ def _solve(problem) -> IOCResult:
         "identifiability": ident,
         "utility_samples": q,
         "utility_weight": float(opts["utility_weight"]),
-        "window": int(opts["window"]),
+        "window": problem.window,
         "gain_estimator": ke_source,
         "K_hat": Ke,
         "S0": S, "R0": R,

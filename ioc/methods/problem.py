@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..core.linalg import vech_size
 from ..data.dataset import Dataset, as_dataset
 from ..data.model import LinearSystem
 from ..data.scaling import Scaling
@@ -18,6 +19,7 @@ from ..errors import InputError
 from ..statistics.blocks import compute_statistics
 from ..statistics.gain import gain_from_factor, pooled_noise
 from ..statistics.hold import check_hold
+from ..statistics.moments import DEFAULT_WINDOW, auto_window
 from .options import validate
 
 __all__ = ["Method", "Problem", "prepare", "check_shapes", "scaled_options"]
@@ -170,9 +172,19 @@ class Problem:
 
     @property
     def window(self) -> int:
-        """Sample intervals per window: the ``window`` option, else 10 (continuous) or 1 (discrete time)."""
+        """Sample intervals per window: the ``window`` option; left at its default, :func:`auto_window` (10 unless
+        the record is short); without the option, 10 (continuous) or 1 (discrete time)."""
         w = self.options.get("window")
-        return int(w) if w is not None else (1 if self.dt is not None else 10)
+        if w is not None:
+            return int(w)
+        if "window" not in self.options or self.dataset is None:
+            return 1 if self.dt is not None else DEFAULT_WINDOW
+        stats = getattr(self.dataset, "statistics", None)
+        if stats is not None:  # streamed: its statistics were computed at their window
+            return stats.window
+        n, m, discrete = self.n, self.m, self.dt is not None
+        needed = vech_size(n) + n * m + (vech_size(m) if discrete else 0)
+        return self._cached("window", lambda: auto_window([tr.k for tr in self.dataset], needed, discrete))
 
     def statistics(self):
         """Block statistics of the data (:func:`ioc.statistics.blocks.compute_statistics`)."""

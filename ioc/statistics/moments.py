@@ -48,6 +48,27 @@ __all__ = ["WindowMoments", "window_moments", "UtilityRows", "utility_rows", "DE
 
 #: Default number of sample intervals per window.
 DEFAULT_WINDOW = 10
+#: The default window shrinks until the record gives at least this many windows per unknown of the
+#: policy-iteration regressor (:func:`auto_window`).
+WINDOW_ROWS = 2
+
+
+def auto_window(counts, needed: int, discrete: bool) -> int:
+    """The window of a method's ``window`` option left at its default (docs/design.md, "Window moments").
+
+    :data:`DEFAULT_WINDOW` where the trajectories' ``counts`` (samples) give at least ``WINDOW_ROWS ×
+    needed`` whole windows, else the longest window that does, down to the shortest allowed (1 in
+    discrete time, ``MIN_WINDOW`` in continuous): the regressor's rank cannot exceed its number of
+    windows, so a short record cut into windows of ten samples is refused for want of rows although its
+    samples determine the cost. Discrete-time windows are exact at any length; continuous-time ones
+    keep their quadrature's order (the quadrature-error estimate states what shorter ones cost).
+    """
+    lo = 1 if discrete else MIN_WINDOW
+    intervals = np.maximum(np.asarray(counts, int) - 1, 0)
+    for L in range(DEFAULT_WINDOW, lo, -1):
+        if int(np.sum(intervals // L)) >= WINDOW_ROWS * needed:
+            return L
+    return lo
 
 RULES = ("auto", "boole", "simpson", "cubic", "trapezoid")
 

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.linalg import utility_features, vech_size
+from ..core.linalg import unvech, utility_features, vech_size
 from ..core.qr import Folder
 
 __all__ = ["NoiseModel", "channel_noise", "coloured_noise", "estimate_noise", "noise_segments", "model_bounds",
@@ -811,6 +811,52 @@ class NoiseSamples:
             res.append(xi - F @ theta[:, 0])
         return float(tail_rms(np.concatenate(res))) if res else np.inf
 
+    def state_weights(self, Kt, theta, n: int, m: int):
+        """How much of each state's noise the input's and the utility's residuals must show (:func:`relation_bound`).
+
+        ``(wu (n, m), wxi (n,))``: noise ``e`` in state ``j`` moves the input's residual by ``Kt[j] e`` and the
+        utility's by ``2 (S x)_j e`` (to first order), so ``|Kt[j]|`` and ``2 rms((X S)_j)`` over the utility's
+        samples (``S`` from ``theta``); ``None`` where that regression is missing.
+        """
+        wu = None if Kt is None else np.abs(Kt[:n])
+        wxi = None
+        if theta is not None and self.uparts:
+            S = unvech(theta[:vech_size(n), 0], n)
+            XS = np.concatenate([X for _, _, X, _ in self._joined(self.uparts)]) @ S
+            wxi = 2.0 * np.sqrt(np.mean(XS ** 2, axis=0))
+        return wu, wxi
+
+
+#: The relations' bound on a state's noise (:func:`relation_bound`) is this multiple of what its residuals
+#: allow: the first-order effect is a lower bound on the residual (other channels' noise and the attenuated
+#: coefficients only add to it), the slack covers the residual's scatter on short records.
+RELATION_SLACK = 2.0
+
+
+def relation_bound(bu, bxi, wu, wxi, dof_u: float = 1.0, dof_xi: float = 1.0) -> np.ndarray:
+    """Upper bound on each state's noise from the exact relations the data satisfy (docs/design.md §4.5).
+
+    The expert's input ``u - v = -K x`` and the utility ``ξ = x'Sx + u'Ru`` hold at every sample, the
+    sampling interval whatever: noise ``σ_j`` in state ``j`` leaves a residual of at least ``wu[j, i] σ_j``
+    in input channel ``i`` and ``wxi[j] σ_j`` in the utility (:meth:`NoiseSamples.state_weights`). Residuals
+    ``bu`` (m,) and ``bxi`` (their RMS, times ``dof_*`` = ``√(rows / (rows - unknowns))`` for the
+    regressions' own fit) thus bound it from above where divided differences cannot: a signal sampled at
+    a few samples per time constant reads as noise there, the relations do not. A state neither relation
+    sees (a zero gain column and weight) has no bound (``inf``).
+    """
+    out = np.inf
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if wu is not None:
+            out = np.minimum(out, np.min(np.where(wu > 0, dof_u * np.asarray(bu)[None, :] / wu, np.inf), axis=1))
+        if wxi is not None and np.isfinite(bxi):
+            out = np.minimum(out, np.where(wxi > 0, dof_xi * bxi / wxi, np.inf))
+    return RELATION_SLACK * out
+
+
+def _dof(rows: int, p: int) -> float:
+    """``√(rows / (rows - p))``: a least-squares residual's RMS over this is the noise's (inf without rows to spare)."""
+    return float(np.sqrt(rows / (rows - p))) if rows > p else np.inf
+
 
 def _samples(tr) -> NoiseSamples:
     q = 0 if tr.xi is None else int(tr.utility_mask.sum())
@@ -876,9 +922,10 @@ def model_bounds(dataset):
     (:func:`tail_rms`) of each least-squares residual bounds that channel's noise from above. Divided
     differences overestimate the noise of a signal that is coarsely sampled (a digital loop at
     a few samples per time constant); the bound caps them there. Likewise the utility, quadratic in
-    ``(x, u)``, bounds its own noise. Returns ``(bx, bu, bxi)`` per trajectory (``inf`` where no
-    bound applies). The regressions run over chunks of samples, so their memory does not grow
-    with the data.
+    ``(x, u)``, bounds its own noise. The input's and the utility's residuals also bound the
+    states' noise, continuous time or discrete (:func:`relation_bound`). Returns ``(bx, bu, bxi, bs)``
+    per trajectory (``inf`` where no bound applies; ``bs`` the relations' bound on the states). The
+    regressions run over chunks of samples, so their memory does not grow with the data.
     """
     n, m = dataset.n, dataset.m
     bx = np.full((len(dataset), n), np.inf)
@@ -888,6 +935,7 @@ def model_bounds(dataset):
     if Kt is not None:
         for i, s in enumerate(samples):
             bu[i] = s.input_bound(Kt, m)
+    rows_u = sum(tr.k for tr in dataset)
     if dataset.is_discrete:
         def xu(tr, sl):
             return np.hstack([tr.X[sl], tr.U[sl]])
@@ -915,7 +963,13 @@ def model_bounds(dataset):
         if theta is not None:
             for i, _ in rows:
                 bxi[i] = samples[i].utility_bound(theta, n, m)
-    return bx, bu, bxi
+    else:
+        theta = None
+    rows_xi = sum(int(tr.utility_mask.sum()) for _, tr in rows)
+    bs = np.array([relation_bound(bu[i], bxi[i], *s.state_weights(Kt, theta, n, m), _dof(rows_u, n),
+                                  _dof(rows_xi, vech_size(n) + vech_size(m))) * np.ones(n)
+                   for i, s in enumerate(samples)]).reshape(len(dataset), n)
+    return bx, bu, bxi, bs
 
 
 def estimate_noise(dataset) -> NoiseModel:
@@ -966,9 +1020,11 @@ def capped(parts, bounds) -> NoiseModel:
     entry): the one-step regression on noisy states absorbs the noise's own correlation, and its
     residual is about the noise's innovation (at φ = 0.9 about 0.45 of its level), not its level.
     """
-    bx, bu, bxi = bounds
+    bx, bu, bxi = bounds[:3]
     x = np.array([p[0] for p in parts])
     if parts and len(parts[0]) > 3:
         bx = np.where(np.array([p[3] for p in parts]), np.inf, bx)
+    if len(bounds) > 3:  # the exact relations' bound holds for coloured noise too (errors in the variables)
+        bx = np.minimum(bx, bounds[3])
     u = np.array([p[1] for p in parts])
     return NoiseModel(np.minimum(x, bx), np.minimum(u, bu), np.minimum(np.array([p[2] for p in parts], float), bxi))
