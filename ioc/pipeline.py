@@ -37,6 +37,7 @@ from .errors import (
 from .methods import get_method, validate_options
 from .methods.problem import Problem, check_shapes, prepare, scaled_options
 from .statistics.hold import check_hold
+from .statistics.moments import WINDOW_ROWS
 from .statistics.offset import QUIET, operating_point, point_check, utility_offset
 from .statistics.streamed import STATISTICS_METHODS, StreamedData, dask_client, stream_statistics
 
@@ -455,8 +456,51 @@ def _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, c
     """
 
     with one_blas_thread():
-        return _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits,
-                         point)
+        try:
+            return _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits,
+                             point)
+        except (NotIdentifiableError, SolverError) as exc:
+            note = _sampling_note(problem, exc)
+            if note:
+                exc.args = (f"{exc.args[0]}; {note}",) + exc.args[1:]
+            raise
+
+
+#: A continuous-time refusal names the sampling as its cause where the windows' estimated quadrature error
+#: exceeds this (relative to the window rows) and the data's noise.
+QUADRATURE_NOTE = 1e-3
+
+
+def _sampling_note(problem, exc) -> str | None:
+    """What a refusal owes to the sampling, when it does (docs/design.md §4.2): too few windows, quadrature error.
+
+    A regressor's rank cannot exceed its windows, so a record with fewer windows than twice the unknowns
+    (at the shortest window, :func:`~ioc.statistics.moments.auto_window`) is short, whatever its probe; and
+    in continuous time, a window quadrature error above the data's noise is the sampling's (the integrals'
+    error grows with the sampling interval): the remedy then is to sample faster, not to probe more.
+    """
+    data = problem.dataset
+    if data is None or getattr(data, "statistics", None) is not None:
+        return None
+    try:
+        L = problem.window
+        windows = sum(max(tr.k - 1, 0) // L for tr in data)
+        needed = getattr(exc, "needed", None)
+        if isinstance(exc, NotPersistentlyExcitingError) and needed and windows < WINDOW_ROWS * needed:
+            return (f"the record is short: its samples give {windows} windows of {L} sample intervals for the "
+                    f"{needed} unknowns — record longer trajectories, or sample faster")
+        if problem.dt is not None or "window" not in problem.options:
+            return None
+        rel = problem.relative_noise()
+    except (IOCError, *_NUMERICAL_FAILURES):
+        return None
+    quad = rel["quadrature"]
+    if quad < QUADRATURE_NOTE or quad <= max(rel["windows"], rel["gain"]):
+        return None
+    dt = float(np.median(np.concatenate([np.diff(tr.t) for tr in data])))
+    return (f"the window integrals' quadrature error (about {100 * quad:.2g} % of the window equations at the "
+            f"sampling interval {dt:.3g} in the data's time units) exceeds their noise: the sampling is too coarse "
+            "for the continuous-time equations — sample faster")
 
 
 #: Stated precision (relative) at and beyond which an answer carries no information about the cost.
