@@ -31,7 +31,8 @@ from ..core.qr import Folder
 
 __all__ = ["NoiseModel", "channel_noise", "coloured_noise", "estimate_noise", "noise_segments", "model_bounds",
            "differences", "capped", "solve_factor", "NoiseSamples", "KAPPA", "MEDIAN_CHI2_1", "ORDERS", "robust_rms",
-           "tail_rms", "quantisation_noise", "WINSOR", "resolve", "median"]
+           "tail_rms", "quantisation_noise", "WINSOR", "resolve", "median", "relation_bound", "residual_dof",
+           "RELATION_SLACK"]
 
 #: Tolerance multiple of one re-noised draw's effect (its size is chi-distributed): the certificate's
 #: and the methods' allowance for what the data's noise does.
@@ -853,7 +854,7 @@ def relation_bound(bu, bxi, wu, wxi, dof_u: float = 1.0, dof_xi: float = 1.0) ->
     return RELATION_SLACK * out
 
 
-def _dof(rows: int, p: int) -> float:
+def residual_dof(rows: int, p: int) -> float:
     """``√(rows / (rows - p))``: a least-squares residual's RMS over this is the noise's (inf without rows to spare)."""
     return float(np.sqrt(rows / (rows - p))) if rows > p else np.inf
 
@@ -966,8 +967,8 @@ def model_bounds(dataset):
     else:
         theta = None
     rows_xi = sum(int(tr.utility_mask.sum()) for _, tr in rows)
-    bs = np.array([relation_bound(bu[i], bxi[i], *s.state_weights(Kt, theta, n, m), _dof(rows_u, n),
-                                  _dof(rows_xi, vech_size(n) + vech_size(m))) * np.ones(n)
+    bs = np.array([relation_bound(bu[i], bxi[i], *s.state_weights(Kt, theta, n, m), residual_dof(rows_u, n),
+                                  residual_dof(rows_xi, vech_size(n) + vech_size(m))) * np.ones(n)
                    for i, s in enumerate(samples)]).reshape(len(dataset), n)
     return bx, bu, bxi, bs
 

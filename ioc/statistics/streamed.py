@@ -23,7 +23,7 @@ from ..errors import InputError
 from .blocks import TARGET_BLOCKS, Statistics, StatisticsAccumulator, block_bounds
 from .hold import JACKKNIFE_BLOCKS, HoldRegressions, check_hold, resolve_hold
 from .moments import DEFAULT_WINDOW, check_rule, held_rule, trajectory_rule
-from .noise import NoiseModel, NoiseSamples, resolve, solve_factor
+from .noise import NoiseModel, NoiseSamples, relation_bound, residual_dof, resolve, solve_factor
 
 __all__ = ["STATISTICS_METHODS", "StreamedData", "StreamedTrajectory", "stream_statistics", "dask_client"]
 
@@ -220,8 +220,13 @@ class _NoisePass:
         n, m = self.survey.layout
         bu = np.full(m, np.inf) if self.Kt is None else self.cur.input_bound(self.Kt, m)
         bxi = np.inf if self.theta is None else self.cur.utility_bound(self.theta, n, m)
+        # the states' bound from those two relations, as noise.model_bounds takes it
+        sv = self.survey
+        bs = relation_bound(bu, bxi, *self.cur.state_weights(self.Kt, self.theta, n, m),
+                            residual_dof(sv.gain_factor.rows, n),
+                            residual_dof(sv.utility_factor.rows, vech_size(n) + vech_size(m)))
         # the readings, not the levels: the coloured-noise fit shares each channel's φ over all trajectories
-        self.out[self.tid] = (self.cur.records(), bu, bxi)
+        self.out[self.tid] = (self.cur.records(), bu, bxi, bs * np.ones(n))
         self.cur = None
 
 
@@ -412,7 +417,7 @@ def noise_file(file, name, default_id, survey, scaling, Kt, theta, columns=None,
 def noise_levels(parts: dict, names) -> dict:
     """``{trajectory: (σx, σu, σξ)}`` of :func:`noise_file`'s merged ``parts`` (:func:`~.noise.resolve`)."""
     levels = resolve([parts[t][0] for t in names])
-    return {t: (sx, np.minimum(su, parts[t][1]), min(sxi, parts[t][2]))
+    return {t: (np.minimum(sx, parts[t][3]), np.minimum(su, parts[t][1]), min(sxi, parts[t][2]))
             for t, (sx, su, sxi, _) in zip(names, levels)}
 
 
