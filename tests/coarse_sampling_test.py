@@ -124,6 +124,7 @@ def test_a_short_discrete_time_record_is_answered(seed, method):
     data = ioc.Dataset([ioc.Trajectory(np.arange(k) * dt, X, U, V, xi)], dt=dt)
     res = ioc.fit(data, method, (Ad, Bd, dt))
     assert res.success
+    assert ioc.identifiability_report(data).regressors["policy-iteration"].ok  # the report reads them as the fit
     K_ans = np.asarray(control.dlqr(Ad, Bd, res.S, res.R)[0])
     assert np.linalg.norm(K_ans - K) < 1e-6 * np.linalg.norm(K)
 

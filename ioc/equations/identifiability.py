@@ -23,7 +23,7 @@ from ..core.linalg import determined_count, vech_size
 from ..data.model import LinearSystem
 from ..errors import InputError, NotPersistentlyExcitingError
 from ..statistics.gain import estimate_gain
-from ..statistics.moments import DEFAULT_WINDOW, utility_rows, window_moments
+from ..statistics.moments import auto_window, utility_rows, window_moments
 from .bellman import (
     feature_block_scales,
     fixed_point_system,
@@ -300,7 +300,7 @@ def fixed_point_rank(reduced_moments, K, rtol: float = DATA_RTOL, perturbations=
                       cond)
 
 
-def identifiability_report(dataset=None, system=None, K=None, *, window: int = DEFAULT_WINDOW, moments=None,
+def identifiability_report(dataset=None, system=None, K=None, *, window: int | None = None, moments=None,
                            utility=None) -> IdentifiabilityReport:
     """Report what ``dataset`` (and ``system``, if known) determine about the cost.
 
@@ -312,8 +312,9 @@ def identifiability_report(dataset=None, system=None, K=None, *, window: int = D
         Defaults to ``dataset.system``.
     K : array_like (m, n), optional
         Expert gain; estimated from the data (eq. 7) when omitted.
-    window : int
-        Moment window for the data-driven regressors.
+    window : int, optional
+        Moment window for the data-driven regressors; by default the one a fit takes
+        (:func:`~ioc.statistics.moments.auto_window`: 10 unless the record is short).
     moments : ndarray, optional
         Precomputed ``window_moments(dataset).reduced()``.
     utility : UtilityRows, optional
@@ -362,6 +363,10 @@ def identifiability_report(dataset=None, system=None, K=None, *, window: int = D
         if rows.count:
             Ru = rows.reduced()
             regressors["utility"] = utility_rank(Ru, vech_size(n) + vech_size(m))
+        if window is None:
+            discrete = dataset.dt is not None
+            window = auto_window([tr.k for tr in dataset], vech_size(n) + n * m + (vech_size(m) if discrete else 0),
+                                 discrete)
         Rf = window_moments(dataset, window).reduced() if moments is None else moments
         regressors["policy-iteration"] = policy_iteration_rank(Rf, K)
         regressors["fixed-point"] = fixed_point_rank(Rf, K)
