@@ -20,7 +20,7 @@ from .assess.certificate import certify as make_certificate
 from .assess.uncertainty import BIASED_JACKKNIFE, DEFAULT_SAMPLES, check_request, estimate_uncertainty, to_user_units
 from .core.parallel import one_blas_thread
 from .data.dataset import as_dataset, describe
-from .data.model import LinearSystem
+from .data.model import MIN_WINDOW, LinearSystem
 from .equations.influence import PRECISION_LEVERAGE
 from .equations.likelihood import system_bias
 from .errors import (
@@ -483,12 +483,13 @@ def _sampling_note(problem, exc) -> str | None:
     if data is None or getattr(data, "statistics", None) is not None:
         return None
     try:
-        L = problem.window
+        L, shortest = problem.window, 1 if problem.dt is not None else MIN_WINDOW
         windows = sum(max(tr.k - 1, 0) // L for tr in data)
+        most = sum(max(tr.k - 1, 0) // shortest for tr in data)
         needed = getattr(exc, "needed", None)
         if isinstance(exc, NotPersistentlyExcitingError) and needed and windows < WINDOW_ROWS * needed:
-            return (f"the record is short: its samples give {windows} windows of {L} sample intervals for the "
-                    f"{needed} unknowns — record longer trajectories, or sample faster")
+            return (f"the record is short: its samples give {windows} windows of {L} sample intervals, and at most "
+                    f"{most} of any length, for the {needed} unknowns — record longer trajectories, or sample faster")
         if problem.dt is not None or "window" not in problem.options:
             return None
         rel = problem.relative_noise()

@@ -205,8 +205,8 @@ NORMALIZATIONS = ("trace", "priess", "priess-relaxed", "fixed")
 
 # ---- options shared by several methods (one meaning each) ---------------------------------------
 
-WINDOW = Option("window", None, "sample intervals per moment window (at least 2; default 10, fewer where the "
-                "record has too few windows for the unknowns, see ioc.statistics.moments.auto_window)",
+WINDOW = Option("window", None, "sample intervals per moment window (at least 2; default 10, in discrete time "
+                "fewer where the record has too few windows for the unknowns, see ioc.statistics.moments.auto_window)",
                 integer(2), metavar="N")
 GAIN_ESTIMATOR = Option("gain_estimator", "ls", "expert-gain estimator: ls (eq. 7) or tls (eq. 8, for noisy states)",
                         choice("ls", "tls"), choices=("ls", "tls"))

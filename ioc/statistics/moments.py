@@ -56,19 +56,23 @@ WINDOW_ROWS = 2
 def auto_window(counts, needed: int, discrete: bool) -> int:
     """The window of a method's ``window`` option left at its default (docs/design.md, "Window moments").
 
-    :data:`DEFAULT_WINDOW` where the trajectories' ``counts`` (samples) give at least ``WINDOW_ROWS ×
-    needed`` whole windows, else the longest window that does, down to the shortest allowed (1 in
-    discrete time, ``MIN_WINDOW`` in continuous): the regressor's rank cannot exceed its number of
-    windows, so a short record cut into windows of ten samples is refused for want of rows although its
-    samples determine the cost. Discrete-time windows are exact at any length; continuous-time ones
-    keep their quadrature's order (the quadrature-error estimate states what shorter ones cost).
+    In discrete time, :data:`DEFAULT_WINDOW` where the trajectories' ``counts`` (samples) give at least
+    ``WINDOW_ROWS × needed`` whole windows, else the longest window that does, down to one step: the
+    regressor's rank cannot exceed its number of windows, so a short record cut into windows of ten steps
+    is refused for want of rows although its samples determine the cost, and discrete-time windows are
+    exact at any length. Where not even one-step windows give that many, the record is short whatever the
+    window, and the default stays (its refusal says so). In continuous time the default stays: shorter
+    windows trade rows for quadrature error, and on the review's coarse records (10–20 samples/s) two of
+    the three fits they let answer failed a quadrature-limited check, and hippocampal's Newton did not
+    converge on 21 samples of the F-16.
     """
-    lo = 1 if discrete else MIN_WINDOW
+    if not discrete:
+        return DEFAULT_WINDOW
     intervals = np.maximum(np.asarray(counts, int) - 1, 0)
-    for L in range(DEFAULT_WINDOW, lo, -1):
+    for L in range(DEFAULT_WINDOW, 0, -1):
         if int(np.sum(intervals // L)) >= WINDOW_ROWS * needed:
             return L
-    return lo
+    return DEFAULT_WINDOW
 
 RULES = ("auto", "boole", "simpson", "cubic", "trapezoid")
 
