@@ -48,6 +48,31 @@ __all__ = ["WindowMoments", "window_moments", "UtilityRows", "utility_rows", "DE
 
 #: Default number of sample intervals per window.
 DEFAULT_WINDOW = 10
+#: The default window shrinks until the record gives at least this many windows per unknown of the
+#: policy-iteration regressor (:func:`auto_window`).
+WINDOW_ROWS = 2
+
+
+def auto_window(counts, needed: int, discrete: bool) -> int:
+    """The window of a method's ``window`` option left at its default (docs/design.md, "Window moments").
+
+    In discrete time, :data:`DEFAULT_WINDOW` where the trajectories' ``counts`` (samples) give at least
+    ``WINDOW_ROWS × needed`` whole windows, else the longest window that does, down to one step: the
+    regressor's rank cannot exceed its number of windows, so a short record cut into windows of ten steps
+    is refused for want of rows although its samples determine the cost, and discrete-time windows are
+    exact at any length. Where not even one-step windows give that many, the record is short whatever the
+    window, and the default stays (its refusal says so). In continuous time the default stays: shorter
+    windows trade rows for quadrature error, and on the review's coarse records (10–20 samples/s) two of
+    the three fits they let answer failed a quadrature-limited check, and hippocampal's Newton did not
+    converge on 21 samples of the F-16.
+    """
+    if not discrete:
+        return DEFAULT_WINDOW
+    intervals = np.maximum(np.asarray(counts, int) - 1, 0)
+    for L in range(DEFAULT_WINDOW, 0, -1):
+        if int(np.sum(intervals // L)) >= WINDOW_ROWS * needed:
+            return L
+    return DEFAULT_WINDOW
 
 RULES = ("auto", "boole", "simpson", "cubic", "trapezoid")
 

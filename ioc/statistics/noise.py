@@ -914,9 +914,9 @@ def model_bounds(dataset):
     (:func:`tail_rms`) of each least-squares residual bounds that channel's noise from above. Divided
     differences overestimate the noise of a signal that is coarsely sampled (a digital loop at
     a few samples per time constant); the bound caps them there. Likewise the utility, quadratic in
-    ``(x, u)``, bounds its own noise. Returns ``(bx, bu, bxi)`` per trajectory (``inf`` where no
-    bound applies). The regressions run over chunks of samples, so their memory does not grow
-    with the data.
+    ``(x, u)``, bounds its own noise. Returns ``(bx, bu, bxi, wx)`` per trajectory (``inf`` where no
+    bound applies; ``wx`` the states' white level the one-step residuals show, :func:`white_residual_noise`).
+    The regressions run over chunks of samples, so their memory does not grow with the data.
     """
     n, m = dataset.n, dataset.m
     bx = np.full((len(dataset), n), np.inf)
