@@ -70,3 +70,45 @@ def test_coloured_state_noise_is_not_read_as_white():
             data, system, *_ = _digital_white(name, dt, seed, level=0.01, phi=0.9, count=3, k=400)
             _, _, _, white = model_bounds(data)
             assert np.all(np.isinf(white)), (name, seed, white)
+
+
+def _measured_feedback(dt, seed, probe, level=0.01, k=400, count=3):
+    """A digital expert that feeds back its measured states, ``u = -K (x + e) + v``: the recorded
+    ``x + e`` and ``u`` satisfy the policy exactly, the dynamics only up to the noise."""
+    sc = ioc.get_scenario("f16-nondiagonal")
+    A, B, S, R = sc.system.A, sc.system.B, sc.cost.S, sc.cost.R
+    n, m = B.shape
+    plant = control.c2d(control.ss(A, B, np.eye(n), np.zeros((n, m))), dt)
+    K, _, _ = control.dlqr(plant.A, plant.B, S, R)
+    rng = np.random.default_rng(seed)
+    t = np.arange(k) * dt
+    trajs = []
+    for _ in range(count):
+        if probe == "white":
+            V = rng.standard_normal((k, m))
+        else:
+            V = np.sin(t[:, None] * rng.uniform(0.3, 3.0, 4) + rng.uniform(0, 2 * np.pi, 4)).sum(axis=1, keepdims=True)
+        x, Xt = rng.standard_normal(n), np.zeros((k, n))
+        for j in range(k):  # the noise-free loop, for the noise's scale
+            Xt[j] = x
+            x = plant.A @ x + plant.B @ (-K @ x + V[j])
+        E = level * np.sqrt(np.mean(Xt ** 2, axis=0)) * rng.standard_normal((k, n))
+        X, U, x = np.zeros((k, n)), np.zeros((k, m)), Xt[0].copy()
+        for j in range(k):
+            X[j] = x + E[j]
+            U[j] = -K @ X[j] + V[j]
+            x = plant.A @ x + plant.B @ U[j]
+        xi = np.einsum("ki,ij,kj->k", X, S, X) + np.einsum("ki,ij,kj->k", U, R, U)
+        trajs.append(ioc.Trajectory(t, X, U, V=V, xi=xi))
+    return ioc.Dataset(trajs, dt=dt), ioc.LinearSystem(plant.A, plant.B, dt), S
+
+
+@pytest.mark.parametrize("probe", ["white", "sines"])
+@pytest.mark.parametrize("method", ["oneshot", "sdp"])
+def test_an_expert_feeding_back_measured_states_is_not_flagged(probe, method):
+    """Its state noise is invisible to the policy and utility relations; the noise estimate must still see it."""
+    for seed in (0, 1):
+        data, system, S = _measured_feedback(0.05, seed, probe)
+        r = ioc.fit(data, method, system if method == "sdp" else None, seed=seed)
+        assert r.success and all(c.get("passed", True) for c in r.certificate.checks.values()), r.message
+        assert np.linalg.norm(r.S - S) / np.linalg.norm(S) < 3 * max(r.certificate.precision["S"], 0.01)
