@@ -25,6 +25,13 @@ def _plant(rng, n, m):
     return A, B, S, R
 
 
+def _expert(seed, n, m):
+    """``(rng, A, B, S, R, K)``: a random plant, its cost and python-control's LQR gain."""
+    rng = np.random.default_rng(seed)
+    A, B, S, R = _plant(rng, n, m)
+    return rng, A, B, S, R, np.asarray(control.lqr(A, B, S, R)[0])
+
+
 def _sines(rng, m, top=1.5, count=4):
     """A smooth probe: ``count`` sines below ``top`` Hz per input (well under the Nyquist frequency at 10 samples/s)."""
     f = rng.uniform(0.2, top, size=(count, m)) * 2 * np.pi
@@ -67,9 +74,7 @@ def _forced_data(rng, A, B, S, R, K, dt, T, ntraj):
 @pytest.mark.parametrize("seed", range(3))
 def test_real_state_noise_at_coarse_sampling_is_not_capped_away(seed):
     # real state noise at 10 samples/s is read at its level or above, not below it
-    rng = np.random.default_rng(200 + seed)
-    A, B, S, R = _plant(rng, 4, 2)
-    K = np.asarray(control.lqr(A, B, S, R)[0])
+    rng, A, B, S, R, K = _expert(200 + seed, 4, 2)
     clean = _ivp_data(rng, A, B, S, R, K, 0.1, 30.0, 2)
     level = 0.01
     noisy = ioc.Dataset([ioc.Trajectory(tr.t, tr.X + level * rng.normal(size=tr.X.shape) * tr.X.std(axis=0),
@@ -81,9 +86,7 @@ def test_real_state_noise_at_coarse_sampling_is_not_capped_away(seed):
 
 @pytest.mark.parametrize("seed", range(3))
 def test_utility_ls_answers_coarse_noise_free_data_and_its_cost_reproduces_the_gain(seed):
-    rng = np.random.default_rng(300 + seed)
-    A, B, S, R = _plant(rng, 5, 3)
-    K = np.asarray(control.lqr(A, B, S, R)[0])
+    rng, A, B, S, R, K = _expert(300 + seed, 5, 3)
     data = _ivp_data(rng, A, B, S, R, K, 0.1, 4.0, 2)
     res = ioc.fit(data, "utility-ls", (A, B))
     assert res.success
@@ -119,9 +122,7 @@ def test_a_short_discrete_time_record_is_answered(seed, method):
 
 def test_a_record_too_short_for_its_unknowns_is_refused_as_short():
     # 2 s at 10 samples/s: even two-interval windows leave 10 rows for the 27 unknowns of n = 6, m = 1
-    rng = np.random.default_rng(7)
-    A, B, S, R = _plant(rng, 6, 1)
-    K = np.asarray(control.lqr(A, B, S, R)[0])
+    rng, A, B, S, R, K = _expert(7, 6, 1)
     data = _forced_data(rng, A, B, S, R, K, 0.1, 2.0, 1)
     with pytest.raises(ioc.NotPersistentlyExcitingError) as info:
         ioc.fit(data, "oneshot")
