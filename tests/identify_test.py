@@ -101,11 +101,14 @@ def test_identified_system_is_corrected_for_its_errors_in_variables_bias():
     sc = ioc.get_scenario("dc-servo-200hz")
     truth = sc.truth()
     rng = np.random.default_rng()
-    for seed in rng.integers(0, 10_000, size=2):
+    ratios = []
+    for seed in rng.integers(0, 10_000, size=4):
         ds = sc.dataset(int(seed), noise=0.01)
         r = ioc.fit(ds, "sdp", system="identify", certify=False)
         assert relative_error(r.S, truth["S"]) < 0.15
         A_id = np.asarray(r.diagnostics["system"]["A"])
-        # the corrected estimate is closer to the truth than the plain least squares
         plain = identified_system(compute_statistics(ds, seed=0))
-        assert relative_error(A_id, sc.system.A) < relative_error(plain.A, sc.system.A)
+        ratios.append(relative_error(A_id, sc.system.A) / relative_error(plain.A, sc.system.A))
+    # the corrected estimate is closer to the truth than the plain least squares: a property of the estimator,
+    # not of every draw (the ratio's median is 0.12 over 200 seeds, at most 0.48 there; a fresh clone drew 1.12)
+    assert np.median(ratios) < 0.5, ratios
