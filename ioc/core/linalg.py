@@ -18,6 +18,7 @@ __all__ = [
     "triu", "eig_floor", "sym", "vech", "unvech", "vech_size", "svec_coeff", "sym_basis", "qr_reduce",
     "relative_error", "is_symmetric", "symmetrize_checked", "equilibrate", "NullSpace", "solve_with_nullspace",
     "factor_lstsq", "orthonormalizer", "TRIANGULAR_RCOND", "TRIANGULAR_MIN",
+    "zero_order_hold_matrices",
 ]
 
 
@@ -386,3 +387,14 @@ def ar1_whiten(A: np.ndarray, phi: np.ndarray, first: np.ndarray) -> np.ndarray:
     out[1:] -= phi[1:].reshape(shape) * A[:-1]
     out /= np.sqrt(1.0 - phi ** 2).reshape(shape)
     return out
+
+
+def zero_order_hold_matrices(A, B, h: float) -> tuple:
+    """``(A_d, B_d)`` of ``(A, B)`` with the input held over steps of ``h``: ``expm([[A, B], [0, 0]] h)``'s blocks."""
+    from scipy.linalg import expm
+
+    n, m = np.shape(B)
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = A, B
+    E = expm(M * h)
+    return E[:n, :n], E[:n, n:]

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..core.linalg import zero_order_hold_matrices
 from ..errors import DataWarning, InputError, warn_at_caller
 from .formats import expand, read_one, stem
 from .formats.frames import frame_layout, is_frame, trajectories_from_frame
@@ -244,12 +245,7 @@ def _check_discrete_reading(trajs, system) -> None:
     the zero-order-hold discretisation of ``(A, B)`` predicts the next sample ten times better than
     ``(A, B)`` itself, and ``(A, B)`` misses more than a tenth of it, the mistake is named instead.
     """
-    from scipy.linalg import expm
-
-    n, m = system.n, system.m
-    M = np.zeros((n + m, n + m))
-    M[:n, :n], M[:n, n:] = system.A, system.B
-    E = expm(M * system.dt)[:n]
+    E = np.hstack(zero_order_hold_matrices(system.A, system.B, system.dt))
     pairs = [(tr.X[1:], np.hstack([tr.X[:-1], tr.U[:-1]])) for tr in trajs if tr.k > 1]
     if not pairs:
         return

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.linalg import zero_order_hold_matrices
 from ..core.riccati import lqr
 from ..errors import InputError
 from .dataset import Dataset
@@ -151,21 +152,13 @@ def zero_order_hold(system: LinearSystem, dt: float) -> LinearSystem:
     ``x[k+1] = Ad x[k] + Bd u[k]`` with ``Ad = e^{A dt}``, ``Bd = ∫₀^dt e^{Aτ} dτ B``: a digital
     controller that holds ``u`` over each sampling period sees exactly this system.
     """
-    from scipy.linalg import expm
-
-
     system = LinearSystem.coerce(system)
     if system.is_discrete:
         raise InputError("zero_order_hold needs a continuous-time system")
     dt = check_dt(dt)
     if dt is None:
         raise InputError("zero_order_hold needs a positive sampling period dt")
-    n, m = system.n, system.m
-    M = np.zeros((n + m, n + m))
-    M[:n, :n] = system.A
-    M[:n, n:] = system.B
-    E = expm(M * dt)
-    return LinearSystem(E[:n, :n], E[:n, n:], dt)
+    return LinearSystem(*zero_order_hold_matrices(system.A, system.B, dt), dt)
 
 
 def simulate_trajectory(system: LinearSystem, cost: QuadraticCost, x0, t, probe: SinusoidProbe | None = None,

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.linalg import sym
+from ..core.linalg import sym, zero_order_hold_matrices
 from ..core.riccati import lqr
 from ..data.model import LinearSystem
 from ..errors import InputError, NotIdentifiableError, SolverError
@@ -280,8 +280,8 @@ def step(A, B, K, h: float, hold: str, dt):
     if dt is not None:
         return A - B @ K, B
     if hold == "zoh":
-        E = expm(np.block([[A, B], [np.zeros((m, n + m))]]) * h)
-        return E[:n, :n] - E[:n, n:] @ K, E[:n, n:]
+        Ad, Bd = zero_order_hold_matrices(A, B, h)
+        return Ad - Bd @ K, Bd
     q = 4 * m
     M = np.zeros((n + q, n + q))
     M[:n, :n] = A - B @ K
