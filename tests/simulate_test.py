@@ -16,9 +16,11 @@ def test_pure_expert_matches_matrix_exponential_or_powers(name):
     Acl = sc.system.A - sc.system.B @ K
     if sc.system.is_discrete:  # x[k] = (A - BK)^k x[0], one matrix power at a time
         exact = np.stack([np.linalg.matrix_power(Acl, k) @ tr.X[0] for k in range(tr.k)])
-    else:
-        exact = np.einsum("kab,b->ka", expm(Acl[None] * tr.t[:, None, None]), tr.X[0])
-    rel = np.abs(tr.X - exact).max() / np.abs(exact).max()
+        at = np.arange(tr.k)
+    else:  # the exponential at every 25th sample and the last: SciPy's batched expm is slow
+        at = np.r_[0:tr.k:25, tr.k - 1]
+        exact = np.einsum("kab,b->ka", expm(Acl[None] * tr.t[at, None, None]), tr.X[0])
+    rel = np.abs(tr.X[at] - exact).max() / np.abs(exact).max()
     assert rel <= 1e-9
     np.testing.assert_allclose(tr.U, -tr.X @ K.T, rtol=0, atol=1e-12 * np.abs(tr.U).max())
 
@@ -28,8 +30,10 @@ def test_long_uniform_trajectory_stays_exact():
     K = sc.truth()["K"]
     t = np.linspace(0, 30, 30001)
     tr = simulate_trajectory(sc.system, sc.cost, [1, 2, -1], t, utility=False)
-    exact = np.einsum("kab,b->ka", expm((sc.system.A - sc.system.B @ K)[None] * t[:, None, None]), tr.X[0])
-    assert np.abs(tr.X - exact).max() / np.abs(exact).max() <= 1e-9
+    # The oracle at every 250th sample, the end included: a drift of the stepping grows along the record.
+    at = np.r_[0:t.size:250, t.size - 1]
+    exact = np.einsum("kab,b->ka", expm((sc.system.A - sc.system.B @ K)[None] * t[at, None, None]), tr.X[0])
+    assert np.abs(tr.X[at] - exact).max() / np.abs(exact).max() <= 1e-9
 
 
 def test_probed_trajectory_matches_high_accuracy_ode_solution():
@@ -52,8 +56,9 @@ def test_nonuniform_sampling_is_exact_too():
     t = np.cumsum(np.r_[0, np.random.default_rng(0).uniform(0.005, 0.02, 300)])
     tr = simulate_trajectory(sc.system, sc.cost, [1, 0, 0], t)
     K = sc.truth()["K"]
-    exact = np.einsum("kab,b->ka", expm((sc.system.A - sc.system.B @ K)[None] * t[:, None, None]), tr.X[0])
-    assert np.abs(tr.X - exact).max() <= 1e-9 * np.abs(exact).max()
+    at = np.r_[0:t.size:10, t.size - 1]  # every 10th sample: the irregular steps lie between them
+    exact = np.einsum("kab,b->ka", expm((sc.system.A - sc.system.B @ K)[None] * t[at, None, None]), tr.X[0])
+    assert np.abs(tr.X[at] - exact).max() <= 1e-9 * np.abs(exact).max()
 
 
 def test_utility_availability_masks():
