@@ -56,6 +56,7 @@ from ..equations.likelihood import identified_system, system_bias, system_least_
 from ..errors import CertificateWarning, IOCError, PrecisionWarning, warning_text
 from ..methods import get_method
 from ..statistics.blocks import BlockFactors
+from .instruments import system_instruments
 from .jackknife import (
     DELETED_KINDS,
     STEP,
@@ -575,6 +576,9 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
 
     figs = _Figures(problem, spec, stats, S, R, K_hat)
     base = figs.base
+    # a given discrete-time system against the probe's instrumental-variable estimate, which carries no
+    # errors-in-variables bias (design §4.5, *system*); None: the least squares' check with its allowance
+    instruments = _instruments(problem, stats, K_hat) if "system" in base else None
     if getattr(figs, "no_gain", False):
         notes.append("the implied gain cannot be computed (no system and no exploratory data)")
 
@@ -648,7 +652,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
                     vals = figs.evaluate(stq, K_hat, *SRq)
                     bias = {k: QUAD_MARGIN * (vals[k] - v) if k in vals else np.zeros_like(v) for k, v in base.items()}
                     bias_SR = (QUAD_MARGIN * (SRq[0] - S), QUAD_MARGIN * (SRq[1] - R))
-            system_spread = _system_spread(problem, stats, answer, stratum, runs, S, R)
+            system_spread = _system_spread(problem, stats, answer, stratum, runs, S, R, instruments)
     strata = np.asarray(strata)
     # the specification tests need no refit: each group's influence on their regressions, over the same
     # contiguous groups (single blocks are correlated under coloured noise: per block, AR(1) at φ = 0.9 failed
@@ -720,14 +724,16 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     tests = {}
     for k, d in base.items():
         own, where = (spec_reps[k], spec_strata) if k in spec_reps else (reps[k], strata)
+        if k == "system" and instruments is not None:
+            own, where, d = instruments.influences, instruments.strata, instruments.figure
         cov, df = (influence_covariance(np.array(own), where) if len(own) else (np.zeros((d.size, d.size)), 0))
-        metric = figs.metric(k)
+        metric = figs.metric(k) if k != "system" or instruments is None else instruments.metric
         # the floor in the metric's units: the figure's own size at relative rounding
         size = 1.0 if metric is None else float(np.sqrt(max(np.trace(metric), _TINY))) * figs.magnitude[k]
         scatter = min(metric_size(offset[k], metric), ITERATION_SCATTER * size) if k in offset else 0.0
         floor_k = rounding if k in _DATA_ONLY else floor  # (the same for every method fitting these data)
         allowance = EIV_MARGIN * metric_size(eiv[k], metric) if k in eiv else 0.0
-        if k == "system" and k in eiv:
+        if k == "system" and k in eiv and instruments is None:
             # the data's estimate of [A B] is biased by their noise, by about what fresh noise adds (in
             # discrete time, one step at a time, as much as a file a few % off): the given system is compared
             # with the corrected estimate; the allowance keeps the margin for a low noise estimate
@@ -739,7 +745,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
         tests[k] = quadratic_test(d, cov, df, share, metric, bias[k], floor_k * size + scatter + allowance, max_dof)
         if k == "system":
             system_d, system_se = d, np.sqrt(np.maximum(np.diag(cov), 0.0))  # each entry against its own spread
-        if k in effect or k in spec_effect:
+        if (k in effect or k in spec_effect) and not (k == "system" and instruments is not None):
             gate = GROSS * metric_size(effect[k] if k in effect else spec_effect[k], metric) + tests[k].bias \
                 + floor_k * size + scatter + allowance
             if gate < tests[k].tolerance:
@@ -772,16 +778,17 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
         if family is None or v / t > residual / residual_tol:
             residual, residual_tol, family = float(v), float(t), name
     if "system" in tests:
-        _, least, size = figs.sys
+        _, least, size = figs.sys if instruments is None else (None, instruments.residual, instruments.size)
         t = tests["system"]
         value, tol = np.hypot(least, t.value) / size, np.hypot(least, t.tolerance) / size
-        step = "one-step" if stats.discrete else "window"
+        step = ("one-step" if instruments is None else f"{instruments.steps}-step") if stats.discrete else "window"
         worst = _disagreeing_entries(system_d, system_se, stats.n, stats.m)
         checks["system"] = {"value": float(value), "tolerance": float(tol), "passed": t.passed,
                             "p_value": t.p_value, "message": (
             f"the system does not match the data: the {step} prediction error under the given A, B is "
             f"{value:.3g} (relative), beyond the {tol:.2g} that noise and quadrature explain; the entries "
-            f"furthest from the data's own least-squares estimate: {worst}; system='identify' (--system identify) "
+            f"furthest from the data's own {'least-squares' if instruments is None else 'instrumental-variable'} "
+            f"estimate: {worst}; system='identify' (--system identify) "
             "fits with that estimate instead")}
     specification = {"linear-policy": ("policy", (
             "the expert's input is not a linear function of the state: the probe or cubes of the state explain "
@@ -923,7 +930,20 @@ def _system_is_estimate(problem, stats, free=None, bias=None) -> bool:
     return bool(np.allclose(given, free if bias is None else free - bias, rtol=1e-10, atol=0.0))
 
 
-def _system_spread(problem, stats, answer, stratum, runs, S, R):
+def _instruments(problem, stats, K_hat):
+    """The given discrete-time system's instrumental-variable check (:mod:`ioc.assess.instruments`), or None.
+
+    None in continuous time (the windows average the least squares' bias away), for the data's own
+    estimate (``system="identify"``: its spread is the answer's, below), without the samples in memory
+    or a probe, and where the instruments are weak.
+    """
+    if stats is None or not stats.discrete or problem.system is None or problem.dataset is None \
+            or _system_is_estimate(problem, stats):
+        return None
+    return system_instruments(problem.dataset, problem.system, K_hat)
+
+
+def _system_spread(problem, stats, answer, stratum, runs, S, R, instruments=None):
     """``(replicates, strata, biased)``: the answer as the data's own ``[A B]`` estimate errs, or None.
 
     The window rows' least-squares ``[A B]`` carries an errors-in-variables bias (noise on both
@@ -932,7 +952,10 @@ def _system_spread(problem, stats, answer, stratum, runs, S, R):
     :data:`SYSTEM_MARGIN` times the correction for what is left, so a given system that far off
     passes: ``biased`` is the fit on the system moved by that allowance (the bias is the mean change
     of the estimate under the antithetic pair of fresh noise draws); for an identified system, by
-    the bias itself.
+    the bias itself. Where the check is the probe's instrumental-variable estimate (``instruments``,
+    :mod:`ioc.assess.instruments`), which has no such bias, ``biased`` is the fit on that estimate:
+    to first order the answer's error from a given system's error inside the check, plus one draw of
+    what the estimate's own spread does to it.
 
     A system the data identified (``system="identify"``) also carries the estimate's spread:
     ``replicates`` (None for a given system) are then the fit on each group's deleted-group statistics
@@ -964,7 +987,11 @@ def _system_spread(problem, stats, answer, stratum, runs, S, R):
         if len(reps) < 2:
             reps = strata = None
     biased = None
-    if bias is not None:
+    if reps is None and instruments is not None:
+        # the system at the instruments' estimate: the given one moved by minus the check's figure
+        delta = -instruments.figure.reshape(n + m, n, order="F")
+        biased = answer(stats, moved(delta)) if np.any(delta) else None
+    elif bias is not None:
         # an identified system is corrected by the bias estimate, whose own error (the fresh noise is white
         # at the estimated level: coloured or proportional noise bias it otherwise) may be as large; a
         # given one passes the check up to the allowance
