@@ -19,7 +19,8 @@ well-specified expert up to noise and quadrature: ``K(S, R) - K̂`` for the gain
 the answer's move from the family's own least-squares answer, in the metric of its rows (so
 that the residual at the answer is the family's least residual plus that excess); for the
 system check, the given ``[A B]`` against the one the window rows identify (corrected for its
-errors-in-variables bias, :data:`SYSTEM_MARGIN`), in theirs. What the
+errors-in-variables bias, :data:`SYSTEM_MARGIN`; in discrete time with a probe, against the probe's
+instrumental-variable estimate instead, which has none: :mod:`ioc.assess.instruments`), in theirs. What the
 data's noise does to each vector is measured by the delete-a-group jackknife over blocks
 (:mod:`ioc.assess.jackknife`): the fit repeated with each group of blocks left out (the method
 itself when it works from the statistics, else a convex reference's change added to the
