@@ -127,7 +127,8 @@ def build_parser(light: bool = False, method: str | None = None) -> argparse.Arg
     f.add_argument("--json", metavar="OUT.json", help="write the result JSON here")
     f.add_argument("--uncertainty", nargs="?", const="auto", choices=("auto", "bootstrap", "linearized", "fisher"),
                    metavar="METHOD", help="standard errors and intervals for S and R: auto (default when the flag "
-                   "is given), bootstrap, linearized or fisher (mle: its observed Fisher information)")
+                   "is given), bootstrap, linearized or fisher (mle: its observed Fisher information; auto takes it as "
+                   "the bread of a sandwich over runs of samples)")
     f.add_argument("--level", type=float, default=0.95, help="confidence level of the intervals (default 0.95)")
     f.add_argument("--samples", type=int, default=None, help="bootstrap resamples (default 200)")
     f.add_argument("--crlb", action="store_true",

@@ -451,6 +451,8 @@ def estimate_uncertainty(problem, result, spec, method="auto", level=0.95, sampl
     """
     if problem.dataset is None:
         raise InputError("uncertainty needs data: a fit from a given gain alone has no sampling error to estimate")
+    if method == "auto" and result.extras.get("sandwich") is not None:
+        return _likelihood_sandwich(problem, result, level)
     if method in ("auto", "fisher") and result.extras.get("fisher") is not None:
         # a likelihood's own: the inverse observed Fisher information at the optimum (docs/design.md §3.8)
         f = result.extras["fisher"]
@@ -483,6 +485,35 @@ def estimate_uncertainty(problem, result, spec, method="auto", level=0.95, sampl
     return {"method": chosen, "level": float(level), "samples": int(count), "S_std": std["S"], "R_std": std["R"],
             "K_std": std["K"], "P_std": std["P"], "N_std": std.get("N"), "dof": std.get("dof"), "failed": int(failed),
             "note": note}
+
+
+def _likelihood_sandwich(problem, result, level) -> dict:
+    """A likelihood's Fisher information as the bread of a cluster sandwich over runs of consecutive samples
+    (``extras["sandwich"]``: the influences of :func:`ioc.equations.likelihood.information_influences`), with
+    Student's t at each entry's degrees of freedom (docs/design.md §3.8, *its uncertainty under AR(1) noise*)."""
+    sw = result.extras["sandwich"]
+    n, m = problem.n, problem.m
+    pn = vech_size(n)
+
+    def std(rows):
+        return np.sqrt(np.einsum("gi,gi->i", rows, rows))
+
+    cost = np.asarray(sw["cost"], float)
+    sd, dof = std(cost), effective_dof(cost)
+    out = {"S": unvech(sd[:pn], n), "R": unvech(sd[pn:pn + vech_size(m)], m), "K": None, "P": None}
+    dofs = {"S": unvech(dof[:pn], n), "R": unvech(dof[pn:pn + vech_size(m)], m), "K": None, "P": None}
+    if sw.get("K") is not None and result.K is not None:
+        out["K"] = std(sw["K"]).reshape(result.K.shape)
+        dofs["K"] = effective_dof(sw["K"]).reshape(result.K.shape)
+    if sw.get("P") is not None and result.P is not None:
+        out["P"] = std(sw["P"]).reshape(result.P.shape)
+        dofs["P"] = effective_dof(sw["P"]).reshape(result.P.shape)
+    return {"method": "fisher", "level": float(level), "samples": int(problem.dataset.n_samples), "S_std": out["S"],
+            "R_std": out["R"], "K_std": out["K"], "P_std": out["P"], "dof": dofs, "failed": 0,
+            "note": f"the observed Fisher information of the likelihood at its optimum as the bread of a cluster "
+                    f"sandwich over {sw['clusters']} runs of {sw['span']} consecutive samples (the noise was read as "
+                    "AR(1), and a misread coefficient leaves the whitened residuals correlated; the inverse "
+                    "information alone trusts it): uncertainty='fisher' gives that inverse"}
 
 
 def _constrained(result) -> bool:

@@ -34,7 +34,8 @@ from ..data.model import LinearSystem
 from ..errors import InputError, NotIdentifiableError, SolverError
 
 __all__ = ["Design", "design", "Layout", "means", "observations", "channel_index", "jacobian", "residuals",
-           "information_covariance", "initial_states", "scale_constraint", "steps_of", "noise_weights",
+           "information_covariance", "information_influences", "initial_states", "scale_constraint", "steps_of",
+           "noise_weights",
            "identified_system", "system_bias", "system_least_squares", "input_jets", "closed_loop_states", "directions",
            "cross_directions",
            "gain_sensitivities", "step_sensitivities", "FD_STEP", "IDENTIFIABLE", "NOISE_FLOOR"]
@@ -659,15 +660,9 @@ def step_sensitivities(A, B, K, dA, dB, dK, h: float, hold: str, dt) -> tuple:
     return E[:n, :n], E[:n, n:], L[:, :n, :n], L[:, :n, n:]
 
 
-def information_covariance(J: np.ndarray, weights: np.ndarray, lay: Layout, theta, *, constraint=None,
-                           who: str = "crlb") -> np.ndarray:
-    """The Cramér–Rao covariance of the cost parameters, the nuisance profiled out.
-
-    ``J`` the Jacobian of the means, ``weights`` each row's ``1/σ`` (the Fisher information is
-    ``J' W² J``). The nuisance columns (initial states, ``A``, ``B``) are projected out of the
-    cost's (the Schur complement of the information, robust to nuisance the data leave open);
-    ``constraint`` (a row over the cost parameters) fixes the scale when no utility is measured:
-    the constrained bound ``U (U' F U)⁻¹ U'`` on the constraint's null space ``U``.
+def _profiled_columns(J: np.ndarray, weights: np.ndarray, lay: Layout, theta, constraint, who: str) -> tuple:
+    """``(Jr, D)``: the weighted cost columns with the nuisance projected out, scaled and on the constraint's null
+    space, so that the cost's Cramér–Rao covariance is ``D (Jr'Jr)⁻¹ D'`` (:func:`information_covariance`).
 
     Raises NotIdentifiableError when the data leave a direction of the cost undetermined.
     """
@@ -703,10 +698,60 @@ def information_covariance(J: np.ndarray, weights: np.ndarray, lay: Layout, thet
             f"direction(s) (singular values below {IDENTIFIABLE:g} of the largest), so no unbiased estimator has a "
             "finite variance; record probed (exploratory) trajectories, measure the utility on more samples, or fix "
             "the scale", dimension=loose)
-    Fr = Jr.T @ Jr
-    Cr = np.linalg.inv(Fr)
-    D = np.diag(scale) @ U
-    return D @ Cr @ D.T
+    return Jr, np.diag(scale) @ U
+
+
+def information_covariance(J: np.ndarray, weights: np.ndarray, lay: Layout, theta, *, constraint=None,
+                           who: str = "crlb") -> np.ndarray:
+    """The Cramér–Rao covariance of the cost parameters, the nuisance profiled out.
+
+    ``J`` the Jacobian of the means, ``weights`` each row's ``1/σ`` (the Fisher information is
+    ``J' W² J``). The nuisance columns (initial states, ``A``, ``B``) are projected out of the
+    cost's (the Schur complement of the information, robust to nuisance the data leave open);
+    ``constraint`` (a row over the cost parameters) fixes the scale when no utility is measured:
+    the constrained bound ``U (U' F U)⁻¹ U'`` on the constraint's null space ``U``.
+
+    Raises NotIdentifiableError when the data leave a direction of the cost undetermined.
+    """
+    Jr, D = _profiled_columns(J, weights, lay, theta, constraint, who)
+    return D @ np.linalg.inv(Jr.T @ Jr) @ D.T
+
+
+def information_influences(J: np.ndarray, weights: np.ndarray, lay: Layout, theta, resid: np.ndarray,
+                           groups: np.ndarray, *, constraint=None, leverage: float = 0.5,
+                           who: str = "crlb") -> np.ndarray:
+    """Per-group influences on the cost parameters of the weighted least squares the likelihood's Gauss–Newton
+    solves: rows ``IF_g`` with ``Σ_g IF_g IF_g'`` the cluster sandwich of its covariance (docs/design.md §3.8).
+
+    ``resid`` the (whitened) residuals at the optimum, in the rows of ``J``; ``groups`` (rows,) each row's
+    cluster, ``0 .. G-1`` (consecutive samples of a trajectory, every channel: the noise left correlated
+    along time by a misread AR(1) coefficient stays within one). The Fisher covariance
+    (:func:`information_covariance`) trusts the noise model; this sandwich only the independence between
+    clusters. Each cluster's weighted residuals are corrected for its leverage in the whole fit (cost and
+    nuisance), ``(I - H_gg)^(-leverage)`` (CR2 at ½: the unbiased variance of a least squares).
+    """
+    Jr, D = _profiled_columns(J, weights, lay, theta, constraint, who)
+    e = resid * weights
+    Jw = J * weights[:, None]
+    norms = np.linalg.norm(Jw, axis=0)
+    keep = norms > 0
+    Q, s, _ = np.linalg.svd(Jw[:, keep] / norms[keep], full_matrices=False)
+    Q = Q[:, s > IDENTIFIABLE * s[0]]  # the fit's column space: H = QQ'
+    # the clusters' rows side by side, padded with a row past the end (zero in Q, e and Jr): one batched SVD
+    order = np.argsort(groups, kind="stable")
+    count = int(groups.max()) + 1 if groups.size else 0
+    sizes = np.bincount(groups, minlength=count)
+    starts = np.r_[0, np.cumsum(sizes)[:-1]]
+    slot = np.arange(order.size) - np.repeat(starts, sizes)
+    idx = np.full((count, int(sizes.max()) if count else 0), order.size)
+    idx[groups[order], slot] = order
+    Qg = np.vstack([Q, np.zeros((1, Q.shape[1]))])[idx]
+    eg = np.append(e, 0.0)[idx]
+    u, t, _ = np.linalg.svd(Qg, full_matrices=False)
+    t2 = np.clip(t * t, 0.0, 1.0 - 1e-8)
+    eg = eg + np.einsum("gij,gj->gi", u, (np.power(1.0 - t2, -leverage) - 1.0) * np.einsum("gij,gi->gj", u, eg))
+    scores = np.einsum("gir,gi->gr", np.vstack([Jr, np.zeros((1, Jr.shape[1]))])[idx], eg)
+    return scores @ np.linalg.inv(Jr.T @ Jr) @ D.T
 
 
 def _channel_rms(des):

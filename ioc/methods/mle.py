@@ -40,9 +40,12 @@ utility's constant) is fitted with the cost, as the likelihood's nuisance: the p
 then the likelihood's, far more precise than the windows' regression (docs/design.md §3.7), and
 ``ioc.fit`` adds the correction to ``x_ref``, ``u_ref``.
 
-``uncertainty`` (``"auto"`` or ``"fisher"``) is the inverse of the observed Fisher information at
-the optimum, the nuisance profiled out (a Schur complement): the Cramér–Rao covariance at the
-estimate. Where it differs from the sandwich: docs/design.md §3.8.
+``uncertainty="fisher"`` is the inverse of the observed Fisher information at the optimum, the
+nuisance profiled out (a Schur complement): the Cramér–Rao covariance at the estimate, which trusts the
+noise model. ``"auto"`` takes that information as the bread of a cluster sandwich over runs of
+consecutive samples (:data:`CLUSTER_SPAN`, :func:`ioc.equations.likelihood.information_influences`),
+whose meat is the whitened residuals' own: it holds where the model's noise is not the data's (an AR(1)
+coefficient read off, a level that follows the signal). Where they differ: docs/design.md §3.8.
 """
 
 from __future__ import annotations
@@ -351,8 +354,9 @@ def _point_std(model, J, sigma):
     return np.sqrt(np.clip(np.diag(C)[lay.point], 0.0, None))
 
 
-def _gain_std(lay, theta, C, system):
-    """Delta-method standard errors of ``K`` and ``P`` at the system (their exact derivatives in the cost)."""
+def _gain_jacobians(lay, theta, system):
+    """``(dK, dP)``: the exact derivatives of ``K`` (row-major) and ``vech``-free ``P`` (flattened) in the cost
+    parameters at the system, rows by entry (None, None without a system)."""
     S, R, _, A, B = lay.unpack(theta)
     sysm = system if A is None else type(system)(A, B, system.dt) if system is not None else None
     if sysm is None:
@@ -362,10 +366,53 @@ def _gain_std(lay, theta, C, system):
     dS, dR, dA, dB = lk.directions(lay, idx)
     dK, dP = lk.gain_sensitivities(sysm.A, sysm.B, sym(R), K, P, dS, dR, dA, dB, sysm.dt is not None,
                                    dN=lk.cross_directions(lay, idx) if lay.cross else None)
-    dK, dP = dK.reshape(len(dK), -1).T, dP.reshape(len(dP), -1).T
-    K_std = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", dK, C, dK), 0, None)).reshape(K.shape)
+    return dK.reshape(len(dK), -1).T, dP.reshape(len(dP), -1).T
+
+
+def _gain_std(lay, theta, C, system):
+    """Delta-method standard errors of ``K`` and ``P`` at the system (their exact derivatives in the cost)."""
+    dK, dP = _gain_jacobians(lay, theta, system)
+    if dK is None:
+        return None, None
+    S = lay.unpack(theta)[0]
+    K_std = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", dK, C, dK), 0, None)).reshape(-1, S.shape[0])
     P_std = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", dP, C, dP), 0, None)).reshape(S.shape)
     return K_std, P_std
+
+
+#: ``uncertainty="auto"``: the likelihood's Fisher information as the bread of a cluster sandwich over runs of
+#: ``CLUSTER_SPAN`` times the noise's correlation time ``(1 + φ)/(1 - φ)`` consecutive samples, at the largest φ read
+#: (4 samples on white noise). The whitening uses the estimated φ (read at 0.82-0.91 for 0.9), and what a misread
+#: φ leaves correlated in the whitened residuals stays within a run; a level that follows the signal enters the
+#: meat as it is. Measured on the sweep's AR(1) designs at 1 %: 2 covered 0.913, 4 0.932, 8 0.936 with a noisier
+#: sandwich (the normal quantile's coverage 0.890, 0.913, 0.898; docs/design.md §3.8).
+CLUSTER_SPAN = 4.0
+
+
+def time_clusters(des, span: int) -> np.ndarray:
+    """Each row's cluster (of :func:`ioc.equations.likelihood.means`'s rows): runs of ``span`` consecutive
+    samples of one trajectory, every channel of a sample in its cluster."""
+    out, offset = [], 0
+    for tr in des.tracks:
+        k = tr.X.shape[0]
+        cluster = np.arange(k) // span
+        out += [np.tile(cluster, des.n + des.m) + offset, tr.rows // span + offset]
+        offset += int(cluster[-1]) + 1
+    return np.concatenate(out).astype(int)
+
+
+def _sandwich(model, theta, sigma, r, J):
+    """The cluster sandwich's per-cluster influences on the cost (``extras["sandwich"]``, ``K`` and ``P`` added by the
+    solve), where a
+    channel's noise is read as AR(1) (None on white data, where the Fisher information is the model's own)."""
+    colour = model.colour
+    phi = 0.0 if colour is None else float(np.max(colour[0]))
+    span = max(1, int(np.ceil(CLUSTER_SPAN * (1.0 + phi) / (1.0 - phi))))
+    groups = time_clusters(model.des, span)
+    constraint = None if model.constraint is None else model.constraint[:model.lay.cost.stop]
+    rows = lk.information_influences(J, 1.0 / sigma[model.index], model.lay, theta, r, groups,
+                                     constraint=constraint, who="mle")
+    return {"cost": rows, "span": span, "clusters": int(rows.shape[0])}
 
 
 #: Most Jacobian entries (rows × parameters) held at once: 5·10⁷ (400 MB; the Gauss–Newton step holds a
@@ -585,6 +632,7 @@ def _solve(problem) -> IOCResult:
         moved = None if left is None else lay_z.unpack(_shared(model.lay, _psd(model.lay, theta + left)))[:2]
         # the observed Fisher information at the optimum: the uncertainty, and the identifiability verdict
         C, J = _fisher(model, theta, sigma)
+        sandwich = None if cross else _sandwich(model, theta, sigma, r, J)
         point_std = _point_std(model, J, sigma) if offset and whole.has_utility else None
         des = model.des
     else:
@@ -604,7 +652,7 @@ def _solve(problem) -> IOCResult:
         r = np.concatenate([st[1] for st in states])
         sigma = np.concatenate([st[2] for st in states])
         des = lk.Design([tr for model in models for tr in model.des.tracks], n, m, whole.dt, whole.hold)
-        point_std = None
+        point_std = sandwich = None
         moved = None  # the certificate re-solves from the answer
     warnings = []
     if stalled:
@@ -658,6 +706,11 @@ def _solve(problem) -> IOCResult:
     rms = np.concatenate([model.rms for model in models])
     extras = {"accuracy": accuracy, "fisher": fisher,
               "likelihood": {"robust": robust, "white": white, "sizes": sizes, "rms": rms}}
+    if sandwich is not None:
+        dK, dP = _gain_jacobians(lay_z, z, sysm)
+        rows = sandwich["cost"]
+        extras["sandwich"] = {**sandwich, "K": None if dK is None else rows @ dK.T,
+                              "P": None if dP is None else rows @ dP.T}
     if moved is not None:
         extras["restarted"] = tuple(sym(X) for X in moved)
     if model_free:
