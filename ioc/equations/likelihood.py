@@ -737,7 +737,7 @@ def information_influences(J: np.ndarray, weights: np.ndarray, lay: Layout, thet
     keep = norms > 0
     Q, s, _ = np.linalg.svd(Jw[:, keep] / norms[keep], full_matrices=False)
     Q = Q[:, s > IDENTIFIABLE * s[0]]  # the fit's column space: H = QQ'
-    # the clusters' rows side by side, padded with a row past the end (zero in Q, e and Jr): one batched SVD
+    # the clusters' rows side by side, padded with a row past the end (zero in Q, e and Jr)
     order = np.argsort(groups, kind="stable")
     count = int(groups.max()) + 1 if groups.size else 0
     sizes = np.bincount(groups, minlength=count)
@@ -747,8 +747,9 @@ def information_influences(J: np.ndarray, weights: np.ndarray, lay: Layout, thet
     idx[groups[order], slot] = order
     Qg = np.vstack([Q, np.zeros((1, Q.shape[1]))])[idx]
     eg = np.append(e, 0.0)[idx]
-    u, t, _ = np.linalg.svd(Qg, full_matrices=False)
-    t2 = np.clip(t * t, 0.0, 1.0 - 1e-8)
+    # H_gg = Q_g Q_g': its eigenvectors, batched (a cluster holds a few samples' rows)
+    t2, u = np.linalg.eigh(np.einsum("gir,gjr->gij", Qg, Qg))
+    t2 = np.clip(t2, 0.0, 1.0 - 1e-8)
     eg = eg + np.einsum("gij,gj->gi", u, (np.power(1.0 - t2, -leverage) - 1.0) * np.einsum("gij,gi->gj", u, eg))
     scores = np.einsum("gir,gi->gr", np.vstack([Jr, np.zeros((1, Jr.shape[1]))])[idx], eg)
     return scores @ np.linalg.inv(Jr.T @ Jr) @ D.T
