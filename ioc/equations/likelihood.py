@@ -746,12 +746,17 @@ def information_influences(J: np.ndarray, weights: np.ndarray, lay: Layout, thet
     idx = np.full((count, int(sizes.max()) if count else 0), order.size)
     idx[groups[order], slot] = order
     Qg = np.vstack([Q, np.zeros((1, Q.shape[1]))])[idx]
+    Jg = np.vstack([Jr, np.zeros((1, Jr.shape[1]))])[idx]
     eg = np.append(e, 0.0)[idx]
-    # H_gg = Q_g Q_g': its eigenvectors, batched (a cluster holds a few samples' rows)
-    t2, u = np.linalg.eigh(np.einsum("gir,gjr->gij", Qg, Qg))
+    # H_gg = Q_g Q_g' through Q_g'Q_g = V t² V' (the fit's columns, not the cluster's rows: a cluster of AR(1)
+    # noise holds hundreds of rows): (I - H_gg)^(-a) = I + Q_g V diag(((1 - t²)^(-a) - 1)/t²) V' Q_g'
+    t2, V = np.linalg.eigh(np.einsum("gir,gis->grs", Qg, Qg))
     t2 = np.clip(t2, 0.0, 1.0 - 1e-8)
-    eg = eg + np.einsum("gij,gj->gi", u, (np.power(1.0 - t2, -leverage) - 1.0) * np.einsum("gij,gi->gj", u, eg))
-    scores = np.einsum("gir,gi->gr", np.vstack([Jr, np.zeros((1, Jr.shape[1]))])[idx], eg)
+    safe = np.where(t2 > 1e-12, t2, 1.0)
+    c = np.where(t2 > 1e-12, (np.power(1.0 - t2, -leverage) - 1.0) / safe, leverage)  # its limit at t² → 0
+    Qe = np.einsum("gir,gi->gr", Qg, eg)
+    inner = np.einsum("grs,gs->gr", V, c * np.einsum("grs,gr->gs", V, Qe))
+    scores = np.einsum("gir,gi->gr", Jg, eg + np.einsum("gis,gs->gi", Qg, inner))
     return scores @ np.linalg.inv(Jr.T @ Jr) @ D.T
 
 
