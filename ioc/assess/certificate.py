@@ -107,6 +107,10 @@ _DATA_ONLY = _SPECIFICATION + ("system",)
 _GATED = ("gain", "utility", "fixed-point", "system")
 #: Relative change of the cost under the data's own noise above which a result says it is imprecise.
 PRECISION_WARN = 0.01
+#: The largest factor by which the errors-in-variables move is extrapolated to the data's own bias
+#: (:func:`_extrapolated_bias`): a move of half the answer or more has no finite extrapolation, and
+#: the precision it gives (hundreds of times the answer) refuses the fit.
+EIV_EXTRAPOLATION = 1e3
 _EPS = np.finfo(float).eps
 #: Iterative methods whose perturbed refit is compared with a convex reference's (the larger counts).
 _SLOW_ITERATIONS = ("hippocampal",)
@@ -799,19 +803,21 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
                         "message": why.format(value=value, tol=tol)}
 
     entries = {}
+    sizes = None
     if eiv_SR is not None:  # the noise's bias is part of the error the precision states
+        eiv_SR, sizes = _extrapolated_bias(eiv_SR, S, R)
         bias_SR = tuple(b + e for b, e in zip(bias_SR, eiv_SR))
-    biased, moves = {}, {}
-    precision = _precision(S, R, SRs, strata, bias_SR, stats, entries, parts=biased, moves=moves)
+    biased, moves, along = {}, {}, {}
+    precision = _precision(S, R, SRs, strata, bias_SR, stats, entries, parts=biased, moves=moves, along=along)
     system_precision = {}
     if system_spread is not None:  # the system is known only as well as these data check it (design §4.5)
         sys_reps, sys_strata, sys_moved = system_spread
-        sys_entries, sys_biased = {}, {}
+        sys_entries, sys_biased, sys_along = {}, {}, {}
         joint = _precision(S, R, SRs if sys_reps is None else sys_reps, strata if sys_reps is None else sys_strata,
-                           bias_SR, stats, sys_entries, sys_moved, sys_biased)
+                           bias_SR, stats, sys_entries, sys_moved, sys_biased, along=sys_along)
         if joint:
             system_precision = {"noise": precision, "source": "given" if sys_reps is None else "identified"}
-            precision, entries, biased = joint, sys_entries, sys_biased
+            precision, entries, biased, along = joint, sys_entries, sys_biased, sys_along
     restart = _restart(problem, result, spec, S, R) if stats is not None else None
     if restart is not None:  # a nonconvex solve stopped short moves on when restarted at its answer
         for key, X, Y in zip("SR", (S, R), restart):
@@ -827,6 +833,12 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             precision[key] = max(precision.get(key, 0.0), float(np.linalg.norm(sd) / max(np.linalg.norm(X), _TINY)))
             if key in entries:
                 entries[key] = np.maximum(entries[key], sd)
+    if sizes is not None:  # relative to the cost without its bias: the answer's own size holds that bias
+        for part in (precision, system_precision.get("noise", {})):
+            for key, size in sizes.items():
+                if key in part:
+                    part[key] *= size
+    _size_determined(precision, along)
     if "likelihood" in result.extras and problem.dataset is not None:
         checks["likelihood-fit"] = _likelihood_fit(result.extras["likelihood"], level)
     passed = ((gain_err is None or gain_err <= gain_tol) and (residual is None or residual <= residual_tol)
@@ -975,7 +987,56 @@ def _system_spread(problem, stats, answer, stratum, runs, S, R):
     return reps, (None if strata is None else np.asarray(strata)), biased
 
 
-def _precision(S, R, SRs, strata, bias, stats, entries=None, extra=None, parts=None, moves=None) -> dict:
+#: The answer's size must stand this many of its standard errors (along its own direction) clear of zero:
+#: closer, the data cannot tell the cost from one a fraction of its size, and no relative precision holds.
+SIZE_CLEARANCE = 2.0
+
+
+def _size_determined(precision: dict, along: dict) -> None:
+    """State each matrix's precision relative to the smallest size within one standard error of its own.
+
+    A relative precision divides by the answer's size; where the error lies along the answer itself
+    (an S whose size is mostly one weakly determined direction, ``K'K`` of a feedback-dominated input),
+    the true cost may be far smaller, and the same absolute error is then a far larger share of it. So
+    the precision ``p`` becomes ``p / (1 - a)``, ``a`` the size's own relative standard error (a share
+    ``1/√d`` of ``p`` for an error spread evenly over ``d`` entries), and where the size is not
+    :data:`SIZE_CLEARANCE` standard errors clear of zero, at least ``1 / (1 - a)`` (a refusal).
+    """
+    for key, a in along.items():
+        if key not in precision:
+            continue
+        if a * SIZE_CLEARANCE >= 1.0:
+            precision[key] = max(precision[key], 1.0) / max(1.0 - a, 1.0 / EIV_EXTRAPOLATION)
+        else:
+            precision[key] /= 1.0 - a
+
+
+def _extrapolated_bias(eiv, S, R):
+    """The errors-in-variables move ``eiv`` (``(dS, dR)``: the antithetic pair's mean change) extrapolated to
+    the bias the data's own noise put in the answer, and the answer's size over the size without it.
+
+    The pair adds the data's noise once more: it measures the move from one to two times the noise's
+    variance, while the answer's bias is the move from none to one. Where the move is small the two are
+    equal (the bias is linear in the variance). Where it is not, the noise attenuates a regression: an
+    answer ``θ / (1 + r ζ)`` at ``ζ`` times the variance moves by ``m = r / (1 + 2r)`` of itself from ``ζ = 1``
+    to 2, but its bias is ``r = m / (1 - 2m)`` (the rational extrapolant of SIMEX, Cook and Stefanski 1994).
+    So each matrix's move is scaled by ``1 / (1 - 2m)`` (at most :data:`EIV_EXTRAPOLATION`), and its
+    precision is stated relative to the answer less that bias: an answer whose size is mostly the bias
+    (a cart-pole's S 30 times its own, where the noise on an input the feedback dominates attenuates R)
+    is as imprecise as the cost beneath it is small (docs/design.md §4.5, *Noise that follows the signal*).
+    """
+    out, sizes = [], {}
+    for key, d, X in zip("SR", eiv, (S, R)):
+        size = max(float(np.linalg.norm(X)), _TINY)
+        m = float(np.linalg.norm(d)) / size
+        g = 1.0 / max(1.0 - 2.0 * m, 1.0 / EIV_EXTRAPOLATION)
+        out.append(g * d)
+        sizes[key] = size / max(float(np.linalg.norm(X - g * d)), size / EIV_EXTRAPOLATION)
+    return tuple(out), sizes
+
+
+def _precision(S, R, SRs, strata, bias, stats, entries=None, extra=None, parts=None, moves=None,
+               along=None) -> dict:
     """Relative standard error of S and R from the influence replicates (scale fixed by tr R without utility).
 
     ``entries`` (a dict), when given, receives each matrix's elementwise standard errors and the
@@ -983,6 +1044,8 @@ def _precision(S, R, SRs, strata, bias, stats, entries=None, extra=None, parts=N
     independent bias: its move from the answer is added in quadrature. ``parts`` (a dict), when
     given, receives the relative size of the bias part alone (what is added to the spread), and
     ``moves`` (a dict), when given, the bias elementwise (``bias`` at the answer's scale, without ``extra``).
+    ``along`` (a dict), when given, receives the standard error of each matrix's size, ``‖X‖``, along its
+    own direction (spread and bias), relative to that size (:func:`_size_determined`).
     """
     if not SRs:
         return {}
@@ -1000,6 +1063,11 @@ def _precision(S, R, SRs, strata, bias, stats, entries=None, extra=None, parts=N
         cov, df = influence_covariance(np.array([(r[i] - X).ravel() / STEP for r in moved]), strata)
         squares = np.square(biased[i] - X) + np.square(other[i] - X)
         out[key] = float(np.sqrt(np.trace(cov) + np.sum(squares)) / max(np.linalg.norm(X), _TINY))
+        if along is not None:
+            unit = X.ravel() / max(np.linalg.norm(X), _TINY)
+            shifts = [float(unit @ (B[i] - X).ravel()) for B in (biased, other)]
+            along[key] = float(np.sqrt(max(unit @ cov @ unit, 0.0) + sum(v * v for v in shifts))
+                               / max(np.linalg.norm(X), _TINY))
         if parts is not None:
             parts[key] = float(np.sqrt(np.sum(squares)) / max(np.linalg.norm(X), _TINY))
         if moves is not None:

@@ -52,7 +52,7 @@ from .moments import (
     segment_span,
     specification_rows,
 )
-from .noise import capped, differences, estimate_noise, model_bounds
+from .noise import _channel_rms, capped, differences, estimate_noise, follow_shares, model_bounds
 from .offset import PointRowsFolder, point_window
 
 __all__ = ["Statistics", "BlockFactors", "compute_statistics", "TARGET_BLOCKS", "StatisticsAccumulator",
@@ -304,9 +304,11 @@ class _Noise:
     the accumulation overlap by their stencils, and a streamed trajectory never is whole).
     """
 
-    def __init__(self, seed, idx, sx, su, sxi, n, m, block, samples=None):
+    def __init__(self, seed, idx, sx, su, sxi, n, m, block, samples=None, follow=None):
         self.key, self.scale, self.dims, self.block = (seed, idx), (sx, su, sxi), (n, m, 1), block
         self.samples = samples  # the trajectory's length: the further draws draw no more than it
+        # ``(shares, mean squares)`` per channel group where some noise follows the signal (:meth:`profiled`)
+        self.follow = follow
         self._cache = {}
 
     def _draws(self, j, draw=0):
@@ -332,6 +334,26 @@ class _Noise:
             for c, D in enumerate(self._draws(j, draw)):
                 np.multiply(D[a:b], self.scale[c], out=out[c][at:at + b - a])
         return out[0], out[1], out[2][:, 0]
+
+    def profiled(self, drawn, X, W, xi):
+        """``drawn`` (:meth:`noise`) with each sample's level following its signal where the data's does.
+
+        ``X``, ``W`` (``U - V``) and ``xi`` are the data at the same samples. A channel whose noise has
+        the share ``f`` of its variance following its signal (``NoiseModel.follow``) gets the level
+        ``σ √(1 - f + f y² / ȳ²)`` at a sample of value ``y`` (``ȳ²`` its mean square over the trajectory):
+        the same RMS, but where the data's noise is. White channels (``f = 0``) are left as drawn.
+        """
+        if self.follow is None:
+            return drawn
+        out = list(drawn)
+        for c, (Y, (f, ms)) in enumerate(zip((X, W, xi), self.follow)):
+            f = np.atleast_1d(f)
+            if Y is None or not np.any(f > 0):
+                continue
+            y2 = np.square(Y if Y.ndim == 2 else Y[:, None])
+            w = np.sqrt(1.0 - f + f * np.where(np.isfinite(y2), y2, 0.0) / np.maximum(np.atleast_1d(ms), 1e-300))
+            out[c] = drawn[c] * (w if drawn[c].ndim == 2 else w[:, 0])
+        return tuple(out)
 
 
 def compute_statistics(dataset: Dataset, window: int | None = None, *, target_blocks: int = TARGET_BLOCKS,
@@ -480,7 +502,11 @@ class _FreshRows:
         if c["fresh"] is None:
             i, nz = c["idx"], self.noise
             sxi = nz.xi[i] if self.dataset[i].xi is not None else 0.0
-            c["fresh"] = self.acc.fresh_noise(i, nz.x[i], nz.u[i], sxi, c["k"])
+            follow = None
+            if nz.follow is not None and any(np.any(np.asarray(f[i]) > 0) for f in nz.follow):
+                rx, ru, rxi = _channel_rms(self.dataset[i])
+                follow = tuple((f[i], r ** 2) for f, r in zip(nz.follow, (rx, ru, 0.0 if rxi is None else rxi)))
+            c["fresh"] = self.acc.fresh_noise(i, nz.x[i], nz.u[i], sxi, c["k"], follow)
         self.acc.fresh_rows(chunk)
 
     def put(self, chunk):
@@ -497,7 +523,7 @@ class _FreshRows:
         try:
             with one_blas_thread():
                 if self.noise is None:
-                    self.noise = capped(differences(self.dataset), self.bounds.result())
+                    self.noise = capped(differences(self.dataset), self.bounds.result(), follow_shares(self.dataset))
                 while (chunk := self.queue.get()) is not None:
                     self.fold(chunk)
         except BaseException as exc:  # noqa: BLE001 - re-raised on the main thread
@@ -586,9 +612,10 @@ class StatisticsAccumulator:
                         exact=exact, first_block=first_block, exploratory=exploratory, next=0, buf=None, idx=idx,
                         fresh=None if sx is None else self.fresh_noise(idx, sx, su, sxi, k))
 
-    def fresh_noise(self, idx, sx, su, sxi, samples=None) -> _Noise:
-        """The fresh-noise generator of trajectory ``idx`` (``samples`` long, when known) at the given levels."""
-        return _Noise(self.seed, idx, sx, su, sxi, self.n, self.m, CHUNK_WINDOWS * self.L, samples)
+    def fresh_noise(self, idx, sx, su, sxi, samples=None, follow=None) -> _Noise:
+        """The fresh-noise generator of trajectory ``idx`` (``samples`` long, when known) at the given levels
+        (``follow``: :class:`_Noise`'s, where some of the noise follows the signal)."""
+        return _Noise(self.seed, idx, sx, su, sxi, self.n, self.m, CHUNK_WINDOWS * self.L, samples, follow)
 
     def trajectory(self, idx, tr, edges, r, fresh: _FreshRows, progress=None, total=None):
         """A whole in-memory trajectory (chunk by chunk, each chunk's samples copied into contiguous arrays).
@@ -716,8 +743,14 @@ class StatisticsAccumulator:
         tot = self.tot
         lo, hi = segment_span(k, L, start, count)
         s0, s1 = start * L, ((start + count) * L if start + count < w else k)
+        def signal(a, b):  # the data at samples a .. b-1, which the fresh noise's level follows where the data's does
+            if fresh.follow is None:
+                return None, None, None
+            sl = slice(a - off, b - off)
+            return X[sl], U[sl] if V is None else U[sl] - V[sl], None if xi is None else xi[sl]
+
         # one draw over the windows' samples and the sample rows' (s0 .. s1 lies inside, save the last chunk's tail)
-        drawn = fresh.noise(lo, max(hi, s1))
+        drawn = fresh.profiled(fresh.noise(lo, max(hi, s1)), *signal(lo, max(hi, s1)))
         eX, eU = (e[:hi - lo] for e in drawn[:2])
         sl = slice(lo - off, hi - off)
         Fn, linn = segment_features(t[sl], X[sl] + eX, U[sl] + eU, L, (r,), start, count, offset=lo, k=k,
@@ -726,7 +759,7 @@ class StatisticsAccumulator:
         # windows_noise, utility_noise: the mean square over the draws (each draw's rows over √draws)
         extra_rows = []
         for d in range(1, draws):
-            eXd, eUd, _ = fresh.noise(lo, hi, d)
+            eXd, eUd, _ = fresh.profiled(fresh.noise(lo, hi, d), *signal(lo, hi))
             Fd, _ = segment_features(t[sl], X[sl] + eXd, U[sl] + eUd, L, (r,), start, count, offset=lo, k=k,
                                      weights=chunk.weights, V=None if V is None else V[sl])[r]
             extra_rows.append(Fd - chunk.F)
@@ -760,7 +793,7 @@ class StatisticsAccumulator:
         if chunk.U_rows is not None:
             rows = [Un - chunk.U_rows]
             for d in range(1, draws):
-                eXd, eUd, exid = fresh.noise(s0, s1, d)
+                eXd, eUd, exid = fresh.profiled(fresh.noise(s0, s1, d), *signal(s0, s1))
                 Und = sample_rows(X[cut] + eXd, U[cut] + eUd, Vc, None if xic is None else xic + exid, gain=False)[1]
                 rows.append(Und - chunk.U_rows)
             tot["utility_noise"].add(np.vstack(rows) / np.sqrt(draws) if draws > 1 else rows[0])

@@ -31,7 +31,7 @@ from ..core.qr import Folder
 
 __all__ = ["NoiseModel", "channel_noise", "coloured_noise", "estimate_noise", "noise_segments", "model_bounds",
            "differences", "capped", "solve_factor", "NoiseSamples", "KAPPA", "MEDIAN_CHI2_1", "ORDERS", "robust_rms",
-           "tail_rms", "quantisation_noise", "WINSOR", "resolve", "median"]
+           "tail_rms", "quantisation_noise", "WINSOR", "resolve", "median", "signal_share", "follow_shares"]
 
 #: Tolerance multiple of one re-noised draw's effect (its size is chi-distributed): the certificate's
 #: and the methods' allowance for what the data's noise does.
@@ -110,6 +110,15 @@ LOCAL_ORDER_BIAS = {1: 1.0218, 2: 1.0423, 3: 1.0598, 4: 1.0754, 5: 1.0886, 6: 1.
 #: a median-based scale reads 0.8 of its RMS), count up to there; a spike or a step of the signal counts at
 #: most as one such sample per difference it enters.
 WINSOR = 6.0
+
+
+#: The share of a channel's noise variance that follows its signal's square (:func:`signal_share`) is read where the
+#: runs' local noise variance grows with the signal's local mean square at a t statistic above this (white, coloured,
+#: heavy-tailed and per-channel noise read 0 on every channel of three plants, proportional noise 0.6-1 on most);
+#: below it the noise is taken as white, and every fresh draw is what it was (docs/design.md §4.5).
+FOLLOW_T = 4.0
+#: Runs of :data:`LOCAL` samples the share needs (fewer: the noise is taken as white).
+FOLLOW_RUNS = 8
 
 
 #: A channel whose distinct values lie on a grid of at most this many steps over its range is quantised.
@@ -688,12 +697,58 @@ def _difference_scale(t: np.ndarray, Y: np.ndarray, tails: bool = False):
     return best, clip
 
 
+def signal_share(t: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """The share of each column's noise variance that follows the square of its signal (0 white, 1 proportional).
+
+    The noise of a sensor whose error scales with its reading is largest where the signal is; a fit
+    whose excitation sits in those samples (a decaying start) is biased by it far more than by white
+    noise of the same RMS (design §4.5, *Noise that follows the signal*). The local variance of the
+    highest-order unit-norm differences over runs of :data:`LOCAL` samples (median-based, as
+    :func:`robust_rms`) is regressed on the signal's local mean square, ``v = a + b s``; the share
+    is ``b s̄ / v̄`` in ``[0, 1]`` where the slope's t statistic exceeds :data:`FOLLOW_T`, else 0.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from ioc.statistics.noise import signal_share
+    >>> t = np.linspace(0.0, 10.0, 2001)
+    >>> y = np.exp(-0.3 * t) * np.sin(3 * t)
+    >>> rng = np.random.default_rng(0)
+    >>> Y = np.column_stack([y + 0.01 * rng.standard_normal(t.size), y * (1 + 0.01 * rng.standard_normal(t.size))])
+    >>> white, proportional = signal_share(t, Y)
+    >>> bool(white == 0.0 and proportional > 0.8)
+    True
+    """
+    Y = np.asarray(Y, float)
+    if Y.ndim == 1:
+        Y = Y[:, None]
+    out = np.zeros(Y.shape[1])
+    diffs = _differences(np.asarray(t, float), Y)
+    if not diffs:
+        return out
+    d = max(diffs)  # the highest order: the least of a smooth signal left in the differences
+    runs = diffs[d].shape[0] // LOCAL
+    if runs < FOLLOW_RUNS:
+        return out
+    v = _local_squares(diffs[d], runs) / MEDIAN_CHI2_1_LOCAL
+    sq = (Y[d // 2:d // 2 + runs * LOCAL] ** 2).reshape(runs, LOCAL, -1).mean(axis=1)  # each run's samples
+    ds, dv = sq - sq.mean(axis=0), v - v.mean(axis=0)
+    sxx = np.einsum("rc,rc->c", ds, ds)
+    b = np.einsum("rc,rc->c", ds, dv) / np.maximum(sxx, 1e-300)
+    res = dv - b * ds
+    se = np.sqrt(np.einsum("rc,rc->c", res, res) / (runs - 2) / np.maximum(sxx, 1e-300))
+    share = b * sq.mean(axis=0) / np.maximum(v.mean(axis=0), 1e-300)
+    return np.where((sxx > 0) & (b > FOLLOW_T * se), np.clip(share, 0.0, 1.0), 0.0)
+
+
 @dataclass(frozen=True)
 class NoiseModel:
     """Estimated white measurement noise, per trajectory and channel (standard deviations).
 
     Attributes
     ----------
+    follow : tuple of ndarray, optional
+        The share of each channel's variance whose level follows its signal (:func:`signal_share`).
     x : ndarray (trajectories, n)
     u : ndarray (trajectories, m)
         Noise of the expert's input ``U - V`` (equal to that of ``U``: the probe is known).
@@ -704,6 +759,9 @@ class NoiseModel:
     x: np.ndarray
     u: np.ndarray
     xi: np.ndarray
+    #: ``(fx (trajectories, n), fu (trajectories, m), fxi (trajectories,))``: the share of each channel's noise
+    #: variance that follows the square of its signal (:func:`signal_share`; None: white noise everywhere).
+    follow: tuple | None = None
 
     def relative(self, dataset) -> dict:
         """Noise relative to each channel's RMS, pooled (the median over trajectories).
@@ -794,6 +852,15 @@ class NoiseSamples:
         if self.q >= ORDERS[0] + 3:
             xi = [(*_channel_records(t, v)[0], quantisation_noise(v)) for t, v, _, _ in self._joined(self.uparts)]
         return x, u, xi
+
+    def shares(self):
+        """``(fx, fu, fxi)``: the share of each channel's noise variance that follows its signal
+        (:func:`signal_share`), the median over the segments (the input's channel is ``U - V``)."""
+        segs = self._joined(self.parts)
+        both = np.median([signal_share(t, np.hstack([X, W])) for t, X, W, _ in segs], axis=0)
+        n = segs[0][1].shape[1]
+        xi = [signal_share(t, v)[0] for t, v, _, _ in self._joined(self.uparts)] if self.q >= ORDERS[0] + 3 else []
+        return both[:n], both[n:], float(np.median(xi)) if xi else 0.0
 
     def input_bound(self, Kt, m: int) -> np.ndarray:
         """RMS of ``U - V - X Kt`` over the segments (:func:`tail_rms`): the bound on the input noise."""
@@ -919,8 +986,16 @@ def model_bounds(dataset):
 
 
 def estimate_noise(dataset) -> NoiseModel:
-    """The :class:`NoiseModel` of a dataset (divided differences, capped by the model bounds)."""
-    return capped(differences(dataset), model_bounds(dataset))
+    """The :class:`NoiseModel` of a dataset (divided differences, capped by the model bounds; the shares of
+    the noise that follow the signal, :func:`follow_shares`)."""
+    return capped(differences(dataset), model_bounds(dataset), follow_shares(dataset))
+
+
+def follow_shares(dataset) -> tuple:
+    """``(fx, fu, fxi)`` per trajectory: the share of each channel's noise that follows its signal
+    (:meth:`NoiseSamples.shares`; ``NoiseModel.follow``)."""
+    parts = [_samples(tr).shares() for tr in dataset]
+    return (np.array([p[0] for p in parts]), np.array([p[1] for p in parts]), np.array([p[2] for p in parts], float))
 
 
 def differences(dataset) -> list:
@@ -959,7 +1034,7 @@ def resolve(records) -> list:
     return out
 
 
-def capped(parts, bounds) -> NoiseModel:
+def capped(parts, bounds, follow=None) -> NoiseModel:
     """The :class:`NoiseModel` of the divided-difference estimates ``parts``, capped by :func:`model_bounds`.
 
     The discrete-time state bound is not applied to states whose noise is coloured (``parts``' fourth
@@ -971,4 +1046,5 @@ def capped(parts, bounds) -> NoiseModel:
     if parts and len(parts[0]) > 3:
         bx = np.where(np.array([p[3] for p in parts]), np.inf, bx)
     u = np.array([p[1] for p in parts])
-    return NoiseModel(np.minimum(x, bx), np.minimum(u, bu), np.minimum(np.array([p[2] for p in parts], float), bxi))
+    return NoiseModel(np.minimum(x, bx), np.minimum(u, bu), np.minimum(np.array([p[2] for p in parts], float), bxi),
+                      follow)

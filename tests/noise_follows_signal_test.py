@@ -1,0 +1,138 @@
+"""Noise whose level follows the signal: its share is read from the data, and the precision it implies is stated.
+
+The data come from scipy's integrator (``solve_ivp``), not from ioc's simulator: a cart-pole balanced
+at its upright (unstable, four states, one input) by an LQR expert with a multisine probe, the utility
+on every sample, and 1 % noise proportional to every recorded channel. There the feedback dominates the
+input, and noise on the input attenuates R's estimate; the states cannot tell ``S`` from ``S + c K'K``,
+so the answer's S moves by tens of times its size along ``K'K``. White noise of the same RMS biases the
+answer some thirty times less, and a white fresh draw had stated 12-65 % for S errors of 1700-3400 %
+(docs/design.md §4.5, *Noise that follows the signal*).
+"""
+
+import warnings
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.linalg import solve_continuous_are
+
+import ioc
+from ioc.statistics.noise import signal_share
+
+
+def _cart_pole(seed, level, kind="proportional", T=4.0, dt=0.005, trajectories=3):
+    rng = np.random.default_rng(seed)
+    M, mp, ln, g = 1.0, 0.2, 0.5, 9.81
+    A = np.array([[0, 1, 0, 0], [0, 0, -mp * g / M, 0], [0, 0, 0, 1], [0, 0, (M + mp) * g / (M * ln), 0]])
+    B = np.array([[0.0], [1 / M], [0.0], [-1 / (M * ln)]])
+    G = rng.normal(size=(4, 4))
+    S = G @ G.T / 4 + 0.5 * np.eye(4)
+    R = np.array([[0.5 + rng.uniform()]])
+    K = np.linalg.solve(R, B.T @ solve_continuous_are(A, B, S, R))
+    t = np.arange(0.0, T + dt / 2, dt)
+    trs = []
+    for j in range(trajectories):
+        f = rng.uniform(0.2, 5.0, 6) * 2 * np.pi
+        ph, a = rng.uniform(0, 2 * np.pi, 6), rng.uniform(0.3, 1.0, 6)
+
+        def v(tt, f=f, ph=ph, a=a):
+            return np.sum(a * np.sin(np.multiply.outer(tt, f) + ph), axis=-1)
+
+        sol = solve_ivp(lambda tt, x: A @ x + B[:, 0] * (v(tt) - K[0] @ x), (0.0, T), rng.normal(size=4),
+                        t_eval=t, rtol=1e-10, atol=1e-12)
+        X = sol.y.T
+        V = v(t)[:, None]
+        U = V - X @ K.T
+        xi = np.einsum("ki,ij,kj->k", X, S, X) + R[0, 0] * U[:, 0] ** 2
+        Y = np.column_stack([X, U, xi])
+        e = rng.normal(size=Y.shape)
+        if kind == "proportional":
+            Y = Y + level * Y * e
+        else:  # white at each channel's RMS
+            Y = Y + level * np.sqrt(np.mean(Y ** 2, axis=0)) * e
+        trs.append(ioc.Trajectory(t, Y[:, :4], Y[:, 4:5], V, Y[:, 5], name=f"t{j}"))
+    return ioc.Dataset(tuple(trs)), S
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_share_of_noise_that_follows_the_signal_is_read(seed):
+    for kind in ("proportional", "white"):
+        ds, _ = _cart_pole(seed, 0.01, kind, trajectories=1)
+        tr = ds[0]
+        share = signal_share(tr.t, np.column_stack([tr.X, tr.expert_input, tr.xi]))
+        if kind == "white":
+            assert np.all(share == 0.0), share  # white noise: the fresh draws are what they were
+        else:  # most channels' noise follows their signal (one that crosses zero rarely may not show it)
+            assert np.sum(share > 0.5) >= 4, share
+
+
+def _white_fresh_noise(monkeypatch):
+    """Fresh noise white at each channel's RMS level, as before the share was read."""
+    import ioc.statistics.blocks as blocks
+    import ioc.statistics.noise as noise
+
+    def white(dataset):
+        n, m = dataset.n, dataset.m
+        return np.zeros((len(dataset), n)), np.zeros((len(dataset), m)), np.zeros(len(dataset))
+
+    monkeypatch.setattr(noise, "follow_shares", white)
+    monkeypatch.setattr(blocks, "follow_shares", white)
+
+
+@pytest.mark.parametrize("seed", [0, 5])
+def test_fresh_noise_that_follows_the_signal_sizes_the_bias_it_puts_in(seed, monkeypatch):
+    # a Monte Carlo of this regression (20 redraws, the true levels) puts the answer's bias at 8-40 times S:
+    # fresh noise that follows the signal measures 6-25 of it, white fresh noise of the same RMS 0.05-1.5
+    ds, _ = _cart_pole(seed, 0.01)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ioc.IOCWarning)
+        follows = ioc.fit(ds, "utility-ls", seed=seed).certificate
+        _white_fresh_noise(monkeypatch)
+        white = ioc.fit(ds, "utility-ls", seed=seed).certificate
+    # the bias part relative to each answer's own size: the fits differ only in the fresh draw's levels
+    assert follows.precision_bias["S"] > 3 * white.precision_bias["S"], (follows.precision_bias, white.precision_bias)
+    assert follows.precision["S"] > white.precision["S"]
+
+
+def test_white_noise_leaves_the_fresh_draws_as_they_were(monkeypatch):
+    ds, _ = _cart_pole(1, 0.01, "white")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ioc.IOCWarning)
+        read = ioc.fit(ds, "oneshot")
+        _white_fresh_noise(monkeypatch)
+        white = ioc.fit(ds, "oneshot")
+    assert read.certificate.precision == white.certificate.precision
+    assert np.array_equal(read.S, white.S)
+
+
+def test_a_precision_is_stated_against_the_smallest_size_its_error_allows():
+    from ioc.assess.certificate import SIZE_CLEARANCE, _size_determined
+
+    # an error spread over the entries leaves the size's own error small: the precision hardly moves
+    spread = {"S": 0.2}
+    _size_determined(spread, {"S": 0.2 / np.sqrt(10)})
+    assert 0.2 < spread["S"] < 0.22
+    # an error along the answer itself: the cost may be that much smaller, and the same error a larger share of it
+    aligned = {"S": 0.3}
+    _size_determined(aligned, {"S": 0.3})
+    assert aligned["S"] == pytest.approx(0.3 / 0.7)
+    # a size within SIZE_CLEARANCE of its standard errors of zero: no relative precision (a refusal, at 100 %)
+    for a in (1 / SIZE_CLEARANCE, 0.8, 3.0):
+        gone = {"S": 0.6}
+        _size_determined(gone, {"S": a})
+        assert gone["S"] >= 1.0
+
+
+def test_a_move_of_half_the_answer_under_as_much_noise_again_has_no_finite_bias():
+    from ioc.assess.certificate import _extrapolated_bias
+
+    S, R = np.diag([2.0, 1.0]), np.eye(1)
+    small = (1e-3 * S, np.zeros((1, 1)))
+    (dS, _), sizes = _extrapolated_bias(small, S, R)
+    assert np.allclose(dS, small[0], rtol=3e-3) and sizes["S"] == pytest.approx(1.0, abs=3e-3)
+    # an attenuated answer θ / (1 + r ζ): r = 1 moves it by 1/3 from ζ = 1 to 2, its own bias is r = 1
+    third = (S / 3.0, np.zeros((1, 1)))
+    (dS, _), _ = _extrapolated_bias(third, S, R)
+    assert np.allclose(dS, S)
+    (dS, _), _ = _extrapolated_bias((0.6 * S, np.zeros((1, 1))), S, R)
+    assert np.linalg.norm(dS) > 100 * np.linalg.norm(S)
