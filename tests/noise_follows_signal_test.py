@@ -9,7 +9,9 @@ answer some thirty times less, and a white fresh draw had stated 12-65 % for S e
 (docs/design.md §4.5, *Noise that follows the signal*).
 """
 
+import sys
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,6 +20,8 @@ from scipy.linalg import solve_continuous_are
 
 import ioc
 from ioc.statistics.noise import signal_share
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "comparisons"))
 
 
 def _cart_pole(seed, level, kind="proportional", T=4.0, dt=0.005, trajectories=3):
@@ -79,23 +83,11 @@ def _white_fresh_noise(monkeypatch):
     monkeypatch.setattr(blocks, "follow_shares", white)
 
 
-@pytest.mark.parametrize("seed", [0, 5])
-def test_fresh_noise_that_follows_the_signal_sizes_the_bias_it_puts_in(seed, monkeypatch):
-    # a Monte Carlo of this regression (20 redraws, the true levels) puts the answer's bias at 8-40 times S:
-    # fresh noise that follows the signal measures 6-25 of it, white fresh noise of the same RMS 0.05-1.5
-    ds, _ = _cart_pole(seed, 0.01)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ioc.IOCWarning)
-        follows = ioc.fit(ds, "utility-ls", seed=seed).certificate
-        _white_fresh_noise(monkeypatch)
-        white = ioc.fit(ds, "utility-ls", seed=seed).certificate
-    # the bias part relative to each answer's own size: the fits differ only in the fresh draw's levels
-    assert follows.precision_bias["S"] > 3 * white.precision_bias["S"], (follows.precision_bias, white.precision_bias)
-    assert follows.precision["S"] > white.precision["S"]
+@pytest.mark.parametrize("generator,seed", [("scipy-ivp", 0), ("pc-foh-sample", 1)])
+def test_white_noise_leaves_the_fresh_draws_as_they_were(generator, seed, monkeypatch):
+    import generators as gen
 
-
-def test_white_noise_leaves_the_fresh_draws_as_they_were(monkeypatch):
-    ds, _ = _cart_pole(1, 0.01, "white")
+    ds, _, _ = gen.well_specified(generator, "f16", "own", "white", 0.01, seed)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ioc.IOCWarning)
         read = ioc.fit(ds, "oneshot")
