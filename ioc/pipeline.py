@@ -20,7 +20,7 @@ from .assess.certificate import certify as make_certificate
 from .assess.uncertainty import BIASED_JACKKNIFE, DEFAULT_SAMPLES, check_request, estimate_uncertainty, to_user_units
 from .core.parallel import one_blas_thread
 from .data.dataset import as_dataset, describe
-from .data.model import LinearSystem
+from .data.model import MIN_WINDOW, LinearSystem
 from .equations.influence import PRECISION_LEVERAGE
 from .equations.likelihood import system_bias
 from .errors import (
@@ -37,6 +37,7 @@ from .errors import (
 from .methods import get_method, validate_options
 from .methods.problem import Problem, check_shapes, prepare, scaled_options
 from .statistics.hold import check_hold
+from .statistics.moments import WINDOW_ROWS
 from .statistics.offset import QUIET, operating_point, point_check, utility_offset
 from .statistics.streamed import STATISTICS_METHODS, StreamedData, dask_client, stream_statistics
 
@@ -455,8 +456,52 @@ def _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, c
     """
 
     with one_blas_thread():
-        return _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits,
-                         point)
+        try:
+            return _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits,
+                             point)
+        except (NotIdentifiableError, SolverError) as exc:
+            note = _sampling_note(problem, exc)
+            if note:
+                exc.args = (f"{exc.args[0]}; {note}",) + exc.args[1:]
+            raise
+
+
+#: A continuous-time refusal names the sampling as its cause where the windows' estimated quadrature error
+#: exceeds this (relative to the window rows) and the data's noise.
+QUADRATURE_NOTE = 1e-3
+
+
+def _sampling_note(problem, exc) -> str | None:
+    """What a refusal owes to the sampling, when it does (docs/design.md §4.2): too few windows, quadrature error.
+
+    A regressor's rank cannot exceed its windows, so a record with fewer windows than twice the unknowns
+    (at the shortest window, :func:`~ioc.statistics.moments.auto_window`) is short, whatever its probe; and
+    in continuous time, a window quadrature error above the data's noise is the sampling's (the integrals'
+    error grows with the sampling interval): the remedy then is to sample faster, not to probe more.
+    """
+    data = problem.dataset
+    if data is None or getattr(data, "statistics", None) is not None:
+        return None
+    try:
+        L, shortest = problem.window, 1 if problem.dt is not None else MIN_WINDOW
+        windows = sum(max(tr.k - 1, 0) // L for tr in data)
+        most = sum(max(tr.k - 1, 0) // shortest for tr in data)
+        needed = getattr(exc, "needed", None)
+        if isinstance(exc, NotPersistentlyExcitingError) and needed and windows < WINDOW_ROWS * needed:
+            return (f"the record is short: its samples give {windows} windows of {L} sample intervals, and at most "
+                    f"{most} of any length, for the {needed} unknowns — record longer trajectories, or sample faster")
+        if problem.dt is not None or "window" not in problem.options:
+            return None
+        rel = problem.relative_noise()
+    except (IOCError, *_NUMERICAL_FAILURES):
+        return None
+    quad = rel["quadrature"]
+    if quad < QUADRATURE_NOTE or quad <= max(rel["windows"], rel["gain"]):
+        return None
+    dt = float(np.median(np.concatenate([np.diff(tr.t) for tr in data])))
+    return (f"the window integrals' quadrature error (about {100 * quad:.2g} % of the window equations at the "
+            f"sampling interval {dt:.3g} in the data's time units) exceeds their noise: the sampling is too coarse "
+            "for the continuous-time equations — sample faster")
 
 
 #: Stated precision (relative) at and beyond which an answer carries no information about the cost.
@@ -471,6 +516,14 @@ def _refuse_undetermined(spec, certificate, weak=None) -> None:
     """
     worst = max(certificate.precision.items(), key=lambda kv: kv[1], default=(None, 0.0))
     if worst[1] >= UNDETERMINED:
+        exact = (certificate.system_precision or {}).get("noise") or {}
+        if exact and max(exact.values()) < UNDETERMINED:  # the system's own uncertainty decides, not the noise
+            raise NotIdentifiableError(
+                f"{spec.name}: the data determine the cost only to about {100 * worst[1]:.0f} % ({worst[0]} moves by "
+                f"that much within what the data confirm of the {certificate.system_precision.get('source', 'given')}"
+                f" system; with the system held exact it would be {100 * exact.get(worst[0], 0.0):.2g} %), so the "
+                "answer says nothing about it; a model-free method (oneshot, utility-ls) does not need the system, "
+                "and more strongly probed data confirm it better", dimension=getattr(weak, "dimension", None))
         kept = "" if weak is None else (f" with the {_weak_count(weak)} that are below the noise along them "
                                         "kept")
         raise NotIdentifiableError(
@@ -673,7 +726,7 @@ def _offset_hint(problem, spec, certify, scaling) -> str | None:
     if problem.dataset is None:
         return None
     try:
-        point = operating_point(problem.dataset, problem.options.get("window"), problem.hold,
+        point = operating_point(problem.dataset, problem.window, problem.hold,
                                 cross=bool(problem.options.get("cross")))
         if point.significance() < OFFSET_Z:
             return None
@@ -749,7 +802,7 @@ def _point_check(problem, certificate, certify, scaling) -> None:
         return
     try:
         rows = problem.statistics().point_rows if problem.point_rows else None
-        point = point_check(problem.dataset, problem.options.get("window"), problem.hold, rows)
+        point = point_check(problem.dataset, problem.window, problem.hold, rows)
     except (IOCError, *_NUMERICAL_FAILURES):
         return
     if point.x_std is None:

@@ -75,6 +75,19 @@ ORDER_SPREAD = 1.35
 FIT_ORDERS = (4, 5, 6)
 #: The AR(1) coefficients per sample the coloured-noise fit tries (0: white).
 AR_GRID = np.concatenate([[0.0], 1.0 - np.geomspace(0.9, 0.003, 120)])
+#: A state's noise read as coloured is capped at this multiple of its one-step (discrete-time) residual. No
+#: predictor from the past removes an AR(1) process's innovation, ``√(1 - φ²)`` of its level, so this bound
+#: holds for φ up to 0.995. A digital loop driven by a white probe has states that read as coloured noise
+#: (they are an AR process), but the one-step regression leaves nothing of them.
+COLOURED_BOUND = 10.0
+#: A state's one-step residual reads as white noise where its lag-1 covariance is within this many standard
+#: errors of white noise's (:func:`white_residual_noise`); records of fewer than ``WHITE_SAMPLES × n`` residuals
+#: are not read. AR(1) noise at φ ≥ 0.5 is > 4 standard errors away on 300 samples at a sample per time constant.
+WHITE_Z = 3.0
+WHITE_SAMPLES = 20
+#: The white level read off the residuals caps a coloured reading at this multiple: its sampling error on a few
+#: hundred samples, and AR(1) noise of small φ that passes for white (read at about ``√(1 - φ)`` of its level).
+WHITE_MARGIN = 1.2
 #: The fitted level replaces the strided scale where it is higher by more than this factor: below, the
 #: colour changes little, and white noise's scattered readings would raise its level.
 COLOURED_GAIN = 1.1
@@ -85,6 +98,10 @@ WHITE_GROWTH = 1.1
 #: The fit extrapolates at most to a level this much above (in variance) the largest reading it fits:
 #: beyond, the noise is correlated over longer than the signal-free strides, and is not told from the signal.
 EXTRAPOLATION = 2.0
+#: The least fitted φ reported as the noise's colour (:attr:`NoiseModel.phi_x` …; the levels do not use it): white
+#: noise's readings scatter the fit to φ of 0.1–0.3 (the sweep's white and proportional noise, some read as
+#: coloured), and AR(1) noise below it moves a residual's lag-one test (mle's) by at most 1/√(1-φ) = 1.4.
+CORRELATED_PHI = 0.5
 #: A channel takes the φ pooled over the channels (:func:`_pooled_pick`) where its own fit's cost (weighted squares
 #: of the logs) there is within this much of its least. The true φ of AR(1) noise at 0.9 is within it on about 3
 #: of 4 channels of three short records; φ = 0.5 read at 0.75 or 0.9 (or the reverse) costs 290–6000 more; a
@@ -354,7 +371,7 @@ def _channel_noise(t: np.ndarray, Y: np.ndarray):
     """:func:`channel_noise` and, per column, whether the noise was found coloured (correlated between samples)."""
     records = _channel_records(t, Y)
     fits = [r[1] for r in records]
-    return _channel_result(records, _colour_solve(fits, [np.arange(np.shape(r[0])[0]) for r in records]))
+    return _channel_result(records, _colour_solve(fits, [np.arange(np.shape(r[0])[0]) for r in records]))[:2]
 
 
 def _channel_records(t: np.ndarray, Y: np.ndarray) -> list:
@@ -409,21 +426,27 @@ def _split_record(record, n: int):
 
 
 def _channel_result(records, solved):
-    """``(estimate, coloured)`` of a channel set from its records' ``(best, fit)`` and their solved
-    ``(level, phi)`` (:func:`_colour_solve`): the median over the records."""
-    est, col = [], []
+    """``(estimate, coloured, phi)`` of a channel set from its records' ``(best, fit)`` and their solved
+    ``(level, phi)`` (:func:`_colour_solve`): the median over the records. ``phi``: the AR(1) coefficient of
+    the noise where the sensor's fitted φ is at least :data:`CORRELATED_PHI`, else 0."""
+    est, col, ar = [], [], []
     for (best, fit), sol in zip(records, solved):
         if fit is None:
             est.append(best)
             col.append(np.zeros(best.shape, bool))
+            ar.append(np.zeros(best.shape))
             continue
-        level, phi = sol
+        level, phi, sensor = sol
         coloured = (phi > 0) & (level > COLOURED_GAIN * best)
         est.append(np.where(coloured, level, best))
         col.append(coloured)
+        # φ also where the levelled strided reading (``best``) already reads the level, or where only the sensor's
+        # other records fitted it: the noise is correlated all the same; not where a white-noise scatter of the
+        # readings can put it (φ of 0.1–0.3 on white noise, some of them read as coloured)
+        ar.append(np.where(sensor >= CORRELATED_PHI, sensor, 0.0))
     if len(est) == 1:
-        return est[0], col[0]
-    return np.median(est, axis=0), np.mean(col, axis=0) > 0.5
+        return est[0], col[0], ar[0]
+    return np.median(est, axis=0), np.mean(col, axis=0) > 0.5, np.median(ar, axis=0)
 
 
 def _ar1_log_gain():
@@ -463,7 +486,7 @@ as a nuisance (:func:`_nuisance_fit`), ``σ`` profiled out over :data:`AR_GRID`.
     reading. The median square of Gaussian noise reads its level at any correlation; the
     record's is taken, not local runs' (neighbouring strided differences share their noise).
     """
-    level, phi = _colour_solve([_colour_readings(Y)], [np.arange(np.shape(Y)[1])])[0]
+    level, phi, _ = _colour_solve([_colour_readings(Y)], [np.arange(np.shape(Y)[1])])[0]
     return level, phi
 
 
@@ -569,8 +592,10 @@ def _nuisance_fit(L, W, G, orders, strides):
 
 
 def _colour_solve(fits, columns):
-    """``[(level, phi)]`` of each record's :func:`_colour_readings` ``fits``; ``columns[i]`` names record ``i``'s
-    columns: the same name shares one φ over the records (one sensor's noise process), each record its own σ."""
+    """``[(level, phi, sensor)]`` of each record's :func:`_colour_readings` ``fits``; ``columns[i]`` names record
+    ``i``'s columns: the same name shares one φ over the records (one sensor's noise process), each record its own
+    σ. ``phi`` is 0 on a column the record's own readings did not fit (its level is then the stride-1 reading);
+    ``sensor`` is the name's φ there too, where another record fitted it (the noise's colour, not its level)."""
     names = np.unique(np.concatenate([np.asarray(c)[f["cols"]] for f, c in zip(fits, columns)] or [[]]))
     P = AR_GRID.size
     cost = np.zeros((P, names.size))
@@ -583,15 +608,22 @@ def _colour_solve(fits, columns):
         np.add.at(cost, (slice(None), j[ok]), f["cost"][:, ok])
         np.maximum.at(reach, (slice(None), j[ok]), f["reach"][:, ok])
     pick = _pooled_pick(cost, reach)
+    named = np.isfinite(reach).any(axis=0)  # some record fitted the name
     out = []
     for f, c in zip(fits, columns):
-        level, phi = f["level"].copy(), np.zeros(f["level"].size)
+        level, phi, sensor = f["level"].copy(), np.zeros(f["level"].size), np.zeros(f["level"].size)
         if f["cols"].size:
-            p = pick[np.searchsorted(names, np.asarray(c)[f["cols"]])]
+            j = np.searchsorted(names, np.asarray(c)[f["cols"]])
+            p = pick[j]
             fitted = f["fitted"]
             level[f["cols"]] = np.where(fitted, np.sqrt(np.exp(f["mu"][p, np.arange(p.size)])), level[f["cols"]])
             phi[f["cols"]] = np.where(fitted, AR_GRID[p], 0.0)
-        out.append((level, phi))
+        if names.size:  # every column of a name some record fitted, those this record's readings left out too
+            c = np.asarray(c)
+            j = np.minimum(np.searchsorted(names, c), names.size - 1)
+            known = (names[j] == c) & named[j]
+            sensor = np.where(known, AR_GRID[pick[j]], 0.0)
+        out.append((level, phi, sensor))
     return out
 
 
@@ -754,6 +786,9 @@ class NoiseModel:
         Noise of the expert's input ``U - V`` (equal to that of ``U``: the probe is known).
     xi : ndarray (trajectories,)
         Noise of the measured utility (0 where a trajectory has none).
+    phi_x, phi_u, phi_xi : ndarray or None
+        Each channel's AR(1) coefficient per sample, of the same shapes: where the divided differences found
+        the noise coloured (:func:`coloured_noise`), else 0; None where the levels were given, not read.
     """
 
     x: np.ndarray
@@ -762,6 +797,9 @@ class NoiseModel:
     #: ``(fx (trajectories, n), fu (trajectories, m), fxi (trajectories,))``: the share of each channel's noise
     #: variance that follows the square of its signal (:func:`signal_share`; None: white noise everywhere).
     follow: tuple | None = None
+    phi_x: np.ndarray | None = None
+    phi_u: np.ndarray | None = None
+    phi_xi: np.ndarray | None = None
 
     def relative(self, dataset) -> dict:
         """Noise relative to each channel's RMS, pooled (the median over trajectories).
@@ -835,7 +873,7 @@ class NoiseSamples:
         Each at least the channel's quantisation noise (:func:`quantisation_noise`; the input's is
         that of the recorded ``U``, the probe being known exactly).
         """
-        sx, su, sxi, self.coloured_x = resolve([self.records()])[0]
+        sx, su, sxi, self.coloured_x, _ = resolve([self.records()])[0]
         return sx, su, sxi
 
     def records(self):
@@ -943,12 +981,13 @@ def model_bounds(dataset):
     (:func:`tail_rms`) of each least-squares residual bounds that channel's noise from above. Divided
     differences overestimate the noise of a signal that is coarsely sampled (a digital loop at
     a few samples per time constant); the bound caps them there. Likewise the utility, quadratic in
-    ``(x, u)``, bounds its own noise. Returns ``(bx, bu, bxi)`` per trajectory (``inf`` where no
-    bound applies). The regressions run over chunks of samples, so their memory does not grow
-    with the data.
+    ``(x, u)``, bounds its own noise. Returns ``(bx, bu, bxi, wx)`` per trajectory (``inf`` where no
+    bound applies; ``wx`` the states' white level the one-step residuals show, :func:`white_residual_noise`).
+    The regressions run over chunks of samples, so their memory does not grow with the data.
     """
     n, m = dataset.n, dataset.m
     bx = np.full((len(dataset), n), np.inf)
+    wx = np.full((len(dataset), n), np.inf)
     bu = np.full((len(dataset), m), np.inf)
     Kt = _regression(((tr.X[sl], tr.expert_input[sl]) for tr in dataset for sl in _chunks(tr.k)), n)
     samples = [_samples(tr) for tr in dataset]
@@ -962,8 +1001,10 @@ def model_bounds(dataset):
         T = _regression(((xu(tr, sl), tr.X[1:][sl]) for tr in dataset for sl in _chunks(tr.k - 1)), n + m)
         if T is not None:
             for i, tr in enumerate(dataset):
-                E = np.concatenate([tr.X[1:][sl] - xu(tr, sl) @ T for sl in noise_segments(tr.k - 1)])
+                segs = [tr.X[1:][sl] - xu(tr, sl) @ T for sl in noise_segments(tr.k - 1)]
+                E = np.concatenate(segs)
                 bx[i] = tail_rms(E) if E.size else np.inf
+                wx[i] = white_residual_noise(segs, T[:n].T, T[n:].T, bu[i])
     # the utility is quadratic in (x, u): the regression's residual bounds the utility's noise
     bxi = np.full(len(dataset), np.inf)
     rows = [(i, tr) for i, tr in enumerate(dataset) if tr.xi is not None and tr.utility_mask.sum()]
@@ -982,7 +1023,35 @@ def model_bounds(dataset):
         if theta is not None:
             for i, _ in rows:
                 bxi[i] = samples[i].utility_bound(theta, n, m)
-    return bx, bu, bxi
+    return bx, bu, bxi, wx
+
+
+def white_residual_noise(segments, A, B, su) -> np.ndarray:
+    """The states' noise levels (n,) that the one-step residuals ``r = x⁺ - A x - B u`` show, where they
+    show white noise; ``inf`` where they do not (or the record is short).
+
+    White state noise ``e`` (levels ``σ``) and input noise (levels ``su``) give ``r_k = e_{k+1} - A e_k -
+    B e_u,k``: lag-0 covariance ``Σ + AΣA' + B Σ_u B'`` (solved for the diagonal ``Σ``) and lag-1 ``-AΣ``.
+    A channel whose residual lag-1 covariance is within :data:`WHITE_Z` standard errors of that is read as
+    white at ``σ``. Coloured noise moves it away (AR(1) at ``φ`` by about ``φ`` times the lag-0 covariance
+    at a sample per time constant), so a coloured channel is not read here. ``segments``: the residuals
+    of contiguous stretches of samples, (k_s, n) each.
+    """
+    n = A.shape[0]
+    segs = [E for E in segments if E.shape[0] > 2]
+    k = sum(E.shape[0] for E in segs)
+    if k < WHITE_SAMPLES * n:
+        return np.full(n, np.inf)
+    G0 = sum(E.T @ E for E in segs) / k
+    G1 = sum(E[1:].T @ E[:-1] for E in segs) / (k - len(segs))  # E[r_{k+1} r_k']
+    su2 = np.where(np.isfinite(su), su, 0.0) ** 2
+    target = (G0 - (B * su2) @ B.T).ravel()
+    # column j: E_jj + a_j a_j', the lag-0 covariance of unit white noise on state j alone
+    D = np.stack([np.outer(np.eye(n)[j], np.eye(n)[j]) + np.outer(A[:, j], A[:, j]) for j in range(n)], axis=-1)
+    var = np.maximum(np.linalg.lstsq(D.reshape(n * n, n), target, rcond=None)[0], 0.0)
+    lag1 = -A * var[None, :]
+    z = np.abs(np.diag(G1) - np.diag(lag1)) / np.maximum(np.diag(G0), np.finfo(float).tiny) * np.sqrt(k)
+    return np.where(z <= WHITE_Z, np.sqrt(var), np.inf)
 
 
 def estimate_noise(dataset) -> NoiseModel:
@@ -999,15 +1068,16 @@ def follow_shares(dataset) -> tuple:
 
 
 def differences(dataset) -> list:
-    """Each trajectory's ``(sx, su, sxi, cx)`` from divided differences (:func:`estimate_noise` before the caps).
+    """Each trajectory's ``(sx, su, sxi, cx, phi)`` from divided differences (:func:`estimate_noise` before the caps).
 
-    ``cx`` (n,) marks the states whose noise was found coloured (:func:`coloured_noise`).
+    ``cx`` (n,) marks the states whose noise was found coloured (:func:`coloured_noise`); ``phi``
+    ``(px (n,), pu (m,), pxi)`` each channel's AR(1) coefficient there (0 where white).
     """
     return resolve([_samples(tr).records() for tr in dataset])
 
 
 def resolve(records) -> list:
-    """Each trajectory's ``(sx, su, sxi, cx)`` from the :meth:`NoiseSamples.records` of all of them.
+    """Each trajectory's ``(sx, su, sxi, cx, phi)`` from the :meth:`NoiseSamples.records` of all of them.
 
     The coloured-noise fit chooses one AR(1) coefficient per channel (:func:`_colour_solve`): φ is a
     property of the sensor's noise process, the same in every trajectory, so short records borrow the
@@ -1027,24 +1097,36 @@ def resolve(records) -> list:
         for group in (x, u, xi):
             parts = [(*_channel_result([(best, fit)], [None if fit is None else next(solved)]), floor)
                      for best, fit, floor in group]
-            res.append(([np.maximum(e, floor) for e, _, floor in parts], [c for _, c, _ in parts]))
+            res.append(([np.maximum(e, floor) for e, _, _, floor in parts], [c for _, c, _, _ in parts],
+                        [p for _, _, p, _ in parts]))
         sxi = float(np.median(res[2][0])) if res[2][0] else 0.0
+        # φ as the levels: the median over the segments (0 where a segment read the channel white)
+        phi = (np.median(res[0][2], axis=0), np.median(res[1][2], axis=0),
+               float(np.median(res[2][2])) if res[2][2] else 0.0)
         out.append((np.median(res[0][0], axis=0), np.median(res[1][0], axis=0), sxi,
-                    np.mean(res[0][1], axis=0) > 0.5))
+                    np.mean(res[0][1], axis=0) > 0.5, phi))
     return out
 
 
 def capped(parts, bounds, follow=None) -> NoiseModel:
     """The :class:`NoiseModel` of the divided-difference estimates ``parts``, capped by :func:`model_bounds`.
 
-    The discrete-time state bound is not applied to states whose noise is coloured (``parts``' fourth
-    entry): the one-step regression on noisy states absorbs the noise's own correlation, and its
-    residual is about the noise's innovation (at φ = 0.9 about 0.45 of its level), not its level.
+    For states whose noise reads coloured (``parts``' fourth entry) the discrete-time state bound is
+    :data:`COLOURED_BOUND` times the one-step residual: the regression on noisy states absorbs the
+    noise's own correlation, and its residual is about the noise's innovation, not its level. Where
+    the residuals show white noise (:func:`white_residual_noise`), every state's reading is capped at
+    :data:`WHITE_MARGIN` times that level: a colour read there was the signal's (a loop driven by a white
+    probe), and a white reading above it holds some of the signal too.
     """
-    bx, bu, bxi = bounds
+    bx, bu, bxi, wx = bounds
     x = np.array([p[0] for p in parts])
     if parts and len(parts[0]) > 3:
-        bx = np.where(np.array([p[3] for p in parts]), np.inf, bx)
+        bx = np.where(np.array([p[3] for p in parts]), bx * COLOURED_BOUND, bx)
+    bx = np.minimum(bx, wx * WHITE_MARGIN)
     u = np.array([p[1] for p in parts])
+    phi = {}
+    if parts and len(parts[0]) > 4:  # the noise's colour, read with the levels (not capped: a bound is no colour)
+        phi = {"phi_x": np.array([p[4][0] for p in parts], float), "phi_u": np.array([p[4][1] for p in parts], float),
+               "phi_xi": np.array([p[4][2] for p in parts], float)}
     return NoiseModel(np.minimum(x, bx), np.minimum(u, bu), np.minimum(np.array([p[2] for p in parts], float), bxi),
-                      follow)
+                      follow, **phi)
