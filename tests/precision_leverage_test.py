@@ -106,7 +106,8 @@ def test_sdp_replicates_give_the_cr2_sandwich_of_its_own_weighted_least_squares(
     result = spec.solve(problem)
     cert = certify(problem, result, spec)
     assert result.diagnostics["mode"] == "exact"
-    spread = np.sqrt(cert.precision["S"] ** 2 - cert.precision_bias["S"] ** 2)
+    # the precision is stated against the cost beneath the answer (precision_size); the spread is the answer's
+    spread = np.sqrt((cert.precision["S"] / cert.precision_size.get("S", 1.0)) ** 2 - cert.precision_bias["S"] ** 2)
 
     st, n, m = problem.statistics(), p.n, p.m
     pn = vech_size(n)

@@ -168,6 +168,10 @@ class Certificate:
     #: correction's and the noise's errors-in-variables move, and a given system's allowance, that the
     #: precision adds in quadrature to the replicates' spread.
     precision_bias: dict = field(default_factory=dict)
+    #: The factor by which ``precision`` is stated against the cost beneath the answer rather than its own size
+    #: (``"S"``, ``"R"``; 1 where the noise moves neither): the extrapolated bias's share of the size and, for S,
+    #: the size's own standard error (docs/design.md §4.5, *Noise that follows the signal*).
+    precision_size: dict = field(default_factory=dict)
     #: The bias part elementwise (``"S"``, ``"R"``: signed matrices in the problem's units): the quadrature
     #: correction's move (times ``QUAD_MARGIN``) plus the noise's errors-in-variables move, without a given
     #: system's allowance. The 95 % intervals of a least-squares sandwich add its size (docs/design.md §8).
@@ -713,9 +717,11 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     # data are long (the jackknife's spread shrinks, the bias does not)
     eiv, eiv_SR = {}, None
     if len(draws) == 2:
-        (plus, SRplus), (minus, SRminus) = draws["noise"], draws["antithetic"]
-        eiv = {k: 0.5 * (plus[k] + minus[k]) - v for k, v in base.items() if k in _GATED and k in plus and k in minus}
-        eiv_SR = tuple(0.5 * (P + M) - X for P, M, X in zip(SRplus, SRminus, (S, R)))
+        pairs = [(draws["noise"], draws["antithetic"])] + _further_pairs(problem, stats, answer, figs, spec, S, R)
+        eiv = {k: np.mean([0.5 * (p[0][k] + m[0][k]) for p, m in pairs], axis=0) - v for k, v in base.items()
+               if k in _GATED and all(k in p[0] and k in m[0] for p, m in pairs)}
+        eiv_SR = tuple(np.mean([0.5 * (p[1][i] + m[1][i]) for p, m in pairs], axis=0) - X
+                       for i, X in enumerate((S, R)))
 
     noisy = bool(result.diagnostics.get("noise_compensated"))  # the method compensated the data's noise
     floor = rounding + _accuracy(accuracy, residual, noisy, offset) * max(cond, 1.0)
@@ -805,19 +811,19 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     entries = {}
     sizes = None
     if eiv_SR is not None:  # the noise's bias is part of the error the precision states
-        eiv_SR, sizes = _extrapolated_bias(eiv_SR, S, R)
+        eiv_SR, sizes = _extrapolated_bias(eiv_SR, S, R, getattr(problem, "scaling", None))
         bias_SR = tuple(b + e for b, e in zip(bias_SR, eiv_SR))
     biased, moves, along = {}, {}, {}
     precision = _precision(S, R, SRs, strata, bias_SR, stats, entries, parts=biased, moves=moves, along=along)
     system_precision = {}
     if system_spread is not None:  # the system is known only as well as these data check it (design §4.5)
         sys_reps, sys_strata, sys_moved = system_spread
-        sys_entries, sys_biased, sys_along = {}, {}, {}
+        sys_entries, sys_biased = {}, {}
         joint = _precision(S, R, SRs if sys_reps is None else sys_reps, strata if sys_reps is None else sys_strata,
-                           bias_SR, stats, sys_entries, sys_moved, sys_biased, along=sys_along)
+                           bias_SR, stats, sys_entries, sys_moved, sys_biased)
         if joint:
             system_precision = {"noise": precision, "source": "given" if sys_reps is None else "identified"}
-            precision, entries, biased, along = joint, sys_entries, sys_biased, sys_along
+            precision, entries, biased = joint, sys_entries, sys_biased
     restart = _restart(problem, result, spec, S, R) if stats is not None else None
     if restart is not None:  # a nonconvex solve stopped short moves on when restarted at its answer
         for key, X, Y in zip("SR", (S, R), restart):
@@ -833,12 +839,14 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             precision[key] = max(precision.get(key, 0.0), float(np.linalg.norm(sd) / max(np.linalg.norm(X), _TINY)))
             if key in entries:
                 entries[key] = np.maximum(entries[key], sd)
+    raw = dict(precision)
     if sizes is not None:  # relative to the cost without its bias: the answer's own size holds that bias
         for part in (precision, system_precision.get("noise", {})):
             for key, size in sizes.items():
                 if key in part:
                     part[key] *= size
-    _size_determined(precision, along)
+    for part in (precision, system_precision.get("noise", {})):  # the size the data's noise leaves (S only)
+        _size_determined(part, along)
     if "likelihood" in result.extras and problem.dataset is not None:
         checks["likelihood-fit"] = _likelihood_fit(result.extras["likelihood"], level)
     passed = ((gain_err is None or gain_err <= gain_tol) and (residual is None or residual <= residual_tol)
@@ -849,6 +857,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     cert.system_precision = system_precision
     cert.standard_errors = entries
     cert.precision_bias = biased
+    cert.precision_size = {k: precision[k] / raw[k] for k in raw if k in precision and raw[k] > 0}
     cert.bias = moves
     return cert
 
@@ -987,6 +996,41 @@ def _system_spread(problem, stats, answer, stratum, runs, S, R):
     return reps, (None if strata is None else np.asarray(strata)), biased
 
 
+#: Antithetic pairs of fresh draws whose mean move is the errors-in-variables bias where some of the data's noise
+#: follows the signal (``NoiseModel.follow``; one pair elsewhere): fresh noise that follows the signal sits on
+#: the few samples where the signal is, and one pair's second-order random part moved oneshot's gain tolerance by
+#: up to 37 % with the seed (docs/design.md §4.5).
+FOLLOW_PAIRS = 4
+#: The seed offset of each further pair's statistics (beyond any seed a user gives: their streams stay apart).
+_PAIR_SEED = 1 << 40
+
+
+def _further_pairs(problem, stats, answer, figs, spec, S, R) -> list:
+    """``[(plus, minus)]``: the further antithetic pairs (:data:`FOLLOW_PAIRS`), each ``(figures, (S', R'))`` as
+    ``certify``'s first, from the statistics recomputed with other fresh draws (the data's factors the same);
+    empty where the data's noise is white (no share follows the signal) or the data are not in memory."""
+    follow = getattr(stats.noise, "follow", None) if stats is not None else None
+    if (follow is None or problem.dataset is None or not any(np.any(np.asarray(f) > 0) for f in follow)
+            or stats.windows_antithetic is None):
+        return []
+    from ..statistics.blocks import compute_statistics
+
+    out = []
+    for k in range(1, FOLLOW_PAIRS):
+        other = compute_statistics(problem.dataset, problem.window, seed=int(problem.seed) + k * _PAIR_SEED,
+                                   noise=stats.noise, hold=problem.hold, point=problem.point_rows)
+        pair = []
+        for kind in ("noise", "antithetic"):
+            st = other.perturbed(kind)
+            SRp = answer(st)
+            if SRp is None:
+                return out
+            Kp = problem.with_statistics(st).gain()
+            pair.append((figs.evaluate(st, Kp, *((S, R) if spec.name in _EFFICIENT else SRp)), SRp))
+        out.append(tuple(pair))
+    return out
+
+
 #: The answer's size must stand this many of its standard errors (along its own direction) clear of zero:
 #: closer, the data cannot tell the cost from one a fraction of its size, and no relative precision holds.
 SIZE_CLEARANCE = 2.0
@@ -1001,9 +1045,16 @@ def _size_determined(precision: dict, along: dict) -> None:
     the precision ``p`` becomes ``p / (1 - a)``, ``a`` the size's own relative standard error (a share
     ``1/√d`` of ``p`` for an error spread evenly over ``d`` entries), and where the size is not
     :data:`SIZE_CLEARANCE` standard errors clear of zero, at least ``1 / (1 - a)`` (a refusal).
+
+    S only: R carries the cost's scale (fixed by ``tr R``, or against the measured utility), so its error
+    along itself is the scale's, already a share of R's size, and the noise attenuates R (the size beneath
+    is larger, :func:`_extrapolated_bias`) rather than inflating it. ``along`` is the noise's (the data's
+    spread and bias), not the given system's: the rule guards against an S the noise inflated, and a
+    system the data confirm loosely moves the answer along its scale without inflating it. Applied to R,
+    or with the system's spread, it refused fits accurate to 1 % (design §4.5).
     """
     for key, a in along.items():
-        if key not in precision:
+        if key != "S" or key not in precision:
             continue
         if a * SIZE_CLEARANCE >= 1.0:
             precision[key] = max(precision[key], 1.0) / max(1.0 - a, 1.0 / EIV_EXTRAPOLATION)
@@ -1011,7 +1062,7 @@ def _size_determined(precision: dict, along: dict) -> None:
             precision[key] /= 1.0 - a
 
 
-def _extrapolated_bias(eiv, S, R):
+def _extrapolated_bias(eiv, S, R, scaling=None):
     """The errors-in-variables move ``eiv`` (``(dS, dR)``: the antithetic pair's mean change) extrapolated to
     the bias the data's own noise put in the answer, and the answer's size over the size without it.
 
@@ -1024,14 +1075,18 @@ def _extrapolated_bias(eiv, S, R):
     precision is stated relative to the answer less that bias: an answer whose size is mostly the bias
     (a cart-pole's S 30 times its own, where the noise on an input the feedback dominates attenuates R)
     is as imprecise as the cost beneath it is small (docs/design.md §4.5, *Noise that follows the signal*).
+    The shares are measured in the user's units (``scaling``, the problem's): the fit's own units are its
+    choice, and the answer and its intervals must not move with them.
     """
     out, sizes = [], {}
-    for key, d, X in zip("SR", eiv, (S, R)):
-        size = max(float(np.linalg.norm(X)), _TINY)
-        m = float(np.linalg.norm(d)) / size
+    users = (S, R) if scaling is None else scaling.cost(S, R, inverse=True)
+    moves = tuple(eiv) if scaling is None else scaling.cost(*eiv, inverse=True)
+    for key, d, X, Xu, du in zip("SR", eiv, (S, R), users, moves):
+        size = max(float(np.linalg.norm(Xu)), _TINY)
+        m = float(np.linalg.norm(du)) / size
         g = 1.0 / max(1.0 - 2.0 * m, 1.0 / EIV_EXTRAPOLATION)
         out.append(g * d)
-        sizes[key] = size / max(float(np.linalg.norm(X - g * d)), size / EIV_EXTRAPOLATION)
+        sizes[key] = size / max(float(np.linalg.norm(Xu - g * du)), size / EIV_EXTRAPOLATION)
     return tuple(out), sizes
 
 
