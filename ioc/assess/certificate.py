@@ -1081,7 +1081,7 @@ def _extrapolated_bias(eiv, S, R, scaling=None):
     out, sizes = [], {}
     users = (S, R) if scaling is None else scaling.cost(S, R, inverse=True)
     moves = tuple(eiv) if scaling is None else scaling.cost(*eiv, inverse=True)
-    for key, d, X, Xu, du in zip("SR", eiv, (S, R), users, moves):
+    for key, d, Xu, du in zip("SR", eiv, users, moves):
         size = max(float(np.linalg.norm(Xu)), _TINY)
         m = float(np.linalg.norm(du)) / size
         g = 1.0 / max(1.0 - 2.0 * m, 1.0 / EIV_EXTRAPOLATION)
