@@ -338,7 +338,8 @@ class _Noise:
     def profiled(self, drawn, X, W, xi):
         """``drawn`` (:meth:`noise`) with each sample's level following its signal where the data's does.
 
-        ``X``, ``W`` (``U - V``) and ``xi`` are the data at the same samples. A channel whose noise has
+        ``X``, ``W`` and ``xi`` are the data at the same samples (``W`` the recorded input ``U``: its
+        sensor's error follows it, not the expert's share ``U - V``). A channel whose noise has
         the share ``f`` of its variance following its signal (``NoiseModel.follow``) gets the level
         ``σ √(1 - f + f y² / ȳ²)`` at a sample of value ``y`` (``ȳ²`` its mean square over the trajectory):
         the same RMS, but where the data's noise is. White channels (``f = 0``) are left as drawn.
@@ -504,7 +505,8 @@ class _FreshRows:
             sxi = nz.xi[i] if self.dataset[i].xi is not None else 0.0
             follow = None
             if nz.follow is not None and any(np.any(np.asarray(f[i]) > 0) for f in nz.follow):
-                rx, ru, rxi = _channel_rms(self.dataset[i])
+                rx, _, rxi = _channel_rms(self.dataset[i])
+                ru = np.sqrt(np.mean(np.square(self.dataset[i].U), axis=0))  # the recorded input's, as profiled
                 follow = tuple((f[i], r ** 2) for f, r in zip(nz.follow, (rx, ru, 0.0 if rxi is None else rxi)))
             c["fresh"] = self.acc.fresh_noise(i, nz.x[i], nz.u[i], sxi, c["k"], follow)
         self.acc.fresh_rows(chunk)
@@ -747,7 +749,7 @@ class StatisticsAccumulator:
             if fresh.follow is None:
                 return None, None, None
             sl = slice(a - off, b - off)
-            return X[sl], U[sl] if V is None else U[sl] - V[sl], None if xi is None else xi[sl]
+            return X[sl], U[sl], None if xi is None else xi[sl]
 
         # one draw over the windows' samples and the sample rows' (s0 .. s1 lies inside, save the last chunk's tail)
         drawn = fresh.profiled(fresh.noise(lo, max(hi, s1)), *signal(lo, max(hi, s1)))

@@ -729,7 +729,7 @@ def _difference_scale(t: np.ndarray, Y: np.ndarray, tails: bool = False):
     return best, clip
 
 
-def signal_share(t: np.ndarray, Y: np.ndarray) -> np.ndarray:
+def signal_share(t: np.ndarray, Y: np.ndarray, level: np.ndarray | None = None) -> np.ndarray:
     """The share of each column's noise variance that follows the square of its signal (0 white, 1 proportional).
 
     The noise of a sensor whose error scales with its reading is largest where the signal is; a fit
@@ -738,6 +738,9 @@ def signal_share(t: np.ndarray, Y: np.ndarray) -> np.ndarray:
     highest-order unit-norm differences over runs of :data:`LOCAL` samples (median-based, as
     :func:`robust_rms`) is regressed on the signal's local mean square, ``v = a + b s``; the share
     is ``b s̄ / v̄`` in ``[0, 1]`` where the slope's t statistic exceeds :data:`FOLLOW_T`, else 0.
+    ``level`` (the shape of ``Y``; default ``Y``) is the signal the noise's level follows where that is
+    not the one differenced: a sensor's error follows the recorded input ``U``, while the expert's input
+    ``U - V`` carries that noise (the probe ``V`` is known).
 
     Examples
     --------
@@ -754,6 +757,7 @@ def signal_share(t: np.ndarray, Y: np.ndarray) -> np.ndarray:
     Y = np.asarray(Y, float)
     if Y.ndim == 1:
         Y = Y[:, None]
+    L = Y if level is None else np.asarray(level, float).reshape(Y.shape)
     out = np.zeros(Y.shape[1])
     diffs = _differences(np.asarray(t, float), Y)
     if not diffs:
@@ -763,7 +767,7 @@ def signal_share(t: np.ndarray, Y: np.ndarray) -> np.ndarray:
     if runs < FOLLOW_RUNS:
         return out
     v = _local_squares(diffs[d], runs) / MEDIAN_CHI2_1_LOCAL
-    sq = (Y[d // 2:d // 2 + runs * LOCAL] ** 2).reshape(runs, LOCAL, -1).mean(axis=1)  # each run's samples
+    sq = (L[d // 2:d // 2 + runs * LOCAL] ** 2).reshape(runs, LOCAL, -1).mean(axis=1)  # each run's samples
     ds, dv = sq - sq.mean(axis=0), v - v.mean(axis=0)
     sxx = np.einsum("rc,rc->c", ds, ds)
     b = np.einsum("rc,rc->c", ds, dv) / np.maximum(sxx, 1e-300)
@@ -893,9 +897,10 @@ class NoiseSamples:
 
     def shares(self):
         """``(fx, fu, fxi)``: the share of each channel's noise variance that follows its signal
-        (:func:`signal_share`), the median over the segments (the input's channel is ``U - V``)."""
+        (:func:`signal_share`), the median over the segments (the input's channel is ``U - V``, its noise's
+        level read against the recorded ``U``: the sensor's)."""
         segs = self._joined(self.parts)
-        both = np.median([signal_share(t, np.hstack([X, W])) for t, X, W, _ in segs], axis=0)
+        both = np.median([signal_share(t, np.hstack([X, W]), np.hstack([X, U])) for t, X, W, U in segs], axis=0)
         n = segs[0][1].shape[1]
         xi = [signal_share(t, v)[0] for t, v, _, _ in self._joined(self.uparts)] if self.q >= ORDERS[0] + 3 else []
         return both[:n], both[n:], float(np.median(xi)) if xi else 0.0
@@ -1032,7 +1037,8 @@ def white_residual_noise(segments, A, B, su) -> np.ndarray:
 
     White state noise ``e`` (levels ``σ``) and input noise (levels ``su``) give ``r_k = e_{k+1} - A e_k -
     B e_u,k``: lag-0 covariance ``Σ + AΣA' + B Σ_u B'`` (solved for the diagonal ``Σ``) and lag-1 ``-AΣ``.
-    A channel whose residual lag-1 covariance is within :data:`WHITE_Z` standard errors of that is read as
+    A channel whose residual lag-1 covariance is within :data:`WHITE_Z` standard errors of that (the lag-1
+    products' own, so that noise whose level varies along the record is not read as coloured) is read as
     white at ``σ``. Coloured noise moves it away (AR(1) at ``φ`` by about ``φ`` times the lag-0 covariance
     at a sample per time constant), so a coloured channel is not read here. ``segments``: the residuals
     of contiguous stretches of samples, (k_s, n) each.
@@ -1050,7 +1056,11 @@ def white_residual_noise(segments, A, B, su) -> np.ndarray:
     D = np.stack([np.outer(np.eye(n)[j], np.eye(n)[j]) + np.outer(A[:, j], A[:, j]) for j in range(n)], axis=-1)
     var = np.maximum(np.linalg.lstsq(D.reshape(n * n, n), target, rcond=None)[0], 0.0)
     lag1 = -A * var[None, :]
-    z = np.abs(np.diag(G1) - np.diag(lag1)) / np.maximum(np.diag(G0), np.finfo(float).tiny) * np.sqrt(k)
+    # the lag-1 products' own spread: noise whose level varies along the record (a sensor's error proportional
+    # to its reading) spreads them up to 4 times wider than the lag-0 covariance a constant level gives
+    P = np.vstack([E[1:] * E[:-1] for E in segs])
+    se = np.sqrt(np.mean(np.square(P - np.diag(G1)), axis=0) / P.shape[0])
+    z = np.abs(np.diag(G1) - np.diag(lag1)) / np.maximum(se, np.finfo(float).tiny)
     return np.where(z <= WHITE_Z, np.sqrt(var), np.inf)
 
 
