@@ -715,11 +715,13 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     # the errors-in-variables bias of the fit's own figures: the mean change under the antithetic pair
     # (their first-order parts cancel; the bias, quadratic in the noise, stays); it matters where the
     # data are long (the jackknife's spread shrinks, the bias does not)
-    eiv, eiv_SR = {}, None
+    eiv, eiv_SR, eiv_size = {}, None, {}
     if len(draws) == 2:
         pairs = [(draws["noise"], draws["antithetic"])] + _further_pairs(problem, stats, answer, figs, spec, S, R)
         eiv = {k: np.mean([0.5 * (p[0][k] + m[0][k]) for p, m in pairs], axis=0) - v for k, v in base.items()
                if k in _GATED and all(k in p[0] and k in m[0] for p, m in pairs)}
+        eiv_size = {k: _bias_size([0.5 * (p[0][k] + m[0][k]) - base[k] for p, m in pairs], figs.metric(k))
+                    for k in eiv}
         eiv_SR = tuple(np.mean([0.5 * (p[1][i] + m[1][i]) for p, m in pairs], axis=0) - X
                        for i, X in enumerate((S, R)))
 
@@ -736,13 +738,13 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
         size = 1.0 if metric is None else float(np.sqrt(max(np.trace(metric), _TINY))) * figs.magnitude[k]
         scatter = min(metric_size(offset[k], metric), ITERATION_SCATTER * size) if k in offset else 0.0
         floor_k = rounding if k in _DATA_ONLY else floor  # (the same for every method fitting these data)
-        allowance = EIV_MARGIN * metric_size(eiv[k], metric) if k in eiv else 0.0
+        allowance = EIV_MARGIN * eiv_size[k] if k in eiv else 0.0
         if k == "system" and k in eiv:
             # the data's estimate of [A B] is biased by their noise, by about what fresh noise adds (in
             # discrete time, one step at a time, as much as a file a few % off): the given system is compared
             # with the corrected estimate; the allowance keeps the margin for a low noise estimate
             d = d - eiv[k]
-            allowance = SYSTEM_MARGIN * metric_size(eiv[k], metric)
+            allowance = SYSTEM_MARGIN * eiv_size[k]
         max_dof = None
         if k == "linear-policy" and policy_design is not None:
             cov, max_dof = cov / policy_design[0], policy_design[1]
@@ -1034,6 +1036,24 @@ def _further_pairs(problem, stats, answer, figs, spec, S, R) -> list:
 #: The answer's size must stand this many of its standard errors (along its own direction) clear of zero:
 #: closer, the data cannot tell the cost from one a fraction of its size, and no relative precision holds.
 SIZE_CLEARANCE = 2.0
+
+
+def _bias_size(moves, metric=None) -> float:
+    """The size of the bias whose estimates are ``moves`` (one per antithetic pair), in the ``metric``.
+
+    The mean's size overstates it by the pairs' own random part: ``E‖m̄‖² = ‖b‖² + tr(WΣ)/P`` over ``P``
+    pairs of covariance ``Σ``. So with more than one pair, the size is ``√(‖m̄‖² - tr(WΣ̂)/P)`` (at least 0),
+    ``Σ̂`` the pairs' sample covariance: the margin on a test's bias (:data:`EIV_MARGIN`, for a low noise
+    estimate) then multiplies the bias, not the random part (which had widened the gain test of an expert
+    30 % off an LQR gain past its misfit). With one pair (white noise), the mean's size as it was.
+    """
+    D = np.array([np.ravel(v) for v in moves])
+    size = metric_size(D.mean(axis=0), metric)
+    if D.shape[0] < 2:
+        return size
+    E = D - D.mean(axis=0)
+    spread = sum(metric_size(e, metric) ** 2 for e in E) / (D.shape[0] - 1) / D.shape[0]
+    return float(np.sqrt(max(size * size - spread, 0.0)))
 
 
 def _size_determined(precision: dict, along: dict) -> None:
