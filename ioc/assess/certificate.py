@@ -1015,12 +1015,16 @@ def _further_pairs(problem, stats, answer, figs, spec, S, R) -> list:
     if (follow is None or problem.dataset is None or not any(np.any(np.asarray(f) > 0) for f in follow)
             or stats.windows_antithetic is None):
         return []
+    from dataclasses import replace
+
     from ..statistics.blocks import compute_statistics
 
     out = []
     for k in range(1, FOLLOW_PAIRS):
+        # only the first draw is perturbed; the fit's noise factors are the data's (as the first pair's refits)
         other = compute_statistics(problem.dataset, problem.window, seed=int(problem.seed) + k * _PAIR_SEED,
-                                   noise=stats.noise, hold=problem.hold, point=problem.point_rows)
+                                   noise=stats.noise, hold=problem.hold, point=problem.point_rows, draws=1)
+        other = replace(other, windows_noise=stats.windows_noise, utility_noise=stats.utility_noise)
         pair = []
         for kind in ("noise", "antithetic"):
             st = other.perturbed(kind)

@@ -359,7 +359,7 @@ class _Noise:
 
 def compute_statistics(dataset: Dataset, window: int | None = None, *, target_blocks: int = TARGET_BLOCKS,
                        rule: str = "auto", seed: int = 0, noise=None, progress=None, hold: str = "auto",
-                       point: bool = False) -> Statistics:
+                       point: bool = False, draws: int | None = None) -> Statistics:
     """Block statistics of an in-memory dataset (see the module notes).
 
     The rows are built and reduced chunk by chunk (:data:`CHUNK_WINDOWS` windows and their
@@ -389,6 +389,10 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
         Also fold the rows of the certificate's operating-point check (``Statistics.point_rows``,
         :func:`ioc.statistics.offset.point_check`) from the same window integrals, where its windows
         and rule are these (``rule="auto"``; one step per window in discrete time).
+    draws : int, optional
+        Fresh-noise draws behind ``windows_noise`` and ``utility_noise`` (default :func:`noise_draws`):
+        statistics wanted only for their perturbed totals (the certificate's further antithetic pairs)
+        need the first draw alone, at a fraction of the CPU.
 
     Raises
     ------
@@ -407,6 +411,7 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
         if w == 0:
             raise InputError(f"trajectory {tr.name or idx} has {tr.k} samples, fewer than one window of {L} intervals")
     acc = StatisticsAccumulator(n, m, discrete, L, seed)
+    acc.draws = draws
     if point and rule == "auto" and point_window(discrete, L) == L:
         acc.point = PointRowsFolder(counts, L, n, m)
     total = dataset.n_samples
@@ -567,6 +572,7 @@ class StatisticsAccumulator:
 
     def __init__(self, n, m, discrete, L, seed):
         self.n, self.m, self.L, self.seed, self.discrete = n, m, L, seed, bool(discrete)
+        self.draws = None  # the fresh-noise draws of the noise factors (None: noise_draws of each trajectory)
         self.d = 2 * vech_size(n) + n * m + (vech_size(m) if discrete else 0)
         self.du = vech_size(n) + vech_size(m) + 1
         cols = {"windows": self.d, "utility": self.du, "gain": n + m, "linear": 2 * n + m,
@@ -757,7 +763,7 @@ class StatisticsAccumulator:
         sl = slice(lo - off, hi - off)
         Fn, linn = segment_features(t[sl], X[sl] + eX, U[sl] + eU, L, (r,), start, count, offset=lo, k=k,
                                     weights=chunk.weights, V=None if V is None else V[sl])[r]
-        draws = noise_draws(w)
+        draws = noise_draws(w) if self.draws is None else int(self.draws)
         # windows_noise, utility_noise: the mean square over the draws (each draw's rows over √draws)
         extra_rows = []
         for d in range(1, draws):
