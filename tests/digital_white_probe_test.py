@@ -14,7 +14,7 @@ import ioc
 from ioc.statistics.noise import estimate_noise, model_bounds
 
 
-def _digital_white(name, dt, seed, level=0.0, phi=0.0, count=3, k=300):
+def _digital_white(name, dt, seed, level=0.0, phi=0.0, count=3, k=300, proportional=False):
     sc = ioc.get_scenario(name)
     A, B, S, R = sc.system.A, sc.system.B, sc.cost.S, sc.cost.R
     n, m = B.shape
@@ -34,6 +34,8 @@ def _digital_white(name, dt, seed, level=0.0, phi=0.0, count=3, k=300):
         e = rng.standard_normal(X.shape)
         for j in range(1, k):  # AR(1) of stationary variance one (white at phi = 0)
             e[j] = phi * e[j - 1] + np.sqrt(1 - phi ** 2) * e[j]
+        if proportional:  # a sensor's error proportional to its reading: of RMS sx, largest where the state is
+            e = e * X / np.sqrt(np.mean(X ** 2, axis=0))
         trajs.append(ioc.Trajectory(t, X + e * sx, U, V=V, xi=xi))
         truth.append(sx)
     return ioc.Dataset(trajs, dt=dt), ioc.LinearSystem(plant.A, plant.B, dt), S, K, np.array(truth)
@@ -60,6 +62,21 @@ def test_white_state_noise_of_a_white_probed_loop_is_read_at_its_level():
             ratios.append(estimate_noise(data).x / truth)
         ratios = np.concatenate(ratios).ravel()
         assert np.mean(np.abs(ratios - 1) < 0.3) >= 0.9, (name, ratios)
+
+
+def test_proportional_state_noise_of_a_white_probed_loop_is_read_at_its_level():
+    """State noise proportional to the reading (1 % RMS) is white too, its level varying along the record: the
+    residuals' lag-1 test reads it against the products' own spread, so no state is read at more than twice its
+    level (it was up to 14× high: a constant level's spread, 1.6-4 times too narrow, took it for coloured, and
+    nothing capped the divided differences' reading of the probe-driven state). The level itself, read from
+    400 samples whose noise sits where the state is large, scatters more than white noise's."""
+    for name, dt in (("f16-nondiagonal", 0.05), ("f16-nondiagonal", 0.01), ("two-mass-mimo", 0.05)):
+        ratios = []
+        for seed in range(3):
+            data, *_, truth = _digital_white(name, dt, seed, level=0.01, count=3, k=400, proportional=True)
+            ratios.append(estimate_noise(data).x / truth)
+        ratios = np.concatenate(ratios).ravel()
+        assert np.all(ratios < 2.0) and abs(np.median(ratios) - 1) < 0.2, (name, ratios)
 
 
 def test_coloured_state_noise_is_not_read_as_white():
