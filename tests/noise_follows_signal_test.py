@@ -103,11 +103,12 @@ def test_a_precision_is_stated_against_the_smallest_size_its_error_allows():
     # an error spread over the entries leaves the size's own error small: the precision hardly moves
     spread = {"S": 0.2}
     _size_determined(spread, {"S": 0.2 / np.sqrt(10)})
-    assert 0.2 < spread["S"] < 0.22
-    # an error along the answer itself: the cost may be that much smaller, and the same error a larger share of it
+    assert 0.2 < spread["S"] < 0.25
+    # an error along the answer itself: the cost may be that much smaller (down to SIZE_CLEARANCE standard
+    # errors below), and the same error a larger share of it
     aligned = {"S": 0.3}
     _size_determined(aligned, {"S": 0.3})
-    assert aligned["S"] == pytest.approx(0.3 / 0.7)
+    assert aligned["S"] == pytest.approx(0.3 / (1 - SIZE_CLEARANCE * 0.3))
     # a size within SIZE_CLEARANCE of its standard errors of zero: no relative precision (a refusal, at 100 %)
     for a in (1 / SIZE_CLEARANCE, 0.8, 3.0):
         gone = {"S": 0.6}
@@ -128,3 +129,97 @@ def test_a_move_of_half_the_answer_under_as_much_noise_again_has_no_finite_bias(
     assert np.allclose(dS, S)
     (dS, _), _ = _extrapolated_bias((0.6 * S, np.zeros((1, 1))), S, R)
     assert np.linalg.norm(dS) > 100 * np.linalg.norm(S)
+
+
+def test_a_tests_bias_allowance_is_the_bias_not_the_pairs_scatter():
+    """Over several pairs the mean move's squared size overstates the bias's by the pairs' scatter over ``P``:
+    ``_bias_size`` takes it out (on average the bias's own size), and one pair is left as it was."""
+    from ioc.assess.certificate import _bias_size
+
+    rng = np.random.default_rng(0)
+    for bias in (np.zeros(6), np.r_[1.0, -0.5, 0.0, 0.0, 0.3, 0.0]):
+        plain, debiased = [], []
+        for _ in range(400):
+            moves = bias + 0.8 * rng.standard_normal((4, 6))
+            plain.append(np.linalg.norm(moves.mean(axis=0)) ** 2)
+            debiased.append(_bias_size(list(moves)) ** 2)
+        scatter = 0.8 ** 2 * 6 / 4  # tr Σ / P
+        b2 = float(bias @ bias)
+        assert np.mean(plain) > b2 + 0.8 * scatter  # the mean's size holds the scatter
+        assert np.mean(debiased) < b2 + 0.3 * scatter  # this one hardly does (clipped at zero: a little above b²)
+        assert np.mean(debiased) > 0.8 * b2
+    one = rng.standard_normal((1, 6))
+    assert _bias_size(list(one)) == pytest.approx(np.linalg.norm(one))
+
+
+def _cart_pole_loop(seed, level, T=4.0, dt=0.005, trajectories=3, gain_error=0.0):
+    """The cart-pole of :func:`_cart_pole` simulated by python-control (``forced_response`` of the closed loop),
+    1 % noise proportional to every channel; ``gain_error``: each gain entry that much off (a misspecified expert)."""
+    import control
+
+    rng = np.random.default_rng(seed)
+    M, mp, ln, g = 1.0, 0.2, 0.5, 9.81
+    A = np.array([[0, 1, 0, 0], [0, 0, -mp * g / M, 0], [0, 0, 0, 1], [0, 0, (M + mp) * g / (M * ln), 0]])
+    B = np.array([[0.0], [1 / M], [0.0], [-1 / (M * ln)]])
+    G = rng.normal(size=(4, 4))
+    S = G @ G.T / 4 + 0.5 * np.eye(4)
+    R = np.array([[0.5 + rng.uniform()]])
+    K = np.linalg.solve(R, B.T @ solve_continuous_are(A, B, S, R))
+    while gain_error:
+        Ku = K * (1 + gain_error * rng.choice([-1.0, 1.0], size=K.shape))
+        if np.linalg.eigvals(A - B @ Ku).real.max() < 0:
+            K = Ku
+            break
+    loop = control.ss(A - B @ K, B, np.vstack([np.eye(4), -K]), np.vstack([np.zeros((4, 1)), np.eye(1)]))
+    t = np.arange(0.0, T + dt / 2, dt)
+    trs = []
+    for j in range(trajectories):
+        f = rng.uniform(0.2, 5.0, 6) * 2 * np.pi
+        ph, a = rng.uniform(0, 2 * np.pi, 6), rng.uniform(0.3, 1.0, 6)
+        V = np.sum(a * np.sin(np.multiply.outer(t, f) + ph), axis=-1)[:, None]
+        out = control.forced_response(loop, t, V.T, X0=rng.normal(size=4)).outputs.T
+        X, U = out[:, :4], out[:, 4:]
+        xi = np.einsum("ki,ij,kj->k", X, S, X) + R[0, 0] * U[:, 0] ** 2
+        Y = np.column_stack([X, U, xi])
+        Y = Y + level * Y * rng.normal(size=Y.shape)
+        trs.append(ioc.Trajectory(t, Y[:, :4], Y[:, 4:5], V, Y[:, 5], name=f"t{j}"))
+    return ioc.Dataset(tuple(trs)), S
+
+
+@pytest.mark.parametrize("level", [1e-4, 1e-2])
+@pytest.mark.parametrize("generator", ["scipy", "python-control"])
+def test_a_proportional_noise_cart_pole_fit_states_a_precision_that_covers_its_error(generator, level):
+    """The fresh noise follows the signal as the data's does, so the certificate does not read it as white: a
+    certified fit's S is within three times its stated precision (white fresh draws had stated 78-92 % for S
+    errors of 10 500-14 900 % at 1 %, 88-93 % for 250-630 % at 0.1 %); refusing is allowed where the noise
+    leaves S's size within two standard errors of zero, and at 0.01 % every fit is certified."""
+    for seed in (0, 1, 2):
+        ds, S = _cart_pole(seed, level) if generator == "scipy" else _cart_pole_loop(seed, level)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ioc.IOCWarning)
+            try:
+                r = ioc.fit(ds, "oneshot")
+            except ioc.IOCError:
+                assert level > 1e-4, seed
+                continue
+        assert r.success or level > 1e-4, (seed, r.message)
+        if r.success:
+            err = np.linalg.norm(r.S - S) / np.linalg.norm(S)
+            assert err <= max(3 * r.certificate.precision["S"], 0.05), (seed, err, r.certificate.precision)
+
+
+@pytest.mark.parametrize("level", [1e-4, 1e-2])
+@pytest.mark.parametrize("method", ["oneshot", "hippocampal"])
+def test_a_cart_pole_expert_thirty_percent_off_its_gain_stays_flagged(method, level):
+    """Each gain entry 30 % off the LQR gain (python-control's simulation, proportional noise): never certified,
+    at a noise where the well-specified expert is, and at 1 % where the fresh noise that follows the signal
+    widens the gain test (by its bias, not the antithetic pairs' scatter)."""
+    for seed in (0, 1, 2):
+        ds, _ = _cart_pole_loop(seed, level, gain_error=0.3)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ioc.IOCWarning)
+            try:
+                r = ioc.fit(ds, method)
+            except ioc.IOCError:
+                continue
+        assert not r.success, (seed, r.certificate.gain_error, r.certificate.gain_tolerance)
