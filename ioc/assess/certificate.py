@@ -1039,7 +1039,6 @@ def _further_pairs(problem, stats, answer, figs, spec, S, R) -> list:
 
 #: The answer's size must stand this many of its standard errors (along its own direction) clear of zero:
 #: closer, the data cannot tell the cost from one a fraction of its size, and no relative precision holds.
-#: The precision is stated against the size this many standard errors down (:func:`_size_determined`).
 SIZE_CLEARANCE = 2.0
 
 
@@ -1062,17 +1061,18 @@ def _bias_size(moves, metric=None) -> float:
 
 
 def _size_determined(precision: dict, along: dict) -> None:
-    """State each matrix's precision relative to the smallest size within :data:`SIZE_CLEARANCE` standard
-    errors of its own.
+    """State each matrix's precision relative to the smallest size within one standard error of its own.
 
     A relative precision divides by the answer's size; where the error lies along the answer itself
     (an S whose size is mostly one weakly determined direction, ``K'K`` of a feedback-dominated input),
     the true cost may be far smaller, and the same absolute error is then a far larger share of it. So
-    the precision ``p`` becomes ``p / (1 - c a)``, ``a`` the size's own relative standard error (a share
-    ``1/√d`` of ``p`` for an error spread evenly over ``d`` entries) and ``c`` = :data:`SIZE_CLEARANCE`; where
-    that size is zero or less (``c a ≥ 1``), at least ``1 / (1 - a)`` (a refusal). With the size one standard
-    error down (``c = 1``), a cart-pole's S 2.2 standard errors from zero along ``K'K`` (R 1.2-1.5 of its
-    own 22-25 % low) was certified at 78-92 % and 105-149 times off.
+    the precision ``p`` becomes ``p / (1 - a)``, ``a`` the size's own relative standard error (a share
+    ``1/√d`` of ``p`` for an error spread evenly over ``d`` entries), and where the size is not
+    :data:`SIZE_CLEARANCE` standard errors clear of zero, at least ``1 / (1 - a)`` (a refusal). Not
+    covered: a size just clear of that (a cart-pole's S 2.2 standard errors from zero along ``K'K``, R
+    1.2-1.5 of its own 22-25 % low) is certified at 78-92 % and 105-149 times off; stated against the size
+    two standard errors down it is refused, but so is a weakly excited plant's utility-ls fit whose 56 %
+    error its 67 % covered (design §4.5, *The fix's three costs*).
 
     S only: R carries the cost's scale (fixed by ``tr R``, or against the measured utility), so its error
     along itself is the scale's, already a share of R's size, and the noise attenuates R (the size beneath
@@ -1087,7 +1087,7 @@ def _size_determined(precision: dict, along: dict) -> None:
         if a * SIZE_CLEARANCE >= 1.0:
             precision[key] = max(precision[key], 1.0) / max(1.0 - a, 1.0 / EIV_EXTRAPOLATION)
         else:
-            precision[key] /= 1.0 - SIZE_CLEARANCE * a
+            precision[key] /= 1.0 - a
 
 
 def _extrapolated_bias(eiv, S, R, scaling=None):
