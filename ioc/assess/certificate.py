@@ -109,6 +109,10 @@ _DATA_ONLY = _SPECIFICATION + ("system",)
 _GATED = ("gain", "utility", "fixed-point", "system")
 #: Relative change of the cost under the data's own noise above which a result says it is imprecise.
 PRECISION_WARN = 0.01
+#: The largest factor by which the errors-in-variables move is extrapolated to the data's own bias
+#: (:func:`_extrapolated_bias`): a move of half the answer or more has no finite extrapolation, and
+#: the precision it gives (hundreds of times the answer) refuses the fit.
+EIV_EXTRAPOLATION = 1e3
 _EPS = np.finfo(float).eps
 #: Iterative methods whose perturbed refit is compared with a convex reference's (the larger counts).
 _SLOW_ITERATIONS = ("hippocampal",)
@@ -166,6 +170,10 @@ class Certificate:
     #: correction's and the noise's errors-in-variables move, and a given system's allowance, that the
     #: precision adds in quadrature to the replicates' spread.
     precision_bias: dict = field(default_factory=dict)
+    #: The factor by which ``precision`` is stated against the cost beneath the answer rather than its own size
+    #: (``"S"``, ``"R"``; 1 where the noise moves neither): the extrapolated bias's share of the size and, for S,
+    #: the size's own standard error (docs/design.md §4.5, *Noise that follows the signal*).
+    precision_size: dict = field(default_factory=dict)
     #: The bias part elementwise (``"S"``, ``"R"``: signed matrices in the problem's units): the quadrature
     #: correction's move (times ``QUAD_MARGIN``) plus the noise's errors-in-variables move, without a given
     #: system's allowance. The 95 % intervals of a least-squares sandwich add its size (docs/design.md §8).
@@ -712,11 +720,15 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     # the errors-in-variables bias of the fit's own figures: the mean change under the antithetic pair
     # (their first-order parts cancel; the bias, quadratic in the noise, stays); it matters where the
     # data are long (the jackknife's spread shrinks, the bias does not)
-    eiv, eiv_SR = {}, None
+    eiv, eiv_SR, eiv_size = {}, None, {}
     if len(draws) == 2:
-        (plus, SRplus), (minus, SRminus) = draws["noise"], draws["antithetic"]
-        eiv = {k: 0.5 * (plus[k] + minus[k]) - v for k, v in base.items() if k in _GATED and k in plus and k in minus}
-        eiv_SR = tuple(0.5 * (P + M) - X for P, M, X in zip(SRplus, SRminus, (S, R)))
+        pairs = [(draws["noise"], draws["antithetic"])] + _further_pairs(problem, stats, answer, figs, spec, S, R)
+        eiv = {k: np.mean([0.5 * (p[0][k] + m[0][k]) for p, m in pairs], axis=0) - v for k, v in base.items()
+               if k in _GATED and all(k in p[0] and k in m[0] for p, m in pairs)}
+        eiv_size = {k: _bias_size([0.5 * (p[0][k] + m[0][k]) - base[k] for p, m in pairs], figs.metric(k))
+                    for k in eiv}
+        eiv_SR = tuple(np.mean([0.5 * (p[1][i] + m[1][i]) for p, m in pairs], axis=0) - X
+                       for i, X in enumerate((S, R)))
 
     noisy = bool(result.diagnostics.get("noise_compensated"))  # the method compensated the data's noise
     floor = rounding + _accuracy(accuracy, residual, noisy, offset) * max(cond, 1.0)
@@ -733,13 +745,16 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
         size = 1.0 if metric is None else float(np.sqrt(max(np.trace(metric), _TINY))) * figs.magnitude[k]
         scatter = min(metric_size(offset[k], metric), ITERATION_SCATTER * size) if k in offset else 0.0
         floor_k = rounding if k in _DATA_ONLY else floor  # (the same for every method fitting these data)
-        allowance = EIV_MARGIN * metric_size(eiv[k], metric) if k in eiv else 0.0
+        if k == "system" and instruments is not None:  # the instruments' figure, in their own metric
+            allowance = EIV_MARGIN * metric_size(eiv[k], metric) if k in eiv else 0.0
+        else:
+            allowance = EIV_MARGIN * eiv_size[k] if k in eiv else 0.0
         if k == "system" and k in eiv and instruments is None:
             # the data's estimate of [A B] is biased by their noise, by about what fresh noise adds (in
             # discrete time, one step at a time, as much as a file a few % off): the given system is compared
             # with the corrected estimate; the allowance keeps the margin for a low noise estimate
             d = d - eiv[k]
-            allowance = SYSTEM_MARGIN * metric_size(eiv[k], metric)
+            allowance = SYSTEM_MARGIN * eiv_size[k]
         max_dof = None
         if k == "linear-policy" and policy_design is not None:
             cov, max_dof = cov / policy_design[0], policy_design[1]
@@ -807,10 +822,12 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
                         "message": why.format(value=value, tol=tol)}
 
     entries = {}
+    sizes = None
     if eiv_SR is not None:  # the noise's bias is part of the error the precision states
+        eiv_SR, sizes = _extrapolated_bias(eiv_SR, S, R, getattr(problem, "scaling", None))
         bias_SR = tuple(b + e for b, e in zip(bias_SR, eiv_SR))
-    biased, moves = {}, {}
-    precision = _precision(S, R, SRs, strata, bias_SR, stats, entries, parts=biased, moves=moves)
+    biased, moves, along = {}, {}, {}
+    precision = _precision(S, R, SRs, strata, bias_SR, stats, entries, parts=biased, moves=moves, along=along)
     system_precision = {}
     if system_spread is not None:  # the system is known only as well as these data check it (design §4.5)
         sys_reps, sys_strata, sys_moved = system_spread
@@ -835,6 +852,14 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             precision[key] = max(precision.get(key, 0.0), float(np.linalg.norm(sd) / max(np.linalg.norm(X), _TINY)))
             if key in entries:
                 entries[key] = np.maximum(entries[key], sd)
+    raw = dict(precision)
+    if sizes is not None:  # relative to the cost without its bias: the answer's own size holds that bias
+        for part in (precision, system_precision.get("noise", {})):
+            for key, size in sizes.items():
+                if key in part:
+                    part[key] *= size
+    for part in (precision, system_precision.get("noise", {})):  # the size the data's noise leaves (S only)
+        _size_determined(part, along)
     if "likelihood" in result.extras and problem.dataset is not None:
         checks["likelihood-fit"] = _likelihood_fit(result.extras["likelihood"], level)
     passed = ((gain_err is None or gain_err <= gain_tol) and (residual is None or residual <= residual_tol)
@@ -845,6 +870,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     cert.system_precision = system_precision
     cert.standard_errors = entries
     cert.precision_bias = biased
+    cert.precision_size = {k: precision[k] / raw[k] for k in raw if k in precision and raw[k] > 0}
     cert.bias = moves
     return cert
 
@@ -1003,7 +1029,128 @@ def _system_spread(problem, stats, answer, stratum, runs, S, R, instruments=None
     return reps, (None if strata is None else np.asarray(strata)), biased
 
 
-def _precision(S, R, SRs, strata, bias, stats, entries=None, extra=None, parts=None, moves=None) -> dict:
+#: Antithetic pairs of fresh draws whose mean move is the errors-in-variables bias where some of the data's noise
+#: follows the signal (``NoiseModel.follow``; one pair elsewhere): fresh noise that follows the signal sits on
+#: the few samples where the signal is, and one pair's second-order random part moved oneshot's gain tolerance by
+#: up to 37 % with the seed (docs/design.md §4.5).
+FOLLOW_PAIRS = 4
+#: The seed offset of each further pair's statistics (beyond any seed a user gives: their streams stay apart).
+_PAIR_SEED = 1 << 40
+
+
+def _further_pairs(problem, stats, answer, figs, spec, S, R) -> list:
+    """``[(plus, minus)]``: the further antithetic pairs (:data:`FOLLOW_PAIRS`), each ``(figures, (S', R'))`` as
+    ``certify``'s first, from the statistics recomputed with other fresh draws (the data's factors the same);
+    empty where the data's noise is white (no share follows the signal) or the data are not in memory."""
+    follow = getattr(stats.noise, "follow", None) if stats is not None else None
+    if (follow is None or problem.dataset is None or not any(np.any(np.asarray(f) > 0) for f in follow)
+            or stats.windows_antithetic is None):
+        return []
+    from dataclasses import replace
+
+    from ..statistics.blocks import compute_statistics
+
+    out = []
+    for k in range(1, FOLLOW_PAIRS):
+        # only the first draw is perturbed; the fit's noise factors are the data's (as the first pair's refits)
+        other = compute_statistics(problem.dataset, problem.window, seed=int(problem.seed) + k * _PAIR_SEED,
+                                   noise=stats.noise, hold=problem.hold, point=problem.point_rows, draws=1)
+        other = replace(other, windows_noise=stats.windows_noise, utility_noise=stats.utility_noise)
+        pair = []
+        for kind in ("noise", "antithetic"):
+            st = other.perturbed(kind)
+            SRp = answer(st)
+            if SRp is None:
+                return out
+            Kp = problem.with_statistics(st).gain()
+            pair.append((figs.evaluate(st, Kp, *((S, R) if spec.name in _EFFICIENT else SRp)), SRp))
+        out.append(tuple(pair))
+    return out
+
+
+#: The answer's size must stand this many of its standard errors (along its own direction) clear of zero:
+#: closer, the data cannot tell the cost from one a fraction of its size, and no relative precision holds.
+SIZE_CLEARANCE = 2.0
+
+
+def _bias_size(moves, metric=None) -> float:
+    """The size of the bias whose estimates are ``moves`` (one per antithetic pair), in the ``metric``.
+
+    The mean's size overstates it by the pairs' own random part: ``E‖m̄‖² = ‖b‖² + tr(WΣ)/P`` over ``P``
+    pairs of covariance ``Σ``. So with more than one pair, the size is ``√(‖m̄‖² - tr(WΣ̂)/P)`` (at least 0),
+    ``Σ̂`` the pairs' sample covariance: the margin on a test's bias (:data:`EIV_MARGIN`, for a low noise
+    estimate) then multiplies the bias, not the random part (which had widened the gain test of an expert
+    30 % off an LQR gain past its misfit). With one pair (white noise), the mean's size as it was.
+    """
+    D = np.array([np.ravel(v) for v in moves])
+    size = metric_size(D.mean(axis=0), metric)
+    if D.shape[0] < 2:
+        return size
+    E = D - D.mean(axis=0)
+    spread = sum(metric_size(e, metric) ** 2 for e in E) / (D.shape[0] - 1) / D.shape[0]
+    return float(np.sqrt(max(size * size - spread, 0.0)))
+
+
+def _size_determined(precision: dict, along: dict) -> None:
+    """State each matrix's precision relative to the smallest size within one standard error of its own.
+
+    A relative precision divides by the answer's size; where the error lies along the answer itself
+    (an S whose size is mostly one weakly determined direction, ``K'K`` of a feedback-dominated input),
+    the true cost may be far smaller, and the same absolute error is then a far larger share of it. So
+    the precision ``p`` becomes ``p / (1 - a)``, ``a`` the size's own relative standard error (a share
+    ``1/√d`` of ``p`` for an error spread evenly over ``d`` entries), and where the size is not
+    :data:`SIZE_CLEARANCE` standard errors clear of zero, at least ``1 / (1 - a)`` (a refusal). Not
+    covered: a size just clear of that (a cart-pole's S 2.2 standard errors from zero along ``K'K``, R
+    1.2-1.5 of its own 22-25 % low) is certified at 78-92 % and 105-149 times off; stated against the size
+    two standard errors down it is refused, but so is a weakly excited plant's utility-ls fit whose 56 %
+    error its 67 % covered (design §4.5, *The fix's three costs*).
+
+    S only: R carries the cost's scale (fixed by ``tr R``, or against the measured utility), so its error
+    along itself is the scale's, already a share of R's size, and the noise attenuates R (the size beneath
+    is larger, :func:`_extrapolated_bias`) rather than inflating it. ``along`` is the noise's (the data's
+    spread and bias), not the given system's: the rule guards against an S the noise inflated, and a
+    system the data confirm loosely moves the answer along its scale without inflating it. Applied to R,
+    or with the system's spread, it refused fits accurate to 1 % (design §4.5).
+    """
+    for key, a in along.items():
+        if key != "S" or key not in precision:
+            continue
+        if a * SIZE_CLEARANCE >= 1.0:
+            precision[key] = max(precision[key], 1.0) / max(1.0 - a, 1.0 / EIV_EXTRAPOLATION)
+        else:
+            precision[key] /= 1.0 - a
+
+
+def _extrapolated_bias(eiv, S, R, scaling=None):
+    """The errors-in-variables move ``eiv`` (``(dS, dR)``: the antithetic pair's mean change) extrapolated to
+    the bias the data's own noise put in the answer, and the answer's size over the size without it.
+
+    The pair adds the data's noise once more: it measures the move from one to two times the noise's
+    variance, while the answer's bias is the move from none to one. Where the move is small the two are
+    equal (the bias is linear in the variance). Where it is not, the noise attenuates a regression: an
+    answer ``θ / (1 + r ζ)`` at ``ζ`` times the variance moves by ``m = r / (1 + 2r)`` of itself from ``ζ = 1``
+    to 2, but its bias is ``r = m / (1 - 2m)`` (the rational extrapolant of SIMEX, Cook and Stefanski 1994).
+    So each matrix's move is scaled by ``1 / (1 - 2m)`` (at most :data:`EIV_EXTRAPOLATION`), and its
+    precision is stated relative to the answer less that bias: an answer whose size is mostly the bias
+    (a cart-pole's S 30 times its own, where the noise on an input the feedback dominates attenuates R)
+    is as imprecise as the cost beneath it is small (docs/design.md §4.5, *Noise that follows the signal*).
+    The shares are measured in the user's units (``scaling``, the problem's): the fit's own units are its
+    choice, and the answer and its intervals must not move with them.
+    """
+    out, sizes = [], {}
+    users = (S, R) if scaling is None else scaling.cost(S, R, inverse=True)
+    moves = tuple(eiv) if scaling is None else scaling.cost(*eiv, inverse=True)
+    for key, d, Xu, du in zip("SR", eiv, users, moves):
+        size = max(float(np.linalg.norm(Xu)), _TINY)
+        m = float(np.linalg.norm(du)) / size
+        g = 1.0 / max(1.0 - 2.0 * m, 1.0 / EIV_EXTRAPOLATION)
+        out.append(g * d)
+        sizes[key] = size / max(float(np.linalg.norm(Xu - g * du)), size / EIV_EXTRAPOLATION)
+    return tuple(out), sizes
+
+
+def _precision(S, R, SRs, strata, bias, stats, entries=None, extra=None, parts=None, moves=None,
+               along=None) -> dict:
     """Relative standard error of S and R from the influence replicates (scale fixed by tr R without utility).
 
     ``entries`` (a dict), when given, receives each matrix's elementwise standard errors and the
@@ -1011,6 +1158,8 @@ def _precision(S, R, SRs, strata, bias, stats, entries=None, extra=None, parts=N
     independent bias: its move from the answer is added in quadrature. ``parts`` (a dict), when
     given, receives the relative size of the bias part alone (what is added to the spread), and
     ``moves`` (a dict), when given, the bias elementwise (``bias`` at the answer's scale, without ``extra``).
+    ``along`` (a dict), when given, receives the standard error of each matrix's size, ``‖X‖``, along its
+    own direction (spread and bias), relative to that size (:func:`_size_determined`).
     """
     if not SRs:
         return {}
@@ -1028,6 +1177,11 @@ def _precision(S, R, SRs, strata, bias, stats, entries=None, extra=None, parts=N
         cov, df = influence_covariance(np.array([(r[i] - X).ravel() / STEP for r in moved]), strata)
         squares = np.square(biased[i] - X) + np.square(other[i] - X)
         out[key] = float(np.sqrt(np.trace(cov) + np.sum(squares)) / max(np.linalg.norm(X), _TINY))
+        if along is not None:
+            unit = X.ravel() / max(np.linalg.norm(X), _TINY)
+            shifts = [float(unit @ (B[i] - X).ravel()) for B in (biased, other)]
+            along[key] = float(np.sqrt(max(unit @ cov @ unit, 0.0) + sum(v * v for v in shifts))
+                               / max(np.linalg.norm(X), _TINY))
         if parts is not None:
             parts[key] = float(np.sqrt(np.sum(squares)) / max(np.linalg.norm(X), _TINY))
         if moves is not None:

@@ -52,7 +52,7 @@ from .moments import (
     segment_span,
     specification_rows,
 )
-from .noise import capped, differences, estimate_noise, model_bounds
+from .noise import _channel_rms, capped, differences, estimate_noise, follow_shares, model_bounds
 from .offset import PointRowsFolder, point_window
 
 __all__ = ["Statistics", "BlockFactors", "compute_statistics", "TARGET_BLOCKS", "StatisticsAccumulator",
@@ -304,9 +304,11 @@ class _Noise:
     the accumulation overlap by their stencils, and a streamed trajectory never is whole).
     """
 
-    def __init__(self, seed, idx, sx, su, sxi, n, m, block, samples=None):
+    def __init__(self, seed, idx, sx, su, sxi, n, m, block, samples=None, follow=None):
         self.key, self.scale, self.dims, self.block = (seed, idx), (sx, su, sxi), (n, m, 1), block
         self.samples = samples  # the trajectory's length: the further draws draw no more than it
+        # ``(shares, mean squares)`` per channel group where some noise follows the signal (:meth:`profiled`)
+        self.follow = follow
         self._cache = {}
 
     def _draws(self, j, draw=0):
@@ -333,10 +335,31 @@ class _Noise:
                 np.multiply(D[a:b], self.scale[c], out=out[c][at:at + b - a])
         return out[0], out[1], out[2][:, 0]
 
+    def profiled(self, drawn, X, W, xi):
+        """``drawn`` (:meth:`noise`) with each sample's level following its signal where the data's does.
+
+        ``X``, ``W`` and ``xi`` are the data at the same samples (``W`` the recorded input ``U``: its
+        sensor's error follows it, not the expert's share ``U - V``). A channel whose noise has
+        the share ``f`` of its variance following its signal (``NoiseModel.follow``) gets the level
+        ``σ √(1 - f + f y² / ȳ²)`` at a sample of value ``y`` (``ȳ²`` its mean square over the trajectory):
+        the same RMS, but where the data's noise is. White channels (``f = 0``) are left as drawn.
+        """
+        if self.follow is None:
+            return drawn
+        out = list(drawn)
+        for c, (Y, (f, ms)) in enumerate(zip((X, W, xi), self.follow)):
+            f = np.atleast_1d(f)
+            if Y is None or not np.any(f > 0):
+                continue
+            y2 = np.square(Y if Y.ndim == 2 else Y[:, None])
+            w = np.sqrt(1.0 - f + f * np.where(np.isfinite(y2), y2, 0.0) / np.maximum(np.atleast_1d(ms), 1e-300))
+            out[c] = drawn[c] * (w if drawn[c].ndim == 2 else w[:, 0])
+        return tuple(out)
+
 
 def compute_statistics(dataset: Dataset, window: int | None = None, *, target_blocks: int = TARGET_BLOCKS,
                        rule: str = "auto", seed: int = 0, noise=None, progress=None, hold: str = "auto",
-                       point: bool = False) -> Statistics:
+                       point: bool = False, draws: int | None = None) -> Statistics:
     """Block statistics of an in-memory dataset (see the module notes).
 
     The rows are built and reduced chunk by chunk (:data:`CHUNK_WINDOWS` windows and their
@@ -366,6 +389,10 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
         Also fold the rows of the certificate's operating-point check (``Statistics.point_rows``,
         :func:`ioc.statistics.offset.point_check`) from the same window integrals, where its windows
         and rule are these (``rule="auto"``; one step per window in discrete time).
+    draws : int, optional
+        Fresh-noise draws behind ``windows_noise`` and ``utility_noise`` (default :func:`noise_draws`):
+        statistics wanted only for their perturbed totals (the certificate's further antithetic pairs)
+        need the first draw alone, at a fraction of the CPU.
 
     Raises
     ------
@@ -384,6 +411,7 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
         if w == 0:
             raise InputError(f"trajectory {tr.name or idx} has {tr.k} samples, fewer than one window of {L} intervals")
     acc = StatisticsAccumulator(n, m, discrete, L, seed)
+    acc.draws = draws
     if point and rule == "auto" and point_window(discrete, L) == L:
         acc.point = PointRowsFolder(counts, L, n, m)
     total = dataset.n_samples
@@ -480,7 +508,12 @@ class _FreshRows:
         if c["fresh"] is None:
             i, nz = c["idx"], self.noise
             sxi = nz.xi[i] if self.dataset[i].xi is not None else 0.0
-            c["fresh"] = self.acc.fresh_noise(i, nz.x[i], nz.u[i], sxi, c["k"])
+            follow = None
+            if nz.follow is not None and any(np.any(np.asarray(f[i]) > 0) for f in nz.follow):
+                rx, _, rxi = _channel_rms(self.dataset[i])
+                ru = np.sqrt(np.mean(np.square(self.dataset[i].U), axis=0))  # the recorded input's, as profiled
+                follow = tuple((f[i], r ** 2) for f, r in zip(nz.follow, (rx, ru, 0.0 if rxi is None else rxi)))
+            c["fresh"] = self.acc.fresh_noise(i, nz.x[i], nz.u[i], sxi, c["k"], follow)
         self.acc.fresh_rows(chunk)
 
     def put(self, chunk):
@@ -497,7 +530,7 @@ class _FreshRows:
         try:
             with one_blas_thread():
                 if self.noise is None:
-                    self.noise = capped(differences(self.dataset), self.bounds.result())
+                    self.noise = capped(differences(self.dataset), self.bounds.result(), follow_shares(self.dataset))
                 while (chunk := self.queue.get()) is not None:
                     self.fold(chunk)
         except BaseException as exc:  # noqa: BLE001 - re-raised on the main thread
@@ -539,6 +572,7 @@ class StatisticsAccumulator:
 
     def __init__(self, n, m, discrete, L, seed):
         self.n, self.m, self.L, self.seed, self.discrete = n, m, L, seed, bool(discrete)
+        self.draws = None  # the fresh-noise draws of the noise factors (None: noise_draws of each trajectory)
         self.d = 2 * vech_size(n) + n * m + (vech_size(m) if discrete else 0)
         self.du = vech_size(n) + vech_size(m) + 1
         cols = {"windows": self.d, "utility": self.du, "gain": n + m, "linear": 2 * n + m,
@@ -586,9 +620,10 @@ class StatisticsAccumulator:
                         exact=exact, first_block=first_block, exploratory=exploratory, next=0, buf=None, idx=idx,
                         fresh=None if sx is None else self.fresh_noise(idx, sx, su, sxi, k))
 
-    def fresh_noise(self, idx, sx, su, sxi, samples=None) -> _Noise:
-        """The fresh-noise generator of trajectory ``idx`` (``samples`` long, when known) at the given levels."""
-        return _Noise(self.seed, idx, sx, su, sxi, self.n, self.m, CHUNK_WINDOWS * self.L, samples)
+    def fresh_noise(self, idx, sx, su, sxi, samples=None, follow=None) -> _Noise:
+        """The fresh-noise generator of trajectory ``idx`` (``samples`` long, when known) at the given levels
+        (``follow``: :class:`_Noise`'s, where some of the noise follows the signal)."""
+        return _Noise(self.seed, idx, sx, su, sxi, self.n, self.m, CHUNK_WINDOWS * self.L, samples, follow)
 
     def trajectory(self, idx, tr, edges, r, fresh: _FreshRows, progress=None, total=None):
         """A whole in-memory trajectory (chunk by chunk, each chunk's samples copied into contiguous arrays).
@@ -716,17 +751,23 @@ class StatisticsAccumulator:
         tot = self.tot
         lo, hi = segment_span(k, L, start, count)
         s0, s1 = start * L, ((start + count) * L if start + count < w else k)
+        def signal(a, b):  # the data at samples a .. b-1, which the fresh noise's level follows where the data's does
+            if fresh.follow is None:
+                return None, None, None
+            sl = slice(a - off, b - off)
+            return X[sl], U[sl], None if xi is None else xi[sl]
+
         # one draw over the windows' samples and the sample rows' (s0 .. s1 lies inside, save the last chunk's tail)
-        drawn = fresh.noise(lo, max(hi, s1))
+        drawn = fresh.profiled(fresh.noise(lo, max(hi, s1)), *signal(lo, max(hi, s1)))
         eX, eU = (e[:hi - lo] for e in drawn[:2])
         sl = slice(lo - off, hi - off)
         Fn, linn = segment_features(t[sl], X[sl] + eX, U[sl] + eU, L, (r,), start, count, offset=lo, k=k,
                                     weights=chunk.weights, V=None if V is None else V[sl])[r]
-        draws = noise_draws(w)
+        draws = noise_draws(w) if self.draws is None else int(self.draws)
         # windows_noise, utility_noise: the mean square over the draws (each draw's rows over √draws)
         extra_rows = []
         for d in range(1, draws):
-            eXd, eUd, _ = fresh.noise(lo, hi, d)
+            eXd, eUd, _ = fresh.profiled(fresh.noise(lo, hi, d), *signal(lo, hi))
             Fd, _ = segment_features(t[sl], X[sl] + eXd, U[sl] + eUd, L, (r,), start, count, offset=lo, k=k,
                                      weights=chunk.weights, V=None if V is None else V[sl])[r]
             extra_rows.append(Fd - chunk.F)
@@ -760,7 +801,7 @@ class StatisticsAccumulator:
         if chunk.U_rows is not None:
             rows = [Un - chunk.U_rows]
             for d in range(1, draws):
-                eXd, eUd, exid = fresh.noise(s0, s1, d)
+                eXd, eUd, exid = fresh.profiled(fresh.noise(s0, s1, d), *signal(s0, s1))
                 Und = sample_rows(X[cut] + eXd, U[cut] + eUd, Vc, None if xic is None else xic + exid, gain=False)[1]
                 rows.append(Und - chunk.U_rows)
             tot["utility_noise"].add(np.vstack(rows) / np.sqrt(draws) if draws > 1 else rows[0])
