@@ -745,10 +745,8 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
         size = 1.0 if metric is None else float(np.sqrt(max(np.trace(metric), _TINY))) * figs.magnitude[k]
         scatter = min(metric_size(offset[k], metric), ITERATION_SCATTER * size) if k in offset else 0.0
         floor_k = rounding if k in _DATA_ONLY else floor  # (the same for every method fitting these data)
-        if k == "system" and instruments is not None:  # the instruments' figure, in their own metric
-            allowance = EIV_MARGIN * metric_size(eiv[k], metric) if k in eiv else 0.0
-        else:
-            allowance = EIV_MARGIN * eiv_size[k] if k in eiv else 0.0
+        # the fresh noise moves the least squares' system figure; the instruments' estimate carries no such bias
+        allowance = EIV_MARGIN * eiv_size[k] if k in eiv and not (k == "system" and instruments is not None) else 0.0
         if k == "system" and k in eiv and instruments is None:
             # the data's estimate of [A B] is biased by their noise, by about what fresh noise adds (in
             # discrete time, one step at a time, as much as a file a few % off): the given system is compared
