@@ -24,15 +24,20 @@ from ioc.statistics.noise import signal_share
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "comparisons"))
 
 
-def _cart_pole(seed, level, kind="proportional", T=4.0, dt=0.005, trajectories=3):
-    rng = np.random.default_rng(seed)
+def _cart_pole_problem(rng):
+    """The unstable cart-pole linearised upright, a random cost drawn from ``rng``, and its LQR gain."""
     M, mp, ln, g = 1.0, 0.2, 0.5, 9.81
     A = np.array([[0, 1, 0, 0], [0, 0, -mp * g / M, 0], [0, 0, 0, 1], [0, 0, (M + mp) * g / (M * ln), 0]])
     B = np.array([[0.0], [1 / M], [0.0], [-1 / (M * ln)]])
     G = rng.normal(size=(4, 4))
     S = G @ G.T / 4 + 0.5 * np.eye(4)
     R = np.array([[0.5 + rng.uniform()]])
-    K = np.linalg.solve(R, B.T @ solve_continuous_are(A, B, S, R))
+    return A, B, S, R, np.linalg.solve(R, B.T @ solve_continuous_are(A, B, S, R))
+
+
+def _cart_pole(seed, level, kind="proportional", T=4.0, dt=0.005, trajectories=3):
+    rng = np.random.default_rng(seed)
+    A, B, S, R, K = _cart_pole_problem(rng)
     t = np.arange(0.0, T + dt / 2, dt)
     trs = []
     for j in range(trajectories):
@@ -157,13 +162,7 @@ def _cart_pole_loop(seed, level, T=4.0, dt=0.005, trajectories=3, gain_error=0.0
     import control
 
     rng = np.random.default_rng(seed)
-    M, mp, ln, g = 1.0, 0.2, 0.5, 9.81
-    A = np.array([[0, 1, 0, 0], [0, 0, -mp * g / M, 0], [0, 0, 0, 1], [0, 0, (M + mp) * g / (M * ln), 0]])
-    B = np.array([[0.0], [1 / M], [0.0], [-1 / (M * ln)]])
-    G = rng.normal(size=(4, 4))
-    S = G @ G.T / 4 + 0.5 * np.eye(4)
-    R = np.array([[0.5 + rng.uniform()]])
-    K = np.linalg.solve(R, B.T @ solve_continuous_are(A, B, S, R))
+    A, B, S, R, K = _cart_pole_problem(rng)
     while gain_error:
         Ku = K * (1 + gain_error * rng.choice([-1.0, 1.0], size=K.shape))
         if np.linalg.eigvals(A - B @ Ku).real.max() < 0:
