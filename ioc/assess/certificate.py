@@ -707,12 +707,11 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
         kinds = ("noise", "antithetic") if stats.windows_antithetic is not None else ("noise",)
         noise_gain = next(Kp for kind, _, Kp in problem.perturbations() if kind == "noise")
         for kind in kinds:
-            st = stats.perturbed(kind)
-            SRp = answer(st)
-            if SRp is None:
+            draw = _fresh_draw(problem, stats.perturbed(kind), answer, figs, spec, S, R,
+                               noise_gain if kind == "noise" else None)
+            if draw is None:
                 break
-            Kp = noise_gain if kind == "noise" else problem.with_statistics(st).gain()
-            draws[kind] = (figs.evaluate(st, Kp, *((S, R) if spec.name in _EFFICIENT else SRp)), SRp)
+            draws[kind] = draw
     # one draw: a sanity gate against misfit the jackknife takes for noise
     effect = {}
     if "noise" in draws:
@@ -736,18 +735,19 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
     share = level / max(len(base), 1)
     tests = {}
     for k, d in base.items():
+        iv = k == "system" and instruments is not None  # the instruments' figure, spread and metric
         own, where = (spec_reps[k], spec_strata) if k in spec_reps else (reps[k], strata)
-        if k == "system" and instruments is not None:
+        if iv:
             own, where, d = instruments.influences, instruments.strata, instruments.figure
         cov, df = (influence_covariance(np.array(own), where) if len(own) else (np.zeros((d.size, d.size)), 0))
-        metric = figs.metric(k) if k != "system" or instruments is None else instruments.metric
+        metric = instruments.metric if iv else figs.metric(k)
         # the floor in the metric's units: the figure's own size at relative rounding
         size = 1.0 if metric is None else float(np.sqrt(max(np.trace(metric), _TINY))) * figs.magnitude[k]
         scatter = min(metric_size(offset[k], metric), ITERATION_SCATTER * size) if k in offset else 0.0
         floor_k = rounding if k in _DATA_ONLY else floor  # (the same for every method fitting these data)
         # the fresh noise moves the least squares' system figure; the instruments' estimate carries no such bias
-        allowance = EIV_MARGIN * eiv_size[k] if k in eiv and not (k == "system" and instruments is not None) else 0.0
-        if k == "system" and k in eiv and instruments is None:
+        allowance = EIV_MARGIN * eiv_size[k] if k in eiv and not iv else 0.0
+        if k == "system" and k in eiv and not iv:
             # the data's estimate of [A B] is biased by their noise, by about what fresh noise adds (in
             # discrete time, one step at a time, as much as a file a few % off): the given system is compared
             # with the corrected estimate; the allowance keeps the margin for a low noise estimate
@@ -759,7 +759,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
         tests[k] = quadratic_test(d, cov, df, share, metric, bias[k], floor_k * size + scatter + allowance, max_dof)
         if k == "system":
             system_d, system_se = d, np.sqrt(np.maximum(np.diag(cov), 0.0))  # each entry against its own spread
-        if (k in effect or k in spec_effect) and not (k == "system" and instruments is not None):
+        if (k in effect or k in spec_effect) and not iv:
             gate = GROSS * metric_size(effect[k] if k in effect else spec_effect[k], metric) + tests[k].bias \
                 + floor_k * size + scatter + allowance
             if gate < tests[k].tolerance:
@@ -1054,16 +1054,25 @@ def _further_pairs(problem, stats, answer, figs, spec, S, R) -> list:
         other = compute_statistics(problem.dataset, problem.window, seed=int(problem.seed) + k * _PAIR_SEED,
                                    noise=stats.noise, hold=problem.hold, point=problem.point_rows, draws=1)
         other = replace(other, windows_noise=stats.windows_noise, utility_noise=stats.utility_noise)
-        pair = []
-        for kind in ("noise", "antithetic"):
-            st = other.perturbed(kind)
-            SRp = answer(st)
-            if SRp is None:
-                return out
-            Kp = problem.with_statistics(st).gain()
-            pair.append((figs.evaluate(st, Kp, *((S, R) if spec.name in _EFFICIENT else SRp)), SRp))
-        out.append(tuple(pair))
+        pair = tuple(_fresh_draw(problem, other.perturbed(kind), answer, figs, spec, S, R)
+                     for kind in ("noise", "antithetic"))
+        if None in pair:
+            return out
+        out.append(pair)
     return out
+
+
+def _fresh_draw(problem, st, answer, figs, spec, S, R, gain=None):
+    """``(figures, (S', R'))`` on the statistics ``st`` of a fresh noise draw, or None where the refit fails.
+
+    ``gain``: the expert's gain under that draw where the problem already holds it (else estimated from ``st``);
+    an efficient method's figures are taken at the answer itself, the others' at the refit.
+    """
+    SRp = answer(st)
+    if SRp is None:
+        return None
+    Kp = problem.with_statistics(st).gain() if gain is None else gain
+    return figs.evaluate(st, Kp, *((S, R) if spec.name in _EFFICIENT else SRp)), SRp
 
 
 #: The answer's size must stand this many of its standard errors (along its own direction) clear of zero:
