@@ -1,6 +1,6 @@
 """The statistics' tall QRs: Householder (``ioc.core.qr.fold``) against CholeskyQR2 (issue 32, "Reading").
 
-    python comparisons/bench_qr.py [--rows 4096] [--repeats 200]
+    python comparisons/bench_qr.py [--rows 4096] [--repeats 200] [--quick] [--out results/bench]
 
 Every per-sample kind of the statistics is folded ``FOLD_ROWS`` rows at a time into its running
 triangular factor: ``fold(R, M)``, LAPACK's ``dgeqrf`` on ``[R; M]`` (Householder, BLAS-2 at these
@@ -53,24 +53,30 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--rows", type=int, default=FOLD_ROWS)
     p.add_argument("--repeats", type=int, default=200)
+    p.add_argument("--quick", action="store_true", help="20 repeats (make bench --quick)")
+    p.add_argument("--out", default="results/bench", help="folder for bench_qr.md")
     args = p.parse_args(argv)
+    repeats = 20 if args.quick else args.repeats
     rng = np.random.default_rng(0)
-    print("| columns | Householder fold (µs) | CholeskyQR2 (µs) | CholeskyQR2 / Householder (paired) |\n"
-          "|---:|---:|---:|---:|")
+    lines = ["| columns | Householder fold (µs) | CholeskyQR2 (µs) | CholeskyQR2 / Householder (paired) |",
+             "|---:|---:|---:|---:|"]
+    print("\n".join(lines))
     with one_blas_thread():
         for cols in (4, 7, 8, 9, 15, 24, 45, 54):
             M = rng.standard_normal((args.rows, cols))
             R = np.triu(rng.standard_normal((cols, cols)))
             fold(R, M), cholesky_qr2(R, M)
             hh, cq = [], []
-            for i in range(args.repeats):
+            for i in range(repeats):
                 for f, out in ((fold, hh), (cholesky_qr2, cq))[:: 1 if i % 2 == 0 else -1]:
                     t = time.process_time()
                     f(R, M)
                     out.append(time.process_time() - t)
             ratio = np.median(np.array(cq) / np.maximum(hh, 1e-9))
-            print(f"| {cols} | {np.median(hh) * 1e6:.0f} | {np.median(cq) * 1e6:.0f} | {ratio:.2f} |", flush=True)
-    print("\n| cond(A) | largest relative difference of the factors (8 matrices of 15 columns) |\n|---:|---:|")
+            lines.append(f"| {cols} | {np.median(hh) * 1e6:.0f} | {np.median(cq) * 1e6:.0f} | {ratio:.2f} |")
+            print(lines[-1], flush=True)
+    lines += ["", "| cond(A) | largest relative difference of the factors (8 matrices of 15 columns) |", "|---:|---:|"]
+    print("\n".join(lines[-3:]))
     zero = np.zeros((0, 15))
     for cond in (1e2, 1e4, 1e6, 1e8, 1e10, 1e12):
         worst = 0.0
@@ -82,7 +88,11 @@ def main(argv=None):
                 worst = max(worst, float(np.abs(got - ref).max() / np.abs(ref).max()))
             except np.linalg.LinAlgError:
                 worst = np.inf
-        print(f"| {cond:.0e} | {'Cholesky failed' if worst == np.inf else f'{worst:.1e}'} |")
+        lines.append(f"| {cond:.0e} | {'Cholesky failed' if worst == np.inf else f'{worst:.1e}'} |")
+        print(lines[-1])
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench_qr.md").write_text("\n".join(lines) + "\n")
     return 0
 
 

@@ -1,7 +1,7 @@
 """Sweep engine benchmark: the quick 16-case noise sweep on 1, 2 and 4 workers, before and after batching.
 
     python comparisons/bench_sweep.py [--out results/bench] [--reps 2] [--workers 1 2 4] [--backends processes dask]
-                                      [--baseline DIR] [--dispatch one-by-one auto] [--busy N]
+                                      [--baseline DIR] [--dispatch one-by-one auto] [--busy N] [--quick]
 
 Cases: ``f16-nondiagonal``, noise 0 and 0.001, seeds 0 and 1, methods oneshot, sdp, hippocampal and
 utility-ls (16 short cases, 0.1–1 s each once imported); ``--size long``: noise 0, 0.001 and 0.01,
@@ -96,9 +96,12 @@ def main(argv=None):
                    help="quick: the 16 cases; long: 48 (noise 0, 0.001, 0.01; seeds 0-3); short: 32 oneshot "
                         "cases (noise 0, 0.001; seeds 0-15)")
     p.add_argument("--dispatch", nargs="+", default=["one-by-one", "auto"], choices=("one-by-one", "auto"))
+    p.add_argument("--quick", action="store_true", help="one repetition at 1 and 2 workers (make bench --quick)")
     p.add_argument("--busy", type=int, default=0, metavar="N",
                    help="keep N cores busy with spinning processes during every run (a busy machine, issue 32)")
     args = p.parse_args(argv)
+    if args.quick:
+        args.reps, args.workers = 1, [w for w in args.workers if w <= 2]
     spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.busy)]
     try:
         return _main(args)
