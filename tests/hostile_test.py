@@ -244,6 +244,31 @@ def test_a_line_without_line_breaks_is_refused_with_a_short_message(tmp_path):
     assert len(err) < 1000
 
 
+def test_an_error_while_pyarrow_reads_ahead_ends_the_command_with_its_exit_code(tmp_path):
+    # pyarrow's read-ahead thread is made slow, so it is still inside a read when the parse error ends
+    # the read: the command must wait for it, not abort at interpreter exit (SIGABRT, -6).
+    p = tmp_path / "long.csv"
+    p.write_bytes(b"t,x1,u1\n0,1,2\n1," + b"1" * (20 << 20) + b",3\n2,3,4\n")
+    script = textwrap.dedent(f"""
+        import sys, threading, time
+        from ioc.data.formats import batches
+        read = batches._Span.read
+        def slow(self, *a):
+            if threading.current_thread() is not threading.main_thread():
+                time.sleep(0.3)
+            return read(self, *a)
+        batches._Span.read = slow
+        from ioc.apps.cli import run
+        sys.argv = ["ioc", "fit", {str(p)!r}, "--method", "oneshot"]
+        sys.exit(run())
+    """)
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=120, env=env, cwd=ROOT)
+    err = r.stderr.decode(errors="replace")
+    assert r.returncode == 2, err
+    assert_one_error_line(err)
+
+
 def test_a_header_without_line_breaks_is_refused_with_a_short_message(tmp_path):
     p = tmp_path / "header.csv"
     p.write_bytes(b"t,x1,u1," + b"x" * (20 << 20))

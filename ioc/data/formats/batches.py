@@ -16,6 +16,8 @@ careful reader (:func:`.text.explain_from`) names by its line and column exactly
 
 from __future__ import annotations
 
+import contextlib
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -648,11 +650,13 @@ def _arrow_batches(plan, stream, read, convert, quoted: bool):
     import pyarrow.csv as pacsv
 
     lay, cname = plan.lay, plan.cname
+    guard = None if isinstance(stream, pa.NativeFile) else _ReadGuard(stream)
+    reader = None
     try:
         parse = pacsv.ParseOptions(quote_char='"' if quoted else False, newlines_in_values=quoted,
                                    ignore_empty_lines=True, invalid_row_handler=skip_comment)
-        reader = pacsv.open_csv(stream, read_options=read, parse_options=parse, convert_options=convert,
-                                memory_pool=reading_pool())
+        reader = pacsv.open_csv(stream if guard is None else guard, read_options=read, parse_options=parse,
+                                convert_options=convert, memory_pool=reading_pool())
         numeric = [cname[lay.pos[c]] for c in lay.numeric]
         for rb in reader:
             table = pa.Table.from_batches([rb])
@@ -664,3 +668,40 @@ def _arrow_batches(plan, stream, read, convert, quoted: bool):
             yield table, numeric, col
     except (pa.ArrowException, OSError, EOFError, ValueError):  # ValueError: also an InputError of the line filter
         raise Fallback from None
+    finally:
+        # pyarrow reads a Python stream on its read-ahead thread, which may still be inside ``read``
+        # when an error ends the parse. The stream is closed next, and a read still running when the
+        # interpreter exits aborts the process (PyGILState_Release): wait for it here.
+        if reader is not None:
+            with contextlib.suppress(pa.ArrowException, OSError, ValueError):  # the outcome is already known
+                reader.close()
+        if guard is not None:
+            guard.finish()
+
+
+class _ReadGuard:
+    """A Python stream as pyarrow's read-ahead thread reads it: :meth:`finish` waits for a read in progress.
+
+    After :meth:`finish` every read returns end of file, so no read of a closed stream is left running.
+    """
+
+    def __init__(self, stream):
+        self._stream, self._lock, self._done = stream, threading.Lock(), False
+
+    def readable(self):
+        return True
+
+    def seekable(self):
+        return False
+
+    @property
+    def closed(self):
+        return self._done
+
+    def read(self, n=-1):
+        with self._lock:
+            return b"" if self._done else self._stream.read(n)
+
+    def finish(self):
+        with self._lock:  # blocks (the GIL released) until a read in progress returns
+            self._done = True
