@@ -1038,22 +1038,20 @@ _PAIR_SEED = 1 << 40
 
 def _further_pairs(problem, stats, answer, figs, spec, S, R) -> list:
     """``[(plus, minus)]``: the further antithetic pairs (:data:`FOLLOW_PAIRS`), each ``(figures, (S', R'))`` as
-    ``certify``'s first, from the statistics recomputed with other fresh draws (the data's factors the same);
+    ``certify``'s first, from the statistics with other fresh draws (the data's factors the same);
     empty where the data's noise is white (no share follows the signal) or the data are not in memory."""
     follow = getattr(stats.noise, "follow", None) if stats is not None else None
     if (follow is None or problem.dataset is None or not any(np.any(np.asarray(f) > 0) for f in follow)
             or stats.windows_antithetic is None):
         return []
-    from dataclasses import replace
-
-    from ..statistics.blocks import compute_statistics
+    from ..statistics.blocks import perturbed_totals
 
     out = []
     for k in range(1, FOLLOW_PAIRS):
-        # only the first draw is perturbed; the fit's noise factors are the data's (as the first pair's refits)
-        other = compute_statistics(problem.dataset, problem.window, seed=int(problem.seed) + k * _PAIR_SEED,
-                                   noise=stats.noise, hold=problem.hold, point=problem.point_rows, draws=1)
-        other = replace(other, windows_noise=stats.windows_noise, utility_noise=stats.utility_noise)
+        # only the draw's totals are built: the data's rows, blocks and noise factors are the fit's (the first
+        # pair's refits read those too); recomputed, they were two thirds of these pairs' CPU
+        other = replace(stats, **perturbed_totals(problem.dataset, problem.window, seed=int(problem.seed)
+                                                  + k * _PAIR_SEED, noise=stats.noise, hold=problem.hold))
         pair = tuple(_fresh_draw(problem, other.perturbed(kind), answer, figs, spec, S, R)
                      for kind in ("noise", "antithetic"))
         if None in pair:

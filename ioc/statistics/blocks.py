@@ -55,8 +55,8 @@ from .moments import (
 from .noise import _channel_rms, capped, differences, estimate_noise, follow_shares, model_bounds
 from .offset import PointRowsFolder, point_window
 
-__all__ = ["Statistics", "BlockFactors", "compute_statistics", "TARGET_BLOCKS", "StatisticsAccumulator",
-           "block_bounds"]
+__all__ = ["Statistics", "BlockFactors", "compute_statistics", "perturbed_totals", "TARGET_BLOCKS",
+           "StatisticsAccumulator", "block_bounds"]
 
 #: Blocks per dataset aimed at: enough for a sandwich or a bootstrap over blocks, few enough that
 #: every block holds many windows.
@@ -306,7 +306,7 @@ class _Noise:
 
     def __init__(self, seed, idx, sx, su, sxi, n, m, block, samples=None, follow=None):
         self.key, self.scale, self.dims, self.block = (seed, idx), (sx, su, sxi), (n, m, 1), block
-        self.samples = samples  # the trajectory's length: the further draws draw no more than it
+        self.samples = samples  # the trajectory's length: no draw draws more than it
         # ``(shares, mean squares)`` per channel group where some noise follows the signal (:meth:`profiled`)
         self.follow = follow
         self._cache = {}
@@ -319,7 +319,10 @@ class _Noise:
                 del self._cache[old]
             # the first draw keeps its generators; the further ones (:func:`noise_draws`) have their own
             key = [*self.key] if draw == 0 else [*self.key, NOISE_DRAW_KEY, draw]
-            size = self.block if draw == 0 or self.samples is None else min(self.block, self.samples - j * self.block)
+            # no more than the trajectory holds: a generator's first draws do not depend on how many follow, so the
+            # first draw's values are those of a whole block (at a 10³-sample trajectory, a 40960-sample block's
+            # draws were a fifth of the certificate's further pairs' CPU)
+            size = self.block if self.samples is None else min(self.block, self.samples - j * self.block)
             self._cache[(draw, j)] = [np.random.default_rng([*key, c, j]).standard_normal((size, d))
                                       for c, d in enumerate(self.dims)]
         return self._cache[(draw, j)]
@@ -399,6 +402,42 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
     InputError
         A window, rule or hold the data do not allow.
     """
+    return _accumulate(dataset, window, target_blocks, rule, seed, noise, progress, hold, point, draws)
+
+
+#: The totals a fresh draw sets (:func:`perturbed_totals`): the fit's rows with the draw added and with it negated.
+PERTURBED_TOTALS = ("windows_renoised", "linear_renoised", "policy_renoised", "specification_renoised",
+                    "windows_antithetic", "linear_antithetic", "policy_antithetic", "specification_antithetic")
+
+
+def perturbed_totals(dataset: Dataset, window: int, *, seed: int, noise, hold: str = "auto") -> dict:
+    """The statistics' totals of another fresh draw: what :meth:`Statistics.perturbed` reads, and nothing else.
+
+    ``{name: factor}`` for :data:`PERTURBED_TOTALS` and the totals read off their columns (``gain_noise``,
+    ``utility_renoised`` and their antithetic copies), to the bit those of
+    ``compute_statistics(dataset, window, seed=seed, noise=noise, hold=hold)``, but without the data's own
+    rows, their block factors and the noise's differences (which do not depend on the draw): the
+    certificate's further antithetic pairs, where those were two thirds of the pairs' CPU.
+
+    Parameters
+    ----------
+    dataset : Dataset
+        In memory.
+    window : int
+        Sample intervals per window.
+    seed : int
+        Seeds the draw (as :func:`compute_statistics`'s).
+    noise : NoiseModel
+        The data's noise (the fit's estimate: the draw's level).
+    hold : {"auto", "smooth", "foh", "zoh"}
+        As :func:`compute_statistics`'s.
+    """
+    return _accumulate(dataset, window, TARGET_BLOCKS, "auto", seed, noise, None, hold, False, 1, perturbed_only=True)
+
+
+def _accumulate(dataset, window, target_blocks, rule, seed, noise, progress, hold, point, draws,
+                perturbed_only=False):
+    """:func:`compute_statistics`; with ``perturbed_only``, :func:`perturbed_totals`."""
     discrete = dataset.is_discrete
     L = int(window or (1 if discrete else DEFAULT_WINDOW))
     if L < (1 if discrete else MIN_WINDOW):
@@ -411,13 +450,14 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
         if w == 0:
             raise InputError(f"trajectory {tr.name or idx} has {tr.k} samples, fewer than one window of {L} intervals")
     acc = StatisticsAccumulator(n, m, discrete, L, seed)
-    acc.draws = draws
+    acc.draws, acc.perturbed_only = draws, perturbed_only
     if point and rule == "auto" and point_window(discrete, L) == L:
         acc.point = PointRowsFolder(counts, L, n, m)
     total = dataset.n_samples
     with one_blas_thread():
         held, hold_info = dataset_hold(dataset, hold, rule)
-        threaded = dataset.n_samples >= THREADED_SAMPLES and capacity() >= 2  # a second thread only on an idle core
+        # a second thread only on an idle core, and only where the data's half has rows to build
+        threaded = not perturbed_only and dataset.n_samples >= THREADED_SAMPLES and capacity() >= 2
         with _FreshRows(acc, dataset, noise, threaded=threaded) as fresh:
             fresh.model_bounds()
             for idx, (tr, edges) in enumerate(zip(dataset, block_bounds(counts, target_blocks))):
@@ -573,6 +613,7 @@ class StatisticsAccumulator:
     def __init__(self, n, m, discrete, L, seed):
         self.n, self.m, self.L, self.seed, self.discrete = n, m, L, seed, bool(discrete)
         self.draws = None  # the fresh-noise draws of the noise factors (None: noise_draws of each trajectory)
+        self.perturbed_only = False  # the fresh draw's totals alone (:func:`perturbed_totals`)
         self.d = 2 * vech_size(n) + n * m + (vech_size(m) if discrete else 0)
         self.du = vech_size(n) + vech_size(m) + 1
         cols = {"windows": self.d, "utility": self.du, "gain": n + m, "linear": 2 * n + m,
@@ -685,6 +726,8 @@ class StatisticsAccumulator:
     def data_rows(self, t, X, U, V, xi, off, start, count) -> _Chunk:
         """The data's half of :meth:`_chunk`: its rows folded; what the fresh-noise half needs, returned."""
         c, L = self.cur, self.L
+        if self.perturbed_only:  # the fresh half builds its own quadrature weights (the same: they read the grid)
+            return _Chunk(c, (t, X, U, V, xi), off, start, count, {}, None, None, None)
         r, alt, k, w, edges = c["r"], c["alt"], c["k"], c["w"], c["edges"]
         names = (r,) if alt is None else (r, alt)
         weights = {}  # the quadrature weights, built once for the data and for its fresh-noise copy
@@ -763,7 +806,8 @@ class StatisticsAccumulator:
         sl = slice(lo - off, hi - off)
         Fn, linn = segment_features(t[sl], X[sl] + eX, U[sl] + eU, L, (r,), start, count, offset=lo, k=k,
                                     weights=chunk.weights, V=None if V is None else V[sl])[r]
-        draws = noise_draws(w) if self.draws is None else int(self.draws)
+        only = self.perturbed_only  # the noise's differences from the data's rows are not asked for
+        draws = 1 if only else noise_draws(w) if self.draws is None else int(self.draws)
         # windows_noise, utility_noise: the mean square over the draws (each draw's rows over √draws)
         extra_rows = []
         for d in range(1, draws):
@@ -771,11 +815,12 @@ class StatisticsAccumulator:
             Fd, _ = segment_features(t[sl], X[sl] + eXd, U[sl] + eUd, L, (r,), start, count, offset=lo, k=k,
                                      weights=chunk.weights, V=None if V is None else V[sl])[r]
             extra_rows.append(Fd - chunk.F)
-        tot["windows_noise"].add(np.vstack([Fn - chunk.F] + extra_rows) / np.sqrt(draws) if extra_rows
-                                 else Fn - chunk.F)
+        if not only:
+            tot["windows_noise"].add(np.vstack([Fn - chunk.F] + extra_rows) / np.sqrt(draws) if extra_rows
+                                     else Fn - chunk.F)
+            tot["linear_noise"].add(linn - chunk.lin)
         del extra_rows
         tot["windows_renoised"].add(Fn)
-        tot["linear_noise"].add(linn - chunk.lin)
         tot["linear_renoised"].add(linn)
         # the same draw negated (an antithetic pair: the pair's mean change is the noise's bias, see below)
         Fa, lina = segment_features(t[sl], X[sl] - eX, U[sl] - eU, L, (r,), start, count, offset=lo, k=k,
@@ -798,7 +843,7 @@ class StatisticsAccumulator:
         if Sn is not None:
             tot["specification_renoised"].add(Sn)
             tot["specification_antithetic"].add(Sa)
-        if chunk.U_rows is not None:
+        if chunk.U_rows is not None and not only:
             rows = [Un - chunk.U_rows]
             for d in range(1, draws):
                 eXd, eUd, exid = fresh.profiled(fresh.noise(s0, s1, d), *signal(s0, s1))
@@ -807,20 +852,27 @@ class StatisticsAccumulator:
             tot["utility_noise"].add(np.vstack(rows) / np.sqrt(draws) if draws > 1 else rows[0])
 
     def finish(self, dt, noise, samples, has_probe, names, hold=None) -> Statistics:
-        check_utility(self.util_count, self.util_zero, self.util_inputs)
-        f = {k: _block_factors(v, self.cols[k]) for k, v in self.blocks.items()}
-        t = {k: v.factor for k, v in self.tot.items()}
+        """The statistics (with :attr:`perturbed_only`, the dict of :func:`perturbed_totals`)."""
+        only = self.perturbed_only
+        if not only:
+            check_utility(self.util_count, self.util_zero, self.util_inputs)
+        f = {} if only else {k: _block_factors(v, self.cols[k]) for k, v in self.blocks.items()}
+        t = {k: v.factor for k, v in self.tot.items() if not only or k in PERTURBED_TOTALS}
         n, m, du = self.n, self.m, self.du
         # the columns [X, U - V] of [X, V, X∘X∘X, U - V] and [Fx, Fu, -ξ] of [Fx, Fu, X⊗U, X, U, -ξ]
         sel = {"policy": np.r_[0:n, 2 * n + m:2 * (n + m)],
                "specification": np.r_[0:du - 1, self.cols["specification"] - 1]}
         for kind, source in self._DERIVED.items():
             cols = sel[source.split("_")[0]]
+            if only and kind in ("gain", "utility"):
+                continue
             if kind in ("gain", "utility"):
                 f[kind] = _block_factors([_Columns(qr_factor(R[:, cols], cols.size), rows)
                                           for R, rows in zip(f[source].blocks, f[source].rows)], cols.size)
             else:
                 t[kind] = qr_factor(t[source][:, cols], cols.size)
+        if only:
+            return t
         return Statistics(
             n=self.n, m=self.m, dt=dt, window=self.L, rule=next(iter(self.rules)) if len(self.rules) == 1 else "mixed",
             windows=f["windows"], utility=f["utility"], gain=f["gain"], linear_factors=f["linear"],
