@@ -1,6 +1,7 @@
 """What the certificate (with its precision) costs beside the bare fit, per method (issue 32).
 
-    python comparisons/bench_certificate.py [--quick] [--methods LIST] [--sizes 3,6,12] [--out results/bench]
+    python comparisons/bench_certificate.py [--quick] [--methods LIST] [--sizes 3,6,12]
+        [--noise none,white,proportional] [--out results/bench]
 
 For every method, ``ioc.fit(data, method, system, certify=False)`` (the bare fit) and
 ``ioc.fit(data, method, system)`` (the fit, its certificate and the precision the certificate
@@ -13,7 +14,10 @@ most 0.5 for every method.
 Data: ``f16-nondiagonal`` (n = 3, m = 1: an expert and a probed trajectory of 10 s, utility on
 every sample); with ``--sizes`` also ``bench_trajectory.random_problem`` at n = 6 (m = 2) and
 n = 12 (m = 3, seed 12) for the model-based methods. The model-based methods (sdp, trajectory,
-mle) get the true system; the others fit without one.
+mle) get the true system; the others fit without one. ``--noise``: the F-16's data noise-free
+(``none``, the default) or at 1 % (``white``: the scenario's own noise; ``proportional``: each
+sample's noise proportional to the sample, ``generators.add_noise``, where the certificate's
+fresh noise follows the signal and draws its further antithetic pairs).
 
 Writes ``bench_certificate.md`` and ``bench_certificate.json`` into ``--out``.
 """
@@ -37,11 +41,23 @@ MODEL_BASED = ("sdp", "trajectory", "mle")
 GOAL = 0.5
 
 
-def case(n):
-    """``(label, system, dataset)`` of size ``n``: the F-16 at n = 3, else a random plant of bench_trajectory."""
+#: The noise level of ``--noise white`` and ``proportional`` (relative, per channel).
+NOISE_LEVEL = 0.01
+
+
+def case(n, noise="none"):
+    """``(label, system, dataset)`` of size ``n``: the F-16 at n = 3 (with ``noise``, see the module notes), else
+    a random plant of bench_trajectory (noise-free)."""
     if n == 3:
         sc = ioc.get_scenario("f16-nondiagonal")
-        return "n=3 m=1 (F-16)", sc.system, sc.dataset()
+        if noise == "none":
+            return "n=3 m=1 (F-16)", sc.system, sc.dataset()
+        from generators import well_specified
+
+        ds, system, _ = well_specified("ioc-sim", "f16", "own", noise, NOISE_LEVEL, 0)
+        return f"n=3 m=1 (F-16, {noise} 1 %)", system, ds
+    if noise != "none":
+        raise ValueError("the random plants are benchmarked noise-free (--noise none)")
     from bench_trajectory import random_problem
 
     m, seed = {6: (2, 6), 12: (3, 12)}[n]
@@ -82,20 +98,23 @@ def main(argv=None):
     p.add_argument("--quick", action="store_true")
     p.add_argument("--methods", default=",".join(METHODS))
     p.add_argument("--sizes", default="3", help="state dimensions: 3 (F-16), 6 and 12 (random plants)")
+    p.add_argument("--noise", default="none", help="the F-16's noise: none, white, proportional (comma-separated)")
     p.add_argument("--rounds", type=int, default=None)
     args = p.parse_args(argv)
     from common import markdown_table, out_dir, write_json
 
     methods = [m for m in args.methods.split(",") if m]
     rows = []
-    for n in (int(v) for v in args.sizes.split(",")):
-        label, system, ds = case(n)
+    cases = [(int(v), k) for v in args.sizes.split(",") for k in args.noise.split(",") if k and (k == "none"
+                                                                                               or int(v) == 3)]
+    for n, noise in cases:
+        label, system, ds = case(n, noise)
         for method in methods:
             if n != 3 and method not in MODEL_BASED:
                 continue  # the random plants' data are for the model-based fits
             rounds = args.rounds or (1 if method == "mle" else 3) if args.quick else args.rounds or (
                 3 if method == "mle" else 7)
-            row = {"case": label, "n": n, "method": method, **measure(method, system, ds, rounds)}
+            row = {"case": label, "n": n, "noise": noise, "method": method, **measure(method, system, ds, rounds)}
             rows.append(row)
             r = row["ratio"]
             print(f"{label} {method:12s} bare {row['bare_seconds']:.3f} s, certified {row['certified_seconds']:.3f} s: "

@@ -455,6 +455,8 @@ def _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, c
     hundred columns), and OpenBLAS's threads only contend on them (:func:`ioc.core.parallel.one_blas_thread`).
     """
 
+    if uncertainty is not None:  # what the solve builds for it alone (mle's sandwich) only where it is asked for
+        problem = dataclasses.replace(problem, uncertainty=uncertainty)
     with one_blas_thread():
         try:
             return _solve_on(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, refits,

@@ -108,3 +108,35 @@ def test_clusters_are_runs_of_samples_with_every_channel():
         sel = g == c
         assert np.ptp(time[sel]) < 10 and np.ptp(track[sel]) == 0
         assert sel.sum() >= (des.n + des.m) * np.unique(time[sel]).size
+
+
+
+def test_the_sandwich_is_built_only_where_it_is_asked_for_and_the_same_when_asked_later():
+    # uncertainty="auto" alone reads it: a fit without it leaves it out (1.1-1.4 times the certified fit's CPU), and
+    # asking for it after the fit builds the sandwich the fit would have built, to the bit
+    from dataclasses import replace
+
+    from ioc.assess.uncertainty import estimate_uncertainty
+    from ioc.data.scaling import Scaling
+    from ioc.data.simulate import TrajectorySpec
+    from ioc.methods.problem import Problem
+
+    system = ioc.LinearSystem([[0.0, 1.0], [-1.0, -0.3]], [[0.0], [1.0]])
+    probe = ioc.SinusoidProbe((0.7, 1.9, 4.3), (1.0, 0.7, 0.4), seed=1)
+    specs = (TrajectorySpec((1.0, -0.5), 2.0, 0.02), TrajectorySpec((-0.5, 0.5), 2.0, 0.02, probe))
+    ds = ioc.simulate_dataset(system, ioc.QuadraticCost([[2.0, 0.3], [0.3, 1.0]], [[0.5]]), specs, noise=0.01, seed=4)
+    spec = ioc.get_method("mle")
+    plain = Problem("mle", ds, system, spec.validate({}), Scaling.identity(ds.n, ds.m), seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        left = spec.solve(plain)
+        asked = spec.solve(replace(plain, uncertainty="auto"))
+    assert "sandwich" not in left.extras
+    assert asked.extras["sandwich"]["clusters"] > 1
+    np.testing.assert_array_equal(left.S, asked.S)
+    late = estimate_uncertainty(plain, left, spec, "auto")
+    now = estimate_uncertainty(plain, asked, spec, "auto")
+    for key in ("S_std", "R_std", "K_std", "P_std"):
+        np.testing.assert_array_equal(late[key], now[key])
+    # and the sandwich is what "auto" states: not the inverse information's errors
+    assert not np.array_equal(now["S_std"], estimate_uncertainty(plain, left, spec, "fisher")["S_std"])

@@ -451,6 +451,12 @@ def estimate_uncertainty(problem, result, spec, method="auto", level=0.95, sampl
     """
     if problem.dataset is None:
         raise InputError("uncertainty needs data: a fit from a given gain alone has no sampling error to estimate")
+    if method == "auto" and result.extras.get("sandwich_deferred"):
+        # a likelihood fitted without uncertainty="auto" left its sandwich out: the solve repeated with it asked
+        # for (the same answer: the solve is deterministic) builds it
+        again = spec.solve(replace(problem, uncertainty="auto"))
+        result.extras["sandwich"] = again.extras.get("sandwich")
+        result.extras.pop("sandwich_deferred")
     if method == "auto" and result.extras.get("sandwich") is not None:
         return _likelihood_sandwich(problem, result, level)
     if method in ("auto", "fisher") and result.extras.get("fisher") is not None:

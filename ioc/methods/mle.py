@@ -369,14 +369,13 @@ def _gain_jacobians(lay, theta, system):
     return dK.reshape(len(dK), -1).T, dP.reshape(len(dP), -1).T
 
 
-def _gain_std(lay, theta, C, system):
-    """Delta-method standard errors of ``K`` and ``P`` at the system (their exact derivatives in the cost)."""
-    dK, dP = _gain_jacobians(lay, theta, system)
+def _gain_std(dK, dP, C, n: int):
+    """Delta-method standard errors of ``K`` and ``P`` (``n × n``) from their exact derivatives in the cost
+    (:func:`_gain_jacobians`)."""
     if dK is None:
         return None, None
-    S = lay.unpack(theta)[0]
-    K_std = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", dK, C, dK), 0, None)).reshape(-1, S.shape[0])
-    P_std = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", dP, C, dP), 0, None)).reshape(S.shape)
+    K_std = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", dK, C, dK), 0, None)).reshape(-1, n)
+    P_std = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", dP, C, dP), 0, None)).reshape(n, n)
     return K_std, P_std
 
 
@@ -632,7 +631,10 @@ def _solve(problem) -> IOCResult:
         moved = None if left is None else lay_z.unpack(_shared(model.lay, _psd(model.lay, theta + left)))[:2]
         # the observed Fisher information at the optimum: the uncertainty, and the identifiability verdict
         C, J = _fisher(model, theta, sigma)
-        sandwich = None if cross else _sandwich(model, theta, sigma, r, J)
+        # the sandwich is read by uncertainty="auto" alone: built where that is asked for (1.1-1.4 times the CPU
+        # of the certified fit), else left for estimate_uncertainty to ask for (``sandwich_deferred``)
+        deferred = not cross and problem.uncertainty != "auto"
+        sandwich = None if cross or deferred else _sandwich(model, theta, sigma, r, J)
         point_std = _point_std(model, J, sigma) if offset and whole.has_utility else None
         des = model.des
     else:
@@ -653,6 +655,7 @@ def _solve(problem) -> IOCResult:
         sigma = np.concatenate([st[2] for st in states])
         des = lk.Design([tr for model in models for tr in model.des.tracks], n, m, whole.dt, whole.hold)
         point_std = sandwich = None
+        deferred = False
         moved = None  # the certificate re-solves from the answer
     warnings = []
     if stalled:
@@ -668,7 +671,8 @@ def _solve(problem) -> IOCResult:
     sysm = system if not model_free else type(start_system)(A, B, start_system.dt)
     K, P = lqr(sysm, S, R, N=N)
     sd = np.sqrt(np.clip(np.diag(C), 0, None))
-    K_std, P_std = _gain_std(lay_z, z, C, sysm)
+    dK, dP = _gain_jacobians(lay_z, z, sysm)
+    K_std, P_std = _gain_std(dK, dP, C, n)
     fisher = {"S": unvech(sd[:lay_z.ns], n), "R": unvech(sd[lay_z.ns:lay_z.ns + lay_z.nr], m), "K": K_std, "P": P_std}
     if cross:
         fisher["N"] = sd[lay_z.N].reshape(n, m)
@@ -707,10 +711,11 @@ def _solve(problem) -> IOCResult:
     extras = {"accuracy": accuracy, "fisher": fisher,
               "likelihood": {"robust": robust, "white": white, "sizes": sizes, "rms": rms}}
     if sandwich is not None:
-        dK, dP = _gain_jacobians(lay_z, z, sysm)
         rows = sandwich["cost"]
         extras["sandwich"] = {**sandwich, "K": None if dK is None else rows @ dK.T,
                               "P": None if dP is None else rows @ dP.T}
+    elif deferred:
+        extras["sandwich_deferred"] = True
     if moved is not None:
         extras["restarted"] = tuple(sym(X) for X in moved)
     if model_free:

@@ -128,6 +128,9 @@ class Problem:
         tolerance), keeping the directions the data's noise swamps instead of counting them as open. The
         pipeline retries a fit refused for such *weak* directions with it; the certificate's stated
         precision then says how well they are determined (docs/design.md §4.2, "Weak directions").
+    uncertainty : str or None
+        The uncertainty the caller will ask of the result (``ioc.fit``'s ``uncertainty``): a solver builds
+        what only that reads where it is asked for (mle's cluster sandwich, for ``"auto"``).
 
     Statistics of the data (window moments, their QR reduction, the utility rows, the expert
     gain) are computed on first use and cached, so a solver and the diagnostics never compute
@@ -147,6 +150,7 @@ class Problem:
     point_rows: bool = False
     ranks: dict | None = None
     keep_weak: bool = False
+    uncertainty: str | None = None
 
     @property
     def n(self) -> int:
