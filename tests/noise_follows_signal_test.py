@@ -232,3 +232,29 @@ def test_a_cart_pole_expert_thirty_percent_off_its_gain_stays_flagged(method, le
         except ioc.IOCError:
             return
     assert not r.success, (r.certificate.gain_error, r.certificate.gain_tolerance)
+
+
+@pytest.mark.parametrize("generator,kind", [("ioc-sim", "proportional"), ("scipy-zoh", "proportional"),
+                                            ("digital-white", "ar1")])
+def test_a_further_pairs_totals_are_the_statistics_of_its_draw(generator, kind):
+    # the certificate's further antithetic pairs build their draw's perturbed totals alone: to the bit those of the
+    # whole statistics with that seed, and another draw than the fit's own
+    import generators as gen
+
+    from ioc.statistics.blocks import _Noise, compute_statistics, perturbed_totals
+
+    ds = gen.well_specified(generator, "f16", "own", kind, 0.01, 0)[0]
+    window = 1 if ds.is_discrete else 10
+    own = compute_statistics(ds, window, seed=0)
+    seed = 3 << 40
+    whole = compute_statistics(ds, window, seed=seed, noise=own.noise, draws=1)
+    alone = perturbed_totals(ds, window, seed=seed, noise=own.noise)
+    assert {"windows_renoised", "gain_noise", "utility_antithetic", "linear_antithetic"} <= set(alone)
+    for key, total in alone.items():
+        np.testing.assert_array_equal(total, getattr(whole, key), err_msg=key)
+    assert not np.array_equal(alone["windows_renoised"], own.windows_renoised)
+    # a draw trimmed to its trajectory's samples holds the values of the whole sample block's draw
+    k = ds[0].k
+    trimmed, block = (_Noise(0, 0, 1.0, 1.0, 1.0, ds.n, ds.m, 4 * k, samples) for samples in (k, None))
+    for a, b in zip(trimmed.noise(0, k), block.noise(0, k)):
+        np.testing.assert_array_equal(a, b)
