@@ -126,7 +126,8 @@ def test_the_sandwich_is_built_only_where_it_is_asked_for_and_the_same_when_aske
     specs = (TrajectorySpec((1.0, -0.5), 2.0, 0.02), TrajectorySpec((-0.5, 0.5), 2.0, 0.02, probe))
     ds = ioc.simulate_dataset(system, ioc.QuadraticCost([[2.0, 0.3], [0.3, 1.0]], [[0.5]]), specs, noise=0.01, seed=4)
     spec = ioc.get_method("mle")
-    plain = Problem("mle", ds, system, spec.validate({}), Scaling.identity(ds.n, ds.m), seed=0)
+    start = {"S0": [[1.0, 0.0], [0.0, 1.0]], "R0": [[1.0]]}  # no convex start: the solve alone
+    plain = Problem("mle", ds, system, spec.validate(start), Scaling.identity(ds.n, ds.m), seed=0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         left = spec.solve(plain)
