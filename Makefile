@@ -28,12 +28,13 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 
 # In an order drawn afresh each run (pytest-randomly prints the seed; -p randomly --randomly-seed=N
-# repeats it); test-ordered runs the suite in file order.
+# repeats it), on a worker process per core up to four (pytest-xdist; -n 0 runs it in this one);
+# test-ordered runs the suite in file order in one process.
 test: $(STAMP) lint
-	$(BIN)/python -m pytest -q -p randomly
+	$(BIN)/python -m pytest -q -p randomly -n auto --maxprocesses=4
 
 test-ordered: $(STAMP)
-	$(BIN)/python -m pytest -q -p no:randomly
+	$(BIN)/python -m pytest -q -p no:randomly -n 0
 
 # The documentation tools (the "docs" extra), once; then the HTML site, warnings as errors.
 $(DOCSTAMP): pyproject.toml $(STAMP)
