@@ -258,3 +258,16 @@ def test_a_further_pairs_totals_are_the_statistics_of_its_draw(generator, kind):
     trimmed, block = (_Noise(0, 0, 1.0, 1.0, 1.0, ds.n, ds.m, 4 * k, samples) for samples in (k, None))
     for a, b in zip(trimmed.noise(0, k), block.noise(0, k)):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("generator", ["ioc-sim", "scipy-zoh", "pc-foh-sample", "digital"])
+def test_noise_that_follows_the_signal_counts_only_above_rounding(generator):
+    # rounding error is relative, so noise-free data read shares of noise that follows the signal; at that level
+    # it moves nothing the certificate reads (its further pairs are skipped), while 0.1 % proportional noise counts
+    import generators as gen
+
+    from ioc.statistics.noise import estimate_noise
+
+    for level, follows in ((0.0, False), (0.001, True)):
+        ds = gen.well_specified(generator, "two-mass", "own", "proportional", level, 0)[0]
+        assert estimate_noise(ds).follows_signal(ds) is follows, (generator, level)

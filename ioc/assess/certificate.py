@@ -1039,10 +1039,11 @@ _PAIR_SEED = 1 << 40
 def _further_pairs(problem, stats, answer, figs, spec, S, R) -> list:
     """``[(plus, minus)]``: the further antithetic pairs (:data:`FOLLOW_PAIRS`), each ``(figures, (S', R'))`` as
     ``certify``'s first, from the statistics with other fresh draws (the data's factors the same);
-    empty where the data's noise is white (no share follows the signal) or the data are not in memory."""
-    follow = getattr(stats.noise, "follow", None) if stats is not None else None
-    if (follow is None or problem.dataset is None or not any(np.any(np.asarray(f) > 0) for f in follow)
-            or stats.windows_antithetic is None):
+    empty where the data's noise is white (no share follows the signal, or none above
+    :data:`~ioc.statistics.noise.FOLLOW_FLOOR`) or the data are not in memory."""
+    noise = getattr(stats, "noise", None)
+    if (noise is None or problem.dataset is None or stats.windows_antithetic is None
+            or not noise.follows_signal(problem.dataset)):  # noise-free data: their rounding follows the signal
         return []
     from ..statistics.blocks import perturbed_totals
 

@@ -805,6 +805,23 @@ class NoiseModel:
     phi_u: np.ndarray | None = None
     phi_xi: np.ndarray | None = None
 
+    def follows_signal(self, dataset, floor: float | None = None) -> bool:
+        """Whether some channel's noise follows its signal (:attr:`follow`) at a level above ``floor`` × its RMS.
+
+        Rounding error follows the signal too (it is relative), so noise-free data read shares of 1;
+        below :data:`FOLLOW_FLOOR` such noise moves nothing a fit or its certificate reads.
+        """
+        if self.follow is None:
+            return False
+        floor = FOLLOW_FLOOR if floor is None else floor
+        for i, tr in enumerate(dataset):
+            rx, ru, rxi = _channel_rms(tr)
+            fx, fu, fxi = (np.asarray(f[i]) for f in self.follow)
+            if (np.any((fx > 0) & (self.x[i] > floor * rx)) or np.any((fu > 0) & (self.u[i] > floor * ru))
+                    or (rxi is not None and fxi > 0 and self.xi[i] > floor * rxi)):
+                return True
+        return False
+
     def relative(self, dataset) -> dict:
         """Noise relative to each channel's RMS, pooled (the median over trajectories).
 
@@ -818,6 +835,11 @@ class NoiseModel:
         rxi = [self.xi[i] / max(r[2], 1e-300) for i, r in enumerate(rms) if r[2] is not None]
         out["xi"] = float(np.median(rxi)) if rxi else None
         return out
+
+
+#: Noise below this share of its channel's RMS is rounding or quadrature error, whether or not it follows the
+#: signal (:meth:`NoiseModel.follows_signal`): its errors-in-variables move is below 1e-16 of the statistics.
+FOLLOW_FLOOR = 1e-8
 
 
 def _channel_rms(tr):
