@@ -15,6 +15,17 @@ The equations are summed over overlapping runs of ``L`` steps, ``x_{s+L} - x_s =
 exact at any length in discrete time, with a signal growing as ``L`` against the same noise
 (measured on white-probed digital loops at 1 % noise: the estimate's error 0.7-2.2 % of ``[A - I, B]``
 at one step, 0.2-0.5 % at 25-50).
+
+The estimate's spread is the delete-a-group jackknife, exact here (the estimate without a group is
+a rank-``n + m`` update of the cross-moment). The instruments' strength is not spread evenly over
+time: a loop's transient from its initial state (much larger than the probe's response, and under
+proportional noise much noisier) sits in the first group of each trajectory, which then carries up to
+96 % of the cross-moment in some direction (its *leverage*). The estimate fits such a group's
+residual away, so influences taken from the residuals at the estimate (the infinitesimal jackknife)
+miss that group's noise: on a transient-dominated digital loop (proportional 1 % noise) the spread was
+6x too small and a true system was rejected in 14 of 30 noise redraws at p = 0.0025. Deleting the
+group keeps its noise in full (conservative, Efron-Stein); with balanced groups it is the same
+as the residuals' influences.
 """
 
 from __future__ import annotations
@@ -31,7 +42,9 @@ __all__ = ["SystemInstruments", "system_instruments", "closed_loop_response"]
 #: group, so that neighbouring groups share few samples (their influences are taken as independent).
 MAX_STEPS = 32
 #: Below this reciprocal condition of the (column-scaled) instrument cross-moment the instruments
-#: do not determine ``[A B]``: the check falls back to the least squares.
+#: do not determine ``[A B]``: the check falls back to the least squares. The cross-moment without any
+#: one group is held to the same floor: instruments whose strength is all in one group are weak, as
+#: their spread cannot be told from the other groups.
 WEAK = 1e-10
 
 
@@ -54,6 +67,9 @@ class SystemInstruments:
         ``‖R θ - Y‖`` and ``‖Y‖`` of the summed equations.
     steps : int
         The run length ``L``.
+    leverage : float
+        The largest share of the cross-moment one group carries (the largest eigenvalue modulus of
+        ``M_g M⁻¹``): near 1 where one group holds nearly all of the instruments' strength in some direction.
     """
 
     theta: np.ndarray
@@ -64,6 +80,7 @@ class SystemInstruments:
     residual: float
     size: float
     steps: int
+    leverage: float
 
 
 def closed_loop_response(F: np.ndarray, G: np.ndarray, W: np.ndarray, x0: np.ndarray) -> np.ndarray:
@@ -146,17 +163,24 @@ def system_instruments(dataset, system, K, groups: int = GROUPS) -> SystemInstru
     if not parts:
         return None
     M = ZR.sum(axis=0)
-    # the cross-moment's conditioning with each column at unit size (the states' and inputs' units apart)
+    # the cross-moment's conditioning with each column at unit size (the states' and inputs' units apart), and
+    # without each group in turn (the delete-a-group estimates below need each)
     d = np.sqrt(np.abs(np.diag(M)))
-    sv = np.linalg.svd(M / np.outer(np.where(d > 0, d, 1.0), np.where(d > 0, d, 1.0)), compute_uv=False)
-    if not sv.size or not np.all(np.isfinite(sv)) or sv[-1] <= WEAK * sv[0]:
+    d = np.where(d > 0, d, 1.0)
+    deleted = M - ZR
+    sv = np.linalg.svd(np.concatenate([M[None], deleted]) / np.outer(d, d), compute_uv=False)
+    if not sv.size or not np.all(np.isfinite(sv)) or np.any(sv[:, -1] <= WEAK * sv[:, 0]):
         return None
     theta = np.linalg.solve(M, ZY.sum(axis=0))
-    Minv = np.linalg.inv(M)
-    # each group's influence on theta: d theta / d(weight) = M^-1 Z_g'(R_g theta - Y_g) (the sandwich's rows)
-    influences = np.einsum("ij,gjk->gik", Minv, ZR @ theta - ZY).transpose(0, 2, 1).reshape(len(parts), -1)
     strata = np.array([j for j, _, _ in parts])
+    # each group's influence: the estimate without it, theta - theta_(-g) = (M - M_g)^-1 Z_g'(R_g theta - Y_g),
+    # times (G_h - 1)/G_h so that influence_covariance's G_h/(G_h - 1) gives the jackknife's (G_h - 1)/G_h. Not
+    # M^-1 Z_g'(...): a group of high leverage has its residual fitted away (module notes)
+    per = np.bincount(strata)[strata]
+    influences = (np.linalg.solve(deleted, ZR @ theta - ZY) * ((per - 1) / np.maximum(per, 1))[:, None, None]) \
+        .transpose(0, 2, 1).reshape(len(parts), -1)
+    leverage = float(np.max(np.abs(np.linalg.eigvals(ZR @ np.linalg.inv(M)))))
     residual = float(np.sqrt(max(np.sum(theta * (RR @ theta)) - 2 * np.sum(theta * RY) + YY, 0.0)))
     given = np.vstack([(A - np.eye(n)).T, B.T])
     return SystemInstruments(theta, influences, strata, np.kron(np.eye(n), RR), (given - theta).ravel(order="F"),
-                             residual, max(float(np.sqrt(YY)), np.finfo(float).tiny), L)
+                             residual, max(float(np.sqrt(YY)), np.finfo(float).tiny), L, leverage)
