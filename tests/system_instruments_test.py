@@ -14,7 +14,8 @@ import pytest
 from scipy.signal import dlsim
 
 import ioc
-from ioc.assess.instruments import closed_loop_response, system_instruments
+from ioc.assess.instruments import STRONG, closed_loop_response, system_instruments
+from ioc.assess.jackknife import influence_covariance, quadratic_test
 from ioc.equations.likelihood import system_least_squares
 from ioc.methods import get_method
 from ioc.methods.problem import prepare
@@ -139,3 +140,61 @@ def test_a_system_a_few_percent_off_is_flagged_or_covered(generator, name, dt):
         r = ioc.fit(data, "sdp", _wrong(system, 0.03, seed), seed=seed)
         err = np.linalg.norm(r.S - S) / np.linalg.norm(S)
         assert not r.success or err <= 3 * r.certificate.precision["S"], (name, seed, err, r.certificate.precision)
+
+
+def _white_loop(name, dt, seed, probe, x0, kind, level=0.01, count=3, k=600):
+    """The ``dlqr`` expert under a white probe of RMS ``probe``, started at ``x0`` times a standard normal state.
+
+    ``kind``: "proportional" (each sample ``level`` times its own size) or "white" (``level`` times each channel's
+    RMS). Returns the dataset, the true system and the true gain.
+    """
+    Ad, Bd, _, _, K = _plant(name, dt)
+    n, m = Bd.shape
+    rng = np.random.default_rng(seed)
+    t = np.arange(k) * dt
+    loop = control.ss(Ad - Bd @ K, Bd, np.vstack([np.eye(n), -K]), np.vstack([np.zeros((n, m)), np.eye(m)]), dt)
+    trajs = []
+    for _ in range(count):
+        V = probe * rng.standard_normal((k, m))
+        out = control.forced_response(loop, t, V.T, X0=x0 * rng.standard_normal(n)).outputs.T
+        Y = out + level * rng.standard_normal(out.shape) * (out if kind == "proportional" else
+                                                            np.sqrt(np.mean(out ** 2, axis=0)))
+        trajs.append(ioc.Trajectory(t, Y[:, :n], Y[:, n:], V=V))
+    return ioc.Dataset(trajs, dt=dt), ioc.LinearSystem(Ad, Bd, dt), K
+
+
+def test_a_transient_heavy_loop_keeps_its_spread():
+    """Each trajectory's transient from its initial state holds most of the instruments' strength in its first
+    group, and under proportional noise most of the noise too: the estimate fits that group's residual away. The
+    check's spread still covers the estimate's scatter over noise redraws, and the true system is rejected no
+    more often than the level."""
+    level, redraws = 0.05, 12
+    figures, spreads, rejected = [], [], 0
+    for seed in range(redraws):
+        data, system, K = _white_loop("f16-nondiagonal", 0.01, seed, probe=1.0, x0=1.0, kind="proportional")
+        iv = system_instruments(data, system, K)
+        assert iv is not None and iv.leverage > 0.5  # the premise: one group carries most of the strength
+        cov, df = influence_covariance(iv.influences, iv.strata)
+        rejected += not quadratic_test(iv.figure, cov, df, level, iv.metric).passed
+        figures.append(iv.figure)
+        spreads.append(np.trace(cov @ iv.metric))
+    scatter = np.trace(np.cov(np.array(figures).T) @ iv.metric)
+    # the jackknife is conservative (Efron-Stein); a factor 2 for the redraws' own sampling error
+    assert scatter < 2 * np.mean(spreads), (scatter, np.mean(spreads))
+    assert rejected <= 2, rejected  # P(3 or more of 12 | 5 %) = 2 %
+
+
+def test_weak_instruments_are_recognised():
+    """A probe buried under the transient's noise leaves the first stage weak: the instruments are (nearly always)
+    not used, the check falls back to the least squares; a probe that drives the loop is strong."""
+    fallbacks = 0
+    for seed in range(6):
+        data, system, K = _white_loop("f16-nondiagonal", 0.01, seed, probe=1e-5, x0=1.0, kind="white")
+        weak = system_instruments(data, system, K, strong=0.0)
+        fallbacks += system_instruments(data, system, K) is None
+        assert (weak is None or weak.strength < STRONG) == (system_instruments(data, system, K) is None)
+        data, system, K = _white_loop("f16-nondiagonal", 0.01, seed, probe=1.0, x0=0.0, kind="white")
+        strong = system_instruments(data, system, K)
+        assert strong is not None and strong.strength > STRONG, None if strong is None else strong.strength
+    # a weak first stage's F is itself noisy (few groups estimate its spread): one draw in ten or so reads strong
+    assert fallbacks >= 4, fallbacks

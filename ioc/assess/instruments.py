@@ -34,7 +34,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .jackknife import GROUPS
+from .jackknife import GROUPS, influence_covariance
+
+_TINY = np.finfo(float).tiny
 
 __all__ = ["SystemInstruments", "system_instruments", "closed_loop_response"]
 
@@ -46,6 +48,10 @@ MAX_STEPS = 32
 #: one group is held to the same floor: instruments whose strength is all in one group are weak, as
 #: their spread cannot be told from the other groups.
 WEAK = 1e-10
+#: Below this first-stage strength (``SystemInstruments.strength``, an F) the instruments are weak: the estimate's
+#: bias and spread are no longer those of its linearisation, and the check falls back to the least squares. Stock
+#: and Yogo's rule of thumb.
+STRONG = 10.0
 
 
 @dataclass(frozen=True)
@@ -70,6 +76,9 @@ class SystemInstruments:
     leverage : float
         The largest share of the cross-moment one group carries (the largest eigenvalue modulus of
         ``M_g M⁻¹``): near 1 where one group holds nearly all of the instruments' strength in some direction.
+    strength : float
+        The first stage's strength: the smallest over the regressors of ``1 / var((Π⁻¹ δΠ)_jj)``, ``Π`` the
+        first stage ``R ≈ Z Π`` and ``δΠ`` its jackknife spread (one regressor: the first-stage F).
     """
 
     theta: np.ndarray
@@ -81,6 +90,7 @@ class SystemInstruments:
     size: float
     steps: int
     leverage: float
+    strength: float
 
 
 def closed_loop_response(F: np.ndarray, G: np.ndarray, W: np.ndarray, x0: np.ndarray) -> np.ndarray:
@@ -114,13 +124,28 @@ def _groups(rows: list, groups: int) -> list:
     return out
 
 
-def system_instruments(dataset, system, K, groups: int = GROUPS) -> SystemInstruments | None:
+def _deleted_influences(A, C, X, strata):
+    """``(G_h - 1)/G_h (X - X_(-g))`` per group ``g`` of the estimate ``X = (Σ A_g)⁻¹ Σ C_g`` (``A``, ``C``: per group).
+
+    The delete-a-group jackknife, exact for a linear estimator: ``X - X_(-g) = (A - A_g)⁻¹ (A_g X - C_g)``.
+    The factor makes :func:`~ioc.assess.jackknife.influence_covariance`'s ``G_h/(G_h - 1)`` the jackknife's
+    ``(G_h - 1)/G_h``. Not ``A⁻¹ (A_g X - C_g)`` (the infinitesimal jackknife): a group of high leverage has its
+    residual fitted away, and its noise would be missed (module notes).
+    """
+    per = np.bincount(strata)[strata]
+    return np.linalg.solve(A.sum(axis=0) - A, A @ X - C) * ((per - 1) / np.maximum(per, 1))[:, None, None]
+
+
+def system_instruments(dataset, system, K, groups: int = GROUPS, strong: float | None = None) \
+        -> SystemInstruments | None:
     """The given discrete-time ``system``'s instrumental-variable check data, or None where it does not apply.
 
     ``dataset`` (in memory, discrete time) must carry a probe on at least one trajectory; ``K`` is the
     expert's estimated gain (m, n). None without a probe, where the closed loop ``A - B K`` under the
     given system is not stable (its response to the probe would grow without bound), or where the
-    instruments do not determine ``[A B]``.
+    instruments do not determine ``[A B]``: the cross-moment (or the cross-moment without any one group)
+    is singular, or the first stage's strength is below ``strong`` (default :data:`STRONG`; 0 keeps weak
+    instruments, whose strength is then in ``SystemInstruments.strength``).
     """
     trajs = getattr(dataset, "trajectories", None)
     if trajs is None or system is None or system.dt is None or not any(tr.is_exploratory for tr in trajs):
@@ -139,7 +164,7 @@ def system_instruments(dataset, system, K, groups: int = GROUPS) -> SystemInstru
     parts = _groups(rows, groups)
     # per group, the moments of its summed rows [Z, R, Y] (one group's rows at a time: memory stays that of
     # the samples)
-    ZR, ZY = np.zeros((len(parts), p, p)), np.zeros((len(parts), p, n))
+    ZR, ZY, ZZ = np.zeros((len(parts), p, p)), np.zeros((len(parts), p, n)), np.zeros((len(parts), p, p))
     RR, RY, YY = np.zeros((p, p)), np.zeros((p, n)), 0.0
     responses = {}
     for g, (j, a, b) in enumerate(parts):
@@ -156,31 +181,36 @@ def system_instruments(dataset, system, K, groups: int = GROUPS) -> SystemInstru
         Rc = np.cumsum(np.vstack([np.zeros((1, p)), np.hstack([X[lo:hi], U[lo:hi]])]), axis=0)
         Z, R = Zc[L:] - Zc[:-L], Rc[L:] - Rc[:-L]
         Y = X[a + 1 + L:b + 1 + L] - X[a + 1:b + 1]
-        ZR[g], ZY[g] = Z.T @ R, Z.T @ Y
+        ZR[g], ZY[g], ZZ[g] = Z.T @ R, Z.T @ Y, Z.T @ Z
         RR += R.T @ R
         RY += R.T @ Y
         YY += float(np.sum(Y * Y))
     if not parts:
         return None
-    M = ZR.sum(axis=0)
-    # the cross-moment's conditioning with each column at unit size (the states' and inputs' units apart), and
-    # without each group in turn (the delete-a-group estimates below need each)
+    M, Q = ZR.sum(axis=0), ZZ.sum(axis=0)
+    # the cross-moments' conditioning with each column at unit size (the states' and inputs' units apart), with
+    # and without each group in turn (the delete-a-group estimates below need each)
     d = np.sqrt(np.abs(np.diag(M)))
     d = np.where(d > 0, d, 1.0)
-    deleted = M - ZR
-    sv = np.linalg.svd(np.concatenate([M[None], deleted]) / np.outer(d, d), compute_uv=False)
+    q = np.sqrt(np.where(np.diag(Q) > 0, np.diag(Q), 1.0))
+    sv = np.linalg.svd(np.concatenate([(np.concatenate([M[None], M - ZR]) / np.outer(d, d)),
+                                       np.concatenate([Q[None], Q - ZZ]) / np.outer(q, q)]), compute_uv=False)
     if not sv.size or not np.all(np.isfinite(sv)) or np.any(sv[:, -1] <= WEAK * sv[:, 0]):
         return None
-    theta = np.linalg.solve(M, ZY.sum(axis=0))
     strata = np.array([j for j, _, _ in parts])
-    # each group's influence: the estimate without it, theta - theta_(-g) = (M - M_g)^-1 Z_g'(R_g theta - Y_g),
-    # times (G_h - 1)/G_h so that influence_covariance's G_h/(G_h - 1) gives the jackknife's (G_h - 1)/G_h. Not
-    # M^-1 Z_g'(...): a group of high leverage has its residual fitted away (module notes)
-    per = np.bincount(strata)[strata]
-    influences = (np.linalg.solve(deleted, ZR @ theta - ZY) * ((per - 1) / np.maximum(per, 1))[:, None, None]) \
-        .transpose(0, 2, 1).reshape(len(parts), -1)
+    # the first stage R ≈ Z Π: each regressor's strength given the others, 1 / var((Π⁻¹ δΠ)_jj) -- the relative
+    # error of the part of its fitted value that the other regressors' do not explain (one regressor: the
+    # first-stage F, π² / var π)
+    Pi = np.linalg.solve(Q, M)
+    rel = np.linalg.solve(Pi, _deleted_influences(ZZ, ZR, Pi, strata))
+    cov, _ = influence_covariance(np.diagonal(rel, axis1=1, axis2=2), strata)
+    strength = float(1.0 / max(np.max(np.diag(cov)), _TINY))
+    if strength < (STRONG if strong is None else strong):
+        return None
+    theta = np.linalg.solve(M, ZY.sum(axis=0))
+    influences = _deleted_influences(ZR, ZY, theta, strata).transpose(0, 2, 1).reshape(len(parts), -1)
     leverage = float(np.max(np.abs(np.linalg.eigvals(ZR @ np.linalg.inv(M)))))
     residual = float(np.sqrt(max(np.sum(theta * (RR @ theta)) - 2 * np.sum(theta * RY) + YY, 0.0)))
     given = np.vstack([(A - np.eye(n)).T, B.T])
     return SystemInstruments(theta, influences, strata, np.kron(np.eye(n), RR), (given - theta).ravel(order="F"),
-                             residual, max(float(np.sqrt(YY)), np.finfo(float).tiny), L, leverage)
+                             residual, max(float(np.sqrt(YY)), _TINY), L, leverage, strength)
