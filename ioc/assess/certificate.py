@@ -960,7 +960,8 @@ def _instruments(problem, stats, K_hat):
 
     None in continuous time (the windows average the least squares' bias away), for the data's own
     estimate (``system="identify"``: its spread is the answer's, below), without the samples in memory
-    or a probe, and where the instruments are weak.
+    or a probe, and where the instruments are weak (a first stage below ``instruments.STRONG``, or a cross-moment
+    that some one group holds alone).
     """
     if stats is None or not stats.discrete or problem.system is None or problem.dataset is None \
             or _system_is_estimate(problem, stats):

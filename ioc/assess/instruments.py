@@ -23,9 +23,13 @@ proportional noise much noisier) sits in the first group of each trajectory, whi
 96 % of the cross-moment in some direction (its *leverage*). The estimate fits such a group's
 residual away, so influences taken from the residuals at the estimate (the infinitesimal jackknife)
 miss that group's noise: on a transient-dominated digital loop (proportional 1 % noise) the spread was
-6x too small and a true system was rejected in 14 of 30 noise redraws at p = 0.0025. Deleting the
+6x too small and the certificate refused the true system in 13 of 30 noise redraws. Deleting the
 group keeps its noise in full (conservative, Efron-Stein); with balanced groups it is the same
 as the residuals' influences.
+
+Weak instruments (a probe buried under the noise) are told by the first stage ``R ≈ Z Π``'s strength,
+an F per regressor from the same jackknife (:data:`STRONG`): there the estimate's bias and spread are
+not those of its linearisation, and the check falls back to the least squares.
 """
 
 from __future__ import annotations
