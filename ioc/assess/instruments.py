@@ -15,6 +15,21 @@ The equations are summed over overlapping runs of ``L`` steps, ``x_{s+L} - x_s =
 exact at any length in discrete time, with a signal growing as ``L`` against the same noise
 (measured on white-probed digital loops at 1 % noise: the estimate's error 0.7-2.2 % of ``[A - I, B]``
 at one step, 0.2-0.5 % at 25-50).
+
+The estimate's spread is the delete-a-group jackknife, exact here (the estimate without a group is
+a rank-``n + m`` update of the cross-moment). The instruments' strength is not spread evenly over
+time: a loop's transient from its initial state (much larger than the probe's response, and under
+proportional noise much noisier) sits in the first group of each trajectory, which then carries up to
+96 % of the cross-moment in some direction (its *leverage*). The estimate fits such a group's
+residual away, so influences taken from the residuals at the estimate (the infinitesimal jackknife)
+miss that group's noise: on a transient-dominated digital loop (proportional 1 % noise) the spread was
+6x too small and the certificate refused the true system in 13 of 30 noise redraws. Deleting the
+group keeps its noise in full (conservative, Efron-Stein); with balanced groups it is the same
+as the residuals' influences.
+
+Weak instruments (a probe buried under the noise) are told by the first stage ``R ≈ Z Π``'s strength,
+an F per regressor from the same jackknife (:data:`STRONG`): there the estimate's bias and spread are
+not those of its linearisation, and the check falls back to the least squares.
 """
 
 from __future__ import annotations
@@ -23,7 +38,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .jackknife import GROUPS
+from .jackknife import GROUPS, influence_covariance
+
+_TINY = np.finfo(float).tiny
 
 __all__ = ["SystemInstruments", "system_instruments", "closed_loop_response"]
 
@@ -31,8 +48,14 @@ __all__ = ["SystemInstruments", "system_instruments", "closed_loop_response"]
 #: group, so that neighbouring groups share few samples (their influences are taken as independent).
 MAX_STEPS = 32
 #: Below this reciprocal condition of the (column-scaled) instrument cross-moment the instruments
-#: do not determine ``[A B]``: the check falls back to the least squares.
+#: do not determine ``[A B]``: the check falls back to the least squares. The cross-moment without any
+#: one group is held to the same floor: instruments whose strength is all in one group are weak, as
+#: their spread cannot be told from the other groups.
 WEAK = 1e-10
+#: Below this first-stage strength (``SystemInstruments.strength``, an F) the instruments are weak: the estimate's
+#: bias and spread are no longer those of its linearisation, and the check falls back to the least squares. Stock
+#: and Yogo's rule of thumb.
+STRONG = 10.0
 
 
 @dataclass(frozen=True)
@@ -54,6 +77,12 @@ class SystemInstruments:
         ``‖R θ - Y‖`` and ``‖Y‖`` of the summed equations.
     steps : int
         The run length ``L``.
+    leverage : float
+        The largest share of the cross-moment one group carries (the largest eigenvalue modulus of
+        ``M_g M⁻¹``): near 1 where one group holds nearly all of the instruments' strength in some direction.
+    strength : float
+        The first stage's strength: the smallest over the regressors of ``1 / var((Π⁻¹ δΠ)_jj)``, ``Π`` the
+        first stage ``R ≈ Z Π`` and ``δΠ`` its jackknife spread (one regressor: the first-stage F).
     """
 
     theta: np.ndarray
@@ -64,6 +93,8 @@ class SystemInstruments:
     residual: float
     size: float
     steps: int
+    leverage: float
+    strength: float
 
 
 def closed_loop_response(F: np.ndarray, G: np.ndarray, W: np.ndarray, x0: np.ndarray) -> np.ndarray:
@@ -97,13 +128,28 @@ def _groups(rows: list, groups: int) -> list:
     return out
 
 
-def system_instruments(dataset, system, K, groups: int = GROUPS) -> SystemInstruments | None:
+def _deleted_influences(A, C, X, strata):
+    """``(G_h - 1)/G_h (X - X_(-g))`` per group ``g`` of the estimate ``X = (Σ A_g)⁻¹ Σ C_g`` (``A``, ``C``: per group).
+
+    The delete-a-group jackknife, exact for a linear estimator: ``X - X_(-g) = (A - A_g)⁻¹ (A_g X - C_g)``.
+    The factor makes :func:`~ioc.assess.jackknife.influence_covariance`'s ``G_h/(G_h - 1)`` the jackknife's
+    ``(G_h - 1)/G_h``. Not ``A⁻¹ (A_g X - C_g)`` (the infinitesimal jackknife): a group of high leverage has its
+    residual fitted away, and its noise would be missed (module notes).
+    """
+    per = np.bincount(strata)[strata]
+    return np.linalg.solve(A.sum(axis=0) - A, A @ X - C) * ((per - 1) / np.maximum(per, 1))[:, None, None]
+
+
+def system_instruments(dataset, system, K, groups: int = GROUPS, strong: float | None = None) \
+        -> SystemInstruments | None:
     """The given discrete-time ``system``'s instrumental-variable check data, or None where it does not apply.
 
     ``dataset`` (in memory, discrete time) must carry a probe on at least one trajectory; ``K`` is the
     expert's estimated gain (m, n). None without a probe, where the closed loop ``A - B K`` under the
     given system is not stable (its response to the probe would grow without bound), or where the
-    instruments do not determine ``[A B]``.
+    instruments do not determine ``[A B]``: the cross-moment (or the cross-moment without any one group)
+    is singular, or the first stage's strength is below ``strong`` (default :data:`STRONG`; 0 keeps weak
+    instruments, whose strength is then in ``SystemInstruments.strength``).
     """
     trajs = getattr(dataset, "trajectories", None)
     if trajs is None or system is None or system.dt is None or not any(tr.is_exploratory for tr in trajs):
@@ -122,7 +168,7 @@ def system_instruments(dataset, system, K, groups: int = GROUPS) -> SystemInstru
     parts = _groups(rows, groups)
     # per group, the moments of its summed rows [Z, R, Y] (one group's rows at a time: memory stays that of
     # the samples)
-    ZR, ZY = np.zeros((len(parts), p, p)), np.zeros((len(parts), p, n))
+    ZR, ZY, ZZ = np.zeros((len(parts), p, p)), np.zeros((len(parts), p, n)), np.zeros((len(parts), p, p))
     RR, RY, YY = np.zeros((p, p)), np.zeros((p, n)), 0.0
     responses = {}
     for g, (j, a, b) in enumerate(parts):
@@ -139,24 +185,36 @@ def system_instruments(dataset, system, K, groups: int = GROUPS) -> SystemInstru
         Rc = np.cumsum(np.vstack([np.zeros((1, p)), np.hstack([X[lo:hi], U[lo:hi]])]), axis=0)
         Z, R = Zc[L:] - Zc[:-L], Rc[L:] - Rc[:-L]
         Y = X[a + 1 + L:b + 1 + L] - X[a + 1:b + 1]
-        ZR[g], ZY[g] = Z.T @ R, Z.T @ Y
+        ZR[g], ZY[g], ZZ[g] = Z.T @ R, Z.T @ Y, Z.T @ Z
         RR += R.T @ R
         RY += R.T @ Y
         YY += float(np.sum(Y * Y))
     if not parts:
         return None
-    M = ZR.sum(axis=0)
-    # the cross-moment's conditioning with each column at unit size (the states' and inputs' units apart)
+    M, Q = ZR.sum(axis=0), ZZ.sum(axis=0)
+    # the cross-moments' conditioning with each column at unit size (the states' and inputs' units apart), with
+    # and without each group in turn (the delete-a-group estimates below need each)
     d = np.sqrt(np.abs(np.diag(M)))
-    sv = np.linalg.svd(M / np.outer(np.where(d > 0, d, 1.0), np.where(d > 0, d, 1.0)), compute_uv=False)
-    if not sv.size or not np.all(np.isfinite(sv)) or sv[-1] <= WEAK * sv[0]:
+    d = np.where(d > 0, d, 1.0)
+    q = np.sqrt(np.where(np.diag(Q) > 0, np.diag(Q), 1.0))
+    sv = np.linalg.svd(np.concatenate([(np.concatenate([M[None], M - ZR]) / np.outer(d, d)),
+                                       np.concatenate([Q[None], Q - ZZ]) / np.outer(q, q)]), compute_uv=False)
+    if not sv.size or not np.all(np.isfinite(sv)) or np.any(sv[:, -1] <= WEAK * sv[:, 0]):
+        return None
+    strata = np.array([j for j, _, _ in parts])
+    # the first stage R ≈ Z Π: each regressor's strength given the others, 1 / var((Π⁻¹ δΠ)_jj) -- the relative
+    # error of the part of its fitted value that the other regressors' do not explain (one regressor: the
+    # first-stage F, π² / var π)
+    Pi = np.linalg.solve(Q, M)
+    rel = np.linalg.solve(Pi, _deleted_influences(ZZ, ZR, Pi, strata))
+    cov, _ = influence_covariance(np.diagonal(rel, axis1=1, axis2=2), strata)
+    strength = float(1.0 / max(np.max(np.diag(cov)), _TINY))
+    if strength < (STRONG if strong is None else strong):
         return None
     theta = np.linalg.solve(M, ZY.sum(axis=0))
-    Minv = np.linalg.inv(M)
-    # each group's influence on theta: d theta / d(weight) = M^-1 Z_g'(R_g theta - Y_g) (the sandwich's rows)
-    influences = np.einsum("ij,gjk->gik", Minv, ZR @ theta - ZY).transpose(0, 2, 1).reshape(len(parts), -1)
-    strata = np.array([j for j, _, _ in parts])
+    influences = _deleted_influences(ZR, ZY, theta, strata).transpose(0, 2, 1).reshape(len(parts), -1)
+    leverage = float(np.max(np.abs(np.linalg.eigvals(ZR @ np.linalg.inv(M)))))
     residual = float(np.sqrt(max(np.sum(theta * (RR @ theta)) - 2 * np.sum(theta * RY) + YY, 0.0)))
     given = np.vstack([(A - np.eye(n)).T, B.T])
     return SystemInstruments(theta, influences, strata, np.kron(np.eye(n), RR), (given - theta).ravel(order="F"),
-                             residual, max(float(np.sqrt(YY)), np.finfo(float).tiny), L)
+                             residual, max(float(np.sqrt(YY)), _TINY), L, leverage, strength)
