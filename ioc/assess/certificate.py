@@ -532,6 +532,46 @@ def _specification(factor, base: int, extra: int, targets: int):
     return beta.ravel(order="F"), metric, residual, size
 
 
+def _contrast_spread(problem, spec, stats, base) -> dict:
+    """``{figure: (cov, df)}``: the null spread of the figures that contrast the answer with a free regression.
+
+    The utility figure ``cθ - θ_free`` is a Hausman contrast: where the answer is consistent, it is at least
+    as efficient as the utility rows' own least squares, which it reads with more equations (the optimality
+    conditions, the windows), and then ``var(cθ - θ_free) = var(θ_free) - var(cθ) <= var(θ_free)``. So the
+    free regression's own group influences (HC2, as the utility-fit test's) bound its spread, and they do
+    not move with the answer. The deleted-group refits do: where the expert is not optimal for any cost the
+    utility explains, the answer moves across groups as the misfit does (sdp's, 40-100 times the free
+    regression's on a digital expert 30 % off its LQR gain at 0.2 % noise), and the jackknife of the contrast
+    widened the test meant to find it (design §4.5, *The utility figure as a Hausman contrast*). Not for a
+    cross-term fit (its utility rows are the specification factor's) nor for the utility regression itself.
+    """
+    if stats is None or "utility" not in base or not stats.utility_count or _cross_fitted(problem, spec) \
+            or spec.name in ("utility-ls",) + _EFFICIENT:  # (an efficient answer's spread is the free one's already)
+        return {}
+    index, stratum = group_blocks(stats)
+    p = stats.utility.total.shape[1] - 1
+    rows = regression_influences(stats.utility, index, 0, p, 1)
+    if rows is None:
+        return {}
+    cov, df = influence_covariance(rows, stratum)
+    return {"utility": (cov, df)} if df >= 1 else {}
+
+
+def _hausman(d, cov, df, free, share, metric, bias, floor):
+    """:func:`quadratic_test` of ``d`` against the smaller of two tolerances, each at half the share (Bonferroni).
+
+    One is the deleted-group refits' spread ``cov`` (``df`` dof), the sharper where the model holds (the
+    answer and the free regression move together); the other the free regression's own spread ``free``
+    (``(cov, df)``), which a misfit does not widen (:func:`_contrast_spread`). The figure fails beyond the
+    narrower; at ``share / 2`` each, the false-alarm rate stays within ``share``.
+    """
+    half = 0.5 * share
+    a = quadratic_test(d, cov, df, half, metric, bias, floor)
+    b = quadratic_test(d, free[0], free[1], half, metric, bias, floor)
+    narrow = a if a.tolerance <= b.tolerance else b
+    return replace(narrow, p_value=min(1.0, 2.0 * min(a.p_value, b.p_value)))
+
+
 def _fixed_point_metric(Rf, K, discrete):
     """``(G, M_sr)``: the fixed-point rows at ``K`` with the kernel profiled out, as a Gram in ``(vech S, vech R)``."""
     m, n = K.shape
@@ -687,6 +727,7 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
             # alone (jackknife.sandwich_working_model)
             policy_design = sandwich_working_model(stats.policy, index, spec_strata, n, n + m)
     spec_strata = np.asarray(spec_strata)
+    contrast = _contrast_spread(problem, spec, stats, base)
     spec_effect = {}
     if stats is not None and spec_reps and stats.policy_renoised is not None:
         # errors in the regressors bias these regressions by about what as much noise again adds: the
@@ -756,7 +797,11 @@ def certify(problem, result, spec, level: float = DEFAULT_LEVEL) -> Certificate:
         max_dof = None
         if k == "linear-policy" and policy_design is not None:
             cov, max_dof = cov / policy_design[0], policy_design[1]
-        tests[k] = quadratic_test(d, cov, df, share, metric, bias[k], floor_k * size + scatter + allowance, max_dof)
+        if k in contrast:  # a contrast with a free regression: against its null spread too (_contrast_spread)
+            tests[k] = _hausman(d, cov, df, contrast[k], share, metric, bias[k], floor_k * size + scatter + allowance)
+        else:
+            tests[k] = quadratic_test(d, cov, df, share, metric, bias[k], floor_k * size + scatter + allowance,
+                                      max_dof)
         if k == "system":
             system_d, system_se = d, np.sqrt(np.maximum(np.diag(cov), 0.0))  # each entry against its own spread
         if (k in effect or k in spec_effect) and not iv:
