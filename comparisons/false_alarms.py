@@ -26,7 +26,9 @@ seeds. ``--full`` runs the full factorial instead.
 
 **Detection.** The misspecified experts of ``comparisons/silent_wrong.py`` (non-optimal gain,
 saturated input, 0.1 s delay, wrong system given) on the three plants' own designs with white
-noise at each level; every method gets the (given) system, as in silent_wrong.py. Detection rate:
+noise at each level; every method gets the (given) system, as in silent_wrong.py. With ``--detect-digital``
+also ``comparisons/digital_misspecified.py``'s digital experts (gain 30 % off, a sample late, clipped input;
+white and sine probes; patterns ``digital-*``), given their true discrete-time system. Detection rate:
 refused or certificate failed; **silent wrong**: converged, certificate passed and S or R more
 than 5 % off.
 
@@ -58,6 +60,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import digital_misspecified as dm  # noqa: E402
 import generators as gen  # noqa: E402
 
 import ioc  # noqa: E402
@@ -74,6 +77,8 @@ WRONG = 0.05
 PRECISION_NOTE = "the data determine the cost only roughly"
 # a refusal is justified where even the Cramér–Rao bound of S under the data's own noise is this large
 JUSTIFIED = 0.3
+#: The generator name of ``--detect-digital``'s cases (``comparisons/digital_misspecified.py``'s experts).
+DIGITAL_DETECT = "digital-expert"
 
 
 # --------------------------------------------------------------------------------------------
@@ -84,6 +89,8 @@ JUSTIFIED = 0.3
 def _data(block, generator, plant, design, kind, level, seed):
     if block == "clean":
         return gen.well_specified(generator, plant, design, kind, level, seed)
+    if generator == DIGITAL_DETECT:  # design: the probe; kind: digital_misspecified's pattern, prefixed
+        return dm.dataset(plant, seed, design, kind.removeprefix("digital-"), level)
     return gen.misspecified_data(kind, plant, level, seed)
 
 
@@ -330,6 +337,15 @@ def detect_cases(seeds, methods, patterns, levels, plants):
     return [{"block": "detect", "gen": "rk4/ioc-sim", "plant": p, "design": "own", "kind": pat, "level": lv,
              "seed": s, "method": m}
             for s in seeds for pat in patterns for lv in levels for p in plants for m in methods]
+
+
+def detect_digital_cases(seeds, methods, levels, plants):
+    """``--detect-digital``: comparisons/digital_misspecified.py's digital experts (gain 30 % off, a sample late,
+    clipped), white and sine probes, given the true discrete-time system (every method, as the detection block)."""
+    return [{"block": "detect", "gen": DIGITAL_DETECT, "plant": p, "design": probe, "kind": "digital-" + pat,
+             "level": lv, "seed": s, "method": m}
+            for s in seeds for pat in dm.PATTERNS for lv in levels for p in plants for probe in ("white", "sines")
+            for m in methods]
 
 
 # --------------------------------------------------------------------------------------------
@@ -704,6 +720,9 @@ def main(argv=None):
     ap.add_argument("--levels", default=",".join(str(v) for v in LEVELS))
     ap.add_argument("--full", action="store_true", help="every plant × design per cell instead of a rotation")
     ap.add_argument("--no-detect", action="store_true")
+    ap.add_argument("--detect-digital", action="store_true",
+                    help="add comparisons/digital_misspecified.py's digital experts to the detection block (off "
+                         "by default, so that older records stay comparable)")
     ap.add_argument("--uncertainty", action="store_true", help="uncertainty='auto' on the noisy fits (slower)")
     ap.add_argument("--uncertainty-methods", default=None,
                     help="restrict --uncertainty to these methods, METHOD@N: on its first N seeds only "
@@ -731,6 +750,8 @@ def main(argv=None):
         plants = ("f16",) if args.quick else gen.PLANTS
         patterns = gen.PATTERNS
         cases += detect_cases(dseeds, methods, patterns, levels, plants)
+    if args.detect_digital:
+        cases += detect_digital_cases(dseeds, methods, levels, ("f16",) if args.quick else gen.PLANTS)
     if args.trajectory_seeds is not None:
         cases = [c for c in cases if c["method"] != "trajectory" or c["seed"] < args.trajectory_seeds]
     # METHOD or METHOD@N (the first N seeds only, for the slow ones)
