@@ -3,7 +3,7 @@
 A gain 30 % off an LQR gain is optimal for another cost, so the implied gain meets it; only the utility can
 tell the two costs apart. The utility figure ``cθ - θ_free`` contrasts the answer with the utility rows' own
 least squares, and its deleted-group spread moves with the answer: where the expert is misspecified sdp's
-answer moved across groups 40-100 times the free regression's spread, and the test passed answers 46-130 %
+answer moved across groups 50-140 times the free regression's spread, and the test passed answers 46-130 %
 off at a stated 5-9 %. Tested against the free regression's own spread too (a Hausman contrast,
 docs/design.md §4.5), such an expert is flagged, and a correct digital expert is still certified.
 """

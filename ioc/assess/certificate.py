@@ -24,7 +24,9 @@ instrumental-variable estimate instead, which has none: :mod:`ioc.assess.instrum
 data's noise does to each vector is measured by the delete-a-group jackknife over blocks
 (:mod:`ioc.assess.jackknife`): the fit repeated with each group of blocks left out (the method
 itself when it works from the statistics, else a convex reference's change added to the
-answer). A figure fails beyond the ``1 - level/k`` quantile of its null distribution (``k``
+answer). The utility figure, a contrast with the utility rows' own least squares, is also held to
+that regression's own spread, which a misfit does not widen (a Hausman contrast; each test at half the
+figure's share). A figure fails beyond the ``1 - level/k`` quantile of its null distribution (``k``
 figures tested: the certificate fails on well-specified data at most at ``level``), plus the
 estimated quadrature error (the move the quadrature-corrected rows make, :data:`QUAD_MARGIN`
 times) and the arithmetic's floor (rounding at the conditioning of the gain regression, the
@@ -540,7 +542,7 @@ def _contrast_spread(problem, spec, stats, base) -> dict:
     conditions, the windows), and then ``var(cθ - θ_free) = var(θ_free) - var(cθ) <= var(θ_free)``. So the
     free regression's own group influences (HC2, as the utility-fit test's) bound its spread, and they do
     not move with the answer. The deleted-group refits do: where the expert is not optimal for any cost the
-    utility explains, the answer moves across groups as the misfit does (sdp's, 40-100 times the free
+    utility explains, the answer moves across groups as the misfit does (sdp's, 50-140 times the free
     regression's on a digital expert 30 % off its LQR gain at 0.2 % noise), and the jackknife of the contrast
     widened the test meant to find it (design §4.5, *The utility figure as a Hausman contrast*). Not for a
     cross-term fit (its utility rows are the specification factor's) nor for the utility regression itself.
