@@ -24,12 +24,12 @@ instrumental-variable estimate instead, which has none: :mod:`ioc.assess.instrum
 data's noise does to each vector is measured by the delete-a-group jackknife over blocks
 (:mod:`ioc.assess.jackknife`): the fit repeated with each group of blocks left out (the method
 itself when it works from the statistics, else a convex reference's change added to the
-answer). The utility figure, a contrast with the utility rows' own least squares, is also held to
-that regression's own spread, which a misfit does not widen (a Hausman contrast; each test at half the
-figure's share). A figure fails beyond the ``1 - level/k`` quantile of its null distribution (``k``
-figures tested: the certificate fails on well-specified data at most at ``level``), plus the
-estimated quadrature error (the move the quadrature-corrected rows make, :data:`QUAD_MARGIN`
-times) and the arithmetic's floor (rounding at the conditioning of the gain regression, the
+answer). The utility figure of a model-based answer on a given system, a contrast with the utility
+rows' own least squares, is also held to that regression's own spread, which a misfit does not widen (a
+Hausman contrast; each test at half the figure's share). A figure fails beyond the ``1 - level/k``
+quantile of its null distribution (``k`` figures tested: the certificate fails on well-specified data at
+most at ``level``), plus the estimated quadrature error (the move the quadrature-corrected rows make,
+:data:`QUAD_MARGIN` times) and the arithmetic's floor (rounding at the conditioning of the gain regression, the
 solver's stopping tolerance; the figures that read the data alone, the system and specification
 figures, take the rounding only, so every method fitting the same data gets their verdict).
 No random draw enters: the verdict does not depend on a seed.
@@ -544,11 +544,15 @@ def _contrast_spread(problem, spec, stats, base) -> dict:
     not move with the answer. The deleted-group refits do: where the expert is not optimal for any cost the
     utility explains, the answer moves across groups as the misfit does (sdp's, 50-140 times the free
     regression's on a digital expert 30 % off its LQR gain at 0.2 % noise), and the jackknife of the contrast
-    widened the test meant to find it (design §4.5, *The utility figure as a Hausman contrast*). Not for a
-    cross-term fit (its utility rows are the specification factor's) nor for the utility regression itself.
+    widened the test meant to find it (design §4.5, *The utility figure as a Hausman contrast*). Only for a
+    model-based answer on a given system: the optimality conditions it reads beside the utility rows carry no
+    noise but the expert gain's. A model-free answer's windows carry the state noise on both sides, and it
+    can be less efficient than the utility rows alone: for an expert that feeds back its measured states the
+    utility rows are exact, and oneshot failed the free spread on well-specified data. Not for a cross-term fit
+    (its utility rows are the specification factor's) nor for ``mle`` (its spread is the free estimates' already).
     """
-    if stats is None or "utility" not in base or not stats.utility_count or _cross_fitted(problem, spec) \
-            or spec.name in ("utility-ls",) + _EFFICIENT:  # (an efficient answer's spread is the free one's already)
+    if stats is None or "utility" not in base or not stats.utility_count or not spec.model_based \
+            or problem.system is None or _cross_fitted(problem, spec) or spec.name in _EFFICIENT:
         return {}
     index, stratum = group_blocks(stats)
     p = stats.utility.total.shape[1] - 1
