@@ -548,11 +548,13 @@ def _contrast_spread(problem, spec, stats, base) -> dict:
     model-based answer on a given system: the optimality conditions it reads beside the utility rows carry no
     noise but the expert gain's. A model-free answer's windows carry the state noise on both sides, and it
     can be less efficient than the utility rows alone: for an expert that feeds back its measured states the
-    utility rows are exact, and oneshot failed the free spread on well-specified data. Not for a cross-term fit
+    utility rows are exact, and oneshot failed the free spread on well-specified data. Nor for the data's own
+    system estimate (``system="identify"``), whose noise enters the optimality conditions. Not for a cross-term fit
     (its utility rows are the specification factor's) nor for ``mle`` (its spread is the free estimates' already).
     """
     if stats is None or "utility" not in base or not stats.utility_count or not spec.model_based \
-            or problem.system is None or _cross_fitted(problem, spec) or spec.name in _EFFICIENT:
+            or problem.system is None or _cross_fitted(problem, spec) or spec.name in _EFFICIENT \
+            or _system_is_estimate(problem, stats):  # (the data's own [A B]: its noise is in those conditions)
         return {}
     index, stratum = group_blocks(stats)
     p = stats.utility.total.shape[1] - 1
