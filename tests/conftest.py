@@ -100,3 +100,15 @@ def assert_cross_recovered(r, system, cost, N, tol=1e-8):
     assert ioc.gain_error(r.K, cross_oracle(system, cost.S, cost.R, N)) <= tol
     W = np.block([[r.S, r.N], [r.N.T, r.R]])
     assert np.linalg.eigvalsh(W).min() >= -1e-10 * np.linalg.norm(W)
+
+
+def noisy_trajectory(t, X, U, V, xi, level, rng):
+    """A trajectory with white noise at ``level`` × each channel's RMS on ``X``, ``U`` and ``xi`` (drawn in that
+    order), and those noise levels ``(sx, su, sxi)``."""
+    import ioc
+
+    sx, su = level * np.sqrt(np.mean(X ** 2, axis=0)), level * np.sqrt(np.mean(U ** 2, axis=0))
+    sxi = level * np.sqrt(np.mean(xi ** 2))
+    noisy = ioc.Trajectory(t, X + sx * rng.standard_normal(X.shape), U + su * rng.standard_normal(U.shape), V=V,
+                           xi=xi + sxi * rng.standard_normal(len(xi)))
+    return noisy, (sx, su, sxi)

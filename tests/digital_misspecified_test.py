@@ -11,6 +11,7 @@ docs/design.md §4.5), such an expert is flagged, and a correct digital expert i
 import control
 import numpy as np
 import pytest
+from conftest import noisy_trajectory
 from scipy.signal import dlsim
 from system_instruments_test import _plant
 
@@ -38,10 +39,7 @@ def _loop(name, dt, generator, gain, seed, level=0.002, count=2, k=1000):
             _, _, X = dlsim((Ad - Bd @ Kx, Bd, np.eye(n), np.zeros((n, m)), dt), V, t, x0)
         U = -X @ Kx.T + V
         xi = np.einsum("ki,ij,kj->k", X, S, X) + np.einsum("ki,ij,kj->k", U, R, U)
-        sx, su = level * np.sqrt(np.mean(X ** 2, axis=0)), level * np.sqrt(np.mean(U ** 2, axis=0))
-        sxi = level * np.sqrt(np.mean(xi ** 2))
-        trajs.append(ioc.Trajectory(t, X + sx * rng.standard_normal(X.shape), U + su * rng.standard_normal(U.shape),
-                                    V=V, xi=xi + sxi * rng.standard_normal(k)))
+        trajs.append(noisy_trajectory(t, X, U, V, xi, level, rng)[0])
     return ioc.Dataset(trajs, dt=dt), ioc.LinearSystem(Ad, Bd, dt), S
 
 

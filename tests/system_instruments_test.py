@@ -11,6 +11,7 @@ or its precision covers its error.
 import control
 import numpy as np
 import pytest
+from conftest import noisy_trajectory
 from scipy.signal import dlsim
 
 import ioc
@@ -57,10 +58,8 @@ def _loop(name, dt, seed, generator, level=0.01, count=2, k=600):
             _, X, _ = dlsim((Ad - Bd @ K, Bd, np.eye(n), np.zeros((n, m)), dt), V, t, x0)
             U = -X @ K.T + V
         xi = np.einsum("ki,ij,kj->k", X, S, X) + np.einsum("ki,ij,kj->k", U, R, U)
-        sx, su = level * np.sqrt(np.mean(X ** 2, axis=0)), level * np.sqrt(np.mean(U ** 2, axis=0))
-        sxi = level * np.sqrt(np.mean(xi ** 2))
-        trajs.append(ioc.Trajectory(t, X + sx * rng.standard_normal(X.shape), U + su * rng.standard_normal(U.shape),
-                                    V=V, xi=xi + sxi * rng.standard_normal(k)))
+        noisy, (sx, su, sxi) = noisy_trajectory(t, X, U, V, xi, level, rng)
+        trajs.append(noisy)
         levels["x"].append(sx)
         levels["u"].append(su)
         levels["xi"].append(sxi)
