@@ -261,6 +261,9 @@ def fit(data: DataLike | None, method: str, system: SystemLike | None = None, *,
         if certify is not None and point is None and data is not None:
             # the certificate's operating-point check reads its rows from the statistics (_point_check)
             problem = dataclasses.replace(problem, point_rows=True)
+        if certify is None and uncertainty is None and not identify and not spec.reads_perturbed:
+            # a bare fit: of the fresh draw's perturbed totals only the re-noised gain is read (issue 32)
+            problem = dataclasses.replace(problem, perturbed=False)
         if identify:
             problem = _identified(problem)
         result = _solve(problem, spec, scaling, certify, uncertainty, level, samples, seed, callback, point=point)

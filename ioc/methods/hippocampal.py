@@ -1923,4 +1923,5 @@ OPTIONS = (
 )
 
 METHOD = Method(NAME, "the paper's off-policy PI + kernel gradient step + constrained batch LS", model_based=False,
-                needs_probe=True, options=OPTIONS, solve=_solve, discrete=True, refuse_uncertified=_refuse_uncertified)
+                needs_probe=True, options=OPTIONS, solve=_solve, discrete=True, refuse_uncertified=_refuse_uncertified,
+                reads_perturbed=True)

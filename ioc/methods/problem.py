@@ -72,6 +72,9 @@ class Method:
         coefficients, times their weight) and the answer ``b`` in the utility regression's terms
         (:func:`ioc.assess.jackknife.leverage_weighted_rows`), for the certificate's deleted-group
         refits; None where it does not apply (the utility regression's own leverage then stands).
+    reads_perturbed : bool
+        The solve itself reads the statistics' fresh-draw totals beyond the re-noised gain (hippocampal's
+        tolerances): a bare fit builds them too (:attr:`Problem.perturbed`).
     """
 
     name: str
@@ -88,6 +91,7 @@ class Method:
     refuse_uncertified: Callable = field(default=None, repr=False)
     restart: Callable = field(default=None, repr=False)
     utility_design: Callable = field(default=None, repr=False)
+    reads_perturbed: bool = False
 
     def validate(self, options: dict, takers=None) -> dict:
         """The options read and defaulted by the method's table (``takers``: :func:`ioc.methods.option_takers`,
@@ -131,6 +135,10 @@ class Problem:
     uncertainty : str or None
         The uncertainty the caller will ask of the result (``ioc.fit``'s ``uncertainty``): a solver builds
         what only that reads where it is asked for (mle's cluster sandwich, for ``"auto"``).
+    perturbed : bool
+        The statistics fold the fresh draw's perturbed totals (``compute_statistics(perturbed=...)``). Only
+        the certificate, the uncertainty, an identified system's bias and a method that reads them itself
+        (:attr:`Method.reads_perturbed`) do; a bare fit of the others sets False, with the same answer.
 
     Statistics of the data (window moments, their QR reduction, the utility rows, the expert
     gain) are computed on first use and cached, so a solver and the diagnostics never compute
@@ -151,6 +159,7 @@ class Problem:
     ranks: dict | None = None
     keep_weak: bool = False
     uncertainty: str | None = None
+    perturbed: bool = True
 
     @property
     def n(self) -> int:
@@ -196,7 +205,7 @@ class Problem:
 
         return self._cached(("statistics", self.window),
                             lambda: compute_statistics(self.dataset, self.window, seed=self.seed, hold=self.hold,
-                                                               point=self.point_rows))
+                                                               point=self.point_rows, perturbed=self.perturbed))
 
     def noise(self):
         """The data's noise estimate (:class:`~ioc.statistics.noise.NoiseModel`): the statistics' where they are

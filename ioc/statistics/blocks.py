@@ -119,8 +119,9 @@ class Statistics:
     windows, utility, gain : BlockFactors
     windows_noise, windows_quad, windows_corrected : ndarray
         Total factors (see the module notes).
-    windows_renoised, utility_renoised, linear_renoised : ndarray
-        Total factors of the rows recomputed with fresh noise (the certificate's perturbed fit).
+    windows_renoised, utility_renoised, linear_renoised : ndarray or None
+        Total factors of the rows recomputed with fresh noise (the certificate's perturbed fit); None
+        where the statistics were computed without them (``compute_statistics(perturbed=False)``).
     linear_corrected : ndarray
         The system-check rows with their estimated quadrature error removed.
     utility_noise, gain_noise : ndarray
@@ -151,9 +152,9 @@ class Statistics:
     windows_noise: np.ndarray
     windows_quad: np.ndarray
     windows_corrected: np.ndarray
-    windows_renoised: np.ndarray
-    utility_renoised: np.ndarray
-    linear_renoised: np.ndarray
+    windows_renoised: np.ndarray | None
+    utility_renoised: np.ndarray | None
+    linear_renoised: np.ndarray | None
     linear_corrected: np.ndarray
     utility_noise: np.ndarray
     gain_noise: np.ndarray
@@ -230,7 +231,9 @@ class Statistics:
         ``"noise"``: every total factor recomputed from the data with fresh noise of the estimated
         level; ``"antithetic"``: the same with that draw negated; ``"quadrature"``: the window rows
         with their estimated quadrature error removed.
-        The block factors are kept (they serve the uncertainty, not a fit).
+        The block factors are kept (they serve the uncertainty, not a fit). Statistics computed without
+        their perturbed totals (``compute_statistics(perturbed=False)``) hold only the re-noised gain's
+        (``gain_noise``): their ``"noise"`` set has None for every other total.
         """
         from dataclasses import replace
 
@@ -362,7 +365,7 @@ class _Noise:
 
 def compute_statistics(dataset: Dataset, window: int | None = None, *, target_blocks: int = TARGET_BLOCKS,
                        rule: str = "auto", seed: int = 0, noise=None, progress=None, hold: str = "auto",
-                       point: bool = False, draws: int | None = None) -> Statistics:
+                       point: bool = False, draws: int | None = None, perturbed: bool = True) -> Statistics:
     """Block statistics of an in-memory dataset (see the module notes).
 
     The rows are built and reduced chunk by chunk (:data:`CHUNK_WINDOWS` windows and their
@@ -396,13 +399,19 @@ def compute_statistics(dataset: Dataset, window: int | None = None, *, target_bl
         Fresh-noise draws behind ``windows_noise`` and ``utility_noise`` (default :func:`noise_draws`):
         statistics wanted only for their perturbed totals (the certificate's further antithetic pairs)
         need the first draw alone, at a fraction of the CPU.
+    perturbed : bool
+        Also fold the fresh draw's perturbed totals (:data:`PERTURBED_TOTALS` and the totals read off them),
+        which only the certificate, the uncertainty, an identified system's bias and hippocampal's tolerances
+        read. With False only ``gain_noise`` of them is built (every method's rank decisions read the
+        re-noised gain), the others are None; every other factor is the same to the bit.
 
     Raises
     ------
     InputError
         A window, rule or hold the data do not allow.
     """
-    return _accumulate(dataset, window, target_blocks, rule, seed, noise, progress, hold, point, draws)
+    return _accumulate(dataset, window, target_blocks, rule, seed, noise, progress, hold, point, draws,
+                       perturbed=perturbed)
 
 
 #: The totals a fresh draw sets (:func:`perturbed_totals`): the fit's rows with the draw added and with it negated.
@@ -436,7 +445,7 @@ def perturbed_totals(dataset: Dataset, window: int, *, seed: int, noise, hold: s
 
 
 def _accumulate(dataset, window, target_blocks, rule, seed, noise, progress, hold, point, draws,
-                perturbed_only=False):
+                perturbed_only=False, perturbed=True):
     """:func:`compute_statistics`; with ``perturbed_only``, :func:`perturbed_totals`."""
     discrete = dataset.is_discrete
     L = int(window or (1 if discrete else DEFAULT_WINDOW))
@@ -450,7 +459,7 @@ def _accumulate(dataset, window, target_blocks, rule, seed, noise, progress, hol
         if w == 0:
             raise InputError(f"trajectory {tr.name or idx} has {tr.k} samples, fewer than one window of {L} intervals")
     acc = StatisticsAccumulator(n, m, discrete, L, seed)
-    acc.draws, acc.perturbed_only = draws, perturbed_only
+    acc.draws, acc.perturbed_only, acc.perturbed = draws, perturbed_only, bool(perturbed) or perturbed_only
     if point and rule == "auto" and point_window(discrete, L) == L:
         acc.point = PointRowsFolder(counts, L, n, m)
     total = dataset.n_samples
@@ -614,6 +623,7 @@ class StatisticsAccumulator:
         self.n, self.m, self.L, self.seed, self.discrete = n, m, L, seed, bool(discrete)
         self.draws = None  # the fresh-noise draws of the noise factors (None: noise_draws of each trajectory)
         self.perturbed_only = False  # the fresh draw's totals alone (:func:`perturbed_totals`)
+        self.perturbed = True  # the fresh draw's totals at all (False: of them, the re-noised gain's alone)
         self.d = 2 * vech_size(n) + n * m + (vech_size(m) if discrete else 0)
         self.du = vech_size(n) + vech_size(m) + 1
         cols = {"windows": self.d, "utility": self.du, "gain": n + m, "linear": 2 * n + m,
@@ -820,29 +830,32 @@ class StatisticsAccumulator:
                                      else Fn - chunk.F)
             tot["linear_noise"].add(linn - chunk.lin)
         del extra_rows
-        tot["windows_renoised"].add(Fn)
-        tot["linear_renoised"].add(linn)
-        # the same draw negated (an antithetic pair: the pair's mean change is the noise's bias, see below)
-        Fa, lina = segment_features(t[sl], X[sl] - eX, U[sl] - eU, L, (r,), start, count, offset=lo, k=k,
-                                    weights=chunk.weights, V=None if V is None else V[sl])[r]
-        tot["windows_antithetic"].add(Fa)
-        tot["linear_antithetic"].add(lina)
+        full = self.perturbed  # else of the draw's totals only the policy rows' (the re-noised gain's)
+        if full:
+            tot["windows_renoised"].add(Fn)
+            tot["linear_renoised"].add(linn)
+            # the same draw negated (an antithetic pair: the pair's mean change is the noise's bias, see below)
+            Fa, lina = segment_features(t[sl], X[sl] - eX, U[sl] - eU, L, (r,), start, count, offset=lo, k=k,
+                                        weights=chunk.weights, V=None if V is None else V[sl])[r]
+            tot["windows_antithetic"].add(Fa)
+            tot["linear_antithetic"].add(lina)
         eX, eU, exi = (e[s0 - lo:s1 - lo] for e in drawn)
         cut = slice(s0 - off, s1 - off)
         xic = None if xi is None else xi[cut]
         Xn, Unoisy, Vc = X[cut] + eX, U[cut] + eU, None if V is None else V[cut]
         Un, mask = sample_rows(Xn, Unoisy, Vc, None if xic is None else xic + exi, gain=False)[1:]
-        Pn, Sn = specification_rows(Xn, Unoisy, Vc, Un, mask, blocks=True)
+        Pn, Sn = specification_rows(Xn, Unoisy, Vc, Un if full else None, mask, blocks=True)
         tot["policy_renoised"].add(Pn)
-        # the same draw negated: the pair's mean change keeps the noise's second-order (bias) effect and
-        # cancels its first-order (random) one, so the tests' allowance hardly depends on the draw
-        Xa, Ua = X[cut] - eX, U[cut] - eU
-        Una = sample_rows(Xa, Ua, Vc, None if xic is None else xic - exi, gain=False)[1]
-        Pa, Sa = specification_rows(Xa, Ua, Vc, Una, mask, blocks=True)
-        tot["policy_antithetic"].add(Pa)
-        if Sn is not None:
-            tot["specification_renoised"].add(Sn)
-            tot["specification_antithetic"].add(Sa)
+        if full:
+            # the same draw negated: the pair's mean change keeps the noise's second-order (bias) effect and
+            # cancels its first-order (random) one, so the tests' allowance hardly depends on the draw
+            Xa, Ua = X[cut] - eX, U[cut] - eU
+            Una = sample_rows(Xa, Ua, Vc, None if xic is None else xic - exi, gain=False)[1]
+            Pa, Sa = specification_rows(Xa, Ua, Vc, Una, mask, blocks=True)
+            tot["policy_antithetic"].add(Pa)
+            if Sn is not None:
+                tot["specification_renoised"].add(Sn)
+                tot["specification_antithetic"].add(Sa)
         if chunk.U_rows is not None and not only:
             rows = [Un - chunk.U_rows]
             for d in range(1, draws):
@@ -858,6 +871,8 @@ class StatisticsAccumulator:
             check_utility(self.util_count, self.util_zero, self.util_inputs)
         f = {} if only else {k: _block_factors(v, self.cols[k]) for k, v in self.blocks.items()}
         t = {k: v.factor for k, v in self.tot.items() if not only or k in PERTURBED_TOTALS}
+        if not self.perturbed:  # not folded: None, not an empty factor (a fit reading one would read no rows)
+            t.update({k: None for k in PERTURBED_TOTALS if k != "policy_renoised"})
         n, m, du = self.n, self.m, self.du
         # the columns [X, U - V] of [X, V, X∘X∘X, U - V] and [Fx, Fu, -ξ] of [Fx, Fu, X⊗U, X, U, -ξ]
         sel = {"policy": np.r_[0:n, 2 * n + m:2 * (n + m)],
@@ -870,7 +885,7 @@ class StatisticsAccumulator:
                 f[kind] = _block_factors([_Columns(qr_factor(R[:, cols], cols.size), rows)
                                           for R, rows in zip(f[source].blocks, f[source].rows)], cols.size)
             else:
-                t[kind] = qr_factor(t[source][:, cols], cols.size)
+                t[kind] = None if t[source] is None else qr_factor(t[source][:, cols], cols.size)
         if only:
             return t
         return Statistics(
