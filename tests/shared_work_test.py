@@ -368,3 +368,53 @@ def test_factor_least_squares_is_numpys(rng):
     for A, y in cases:
         want = np.linalg.lstsq(A, y, rcond=None)[0]
         np.testing.assert_allclose(factor_lstsq(A, y), want, rtol=1e-10, atol=1e-12 * np.abs(want).max())
+
+
+def test_statistics_without_the_perturbed_totals_are_the_same_elsewhere():
+    """``perturbed=False`` leaves out the fresh draw's totals but the re-noised gain's, and every other factor
+    is the full statistics' to the bit."""
+    from dataclasses import fields
+
+    from ioc.statistics.blocks import PERTURBED_TOTALS
+
+    ds = _noisy("f16-nondiagonal")
+    full, bare = compute_statistics(ds), compute_statistics(ds, perturbed=False)
+    left_out = {*PERTURBED_TOTALS, "utility_renoised", "gain_antithetic", "utility_antithetic"} - {"policy_renoised"}
+    assert all(getattr(full, k) is not None and getattr(bare, k) is None for k in left_out)
+    for f in fields(full):
+        if f.name in left_out:
+            continue
+        a, b = getattr(full, f.name), getattr(bare, f.name)
+        if isinstance(a, np.ndarray):
+            np.testing.assert_array_equal(a, b, err_msg=f.name)
+        elif hasattr(a, "blocks") and hasattr(a, "total"):
+            np.testing.assert_array_equal(a.total, b.total, err_msg=f.name)
+            assert all(np.array_equal(p, q) for p, q in zip(a.blocks, b.blocks)), f.name
+
+
+@pytest.mark.parametrize("method", ["oneshot", "sdp"])
+def test_a_bare_fit_leaves_the_perturbed_totals_out_with_the_certified_answer(method, monkeypatch):
+    """The certificate does not move the answer: a bare fit on statistics without the fresh draw's perturbed
+    totals gives the certified fit's S and R, to the bit."""
+    from ioc.methods import problem as problem_module
+
+    sc = ioc.get_scenario("f16-nondiagonal")
+    ds, system = _noisy("f16-nondiagonal"), sc.system if method == "sdp" else None
+    built = []
+    work = problem_module.compute_statistics
+
+    def spy(*args, **kw):
+        built.append(work(*args, **kw))
+        return built[-1]
+
+    monkeypatch.setattr(problem_module, "compute_statistics", spy)
+    certified = ioc.fit(ds, method, system)
+    assert built and all(st.windows_antithetic is not None for st in built)
+    built.clear()
+    bare = ioc.fit(ds, method, system, certify=False)
+    assert bare.certificate is None and built
+    assert all(st.windows_renoised is None and st.windows_antithetic is None and st.gain_noise is not None
+               for st in built)
+    np.testing.assert_array_equal(bare.S, certified.S)
+    np.testing.assert_array_equal(bare.R, certified.R)
+    assert bare.converged == certified.converged
