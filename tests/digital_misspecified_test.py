@@ -65,3 +65,22 @@ def test_a_correct_digital_expert_is_certified(name, dt, generator):
     r = ioc.fit(ds, "sdp", system)
     assert r.success, r.warnings
     assert _error(r, S) <= 3 * r.certificate.precision["S"]
+
+
+@pytest.mark.parametrize("seed", (0, 1))
+def test_a_noise_free_sine_probed_expert_30_percent_off_is_flagged_or_covered(seed):
+    # comparisons/digital_misspecified.py's own recursion, a sine probe and no noise: there the given true system
+    # equals the data's own estimate to rounding, which must not turn the utility's free-spread test off
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "comparisons"))
+    import digital_misspecified as dm
+
+    ds, system, p = dm.dataset("random", seed, "sines", "nonoptimal", 0.0)
+    try:
+        r = ioc.fit(ds, "sdp", system)
+    except ioc.IOCError:
+        return  # refused: no answer, nothing certified
+    err, prec = _error(r, p.S), r.certificate.precision["S"]
+    assert not r.success or err <= 3 * prec, (err, prec)

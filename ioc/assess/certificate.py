@@ -549,12 +549,13 @@ def _contrast_spread(problem, spec, stats, base) -> dict:
     noise but the expert gain's. A model-free answer's windows carry the state noise on both sides, and it
     can be less efficient than the utility rows alone: for an expert that feeds back its measured states the
     utility rows are exact, and oneshot failed the free spread on well-specified data. Nor for the data's own
-    system estimate (``system="identify"``), whose noise enters the optimality conditions. Not for a cross-term fit
+    system estimate (``system="identify"``) on noisy data, whose noise enters the optimality conditions (on
+    noise-free data the true system is that estimate, to rounding, and the test holds). Not for a cross-term fit
     (its utility rows are the specification factor's) nor for ``mle`` (its spread is the free estimates' already).
     """
     if stats is None or "utility" not in base or not stats.utility_count or not spec.model_based \
             or problem.system is None or _cross_fitted(problem, spec) or spec.name in _EFFICIENT \
-            or _system_is_estimate(problem, stats):  # (the data's own [A B]: its noise is in those conditions)
+            or (_system_is_estimate(problem, stats) and _noisy(problem, stats)):  # its noise is in those conditions
         return {}
     index, stratum = group_blocks(stats)
     p = stats.utility.total.shape[1] - 1
@@ -990,6 +991,13 @@ def _restart(problem, result, spec, S, R):
     except (IOCError, np.linalg.LinAlgError, ValueError):
         return None
     return sym(res.S), sym(res.R)
+
+
+def _noisy(problem, stats) -> bool:
+    """Whether the data's noise is above rounding (:meth:`~ioc.statistics.noise.NoiseModel.above_rounding`; True
+    where it cannot be told: no noise model, or the data not in memory)."""
+    noise = getattr(stats, "noise", None)
+    return noise is None or problem.dataset is None or noise.above_rounding(problem.dataset)
 
 
 def _system_is_estimate(problem, stats, free=None, bias=None) -> bool:

@@ -811,12 +811,18 @@ class NoiseModel:
         Rounding error follows the signal too (it is relative), so noise-free data read shares of 1;
         below :data:`FOLLOW_FLOOR` such noise moves nothing a fit or its certificate reads.
         """
-        if self.follow is None:
-            return False
+        return self.follow is not None and self.above_rounding(dataset, floor, self.follow)
+
+    def above_rounding(self, dataset, floor: float | None = None, among=None) -> bool:
+        """Whether some channel's noise is above ``floor`` (default :data:`FOLLOW_FLOOR`) × its RMS: noisy data.
+
+        ``among``: ``(fx, fu, fxi)`` per trajectory; only the channels where it is positive count.
+        """
         floor = FOLLOW_FLOOR if floor is None else floor
         for i, tr in enumerate(dataset):
             rx, ru, rxi = _channel_rms(tr)
-            fx, fu, fxi = (np.asarray(f[i]) for f in self.follow)
+            fx, fu, fxi = (np.ones_like(self.x[i]), np.ones_like(self.u[i]), 1.0) if among is None else \
+                (np.asarray(f[i]) for f in among)
             if (np.any((fx > 0) & (self.x[i] > floor * rx)) or np.any((fu > 0) & (self.u[i] > floor * ru))
                     or (rxi is not None and fxi > 0 and self.xi[i] > floor * rxi)):
                 return True
