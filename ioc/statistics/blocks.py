@@ -458,8 +458,8 @@ def _accumulate(dataset, window, target_blocks, rule, seed, noise, progress, hol
     for idx, (tr, w) in enumerate(zip(dataset, counts)):
         if w == 0:
             raise InputError(f"trajectory {tr.name or idx} has {tr.k} samples, fewer than one window of {L} intervals")
-    acc = StatisticsAccumulator(n, m, discrete, L, seed)
-    acc.draws, acc.perturbed_only, acc.perturbed = draws, perturbed_only, bool(perturbed) or perturbed_only
+    acc = StatisticsAccumulator(n, m, discrete, L, seed, draws=draws, perturbed=perturbed,
+                                perturbed_only=perturbed_only)
     if point and rule == "auto" and point_window(discrete, L) == L:
         acc.point = PointRowsFolder(counts, L, n, m)
     total = dataset.n_samples
@@ -619,11 +619,12 @@ class StatisticsAccumulator:
                 "gain_antithetic": "policy_antithetic", "utility_renoised": "specification_renoised",
                 "utility_antithetic": "specification_antithetic"}
 
-    def __init__(self, n, m, discrete, L, seed):
+    def __init__(self, n, m, discrete, L, seed, *, draws=None, perturbed=True, perturbed_only=False):
         self.n, self.m, self.L, self.seed, self.discrete = n, m, L, seed, bool(discrete)
-        self.draws = None  # the fresh-noise draws of the noise factors (None: noise_draws of each trajectory)
-        self.perturbed_only = False  # the fresh draw's totals alone (:func:`perturbed_totals`)
-        self.perturbed = True  # the fresh draw's totals at all (False: of them, the re-noised gain's alone)
+        self.draws = draws  # the fresh-noise draws of the noise factors (None: noise_draws of each trajectory)
+        self.perturbed_only = perturbed_only  # the fresh draw's totals alone (:func:`perturbed_totals`)
+        # the fresh draw's totals at all (False: of them, the re-noised gain's alone)
+        self.perturbed = bool(perturbed) or perturbed_only
         self.d = 2 * vech_size(n) + n * m + (vech_size(m) if discrete else 0)
         self.du = vech_size(n) + vech_size(m) + 1
         cols = {"windows": self.d, "utility": self.du, "gain": n + m, "linear": 2 * n + m,
